@@ -1,0 +1,31 @@
+# The two commands a new user needs: `make demo` and `make test`.
+# Each sets up .venv first (idempotent; see tools/bootstrap.sh).
+VENV ?= .venv
+PY := $(VENV)/bin/python
+OUT ?= demo_out
+
+.PHONY: setup demo test test-slow test-numpy2 bench clean
+
+setup:
+	@tools/bootstrap.sh
+
+demo: setup
+	$(VENV)/bin/vdbflow demo --out $(OUT)
+
+test: setup
+	$(PY) -m pytest
+
+test-slow: setup
+	$(PY) -m pytest -m slow
+
+# The suite, less the libopenvdb cross-checks, in a second venv with numpy 2.x.
+test-numpy2:
+	@VENV=.venv-np2 NUMPY_SPEC='numpy>=2' WITH_PYOPENVDB=0 tools/bootstrap.sh
+	.venv-np2/bin/python -m pytest -m 'not slow and not pyopenvdb'
+
+bench:
+	@WITH_BENCH=1 tools/bootstrap.sh
+	$(PY) benchmarks/run_all.py
+
+clean:
+	rm -rf $(VENV) .venv-np2 $(OUT)

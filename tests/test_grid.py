@@ -1,0 +1,79 @@
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from vdbflow import SparseGrid, Transform, VdbflowError
+from vdbflow.limits import set_memory_cap
+
+
+def _random_grid(rng, n=300, comps=3):
+    ijk = np.unique(rng.integers(-40, 40, (n, 3)), axis=0).astype(np.int32)
+    shape = (len(ijk), 3) if comps == 3 else (len(ijk),)
+    vals = rng.normal(size=shape).astype(np.float32)
+    return ijk, vals, SparseGrid.from_coords(ijk, vals, transform=Transform.uniform(0.5), name="vel")
+
+
+def _as_dict(ijk, vals):
+    return {tuple(c): tuple(np.atleast_1d(v)) for c, v in zip(ijk.tolist(), vals)}
+
+
+@pytest.mark.parametrize("comps", [1, 3])
+def test_from_coords_round_trip(rng, comps):
+    ijk, vals, g = _random_grid(rng, comps=comps)
+    assert g.value_type == ("vec3s" if comps == 3 else "float")
+    assert g.active_voxel_count == len(ijk)
+    assert _as_dict(g.coords(), g.values()) == _as_dict(ijk, vals)
+    assert np.all(g.leaf_origins % 8 == 0)
+    np.testing.assert_array_equal(g.index_bbox, [ijk.min(0), ijk.max(0)])
+
+
+def test_negative_coordinates_land_in_the_right_leaf():
+    g = SparseGrid.from_coords(np.array([[-1, -8, -9]]), np.array([1.0], np.float32),
+                               transform=Transform.uniform(1.0))
+    np.testing.assert_array_equal(g.leaf_origins, [[-8, -8, -16]])
+    np.testing.assert_array_equal(g.coords(), [[-1, -8, -9]])
+
+
+def test_tiles_expand_consistently():
+    g = SparseGrid.from_coords(np.array([[0, 0, 0]]), np.array([2.0], np.float32),
+                               transform=Transform.uniform(1.0))
+    g = g.replace(tile_origins=[[128, 0, 0]], tile_sizes=[8], tile_values=[5.0])
+    assert g.active_voxel_count == 1 + 512
+    c, v = g.coords(), g.values()
+    assert len(c) == len(v) == 513
+    assert set(v.tolist()) == {2.0, 5.0}
+    e = g.expand_tiles()
+    assert e.tile_count == 0 and e.leaf_count == 2
+    assert _as_dict(e.coords(), e.values()) == _as_dict(c, v)
+    np.testing.assert_array_equal(g.index_bbox, [[0, 0, 0], [135, 7, 7]])
+
+
+def test_grids_are_frozen(rng):
+    _, _, g = _random_grid(rng)
+    with pytest.raises(ValueError):
+        g.leaf_values[0, 0, 0, 0] = 1.0
+    with pytest.raises(AttributeError):
+        g.name = "x"
+
+
+def test_memory_cap_applies_to_tile_expansion():
+    g = SparseGrid.from_coords(np.zeros((0, 3), np.int32), np.zeros((0, 3), np.float32),
+                               transform=Transform.uniform(1.0))
+    g = g.replace(tile_origins=[[0, 0, 0]], tile_sizes=[4096], tile_values=[[1, 2, 3]])
+    set_memory_cap(1 << 30)
+    try:
+        with pytest.raises(VdbflowError, match="memory cap"):
+            g.coords()
+    finally:
+        set_memory_cap(None)
+
+
+@pytest.mark.parametrize("kw, match", [
+    (dict(grid_class="blob"), "grid class"),
+    (dict(vector_type="sideways"), "vector type"),
+])
+def test_bad_fields_rejected(rng, kw, match):
+    _, _, g = _random_grid(rng)
+    with pytest.raises(VdbflowError, match=match):
+        g.replace(**kw)

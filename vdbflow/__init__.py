@@ -1,0 +1,70 @@
+"""vdbflow: carry hand-drawn key-frame strokes through sparse OpenVDB velocity fields.
+
+Layers, in dependency order (a module imports only from layers before it):
+
+1. ``errors``, ``limits``              -- the error root and the memory cap
+2. ``transform``, ``grid``             -- value types: Transform, SparseGrid
+3. ``vdb``                             -- the .vdb file codec (numpy + zlib + blosc)
+4. ``sample``                          -- trilinear sampling on the leaf atlas
+5. ``integrate``, ``window``, ``sequence`` -- RK integrators, history window, streamed sequences
+6. ``export``, ``scenes``               -- mesh motion -> velocity cache, the demo scene
+7. ``camera``, ``strokes``, ``keyframes`` -- cameras, NURBS strokes, key-frame input
+8. ``render``, ``usd_curves``, ``report`` -- outputs
+9. ``cli``, ``commands``               -- the ``vdbflow`` command
+
+Adapters that import ``pxr``, ``OpenImageIO`` or ``openvdb`` live at the edge
+(``*_usd``, ``*_oiio`` modules); the core never imports them.  Public names are
+loaded on first use, so ``import vdbflow`` stays cheap.
+"""
+
+from __future__ import annotations
+
+import importlib
+
+from .errors import (  # noqa: F401
+    CameraError,
+    DependencyError,
+    ExportError,
+    MemoryCapError,
+    RenderError,
+    SequenceError,
+    StrokeError,
+    TransformMismatchError,
+    UnsupportedGridError,
+    VdbflowError,
+    VdbFormatError,
+)
+
+__version__ = "0.1.0"
+
+# public name -> module that defines it (imported on first access)
+_LAZY = {
+    "Transform": "transform",
+    "SparseGrid": "grid",
+    "read_grids": "vdb",
+    "read_grid": "vdb",
+    "write_grids": "vdb",
+    "read_header": "vdb",
+    "sample": "sample",
+    "advect_points": "integrate",
+    "HistoryWindow": "window",
+    "MotionSequence": "sequence",
+    "advect_sequence": "sequence",
+    "Trajectory": "sequence",
+    "inbetween": "sequence",
+    "Stroke": "strokes",
+    "Camera": "camera",
+}
+
+
+def __getattr__(name: str):
+    mod = _LAZY.get(name)
+    if mod is None:
+        raise AttributeError(f"module 'vdbflow' has no attribute {name!r}")
+    value = getattr(importlib.import_module(f".{mod}", __name__), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__():
+    return sorted(list(globals()) + list(_LAZY))

@@ -1,0 +1,1 @@
+"""One module per ``vdbflow`` subcommand (see :mod:`vdbflow.cli`)."""
