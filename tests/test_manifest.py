@@ -1,0 +1,154 @@
+"""motion.json: round trip, naming, and the reader's clear errors."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from vdbflow import SequenceError, Transform
+from vdbflow.manifest import (
+    MANIFEST_JSON,
+    make_manifest,
+    read_manifest,
+    sample_file,
+    write_manifest,
+)
+
+
+def _cache(tmp_path, *, touch=True, frames=(1, 3), substeps=4):
+    m = make_manifest(tmp_path, fps=24.0, substeps=substeps, voxel_size=0.5,
+                      transform=Transform.uniform(0.5, (1.0, -2.0, 0.25)), frames=frames,
+                      prims=("/bird/body", "/bird/wing_l"), dilation=3)
+    if touch:
+        for s in m.samples:
+            s.path.parent.mkdir(parents=True, exist_ok=True)
+            s.path.write_bytes(b"x")
+    write_manifest(m)
+    return m
+
+
+def test_sample_file_names_sort_by_time():
+    assert sample_file(1, 0) == "vel/vel.0001.00.vdb"
+    assert sample_file(144, 9, substeps=10) == "vel/vel.0144.09.vdb"
+    assert sample_file(7, 5, substeps=250) == "vel/vel.0007.005.vdb"
+    names = [sample_file(f, s, substeps=12) for f in (9, 10) for s in range(12)]
+    assert names == sorted(names)
+
+
+def test_round_trip(tmp_path):
+    m = _cache(tmp_path)
+    r = read_manifest(tmp_path)
+    assert r.grid == "vel" and r.fps == 24.0 and r.substeps == 4
+    assert r.dt == pytest.approx(1 / 96)
+    assert r.voxel_size == 0.5
+    assert r.transform == m.transform
+    assert np.allclose(r.transform.translation, (1.0, -2.0, 0.25))
+    assert r.frames == (1, 3)
+    assert len(r.samples) == 12
+    assert r.prims == ("/bird/body", "/bird/wing_l") and r.dilation == 3
+    s = r.samples[5]
+    assert (s.frame, s.substep) == (2, 1)
+    assert s.time_code == pytest.approx(2.25)
+    assert s.time == pytest.approx(2.25 / 24)
+    assert s.path.is_absolute() and s.path == (tmp_path / "vel/vel.0002.01.vdb").absolute()
+    assert np.all(np.diff(r.times) > 0)
+
+
+def test_reader_accepts_the_json_file_path_and_sorts_samples(tmp_path):
+    _cache(tmp_path)
+    doc = json.loads((tmp_path / MANIFEST_JSON).read_text())
+    doc["samples"].reverse()
+    doc["future_key"] = {"kept": True}
+    (tmp_path / MANIFEST_JSON).write_text(json.dumps(doc))
+    r = read_manifest(tmp_path / MANIFEST_JSON)
+    assert [s.time for s in r.samples] == sorted(s.time for s in r.samples)
+    assert r.extra == {"future_key": {"kept": True}}
+    assert r.to_json()["future_key"] == {"kept": True}
+
+
+def test_missing_manifest(tmp_path):
+    with pytest.raises(SequenceError, match="no motion cache manifest"):
+        read_manifest(tmp_path)
+
+
+def test_not_json(tmp_path):
+    (tmp_path / MANIFEST_JSON).write_text("{not json")
+    with pytest.raises(SequenceError, match="not a readable JSON"):
+        read_manifest(tmp_path)
+
+
+@pytest.mark.parametrize("schema", ["other.thing", None, 3])
+def test_unknown_schema(tmp_path, schema):
+    _cache(tmp_path)
+    doc = json.loads((tmp_path / MANIFEST_JSON).read_text())
+    doc["schema"] = schema
+    (tmp_path / MANIFEST_JSON).write_text(json.dumps(doc))
+    with pytest.raises(SequenceError, match="unknown schema"):
+        read_manifest(tmp_path)
+
+
+def test_newer_version(tmp_path):
+    _cache(tmp_path)
+    doc = json.loads((tmp_path / MANIFEST_JSON).read_text())
+    doc["version"] = 2
+    (tmp_path / MANIFEST_JSON).write_text(json.dumps(doc))
+    with pytest.raises(SequenceError, match="version 2 is newer"):
+        read_manifest(tmp_path)
+
+
+def test_missing_sample_files_are_named(tmp_path):
+    m = _cache(tmp_path)
+    m.samples[4].path.unlink()
+    with pytest.raises(SequenceError, match=r"1 of 12 sample files are missing: vel/vel\.0002\.00\.vdb"):
+        read_manifest(tmp_path)
+    assert len(read_manifest(tmp_path, check_files=False).samples) == 12
+
+
+@pytest.mark.parametrize("key, value, message", [
+    ("fps", "24", "'fps' has the wrong type"),
+    ("substeps", 0, "must be positive"),
+    ("dt", 0.5, "does not equal"),
+    ("transform", [[1, 0], [0, 1]], "transform"),
+    ("frames", [1], "frames"),
+    ("samples", [], "no samples"),
+])
+def test_bad_fields(tmp_path, key, value, message):
+    _cache(tmp_path)
+    doc = json.loads((tmp_path / MANIFEST_JSON).read_text())
+    doc[key] = value
+    (tmp_path / MANIFEST_JSON).write_text(json.dumps(doc))
+    with pytest.raises(SequenceError, match=message):
+        read_manifest(tmp_path)
+
+
+def test_duplicate_times_and_escaping_paths(tmp_path):
+    _cache(tmp_path)
+    doc = json.loads((tmp_path / MANIFEST_JSON).read_text())
+    doc["samples"][1]["time"] = doc["samples"][0]["time"]
+    (tmp_path / MANIFEST_JSON).write_text(json.dumps(doc))
+    with pytest.raises(SequenceError, match="share the time"):
+        read_manifest(tmp_path)
+    doc = json.loads(json.dumps(doc))
+    doc["samples"][1]["time"] = 1.0
+    doc["samples"][1]["file"] = "../elsewhere.vdb"
+    (tmp_path / MANIFEST_JSON).write_text(json.dumps(doc))
+    with pytest.raises(SequenceError, match="must be relative"):
+        read_manifest(tmp_path)
+
+
+def test_write_is_atomic_and_leaves_no_temporaries(tmp_path):
+    _cache(tmp_path)
+    before = (tmp_path / MANIFEST_JSON).read_text()
+    _cache(tmp_path)
+    assert (tmp_path / MANIFEST_JSON).read_text() == before
+    assert not [p for p in tmp_path.iterdir() if p.name.endswith(".tmp")]
+
+
+def test_make_manifest_rejects_bad_settings(tmp_path):
+    t = Transform.uniform(1.0)
+    with pytest.raises(SequenceError, match="empty"):
+        make_manifest(tmp_path, fps=24, substeps=2, voxel_size=1.0, transform=t, frames=(5, 4))
+    with pytest.raises(SequenceError, match="substeps"):
+        make_manifest(tmp_path, fps=24, substeps=0, voxel_size=1.0, transform=t, frames=(1, 2))
