@@ -1,0 +1,122 @@
+"""Strokes: exact Bézier/arc conversion, rational evaluation, validation."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from vdbflow import StrokeError
+from vdbflow.strokes import (
+    Stroke,
+    Stroke2D,
+    StrokeStyle,
+    arc_pieces,
+    bezier_nurbs,
+    circle_nurbs,
+    cubic_piece,
+    evaluate_nurbs,
+    line_piece,
+    quadratic_piece,
+)
+
+
+def bernstein_cubic(p, s):
+    s = s[:, None]
+    return ((1 - s) ** 3 * p[0] + 3 * (1 - s) ** 2 * s * p[1] + 3 * (1 - s) * s**2 * p[2] + s**3 * p[3])
+
+
+def test_cubic_beziers_convert_exactly(rng):
+    ctrl = rng.normal(size=(3 * 5 + 1, 3)) * 10
+    pieces = [cubic_piece(*ctrl[3 * i: 3 * i + 4]) for i in range(5)]
+    pts, w, knots = bezier_nurbs(pieces)
+    assert np.array_equal(knots, [0, 0, 0, 0, 1, 1, 1, 2, 2, 2, 3, 3, 3, 4, 4, 4, 5, 5, 5, 5])
+    assert np.all(w == 1)
+    s = rng.uniform(0, 1, 500)
+    for i in range(5):
+        want = bernstein_cubic(ctrl[3 * i: 3 * i + 4], s)
+        got = evaluate_nurbs(pts, w, knots, 3, i + s)
+        np.testing.assert_allclose(got, want, rtol=0, atol=1e-11)
+
+
+def test_quadratic_and_line_are_exact(rng):
+    a, b, c = rng.normal(size=(3, 2))
+    pts, w, knots = bezier_nurbs([quadratic_piece(a, b, c), line_piece(c, a)])
+    s = np.linspace(0, 1, 101)[:, None]
+    quad = (1 - s) ** 2 * a + 2 * (1 - s) * s * b + s**2 * c
+    np.testing.assert_allclose(evaluate_nurbs(pts, w, knots, 3, s[:, 0]), quad, atol=1e-13)
+    line = c + (a - c) * s
+    np.testing.assert_allclose(evaluate_nurbs(pts, w, knots, 3, 1 + s[:, 0]), line, atol=1e-13)
+
+
+def test_rational_circle_is_exact():
+    pts, w, knots = circle_nurbs((3.0, -2.0), 5.0)
+    assert pts.shape == (13, 2) and knots.shape == (17,)
+    assert w.min() < 1  # rational
+    u = np.linspace(0, 4, 4001)
+    p = evaluate_nurbs(pts, w, knots, 3, u)
+    r = np.hypot(p[:, 0] - 3, p[:, 1] + 2)
+    np.testing.assert_allclose(r, 5.0, rtol=0, atol=1e-12)
+    ang = np.unwrap(np.arctan2(p[:, 1] + 2, p[:, 0] - 3))
+    assert np.all(np.diff(ang) > 0) and ang[-1] - ang[0] == pytest.approx(2 * math.pi)
+    np.testing.assert_allclose(p[0], p[-1], atol=1e-14)
+
+
+def test_elliptical_arc_under_affine_map_is_exact(rng):
+    c = np.array([1.0, 2.0])
+    u, v = np.array([4.0, 1.0]), np.array([-0.5, 2.0])  # non-orthogonal axes
+    pieces = arc_pieces(c, u, v, 0.3, 4.0)
+    assert len(pieces) == 3
+    pts, w, knots = bezier_nurbs(pieces)
+    p = evaluate_nurbs(pts, w, knots, 3, rng.uniform(0, 3, 300))
+    # back to the unit circle through the inverse of [u v]
+    q = np.linalg.solve(np.stack([u, v], axis=1), (p - c).T).T
+    np.testing.assert_allclose(np.hypot(q[:, 0], q[:, 1]), 1.0, atol=1e-12)
+    ends = evaluate_nurbs(pts, w, knots, 3, [0, 3])
+    np.testing.assert_allclose(ends[1], c + u * math.cos(4.3) + v * math.sin(4.3), atol=1e-12)
+
+
+def test_stroke_sampling_and_with_points():
+    pts, w, knots = circle_nurbs((0, 0), 1)
+    s = Stroke(np.c_[pts, np.zeros(len(pts))], weights=w, knots=knots, closed=True, name="c")
+    assert s.count == 13 and s.order == 4 and s.is_rational and s.domain == (0.0, 4.0)
+    u = s.sample_params(8)
+    assert len(u) == 33 and u[0] == 0 and u[-1] == 4
+    moved = s.with_points(s.points + [0, 0, 5])
+    np.testing.assert_allclose(moved.evaluate(u)[:, 2], 5.0)
+    assert s.points[0, 2] == 0  # the original is unchanged
+    with pytest.raises(AttributeError):
+        s.degree = 2
+    with pytest.raises(ValueError):
+        s.points[0, 0] = 1.0
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    (dict(points=np.zeros((3, 3))), "at least 4 control points"),
+    (dict(points=np.zeros((5, 2))), r"shape \(K, 3\)"),
+    (dict(points=np.zeros((5, 3)), weights=[1, 1, 0, 1, 1]), "weights"),
+    (dict(points=np.zeros((5, 3)), knots=np.arange(8)), "need 9 knots"),
+    (dict(points=np.zeros((5, 3)), knots=[0, 0, 0, 0, 2, 1, 1, 1, 1]), "non-decreasing"),
+    (dict(points=np.full((5, 3), np.nan)), "finite"),
+    (dict(points=np.zeros((5, 3)), degree=0), "degree"),
+])
+def test_bad_strokes_raise(kwargs, match):
+    with pytest.raises(StrokeError, match=match):
+        Stroke(**kwargs)
+
+
+def test_style_validation_and_roundtrip():
+    st = StrokeStyle(color=(1, 0.5, 0), opacity=0.5, width=3, fill=(0, 0, 1))
+    assert StrokeStyle.from_dict(st.to_dict()) == st
+    with pytest.raises(StrokeError, match="0..1"):
+        StrokeStyle(color=(2, 0, 0))
+    with pytest.raises(StrokeError, match="unknown style keys"):
+        StrokeStyle.from_dict({"colour": [1, 1, 1]})
+
+
+def test_stroke2d_depth_and_canvas():
+    s = Stroke2D(np.zeros((4, 2)), depth=3, canvas=(640, 480))
+    assert s.depth == 3.0 and s.canvas == (640.0, 480.0)
+    with pytest.raises(StrokeError, match="depth"):
+        Stroke2D(np.zeros((4, 2)), depth=-1)
