@@ -1,0 +1,116 @@
+"""Cameras: projection against USD's Gf.Camera, round trips, animated USD cameras."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from vdbflow import CameraError
+from vdbflow.camera import Camera, CameraTrack
+
+from pxr import Gf, Usd, UsdGeom
+
+from vdbflow.camera_usd import camera_from_gf, read_usd_camera
+
+
+def random_gf_camera(rng, projection):
+    xf = Gf.Matrix4d().SetRotate(Gf.Rotation(Gf.Vec3d(*rng.normal(size=3)), float(rng.uniform(0, 360))))
+    xf.SetTranslateOnly(Gf.Vec3d(*rng.normal(size=3) * 5))
+    return Gf.Camera(xf, projection,
+                     horizontalAperture=float(rng.uniform(10, 40)), verticalAperture=float(rng.uniform(8, 30)),
+                     horizontalApertureOffset=float(rng.uniform(-3, 3)), verticalApertureOffset=float(rng.uniform(-3, 3)),
+                     focalLength=float(rng.uniform(15, 120)), clippingRange=Gf.Range1f(0.1, 1000))
+
+
+@pytest.mark.parametrize("projection", ["perspective", "orthographic"])
+def test_projection_matches_gf_camera(rng, projection):
+    gp = Gf.Camera.Perspective if projection == "perspective" else Gf.Camera.Orthographic
+    for _ in range(10):
+        gcam = random_gf_camera(rng, gp)
+        cam = camera_from_gf(gcam)
+        assert cam.projection == projection
+        fr = gcam.frustum
+        view, proj = fr.ComputeViewMatrix(), fr.ComputeProjectionMatrix()
+        vp = view * proj
+        # random points in front of the camera
+        local = np.c_[rng.uniform(-3, 3, (200, 2)), -rng.uniform(0.5, 50, 200)]
+        pts = cam.camera_to_world_points(local)
+        ndc, depth = cam.world_to_screen(pts)
+        want = np.array([vp.Transform(Gf.Vec3d(*p)) for p in pts])
+        np.testing.assert_allclose(ndc, want[:, :2], rtol=1e-9, atol=1e-9)
+        want_depth = np.array([-view.Transform(Gf.Vec3d(*p))[2] for p in pts])
+        np.testing.assert_allclose(depth, want_depth, rtol=1e-9, atol=1e-9)
+
+
+def test_pixel_round_trip_and_rays(rng):
+    cam = Camera.look_at((1, 2, 10), (0, 0, 0), focal_length=35, horizontal_aperture=36, vertical_aperture=24,
+                         horizontal_aperture_offset=1.0)
+    px = rng.uniform(0, [640, 480], (50, 2))
+    d = rng.uniform(1, 20, 50)
+    xyz = cam.pixel_to_world(px, d, 640, 480)
+    px2, d2 = cam.world_to_pixel(xyz, 640, 480)
+    np.testing.assert_allclose(px2, px, atol=1e-9)
+    np.testing.assert_allclose(d2, d, atol=1e-9)
+    o, u, dpu = cam.pixel_rays(px, 640, 480)
+    np.testing.assert_allclose(np.linalg.norm(u, axis=1), 1)
+    hit = o + u * (d / dpu)[:, None]
+    np.testing.assert_allclose(hit, xyz, atol=1e-9)
+    # the image centre (with no offset) looks at the target
+    cam0 = cam.replace(horizontal_aperture_offset=0.0)
+    c, _ = cam0.world_to_pixel([[0, 0, 0]], 640, 480)
+    np.testing.assert_allclose(c, [[320, 240]], atol=1e-9)
+
+
+def test_orthographic_rays_are_parallel(rng):
+    cam = Camera.look_at((0, 0, 10), (0, 0, 0), projection="orthographic", horizontal_aperture=40,
+                         vertical_aperture=30, clipping_range=(0, 100))
+    o, u, _ = cam.pixel_rays(rng.uniform(0, 100, (5, 2)), 100, 75)
+    np.testing.assert_allclose(u, np.tile([0, 0, -1], (5, 1)), atol=1e-12)
+    px, _ = cam.world_to_pixel([[2.0, 1.5, 0.0]], 100, 75)  # window is 4 x 3 world units
+    np.testing.assert_allclose(px, [[100, 0]], atol=1e-9)
+
+
+def test_from_spec_and_errors():
+    cam = Camera.from_spec("eye=0,0,10; target=0,0,0; focal=35; aperture=36x24; clip=0.1,500")
+    assert cam.focal_length == 35 and cam.vertical_aperture == 24 and cam.clipping_range == (0.1, 500)
+    with pytest.raises(CameraError, match="unknown camera parameter"):
+        Camera.from_spec("eye=0,0,1;target=0,0,0;zoom=2")
+    with pytest.raises(CameraError, match="need eye"):
+        Camera.from_spec("focal=35")
+    with pytest.raises(CameraError, match="focal_length"):
+        Camera(np.eye(4), focal_length=0)
+
+
+def test_camera_track_interpolates():
+    a = Camera.look_at((0, 0, 10), (0, 0, 0))
+    b = Camera.look_at((10, 0, 0), (0, 0, 0))
+    tr = CameraTrack([0.0, 1.0], (a, b))
+    assert tr.at(0.0) is a and tr.at(5.0) is b
+    mid = tr.at(0.5)
+    np.testing.assert_allclose(mid.position, [5, 0, 5])
+    r = mid.camera_to_world[:3, :3]
+    np.testing.assert_allclose(r @ r.T, np.eye(3), atol=1e-12)
+    np.testing.assert_allclose(-r[:, 2], np.array([-1, 0, -1]) / np.sqrt(2), atol=1e-12)
+    back = CameraTrack.from_arrays(**tr.to_arrays())
+    np.testing.assert_allclose(back.at(1.0).camera_to_world, b.camera_to_world)
+
+
+def test_read_animated_usd_camera(tmp_path):
+    stage = Usd.Stage.CreateNew(str(tmp_path / "cam.usda"))
+    stage.SetTimeCodesPerSecond(24)
+    stage.SetStartTimeCode(1)
+    stage.SetEndTimeCode(3)
+    cam = UsdGeom.Camera.Define(stage, "/World/cam")
+    op = cam.AddTranslateOp()
+    for f, x in ((1, 0.0), (3, 8.0)):
+        op.Set(Gf.Vec3d(x, 0, 10), f)
+    cam.GetFocalLengthAttr().Set(35.0)
+    stage.GetRootLayer().Save()
+    track = read_usd_camera(tmp_path / "cam.usda")
+    np.testing.assert_allclose(track.times, np.array([1, 2, 3]) / 24)
+    np.testing.assert_allclose(track.at(2 / 24).position, [4, 0, 10])
+    assert track.at(1 / 24).focal_length == 35
+    with pytest.raises(CameraError, match="not a Camera prim"):
+        read_usd_camera(tmp_path / "cam.usda", "/World")
+    with pytest.raises(CameraError, match="no such USD file"):
+        read_usd_camera(tmp_path / "nope.usda")
