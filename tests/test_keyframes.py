@@ -1,0 +1,158 @@
+"""Key frames: every SVG element kind, styles, transforms, the JSON format and bad input."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from vdbflow import StrokeError
+from vdbflow.keyframes import load_keyframe, read_keyframe, read_strokes_json, write_strokes_json
+
+SVG = """<svg xmlns="http://www.w3.org/2000/svg" width="400" height="200" viewBox="0 0 800 400" data-frame="1">
+ <g transform="translate(100,50)" opacity="1">
+  <circle id="ring" cx="100" cy="100" r="40" stroke="#ff0000" stroke-width="6" fill="none" data-depth="12.5"/>
+ </g>
+ <ellipse id="egg" cx="400" cy="200" rx="60" ry="30" transform="rotate(30 400 200)" stroke="blue" fill="#00ff00" fill-opacity="0.5"/>
+ <path id="wave" d="M 10 10 Q 50 90 90 10 C 120 -20 150 40 180 10 L 200 50 A 40 20 0 0 1 280 50" stroke="black"
+       stroke-opacity="0.5" opacity="0.8" fill="none"/>
+ <path id="two" d="M 0 0 L 10 0 L 10 10 Z M 20 20 L 30 30" stroke="#808080"/>
+ <polyline id="pl" points="0,0 10,5 20,0" stroke="black" fill="none"/>
+ <polygon id="pg" points="0,0 10,0 5,8" stroke="black"/>
+ <line id="ln" x1="0" y1="0" x2="40" y2="20" stroke="black"/>
+ <rect id="box" x="500" y="50" width="100" height="60" rx="10" stroke="black" fill="white"/>
+</svg>
+"""
+
+
+@pytest.fixture
+def svg_file(tmp_path):
+    p = tmp_path / "key.svg"
+    p.write_text(SVG)
+    return p
+
+
+def by_name(strokes):
+    return {s.name: s for s in strokes}
+
+
+def test_svg_elements_become_exact_strokes(svg_file):
+    kf = read_keyframe(svg_file)
+    assert (kf.width, kf.height, kf.frame) == (400, 200, 1)
+    s = by_name(kf.strokes)
+    assert list(s) == ["ring", "egg", "wave", "two", "two.1", "pl", "pg", "ln", "box"]
+    # the circle: viewBox halves everything, the group translates
+    ring = s["ring"]
+    assert ring.closed and ring.is_rational and ring.degree == 3 and ring.depth == 12.5
+    p = ring.evaluate(np.linspace(*ring.domain, 2001))
+    np.testing.assert_allclose(np.hypot(p[:, 0] - 100, p[:, 1] - 75), 20, atol=1e-9)
+    assert ring.style.color == (1, 0, 0) and ring.style.width == pytest.approx(3) and ring.style.fill is None
+    assert ring.canvas == (400, 200)
+    # the rotated ellipse is exact under its transform
+    egg = s["egg"]
+    q = egg.evaluate(np.linspace(*egg.domain, 999)) - [200, 100]
+    a = math.radians(-30)
+    r = q @ np.array([[math.cos(a), -math.sin(a)], [math.sin(a), math.cos(a)]]).T
+    np.testing.assert_allclose((r[:, 0] / 30) ** 2 + (r[:, 1] / 15) ** 2, 1, atol=1e-9)
+    assert egg.style.fill == (0, 1, 0) and egg.style.fill_opacity == pytest.approx(0.5)
+
+
+def test_path_segments_convert_exactly(svg_file):
+    wave = by_name(load_keyframe(svg_file))["wave"]
+    assert not wave.closed and wave.style.opacity == pytest.approx(0.4)
+    # knots: one span per segment (quad, cubic, line, arc of 180 degrees = 2 pieces)
+    assert np.array_equal(wave.span_breaks(), [0, 1, 2, 3, 4, 5])
+    t = np.linspace(0, 1, 51)[:, None]
+    quad = ((1 - t) ** 2 * [10, 10] + 2 * (1 - t) * t * [50, 90] + t**2 * [90, 10]) / 2
+    np.testing.assert_allclose(wave.evaluate(t[:, 0]), quad, atol=1e-9)
+    cub = ((1 - t) ** 3 * [90, 10] + 3 * (1 - t) ** 2 * t * [120, -20] + 3 * (1 - t) * t**2 * [150, 40]
+           + t**3 * [180, 10]) / 2
+    np.testing.assert_allclose(wave.evaluate(1 + t[:, 0]), cub, atol=1e-9)
+    # the arc: ellipse rx 40, ry 20 around (240, 50) in user units
+    arc = wave.evaluate(3 + 2 * t[:, 0]) * 2 - [240, 50]
+    np.testing.assert_allclose((arc[:, 0] / 40) ** 2 + (arc[:, 1] / 20) ** 2, 1, atol=1e-9)
+    np.testing.assert_allclose(wave.evaluate([5.0])[0], [140, 25], atol=1e-9)
+
+
+def test_subpaths_polys_and_rect(svg_file):
+    s = by_name(load_keyframe(svg_file))
+    assert s["two"].closed and not s["two.1"].closed
+    assert s["two"].style.fill == (0, 0, 0)  # SVG's default fill, closed subpath only
+    assert s["two.1"].style.fill is None
+    np.testing.assert_allclose(s["two"].evaluate([0, 1, 2, 3]), [[0, 0], [5, 0], [5, 5], [0, 0]], atol=1e-12)
+    assert not s["pl"].closed and s["pg"].closed
+    np.testing.assert_allclose(s["ln"].evaluate([0, 0.5, 1]), [[0, 0], [10, 5], [20, 10]], atol=1e-12)
+    box = s["box"]
+    assert box.closed and box.is_rational
+    p = box.evaluate(np.linspace(*box.domain, 4001))
+    assert p[:, 0].min() == pytest.approx(250) and p[:, 0].max() == pytest.approx(300)
+    assert p[:, 1].min() == pytest.approx(25) and p[:, 1].max() == pytest.approx(55)
+
+
+def test_json_round_trip(svg_file, tmp_path):
+    kf = read_keyframe(svg_file)
+    out = tmp_path / "key.json"
+    write_strokes_json(out, kf.strokes, width=kf.width, height=kf.height, frame=kf.frame)
+    back = read_keyframe(out)
+    assert back.frame == 1 and len(back.strokes) == len(kf.strokes)
+    for a, b in zip(kf.strokes, back.strokes):
+        assert a.name == b.name and a.closed == b.closed and a.style == b.style and a.depth == b.depth
+        np.testing.assert_array_equal(a.points, b.points)
+        np.testing.assert_array_equal(a.knots, b.knots)
+
+
+def test_json_minimal_stroke(tmp_path):
+    p = tmp_path / "k.json"
+    p.write_text(json.dumps({"schema": "vdbflow.strokes", "version": 1, "width": 100, "height": 50,
+                             "strokes": [{"points": [[0, 0], [10, 0], [20, 5], [30, 0]], "depth": 4}]}))
+    (s,) = read_strokes_json(p).strokes
+    assert s.degree == 3 and s.depth == 4 and s.name == "stroke-0"
+    np.testing.assert_array_equal(s.knots, [0, 0, 0, 0, 1, 1, 1, 1])
+
+
+@pytest.mark.parametrize("text, match", [
+    ("<svg", "not a readable SVG"),
+    ("<svg xmlns='http://www.w3.org/2000/svg' width='10' height='10'><g/></svg>", "no strokes"),
+    ("<svg xmlns='http://www.w3.org/2000/svg' width='10' height='10'><path d='M0 0 L 1 1' "
+     "data-depth='far'/></svg>", "data-depth='far' is not a number"),
+    ("<svg xmlns='http://www.w3.org/2000/svg' width='10' height='10'><path d='M0 0 L 1 1' "
+     "data-depth='-2'/></svg>", "must be positive"),
+])
+def test_malformed_svg(tmp_path, text, match):
+    p = tmp_path / "bad.svg"
+    p.write_text(text)
+    with pytest.raises(StrokeError, match=match) as info:
+        load_keyframe(p)
+    assert "bad.svg" in str(info.value)
+
+
+@pytest.mark.parametrize("doc, match", [
+    ("{", "not valid JSON"),
+    ('{"schema": "other", "version": 1}', "not a 'vdbflow.strokes' file"),
+    ('{"schema": "vdbflow.strokes", "version": 9, "width": 1, "height": 1, "strokes": []}', "newer"),
+    ('{"schema": "vdbflow.strokes", "version": 1, "width": 1, "height": 1, "strokes": []}', "non-empty"),
+    ('{"schema": "vdbflow.strokes", "version": 1, "width": 1, "height": 1, "strokes": [{"points": [[0,0]]}]}',
+     "at least 4 control points"),
+    ('{"schema": "vdbflow.strokes", "version": 1, "width": 1, "height": 1, "strokes": [{"points": "ab"}]}',
+     "must be numbers|shape"),
+    ('{"schema": "vdbflow.strokes", "version": 1, "width": 1, "height": 1, "strokes": [{"pts": []}]}',
+     "unknown keys"),
+    ('{"schema": "vdbflow.strokes", "version": 1, "width": 1, "height": 1, '
+     '"strokes": [{"points": [[0,0],[1,1],[2,2],[3,3]], "style": {"color": [5,0,0]}}]}', "0..1"),
+])
+def test_malformed_json(tmp_path, doc, match):
+    p = tmp_path / "bad.json"
+    p.write_text(doc)
+    with pytest.raises(StrokeError, match=match) as info:
+        load_keyframe(p)
+    assert "bad.json" in str(info.value)
+
+
+def test_missing_and_unknown_files(tmp_path):
+    with pytest.raises(StrokeError, match="no such key-frame file"):
+        load_keyframe(tmp_path / "none.svg")
+    (tmp_path / "x.txt").write_text("")
+    with pytest.raises(StrokeError, match="unknown key-frame format"):
+        load_keyframe(tmp_path / "x.txt")
