@@ -1,0 +1,210 @@
+"""Runge-Kutta point integrators through sparse velocity grids.
+
+This module owns the fused numba kernels that carry points through one grid
+(static field) or through a pair of neighbouring substep grids blended in
+time, and the public :func:`advect_points`.
+
+The schemes are those of OpenVDB's ``tools::VelocityIntegrator``:
+
+=====  ==========================================================================
+order  update of ``x`` over a step ``h`` (``k_i`` = velocity at the stage)
+=====  ==========================================================================
+1      Euler: ``x + h k1``
+2      midpoint: ``k2 = v(x + h/2 k1)``; ``x + h k2``
+3      Kutta: ``k2 = v(x + h/2 k1)``, ``k3 = v(x + h (2 k2 - k1))``;
+       ``x + h/6 (k1 + 4 k2 + k3)``
+4      classic: ``k2 = v(x + h/2 k1)``, ``k3 = v(x + h/2 k2)``, ``k4 = v(x + h k3)``;
+       ``x + h/6 (k1 + 2 k2 + 2 k3 + k4)``
+=====  ==========================================================================
+
+Stages sit at times ``t``, ``t + h/2`` and ``t + h``; in a time-varying field
+the velocity at a stage blends the two neighbouring substep grids linearly.
+Velocity is in world units per second; the kernels work in index space and
+convert each sampled velocity with the inverse linear part of the transform.
+Positions are float64 throughout (OpenVDB keeps them in the grid's float32).
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+from .errors import VdbflowError
+from .grid import SparseGrid
+from .limits import check_allocation
+from .sample import as_points, method_code, sample3, sampler_index
+
+__all__ = ["advect_points", "ORDERS"]
+
+ORDERS = (1, 2, 3, 4)
+
+
+@numba.njit(cache=True, inline="always")
+def _velocity(fa, fb, x, y, z, alpha, method, M):
+    """Index-space velocity at (x, y, z) of ``(1 - alpha) A + alpha B``."""
+    if alpha <= 0.0:
+        vx, vy, vz, ins = sample3(fa, x, y, z, method)
+    elif alpha >= 1.0:
+        vx, vy, vz, ins = sample3(fb, x, y, z, method)
+    else:
+        ax, ay, az, ia = sample3(fa, x, y, z, method)
+        bx, by, bz, ib = sample3(fb, x, y, z, method)
+        vx = ax + (bx - ax) * alpha
+        vy = ay + (by - ay) * alpha
+        vz = az + (bz - az) * alpha
+        ins = ia or ib
+    return (M[0, 0] * vx + M[0, 1] * vy + M[0, 2] * vz,
+            M[1, 0] * vx + M[1, 1] * vy + M[1, 2] * vz,
+            M[2, 0] * vx + M[2, 1] * vy + M[2, 2] * vz, ins)
+
+
+@numba.njit(cache=True, inline="always")
+def _alpha(tau, ta, tb, hold):
+    if hold >= 0.0:
+        return hold
+    if tb == ta:
+        return 0.0
+    a = (tau - ta) / (tb - ta)
+    return min(max(a, 0.0), 1.0)
+
+
+@numba.njit(cache=True, inline="always")
+def _rk_step(fa, fb, x, y, z, t, h, ta, tb, hold, order, method, M):
+    """One step of the scheme ``order`` from (x, y, z) at time t; returns the new
+    position and whether the first stage found an active voxel."""
+    a0 = _alpha(t, ta, tb, hold)
+    k1x, k1y, k1z, ins = _velocity(fa, fb, x, y, z, a0, method, M)
+    if order == 1:
+        return x + h * k1x, y + h * k1y, z + h * k1z, ins
+    a1 = _alpha(t + 0.5 * h, ta, tb, hold)
+    hh = 0.5 * h
+    k2x, k2y, k2z, _ = _velocity(fa, fb, x + hh * k1x, y + hh * k1y, z + hh * k1z, a1, method, M)
+    if order == 2:
+        return x + h * k2x, y + h * k2y, z + h * k2z, ins
+    a2 = _alpha(t + h, ta, tb, hold)
+    if order == 3:
+        k3x, k3y, k3z, _ = _velocity(fa, fb, x + h * (2.0 * k2x - k1x), y + h * (2.0 * k2y - k1y),
+                                     z + h * (2.0 * k2z - k1z), a2, method, M)
+        s = h / 6.0
+        return (x + s * (k1x + 4.0 * k2x + k3x), y + s * (k1y + 4.0 * k2y + k3y),
+                z + s * (k1z + 4.0 * k2z + k3z), ins)
+    k3x, k3y, k3z, _ = _velocity(fa, fb, x + hh * k2x, y + hh * k2y, z + hh * k2z, a1, method, M)
+    k4x, k4y, k4z, _ = _velocity(fa, fb, x + h * k3x, y + h * k3y, z + h * k3z, a2, method, M)
+    s = h / 6.0
+    return (x + s * (k1x + 2.0 * (k2x + k3x) + k4x), y + s * (k1y + 2.0 * (k2y + k3y) + k4y),
+            z + s * (k1z + 2.0 * (k2z + k3z) + k4z), ins)
+
+
+@numba.njit(cache=True, parallel=True)
+def advect_kernel(fa, fb, xyz_is, t0, h, steps, ta, tb, hold, order, method, M, A,
+                  anchor_is, anchor_ws, traj_ws, inside, s0):
+    """Advance ``xyz_is`` (N, 3, index space, in place) by ``steps`` steps of ``h``
+    from time ``t0`` through the blend of ``fa`` (time ``ta``) and ``fb`` (``tb``).
+
+    ``hold >= 0`` fixes the blend weight (0 = A only).  When ``traj_ws`` has rows,
+    the world position after step ``s`` goes to ``traj_ws[s0 + s + 1]`` and the
+    first-stage inside flag of step ``s`` to ``inside[s0 + s]``.  World positions
+    are ``anchor_ws + A (x_is - anchor_is)`` (``A`` the linear part of the
+    transform), so a point that does not move keeps its world position exactly.
+    """
+    record = traj_ws.shape[0] > 0
+    for n in numba.prange(xyz_is.shape[0]):
+        x = xyz_is[n, 0]
+        y = xyz_is[n, 1]
+        z = xyz_is[n, 2]
+        for s in range(steps):
+            x, y, z, ins = _rk_step(fa, fb, x, y, z, t0 + s * h, h, ta, tb, hold, order, method, M)
+            if record:
+                r = s0 + s + 1
+                dx = x - anchor_is[n, 0]
+                dy = y - anchor_is[n, 1]
+                dz = z - anchor_is[n, 2]
+                traj_ws[r, n, 0] = anchor_ws[n, 0] + A[0, 0] * dx + A[0, 1] * dy + A[0, 2] * dz
+                traj_ws[r, n, 1] = anchor_ws[n, 1] + A[1, 0] * dx + A[1, 1] * dy + A[1, 2] * dz
+                traj_ws[r, n, 2] = anchor_ws[n, 2] + A[2, 0] * dx + A[2, 1] * dy + A[2, 2] * dz
+                inside[s0 + s, n] = ins
+        xyz_is[n, 0] = x
+        xyz_is[n, 1] = y
+        xyz_is[n, 2] = z
+
+
+@numba.njit(cache=True, parallel=True)
+def inside_kernel(fa, fb, xyz_is, alpha, method, M, out):
+    """Whether each point of ``xyz_is`` sees an active voxel in the blend at ``alpha``."""
+    for n in numba.prange(xyz_is.shape[0]):
+        _, _, _, ins = _velocity(fa, fb, xyz_is[n, 0], xyz_is[n, 1], xyz_is[n, 2], alpha, method, M)
+        out[n] = ins
+
+
+_NO_TRAJ = np.zeros((0, 0, 3))
+_NO_INSIDE = np.zeros((0, 0), np.bool_)
+
+
+def check_order(order) -> int:
+    if order not in ORDERS or isinstance(order, bool):
+        raise VdbflowError(f"order must be one of {ORDERS} (Euler, RK2, RK3, RK4), got {order!r}")
+    return int(order)
+
+
+def velocity_field(grid: SparseGrid):
+    """The kernel field tuple of a velocity grid (vec3s / vec3d), validated."""
+    if not isinstance(grid, SparseGrid):
+        raise VdbflowError(f"a velocity field must be a vdbflow.SparseGrid, got {type(grid).__name__}")
+    if grid.components != 3:
+        raise VdbflowError(f"velocity grid {grid.name!r} holds {grid.value_type} values, not 3-vectors")
+    return sampler_index(grid).field
+
+
+def advect_points(field: SparseGrid, xyz_ws, dt: float, steps: int, *, order: int = 4,
+                  method: str = "trilinear") -> np.ndarray:
+    """Carry points through one static velocity grid.
+
+    Parameters
+    ----------
+    field : SparseGrid
+        A vec3s or vec3d grid of world-space velocity (world units per second).
+    xyz_ws : ndarray of shape (N, 3)
+        Start positions in world space.
+    dt : float
+        Time step in seconds (negative integrates backward).
+    steps : int
+        Number of steps (>= 0).
+    order : {1, 2, 3, 4}
+        Euler, midpoint RK2, RK3 or RK4 (OpenVDB's ``VelocityIntegrator`` schemes).
+    method : {"trilinear", "active"}
+        Sampling method (see :func:`vdbflow.sample`); ``"trilinear"`` matches
+        OpenVDB's ``tools::PointAdvect``.
+
+    Returns
+    -------
+    ndarray of shape (N, 3), float64
+        The positions after ``steps`` steps, world space.
+    """
+    order = check_order(order)
+    code = method_code(method)
+    f = velocity_field(field)
+    pts = as_points(xyz_ws)
+    try:
+        dt = float(dt)
+    except (TypeError, ValueError):
+        raise VdbflowError(f"dt must be a number, got {dt!r}") from None
+    if not np.isfinite(dt):
+        raise VdbflowError(f"dt must be finite, got {dt}")
+    if isinstance(steps, bool) or not isinstance(steps, (int, np.integer)) or steps < 0:
+        raise VdbflowError(f"steps must be a non-negative integer, got {steps!r}")
+    check_allocation(pts.nbytes * 2, f"advecting {len(pts)} points")
+    if not (len(pts) and steps and dt != 0.0):
+        return pts.copy()
+    tr = field.transform
+    start_is = np.ascontiguousarray(tr.world_to_index(pts))
+    xyz_is = start_is.copy()
+    A = np.ascontiguousarray(tr.linear)
+    M = np.ascontiguousarray(np.linalg.inv(A))
+    advect_kernel(f, f, xyz_is, 0.0, dt, int(steps), 0.0, 0.0, 0.0, order, code, M, A,
+                  start_is, pts, _NO_TRAJ, _NO_INSIDE, 0)
+    return to_world(pts, start_is, xyz_is, A)
+
+
+def to_world(anchor_ws: np.ndarray, anchor_is: np.ndarray, xyz_is: np.ndarray, A: np.ndarray) -> np.ndarray:
+    """World positions of index positions, as displacements from an anchor (exact when unmoved)."""
+    return anchor_ws + (xyz_is - anchor_is) @ A.T
