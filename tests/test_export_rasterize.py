@@ -1,0 +1,173 @@
+"""Band rasterization: closest point, nearest surface wins in 3D, interior fill."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from vdbflow.export.rasterize import (
+    closest_point_barycentric,
+    fill_interior,
+    find_voxel,
+    rasterize_band,
+)
+from vdbflow.export.voxels import VoxelTable
+
+
+def _closest_reference(p, a, b, c):
+    """Closest point by brute force: the plane projection if inside, else the best edge point."""
+    n = np.cross(b - a, c - a)
+    cands = []
+    if np.linalg.norm(n) > 0:
+        n = n / np.linalg.norm(n)
+        q = p - np.dot(p - a, n) * n
+        m = np.array([a - c, b - c]).T
+        uv, *_ = np.linalg.lstsq(m, q - c, rcond=None)
+        if uv.min() >= 0 and uv.sum() <= 1:
+            cands.append(q)
+    for s, e in ((a, b), (a, c), (b, c)):
+        d = e - s
+        t = 0.0 if not d.any() else np.clip(np.dot(p - s, d) / np.dot(d, d), 0, 1)
+        cands.append(s + t * d)
+    return min(cands, key=lambda q: np.linalg.norm(p - q))
+
+
+def test_closest_point_matches_reference(rng):
+    for _ in range(400):
+        a, b, c, p = rng.normal(size=(4, 3)) * rng.uniform(0.1, 3)
+        u, v, w = closest_point_barycentric(*p, *a, *b, *c)
+        assert min(u, v, w) >= -1e-12 and abs(u + v + w - 1) < 1e-12
+        q = u * a + v * b + w * c
+        r = _closest_reference(p, a, b, c)
+        assert np.linalg.norm(p - q) <= np.linalg.norm(p - r) + 1e-9
+
+
+def test_closest_point_degenerate_triangles(rng):
+    a = np.array([0.0, 0, 0])
+    b = np.array([2.0, 0, 0])
+    p = np.array([1.0, 1.0, 0.0])
+    u, v, w = closest_point_barycentric(*p, *a, *b, *a)  # a segment
+    np.testing.assert_allclose(u * a + v * b + w * a, [1.0, 0, 0])
+    u, v, w = closest_point_barycentric(*p, *b, *b, *b)  # a point
+    assert (u, v, w) and np.allclose((u + v + w), 1)
+
+
+def _brute_band(pts, vel, tris, band):
+    lo = np.floor(pts.min(axis=0) - band).astype(int)
+    hi = np.ceil(pts.max(axis=0) + band).astype(int)
+    out = {}
+    for ijk in np.stack(np.meshgrid(*[np.arange(l, h + 1) for l, h in zip(lo, hi)], indexing="ij"), -1).reshape(-1, 3):
+        p = ijk.astype(float)
+        best = None
+        for t in tris:
+            a, b, c = pts[t]
+            q = _closest_reference(p, a, b, c)
+            d = np.linalg.norm(p - q)
+            if d <= band and (best is None or d < best[0]):
+                m = np.array([a - c, b - c]).T
+                uv, *_ = np.linalg.lstsq(m, q - c, rcond=None)
+                wts = np.array([uv[0], uv[1], 1 - uv.sum()])
+                best = (d, wts @ vel[t])
+        if best is not None:
+            out[tuple(ijk)] = best[1]
+    return out
+
+
+def test_band_matches_brute_force(rng):
+    pts = rng.uniform(-3, 3, size=(6, 3))
+    vel = rng.normal(size=(6, 3))
+    tris = np.array([[0, 1, 2], [2, 3, 4], [1, 4, 5]])
+    t = VoxelTable(16)
+    rasterize_band(t, pts, vel, tris, band=1.5)
+    ref = _brute_band(pts, vel, tris, 1.5)
+    got = dict(zip(map(tuple, t.coords()), t.vectors()))
+    # voxels exactly at the band's edge may differ by rounding; none here with random input
+    assert set(got) == set(ref)
+    for k, v in ref.items():
+        np.testing.assert_allclose(got[k], v, atol=1e-9)
+
+
+def _quad(z, v, size=6.0):
+    s = size / 2
+    pts = np.array([[-s, -s, z], [s, -s, z], [s, s, z], [-s, s, z]], float)
+    return pts, np.tile(v, (4, 1)).astype(float), np.array([[0, 1, 2], [0, 2, 3]])
+
+
+def test_nearest_surface_wins_in_3d():
+    # two parallel plates 3 voxels apart, moving in opposite directions
+    p1, v1, t1 = _quad(0.2, [1.0, 0, 0])
+    p2, v2, t2 = _quad(3.2, [-1.0, 0, 0])
+    pts = np.concatenate([p1, p2])
+    vel = np.concatenate([v1, v2])
+    tris = np.concatenate([t1, t2 + 4])
+    for order in (tris, tris[::-1]):
+        t = VoxelTable()
+        rasterize_band(t, pts, vel, order, band=2.0)
+        got = dict(zip(map(tuple, t.coords()), t.vectors()))
+        for k, z_expect in ((0, 1.0), (1, 1.0), (2, -1.0), (3, -1.0), (-1, 1.0), (5, -1.0)):
+            assert got[(0, 0, k)][0] == z_expect, (k, got[(0, 0, k)])
+        assert (0, 0, -2) not in got and (0, 0, 6) not in got
+
+
+def test_band_radius_and_capacity_growth():
+    p, v, tr = _quad(0.0, [0.0, 0.0, 2.5], size=40.0)
+    t = VoxelTable(64)  # far too small: the pass must grow and redo
+    n = rasterize_band(t, p, v, tr, band=2.0)
+    c = t.coords()
+    assert set(np.unique(c[:, 2])) == {-2, -1, 0, 1, 2}
+    g = np.stack(np.meshgrid(*[np.arange(-23, 24)] * 3, indexing="ij"), -1).reshape(-1, 3)
+    d2 = (np.maximum(np.abs(g[:, 0]) - 20, 0) ** 2 + np.maximum(np.abs(g[:, 1]) - 20, 0) ** 2 + g[:, 2] ** 2)
+    assert set(map(tuple, c)) == set(map(tuple, g[d2 <= 4]))
+    assert t.capacity >= n > 64
+    np.testing.assert_array_equal(t.vectors(), np.tile([0.0, 0.0, 2.5], (n, 1)))
+
+
+def _cube(lo, hi):
+    x0, y0, z0 = lo
+    x1, y1, z1 = hi
+    pts = np.array([[x, y, z] for x in (x0, x1) for y in (y0, y1) for z in (z0, z1)], float)
+    faces = [(0, 1, 3, 2), (4, 6, 7, 5), (0, 4, 5, 1), (2, 3, 7, 6), (0, 2, 6, 4), (1, 5, 7, 3)]
+    tris = np.array([t for a, b, c, d in faces for t in ((a, b, c), (a, c, d))])
+    return pts, tris
+
+
+def test_interior_fill_is_exact_for_rigid_rotation():
+    pts, tris = _cube((-10.2, -8.3, -6.1), (9.7, 8.9, 7.4))
+    omega = np.array([0.3, -0.2, 1.0])
+    vel = np.cross(omega, pts)
+    t = VoxelTable()
+    rasterize_band(t, pts, vel, tris, band=1.0)
+    nb = t.n
+    fill_interior(t, pts, vel, tris)
+    c = t.coords()
+    assert t.n > nb
+    # every voxel centre inside the box is present
+    inside = np.stack(np.meshgrid(np.arange(-10, 10), np.arange(-8, 9), np.arange(-6, 8), indexing="ij"), -1).reshape(-1, 3)
+    have = set(map(tuple, c))
+    assert all(tuple(x) in have for x in inside)
+    # interior values interpolate linearly along columns: exact for an affine velocity field
+    interior = t.vectors()[nb:]
+    np.testing.assert_allclose(interior, np.cross(omega, c[nb:].astype(float)), atol=1e-5)
+    # and band voxels keep their closest-point values
+    assert find_voxel(t, (0, 0, 7)) < nb
+
+
+def test_interior_adds_exactly_the_core_beyond_the_band():
+    pts, tris = _cube((-3.5, -3.5, -3.5), (3.5, 3.5, 3.5))
+    vel = np.zeros_like(pts)
+    t = VoxelTable()
+    rasterize_band(t, pts, vel, tris, band=1.0)
+    before = t.n
+    n = fill_interior(t, pts, vel, tris)
+    assert n - before == 5 ** 3  # voxels -2..2 are farther than one voxel from the faces at +-3.5
+    assert find_voxel(t, (0, 0, 0)) >= before
+    assert find_voxel(t, (0, 0, 9)) == -1
+
+
+@pytest.mark.parametrize("band", [0.5, 1.0, 3.0])
+def test_every_voxel_within_band(rng, band):
+    pts = rng.uniform(-5, 5, size=(30, 3))
+    tris = rng.integers(0, 30, size=(20, 3))
+    t = VoxelTable()
+    rasterize_band(t, pts, np.zeros_like(pts), tris, band=band)
+    assert np.all(t.dist2[: t.n] <= band * band + 1e-12)

@@ -1,0 +1,1 @@
+"""Motion export (placeholder docstring, replaced below)."""

@@ -1,0 +1,338 @@
+"""Band rasterization of moving triangles into a :class:`~vdbflow.export.voxels.VoxelTable`.
+
+Owns the geometric core of the export: every voxel whose centre lies within
+``band`` voxels of a triangle gets the velocity of the *closest point on the
+surface*, interpolated barycentrically from the triangle's vertex velocities.
+Where several triangles (of one mesh or of several) are within reach, the
+nearest one in 3D wins, so a wing in front of a body keeps its own velocity.
+Optionally the inside of closed meshes is filled too (:func:`fill_interior`):
+along each index-space ``k`` column, an even-odd ray parity finds the inside
+spans, and each interior voxel gets the velocity interpolated linearly along
+the column between the entry and exit points (exact for rigid motion).
+
+All inputs are in index space (``xyz_is = transform.world_to_index(xyz_ws)``),
+so a voxel centre is an integer position.  Cost is proportional to the voxels
+near each triangle (and, with the interior, to the interior voxels).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+from .voxels import VoxelTable, find, find_or_insert
+
+_OFF = 1 << 20
+
+
+@numba.njit(cache=True, inline="always")
+def _key(i, j, k):
+    return ((np.int64(i) + _OFF) << 42) | ((np.int64(j) + _OFF) << 21) | (np.int64(k) + _OFF)
+
+
+@numba.njit(cache=True)
+def _segment(px, py, pz, ax, ay, az, bx, by, bz):
+    """Closest point on segment ab: parameter t in [0, 1] and squared distance."""
+    dx, dy, dz = bx - ax, by - ay, bz - az
+    ll = dx * dx + dy * dy + dz * dz
+    t = 0.0
+    if ll > 0.0:
+        t = ((px - ax) * dx + (py - ay) * dy + (pz - az) * dz) / ll
+        t = min(max(t, 0.0), 1.0)
+    qx, qy, qz = ax + t * dx - px, ay + t * dy - py, az + t * dz - pz
+    return t, qx * qx + qy * qy + qz * qz
+
+
+@numba.njit(cache=True)
+def closest_point_barycentric(px, py, pz, ax, ay, az, bx, by, bz, cx, cy, cz):
+    """Barycentric weights ``(u, v, w)`` of the point of triangle abc closest to p.
+
+    Voronoi-region walk over vertices, edges and the face; degenerate
+    (zero-area) triangles fall back to the nearest of their three edges.
+    """
+    abx, aby, abz = bx - ax, by - ay, bz - az
+    acx, acy, acz = cx - ax, cy - ay, cz - az
+    apx, apy, apz = px - ax, py - ay, pz - az
+    d1 = abx * apx + aby * apy + abz * apz
+    d2 = acx * apx + acy * apy + acz * apz
+    if d1 <= 0.0 and d2 <= 0.0:
+        return 1.0, 0.0, 0.0
+    bpx, bpy, bpz = px - bx, py - by, pz - bz
+    d3 = abx * bpx + aby * bpy + abz * bpz
+    d4 = acx * bpx + acy * bpy + acz * bpz
+    if d3 >= 0.0 and d4 <= d3:
+        return 0.0, 1.0, 0.0
+    vc = d1 * d4 - d3 * d2
+    if vc <= 0.0 and d1 >= 0.0 and d3 <= 0.0 and d1 - d3 > 0.0:
+        v = d1 / (d1 - d3)
+        return 1.0 - v, v, 0.0
+    cpx, cpy, cpz = px - cx, py - cy, pz - cz
+    d5 = abx * cpx + aby * cpy + abz * cpz
+    d6 = acx * cpx + acy * cpy + acz * cpz
+    if d6 >= 0.0 and d5 <= d6:
+        return 0.0, 0.0, 1.0
+    vb = d5 * d2 - d1 * d6
+    if vb <= 0.0 and d2 >= 0.0 and d6 <= 0.0 and d2 - d6 > 0.0:
+        w = d2 / (d2 - d6)
+        return 1.0 - w, 0.0, w
+    va = d3 * d6 - d5 * d4
+    e1 = d4 - d3
+    e2 = d5 - d6
+    if va <= 0.0 and e1 >= 0.0 and e2 >= 0.0 and e1 + e2 > 0.0:
+        w = e1 / (e1 + e2)
+        return 0.0, 1.0 - w, w
+    den = va + vb + vc
+    if den > 1e-300 and va >= 0.0 and vb >= 0.0 and vc >= 0.0:
+        v = vb / den
+        w = vc / den
+        return 1.0 - v - w, v, w
+    # degenerate triangle: the nearest of the three edges
+    t1, s1 = _segment(px, py, pz, ax, ay, az, bx, by, bz)
+    t2, s2 = _segment(px, py, pz, ax, ay, az, cx, cy, cz)
+    t3, s3 = _segment(px, py, pz, bx, by, bz, cx, cy, cz)
+    if s1 <= s2 and s1 <= s3:
+        return 1.0 - t1, t1, 0.0
+    if s2 <= s3:
+        return 1.0 - t2, 0.0, t2
+    return 0.0, 1.0 - t3, t3
+
+
+@numba.njit(cache=True)
+def _band_kernel(pts, vel, tris, band, slot_keys, slot_idx, bits, keys, values, dist2, gen, n, capacity):
+    b2 = band * band
+    for t in range(tris.shape[0]):
+        ia, ib, ic = tris[t, 0], tris[t, 1], tris[t, 2]
+        ax, ay, az = pts[ia, 0], pts[ia, 1], pts[ia, 2]
+        bx, by, bz = pts[ib, 0], pts[ib, 1], pts[ib, 2]
+        cx, cy, cz = pts[ic, 0], pts[ic, 1], pts[ic, 2]
+        # plane of the triangle, for a cheap rejection
+        ux, uy, uz = bx - ax, by - ay, bz - az
+        wx, wy, wz = cx - ax, cy - ay, cz - az
+        nx, ny, nz = uy * wz - uz * wy, uz * wx - ux * wz, ux * wy - uy * wx
+        nl = math.sqrt(nx * nx + ny * ny + nz * nz)
+        plane = nl > 1e-12
+        if plane:
+            nx, ny, nz = nx / nl, ny / nl, nz / nl
+        i0 = int(math.ceil(min(ax, bx, cx) - band))
+        i1 = int(math.floor(max(ax, bx, cx) + band))
+        j0 = int(math.ceil(min(ay, by, cy) - band))
+        j1 = int(math.floor(max(ay, by, cy) + band))
+        k0 = int(math.ceil(min(az, bz, cz) - band))
+        k1 = int(math.floor(max(az, bz, cz) + band))
+        for i in range(i0, i1 + 1):
+            for j in range(j0, j1 + 1):
+                for k in range(k0, k1 + 1):
+                    px, py, pz = float(i), float(j), float(k)
+                    if plane:
+                        dp = (px - ax) * nx + (py - ay) * ny + (pz - az) * nz
+                        if dp * dp > b2:
+                            continue
+                    u, v, w = closest_point_barycentric(px, py, pz, ax, ay, az, bx, by, bz, cx, cy, cz)
+                    qx = u * ax + v * bx + w * cx - px
+                    qy = u * ay + v * by + w * cy - py
+                    qz = u * az + v * bz + w * cz - pz
+                    d2 = qx * qx + qy * qy + qz * qz
+                    if d2 > b2:
+                        continue
+                    idx, new = find_or_insert(slot_keys, slot_idx, bits, _key(i, j, k), n)
+                    if new:
+                        if n >= capacity:
+                            return -1
+                        keys[n] = _key(i, j, k)
+                        gen[n] = 0
+                        n += 1
+                    elif d2 >= dist2[idx]:
+                        continue
+                    dist2[idx] = d2
+                    for c in range(3):
+                        values[idx, c] = u * vel[ia, c] + v * vel[ib, c] + w * vel[ic, c]
+    return n
+
+
+def surface_area(points_is: np.ndarray, triangles: np.ndarray) -> float:
+    """Total area of the triangles (index-space units squared)."""
+    if not len(triangles):
+        return 0.0
+    a, b, c = (points_is[triangles[:, m]] for m in range(3))
+    return float(0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1).sum())
+
+
+def estimate_voxels(area_is: float, *, band: float, dilation: int = 0, triangles: int = 0) -> int:
+    """A rough count of the voxels a band of ``band`` voxels plus ``dilation`` shells will hold.
+
+    Used to size tables and to refuse, before allocating, a voxel size that
+    would exceed the memory cap.
+    """
+    return int(area_is * (2.0 * band + 1.0 + 2.0 * dilation) * 1.25) + 8 * int(triangles) + 4096
+
+
+def rasterize_band(table: VoxelTable, points_is: np.ndarray, velocities: np.ndarray,
+                   triangles: np.ndarray, *, band: float = 2.0) -> int:
+    """Add the band voxels of a triangle mesh to ``table`` (nearest surface wins).
+
+    Parameters
+    ----------
+    table : VoxelTable
+        Receives the voxels; existing voxels are overwritten where a triangle is nearer.
+    points_is : ndarray of shape (N, 3)
+        Vertex positions in index space (float64).
+    velocities : ndarray of shape (N, 3)
+        Vertex velocities (world units per second, float64).
+    triangles : ndarray of shape (T, 3)
+        Vertex indices; a degenerate triangle (repeated index) rasterizes a segment or a point.
+    band : float, keyword-only
+        Radius in voxels (distance from the voxel centre to the surface).
+
+    Returns
+    -------
+    int
+        The number of voxels in the table afterwards.
+    """
+    pts = np.ascontiguousarray(points_is, dtype=np.float64)
+    vel = np.ascontiguousarray(velocities, dtype=np.float64)
+    tris = np.ascontiguousarray(triangles, dtype=np.int64)
+    band = float(band)
+    start = table.n
+    if start == 0:
+        table.reserve(estimate_voxels(surface_area(pts, tris), band=band, triangles=len(tris)))
+    while True:
+        n = _band_kernel(pts, vel, tris, band, table.slot_keys, table.slot_idx, table.bits,
+                         table.keys, table.values, table.dist2, table.gen, start, table.capacity)
+        if n >= 0:
+            table.n = n
+            return n
+        # out of room: the partial insertions are discarded and the pass redone larger
+        keep = start
+        table.n = keep
+        from .voxels import _rebuild
+
+        _rebuild(table.slot_keys, table.slot_idx, table.bits, table.keys, keep)
+        table.reserve(table.capacity * 2)
+
+
+# -- interior --------------------------------------------------------------------------
+_E1 = 1.2345678e-6  # ray offsets in (i, j): keeps rays off shared edges and vertices
+_E2 = 2.3456789e-6
+
+
+@numba.njit(cache=True)
+def _hits(pts, vel, tris, count_only, col, zs, vs):
+    h = 0
+    for t in range(tris.shape[0]):
+        ia, ib, ic = tris[t, 0], tris[t, 1], tris[t, 2]
+        ax, ay = pts[ia, 0], pts[ia, 1]
+        bx, by = pts[ib, 0], pts[ib, 1]
+        cx, cy = pts[ic, 0], pts[ic, 1]
+        det = (bx - ax) * (cy - ay) - (cx - ax) * (by - ay)
+        if det == 0.0:
+            continue
+        i0 = int(math.ceil(min(ax, bx, cx) - _E1))
+        i1 = int(math.floor(max(ax, bx, cx) - _E1))
+        j0 = int(math.ceil(min(ay, by, cy) - _E2))
+        j1 = int(math.floor(max(ay, by, cy) - _E2))
+        for i in range(i0, i1 + 1):
+            x = i + _E1
+            for j in range(j0, j1 + 1):
+                y = j + _E2
+                v = ((x - ax) * (cy - ay) - (cx - ax) * (y - ay)) / det
+                w = ((bx - ax) * (y - ay) - (x - ax) * (by - ay)) / det
+                u = 1.0 - v - w
+                if u < 0.0 or v < 0.0 or w < 0.0:
+                    continue
+                if not count_only:
+                    col[h] = _key(i, j, 0)
+                    zs[h] = u * pts[ia, 2] + v * pts[ib, 2] + w * pts[ic, 2]
+                    for c in range(3):
+                        vs[h, c] = u * vel[ia, c] + v * vel[ib, c] + w * vel[ic, c]
+                h += 1
+    return h
+
+
+@numba.njit(cache=True)
+def _fill_kernel(order, col, zs, vs, slot_keys, slot_idx, bits, keys, values, dist2, gen, n, capacity):
+    m = order.shape[0]
+    a = 0
+    while a < m:
+        b = a
+        c0 = col[order[a]]
+        while b < m and col[order[b]] == c0:
+            b += 1
+        # hits a..b-1 of one column, sorted by z: even-odd pairs are inside spans
+        p = a
+        while p + 1 < b:
+            h0, h1 = order[p], order[p + 1]
+            z0, z1 = zs[h0], zs[h1]
+            k0 = int(math.ceil(z0))
+            k1 = int(math.floor(z1))
+            for k in range(k0, k1 + 1):
+                key = c0 + np.int64(k)
+                idx, new = find_or_insert(slot_keys, slot_idx, bits, key, n)
+                if not new:
+                    continue
+                if n >= capacity:
+                    return -1
+                f = 0.0 if z1 <= z0 else (k - z0) / (z1 - z0)
+                keys[n] = key
+                gen[n] = 0
+                dist2[n] = np.inf
+                for c in range(3):
+                    values[n, c] = (1.0 - f) * vs[h0, c] + f * vs[h1, c]
+                n += 1
+            p += 2
+        a = b
+    return n
+
+
+def fill_interior(table: VoxelTable, points_is: np.ndarray, velocities: np.ndarray,
+                  triangles: np.ndarray) -> int:
+    """Add the voxels inside one closed triangle mesh not yet in ``table``.
+
+    Parameters
+    ----------
+    table : VoxelTable
+        Already holding the band (band voxels keep their values).
+    points_is, velocities : ndarray of shape (N, 3)
+        Index-space positions and velocities of the vertices.
+    triangles : ndarray of shape (T, 3)
+        A closed (watertight) mesh; orientation does not matter (even-odd rule).
+
+    Returns
+    -------
+    int
+        The number of voxels in the table afterwards.
+    """
+    pts = np.ascontiguousarray(points_is, dtype=np.float64)
+    vel = np.ascontiguousarray(velocities, dtype=np.float64)
+    tris = np.ascontiguousarray(triangles, dtype=np.int64)
+    empty_i = np.empty(0, np.int64)
+    empty_f = np.empty(0, np.float64)
+    nh = _hits(pts, vel, tris, True, empty_i, empty_f, np.empty((0, 3)))
+    from ..limits import check_allocation
+
+    check_allocation(nh * 48, f"interior ray hits ({nh})")
+    col = np.empty(nh, np.int64)
+    zs = np.empty(nh, np.float64)
+    vs = np.empty((nh, 3), np.float64)
+    _hits(pts, vel, tris, False, col, zs, vs)
+    order = np.lexsort((zs, col)).astype(np.int64)
+    start = table.n
+    # interior volume estimate: the spans' lengths
+    while True:
+        n = _fill_kernel(order, col, zs, vs, table.slot_keys, table.slot_idx, table.bits,
+                         table.keys, table.values, table.dist2, table.gen, start, table.capacity)
+        if n >= 0:
+            table.n = n
+            return n
+        from .voxels import _rebuild
+
+        table.n = start
+        _rebuild(table.slot_keys, table.slot_idx, table.bits, table.keys, start)
+        table.reserve(table.capacity * 2)
+
+
+def find_voxel(table: VoxelTable, ijk) -> int:
+    """Dense index of voxel ``ijk`` in ``table`` or -1 (for tests and tools)."""
+    i, j, k = (int(x) for x in ijk)
+    return int(find(table.slot_keys, table.slot_idx, table.bits, int(_key(i, j, k))))
