@@ -1,0 +1,118 @@
+"""Depth lifting: first active voxel along the ray, depth images, explicit depth, fallbacks."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from vdbflow import StrokeError
+from vdbflow.camera import Camera
+from vdbflow.grid import SparseGrid
+from vdbflow.lift import ActiveSet, first_active_hit, lift_strokes
+from vdbflow.strokes import Stroke2D, StrokeStyle
+from vdbflow.transform import Transform
+
+
+def cube_grid(half=1, voxel=0.5, translation=(0, 0, 0)):
+    r = np.arange(-half, half + 1)
+    ijk = np.stack(np.meshgrid(r, r, r, indexing="ij"), axis=-1).reshape(-1, 3)
+    vel = np.zeros((len(ijk), 3), np.float32)
+    return SparseGrid.from_coords(ijk, vel, transform=Transform.uniform(voxel, translation), name="vel")
+
+
+def test_hits_the_face_of_a_cube():
+    g = cube_grid()  # active cubes cover world [-0.75, 0.75]^3
+    cam = Camera.look_at((0, 0, 10), (0, 0, 0), focal_length=50, horizontal_aperture=20, vertical_aperture=20)
+    px = np.array([[50.0, 50.0], [60.0, 45.0], [0.5, 0.5]])
+    o, d, dpu = cam.pixel_rays(px, 100, 100)
+    t, hit = first_active_hit(g, o, d)
+    assert hit.tolist() == [True, True, False]
+    p = o[:2] + d[:2] * t[:2, None]
+    np.testing.assert_allclose(p[:, 2], 0.75, atol=1e-12)  # on the front face
+    np.testing.assert_allclose((t * dpu)[:2], 9.25, atol=1e-12)  # depth along the axis
+
+
+def test_dda_agrees_with_dense_marching(rng):
+    ijk = rng.integers(-12, 12, (300, 3))
+    g = SparseGrid.from_coords(ijk, np.ones(300, np.float32), transform=Transform.uniform(0.3, (0.1, -0.2, 0.05)))
+    act = ActiveSet(g)
+    o = rng.uniform(-8, 8, (200, 3))
+    d = rng.normal(size=(200, 3))
+    d /= np.linalg.norm(d, axis=1)[:, None]
+    t, hit = first_active_hit(act, o, d, t_max=20)
+    ts = np.arange(0, 20, 0.002)
+    for i in range(200):
+        q = g.transform.world_to_index(o[i] + ts[:, None] * d[i])
+        inside = act.contains(np.floor(q + 0.5).astype(np.int64))
+        if inside.any():
+            first = ts[np.argmax(inside)]
+            assert hit[i] and first - 0.002 - 1e-9 <= t[i] <= first + 1e-9
+        else:
+            assert not hit[i] or t[i] > 20 - 0.05
+
+
+def test_active_tiles_are_hit():
+    g = SparseGrid(name="t", transform=Transform.uniform(1.0), value_type="float",
+                   leaf_origins=np.zeros((0, 3)), leaf_values=np.zeros((0, 8, 8, 8)),
+                   leaf_masks=np.zeros((0, 8, 8, 8), bool), tile_origins=[[8, 8, 8]], tile_sizes=[8],
+                   tile_values=[1.0])
+    t, hit = first_active_hit(g, [[10.0, 10.0, -5.0]], [[0.0, 0.0, 1.0]])
+    assert hit[0] and t[0] == pytest.approx(12.5)
+
+
+def stroke(px, **kw):
+    return Stroke2D(np.asarray(px, float), canvas=(100, 100), style=StrokeStyle(), **kw)
+
+
+CAM = Camera.look_at((0, 0, 10), (0, 0, 0), focal_length=50, horizontal_aperture=20, vertical_aperture=20)
+
+
+def test_lift_onto_field_with_nearest_fallback():
+    g = cube_grid()
+    # three points on the cube, one far outside it: it takes its nearest hit neighbour's depth
+    s = stroke([[50, 50], [55, 50], [60, 50], [2, 50]], name="a")
+    (lifted,) = lift_strokes([s], CAM, field=g)
+    _, depth = CAM.world_to_screen(lifted.points)
+    np.testing.assert_allclose(depth, 9.25, atol=1e-12)
+    # projection is preserved: the curve projects onto the 2D curve
+    u = np.linspace(0, 1, 33)
+    px, _ = CAM.world_to_pixel(lifted.evaluate(u), 100, 100)
+    np.testing.assert_allclose(px, s.evaluate(u), atol=1e-9)
+
+
+def test_projection_preserved_with_varying_depth():
+    s = stroke([[10, 10], [40, 80], [70, 20], [90, 60]], name="v")
+    depth = np.tile(np.linspace(4, 9, 100)[None, :], (100, 1))  # depth varies with x
+    (lifted,) = lift_strokes([s], CAM, depth=depth)
+    _, z = CAM.world_to_screen(lifted.points)
+    assert np.ptp(z) > 2
+    u = np.linspace(0, 1, 57)
+    px, _ = CAM.world_to_pixel(lifted.evaluate(u), 100, 100)
+    np.testing.assert_allclose(px, s.evaluate(u), atol=1e-9)
+    (plain,) = lift_strokes([s], CAM, depth=depth, preserve_projection=False)
+    px2, _ = CAM.world_to_pixel(plain.evaluate(u), 100, 100)
+    assert np.abs(px2 - s.evaluate(u)).max() > 0.1  # without the weights it would drift
+
+
+def test_explicit_and_fallback_depth():
+    g = cube_grid()
+    a = stroke([[1, 1], [2, 2], [3, 3], [4, 4]], name="explicit", depth=20)
+    b = stroke([[1, 1], [2, 2], [3, 3], [4, 4]], name="miss")
+    la, lb = lift_strokes([a, b], CAM, field=g, fallback_depth={"miss": 15})
+    np.testing.assert_allclose(CAM.world_to_screen(la.points)[1], 20)
+    np.testing.assert_allclose(CAM.world_to_screen(lb.points)[1], 15)
+    with pytest.raises(StrokeError, match="'miss': no control point got a depth from the motion field"):
+        lift_strokes([b], CAM, field=g)
+    with pytest.raises(StrokeError, match="no field, depth image or explicit depth"):
+        lift_strokes([b], CAM)
+
+
+def test_depth_exr(tmp_path):
+    from vdbflow.render_oiio import write_image
+
+    z = np.full((50, 50), 6.0, np.float32)
+    z[:, 25:] = np.inf  # background
+    write_image(tmp_path / "z.exr", z[..., None], channels=("Z",))
+    s = stroke([[10, 10], [20, 50], [30, 50], [90, 90]], name="z")
+    (lifted,) = lift_strokes([s], CAM, depth=tmp_path / "z.exr")
+    np.testing.assert_allclose(CAM.world_to_screen(lifted.points)[1], 6.0)
