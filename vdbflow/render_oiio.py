@@ -90,7 +90,10 @@ def write_image(path, pixels, *, channels=None, dtype: str | None = None) -> Non
 
 
 def read_image(path, *, error=RenderError):
-    """Read an image: ``(pixels (H, W, C) float32, channel names)``."""
+    """Read an image: ``(pixels (H, W, C) float32, channel names)``.
+
+    Alpha comes back associated (premultiplied) whatever the file stores
+    (OpenImageIO premultiplies a PNG's straight alpha when reading)."""
     oiio = _oiio()
     p = os.fspath(path)
     if not os.path.isfile(p):

@@ -1,0 +1,118 @@
+"""Rendering: depth order per stroke and per segment, pixel statistics, sampling."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from vdbflow import RenderError
+from vdbflow.camera import Camera
+from vdbflow.render import display_list, rasterize, render_frame, sample_stroke, srgb_to_linear, strokes_over_time
+from vdbflow.strokes import Stroke, StrokeStyle, circle_nurbs
+
+W, H = 200, 100
+CAM = Camera.look_at((0, 0, 20), (0, 0, 0), focal_length=50, horizontal_aperture=36, vertical_aperture=18)
+RED = StrokeStyle(color=(1, 0, 0), width=6, canvas_width=W)
+BLUE = StrokeStyle(color=(0, 0, 1), width=6, canvas_width=W)
+
+
+def line(px0, px1, z0, z1, style, name):
+    pts = CAM.pixel_to_world([px0, px1], [z0, z1], W, H)
+    return Stroke(pts, degree=1, style=style, name=name)
+
+
+def test_nearer_stroke_is_on_top_whatever_the_list_order():
+    near = line((20, 50), (180, 50), 15, 15, RED, "near")
+    far = line((100, 10), (100, 90), 25, 25, BLUE, "far")
+    for order in ([near, far], [far, near]):
+        img, items = render_frame(order, CAM, W, H)
+        assert [it.name for it in items] == ["far", "near"]
+        np.testing.assert_allclose(img[50, 100], [1, 0, 0, 1], atol=1e-6)  # crossing: red
+        np.testing.assert_allclose(img[20, 100], [0, 0, 1, 1], atol=1e-6)  # blue alone
+        np.testing.assert_allclose(img[50, 60], [1, 0, 0, 1], atol=1e-6)
+
+
+def test_per_segment_order_for_a_stroke_through_another_depth():
+    # the red line runs from depth 10 (left) to 30 (right); two blue lines at depth 20
+    slanted = line((10, 50), (190, 50), 10, 30, RED, "slanted")
+    left = line((50, 10), (50, 90), 20, 20, BLUE, "left")
+    right = line((150, 10), (150, 90), 20, 20, BLUE, "right")
+    img, items = render_frame([slanted, left, right], CAM, W, H, per_span=64, segment_samples=4)
+    np.testing.assert_allclose(img[50, 50, :3], [1, 0, 0], atol=1e-6)  # red in front on the left
+    np.testing.assert_allclose(img[50, 150, :3], [0, 0, 1], atol=1e-6)  # red behind on the right
+    # the red stroke is split into a far run and a near run around the blue ones
+    names = [it.name for it in items]
+    assert names.count("slanted") >= 2 and names[0] == "slanted" and names[-1] == "slanted"
+
+
+def test_pixel_statistics_of_a_filled_circle():
+    pts, w, knots = circle_nurbs((0, 0), 3.0)
+    pts3 = np.c_[pts, np.zeros(len(pts))]
+    st = StrokeStyle(color=(0, 0, 0), opacity=0.0, width=0, fill=(0.2, 0.6, 1.0), fill_opacity=0.5)
+    s = Stroke(pts3, weights=w, knots=knots, closed=True, style=st, name="disc")
+    img, _ = render_frame([s], CAM, W, H, tolerance=0.05)
+    # radius in pixels: 3 units at depth 20, 36/50 window -> 14.4 units over 200 px
+    r_px = 3.0 / (20 * 36 / 50) * W
+    alpha = img[..., 3]
+    assert alpha.sum() == pytest.approx(0.5 * math.pi * r_px**2, rel=0.01)  # coverage
+    np.testing.assert_allclose(img[50, 100], [0.1, 0.3, 0.5, 0.5], atol=1e-6)  # premultiplied colour
+    assert alpha.max() == pytest.approx(0.5, abs=1e-6) and alpha[0, 0] == 0
+    edge = (alpha > 0.01) & (alpha < 0.49)
+    assert edge.sum() > 2 * math.pi * r_px * 0.5  # anti-aliased rim
+    # colour is uniform wherever the shape fully covers
+    full = alpha > 0.5 - 1e-6
+    np.testing.assert_allclose(img[full][:, :3] / img[full][:, 3:], np.tile([0.2, 0.6, 1.0], (full.sum(), 1)),
+                               atol=1e-5)
+
+
+def test_stroke_width_and_semi_transparent_pieces_blend_once():
+    st = StrokeStyle(color=(0, 1, 0), opacity=0.5, width=4, canvas_width=W)
+    s = line((20, 50), (180, 50), 20, 20, st, "g")
+    img, items = render_frame([s], CAM, W, H, per_span=64, segment_samples=2)
+    assert len(items) == 1  # all pieces merged into one draw
+    col = img[:, 100, 3]
+    assert col.sum() == pytest.approx(0.5 * 4, rel=0.02)
+    assert img[..., 3].max() == pytest.approx(0.5, abs=1e-6)  # no double blending at joins
+    # at twice the resolution the width doubles
+    img2, _ = render_frame([s], CAM, 2 * W, 2 * H)
+    assert img2[:, 200, 3].sum() == pytest.approx(0.5 * 8, rel=0.02)
+
+
+def test_adaptive_sampling_meets_tolerance():
+    pts, w, knots = circle_nurbs((0, 0), 5.0)
+    s = Stroke(np.c_[pts, np.zeros(len(pts))], weights=w, knots=knots, closed=True)
+    u, px, _ = sample_stroke(s, CAM, W, H, tolerance=0.01)
+    um = 0.5 * (u[:-1] + u[1:])
+    pm, _ = CAM.world_to_pixel(s.evaluate(um), W, H)
+    assert np.linalg.norm(pm - 0.5 * (px[:-1] + px[1:]), axis=1).max() <= 0.01
+    u2, _, _ = sample_stroke(s, CAM, W, H, tolerance=1.0)
+    assert len(u2) < len(u)
+
+
+def test_points_behind_the_camera_are_dropped():
+    s = Stroke(np.array([[0, 0, 0.0], [0, 0, 40.0]]), degree=1, style=RED)
+    items = display_list([s], CAM, W, H, per_span=100)
+    assert items and all(np.all(np.isfinite(p)) for it in items for p in it.polylines)
+
+
+def test_plate_and_linear_exr_conversion():
+    plate = np.full((H, W, 3), 0.25, np.float32)
+    img = rasterize([], W, H, plate=plate)
+    np.testing.assert_allclose(img, np.broadcast_to([0.25, 0.25, 0.25, 1.0], img.shape))
+    lin = srgb_to_linear(np.array([[[0.5, 0.5, 0.5, 0.5]]], np.float32))
+    np.testing.assert_allclose(lin[0, 0], [1.0 * 0.5, 0.5, 0.5, 0.5], atol=1e-6)  # sRGB 1.0 -> 1.0
+    with pytest.raises(RenderError, match="plate"):
+        rasterize([], W, H, plate=np.zeros((3, 3, 3)))
+
+
+def test_strokes_over_time():
+    a = line((20, 50), (180, 50), 20, 20, RED, "a")
+    b = line((100, 10), (100, 90), 20, 20, BLUE, "b")
+    xyz = np.stack([np.concatenate([a.points, b.points]) + [0, t, 0] for t in range(3)])
+    frames = strokes_over_time([a, b], xyz)
+    assert len(frames) == 3 and frames[2][1].name == "b"
+    np.testing.assert_allclose(frames[2][1].points, b.points + [0, 2, 0])
+    with pytest.raises(RenderError, match="expected"):
+        strokes_over_time([a], xyz)
