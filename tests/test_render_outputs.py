@@ -105,14 +105,15 @@ def test_mp4_animation(tmp_path):
 
 
 def test_camera_track_moves_frames(tmp_path):
-    track = CameraTrack([0.0, 2 / 24.0], (CAM, CAM.replace(camera_to_world=CAM.camera_to_world @ np.diag([1, 1, 1, 1.0])
-                                                          + np.array([[0, 0, 0, 2], [0] * 4, [0] * 4, [0] * 4]))))
+    moved = Camera.look_at((2, 0, 20), (2, 0, 0), focal_length=50, horizontal_aperture=36, vertical_aperture=18)
+    track = CameraTrack([0.0, 2 / 24.0], (CAM, moved))
     out = render_frames(clip(3), track, tmp_path, formats=["png"], width=W, height=H)
     a, _ = read_image(out["png"][0])
     c, _ = read_image(out["png"][2])
-    # the camera moved right as fast as the strokes: the far (vertical) stroke stays put? no: it moved left
+    # the camera moves right faster (2 units) than the strokes (0.4): they drift left in the image
     col = lambda im: np.nonzero(im[5, :, 2] > 0.9)[0].mean()  # noqa: E731
-    assert col(c) < col(a)
+    shift = (2 - 0.4) / (25 * 36 / 50) * W  # pixels, at the blue stroke's depth
+    assert col(a) - col(c) == pytest.approx(shift, abs=1.0)
 
 
 def test_bad_requests(tmp_path):

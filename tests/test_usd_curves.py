@@ -1,0 +1,69 @@
+"""The USD curves layer, re-opened with pxr and validated."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from pxr import Usd, UsdGeom
+
+from vdbflow import RenderError
+from vdbflow.camera import Camera
+from vdbflow.strokes import Stroke, StrokeStyle, circle_nurbs
+from vdbflow.usd_curves import write_usd_curves
+
+CAM = Camera.look_at((0, 0, 20), (0, 0, 0), focal_length=50, horizontal_aperture=36, vertical_aperture=18)
+
+
+def strokes():
+    pts, w, knots = circle_nurbs((0, 0), 2.0)
+    ring = Stroke(np.c_[pts, np.zeros(len(pts))], weights=w, knots=knots, closed=True, name="wing tip.L",
+                  style=StrokeStyle(color=(1, 0.5, 0), opacity=0.75, width=10, canvas_width=1000))
+    tail = Stroke(np.array([[0, 0, 0], [1, 1, 0], [2, 0, 0], [3, 1, 0.0]]), name="tail",
+                  style=StrokeStyle(color=(0, 0, 1), width=2))
+    return [ring, tail]
+
+
+def test_layer_validates(tmp_path):
+    base = strokes()
+    frames = [(t / 24.0, [s.with_points(s.points + [t, 0, 0]) for s in base]) for t in range(1, 5)]
+    path = tmp_path / "strokes.usda"
+    write_usd_curves(path, frames, fps=24, camera=CAM, image_width=1000)
+    stage = Usd.Stage.Open(str(path))
+    assert stage.GetTimeCodesPerSecond() == 24 and stage.GetStartTimeCode() == 1 and stage.GetEndTimeCode() == 4
+    assert UsdGeom.GetStageUpAxis(stage) == UsdGeom.Tokens.y
+    prims = [p for p in stage.Traverse() if p.IsA(UsdGeom.NurbsCurves)]
+    assert [p.GetName() for p in prims] == ["wing_tip_L", "tail"]
+    for prim, s in zip(prims, base):
+        c = UsdGeom.NurbsCurves(prim)
+        counts = list(c.GetCurveVertexCountsAttr().Get())
+        order = list(c.GetOrderAttr().Get())
+        knots = np.array(c.GetKnotsAttr().Get())
+        assert counts == [s.count] and order == [s.order]
+        assert len(knots) == counts[0] + order[0]  # the NurbsCurves rule
+        np.testing.assert_array_equal(knots, s.knots)
+        np.testing.assert_allclose(np.array(c.GetPointWeightsAttr().Get()), s.weights)
+        assert c.GetPointsAttr().GetTimeSamples() == [1.0, 2.0, 3.0, 4.0]
+        np.testing.assert_allclose(np.array(c.GetPointsAttr().Get(3.0)), s.points + [3, 0, 0], atol=1e-6)
+        col = c.GetDisplayColorPrimvar()
+        assert col.GetInterpolation() == UsdGeom.Tokens.constant
+        np.testing.assert_allclose(np.array(col.Get())[0], s.style.color, atol=1e-7)
+        assert c.GetWidthsInterpolation() == UsdGeom.Tokens.constant
+        ext = np.array(c.GetExtentAttr().Get(2.0))
+        assert np.all(ext[0] <= s.points.min(axis=0) + [2, 0, 0]) and np.all(ext[1] >= s.points.max(axis=0) + [2, 0, 0])
+        assert prim.GetCustomDataByKey("vdbflow:closed") == s.closed
+    # the ring's width: 10 px at canvas 1000 -> at depth 20 with a 36/50 window over 1000 px
+    ring = UsdGeom.NurbsCurves(prims[0])
+    assert ring.GetWidthsAttr().Get()[0] == pytest.approx(10 * 20 * 0.72 / 1000, rel=1e-6)
+    # the schema-derived extent agrees with the written one
+    pts = ring.GetPointsAttr().Get(1.0)
+    computed = UsdGeom.Curves.ComputeExtent(pts, ring.GetWidthsAttr().Get())
+    np.testing.assert_allclose(np.array(computed), np.array(ring.GetExtentAttr().Get(1.0)), atol=1e-5)
+
+
+def test_mismatched_frames_and_bad_names(tmp_path):
+    a, b = strokes()
+    with pytest.raises(RenderError, match="do not match"):
+        write_usd_curves(tmp_path / "x.usda", [(0.0, [a, b]), (1.0, [a])])
+    with pytest.raises(RenderError, match=r"\.usda"):
+        write_usd_curves(tmp_path / "x.txt", [(0.0, [a])])
+    assert not list(tmp_path.iterdir())  # nothing half-written left behind
