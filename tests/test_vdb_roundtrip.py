@@ -22,16 +22,20 @@ def sorted_voxels(grid: SparseGrid):
 
 def pyopenvdb_voxels(pgrid):
     """Active voxels of a pyopenvdb grid (tiles expanded), sorted by coordinate."""
-    coords, values = [], []
-    for item in pgrid.citerOnValues():
-        lo, hi = np.array(item.min), np.array(item.max)
-        r = [np.arange(lo[a], hi[a] + 1) for a in range(3)]
+    items = [(it.min, it.max, it.value) for it in pgrid.citerOnValues()]
+    if not items:
+        return np.zeros((0, 3), np.int64), np.zeros((0,))
+    lo = np.array([i[0] for i in items], np.int64)
+    hi = np.array([i[1] for i in items], np.int64)
+    val = np.array([i[2] for i in items])
+    single = np.all(lo == hi, axis=1)
+    coords, values = [lo[single]], [val[single]]
+    for k in np.flatnonzero(~single):
+        r = [np.arange(lo[k, a], hi[k, a] + 1) for a in range(3)]
         g = np.stack(np.meshgrid(*r, indexing="ij"), axis=-1).reshape(-1, 3)
         coords.append(g)
-        values.append(np.repeat(np.array([item.value]), len(g), axis=0))
-    if not coords:
-        return np.zeros((0, 3), np.int64), np.zeros((0,))
-    c = np.concatenate(coords).astype(np.int64)
+        values.append(np.repeat(val[k:k + 1], len(g), axis=0))
+    c = np.concatenate(coords)
     v = np.concatenate(values)
     order = np.lexsort((c[:, 2], c[:, 1], c[:, 0]))
     return c[order], v[order]
