@@ -1,0 +1,85 @@
+"""The 2D motion-vector path: EXR motion vectors -> one-layer cache -> 2D advection."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from vdbflow import SequenceError
+from vdbflow.integrate import advect_points
+from vdbflow.lift import lift_strokes
+from vdbflow.manifest import read_manifest
+from vdbflow.motion2d import PLANE_DEPTH, find_frames, import_motion_vectors, motion_grid, pixel_camera
+from vdbflow.render_oiio import write_image
+from vdbflow.strokes import Stroke2D
+from vdbflow.vdb import read_grid
+
+W, H = 40, 24
+
+
+def write_mv(folder, frames, dx, dy):
+    for f in frames:
+        mv = np.zeros((H, W, 3), np.float32)
+        mv[..., 0], mv[..., 1] = dx, dy
+        write_image(folder / f"mv.{f:04d}.exr", mv, channels=("R", "G", "B"), dtype="float")
+
+
+def test_pixel_camera_maps_the_plane():
+    cam = pixel_camera(W, H)
+    xyz = cam.pixel_to_world([[0, 0], [W, H], [10.5, 3.5]], PLANE_DEPTH, W, H)
+    np.testing.assert_allclose(xyz, [[0, H, 0], [W, 0, 0], [10.5, H - 3.5, 0]], atol=1e-12)
+
+
+def test_motion_grid_layout():
+    mv = np.zeros((H, W, 2))
+    mv[2, 5] = (1.0, 2.0)
+    g = motion_grid(mv, fps=24, y_down=True)
+    assert g.active_voxel_count == W * H
+    ijk = g.coords()
+    vals = g.values()
+    k = np.nonzero(np.all(ijk == [5, H - 1 - 2, 0], axis=1))[0][0]
+    np.testing.assert_allclose(vals[k], [24, -48, 0])  # pixels per second, y up
+    # the voxel centre is the pixel centre, in world units = pixels (y up)
+    np.testing.assert_allclose(g.transform.index_to_world([5, H - 3, 0]), [5.5, H - 2.5, 0])
+
+
+def test_import_and_advect_in_2d(tmp_path):
+    write_mv(tmp_path, range(1, 4), 3.0, -1.0)  # 3 px right, 1 px down per frame (y up storage: -1 = down)
+    man = import_motion_vectors(str(tmp_path / "mv.%04d.exr"), tmp_path / "cache", fps=24)
+    assert man.frames == (1, 3) and man.substeps == 1
+    back = read_manifest(tmp_path / "cache")
+    assert back.extra["image_size"] == [W, H] and len(back.samples) == 3
+    g = read_grid(back.samples[0].path)
+    assert g.metadata["vdbflow_frame"] == 1
+    s = Stroke2D(np.array([[10.0, 10], [12, 11], [14, 10], [16, 12]]), canvas=(W, H), depth=PLANE_DEPTH, name="s")
+    (lifted,) = lift_strokes([s], pixel_camera(W, H))
+    np.testing.assert_allclose(lifted.points[:, 2], 0, atol=1e-12)
+    out = advect_points(g, lifted.points, 1 / 24 / 4, 4, order=4, method="active")
+    px, _ = pixel_camera(W, H).world_to_pixel(out, W, H)
+    np.testing.assert_allclose(px, s.points + [3, 1], atol=1e-5)  # one frame later: right 3, down 1
+
+
+def test_frame_patterns(tmp_path):
+    write_mv(tmp_path, [1, 2, 4], 0, 0)
+    assert [f for f, _ in find_frames(str(tmp_path / "mv.####.exr"))] == [1, 2, 4]
+    with pytest.raises(SequenceError, match="missing"):
+        import_motion_vectors(str(tmp_path / "mv.%04d.exr"), tmp_path / "c")
+    with pytest.raises(SequenceError, match="placeholder"):
+        find_frames(str(tmp_path / "mv.exr"))
+    with pytest.raises(SequenceError, match="no files match"):
+        find_frames(str(tmp_path / "nope.%04d.exr"))
+    (tmp_path / "odd").mkdir()
+    write_image(tmp_path / "odd" / "mv.0001.exr", np.zeros((4, 4, 1)), channels=("Q",))
+    with pytest.raises(SequenceError, match="no motion-vector channels"):
+        import_motion_vectors(str(tmp_path / "odd" / "mv.%04d.exr"), tmp_path / "c2")
+
+
+def test_import_mv_command(tmp_path, capsys):
+    from vdbflow.cli import main
+
+    write_mv(tmp_path, range(5, 7), 1.0, 0.0)
+    rc = main(["import-mv", str(tmp_path / "mv.%04d.exr"), "--out", str(tmp_path / "c"), "--quiet"])
+    assert rc == 0 and "wrote 2 one-layer grids (40 x 24 pixels, frames 5..6)" in capsys.readouterr().out
+    assert read_manifest(tmp_path / "c").frames == (5, 6)
+    rc = main(["import-mv", str(tmp_path / "x.%04d.exr"), "--out", str(tmp_path / "d")])
+    assert rc == 1 and "error: no files match" in capsys.readouterr().err
