@@ -53,6 +53,11 @@ class ValueTypeInfo:
     real: bool  # may be saved as half floats
 
     @property
+    def native(self) -> np.dtype:
+        """The in-memory dtype of SparseGrid values (bool for bool and mask grids)."""
+        return np.dtype(np.bool_) if self.name in ("bool", "mask") else np.dtype(self.dtype.type)
+
+    @property
     def itemsize(self) -> int:
         """Bytes of one value at full precision."""
         return self.dtype.itemsize * self.components

@@ -161,13 +161,13 @@ def _decode_meta(c: _Cursor, type_name: str, payload, key: str, pos: int) -> Any
     if dt is not None:
         if n != dt.itemsize:
             c.fail(f"corrupt metadata {key!r}: a {type_name} of {n} bytes", pos)
-        return np.frombuffer(payload, dt)[0].astype(dt.newbyteorder("="))
+        return np.frombuffer(payload, dt)[0].astype(dt.type)
     spec = _METADATA_ARRAYS.get(type_name)
     if spec is not None:
         dt, shape = np.dtype(spec[0]), spec[1]
         if n != dt.itemsize * int(np.prod(shape)):
             c.fail(f"corrupt metadata {key!r}: a {type_name} of {n} bytes", pos)
-        return np.frombuffer(payload, dt).reshape(shape).astype(dt.newbyteorder("="))
+        return np.frombuffer(payload, dt).reshape(shape).astype(dt.type)
     return _SKIP  # unknown or internal types (e.g. "__delayedload") are skipped
 
 
@@ -308,8 +308,11 @@ def _read_node_values(ctx: _Ctx, count: int, active: np.ndarray) -> np.ndarray:
     ntemp = count
     if ctx.flags & F.COMPRESS_ACTIVE_MASK and mode != F.NO_MASK_AND_ALL_VALS:
         ntemp = int(np.count_nonzero(active))
-    raw = _decompress(c, ctx.flags, ntemp * ctx.stored_itemsize, f"{ctx.label}: node values")
-    stored = np.frombuffer(raw, ctx.stored_dtype).reshape(ntemp, comps).astype(info.dtype.newbyteorder("="))
+    if ctx.half and ntemp == 0:
+        raw = b""  # OpenVDB writes no block at all for zero half values
+    else:
+        raw = _decompress(c, ctx.flags, ntemp * ctx.stored_itemsize, f"{ctx.label}: node values")
+    stored = np.frombuffer(raw, ctx.stored_dtype).reshape(ntemp, comps).astype(info.native)
     if ntemp == count:
         return stored
     out = np.empty((count, comps), stored.dtype)
@@ -345,7 +348,7 @@ def _read_tree(ctx: _Ctx) -> _Tree:
     c, info = ctx.c, ctx.info
     comps = info.components
     c.i32(f"{ctx.label}: buffer count")
-    bg = c.array(info.dtype, comps, f"{ctx.label}: background").astype(info.dtype.newbyteorder("="))
+    bg = c.array(info.dtype, comps, f"{ctx.label}: background").astype(info.native)
     ctx.background = bg
     pos = c.pos
     ntiles = c.u32(f"{ctx.label}: root tile count")
@@ -389,7 +392,7 @@ def _read_tree(ctx: _Ctx) -> _Tree:
     nleaves = len(origins)
     masks_bytes = b"".join(leaf_m)
     vshape = (comps,) if comps > 1 else ()
-    out_dt = info.dtype.newbyteorder("=")
+    out_dt = info.native
     check_allocation(nleaves * 512 * (info.itemsize + 1), f"{ctx.label} ({nleaves} leaves)")
     masks = np.unpackbits(np.frombuffer(masks_bytes, np.uint8), bitorder="little").view(np.bool_)
     masks = masks.reshape(nleaves, 512)
@@ -458,6 +461,7 @@ def _read_leaf_buffers(ctx: _Ctx, masks: np.ndarray) -> np.ndarray:
     chunks = []  # (start, length, decoded bytes, compressed)
     unpack_i64 = _I64.unpack_from
     label = ctx.label
+    half = ctx.half
     for i in range(nleaves):
         start = pos
         p = pos + 64  # the value mask repeats the topology's (OpenVDB uses the topology's)
@@ -485,7 +489,9 @@ def _read_leaf_buffers(ctx: _Ctx, masks: np.ndarray) -> np.ndarray:
             extras[i] = (e0, e1, es)
         n = counts[i] if (mask_comp and m != 6) else 512
         nb = n * isz
-        if use_blosc or use_zip:
+        if half and not n:
+            chunks.append((p, 0, 0, False))  # no block at all for zero half values
+        elif use_blosc or use_zip:
             if p + 8 > end:
                 c.fail(f"truncated file: {label}: leaf {i} of {nleaves} is cut short", start)
             size = unpack_i64(buf, p)[0]
@@ -525,7 +531,7 @@ def _read_leaf_buffers(ctx: _Ctx, masks: np.ndarray) -> np.ndarray:
     else:
         parts = [buf[st:st + ln] for st, ln, _nb, _comp in chunks]
     flat = np.frombuffer(b"".join(parts), ctx.stored_dtype).reshape(-1, comps)
-    out_dt = info.dtype.newbyteorder("=")
+    out_dt = info.native
     values = np.empty((nleaves, 512, comps), out_dt)
     values[...] = ctx.background
     modes_a = np.frombuffer(bytes(modes), np.uint8)
@@ -568,9 +574,9 @@ def _read_bool_leaves(ctx: _Ctx, origins: np.ndarray, topo_masks: np.ndarray):
         c.fail(f"corrupt file: {ctx.label}: leaf buffer origins disagree with the topology", pos)
     masks = np.unpackbits(t["m"], axis=1, bitorder="little").view(np.bool_)
     if ctx.info.name == "bool":
-        values = np.unpackbits(t["v"], axis=1, bitorder="little")
+        values = np.unpackbits(t["v"], axis=1, bitorder="little").view(np.bool_)
     else:
-        values = masks.astype(np.uint8)
+        values = masks.copy()
     return values.reshape(n, 512, 1), masks
 
 
@@ -648,7 +654,7 @@ def _read_grid_head(c: _Cursor, fh: _FileHeader, d: _Descriptor) -> _GridRecord:
         # the background is the first value of the tree, after the buffer count
         p = tree_pos + 4
         if p + info.itemsize <= c.end:
-            b = np.frombuffer(c.buf[p:p + info.itemsize], info.dtype).astype(info.dtype.newbyteorder("="))
+            b = np.frombuffer(c.buf[p:p + info.itemsize], info.dtype).astype(info.native)
             bg = b[0] if info.components == 1 else b
             if info.name in ("bool", "mask"):
                 bg = bool(bg)
@@ -672,11 +678,14 @@ def _iter_records(c: _Cursor, fh: _FileHeader, *, skip_trees_without_offsets: bo
     for i in range(fh.grid_count):
         d = _read_descriptor(c)
         if fh.has_offsets:
-            for what, p in (("grid start", d.grid_pos), ("tree start", d.block_pos), ("grid end", d.end_pos)):
+            checks = [("grid start", d.grid_pos), ("grid end", d.end_pos)]
+            if not d.parent:  # an instance has no tree (OpenVDB stores 0 as its tree offset)
+                checks.append(("tree start", d.block_pos))
+            for what, p in checks:
                 if not c.pos <= p <= c.end:
                     c.fail(f"corrupt file: grid {d.unique_name!r}: {what} offset {p} is outside "
                            f"[{c.pos}, {c.end}]")
-            if not d.grid_pos <= d.block_pos <= d.end_pos:
+            if not d.grid_pos <= d.end_pos or not (d.parent or d.grid_pos <= d.block_pos <= d.end_pos):
                 c.fail(f"corrupt file: grid {d.unique_name!r}: offsets {d.grid_pos}, {d.block_pos}, "
                        f"{d.end_pos} are out of order")
             c.seek(d.grid_pos, "grid start")

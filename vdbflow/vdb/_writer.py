@@ -125,6 +125,8 @@ class _Enc:
     def block(self, raw: bytes) -> bytes:
         """One data block: zip/blosc with its int64 size, or the raw bytes."""
         f = self.flags
+        if self.half and not raw:
+            return b""  # OpenVDB writes no block at all for zero half values
         if f & F.COMPRESS_BLOSC:
             if not raw:
                 return struct.pack("<q", 0)
@@ -407,9 +409,11 @@ def _grid_metadata(g: SparseGrid, half: bool, flags: int) -> dict:
 
 
 def _same_tree(a: SparseGrid, b: SparseGrid) -> bool:
+    """True when ``b`` shares ``a``'s leaf arrays (then it is written as an instance of ``a``)."""
     return (a.value_type == b.value_type and a.leaf_values is b.leaf_values and a.leaf_masks is b.leaf_masks
-            and a.leaf_origins is b.leaf_origins and a.tile_origins is b.tile_origins
-            and a.tile_values is b.tile_values and a.tile_sizes is b.tile_sizes
+            and np.array_equal(a.leaf_origins, b.leaf_origins) and np.array_equal(a.tile_origins, b.tile_origins)
+            and np.array_equal(a.tile_sizes, b.tile_sizes)
+            and a.tile_values.tobytes() == b.tile_values.tobytes()
             and a.background.tobytes() == b.background.tobytes())
 
 
