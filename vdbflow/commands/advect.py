@@ -1,0 +1,98 @@
+"""``vdbflow advect``: carry a key frame's strokes through a motion cache, write the trajectories (.npz)."""
+
+from __future__ import annotations
+
+import argparse
+
+HELP = "lift a key-frame drawing into 3D and carry its control points through a motion cache"
+
+
+def _range(text: str) -> tuple[float, float]:
+    try:
+        a, b = text.split(":")
+        return float(a), float(b)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected FIRST:LAST frames, e.g. 1:48, got {text!r}") from None
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("cache", metavar="CACHE", help="motion cache folder (motion.json)")
+    p.add_argument("--keyframe", required=True, metavar="KEY.svg", help="key-frame drawing (.svg or .json strokes)")
+    p.add_argument("--out", required=True, metavar="RESULT.npz", help="the trajectories, a documented .npz")
+    p.add_argument("--camera", metavar="PRIM|PARAMS",
+                   help="a Camera prim path of --stage, or 'eye=X,Y,Z;target=X,Y,Z[;focal=F;aperture=WxH;"
+                        "offset=X,Y;clip=N,F;up=X,Y,Z;ortho]' (default: the stage's first camera)")
+    p.add_argument("--stage", metavar="SCENE.usd", help="USD stage holding the camera")
+    p.add_argument("--key-frame", type=float, metavar="F",
+                   help="frame the drawing belongs to (default: its data-frame, else the cache's first frame)")
+    p.add_argument("--frames", type=_range, metavar="A:B", help="frames to advect over (default: the whole cache)")
+    p.add_argument("--order", type=int, default=4, choices=(1, 2, 3, 4), help="Runge-Kutta order (default 4)")
+    p.add_argument("--steps-per-substep", type=int, default=1, metavar="K", help="integration steps per substep")
+    p.add_argument("--sampling", choices=("active", "trilinear"), default="active",
+                   help="velocity sampling at the edge of the active region (default active)")
+    p.add_argument("--window", metavar="SPEC", default="off",
+                   help="history window: 'off' (default), 'on', or 'max_age=SECONDS,shift=FRAMES'")
+    p.add_argument("--depth", metavar="DEPTH.exr", help="lift onto this depth image instead of the motion field")
+    p.add_argument("--fallback-depth", type=float, metavar="Z",
+                   help="depth for strokes whose rays all miss the field")
+
+
+def parse_window(spec: str):
+    """``off`` -> None; ``on`` -> HistoryWindow(); ``max_age=..,shift=..`` -> HistoryWindow(...)."""
+    from ..errors import SequenceError
+
+    s = (spec or "off").strip().lower()
+    if s in ("off", "none", "no"):
+        return None
+    import vdbflow
+
+    if s in ("on", "yes", "default"):
+        return vdbflow.HistoryWindow()
+    kw = {}
+    for part in filter(None, (x.strip() for x in s.split(","))):
+        k, _, v = part.partition("=")
+        k = k.strip().replace("-", "_")
+        if k not in ("max_age", "shift"):
+            raise SequenceError(f"--window: unknown key {k!r} (known: max_age, shift)")
+        try:
+            kw[k] = float(v) if k == "max_age" else int(v)
+        except ValueError:
+            raise SequenceError(f"--window: {k}={v!r} is not a number") from None
+    return vdbflow.HistoryWindow(**kw)
+
+
+def _camera(args, manifest, frames):
+    from ..camera import Camera
+    from ..errors import CameraError
+
+    if args.camera and "=" in args.camera:
+        return Camera.from_spec(args.camera)
+    if manifest.extra.get("space") == "pixels":
+        return None
+    if not args.stage:
+        raise CameraError("give --camera 'eye=..;target=..' or a camera prim with --stage SCENE.usd")
+    from ..camera_usd import read_usd_camera
+
+    ts = manifest.times
+    if frames is not None:
+        ts = ts[(ts >= frames[0] / manifest.fps - 1e-9) & (ts <= frames[1] / manifest.fps + 1e-9)]
+    return read_usd_camera(args.stage, args.camera, times=ts)
+
+
+def run(args) -> int:
+    from ..manifest import read_manifest
+    from ..result import advect_keyframe, save_result
+
+    man = read_manifest(args.cache)
+    cam = _camera(args, man, args.frames)
+    res = advect_keyframe(args.cache, args.keyframe, cam, key_frame=args.key_frame, frames=args.frames,
+                          order=args.order, steps_per_substep=args.steps_per_substep,
+                          window=parse_window(args.window), method=args.sampling, depth=args.depth,
+                          fallback_depth=args.fallback_depth)
+    save_result(args.out, res)
+    n = res.xyz_ws.shape[1]
+    inside = float(res.inside.mean()) if res.inside.size else 0.0
+    print(f"advected {len(res.strokes)} strokes ({n} control points) over {len(res.times)} samples, "
+          f"frames {res.frames[0]:g}..{res.frames[-1]:g}; {inside:.0%} of point-samples inside the field; "
+          f"wrote {args.out}")
+    return 0
