@@ -41,18 +41,21 @@ ORDERS = (1, 2, 3, 4)
 
 @numba.njit(cache=True, inline="always")
 def _velocity(fa, fb, x, y, z, alpha, method, M):
-    """Index-space velocity at (x, y, z) of ``(1 - alpha) A + alpha B``."""
-    if alpha <= 0.0:
-        vx, vy, vz, ins = sample3(fa, x, y, z, method)
-    elif alpha >= 1.0:
-        vx, vy, vz, ins = sample3(fb, x, y, z, method)
-    else:
-        ax, ay, az, ia = sample3(fa, x, y, z, method)
-        bx, by, bz, ib = sample3(fb, x, y, z, method)
-        vx = ax + (bx - ax) * alpha
-        vy = ay + (by - ay) * alpha
-        vz = az + (bz - az) * alpha
-        ins = ia or ib
+    """Index-space velocity at (x, y, z) of ``(1 - alpha) A + alpha B`` and whether
+    a contributing grid had an active corner."""
+    vx = 0.0
+    vy = 0.0
+    vz = 0.0
+    ins = False
+    for which in range(2):
+        wgt = 1.0 - alpha if which == 0 else alpha
+        if wgt > 0.0:
+            f = fa if which == 0 else fb
+            sx, sy, sz, si = sample3(f, x, y, z, method)
+            vx += wgt * sx
+            vy += wgt * sy
+            vz += wgt * sz
+            ins = ins or si
     return (M[0, 0] * vx + M[0, 1] * vy + M[0, 2] * vz,
             M[1, 0] * vx + M[1, 1] * vy + M[1, 2] * vz,
             M[2, 0] * vx + M[2, 1] * vy + M[2, 2] * vz, ins)
@@ -69,30 +72,64 @@ def _alpha(tau, ta, tb, hold):
 
 
 @numba.njit(cache=True, inline="always")
+def _stage_c(order, st):
+    # stage times as fractions of the step
+    if st == 0:
+        return 0.0
+    if order == 4 and st == 3 or order == 3 and st == 2:
+        return 1.0
+    return 0.5
+
+
+@numba.njit(cache=True, inline="always")
+def _stage_b(order, st):
+    # weights of the stage velocities in the update
+    if order == 1:
+        return 1.0
+    if order == 2:
+        return 0.0 if st == 0 else 1.0
+    if order == 3:
+        return 4.0 / 6.0 if st == 1 else 1.0 / 6.0
+    return 2.0 / 6.0 if st == 1 or st == 2 else 1.0 / 6.0
+
+
+@numba.njit(cache=True, inline="always")
 def _rk_step(fa, fb, x, y, z, t, h, ta, tb, hold, order, method, M):
     """One step of the scheme ``order`` from (x, y, z) at time t; returns the new
     position and whether the first stage found an active voxel."""
-    a0 = _alpha(t, ta, tb, hold)
-    k1x, k1y, k1z, ins = _velocity(fa, fb, x, y, z, a0, method, M)
-    if order == 1:
-        return x + h * k1x, y + h * k1y, z + h * k1z, ins
-    a1 = _alpha(t + 0.5 * h, ta, tb, hold)
-    hh = 0.5 * h
-    k2x, k2y, k2z, _ = _velocity(fa, fb, x + hh * k1x, y + hh * k1y, z + hh * k1z, a1, method, M)
-    if order == 2:
-        return x + h * k2x, y + h * k2y, z + h * k2z, ins
-    a2 = _alpha(t + h, ta, tb, hold)
-    if order == 3:
-        k3x, k3y, k3z, _ = _velocity(fa, fb, x + h * (2.0 * k2x - k1x), y + h * (2.0 * k2y - k1y),
-                                     z + h * (2.0 * k2z - k1z), a2, method, M)
-        s = h / 6.0
-        return (x + s * (k1x + 4.0 * k2x + k3x), y + s * (k1y + 4.0 * k2y + k3y),
-                z + s * (k1z + 4.0 * k2z + k3z), ins)
-    k3x, k3y, k3z, _ = _velocity(fa, fb, x + hh * k2x, y + hh * k2y, z + hh * k2z, a1, method, M)
-    k4x, k4y, k4z, _ = _velocity(fa, fb, x + h * k3x, y + h * k3y, z + h * k3z, a2, method, M)
-    s = h / 6.0
-    return (x + s * (k1x + 2.0 * (k2x + k3x) + k4x), y + s * (k1y + 2.0 * (k2y + k3y) + k4y),
-            z + s * (k1z + 2.0 * (k2z + k3z) + k4z), ins)
+    px = x
+    py = y
+    pz = z
+    sx = 0.0
+    sy = 0.0
+    sz = 0.0
+    k1x = 0.0
+    k1y = 0.0
+    k1z = 0.0
+    ins = False
+    for st in range(order):
+        a = _alpha(t + _stage_c(order, st) * h, ta, tb, hold)
+        kx, ky, kz, si = _velocity(fa, fb, px, py, pz, a, method, M)
+        b = _stage_b(order, st)
+        sx += b * kx
+        sy += b * ky
+        sz += b * kz
+        if st == 0:
+            ins = si
+            k1x = kx
+            k1y = ky
+            k1z = kz
+        # the next stage's position
+        if order == 3 and st == 1:
+            px = x + h * (2.0 * kx - k1x)
+            py = y + h * (2.0 * ky - k1y)
+            pz = z + h * (2.0 * kz - k1z)
+        else:
+            c = 1.0 if (order == 4 and st == 2) else 0.5
+            px = x + c * h * kx
+            py = y + c * h * ky
+            pz = z + c * h * kz
+    return x + h * sx, y + h * sy, z + h * sz, ins
 
 
 @numba.njit(cache=True, parallel=True)

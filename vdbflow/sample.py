@@ -17,8 +17,8 @@ Two methods:
     contribute their stored values whether active or not (an inactive voxel of
     a leaf gives the leaf's stored inactive value, a voxel without leaf or tile
     gives the background, an active tile gives its value everywhere it covers).
-    The weighted sum is formed in float64 (OpenVDB forms the same sum as nested
-    lerps in the value type; the two agree to the value type's precision).
+    The interpolation is done in OpenVDB's order (along z, then y, then x), in
+    float64 (OpenVDB works in the value type; the two agree to its precision).
 ``"active"``
     The weights are renormalised over the active corners only, so that a point
     at the edge of the (dilated) active region keeps the velocity of the region
@@ -118,12 +118,40 @@ def _corner3(f, kind, o):
     return f[8][0], f[8][1], f[8][2], False
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
+def _lerp(a, b, w):
+    return a + (b - a) * w
+
+
+@numba.njit(cache=True, inline="always")
+def _tri(c000, c001, c010, c011, c100, c101, c110, c111, u, v, w):
+    # OpenVDB's BoxSampler order: along z, then y, then x
+    return _lerp(_lerp(_lerp(c000, c001, w), _lerp(c010, c011, w), v),
+                 _lerp(_lerp(c100, c101, w), _lerp(c110, c111, w), v), u)
+
+
+@numba.njit(cache=True, inline="always")
+def _renorm(m, u, v, w):
+    """Weights of the eight corners restricted to the active ones (bit n of ``m``
+    is corner n in the order 000 001 010 011 100 101 110 111), and their sum."""
+    w0 = (1.0 - u) * (1.0 - v) * (1.0 - w) if m & 1 else 0.0
+    w1 = (1.0 - u) * (1.0 - v) * w if m & 2 else 0.0
+    w2 = (1.0 - u) * v * (1.0 - w) if m & 4 else 0.0
+    w3 = (1.0 - u) * v * w if m & 8 else 0.0
+    w4 = u * (1.0 - v) * (1.0 - w) if m & 16 else 0.0
+    w5 = u * (1.0 - v) * w if m & 32 else 0.0
+    w6 = u * v * (1.0 - w) if m & 64 else 0.0
+    w7 = u * v * w if m & 128 else 0.0
+    return w0, w1, w2, w3, w4, w5, w6, w7, w0 + w1 + w2 + w3 + w4 + w5 + w6 + w7
+
+
+@numba.njit(cache=True, inline="always")
 def sample3(f, x, y, z, method):
     """Sample a 3-component field tuple at index position (x, y, z).
 
     Returns ``(vx, vy, vz, inside)`` in the grid's value units (float64).
     """
+    vals, amask = f[5], f[6]
     if not (abs(x) < _LIMIT and abs(y) < _LIMIT and abs(z) < _LIMIT):
         return float(f[8][0]), float(f[8][1]), float(f[8][2]), False
     fx = np.floor(x)
@@ -135,55 +163,92 @@ def sample3(f, x, y, z, method):
     u = x - fx
     v = y - fy
     w = z - fz
-    kind, base = _lookup(f, i0, j0, k0)
-    one_leaf = kind == 1 and (i0 & 7) != 7 and (j0 & 7) != 7 and (k0 & 7) != 7
-    tx = 0.0
-    ty = 0.0
-    tz = 0.0
-    ax = 0.0
-    ay = 0.0
-    az = 0.0
-    wsum = 0.0
-    inside = False
-    for a in range(2):
-        wa = u if a else 1.0 - u
-        for b in range(2):
-            wb = wa * (v if b else 1.0 - v)
-            for c in range(2):
-                wt = wb * (w if c else 1.0 - w)
-                if one_leaf:
-                    kd = 1
-                    o = base + a * 64 + b * 8 + c
-                elif a == 0 and b == 0 and c == 0:
-                    kd = kind
-                    o = base
-                else:
-                    kd, o = _lookup(f, i0 + a, j0 + b, k0 + c)
-                cx, cy, cz, act = _corner3(f, kd, o)
-                tx += wt * cx
-                ty += wt * cy
-                tz += wt * cz
-                if act:
-                    inside = True
-                    wsum += wt
-                    ax += wt * cx
-                    ay += wt * cy
-                    az += wt * cz
-    if method == 1 and wsum > 0.0:
-        return ax / wsum, ay / wsum, az / wsum, True
-    return tx, ty, tz, inside
+    kind, o = _lookup(f, i0, j0, k0)
+    if kind == 1 and (i0 & 7) != 7 and (j0 & 7) != 7 and (k0 & 7) != 7:
+        # all eight corners in one leaf: fixed strides in the atlas
+        m = (np.int64(amask[o]) | (np.int64(amask[o + 1]) << 1) | (np.int64(amask[o + 8]) << 2)
+             | (np.int64(amask[o + 9]) << 3) | (np.int64(amask[o + 64]) << 4)
+             | (np.int64(amask[o + 65]) << 5) | (np.int64(amask[o + 72]) << 6)
+             | (np.int64(amask[o + 73]) << 7))
+        if method == 1 and m != 0 and m != 255:
+            w0, w1, w2, w3, w4, w5, w6, w7, ws = _renorm(m, u, v, w)
+            if ws > 0.0:
+                r = 1.0 / ws
+                rx = (w0 * vals[o, 0] + w1 * vals[o + 1, 0] + w2 * vals[o + 8, 0] + w3 * vals[o + 9, 0]
+                      + w4 * vals[o + 64, 0] + w5 * vals[o + 65, 0] + w6 * vals[o + 72, 0]
+                      + w7 * vals[o + 73, 0]) * r
+                ry = (w0 * vals[o, 1] + w1 * vals[o + 1, 1] + w2 * vals[o + 8, 1] + w3 * vals[o + 9, 1]
+                      + w4 * vals[o + 64, 1] + w5 * vals[o + 65, 1] + w6 * vals[o + 72, 1]
+                      + w7 * vals[o + 73, 1]) * r
+                rz = (w0 * vals[o, 2] + w1 * vals[o + 1, 2] + w2 * vals[o + 8, 2] + w3 * vals[o + 9, 2]
+                      + w4 * vals[o + 64, 2] + w5 * vals[o + 65, 2] + w6 * vals[o + 72, 2]
+                      + w7 * vals[o + 73, 2]) * r
+                return rx, ry, rz, True
+        rx = _tri(np.float64(vals[o, 0]), vals[o + 1, 0], vals[o + 8, 0], vals[o + 9, 0],
+                  vals[o + 64, 0], vals[o + 65, 0], vals[o + 72, 0], vals[o + 73, 0], u, v, w)
+        ry = _tri(np.float64(vals[o, 1]), vals[o + 1, 1], vals[o + 8, 1], vals[o + 9, 1],
+                  vals[o + 64, 1], vals[o + 65, 1], vals[o + 72, 1], vals[o + 73, 1], u, v, w)
+        rz = _tri(np.float64(vals[o, 2]), vals[o + 1, 2], vals[o + 8, 2], vals[o + 9, 2],
+                  vals[o + 64, 2], vals[o + 65, 2], vals[o + 72, 2], vals[o + 73, 2], u, v, w)
+        return rx, ry, rz, m != 0
+    return _sample3_general(f, i0, j0, k0, u, v, w, kind, o, method)
+
+
+@numba.njit(cache=True, inline="always")
+def _corner3(f, kind, o):
+    if kind == 1:
+        return np.float64(f[5][o, 0]), np.float64(f[5][o, 1]), np.float64(f[5][o, 2]), f[6][o]
+    if kind == 2:
+        return np.float64(f[7][o, 0]), np.float64(f[7][o, 1]), np.float64(f[7][o, 2]), True
+    return np.float64(f[8][0]), np.float64(f[8][1]), np.float64(f[8][2]), False
+
+
+@numba.njit(cache=True)
+def _sample3_general(f, i0, j0, k0, u, v, w, kind, o, method):
+    """The eight corners looked up one by one (cells across leaves, tiles, background)."""
+    kd = kind
+    x000, y000, z000, a0 = _corner3(f, kd, o)
+    kd, o = _lookup(f, i0, j0, k0 + 1)
+    x001, y001, z001, a1 = _corner3(f, kd, o)
+    kd, o = _lookup(f, i0, j0 + 1, k0)
+    x010, y010, z010, a2 = _corner3(f, kd, o)
+    kd, o = _lookup(f, i0, j0 + 1, k0 + 1)
+    x011, y011, z011, a3 = _corner3(f, kd, o)
+    kd, o = _lookup(f, i0 + 1, j0, k0)
+    x100, y100, z100, a4 = _corner3(f, kd, o)
+    kd, o = _lookup(f, i0 + 1, j0, k0 + 1)
+    x101, y101, z101, a5 = _corner3(f, kd, o)
+    kd, o = _lookup(f, i0 + 1, j0 + 1, k0)
+    x110, y110, z110, a6 = _corner3(f, kd, o)
+    kd, o = _lookup(f, i0 + 1, j0 + 1, k0 + 1)
+    x111, y111, z111, a7 = _corner3(f, kd, o)
+    m = (np.int64(a0) | (np.int64(a1) << 1) | (np.int64(a2) << 2) | (np.int64(a3) << 3)
+         | (np.int64(a4) << 4) | (np.int64(a5) << 5) | (np.int64(a6) << 6) | (np.int64(a7) << 7))
+    if method == 1 and m != 0 and m != 255:
+        w0, w1, w2, w3, w4, w5, w6, w7, ws = _renorm(m, u, v, w)
+        if ws > 0.0:
+            r = 1.0 / ws
+            return ((w0 * x000 + w1 * x001 + w2 * x010 + w3 * x011 + w4 * x100 + w5 * x101
+                     + w6 * x110 + w7 * x111) * r,
+                    (w0 * y000 + w1 * y001 + w2 * y010 + w3 * y011 + w4 * y100 + w5 * y101
+                     + w6 * y110 + w7 * y111) * r,
+                    (w0 * z000 + w1 * z001 + w2 * z010 + w3 * z011 + w4 * z100 + w5 * z101
+                     + w6 * z110 + w7 * z111) * r, True)
+    return (_tri(x000, x001, x010, x011, x100, x101, x110, x111, u, v, w),
+            _tri(y000, y001, y010, y011, y100, y101, y110, y111, u, v, w),
+            _tri(z000, z001, z010, z011, z100, z101, z110, z111, u, v, w), m != 0)
 
 
 @numba.njit(cache=True, inline="always")
 def _corner1(f, kind, o):
     if kind == 1:
-        return f[5][o, 0], f[6][o]
+        return np.float64(f[5][o, 0]), f[6][o]
     if kind == 2:
-        return f[7][o, 0], True
-    return f[8][0], False
+        return np.float64(f[7][o, 0]), True
+    return np.float64(f[8][0]), False
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def sample1(f, x, y, z, method):
     """Sample a scalar field tuple at index position (x, y, z): ``(value, inside)``."""
     if not (abs(x) < _LIMIT and abs(y) < _LIMIT and abs(z) < _LIMIT):
@@ -197,26 +262,30 @@ def sample1(f, x, y, z, method):
     u = x - fx
     v = y - fy
     w = z - fz
-    t = 0.0
-    s = 0.0
-    wsum = 0.0
-    inside = False
-    for a in range(2):
-        wa = u if a else 1.0 - u
-        for b in range(2):
-            wb = wa * (v if b else 1.0 - v)
-            for c in range(2):
-                wt = wb * (w if c else 1.0 - w)
-                kd, o = _lookup(f, i0 + a, j0 + b, k0 + c)
-                cv, act = _corner1(f, kd, o)
-                t += wt * cv
-                if act:
-                    inside = True
-                    wsum += wt
-                    s += wt * cv
-    if method == 1 and wsum > 0.0:
-        return s / wsum, True
-    return t, inside
+    kd, o = _lookup(f, i0, j0, k0)
+    c0, a0 = _corner1(f, kd, o)
+    kd, o = _lookup(f, i0, j0, k0 + 1)
+    c1, a1 = _corner1(f, kd, o)
+    kd, o = _lookup(f, i0, j0 + 1, k0)
+    c2, a2 = _corner1(f, kd, o)
+    kd, o = _lookup(f, i0, j0 + 1, k0 + 1)
+    c3, a3 = _corner1(f, kd, o)
+    kd, o = _lookup(f, i0 + 1, j0, k0)
+    c4, a4 = _corner1(f, kd, o)
+    kd, o = _lookup(f, i0 + 1, j0, k0 + 1)
+    c5, a5 = _corner1(f, kd, o)
+    kd, o = _lookup(f, i0 + 1, j0 + 1, k0)
+    c6, a6 = _corner1(f, kd, o)
+    kd, o = _lookup(f, i0 + 1, j0 + 1, k0 + 1)
+    c7, a7 = _corner1(f, kd, o)
+    m = (np.int64(a0) | (np.int64(a1) << 1) | (np.int64(a2) << 2) | (np.int64(a3) << 3)
+         | (np.int64(a4) << 4) | (np.int64(a5) << 5) | (np.int64(a6) << 6) | (np.int64(a7) << 7))
+    if method == 1 and m != 0 and m != 255:
+        w0, w1, w2, w3, w4, w5, w6, w7, ws = _renorm(m, u, v, w)
+        if ws > 0.0:
+            return (w0 * c0 + w1 * c1 + w2 * c2 + w3 * c3 + w4 * c4 + w5 * c5 + w6 * c6
+                    + w7 * c7) / ws, True
+    return _tri(c0, c1, c2, c3, c4, c5, c6, c7, u, v, w), m != 0
 
 
 @numba.njit(cache=True, parallel=True)
@@ -361,7 +430,10 @@ def as_points(xyz, what: str = "xyz_ws") -> np.ndarray:
         raise VdbflowError(f"{what} must have shape (N, 3), got {p.shape}")
     if not (np.issubdtype(p.dtype, np.floating) or np.issubdtype(p.dtype, np.integer)):
         raise VdbflowError(f"{what} must be numeric, got dtype {p.dtype}")
-    return np.ascontiguousarray(p, dtype=np.float64)
+    p = np.ascontiguousarray(p, dtype=np.float64)
+    if not np.all(np.isfinite(p)):
+        raise VdbflowError(f"{what} contains non-finite coordinates (NaN or infinity)")
+    return p
 
 
 def sample(grid: SparseGrid, xyz_ws, *, method: str = "trilinear"):
