@@ -114,3 +114,19 @@ def test_read_animated_usd_camera(tmp_path):
         read_usd_camera(tmp_path / "cam.usda", "/World")
     with pytest.raises(CameraError, match="no such USD file"):
         read_usd_camera(tmp_path / "nope.usda")
+
+
+def test_demo_bird_camera(tmp_path):
+    from vdbflow import scenes
+
+    path = scenes.write_bird_scene(tmp_path / "bird.usda", frames=3)
+    track = read_usd_camera(path, scenes.CAMERA)
+    np.testing.assert_allclose(track.times, np.array([1, 2, 3]) / scenes.FPS)
+    for f in (1, 2, 3):
+        cam = track.at(f / scenes.FPS)
+        np.testing.assert_allclose(cam.camera_to_world, scenes.camera_matrix(f), atol=1e-9)
+        assert cam.focal_length == 35 and cam.aspect == pytest.approx(16 / 9)
+        px, depth = cam.world_to_pixel(scenes.bird_points(f), 1920, 1080)
+        # the tracking camera frames the bird: in front, inside the image
+        assert np.all(depth > 40) and np.all(depth < 80)
+        assert np.all((px >= 0) & (px <= [1920, 1080]))

@@ -116,3 +116,27 @@ def test_depth_exr(tmp_path):
     s = stroke([[10, 10], [20, 50], [30, 50], [90, 90]], name="z")
     (lifted,) = lift_strokes([s], CAM, depth=tmp_path / "z.exr")
     np.testing.assert_allclose(CAM.world_to_screen(lifted.points)[1], 6.0)
+
+
+def test_lines_drawn_on_the_bird_lie_on_it():
+    from scipy.spatial import cKDTree
+
+    from vdbflow import scenes
+
+    pts = scenes.bird_points(1)
+    xf = Transform.uniform(0.5)
+    ijk = np.unique(np.floor(xf.world_to_index(pts) + 0.5).astype(np.int64), axis=0)
+    # a one-voxel halo, as the exporter's dilation would give
+    off = np.array([[i, j, k] for i in (-1, 0, 1) for j in (-1, 0, 1) for k in (-1, 0, 1)])
+    ijk = np.unique((ijk[:, None, :] + off[None]).reshape(-1, 3), axis=0)
+    g = SparseGrid.from_coords(ijk, np.zeros((len(ijk), 3), np.float32), transform=xf, name="vel")
+    cam = Camera(scenes.camera_matrix(1), focal_length=35, horizontal_aperture=36, vertical_aperture=20.25,
+                 clipping_range=(1, 2000))
+    px, _ = cam.world_to_pixel(pts, 960, 540)
+    centre = px.mean(axis=0)
+    s = Stroke2D(centre + np.array([[-20, 0], [-10, 2], [0, 0], [10, -2.0]]), canvas=(960, 540), name="on-body")
+    (lifted,) = lift_strokes([s], cam, field=g)
+    d, _ = cKDTree(pts).query(lifted.points)
+    assert d.max() < 2.0  # on the surface's halo, not somewhere along the ray
+    _, z = cam.world_to_screen(lifted.points)
+    assert np.all(z < 60)  # in front of the bird's centre line
