@@ -1,0 +1,226 @@
+"""The history window (thesis section 4.3): velocity that outlives the geometry.
+
+This module owns :class:`HistoryWindow` (the settings) and :class:`WindowState`
+(the merged grid after some substeps).  Each substep the window becomes
+``merge(window, grid_t)``: voxels active in the newer grid replace the older
+values, every other voxel keeps the last value it had, so points left behind
+a moving character keep following its past motion (contrails, trails, hair).
+
+* ``max_age`` (substeps) deactivates voxels that have not been refreshed for
+  more than that many merges;
+* ``shift`` moves the remembered voxels before each merge -- a constant offset
+  per merge in index voxels, or a callable giving the world position of a
+  moving reference (a camera) at a time.  Only whole voxels are applied; the
+  fractional remainder is carried to the next merge, so nothing is resampled.
+
+The merge works leaf by leaf on the atlas (a union of sorted leaf keys), so it
+costs time proportional to the active voxels, never to the bounding box.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+
+from .errors import TransformMismatchError, VdbflowError
+from .grid import SparseGrid, keys_to_leaf, leaf_keys
+from .limits import check_allocation
+
+__all__ = ["HistoryWindow", "WindowState"]
+
+
+@dataclass(frozen=True, eq=False)
+class WindowState:
+    """The window after some merges (frozen).
+
+    Attributes
+    ----------
+    grid : SparseGrid
+        The merged velocity grid (leaves only; tiles of the inputs are expanded).
+    ages : ndarray of shape (L, 8, 8, 8), int32
+        Merges since each voxel was last refreshed (0 = active in the latest grid),
+        aligned with ``grid``'s leaves; meaningless where the voxel is inactive.
+    carry : ndarray of shape (3,), float64
+        Fractional shift (index voxels) not applied yet.
+    time : float or None
+        Time of the latest merged grid (``grid.metadata['vdbflow_time']`` or the
+        time passed to :meth:`HistoryWindow.merge`).
+    merges : int
+        Number of grids merged so far.
+    """
+
+    grid: SparseGrid
+    ages: np.ndarray
+    carry: np.ndarray
+    time: float | None
+    merges: int
+
+
+def _as_offset(v, what: str) -> np.ndarray:
+    a = np.asarray(v, dtype=np.float64)
+    if a.shape != (3,) or not np.all(np.isfinite(a)):
+        raise VdbflowError(f"{what} must be three finite numbers, got {v!r}")
+    return a
+
+
+@dataclass(frozen=True)
+class HistoryWindow:
+    """Settings of the history window.
+
+    Parameters
+    ----------
+    max_age : int or None
+        Deactivate voxels not refreshed for more than this many substeps
+        (None keeps them forever).
+    shift : None, array-like of shape (3,), or callable
+        ``(3,)``: a constant offset in index voxels applied to the remembered
+        voxels at every merge (fractional parts are accumulated).  A callable
+        ``shift(time) -> (3,)`` gives the world position of a moving reference
+        (e.g. the camera); the window moves by its change between merges.
+    """
+
+    max_age: int | None = None
+    shift: object = None
+
+    def __post_init__(self) -> None:
+        if self.max_age is not None:
+            ok = isinstance(self.max_age, (int, np.integer, float, np.floating)) and not isinstance(self.max_age, bool)
+            if not ok or not np.isfinite(self.max_age) or self.max_age < 0 or int(self.max_age) != self.max_age:
+                raise VdbflowError(f"max_age must be a whole number of substeps >= 0 (or None), got {self.max_age!r}")
+            object.__setattr__(self, "max_age", int(self.max_age))
+        if self.shift is not None and not callable(self.shift):
+            object.__setattr__(self, "shift", tuple(_as_offset(self.shift, "shift")))
+
+    # -- the step ------------------------------------------------------------------------
+    def start(self, grid: SparseGrid, *, time: float | None = None) -> WindowState:
+        """The window holding just ``grid``."""
+        return self.merge(None, grid, time=time)
+
+    def merge(self, window: WindowState | None, grid: SparseGrid, *, time: float | None = None) -> WindowState:
+        """``merge(window, grid)``: the newer grid's active voxels replace, the others age.
+
+        Parameters
+        ----------
+        window : WindowState or None
+            The window so far (None starts a new one from ``grid``).
+        grid : SparseGrid
+            The next substep's velocity grid, on the window's transform.
+        time : float, optional
+            The grid's time in seconds (default: its ``vdbflow_time`` metadata);
+            needed only by a callable ``shift``.
+
+        Returns
+        -------
+        WindowState
+        """
+        if not isinstance(grid, SparseGrid):
+            raise VdbflowError(f"merge needs a vdbflow.SparseGrid, got {type(grid).__name__}")
+        if time is None and "vdbflow_time" in grid.metadata:
+            time = float(grid.metadata["vdbflow_time"])
+        grid = grid.expand_tiles()
+        if window is None:
+            ages = np.zeros(grid.leaf_masks.shape, np.int32)
+            return WindowState(grid=grid, ages=_ro(ages), carry=_ro(np.zeros(3)), time=time, merges=1)
+        old = window.grid
+        if old.transform != grid.transform:
+            raise TransformMismatchError(
+                f"history window: grid {grid.name!r} has transform {grid.transform.describe()}, "
+                f"the window {old.transform.describe()}")
+        if old.value_type != grid.value_type:
+            raise VdbflowError(f"history window: grid {grid.name!r} holds {grid.value_type}, "
+                               f"the window {old.value_type}")
+        # 1. move the remembered voxels
+        d = self._shift_voxels(window, grid, time)
+        total = window.carry + d
+        whole = np.rint(total).astype(np.int64)
+        carry = total - whole
+        o_org, o_val, o_msk, o_age = old.leaf_origins, old.leaf_values, old.leaf_masks, window.ages
+        if np.any(whole):
+            o_org, o_val, o_msk, o_age = _translate(old, window.ages, whole)
+        # 2. union of leaves
+        bg = grid.background
+        ka = leaf_keys(o_org.astype(np.int64) >> 3)
+        kb = leaf_keys(grid.leaf_origins.astype(np.int64) >> 3)
+        keys = np.union1d(ka, kb)
+        U = len(keys)
+        check_allocation(U * 512 * (grid.dtype.itemsize * grid.components + 5), "the history window")
+        ia = np.searchsorted(keys, ka)
+        ib = np.searchsorted(keys, kb)
+        vshape = o_val.shape[4:]
+        vals = np.empty((U, 8, 8, 8, *vshape), grid.dtype)
+        vals[...] = bg
+        msk = np.zeros((U, 8, 8, 8), np.bool_)
+        age = np.zeros((U, 8, 8, 8), np.int32)
+        vals[ia] = o_val
+        msk[ia] = o_msk
+        age[ia] = o_age + 1
+        # 3. the newer grid: active voxels replace; its inactive voxels fill what the window lacks
+        base_m = msk[ib]
+        new_m = grid.leaf_masks
+        take = new_m | ~base_m
+        if vshape:
+            vals[ib] = np.where(take[..., None], grid.leaf_values, vals[ib])
+        else:
+            vals[ib] = np.where(take, grid.leaf_values, vals[ib])
+        msk[ib] = base_m | new_m
+        age[ib] = np.where(new_m, 0, age[ib])
+        # 4. forget stale voxels
+        if self.max_age is not None:
+            stale = msk & (age > self.max_age)
+            if stale.any():
+                msk &= ~stale
+                vals[stale] = bg
+        keep = msk.reshape(U, -1).any(axis=1)
+        if not keep.all():
+            keys, vals, msk, age = keys[keep], vals[keep], msk[keep], age[keep]
+        origins = (keys_to_leaf(keys) << 3).astype(np.int32)
+        merged = SparseGrid(name=grid.name, transform=grid.transform, value_type=grid.value_type,
+                            leaf_origins=origins, leaf_values=vals, leaf_masks=msk, background=bg,
+                            grid_class=grid.grid_class, vector_type=grid.vector_type,
+                            metadata=grid.metadata)
+        return WindowState(grid=merged, ages=_ro(age), carry=_ro(carry), time=time,
+                           merges=window.merges + 1)
+
+    def _shift_voxels(self, window: WindowState, grid: SparseGrid, time) -> np.ndarray:
+        if self.shift is None:
+            return np.zeros(3)
+        if not callable(self.shift):
+            return np.asarray(self.shift, np.float64)
+        if time is None or window.time is None:
+            raise VdbflowError("a callable history-window shift needs the grids' times "
+                               "(vdbflow_time metadata or merge(..., time=))")
+        a = _as_offset(self.shift(window.time), "shift(time)")
+        b = _as_offset(self.shift(time), "shift(time)")
+        return grid.transform.vector_to_index(b - a)
+
+
+def _ro(a: np.ndarray) -> np.ndarray:
+    a = np.ascontiguousarray(a)
+    a.setflags(write=False)
+    return a
+
+
+def _translate(grid: SparseGrid, ages: np.ndarray, d: np.ndarray):
+    """The active voxels of ``grid`` (and their ages) moved by whole voxels ``d``."""
+    d = np.asarray(d, np.int64)
+    if not np.any(d & 7):  # whole leaves: move the origins, keep the blocks
+        return ((grid.leaf_origins.astype(np.int64) + d).astype(np.int32), grid.leaf_values,
+                grid.leaf_masks, ages)
+    l, x, y, z = np.nonzero(grid.leaf_masks)
+    ijk = grid.leaf_origins[l].astype(np.int64) + np.stack([x, y, z], axis=1) + d
+    lk = leaf_keys(ijk >> 3)
+    keys, inv = np.unique(lk, return_inverse=True)
+    inv = inv.reshape(-1)
+    n = len(keys)
+    check_allocation(n * 512 * (grid.dtype.itemsize * grid.components + 5), "shifting the history window")
+    vals = np.empty((n, 8, 8, 8, *grid.leaf_values.shape[4:]), grid.dtype)
+    vals[...] = grid.background
+    msk = np.zeros((n, 8, 8, 8), np.bool_)
+    age = np.zeros((n, 8, 8, 8), np.int32)
+    loc = ijk & 7
+    vals[inv, loc[:, 0], loc[:, 1], loc[:, 2]] = grid.leaf_values[l, x, y, z]
+    msk[inv, loc[:, 0], loc[:, 1], loc[:, 2]] = True
+    age[inv, loc[:, 0], loc[:, 1], loc[:, 2]] = ages[l, x, y, z]
+    return (keys_to_leaf(keys) << 3).astype(np.int32), vals, msk, age
