@@ -91,6 +91,31 @@ def test_subpaths_polys_and_rect(svg_file):
     assert p[:, 1].min() == pytest.approx(25) and p[:, 1].max() == pytest.approx(55)
 
 
+def test_inkscape_style_file(tmp_path):
+    p = tmp_path / "ink.svg"
+    p.write_text("""<?xml version="1.0" encoding="UTF-8" standalone="no"?>
+<svg xmlns:inkscape="http://www.inkscape.org/namespaces/inkscape" xmlns="http://www.w3.org/2000/svg"
+     width="210mm" height="100mm" viewBox="0 0 210 100">
+  <defs><linearGradient id="lg"><stop offset="0" style="stop-color:#000"/></linearGradient></defs>
+  <g inkscape:groupmode="layer" id="layer1" transform="translate(-10,5)">
+    <path style="fill:none;stroke:#ff0000;stroke-width:2;stroke-opacity:0.8" id="trail"
+          d="m 20,20 c 10,0 20,10 30,10 s 20,-10 30,-10 h 20 v 10 z" data-depth="4"/>
+    <text x="10" y="10">a caption</text>
+    <circle style="fill:url(#lg);stroke:#00f" cx="100" cy="50" r="5" id="dot"/>
+  </g>
+</svg>""")
+    kf = read_keyframe(p)
+    mm = 96 / 25.4  # svgelements' default: 96 px per inch
+    assert kf.width == pytest.approx(210 * mm, rel=1e-5) and kf.height == pytest.approx(100 * mm, rel=1e-5)
+    trail, dot = kf.strokes
+    assert trail.name == "trail" and trail.closed and trail.depth == 4
+    assert trail.style.width == pytest.approx(2 * mm, rel=1e-5) and trail.style.opacity == pytest.approx(0.8)
+    np.testing.assert_allclose(trail.points[0], [10 * mm, 25 * mm], rtol=1e-5)  # relative commands, transform, units
+    # the smooth cubic reflects the previous control point
+    np.testing.assert_allclose(trail.points[4], np.array([50, 35]) * mm, rtol=1e-5)
+    assert dot.style.fill is None  # gradients are not drawn
+
+
 def test_json_round_trip(svg_file, tmp_path):
     kf = read_keyframe(svg_file)
     out = tmp_path / "key.json"

@@ -207,6 +207,11 @@ def read_svg(path) -> KeyFrame:
         opacity = _float_attr(el, "opacity", p, 1.0)
         sc = _svg_color(el.stroke)
         fc = _svg_color(el.fill)
+        # a paint server (gradient, pattern) is not drawn: treat it as no paint
+        if str(el.values.get("stroke", "")).strip().startswith("url("):
+            sc = None
+        if str(el.values.get("fill", "")).strip().startswith("url("):
+            fc = None
         # the 8-bit alpha of a parsed colour loses precision: prefer the attributes
         if sc and el.values.get("stroke-opacity") is not None:
             sc = sc[0], _float_attr(el, "stroke-opacity", p)
