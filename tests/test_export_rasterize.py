@@ -119,7 +119,7 @@ def test_band_radius_and_capacity_growth():
     d2 = (np.maximum(np.abs(g[:, 0]) - 20, 0) ** 2 + np.maximum(np.abs(g[:, 1]) - 20, 0) ** 2 + g[:, 2] ** 2)
     assert set(map(tuple, c)) == set(map(tuple, g[d2 <= 4]))
     assert t.capacity >= n > 64
-    np.testing.assert_array_equal(t.vectors(), np.tile([0.0, 0.0, 2.5], (n, 1)))
+    np.testing.assert_allclose(t.vectors(), np.tile([0.0, 0.0, 2.5], (n, 1)), rtol=1e-12)
 
 
 def _cube(lo, hi):
@@ -170,4 +170,4 @@ def test_every_voxel_within_band(rng, band):
     tris = rng.integers(0, 30, size=(20, 3))
     t = VoxelTable()
     rasterize_band(t, pts, np.zeros_like(pts), tris, band=band)
-    assert np.all(t.dist2[: t.n] <= band * band + 1e-12)
+    assert np.all(t.dist2[: t.n] <= band * band * (1 + 1e-9))

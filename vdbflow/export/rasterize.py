@@ -101,46 +101,123 @@ def closest_point_barycentric(px, py, pz, ax, ay, az, bx, by, bz, cx, cy, cz):
 
 @numba.njit(cache=True)
 def _band_kernel(pts, vel, tris, band, slot_keys, slot_idx, bits, keys, values, dist2, gen, n, capacity):
-    b2 = band * band
+    """Per triangle: the voxel centres within ``band`` of it, nearest triangle wins.
+
+    Candidates are limited to the triangle's bounding sphere grown by ``band``
+    (a k-interval per (i, j) column) and to the slab ``|n . (p - a)| <= band``.
+    The closest point is found from three dot products per voxel: the plane
+    projection's barycentrics when inside, else the nearest of the three edges
+    (a triangle is convex, so the nearest point of its boundary is then the
+    nearest point overall).  Degenerate triangles use the edges only.
+    A voxel at exactly ``band`` counts as inside (a relative 1e-10 tolerance
+    absorbs rounding).
+    """
+    b2 = band * band * (1.0 + 1e-10)
     for t in range(tris.shape[0]):
         ia, ib, ic = tris[t, 0], tris[t, 1], tris[t, 2]
         ax, ay, az = pts[ia, 0], pts[ia, 1], pts[ia, 2]
-        bx, by, bz = pts[ib, 0], pts[ib, 1], pts[ib, 2]
-        cx, cy, cz = pts[ic, 0], pts[ic, 1], pts[ic, 2]
-        # plane of the triangle, for a cheap rejection
-        ux, uy, uz = bx - ax, by - ay, bz - az
-        wx, wy, wz = cx - ax, cy - ay, cz - az
-        nx, ny, nz = uy * wz - uz * wy, uz * wx - ux * wz, ux * wy - uy * wx
+        e0x, e0y, e0z = pts[ib, 0] - ax, pts[ib, 1] - ay, pts[ib, 2] - az
+        e1x, e1y, e1z = pts[ic, 0] - ax, pts[ic, 1] - ay, pts[ic, 2] - az
+        d00 = e0x * e0x + e0y * e0y + e0z * e0z
+        d01 = e0x * e1x + e0y * e1y + e0z * e1z
+        d11 = e1x * e1x + e1y * e1y + e1z * e1z
+        e2e2 = d00 - 2.0 * d01 + d11
+        e0e2 = d01 - d00
+        det = d00 * d11 - d01 * d01
+        flat = not (det > 1e-12 * max(d00 * d11, 1e-300))
+        inv = 0.0 if flat else 1.0 / det
+        nx, ny, nz = e0y * e1z - e0z * e1y, e0z * e1x - e0x * e1z, e0x * e1y - e0y * e1x
         nl = math.sqrt(nx * nx + ny * ny + nz * nz)
-        plane = nl > 1e-12
-        if plane:
+        if not flat:
             nx, ny, nz = nx / nl, ny / nl, nz / nl
-        i0 = int(math.ceil(min(ax, bx, cx) - band))
-        i1 = int(math.floor(max(ax, bx, cx) + band))
-        j0 = int(math.ceil(min(ay, by, cy) - band))
-        j1 = int(math.floor(max(ay, by, cy) + band))
-        k0 = int(math.ceil(min(az, bz, cz) - band))
-        k1 = int(math.floor(max(az, bz, cz) + band))
+        inv00 = 1.0 / d00 if d00 > 0.0 else 0.0
+        inv11 = 1.0 / d11 if d11 > 0.0 else 0.0
+        inv22 = 1.0 / e2e2 if e2e2 > 0.0 else 0.0
+        # bounding sphere about the centroid, grown by the band
+        cx = ax + (e0x + e1x) / 3.0
+        cy = ay + (e0y + e1y) / 3.0
+        cz = az + (e0z + e1z) / 3.0
+        r2 = (ax - cx) ** 2 + (ay - cy) ** 2 + (az - cz) ** 2
+        r2 = max(r2, (ax + e0x - cx) ** 2 + (ay + e0y - cy) ** 2 + (az + e0z - cz) ** 2)
+        r2 = max(r2, (ax + e1x - cx) ** 2 + (ay + e1y - cy) ** 2 + (az + e1z - cz) ** 2)
+        big = math.sqrt(r2) + band
+        big2 = big * big
+        i0 = int(math.ceil(cx - big))
+        i1 = int(math.floor(cx + big))
+        j0 = int(math.ceil(cy - big))
+        j1 = int(math.floor(cy + big))
+        use_slab = (not flat) and abs(nz) > 0.3
         for i in range(i0, i1 + 1):
+            dx = i - cx
             for j in range(j0, j1 + 1):
+                dy = j - cy
+                rem = big2 - dx * dx - dy * dy
+                if rem < 0.0:
+                    continue
+                hk = math.sqrt(rem)
+                zlo = cz - hk
+                zhi = cz + hk
+                if use_slab:
+                    sij = nx * (i - ax) + ny * (j - ay)
+                    za = az + (-band - sij) / nz
+                    zb = az + (band - sij) / nz
+                    if za > zb:
+                        za, zb = zb, za
+                    zlo = max(zlo, za)
+                    zhi = min(zhi, zb)
+                k0 = int(math.ceil(zlo))
+                k1 = int(math.floor(zhi))
                 for k in range(k0, k1 + 1):
-                    px, py, pz = float(i), float(j), float(k)
-                    if plane:
-                        dp = (px - ax) * nx + (py - ay) * ny + (pz - az) * nz
+                    vx, vy, vz = i - ax, j - ay, k - az
+                    dp = 0.0
+                    if not flat:
+                        dp = vx * nx + vy * ny + vz * nz
                         if dp * dp > b2:
                             continue
-                    u, v, w = closest_point_barycentric(px, py, pz, ax, ay, az, bx, by, bz, cx, cy, cz)
-                    qx = u * ax + v * bx + w * cx - px
-                    qy = u * ay + v * by + w * cy - py
-                    qz = u * az + v * bz + w * cz - pz
-                    d2 = qx * qx + qy * qy + qz * qz
+                    d20 = vx * e0x + vy * e0y + vz * e0z
+                    d21 = vx * e1x + vy * e1y + vz * e1z
+                    u = 1.0
+                    v = 0.0
+                    w = 0.0
+                    d2 = 0.0
+                    inside = False
+                    if not flat:
+                        v = (d11 * d20 - d01 * d21) * inv
+                        w = (d00 * d21 - d01 * d20) * inv
+                        u = 1.0 - v - w
+                        inside = u >= 0.0 and v >= 0.0 and w >= 0.0
+                        d2 = dp * dp
+                    if not inside:
+                        vv = vx * vx + vy * vy + vz * vz
+                        # edge ab
+                        s0 = min(max(d20 * inv00, 0.0), 1.0)
+                        q0 = vv - 2.0 * s0 * d20 + s0 * s0 * d00
+                        # edge ac
+                        s1 = min(max(d21 * inv11, 0.0), 1.0)
+                        q1 = vv - 2.0 * s1 * d21 + s1 * s1 * d11
+                        # edge bc: p - b = v - e0, direction e2 = e1 - e0
+                        pe = (d21 - d20) - e0e2
+                        s2 = min(max(pe * inv22, 0.0), 1.0)
+                        q2 = (vv - 2.0 * d20 + d00) - 2.0 * s2 * pe + s2 * s2 * e2e2
+                        if q0 <= q1 and q0 <= q2:
+                            u, v, w = 1.0 - s0, s0, 0.0
+                        elif q1 <= q2:
+                            u, v, w = 1.0 - s1, 0.0, s1
+                        else:
+                            u, v, w = 0.0, 1.0 - s2, s2
+                        # the distance again, from the point itself (no cancellation)
+                        rx = vx - v * e0x - w * e1x
+                        ry = vy - v * e0y - w * e1y
+                        rz = vz - v * e0z - w * e1z
+                        d2 = rx * rx + ry * ry + rz * rz
                     if d2 > b2:
                         continue
-                    idx, new = find_or_insert(slot_keys, slot_idx, bits, _key(i, j, k), n)
+                    key = _key(i, j, k)
+                    idx, new = find_or_insert(slot_keys, slot_idx, bits, key, n)
                     if new:
                         if n >= capacity:
                             return -1
-                        keys[n] = _key(i, j, k)
+                        keys[n] = key
                         gen[n] = 0
                         n += 1
                     elif d2 >= dist2[idx]:
