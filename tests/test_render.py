@@ -116,3 +116,27 @@ def test_strokes_over_time():
     np.testing.assert_allclose(frames[2][1].points, b.points + [0, 2, 0])
     with pytest.raises(RenderError, match="expected"):
         strokes_over_time([a], xyz)
+
+
+def test_occluder_hides_what_is_behind_the_field():
+    from vdbflow.grid import SparseGrid
+    from vdbflow.transform import Transform
+
+    # a slab of active voxels around z = 0, covering the middle of the image (x in -1..1)
+    r = np.arange(-4, 5)
+    ijk = np.stack(np.meshgrid(r, np.arange(-20, 21), [-1, 0, 1], indexing="ij"), axis=-1).reshape(-1, 3)
+    field = SparseGrid.from_coords(ijk, np.zeros((len(ijk), 3), np.float32), transform=Transform.uniform(0.25))
+    behind = Stroke(np.array([[-5.0, 0.5, -3], [5.0, 0.5, -3]]), degree=1, style=RED, name="behind")
+    front = Stroke(np.array([[-5.0, -0.5, 3], [5.0, -0.5, 3]]), degree=1, style=BLUE, name="front")
+    on = Stroke(np.array([[-0.8, 0.0, 0.375], [0.8, 0.0, 0.375]]), degree=1, style=RED, name="on")  # on its face
+    img, items = render_frame([behind, front, on], CAM, W, H, per_span=200, occluder=field)
+    hx = W / 2  # image centre column
+    ph, _ = CAM.world_to_pixel([[0, 0.5, -3]], W, H)
+    pf, _ = CAM.world_to_pixel([[0, -0.5, 3]], W, H)
+    row_b, row_f = int(ph[0, 1]), int(pf[0, 1])
+    assert img[row_b, int(hx), 3] == 0  # hidden behind the slab
+    assert img[row_b, 50, 3] > 0.9  # visible beside it
+    assert img[row_f, int(hx), 3] > 0.9  # the stroke in front stays whole
+    assert img[H // 2, int(hx), 3] > 0.9  # a line drawn on the field is not hidden by it
+    names = [it.name for it in items]
+    assert names.count("behind") == 1 and len(next(it for it in items if it.name == "behind").polylines) == 2

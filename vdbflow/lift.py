@@ -38,7 +38,7 @@ from .grid import SparseGrid, leaf_keys
 from .limits import check_allocation
 from .strokes import Stroke, Stroke2D
 
-__all__ = ["lift_strokes", "first_active_hit", "ActiveSet"]
+__all__ = ["lift_strokes", "first_active_hit", "occluded", "ActiveSet"]
 
 
 class ActiveSet:
@@ -144,6 +144,59 @@ def first_active_hit(grid: SparseGrid | ActiveSet, origins_ws, directions_ws, *,
         idx = idx[t[idx] <= t_exit[idx]]
     hit = np.isfinite(t_out)
     return t_out, hit
+
+
+def occluded(grid: SparseGrid | ActiveSet, camera, xyz_ws, *, margin_voxels: float = 2.0) -> np.ndarray:
+    """Which points are hidden from the camera by the active voxels of ``grid``.
+
+    A point is hidden when the ray from the camera to it enters an active
+    voxel more than ``margin_voxels`` voxel edges before reaching it (the
+    margin keeps lines drawn on the field's surface -- lifted onto its first
+    active voxel -- from hiding themselves).  The active voxels of a motion
+    field cover the moving geometry plus its dilated halo, so the test hides
+    lines behind the character by its (slightly grown) silhouette.
+
+    Parameters
+    ----------
+    grid : SparseGrid or ActiveSet
+    camera : Camera
+    xyz_ws : ndarray of shape (N, 3)
+    margin_voxels : float
+
+    Returns
+    -------
+    ndarray of shape (N,) bool
+    """
+    act = grid if isinstance(grid, ActiveSet) else ActiveSet(grid)
+    p = np.asarray(xyz_ws, dtype=np.float64).reshape(-1, 3)
+    out = np.zeros(len(p), bool)
+    ok = np.all(np.isfinite(p), axis=1)
+    if not ok.any() or act.bbox is None:
+        return out
+    p = p[ok]
+    if camera.projection == "perspective":
+        o = np.broadcast_to(camera.position, p.shape)
+        d = p - o
+        dist = np.linalg.norm(d, axis=1)
+        front = camera.world_to_camera_points(p)[:, 2] < 0
+    else:
+        fwd = -camera.camera_to_world[:3, 2] / np.linalg.norm(camera.camera_to_world[:3, 2])
+        _, z = camera.world_to_screen(p)
+        o = p - z[:, None] * fwd
+        d = np.broadcast_to(fwd, p.shape)
+        dist = z
+        front = z > 0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        u = d / np.where(dist > 0, dist, 1.0)[:, None]
+    margin = float(margin_voxels) * float(act.grid.transform.voxel_size.min())
+    t_max = dist - margin
+    test = front & (t_max > 0)
+    hid = np.zeros(len(p), bool)
+    if test.any():
+        _, hit = first_active_hit(act, o[test], u[test], t_min=0.0, t_max=t_max[test])
+        hid[test] = hit
+    out[ok] = hid
+    return out
 
 
 def _sample_depth_image(depth, px, canvas):

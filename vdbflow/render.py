@@ -13,7 +13,10 @@ This module owns
   one stroke in that order are merged back into one path (one blend, so a
   semi-transparent stroke does not darken where its pieces meet);
   a closed stroke's fill is one item at its mean depth, drawn before its
-  outline.  Samples behind a pinhole camera's near plane are dropped;
+  outline.  Samples behind a pinhole camera's near plane are dropped, and so,
+  given an *occluder* (the motion field at that time), are samples hidden
+  behind its active voxels: a line that passes behind the character
+  disappears there and reappears where its advected control points take it;
 * :func:`rasterize` -- the display list as a premultiplied RGBA float image
   ``(H, W, 4)`` through Skia (``skia-python``: analytic anti-aliasing, round
   caps and joins, non-zero fill), optionally over a background plate;
@@ -71,7 +74,8 @@ class DrawItem:
 
 
 def sample_stroke(stroke: Stroke, camera, width: float, height: float, *, per_span: int = 16,
-                  tolerance: float | None = None, max_samples: int = 100_000):
+                  tolerance: float | None = None, max_samples: int = 100_000, occluder=None,
+                  margin_voxels: float = 2.0):
     """Sample a stroke and project it.
 
     Parameters
@@ -87,6 +91,11 @@ def sample_stroke(stroke: Stroke, camera, width: float, height: float, *, per_sp
         interval is within ``tolerance`` pixels of its chord.
     max_samples : int
         Upper bound on the samples of one stroke.
+    occluder : SparseGrid, ActiveSet or None
+        Samples hidden behind its active voxels (:func:`vdbflow.lift.occluded`)
+        are dropped like samples behind the camera.
+    margin_voxels : float
+        Passed to :func:`vdbflow.lift.occluded`.
 
     Returns
     -------
@@ -117,6 +126,10 @@ def sample_stroke(stroke: Stroke, camera, width: float, height: float, *, per_sp
             z = np.concatenate([z, zm[split]])[order]
     near = camera.clipping_range[0] if camera.projection == "perspective" else -np.inf
     bad = ~(z > near) | ~np.all(np.isfinite(px), axis=1)
+    if occluder is not None:
+        from .lift import occluded
+
+        bad |= occluded(occluder, camera, stroke.evaluate(u), margin_voxels=margin_voxels)
     px = px.copy()
     px[bad] = np.nan
     return u, px, z
@@ -135,7 +148,8 @@ def _width_px(style: StrokeStyle, width: float) -> float:
 
 
 def display_list(strokes, camera, width: float, height: float, *, per_span: int = 16,
-                 tolerance: float | None = None, segment_samples: int = 8) -> list[DrawItem]:
+                 tolerance: float | None = None, segment_samples: int = 8, occluder=None,
+                 margin_voxels: float = 2.0) -> list[DrawItem]:
     """The frame's draw calls, far to near (see the module docstring).
 
     Parameters
@@ -148,6 +162,8 @@ def display_list(strokes, camera, width: float, height: float, *, per_span: int 
         As for :func:`sample_stroke`.
     segment_samples : int
         Sample intervals per depth-sorted piece of an outline.
+    occluder, margin_voxels
+        Hide samples behind a motion field's active voxels (see :func:`sample_stroke`).
 
     Returns
     -------
@@ -158,11 +174,19 @@ def display_list(strokes, camera, width: float, height: float, *, per_span: int 
         raise RenderError(f"segment_samples must be >= 1, got {segment_samples!r}")
     pieces = []  # (depth, tie, stroke index, kind, polyline, seq)
     for si, s in enumerate(strokes):
-        _, px, z = sample_stroke(s, camera, width, height, per_span=per_span, tolerance=tolerance)
+        u, px, z = sample_stroke(s, camera, width, height, per_span=per_span, tolerance=tolerance)
         valid = np.all(np.isfinite(px), axis=1)
         st = s.style
-        if s.closed and st.fill is not None and st.fill_opacity > 0 and valid.sum() >= 3:
+        hidden = np.zeros(len(u), bool)
+        if occluder is not None:
+            from .lift import occluded
+
+            hidden = occluded(occluder, camera, s.evaluate(u), margin_voxels=margin_voxels)
+        # a fill cannot be cut by the silhouette: it is drawn whole unless all of it is hidden
+        if s.closed and st.fill is not None and st.fill_opacity > 0 and valid.sum() >= 3 \
+                and not hidden[valid].all():
             pieces.append((float(np.mean(z[valid])), 0, si, "fill", px[valid], 0))
+        valid &= ~hidden
         if st.opacity <= 0 or st.width <= 0:
             continue
         seq = 0
@@ -277,10 +301,11 @@ def srgb_to_linear(rgba_premul: np.ndarray) -> np.ndarray:
 
 
 def render_frame(strokes, camera, width: int, height: int, *, plate=None, per_span: int = 16,
-                 tolerance: float | None = None, segment_samples: int = 8):
+                 tolerance: float | None = None, segment_samples: int = 8, occluder=None,
+                 margin_voxels: float = 2.0):
     """One frame: ``(premultiplied RGBA (H, W, 4), display list)``."""
     items = display_list(strokes, camera, width, height, per_span=per_span, tolerance=tolerance,
-                         segment_samples=segment_samples)
+                         segment_samples=segment_samples, occluder=occluder, margin_voxels=margin_voxels)
     return rasterize(items, width, height, plate=plate), items
 
 
@@ -324,7 +349,8 @@ def _load_plate(plate, width, height):
 
 def render_frames(frames, camera, out_dir, *, formats=("png",), width: int = 1920, height: int = 1080,
                   fps: float = 24.0, plate=None, per_span: int = 16, tolerance: float | None = None,
-                  segment_samples: int = 8, prefix: str = "strokes", progress: bool = False) -> dict:
+                  segment_samples: int = 8, prefix: str = "strokes", progress: bool = False,
+                  occluders=None, margin_voxels: float = 2.0) -> dict:
     """Render a clip.
 
     Parameters
@@ -344,6 +370,12 @@ def render_frames(frames, camera, out_dir, *, formats=("png",), width: int = 192
         Frames per second of the clip (USD time codes and the preview).
     plate : path, ndarray or None
         Background plate for PNG/EXR.
+    occluders : callable or None
+        ``occluders(time) -> SparseGrid or None``: the motion field at that
+        time, whose active voxels hide the parts of strokes behind them
+        (the character); see :func:`vdbflow.lift.occluded`.
+    margin_voxels : float
+        Self-occlusion margin for lines drawn on the field.
 
     Returns
     -------
@@ -370,8 +402,9 @@ def render_frames(frames, camera, out_dir, *, formats=("png",), width: int = 192
         cam = camera.at(time)
         tag = f"{int(frame):04d}" if float(frame).is_integer() else f"{float(frame):07.2f}"
         need_raster = any(f in fm for f in ("png", "exr", "preview"))
+        occ = occluders(time) if occluders is not None else None
         items = display_list(strokes, cam, width, height, per_span=per_span, tolerance=tolerance,
-                             segment_samples=segment_samples)
+                             segment_samples=segment_samples, occluder=occ, margin_voxels=margin_voxels)
         if need_raster:
             rgba = rasterize(items, width, height, plate=pl)
             if "png" in fm or "exr" in fm:

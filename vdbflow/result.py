@@ -53,6 +53,8 @@ class AdvectResult:
         ``(width, height)`` of the key-frame canvas.
     space : {"world", "pixels"}
         "pixels" for the 2D motion-vector path.
+    cache : str
+        The motion cache folder it was advected through ("" if unknown).
     """
 
     strokes: tuple
@@ -64,6 +66,7 @@ class AdvectResult:
     key_time: float
     image_size: tuple
     space: str = "world"
+    cache: str = ""
 
     def __post_init__(self) -> None:
         n = sum(s.count for s in self.strokes)
@@ -92,6 +95,27 @@ class AdvectResult:
         from .render import strokes_over_time
 
         return strokes_over_time(self.strokes, self.xyz_ws[i:i + 1])[0]
+
+    def occluders(self, cache=None):
+        """``time -> SparseGrid``: the motion field nearest each time (for
+        :func:`vdbflow.render.render_frames`' ``occluders``), from ``cache`` or :attr:`cache`."""
+        from .manifest import read_manifest
+        from .vdb import read_grid
+
+        folder = cache or self.cache
+        if not folder:
+            raise SequenceError("this result does not record its motion cache; name it (--cache)")
+        man = read_manifest(folder)
+        memo: dict = {}
+
+        def at(time):
+            s = _nearest_sample(man, time)
+            if s.file not in memo:
+                memo.clear()
+                memo[s.file] = read_grid(s.path, man.grid)
+            return memo[s.file]
+
+        return at
 
     def frame_list(self, *, every_sample: bool = False, frames=None) -> list:
         """``(frame, time, strokes)`` for :func:`vdbflow.render.render_frames`: whole frames only
@@ -220,7 +244,7 @@ def advect_keyframe(cache, keyframe, camera=None, *, key_frame: float | None = N
     else:
         track = CameraTrack([t_key], (camera,))
     return AdvectResult(tuple(lifted), times, np.concatenate(parts_x), np.concatenate(parts_in), track,
-                        fps, t_key, image_size, space)
+                        fps, t_key, image_size, space, str(man.cache_dir))
 
 
 # -- the file ----------------------------------------------------------------------------------
@@ -260,6 +284,7 @@ def save_result(path, result: AdvectResult) -> None:
         "camera_matrices": cam["matrices"],
         "camera_lens": cam["lens"],
         "camera_projection": np.array(cam["projection"]),
+        "cache": np.array(result.cache),
     }
     root, _ = os.path.splitext(p)
     tmp = f"{root}.tmp{os.getpid()}.npz"
@@ -321,7 +346,8 @@ def load_result(path) -> AdvectResult:
         cam = CameraTrack.from_arrays(d["camera_times"], d["camera_matrices"], d["camera_lens"],
                                       str(d["camera_projection"]))
         return AdvectResult(tuple(strokes), d["times"], d["xyz_ws"], d["inside"], cam, float(d["fps"]),
-                            float(d["key_time"]), tuple(float(x) for x in d["image_size"]), str(d["space"]))
+                            float(d["key_time"]), tuple(float(x) for x in d["image_size"]), str(d["space"]),
+                            str(d["cache"]) if "cache" in d else "")
     except (StrokeError, SequenceError):
         raise
     except Exception as exc:

@@ -34,6 +34,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--plate", metavar="IMAGE", help="background plate for PNG/EXR (same size)")
     p.add_argument("--tolerance", type=float, default=0.25, metavar="PX",
                    help="adaptive curve sampling tolerance in pixels (default 0.25)")
+    p.add_argument("--occlude", action="store_true",
+                   help="hide the parts of strokes behind the motion field's active voxels (the character)")
+    p.add_argument("--cache", metavar="CACHE", help="motion cache for --occlude (default: the one advected through)")
+    p.add_argument("--occlusion-margin", type=float, default=2.0, metavar="VOXELS",
+                   help="lines closer than this to the field's surface are not hidden by it (default 2)")
     p.add_argument("--prefix", default="strokes", help="file name prefix (default 'strokes')")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
@@ -49,8 +54,10 @@ def run(args) -> int:
     if not frames:
         raise RenderError(f"{args.result}: no frames to render in that range")
     formats = [f for f in args.formats.split(",") if f.strip()]
+    occ = res.occluders(args.cache) if args.occlude else None
     out = render_frames(frames, res.camera, args.out, formats=formats, width=w, height=h, fps=res.fps,
-                        plate=args.plate, tolerance=args.tolerance, prefix=args.prefix, progress=not args.quiet)
+                        plate=args.plate, tolerance=args.tolerance, prefix=args.prefix, progress=not args.quiet,
+                        occluders=occ, margin_voxels=args.occlusion_margin)
     total = sum(len(v) for v in out.values())
     print(f"rendered {len(frames)} frames at {w} x {h}: {total} files in {args.out}")
     return 0
