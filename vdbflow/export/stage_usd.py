@@ -92,7 +92,8 @@ def _selected(path: str, patterns: Sequence[str]) -> bool:
 class _UsdPoints:
     """Local points from USD's ComputePointsAtTime (prims with authored velocities)."""
 
-    def __init__(self, pb, count: int, name: str, base_times):
+    def __init__(self, pb, count: int, name: str, base_times, stage):
+        self.stage = stage  # keeps the prims valid
         self.pb = pb
         self.count = count
         self.name = name
@@ -163,7 +164,7 @@ def _prim_motion(stage, prim, UsdGeom, Usd, t_stage):
         for t, a in zip(times, pts):
             if not np.isfinite(a).all():
                 raise ExportError(f"{name}: non-finite (NaN or infinite) points at frame {t:g}")
-        source = _UsdPoints(pb, count, name, times)
+        source = _UsdPoints(pb, count, name, times, stage)
     else:
         st = np.array(times) if times else np.array([0.0])
         source = SampledPoints(st, np.stack(pts), name=name)
@@ -171,9 +172,10 @@ def _prim_motion(stage, prim, UsdGeom, Usd, t_stage):
     xf = UsdGeom.Xformable(prim)
     xtimes = _xform_times(prim, UsdGeom)
     if _xform_varying(prim, UsdGeom):
-        def xform(tc, _xf=xf):
+        def xform(tc, _xf=xf, _stage=stage):
             return _matrix(_xf.ComputeLocalToWorldTransform(Usd.TimeCode(float(tc))))
-        animated_xform = True
+        mats_x = np.stack([xform(t) for t in xtimes]) if xtimes else np.eye(4)[None]
+        animated_xform = len(mats_x) > 1 and bool(np.ptp(mats_x, axis=0).max() > 0)
     else:
         m0 = _matrix(xf.ComputeLocalToWorldTransform(Usd.TimeCode.Default()))
 
@@ -186,7 +188,8 @@ def _prim_motion(stage, prim, UsdGeom, Usd, t_stage):
     lo, hi = all_t[0], all_t[-1]
     mats = np.stack([xform(t) for t in (np.arange(np.floor(lo), np.ceil(hi) + 1) if hi > lo else [lo])])
     fp_parts.append(mats)
-    animated = len(times) > 1 or animated_xform
+    stacked = np.stack(pts)
+    animated = (len(times) > 1 and bool(np.ptp(stacked, axis=0).max() > 0)) or animated_xform
     pm = PrimMotion(path=name, triangles=tris, points=source, count=count, time_range=(lo, hi),
                     xform=xform, closed=prim.IsA(UsdGeom.Mesh) and is_closed(tris),
                     fingerprint=digest(*fp_parts))
@@ -251,7 +254,7 @@ def camera_path(stage_or_path, prim_path: str) -> CameraPath:
     if not xf:
         raise CameraError(f"{prim_path}: not a transformable prim (a UsdGeomCamera is expected)")
 
-    def matrix(tc, _xf=xf):
+    def matrix(tc, _xf=xf, _stage=stage):
         return _matrix(_xf.ComputeLocalToWorldTransform(Usd.TimeCode(float(tc))))
 
     lo, hi = float(stage.GetStartTimeCode()), float(stage.GetEndTimeCode())
