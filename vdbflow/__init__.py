@@ -45,7 +45,7 @@ _LAZY = {
     "read_grid": "vdb",
     "write_grids": "vdb",
     "read_header": "vdb",
-    "sample": "sample",
+    "sample": "sampling",
     "advect_points": "integrate",
     "HistoryWindow": "window",
     "MotionSequence": "sequence",

@@ -32,7 +32,7 @@ import numpy as np
 from .errors import VdbflowError
 from .grid import SparseGrid
 from .limits import check_allocation
-from .sample import as_points, method_code, sample3, sampler_index
+from .sampling import as_points, method_code, sample3, sampler_index
 
 __all__ = ["advect_points", "ORDERS"]
 

@@ -1,4 +1,4 @@
-"""Trilinear sampling of a :class:`~vdbflow.grid.SparseGrid` on its leaf atlas.
+"""Trilinear sampling on a SparseGrid's leaf atlas; the public function is ``vdbflow.sample``.
 
 This module owns
 
