@@ -51,7 +51,7 @@ _LAZY = {
     "MotionSequence": "sequence",
     "advect_sequence": "sequence",
     "Trajectory": "sequence",
-    "inbetween": "sequence",
+    "inbetween": "inbetween",
     "Stroke": "strokes",
     "Camera": "camera",
 }
