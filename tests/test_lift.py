@@ -140,3 +140,13 @@ def test_lines_drawn_on_the_bird_lie_on_it():
     assert d.max() < 2.0  # on the surface's halo, not somewhere along the ray
     _, z = cam.world_to_screen(lifted.points)
     assert np.all(z < 60)  # in front of the bird's centre line
+
+
+def test_inset_moves_into_the_field_but_not_through_it():
+    g = cube_grid(half=1)  # 3 voxels thick: world z in [-0.75, 0.75]
+    s = stroke([[50, 50], [51, 50], [52, 50], [53, 50]], name="a")
+    (a,) = lift_strokes([s], CAM, field=g, inset=0.5)
+    np.testing.assert_allclose(CAM.world_to_screen(a.points)[1], 9.25 + 0.5, atol=1e-4)  # along near-axis rays
+    (b,) = lift_strokes([s], CAM, field=g, inset=5.0)  # would leave the back face at 10.75
+    z = CAM.world_to_screen(b.points)[1]
+    assert np.all(z <= 10.75) and np.all(z >= 10.5)

@@ -77,7 +77,7 @@ def test_preview_contact_sheet_and_gif(tmp_path):
     frames = iio.imread(gif, index=None)
     assert frames.shape[0] == 4 and frames.shape[1:3] == (H, W)
     # the red stroke moves right from frame to frame
-    red = [np.nonzero((f[30, :, 0] > 200) & (f[30, :, 2] < 150))[0].min() for f in frames]
+    red = [np.nonzero((f[30, :, 0] > 130) & (f[30, :, 1] < 50))[0].min() for f in frames]
     assert red == sorted(red) and red[-1] > red[0]
 
 
@@ -99,7 +99,7 @@ def test_mp4_animation(tmp_path):
         got = [np.frombuffer(f, np.uint8).reshape(32, 42, 3) for f in reader]
         assert len(got) == 5
         # the red bar sits where it was drawn (H.264 is lossy: loose thresholds)
-        assert got[3][15, 13, 0] > 180 and got[3][15, 13, 1] < 80 and got[3][15, 30, 1] > 180  # white elsewhere
+        assert got[3][15, 13, 0] > 180 and got[3][15, 13, 1] < 80 and 40 < got[3][15, 30, 1] < 90  # grey elsewhere
     finally:
         reader.close()
 

@@ -13,7 +13,8 @@ stroke, in this order:
    the point where the pixel's ray enters the first active voxel (a voxel
    ``(i,j,k)`` is the cube of side 1 centred on index position ``(i,j,k)``),
    found by exact voxel traversal (Amanatides-Woo) -- so lines drawn on the
-   character lie on the character's motion field.
+   character lie on the character's motion field (``inset`` moves the hit
+   further along the ray, into the field).
 
 Points that get no depth from 2 or 3 (their ray misses, the depth is not
 finite or beyond the far clip) take the depth of the nearest (in pixels)
@@ -199,6 +200,25 @@ def occluded(grid: SparseGrid | ActiveSet, camera, xyz_ws, *, margin_voxels: flo
     return out
 
 
+def _inset_hits(act: ActiveSet, o, d, t, inset: float) -> np.ndarray:
+    """Move hits up to ``inset`` further along their rays while staying inside active voxels."""
+    xf = act.grid.transform
+    step = 0.5 * float(xf.voxel_size.min())
+    n = int(np.ceil(inset / step))
+    check_allocation(len(t) * 64, "insetting hits")
+    out = t.copy()
+    alive = np.ones(len(t), bool)
+    for k in range(1, n + 1):
+        tk = t + min(k * step, inset)
+        q = xf.world_to_index(o + tk[:, None] * d)
+        ok = act.contains(np.floor(q + 0.5).astype(np.int64))
+        alive &= ok
+        out = np.where(alive, tk, out)
+        if not alive.any():
+            break
+    return out
+
+
 def _sample_depth_image(depth, px, canvas):
     img = np.asarray(depth, dtype=np.float64)
     if img.ndim == 3:
@@ -224,7 +244,7 @@ def _read_depth(depth):
 
 def lift_strokes(strokes2d, camera, time: float | None = None, *, field: SparseGrid | None = None,
                  depth=None, fallback_depth: float | Mapping[str, float] | None = None,
-                 preserve_projection: bool = True) -> list[Stroke]:
+                 preserve_projection: bool = True, inset: float = 0.0) -> list[Stroke]:
     """Lift key-frame strokes into world space (see the module docstring).
 
     Parameters
@@ -243,6 +263,12 @@ def lift_strokes(strokes2d, camera, time: float | None = None, *, field: SparseG
         Depth for strokes where no point got one.
     preserve_projection : bool
         Divide weights by depth so the lifted curve projects onto the drawing.
+    inset : float
+        World distance to move field hits further along their rays, into the
+        field, as far as the ray stays in active voxels (the first active
+        voxel is the outer edge of the dilated halo; an inset of about
+        ``(band + dilation) * voxel`` reaches the surface, and a thin part is
+        never passed through).
 
     Returns
     -------
@@ -271,6 +297,8 @@ def lift_strokes(strokes2d, camera, time: float | None = None, *, field: SparseG
                     o, d, dpu = cam.pixel_rays(px[need], w, h)
                     near, far = cam.clipping_range
                     t, hit = first_active_hit(act, o, d, t_min=near / dpu, t_max=far / dpu)
+                    if inset > 0 and hit.any():
+                        t[hit] = _inset_hits(act, o[hit], d[hit], t[hit], float(inset))
                     zz = np.where(hit, t * dpu, np.nan)
                     z[need] = zz
             ok = np.isfinite(z) & (z > 0) & (z <= cam.clipping_range[1])

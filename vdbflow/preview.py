@@ -1,7 +1,7 @@
 """Previews of a clip: thumbnails, a contact sheet PNG and an animated GIF or MP4.
 
 This module owns turning rendered frames (premultiplied RGBA float) into
-quick-look files.  Frames are composited over a flat background (white by
+quick-look files.  Frames are composited over a flat background (dark grey by
 default) before they are written.  GIFs are written by ``imageio`` (Pillow),
 MP4 (H.264, yuv420p) by ``imageio-ffmpeg``'s bundled ffmpeg.
 """
@@ -18,7 +18,7 @@ from .errors import DependencyError, RenderError
 __all__ = ["thumbnail", "contact_sheet", "write_animation", "over_background"]
 
 
-def over_background(rgba, background=(1.0, 1.0, 1.0)) -> np.ndarray:
+def over_background(rgba, background=(0.25, 0.25, 0.25)) -> np.ndarray:
     """Premultiplied RGBA (H, W, 4) over a flat colour -> uint8 RGB (H, W, 3)."""
     a = np.asarray(rgba, dtype=np.float32)
     rgb = a[..., :3] + np.asarray(background, np.float32) * (1.0 - a[..., 3:4])
@@ -36,7 +36,7 @@ def thumbnail(rgba, *, max_width: int = 320) -> np.ndarray:
     return a[: hh * f, : ww * f].reshape(hh, f, ww, f, a.shape[2]).mean(axis=(1, 3))
 
 
-def contact_sheet(frames, path, *, columns: int | None = None, labels=None, background=(1.0, 1.0, 1.0),
+def contact_sheet(frames, path, *, columns: int | None = None, labels=None, background=(0.25, 0.25, 0.25),
                   gap: int = 4) -> np.ndarray:
     """Tile frames (premultiplied RGBA, same size) into one PNG; returns the sheet (uint8 RGB).
 
@@ -62,7 +62,7 @@ def contact_sheet(frames, path, *, columns: int | None = None, labels=None, back
     return sheet
 
 
-def write_animation(frames, path, *, fps: float = 24.0, background=(1.0, 1.0, 1.0)) -> None:
+def write_animation(frames, path, *, fps: float = 24.0, background=(0.25, 0.25, 0.25)) -> None:
     """Write frames (premultiplied RGBA) as an animated ``.gif`` or an ``.mp4``."""
     p = os.fspath(path)
     ext = os.path.splitext(p)[1].lower()

@@ -142,7 +142,7 @@ def _nearest_sample(manifest, time):
 def advect_keyframe(cache, keyframe, camera=None, *, key_frame: float | None = None,
                     frames: tuple | None = None, order: int = 4, steps_per_substep: int = 1,
                     window=None, method: str = "active", depth=None, fallback_depth=None,
-                    time_interpolation: str = "linear") -> AdvectResult:
+                    time_interpolation: str = "linear", inset_voxels: float = 0.0) -> AdvectResult:
     """Lift a key frame's strokes and carry them through a motion cache.
 
     Parameters
@@ -161,6 +161,9 @@ def advect_keyframe(cache, keyframe, camera=None, *, key_frame: float | None = N
         Passed to :func:`vdbflow.advect_sequence`.
     depth, fallback_depth
         Passed to :func:`vdbflow.lift.lift_strokes`.
+    inset_voxels : float
+        Lift field hits this many voxel edges into the field (``inset`` of
+        :func:`vdbflow.lift.lift_strokes`).
 
     Returns
     -------
@@ -215,7 +218,8 @@ def advect_keyframe(cache, keyframe, camera=None, *, key_frame: float | None = N
         s = _nearest_sample(man, t_key)
         field = read_grid(s.path, man.grid)
         image_size = (kf.width, kf.height)
-    lifted = lift_strokes(strokes2d, camera, t_key, field=field, depth=depth, fallback_depth=fallback_depth)
+    lifted = lift_strokes(strokes2d, camera, t_key, field=field, depth=depth, fallback_depth=fallback_depth,
+                          inset=float(inset_voxels) * man.voxel_size)
     xyz0 = np.concatenate([s.points for s in lifted])
 
     import vdbflow

@@ -35,6 +35,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--depth", metavar="DEPTH.exr", help="lift onto this depth image instead of the motion field")
     p.add_argument("--fallback-depth", type=float, metavar="Z",
                    help="depth for strokes whose rays all miss the field")
+    p.add_argument("--inset", type=float, default=0.0, metavar="VOXELS",
+                   help="lift points this many voxels past the field's first active voxel, toward the surface "
+                        "(default 0)")
 
 
 def parse_window(spec: str):
@@ -88,7 +91,7 @@ def run(args) -> int:
     res = advect_keyframe(args.cache, args.keyframe, cam, key_frame=args.key_frame, frames=args.frames,
                           order=args.order, steps_per_substep=args.steps_per_substep,
                           window=parse_window(args.window), method=args.sampling, depth=args.depth,
-                          fallback_depth=args.fallback_depth)
+                          fallback_depth=args.fallback_depth, inset_voxels=args.inset)
     save_result(args.out, res)
     n = res.xyz_ws.shape[1]
     inside = float(res.inside.mean()) if res.inside.size else 0.0
