@@ -120,3 +120,90 @@ def test_render_command_as_subprocess(tmp_path):
                         "--formats", "svg", "--frames", "2:2", "--quiet"], capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
     assert (tmp_path / "o" / "strokes.0002.svg").exists() and not (tmp_path / "o" / "strokes.0001.svg").exists()
+
+
+# -- end to end through a real (tiny) motion cache ------------------------------------------------
+
+def uniform_cache(folder, v=(2.0, 0.0, 0.0), frames=(1, 4), substeps=2, half=6, voxel=0.5):
+    """A cache whose every grid is a cube of constant velocity ``v``."""
+    from vdbflow.grid import SparseGrid
+    from vdbflow.manifest import make_manifest, write_manifest
+    from vdbflow.transform import Transform
+    from vdbflow.vdb import write_grids
+
+    xf = Transform.uniform(voxel)
+    man = make_manifest(folder, fps=24.0, substeps=substeps, voxel_size=voxel, transform=xf, frames=frames)
+    r = np.arange(-half, half + 1)
+    ijk = np.stack(np.meshgrid(r, r, r, indexing="ij"), axis=-1).reshape(-1, 3)
+    for s in man.samples:
+        meta = {"vdbflow_time": s.time, "vdbflow_frame": np.int32(s.frame), "vdbflow_substep": np.int32(s.substep),
+                "vdbflow_dt": man.dt, "vdbflow_fps": 24.0, "vdbflow_voxel_size": voxel,
+                "vdbflow_dilation": np.int32(0), "vdbflow_prims": "/cube"}
+        g = SparseGrid.from_coords(ijk, np.tile(np.float32(v), (len(ijk), 1)), transform=xf, name="vel",
+                                   vector_type="contravariant relative", metadata=meta)
+        s.path.parent.mkdir(parents=True, exist_ok=True)
+        write_grids(s.path, [g])
+    write_manifest(man)
+    return man
+
+
+KEY_JSON = """{"schema": "vdbflow.strokes", "version": 1, "width": 96, "height": 64, "frame": 2,
+ "strokes": [{"name": "on", "points": [[40, 30], [45, 34], [50, 30], [55, 34]],
+              "style": {"color": [1, 0, 0], "width": 3}},
+             {"name": "off", "points": [[2, 2], [4, 2], [6, 2], [8, 2]], "depth": 30,
+              "style": {"color": [0, 0, 1], "width": 2}}]}
+"""
+CAM_SPEC = "eye=0,0,20;target=0,0,0;focal=50;aperture=36x24;clip=0.1,1000"
+
+
+def test_advect_and_render_end_to_end(tmp_path, capsys):
+    uniform_cache(tmp_path / "cache")
+    key = tmp_path / "key.json"
+    key.write_text(KEY_JSON)
+    out = tmp_path / "r.npz"
+    rc = main(["advect", str(tmp_path / "cache"), "--keyframe", str(key), "--camera", CAM_SPEC, "--out", str(out)])
+    assert rc == 0, capsys.readouterr().err
+    assert "advected 2 strokes (8 control points)" in capsys.readouterr().out
+    res = load_result(out)
+    assert res.key_time == pytest.approx(2 / 24)
+    assert res.frames[0] == pytest.approx(1) and res.frames[-1] == pytest.approx(4.5)
+    k = int(np.argmin(np.abs(res.times - res.key_time)))
+    on = res.strokes[0]
+    np.testing.assert_allclose(res.xyz_ws[k, :4], on.points, atol=1e-9)
+    np.testing.assert_allclose(on.points[:, 2], 3.25, atol=1e-9)  # the cube's front face (half + 0.5) * voxel
+    # uniform velocity: every point inside the field moves by v * (t - t_key), forward and backward
+    dt = res.times - res.key_time
+    np.testing.assert_allclose(res.xyz_ws[:, :4], on.points[None] + np.array([2.0, 0, 0]) * dt[:, None, None],
+                               atol=1e-6)
+    assert res.inside[:, :4].all()
+    rc = main(["render", str(out), "--out", str(tmp_path / "frames"), "--formats", "png,usd", "--quiet", "--occlude"])
+    assert rc == 0, capsys.readouterr().err
+    assert "rendered 4 frames" in capsys.readouterr().out
+    assert (tmp_path / "frames" / "strokes.usda").exists()
+    img, _ = read_image(tmp_path / "frames" / "strokes.0002.png")
+    red = (img[..., 0] > 0.9) & (img[..., 3] > 0.9)
+    ys, xs = np.nonzero(red)
+    # the line drawn on the cube is not hidden by it, and sits where it was drawn at its key frame
+    assert red.sum() > 30 and 39 <= xs.min() <= 41 and 54 <= xs.max() <= 57
+
+
+def test_advect_2d_motion_vectors(tmp_path, capsys):
+    from vdbflow.render_oiio import write_image
+
+    for f in (1, 2, 3):
+        mv = np.zeros((64, 96, 3), np.float32)
+        mv[..., 0] = 2.0  # 2 px right per frame
+        write_image(tmp_path / f"mv.{f:04d}.exr", mv, channels=("R", "G", "B"), dtype="float")
+    assert main(["import-mv", str(tmp_path / "mv.%04d.exr"), "--out", str(tmp_path / "c2"), "--quiet"]) == 0
+    key = tmp_path / "key.json"
+    key.write_text(KEY_JSON.replace('"frame": 2', '"frame": 1'))
+    out = tmp_path / "r2.npz"
+    assert main(["advect", str(tmp_path / "c2"), "--keyframe", str(key), "--out", str(out)]) == 0, \
+        capsys.readouterr().err
+    res = load_result(out)
+    assert res.space == "pixels"
+    frames = res.frame_list()
+    cam = res.camera.at(frames[-1][1])
+    px, _ = cam.world_to_pixel(frames[-1][2][0].points, 96, 64)
+    np.testing.assert_allclose(px, np.array([[40, 30], [45, 34], [50, 30], [55, 34]]) + [2 * (frames[-1][0] - 1), 0],
+                               atol=1e-4)
