@@ -11,10 +11,11 @@ from __future__ import annotations
 from ..errors import VdbFormatError
 from ..grid import SparseGrid
 from ._format import GridHeader
-from ._reader import read_grids_impl, read_header_impl
+from ._reader import _headers_by_decoding, read_grids_impl, read_header_impl
 from ._writer import encode_file, write_grids_impl
 
-__all__ = ["read_grids", "read_grid", "write_grids", "read_header", "GridHeader", "encode_file"]
+__all__ = ["read_grids", "read_grid", "write_grids", "read_header", "GridHeader", "encode_file", "decode_grids",
+           "decode_headers"]
 
 
 def read_grids(path, *, skip_unsupported: bool = False) -> list[SparseGrid]:
@@ -92,3 +93,13 @@ def write_grids(path, grids, *, compression: str = "blosc", half: bool = False) 
     The data go to a temporary file in the same folder, renamed over ``path``.
     """
     write_grids_impl(path, grids, compression=compression, half=half)
+
+
+def decode_grids(data: bytes, *, name: str = "<memory>", skip_unsupported: bool = False) -> list[SparseGrid]:
+    """:func:`read_grids` on the bytes of a file held in memory (``name`` labels errors)."""
+    return read_grids_impl(name, skip_unsupported=skip_unsupported, data=bytes(data))
+
+
+def decode_headers(data: bytes, *, name: str = "<memory>") -> list[GridHeader]:
+    """:func:`read_header` on the bytes of a file held in memory (``name`` labels errors)."""
+    return _headers_by_decoding(name, bytes(data))

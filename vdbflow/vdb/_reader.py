@@ -734,8 +734,13 @@ def _make_grid(rec: _GridRecord, tree: _Tree) -> SparseGrid:
         raise VdbFormatError(f"grid {h.name!r}: {exc}") from None
 
 
-def read_grids_impl(path, *, skip_unsupported: bool = False, select=None) -> list[SparseGrid]:
-    p, data = _load(path)
+def read_grids_impl(path, *, skip_unsupported: bool = False, select=None, data: bytes | None = None
+                    ) -> list[SparseGrid]:
+    """Decode the grids of the file ``path`` (or of ``data``, then ``path`` only names it)."""
+    if data is None:
+        p, data = _load(path)
+    else:
+        p = os.fspath(path)
     c = _Cursor(memoryview(data), p)
     fh = _read_file_header(c)
     records = list(_iter_records(c, fh, skip_trees_without_offsets=False))
@@ -804,8 +809,11 @@ def read_header_impl(path) -> list[F.GridHeader]:
     return _headers_by_decoding(p)
 
 
-def _headers_by_decoding(p: str) -> list[F.GridHeader]:
-    _p, data = _load(p)
+def _headers_by_decoding(p: str, data: bytes | None = None) -> list[F.GridHeader]:
+    """Headers of a file (or of ``data``) found by reading it whole; trees are decoded
+    only where the file has no grid offsets to seek past them."""
+    if data is None:
+        _p, data = _load(p)
     c = _Cursor(memoryview(data), p)
     fh = _read_file_header(c)
     return [rec.header for rec, _t in _iter_records(c, fh, skip_trees_without_offsets=False)]
