@@ -117,9 +117,11 @@ def test_render_command_as_subprocess(tmp_path):
     p = tmp_path / "r.npz"
     save_result(p, synthetic_result())
     r = subprocess.run([sys.executable, "-m", "vdbflow.cli", "render", str(p), "--out", str(tmp_path / "o"),
-                        "--formats", "svg", "--frames", "2:2", "--quiet"], capture_output=True, text=True)
+                        "--formats", "svg,preview", "--preview", "mp4", "--frames", "2:3", "--quiet"],
+                       capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
-    assert (tmp_path / "o" / "strokes.0002.svg").exists() and not (tmp_path / "o" / "strokes.0001.svg").exists()
+    names = sorted(x.name for x in (tmp_path / "o").iterdir())
+    assert names == ["strokes.0002.svg", "strokes.0003.svg", "strokes_contact.png", "strokes_preview.mp4"]
 
 
 # -- end to end through a real (tiny) motion cache ------------------------------------------------

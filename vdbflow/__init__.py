@@ -53,7 +53,19 @@ _LAZY = {
     "Trajectory": "sequence",
     "inbetween": "inbetween",
     "Stroke": "strokes",
+    "Stroke2D": "strokes",
+    "StrokeStyle": "strokes",
     "Camera": "camera",
+    "CameraTrack": "camera",
+    "load_keyframe": "keyframes",
+    "read_keyframe": "keyframes",
+    "lift_strokes": "lift",
+    "advect_keyframe": "result",
+    "AdvectResult": "result",
+    "load_result": "result",
+    "save_result": "result",
+    "render_frames": "render",
+    "render_frame": "render",
 }
 
 

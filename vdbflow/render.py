@@ -350,7 +350,7 @@ def _load_plate(plate, width, height):
 def render_frames(frames, camera, out_dir, *, formats=("png",), width: int = 1920, height: int = 1080,
                   fps: float = 24.0, plate=None, per_span: int = 16, tolerance: float | None = None,
                   segment_samples: int = 8, prefix: str = "strokes", progress: bool = False,
-                  occluders=None, margin_voxels: float = 2.0) -> dict:
+                  occluders=None, margin_voxels: float = 2.0, preview: str = "gif") -> dict:
     """Render a clip.
 
     Parameters
@@ -376,6 +376,8 @@ def render_frames(frames, camera, out_dir, *, formats=("png",), width: int = 192
         (the character); see :func:`vdbflow.lift.occluded`.
     margin_voxels : float
         Self-occlusion margin for lines drawn on the field.
+    preview : {"gif", "mp4"}
+        The animated preview's format.
 
     Returns
     -------
@@ -389,6 +391,8 @@ def render_frames(frames, camera, out_dir, *, formats=("png",), width: int = 192
     frames = list(frames)
     if not frames:
         raise RenderError("nothing to render: no frames")
+    if preview not in ("gif", "mp4"):
+        raise RenderError(f"the preview must be 'gif' or 'mp4', got {preview!r}")
     out = os.fspath(out_dir)
     os.makedirs(out, exist_ok=True)
     pl = _load_plate(plate, width, height)
@@ -435,7 +439,7 @@ def render_frames(frames, camera, out_dir, *, formats=("png",), width: int = 192
         p = os.path.join(out, f"{prefix}_contact.png")
         contact_sheet(thumbs, p, labels=[str(f) for f, _, _ in frames])
         written["preview"].append(p)
-        p = os.path.join(out, f"{prefix}_preview.gif")
+        p = os.path.join(out, f"{prefix}_preview.{preview}")
         write_animation(thumbs, p, fps=fps)
         written["preview"].append(p)
     return written

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-HELP = "turn motion-vector EXRs ('mv.%%04d.exr') into a one-layer 2D motion cache for comparison"
+HELP = "turn screen-space motion-vector EXRs into a one-layer 2D motion cache (the 2D path, for comparison)"
 
 
 def _frames(text: str) -> tuple[int, int]:

@@ -39,6 +39,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--cache", metavar="CACHE", help="motion cache for --occlude (default: the one advected through)")
     p.add_argument("--occlusion-margin", type=float, default=2.0, metavar="VOXELS",
                    help="lines closer than this to the field's surface are not hidden by it (default 2)")
+    p.add_argument("--preview", choices=("gif", "mp4"), default="gif", help="animated preview format (default gif)")
     p.add_argument("--prefix", default="strokes", help="file name prefix (default 'strokes')")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
@@ -57,7 +58,7 @@ def run(args) -> int:
     occ = res.occluders(args.cache) if args.occlude else None
     out = render_frames(frames, res.camera, args.out, formats=formats, width=w, height=h, fps=res.fps,
                         plate=args.plate, tolerance=args.tolerance, prefix=args.prefix, progress=not args.quiet,
-                        occluders=occ, margin_voxels=args.occlusion_margin)
+                        occluders=occ, margin_voxels=args.occlusion_margin, preview=args.preview)
     total = sum(len(v) for v in out.values())
     print(f"rendered {len(frames)} frames at {w} x {h}: {total} files in {args.out}")
     return 0
