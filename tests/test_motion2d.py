@@ -83,3 +83,27 @@ def test_import_mv_command(tmp_path, capsys):
     assert read_manifest(tmp_path / "c").frames == (5, 6)
     rc = main(["import-mv", str(tmp_path / "x.%04d.exr"), "--out", str(tmp_path / "d")])
     assert rc == 1 and "error: no files match" in capsys.readouterr().err
+
+
+def test_render_motion_vectors_of_a_moving_square(tmp_path):
+    from vdbflow.camera import Camera
+    from vdbflow.motion2d import read_motion_vectors, render_motion_vectors, write_motion_vectors
+    from vdbflow.render_oiio import read_depth_exr
+
+    cam = Camera.look_at((0, 0, 10), (0, 0, 0), focal_length=50, horizontal_aperture=20, vertical_aperture=12)
+    quad = np.array([[-1, -1, 0], [1, -1, 0], [1, 1, 0], [-1, 1, 0.0]])
+    far = quad * 3 + [0, 0, -10]  # a bigger square behind it, moving the other way
+    pts0 = np.concatenate([quad, far])
+    pts1 = np.concatenate([quad + [0.2, 0, 0], far - [0.2, 0, 0]])
+    tris = np.array([[0, 1, 2], [0, 2, 3], [4, 5, 6], [4, 6, 7]])
+    mv, z = render_motion_vectors(pts0, pts1, tris, cam, cam, 200, 120)
+    px_per_unit = 200 / (10 * 20 / 50)  # at depth 10
+    np.testing.assert_allclose(mv[60, 100], [0.2 * px_per_unit, 0], atol=1e-4)  # the near square wins
+    assert z[60, 100] == pytest.approx(10)
+    np.testing.assert_allclose(mv[60, 40], [-0.2 * px_per_unit / 2, 0], atol=1e-4)  # the far one, at depth 20
+    assert z[60, 40] == pytest.approx(20)
+    assert np.isinf(z[2, 2]) and np.all(mv[2, 2] == 0)
+    tmp = tmp_path / "mv.0001.exr"
+    write_motion_vectors(tmp, mv, z)
+    np.testing.assert_allclose(read_motion_vectors(tmp), mv)
+    np.testing.assert_allclose(read_depth_exr(tmp)[60, 100], 10)

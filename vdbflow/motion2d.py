@@ -2,7 +2,9 @@
 
 This module owns turning a sequence of rendered screen-space motion-vector
 images (the AOV Maya/Arnold, Houdini/Karma, Blender render for motion blur)
-into an ordinary vdbflow motion cache whose grids are *one voxel thick*:
+into an ordinary vdbflow motion cache whose grids are *one voxel thick*
+(:func:`render_motion_vectors` makes such images, and a depth image, from
+a triangle mesh at two times, for tests and for the demo's comparison):
 pixel (column c, row r) of a ``W`` x ``H`` frame is voxel ``(c, H-1-r, 0)``
 on the transform ``world = index + (0.5, 0.5, 0)``, so world x, y are pixel
 units with y up and the image's top-left corner at ``(0, H)``.  The value is
@@ -31,6 +33,7 @@ import glob
 import os
 import re
 
+import numba
 import numpy as np
 
 from .camera import Camera
@@ -40,7 +43,7 @@ from .limits import check_allocation
 from .transform import Transform
 
 __all__ = ["find_frames", "read_motion_vectors", "motion_grid", "import_motion_vectors", "pixel_camera",
-           "PLANE_DEPTH"]
+           "render_motion_vectors", "write_motion_vectors", "PLANE_DEPTH"]
 
 #: the depth (along the pixel camera's axis) of the z = 0 plane the 2D field lives on
 PLANE_DEPTH = 10.0
@@ -178,3 +181,94 @@ def import_motion_vectors(pattern: str, out_dir, *, fps: float = 24.0, frames=No
     man = dataclasses.replace(man, extra=extra)
     write_manifest(man)
     return man
+
+
+# -- making motion vectors from geometry -----------------------------------------------------
+
+@numba.njit(cache=True)
+def _raster_mv(px0, z0, mv, tris, width, height, out_mv, out_z):
+    for t in range(tris.shape[0]):
+        a, b, c = tris[t, 0], tris[t, 1], tris[t, 2]
+        if not (z0[a] > 0 and z0[b] > 0 and z0[c] > 0):
+            continue
+        ax, ay = px0[a, 0], px0[a, 1]
+        bx, by = px0[b, 0], px0[b, 1]
+        cx, cy = px0[c, 0], px0[c, 1]
+        area = (bx - ax) * (cy - ay) - (by - ay) * (cx - ax)
+        if area == 0.0 or not np.isfinite(area):
+            continue
+        x_lo = max(int(np.floor(min(ax, bx, cx))), 0)
+        x_hi = min(int(np.ceil(max(ax, bx, cx))), width - 1)
+        y_lo = max(int(np.floor(min(ay, by, cy))), 0)
+        y_hi = min(int(np.ceil(max(ay, by, cy))), height - 1)
+        ia, ib, ic = 1.0 / z0[a], 1.0 / z0[b], 1.0 / z0[c]
+        for y in range(y_lo, y_hi + 1):
+            py = y + 0.5
+            for x in range(x_lo, x_hi + 1):
+                qx = x + 0.5
+                wa = ((bx - qx) * (cy - py) - (by - py) * (cx - qx)) / area
+                wb = ((cx - qx) * (ay - py) - (cy - py) * (ax - qx)) / area
+                wc = 1.0 - wa - wb
+                if wa < 0 or wb < 0 or wc < 0:
+                    continue
+                # perspective-correct interpolation: attributes / z are linear in screen space
+                iz = wa * ia + wb * ib + wc * ic
+                z = 1.0 / iz
+                if z >= out_z[y, x]:
+                    continue
+                out_z[y, x] = z
+                for k in range(2):
+                    out_mv[y, x, k] = (wa * ia * mv[a, k] + wb * ib * mv[b, k] + wc * ic * mv[c, k]) * z
+
+
+def render_motion_vectors(points0_ws, points1_ws, triangles, camera0, camera1, width: int, height: int):
+    """Screen-space motion vectors and depth of a triangle mesh, as a renderer's AOVs would be.
+
+    Parameters
+    ----------
+    points0_ws, points1_ws : ndarray of shape (P, 3)
+        Vertex positions at this frame and the next.
+    triangles : ndarray of shape (T, 3) int
+    camera0, camera1 : Camera
+        The camera at the two times.
+    width, height : int
+
+    Returns
+    -------
+    mv : ndarray of shape (H, W, 2) float32
+        Motion of the visible surface from this frame to the next, pixels,
+        x right and y *up*; 0 where nothing is visible.
+    depth : ndarray of shape (H, W) float32
+        Planar depth of the visible surface (inf where nothing is).
+    """
+    p0 = np.asarray(points0_ws, dtype=np.float64)
+    p1 = np.asarray(points1_ws, dtype=np.float64)
+    tri = np.ascontiguousarray(triangles, dtype=np.int64)
+    if p0.shape != p1.shape or p0.ndim != 2 or p0.shape[1] != 3:
+        raise SequenceError(f"point arrays have shapes {p0.shape} and {p1.shape}, expected equal (P, 3)")
+    if tri.ndim != 2 or tri.shape[1] != 3 or (tri.size and (tri.min() < 0 or tri.max() >= len(p0))):
+        raise SequenceError("triangles must be (T, 3) indices into the points")
+    w, h = int(width), int(height)
+    check_allocation(w * h * 16, f"a {w} x {h} motion-vector image")
+    px0, z0 = camera0.world_to_pixel(p0, w, h)
+    px1, _ = camera1.world_to_pixel(p1, w, h)
+    mv = px1 - px0
+    mv[:, 1] = -mv[:, 1]  # y up
+    out_mv = np.zeros((h, w, 2), np.float64)
+    out_z = np.full((h, w), np.inf)
+    _raster_mv(np.ascontiguousarray(px0), np.ascontiguousarray(z0), np.ascontiguousarray(mv), tri, w, h,
+               out_mv, out_z)
+    return out_mv.astype(np.float32), out_z.astype(np.float32)
+
+
+def write_motion_vectors(path, mv, depth=None) -> None:
+    """Write motion vectors (H, W, 2) as a float EXR with channels R, G, B (= 0)[, Z]."""
+    from .render_oiio import write_image
+
+    m = np.asarray(mv, dtype=np.float32)
+    chans = [m[..., 0], m[..., 1], np.zeros(m.shape[:2], np.float32)]
+    names = ["R", "G", "B"]
+    if depth is not None:
+        chans.append(np.asarray(depth, dtype=np.float32))
+        names.append("Z")
+    write_image(path, np.stack(chans, axis=-1), channels=names, dtype="float")
