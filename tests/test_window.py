@@ -64,13 +64,18 @@ def test_whole_leaf_shift_keeps_blocks_and_callable_shift_follows_a_reference():
         w.merge(w.start(_g([[0, 0, 0]], [[1, 0, 0]])), _g([[0, 0, 0]], [[1, 0, 0]]))
 
 
-def test_merge_matches_a_voxel_dictionary(rng):
-    w = HistoryWindow(max_age=3)
+@pytest.mark.parametrize("shift", [None, (3, -5, 8), (-11, 2, 16)])
+def test_merge_matches_a_voxel_dictionary(rng, shift):
+    w = HistoryWindow(max_age=3, shift=shift)
+    d = np.zeros(3, int) if shift is None else np.array(shift)
     state, ref, age = None, {}, {}
     for step in range(6):
         ijk = np.unique(rng.integers(-30, 30, (200, 3)), axis=0)
         vals = rng.normal(size=(len(ijk), 3)).astype(np.float32)
         state = w.merge(state, _g(ijk, vals))
+        if step:
+            ref = {tuple(np.add(c, d).tolist()): v for c, v in ref.items()}
+            age = {tuple(np.add(c, d).tolist()): a for c, a in age.items()}
         for c in list(age):
             age[c] += 1
         for c, v in zip(map(tuple, ijk.tolist()), vals.tolist()):

@@ -203,24 +203,38 @@ def _ro(a: np.ndarray) -> np.ndarray:
 
 
 def _translate(grid: SparseGrid, ages: np.ndarray, d: np.ndarray):
-    """The active voxels of ``grid`` (and their ages) moved by whole voxels ``d``."""
+    """The leaves of ``grid`` (and their ages) moved by whole voxels ``d``.
+
+    A multiple of 8 moves the origins only.  Otherwise each leaf splits into at
+    most eight blocks that land in neighbouring destination leaves; the blocks
+    are copied as slices for all leaves at once (cost proportional to the leaves).
+    """
     d = np.asarray(d, np.int64)
-    if not np.any(d & 7):  # whole leaves: move the origins, keep the blocks
-        return ((grid.leaf_origins.astype(np.int64) + d).astype(np.int32), grid.leaf_values,
-                grid.leaf_masks, ages)
-    l, x, y, z = np.nonzero(grid.leaf_masks)
-    ijk = grid.leaf_origins[l].astype(np.int64) + np.stack([x, y, z], axis=1) + d
-    lk = leaf_keys(ijk >> 3)
-    keys, inv = np.unique(lk, return_inverse=True)
-    inv = inv.reshape(-1)
+    org = grid.leaf_origins.astype(np.int64)
+    if not np.any(d & 7):
+        return (org + d).astype(np.int32), grid.leaf_values, grid.leaf_masks, ages
+    s = d & 7                      # within-leaf part of the shift, 0..7 per axis
+    base = (org + d - s) >> 3      # destination leaf of each leaf's voxel (0, 0, 0)
+    parts = [(0,) if s[ax] == 0 else (0, 1) for ax in range(3)]
+    combos = [(a, b, c) for a in parts[0] for b in parts[1] for c in parts[2]]
+    dest_keys = [leaf_keys(base + np.array(cmb)) for cmb in combos]
+    keys = np.unique(np.concatenate(dest_keys))
     n = len(keys)
     check_allocation(n * 512 * (grid.dtype.itemsize * grid.components + 5), "shifting the history window")
     vals = np.empty((n, 8, 8, 8, *grid.leaf_values.shape[4:]), grid.dtype)
     vals[...] = grid.background
     msk = np.zeros((n, 8, 8, 8), np.bool_)
     age = np.zeros((n, 8, 8, 8), np.int32)
-    loc = ijk & 7
-    vals[inv, loc[:, 0], loc[:, 1], loc[:, 2]] = grid.leaf_values[l, x, y, z]
-    msk[inv, loc[:, 0], loc[:, 1], loc[:, 2]] = True
-    age[inv, loc[:, 0], loc[:, 1], loc[:, 2]] = ages[l, x, y, z]
+
+    def span(ax, part):
+        # source and destination index ranges along one axis for block ``part``
+        k = int(s[ax])
+        return (slice(0, 8 - k), slice(k, 8)) if part == 0 else (slice(8 - k, 8), slice(0, k))
+
+    for cmb, dk in zip(combos, dest_keys):
+        rows = np.searchsorted(keys, dk)
+        (sx, dx), (sy, dy), (sz, dz) = (span(ax, cmb[ax]) for ax in range(3))
+        vals[rows, dx, dy, dz] = grid.leaf_values[:, sx, sy, sz]
+        msk[rows, dx, dy, dz] = grid.leaf_masks[:, sx, sy, sz]
+        age[rows, dx, dy, dz] = ages[:, sx, sy, sz]
     return (keys_to_leaf(keys) << 3).astype(np.int32), vals, msk, age
