@@ -246,7 +246,7 @@ def estimate_voxels(area_is: float, *, band: float, dilation: int = 0, triangles
 
 
 def rasterize_band(table: VoxelTable, points_is: np.ndarray, velocities: np.ndarray,
-                   triangles: np.ndarray, *, band: float = 2.0) -> int:
+                   triangles: np.ndarray, *, band: float = 2.0, reserve: bool = True) -> int:
     """Add the band voxels of a triangle mesh to ``table`` (nearest surface wins).
 
     Parameters
@@ -261,6 +261,8 @@ def rasterize_band(table: VoxelTable, points_is: np.ndarray, velocities: np.ndar
         Vertex indices; a degenerate triangle (repeated index) rasterizes a segment or a point.
     band : float, keyword-only
         Radius in voxels (distance from the voxel centre to the surface).
+    reserve : bool, keyword-only
+        Size an empty table from the surface area first (else it only grows on demand).
 
     Returns
     -------
@@ -272,7 +274,7 @@ def rasterize_band(table: VoxelTable, points_is: np.ndarray, velocities: np.ndar
     tris = np.ascontiguousarray(triangles, dtype=np.int64)
     band = float(band)
     start = table.n
-    if start == 0:
+    if start == 0 and reserve:
         table.reserve(estimate_voxels(surface_area(pts, tris), band=band, triangles=len(tris)))
     while True:
         n = _band_kernel(pts, vel, tris, band, table.slot_keys, table.slot_idx, table.bits,

@@ -317,7 +317,7 @@ def export_motion(motion: MeshMotion, out, *, voxel_size: float, substeps: int =
     if progress and tqdm is not None:
         bar = tqdm(total=len(manifest.samples), desc="export", unit="substep", file=sys.stderr,
                    dynamic_ncols=True, leave=True)
-    table = VoxelTable(max(4096, est // 2), what=f"velocity grid at voxel size {h:g}")
+    table = VoxelTable(max(4096, est), what=f"velocity grid at voxel size {h:g}")
     counts = np.zeros(len(manifest.samples), np.int64)
     dils = np.zeros(len(manifest.samples), np.int64)
     dense = np.zeros(len(manifest.samples), np.int64)
@@ -347,7 +347,7 @@ def export_motion(motion: MeshMotion, out, *, voxel_size: float, substeps: int =
             speed = float(np.sqrt((vel * vel).sum(axis=1)).max()) if len(vel) else 0.0
             iters = int(dilation) if dilation is not None else dilation_iterations(speed, delta_s, h)
             table.clear()
-            rasterize_band(table, p_is, vel, tris, band=band)
+            rasterize_band(table, p_is, vel, tris, band=band, reserve=False)
             if interior:
                 for i in closed:
                     fill_interior(table, p_is, vel, motion.prim_triangles(i))
