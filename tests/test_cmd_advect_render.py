@@ -209,3 +209,36 @@ def test_advect_2d_motion_vectors(tmp_path, capsys):
     px, _ = cam.world_to_pixel(frames[-1][2][0].points, 96, 64)
     np.testing.assert_allclose(px, np.array([[40, 30], [45, 34], [50, 30], [55, 34]]) + [2 * (frames[-1][0] - 1), 0],
                                atol=1e-4)
+
+
+def test_advect_errors_and_plate(tmp_path, capsys):
+    from vdbflow.render_oiio import write_image
+
+    uniform_cache(tmp_path / "cache", frames=(1, 2))
+    key = tmp_path / "key.json"
+    key.write_text(KEY_JSON.replace('"frame": 2', '"frame": 1'))
+    rc = main(["advect", str(tmp_path / "cache"), "--keyframe", str(key), "--out", str(tmp_path / "r.npz")])
+    assert rc == 1 and "give --camera" in capsys.readouterr().err
+    rc = main(["advect", str(tmp_path / "cache"), "--keyframe", str(key), "--camera", CAM_SPEC,
+               "--key-frame", "9", "--out", str(tmp_path / "r.npz")])
+    assert rc == 1 and "do not fit in the cache's frames 1..2" in capsys.readouterr().err
+    rc = main(["advect", str(tmp_path / "cache"), "--keyframe", str(key), "--camera", CAM_SPEC,
+               "--window", "max_age=x", "--out", str(tmp_path / "r.npz")])
+    assert rc == 1 and "max_age='x' is not a whole number" in capsys.readouterr().err
+    rc = main(["advect", str(tmp_path / "cache"), "--keyframe", str(key), "--camera", CAM_SPEC,
+               "--window", "max_age=4;shift=camera", "--out", str(tmp_path / "r.npz")])
+    assert rc == 0, capsys.readouterr().err
+    # a background plate from a file, under the strokes
+    write_image(tmp_path / "plate.png", np.full((64, 96, 3), 0.5, np.float32))
+    rc = main(["render", str(tmp_path / "r.npz"), "--out", str(tmp_path / "o"), "--formats", "png",
+               "--plate", str(tmp_path / "plate.png"), "--frames", "1:1", "--quiet"])
+    assert rc == 0, capsys.readouterr().err
+    img, _ = read_image(tmp_path / "o" / "strokes.0001.png")
+    np.testing.assert_allclose(img[60, 90], [0.5, 0.5, 0.5, 1], atol=1 / 255)  # the plate
+    patch = img[26:38, 40:56].reshape(-1, 4)
+    best = patch[np.argmax(patch[:, 0] - patch[:, 1])]
+    np.testing.assert_allclose(best, [1, 0, 0, 1], atol=2 / 255)  # the red stroke over it
+    write_image(tmp_path / "small.png", np.zeros((8, 8, 3), np.float32))
+    rc = main(["render", str(tmp_path / "r.npz"), "--out", str(tmp_path / "o"), "--formats", "png",
+               "--plate", str(tmp_path / "small.png"), "--quiet"])
+    assert rc == 1 and "the plate is 8 x 8, the frames 96 x 64" in capsys.readouterr().err

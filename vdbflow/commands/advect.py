@@ -31,7 +31,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--sampling", choices=("active", "trilinear"), default="active",
                    help="velocity sampling at the edge of the active region (default active)")
     p.add_argument("--window", metavar="SPEC", default="off",
-                   help="history window: 'off' (default), 'on', or 'max_age=SECONDS,shift=FRAMES'")
+                   help="history window: 'off' (default), 'on', or 'max_age=SUBSTEPS;shift=X,Y,Z' "
+                        "(voxels per merge) or 'shift=camera' (follow the camera)")
     p.add_argument("--depth", metavar="DEPTH.exr", help="lift onto this depth image instead of the motion field")
     p.add_argument("--fallback-depth", type=float, metavar="Z",
                    help="depth for strokes whose rays all miss the field")
@@ -40,27 +41,43 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "(default 0)")
 
 
-def parse_window(spec: str):
-    """``off`` -> None; ``on`` -> HistoryWindow(); ``max_age=..,shift=..`` -> HistoryWindow(...)."""
+def parse_window(spec: str, camera=None):
+    """``off`` -> None; ``on`` -> HistoryWindow(); ``max_age=N;shift=X,Y,Z|camera`` -> HistoryWindow(...).
+
+    ``max_age`` is in substeps; ``shift`` is a constant offset in voxels per
+    merge, or ``camera`` to move the window with the camera's position.
+    """
     from ..errors import SequenceError
 
-    s = (spec or "off").strip().lower()
-    if s in ("off", "none", "no"):
+    s = (spec or "off").strip()
+    if s.lower() in ("off", "none", "no"):
         return None
     import vdbflow
 
-    if s in ("on", "yes", "default"):
+    if s.lower() in ("on", "yes", "default"):
         return vdbflow.HistoryWindow()
     kw = {}
-    for part in filter(None, (x.strip() for x in s.split(","))):
+    for part in filter(None, (x.strip() for x in s.split(";"))):
         k, _, v = part.partition("=")
-        k = k.strip().replace("-", "_")
-        if k not in ("max_age", "shift"):
+        k = k.strip().lower().replace("-", "_")
+        v = v.strip()
+        if k == "max_age":
+            try:
+                kw[k] = int(v)
+            except ValueError:
+                raise SequenceError(f"--window: max_age={v!r} is not a whole number of substeps") from None
+        elif k == "shift":
+            if v.lower() == "camera":
+                if camera is None:
+                    raise SequenceError("--window shift=camera needs a camera")
+                kw[k] = lambda t, cam=camera: cam.at(t).position
+            else:
+                try:
+                    kw[k] = tuple(float(x) for x in v.split(","))
+                except ValueError:
+                    raise SequenceError(f"--window: shift={v!r} is not X,Y,Z voxels or 'camera'") from None
+        else:
             raise SequenceError(f"--window: unknown key {k!r} (known: max_age, shift)")
-        try:
-            kw[k] = float(v) if k == "max_age" else int(v)
-        except ValueError:
-            raise SequenceError(f"--window: {k}={v!r} is not a number") from None
     return vdbflow.HistoryWindow(**kw)
 
 
@@ -90,7 +107,7 @@ def run(args) -> int:
     cam = _camera(args, man, args.frames)
     res = advect_keyframe(args.cache, args.keyframe, cam, key_frame=args.key_frame, frames=args.frames,
                           order=args.order, steps_per_substep=args.steps_per_substep,
-                          window=parse_window(args.window), method=args.sampling, depth=args.depth,
+                          window=parse_window(args.window, cam), method=args.sampling, depth=args.depth,
                           fallback_depth=args.fallback_depth, inset_voxels=args.inset)
     save_result(args.out, res)
     n = res.xyz_ws.shape[1]
