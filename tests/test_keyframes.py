@@ -140,6 +140,12 @@ def test_json_minimal_stroke(tmp_path):
 @pytest.mark.parametrize("text, match", [
     ("<svg", "not a readable SVG"),
     ("<svg xmlns='http://www.w3.org/2000/svg' width='10' height='10'><g/></svg>", "no strokes"),
+    ("<svg xmlns='http://www.w3.org/2000/svg' width='10' height='10'><path d='Z'/><circle r='0'/></svg>",
+     "no strokes"),
+    ("<svg xmlns='http://www.w3.org/2000/svg' width='10' height='10'><path d='M0 0 L 1 1' opacity='nan'/></svg>",
+     "element <path>: opacity='nan' is not finite"),
+    ("<svg xmlns='http://www.w3.org/2000/svg' width='0' height='10'><path d='M0 0 L 1 1'/></svg>",
+     "width/height"),
     ("<svg xmlns='http://www.w3.org/2000/svg' width='10' height='10'><path d='M0 0 L 1 1' "
      "data-depth='far'/></svg>", "data-depth='far' is not a number"),
     ("<svg xmlns='http://www.w3.org/2000/svg' width='10' height='10'><path d='M0 0 L 1 1' "

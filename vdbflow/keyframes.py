@@ -102,6 +102,10 @@ def _svg_color(c):
     return (c.red / 255.0, c.green / 255.0, c.blue / 255.0), c.alpha / 255.0
 
 
+def _label(el) -> str:
+    return repr(el.id) if getattr(el, "id", None) else f"<{type(el).__name__.lower()}>"
+
+
 def _float_attr(el, key, p, default=None):
     v = el.values.get(key)
     if v is None:
@@ -109,9 +113,9 @@ def _float_attr(el, key, p, default=None):
     try:
         x = float(str(v).strip().rstrip("%")) / (100.0 if str(v).strip().endswith("%") else 1.0)
     except ValueError:
-        raise StrokeError(f"{p}: element {el.id or type(el).__name__!r}: {key}={v!r} is not a number") from None
+        raise StrokeError(f"{p}: element {_label(el)}: {key}={v!r} is not a number") from None
     if not math.isfinite(x):
-        raise StrokeError(f"{p}: element {el.id!r}: {key}={v!r} is not finite")
+        raise StrokeError(f"{p}: element {_label(el)}: {key}={v!r} is not finite")
     return x
 
 
@@ -131,6 +135,8 @@ def _subpaths(path, p, name):
             pieces, closed, start = [], False, _pt(seg.end)
             continue
         a = _pt(seg.start) if seg.start is not None else start
+        if a is None or seg.end is None:  # a segment before any moveto
+            continue
         b = _pt(seg.end)
         if isinstance(seg, Close):
             if np.abs(a - b).max() > 1e-9 * max(1.0, np.abs(a).max()):
