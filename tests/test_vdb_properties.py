@@ -38,9 +38,9 @@ def topologies(draw):
 def tiles(draw):
     """Active tiles away from the voxels (at x >= 2**20): 8, 128 and 4096 edges."""
     out = []
-    for size in draw(st.lists(st.sampled_from([8, 128, 4096]), max_size=3, unique=True)):
-        o = np.array(draw(st.tuples(st.integers(0, 3), st.integers(-3, 3), st.integers(-3, 3)))) * 4096
-        o[0] += 1 << 20
+    for k, size in enumerate(draw(st.lists(st.sampled_from([8, 128, 4096]), max_size=3, unique=True))):
+        o = np.array(draw(st.tuples(st.just(0), st.integers(-3, 3), st.integers(-3, 3)))) * 4096
+        o[0] = (1 << 20) + 16384 * k  # one x block per tile: tiles never overlap
         out.append((o, size))
     return out
 

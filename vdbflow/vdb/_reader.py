@@ -513,36 +513,22 @@ def _read_leaf_buffers(ctx: _Ctx, masks: np.ndarray) -> np.ndarray:
     c.pos = pos
     total = sum(ch[2] for ch in chunks)
     check_allocation(total + nleaves * 512 * (fsz + 1), f"{label} ({nleaves} leaves)")
-    # decode all blocks into one buffer
-    if use_blosc:
-        parts = []
-        for st, ln, nb, comp in chunks:
-            if comp:
-                parts.append(_unblosc(c, buf[st:st + ln], nb, f"{label}: leaf values", st - 8))
-            else:
-                parts.append(buf[st:st + ln])
-    elif use_zip:
-        parts = []
-        for st, ln, nb, comp in chunks:
-            if comp:
-                parts.append(_unzip(c, buf[st:st + ln], nb, f"{label}: leaf values", st - 8))
-            else:
-                parts.append(buf[st:st + ln])
-    else:
-        parts = [buf[st:st + ln] for st, ln, _nb, _comp in chunks]
-    flat = np.frombuffer(b"".join(parts), ctx.stored_dtype).reshape(-1, comps)
+    flat_bytes = _decode_blocks(c, chunks, total, use_blosc, use_zip, label)
+    flat = flat_bytes.view(ctx.stored_dtype).reshape(-1, comps)
     out_dt = info.native
+    if flat.dtype != out_dt:
+        flat = flat.astype(out_dt)
     values = np.empty((nleaves, 512, comps), out_dt)
-    values[...] = ctx.background
     modes_a = np.frombuffer(bytes(modes), np.uint8)
     if mask_comp:
-        store_all = modes_a == 6
-        stored = masks | store_all[:, None]
+        stored = masks | (modes_a == 6)[:, None]
     else:
         stored = np.ones_like(masks)
+    plain = np.ones(nleaves, np.bool_)  # leaves whose unstored values are the background
     if extras and mask_comp:
         idx = np.array([i for i in extras if modes[i] != 6], np.int64)
         if len(idx):
+            plain[idx] = False
             bg = ctx.background
             nbg = _negative(info, bg)
             in0 = np.empty((len(idx), comps), out_dt)
@@ -556,8 +542,77 @@ def _read_leaf_buffers(ctx: _Ctx, masks: np.ndarray) -> np.ndarray:
                 if es >= 0:
                     sel[k] = np.unpackbits(np.frombuffer(buf[es:es + 64], np.uint8), bitorder="little")
             values[idx] = np.where(sel[:, :, None], in1[:, None, :], in0[:, None, :])
-    values[stored] = flat
+    _scatter()(values, stored, plain, flat, ctx.background.astype(out_dt).reshape(comps))
     return values
+
+
+def _decode_blocks(c: _Cursor, chunks, total: int, use_blosc: bool, use_zip: bool, label: str) -> np.ndarray:
+    """Decode every leaf block, in order, into one new byte array of ``total`` bytes."""
+    out = np.empty(total, np.uint8)
+    buf = c.buf
+    off = 0
+    if use_blosc:
+        import blosc
+
+        base = out.ctypes.data
+        unpack = _BLOSC_HEADER.unpack_from
+        decompress_ptr = blosc.decompress_ptr
+        for st, ln, nb, comp in chunks:
+            if comp:
+                if ln < 16:
+                    c.fail(f"corrupt blosc block in {label}: leaf values", st - 8)
+                _v, _vl, _fl, typesize, n, blocksize, cbytes = unpack(buf, st)
+                if n != nb or cbytes != ln or not typesize or (n and not 0 < blocksize <= max(n, 1 << 16)):
+                    c.fail(f"corrupt blosc block in {label}: leaf values (header says {n} bytes, "
+                           f"expected {nb})", st - 8)
+                try:
+                    got = decompress_ptr(buf[st:st + ln], base + off)
+                except Exception as exc:  # the blosc module raises several types
+                    c.fail(f"corrupt blosc block in {label}: leaf values ({exc})", st - 8)
+                if got != nb:
+                    c.fail(f"corrupt blosc block in {label}: leaf values", st - 8)
+            elif nb:
+                out[off:off + nb] = np.frombuffer(buf[st:st + nb], np.uint8)
+            off += nb
+    else:
+        for st, ln, nb, comp in chunks:
+            if not nb:
+                continue
+            if comp:
+                raw = _unzip(c, buf[st:st + ln], nb, f"{label}: leaf values", st - 8)
+            else:
+                raw = buf[st:st + nb]
+            out[off:off + nb] = np.frombuffer(raw, np.uint8)
+            off += nb
+    return out
+
+
+_SCATTER = None
+
+
+def _scatter():
+    """The compiled kernel that places stored leaf values and fills the rest with the background."""
+    global _SCATTER
+    if _SCATTER is None:
+        import numba
+
+        @numba.njit(cache=True, nogil=True)
+        def scatter(values, stored, plain, flat, bg):  # pragma: no cover - compiled
+            k = 0
+            comps = values.shape[2]
+            for leaf in range(values.shape[0]):
+                fill = plain[leaf]
+                for i in range(512):
+                    if stored[leaf, i]:
+                        for j in range(comps):
+                            values[leaf, i, j] = flat[k, j]
+                        k += 1
+                    elif fill:
+                        for j in range(comps):
+                            values[leaf, i, j] = bg[j]
+
+        _SCATTER = scatter
+    return _SCATTER
 
 
 def _read_bool_leaves(ctx: _Ctx, origins: np.ndarray, topo_masks: np.ndarray):
