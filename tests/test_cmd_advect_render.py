@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 import zipfile
@@ -242,3 +243,36 @@ def test_advect_errors_and_plate(tmp_path, capsys):
     rc = main(["render", str(tmp_path / "r.npz"), "--out", str(tmp_path / "o"), "--formats", "png",
                "--plate", str(tmp_path / "small.png"), "--quiet"])
     assert rc == 1 and "the plate is 8 x 8, the frames 96 x 64" in capsys.readouterr().err
+
+
+def test_two_key_inbetweening(tmp_path, capsys):
+    uniform_cache(tmp_path / "cache")
+    key_a = tmp_path / "a.json"
+    key_a.write_text(KEY_JSON.replace('"frame": 2', '"frame": 1'))
+    # key B at frame 3: the artist moved the "on" stroke 8 px (1 world unit) right, more than the
+    # field's 2 u/s carries it in 2 frames (0.17 units): the in-betweens must still hit both keys
+    doc = json.loads(KEY_JSON.replace('"frame": 2', '"frame": 3'))
+    doc["strokes"][0]["points"] = [[x + 8, y] for x, y in doc["strokes"][0]["points"]]
+    key_b = tmp_path / "b.json"
+    key_b.write_text(json.dumps(doc))
+    out = tmp_path / "r.npz"
+    rc = main(["advect", str(tmp_path / "cache"), "--keyframe", str(key_a), "--keyframe-b", str(key_b),
+               "--camera", CAM_SPEC, "--out", str(out)])
+    assert rc == 0, capsys.readouterr().err
+    assert "two keys: the largest departure" in capsys.readouterr().out
+    res = load_result(out)
+    assert res.frames[0] == pytest.approx(1) and res.frames[-1] == pytest.approx(3)
+    frames = res.frame_list()
+    cam = res.camera.at(0)
+    first, _ = cam.world_to_pixel(frames[0][2][0].points, 96, 64)
+    last, _ = cam.world_to_pixel(frames[-1][2][0].points, 96, 64)
+    np.testing.assert_allclose(first, [[40, 30], [45, 34], [50, 30], [55, 34]], atol=1e-6)  # key A exactly
+    np.testing.assert_allclose(last, [[48, 30], [53, 34], [58, 30], [63, 34]], atol=1e-6)  # key B exactly
+    mid, _ = cam.world_to_pixel(frames[1][2][0].points, 96, 64)
+    assert np.all(mid[:, 0] > first[:, 0]) and np.all(mid[:, 0] < last[:, 0])
+    bad = tmp_path / "bad.json"
+    doc["strokes"] = doc["strokes"][:1]
+    bad.write_text(json.dumps(doc))
+    rc = main(["advect", str(tmp_path / "cache"), "--keyframe", str(key_a), "--keyframe-b", str(bad),
+               "--camera", CAM_SPEC, "--out", str(out)])
+    assert rc == 1 and "1 strokes, key A has 2" in capsys.readouterr().err

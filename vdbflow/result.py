@@ -55,6 +55,9 @@ class AdvectResult:
         "pixels" for the 2D motion-vector path.
     cache : str
         The motion cache folder it was advected through ("" if unknown).
+    key_gap : (float, float) or None
+        Two-key results: the largest distance between key A advected forward
+        and key B advected backward (world units) and its time; not saved.
     """
 
     strokes: tuple
@@ -67,6 +70,7 @@ class AdvectResult:
     image_size: tuple
     space: str = "world"
     cache: str = ""
+    key_gap: tuple | None = None
 
     def __post_init__(self) -> None:
         n = sum(s.count for s in self.strokes)
@@ -142,7 +146,8 @@ def _nearest_sample(manifest, time):
 def advect_keyframe(cache, keyframe, camera=None, *, key_frame: float | None = None,
                     frames: tuple | None = None, order: int = 4, steps_per_substep: int = 1,
                     window=None, method: str = "active", depth=None, fallback_depth=None,
-                    time_interpolation: str = "linear", inset_voxels: float = 0.0) -> AdvectResult:
+                    time_interpolation: str = "linear", inset_voxels: float = 0.0, key_b=None,
+                    key_b_frame: float | None = None, blend: str = "smoothstep") -> AdvectResult:
     """Lift a key frame's strokes and carry them through a motion cache.
 
     Parameters
@@ -164,6 +169,17 @@ def advect_keyframe(cache, keyframe, camera=None, *, key_frame: float | None = N
     inset_voxels : float
         Lift field hits this many voxel edges into the field (``inset`` of
         :func:`vdbflow.lift.lift_strokes`).
+    key_b : path, KeyFrame, sequence of Stroke2D or None
+        A second key drawing, later in time, with the same strokes (same
+        order and control point counts): the result is then the two-key
+        in-betweening of :func:`vdbflow.inbetween` from key A to key B, which
+        follows the 3D motion and equals each key at its time.  Both keys are
+        lifted with the drawn weights (``preserve_projection=False``) so that
+        one set of weights serves every in-between.
+    key_b_frame : float or None
+        Key B's frame (default: its ``data-frame``).
+    blend : {"smoothstep", "smootherstep", "linear"}
+        The in-betweening weight.
 
     Returns
     -------
@@ -175,15 +191,23 @@ def advect_keyframe(cache, keyframe, camera=None, *, key_frame: float | None = N
     from .strokes import Stroke2D
 
     man = read_manifest(cache)
-    if isinstance(keyframe, KeyFrame):
-        kf = keyframe
-    elif isinstance(keyframe, (str, os.PathLike)):
-        kf = read_keyframe(keyframe)
-    else:
-        ss = tuple(keyframe)
+
+    def as_keyframe(k):
+        if isinstance(k, KeyFrame):
+            return k
+        if isinstance(k, (str, os.PathLike)):
+            return read_keyframe(k)
+        ss = tuple(k)
         if not ss or not all(isinstance(s, Stroke2D) for s in ss):
             raise StrokeError("advect_keyframe needs a key-frame path, a KeyFrame or Stroke2D objects")
-        kf = KeyFrame(ss, ss[0].canvas[0], ss[0].canvas[1])
+        return KeyFrame(ss, ss[0].canvas[0], ss[0].canvas[1])
+
+    kf = as_keyframe(keyframe)
+    if key_b is not None:
+        return _advect_two_keys(man, kf, as_keyframe(key_b), camera, key_frame, key_b_frame, order=order,
+                                steps_per_substep=steps_per_substep, window=window, method=method, depth=depth,
+                                fallback_depth=fallback_depth, time_interpolation=time_interpolation,
+                                inset_voxels=inset_voxels, blend=blend)
     fps = man.fps
     f0, f1 = (man.frames[0], man.frames[1] + (man.substeps - 1) / man.substeps) if frames is None else frames
     kfr = key_frame if key_frame is not None else (kf.frame if kf.frame is not None else man.frames[0])
@@ -249,6 +273,53 @@ def advect_keyframe(cache, keyframe, camera=None, *, key_frame: float | None = N
         track = CameraTrack([t_key], (camera,))
     return AdvectResult(tuple(lifted), times, np.concatenate(parts_x), np.concatenate(parts_in), track,
                         fps, t_key, image_size, space, str(man.cache_dir))
+
+
+def _advect_two_keys(man, ka, kb, camera, fa, fb, *, order, steps_per_substep, window, method, depth,
+                     fallback_depth, time_interpolation, inset_voxels, blend) -> AdvectResult:
+    from .lift import lift_strokes
+    from .vdb import read_grid
+
+    if man.extra.get("space") == "pixels":
+        raise SequenceError("two-key in-betweening is for 3D motion caches")
+    if camera is None:
+        raise StrokeError("advecting a 3D motion cache needs a camera")
+    fa = fa if fa is not None else ka.frame
+    fb = fb if fb is not None else kb.frame
+    if fa is None or fb is None:
+        raise StrokeError("two-key in-betweening needs both keys' frames (data-frame, or give them)")
+    if not fa < fb:
+        raise StrokeError(f"key A (frame {fa:g}) must come before key B (frame {fb:g})")
+    a_s, b_s = list(ka.strokes), list(kb.strokes)
+    if len(a_s) != len(b_s):
+        raise StrokeError(f"{kb.path or 'key B'}: {len(b_s)} strokes, key A has {len(a_s)}")
+    for i, (x, y) in enumerate(zip(a_s, b_s)):
+        if x.count != y.count or x.degree != y.degree or not np.allclose(x.knots, y.knots) \
+                or not np.allclose(x.weights, y.weights):
+            raise StrokeError(f"{kb.path or 'key B'}: stroke {i} ({y.name!r}) does not match key A's "
+                              f"{x.name!r} (control points, degree, knots and weights must agree)")
+    fps = man.fps
+    t_a, t_b = fa / fps, fb / fps
+    ts = man.times
+    if not (ts[0] - 1e-9 <= t_a and t_b <= ts[-1] + 1e-9):
+        raise SequenceError(f"{man.cache_dir}: key frames {fa:g} and {fb:g} are not both inside the cache's "
+                            f"frames {man.frames[0]}..{man.frames[1]}")
+    inset = float(inset_voxels) * man.voxel_size
+    la = lift_strokes(a_s, camera, t_a, field=read_grid(_nearest_sample(man, t_a).path, man.grid), depth=depth,
+                      fallback_depth=fallback_depth, preserve_projection=False, inset=inset)
+    lb = lift_strokes(b_s, camera, t_b, field=read_grid(_nearest_sample(man, t_b).path, man.grid),
+                      fallback_depth=fallback_depth, preserve_projection=False, inset=inset)
+    import vdbflow
+
+    seq = vdbflow.MotionSequence.open(man.cache_dir)
+    ib = vdbflow.inbetween(seq, np.concatenate([s.points for s in la]), np.concatenate([s.points for s in lb]),
+                           t_a=t_a, t_b=t_b, order=order, steps_per_substep=steps_per_substep,
+                           time_interpolation=time_interpolation, window=window, method=method, weight=blend)
+    inside = np.asarray(ib.forward.inside) | np.asarray(ib.backward.inside)
+    track = camera if hasattr(camera, "times") else CameraTrack([t_a], (camera,))
+    return AdvectResult(tuple(la), np.asarray(ib.times), np.asarray(ib.xyz_ws), inside, track, fps, t_a,
+                        (ka.width, ka.height), "world", str(man.cache_dir),
+                        (float(ib.max_gap), float(ib.max_gap_time)))
 
 
 # -- the file ----------------------------------------------------------------------------------

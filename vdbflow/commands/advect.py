@@ -23,6 +23,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="a Camera prim path of --stage, or 'eye=X,Y,Z;target=X,Y,Z[;focal=F;aperture=WxH;"
                         "offset=X,Y;clip=N,F;up=X,Y,Z;ortho]' (default: the stage's first camera)")
     p.add_argument("--stage", metavar="SCENE.usd", help="USD stage holding the camera")
+    p.add_argument("--keyframe-b", metavar="KEY_B.svg",
+                   help="a second, later key drawing with the same strokes: in-between the two keys "
+                        "(follows the 3D motion, hits both keys exactly)")
+    p.add_argument("--key-frame-b", type=float, metavar="F", help="frame of --keyframe-b (default: its data-frame)")
+    p.add_argument("--blend", choices=("smoothstep", "smootherstep", "linear"), default="smoothstep",
+                   help="two-key blend weight (default smoothstep)")
     p.add_argument("--key-frame", type=float, metavar="F",
                    help="frame the drawing belongs to (default: its data-frame, else the cache's first frame)")
     p.add_argument("--frames", type=_range, metavar="A:B", help="frames to advect over (default: the whole cache)")
@@ -108,11 +114,16 @@ def run(args) -> int:
     res = advect_keyframe(args.cache, args.keyframe, cam, key_frame=args.key_frame, frames=args.frames,
                           order=args.order, steps_per_substep=args.steps_per_substep,
                           window=parse_window(args.window, cam), method=args.sampling, depth=args.depth,
-                          fallback_depth=args.fallback_depth, inset_voxels=args.inset)
+                          fallback_depth=args.fallback_depth, inset_voxels=args.inset, key_b=args.keyframe_b,
+                          key_b_frame=args.key_frame_b, blend=args.blend)
     save_result(args.out, res)
     n = res.xyz_ws.shape[1]
     inside = float(res.inside.mean()) if res.inside.size else 0.0
     print(f"advected {len(res.strokes)} strokes ({n} control points) over {len(res.times)} samples, "
           f"frames {res.frames[0]:g}..{res.frames[-1]:g}; {inside:.0%} of point-samples inside the field; "
           f"wrote {args.out}")
+    gap = res.key_gap
+    if gap is not None:
+        print(f"two keys: the largest departure of key B from key A's advected motion is {gap[0]:.4g} world units "
+              f"at frame {gap[1] * res.fps:.4g}")
     return 0
