@@ -47,6 +47,12 @@ def test_png_and_exr_alpha_conventions(tmp_path):
     np.testing.assert_allclose(p[30, 30], [0.5, 0, 0, 0.5], atol=1 / 255)
     e, names = read_image(exr)
     assert names == ["R", "G", "B", "A"]
+    import OpenImageIO as oiio
+
+    for path, cs in ((png, "sRGB"), (exr, "lin_rec709")):
+        inp = oiio.ImageInput.open(path)
+        assert inp.spec().getattribute("oiio:ColorSpace") == cs
+        inp.close()
     np.testing.assert_allclose(e[30, 30], [0.5, 0, 0, 0.5], atol=1e-3)  # premultiplied
     lin = ((0.5 + 0.055) / 1.055) ** 2.4  # EXR is linear: sRGB 0.5 -> 0.214
     np.testing.assert_allclose(e[30, 60], [lin, 0, lin, 1], atol=1e-3)

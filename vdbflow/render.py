@@ -415,11 +415,11 @@ def render_frames(frames, camera, out_dir, *, formats=("png",), width: int = 192
                 from .render_oiio import write_image
                 if "png" in fm:
                     p = os.path.join(out, f"{prefix}.{tag}.png")
-                    write_image(p, rgba)
+                    write_image(p, rgba, colorspace="sRGB")
                     written["png"].append(p)
                 if "exr" in fm:
                     p = os.path.join(out, f"{prefix}.{tag}.exr")
-                    write_image(p, srgb_to_linear(rgba))
+                    write_image(p, srgb_to_linear(rgba), colorspace="lin_rec709")
                     written["exr"].append(p)
             if "preview" in fm:
                 from .preview import thumbnail

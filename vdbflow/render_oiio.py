@@ -32,7 +32,7 @@ def _oiio():
     return oiio
 
 
-def write_image(path, pixels, *, channels=None, dtype: str | None = None) -> None:
+def write_image(path, pixels, *, channels=None, dtype: str | None = None, colorspace: str | None = None) -> None:
     """Write pixels ``(H, W, C)`` (float, premultiplied if there is alpha) to ``path``.
 
     Parameters
@@ -43,6 +43,9 @@ def write_image(path, pixels, *, channels=None, dtype: str | None = None) -> Non
     channels : sequence of str or None
         Channel names (default R, G, B, A for 4 channels, Y for 1).
     dtype : {"uint8", "uint16", "half", "float"} or None
+    colorspace : str or None
+        Recorded as ``oiio:ColorSpace`` (e.g. ``"sRGB"``, ``"lin_rec709"``);
+        the pixels are written as given.
     """
     oiio = _oiio()
     p = os.fspath(path)
@@ -68,6 +71,8 @@ def write_image(path, pixels, *, channels=None, dtype: str | None = None) -> Non
         spec.alpha_channel = names.index("A")
     if ext == ".exr":
         spec.attribute("compression", "zip")
+    if colorspace:
+        spec.attribute("oiio:ColorSpace", str(colorspace))
     d = os.path.dirname(os.path.abspath(p))
     if not os.path.isdir(d):
         raise RenderError(f"{p}: the folder {d} does not exist")
