@@ -197,6 +197,15 @@ class MotionSequence:
 
     def grid(self, k: int) -> SparseGrid:
         """Grid ``k`` on the canonical transform (read from its file if needed)."""
+        return self._finish(k, self._read(k))
+
+    def _finish(self, k: int, g: SparseGrid) -> SparseGrid:
+        # resampling runs numba's parallel sampler: keep it on the calling thread
+        return resample_grid(g, self.transform) if self.offsets[k] is None else g
+
+    def _read(self, k: int) -> SparseGrid:
+        """Grid ``k`` read and re-expressed by whole voxels (not yet resampled);
+        safe to run on a background thread."""
         k = int(k)
         if not 0 <= k < len(self):
             raise SequenceError(f"grid index {k} out of range for a sequence of {len(self)}")
@@ -211,7 +220,7 @@ class MotionSequence:
                 raise SequenceError(f"{where}: grid {g.name!r} holds {g.value_type}, not a velocity")
         off = self.offsets[k]
         if off is None:
-            return resample_grid(g, self.transform)
+            return g
         if g.transform != self.transform and not np.any(off):
             # the header said equal up to a zero offset; keep one exact transform object
             g = g.replace(transform=self.transform)
@@ -342,13 +351,13 @@ class _Loader:
     def get(self, k: int) -> SparseGrid:
         f = self.futures.pop(k, None)
         if f is None:
-            f = self.pool.submit(self.seq.grid, k)
+            f = self.pool.submit(self.seq._read, k)
         n = self.pos.get(k)
         if n is not None and n + 1 < len(self.order):
             nxt = self.order[n + 1]
             if nxt not in self.futures:
-                self.futures[nxt] = self.pool.submit(self.seq.grid, nxt)
-        return f.result()
+                self.futures[nxt] = self.pool.submit(self.seq._read, nxt)
+        return self.seq._finish(k, f.result())
 
     def close(self) -> None:
         self.pool.shutdown(wait=True, cancel_futures=True)
@@ -475,6 +484,9 @@ def advect_sequence(seq: MotionSequence, xyz_ws, t0: float, t1: float, *, order:
                 g_second = field_of(second)
                 ga, gb = (g_second, g_first) if backward else (g_first, g_second)
                 fa, fb = velocity_field(ga), velocity_field(gb)
+                if ga.dtype != gb.dtype:
+                    raise SequenceError(f"the sequence mixes {ga.value_type} and {gb.value_type} grids "
+                                        f"(substeps {k} and {k + 1}); export them with one value type")
             h = (b - a) / sps
             times[s0 + 1:s0 + sps + 1] = a + h * np.arange(1, sps + 1)
             times[s0 + sps] = b
