@@ -130,9 +130,7 @@ class _Enc:
         if f & F.COMPRESS_BLOSC:
             if not raw:
                 return struct.pack("<q", 0)
-            import blosc
-
-            comp = blosc.compress(raw, typesize=4, clevel=9, shuffle=blosc.SHUFFLE, cname="lz4")
+            comp = _blosc_compress()(raw)
             return struct.pack("<q", len(comp)) + comp
         if f & F.COMPRESS_ZIP:
             comp = zlib.compress(raw, 6)
@@ -140,6 +138,71 @@ class _Enc:
                 return struct.pack("<q", len(comp)) + comp
             return struct.pack("<q", -len(raw)) + raw
         return raw
+
+
+_BLOSC = None
+
+
+def _blosc_compress():
+    """blosc with OpenVDB's settings (lz4, level 9, byte shuffle, 4-byte items)."""
+    global _BLOSC
+    if _BLOSC is None:
+        import blosc
+
+        ext = getattr(blosc, "blosc_extension", None)
+        if ext is not None and hasattr(ext, "compress"):  # the checks of blosc.compress cost more than lz4
+            shuffle = blosc.SHUFFLE
+            _BLOSC = lambda raw: ext.compress(raw, 4, 9, shuffle, "lz4")  # noqa: E731
+        else:  # pragma: no cover - other builds of the blosc module
+            _BLOSC = lambda raw: blosc.compress(raw, typesize=4, clevel=9, shuffle=blosc.SHUFFLE,  # noqa: E731
+                                                cname="lz4")
+    return _BLOSC
+
+
+_MODES = None
+
+
+def _leaf_modes_kernel():
+    """Compiled: per leaf, the mask-compression mode (0, 1, 2 or 6) and its first inactive voxel."""
+    global _MODES
+    if _MODES is None:
+        import numba
+
+        @numba.njit(cache=True, nogil=True)
+        def leaf_modes(vb, masks, bgb, nbgb, modes, first):  # pragma: no cover - compiled
+            comps = vb.shape[2]
+            for leaf in range(vb.shape[0]):
+                is_bg = True
+                is_nbg = True
+                is_one = True
+                f = -1
+                for i in range(512):
+                    if masks[leaf, i]:
+                        continue
+                    if f < 0:
+                        f = i
+                    for j in range(comps):
+                        v = vb[leaf, i, j]
+                        if v != bgb[j]:
+                            is_bg = False
+                        if v != nbgb[j]:
+                            is_nbg = False
+                        if v != vb[leaf, f, j]:
+                            is_one = False
+                    if not (is_bg or is_nbg or is_one):
+                        break
+                first[leaf] = max(f, 0)
+                if is_bg:
+                    modes[leaf] = 0
+                elif is_nbg:
+                    modes[leaf] = 1
+                elif is_one:
+                    modes[leaf] = 2
+                else:
+                    modes[leaf] = 6
+
+        _MODES = leaf_modes
+    return _MODES
 
 
 def _negative(info, v):
@@ -199,29 +262,16 @@ def _leaf_buffers(enc: _Enc, origins: np.ndarray, values: np.ndarray, masks: np.
     m = masks.reshape(nleaves, 512)
     ub = _UINT[info.dtype.itemsize]
     vb = v.view(ub)
-    inactive = ~m
-    bgb = bg.view(ub)
-    nbgb = _negative(info, bg).view(ub)
-    eq_bg = np.all(vb == bgb, axis=2) | m
-    modes = np.full(nleaves, F.NO_MASK_AND_ALL_VALS, np.uint8)
-    all_bg = eq_bg.all(axis=1)
-    modes[all_bg] = F.NO_MASK_OR_INACTIVE_VALS
-    rest = np.flatnonzero(~all_bg)
+    bgb = np.ascontiguousarray(bg.view(ub))
+    nbgb = np.ascontiguousarray(_negative(info, bg).view(ub))
+    modes = np.empty(nleaves, np.uint8)
+    first = np.empty(nleaves, np.int64)
+    _leaf_modes_kernel()(np.ascontiguousarray(vb), np.ascontiguousarray(m), bgb, nbgb, modes, first)
     first_vals = {}
-    if len(rest):
-        vr = vb[rest]
-        all_nbg = (np.all(vr == nbgb, axis=2) | m[rest]).all(axis=1)
-        modes[rest[all_nbg]] = F.NO_MASK_AND_MINUS_BG
-        rest2 = rest[~all_nbg]
-        if len(rest2):
-            fi = np.argmax(inactive[rest2], axis=1)
-            v0 = vb[rest2, fi]  # (k, C)
-            same = (np.all(vb[rest2] == v0[:, None, :], axis=2) | m[rest2]).all(axis=1)
-            modes[rest2[same]] = F.NO_MASK_AND_ONE_INACTIVE_VAL
-            for i, val in zip(rest2[same].tolist(), v0[same]):
-                first_vals[i] = val.view(info.dtype).astype(info.dtype.newbyteorder("<")).tobytes()
+    for i in np.flatnonzero(modes == F.NO_MASK_AND_ONE_INACTIVE_VAL).tolist():
+        first_vals[i] = v[i, first[i]].astype(info.dtype.newbyteorder("<")).tobytes()
     store = m | (modes == F.NO_MASK_AND_ALL_VALS)[:, None]
-    flat = v[store].astype(enc.stored_dt.newbyteorder("<")).tobytes()
+    flat = memoryview(v[store].astype(enc.stored_dt.newbyteorder("<")).tobytes())
     counts = np.count_nonzero(store, axis=1)
     ends = (np.cumsum(counts) * (enc.stored_dt.itemsize * comps)).tolist()
     packed_b = packed.tobytes()
