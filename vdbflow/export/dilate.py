@@ -18,10 +18,10 @@ from __future__ import annotations
 
 import math
 
-import numba
 import numpy as np
 
-from .voxels import VoxelTable, find_or_insert
+from ._kernels import _rebuild, _shell
+from .voxels import VoxelTable
 
 _STEPS = np.array([1 << 42, -(1 << 42), 1 << 21, -(1 << 21), 1, -1], dtype=np.int64)
 
@@ -33,41 +33,6 @@ def dilation_iterations(max_speed: float, dt: float, voxel_size: float) -> int:
         raise ValueError(f"bad dilation inputs: speed {max_speed}, dt {dt}, voxel size {voxel_size}")
     # a tiny tolerance keeps an exact multiple (e.g. 1.0000000000000002) from adding a shell
     return 1 + int(math.ceil(x - 1e-9))
-
-
-@numba.njit(cache=True)
-def _shell(front_lo, front_hi, steps, slot_keys, slot_idx, bits, keys, values, count, gen, g, n, capacity):
-    """One iteration over dense indices front_lo..front_hi-1; new voxels get generation g.
-
-    ``count`` accumulates, per new voxel, how many active neighbours were summed.
-    """
-    start = n
-    for m in range(front_lo, front_hi):
-        km = keys[m]
-        for s in range(6):
-            key = km + steps[s]
-            idx, new = find_or_insert(slot_keys, slot_idx, bits, key, n)
-            if new:
-                if n >= capacity:
-                    return -1
-                keys[n] = key
-                gen[n] = g
-                count[n] = 1.0
-                values[n, 0] = values[m, 0]
-                values[n, 1] = values[m, 1]
-                values[n, 2] = values[m, 2]
-                n += 1
-            elif gen[idx] == g:
-                count[idx] += 1.0
-                values[idx, 0] += values[m, 0]
-                values[idx, 1] += values[m, 1]
-                values[idx, 2] += values[m, 2]
-    for q in range(start, n):
-        c = count[q]
-        values[q, 0] /= c
-        values[q, 1] /= c
-        values[q, 2] /= c
-    return n
 
 
 def dilate(table: VoxelTable, iterations: int) -> int:
@@ -96,11 +61,15 @@ def dilate(table: VoxelTable, iterations: int) -> int:
     for g in range(1, iterations + 1):
         if hi == lo:
             break
-        table.reserve(table.n + 6 * (hi - lo))
-        n = _shell(lo, hi, _STEPS, table.slot_keys, table.slot_idx, table.bits, table.keys,
-                   table.values, table.dist2, table.gen, g, table.n, table.capacity)
-        if n < 0:  # pragma: no cover - reserve() made room for every possible neighbour
-            raise RuntimeError("dilation ran out of table capacity")
+        # a shell is usually about as large as the frontier; grow (and redo the shell) only if not
+        table.reserve(table.n + 2 * (hi - lo))
+        while True:
+            n = _shell(lo, hi, _STEPS, table.slot_keys, table.slot_idx, table.bits, table.keys,
+                       table.values, table.dist2, table.gen, g, table.n, table.capacity)
+            if n >= 0:
+                break
+            _rebuild(table.slot_keys, table.slot_idx, table.bits, table.keys, table.n)
+            table.reserve(table.capacity * 2)
         lo, hi = table.n, n
         table.n = n
     return table.n

@@ -12,18 +12,17 @@ here are shared by :mod:`rasterize` and :mod:`dilate`.
 
 from __future__ import annotations
 
-import numba
 import numpy as np
 
 from ..errors import ExportError
 from ..limits import check_allocation
+from ._kernels import _rebuild, find, find_or_insert  # noqa: F401 (re-exported)
 
 #: index coordinates must lie within +-COORD_LIMIT (the key packs 21 bits per axis)
 COORD_LIMIT = (1 << 20) - 64
 _OFF = 1 << 20
 _M21 = (1 << 21) - 1
 EMPTY = np.int64(-1)
-_GOLD = np.uint64(0x9E3779B97F4A7C15)
 #: bytes per stored voxel: dense key, 3 float64 values, distance, generation, plus 2 slots (key, index)
 BYTES_PER_VOXEL = 8 + 24 + 8 + 4 + 2 * (8 + 8)
 
@@ -38,48 +37,6 @@ def unpack(keys: np.ndarray) -> np.ndarray:
     """Inverse of :func:`pack`: (N,) int64 -> (N, 3) int32 index coordinates."""
     k = np.asarray(keys, dtype=np.int64)
     return (np.stack([(k >> 42) & _M21, (k >> 21) & _M21, k & _M21], axis=1) - _OFF).astype(np.int32)
-
-
-@numba.njit(cache=True, inline="always")
-def _slot(key, bits):
-    return np.int64((np.uint64(key) * _GOLD) >> np.uint64(64 - bits))
-
-
-@numba.njit(cache=True)
-def find(slot_keys, slot_idx, bits, key):
-    """Dense index of ``key`` or -1."""
-    mask = (1 << bits) - 1
-    s = _slot(key, bits)
-    while True:
-        k = slot_keys[s]
-        if k == key:
-            return slot_idx[s]
-        if k == -1:
-            return -1
-        s = (s + 1) & mask
-
-
-@numba.njit(cache=True)
-def find_or_insert(slot_keys, slot_idx, bits, key, n):
-    """Return ``(index, inserted)``; a new key gets dense index ``n``."""
-    mask = (1 << bits) - 1
-    s = _slot(key, bits)
-    while True:
-        k = slot_keys[s]
-        if k == key:
-            return slot_idx[s], False
-        if k == -1:
-            slot_keys[s] = key
-            slot_idx[s] = n
-            return n, True
-        s = (s + 1) & mask
-
-
-@numba.njit(cache=True)
-def _rebuild(slot_keys, slot_idx, bits, keys, n):
-    slot_keys[:] = -1
-    for i in range(n):
-        find_or_insert(slot_keys, slot_idx, bits, keys[i], i)
 
 
 class VoxelTable:
