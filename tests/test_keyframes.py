@@ -187,3 +187,17 @@ def test_missing_and_unknown_files(tmp_path):
     (tmp_path / "x.txt").write_text("")
     with pytest.raises(StrokeError, match="unknown key-frame format"):
         load_keyframe(tmp_path / "x.txt")
+
+
+def test_depth_hint_attribute(tmp_path):
+    p = tmp_path / "h.svg"
+    p.write_text("<svg xmlns='http://www.w3.org/2000/svg' width='10' height='10'>"
+                 "<path id='far' d='M0 0 L 5 5' stroke='red' data-depth-hint='70'/></svg>")
+    (s,) = load_keyframe(p)
+    assert s.depth_hint == 70 and s.depth is None
+    out = tmp_path / "h.json"
+    write_strokes_json(out, [s], width=10, height=10)
+    assert load_keyframe(out)[0].depth_hint == 70
+    p.write_text(p.read_text().replace("'70'", "'-1'"))
+    with pytest.raises(StrokeError, match="data-depth-hint must be positive"):
+        load_keyframe(p)

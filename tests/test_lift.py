@@ -150,3 +150,39 @@ def test_inset_moves_into_the_field_but_not_through_it():
     (b,) = lift_strokes([s], CAM, field=g, inset=5.0)  # would leave the back face at 10.75
     z = CAM.world_to_screen(b.points)[1]
     assert np.all(z <= 10.75) and np.all(z >= 10.5)
+
+
+def test_active_entries_find_every_run(rng):
+    from vdbflow.lift import active_entries, first_transition
+
+    # three slabs along z: [-10,-8], [0,1], [6,6] (index), voxel 1, at x,y in -3..3
+    zs = [*range(-10, -7), 0, 1, 6]
+    r = np.arange(-3, 4)
+    ijk = np.stack(np.meshgrid(r, r, zs, indexing="ij"), axis=-1).reshape(-1, 3)
+    g = SparseGrid.from_coords(ijk, np.zeros(len(ijk), np.float32), transform=Transform.uniform(1.0))
+    o = np.array([[0.0, 0.0, 20.0], [0.2, -0.3, 20.0], [50.0, 0.0, 20.0]])
+    d = np.tile([0.0, 0.0, -1.0], (3, 1))
+    e = active_entries(g, o, d)
+    np.testing.assert_allclose(e[0, :3], [20 - 6.5, 20 - 1.5, 20 + 7.5])
+    np.testing.assert_allclose(e[1, :3], e[0, :3])
+    assert np.all(np.isnan(e[2]))
+    # leaving a run: the first inactive voxel after entering the middle slab
+    x, hit = first_transition(g, o[:1], d[:1], t_min=18.5, active=False)
+    assert hit[0] and x[0] == pytest.approx(20.5)
+    x, hit = first_transition(g, o[:1], d[:1], t_min=0.0, active=False)  # starts outside the box
+    assert x[0] == 0.0
+
+
+def test_depth_hint_picks_the_nearest_run():
+    zs = [4, 5, -8, -7]  # a near part and a far part along the view axis
+    r = np.arange(-2, 3)
+    ijk = np.stack(np.meshgrid(r, r, zs, indexing="ij"), axis=-1).reshape(-1, 3)
+    g = SparseGrid.from_coords(ijk, np.zeros((len(ijk), 3), np.float32), transform=Transform.uniform(0.5))
+    s = stroke([[50, 50], [50.5, 50], [51, 50], [51.5, 50]], name="far-wing", depth_hint=14.0)
+    (far,) = lift_strokes([s], CAM, field=g)
+    (near,) = lift_strokes([s.replace(depth_hint=None)], CAM, field=g)
+    np.testing.assert_allclose(CAM.world_to_screen(near.points)[1], 10 - 2.75, atol=1e-3)
+    np.testing.assert_allclose(CAM.world_to_screen(far.points)[1], 10 + 3.25, atol=1e-3)
+    # a hint far from every run lifts nothing (here: the stroke falls back to its fallback depth)
+    (none,) = lift_strokes([s.replace(depth_hint=30.0)], CAM, field=g, fallback_depth=30.0)
+    np.testing.assert_allclose(CAM.world_to_screen(none.points)[1], 30.0)

@@ -13,7 +13,9 @@ mapped onto ``width`` x ``height``).  Style: ``stroke`` colour, ``stroke-width``
 ``fill`` / ``fill-opacity`` (SVG's default fill is black; only closed subpaths
 are filled).  The element ``id`` names the stroke (``id``, ``id.1``, ``id.2``
 for further subpaths; ``stroke-N`` when there is no id).  ``data-depth`` gives
-an explicit depth (world units along the camera axis) for the element, and
+an explicit depth (world units along the camera axis) for the element,
+``data-depth-hint`` a rough depth that picks which part of the motion field
+along each ray the element is lifted onto, and
 ``data-frame`` on the root ``<svg>`` the key frame's frame number.
 
 **JSON** (schema ``vdbflow.strokes``, version 1) is documented in
@@ -239,6 +241,9 @@ def read_svg(path) -> KeyFrame:
         depth = _float_attr(el, "data-depth", p)
         if depth is not None and depth <= 0:
             raise StrokeError(f"{p}: element {base!r}: data-depth must be positive, got {depth}")
+        hint = _float_attr(el, "data-depth-hint", p)
+        if hint is not None and hint <= 0:
+            raise StrokeError(f"{p}: element {base!r}: data-depth-hint must be positive, got {hint}")
         try:
             subs = list(_subpaths(path, p, base))
         except StrokeError as exc:
@@ -251,7 +256,7 @@ def read_svg(path) -> KeyFrame:
             pts, w, knots = bezier_nurbs(pieces, tol=1e-6)
             st = StrokeStyle(**{**style_kw, "fill": style_kw["fill"] if closed else None})
             strokes.append(Stroke2D(pts, weights=w, degree=3, knots=knots, closed=closed, style=st,
-                                    name=name, depth=depth, canvas=canvas))
+                                    name=name, depth=depth, canvas=canvas, depth_hint=hint))
     if not strokes:
         raise StrokeError(f"{p}: the drawing has no strokes (path, line, polyline, polygon, circle, "
                           "ellipse or rect elements)")
@@ -272,6 +277,8 @@ def _stroke_to_json(s) -> dict:
     }
     if getattr(s, "depth", None) is not None:
         d["depth"] = s.depth
+    if getattr(s, "depth_hint", None) is not None:
+        d["depth_hint"] = s.depth_hint
     return d
 
 
@@ -314,7 +321,7 @@ def read_strokes_json(path) -> KeyFrame:
     items = doc.get("strokes")
     if not isinstance(items, list) or not items:
         raise StrokeError(f"{p}: 'strokes' must be a non-empty list")
-    known = {"name", "degree", "points", "weights", "knots", "closed", "style", "depth"}
+    known = {"name", "degree", "points", "weights", "knots", "closed", "style", "depth", "depth_hint"}
     strokes = []
     for i, s in enumerate(items):
         where = f"{p}: stroke {i}"
@@ -343,7 +350,8 @@ def read_strokes_json(path) -> KeyFrame:
             if style.canvas_width is None:
                 style = StrokeStyle(**{**style.to_dict(), "canvas_width": width})
             strokes.append(Stroke2D(pts, weights=w, degree=degree, knots=kn, closed=closed, style=style,
-                                    name=name, depth=s.get("depth"), canvas=(width, height)))
+                                    name=name, depth=s.get("depth"), canvas=(width, height),
+                                    depth_hint=s.get("depth_hint")))
         except StrokeError as exc:
             raise StrokeError(f"{where} ({name!r}): {exc}") from None
         except (TypeError, ValueError) as exc:

@@ -14,7 +14,11 @@ stroke, in this order:
    ``(i,j,k)`` is the cube of side 1 centred on index position ``(i,j,k)``),
    found by exact voxel traversal (Amanatides-Woo) -- so lines drawn on the
    character lie on the character's motion field (``inset`` moves the hit
-   further along the ray, into the field).
+   further along the ray, into the field).  A stroke with a ``depth_hint``
+   (SVG ``data-depth-hint``) takes instead the run of active voxels whose
+   entry is nearest that depth, among those within ``HINT_TOLERANCE`` (20 %)
+   of it: a line drawn on a part hidden behind another (the far wing behind
+   the body) lands on that part.
 
 Points that get no depth from 2 or 3 (their ray misses, the depth is not
 finite or beyond the far clip) take the depth of the nearest (in pixels)
@@ -39,7 +43,10 @@ from .grid import SparseGrid, leaf_keys
 from .limits import check_allocation
 from .strokes import Stroke, Stroke2D
 
-__all__ = ["lift_strokes", "first_active_hit", "occluded", "ActiveSet"]
+#: a depth hint accepts runs of active voxels whose entry is within this fraction of it
+HINT_TOLERANCE = 0.2
+
+__all__ = ["lift_strokes", "first_active_hit", "first_transition", "active_entries", "occluded", "ActiveSet"]
 
 
 class ActiveSet:
@@ -76,6 +83,16 @@ class ActiveSet:
 def first_active_hit(grid: SparseGrid | ActiveSet, origins_ws, directions_ws, *, t_min=0.0, t_max=np.inf):
     """Distance along each ray to where it enters the first active voxel.
 
+    See :func:`first_transition`; this is ``first_transition(..., active=True)``.
+    """
+    return first_transition(grid, origins_ws, directions_ws, t_min=t_min, t_max=t_max, active=True)
+
+
+def first_transition(grid: SparseGrid | ActiveSet, origins_ws, directions_ws, *, t_min=0.0, t_max=np.inf,
+                     active: bool = True):
+    """Distance along each ray to where it enters the first active (or, with
+    ``active=False``, the first inactive) voxel at or after ``t_min``.
+
     Parameters
     ----------
     grid : SparseGrid or ActiveSet
@@ -90,6 +107,9 @@ def first_active_hit(grid: SparseGrid | ActiveSet, origins_ws, directions_ws, *,
     t : ndarray of shape (N,)
         Ray parameter of the hit (NaN for a miss).
     hit : ndarray of shape (N,) bool
+
+    Searching for an inactive voxel, a ray that leaves the active bounding
+    box is reported at the point where it leaves it.
     """
     act = grid if isinstance(grid, ActiveSet) else ActiveSet(grid)
     xf = act.grid.transform
@@ -116,12 +136,20 @@ def first_active_hit(grid: SparseGrid | ActiveSet, origins_ws, directions_ws, *,
     t_enter = np.maximum(tn.max(axis=1), np.broadcast_to(np.asarray(t_min, float), (n,)))
     t_exit = np.minimum(tf.min(axis=1), np.broadcast_to(np.asarray(t_max, float), (n,)))
     alive = t_enter <= t_exit
+    if not active:
+        # outside the box everything is inactive: the ray's own start, or where it leaves the box
+        t_start = np.broadcast_to(np.asarray(t_min, float), (n,)).astype(np.float64)
+        t_box_out = tf.min(axis=1)
+        outside = ~alive | (t_enter > t_start)
+        t_out[outside] = t_start[outside]
+        alive &= ~outside
     t = np.where(alive, t_enter, 0.0)
     q = q0 + t[:, None] * dq
-    v = np.floor(q).astype(np.int64)
-    # a ray entering exactly on the far face of the box belongs to the voxel beyond
-    v = np.clip(v, act.bbox[0], act.bbox[1])
     step = np.where(dq > 0, 1, np.where(dq < 0, -1, 0)).astype(np.int64)
+    fq = np.floor(q)
+    # on a voxel face, a ray going down an axis is in the voxel below the face
+    v = (fq - ((fq == q) & (step < 0))).astype(np.int64)
+    v = np.clip(v, act.bbox[0] - 1, act.bbox[1] + 1)
     with np.errstate(divide="ignore", invalid="ignore"):
         nxt = np.where(step > 0, v + 1, v).astype(np.float64)
         t_next = np.where(step != 0, t[:, None] + (nxt - q) * inv, np.inf)
@@ -131,7 +159,7 @@ def first_active_hit(grid: SparseGrid | ActiveSet, origins_ws, directions_ws, *,
     for _ in range(limit):
         if not len(idx):
             break
-        hit = act.contains(v[idx])
+        hit = act.contains(v[idx]) == active
         t_out[idx[hit]] = t[idx[hit]]
         idx = idx[~hit]
         if not len(idx):
@@ -142,9 +170,48 @@ def first_active_hit(grid: SparseGrid | ActiveSet, origins_ws, directions_ws, *,
         t[idx] = tn_i[r, ax]
         v[idx, ax] += step[idx, ax]
         t_next[idx, ax] += t_delta[idx, ax]
-        idx = idx[t[idx] <= t_exit[idx]]
+        gone = t[idx] > t_exit[idx]
+        if not active and gone.any():
+            g = idx[gone]
+            t_out[g] = t_box_out[g]
+        idx = idx[~gone]
+    if not active:
+        t_out[t_out > np.broadcast_to(np.asarray(t_max, float), (n,))] = np.nan
     hit = np.isfinite(t_out)
     return t_out, hit
+
+
+def active_entries(grid: SparseGrid | ActiveSet, origins_ws, directions_ws, *, t_min=0.0, t_max=np.inf,
+                   max_runs: int = 16) -> np.ndarray:
+    """Ray parameters where each ray enters a run of active voxels, in order.
+
+    Returns
+    -------
+    ndarray of shape (N, R)
+        Entries of the first ``R <= max_runs`` runs, NaN-padded.
+    """
+    act = grid if isinstance(grid, ActiveSet) else ActiveSet(grid)
+    o = np.asarray(origins_ws, dtype=np.float64).reshape(-1, 3)
+    d = np.asarray(directions_ws, dtype=np.float64).reshape(-1, 3)
+    n = len(o)
+    tmax = np.broadcast_to(np.asarray(t_max, float), (n,)).astype(np.float64)
+    t = np.broadcast_to(np.asarray(t_min, float), (n,)).astype(np.float64).copy()
+    out = []
+    live = np.arange(n)
+    for _ in range(int(max_runs)):
+        if not len(live):
+            break
+        e, hit = first_transition(act, o[live], d[live], t_min=t[live], t_max=tmax[live], active=True)
+        col = np.full(n, np.nan)
+        col[live[hit]] = e[hit]
+        out.append(col)
+        live = live[hit]
+        if not len(live):
+            break
+        x, ok = first_transition(act, o[live], d[live], t_min=col[live], t_max=tmax[live], active=False)
+        t[live[ok]] = x[ok] + 1e-9
+        live = live[ok]
+    return np.stack(out, axis=1) if out else np.full((n, 0), np.nan)
 
 
 def occluded(grid: SparseGrid | ActiveSet, camera, xyz_ws, *, margin_voxels: float = 2.0) -> np.ndarray:
@@ -296,7 +363,17 @@ def lift_strokes(strokes2d, camera, time: float | None = None, *, field: SparseG
                 if need.any():
                     o, d, dpu = cam.pixel_rays(px[need], w, h)
                     near, far = cam.clipping_range
-                    t, hit = first_active_hit(act, o, d, t_min=near / dpu, t_max=far / dpu)
+                    if s.depth_hint is None:
+                        t, hit = first_active_hit(act, o, d, t_min=near / dpu, t_max=far / dpu)
+                    else:
+                        ent = active_entries(act, o, d, t_min=near / dpu, t_max=far / dpu)
+                        hit = np.any(np.isfinite(ent), axis=1)
+                        gap = np.where(np.isfinite(ent), np.abs(ent * dpu[:, None] - s.depth_hint), np.inf)
+                        # only runs near the hint count; the others leave the point to the fallback
+                        gap[gap > HINT_TOLERANCE * s.depth_hint] = np.inf
+                        hit = np.isfinite(gap).any(axis=1)
+                        t = np.where(hit, ent[np.arange(len(ent)), np.argmin(gap, axis=1)], np.nan) \
+                            if ent.shape[1] else np.full(len(o), np.nan)
                     if inset > 0 and hit.any():
                         t[hit] = _inset_hits(act, o[hit], d[hit], t[hit], float(inset))
                     zz = np.where(hit, t * dpu, np.nan)

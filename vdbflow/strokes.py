@@ -323,6 +323,10 @@ class Stroke2D(_Curve):
         for every control point; None lets :func:`vdbflow.lift.lift_strokes` find it.
     canvas : tuple of 2 float
         ``(width, height)`` of the drawing in pixels.
+    depth_hint : float or None
+        Roughly how far the stroke is: lifting onto the motion field then takes,
+        along each ray, the run of active voxels whose entry is nearest this
+        depth instead of the first (for lines on a part behind another).
     """
 
     points: np.ndarray
@@ -334,6 +338,7 @@ class Stroke2D(_Curve):
     name: str = ""
     depth: float | None = None
     canvas: tuple = (1920.0, 1080.0)
+    depth_hint: float | None = None
 
     def __post_init__(self) -> None:
         p, w, d, t = _check_nurbs(self.points, self.weights, self.degree, self.knots, 2, self.name)
@@ -347,6 +352,11 @@ class Stroke2D(_Curve):
             if not math.isfinite(z) or z <= 0:
                 raise StrokeError(f"stroke {self.name!r}: depth must be a positive number, got {self.depth!r}")
             object.__setattr__(self, "depth", z)
+        if self.depth_hint is not None:
+            z = float(self.depth_hint)
+            if not math.isfinite(z) or z <= 0:
+                raise StrokeError(f"stroke {self.name!r}: depth hint must be a positive number, got {self.depth_hint!r}")
+            object.__setattr__(self, "depth_hint", z)
         try:
             cw, ch = (float(x) for x in self.canvas)
         except (TypeError, ValueError):
