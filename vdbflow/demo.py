@@ -1,0 +1,375 @@
+"""The demo: from nothing to a finished clip on the embedded bird scene.
+
+This module owns the orchestration of ``vdbflow demo``; each stage calls the
+library's public pieces and records its time and peak memory:
+
+1. **scene** -- :func:`vdbflow.scenes.write_bird_scene` (USD, with its camera);
+2. **export** -- the velocity cache (:func:`vdbflow.export.stage_usd.export_stage`),
+   10 substeps per frame;
+3. **advect** -- ``data/bird_contrails.svg`` lifted into 3D at its key frame and
+   carried through the history window (:func:`vdbflow.result.advect_keyframe`);
+4. **render** -- PNG, EXR and SVG frames and the USD curves layer
+   (:func:`vdbflow.render.render_frames`, strokes hidden where the bird is in
+   front of them), then a contact sheet and an animated preview of the strokes
+   over a flat-shaded render of the bird;
+5. **accuracy** -- the thesis's Table 7.1 test: a point seeded on the back edge
+   of the tail, advected through the cache and compared with the vertex at
+   every substep;
+6. **report** -- ``report.html``, self-contained.
+
+Re-running reuses every stage whose inputs have not changed (a stamp file per
+stage records a digest of its inputs).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import os
+import sys
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .errors import VdbflowError
+from .report import StageLog
+
+#: where the demo's inputs live in a source checkout (see DESIGN.md, "data/")
+DATA_DIR = Path(__file__).resolve().parents[1] / "data"
+KEYFRAME = DATA_DIR / "bird_contrails.svg"
+
+
+@dataclass(frozen=True)
+class DemoSettings:
+    """What the demo does; the defaults are the documented demo."""
+
+    frames: int = 144
+    substeps: int = 10
+    voxel_size: float = 0.5
+    width: int = 960
+    height: int = 540
+    accuracy_substeps: int = 1250
+    window_max_age: int | None = None
+    formats: tuple = ("png", "exr", "svg", "usd")
+    preview_every: int = 1
+    contact_every: int = 8
+
+    def check(self) -> None:
+        if self.frames < 2:
+            raise VdbflowError("the demo needs at least 2 frames")
+        if self.substeps < 1:
+            raise VdbflowError("the demo needs at least 1 substep per frame")
+        if not (self.voxel_size > 0 and math.isfinite(self.voxel_size)):
+            raise VdbflowError(f"voxel size must be positive, got {self.voxel_size}")
+        if self.accuracy_substeps < 1:
+            raise VdbflowError("the accuracy test needs at least 1 substep")
+
+
+class _Say:
+    def __init__(self, quiet: bool, verbose: bool):
+        self.quiet, self.verbose = quiet, verbose
+
+    def __call__(self, msg: str, *, detail: bool = False) -> None:
+        if self.quiet or (detail and not self.verbose):
+            return
+        print(msg, file=sys.stderr, flush=True)
+
+
+def _digest(*parts) -> str:
+    h = hashlib.sha256()
+    for p in parts:
+        if isinstance(p, (bytes, bytearray)):
+            h.update(p)
+        else:
+            h.update(json.dumps(p, sort_keys=True, default=str).encode())
+        h.update(b"\0")
+    return h.hexdigest()[:16]
+
+
+class _Stamp:
+    """A stage's record of the digest of its inputs, beside its outputs."""
+
+    def __init__(self, path: Path):
+        self.path = path
+
+    def matches(self, digest: str, *outputs: Path) -> bool:
+        try:
+            ok = json.loads(self.path.read_text()).get("digest") == digest
+        except (OSError, ValueError):
+            return False
+        return ok and all(Path(o).exists() for o in outputs)
+
+    def write(self, digest: str) -> None:
+        tmp = self.path.with_name(self.path.name + ".tmp")
+        tmp.write_text(json.dumps({"digest": digest}))
+        os.replace(tmp, self.path)
+
+
+# -- pictures of the bird (for the contact sheet, the preview and the report) -------------------
+
+def bird_plate(time_code: float, camera, width: int, height: int) -> np.ndarray:
+    """A flat-shaded render of the bird at ``time_code``: premultiplied RGBA (H, W, 4) float32."""
+    from . import scenes
+    from .render import _skia
+
+    skia = _skia()
+    mesh = scenes.bird_mesh()
+    pts = scenes.bird_points(time_code)
+    px, depth = _project(camera, pts, width, height)
+    tri = mesh.triangles
+    a, b, c = pts[tri[:, 0]], pts[tri[:, 1]], pts[tri[:, 2]]
+    n = np.cross(b - a, c - a)
+    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
+    view = camera.position - (a + b + c) / 3
+    view /= np.linalg.norm(view, axis=1, keepdims=True)
+    shade = 0.35 + 0.5 * np.abs(np.einsum("ij,ij->i", n, view))
+    zt = depth[tri].mean(axis=1)
+    ok = np.all(np.isfinite(px[tri]).reshape(len(tri), -1), axis=1) & (zt > 0)
+    order = np.argsort(-zt[ok])
+    tri, shade = tri[ok][order], shade[ok][order]
+    info = skia.ImageInfo.Make(width, height, skia.kRGBA_F32_ColorType, skia.kPremul_AlphaType)
+    surface = skia.Surface.MakeRaster(info)
+    canvas = surface.getCanvas()
+    canvas.clear(skia.Color4f(0.0, 0.0, 0.0, 0.0))
+    paint = skia.Paint(AntiAlias=True, Style=skia.Paint.kFill_Style)
+    for t, s in zip(tri, shade):
+        path = skia.Path()
+        p0, p1, p2 = px[t[0]], px[t[1]], px[t[2]]
+        path.moveTo(*p0)
+        path.lineTo(*p1)
+        path.lineTo(*p2)
+        path.close()
+        paint.setColor4f(skia.Color4f(0.55 * s, 0.42 * s, 0.30 * s, 1.0))
+        canvas.drawPath(path, paint)
+    img = surface.makeImageSnapshot()
+    return np.asarray(img.toarray(colorType=skia.kRGBA_F32_ColorType), dtype=np.float32).reshape(height, width, 4)
+
+
+def _project(camera, pts, width, height):
+    px = camera.world_to_pixel(pts, width, height)
+    px = px[0] if isinstance(px, tuple) else px
+    depth = -camera.world_to_camera_points(pts)[:, 2]
+    return np.asarray(px, np.float64), depth
+
+
+def _over(top: np.ndarray, bottom: np.ndarray) -> np.ndarray:
+    return top + bottom * (1.0 - top[..., 3:4])
+
+
+# -- the stages ---------------------------------------------------------------------------------
+
+def run_demo(out="demo_out", *, settings: DemoSettings | None = None, keyframe=None,
+             quiet: bool = False, verbose: bool = False) -> dict:
+    """Run the demo into folder ``out``; returns a summary dict (also ``out/summary.json``).
+
+    Parameters
+    ----------
+    out : path
+        Output folder (created). Re-running reuses what is still valid.
+    settings : DemoSettings, optional
+        Shorter or coarser runs for tests; the defaults are the documented demo.
+    keyframe : path, optional
+        The key-frame drawing (default ``data/bird_contrails.svg``).
+    quiet, verbose : bool
+        No output at all / more detail.
+    """
+    from . import scenes
+
+    st = settings or DemoSettings()
+    st.check()
+    say = _Say(quiet, verbose)
+    progress = not quiet
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    key = Path(keyframe) if keyframe else KEYFRAME
+    if not key.is_file():
+        raise VdbflowError(f"{key}: the demo's key-frame drawing is missing (run from a source checkout, "
+                           "or pass --keyframe)")
+    log = StageLog()
+    summary: dict = {"settings": asdict(st)}
+
+    # 1. scene
+    scene = out / "scene" / "bird.usda"
+    with log.stage("scene") as rec:
+        stamp = _Stamp(out / "scene" / ".stamp.json")
+        d = _digest("scene", st.frames, Path(scenes.__file__).read_bytes())
+        if stamp.matches(d, scene):
+            rec.note = "reused"
+        else:
+            scenes.write_bird_scene(scene, frames=st.frames)
+            stamp.write(d)
+        say(f"scene     {scene} ({st.frames} frames at {scenes.FPS:g} fps){' [reused]' if rec.note else ''}")
+
+    # 2. export
+    cache = out / "cache"
+    from .export.stage_usd import export_stage
+
+    with log.stage("export") as rec:
+        summ = export_stage(scene, cache, voxel_size=st.voxel_size, substeps=st.substeps,
+                            frames=(scenes.FIRST_FRAME, scenes.FIRST_FRAME + st.frames - 1), progress=progress)
+        rec.note = f"{summ.written} written, {summ.kept} kept"
+        say(summ.format(), detail=True)
+        say(f"export    {summ.files} substep grids in {cache} ({rec.note})")
+    summary["export"] = {"files": summ.files, "bytes_on_disk": summ.bytes_on_disk,
+                         "dense_bytes": summ.dense_bytes,
+                         "active_voxels": [int(summ.active_voxels.min()), int(np.median(summ.active_voxels)),
+                                           int(summ.active_voxels.max())]}
+
+    # 3. advect
+    import vdbflow
+    from .camera_usd import read_usd_camera
+    from .manifest import read_manifest
+    from .result import advect_keyframe, load_result, save_result
+
+    man = read_manifest(cache)
+    result_path = out / "result.npz"
+    with log.stage("advect") as rec:
+        stamp = _Stamp(out / ".advect.stamp.json")
+        d = _digest("advect", (cache / "motion.json").read_bytes(), key.read_bytes(), st.window_max_age)
+        if stamp.matches(d, result_path):
+            res = load_result(result_path)
+            rec.note = "reused"
+        else:
+            cam = read_usd_camera(scene, scenes.CAMERA, times=man.times)
+            res = advect_keyframe(cache, key, cam, window=vdbflow.HistoryWindow(max_age=st.window_max_age))
+            save_result(result_path, res)
+            stamp.write(d)
+        n = res.xyz_ws.shape[1]
+        say(f"advect    {len(res.strokes)} strokes, {n} control points over {len(res.times)} substeps "
+            f"-> {result_path}{' [reused]' if rec.note else ''}")
+
+    # 4. render
+    frames_dir = out / "frames"
+    with log.stage("render") as rec:
+        stamp = _Stamp(frames_dir / ".stamp.json")
+        d = _digest("render", stamp_of(result_path), st.width, st.height, list(st.formats))
+        flist = res.frame_list()
+        if stamp.matches(d, frames_dir / "strokes.usda"):
+            rec.note = "reused"
+        else:
+            from .render import render_frames
+
+            written = render_frames(flist, res.camera, frames_dir, formats=st.formats, width=st.width,
+                                    height=st.height, fps=res.fps, progress=progress,
+                                    occluders=res.occluders())
+            stamp.write(d)
+            rec.note = ", ".join(f"{len(v)} {k}" for k, v in written.items())
+        say(f"render    {len(flist)} frames in {frames_dir}{' [reused]' if rec.note == 'reused' else ''}")
+    with log.stage("preview") as rec:
+        sheet_png, preview = _previews(out, res, flist, st, progress=progress)
+        say(f"preview   {out / 'contact_sheet.png'}, {preview.name}")
+
+    # 5. accuracy
+    with log.stage("accuracy") as rec:
+        acc = accuracy_test(cache, substeps=st.accuracy_substeps)
+        np.savez(out / "accuracy.npz", **{k: v for k, v in acc.items() if isinstance(v, np.ndarray)})
+        say(f"accuracy  max deviation {acc['max_error']:.4f} units over {acc['steps']} substeps = "
+            f"{acc['percent']:.4f} % of the {acc['box']:.1f}-unit motion box (thesis: 0.71 %)")
+    summary["accuracy"] = {k: (float(v) if isinstance(v, (float, np.floating)) else v)
+                           for k, v in acc.items() if not isinstance(v, np.ndarray)}
+
+    # 6. report
+    with log.stage("report"):
+        pass
+    summary["stages"] = [asdict(s) for s in log.stages]
+    report_path = _write_report(out, log, summary, acc, sheet_png, summ)
+    summary["report"] = str(report_path)
+    tmp = out / "summary.json.tmp"
+    tmp.write_text(json.dumps(summary, indent=2, default=str))
+    os.replace(tmp, out / "summary.json")
+    say(f"report    {report_path}  (total {log.total_seconds:.1f} s)")
+    return summary
+
+
+def stamp_of(path: Path) -> str:
+    """A cheap digest of a file: size and modification time."""
+    s = Path(path).stat()
+    return f"{s.st_size}:{s.st_mtime_ns}"
+
+
+def _previews(out: Path, res, flist, st: DemoSettings, *, progress: bool):
+    """Contact sheet and animated preview of the strokes over the bird (premultiplied composites)."""
+    from .preview import contact_sheet, thumbnail, write_animation
+    from .render import display_list, rasterize
+
+    occ = res.occluders()
+    w, h = st.width, st.height
+    thumbs, sheet = [], []
+    it = list(enumerate(flist))
+    if progress:
+        from tqdm import tqdm
+        it = tqdm(it, desc="preview", unit="frame")
+    for i, (frame, time, strokes) in it:
+        want_sheet = i % st.contact_every == 0
+        if i % st.preview_every and not want_sheet:
+            continue
+        cam = res.camera.at(time)
+        items = display_list(strokes, cam, w, h, occluder=occ(time))
+        top = rasterize(items, w, h)
+        comp = _over(top, bird_plate(frame, cam, w, h))
+        small = thumbnail(comp, max_width=480)
+        if i % st.preview_every == 0:
+            thumbs.append(small)
+        if want_sheet:
+            sheet.append(small)
+    sheet_path = out / "contact_sheet.png"
+    contact_sheet(sheet, sheet_path, columns=min(6, len(sheet)))
+    preview = out / "preview.gif"
+    write_animation(thumbs, preview, fps=res.fps / max(1, st.preview_every))
+    return sheet_path.read_bytes(), preview
+
+
+def accuracy_test(cache, *, substeps: int = 1250, vertex: int | None = None) -> dict:
+    """Table 7.1: seed a point at a tail vertex, advect it ``substeps`` substeps, compare every substep.
+
+    Returns a dict with ``times`` (S+1,), ``error`` (S+1,), ``advected`` and
+    ``vertex`` (S+1, 3), ``max_error``, ``box`` (longest side of the motion
+    bounding box), ``percent`` (max_error / box in %) and ``steps``.
+    """
+    import vdbflow
+    from . import scenes
+
+    from .manifest import read_manifest
+
+    fps = read_manifest(cache).fps
+    seq = vdbflow.MotionSequence.open(cache)
+    steps = min(int(substeps), len(seq.times) - 1)
+    t0, t1 = float(seq.times[0]), float(seq.times[steps])
+    mesh = scenes.bird_mesh()
+    vi = mesh.tail_vertex if vertex is None else int(vertex)
+    p0 = scenes.bird_points(t0 * fps)[vi][None]
+    traj = vdbflow.advect_sequence(seq, p0, t0, t1, order=4, method="active", progress=False)
+    truth = np.stack([scenes.bird_points(t * fps)[vi] for t in traj.times])
+    adv = np.asarray(traj.xyz_ws)[:, 0]
+    err = np.linalg.norm(adv - truth, axis=1)
+    allp = np.concatenate([scenes.bird_points(f)
+                           for f in np.arange(t0 * fps, t1 * fps + 1e-9, 1.0)])
+    box = float((allp.max(axis=0) - allp.min(axis=0)).max())
+    return {"times": np.asarray(traj.times), "error": err, "advected": adv, "vertex": truth,
+            "max_error": float(err.max()), "box": box, "percent": 100.0 * float(err.max()) / box,
+            "steps": steps}
+
+
+def _write_report(out: Path, log: StageLog, summary: dict, acc: dict, sheet_png: bytes, summ) -> Path:
+    from . import report
+
+    first = Path(out / "frames" / "strokes.0001.png")
+    sections = [
+        ("What this is", "<p>The vdbflow demo: a procedural bird's motion exported as sparse OpenVDB velocity "
+                         "grids (one per substep, one fixed transform), and the contrails of a key frame drawn "
+                         "at frame 1 carried through the history window with RK4, drawn by true depth.</p>"),
+        ("Contact sheet (strokes over the bird)", report.image_fragment(sheet_png, "contact sheet")),
+        ("Vertex tracking accuracy (thesis Table 7.1)",
+         report.accuracy_fragment(vertex_final=acc["vertex"][-1], point_final=acc["advected"][-1],
+                                  max_error=acc["max_error"], box=acc["box"], steps=acc["steps"])
+         + report.image_fragment(report.error_plot_png(acc["times"], acc["error"], box=acc["box"]),
+                                 "error over time")),
+        ("Time and peak memory per stage", report.stages_fragment(log)),
+        ("Bytes on disk", report.disk_fragment(summ.bytes_on_disk, summ.dense_bytes, summ.files)),
+    ]
+    if first.exists():
+        sections.insert(2, ("Frame 1 (strokes only, as written for compositing)",
+                            report.image_fragment(first.read_bytes(), "frame 1")))
+    return report.write_report(out / "report.html", title="vdbflow demo report", sections=sections)
