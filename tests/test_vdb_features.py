@@ -179,6 +179,7 @@ def test_instancing_both_ways(tmp_path, rng, pyopenvdb):
     pyopenvdb.write(str(tmp_path / "i.vdb"), grids=[pg, inst])
     ha, hb = read_header(tmp_path / "i.vdb")
     assert ha.instance_parent == "" and hb.instance_parent == "a"
+    assert hb.background == ha.background == 0.0 and hb.transform == Transform.uniform(2.0)
     a, b = read_grids(tmp_path / "i.vdb")
     assert b.leaf_values is a.leaf_values and b.transform == Transform.uniform(2.0)
     assert_same_voxels(a, b.replace(transform=a.transform))

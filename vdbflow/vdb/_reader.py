@@ -12,6 +12,7 @@ byte offset.
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import struct
 import zlib
@@ -858,7 +859,8 @@ def read_header_impl(path) -> list[F.GridHeader]:
                 c = _Cursor(mm, p)
                 fh = _read_file_header(c)
                 if fh.has_offsets:
-                    return [rec.header for rec, _t in _iter_records(c, fh, skip_trees_without_offsets=True)]
+                    return _with_parent_backgrounds(
+                        [rec.header for rec, _t in _iter_records(c, fh, skip_trees_without_offsets=True)])
     except OSError as exc:
         raise VdbFormatError(f"{p}: cannot read ({exc.strerror or exc})") from None
     return _headers_by_decoding(p)
@@ -871,4 +873,17 @@ def _headers_by_decoding(p: str, data: bytes | None = None) -> list[F.GridHeader
         _p, data = _load(p)
     c = _Cursor(memoryview(data), p)
     fh = _read_file_header(c)
-    return [rec.header for rec, _t in _iter_records(c, fh, skip_trees_without_offsets=False)]
+    return _with_parent_backgrounds(
+        [rec.header for rec, _t in _iter_records(c, fh, skip_trees_without_offsets=False)])
+
+
+def _with_parent_backgrounds(headers: list[F.GridHeader]) -> list[F.GridHeader]:
+    """Instances have no tree of their own: give them their parent's background."""
+    by_unique = {h.unique_name: h for h in headers}
+    out = []
+    for h in headers:
+        parent = by_unique.get(h.instance_parent) if h.instance_parent else None
+        if parent is not None and h.background is None and parent.value_type == h.value_type:
+            h = dataclasses.replace(h, background=parent.background)
+        out.append(h)
+    return out
