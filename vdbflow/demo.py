@@ -133,16 +133,15 @@ def bird_plate(time_code: float, camera, width: int, height: int) -> np.ndarray:
     surface = skia.Surface.MakeRaster(info)
     canvas = surface.getCanvas()
     canvas.clear(skia.Color4f(0.0, 0.0, 0.0, 0.0))
-    paint = skia.Paint(AntiAlias=True, Style=skia.Paint.kFill_Style)
-    for t, s in zip(tri, shade):
-        path = skia.Path()
-        p0, p1, p2 = px[t[0]], px[t[1]], px[t[2]]
-        path.moveTo(*p0)
-        path.lineTo(*p1)
-        path.lineTo(*p2)
-        path.close()
-        paint.setColor4f(skia.Color4f(0.55 * s, 0.42 * s, 0.30 * s, 1.0))
-        canvas.drawPath(path, paint)
+    if len(tri):
+        # one draw call, far to near: skia draws the triangles of a Vertices in order
+        xy = px[tri].reshape(-1, 2)
+        positions = [skia.Point(x, y) for x, y in xy.tolist()]
+        rgb = np.clip(np.stack([0.55 * shade, 0.42 * shade, 0.30 * shade], axis=1) * 255, 0, 255).astype(np.uint32)
+        argb = (0xFF << 24) | (rgb[:, 0] << 16) | (rgb[:, 1] << 8) | rgb[:, 2]
+        colors = np.repeat(argb, 3).tolist()
+        verts = skia.Vertices(skia.Vertices.kTriangles_VertexMode, positions, None, colors)
+        canvas.drawVertices(verts, skia.Paint(), skia.BlendMode.kDst)
     img = surface.makeImageSnapshot()
     return np.asarray(img.toarray(colorType=skia.kRGBA_F32_ColorType), dtype=np.float32).reshape(height, width, 4)
 
