@@ -62,6 +62,10 @@ class ExportSummary:
     seconds : float
         Wall time of the run.
     manifest : Manifest
+    stage_seconds : dict
+        Seconds spent per stage: ``check`` (validating existing files), ``positions``
+        (positions and velocities), ``rasterize`` (band and interior), ``dilate``,
+        ``grid`` (building the leaf atlas) and ``write`` (encoding and writing files).
     """
 
     cache_dir: Path
@@ -74,6 +78,7 @@ class ExportSummary:
     dense_bytes: int
     seconds: float
     manifest: Manifest = field(repr=False)
+    stage_seconds: dict = field(default_factory=dict, repr=False)
 
     def format(self) -> str:
         """A few lines for the terminal."""
@@ -323,17 +328,22 @@ def export_motion(motion: MeshMotion, out, *, voxel_size: float, substeps: int =
     dense = np.zeros(len(manifest.samples), np.int64)
     written = kept = 0
     prim_list = ",".join(motion.names)
+    clock = _time.perf_counter
+    st = dict.fromkeys(("check", "positions", "rasterize", "dilate", "grid", "write"), 0.0)
     try:
         for si, sample in enumerate(manifest.samples):
             path = sample.path
             if resume:
+                c0 = clock()
                 ok, n_act, d_it, d_b = _file_ok(path, digest=digest, sample=sample, transform=transform)
+                st["check"] += clock() - c0
                 if ok:
                     counts[si], dils[si], dense[si] = n_act, d_it, d_b
                     kept += 1
                     if bar is not None:
                         bar.update(1)
                     continue
+            c0 = clock()
             tc = sample.time_code
             kind = difference_kind(tc, step, d_lo, d_hi)
             p = positions(tc)
@@ -346,12 +356,15 @@ def export_motion(motion: MeshMotion, out, *, voxel_size: float, substeps: int =
             check_index_range(p_is.min(axis=0) - band, p_is.max(axis=0) + band, f"frame {tc:g}")
             speed = float(np.sqrt((vel * vel).sum(axis=1)).max()) if len(vel) else 0.0
             iters = int(dilation) if dilation is not None else dilation_iterations(speed, delta_s, h)
+            c1 = clock()
             table.clear()
             rasterize_band(table, p_is, vel, tris, band=band, reserve=False)
             if interior:
                 for i in closed:
                     fill_interior(table, p_is, vel, motion.prim_triangles(i))
+            c2 = clock()
             dilate(table, iters)
+            c3 = clock()
             coords = table.coords()
             vals = table.values[: table.n].astype(np.float32)
             md = {
@@ -369,7 +382,14 @@ def export_motion(motion: MeshMotion, out, *, voxel_size: float, substeps: int =
                 md["vdbflow_camera_relative"] = camera.path
             grid = SparseGrid.from_coords(coords, vals, transform=transform, name=GRID_NAME,
                                           vector_type=VECTOR_TYPE, value_type="vec3s", metadata=md)
+            c4 = clock()
             write_grids(path, [grid], compression=compression)
+            c5 = clock()
+            st["positions"] += c1 - c0
+            st["rasterize"] += c2 - c1
+            st["dilate"] += c3 - c2
+            st["grid"] += c4 - c3
+            st["write"] += c5 - c4
             counts[si], dils[si], dense[si] = table.n, iters, _dense_bytes(coords)
             written += 1
             if bar is not None:
@@ -388,7 +408,7 @@ def export_motion(motion: MeshMotion, out, *, voxel_size: float, substeps: int =
     return ExportSummary(cache_dir=out, files=len(manifest.samples), written=written, kept=kept,
                          active_voxels=counts, dilation=dils, bytes_on_disk=int(sizes),
                          dense_bytes=int(dense.sum()), seconds=_time.perf_counter() - t_start,
-                         manifest=full)
+                         manifest=full, stage_seconds=st)
 
 
 def _merged(manifest: Manifest, digest: str) -> Manifest:
