@@ -1,0 +1,93 @@
+"""A shortened demo end to end (few frames, coarse voxels): the outputs and their contents."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from vdbflow.demo import DemoSettings, run_demo
+
+SHORT = DemoSettings(frames=6, substeps=2, voxel_size=1.0, width=320, height=180, accuracy_substeps=8,
+                     contact_every=2)
+
+
+@pytest.fixture(scope="module")
+def demo_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("demo")
+    summary = run_demo(out, settings=SHORT, quiet=True)
+    return out, summary
+
+
+def test_every_output_is_written(demo_run):
+    out, summary = demo_run
+    frames = out / "frames"
+    for ext in ("png", "exr", "svg"):
+        assert len(sorted(frames.glob(f"strokes.*.{ext}"))) == SHORT.frames, ext
+    assert (frames / "strokes.usda").is_file()
+    for name in ("contact_sheet.png", "preview.gif", "report.html", "summary.json", "result.npz",
+                 "accuracy.npz", "cache/motion.json", "cache/motion.usda", "scene/bird.usda"):
+        assert (out / name).is_file(), name
+    assert len(list((out / "cache").rglob("*.vdb"))) == SHORT.frames * SHORT.substeps
+    assert json.loads((out / "summary.json").read_text())["report"] == str(out / "report.html")
+
+
+def test_first_frame_shows_the_strokes(demo_run):
+    import OpenImageIO as oiio
+
+    out, _ = demo_run
+    img = oiio.ImageInput.open(str(out / "frames" / "strokes.0001.png"))
+    px = img.read_image("float")
+    img.close()
+    assert px.shape == (SHORT.height, SHORT.width, 4)
+    alpha = px[..., 3]
+    coverage = float((alpha > 0.5).mean())
+    assert 0.001 < coverage < 0.2          # thin lines, not an empty or a filled frame
+    covered = px[alpha > 0.9][:, :3]
+    assert covered.min() > 0.5             # the key frame's colours are all light
+
+
+def test_report_has_the_accuracy_table_and_pictures(demo_run):
+    out, summary = demo_run
+    text = (out / "report.html").read_text()
+    assert "Table 7.1" in text and "maximum deviation" in text
+    assert text.count("data:image/png;base64,") >= 3
+    acc = summary["accuracy"]
+    assert acc["steps"] == SHORT.accuracy_substeps
+    # the point seeded on the tail stays near its vertex over a few substeps even on coarse voxels
+    assert 0 <= acc["max_error"] < SHORT.voxel_size
+    names = [s["name"] for s in summary["stages"]]
+    assert names == ["scene", "export", "advect", "render", "preview", "accuracy", "report"]
+    assert all(s["seconds"] >= 0 and s["peak_rss"] > 0 for s in summary["stages"])
+
+
+def test_rerun_reuses_valid_stages(demo_run):
+    out, _ = demo_run
+    before = (out / "frames" / "strokes.0001.png").stat().st_mtime_ns
+    summary = run_demo(out, settings=SHORT, quiet=True)
+    notes = {s["name"]: s["note"] for s in summary["stages"]}
+    assert notes["scene"] == "reused" and notes["advect"] == "reused" and notes["render"] == "reused"
+    assert notes["export"].startswith("0 written")
+    assert (out / "frames" / "strokes.0001.png").stat().st_mtime_ns == before
+
+
+def test_demo_cli_as_installed_script(tmp_path):
+    exe = Path(sys.executable).with_name("vdbflow")
+    out = tmp_path / "d"
+    r = subprocess.run([str(exe), "demo", "--out", str(out), "--frames", "3", "--substeps", "1",
+                        "--voxel-size", "1.5", "--size", "160x90", "--accuracy-substeps", "2", "-q"],
+                       capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout == "" and r.stderr == ""
+    assert (out / "report.html").is_file()
+
+
+def test_demo_cli_bad_size_is_a_clean_error(tmp_path):
+    exe = Path(sys.executable).with_name("vdbflow")
+    r = subprocess.run([str(exe), "demo", "--out", str(tmp_path), "--size", "big"], capture_output=True, text=True)
+    assert r.returncode == 1
+    assert r.stderr.startswith("error: --size") and "Traceback" not in r.stderr
