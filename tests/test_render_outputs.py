@@ -49,9 +49,10 @@ def test_png_and_exr_alpha_conventions(tmp_path):
     assert names == ["R", "G", "B", "A"]
     import OpenImageIO as oiio
 
-    for path, cs in ((png, "sRGB"), (exr, "lin_rec709")):
+    for path, cs in ((png, "srgb"), (exr, "lin_rec709")):
         inp = oiio.ImageInput.open(path)
-        assert inp.spec().getattribute("oiio:ColorSpace") == cs
+        # OpenImageIO releases differ in spelling: sRGB / srgb_rec709_scene, lin_rec709 / lin_rec709_scene
+        assert inp.spec().getattribute("oiio:ColorSpace").lower().startswith(cs)
         inp.close()
     np.testing.assert_allclose(e[30, 30], [0.5, 0, 0, 0.5], atol=1e-3)  # premultiplied
     lin = ((0.5 + 0.055) / 1.055) ** 2.4  # EXR is linear: sRGB 0.5 -> 0.214
