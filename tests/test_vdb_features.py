@@ -305,3 +305,28 @@ def test_empty_grid_and_grid_classes(tmp_path):
     re, rls = read_grids(tmp_path / "e.vdb")
     assert re.active_voxel_count == 0 and re.grid_class == "staggered" and re.vector_type == "covariant"
     assert rls.grid_class == "level set" and float(rls.background) == np.float32(0.3)
+
+
+def test_write_is_atomic(tmp_path, rng):
+    good = make_grid(rng, "vec3s", name="vel", tiles=False)
+    path = tmp_path / "vel.vdb"
+    write_grids(path, [good])
+    before = path.read_bytes()
+    bad = good.replace(tile_origins=[[0, 0, 0]], tile_sizes=[5], tile_values=[[1, 2, 3]])  # edge 5 cannot be stored
+    with pytest.raises(vdbflow.VdbFormatError, match="vel.vdb.*edge 5"):
+        write_grids(path, [good, bad])
+    assert path.read_bytes() == before  # the old file is untouched
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["vel.vdb"]  # no temporary left behind
+    with pytest.raises(vdbflow.VdbFormatError, match="cannot write"):
+        write_grids(tmp_path / "missing-dir" / "x.vdb", [good])
+    with pytest.raises(vdbflow.VdbFormatError, match="unknown compression"):
+        write_grids(path, [good], compression="lzma")
+
+
+def test_tiles_of_other_multiples_of_eight_are_split(tmp_path, rng):
+    g = make_grid(rng, "float", n=10, tiles=False)
+    g = g.replace(tile_origins=[[8192, 0, 0], [16384, 256, 0]], tile_sizes=[8192, 256], tile_values=[1.0, 2.0])
+    write_grids(tmp_path / "s.vdb", [g])
+    (r,) = read_grids(tmp_path / "s.vdb")
+    assert r.active_voxel_count == g.active_voxel_count
+    assert sorted(set(r.tile_sizes.tolist())) == [128, 4096] and r.tile_count == 8 + 8

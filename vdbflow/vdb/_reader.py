@@ -31,7 +31,8 @@ _I32 = struct.Struct("<i")
 _U32 = struct.Struct("<I")
 _I64 = struct.Struct("<q")
 _3I32 = struct.Struct("<3i")
-_BLOSC_HEADER = struct.Struct("<BBBBIII")
+_BLOSC_HEADER = struct.Struct("<BBBBIII")  # version, codec version, flags, typesize, nbytes, blocksize, cbytes
+_BLOSC_MEMCPYED = 0x02  # the block holds the data uncompressed after the header
 
 _METADATA_SIMPLE = {
     "int32": np.dtype("<i4"),
@@ -237,8 +238,9 @@ def _unblosc(c: _Cursor, chunk, nbytes: int, what: str, pos: int):
 
     if len(chunk) < 16:
         c.fail(f"corrupt blosc block in {what}", pos)
-    _ver, _vlz, _flags, typesize, n, blocksize, cbytes = _BLOSC_HEADER.unpack_from(chunk, 0)
-    if n != nbytes or cbytes != len(chunk) or typesize == 0 or (n and not 0 < blocksize <= max(n, 1 << 16)):
+    _ver, _vlz, bflags, typesize, n, blocksize, cbytes = _BLOSC_HEADER.unpack_from(chunk, 0)
+    if (n != nbytes or cbytes != len(chunk) or typesize == 0 or (n and not 0 < blocksize <= max(n, 1 << 16))
+            or (bflags & _BLOSC_MEMCPYED and cbytes != n + 16)):
         c.fail(f"corrupt blosc block in {what} (header says {n} bytes, expected {nbytes})", pos)
     try:
         out = blosc.decompress(chunk)
@@ -562,8 +564,9 @@ def _decode_blocks(c: _Cursor, chunks, total: int, use_blosc: bool, use_zip: boo
             if comp:
                 if ln < 16:
                     c.fail(f"corrupt blosc block in {label}: leaf values", st - 8)
-                _v, _vl, _fl, typesize, n, blocksize, cbytes = unpack(buf, st)
-                if n != nb or cbytes != ln or not typesize or (n and not 0 < blocksize <= max(n, 1 << 16)):
+                _v, _vl, bflags, typesize, n, blocksize, cbytes = unpack(buf, st)
+                if (n != nb or cbytes != ln or not typesize or (n and not 0 < blocksize <= max(n, 1 << 16))
+                        or (bflags & _BLOSC_MEMCPYED and cbytes != n + 16)):
                     c.fail(f"corrupt blosc block in {label}: leaf values (header says {n} bytes, "
                            f"expected {nb})", st - 8)
                 try:
