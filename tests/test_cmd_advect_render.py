@@ -57,6 +57,14 @@ def test_result_round_trip(tmp_path):
     assert len(back.frame_list(every_sample=True)) == 8
 
 
+def test_render_frames_takes_a_result(tmp_path):
+    from vdbflow import render_frames
+
+    out = render_frames(synthetic_result(), out_dir=tmp_path, formats=["svg"])
+    assert [p.rsplit("/", 1)[-1] for p in out["svg"]] == [f"strokes.{f:04d}.svg" for f in (1, 2, 3, 4)]
+    assert 'width="96" height="64"' in (tmp_path / "strokes.0001.svg").read_text()
+
+
 def test_bad_result_files(tmp_path):
     p = tmp_path / "bad.npz"
     p.write_bytes(b"not a zip")

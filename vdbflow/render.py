@@ -347,27 +347,30 @@ def _load_plate(plate, width, height):
     return np.repeat(px[..., :1], 3, axis=2)
 
 
-def render_frames(frames, camera, out_dir, *, formats=("png",), width: int = 1920, height: int = 1080,
-                  fps: float = 24.0, plate=None, per_span: int = 16, tolerance: float | None = None,
+def render_frames(frames, camera=None, out_dir=None, *, formats=("png",), width: int | None = None,
+                  height: int | None = None, fps: float | None = None, plate=None, per_span: int = 16, tolerance: float | None = None,
                   segment_samples: int = 8, prefix: str = "strokes", progress: bool = False,
                   occluders=None, margin_voxels: float = 2.0, preview: str = "gif") -> dict:
     """Render a clip.
 
     Parameters
     ----------
-    frames : sequence of (frame, time, strokes)
+    frames : sequence of (frame, time, strokes), or AdvectResult
         ``frame`` numbers name the files (``{prefix}.{frame:04d}.png``; a
         fractional frame is written ``0012.50``), ``time`` in seconds picks the
         camera and the USD time code (``time * fps``), ``strokes`` a list of
-        :class:`Stroke`.
+        :class:`Stroke`.  An :class:`~vdbflow.result.AdvectResult` gives its
+        whole frames, its camera, canvas size and fps as defaults.
     camera : Camera or CameraTrack
+        (Optional for an AdvectResult.)
     out_dir : path
         Created if missing.
     formats : sequence of str
         Any of ``png``, ``exr``, ``svg``, ``usd``, ``preview``.
     width, height : int
+        Default 1920 x 1080 (an AdvectResult: its canvas).
     fps : float
-        Frames per second of the clip (USD time codes and the preview).
+        Frames per second of the clip (USD time codes and the preview); default 24.
     plate : path, ndarray or None
         Background plate for PNG/EXR.
     occluders : callable or None
@@ -384,6 +387,18 @@ def render_frames(frames, camera, out_dir, *, formats=("png",), width: int = 192
     dict
         format -> list of written paths.
     """
+    if hasattr(frames, "frame_list") and hasattr(frames, "xyz_ws"):  # an AdvectResult
+        res = frames
+        camera = res.camera if camera is None else camera
+        width = int(round(res.image_size[0])) if width is None else width
+        height = int(round(res.image_size[1])) if height is None else height
+        fps = res.fps if fps is None else fps
+        frames = res.frame_list()
+    width = 1920 if width is None else int(width)
+    height = 1080 if height is None else int(height)
+    fps = 24.0 if fps is None else float(fps)
+    if camera is None or out_dir is None:
+        raise RenderError("render_frames needs a camera and an output folder")
     fm = [f.strip().lower() for f in formats]
     bad = sorted(set(fm) - set(FORMATS))
     if bad:
