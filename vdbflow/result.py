@@ -169,6 +169,9 @@ def advect_keyframe(cache, keyframe, camera=None, *, key_frame: float | None = N
     inset_voxels : float
         Lift field hits this many voxel edges into the field (``inset`` of
         :func:`vdbflow.lift.lift_strokes`).
+    window_from : float or None
+        Frame from which the history window is pre-rolled before the key frame
+        (forward pass only; see ``window_from`` of :func:`vdbflow.advect_sequence`).
     key_b : path, KeyFrame, sequence of Stroke2D or None
         A second key drawing, later in time, with the same strokes (same
         order and control point counts): the result is then the two-key
@@ -258,7 +261,8 @@ def advect_keyframe(cache, keyframe, camera=None, *, key_frame: float | None = N
         parts_x.append(np.asarray(back.xyz_ws)[::-1][:-1])
         parts_in.append(np.asarray(back.inside)[::-1][:-1])
     if t1 > t_key + eps:
-        fwd = vdbflow.advect_sequence(seq, xyz0, t_key, t1, **kw)
+        fwd = vdbflow.advect_sequence(seq, xyz0, t_key, t1, **kw,
+                                      window_from=None if window_from is None else window_from / fps)
         parts_t.append(np.asarray(fwd.times))
         parts_x.append(np.asarray(fwd.xyz_ws))
         parts_in.append(np.asarray(fwd.inside))

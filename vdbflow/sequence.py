@@ -367,7 +367,7 @@ class _Loader:
 def advect_sequence(seq: MotionSequence, xyz_ws, t0: float, t1: float, *, order: int = 4,
                     steps_per_substep: int = 1, time_interpolation: str = "linear",
                     window: HistoryWindow | None = None, method: str = "active",
-                    progress: bool | None = None) -> Trajectory:
+                    progress: bool | None = None, window_from: float | None = None) -> Trajectory:
     """Carry points through a motion sequence from time ``t0`` to ``t1``.
 
     Parameters
@@ -393,6 +393,11 @@ def advect_sequence(seq: MotionSequence, xyz_ws, t0: float, t1: float, *, order:
         Sampling method (see :func:`vdbflow.sample`).
     progress : bool or None
         Show a tqdm progress bar (None: when stderr is a terminal).
+    window_from : float or None
+        Pre-roll of the history window: the grids from this time up to ``t0``
+        (before ``t0`` in the direction of integration) are merged into the
+        window first, so points start in the wake of motion that happened
+        before ``t0``.  None starts the window at ``t0``.
 
     Returns
     -------
@@ -471,6 +476,17 @@ def advect_sequence(seq: MotionSequence, xyz_ws, t0: float, t1: float, *, order:
             g = state.grid
         fields[k] = g
         return g
+
+    if window is not None and window_from is not None:
+        wf = float(window_from)
+        eps = 1e-9 * max(1.0, abs(t0))
+        if backward:
+            pre = [k for k in range(len(ts)) if t0 + eps < ts[k] <= wf + eps][::-1]
+        else:
+            pre = [k for k in range(len(ts)) if wf - eps <= ts[k] < t0 - eps]
+        for k in pre:
+            if k not in use:
+                state = window.merge(state, seq.grid(k), time=float(ts[k]))
 
     try:
         s0 = 0
