@@ -1,0 +1,134 @@
+"""The thesis's Table 7.1 on the demo bird: advect a tail vertex through the exported cache.
+
+A point is seeded at the vertex on the back edge of the bird's tail at frame 1
+and advected for 125 frames x 10 substeps (1250 substeps) through the velocity
+cache that vdbflow's exporter writes from the analytic motion; at every
+substep it is compared with where the vertex really is.  Writes the
+error-over-time plot and a table of the final positions to --out, and prints
+the maximum deviation as a percentage of the bird's motion bounding box (the
+thesis reports 1.42 units in 200, 0.71%; the target here is 0.07%).
+
+    .venv/bin/python benchmarks/bench_advect_bird.py [--voxel-size 0.25] [--out benchmarks/out/bird]
+"""
+
+from __future__ import annotations
+
+import argparse
+import pathlib
+import sys
+import time
+
+import numpy as np
+
+from vdbflow import MotionSequence, advect_sequence, scenes
+from vdbflow.export import array_motion, export_motion
+from vdbflow.export.velocity import substep_time_codes
+
+HERE = pathlib.Path(__file__).resolve().parent
+FRAMES = 125
+SUBSTEPS = 10
+TARGET_PCT = 0.07
+
+
+def bird_motion(first: int, last: int, substeps: int):
+    """The bird's analytic vertex positions at every substep of frames first..last, as a MeshMotion."""
+    mesh = scenes.bird_mesh()
+    tcs = substep_time_codes(first, last, substeps)
+    pts = np.stack([scenes.bird_points(tc) for tc in tcs])
+    owner = np.searchsorted(mesh.offsets, mesh.triangles[:, 0], side="right") - 1
+    return array_motion(tcs, pts, mesh.triangles, fps=scenes.FPS, prim_names=scenes.PRIMS,
+                        prim_point_counts=np.diff(mesh.offsets),
+                        prim_triangle_counts=np.bincount(owner, minlength=len(scenes.PRIMS))), pts
+
+
+def run(cache: pathlib.Path, voxel_size: float, *, frames: int = FRAMES, substeps: int = SUBSTEPS,
+        steps_per_substep: int = 1, progress: bool = False) -> dict:
+    first = scenes.FIRST_FRAME
+    last = first + frames  # the substep after the last advected one lives in frame first + frames
+    motion, pts = bird_motion(first, last + 1, substeps)
+    t = time.perf_counter()
+    export_motion(motion, cache, voxel_size=voxel_size, substeps=substeps, frames=(first, last),
+                  progress=progress, write_usd=False, resume=True)
+    t_export = time.perf_counter() - t
+    seq = MotionSequence.open(cache)
+    n_sub = frames * substeps
+    t0, t1 = seq.times[0], seq.times[n_sub]
+    tv = scenes.bird_mesh().tail_vertex
+    p0 = scenes.bird_points(t0 * scenes.FPS)[tv][None]
+    t = time.perf_counter()
+    tj = advect_sequence(seq, p0, t0, t1, steps_per_substep=steps_per_substep, progress=progress)
+    t_adv = time.perf_counter() - t
+    truth = np.array([scenes.bird_points(x * scenes.FPS)[tv] for x in tj.times])
+    err = np.linalg.norm(tj.xyz_ws[:, 0] - truth, axis=1)
+    box = pts[: n_sub + 1].reshape(-1, 3)
+    extent = box.max(axis=0) - box.min(axis=0)
+    return dict(times=tj.times, frames=tj.times * scenes.FPS, err=err, advected=tj.xyz_ws[:, 0], truth=truth,
+                extent=extent, pct=100 * err.max() / extent.max(), t_export=t_export, t_adv=t_adv,
+                inside=tj.inside[:, 0], steps=len(tj.times) - 1)
+
+
+def write_outputs(res: dict, out: pathlib.Path, voxel_size: float) -> tuple[pathlib.Path, pathlib.Path]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out.mkdir(parents=True, exist_ok=True)
+    fig, ax = plt.subplots(figsize=(8, 3.6), dpi=120)
+    ax.plot(res["frames"], res["err"], lw=1.2, label="|advected - vertex|")
+    ax.axhline(res["extent"].max() * TARGET_PCT / 100, color="tab:red", ls="--", lw=1,
+               label=f"target {TARGET_PCT}% of the motion box")
+    ax.set_xlabel("frame")
+    ax.set_ylabel("deviation (world units)")
+    ax.set_title(f"Tail vertex advected through the exported cache (H = {voxel_size}, RK4, "
+                 f"{res['steps']} substeps)")
+    ax.legend(loc="upper left", fontsize=8)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    png = out / "table71_error.png"
+    tmp = png.with_suffix(".tmp.png")
+    fig.savefig(tmp)
+    plt.close(fig)
+    tmp.replace(png)
+    a, v = res["advected"][-1], res["truth"][-1]
+    lines = [
+        "# Table 7.1 (demo bird): final positions after "
+        f"{res['steps']} substeps ({res['steps'] // SUBSTEPS} frames x {SUBSTEPS})",
+        "",
+        "| | x | y | z |",
+        "|---|---:|---:|---:|",
+        f"| tail vertex | {v[0]:.4f} | {v[1]:.4f} | {v[2]:.4f} |",
+        f"| advected point | {a[0]:.4f} | {a[1]:.4f} | {a[2]:.4f} |",
+        f"| difference | {a[0] - v[0]:.4f} | {a[1] - v[1]:.4f} | {a[2] - v[2]:.4f} |",
+        "",
+        f"motion bounding box: {' x '.join(f'{e:.1f}' for e in res['extent'])} units",
+        f"maximum deviation: {res['err'].max():.4f} units at frame {res['frames'][np.argmax(res['err'])]:.1f} "
+        f"= {res['pct']:.3f}% of the box's longest side (thesis: 1.42 in 200 = 0.71%; target {TARGET_PCT}%)",
+        f"final deviation: {res['err'][-1]:.4f} units",
+        f"voxel size {voxel_size}; export {res['t_export']:.1f} s, advection {res['t_adv']:.2f} s",
+    ]
+    md = out / "table71.md"
+    tmp = md.with_suffix(".tmp")
+    tmp.write_text("\n".join(lines) + "\n")
+    tmp.replace(md)
+    return png, md
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--voxel-size", type=float, default=0.25)
+    ap.add_argument("--out", type=pathlib.Path, default=HERE / "out" / "bird")
+    ap.add_argument("--steps-per-substep", type=int, default=1)
+    args = ap.parse_args(argv)
+    cache = args.out / f"cache_H{args.voxel_size:g}"
+    res = run(cache, args.voxel_size, steps_per_substep=args.steps_per_substep, progress=sys.stderr.isatty())
+    png, md = write_outputs(res, args.out, args.voxel_size)
+    print(md.read_text())
+    print(f"plot: {png}")
+    ok = res["pct"] <= TARGET_PCT
+    print("PASS" if ok else "ABOVE TARGET", f"({res['pct']:.3f}% vs {TARGET_PCT}%)")
+    return 0 if ok else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
