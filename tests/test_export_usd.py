@@ -158,3 +158,21 @@ def test_cli_errors_are_one_line(tmp_path, capsys):
     err = capsys.readouterr().err
     assert err.startswith("error: ") and "no animated points" in err and err.count("\n") == 1
     assert not (tmp_path / "c").exists()
+
+
+def test_cli_camera_relative_with_a_camera_following_the_geometry(tmp_path):
+    v = np.array([24.0, 0.0, 12.0])
+    scene = _stage(tmp_path / "s.usda", points=lambda f: QUAD + v * f / 24.0)
+    stage = Usd.Stage.Open(str(scene))
+    cam = UsdGeom.Camera.Define(stage, "/cam")
+    op = cam.AddTranslateOp()
+    for f in range(1, 6):
+        op.Set(Gf.Vec3d(*(v * f / 24.0 + [0, 0, 40])), f)
+    stage.Save()
+    out = tmp_path / "c"
+    assert cli.main(["export", str(scene), "--out", str(out), "--voxel-size", "0.5", "--substeps", "2",
+                     "--camera-relative", "/cam", "--quiet", "--no-usd"]) == 0
+    m = read_manifest(out)
+    assert m.camera_relative == "/cam" and not (out / "motion.usda").exists()
+    g = read_grid(m.samples[4].path, "vel")
+    np.testing.assert_allclose(g.values(), 0.0, atol=1e-4)

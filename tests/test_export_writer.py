@@ -200,3 +200,41 @@ def test_existing_cache_untouched_by_a_failing_run(tmp_path):
         export_motion(_motion(), out, voxel_size=0.5, substeps=2, frames=(3, 9), progress=False)
     assert _snapshot(out) == snap
     assert os.listdir(out / "vel")
+
+
+def _brute_dilate(ijk, vals, iterations):
+    """Dense reference: each new voxel = mean of its previously active 6-neighbours."""
+    pad = iterations + 1
+    lo = ijk.min(axis=0) - pad
+    shape = tuple(ijk.max(axis=0) - lo + 1 + pad)
+    act = np.zeros(shape, bool)
+    val = np.zeros(shape + (3,))
+    act[tuple((ijk - lo).T)] = True
+    val[tuple((ijk - lo).T)] = vals
+    for _ in range(iterations):
+        s = np.zeros_like(val)
+        c = np.zeros(shape)
+        for ax in range(3):
+            for d in (1, -1):
+                s += np.roll(val * act[..., None], d, axis=ax)
+                c += np.roll(act, d, axis=ax)
+        new = (c > 0) & ~act
+        val[new] = s[new] / c[new][:, None]
+        act |= new
+    out = np.argwhere(act)
+    return out + lo, val[tuple(out.T)]
+
+
+def test_written_halo_equals_a_brute_force_averaging_of_the_written_band(tmp_path):
+    m = _motion(wobble=3.0)
+    band = export_motion(m, tmp_path / "band", voxel_size=0.5, substeps=2, frames=(2, 3), dilation=0,
+                         progress=False)
+    full = export_motion(m, tmp_path / "full", voxel_size=0.5, substeps=2, frames=(2, 3), dilation=3,
+                         progress=False)
+    for a, b in zip(band.manifest.samples, full.manifest.samples):
+        gb, gf = read_grid(a.path, "vel"), read_grid(b.path, "vel")
+        ref_ijk, ref_val = _brute_dilate(gb.coords().astype(np.int64), gb.values().astype(np.float64), 3)
+        got = dict(zip(map(tuple, gf.coords()), gf.values()))
+        assert len(got) == gf.active_voxel_count == len(ref_ijk) > gb.active_voxel_count
+        for c, v in zip(map(tuple, ref_ijk), ref_val):
+            np.testing.assert_allclose(got[c], v, rtol=1e-5, atol=1e-5)
