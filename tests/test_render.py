@@ -140,3 +140,17 @@ def test_occluder_hides_what_is_behind_the_field():
     assert img[H // 2, int(hx), 3] > 0.9  # a line drawn on the field is not hidden by it
     names = [it.name for it in items]
     assert names.count("behind") == 1 and len(next(it for it in items if it.name == "behind").polylines) == 2
+
+
+def test_perspective_widths():
+    st = StrokeStyle(color=(0, 1, 0), width=4, canvas_width=W, width_depth=20)
+    near = line((20, 30), (180, 30), 20, 20, st, "at-ref")
+    far = line((20, 70), (180, 70), 40, 40, st, "twice-as-far")
+    img, items = render_frame([near, far], CAM, W, H)
+    assert img[:, 100, 3][:50].sum() == pytest.approx(4, rel=0.03)
+    assert img[:, 100, 3][50:].sum() == pytest.approx(2, rel=0.03)
+    # a stroke receding in depth is cut into runs of (nearly) equal width
+    slant = line((20, 50), (180, 50), 10, 40, st, "slant")
+    items = display_list([slant], CAM, W, H, per_span=64, segment_samples=4)
+    widths = [it.width_px for it in items]
+    assert len(items) > 3 and widths == sorted(widths) and widths[0] < 2.2 and widths[-1] > 7

@@ -311,7 +311,8 @@ def _read_depth(depth):
 
 def lift_strokes(strokes2d, camera, time: float | None = None, *, field: SparseGrid | None = None,
                  depth=None, fallback_depth: float | Mapping[str, float] | None = None,
-                 preserve_projection: bool = True, inset: float = 0.0) -> list[Stroke]:
+                 preserve_projection: bool = True, inset: float = 0.0,
+                 perspective_widths: bool = False) -> list[Stroke]:
     """Lift key-frame strokes into world space (see the module docstring).
 
     Parameters
@@ -336,6 +337,9 @@ def lift_strokes(strokes2d, camera, time: float | None = None, *, field: SparseG
         voxel is the outer edge of the dilated halo; an inset of about
         ``(band + dilation) * voxel`` reaches the surface, and a thin part is
         never passed through).
+    perspective_widths : bool
+        Give each stroke ``style.width_depth`` = its mean lifted depth, so its
+        drawn width scales with distance (see :class:`~vdbflow.strokes.StrokeStyle`).
 
     Returns
     -------
@@ -402,6 +406,10 @@ def lift_strokes(strokes2d, camera, time: float | None = None, *, field: SparseG
         if preserve_projection and cam.projection == "perspective":
             wts = wts / z
             wts = wts / wts.max()
+        style = s.style
+        if perspective_widths:
+            import dataclasses
+            style = dataclasses.replace(style, width_depth=float(np.mean(z)))
         out.append(Stroke(xyz, weights=wts, degree=s.degree, knots=s.knots, closed=s.closed,
-                          style=s.style, name=s.name))
+                          style=style, name=s.name))
     return out

@@ -142,8 +142,10 @@ def _runs(valid: np.ndarray):
     return list(zip(np.nonzero(d == 1)[0], np.nonzero(d == -1)[0]))
 
 
-def _width_px(style: StrokeStyle, width: float) -> float:
+def _width_px(style: StrokeStyle, width: float, depth: float | None = None) -> float:
     scale = 1.0 if style.canvas_width is None else width / style.canvas_width
+    if style.width_depth is not None and depth is not None and depth > 0:
+        scale *= style.width_depth / depth
     return style.width * scale
 
 
@@ -217,11 +219,15 @@ def display_list(strokes, camera, width: float, height: float, *, per_span: int 
                 polys.append(p[4])
             last_seq = p[5]
         depth = float(np.mean([p[0] for p in run]))
-        items.append(DrawItem(kind, tuple(polys), depth, s.style, s.name, _width_px(s.style, width)))
+        items.append(DrawItem(kind, tuple(polys), depth, s.style, s.name, _width_px(s.style, width, depth)))
         run.clear()
 
+    def piece_width(p):
+        return _width_px(strokes[p[2]].style, width, p[0])
+
     for p in pieces:
-        if run and not (p[3] == "stroke" and run[-1][3] == "stroke" and p[2] == run[-1][2]):
+        if run and not (p[3] == "stroke" and run[-1][3] == "stroke" and p[2] == run[-1][2]
+                        and abs(piece_width(p) - piece_width(run[0])) <= 0.02 * piece_width(run[0])):
             flush()
         run.append(p)
     flush()

@@ -147,7 +147,8 @@ def advect_keyframe(cache, keyframe, camera=None, *, key_frame: float | None = N
                     frames: tuple | None = None, order: int = 4, steps_per_substep: int = 1,
                     window=None, method: str = "active", depth=None, fallback_depth=None,
                     time_interpolation: str = "linear", inset_voxels: float = 0.0, key_b=None,
-                    key_b_frame: float | None = None, blend: str = "smoothstep") -> AdvectResult:
+                    key_b_frame: float | None = None, blend: str = "smoothstep",
+                    perspective_widths: bool = False, window_from: float | None = None) -> AdvectResult:
     """Lift a key frame's strokes and carry them through a motion cache.
 
     Parameters
@@ -183,6 +184,9 @@ def advect_keyframe(cache, keyframe, camera=None, *, key_frame: float | None = N
         Key B's frame (default: its ``data-frame``).
     blend : {"smoothstep", "smootherstep", "linear"}
         The in-betweening weight.
+    perspective_widths : bool
+        Strokes thin out with distance (``perspective_widths`` of
+        :func:`vdbflow.lift.lift_strokes`).
 
     Returns
     -------
@@ -210,7 +214,7 @@ def advect_keyframe(cache, keyframe, camera=None, *, key_frame: float | None = N
         return _advect_two_keys(man, kf, as_keyframe(key_b), camera, key_frame, key_b_frame, order=order,
                                 steps_per_substep=steps_per_substep, window=window, method=method, depth=depth,
                                 fallback_depth=fallback_depth, time_interpolation=time_interpolation,
-                                inset_voxels=inset_voxels, blend=blend)
+                                inset_voxels=inset_voxels, blend=blend, perspective_widths=perspective_widths)
     fps = man.fps
     f0, f1 = (man.frames[0], man.frames[1] + (man.substeps - 1) / man.substeps) if frames is None else frames
     kfr = key_frame if key_frame is not None else (kf.frame if kf.frame is not None else man.frames[0])
@@ -246,7 +250,8 @@ def advect_keyframe(cache, keyframe, camera=None, *, key_frame: float | None = N
         field = read_grid(s.path, man.grid)
         image_size = (kf.width, kf.height)
     lifted = lift_strokes(strokes2d, camera, t_key, field=field, depth=depth, fallback_depth=fallback_depth,
-                          inset=float(inset_voxels) * man.voxel_size)
+                          inset=float(inset_voxels) * man.voxel_size,
+                          perspective_widths=perspective_widths and space != "pixels")
     xyz0 = np.concatenate([s.points for s in lifted])
 
     import vdbflow
@@ -280,7 +285,8 @@ def advect_keyframe(cache, keyframe, camera=None, *, key_frame: float | None = N
 
 
 def _advect_two_keys(man, ka, kb, camera, fa, fb, *, order, steps_per_substep, window, method, depth,
-                     fallback_depth, time_interpolation, inset_voxels, blend) -> AdvectResult:
+                     fallback_depth, time_interpolation, inset_voxels, blend,
+                     perspective_widths=False) -> AdvectResult:
     from .lift import lift_strokes
     from .vdb import read_grid
 
@@ -310,7 +316,8 @@ def _advect_two_keys(man, ka, kb, camera, fa, fb, *, order, steps_per_substep, w
                             f"frames {man.frames[0]}..{man.frames[1]}")
     inset = float(inset_voxels) * man.voxel_size
     la = lift_strokes(a_s, camera, t_a, field=read_grid(_nearest_sample(man, t_a).path, man.grid), depth=depth,
-                      fallback_depth=fallback_depth, preserve_projection=False, inset=inset)
+                      fallback_depth=fallback_depth, preserve_projection=False, inset=inset,
+                      perspective_widths=perspective_widths)
     lb = lift_strokes(b_s, camera, t_b, field=read_grid(_nearest_sample(man, t_b).path, man.grid),
                       fallback_depth=fallback_depth, preserve_projection=False, inset=inset)
     import vdbflow
@@ -359,6 +366,8 @@ def save_result(path, result: AdvectResult) -> None:
         "style_fill_opacity": np.array([st.fill_opacity for st in styles], np.float64),
         "style_canvas_width": np.array([st.canvas_width if st.canvas_width is not None else math.nan
                                         for st in styles], np.float64),
+        "style_width_depth": np.array([st.width_depth if st.width_depth is not None else math.nan
+                                       for st in styles], np.float64),
         "camera_times": cam["times"],
         "camera_matrices": cam["matrices"],
         "camera_lens": cam["lens"],
@@ -414,11 +423,13 @@ def load_result(path) -> AdvectResult:
         for i in range(m):
             fill = d["style_fill"][i]
             cw = float(d["style_canvas_width"][i])
+            wd = float(d["style_width_depth"][i]) if "style_width_depth" in d else math.nan
             st = StrokeStyle(color=tuple(d["style_color"][i]), opacity=float(d["style_opacity"][i]),
                              width=float(d["style_width"][i]),
                              fill=None if np.isnan(fill).any() else tuple(fill),
                              fill_opacity=float(d["style_fill_opacity"][i]),
-                             canvas_width=None if math.isnan(cw) else cw)
+                             canvas_width=None if math.isnan(cw) else cw,
+                             width_depth=None if math.isnan(wd) else wd)
             strokes.append(Stroke(d["key_points"][pc[i]:pc[i + 1]], weights=d["weights"][pc[i]:pc[i + 1]],
                                   degree=int(degrees[i]), knots=d["knots"][kc[i]:kc[i + 1]],
                                   closed=bool(d["stroke_closed"][i]), style=st, name=str(d["stroke_names"][i])))

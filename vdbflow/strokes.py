@@ -79,6 +79,10 @@ class StrokeStyle:
     canvas_width : float or None
         Width in pixels of the canvas ``width`` is measured on; None means
         "the render width".
+    width_depth : float or None
+        If given, ``width`` is the width at this depth and the drawn width
+        scales as ``width_depth / depth`` (lines thin out as they recede, as
+        a world-space width would); None keeps the width constant on screen.
     """
 
     color: tuple = (0.0, 0.0, 0.0)
@@ -87,6 +91,7 @@ class StrokeStyle:
     fill: tuple | None = None
     fill_opacity: float = 1.0
     canvas_width: float | None = None
+    width_depth: float | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "color", _color(self.color, "stroke colour"))
@@ -106,6 +111,11 @@ class StrokeStyle:
             if not math.isfinite(cw) or cw <= 0:
                 raise StrokeError(f"canvas width must be positive, got {self.canvas_width!r}")
             object.__setattr__(self, "canvas_width", cw)
+        if self.width_depth is not None:
+            wd = float(self.width_depth)
+            if not math.isfinite(wd) or wd <= 0:
+                raise StrokeError(f"width depth must be positive, got {self.width_depth!r}")
+            object.__setattr__(self, "width_depth", wd)
 
     def to_dict(self) -> dict:
         """A JSON-ready dict (the ``style`` object of the stroke file format)."""
@@ -116,6 +126,7 @@ class StrokeStyle:
             "fill": None if self.fill is None else list(self.fill),
             "fill_opacity": self.fill_opacity,
             "canvas_width": self.canvas_width,
+            "width_depth": self.width_depth,
         }
 
     @classmethod

@@ -39,9 +39,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--window", metavar="SPEC", default="off",
                    help="history window: 'off' (default), 'on', or 'max_age=SUBSTEPS;shift=X,Y,Z' "
                         "(voxels per merge) or 'shift=camera' (follow the camera)")
+    p.add_argument("--window-from", type=float, metavar="F",
+                   help="pre-roll the history window from frame F before the key frame (forward pass)")
     p.add_argument("--depth", metavar="DEPTH.exr", help="lift onto this depth image instead of the motion field")
     p.add_argument("--fallback-depth", type=float, metavar="Z",
                    help="depth for strokes whose rays all miss the field")
+    p.add_argument("--perspective-widths", action="store_true",
+                   help="lines thin out as they recede (width scales with key depth / depth)")
     p.add_argument("--inset", type=float, default=0.0, metavar="VOXELS",
                    help="lift points this many voxels past the field's first active voxel, toward the surface "
                         "(default 0)")
@@ -115,7 +119,8 @@ def run(args) -> int:
                           order=args.order, steps_per_substep=args.steps_per_substep,
                           window=parse_window(args.window, cam), method=args.sampling, depth=args.depth,
                           fallback_depth=args.fallback_depth, inset_voxels=args.inset, key_b=args.keyframe_b,
-                          key_b_frame=args.key_frame_b, blend=args.blend)
+                          key_b_frame=args.key_frame_b, blend=args.blend,
+                          perspective_widths=args.perspective_widths, window_from=args.window_from)
     save_result(args.out, res)
     n = res.xyz_ws.shape[1]
     inside = float(res.inside.mean()) if res.inside.size else 0.0
