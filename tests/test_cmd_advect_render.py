@@ -187,6 +187,12 @@ def test_advect_and_render_end_to_end(tmp_path, capsys):
     np.testing.assert_allclose(res.xyz_ws[:, :4], on.points[None] + np.array([2.0, 0, 0]) * dt[:, None, None],
                                atol=1e-6)
     assert res.inside[:, :4].all()
+    # through the history window, pre-rolled from frame 1: a uniform field gives the same motion
+    rc = main(["advect", str(tmp_path / "cache"), "--keyframe", str(key), "--camera", CAM_SPEC,
+               "--window", "on", "--window-from", "1", "--out", str(tmp_path / "w.npz")])
+    assert rc == 0, capsys.readouterr().err
+    np.testing.assert_allclose(load_result(tmp_path / "w.npz").xyz_ws[:, :4], res.xyz_ws[:, :4], atol=1e-9)
+    capsys.readouterr()
     rc = main(["render", str(out), "--out", str(tmp_path / "frames"), "--formats", "png,usd", "--quiet", "--occlude"])
     assert rc == 0, capsys.readouterr().err
     assert "rendered 4 frames" in capsys.readouterr().out
