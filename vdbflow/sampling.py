@@ -68,56 +68,46 @@ def _slot(key, mask):
 
 
 @numba.njit(cache=True)
-def _build_table(keys, values, hkeys, hvals):
-    mask = len(hkeys) - 1
+def _build_table(keys, codes, table, off, size):
+    mask = size - 1
     for n in range(len(keys)):
         key = keys[n]
         s = _slot(key, mask)
-        while hkeys[s] != _EMPTY and hkeys[s] != key:
+        while table[off + 2 * s] != _EMPTY and table[off + 2 * s] != key:
             s = (s + 1) & mask
-        hkeys[s] = key
-        hvals[s] = values[n]
+        table[off + 2 * s] = key
+        table[off + 2 * s + 1] = codes[n]
 
 
 @numba.njit(cache=True, inline="always")
-def _find(hkeys, hvals, off, mask, key):
-    s = _slot(key, mask)
-    while True:
-        k = hkeys[off + s]
-        if k == key:
-            return hvals[off + s]
-        if k == _EMPTY:
-            return -2147483647
-        s = (s + 1) & mask
-
-
-@numba.njit(cache=True, inline="always")
-def _lookup(f, i, j, k):
-    """Where voxel (i, j, k) lives: (kind, index) with kind 0 = background,
-    1 = leaf voxel (index into the flattened atlas), 2 = tile (tile row)."""
-    hkeys, hvals, shifts, offs, masks = f[0], f[1], f[2], f[3], f[4]
-    for lv in range(len(shifts)):
-        s = shifts[lv]
-        r = _find(hkeys, hvals, offs[lv], masks[lv], _pack(i, j, k, s))
-        if r != -2147483647:
-            if r >= 0:
-                return 1, r * 512 + (i & 7) * 64 + (j & 7) * 8 + (k & 7)
-            return 2, -r - 1
-    return 0, 0
+def _lookup(table, i, j, k):
+    """The value row of voxel (i, j, k): a leaf voxel's row in the atlas, or
+    ``tile_base + t`` for active tile t, or the background row ``tile_base + T``."""
+    nl = table[0]
+    tile_base = table[1]
+    for lv in range(nl):
+        h = 3 + 3 * lv
+        shift = table[h]
+        off = table[h + 1]
+        mask = table[h + 2]
+        key = _pack(i, j, k, shift)
+        s = _slot(key, mask)
+        while True:
+            kk = table[off + 2 * s]
+            if kk == key:
+                code = table[off + 2 * s + 1]
+                if code >= 0:
+                    return code * 512 + (i & 7) * 64 + (j & 7) * 8 + (k & 7)
+                return tile_base - code - 1
+            if kk == _EMPTY:
+                break
+            s = (s + 1) & mask
+    return table[2]
 
 
 # ----------------------------------------------------------------------------------------
 # point kernels
 # ----------------------------------------------------------------------------------------
-@numba.njit(cache=True, inline="always")
-def _corner3(f, kind, o):
-    if kind == 1:
-        return f[5][o, 0], f[5][o, 1], f[5][o, 2], f[6][o]
-    if kind == 2:
-        return f[7][o, 0], f[7][o, 1], f[7][o, 2], True
-    return f[8][0], f[8][1], f[8][2], False
-
-
 @numba.njit(cache=True, inline="always")
 def _lerp(a, b, w):
     return a + (b - a) * w
@@ -146,14 +136,24 @@ def _renorm(m, u, v, w):
 
 
 @numba.njit(cache=True, inline="always")
+def _row3(vals, amask, extra, tile_base, r):
+    if r < tile_base:
+        return np.float64(vals[r, 0]), np.float64(vals[r, 1]), np.float64(vals[r, 2]), amask[r]
+    e = r - tile_base
+    return (np.float64(extra[e, 0]), np.float64(extra[e, 1]), np.float64(extra[e, 2]),
+            e < extra.shape[0] - 1)
+
+
+@numba.njit(cache=True, inline="always")
 def sample3(f, x, y, z, method):
     """Sample a 3-component field tuple at index position (x, y, z).
 
     Returns ``(vx, vy, vz, inside)`` in the grid's value units (float64).
     """
-    vals, amask = f[5], f[6]
+    table, vals, amask, extra = f[0], f[1], f[2], f[3]
     if not (abs(x) < _LIMIT and abs(y) < _LIMIT and abs(z) < _LIMIT):
-        return float(f[8][0]), float(f[8][1]), float(f[8][2]), False
+        e = extra.shape[0] - 1
+        return np.float64(extra[e, 0]), np.float64(extra[e, 1]), np.float64(extra[e, 2]), False
     fx = np.floor(x)
     fy = np.floor(y)
     fz = np.floor(z)
@@ -163,8 +163,8 @@ def sample3(f, x, y, z, method):
     u = x - fx
     v = y - fy
     w = z - fz
-    kind, o = _lookup(f, i0, j0, k0)
-    if kind == 1 and (i0 & 7) != 7 and (j0 & 7) != 7 and (k0 & 7) != 7:
+    o = _lookup(table, i0, j0, k0)
+    if o < table[1] and (i0 & 7) != 7 and (j0 & 7) != 7 and (k0 & 7) != 7:
         # all eight corners in one leaf: fixed strides in the atlas
         m = (np.int64(amask[o]) | (np.int64(amask[o + 1]) << 1) | (np.int64(amask[o + 8]) << 2)
              | (np.int64(amask[o + 9]) << 3) | (np.int64(amask[o + 64]) << 4)
@@ -191,37 +191,21 @@ def sample3(f, x, y, z, method):
         rz = _tri(np.float64(vals[o, 2]), vals[o + 1, 2], vals[o + 8, 2], vals[o + 9, 2],
                   vals[o + 64, 2], vals[o + 65, 2], vals[o + 72, 2], vals[o + 73, 2], u, v, w)
         return rx, ry, rz, m != 0
-    return _sample3_general(f, i0, j0, k0, u, v, w, kind, o, method)
-
-
-@numba.njit(cache=True, inline="always")
-def _corner3(f, kind, o):
-    if kind == 1:
-        return np.float64(f[5][o, 0]), np.float64(f[5][o, 1]), np.float64(f[5][o, 2]), f[6][o]
-    if kind == 2:
-        return np.float64(f[7][o, 0]), np.float64(f[7][o, 1]), np.float64(f[7][o, 2]), True
-    return np.float64(f[8][0]), np.float64(f[8][1]), np.float64(f[8][2]), False
+    return _sample3_general(table, vals, amask, extra, i0, j0, k0, u, v, w, o, method)
 
 
 @numba.njit(cache=True)
-def _sample3_general(f, i0, j0, k0, u, v, w, kind, o, method):
+def _sample3_general(table, vals, amask, extra, i0, j0, k0, u, v, w, o, method):
     """The eight corners looked up one by one (cells across leaves, tiles, background)."""
-    kd = kind
-    x000, y000, z000, a0 = _corner3(f, kd, o)
-    kd, o = _lookup(f, i0, j0, k0 + 1)
-    x001, y001, z001, a1 = _corner3(f, kd, o)
-    kd, o = _lookup(f, i0, j0 + 1, k0)
-    x010, y010, z010, a2 = _corner3(f, kd, o)
-    kd, o = _lookup(f, i0, j0 + 1, k0 + 1)
-    x011, y011, z011, a3 = _corner3(f, kd, o)
-    kd, o = _lookup(f, i0 + 1, j0, k0)
-    x100, y100, z100, a4 = _corner3(f, kd, o)
-    kd, o = _lookup(f, i0 + 1, j0, k0 + 1)
-    x101, y101, z101, a5 = _corner3(f, kd, o)
-    kd, o = _lookup(f, i0 + 1, j0 + 1, k0)
-    x110, y110, z110, a6 = _corner3(f, kd, o)
-    kd, o = _lookup(f, i0 + 1, j0 + 1, k0 + 1)
-    x111, y111, z111, a7 = _corner3(f, kd, o)
+    tb = table[1]
+    x000, y000, z000, a0 = _row3(vals, amask, extra, tb, o)
+    x001, y001, z001, a1 = _row3(vals, amask, extra, tb, _lookup(table, i0, j0, k0 + 1))
+    x010, y010, z010, a2 = _row3(vals, amask, extra, tb, _lookup(table, i0, j0 + 1, k0))
+    x011, y011, z011, a3 = _row3(vals, amask, extra, tb, _lookup(table, i0, j0 + 1, k0 + 1))
+    x100, y100, z100, a4 = _row3(vals, amask, extra, tb, _lookup(table, i0 + 1, j0, k0))
+    x101, y101, z101, a5 = _row3(vals, amask, extra, tb, _lookup(table, i0 + 1, j0, k0 + 1))
+    x110, y110, z110, a6 = _row3(vals, amask, extra, tb, _lookup(table, i0 + 1, j0 + 1, k0))
+    x111, y111, z111, a7 = _row3(vals, amask, extra, tb, _lookup(table, i0 + 1, j0 + 1, k0 + 1))
     m = (np.int64(a0) | (np.int64(a1) << 1) | (np.int64(a2) << 2) | (np.int64(a3) << 3)
          | (np.int64(a4) << 4) | (np.int64(a5) << 5) | (np.int64(a6) << 6) | (np.int64(a7) << 7))
     if method == 1 and m != 0 and m != 255:
@@ -240,19 +224,19 @@ def _sample3_general(f, i0, j0, k0, u, v, w, kind, o, method):
 
 
 @numba.njit(cache=True, inline="always")
-def _corner1(f, kind, o):
-    if kind == 1:
-        return np.float64(f[5][o, 0]), f[6][o]
-    if kind == 2:
-        return np.float64(f[7][o, 0]), True
-    return np.float64(f[8][0]), False
+def _row1(vals, amask, extra, tile_base, r):
+    if r < tile_base:
+        return np.float64(vals[r, 0]), amask[r]
+    e = r - tile_base
+    return np.float64(extra[e, 0]), e < extra.shape[0] - 1
 
 
 @numba.njit(cache=True, inline="always")
 def sample1(f, x, y, z, method):
     """Sample a scalar field tuple at index position (x, y, z): ``(value, inside)``."""
+    table, vals, amask, extra = f[0], f[1], f[2], f[3]
     if not (abs(x) < _LIMIT and abs(y) < _LIMIT and abs(z) < _LIMIT):
-        return float(f[8][0]), False
+        return np.float64(extra[extra.shape[0] - 1, 0]), False
     fx = np.floor(x)
     fy = np.floor(y)
     fz = np.floor(z)
@@ -262,22 +246,15 @@ def sample1(f, x, y, z, method):
     u = x - fx
     v = y - fy
     w = z - fz
-    kd, o = _lookup(f, i0, j0, k0)
-    c0, a0 = _corner1(f, kd, o)
-    kd, o = _lookup(f, i0, j0, k0 + 1)
-    c1, a1 = _corner1(f, kd, o)
-    kd, o = _lookup(f, i0, j0 + 1, k0)
-    c2, a2 = _corner1(f, kd, o)
-    kd, o = _lookup(f, i0, j0 + 1, k0 + 1)
-    c3, a3 = _corner1(f, kd, o)
-    kd, o = _lookup(f, i0 + 1, j0, k0)
-    c4, a4 = _corner1(f, kd, o)
-    kd, o = _lookup(f, i0 + 1, j0, k0 + 1)
-    c5, a5 = _corner1(f, kd, o)
-    kd, o = _lookup(f, i0 + 1, j0 + 1, k0)
-    c6, a6 = _corner1(f, kd, o)
-    kd, o = _lookup(f, i0 + 1, j0 + 1, k0 + 1)
-    c7, a7 = _corner1(f, kd, o)
+    tb = table[1]
+    c0, a0 = _row1(vals, amask, extra, tb, _lookup(table, i0, j0, k0))
+    c1, a1 = _row1(vals, amask, extra, tb, _lookup(table, i0, j0, k0 + 1))
+    c2, a2 = _row1(vals, amask, extra, tb, _lookup(table, i0, j0 + 1, k0))
+    c3, a3 = _row1(vals, amask, extra, tb, _lookup(table, i0, j0 + 1, k0 + 1))
+    c4, a4 = _row1(vals, amask, extra, tb, _lookup(table, i0 + 1, j0, k0))
+    c5, a5 = _row1(vals, amask, extra, tb, _lookup(table, i0 + 1, j0, k0 + 1))
+    c6, a6 = _row1(vals, amask, extra, tb, _lookup(table, i0 + 1, j0 + 1, k0))
+    c7, a7 = _row1(vals, amask, extra, tb, _lookup(table, i0 + 1, j0 + 1, k0 + 1))
     m = (np.int64(a0) | (np.int64(a1) << 1) | (np.int64(a2) << 2) | (np.int64(a3) << 3)
          | (np.int64(a4) << 4) | (np.int64(a5) << 5) | (np.int64(a6) << 6) | (np.int64(a7) << 7))
     if method == 1 and m != 0 and m != 255:
@@ -320,9 +297,12 @@ def _table_size(n: int) -> int:
 class SamplerIndex:
     """The lookup structure of one grid, in the form the numba kernels take.
 
-    ``field`` is the tuple ``(hkeys, hvals, shifts, offsets, masks, values (L*512, C),
-    active (L*512,), tile_values (T, C), background (C,))``; ``hvals`` holds a leaf row
-    (>= 0) or ``-(tile + 1)`` for a tile.
+    ``field`` is the tuple ``(table, values (L*512, C), active (L*512,), extra (T+1, C))``:
+    ``table`` (int64) holds a header (number of levels, ``L*512``, the background
+    row, then shift / offset / mask per level) and the open-addressing slots
+    (key, code) of each level, a code being a leaf row (>= 0) or ``-(tile + 1)``;
+    ``extra`` holds the tile values and, last, the background.  A value row
+    ``r < L*512`` is a leaf voxel, else ``extra[r - L*512]``.
     """
 
     field: tuple
@@ -338,6 +318,8 @@ def _readonly(a: np.ndarray) -> np.ndarray:
 
 
 def _build_index(grid: SparseGrid) -> SamplerIndex:
+    from .grid import leaf_keys
+
     comps = grid.components
     dt = grid.dtype
     vdt = dt if dt in (np.float32, np.float64) else np.dtype(np.float64)
@@ -345,11 +327,8 @@ def _build_index(grid: SparseGrid) -> SamplerIndex:
     T = grid.tile_count
     values = np.asarray(grid.leaf_values, dtype=vdt).reshape(L * 512, comps)
     active = grid.leaf_masks.reshape(L * 512)
-    tvals = np.asarray(grid.tile_values, dtype=vdt).reshape(T, comps)
-    bg = np.asarray(grid.background, dtype=vdt).reshape(comps)
-    if L == 0:  # keep the kernels' array shapes non-empty-safe
-        values = np.zeros((0, comps), vdt)
-        active = np.zeros(0, np.bool_)
+    extra = np.concatenate([np.asarray(grid.tile_values, dtype=vdt).reshape(T, comps),
+                            np.asarray(grid.background, dtype=vdt).reshape(1, comps)])
     # levels: shift 3 holds leaves and 8-voxel tiles; larger tiles get one level per size
     sizes = grid.tile_sizes.astype(np.int64)
     levels: dict[int, tuple[list, list]] = {3: ([], [])}
@@ -364,35 +343,24 @@ def _build_index(grid: SparseGrid) -> SamplerIndex:
         levels.setdefault(shift, ([], []))
         levels[shift][0].append(grid.tile_origins[rows].astype(np.int64) >> shift)
         levels[shift][1].append(-(rows.astype(np.int64) + 1))
-    shifts, offs, masks, tables = [], [], [], []
-    total = 0
-    for shift in sorted(levels):
-        coords, vals = levels[shift]
-        if not coords and shift != 3:
-            continue
-        c = np.concatenate(coords) if coords else np.zeros((0, 3), np.int64)
-        v = np.concatenate(vals) if vals else np.zeros(0, np.int64)
-        size = _table_size(len(c))
-        shifts.append(shift)
-        offs.append(total)
-        masks.append(size - 1)
-        tables.append((c, v, size))
-        total += size
-    check_allocation(total * 12, f"the sampler index of grid {grid.name!r}")
-    hkeys = np.full(total, _EMPTY, np.int64)
-    hvals = np.zeros(total, np.int32)
-    for (c, v, size), off in zip(tables, offs):
-        if len(c):
-            from .grid import leaf_keys
-
-            keys = leaf_keys(c)
-            _build_table(keys, v.astype(np.int32), hkeys[off:off + size], hvals[off:off + size])
-    field = tuple(_readonly(a) for a in (
-        hkeys, hvals, np.array(shifts, np.int64), np.array(offs, np.int64),
-        np.array(masks, np.int64), values, active, tvals, bg))
-    nbytes = hkeys.nbytes + hvals.nbytes
-    if values.base is None or vdt != dt:
-        nbytes += values.nbytes
+    used = [(shift, levels[shift]) for shift in sorted(levels) if levels[shift][0] or shift == 3]
+    header = 3 + 3 * len(used)
+    sizes_l = [_table_size(sum(len(c) for c in coords)) for _s, (coords, _v) in used]
+    total = header + 2 * sum(sizes_l)
+    check_allocation(total * 8, f"the sampler index of grid {grid.name!r}")
+    table = np.full(total, _EMPTY, np.int64)
+    table[0] = len(used)
+    table[1] = L * 512
+    table[2] = L * 512 + T
+    off = header
+    for lv, ((shift, (coords, codes)), size) in enumerate(zip(used, sizes_l)):
+        table[3 + 3 * lv: 6 + 3 * lv] = (shift, off, size - 1)
+        if coords:
+            c = np.concatenate(coords)
+            _build_table(leaf_keys(c), np.concatenate(codes).astype(np.int64), table, off, size)
+        off += 2 * size
+    field = tuple(_readonly(a) for a in (table, values, active, extra))
+    nbytes = table.nbytes + extra.nbytes + (values.nbytes if vdt != dt else 0)
     return SamplerIndex(field=field, components=comps, nbytes=nbytes)
 
 
