@@ -111,3 +111,37 @@ def test_identities(time_varying, rng):
     for order in (1, 2, 3, 4):
         tj = advect_sequence(zero, p0, 0.0, 1.0, order=order, steps_per_substep=3)
         np.testing.assert_array_equal(tj.xyz_ws, np.broadcast_to(p0, tj.xyz_ws.shape))
+
+
+@pytest.mark.slow
+def test_table_7_1_tail_vertex_through_the_exported_bird_cache(tmp_path):
+    """The thesis's Table 7.1: a point seeded at the vertex on the back edge of the
+    bird's tail, advected for 125 frames x 10 substeps through the exported cache,
+    stays within 0.07% of the motion box of the vertex at every substep."""
+    from vdbflow import scenes
+    from vdbflow.export import array_motion, export_motion
+    from vdbflow.export.velocity import substep_time_codes
+
+    frames, n = 125, 10
+    first = scenes.FIRST_FRAME
+    mesh = scenes.bird_mesh()
+    tcs = substep_time_codes(first, first + frames + 1, n)
+    pts = np.stack([scenes.bird_points(tc) for tc in tcs])
+    owner = np.searchsorted(mesh.offsets, mesh.triangles[:, 0], side="right") - 1
+    motion = array_motion(tcs, pts, mesh.triangles, fps=scenes.FPS, prim_names=scenes.PRIMS,
+                          prim_point_counts=np.diff(mesh.offsets),
+                          prim_triangle_counts=np.bincount(owner, minlength=len(scenes.PRIMS)))
+    export_motion(motion, tmp_path / "cache", voxel_size=0.25, substeps=n, frames=(first, first + frames),
+                  progress=False, write_usd=False)
+    seq = MotionSequence.open(tmp_path / "cache")
+    t0, t1 = seq.times[0], seq.times[frames * n]
+    tv = mesh.tail_vertex
+    tj = advect_sequence(seq, scenes.bird_points(t0 * scenes.FPS)[tv][None], t0, t1)
+    assert len(tj.times) == frames * n + 1
+    truth = np.array([scenes.bird_points(t * scenes.FPS)[tv] for t in tj.times])
+    err = np.linalg.norm(tj.xyz_ws[:, 0] - truth, axis=1)
+    box = pts[: frames * n + 1].reshape(-1, 3)
+    extent = (box.max(axis=0) - box.min(axis=0)).max()
+    assert extent > 150  # the bird really travels
+    assert err.max() <= 0.0007 * extent, (err.max(), extent)
+    assert tj.inside.all()
