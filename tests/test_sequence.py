@@ -202,3 +202,27 @@ def test_bad_arguments(rng):
 def test_missing_file_is_a_vdbflow_error(tmp_path):
     with pytest.raises(VdbflowError, match="nope.vdb"):
         MotionSequence.from_files([tmp_path / "nope.vdb"], [0.0])
+
+
+@pytest.mark.parametrize("window", [None, HistoryWindow(max_age=2)])
+def test_streaming_keeps_only_the_grids_in_use(tmp_path, monkeypatch, rng, window):
+    import weakref
+
+    grids = [_swirl(span=6, phase=0.1 * k) for k in range(10)]
+    paths = _write(tmp_path, grids)
+    del grids
+    seq = MotionSequence.from_files(paths, np.linspace(0.0, 0.9, 10))
+    alive, refs = [], []
+    read = MotionSequence._read
+
+    def tracking(self, k):
+        alive.append(sum(r() is not None for r in refs))
+        g = read(self, k)
+        refs.append(weakref.ref(g))
+        return g
+
+    monkeypatch.setattr(MotionSequence, "_read", tracking)
+    tj = advect_sequence(seq, rng.uniform(-1, 1, (20, 3)), 0.0, 0.9, window=window)
+    assert len(refs) == 10 and tj.xyz_ws.shape == (10, 20, 3)
+    # when a grid is read, at most the two grids of the current step are still held
+    assert max(alive) <= 2, alive

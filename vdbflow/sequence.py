@@ -490,8 +490,7 @@ def advect_sequence(seq: MotionSequence, xyz_ws, t0: float, t1: float, *, order:
 
     try:
         s0 = 0
-        fa = fb = None
-        for a, b, k in plan:
+        for n_int, (a, b, k) in enumerate(plan):
             first, second = (k + 1, k) if backward else (k, k + 1)
             if hold >= 0:  # the grid at the interval's start, as a static field
                 fa = fb = velocity_field(field_of(first))
@@ -499,25 +498,27 @@ def advect_sequence(seq: MotionSequence, xyz_ws, t0: float, t1: float, *, order:
                 g_first = field_of(first)
                 g_second = field_of(second)
                 ga, gb = (g_second, g_first) if backward else (g_first, g_second)
-                fa, fb = velocity_field(ga), velocity_field(gb)
                 if ga.dtype != gb.dtype:
                     raise SequenceError(f"the sequence mixes {ga.value_type} and {gb.value_type} grids "
                                         f"(substeps {k} and {k + 1}); export them with one value type")
+                fa, fb = velocity_field(ga), velocity_field(gb)
+                del g_first, g_second, ga, gb
             h = (b - a) / sps
             times[s0 + 1:s0 + sps + 1] = a + h * np.arange(1, sps + 1)
             times[s0 + sps] = b
             if n:
                 advect_kernel(fa, fb, xyz_is, a, h, sps, float(ts[k]), float(ts[k + 1]),
                               -1.0 if hold < 0 else 0.0, order, code, M, A, anchor_is, pts, traj, inside, s0)
+                if n_int == len(plan) - 1:  # inside flags at the end time
+                    alpha = 0.0 if hold >= 0 else float(np.clip((b - ts[k]) / (ts[k + 1] - ts[k]), 0.0, 1.0))
+                    inside_kernel(fa, fb, xyz_is, alpha, code, M, inside[S])
             s0 += sps
+            # let go of what the next interval does not need before it reads ahead
+            del fa, fb
             for kk in [x for x in fields if x != second]:
                 del fields[kk]
             if bar is not None:
                 bar.update(1)
-        if n:  # inside flags at the end time
-            a, b, k = plan[-1]
-            alpha = 0.0 if hold >= 0 else float(np.clip((b - ts[k]) / (ts[k + 1] - ts[k]), 0.0, 1.0))
-            inside_kernel(fa, fb, xyz_is, alpha, code, M, inside[S])
     finally:
         loader.close()
         if bar is not None:
