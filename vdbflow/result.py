@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .camera import Camera, CameraTrack
+from .camera import CameraTrack
 from .errors import SequenceError, StrokeError
 from .strokes import Stroke, StrokeStyle
 
