@@ -728,7 +728,7 @@ def _read_grid_head(c: _Cursor, fh: _FileHeader, d: _Descriptor) -> _GridRecord:
     return _GridRecord(header, info, reason, d, tree_pos, flags)
 
 
-def _iter_records(c: _Cursor, fh: _FileHeader, *, skip_trees_without_offsets: bool):
+def _iter_records(c: _Cursor, fh: _FileHeader):
     """Yield (record, tree or None) per grid in file order.
 
     With grid offsets, trees are not decoded here (the caller seeks to them);
@@ -802,7 +802,7 @@ def read_grids_impl(path, *, skip_unsupported: bool = False, select=None, data: 
         p = os.fspath(path)
     c = _Cursor(memoryview(data), p)
     fh = _read_file_header(c)
-    records = list(_iter_records(c, fh, skip_trees_without_offsets=False))
+    records = list(_iter_records(c, fh))
     by_unique = {rec.header.unique_name: k for k, (rec, _t) in enumerate(records)}
     wanted = range(len(records)) if select is None else select(records)
     trees: dict[int, _Tree] = {}
@@ -863,7 +863,7 @@ def read_header_impl(path) -> list[F.GridHeader]:
                 fh = _read_file_header(c)
                 if fh.has_offsets:
                     return _with_parent_backgrounds(
-                        [rec.header for rec, _t in _iter_records(c, fh, skip_trees_without_offsets=True)])
+                        [rec.header for rec, _t in _iter_records(c, fh)])
     except OSError as exc:
         raise VdbFormatError(f"{p}: cannot read ({exc.strerror or exc})") from None
     return _headers_by_decoding(p)
@@ -877,7 +877,7 @@ def _headers_by_decoding(p: str, data: bytes | None = None) -> list[F.GridHeader
     c = _Cursor(memoryview(data), p)
     fh = _read_file_header(c)
     return _with_parent_backgrounds(
-        [rec.header for rec, _t in _iter_records(c, fh, skip_trees_without_offsets=False)])
+        [rec.header for rec, _t in _iter_records(c, fh)])
 
 
 def _with_parent_backgrounds(headers: list[F.GridHeader]) -> list[F.GridHeader]:

@@ -506,7 +506,7 @@ def encode_file(grids, *, compression: str = "blosc", half: bool = False, flags:
             tree = b"" if parent else _encode_tree(g, enc)
         except VdbFormatError:
             raise
-        except VdbflowError as exc:
+        except VdbflowError as exc:  # e.g. coordinates beyond what leaf keys can order
             raise VdbFormatError(f"grid {g.name!r}: {exc}") from None
         desc = _string(name) + _string(gtype) + _string(parent)
         grid_pos = offset + len(desc) + 24
