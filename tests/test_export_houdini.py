@@ -16,8 +16,10 @@ from vdbflow.manifest import read_manifest
 sys.path.insert(0, str(pathlib.Path(__file__).parents[1] / "houdini_export"))
 import vdbflow_houdini as vh  # noqa: E402
 
-QUAD = np.array([[-2, -2, 0], [2, -2, 0], [2, 2, 0], [-2, 2, 0]], float)
-V = np.array([12.0, -6.0, 3.0])
+# not aligned with the voxel grid: no voxel sits exactly on the band's edge, where the float32
+# points of the USD file and the float64 points of the sampler could round differently
+QUAD = np.array([[-2.03, -1.91, 0.137], [2.11, -2.07, 0.21], [1.97, 2.13, 0.173], [-2.09, 1.87, 0.091]])
+V = np.array([12.3, -6.1, 3.7])
 
 
 def _sampler(named=False):

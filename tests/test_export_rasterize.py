@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 import pytest
 
@@ -171,3 +172,67 @@ def test_every_voxel_within_band(rng, band):
     t = VoxelTable()
     rasterize_band(t, pts, np.zeros_like(pts), tris, band=band)
     assert np.all(t.dist2[: t.n] <= band * band * (1 + 1e-9))
+
+
+@numba.njit(cache=False)
+def _reference_band(pts, vel, tris, band, lo, hi):
+    """Every voxel of the box against every triangle (Voronoi-region closest point): slow and simple."""
+    nx, ny, nz = hi[0] - lo[0] + 1, hi[1] - lo[1] + 1, hi[2] - lo[2] + 1
+    best = np.full((nx, ny, nz), np.inf)
+    val = np.zeros((nx, ny, nz, 3))
+    for i in range(nx):
+        for j in range(ny):
+            for k in range(nz):
+                px, py, pz = float(lo[0] + i), float(lo[1] + j), float(lo[2] + k)
+                for t in range(tris.shape[0]):
+                    a, b, c = tris[t, 0], tris[t, 1], tris[t, 2]
+                    u, v, w = closest_point_barycentric(px, py, pz, pts[a, 0], pts[a, 1], pts[a, 2],
+                                                        pts[b, 0], pts[b, 1], pts[b, 2],
+                                                        pts[c, 0], pts[c, 1], pts[c, 2])
+                    qx = u * pts[a, 0] + v * pts[b, 0] + w * pts[c, 0] - px
+                    qy = u * pts[a, 1] + v * pts[b, 1] + w * pts[c, 1] - py
+                    qz = u * pts[a, 2] + v * pts[b, 2] + w * pts[c, 2] - pz
+                    d2 = qx * qx + qy * qy + qz * qz
+                    if d2 < best[i, j, k]:
+                        best[i, j, k] = d2
+                        for m in range(3):
+                            val[i, j, k, m] = u * vel[a, m] + v * vel[b, m] + w * vel[c, m]
+    return best, val
+
+
+def _compare_with_reference(pts, vel, tris, band):
+    t = VoxelTable()
+    rasterize_band(t, pts, vel, tris, band=band)
+    lo = np.floor(pts.min(axis=0) - band - 1).astype(np.int64)
+    hi = np.ceil(pts.max(axis=0) + band + 1).astype(np.int64)
+    best, val = _reference_band(pts, vel, tris.astype(np.int64), band, lo, hi)
+    inside = np.argwhere(best <= band * band)
+    got = dict(zip(map(tuple, t.coords() - lo), t.vectors()))
+    assert set(got) == set(map(tuple, inside))
+    for c in map(tuple, inside):
+        np.testing.assert_allclose(got[c], val[c], atol=1e-6)
+    return len(inside)
+
+
+def test_feature_rasterization_equals_the_per_triangle_reference_on_a_jittered_sphere(rng):
+    import sys
+    sys.path.insert(0, str(__import__("pathlib").Path(__file__).parent))
+    from test_export_analytic import _sphere
+
+    pts, tris = _sphere(nu=10, nv=7)
+    pts = pts * 3.1 + rng.normal(scale=0.15, size=pts.shape) + [0.37, -0.21, 0.13]
+    vel = rng.normal(size=pts.shape)
+    assert _compare_with_reference(pts, vel, tris, 1.7) > 200
+
+
+def test_feature_rasterization_equals_the_reference_on_a_triangle_soup_with_slivers(rng):
+    pts = rng.uniform(-3, 3, size=(14, 3))
+    pts[5] = (pts[3] + pts[4]) / 2                 # a zero-area (collinear) triangle below
+    pts[9] = pts[8] + 1e-9                         # a near-duplicate vertex
+    vel = rng.normal(size=pts.shape)
+    # coincident surface points carry one velocity (else "the nearest" is a coin toss)
+    vel[5] = (vel[3] + vel[4]) / 2
+    vel[9] = vel[8]
+    tris = np.array([[0, 1, 2], [1, 2, 3], [3, 4, 5], [6, 6, 7], [8, 9, 10], [11, 11, 11], [0, 2, 12],
+                     [2, 12, 13], [1, 2, 13]])     # edge (1, 2) is shared by three faces
+    assert _compare_with_reference(pts, vel, tris, 1.3) > 50

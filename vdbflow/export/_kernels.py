@@ -136,20 +136,59 @@ def closest_point_barycentric(px, py, pz, ax, ay, az, bx, by, bz, cx, cy, cz):
     return 0.0, 1.0 - t3, t3
 
 
-@numba.njit(cache=True)
-def _band_kernel(pts, vel, tris, band, slot_keys, slot_idx, bits, keys, values, dist2, gen, n, capacity):
-    """Per triangle: the voxel centres within ``band`` of it, nearest triangle wins.
+@numba.njit(cache=True, inline="always")
+def _put(slot_keys, slot_idx, bits, keys, values, dist2, gen, n, capacity, key, d2, vx, vy, vz):
+    """Insert or improve one voxel; returns the new count, or -1 when out of room."""
+    idx, new = find_or_insert(slot_keys, slot_idx, bits, key, n)
+    if new:
+        if n >= capacity:
+            return -1
+        keys[n] = key
+        gen[n] = 0
+        n += 1
+    elif d2 >= dist2[idx]:
+        return n
+    dist2[idx] = d2
+    values[idx, 0] = vx
+    values[idx, 1] = vy
+    values[idx, 2] = vz
+    return n
 
-    Candidates are limited to the triangle's bounding sphere grown by ``band``
-    (a k-interval per (i, j) column) and to the slab ``|n . (p - a)| <= band``.
-    The closest point is found from three dot products per voxel: the plane
-    projection's barycentrics when inside, else the nearest of the three edges
-    (a triangle is convex, so the nearest point of its boundary is then the
-    nearest point overall).  Degenerate triangles use the edges only.
-    A voxel at exactly ``band`` counts as inside (a relative 1e-10 tolerance
-    absorbs rounding).
+
+@numba.njit(cache=True, inline="always")
+def _clip(lo, hi, a, b):
+    """Intersect [lo, hi] with {s : a + b s >= 0}."""
+    if b > 1e-14:
+        lo = max(lo, -a / b)
+    elif b < -1e-14:
+        hi = min(hi, -a / b)
+    elif a < 0.0:
+        hi = lo - 1.0
+    return lo, hi
+
+
+@numba.njit(cache=True)
+def _band_features_kernel(pts, vel, tris, edges, opp, verts, nbr_ptr, nbr, band, slot_keys, slot_idx, bits,
+                          keys, values, dist2, gen, n, capacity):
+    """Band voxels of a mesh as the union of its features (nearest wins).
+
+    The distance from a point to a triangle mesh is the least of: its distance
+    to a face whose orthogonal projection of the point falls inside the face,
+    to an edge whose projection falls on the segment, and to a vertex.  Each
+    feature's reach (a prism, a cylinder, a sphere of radius ``band``) is
+    enumerated exactly per (i, j) column as a k-interval, so nearly every
+    voxel visited is inside the band.  Faces first, then edges, then vertices;
+    an exact tie keeps the earlier feature.  A vertex only counts where every
+    incident edge leads away from the point (``(p - v) . (w - v) <= 0``):
+    elsewhere an edge is strictly nearer, so the vertex is skipped before any
+    table access.  ``nbr[nbr_ptr[m]:nbr_ptr[m + 1]]`` are the neighbours of ``verts[m]``.
+    Likewise an edge only counts where the point lies on the outer side of the
+    edge within each adjacent face (``opp[e]``: the faces' third vertices, -1
+    for none): on the inner side that face is strictly nearer.
     """
+    b = band
     b2 = band * band * (1.0 + 1e-10)
+    # -- faces --------------------------------------------------------------------------
     for t in range(tris.shape[0]):
         ia, ib, ic = tris[t, 0], tris[t, 1], tris[t, 2]
         ax, ay, az = pts[ia, 0], pts[ia, 1], pts[ia, 2]
@@ -158,110 +197,177 @@ def _band_kernel(pts, vel, tris, band, slot_keys, slot_idx, bits, keys, values, 
         d00 = e0x * e0x + e0y * e0y + e0z * e0z
         d01 = e0x * e1x + e0y * e1y + e0z * e1z
         d11 = e1x * e1x + e1y * e1y + e1z * e1z
-        e2e2 = d00 - 2.0 * d01 + d11
-        e0e2 = d01 - d00
         det = d00 * d11 - d01 * d01
-        flat = not (det > 1e-12 * max(d00 * d11, 1e-300))
-        inv = 0.0 if flat else 1.0 / det
+        if not (det > 1e-12 * max(d00 * d11, 1e-300)):
+            continue
+        inv = 1.0 / det
         nx, ny, nz = e0y * e1z - e0z * e1y, e0z * e1x - e0x * e1z, e0x * e1y - e0y * e1x
         nl = math.sqrt(nx * nx + ny * ny + nz * nz)
-        if not flat:
-            nx, ny, nz = nx / nl, ny / nl, nz / nl
-        inv00 = 1.0 / d00 if d00 > 0.0 else 0.0
-        inv11 = 1.0 / d11 if d11 > 0.0 else 0.0
-        inv22 = 1.0 / e2e2 if e2e2 > 0.0 else 0.0
-        # bounding sphere about the centroid, grown by the band
-        cx = ax + (e0x + e1x) / 3.0
-        cy = ay + (e0y + e1y) / 3.0
-        cz = az + (e0z + e1z) / 3.0
-        r2 = (ax - cx) ** 2 + (ay - cy) ** 2 + (az - cz) ** 2
-        r2 = max(r2, (ax + e0x - cx) ** 2 + (ay + e0y - cy) ** 2 + (az + e0z - cz) ** 2)
-        r2 = max(r2, (ax + e1x - cx) ** 2 + (ay + e1y - cy) ** 2 + (az + e1z - cz) ** 2)
-        big = math.sqrt(r2) + band
-        big2 = big * big
-        i0 = int(math.ceil(cx - big))
-        i1 = int(math.floor(cx + big))
-        j0 = int(math.ceil(cy - big))
-        j1 = int(math.floor(cy + big))
-        use_slab = (not flat) and abs(nz) > 0.3
+        nx, ny, nz = nx / nl, ny / nl, nz / nl
+        # barycentric v, w of the projection of (i, j, k) are linear in s = k - az:
+        # v = v0 + s * vs, with d20 = q0.e0 + s e0z, d21 = q0.e1 + s e1z
+        vsz = (d11 * e0z - d01 * e1z) * inv
+        wsz = (d00 * e1z - d01 * e0z) * inv
+        bx_, by_ = ax + e0x, ay + e0y
+        cx_, cy_ = ax + e1x, ay + e1y
+        ox, oy = b * abs(nx), b * abs(ny)
+        i0 = int(math.ceil(min(ax, bx_, cx_) - ox))
+        i1 = int(math.floor(max(ax, bx_, cx_) + ox))
+        j0 = int(math.ceil(min(ay, by_, cy_) - oy))
+        j1 = int(math.floor(max(ay, by_, cy_) + oy))
+        zmin = min(az, az + e0z, az + e1z) - b
+        zmax = max(az, az + e0z, az + e1z) + b
         for i in range(i0, i1 + 1):
-            dx = i - cx
+            qx = i - ax
             for j in range(j0, j1 + 1):
-                dy = j - cy
-                rem = big2 - dx * dx - dy * dy
-                if rem < 0.0:
-                    continue
-                hk = math.sqrt(rem)
-                zlo = cz - hk
-                zhi = cz + hk
-                if use_slab:
-                    sij = nx * (i - ax) + ny * (j - ay)
-                    za = az + (-band - sij) / nz
-                    zb = az + (band - sij) / nz
-                    if za > zb:
-                        za, zb = zb, za
-                    zlo = max(zlo, za)
-                    zhi = min(zhi, zb)
-                k0 = int(math.ceil(zlo))
-                k1 = int(math.floor(zhi))
+                qy = j - ay
+                slo, shi = zmin - az, zmax - az
+                # slab |n.(q0 + s z)| <= b
+                sp = nx * qx + ny * qy
+                slo, shi = _clip(slo, shi, b - sp, -nz)
+                slo, shi = _clip(slo, shi, b + sp, nz)
+                # inside the triangle: v >= 0, w >= 0, 1 - v - w >= 0
+                d20 = qx * e0x + qy * e0y
+                d21 = qx * e1x + qy * e1y
+                v0 = (d11 * d20 - d01 * d21) * inv
+                w0 = (d00 * d21 - d01 * d20) * inv
+                slo, shi = _clip(slo, shi, v0, vsz)
+                slo, shi = _clip(slo, shi, w0, wsz)
+                slo, shi = _clip(slo, shi, 1.0 - v0 - w0, -vsz - wsz)
+                k0 = int(math.ceil(slo + az))
+                k1 = int(math.floor(shi + az))
                 for k in range(k0, k1 + 1):
-                    vx, vy, vz = i - ax, j - ay, k - az
-                    dp = 0.0
-                    if not flat:
-                        dp = vx * nx + vy * ny + vz * nz
-                        if dp * dp > b2:
-                            continue
-                    d20 = vx * e0x + vy * e0y + vz * e0z
-                    d21 = vx * e1x + vy * e1y + vz * e1z
-                    u = 1.0
-                    v = 0.0
-                    w = 0.0
-                    d2 = 0.0
-                    inside = False
-                    if not flat:
-                        v = (d11 * d20 - d01 * d21) * inv
-                        w = (d00 * d21 - d01 * d20) * inv
-                        u = 1.0 - v - w
-                        inside = u >= 0.0 and v >= 0.0 and w >= 0.0
-                        d2 = dp * dp
-                    if not inside:
-                        vv = vx * vx + vy * vy + vz * vz
-                        # edge ab
-                        s0 = min(max(d20 * inv00, 0.0), 1.0)
-                        q0 = vv - 2.0 * s0 * d20 + s0 * s0 * d00
-                        # edge ac
-                        s1 = min(max(d21 * inv11, 0.0), 1.0)
-                        q1 = vv - 2.0 * s1 * d21 + s1 * s1 * d11
-                        # edge bc: p - b = v - e0, direction e2 = e1 - e0
-                        pe = (d21 - d20) - e0e2
-                        s2 = min(max(pe * inv22, 0.0), 1.0)
-                        q2 = (vv - 2.0 * d20 + d00) - 2.0 * s2 * pe + s2 * s2 * e2e2
-                        if q0 <= q1 and q0 <= q2:
-                            u, v, w = 1.0 - s0, s0, 0.0
-                        elif q1 <= q2:
-                            u, v, w = 1.0 - s1, 0.0, s1
-                        else:
-                            u, v, w = 0.0, 1.0 - s2, s2
-                        # the distance again, from the point itself (no cancellation)
-                        rx = vx - v * e0x - w * e1x
-                        ry = vy - v * e0y - w * e1y
-                        rz = vz - v * e0z - w * e1z
-                        d2 = rx * rx + ry * ry + rz * rz
+                    s = k - az
+                    v = v0 + s * vsz
+                    w = w0 + s * wsz
+                    u = 1.0 - v - w
+                    if u < 0.0 or v < 0.0 or w < 0.0:
+                        continue
+                    dp = sp + nz * s
+                    d2 = dp * dp
                     if d2 > b2:
                         continue
-                    key = _key(i, j, k)
-                    idx, new = find_or_insert(slot_keys, slot_idx, bits, key, n)
-                    if new:
-                        if n >= capacity:
-                            return -1
-                        keys[n] = key
-                        gen[n] = 0
-                        n += 1
-                    elif d2 >= dist2[idx]:
+                    n = _put(slot_keys, slot_idx, bits, keys, values, dist2, gen, n, capacity, _key(i, j, k), d2,
+                             u * vel[ia, 0] + v * vel[ib, 0] + w * vel[ic, 0],
+                             u * vel[ia, 1] + v * vel[ib, 1] + w * vel[ic, 1],
+                             u * vel[ia, 2] + v * vel[ib, 2] + w * vel[ic, 2])
+                    if n < 0:
+                        return -1
+    # -- edges ---------------------------------------------------------------------------
+    for e in range(edges.shape[0]):
+        ia, ib = edges[e, 0], edges[e, 1]
+        ax, ay, az = pts[ia, 0], pts[ia, 1], pts[ia, 2]
+        ex, ey, ez = pts[ib, 0] - ax, pts[ib, 1] - ay, pts[ib, 2] - az
+        ll = ex * ex + ey * ey + ez * ez
+        if not (ll > 1e-24):
+            continue
+        el = math.sqrt(ll)
+        ux, uy, uz = ex / el, ey / el, ez / el
+        # in-plane inward normals of the edge in its (up to two) faces
+        m0x = m0y = m0z = m1x = m1y = m1z = 0.0
+        c0 = opp[e, 0]
+        c1 = opp[e, 1]
+        if c0 >= 0:
+            fx, fy, fz = pts[c0, 0] - ax, pts[c0, 1] - ay, pts[c0, 2] - az
+            f = fx * ux + fy * uy + fz * uz
+            m0x, m0y, m0z = fx - f * ux, fy - f * uy, fz - f * uz
+            if m0x * m0x + m0y * m0y + m0z * m0z <= 1e-12 * ll:  # a sliver face prunes nothing
+                m0x = m0y = m0z = 0.0
+        if c1 >= 0:
+            fx, fy, fz = pts[c1, 0] - ax, pts[c1, 1] - ay, pts[c1, 2] - az
+            f = fx * ux + fy * uy + fz * uz
+            m1x, m1y, m1z = fx - f * ux, fy - f * uy, fz - f * uz
+            if m1x * m1x + m1y * m1y + m1z * m1z <= 1e-12 * ll:
+                m1x = m1y = m1z = 0.0
+        i0 = int(math.ceil(min(ax, ax + ex) - b))
+        i1 = int(math.floor(max(ax, ax + ex) + b))
+        j0 = int(math.ceil(min(ay, ay + ey) - b))
+        j1 = int(math.floor(max(ay, ay + ey) + b))
+        qa = 1.0 - uz * uz
+        exy = ex * ex + ey * ey
+        inv_exy = 1.0 / exy if exy > 1e-24 else 0.0
+        for i in range(i0, i1 + 1):
+            qx = i - ax
+            for j in range(j0, j1 + 1):
+                qy = j - ay
+                # cheap rejection: the column must pass within b of the segment's xy shadow
+                tx = min(max((qx * ex + qy * ey) * inv_exy, 0.0), 1.0)
+                rx, ry = qx - tx * ex, qy - tx * ey
+                if rx * rx + ry * ry > b2:
+                    continue
+                p0 = qx * ux + qy * uy            # (q0 . u), q0 = (qx, qy, 0)
+                # projection parameter along the edge, t * el = p0 + s uz in [0, el]
+                slo, shi = min(az, az + ez) - b - az, max(az, az + ez) + b - az
+                slo, shi = _clip(slo, shi, p0, uz)
+                slo, shi = _clip(slo, shi, el - p0, -uz)
+                # squared distance to the line: qa s^2 + qb s + qc <= b^2
+                qb = -2.0 * uz * p0
+                qc = qx * qx + qy * qy - p0 * p0 - b * b
+                if qa > 1e-12:
+                    disc = qb * qb - 4.0 * qa * qc
+                    if disc < 0.0:
                         continue
-                    dist2[idx] = d2
-                    for c in range(3):
-                        values[idx, c] = u * vel[ia, c] + v * vel[ib, c] + w * vel[ic, c]
+                    r = math.sqrt(disc)
+                    slo = max(slo, (-qb - r) / (2.0 * qa))
+                    shi = min(shi, (-qb + r) / (2.0 * qa))
+                elif qc > 1e-12:
+                    continue
+                k0 = int(math.ceil(slo + az))
+                k1 = int(math.floor(shi + az))
+                for k in range(k0, k1 + 1):
+                    s = k - az
+                    tl = p0 + s * uz
+                    if tl < 0.0 or tl > el:
+                        continue
+                    d2 = qx * qx + qy * qy + s * s - tl * tl
+                    if d2 < 0.0:
+                        d2 = 0.0
+                    if d2 > b2:
+                        continue
+                    if qx * m0x + qy * m0y + s * m0z > 0.0 or qx * m1x + qy * m1y + s * m1z > 0.0:
+                        continue
+                    t = tl / el
+                    n = _put(slot_keys, slot_idx, bits, keys, values, dist2, gen, n, capacity, _key(i, j, k), d2,
+                             (1.0 - t) * vel[ia, 0] + t * vel[ib, 0],
+                             (1.0 - t) * vel[ia, 1] + t * vel[ib, 1],
+                             (1.0 - t) * vel[ia, 2] + t * vel[ib, 2])
+                    if n < 0:
+                        return -1
+    # -- vertices ------------------------------------------------------------------------
+    for m in range(verts.shape[0]):
+        ia = verts[m]
+        ax, ay, az = pts[ia, 0], pts[ia, 1], pts[ia, 2]
+        i0 = int(math.ceil(ax - b))
+        i1 = int(math.floor(ax + b))
+        j0 = int(math.ceil(ay - b))
+        j1 = int(math.floor(ay + b))
+        for i in range(i0, i1 + 1):
+            qx = i - ax
+            for j in range(j0, j1 + 1):
+                qy = j - ay
+                rem = b2 - qx * qx - qy * qy
+                if rem < 0.0:
+                    continue
+                h = math.sqrt(rem)
+                k0 = int(math.ceil(az - h))
+                k1 = int(math.floor(az + h))
+                for k in range(k0, k1 + 1):
+                    s = k - az
+                    d2 = qx * qx + qy * qy + s * s
+                    if d2 > b2:
+                        continue
+                    away = True
+                    for q in range(nbr_ptr[m], nbr_ptr[m + 1]):
+                        w = nbr[q]
+                        if qx * (pts[w, 0] - ax) + qy * (pts[w, 1] - ay) + s * (pts[w, 2] - az) > 0.0:
+                            away = False
+                            break
+                    if not away:
+                        continue
+                    n = _put(slot_keys, slot_idx, bits, keys, values, dist2, gen, n, capacity, _key(i, j, k), d2,
+                             vel[ia, 0], vel[ia, 1], vel[ia, 2])
+                    if n < 0:
+                        return -1
     return n
 
 

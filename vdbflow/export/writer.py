@@ -31,7 +31,7 @@ from ..manifest import GRID_NAME, Manifest, make_manifest, read_manifest, write_
 from ..transform import Transform
 from .dilate import dilate, dilation_iterations
 from .motion import CameraPath, MeshMotion
-from .rasterize import estimate_voxels, fill_interior, rasterize_band, surface_area
+from .rasterize import MeshTopology, estimate_voxels, fill_interior, rasterize_band, surface_area
 from .velocity import TIME_EPS, central_difference, difference_kind
 from .voxels import BYTES_PER_VOXEL, VoxelTable, check_index_range
 
@@ -322,6 +322,7 @@ def export_motion(motion: MeshMotion, out, *, voxel_size: float, substeps: int =
     if progress and tqdm is not None:
         bar = tqdm(total=len(manifest.samples), desc="export", unit="substep", file=sys.stderr,
                    dynamic_ncols=True, leave=True)
+    topology = MeshTopology(tris)
     table = VoxelTable(max(4096, est), what=f"velocity grid at voxel size {h:g}")
     counts = np.zeros(len(manifest.samples), np.int64)
     dils = np.zeros(len(manifest.samples), np.int64)
@@ -358,7 +359,7 @@ def export_motion(motion: MeshMotion, out, *, voxel_size: float, substeps: int =
             iters = int(dilation) if dilation is not None else dilation_iterations(speed, delta_s, h)
             c1 = clock()
             table.clear()
-            rasterize_band(table, p_is, vel, tris, band=band, reserve=False)
+            rasterize_band(table, p_is, vel, tris, band=band, reserve=False, topology=topology)
             if interior:
                 for i in closed:
                     fill_interior(table, p_is, vel, motion.prim_triangles(i))
