@@ -55,8 +55,8 @@ def main() -> None:
     px = {k: (v[0] if isinstance(v, tuple) else v)[0] for k, v in px.items()}
     depth_r = float(-cam.world_to_camera_points(t["wing_r"][None])[0, 2])
     strokes = [
-        ("contrail_wing_l", px["wing_l"], 260, 10, "#e8f4ff", 4.0, ""),
-        ("contrail_wing_r", px["wing_r"], 230, 8, "#c9e2ff", 3.5, f' data-depth="{depth_r:.3f}"'),
+        ("contrail_wing_l", px["wing_l"], 190, 8, "#e8f4ff", 4.0, ""),
+        ("contrail_wing_r", px["wing_r"], 170, 6, "#c9e2ff", 3.5, f' data-depth="{depth_r:.3f}"'),
         ("contrail_tail", px["tail"], 200, 6, "#ffe2b8", 3.0, ""),
     ]
     body = "\n".join(

@@ -46,12 +46,14 @@ class DemoSettings:
     """What the demo does; the defaults are the documented demo."""
 
     frames: int = 144
+    preroll: int = 12
     substeps: int = 10
     voxel_size: float = 0.5
     width: int = 960
     height: int = 540
     accuracy_substeps: int = 1250
     window_max_age: int | None = None
+    inset_voxels: float = 2.0
     formats: tuple = ("png", "exr", "svg", "usd")
     preview_every: int = 1
     contact_every: int = 8
@@ -59,6 +61,8 @@ class DemoSettings:
     def check(self) -> None:
         if self.frames < 2:
             raise VdbflowError("the demo needs at least 2 frames")
+        if self.preroll < 0:
+            raise VdbflowError("the pre-roll must be >= 0 frames")
         if self.substeps < 1:
             raise VdbflowError("the demo needs at least 1 substep per frame")
         if not (self.voxel_size > 0 and math.isfinite(self.voxel_size)):
@@ -193,11 +197,11 @@ def run_demo(out="demo_out", *, settings: DemoSettings | None = None, keyframe=N
     scene = out / "scene" / "bird.usda"
     with log.stage("scene") as rec:
         stamp = _Stamp(out / "scene" / ".stamp.json")
-        d = _digest("scene", st.frames, Path(scenes.__file__).read_bytes())
+        d = _digest("scene", st.frames, st.preroll, Path(scenes.__file__).read_bytes())
         if stamp.matches(d, scene):
             rec.note = "reused"
         else:
-            scenes.write_bird_scene(scene, frames=st.frames)
+            scenes.write_bird_scene(scene, frames=st.frames, preroll=st.preroll)
             stamp.write(d)
         say(f"scene     {scene} ({st.frames} frames at {scenes.FPS:g} fps){' [reused]' if rec.note else ''}")
 
@@ -205,9 +209,11 @@ def run_demo(out="demo_out", *, settings: DemoSettings | None = None, keyframe=N
     cache = out / "cache"
     from .export.stage_usd import export_stage
 
+    first, last = scenes.FIRST_FRAME, scenes.FIRST_FRAME + st.frames - 1
+
     with log.stage("export") as rec:
         summ = export_stage(scene, cache, voxel_size=st.voxel_size, substeps=st.substeps,
-                            frames=(scenes.FIRST_FRAME, scenes.FIRST_FRAME + st.frames - 1), progress=progress)
+                            frames=(first - st.preroll, last), progress=progress)
         rec.note = f"{summ.written} written, {summ.kept} kept"
         say(summ.format(), detail=True)
         say(f"export    {summ.files} substep grids in {cache} ({rec.note})")
@@ -226,13 +232,17 @@ def run_demo(out="demo_out", *, settings: DemoSettings | None = None, keyframe=N
     result_path = out / "result.npz"
     with log.stage("advect") as rec:
         stamp = _Stamp(out / ".advect.stamp.json")
-        d = _digest("advect", (cache / "motion.json").read_bytes(), key.read_bytes(), st.window_max_age)
+        d = _digest("advect", (cache / "motion.json").read_bytes(), key.read_bytes(), st.window_max_age,
+                    st.preroll, st.inset_voxels)
         if stamp.matches(d, result_path):
             res = load_result(result_path)
             rec.note = "reused"
         else:
             cam = read_usd_camera(scene, scenes.CAMERA, times=man.times)
-            res = advect_keyframe(cache, key, cam, window=vdbflow.HistoryWindow(max_age=st.window_max_age))
+            res = advect_keyframe(cache, key, cam, key_frame=first,
+                                  frames=(first, last + (st.substeps - 1) / st.substeps),
+                                  window=vdbflow.HistoryWindow(max_age=st.window_max_age),
+                                  window_from=first - st.preroll, inset_voxels=st.inset_voxels)
             save_result(result_path, res)
             stamp.write(d)
         n = res.xyz_ws.shape[1]
@@ -262,7 +272,7 @@ def run_demo(out="demo_out", *, settings: DemoSettings | None = None, keyframe=N
 
     # 5. accuracy
     with log.stage("accuracy") as rec:
-        acc = accuracy_test(cache, substeps=st.accuracy_substeps)
+        acc = accuracy_test(cache, substeps=st.accuracy_substeps, start_frame=first)
         np.savez(out / "accuracy.npz", **{k: v for k, v in acc.items() if isinstance(v, np.ndarray)})
         say(f"accuracy  max deviation {acc['max_error']:.4f} units over {acc['steps']} substeps = "
             f"{acc['percent']:.4f} % of the {acc['box']:.1f}-unit motion box (thesis: 0.71 %)")
@@ -320,8 +330,9 @@ def _previews(out: Path, res, flist, st: DemoSettings, *, progress: bool):
     return sheet_path.read_bytes(), preview
 
 
-def accuracy_test(cache, *, substeps: int = 1250, vertex: int | None = None) -> dict:
-    """Table 7.1: seed a point at a tail vertex, advect it ``substeps`` substeps, compare every substep.
+def accuracy_test(cache, *, substeps: int = 1250, start_frame: float = 1.0, vertex: int | None = None) -> dict:
+    """Table 7.1: seed a point at a tail vertex at ``start_frame``, advect it ``substeps`` substeps
+    through the cache, and compare it with the vertex at every substep.
 
     Returns a dict with ``times`` (S+1,), ``error`` (S+1,), ``advected`` and
     ``vertex`` (S+1, 3), ``max_error``, ``box`` (longest side of the motion
@@ -334,8 +345,11 @@ def accuracy_test(cache, *, substeps: int = 1250, vertex: int | None = None) -> 
 
     fps = read_manifest(cache).fps
     seq = vdbflow.MotionSequence.open(cache)
-    steps = min(int(substeps), len(seq.times) - 1)
-    t0, t1 = float(seq.times[0]), float(seq.times[steps])
+    k0 = int(np.searchsorted(seq.times, start_frame / fps - 1e-9))
+    if k0 >= len(seq.times) - 1:
+        raise VdbflowError(f"{cache}: the cache ends before frame {start_frame:g}")
+    steps = min(int(substeps), len(seq.times) - 1 - k0)
+    t0, t1 = float(seq.times[k0]), float(seq.times[k0 + steps])
     mesh = scenes.bird_mesh()
     vi = mesh.tail_vertex if vertex is None else int(vertex)
     p0 = scenes.bird_points(t0 * fps)[vi][None]

@@ -282,24 +282,30 @@ CAMERA_LENS = {"focalLength": 35.0, "horizontalAperture": 36.0, "verticalApertur
                "clippingRange": (1.0, 2000.0)}
 
 
-def write_bird_scene(path, *, frames: int = FRAMES) -> Path:
+def write_bird_scene(path, *, frames: int = FRAMES, preroll: int = 0) -> Path:
     """Write the bird scene to a USD file (``.usda``/``.usdc``/``.usd``) atomically; returns its path.
 
-    Points of the four prims are time-sampled at frames ``1..frames`` (world
-    space, no xform animation), the camera's ``xformOp:transform`` likewise.
+    Points of the four prims are time-sampled at frames ``1 - preroll..frames``
+    (world space, no xform animation), the camera's ``xformOp:transform``
+    likewise.  ``preroll`` frames of flight before frame 1 let a history
+    window start with the bird's wake already in it; the stage's start time
+    code is then ``1 - preroll``.
     """
     from pxr import Gf, Sdf, Usd, UsdGeom, Vt
 
     path = Path(path)
     frames = int(frames)
+    preroll = int(preroll)
     if frames < 2:
         raise ValueError("the bird scene needs at least 2 frames")
+    if preroll < 0:
+        raise ValueError("the bird scene's preroll must be >= 0 frames")
     mesh = bird_mesh()
     layer_fmt = path.suffix
     stage = Usd.Stage.CreateInMemory("bird" + (layer_fmt if layer_fmt in (".usda", ".usdc") else ".usda"))
     stage.SetTimeCodesPerSecond(FPS)
     stage.SetFramesPerSecond(FPS)
-    stage.SetStartTimeCode(FIRST_FRAME)
+    stage.SetStartTimeCode(FIRST_FRAME - preroll)
     stage.SetEndTimeCode(FIRST_FRAME + frames - 1)
     UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
     root = UsdGeom.Xform.Define(stage, "/bird")
@@ -318,7 +324,7 @@ def write_bird_scene(path, *, frames: int = FRAMES) -> Path:
     cam.CreateVerticalApertureAttr().Set(CAMERA_LENS["verticalAperture"])
     cam.CreateClippingRangeAttr().Set(Gf.Vec2f(*CAMERA_LENS["clippingRange"]))
     cam_op = cam.AddTransformOp()
-    for f in range(FIRST_FRAME, FIRST_FRAME + frames):
+    for f in range(FIRST_FRAME - preroll, FIRST_FRAME + frames):
         pts = bird_points(f)
         for (m, attr, ext), a, b in zip(meshes, mesh.offsets[:-1], mesh.offsets[1:]):
             sub = pts[a:b]

@@ -1,0 +1,27 @@
+"""The bird scene's pre-roll: time samples before frame 1 continue the same flight."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from vdbflow import scenes
+
+
+def test_preroll_samples_the_same_analytic_motion(tmp_path):
+    from pxr import Usd, UsdGeom
+
+    path = scenes.write_bird_scene(tmp_path / "b.usda", frames=3, preroll=2)
+    stage = Usd.Stage.Open(str(path))
+    assert stage.GetStartTimeCode() == -1 and stage.GetEndTimeCode() == 3
+    attr = UsdGeom.Mesh(stage.GetPrimAtPath("/bird/tail")).GetPointsAttr()
+    assert attr.GetTimeSamples() == [-1.0, 0.0, 1.0, 2.0, 3.0]
+    o = scenes.bird_mesh().offsets
+    for f in (-1.0, 0.0, 2.0):
+        got = np.asarray(attr.Get(f), dtype=np.float64)
+        np.testing.assert_allclose(got, scenes.bird_points(f)[o[3]:o[4]], atol=1e-4)
+
+
+def test_negative_preroll_is_rejected(tmp_path):
+    with pytest.raises(ValueError, match="preroll"):
+        scenes.write_bird_scene(tmp_path / "b.usda", frames=3, preroll=-1)
