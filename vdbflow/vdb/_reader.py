@@ -516,42 +516,49 @@ def _read_leaf_buffers(ctx: _Ctx, masks: np.ndarray) -> np.ndarray:
     c.pos = pos
     total = sum(ch[2] for ch in chunks)
     check_allocation(total + nleaves * 512 * (fsz + 1), f"{label} ({nleaves} leaves)")
-    flat_bytes = _decode_blocks(c, chunks, total, use_blosc, use_zip, label)
-    flat = flat_bytes.view(ctx.stored_dtype).reshape(-1, comps)
     out_dt = info.native
-    if flat.dtype != out_dt:
-        flat = flat.astype(out_dt)
     values = np.empty((nleaves, 512, comps), out_dt)
     modes_a = np.frombuffer(bytes(modes), np.uint8)
     if mask_comp:
         stored = masks | (modes_a == 6)[:, None]
     else:
         stored = np.ones_like(masks)
+    bg = ctx.background.astype(out_dt).reshape(comps)
     plain = np.ones(nleaves, np.bool_)  # leaves whose unstored values are the background
-    if extras and mask_comp:
-        idx = np.array([i for i in extras if modes[i] != 6], np.int64)
-        if len(idx):
-            plain[idx] = False
-            bg = ctx.background
-            nbg = _negative(info, bg)
-            in0 = np.empty((len(idx), comps), out_dt)
-            in1 = np.empty((len(idx), comps), out_dt)
-            sel = np.zeros((len(idx), 512), np.bool_)
-            for k, i in enumerate(idx.tolist()):
-                m = modes[i]
-                e0, e1, es = extras[i]
-                in0[k] = np.frombuffer(buf[e0:e0 + fsz], info.dtype) if e0 >= 0 else (bg if m == 0 else nbg)
-                in1[k] = np.frombuffer(buf[e1:e1 + fsz], info.dtype) if e1 >= 0 else bg
-                if es >= 0:
-                    sel[k] = np.unpackbits(np.frombuffer(buf[es:es + 64], np.uint8), bitorder="little")
-            values[idx] = np.where(sel[:, :, None], in1[:, None, :], in0[:, None, :])
-    _scatter()(values, stored, plain, flat, ctx.background.astype(out_dt).reshape(comps))
+    special = np.array([i for i in extras if modes[i] != 6], np.int64) if (extras and mask_comp) else None
+    if special is not None and len(special):
+        plain[special] = False
+    if ctx.half:
+        # half values: decode packed, widen, then place them
+        flat = np.empty(total, np.uint8)
+        _decode_blocks(c, chunks, flat, 0, use_blosc, use_zip, label)
+        flat = flat.view(ctx.stored_dtype).reshape(-1, comps).astype(out_dt)
+        _scatter()(values, stored, plain, flat, bg)
+    else:
+        # each leaf's block goes to the start of its own row, then spreads out in place
+        _decode_blocks(c, chunks, values.reshape(-1).view(np.uint8), 512 * fsz, use_blosc, use_zip, label)
+        _expand()(values, stored, plain, bg)
+    if special is not None and len(special):
+        nbg = _negative(info, bg)
+        in0 = np.empty((len(special), comps), out_dt)
+        in1 = np.empty((len(special), comps), out_dt)
+        sel = np.zeros((len(special), 512), np.bool_)
+        for k, i in enumerate(special.tolist()):
+            m = modes[i]
+            e0, e1, es = extras[i]
+            in0[k] = np.frombuffer(buf[e0:e0 + fsz], info.dtype) if e0 >= 0 else (bg if m == 0 else nbg)
+            in1[k] = np.frombuffer(buf[e1:e1 + fsz], info.dtype) if e1 >= 0 else bg
+            if es >= 0:
+                sel[k] = np.unpackbits(np.frombuffer(buf[es:es + 64], np.uint8), bitorder="little")
+        fill = np.where(sel[:, :, None], in1[:, None, :], in0[:, None, :])
+        values[special] = np.where(stored[special][:, :, None], values[special], fill)
     return values
 
 
-def _decode_blocks(c: _Cursor, chunks, total: int, use_blosc: bool, use_zip: bool, label: str) -> np.ndarray:
-    """Decode every leaf block, in order, into one new byte array of ``total`` bytes."""
-    out = np.empty(total, np.uint8)
+def _decode_blocks(c: _Cursor, chunks, out: np.ndarray, stride: int, use_blosc: bool, use_zip: bool,
+                   label: str) -> None:
+    """Decode every leaf block into the byte array ``out``: block ``i`` at ``i * stride``,
+    or one after the other when ``stride`` is 0.  Every block fits: its size was checked."""
     buf = c.buf
     off = 0
     if use_blosc:
@@ -560,7 +567,9 @@ def _decode_blocks(c: _Cursor, chunks, total: int, use_blosc: bool, use_zip: boo
         base = out.ctypes.data
         unpack = _BLOSC_HEADER.unpack_from
         decompress_ptr = blosc.decompress_ptr
-        for st, ln, nb, comp in chunks:
+        for i, (st, ln, nb, comp) in enumerate(chunks):
+            if stride:
+                off = i * stride
             if comp:
                 if ln < 16:
                     c.fail(f"corrupt blosc block in {label}: leaf values", st - 8)
@@ -579,7 +588,9 @@ def _decode_blocks(c: _Cursor, chunks, total: int, use_blosc: bool, use_zip: boo
                 out[off:off + nb] = np.frombuffer(buf[st:st + nb], np.uint8)
             off += nb
     else:
-        for st, ln, nb, comp in chunks:
+        for i, (st, ln, nb, comp) in enumerate(chunks):
+            if stride:
+                off = i * stride
             if not nb:
                 continue
             if comp:
@@ -588,7 +599,40 @@ def _decode_blocks(c: _Cursor, chunks, total: int, use_blosc: bool, use_zip: boo
                 raw = buf[st:st + nb]
             out[off:off + nb] = np.frombuffer(raw, np.uint8)
             off += nb
-    return out
+
+
+_EXPAND = None
+
+
+def _expand():
+    """The compiled kernel that spreads each leaf's stored values (packed at the start of its
+    row) to their voxels, back to front in place, and fills the rest with the background."""
+    global _EXPAND
+    if _EXPAND is None:
+        import numba
+
+        @numba.njit(cache=True, nogil=True)
+        def expand(values, stored, plain, bg):  # pragma: no cover - compiled
+            comps = values.shape[2]
+            for leaf in range(values.shape[0]):
+                k = 0
+                for i in range(512):
+                    if stored[leaf, i]:
+                        k += 1
+                k -= 1
+                fill = plain[leaf]
+                for i in range(511, -1, -1):
+                    if stored[leaf, i]:
+                        if k != i:
+                            for j in range(comps):
+                                values[leaf, i, j] = values[leaf, k, j]
+                        k -= 1
+                    elif fill:
+                        for j in range(comps):
+                            values[leaf, i, j] = bg[j]
+
+        _EXPAND = expand
+    return _EXPAND
 
 
 _SCATTER = None
