@@ -176,3 +176,20 @@ def test_cli_camera_relative_with_a_camera_following_the_geometry(tmp_path):
     assert m.camera_relative == "/cam" and not (out / "motion.usda").exists()
     g = read_grid(m.samples[4].path, "vel")
     np.testing.assert_allclose(g.values(), 0.0, atol=1e-4)
+
+
+def test_installed_script_exports(tmp_path):
+    import shutil
+    import subprocess
+    import sys
+
+    exe = shutil.which("vdbflow", path=str(__import__("pathlib").Path(sys.executable).parent))
+    assert exe
+    scene = _stage(tmp_path / "s.usda", points=lambda f: QUAD + [f, 0, 0])
+    r = subprocess.run([exe, "export", str(scene), "--out", str(tmp_path / "c"), "--voxel-size", "0.5",
+                        "--substeps", "2", "--frames", "2:3"], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    assert "4 (4 written" in r.stdout and "substep" in r.stderr  # the progress bar goes to stderr
+    bad = subprocess.run([exe, "export", str(tmp_path / "none.usda"), "--out", str(tmp_path / "d"),
+                          "--voxel-size", "0.5"], capture_output=True, text=True)
+    assert bad.returncode == 1 and bad.stderr.startswith("error: ") and "no such USD file" in bad.stderr
