@@ -296,7 +296,8 @@ def export_motion(motion: MeshMotion, out, *, voxel_size: float, substeps: int =
     for tc in check_tc:
         p = positions(tc)
         p_is = transform.world_to_index(p)
-        check_index_range(p_is.min(axis=0) - band, p_is.max(axis=0) + band, f"frame {tc:g}")
+        reach = band + 2 + (int(dilation) if dilation is not None else 0)
+        check_index_range(p_is.min(axis=0) - reach, p_is.max(axis=0) + reach, f"frame {tc:g}")
         max_area = max(max_area, surface_area(p_is, tris))
         if prev is not None:
             max_speed = max(max_speed, float(np.linalg.norm(p - prev[1], axis=1).max()) * fps / (tc - prev[0]))
@@ -354,9 +355,11 @@ def export_motion(motion: MeshMotion, out, *, voxel_size: float, substeps: int =
             if camera is not None:
                 vel = vel - _camera_velocity(camera, p, tc, step, kind, delta_s)
             p_is = transform.world_to_index(p)
-            check_index_range(p_is.min(axis=0) - band, p_is.max(axis=0) + band, f"frame {tc:g}")
             speed = float(np.sqrt((vel * vel).sum(axis=1)).max()) if len(vel) else 0.0
             iters = int(dilation) if dilation is not None else dilation_iterations(speed, delta_s, h)
+            # the band and the halo must stay inside the packable index range
+            reach = band + iters + 2
+            check_index_range(p_is.min(axis=0) - reach, p_is.max(axis=0) + reach, f"frame {tc:g}")
             c1 = clock()
             table.clear()
             rasterize_band(table, p_is, vel, tris, band=band, reserve=False, topology=topology)
