@@ -141,3 +141,24 @@ def test_pulsating_sphere_radial_velocity(tmp_path, interior):
             assert core.sum() > 100
             # inside, interpolation along columns of the homologous field (dr / r) x
             np.testing.assert_allclose(vals[core], (dr / rt) * xyz[core], atol=0.03 * abs(dr) + 1e-3)
+
+
+def test_demo_bird_export_matches_its_analytic_velocity(tmp_path):
+    from vdbflow import scenes
+    from vdbflow.export.stage_usd import export_stage
+
+    scene = scenes.write_bird_scene(tmp_path / "bird.usda", frames=14)
+    s = export_stage(scene, tmp_path / "c", voxel_size=scenes.DEMO_VOXEL_SIZE, substeps=scenes.DEMO_SUBSTEPS,
+                     frames=(5, 7), progress=False)
+    assert s.files == 30 and s.manifest.prims == scenes.PRIMS
+    for sample in s.manifest.samples[::5]:
+        g = read_grid(sample.path, "vel")
+        p = scenes.bird_points(sample.time_code)
+        v = scenes.bird_velocities(sample.time_code)
+        ijk = np.rint(g.transform.world_to_index(p)).astype(np.int64)
+        look = dict(zip(map(tuple, g.coords()), g.values()))
+        got = np.array([look[tuple(c)] for c in ijk])  # every vertex's voxel is active
+        err = np.linalg.norm(got - v, axis=1) / np.abs(v).max()
+        # the voxel holds the velocity of the surface point nearest its centre (a fraction of a
+        # voxel away; elsewhere on the bird where parts are close), from frames 1/24 s apart
+        assert np.median(err) < 0.01 and np.percentile(err, 95) < 0.12, (np.median(err), np.percentile(err, 95))
