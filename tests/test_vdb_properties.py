@@ -10,7 +10,7 @@ from hypothesis import strategies as st
 
 from test_vdb_roundtrip import pyopenvdb_voxels, sorted_voxels
 from vdbflow import SparseGrid, Transform
-from vdbflow.vdb import decode_grids, encode_file
+from vdbflow.vdb import decode_grids, decode_headers, encode_file
 
 SETTINGS = settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 TYPES = {"float": (np.float32, ()), "vec3s": (np.float32, (3,)), "double": (np.float64, ()),
@@ -80,7 +80,13 @@ def leaves_sorted(g):
        compression=st.sampled_from(["blosc", "zip", "none"]), half=st.booleans(), seed=st.integers(0, 10**6))
 def test_vdbflow_roundtrip(ijk, tile_list, value_type, compression, half, seed):
     g = build(value_type, ijk, tile_list, seed)
-    (r,) = decode_grids(encode_file([g], compression=compression, half=half))
+    data = encode_file([g], compression=compression, half=half)
+    (r,) = decode_grids(data)
+    (h,) = decode_headers(data)
+    if g.active_voxel_count:
+        assert np.array_equal(h.file_metadata["file_bbox_min"], g.index_bbox[0])
+        assert np.array_equal(h.file_metadata["file_bbox_max"], g.index_bbox[1])
+    assert h.file_metadata["file_voxel_count"] == g.active_voxel_count
     real = TYPES[value_type][0] in (np.float32, np.float64)
     expect = g
     if half and real:

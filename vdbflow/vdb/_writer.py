@@ -270,25 +270,76 @@ def _leaf_buffers(enc: _Enc, origins: np.ndarray, values: np.ndarray, masks: np.
     first_vals = {}
     for i in np.flatnonzero(modes == F.NO_MASK_AND_ONE_INACTIVE_VAL).tolist():
         first_vals[i] = v[i, first[i]].astype(info.dtype.newbyteorder("<")).tobytes()
-    store = m | (modes == F.NO_MASK_AND_ALL_VALS)[:, None]
-    flat = memoryview(v[store].astype(enc.stored_dt.newbyteorder("<")).tobytes())
-    counts = np.count_nonzero(store, axis=1)
-    ends = (np.cumsum(counts) * (enc.stored_dt.itemsize * comps)).tolist()
+    sv = v if not enc.half else v.astype(np.float16)
+    sub = _UINT[enc.stored_dt.itemsize]
+    packed_vals = np.empty((nleaves * 512, comps), sub)
+    ends = np.empty(nleaves, np.int64)
+    _pack_kernel()(np.ascontiguousarray(sv.view(sub)), np.ascontiguousarray(m), modes, packed_vals, ends)
+    isz = enc.stored_dt.itemsize * comps
+    flat = memoryview(packed_vals.reshape(-1).view(np.uint8))
+    ends_l = (ends * isz).tolist()
     packed_b = packed.tobytes()
     modes_l = modes.tolist()
-    block = enc.block
+    mode_bytes = [bytes((k,)) for k in range(7)]
     out = []
+    add = out.append
     start = 0
-    for i in range(nleaves):
-        end = ends[i]
-        md = modes_l[i]
-        out.append(packed_b[64 * i:64 * i + 64])
-        out.append(bytes((md,)))
-        if md == F.NO_MASK_AND_ONE_INACTIVE_VAL:
-            out.append(first_vals[i])
-        out.append(block(flat[start:end]))
-        start = end
+    if enc.flags & F.COMPRESS_BLOSC and not enc.half:
+        compress = _blosc_compress()
+        pack_size = struct.Struct("<q").pack
+        for i in range(nleaves):
+            end = ends_l[i]
+            md = modes_l[i]
+            add(packed_b[64 * i:64 * i + 64])
+            add(mode_bytes[md])
+            if md == F.NO_MASK_AND_ONE_INACTIVE_VAL:
+                add(first_vals[i])
+            if end > start:
+                comp = compress(flat[start:end])
+                add(pack_size(len(comp)))
+                add(comp)
+            else:
+                add(pack_size(0))
+            start = end
+    else:
+        block = enc.block
+        for i in range(nleaves):
+            end = ends_l[i]
+            md = modes_l[i]
+            add(packed_b[64 * i:64 * i + 64])
+            add(mode_bytes[md])
+            if md == F.NO_MASK_AND_ONE_INACTIVE_VAL:
+                add(first_vals[i])
+            add(block(flat[start:end]))
+            start = end
     return b"".join(out)
+
+
+_PACK = None
+
+
+def _pack_kernel():
+    """Compiled: the values each leaf stores (its active ones, or all 512 in mode 6), packed
+    one leaf after the other; ``ends[l]`` is the number of values up to leaf ``l``."""
+    global _PACK
+    if _PACK is None:
+        import numba
+
+        @numba.njit(cache=True, nogil=True)
+        def pack(vb, masks, modes, out, ends):  # pragma: no cover - compiled
+            comps = vb.shape[2]
+            k = 0
+            for leaf in range(vb.shape[0]):
+                every = modes[leaf] == 6
+                for i in range(512):
+                    if every or masks[leaf, i]:
+                        for j in range(comps):
+                            out[k, j] = vb[leaf, i, j]
+                        k += 1
+                ends[leaf] = k
+
+        _PACK = pack
+    return _PACK
 
 
 # -- tree --------------------------------------------------------------------------------------
@@ -436,6 +487,34 @@ def _encode_tree(g: SparseGrid, enc: _Enc) -> bytes:
 
 # -- grids and files -----------------------------------------------------------------------------
 
+def _index_bbox(g: SparseGrid) -> np.ndarray | None:
+    """Inclusive bbox (2, 3) of the active voxels and tiles, from 64-bit words of the masks."""
+    lo, hi = [], []
+    n = g.leaf_count
+    if n:
+        words = np.ascontiguousarray(g.leaf_masks).reshape(n, 512).view(np.uint64).reshape(n, 8, 8)  # (leaf, x, y)
+        nz = words != 0
+        any_x = nz.any(axis=2)
+        any_y = nz.any(axis=1)
+        zbits = np.bitwise_or.reduce(words.reshape(n, 64), axis=1)
+        any_z = (zbits[:, None].view(np.uint8).reshape(n, 8) != 0)
+        keep = any_x.any(axis=1)
+        if keep.any():
+            o = g.leaf_origins[keep].astype(np.int64)
+            ax = np.stack([any_x[keep], any_y[keep], any_z[keep]], axis=1)  # (k, 3, 8)
+            first = ax.argmax(axis=2)
+            last = 7 - ax[:, :, ::-1].argmax(axis=2)
+            lo.append((o + first).min(axis=0))
+            hi.append((o + last).max(axis=0))
+    if g.tile_count:
+        o = g.tile_origins.astype(np.int64)
+        lo.append(o.min(axis=0))
+        hi.append((o + g.tile_sizes[:, None].astype(np.int64) - 1).max(axis=0))
+    if not lo:
+        return None
+    return np.stack([np.min(lo, axis=0), np.max(hi, axis=0)])
+
+
 def _grid_metadata(g: SparseGrid, half: bool, flags: int) -> dict:
     for k in g.metadata:
         if k in F.STANDARD_KEYS:
@@ -446,7 +525,7 @@ def _grid_metadata(g: SparseGrid, half: bool, flags: int) -> dict:
     meta["class"] = g.grid_class
     if g.vector_type is not None:
         meta["vector_type"] = g.vector_type
-    bbox = g.index_bbox
+    bbox = _index_bbox(g)
     if bbox is not None:
         meta["file_bbox_min"] = bbox[0].astype(np.int32)
         meta["file_bbox_max"] = bbox[1].astype(np.int32)
