@@ -12,7 +12,7 @@ import pytest
 
 from vdbflow.demo import DemoSettings, run_demo
 
-SHORT = DemoSettings(frames=6, substeps=2, voxel_size=1.0, width=320, height=180, accuracy_substeps=8,
+SHORT = DemoSettings(frames=6, preroll=2, substeps=2, voxel_size=1.0, width=320, height=180, accuracy_substeps=8,
                      contact_every=2)
 
 
@@ -32,7 +32,7 @@ def test_every_output_is_written(demo_run):
     for name in ("contact_sheet.png", "preview.gif", "report.html", "summary.json", "result.npz",
                  "accuracy.npz", "cache/motion.json", "cache/motion.usda", "scene/bird.usda"):
         assert (out / name).is_file(), name
-    assert len(list((out / "cache").rglob("*.vdb"))) == SHORT.frames * SHORT.substeps
+    assert len(list((out / "cache").rglob("*.vdb"))) == (SHORT.preroll + SHORT.frames) * SHORT.substeps
     assert json.loads((out / "summary.json").read_text())["report"] == str(out / "report.html")
 
 
