@@ -17,6 +17,7 @@ import os
 import struct
 import zlib
 from dataclasses import dataclass
+from types import MappingProxyType
 from typing import Any
 
 import numpy as np
@@ -765,7 +766,7 @@ def _read_grid_head(c: _Cursor, fh: _FileHeader, d: _Descriptor) -> _GridRecord:
         name=name, unique_name=d.unique_name, grid_type=d.grid_type,
         value_type=info.name if info is not None else None, saved_as_half=d.half,
         instance_parent=d.parent, transform=transform, map_type=map_type,
-        grid_class=cls, vector_type=vt, metadata=user, file_metadata=std,
+        grid_class=cls, vector_type=vt, metadata=MappingProxyType(user), file_metadata=MappingProxyType(std),
         compression=F.compression_to_string(flags), background=bg,
         file_version=fh.version, offsets=(d.grid_pos, d.block_pos, d.end_pos),
     )
