@@ -119,3 +119,21 @@ def test_pack_round_trip(rng):
 ])
 def test_iteration_count(speed, dt, h, expected):
     assert dilation_iterations(speed, dt, h) == expected
+
+
+def test_dilating_twice_equals_dilating_once_by_the_sum(rng):
+    ijk = np.unique(rng.integers(-5, 5, size=(30, 3)), axis=0)
+    values = rng.normal(size=(len(ijk), 3))
+    a = _table(ijk, values)
+    a.gen[: a.n] = 0
+    dilate(a, 2)
+    dilate(a, 1)
+    b = _table(ijk, values)
+    dilate(b, 2)
+    # the second call starts a new averaging from the dilated set: same as the reference of 2 then 1
+    ref_ijk, ref_val = _brute(ijk, values, 2, pad=5)
+    ref2_ijk, ref2_val = _brute(ref_ijk, ref_val, 1, pad=3)
+    got = dict(zip(map(tuple, a.coords()), a.vectors()))
+    assert set(got) == set(map(tuple, ref2_ijk))
+    for c, v in zip(map(tuple, ref2_ijk), ref2_val):
+        np.testing.assert_allclose(got[c], v, rtol=1e-12, atol=1e-12)
