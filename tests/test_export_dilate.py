@@ -137,3 +137,16 @@ def test_dilating_twice_equals_dilating_once_by_the_sum(rng):
     assert set(got) == set(map(tuple, ref2_ijk))
     for c, v in zip(map(tuple, ref2_ijk), ref2_val):
         np.testing.assert_allclose(got[c], v, rtol=1e-12, atol=1e-12)
+
+
+def test_leaf_atlas_equals_from_coords(rng):
+    from vdbflow import SparseGrid, Transform
+
+    ijk = np.unique(rng.integers(-40, 40, size=(500, 3)), axis=0)
+    vals = rng.normal(size=(len(ijk), 3))
+    t = _table(ijk, vals)
+    o, lv, lm = t.leaf_atlas()
+    g = SparseGrid.from_coords(ijk, vals.astype(np.float32), transform=Transform.uniform(1.0))
+    np.testing.assert_array_equal(o, g.leaf_origins)
+    np.testing.assert_array_equal(lm, g.leaf_masks)
+    np.testing.assert_array_equal(lv, g.leaf_values)

@@ -472,3 +472,28 @@ def _shell(front_lo, front_hi, steps, slot_keys, slot_idx, bits, keys, values, c
         values[q, 1] /= c
         values[q, 2] /= c
     return n
+
+
+_LEAF_BITS = np.int64((7 << 42) | (7 << 21) | 7)
+
+
+@numba.njit(cache=True)
+def _leaf_keys(keys, n):
+    """Sorted unique leaf keys of the first ``n`` voxel keys (low 3 bits of each axis cleared)."""
+    lk = keys[:n] & ~_LEAF_BITS
+    return np.unique(lk)
+
+
+@numba.njit(cache=True)
+def _fill_atlas(keys, values, n, leaves, leaf_values, leaf_masks):
+    """Scatter voxels into the leaf atlas of the sorted unique ``leaves``."""
+    for q in range(n):
+        key = keys[q]
+        li = np.searchsorted(leaves, key & ~_LEAF_BITS)
+        x = (key >> 42) & 7
+        y = (key >> 21) & 7
+        z = key & 7
+        leaf_masks[li, x, y, z] = True
+        leaf_values[li, x, y, z, 0] = values[q, 0]
+        leaf_values[li, x, y, z, 1] = values[q, 1]
+        leaf_values[li, x, y, z, 2] = values[q, 2]

@@ -16,7 +16,7 @@ import numpy as np
 
 from ..errors import ExportError
 from ..limits import check_allocation
-from ._kernels import _rebuild, find, find_or_insert  # noqa: F401 (re-exported)
+from ._kernels import _fill_atlas, _leaf_keys, _rebuild, find, find_or_insert  # noqa: F401 (re-exported)
 
 #: index coordinates must lie within +-COORD_LIMIT (the key packs 21 bits per axis)
 COORD_LIMIT = (1 << 20) - 64
@@ -96,6 +96,21 @@ class VoxelTable:
     def vectors(self) -> np.ndarray:
         """Values of the stored voxels, (n, 3) float64 (a copy)."""
         return self.values[: self.n].copy()
+
+    def leaf_atlas(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The voxels as a :class:`~vdbflow.SparseGrid` leaf atlas (float32 vec3 values).
+
+        Returns ``(leaf_origins (L, 3) int32, leaf_values (L, 8, 8, 8, 3) float32,
+        leaf_masks (L, 8, 8, 8) bool)``, leaves sorted by (i, j, k) like
+        :meth:`SparseGrid.from_coords`; inactive voxels hold zero.
+        """
+        leaves = _leaf_keys(self.keys, self.n)
+        nl = len(leaves)
+        check_allocation(nl * 512 * 13, f"{self.what}: leaf atlas of {nl} leaves")
+        lv = np.zeros((nl, 8, 8, 8, 3), np.float32)
+        lm = np.zeros((nl, 8, 8, 8), np.bool_)
+        _fill_atlas(self.keys, self.values, self.n, leaves, lv, lm)
+        return unpack(leaves), lv, lm
 
 
 def check_index_range(lo_is: np.ndarray, hi_is: np.ndarray, where: str) -> None:

@@ -183,13 +183,6 @@ def _file_ok(path: Path, *, digest: str, sample, transform: Transform) -> tuple[
     return ok, g.active_voxel_count, dil, g.dense_nbytes()
 
 
-def _dense_bytes(coords: np.ndarray) -> int:
-    if not len(coords):
-        return 0
-    ext = coords.max(axis=0).astype(np.int64) - coords.min(axis=0) + 1
-    return int(np.prod(ext)) * 12
-
-
 def export_motion(motion: MeshMotion, out, *, voxel_size: float, substeps: int = 10,
                   frames: tuple[int, int] | None = None, band: float = 2.0, interior: bool = False,
                   dilation: int | None = None, origin: Sequence[float] = (0.0, 0.0, 0.0),
@@ -369,8 +362,7 @@ def export_motion(motion: MeshMotion, out, *, voxel_size: float, substeps: int =
             c2 = clock()
             dilate(table, iters)
             c3 = clock()
-            coords = table.coords()
-            vals = table.values[: table.n].astype(np.float32)
+            origins, leaf_values, leaf_masks = table.leaf_atlas()
             md = {
                 "vdbflow_time": np.float64(sample.time),
                 "vdbflow_frame": np.int32(sample.frame),
@@ -384,8 +376,9 @@ def export_motion(motion: MeshMotion, out, *, voxel_size: float, substeps: int =
             }
             if camera is not None:
                 md["vdbflow_camera_relative"] = camera.path
-            grid = SparseGrid.from_coords(coords, vals, transform=transform, name=GRID_NAME,
-                                          vector_type=VECTOR_TYPE, value_type="vec3s", metadata=md)
+            grid = SparseGrid(name=GRID_NAME, transform=transform, value_type="vec3s", leaf_origins=origins,
+                              leaf_values=leaf_values, leaf_masks=leaf_masks, vector_type=VECTOR_TYPE,
+                              metadata=md)
             c4 = clock()
             write_grids(path, [grid], compression=compression)
             c5 = clock()
@@ -394,7 +387,7 @@ def export_motion(motion: MeshMotion, out, *, voxel_size: float, substeps: int =
             st["dilate"] += c3 - c2
             st["grid"] += c4 - c3
             st["write"] += c5 - c4
-            counts[si], dils[si], dense[si] = table.n, iters, _dense_bytes(coords)
+            counts[si], dils[si], dense[si] = table.n, iters, grid.dense_nbytes()
             written += 1
             if bar is not None:
                 bar.update(1)
