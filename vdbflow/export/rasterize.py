@@ -20,7 +20,6 @@ near each triangle (and, with the interior, to the interior voxels).
 
 from __future__ import annotations
 
-import math
 
 import numpy as np
 

@@ -15,7 +15,6 @@ from __future__ import annotations
 import hashlib
 import json
 import math
-import os
 import sys
 import time as _time
 from dataclasses import dataclass, field
@@ -26,7 +25,7 @@ import numpy as np
 
 from ..errors import ExportError, MemoryCapError, VdbflowError
 from ..grid import SparseGrid
-from ..limits import check_allocation, memory_cap
+from ..limits import memory_cap
 from ..manifest import GRID_NAME, Manifest, make_manifest, read_manifest, write_manifest
 from ..transform import Transform
 from .dilate import dilate, dilation_iterations
