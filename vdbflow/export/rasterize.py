@@ -14,12 +14,11 @@ spans, and each interior voxel gets the velocity interpolated linearly along
 the column between the entry and exit points (exact for rigid motion).
 
 All inputs are in index space (``xyz_is = transform.world_to_index(xyz_ws)``),
-so a voxel centre is an integer position.  Cost is proportional to the voxels
-near each triangle (and, with the interior, to the interior voxels).
+so a voxel centre is an integer position.  Cost is close to proportional to the
+band voxels (and, with the interior, to the interior voxels).
 """
 
 from __future__ import annotations
-
 
 import numpy as np
 
