@@ -330,3 +330,34 @@ def test_tiles_of_other_multiples_of_eight_are_split(tmp_path, rng):
     (r,) = read_grids(tmp_path / "s.vdb")
     assert r.active_voxel_count == g.active_voxel_count
     assert sorted(set(r.tile_sizes.tolist())) == [128, 4096] and r.tile_count == 8 + 8
+
+
+@pytest.mark.pyopenvdb
+def test_metadata_written_by_pyopenvdb(tmp_path, pyopenvdb):
+    pg = pyopenvdb.FloatGrid()
+    pg.getAccessor().setValueOn((0, 0, 0), 1.0)
+    pg.metadata = {"s": "text", "b": True, "i": 7, "f": 0.25, "v3i": (1, 2, 3), "v3d": (0.5, 1.5, 2.5)}
+    pg.name = "m"  # after the metadata, which replaces the name too
+    pyopenvdb.write(str(tmp_path / "m.vdb"), grids=[pg])
+    (g,) = read_grids(tmp_path / "m.vdb")
+    meta = dict(g.metadata)
+    assert meta["s"] == "text" and meta["b"] is True
+    assert type(meta["i"]) is np.int32 and meta["i"] == 7  # pyopenvdb stores a Python int as int32
+    assert type(meta["f"]) is np.float64 and meta["f"] == 0.25
+    assert meta["v3i"].dtype == np.int32 and meta["v3i"].tolist() == [1, 2, 3]
+    assert meta["v3d"].dtype == np.float64 and meta["v3d"].tolist() == [0.5, 1.5, 2.5]
+    # and back: libopenvdb sees the same values
+    write_grids(tmp_path / "n.vdb", [g])
+    back = pyopenvdb.read(str(tmp_path / "n.vdb"), "m").metadata
+    assert {k: back[k] for k in meta} == {"s": "text", "b": True, "i": 7, "f": 0.25, "v3i": (1, 2, 3),
+                                          "v3d": (0.5, 1.5, 2.5)}
+
+
+@pytest.mark.pyopenvdb
+def test_unnamed_grids(tmp_path, rng, pyopenvdb):
+    grids = [make_grid(rng, "float", n=5 + k, name="", tiles=False) for k in range(2)]
+    write_grids(tmp_path / "u.vdb", grids)
+    assert [h.unique_name for h in read_header(tmp_path / "u.vdb")] == ["\x1e0", "\x1e1"]
+    assert [g.name for g in read_grids(tmp_path / "u.vdb")] == ["", ""]
+    theirs = pyopenvdb.readAll(str(tmp_path / "u.vdb"))[0]
+    assert [(g.name, g.activeVoxelCount()) for g in theirs] == [("", 5), ("", 6)]
