@@ -117,6 +117,9 @@ def main(argv=None) -> int:
             rows.append((order, diff))
 
         theirs, timing = run_peer(grid, pts, 4, dt, args.steps, tmp)
+        for _ in range(args.repeat - 1):  # best of several runs, like ours
+            _, again = run_peer(grid, pts, 4, dt, args.steps, tmp)
+            timing = {k: min(v, again[k]) for k, v in timing.items()}
         numba.set_num_threads(1)
         ours1, t1 = timed(lambda: advect_points(grid, pts, dt, args.steps, order=4), args.repeat)
         numba.set_num_threads(numba.config.NUMBA_NUM_THREADS)

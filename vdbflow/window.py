@@ -20,8 +20,8 @@ costs time proportional to the active voxels, never to the bounding box.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Callable
 
+import numba
 import numpy as np
 
 from .errors import TransformMismatchError, VdbflowError
@@ -149,29 +149,17 @@ class HistoryWindow:
         ia = np.searchsorted(keys, ka)
         ib = np.searchsorted(keys, kb)
         vshape = o_val.shape[4:]
+        C = grid.components
         vals = np.empty((U, 8, 8, 8, *vshape), grid.dtype)
-        vals[...] = bg
-        msk = np.zeros((U, 8, 8, 8), np.bool_)
-        age = np.zeros((U, 8, 8, 8), np.int32)
-        vals[ia] = o_val
-        msk[ia] = o_msk
-        age[ia] = o_age + 1
-        # 3. the newer grid: active voxels replace; its inactive voxels fill what the window lacks
-        base_m = msk[ib]
-        new_m = grid.leaf_masks
-        take = new_m | ~base_m
-        if vshape:
-            vals[ib] = np.where(take[..., None], grid.leaf_values, vals[ib])
-        else:
-            vals[ib] = np.where(take, grid.leaf_values, vals[ib])
-        msk[ib] = base_m | new_m
-        age[ib] = np.where(new_m, 0, age[ib])
-        # 4. forget stale voxels
-        if self.max_age is not None:
-            stale = msk & (age > self.max_age)
-            if stale.any():
-                msk &= ~stale
-                vals[stale] = bg
+        msk = np.empty((U, 8, 8, 8), np.bool_)
+        age = np.empty((U, 8, 8, 8), np.int32)
+        # 3. one pass over the union: the newer grid's active voxels replace, the window's
+        #    others age by one (and go when older than max_age), inactive voxels keep a
+        #    stored value (the newer grid's where it has the leaf)
+        _merge_kernel(_rov(o_val, -1, C), _rov(o_msk, -1), _rov(o_age, -1), _rov(ia, -1),
+                      _rov(grid.leaf_values, -1, C), _rov(grid.leaf_masks, -1), _rov(ib, -1),
+                      _rov(bg, C), -1 if self.max_age is None else int(self.max_age),
+                      vals.reshape(-1, C), msk.reshape(-1), age.reshape(-1))
         keep = msk.reshape(U, -1).any(axis=1)
         if not keep.all():
             keys, vals, msk, age = keys[keep], vals[keep], msk[keep], age[keep]
@@ -194,6 +182,57 @@ class HistoryWindow:
         a = _as_offset(self.shift(window.time), "shift(time)")
         b = _as_offset(self.shift(time), "shift(time)")
         return grid.transform.vector_to_index(b - a)
+
+
+@numba.njit(cache=True)
+def _merge_kernel(o_val, o_msk, o_age, ia, n_val, n_msk, ib, bg, max_age, out_val, out_msk, out_age):
+    U = out_msk.shape[0] // 512
+    C = out_val.shape[1]
+    src_old = np.full(U, -1, np.int64)
+    src_new = np.full(U, -1, np.int64)
+    for r in range(ia.shape[0]):
+        src_old[ia[r]] = r
+    for r in range(ib.shape[0]):
+        src_new[ib[r]] = r
+    for u in range(U):
+        a = src_old[u]
+        b = src_new[u]
+        for v in range(512):
+            o = u * 512 + v
+            if b >= 0 and n_msk[b * 512 + v]:
+                for c in range(C):
+                    out_val[o, c] = n_val[b * 512 + v, c]
+                out_msk[o] = True
+                out_age[o] = 0
+                continue
+            if a >= 0 and o_msk[a * 512 + v]:
+                g = o_age[a * 512 + v] + 1
+                if max_age < 0 or g <= max_age:
+                    for c in range(C):
+                        out_val[o, c] = o_val[a * 512 + v, c]
+                    out_msk[o] = True
+                    out_age[o] = g
+                    continue
+                for c in range(C):  # too old: forgotten
+                    out_val[o, c] = bg[c]
+            elif b >= 0:
+                for c in range(C):
+                    out_val[o, c] = n_val[b * 512 + v, c]
+            elif a >= 0:
+                for c in range(C):
+                    out_val[o, c] = o_val[a * 512 + v, c]
+            else:
+                for c in range(C):
+                    out_val[o, c] = bg[c]
+            out_msk[o] = False
+            out_age[o] = 0
+
+
+def _rov(a, *shape) -> np.ndarray:
+    # read-only contiguous views: one numba signature whatever the inputs' flags
+    v = np.ascontiguousarray(a).reshape(shape).view()
+    v.setflags(write=False)
+    return v
 
 
 def _ro(a: np.ndarray) -> np.ndarray:
