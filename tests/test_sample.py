@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from _advect_reference import DictGrid, sample_ref
+import vdbflow
 from vdbflow import SparseGrid, Transform, VdbflowError, sample
 
 
@@ -124,3 +125,51 @@ def test_bad_input_raises_vdbflow_errors(rng):
         sample(g, np.zeros((1, 3)), method="cubic")
     with pytest.raises(VdbflowError, match="SparseGrid"):
         sample("grid.vdb", np.zeros((1, 3)))
+
+
+@pytest.mark.pyopenvdb
+def test_tree_semantics_match_libopenvdb(pyopenvdb, tmp_path, rng):
+    """Tiles, inactive leaf values and background as libopenvdb's own tree has them:
+    a grid built with pyopenvdb (fill -> tiles, setValueOff -> inactive values),
+    read by vdbflow, sampled, and compared with BoxSampler's formula evaluated
+    on pyopenvdb's accessor."""
+    vdb = pyopenvdb
+    g = vdb.Vec3SGrid(background=(0.5, -0.5, 0.25))
+    g.name = "vel"
+    g.transform = vdb.createLinearTransform(voxelSize=0.5)
+    g.fill((8, 0, 0), (15, 7, 7), (1.0, 2.0, 3.0), active=True)          # one 8^3 tile
+    g.fill((128, 0, 0), (255, 127, 127), (-1.0, 0.5, 2.0), active=True)  # one 128^3 tile
+    acc = g.getAccessor()
+    ijk = rng.integers(-12, 8, (400, 3))
+    for c in ijk.tolist():
+        acc.setValueOn(tuple(c), tuple(rng.normal(size=3).tolist()))
+    for c in rng.integers(-12, 8, (150, 3)).tolist():
+        acc.setValueOff(tuple(c), tuple(rng.normal(size=3).tolist()))
+    path = tmp_path / "t.vdb"
+    vdb.write(str(path), grids=[g])
+    ours = vdbflow.read_grid(path, "vel")
+    assert ours.tile_count >= 2
+    pts_is = np.concatenate([rng.uniform(-14, 18, (300, 3)), rng.uniform([126, -2, -2], [258, 130, 130], (100, 3))])
+    got, inside = sample(ours, ours.transform.index_to_world(pts_is))
+    want = []
+    want_in = []
+    for p in pts_is:
+        i0 = np.floor(p).astype(int)
+        u = p - i0
+        vals, act = {}, False
+        for a in (0, 1):
+            for b in (0, 1):
+                for c in (0, 1):
+                    q = (int(i0[0] + a), int(i0[1] + b), int(i0[2] + c))
+                    vals[a, b, c] = np.array(acc.getValue(q), np.float64)
+                    act = act or acc.isValueOn(q)
+
+        def lerp(x, y, t):
+            return x + (y - x) * t
+
+        want.append(lerp(lerp(lerp(vals[0, 0, 0], vals[0, 0, 1], u[2]), lerp(vals[0, 1, 0], vals[0, 1, 1], u[2]), u[1]),
+                         lerp(lerp(vals[1, 0, 0], vals[1, 0, 1], u[2]), lerp(vals[1, 1, 0], vals[1, 1, 1], u[2]), u[1]),
+                         u[0]))
+        want_in.append(act)
+    np.testing.assert_allclose(got, np.array(want), rtol=0, atol=1e-6)
+    np.testing.assert_array_equal(inside, want_in)
