@@ -148,3 +148,20 @@ def test_read_grid_by_name_and_missing(tmp_path, rng):
     assert read_grid(path, "b").active_voxel_count == b.active_voxel_count
     with pytest.raises(vdbflow.VdbFormatError, match="no grid named 'c'"):
         read_grid(path, "c")
+
+
+@pytest.mark.pyopenvdb
+@pytest.mark.parametrize("flags", [0, 1, 4])  # none, zip, blosc -- all without active-mask compression
+def test_without_mask_compression(tmp_path, rng, pyopenvdb, flags):
+    from vdbflow.vdb import decode_grids, encode_file
+
+    g = random_vec3_grid(rng, n=500)
+    g = g.replace(tile_origins=[[4096, 0, 0]], tile_sizes=[8], tile_values=[[1.0, 2.0, 3.0]])
+    data = encode_file([g], flags=flags)
+    (tmp_path / "f.vdb").write_bytes(data)
+    (r,) = decode_grids(data)
+    c0, v0 = sorted_voxels(g)
+    c1, v1 = sorted_voxels(r)
+    c2, v2 = pyopenvdb_voxels(pyopenvdb.read(str(tmp_path / "f.vdb"), "vel"))
+    assert np.array_equal(c0, c1) and np.array_equal(v0, v1)
+    assert np.array_equal(c0, c2) and np.array_equal(v0, v2.astype(np.float32))

@@ -223,7 +223,9 @@ def _node_values(enc: _Enc, values: np.ndarray, active: np.ndarray, child: np.nd
     bgb = bg.view(_UINT[info.dtype.itemsize])
     mode, extra = F.NO_MASK_AND_ALL_VALS, b""
     inact_vals = vb[inactive]
-    if not len(inact_vals) or np.all(inact_vals == bgb):
+    if not enc.flags & F.COMPRESS_ACTIVE_MASK:
+        pass  # without mask compression every value is stored
+    elif not len(inact_vals) or np.all(inact_vals == bgb):
         mode = F.NO_MASK_OR_INACTIVE_VALS
     else:
         nbg = _negative(info, bg).view(_UINT[info.dtype.itemsize])
@@ -267,6 +269,8 @@ def _leaf_buffers(enc: _Enc, origins: np.ndarray, values: np.ndarray, masks: np.
     modes = np.empty(nleaves, np.uint8)
     first = np.empty(nleaves, np.int64)
     _leaf_modes_kernel()(np.ascontiguousarray(vb), np.ascontiguousarray(m), bgb, nbgb, modes, first)
+    if not enc.flags & F.COMPRESS_ACTIVE_MASK:
+        modes[:] = F.NO_MASK_AND_ALL_VALS  # without mask compression every value is stored
     first_vals = {}
     for i in np.flatnonzero(modes == F.NO_MASK_AND_ONE_INACTIVE_VAL).tolist():
         first_vals[i] = v[i, first[i]].astype(info.dtype.newbyteorder("<")).tobytes()
@@ -547,7 +551,11 @@ def _same_tree(a: SparseGrid, b: SparseGrid) -> bool:
 
 
 def encode_file(grids, *, compression: str = "blosc", half: bool = False, flags: int | None = None) -> bytes:
-    """The bytes of a .vdb file holding ``grids`` (see :func:`vdbflow.vdb.write_grids`)."""
+    """The bytes of a .vdb file holding ``grids`` (see :func:`vdbflow.vdb.write_grids`).
+
+    ``flags`` overrides ``compression`` with raw OpenVDB compression flags
+    (``_format.COMPRESS_*``), e.g. 0 for no active-mask compression; for tests.
+    """
     if flags is None:
         if compression not in _COMPRESSION:
             raise VdbFormatError(f"unknown compression {compression!r}; expected one of {sorted(_COMPRESSION)}")
