@@ -156,7 +156,7 @@ def test_memory_cap_stops_large_trees(tmp_path):
     path.write_bytes(small_file())
     set_memory_cap(100_000)
     try:
-        with pytest.raises(vdbflow.MemoryCapError, match="leaves"):
+        with pytest.raises(vdbflow.MemoryCapError, match="c.vdb: grid .vel. .* leaves"):
             read_grids(path)
     finally:
         set_memory_cap(None)

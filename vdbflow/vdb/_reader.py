@@ -397,7 +397,7 @@ def _read_tree(ctx: _Ctx) -> _Tree:
     masks_bytes = b"".join(leaf_m)
     vshape = (comps,) if comps > 1 else ()
     out_dt = info.native
-    check_allocation(nleaves * 512 * (info.itemsize + 1), f"{ctx.label} ({nleaves} leaves)")
+    check_allocation(nleaves * 512 * (info.itemsize + 1), f"{c.path}: {ctx.label} ({nleaves} leaves)")
     masks = np.unpackbits(np.frombuffer(masks_bytes, np.uint8), bitorder="little").view(np.bool_)
     masks = masks.reshape(nleaves, 512)
     if info.name in ("bool", "mask"):
@@ -516,7 +516,7 @@ def _read_leaf_buffers(ctx: _Ctx, masks: np.ndarray) -> np.ndarray:
         pos = p
     c.pos = pos
     total = sum(ch[2] for ch in chunks)
-    check_allocation(total + nleaves * 512 * (fsz + 1), f"{label} ({nleaves} leaves)")
+    check_allocation(total + nleaves * 512 * (fsz + 1), f"{c.path}: {label} ({nleaves} leaves)")
     out_dt = info.native
     values = np.empty((nleaves, 512, comps), out_dt)
     modes_a = np.frombuffer(bytes(modes), np.uint8)
