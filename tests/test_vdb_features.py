@@ -361,3 +361,24 @@ def test_unnamed_grids(tmp_path, rng, pyopenvdb):
     assert [g.name for g in read_grids(tmp_path / "u.vdb")] == ["", ""]
     theirs = pyopenvdb.readAll(str(tmp_path / "u.vdb"))[0]
     assert [(g.name, g.activeVoxelCount()) for g in theirs] == [("", 5), ("", 6)]
+
+
+@pytest.mark.pyopenvdb
+@pytest.mark.parametrize("half", [False, True])
+def test_leaf_without_active_voxels(tmp_path, pyopenvdb, half):
+    pg = pyopenvdb.FloatGrid(background=0.5)
+    pg.name = "e"
+    acc = pg.getAccessor()
+    acc.setValueOn((0, 0, 0), 1.0)
+    acc.setValueOff((0, 0, 0), 3.0)  # the leaf stays, with no active voxel
+    acc.setValueOn((100, 0, 0), 2.0)
+    pg.saveFloatAsHalf = half
+    pyopenvdb.write(str(tmp_path / "e.vdb"), grids=[pg])
+    (r,) = read_grids(tmp_path / "e.vdb")
+    assert r.leaf_count == 2 and r.active_voxel_count == 1
+    k = int(np.flatnonzero(~r.leaf_masks.any(axis=(1, 2, 3)))[0])
+    assert r.leaf_values[k, 0, 0, 0] == 3.0 and r.leaf_values[k, 1, 0, 0] == 0.5
+    write_grids(tmp_path / "f.vdb", [r], half=half)
+    back = pyopenvdb.read(str(tmp_path / "f.vdb"), "e")
+    assert back.leafCount() == 2 and back.activeVoxelCount() == 1
+    assert back.getConstAccessor().getValue((0, 0, 0)) == 3.0
