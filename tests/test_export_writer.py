@@ -57,6 +57,11 @@ def test_resume_keeps_valid_files_and_redoes_missing_and_broken(tmp_path):
             assert p.stat().st_mtime_ns == before[p]
     a = read_grid(files[5], "vel")
     assert a.active_voxel_count == s.active_voxels[5]
+    # kept files report the same statistics as when they were written (from their headers)
+    np.testing.assert_array_equal(s2.active_voxels, s.active_voxels)
+    assert s2.dense_bytes == s.dense_bytes
+    s3 = export_motion(_motion(), out, voxel_size=0.5, substeps=2, progress=False, verify=True)
+    assert s3.kept == len(files) and s3.written == 0
 
 
 def test_changed_settings_redo_every_file(tmp_path):

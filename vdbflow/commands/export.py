@@ -47,6 +47,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="store velocities relative to this (moving) camera")
     p.add_argument("--compression", choices=("blosc", "zip", "none"), default="blosc")
     p.add_argument("--no-resume", action="store_true", help="rewrite every file even if a valid one exists")
+    p.add_argument("--verify", action="store_true",
+                   help="when resuming, decode every existing file completely (default: check its header)")
     p.add_argument("--no-usd", action="store_true", help="write motion.json only, not motion.usda")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
@@ -61,7 +63,7 @@ def run(args) -> int:
         args.scene, args.out, prims=prims, camera_relative=args.camera_relative,
         voxel_size=args.voxel_size, substeps=args.substeps, frames=args.frames, band=args.band,
         interior=args.interior, dilation=args.dilation, origin=args.origin,
-        resume=not args.no_resume, progress=not args.quiet, compression=args.compression,
+        resume=not args.no_resume, verify=args.verify, progress=not args.quiet, compression=args.compression,
         write_usd=not args.no_usd)
     print(summary.format())
     return 0

@@ -157,35 +157,53 @@ def _camera_velocity(camera: CameraPath, points_ws, tc, step, kind, delta_s):
     return central_difference(minus, here, plus, kind=kind, delta_seconds=delta_s)
 
 
-def _file_ok(path: Path, *, digest: str, sample, transform: Transform) -> tuple[bool, int, int, int]:
-    """(valid, active voxels, dilation, dense bytes) of an existing file; invalid when anything differs."""
+def _file_ok(path: Path, *, digest: str, sample, transform: Transform,
+             full: bool = False) -> tuple[bool, int, int, int]:
+    """(valid, active voxels, dilation, dense bytes) of an existing file; invalid when anything differs.
+
+    By default only the header is read (the grid's settings digest, time, frame,
+    substep, transform, and that the grid's data end inside the file -- which a
+    truncated file fails); ``full`` decodes the whole tree as well.
+    """
     if not path.is_file():
         return False, 0, 0, 0
-    from ..vdb import read_grids
+    from ..vdb import read_grid, read_header
 
     try:
-        grids = read_grids(path)
+        heads = read_header(path)
     except VdbflowError:
         return False, 0, 0, 0
-    g = next((g for g in grids if g.name == GRID_NAME), None)
-    if g is None or g.transform != transform or g.value_type != "vec3s":
+    g = next((h for h in heads if h.name == GRID_NAME), None)
+    if g is None or g.transform is None or g.transform != transform or g.value_type != "vec3s":
         return False, 0, 0, 0
     md = g.metadata
+    fmd = g.file_metadata
     try:
         ok = (str(md.get(DIGEST_KEY)) == digest
               and int(md.get("vdbflow_frame")) == sample.frame
               and int(md.get("vdbflow_substep")) == sample.substep
               and abs(float(md.get("vdbflow_time")) - sample.time) < 1e-12)
         dil = int(md.get("vdbflow_dilation"))
+        count = int(fmd.get("file_voxel_count"))
+        lo = np.asarray(fmd.get("file_bbox_min"), np.int64).reshape(3)
+        hi = np.asarray(fmd.get("file_bbox_max"), np.int64).reshape(3)
     except (TypeError, ValueError):
         return False, 0, 0, 0
-    return ok, g.active_voxel_count, dil, g.dense_nbytes()
+    dense = int(np.prod(hi - lo + 1)) * 12 if count else 0
+    if ok and full:
+        try:
+            grid = read_grid(path, GRID_NAME)
+        except VdbflowError:
+            return False, 0, 0, 0
+        ok = grid.active_voxel_count == count
+    return ok, count, dil, dense
 
 
 def export_motion(motion: MeshMotion, out, *, voxel_size: float, substeps: int = 10,
                   frames: tuple[int, int] | None = None, band: float = 2.0, interior: bool = False,
                   dilation: int | None = None, origin: Sequence[float] = (0.0, 0.0, 0.0),
-                  camera: CameraPath | None = None, resume: bool = True, progress: bool = True,
+                  camera: CameraPath | None = None, resume: bool = True, verify: bool = False,
+                  progress: bool = True,
                   compression: str = "blosc", write_usd: bool = True) -> ExportSummary:
     """Export the motion of ``motion`` as a vdbflow motion cache in folder ``out``.
 
@@ -215,6 +233,9 @@ def export_motion(motion: MeshMotion, out, *, voxel_size: float, substeps: int =
         rigidly attached to the camera would have at the same place and time).
     resume : bool, keyword-only
         Keep valid files from an earlier run with the same settings (default).
+    verify : bool, keyword-only
+        When resuming, decode every kept file completely (default: its header,
+        which catches missing, truncated or differently made files).
     progress : bool, keyword-only
         Show a progress bar on stderr.
     compression : str, keyword-only
@@ -329,7 +350,8 @@ def export_motion(motion: MeshMotion, out, *, voxel_size: float, substeps: int =
             path = sample.path
             if resume:
                 c0 = clock()
-                ok, n_act, d_it, d_b = _file_ok(path, digest=digest, sample=sample, transform=transform)
+                ok, n_act, d_it, d_b = _file_ok(path, digest=digest, sample=sample, transform=transform,
+                                                full=verify)
                 st["check"] += clock() - c0
                 if ok:
                     counts[si], dils[si], dense[si] = n_act, d_it, d_b
