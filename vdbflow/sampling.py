@@ -194,18 +194,65 @@ def sample3(f, x, y, z, method):
     return _sample3_general(table, vals, amask, extra, i0, j0, k0, u, v, w, o, method)
 
 
+@numba.njit(cache=True, inline="always")
+def _block(table, i, j, k):
+    """The 8^3 block holding voxel (i, j, k): ``(base, per_voxel)``; a leaf voxel's row
+    is ``base + local`` when ``per_voxel``, else every voxel of the block has row ``base``
+    (a tile or the background: one value for the whole block)."""
+    r = _lookup(table, i, j, k)
+    if r < table[1]:
+        return r - ((i & 7) * 64 + (j & 7) * 8 + (k & 7)), True
+    return r, False
+
+
+@numba.njit(cache=True, inline="always")
+def _corner_row(base, per_voxel, i, j, k):
+    return base + (i & 7) * 64 + (j & 7) * 8 + (k & 7) if per_voxel else base
+
+
 @numba.njit(cache=True)
 def _sample3_general(table, vals, amask, extra, i0, j0, k0, u, v, w, o, method):
-    """The eight corners looked up one by one (cells across leaves, tiles, background)."""
+    """Cells across leaf boundaries, tiles or the background: one lookup per 8^3
+    block the eight corners touch (1, 2, 4 or 8 of them)."""
     tb = table[1]
-    x000, y000, z000, a0 = _row3(vals, amask, extra, tb, o)
-    x001, y001, z001, a1 = _row3(vals, amask, extra, tb, _lookup(table, i0, j0, k0 + 1))
-    x010, y010, z010, a2 = _row3(vals, amask, extra, tb, _lookup(table, i0, j0 + 1, k0))
-    x011, y011, z011, a3 = _row3(vals, amask, extra, tb, _lookup(table, i0, j0 + 1, k0 + 1))
-    x100, y100, z100, a4 = _row3(vals, amask, extra, tb, _lookup(table, i0 + 1, j0, k0))
-    x101, y101, z101, a5 = _row3(vals, amask, extra, tb, _lookup(table, i0 + 1, j0, k0 + 1))
-    x110, y110, z110, a6 = _row3(vals, amask, extra, tb, _lookup(table, i0 + 1, j0 + 1, k0))
-    x111, y111, z111, a7 = _row3(vals, amask, extra, tb, _lookup(table, i0 + 1, j0 + 1, k0 + 1))
+    i1 = i0 + 1
+    j1 = j0 + 1
+    k1 = k0 + 1
+    cx = (i0 & 7) == 7
+    cy = (j0 & 7) == 7
+    cz = (k0 & 7) == 7
+    b000, p000 = (o - ((i0 & 7) * 64 + (j0 & 7) * 8 + (k0 & 7)), True) if o < tb else (o, False)
+    b001, p001 = _block(table, i0, j0, k1) if cz else (b000, p000)
+    b010, p010 = _block(table, i0, j1, k0) if cy else (b000, p000)
+    if cy and cz:
+        b011, p011 = _block(table, i0, j1, k1)
+    elif cy:
+        b011, p011 = b010, p010
+    else:
+        b011, p011 = b001, p001
+    if cx:
+        b100, p100 = _block(table, i1, j0, k0)
+        b101, p101 = _block(table, i1, j0, k1) if cz else (b100, p100)
+        b110, p110 = _block(table, i1, j1, k0) if cy else (b100, p100)
+        if cy and cz:
+            b111, p111 = _block(table, i1, j1, k1)
+        elif cy:
+            b111, p111 = b110, p110
+        else:
+            b111, p111 = b101, p101
+    else:
+        b100, p100 = b000, p000
+        b101, p101 = b001, p001
+        b110, p110 = b010, p010
+        b111, p111 = b011, p011
+    x000, y000, z000, a0 = _row3(vals, amask, extra, tb, _corner_row(b000, p000, i0, j0, k0))
+    x001, y001, z001, a1 = _row3(vals, amask, extra, tb, _corner_row(b001, p001, i0, j0, k1))
+    x010, y010, z010, a2 = _row3(vals, amask, extra, tb, _corner_row(b010, p010, i0, j1, k0))
+    x011, y011, z011, a3 = _row3(vals, amask, extra, tb, _corner_row(b011, p011, i0, j1, k1))
+    x100, y100, z100, a4 = _row3(vals, amask, extra, tb, _corner_row(b100, p100, i1, j0, k0))
+    x101, y101, z101, a5 = _row3(vals, amask, extra, tb, _corner_row(b101, p101, i1, j0, k1))
+    x110, y110, z110, a6 = _row3(vals, amask, extra, tb, _corner_row(b110, p110, i1, j1, k0))
+    x111, y111, z111, a7 = _row3(vals, amask, extra, tb, _corner_row(b111, p111, i1, j1, k1))
     m = (np.int64(a0) | (np.int64(a1) << 1) | (np.int64(a2) << 2) | (np.int64(a3) << 3)
          | (np.int64(a4) << 4) | (np.int64(a5) << 5) | (np.int64(a6) << 6) | (np.int64(a7) << 7))
     if method == 1 and m != 0 and m != 255:
