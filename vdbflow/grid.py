@@ -30,6 +30,11 @@ from .transform import Transform
 
 LEAF_DIM = 8
 
+#: (512, 3) int32: the (x, y, z) of each linear offset in a leaf, OpenVDB's order (x major)
+_LEAF_OFFSETS = np.stack(np.meshgrid(np.arange(8), np.arange(8), np.arange(8), indexing="ij"),
+                         axis=-1).reshape(512, 3).astype(np.int32)
+_LEAF_OFFSETS.setflags(write=False)
+
 #: value type name -> (numpy dtype, components)
 VALUE_TYPES: dict[str, tuple[np.dtype, int]] = {
     "float": (np.dtype(np.float32), 1),
@@ -223,8 +228,8 @@ class SparseGrid:
 
     def coords(self) -> np.ndarray:
         """Active voxel coordinates, shape (N, 3) int32: leaf voxels in leaf order, then tiles expanded."""
-        l, x, y, z = np.nonzero(self.leaf_masks)
-        out = [self.leaf_origins[l] + np.stack([x, y, z], axis=1).astype(np.int32)]
+        flat = np.flatnonzero(self.leaf_masks.reshape(-1))
+        out = [self.leaf_origins[flat >> 9] + _LEAF_OFFSETS[flat & 511]]
         if self.tile_count:
             self._tile_expansion_size()
             for o, s in zip(self.tile_origins, self.tile_sizes):
