@@ -226,3 +226,23 @@ def test_streaming_keeps_only_the_grids_in_use(tmp_path, monkeypatch, rng, windo
     assert len(refs) == 10 and tj.xyz_ws.shape == (10, 20, 3)
     # when a grid is read, at most the two grids of the current step are still held
     assert max(alive) <= 2, alive
+
+
+def test_progress_bar_can_be_forced(capsys, rng):
+    g = _swirl(span=3)
+    seq = MotionSequence.from_grids([g, g, g], [0.0, 0.5, 1.0])
+    tj = advect_sequence(seq, rng.uniform(-1, 1, (3, 3)), 0.0, 1.0, progress=True)
+    assert tj.xyz_ws.shape == (3, 3, 3)
+    assert "advect" in capsys.readouterr().err
+    advect_sequence(seq, rng.uniform(-1, 1, (3, 3)), 0.0, 1.0, progress=False)
+    assert capsys.readouterr().err == ""
+
+
+def test_public_names_are_the_functions_after_the_modules_are_imported():
+    import vdbflow.inbetweening  # noqa: F401 - the modules imported before the names
+    import vdbflow.integrate  # noqa: F401
+    import vdbflow.sampling  # noqa: F401
+
+    assert callable(vdbflow.sample) and vdbflow.sample.__module__ == "vdbflow.sampling"
+    assert vdbflow.inbetween.__module__ == "vdbflow.inbetweening"
+    assert vdbflow.Trajectory is Trajectory

@@ -51,7 +51,7 @@ _LAZY = {
     "MotionSequence": "sequence",
     "advect_sequence": "sequence",
     "Trajectory": "sequence",
-    "inbetween": "inbetween",
+    "inbetween": "inbetweening",
     "Stroke": "strokes",
     "Stroke2D": "strokes",
     "StrokeStyle": "strokes",
