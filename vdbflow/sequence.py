@@ -477,18 +477,17 @@ def advect_sequence(seq: MotionSequence, xyz_ws, t0: float, t1: float, *, order:
         fields[k] = g
         return g
 
-    if window is not None and window_from is not None:
-        wf = float(window_from)
-        eps = 1e-9 * max(1.0, abs(t0))
-        if backward:
-            pre = [k for k in range(len(ts)) if t0 + eps < ts[k] <= wf + eps][::-1]
-        else:
-            pre = [k for k in range(len(ts)) if wf - eps <= ts[k] < t0 - eps]
-        for k in pre:
-            if k not in use:
-                state = window.merge(state, seq.grid(k), time=float(ts[k]))
-
     try:
+        if window is not None and window_from is not None:
+            wf = float(window_from)
+            eps = 1e-9 * max(1.0, abs(t0))
+            if backward:
+                pre = [k for k in range(len(ts)) if t0 + eps < ts[k] <= wf + eps][::-1]
+            else:
+                pre = [k for k in range(len(ts)) if wf - eps <= ts[k] < t0 - eps]
+            for k in pre:
+                if k not in use:
+                    state = window.merge(state, seq.grid(k), time=float(ts[k]))
         s0 = 0
         for n_int, (a, b, k) in enumerate(plan):
             first, second = (k + 1, k) if backward else (k, k + 1)
