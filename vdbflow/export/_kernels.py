@@ -144,6 +144,45 @@ def closest_point_barycentric(px, py, pz, ax, ay, az, bx, by, bz, cx, cy, cz):
 
 
 @numba.njit(cache=True, inline="always")
+def _cone_max(vx, vy, vz, ux, uy, uz, m0x, m0y, m0z, m1x, m1y, m1z, has0, has1):
+    """max of d . v over unit d perpendicular to u with d . m0 <= 0 (if has0) and d . m1 <= 0 (if has1).
+
+    The maximum of a linear function over an arc is at the arc's own best
+    direction (v's component perpendicular to u) when that lies in the arc,
+    else at one of the arc's boundary rays (perpendicular to m0 or m1).
+    """
+    f = vx * ux + vy * uy + vz * uz
+    px, py, pz = vx - f * ux, vy - f * uy, vz - f * uz
+    pl = math.sqrt(px * px + py * py + pz * pz)
+    if pl <= 1e-300:
+        return 0.0
+    tol = 1e-9
+    if (not has0 or px * m0x + py * m0y + pz * m0z <= tol * pl) and \
+            (not has1 or px * m1x + py * m1y + pz * m1z <= tol * pl):
+        return pl
+    best = -1e300
+    for which in range(2):
+        if which == 0 and not has0:
+            continue
+        if which == 1 and not has1:
+            continue
+        mx, my, mz = (m0x, m0y, m0z) if which == 0 else (m1x, m1y, m1z)
+        # the boundary rays of this half-plane: +-(u x m), unit
+        rx, ry, rz = uy * mz - uz * my, uz * mx - ux * mz, ux * my - uy * mx
+        rl = math.sqrt(rx * rx + ry * ry + rz * rz)
+        if rl <= 1e-300:
+            continue
+        rx, ry, rz = rx / rl, ry / rl, rz / rl
+        for sgn in (1.0, -1.0):
+            dx, dy, dz = sgn * rx, sgn * ry, sgn * rz
+            ok0 = (not has0) or dx * m0x + dy * m0y + dz * m0z <= tol * math.sqrt(m0x * m0x + m0y * m0y + m0z * m0z)
+            ok1 = (not has1) or dx * m1x + dy * m1y + dz * m1z <= tol * math.sqrt(m1x * m1x + m1y * m1y + m1z * m1z)
+            if ok0 and ok1:
+                best = max(best, dx * vx + dy * vy + dz * vz)
+    return best
+
+
+@numba.njit(cache=True, inline="always")
 def _put(slot_keys, slot_idx, bits, keys, values, dist2, gen, n, capacity, key, d2, vx, vy, vz):
     """Insert or improve one voxel; returns the new count, or -1 when out of room."""
     idx, new = find_or_insert(slot_keys, slot_idx, bits, key, n)
@@ -286,10 +325,23 @@ def _band_features_kernel(pts, vel, tris, edges, opp, verts, nbr_ptr, nbr, band,
             m1x, m1y, m1z = fx - f * ux, fy - f * uy, fz - f * uz
             if m1x * m1x + m1y * m1y + m1z * m1z <= 1e-12 * ll:
                 m1x = m1y = m1z = 0.0
-        i0 = int(math.ceil(min(ax, ax + ex) - b))
-        i1 = int(math.floor(max(ax, ax + ex) + b))
-        j0 = int(math.ceil(min(ay, ay + ey) - b))
-        j1 = int(math.floor(max(ay, ay + ey) + b))
+        # the voxels that can take their value from this edge lie in the segment swept by the
+        # part of the radius-b disc on the outer side of both faces (a cone C): bound it per axis
+        has0 = (m0x != 0.0) or (m0y != 0.0) or (m0z != 0.0)
+        has1 = (m1x != 0.0) or (m1y != 0.0) or (m1z != 0.0)
+        xhi = b * max(0.0, _cone_max(1.0, 0.0, 0.0, ux, uy, uz, m0x, m0y, m0z, m1x, m1y, m1z, has0, has1))
+        xlo = -b * max(0.0, _cone_max(-1.0, 0.0, 0.0, ux, uy, uz, m0x, m0y, m0z, m1x, m1y, m1z, has0, has1))
+        yhi = b * max(0.0, _cone_max(0.0, 1.0, 0.0, ux, uy, uz, m0x, m0y, m0z, m1x, m1y, m1z, has0, has1))
+        ylo = -b * max(0.0, _cone_max(0.0, -1.0, 0.0, ux, uy, uz, m0x, m0y, m0z, m1x, m1y, m1z, has0, has1))
+        zhi = b * max(0.0, _cone_max(0.0, 0.0, 1.0, ux, uy, uz, m0x, m0y, m0z, m1x, m1y, m1z, has0, has1))
+        zlo = -b * max(0.0, _cone_max(0.0, 0.0, -1.0, ux, uy, uz, m0x, m0y, m0z, m1x, m1y, m1z, has0, has1))
+        pad = 1e-9 * (1.0 + b)
+        i0 = int(math.ceil(min(ax, ax + ex) + xlo - pad))
+        i1 = int(math.floor(max(ax, ax + ex) + xhi + pad))
+        j0 = int(math.ceil(min(ay, ay + ey) + ylo - pad))
+        j1 = int(math.floor(max(ay, ay + ey) + yhi + pad))
+        zb0 = min(0.0, ez) + zlo - pad
+        zb1 = max(0.0, ez) + zhi + pad
         qa = 1.0 - uz * uz
         exy = ex * ex + ey * ey
         inv_exy = 1.0 / exy if exy > 1e-24 else 0.0
@@ -304,9 +356,16 @@ def _band_features_kernel(pts, vel, tris, edges, opp, verts, nbr_ptr, nbr, band,
                     continue
                 p0 = qx * ux + qy * uy            # (q0 . u), q0 = (qx, qy, 0)
                 # projection parameter along the edge, t * el = p0 + s uz in [0, el]
-                slo, shi = min(az, az + ez) - b - az, max(az, az + ez) + b - az
+                slo, shi = zb0, zb1
                 slo, shi = _clip(slo, shi, p0, uz)
                 slo, shi = _clip(slo, shi, el - p0, -uz)
+                # outer side of both faces: -(m . (qx, qy, s)) >= 0 (with a hair of slack)
+                if has0:
+                    slo, shi = _clip(slo, shi, 1e-9 - (m0x * qx + m0y * qy), -m0z)
+                if has1:
+                    slo, shi = _clip(slo, shi, 1e-9 - (m1x * qx + m1y * qy), -m1z)
+                if slo > shi:
+                    continue
                 # squared distance to the line: qa s^2 + qb s + qc <= b^2
                 qb = -2.0 * uz * p0
                 qc = qx * qx + qy * qy - p0 * p0 - b * b
