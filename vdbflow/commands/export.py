@@ -42,10 +42,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--dilation", type=int, metavar="K",
                    help="dilation iterations (default per substep: 1 + ceil(max|v| dt / H))")
     p.add_argument("--origin", type=_origin, default=(0.0, 0.0, 0.0), metavar="X,Y,Z",
-                   help="world position of voxel (0,0,0) (default 0,0,0)")
+                   help="world position of voxel (0,0,0) (default 0,0,0; write --origin=-1,0,0 for negatives)")
     p.add_argument("--camera-relative", metavar="CAMERA_PRIM",
                    help="store velocities relative to this (moving) camera")
-    p.add_argument("--compression", choices=("blosc", "zip", "none"), default="blosc")
+    p.add_argument("--compression", choices=("blosc", "zip", "none"), default="blosc",
+                   help="block compression of the .vdb files (default blosc)")
     p.add_argument("--no-resume", action="store_true", help="rewrite every file even if a valid one exists")
     p.add_argument("--verify", action="store_true",
                    help="when resuming, decode every existing file completely (default: check its header)")
