@@ -54,6 +54,9 @@ def test_hermite_extrapolates_linearly_along_the_end_tangent():
     sp = SampledPoints(times, _quadratic(times))
     slope = (sp.at(4.0) - sp.at(4.0 - 1e-6)) / 1e-6
     np.testing.assert_allclose(sp.at(5.0), sp.at(4.0) + slope, atol=1e-4)
+    # ... for one time code, then it holds
+    np.testing.assert_allclose(sp.at(9.0), sp.at(5.0), atol=1e-12)
+    np.testing.assert_allclose(sp.at(-7.0), sp.at(-1.0), atol=1e-12)
 
 
 def test_sampled_points_rejects_nan_naming_the_frame():

@@ -12,7 +12,9 @@ Owns the time side of the export:
   velocity is continuous across samples (linear interpolation would make it
   jump at every frame), and motion up to quadratic in time is reproduced
   exactly.  Outside the sampled range it continues linearly along the end
-  tangent;
+  tangent for one time code (so the substeps of the last frame keep moving),
+  then holds (as USD holds a last sample: a prim whose animation ends early
+  stops there);
 * :func:`difference_kind` and :func:`central_difference` --
   ``v(t) = (P(t + d) - P(t - d)) / 2d`` with ``d`` the substep interval,
   one-sided (forward / backward) where ``t - d`` or ``t + d`` falls outside the
@@ -28,6 +30,8 @@ from ..limits import check_allocation
 
 #: time codes closer than this are the same time
 TIME_EPS = 1e-9
+#: how far (in time codes) positions continue along the end tangents before they hold
+EXTRAPOLATE = 1.0
 
 
 def substep_time_codes(first_frame: int, last_frame: int, substeps: int) -> np.ndarray:
@@ -81,9 +85,9 @@ class SampledPoints:
         if len(t) == 1:
             return p[0].copy()
         if x <= t[0]:
-            return p[0] + m[0] * (x - t[0])
+            return p[0] + m[0] * (max(x, t[0] - EXTRAPOLATE) - t[0])
         if x >= t[-1]:
-            return p[-1] + m[-1] * (x - t[-1])
+            return p[-1] + m[-1] * (min(x, t[-1] + EXTRAPOLATE) - t[-1])
         k = int(np.searchsorted(t, x, side="right")) - 1
         h = t[k + 1] - t[k]
         s = (x - t[k]) / h
