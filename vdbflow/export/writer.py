@@ -158,24 +158,26 @@ def _camera_velocity(camera: CameraPath, points_ws, tc, step, kind, delta_s):
 
 
 def _file_ok(path: Path, *, digest: str, sample, transform: Transform,
-             full: bool = False) -> tuple[bool, int, int, int]:
-    """(valid, active voxels, dilation, dense bytes) of an existing file; invalid when anything differs.
+             full: bool = False) -> tuple[bool, int, int, int, np.ndarray | None]:
+    """(valid, active voxels, dilation, dense bytes, index bbox (2, 3)) of an existing file.
+
+    Invalid when anything differs.
 
     By default only the header is read (the grid's settings digest, time, frame,
     substep, transform, and that the grid's data end inside the file -- which a
     truncated file fails); ``full`` decodes the whole tree as well.
     """
     if not path.is_file():
-        return False, 0, 0, 0
+        return False, 0, 0, 0, None
     from ..vdb import read_grid, read_header
 
     try:
         heads = read_header(path)
     except VdbflowError:
-        return False, 0, 0, 0
+        return False, 0, 0, 0, None
     g = next((h for h in heads if h.name == GRID_NAME), None)
     if g is None or g.transform is None or g.transform != transform or g.value_type != "vec3s":
-        return False, 0, 0, 0
+        return False, 0, 0, 0, None
     md = g.metadata
     fmd = g.file_metadata
     try:
@@ -188,15 +190,15 @@ def _file_ok(path: Path, *, digest: str, sample, transform: Transform,
         lo = np.asarray(fmd.get("file_bbox_min"), np.int64).reshape(3)
         hi = np.asarray(fmd.get("file_bbox_max"), np.int64).reshape(3)
     except (TypeError, ValueError):
-        return False, 0, 0, 0
+        return False, 0, 0, 0, None
     dense = int(np.prod(hi - lo + 1)) * 12 if count else 0
     if ok and full:
         try:
             grid = read_grid(path, GRID_NAME)
         except VdbflowError:
-            return False, 0, 0, 0
+            return False, 0, 0, 0, None
         ok = grid.active_voxel_count == count
-    return ok, count, dil, dense
+    return ok, count, dil, dense, (np.stack([lo, hi]) if count else None)
 
 
 def export_motion(motion: MeshMotion, out, *, voxel_size: float, substeps: int = 10,
@@ -341,6 +343,7 @@ def export_motion(motion: MeshMotion, out, *, voxel_size: float, substeps: int =
     counts = np.zeros(len(manifest.samples), np.int64)
     dils = np.zeros(len(manifest.samples), np.int64)
     dense = np.zeros(len(manifest.samples), np.int64)
+    bounds = None                               # index bbox of every file, for the Volume's extent
     written = kept = 0
     prim_list = ",".join(motion.names)
     clock = _time.perf_counter
@@ -350,11 +353,12 @@ def export_motion(motion: MeshMotion, out, *, voxel_size: float, substeps: int =
             path = sample.path
             if resume:
                 c0 = clock()
-                ok, n_act, d_it, d_b = _file_ok(path, digest=digest, sample=sample, transform=transform,
-                                                full=verify)
+                ok, n_act, d_it, d_b, box = _file_ok(path, digest=digest, sample=sample, transform=transform,
+                                                     full=verify)
                 st["check"] += clock() - c0
                 if ok:
                     counts[si], dils[si], dense[si] = n_act, d_it, d_b
+                    bounds = _union(bounds, box)
                     kept += 1
                     if bar is not None:
                         bar.update(1)
@@ -409,6 +413,7 @@ def export_motion(motion: MeshMotion, out, *, voxel_size: float, substeps: int =
             st["grid"] += c4 - c3
             st["write"] += c5 - c4
             counts[si], dils[si], dense[si] = table.n, iters, grid.dense_nbytes()
+            bounds = _union(bounds, grid.index_bbox)
             written += 1
             if bar is not None:
                 bar.update(1)
@@ -421,12 +426,23 @@ def export_motion(motion: MeshMotion, out, *, voxel_size: float, substeps: int =
     if write_usd:
         from ..manifest_usd import write_usd_manifest
 
-        write_usd_manifest(full)
+        extent = None
+        if bounds is not None:
+            # voxel centres +- half a voxel
+            extent = transform.index_to_world(np.stack([bounds[0] - 0.5, bounds[1] + 0.5]))
+        write_usd_manifest(full, extent=extent)
     sizes = sum(s.path.stat().st_size for s in manifest.samples)
     return ExportSummary(cache_dir=out, files=len(manifest.samples), written=written, kept=kept,
                          active_voxels=counts, dilation=dils, bytes_on_disk=int(sizes),
                          dense_bytes=int(dense.sum()), seconds=_time.perf_counter() - t_start,
                          manifest=full, stage_seconds=st)
+
+
+def _union(a, b):
+    if b is None:
+        return a
+    b = np.asarray(b, np.int64)
+    return b if a is None else np.stack([np.minimum(a[0], b[0]), np.maximum(a[1], b[1])])
 
 
 def _merged(manifest: Manifest, digest: str) -> Manifest:
