@@ -162,3 +162,27 @@ def test_demo_bird_export_matches_its_analytic_velocity(tmp_path):
         # the voxel holds the velocity of the surface point nearest its centre (a fraction of a
         # voxel away; elsewhere on the bird where parts are close), from frames 1/24 s apart
         assert np.median(err) < 0.01 and np.percentile(err, 95) < 0.12, (np.median(err), np.percentile(err, 95))
+
+
+@pytest.mark.slow
+def test_full_demo_export(tmp_path):
+    """The demo's 1440 substeps: every file present, one transform, the tail follows the analytic path."""
+    from vdbflow import read_header, scenes
+    from vdbflow.export.stage_usd import export_stage
+    from vdbflow.manifest import read_manifest
+
+    scene = scenes.write_bird_scene(tmp_path / "bird.usda")
+    s = export_stage(scene, tmp_path / "c", voxel_size=scenes.DEMO_VOXEL_SIZE, substeps=scenes.DEMO_SUBSTEPS,
+                     progress=False)
+    m = read_manifest(tmp_path / "c")
+    assert s.files == len(m.samples) == scenes.FRAMES * scenes.DEMO_SUBSTEPS
+    assert {read_header(x.path)[0].transform for x in m.samples[::97]} == {m.transform}
+    tail = scenes.bird_mesh().tail_vertex
+    errs = []
+    for sample in m.samples[::60]:
+        g = read_grid(sample.path, "vel")
+        ijk = np.rint(g.transform.world_to_index(scenes.bird_points(sample.time_code)[tail])).astype(int)
+        look = dict(zip(map(tuple, g.coords()), g.values()))
+        v = scenes.bird_velocities(sample.time_code)[tail]
+        errs.append(np.linalg.norm(look[tuple(ijk)] - v) / np.linalg.norm(v))
+    assert np.median(errs) < 0.05, errs
