@@ -415,8 +415,16 @@ def _band_features_kernel(pts, vel, tris, edges, opp, verts, nbr_ptr, nbr, band,
                 if rem < 0.0:
                     continue
                 h = math.sqrt(rem)
-                k0 = int(math.ceil(az - h))
-                k1 = int(math.floor(az + h))
+                slo, shi = -h, h
+                # inside the vertex's region: (qx, qy, s) . (w - v) <= 0 for every neighbour w
+                for q in range(nbr_ptr[m], nbr_ptr[m + 1]):
+                    w = nbr[q]
+                    wx, wy, wz = pts[w, 0] - ax, pts[w, 1] - ay, pts[w, 2] - az
+                    slo, shi = _clip(slo, shi, 1e-9 - (qx * wx + qy * wy), -wz)
+                if slo > shi:
+                    continue
+                k0 = int(math.ceil(az + slo))
+                k1 = int(math.floor(az + shi))
                 for k in range(k0, k1 + 1):
                     s = k - az
                     d2 = qx * qx + qy * qy + s * s
