@@ -32,7 +32,7 @@ import numpy as np
 from .errors import VdbflowError
 from .grid import SparseGrid
 from .limits import check_allocation
-from .sampling import as_points, method_code, sample3, sampler_index
+from .sampling import as_points, method_code, sample3c, sampler_index
 
 __all__ = ["advect_points", "ORDERS"]
 
@@ -40,9 +40,9 @@ ORDERS = (1, 2, 3, 4)
 
 
 @numba.njit(cache=True, inline="always")
-def _velocity(fa, fb, x, y, z, alpha, method, M):
-    """Index-space velocity at (x, y, z) of ``(1 - alpha) A + alpha B`` and whether
-    a contributing grid had an active corner."""
+def _velocity(fa, fb, x, y, z, alpha, method, M, cka, cba, ckb, cbb):
+    """Index-space velocity at (x, y, z) of ``(1 - alpha) A + alpha B``, whether a
+    contributing grid had an active corner, and the two grids' leaf caches."""
     vx = 0.0
     vy = 0.0
     vz = 0.0
@@ -51,14 +51,22 @@ def _velocity(fa, fb, x, y, z, alpha, method, M):
         wgt = 1.0 - alpha if which == 0 else alpha
         if wgt > 0.0:
             f = fa if which == 0 else fb
-            sx, sy, sz, si = sample3(f, x, y, z, method)
+            ck = cka if which == 0 else ckb
+            cb = cba if which == 0 else cbb
+            sx, sy, sz, si, ck, cb = sample3c(f, x, y, z, method, ck, cb)
+            if which == 0:
+                cka = ck
+                cba = cb
+            else:
+                ckb = ck
+                cbb = cb
             vx += wgt * sx
             vy += wgt * sy
             vz += wgt * sz
             ins = ins or si
     return (M[0, 0] * vx + M[0, 1] * vy + M[0, 2] * vz,
             M[1, 0] * vx + M[1, 1] * vy + M[1, 2] * vz,
-            M[2, 0] * vx + M[2, 1] * vy + M[2, 2] * vz, ins)
+            M[2, 0] * vx + M[2, 1] * vy + M[2, 2] * vz, ins, cka, cba, ckb, cbb)
 
 
 @numba.njit(cache=True, inline="always")
@@ -94,9 +102,9 @@ def _stage_b(order, st):
 
 
 @numba.njit(cache=True, inline="always")
-def _rk_step(fa, fb, x, y, z, t, h, ta, tb, hold, order, method, M):
+def _rk_step(fa, fb, x, y, z, t, h, ta, tb, hold, order, method, M, cka, cba, ckb, cbb):
     """One step of the scheme ``order`` from (x, y, z) at time t; returns the new
-    position and whether the first stage found an active voxel."""
+    position, whether the first stage found an active voxel, and the leaf caches."""
     px = x
     py = y
     pz = z
@@ -109,7 +117,7 @@ def _rk_step(fa, fb, x, y, z, t, h, ta, tb, hold, order, method, M):
     ins = False
     for st in range(order):
         a = _alpha(t + _stage_c(order, st) * h, ta, tb, hold)
-        kx, ky, kz, si = _velocity(fa, fb, px, py, pz, a, method, M)
+        kx, ky, kz, si, cka, cba, ckb, cbb = _velocity(fa, fb, px, py, pz, a, method, M, cka, cba, ckb, cbb)
         b = _stage_b(order, st)
         sx += b * kx
         sy += b * ky
@@ -129,7 +137,7 @@ def _rk_step(fa, fb, x, y, z, t, h, ta, tb, hold, order, method, M):
             px = x + c * h * kx
             py = y + c * h * ky
             pz = z + c * h * kz
-    return x + h * sx, y + h * sy, z + h * sz, ins
+    return x + h * sx, y + h * sy, z + h * sz, ins, cka, cba, ckb, cbb
 
 
 @numba.njit(cache=True, parallel=True)
@@ -149,8 +157,13 @@ def advect_kernel(fa, fb, xyz_is, t0, h, steps, ta, tb, hold, order, method, M, 
         x = xyz_is[n, 0]
         y = xyz_is[n, 1]
         z = xyz_is[n, 2]
+        cka = np.int64(-2)  # empty leaf caches
+        cba = np.int64(0)
+        ckb = np.int64(-2)
+        cbb = np.int64(0)
         for s in range(steps):
-            x, y, z, ins = _rk_step(fa, fb, x, y, z, t0 + s * h, h, ta, tb, hold, order, method, M)
+            x, y, z, ins, cka, cba, ckb, cbb = _rk_step(fa, fb, x, y, z, t0 + s * h, h, ta, tb, hold, order,
+                                                        method, M, cka, cba, ckb, cbb)
             if record:
                 r = s0 + s + 1
                 dx = x - anchor_is[n, 0]
@@ -169,7 +182,8 @@ def advect_kernel(fa, fb, xyz_is, t0, h, steps, ta, tb, hold, order, method, M, 
 def inside_kernel(fa, fb, xyz_is, alpha, method, M, out):
     """Whether each point of ``xyz_is`` sees an active voxel in the blend at ``alpha``."""
     for n in numba.prange(xyz_is.shape[0]):
-        _, _, _, ins = _velocity(fa, fb, xyz_is[n, 0], xyz_is[n, 1], xyz_is[n, 2], alpha, method, M)
+        _, _, _, ins, _, _, _, _ = _velocity(fa, fb, xyz_is[n, 0], xyz_is[n, 1], xyz_is[n, 2], alpha, method, M,
+                                             np.int64(-2), np.int64(0), np.int64(-2), np.int64(0))
         out[n] = ins
 
 

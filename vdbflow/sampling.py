@@ -150,10 +150,19 @@ def sample3(f, x, y, z, method):
 
     Returns ``(vx, vy, vz, inside)`` in the grid's value units (float64).
     """
+    vx, vy, vz, ins, _, _ = sample3c(f, x, y, z, method, np.int64(-2), np.int64(0))
+    return vx, vy, vz, ins
+
+
+@numba.njit(cache=True, inline="always")
+def sample3c(f, x, y, z, method, ck, cb):
+    """:func:`sample3` with a one-leaf cache: ``ck`` is the packed key of the leaf
+    last found and ``cb`` its first row (pass -2 for an empty cache).  Returns
+    ``(vx, vy, vz, inside, ck, cb)`` with the cache updated."""
     table, vals, amask, extra = f[0], f[1], f[2], f[3]
     if not (abs(x) < _LIMIT and abs(y) < _LIMIT and abs(z) < _LIMIT):
         e = extra.shape[0] - 1
-        return np.float64(extra[e, 0]), np.float64(extra[e, 1]), np.float64(extra[e, 2]), False
+        return np.float64(extra[e, 0]), np.float64(extra[e, 1]), np.float64(extra[e, 2]), False, ck, cb
     fx = np.floor(x)
     fy = np.floor(y)
     fz = np.floor(z)
@@ -163,7 +172,15 @@ def sample3(f, x, y, z, method):
     u = x - fx
     v = y - fy
     w = z - fz
-    o = _lookup(table, i0, j0, k0)
+    key = _pack(i0, j0, k0, 3)
+    local = (i0 & 7) * 64 + (j0 & 7) * 8 + (k0 & 7)
+    if key == ck:
+        o = cb + local
+    else:
+        o = _lookup(table, i0, j0, k0)
+        if o < table[1]:
+            ck = key
+            cb = o - local
     if o < table[1] and (i0 & 7) != 7 and (j0 & 7) != 7 and (k0 & 7) != 7:
         # all eight corners in one leaf: fixed strides in the atlas
         m = (np.int64(amask[o]) | (np.int64(amask[o + 1]) << 1) | (np.int64(amask[o + 8]) << 2)
@@ -183,15 +200,16 @@ def sample3(f, x, y, z, method):
                 rz = (w0 * vals[o, 2] + w1 * vals[o + 1, 2] + w2 * vals[o + 8, 2] + w3 * vals[o + 9, 2]
                       + w4 * vals[o + 64, 2] + w5 * vals[o + 65, 2] + w6 * vals[o + 72, 2]
                       + w7 * vals[o + 73, 2]) * r
-                return rx, ry, rz, True
+                return rx, ry, rz, True, ck, cb
         rx = _tri(np.float64(vals[o, 0]), vals[o + 1, 0], vals[o + 8, 0], vals[o + 9, 0],
                   vals[o + 64, 0], vals[o + 65, 0], vals[o + 72, 0], vals[o + 73, 0], u, v, w)
         ry = _tri(np.float64(vals[o, 1]), vals[o + 1, 1], vals[o + 8, 1], vals[o + 9, 1],
                   vals[o + 64, 1], vals[o + 65, 1], vals[o + 72, 1], vals[o + 73, 1], u, v, w)
         rz = _tri(np.float64(vals[o, 2]), vals[o + 1, 2], vals[o + 8, 2], vals[o + 9, 2],
                   vals[o + 64, 2], vals[o + 65, 2], vals[o + 72, 2], vals[o + 73, 2], u, v, w)
-        return rx, ry, rz, m != 0
-    return _sample3_general(table, vals, amask, extra, i0, j0, k0, u, v, w, o, method)
+        return rx, ry, rz, m != 0, ck, cb
+    vx, vy, vz, ins = _sample3_general(table, vals, amask, extra, i0, j0, k0, u, v, w, o, method)
+    return vx, vy, vz, ins, ck, cb
 
 
 @numba.njit(cache=True, inline="always")
