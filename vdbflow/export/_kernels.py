@@ -22,16 +22,16 @@ _E1 = 1.2345678e-6  # ray offsets in (i, j): keeps rays off shared edges and ver
 _E2 = 2.3456789e-6
 
 
-_BLOCK_BITS = np.int64((1 << 42) | (1 << 21) | 1)
+_BLOCK_BITS = np.int64((1 << 42) | (1 << 21) | 3)
 
 
 @numba.njit(cache=True, inline="always")
 def _slot(key, bits):
-    # 2x2x2 blocks of voxels share 8 consecutive slots (one cache line of keys): face
+    # 2x2x4 blocks of voxels share 16 consecutive slots (two cache lines of keys): face
     # neighbours are often in the same block; the block is placed by Fibonacci hashing
     block = key & ~_BLOCK_BITS
-    local = (((key >> 42) & 1) << 2) | (((key >> 21) & 1) << 1) | (key & 1)
-    return (np.int64((np.uint64(block) * _GOLD) >> np.uint64(64 - (bits - 3))) << 3) | local
+    local = (((key >> 42) & 1) << 3) | (((key >> 21) & 1) << 2) | (key & 3)
+    return (np.int64((np.uint64(block) * _GOLD) >> np.uint64(64 - (bits - 4))) << 4) | local
 
 
 @numba.njit(cache=True)
