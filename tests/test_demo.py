@@ -29,7 +29,7 @@ def test_every_output_is_written(demo_run):
     for ext in ("png", "exr", "svg"):
         assert len(sorted(frames.glob(f"strokes.*.{ext}"))) == SHORT.frames, ext
     assert (frames / "strokes.usda").is_file()
-    for name in ("contact_sheet.png", "preview.gif", "report.html", "summary.json", "result.npz",
+    for name in ("contact_sheet.png", "compare_2d.png", "cache2d/motion.json", "preview.gif", "report.html", "summary.json", "result.npz",
                  "accuracy.npz", "cache/motion.json", "cache/motion.usda", "scene/bird.usda"):
         assert (out / name).is_file(), name
     assert len(list((out / "cache").rglob("*.vdb"))) == (SHORT.preroll + SHORT.frames) * SHORT.substeps
@@ -55,13 +55,13 @@ def test_report_has_the_accuracy_table_and_pictures(demo_run):
     out, summary = demo_run
     text = (out / "report.html").read_text()
     assert "Table 7.1" in text and "maximum deviation" in text
-    assert text.count("data:image/png;base64,") >= 3
+    assert text.count("data:image/png;base64,") >= 4 and "2D motion-vector path" in text
     acc = summary["accuracy"]
     assert acc["steps"] == SHORT.accuracy_substeps
     # the point seeded on the tail stays near its vertex over a few substeps even on coarse voxels
     assert 0 <= acc["max_error"] < SHORT.voxel_size
     names = [s["name"] for s in summary["stages"]]
-    assert names == ["scene", "export", "advect", "render", "preview", "accuracy", "report"]
+    assert names == ["scene", "export", "advect", "render", "preview", "accuracy", "compare-2d"]
     assert all(s["seconds"] >= 0 and s["peak_rss"] > 0 for s in summary["stages"])
 
 
@@ -70,7 +70,7 @@ def test_rerun_reuses_valid_stages(demo_run):
     before = (out / "frames" / "strokes.0001.png").stat().st_mtime_ns
     summary = run_demo(out, settings=SHORT, quiet=True)
     notes = {s["name"]: s["note"] for s in summary["stages"]}
-    assert notes["scene"] == "reused" and notes["advect"] == "reused" and notes["render"] == "reused"
+    assert notes["scene"] == notes["advect"] == notes["render"] == notes["compare-2d"] == "reused"
     assert notes["export"].startswith("0 written")
     assert (out / "frames" / "strokes.0001.png").stat().st_mtime_ns == before
 

@@ -57,6 +57,8 @@ class DemoSettings:
     formats: tuple = ("png", "exr", "svg", "usd")
     preview_every: int = 1
     contact_every: int = 8
+    compare_2d: bool = True
+    compare_every: int = 24
 
     def check(self) -> None:
         if self.frames < 2:
@@ -279,11 +281,24 @@ def run_demo(out="demo_out", *, settings: DemoSettings | None = None, keyframe=N
     summary["accuracy"] = {k: (float(v) if isinstance(v, (float, np.floating)) else v)
                            for k, v in acc.items() if not isinstance(v, np.ndarray)}
 
-    # 6. report
-    with log.stage("report"):
-        pass
+    # 6. the 2D motion-vector path on the same key frame, for comparison
+    compare_png = None
+    if st.compare_2d:
+        with log.stage("compare-2d") as rec:
+            stamp = _Stamp(out / ".compare.stamp.json")
+            d = _digest("compare", stamp_of(result_path), key.read_bytes(), st.width, st.height, st.compare_every)
+            if stamp.matches(d, out / "compare_2d.png"):
+                compare_png = (out / "compare_2d.png").read_bytes()
+                rec.note = "reused"
+            else:
+                compare_png, inside2d = compare_2d(out, res, key, st, first=first, last=last, progress=progress)
+                stamp.write(d)
+                rec.note = f"{inside2d:.0%} of 2D point-samples inside the image"
+            say(f"compare   the 2D motion-vector path beside the 3D one: {out / 'compare_2d.png'}")
+
+    # 7. report (its own time is not in it)
     summary["stages"] = [asdict(s) for s in log.stages]
-    report_path = _write_report(out, log, summary, acc, sheet_png, summ)
+    report_path = _write_report(out, log, summary, acc, sheet_png, summ, compare_png)
     summary["report"] = str(report_path)
     tmp = out / "summary.json.tmp"
     tmp.write_text(json.dumps(summary, indent=2, default=str))
@@ -365,7 +380,67 @@ def accuracy_test(cache, *, substeps: int = 1250, start_frame: float = 1.0, vert
             "steps": steps}
 
 
-def _write_report(out: Path, log: StageLog, summary: dict, acc: dict, sheet_png: bytes, summ) -> Path:
+def _demo_camera(time_code: float):
+    """The demo camera from the scene's analytic track (defined at any time code)."""
+    from . import scenes
+    from .camera import Camera
+
+    lens = scenes.CAMERA_LENS
+    return Camera(scenes.camera_matrix(time_code), focal_length=lens["focalLength"],
+                  horizontal_aperture=lens["horizontalAperture"], vertical_aperture=lens["verticalAperture"],
+                  clipping_range=lens["clippingRange"])
+
+
+def compare_2d(out: Path, res3d, key: Path, st: DemoSettings, *, first: int, last: int, progress: bool):
+    """The thesis's 2D path (section 4.1) on the demo: motion-vector images of the bird, imported as a
+    one-layer field, the same key frame advected through it, shown beside the 3D result.
+
+    Returns ``(side-by-side PNG bytes, fraction of 2D point-samples inside the image)``.
+    """
+    from . import scenes
+    from .motion2d import import_motion_vectors, render_motion_vectors, write_motion_vectors
+    from .preview import contact_sheet, thumbnail
+    from .render import display_list, rasterize
+    from .result import advect_keyframe
+
+    w2, h2 = max(2, st.width // 2), max(2, st.height // 2)
+    mvdir = out / "mv2d"
+    mvdir.mkdir(exist_ok=True)
+    tris = scenes.bird_mesh().triangles
+    it = range(first, last + 1)
+    if progress:
+        from tqdm import tqdm
+        it = tqdm(it, desc="motion vectors", unit="frame")
+    for f in it:
+        mv, z = render_motion_vectors(scenes.bird_points(f), scenes.bird_points(f + 1), tris,
+                                      _demo_camera(f), _demo_camera(f + 1), w2, h2)
+        write_motion_vectors(mvdir / f"mv.{f:04d}.exr", mv, z)
+    import_motion_vectors(str(mvdir / "mv.%04d.exr"), out / "cache2d", fps=res3d.fps, frames=(first, last))
+    res2 = advect_keyframe(out / "cache2d", key, None, key_frame=first, frames=(first, last))
+    f3 = {int(round(fr)): (t, ss) for fr, t, ss in res3d.frame_list()}
+    f2 = {int(round(fr)): (t, ss) for fr, t, ss in res2.frame_list()}
+    occ = res3d.occluders()
+    tiles = []
+    for f in range(first, last + 1, max(1, st.compare_every)):
+        if f not in f3 or f not in f2:
+            continue
+        t, ss = f3[f]
+        cam = res3d.camera.at(t)
+        top = rasterize(display_list(ss, cam, st.width, st.height, occluder=occ(t)), st.width, st.height)
+        tiles.append(thumbnail(_over(top, bird_plate(f, cam, st.width, st.height)), max_width=w2))
+        t2, ss2 = f2[f]
+        top2 = rasterize(display_list(ss2, res2.camera.at(t2), w2, h2), w2, h2)
+        tiles.append(thumbnail(_over(top2, bird_plate(f, _demo_camera(f), w2, h2)), max_width=w2))
+    sheet = out / "compare_2d.png"
+    # tiles must share one size: thumbnails of the 3D frames may differ by a pixel from the 2D ones
+    hh = min(t.shape[0] for t in tiles)
+    ww = min(t.shape[1] for t in tiles)
+    contact_sheet([t[:hh, :ww] for t in tiles], sheet, columns=2)
+    return sheet.read_bytes(), float(np.asarray(res2.inside).mean())
+
+
+def _write_report(out: Path, log: StageLog, summary: dict, acc: dict, sheet_png: bytes, summ,
+                  compare_png: bytes | None = None) -> Path:
     from . import report
 
     first = Path(out / "frames" / "strokes.0001.png")
@@ -380,6 +455,15 @@ def _write_report(out: Path, log: StageLog, summary: dict, acc: dict, sheet_png:
          + report.image_fragment(report.error_plot_png(acc["times"], acc["error"], box=acc["box"]),
                                  "error over time")),
         ("Time and peak memory per stage", report.stages_fragment(log)),
+    ]
+    if compare_png is not None:
+        sections.append(("The 2D motion-vector path beside the 3D one",
+                         "<p>Left: vdbflow's 3D path. Right: the same key frame advected through the bird's "
+                         "screen-space motion vectors (thesis section 4.1), one motion per pixel, every "
+                         f"{summary['settings']['compare_every']} frames. The 2D path has no depth: the far "
+                         "wing's contrail follows whatever surface is in front of it, lines cannot be ordered "
+                         "and motion stops at the image's edge.</p>" + report.image_fragment(compare_png, "2D vs 3D")))
+    sections += [
         ("Bytes on disk", report.disk_fragment(summ.bytes_on_disk, summ.dense_bytes, summ.files)),
     ]
     if first.exists():
