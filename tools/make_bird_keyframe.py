@@ -1,10 +1,11 @@
 """Regenerate data/bird_contrails.svg: the demo's key frame at frame 1.
 
-Three contrails trail the bird's wing tips and tail tip, drawn as cubic
-Béziers on a 960x540 canvas. The far (right) wing's contrail carries an
-explicit ``data-depth`` (its tip is hidden behind the body from the camera, so a
-ray through its pixels would land on the near wing); the other two are lifted
-onto the motion field. Run: ``.venv/bin/python tools/make_bird_keyframe.py``.
+Three contrails trail the bird's wing tips and tail tip on a 960x540 canvas,
+drawn where an animator would draw them: along the path each tip took over the
+last 0.3 s (a smooth cubic Bézier through it, as seen from the camera at frame
+1). The wing contrails carry an explicit ``data-depth`` (the far wing's tip is
+hidden behind the body, and a ray through a wing contrail's pixels would land on
+the body or the near wing); the tail's is lifted onto the motion field. Run: ``.venv/bin/python tools/make_bird_keyframe.py``.
 """
 
 from __future__ import annotations
@@ -27,42 +28,52 @@ def camera(tc: float) -> Camera:
                   clipping_range=lens["clippingRange"])
 
 
-def tips(tc: float):
+def tip_indices(tc: float) -> dict:
+    """Per contrail, the vertex farthest from the body centre (the wing tips, the tail tip)."""
     mesh = scenes.bird_mesh()
     pts = scenes.bird_points(tc)
     o = mesh.offsets
     centre = pts[: o[1]].mean(axis=0)
-    out = {}
-    for name, a, b in (("wing_l", o[1], o[2]), ("wing_r", o[2], o[3]), ("tail", o[3], o[4])):
-        i = a + int(np.linalg.norm(pts[a:b] - centre, axis=1).argmax())
-        out[name] = pts[i]
-    return out
+    return {name: a + int(np.linalg.norm(pts[a:b] - centre, axis=1).argmax())
+            for name, a, b in (("wing_l", o[1], o[2]), ("wing_r", o[2], o[3]), ("tail", o[3], o[4]))}
 
 
-def trail(x0: float, y0: float, length: float, wave: float) -> str:
-    """A two-segment cubic trailing to the right with a gentle S-wave."""
-    L = length
-    p = [(x0, y0), (x0 + 0.18 * L, y0 - wave), (x0 + 0.32 * L, y0 - wave), (x0 + 0.5 * L, y0),
-         (x0 + 0.68 * L, y0 + wave), (x0 + 0.82 * L, y0 + wave), (x0 + L, y0 + 0.3 * wave)]
+def past_path(cam: Camera, vertex: int, seconds: float, samples: int = 9):
+    """Pixels and camera depths of where ``vertex`` was over the last ``seconds`` before FRAME."""
+    tcs = FRAME - np.linspace(0.0, seconds * scenes.FPS, samples)
+    pts = np.array([scenes.bird_points(t)[vertex] for t in tcs])
+    px = cam.world_to_pixel(pts, W, H)
+    px = px[0] if isinstance(px, tuple) else px
+    return np.asarray(px), -cam.world_to_camera_points(pts)[:, 2]
+
+
+def bezier_through(px: np.ndarray) -> str:
+    """A smooth cubic Bezier path through the points (Catmull-Rom tangents)."""
+    p = np.asarray(px, float)
+    ext = np.concatenate([2 * p[:1] - p[1:2], p, 2 * p[-1:] - p[-2:-1]])
     f = lambda q: f"{q[0]:.1f},{q[1]:.1f}"
-    return f"M {f(p[0])} C {f(p[1])} {f(p[2])} {f(p[3])} C {f(p[4])} {f(p[5])} {f(p[6])}"
+    d = [f"M {f(p[0])}"]
+    for i in range(len(p) - 1):
+        c1 = p[i] + (ext[i + 2] - ext[i]) / 6
+        c2 = p[i + 1] - (ext[i + 3] - ext[i + 1]) / 6
+        d.append(f"C {f(c1)} {f(c2)} {f(p[i + 1])}")
+    return " ".join(d)
 
 
 def main() -> None:
     cam = camera(FRAME)
-    t = tips(FRAME)
-    px = {k: cam.world_to_pixel(v[None], W, H) for k, v in t.items()}
-    px = {k: (v[0] if isinstance(v, tuple) else v)[0] for k, v in px.items()}
-    depth_r = float(-cam.world_to_camera_points(t["wing_r"][None])[0, 2])
-    strokes = [
-        ("contrail_wing_l", px["wing_l"], 190, 8, "#e8f4ff", 4.0, ""),
-        ("contrail_wing_r", px["wing_r"], 170, 6, "#c9e2ff", 3.5, f' data-depth="{depth_r:.3f}"'),
-        ("contrail_tail", px["tail"], 200, 6, "#ffe2b8", 3.0, ""),
-    ]
-    body = "\n".join(
-        f'  <path id="{name}" d="{trail(x, y, L, w)}" fill="none" stroke="{c}" stroke-width="{sw}" '
-        f'stroke-linecap="round"{extra}/>'
-        for name, (x, y), L, w, c, sw, extra in strokes)
+    tips = tip_indices(FRAME)
+    # (name, vertex, seconds of trail, colour, width, explicit depth?)
+    spec = [("contrail_wing_l", "wing_l", 0.3, "#e8f4ff", 4.0, True),
+            ("contrail_wing_r", "wing_r", 0.3, "#c9e2ff", 3.5, True),
+            ("contrail_tail", "tail", 0.3, "#ffe2b8", 3.0, False)]
+    paths = []
+    for name, part, secs, colour, width, explicit in spec:
+        px, depth = past_path(cam, tips[part], secs)
+        extra = f' data-depth="{float(np.mean(depth)):.3f}"' if explicit else ""
+        paths.append(f'  <path id="{name}" d="{bezier_through(px)}" fill="none" stroke="{colour}" '
+                     f'stroke-width="{width}" stroke-linecap="round"{extra}/>')
+    body = "\n".join(paths)
     svg = (f'<svg xmlns="http://www.w3.org/2000/svg" width="{W}" height="{H}" viewBox="0 0 {W} {H}" '
            f'data-frame="{FRAME:g}">\n'
            f'  <title>vdbflow demo key frame: contrails at frame {FRAME:g}</title>\n{body}\n</svg>\n')
