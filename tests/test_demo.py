@@ -13,7 +13,7 @@ import pytest
 from vdbflow.demo import DemoSettings, run_demo
 
 SHORT = DemoSettings(frames=6, preroll=2, substeps=2, voxel_size=1.0, width=320, height=180, accuracy_substeps=8,
-                     contact_every=2)
+                     accuracy_voxel_size=0.5, contact_every=2)
 
 
 @pytest.fixture(scope="module")
@@ -30,7 +30,7 @@ def test_every_output_is_written(demo_run):
         assert len(sorted(frames.glob(f"strokes.*.{ext}"))) == SHORT.frames, ext
     assert (frames / "strokes.usda").is_file()
     for name in ("contact_sheet.png", "compare_2d.png", "cache2d/motion.json", "preview.gif", "report.html", "summary.json", "result.npz",
-                 "accuracy.npz", "cache/motion.json", "cache/motion.usda", "scene/bird.usda"):
+                 "accuracy.npz", "cache/motion.json", "cache/motion.usda", "scene/bird.usdc"):
         assert (out / name).is_file(), name
     assert len(list((out / "cache").rglob("*.vdb"))) == (SHORT.preroll + SHORT.frames) * SHORT.substeps
     assert json.loads((out / "summary.json").read_text())["report"] == str(out / "report.html")
@@ -58,6 +58,9 @@ def test_report_has_the_accuracy_table_and_pictures(demo_run):
     assert text.count("data:image/png;base64,") >= 4 and "2D motion-vector path" in text
     acc = summary["accuracy"]
     assert acc["steps"] == SHORT.accuracy_substeps
+    assert acc["voxel_size"] == 0.5 and acc["demo_cache"]["voxel_size"] == 1.0
+    assert (out / "cache_accuracy" / "motion.json").is_file()
+    assert "Through the demo's own cache (voxel size 1, which the strokes use)" in text
     # the point seeded on the tail stays near its vertex over a few substeps even on coarse voxels
     assert 0 <= acc["max_error"] < SHORT.voxel_size
     names = [s["name"] for s in summary["stages"]]

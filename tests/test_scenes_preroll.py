@@ -25,3 +25,14 @@ def test_preroll_samples_the_same_analytic_motion(tmp_path):
 def test_negative_preroll_is_rejected(tmp_path):
     with pytest.raises(ValueError, match="preroll"):
         scenes.write_bird_scene(tmp_path / "b.usda", frames=3, preroll=-1)
+
+
+def test_substep_samples(tmp_path):
+    from pxr import Usd, UsdGeom
+
+    path = scenes.write_bird_scene(tmp_path / "b.usdc", frames=2, preroll=1, samples_per_frame=4)
+    stage = Usd.Stage.Open(str(path))
+    attr = UsdGeom.Mesh(stage.GetPrimAtPath("/bird/body")).GetPointsAttr()
+    assert attr.GetTimeSamples() == [0.0, 0.25, 0.5, 0.75, 1.0, 1.25, 1.5, 1.75, 2.0]
+    np.testing.assert_allclose(np.asarray(attr.Get(1.25), np.float64),
+                               scenes.bird_points(1.25)[: scenes.bird_mesh().offsets[1]], atol=1e-4)

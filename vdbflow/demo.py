@@ -52,6 +52,8 @@ class DemoSettings:
     width: int = 960
     height: int = 540
     accuracy_substeps: int = 1250
+    #: the Table 7.1 test runs through a second, finer cache of just its frames (None: the demo cache)
+    accuracy_voxel_size: float | None = 0.25
     window_max_age: int | None = None
     inset_voxels: float = 2.0
     formats: tuple = ("png", "exr", "svg", "usd")
@@ -196,14 +198,15 @@ def run_demo(out="demo_out", *, settings: DemoSettings | None = None, keyframe=N
     summary: dict = {"settings": asdict(st)}
 
     # 1. scene
-    scene = out / "scene" / "bird.usda"
+    scene = out / "scene" / "bird.usdc"
     with log.stage("scene") as rec:
         stamp = _Stamp(out / "scene" / ".stamp.json")
-        d = _digest("scene", st.frames, st.preroll, Path(scenes.__file__).read_bytes())
+        d = _digest("scene", st.frames, st.preroll, st.substeps, Path(scenes.__file__).read_bytes())
         if stamp.matches(d, scene):
             rec.note = "reused"
         else:
-            scenes.write_bird_scene(scene, frames=st.frames, preroll=st.preroll)
+            # baked at every substep, as a DCC would bake it for a motion export
+            scenes.write_bird_scene(scene, frames=st.frames, preroll=st.preroll, samples_per_frame=st.substeps)
             stamp.write(d)
         say(f"scene     {scene} ({st.frames} frames at {scenes.FPS:g} fps){' [reused]' if rec.note else ''}")
 
@@ -274,9 +277,21 @@ def run_demo(out="demo_out", *, settings: DemoSettings | None = None, keyframe=N
 
     # 5. accuracy
     with log.stage("accuracy") as rec:
-        acc = accuracy_test(cache, substeps=st.accuracy_substeps, start_frame=first)
+        acc_demo = accuracy_test(cache, substeps=st.accuracy_substeps, start_frame=first)
+        acc_demo["voxel_size"] = st.voxel_size
+        acc = acc_demo
+        if st.accuracy_voxel_size is not None and st.accuracy_voxel_size != st.voxel_size:
+            acc_last = min(last, first + int(math.ceil(st.accuracy_substeps / st.substeps)))
+            fine = export_stage(scene, out / "cache_accuracy", voxel_size=st.accuracy_voxel_size,
+                                substeps=st.substeps, frames=(first - st.preroll, acc_last), progress=progress)
+            acc = accuracy_test(fine.cache_dir, substeps=st.accuracy_substeps, start_frame=first)
+            acc["voxel_size"] = st.accuracy_voxel_size
+            rec.note = f"fine cache {fine.written} written, {fine.kept} kept"
+        acc["demo_cache"] = {k: acc_demo[k] for k in ("max_error", "percent", "voxel_size")}
         np.savez(out / "accuracy.npz", **{k: v for k, v in acc.items() if isinstance(v, np.ndarray)})
-        say(f"accuracy  max deviation {acc['max_error']:.4f} units over {acc['steps']} substeps = "
+        say(f"accuracy  demo cache (H = {st.voxel_size:g}): {acc_demo['percent']:.4f} % of the motion box",
+            detail=True)
+        say(f"accuracy  H = {acc['voxel_size']:g}: max deviation {acc['max_error']:.4f} units over {acc['steps']} substeps = "
             f"{acc['percent']:.4f} % of the {acc['box']:.1f}-unit motion box (thesis: 0.71 %)")
     summary["accuracy"] = {k: (float(v) if isinstance(v, (float, np.floating)) else v)
                            for k, v in acc.items() if not isinstance(v, np.ndarray)}
@@ -452,6 +467,11 @@ def _write_report(out: Path, log: StageLog, summary: dict, acc: dict, sheet_png:
         ("Vertex tracking accuracy (thesis Table 7.1)",
          report.accuracy_fragment(vertex_final=acc["vertex"][-1], point_final=acc["advected"][-1],
                                   max_error=acc["max_error"], box=acc["box"], steps=acc["steps"])
+         + (f"<p>Through a cache of voxel size {acc['voxel_size']:g} exported from the same scene for these "
+            f"frames. Through the demo's own cache (voxel size {acc['demo_cache']['voxel_size']:g}, which the "
+            f"strokes use) the maximum deviation is {acc['demo_cache']['max_error']:.4f} units = "
+            f"{acc['demo_cache']['percent']:.4f} % of the box.</p>"
+            if acc["demo_cache"]["voxel_size"] != acc["voxel_size"] else "")
          + report.image_fragment(report.error_plot_png(acc["times"], acc["error"], box=acc["box"]),
                                  "error over time")),
         ("Time and peak memory per stage", report.stages_fragment(log)),

@@ -282,14 +282,17 @@ CAMERA_LENS = {"focalLength": 35.0, "horizontalAperture": 36.0, "verticalApertur
                "clippingRange": (1.0, 2000.0)}
 
 
-def write_bird_scene(path, *, frames: int = FRAMES, preroll: int = 0) -> Path:
+def write_bird_scene(path, *, frames: int = FRAMES, preroll: int = 0, samples_per_frame: int = 1) -> Path:
     """Write the bird scene to a USD file (``.usda``/``.usdc``/``.usd``) atomically; returns its path.
 
     Points of the four prims are time-sampled at frames ``1 - preroll..frames``
     (world space, no xform animation), the camera's ``xformOp:transform``
     likewise.  ``preroll`` frames of flight before frame 1 let a history
     window start with the bird's wake already in it; the stage's start time
-    code is then ``1 - preroll``.
+    code is then ``1 - preroll``.  ``samples_per_frame`` > 1 writes that many
+    time samples per frame (time codes ``f + s / samples_per_frame``, the last
+    frame whole), as a DCC baking geometry at substeps does, so an export at
+    those substeps needs no interpolation between frames.
     """
     from pxr import Gf, Sdf, Usd, UsdGeom, Vt
 
@@ -300,6 +303,9 @@ def write_bird_scene(path, *, frames: int = FRAMES, preroll: int = 0) -> Path:
         raise ValueError("the bird scene needs at least 2 frames")
     if preroll < 0:
         raise ValueError("the bird scene's preroll must be >= 0 frames")
+    spf = int(samples_per_frame)
+    if spf < 1:
+        raise ValueError("the bird scene needs at least 1 sample per frame")
     mesh = bird_mesh()
     layer_fmt = path.suffix
     stage = Usd.Stage.CreateInMemory("bird" + (layer_fmt if layer_fmt in (".usda", ".usdc") else ".usda"))
@@ -324,7 +330,9 @@ def write_bird_scene(path, *, frames: int = FRAMES, preroll: int = 0) -> Path:
     cam.CreateVerticalApertureAttr().Set(CAMERA_LENS["verticalAperture"])
     cam.CreateClippingRangeAttr().Set(Gf.Vec2f(*CAMERA_LENS["clippingRange"]))
     cam_op = cam.AddTransformOp()
-    for f in range(FIRST_FRAME - preroll, FIRST_FRAME + frames):
+    n_codes = (frames + preroll - 1) * spf + 1
+    for f in (FIRST_FRAME - preroll) + np.arange(n_codes) / spf:
+        f = float(f)
         pts = bird_points(f)
         for (m, attr, ext), a, b in zip(meshes, mesh.offsets[:-1], mesh.offsets[1:]):
             sub = pts[a:b]
