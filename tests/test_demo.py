@@ -73,7 +73,9 @@ def test_rerun_reuses_valid_stages(demo_run):
     before = (out / "frames" / "strokes.0001.png").stat().st_mtime_ns
     summary = run_demo(out, settings=SHORT, quiet=True)
     notes = {s["name"]: s["note"] for s in summary["stages"]}
-    assert notes["scene"] == notes["advect"] == notes["render"] == notes["compare-2d"] == "reused"
+    for stage in ("scene", "advect", "render", "preview", "accuracy", "compare-2d"):
+        assert notes[stage] == "reused", stage
+    assert summary["accuracy"]["voxel_size"] == 0.5
     assert notes["export"].startswith("0 written")
     assert (out / "frames" / "strokes.0001.png").stat().st_mtime_ns == before
 

@@ -272,27 +272,33 @@ def run_demo(out="demo_out", *, settings: DemoSettings | None = None, keyframe=N
             rec.note = ", ".join(f"{len(v)} {k}" for k, v in written.items())
         say(f"render    {len(flist)} frames in {frames_dir}{' [reused]' if rec.note == 'reused' else ''}")
     with log.stage("preview") as rec:
-        sheet_png, preview = _previews(out, res, flist, st, progress=progress)
-        say(f"preview   {out / 'contact_sheet.png'}, {preview.name}")
+        stamp = _Stamp(out / ".preview.stamp.json")
+        d = _digest("preview", stamp_of(result_path), st.width, st.height, st.preview_every, st.contact_every)
+        preview = out / "preview.gif"
+        if stamp.matches(d, out / "contact_sheet.png", preview):
+            sheet_png = (out / "contact_sheet.png").read_bytes()
+            rec.note = "reused"
+        else:
+            sheet_png, preview = _previews(out, res, flist, st, progress=progress)
+            stamp.write(d)
+        say(f"preview   {out / 'contact_sheet.png'}, {preview.name}{' [reused]' if rec.note else ''}")
 
     # 5. accuracy
     with log.stage("accuracy") as rec:
-        acc_demo = accuracy_test(cache, substeps=st.accuracy_substeps, start_frame=first)
-        acc_demo["voxel_size"] = st.voxel_size
-        acc = acc_demo
-        if st.accuracy_voxel_size is not None and st.accuracy_voxel_size != st.voxel_size:
-            acc_last = min(last, first + int(math.ceil(st.accuracy_substeps / st.substeps)))
-            fine = export_stage(scene, out / "cache_accuracy", voxel_size=st.accuracy_voxel_size,
-                                substeps=st.substeps, frames=(first - st.preroll, acc_last), progress=progress)
-            acc = accuracy_test(fine.cache_dir, substeps=st.accuracy_substeps, start_frame=first)
-            acc["voxel_size"] = st.accuracy_voxel_size
-            rec.note = f"fine cache {fine.written} written, {fine.kept} kept"
-        acc["demo_cache"] = {k: acc_demo[k] for k in ("max_error", "percent", "voxel_size")}
-        np.savez(out / "accuracy.npz", **{k: v for k, v in acc.items() if isinstance(v, np.ndarray)})
-        say(f"accuracy  demo cache (H = {st.voxel_size:g}): {acc_demo['percent']:.4f} % of the motion box",
-            detail=True)
-        say(f"accuracy  H = {acc['voxel_size']:g}: max deviation {acc['max_error']:.4f} units over {acc['steps']} substeps = "
-            f"{acc['percent']:.4f} % of the {acc['box']:.1f}-unit motion box (thesis: 0.71 %)")
+        stamp = _Stamp(out / ".accuracy.stamp.json")
+        d = _digest("accuracy", (cache / "motion.json").read_bytes(), st.accuracy_substeps,
+                    st.accuracy_voxel_size, Path(__file__).read_bytes())
+        if stamp.matches(d, out / "accuracy.npz", out / "accuracy.json"):
+            acc = json.loads((out / "accuracy.json").read_text())
+            with np.load(out / "accuracy.npz") as z:
+                acc.update({k: z[k] for k in z.files})
+            rec.note = "reused"
+        else:
+            acc = _accuracy_stage(out, scene, cache, st, first=first, last=last, progress=progress, rec=rec,
+                                  say=say, export_stage=export_stage)
+            stamp.write(d)
+        say(f"accuracy  H = {acc['voxel_size']:g}: max deviation {acc['max_error']:.4f} units over {acc['steps']} "
+            f"substeps = {acc['percent']:.4f} % of the {acc['box']:.1f}-unit motion box (thesis: 0.71 %)")
     summary["accuracy"] = {k: (float(v) if isinstance(v, (float, np.floating)) else v)
                            for k, v in acc.items() if not isinstance(v, np.ndarray)}
 
@@ -320,6 +326,33 @@ def run_demo(out="demo_out", *, settings: DemoSettings | None = None, keyframe=N
     os.replace(tmp, out / "summary.json")
     say(f"report    {report_path}  (total {log.total_seconds:.1f} s)")
     return summary
+
+
+def _accuracy_stage(out: Path, scene: Path, cache: Path, st: DemoSettings, *, first: int, last: int,
+                    progress: bool, rec, say, export_stage) -> dict:
+    """Table 7.1 through the demo cache and, when asked, a finer cache of the test's frames."""
+    acc_demo = accuracy_test(cache, substeps=st.accuracy_substeps, start_frame=first)
+    acc_demo["voxel_size"] = st.voxel_size
+    acc = acc_demo
+    if st.accuracy_voxel_size is not None and st.accuracy_voxel_size != st.voxel_size:
+        acc_last = min(last, first + int(math.ceil(st.accuracy_substeps / st.substeps)))
+        fine = export_stage(scene, out / "cache_accuracy", voxel_size=st.accuracy_voxel_size,
+                            substeps=st.substeps, frames=(first - st.preroll, acc_last), progress=progress)
+        acc = accuracy_test(fine.cache_dir, substeps=st.accuracy_substeps, start_frame=first)
+        acc["voxel_size"] = st.accuracy_voxel_size
+        rec.note = f"fine cache {fine.written} written, {fine.kept} kept"
+    acc["demo_cache"] = {k: acc_demo[k] for k in ("max_error", "percent", "voxel_size")}
+    with open(out / "accuracy.npz.tmp", "wb") as f:
+        np.savez(f, **{k: v for k, v in acc.items() if isinstance(v, np.ndarray)})
+    os.replace(out / "accuracy.npz.tmp", out / "accuracy.npz")
+    say(f"accuracy  demo cache (H = {st.voxel_size:g}): {acc_demo['percent']:.4f} % of the motion box",
+        detail=True)
+    scalars = {k: (float(v) if isinstance(v, (float, np.floating)) else v)
+               for k, v in acc.items() if not isinstance(v, np.ndarray)}
+    tmp = out / "accuracy.json.tmp"
+    tmp.write_text(json.dumps(scalars, default=float))
+    os.replace(tmp, out / "accuracy.json")
+    return acc
 
 
 def stamp_of(path: Path) -> str:
