@@ -1,16 +1,19 @@
 """vdbflow: carry hand-drawn key-frame strokes through sparse OpenVDB velocity fields.
 
-Layers, in dependency order (a module imports only from layers before it):
+Layers, in dependency order (a module imports only from its own layer or those before it):
 
-1. ``errors``, ``limits``              -- the error root and the memory cap
-2. ``transform``, ``grid``             -- value types: Transform, SparseGrid
-3. ``vdb``                             -- the .vdb file codec (numpy + zlib + blosc)
-4. ``sample``                          -- trilinear sampling on the leaf atlas
-5. ``integrate``, ``window``, ``sequence`` -- RK integrators, history window, streamed sequences
-6. ``export``, ``scenes``               -- mesh motion -> velocity cache, the demo scene
-7. ``camera``, ``strokes``, ``keyframes`` -- cameras, NURBS strokes, key-frame input
-8. ``render``, ``usd_curves``, ``report`` -- outputs
-9. ``cli``, ``commands``               -- the ``vdbflow`` command
+1. ``errors``, ``limits``                       -- the error root and the memory cap
+2. ``transform``, ``grid``                      -- value types: Transform, SparseGrid
+3. ``vdb``, ``manifest``                        -- the .vdb codec (numpy + zlib + blosc), motion.json
+4. ``sampling``                                 -- BoxSampler-exact sampling on the leaf atlas
+5. ``integrate``, ``window``, ``sequence``, ``inbetweening`` -- RK integrators, history window,
+                                                   streamed sequences, two-key in-betweens
+6. ``export``, ``scenes``, ``manifest_usd``     -- mesh motion -> velocity cache, the demo scene
+7. ``camera``, ``strokes``, ``keyframes``, ``lift``, ``render_oiio`` -- cameras, NURBS strokes,
+                                                   key-frame input, depth lifting, image files
+8. ``render``, ``svg_out``, ``usd_curves``, ``preview``, ``motion2d``, ``result``, ``report``
+                                                -- outputs, the 2D path, advected results, reports
+9. ``demo``, ``cli``, ``clidoc``, ``commands``  -- the demo and the ``vdbflow`` command
 
 Adapters that import ``pxr``, ``OpenImageIO`` or ``openvdb`` live at the edge
 (``*_usd``, ``*_oiio`` modules); the core never imports them.  Public names are
