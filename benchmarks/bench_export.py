@@ -1,7 +1,7 @@
 """Export throughput on the demo bird at the demo settings, peak memory, and the rasterization
 against OpenVDB's C++ meshToUnsignedDistanceField on the same mesh.
 
-    .venv/bin/python benchmarks/bench_export.py [--frames 144] [--voxel-size 0.75] [--substeps 10]
+    .venv/bin/python benchmarks/bench_export.py [--frames 144] [--voxel-size 0.5] [--substeps 10]
 
 The whole export (positions, central differences, band rasterization with
 nearest-surface velocities, averaging dilation, leaf atlas, blosc .vdb writing,

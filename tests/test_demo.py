@@ -96,3 +96,10 @@ def test_demo_cli_bad_size_is_a_clean_error(tmp_path):
     r = subprocess.run([str(exe), "demo", "--out", str(tmp_path), "--size", "big"], capture_output=True, text=True)
     assert r.returncode == 1
     assert r.stderr.startswith("error: --size") and "Traceback" not in r.stderr
+
+
+def test_demo_defaults_are_the_documented_scene_settings():
+    from vdbflow import scenes
+
+    d = DemoSettings()
+    assert (d.voxel_size, d.substeps, d.frames) == (scenes.DEMO_VOXEL_SIZE, scenes.DEMO_SUBSTEPS, scenes.FRAMES)

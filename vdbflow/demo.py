@@ -47,8 +47,8 @@ class DemoSettings:
 
     frames: int = 144
     preroll: int = 12
-    substeps: int = 10
-    voxel_size: float = 0.5
+    substeps: int = 10  # scenes.DEMO_SUBSTEPS
+    voxel_size: float = 0.5  # scenes.DEMO_VOXEL_SIZE
     width: int = 960
     height: int = 540
     accuracy_substeps: int = 1250

@@ -41,7 +41,7 @@ DURATION = 6.0  # seconds of flight the path is laid out over
 PRIMS = ("/bird/body", "/bird/wing_l", "/bird/wing_r", "/bird/tail")
 CAMERA = "/camera"
 #: the demo's export settings (``benchmarks/bench_export.py`` measures them)
-DEMO_VOXEL_SIZE = 0.75
+DEMO_VOXEL_SIZE = 0.5
 DEMO_SUBSTEPS = 10
 
 _BODY_LEN = 14.0
