@@ -29,3 +29,10 @@ def sample_files():
     files = sorted(SAMPLES.glob("*.vdb"))
     assert files, f"no sample .vdb files in {SAMPLES}"
     return files
+
+
+def pytest_terminal_summary(terminalreporter, exitstatus, config):
+    """Say how many libopenvdb cross-checks ran, so CI logs show they were not skipped."""
+    ran = [r for r in terminalreporter.stats.get("passed", []) if "pyopenvdb" in r.keywords]
+    failed = [r for r in terminalreporter.stats.get("failed", []) if "pyopenvdb" in r.keywords]
+    terminalreporter.write_line(f"libopenvdb (pyopenvdb) cross-checks: {len(ran)} passed, {len(failed)} failed")
