@@ -24,18 +24,14 @@ from vdbflow import SparseGrid, Transform
 from vdbflow.integrate import advect_points
 
 HERE = pathlib.Path(__file__).resolve().parent
-PEER_SRC = HERE / "peers" / "point_advect.cpp"
-BUILD = HERE / "build"
-PEER = BUILD / "point_advect"
+sys.path.insert(0, str(HERE))
+import _peer  # noqa: E402  (benchmarks/_peer.py)
+
+PEER = _peer.BUILD / "point_advect"
 
 
 def build_peer() -> pathlib.Path:
-    BUILD.mkdir(exist_ok=True)
-    if not PEER.exists() or PEER.stat().st_mtime < PEER_SRC.stat().st_mtime:
-        cmd = ["g++", "-O3", "-std=c++17", str(PEER_SRC), "-lopenvdb", "-ltbb", "-lImath-3_1", "-o", str(PEER)]
-        print("compiling peer:", " ".join(cmd), flush=True)
-        subprocess.run(cmd, check=True)
-    return PEER
+    return _peer.build_peer("point_advect")
 
 
 def swirl_grid(radius_vox: int, voxel: float) -> SparseGrid:

@@ -21,18 +21,14 @@ import time
 import numpy as np
 
 HERE = pathlib.Path(__file__).resolve().parent
-BUILD = HERE / "build"
-PEER_SRC = HERE / "peers" / "export_peer.cpp"
-PEER = BUILD / "export_peer"
+sys.path.insert(0, str(HERE))
+import _peer  # noqa: E402  (benchmarks/_peer.py)
+
+PEER = _peer.BUILD / "export_peer"
 
 
 def build_peer() -> pathlib.Path:
-    BUILD.mkdir(exist_ok=True)
-    if not PEER.exists() or PEER.stat().st_mtime < PEER_SRC.stat().st_mtime:
-        cmd = ["g++", "-O3", "-std=c++17", str(PEER_SRC), "-lopenvdb", "-ltbb", "-lImath-3_1", "-o", str(PEER)]
-        print("compiling", " ".join(cmd), file=sys.stderr)
-        subprocess.run(cmd, check=True)
-    return PEER
+    return _peer.build_peer("export_peer")
 
 
 def bird_band(voxel_size: float):

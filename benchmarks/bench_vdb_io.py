@@ -30,18 +30,14 @@ from vdbflow import SparseGrid, Transform
 from vdbflow.vdb import read_grid, write_grids
 
 HERE = pathlib.Path(__file__).resolve().parent
-PEER_SRC = HERE / "peers" / "vdb_read_walk.cpp"
-BUILD = HERE / "build"
-PEER = BUILD / "vdb_read_walk"
+sys.path.insert(0, str(HERE))
+import _peer  # noqa: E402  (benchmarks/_peer.py)
+
+PEER = _peer.BUILD / "vdb_read_walk"
 
 
 def build_peer() -> pathlib.Path:
-    BUILD.mkdir(exist_ok=True)
-    if not PEER.exists() or PEER.stat().st_mtime < PEER_SRC.stat().st_mtime:
-        cmd = ["g++", "-O3", "-std=c++17", str(PEER_SRC), "-lopenvdb", "-ltbb", "-lImath-3_1", "-o", str(PEER)]
-        print("compiling peer:", " ".join(cmd), flush=True)
-        subprocess.run(cmd, check=True)
-    return PEER
+    return _peer.build_peer("vdb_read_walk")
 
 
 def band_grid(radius: int, half_width: float = 4.0) -> SparseGrid:
