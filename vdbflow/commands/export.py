@@ -5,16 +5,9 @@ from __future__ import annotations
 import argparse
 
 from ..errors import ExportError
+from . import frame_range
 
 HELP = "export the motion of animated USD meshes as a sparse velocity cache (one .vdb per substep)"
-
-
-def _frames(text: str) -> tuple[int, int]:
-    try:
-        a, b = text.split(":")
-        return int(a), int(b)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected FIRST:LAST frames, e.g. 1:144, got {text!r}") from None
 
 
 def _origin(text: str) -> tuple[float, float, float]:
@@ -32,7 +25,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", required=True, metavar="CACHE", help="cache folder (created; re-running resumes)")
     p.add_argument("--voxel-size", type=float, required=True, metavar="H", help="voxel edge in world units")
     p.add_argument("--substeps", type=int, default=10, metavar="N", help="substeps per frame (default 10)")
-    p.add_argument("--frames", type=_frames, metavar="A:B", help="frame range, inclusive (default: all)")
+    p.add_argument("--frames", type=frame_range, metavar="A:B", help="frame range, inclusive (default: all)")
     p.add_argument("--prims", metavar="PATTERNS",
                    help="comma-separated prim path patterns (fnmatch; a pattern selects its descendants); "
                         "default: every animated point-based prim")

@@ -4,15 +4,9 @@ from __future__ import annotations
 
 import argparse
 
+from . import frame_range
+
 HELP = "turn screen-space motion-vector EXRs into a one-layer 2D motion cache (the 2D path, for comparison)"
-
-
-def _frames(text: str) -> tuple[int, int]:
-    try:
-        a, b = text.split(":")
-        return int(a), int(b)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected FIRST:LAST frames, e.g. 1:144, got {text!r}") from None
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -20,7 +14,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="motion-vector images, with a frame placeholder: mv.%%04d.exr, mv.####.exr or mv.$F4.exr")
     p.add_argument("--out", required=True, metavar="CACHE", help="cache folder to write")
     p.add_argument("--fps", type=float, default=24.0, help="frames per second (default 24)")
-    p.add_argument("--frames", type=_frames, metavar="A:B", help="frame range, inclusive (default: every file)")
+    p.add_argument("--frames", type=frame_range, metavar="A:B", help="frame range, inclusive (default: every file)")
     p.add_argument("--channels", metavar="X,Y",
                    help="the two motion channels (default: motion.x/y, motionvector.x/y, mv.x/y, vel.x/y, x/y or R/G)")
     p.add_argument("--scale", type=float, default=1.0,
