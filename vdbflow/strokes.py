@@ -59,6 +59,21 @@ def _color(value, what: str) -> tuple[float, float, float]:
     return c
 
 
+def _positive_field(obj, name: str, message: str) -> None:
+    """Check that the optional field ``name`` of a frozen dataclass is None or a finite number > 0,
+    and store it as a float; else raise StrokeError(``message``, got ...)."""
+    value = getattr(obj, name)
+    if value is None:
+        return
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        v = math.nan
+    if not math.isfinite(v) or v <= 0:
+        raise StrokeError(f"{message}, got {value!r}")
+    object.__setattr__(obj, name, v)
+
+
 @dataclass(frozen=True)
 class StrokeStyle:
     """How a stroke is drawn.
@@ -106,16 +121,8 @@ class StrokeStyle:
         if not math.isfinite(w) or w < 0:
             raise StrokeError(f"stroke width must be a finite number >= 0, got {self.width!r}")
         object.__setattr__(self, "width", w)
-        if self.canvas_width is not None:
-            cw = float(self.canvas_width)
-            if not math.isfinite(cw) or cw <= 0:
-                raise StrokeError(f"canvas width must be positive, got {self.canvas_width!r}")
-            object.__setattr__(self, "canvas_width", cw)
-        if self.width_depth is not None:
-            wd = float(self.width_depth)
-            if not math.isfinite(wd) or wd <= 0:
-                raise StrokeError(f"width depth must be positive, got {self.width_depth!r}")
-            object.__setattr__(self, "width_depth", wd)
+        _positive_field(self, "canvas_width", "canvas width must be positive")
+        _positive_field(self, "width_depth", "width depth must be positive")
 
     def to_dict(self) -> dict:
         """A JSON-ready dict (the ``style`` object of the stroke file format)."""
@@ -358,16 +365,8 @@ class Stroke2D(_Curve):
         object.__setattr__(self, "closed", bool(self.closed))
         if not isinstance(self.style, StrokeStyle):
             raise StrokeError(f"stroke {self.name!r}: style must be a StrokeStyle")
-        if self.depth is not None:
-            z = float(self.depth)
-            if not math.isfinite(z) or z <= 0:
-                raise StrokeError(f"stroke {self.name!r}: depth must be a positive number, got {self.depth!r}")
-            object.__setattr__(self, "depth", z)
-        if self.depth_hint is not None:
-            z = float(self.depth_hint)
-            if not math.isfinite(z) or z <= 0:
-                raise StrokeError(f"stroke {self.name!r}: depth hint must be a positive number, got {self.depth_hint!r}")
-            object.__setattr__(self, "depth_hint", z)
+        _positive_field(self, "depth", f"stroke {self.name!r}: depth must be a positive number")
+        _positive_field(self, "depth_hint", f"stroke {self.name!r}: depth hint must be a positive number")
         try:
             cw, ch = (float(x) for x in self.canvas)
         except (TypeError, ValueError):
