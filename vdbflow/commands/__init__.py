@@ -12,3 +12,12 @@ def frame_range(text: str) -> tuple[int, int]:
         return int(a), int(b)
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected FIRST:LAST frames, e.g. 1:144, got {text!r}") from None
+
+
+def frame_span(text: str) -> tuple[float, float]:
+    """``A:B`` -> frames ``(A, B)``, fractional allowed (an argparse type)."""
+    try:
+        a, b = text.split(":")
+        return float(a), float(b)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected FIRST:LAST frames, e.g. 1:48, got {text!r}") from None

@@ -4,15 +4,9 @@ from __future__ import annotations
 
 import argparse
 
+from . import frame_span
+
 HELP = "lift a key-frame drawing into 3D and carry its control points through a motion cache"
-
-
-def _range(text: str) -> tuple[float, float]:
-    try:
-        a, b = text.split(":")
-        return float(a), float(b)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected FIRST:LAST frames, e.g. 1:48, got {text!r}") from None
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -31,7 +25,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="two-key blend weight (default smoothstep)")
     p.add_argument("--key-frame", type=float, metavar="F",
                    help="frame the drawing belongs to (default: its data-frame, else the cache's first frame)")
-    p.add_argument("--frames", type=_range, metavar="A:B", help="frames to advect over (default: the whole cache)")
+    p.add_argument("--frames", type=frame_span, metavar="A:B", help="frames to advect over (default: the whole cache)")
     p.add_argument("--order", type=int, default=4, choices=(1, 2, 3, 4), help="Runge-Kutta order (default 4)")
     p.add_argument("--steps-per-substep", type=int, default=1, metavar="K", help="integration steps per substep")
     p.add_argument("--sampling", choices=("active", "trilinear"), default="active",

@@ -4,15 +4,9 @@ from __future__ import annotations
 
 import argparse
 
+from . import frame_span
+
 HELP = "render an advection result (.npz) as PNG/EXR/SVG frames, USD NurbsCurves and a preview"
-
-
-def _range(text: str) -> tuple[float, float]:
-    try:
-        a, b = text.split(":")
-        return float(a), float(b)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected FIRST:LAST frames, got {text!r}") from None
 
 
 def _size(text: str) -> tuple[int, int]:
@@ -29,7 +23,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--formats", default="png,exr,svg,usd,preview",
                    help="comma-separated: png, exr, svg, usd, preview (default: all)")
     p.add_argument("--size", type=_size, metavar="WxH", help="image size (default: the key frame's canvas)")
-    p.add_argument("--frames", type=_range, metavar="A:B", help="only these frames")
+    p.add_argument("--frames", type=frame_span, metavar="A:B", help="only these frames")
     p.add_argument("--every-substep", action="store_true", help="render every sample, not only whole frames")
     p.add_argument("--plate", metavar="IMAGE", help="background plate for PNG/EXR (same size)")
     p.add_argument("--tolerance", type=float, default=0.25, metavar="PX",
