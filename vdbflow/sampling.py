@@ -155,6 +155,15 @@ def sample3(f, x, y, z, method):
 
 
 @numba.njit(cache=True, inline="always")
+def _cell(x, y, z):
+    """The cell of index position (x, y, z): its lower corner (int64) and the fractions in it."""
+    fx = np.floor(x)
+    fy = np.floor(y)
+    fz = np.floor(z)
+    return np.int64(fx), np.int64(fy), np.int64(fz), x - fx, y - fy, z - fz
+
+
+@numba.njit(cache=True, inline="always")
 def sample3c(f, x, y, z, method, ck, cb):
     """:func:`sample3` with a one-leaf cache: ``ck`` is the packed key of the leaf
     last found and ``cb`` its first row (pass -2 for an empty cache).  Returns
@@ -163,15 +172,7 @@ def sample3c(f, x, y, z, method, ck, cb):
     if not (abs(x) < _LIMIT and abs(y) < _LIMIT and abs(z) < _LIMIT):
         e = extra.shape[0] - 1
         return np.float64(extra[e, 0]), np.float64(extra[e, 1]), np.float64(extra[e, 2]), False, ck, cb
-    fx = np.floor(x)
-    fy = np.floor(y)
-    fz = np.floor(z)
-    i0 = np.int64(fx)
-    j0 = np.int64(fy)
-    k0 = np.int64(fz)
-    u = x - fx
-    v = y - fy
-    w = z - fz
+    i0, j0, k0, u, v, w = _cell(x, y, z)
     key = _pack(i0, j0, k0, 3)
     local = (i0 & 7) * 64 + (j0 & 7) * 8 + (k0 & 7)
     if key == ck:
@@ -302,15 +303,7 @@ def sample1(f, x, y, z, method):
     table, vals, amask, extra = f[0], f[1], f[2], f[3]
     if not (abs(x) < _LIMIT and abs(y) < _LIMIT and abs(z) < _LIMIT):
         return np.float64(extra[extra.shape[0] - 1, 0]), False
-    fx = np.floor(x)
-    fy = np.floor(y)
-    fz = np.floor(z)
-    i0 = np.int64(fx)
-    j0 = np.int64(fy)
-    k0 = np.int64(fz)
-    u = x - fx
-    v = y - fy
-    w = z - fz
+    i0, j0, k0, u, v, w = _cell(x, y, z)
     tb = table[1]
     c0, a0 = _row1(vals, amask, extra, tb, _lookup(table, i0, j0, k0))
     c1, a1 = _row1(vals, amask, extra, tb, _lookup(table, i0, j0, k0 + 1))
