@@ -11,7 +11,7 @@ Layers, in dependency order (a module imports only from its own layer or those b
 6. ``export``, ``scenes``, ``manifest_usd``     -- mesh motion -> velocity cache, the demo scene
 7. ``camera``, ``strokes``, ``keyframes``, ``lift``, ``render_oiio`` -- cameras, NURBS strokes,
                                                    key-frame input, depth lifting, image files
-8. ``render``, ``svg_out``, ``usd_curves``, ``preview``, ``motion2d``, ``result``, ``report``
+8. ``render``, ``svg_out``, ``usd_curves``, ``preview``, ``motion2d``, ``result``, ``report``, ``metrics``
                                                 -- outputs, the 2D path, advected results, reports
 9. ``demo``, ``cli``, ``clidoc``, ``commands``  -- the demo and the ``vdbflow`` command
 
@@ -29,6 +29,7 @@ from .errors import (  # noqa: F401
     DependencyError,
     ExportError,
     MemoryCapError,
+    MetricsError,
     RenderError,
     SequenceError,
     StrokeError,
@@ -69,6 +70,9 @@ _LAZY = {
     "save_result": "result",
     "render_frames": "render",
     "render_frame": "render",
+    "coherence_metrics": "metrics",
+    "result_metrics": "metrics",
+    "CoherenceMetrics": "metrics",
 }
 
 

@@ -47,5 +47,9 @@ class RenderError(VdbflowError):
     """Writing an image, SVG, USD or preview output failed."""
 
 
+class MetricsError(VdbflowError):
+    """A coherence measure got input it cannot measure (bad shapes, sizes or names)."""
+
+
 class DependencyError(VdbflowError):
     """An optional library needed by an adapter is missing; the message has the install hint."""
