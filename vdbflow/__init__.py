@@ -6,8 +6,9 @@ Layers, in dependency order (a module imports only from its own layer or those b
 2. ``transform``, ``grid``                      -- value types: Transform, SparseGrid
 3. ``vdb``, ``manifest``                        -- the .vdb codec (numpy + zlib + blosc), motion.json
 4. ``sampling``                                 -- BoxSampler-exact sampling on the leaf atlas
-5. ``integrate``, ``window``, ``sequence``, ``inbetweening`` -- RK integrators, history window,
-                                                   streamed sequences, two-key in-betweens
+5. ``frames``, ``integrate``, ``window``, ``sequence``, ``inbetweening`` -- reference frames, RK
+                                                   integrators, history window, streamed sequences,
+                                                   two-key in-betweens
 6. ``export``, ``scenes``, ``manifest_usd``     -- mesh motion -> velocity cache, the demo scene
 7. ``camera``, ``strokes``, ``keyframes``, ``lift``, ``render_oiio`` -- cameras, NURBS strokes,
                                                    key-frame input, depth lifting, image files
@@ -28,6 +29,7 @@ from .errors import (  # noqa: F401
     CameraError,
     DependencyError,
     ExportError,
+    FrameError,
     MemoryCapError,
     MetricsError,
     RenderError,
@@ -52,6 +54,7 @@ _LAZY = {
     "sample": "sampling",
     "advect_points": "integrate",
     "HistoryWindow": "window",
+    "Frame": "frames",
     "MotionSequence": "sequence",
     "advect_sequence": "sequence",
     "Trajectory": "sequence",

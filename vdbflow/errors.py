@@ -43,6 +43,10 @@ class CameraError(VdbflowError):
     """A camera is missing or ill-defined."""
 
 
+class FrameError(VdbflowError):
+    """A reference frame is malformed (non-affine, singular or non-finite matrix) or cannot do what is asked."""
+
+
 class RenderError(VdbflowError):
     """Writing an image, SVG, USD or preview output failed."""
 

@@ -108,6 +108,10 @@ class MotionSequence:
         Whole-voxel re-expression per substep (None: resample; zeros: as is).
     cache_dir : Path or None
         The motion cache folder, when opened from one.
+    camera_relative : str or None
+        The camera (prim path) the velocities are relative to, for a
+        ``--camera-relative`` cache (its manifest's ``camera_relative``);
+        None for world velocities.
     """
 
     times: np.ndarray
@@ -116,6 +120,7 @@ class MotionSequence:
     grid_name: str | None = None
     offsets: tuple = ()
     cache_dir: Path | None = None
+    camera_relative: str | None = None
 
     def __post_init__(self) -> None:
         t = np.array(self.times, dtype=np.float64).reshape(-1)
@@ -140,22 +145,28 @@ class MotionSequence:
         seq = cls._checked_files([s.path for s in man.samples], man.times, grid=man.grid,
                                  transform=man.transform, resample=resample)
         object.__setattr__(seq, "cache_dir", Path(man.cache_dir))
+        object.__setattr__(seq, "camera_relative", man.camera_relative)
         return seq
 
     @classmethod
     def from_files(cls, paths: Sequence, times, *, grid: str | None = None,
-                   resample: bool = False) -> "MotionSequence":
+                   resample: bool = False, camera_relative: str | None = None) -> "MotionSequence":
         """A sequence of ``.vdb`` files (one velocity grid each) at ``times`` (seconds).
 
         The first file's transform is the canonical one.  ``grid`` names the grid to
-        read from each file (default: the first grid).
+        read from each file (default: the first grid).  ``camera_relative`` names the
+        camera the velocities are relative to (None: world velocities).
         """
         paths = [Path(os.fspath(p)) for p in paths]
-        return cls._checked_files(paths, times, grid=grid, transform=None, resample=resample)
+        seq = cls._checked_files(paths, times, grid=grid, transform=None, resample=resample)
+        object.__setattr__(seq, "camera_relative", _relative_name(camera_relative))
+        return seq
 
     @classmethod
-    def from_grids(cls, grids: Sequence[SparseGrid], times, *, resample: bool = False) -> "MotionSequence":
-        """A sequence of in-memory grids; the first grid's transform is the canonical one."""
+    def from_grids(cls, grids: Sequence[SparseGrid], times, *, resample: bool = False,
+                   camera_relative: str | None = None) -> "MotionSequence":
+        """A sequence of in-memory grids; the first grid's transform is the canonical one.
+        ``camera_relative`` as for :meth:`from_files`."""
         grids = list(grids)
         if not grids:
             raise SequenceError("a motion sequence needs at least one grid")
@@ -165,7 +176,8 @@ class MotionSequence:
         canon = grids[0].transform
         offsets = tuple(_offset_or_resample(canon, g.transform, f"grid {k} ({g.name!r})", resample)
                         for k, g in enumerate(grids))
-        return cls(times=_times(times, len(grids)), transform=canon, sources=tuple(grids), offsets=offsets)
+        return cls(times=_times(times, len(grids)), transform=canon, sources=tuple(grids), offsets=offsets,
+                   camera_relative=_relative_name(camera_relative))
 
     @classmethod
     def _checked_files(cls, paths, times, *, grid, transform, resample):
@@ -230,6 +242,12 @@ class MotionSequence:
         where = f" in {self.cache_dir}" if self.cache_dir else ""
         return (f"MotionSequence({len(self)} grids, t={self.times[0]:.6g}..{self.times[-1]:.6g} s{where}, "
                 f"{self.transform.describe()})")
+
+
+def _relative_name(name) -> str | None:
+    if name is not None and not isinstance(name, str):
+        raise SequenceError(f"camera_relative must be the camera's name (a string) or None, got {name!r}")
+    return name or None
 
 
 def _times(times, n: int) -> np.ndarray:

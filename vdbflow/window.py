@@ -11,7 +11,14 @@ a moving character keep following its past motion (contrails, trails, hair).
 * ``shift`` moves the remembered voxels before each merge -- a constant offset
   per merge in index voxels, or a callable giving the world position of a
   moving reference (a camera) at a time.  Only whole voxels are applied; the
-  fractional remainder is carried to the next merge, so nothing is resampled.
+  fractional remainder is carried to the next merge, so nothing is resampled;
+* ``anchor`` says where remembered velocities live: ``"world"`` (default)
+  keeps them where the geometry left them in the world; ``"frame"`` carries
+  them along with the advection's reference frame (:mod:`vdbflow.frames`) by
+  the frame's translation between merges (whole voxels, with the same carried
+  remainder as ``shift``).  A frame that rotates or scales between merges is
+  refused with a :class:`~vdbflow.frames.FrameError`: re-indexing a sparse
+  grid by a rotation would resample it.
 
 The merge works leaf by leaf on the atlas (a union of sorted leaf keys), so it
 costs time proportional to the active voxels, never to the bounding box.
@@ -28,7 +35,12 @@ from .errors import TransformMismatchError, VdbflowError
 from .grid import SparseGrid, keys_to_leaf, leaf_keys
 from .limits import check_allocation
 
-__all__ = ["HistoryWindow", "WindowState"]
+__all__ = ["HistoryWindow", "WindowState", "ANCHORS"]
+
+ANCHORS = ("world", "frame")
+
+# a frame whose linear part changes by more than this between merges is not a translation
+_TRANSLATION_TOL = 1e-9
 
 
 @dataclass(frozen=True, eq=False)
@@ -79,12 +91,19 @@ class HistoryWindow:
         voxels at every merge (fractional parts are accumulated).  A callable
         ``shift(time) -> (3,)`` gives the world position of a moving reference
         (e.g. the camera); the window moves by its change between merges.
+    anchor : {"world", "frame"}
+        ``"world"``: remembered velocities stay where the geometry left them.
+        ``"frame"``: they move with the reference frame passed to :meth:`merge`
+        (``frame=``; translating frames only).  Added to ``shift``.
     """
 
     max_age: int | None = None
     shift: object = None
+    anchor: str = "world"
 
     def __post_init__(self) -> None:
+        if self.anchor not in ANCHORS:
+            raise VdbflowError(f"history-window anchor must be one of {ANCHORS}, got {self.anchor!r}")
         if self.max_age is not None:
             ok = isinstance(self.max_age, (int, np.integer, float, np.floating)) and not isinstance(self.max_age, bool)
             if not ok or not np.isfinite(self.max_age) or self.max_age < 0 or int(self.max_age) != self.max_age:
@@ -98,7 +117,8 @@ class HistoryWindow:
         """The window holding just ``grid``."""
         return self.merge(None, grid, time=time)
 
-    def merge(self, window: WindowState | None, grid: SparseGrid, *, time: float | None = None) -> WindowState:
+    def merge(self, window: WindowState | None, grid: SparseGrid, *, time: float | None = None,
+              frame=None) -> WindowState:
         """``merge(window, grid)``: the newer grid's active voxels replace, the others age.
 
         Parameters
@@ -109,7 +129,9 @@ class HistoryWindow:
             The next substep's velocity grid, on the window's transform.
         time : float, optional
             The grid's time in seconds (default: its ``vdbflow_time`` metadata);
-            needed only by a callable ``shift``.
+            needed only by a callable ``shift`` and by ``anchor="frame"``.
+        frame : vdbflow.frames.Frame or None
+            The reference frame of ``anchor="frame"`` (None: the world, which does not move).
 
         Returns
         -------
@@ -132,7 +154,7 @@ class HistoryWindow:
             raise VdbflowError(f"history window: grid {grid.name!r} holds {grid.value_type}, "
                                f"the window {old.value_type}")
         # 1. move the remembered voxels
-        d = self._shift_voxels(window, grid, time)
+        d = self._shift_voxels(window, grid, time) + self._frame_voxels(window, grid, time, frame)
         total = window.carry + d
         whole = np.rint(total).astype(np.int64)
         carry = total - whole
@@ -182,6 +204,21 @@ class HistoryWindow:
         a = _as_offset(self.shift(window.time), "shift(time)")
         b = _as_offset(self.shift(time), "shift(time)")
         return grid.transform.vector_to_index(b - a)
+
+    def _frame_voxels(self, window: WindowState, grid: SparseGrid, time, frame) -> np.ndarray:
+        if self.anchor != "frame" or frame is None:
+            return np.zeros(3)
+        from .frames import FrameError
+
+        if time is None or window.time is None:
+            raise FrameError("a history window anchored in the frame needs the grids' times "
+                             "(vdbflow_time metadata or merge(..., time=))")
+        m = frame.motion(window.time, time)
+        if np.abs(m[:3, :3] - np.eye(3)).max() > _TRANSLATION_TOL:
+            raise FrameError(f"history window anchored in frame {frame.name!r}: the frame rotates or scales "
+                             f"between t={window.time:.9g} and {time:.9g} s; anchor='frame' supports "
+                             "translating frames only (use anchor='world')")
+        return grid.transform.vector_to_index(m[:3, 3])
 
 
 @numba.njit(cache=True)

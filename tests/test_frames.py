@@ -1,0 +1,149 @@
+"""Reference frames: the frame abstraction and advection in a moving frame."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from vdbflow import Camera, CameraTrack, HistoryWindow, SparseGrid, Transform
+from vdbflow.camera import look_at_matrix
+from vdbflow.frames import Frame, FrameError, as_frame, frame_relative
+
+TR = Transform.uniform(0.5, (0.25, 0.0, -0.5))
+
+
+def _track():
+    ts = np.array([0.0, 0.5, 1.0])
+    cams = (Camera(look_at_matrix((0, 0, 10), (0, 0, 0))),
+            Camera(look_at_matrix((3, 1, 10), (1, 0, 0))),
+            Camera(look_at_matrix((6, 2, 8), (4, 1, 0), (0.1, 1, 0))))
+    return CameraTrack(ts, cams)
+
+
+def _rigid(t, *, omega=(0.0, 0.0, 0.7), vel=(1.5, -0.5, 0.25), acc=(0.0, 0.8, 0.0)):
+    """A smooth rigid motion: rotation at a constant rate about an axis through the origin,
+    then a translation quadratic in time."""
+    m = np.eye(4)
+    m[:3, :3] = Rotation.from_rotvec(np.asarray(omega) * t).as_matrix()
+    m[:3, 3] = np.asarray(vel) * t + 0.5 * np.asarray(acc) * t * t
+    return m
+
+
+def _swirl(phase=0.0, span=16):
+    r = np.arange(-span, span + 1)
+    ijk = np.stack(np.meshgrid(r, r, r, indexing="ij"), -1).reshape(-1, 3)
+    p = TR.index_to_world(ijk)
+    vel = np.stack([-p[:, 1], p[:, 0] + phase, 0.3 * np.sin(p[:, 0])], 1)
+    return SparseGrid.from_coords(ijk, vel.astype(np.float32), transform=TR, name="vel")
+
+
+# -- the frame abstraction -------------------------------------------------------------------
+
+def test_track_derivative_is_analytic_and_matches_finite_differences():
+    tr = _track()
+    fa = Frame.from_track(tr)
+    fc = Frame.from_callable(lambda t: tr.at(t).camera_to_world, step=1e-6)
+    for t in (0.2, 0.7):
+        for side in (-1, 0, 1):
+            np.testing.assert_allclose(fa.velocity_matrix(t, side=side), fc.velocity_matrix(t, side=side),
+                                       atol=2e-8)
+    # at a sample time the two sides differ and side=0 is their mean
+    left, right = fa.velocity_matrix(0.5, side=-1), fa.velocity_matrix(0.5, side=1)
+    assert np.abs(left - right).max() > 0.1
+    np.testing.assert_allclose(fa.velocity_matrix(0.5), 0.5 * (left + right), atol=1e-15)
+    # before / after the track the camera holds: no velocity
+    assert not fa.velocity_matrix(-1.0).any() and not fa.velocity_matrix(2.0, side=1).any()
+    np.testing.assert_allclose(fa.matrix(0.3), tr.at(0.3).camera_to_world, atol=0)
+
+
+def test_rigid_velocity_of_a_spinning_translating_frame():
+    f = Frame.from_callable(_rigid)
+    t = 0.6
+    x = np.array([[1.0, 2.0, 3.0], [-4.0, 0.5, 1.0]])
+    # a point attached to the frame: x(t') = F(t') F(t)^-1 x; its velocity by a fine difference
+    h = 1e-6
+    want = ((f.motion(t, t + h) - f.motion(t, t - h)) / (2 * h))[:3] @ np.c_[x, np.ones(2)].T
+    np.testing.assert_allclose(f.rigid_velocity(x, t), want.T, atol=1e-7)
+    # analytically: omega x (x - p) + p'
+    p = _rigid(t)[:3, 3]
+    dp = np.array([1.5, -0.5, 0.25]) + np.array([0.0, 0.8, 0.0]) * t
+    np.testing.assert_allclose(f.rigid_velocity(x, t), np.cross([0, 0, 0.7], x - p) + dp, atol=1e-8)
+
+
+def test_as_frame_and_bad_frames():
+    assert as_frame(None) is None and as_frame("world") is None
+    f = as_frame(_track())
+    assert isinstance(f, Frame) and f.name == "camera" and as_frame(f) is f
+    assert as_frame(_rigid).name == "frame"
+    with pytest.raises(FrameError, match="unknown frame 'cam'"):
+        as_frame("cam")
+    with pytest.raises(FrameError, match="got int"):
+        as_frame(3)
+    with pytest.raises(FrameError, match="singular"):
+        Frame.from_callable(lambda t: np.diag([0.0, 1, 1, 1])).matrix(0.0)
+    with pytest.raises(FrameError, match="finite 4x4"):
+        Frame.from_callable(lambda t: np.eye(3)).matrix(0.0)
+    with pytest.raises(FrameError, match="positive"):
+        Frame.from_callable(_rigid, step=0)
+    with pytest.raises(FrameError, match="side"):
+        as_frame(_rigid).velocity_matrix(0.0, side=2)
+
+
+def test_frame_relative_subtracts_the_rigid_velocity_at_voxel_centres():
+    g = _swirl()
+    f = Frame.from_callable(_rigid)
+    r = frame_relative(g, f, 0.4)
+    np.testing.assert_array_equal(r.coords(), g.coords())
+    want = g.values().astype(np.float64) - f.rigid_velocity(TR.index_to_world(g.coords()), 0.4)
+    np.testing.assert_allclose(r.values(), want, atol=2e-6)
+    assert r.values().dtype == np.float32 and r.metadata["vdbflow_relative_to"] == "frame"
+
+
+# -- the history window's anchor ------------------------------------------------------------
+
+def test_window_anchored_in_the_frame_moves_with_a_translating_frame():
+    vs = 0.5
+
+    def frame(t):          # moves +x by 2 voxels per 0.1 s
+        m = np.eye(4)
+        m[0, 3] = 20 * vs * t
+        return m
+
+    f = as_frame(frame)
+    g0 = SparseGrid.from_coords([[0, 0, 0]], [[1.0, 0, 0]], transform=TR, name="vel")
+    g1 = SparseGrid.from_coords([[10, 10, 10]], [[0.0, 1, 0]], transform=TR, name="vel")
+    for anchor, where in (("world", [0, 0, 0]), ("frame", [2, 0, 0])):
+        w = HistoryWindow(anchor=anchor)
+        s = w.merge(w.start(g0, time=0.0), g1, time=0.1, frame=f)
+        got = {tuple(c): tuple(v) for c, v in zip(s.grid.coords(), s.grid.values())}
+        assert got == {tuple(where): (1.0, 0.0, 0.0), (10, 10, 10): (0.0, 1.0, 0.0)}
+    # fractional motion is carried to the next merge, as with shift
+    w = HistoryWindow(anchor="frame")
+    s = w.start(g0, time=0.0)
+    s = w.merge(s, g1, time=0.02, frame=f)          # 0.4 voxel: not yet
+    assert (0, 0, 0) in {tuple(c) for c in s.grid.coords()}
+    s = w.merge(s, g1, time=0.04, frame=f)          # 0.8 voxel in all: one voxel
+    assert (1, 0, 0) in {tuple(c) for c in s.grid.coords()}
+    # without a frame (the world) nothing moves
+    s = w.merge(w.start(g0, time=0.0), g1, time=0.1)
+    assert (0, 0, 0) in {tuple(c) for c in s.grid.coords()}
+
+
+def test_window_anchored_in_a_rotating_frame_is_refused():
+    g = SparseGrid.from_coords([[0, 0, 0]], [[1.0, 0, 0]], transform=TR, name="vel")
+    w = HistoryWindow(anchor="frame")
+    with pytest.raises(FrameError, match="translating frames only"):
+        w.merge(w.start(g, time=0.0), g, time=0.1, frame=as_frame(_rigid))
+    with pytest.raises(Exception, match="anchor must be one of"):
+        HistoryWindow(anchor="camera")
+
+
+def test_a_sequence_records_what_its_velocities_are_relative_to():
+    from vdbflow import MotionSequence, SequenceError
+
+    g = _swirl(span=2)
+    assert MotionSequence.from_grids([g, g], [0.0, 0.1]).camera_relative is None
+    assert MotionSequence.from_grids([g, g], [0.0, 0.1], camera_relative="/cam").camera_relative == "/cam"
+    with pytest.raises(SequenceError, match="camera_relative must be"):
+        MotionSequence.from_grids([g, g], [0.0, 0.1], camera_relative=3)
