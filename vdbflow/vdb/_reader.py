@@ -852,15 +852,18 @@ def read_grids_impl(path, *, skip_unsupported: bool = False, select=None, data: 
     wanted = range(len(records)) if select is None else select(records)
     trees: dict[int, _Tree] = {}
 
-    def tree_of(k: int, depth: int = 0) -> _Tree:
-        rec, tree = records[k]
-        if tree is not None:
-            return tree
-        if k in trees:
-            return trees[k]
-        if rec.desc.parent:
+    def tree_of(k: int) -> _Tree:
+        # a loop, not a recursive closure: a closure that calls itself is a reference
+        # cycle holding the file's bytes until the garbage collector runs
+        chain = []
+        while True:
+            rec, tree = records[k]
+            if tree is None:
+                tree = trees.get(k)
+            if tree is not None or not rec.desc.parent:
+                break
             j = by_unique.get(rec.desc.parent)
-            if j is None or j == k or depth > len(records):
+            if j is None or j == k or len(chain) > len(records):
                 c.fail(f"corrupt file: grid {rec.header.name!r} is an instance of "
                        f"{rec.desc.parent!r}, which is not in the file")
             prec = records[j][0]
@@ -868,11 +871,14 @@ def read_grids_impl(path, *, skip_unsupported: bool = False, select=None, data: 
                 raise UnsupportedGridError(
                     f"{p}: grid {rec.header.name!r} shares the tree of grid {prec.header.name!r}, "
                     f"whose type {prec.desc.grid_type!r} it cannot be read as")
-            trees[k] = tree_of(j, depth + 1)
-            return trees[k]
-        c.seek(rec.tree_pos, "tree start")
-        trees[k] = _decode_tree(c, rec)
-        return trees[k]
+            chain.append(k)
+            k = j
+        if tree is None:
+            c.seek(rec.tree_pos, "tree start")
+            tree = _decode_tree(c, rec)
+        for kk in (*chain, k):
+            trees[kk] = tree
+        return tree
 
     out = []
     for k in wanted:
