@@ -7,6 +7,7 @@ voxels, leaves, tiles, bounding boxes, value range, metadata) as text or JSON.
 from __future__ import annotations
 
 import json
+import math
 import sys
 
 import numpy as np
@@ -25,6 +26,17 @@ def _plain(v):
         return v.tolist()
     if isinstance(v, np.generic):
         return v.item()
+    return v
+
+
+def json_safe(v):
+    """``v`` with every NaN or infinity replaced by None (JSON has no such numbers)."""
+    if isinstance(v, float):
+        return v if math.isfinite(v) else None
+    if isinstance(v, dict):
+        return {k: json_safe(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [json_safe(x) for x in v]
     return v
 
 
@@ -144,7 +156,7 @@ def format_text(info: dict) -> str:
 def run(args) -> int:
     info = describe(args.file)
     if args.json:
-        json.dump(info, sys.stdout, indent=2)
+        json.dump(json_safe(info), sys.stdout, indent=2, allow_nan=False)
         sys.stdout.write("\n")
     else:
         print(format_text(info))
