@@ -30,6 +30,11 @@ VERSION = 1
 MANIFEST_JSON = "motion.json"
 MANIFEST_USD = "motion.usda"
 GRID_NAME = "vel"
+#: grid metadata key holding the digest of the export settings a file was made with
+#: (the manifest's ``export_digest``; see :func:`check_sample_header`)
+DIGEST_KEY = "vdbflow_export_digest"
+#: grid metadata key holding a file's time in seconds
+TIME_KEY = "vdbflow_time"
 #: a manifest larger than this is not a manifest (guards the JSON parser's allocation)
 _MAX_MANIFEST_BYTES = 256 << 20
 
@@ -342,3 +347,37 @@ def read_manifest(cache_dir, *, check_files: bool = True) -> Manifest:
                     dilation=dil if isinstance(dil, int) and not isinstance(dil, bool) else None,
                     camera_relative=cam if isinstance(cam, str) else None,
                     extra={k: v for k, v in doc.items() if k not in known})
+
+
+def check_sample_header(path, metadata, *, time: float, digest: str | None) -> None:
+    """Refuse a sample file whose stored time or export digest is not the manifest's.
+
+    ``metadata`` is the grid's metadata from its header (:func:`vdbflow.read_header`);
+    ``time`` the manifest's time of that sample, ``digest`` the manifest's
+    ``export_digest`` (None: the cache was not written by ``vdbflow export`` and
+    only the time is compared).  A file without a stored time is accepted (other
+    writers need not store one); a file without a digest where the manifest
+    has one is refused.
+
+    Raises
+    ------
+    SequenceError
+        Naming the file, what it holds and what the manifest says.
+    """
+    stored = metadata.get(TIME_KEY)
+    if stored is not None:
+        try:
+            t = float(stored)
+        except (TypeError, ValueError):
+            raise SequenceError(f"{path}: its {TIME_KEY} metadata {stored!r} is not a time") from None
+        if not (math.isfinite(t) and abs(t - time) <= 1e-9 * max(1.0, abs(time))):
+            raise SequenceError(f"{path}: the file holds the velocity of time {t!r} s, but the manifest "
+                                f"puts it at {time!r} s (a file from another time or another cache; "
+                                "re-export it)")
+    if digest is not None:
+        got = metadata.get(DIGEST_KEY)
+        if got is None or str(got) != digest:
+            held = "no export digest" if got is None else f"export digest {str(got)!r}"
+            raise SequenceError(f"{path}: the file holds {held}, but the manifest says {digest!r} "
+                                "(it was written by another export, with other settings or input; "
+                                "re-export the cache)")

@@ -38,11 +38,11 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
-from .errors import VdbflowError
+from .errors import SequenceError, VdbflowError
 from .grid import SparseGrid
 from .limits import check_allocation
 
-__all__ = ["sample", "SamplerIndex", "sampler_index", "METHODS"]
+__all__ = ["sample", "SamplerIndex", "sampler_index", "METHODS", "check_finite"]
 
 #: method name -> kernel code
 METHODS = {"trilinear": 0, "active": 1}
@@ -439,6 +439,52 @@ def sampler_index(grid: SparseGrid) -> SamplerIndex:
         with _cache_lock:
             _cache[grid] = idx
     return idx
+
+
+@numba.njit(cache=True, nogil=True)
+def _first_non_finite(flat):  # pragma: no cover - compiled
+    """Index of the first non-finite number of a 1-D float array, or -1 (no allocation)."""
+    for i in range(flat.shape[0]):
+        x = flat[i]
+        if not (x - x == 0.0):  # NaN - NaN and inf - inf are NaN
+            return i
+    return -1
+
+
+def check_finite(grid: SparseGrid, where: str) -> None:
+    """Refuse a grid holding a NaN or infinite value (leaf voxels, tiles or background).
+
+    The sampler reads stored values of inactive voxels too, so every stored
+    value is checked; one pass without allocation (numba).  ``where`` names the
+    grid's file in the error.
+
+    Raises
+    ------
+    SequenceError
+        Naming ``where``, the grid and the first bad voxel (index ``(i, j, k)``).
+    """
+    if not np.issubdtype(grid.dtype, np.floating):
+        return
+    comps = grid.components
+    lv = grid.leaf_values
+    bad = _first_non_finite(lv.reshape(-1)) if lv.size else -1
+    if bad >= 0:
+        leaf, rest = divmod(bad // comps, 512)
+        x, y, z = rest >> 6, (rest >> 3) & 7, rest & 7
+        ijk = tuple(int(v) for v in grid.leaf_origins[leaf] + (x, y, z))
+        value = lv.reshape(len(lv), 512, comps)[leaf, rest]
+        state = "active" if grid.leaf_masks.reshape(len(lv), 512)[leaf, rest] else "inactive"
+        raise SequenceError(f"{where}: grid {grid.name!r} holds a non-finite value {value.tolist()} at "
+                           f"{state} voxel {ijk}; a velocity must be finite (re-export the cache)")
+    tv = grid.tile_values
+    bad = _first_non_finite(np.ascontiguousarray(tv).reshape(-1)) if tv.size else -1
+    if bad >= 0:
+        t = bad // comps
+        raise SequenceError(f"{where}: grid {grid.name!r} holds a non-finite value in the active tile at "
+                           f"{tuple(int(v) for v in grid.tile_origins[t])}; a velocity must be finite")
+    if not np.all(np.isfinite(grid.background)):
+        raise SequenceError(f"{where}: grid {grid.name!r} has a non-finite background "
+                           f"{np.asarray(grid.background).tolist()}")
 
 
 def method_code(method: str) -> int:

@@ -32,7 +32,7 @@ from .errors import SequenceError, TransformMismatchError, VdbflowError
 from .grid import SparseGrid
 from .integrate import advect_kernel, check_order, inside_kernel, velocity_field
 from .limits import check_allocation
-from .sampling import as_points, method_code
+from .sampling import as_points, check_finite, method_code
 from .transform import Transform
 from .window import HistoryWindow
 
@@ -142,8 +142,11 @@ class MotionSequence:
         from .manifest import read_manifest
 
         man = read_manifest(cache)
+        digest = man.extra.get("export_digest")
+        digest = digest if isinstance(digest, str) else None
         seq = cls._checked_files([s.path for s in man.samples], man.times, grid=man.grid,
-                                 transform=man.transform, resample=resample)
+                                 transform=man.transform, resample=resample,
+                                 expect=[(s.time, digest) for s in man.samples])
         object.__setattr__(seq, "cache_dir", Path(man.cache_dir))
         object.__setattr__(seq, "camera_relative", man.camera_relative)
         return seq
@@ -180,7 +183,10 @@ class MotionSequence:
                    camera_relative=_relative_name(camera_relative))
 
     @classmethod
-    def _checked_files(cls, paths, times, *, grid, transform, resample):
+    def _checked_files(cls, paths, times, *, grid, transform, resample, expect=None):
+        """``expect``: per file the manifest's (time, export digest or None), checked
+        against the file's header (:func:`vdbflow.manifest.check_sample_header`)."""
+        from .manifest import check_sample_header
         from .vdb import read_header
 
         if not paths:
@@ -188,7 +194,7 @@ class MotionSequence:
         times = _times(times, len(paths))
         canon = transform
         offsets = []
-        for p in paths:
+        for i, p in enumerate(paths):
             headers = read_header(p)
             h = next((h for h in headers if grid is None or h.name == grid), None)
             if h is None:
@@ -198,6 +204,8 @@ class MotionSequence:
                                     "not a vec3s/vec3d velocity")
             if h.transform is None:
                 raise SequenceError(f"{p}: grid {h.name!r} uses a transform the codec does not read ({h.map_type})")
+            if expect is not None:
+                check_sample_header(p, h.metadata, time=expect[i][0], digest=expect[i][1])
             if canon is None:
                 canon = h.transform
             offsets.append(_offset_or_resample(canon, h.transform, str(p), resample))
@@ -230,6 +238,7 @@ class MotionSequence:
             g, where = read_grid(src, self.grid_name), str(src)
             if g.components != 3:
                 raise SequenceError(f"{where}: grid {g.name!r} holds {g.value_type}, not a velocity")
+        check_finite(g, where)
         off = self.offsets[k]
         if off is None:
             return g

@@ -26,7 +26,7 @@ import numpy as np
 from ..errors import ExportError, MemoryCapError, VdbflowError
 from ..grid import SparseGrid
 from ..limits import memory_cap
-from ..manifest import GRID_NAME, Manifest, make_manifest, read_manifest, write_manifest
+from ..manifest import DIGEST_KEY, GRID_NAME, Manifest, make_manifest, read_manifest, write_manifest
 from ..transform import Transform
 from .dilate import dilate, dilation_iterations
 from .motion import CameraPath, MeshMotion
@@ -34,8 +34,6 @@ from .rasterize import MeshTopology, estimate_voxels, fill_interior, rasterize_b
 from .velocity import TIME_EPS, central_difference, difference_kind
 from .voxels import BYTES_PER_VOXEL, VoxelTable, check_index_range
 
-#: metadata key holding the digest of everything a file's content depends on
-DIGEST_KEY = "vdbflow_export_digest"
 VECTOR_TYPE = "contravariant relative"
 
 
