@@ -18,6 +18,7 @@ import tempfile
 from pathlib import Path
 
 from .errors import DependencyError, SequenceError
+from .files import publish
 from .manifest import MANIFEST_USD, Manifest
 
 
@@ -76,7 +77,7 @@ def write_usd_manifest(manifest: Manifest, cache_dir=None, *, extent=None) -> Pa
     try:
         with os.fdopen(fd, "w", encoding="utf-8") as fh:
             fh.write(text)
-        os.replace(tmp, path)
+        publish(tmp, path)
     except OSError as exc:
         try:
             os.unlink(tmp)

@@ -34,6 +34,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .files import publish
+
 FPS = 24.0
 FRAMES = 144
 FIRST_FRAME = 1
@@ -347,7 +349,7 @@ def write_bird_scene(path, *, frames: int = FRAMES, preroll: int = 0, samples_pe
     try:
         if not text_or_layer.Export(tmp):
             raise OSError(f"USD could not write {tmp}")
-        os.replace(tmp, path)
+        publish(tmp, path)
     except BaseException:
         try:
             os.unlink(tmp)

@@ -20,6 +20,7 @@ import zlib
 import numpy as np
 
 from ..errors import VdbflowError, VdbFormatError
+from ..files import publish
 from ..grid import SparseGrid, leaf_keys
 from ..limits import check_allocation
 from . import _format as F
@@ -618,8 +619,7 @@ def write_grids_impl(path, grids, *, compression: str = "blosc", half: bool = Fa
         fd, tmp = tempfile.mkstemp(prefix=os.path.basename(p) + ".", suffix=".tmp", dir=d)
         with os.fdopen(fd, "wb") as f:
             f.write(data)
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, p)
+        publish(tmp, p)
         tmp = None
     except OSError as exc:
         raise VdbFormatError(f"{p}: cannot write ({exc.strerror or exc})") from None
