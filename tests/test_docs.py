@@ -28,4 +28,4 @@ def test_cli_reference_is_current():
     from vdbflow.clidoc import reference
 
     doc = (ROOT / "docs" / "cli.md").read_text()
-    assert doc == reference(), "docs/cli.md is stale: run `python -m vdbflow.clidoc > docs/cli.md`"
+    assert doc == reference(), "docs/cli.md is stale: run `python -m vdbflow.cli.clidoc > docs/cli.md`"

@@ -243,6 +243,6 @@ def test_public_names_are_the_functions_after_the_modules_are_imported():
     import vdbflow.integrate  # noqa: F401
     import vdbflow.sampling  # noqa: F401
 
-    assert callable(vdbflow.sample) and vdbflow.sample.__module__ == "vdbflow.sampling"
-    assert vdbflow.inbetween.__module__ == "vdbflow.inbetweening"
+    assert callable(vdbflow.sample) and vdbflow.sample.__module__ == "vdbflow.field.sampling"
+    assert vdbflow.inbetween.__module__ == "vdbflow.field.inbetweening"
     assert vdbflow.Trajectory is Trajectory

@@ -8,10 +8,12 @@ The package owns the first half of the pipeline (thesis chapter 4):
 * :mod:`.rasterize` -- band rasterization (closest surface point, nearest wins) and interior fill;
 * :mod:`.dilate`    -- the averaging halo, ``1 + ceil(max|v| dt / H)`` iterations;
 * :mod:`.writer`    -- :func:`export_motion`: one ``.vdb`` per substep, manifests, resume, summary;
-* :mod:`.stage_usd` -- the USD adapter (:func:`stage_motion`, :func:`camera_path`; imports ``pxr``).
+* :mod:`.motion2d`  -- the 2D path: motion-vector images <-> a planar velocity cache;
+* :mod:`vdbflow.adapters.usd.stage` -- the USD adapter (:func:`stage_motion`, :func:`camera_path`; imports ``pxr``),
+  re-exported here.
 
 The cache format is ``docs/cache-format.md``; read it back with
-:func:`vdbflow.manifest.read_manifest`.
+:func:`vdbflow.io.manifest.read_manifest`.
 """
 
 from __future__ import annotations
@@ -27,9 +29,9 @@ _LAZY = {
     "array_motion": "motion",
     "SampledPoints": "velocity",
     "substep_time_codes": "velocity",
-    "stage_motion": "stage_usd",
-    "camera_path": "stage_usd",
-    "export_stage": "stage_usd",
+    "stage_motion": "..adapters.usd.stage",
+    "camera_path": "..adapters.usd.stage",
+    "export_stage": "..adapters.usd.stage",
 }
 
 __all__ = sorted(_LAZY)
@@ -39,7 +41,7 @@ def __getattr__(name: str):
     mod = _LAZY.get(name)
     if mod is None:
         raise AttributeError(f"module 'vdbflow.export' has no attribute {name!r}")
-    value = getattr(importlib.import_module(f".{mod}", __name__), name)
+    value = getattr(importlib.import_module(mod if mod.startswith(".") else f".{mod}", __name__), name)
     globals()[name] = value
     return value
 

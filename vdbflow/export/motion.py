@@ -20,7 +20,7 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from ..errors import ExportError
+from ..core.errors import ExportError
 from .velocity import SampledPoints
 
 MatrixAt = Callable[[float], np.ndarray]

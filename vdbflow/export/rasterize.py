@@ -174,7 +174,7 @@ def fill_interior(table: VoxelTable, points_is: np.ndarray, velocities: np.ndarr
     empty_i = np.empty(0, np.int64)
     empty_f = np.empty(0, np.float64)
     nh = _hits(pts, vel, tris, True, empty_i, empty_f, np.empty((0, 3)))
-    from ..limits import check_allocation
+    from ..core.limits import check_allocation
 
     check_allocation(nh * 48, f"interior ray hits ({nh})")
     col = np.empty(nh, np.int64)

@@ -25,8 +25,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..errors import ExportError
-from ..limits import check_allocation
+from ..core.errors import ExportError
+from ..core.limits import check_allocation
 
 #: time codes closer than this are the same time
 TIME_EPS = 1e-9

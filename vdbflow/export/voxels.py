@@ -14,8 +14,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..errors import ExportError
-from ..limits import check_allocation
+from ..core.errors import ExportError
+from ..core.limits import check_allocation
 from ._kernels import _fill_atlas, _leaf_keys, _rebuild, find, find_or_insert  # noqa: F401 (re-exported)
 
 #: index coordinates must lie within +-COORD_LIMIT (the key packs 21 bits per axis)

@@ -23,11 +23,11 @@ from typing import Sequence
 
 import numpy as np
 
-from ..errors import ExportError, MemoryCapError, VdbflowError
-from ..grid import SparseGrid
-from ..limits import memory_cap
-from ..manifest import DIGEST_KEY, GRID_NAME, Manifest, make_manifest, read_manifest, write_manifest
-from ..transform import Transform
+from ..core.errors import ExportError, MemoryCapError, VdbflowError
+from ..core.grid import SparseGrid
+from ..core.limits import memory_cap
+from ..io.manifest import DIGEST_KEY, GRID_NAME, Manifest, make_manifest, read_manifest, write_manifest
+from ..core.transform import Transform
 from .dilate import dilate, dilation_iterations
 from .motion import CameraPath, MeshMotion
 from .rasterize import MeshTopology, estimate_voxels, fill_interior, rasterize_band, surface_area
@@ -167,7 +167,7 @@ def _file_ok(path: Path, *, digest: str, sample, transform: Transform,
     """
     if not path.is_file():
         return False, 0, 0, 0, None
-    from ..vdb import read_grid, read_header
+    from ..io.vdb import read_grid, read_header
 
     try:
         heads = read_header(path)
@@ -326,7 +326,7 @@ def export_motion(motion: MeshMotion, out, *, voxel_size: float, substeps: int =
 
     out.mkdir(parents=True, exist_ok=True)
     (out / GRID_NAME).mkdir(exist_ok=True)
-    from ..vdb import write_grids
+    from ..io.vdb import write_grids
 
     try:
         from tqdm import tqdm
@@ -422,7 +422,7 @@ def export_motion(motion: MeshMotion, out, *, voxel_size: float, substeps: int =
     full = _merged(manifest, digest)
     write_manifest(full)
     if write_usd:
-        from ..manifest_usd import write_usd_manifest
+        from ..adapters.usd.manifest import write_usd_manifest
 
         extent = None
         if bounds is not None:

@@ -1,0 +1,68 @@
+"""The ``vdbflow`` command: a parser of subcommands, each in ``vdbflow/cli/commands/``.
+
+A subcommand module defines ``HELP`` (one line), ``add_arguments(parser)`` and
+``run(args) -> int``.  :func:`main` turns a :class:`VdbflowError` into
+``error: ...`` on stderr and exit status 1; other exceptions keep their traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+from .. import __version__
+from ..core.errors import VdbflowError
+
+#: subcommand name -> module under vdbflow.cli.commands
+COMMANDS = {
+    "inspect": "inspect",
+    "export": "export",
+    "advect": "advect",
+    "render": "render",
+    "import-mv": "import_mv",
+    "demo": "demo",
+}
+
+
+def _available():
+    for name, mod in COMMANDS.items():
+        try:
+            yield name, importlib.import_module(f"{__package__}.commands.{mod}")
+        except ModuleNotFoundError as exc:
+            if exc.name != f"{__package__}.commands.{mod}":
+                raise
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="vdbflow",
+        description="Carry hand-drawn key-frame strokes through sparse OpenVDB velocity fields.",
+    )
+    parser.add_argument("--version", action="version", version=f"vdbflow {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name, module in _available():
+        p = sub.add_parser(name, help=module.HELP, description=module.HELP)
+        module.add_arguments(p)
+        p.set_defaults(_run=module.run)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "_run", None):
+        parser.print_help()
+        return 2
+    try:
+        return int(args._run(args) or 0)
+    except VdbflowError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print("error: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

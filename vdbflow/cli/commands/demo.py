@@ -1,0 +1,43 @@
+"""``vdbflow demo``: the whole pipeline on the embedded bird scene, with a report."""
+
+from __future__ import annotations
+
+import argparse
+
+HELP = "run the end-to-end demo on the embedded bird scene (scene, export, advect, render, report)"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    from ...app.demo import DemoSettings
+
+    d = DemoSettings()
+    p.add_argument("--out", default="demo_out", metavar="DIR", help="output folder (default demo_out)")
+    p.add_argument("--keyframe", metavar="KEY.svg", help="key-frame drawing (default data/bird_contrails.svg)")
+    p.add_argument("--frames", type=int, default=d.frames, metavar="N", help=f"frames of the clip (default {d.frames})")
+    p.add_argument("--substeps", type=int, default=d.substeps, metavar="N",
+                   help=f"substeps per frame (default {d.substeps})")
+    p.add_argument("--voxel-size", type=float, default=d.voxel_size, metavar="H",
+                   help=f"voxel edge in world units (default {d.voxel_size:g})")
+    p.add_argument("--size", default=f"{d.width}x{d.height}", metavar="WxH",
+                   help=f"frame size in pixels (default {d.width}x{d.height})")
+    p.add_argument("--accuracy-substeps", type=int, default=d.accuracy_substeps, metavar="N",
+                   help=f"substeps of the vertex-tracking test (default {d.accuracy_substeps})")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("-q", "--quiet", action="store_true", help="print nothing, no progress bars")
+    g.add_argument("-v", "--verbose", action="store_true", help="print more detail")
+
+
+def run(args) -> int:
+    from ...app.demo import DemoSettings, run_demo
+    from ...core.errors import VdbflowError
+
+    try:
+        w, h = (int(x) for x in args.size.lower().split("x"))
+    except ValueError:
+        raise VdbflowError(f"--size must be WIDTHxHEIGHT, e.g. 960x540, got {args.size!r}") from None
+    st = DemoSettings(frames=args.frames, substeps=args.substeps, voxel_size=args.voxel_size, width=w,
+                      height=h, accuracy_substeps=args.accuracy_substeps)
+    summary = run_demo(args.out, settings=st, keyframe=args.keyframe, quiet=args.quiet, verbose=args.verbose)
+    if not args.quiet:
+        print(summary["report"])
+    return 0

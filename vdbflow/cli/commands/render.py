@@ -1,0 +1,58 @@
+"""``vdbflow render``: draw an advection result as PNG/EXR/SVG frames, a USD curves layer and previews."""
+
+from __future__ import annotations
+
+import argparse
+
+from . import frame_span
+
+HELP = "render an advection result (.npz) as PNG/EXR/SVG frames, USD NurbsCurves and a preview"
+
+
+def _size(text: str) -> tuple[int, int]:
+    try:
+        w, h = text.lower().split("x")
+        return int(w), int(h)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected WIDTHxHEIGHT, e.g. 1920x1080, got {text!r}") from None
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("result", metavar="RESULT.npz", help="written by `vdbflow advect`")
+    p.add_argument("--out", required=True, metavar="DIR", help="output folder (created)")
+    p.add_argument("--formats", default="png,exr,svg,usd,preview",
+                   help="comma-separated: png, exr, svg, usd, preview (default: all)")
+    p.add_argument("--size", type=_size, metavar="WxH", help="image size (default: the key frame's canvas)")
+    p.add_argument("--frames", type=frame_span, metavar="A:B", help="only these frames")
+    p.add_argument("--every-substep", action="store_true", help="render every sample, not only whole frames")
+    p.add_argument("--plate", metavar="IMAGE", help="background plate for PNG/EXR (same size)")
+    p.add_argument("--tolerance", type=float, default=0.25, metavar="PX",
+                   help="adaptive curve sampling tolerance in pixels (default 0.25)")
+    p.add_argument("--occlude", action="store_true",
+                   help="hide the parts of strokes behind the motion field's active voxels (the character)")
+    p.add_argument("--cache", metavar="CACHE", help="motion cache for --occlude (default: the one advected through)")
+    p.add_argument("--occlusion-margin", type=float, default=2.0, metavar="VOXELS",
+                   help="lines closer than this to the field's surface are not hidden by it (default 2)")
+    p.add_argument("--preview", choices=("gif", "mp4"), default="gif", help="animated preview format (default gif)")
+    p.add_argument("--prefix", default="strokes", help="file name prefix (default 'strokes')")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def run(args) -> int:
+    from ...core.errors import RenderError
+    from ...draw.render import render_frames
+    from ...app.result import load_result
+
+    res = load_result(args.result)
+    w, h = args.size or (int(round(res.image_size[0])), int(round(res.image_size[1])))
+    frames = res.frame_list(every_sample=args.every_substep, frames=args.frames)
+    if not frames:
+        raise RenderError(f"{args.result}: no frames to render in that range")
+    formats = [f for f in args.formats.split(",") if f.strip()]
+    occ = res.occluders(args.cache) if args.occlude else None
+    out = render_frames(frames, res.camera, args.out, formats=formats, width=w, height=h, fps=res.fps,
+                        plate=args.plate, tolerance=args.tolerance, prefix=args.prefix, progress=not args.quiet,
+                        occluders=occ, margin_voxels=args.occlusion_margin, preview=args.preview)
+    total = sum(len(v) for v in out.values())
+    print(f"rendered {len(frames)} frames at {w} x {h}: {total} files in {args.out}")
+    return 0
