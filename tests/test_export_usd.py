@@ -124,7 +124,10 @@ def test_usd_manifest_is_an_animated_volume(tmp_path):
     times = asset.GetFilePathAttr().GetTimeSamples()
     np.testing.assert_allclose(times, [2, 2 + 1 / 3, 2 + 2 / 3, 3, 3 + 1 / 3, 3 + 2 / 3])
     assert stage.GetTimeCodesPerSecond() == 24.0
-    ext = np.array(vol.GetExtentAttr().Get())
+    assert vol.GetExtentAttr().GetTimeSamples() == times  # one box per file
+    boxes = np.array([vol.GetExtentAttr().Get(tc) for tc in times])
+    ext = np.stack([boxes[:, 0].min(axis=0), boxes[:, 1].max(axis=0)])
+    assert boxes[-1, 0, 0] - boxes[0, 0, 0] == pytest.approx(5 / 3, abs=0.5)  # the quad moved 1 2/3 units
     # the quad (4 x 4, moving +x one unit per frame, frames 2..3.67) with its band and halo
     assert ext[0, 0] < -2 + 2 and ext[1, 0] > 2 + 3 and ext[0, 2] < -1 and ext[1, 2] > 1
     paths = read_usd_manifest_paths(tmp_path / "c")

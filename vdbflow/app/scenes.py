@@ -42,6 +42,8 @@ FIRST_FRAME = 1
 DURATION = 6.0  # seconds of flight the path is laid out over
 PRIMS = ("/bird/body", "/bird/wing_l", "/bird/wing_r", "/bird/tail")
 CAMERA = "/camera"
+#: the stage's linear unit: a decimetre, so each 12-unit wing is 1.2 m, a large bird's
+METERS_PER_UNIT = 0.1
 #: the demo's export settings (``benchmarks/bench_export.py`` measures them)
 DEMO_VOXEL_SIZE = 0.5
 DEMO_SUBSTEPS = 10
@@ -316,6 +318,7 @@ def write_bird_scene(path, *, frames: int = FRAMES, preroll: int = 0, samples_pe
     stage.SetStartTimeCode(FIRST_FRAME - preroll)
     stage.SetEndTimeCode(FIRST_FRAME + frames - 1)
     UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
+    UsdGeom.SetStageMetersPerUnit(stage, METERS_PER_UNIT)
     root = UsdGeom.Xform.Define(stage, "/bird")
     stage.SetDefaultPrim(root.GetPrim())
     meshes = []

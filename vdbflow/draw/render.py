@@ -356,7 +356,8 @@ def _load_plate(plate, width, height):
 def render_frames(frames, camera=None, out_dir=None, *, formats=("png",), width: int | None = None,
                   height: int | None = None, fps: float | None = None, plate=None, per_span: int = 16, tolerance: float | None = None,
                   segment_samples: int = 8, prefix: str = "strokes", progress: bool = False,
-                  occluders=None, margin_voxels: float = 2.0, preview: str = "gif") -> dict:
+                  occluders=None, margin_voxels: float = 2.0, preview: str = "gif", usd_frames=None,
+                  usd_velocities: bool = False, meters_per_unit: float = 1.0, up_axis: str = "Y") -> dict:
     """Render a clip.
 
     Parameters
@@ -387,6 +388,13 @@ def render_frames(frames, camera=None, out_dir=None, *, formats=("png",), width:
         Self-occlusion margin for lines drawn on the field.
     preview : {"gif", "mp4"}
         The animated preview's format.
+    usd_frames : sequence of (frame, time, strokes), optional
+        The samples of the USD curves layer when they differ from ``frames`` (e.g. every substep of a
+        result while the images are whole frames); default ``frames``.
+    usd_velocities : bool
+        The curves layer also carries ``velocities`` (see :func:`vdbflow.usd_curves.write_usd_curves`).
+    meters_per_unit, up_axis : float, str
+        The curves layer's stage metrics.
 
     Returns
     -------
@@ -453,7 +461,9 @@ def render_frames(frames, camera=None, out_dir=None, *, formats=("png",), width:
     if "usd" in fm:
         from ..adapters.usd.curves import write_usd_curves
         p = os.path.join(out, f"{prefix}.usda")
-        write_usd_curves(p, [(t, s) for _, t, s in frames], fps=fps, camera=camera, image_width=width)
+        write_usd_curves(p, [(t, s) for _, t, s in (frames if usd_frames is None else usd_frames)], fps=fps,
+                         camera=camera, image_width=width, velocities=usd_velocities,
+                         meters_per_unit=meters_per_unit, up_axis=up_axis)
         written["usd"].append(p)
     if "preview" in fm:
         from .preview import contact_sheet, write_animation

@@ -108,6 +108,8 @@ class MeshMotion:
     prims : tuple of PrimMotion
     fps : float
         Frames (time codes) per second.
+    meters_per_unit, up_axis : float, str
+        The scene's linear unit and up axis (``"Y"`` or ``"Z"``), carried into ``motion.usda``.
     triangles : ndarray of shape (T, 3)
         All prims' triangles, indexing the concatenated points.
     offsets : ndarray of shape (P + 1,)
@@ -116,6 +118,8 @@ class MeshMotion:
 
     prims: tuple[PrimMotion, ...]
     fps: float
+    meters_per_unit: float = 1.0
+    up_axis: str = "Y"
     triangles: np.ndarray = field(init=False)
     offsets: np.ndarray = field(init=False)
     triangle_offsets: np.ndarray = field(init=False)

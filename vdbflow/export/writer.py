@@ -341,7 +341,7 @@ def export_motion(motion: MeshMotion, out, *, voxel_size: float, substeps: int =
     counts = np.zeros(len(manifest.samples), np.int64)
     dils = np.zeros(len(manifest.samples), np.int64)
     dense = np.zeros(len(manifest.samples), np.int64)
-    bounds = None                               # index bbox of every file, for the Volume's extent
+    boxes: list = [None] * len(manifest.samples)    # index bbox of each file, for the Volume's extent
     written = kept = 0
     prim_list = ",".join(motion.names)
     clock = _time.perf_counter
@@ -356,7 +356,7 @@ def export_motion(motion: MeshMotion, out, *, voxel_size: float, substeps: int =
                 st["check"] += clock() - c0
                 if ok:
                     counts[si], dils[si], dense[si] = n_act, d_it, d_b
-                    bounds = _union(bounds, box)
+                    boxes[si] = box
                     kept += 1
                     if bar is not None:
                         bar.update(1)
@@ -411,7 +411,7 @@ def export_motion(motion: MeshMotion, out, *, voxel_size: float, substeps: int =
             st["grid"] += c4 - c3
             st["write"] += c5 - c4
             counts[si], dils[si], dense[si] = table.n, iters, grid.dense_nbytes()
-            bounds = _union(bounds, grid.index_bbox)
+            boxes[si] = grid.index_bbox
             written += 1
             if bar is not None:
                 bar.update(1)
@@ -424,11 +424,10 @@ def export_motion(motion: MeshMotion, out, *, voxel_size: float, substeps: int =
     if write_usd:
         from ..adapters.usd.manifest import write_usd_manifest
 
-        extent = None
-        if bounds is not None:
-            # voxel centres +- half a voxel
-            extent = transform.index_to_world(np.stack([bounds[0] - 0.5, bounds[1] + 0.5]))
-        write_usd_manifest(full, extent=extent)
+        mine = {s.path: b for s, b in zip(manifest.samples, boxes)}
+        extents = [_world_box(transform, mine[s.path] if s.path in mine else _header_box(s.path))
+                   for s in full.samples]
+        write_usd_manifest(full, extent=extents, meters_per_unit=motion.meters_per_unit, up_axis=motion.up_axis)
     sizes = sum(s.path.stat().st_size for s in manifest.samples)
     return ExportSummary(cache_dir=out, files=len(manifest.samples), written=written, kept=kept,
                          active_voxels=counts, dilation=dils, bytes_on_disk=int(sizes),
@@ -436,11 +435,30 @@ def export_motion(motion: MeshMotion, out, *, voxel_size: float, substeps: int =
                          manifest=full, stage_seconds=st)
 
 
-def _union(a, b):
-    if b is None:
-        return a
-    b = np.asarray(b, np.int64)
-    return b if a is None else np.stack([np.minimum(a[0], b[0]), np.maximum(a[1], b[1])])
+def _header_box(path: Path) -> np.ndarray | None:
+    """The index bbox (2, 3) a file's header records for its velocity grid (None: empty or unreadable)."""
+    from ..vdb import read_header
+
+    try:
+        g = next((h for h in read_header(path) if h.name == GRID_NAME), None)
+        fmd = g.file_metadata if g is not None else {}
+        if not int(fmd.get("file_voxel_count", 0)):
+            return None
+        return np.stack([np.asarray(fmd["file_bbox_min"], np.int64).reshape(3),
+                         np.asarray(fmd["file_bbox_max"], np.int64).reshape(3)])
+    except (VdbflowError, KeyError, TypeError, ValueError):
+        return None
+
+
+def _world_box(transform: Transform, index_bbox) -> np.ndarray | None:
+    """World box (2, 3) around the voxels of an inclusive index bbox: centres +- half a voxel, all 8 corners."""
+    if index_bbox is None:
+        return None
+    b = np.asarray(index_bbox, np.float64)
+    lo, hi = b[0] - 0.5, b[1] + 0.5
+    corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+    w = transform.index_to_world(corners)
+    return np.stack([w.min(axis=0), w.max(axis=0)])
 
 
 def _merged(manifest: Manifest, digest: str) -> Manifest:

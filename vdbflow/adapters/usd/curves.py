@@ -49,7 +49,8 @@ def world_width(stroke, camera, image_width: float) -> float:
 
 
 def write_usd_curves(path, frames, *, fps: float = 24.0, camera=None, image_width: float = 1920.0,
-                     root: str = "/Strokes") -> None:
+                     root: str = "/Strokes", velocities: bool = False, meters_per_unit: float = 1.0,
+                     up_axis: str = "Y") -> None:
     """Write animated strokes as NurbsCurves.
 
     Parameters
@@ -66,6 +67,11 @@ def write_usd_curves(path, frames, *, fps: float = 24.0, camera=None, image_widt
         pixel widths, unconverted).
     image_width : float
         The render width in pixels that the widths refer to.
+    velocities : bool
+        Also author each curve's ``velocities`` (control-point velocities in world units per second,
+        the time derivative of the points over the given frames, second order; needs two frames or more).
+    meters_per_unit, up_axis : float, str
+        The layer's stage metrics (those of the scene the strokes were drawn in; default 1 m, Y up).
     """
     Gf, Sdf, Tf, Usd, UsdGeom, Vt = _pxr()
     frames = list(frames)
@@ -76,6 +82,10 @@ def write_usd_curves(path, frames, *, fps: float = 24.0, camera=None, image_widt
         if len(strokes) != len(first) or any(a.name != b.name or a.count != b.count
                                              for a, b in zip(strokes, first)):
             raise RenderError(f"the strokes at time {t} do not match those at time {first_t}")
+    if velocities and len(frames) < 2:
+        raise RenderError("velocities of USD curves need two frames or more")
+    if up_axis not in ("Y", "Z") or not (float(meters_per_unit) > 0 and np.isfinite(meters_per_unit)):
+        raise RenderError(f"bad USD stage metrics: up axis {up_axis!r}, metersPerUnit {meters_per_unit!r}")
     p = os.fspath(path)
     root_, ext = os.path.splitext(p)
     if ext not in (".usda", ".usdc", ".usd"):
@@ -89,7 +99,8 @@ def write_usd_curves(path, frames, *, fps: float = 24.0, camera=None, image_widt
         stage.SetFramesPerSecond(fps)
         stage.SetStartTimeCode(min(codes))
         stage.SetEndTimeCode(max(codes))
-        UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
+        UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y if up_axis == "Y" else UsdGeom.Tokens.z)
+        UsdGeom.SetStageMetersPerUnit(stage, float(meters_per_unit))
         UsdGeom.Xform.Define(stage, root)
         stage.SetDefaultPrim(stage.GetPrimAtPath(root))
         used: set[str] = set()
@@ -115,9 +126,15 @@ def write_usd_curves(path, frames, *, fps: float = 24.0, camera=None, image_widt
             prim.SetCustomDataByKey("vdbflow:name", s.name)
             pts_attr = curve.CreatePointsAttr()
             ext_attr = curve.CreateExtentAttr()
-            for code, (_, strokes) in zip(codes, frames):
+            if velocities:
+                vel_attr = curve.CreateVelocitiesAttr()
+                seconds = np.array([float(t) for t, _ in frames])
+                vel = np.gradient(np.stack([st[i].points for _, st in frames]), seconds, axis=0)
+            for k, (code, (_, strokes)) in enumerate(zip(codes, frames)):
                 pts = strokes[i].points
                 pts_attr.Set(Vt.Vec3fArray.FromNumpy(pts.astype(np.float32)), code)
+                if velocities:
+                    vel_attr.Set(Vt.Vec3fArray.FromNumpy(vel[k].astype(np.float32)), code)
                 lo, hi = pts.min(axis=0) - w / 2, pts.max(axis=0) + w / 2
                 ext_attr.Set(Vt.Vec3fArray([Gf.Vec3f(*lo.tolist()), Gf.Vec3f(*hi.tolist())]), code)
         layer.Save()

@@ -30,7 +30,8 @@ def _pxr():
     return Gf, Sdf, Usd, UsdGeom, UsdVol, Vt
 
 
-def write_usd_manifest(manifest: Manifest, cache_dir=None, *, extent=None) -> Path:
+def write_usd_manifest(manifest: Manifest, cache_dir=None, *, extent=None, meters_per_unit: float = 1.0,
+                       up_axis: str = "Y") -> Path:
     """Write ``motion.usda`` for ``manifest``; returns its path.
 
     Parameters
@@ -38,8 +39,12 @@ def write_usd_manifest(manifest: Manifest, cache_dir=None, *, extent=None) -> Pa
     manifest : Manifest
     cache_dir : path, optional
         Defaults to ``manifest.cache_dir``.
-    extent : ndarray of shape (2, 3), optional, keyword-only
-        World bounding box of the motion, authored as the Volume's ``extent``.
+    extent : ndarray of shape (2, 3) or (S, 2, 3), or sequence of S such boxes or None, optional, keyword-only
+        World bounding box of each file (one per sample of ``manifest``), authored as the Volume's
+        ``extent`` time-sampled at the files' time codes (a sample without a box, an empty grid, gets
+        none); a single (2, 3) box is authored once, for the whole motion.
+    meters_per_unit, up_axis : keyword-only
+        The stage metrics of the scene the cache came from (world units are the scene's units).
     """
     Gf, Sdf, Usd, UsdGeom, UsdVol, Vt = _pxr()
     folder = Path(cache_dir) if cache_dir is not None else manifest.cache_dir
@@ -49,7 +54,8 @@ def write_usd_manifest(manifest: Manifest, cache_dir=None, *, extent=None) -> Pa
     stage.SetFramesPerSecond(manifest.fps)
     stage.SetStartTimeCode(manifest.samples[0].time_code)
     stage.SetEndTimeCode(manifest.samples[-1].time_code)
-    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
+    UsdGeom.SetStageUpAxis(stage, _up_axis(up_axis, UsdGeom))
+    UsdGeom.SetStageMetersPerUnit(stage, _meters_per_unit(meters_per_unit))
     vol = UsdVol.Volume.Define(stage, "/motion")
     stage.SetDefaultPrim(vol.GetPrim())
     field = UsdVol.OpenVDBAsset.Define(stage, "/motion/" + manifest.grid)
@@ -61,8 +67,7 @@ def write_usd_manifest(manifest: Manifest, cache_dir=None, *, extent=None) -> Pa
         attr.Set(Sdf.AssetPath("./" + s.file), Usd.TimeCode(s.time_code))
     vol.CreateFieldRelationship(manifest.grid, field.GetPath())
     if extent is not None:
-        vol.CreateExtentAttr().Set(Vt.Vec3fArray([Gf.Vec3f(*map(float, extent[0])),
-                                                 Gf.Vec3f(*map(float, extent[1]))]))
+        _author_extent(vol, manifest, extent, Gf, Usd, Vt)
     prim = vol.GetPrim()
     prim.SetCustomDataByKey("vdbflow:schema", "vdbflow.motion")
     prim.SetCustomDataByKey("vdbflow:substeps", int(manifest.substeps))
@@ -85,6 +90,38 @@ def write_usd_manifest(manifest: Manifest, cache_dir=None, *, extent=None) -> Pa
             pass
         raise SequenceError(f"{path}: cannot write the USD manifest: {exc}") from None
     return path
+
+
+def _up_axis(up_axis: str, UsdGeom):
+    a = str(up_axis).upper()
+    if a not in ("Y", "Z"):
+        raise SequenceError(f"a USD up axis is 'Y' or 'Z', got {up_axis!r}")
+    return UsdGeom.Tokens.y if a == "Y" else UsdGeom.Tokens.z
+
+
+def _meters_per_unit(m: float) -> float:
+    m = float(m)
+    if not (m > 0 and m < float("inf")):
+        raise SequenceError(f"metersPerUnit must be a positive number, got {m}")
+    return m
+
+
+def _box(b, Gf, Vt):
+    b = [[float(x) for x in row] for row in b]
+    return Vt.Vec3fArray([Gf.Vec3f(*b[0]), Gf.Vec3f(*b[1])])
+
+
+def _author_extent(vol, manifest: Manifest, extent, Gf, Usd, Vt) -> None:
+    attr = vol.CreateExtentAttr()
+    if not isinstance(extent, (list, tuple)) and getattr(extent, "ndim", 0) == 2:
+        attr.Set(_box(extent, Gf, Vt))           # one box over the whole motion
+        return
+    boxes = list(extent)
+    if len(boxes) != len(manifest.samples):
+        raise SequenceError(f"{len(boxes)} extents for {len(manifest.samples)} files")
+    for s, b in zip(manifest.samples, boxes):
+        if b is not None:
+            attr.Set(_box(b, Gf, Vt), Usd.TimeCode(s.time_code))
 
 
 def read_usd_manifest_paths(path) -> list[tuple[float, Path]]:

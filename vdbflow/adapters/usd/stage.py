@@ -240,7 +240,9 @@ def stage_motion(stage_or_path, *, prims: Sequence[str] | None = None) -> MeshMo
         what = "the selected prims" if patterns is not None else "the stage"
         raise ExportError(f"{where}: {what} have no animated points (no PointBased prim with time-sampled "
                           "points or an animated transform)")
-    return MeshMotion(tuple(pm for pm, _ in found), fps)
+    up = "Z" if UsdGeom.GetStageUpAxis(stage) == UsdGeom.Tokens.z else "Y"
+    return MeshMotion(tuple(pm for pm, _ in found), fps, meters_per_unit=float(UsdGeom.GetStageMetersPerUnit(stage)),
+                      up_axis=up)
 
 
 def camera_path(stage_or_path, prim_path: str) -> CameraPath:

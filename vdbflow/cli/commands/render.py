@@ -25,6 +25,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--size", type=_size, metavar="WxH", help="image size (default: the key frame's canvas)")
     p.add_argument("--frames", type=frame_span, metavar="A:B", help="only these frames")
     p.add_argument("--every-substep", action="store_true", help="render every sample, not only whole frames")
+    p.add_argument("--usd-every-substep", action="store_true",
+                   help="write the USD curves layer at every sample (substep) while images stay whole frames")
+    p.add_argument("--usd-velocities", action="store_true",
+                   help="the USD curves layer also carries control-point `velocities` (world units per second)")
     p.add_argument("--plate", metavar="IMAGE", help="background plate for PNG/EXR (same size)")
     p.add_argument("--tolerance", type=float, default=0.25, metavar="PX",
                    help="adaptive curve sampling tolerance in pixels (default 0.25)")
@@ -50,9 +54,11 @@ def run(args) -> int:
         raise RenderError(f"{args.result}: no frames to render in that range")
     formats = [f for f in args.formats.split(",") if f.strip()]
     occ = res.occluders(args.cache) if args.occlude else None
+    usd_frames = res.frame_list(every_sample=True, frames=args.frames) if args.usd_every_substep else None
     out = render_frames(frames, res.camera, args.out, formats=formats, width=w, height=h, fps=res.fps,
                         plate=args.plate, tolerance=args.tolerance, prefix=args.prefix, progress=not args.quiet,
-                        occluders=occ, margin_voxels=args.occlusion_margin, preview=args.preview)
+                        occluders=occ, margin_voxels=args.occlusion_margin, preview=args.preview,
+                        usd_frames=usd_frames, usd_velocities=args.usd_velocities)
     total = sum(len(v) for v in out.values())
     print(f"rendered {len(frames)} frames at {w} x {h}: {total} files in {args.out}")
     return 0
