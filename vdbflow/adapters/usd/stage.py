@@ -14,6 +14,10 @@ without ``usd-core`` a :class:`~vdbflow.DependencyError` says how to install it)
   :class:`~vdbflow.export.velocity.SampledPoints`.  Then the prim's
   local-to-world transform at that time code (USD's own xform-op interpolation,
   ancestors included).
+* Skinned prims (UsdSkel: a ``SkelRoot`` with a ``Skeleton``, a ``SkelAnimation``,
+  joint influences and blend shapes) take their world points at any time code
+  from UsdSkel's own skinning (:mod:`vdbflow.adapters.usd.skel`), not from
+  their (rest) ``points``.
 * Topology must be constant: every sample has the same number of points and
   the same face lists, else :class:`~vdbflow.ExportError` names the prim and frame.
 """
@@ -196,6 +200,21 @@ def _prim_motion(stage, prim, UsdGeom, Usd, t_stage):
     return pm, animated
 
 
+def _skinned_motion(pm: PrimMotion, source, t_stage) -> tuple[PrimMotion, bool]:
+    """A skinned prim: its world points come from UsdSkel (see :mod:`.skel`), so no transform of its own."""
+    import dataclasses
+
+    times = source.time_samples() or list(t_stage)
+    lo, hi = min(times), max(times)
+    probe = np.unique(np.concatenate([times, np.arange(np.floor(lo), np.ceil(hi) + 1)]))
+    probe = probe[(probe >= lo) & (probe <= hi)]
+    check_allocation(source.count * 24 * len(probe), f"{pm.path}: skinned points over {len(probe)} frames")
+    pts = np.stack([source.at(t) for t in probe])
+    animated = len(probe) > 1 and bool(np.ptp(pts, axis=0).max() > 0)
+    return dataclasses.replace(pm, points=source, xform=None, time_range=(lo, hi),
+                               fingerprint=digest(pm.fingerprint, probe, pts)), animated
+
+
 def stage_motion(stage_or_path, *, prims: Sequence[str] | None = None) -> MeshMotion:
     """The animated point-based prims of a USD stage as a :class:`MeshMotion`.
 
@@ -218,6 +237,9 @@ def stage_motion(stage_or_path, *, prims: Sequence[str] | None = None) -> MeshMo
     fps = float(stage.GetTimeCodesPerSecond())
     t_stage = (float(stage.GetStartTimeCode()), float(stage.GetEndTimeCode()))
     patterns = [p.strip() for p in prims] if prims else None
+    from .skel import skinned_sources
+
+    skinned = skinned_sources(stage)
     found = []
     matched = 0
     for prim in stage.Traverse():
@@ -231,6 +253,8 @@ def stage_motion(stage_or_path, *, prims: Sequence[str] | None = None) -> MeshMo
         if r is None:
             continue
         pm, animated = r
+        if path in skinned:
+            pm, animated = _skinned_motion(pm, skinned[path], t_stage)
         if patterns is None and not animated:
             continue
         found.append((pm, animated))
