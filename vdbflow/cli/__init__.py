@@ -21,6 +21,7 @@ COMMANDS = {
     "advect": "advect",
     "render": "render",
     "import-mv": "import_mv",
+    "import-gltf": "import_gltf",
     "demo": "demo",
 }
 
