@@ -12,6 +12,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
     d = DemoSettings()
     p.add_argument("--out", default="demo_out", metavar="DIR", help="output folder (default demo_out)")
+    p.add_argument("--character", choices=("bird", "wasp"), default="bird",
+                   help="bird: the embedded procedural bird (default); wasp: the Quaternius glTF wasp, "
+                        "contrails from its wing tips (uses --out, --frames, --substeps, --size, --quiet)")
     p.add_argument("--keyframe", metavar="KEY.svg", help="key-frame drawing (default data/bird_contrails.svg)")
     p.add_argument("--frames", type=int, default=d.frames, metavar="N", help=f"frames of the clip (default {d.frames})")
     p.add_argument("--substeps", type=int, default=d.substeps, metavar="N",
@@ -35,9 +38,24 @@ def run(args) -> int:
         w, h = (int(x) for x in args.size.lower().split("x"))
     except ValueError:
         raise VdbflowError(f"--size must be WIDTHxHEIGHT, e.g. 960x540, got {args.size!r}") from None
+    if args.character == "wasp":
+        return _run_wasp(args, w, h)
     st = DemoSettings(frames=args.frames, substeps=args.substeps, voxel_size=args.voxel_size, width=w,
                       height=h, accuracy_substeps=args.accuracy_substeps)
     summary = run_demo(args.out, settings=st, keyframe=args.keyframe, quiet=args.quiet, verbose=args.verbose)
+    if not args.quiet:
+        print(summary["report"])
+    return 0
+
+
+def _run_wasp(args, w: int, h: int) -> int:
+    from ...app.wasp import WaspSettings, run_wasp_demo
+
+    d = WaspSettings()
+    frames = min(args.frames, d.frames)
+    st = WaspSettings(frames=frames, substeps=args.substeps, width=w, height=h,
+                      key_frame=min(d.key_frame, frames - 1))
+    summary = run_wasp_demo(args.out, settings=st, quiet=args.quiet)
     if not args.quiet:
         print(summary["report"])
     return 0
