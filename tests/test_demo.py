@@ -64,8 +64,82 @@ def test_report_has_the_accuracy_table_and_pictures(demo_run):
     # the point seeded on the tail stays near its vertex over a few substeps even on coarse voxels
     assert 0 <= acc["max_error"] < SHORT.voxel_size
     names = [s["name"] for s in summary["stages"]]
-    assert names == ["scene", "export", "advect", "render", "preview", "accuracy", "compare-2d"]
+    assert names == ["scene", "export", "advect", "metrics", "render", "preview", "accuracy", "compare-2d"]
     assert all(s["seconds"] >= 0 and s["peak_rss"] > 0 for s in summary["stages"])
+
+
+def test_summary_has_the_coherence_measures(demo_run):
+    from vdbflow import scenes
+
+    out, summary = demo_run
+    c = json.loads((out / "summary.json").read_text())["coherence"]
+    assert c == summary["coherence"] and c["frames"] == SHORT.frames
+    assert set(c["strokes"]) == set(scenes.CONTRAILS)
+    for name, e in c["strokes"].items():
+        # the key frame is in the clip: its ratio is 1, so every range holds 1
+        assert e["arc_ratio_min"] <= 1.0 + 1e-9 <= e["arc_ratio_max"] + 2e-9, name
+        assert 0 <= e["trail_distance_mean"] < 1 and e["frames_with_cusps"] <= SHORT.frames
+
+
+def test_the_frames_of_the_sheet_are_over_a_sky(demo_run):
+    import OpenImageIO as oiio
+
+    out, _ = demo_run
+    img = oiio.ImageInput.open(str(out / "contact_sheet.png"))
+    px = img.read_image("float")
+    img.close()
+    # the first tile is over the sky plate: blue near its top (the bird alone would leave it black)
+    top = px[8:14, 8: px.shape[1] // 4, :3].reshape(-1, 3).mean(axis=0)
+    assert top[2] > top[0] + 0.1 and top.min() > 0.2, top
+
+
+def test_the_sky_has_parallax_layers():
+    from vdbflow import demo, scenes
+
+    sky = demo.shot_sky("glide")
+    cam0, cam1 = demo._demo_camera(1.0), demo._demo_camera(25.0)  # 1 s apart: the camera moved 56 units
+    a0, a1 = sky.render(cam0, 240, 135), sky.render(cam1, 240, 135)
+    # the near layers (hills, near clouds) change more than the far ones between the two frames:
+    # project each layer's anchor points and compare how far they slide on screen
+    shifts = []
+    for pts in (np.array([p[0] for p in sky._clouds[0][0]]), sky._hills[0][0],
+                np.array([p[0] for p in sky._clouds[1][0]]), sky._hills[1][0]):
+        p0, d0 = cam0.world_to_pixel(pts, 240, 135)
+        p1, d1 = cam1.world_to_pixel(pts, 240, 135)
+        ok = (d0 > 0) & (d1 > 0) & (np.abs(p0[:, 0] - 120) < 120)
+        shifts.append(np.median(np.abs(p1[ok, 0] - p0[ok, 0])))
+    far_clouds, far_hills, near_clouds, near_hills = shifts
+    assert near_hills > 2 * far_hills and near_clouds > 2 * far_clouds, shifts
+    assert not np.allclose(a0, a1) and a0[..., 3].min() == 1.0
+    assert scenes.DEFAULT_SHOT == "glide"
+
+
+@pytest.mark.parametrize("shot", ["banking"])
+def test_the_banking_shot_runs_with_its_own_key_frame(tmp_path, shot):
+    from dataclasses import replace
+
+    st = replace(SHORT, shot=shot, compare_2d=False, formats=("png",), accuracy_voxel_size=None)
+    summary = run_demo(tmp_path, settings=st, quiet=True)
+    assert summary["settings"]["shot"] == shot
+    assert summary["coherence"]["frames"] == SHORT.frames
+    from pxr import Usd
+
+    from vdbflow import scenes
+    from vdbflow.demo import KEYFRAMES
+    from vdbflow.export.stage_usd import stage_motion
+    from vdbflow.keyframes import read_keyframe
+    from vdbflow.result import load_result
+
+    # the scene is the banking flight ...
+    m = stage_motion(Usd.Stage.Open(str(tmp_path / "scene" / "bird.usdc")))
+    np.testing.assert_allclose(m.positions(3.0), scenes.bird_points(3.0, shot), atol=1e-3)
+    # ... and the strokes are its own key frame's, lifted where they were drawn
+    res = load_result(tmp_path / "result.npz")
+    key = read_keyframe(KEYFRAMES[shot])
+    cam = res.camera.at(res.key_time)
+    for s3, s2 in zip(res.strokes, key.strokes):
+        px = cam.world_to_pixel(s3.points[:1], *res.image_size)[0]
+        np.testing.assert_allclose(px[0], s2.points[0], atol=0.5)
 
 
 def test_rerun_reuses_valid_stages(demo_run):

@@ -6,12 +6,15 @@ library's public pieces and records its time and peak memory:
 1. **scene** -- :func:`vdbflow.scenes.write_bird_scene` (USD, with its camera);
 2. **export** -- the velocity cache (:func:`vdbflow.export.stage_usd.export_stage`),
    10 substeps per frame;
-3. **advect** -- ``data/bird_contrails.svg`` lifted into 3D at its key frame and
-   carried through the history window (:func:`vdbflow.result.advect_keyframe`);
+3. **advect** -- the shot's key frame (``data/bird_contrails.svg`` for the
+   default ``glide`` shot) lifted into 3D at its key frame and carried through
+   the history window (:func:`vdbflow.result.advect_keyframe`), then measured
+   (:mod:`vdbflow.metrics`: arc length against the key, cusps, distance from
+   each contrail to its emitter's recent path);
 4. **render** -- PNG, EXR and SVG frames and the USD curves layer
    (:func:`vdbflow.render.render_frames`, strokes hidden where the bird is in
    front of them), then a contact sheet and an animated preview of the strokes
-   over a flat-shaded render of the bird;
+   over a flat-shaded render of the bird and a painted sky (:mod:`vdbflow.sky`);
 5. **accuracy** -- the thesis's Table 7.1 test: a point seeded on the back edge
    of the tail, advected through the cache and compared with the vertex at
    every substep;
@@ -38,7 +41,9 @@ from .report import StageLog
 
 #: where the demo's inputs live in a source checkout (see DESIGN.md, "data/")
 DATA_DIR = Path(__file__).resolve().parents[2] / "data"
-KEYFRAME = DATA_DIR / "bird_contrails.svg"
+#: each shot's key-frame drawing (tools/make_bird_keyframe.py draws them)
+KEYFRAMES = {"glide": DATA_DIR / "bird_contrails.svg", "banking": DATA_DIR / "bird_contrails_banking.svg"}
+KEYFRAME = KEYFRAMES["glide"]
 
 
 @dataclass(frozen=True)
@@ -61,8 +66,13 @@ class DemoSettings:
     contact_every: int = 8
     compare_2d: bool = True
     compare_every: int = 24
+    #: the scene's shot (vdbflow.scenes.SHOTS)
+    shot: str = "glide"
 
     def check(self) -> None:
+        from .scenes import get_shot
+
+        get_shot(self.shot)
         if self.frames < 2:
             raise VdbflowError("the demo needs at least 2 frames")
         if self.preroll < 0:
@@ -117,14 +127,14 @@ class _Stamp:
 
 # -- pictures of the bird (for the contact sheet, the preview and the report) -------------------
 
-def bird_plate(time_code: float, camera, width: int, height: int) -> np.ndarray:
+def bird_plate(time_code: float, camera, width: int, height: int, shot: str = "glide") -> np.ndarray:
     """A flat-shaded render of the bird at ``time_code``: premultiplied RGBA (H, W, 4) float32."""
     from . import scenes
     from ..draw.render import _skia
 
     skia = _skia()
     mesh = scenes.bird_mesh()
-    pts = scenes.bird_points(time_code)
+    pts = scenes.bird_points(time_code, shot)
     px, depth = _project(camera, pts, width, height)
     tri = mesh.triangles
     a, b, c = pts[tri[:, 0]], pts[tri[:, 1]], pts[tri[:, 2]]
@@ -152,6 +162,24 @@ def bird_plate(time_code: float, camera, width: int, height: int) -> np.ndarray:
         canvas.drawVertices(verts, skia.Paint(), skia.BlendMode.kDst)
     img = surface.makeImageSnapshot()
     return np.asarray(img.toarray(colorType=skia.kRGBA_F32_ColorType), dtype=np.float32).reshape(height, width, 4)
+
+
+def shot_sky(shot: str = "glide"):
+    """The painted sky plate around a shot (:class:`vdbflow.sky.SkyPlate`), placed from its camera path."""
+    from . import scenes
+    from .sky import SkyPlate
+
+    frames = np.arange(scenes.FIRST_FRAME, scenes.FIRST_FRAME + scenes.FRAMES, 4.0)
+    eyes = np.array([scenes.camera_matrix(f, shot)[:3, 3] for f in frames])
+    low = min(eyes[:, 1].min(), min(scenes.bird_points(f, shot)[:, 1].min() for f in frames))
+    return SkyPlate(centre=(float(eyes[:, 0].mean()), float(eyes[:, 2].mean())), ground=float(low) - 40.0,
+                    eye=float(eyes[:, 1].mean()))
+
+
+def backdrop(time_code: float, camera, width: int, height: int, shot: str = "glide", *, sky=None) -> np.ndarray:
+    """The bird (:func:`bird_plate`) over the shot's painted sky: opaque premultiplied RGBA (H, W, 4) float32."""
+    sky = sky or shot_sky(shot)
+    return _over(bird_plate(time_code, camera, width, height, shot), sky.render(camera, width, height))
 
 
 def _project(camera, pts, width, height):
@@ -190,7 +218,7 @@ def run_demo(out="demo_out", *, settings: DemoSettings | None = None, keyframe=N
     progress = not quiet
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    key = Path(keyframe) if keyframe else KEYFRAME
+    key = Path(keyframe) if keyframe else KEYFRAMES[st.shot]
     if not key.is_file():
         raise VdbflowError(f"{key}: the demo's key-frame drawing is missing (run from a source checkout, "
                            "or pass --keyframe)")
@@ -201,14 +229,16 @@ def run_demo(out="demo_out", *, settings: DemoSettings | None = None, keyframe=N
     scene = out / "scene" / "bird.usdc"
     with log.stage("scene") as rec:
         stamp = _Stamp(out / "scene" / ".stamp.json")
-        d = _digest("scene", st.frames, st.preroll, st.substeps, Path(scenes.__file__).read_bytes())
+        d = _digest("scene", st.frames, st.preroll, st.substeps, st.shot, Path(scenes.__file__).read_bytes())
         if stamp.matches(d, scene):
             rec.note = "reused"
         else:
             # baked at every substep, as a DCC would bake it for a motion export
-            scenes.write_bird_scene(scene, frames=st.frames, preroll=st.preroll, samples_per_frame=st.substeps)
+            scenes.write_bird_scene(scene, frames=st.frames, preroll=st.preroll, samples_per_frame=st.substeps,
+                                    shot=st.shot)
             stamp.write(d)
-        say(f"scene     {scene} ({st.frames} frames at {scenes.FPS:g} fps){' [reused]' if rec.note else ''}")
+        say(f"scene     {scene} ({st.shot} shot, {st.frames} frames at {scenes.FPS:g} fps)"
+            f"{' [reused]' if rec.note else ''}")
 
     # 2. export
     cache = out / "cache"
@@ -253,6 +283,13 @@ def run_demo(out="demo_out", *, settings: DemoSettings | None = None, keyframe=N
         n = res.xyz_ws.shape[1]
         say(f"advect    {len(res.strokes)} strokes, {n} control points over {len(res.times)} substeps "
             f"-> {result_path}{' [reused]' if rec.note else ''}")
+    with log.stage("metrics"):
+        coherence = coherence_of(res, st, first=first, last=last)
+        summary["coherence"] = coherence.summary()
+        c = summary["coherence"]
+        say(f"metrics   arc length {c['arc_ratio_min']:.2f}-{c['arc_ratio_max']:.2f} x the key, cusps in "
+            f"{c['frames_with_cusps']} of {c['frames']} frames, worst contrail "
+            f"{100 * c.get('trail_distance_mean_worst', float('nan')):.1f} % of the width from its tip's path")
 
     # 4. render
     frames_dir = out / "frames"
@@ -273,7 +310,8 @@ def run_demo(out="demo_out", *, settings: DemoSettings | None = None, keyframe=N
         say(f"render    {len(flist)} frames in {frames_dir}{' [reused]' if rec.note == 'reused' else ''}")
     with log.stage("preview") as rec:
         stamp = _Stamp(out / ".preview.stamp.json")
-        d = _digest("preview", stamp_of(result_path), st.width, st.height, st.preview_every, st.contact_every)
+        d = _digest("preview", stamp_of(result_path), st.width, st.height, st.preview_every, st.contact_every,
+                    st.shot, Path(__file__).read_bytes(), (Path(__file__).parent / "sky.py").read_bytes())
         preview = out / "preview.gif"
         if stamp.matches(d, out / "contact_sheet.png", preview):
             sheet_png = (out / "contact_sheet.png").read_bytes()
@@ -287,7 +325,7 @@ def run_demo(out="demo_out", *, settings: DemoSettings | None = None, keyframe=N
     with log.stage("accuracy") as rec:
         stamp = _Stamp(out / ".accuracy.stamp.json")
         d = _digest("accuracy", (cache / "motion.json").read_bytes(), st.accuracy_substeps,
-                    st.accuracy_voxel_size, Path(__file__).read_bytes())
+                    st.accuracy_voxel_size, st.shot, Path(__file__).read_bytes())
         if stamp.matches(d, out / "accuracy.npz", out / "accuracy.json"):
             acc = json.loads((out / "accuracy.json").read_text())
             with np.load(out / "accuracy.npz") as z:
@@ -307,7 +345,8 @@ def run_demo(out="demo_out", *, settings: DemoSettings | None = None, keyframe=N
     if st.compare_2d:
         with log.stage("compare-2d") as rec:
             stamp = _Stamp(out / ".compare.stamp.json")
-            d = _digest("compare", stamp_of(result_path), key.read_bytes(), st.width, st.height, st.compare_every)
+            d = _digest("compare", stamp_of(result_path), key.read_bytes(), st.width, st.height, st.compare_every,
+                        st.shot)
             if stamp.matches(d, out / "compare_2d.png"):
                 compare_png = (out / "compare_2d.png").read_bytes()
                 rec.note = "reused"
@@ -331,14 +370,14 @@ def run_demo(out="demo_out", *, settings: DemoSettings | None = None, keyframe=N
 def _accuracy_stage(out: Path, scene: Path, cache: Path, st: DemoSettings, *, first: int, last: int,
                     progress: bool, rec, say, export_stage) -> dict:
     """Table 7.1 through the demo cache and, when asked, a finer cache of the test's frames."""
-    acc_demo = accuracy_test(cache, substeps=st.accuracy_substeps, start_frame=first)
+    acc_demo = accuracy_test(cache, substeps=st.accuracy_substeps, start_frame=first, shot=st.shot)
     acc_demo["voxel_size"] = st.voxel_size
     acc = acc_demo
     if st.accuracy_voxel_size is not None and st.accuracy_voxel_size != st.voxel_size:
         acc_last = min(last, first + int(math.ceil(st.accuracy_substeps / st.substeps)))
         fine = export_stage(scene, out / "cache_accuracy", voxel_size=st.accuracy_voxel_size,
                             substeps=st.substeps, frames=(first - st.preroll, acc_last), progress=progress)
-        acc = accuracy_test(fine.cache_dir, substeps=st.accuracy_substeps, start_frame=first)
+        acc = accuracy_test(fine.cache_dir, substeps=st.accuracy_substeps, start_frame=first, shot=st.shot)
         acc["voxel_size"] = st.accuracy_voxel_size
         rec.note = f"fine cache {fine.written} written, {fine.kept} kept"
     acc["demo_cache"] = {k: acc_demo[k] for k in ("max_error", "percent", "voxel_size")}
@@ -368,6 +407,7 @@ def _previews(out: Path, res, flist, st: DemoSettings, *, progress: bool):
 
     occ = res.occluders()
     w, h = st.width, st.height
+    sky = shot_sky(st.shot)
     thumbs, sheet = [], []
     it = list(enumerate(flist))
     if progress:
@@ -380,7 +420,7 @@ def _previews(out: Path, res, flist, st: DemoSettings, *, progress: bool):
         cam = res.camera.at(time)
         items = display_list(strokes, cam, w, h, occluder=occ(time))
         top = rasterize(items, w, h)
-        comp = _over(top, bird_plate(frame, cam, w, h))
+        comp = _over(top, backdrop(frame, cam, w, h, st.shot, sky=sky))
         small = thumbnail(comp, max_width=480)
         if i % st.preview_every == 0:
             thumbs.append(small)
@@ -393,7 +433,8 @@ def _previews(out: Path, res, flist, st: DemoSettings, *, progress: bool):
     return sheet_path.read_bytes(), preview
 
 
-def accuracy_test(cache, *, substeps: int = 1250, start_frame: float = 1.0, vertex: int | None = None) -> dict:
+def accuracy_test(cache, *, substeps: int = 1250, start_frame: float = 1.0, vertex: int | None = None,
+                  shot: str = "glide") -> dict:
     """Table 7.1: seed a point at a tail vertex at ``start_frame``, advect it ``substeps`` substeps
     through the cache, and compare it with the vertex at every substep.
 
@@ -415,12 +456,12 @@ def accuracy_test(cache, *, substeps: int = 1250, start_frame: float = 1.0, vert
     t0, t1 = float(seq.times[k0]), float(seq.times[k0 + steps])
     mesh = scenes.bird_mesh()
     vi = mesh.tail_vertex if vertex is None else int(vertex)
-    p0 = scenes.bird_points(t0 * fps)[vi][None]
+    p0 = scenes.bird_points(t0 * fps, shot)[vi][None]
     traj = vdbflow.advect_sequence(seq, p0, t0, t1, order=4, method="active", progress=False)
-    truth = np.stack([scenes.bird_points(t * fps)[vi] for t in traj.times])
+    truth = np.stack([scenes.bird_points(t * fps, shot)[vi] for t in traj.times])
     adv = np.asarray(traj.xyz_ws)[:, 0]
     err = np.linalg.norm(adv - truth, axis=1)
-    allp = np.concatenate([scenes.bird_points(f)
+    allp = np.concatenate([scenes.bird_points(f, shot)
                            for f in np.arange(t0 * fps, t1 * fps + 1e-9, 1.0)])
     box = float((allp.max(axis=0) - allp.min(axis=0)).max())
     return {"times": np.asarray(traj.times), "error": err, "advected": adv, "vertex": truth,
@@ -428,13 +469,13 @@ def accuracy_test(cache, *, substeps: int = 1250, start_frame: float = 1.0, vert
             "steps": steps}
 
 
-def _demo_camera(time_code: float):
+def _demo_camera(time_code: float, shot: str = "glide"):
     """The demo camera from the scene's analytic track (defined at any time code)."""
     from . import scenes
     from ..core.camera import Camera
 
     lens = scenes.CAMERA_LENS
-    return Camera(scenes.camera_matrix(time_code), focal_length=lens["focalLength"],
+    return Camera(scenes.camera_matrix(time_code, shot), focal_length=lens["focalLength"],
                   horizontal_aperture=lens["horizontalAperture"], vertical_aperture=lens["verticalAperture"],
                   clipping_range=lens["clippingRange"])
 
@@ -460,14 +501,15 @@ def compare_2d(out: Path, res3d, key: Path, st: DemoSettings, *, first: int, las
         from tqdm import tqdm
         it = tqdm(it, desc="motion vectors", unit="frame")
     for f in it:
-        mv, z = render_motion_vectors(scenes.bird_points(f), scenes.bird_points(f + 1), tris,
-                                      _demo_camera(f), _demo_camera(f + 1), w2, h2)
+        mv, z = render_motion_vectors(scenes.bird_points(f, st.shot), scenes.bird_points(f + 1, st.shot), tris,
+                                      _demo_camera(f, st.shot), _demo_camera(f + 1, st.shot), w2, h2)
         write_motion_vectors(mvdir / f"mv.{f:04d}.exr", mv, z)
     import_motion_vectors(str(mvdir / "mv.%04d.exr"), out / "cache2d", fps=res3d.fps, frames=(first, last))
     res2 = advect_keyframe(out / "cache2d", key, None, key_frame=first, frames=(first, last))
     f3 = {int(round(fr)): (t, ss) for fr, t, ss in res3d.frame_list()}
     f2 = {int(round(fr)): (t, ss) for fr, t, ss in res2.frame_list()}
     occ = res3d.occluders()
+    sky = shot_sky(st.shot)
     tiles = []
     for f in range(first, last + 1, max(1, st.compare_every)):
         if f not in f3 or f not in f2:
@@ -475,16 +517,29 @@ def compare_2d(out: Path, res3d, key: Path, st: DemoSettings, *, first: int, las
         t, ss = f3[f]
         cam = res3d.camera.at(t)
         top = rasterize(display_list(ss, cam, st.width, st.height, occluder=occ(t)), st.width, st.height)
-        tiles.append(thumbnail(_over(top, bird_plate(f, cam, st.width, st.height)), max_width=w2))
+        tiles.append(thumbnail(_over(top, backdrop(f, cam, st.width, st.height, st.shot, sky=sky)), max_width=w2))
         t2, ss2 = f2[f]
         top2 = rasterize(display_list(ss2, res2.camera.at(t2), w2, h2), w2, h2)
-        tiles.append(thumbnail(_over(top2, bird_plate(f, _demo_camera(f), w2, h2)), max_width=w2))
+        cam2 = _demo_camera(f, st.shot)
+        tiles.append(thumbnail(_over(top2, backdrop(f, cam2, w2, h2, st.shot, sky=sky)), max_width=w2))
     sheet = out / "compare_2d.png"
     # tiles must share one size: thumbnails of the 3D frames may differ by a pixel from the 2D ones
     hh = min(t.shape[0] for t in tiles)
     ww = min(t.shape[1] for t in tiles)
     contact_sheet([t[:hh, :ww] for t in tiles], sheet, columns=2)
     return sheet.read_bytes(), float(np.asarray(res2.inside).mean())
+
+
+def coherence_of(res, st: DemoSettings, *, first: int, last: int):
+    """:func:`vdbflow.metrics.result_metrics` of the demo's result, with the shot's emitter paths
+    (from the start of the pre-roll, so the trails at the key frame have their history)."""
+    from . import scenes
+    from .metrics import result_metrics
+
+    # 4 samples a frame resolve the tips' paths (a flap lasts 8 frames or more) at a quarter of the cost of 10
+    emitters = scenes.emitter_paths(first - st.preroll, last, st.shot, samples_per_frame=4)
+    names = {s.name for s in res.strokes}
+    return result_metrics(res, emitters={k: v for k, v in emitters.items() if k in names})
 
 
 def _write_report(out: Path, log: StageLog, summary: dict, acc: dict, sheet_png: bytes, summ,

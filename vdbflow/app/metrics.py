@@ -177,16 +177,17 @@ def distance_to_polyline(points, polyline) -> np.ndarray:
         pp = p[lo:lo + 512, None, :]
         f = np.einsum("nij,ij->ni", pp - a[None], ab) / np.where(ll > 0, ll, 1.0)
         f = np.clip(f, 0.0, 1.0)
-        near = a[None] + f[..., None] * ab[None]
-        out[lo:lo + 512] = np.linalg.norm(pp - near, axis=2).min(axis=1)
+        gap = pp - (a[None] + f[..., None] * ab[None])
+        out[lo:lo + 512] = np.sqrt(np.einsum("nij,nij->ni", gap, gap).min(axis=1))
     return out
 
 
-def trail_distance(curve_px, path_px, width: float, *, spacing: float = CUSP_SPACING) -> float:
+def trail_distance(curve_px, path_px, width: float, *, spacing: float = 0.005) -> float:
     """Mean distance from a curve to a path (both pixel polylines), as a fraction of ``width``.
 
-    The curve is resampled at equal arc-length steps (``spacing * width``) so
-    the mean weighs every part of it by its length, not by its parameter.
+    The curve is resampled at equal arc-length steps (``spacing * width``,
+    0.5 % of the width) so the mean weighs every part of it by its length, not
+    by its parameter.
     NaN when either is empty.
     """
     w = float(width)

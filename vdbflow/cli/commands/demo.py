@@ -15,7 +15,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--character", choices=("bird", "wasp"), default="bird",
                    help="bird: the embedded procedural bird (default); wasp: the Quaternius glTF wasp, "
                         "contrails from its wing tips (uses --out, --frames, --substeps, --size, --quiet)")
-    p.add_argument("--keyframe", metavar="KEY.svg", help="key-frame drawing (default data/bird_contrails.svg)")
+    p.add_argument("--shot", choices=("glide", "banking"), default=d.shot,
+                   help=f"the scene's shot: a gentle flight with a translating camera, or a banked dive with a "
+                        f"rotating one (default {d.shot})")
+    p.add_argument("--keyframe", metavar="KEY.svg",
+                   help="key-frame drawing (default the shot's: data/bird_contrails.svg, "
+                        "data/bird_contrails_banking.svg)")
     p.add_argument("--frames", type=int, default=d.frames, metavar="N", help=f"frames of the clip (default {d.frames})")
     p.add_argument("--substeps", type=int, default=d.substeps, metavar="N",
                    help=f"substeps per frame (default {d.substeps})")
@@ -41,7 +46,7 @@ def run(args) -> int:
     if args.character == "wasp":
         return _run_wasp(args, w, h)
     st = DemoSettings(frames=args.frames, substeps=args.substeps, voxel_size=args.voxel_size, width=w,
-                      height=h, accuracy_substeps=args.accuracy_substeps)
+                      height=h, accuracy_substeps=args.accuracy_substeps, shot=args.shot)
     summary = run_demo(args.out, settings=st, keyframe=args.keyframe, quiet=args.quiet, verbose=args.verbose)
     if not args.quiet:
         print(summary["report"])
