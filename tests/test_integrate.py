@@ -89,3 +89,18 @@ def test_bad_arguments(rng):
     scalar = SparseGrid.from_coords(np.zeros((1, 3), int), np.ones(1, np.float32), transform=Transform.uniform(1.0))
     with pytest.raises(VdbflowError, match="not 3-vectors"):
         advect_points(scalar, p, 0.1, 1)
+
+
+def test_tableaux_are_consistent_explicit_schemes_of_their_order():
+    from vdbflow.field.integrate import TABLEAUX
+
+    for order, t in TABLEAUX.items():
+        assert t.stages == order == len(t.a) == len(t.c)
+        assert sum(t.b) == pytest.approx(1.0)
+        for i, row in enumerate(t.a):
+            assert len(row) <= i  # explicit: a stage uses only the stages before it
+            assert sum(row) == pytest.approx(t.c[i])  # row sums are the stage times
+        if order >= 2:
+            assert sum(b * c for b, c in zip(t.b, t.c)) == pytest.approx(0.5)
+        if order >= 3:
+            assert sum(b * c * c for b, c in zip(t.b, t.c)) == pytest.approx(1 / 3)

@@ -30,7 +30,8 @@ import numpy as np
 
 from ..core.errors import SequenceError, TransformMismatchError, VdbflowError
 from ..core.grid import SparseGrid
-from .integrate import advect_kernel, check_order, inside_kernel, velocity_field
+from ._kernels import advect_kernel, inside_kernel
+from .integrate import check_order, clock, record, scheme, space, velocity_field
 from ..core.limits import check_allocation
 from .sampling import as_points, check_finite, method_code
 from ..core.transform import Transform
@@ -463,15 +464,15 @@ def advect_sequence(seq: MotionSequence, xyz_ws, t0: float, t1: float, *, order:
     inside = np.zeros((S + 1, n), np.bool_)
     traj[0] = pts
     tr = seq.transform
-    A = np.ascontiguousarray(tr.linear)
-    M = np.ascontiguousarray(np.linalg.inv(A))
+    sp = space(tr.linear)
+    rk = scheme(order, code)
     anchor_is = np.ascontiguousarray(tr.world_to_index(pts))
     xyz_is = anchor_is.copy()
     times[0] = t0
     if not plan:
         if n:
             f = velocity_field(seq.grid(0 if len(ts) == 1 else int(np.argmin(np.abs(ts - t0)))))
-            inside_kernel(f, f, xyz_is, 0.0, code, M, inside[0])
+            inside_kernel((f, f), xyz_is, 0.0, code, sp, inside[0])
         return Trajectory(times=times, xyz_ws=traj, inside=inside)
 
     backward = a1 < a0
@@ -533,11 +534,11 @@ def advect_sequence(seq: MotionSequence, xyz_ws, t0: float, t1: float, *, order:
             times[s0 + 1:s0 + sps + 1] = a + h * np.arange(1, sps + 1)
             times[s0 + sps] = b
             if n:
-                advect_kernel(fa, fb, xyz_is, a, h, sps, float(ts[k]), float(ts[k + 1]),
-                              -1.0 if hold < 0 else 0.0, order, code, M, A, anchor_is, pts, traj, inside, s0)
+                advect_kernel((fa, fb), xyz_is, clock(a, h, sps, ts[k], ts[k + 1], -1.0 if hold < 0 else 0.0),
+                              rk, sp, record(anchor_is, pts, traj, inside, s0))
                 if n_int == len(plan) - 1:  # inside flags at the end time
                     alpha = 0.0 if hold >= 0 else float(np.clip((b - ts[k]) / (ts[k + 1] - ts[k]), 0.0, 1.0))
-                    inside_kernel(fa, fb, xyz_is, alpha, code, M, inside[S])
+                    inside_kernel((fa, fb), xyz_is, alpha, code, sp, inside[S])
             s0 += sps
             # let go of what the next interval does not need before it reads ahead
             del fa, fb
