@@ -437,7 +437,7 @@ def export_motion(motion: MeshMotion, out, *, voxel_size: float, substeps: int =
 
 def _header_box(path: Path) -> np.ndarray | None:
     """The index bbox (2, 3) a file's header records for its velocity grid (None: empty or unreadable)."""
-    from ..vdb import read_header
+    from ..io.vdb import read_header
 
     try:
         g = next((h for h in read_header(path) if h.name == GRID_NAME), None)
