@@ -4,7 +4,7 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 OUT ?= demo_out
 
-.PHONY: setup demo test test-slow test-numpy2 bench clean
+.PHONY: setup demo test test-slow test-numpy2 lint bench clean
 
 setup:
 	@tools/bootstrap.sh
@@ -14,6 +14,11 @@ demo: setup
 
 test: setup
 	$(PY) -m pytest
+
+# The layer contract (.importlinter) and ruff's lint.
+lint: setup
+	$(VENV)/bin/lint-imports --config .importlinter
+	$(VENV)/bin/ruff check .
 
 test-slow: setup
 	$(PY) -m pytest -m slow

@@ -39,7 +39,6 @@ def main(argv=None) -> int:
     p.add_argument("--origin", default="0,0,0")
     p.add_argument("--no-usd", action="store_true")
     a = p.parse_args(argv)
-    import hou
 
     hou.hipFile.load(a.hip, suppress_save_prompt=True, ignore_load_warnings=True)
     if a.frames:

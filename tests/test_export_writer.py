@@ -10,7 +10,6 @@ import pytest
 from vdbflow import ExportError, MemoryCapError, Transform, read_grid
 from vdbflow.export import array_motion, export_motion
 from vdbflow.export.motion import CameraPath
-from vdbflow.export.velocity import substep_time_codes
 from vdbflow.limits import set_memory_cap
 from vdbflow.manifest import read_manifest
 

@@ -5,7 +5,6 @@ morph targets and broken weights."""
 from __future__ import annotations
 
 import base64
-import struct
 from pathlib import Path
 
 import numpy as np

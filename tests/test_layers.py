@@ -1,14 +1,42 @@
-"""The core never imports pxr, OpenImageIO or pyopenvdb: only the adapters do, and only when used."""
+"""The layer contract holds (and bites); the core never imports pxr, OpenImageIO or pyopenvdb; import vdbflow is cheap."""
 
 from __future__ import annotations
 
+import shutil
 import subprocess
 import sys
+from pathlib import Path
 
-CORE = ["vdbflow", "vdbflow.grid", "vdbflow.transform", "vdbflow.vdb", "vdbflow.manifest", "vdbflow.sampling",
-        "vdbflow.integrate", "vdbflow.window", "vdbflow.sequence", "vdbflow.inbetweening", "vdbflow.export",
-        "vdbflow.export.writer", "vdbflow.scenes", "vdbflow.camera", "vdbflow.strokes", "vdbflow.keyframes",
-        "vdbflow.lift", "vdbflow.render", "vdbflow.result", "vdbflow.cli"]
+ROOT = Path(__file__).resolve().parents[1]
+LINT_IMPORTS = Path(sys.executable).parent / "lint-imports"
+
+CORE = ["vdbflow", "vdbflow.core.grid", "vdbflow.core.transform", "vdbflow.io.vdb", "vdbflow.io.manifest",
+        "vdbflow.field.sampling", "vdbflow.field.integrate", "vdbflow.field.window", "vdbflow.field.sequence",
+        "vdbflow.field.inbetweening", "vdbflow.export", "vdbflow.export.writer", "vdbflow.app.scenes",
+        "vdbflow.core.camera", "vdbflow.core.strokes", "vdbflow.io.keyframes", "vdbflow.draw.lift",
+        "vdbflow.draw.render", "vdbflow.app.result", "vdbflow.cli"]
+
+
+def _lint(root: Path) -> subprocess.CompletedProcess:
+    return subprocess.run([str(LINT_IMPORTS), "--config", str(root / ".importlinter"), "--no-cache"],
+                          capture_output=True, text=True, cwd=root,
+                          env={"PYTHONPATH": str(root), "PATH": "/usr/bin:/bin"})
+
+
+def test_the_layer_contract_is_kept():
+    r = _lint(ROOT)
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert "Contracts: 2 kept, 0 broken." in r.stdout
+
+
+def test_a_wrong_way_import_breaks_the_contract(tmp_path):
+    shutil.copytree(ROOT / "vdbflow", tmp_path / "vdbflow", ignore=shutil.ignore_patterns("__pycache__"))
+    shutil.copy(ROOT / ".importlinter", tmp_path / ".importlinter")
+    grid = tmp_path / "vdbflow" / "core" / "grid.py"
+    grid.write_text(grid.read_text() + "\n\ndef _up():\n    from ..draw.render import display_list  # noqa\n")
+    r = _lint(tmp_path)
+    assert r.returncode != 0
+    assert "vdbflow.core.grid -> vdbflow.draw.render" in r.stdout
 
 
 def test_core_modules_import_no_dcc_library():
@@ -26,3 +54,14 @@ def test_import_vdbflow_is_cheap():
     code = "import sys, vdbflow; print('numba' in sys.modules, 'scipy' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.split() == ["False", "False"]
+
+
+def test_the_old_module_paths_are_the_moved_modules():
+    import vdbflow.draw.render
+    import vdbflow.io.vdb._format
+    import vdbflow.render
+    import vdbflow.vdb._format
+
+    assert vdbflow.render is vdbflow.draw.render
+    assert vdbflow.vdb._format is vdbflow.io.vdb._format
+    assert vdbflow.render.__spec__.name == "vdbflow.draw.render"

@@ -56,7 +56,7 @@ key=$(cat pyproject.toml tools/bootstrap.sh | sha256sum | cut -c1-16)-$NUMPY_SPE
 if [ "$(cat "$stamp" 2>/dev/null)" != "$key" ]; then
   say "installing vdbflow and its dependencies into $VENV ($NUMPY_SPEC)"
   "$VENV/bin/python" -m pip install -q --upgrade pip >&2
-  "$VENV/bin/python" -m pip install -q -e ".[test,bench]" "$NUMPY_SPEC" >&2
+  "$VENV/bin/python" -m pip install -q -e ".[test,bench,lint]" "$NUMPY_SPEC" >&2
   echo "$key" > "$stamp"
 fi
 

@@ -46,7 +46,10 @@ def bezier_through(px: np.ndarray) -> str:
     """A smooth cubic Bezier path through the points (Catmull-Rom tangents)."""
     p = np.asarray(px, float)
     ext = np.concatenate([2 * p[:1] - p[1:2], p, 2 * p[-1:] - p[-2:-1]])
-    f = lambda q: f"{q[0]:.1f},{q[1]:.1f}"
+
+    def f(q):
+        return f"{q[0]:.1f},{q[1]:.1f}"
+
     d = [f"M {f(p[0])}"]
     for i in range(len(p) - 1):
         c1 = p[i] + (ext[i + 2] - ext[i]) / 6

@@ -423,7 +423,7 @@ def write_bird_scene(path, *, frames: int = FRAMES, preroll: int = 0, samples_pe
     frame whole), as a DCC baking geometry at substeps does, so an export at
     those substeps needs no interpolation between frames.
     """
-    from pxr import Gf, Sdf, Usd, UsdGeom, Vt
+    from pxr import Gf, Usd, UsdGeom, Vt
 
     path = Path(path)
     frames = int(frames)
@@ -465,7 +465,7 @@ def write_bird_scene(path, *, frames: int = FRAMES, preroll: int = 0, samples_pe
     for f in (FIRST_FRAME - preroll) + np.arange(n_codes) / spf:
         f = float(f)
         pts = bird_points(f, sh)
-        for (m, attr, ext), a, b in zip(meshes, mesh.offsets[:-1], mesh.offsets[1:]):
+        for (_m, attr, ext), a, b in zip(meshes, mesh.offsets[:-1], mesh.offsets[1:]):
             sub = pts[a:b]
             attr.Set(Vt.Vec3fArray.FromNumpy(sub.astype(np.float32)), f)
             lo, hi = sub.min(axis=0), sub.max(axis=0)

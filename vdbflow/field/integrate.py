@@ -34,7 +34,7 @@ import numpy as np
 from ..core.errors import VdbflowError
 from ..core.grid import SparseGrid
 from ..core.limits import check_allocation
-from ._kernels import Clock, Record, Scheme, Space, advect_kernel, inside_kernel
+from ._kernels import Clock, Record, Scheme, Space, advect_kernel
 from .sampling import as_points, method_code, sampler_index
 
 __all__ = ["advect_points", "ORDERS", "TABLEAUX", "Tableau"]

@@ -779,7 +779,7 @@ def _iter_records(c: _Cursor, fh: _FileHeader):
     With grid offsets, trees are not decoded here (the caller seeks to them);
     without, a tree is decoded in place (the only way past it).
     """
-    for i in range(fh.grid_count):
+    for _ in range(fh.grid_count):
         d = _read_descriptor(c)
         if fh.has_offsets:
             checks = [("grid start", d.grid_pos), ("grid end", d.end_pos)]

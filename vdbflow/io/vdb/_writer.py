@@ -358,7 +358,9 @@ def _split_tiles(g: SparseGrid):
     for size in np.unique(s).tolist():
         sel = s == size
         if size in (8, 128, 4096):
-            outs_o.append(o[sel]); outs_s.append(s[sel]); outs_v.append(v[sel])
+            outs_o.append(o[sel])
+            outs_s.append(s[sel])
+            outs_v.append(v[sel])
             continue
         sub = next((t for t in (4096, 128, 8) if t <= size and size % t == 0), None)
         if sub is None:
