@@ -130,7 +130,9 @@ def test_render_command_as_subprocess(tmp_path):
                        capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
     names = sorted(x.name for x in (tmp_path / "o").iterdir())
-    assert names == ["strokes.0002.svg", "strokes.0003.svg", "strokes_contact.png", "strokes_preview.mp4"]
+    # the chunk record and its lock (hidden), no temporaries
+    assert names == [".strokes.frames.json", ".strokes.lock", "strokes.0002.svg", "strokes.0003.svg",
+                     "strokes_contact.png", "strokes_preview.mp4"]
 
 
 # -- end to end through a real (tiny) motion cache ------------------------------------------------

@@ -193,7 +193,7 @@ def test_installed_script_exports(tmp_path):
     assert exe
     scene = _stage(tmp_path / "s.usda", points=lambda f: QUAD + [f, 0, 0])
     r = subprocess.run([exe, "export", str(scene), "--out", str(tmp_path / "c"), "--voxel-size", "0.5",
-                        "--substeps", "2", "--frames", "2:3"], capture_output=True, text=True)
+                        "--substeps", "2", "--frames", "2:3", "--progress", "bar"], capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
     assert "4 (4 written" in r.stdout and "substep" in r.stderr  # the progress bar goes to stderr
     bad = subprocess.run([exe, "export", str(tmp_path / "none.usda"), "--out", str(tmp_path / "d"),

@@ -353,11 +353,54 @@ def _load_plate(plate, width, height):
     return np.repeat(px[..., :1], 3, axis=2)
 
 
+def _clip_key(clip, settings: dict) -> str:
+    """A digest of a clip (frames, times, every stroke's points and style) and of the render settings."""
+    import hashlib
+    import json
+
+    h = hashlib.sha256(json.dumps(settings, sort_keys=True).encode())
+    for frame, time, strokes in clip:
+        h.update(np.float64([frame, time]).tobytes())
+        for st in strokes:
+            h.update(np.ascontiguousarray(st.points, np.float64).tobytes())
+            h.update(repr((st.name, st.style)).encode())
+    return h.hexdigest()[:32]
+
+
+def _merge_chunk(out: str, prefix: str, clip, mine: set, settings: dict) -> set:
+    """Record this chunk's frames in ``out/.{prefix}.frames.json`` and return every frame of the same
+    clip and settings rendered into ``out`` so far (this chunk's included).  Call it holding the lock."""
+    import json
+    import tempfile
+
+    key = _clip_key(clip, settings)
+    known = {float(f) for f, _, _ in clip}
+    record = os.path.join(out, f".{prefix}.frames.json")
+    try:
+        with open(record, encoding="utf-8") as f:
+            doc = json.load(f)
+        done = {float(x) for x in doc["frames"]} if doc.get("clip") == key else set()
+    except (OSError, ValueError, KeyError, TypeError):
+        done = set()
+    done = (done & known) | mine
+    fd, tmp = tempfile.mkstemp(prefix=f".{prefix}.frames.", suffix=".tmp", dir=out)
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as f:
+            json.dump({"schema": "vdbflow.render-frames", "version": 1, "clip": key,
+                       "frames": sorted(done)}, f)
+        os.replace(tmp, record)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+    return done
+
+
 def render_frames(frames, camera=None, out_dir=None, *, formats=("png",), width: int | None = None,
                   height: int | None = None, fps: float | None = None, plate=None, per_span: int = 16, tolerance: float | None = None,
-                  segment_samples: int = 8, prefix: str = "strokes", progress: bool = False,
+                  segment_samples: int = 8, prefix: str = "strokes", progress: bool | str | None = False,
                   occluders=None, margin_voxels: float = 2.0, preview: str = "gif", usd_frames=None,
-                  usd_velocities: bool = False, meters_per_unit: float = 1.0, up_axis: str = "Y") -> dict:
+                  usd_velocities: bool = False, meters_per_unit: float = 1.0, up_axis: str = "Y",
+                  clip=None) -> dict:
     """Render a clip.
 
     Parameters
@@ -390,11 +433,20 @@ def render_frames(frames, camera=None, out_dir=None, *, formats=("png",), width:
         The animated preview's format.
     usd_frames : sequence of (frame, time, strokes), optional
         The samples of the USD curves layer when they differ from ``frames`` (e.g. every substep of a
-        result while the images are whole frames); default ``frames``.
+        result while the images are whole frames); default ``frames``.  With ``clip``, every sample of the
+        clip: those belonging to the frames drawn (a sample belongs to the last frame at or before it) are written.
     usd_velocities : bool
         The curves layer also carries ``velocities`` (see :func:`vdbflow.usd_curves.write_usd_curves`).
     meters_per_unit, up_axis : float, str
         The curves layer's stage metrics.
+    clip : sequence of (frame, time, strokes), or None
+        The whole clip ``frames`` is a chunk of (a farm task's ``--frames``).
+        The USD layer and the preview then cover every frame of the clip that
+        any chunk has rendered into ``out_dir`` with the same settings (recorded
+        in ``.{prefix}.frames.json``, merged under a lock, so chunks may run in
+        any order or at once): the same files one run over those frames writes.
+    progress : bool, str or None
+        See :mod:`vdbflow.core.progress` (``"deadline"``, ``"tractor"``, ``"openjd"`` print farm lines).
 
     Returns
     -------
@@ -427,17 +479,20 @@ def render_frames(frames, camera=None, out_dir=None, *, formats=("png",), width:
     pl = _load_plate(plate, width, height)
     written: dict = {f: [] for f in fm}
     thumbs = []
-    it = frames
-    if progress:
-        from tqdm import tqdm
-        it = tqdm(frames, desc="render", unit="frame")
-    for frame, time, strokes in it:
+    from ..core.progress import Progress
+
+    bar = Progress(len(frames), progress=progress, desc="render", unit="frame")
+
+    def draw(frame, time, strokes):
         cam = camera.at(time)
+        occ = occluders(time) if occluders is not None else None
+        return display_list(strokes, cam, width, height, per_span=per_span, tolerance=tolerance,
+                            segment_samples=segment_samples, occluder=occ, margin_voxels=margin_voxels)
+
+    for frame, time, strokes in frames:
         tag = f"{int(frame):04d}" if float(frame).is_integer() else f"{float(frame):07.2f}"
         need_raster = any(f in fm for f in ("png", "exr", "preview"))
-        occ = occluders(time) if occluders is not None else None
-        items = display_list(strokes, cam, width, height, per_span=per_span, tolerance=tolerance,
-                             segment_samples=segment_samples, occluder=occ, margin_voxels=margin_voxels)
+        items = draw(frame, time, strokes)
         if need_raster:
             rgba = rasterize(items, width, height, plate=pl)
             if "png" in fm or "exr" in fm:
@@ -458,6 +513,56 @@ def render_frames(frames, camera=None, out_dir=None, *, formats=("png",), width:
             p = os.path.join(out, f"{prefix}.{tag}.svg")
             write_svg(p, items, width, height)
             written["svg"].append(p)
+        bar.update(1)
+    bar.close()
+    if clip is None or not ("usd" in fm or "preview" in fm):
+        _write_clip_files(out, frames, thumbs, fm, written, prefix=prefix, fps=fps, camera=camera, width=width,
+                          preview=preview, usd_frames=usd_frames,
+                          usd_velocities=usd_velocities, meters_per_unit=meters_per_unit, up_axis=up_axis)
+        return written
+    settings = dict(width=width, height=height, fps=fps, per_span=per_span, tolerance=tolerance,
+                    segment_samples=segment_samples, margin_voxels=margin_voxels,
+                    occluded=occluders is not None, plate=None if plate is None else str(plate))
+    mine = {float(f) for f, _, _ in frames}
+    from ..io.folderlock import folder_lock
+
+    # the record, the USD layer and the preview change together, one chunk at a time
+    with folder_lock(out, f".{prefix}.lock", error=RenderError):
+        union = _merge_chunk(out, prefix, clip, mine, settings)
+        if union != mine:
+            extra = [c for c in clip if float(c[0]) in union and float(c[0]) not in mine]
+            if "preview" in fm:
+                from .preview import thumbnail
+                have = dict(zip((float(f) for f, _, _ in frames), thumbs))
+                for c in extra:
+                    have[float(c[0])] = thumbnail(rasterize(draw(*c), width, height, plate=pl), max_width=320)
+                thumbs = [have[float(c[0])] for c in clip if float(c[0]) in union]
+            frames = [c for c in clip if float(c[0]) in union]
+        _write_clip_files(out, frames, thumbs, fm, written, prefix=prefix, fps=fps, camera=camera, width=width,
+                          preview=preview, usd_frames=_owned(usd_frames, clip, union),
+                          usd_velocities=usd_velocities, meters_per_unit=meters_per_unit, up_axis=up_axis)
+    return written
+
+
+def _owned(samples, clip, frames: set):
+    """The ``samples`` (frame, time, strokes) belonging to ``frames`` of ``clip``: a sample belongs to the
+    last clip frame at or before it (the first frame for one before the clip)."""
+    if samples is None:
+        return None
+    import bisect
+
+    cf = sorted(float(c[0]) for c in clip)
+    out = []
+    for c in samples:
+        i = max(bisect.bisect_right(cf, float(c[0]) + 1e-9) - 1, 0)
+        if cf[i] in frames:
+            out.append(c)
+    return out
+
+
+def _write_clip_files(out, frames, thumbs, fm, written, *, prefix, fps, camera, width, preview, usd_frames,
+                      usd_velocities, meters_per_unit, up_axis) -> None:
+    """The files made from the whole clip: the USD curves layer, the contact sheet and the animation."""
     if "usd" in fm:
         from ..adapters.usd.curves import write_usd_curves
         p = os.path.join(out, f"{prefix}.usda")
@@ -473,4 +578,3 @@ def render_frames(frames, camera=None, out_dir=None, *, formats=("png",), width:
         p = os.path.join(out, f"{prefix}_preview.{preview}")
         write_animation(thumbs, p, fps=fps)
         written["preview"].append(p)
-    return written

@@ -12,10 +12,12 @@ ones are redone), the manifests, the progress bar and the
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import math
-import sys
+import os
+import tempfile
 import time as _time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -26,7 +28,11 @@ import numpy as np
 from ..core.errors import ExportError, MemoryCapError, VdbflowError
 from ..core.grid import SparseGrid
 from ..core.limits import memory_cap
-from ..io.manifest import DIGEST_KEY, GRID_NAME, Manifest, make_manifest, read_manifest, write_manifest
+from ..core.framespec import FrameSpec
+from ..core.progress import Progress
+from ..io.folderlock import folder_lock
+from ..io.manifest import (DIGEST_KEY, GRID_NAME, Manifest, make_manifest, read_manifest, sample_file,
+                          write_manifest)
 from ..core.transform import Transform
 from .dilate import dilate, dilation_iterations
 from .motion import CameraPath, MeshMotion
@@ -76,6 +82,11 @@ class ExportSummary:
     seconds: float
     manifest: Manifest = field(repr=False)
     stage_seconds: dict = field(default_factory=dict, repr=False)
+    #: file (cache-relative) -> its index bbox (2, 3) or None, for this run's files (what :func:`finish_export` merges)
+    sample_boxes: dict = field(default_factory=dict, repr=False)
+    digest: str = ""
+    #: frames missing between chunks already in the folder (the manifest covers one run of frames until they come)
+    pending: tuple = ()
 
     def format(self) -> str:
         """A few lines for the terminal."""
@@ -89,6 +100,11 @@ class ExportSummary:
             f"disk      {_size(self.bytes_on_disk)} (dense equivalent {_size(self.dense_bytes)}, "
             f"{self.dense_bytes / max(self.bytes_on_disk, 1):.0f}x larger)",
         ]
+        m = self.manifest
+        lines.append(f"manifest  frames {m.frames[0]}..{m.frames[1]}")
+        if self.pending:
+            lines.append(f"pending   frames {_runs_text(self.pending)} are not exported yet; the chunks around "
+                         "them are kept and join the manifest when they are")
         return "\n".join(lines)
 
 
@@ -203,8 +219,8 @@ def export_motion(motion: MeshMotion, out, *, voxel_size: float, substeps: int =
                   frames: tuple[int, int] | None = None, band: float = 2.0, interior: bool = False,
                   dilation: int | None = None, origin: Sequence[float] = (0.0, 0.0, 0.0),
                   camera: CameraPath | None = None, resume: bool = True, verify: bool = False,
-                  progress: bool = True,
-                  compression: str = "blosc", write_usd: bool = True) -> ExportSummary:
+                  progress: bool | str | None = True,
+                  compression: str = "blosc", write_usd: bool = True, finish: bool = True) -> ExportSummary:
     """Export the motion of ``motion`` as a vdbflow motion cache in folder ``out``.
 
     Parameters
@@ -218,8 +234,9 @@ def export_motion(motion: MeshMotion, out, *, voxel_size: float, substeps: int =
         Voxel edge ``H`` in world units.
     substeps : int, keyword-only
         Substeps per frame ``N``; substep ``s`` of frame ``f`` is at time code ``f + s/N``.
-    frames : (int, int), keyword-only
-        First and last frame (inclusive); default: the source's sampled frames.
+    frames : (int, int), FrameSpec or sequence of int, keyword-only
+        First and last frame (inclusive), or the frames of a farm spec
+        (:func:`vdbflow.core.framespec.parse_frames`); default: the source's sampled frames.
     band : float, keyword-only
         Band radius in voxels around the surfaces.
     interior : bool, keyword-only
@@ -236,12 +253,18 @@ def export_motion(motion: MeshMotion, out, *, voxel_size: float, substeps: int =
     verify : bool, keyword-only
         When resuming, decode every kept file completely (default: its header,
         which catches missing, truncated or differently made files).
-    progress : bool, keyword-only
-        Show a progress bar on stderr.
+    progress : bool, str or None, keyword-only
+        A progress bar on stderr (True), none (False), ``None`` (a bar on a
+        terminal only) or a farm's lines on stdout (``"deadline"``,
+        ``"tractor"``, ``"openjd"``; see :mod:`vdbflow.core.progress`).
     compression : str, keyword-only
         ``"blosc"`` (default), ``"zip"`` or ``"none"``.
     write_usd : bool, keyword-only
         Also write ``motion.usda`` (needs ``usd-core``).
+    finish : bool, keyword-only
+        Merge this run's frames into the folder's record and write the
+        manifests (default).  ``False`` writes the substep files only (a chunk
+        of a distributed export; :func:`finish_export` is called once at the end).
 
     Returns
     -------
@@ -276,11 +299,8 @@ def export_motion(motion: MeshMotion, out, *, voxel_size: float, substeps: int =
     fps = float(motion.fps)
     lo, hi = motion.time_range
     f_lo, f_hi = default_frames(motion)
-    if frames is None:
-        frames = (f_lo, f_hi)
-    f0, f1 = int(frames[0]), int(frames[1])
-    if f1 < f0:
-        raise ExportError(f"frame range {f0}:{f1} is empty")
+    wanted = export_frames(frames, (f_lo, f_hi))
+    f0, f1 = wanted[0], wanted[-1]
     if f0 < f_lo or f1 > f_hi:
         raise ExportError(f"frames {f0}:{f1} lie outside the animation's frames {f_lo}:{f_hi}")
     transform = Transform.uniform(h, origin)
@@ -292,6 +312,9 @@ def export_motion(motion: MeshMotion, out, *, voxel_size: float, substeps: int =
                              frames=(f0, f1), prims=motion.names,
                              dilation=None if dilation is None else int(dilation),
                              camera_relative=None if camera is None else camera.path)
+    if len(wanted) != f1 - f0 + 1:          # a farm spec with holes or steps: only its frames
+        keep = set(wanted)
+        manifest = dataclasses.replace(manifest, samples=tuple(s for s in manifest.samples if s.frame in keep))
     digest = _settings_digest(motion, voxel_size=h, origin=origin, band=band, interior=interior,
                               dilation=None if dilation is None else int(dilation), substeps=n_sub,
                               camera=camera)
@@ -328,14 +351,7 @@ def export_motion(motion: MeshMotion, out, *, voxel_size: float, substeps: int =
     (out / GRID_NAME).mkdir(exist_ok=True)
     from ..io.vdb import write_grids
 
-    try:
-        from tqdm import tqdm
-    except ImportError:  # pragma: no cover - tqdm is a dependency
-        tqdm = None
-    bar = None
-    if progress and tqdm is not None:
-        bar = tqdm(total=len(manifest.samples), desc="export", unit="substep", file=sys.stderr,
-                   dynamic_ncols=True, leave=True)
+    bar = Progress(len(manifest.samples), progress=progress, desc="export", unit="substep")
     topology = MeshTopology(tris)
     table = VoxelTable(max(4096, est), what=f"velocity grid at voxel size {h:g}")
     counts = np.zeros(len(manifest.samples), np.int64)
@@ -419,35 +435,17 @@ def export_motion(motion: MeshMotion, out, *, voxel_size: float, substeps: int =
         if bar is not None:
             bar.close()
 
-    full = _merged(manifest, digest)
-    write_manifest(full)
-    if write_usd:
-        from ..adapters.usd.manifest import write_usd_manifest
-
-        mine = {s.path: b for s, b in zip(manifest.samples, boxes)}
-        extents = [_world_box(transform, mine[s.path] if s.path in mine else _header_box(s.path))
-                   for s in full.samples]
-        write_usd_manifest(full, extent=extents, meters_per_unit=motion.meters_per_unit, up_axis=motion.up_axis)
+    full, pending = manifest, ()
+    mine = {s.file: b for s, b in zip(manifest.samples, boxes)}
+    if finish:
+        full, pending = finish_export(manifest, digest, mine, write_usd=write_usd,
+                                      meters_per_unit=motion.meters_per_unit, up_axis=motion.up_axis)
     sizes = sum(s.path.stat().st_size for s in manifest.samples)
     return ExportSummary(cache_dir=out, files=len(manifest.samples), written=written, kept=kept,
                          active_voxels=counts, dilation=dils, bytes_on_disk=int(sizes),
                          dense_bytes=int(dense.sum()), seconds=_time.perf_counter() - t_start,
-                         manifest=full, stage_seconds=st)
-
-
-def _header_box(path: Path) -> np.ndarray | None:
-    """The index bbox (2, 3) a file's header records for its velocity grid (None: empty or unreadable)."""
-    from ..io.vdb import read_header
-
-    try:
-        g = next((h for h in read_header(path) if h.name == GRID_NAME), None)
-        fmd = g.file_metadata if g is not None else {}
-        if not int(fmd.get("file_voxel_count", 0)):
-            return None
-        return np.stack([np.asarray(fmd["file_bbox_min"], np.int64).reshape(3),
-                         np.asarray(fmd["file_bbox_max"], np.int64).reshape(3)])
-    except (VdbflowError, KeyError, TypeError, ValueError):
-        return None
+                         manifest=full, stage_seconds=st, sample_boxes=mine, digest=digest,
+                         pending=pending)
 
 
 def _world_box(transform: Transform, index_bbox) -> np.ndarray | None:
@@ -461,29 +459,147 @@ def _world_box(transform: Transform, index_bbox) -> np.ndarray | None:
     return np.stack([w.min(axis=0), w.max(axis=0)])
 
 
-def _merged(manifest: Manifest, digest: str) -> Manifest:
-    """This run's manifest, joined with an earlier run's on the same settings when the frames join up.
+#: the folder's record of every exported frame (what chunks merge), next to motion.json
+LEDGER = ".vdbflow-frames.json"
+#: held only while a run merges its frames into the record and writes the manifests
+MERGE_LOCK = ".vdbflow-merge.lock"
 
-    So render-farm pieces (``--frames A:B``) written into one folder end with a
-    manifest covering all of them; re-running the full range makes it complete
-    in any case (every valid file is kept).
-    """
-    import dataclasses
 
-    extra = {"export_digest": digest}
-    mine = dataclasses.replace(manifest, extra=extra)
+def export_frames(frames, default: tuple[int, int]) -> list[int]:
+    """The whole frames an export writes: ``frames`` as (A, B), a FrameSpec or a sequence of
+    frames, sorted and checked against the animation's ``default`` range."""
+    f_lo, f_hi = default
+    if frames is None:
+        wanted = list(range(f_lo, f_hi + 1))
+    elif isinstance(frames, FrameSpec):
+        wanted = [f for a, b in frames.runs() for f in range(a, b + 1)]
+    elif isinstance(frames, tuple) and len(frames) == 2:
+        a, b = int(frames[0]), int(frames[1])
+        if b < a:
+            raise ExportError(f"frame range {a}:{b} is empty")
+        wanted = list(range(a, b + 1))
+    else:
+        wanted = sorted({int(f) for f in frames})
+    if not wanted:
+        raise ExportError("no frames to export")
+    wanted = sorted(set(wanted))
+    if wanted[0] < f_lo or wanted[-1] > f_hi:
+        raise ExportError(f"frames {wanted[0]}:{wanted[-1]} lie outside the animation's frames {f_lo}:{f_hi}")
+    return wanted
+
+
+def _runs(frames) -> list[tuple[int, int]]:
+    out: list[tuple[int, int]] = []
+    for f in sorted(frames):
+        if out and f == out[-1][1] + 1:
+            out[-1] = (out[-1][0], f)
+        else:
+            out.append((f, f))
+    return out
+
+
+def _runs_text(frames) -> str:
+    return ",".join(f"{a}" if a == b else f"{a}-{b}" for a, b in _runs(frames))
+
+
+def _read_ledger(out: Path, digest: str) -> dict[str, np.ndarray | None] | None:
+    """file -> index bbox from the folder's record, or None when there is none for these settings."""
     try:
-        old = read_manifest(manifest.cache_dir, check_files=False)
-    except VdbflowError:
-        return mine
-    if old.extra.get("export_digest") != digest or old.grid != manifest.grid:
-        return mine
-    by_file = {s.file: s for s in old.samples if s.path.is_file()}
-    by_file.update({s.file: s for s in manifest.samples})
-    frames = sorted({s.frame for s in by_file.values()})
-    if frames != list(range(frames[0], frames[-1] + 1)):
-        return mine
-    samples = tuple(sorted(by_file.values(), key=lambda s: s.time))
-    if len(samples) != len(frames) * manifest.substeps:
-        return mine
-    return dataclasses.replace(mine, samples=samples, frames=(frames[0], frames[-1]))
+        doc = json.loads((out / LEDGER).read_text(encoding="utf-8"))
+        if doc.get("export_digest") != digest:
+            return None
+        return {str(f): (None if b is None else np.asarray(b, np.int64).reshape(2, 3))
+                for f, b in doc["files"].items()}
+    except (OSError, ValueError, KeyError, TypeError, AttributeError):
+        return None
+
+
+def _write_ledger(out: Path, digest: str, files: dict) -> None:
+    doc = {"schema": "vdbflow.export-record", "version": 1, "export_digest": digest,
+           "files": {f: (None if b is None else np.asarray(b).tolist()) for f, b in sorted(files.items())}}
+    fd, tmp = tempfile.mkstemp(prefix=f"{LEDGER}.", suffix=".tmp", dir=out)
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as f:
+            json.dump(doc, f)
+            f.write("\n")
+        os.replace(tmp, out / LEDGER)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def finish_export(manifest: Manifest, digest: str, sample_boxes: dict, *, write_usd: bool = True,
+                  meters_per_unit: float = 1.0, up_axis: str = "Y") -> tuple[Manifest, tuple[int, ...]]:
+    """Merge a run's files into the cache folder's record and write ``motion.json`` / ``motion.usda``.
+
+    Chunks of one export (``--frames 1-10``, ``11-20``, ... on the same
+    settings) may finish in any order, even at once (a lock serialises this
+    step): the record ``.vdbflow-frames.json`` holds every file any of them
+    wrote, and the manifest covers all of them when their frames join up --
+    the same manifest one run over all the frames writes.  While a gap
+    remains, the manifest covers the longest run of whole frames (on a tie the
+    one holding this run's frames, then the latest) and the gap is returned as
+    ``pending``: nothing is dropped.  Files of other settings (another digest)
+    are forgotten, and resuming redoes them.
+
+    Parameters
+    ----------
+    manifest : Manifest
+        This run's (its samples are the run's files).
+    digest : str
+        The settings digest of the run.
+    sample_boxes : dict of str -> ndarray of shape (2, 3) or None
+        Cache-relative file name -> the index bounding box of its active voxels.
+    meters_per_unit, up_axis : float, str
+        The stage metrics of ``motion.usda``.
+
+    Returns
+    -------
+    (Manifest, tuple of int)
+        The manifest written, and the frames pending between the chunks.
+    """
+    out = Path(manifest.cache_dir)
+    n_sub = manifest.substeps
+
+    def files_of(f):
+        return [sample_file(f, i, substeps=n_sub, grid=manifest.grid) for i in range(n_sub)]
+
+    with folder_lock(out, MERGE_LOCK, error=ExportError):
+        files = _read_ledger(out, digest)
+        if files is None:
+            files = {}
+            try:   # an earlier run on the same settings, from before the record existed
+                old = read_manifest(out, check_files=False)
+            except VdbflowError:
+                old = None
+            if old is not None and old.extra.get("export_digest") == digest and old.grid == manifest.grid:
+                for s in old.samples:
+                    ok, _, _, _, box = _file_ok(s.path, digest=digest, sample=s, transform=manifest.transform)
+                    if ok:
+                        files[s.file] = box
+        files.update(sample_boxes)
+        files = {f: b for f, b in files.items() if (out / f).is_file()}
+        # a frame is done when all its substep files are (names: vel/vel.FRAME.SUBSTEP.vdb)
+        frames = sorted(f for f in {int(name.rsplit(".", 3)[-3]) for name in files}
+                        if all(x in files for x in files_of(f)))
+        _write_ledger(out, digest, files)
+        if not frames:
+            raise ExportError(f"{out}: no complete frame to write a manifest for")
+        runs = _runs(frames)
+        mine = {s.frame for s in manifest.samples}
+        a, b = max(runs, key=lambda r: (r[1] - r[0], bool(mine & set(range(r[0], r[1] + 1))), r[0]))
+        have = set(frames)
+        pending = tuple(f for f in range(runs[0][0], runs[-1][1] + 1) if f not in have)
+        full = make_manifest(out, fps=manifest.fps, substeps=n_sub, voxel_size=manifest.voxel_size,
+                             transform=manifest.transform, frames=(a, b), prims=manifest.prims,
+                             dilation=manifest.dilation, camera_relative=manifest.camera_relative,
+                             grid=manifest.grid)
+        full = dataclasses.replace(full, extra={"export_digest": digest})
+        write_manifest(full)
+        if write_usd:
+            from ..adapters.usd.manifest import write_usd_manifest
+
+            extents = [_world_box(manifest.transform, files[s.file]) for s in full.samples]
+            write_usd_manifest(full, extent=extents, meters_per_unit=meters_per_unit, up_axis=up_axis)
+    return full, pending

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from . import frame_span
+from . import FRAMES_HELP, frames
 
 HELP = "lift a key-frame drawing into 3D and carry its control points through a motion cache"
 
@@ -25,7 +25,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="two-key blend weight (default smoothstep)")
     p.add_argument("--key-frame", type=float, metavar="F",
                    help="frame the drawing belongs to (default: its data-frame, else the cache's first frame)")
-    p.add_argument("--frames", type=frame_span, metavar="A:B", help="frames to advect over (default: the whole cache)")
+    p.add_argument("--frames", type=frames, metavar="SPEC",
+                   help=f"frames to advect over, one continuous span ({FRAMES_HELP}; default: the whole cache)")
     p.add_argument("--order", type=int, default=4, choices=(1, 2, 3, 4), help="Runge-Kutta order (default 4)")
     p.add_argument("--steps-per-substep", type=int, default=1, metavar="K", help="integration steps per substep")
     p.add_argument("--sampling", choices=("active", "trilinear"), default="active",
@@ -103,11 +104,24 @@ def _camera(args, manifest, frames):
     return read_usd_camera(args.stage, args.camera, times=ts)
 
 
+def span_of(spec):
+    """A FrameSpec as the (first, last) span advection integrates over (no holes)."""
+    from ...core.errors import SequenceError
+
+    if spec is None:
+        return None
+    if not spec.contiguous():
+        raise SequenceError(f"--frames {spec.text}: advection runs over one continuous span of frames; "
+                            f"give FIRST-LAST or FIRST:LAST (e.g. {spec.first:g}-{spec.last:g})")
+    return spec.bounds()
+
+
 def run(args) -> int:
     from ...io.manifest import read_manifest
     from ...app.result import advect_keyframe, save_result
 
     man = read_manifest(args.cache)
+    args.frames = span_of(args.frames)
     cam = _camera(args, man, args.frames)
     res = advect_keyframe(args.cache, args.keyframe, cam, key_frame=args.key_frame, frames=args.frames,
                           order=args.order, steps_per_substep=args.steps_per_substep,

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 
 from ...core.errors import ExportError
-from . import frame_range
+from . import FRAMES_HELP, add_progress, frames, progress_of
 
 HELP = "export the motion of animated USD meshes as a sparse velocity cache (one .vdb per substep)"
 
@@ -25,7 +25,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", required=True, metavar="CACHE", help="cache folder (created; re-running resumes)")
     p.add_argument("--voxel-size", type=float, required=True, metavar="H", help="voxel edge in world units")
     p.add_argument("--substeps", type=int, default=10, metavar="N", help="substeps per frame (default 10)")
-    p.add_argument("--frames", type=frame_range, metavar="A:B", help="frame range, inclusive (default: all)")
+    p.add_argument("--frames", type=frames, metavar="SPEC",
+                   help=f"frames to export ({FRAMES_HELP}; default: all). Chunks exported into one folder, in "
+                        "any order or at once, merge into one manifest")
     p.add_argument("--prims", metavar="PATTERNS",
                    help="comma-separated prim path patterns (fnmatch; a pattern selects its descendants); "
                         "default: every animated point-based prim")
@@ -44,7 +46,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--verify", action="store_true",
                    help="when resuming, decode every existing file completely (default: check its header)")
     p.add_argument("--no-usd", action="store_true", help="write motion.json only, not motion.usda")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--quiet", action="store_true", help="no progress report (--progress none)")
+    add_progress(p)
 
 
 def run(args) -> int:
@@ -57,7 +60,7 @@ def run(args) -> int:
         args.scene, args.out, prims=prims, camera_relative=args.camera_relative,
         voxel_size=args.voxel_size, substeps=args.substeps, frames=args.frames, band=args.band,
         interior=args.interior, dilation=args.dilation, origin=args.origin,
-        resume=not args.no_resume, verify=args.verify, progress=not args.quiet, compression=args.compression,
+        resume=not args.no_resume, verify=args.verify, progress=progress_of(args), compression=args.compression,
         write_usd=not args.no_usd)
     print(summary.format())
     return 0

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from . import frame_span
+from . import FRAMES_HELP, add_progress, frames, progress_of
 
 HELP = "render an advection result (.npz) as PNG/EXR/SVG frames, USD NurbsCurves and a preview"
 
@@ -23,7 +23,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--formats", default="png,exr,svg,usd,preview",
                    help="comma-separated: png, exr, svg, usd, preview (default: all)")
     p.add_argument("--size", type=_size, metavar="WxH", help="image size (default: the key frame's canvas)")
-    p.add_argument("--frames", type=frame_span, metavar="A:B", help="only these frames")
+    p.add_argument("--frames", type=frames, metavar="SPEC",
+                   help=f"only these frames ({FRAMES_HELP}); chunks rendered into one folder, in any order or "
+                        "at once, merge into one USD layer and preview")
     p.add_argument("--every-substep", action="store_true", help="render every sample, not only whole frames")
     p.add_argument("--usd-every-substep", action="store_true",
                    help="write the USD curves layer at every sample (substep) while images stay whole frames")
@@ -39,7 +41,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="lines closer than this to the field's surface are not hidden by it (default 2)")
     p.add_argument("--preview", choices=("gif", "mp4"), default="gif", help="animated preview format (default gif)")
     p.add_argument("--prefix", default="strokes", help="file name prefix (default 'strokes')")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--quiet", action="store_true", help="no progress report (--progress none)")
+    add_progress(p)
 
 
 def run(args) -> int:
@@ -49,16 +52,19 @@ def run(args) -> int:
 
     res = load_result(args.result)
     w, h = args.size or (int(round(res.image_size[0])), int(round(res.image_size[1])))
-    frames = res.frame_list(every_sample=args.every_substep, frames=args.frames)
+    spec = args.frames
+    clip = res.frame_list(every_sample=args.every_substep)
+    frames = clip if spec is None else [c for c in clip if spec.contains(c[0])]
     if not frames:
         raise RenderError(f"{args.result}: no frames to render in that range")
     formats = [f for f in args.formats.split(",") if f.strip()]
     occ = res.occluders(args.cache) if args.occlude else None
-    usd_frames = res.frame_list(every_sample=True, frames=args.frames) if args.usd_every_substep else None
+    # every sample of the clip: render_frames keeps those of the frames this run (and earlier chunks) drew
+    usd_frames = res.frame_list(every_sample=True) if args.usd_every_substep else None
     out = render_frames(frames, res.camera, args.out, formats=formats, width=w, height=h, fps=res.fps,
-                        plate=args.plate, tolerance=args.tolerance, prefix=args.prefix, progress=not args.quiet,
+                        plate=args.plate, tolerance=args.tolerance, prefix=args.prefix, progress=progress_of(args),
                         occluders=occ, margin_voxels=args.occlusion_margin, preview=args.preview,
-                        usd_frames=usd_frames, usd_velocities=args.usd_velocities)
+                        usd_frames=usd_frames, usd_velocities=args.usd_velocities, clip=clip)
     total = sum(len(v) for v in out.values())
     print(f"rendered {len(frames)} frames at {w} x {h}: {total} files in {args.out}")
     return 0
