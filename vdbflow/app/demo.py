@@ -196,8 +196,21 @@ def _over(top: np.ndarray, bottom: np.ndarray) -> np.ndarray:
 # -- the stages ---------------------------------------------------------------------------------
 
 def run_demo(out="demo_out", *, settings: DemoSettings | None = None, keyframe=None,
-             quiet: bool = False, verbose: bool = False) -> dict:
+             quiet: bool = False, verbose: bool = False, workers: int | None = None,
+             scheduler: str | None = None) -> dict:
     """Run the demo into folder ``out``; returns a summary dict (also ``out/summary.json``).
+
+    ``workers`` / ``scheduler`` run the export, the advection and the render as
+    Dask tasks (see :mod:`vdbflow.app.distributed`); default: in this process.
+    """
+    from .distributed import dask_client
+
+    with dask_client(workers=workers, scheduler=scheduler) as client:
+        return _run_demo(out, settings=settings, keyframe=keyframe, quiet=quiet, verbose=verbose, client=client)
+
+
+def _run_demo(out, *, settings, keyframe, quiet, verbose, client) -> dict:
+    """:func:`run_demo` on ``client`` (None: in this process).
 
     Parameters
     ----------
@@ -243,12 +256,13 @@ def run_demo(out="demo_out", *, settings: DemoSettings | None = None, keyframe=N
     # 2. export
     cache = out / "cache"
     from ..adapters.usd.stage import export_stage
+    from . import distributed
 
     first, last = scenes.FIRST_FRAME, scenes.FIRST_FRAME + st.frames - 1
 
     with log.stage("export") as rec:
-        summ = export_stage(scene, cache, voxel_size=st.voxel_size, substeps=st.substeps,
-                            frames=(first - st.preroll, last), progress=progress)
+        summ = distributed.export_stage(scene, cache, voxel_size=st.voxel_size, substeps=st.substeps,
+                                        frames=(first - st.preroll, last), progress=progress, client=client)
         rec.note = f"{summ.written} written, {summ.kept} kept"
         say(summ.format(), detail=True)
         say(f"export    {summ.files} substep grids in {cache} ({rec.note})")
@@ -261,7 +275,7 @@ def run_demo(out="demo_out", *, settings: DemoSettings | None = None, keyframe=N
     import vdbflow
     from ..adapters.usd.camera import read_usd_camera
     from ..io.manifest import read_manifest
-    from .result import advect_keyframe, load_result, save_result
+    from .result import load_result, save_result
 
     man = read_manifest(cache)
     result_path = out / "result.npz"
@@ -274,7 +288,7 @@ def run_demo(out="demo_out", *, settings: DemoSettings | None = None, keyframe=N
             rec.note = "reused"
         else:
             cam = read_usd_camera(scene, scenes.CAMERA, times=man.times)
-            res = advect_keyframe(cache, key, cam, key_frame=first,
+            res = distributed.advect_keyframe(cache, key, cam, client=client, key_frame=first,
                                   frames=(first, last + (st.substeps - 1) / st.substeps),
                                   window=vdbflow.HistoryWindow(max_age=st.window_max_age),
                                   window_from=first - st.preroll, inset_voxels=st.inset_voxels)
@@ -300,11 +314,9 @@ def run_demo(out="demo_out", *, settings: DemoSettings | None = None, keyframe=N
         if stamp.matches(d, frames_dir / "strokes.usda"):
             rec.note = "reused"
         else:
-            from ..draw.render import render_frames
-
-            written = render_frames(flist, res.camera, frames_dir, formats=st.formats, width=st.width,
-                                    height=st.height, fps=res.fps, progress=progress,
-                                    occluders=res.occluders())
+            written = distributed.render_result(result_path, frames_dir, formats=st.formats, width=st.width,
+                                                height=st.height, progress=progress, occlude_cache="",
+                                                client=client, loaded=res)
             stamp.write(d)
             rec.note = ", ".join(f"{len(v)} {k}" for k, v in written.items())
         say(f"render    {len(flist)} frames in {frames_dir}{' [reused]' if rec.note == 'reused' else ''}")

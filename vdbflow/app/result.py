@@ -148,7 +148,8 @@ def advect_keyframe(cache, keyframe, camera=None, *, key_frame: float | None = N
                     window=None, method: str = "active", depth=None, fallback_depth=None,
                     time_interpolation: str = "linear", inset_voxels: float = 0.0, key_b=None,
                     key_b_frame: float | None = None, blend: str = "smoothstep",
-                    perspective_widths: bool = False, window_from: float | None = None) -> AdvectResult:
+                    perspective_widths: bool = False, window_from: float | None = None,
+                    advect=None) -> AdvectResult:
     """Lift a key frame's strokes and carry them through a motion cache.
 
     Parameters
@@ -187,6 +188,11 @@ def advect_keyframe(cache, keyframe, camera=None, *, key_frame: float | None = N
     perspective_widths : bool
         Strokes thin out with distance (``perspective_widths`` of
         :func:`vdbflow.lift.lift_strokes`).
+    advect : callable or None
+        What carries the points, with :func:`vdbflow.advect_sequence`'s
+        signature (default: that function, in this process).
+        :mod:`vdbflow.app.distributed` passes one that runs point chunks as
+        Dask tasks (one key only; two keys advect in this process).
 
     Returns
     -------
@@ -259,15 +265,15 @@ def advect_keyframe(cache, keyframe, camera=None, *, key_frame: float | None = N
     seq = vdbflow.MotionSequence.open(man.cache_dir)
     kw = dict(order=order, steps_per_substep=steps_per_substep, time_interpolation=time_interpolation,
               window=window, method=method)
+    advect = vdbflow.advect_sequence if advect is None else advect
     parts_t, parts_x, parts_in = [], [], []
     if t0 < t_key - eps:
-        back = vdbflow.advect_sequence(seq, xyz0, t_key, t0, **kw)
+        back = advect(seq, xyz0, t_key, t0, **kw)
         parts_t.append(np.asarray(back.times)[::-1][:-1])
         parts_x.append(np.asarray(back.xyz_ws)[::-1][:-1])
         parts_in.append(np.asarray(back.inside)[::-1][:-1])
     if t1 > t_key + eps:
-        fwd = vdbflow.advect_sequence(seq, xyz0, t_key, t1, **kw,
-                                      window_from=None if window_from is None else window_from / fps)
+        fwd = advect(seq, xyz0, t_key, t1, **kw, window_from=None if window_from is None else window_from / fps)
         parts_t.append(np.asarray(fwd.times))
         parts_x.append(np.asarray(fwd.xyz_ws))
         parts_in.append(np.asarray(fwd.inside))

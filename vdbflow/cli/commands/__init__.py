@@ -29,6 +29,16 @@ def add_progress(p: argparse.ArgumentParser) -> None:
                         "'openjd_progress: N' / 'openjd_status: ...'")
 
 
+def add_dask(p: argparse.ArgumentParser) -> None:
+    """``--workers N`` / ``--scheduler ADDRESS``: run the work as Dask tasks (default: in this process)."""
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--workers", type=int, metavar="N",
+                   help="run the work as tasks on a local Dask cluster of N worker processes (loopback only)")
+    g.add_argument("--scheduler", metavar="ADDRESS",
+                   help="run the work as tasks on a running Dask cluster, e.g. tcp://host:8786 (default: "
+                        "$DASK_SCHEDULER_ADDRESS if set; workers read the files by path: a shared filesystem)")
+
+
 def progress_of(args) -> str:
     """The progress mode of parsed ``args`` (``--quiet`` wins)."""
     return "none" if getattr(args, "quiet", False) else getattr(args, "progress", "auto")

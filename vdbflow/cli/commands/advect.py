@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from . import FRAMES_HELP, frames
+from . import FRAMES_HELP, add_dask, add_progress, frames, progress_of
 
 HELP = "lift a key-frame drawing into 3D and carry its control points through a motion cache"
 
@@ -44,6 +44,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--inset", type=float, default=0.0, metavar="VOXELS",
                    help="lift points this many voxels past the field's first active voxel, toward the surface "
                         "(default 0)")
+    add_progress(p)
+    add_dask(p)
 
 
 def parse_window(spec: str, camera=None):
@@ -118,7 +120,8 @@ def span_of(spec):
 
 def run(args) -> int:
     from ...io.manifest import read_manifest
-    from ...app.result import advect_keyframe, save_result
+    from ...app.distributed import advect_keyframe
+    from ...app.result import save_result
 
     man = read_manifest(args.cache)
     args.frames = span_of(args.frames)
@@ -128,7 +131,8 @@ def run(args) -> int:
                           window=parse_window(args.window, cam), method=args.sampling, depth=args.depth,
                           fallback_depth=args.fallback_depth, inset_voxels=args.inset, key_b=args.keyframe_b,
                           key_b_frame=args.key_frame_b, blend=args.blend,
-                          perspective_widths=args.perspective_widths, window_from=args.window_from)
+                          perspective_widths=args.perspective_widths, window_from=args.window_from,
+                          workers=args.workers, scheduler=args.scheduler, progress=progress_of(args))
     save_result(args.out, res)
     n = res.xyz_ws.shape[1]
     inside = float(res.inside.mean()) if res.inside.size else 0.0

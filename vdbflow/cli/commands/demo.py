@@ -30,6 +30,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help=f"frame size in pixels (default {d.width}x{d.height})")
     p.add_argument("--accuracy-substeps", type=int, default=d.accuracy_substeps, metavar="N",
                    help=f"substeps of the vertex-tracking test (default {d.accuracy_substeps})")
+    from . import add_dask
+
+    add_dask(p)
     g = p.add_mutually_exclusive_group()
     g.add_argument("-q", "--quiet", action="store_true", help="print nothing, no progress bars")
     g.add_argument("-v", "--verbose", action="store_true", help="print more detail")
@@ -47,7 +50,8 @@ def run(args) -> int:
         return _run_wasp(args, w, h)
     st = DemoSettings(frames=args.frames, substeps=args.substeps, voxel_size=args.voxel_size, width=w,
                       height=h, accuracy_substeps=args.accuracy_substeps, shot=args.shot)
-    summary = run_demo(args.out, settings=st, keyframe=args.keyframe, quiet=args.quiet, verbose=args.verbose)
+    summary = run_demo(args.out, settings=st, keyframe=args.keyframe, quiet=args.quiet, verbose=args.verbose,
+                       workers=args.workers, scheduler=args.scheduler)
     if not args.quiet:
         print(summary["report"])
     return 0

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 
 from ...core.errors import ExportError
-from . import FRAMES_HELP, add_progress, frames, progress_of
+from . import FRAMES_HELP, add_dask, add_progress, frames, progress_of
 
 HELP = "export the motion of animated USD meshes as a sparse velocity cache (one .vdb per substep)"
 
@@ -48,10 +48,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-usd", action="store_true", help="write motion.json only, not motion.usda")
     p.add_argument("--quiet", action="store_true", help="no progress report (--progress none)")
     add_progress(p)
+    add_dask(p)
 
 
 def run(args) -> int:
-    from ...adapters.usd.stage import export_stage
+    from ...app.distributed import export_stage
 
     prims = [x for x in args.prims.split(",") if x.strip()] if args.prims else None
     if args.prims is not None and not prims:
@@ -61,6 +62,6 @@ def run(args) -> int:
         voxel_size=args.voxel_size, substeps=args.substeps, frames=args.frames, band=args.band,
         interior=args.interior, dilation=args.dilation, origin=args.origin,
         resume=not args.no_resume, verify=args.verify, progress=progress_of(args), compression=args.compression,
-        write_usd=not args.no_usd)
+        write_usd=not args.no_usd, workers=args.workers, scheduler=args.scheduler)
     print(summary.format())
     return 0

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from . import FRAMES_HELP, add_progress, frames, progress_of
+from . import FRAMES_HELP, add_dask, add_progress, frames, progress_of
 
 HELP = "render an advection result (.npz) as PNG/EXR/SVG frames, USD NurbsCurves and a preview"
 
@@ -43,28 +43,26 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--prefix", default="strokes", help="file name prefix (default 'strokes')")
     p.add_argument("--quiet", action="store_true", help="no progress report (--progress none)")
     add_progress(p)
+    add_dask(p)
 
 
 def run(args) -> int:
-    from ...core.errors import RenderError
-    from ...draw.render import render_frames
+    from ...app.distributed import chosen_frames, render_result
     from ...app.result import load_result
 
     res = load_result(args.result)
     w, h = args.size or (int(round(res.image_size[0])), int(round(res.image_size[1])))
-    spec = args.frames
-    clip = res.frame_list(every_sample=args.every_substep)
-    frames = clip if spec is None else [c for c in clip if spec.contains(c[0])]
-    if not frames:
-        raise RenderError(f"{args.result}: no frames to render in that range")
     formats = [f for f in args.formats.split(",") if f.strip()]
-    occ = res.occluders(args.cache) if args.occlude else None
     # every sample of the clip: render_frames keeps those of the frames this run (and earlier chunks) drew
     usd_frames = res.frame_list(every_sample=True) if args.usd_every_substep else None
-    out = render_frames(frames, res.camera, args.out, formats=formats, width=w, height=h, fps=res.fps,
-                        plate=args.plate, tolerance=args.tolerance, prefix=args.prefix, progress=progress_of(args),
-                        occluders=occ, margin_voxels=args.occlusion_margin, preview=args.preview,
-                        usd_frames=usd_frames, usd_velocities=args.usd_velocities, clip=clip)
+    out = render_result(args.result, args.out, frames=args.frames, every_sample=args.every_substep,
+                        formats=formats, width=w, height=h, plate=args.plate, tolerance=args.tolerance,
+                        prefix=args.prefix, progress=progress_of(args),
+                        occlude_cache=(args.cache or "") if args.occlude else None,
+                        margin_voxels=args.occlusion_margin, preview=args.preview, usd_frames=usd_frames,
+                        usd_velocities=args.usd_velocities, workers=args.workers, scheduler=args.scheduler,
+                        loaded=res)
     total = sum(len(v) for v in out.values())
-    print(f"rendered {len(frames)} frames at {w} x {h}: {total} files in {args.out}")
+    n = len(chosen_frames(res, args.frames, args.every_substep)[1])
+    print(f"rendered {n} frames at {w} x {h}: {total} files in {args.out}")
     return 0

@@ -1,0 +1,176 @@
+"""Export, advection and rendering on a real Dask LocalCluster (2 worker processes, loopback): identical outputs."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from vdbflow.app import distributed as dd
+from vdbflow.app.result import advect_keyframe, load_result, save_result
+from vdbflow.cli import main
+from vdbflow.core.camera import Camera
+from vdbflow.core.framespec import parse_frames
+from vdbflow.io.vdb import read_grids
+
+from test_cmd_advect_render import synthetic_result
+
+pxr = pytest.importorskip("pxr")
+from pxr import Usd, UsdGeom, Vt  # noqa: E402
+
+N = 12   # grid mesh vertices per side
+
+
+def _scene(path, frames=range(1, 9)):
+    """A wavy sheet that drifts and swells: a velocity that changes in space and time."""
+    stage = Usd.Stage.CreateNew(str(path))
+    stage.SetTimeCodesPerSecond(24.0)
+    stage.SetStartTimeCode(min(frames))
+    stage.SetEndTimeCode(max(frames))
+    m = UsdGeom.Mesh.Define(stage, "/sheet")
+    g = np.stack(np.meshgrid(np.linspace(-3, 3, N), np.linspace(-2, 2, N)), -1).reshape(-1, 2)
+    idx = np.arange(N * N).reshape(N, N)
+    quads = np.c_[idx[:-1, :-1].ravel(), idx[:-1, 1:].ravel(), idx[1:, 1:].ravel(), idx[1:, :-1].ravel()]
+    m.CreateFaceVertexCountsAttr().Set(Vt.IntArray([4] * len(quads)))
+    m.CreateFaceVertexIndicesAttr().Set(Vt.IntArray(quads.ravel().tolist()))
+    attr = m.CreatePointsAttr()
+    for f in frames:
+        s = 1 + 0.05 * f
+        z = 0.4 * np.sin(g[:, 0] + 0.3 * f)
+        p = np.c_[g * s + [0.2 * f, 0], z]
+        attr.Set(Vt.Vec3fArray.FromNumpy(p.astype(np.float32)), f)
+    stage.Save()
+    return path
+
+
+@pytest.fixture(scope="module")
+def client():
+    with dd.dask_client(workers=2) as c:
+        c.wait_for_workers(2, timeout=120)
+        info = c.scheduler_info()
+        assert len(info["workers"]) == 2
+        assert all(a.startswith("tcp://127.0.0.1:") for a in info["workers"])   # loopback only
+        yield c
+
+
+def _same_grids(a, b):
+    ga, gb = read_grids(a), read_grids(b)
+    assert len(ga) == len(gb)
+    for x, y in zip(ga, gb):
+        assert x.transform == y.transform and x.name == y.name
+        np.testing.assert_array_equal(x.leaf_origins, y.leaf_origins)
+        np.testing.assert_array_equal(x.leaf_masks, y.leaf_masks)
+        assert x.leaf_values.tobytes() == y.leaf_values.tobytes()
+        assert x.metadata.keys() == y.metadata.keys()
+        for k in x.metadata:
+            assert np.array_equal(np.asarray(x.metadata[k]), np.asarray(y.metadata[k])), k
+
+
+def test_export_on_two_workers_equals_one_process(tmp_path, client):
+    scene = _scene(tmp_path / "s.usda")
+    opts = dict(voxel_size=0.25, substeps=3)
+    one = dd.export_stage(scene, tmp_path / "one", progress=False, **opts)      # in process, no cluster
+    tr = dd.Transfer()
+    many = dd.export_stage(scene, tmp_path / "many", client=client, progress=False, transfer=tr, tasks=5,
+                           **opts)
+    assert many.files == one.files == 24 and many.written == 24 and tr.tasks == 5
+    for s in one.manifest.samples:
+        _same_grids(s.path, tmp_path / "many" / s.file)
+    for name in ("motion.json", "motion.usda"):
+        a = (tmp_path / "one" / name).read_text().replace(str(tmp_path / "one"), "CACHE")
+        b = (tmp_path / "many" / name).read_text().replace(str(tmp_path / "many"), "CACHE")
+        assert a == b, name
+    # only paths, options and small arrays went through the scheduler: far less than the grids
+    grids = sum(s.path.stat().st_size for s in one.manifest.samples)
+    assert 0 < tr.total < 64 * 1024 and tr.total < grids / 4
+    # a second run resumes: every file is kept
+    again = dd.export_stage(scene, tmp_path / "many", client=client, progress=False, **opts)
+    assert again.kept == 24 and again.written == 0
+
+
+def test_export_frame_specs_and_merge_on_the_cluster(tmp_path, client):
+    scene = _scene(tmp_path / "s.usda")
+    opts = dict(voxel_size=0.5, substeps=2)
+    dd.export_stage(scene, tmp_path / "c", client=client, frames=parse_frames("5-8"), progress=False, **opts)
+    s = dd.export_stage(scene, tmp_path / "c", client=client, frames=parse_frames("1-4"), progress=False, **opts)
+    assert s.manifest.frames == (1, 8) and not s.pending
+
+
+def test_advect_on_two_workers_equals_one_process(tmp_path, client):
+    scene = _scene(tmp_path / "s.usda")
+    dd.export_stage(scene, tmp_path / "c", voxel_size=0.25, substeps=3, progress=False)
+    key = tmp_path / "key.json"
+    pts = [[x, 30 + 8 * np.sin(x / 9)] for x in range(20, 80, 4)]
+    key.write_text('{"schema": "vdbflow.strokes", "version": 1, "width": 96, "height": 64, "frame": 4, '
+                   '"strokes": [' + ",".join(
+                       f'{{"name": "s{i}", "points": {pts[i:i + 4]}, "style": {{"width": 2}}}}'
+                       for i in range(0, len(pts) - 3, 3)) + "]}")
+    cam = Camera.look_at((0, 0, 20), (0, 0, 0), focal_length=50, horizontal_aperture=36, vertical_aperture=24)
+    import vdbflow
+
+    kw = dict(window=vdbflow.HistoryWindow(), fallback_depth=20.0, frames=(1.0, 8.0))
+    one = advect_keyframe(tmp_path / "c", key, cam, **kw)
+    tr = dd.Transfer()
+    many = dd.advect_keyframe(tmp_path / "c", key, cam, client=client, tasks=3, transfer=tr, **kw)
+    assert one.xyz_ws.shape == many.xyz_ws.shape and one.xyz_ws.shape[1] >= 6
+    np.testing.assert_allclose(many.xyz_ws, one.xyz_ws, rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(many.inside, one.inside)
+    np.testing.assert_array_equal(many.times, one.times)
+    assert not np.allclose(one.xyz_ws[0], one.xyz_ws[-1])          # the points did move
+    assert tr.tasks == 6 and tr.total < 256 * 1024                  # two passes of three chunks
+
+
+def test_render_on_two_workers_equals_one_process(tmp_path, client):
+    p = tmp_path / "r.npz"
+    save_result(p, synthetic_result())
+    fm = ("png", "exr", "svg", "usd")
+    one = dd.render_result(p, tmp_path / "one", formats=fm, progress=False)
+    tr = dd.Transfer()
+    many = dd.render_result(p, tmp_path / "many", formats=fm, client=client, tasks=3, progress=False, transfer=tr)
+    assert sorted(map(os.path.basename, one["png"])) == sorted(map(os.path.basename, many["png"]))
+    assert len(one["png"]) == 4
+    from vdbflow.adapters.oiio import read_image
+
+    for f in fm:
+        for a in one[f]:
+            b = tmp_path / "many" / os.path.basename(a)
+            if f in ("png", "exr"):      # the pixels and channels (an EXR header holds the writer's details)
+                pa, ca = read_image(a)
+                pb, cb = read_image(b)
+                assert ca == cb and pa.tobytes() == pb.tobytes(), b
+                assert pa.max() > 0
+            else:
+                assert Path(a).read_bytes() == b.read_bytes(), b
+    assert tr.tasks == 3 and tr.total < 64 * 1024
+
+
+def test_cli_workers_option_and_no_dask_by_default(tmp_path):
+    p = tmp_path / "r.npz"
+    save_result(p, synthetic_result())
+    code = ("import sys\nfrom vdbflow.cli import main\n"
+            "rc = main(sys.argv[1:])\nassert 'distributed' not in sys.modules, 'dask imported'\nsys.exit(rc)")
+    r = subprocess.run([sys.executable, "-c", code, "render", str(p), "--out", str(tmp_path / "a"),
+                        "--formats", "svg", "--quiet"], capture_output=True, text=True, timeout=300,
+                       env={k: v for k, v in os.environ.items() if k != dd.SCHEDULER_ENV})
+    assert r.returncode == 0, r.stderr
+    r = subprocess.run([sys.executable, "-m", "vdbflow.cli", "render", str(p), "--out", str(tmp_path / "b"),
+                        "--formats", "svg", "--workers", "2", "--progress", "deadline"],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    lines = r.stdout.splitlines()
+    assert lines[0] == "Progress: 0%" and "Progress: 100%" in lines
+    for f in sorted((tmp_path / "a").glob("*.svg")):
+        assert (tmp_path / "b" / f.name).read_bytes() == f.read_bytes()
+
+
+def test_unreachable_scheduler_is_a_clear_error(tmp_path, capsys):
+    p = tmp_path / "r.npz"
+    save_result(p, synthetic_result())
+    rc = main(["render", str(p), "--out", str(tmp_path / "o"), "--formats", "svg",
+               "--scheduler", "tcp://127.0.0.1:9"])
+    assert rc == 1
+    assert "Dask scheduler at tcp://127.0.0.1:9" in capsys.readouterr().err
