@@ -492,6 +492,9 @@ def render_frames(frames, camera=None, out_dir=None, *, formats=("png",), width:
     for frame, time, strokes in frames:
         tag = f"{int(frame):04d}" if float(frame).is_integer() else f"{float(frame):07.2f}"
         need_raster = any(f in fm for f in ("png", "exr", "preview"))
+        if not need_raster and "svg" not in fm:     # only the files of the whole clip (usd)
+            bar.update(1)
+            continue
         items = draw(frame, time, strokes)
         if need_raster:
             rgba = rasterize(items, width, height, plate=pl)

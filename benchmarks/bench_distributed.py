@@ -1,0 +1,157 @@
+"""The demo's export and render in one process against a 2-worker Dask LocalCluster, in the same run;
+the per-task overhead and the bytes through the scheduler.
+
+    .venv/bin/python benchmarks/bench_distributed.py [--frames 144] [--workers 2] [--json OUT.json]
+
+Both sides run the same code on the same inputs into fresh folders: the
+export of the demo bird (``--frames`` frames plus the demo's pre-roll, 10
+substeps, voxel 0.5) and the render of the demo's advection result (PNG, EXR,
+SVG per frame, the USD curves layer once).  The cluster is started and its
+workers warmed (numba kernels loaded, the scene opened once) before timing,
+as a farm's long-lived workers would be.  The target on a 2-core machine is
+a speed-up of at least 1.6x for each; the machine's load average is printed
+with the figures, because other processes on a shared machine take cores
+from both sides unequally.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import pathlib
+import sys
+import tempfile
+import time
+
+HERE = pathlib.Path(__file__).resolve().parent
+
+
+def _load() -> str:
+    return " ".join(f"{x:.2f}" for x in os.getloadavg())
+
+
+def _noop(x):
+    return x
+
+
+def _warm_worker(scene: str, voxel: float) -> int:
+    """On a worker: compile/load the export kernels and the render path once."""
+    from vdbflow.app import distributed as dd
+
+    motion, _ = dd._stage_inputs(scene, os.stat(scene).st_mtime_ns, None, None)
+    from vdbflow.export.writer import export_motion
+
+    with tempfile.TemporaryDirectory() as td:
+        export_motion(motion, td, voxel_size=voxel, substeps=2, frames=(1, 1), progress=False, write_usd=False)
+    return os.getpid()
+
+
+def main(argv=None) -> int:
+    from vdbflow.adapters.usd.camera import read_usd_camera
+    from vdbflow.app import distributed as dd
+    from vdbflow.app import scenes
+    from vdbflow.app.demo import KEYFRAME, DemoSettings
+    from vdbflow.app.result import advect_keyframe, save_result
+    from vdbflow.field.window import HistoryWindow
+    from vdbflow.io.manifest import read_manifest
+
+    d = DemoSettings()
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--frames", type=int, default=d.frames)
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--overhead-tasks", type=int, default=200)
+    ap.add_argument("--json", metavar="OUT.json", help="also write the figures as JSON")
+    args = ap.parse_args(argv)
+    first, last = scenes.FIRST_FRAME, scenes.FIRST_FRAME + args.frames - 1
+    frames = (first - d.preroll, last)
+    fig: dict = {"frames": args.frames, "preroll": d.preroll, "substeps": d.substeps, "voxel_size": d.voxel_size,
+                 "workers": args.workers, "cpus": os.cpu_count(), "load_before": _load()}
+    print(f"demo bird: {args.frames} frames + {d.preroll} pre-roll x {d.substeps} substeps, voxel {d.voxel_size}; "
+          f"{os.cpu_count()} CPUs; load average {fig['load_before']}", flush=True)
+    with tempfile.TemporaryDirectory() as td:
+        td = pathlib.Path(td)
+        scene = scenes.write_bird_scene(td / "bird.usdc", frames=args.frames, preroll=d.preroll,
+                                        samples_per_frame=d.substeps)
+        opts = dict(voxel_size=d.voxel_size, substeps=d.substeps, frames=frames, progress=False)
+        with dd.dask_client(workers=args.workers) as client:
+            client.wait_for_workers(args.workers, timeout=300)
+            # warm: the kernels in this process and in each worker
+            t = time.perf_counter()
+            _warm_worker(str(scene), d.voxel_size)
+            pids = client.run(_warm_worker, str(scene), d.voxel_size)
+            print(f"warm-up                 : {time.perf_counter() - t:6.2f} s ({len(pids)} workers)", flush=True)
+
+            # -- per-task overhead: empty tasks through the scheduler -------------------------------
+            n = args.overhead_tasks
+            client.gather(client.map(_noop, range(10), pure=False))
+            t = time.perf_counter()
+            client.gather(client.map(_noop, range(n), pure=False))
+            per_task = (time.perf_counter() - t) / n
+            t = time.perf_counter()
+            for i in range(20):
+                client.submit(_noop, i, pure=False).result()
+            round_trip = (time.perf_counter() - t) / 20
+            fig.update(task_overhead_s=per_task, task_round_trip_s=round_trip)
+            print(f"per-task overhead       : {per_task * 1e3:6.2f} ms a task in a batch of {n}; "
+                  f"{round_trip * 1e3:.2f} ms for one task's round trip", flush=True)
+
+            # -- export -----------------------------------------------------------------------------
+            t = time.perf_counter()
+            one = dd.export_stage(scene, td / "cache1", **opts)
+            t_one = time.perf_counter() - t
+            tr = dd.Transfer()
+            t = time.perf_counter()
+            many = dd.export_stage(scene, td / "cache2", client=client, transfer=tr, **opts)
+            t_many = time.perf_counter() - t
+            grid_bytes = sum(s.path.stat().st_size for s in one.manifest.samples)
+            fig["export"] = {"files": one.files, "one_process_s": t_one, "cluster_s": t_many,
+                             "speedup": t_one / t_many, "tasks": tr.tasks, "scheduler_bytes": tr.total,
+                             "bytes_sent": tr.sent, "bytes_received": tr.received, "grid_bytes": grid_bytes}
+            print(f"export 1 process        : {t_one:7.2f} s  ({one.files} substep files, "
+                  f"{grid_bytes / 2**20:.1f} MiB)", flush=True)
+            print(f"export {args.workers} workers        : {t_many:7.2f} s  -> {t_one / t_many:.2f}x; "
+                  f"{tr.tasks} tasks, {tr.total / 1024:.1f} KiB through the scheduler "
+                  f"({tr.sent / 1024:.1f} sent, {tr.received / 1024:.1f} received)", flush=True)
+            assert many.files == one.files
+
+            # -- the advection the render draws (in process; not compared here) ----------------------
+            man = read_manifest(td / "cache1")
+            cam = read_usd_camera(scene, scenes.CAMERA, times=man.times)
+            t = time.perf_counter()
+            res = advect_keyframe(td / "cache1", KEYFRAME, cam, key_frame=first,
+                                  frames=(first, last + (d.substeps - 1) / d.substeps),
+                                  window=HistoryWindow(max_age=d.window_max_age), window_from=first - d.preroll,
+                                  inset_voxels=d.inset_voxels)
+            print(f"advect (in process)     : {time.perf_counter() - t:7.2f} s", flush=True)
+            result = td / "result.npz"
+            save_result(result, res)
+
+            # -- render -----------------------------------------------------------------------------
+            ropts = dict(formats=("png", "exr", "svg", "usd"), width=d.width, height=d.height, occlude_cache="",
+                         progress=False)
+            t = time.perf_counter()
+            dd.render_result(result, td / "frames1", **ropts)
+            r_one = time.perf_counter() - t
+            tr = dd.Transfer()
+            t = time.perf_counter()
+            dd.render_result(result, td / "frames2", client=client, transfer=tr, **ropts)
+            r_many = time.perf_counter() - t
+            n_frames = len(list((td / "frames1").glob("*.png")))
+            fig["render"] = {"frames": n_frames, "one_process_s": r_one, "cluster_s": r_many,
+                             "speedup": r_one / r_many, "tasks": tr.tasks, "scheduler_bytes": tr.total}
+            print(f"render 1 process        : {r_one:7.2f} s  ({n_frames} frames at {d.width} x {d.height}: "
+                  "PNG, EXR, SVG, USD)", flush=True)
+            print(f"render {args.workers} workers        : {r_many:7.2f} s  -> {r_one / r_many:.2f}x; "
+                  f"{tr.tasks} tasks, {tr.total / 1024:.1f} KiB through the scheduler", flush=True)
+    fig["load_after"] = _load()
+    print(f"load average after      : {fig['load_after']}")
+    ok = fig["export"]["speedup"] >= 1.6 and fig["render"]["speedup"] >= 1.6
+    print(f"target >= 1.6x each     : {'met' if ok else 'NOT met'}")
+    if args.json:
+        pathlib.Path(args.json).write_text(json.dumps(fig, indent=2) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
