@@ -134,40 +134,53 @@ def default_frames(motion: MeshMotion) -> tuple[int, int]:
     return int(math.floor(lo + TIME_EPS)), int(math.floor(hi + TIME_EPS))
 
 
+def time_code_of(index: int, substeps: int) -> float:
+    """The time code of global substep ``index`` (``frame * substeps + substep``):
+    ``frame + substep / substeps``, computed as the manifest computes it.
+
+    Every position and camera matrix of an export is taken at such a time code,
+    whatever substep a run starts at, so a file's arithmetic never depends on
+    where the run started, was resumed or was split (bit-equal files).
+    """
+    f, sub = divmod(int(index), int(substeps))
+    return f + sub / substeps
+
+
 class _Positions:
-    """World positions by time code, with a small cache (each is used up to three times)."""
+    """World positions by global substep index, with a small cache (each is used up to three times)."""
 
-    def __init__(self, motion: MeshMotion):
+    def __init__(self, motion: MeshMotion, substeps: int):
         self.motion = motion
-        self.cache: dict[float, np.ndarray] = {}
+        self.substeps = substeps
+        self.cache: dict[int, np.ndarray] = {}
 
-    def __call__(self, tc: float) -> np.ndarray:
-        key = round(tc, 9)
-        p = self.cache.get(key)
+    def __call__(self, index: int) -> np.ndarray:
+        p = self.cache.get(index)
         if p is None:
             if len(self.cache) > 6:
-                for k in sorted(self.cache)[:-4]:
+                for k in sorted(self.cache, key=lambda k: abs(k - index))[4:]:
                     del self.cache[k]
-            p = self.motion.positions(tc)
-            self.cache[key] = p
+            p = self.motion.positions(time_code_of(index, self.substeps))
+            self.cache[index] = p
         return p
 
 
-def _camera_velocity(camera: CameraPath, points_ws, tc, step, kind, delta_s):
+def _camera_velocity(camera: CameraPath, points_ws, index, substeps, kind, delta_s):
     """Velocity (N, 3) that points rigidly attached to the camera would have at ``points_ws``."""
+    tc = time_code_of(index, substeps)
     c = np.asarray(camera.matrix(tc), np.float64)
     try:
         cinv = np.linalg.inv(c)
     except np.linalg.LinAlgError:
         raise ExportError(f"camera {camera.path}: singular matrix at frame {tc:g}") from None
 
-    def moved(t):
-        m = np.asarray(camera.matrix(t), np.float64) @ cinv
+    def moved(i):
+        m = np.asarray(camera.matrix(time_code_of(i, substeps)), np.float64) @ cinv
         return points_ws @ m[:3, :3].T + m[:3, 3]
 
     here = points_ws
-    minus = moved(tc - step) if kind != "forward" else here
-    plus = moved(tc + step) if kind != "backward" else here
+    minus = moved(index - 1) if kind != "forward" else here
+    plus = moved(index + 1) if kind != "backward" else here
     return central_difference(minus, here, plus, kind=kind, delta_seconds=delta_s)
 
 
@@ -318,19 +331,21 @@ def export_motion(motion: MeshMotion, out, *, voxel_size: float, substeps: int =
     digest = _settings_digest(motion, voxel_size=h, origin=origin, band=band, interior=interior,
                               dilation=None if dilation is None else int(dilation), substeps=n_sub,
                               camera=camera)
-    positions = _Positions(motion)
+    positions = _Positions(motion, n_sub)
 
     # -- pre-flight: everything that can fail on the input, before a byte is written --------
     tris = motion.triangles
     closed = [i for i, p in enumerate(motion.prims) if p.closed]
     if interior and not closed:
         raise ExportError("--interior: none of the prims " + ", ".join(motion.names) + " is a closed mesh")
-    check_tc = sorted(set([float(f) for f in range(f0, f1 + 1)] + [manifest.samples[-1].time_code]))
+    last = manifest.samples[-1]
+    check_at = sorted(set([f * n_sub for f in wanted] + [last.frame * n_sub + last.substep]))
     max_area = 0.0
     max_speed = 0.0
     prev = None
-    for tc in check_tc:
-        p = positions(tc)
+    for gi in check_at:
+        tc = time_code_of(gi, n_sub)
+        p = positions(gi)
         p_is = transform.world_to_index(p)
         reach = band + 2 + (int(dilation) if dilation is not None else 0)
         check_index_range(p_is.min(axis=0) - reach, p_is.max(axis=0) + reach, f"frame {tc:g}")
@@ -380,12 +395,13 @@ def export_motion(motion: MeshMotion, out, *, voxel_size: float, substeps: int =
             c0 = clock()
             tc = sample.time_code
             kind = difference_kind(tc, step, d_lo, d_hi)
-            p = positions(tc)
-            p_minus = positions(tc - step) if kind != "forward" else p
-            p_plus = positions(tc + step) if kind != "backward" else p
+            gi = sample.frame * n_sub + sample.substep
+            p = positions(gi)
+            p_minus = positions(gi - 1) if kind != "forward" else p
+            p_plus = positions(gi + 1) if kind != "backward" else p
             vel = central_difference(p_minus, p, p_plus, kind=kind, delta_seconds=delta_s)
             if camera is not None:
-                vel = vel - _camera_velocity(camera, p, tc, step, kind, delta_s)
+                vel = vel - _camera_velocity(camera, p, gi, n_sub, kind, delta_s)
             p_is = transform.world_to_index(p)
             speed = float(np.sqrt((vel * vel).sum(axis=1)).max()) if len(vel) else 0.0
             iters = int(dilation) if dilation is not None else dilation_iterations(speed, delta_s, h)
