@@ -57,13 +57,7 @@ class FrameSpec:
             if not (float(a).is_integer() and float(b).is_integer()):
                 raise VdbflowError(f"--frames {self.text}: whole frames are needed here")
             return [(int(a), int(b))] if b >= a else []
-        out: list[tuple[int, int]] = []
-        for f in self.frames:
-            if out and f == out[-1][1] + 1:
-                out[-1] = (out[-1][0], f)
-            else:
-                out.append((f, f))
-        return out
+        return runs_of(self.frames)
 
     def contiguous(self) -> bool:
         return self.span is not None or len(self.runs()) <= 1
@@ -82,6 +76,17 @@ class FrameSpec:
             else:
                 hi = mid
         return lo < len(self.frames) and self.frames[lo] == f
+
+
+def runs_of(frames) -> list[tuple[int, int]]:
+    """Whole frames (any order, repeats allowed) as sorted inclusive runs ``[(a, b), ...]`` of consecutive frames."""
+    out: list[tuple[int, int]] = []
+    for f in sorted(set(int(x) for x in frames)):
+        if out and f == out[-1][1] + 1:
+            out[-1] = (out[-1][0], f)
+        else:
+            out.append((f, f))
+    return out
 
 
 def parse_frames(text: str) -> FrameSpec:

@@ -28,7 +28,7 @@ import numpy as np
 from ..core.errors import ExportError, MemoryCapError, VdbflowError
 from ..core.grid import SparseGrid
 from ..core.limits import memory_cap
-from ..core.framespec import FrameSpec
+from ..core.framespec import FrameSpec, runs_of
 from ..core.progress import Progress
 from ..io.folderlock import folder_lock
 from ..io.manifest import (DIGEST_KEY, GRID_NAME, Manifest, make_manifest, read_manifest, sample_file,
@@ -504,18 +504,8 @@ def export_frames(frames, default: tuple[int, int]) -> list[int]:
     return wanted
 
 
-def _runs(frames) -> list[tuple[int, int]]:
-    out: list[tuple[int, int]] = []
-    for f in sorted(frames):
-        if out and f == out[-1][1] + 1:
-            out[-1] = (out[-1][0], f)
-        else:
-            out.append((f, f))
-    return out
-
-
 def _runs_text(frames) -> str:
-    return ",".join(f"{a}" if a == b else f"{a}-{b}" for a, b in _runs(frames))
+    return ",".join(f"{a}" if a == b else f"{a}-{b}" for a, b in runs_of(frames))
 
 
 def _read_ledger(out: Path, digest: str) -> dict[str, np.ndarray | None] | None:
@@ -602,7 +592,7 @@ def finish_export(manifest: Manifest, digest: str, sample_boxes: dict, *, write_
         _write_ledger(out, digest, files)
         if not frames:
             raise ExportError(f"{out}: no complete frame to write a manifest for")
-        runs = _runs(frames)
+        runs = runs_of(frames)
         mine = {s.frame for s in manifest.samples}
         a, b = max(runs, key=lambda r: (r[1] - r[0], bool(mine & set(range(r[0], r[1] + 1))), r[0]))
         have = set(frames)
