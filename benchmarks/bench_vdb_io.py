@@ -3,20 +3,23 @@
 Builds a velocity band around a sphere (a surface band as the motion exporter
 writes), saves it with blosc, then measures in this run:
 
-* read: ``vdbflow.read_grid`` into a SparseGrid (and + ``coords()``/``values()``)
-  vs the C++ peer (``openvdb::io::File::readGrid`` + a walk copying every active
+* read: ``vdbflow.read_grid`` into a SparseGrid (and + ``coords()``/``values()``,
+  target <= 1.5x) vs the C++ peer (``openvdb::io::File::readGrid`` + a walk copying every active
   voxel into flat arrays, benchmarks/peers/vdb_read_walk.cpp) and vs pyopenvdb
-  (``read`` + iterating the active values);
+  (``read`` + iterating the active values); rounds alternate the C++ peer and
+  vdbflow, each round's ratio compares the two under the same load, and the
+  spread (min/median/max) over the rounds is printed;
 * peak Python-heap memory of the read (tracemalloc) vs the size of the result;
 * write: ``vdbflow.write_grids`` vs ``pyopenvdb.write`` (and the C++ peer's write).
 
-    .venv/bin/python benchmarks/bench_vdb_io.py [--radius 105] [--repeat 5]
+    .venv/bin/python benchmarks/bench_vdb_io.py [--radius 105] [--repeat 5] [--rounds 5]
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import pathlib
 import subprocess
 import sys
@@ -71,7 +74,8 @@ def best_of(fn, repeat):
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--radius", type=int, default=105, help="sphere radius in voxels (105 -> ~1.1M voxels)")
-    ap.add_argument("--repeat", type=int, default=5)
+    ap.add_argument("--repeat", type=int, default=5, help="timings per side per round (best taken)")
+    ap.add_argument("--rounds", type=int, default=5, help="rounds alternating C++ and vdbflow")
     ap.add_argument("--skip-pyopenvdb-walk", action="store_true", help="skip the slow pyopenvdb iteration")
     args = ap.parse_args(argv)
 
@@ -85,15 +89,34 @@ def main(argv=None) -> int:
         write_grids(path, [grid], compression="blosc")
         print(f"grid: {n} active voxels in {grid.leaf_count} leaves; blosc file {path.stat().st_size / 2**20:.1f} MiB")
 
-        # -- read ----------------------------------------------------------------------
-        res = subprocess.run([str(peer), "read", str(path), "vel", str(args.repeat)], check=True,
-                             capture_output=True, text=True)
-        cpp = json.loads(res.stdout.strip().splitlines()[-1])
-        assert cpp["voxels"] == n, (cpp, n)
-        g, t_read = best_of(lambda: read_grid(path, "vel"), args.repeat)
-        (c, v), t_read_flat = best_of(lambda: (lambda gg: (gg.coords(), gg.values()))(read_grid(path, "vel")),
-                                      args.repeat)
-        assert len(c) == n and np.array_equal(np.sort(v[:, 0]), np.sort(grid.values()[:, 0]))
+        # -- read: rounds alternating the C++ peer and vdbflow, so each ratio compares runs
+        # made under the same load; each side takes its best of --repeat per round ---------
+        cpp_t, rd_t, flat_t, part = [], [], [], {"read": [], "coords": [], "values": []}
+        for _ in range(args.rounds):
+            res = subprocess.run([str(peer), "read", str(path), "vel", str(args.repeat)], check=True,
+                                 capture_output=True, text=True)
+            cpp = json.loads(res.stdout.strip().splitlines()[-1])
+            assert cpp["voxels"] == n, (cpp, n)
+            cpp_t.append(cpp["best_s"])
+            g, t_read = best_of(lambda: read_grid(path, "vel"), args.repeat)
+            rd_t.append(t_read)
+            best = (np.inf, 0, 0, 0)
+            for _ in range(args.repeat):
+                t0 = time.perf_counter()
+                gg = read_grid(path, "vel")
+                t1 = time.perf_counter()
+                c = gg.coords()
+                t2 = time.perf_counter()
+                v = gg.values()
+                t3 = time.perf_counter()
+                best = min(best, (t3 - t0, t1 - t0, t2 - t1, t3 - t2))
+            flat_t.append(best[0])
+            for k, x in zip(("read", "coords", "values"), best[1:]):
+                part[k].append(x)
+            assert len(c) == n and np.array_equal(np.sort(v[:, 0]), np.sort(grid.values()[:, 0]))
+        t_read = float(np.median(rd_t))
+        ratio_read = np.array(rd_t) / np.array(cpp_t)
+        ratio_flat = np.array(flat_t) / np.array(cpp_t)
 
         tracemalloc.start()
         g2 = read_grid(path, "vel")
@@ -120,13 +143,22 @@ def main(argv=None) -> int:
                              capture_output=True, text=True)
         cpp_w = json.loads(res.stdout.strip().splitlines()[-1])
 
-    t_cpp = cpp["best_s"]
+    def spread(a, scale=1.0, fmt="{:.2f}"):
+        a = np.asarray(a) * scale
+        return "/".join(fmt.format(x) for x in (a.min(), np.median(a), a.max()))
+
+    ms = dict(scale=1e3, fmt="{:.1f}")
+    load = os.getloadavg()[0]
     print()
-    print(f"read  C++ readGrid + walk to flat arrays : {t_cpp * 1e3:8.1f} ms")
-    print(f"read  vdbflow read_grid -> SparseGrid    : {t_read * 1e3:8.1f} ms   ratio to C++ {t_read / t_cpp:5.2f}x"
-          f"   (target <= 3x)")
-    print(f"read  vdbflow read_grid + coords/values  : {t_read_flat * 1e3:8.1f} ms   ratio to C++ "
-          f"{t_read_flat / t_cpp:5.2f}x")
+    print(f"{args.rounds} rounds, best of {args.repeat} per side per round; min/median/max over rounds;"
+          f" load average {load:.1f} on {os.cpu_count()} cores")
+    print(f"read  C++ readGrid + walk to flat arrays : {spread(cpp_t, **ms):>20} ms")
+    print(f"read  vdbflow read_grid -> SparseGrid    : {spread(rd_t, **ms):>20} ms   ratio to C++ "
+          f"{spread(ratio_read)}x   (target <= 3x)")
+    print(f"read  vdbflow read_grid + coords/values  : {spread(flat_t, **ms):>20} ms   ratio to C++ "
+          f"{spread(ratio_flat)}x   (target <= 1.5x)")
+    print(f"        of which read / coords / values  : {np.median(part['read']) * 1e3:.1f} / "
+          f"{np.median(part['coords']) * 1e3:.1f} / {np.median(part['values']) * 1e3:.1f} ms (medians)")
     print(f"read  pyopenvdb read + iterate           : {t_py * 1e3:8.1f} ms   vdbflow is {t_py / t_read:5.1f}x faster"
           f" (target >= 15x)")
     print(f"peak  Python heap during read_grid       : {peak / 2**20:8.1f} MiB  result {result / 2**20:.1f} MiB"
@@ -135,7 +167,8 @@ def main(argv=None) -> int:
     print(f"write vdbflow.write_grids                : {t_wus * 1e3:8.1f} ms   ratio to pyopenvdb {t_wus / t_wpy:5.2f}x"
           f"   (target <= 3x)")
     print(f"write C++ io::File::write                : {cpp_w['best_s'] * 1e3:8.1f} ms")
-    ok = t_read / t_cpp <= 3 and (np.isnan(t_py) or t_py / t_read >= 15) and t_wus / t_wpy <= 3
+    ok = (ratio_read.max() <= 3 and ratio_flat.max() <= 1.5 and (np.isnan(t_py) or t_py / t_read >= 15)
+          and t_wus / t_wpy <= 3)
     print("\nall targets met" if ok else "\nsome targets missed")
     return 0
 

@@ -28,6 +28,25 @@ def test_from_coords_round_trip(rng, comps):
     np.testing.assert_array_equal(g.index_bbox, [ijk.min(0), ijk.max(0)])
 
 
+@pytest.mark.parametrize("dtype,comps", [(np.float32, 3), (np.float64, 3), (np.int32, 3), (np.float32, 1),
+                                         (np.float64, 1), (np.int32, 1), (np.int64, 1), (np.bool_, 1)])
+def test_coords_and_values_in_leaf_order(rng, dtype, comps):
+    # the compiled walk gives what numpy's mask gather gives, in the same order, for every type
+    ijk = rng.integers(-70, 70, (3000, 3))
+    ijk = np.concatenate([ijk, np.stack(np.meshgrid(*[np.arange(16, 24)] * 3, indexing="ij"), -1).reshape(-1, 3)])
+    shape = (len(ijk), comps) if comps == 3 else (len(ijk),)
+    vals = (rng.normal(size=shape) * 5).astype(dtype)
+    g = SparseGrid.from_coords(ijk, vals, transform=Transform.uniform(1.0))
+    assert g.leaf_masks.reshape(-1, 512).all(axis=1).any()  # a full leaf as well as sparse ones
+    flat = np.flatnonzero(g.leaf_masks.reshape(-1))
+    offsets = np.stack(np.meshgrid(*[np.arange(8)] * 3, indexing="ij"), -1).reshape(512, 3)
+    c, v = g.coords(), g.values()
+    assert c.dtype == np.int32 and v.dtype == g.dtype and v.shape == (len(flat), *shape[1:])
+    np.testing.assert_array_equal(c, g.leaf_origins[flat >> 9] + offsets[flat & 511])
+    np.testing.assert_array_equal(v, g.leaf_values[g.leaf_masks])
+    assert g.active_voxel_count == len(flat) == len(np.unique(ijk, axis=0))
+
+
 def test_negative_coordinates_land_in_the_right_leaf():
     g = SparseGrid.from_coords(np.array([[-1, -8, -9]]), np.array([1.0], np.float32),
                                transform=Transform.uniform(1.0))

@@ -25,6 +25,7 @@ from typing import Any, Mapping
 import numpy as np
 
 from .errors import VdbflowError
+from ._leafwalk import active_coords, active_values
 from .limits import check_allocation
 from .transform import Transform
 
@@ -217,7 +218,7 @@ class SparseGrid:
     @property
     def active_voxel_count(self) -> int:
         tiles = int(np.sum(self.tile_sizes.astype(np.int64) ** 3))
-        return int(np.count_nonzero(self.leaf_masks)) + tiles
+        return self._leaf_active_count() + tiles
 
     # -- voxel access ---------------------------------------------------------------------
     def _tile_expansion_size(self) -> int:
@@ -226,26 +227,36 @@ class SparseGrid:
                          f"expanding the {self.tile_count} active tiles of grid {self.name!r}")
         return n
 
+    def _leaf_active_count(self) -> int:
+        """Active voxels in leaves (counted once: the grid is frozen)."""
+        n = self.__dict__.get("_n_leaf_active")
+        if n is None:
+            n = int(np.count_nonzero(self.leaf_masks))
+            object.__setattr__(self, "_n_leaf_active", n)
+        return n
+
     def coords(self) -> np.ndarray:
         """Active voxel coordinates, shape (N, 3) int32: leaf voxels in leaf order, then tiles expanded."""
-        flat = np.flatnonzero(self.leaf_masks.reshape(-1))
-        out = [self.leaf_origins[flat >> 9] + _LEAF_OFFSETS[flat & 511]]
-        if self.tile_count:
-            self._tile_expansion_size()
-            for o, s in zip(self.tile_origins, self.tile_sizes):
-                r = np.arange(s, dtype=np.int32)
-                g = np.stack(np.meshgrid(r, r, r, indexing="ij"), axis=-1).reshape(-1, 3)
-                out.append(g + o)
+        n_leaf = self._leaf_active_count()
+        leaf = active_coords(self.leaf_masks, self.leaf_origins, n_leaf)
+        if not self.tile_count:
+            return leaf
+        self._tile_expansion_size()
+        out = [leaf]
+        for o, s in zip(self.tile_origins, self.tile_sizes):
+            r = np.arange(s, dtype=np.int32)
+            g = np.stack(np.meshgrid(r, r, r, indexing="ij"), axis=-1).reshape(-1, 3)
+            out.append(g + o)
         return np.concatenate(out, axis=0).astype(np.int32, copy=False)
 
     def values(self) -> np.ndarray:
         """Values of the active voxels, aligned with :meth:`coords`: (N,) or (N, 3)."""
-        out = [self.leaf_values[self.leaf_masks]]
-        if self.tile_count:
-            self._tile_expansion_size()
-            counts = self.tile_sizes.astype(np.int64) ** 3
-            out.append(np.repeat(self.tile_values, counts, axis=0))
-        return np.concatenate(out, axis=0)
+        leaf = active_values(self.leaf_masks, self.leaf_values, self._leaf_active_count())
+        if not self.tile_count:
+            return leaf
+        self._tile_expansion_size()
+        counts = self.tile_sizes.astype(np.int64) ** 3
+        return np.concatenate([leaf, np.repeat(self.tile_values, counts, axis=0)], axis=0)
 
     def expand_tiles(self) -> "SparseGrid":
         """An equal grid whose active tiles are turned into leaves (memory-capped)."""

@@ -452,70 +452,37 @@ def _read_leaf_buffers(ctx: _Ctx, masks: np.ndarray) -> np.ndarray:
     c, info = ctx.c, ctx.info
     comps = info.components
     nleaves = len(masks)
-    counts = np.count_nonzero(masks, axis=1).tolist()
+    counts = np.count_nonzero(masks, axis=1).astype(np.int64)
     isz = ctx.stored_itemsize
     fsz = info.itemsize
     mask_comp = bool(ctx.flags & F.COMPRESS_ACTIVE_MASK)
     use_blosc = bool(ctx.flags & F.COMPRESS_BLOSC)
     use_zip = bool(ctx.flags & F.COMPRESS_ZIP) and not use_blosc
     buf, end = c.buf, c.end
-    pos = c.pos
-    modes = bytearray(nleaves)
-    extras = {}  # leaf -> (inactive0 pos, inactive1 pos, selection mask pos)
-    chunks = []  # (start, length, decoded bytes, compressed)
-    unpack_i64 = _I64.unpack_from
     label = ctx.label
-    half = ctx.half
-    for i in range(nleaves):
-        start = pos
-        p = pos + 64  # the value mask repeats the topology's (OpenVDB uses the topology's)
-        if p + 1 > end:
-            c.pos = start
-            c.fail(f"truncated file: {label}: leaf {i} of {nleaves} is missing")
-        m = buf[p]
-        p += 1
-        if m:
-            if m > 6:
-                c.fail(f"corrupt file: {label}: leaf {i}: unknown compression mode {m}", p - 1)
-            modes[i] = m
-            e0 = e1 = es = -1
-            if m in (2, 4, 5):
-                e0 = p
-                p += fsz
-                if m == 5:
-                    e1 = p
-                    p += fsz
-            if m in (3, 4, 5):
-                es = p
-                p += 64
-            if p > end:
-                c.fail(f"truncated file: {label}: leaf {i} of {nleaves} is cut short", start)
-            extras[i] = (e0, e1, es)
-        n = counts[i] if (mask_comp and m != 6) else 512
-        nb = n * isz
-        if half and not n:
-            chunks.append((p, 0, 0, False))  # no block at all for zero half values
-        elif use_blosc or use_zip:
-            if p + 8 > end:
-                c.fail(f"truncated file: {label}: leaf {i} of {nleaves} is cut short", start)
-            size = unpack_i64(buf, p)[0]
-            p += 8
-            if size <= 0:
-                if -size != nb:
-                    c.fail(f"corrupt file: {label}: leaf {i} holds {-size} bytes, expected {nb}", p - 8)
-                chunks.append((p, nb, nb, False))
-                p += nb
-            else:
-                chunks.append((p, size, nb, True))
-                p += size
-        else:
-            chunks.append((p, nb, nb, False))
-            p += nb
-        if p > end:
-            c.fail(f"truncated file: {label}: leaf {i} of {nleaves} is cut short", start)
-        pos = p
+    # the per-leaf headers, walked by a compiled kernel; an error comes back as a code and
+    # is raised here with the message the checks have always given
+    st, ln, nb, comp, modes_a, ext = (np.empty(nleaves, np.int64), np.empty(nleaves, np.int64),
+                                      np.empty(nleaves, np.int64), np.empty(nleaves, np.bool_),
+                                      np.zeros(nleaves, np.uint8), np.full((nleaves, 3), -1, np.int64))
+    u8 = np.frombuffer(buf, np.uint8)
+    status, i, at, val, pos = _leaf_kernels()[0](
+        u8, c.pos, end, counts, mask_comp, ctx.half, use_blosc or use_zip, isz, fsz,
+        st, ln, nb, comp, modes_a, ext)
+    if status == _SCAN_MISSING:
+        c.pos = at
+        c.fail(f"truncated file: {label}: leaf {i} of {nleaves} is missing")
+    if status == _SCAN_MODE:
+        c.fail(f"corrupt file: {label}: leaf {i}: unknown compression mode {val}", at)
+    if status == _SCAN_SHORT:
+        c.fail(f"truncated file: {label}: leaf {i} of {nleaves} is cut short", at)
+    if status == _SCAN_SIZE:
+        c.fail(f"corrupt file: {label}: leaf {i} holds {val} bytes, expected {nb[i]}", at)
     c.pos = pos
-    total = sum(ch[2] for ch in chunks)
+    modes = modes_a
+    extras = {int(k): tuple(ext[k].tolist()) for k in np.flatnonzero(modes_a)}
+    chunks = (st, ln, nb, comp)
+    total = int(nb.sum())
     check_allocation(total + nleaves * 512 * (fsz + 1), f"{c.path}: {label} ({nleaves} leaves)")
     out_dt = info.native
     values = np.empty((nleaves, 512, comps), out_dt)
@@ -526,7 +493,7 @@ def _read_leaf_buffers(ctx: _Ctx, masks: np.ndarray) -> np.ndarray:
         stored = np.ones_like(masks)
     bg = ctx.background.astype(out_dt).reshape(comps)
     plain = np.ones(nleaves, np.bool_)  # leaves whose unstored values are the background
-    special = np.array([i for i in extras if modes[i] != 6], np.int64) if (extras and mask_comp) else None
+    special = np.array([k for k in extras if modes[k] != 6], np.int64) if (extras and mask_comp) else None
     if special is not None and len(special):
         plain[special] = False
     if ctx.half:
@@ -559,47 +526,147 @@ def _read_leaf_buffers(ctx: _Ctx, masks: np.ndarray) -> np.ndarray:
 def _decode_blocks(c: _Cursor, chunks, out: np.ndarray, stride: int, use_blosc: bool, use_zip: bool,
                    label: str) -> None:
     """Decode every leaf block into the byte array ``out``: block ``i`` at ``i * stride``,
-    or one after the other when ``stride`` is 0.  Every block fits: its size was checked."""
+    or one after the other when ``stride`` is 0.  Every block fits: its size was checked.
+    ``chunks`` are the arrays (start, length, decoded bytes, compressed) of the blocks."""
     buf = c.buf
-    off = 0
+    st, ln, nb, comp = chunks
+    dst = np.arange(len(nb), dtype=np.int64) * stride if stride else np.cumsum(nb) - nb
     if use_blosc:
         import blosc
 
+        status, i, n = _leaf_kernels()[1](np.frombuffer(buf, np.uint8), st, ln, nb, comp)
+        if status == _BLOSC_SHORT:
+            c.fail(f"corrupt blosc block in {label}: leaf values", int(st[i]) - 8)
+        if status == _BLOSC_HEADER_BAD:
+            c.fail(f"corrupt blosc block in {label}: leaf values (header says {n} bytes, "
+                   f"expected {nb[i]})", int(st[i]) - 8)
         base = out.ctypes.data
-        unpack = _BLOSC_HEADER.unpack_from
-        decompress_ptr = blosc.decompress_ptr
-        for i, (st, ln, nb, comp) in enumerate(chunks):
-            if stride:
-                off = i * stride
-            if comp:
-                if ln < 16:
-                    c.fail(f"corrupt blosc block in {label}: leaf values", st - 8)
-                _v, _vl, bflags, typesize, n, blocksize, cbytes = unpack(buf, st)
-                if (n != nb or cbytes != ln or not typesize or (n and not 0 < blocksize <= max(n, 1 << 16))
-                        or (bflags & _BLOSC_MEMCPYED and cbytes != n + 16)):
-                    c.fail(f"corrupt blosc block in {label}: leaf values (header says {n} bytes, "
-                           f"expected {nb})", st - 8)
-                try:
-                    got = decompress_ptr(buf[st:st + ln], base + off)
-                except Exception as exc:  # the blosc module raises several types
-                    c.fail(f"corrupt blosc block in {label}: leaf values ({exc})", st - 8)
-                if got != nb:
-                    c.fail(f"corrupt blosc block in {label}: leaf values", st - 8)
-            elif nb:
-                out[off:off + nb] = np.frombuffer(buf[st:st + nb], np.uint8)
-            off += nb
+        # the extension's own function: blosc.decompress_ptr only adds type checks, which
+        # cost more than the decompression of a small leaf block
+        decompress_ptr = getattr(getattr(blosc, "blosc_extension", None), "decompress_ptr",
+                                 blosc.decompress_ptr)
+        packed = np.flatnonzero(comp)
+        for i, s0, s1, d, want in zip(packed.tolist(), st[packed].tolist(), (st + ln)[packed].tolist(),
+                                      dst[packed].tolist(), nb[packed].tolist()):
+            try:
+                got = decompress_ptr(buf[s0:s1], base + d)
+            except Exception as exc:  # the blosc module raises several types
+                c.fail(f"corrupt blosc block in {label}: leaf values ({exc})", s0 - 8)
+            if got != want:
+                c.fail(f"corrupt blosc block in {label}: leaf values", s0 - 8)
+        raw = np.flatnonzero(~comp & (nb > 0))
+        if len(raw):
+            _leaf_kernels()[2](np.frombuffer(buf, np.uint8), st[raw], nb[raw], dst[raw], out)
     else:
-        for i, (st, ln, nb, comp) in enumerate(chunks):
-            if stride:
-                off = i * stride
-            if not nb:
+        for s0, n0, want, d, packed in zip(st.tolist(), ln.tolist(), nb.tolist(), dst.tolist(), comp.tolist()):
+            if not want:
                 continue
-            if comp:
-                raw = _unzip(c, buf[st:st + ln], nb, f"{label}: leaf values", st - 8)
+            if packed:
+                raw = _unzip(c, buf[s0:s0 + n0], want, f"{label}: leaf values", s0 - 8)
             else:
-                raw = buf[st:st + nb]
-            out[off:off + nb] = np.frombuffer(raw, np.uint8)
-            off += nb
+                raw = buf[s0:s0 + want]
+            out[d:d + want] = np.frombuffer(raw, np.uint8)
+
+
+# status codes of the leaf-header kernels
+_SCAN_OK, _SCAN_MISSING, _SCAN_MODE, _SCAN_SHORT, _SCAN_SIZE = range(5)
+_BLOSC_OK, _BLOSC_SHORT, _BLOSC_HEADER_BAD = range(3)
+_LEAF_KERNELS = None
+
+
+def _leaf_kernels():
+    """The compiled kernels that walk the leaf headers of the buffer section and check
+    the header of every blosc block (the checks of the Python loop they replace)."""
+    global _LEAF_KERNELS
+    if _LEAF_KERNELS is None:
+        import numba
+
+        @numba.njit(inline="always")
+        def le(u8, p, n):  # pragma: no cover - compiled
+            v = np.int64(0)
+            for k in range(n - 1, -1, -1):
+                v = (v << 8) | np.int64(u8[p + k])
+            return v
+
+        @numba.njit(cache=True, nogil=True)
+        def scan(u8, pos, end, counts, mask_comp, half, compressed, isz, fsz,
+                 st, ln, nb, comp, modes, ext):  # pragma: no cover - compiled
+            # returns (status, leaf, position for the message, value for the message, end position)
+            for i in range(counts.shape[0]):
+                start = pos
+                p = pos + 64  # the value mask repeats the topology's (OpenVDB uses the topology's)
+                if p + 1 > end:
+                    return 1, i, start, 0, pos
+                m = u8[p]
+                p += 1
+                if m:
+                    if m > 6:
+                        return 2, i, p - 1, m, pos
+                    modes[i] = m
+                    if m == 2 or m == 4 or m == 5:
+                        ext[i, 0] = p
+                        p += fsz
+                        if m == 5:
+                            ext[i, 1] = p
+                            p += fsz
+                    if m == 3 or m == 4 or m == 5:
+                        ext[i, 2] = p
+                        p += 64
+                    if p > end:
+                        return 3, i, start, 0, pos
+                n = counts[i] if (mask_comp and m != 6) else 512
+                want = n * isz
+                nb[i] = want
+                if half and n == 0:
+                    st[i], ln[i], nb[i], comp[i] = p, 0, 0, False  # no block at all for zero half values
+                elif compressed:
+                    if p + 8 > end:
+                        return 3, i, start, 0, pos
+                    size = le(u8, p, 8)
+                    p += 8
+                    if size <= 0:
+                        if -size != want:
+                            return 4, i, p - 8, -size, pos
+                        st[i], ln[i], comp[i] = p, want, False
+                        p += want
+                    else:
+                        st[i], ln[i], comp[i] = p, size, True
+                        p += size
+                else:
+                    st[i], ln[i], comp[i] = p, want, False
+                    p += want
+                if p > end:
+                    return 3, i, start, 0, pos
+                pos = p
+            return 0, 0, 0, 0, pos
+
+        @numba.njit(cache=True, nogil=True)
+        def check_blosc(u8, st, ln, nb, comp):  # pragma: no cover - compiled
+            # header: version, codec version, flags, typesize (u8), nbytes, blocksize, cbytes (u32)
+            for i in range(st.shape[0]):
+                if not comp[i]:
+                    continue
+                s = st[i]
+                if ln[i] < 16:
+                    return 1, i, 0
+                bflags = u8[s + 2]
+                typesize = u8[s + 3]
+                n = le(u8, s + 4, 4)
+                blocksize = le(u8, s + 8, 4)
+                cbytes = le(u8, s + 12, 4)
+                if (n != nb[i] or cbytes != ln[i] or typesize == 0
+                        or (n != 0 and not (0 < blocksize <= max(n, 1 << 16)))
+                        or ((bflags & 2) != 0 and cbytes != n + 16)):
+                    return 2, i, n
+            return 0, 0, 0
+
+        @numba.njit(cache=True, nogil=True)
+        def copy_raw(u8, st, nb, dst, out):  # pragma: no cover - compiled
+            for i in range(st.shape[0]):
+                out[dst[i]:dst[i] + nb[i]] = u8[st[i]:st[i] + nb[i]]
+
+        _LEAF_KERNELS = (scan, check_blosc, copy_raw)
+    return _LEAF_KERNELS
 
 
 _EXPAND = None
@@ -618,19 +685,32 @@ def _expand():
             for leaf in range(values.shape[0]):
                 k = 0
                 for i in range(512):
-                    if stored[leaf, i]:
-                        k += 1
+                    k += stored[leaf, i]
+                if k == 512:
+                    continue  # every value stored: already in place
                 k -= 1
                 fill = plain[leaf]
                 for i in range(511, -1, -1):
+                    if k < 0 and not fill:
+                        break  # the rest of the row is in place and keeps its special fill
                     if stored[leaf, i]:
                         if k != i:
-                            for j in range(comps):
-                                values[leaf, i, j] = values[leaf, k, j]
+                            if comps == 3:
+                                values[leaf, i, 0] = values[leaf, k, 0]
+                                values[leaf, i, 1] = values[leaf, k, 1]
+                                values[leaf, i, 2] = values[leaf, k, 2]
+                            else:
+                                for j in range(comps):
+                                    values[leaf, i, j] = values[leaf, k, j]
                         k -= 1
                     elif fill:
-                        for j in range(comps):
-                            values[leaf, i, j] = bg[j]
+                        if comps == 3:
+                            values[leaf, i, 0] = bg[0]
+                            values[leaf, i, 1] = bg[1]
+                            values[leaf, i, 2] = bg[2]
+                        else:
+                            for j in range(comps):
+                                values[leaf, i, j] = bg[j]
 
         _EXPAND = expand
     return _EXPAND
