@@ -546,8 +546,8 @@ def _decode_blocks(c: _Cursor, chunks, out: np.ndarray, stride: int, use_blosc: 
         decompress_ptr = getattr(getattr(blosc, "blosc_extension", None), "decompress_ptr",
                                  blosc.decompress_ptr)
         packed = np.flatnonzero(comp)
-        for i, s0, s1, d, want in zip(packed.tolist(), st[packed].tolist(), (st + ln)[packed].tolist(),
-                                      dst[packed].tolist(), nb[packed].tolist()):
+        for s0, s1, d, want in zip(st[packed].tolist(), (st + ln)[packed].tolist(), dst[packed].tolist(),
+                                   nb[packed].tolist()):
             try:
                 got = decompress_ptr(buf[s0:s1], base + d)
             except Exception as exc:  # the blosc module raises several types
