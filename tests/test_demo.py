@@ -72,8 +72,18 @@ def test_summary_has_the_coherence_measures(demo_run):
     from vdbflow import scenes
 
     out, summary = demo_run
-    c = json.loads((out / "summary.json").read_text())["coherence"]
-    assert c == summary["coherence"] and c["frames"] == SHORT.frames
+    saved = json.loads((out / "summary.json").read_text())
+    c = saved["coherence"]
+    assert c == summary["coherence"] and c["frames"] == SHORT.frames and c["result"] == "world"
+    over = saved["coherence_over_time"]["world"]
+    assert over["frames"] == [float(f) for f in range(1, SHORT.frames + 1)]
+    for name, e in over["strokes"].items():
+        assert len(e["arc_ratio"]) == len(e["cusps"]) == SHORT.frames
+        assert min(e["arc_ratio"]) == pytest.approx(c["strokes"][name]["arc_ratio_min"], abs=1e-5)
+        assert sum(e["cusps"]) == c["strokes"][name]["cusps"]
+    text = (out / "report.html").read_text()
+    assert "Coherence of the strokes over time" in text and "world: arc length / key" in text
+    assert "goals are issue 11" in text and ("&mdash; met" in text or "NOT met" in text)
     assert set(c["strokes"]) == set(scenes.CONTRAILS)
     for name, e in c["strokes"].items():
         # the key frame is in the clip: its ratio is 1, so every range holds 1
@@ -122,6 +132,9 @@ def test_the_banking_shot_runs_with_its_own_key_frame(tmp_path, shot):
     summary = run_demo(tmp_path, settings=st, quiet=True)
     assert summary["settings"]["shot"] == shot
     assert summary["coherence"]["frames"] == SHORT.frames
+    text = (tmp_path / "report.html").read_text()
+    section = text.split("Coherence of the strokes over time</h2>")[1].split("<h2>")[0]
+    assert "reported without a goal" in section and "&mdash; met" not in section and "NOT met" not in section
     from pxr import Usd
 
     from vdbflow import scenes

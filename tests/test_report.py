@@ -39,3 +39,29 @@ def test_report_is_self_contained(tmp_path):
     assert base64.b64decode(uri) == png
     assert "0.0500 %" in text and "met" in text and "64.0x" in text
     assert not list(tmp_path.glob("*.tmp"))
+
+
+def _metrics(ratio, cusps, dist):
+    from vdbflow.app.metrics import CoherenceMetrics
+
+    f = np.arange(1.0, len(ratio) + 1)
+    names = ("contrail_wing_l", "contrail_tail")
+    return CoherenceMetrics(names=names, frames=f, times=(f - 1) / 24, arc_ratio=np.array(ratio, float),
+                            cusps=np.array(cusps, np.int64), trail_distance=np.array(dist, float),
+                            image_size=(960.0, 540.0), key_frame=1.0)
+
+
+def test_coherence_verdicts_follow_the_goals():
+    good = _metrics([[1.0, 1.0], [1.2, 0.9], [1.7, 0.7]], [[0, 0], [0, 1], [0, 0]],
+                    [[0.01, 0.005], [0.015, 0.004], [0.02, 0.003]])
+    bad = _metrics([[1.0, 1.0], [2.5, 0.9], [1.7, 0.5]], [[0, 0]] * 3, [[0.03, 0.0], [0.03, 0.0], [0.03, 0.0]])
+    g = report.coherence_fragment({"camera": good.summary()})
+    assert g.count("&mdash; met") == 3 and "NOT met" not in g
+    assert "1.00-1.70" in g and "1 (1)" in g
+    b = report.coherence_fragment({"world": bad.summary()})
+    assert b.count("NOT met") == 2 and "cusps in at most 5 of 3 frames (here 0) &mdash; met" in b
+    # without goals (the banking shot) no verdicts, the numbers only; two results give two column groups
+    both = report.coherence_fragment({"world": bad.summary(), "camera": good.summary()}, goals=False)
+    assert "met" not in both and "world: arc length / key" in both and "camera: arc length / key" in both
+    png = report.coherence_plot_png(good, title="t")
+    assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 10_000

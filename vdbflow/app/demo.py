@@ -27,6 +27,7 @@ stage records a digest of its inputs).
 from __future__ import annotations
 
 import hashlib
+import html
 import json
 import math
 import os
@@ -298,8 +299,13 @@ def _run_demo(out, *, settings, keyframe, quiet, verbose, client) -> dict:
         say(f"advect    {len(res.strokes)} strokes, {n} control points over {len(res.times)} substeps "
             f"-> {result_path}{' [reused]' if rec.note else ''}")
     with log.stage("metrics"):
-        coherence = coherence_of(res, st, first=first, last=last)
-        summary["coherence"] = coherence.summary()
+        # Each labelled result is measured and shown side by side in the report. Issue 11 part 1 (advection
+        # in the camera's frame) adds its result here, e.g. {"world": ..., "camera": ...}, and a frame of
+        # each for `frames_png` of _write_report.
+        coherence = {"world": coherence_of(res, st, first=first, last=last)}
+        main = next(iter(coherence))
+        summary["coherence"] = dict(coherence[main].summary(), result=main)
+        summary["coherence_over_time"] = {k: _over_time(m) for k, m in coherence.items()}
         c = summary["coherence"]
         say(f"metrics   arc length {c['arc_ratio_min']:.2f}-{c['arc_ratio_max']:.2f} x the key, cusps in "
             f"{c['frames_with_cusps']} of {c['frames']} frames, worst contrail "
@@ -370,7 +376,7 @@ def _run_demo(out, *, settings, keyframe, quiet, verbose, client) -> dict:
 
     # 7. report (its own time is not in it)
     summary["stages"] = [asdict(s) for s in log.stages]
-    report_path = _write_report(out, log, summary, acc, sheet_png, summ, compare_png)
+    report_path = _write_report(out, log, summary, acc, sheet_png, summ, compare_png, coherence=coherence)
     summary["report"] = str(report_path)
     tmp = out / "summary.json.tmp"
     tmp.write_text(json.dumps(summary, indent=2, default=str))
@@ -554,8 +560,40 @@ def coherence_of(res, st: DemoSettings, *, first: int, last: int):
     return result_metrics(res, emitters={k: v for k, v in emitters.items() if k in names})
 
 
+def _over_time(m) -> dict:
+    """Per stroke, the measures at every frame (lists for summary.json)."""
+    def col(a, j, scale=1.0):
+        return [None if not np.isfinite(v) else round(float(v) * scale, 5) for v in np.asarray(a)[:, j]]
+
+    return {"frames": [float(f) for f in m.frames],
+            "strokes": {n: {"arc_ratio": col(m.arc_ratio, j), "cusps": [int(v) for v in m.cusps[:, j]],
+                            "trail_distance": col(m.trail_distance, j)} for j, n in enumerate(m.names)}}
+
+
+def _coherence_section(summary: dict, coherence: dict, frames_png: bytes | None) -> tuple[str, str]:
+    from . import report
+
+    shot = summary["settings"]["shot"]
+    goals = shot == "glide"
+    text = ("<p>Measured per stroke and frame on the evaluated curves in screen space "
+            "(<code>vdbflow.metrics</code>): arc length against the key frame's, cusps (turns of more than "
+            "120&deg; within 1 % of the image width) and, for each contrail, the mean distance from the curve "
+            "to its emitter's recent path (the stretch as long as the key-frame contrail, projected with the "
+            "current camera), as a fraction of the width. "
+            + ("The goals are issue 11's for this shot.</p>" if goals else
+               f"The {html.escape(shot)} shot is the harder one: its figures are reported without a goal.</p>"))
+    frag = text + report.coherence_fragment({k: m.summary() for k, m in coherence.items()}, goals=goals)
+    for label, m in coherence.items():
+        frag += report.image_fragment(report.coherence_plot_png(m, title=f"{label}-relative advection, {shot} shot",
+                                                                goals=goals), f"coherence ({label})")
+    if frames_png is not None:
+        frag += report.image_fragment(frames_png, "one frame of each result, side by side")
+    return "Coherence of the strokes over time", frag
+
+
 def _write_report(out: Path, log: StageLog, summary: dict, acc: dict, sheet_png: bytes, summ,
-                  compare_png: bytes | None = None) -> Path:
+                  compare_png: bytes | None = None, *, coherence: dict | None = None,
+                  frames_png: bytes | None = None) -> Path:
     from . import report
 
     first = Path(out / "frames" / "strokes.0001.png")
@@ -583,6 +621,8 @@ def _write_report(out: Path, log: StageLog, summary: dict, acc: dict, sheet_png:
                          f"{summary['settings']['compare_every']} frames. The 2D path has no depth: the far "
                          "wing's contrail follows whatever surface is in front of it, lines cannot be ordered "
                          "and motion stops at the image's edge.</p>" + report.image_fragment(compare_png, "2D vs 3D")))
+    if coherence:
+        sections.insert(2, _coherence_section(summary, coherence, frames_png))
     sections += [
         ("Bytes on disk", report.disk_fragment(summ.bytes_on_disk, summ.dense_bytes, summ.files)),
     ]

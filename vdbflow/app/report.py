@@ -108,6 +108,85 @@ def error_plot_png(times: np.ndarray, errors: np.ndarray, *, box: float | None =
     return figure_png(fig)
 
 
+#: the goals of issue 11 for the demo's default shot (all strokes, all frames)
+COHERENCE_GOALS = {"arc_ratio": (0.6, 1.8), "frames_with_cusps": 5, "trail_distance": 0.02}
+
+
+def coherence_plot_png(metrics, *, title: str = "", goals: bool = True) -> bytes:
+    """Per stroke over time: arc length against the key, cusps, and the distance from each trail to its
+    emitter's recent path (:class:`vdbflow.app.metrics.CoherenceMetrics`), as PNG bytes."""
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+
+    m = metrics
+    fig, axes = plt.subplots(3, 1, figsize=(7.5, 6.6), sharex=True)
+    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    lo, hi = COHERENCE_GOALS["arc_ratio"]
+    ratio = np.where(np.asarray(m.arc_ratio) > 0, m.arc_ratio, np.nan)
+    for j, name in enumerate(m.names):
+        c = colours[j % len(colours)]
+        axes[0].plot(m.frames, ratio[:, j], lw=1.4, color=c, label=name)
+        axes[1].step(m.frames, m.cusps[:, j], where="mid", lw=1.2, color=c)
+        if np.isfinite(m.trail_distance[:, j]).any():
+            axes[2].plot(m.frames, 100 * m.trail_distance[:, j], lw=1.4, color=c)
+    axes[0].set_yscale("log")
+    if goals:
+        axes[0].axhspan(lo, hi, color="#17702a", alpha=0.08, label=f"goal {lo:g}-{hi:g}")
+        axes[2].axhline(100 * COHERENCE_GOALS["trail_distance"], color="#17702a", lw=1, ls="--",
+                        label="goal (clip mean)")
+        axes[2].legend(fontsize=8, loc="upper left")
+    axes[0].axhline(1.0, color="#888", lw=0.8)
+    axes[0].set_ylabel("arc length / key")
+    axes[1].set_ylabel("cusps")
+    axes[2].set_ylabel("trail distance\n(% of width)")
+    axes[2].set_xlabel("frame")
+    axes[0].legend(fontsize=8, loc="upper left")
+    for ax in axes:
+        ax.grid(alpha=0.3)
+    if title:
+        axes[0].set_title(title, fontsize=10)
+    return figure_png(fig)
+
+
+def coherence_fragment(summaries: dict, *, goals: bool = True) -> str:
+    """A table per stroke of the coherence measures, one column group per labelled result
+    (``{"world": CoherenceMetrics.summary(), ...}``), with the goals' verdicts when ``goals``."""
+    lo, hi = COHERENCE_GOALS["arc_ratio"]
+    rows = []
+    labels = list(summaries)
+    names = list(next(iter(summaries.values()))["strokes"])
+    for name in names:
+        row = [name]
+        for lab in labels:
+            e = summaries[lab]["strokes"][name]
+            d = e.get("trail_distance_mean")
+            row += [f"{e['arc_ratio_min']:.2f}-{e['arc_ratio_max']:.2f}", f"{e['frames_with_cusps']} ({e['cusps']})",
+                    "" if d is None else f"{100 * d:.1f} % ({e['trail_distance_mean_px']:.0f} px)"]
+        rows.append(row)
+    header = ["stroke"]
+    for lab in labels:
+        header += [f"{lab}: arc length / key", f"{lab}: frames with cusps (cusps)", f"{lab}: mean trail distance"]
+    out = _table(header, rows)
+    if goals:
+        for lab in labels:
+            s = summaries[lab]
+            trails = [s["strokes"][n].get("trail_distance_mean") for n in names if n.startswith("contrail_wing")]
+            trails = [t for t in trails if t is not None]
+            checks = [
+                (f"every stroke within {lo:g}-{hi:g} x its key-frame length",
+                 s["arc_ratio_min"] is not None and lo <= s["arc_ratio_min"] and s["arc_ratio_max"] <= hi),
+                (f"cusps in at most {COHERENCE_GOALS['frames_with_cusps']} of {s['frames']} frames "
+                 f"(here {s['frames_with_cusps']})", s["frames_with_cusps"] <= COHERENCE_GOALS["frames_with_cusps"]),
+                (f"each wing-tip contrail at most {100 * COHERENCE_GOALS['trail_distance']:g} % of the width from "
+                 "its tip's path, averaged over the clip", bool(trails) and max(trails) <= COHERENCE_GOALS["trail_distance"]),
+            ]
+            out += "".join(f"<p class='{'ok' if ok else 'bad'}'>{html.escape(lab)}: {html.escape(text)} &mdash; "
+                           f"{'met' if ok else 'NOT met'}</p>" for text, ok in checks)
+    return out
+
+
 def _fmt_bytes(n: float) -> str:
     for unit in ("B", "KiB", "MiB", "GiB", "TiB"):
         if abs(n) < 1024 or unit == "TiB":
