@@ -174,3 +174,18 @@ def test_unreachable_scheduler_is_a_clear_error(tmp_path, capsys):
                "--scheduler", "tcp://127.0.0.1:9"])
     assert rc == 1
     assert "Dask scheduler at tcp://127.0.0.1:9" in capsys.readouterr().err
+
+
+def test_demo_on_the_cluster_equals_one_process(tmp_path, client):
+    from vdbflow.app.demo import DemoSettings, run_demo
+
+    st = DemoSettings(frames=3, preroll=1, substeps=2, voxel_size=1.5, width=160, height=90, accuracy_substeps=2,
+                      accuracy_voxel_size=None, compare_2d=False)
+    run_demo(tmp_path / "one", settings=st, quiet=True)
+    run_demo(tmp_path / "many", settings=st, quiet=True, scheduler=client.scheduler.address)
+    svgs = sorted((tmp_path / "one" / "frames").glob("*.svg"))
+    assert len(svgs) == 3
+    for f in svgs:
+        assert (tmp_path / "many" / "frames" / f.name).read_bytes() == f.read_bytes(), f.name
+    for f in sorted((tmp_path / "one" / "cache" / "vel").glob("*.vdb")):
+        _same_grids(f, tmp_path / "many" / "cache" / "vel" / f.name)

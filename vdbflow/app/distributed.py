@@ -87,7 +87,7 @@ def dask_client(*, workers: int | None = None, scheduler: str | None = None, cli
     ----------
     workers : int or None
         Start a ``LocalCluster`` of this many single-threaded worker processes,
-        listening on 127.0.0.1 only, without a dashboard; closed at the end.
+        listening on 127.0.0.1 only (its dashboard too, on a free port); closed at the end.
     scheduler : str or None
         Connect to this scheduler (``tcp://host:8786``); default
         ``$DASK_SCHEDULER_ADDRESS``.  Ignored when ``workers`` is given.
@@ -112,7 +112,7 @@ def dask_client(*, workers: int | None = None, scheduler: str | None = None, cli
             raise DistributedError(f"--workers must be at least 1, got {workers!r}")
         try:
             cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
-                                   dashboard_address=None, silence_logs=logging.ERROR)
+                                   dashboard_address="127.0.0.1:0", silence_logs=logging.ERROR)
         except Exception as exc:
             raise DistributedError(f"could not start a local Dask cluster of {n} workers: {exc}") from None
         try:
