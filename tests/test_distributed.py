@@ -189,3 +189,34 @@ def test_demo_on_the_cluster_equals_one_process(tmp_path, client):
         assert (tmp_path / "many" / "frames" / f.name).read_bytes() == f.read_bytes(), f.name
     for f in sorted((tmp_path / "one" / "cache" / "vel").glob("*.vdb")):
         _same_grids(f, tmp_path / "many" / "cache" / "vel" / f.name)
+
+
+def test_a_killed_worker_s_chunk_is_redone(tmp_path, client):
+    import signal
+    import threading
+    import time
+
+    scene = _scene(tmp_path / "s.usda")
+    opts = dict(voxel_size=0.2, substeps=4)
+    one = dd.export_stage(scene, tmp_path / "one", progress=False, **opts)
+    pids = list(client.run(os.getpid).values())
+    killed = []
+
+    def kill_one_when_writing():
+        deadline = time.monotonic() + 300
+        while time.monotonic() < deadline:
+            if len(list((tmp_path / "many" / "vel").glob("*.vdb"))) >= 2:
+                os.kill(pids[0], signal.SIGKILL)
+                killed.append(pids[0])
+                return
+            time.sleep(0.02)
+
+    t = threading.Thread(target=kill_one_when_writing)
+    t.start()
+    many = dd.export_stage(scene, tmp_path / "many", client=client, progress=False, tasks=8, **opts)
+    t.join()
+    assert killed, "no worker was killed"
+    assert many.files == one.files
+    for s in one.manifest.samples:
+        _same_grids(s.path, tmp_path / "many" / s.file)
+    client.wait_for_workers(2, timeout=120)      # the nanny restarted the killed worker
