@@ -309,3 +309,16 @@ def test_ctrl_c_leaves_nothing_half_written(tmp_path):
 
     for p in (out / "vel").glob("*.vdb"):                           # every file there is whole
         assert read_grid(p, "vel").active_voxel_count > 0
+
+
+def test_advect_prints_farm_progress_in_process(tmp_path, capsys):
+    from test_cmd_advect_render import CAM_SPEC, KEY_JSON, uniform_cache
+
+    uniform_cache(tmp_path / "cache")
+    key = tmp_path / "key.json"
+    key.write_text(KEY_JSON)
+    rc = main(["advect", str(tmp_path / "cache"), "--keyframe", str(key), "--camera", CAM_SPEC,
+               "--out", str(tmp_path / "r.npz"), "--progress", "tractor"])
+    assert rc == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[:2] == ["ALF_PROGRESS 0%", "ALF_PROGRESS 100%"] and lines[2].startswith("advected")

@@ -341,7 +341,14 @@ def advect_keyframe(cache, keyframe, camera=None, *, workers: int | None = None,
 
     with dask_client(workers=workers, scheduler=scheduler, client=client) as c:
         if c is None:
-            return advect_local(cache, keyframe, camera, **options)
+            from ..core.progress import FARM_MODES, Progress
+
+            if progress not in FARM_MODES:   # (a terminal gets the advection's own bar)
+                return advect_local(cache, keyframe, camera, **options)
+            with Progress(1, progress=progress, desc="advect", unit="pass") as bar:   # a farm sees start and end
+                res = advect_local(cache, keyframe, camera, **options)
+                bar.update(1)
+            return res
         return advect_local(cache, keyframe, camera,
                             advect=DaskAdvect(c, tasks=tasks, progress=progress, transfer=transfer), **options)
 
