@@ -1,47 +1,19 @@
-"""Reference frames: the frame abstraction and advection in a moving frame."""
+"""Reference frames: the frame abstraction, frame-relative grids and the history window's anchor."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
-from scipy.spatial.transform import Rotation
 
-from vdbflow import Camera, CameraTrack, HistoryWindow, SparseGrid, Transform
-from vdbflow.camera import look_at_matrix
-from vdbflow.frames import Frame, FrameError, as_frame, frame_relative
-
-TR = Transform.uniform(0.5, (0.25, 0.0, -0.5))
-
-
-def _track():
-    ts = np.array([0.0, 0.5, 1.0])
-    cams = (Camera(look_at_matrix((0, 0, 10), (0, 0, 0))),
-            Camera(look_at_matrix((3, 1, 10), (1, 0, 0))),
-            Camera(look_at_matrix((6, 2, 8), (4, 1, 0), (0.1, 1, 0))))
-    return CameraTrack(ts, cams)
-
-
-def _rigid(t, *, omega=(0.0, 0.0, 0.7), vel=(1.5, -0.5, 0.25), acc=(0.0, 0.8, 0.0)):
-    """A smooth rigid motion: rotation at a constant rate about an axis through the origin,
-    then a translation quadratic in time."""
-    m = np.eye(4)
-    m[:3, :3] = Rotation.from_rotvec(np.asarray(omega) * t).as_matrix()
-    m[:3, 3] = np.asarray(vel) * t + 0.5 * np.asarray(acc) * t * t
-    return m
-
-
-def _swirl(phase=0.0, span=16):
-    r = np.arange(-span, span + 1)
-    ijk = np.stack(np.meshgrid(r, r, r, indexing="ij"), -1).reshape(-1, 3)
-    p = TR.index_to_world(ijk)
-    vel = np.stack([-p[:, 1], p[:, 0] + phase, 0.3 * np.sin(p[:, 0])], 1)
-    return SparseGrid.from_coords(ijk, vel.astype(np.float32), transform=TR, name="vel")
+from _frames_reference import TR, rigid, swirl, track
+from vdbflow import HistoryWindow, SparseGrid
+from vdbflow.field.frames import Frame, FrameError, as_frame, frame_relative
 
 
 # -- the frame abstraction -------------------------------------------------------------------
 
 def test_track_derivative_is_analytic_and_matches_finite_differences():
-    tr = _track()
+    tr = track()
     fa = Frame.from_track(tr)
     fc = Frame.from_callable(lambda t: tr.at(t).camera_to_world, step=1e-6)
     for t in (0.2, 0.7):
@@ -54,11 +26,20 @@ def test_track_derivative_is_analytic_and_matches_finite_differences():
     np.testing.assert_allclose(fa.velocity_matrix(0.5), 0.5 * (left + right), atol=1e-15)
     # before / after the track the camera holds: no velocity
     assert not fa.velocity_matrix(-1.0).any() and not fa.velocity_matrix(2.0, side=1).any()
-    np.testing.assert_allclose(fa.matrix(0.3), tr.at(0.3).camera_to_world, atol=0)
+    # at the first and last samples the derivative is the inner side's (not a mean with the hold)
+    np.testing.assert_array_equal(fa.velocity_matrix(0.0), fa.velocity_matrix(0.0, side=1))
+    np.testing.assert_array_equal(fa.velocity_matrix(1.0 + 1e-13), fa.velocity_matrix(1.0, side=-1))
+    assert np.abs(fa.velocity_matrix(1.0)).max() > 0.1
+    # a callable with a span does the same at its ends
+    fs = Frame.from_callable(lambda t: tr.at(t).camera_to_world, step=1e-6, span=(0.0, 1.0))
+    np.testing.assert_allclose(fs.velocity_matrix(0.0), fa.velocity_matrix(0.0), atol=2e-8)
+    np.testing.assert_allclose(fs.velocity_matrix(1.0), fa.velocity_matrix(1.0), atol=2e-8)
+    for t in (0.0, 0.3, 0.5, 0.99, 1.0, 2.0, -1.0):
+        np.testing.assert_allclose(fa.matrix(t), tr.at(t).camera_to_world, atol=1e-12)
 
 
 def test_rigid_velocity_of_a_spinning_translating_frame():
-    f = Frame.from_callable(_rigid)
+    f = Frame.from_callable(rigid)
     t = 0.6
     x = np.array([[1.0, 2.0, 3.0], [-4.0, 0.5, 1.0]])
     # a point attached to the frame: x(t') = F(t') F(t)^-1 x; its velocity by a fine difference
@@ -66,16 +47,16 @@ def test_rigid_velocity_of_a_spinning_translating_frame():
     want = ((f.motion(t, t + h) - f.motion(t, t - h)) / (2 * h))[:3] @ np.c_[x, np.ones(2)].T
     np.testing.assert_allclose(f.rigid_velocity(x, t), want.T, atol=1e-7)
     # analytically: omega x (x - p) + p'
-    p = _rigid(t)[:3, 3]
+    p = rigid(t)[:3, 3]
     dp = np.array([1.5, -0.5, 0.25]) + np.array([0.0, 0.8, 0.0]) * t
     np.testing.assert_allclose(f.rigid_velocity(x, t), np.cross([0, 0, 0.7], x - p) + dp, atol=1e-8)
 
 
 def test_as_frame_and_bad_frames():
     assert as_frame(None) is None and as_frame("world") is None
-    f = as_frame(_track())
+    f = as_frame(track())
     assert isinstance(f, Frame) and f.name == "camera" and as_frame(f) is f
-    assert as_frame(_rigid).name == "frame"
+    assert as_frame(rigid).name == "frame"
     with pytest.raises(FrameError, match="unknown frame 'cam'"):
         as_frame("cam")
     with pytest.raises(FrameError, match="got int"):
@@ -85,14 +66,16 @@ def test_as_frame_and_bad_frames():
     with pytest.raises(FrameError, match="finite 4x4"):
         Frame.from_callable(lambda t: np.eye(3)).matrix(0.0)
     with pytest.raises(FrameError, match="positive"):
-        Frame.from_callable(_rigid, step=0)
+        Frame.from_callable(rigid, step=0)
+    with pytest.raises(FrameError, match="span must be"):
+        Frame.from_callable(rigid, span=(1.0, 0.0))
     with pytest.raises(FrameError, match="side"):
-        as_frame(_rigid).velocity_matrix(0.0, side=2)
+        as_frame(rigid).velocity_matrix(0.0, side=2)
 
 
 def test_frame_relative_subtracts_the_rigid_velocity_at_voxel_centres():
-    g = _swirl()
-    f = Frame.from_callable(_rigid)
+    g = swirl()
+    f = Frame.from_callable(rigid)
     r = frame_relative(g, f, 0.4)
     np.testing.assert_array_equal(r.coords(), g.coords())
     want = g.values().astype(np.float64) - f.rigid_velocity(TR.index_to_world(g.coords()), 0.4)
@@ -134,7 +117,7 @@ def test_window_anchored_in_a_rotating_frame_is_refused():
     g = SparseGrid.from_coords([[0, 0, 0]], [[1.0, 0, 0]], transform=TR, name="vel")
     w = HistoryWindow(anchor="frame")
     with pytest.raises(FrameError, match="translating frames only"):
-        w.merge(w.start(g, time=0.0), g, time=0.1, frame=as_frame(_rigid))
+        w.merge(w.start(g, time=0.0), g, time=0.1, frame=as_frame(rigid))
     with pytest.raises(Exception, match="anchor must be one of"):
         HistoryWindow(anchor="camera")
 
@@ -142,7 +125,7 @@ def test_window_anchored_in_a_rotating_frame_is_refused():
 def test_a_sequence_records_what_its_velocities_are_relative_to():
     from vdbflow import MotionSequence, SequenceError
 
-    g = _swirl(span=2)
+    g = swirl(span=2)
     assert MotionSequence.from_grids([g, g], [0.0, 0.1]).camera_relative is None
     assert MotionSequence.from_grids([g, g], [0.0, 0.1], camera_relative="/cam").camera_relative == "/cam"
     with pytest.raises(SequenceError, match="camera_relative must be"):

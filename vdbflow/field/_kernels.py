@@ -15,7 +15,8 @@ Argument groups (named tuples, so one kernel signature holds whatever is added):
 * :class:`Clock`: the steps of one call and the times of the two fields;
 * :class:`Scheme`: the Butcher tableau and the sampling method;
 * :class:`Space`: the linear maps between world and index space;
-* :class:`Record`: where the trajectory and the inside flags go.
+* :class:`Record`: where the trajectory and the inside flags go;
+* :class:`FrameMaps`: a moving reference frame's per-stage maps (or none: the world).
 """
 
 from __future__ import annotations
@@ -71,6 +72,19 @@ class Record(NamedTuple):
     traj_ws: np.ndarray
     inside: np.ndarray
     s0: int
+
+
+class FrameMaps(NamedTuple):
+    """Integration in a moving reference frame (:mod:`vdbflow.field.frames`): when ``framed``,
+    the state is a frame coordinate and step ``s``, stage ``i`` uses ``maps[s, i]`` (33 floats,
+    :func:`~vdbflow.field.frames.stage_maps`: ``G`` 3x4 state -> index position, ``G_l^-1``
+    3x3 applied to the sampled index velocity, ``K`` 3x4 the velocity of a point that stays
+    put in the world); ``outside_world``: a stage with no active voxel uses ``K [y, 1]``
+    (else zero: the point rides with the frame).  Not ``framed``: the world, ``maps`` unused."""
+
+    framed: bool
+    maps: np.ndarray
+    outside_world: bool
 
 
 EMPTY = np.int64(-1)
@@ -422,10 +436,11 @@ def _alpha(tau, clock):
 
 
 @numba.njit(cache=True, inline="always")
-def _rk_step(fa, fb, x, y, z, t, clock, A, B, C, stages, method, M, cka, cba, ckb, cbb):
+def _rk_step(fa, fb, x, y, z, t, clock, A, B, C, stages, method, M, cka, cba, ckb, cbb, framed, fm, outw):
     """One step of the scheme ``(A, B, C, stages)`` (a :class:`Scheme`'s arrays) from
     (x, y, z) at time t; returns the new position, whether the first stage found an
-    active voxel, and the leaf caches."""
+    active voxel, and the leaf caches.  ``framed``: (x, y, z) is a frame state and
+    ``fm[st]`` stage ``st``'s maps (see :class:`FrameMaps`; ``outw`` its ``outside_world``)."""
     h = clock.h
     k1x = k1y = k1z = 0.0
     k2x = k2y = k2z = 0.0
@@ -440,7 +455,26 @@ def _rk_step(fa, fb, x, y, z, t, clock, A, B, C, stages, method, M, cka, cba, ck
         py = y + h * (A[st, 0] * k1y + A[st, 1] * k2y + A[st, 2] * k3y)
         pz = z + h * (A[st, 0] * k1z + A[st, 1] * k2z + A[st, 2] * k3z)
         a = _alpha(t + C[st] * h, clock)
-        kx, ky, kz, si, cka, cba, ckb, cbb = _velocity(fa, fb, px, py, pz, a, method, M, cka, cba, ckb, cbb)
+        if framed:
+            g = fm[st]
+            qx = g[0] * px + g[1] * py + g[2] * pz + g[3]
+            qy = g[4] * px + g[5] * py + g[6] * pz + g[7]
+            qz = g[8] * px + g[9] * py + g[10] * pz + g[11]
+            ux, uy, uz, si, cka, cba, ckb, cbb = _velocity(fa, fb, qx, qy, qz, a, method, M, cka, cba, ckb, cbb)
+            if si:
+                kx = g[12] * ux + g[13] * uy + g[14] * uz
+                ky = g[15] * ux + g[16] * uy + g[17] * uz
+                kz = g[18] * ux + g[19] * uy + g[20] * uz
+            elif outw:
+                kx = g[21] * px + g[22] * py + g[23] * pz + g[24]
+                ky = g[25] * px + g[26] * py + g[27] * pz + g[28]
+                kz = g[29] * px + g[30] * py + g[31] * pz + g[32]
+            else:
+                kx = 0.0
+                ky = 0.0
+                kz = 0.0
+        else:
+            kx, ky, kz, si, cka, cba, ckb, cbb = _velocity(fa, fb, px, py, pz, a, method, M, cka, cba, ckb, cbb)
         b = B[st]
         sx += b * kx
         sy += b * ky
@@ -456,9 +490,12 @@ def _rk_step(fa, fb, x, y, z, t, clock, A, B, C, stages, method, M, cka, cba, ck
 
 
 @numba.njit(cache=True, parallel=True)
-def advect_kernel(fields, xyz_is, clock, scheme, space, record):
+def advect_kernel(fields, xyz_is, clock, scheme, space, record, frame):
     """Advance ``xyz_is`` (N, 3, index space, in place) by ``clock.steps`` steps of
-    ``clock.h`` from ``clock.t0`` through the blend of ``fields`` (see the groups above)."""
+    ``clock.h`` from ``clock.t0`` through the blend of ``fields`` (see the groups above).
+    In a moving ``frame`` (:class:`FrameMaps`) ``xyz_is`` and the recorded positions are
+    frame states (index positions of the frame frozen at its reference time), which the
+    caller maps to the world."""
     # unpack the groups outside the parallel loop: numba's parfors cannot take tuples of arrays
     fa = fields[0]
     fb = fields[1]
@@ -474,6 +511,9 @@ def advect_kernel(fields, xyz_is, clock, scheme, space, record):
     anchor_ws = record.anchor_ws
     A = space.to_world
     s0 = record.s0
+    framed = frame.framed
+    maps = frame.maps
+    outw = frame.outside_world
     do_record = traj_ws.shape[0] > 0
     for n in numba.prange(xyz_is.shape[0]):
         x = xyz_is[n, 0]
@@ -484,8 +524,10 @@ def advect_kernel(fields, xyz_is, clock, scheme, space, record):
         ckb = np.int64(-2)
         cbb = np.int64(0)
         for s in range(clock.steps):
+            fm = maps[s if framed else 0]
             x, y, z, ins, cka, cba, ckb, cbb = _rk_step(fa, fb, x, y, z, clock.t0 + s * clock.h, clock,
-                                                        RA, RB, RC, stages, method, M, cka, cba, ckb, cbb)
+                                                        RA, RB, RC, stages, method, M, cka, cba, ckb, cbb,
+                                                        framed, fm, outw)
             if do_record:
                 r = s0 + s + 1
                 dx = x - anchor_is[n, 0]

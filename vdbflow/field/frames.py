@@ -36,6 +36,7 @@ import numpy as np
 from ..core.camera import CameraTrack
 from ..core.errors import FrameError
 from ..core.grid import SparseGrid
+from ..core.limits import check_allocation
 
 __all__ = ["Frame", "as_frame", "frame_relative", "FrameError"]
 
@@ -49,6 +50,41 @@ def _checked(m, what: str, t: float) -> np.ndarray:
     if not abs(np.linalg.det(a[:3, :3])) > 1e-300:
         raise FrameError(f"{what}: the matrix at t={t:.9g} s is singular")
     return a
+
+
+def _rotation_scale(m3: np.ndarray):
+    """``m3 = R S``: the rotation and the symmetric stretch, as ``CameraTrack`` interpolates them."""
+    from scipy.linalg import polar
+
+    r, s = polar(m3)
+    if np.linalg.det(r) < 0:
+        r, s = -r, -s
+    return r, s
+
+
+def _inv3(m: np.ndarray) -> np.ndarray:
+    """Inverse of a 3x3 matrix by its adjugate (no LAPACK call: cheap, and no thread contention)."""
+    r0, r1, r2 = m[0], m[1], m[2]
+    c = np.array([np.cross(r1, r2), np.cross(r2, r0), np.cross(r0, r1)]).T
+    return c / float(np.dot(r0, c[:, 0]))
+
+
+def affine_inverse(m: np.ndarray) -> np.ndarray:
+    """Inverse of an affine 4x4 (last row 0 0 0 1)."""
+    out = np.eye(4)
+    li = _inv3(m[:3, :3])
+    out[:3, :3] = li
+    out[:3, 3] = -li @ m[:3, 3]
+    return out
+
+
+def _rotvec_matrix(v: np.ndarray) -> np.ndarray:
+    """The rotation by the rotation vector ``v`` (Rodrigues)."""
+    a = float(np.sqrt(v @ v))
+    K = _skew(v)
+    if a < 1e-12:
+        return np.eye(3) + K
+    return np.eye(3) + (np.sin(a) / a) * K + ((1 - np.cos(a)) / (a * a)) * (K @ K)
 
 
 def _skew(w: np.ndarray) -> np.ndarray:
@@ -68,12 +104,17 @@ class Frame:
         check a camera-relative cache against the frame it is relative to.
     step : float
         Finite-difference step in seconds (callable frames only).
+    span : (float, float) or None
+        The times the callable's motion is sampled over (None: unbounded); at its
+        ends ``side=0`` takes the inner side, as for a track.
     """
 
     name: str
     _matrix: object = field(repr=False)
     _track: CameraTrack | None = field(default=None, repr=False)
     step: float = 1e-5
+    span: tuple | None = None
+    _intervals: dict = field(default_factory=dict, repr=False, compare=False)
 
     # -- construction ------------------------------------------------------------------------
     @classmethod
@@ -81,42 +122,64 @@ class Frame:
         """The frame of an animated camera (its camera-to-world matrices)."""
         if not isinstance(track, CameraTrack):
             raise FrameError(f"from_track needs a CameraTrack, got {type(track).__name__}")
-        return cls(name=str(name), _matrix=lambda t: track.at(t).camera_to_world, _track=track)
+        return cls(name=str(name), _matrix=None, _track=track)
 
     @classmethod
-    def from_callable(cls, matrix, *, name: str = "frame", step: float = 1e-5) -> "Frame":
-        """A frame from ``matrix(time_seconds) -> (4, 4)`` local-to-world (column vectors)."""
+    def from_callable(cls, matrix, *, name: str = "frame", step: float = 1e-5, span=None) -> "Frame":
+        """A frame from ``matrix(time_seconds) -> (4, 4)`` local-to-world (column vectors);
+        ``span = (first, last)``: the times its motion is defined over (it holds outside)."""
         if not callable(matrix):
             raise FrameError(f"a frame needs a callable time -> 4x4, got {type(matrix).__name__}")
         step = float(step)
         if not (np.isfinite(step) and step > 0):
             raise FrameError(f"the finite-difference step must be a positive number of seconds, got {step!r}")
-        return cls(name=str(name), _matrix=matrix, step=step)
+        if span is not None:
+            span = tuple(float(x) for x in span)
+            if len(span) != 2 or not all(np.isfinite(span)) or span[1] < span[0]:
+                raise FrameError(f"span must be (first, last) times in seconds, got {span!r}")
+        return cls(name=str(name), _matrix=matrix, step=step, span=span)
 
     # -- values ------------------------------------------------------------------------------
     def matrix(self, t: float) -> np.ndarray:
         """``F(t)``, the local-to-world 4x4 at ``t`` seconds."""
         t = float(t)
+        if self._track is not None:
+            return self._track_state(t, 0)[0]
         return _checked(self._matrix(t), f"frame {self.name!r}", t)
 
     def inverse(self, t: float) -> np.ndarray:
         """``F(t)^-1``, world-to-local."""
-        return np.linalg.inv(self.matrix(t))
+        return affine_inverse(self.matrix(t))
 
     def velocity_matrix(self, t: float, *, side: int = 0) -> np.ndarray:
         """``D(t) = dF/dt F(t)^-1`` (4x4, last row zero): ``v_F(x) = D[:3, :3] x + D[:3, 3]``.
 
         ``side`` picks the derivative at a kink (a camera sample time): +1 from the
-        right, -1 from the left, 0 their mean (central difference for a callable).
+        right, -1 from the left, 0 their mean (central difference for a callable;
+        a track's first and last samples take their inner side).  Before the first
+        and after the last sample of a track the camera holds: zero.
         """
         t = float(t)
         if side not in (-1, 0, 1):
             raise FrameError(f"side must be -1, 0 or +1, got {side!r}")
         if self._track is not None:
             if side == 0:
+                ts = self._track.times
+                tol = 1e-9 * max(1.0, ts[-1] - ts[0])
+                if abs(t - ts[0]) <= tol:          # the first / last sample: the inner side
+                    return self._track_velocity(t, 1)
+                if abs(t - ts[-1]) <= tol:
+                    return self._track_velocity(t, -1)
                 return 0.5 * (self._track_velocity(t, -1) + self._track_velocity(t, 1))
             return self._track_velocity(t, side)
         h = self.step
+        if side == 0 and self.span is not None:
+            lo, hi = self.span
+            tol = 1e-9 * max(1.0, hi - lo)
+            if abs(t - lo) <= tol:
+                side = 1
+            elif abs(t - hi) <= tol:
+                side = -1
         if side == 0:
             dF = (self.matrix(t + h) - self.matrix(t - h)) / (2 * h)
         else:
@@ -127,35 +190,52 @@ class Frame:
         return D
 
     def _track_velocity(self, t: float, side: int) -> np.ndarray:
-        from scipy.spatial.transform import Rotation
+        return self._track_state(t, side)[1]
 
-        from ..core.camera import _polar
+    def _track_interval(self, i: int):
+        """The pieces of interval ``[ts[i-1], ts[i]]`` of the track's interpolation (memoised)."""
+        got = self._intervals.get(i)
+        if got is None:
+            from scipy.spatial.transform import Rotation
 
+            ts, cams = self._track.times, self._track.cameras
+            ma, mb = cams[i - 1].camera_to_world, cams[i].camera_to_world
+            ra, sa = _rotation_scale(ma[:3, :3])
+            rb, sb = _rotation_scale(mb[:3, :3])
+            w = Rotation.from_matrix(ra.T @ rb).as_rotvec()     # body-frame rotation over the interval
+            got = (float(ts[i - 1]), float(ts[i] - ts[i - 1]), ra, sa, sb, w, ma[:3, 3], mb[:3, 3])
+            self._intervals[i] = got
+        return got
+
+    def _track_state(self, t: float, side: int):
+        """``(F(t), D(t))`` of the track: CameraTrack's interpolation (slerp, linear scale and
+        position) and its analytic derivative from the interval ``side`` points into."""
         ts = self._track.times
-        cams = self._track.cameras
         if len(ts) < 2:
-            return np.zeros((4, 4))
+            return np.array(self._track.cameras[0].camera_to_world), np.zeros((4, 4))
+        # a time within rounding of a sample is that sample (stage times are sums of steps)
+        j = int(np.argmin(np.abs(ts - t)))
+        if abs(ts[j] - t) <= 1e-9 * max(1.0, ts[-1] - ts[0]):
+            t = float(ts[j])
+        cams = self._track.cameras
+        if t < ts[0] or (t == ts[0] and side < 0):       # before the track: it holds its first sample
+            return np.array(cams[0].camera_to_world), np.zeros((4, 4))
+        if t > ts[-1] or (t == ts[-1] and side > 0):     # after it: the last
+            return np.array(cams[-1].camera_to_world), np.zeros((4, 4))
         # the interval [ts[i-1], ts[i]] that the side points into
-        i = int(np.searchsorted(ts, t, side="right" if side > 0 else "left"))
-        if i <= 0 or i >= len(ts):
-            return np.zeros((4, 4))   # the track holds its end samples
-        ta, tb = ts[i - 1], ts[i]
-        T = tb - ta
-        f = (t - ta) / T
-        ma, mb = cams[i - 1].camera_to_world, cams[i].camera_to_world
-        ra, sa = _polar(ma[:3, :3])
-        rb, sb = _polar(mb[:3, :3])
-        w = Rotation.from_matrix(ra.T @ rb).as_rotvec()     # body-frame rotation over the interval
-        rf = ra @ Rotation.from_rotvec(f * w).as_matrix()
+        i = int(np.clip(np.searchsorted(ts, t, side="right" if side > 0 else "left"), 1, len(ts) - 1))
+        ta, T, ra, sa, sb, w, pa, pb = self._track_interval(i)
+        f = min(max((t - ta) / T, 0.0), 1.0)
+        rf = ra @ _rotvec_matrix(f * w)
         sf = (1 - f) * sa + f * sb
-        L = rf @ sf
+        F = np.eye(4)
+        F[:3, :3] = rf @ sf
+        F[:3, 3] = (1 - f) * pa + f * pb
         dL = (rf @ _skew(w) @ sf + rf @ (sb - sa)) / T
-        p = (1 - f) * ma[:3, 3] + f * mb[:3, 3]
-        dp = (mb[:3, 3] - ma[:3, 3]) / T
         D = np.zeros((4, 4))
-        D[:3, :3] = dL @ np.linalg.inv(L)
-        D[:3, 3] = dp - D[:3, :3] @ p
-        return D
+        D[:3, :3] = dL @ _inv3(F[:3, :3])
+        D[:3, 3] = (pb - pa) / T - D[:3, :3] @ F[:3, 3]
+        return F, D
 
     def rigid_velocity(self, xyz_ws, t: float, *, side: int = 0) -> np.ndarray:
         """``v_F(x, t)`` (N, 3): the world velocity of points rigidly attached to the frame."""
@@ -186,7 +266,7 @@ def as_frame(frame, *, name: str | None = None) -> Frame | None:
         return Frame.from_track(frame, name=name or "camera")
     if isinstance(frame, str):
         raise FrameError(f"unknown frame {frame!r}: give 'world', a CameraTrack, a Frame or a callable "
-                         "time -> 4x4 (a USD prim is read with vdbflow.camera_usd.read_usd_frame)")
+                         "time -> 4x4 (a USD prim is read with vdbflow.adapters.usd.camera.read_usd_frame)")
     if callable(frame):
         return Frame.from_callable(frame, name=name or "frame")
     raise FrameError(f"a frame must be None, 'world', a Frame, a CameraTrack or a callable time -> 4x4, "
@@ -209,16 +289,18 @@ def frame_relative(grid: SparseGrid, frame: Frame, time: float) -> SparseGrid:
     # v_F at index position i: D_l (A i + o) + d = (D_l A) i + (D_l o + d)
     Vi = D[:3, :3] @ tr.linear
     vo = D[:3, :3] @ tr.translation + D[:3, 3]
-    msk = g.leaf_masks.reshape(len(g.leaf_masks), 512)
-    rows, vox = np.nonzero(msk)
-    from ..core.grid import _LEAF_OFFSETS
-
-    ijk = g.leaf_origins[rows].astype(np.float64) + _LEAF_OFFSETS[vox]
-    vals = np.array(g.leaf_values, copy=True).reshape(len(msk), 512, 3)
-    vals[rows, vox] = (vals[rows, vox].astype(np.float64) - (ijk @ Vi.T + vo)).astype(vals.dtype)
+    # per leaf origin plus per voxel offset: a broadcast sum, no gather over the active voxels
+    L = len(g.leaf_origins)
+    check_allocation(L * 512 * 3 * 8, f"making grid {grid.name!r} relative to frame {frame.name!r}")
+    r = np.arange(8.0)
+    off = np.stack(np.meshgrid(r, r, r, indexing="ij"), axis=-1) @ Vi.T          # (8, 8, 8, 3)
+    base = g.leaf_origins.astype(np.float64) @ Vi.T + vo                          # (L, 3)
+    vf = base[:, None, None, None, :] + off[None]
+    vf *= g.leaf_masks[..., None]                                                 # inactive voxels keep their value
+    vals = (g.leaf_values.astype(np.float64) - vf).astype(g.dtype)
     md = dict(g.metadata)
     md["vdbflow_relative_to"] = frame.name
-    return g.replace(leaf_values=vals.reshape(g.leaf_values.shape), metadata=md)
+    return g.replace(leaf_values=vals, metadata=md)
 
 
 # ----------------------------------------------------------------------------------------
@@ -243,7 +325,7 @@ def stage_maps(frame: Frame, transform, t_ref: float, times, sides) -> np.ndarra
     times = np.asarray(times, dtype=np.float64).reshape(-1)
     sides = np.broadcast_to(np.asarray(sides, dtype=np.int64), times.shape)
     Wi = transform.matrix
-    W = np.linalg.inv(Wi)
+    W = affine_inverse(Wi)
     F0i = frame.inverse(t_ref)
     out = np.empty((len(times), STAGE_FLOATS))
     memo: dict = {}
@@ -254,7 +336,7 @@ def stage_maps(frame: Frame, transform, t_ref: float, times, sides) -> np.ndarra
             G = W @ Ft @ F0i @ Wi
             D = frame.velocity_matrix(t, side=int(sd))
             dG = W @ D @ Wi @ G                       # d/dt (W F F0^-1 W^-1) = W D F F0^-1 W^-1
-            Gli = np.linalg.inv(G[:3, :3])
+            Gli = _inv3(G[:3, :3])
             K = -Gli @ dG[:3, :]
             memo[key] = np.concatenate([G[:3, :].ravel(), Gli.ravel(), K.ravel()])
         out[k] = memo[key]

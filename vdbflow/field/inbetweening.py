@@ -77,7 +77,8 @@ class InBetween:
 
 def inbetween(seq: MotionSequence, key_a, key_b, *, t_a: float, t_b: float, order: int = 4,
               steps_per_substep: int = 1, time_interpolation: str = "linear", window=None,
-              method: str = "active", weight: str = "smoothstep", progress: bool | None = None) -> InBetween:
+              method: str = "active", weight: str = "smoothstep", progress: bool | None = None, frame=None,
+              outside: str | None = None) -> InBetween:
     """In-betweens of two key drawings' control points that follow the 3D motion.
 
     Parameters
@@ -87,7 +88,7 @@ def inbetween(seq: MotionSequence, key_a, key_b, *, t_a: float, t_b: float, orde
         The same control points (same order) at key A and key B, world space.
     t_a, t_b : float
         The keys' times in seconds, ``t_a < t_b``.
-    order, steps_per_substep, time_interpolation, window, method, progress
+    order, steps_per_substep, time_interpolation, window, method, progress, frame, outside
         As for :func:`vdbflow.advect_sequence`.
     weight : {"smoothstep", "smootherstep", "linear"}
         The blend weight ``w(s)``, ``s = (t - t_a) / (t_b - t_a)``.
@@ -110,7 +111,7 @@ def inbetween(seq: MotionSequence, key_a, key_b, *, t_a: float, t_b: float, orde
     if not t_a < t_b:
         raise VdbflowError(f"key A must come before key B (t_a={t_a}, t_b={t_b})")
     kw = dict(order=order, steps_per_substep=steps_per_substep, time_interpolation=time_interpolation,
-              window=window, method=method, progress=progress)
+              window=window, method=method, progress=progress, frame=frame, outside=outside)
     fwd = advect_sequence(seq, a, t_a, t_b, **kw)
     bwd = advect_sequence(seq, b, t_b, t_a, **kw)
     times = fwd.times

@@ -34,7 +34,7 @@ import numpy as np
 from ..core.errors import VdbflowError
 from ..core.grid import SparseGrid
 from ..core.limits import check_allocation
-from ._kernels import Clock, Record, Scheme, Space, advect_kernel
+from ._kernels import Clock, FrameMaps, Record, Scheme, Space, advect_kernel
 from .sampling import as_points, method_code, sampler_index
 
 __all__ = ["advect_points", "ORDERS", "TABLEAUX", "Tableau"]
@@ -108,6 +108,19 @@ def record(anchor_is, anchor_ws, traj_ws, inside, s0: int) -> Record:
     return Record(anchor_is, anchor_ws, traj_ws, inside, int(s0))
 
 
+def frame_maps(maps: np.ndarray, outside_world: bool) -> FrameMaps:
+    """The kernel's :class:`~._kernels.FrameMaps` of a moving frame: ``maps`` (steps, stages, 33)
+    from :func:`vdbflow.field.frames.stage_maps`."""
+    m = np.ascontiguousarray(maps, dtype=np.float64)
+    if m.ndim != 3 or m.shape[2] != 33:
+        raise VdbflowError(f"frame maps must have shape (steps, stages, 33), got {m.shape}")
+    return FrameMaps(True, m, bool(outside_world))
+
+
+#: the world frame: the kernel's usual path (the maps are not read)
+NO_FRAME = FrameMaps(False, np.zeros((1, 4, 33)), False)
+
+
 _NO_TRAJ = np.zeros((0, 0, 3))
 _NO_INSIDE = np.zeros((0, 0), np.bool_)
 
@@ -172,7 +185,7 @@ def advect_points(field: SparseGrid, xyz_ws, dt: float, steps: int, *, order: in
     xyz_is = start_is.copy()
     sp = space(tr.linear)
     advect_kernel((f, f), xyz_is, clock(0.0, dt, steps, 0.0, 0.0, 0.0), scheme(order, code), sp,
-                  record(start_is, pts, _NO_TRAJ, _NO_INSIDE, 0))
+                  record(start_is, pts, _NO_TRAJ, _NO_INSIDE, 0), NO_FRAME)
     return to_world(pts, start_is, xyz_is, sp.to_world)
 
 

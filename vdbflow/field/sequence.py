@@ -28,13 +28,14 @@ from typing import Sequence
 
 import numpy as np
 
-from ..core.errors import SequenceError, TransformMismatchError, VdbflowError
+from ..core.errors import FrameError, SequenceError, TransformMismatchError, VdbflowError
 from ..core.grid import SparseGrid
-from ._kernels import advect_kernel, inside_kernel
-from .integrate import check_order, clock, record, scheme, space, velocity_field
 from ..core.limits import check_allocation
-from .sampling import as_points, check_finite, method_code
 from ..core.transform import Transform
+from .frames import Frame, as_frame, frame_relative, stage_maps, world_motions
+from ._kernels import advect_kernel, inside_kernel
+from .integrate import NO_FRAME, TABLEAUX, check_order, clock, frame_maps, record, scheme, space, velocity_field
+from .sampling import as_points, check_finite, method_code
 from .window import HistoryWindow
 
 __all__ = ["MotionSequence", "Trajectory", "advect_sequence", "ResampleWarning"]
@@ -395,7 +396,8 @@ class _Loader:
 def advect_sequence(seq: MotionSequence, xyz_ws, t0: float, t1: float, *, order: int = 4,
                     steps_per_substep: int = 1, time_interpolation: str = "linear",
                     window: HistoryWindow | None = None, method: str = "active",
-                    progress: bool | None = None, window_from: float | None = None) -> Trajectory:
+                    progress: bool | None = None, window_from: float | None = None, frame=None,
+                    outside: str | None = None) -> Trajectory:
     """Carry points through a motion sequence from time ``t0`` to ``t1``.
 
     Parameters
@@ -426,11 +428,23 @@ def advect_sequence(seq: MotionSequence, xyz_ws, t0: float, t1: float, *, order:
         (before ``t0`` in the direction of integration) are merged into the
         window first, so points start in the wake of motion that happened
         before ``t0``.  None starts the window at ``t0``.
+    frame : None, "world", Frame, CameraTrack or callable
+        The reference frame to integrate in (see :mod:`vdbflow.field.frames`): positions
+        follow ``dx_f/dt = L(t)^-1 u(F(t) x_f, t)`` in the frame's coordinates, with
+        ``u`` the velocity relative to the frame.  From a camera-relative sequence
+        (``seq.camera_relative``) ``u`` is used as stored; from a world sequence each
+        grid gets the frame's rigid velocity subtracted at its active voxels, at its
+        own time, before the window merge.  None (the world) is today's integration.
+    outside : {"frame", "world"} or None
+        What a point that finds no velocity does: ride with the frame (``"frame"``,
+        the default) or stay where it is in the world (``"world"``).  In the world
+        frame both are the same.
 
     Returns
     -------
     Trajectory
-        ``S = intervals * steps_per_substep`` steps; ``times`` runs from ``t0`` to ``t1``.
+        ``S = intervals * steps_per_substep`` steps; ``times`` runs from ``t0`` to ``t1``;
+        ``xyz_ws`` are world positions whatever the frame.
     """
     if not isinstance(seq, MotionSequence):
         raise VdbflowError(f"advect_sequence needs a MotionSequence, got {type(seq).__name__}")
@@ -449,6 +463,16 @@ def advect_sequence(seq: MotionSequence, xyz_ws, t0: float, t1: float, *, order:
         raise VdbflowError(f"t0 and t1 must be numbers, got {t0!r}, {t1!r}") from None
     if not (np.isfinite(t0) and np.isfinite(t1)):
         raise VdbflowError(f"t0 and t1 must be finite, got {t0}, {t1}")
+    fr = as_frame(frame)
+    if outside is None:
+        outside = "frame"
+    if outside not in ("frame", "world"):
+        raise VdbflowError(f"outside must be 'frame' or 'world', got {outside!r}")
+    relative = fr is not None and seq.camera_relative is None   # subtract v_F from each grid
+    if fr is not None and seq.camera_relative is not None and fr.name.startswith("/") \
+            and fr.name != seq.camera_relative:
+        raise FrameError(f"the cache's velocities are relative to {seq.camera_relative!r}, not to the frame "
+                         f"{fr.name!r}; export it without --camera-relative or advect in that camera's frame")
     pts = as_points(xyz_ws)
     n = len(pts)
     ts = seq.times
@@ -499,8 +523,10 @@ def advect_sequence(seq: MotionSequence, xyz_ws, t0: float, t1: float, *, order:
         if k in fields:
             return fields[k]
         g = loader.get(k)
+        if relative:
+            g = frame_relative(g, fr, float(ts[k]))
         if window is not None:
-            state = window.merge(state, g, time=float(ts[k]))
+            state = window.merge(state, g, time=float(ts[k]), frame=fr)
             g = state.grid
         fields[k] = g
         return g
@@ -515,7 +541,10 @@ def advect_sequence(seq: MotionSequence, xyz_ws, t0: float, t1: float, *, order:
                 pre = [k for k in range(len(ts)) if wf - eps <= ts[k] < t0 - eps]
             for k in pre:
                 if k not in use:
-                    state = window.merge(state, seq.grid(k), time=float(ts[k]))
+                    g = seq.grid(k)
+                    if relative:
+                        g = frame_relative(g, fr, float(ts[k]))
+                    state = window.merge(state, g, time=float(ts[k]), frame=fr)
         s0 = 0
         for n_int, (a, b, k) in enumerate(plan):
             first, second = (k + 1, k) if backward else (k, k + 1)
@@ -534,11 +563,18 @@ def advect_sequence(seq: MotionSequence, xyz_ws, t0: float, t1: float, *, order:
             times[s0 + 1:s0 + sps + 1] = a + h * np.arange(1, sps + 1)
             times[s0 + sps] = b
             if n:
+                fm = NO_FRAME if fr is None else frame_maps(_interval_maps(fr, tr, a0, a, h, sps, order),
+                                                              outside == "world")
                 advect_kernel((fa, fb), xyz_is, clock(a, h, sps, ts[k], ts[k + 1], -1.0 if hold < 0 else 0.0),
-                              rk, sp, record(anchor_is, pts, traj, inside, s0))
+                              rk, sp, record(anchor_is, pts, traj, inside, s0), fm)
                 if n_int == len(plan) - 1:  # inside flags at the end time
                     alpha = 0.0 if hold >= 0 else float(np.clip((b - ts[k]) / (ts[k + 1] - ts[k]), 0.0, 1.0))
-                    inside_kernel((fa, fb), xyz_is, alpha, code, sp, inside[S])
+                    if fr is None:
+                        inside_kernel((fa, fb), xyz_is, alpha, code, sp, inside[S])
+                    else:  # the frame state at the end time -> index positions
+                        G = stage_maps(fr, tr, a0, [b], [-1 if b > a else 1])[0, :12].reshape(3, 4)
+                        inside_kernel((fa, fb), np.ascontiguousarray(xyz_is @ G[:, :3].T + G[:, 3]), alpha, code,
+                                      sp, inside[S])
             s0 += sps
             # let go of what the next interval does not need before it reads ahead
             del fa, fb
@@ -550,4 +586,19 @@ def advect_sequence(seq: MotionSequence, xyz_ws, t0: float, t1: float, *, order:
         loader.close()
         if bar is not None:
             bar.close()
+    if fr is not None and n:
+        # the kernel recorded where each point would be were the frame frozen at t0: carry it along
+        H = world_motions(fr, a0, times[1:])
+        traj[1:] = np.einsum("sij,snj->sni", H[:, :3, :3], traj[1:]) + H[:, None, :3, 3]
     return Trajectory(times=times, xyz_ws=traj, inside=inside)
+
+
+def _interval_maps(fr: Frame, tr: Transform, t_ref: float, a: float, h: float, steps: int, order: int):
+    """Stage maps (steps, order, 33) of one substep interval; derivatives at a stage on a step's
+    end are taken from inside the step."""
+    c = np.asarray(TABLEAUX[order].c, dtype=np.float64)
+    t = a + h * (np.arange(steps)[:, None] + c[None, :])
+    fwd = 1 if h > 0 else -1
+    sides = np.where(c == 0.0, fwd, np.where(c == 1.0, -fwd, 0))
+    return np.ascontiguousarray(stage_maps(fr, tr, t_ref, t.ravel(), np.broadcast_to(sides, t.shape).ravel())
+                                .reshape(steps, order, -1))

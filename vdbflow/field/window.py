@@ -14,10 +14,10 @@ a moving character keep following its past motion (contrails, trails, hair).
   fractional remainder is carried to the next merge, so nothing is resampled;
 * ``anchor`` says where remembered velocities live: ``"world"`` (default)
   keeps them where the geometry left them in the world; ``"frame"`` carries
-  them along with the advection's reference frame (:mod:`vdbflow.frames`) by
+  them along with the advection's reference frame (:mod:`vdbflow.field.frames`) by
   the frame's translation between merges (whole voxels, with the same carried
   remainder as ``shift``).  A frame that rotates or scales between merges is
-  refused with a :class:`~vdbflow.frames.FrameError`: re-indexing a sparse
+  refused with a :class:`~vdbflow.field.frames.FrameError`: re-indexing a sparse
   grid by a rotation would resample it.
 
 The merge works leaf by leaf on the atlas (a union of sorted leaf keys), so it
@@ -31,7 +31,7 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
-from ..core.errors import TransformMismatchError, VdbflowError
+from ..core.errors import FrameError, TransformMismatchError, VdbflowError
 from ..core.grid import SparseGrid, keys_to_leaf, leaf_keys
 from ..core.limits import check_allocation
 
@@ -130,7 +130,7 @@ class HistoryWindow:
         time : float, optional
             The grid's time in seconds (default: its ``vdbflow_time`` metadata);
             needed only by a callable ``shift`` and by ``anchor="frame"``.
-        frame : vdbflow.frames.Frame or None
+        frame : vdbflow.field.frames.Frame or None
             The reference frame of ``anchor="frame"`` (None: the world, which does not move).
 
         Returns
@@ -208,8 +208,6 @@ class HistoryWindow:
     def _frame_voxels(self, window: WindowState, grid: SparseGrid, time, frame) -> np.ndarray:
         if self.anchor != "frame" or frame is None:
             return np.zeros(3)
-        from .frames import FrameError
-
         if time is None or window.time is None:
             raise FrameError("a history window anchored in the frame needs the grids' times "
                              "(vdbflow_time metadata or merge(..., time=))")
