@@ -292,3 +292,70 @@ def test_two_key_inbetweening(tmp_path, capsys):
     rc = main(["advect", str(tmp_path / "cache"), "--keyframe", str(key_a), "--keyframe-b", str(bad),
                "--camera", CAM_SPEC, "--out", str(out)])
     assert rc == 1 and "1 strokes, key A has 2" in capsys.readouterr().err
+
+
+def _moving_camera_stage(path, speed=12.0):
+    """A USD stage whose camera translates +x at ``speed`` units/s (frames 1..5, 24 fps), looking down -z."""
+    from pxr import Gf, Usd, UsdGeom
+
+    stage = Usd.Stage.CreateNew(str(path))
+    stage.SetTimeCodesPerSecond(24.0)
+    stage.SetStartTimeCode(1)
+    stage.SetEndTimeCode(5)
+    cam = UsdGeom.Camera.Define(stage, "/cam")
+    cam.CreateFocalLengthAttr(50.0)
+    cam.CreateHorizontalApertureAttr(36.0)
+    cam.CreateVerticalApertureAttr(24.0)
+    cam.CreateClippingRangeAttr(Gf.Vec2f(0.1, 1000.0))
+    op = cam.AddTranslateOp()
+    for f in range(1, 6):
+        op.Set(Gf.Vec3d(speed * (f - 2) / 24.0, 0.0, 20.0), Usd.TimeCode(f))
+    stage.GetRootLayer().Save()
+    return path
+
+
+def test_advect_relative_to_a_moving_camera(tmp_path, capsys):
+    uniform_cache(tmp_path / "cache")
+    key = tmp_path / "key.json"
+    key.write_text(KEY_JSON)
+    stage = _moving_camera_stage(tmp_path / "shot.usda")
+
+    def run(*extra):
+        out = tmp_path / f"r{len(list(tmp_path.glob('r*.npz')))}.npz"
+        rc = main(["advect", str(tmp_path / "cache"), "--keyframe", str(key), "--stage", str(stage),
+                   "--camera", "/cam", "--out", str(out), *extra])
+        assert rc == 0, capsys.readouterr().err
+        return load_result(out)
+
+    cam_rel, world, prim, stay = (run(), run("--relative-to", "world"), run("--relative-to", "/cam"),
+                                  run("--outside", "world"))
+    dt = world.times - world.key_time
+    # "on" is inside the uniform field: the same world motion in every frame
+    for r in (cam_rel, world, prim, stay):
+        np.testing.assert_allclose(r.xyz_ws[:, :4], r.xyz_ws[world.times == world.key_time][0, :4][None]
+                                   + np.array([2.0, 0, 0]) * dt[:, None, None], atol=1e-5)
+    # "off" finds no velocity: it rides with the camera (12 u/s), or stays put in the world
+    off0 = world.strokes[1].points
+    assert not world.inside[:, 4:].any()
+    np.testing.assert_allclose(world.xyz_ws[:, 4:], np.broadcast_to(off0, world.xyz_ws[:, 4:].shape), atol=1e-12)
+    np.testing.assert_allclose(stay.xyz_ws[:, 4:], world.xyz_ws[:, 4:], atol=1e-9)
+    np.testing.assert_allclose(cam_rel.xyz_ws[:, 4:], off0[None] + np.array([12.0, 0, 0]) * dt[:, None, None],
+                               atol=1e-9)
+    np.testing.assert_allclose(prim.xyz_ws, cam_rel.xyz_ws, atol=1e-6)
+    # so on screen it keeps its drawn place
+    c = cam_rel.camera.at(cam_rel.times[-1])
+    px, _ = c.world_to_pixel(cam_rel.xyz_ws[-1, 4:], W, H)
+    np.testing.assert_allclose(px, [[2, 2], [4, 2], [6, 2], [8, 2]], atol=1e-6)
+    # bad values
+    rc = main(["advect", str(tmp_path / "cache"), "--keyframe", str(key), "--camera", CAM_SPEC,
+               "--relative-to", "cam", "--out", str(tmp_path / "x.npz")])
+    assert rc == 1 and "give 'camera', 'world' or a prim path" in capsys.readouterr().err
+    rc = main(["advect", str(tmp_path / "cache"), "--keyframe", str(key), "--camera", CAM_SPEC,
+               "--relative-to", "/cam", "--out", str(tmp_path / "x.npz")])
+    assert rc == 1 and "needs --stage" in capsys.readouterr().err
+    rc = main(["advect", str(tmp_path / "cache"), "--keyframe", str(key), "--stage", str(stage),
+               "--relative-to", "/nothing", "--out", str(tmp_path / "x.npz")])
+    assert rc == 1 and "no prim '/nothing'" in capsys.readouterr().err
+    rc = main(["advect", str(tmp_path / "cache"), "--keyframe", str(key), "--stage", str(stage),
+               "--window", "anchor=sideways", "--out", str(tmp_path / "x.npz")])
+    assert rc == 1 and "anchor='sideways' must be 'world' or 'frame'" in capsys.readouterr().err

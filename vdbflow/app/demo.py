@@ -62,6 +62,8 @@ class DemoSettings:
     accuracy_voxel_size: float | None = 0.25
     window_max_age: int | None = None
     inset_voxels: float = 2.0
+    #: the reference frame the strokes are advected in ("camera": the tracking camera's; "world")
+    frame: str = "camera"
     formats: tuple = ("png", "exr", "svg", "usd")
     preview_every: int = 1
     contact_every: int = 8
@@ -84,6 +86,8 @@ class DemoSettings:
             raise VdbflowError(f"voxel size must be positive, got {self.voxel_size}")
         if self.accuracy_substeps < 1:
             raise VdbflowError("the accuracy test needs at least 1 substep")
+        if self.frame not in ("camera", "world"):
+            raise VdbflowError(f"the demo advects in the 'camera' or the 'world' frame, not {self.frame!r}")
 
 
 class _Say:
@@ -283,7 +287,7 @@ def _run_demo(out, *, settings, keyframe, quiet, verbose, client) -> dict:
     with log.stage("advect") as rec:
         stamp = _Stamp(out / ".advect.stamp.json")
         d = _digest("advect", (cache / "motion.json").read_bytes(), key.read_bytes(), st.window_max_age,
-                    st.preroll, st.inset_voxels)
+                    st.preroll, st.inset_voxels, st.frame)
         if stamp.matches(d, result_path):
             res = load_result(result_path)
             rec.note = "reused"
@@ -292,7 +296,7 @@ def _run_demo(out, *, settings, keyframe, quiet, verbose, client) -> dict:
             res = distributed.advect_keyframe(cache, key, cam, client=client, key_frame=first,
                                   frames=(first, last + (st.substeps - 1) / st.substeps),
                                   window=vdbflow.HistoryWindow(max_age=st.window_max_age),
-                                  window_from=first - st.preroll, inset_voxels=st.inset_voxels)
+                                  window_from=first - st.preroll, inset_voxels=st.inset_voxels, frame=st.frame)
             save_result(result_path, res)
             stamp.write(d)
         n = res.xyz_ws.shape[1]

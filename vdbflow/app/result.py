@@ -148,8 +148,8 @@ def advect_keyframe(cache, keyframe, camera=None, *, key_frame: float | None = N
                     window=None, method: str = "active", depth=None, fallback_depth=None,
                     time_interpolation: str = "linear", inset_voxels: float = 0.0, key_b=None,
                     key_b_frame: float | None = None, blend: str = "smoothstep",
-                    perspective_widths: bool = False, window_from: float | None = None,
-                    advect=None) -> AdvectResult:
+                    perspective_widths: bool = False, window_from: float | None = None, frame="camera",
+                    outside: str | None = None, advect=None) -> AdvectResult:
     """Lift a key frame's strokes and carry them through a motion cache.
 
     Parameters
@@ -188,6 +188,16 @@ def advect_keyframe(cache, keyframe, camera=None, *, key_frame: float | None = N
     perspective_widths : bool
         Strokes thin out with distance (``perspective_widths`` of
         :func:`vdbflow.lift.lift_strokes`).
+    frame : "camera", "world", Frame, CameraTrack or callable
+        The reference frame the strokes are advected in (see
+        ``docs/reference-frames.md``).  ``"camera"`` (the default, the thesis's
+        way) is ``camera``'s own frame when it moves, else the world; ``"world"``
+        integrates world motion.  A 2D (motion-vector) cache is always advected
+        in its image plane.  Lifting, occlusion and rendering use world positions
+        whatever the frame.
+    outside : {"frame", "world"} or None
+        Where a point finds no velocity it rides with the frame (default) or stays
+        put in the world (see :func:`vdbflow.advect_sequence`).
     advect : callable or None
         What carries the points, with :func:`vdbflow.advect_sequence`'s
         signature (default: that function, in this process).
@@ -216,11 +226,14 @@ def advect_keyframe(cache, keyframe, camera=None, *, key_frame: float | None = N
         return KeyFrame(ss, ss[0].canvas[0], ss[0].canvas[1])
 
     kf = as_keyframe(keyframe)
+    space = man.extra.get("space", "world") if isinstance(man.extra, dict) else "world"
+    fr = advection_frame(frame, camera, space)
     if key_b is not None:
         return _advect_two_keys(man, kf, as_keyframe(key_b), camera, key_frame, key_b_frame, order=order,
                                 steps_per_substep=steps_per_substep, window=window, method=method, depth=depth,
                                 fallback_depth=fallback_depth, time_interpolation=time_interpolation,
-                                inset_voxels=inset_voxels, blend=blend, perspective_widths=perspective_widths)
+                                inset_voxels=inset_voxels, blend=blend, perspective_widths=perspective_widths,
+                                frame=fr, outside=outside)
     fps = man.fps
     f0, f1 = (man.frames[0], man.frames[1] + (man.substeps - 1) / man.substeps) if frames is None else frames
     kfr = key_frame if key_frame is not None else (kf.frame if kf.frame is not None else man.frames[0])
@@ -230,7 +243,6 @@ def advect_keyframe(cache, keyframe, camera=None, *, key_frame: float | None = N
     if not (ts[0] - eps <= t0 <= t_key <= t1 <= ts[-1] + eps):
         raise SequenceError(f"{man.cache_dir}: frames {f0}..{f1} with the key frame {kfr} do not fit in the "
                             f"cache's frames {man.frames[0]}..{man.frames[1]}")
-    space = man.extra.get("space", "world") if isinstance(man.extra, dict) else "world"
     strokes2d = list(kf.strokes)
     if space == "pixels":
         from ..export.motion2d import PLANE_DEPTH, pixel_camera
@@ -264,7 +276,7 @@ def advect_keyframe(cache, keyframe, camera=None, *, key_frame: float | None = N
 
     seq = vdbflow.MotionSequence.open(man.cache_dir)
     kw = dict(order=order, steps_per_substep=steps_per_substep, time_interpolation=time_interpolation,
-              window=window, method=method)
+              window=window, method=method, frame=fr, outside=outside)
     advect = vdbflow.advect_sequence if advect is None else advect
     parts_t, parts_x, parts_in = [], [], []
     if t0 < t_key - eps:
@@ -290,9 +302,25 @@ def advect_keyframe(cache, keyframe, camera=None, *, key_frame: float | None = N
                         fps, t_key, image_size, space, str(man.cache_dir))
 
 
+def advection_frame(frame, camera, space: str = "world"):
+    """The :class:`~vdbflow.field.frames.Frame` (or None: the world) that ``advect_keyframe(frame=)`` names."""
+    from ..core.errors import FrameError
+    from ..field.frames import Frame, as_frame
+
+    if isinstance(frame, str) and frame == "camera":
+        if space == "pixels" or not isinstance(camera, CameraTrack) or len(camera.times) < 2:
+            return None
+        m = np.stack([c.camera_to_world for c in camera.cameras])
+        return Frame.from_track(camera) if np.any(m != m[0]) else None
+    if space == "pixels" and frame not in (None, "world"):
+        raise FrameError("a 2D motion-vector cache is advected in its image plane: frame must be 'camera' or "
+                         "'world'")
+    return as_frame(frame)
+
+
 def _advect_two_keys(man, ka, kb, camera, fa, fb, *, order, steps_per_substep, window, method, depth,
                      fallback_depth, time_interpolation, inset_voxels, blend,
-                     perspective_widths=False) -> AdvectResult:
+                     perspective_widths=False, frame=None, outside=None) -> AdvectResult:
     from ..draw.lift import lift_strokes
     from ..io.vdb import read_grid
 
@@ -331,7 +359,8 @@ def _advect_two_keys(man, ka, kb, camera, fa, fb, *, order, steps_per_substep, w
     seq = vdbflow.MotionSequence.open(man.cache_dir)
     ib = vdbflow.inbetween(seq, np.concatenate([s.points for s in la]), np.concatenate([s.points for s in lb]),
                            t_a=t_a, t_b=t_b, order=order, steps_per_substep=steps_per_substep,
-                           time_interpolation=time_interpolation, window=window, method=method, weight=blend)
+                           time_interpolation=time_interpolation, window=window, method=method, weight=blend,
+                           frame=frame, outside=outside)
     inside = np.asarray(ib.forward.inside) | np.asarray(ib.backward.inside)
     track = camera if hasattr(camera, "times") else CameraTrack([t_a], (camera,))
     return AdvectResult(tuple(la), np.asarray(ib.times), np.asarray(ib.xyz_ws), inside, track, fps, t_a,

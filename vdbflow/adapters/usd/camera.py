@@ -98,3 +98,32 @@ def read_usd_camera(stage_or_path, prim_path: str | None = None, *, times=None) 
     cam = UsdGeom.Camera(prim)
     out = [camera_from_gf(cam.GetCamera(Usd.TimeCode(float(c)))) for c in codes]
     return CameraTrack(secs, tuple(out))
+
+
+def read_usd_frame(stage_or_path, prim_path: str):
+    """The reference frame of any xformable prim: its local-to-world matrix over time.
+
+    Returns a :class:`vdbflow.field.frames.Frame` named ``prim_path`` whose matrix at
+    ``t`` seconds is the prim's ``ComputeLocalToWorldTransform`` at time code
+    ``t * timeCodesPerSecond`` (USD's own interpolation of its xform ops; the
+    derivative is a finite difference, one-sided at the stage's start and end).
+    """
+    Usd, UsdGeom, _ = _pxr()
+    from ...field.frames import Frame
+
+    stage, name = _open(stage_or_path)
+    prim = stage.GetPrimAtPath(prim_path) if isinstance(prim_path, str) and prim_path.startswith("/") else None
+    if not prim:
+        raise CameraError(f"{name}: no prim {prim_path!r} to advect relative to")
+    xf = UsdGeom.Xformable(prim)
+    if not xf:
+        raise CameraError(f"{name}: {prim_path!r} is not a transformable prim")
+    tcps = stage.GetTimeCodesPerSecond() or 24.0
+
+    def matrix(t, _xf=xf, _tcps=tcps, _stage=stage):   # the prim lives as long as its stage
+        # Gf matrices are row-vector: transpose to column vectors
+        return np.array(_xf.ComputeLocalToWorldTransform(Usd.TimeCode(float(t) * _tcps)), dtype=np.float64).T
+
+    span = (stage.GetStartTimeCode() / tcps, stage.GetEndTimeCode() / tcps) if stage.HasAuthoredTimeCodeRange() \
+        else None
+    return Frame.from_callable(matrix, name=prim_path, span=span)

@@ -33,7 +33,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="velocity sampling at the edge of the active region (default active)")
     p.add_argument("--window", metavar="SPEC", default="off",
                    help="history window: 'off' (default), 'on', or 'max_age=SUBSTEPS;shift=X,Y,Z' "
-                        "(voxels per merge) or 'shift=camera' (follow the camera)")
+                        "(voxels per merge) or 'shift=camera' (follow the camera), ';anchor=world|frame' "
+                        "(remembered velocities stay in the world, default, or move with --relative-to)")
+    p.add_argument("--relative-to", metavar="FRAME", default="camera",
+                   help="reference frame to advect in: 'camera' (default: the camera's frame when it moves), "
+                        "'world', or an xform prim path of --stage")
+    p.add_argument("--outside", choices=("frame", "world"), default="frame",
+                   help="where a point finds no velocity: ride with the frame (default) or stay put in the world")
     p.add_argument("--window-from", type=float, metavar="F",
                    help="pre-roll the history window from frame F before the key frame (forward pass)")
     p.add_argument("--depth", metavar="DEPTH.exr", help="lift onto this depth image instead of the motion field")
@@ -49,10 +55,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def parse_window(spec: str, camera=None):
-    """``off`` -> None; ``on`` -> HistoryWindow(); ``max_age=N;shift=X,Y,Z|camera`` -> HistoryWindow(...).
+    """``off`` -> None; ``on`` -> HistoryWindow(); ``max_age=N;shift=X,Y,Z|camera;anchor=world|frame``
+    -> HistoryWindow(...).
 
     ``max_age`` is in substeps; ``shift`` is a constant offset in voxels per
-    merge, or ``camera`` to move the window with the camera's position.
+    merge, or ``camera`` to move the window with the camera's position;
+    ``anchor`` is the window's anchor (see :class:`vdbflow.HistoryWindow`).
     """
     from ...core.errors import SequenceError
 
@@ -83,8 +91,12 @@ def parse_window(spec: str, camera=None):
                     kw[k] = tuple(float(x) for x in v.split(","))
                 except ValueError:
                     raise SequenceError(f"--window: shift={v!r} is not X,Y,Z voxels or 'camera'") from None
+        elif k == "anchor":
+            if v not in ("world", "frame"):
+                raise SequenceError(f"--window: anchor={v!r} must be 'world' or 'frame'")
+            kw[k] = v
         else:
-            raise SequenceError(f"--window: unknown key {k!r} (known: max_age, shift)")
+            raise SequenceError(f"--window: unknown key {k!r} (known: max_age, shift, anchor)")
     return vdbflow.HistoryWindow(**kw)
 
 
@@ -118,6 +130,21 @@ def span_of(spec):
     return spec.bounds()
 
 
+def _frame(args):
+    from ...core.errors import FrameError
+
+    rel = (args.relative_to or "camera").strip()
+    if rel in ("camera", "world"):
+        return rel
+    if not rel.startswith("/"):
+        raise FrameError(f"--relative-to {rel!r}: give 'camera', 'world' or a prim path (/...) of --stage")
+    if not args.stage:
+        raise FrameError(f"--relative-to {rel}: a prim path needs --stage SCENE.usd")
+    from ...adapters.usd.camera import read_usd_frame
+
+    return read_usd_frame(args.stage, rel)
+
+
 def run(args) -> int:
     from ...io.manifest import read_manifest
     from ...app.distributed import advect_keyframe
@@ -126,12 +153,14 @@ def run(args) -> int:
     man = read_manifest(args.cache)
     args.frames = span_of(args.frames)
     cam = _camera(args, man, args.frames)
+    frame = _frame(args)
     res = advect_keyframe(args.cache, args.keyframe, cam, key_frame=args.key_frame, frames=args.frames,
                           order=args.order, steps_per_substep=args.steps_per_substep,
                           window=parse_window(args.window, cam), method=args.sampling, depth=args.depth,
                           fallback_depth=args.fallback_depth, inset_voxels=args.inset, key_b=args.keyframe_b,
                           key_b_frame=args.key_frame_b, blend=args.blend,
                           perspective_widths=args.perspective_widths, window_from=args.window_from,
+                          frame=frame, outside=args.outside,
                           workers=args.workers, scheduler=args.scheduler, progress=progress_of(args))
     save_result(args.out, res)
     n = res.xyz_ws.shape[1]
