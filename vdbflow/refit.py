@@ -1,0 +1,469 @@
+"""Strokes over time: dense samples along a key curve, and a smoothed, coherent NURBS refit per time.
+
+This module owns
+
+* :func:`sample_params` -- material parameters of a stroke's samples: about
+  one per ``spacing`` pixels of key-frame screen length, at least
+  ``per_point`` per control point, every knot span covered;
+* :func:`refit_stroke` -- the NURBS curve of a stroke at every output sample,
+  fitted to its advected samples (least squares + smoothness + temporal
+  coherence, with control points added where the stroke has stretched),
+  stepping outward from the key, which it reproduces exactly;
+* :func:`blend_curves` -- the two-key in-between of two such curve sequences;
+* :class:`CurveTrack` -- the curves of several strokes at several times with
+  varying control point counts, as flat arrays plus counts (the form the
+  result file stores).
+
+The fit at output sample ``j`` with control points ``P`` (the key's weights
+and knots, refined by knot insertion) minimises
+
+``E = |B P - X|^2_a + mu_j |B (P - P_coh)|^2_a + lam |D2 (P - P_s)|^2 / (K - 2)``
+
+* ``|.|^2_a`` is the sample-weighted mean over the samples, ``B`` the rational
+  basis at the samples' (fixed, material) parameters, ``X`` the samples now;
+* ``P_coh`` is the previous output's curve moved by the samples' mean motion
+  since then (so a stroke moving as a whole is followed without lag);
+  ``mu_j`` comes from ``coherence`` per frame (see :func:`refit_stroke`);
+* ``D2`` are second differences of the control points (divided differences over
+  their Greville abscissae, each scaled by its local spacing squared, so
+  ``[1, -2, 1]`` where knots are even and the same at every scale), and ``P_s`` the key's
+  control points moved by the best rigid motion of the key samples onto the
+  samples now: the smoothness acts on how the stroke *departs* from the drawn
+  shape, so it removes zigzags without flattening what the artist drew, and
+  is zero for the key itself (the key is reproduced exactly at its time, with
+  no jump to the next sample).
+
+Parameters are material (each sample keeps the parameter it had on the key),
+not chord length: the basis matrix is the same at every time, the curve's
+parameterisation (and anything attached to it) stays on the same material,
+and the key stays exactly representable.  Chord-length parameters would
+change every frame and make the curve slide along itself; where material
+parameters become uneven because the stroke stretched, knots are inserted
+instead (``dynamic_points``).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .errors import StrokeError
+
+__all__ = ["sample_params", "refit_stroke", "blend_curves", "CurveTrack", "Curve", "DEFAULTS",
+           "MAX_SAMPLES_PER_STROKE"]
+
+#: the refit's default settings (chosen by measurement, see docs/strokes.md)
+DEFAULTS = {"sample_spacing_px": 2.0, "smoothing": 1.0, "coherence": 0.5, "dynamic_points": True,
+            "max_points_factor": 4.0, "stretch_split": 2.0}
+
+#: at most this many samples per stroke
+MAX_SAMPLES_PER_STROKE = 2048
+
+Curve = tuple  # (points (K, 3), weights (K,), knots (K + degree + 1,))
+
+
+# -- samples --------------------------------------------------------------------------------------
+
+def sample_params(stroke, spacing: float = 2.0, *, per_point: int = 4,
+                  max_samples: int = MAX_SAMPLES_PER_STROKE) -> np.ndarray:
+    """Material parameters of a stroke's samples, increasing, both ends of the domain included.
+
+    Parameters
+    ----------
+    stroke : Stroke2D or Stroke
+        The key curve; lengths are measured on its own coordinates (pixels for a Stroke2D).
+    spacing : float
+        Target distance between neighbouring samples along the key curve.
+    per_point : int
+        At least this many samples per control point.
+    max_samples : int
+        Cap on the samples at equal arc length (the per-span minimum comes on top).
+
+    Returns
+    -------
+    ndarray of shape (n,)
+        Equal arc-length steps along the key, plus ``degree + 1`` equal
+        parameter steps in every knot span (so every span has samples).
+    """
+    if not (math.isfinite(spacing) and spacing > 0):
+        raise StrokeError(f"sample spacing must be a positive number, got {spacing!r}")
+    br = stroke.span_breaks()
+    u_dense = stroke.sample_params(64)
+    xy = stroke.evaluate(u_dense)
+    seg = np.linalg.norm(np.diff(xy, axis=0), axis=1)
+    s = np.concatenate([[0.0], np.cumsum(seg)])
+    length = float(s[-1])
+    n = max(int(per_point) * stroke.count, int(math.ceil(length / spacing)) + 1)
+    n = max(2, min(n, max(int(max_samples), int(per_point) * stroke.count)))
+    if length > 0:
+        u_arc = np.interp(np.linspace(0.0, length, n), s, u_dense)
+    else:
+        u_arc = np.linspace(br[0], br[-1], n)
+    f = np.arange(stroke.degree + 1) / (stroke.degree + 1)
+    u_span = (br[:-1, None] + (br[1:] - br[:-1])[:, None] * f[None, :]).reshape(-1)
+    u = np.unique(np.concatenate([u_arc, u_span, br[-1:]]))
+    return np.clip(u, br[0], br[-1])
+
+
+# -- B-spline helpers -----------------------------------------------------------------------------
+
+def _basis(knots, degree, count, weights, u) -> np.ndarray:
+    """Rational basis matrix R (n, K): C(u) = R @ P."""
+    from scipy.interpolate import BSpline
+
+    uu = np.clip(u, knots[degree], knots[count])
+    n = BSpline(knots, np.eye(count), degree, extrapolate=True)(uu)
+    nw = n * weights[None, :]
+    return nw / nw.sum(axis=1, keepdims=True)
+
+
+def _greville(knots, degree, count) -> np.ndarray:
+    idx = np.arange(count)[:, None] + np.arange(1, degree + 1)[None, :]
+    return knots[idx].mean(axis=1)
+
+
+def _second_differences(knots, degree, count) -> np.ndarray:
+    """Second divided differences over the Greville abscissae, each row scaled by its own squared
+    spacing (``[1, -2, 1]`` where the spacing is even), shape (K-2, K)."""
+    if count < 3:
+        return np.zeros((0, count))
+    g = _greville(knots, degree, count)
+    d = np.maximum(np.diff(g), 1e-12 * max(float(g[-1] - g[0]), 1e-300))
+    rows = np.zeros((count - 2, count))
+    i = np.arange(count - 2)
+    span = d[:-1] + d[1:]
+    h2 = (0.5 * span) ** 2
+    a = 2.0 * h2 / (d[:-1] * span)
+    c = 2.0 * h2 / (d[1:] * span)
+    rows[i, i] = a
+    rows[i, i + 2] = c
+    rows[i, i + 1] = -(a + c)
+    return rows
+
+
+def _insert_knot(knots, degree, ctrl_h, ubar):
+    """Boehm knot insertion: new knots and homogeneous control columns (K+1, C)."""
+    p = degree
+    k = int(np.searchsorted(knots, ubar, side="right")) - 1
+    k = min(max(k, p), len(ctrl_h) - 1)
+    new = np.empty((len(ctrl_h) + 1, ctrl_h.shape[1]))
+    new[:k - p + 1] = ctrl_h[:k - p + 1]
+    new[k + 1:] = ctrl_h[k:]
+    for i in range(k - p + 1, k + 1):
+        den = knots[i + p] - knots[i]
+        a = 0.0 if den <= 0 else (ubar - knots[i]) / den
+        new[i] = a * ctrl_h[i] + (1.0 - a) * ctrl_h[i - 1]
+    return np.insert(knots, k + 1, ubar), new
+
+
+def _rigid(a, b, w):
+    """Rotation R and translation T minimising sum w |R a + T - b|^2 (Kabsch)."""
+    sw = w.sum()
+    ca = (w @ a) / sw
+    cb = (w @ b) / sw
+    hm = (a - ca).T @ ((b - cb) * w[:, None])
+    u, _, vt = np.linalg.svd(hm)
+    d = np.sign(np.linalg.det(vt.T @ u.T)) or 1.0
+    r = vt.T @ np.diag([1.0, 1.0, d]) @ u.T
+    return r, cb - r @ ca
+
+
+def _span_lengths(xyz, um, breaks):
+    """Polyline length of samples per knot span (segments assigned by their mid parameter)."""
+    seg = np.linalg.norm(np.diff(xyz, axis=0), axis=1)
+    idx = np.clip(np.searchsorted(breaks, um, side="right") - 1, 0, len(breaks) - 2)
+    return np.bincount(idx, weights=seg, minlength=len(breaks) - 1), idx, seg
+
+
+# -- the refit ------------------------------------------------------------------------------------
+
+class _Fitter:
+    """The state of one stroke's refit while stepping away from its key."""
+
+    def __init__(self, key, u, key_xyz, *, smoothing, dynamic_points, max_points, stretch_split):
+        self.p = key.degree
+        self.closed = key.closed
+        self.u = u
+        self.um = 0.5 * (u[1:] + u[:-1])
+        self.key_xyz = key_xyz
+        self.k0 = key.count
+        self.lam = float(smoothing)
+        self.dynamic = bool(dynamic_points)
+        self.max_points = int(max_points)
+        self.split = float(stretch_split)
+        self.knots = key.knots.copy()
+        self.weights = key.weights.copy()
+        self.key_pts = key.points.copy()
+        self.ref_len = None
+        self._rebuild()
+        self.ref_len = _span_lengths(key_xyz, self.um, self.breaks)[0]
+
+    def _rebuild(self):
+        k = len(self.weights)
+        self.B = _basis(self.knots, self.p, k, self.weights, self.u)
+        self.D = _second_differences(self.knots, self.p, k)
+        self.breaks = np.unique(self.knots[self.p:k + 1])
+        if self.closed:
+            j = np.eye(k)[:, :-1]
+            j[-1, 0] = 1.0
+            self.J = j
+        else:
+            self.J = None
+
+    def refine(self, xyz, prev_pts):
+        """Insert knots where spans have stretched; returns the refined previous control points."""
+        if not self.dynamic or len(self.weights) >= self.max_points:
+            return prev_pts
+        cur, idx, _ = _span_lengths(xyz, self.um, self.breaks)
+        nsamp = np.bincount(idx, minlength=len(self.breaks) - 1)
+        floor = 1e-6 * max(self.ref_len.sum(), 1e-300)
+        want = np.nonzero((cur > self.split * np.maximum(self.ref_len, floor)) & (nsamp >= 2 * (self.p + 1)))[0]
+        if len(want) == 0:
+            return prev_pts
+        room = self.max_points - len(self.weights)
+        want = want[np.argsort(-cur[want] / np.maximum(self.ref_len[want], floor))][:room]
+        _, _, seg = _span_lengths(xyz, self.um, self.breaks)
+        cols = np.concatenate([self.key_pts * self.weights[:, None], prev_pts * self.weights[:, None],
+                               self.weights[:, None]], axis=1)
+        knots = self.knots
+        ref = list(self.ref_len)
+        for s in sorted(want, reverse=True):  # right to left: earlier span indices stay valid
+            sel = idx == s
+            cs = np.cumsum(seg[sel])
+            ubar = float(np.interp(0.5 * cs[-1], cs, self.um[sel]))
+            lo, hi = self.breaks[s], self.breaks[s + 1]
+            ubar = min(max(ubar, lo + 0.05 * (hi - lo)), hi - 0.05 * (hi - lo))
+            knots, cols = _insert_knot(knots, self.p, cols, ubar)
+            ref.insert(s + 1, ref[s])
+        self.knots = knots
+        self.weights = cols[:, 6].copy()
+        self.key_pts = cols[:, 0:3] / self.weights[:, None]
+        self.ref_len = np.array(ref)
+        self._rebuild()
+        return cols[:, 3:6] / self.weights[:, None]
+
+    def fit(self, xyz, prev_xyz, prev_pts, mu, sample_w):
+        """Control points fitted to samples ``xyz`` (n, 3)."""
+        a = sample_w / sample_w.sum()
+        B = self.B
+        target = xyz.copy()
+        if mu > 0:
+            move = a @ (xyz - prev_xyz)
+            target = (xyz + mu * (B @ (prev_pts + move))) / (1.0 + mu)
+            scale = 1.0 + mu
+        else:
+            scale = 1.0
+        r, t = _rigid(self.key_xyz, xyz, a)
+        ps = self.key_pts @ r.T + t
+        M = scale * (B.T @ (B * a[:, None]))
+        rhs = scale * (B.T @ (target * a[:, None]))
+        if self.lam > 0 and len(self.D):
+            dd = self.D.T @ self.D * (self.lam / len(self.D))
+            M = M + dd
+            rhs = rhs + dd @ ps
+        ridge = 1e-10 * max(float(np.trace(M)) / len(M), 1e-300)
+        M = M + ridge * np.eye(len(M))
+        rhs = rhs + ridge * ps
+        if self.J is not None:
+            q = np.linalg.solve(self.J.T @ M @ self.J, self.J.T @ rhs)
+            return self.J @ q
+        return np.linalg.solve(M, rhs)
+
+
+def refit_stroke(key, u, xyz, key_index: int, *, frames=None, smoothing: float = DEFAULTS["smoothing"],
+                 coherence: float = DEFAULTS["coherence"], dynamic_points: bool = DEFAULTS["dynamic_points"],
+                 max_points_factor: float = DEFAULTS["max_points_factor"],
+                 stretch_split: float = DEFAULTS["stretch_split"], sample_weights=None) -> list:
+    """The stroke's curve at every output sample, fitted to its advected samples.
+
+    Parameters
+    ----------
+    key : Stroke
+        The key-frame stroke (world space); its degree, weights and knots are kept
+        (knots are only ever added).
+    u : ndarray of shape (n,)
+        The samples' material parameters (:func:`sample_params`).
+    xyz : ndarray of shape (S, n, 3)
+        The samples' positions at the output samples; ``xyz[key_index]`` must be
+        ``key.evaluate(u)``.
+    key_index : int
+        The output sample of the key time: the result there is the key itself.
+    frames : ndarray of shape (S,) or None
+        The output samples' frame numbers, for ``coherence`` per frame (None: one per sample).
+    smoothing : float
+        ``lam`` >= 0: weight of the smoothness of the departure from the drawn shape,
+        relative to the mean squared distance to the samples; scale-free.
+    coherence : float
+        ``c`` >= 0 (0 = off): pull toward the previous output's curve moved by
+        the samples' mean motion. Over a step of ``df`` frames the pull is
+        ``mu = r / (1 - r)`` with ``r = (c / (1 + c)) ** df``, so it means the same per
+        frame whatever the substep rate (``c = 1``: fit the mean of the samples and of the moved
+        previous shape, per frame).
+    dynamic_points : bool
+        Insert a knot (control point) into every span whose samples' length has
+        grown more than ``stretch_split`` times its key length (halves inherit
+        their parent's key length, so a span splits again at 2x that, and so on);
+        knots are never removed. Needs ``2 (degree + 1)`` samples in the span.
+    max_points_factor : float
+        Cap: at most this many times the key's control points.
+    sample_weights : ndarray of shape (S, n) or None
+        Per-sample fit weights (None: all 1).
+
+    Returns
+    -------
+    list (length S) of (points (K_j, 3), weights (K_j,), knots (K_j + degree + 1,))
+        Knots and weights are shared by neighbouring samples until a knot is inserted.
+    """
+    x = np.asarray(xyz, dtype=np.float64)
+    u = np.asarray(u, dtype=np.float64)
+    if x.ndim != 3 or x.shape[1:] != (len(u), 3):
+        raise StrokeError(f"stroke {key.name!r}: samples have shape {x.shape}, expected (S, {len(u)}, 3)")
+    for name, v in (("smoothing", smoothing), ("coherence", coherence)):
+        if not (math.isfinite(v) and v >= 0):
+            raise StrokeError(f"{name} must be a number >= 0, got {v!r}")
+    s_count = len(x)
+    ki = int(key_index)
+    fr = np.arange(s_count, dtype=np.float64) if frames is None else np.asarray(frames, dtype=np.float64)
+    sw = np.ones(x.shape[:2]) if sample_weights is None else np.asarray(sample_weights, dtype=np.float64)
+    rho = coherence / (1.0 + coherence)
+    cap = max(key.count, int(round(max_points_factor * key.count)))
+    out: list = [None] * s_count
+    out[ki] = (key.points, key.weights, key.knots)
+    for step in (1, -1):
+        f = _Fitter(key, u, x[ki], smoothing=smoothing, dynamic_points=dynamic_points, max_points=cap,
+                    stretch_split=stretch_split)
+        prev = key.points
+        j = ki + step
+        while 0 <= j < s_count:
+            prev = f.refine(x[j], prev)
+            r = rho ** abs(fr[j] - fr[j - step]) if coherence > 0 else 0.0
+            mu = r / (1.0 - r) if r < 1 else 1e12
+            w = sw[j] if np.any(sw[j] > 0) else np.ones(len(u))
+            pts = f.fit(x[j], x[j - step], prev, mu, w)
+            out[j] = (pts, f.weights, f.knots)
+            prev = pts
+            j += step
+    return out
+
+
+def blend_curves(a, b, w, degree: int) -> list:
+    """Two-key in-between of two curve sequences: ``(1 - w_j) a_j + w_j b_j`` in homogeneous coordinates.
+
+    ``a`` and ``b`` are lists of curves (as :func:`refit_stroke` returns) with the same weights at the
+    keys; the knots of each are inserted into the other first (exact), so they share one knot vector.
+    ``w`` (S,) is the blend weight; ``w = 0`` gives ``a_j`` exactly, ``w = 1`` ``b_j``.
+    """
+    out = []
+    for (pa, wa, ta), (pb, wb, tb), wj in zip(a, b, w):
+        if wj <= 0.0:
+            out.append((pa, wa, ta))
+            continue
+        if wj >= 1.0:
+            out.append((pb, wb, tb))
+            continue
+        ha = np.concatenate([pa * wa[:, None], wa[:, None]], axis=1)
+        hb = np.concatenate([pb * wb[:, None], wb[:, None]], axis=1)
+        ta2, tb2 = ta, tb
+        for kn in _missing(tb, ta):
+            ta2, ha = _insert_knot(ta2, degree, ha, kn)
+        for kn in _missing(ta, tb):
+            tb2, hb = _insert_knot(tb2, degree, hb, kn)
+        h = (1.0 - wj) * ha + wj * hb
+        out.append((h[:, :3] / h[:, 3:], h[:, 3].copy(), ta2))
+    return out
+
+
+def _missing(src, dst):
+    """Knots of ``src`` not in ``dst`` (with multiplicity), tolerance 1e-12."""
+    out = []
+    d = list(dst)
+    for k in src:
+        hit = next((i for i, v in enumerate(d) if abs(v - k) <= 1e-12), None)
+        if hit is None:
+            out.append(float(k))
+        else:
+            d.pop(hit)
+    return out
+
+
+# -- curves over time, as flat arrays --------------------------------------------------------------
+
+@dataclass(frozen=True, eq=False)
+class CurveTrack:
+    """The NURBS curves of ``M`` strokes at ``S`` times, control point counts varying (frozen).
+
+    Attributes
+    ----------
+    counts : ndarray of shape (S, M) int64
+        Control points of stroke ``m`` at time ``i``.
+    degrees : ndarray of shape (M,) int64
+    points : ndarray of shape (sum(counts), 3)
+        Time-major, then stroke order.
+    weights : ndarray of shape (sum(counts),)
+    knots : ndarray of shape (sum over curves of counts + degree + 1,)
+        Each curve's knots, same order.
+    """
+
+    counts: np.ndarray
+    degrees: np.ndarray
+    points: np.ndarray
+    weights: np.ndarray
+    knots: np.ndarray
+
+    def __post_init__(self) -> None:
+        c = np.asarray(self.counts, dtype=np.int64)
+        d = np.asarray(self.degrees, dtype=np.int64).reshape(-1)
+        p = np.asarray(self.points, dtype=np.float64)
+        w = np.asarray(self.weights, dtype=np.float64).reshape(-1)
+        k = np.asarray(self.knots, dtype=np.float64).reshape(-1)
+        if c.ndim != 2 or c.shape[1] != len(d):
+            raise StrokeError(f"curve counts have shape {c.shape}, expected (S, {len(d)})")
+        if np.any(c < d[None, :] + 1):
+            raise StrokeError("a curve has fewer control points than its degree needs")
+        total = int(c.sum())
+        if p.shape != (total, 3) or w.shape != (total,) or k.shape != (total + int((d + 1).sum()) * len(c),):
+            raise StrokeError(f"curve arrays do not add up: {total} control points in the counts, "
+                              f"points {p.shape}, weights {w.shape}, knots {k.shape}")
+        po = np.concatenate([[0], np.cumsum(c.reshape(-1))])
+        ko = np.concatenate([[0], np.cumsum((c + d[None, :] + 1).reshape(-1))])
+        for name, v in (("counts", c), ("degrees", d), ("points", p), ("weights", w), ("knots", k),
+                        ("_po", po), ("_ko", ko)):
+            v.setflags(write=False)
+            object.__setattr__(self, name, v)
+
+    @property
+    def shape(self) -> tuple:
+        """``(S, M)``."""
+        return self.counts.shape
+
+    def curve(self, i: int, m: int) -> Curve:
+        """``(points, weights, knots)`` of stroke ``m`` at time ``i``."""
+        j = int(i) * self.counts.shape[1] + int(m)
+        a, b = self._po[j], self._po[j + 1]
+        return self.points[a:b], self.weights[a:b], self.knots[self._ko[j]:self._ko[j + 1]]
+
+    def strokes_at(self, i: int, like) -> list:
+        """The strokes ``like`` (same order) with their curves at time ``i``."""
+        import dataclasses
+
+        return [dataclasses.replace(s, points=p, weights=w, knots=k)
+                for s, (p, w, k) in ((s, self.curve(i, m)) for m, s in enumerate(like))]
+
+    @classmethod
+    def from_curves(cls, per_stroke, degrees) -> "CurveTrack":
+        """From ``per_stroke[m][i] = (points, weights, knots)``."""
+        m = len(per_stroke)
+        s = len(per_stroke[0]) if m else 0
+        pts, ws, ks = [], [], []
+        counts = np.zeros((s, m), np.int64)
+        for i in range(s):
+            for j in range(m):
+                p, w, k = per_stroke[j][i]
+                counts[i, j] = len(p)
+                pts.append(p)
+                ws.append(w)
+                ks.append(k)
+        cat = (lambda a, shape: np.concatenate(a) if a else np.zeros(shape))
+        return cls(counts, np.asarray(degrees, np.int64), cat(pts, (0, 3)), cat(ws, (0,)), cat(ks, (0,)))
