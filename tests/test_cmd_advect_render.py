@@ -41,7 +41,7 @@ def test_result_round_trip(tmp_path):
     p = tmp_path / "r.npz"
     save_result(p, res)
     with np.load(p, allow_pickle=False) as z:  # documented, no pickles
-        assert str(z["schema"]) == "vdbflow.result" and int(z["version"]) == 1
+        assert str(z["schema"]) == "vdbflow.result" and int(z["version"]) == 2
         assert z["xyz_ws"].shape == (8, 17, 3) and z["stroke_counts"].tolist() == [13, 4]
     back = load_result(p)
     assert [s.name for s in back.strokes] == ["ring", "tail"]
@@ -55,6 +55,82 @@ def test_result_round_trip(tmp_path):
     # whole frames only: 1, 2, 3, 4
     assert [f for f, _, _ in back.frame_list()] == [1.0, 2.0, 3.0, 4.0]
     assert len(back.frame_list(every_sample=True)) == 8
+
+
+def refit_result():
+    """synthetic_result's strokes carried as dense samples and refit (a rigid translation)."""
+    from vdbflow.draw.refit import CurveTrack, refit_stroke, sample_params
+
+    res = synthetic_result()
+    us = [sample_params(s, 0.25) for s in res.strokes]
+    x0 = np.concatenate([s.evaluate(u) for s, u in zip(res.strokes, us)])
+    shift = res.xyz_ws[:, :1] - res.xyz_ws[:1, :1]
+    xyz = x0[None] + shift
+    # the tail stretches: it gains control points over time
+    n_ring = len(us[0])
+    xyz[:, n_ring:, 0] = x0[None, n_ring:, 0] * (1 + 2 * np.arange(len(xyz)))[:, None] + shift[:, :, 0]
+    cuts = np.cumsum([0] + [len(u) for u in us])
+    per = [refit_stroke(s, u, xyz[:, cuts[m]:cuts[m + 1]], 0, frames=res.frames)
+           for m, (s, u) in enumerate(zip(res.strokes, us))]
+    import dataclasses
+
+    return dataclasses.replace(res, xyz_ws=xyz, inside=np.ones(xyz.shape[:2], bool),
+                               sample_params=np.concatenate(us), sample_counts=[len(u) for u in us],
+                               curves=CurveTrack.from_curves(per, [3, 3]), refit={"samples": "dense", "smoothing": 1.0})
+
+
+def test_v2_round_trip_keeps_samples_curves_and_settings(tmp_path):
+    res = refit_result()
+    counts = res.curves.counts[:, 1]
+    assert counts[-1] > counts[0] == 4  # dynamic points: varying counts over time
+    p = tmp_path / "r2.npz"
+    save_result(p, res)
+    with np.load(p, allow_pickle=False) as z:
+        assert z["curve_counts"].shape == (8, 2) and z["sample_counts"].tolist() == list(res.sample_counts)
+        assert json.loads(str(z["refit_settings"])) == {"samples": "dense", "smoothing": 1.0}
+    back = load_result(p)
+    assert back.refit == res.refit
+    np.testing.assert_array_equal(back.sample_params, res.sample_params)
+    for i in range(len(res.times)):
+        for a, b in zip(res.strokes_at(i), back.strokes_at(i)):
+            np.testing.assert_array_equal(a.points, b.points)
+            np.testing.assert_array_equal(a.knots, b.knots)
+            np.testing.assert_array_equal(a.weights, b.weights)
+            assert a.name == b.name and a.style == b.style
+    # render needs no new flags, and the USD layer holds the varying counts
+    rc = main(["render", str(p), "--out", str(tmp_path / "o"), "--formats", "svg,usd", "--quiet"])
+    assert rc == 0
+    # broken curve arrays are refused naming the file
+    d = dict(np.load(p, allow_pickle=False))
+    d["curve_knots"] = d["curve_knots"][::-1].copy()
+    np.savez(tmp_path / "bad.npz", **d)
+    with pytest.raises(SequenceError, match="bad.npz: the refit curves hold"):
+        load_result(tmp_path / "bad.npz")
+    d = dict(np.load(p, allow_pickle=False))
+    d["curve_counts"] = d["curve_counts"][:-1]
+    np.savez(tmp_path / "bad.npz", **d)
+    with pytest.raises(SequenceError, match="bad.npz: curve arrays do not add up"):
+        load_result(tmp_path / "bad.npz")
+    del d["curve_points"]
+    np.savez(tmp_path / "bad.npz", **d)
+    with pytest.raises(SequenceError, match="need all of"):
+        load_result(tmp_path / "bad.npz")
+
+
+def test_version_1_files_still_load():
+    from pathlib import Path
+
+    p = Path(__file__).parent / "data" / "result_v1.npz"  # written by vdbflow before the refit (version 1)
+    with np.load(p, allow_pickle=False) as z:
+        assert int(z["version"]) == 1 and "curve_counts" not in z.files
+    res = load_result(p)
+    want = synthetic_result()
+    assert res.curves is None and res.sample_params is None and res.refit == {}
+    np.testing.assert_array_equal(res.xyz_ws, want.xyz_ws)
+    for i in range(len(res.times)):  # the upgrade: control-point trajectories become the curves
+        for a, b in zip(res.strokes_at(i), want.strokes_at(i)):
+            np.testing.assert_array_equal(a.points, b.points)
+            np.testing.assert_array_equal(a.knots, b.knots)
 
 
 def test_render_frames_takes_a_result(tmp_path):
@@ -176,24 +252,41 @@ def test_advect_and_render_end_to_end(tmp_path, capsys):
     out = tmp_path / "r.npz"
     rc = main(["advect", str(tmp_path / "cache"), "--keyframe", str(key), "--camera", CAM_SPEC, "--out", str(out)])
     assert rc == 0, capsys.readouterr().err
-    assert "advected 2 strokes (8 control points)" in capsys.readouterr().out
+    assert "samples) over" in capsys.readouterr().out
     res = load_result(out)
     assert res.key_time == pytest.approx(2 / 24)
     assert res.frames[0] == pytest.approx(1) and res.frames[-1] == pytest.approx(4.5)
     k = int(np.argmin(np.abs(res.times - res.key_time)))
     on = res.strokes[0]
-    np.testing.assert_allclose(res.xyz_ws[k, :4], on.points, atol=1e-9)
+    n_on = int(res.sample_counts[0])
+    assert n_on >= 16 and res.curves is not None
+    # the samples start on the lifted key curve, at their material parameters
+    np.testing.assert_allclose(res.xyz_ws[k, :n_on], on.evaluate(res.sample_params[:n_on]), atol=1e-9)
     np.testing.assert_allclose(on.points[:, 2], 3.25, atol=1e-9)  # the cube's front face (half + 0.5) * voxel
-    # uniform velocity: every point inside the field moves by v * (t - t_key), forward and backward
+    # uniform velocity: every sample inside the field moves by v * (t - t_key), forward and backward,
+    # and so does the refit curve, rigidly (the key exactly at the key time)
     dt = res.times - res.key_time
-    np.testing.assert_allclose(res.xyz_ws[:, :4], on.points[None] + np.array([2.0, 0, 0]) * dt[:, None, None],
-                               atol=1e-6)
-    assert res.inside[:, :4].all()
+    move = np.array([2.0, 0, 0]) * dt[:, None, None]
+    np.testing.assert_allclose(res.xyz_ws[:, :n_on], res.xyz_ws[k, :n_on][None] + move, atol=1e-6)
+    assert res.inside[:, :n_on].all()
+    np.testing.assert_array_equal(res.strokes_at(k)[0].points, on.points)
+    for i in range(len(res.times)):
+        np.testing.assert_allclose(res.strokes_at(i)[0].points, on.points + move[i], atol=1e-6)
     # through the history window, pre-rolled from frame 1: a uniform field gives the same motion
     rc = main(["advect", str(tmp_path / "cache"), "--keyframe", str(key), "--camera", CAM_SPEC,
                "--window", "on", "--window-from", "1", "--out", str(tmp_path / "w.npz")])
     assert rc == 0, capsys.readouterr().err
-    np.testing.assert_allclose(load_result(tmp_path / "w.npz").xyz_ws[:, :4], res.xyz_ws[:, :4], atol=1e-9)
+    np.testing.assert_allclose(load_result(tmp_path / "w.npz").xyz_ws[:, :n_on], res.xyz_ws[:, :n_on], atol=1e-9)
+    # control points only (version-1 behaviour), from the command line
+    rc = main(["advect", str(tmp_path / "cache"), "--keyframe", str(key), "--camera", CAM_SPEC,
+               "--samples", "control", "--out", str(tmp_path / "c.npz")])
+    assert rc == 0 and "advected 2 strokes (8 control points)" in capsys.readouterr().out
+    ctl = load_result(tmp_path / "c.npz")
+    assert ctl.curves is None and ctl.sample_params is None and ctl.refit["samples"] == "control"
+    np.testing.assert_allclose(ctl.xyz_ws[:, :4], on.points[None] + move, atol=1e-6)
+    rc = main(["advect", str(tmp_path / "cache"), "--keyframe", str(key), "--camera", CAM_SPEC,
+               "--smoothing", "-1", "--out", str(tmp_path / "c.npz")])
+    assert rc == 1 and "smoothing must be a number >= 0" in capsys.readouterr().err
     capsys.readouterr()
     rc = main(["render", str(out), "--out", str(tmp_path / "frames"), "--formats", "png,usd", "--quiet", "--occlude"])
     assert rc == 0, capsys.readouterr().err

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from vdbflow.errors import StrokeError
-from vdbflow.refit import CurveTrack, _insert_knot, blend_curves, refit_stroke, sample_params
+from vdbflow.draw.refit import CurveTrack, _insert_knot, blend_curves, refit_stroke, sample_params
 from vdbflow.strokes import Stroke, Stroke2D, bezier_nurbs, circle_nurbs, cubic_piece, line_piece
 
 

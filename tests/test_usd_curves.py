@@ -60,6 +60,32 @@ def test_layer_validates(tmp_path):
     np.testing.assert_allclose(np.array(computed), np.array(ring.GetExtentAttr().Get(1.0)), atol=1e-5)
 
 
+def test_varying_control_point_counts_stay_valid(tmp_path):
+    from vdbflow.draw.refit import _insert_knot
+
+    _, tail = strokes()
+    frames = []
+    cur = tail
+    for t in range(1, 4):
+        frames.append((t / 24.0, [cur.with_points(cur.points + [t, 0, 0])]))
+        h = np.c_[cur.points * cur.weights[:, None], cur.weights]
+        kn, h = _insert_knot(cur.knots, cur.degree, h, 0.5 * (cur.domain[0] + cur.domain[1]) + 0.01 * t)
+        cur = cur.replace(points=h[:, :3] / h[:, 3:], weights=h[:, 3], knots=kn)
+    path = tmp_path / "grow.usda"
+    write_usd_curves(path, frames, fps=24)
+    stage = Usd.Stage.Open(str(path))
+    c = UsdGeom.NurbsCurves(stage.GetPrimAtPath("/Strokes/tail"))
+    assert c.GetCurveVertexCountsAttr().GetTimeSamples() == [1.0, 2.0, 3.0]
+    for code, (_, (s,)) in zip((1.0, 2.0, 3.0), frames):
+        n = c.GetCurveVertexCountsAttr().Get(code)[0]
+        knots = np.array(c.GetKnotsAttr().Get(code))
+        assert n == s.count == len(c.GetPointsAttr().Get(code)) == len(c.GetPointWeightsAttr().Get(code))
+        assert len(knots) == n + c.GetOrderAttr().Get()[0]  # the NurbsCurves rule, at every time code
+        np.testing.assert_array_equal(knots, s.knots)
+        np.testing.assert_allclose(np.array(c.GetPointsAttr().Get(code)), s.points, atol=1e-6)
+    assert [f[1][0].count for f in frames] == [4, 5, 6]
+
+
 def test_mismatched_frames_and_bad_names(tmp_path):
     a, b = strokes()
     with pytest.raises(RenderError, match="do not match"):

@@ -279,15 +279,16 @@ def _run_demo(out, *, settings, keyframe, quiet, verbose, client) -> dict:
     # 3. advect
     import vdbflow
     from ..adapters.usd.camera import read_usd_camera
+    from ..draw.refit import DEFAULTS as REFIT_DEFAULTS
     from ..io.manifest import read_manifest
-    from .result import load_result, save_result
+    from .result import RESULT_VERSION, load_result, save_result
 
     man = read_manifest(cache)
     result_path = out / "result.npz"
     with log.stage("advect") as rec:
         stamp = _Stamp(out / ".advect.stamp.json")
         d = _digest("advect", (cache / "motion.json").read_bytes(), key.read_bytes(), st.window_max_age,
-                    st.preroll, st.inset_voxels, st.frame)
+                    st.preroll, st.inset_voxels, st.frame, RESULT_VERSION, sorted(REFIT_DEFAULTS.items()))
         if stamp.matches(d, result_path):
             res = load_result(result_path)
             rec.note = "reused"
@@ -300,7 +301,8 @@ def _run_demo(out, *, settings, keyframe, quiet, verbose, client) -> dict:
             save_result(result_path, res)
             stamp.write(d)
         n = res.xyz_ws.shape[1]
-        say(f"advect    {len(res.strokes)} strokes, {n} control points over {len(res.times)} substeps "
+        what = "control points" if res.sample_params is None else "samples"
+        say(f"advect    {len(res.strokes)} strokes, {n} {what} over {len(res.times)} substeps "
             f"-> {result_path}{' [reused]' if rec.note else ''}")
     with log.stage("metrics"):
         # Each labelled result is measured and shown side by side in the report. Issue 11 part 1 (advection

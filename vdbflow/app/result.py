@@ -3,18 +3,23 @@
 This module owns
 
 * :class:`AdvectResult` -- the key-frame strokes lifted into 3D, the
-  trajectories of all their control points, and the camera;
+  trajectories of the points carried for them (dense samples along each
+  stroke, or its control points), the strokes' refit curves at every
+  sample, and the camera;
 * :func:`advect_keyframe` -- key frame + motion cache + camera -> result
-  (lift at the key frame, advect forward to the last frame and backward to
-  the first with the advection engine);
+  (lift at the key frame, sample the lifted curves, advect forward to the
+  last frame and backward to the first with the advection engine, refit the
+  curves with :mod:`vdbflow.draw.refit`);
 * :func:`save_result` / :func:`load_result` -- the documented ``.npz`` file
-  (schema ``vdbflow.result`` version 1, see ``docs/strokes.md``), plain
-  arrays only, readable with ``numpy.load(path, allow_pickle=False)``.
+  (schema ``vdbflow.result`` version 2, version 1 still read; see
+  ``docs/strokes.md``), plain arrays only, readable with
+  ``numpy.load(path, allow_pickle=False)``.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 import os
 from dataclasses import dataclass
@@ -24,11 +29,13 @@ import numpy as np
 from ..core.camera import CameraTrack
 from ..core.errors import SequenceError, StrokeError
 from ..core.strokes import Stroke, StrokeStyle
+from ..draw.refit import DEFAULTS as REFIT_DEFAULTS
+from ..draw.refit import CurveTrack
 
 __all__ = ["AdvectResult", "advect_keyframe", "save_result", "load_result", "RESULT_SCHEMA", "RESULT_VERSION"]
 
 RESULT_SCHEMA = "vdbflow.result"
-RESULT_VERSION = 1
+RESULT_VERSION = 2
 
 
 @dataclass(frozen=True, eq=False)
@@ -42,8 +49,10 @@ class AdvectResult:
     times : ndarray of shape (S,)
         Seconds, increasing.
     xyz_ws : ndarray of shape (S, N, 3)
-        Control point positions; ``N`` is the total control point count, the
-        strokes' points concatenated in order.
+        Positions of the carried points, the strokes' points concatenated in
+        order: their dense samples (``sample_counts`` per stroke, at the
+        material parameters ``sample_params``), or, when ``sample_params`` is
+        None, their control points (``N`` = the total control point count).
     inside : ndarray of shape (S, N) bool
         Whether each point saw an active voxel at that time.
     camera : CameraTrack
@@ -58,6 +67,16 @@ class AdvectResult:
     key_gap : (float, float) or None
         Two-key results: the largest distance between key A advected forward
         and key B advected backward (world units) and its time; not saved.
+    sample_params : ndarray of shape (N,) or None
+        Each sample's parameter on its stroke (None: the points are control points).
+    sample_counts : ndarray of shape (M,) or None
+        Samples per stroke.
+    curves : CurveTrack or None
+        The strokes' refit curves at every sample (:mod:`vdbflow.draw.refit`); None:
+        the curves are the key strokes with the carried control points.
+    refit : dict
+        The settings the curves were made with (``samples``, ``sample_spacing_px``,
+        ``smoothing``, ``coherence``, ``dynamic_points``, ...).
     """
 
     strokes: tuple
@@ -71,9 +90,31 @@ class AdvectResult:
     space: str = "world"
     cache: str = ""
     key_gap: tuple | None = None
+    sample_params: np.ndarray | None = None
+    sample_counts: np.ndarray | None = None
+    curves: CurveTrack | None = None
+    refit: dict = dataclasses.field(default_factory=dict)
 
     def __post_init__(self) -> None:
         n = sum(s.count for s in self.strokes)
+        if self.sample_params is not None:
+            sp = np.asarray(self.sample_params, dtype=np.float64).reshape(-1)
+            sc = np.asarray(self.sample_counts, dtype=np.int64).reshape(-1)
+            if sc.shape != (len(self.strokes),) or np.any(sc < 2) or sc.sum() != len(sp):
+                raise SequenceError(f"{len(sp)} sample parameters do not match the sample counts {sc.tolist()} "
+                                    f"of {len(self.strokes)} strokes")
+            for k, v in (("sample_params", sp), ("sample_counts", sc)):
+                v.setflags(write=False)
+                object.__setattr__(self, k, v)
+            n = len(sp)
+        if self.curves is not None:
+            c = self.curves
+            if c.shape != (len(np.reshape(self.times, -1)), len(self.strokes)) \
+                    or c.degrees.tolist() != [s.degree for s in self.strokes]:
+                raise SequenceError(f"the refit curves are {c.shape[0]} times x {c.shape[1]} strokes of degrees "
+                                    f"{c.degrees.tolist()}, the result has {len(np.reshape(self.times, -1))} x "
+                                    f"{len(self.strokes)} of {[s.degree for s in self.strokes]}")
+        object.__setattr__(self, "refit", dict(self.refit))
         t = np.asarray(self.times, dtype=np.float64).reshape(-1)
         x = np.asarray(self.xyz_ws, dtype=np.float64)
         ins = np.asarray(self.inside, dtype=bool)
@@ -95,7 +136,9 @@ class AdvectResult:
         return self.times * self.fps
 
     def strokes_at(self, i: int) -> list[Stroke]:
-        """The strokes at sample ``i``."""
+        """The strokes at sample ``i``: the refit curves, else the key strokes on the carried control points."""
+        if self.curves is not None:
+            return self.curves.strokes_at(i, self.strokes)
         from ..draw.render import strokes_over_time
 
         return strokes_over_time(self.strokes, self.xyz_ws[i:i + 1])[0]
@@ -149,7 +192,10 @@ def advect_keyframe(cache, keyframe, camera=None, *, key_frame: float | None = N
                     time_interpolation: str = "linear", inset_voxels: float = 0.0, key_b=None,
                     key_b_frame: float | None = None, blend: str = "smoothstep",
                     perspective_widths: bool = False, window_from: float | None = None, frame="camera",
-                    outside: str | None = None, advect=None) -> AdvectResult:
+                    outside: str | None = None, advect=None,
+                    samples: str = "dense", sample_spacing_px: float = REFIT_DEFAULTS["sample_spacing_px"],
+                    smoothing: float = REFIT_DEFAULTS["smoothing"], coherence: float = REFIT_DEFAULTS["coherence"],
+                    dynamic_points: bool = REFIT_DEFAULTS["dynamic_points"]) -> AdvectResult:
     """Lift a key frame's strokes and carry them through a motion cache.
 
     Parameters
@@ -203,6 +249,17 @@ def advect_keyframe(cache, keyframe, camera=None, *, key_frame: float | None = N
         signature (default: that function, in this process).
         :mod:`vdbflow.app.distributed` passes one that runs point chunks as
         Dask tasks (one key only; two keys advect in this process).
+    samples : {"dense", "control"}
+        ``dense``: carry each stroke as samples along its lifted curve (about one
+        per ``sample_spacing_px`` of key-frame length, at least 4 per control
+        point) and refit its NURBS curve at every output sample
+        (:func:`vdbflow.draw.refit.refit_stroke`); ``control``: carry only the
+        control points (version-1 behaviour).
+    sample_spacing_px : float
+        Key-frame pixels between samples.
+    smoothing, coherence, dynamic_points
+        The refit's settings (see :func:`vdbflow.draw.refit.refit_stroke`; 0 turns
+        smoothing or coherence off).
 
     Returns
     -------
@@ -228,12 +285,13 @@ def advect_keyframe(cache, keyframe, camera=None, *, key_frame: float | None = N
     kf = as_keyframe(keyframe)
     space = man.extra.get("space", "world") if isinstance(man.extra, dict) else "world"
     fr = advection_frame(frame, camera, space)
+    settings = _refit_settings(samples, sample_spacing_px, smoothing, coherence, dynamic_points)
     if key_b is not None:
         return _advect_two_keys(man, kf, as_keyframe(key_b), camera, key_frame, key_b_frame, order=order,
                                 steps_per_substep=steps_per_substep, window=window, method=method, depth=depth,
                                 fallback_depth=fallback_depth, time_interpolation=time_interpolation,
                                 inset_voxels=inset_voxels, blend=blend, perspective_widths=perspective_widths,
-                                frame=fr, outside=outside)
+                                frame=fr, outside=outside, settings=settings)
     fps = man.fps
     f0, f1 = (man.frames[0], man.frames[1] + (man.substeps - 1) / man.substeps) if frames is None else frames
     kfr = key_frame if key_frame is not None else (kf.frame if kf.frame is not None else man.frames[0])
@@ -270,7 +328,7 @@ def advect_keyframe(cache, keyframe, camera=None, *, key_frame: float | None = N
     lifted = lift_strokes(strokes2d, camera, t_key, field=field, depth=depth, fallback_depth=fallback_depth,
                           inset=float(inset_voxels) * man.voxel_size,
                           perspective_widths=perspective_widths and space != "pixels")
-    xyz0 = np.concatenate([s.points for s in lifted])
+    xyz0, params, counts = _carried_points(kf.strokes, lifted, settings)
 
     import vdbflow
 
@@ -298,8 +356,62 @@ def advect_keyframe(cache, keyframe, camera=None, *, key_frame: float | None = N
         track = camera
     else:
         track = CameraTrack([t_key], (camera,))
-    return AdvectResult(tuple(lifted), times, np.concatenate(parts_x), np.concatenate(parts_in), track,
-                        fps, t_key, image_size, space, str(man.cache_dir))
+    xyz = np.concatenate(parts_x)
+    curves = None if params is None else _refit_curves(lifted, params, counts, xyz, len(times) - len(parts_t[-1]),
+                                                       times * fps, settings)
+    return AdvectResult(tuple(lifted), times, xyz, np.concatenate(parts_in), track,
+                        fps, t_key, image_size, space, str(man.cache_dir), sample_params=params,
+                        sample_counts=counts, curves=curves, refit=settings)
+
+
+def _refit_settings(samples, spacing, smoothing, coherence, dynamic_points) -> dict:
+    if samples not in ("dense", "control"):
+        raise StrokeError(f"samples must be 'dense' or 'control', got {samples!r}")
+    out = {"samples": samples}
+    for name, v, lo in (("sample_spacing_px", spacing, 0.0), ("smoothing", smoothing, None),
+                        ("coherence", coherence, None)):
+        try:
+            f = float(v)
+        except (TypeError, ValueError):
+            f = math.nan
+        if not math.isfinite(f) or f < 0 or (lo is not None and f <= lo):
+            raise StrokeError(f"{name} must be a number {'> 0' if lo is not None else '>= 0'}, got {v!r}")
+        out[name] = f
+    out["dynamic_points"] = bool(dynamic_points)
+    out["max_points_factor"] = REFIT_DEFAULTS["max_points_factor"]
+    out["stretch_split"] = REFIT_DEFAULTS["stretch_split"]
+    return out
+
+
+def _carried_points(strokes2d, lifted, settings):
+    """The points advected for the lifted strokes: ``(xyz (N, 3), params (N,) or None, counts (M,) or None)``.
+
+    Dense samples are placed on the key drawing (key-frame pixels) and evaluated on
+    the lifted curves at the same parameters, so they start exactly on the key curve.
+    """
+    if settings["samples"] == "control":
+        return np.concatenate([s.points for s in lifted]), None, None
+    from ..draw.refit import sample_params
+
+    us = [sample_params(s2, settings["sample_spacing_px"]) for s2 in strokes2d]
+    xyz = np.concatenate([s.evaluate(u) for s, u in zip(lifted, us)])
+    return xyz, np.concatenate(us), np.array([len(u) for u in us], np.int64)
+
+
+def _refit_one(strokes, params, counts, xyz, key_index, frames, settings) -> list:
+    """Per stroke, its refit curves at every sample (stepping outward from ``key_index``)."""
+    from ..draw.refit import refit_stroke
+
+    cuts = np.concatenate([[0], np.cumsum(counts)])
+    kw = {k: settings[k] for k in ("smoothing", "coherence", "dynamic_points", "max_points_factor",
+                                   "stretch_split")}
+    return [refit_stroke(s, params[cuts[m]:cuts[m + 1]], xyz[:, cuts[m]:cuts[m + 1]], key_index, frames=frames, **kw)
+            for m, s in enumerate(strokes)]
+
+
+def _refit_curves(strokes, params, counts, xyz, key_index, frames, settings) -> CurveTrack:
+    return CurveTrack.from_curves(_refit_one(strokes, params, counts, xyz, key_index, frames, settings),
+                                  [s.degree for s in strokes])
 
 
 def advection_frame(frame, camera, space: str = "world"):
@@ -320,7 +432,7 @@ def advection_frame(frame, camera, space: str = "world"):
 
 def _advect_two_keys(man, ka, kb, camera, fa, fb, *, order, steps_per_substep, window, method, depth,
                      fallback_depth, time_interpolation, inset_voxels, blend,
-                     perspective_widths=False, frame=None, outside=None) -> AdvectResult:
+                     perspective_widths=False, frame=None, outside=None, settings=None) -> AdvectResult:
     from ..draw.lift import lift_strokes
     from ..io.vdb import read_grid
 
@@ -357,15 +469,27 @@ def _advect_two_keys(man, ka, kb, camera, fa, fb, *, order, steps_per_substep, w
     import vdbflow
 
     seq = vdbflow.MotionSequence.open(man.cache_dir)
-    ib = vdbflow.inbetween(seq, np.concatenate([s.points for s in la]), np.concatenate([s.points for s in lb]),
-                           t_a=t_a, t_b=t_b, order=order, steps_per_substep=steps_per_substep,
+    settings = settings or _refit_settings("control", 1.0, 0.0, 0.0, False)
+    xa, params, counts = _carried_points(a_s, la, settings)
+    xb, _, _ = _carried_points(a_s, lb, settings)  # key A's parameters: the same material on both keys
+    ib = vdbflow.inbetween(seq, xa, xb, t_a=t_a, t_b=t_b, order=order, steps_per_substep=steps_per_substep,
                            time_interpolation=time_interpolation, window=window, method=method, weight=blend,
                            frame=frame, outside=outside)
     inside = np.asarray(ib.forward.inside) | np.asarray(ib.backward.inside)
     track = camera if hasattr(camera, "times") else CameraTrack([t_a], (camera,))
+    curves = None
+    if params is not None:
+        from ..draw.refit import blend_curves
+
+        times = np.asarray(ib.times)
+        fwd = _refit_one(la, params, counts, np.asarray(ib.forward.xyz_ws), 0, times * fps, settings)
+        bwd = _refit_one(lb, params, counts, np.asarray(ib.backward.xyz_ws), len(times) - 1, times * fps, settings)
+        curves = CurveTrack.from_curves([blend_curves(f, b, ib.weights, s.degree) for f, b, s in zip(fwd, bwd, la)],
+                                        [s.degree for s in la])
     return AdvectResult(tuple(la), np.asarray(ib.times), np.asarray(ib.xyz_ws), inside, track, fps, t_a,
                         (ka.width, ka.height), "world", str(man.cache_dir),
-                        (float(ib.max_gap), float(ib.max_gap_time)))
+                        (float(ib.max_gap), float(ib.max_gap_time)), sample_params=params, sample_counts=counts,
+                        curves=curves, refit=settings)
 
 
 # -- the file ----------------------------------------------------------------------------------
@@ -408,7 +532,14 @@ def save_result(path, result: AdvectResult) -> None:
         "camera_lens": cam["lens"],
         "camera_projection": np.array(cam["projection"]),
         "cache": np.array(result.cache),
+        "refit_settings": np.array(json.dumps(result.refit, sort_keys=True)),
     }
+    if result.sample_params is not None:
+        arrays["sample_params"] = result.sample_params
+        arrays["sample_counts"] = result.sample_counts
+    c = result.curves
+    if c is not None:
+        arrays.update(curve_counts=c.counts, curve_points=c.points, curve_weights=c.weights, curve_knots=c.knots)
     root, _ = os.path.splitext(p)
     tmp = f"{root}.tmp{os.getpid()}.npz"
     try:
@@ -470,13 +601,52 @@ def load_result(path) -> AdvectResult:
                                   closed=bool(d["stroke_closed"][i]), style=st, name=str(d["stroke_names"][i])))
         cam = CameraTrack.from_arrays(d["camera_times"], d["camera_matrices"], d["camera_lens"],
                                       str(d["camera_projection"]))
+        extra = _load_v2(p, d, degrees) if ver >= 2 else {}
         return AdvectResult(tuple(strokes), d["times"], d["xyz_ws"], d["inside"], cam, float(d["fps"]),
                             float(d["key_time"]), tuple(float(x) for x in d["image_size"]), str(d["space"]),
-                            str(d["cache"]) if "cache" in d else "")
-    except (StrokeError, SequenceError):
-        raise
+                            str(d["cache"]) if "cache" in d else "", **extra)
+    except (StrokeError, SequenceError) as exc:
+        if str(exc).startswith(p):
+            raise
+        raise type(exc)(f"{p}: {exc}") from None
     except Exception as exc:
         from ..core.errors import VdbflowError
         if isinstance(exc, VdbflowError):
             raise SequenceError(f"{p}: {exc}") from None
         raise SequenceError(f"{p}: inconsistent result arrays ({type(exc).__name__}: {exc})") from None
+
+
+def _load_v2(p, d, degrees) -> dict:
+    """Version 2's arrays: samples, refit curves and settings (each optional)."""
+    out: dict = {}
+    try:
+        settings = json.loads(str(d.get("refit_settings", "{}")))
+    except ValueError as exc:
+        raise SequenceError(f"{p}: refit_settings is not JSON ({exc})") from None
+    if not isinstance(settings, dict):
+        raise SequenceError(f"{p}: refit_settings must be a JSON object")
+    out["refit"] = settings
+    if ("sample_params" in d) != ("sample_counts" in d):
+        raise SequenceError(f"{p}: sample_params and sample_counts come together")
+    if "sample_params" in d:
+        out["sample_params"] = d["sample_params"].astype(np.float64)
+        out["sample_counts"] = d["sample_counts"].astype(np.int64)
+    names = ("curve_counts", "curve_points", "curve_weights", "curve_knots")
+    have = [k for k in names if k in d]
+    if have and len(have) != len(names):
+        raise SequenceError(f"{p}: refit curves need all of {list(names)}, found {have}")
+    if have:
+        try:
+            c = CurveTrack(d["curve_counts"].astype(np.int64), degrees, d["curve_points"], d["curve_weights"],
+                           d["curve_knots"])
+        except StrokeError as exc:
+            raise SequenceError(f"{p}: {exc}") from None
+        first = c._ko[:-1]
+        steps = np.diff(c.knots)
+        steps[first[1:] - 1] = 0.0  # the step from one curve's last knot to the next curve's first
+        if not (np.all(np.isfinite(c.points)) and np.all(np.isfinite(c.knots)) and np.all(np.isfinite(c.weights))
+                and np.all(c.weights > 0) and np.all(steps >= 0)):
+            raise SequenceError(f"{p}: the refit curves hold non-finite values, non-positive weights or "
+                                "decreasing knots")
+        out["curves"] = c
+    return out

@@ -7,7 +7,11 @@ This module owns writing one ``NurbsCurves`` prim per stroke under
 ``widths`` (one constant value in world units: the stroke's pixel width at
 the first frame, converted at its mean depth through the camera), and the
 ``displayColor`` / ``displayOpacity`` primvars (constant), ``extent``
-per time sample.  The stage's ``timeCodesPerSecond`` and
+per time sample.  A stroke whose curve changes its control point count or
+knots over time (a refit with dynamic control points) gets
+``curveVertexCounts``, ``knots``, ``pointWeights`` and ``ranges``
+time-sampled too, at every time code, so each time code is a valid curve on
+its own (USD holds rather than interpolates arrays whose sizes differ).  The stage's ``timeCodesPerSecond`` and
 ``framesPerSecond`` are the clip's fps; the up axis is Y.
 
 ``pxr`` is imported lazily (:class:`DependencyError` when missing).  The
@@ -58,8 +62,8 @@ def write_usd_curves(path, frames, *, fps: float = 24.0, camera=None, image_widt
     path : path
         ``.usda`` / ``.usdc`` / ``.usd``.
     frames : sequence of (time, list of Stroke)
-        Times in seconds; every list has the same strokes (names, counts,
-        knots) in the same order -- only the points change.
+        Times in seconds; every list has the same strokes (names, degrees) in
+        the same order; points, and with them counts, knots and weights, may change.
     fps : float
         Time codes per second.
     camera : Camera, CameraTrack or None
@@ -79,7 +83,7 @@ def write_usd_curves(path, frames, *, fps: float = 24.0, camera=None, image_widt
         raise RenderError("no frames to write as USD curves")
     first_t, first = frames[0]
     for t, strokes in frames:
-        if len(strokes) != len(first) or any(a.name != b.name or a.count != b.count
+        if len(strokes) != len(first) or any(a.name != b.name or a.degree != b.degree
                                              for a, b in zip(strokes, first)):
             raise RenderError(f"the strokes at time {t} do not match those at time {first_t}")
     if velocities and len(frames) < 2:
@@ -111,11 +115,20 @@ def write_usd_curves(path, frames, *, fps: float = 24.0, camera=None, image_widt
                 name += "_"
             used.add(name)
             curve = UsdGeom.NurbsCurves.Define(stage, f"{root}/{name}")
-            curve.CreateCurveVertexCountsAttr(Vt.IntArray([s.count]))
             curve.CreateOrderAttr(Vt.IntArray([s.order]))
-            curve.CreateKnotsAttr(Vt.DoubleArray(s.knots.tolist()))
-            curve.CreatePointWeightsAttr(Vt.DoubleArray(s.weights.tolist()))
-            curve.CreateRangesAttr(Vt.Vec2dArray([Gf.Vec2d(*s.domain)]))
+            varying = any(f[1][i].count != s.count or not np.array_equal(f[1][i].knots, s.knots)
+                          or not np.array_equal(f[1][i].weights, s.weights) for f in frames)
+            topo = (curve.CreateCurveVertexCountsAttr(), curve.CreateKnotsAttr(), curve.CreatePointWeightsAttr(),
+                    curve.CreateRangesAttr())
+            for code, (_, strokes) in (zip(codes, frames) if varying else [(None, frames[0])]):
+                c = strokes[i]
+                vals = (Vt.IntArray([c.count]), Vt.DoubleArray(c.knots.tolist()), Vt.DoubleArray(c.weights.tolist()),
+                        Vt.Vec2dArray([Gf.Vec2d(*c.domain)]))
+                for attr, v in zip(topo, vals):
+                    if code is None:
+                        attr.Set(v)
+                    else:
+                        attr.Set(v, code)
             w = world_width(s, cam0, image_width) if cam0 is not None else s.style.width
             curve.CreateWidthsAttr(Vt.FloatArray([float(w)]))
             curve.SetWidthsInterpolation(UsdGeom.Tokens.constant)

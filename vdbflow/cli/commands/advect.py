@@ -6,7 +6,7 @@ import argparse
 
 from . import FRAMES_HELP, add_dask, add_progress, frames, progress_of
 
-HELP = "lift a key-frame drawing into 3D and carry its control points through a motion cache"
+HELP = "lift a key-frame drawing into 3D and carry its strokes through a motion cache"
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -50,6 +50,21 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--inset", type=float, default=0.0, metavar="VOXELS",
                    help="lift points this many voxels past the field's first active voxel, toward the surface "
                         "(default 0)")
+    from ...draw.refit import DEFAULTS
+
+    p.add_argument("--samples", choices=("dense", "control"), default="dense",
+                   help="carry each stroke as dense samples along its curve and refit the curve at every sample "
+                        "(dense, default), or carry only its control points (control)")
+    p.add_argument("--sample-spacing", type=float, default=DEFAULTS["sample_spacing_px"], metavar="PX",
+                   help=f"key-frame pixels between dense samples (default {DEFAULTS['sample_spacing_px']:g})")
+    p.add_argument("--smoothing", type=float, default=DEFAULTS["smoothing"], metavar="L",
+                   help="refit smoothness weight, scale-free; 0 = off "
+                        f"(default {DEFAULTS['smoothing']:g})")
+    p.add_argument("--coherence", type=float, default=DEFAULTS["coherence"], metavar="C",
+                   help="pull of the refit toward the previous frame's shape moved by the samples' mean motion, "
+                        f"per frame; 0 = off (default {DEFAULTS['coherence']:g})")
+    p.add_argument("--dynamic-points", action=argparse.BooleanOptionalAction, default=DEFAULTS["dynamic_points"],
+                   help="add control points where a stroke has stretched (default on)")
     add_progress(p)
     add_dask(p)
 
@@ -161,11 +176,14 @@ def run(args) -> int:
                           key_b_frame=args.key_frame_b, blend=args.blend,
                           perspective_widths=args.perspective_widths, window_from=args.window_from,
                           frame=frame, outside=args.outside,
-                          workers=args.workers, scheduler=args.scheduler, progress=progress_of(args))
+                          workers=args.workers, scheduler=args.scheduler, progress=progress_of(args),
+                          samples=args.samples, sample_spacing_px=args.sample_spacing, smoothing=args.smoothing,
+                          coherence=args.coherence, dynamic_points=args.dynamic_points)
     save_result(args.out, res)
     n = res.xyz_ws.shape[1]
+    what = "control points" if res.sample_params is None else "samples"
     inside = float(res.inside.mean()) if res.inside.size else 0.0
-    print(f"advected {len(res.strokes)} strokes ({n} control points) over {len(res.times)} samples, "
+    print(f"advected {len(res.strokes)} strokes ({n} {what}) over {len(res.times)} samples, "
           f"frames {res.frames[0]:g}..{res.frames[-1]:g}; {inside:.0%} of point-samples inside the field; "
           f"wrote {args.out}")
     gap = res.key_gap

@@ -49,7 +49,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .errors import StrokeError
+from ..core.errors import StrokeError
 
 __all__ = ["sample_params", "refit_stroke", "blend_curves", "CurveTrack", "Curve", "DEFAULTS",
            "MAX_SAMPLES_PER_STROKE"]
