@@ -17,9 +17,13 @@ This module owns
 The fit at output sample ``j`` with control points ``P`` (the key's weights
 and knots, refined by knot insertion) minimises
 
-``E = |B P - X|^2_a + mu_j |B (P - P_coh)|^2_a + lam |D2 (P - P_s)|^2 / (K - 2)``
+``E = |B P - X|^2_a + mu_j |B (P - P_coh)|^2_a + lam g |D2 (P - P_s)|^2 / 16``
 
-* ``|.|^2_a`` is the sample-weighted mean over the samples, ``B`` the rational
+* ``|.|^2_a`` is the sample-weighted mean over the samples, ``g`` the mean
+  weight the data terms give one control point (trace of their normal matrix
+  / K), so ``lam`` is scale-free: ``lam = 1`` penalises a zigzag of alternate
+  control points about as much as the data hold it, while a bend over 8 control
+  points feels 2 % of that.  ``B`` the rational
   basis at the samples' (fixed, material) parameters, ``X`` the samples now;
 * ``P_coh`` is the previous output's curve moved by the samples' mean motion
   since then (so a stroke moving as a whole is followed without lag);
@@ -201,6 +205,7 @@ class _Fitter:
         self.ref_len = _span_lengths(key_xyz, self.um, self.breaks)[0]
 
     def _rebuild(self):
+        self._op = None
         k = len(self.weights)
         self.B = _basis(self.knots, self.p, k, self.weights, self.u)
         self.D = _second_differences(self.knots, self.p, k)
@@ -244,32 +249,45 @@ class _Fitter:
         self._rebuild()
         return cols[:, 3:6] / self.weights[:, None]
 
+    def _operator(self, mu, a):
+        """``(F (K, n), R (K, K))`` with the fit ``P = F @ target + R @ P_s``; cached while the knots,
+        the coherence weight and the sample weights stay the same."""
+        c = self._op
+        if c is not None and abs(c[0] - mu) <= 1e-9 * (1.0 + mu) and np.array_equal(c[1], a):
+            return c[2], c[3]
+        B = self.B
+        scale = 1.0 + mu
+        ba = (B * a[:, None]).T
+        g = ba @ B
+        k = len(g)
+        ref = np.zeros((k, k))
+        if self.lam > 0 and len(self.D):
+            # scale-free: relative to the data's mean weight per control point, and to the
+            # penalty's largest gain (16, a zigzag of alternate control points)
+            ref = self.D.T @ self.D * (self.lam * float(np.trace(g)) / (16.0 * k))
+        ridge = 1e-10 * max(float(np.trace(g)) / k, 1e-300)
+        ref = ref + ridge * np.eye(k)
+        m = scale * g + ref
+        if self.J is not None:
+            w = self.J @ np.linalg.solve(self.J.T @ m @ self.J, self.J.T)
+        else:
+            w = np.linalg.inv(m)
+        f, r = scale * (w @ ba), w @ ref
+        self._op = (mu, a.copy(), f, r)
+        return f, r
+
     def fit(self, xyz, prev_xyz, prev_pts, mu, sample_w):
         """Control points fitted to samples ``xyz`` (n, 3)."""
         a = sample_w / sample_w.sum()
-        B = self.B
-        target = xyz.copy()
         if mu > 0:
             move = a @ (xyz - prev_xyz)
-            target = (xyz + mu * (B @ (prev_pts + move))) / (1.0 + mu)
-            scale = 1.0 + mu
+            target = (xyz + mu * (self.B @ (prev_pts + move))) / (1.0 + mu)
         else:
-            scale = 1.0
+            target = xyz
         r, t = _rigid(self.key_xyz, xyz, a)
         ps = self.key_pts @ r.T + t
-        M = scale * (B.T @ (B * a[:, None]))
-        rhs = scale * (B.T @ (target * a[:, None]))
-        if self.lam > 0 and len(self.D):
-            dd = self.D.T @ self.D * (self.lam / len(self.D))
-            M = M + dd
-            rhs = rhs + dd @ ps
-        ridge = 1e-10 * max(float(np.trace(M)) / len(M), 1e-300)
-        M = M + ridge * np.eye(len(M))
-        rhs = rhs + ridge * ps
-        if self.J is not None:
-            q = np.linalg.solve(self.J.T @ M @ self.J, self.J.T @ rhs)
-            return self.J @ q
-        return np.linalg.solve(M, rhs)
+        f, rr = self._operator(mu, a)
+        return f @ target + rr @ ps
 
 
 def refit_stroke(key, u, xyz, key_index: int, *, frames=None, smoothing: float = DEFAULTS["smoothing"],
