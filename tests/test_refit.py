@@ -125,7 +125,7 @@ def test_dynamic_points_are_added_where_the_stroke_stretched():
         out[right, 1] = 3.0 * np.sin(out[right, 0] / 6.0) * (j > 0)
         return out
 
-    u, xyz, curves = run(key, stretch, s_count=6, smoothing=0.1, coherence=0.0, dynamic_points=True)
+    u, xyz, curves = run(key, stretch, s_count=6, smoothing=0.0, coherence=0.0, dynamic_points=True)
     counts = [len(c[0]) for c in curves]
     assert counts[0] == key.count
     assert all(b >= a for a, b in zip(counts, counts[1:]))  # never removed
@@ -134,7 +134,7 @@ def test_dynamic_points_are_added_where_the_stroke_stretched():
     new = sorted(set(np.round(knots, 9)) - set(np.round(key.knots, 9)))
     u_mid = u[np.argmin(np.abs(xyz[0][:, 0] - 35))]
     assert new and min(new) > u_mid - 0.1  # only the stretched half gains knots
-    fixed = refit_stroke(key, u, xyz, 0, smoothing=0.1, coherence=0.0, dynamic_points=False)
+    fixed = refit_stroke(key, u, xyz, 0, smoothing=0.0, coherence=0.0, dynamic_points=False)
     assert all(len(c[0]) == key.count for c in fixed)
     err = lambda cs: np.abs(np.concatenate([(Stroke(p, weights=w, knots=k, degree=3).evaluate(u) - x)
                                             for (p, w, k), x in zip(cs, xyz)])).max()

@@ -20,17 +20,20 @@ and knots, refined by knot insertion) minimises
 ``E = |B P - X|^2_a + mu_j |B (P - P_coh)|^2_a + lam g |D2 (P - P_s)|^2 / 16``
 
 * ``|.|^2_a`` is the sample-weighted mean over the samples, ``g`` the mean
-  weight the data terms give one control point (trace of their normal matrix
-  / K), so ``lam`` is scale-free: ``lam = 1`` penalises a zigzag of alternate
-  control points about as much as the data hold it, while a bend over 8 control
-  points feels 2 % of that.  ``B`` the rational
+  weight the data give one of the key's control points (trace of the normal
+  matrix / K on the key's knots), and ``lam`` is set from ``smoothing`` (scale-free): a wavelength, as a
+  fraction of the stroke's material length, at which a departure from the
+  drawn shape is damped to about half; shorter ones (zigzags) much more,
+  longer ones (the stroke bending as a whole) hardly.  ``B`` the rational
   basis at the samples' (fixed, material) parameters, ``X`` the samples now;
 * ``P_coh`` is the previous output's curve moved by the samples' mean motion
   since then (so a stroke moving as a whole is followed without lag);
   ``mu_j`` comes from ``coherence`` per frame (see :func:`refit_stroke`);
-* ``D2`` are second differences of the control points (divided differences over
-  their Greville abscissae, each scaled by its local spacing squared, so
-  ``[1, -2, 1]`` where knots are even and the same at every scale), and ``P_s`` the key's
+* ``D2`` are second differences of the control points: divided differences
+  over their Greville abscissae in units of the key's control spacing, so
+  ``[1, -2, 1]`` on the key's even knots, and weighted so that inserted knots
+  leave the measure of a smooth bend unchanged: the smoothness is a prior on
+  the stroke's deformation along its material, whatever its control points. ``P_s`` is the key's
   control points moved by the best rigid motion of the key samples onto the
   samples now: the smoothness acts on how the stroke *departs* from the drawn
   shape, so it removes zigzags without flattening what the artist drew, and
@@ -59,7 +62,7 @@ __all__ = ["sample_params", "refit_stroke", "blend_curves", "CurveTrack", "Curve
            "MAX_SAMPLES_PER_STROKE"]
 
 #: the refit's default settings (chosen by measurement, see docs/strokes.md)
-DEFAULTS = {"sample_spacing_px": 2.0, "smoothing": 1.0, "coherence": 0.5, "dynamic_points": True,
+DEFAULTS = {"sample_spacing_px": 2.0, "smoothing": 0.5, "coherence": 0.5, "dynamic_points": True,
             "max_points_factor": 4.0, "stretch_split": 2.0}
 
 #: at most this many samples per stroke
@@ -113,6 +116,16 @@ def sample_params(stroke, spacing: float = 2.0, *, per_point: int = 4,
 
 # -- B-spline helpers -----------------------------------------------------------------------------
 
+def _penalty_weight(smoothing: float, count: int) -> float:
+    """``lam`` of the fit for ``smoothing`` = a wavelength as a fraction of the stroke's material
+    length: a departure of that wavelength along the stroke is damped to about half."""
+    if smoothing <= 0:
+        return 0.0
+    wave = max(smoothing * max(count - 1, 1), 2.0)  # in control spacings, at least a zigzag
+    gain = (2.0 - 2.0 * math.cos(2.0 * math.pi / wave)) ** 2
+    return 16.0 / gain
+
+
 def _basis(knots, degree, count, weights, u) -> np.ndarray:
     """Rational basis matrix R (n, K): C(u) = R @ P."""
     from scipy.interpolate import BSpline
@@ -128,9 +141,12 @@ def _greville(knots, degree, count) -> np.ndarray:
     return knots[idx].mean(axis=1)
 
 
-def _second_differences(knots, degree, count) -> np.ndarray:
-    """Second divided differences over the Greville abscissae, each row scaled by its own squared
-    spacing (``[1, -2, 1]`` where the spacing is even), shape (K-2, K)."""
+def _second_differences(knots, degree, count, h0: float) -> np.ndarray:
+    """Rows (K-2, K) whose squared sum approximates ``h0^3 * integral |d''(u)|^2 du`` of a field
+    ``d`` over the control points (at their Greville abscissae): second divided differences
+    times ``h0^2``, each weighted by ``sqrt(its interval / 2 h0)``.  On even knots of spacing
+    ``h0`` (the key's) a row is ``[1, -2, 1]``; inserting knots does not change the measure of a
+    smooth field, only how finely it can bend."""
     if count < 3:
         return np.zeros((0, count))
     g = _greville(knots, degree, count)
@@ -138,9 +154,9 @@ def _second_differences(knots, degree, count) -> np.ndarray:
     rows = np.zeros((count - 2, count))
     i = np.arange(count - 2)
     span = d[:-1] + d[1:]
-    h2 = (0.5 * span) ** 2
-    a = 2.0 * h2 / (d[:-1] * span)
-    c = 2.0 * h2 / (d[1:] * span)
+    f = h0 * h0 * np.sqrt(span / (2.0 * h0))
+    a = 2.0 * f / (d[:-1] * span)
+    c = 2.0 * f / (d[1:] * span)
     rows[i, i] = a
     rows[i, i + 2] = c
     rows[i, i + 1] = -(a + c)
@@ -193,7 +209,7 @@ class _Fitter:
         self.um = 0.5 * (u[1:] + u[:-1])
         self.key_xyz = key_xyz
         self.k0 = key.count
-        self.lam = float(smoothing)
+        self.lam = _penalty_weight(float(smoothing), self.k0)
         self.dynamic = bool(dynamic_points)
         self.max_points = int(max_points)
         self.split = float(stretch_split)
@@ -201,14 +217,18 @@ class _Fitter:
         self.weights = key.weights.copy()
         self.key_pts = key.points.copy()
         self.ref_len = None
+        g = _greville(self.knots, self.p, self.k0)
+        self.h0 = max(float(g[-1] - g[0]) / max(self.k0 - 1, 1), 1e-300)
         self._rebuild()
         self.ref_len = _span_lengths(key_xyz, self.um, self.breaks)[0]
+        # the data's mean weight per control point on the key's knots, with even sample weights
+        self.g0 = float(np.sum(self.B * self.B)) / (len(u) * self.k0)
 
     def _rebuild(self):
         self._op = None
         k = len(self.weights)
         self.B = _basis(self.knots, self.p, k, self.weights, self.u)
-        self.D = _second_differences(self.knots, self.p, k)
+        self.D = _second_differences(self.knots, self.p, k, self.h0)
         self.breaks = np.unique(self.knots[self.p:k + 1])
         if self.closed:
             j = np.eye(k)[:, :-1]
@@ -262,9 +282,9 @@ class _Fitter:
         k = len(g)
         ref = np.zeros((k, k))
         if self.lam > 0 and len(self.D):
-            # scale-free: relative to the data's mean weight per control point, and to the
-            # penalty's largest gain (16, a zigzag of alternate control points)
-            ref = self.D.T @ self.D * (self.lam * float(np.trace(g)) / (16.0 * k))
+            # scale-free: relative to the data's mean weight per control point on the key's
+            # knots, and to the penalty's largest gain there (16, a zigzag of alternate points)
+            ref = self.D.T @ self.D * (self.lam * self.g0 / 16.0)
         ridge = 1e-10 * max(float(np.trace(g)) / k, 1e-300)
         ref = ref + ridge * np.eye(k)
         m = scale * g + ref
@@ -311,8 +331,9 @@ def refit_stroke(key, u, xyz, key_index: int, *, frames=None, smoothing: float =
     frames : ndarray of shape (S,) or None
         The output samples' frame numbers, for ``coherence`` per frame (None: one per sample).
     smoothing : float
-        ``lam`` >= 0: weight of the smoothness of the departure from the drawn shape,
-        relative to the mean squared distance to the samples; scale-free.
+        >= 0 (0 = off): the wavelength, as a fraction of the stroke's length along its
+        material, at which a departure from the drawn shape is damped to about half
+        (scale-free: the same for any size, sample count or control point count).
     coherence : float
         ``c`` >= 0 (0 = off): pull toward the previous output's curve moved by
         the samples' mean motion. Over a step of ``df`` frames the pull is
