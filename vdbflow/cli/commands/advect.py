@@ -58,8 +58,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--sample-spacing", type=float, default=DEFAULTS["sample_spacing_px"], metavar="PX",
                    help=f"key-frame pixels between dense samples (default {DEFAULTS['sample_spacing_px']:g})")
     p.add_argument("--smoothing", type=float, default=DEFAULTS["smoothing"], metavar="L",
-                   help="refit smoothness weight, scale-free; 0 = off "
-                        f"(default {DEFAULTS['smoothing']:g})")
+                   help="refit smoothing: the wavelength, as a fraction of a stroke's length, at which its departure "
+                        f"from the drawn shape is halved; 0 = off (default {DEFAULTS['smoothing']:g})")
     p.add_argument("--coherence", type=float, default=DEFAULTS["coherence"], metavar="C",
                    help="pull of the refit toward the previous frame's shape moved by the samples' mean motion, "
                         f"per frame; 0 = off (default {DEFAULTS['coherence']:g})")
