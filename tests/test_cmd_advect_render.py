@@ -91,6 +91,7 @@ def test_v2_round_trip_keeps_samples_curves_and_settings(tmp_path):
     back = load_result(p)
     assert back.refit == res.refit
     np.testing.assert_array_equal(back.sample_params, res.sample_params)
+    np.testing.assert_allclose(back.xyz_ws, res.xyz_ws, rtol=1e-6, atol=1e-6)  # samples stored as float32
     for i in range(len(res.times)):
         for a, b in zip(res.strokes_at(i), back.strokes_at(i)):
             np.testing.assert_array_equal(a.points, b.points)

@@ -509,7 +509,8 @@ def save_result(path, result: AdvectResult) -> None:
         "key_time": np.array(result.key_time, np.float64),
         "image_size": np.array(result.image_size, np.float64),
         "times": result.times,
-        "xyz_ws": result.xyz_ws,
+        # dense samples are kept for refitting, not for drawing (the curves are): float32 halves the file
+        "xyz_ws": result.xyz_ws if result.sample_params is None else result.xyz_ws.astype(np.float32),
         "inside": result.inside,
         "stroke_names": np.array([s.name for s in ss], dtype=str),
         "stroke_counts": np.array([s.count for s in ss], np.int64),
