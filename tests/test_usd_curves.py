@@ -72,7 +72,7 @@ def test_varying_control_point_counts_stay_valid(tmp_path):
         kn, h = _insert_knot(cur.knots, cur.degree, h, 0.5 * (cur.domain[0] + cur.domain[1]) + 0.01 * t)
         cur = cur.replace(points=h[:, :3] / h[:, 3:], weights=h[:, 3], knots=kn)
     path = tmp_path / "grow.usda"
-    write_usd_curves(path, frames, fps=24)
+    write_usd_curves(path, frames, fps=24, velocities=True)
     stage = Usd.Stage.Open(str(path))
     c = UsdGeom.NurbsCurves(stage.GetPrimAtPath("/Strokes/tail"))
     assert c.GetCurveVertexCountsAttr().GetTimeSamples() == [1.0, 2.0, 3.0]
@@ -84,6 +84,10 @@ def test_varying_control_point_counts_stay_valid(tmp_path):
         np.testing.assert_array_equal(knots, s.knots)
         np.testing.assert_allclose(np.array(c.GetPointsAttr().Get(code)), s.points, atol=1e-6)
     assert [f[1][0].count for f in frames] == [4, 5, 6]
+    # velocities exist at every time code and match its point count (here no two neighbours share
+    # knots, so they are zero rather than differences of different control points)
+    for code, (_, (s,)) in zip((1.0, 2.0, 3.0), frames):
+        assert len(c.GetVelocitiesAttr().Get(code)) == s.count
 
 
 def test_mismatched_frames_and_bad_names(tmp_path):

@@ -52,6 +52,29 @@ def world_width(stroke, camera, image_width: float) -> float:
     return px * span / image_width
 
 
+def _point_velocities(curves, seconds) -> list:
+    """Control-point velocities per time sample (second-order differences, as ``np.gradient``),
+    taken only between neighbouring samples whose curves share their knots: where a refit curve
+    gains control points, that side is one-sided (or zero if neither neighbour matches)."""
+    same = [a.count == b.count and np.array_equal(a.knots, b.knots) for a, b in zip(curves, curves[1:])]
+    if all(same):
+        return list(np.gradient(np.stack([c.points for c in curves]), seconds, axis=0))
+    out = []
+    for k, c in enumerate(curves):
+        lo = k > 0 and same[k - 1]
+        hi = k < len(curves) - 1 and same[k]
+        if lo and hi:
+            v = (curves[k + 1].points - curves[k - 1].points) / (seconds[k + 1] - seconds[k - 1])
+        elif hi:
+            v = (curves[k + 1].points - c.points) / (seconds[k + 1] - seconds[k])
+        elif lo:
+            v = (c.points - curves[k - 1].points) / (seconds[k] - seconds[k - 1])
+        else:
+            v = np.zeros_like(c.points)
+        out.append(v)
+    return out
+
+
 def write_usd_curves(path, frames, *, fps: float = 24.0, camera=None, image_width: float = 1920.0,
                      root: str = "/Strokes", velocities: bool = False, meters_per_unit: float = 1.0,
                      up_axis: str = "Y") -> None:
@@ -142,7 +165,7 @@ def write_usd_curves(path, frames, *, fps: float = 24.0, camera=None, image_widt
             if velocities:
                 vel_attr = curve.CreateVelocitiesAttr()
                 seconds = np.array([float(t) for t, _ in frames])
-                vel = np.gradient(np.stack([st[i].points for _, st in frames]), seconds, axis=0)
+                vel = _point_velocities([st[i] for _, st in frames], seconds)
             for k, (code, (_, strokes)) in enumerate(zip(codes, frames)):
                 pts = strokes[i].points
                 pts_attr.Set(Vt.Vec3fArray.FromNumpy(pts.astype(np.float32)), code)
