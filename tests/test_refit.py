@@ -66,7 +66,7 @@ def test_rigid_translation_is_followed_without_lag():
     key = wave_stroke()
     v = np.array([3.0, -1.0, 2.0])
     u, xyz, curves = run(key, lambda x, j: x + j * v, s_count=8, smoothing=1.0, coherence=5.0)
-    for j, (p, w, k) in enumerate(curves):
+    for j, (p, _, _) in enumerate(curves):
         np.testing.assert_allclose(p, key.points + j * v, atol=1e-7)
 
 
@@ -136,8 +136,10 @@ def test_dynamic_points_are_added_where_the_stroke_stretched():
     assert new and min(new) > u_mid - 0.1  # only the stretched half gains knots
     fixed = refit_stroke(key, u, xyz, 0, smoothing=0.0, coherence=0.0, dynamic_points=False)
     assert all(len(c[0]) == key.count for c in fixed)
-    err = lambda cs: np.abs(np.concatenate([(Stroke(p, weights=w, knots=k, degree=3).evaluate(u) - x)
-                                            for (p, w, k), x in zip(cs, xyz)])).max()
+    def err(cs):
+        return np.abs(np.concatenate([(Stroke(p, weights=w, knots=k, degree=3).evaluate(u) - x)
+                                      for (p, w, k), x in zip(cs, xyz)])).max()
+
     assert err(curves) < 0.7 * err(fixed)
 
 

@@ -504,5 +504,7 @@ class CurveTrack:
                 pts.append(p)
                 ws.append(w)
                 ks.append(k)
-        cat = (lambda a, shape: np.concatenate(a) if a else np.zeros(shape))
+        def cat(a, shape):
+            return np.concatenate(a) if a else np.zeros(shape)
+
         return cls(counts, np.asarray(degrees, np.int64), cat(pts, (0, 3)), cat(ws, (0,)), cat(ks, (0,)))
