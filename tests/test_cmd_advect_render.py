@@ -416,8 +416,9 @@ def test_advect_relative_to_a_moving_camera(tmp_path, capsys):
 
     def run(*extra):
         out = tmp_path / f"r{len(list(tmp_path.glob('r*.npz')))}.npz"
+        # control points, so that the point columns below are the strokes' control points
         rc = main(["advect", str(tmp_path / "cache"), "--keyframe", str(key), "--stage", str(stage),
-                   "--camera", "/cam", "--out", str(out), *extra])
+                   "--camera", "/cam", "--out", str(out), "--samples", "control", *extra])
         assert rc == 0, capsys.readouterr().err
         return load_result(out)
 
