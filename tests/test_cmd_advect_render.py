@@ -454,3 +454,16 @@ def test_advect_relative_to_a_moving_camera(tmp_path, capsys):
     rc = main(["advect", str(tmp_path / "cache"), "--keyframe", str(key), "--stage", str(stage),
                "--window", "anchor=sideways", "--out", str(tmp_path / "x.npz")])
     assert rc == 1 and "anchor='sideways' must be 'world' or 'frame'" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("extra", [["--frames", "1:3"], ["--window", "on", "--window-from", "0"]])
+def test_two_keys_refuse_frames_and_window_from(tmp_path, capsys, extra):
+    uniform_cache(tmp_path / "cache")
+    key_a = tmp_path / "a.json"
+    key_a.write_text(KEY_JSON.replace('"frame": 2', '"frame": 1'))
+    key_b = tmp_path / "b.json"
+    key_b.write_text(KEY_JSON.replace('"frame": 2', '"frame": 3'))
+    rc = main(["advect", str(tmp_path / "cache"), "--keyframe", str(key_a), "--keyframe-b", str(key_b),
+               "--camera", CAM_SPEC, "--out", str(tmp_path / "r.npz"), *extra])
+    assert rc == 1 and "takes neither frames nor window_from" in capsys.readouterr().err
+    assert not (tmp_path / "r.npz").exists()

@@ -33,10 +33,12 @@ from .core.errors import (  # noqa: F401
     MemoryCapError,
     MetricsError,
     RenderError,
+    ResultFileError,
     SequenceError,
     StrokeError,
     TransformMismatchError,
     UnsupportedGridError,
+    UsageError,
     VdbflowError,
     VdbFormatError,
 )

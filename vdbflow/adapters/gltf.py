@@ -27,7 +27,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..core.errors import DependencyError, ExportError
+from ..core.deps import require, require_pxr
+from ..core.errors import ExportError
 from ..core.files import publish
 from ..core.limits import check_allocation
 
@@ -37,11 +38,7 @@ _NORM = {5120: 127.0, 5121: 255.0, 5122: 32767.0, 5123: 65535.0}
 
 
 def _pygltflib():
-    try:
-        import pygltflib
-    except ImportError:
-        raise DependencyError("reading glTF needs pygltflib: pip install pygltflib") from None
-    return pygltflib
+    return require("pygltflib", "reading glTF")
 
 
 def _quat_matrix(q) -> np.ndarray:
@@ -467,10 +464,7 @@ def import_gltf(path, out, *, clip: str | None = None, frames=None, substeps: in
     repair_weights : bool
         See :class:`GltfScene`.
     """
-    try:
-        from pxr import Gf, Sdf, Tf, Usd, UsdGeom, Vt
-    except ImportError:
-        raise DependencyError("writing USD needs OpenUSD's Python module: pip install usd-core") from None
+    Gf, Sdf, Tf, Usd, UsdGeom, Vt = require_pxr("writing USD", "Gf", "Sdf", "Tf", "Usd", "UsdGeom", "Vt")
     scene = GltfScene(path, repair_weights=repair_weights)
     if clip is None:
         if len(scene.clips) > 1:

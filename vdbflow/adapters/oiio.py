@@ -18,18 +18,15 @@ import os
 
 import numpy as np
 
-from ..core.errors import DependencyError, RenderError, StrokeError
+from ..core.deps import require
+from ..core.errors import RenderError, StrokeError
 from ..core.limits import check_allocation
 
 __all__ = ["write_image", "read_image", "read_depth_exr"]
 
 
 def _oiio():
-    try:
-        import OpenImageIO as oiio
-    except ImportError as exc:  # pragma: no cover - a dependency
-        raise DependencyError("image I/O needs OpenImageIO: pip install OpenImageIO") from exc
-    return oiio
+    return require("OpenImageIO", "image I/O")
 
 
 def write_image(path, pixels, *, channels=None, dtype: str | None = None, colorspace: str | None = None) -> None:

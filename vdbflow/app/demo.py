@@ -33,6 +33,7 @@ import math
 import os
 import sys
 from dataclasses import asdict, dataclass
+from importlib import resources
 from pathlib import Path
 
 import numpy as np
@@ -40,8 +41,8 @@ import numpy as np
 from ..core.errors import VdbflowError
 from .report import StageLog
 
-#: where the demo's inputs live in a source checkout (see DESIGN.md, "data/")
-DATA_DIR = Path(__file__).resolve().parents[2] / "data"
+#: the demo's inputs: the repository's data/ folder, shipped in the package as vdbflow/data
+DATA_DIR = Path(str(resources.files("vdbflow") / "data"))
 #: each shot's key-frame drawing (tools/make_bird_keyframe.py draws them)
 KEYFRAMES = {"glide": DATA_DIR / "bird_contrails.svg", "banking": DATA_DIR / "bird_contrails_banking.svg"}
 KEYFRAME = KEYFRAMES["glide"]
@@ -135,9 +136,9 @@ class _Stamp:
 def bird_plate(time_code: float, camera, width: int, height: int, shot: str = "glide") -> np.ndarray:
     """A flat-shaded render of the bird at ``time_code``: premultiplied RGBA (H, W, 4) float32."""
     from . import scenes
-    from ..draw.render import _skia
+    from ..draw.render import skia_module
 
-    skia = _skia()
+    skia = skia_module()
     mesh = scenes.bird_mesh()
     pts = scenes.bird_points(time_code, shot)
     px, depth = _project(camera, pts, width, height)

@@ -27,7 +27,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..core.camera import CameraTrack
-from ..core.errors import SequenceError, StrokeError
+from ..core.files import replacing
+from ..core.errors import ResultFileError, SequenceError, StrokeError
 from ..core.strokes import Stroke, StrokeStyle
 from ..draw.refit import DEFAULTS as REFIT_DEFAULTS
 from ..draw.refit import CurveTrack
@@ -287,6 +288,9 @@ def advect_keyframe(cache, keyframe, camera=None, *, key_frame: float | None = N
     fr = advection_frame(frame, camera, space)
     settings = _refit_settings(samples, sample_spacing_px, smoothing, coherence, dynamic_points)
     if key_b is not None:
+        if frames is not None or window_from is not None:
+            raise SequenceError("two-key in-betweening runs from key A's frame to key B's: it takes neither "
+                                "frames nor window_from (advect each key on its own for other spans)")
         return _advect_two_keys(man, kf, as_keyframe(key_b), camera, key_frame, key_b_frame, order=order,
                                 steps_per_substep=steps_per_substep, window=window, method=method, depth=depth,
                                 fallback_depth=fallback_depth, time_interpolation=time_interpolation,
@@ -541,49 +545,44 @@ def save_result(path, result: AdvectResult) -> None:
     c = result.curves
     if c is not None:
         arrays.update(curve_counts=c.counts, curve_points=c.points, curve_weights=c.weights, curve_knots=c.knots)
-    root, _ = os.path.splitext(p)
-    tmp = f"{root}.tmp{os.getpid()}.npz"
     try:
-        np.savez_compressed(tmp, **arrays)
-        os.replace(tmp, p)
+        with replacing(p, suffix=".npz") as tmp:
+            np.savez_compressed(tmp, **arrays)
     except OSError as exc:
-        raise SequenceError(f"{p}: cannot write the result ({exc})") from None
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+        raise ResultFileError(f"{p}: cannot write the result ({exc})") from None
 
 
 def load_result(path) -> AdvectResult:
     """Read a result written by :func:`save_result` (no pickles are ever loaded)."""
     p = os.fspath(path)
     if not os.path.isfile(p):
-        raise SequenceError(f"{p}: no such result file")
+        raise ResultFileError(f"{p}: no such result file")
     try:
         with np.load(p, allow_pickle=False) as z:
             d = {k: z[k] for k in z.files}
     except (OSError, ValueError, EOFError) as exc:
-        raise SequenceError(f"{p}: not a readable .npz result ({exc})") from None
+        raise ResultFileError(f"{p}: not a readable .npz result ({exc})") from None
     except Exception as exc:  # zipfile.BadZipFile and friends
-        raise SequenceError(f"{p}: not a readable .npz result ({type(exc).__name__}: {exc})") from None
+        raise ResultFileError(f"{p}: not a readable .npz result ({type(exc).__name__}: {exc})") from None
     if str(d.get("schema", "")) != RESULT_SCHEMA:
-        raise SequenceError(f"{p}: not a {RESULT_SCHEMA!r} file")
+        raise ResultFileError(f"{p}: not a {RESULT_SCHEMA!r} file")
     ver = int(d.get("version", 0))
     if ver < 1 or ver > RESULT_VERSION:
-        raise SequenceError(f"{p}: result version {ver} is not one this vdbflow reads ({RESULT_VERSION})")
+        raise ResultFileError(f"{p}: result version {ver} is not one this vdbflow reads ({RESULT_VERSION})")
     need = ["times", "xyz_ws", "inside", "stroke_names", "stroke_counts", "stroke_degrees", "stroke_closed",
             "weights", "knots", "key_points", "style_color", "style_opacity", "style_width", "style_fill",
             "style_fill_opacity", "style_canvas_width", "camera_times", "camera_matrices", "camera_lens",
             "camera_projection", "fps", "key_time", "image_size", "space"]
     missing = [k for k in need if k not in d]
     if missing:
-        raise SequenceError(f"{p}: missing arrays {missing}")
+        raise ResultFileError(f"{p}: missing arrays {missing}")
     try:
         counts = d["stroke_counts"].astype(np.int64)
         degrees = d["stroke_degrees"].astype(np.int64)
         m = len(counts)
         if np.any(counts < 1) or len(d["key_points"]) != counts.sum() or len(d["weights"]) != counts.sum() \
                 or len(d["knots"]) != int((counts + degrees + 1).sum()):
-            raise SequenceError(f"{p}: stroke arrays do not add up")
+            raise ResultFileError(f"{p}: stroke arrays do not add up")
         pc = np.concatenate([[0], np.cumsum(counts)])
         kc = np.concatenate([[0], np.cumsum(counts + degrees + 1)])
         strokes = []
@@ -613,8 +612,8 @@ def load_result(path) -> AdvectResult:
     except Exception as exc:
         from ..core.errors import VdbflowError
         if isinstance(exc, VdbflowError):
-            raise SequenceError(f"{p}: {exc}") from None
-        raise SequenceError(f"{p}: inconsistent result arrays ({type(exc).__name__}: {exc})") from None
+            raise ResultFileError(f"{p}: {exc}") from None
+        raise ResultFileError(f"{p}: inconsistent result arrays ({type(exc).__name__}: {exc})") from None
 
 
 def _load_v2(p, d, degrees) -> dict:
@@ -623,31 +622,31 @@ def _load_v2(p, d, degrees) -> dict:
     try:
         settings = json.loads(str(d.get("refit_settings", "{}")))
     except ValueError as exc:
-        raise SequenceError(f"{p}: refit_settings is not JSON ({exc})") from None
+        raise ResultFileError(f"{p}: refit_settings is not JSON ({exc})") from None
     if not isinstance(settings, dict):
-        raise SequenceError(f"{p}: refit_settings must be a JSON object")
+        raise ResultFileError(f"{p}: refit_settings must be a JSON object")
     out["refit"] = settings
     if ("sample_params" in d) != ("sample_counts" in d):
-        raise SequenceError(f"{p}: sample_params and sample_counts come together")
+        raise ResultFileError(f"{p}: sample_params and sample_counts come together")
     if "sample_params" in d:
         out["sample_params"] = d["sample_params"].astype(np.float64)
         out["sample_counts"] = d["sample_counts"].astype(np.int64)
     names = ("curve_counts", "curve_points", "curve_weights", "curve_knots")
     have = [k for k in names if k in d]
     if have and len(have) != len(names):
-        raise SequenceError(f"{p}: refit curves need all of {list(names)}, found {have}")
+        raise ResultFileError(f"{p}: refit curves need all of {list(names)}, found {have}")
     if have:
         try:
             c = CurveTrack(d["curve_counts"].astype(np.int64), degrees, d["curve_points"], d["curve_weights"],
                            d["curve_knots"])
         except StrokeError as exc:
-            raise SequenceError(f"{p}: {exc}") from None
+            raise ResultFileError(f"{p}: {exc}") from None
         first = c._ko[:-1]
         steps = np.diff(c.knots)
         steps[first[1:] - 1] = 0.0  # the step from one curve's last knot to the next curve's first
         if not (np.all(np.isfinite(c.points)) and np.all(np.isfinite(c.knots)) and np.all(np.isfinite(c.weights))
                 and np.all(c.weights > 0) and np.all(steps >= 0)):
-            raise SequenceError(f"{p}: the refit curves hold non-finite values, non-positive weights or "
+            raise ResultFileError(f"{p}: the refit curves hold non-finite values, non-positive weights or "
                                 "decreasing knots")
         out["curves"] = c
     return out

@@ -84,9 +84,9 @@ class SkyPlate:
 
     def render(self, camera, width: int, height: int) -> np.ndarray:
         """The plate as ``camera`` sees it: opaque premultiplied RGBA (height, width, 4) float32."""
-        from ..draw.render import _skia
+        from ..draw.render import skia_module
 
-        skia = _skia()
+        skia = skia_module()
         w, h = int(width), int(height)
         info = skia.ImageInfo.Make(w, h, skia.kRGBA_F32_ColorType, skia.kPremul_AlphaType)
         surface = skia.Surface.MakeRaster(info)

@@ -180,11 +180,6 @@ class Camera:
 
     # -- properties -------------------------------------------------------------------------
     @property
-    def world_to_camera(self) -> np.ndarray:
-        """Inverse of :attr:`camera_to_world`, shape (4, 4)."""
-        return self._world_to_camera
-
-    @property
     def position(self) -> np.ndarray:
         """Camera position in world space, shape (3,)."""
         return self.camera_to_world[:3, 3].copy()
@@ -300,7 +295,8 @@ class Camera:
 
 # -- animation ------------------------------------------------------------------------------
 
-def _polar(m3: np.ndarray):
+def polar_decomposition(m3: np.ndarray):
+    """``m3 = R S``: the rotation R (det +1) and the symmetric stretch S (right polar decomposition)."""
     from scipy.linalg import polar
 
     r, s = polar(m3)
@@ -352,8 +348,8 @@ class CameraTrack:
         f = (t - self.times[i - 1]) / (self.times[i] - self.times[i - 1])
         from scipy.spatial.transform import Rotation, Slerp
 
-        ra, sa = _polar(a.camera_to_world[:3, :3])
-        rb, sb = _polar(b.camera_to_world[:3, :3])
+        ra, sa = polar_decomposition(a.camera_to_world[:3, :3])
+        rb, sb = polar_decomposition(b.camera_to_world[:3, :3])
         rot = Slerp([0.0, 1.0], Rotation.from_matrix(np.stack([ra, rb])))([f]).as_matrix()[0]
         m = np.eye(4)
         m[:3, :3] = rot @ ((1 - f) * sa + f * sb)

@@ -35,6 +35,17 @@ class SequenceError(VdbflowError):
     """A motion sequence or manifest is incomplete or inconsistent."""
 
 
+class ResultFileError(SequenceError):
+    """An advection result file (.npz) cannot be read or written, or is not a vdbflow result.
+
+    A :class:`SequenceError` subclass only because vdbflow 0.1 raised that for result files:
+    ``except SequenceError`` keeps working; new code catches ``ResultFileError``."""
+
+
+class UsageError(VdbflowError):
+    """A command-line argument is malformed (the CLI prints it as ``error: ...``, exit status 1)."""
+
+
 class StrokeError(VdbflowError):
     """A key-frame drawing or stroke file is malformed."""
 

@@ -9,7 +9,10 @@ given it (``0o666 & ~umask``) just before it is renamed into place.
 from __future__ import annotations
 
 import os
+import tempfile
 import threading
+from contextlib import contextmanager
+from pathlib import Path
 
 _LOCK = threading.Lock()
 
@@ -38,3 +41,22 @@ def publish(tmp, path) -> None:
     """Give ``tmp`` the umask's file mode, then rename it to ``path`` (atomic on one file system)."""
     os.chmod(tmp, file_mode())
     os.replace(tmp, path)
+
+
+@contextmanager
+def replacing(path, *, suffix: str = ".tmp"):
+    """Write ``path`` whole or not at all: yields a temporary name beside it (ending in ``suffix``);
+    when the block ends normally that file gets the umask's mode and replaces ``path``, when it
+    raises the temporary file is removed."""
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=suffix, dir=path.parent)
+    os.close(fd)
+    try:
+        yield tmp
+        publish(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except FileNotFoundError:
+            pass
+        raise

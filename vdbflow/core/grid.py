@@ -26,15 +26,17 @@ import numpy as np
 
 from .errors import VdbflowError
 from ._leafwalk import active_coords, active_values
+from .arrays import frozen
+from .keys import KEY_BIAS, pack_keys, unpack_keys
 from .limits import check_allocation
 from .transform import Transform
 
 LEAF_DIM = 8
 
 #: (512, 3) int32: the (x, y, z) of each linear offset in a leaf, OpenVDB's order (x major)
-_LEAF_OFFSETS = np.stack(np.meshgrid(np.arange(8), np.arange(8), np.arange(8), indexing="ij"),
-                         axis=-1).reshape(512, 3).astype(np.int32)
-_LEAF_OFFSETS.setflags(write=False)
+LEAF_OFFSETS = np.stack(np.meshgrid(np.arange(8), np.arange(8), np.arange(8), indexing="ij"),
+                        axis=-1).reshape(512, 3).astype(np.int32)
+LEAF_OFFSETS.setflags(write=False)
 
 #: value type name -> (numpy dtype, components)
 VALUE_TYPES: dict[str, tuple[np.dtype, int]] = {
@@ -59,12 +61,6 @@ VECTOR_TYPES = (
 )
 
 
-def _frozen(a: np.ndarray) -> np.ndarray:
-    a = np.ascontiguousarray(a)
-    a.setflags(write=False)
-    return a
-
-
 def value_type_for(values: np.ndarray) -> str:
     """The value type name for an array of values of shape (N,) or (N, 3)."""
     v = np.asarray(values)
@@ -84,17 +80,14 @@ def leaf_keys(leaf_ijk: np.ndarray) -> np.ndarray:
     a wider range raises :class:`VdbflowError`.
     """
     c = np.asarray(leaf_ijk, dtype=np.int64)
-    if c.size and (c.min() < -(1 << 20) or c.max() >= (1 << 20)):
+    if c.size and (c.min() < -KEY_BIAS or c.max() >= KEY_BIAS):
         raise VdbflowError("index coordinates beyond +-8M voxels are not supported")
-    c = c + (1 << 20)
-    return (c[:, 0] << 42) | (c[:, 1] << 21) | c[:, 2]
+    return pack_keys(c)
 
 
 def keys_to_leaf(keys: np.ndarray) -> np.ndarray:
     """Inverse of :func:`leaf_keys`: (N,) int64 -> (N, 3) int64 leaf coordinates."""
-    k = np.asarray(keys, dtype=np.int64)
-    m = (1 << 21) - 1
-    return np.stack([(k >> 42) & m, (k >> 21) & m, k & m], axis=1) - (1 << 20)
+    return unpack_keys(keys)
 
 
 @dataclass(frozen=True, eq=False)
@@ -150,7 +143,7 @@ class SparseGrid:
             raise VdbflowError(f"grid {self.name!r}: tile origins must be multiples of their sizes")
         for k, v in (("leaf_origins", origins), ("leaf_values", values), ("leaf_masks", masks),
                      ("tile_origins", t_o), ("tile_sizes", t_s), ("tile_values", t_v)):
-            object.__setattr__(self, k, _frozen(v))
+            object.__setattr__(self, k, frozen(v))
         bg.setflags(write=False)
         object.__setattr__(self, "background", bg)
         object.__setattr__(self, "metadata", MappingProxyType(dict(self.metadata)))

@@ -13,7 +13,8 @@ import os
 
 import numpy as np
 
-from ..core.errors import DependencyError, RenderError
+from ..core.deps import require
+from ..core.errors import RenderError
 
 __all__ = ["thumbnail", "contact_sheet", "write_animation", "over_background"]
 
@@ -73,16 +74,10 @@ def write_animation(frames, path, *, fps: float = 24.0, background=(0.25, 0.25, 
     tmp = f"{root}.tmp{os.getpid()}{e}"
     try:
         if ext == ".gif":
-            try:
-                import imageio.v3 as iio
-            except ImportError as exc:  # pragma: no cover
-                raise DependencyError("GIF previews need imageio: pip install imageio") from exc
+            iio = require("imageio.v3", "GIF previews", "imageio")
             iio.imwrite(tmp, np.stack(imgs), extension=".gif", duration=1000.0 / fps, loop=0)
         elif ext == ".mp4":
-            try:
-                import imageio_ffmpeg
-            except ImportError as exc:  # pragma: no cover
-                raise DependencyError("MP4 previews need imageio-ffmpeg: pip install imageio-ffmpeg") from exc
+            imageio_ffmpeg = require("imageio_ffmpeg", "MP4 previews", "imageio-ffmpeg")
             h, w = imgs[0].shape[:2]
             h2, w2 = h + h % 2, w + w % 2  # H.264 / yuv420p needs even sizes
             writer = imageio_ffmpeg.write_frames(tmp, (w2, h2), fps=fps, codec="libx264", pix_fmt_out="yuv420p",

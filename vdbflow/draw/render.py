@@ -37,6 +37,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..core.deps import require
 from ..core.errors import RenderError
 from ..core.limits import check_allocation
 from ..core.strokes import Stroke, StrokeStyle
@@ -74,8 +75,7 @@ class DrawItem:
 
 
 def sample_stroke(stroke: Stroke, camera, width: float, height: float, *, per_span: int = 16,
-                  tolerance: float | None = None, max_samples: int = 100_000, occluder=None,
-                  margin_voxels: float = 2.0):
+                  tolerance: float | None = None, max_samples: int = 100_000):
     """Sample a stroke and project it.
 
     Parameters
@@ -91,11 +91,6 @@ def sample_stroke(stroke: Stroke, camera, width: float, height: float, *, per_sp
         interval is within ``tolerance`` pixels of its chord.
     max_samples : int
         Upper bound on the samples of one stroke.
-    occluder : SparseGrid, ActiveSet or None
-        Samples hidden behind its active voxels (:func:`vdbflow.lift.occluded`)
-        are dropped like samples behind the camera.
-    margin_voxels : float
-        Passed to :func:`vdbflow.lift.occluded`.
 
     Returns
     -------
@@ -126,10 +121,6 @@ def sample_stroke(stroke: Stroke, camera, width: float, height: float, *, per_sp
             z = np.concatenate([z, zm[split]])[order]
     near = camera.clipping_range[0] if camera.projection == "perspective" else -np.inf
     bad = ~(z > near) | ~np.all(np.isfinite(px), axis=1)
-    if occluder is not None:
-        from .lift import occluded
-
-        bad |= occluded(occluder, camera, stroke.evaluate(u), margin_voxels=margin_voxels)
     px = px.copy()
     px[bad] = np.nan
     return u, px, z
@@ -142,7 +133,7 @@ def _runs(valid: np.ndarray):
     return list(zip(np.nonzero(d == 1)[0], np.nonzero(d == -1)[0]))
 
 
-def _width_px(style: StrokeStyle, width: float, depth: float | None = None) -> float:
+def stroke_width_px(style: StrokeStyle, width: float, depth: float | None = None) -> float:
     scale = 1.0 if style.canvas_width is None else width / style.canvas_width
     if style.width_depth is not None and depth is not None and depth > 0:
         scale *= style.width_depth / depth
@@ -219,11 +210,11 @@ def display_list(strokes, camera, width: float, height: float, *, per_span: int 
                 polys.append(p[4])
             last_seq = p[5]
         depth = float(np.mean([p[0] for p in run]))
-        items.append(DrawItem(kind, tuple(polys), depth, s.style, s.name, _width_px(s.style, width, depth)))
+        items.append(DrawItem(kind, tuple(polys), depth, s.style, s.name, stroke_width_px(s.style, width, depth)))
         run.clear()
 
     def piece_width(p):
-        return _width_px(strokes[p[2]].style, width, p[0])
+        return stroke_width_px(strokes[p[2]].style, width, p[0])
 
     for p in pieces:
         if run and not (p[3] == "stroke" and run[-1][3] == "stroke" and p[2] == run[-1][2]
@@ -234,13 +225,9 @@ def display_list(strokes, camera, width: float, height: float, *, per_span: int 
     return items
 
 
-def _skia():
-    try:
-        import skia
-    except ImportError as exc:  # pragma: no cover - a dependency
-        from ..core.errors import DependencyError
-        raise DependencyError("rasterizing needs skia-python: pip install skia-python") from exc
-    return skia
+def skia_module():
+    """skia-python's module (a :class:`DependencyError` with the install hint if it is missing)."""
+    return require("skia", "rasterizing", "skia-python")
 
 
 def rasterize(items, width: int, height: int, *, plate=None) -> np.ndarray:
@@ -255,7 +242,7 @@ def rasterize(items, width: int, height: int, *, plate=None) -> np.ndarray:
         A background image (straight RGB, or premultiplied RGBA) the strokes
         are composited over.
     """
-    skia = _skia()
+    skia = skia_module()
     w, h = int(width), int(height)
     if w < 1 or h < 1 or w * h > MAX_PIXELS:
         raise RenderError(f"image size {width} x {height} is out of range")

@@ -16,6 +16,7 @@ from xml.sax.saxutils import quoteattr
 import numpy as np
 
 from ..core.errors import RenderError
+from ..core.files import replacing
 
 __all__ = ["write_svg", "svg_text"]
 
@@ -60,13 +61,8 @@ def svg_text(items, width: float, height: float) -> str:
 def write_svg(path, items, width: float, height: float) -> None:
     """Write a display list to ``path`` (temporary name, then rename)."""
     p = os.fspath(path)
-    tmp = p + f".tmp{os.getpid()}"
     try:
-        with open(tmp, "w", encoding="utf-8") as f:
+        with replacing(p, suffix=".svg") as tmp, open(tmp, "w", encoding="utf-8") as f:
             f.write(svg_text(items, width, height))
-        os.replace(tmp, p)
     except OSError as exc:
         raise RenderError(f"{p}: cannot write SVG ({exc})") from None
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)

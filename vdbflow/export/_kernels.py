@@ -16,7 +16,13 @@ import math
 import numba
 import numpy as np
 
+from ..core.keys import KEY_BIAS
+
+# the 21-bit key packing (core/keys.py) inside the kernels: a literal in this file, so numba's
+# cache sees it, checked against the one definition
 _OFF = 1 << 20
+if _OFF != KEY_BIAS:  # pragma: no cover
+    raise ImportError("the kernels' key bias differs from core.keys.KEY_BIAS")
 _GOLD = np.uint64(0x9E3779B97F4A7C15)
 _E1 = 1.2345678e-6  # ray offsets in (i, j): keeps rays off shared edges and vertices
 _E2 = 2.3456789e-6

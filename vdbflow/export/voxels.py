@@ -15,13 +15,12 @@ from __future__ import annotations
 import numpy as np
 
 from ..core.errors import ExportError
+from ..core.keys import KEY_BIAS, pack_keys, unpack_keys
 from ..core.limits import check_allocation
 from ._kernels import _fill_atlas, _leaf_keys, _rebuild, find, find_or_insert  # noqa: F401 (re-exported)
 
 #: index coordinates must lie within +-COORD_LIMIT (the key packs 21 bits per axis)
-COORD_LIMIT = (1 << 20) - 64
-_OFF = 1 << 20
-_M21 = (1 << 21) - 1
+COORD_LIMIT = KEY_BIAS - 64
 EMPTY = np.int64(-1)
 #: bytes per stored voxel: dense key, 3 float64 values, distance, generation, plus 2 slots (key, index)
 BYTES_PER_VOXEL = 8 + 24 + 8 + 4 + 2 * (8 + 8)
@@ -29,14 +28,12 @@ BYTES_PER_VOXEL = 8 + 24 + 8 + 4 + 2 * (8 + 8)
 
 def pack(ijk: np.ndarray) -> np.ndarray:
     """Pack integer index coordinates (N, 3) into int64 keys (N,)."""
-    c = np.asarray(ijk, dtype=np.int64) + _OFF
-    return (c[:, 0] << 42) | (c[:, 1] << 21) | c[:, 2]
+    return pack_keys(ijk)
 
 
 def unpack(keys: np.ndarray) -> np.ndarray:
     """Inverse of :func:`pack`: (N,) int64 -> (N, 3) int32 index coordinates."""
-    k = np.asarray(keys, dtype=np.int64)
-    return (np.stack([(k >> 42) & _M21, (k >> 21) & _M21, k & _M21], axis=1) - _OFF).astype(np.int32)
+    return unpack_keys(keys).astype(np.int32)
 
 
 class VoxelTable:

@@ -26,6 +26,8 @@ from typing import NamedTuple
 import numba
 import numpy as np
 
+from ..core.keys import KEY_BIAS
+
 
 class Clock(NamedTuple):
     """Time of one kernel call: ``steps`` steps of ``h`` from ``t0``; field A at ``ta``,
@@ -88,8 +90,12 @@ class FrameMaps(NamedTuple):
 
 
 EMPTY = np.int64(-1)
-_HASH_MUL = np.int64(-7046029254386353131)  # 0x9E3779B97F4A7C15 as a signed 64-bit integer
+# the 21-bit key packing (core/keys.py) inside the kernels: a literal in this file, so numba's
+# cache sees it, checked against the one definition
 _BIAS = 1 << 20
+if _BIAS != KEY_BIAS:  # pragma: no cover
+    raise ImportError("the kernels' key bias differs from core.keys.KEY_BIAS")
+_HASH_MUL = np.int64(-7046029254386353131)  # 0x9E3779B97F4A7C15 as a signed 64-bit integer
 LIMIT = float(1 << 23) - 16.0  # index coordinates beyond this are outside every grid
 
 

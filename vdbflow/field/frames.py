@@ -33,7 +33,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..core.camera import CameraTrack
+from ..core.camera import CameraTrack, polar_decomposition
 from ..core.errors import FrameError
 from ..core.grid import SparseGrid
 from ..core.limits import check_allocation
@@ -50,16 +50,6 @@ def _checked(m, what: str, t: float) -> np.ndarray:
     if not abs(np.linalg.det(a[:3, :3])) > 1e-300:
         raise FrameError(f"{what}: the matrix at t={t:.9g} s is singular")
     return a
-
-
-def _rotation_scale(m3: np.ndarray):
-    """``m3 = R S``: the rotation and the symmetric stretch, as ``CameraTrack`` interpolates them."""
-    from scipy.linalg import polar
-
-    r, s = polar(m3)
-    if np.linalg.det(r) < 0:
-        r, s = -r, -s
-    return r, s
 
 
 def _inv3(m: np.ndarray) -> np.ndarray:
@@ -200,8 +190,8 @@ class Frame:
 
             ts, cams = self._track.times, self._track.cameras
             ma, mb = cams[i - 1].camera_to_world, cams[i].camera_to_world
-            ra, sa = _rotation_scale(ma[:3, :3])
-            rb, sb = _rotation_scale(mb[:3, :3])
+            ra, sa = polar_decomposition(ma[:3, :3])
+            rb, sb = polar_decomposition(mb[:3, :3])
             w = Rotation.from_matrix(ra.T @ rb).as_rotvec()     # body-frame rotation over the interval
             got = (float(ts[i - 1]), float(ts[i] - ts[i - 1]), ra, sa, sb, w, ma[:3, 3], mb[:3, 3])
             self._intervals[i] = got

@@ -31,6 +31,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..core.arrays import frozen
 from ..core.errors import VdbflowError
 from ..core.grid import SparseGrid
 from ..core.limits import check_allocation
@@ -67,11 +68,6 @@ TABLEAUX = {
 ORDERS = tuple(TABLEAUX)
 
 
-def _readonly(a: np.ndarray) -> np.ndarray:
-    a.setflags(write=False)
-    return a
-
-
 def _packed(t: Tableau) -> tuple:
     A = np.zeros((4, 4))
     for i, row in enumerate(t.a):
@@ -80,7 +76,7 @@ def _packed(t: Tableau) -> tuple:
     B[:t.stages] = t.b
     C = np.zeros(4)
     C[:t.stages] = t.c
-    return _readonly(A), _readonly(B), _readonly(C), t.stages
+    return frozen(A), frozen(B), frozen(C), t.stages
 
 
 _PACKED = {order: _packed(t) for order, t in TABLEAUX.items()}

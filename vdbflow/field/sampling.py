@@ -38,6 +38,7 @@ import numpy as np
 
 from ..core.errors import SequenceError, VdbflowError
 from ..core.grid import SparseGrid
+from ..core.arrays import readonly_view
 from ..core.limits import check_allocation
 from ._kernels import EMPTY, build_table, first_non_finite, sample1_many, sample3_many
 
@@ -71,13 +72,6 @@ class SamplerIndex:
     field: tuple
     components: int
     nbytes: int
-
-
-def _readonly(a: np.ndarray) -> np.ndarray:
-    # one array type per dtype for numba (read-only, C-contiguous) keeps compilations few
-    a = np.ascontiguousarray(a).view()
-    a.setflags(write=False)
-    return a
 
 
 def _build_index(grid: SparseGrid) -> SamplerIndex:
@@ -122,7 +116,7 @@ def _build_index(grid: SparseGrid) -> SamplerIndex:
             c = np.concatenate(coords)
             build_table(leaf_keys(c), np.concatenate(codes).astype(np.int64), table, off, size)
         off += 2 * size
-    field = tuple(_readonly(a) for a in (table, values, active, extra))
+    field = tuple(readonly_view(a) for a in (table, values, active, extra))
     nbytes = table.nbytes + extra.nbytes + (values.nbytes if vdt != dt else 0)
     return SamplerIndex(field=field, components=comps, nbytes=nbytes)
 

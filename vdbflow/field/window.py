@@ -31,6 +31,7 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
+from ..core.arrays import frozen, readonly_view
 from ..core.errors import FrameError, TransformMismatchError, VdbflowError
 from ..core.grid import SparseGrid, keys_to_leaf, leaf_keys
 from ..core.limits import check_allocation
@@ -144,7 +145,7 @@ class HistoryWindow:
         grid = grid.expand_tiles()
         if window is None:
             ages = np.zeros(grid.leaf_masks.shape, np.int32)
-            return WindowState(grid=grid, ages=_ro(ages), carry=_ro(np.zeros(3)), time=time, merges=1)
+            return WindowState(grid=grid, ages=frozen(ages), carry=frozen(np.zeros(3)), time=time, merges=1)
         old = window.grid
         if old.transform != grid.transform:
             raise TransformMismatchError(
@@ -178,9 +179,9 @@ class HistoryWindow:
         # 3. one pass over the union: the newer grid's active voxels replace, the window's
         #    others age by one (and go when older than max_age), inactive voxels keep a
         #    stored value (the newer grid's where it has the leaf)
-        _merge_kernel(_rov(o_val, -1, C), _rov(o_msk, -1), _rov(o_age, -1), _rov(ia, -1),
-                      _rov(grid.leaf_values, -1, C), _rov(grid.leaf_masks, -1), _rov(ib, -1),
-                      _rov(bg, C), -1 if self.max_age is None else int(self.max_age),
+        _merge_kernel(readonly_view(o_val, -1, C), readonly_view(o_msk, -1), readonly_view(o_age, -1), readonly_view(ia, -1),
+                      readonly_view(grid.leaf_values, -1, C), readonly_view(grid.leaf_masks, -1), readonly_view(ib, -1),
+                      readonly_view(bg, C), -1 if self.max_age is None else int(self.max_age),
                       vals.reshape(-1, C), msk.reshape(-1), age.reshape(-1))
         keep = msk.reshape(U, -1).any(axis=1)
         if not keep.all():
@@ -190,7 +191,7 @@ class HistoryWindow:
                             leaf_origins=origins, leaf_values=vals, leaf_masks=msk, background=bg,
                             grid_class=grid.grid_class, vector_type=grid.vector_type,
                             metadata=grid.metadata)
-        return WindowState(grid=merged, ages=_ro(age), carry=_ro(carry), time=time,
+        return WindowState(grid=merged, ages=frozen(age), carry=frozen(carry), time=time,
                            merges=window.merges + 1)
 
     def _shift_voxels(self, window: WindowState, grid: SparseGrid, time) -> np.ndarray:
@@ -261,19 +262,6 @@ def _merge_kernel(o_val, o_msk, o_age, ia, n_val, n_msk, ib, bg, max_age, out_va
                     out_val[o, c] = bg[c]
             out_msk[o] = False
             out_age[o] = 0
-
-
-def _rov(a, *shape) -> np.ndarray:
-    # read-only contiguous views: one numba signature whatever the inputs' flags
-    v = np.ascontiguousarray(a).reshape(shape).view()
-    v.setflags(write=False)
-    return v
-
-
-def _ro(a: np.ndarray) -> np.ndarray:
-    a = np.ascontiguousarray(a)
-    a.setflags(write=False)
-    return a
 
 
 def _translate(grid: SparseGrid, ages: np.ndarray, d: np.ndarray):

@@ -31,6 +31,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..core.deps import require
 from ..core.errors import StrokeError
 from ..core.strokes import (
     Stroke2D,
@@ -73,7 +74,11 @@ class KeyFrame:
 
 
 def load_keyframe(path) -> list[Stroke2D]:
-    """Strokes of a key-frame file (``.svg`` or ``.json``), in drawing order."""
+    """Strokes of a key-frame file (``.svg`` or ``.json``), in drawing order.
+
+    Kept for compatibility (deprecated): it is ``list(read_keyframe(path).strokes)``; use
+    :func:`read_keyframe`, which also gives the canvas size and frame of the drawing.
+    """
     return list(read_keyframe(path).strokes)
 
 
@@ -179,11 +184,8 @@ def read_svg(path) -> KeyFrame:
     """Read an SVG drawing; see the module docstring for what is kept."""
     p = os.fspath(path)
     _check_file(p)
-    try:
-        from svgelements import SVG, Path, Shape
-    except ImportError as exc:  # pragma: no cover - a dependency
-        from ..core.errors import DependencyError
-        raise DependencyError("reading SVG needs svgelements: pip install svgelements") from exc
+    svgelements = require("svgelements", "reading SVG")
+    SVG, Path, Shape = svgelements.SVG, svgelements.Path, svgelements.Shape
     try:
         svg = SVG.parse(p, reify=True)
     except Exception as exc:  # svgelements raises ElementTree.ParseError, ValueError, ...

@@ -10,16 +10,13 @@ import os
 
 import numpy as np
 
+from ...core.deps import require_pxr
 from ...core.camera import Camera, CameraTrack
-from ...core.errors import CameraError, DependencyError
+from ...core.errors import CameraError
 
 
 def _pxr():
-    try:
-        from pxr import Gf, Usd, UsdGeom
-    except ImportError as exc:  # pragma: no cover - usd-core is a dependency
-        raise DependencyError("reading USD cameras needs usd-core: pip install usd-core") from exc
-    return Usd, UsdGeom, Gf
+    return require_pxr("reading USD cameras", "Usd", "UsdGeom", "Gf")
 
 
 def camera_from_gf(gf_camera) -> Camera:

@@ -24,24 +24,21 @@ import os
 
 import numpy as np
 
-from ...core.errors import DependencyError, RenderError
+from ...core.deps import require_pxr
+from ...core.errors import RenderError
 
 __all__ = ["write_usd_curves", "world_width"]
 
 
 def _pxr():
-    try:
-        from pxr import Gf, Sdf, Tf, Usd, UsdGeom, Vt
-    except ImportError as exc:  # pragma: no cover - usd-core is a dependency
-        raise DependencyError("writing USD curves needs usd-core: pip install usd-core") from exc
-    return Gf, Sdf, Tf, Usd, UsdGeom, Vt
+    return require_pxr("writing USD curves", "Gf", "Sdf", "Tf", "Usd", "UsdGeom", "Vt")
 
 
 def world_width(stroke, camera, image_width: float) -> float:
     """The stroke's pixel width in world units at its mean depth (first control points' camera)."""
-    from ...draw.render import _width_px
+    from ...draw.render import stroke_width_px
 
-    px = _width_px(stroke.style, image_width)
+    px = stroke_width_px(stroke.style, image_width)
     w = camera.window()
     span = w[1, 0] - w[0, 0]
     if camera.projection == "perspective":

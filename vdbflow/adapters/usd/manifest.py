@@ -17,17 +17,14 @@ import os
 import tempfile
 from pathlib import Path
 
-from ...core.errors import DependencyError, SequenceError
+from ...core.deps import require_pxr
+from ...core.errors import SequenceError
 from ...core.files import publish
 from ...io.manifest import MANIFEST_USD, Manifest
 
 
 def _pxr():
-    try:
-        from pxr import Gf, Sdf, Usd, UsdGeom, UsdVol, Vt  # noqa: F401
-    except ImportError:
-        raise DependencyError("writing motion.usda needs OpenUSD's Python module: pip install usd-core") from None
-    return Gf, Sdf, Usd, UsdGeom, UsdVol, Vt
+    return require_pxr("writing motion.usda", "Gf", "Sdf", "Usd", "UsdGeom", "UsdVol", "Vt")
 
 
 def write_usd_manifest(manifest: Manifest, cache_dir=None, *, extent=None, meters_per_unit: float = 1.0,

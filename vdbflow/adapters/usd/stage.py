@@ -30,18 +30,15 @@ from typing import Sequence
 
 import numpy as np
 
-from ...core.errors import CameraError, DependencyError, ExportError
+from ...core.deps import require_pxr
+from ...core.errors import CameraError, ExportError
 from ...core.limits import check_allocation
 from ...export.motion import CameraPath, MeshMotion, PrimMotion, digest, is_closed, triangulate
 from ...export.velocity import SampledPoints
 
 
 def _pxr():
-    try:
-        from pxr import Gf, Sdf, Tf, Usd, UsdGeom  # noqa: F401
-    except ImportError:
-        raise DependencyError("reading USD stages needs OpenUSD's Python module: pip install usd-core") from None
-    return Gf, Sdf, Tf, Usd, UsdGeom
+    return require_pxr("reading USD stages", "Gf", "Sdf", "Tf", "Usd", "UsdGeom")
 
 
 def open_stage(stage_or_path):

@@ -77,15 +77,14 @@ def parse_window(spec: str, camera=None):
     merge, or ``camera`` to move the window with the camera's position;
     ``anchor`` is the window's anchor (see :class:`vdbflow.HistoryWindow`).
     """
-    from ...core.errors import SequenceError
+    from ...core.errors import UsageError
+    from ...field.window import HistoryWindow
 
     s = (spec or "off").strip()
     if s.lower() in ("off", "none", "no"):
         return None
-    import vdbflow
-
     if s.lower() in ("on", "yes", "default"):
-        return vdbflow.HistoryWindow()
+        return HistoryWindow()
     kw = {}
     for part in filter(None, (x.strip() for x in s.split(";"))):
         k, _, v = part.partition("=")
@@ -95,24 +94,24 @@ def parse_window(spec: str, camera=None):
             try:
                 kw[k] = int(v)
             except ValueError:
-                raise SequenceError(f"--window: max_age={v!r} is not a whole number of substeps") from None
+                raise UsageError(f"--window: max_age={v!r} is not a whole number of substeps") from None
         elif k == "shift":
             if v.lower() == "camera":
                 if camera is None:
-                    raise SequenceError("--window shift=camera needs a camera")
+                    raise UsageError("--window shift=camera needs a camera")
                 kw[k] = lambda t, cam=camera: cam.at(t).position
             else:
                 try:
                     kw[k] = tuple(float(x) for x in v.split(","))
                 except ValueError:
-                    raise SequenceError(f"--window: shift={v!r} is not X,Y,Z voxels or 'camera'") from None
+                    raise UsageError(f"--window: shift={v!r} is not X,Y,Z voxels or 'camera'") from None
         elif k == "anchor":
             if v not in ("world", "frame"):
-                raise SequenceError(f"--window: anchor={v!r} must be 'world' or 'frame'")
+                raise UsageError(f"--window: anchor={v!r} must be 'world' or 'frame'")
             kw[k] = v
         else:
-            raise SequenceError(f"--window: unknown key {k!r} (known: max_age, shift, anchor)")
-    return vdbflow.HistoryWindow(**kw)
+            raise UsageError(f"--window: unknown key {k!r} (known: max_age, shift, anchor)")
+    return HistoryWindow(**kw)
 
 
 def _camera(args, manifest, frames):
@@ -135,12 +134,12 @@ def _camera(args, manifest, frames):
 
 def span_of(spec):
     """A FrameSpec as the (first, last) span advection integrates over (no holes)."""
-    from ...core.errors import SequenceError
+    from ...core.errors import UsageError
 
     if spec is None:
         return None
     if not spec.contiguous():
-        raise SequenceError(f"--frames {spec.text}: advection runs over one continuous span of frames; "
+        raise UsageError(f"--frames {spec.text}: advection runs over one continuous span of frames; "
                             f"give FIRST-LAST or FIRST:LAST (e.g. {spec.first:g}-{spec.last:g})")
     return spec.bounds()
 

@@ -25,19 +25,19 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args) -> int:
-    from ...core.errors import SequenceError
+    from ...core.errors import UsageError
     from ...export.motion2d import import_motion_vectors
 
     channels = None
     if args.channels:
         channels = [c.strip() for c in args.channels.split(",")]
         if len(channels) != 2 or not all(channels):
-            raise SequenceError(f"--channels needs two names, e.g. R,G; got {args.channels!r}")
+            raise UsageError(f"--channels needs two names, e.g. R,G; got {args.channels!r}")
     span = None
     if args.frames is not None:
         runs = args.frames.runs()
         if len(runs) != 1:
-            raise SequenceError(f"--frames {args.frames.text}: import-mv reads one continuous range of frames")
+            raise UsageError(f"--frames {args.frames.text}: import-mv reads one continuous range of frames")
         span = runs[0]
     man = import_motion_vectors(args.pattern, args.out, fps=args.fps, frames=span, channels=channels,
                                 scale=args.scale, y_down=args.y_down, progress=not args.quiet)
