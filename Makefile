@@ -4,7 +4,7 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 OUT ?= demo_out
 
-.PHONY: setup demo test test-slow test-numpy2 lint bench clean
+.PHONY: setup demo test test-slow test-numpy2 test-wheel lint bench clean
 
 setup:
 	@tools/bootstrap.sh
@@ -34,3 +34,7 @@ bench:
 
 clean:
 	rm -rf $(VENV) .venv-np2 $(OUT)
+
+# The wheel: built, installed into a fresh venv, `vdbflow demo --quick` run from it in an empty folder.
+test-wheel: setup
+	$(PY) -m pytest -m slow tests/test_wheel.py

@@ -4,6 +4,10 @@ from __future__ import annotations
 
 import argparse
 
+#: ``vdbflow demo --quick``: few frames, coarse voxels, small images (what the wheel test runs)
+QUICK = dict(frames=6, preroll=2, substeps=2, voxel_size=1.0, width=320, height=180, accuracy_substeps=8,
+             accuracy_voxel_size=0.5, contact_every=2)
+
 HELP = "run the end-to-end demo on the embedded bird scene (scene, export, advect, render, report)"
 
 
@@ -28,6 +32,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help=f"voxel edge in world units (default {d.voxel_size:g})")
     p.add_argument("--size", default=f"{d.width}x{d.height}", metavar="WxH",
                    help=f"frame size in pixels (default {d.width}x{d.height})")
+    p.add_argument("--quick", action="store_true",
+                   help="a short demo in about a minute: 6 frames, coarse voxels, small images (overrides the sizes)")
     p.add_argument("--accuracy-substeps", type=int, default=d.accuracy_substeps, metavar="N",
                    help=f"substeps of the vertex-tracking test (default {d.accuracy_substeps})")
     from . import add_dask
@@ -48,8 +54,11 @@ def run(args) -> int:
         raise VdbflowError(f"--size must be WIDTHxHEIGHT, e.g. 960x540, got {args.size!r}") from None
     if args.character == "wasp":
         return _run_wasp(args, w, h)
-    st = DemoSettings(frames=args.frames, substeps=args.substeps, voxel_size=args.voxel_size, width=w,
-                      height=h, accuracy_substeps=args.accuracy_substeps, shot=args.shot)
+    if args.quick:
+        st = DemoSettings(**QUICK, shot=args.shot)
+    else:
+        st = DemoSettings(frames=args.frames, substeps=args.substeps, voxel_size=args.voxel_size, width=w,
+                          height=h, accuracy_substeps=args.accuracy_substeps, shot=args.shot)
     summary = run_demo(args.out, settings=st, keyframe=args.keyframe, quiet=args.quiet, verbose=args.verbose,
                        workers=args.workers, scheduler=args.scheduler)
     if not args.quiet:

@@ -1,0 +1,46 @@
+"""The wheel carries everything the demo needs: built, installed into a fresh venv, run in an empty folder."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import zipfile
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.mark.slow
+def test_the_demo_runs_from_an_installed_wheel(tmp_path):
+    dist = tmp_path / "dist"
+    subprocess.run([sys.executable, "-m", "pip", "wheel", str(ROOT), "--no-deps", "-q", "-w", str(dist)],
+                   check=True, capture_output=True, text=True)
+    (wheel,) = dist.glob("vdbflow-*.whl")
+    names = zipfile.ZipFile(wheel).namelist()
+    for data in sorted(p.relative_to(ROOT).as_posix() for p in (ROOT / "data").rglob("*") if p.is_file()):
+        assert f"vdbflow/{data}" in names, f"{data} is not in the wheel"
+
+    venv = tmp_path / "venv"
+    subprocess.run([sys.executable, "-m", "venv", str(venv)], check=True)  # no system site packages
+    py = venv / "bin" / "python"
+    # numpy 1.x as in the project's own venv (tools/bootstrap.sh)
+    r = subprocess.run([str(py), "-m", "pip", "install", "-q", str(wheel), "numpy<2"], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr[-3000:]
+
+    work = tmp_path / "empty"
+    work.mkdir()
+    env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "VIRTUAL_ENV")}
+    env["PATH"] = f"{venv / 'bin'}:/usr/bin:/bin"
+    r = subprocess.run([str(venv / "bin" / "vdbflow"), "demo", "--quick", "--out", "out", "--quiet"], cwd=work,
+                       env=env, capture_output=True, text=True)
+    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-3000:]
+    out = work / "out"
+    for name in ("report.html", "summary.json", "result.npz", "cache/motion.json", "frames/strokes.0001.png"):
+        assert (out / name).is_file(), name
+    # the installed package, not this checkout, ran the demo
+    r = subprocess.run([str(py), "-c", "import vdbflow; print(vdbflow.__file__)"], cwd=work, env=env,
+                       capture_output=True, text=True, check=True)
+    assert str(venv) in r.stdout and str(ROOT) not in r.stdout
