@@ -39,6 +39,7 @@ import numpy as np
 
 from ..core.deps import require
 from ..core.errors import RenderError
+from ..core.files import replacing
 from ..core.limits import check_allocation
 from ..core.strokes import Stroke, StrokeStyle
 
@@ -358,7 +359,6 @@ def _merge_chunk(out: str, prefix: str, clip, mine: set, settings: dict) -> set:
     """Record this chunk's frames in ``out/.{prefix}.frames.json`` and return every frame of the same
     clip and settings rendered into ``out`` so far (this chunk's included).  Call it holding the lock."""
     import json
-    import tempfile
 
     key = _clip_key(clip, settings)
     known = {float(f) for f, _, _ in clip}
@@ -370,15 +370,8 @@ def _merge_chunk(out: str, prefix: str, clip, mine: set, settings: dict) -> set:
     except (OSError, ValueError, KeyError, TypeError):
         done = set()
     done = (done & known) | mine
-    fd, tmp = tempfile.mkstemp(prefix=f".{prefix}.frames.", suffix=".tmp", dir=out)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            json.dump({"schema": "vdbflow.render-frames", "version": 1, "clip": key,
-                       "frames": sorted(done)}, f)
-        os.replace(tmp, record)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+    with replacing(record) as tmp, open(tmp, "w", encoding="utf-8") as f:
+        json.dump({"schema": "vdbflow.render-frames", "version": 1, "clip": key, "frames": sorted(done)}, f)
     return done
 
 

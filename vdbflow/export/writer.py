@@ -16,8 +16,6 @@ import dataclasses
 import hashlib
 import json
 import math
-import os
-import tempfile
 import time as _time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -28,6 +26,7 @@ import numpy as np
 from ..core.errors import ExportError, MemoryCapError, VdbflowError
 from ..core.grid import SparseGrid
 from ..core.limits import memory_cap
+from ..core.files import replacing
 from ..core.framespec import FrameSpec, runs_of
 from ..core.progress import Progress
 from ..io.folderlock import folder_lock
@@ -523,16 +522,9 @@ def _read_ledger(out: Path, digest: str) -> dict[str, np.ndarray | None] | None:
 def _write_ledger(out: Path, digest: str, files: dict) -> None:
     doc = {"schema": "vdbflow.export-record", "version": 1, "export_digest": digest,
            "files": {f: (None if b is None else np.asarray(b).tolist()) for f, b in sorted(files.items())}}
-    fd, tmp = tempfile.mkstemp(prefix=f"{LEDGER}.", suffix=".tmp", dir=out)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            json.dump(doc, f)
-            f.write("\n")
-        os.replace(tmp, out / LEDGER)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    with replacing(out / LEDGER) as tmp, open(tmp, "w", encoding="utf-8") as f:
+        json.dump(doc, f)
+        f.write("\n")
 
 
 def finish_export(manifest: Manifest, digest: str, sample_boxes: dict, *, write_usd: bool = True,

@@ -1,0 +1,126 @@
+"""Adapter: image files through OpenImageIO (PNG, EXR, and whatever else OIIO reads).
+
+This module owns writing rendered frames and reading depth images and
+background plates.  Pixels are float arrays ``(H, W, C)``, row 0 at the top.
+
+Alpha: the renderer's RGBA is *premultiplied* (associated), the convention
+of EXR and of compositors such as Nuke, and EXR files are written as such.
+PNG stores straight (unassociated) alpha by specification; OpenImageIO
+un-premultiplies when it writes a PNG, so both files composite the same.
+EXR frames are half float by default (``dtype="float"`` for 32-bit).
+
+Every file is written to a temporary name in the same folder and renamed.
+"""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+
+from ..core.deps import require
+from ..core.errors import RenderError, StrokeError
+from ..core.limits import check_allocation
+
+__all__ = ["write_image", "read_image", "read_depth_exr"]
+
+
+def _oiio():
+    return require("OpenImageIO", "image I/O")
+
+
+def write_image(path, pixels, *, channels=None, dtype: str | None = None, colorspace: str | None = None) -> None:
+    """Write pixels ``(H, W, C)`` (float, premultiplied if there is alpha) to ``path``.
+
+    Parameters
+    ----------
+    path : str or path
+        ``.png`` (8-bit), ``.exr`` (half, or ``dtype="float"``), ``.tif`` ...
+    pixels : ndarray of shape (H, W, C)
+    channels : sequence of str or None
+        Channel names (default R, G, B, A for 4 channels, Y for 1).
+    dtype : {"uint8", "uint16", "half", "float"} or None
+    colorspace : str or None
+        Recorded as ``oiio:ColorSpace`` (e.g. ``"sRGB"``, ``"lin_rec709"``);
+        the pixels are written as given.
+    """
+    oiio = _oiio()
+    p = os.fspath(path)
+    px = np.asarray(pixels, dtype=np.float32)
+    if px.ndim == 2:
+        px = px[..., None]
+    if px.ndim != 3 or px.shape[2] < 1:
+        raise RenderError(f"{p}: pixels must have shape (H, W, C), got {px.shape}")
+    h, w, c = px.shape
+    ext = os.path.splitext(p)[1].lower()
+    if dtype is None:
+        dtype = {".exr": "half", ".png": "uint8"}.get(ext, "float")
+    fmt = {"uint8": oiio.UINT8, "uint16": oiio.UINT16, "half": oiio.HALF, "float": oiio.FLOAT}.get(dtype)
+    if fmt is None:
+        raise RenderError(f"{p}: unknown pixel type {dtype!r}")
+    names = list(channels) if channels else (["R", "G", "B", "A"][:c] if c in (3, 4) else
+                                              ["Y"] if c == 1 else [f"C{i}" for i in range(c)])
+    if len(names) != c:
+        raise RenderError(f"{p}: {c} channels but {len(names)} channel names")
+    spec = oiio.ImageSpec(w, h, c, fmt)
+    spec.channelnames = tuple(names)
+    if "A" in names:
+        spec.alpha_channel = names.index("A")
+    if ext == ".exr":
+        spec.attribute("compression", "zip")
+    if colorspace:
+        spec.attribute("oiio:ColorSpace", str(colorspace))
+    d = os.path.dirname(os.path.abspath(p))
+    if not os.path.isdir(d):
+        raise RenderError(f"{p}: the folder {d} does not exist")
+    root, e = os.path.splitext(p)
+    tmp = f"{root}.tmp{os.getpid()}{e}"
+    out = oiio.ImageOutput.create(tmp)
+    if out is None:
+        raise RenderError(f"{p}: OpenImageIO cannot write this format ({oiio.geterror()})")
+    try:
+        if not out.open(tmp, spec):
+            raise RenderError(f"{p}: cannot open for writing ({out.geterror()})")
+        ok = out.write_image(np.ascontiguousarray(px))
+        out.close()
+        if not ok:
+            raise RenderError(f"{p}: writing failed ({out.geterror()})")
+        os.replace(tmp, p)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+
+
+def read_image(path, *, error=RenderError):
+    """Read an image: ``(pixels (H, W, C) float32, channel names)``.
+
+    Alpha comes back associated (premultiplied) whatever the file stores
+    (OpenImageIO premultiplies a PNG's straight alpha when reading)."""
+    oiio = _oiio()
+    p = os.fspath(path)
+    if not os.path.isfile(p):
+        raise error(f"{p}: no such image file")
+    inp = oiio.ImageInput.open(p)
+    if inp is None:
+        raise error(f"{p}: not an image OpenImageIO can read ({oiio.geterror()})")
+    try:
+        spec = inp.spec()
+        check_allocation(spec.width * spec.height * spec.nchannels * 4, f"image {p}")
+        px = inp.read_image(format=oiio.FLOAT)
+        if px is None:
+            raise error(f"{p}: cannot read pixels ({inp.geterror()})")
+        names = list(spec.channelnames)
+    finally:
+        inp.close()
+    px = np.asarray(px, dtype=np.float32).reshape(spec.height, spec.width, spec.nchannels)
+    return px, names
+
+
+def read_depth_exr(path) -> np.ndarray:
+    """A depth image ``(H, W)`` float64: channel ``Z``, ``depth``, ``Y`` or the first channel."""
+    px, names = read_image(path, error=StrokeError)
+    lower = [n.lower() for n in names]
+    for want in ("z", "depth", "depth.z", "y", "r"):
+        if want in lower:
+            return px[..., lower.index(want)].astype(np.float64)
+    return px[..., 0].astype(np.float64)

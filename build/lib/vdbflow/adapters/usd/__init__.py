@@ -1,0 +1,1 @@
+"""USD adapters (import ``pxr``): cameras, the motion manifest, stroke curves, mesh stages."""

@@ -1,0 +1,97 @@
+"""Adapter: read a ``UsdGeomCamera`` (animated transforms and lens) into a :class:`CameraTrack`.
+
+Imports ``pxr`` lazily; a missing ``usd-core`` raises :class:`DependencyError`.
+Times are seconds: a time code ``tc`` is at ``tc / timeCodesPerSecond``.
+"""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+
+from ...core.deps import require_pxr
+from ...core.camera import Camera, CameraTrack
+from ...core.errors import CameraError
+
+
+def _pxr():
+    return require_pxr("reading USD cameras", "Usd", "UsdGeom", "Gf")
+
+
+def camera_from_gf(gf_camera) -> Camera:
+    """A :class:`Camera` from a ``Gf.Camera``."""
+    _, _, Gf = _pxr()
+    m = np.array(gf_camera.transform, dtype=np.float64).T  # Gf is row-vector
+    proj = "orthographic" if gf_camera.projection == Gf.Camera.Orthographic else "perspective"
+    cr = gf_camera.clippingRange
+    return Camera(m, proj, focal_length=gf_camera.focalLength,
+                  horizontal_aperture=gf_camera.horizontalAperture,
+                  vertical_aperture=gf_camera.verticalAperture,
+                  horizontal_aperture_offset=gf_camera.horizontalApertureOffset,
+                  vertical_aperture_offset=gf_camera.verticalApertureOffset,
+                  clipping_range=(cr.min, cr.max))
+
+
+def _open(stage_or_path):
+    Usd, _, _ = _pxr()
+    if isinstance(stage_or_path, (str, os.PathLike)):
+        path = os.fspath(stage_or_path)
+        if not os.path.exists(path):
+            raise CameraError(f"{path}: no such USD file")
+        try:
+            stage = Usd.Stage.Open(path)
+        except Exception as exc:  # pxr raises Tf.ErrorException
+            raise CameraError(f"{path}: cannot open USD stage: {exc}") from None
+        if stage is None:
+            raise CameraError(f"{path}: cannot open USD stage")
+        return stage, path
+    return stage_or_path, str(stage_or_path.GetRootLayer().identifier)
+
+
+def find_camera_prims(stage_or_path) -> list[str]:
+    """Paths of every ``Camera`` prim on the stage."""
+    _, UsdGeom, _ = _pxr()
+    stage, _ = _open(stage_or_path)
+    return [str(p.GetPath()) for p in stage.Traverse() if p.IsA(UsdGeom.Camera)]
+
+
+def read_usd_camera(stage_or_path, prim_path: str | None = None, *, times=None) -> CameraTrack:
+    """Read an animated camera.
+
+    Parameters
+    ----------
+    stage_or_path : Usd.Stage or path
+    prim_path : str or None
+        The camera prim; None takes the stage's only (or first) camera.
+    times : array_like of shape (T,) or None
+        Times in seconds to sample; None samples every time code from the
+        stage's start to end time code (one sample if the stage has no range).
+
+    Returns
+    -------
+    CameraTrack
+    """
+    Usd, UsdGeom, _ = _pxr()
+    stage, name = _open(stage_or_path)
+    if prim_path is None:
+        cams = find_camera_prims(stage)
+        if not cams:
+            raise CameraError(f"{name}: the stage has no Camera prim")
+        prim_path = cams[0]
+    prim = stage.GetPrimAtPath(prim_path)
+    if not prim or not prim.IsA(UsdGeom.Camera):
+        raise CameraError(f"{name}: {prim_path!r} is not a Camera prim")
+    tcps = stage.GetTimeCodesPerSecond() or 24.0
+    if times is None:
+        if stage.HasAuthoredTimeCodeRange():
+            codes = np.arange(stage.GetStartTimeCode(), stage.GetEndTimeCode() + 0.5)
+        else:
+            codes = np.array([stage.GetStartTimeCode()])
+        secs = codes / tcps
+    else:
+        secs = np.unique(np.asarray(times, dtype=np.float64).reshape(-1))
+        codes = secs * tcps
+    cam = UsdGeom.Camera(prim)
+    out = [camera_from_gf(cam.GetCamera(Usd.TimeCode(float(c)))) for c in codes]
+    return CameraTrack(secs, tuple(out))

@@ -1,0 +1,146 @@
+"""Adapter: the animated strokes as a USD layer of ``UsdGeom.NurbsCurves``.
+
+This module owns writing one ``NurbsCurves`` prim per stroke under
+``/Strokes``: ``points`` time-sampled (time code = seconds x fps),
+``curveVertexCounts`` ``[K]``, ``order`` ``[degree + 1]``, ``knots``
+(``K + order`` values), ``pointWeights``, ``ranges`` (the knot domain),
+``widths`` (one constant value in world units: the stroke's pixel width at
+the first frame, converted at its mean depth through the camera), and the
+``displayColor`` / ``displayOpacity`` primvars (constant), ``extent``
+per time sample.  The stage's ``timeCodesPerSecond`` and
+``framesPerSecond`` are the clip's fps; the up axis is Y.
+
+``pxr`` is imported lazily (:class:`DependencyError` when missing).  The
+layer is written to a temporary name and renamed.
+"""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+
+from ...core.deps import require_pxr
+from ...core.errors import RenderError
+
+__all__ = ["write_usd_curves", "world_width"]
+
+
+def _pxr():
+    return require_pxr("writing USD curves", "Gf", "Sdf", "Tf", "Usd", "UsdGeom", "Vt")
+
+
+def world_width(stroke, camera, image_width: float) -> float:
+    """The stroke's pixel width in world units at its mean depth (first control points' camera)."""
+    from ...draw.render import stroke_width_px
+
+    px = stroke_width_px(stroke.style, image_width)
+    w = camera.window()
+    span = w[1, 0] - w[0, 0]
+    if camera.projection == "perspective":
+        _, z = camera.world_to_screen(stroke.points)
+        z = z[z > 0]
+        depth = float(np.mean(z)) if len(z) else 1.0
+        return px * depth * span / image_width
+    return px * span / image_width
+
+
+def write_usd_curves(path, frames, *, fps: float = 24.0, camera=None, image_width: float = 1920.0,
+                     root: str = "/Strokes", velocities: bool = False, meters_per_unit: float = 1.0,
+                     up_axis: str = "Y") -> None:
+    """Write animated strokes as NurbsCurves.
+
+    Parameters
+    ----------
+    path : path
+        ``.usda`` / ``.usdc`` / ``.usd``.
+    frames : sequence of (time, list of Stroke)
+        Times in seconds; every list has the same strokes (names, counts,
+        knots) in the same order -- only the points change.
+    fps : float
+        Time codes per second.
+    camera : Camera, CameraTrack or None
+        For converting pixel widths to world widths (None: widths are the
+        pixel widths, unconverted).
+    image_width : float
+        The render width in pixels that the widths refer to.
+    velocities : bool
+        Also author each curve's ``velocities`` (control-point velocities in world units per second,
+        the time derivative of the points over the given frames, second order; needs two frames or more).
+    meters_per_unit, up_axis : float, str
+        The layer's stage metrics (those of the scene the strokes were drawn in; default 1 m, Y up).
+    """
+    Gf, Sdf, Tf, Usd, UsdGeom, Vt = _pxr()
+    frames = list(frames)
+    if not frames:
+        raise RenderError("no frames to write as USD curves")
+    first_t, first = frames[0]
+    for t, strokes in frames:
+        if len(strokes) != len(first) or any(a.name != b.name or a.count != b.count
+                                             for a, b in zip(strokes, first)):
+            raise RenderError(f"the strokes at time {t} do not match those at time {first_t}")
+    if velocities and len(frames) < 2:
+        raise RenderError("velocities of USD curves need two frames or more")
+    if up_axis not in ("Y", "Z") or not (float(meters_per_unit) > 0 and np.isfinite(meters_per_unit)):
+        raise RenderError(f"bad USD stage metrics: up axis {up_axis!r}, metersPerUnit {meters_per_unit!r}")
+    p = os.fspath(path)
+    root_, ext = os.path.splitext(p)
+    if ext not in (".usda", ".usdc", ".usd"):
+        raise RenderError(f"{p}: a USD layer needs a .usda, .usdc or .usd name")
+    tmp = f"{root_}.tmp{os.getpid()}{ext}"
+    try:
+        layer = Sdf.Layer.CreateNew(tmp)
+        stage = Usd.Stage.Open(layer)
+        codes = [float(t) * fps for t, _ in frames]
+        stage.SetTimeCodesPerSecond(fps)
+        stage.SetFramesPerSecond(fps)
+        stage.SetStartTimeCode(min(codes))
+        stage.SetEndTimeCode(max(codes))
+        UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y if up_axis == "Y" else UsdGeom.Tokens.z)
+        UsdGeom.SetStageMetersPerUnit(stage, float(meters_per_unit))
+        UsdGeom.Xform.Define(stage, root)
+        stage.SetDefaultPrim(stage.GetPrimAtPath(root))
+        used: set[str] = set()
+        cam0 = camera.at(first_t) if camera is not None else None
+        for i, s in enumerate(first):
+            name = Tf.MakeValidIdentifier(s.name or f"stroke_{i}")
+            while name in used:
+                name += "_"
+            used.add(name)
+            curve = UsdGeom.NurbsCurves.Define(stage, f"{root}/{name}")
+            curve.CreateCurveVertexCountsAttr(Vt.IntArray([s.count]))
+            curve.CreateOrderAttr(Vt.IntArray([s.order]))
+            curve.CreateKnotsAttr(Vt.DoubleArray(s.knots.tolist()))
+            curve.CreatePointWeightsAttr(Vt.DoubleArray(s.weights.tolist()))
+            curve.CreateRangesAttr(Vt.Vec2dArray([Gf.Vec2d(*s.domain)]))
+            w = world_width(s, cam0, image_width) if cam0 is not None else s.style.width
+            curve.CreateWidthsAttr(Vt.FloatArray([float(w)]))
+            curve.SetWidthsInterpolation(UsdGeom.Tokens.constant)
+            curve.CreateDisplayColorPrimvar(UsdGeom.Tokens.constant).Set(Vt.Vec3fArray([Gf.Vec3f(*s.style.color)]))
+            curve.CreateDisplayOpacityPrimvar(UsdGeom.Tokens.constant).Set(Vt.FloatArray([s.style.opacity]))
+            prim = curve.GetPrim()
+            prim.SetCustomDataByKey("vdbflow:closed", bool(s.closed))
+            prim.SetCustomDataByKey("vdbflow:name", s.name)
+            pts_attr = curve.CreatePointsAttr()
+            ext_attr = curve.CreateExtentAttr()
+            if velocities:
+                vel_attr = curve.CreateVelocitiesAttr()
+                seconds = np.array([float(t) for t, _ in frames])
+                vel = np.gradient(np.stack([st[i].points for _, st in frames]), seconds, axis=0)
+            for k, (code, (_, strokes)) in enumerate(zip(codes, frames)):
+                pts = strokes[i].points
+                pts_attr.Set(Vt.Vec3fArray.FromNumpy(pts.astype(np.float32)), code)
+                if velocities:
+                    vel_attr.Set(Vt.Vec3fArray.FromNumpy(vel[k].astype(np.float32)), code)
+                lo, hi = pts.min(axis=0) - w / 2, pts.max(axis=0) + w / 2
+                ext_attr.Set(Vt.Vec3fArray([Gf.Vec3f(*lo.tolist()), Gf.Vec3f(*hi.tolist())]), code)
+        layer.Save()
+        del stage, layer
+        os.replace(tmp, p)
+    except RenderError:
+        raise
+    except Exception as exc:  # pxr raises Tf.ErrorException
+        raise RenderError(f"{p}: writing the USD layer failed: {exc}") from None
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)

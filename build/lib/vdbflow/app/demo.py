@@ -1,0 +1,593 @@
+"""The demo: from nothing to a finished clip on the embedded bird scene.
+
+This module owns the orchestration of ``vdbflow demo``; each stage calls the
+library's public pieces and records its time and peak memory:
+
+1. **scene** -- :func:`vdbflow.scenes.write_bird_scene` (USD, with its camera);
+2. **export** -- the velocity cache (:func:`vdbflow.export.stage_usd.export_stage`),
+   10 substeps per frame;
+3. **advect** -- the shot's key frame (``data/bird_contrails.svg`` for the
+   default ``glide`` shot) lifted into 3D at its key frame and carried through
+   the history window (:func:`vdbflow.result.advect_keyframe`), then measured
+   (:mod:`vdbflow.metrics`: arc length against the key, cusps, distance from
+   each contrail to its emitter's recent path);
+4. **render** -- PNG, EXR and SVG frames and the USD curves layer
+   (:func:`vdbflow.render.render_frames`, strokes hidden where the bird is in
+   front of them), then a contact sheet and an animated preview of the strokes
+   over a flat-shaded render of the bird and a painted sky (:mod:`vdbflow.sky`);
+5. **accuracy** -- the thesis's Table 7.1 test: a point seeded on the back edge
+   of the tail, advected through the cache and compared with the vertex at
+   every substep;
+6. **report** -- ``report.html``, self-contained.
+
+Re-running reuses every stage whose inputs have not changed (a stamp file per
+stage records a digest of its inputs).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import os
+import sys
+from dataclasses import asdict, dataclass
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+
+from ..core.errors import VdbflowError
+from .report import StageLog
+
+#: the demo's inputs: the repository's data/ folder, shipped in the package as vdbflow/data
+DATA_DIR = Path(str(resources.files("vdbflow") / "data"))
+#: each shot's key-frame drawing (tools/make_bird_keyframe.py draws them)
+KEYFRAMES = {"glide": DATA_DIR / "bird_contrails.svg", "banking": DATA_DIR / "bird_contrails_banking.svg"}
+KEYFRAME = KEYFRAMES["glide"]
+
+
+@dataclass(frozen=True)
+class DemoSettings:
+    """What the demo does; the defaults are the documented demo."""
+
+    frames: int = 144
+    preroll: int = 12
+    substeps: int = 10  # scenes.DEMO_SUBSTEPS
+    voxel_size: float = 0.5  # scenes.DEMO_VOXEL_SIZE
+    width: int = 960
+    height: int = 540
+    accuracy_substeps: int = 1250
+    #: the Table 7.1 test runs through a second, finer cache of just its frames (None: the demo cache)
+    accuracy_voxel_size: float | None = 0.25
+    window_max_age: int | None = None
+    inset_voxels: float = 2.0
+    formats: tuple = ("png", "exr", "svg", "usd")
+    preview_every: int = 1
+    contact_every: int = 8
+    compare_2d: bool = True
+    compare_every: int = 24
+    #: the scene's shot (vdbflow.scenes.SHOTS)
+    shot: str = "glide"
+
+    def check(self) -> None:
+        from .scenes import get_shot
+
+        get_shot(self.shot)
+        if self.frames < 2:
+            raise VdbflowError("the demo needs at least 2 frames")
+        if self.preroll < 0:
+            raise VdbflowError("the pre-roll must be >= 0 frames")
+        if self.substeps < 1:
+            raise VdbflowError("the demo needs at least 1 substep per frame")
+        if not (self.voxel_size > 0 and math.isfinite(self.voxel_size)):
+            raise VdbflowError(f"voxel size must be positive, got {self.voxel_size}")
+        if self.accuracy_substeps < 1:
+            raise VdbflowError("the accuracy test needs at least 1 substep")
+
+
+class _Say:
+    def __init__(self, quiet: bool, verbose: bool):
+        self.quiet, self.verbose = quiet, verbose
+
+    def __call__(self, msg: str, *, detail: bool = False) -> None:
+        if self.quiet or (detail and not self.verbose):
+            return
+        print(msg, file=sys.stderr, flush=True)
+
+
+def _digest(*parts) -> str:
+    h = hashlib.sha256()
+    for p in parts:
+        if isinstance(p, (bytes, bytearray)):
+            h.update(p)
+        else:
+            h.update(json.dumps(p, sort_keys=True, default=str).encode())
+        h.update(b"\0")
+    return h.hexdigest()[:16]
+
+
+class _Stamp:
+    """A stage's record of the digest of its inputs, beside its outputs."""
+
+    def __init__(self, path: Path):
+        self.path = path
+
+    def matches(self, digest: str, *outputs: Path) -> bool:
+        try:
+            ok = json.loads(self.path.read_text()).get("digest") == digest
+        except (OSError, ValueError):
+            return False
+        return ok and all(Path(o).exists() for o in outputs)
+
+    def write(self, digest: str) -> None:
+        tmp = self.path.with_name(self.path.name + ".tmp")
+        tmp.write_text(json.dumps({"digest": digest}))
+        os.replace(tmp, self.path)
+
+
+# -- pictures of the bird (for the contact sheet, the preview and the report) -------------------
+
+def bird_plate(time_code: float, camera, width: int, height: int, shot: str = "glide") -> np.ndarray:
+    """A flat-shaded render of the bird at ``time_code``: premultiplied RGBA (H, W, 4) float32."""
+    from . import scenes
+    from ..draw.render import skia_module
+
+    skia = skia_module()
+    mesh = scenes.bird_mesh()
+    pts = scenes.bird_points(time_code, shot)
+    px, depth = _project(camera, pts, width, height)
+    tri = mesh.triangles
+    a, b, c = pts[tri[:, 0]], pts[tri[:, 1]], pts[tri[:, 2]]
+    n = np.cross(b - a, c - a)
+    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
+    view = camera.position - (a + b + c) / 3
+    view /= np.linalg.norm(view, axis=1, keepdims=True)
+    shade = 0.35 + 0.5 * np.abs(np.einsum("ij,ij->i", n, view))
+    zt = depth[tri].mean(axis=1)
+    ok = np.all(np.isfinite(px[tri]).reshape(len(tri), -1), axis=1) & (zt > 0)
+    order = np.argsort(-zt[ok])
+    tri, shade = tri[ok][order], shade[ok][order]
+    info = skia.ImageInfo.Make(width, height, skia.kRGBA_F32_ColorType, skia.kPremul_AlphaType)
+    surface = skia.Surface.MakeRaster(info)
+    canvas = surface.getCanvas()
+    canvas.clear(skia.Color4f(0.0, 0.0, 0.0, 0.0))
+    if len(tri):
+        # one draw call, far to near: skia draws the triangles of a Vertices in order
+        xy = px[tri].reshape(-1, 2)
+        positions = [skia.Point(x, y) for x, y in xy.tolist()]
+        rgb = np.clip(np.stack([0.55 * shade, 0.42 * shade, 0.30 * shade], axis=1) * 255, 0, 255).astype(np.uint32)
+        argb = (0xFF << 24) | (rgb[:, 0] << 16) | (rgb[:, 1] << 8) | rgb[:, 2]
+        colors = np.repeat(argb, 3).tolist()
+        verts = skia.Vertices(skia.Vertices.kTriangles_VertexMode, positions, None, colors)
+        canvas.drawVertices(verts, skia.Paint(), skia.BlendMode.kDst)
+    img = surface.makeImageSnapshot()
+    return np.asarray(img.toarray(colorType=skia.kRGBA_F32_ColorType), dtype=np.float32).reshape(height, width, 4)
+
+
+def shot_sky(shot: str = "glide"):
+    """The painted sky plate around a shot (:class:`vdbflow.sky.SkyPlate`), placed from its camera path."""
+    from . import scenes
+    from .sky import SkyPlate
+
+    frames = np.arange(scenes.FIRST_FRAME, scenes.FIRST_FRAME + scenes.FRAMES, 4.0)
+    eyes = np.array([scenes.camera_matrix(f, shot)[:3, 3] for f in frames])
+    low = min(eyes[:, 1].min(), min(scenes.bird_points(f, shot)[:, 1].min() for f in frames))
+    return SkyPlate(centre=(float(eyes[:, 0].mean()), float(eyes[:, 2].mean())), ground=float(low) - 40.0,
+                    eye=float(eyes[:, 1].mean()))
+
+
+def backdrop(time_code: float, camera, width: int, height: int, shot: str = "glide", *, sky=None) -> np.ndarray:
+    """The bird (:func:`bird_plate`) over the shot's painted sky: opaque premultiplied RGBA (H, W, 4) float32."""
+    sky = sky or shot_sky(shot)
+    return _over(bird_plate(time_code, camera, width, height, shot), sky.render(camera, width, height))
+
+
+def _project(camera, pts, width, height):
+    px = camera.world_to_pixel(pts, width, height)
+    px = px[0] if isinstance(px, tuple) else px
+    depth = -camera.world_to_camera_points(pts)[:, 2]
+    return np.asarray(px, np.float64), depth
+
+
+def _over(top: np.ndarray, bottom: np.ndarray) -> np.ndarray:
+    return top + bottom * (1.0 - top[..., 3:4])
+
+
+# -- the stages ---------------------------------------------------------------------------------
+
+def run_demo(out="demo_out", *, settings: DemoSettings | None = None, keyframe=None,
+             quiet: bool = False, verbose: bool = False, workers: int | None = None,
+             scheduler: str | None = None) -> dict:
+    """Run the demo into folder ``out``; returns a summary dict (also ``out/summary.json``).
+
+    ``workers`` / ``scheduler`` run the export, the advection and the render as
+    Dask tasks (see :mod:`vdbflow.app.distributed`); default: in this process.
+    """
+    from .distributed import dask_client
+
+    with dask_client(workers=workers, scheduler=scheduler) as client:
+        return _run_demo(out, settings=settings, keyframe=keyframe, quiet=quiet, verbose=verbose, client=client)
+
+
+def _run_demo(out, *, settings, keyframe, quiet, verbose, client) -> dict:
+    """:func:`run_demo` on ``client`` (None: in this process).
+
+    Parameters
+    ----------
+    out : path
+        Output folder (created). Re-running reuses what is still valid.
+    settings : DemoSettings, optional
+        Shorter or coarser runs for tests; the defaults are the documented demo.
+    keyframe : path, optional
+        The key-frame drawing (default ``data/bird_contrails.svg``).
+    quiet, verbose : bool
+        No output at all / more detail.
+    """
+    from . import scenes
+
+    st = settings or DemoSettings()
+    st.check()
+    say = _Say(quiet, verbose)
+    progress = not quiet
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    key = Path(keyframe) if keyframe else KEYFRAMES[st.shot]
+    if not key.is_file():
+        raise VdbflowError(f"{key}: the demo's key-frame drawing is missing (run from a source checkout, "
+                           "or pass --keyframe)")
+    log = StageLog()
+    summary: dict = {"settings": asdict(st)}
+
+    # 1. scene
+    scene = out / "scene" / "bird.usdc"
+    with log.stage("scene") as rec:
+        stamp = _Stamp(out / "scene" / ".stamp.json")
+        d = _digest("scene", st.frames, st.preroll, st.substeps, st.shot, Path(scenes.__file__).read_bytes())
+        if stamp.matches(d, scene):
+            rec.note = "reused"
+        else:
+            # baked at every substep, as a DCC would bake it for a motion export
+            scenes.write_bird_scene(scene, frames=st.frames, preroll=st.preroll, samples_per_frame=st.substeps,
+                                    shot=st.shot)
+            stamp.write(d)
+        say(f"scene     {scene} ({st.shot} shot, {st.frames} frames at {scenes.FPS:g} fps)"
+            f"{' [reused]' if rec.note else ''}")
+
+    # 2. export
+    cache = out / "cache"
+    from ..adapters.usd.stage import export_stage
+    from . import distributed
+
+    first, last = scenes.FIRST_FRAME, scenes.FIRST_FRAME + st.frames - 1
+
+    with log.stage("export") as rec:
+        summ = distributed.export_stage(scene, cache, voxel_size=st.voxel_size, substeps=st.substeps,
+                                        frames=(first - st.preroll, last), progress=progress, client=client)
+        rec.note = f"{summ.written} written, {summ.kept} kept"
+        say(summ.format(), detail=True)
+        say(f"export    {summ.files} substep grids in {cache} ({rec.note})")
+    summary["export"] = {"files": summ.files, "bytes_on_disk": summ.bytes_on_disk,
+                         "dense_bytes": summ.dense_bytes,
+                         "active_voxels": [int(summ.active_voxels.min()), int(np.median(summ.active_voxels)),
+                                           int(summ.active_voxels.max())]}
+
+    # 3. advect
+    import vdbflow
+    from ..adapters.usd.camera import read_usd_camera
+    from ..io.manifest import read_manifest
+    from .result import load_result, save_result
+
+    man = read_manifest(cache)
+    result_path = out / "result.npz"
+    with log.stage("advect") as rec:
+        stamp = _Stamp(out / ".advect.stamp.json")
+        d = _digest("advect", (cache / "motion.json").read_bytes(), key.read_bytes(), st.window_max_age,
+                    st.preroll, st.inset_voxels)
+        if stamp.matches(d, result_path):
+            res = load_result(result_path)
+            rec.note = "reused"
+        else:
+            cam = read_usd_camera(scene, scenes.CAMERA, times=man.times)
+            res = distributed.advect_keyframe(cache, key, cam, client=client, key_frame=first,
+                                  frames=(first, last + (st.substeps - 1) / st.substeps),
+                                  window=vdbflow.HistoryWindow(max_age=st.window_max_age),
+                                  window_from=first - st.preroll, inset_voxels=st.inset_voxels)
+            save_result(result_path, res)
+            stamp.write(d)
+        n = res.xyz_ws.shape[1]
+        say(f"advect    {len(res.strokes)} strokes, {n} control points over {len(res.times)} substeps "
+            f"-> {result_path}{' [reused]' if rec.note else ''}")
+    with log.stage("metrics"):
+        coherence = coherence_of(res, st, first=first, last=last)
+        summary["coherence"] = coherence.summary()
+        c = summary["coherence"]
+        say(f"metrics   arc length {c['arc_ratio_min']:.2f}-{c['arc_ratio_max']:.2f} x the key, cusps in "
+            f"{c['frames_with_cusps']} of {c['frames']} frames, worst contrail "
+            f"{100 * c.get('trail_distance_mean_worst', float('nan')):.1f} % of the width from its tip's path")
+
+    # 4. render
+    frames_dir = out / "frames"
+    with log.stage("render") as rec:
+        stamp = _Stamp(frames_dir / ".stamp.json")
+        d = _digest("render", stamp_of(result_path), st.width, st.height, list(st.formats))
+        flist = res.frame_list()
+        if stamp.matches(d, frames_dir / "strokes.usda"):
+            rec.note = "reused"
+        else:
+            written = distributed.render_result(result_path, frames_dir, formats=st.formats, width=st.width,
+                                                height=st.height, progress=progress, occlude_cache="",
+                                                client=client, loaded=res)
+            stamp.write(d)
+            rec.note = ", ".join(f"{len(v)} {k}" for k, v in written.items())
+        say(f"render    {len(flist)} frames in {frames_dir}{' [reused]' if rec.note == 'reused' else ''}")
+    with log.stage("preview") as rec:
+        stamp = _Stamp(out / ".preview.stamp.json")
+        d = _digest("preview", stamp_of(result_path), st.width, st.height, st.preview_every, st.contact_every,
+                    st.shot, Path(__file__).read_bytes(), (Path(__file__).parent / "sky.py").read_bytes())
+        preview = out / "preview.gif"
+        if stamp.matches(d, out / "contact_sheet.png", preview):
+            sheet_png = (out / "contact_sheet.png").read_bytes()
+            rec.note = "reused"
+        else:
+            sheet_png, preview = _previews(out, res, flist, st, progress=progress)
+            stamp.write(d)
+        say(f"preview   {out / 'contact_sheet.png'}, {preview.name}{' [reused]' if rec.note else ''}")
+
+    # 5. accuracy
+    with log.stage("accuracy") as rec:
+        stamp = _Stamp(out / ".accuracy.stamp.json")
+        d = _digest("accuracy", (cache / "motion.json").read_bytes(), st.accuracy_substeps,
+                    st.accuracy_voxel_size, st.shot, Path(__file__).read_bytes())
+        if stamp.matches(d, out / "accuracy.npz", out / "accuracy.json"):
+            acc = json.loads((out / "accuracy.json").read_text())
+            with np.load(out / "accuracy.npz") as z:
+                acc.update({k: z[k] for k in z.files})
+            rec.note = "reused"
+        else:
+            acc = _accuracy_stage(out, scene, cache, st, first=first, last=last, progress=progress, rec=rec,
+                                  say=say, export_stage=export_stage)
+            stamp.write(d)
+        say(f"accuracy  H = {acc['voxel_size']:g}: max deviation {acc['max_error']:.4f} units over {acc['steps']} "
+            f"substeps = {acc['percent']:.4f} % of the {acc['box']:.1f}-unit motion box (thesis: 0.71 %)")
+    summary["accuracy"] = {k: (float(v) if isinstance(v, (float, np.floating)) else v)
+                           for k, v in acc.items() if not isinstance(v, np.ndarray)}
+
+    # 6. the 2D motion-vector path on the same key frame, for comparison
+    compare_png = None
+    if st.compare_2d:
+        with log.stage("compare-2d") as rec:
+            stamp = _Stamp(out / ".compare.stamp.json")
+            d = _digest("compare", stamp_of(result_path), key.read_bytes(), st.width, st.height, st.compare_every,
+                        st.shot)
+            if stamp.matches(d, out / "compare_2d.png"):
+                compare_png = (out / "compare_2d.png").read_bytes()
+                rec.note = "reused"
+            else:
+                compare_png, inside2d = compare_2d(out, res, key, st, first=first, last=last, progress=progress)
+                stamp.write(d)
+                rec.note = f"{inside2d:.0%} of 2D point-samples inside the image"
+            say(f"compare   the 2D motion-vector path beside the 3D one: {out / 'compare_2d.png'}")
+
+    # 7. report (its own time is not in it)
+    summary["stages"] = [asdict(s) for s in log.stages]
+    report_path = _write_report(out, log, summary, acc, sheet_png, summ, compare_png)
+    summary["report"] = str(report_path)
+    tmp = out / "summary.json.tmp"
+    tmp.write_text(json.dumps(summary, indent=2, default=str))
+    os.replace(tmp, out / "summary.json")
+    say(f"report    {report_path}  (total {log.total_seconds:.1f} s)")
+    return summary
+
+
+def _accuracy_stage(out: Path, scene: Path, cache: Path, st: DemoSettings, *, first: int, last: int,
+                    progress: bool, rec, say, export_stage) -> dict:
+    """Table 7.1 through the demo cache and, when asked, a finer cache of the test's frames."""
+    acc_demo = accuracy_test(cache, substeps=st.accuracy_substeps, start_frame=first, shot=st.shot)
+    acc_demo["voxel_size"] = st.voxel_size
+    acc = acc_demo
+    if st.accuracy_voxel_size is not None and st.accuracy_voxel_size != st.voxel_size:
+        acc_last = min(last, first + int(math.ceil(st.accuracy_substeps / st.substeps)))
+        fine = export_stage(scene, out / "cache_accuracy", voxel_size=st.accuracy_voxel_size,
+                            substeps=st.substeps, frames=(first - st.preroll, acc_last), progress=progress)
+        acc = accuracy_test(fine.cache_dir, substeps=st.accuracy_substeps, start_frame=first, shot=st.shot)
+        acc["voxel_size"] = st.accuracy_voxel_size
+        rec.note = f"fine cache {fine.written} written, {fine.kept} kept"
+    acc["demo_cache"] = {k: acc_demo[k] for k in ("max_error", "percent", "voxel_size")}
+    with open(out / "accuracy.npz.tmp", "wb") as f:
+        np.savez(f, **{k: v for k, v in acc.items() if isinstance(v, np.ndarray)})
+    os.replace(out / "accuracy.npz.tmp", out / "accuracy.npz")
+    say(f"accuracy  demo cache (H = {st.voxel_size:g}): {acc_demo['percent']:.4f} % of the motion box",
+        detail=True)
+    scalars = {k: (float(v) if isinstance(v, (float, np.floating)) else v)
+               for k, v in acc.items() if not isinstance(v, np.ndarray)}
+    tmp = out / "accuracy.json.tmp"
+    tmp.write_text(json.dumps(scalars, default=float))
+    os.replace(tmp, out / "accuracy.json")
+    return acc
+
+
+def stamp_of(path: Path) -> str:
+    """A cheap digest of a file: size and modification time."""
+    s = Path(path).stat()
+    return f"{s.st_size}:{s.st_mtime_ns}"
+
+
+def _previews(out: Path, res, flist, st: DemoSettings, *, progress: bool):
+    """Contact sheet and animated preview of the strokes over the bird (premultiplied composites)."""
+    from ..draw.preview import contact_sheet, thumbnail, write_animation
+    from ..draw.render import display_list, rasterize
+
+    occ = res.occluders()
+    w, h = st.width, st.height
+    sky = shot_sky(st.shot)
+    thumbs, sheet = [], []
+    it = list(enumerate(flist))
+    if progress:
+        from tqdm import tqdm
+        it = tqdm(it, desc="preview", unit="frame")
+    for i, (frame, time, strokes) in it:
+        want_sheet = i % st.contact_every == 0
+        if i % st.preview_every and not want_sheet:
+            continue
+        cam = res.camera.at(time)
+        items = display_list(strokes, cam, w, h, occluder=occ(time))
+        top = rasterize(items, w, h)
+        comp = _over(top, backdrop(frame, cam, w, h, st.shot, sky=sky))
+        small = thumbnail(comp, max_width=480)
+        if i % st.preview_every == 0:
+            thumbs.append(small)
+        if want_sheet:
+            sheet.append(small)
+    sheet_path = out / "contact_sheet.png"
+    contact_sheet(sheet, sheet_path, columns=min(6, len(sheet)))
+    preview = out / "preview.gif"
+    write_animation(thumbs, preview, fps=res.fps / max(1, st.preview_every))
+    return sheet_path.read_bytes(), preview
+
+
+def accuracy_test(cache, *, substeps: int = 1250, start_frame: float = 1.0, vertex: int | None = None,
+                  shot: str = "glide") -> dict:
+    """Table 7.1: seed a point at a tail vertex at ``start_frame``, advect it ``substeps`` substeps
+    through the cache, and compare it with the vertex at every substep.
+
+    Returns a dict with ``times`` (S+1,), ``error`` (S+1,), ``advected`` and
+    ``vertex`` (S+1, 3), ``max_error``, ``box`` (longest side of the motion
+    bounding box), ``percent`` (max_error / box in %) and ``steps``.
+    """
+    import vdbflow
+    from . import scenes
+
+    from ..io.manifest import read_manifest
+
+    fps = read_manifest(cache).fps
+    seq = vdbflow.MotionSequence.open(cache)
+    k0 = int(np.searchsorted(seq.times, start_frame / fps - 1e-9))
+    if k0 >= len(seq.times) - 1:
+        raise VdbflowError(f"{cache}: the cache ends before frame {start_frame:g}")
+    steps = min(int(substeps), len(seq.times) - 1 - k0)
+    t0, t1 = float(seq.times[k0]), float(seq.times[k0 + steps])
+    mesh = scenes.bird_mesh()
+    vi = mesh.tail_vertex if vertex is None else int(vertex)
+    p0 = scenes.bird_points(t0 * fps, shot)[vi][None]
+    traj = vdbflow.advect_sequence(seq, p0, t0, t1, order=4, method="active", progress=False)
+    truth = np.stack([scenes.bird_points(t * fps, shot)[vi] for t in traj.times])
+    adv = np.asarray(traj.xyz_ws)[:, 0]
+    err = np.linalg.norm(adv - truth, axis=1)
+    allp = np.concatenate([scenes.bird_points(f, shot)
+                           for f in np.arange(t0 * fps, t1 * fps + 1e-9, 1.0)])
+    box = float((allp.max(axis=0) - allp.min(axis=0)).max())
+    return {"times": np.asarray(traj.times), "error": err, "advected": adv, "vertex": truth,
+            "max_error": float(err.max()), "box": box, "percent": 100.0 * float(err.max()) / box,
+            "steps": steps}
+
+
+def _demo_camera(time_code: float, shot: str = "glide"):
+    """The demo camera from the scene's analytic track (defined at any time code)."""
+    from . import scenes
+    from ..core.camera import Camera
+
+    lens = scenes.CAMERA_LENS
+    return Camera(scenes.camera_matrix(time_code, shot), focal_length=lens["focalLength"],
+                  horizontal_aperture=lens["horizontalAperture"], vertical_aperture=lens["verticalAperture"],
+                  clipping_range=lens["clippingRange"])
+
+
+def compare_2d(out: Path, res3d, key: Path, st: DemoSettings, *, first: int, last: int, progress: bool):
+    """The thesis's 2D path (section 4.1) on the demo: motion-vector images of the bird, imported as a
+    one-layer field, the same key frame advected through it, shown beside the 3D result.
+
+    Returns ``(side-by-side PNG bytes, fraction of 2D point-samples inside the image)``.
+    """
+    from . import scenes
+    from ..export.motion2d import import_motion_vectors, render_motion_vectors, write_motion_vectors
+    from ..draw.preview import contact_sheet, thumbnail
+    from ..draw.render import display_list, rasterize
+    from .result import advect_keyframe
+
+    w2, h2 = max(2, st.width // 2), max(2, st.height // 2)
+    mvdir = out / "mv2d"
+    mvdir.mkdir(exist_ok=True)
+    tris = scenes.bird_mesh().triangles
+    it = range(first, last + 1)
+    if progress:
+        from tqdm import tqdm
+        it = tqdm(it, desc="motion vectors", unit="frame")
+    for f in it:
+        mv, z = render_motion_vectors(scenes.bird_points(f, st.shot), scenes.bird_points(f + 1, st.shot), tris,
+                                      _demo_camera(f, st.shot), _demo_camera(f + 1, st.shot), w2, h2)
+        write_motion_vectors(mvdir / f"mv.{f:04d}.exr", mv, z)
+    import_motion_vectors(str(mvdir / "mv.%04d.exr"), out / "cache2d", fps=res3d.fps, frames=(first, last))
+    res2 = advect_keyframe(out / "cache2d", key, None, key_frame=first, frames=(first, last))
+    f3 = {int(round(fr)): (t, ss) for fr, t, ss in res3d.frame_list()}
+    f2 = {int(round(fr)): (t, ss) for fr, t, ss in res2.frame_list()}
+    occ = res3d.occluders()
+    sky = shot_sky(st.shot)
+    tiles = []
+    for f in range(first, last + 1, max(1, st.compare_every)):
+        if f not in f3 or f not in f2:
+            continue
+        t, ss = f3[f]
+        cam = res3d.camera.at(t)
+        top = rasterize(display_list(ss, cam, st.width, st.height, occluder=occ(t)), st.width, st.height)
+        tiles.append(thumbnail(_over(top, backdrop(f, cam, st.width, st.height, st.shot, sky=sky)), max_width=w2))
+        t2, ss2 = f2[f]
+        top2 = rasterize(display_list(ss2, res2.camera.at(t2), w2, h2), w2, h2)
+        cam2 = _demo_camera(f, st.shot)
+        tiles.append(thumbnail(_over(top2, backdrop(f, cam2, w2, h2, st.shot, sky=sky)), max_width=w2))
+    sheet = out / "compare_2d.png"
+    # tiles must share one size: thumbnails of the 3D frames may differ by a pixel from the 2D ones
+    hh = min(t.shape[0] for t in tiles)
+    ww = min(t.shape[1] for t in tiles)
+    contact_sheet([t[:hh, :ww] for t in tiles], sheet, columns=2)
+    return sheet.read_bytes(), float(np.asarray(res2.inside).mean())
+
+
+def coherence_of(res, st: DemoSettings, *, first: int, last: int):
+    """:func:`vdbflow.metrics.result_metrics` of the demo's result, with the shot's emitter paths
+    (from the start of the pre-roll, so the trails at the key frame have their history)."""
+    from . import scenes
+    from .metrics import result_metrics
+
+    # 4 samples a frame resolve the tips' paths (a flap lasts 8 frames or more) at a quarter of the cost of 10
+    emitters = scenes.emitter_paths(first - st.preroll, last, st.shot, samples_per_frame=4)
+    names = {s.name for s in res.strokes}
+    return result_metrics(res, emitters={k: v for k, v in emitters.items() if k in names})
+
+
+def _write_report(out: Path, log: StageLog, summary: dict, acc: dict, sheet_png: bytes, summ,
+                  compare_png: bytes | None = None) -> Path:
+    from . import report
+
+    first = Path(out / "frames" / "strokes.0001.png")
+    sections = [
+        ("What this is", "<p>The vdbflow demo: a procedural bird's motion exported as sparse OpenVDB velocity "
+                         "grids (one per substep, one fixed transform), and the contrails of a key frame drawn "
+                         "at frame 1 carried through the history window with RK4, drawn by true depth.</p>"),
+        ("Contact sheet (strokes over the bird)", report.image_fragment(sheet_png, "contact sheet")),
+        ("Vertex tracking accuracy (thesis Table 7.1)",
+         report.accuracy_fragment(vertex_final=acc["vertex"][-1], point_final=acc["advected"][-1],
+                                  max_error=acc["max_error"], box=acc["box"], steps=acc["steps"])
+         + (f"<p>Through a cache of voxel size {acc['voxel_size']:g} exported from the same scene for these "
+            f"frames. Through the demo's own cache (voxel size {acc['demo_cache']['voxel_size']:g}, which the "
+            f"strokes use) the maximum deviation is {acc['demo_cache']['max_error']:.4f} units = "
+            f"{acc['demo_cache']['percent']:.4f} % of the box.</p>"
+            if acc["demo_cache"]["voxel_size"] != acc["voxel_size"] else "")
+         + report.image_fragment(report.error_plot_png(acc["times"], acc["error"], box=acc["box"]),
+                                 "error over time")),
+        ("Time and peak memory per stage", report.stages_fragment(log)),
+    ]
+    if compare_png is not None:
+        sections.append(("The 2D motion-vector path beside the 3D one",
+                         "<p>Left: vdbflow's 3D path. Right: the same key frame advected through the bird's "
+                         "screen-space motion vectors (thesis section 4.1), one motion per pixel, every "
+                         f"{summary['settings']['compare_every']} frames. The 2D path has no depth: the far "
+                         "wing's contrail follows whatever surface is in front of it, lines cannot be ordered "
+                         "and motion stops at the image's edge.</p>" + report.image_fragment(compare_png, "2D vs 3D")))
+    sections += [
+        ("Bytes on disk", report.disk_fragment(summ.bytes_on_disk, summ.dense_bytes, summ.files)),
+    ]
+    if first.exists():
+        sections.insert(2, ("Frame 1 (strokes only, as written for compositing)",
+                            report.image_fragment(first.read_bytes(), "frame 1")))
+    return report.write_report(out / "report.html", title="vdbflow demo report", sections=sections)

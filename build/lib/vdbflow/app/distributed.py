@@ -1,0 +1,443 @@
+"""Export, advection and rendering as Dask tasks (``dask.distributed``), on a local or an existing cluster.
+
+Owns :func:`dask_client` (``workers=N`` starts a ``LocalCluster`` of N worker
+processes on the loopback interface; ``scheduler=ADDRESS`` or the
+``DASK_SCHEDULER_ADDRESS`` environment variable connects to a running one),
+and the three distributed use cases:
+
+* :func:`export_stage` -- frame chunks of one export as tasks; each task writes
+  its substep files atomically (as a single-process export does, resuming what
+  is valid), nothing is merged until every task has succeeded, then the
+  manifests are written once (:func:`vdbflow.export.writer.finish_export`).
+  Failed tasks are retried (``retries``), and a killed worker's task is
+  rescheduled by Dask.
+* :func:`advect_keyframe` -- :func:`vdbflow.app.result.advect_keyframe` with
+  its point advection split into point chunks; each task streams the
+  sequence with its own history window (:func:`vdbflow.advect_sequence`), and
+  the chunks are joined in order.
+* :func:`render_result` -- frame chunks of a render as tasks (PNG/EXR/SVG per
+  frame); the USD curves layer and the preview are made once at the end.
+
+Workers read the cache, the scene and the result file **by path** (a shared
+filesystem is assumed); only paths, options and small arrays (points, bounding
+boxes, counts) travel through the scheduler.  :class:`Transfer` counts the
+pickled bytes of every task's arguments and result.  Nothing here is imported
+unless asked for: the default of every command stays in-process, without Dask.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import functools
+import logging
+import os
+import pickle
+from pathlib import Path
+
+import numpy as np
+
+from ..core.errors import VdbflowError
+
+#: the environment variable naming a running scheduler (Dask's own name)
+SCHEDULER_ENV = "DASK_SCHEDULER_ADDRESS"
+
+
+class DistributedError(VdbflowError):
+    """A Dask cluster cannot be reached or started, or a task failed for good."""
+
+
+@dataclasses.dataclass
+class Transfer:
+    """Bytes of task arguments sent and of task results received (pickled), and the task count."""
+
+    sent: int = 0
+    received: int = 0
+    tasks: int = 0
+
+    @property
+    def total(self) -> int:
+        return self.sent + self.received
+
+    def add(self, args, result=None) -> None:
+        self.sent += len(_dumps(args))
+        if result is not None:
+            self.received += len(_dumps(result))
+
+
+def _dumps(obj) -> bytes:
+    try:
+        import cloudpickle
+
+        return cloudpickle.dumps(obj)
+    except ImportError:  # pragma: no cover - cloudpickle comes with distributed
+        return pickle.dumps(obj)
+
+
+def wants_dask(workers=None, scheduler=None) -> bool:
+    """Is a cluster asked for (``workers``, ``scheduler`` or ``DASK_SCHEDULER_ADDRESS``)?"""
+    return bool(workers) or bool(scheduler) or bool(os.environ.get(SCHEDULER_ENV))
+
+
+@contextlib.contextmanager
+def dask_client(*, workers: int | None = None, scheduler: str | None = None, client=None):
+    """A ``dask.distributed.Client`` for the ``with`` block, or None for in-process.
+
+    Parameters
+    ----------
+    workers : int or None
+        Start a ``LocalCluster`` of this many single-threaded worker processes,
+        listening on 127.0.0.1 only, without a dashboard; closed at the end.
+    scheduler : str or None
+        Connect to this scheduler (``tcp://host:8786``); default
+        ``$DASK_SCHEDULER_ADDRESS``.  Ignored when ``workers`` is given.
+    client : Client or None
+        Use this one (not closed here).
+    """
+    if client is not None:
+        yield client
+        return
+    scheduler = scheduler or os.environ.get(SCHEDULER_ENV) or None
+    if not workers and not scheduler:
+        yield None
+        return
+    try:
+        from distributed import Client, LocalCluster
+    except ImportError as exc:  # pragma: no cover - a dependency
+        raise DistributedError("--workers / --scheduler need dask.distributed: pip install 'dask[distributed]'") \
+            from exc
+    if workers:
+        n = int(workers)
+        if n < 1:
+            raise DistributedError(f"--workers must be at least 1, got {workers!r}")
+        try:
+            cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
+                                   dashboard_address=None, silence_logs=logging.ERROR)
+        except Exception as exc:
+            raise DistributedError(f"could not start a local Dask cluster of {n} workers: {exc}") from None
+        try:
+            with Client(cluster) as c:
+                yield c
+        finally:
+            cluster.close()
+        return
+    try:
+        c = Client(scheduler, timeout="10s")
+    except Exception as exc:  # OSError, TimeoutError
+        raise DistributedError(f"could not connect to the Dask scheduler at {scheduler}: {exc}") from None
+    try:
+        yield c
+    finally:
+        c.close()
+
+
+def _n_workers(client) -> int:
+    try:
+        return max(1, len(client.scheduler_info(n_workers=-1)["workers"]))
+    except TypeError:  # older distributed: no n_workers argument
+        return max(1, len(client.scheduler_info()["workers"]))
+
+
+def _gather_in_order(client, futures, *, progress, desc: str, unit: str, transfer: Transfer | None, args):
+    """Results of ``futures`` in submission order; one progress report over all of them."""
+    from distributed import as_completed
+
+    from ..core.progress import Progress
+
+    results = {}
+    index = {f.key: i for i, f in enumerate(futures)}
+    with Progress(len(futures), progress=progress, desc=desc, unit=unit) as bar:
+        try:
+            for fut in as_completed(futures):
+                try:
+                    results[index[fut.key]] = fut.result()
+                except VdbflowError:
+                    raise
+                except Exception as exc:
+                    raise DistributedError(f"{desc}: a task failed for good: {type(exc).__name__}: {exc}") from exc
+                bar.update(1)
+        except BaseException:
+            client.cancel(futures)
+            raise
+    out = [results[i] for i in range(len(futures))]
+    if transfer is not None:
+        for a, r in zip(args, out):
+            transfer.add(a, r)
+            transfer.tasks += 1
+    return out
+
+
+def _chunks(items: list, n: int) -> list[list]:
+    """``items`` in ``n`` consecutive chunks of nearly equal length (fewer when there are fewer items)."""
+    n = max(1, min(int(n), len(items)))
+    cut = [round(i * len(items) / n) for i in range(n + 1)]
+    return [items[cut[i]:cut[i + 1]] for i in range(n)]
+
+
+# -- export ---------------------------------------------------------------------------------------
+
+@functools.lru_cache(maxsize=4)
+def _stage_inputs(scene: str, mtime_ns: int, prims: tuple | None, camera_relative: str | None):
+    """The motion and camera path of a USD scene, once per worker process (keyed by the file's mtime)."""
+    from ..adapters.usd.stage import camera_path, open_stage, stage_motion
+
+    stage = open_stage(scene)
+    motion = stage_motion(stage, prims=list(prims) if prims is not None else None)
+    camera = camera_path(stage, camera_relative) if camera_relative else None
+    return motion, camera
+
+
+def _export_task(scene: str, out: str, frames: list, prims, camera_relative, options: dict) -> dict:
+    from ..export.writer import export_motion
+
+    motion, camera = _stage_inputs(scene, os.stat(scene).st_mtime_ns, prims, camera_relative)
+    s = export_motion(motion, out, camera=camera, frames=list(frames), progress=False, finish=False, **options)
+    return {"samples": [x.file for x in s.manifest.samples], "boxes": s.sample_boxes, "digest": s.digest,
+            "written": s.written, "kept": s.kept, "active_voxels": s.active_voxels, "dilation": s.dilation,
+            "dense_bytes": s.dense_bytes, "stage_seconds": s.stage_seconds}
+
+
+def export_stage(scene, out, *, prims=None, camera_relative: str | None = None, frames=None,
+                 workers: int | None = None, scheduler: str | None = None, client=None, tasks: int | None = None,
+                 retries: int = 2, progress=None, transfer: Transfer | None = None, write_usd: bool = True,
+                 **options):
+    """:func:`vdbflow.export.stage_usd.export_stage` with frame chunks as Dask tasks.
+
+    Parameters
+    ----------
+    scene : path
+        The USD stage (workers open it by path).
+    frames, prims, camera_relative, write_usd, **options
+        As for the single-process export (``voxel_size`` required).
+    workers, scheduler, client
+        Where the tasks run (see :func:`dask_client`); all None: in this process.
+    tasks : int or None
+        Chunks (default four per worker, at most one per frame).
+    retries : int
+        Times a failed task is run again.
+    progress : bool, str or None
+        One report over the tasks (see :mod:`vdbflow.core.progress`).
+    transfer : Transfer or None
+        Counts the bytes of the tasks' arguments and results.
+
+    Returns
+    -------
+    ExportSummary
+        Of the whole export; ``seconds`` is the wall time.
+    """
+    import time
+
+    from ..adapters.usd.stage import export_stage as export_local
+    from ..export.writer import ExportSummary, default_frames, export_frames, finish_export
+
+    t_start = time.perf_counter()
+    if not wants_dask(workers, scheduler) and client is None:
+        return export_local(scene, out, prims=prims, camera_relative=camera_relative, frames=frames,
+                            progress=progress, write_usd=write_usd, **options)
+    scene = os.path.abspath(os.fspath(scene))
+    if not os.path.isfile(scene):
+        raise VdbflowError(f"{scene}: no such scene file")
+    out = Path(out).absolute()
+    prims_t = tuple(prims) if prims is not None else None
+    motion, camera = _stage_inputs(scene, os.stat(scene).st_mtime_ns, prims_t, camera_relative)
+    wanted = export_frames(frames, default_frames(motion))
+    with dask_client(workers=workers, scheduler=scheduler, client=client) as c:
+        n = tasks or 4 * _n_workers(c)
+        parts = _chunks(wanted, n)
+        args = [(scene, str(out), part, prims_t, camera_relative, dict(options)) for part in parts]
+        futures = [c.submit(_export_task, *a, retries=int(retries), pure=False) for a in args]
+        results = _gather_in_order(c, futures, progress=progress, desc="export", unit="chunk",
+                                   transfer=transfer, args=args)
+    digests = {r["digest"] for r in results}
+    if len(digests) != 1:  # pragma: no cover - one scene, one set of settings
+        raise DistributedError(f"{out}: the export tasks disagree on their settings digest")
+    boxes = {}
+    for r in results:
+        boxes.update(r["boxes"])
+    # the manifest of the whole run, as the single-process export makes it
+    from ..core.transform import Transform
+    from ..io.manifest import make_manifest
+
+    h = float(options["voxel_size"])
+    n_sub = int(options.get("substeps", 10))
+    man = make_manifest(out, fps=motion.fps, substeps=n_sub, voxel_size=h,
+                        transform=Transform.uniform(h, options.get("origin", (0.0, 0.0, 0.0))),
+                        frames=(wanted[0], wanted[-1]), prims=motion.names,
+                        dilation=None if options.get("dilation") is None else int(options["dilation"]),
+                        camera_relative=None if camera is None else camera.path)
+    keep = set(wanted)
+    man = dataclasses.replace(man, samples=tuple(s for s in man.samples if s.frame in keep))
+    full, pending = finish_export(man, digests.pop(), boxes, write_usd=write_usd,
+                                  meters_per_unit=motion.meters_per_unit, up_axis=motion.up_axis)
+    sizes = sum(s.path.stat().st_size for s in man.samples)
+    cat = np.concatenate
+    stage = {}
+    for r in results:
+        for k, v in r["stage_seconds"].items():
+            stage[k] = stage.get(k, 0.0) + v
+    return ExportSummary(cache_dir=out, files=len(man.samples), written=sum(r["written"] for r in results),
+                         kept=sum(r["kept"] for r in results), active_voxels=cat([r["active_voxels"] for r in results]),
+                         dilation=cat([r["dilation"] for r in results]), bytes_on_disk=int(sizes),
+                         dense_bytes=int(sum(r["dense_bytes"] for r in results)),
+                         seconds=time.perf_counter() - t_start, manifest=full, stage_seconds=stage,
+                         sample_boxes=boxes, digest=full.extra["export_digest"], pending=pending)
+
+
+# -- advection ------------------------------------------------------------------------------------
+
+def _advect_task(seq, xyz_ws, t0: float, t1: float, options: dict):
+    import vdbflow
+
+    tr = vdbflow.advect_sequence(seq, xyz_ws, t0, t1, progress=False, **options)
+    return np.asarray(tr.times), np.asarray(tr.xyz_ws), np.asarray(tr.inside)
+
+
+class DaskAdvect:
+    """A stand-in for :func:`vdbflow.advect_sequence` that runs point chunks as tasks on ``client``.
+
+    The sequence must be read from files (a cache), which workers open by path.
+    """
+
+    def __init__(self, client, *, tasks: int | None = None, progress=None, transfer: Transfer | None = None,
+                 retries: int = 2):
+        self.client = client
+        self.tasks = tasks
+        self.progress = progress
+        self.transfer = transfer
+        self.retries = retries
+
+    def __call__(self, seq, xyz_ws, t0, t1, **options):
+        from ..field.sequence import Trajectory
+
+        if any(not isinstance(s, (str, os.PathLike)) for s in seq.sources):
+            raise DistributedError("a distributed advection needs a sequence of files (a motion cache), "
+                                   "not grids in memory")
+        options.pop("progress", None)
+        xyz = np.asarray(xyz_ws, np.float64)
+        n = self.tasks or 4 * _n_workers(self.client)
+        idx = _chunks(list(range(len(xyz))), n)
+        seq_f = self.client.scatter(seq, broadcast=True, hash=False)
+        args = [(xyz[i[0]:i[-1] + 1], float(t0), float(t1), dict(options)) for i in idx]
+        futures = [self.client.submit(_advect_task, seq_f, *a, retries=self.retries, pure=False) for a in args]
+        parts = _gather_in_order(self.client, futures, progress=self.progress, desc="advect", unit="chunk",
+                                 transfer=self.transfer, args=args)
+        if self.transfer is not None:
+            self.transfer.sent += len(_dumps(seq))   # scattered once per worker
+        times = parts[0][0]
+        return Trajectory(times, np.concatenate([p[1] for p in parts], axis=1),
+                          np.concatenate([p[2] for p in parts], axis=1))
+
+
+def advect_keyframe(cache, keyframe, camera=None, *, workers: int | None = None, scheduler: str | None = None,
+                    client=None, tasks: int | None = None, progress=None, transfer: Transfer | None = None,
+                    **options):
+    """:func:`vdbflow.app.result.advect_keyframe` with the points carried in chunks as Dask tasks.
+
+    ``options`` are that function's.  The result equals the in-process one
+    (each point's path does not depend on the others).  Two-key in-betweens
+    (``key_b``) advect in this process.
+    """
+    from .result import advect_keyframe as advect_local
+
+    with dask_client(workers=workers, scheduler=scheduler, client=client) as c:
+        if c is None:
+            return advect_local(cache, keyframe, camera, **options)
+        return advect_local(cache, keyframe, camera,
+                            advect=DaskAdvect(c, tasks=tasks, progress=progress, transfer=transfer), **options)
+
+
+# -- render ---------------------------------------------------------------------------------------
+
+@functools.lru_cache(maxsize=2)
+def _result(path: str, mtime_ns: int):
+    from .result import load_result
+
+    return load_result(path)
+
+
+def _render_task(result_path: str, out: str, frames: list, every_sample: bool, occlude_cache, options: dict):
+    from ..draw.render import render_frames
+
+    res = _result(result_path, os.stat(result_path).st_mtime_ns)
+    want = set(frames)
+    chunk = [c for c in res.frame_list(every_sample=every_sample) if float(c[0]) in want]
+    occ = res.occluders(occlude_cache or None) if occlude_cache is not None else None
+    written = render_frames(chunk, res.camera, out, occluders=occ, progress=False, **options)
+    return {k: [os.path.basename(p) for p in v] for k, v in written.items()}
+
+
+def chosen_frames(res, frames, every_sample: bool) -> tuple[list, list]:
+    """(the clip, the frames of it to render): ``res.frame_list`` restricted to ``frames`` (a FrameSpec)."""
+    clip = res.frame_list(every_sample=every_sample)
+    chosen = clip if frames is None else [c for c in clip if frames.contains(c[0])]
+    return clip, chosen
+
+
+def render_result(result, out, *, frames=None, every_sample: bool = False, formats=("png",),
+                  occlude_cache=None, workers: int | None = None, scheduler: str | None = None, client=None,
+                  tasks: int | None = None, progress=None, transfer: Transfer | None = None, loaded=None,
+                  **options) -> dict:
+    """Render a result file (.npz) with frame chunks as Dask tasks.
+
+    Parameters
+    ----------
+    result : path
+        An advection result (workers read it by path).
+    frames : FrameSpec or None
+        Only these frames (default: all whole frames; ``every_sample``: every sample).
+    formats : sequence of str
+        As :func:`vdbflow.draw.render.render_frames`; ``png``, ``exr``, ``svg``
+        are made by the tasks, ``usd`` and ``preview`` once here at the end.
+    occlude_cache : path, "" or None
+        Hide strokes behind the motion field of this cache ("" : the one the
+        result was advected through; None: no occlusion).
+    loaded : AdvectResult or None
+        ``result`` already loaded (saves reading it again here).
+    options
+        ``width``, ``height``, ``plate``, ``tolerance``, ``prefix``,
+        ``margin_voxels``, ``preview``, ... of ``render_frames``.
+
+    Returns
+    -------
+    dict
+        format -> list of written paths.
+    """
+    from ..draw.render import render_frames
+    from .result import load_result
+
+    result = os.path.abspath(os.fspath(result))
+    res = load_result(result) if loaded is None else loaded
+    clip, chosen = chosen_frames(res, frames, every_sample)
+    if not chosen:
+        raise VdbflowError(f"{result}: no frames to render in that range")
+    options.setdefault("width", int(round(res.image_size[0])))
+    options.setdefault("height", int(round(res.image_size[1])))
+    options.setdefault("fps", res.fps)
+    fm = [f.strip().lower() for f in formats]
+    occ = res.occluders(occlude_cache or None) if occlude_cache is not None else None
+    with dask_client(workers=workers, scheduler=scheduler, client=client) as c:
+        if c is None:
+            return render_frames(chosen, res.camera, out, formats=fm, occluders=occ, progress=progress,
+                                 clip=clip, **options)
+        per_frame = [f for f in fm if f in ("png", "exr", "svg")]
+        os.makedirs(out, exist_ok=True)
+        written: dict = {f: [] for f in fm}
+        if per_frame:
+            n = tasks or 4 * _n_workers(c)
+            parts = _chunks([float(f) for f, _, _ in chosen], n)
+            task_opts = {k: v for k, v in options.items() if k not in ("preview", "usd_frames", "usd_velocities")}
+            args = [(result, os.path.abspath(out), part, every_sample, occlude_cache,
+                     dict(task_opts, formats=per_frame)) for part in parts]
+            futures = [c.submit(_render_task, *a, retries=2, pure=False) for a in args]
+            done = _gather_in_order(c, futures, progress=progress, desc="render", unit="chunk",
+                                    transfer=transfer, args=args)
+            for d in done:
+                for k, v in d.items():
+                    written[k] += [os.path.join(os.fspath(out), x) for x in v]
+    rest = [f for f in fm if f in ("usd", "preview")]
+    if rest:   # the files of the whole clip, here (the preview draws its thumbnails again)
+        more = render_frames(chosen, res.camera, out, formats=rest, occluders=occ, progress=False, clip=clip,
+                             **options)
+        for k, v in more.items():
+            written[k] = v
+    return written

@@ -1,0 +1,192 @@
+"""Run reports: per-stage time and peak memory, and a self-contained HTML page.
+
+:class:`StageLog` times named stages and samples the process's resident memory
+while each runs; :func:`write_report` writes ``report.html`` with every picture
+embedded (base64), so the file can be mailed or attached to a ticket alone.
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+import io
+import os
+import threading
+import time
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Iterable, Sequence
+
+import numpy as np
+
+_PAGE = os.sysconf("SC_PAGE_SIZE") if hasattr(os, "sysconf") else 4096
+
+
+def rss_bytes() -> int:
+    """The current resident set size of this process (0 where /proc is absent)."""
+    try:
+        with open("/proc/self/statm", "rb") as f:
+            return int(f.read().split()[1]) * _PAGE
+    except OSError:
+        return 0
+
+
+@dataclass
+class Stage:
+    name: str
+    seconds: float
+    peak_rss: int
+    note: str = ""
+
+
+@dataclass
+class StageLog:
+    """Collects :class:`Stage` records; use ``with log.stage("export"): ...``."""
+
+    stages: list[Stage] = field(default_factory=list)
+    interval: float = 0.02
+
+    @contextmanager
+    def stage(self, name: str):
+        peak = [rss_bytes()]
+        stop = threading.Event()
+
+        def sample():
+            while not stop.wait(self.interval):
+                peak[0] = max(peak[0], rss_bytes())
+
+        thread = threading.Thread(target=sample, daemon=True)
+        thread.start()
+        t0 = time.perf_counter()
+        record = Stage(name, 0.0, 0)
+        try:
+            yield record
+        finally:
+            stop.set()
+            thread.join()
+            record.seconds = time.perf_counter() - t0
+            record.peak_rss = max(peak[0], rss_bytes())
+            self.stages.append(record)
+
+    @property
+    def total_seconds(self) -> float:
+        return sum(s.seconds for s in self.stages)
+
+
+def _png_data_uri(png: bytes) -> str:
+    return "data:image/png;base64," + base64.b64encode(png).decode("ascii")
+
+
+def figure_png(fig) -> bytes:
+    """Render a matplotlib figure to PNG bytes and close it."""
+    import matplotlib.pyplot as plt
+
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110, bbox_inches="tight")
+    plt.close(fig)
+    return buf.getvalue()
+
+
+def error_plot_png(times: np.ndarray, errors: np.ndarray, *, box: float | None = None,
+                   title: str = "Deviation of the advected point from the tracked vertex") -> bytes:
+    """An error-over-time plot (matplotlib, Agg) as PNG bytes."""
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 3.2))
+    ax.plot(times, errors, lw=1.5, color="#1f6fb4")
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("deviation (world units)")
+    ax.set_title(title, fontsize=10)
+    ax.grid(alpha=0.3)
+    if box:
+        sec = ax.secondary_yaxis("right", functions=(lambda e: 100 * e / box, lambda p: p * box / 100))
+        sec.set_ylabel("% of motion box")
+    return figure_png(fig)
+
+
+def _fmt_bytes(n: float) -> str:
+    for unit in ("B", "KiB", "MiB", "GiB", "TiB"):
+        if abs(n) < 1024 or unit == "TiB":
+            return f"{n:.1f} {unit}" if unit != "B" else f"{int(n)} B"
+        n /= 1024
+    return f"{n:.1f} TiB"
+
+
+def _table(header: Sequence[str], rows: Iterable[Sequence[object]]) -> str:
+    th = "".join(f"<th>{html.escape(str(h))}</th>" for h in header)
+    body = "".join(
+        "<tr>" + "".join(f"<td>{html.escape(str(c))}</td>" for c in row) + "</tr>" for row in rows
+    )
+    return f"<table><thead><tr>{th}</tr></thead><tbody>{body}</tbody></table>"
+
+
+_CSS = """
+body{font-family:system-ui,sans-serif;max-width:980px;margin:2em auto;color:#222;line-height:1.45}
+h1{font-size:1.6em}h2{font-size:1.2em;border-bottom:1px solid #ddd;padding-bottom:.2em;margin-top:1.8em}
+table{border-collapse:collapse;margin:.6em 0}td,th{border:1px solid #ccc;padding:.25em .6em;text-align:right}
+th{background:#f3f3f3}td:first-child,th:first-child{text-align:left}img{max-width:100%}
+.ok{color:#17702a;font-weight:600}.bad{color:#b3261e;font-weight:600}
+"""
+
+
+def write_report(path, *, title: str, sections: Sequence[tuple[str, str]]) -> Path:
+    """Write a self-contained HTML page from ``(heading, html_fragment)`` sections (atomic)."""
+    path = Path(path)
+    parts = [f"<!doctype html><html><head><meta charset='utf-8'><title>{html.escape(title)}</title>",
+             f"<style>{_CSS}</style></head><body><h1>{html.escape(title)}</h1>"]
+    for heading, fragment in sections:
+        parts.append(f"<h2>{html.escape(heading)}</h2>{fragment}")
+    parts.append("</body></html>")
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text("".join(parts), encoding="utf-8")
+    os.replace(tmp, path)
+    return path
+
+
+def stages_fragment(log: StageLog) -> str:
+    rows = [(s.name, f"{s.seconds:.2f}", _fmt_bytes(s.peak_rss), s.note) for s in log.stages]
+    rows.append(("total", f"{log.total_seconds:.2f}", "", ""))
+    return _table(("stage", "time (s)", "peak RSS", "note"), rows)
+
+
+def disk_fragment(bytes_on_disk: int, dense_bytes: int, files: int) -> str:
+    ratio = dense_bytes / bytes_on_disk if bytes_on_disk else float("nan")
+    return _table(("", "value"), [
+        ("files", files),
+        ("bytes on disk (sparse, compressed)", _fmt_bytes(bytes_on_disk)),
+        ("dense equivalent (bounding box, float32 x3)", _fmt_bytes(dense_bytes)),
+        ("dense / sparse", f"{ratio:.1f}x"),
+    ])
+
+
+def image_fragment(png: bytes, alt: str) -> str:
+    return f"<p><img alt='{html.escape(alt)}' src='{_png_data_uri(png)}'></p>"
+
+
+def accuracy_fragment(*, vertex_final, point_final, max_error: float, box: float,
+                      steps: int, target_percent: float = 0.07,
+                      thesis=(1.42, 200.0)) -> str:
+    """The thesis's Table 7.1 in our terms: final positions and the maximum deviation."""
+    v = np.asarray(vertex_final, float)
+    p = np.asarray(point_final, float)
+    pct = 100.0 * max_error / box
+    ok = pct <= target_percent
+    rows = [
+        ("tracked vertex (final)", *(f"{c:.4f}" for c in v)),
+        ("advected point (final)", *(f"{c:.4f}" for c in p)),
+        ("difference", *(f"{c:.4f}" for c in p - v)),
+    ]
+    table = _table(("", "x", "y", "z"), rows)
+    summary = _table(("", "vdbflow", "thesis (Ellsworth 2018)"), [
+        ("substeps advected", steps, 1250),
+        ("maximum deviation (units)", f"{max_error:.4f}", f"{thesis[0]:.2f}"),
+        ("motion box (longest side)", f"{box:.1f}", f"{thesis[1]:.0f}"),
+        ("maximum deviation / box", f"{pct:.4f} %", f"{100 * thesis[0] / thesis[1]:.2f} %"),
+    ])
+    verdict = (f"<p class='{'ok' if ok else 'bad'}'>target: at most {target_percent} % of the motion box "
+               f"&mdash; {'met' if ok else 'NOT met'}</p>")
+    return table + summary + verdict

@@ -1,0 +1,452 @@
+"""Advecting a key frame, and the ``.npz`` result file that ``vdbflow advect`` writes.
+
+This module owns
+
+* :class:`AdvectResult` -- the key-frame strokes lifted into 3D, the
+  trajectories of all their control points, and the camera;
+* :func:`advect_keyframe` -- key frame + motion cache + camera -> result
+  (lift at the key frame, advect forward to the last frame and backward to
+  the first with the advection engine);
+* :func:`save_result` / :func:`load_result` -- the documented ``.npz`` file
+  (schema ``vdbflow.result`` version 1, see ``docs/strokes.md``), plain
+  arrays only, readable with ``numpy.load(path, allow_pickle=False)``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..core.camera import CameraTrack
+from ..core.files import replacing
+from ..core.errors import ResultFileError, SequenceError, StrokeError
+from ..core.strokes import Stroke, StrokeStyle
+
+__all__ = ["AdvectResult", "advect_keyframe", "save_result", "load_result", "RESULT_SCHEMA", "RESULT_VERSION"]
+
+RESULT_SCHEMA = "vdbflow.result"
+RESULT_VERSION = 1
+
+
+@dataclass(frozen=True, eq=False)
+class AdvectResult:
+    """Strokes carried through a motion field (frozen).
+
+    Attributes
+    ----------
+    strokes : tuple of Stroke
+        The key-frame strokes in world space (control points at ``key_time``).
+    times : ndarray of shape (S,)
+        Seconds, increasing.
+    xyz_ws : ndarray of shape (S, N, 3)
+        Control point positions; ``N`` is the total control point count, the
+        strokes' points concatenated in order.
+    inside : ndarray of shape (S, N) bool
+        Whether each point saw an active voxel at that time.
+    camera : CameraTrack
+    fps : float
+    key_time : float
+    image_size : tuple of 2 float
+        ``(width, height)`` of the key-frame canvas.
+    space : {"world", "pixels"}
+        "pixels" for the 2D motion-vector path.
+    cache : str
+        The motion cache folder it was advected through ("" if unknown).
+    key_gap : (float, float) or None
+        Two-key results: the largest distance between key A advected forward
+        and key B advected backward (world units) and its time; not saved.
+    """
+
+    strokes: tuple
+    times: np.ndarray
+    xyz_ws: np.ndarray
+    inside: np.ndarray
+    camera: CameraTrack
+    fps: float
+    key_time: float
+    image_size: tuple
+    space: str = "world"
+    cache: str = ""
+    key_gap: tuple | None = None
+
+    def __post_init__(self) -> None:
+        n = sum(s.count for s in self.strokes)
+        t = np.asarray(self.times, dtype=np.float64).reshape(-1)
+        x = np.asarray(self.xyz_ws, dtype=np.float64)
+        ins = np.asarray(self.inside, dtype=bool)
+        if x.shape != (len(t), n, 3) or ins.shape != (len(t), n):
+            raise SequenceError(f"result arrays have shapes {x.shape} / {ins.shape}, expected "
+                                f"({len(t)}, {n}, 3) / ({len(t)}, {n})")
+        if len(t) == 0 or np.any(np.diff(t) <= 0):
+            raise SequenceError("result times must be increasing")
+        cam = self.camera if isinstance(self.camera, CameraTrack) else CameraTrack([self.key_time], (self.camera,))
+        for k, v in (("times", t), ("xyz_ws", x), ("inside", ins)):
+            v.setflags(write=False)
+            object.__setattr__(self, k, v)
+        object.__setattr__(self, "strokes", tuple(self.strokes))
+        object.__setattr__(self, "camera", cam)
+
+    @property
+    def frames(self) -> np.ndarray:
+        """Frame numbers of the samples, ``times * fps`` (S,)."""
+        return self.times * self.fps
+
+    def strokes_at(self, i: int) -> list[Stroke]:
+        """The strokes at sample ``i``."""
+        from ..draw.render import strokes_over_time
+
+        return strokes_over_time(self.strokes, self.xyz_ws[i:i + 1])[0]
+
+    def occluders(self, cache=None):
+        """``time -> SparseGrid``: the motion field nearest each time (for
+        :func:`vdbflow.render.render_frames`' ``occluders``), from ``cache`` or :attr:`cache`."""
+        from ..io.manifest import read_manifest
+        from ..io.vdb import read_grid
+
+        folder = cache or self.cache
+        if not folder:
+            raise SequenceError("this result does not record its motion cache; name it (--cache)")
+        man = read_manifest(folder)
+        memo: dict = {}
+
+        def at(time):
+            s = _nearest_sample(man, time)
+            if s.file not in memo:
+                memo.clear()
+                memo[s.file] = read_grid(s.path, man.grid)
+            return memo[s.file]
+
+        return at
+
+    def frame_list(self, *, every_sample: bool = False, frames=None) -> list:
+        """``(frame, time, strokes)`` for :func:`vdbflow.render.render_frames`: whole frames only
+        (unless ``every_sample``), optionally restricted to ``frames`` = (first, last)."""
+        f = self.frames
+        keep = np.ones(len(f), bool) if every_sample else np.abs(f - np.round(f)) < 1e-6
+        if frames is not None:
+            keep &= (f >= frames[0] - 1e-6) & (f <= frames[1] + 1e-6)
+        out = []
+        for i in np.nonzero(keep)[0]:
+            fr = float(np.round(f[i])) if abs(f[i] - round(f[i])) < 1e-6 else float(f[i])
+            out.append((fr, float(self.times[i]), self.strokes_at(int(i))))
+        return out
+
+
+# -- the advection step ------------------------------------------------------------------------
+
+def _nearest_sample(manifest, time):
+    ts = manifest.times
+    i = int(np.argmin(np.abs(ts - time)))
+    return manifest.samples[i]
+
+
+def advect_keyframe(cache, keyframe, camera=None, *, key_frame: float | None = None,
+                    frames: tuple | None = None, order: int = 4, steps_per_substep: int = 1,
+                    window=None, method: str = "active", depth=None, fallback_depth=None,
+                    time_interpolation: str = "linear", inset_voxels: float = 0.0, key_b=None,
+                    key_b_frame: float | None = None, blend: str = "smoothstep",
+                    perspective_widths: bool = False, window_from: float | None = None,
+                    advect=None) -> AdvectResult:
+    """Lift a key frame's strokes and carry them through a motion cache.
+
+    Parameters
+    ----------
+    cache : path
+        Motion cache folder (``motion.json``).
+    keyframe : path, KeyFrame or sequence of Stroke2D
+    camera : Camera, CameraTrack or None
+        None only for a 2D (motion-vector) cache, whose pixel camera is implied.
+    key_frame : float or None
+        The frame the drawing belongs to (default: the drawing's own
+        ``data-frame``, else the cache's first frame).
+    frames : (float, float) or None
+        First and last frame to advect to (default: the cache's range).
+    order, steps_per_substep, window, method, time_interpolation
+        Passed to :func:`vdbflow.advect_sequence`.
+    depth, fallback_depth
+        Passed to :func:`vdbflow.lift.lift_strokes`.
+    inset_voxels : float
+        Lift field hits this many voxel edges into the field (``inset`` of
+        :func:`vdbflow.lift.lift_strokes`).
+    window_from : float or None
+        Frame from which the history window is pre-rolled before the key frame
+        (forward pass only; see ``window_from`` of :func:`vdbflow.advect_sequence`).
+    key_b : path, KeyFrame, sequence of Stroke2D or None
+        A second key drawing, later in time, with the same strokes (same
+        order and control point counts): the result is then the two-key
+        in-betweening of :func:`vdbflow.inbetween` from key A to key B, which
+        follows the 3D motion and equals each key at its time.  Both keys are
+        lifted with the drawn weights (``preserve_projection=False``) so that
+        one set of weights serves every in-between.
+    key_b_frame : float or None
+        Key B's frame (default: its ``data-frame``).
+    blend : {"smoothstep", "smootherstep", "linear"}
+        The in-betweening weight.
+    perspective_widths : bool
+        Strokes thin out with distance (``perspective_widths`` of
+        :func:`vdbflow.lift.lift_strokes`).
+    advect : callable or None
+        What carries the points, with :func:`vdbflow.advect_sequence`'s
+        signature (default: that function, in this process).
+        :mod:`vdbflow.app.distributed` passes one that runs point chunks as
+        Dask tasks (one key only; two keys advect in this process).
+
+    Returns
+    -------
+    AdvectResult
+    """
+    from ..io.keyframes import KeyFrame, read_keyframe
+    from ..draw.lift import lift_strokes
+    from ..io.manifest import read_manifest
+    from ..core.strokes import Stroke2D
+
+    man = read_manifest(cache)
+
+    def as_keyframe(k):
+        if isinstance(k, KeyFrame):
+            return k
+        if isinstance(k, (str, os.PathLike)):
+            return read_keyframe(k)
+        ss = tuple(k)
+        if not ss or not all(isinstance(s, Stroke2D) for s in ss):
+            raise StrokeError("advect_keyframe needs a key-frame path, a KeyFrame or Stroke2D objects")
+        return KeyFrame(ss, ss[0].canvas[0], ss[0].canvas[1])
+
+    kf = as_keyframe(keyframe)
+    if key_b is not None:
+        if frames is not None or window_from is not None:
+            raise SequenceError("two-key in-betweening runs from key A's frame to key B's: it takes neither "
+                                "frames nor window_from (advect each key on its own for other spans)")
+        return _advect_two_keys(man, kf, as_keyframe(key_b), camera, key_frame, key_b_frame, order=order,
+                                steps_per_substep=steps_per_substep, window=window, method=method, depth=depth,
+                                fallback_depth=fallback_depth, time_interpolation=time_interpolation,
+                                inset_voxels=inset_voxels, blend=blend, perspective_widths=perspective_widths)
+    fps = man.fps
+    f0, f1 = (man.frames[0], man.frames[1] + (man.substeps - 1) / man.substeps) if frames is None else frames
+    kfr = key_frame if key_frame is not None else (kf.frame if kf.frame is not None else man.frames[0])
+    t_key, t0, t1 = kfr / fps, f0 / fps, f1 / fps
+    ts = man.times
+    eps = 1e-9
+    if not (ts[0] - eps <= t0 <= t_key <= t1 <= ts[-1] + eps):
+        raise SequenceError(f"{man.cache_dir}: frames {f0}..{f1} with the key frame {kfr} do not fit in the "
+                            f"cache's frames {man.frames[0]}..{man.frames[1]}")
+    space = man.extra.get("space", "world") if isinstance(man.extra, dict) else "world"
+    strokes2d = list(kf.strokes)
+    if space == "pixels":
+        from ..export.motion2d import PLANE_DEPTH, pixel_camera
+
+        w, h = man.extra["image_size"]
+        sx, sy = w / kf.width, h / kf.height
+        if not math.isclose(sx, sy, rel_tol=1e-3):
+            raise StrokeError(f"the key frame ({kf.width:g} x {kf.height:g}) and the motion vectors "
+                              f"({w} x {h}) have different aspect ratios")
+        strokes2d = [dataclasses.replace(s, points=s.points * sx, depth=PLANE_DEPTH, canvas=(w, h),
+                                         style=dataclasses.replace(s.style, canvas_width=float(w),
+                                                                   width=s.style.width * sx))
+                     for s in strokes2d]
+        camera = pixel_camera(w, h)
+        field = None
+        image_size = (float(w), float(h))
+    else:
+        if camera is None:
+            raise StrokeError("advecting a 3D motion cache needs a camera")
+        from ..io.vdb import read_grid
+
+        s = _nearest_sample(man, t_key)
+        field = read_grid(s.path, man.grid)
+        image_size = (kf.width, kf.height)
+    lifted = lift_strokes(strokes2d, camera, t_key, field=field, depth=depth, fallback_depth=fallback_depth,
+                          inset=float(inset_voxels) * man.voxel_size,
+                          perspective_widths=perspective_widths and space != "pixels")
+    xyz0 = np.concatenate([s.points for s in lifted])
+
+    import vdbflow
+
+    seq = vdbflow.MotionSequence.open(man.cache_dir)
+    kw = dict(order=order, steps_per_substep=steps_per_substep, time_interpolation=time_interpolation,
+              window=window, method=method)
+    advect = vdbflow.advect_sequence if advect is None else advect
+    parts_t, parts_x, parts_in = [], [], []
+    if t0 < t_key - eps:
+        back = advect(seq, xyz0, t_key, t0, **kw)
+        parts_t.append(np.asarray(back.times)[::-1][:-1])
+        parts_x.append(np.asarray(back.xyz_ws)[::-1][:-1])
+        parts_in.append(np.asarray(back.inside)[::-1][:-1])
+    if t1 > t_key + eps:
+        fwd = advect(seq, xyz0, t_key, t1, **kw, window_from=None if window_from is None else window_from / fps)
+        parts_t.append(np.asarray(fwd.times))
+        parts_x.append(np.asarray(fwd.xyz_ws))
+        parts_in.append(np.asarray(fwd.inside))
+    else:
+        parts_t.append(np.array([t_key]))
+        parts_x.append(xyz0[None])
+        parts_in.append(np.ones((1, len(xyz0)), bool))
+    times = np.concatenate(parts_t)
+    if isinstance(camera, CameraTrack) or hasattr(camera, "times"):
+        track = camera
+    else:
+        track = CameraTrack([t_key], (camera,))
+    return AdvectResult(tuple(lifted), times, np.concatenate(parts_x), np.concatenate(parts_in), track,
+                        fps, t_key, image_size, space, str(man.cache_dir))
+
+
+def _advect_two_keys(man, ka, kb, camera, fa, fb, *, order, steps_per_substep, window, method, depth,
+                     fallback_depth, time_interpolation, inset_voxels, blend,
+                     perspective_widths=False) -> AdvectResult:
+    from ..draw.lift import lift_strokes
+    from ..io.vdb import read_grid
+
+    if man.extra.get("space") == "pixels":
+        raise SequenceError("two-key in-betweening is for 3D motion caches")
+    if camera is None:
+        raise StrokeError("advecting a 3D motion cache needs a camera")
+    fa = fa if fa is not None else ka.frame
+    fb = fb if fb is not None else kb.frame
+    if fa is None or fb is None:
+        raise StrokeError("two-key in-betweening needs both keys' frames (data-frame, or give them)")
+    if not fa < fb:
+        raise StrokeError(f"key A (frame {fa:g}) must come before key B (frame {fb:g})")
+    a_s, b_s = list(ka.strokes), list(kb.strokes)
+    if len(a_s) != len(b_s):
+        raise StrokeError(f"{kb.path or 'key B'}: {len(b_s)} strokes, key A has {len(a_s)}")
+    for i, (x, y) in enumerate(zip(a_s, b_s)):
+        if x.count != y.count or x.degree != y.degree or not np.allclose(x.knots, y.knots) \
+                or not np.allclose(x.weights, y.weights):
+            raise StrokeError(f"{kb.path or 'key B'}: stroke {i} ({y.name!r}) does not match key A's "
+                              f"{x.name!r} (control points, degree, knots and weights must agree)")
+    fps = man.fps
+    t_a, t_b = fa / fps, fb / fps
+    ts = man.times
+    if not (ts[0] - 1e-9 <= t_a and t_b <= ts[-1] + 1e-9):
+        raise SequenceError(f"{man.cache_dir}: key frames {fa:g} and {fb:g} are not both inside the cache's "
+                            f"frames {man.frames[0]}..{man.frames[1]}")
+    inset = float(inset_voxels) * man.voxel_size
+    la = lift_strokes(a_s, camera, t_a, field=read_grid(_nearest_sample(man, t_a).path, man.grid), depth=depth,
+                      fallback_depth=fallback_depth, preserve_projection=False, inset=inset,
+                      perspective_widths=perspective_widths)
+    lb = lift_strokes(b_s, camera, t_b, field=read_grid(_nearest_sample(man, t_b).path, man.grid),
+                      fallback_depth=fallback_depth, preserve_projection=False, inset=inset)
+    import vdbflow
+
+    seq = vdbflow.MotionSequence.open(man.cache_dir)
+    ib = vdbflow.inbetween(seq, np.concatenate([s.points for s in la]), np.concatenate([s.points for s in lb]),
+                           t_a=t_a, t_b=t_b, order=order, steps_per_substep=steps_per_substep,
+                           time_interpolation=time_interpolation, window=window, method=method, weight=blend)
+    inside = np.asarray(ib.forward.inside) | np.asarray(ib.backward.inside)
+    track = camera if hasattr(camera, "times") else CameraTrack([t_a], (camera,))
+    return AdvectResult(tuple(la), np.asarray(ib.times), np.asarray(ib.xyz_ws), inside, track, fps, t_a,
+                        (ka.width, ka.height), "world", str(man.cache_dir),
+                        (float(ib.max_gap), float(ib.max_gap_time)))
+
+
+# -- the file ----------------------------------------------------------------------------------
+
+def save_result(path, result: AdvectResult) -> None:
+    """Write ``result`` as an ``.npz`` (temporary name, then rename); see ``docs/strokes.md``."""
+    p = os.fspath(path)
+    ss = result.strokes
+    styles = [s.style for s in ss]
+    cam = result.camera.to_arrays()
+    nan3 = [math.nan] * 3
+    arrays = {
+        "schema": np.array(RESULT_SCHEMA),
+        "version": np.array(RESULT_VERSION, np.int64),
+        "space": np.array(result.space),
+        "fps": np.array(result.fps, np.float64),
+        "key_time": np.array(result.key_time, np.float64),
+        "image_size": np.array(result.image_size, np.float64),
+        "times": result.times,
+        "xyz_ws": result.xyz_ws,
+        "inside": result.inside,
+        "stroke_names": np.array([s.name for s in ss], dtype=str),
+        "stroke_counts": np.array([s.count for s in ss], np.int64),
+        "stroke_degrees": np.array([s.degree for s in ss], np.int64),
+        "stroke_closed": np.array([s.closed for s in ss], bool),
+        "weights": np.concatenate([s.weights for s in ss]),
+        "knots": np.concatenate([s.knots for s in ss]),
+        "key_points": np.concatenate([s.points for s in ss]),
+        "style_color": np.array([st.color for st in styles], np.float64).reshape(-1, 3),
+        "style_opacity": np.array([st.opacity for st in styles], np.float64),
+        "style_width": np.array([st.width for st in styles], np.float64),
+        "style_fill": np.array([st.fill if st.fill is not None else nan3 for st in styles], np.float64).reshape(-1, 3),
+        "style_fill_opacity": np.array([st.fill_opacity for st in styles], np.float64),
+        "style_canvas_width": np.array([st.canvas_width if st.canvas_width is not None else math.nan
+                                        for st in styles], np.float64),
+        "style_width_depth": np.array([st.width_depth if st.width_depth is not None else math.nan
+                                       for st in styles], np.float64),
+        "camera_times": cam["times"],
+        "camera_matrices": cam["matrices"],
+        "camera_lens": cam["lens"],
+        "camera_projection": np.array(cam["projection"]),
+        "cache": np.array(result.cache),
+    }
+    try:
+        with replacing(p, suffix=".npz") as tmp:
+            np.savez_compressed(tmp, **arrays)
+    except OSError as exc:
+        raise ResultFileError(f"{p}: cannot write the result ({exc})") from None
+
+
+def load_result(path) -> AdvectResult:
+    """Read a result written by :func:`save_result` (no pickles are ever loaded)."""
+    p = os.fspath(path)
+    if not os.path.isfile(p):
+        raise ResultFileError(f"{p}: no such result file")
+    try:
+        with np.load(p, allow_pickle=False) as z:
+            d = {k: z[k] for k in z.files}
+    except (OSError, ValueError, EOFError) as exc:
+        raise ResultFileError(f"{p}: not a readable .npz result ({exc})") from None
+    except Exception as exc:  # zipfile.BadZipFile and friends
+        raise ResultFileError(f"{p}: not a readable .npz result ({type(exc).__name__}: {exc})") from None
+    if str(d.get("schema", "")) != RESULT_SCHEMA:
+        raise ResultFileError(f"{p}: not a {RESULT_SCHEMA!r} file")
+    ver = int(d.get("version", 0))
+    if ver < 1 or ver > RESULT_VERSION:
+        raise ResultFileError(f"{p}: result version {ver} is not one this vdbflow reads ({RESULT_VERSION})")
+    need = ["times", "xyz_ws", "inside", "stroke_names", "stroke_counts", "stroke_degrees", "stroke_closed",
+            "weights", "knots", "key_points", "style_color", "style_opacity", "style_width", "style_fill",
+            "style_fill_opacity", "style_canvas_width", "camera_times", "camera_matrices", "camera_lens",
+            "camera_projection", "fps", "key_time", "image_size", "space"]
+    missing = [k for k in need if k not in d]
+    if missing:
+        raise ResultFileError(f"{p}: missing arrays {missing}")
+    try:
+        counts = d["stroke_counts"].astype(np.int64)
+        degrees = d["stroke_degrees"].astype(np.int64)
+        m = len(counts)
+        if np.any(counts < 1) or len(d["key_points"]) != counts.sum() or len(d["weights"]) != counts.sum() \
+                or len(d["knots"]) != int((counts + degrees + 1).sum()):
+            raise ResultFileError(f"{p}: stroke arrays do not add up")
+        pc = np.concatenate([[0], np.cumsum(counts)])
+        kc = np.concatenate([[0], np.cumsum(counts + degrees + 1)])
+        strokes = []
+        for i in range(m):
+            fill = d["style_fill"][i]
+            cw = float(d["style_canvas_width"][i])
+            wd = float(d["style_width_depth"][i]) if "style_width_depth" in d else math.nan
+            st = StrokeStyle(color=tuple(d["style_color"][i]), opacity=float(d["style_opacity"][i]),
+                             width=float(d["style_width"][i]),
+                             fill=None if np.isnan(fill).any() else tuple(fill),
+                             fill_opacity=float(d["style_fill_opacity"][i]),
+                             canvas_width=None if math.isnan(cw) else cw,
+                             width_depth=None if math.isnan(wd) else wd)
+            strokes.append(Stroke(d["key_points"][pc[i]:pc[i + 1]], weights=d["weights"][pc[i]:pc[i + 1]],
+                                  degree=int(degrees[i]), knots=d["knots"][kc[i]:kc[i + 1]],
+                                  closed=bool(d["stroke_closed"][i]), style=st, name=str(d["stroke_names"][i])))
+        cam = CameraTrack.from_arrays(d["camera_times"], d["camera_matrices"], d["camera_lens"],
+                                      str(d["camera_projection"]))
+        return AdvectResult(tuple(strokes), d["times"], d["xyz_ws"], d["inside"], cam, float(d["fps"]),
+                            float(d["key_time"]), tuple(float(x) for x in d["image_size"]), str(d["space"]),
+                            str(d["cache"]) if "cache" in d else "")
+    except (StrokeError, SequenceError):
+        raise
+    except Exception as exc:
+        from ..core.errors import VdbflowError
+        if isinstance(exc, VdbflowError):
+            raise ResultFileError(f"{p}: {exc}") from None
+        raise ResultFileError(f"{p}: inconsistent result arrays ({type(exc).__name__}: {exc})") from None

@@ -1,0 +1,95 @@
+"""The ``vdbflow`` command: a parser of subcommands, each in ``vdbflow/cli/commands/``.
+
+A subcommand module defines ``HELP`` (one line), ``add_arguments(parser)`` and
+``run(args) -> int``.  :func:`main` turns a :class:`VdbflowError` into
+``error: ...`` on stderr and exit status 1; other exceptions keep their traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+from .. import __version__
+from ..core.errors import VdbflowError
+
+#: subcommand name -> module under vdbflow.cli.commands
+COMMANDS = {
+    "inspect": "inspect",
+    "export": "export",
+    "advect": "advect",
+    "render": "render",
+    "import-mv": "import_mv",
+    "import-gltf": "import_gltf",
+    "demo": "demo",
+}
+
+
+def _available():
+    for name, mod in COMMANDS.items():
+        try:
+            yield name, importlib.import_module(f"{__package__}.commands.{mod}")
+        except ModuleNotFoundError as exc:
+            if exc.name != f"{__package__}.commands.{mod}":
+                raise
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="vdbflow",
+        description="Carry hand-drawn key-frame strokes through sparse OpenVDB velocity fields.",
+        epilog="Exit status: 0 done; 1 a vdbflow error (bad input, named on stderr as 'error: ...'); "
+               "2 a usage error (bad options); 130 interrupted (Ctrl-C; no file is left half-written). "
+               "See docs/farm.md for render-farm jobs.",
+    )
+    parser.add_argument("--version", action="version", version=f"vdbflow {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name, module in _available():
+        p = sub.add_parser(name, help=module.HELP, description=module.HELP)
+        module.add_arguments(p)
+        p.set_defaults(_run=module.run)
+    return parser
+
+
+#: options whose value may start with "-" (a negative frame spec such as ``-11-144``)
+_DASH_VALUE_OPTIONS = ("--frames",)
+
+
+def join_dash_values(argv: list[str]) -> list[str]:
+    """``--frames -11-144`` -> ``--frames=-11-144``, so argparse does not take the value for an option."""
+    out = []
+    i = 0
+    while i < len(argv):
+        a = argv[i]
+        if a in _DASH_VALUE_OPTIONS and i + 1 < len(argv) and argv[i + 1].startswith("-") \
+                and argv[i + 1][1:2].isdigit():
+            out.append(f"{a}={argv[i + 1]}")
+            i += 2
+            continue
+        out.append(a)
+        i += 1
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the command; returns the exit status: 0 done, 1 a vdbflow error (bad input, named on stderr),
+    2 a usage error (argparse), 130 interrupted (Ctrl-C; no file is left half-written)."""
+    parser = build_parser()
+    argv = join_dash_values(list(sys.argv[1:] if argv is None else argv))
+    args = parser.parse_args(argv)      # a usage error exits 2 (SystemExit), as argparse does
+    if not getattr(args, "_run", None):
+        parser.print_help()
+        return 2
+    try:
+        return int(args._run(args) or 0)
+    except VdbflowError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print("error: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,145 @@
+"""``vdbflow advect``: carry a key frame's strokes through a motion cache, write the trajectories (.npz)."""
+
+from __future__ import annotations
+
+import argparse
+
+from . import FRAMES_HELP, add_dask, add_progress, frames, progress_of
+
+HELP = "lift a key-frame drawing into 3D and carry its control points through a motion cache"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("cache", metavar="CACHE", help="motion cache folder (motion.json)")
+    p.add_argument("--keyframe", required=True, metavar="KEY.svg", help="key-frame drawing (.svg or .json strokes)")
+    p.add_argument("--out", required=True, metavar="RESULT.npz", help="the trajectories, a documented .npz")
+    p.add_argument("--camera", metavar="PRIM|PARAMS",
+                   help="a Camera prim path of --stage, or 'eye=X,Y,Z;target=X,Y,Z[;focal=F;aperture=WxH;"
+                        "offset=X,Y;clip=N,F;up=X,Y,Z;ortho]' (default: the stage's first camera)")
+    p.add_argument("--stage", metavar="SCENE.usd", help="USD stage holding the camera")
+    p.add_argument("--keyframe-b", metavar="KEY_B.svg",
+                   help="a second, later key drawing with the same strokes: in-between the two keys "
+                        "(follows the 3D motion, hits both keys exactly)")
+    p.add_argument("--key-frame-b", type=float, metavar="F", help="frame of --keyframe-b (default: its data-frame)")
+    p.add_argument("--blend", choices=("smoothstep", "smootherstep", "linear"), default="smoothstep",
+                   help="two-key blend weight (default smoothstep)")
+    p.add_argument("--key-frame", type=float, metavar="F",
+                   help="frame the drawing belongs to (default: its data-frame, else the cache's first frame)")
+    p.add_argument("--frames", type=frames, metavar="SPEC",
+                   help=f"frames to advect over, one continuous span ({FRAMES_HELP}; default: the whole cache)")
+    p.add_argument("--order", type=int, default=4, choices=(1, 2, 3, 4), help="Runge-Kutta order (default 4)")
+    p.add_argument("--steps-per-substep", type=int, default=1, metavar="K", help="integration steps per substep")
+    p.add_argument("--sampling", choices=("active", "trilinear"), default="active",
+                   help="velocity sampling at the edge of the active region (default active)")
+    p.add_argument("--window", metavar="SPEC", default="off",
+                   help="history window: 'off' (default), 'on', or 'max_age=SUBSTEPS;shift=X,Y,Z' "
+                        "(voxels per merge) or 'shift=camera' (follow the camera)")
+    p.add_argument("--window-from", type=float, metavar="F",
+                   help="pre-roll the history window from frame F before the key frame (forward pass)")
+    p.add_argument("--depth", metavar="DEPTH.exr", help="lift onto this depth image instead of the motion field")
+    p.add_argument("--fallback-depth", type=float, metavar="Z",
+                   help="depth for strokes whose rays all miss the field")
+    p.add_argument("--perspective-widths", action="store_true",
+                   help="lines thin out as they recede (width scales with key depth / depth)")
+    p.add_argument("--inset", type=float, default=0.0, metavar="VOXELS",
+                   help="lift points this many voxels past the field's first active voxel, toward the surface "
+                        "(default 0)")
+    add_progress(p)
+    add_dask(p)
+
+
+def parse_window(spec: str, camera=None):
+    """``off`` -> None; ``on`` -> HistoryWindow(); ``max_age=N;shift=X,Y,Z|camera`` -> HistoryWindow(...).
+
+    ``max_age`` is in substeps; ``shift`` is a constant offset in voxels per
+    merge, or ``camera`` to move the window with the camera's position.
+    """
+    from ...core.errors import UsageError
+    from ...field.window import HistoryWindow
+
+    s = (spec or "off").strip()
+    if s.lower() in ("off", "none", "no"):
+        return None
+    if s.lower() in ("on", "yes", "default"):
+        return HistoryWindow()
+    kw = {}
+    for part in filter(None, (x.strip() for x in s.split(";"))):
+        k, _, v = part.partition("=")
+        k = k.strip().lower().replace("-", "_")
+        v = v.strip()
+        if k == "max_age":
+            try:
+                kw[k] = int(v)
+            except ValueError:
+                raise UsageError(f"--window: max_age={v!r} is not a whole number of substeps") from None
+        elif k == "shift":
+            if v.lower() == "camera":
+                if camera is None:
+                    raise UsageError("--window shift=camera needs a camera")
+                kw[k] = lambda t, cam=camera: cam.at(t).position
+            else:
+                try:
+                    kw[k] = tuple(float(x) for x in v.split(","))
+                except ValueError:
+                    raise UsageError(f"--window: shift={v!r} is not X,Y,Z voxels or 'camera'") from None
+        else:
+            raise UsageError(f"--window: unknown key {k!r} (known: max_age, shift)")
+    return HistoryWindow(**kw)
+
+
+def _camera(args, manifest, frames):
+    from ...core.camera import Camera
+    from ...core.errors import CameraError
+
+    if args.camera and "=" in args.camera:
+        return Camera.from_spec(args.camera)
+    if manifest.extra.get("space") == "pixels":
+        return None
+    if not args.stage:
+        raise CameraError("give --camera 'eye=..;target=..' or a camera prim with --stage SCENE.usd")
+    from ...adapters.usd.camera import read_usd_camera
+
+    ts = manifest.times
+    if frames is not None:
+        ts = ts[(ts >= frames[0] / manifest.fps - 1e-9) & (ts <= frames[1] / manifest.fps + 1e-9)]
+    return read_usd_camera(args.stage, args.camera, times=ts)
+
+
+def span_of(spec):
+    """A FrameSpec as the (first, last) span advection integrates over (no holes)."""
+    from ...core.errors import SequenceError
+
+    if spec is None:
+        return None
+    if not spec.contiguous():
+        raise SequenceError(f"--frames {spec.text}: advection runs over one continuous span of frames; "
+                            f"give FIRST-LAST or FIRST:LAST (e.g. {spec.first:g}-{spec.last:g})")
+    return spec.bounds()
+
+
+def run(args) -> int:
+    from ...io.manifest import read_manifest
+    from ...app.distributed import advect_keyframe
+    from ...app.result import save_result
+
+    man = read_manifest(args.cache)
+    args.frames = span_of(args.frames)
+    cam = _camera(args, man, args.frames)
+    res = advect_keyframe(args.cache, args.keyframe, cam, key_frame=args.key_frame, frames=args.frames,
+                          order=args.order, steps_per_substep=args.steps_per_substep,
+                          window=parse_window(args.window, cam), method=args.sampling, depth=args.depth,
+                          fallback_depth=args.fallback_depth, inset_voxels=args.inset, key_b=args.keyframe_b,
+                          key_b_frame=args.key_frame_b, blend=args.blend,
+                          perspective_widths=args.perspective_widths, window_from=args.window_from,
+                          workers=args.workers, scheduler=args.scheduler, progress=progress_of(args))
+    save_result(args.out, res)
+    n = res.xyz_ws.shape[1]
+    inside = float(res.inside.mean()) if res.inside.size else 0.0
+    print(f"advected {len(res.strokes)} strokes ({n} control points) over {len(res.times)} samples, "
+          f"frames {res.frames[0]:g}..{res.frames[-1]:g}; {inside:.0%} of point-samples inside the field; "
+          f"wrote {args.out}")
+    gap = res.key_gap
+    if gap is not None:
+        print(f"two keys: the largest departure of key B from key A's advected motion is {gap[0]:.4g} world units "
+              f"at frame {gap[1] * res.fps:.4g}")
+    return 0

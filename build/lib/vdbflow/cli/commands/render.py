@@ -1,0 +1,68 @@
+"""``vdbflow render``: draw an advection result as PNG/EXR/SVG frames, a USD curves layer and previews."""
+
+from __future__ import annotations
+
+import argparse
+
+from . import FRAMES_HELP, add_dask, add_progress, frames, progress_of
+
+HELP = "render an advection result (.npz) as PNG/EXR/SVG frames, USD NurbsCurves and a preview"
+
+
+def _size(text: str) -> tuple[int, int]:
+    try:
+        w, h = text.lower().split("x")
+        return int(w), int(h)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected WIDTHxHEIGHT, e.g. 1920x1080, got {text!r}") from None
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("result", metavar="RESULT.npz", help="written by `vdbflow advect`")
+    p.add_argument("--out", required=True, metavar="DIR", help="output folder (created)")
+    p.add_argument("--formats", default="png,exr,svg,usd,preview",
+                   help="comma-separated: png, exr, svg, usd, preview (default: all)")
+    p.add_argument("--size", type=_size, metavar="WxH", help="image size (default: the key frame's canvas)")
+    p.add_argument("--frames", type=frames, metavar="SPEC",
+                   help=f"only these frames ({FRAMES_HELP}); chunks rendered into one folder, in any order or "
+                        "at once, merge into one USD layer and preview")
+    p.add_argument("--every-substep", action="store_true", help="render every sample, not only whole frames")
+    p.add_argument("--usd-every-substep", action="store_true",
+                   help="write the USD curves layer at every sample (substep) while images stay whole frames")
+    p.add_argument("--usd-velocities", action="store_true",
+                   help="the USD curves layer also carries control-point `velocities` (world units per second)")
+    p.add_argument("--plate", metavar="IMAGE", help="background plate for PNG/EXR (same size)")
+    p.add_argument("--tolerance", type=float, default=0.25, metavar="PX",
+                   help="adaptive curve sampling tolerance in pixels (default 0.25)")
+    p.add_argument("--occlude", action="store_true",
+                   help="hide the parts of strokes behind the motion field's active voxels (the character)")
+    p.add_argument("--cache", metavar="CACHE", help="motion cache for --occlude (default: the one advected through)")
+    p.add_argument("--occlusion-margin", type=float, default=2.0, metavar="VOXELS",
+                   help="lines closer than this to the field's surface are not hidden by it (default 2)")
+    p.add_argument("--preview", choices=("gif", "mp4"), default="gif", help="animated preview format (default gif)")
+    p.add_argument("--prefix", default="strokes", help="file name prefix (default 'strokes')")
+    p.add_argument("--quiet", action="store_true", help="no progress report (--progress none)")
+    add_progress(p)
+    add_dask(p)
+
+
+def run(args) -> int:
+    from ...app.distributed import chosen_frames, render_result
+    from ...app.result import load_result
+
+    res = load_result(args.result)
+    w, h = args.size or (int(round(res.image_size[0])), int(round(res.image_size[1])))
+    formats = [f for f in args.formats.split(",") if f.strip()]
+    # every sample of the clip: render_frames keeps those of the frames this run (and earlier chunks) drew
+    usd_frames = res.frame_list(every_sample=True) if args.usd_every_substep else None
+    out = render_result(args.result, args.out, frames=args.frames, every_sample=args.every_substep,
+                        formats=formats, width=w, height=h, plate=args.plate, tolerance=args.tolerance,
+                        prefix=args.prefix, progress=progress_of(args),
+                        occlude_cache=(args.cache or "") if args.occlude else None,
+                        margin_voxels=args.occlusion_margin, preview=args.preview, usd_frames=usd_frames,
+                        usd_velocities=args.usd_velocities, workers=args.workers, scheduler=args.scheduler,
+                        loaded=res)
+    total = sum(len(v) for v in out.values())
+    n = len(chosen_frames(res, args.frames, args.every_substep)[1])
+    print(f"rendered {n} frames at {w} x {h}: {total} files in {args.out}")
+    return 0

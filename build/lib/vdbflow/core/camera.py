@@ -1,0 +1,391 @@
+"""Cameras: world <-> screen <-> pixel mappings, per frame.
+
+This module owns
+
+* :class:`Camera` -- one camera at one time: pinhole (focal length, apertures,
+  film offsets, clipping range) or orthographic, with its camera-to-world
+  matrix.  The conventions are USD's (``UsdGeomCamera`` / ``Gf.Camera``): the
+  camera looks down its local -Z axis with +Y up; focal length and apertures
+  are in tenths of a world unit ("millimetres" for a scene in centimetres), so
+  for a pinhole camera only their ratio matters, and an orthographic camera's
+  aperture is its view size in tenths of a world unit.
+* :class:`CameraTrack` -- an animated camera: cameras sampled at times in
+  seconds, interpolated in between (rotation slerp, the rest linear).
+
+Spaces:
+
+* **camera space** -- the camera's local frame; ``depth = -z`` is the distance
+  along the viewing axis (positive in front of the camera);
+* **screen (NDC)** -- ``x, y`` in -1..1 across the film window (y up);
+* **pixels** -- origin at the top-left corner of the image, x right, y down;
+  pixel (i, j) covers ``[i, i+1) x [j, j+1)``, so its centre is ``(i+0.5, j+0.5)``.
+
+The image's aspect ratio should match the aperture's; if it does not, the
+film window is stretched to the image (no conform policy is applied).
+The USD reader lives in :mod:`vdbflow.camera_usd`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .errors import CameraError
+
+__all__ = ["Camera", "CameraTrack", "look_at_matrix"]
+
+APERTURE_UNIT = 0.1  # world units per aperture / focal-length unit (USD's convention)
+
+
+def look_at_matrix(eye, target, up=(0.0, 1.0, 0.0)) -> np.ndarray:
+    """Camera-to-world 4x4 (column vectors) of a camera at ``eye`` looking at ``target``."""
+    e, t, u = (np.asarray(x, dtype=np.float64).reshape(3) for x in (eye, target, up))
+    f = t - e
+    if np.linalg.norm(f) == 0:
+        raise CameraError("look-at: eye and target coincide")
+    f /= np.linalg.norm(f)
+    x = np.cross(f, u)
+    if np.linalg.norm(x) < 1e-12:
+        raise CameraError("look-at: the up vector is parallel to the viewing direction")
+    x /= np.linalg.norm(x)
+    y = np.cross(x, f)
+    m = np.eye(4)
+    m[:3, 0], m[:3, 1], m[:3, 2], m[:3, 3] = x, y, -f, e
+    return m
+
+
+@dataclass(frozen=True, eq=False)
+class Camera:
+    """A camera at one instant (frozen).
+
+    Parameters
+    ----------
+    camera_to_world : ndarray of shape (4, 4)
+        Column-vector affine matrix from camera space to world space.
+    projection : {"perspective", "orthographic"}
+    focal_length : float
+        In tenths of a world unit (USD ``focalLength``); unused when orthographic.
+    horizontal_aperture, vertical_aperture : float
+        Film size in the same unit (USD ``horizontalAperture``/``verticalAperture``).
+    horizontal_aperture_offset, vertical_aperture_offset : float
+        Film offsets in the same unit.
+    clipping_range : tuple of 2 float
+        Near and far distances along the viewing axis, world units.
+    """
+
+    camera_to_world: np.ndarray
+    projection: str = "perspective"
+    focal_length: float = 50.0
+    horizontal_aperture: float = 20.955
+    vertical_aperture: float = 15.2908
+    horizontal_aperture_offset: float = 0.0
+    vertical_aperture_offset: float = 0.0
+    clipping_range: tuple = (1.0, 1.0e6)
+
+    def __post_init__(self) -> None:
+        m = np.array(self.camera_to_world, dtype=np.float64)
+        if m.shape != (4, 4) or not np.all(np.isfinite(m)):
+            raise CameraError(f"a camera needs a finite 4x4 camera-to-world matrix, got shape {m.shape}")
+        if not np.allclose(m[3], (0, 0, 0, 1)):
+            raise CameraError("the camera-to-world matrix must be affine (last row 0 0 0 1)")
+        det = np.linalg.det(m[:3, :3])
+        if not abs(det) > 1e-300:
+            raise CameraError("the camera-to-world matrix is singular")
+        if self.projection not in ("perspective", "orthographic"):
+            raise CameraError(f"projection must be 'perspective' or 'orthographic', got {self.projection!r}")
+        for name in ("focal_length", "horizontal_aperture", "vertical_aperture"):
+            v = float(getattr(self, name))
+            if not (math.isfinite(v) and v > 0):
+                raise CameraError(f"camera {name} must be positive, got {getattr(self, name)!r}")
+            object.__setattr__(self, name, v)
+        for name in ("horizontal_aperture_offset", "vertical_aperture_offset"):
+            v = float(getattr(self, name))
+            if not math.isfinite(v):
+                raise CameraError(f"camera {name} must be finite")
+            object.__setattr__(self, name, v)
+        try:
+            near, far = (float(x) for x in self.clipping_range)
+        except (TypeError, ValueError):
+            raise CameraError(f"clipping range must be (near, far), got {self.clipping_range!r}") from None
+        if not (0 <= near < far) or not math.isfinite(far):
+            raise CameraError(f"clipping range must satisfy 0 <= near < far < inf, got {self.clipping_range!r}")
+        if self.projection == "perspective" and near <= 0:
+            raise CameraError("a perspective camera needs a positive near clipping distance")
+        m.setflags(write=False)
+        inv = np.linalg.inv(m)
+        inv.setflags(write=False)
+        object.__setattr__(self, "camera_to_world", m)
+        object.__setattr__(self, "clipping_range", (near, far))
+        object.__setattr__(self, "_world_to_camera", inv)
+
+    # -- construction -----------------------------------------------------------------------
+    @classmethod
+    def look_at(cls, eye, target, up=(0.0, 1.0, 0.0), **params) -> "Camera":
+        """A camera at ``eye`` looking at ``target``; other parameters as for the class."""
+        return cls(look_at_matrix(eye, target, up), **params)
+
+    @classmethod
+    def from_spec(cls, spec: str) -> "Camera":
+        """Parse ``"eye=X,Y,Z;target=X,Y,Z[;up=..][;focal=F][;aperture=WxH][;offset=X,Y]
+        [;clip=N,F][;ortho]"`` (the CLI's ``--camera`` parameters)."""
+        opts: dict = {}
+        eye = target = None
+        up = (0.0, 1.0, 0.0)
+
+        def nums(v, n, key):
+            try:
+                out = [float(x) for x in v.replace("x", ",").split(",")]
+            except ValueError:
+                out = []
+            if len(out) != n:
+                raise CameraError(f"camera parameter {key}={v!r}: expected {n} numbers")
+            return out
+
+        for part in filter(None, (p.strip() for p in spec.split(";"))):
+            key, _, val = part.partition("=")
+            key = key.strip().lower()
+            if key == "eye":
+                eye = nums(val, 3, key)
+            elif key == "target":
+                target = nums(val, 3, key)
+            elif key == "up":
+                up = nums(val, 3, key)
+            elif key == "focal":
+                opts["focal_length"] = nums(val, 1, key)[0]
+            elif key == "aperture":
+                opts["horizontal_aperture"], opts["vertical_aperture"] = nums(val, 2, key)
+            elif key == "offset":
+                opts["horizontal_aperture_offset"], opts["vertical_aperture_offset"] = nums(val, 2, key)
+            elif key == "clip":
+                opts["clipping_range"] = tuple(nums(val, 2, key))
+            elif key == "ortho":
+                opts["projection"] = "orthographic"
+            else:
+                raise CameraError(f"unknown camera parameter {key!r} in {spec!r} "
+                                  "(known: eye, target, up, focal, aperture, offset, clip, ortho)")
+        if eye is None or target is None:
+            raise CameraError(f"camera parameters {spec!r} need eye=X,Y,Z and target=X,Y,Z")
+        return cls.look_at(eye, target, up, **opts)
+
+    def replace(self, **changes) -> "Camera":
+        """A copy with some fields changed."""
+        return dataclasses.replace(self, **changes)
+
+    def at(self, time: float) -> "Camera":
+        """The camera at ``time``: a fixed camera is the same at every time."""
+        return self
+
+    # -- properties -------------------------------------------------------------------------
+    @property
+    def position(self) -> np.ndarray:
+        """Camera position in world space, shape (3,)."""
+        return self.camera_to_world[:3, 3].copy()
+
+    @property
+    def aspect(self) -> float:
+        """Horizontal over vertical aperture."""
+        return self.horizontal_aperture / self.vertical_aperture
+
+    def window(self) -> np.ndarray:
+        """Film window ``[[xmin, ymin], [xmax, ymax]]``: on the plane at depth 1 for a
+        pinhole camera (dimensionless), in world units for an orthographic one."""
+        ha, va = self.horizontal_aperture, self.vertical_aperture
+        ho, vo = self.horizontal_aperture_offset, self.vertical_aperture_offset
+        w = np.array([[ho - ha / 2, vo - va / 2], [ho + ha / 2, vo + va / 2]])
+        if self.projection == "perspective":
+            return w / self.focal_length
+        return w * APERTURE_UNIT
+
+    # -- mappings ----------------------------------------------------------------------------
+    def world_to_camera_points(self, xyz_ws) -> np.ndarray:
+        """World (N, 3) -> camera space (N, 3)."""
+        p = np.asarray(xyz_ws, dtype=np.float64)
+        m = self._world_to_camera
+        return p @ m[:3, :3].T + m[:3, 3]
+
+    def camera_to_world_points(self, xyz_cs) -> np.ndarray:
+        """Camera space (N, 3) -> world (N, 3)."""
+        p = np.asarray(xyz_cs, dtype=np.float64)
+        m = self.camera_to_world
+        return p @ m[:3, :3].T + m[:3, 3]
+
+    def world_to_screen(self, xyz_ws):
+        """Project world points.
+
+        Returns
+        -------
+        ndc : ndarray of shape (N, 2)
+            Screen coordinates, -1..1 across the film window, y up (NaN for
+            points at or behind a pinhole camera's centre).
+        depth : ndarray of shape (N,)
+            Distance in front of the camera along its viewing axis (world units).
+        """
+        c = self.world_to_camera_points(xyz_ws).reshape(-1, 3)
+        depth = -c[:, 2]
+        if self.projection == "perspective":
+            with np.errstate(divide="ignore", invalid="ignore"):
+                xy = c[:, :2] / np.where(depth > 0, depth, np.nan)[:, None]
+        else:
+            xy = c[:, :2]
+        w = self.window()
+        ndc = (xy - (w[0] + w[1]) / 2) / ((w[1] - w[0]) / 2)
+        return ndc, depth
+
+    def screen_to_camera(self, ndc, depth) -> np.ndarray:
+        """Unproject screen points (N, 2) at ``depth`` (N,) to camera space (N, 3)."""
+        s = np.asarray(ndc, dtype=np.float64).reshape(-1, 2)
+        d = np.broadcast_to(np.asarray(depth, dtype=np.float64), (len(s),))
+        w = self.window()
+        xy = s * ((w[1] - w[0]) / 2) + (w[0] + w[1]) / 2
+        if self.projection == "perspective":
+            xy = xy * d[:, None]
+        return np.concatenate([xy, -d[:, None]], axis=1)
+
+    def screen_to_world(self, ndc, depth) -> np.ndarray:
+        """Unproject screen points (N, 2) at ``depth`` (N,) to world space (N, 3)."""
+        return self.camera_to_world_points(self.screen_to_camera(ndc, depth))
+
+    @staticmethod
+    def screen_to_pixel(ndc, width: float, height: float) -> np.ndarray:
+        """Screen (N, 2) -> pixels (N, 2) of a ``width`` x ``height`` image."""
+        s = np.asarray(ndc, dtype=np.float64).reshape(-1, 2)
+        return np.stack([(s[:, 0] + 1) * 0.5 * width, (1 - s[:, 1]) * 0.5 * height], axis=1)
+
+    @staticmethod
+    def pixel_to_screen(px, width: float, height: float) -> np.ndarray:
+        """Pixels (N, 2) -> screen (N, 2)."""
+        p = np.asarray(px, dtype=np.float64).reshape(-1, 2)
+        return np.stack([p[:, 0] / width * 2 - 1, 1 - p[:, 1] / height * 2], axis=1)
+
+    def world_to_pixel(self, xyz_ws, width: float, height: float):
+        """World (N, 3) -> ``(pixels (N, 2), depth (N,))``."""
+        ndc, depth = self.world_to_screen(xyz_ws)
+        return self.screen_to_pixel(ndc, width, height), depth
+
+    def pixel_to_world(self, px, depth, width: float, height: float) -> np.ndarray:
+        """Pixels (N, 2) at ``depth`` (N,) along the viewing axis -> world (N, 3)."""
+        return self.screen_to_world(self.pixel_to_screen(px, width, height), depth)
+
+    def pixel_rays(self, px, width: float, height: float):
+        """Rays through pixel positions (N, 2).
+
+        Returns
+        -------
+        origins : ndarray of shape (N, 3)
+            World points on the near plane... for a pinhole camera the camera
+            centre, for an orthographic one the point on the plane at depth 0.
+        directions : ndarray of shape (N, 3)
+            Unit world-space directions.
+        depth_per_unit : ndarray of shape (N,)
+            Depth gained per unit of distance along the ray (to turn a ray
+            distance into a viewing-axis depth).
+        """
+        ndc = self.pixel_to_screen(px, width, height)
+        a = self.screen_to_world(ndc, np.zeros(len(ndc)))
+        b = self.screen_to_world(ndc, np.ones(len(ndc)))
+        if self.projection == "perspective":
+            a = np.broadcast_to(self.camera_to_world[:3, 3], b.shape).copy()
+        d = b - a
+        n = np.linalg.norm(d, axis=1)
+        return a, d / n[:, None], 1.0 / n
+
+
+# -- animation ------------------------------------------------------------------------------
+
+def polar_decomposition(m3: np.ndarray):
+    """``m3 = R S``: the rotation R (det +1) and the symmetric stretch S (right polar decomposition)."""
+    from scipy.linalg import polar
+
+    r, s = polar(m3)
+    if np.linalg.det(r) < 0:
+        r, s = -r, -s
+    return r, s
+
+
+@dataclass(frozen=True, eq=False)
+class CameraTrack:
+    """An animated camera: :class:`Camera` samples at increasing times (seconds).
+
+    :meth:`at` returns the sample at that time, or interpolates between the
+    two neighbouring samples (rotation by slerp, position, scale and the
+    lens parameters linearly); before the first / after the last sample it
+    holds the end sample.  Sample the source densely enough (every substep)
+    when the motion is fast.
+    """
+
+    times: np.ndarray
+    cameras: tuple
+
+    def __post_init__(self) -> None:
+        t = np.array(self.times, dtype=np.float64).reshape(-1)
+        cams = tuple(self.cameras)
+        if len(t) == 0 or len(t) != len(cams):
+            raise CameraError(f"a camera track needs as many cameras as times ({len(cams)} vs {len(t)})")
+        if not np.all(np.isfinite(t)) or np.any(np.diff(t) <= 0):
+            raise CameraError("camera track times must be finite and increasing")
+        if not all(isinstance(c, Camera) for c in cams):
+            raise CameraError("a camera track holds Camera objects")
+        if len({c.projection for c in cams}) != 1:
+            raise CameraError("a camera track cannot change projection type")
+        t.setflags(write=False)
+        object.__setattr__(self, "times", t)
+        object.__setattr__(self, "cameras", cams)
+
+    def at(self, time: float) -> Camera:
+        """The camera at ``time`` seconds."""
+        t = float(time)
+        i = int(np.searchsorted(self.times, t))
+        if i < len(self.times) and self.times[i] == t:
+            return self.cameras[i]
+        if i == 0:
+            return self.cameras[0]
+        if i >= len(self.times):
+            return self.cameras[-1]
+        a, b = self.cameras[i - 1], self.cameras[i]
+        f = (t - self.times[i - 1]) / (self.times[i] - self.times[i - 1])
+        from scipy.spatial.transform import Rotation, Slerp
+
+        ra, sa = polar_decomposition(a.camera_to_world[:3, :3])
+        rb, sb = polar_decomposition(b.camera_to_world[:3, :3])
+        rot = Slerp([0.0, 1.0], Rotation.from_matrix(np.stack([ra, rb])))([f]).as_matrix()[0]
+        m = np.eye(4)
+        m[:3, :3] = rot @ ((1 - f) * sa + f * sb)
+        m[:3, 3] = (1 - f) * a.camera_to_world[:3, 3] + f * b.camera_to_world[:3, 3]
+
+        def lerp(name):
+            return (1 - f) * getattr(a, name) + f * getattr(b, name)
+
+        return Camera(
+            m, a.projection,
+            focal_length=lerp("focal_length"),
+            horizontal_aperture=lerp("horizontal_aperture"),
+            vertical_aperture=lerp("vertical_aperture"),
+            horizontal_aperture_offset=lerp("horizontal_aperture_offset"),
+            vertical_aperture_offset=lerp("vertical_aperture_offset"),
+            clipping_range=tuple((1 - f) * np.array(a.clipping_range) + f * np.array(b.clipping_range)),
+        )
+
+    def to_arrays(self) -> dict:
+        """Plain arrays (for the ``.npz`` result): times (T,), matrices (T, 4, 4), lens (T, 7), projection."""
+        lens = np.array([[c.focal_length, c.horizontal_aperture, c.vertical_aperture,
+                          c.horizontal_aperture_offset, c.vertical_aperture_offset, *c.clipping_range]
+                         for c in self.cameras])
+        return {"times": self.times.copy(), "matrices": np.stack([c.camera_to_world for c in self.cameras]),
+                "lens": lens, "projection": self.cameras[0].projection}
+
+    @classmethod
+    def from_arrays(cls, times, matrices, lens, projection: str) -> "CameraTrack":
+        """Inverse of :meth:`to_arrays`."""
+        m = np.asarray(matrices, dtype=np.float64)
+        ln = np.asarray(lens, dtype=np.float64)
+        t = np.asarray(times, dtype=np.float64).reshape(-1)
+        if m.shape != (len(t), 4, 4) or ln.shape != (len(t), 7):
+            raise CameraError(f"camera arrays have shapes {m.shape} / {ln.shape} for {len(t)} times")
+        cams = [Camera(m[i], str(projection), focal_length=ln[i, 0], horizontal_aperture=ln[i, 1],
+                       vertical_aperture=ln[i, 2], horizontal_aperture_offset=ln[i, 3],
+                       vertical_aperture_offset=ln[i, 4], clipping_range=(ln[i, 5], ln[i, 6]))
+                for i in range(len(t))]
+        return cls(t, tuple(cams))

@@ -1,0 +1,481 @@
+"""Strokes: frozen rational NURBS curves with a drawing style.
+
+This module owns
+
+* :class:`StrokeStyle` -- colour, opacity, width and fill of a stroke;
+* :class:`Stroke` -- a NURBS curve in world space, control points ``(K, 3)``;
+* :class:`Stroke2D` -- the same in the pixel space of a key-frame drawing,
+  control points ``(K, 2)``, with an optional explicit depth;
+* :func:`evaluate_nurbs` -- vectorised rational NURBS evaluation,
+  ``C(u) = sum_i N_ip(u) w_i P_i / sum_i N_ip(u) w_i`` (thesis eq. 5.1),
+  done on homogeneous coordinates with :class:`scipy.interpolate.BSpline`;
+* exact constructors: lines, quadratic and cubic Béziers become degree-3
+  pieces of one clamped NURBS with knots of multiplicity 3 at the joins
+  (:func:`bezier_nurbs`); elliptical arcs and circles become *rational*
+  pieces (quarter arcs as rational quadratics, degree-elevated exactly to
+  cubics) with weights (:func:`arc_pieces`, :func:`circle_nurbs`).
+
+A curve is *clamped* (first and last knots repeated ``degree + 1`` times), so
+it starts at its first control point and ends at its last; a ``closed``
+stroke ends where it starts (its last control point repeats the first).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from typing import Sequence
+
+import numpy as np
+
+from .errors import StrokeError
+from .limits import check_allocation
+
+__all__ = [
+    "StrokeStyle",
+    "Stroke",
+    "Stroke2D",
+    "evaluate_nurbs",
+    "line_piece",
+    "quadratic_piece",
+    "cubic_piece",
+    "arc_pieces",
+    "bezier_nurbs",
+    "circle_nurbs",
+]
+
+#: the largest number of control points a stroke may have
+MAX_CONTROL_POINTS = 1_000_000
+
+
+def _color(value, what: str) -> tuple[float, float, float]:
+    try:
+        c = tuple(float(x) for x in value)
+    except (TypeError, ValueError):
+        raise StrokeError(f"{what} must be three numbers in 0..1, got {value!r}") from None
+    if len(c) != 3 or not all(0.0 <= x <= 1.0 for x in c):
+        raise StrokeError(f"{what} must be three numbers in 0..1, got {value!r}")
+    return c
+
+
+def _positive_field(obj, name: str, message: str) -> None:
+    """Check that the optional field ``name`` of a frozen dataclass is None or a finite number > 0,
+    and store it as a float; else raise StrokeError(``message``, got ...)."""
+    value = getattr(obj, name)
+    if value is None:
+        return
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        v = math.nan
+    if not math.isfinite(v) or v <= 0:
+        raise StrokeError(f"{message}, got {value!r}")
+    object.__setattr__(obj, name, v)
+
+
+@dataclass(frozen=True)
+class StrokeStyle:
+    """How a stroke is drawn.
+
+    Parameters
+    ----------
+    color : tuple of 3 float
+        Stroke colour, sRGB-encoded, each in 0..1.
+    opacity : float
+        Stroke opacity 0..1 (0 draws no outline).
+    width : float
+        Outline width in pixels of the key-frame canvas (scaled by
+        ``render width / canvas_width`` when rendered at another size).
+    fill : tuple of 3 float or None
+        Fill colour of a closed stroke, or None for no fill.
+    fill_opacity : float
+        Fill opacity 0..1.
+    canvas_width : float or None
+        Width in pixels of the canvas ``width`` is measured on; None means
+        "the render width".
+    width_depth : float or None
+        If given, ``width`` is the width at this depth and the drawn width
+        scales as ``width_depth / depth`` (lines thin out as they recede, as
+        a world-space width would); None keeps the width constant on screen.
+    """
+
+    color: tuple = (0.0, 0.0, 0.0)
+    opacity: float = 1.0
+    width: float = 1.0
+    fill: tuple | None = None
+    fill_opacity: float = 1.0
+    canvas_width: float | None = None
+    width_depth: float | None = None
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "color", _color(self.color, "stroke colour"))
+        if self.fill is not None:
+            object.__setattr__(self, "fill", _color(self.fill, "fill colour"))
+        for name in ("opacity", "fill_opacity"):
+            v = float(getattr(self, name))
+            if not 0.0 <= v <= 1.0:
+                raise StrokeError(f"{name} must be in 0..1, got {v}")
+            object.__setattr__(self, name, v)
+        w = float(self.width)
+        if not math.isfinite(w) or w < 0:
+            raise StrokeError(f"stroke width must be a finite number >= 0, got {self.width!r}")
+        object.__setattr__(self, "width", w)
+        _positive_field(self, "canvas_width", "canvas width must be positive")
+        _positive_field(self, "width_depth", "width depth must be positive")
+
+    def to_dict(self) -> dict:
+        """A JSON-ready dict (the ``style`` object of the stroke file format)."""
+        return {
+            "color": list(self.color),
+            "opacity": self.opacity,
+            "width": self.width,
+            "fill": None if self.fill is None else list(self.fill),
+            "fill_opacity": self.fill_opacity,
+            "canvas_width": self.canvas_width,
+            "width_depth": self.width_depth,
+        }
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "StrokeStyle":
+        """Inverse of :meth:`to_dict`; unknown keys raise :class:`StrokeError`."""
+        if not isinstance(d, dict):
+            raise StrokeError(f"a stroke style must be an object, got {type(d).__name__}")
+        known = {f.name for f in dataclasses.fields(cls)}
+        extra = set(d) - known
+        if extra:
+            raise StrokeError(f"unknown style keys {sorted(extra)}; known: {sorted(known)}")
+        return cls(**d)
+
+
+# -- NURBS evaluation -----------------------------------------------------------------------
+
+def clamped_uniform_knots(count: int, degree: int) -> np.ndarray:
+    """Clamped knots on 0..1 with uniform interior knots for ``count`` control points."""
+    if count < degree + 1:
+        raise StrokeError(f"a degree-{degree} curve needs at least {degree + 1} control points, got {count}")
+    inner = np.linspace(0.0, 1.0, count - degree + 1)
+    return np.concatenate([np.zeros(degree), inner, np.ones(degree)])
+
+
+def _check_nurbs(points, weights, degree, knots, dim: int, name: str):
+    p = np.array(points, dtype=np.float64)
+    if p.ndim != 2 or p.shape[1] != dim:
+        raise StrokeError(f"stroke {name!r}: control points must have shape (K, {dim}), got {p.shape}")
+    k = len(p)
+    if k > MAX_CONTROL_POINTS:
+        raise StrokeError(f"stroke {name!r}: {k} control points is more than {MAX_CONTROL_POINTS}")
+    if not np.all(np.isfinite(p)):
+        raise StrokeError(f"stroke {name!r}: control points must be finite")
+    if isinstance(degree, bool) or not isinstance(degree, (int, np.integer)) or not 1 <= degree <= 9:
+        raise StrokeError(f"stroke {name!r}: degree must be an integer 1..9, got {degree!r}")
+    degree = int(degree)
+    if k < degree + 1:
+        raise StrokeError(f"stroke {name!r}: a degree-{degree} curve needs at least {degree + 1} control points, got {k}")
+    w = np.ones(k) if weights is None else np.array(weights, dtype=np.float64).reshape(-1)
+    if w.shape != (k,) or not np.all(np.isfinite(w)) or np.any(w <= 0):
+        raise StrokeError(f"stroke {name!r}: weights must be {k} positive finite numbers")
+    t = clamped_uniform_knots(k, degree) if knots is None else np.array(knots, dtype=np.float64).reshape(-1)
+    if t.shape != (k + degree + 1,):
+        raise StrokeError(
+            f"stroke {name!r}: {k} control points of degree {degree} need {k + degree + 1} knots, got {t.size}")
+    if not np.all(np.isfinite(t)) or np.any(np.diff(t) < 0):
+        raise StrokeError(f"stroke {name!r}: knots must be finite and non-decreasing")
+    if t[degree] >= t[k]:
+        raise StrokeError(f"stroke {name!r}: the knot vector has an empty domain")
+    for a in (p, w, t):
+        a.setflags(write=False)
+    return p, w, degree, t
+
+
+def evaluate_nurbs(points, weights, knots, degree: int, u) -> np.ndarray:
+    """Evaluate a rational NURBS curve at parameters ``u``.
+
+    Parameters
+    ----------
+    points : ndarray of shape (K, D)
+        Control points.
+    weights : ndarray of shape (K,)
+        Positive weights.
+    knots : ndarray of shape (K + degree + 1,)
+        Non-decreasing knot vector.
+    degree : int
+    u : array_like of shape (M,)
+        Parameters; clipped to the domain ``[knots[degree], knots[K]]``.
+
+    Returns
+    -------
+    ndarray of shape (M, D)
+    """
+    from scipy.interpolate import BSpline
+
+    p = np.asarray(points, dtype=np.float64)
+    w = np.asarray(weights, dtype=np.float64)
+    t = np.asarray(knots, dtype=np.float64)
+    uu = np.clip(np.asarray(u, dtype=np.float64).reshape(-1), t[degree], t[len(p)])
+    check_allocation(uu.size * (p.shape[1] + 1) * 8 * 4, "evaluating a curve")
+    h = np.concatenate([p * w[:, None], w[:, None]], axis=1)
+    # the upper end of the domain belongs to the last non-empty span (extrapolate=True
+    # makes scipy use that span's polynomial there)
+    val = BSpline(t, h, degree, extrapolate=True)(uu)
+    return val[:, :-1] / val[:, -1:]
+
+
+class _Curve:
+    """Shared behaviour of :class:`Stroke` and :class:`Stroke2D`."""
+
+    points: np.ndarray
+    weights: np.ndarray
+    degree: int
+    knots: np.ndarray
+    closed: bool
+    style: StrokeStyle
+    name: str
+
+    @property
+    def count(self) -> int:
+        """Number of control points ``K``."""
+        return len(self.points)
+
+    @property
+    def order(self) -> int:
+        """``degree + 1`` (USD's ``order``)."""
+        return self.degree + 1
+
+    @property
+    def domain(self) -> tuple[float, float]:
+        """Parameter range ``(knots[degree], knots[K])``."""
+        return float(self.knots[self.degree]), float(self.knots[self.count])
+
+    @property
+    def is_rational(self) -> bool:
+        """True when the weights are not all equal."""
+        return bool(np.ptp(self.weights) > 0)
+
+    def span_breaks(self) -> np.ndarray:
+        """Distinct knots inside the domain, shape (S+1,) for S non-empty spans."""
+        a, b = self.domain
+        t = self.knots[(self.knots >= a) & (self.knots <= b)]
+        return np.unique(t)
+
+    def evaluate(self, u) -> np.ndarray:
+        """Points on the curve at parameters ``u`` (M,): shape (M, D)."""
+        return evaluate_nurbs(self.points, self.weights, self.knots, self.degree, u)
+
+    def sample_params(self, per_span: int = 16) -> np.ndarray:
+        """Parameters with ``per_span`` equal steps in every span, shape (S*per_span+1,)."""
+        n = int(per_span)
+        if n < 1:
+            raise StrokeError(f"samples per span must be >= 1, got {per_span!r}")
+        br = self.span_breaks()
+        check_allocation((len(br) - 1) * n * 8 * 8, f"sampling stroke {self.name!r}")
+        f = np.arange(n) / n
+        u = (br[:-1, None] + (br[1:] - br[:-1])[:, None] * f[None, :]).reshape(-1)
+        return np.concatenate([u, br[-1:]])
+
+    def with_points(self, points):
+        """A copy with new control points of the same shape (e.g. advected)."""
+        p = np.asarray(points, dtype=np.float64)
+        if p.shape != self.points.shape:
+            raise StrokeError(f"stroke {self.name!r}: new points have shape {p.shape}, expected {self.points.shape}")
+        return dataclasses.replace(self, points=p)
+
+    def replace(self, **changes):
+        """A copy with some fields changed (validated again)."""
+        return dataclasses.replace(self, **changes)
+
+
+@dataclass(frozen=True, eq=False)
+class Stroke(_Curve):
+    """A NURBS stroke in world space (frozen).
+
+    Parameters
+    ----------
+    points : ndarray of shape (K, 3)
+        Control points, world space.
+    weights : ndarray of shape (K,) or None
+        Positive weights (None: all 1, a non-rational curve).
+    degree : int
+        Polynomial degree (order = degree + 1).
+    knots : ndarray of shape (K + degree + 1,) or None
+        Knot vector (None: clamped uniform).
+    closed : bool
+        The curve ends where it starts and may be filled.
+    style : StrokeStyle
+    name : str
+        The stroke's name (the SVG element id).
+    """
+
+    points: np.ndarray
+    weights: np.ndarray | None = None
+    degree: int = 3
+    knots: np.ndarray | None = None
+    closed: bool = False
+    style: StrokeStyle = field(default_factory=StrokeStyle)
+    name: str = ""
+
+    def __post_init__(self) -> None:
+        p, w, d, t = _check_nurbs(self.points, self.weights, self.degree, self.knots, 3, self.name)
+        for k, v in (("points", p), ("weights", w), ("degree", d), ("knots", t)):
+            object.__setattr__(self, k, v)
+        object.__setattr__(self, "closed", bool(self.closed))
+        if not isinstance(self.style, StrokeStyle):
+            raise StrokeError(f"stroke {self.name!r}: style must be a StrokeStyle")
+
+
+@dataclass(frozen=True, eq=False)
+class Stroke2D(_Curve):
+    """A NURBS stroke in the pixel space of a key-frame drawing (frozen).
+
+    Pixel coordinates have their origin at the top-left corner of the canvas,
+    x to the right, y down (as in SVG); pixel (i, j) covers ``[i, i+1) x [j, j+1)``.
+
+    Parameters
+    ----------
+    points : ndarray of shape (K, 2)
+        Control points in pixels.
+    weights, degree, knots, closed, style, name
+        As for :class:`Stroke`.
+    depth : float or None
+        Explicit depth (distance along the camera's viewing axis, world units)
+        for every control point; None lets :func:`vdbflow.lift.lift_strokes` find it.
+    canvas : tuple of 2 float
+        ``(width, height)`` of the drawing in pixels.
+    depth_hint : float or None
+        Roughly how far the stroke is: lifting onto the motion field then takes,
+        along each ray, the run of active voxels whose entry is nearest this
+        depth instead of the first (for lines on a part behind another).
+    """
+
+    points: np.ndarray
+    weights: np.ndarray | None = None
+    degree: int = 3
+    knots: np.ndarray | None = None
+    closed: bool = False
+    style: StrokeStyle = field(default_factory=StrokeStyle)
+    name: str = ""
+    depth: float | None = None
+    canvas: tuple = (1920.0, 1080.0)
+    depth_hint: float | None = None
+
+    def __post_init__(self) -> None:
+        p, w, d, t = _check_nurbs(self.points, self.weights, self.degree, self.knots, 2, self.name)
+        for k, v in (("points", p), ("weights", w), ("degree", d), ("knots", t)):
+            object.__setattr__(self, k, v)
+        object.__setattr__(self, "closed", bool(self.closed))
+        if not isinstance(self.style, StrokeStyle):
+            raise StrokeError(f"stroke {self.name!r}: style must be a StrokeStyle")
+        _positive_field(self, "depth", f"stroke {self.name!r}: depth must be a positive number")
+        _positive_field(self, "depth_hint", f"stroke {self.name!r}: depth hint must be a positive number")
+        try:
+            cw, ch = (float(x) for x in self.canvas)
+        except (TypeError, ValueError):
+            raise StrokeError(f"stroke {self.name!r}: canvas must be (width, height), got {self.canvas!r}") from None
+        if not (cw > 0 and ch > 0 and math.isfinite(cw) and math.isfinite(ch)):
+            raise StrokeError(f"stroke {self.name!r}: canvas must be positive, got {self.canvas!r}")
+        object.__setattr__(self, "canvas", (cw, ch))
+
+
+# -- exact constructors -------------------------------------------------------------------------
+# A "piece" is one cubic rational Bézier in homogeneous coordinates: shape (4, D+1),
+# rows (w*x, w*y[, w*z], w).  End weights are 1 so that pieces join exactly.
+
+def _h(p, w=1.0) -> np.ndarray:
+    p = np.asarray(p, dtype=np.float64)
+    return np.append(p * w, w)
+
+
+def line_piece(p0, p1) -> np.ndarray:
+    """A straight line as a cubic piece (control points at thirds), shape (4, D+1)."""
+    a, b = np.asarray(p0, float), np.asarray(p1, float)
+    return np.stack([_h(a), _h(a + (b - a) / 3), _h(a + 2 * (b - a) / 3), _h(b)])
+
+
+def quadratic_piece(p0, p1, p2) -> np.ndarray:
+    """A quadratic Bézier degree-elevated (exactly) to a cubic piece, shape (4, D+1)."""
+    a, b, c = (np.asarray(x, float) for x in (p0, p1, p2))
+    return np.stack([_h(a), _h(a + 2 * (b - a) / 3), _h(c + 2 * (b - c) / 3), _h(c)])
+
+
+def cubic_piece(p0, p1, p2, p3) -> np.ndarray:
+    """A cubic Bézier as a piece, shape (4, D+1)."""
+    return np.stack([_h(p) for p in (p0, p1, p2, p3)])
+
+
+def _rational_quadratic_to_cubic(h0, h1, h2) -> np.ndarray:
+    # degree elevation is linear in homogeneous coordinates, hence exact
+    return np.stack([h0, (h0 + 2 * h1) / 3, (2 * h1 + h2) / 3, h2])
+
+
+def arc_pieces(center, u_axis, v_axis, start: float, sweep: float) -> list[np.ndarray]:
+    """The elliptical arc ``center + u cos(t) + v sin(t)``, t from ``start`` to ``start + sweep``.
+
+    Split into pieces of at most 90 degrees, each an exact rational quadratic
+    (middle weight ``cos(half angle)``) elevated to a rational cubic.  The
+    axes need not be orthogonal, so any affine image of a circle is exact.
+
+    Returns
+    -------
+    list of ndarray of shape (4, D+1)
+    """
+    c, u, v = (np.asarray(x, float) for x in (center, u_axis, v_axis))
+    if not (math.isfinite(start) and math.isfinite(sweep)) or sweep == 0:
+        raise StrokeError(f"an arc needs a finite non-zero sweep, got {sweep!r}")
+    n = max(1, int(math.ceil(abs(sweep) / (math.pi / 2) - 1e-9)))
+    d = sweep / n
+    w = math.cos(d / 2)
+    pieces = []
+    for i in range(n):
+        a = start + i * d
+        m = a + d / 2
+        p0 = c + u * math.cos(a) + v * math.sin(a)
+        p2 = c + u * math.cos(a + d) + v * math.sin(a + d)
+        p1 = c + (u * math.cos(m) + v * math.sin(m)) / w
+        pieces.append(_rational_quadratic_to_cubic(_h(p0), _h(p1, w), _h(p2)))
+    return pieces
+
+
+def bezier_nurbs(pieces: Sequence[np.ndarray], *, tol: float = 1e-9):
+    """Join cubic pieces into one clamped degree-3 NURBS, exactly.
+
+    Parameters
+    ----------
+    pieces : sequence of ndarray of shape (4, D+1)
+        Homogeneous cubic pieces whose end weights are 1; each piece must
+        start where the previous one ended (within ``tol`` relative).
+
+    Returns
+    -------
+    points : ndarray of shape (3n+1, D)
+    weights : ndarray of shape (3n+1,)
+    knots : ndarray of shape (3n+5,)
+        ``[0,0,0,0, 1,1,1, 2,2,2, ..., n,n,n,n]``: piece ``i`` is the span ``[i, i+1]``.
+    """
+    if not pieces:
+        raise StrokeError("a curve needs at least one segment")
+    rows = [pieces[0][0]]
+    scale = max(1.0, max(float(np.abs(p).max()) for p in pieces))
+    for i, pc in enumerate(pieces):
+        pc = np.asarray(pc, dtype=np.float64)
+        if pc.shape[0] != 4 or abs(pc[0, -1] - 1) > 1e-12 or abs(pc[3, -1] - 1) > 1e-12:
+            raise StrokeError("a cubic piece needs 4 homogeneous rows with end weights 1")
+        if np.abs(pc[0] - rows[-1]).max() > tol * scale:
+            raise StrokeError(f"segment {i} does not start where segment {i - 1} ends")
+        rows.extend(pc[1:])
+    h = np.array(rows)
+    n = len(pieces)
+    knots = np.concatenate([[0.0], np.repeat(np.arange(n + 1, dtype=np.float64), 3), [float(n)]])
+    w = h[:, -1]
+    return h[:, :-1] / w[:, None], w, knots
+
+
+def circle_nurbs(center, radius: float):
+    """A full 2D circle as a rational degree-3 NURBS (four exact quarter arcs).
+
+    Returns ``(points (13, 2), weights (13,), knots (17,))``; the curve starts
+    and ends at ``center + (radius, 0)`` and runs counter-clockwise (y up).
+    """
+    r = float(radius)
+    if not math.isfinite(r) or r <= 0:
+        raise StrokeError(f"a circle needs a positive radius, got {radius!r}")
+    return bezier_nurbs(arc_pieces(center, (r, 0.0), (0.0, r), 0.0, 2 * math.pi))

@@ -1,0 +1,415 @@
+"""Lifting 2D key-frame strokes into 3D: a depth for every control point.
+
+This module owns turning :class:`~vdbflow.strokes.Stroke2D` (pixels) into
+:class:`~vdbflow.strokes.Stroke` (world space) at the key frame's time.
+Each control point is unprojected through the camera at a depth chosen, per
+stroke, in this order:
+
+1. an **explicit depth** on the stroke (SVG ``data-depth``, JSON ``depth``):
+   every control point at that distance along the viewing axis;
+2. a **depth image** (``depth=``, an array or a depth EXR read with
+   OpenImageIO): the planar depth under the control point's pixel;
+3. the **motion field** (``field=``, a :class:`~vdbflow.grid.SparseGrid`):
+   the point where the pixel's ray enters the first active voxel (a voxel
+   ``(i,j,k)`` is the cube of side 1 centred on index position ``(i,j,k)``),
+   found by exact voxel traversal (Amanatides-Woo) -- so lines drawn on the
+   character lie on the character's motion field (``inset`` moves the hit
+   further along the ray, into the field).  A stroke with a ``depth_hint``
+   (SVG ``data-depth-hint``) takes instead the run of active voxels whose
+   entry is nearest that depth, among those within ``HINT_TOLERANCE`` (20 %)
+   of it: a line drawn on a part hidden behind another (the far wing behind
+   the body) lands on that part.
+
+Points that get no depth from 2 or 3 (their ray misses, the depth is not
+finite or beyond the far clip) take the depth of the nearest (in pixels)
+control point of the same stroke that got one; a stroke where no point did
+takes ``fallback_depth`` (a number, or a mapping stroke name -> number), or
+raises :class:`StrokeError`.
+
+With ``preserve_projection=True`` (default) a pinhole camera's lifted weights
+become ``w_i / depth_i``: the rational 3D curve then projects *exactly* onto
+the drawn 2D curve at the key frame even though its control points lie at
+different depths.
+"""
+
+from __future__ import annotations
+
+from typing import Mapping
+
+import numpy as np
+
+from ..core.errors import StrokeError
+from ..core.grid import SparseGrid, leaf_keys
+from ..core.limits import check_allocation
+from ..core.strokes import Stroke, Stroke2D
+
+#: a depth hint accepts runs of active voxels whose entry is within this fraction of it
+HINT_TOLERANCE = 0.2
+
+__all__ = ["lift_strokes", "first_active_hit", "first_transition", "active_entries", "occluded", "ActiveSet"]
+
+
+class ActiveSet:
+    """Membership test for the active voxels of a :class:`SparseGrid` (leaves and tiles)."""
+
+    def __init__(self, grid: SparseGrid) -> None:
+        self.grid = grid
+        keys = leaf_keys(grid.leaf_origins.astype(np.int64) >> 3)
+        order = np.argsort(keys)
+        self._keys = keys[order]
+        self._masks = grid.leaf_masks[order]
+        self._tile_lo = grid.tile_origins.astype(np.int64)
+        self._tile_hi = self._tile_lo + grid.tile_sizes.astype(np.int64)[:, None]
+        bb = grid.index_bbox
+        self.bbox = None if bb is None else bb.astype(np.int64)
+
+    def contains(self, ijk) -> np.ndarray:
+        """(N,) bool: is voxel ``ijk`` (N, 3) int active?"""
+        c = np.asarray(ijk, dtype=np.int64).reshape(-1, 3)
+        out = np.zeros(len(c), bool)
+        if len(self._keys) and len(c):
+            k = leaf_keys(c >> 3)
+            i = np.minimum(np.searchsorted(self._keys, k), len(self._keys) - 1)
+            found = self._keys[i] == k
+            loc = c & 7
+            out = found & self._masks[i, loc[:, 0], loc[:, 1], loc[:, 2]]
+        if len(self._tile_lo) and len(c):
+            check_allocation(len(c) * len(self._tile_lo) * 6, "tile lookup")
+            inside = np.all((c[:, None, :] >= self._tile_lo[None]) & (c[:, None, :] < self._tile_hi[None]), axis=2)
+            out |= inside.any(axis=1)
+        return out
+
+
+def first_active_hit(grid: SparseGrid | ActiveSet, origins_ws, directions_ws, *, t_min=0.0, t_max=np.inf):
+    """Distance along each ray to where it enters the first active voxel.
+
+    See :func:`first_transition`; this is ``first_transition(..., active=True)``.
+    """
+    return first_transition(grid, origins_ws, directions_ws, t_min=t_min, t_max=t_max, active=True)
+
+
+def first_transition(grid: SparseGrid | ActiveSet, origins_ws, directions_ws, *, t_min=0.0, t_max=np.inf,
+                     active: bool = True):
+    """Distance along each ray to where it enters the first active (or, with
+    ``active=False``, the first inactive) voxel at or after ``t_min``.
+
+    Parameters
+    ----------
+    grid : SparseGrid or ActiveSet
+    origins_ws, directions_ws : ndarray of shape (N, 3)
+        World-space rays (directions need not be unit; distances are in
+        multiples of the direction's length).
+    t_min, t_max : float or ndarray of shape (N,)
+        The searched part of each ray.
+
+    Returns
+    -------
+    t : ndarray of shape (N,)
+        Ray parameter of the hit (NaN for a miss).
+    hit : ndarray of shape (N,) bool
+
+    Searching for an inactive voxel, a ray that leaves the active bounding
+    box is reported at the point where it leaves it.
+    """
+    act = grid if isinstance(grid, ActiveSet) else ActiveSet(grid)
+    xf = act.grid.transform
+    o = np.asarray(origins_ws, dtype=np.float64).reshape(-1, 3)
+    d = np.asarray(directions_ws, dtype=np.float64).reshape(-1, 3)
+    n = len(o)
+    t_out = np.full(n, np.nan)
+    if n == 0 or act.bbox is None:
+        return t_out, np.zeros(n, bool)
+    # index space shifted by half a voxel: voxel i covers [i, i+1)
+    q0 = xf.world_to_index(o) + 0.5
+    dq = xf.vector_to_index(d)
+    lo = act.bbox[0].astype(np.float64)
+    hi = act.bbox[1].astype(np.float64) + 1.0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        inv = 1.0 / dq
+        t1 = (lo - q0) * inv
+        t2 = (hi - q0) * inv
+    # rays parallel to a slab: inside it for all t or never
+    par = dq == 0
+    inside_par = (q0 >= lo) & (q0 < hi)
+    tn = np.where(par, np.where(inside_par, -np.inf, np.inf), np.minimum(t1, t2))
+    tf = np.where(par, np.where(inside_par, np.inf, -np.inf), np.maximum(t1, t2))
+    t_enter = np.maximum(tn.max(axis=1), np.broadcast_to(np.asarray(t_min, float), (n,)))
+    t_exit = np.minimum(tf.min(axis=1), np.broadcast_to(np.asarray(t_max, float), (n,)))
+    alive = t_enter <= t_exit
+    if not active:
+        # outside the box everything is inactive: the ray's own start, or where it leaves the box
+        t_start = np.broadcast_to(np.asarray(t_min, float), (n,)).astype(np.float64)
+        t_box_out = tf.min(axis=1)
+        outside = ~alive | (t_enter > t_start)
+        t_out[outside] = t_start[outside]
+        alive &= ~outside
+    t = np.where(alive, t_enter, 0.0)
+    q = q0 + t[:, None] * dq
+    step = np.where(dq > 0, 1, np.where(dq < 0, -1, 0)).astype(np.int64)
+    fq = np.floor(q)
+    # on a voxel face, a ray going down an axis is in the voxel below the face
+    v = (fq - ((fq == q) & (step < 0))).astype(np.int64)
+    v = np.clip(v, act.bbox[0] - 1, act.bbox[1] + 1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        nxt = np.where(step > 0, v + 1, v).astype(np.float64)
+        t_next = np.where(step != 0, t[:, None] + (nxt - q) * inv, np.inf)
+        t_delta = np.where(step != 0, np.abs(inv), np.inf)
+    limit = int(np.sum(act.bbox[1] - act.bbox[0] + 1)) + 3
+    idx = np.nonzero(alive)[0]
+    for _ in range(limit):
+        if not len(idx):
+            break
+        hit = act.contains(v[idx]) == active
+        t_out[idx[hit]] = t[idx[hit]]
+        idx = idx[~hit]
+        if not len(idx):
+            break
+        tn_i = t_next[idx]
+        ax = np.argmin(tn_i, axis=1)
+        r = np.arange(len(idx))
+        t[idx] = tn_i[r, ax]
+        v[idx, ax] += step[idx, ax]
+        t_next[idx, ax] += t_delta[idx, ax]
+        gone = t[idx] > t_exit[idx]
+        if not active and gone.any():
+            g = idx[gone]
+            t_out[g] = t_box_out[g]
+        idx = idx[~gone]
+    if not active:
+        t_out[t_out > np.broadcast_to(np.asarray(t_max, float), (n,))] = np.nan
+    hit = np.isfinite(t_out)
+    return t_out, hit
+
+
+def active_entries(grid: SparseGrid | ActiveSet, origins_ws, directions_ws, *, t_min=0.0, t_max=np.inf,
+                   max_runs: int = 16) -> np.ndarray:
+    """Ray parameters where each ray enters a run of active voxels, in order.
+
+    Returns
+    -------
+    ndarray of shape (N, R)
+        Entries of the first ``R <= max_runs`` runs, NaN-padded.
+    """
+    act = grid if isinstance(grid, ActiveSet) else ActiveSet(grid)
+    o = np.asarray(origins_ws, dtype=np.float64).reshape(-1, 3)
+    d = np.asarray(directions_ws, dtype=np.float64).reshape(-1, 3)
+    n = len(o)
+    tmax = np.broadcast_to(np.asarray(t_max, float), (n,)).astype(np.float64)
+    t = np.broadcast_to(np.asarray(t_min, float), (n,)).astype(np.float64).copy()
+    out = []
+    live = np.arange(n)
+    for _ in range(int(max_runs)):
+        if not len(live):
+            break
+        e, hit = first_transition(act, o[live], d[live], t_min=t[live], t_max=tmax[live], active=True)
+        col = np.full(n, np.nan)
+        col[live[hit]] = e[hit]
+        out.append(col)
+        live = live[hit]
+        if not len(live):
+            break
+        x, ok = first_transition(act, o[live], d[live], t_min=col[live], t_max=tmax[live], active=False)
+        t[live[ok]] = x[ok] + 1e-9
+        live = live[ok]
+    return np.stack(out, axis=1) if out else np.full((n, 0), np.nan)
+
+
+def occluded(grid: SparseGrid | ActiveSet, camera, xyz_ws, *, margin_voxels: float = 2.0) -> np.ndarray:
+    """Which points are hidden from the camera by the active voxels of ``grid``.
+
+    A point is hidden when the ray from the camera to it enters an active
+    voxel more than ``margin_voxels`` voxel edges before reaching it (the
+    margin keeps lines drawn on the field's surface -- lifted onto its first
+    active voxel -- from hiding themselves).  The active voxels of a motion
+    field cover the moving geometry plus its dilated halo, so the test hides
+    lines behind the character by its (slightly grown) silhouette.
+
+    Parameters
+    ----------
+    grid : SparseGrid or ActiveSet
+    camera : Camera
+    xyz_ws : ndarray of shape (N, 3)
+    margin_voxels : float
+
+    Returns
+    -------
+    ndarray of shape (N,) bool
+    """
+    act = grid if isinstance(grid, ActiveSet) else ActiveSet(grid)
+    p = np.asarray(xyz_ws, dtype=np.float64).reshape(-1, 3)
+    out = np.zeros(len(p), bool)
+    ok = np.all(np.isfinite(p), axis=1)
+    if not ok.any() or act.bbox is None:
+        return out
+    p = p[ok]
+    if camera.projection == "perspective":
+        o = np.broadcast_to(camera.position, p.shape)
+        d = p - o
+        dist = np.linalg.norm(d, axis=1)
+        front = camera.world_to_camera_points(p)[:, 2] < 0
+    else:
+        fwd = -camera.camera_to_world[:3, 2] / np.linalg.norm(camera.camera_to_world[:3, 2])
+        _, z = camera.world_to_screen(p)
+        o = p - z[:, None] * fwd
+        d = np.broadcast_to(fwd, p.shape)
+        dist = z
+        front = z > 0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        u = d / np.where(dist > 0, dist, 1.0)[:, None]
+    margin = float(margin_voxels) * float(act.grid.transform.voxel_size.min())
+    t_max = dist - margin
+    test = front & (t_max > 0)
+    hid = np.zeros(len(p), bool)
+    if test.any():
+        _, hit = first_active_hit(act, o[test], u[test], t_min=0.0, t_max=t_max[test])
+        hid[test] = hit
+    out[ok] = hid
+    return out
+
+
+def _inset_hits(act: ActiveSet, o, d, t, inset: float) -> np.ndarray:
+    """Move hits up to ``inset`` further along their rays while staying inside active voxels."""
+    xf = act.grid.transform
+    step = 0.5 * float(xf.voxel_size.min())
+    n = int(np.ceil(inset / step))
+    check_allocation(len(t) * 64, "insetting hits")
+    out = t.copy()
+    alive = np.ones(len(t), bool)
+    for k in range(1, n + 1):
+        tk = t + min(k * step, inset)
+        q = xf.world_to_index(o + tk[:, None] * d)
+        ok = act.contains(np.floor(q + 0.5).astype(np.int64))
+        alive &= ok
+        out = np.where(alive, tk, out)
+        if not alive.any():
+            break
+    return out
+
+
+def _sample_depth_image(depth, px, canvas):
+    img = np.asarray(depth, dtype=np.float64)
+    if img.ndim == 3:
+        img = img[..., 0]
+    if img.ndim != 2 or img.size == 0:
+        raise StrokeError(f"a depth image must have shape (H, W), got {img.shape}")
+    h, w = img.shape
+    x = np.floor(px[:, 0] * (w / canvas[0])).astype(np.int64)
+    y = np.floor(px[:, 1] * (h / canvas[1])).astype(np.int64)
+    ok = (x >= 0) & (x < w) & (y >= 0) & (y < h)
+    out = np.full(len(px), np.nan)
+    out[ok] = img[y[ok], x[ok]]
+    return out
+
+
+def _read_depth(depth):
+    if depth is None or isinstance(depth, np.ndarray):
+        return depth
+    from ..adapters.oiio import read_depth_exr
+
+    return read_depth_exr(depth)
+
+
+def lift_strokes(strokes2d, camera, time: float | None = None, *, field: SparseGrid | None = None,
+                 depth=None, fallback_depth: float | Mapping[str, float] | None = None,
+                 preserve_projection: bool = True, inset: float = 0.0,
+                 perspective_widths: bool = False) -> list[Stroke]:
+    """Lift key-frame strokes into world space (see the module docstring).
+
+    Parameters
+    ----------
+    strokes2d : sequence of Stroke2D
+        Strokes in the pixel space of their ``canvas``.
+    camera : Camera or CameraTrack
+        The camera (a track is evaluated at ``time``).
+    time : float or None
+        The key frame's time in seconds (needed for a :class:`CameraTrack`).
+    field : SparseGrid or None
+        The motion field at the key frame (its active voxels are the surface).
+    depth : ndarray of shape (H, W), path or None
+        A planar depth image (distance along the viewing axis) covering the canvas.
+    fallback_depth : float, mapping or None
+        Depth for strokes where no point got one.
+    preserve_projection : bool
+        Divide weights by depth so the lifted curve projects onto the drawing.
+    inset : float
+        World distance to move field hits further along their rays, into the
+        field, as far as the ray stays in active voxels (the first active
+        voxel is the outer edge of the dilated halo; an inset of about
+        ``(band + dilation) * voxel`` reaches the surface, and a thin part is
+        never passed through).
+    perspective_widths : bool
+        Give each stroke ``style.width_depth`` = its mean lifted depth, so its
+        drawn width scales with distance (see :class:`~vdbflow.strokes.StrokeStyle`).
+
+    Returns
+    -------
+    list of Stroke
+    """
+    cam = camera.at(time) if time is not None else camera
+    if not hasattr(cam, "pixel_rays"):
+        raise StrokeError("lift_strokes needs a Camera, or a CameraTrack and a time")
+    depth_img = _read_depth(depth)
+    act = ActiveSet(field) if field is not None else None
+    out = []
+    for s in strokes2d:
+        if not isinstance(s, Stroke2D):
+            raise StrokeError(f"lift_strokes takes Stroke2D objects, got {type(s).__name__}")
+        px = s.points
+        w, h = s.canvas
+        z = np.full(len(px), np.nan)
+        if s.depth is not None:
+            z[:] = s.depth
+        else:
+            if depth_img is not None:
+                z = _sample_depth_image(depth_img, px, s.canvas)
+            if act is not None:
+                need = ~(np.isfinite(z) & (z > 0))
+                if need.any():
+                    o, d, dpu = cam.pixel_rays(px[need], w, h)
+                    near, far = cam.clipping_range
+                    if s.depth_hint is None:
+                        t, hit = first_active_hit(act, o, d, t_min=near / dpu, t_max=far / dpu)
+                    else:
+                        ent = active_entries(act, o, d, t_min=near / dpu, t_max=far / dpu)
+                        hit = np.any(np.isfinite(ent), axis=1)
+                        gap = np.where(np.isfinite(ent), np.abs(ent * dpu[:, None] - s.depth_hint), np.inf)
+                        # only runs near the hint count; the others leave the point to the fallback
+                        gap[gap > HINT_TOLERANCE * s.depth_hint] = np.inf
+                        hit = np.isfinite(gap).any(axis=1)
+                        t = np.where(hit, ent[np.arange(len(ent)), np.argmin(gap, axis=1)], np.nan) \
+                            if ent.shape[1] else np.full(len(o), np.nan)
+                    if inset > 0 and hit.any():
+                        t[hit] = _inset_hits(act, o[hit], d[hit], t[hit], float(inset))
+                    zz = np.where(hit, t * dpu, np.nan)
+                    z[need] = zz
+            ok = np.isfinite(z) & (z > 0) & (z <= cam.clipping_range[1])
+            if not ok.all():
+                if ok.any():
+                    okp = px[ok]
+                    miss = np.nonzero(~ok)[0]
+                    dd = np.linalg.norm(px[miss][:, None, :] - okp[None], axis=2)
+                    z[miss] = z[ok][np.argmin(dd, axis=1)]
+                else:
+                    fb = fallback_depth.get(s.name) if isinstance(fallback_depth, Mapping) else fallback_depth
+                    if fb is None:
+                        src = "the depth image and the motion field" if (act is not None and depth_img is not None) \
+                            else "the motion field" if act is not None else "the depth image" if depth_img is not None \
+                            else "nothing (no field, depth image or explicit depth given)"
+                        raise StrokeError(f"stroke {s.name!r}: no control point got a depth from {src}; "
+                                          "give the stroke a depth (data-depth) or a fallback depth")
+                    fb = float(fb)
+                    if not fb > 0:
+                        raise StrokeError(f"stroke {s.name!r}: fallback depth must be positive, got {fb}")
+                    z[:] = fb
+        xyz = cam.pixel_to_world(px, z, w, h)
+        wts = s.weights
+        if preserve_projection and cam.projection == "perspective":
+            wts = wts / z
+            wts = wts / wts.max()
+        style = s.style
+        if perspective_widths:
+            import dataclasses
+            style = dataclasses.replace(style, width_depth=float(np.mean(z)))
+        out.append(Stroke(xyz, weights=wts, degree=s.degree, knots=s.knots, closed=s.closed,
+                          style=style, name=s.name))
+    return out

@@ -1,0 +1,274 @@
+"""The 2D motion-vector path (thesis section 4.1, Meander-style): motion-vector EXRs -> a one-layer field.
+
+This module owns turning a sequence of rendered screen-space motion-vector
+images (the AOV Maya/Arnold, Houdini/Karma, Blender render for motion blur)
+into an ordinary vdbflow motion cache whose grids are *one voxel thick*
+(:func:`render_motion_vectors` makes such images, and a depth image, from
+a triangle mesh at two times, for tests and for the demo's comparison):
+pixel (column c, row r) of a ``W`` x ``H`` frame is voxel ``(c, H-1-r, 0)``
+on the transform ``world = index + (0.5, 0.5, 0)``, so world x, y are pixel
+units with y up and the image's top-left corner at ``(0, H)``.  The value is
+``(vx, vy, 0)`` in pixels per second.  The same advection engine then
+carries strokes in 2D; :func:`pixel_camera` is the orthographic camera that
+maps this plane back onto the image, so the same key frame, lifting (with
+depth 10, the plane z = 0) and renderer apply.
+
+What it cannot do (by construction -- this is why vdbflow works in 3D):
+
+* it has one motion per pixel, that of the visible surface: a line drawn over
+  a part that becomes hidden follows whatever passes in front of it;
+* overlapping lines cannot be ordered: everything lies in one plane, so
+  there is no depth to sort by, and strokes merge where motions converge;
+* motion is only known inside the frame; the lines stop at its edge, and
+  disocclusions have no history (vectors describe visible pixels only);
+* motion blur vectors are often approximate (per-vertex, linear over the
+  shutter), and their units (pixels vs. normalised, per frame vs. per
+  shutter) and y direction differ between renderers: see ``--scale`` and
+  ``--y-down``.
+"""
+
+from __future__ import annotations
+
+import glob
+import os
+import re
+
+import numba
+import numpy as np
+
+from ..core.camera import Camera
+from ..core.errors import SequenceError
+from ..core.grid import SparseGrid
+from ..core.limits import check_allocation
+from ..core.transform import Transform
+
+__all__ = ["find_frames", "read_motion_vectors", "motion_grid", "import_motion_vectors", "pixel_camera",
+           "render_motion_vectors", "write_motion_vectors", "PLANE_DEPTH"]
+
+#: the depth (along the pixel camera's axis) of the z = 0 plane the 2D field lives on
+PLANE_DEPTH = 10.0
+
+_CHANNEL_CHOICES = (("motion.x", "motion.y"), ("motionvector.x", "motionvector.y"), ("mv.x", "mv.y"),
+                    ("vel.x", "vel.y"), ("x", "y"), ("r", "g"))
+
+
+def find_frames(pattern: str) -> list[tuple[int, str]]:
+    """Files matching a frame pattern (``mv.%04d.exr``, ``mv.####.exr`` or ``mv.$F4.exr``), by frame."""
+    m = re.search(r"%0?(\d*)d|#+|\$F(\d*)", pattern)
+    if not m:
+        raise SequenceError(f"{pattern!r} has no frame number placeholder (%04d, #### or $F4)")
+    head, tail = pattern[: m.start()], pattern[m.end():]
+    found = []
+    rx = re.compile(re.escape(os.path.basename(head)) + r"(-?\d+)" + re.escape(tail) + "$")
+    for f in glob.glob(glob.escape(head) + "*" + glob.escape(tail)):
+        mm = rx.search(os.path.basename(f)) if os.path.dirname(f) == os.path.dirname(head + "x") else None
+        if mm:
+            found.append((int(mm.group(1)), f))
+    found.sort()
+    if not found:
+        raise SequenceError(f"no files match {pattern!r}")
+    return found
+
+
+def read_motion_vectors(path, *, channels=None) -> np.ndarray:
+    """The 2D motion vectors of one image, shape (H, W, 2) float32 (x, y as stored).
+
+    ``channels`` names the two channels; by default the first of
+    ``motion.x/y``, ``motionvector.x/y``, ``mv.x/y``, ``vel.x/y``, ``x/y``, ``R/G``.
+    """
+    from ..adapters.oiio import read_image
+
+    px, names = read_image(path, error=SequenceError)
+    lower = [n.lower() for n in names]
+    choices = [tuple(c.lower() for c in channels)] if channels else _CHANNEL_CHOICES
+    for cx, cy in choices:
+        if cx in lower and cy in lower:
+            # read_image associates alpha; motion vectors are data: undo it when there is an alpha
+            mv = px[..., [lower.index(cx), lower.index(cy)]]
+            if "a" in lower and lower.index("a") not in (lower.index(cx), lower.index(cy)):
+                a = px[..., lower.index("a")][..., None]
+                mv = np.where(a > 0, mv / np.where(a > 0, a, 1), mv)
+            return np.ascontiguousarray(mv, dtype=np.float32)
+    raise SequenceError(f"{path}: no motion-vector channels {choices[0] if channels else 'found'} "
+                        f"(channels: {', '.join(names)}); name them with --channels")
+
+
+def motion_grid(mv, *, fps: float, scale: float = 1.0, y_down: bool = False, name: str = "vel",
+                metadata=None) -> SparseGrid:
+    """A one-layer velocity grid from motion vectors (H, W, 2) in pixels per frame.
+
+    Every pixel with finite vectors is an active voxel; velocity is
+    ``mv * scale * fps`` pixels per second, y flipped when ``y_down``.
+    """
+    a = np.asarray(mv, dtype=np.float64)
+    if a.ndim != 3 or a.shape[2] != 2:
+        raise SequenceError(f"motion vectors must have shape (H, W, 2), got {a.shape}")
+    h, w = a.shape[:2]
+    check_allocation(h * w * 80 + (h * w // 8 + 1) * 512 * 13, f"a {w} x {h} motion field")
+    rows, cols = np.nonzero(np.all(np.isfinite(a), axis=2))
+    v = a[rows, cols] * (float(scale) * float(fps))
+    if y_down:
+        v[:, 1] = -v[:, 1]
+    ijk = np.stack([cols, h - 1 - rows, np.zeros_like(rows)], axis=1).astype(np.int64)
+    vel = np.concatenate([v, np.zeros((len(v), 1))], axis=1).astype(np.float32)
+    return SparseGrid.from_coords(ijk, vel, transform=Transform.uniform(1.0, (0.5, 0.5, 0.0)), name=name,
+                                  vector_type="contravariant relative", metadata=metadata or {})
+
+
+def pixel_camera(width: float, height: float) -> Camera:
+    """The orthographic camera that shows the 2D field's plane as a ``width`` x ``height`` image.
+
+    ``pixel_to_world(px, PLANE_DEPTH, width, height)`` is ``(x, height - y, 0)``.
+    """
+    return Camera.look_at((width / 2, height / 2, PLANE_DEPTH), (width / 2, height / 2, 0.0),
+                          projection="orthographic", horizontal_aperture=width * 10.0,
+                          vertical_aperture=height * 10.0, clipping_range=(0.0, 2 * PLANE_DEPTH))
+
+
+def import_motion_vectors(pattern: str, out_dir, *, fps: float = 24.0, frames=None, channels=None,
+                          scale: float = 1.0, y_down: bool = False, progress: bool = False):
+    """Write a one-layer motion cache (``CACHE/motion.json`` + one ``.vdb`` per frame).
+
+    Parameters
+    ----------
+    pattern : str
+        ``mv.%04d.exr`` style pattern.
+    out_dir : path
+        The cache folder.
+    fps : float
+    frames : (int, int) or None
+        First and last frame (default: every matching file; frames must be contiguous).
+    channels, scale, y_down
+        As for :func:`read_motion_vectors` and :func:`motion_grid`.
+
+    Returns
+    -------
+    vdbflow.manifest.Manifest
+    """
+    from ..io.manifest import make_manifest, write_manifest
+    from ..io.vdb import write_grids
+
+    found = dict(find_frames(pattern))
+    f0, f1 = (min(found), max(found)) if frames is None else (int(frames[0]), int(frames[1]))
+    missing = [f for f in range(f0, f1 + 1) if f not in found]
+    if missing:
+        raise SequenceError(f"{pattern!r}: frames {missing[:5]}{'...' if len(missing) > 5 else ''} are missing "
+                            f"from {f0}..{f1}")
+    xf = Transform.uniform(1.0, (0.5, 0.5, 0.0))
+    man = make_manifest(out_dir, fps=fps, substeps=1, voxel_size=1.0, transform=xf, frames=(f0, f1),
+                        prims=(f"motion vectors {pattern}",), dilation=0)
+    size = None
+    it = man.samples
+    if progress:
+        from tqdm import tqdm
+        it = tqdm(it, desc="import-mv", unit="frame")
+    for s in it:
+        mv = read_motion_vectors(found[s.frame], channels=channels)
+        if size is None:
+            size = mv.shape[:2]
+        elif mv.shape[:2] != size:
+            raise SequenceError(f"{found[s.frame]}: {mv.shape[1]} x {mv.shape[0]} pixels, the first frame had "
+                                f"{size[1]} x {size[0]}")
+        meta = {"vdbflow_time": float(s.time), "vdbflow_frame": np.int32(s.frame), "vdbflow_substep": np.int32(0),
+                "vdbflow_dt": float(man.dt), "vdbflow_fps": float(fps), "vdbflow_voxel_size": 1.0,
+                "vdbflow_dilation": np.int32(0), "vdbflow_prims": man.prims[0],
+                "vdbflow_image_width": np.int32(size[1]), "vdbflow_image_height": np.int32(size[0])}
+        g = motion_grid(mv, fps=fps, scale=scale, y_down=y_down, metadata=meta)
+        s.path.parent.mkdir(parents=True, exist_ok=True)
+        write_grids(s.path, [g])
+    extra = {"image_size": [int(size[1]), int(size[0])], "space": "pixels"}
+    import dataclasses
+    man = dataclasses.replace(man, extra=extra)
+    write_manifest(man)
+    return man
+
+
+# -- making motion vectors from geometry -----------------------------------------------------
+
+@numba.njit(cache=True)
+def _raster_mv(px0, z0, mv, tris, width, height, out_mv, out_z):
+    for t in range(tris.shape[0]):
+        a, b, c = tris[t, 0], tris[t, 1], tris[t, 2]
+        if not (z0[a] > 0 and z0[b] > 0 and z0[c] > 0):
+            continue
+        ax, ay = px0[a, 0], px0[a, 1]
+        bx, by = px0[b, 0], px0[b, 1]
+        cx, cy = px0[c, 0], px0[c, 1]
+        area = (bx - ax) * (cy - ay) - (by - ay) * (cx - ax)
+        if area == 0.0 or not np.isfinite(area):
+            continue
+        x_lo = max(int(np.floor(min(ax, bx, cx))), 0)
+        x_hi = min(int(np.ceil(max(ax, bx, cx))), width - 1)
+        y_lo = max(int(np.floor(min(ay, by, cy))), 0)
+        y_hi = min(int(np.ceil(max(ay, by, cy))), height - 1)
+        ia, ib, ic = 1.0 / z0[a], 1.0 / z0[b], 1.0 / z0[c]
+        for y in range(y_lo, y_hi + 1):
+            py = y + 0.5
+            for x in range(x_lo, x_hi + 1):
+                qx = x + 0.5
+                wa = ((bx - qx) * (cy - py) - (by - py) * (cx - qx)) / area
+                wb = ((cx - qx) * (ay - py) - (cy - py) * (ax - qx)) / area
+                wc = 1.0 - wa - wb
+                if wa < 0 or wb < 0 or wc < 0:
+                    continue
+                # perspective-correct interpolation: attributes / z are linear in screen space
+                iz = wa * ia + wb * ib + wc * ic
+                z = 1.0 / iz
+                if z >= out_z[y, x]:
+                    continue
+                out_z[y, x] = z
+                for k in range(2):
+                    out_mv[y, x, k] = (wa * ia * mv[a, k] + wb * ib * mv[b, k] + wc * ic * mv[c, k]) * z
+
+
+def render_motion_vectors(points0_ws, points1_ws, triangles, camera0, camera1, width: int, height: int):
+    """Screen-space motion vectors and depth of a triangle mesh, as a renderer's AOVs would be.
+
+    Parameters
+    ----------
+    points0_ws, points1_ws : ndarray of shape (P, 3)
+        Vertex positions at this frame and the next.
+    triangles : ndarray of shape (T, 3) int
+    camera0, camera1 : Camera
+        The camera at the two times.
+    width, height : int
+
+    Returns
+    -------
+    mv : ndarray of shape (H, W, 2) float32
+        Motion of the visible surface from this frame to the next, pixels,
+        x right and y *up*; 0 where nothing is visible.
+    depth : ndarray of shape (H, W) float32
+        Planar depth of the visible surface (inf where nothing is).
+    """
+    p0 = np.asarray(points0_ws, dtype=np.float64)
+    p1 = np.asarray(points1_ws, dtype=np.float64)
+    tri = np.ascontiguousarray(triangles, dtype=np.int64)
+    if p0.shape != p1.shape or p0.ndim != 2 or p0.shape[1] != 3:
+        raise SequenceError(f"point arrays have shapes {p0.shape} and {p1.shape}, expected equal (P, 3)")
+    if tri.ndim != 2 or tri.shape[1] != 3 or (tri.size and (tri.min() < 0 or tri.max() >= len(p0))):
+        raise SequenceError("triangles must be (T, 3) indices into the points")
+    w, h = int(width), int(height)
+    check_allocation(w * h * 16, f"a {w} x {h} motion-vector image")
+    px0, z0 = camera0.world_to_pixel(p0, w, h)
+    px1, _ = camera1.world_to_pixel(p1, w, h)
+    mv = px1 - px0
+    mv[:, 1] = -mv[:, 1]  # y up
+    out_mv = np.zeros((h, w, 2), np.float64)
+    out_z = np.full((h, w), np.inf)
+    _raster_mv(np.ascontiguousarray(px0), np.ascontiguousarray(z0), np.ascontiguousarray(mv), tri, w, h,
+               out_mv, out_z)
+    return out_mv.astype(np.float32), out_z.astype(np.float32)
+
+
+def write_motion_vectors(path, mv, depth=None) -> None:
+    """Write motion vectors (H, W, 2) as a float EXR with channels R, G, B (= 0)[, Z]."""
+    from ..adapters.oiio import write_image
+
+    m = np.asarray(mv, dtype=np.float32)
+    chans = [m[..., 0], m[..., 1], np.zeros(m.shape[:2], np.float32)]
+    names = ["R", "G", "B"]
+    if depth is not None:
+        chans.append(np.asarray(depth, dtype=np.float32))
+        names.append("Z")
+    write_image(path, np.stack(chans, axis=-1), channels=names, dtype="float")

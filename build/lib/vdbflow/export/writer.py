@@ -1,0 +1,611 @@
+"""The cache writer: from a :class:`~vdbflow.export.motion.MeshMotion` to a motion cache folder.
+
+Owns :func:`export_motion` -- the loop over substeps (positions, central
+differences, optional camera-relative velocities, band rasterization,
+interior fill, dilation, one ``.vdb`` per substep written atomically), the
+pre-flight checks that run before anything is written (frame range, finite
+positions, index range, memory cap), resuming (a file is kept when it reads
+back with the same settings digest, time and transform; missing or broken
+ones are redone), the manifests, the progress bar and the
+:class:`ExportSummary`.  The format is ``docs/cache-format.md``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import math
+import os
+import tempfile
+import time as _time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from ..core.errors import ExportError, MemoryCapError, VdbflowError
+from ..core.grid import SparseGrid
+from ..core.limits import memory_cap
+from ..core.framespec import FrameSpec, runs_of
+from ..core.progress import Progress
+from ..io.folderlock import folder_lock
+from ..io.manifest import (DIGEST_KEY, GRID_NAME, Manifest, make_manifest, read_manifest, sample_file,
+                          write_manifest)
+from ..core.transform import Transform
+from .dilate import dilate, dilation_iterations
+from .motion import CameraPath, MeshMotion
+from .rasterize import MeshTopology, estimate_voxels, fill_interior, rasterize_band, surface_area
+from .velocity import TIME_EPS, central_difference, difference_kind
+from .voxels import BYTES_PER_VOXEL, VoxelTable, check_index_range
+
+VECTOR_TYPE = "contravariant relative"
+
+
+@dataclass(frozen=True)
+class ExportSummary:
+    """What an export produced.
+
+    Attributes
+    ----------
+    cache_dir : Path
+    files : int
+        Substep files in the cache (written + kept).
+    written, kept : int
+        Files written by this run / valid files kept from an earlier run.
+    active_voxels : ndarray of shape (files,)
+        Active voxels per file, in time order.
+    dilation : ndarray of shape (files,)
+        Dilation iterations per file.
+    bytes_on_disk : int
+        Total size of the substep files.
+    dense_bytes : int
+        What dense Vec3f arrays over each file's active bounding box would take, summed.
+    seconds : float
+        Wall time of the run.
+    manifest : Manifest
+    stage_seconds : dict
+        Seconds spent per stage: ``check`` (validating existing files), ``positions``
+        (positions and velocities), ``rasterize`` (band and interior), ``dilate``,
+        ``grid`` (building the leaf atlas) and ``write`` (encoding and writing files).
+    """
+
+    cache_dir: Path
+    files: int
+    written: int
+    kept: int
+    active_voxels: np.ndarray
+    dilation: np.ndarray
+    bytes_on_disk: int
+    dense_bytes: int
+    seconds: float
+    manifest: Manifest = field(repr=False)
+    stage_seconds: dict = field(default_factory=dict, repr=False)
+    #: file (cache-relative) -> its index bbox (2, 3) or None, for this run's files (what :func:`finish_export` merges)
+    sample_boxes: dict = field(default_factory=dict, repr=False)
+    digest: str = ""
+    #: frames missing between chunks already in the folder (the manifest covers one run of frames until they come)
+    pending: tuple = ()
+
+    def format(self) -> str:
+        """A few lines for the terminal."""
+        a = self.active_voxels
+        lines = [
+            f"cache     {self.cache_dir}",
+            f"files     {self.files} ({self.written} written, {self.kept} kept from an earlier run) "
+            f"in {self.seconds:.1f} s",
+            f"voxels    active per file min {int(a.min()):,} / median {int(np.median(a)):,} / max {int(a.max()):,}",
+            f"dilation  {int(self.dilation.min())}..{int(self.dilation.max())} iterations",
+            f"disk      {_size(self.bytes_on_disk)} (dense equivalent {_size(self.dense_bytes)}, "
+            f"{self.dense_bytes / max(self.bytes_on_disk, 1):.0f}x larger)",
+        ]
+        m = self.manifest
+        lines.append(f"manifest  frames {m.frames[0]}..{m.frames[1]}")
+        if self.pending:
+            lines.append(f"pending   frames {_runs_text(self.pending)} are not exported yet; the chunks around "
+                         "them are kept and join the manifest when they are")
+        return "\n".join(lines)
+
+
+def _size(n: float) -> str:
+    for unit in ("B", "KiB", "MiB", "GiB", "TiB"):
+        if abs(n) < 1024 or unit == "TiB":
+            return f"{n:.1f} {unit}" if unit != "B" else f"{int(n)} B"
+        n /= 1024
+    return str(n)  # pragma: no cover
+
+
+def _settings_digest(motion: MeshMotion, *, voxel_size, origin, band, interior, dilation, substeps,
+                     camera: CameraPath | None) -> str:
+    h = hashlib.blake2b(digest_size=12)
+    h.update(json.dumps({
+        "format": 1, "voxel_size": float(voxel_size), "origin": [float(x) for x in origin],
+        "band": float(band), "interior": bool(interior), "dilation": dilation, "substeps": int(substeps),
+        "camera": None if camera is None else [camera.path, camera.fingerprint],
+    }, sort_keys=True).encode())
+    h.update(motion.fingerprint().encode())
+    return h.hexdigest()
+
+
+def default_frames(motion: MeshMotion) -> tuple[int, int]:
+    """The frame range covering the source's samples: ``floor(first)..floor(last)``."""
+    lo, hi = motion.time_range
+    return int(math.floor(lo + TIME_EPS)), int(math.floor(hi + TIME_EPS))
+
+
+def time_code_of(index: int, substeps: int) -> float:
+    """The time code of global substep ``index`` (``frame * substeps + substep``):
+    ``frame + substep / substeps``, computed as the manifest computes it.
+
+    Every position and camera matrix of an export is taken at such a time code,
+    whatever substep a run starts at, so a file's arithmetic never depends on
+    where the run started, was resumed or was split (bit-equal files).
+    """
+    f, sub = divmod(int(index), int(substeps))
+    return f + sub / substeps
+
+
+class _Positions:
+    """World positions by global substep index, with a small cache (each is used up to three times)."""
+
+    def __init__(self, motion: MeshMotion, substeps: int):
+        self.motion = motion
+        self.substeps = substeps
+        self.cache: dict[int, np.ndarray] = {}
+
+    def __call__(self, index: int) -> np.ndarray:
+        p = self.cache.get(index)
+        if p is None:
+            if len(self.cache) > 6:
+                for k in sorted(self.cache, key=lambda k: abs(k - index))[4:]:
+                    del self.cache[k]
+            p = self.motion.positions(time_code_of(index, self.substeps))
+            self.cache[index] = p
+        return p
+
+
+def _camera_velocity(camera: CameraPath, points_ws, index, substeps, kind, delta_s):
+    """Velocity (N, 3) that points rigidly attached to the camera would have at ``points_ws``."""
+    tc = time_code_of(index, substeps)
+    c = np.asarray(camera.matrix(tc), np.float64)
+    try:
+        cinv = np.linalg.inv(c)
+    except np.linalg.LinAlgError:
+        raise ExportError(f"camera {camera.path}: singular matrix at frame {tc:g}") from None
+
+    def moved(i):
+        m = np.asarray(camera.matrix(time_code_of(i, substeps)), np.float64) @ cinv
+        return points_ws @ m[:3, :3].T + m[:3, 3]
+
+    here = points_ws
+    minus = moved(index - 1) if kind != "forward" else here
+    plus = moved(index + 1) if kind != "backward" else here
+    return central_difference(minus, here, plus, kind=kind, delta_seconds=delta_s)
+
+
+def _file_ok(path: Path, *, digest: str, sample, transform: Transform,
+             full: bool = False) -> tuple[bool, int, int, int, np.ndarray | None]:
+    """(valid, active voxels, dilation, dense bytes, index bbox (2, 3)) of an existing file.
+
+    Invalid when anything differs.
+
+    By default only the header is read (the grid's settings digest, time, frame,
+    substep, transform, and that the grid's data end inside the file -- which a
+    truncated file fails); ``full`` decodes the whole tree as well.
+    """
+    if not path.is_file():
+        return False, 0, 0, 0, None
+    from ..io.vdb import read_grid, read_header
+
+    try:
+        heads = read_header(path)
+    except VdbflowError:
+        return False, 0, 0, 0, None
+    g = next((h for h in heads if h.name == GRID_NAME), None)
+    if g is None or g.transform is None or g.transform != transform or g.value_type != "vec3s":
+        return False, 0, 0, 0, None
+    md = g.metadata
+    fmd = g.file_metadata
+    try:
+        ok = (str(md.get(DIGEST_KEY)) == digest
+              and int(md.get("vdbflow_frame")) == sample.frame
+              and int(md.get("vdbflow_substep")) == sample.substep
+              and abs(float(md.get("vdbflow_time")) - sample.time) < 1e-12)
+        dil = int(md.get("vdbflow_dilation"))
+        count = int(fmd.get("file_voxel_count"))
+        lo = np.asarray(fmd.get("file_bbox_min"), np.int64).reshape(3)
+        hi = np.asarray(fmd.get("file_bbox_max"), np.int64).reshape(3)
+    except (TypeError, ValueError):
+        return False, 0, 0, 0, None
+    dense = int(np.prod(hi - lo + 1)) * 12 if count else 0
+    if ok and full:
+        try:
+            grid = read_grid(path, GRID_NAME)
+        except VdbflowError:
+            return False, 0, 0, 0, None
+        ok = grid.active_voxel_count == count
+    return ok, count, dil, dense, (np.stack([lo, hi]) if count else None)
+
+
+def export_motion(motion: MeshMotion, out, *, voxel_size: float, substeps: int = 10,
+                  frames: tuple[int, int] | None = None, band: float = 2.0, interior: bool = False,
+                  dilation: int | None = None, origin: Sequence[float] = (0.0, 0.0, 0.0),
+                  camera: CameraPath | None = None, resume: bool = True, verify: bool = False,
+                  progress: bool | str | None = True,
+                  compression: str = "blosc", write_usd: bool = True, finish: bool = True) -> ExportSummary:
+    """Export the motion of ``motion`` as a vdbflow motion cache in folder ``out``.
+
+    Parameters
+    ----------
+    motion : MeshMotion
+        The animated prims (see :func:`vdbflow.export.array_motion` and
+        :func:`vdbflow.export.stage_usd.stage_motion`).
+    out : path
+        The cache folder (created).
+    voxel_size : float, keyword-only
+        Voxel edge ``H`` in world units.
+    substeps : int, keyword-only
+        Substeps per frame ``N``; substep ``s`` of frame ``f`` is at time code ``f + s/N``.
+    frames : (int, int), FrameSpec or sequence of int, keyword-only
+        First and last frame (inclusive), or the frames of a farm spec
+        (:func:`vdbflow.core.framespec.parse_frames`); default: the source's sampled frames.
+    band : float, keyword-only
+        Band radius in voxels around the surfaces.
+    interior : bool, keyword-only
+        Also fill the inside of closed meshes.
+    dilation : int, keyword-only
+        Dilation iterations; default ``1 + ceil(max|v| dt / H)`` per substep.
+    origin : (3,) floats, keyword-only
+        World position of index (0, 0, 0).
+    camera : CameraPath, keyword-only
+        Store velocities relative to this camera (minus the velocity a point
+        rigidly attached to the camera would have at the same place and time).
+    resume : bool, keyword-only
+        Keep valid files from an earlier run with the same settings (default).
+    verify : bool, keyword-only
+        When resuming, decode every kept file completely (default: its header,
+        which catches missing, truncated or differently made files).
+    progress : bool, str or None, keyword-only
+        A progress bar on stderr (True), none (False), ``None`` (a bar on a
+        terminal only) or a farm's lines on stdout (``"deadline"``,
+        ``"tractor"``, ``"openjd"``; see :mod:`vdbflow.core.progress`).
+    compression : str, keyword-only
+        ``"blosc"`` (default), ``"zip"`` or ``"none"``.
+    write_usd : bool, keyword-only
+        Also write ``motion.usda`` (needs ``usd-core``).
+    finish : bool, keyword-only
+        Merge this run's frames into the folder's record and write the
+        manifests (default).  ``False`` writes the substep files only (a chunk
+        of a distributed export; :func:`finish_export` is called once at the end).
+
+    Returns
+    -------
+    ExportSummary
+
+    Raises
+    ------
+    ExportError
+        Bad settings or geometry (non-finite positions, out-of-range indices,
+        changing topology), detected before any file is written where possible.
+    MemoryCapError
+        The voxel size would need more memory than the cap allows.
+    """
+    t_start = _time.perf_counter()
+    h = float(voxel_size)
+    if not (math.isfinite(h) and h > 0):
+        raise ExportError(f"voxel size must be a positive number, got {voxel_size!r}")
+    n_sub = int(substeps)
+    if n_sub < 1:
+        raise ExportError(f"substeps must be at least 1, got {substeps!r}")
+    band = float(band)
+    if not (math.isfinite(band) and band > 0):
+        raise ExportError(f"band must be a positive number of voxels, got {band!r}")
+    if dilation is not None and int(dilation) < 0:
+        raise ExportError(f"dilation must be >= 0 iterations, got {dilation!r}")
+    origin = np.asarray(origin, dtype=np.float64).reshape(3)
+    if not np.isfinite(origin).all():
+        raise ExportError(f"origin must be finite, got {origin.tolist()}")
+    out = Path(out).absolute()
+    if out.exists() and not out.is_dir():
+        raise ExportError(f"{out}: exists and is not a folder")
+    fps = float(motion.fps)
+    lo, hi = motion.time_range
+    f_lo, f_hi = default_frames(motion)
+    wanted = export_frames(frames, (f_lo, f_hi))
+    f0, f1 = wanted[0], wanted[-1]
+    if f0 < f_lo or f1 > f_hi:
+        raise ExportError(f"frames {f0}:{f1} lie outside the animation's frames {f_lo}:{f_hi}")
+    transform = Transform.uniform(h, origin)
+    step = 1.0 / n_sub                       # substep interval in time codes
+    delta_s = step / fps                     # ... in seconds
+    # one-sided differences only at the ends of the source's full substep range
+    d_lo, d_hi = lo, f_hi + (n_sub - 1) / n_sub
+    manifest = make_manifest(out, fps=fps, substeps=n_sub, voxel_size=h, transform=transform,
+                             frames=(f0, f1), prims=motion.names,
+                             dilation=None if dilation is None else int(dilation),
+                             camera_relative=None if camera is None else camera.path)
+    if len(wanted) != f1 - f0 + 1:          # a farm spec with holes or steps: only its frames
+        keep = set(wanted)
+        manifest = dataclasses.replace(manifest, samples=tuple(s for s in manifest.samples if s.frame in keep))
+    digest = _settings_digest(motion, voxel_size=h, origin=origin, band=band, interior=interior,
+                              dilation=None if dilation is None else int(dilation), substeps=n_sub,
+                              camera=camera)
+    positions = _Positions(motion, n_sub)
+
+    # -- pre-flight: everything that can fail on the input, before a byte is written --------
+    tris = motion.triangles
+    closed = [i for i, p in enumerate(motion.prims) if p.closed]
+    if interior and not closed:
+        raise ExportError("--interior: none of the prims " + ", ".join(motion.names) + " is a closed mesh")
+    last = manifest.samples[-1]
+    check_at = sorted(set([f * n_sub for f in wanted] + [last.frame * n_sub + last.substep]))
+    max_area = 0.0
+    max_speed = 0.0
+    prev = None
+    for gi in check_at:
+        tc = time_code_of(gi, n_sub)
+        p = positions(gi)
+        p_is = transform.world_to_index(p)
+        reach = band + 2 + (int(dilation) if dilation is not None else 0)
+        check_index_range(p_is.min(axis=0) - reach, p_is.max(axis=0) + reach, f"frame {tc:g}")
+        max_area = max(max_area, surface_area(p_is, tris))
+        if prev is not None:
+            max_speed = max(max_speed, float(np.linalg.norm(p - prev[1], axis=1).max()) * fps / (tc - prev[0]))
+        prev = (tc, p)
+    est_dil = int(dilation) if dilation is not None else dilation_iterations(max_speed, delta_s, h)
+    est = estimate_voxels(max_area, band=band, dilation=est_dil, triangles=len(tris))
+    per_voxel = BYTES_PER_VOXEL + 2 * (12 + 1) + 16   # table + leaf atlas (~half full) + coords
+    if est * per_voxel > memory_cap():
+        raise MemoryCapError(
+            f"voxel size {h:g} would make about {est:,} voxels per substep "
+            f"({est * per_voxel / 2**30:.2f} GiB), over the memory cap of {memory_cap() / 2**30:.2f} GiB; "
+            "use a larger --voxel-size (or set VDBFLOW_MEMORY_CAP)")
+
+    out.mkdir(parents=True, exist_ok=True)
+    (out / GRID_NAME).mkdir(exist_ok=True)
+    from ..io.vdb import write_grids
+
+    bar = Progress(len(manifest.samples), progress=progress, desc="export", unit="substep")
+    topology = MeshTopology(tris)
+    table = VoxelTable(max(4096, est), what=f"velocity grid at voxel size {h:g}")
+    counts = np.zeros(len(manifest.samples), np.int64)
+    dils = np.zeros(len(manifest.samples), np.int64)
+    dense = np.zeros(len(manifest.samples), np.int64)
+    boxes: list = [None] * len(manifest.samples)    # index bbox of each file, for the Volume's extent
+    written = kept = 0
+    prim_list = ",".join(motion.names)
+    clock = _time.perf_counter
+    st = dict.fromkeys(("check", "positions", "rasterize", "dilate", "grid", "write"), 0.0)
+    try:
+        for si, sample in enumerate(manifest.samples):
+            path = sample.path
+            if resume:
+                c0 = clock()
+                ok, n_act, d_it, d_b, box = _file_ok(path, digest=digest, sample=sample, transform=transform,
+                                                     full=verify)
+                st["check"] += clock() - c0
+                if ok:
+                    counts[si], dils[si], dense[si] = n_act, d_it, d_b
+                    boxes[si] = box
+                    kept += 1
+                    if bar is not None:
+                        bar.update(1)
+                    continue
+            c0 = clock()
+            tc = sample.time_code
+            kind = difference_kind(tc, step, d_lo, d_hi)
+            gi = sample.frame * n_sub + sample.substep
+            p = positions(gi)
+            p_minus = positions(gi - 1) if kind != "forward" else p
+            p_plus = positions(gi + 1) if kind != "backward" else p
+            vel = central_difference(p_minus, p, p_plus, kind=kind, delta_seconds=delta_s)
+            if camera is not None:
+                vel = vel - _camera_velocity(camera, p, gi, n_sub, kind, delta_s)
+            p_is = transform.world_to_index(p)
+            speed = float(np.sqrt((vel * vel).sum(axis=1)).max()) if len(vel) else 0.0
+            iters = int(dilation) if dilation is not None else dilation_iterations(speed, delta_s, h)
+            # the band and the halo must stay inside the packable index range
+            reach = band + iters + 2
+            check_index_range(p_is.min(axis=0) - reach, p_is.max(axis=0) + reach, f"frame {tc:g}")
+            c1 = clock()
+            table.clear()
+            rasterize_band(table, p_is, vel, tris, band=band, reserve=False, topology=topology)
+            if interior:
+                for i in closed:
+                    fill_interior(table, p_is, vel, motion.prim_triangles(i))
+            c2 = clock()
+            dilate(table, iters)
+            c3 = clock()
+            origins, leaf_values, leaf_masks = table.leaf_atlas()
+            md = {
+                "vdbflow_time": np.float64(sample.time),
+                "vdbflow_frame": np.int32(sample.frame),
+                "vdbflow_substep": np.int32(sample.substep),
+                "vdbflow_dt": np.float64(delta_s),
+                "vdbflow_fps": np.float64(fps),
+                "vdbflow_voxel_size": np.float64(h),
+                "vdbflow_dilation": np.int32(iters),
+                "vdbflow_prims": prim_list,
+                DIGEST_KEY: digest,
+            }
+            if camera is not None:
+                md["vdbflow_camera_relative"] = camera.path
+            grid = SparseGrid(name=GRID_NAME, transform=transform, value_type="vec3s", leaf_origins=origins,
+                              leaf_values=leaf_values, leaf_masks=leaf_masks, vector_type=VECTOR_TYPE,
+                              metadata=md)
+            c4 = clock()
+            write_grids(path, [grid], compression=compression)
+            c5 = clock()
+            st["positions"] += c1 - c0
+            st["rasterize"] += c2 - c1
+            st["dilate"] += c3 - c2
+            st["grid"] += c4 - c3
+            st["write"] += c5 - c4
+            counts[si], dils[si], dense[si] = table.n, iters, grid.dense_nbytes()
+            boxes[si] = grid.index_bbox
+            written += 1
+            if bar is not None:
+                bar.update(1)
+    finally:
+        if bar is not None:
+            bar.close()
+
+    full, pending = manifest, ()
+    mine = {s.file: b for s, b in zip(manifest.samples, boxes)}
+    if finish:
+        full, pending = finish_export(manifest, digest, mine, write_usd=write_usd,
+                                      meters_per_unit=motion.meters_per_unit, up_axis=motion.up_axis)
+    sizes = sum(s.path.stat().st_size for s in manifest.samples)
+    return ExportSummary(cache_dir=out, files=len(manifest.samples), written=written, kept=kept,
+                         active_voxels=counts, dilation=dils, bytes_on_disk=int(sizes),
+                         dense_bytes=int(dense.sum()), seconds=_time.perf_counter() - t_start,
+                         manifest=full, stage_seconds=st, sample_boxes=mine, digest=digest,
+                         pending=pending)
+
+
+def _world_box(transform: Transform, index_bbox) -> np.ndarray | None:
+    """World box (2, 3) around the voxels of an inclusive index bbox: centres +- half a voxel, all 8 corners."""
+    if index_bbox is None:
+        return None
+    b = np.asarray(index_bbox, np.float64)
+    lo, hi = b[0] - 0.5, b[1] + 0.5
+    corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+    w = transform.index_to_world(corners)
+    return np.stack([w.min(axis=0), w.max(axis=0)])
+
+
+#: the folder's record of every exported frame (what chunks merge), next to motion.json
+LEDGER = ".vdbflow-frames.json"
+#: held only while a run merges its frames into the record and writes the manifests
+MERGE_LOCK = ".vdbflow-merge.lock"
+
+
+def export_frames(frames, default: tuple[int, int]) -> list[int]:
+    """The whole frames an export writes: ``frames`` as (A, B), a FrameSpec or a sequence of
+    frames, sorted and checked against the animation's ``default`` range."""
+    f_lo, f_hi = default
+    if frames is None:
+        wanted = list(range(f_lo, f_hi + 1))
+    elif isinstance(frames, FrameSpec):
+        wanted = [f for a, b in frames.runs() for f in range(a, b + 1)]
+    elif isinstance(frames, tuple) and len(frames) == 2:
+        a, b = int(frames[0]), int(frames[1])
+        if b < a:
+            raise ExportError(f"frame range {a}:{b} is empty")
+        wanted = list(range(a, b + 1))
+    else:
+        wanted = sorted({int(f) for f in frames})
+    if not wanted:
+        raise ExportError("no frames to export")
+    wanted = sorted(set(wanted))
+    if wanted[0] < f_lo or wanted[-1] > f_hi:
+        raise ExportError(f"frames {wanted[0]}:{wanted[-1]} lie outside the animation's frames {f_lo}:{f_hi}")
+    return wanted
+
+
+def _runs_text(frames) -> str:
+    return ",".join(f"{a}" if a == b else f"{a}-{b}" for a, b in runs_of(frames))
+
+
+def _read_ledger(out: Path, digest: str) -> dict[str, np.ndarray | None] | None:
+    """file -> index bbox from the folder's record, or None when there is none for these settings."""
+    try:
+        doc = json.loads((out / LEDGER).read_text(encoding="utf-8"))
+        if doc.get("export_digest") != digest:
+            return None
+        return {str(f): (None if b is None else np.asarray(b, np.int64).reshape(2, 3))
+                for f, b in doc["files"].items()}
+    except (OSError, ValueError, KeyError, TypeError, AttributeError):
+        return None
+
+
+def _write_ledger(out: Path, digest: str, files: dict) -> None:
+    doc = {"schema": "vdbflow.export-record", "version": 1, "export_digest": digest,
+           "files": {f: (None if b is None else np.asarray(b).tolist()) for f, b in sorted(files.items())}}
+    fd, tmp = tempfile.mkstemp(prefix=f"{LEDGER}.", suffix=".tmp", dir=out)
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as f:
+            json.dump(doc, f)
+            f.write("\n")
+        os.replace(tmp, out / LEDGER)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def finish_export(manifest: Manifest, digest: str, sample_boxes: dict, *, write_usd: bool = True,
+                  meters_per_unit: float = 1.0, up_axis: str = "Y") -> tuple[Manifest, tuple[int, ...]]:
+    """Merge a run's files into the cache folder's record and write ``motion.json`` / ``motion.usda``.
+
+    Chunks of one export (``--frames 1-10``, ``11-20``, ... on the same
+    settings) may finish in any order, even at once (a lock serialises this
+    step): the record ``.vdbflow-frames.json`` holds every file any of them
+    wrote, and the manifest covers all of them when their frames join up --
+    the same manifest one run over all the frames writes.  While a gap
+    remains, the manifest covers the longest run of whole frames (on a tie the
+    one holding this run's frames, then the latest) and the gap is returned as
+    ``pending``: nothing is dropped.  Files of other settings (another digest)
+    are forgotten, and resuming redoes them.
+
+    Parameters
+    ----------
+    manifest : Manifest
+        This run's (its samples are the run's files).
+    digest : str
+        The settings digest of the run.
+    sample_boxes : dict of str -> ndarray of shape (2, 3) or None
+        Cache-relative file name -> the index bounding box of its active voxels.
+    meters_per_unit, up_axis : float, str
+        The stage metrics of ``motion.usda``.
+
+    Returns
+    -------
+    (Manifest, tuple of int)
+        The manifest written, and the frames pending between the chunks.
+    """
+    out = Path(manifest.cache_dir)
+    n_sub = manifest.substeps
+
+    def files_of(f):
+        return [sample_file(f, i, substeps=n_sub, grid=manifest.grid) for i in range(n_sub)]
+
+    with folder_lock(out, MERGE_LOCK, error=ExportError):
+        files = _read_ledger(out, digest)
+        if files is None:
+            files = {}
+            try:   # an earlier run on the same settings, from before the record existed
+                old = read_manifest(out, check_files=False)
+            except VdbflowError:
+                old = None
+            if old is not None and old.extra.get("export_digest") == digest and old.grid == manifest.grid:
+                for s in old.samples:
+                    ok, _, _, _, box = _file_ok(s.path, digest=digest, sample=s, transform=manifest.transform)
+                    if ok:
+                        files[s.file] = box
+        files.update(sample_boxes)
+        files = {f: b for f, b in files.items() if (out / f).is_file()}
+        # a frame is done when all its substep files are (names: vel/vel.FRAME.SUBSTEP.vdb)
+        frames = sorted(f for f in {int(name.rsplit(".", 3)[-3]) for name in files}
+                        if all(x in files for x in files_of(f)))
+        _write_ledger(out, digest, files)
+        if not frames:
+            raise ExportError(f"{out}: no complete frame to write a manifest for")
+        runs = runs_of(frames)
+        mine = {s.frame for s in manifest.samples}
+        a, b = max(runs, key=lambda r: (r[1] - r[0], bool(mine & set(range(r[0], r[1] + 1))), r[0]))
+        have = set(frames)
+        pending = tuple(f for f in range(runs[0][0], runs[-1][1] + 1) if f not in have)
+        full = make_manifest(out, fps=manifest.fps, substeps=n_sub, voxel_size=manifest.voxel_size,
+                             transform=manifest.transform, frames=(a, b), prims=manifest.prims,
+                             dilation=manifest.dilation, camera_relative=manifest.camera_relative,
+                             grid=manifest.grid)
+        full = dataclasses.replace(full, extra={"export_digest": digest})
+        write_manifest(full)
+        if write_usd:
+            from ..adapters.usd.manifest import write_usd_manifest
+
+            extents = [_world_box(manifest.transform, files[s.file]) for s in full.samples]
+            write_usd_manifest(full, extent=extents, meters_per_unit=meters_per_unit, up_axis=up_axis)
+    return full, pending

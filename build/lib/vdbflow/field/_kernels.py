@@ -1,0 +1,518 @@
+"""The numba kernels of the advection engine, in one module so numba's on-disk cache is safe.
+
+numba caches a compiled kernel per source file and invalidates it only when *that* file
+changes; a kernel that inlines a function of another file would keep running stale
+machine code after an edit there.  So every kernel that inlines the sampler lives here,
+beside it: the leaf hash tables, the point samplers (:func:`sample3c`, :func:`sample1`),
+the Runge-Kutta step (driven by a Butcher tableau, see :mod:`vdbflow.field.integrate`)
+and the parallel kernels over points.  The Python-facing modules (``sampling``,
+``integrate``, ``sequence``) validate, build the argument groups below and call in.
+
+Argument groups (named tuples, so one kernel signature holds whatever is added):
+
+* ``fields``: ``(fa, fb)``, two field tuples (:class:`~vdbflow.field.sampling.SamplerIndex`
+  ``.field``) blended in time, ``fa`` at ``clock.ta`` and ``fb`` at ``clock.tb``;
+* :class:`Clock`: the steps of one call and the times of the two fields;
+* :class:`Scheme`: the Butcher tableau and the sampling method;
+* :class:`Space`: the linear maps between world and index space;
+* :class:`Record`: where the trajectory and the inside flags go.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numba
+import numpy as np
+
+from ..core.keys import KEY_BIAS
+
+
+class Clock(NamedTuple):
+    """Time of one kernel call: ``steps`` steps of ``h`` from ``t0``; field A at ``ta``,
+    B at ``tb``; ``hold >= 0`` fixes the blend weight (0 = A only), ``hold < 0`` blends
+    linearly in time at each stage."""
+
+    t0: float
+    h: float
+    steps: int
+    ta: float
+    tb: float
+    hold: float
+
+
+class Scheme(NamedTuple):
+    """An explicit Runge-Kutta scheme as data: ``a`` (4, 4) stage matrix (row ``i`` gives
+    stage ``i``'s position ``x + h sum_j a[i, j] k_j``), ``b`` (4,) weights of the update,
+    ``c`` (4,) stage times as fractions of the step, ``stages`` (<= 4) used; ``method``
+    the sampling method code."""
+
+    a: np.ndarray
+    b: np.ndarray
+    c: np.ndarray
+    stages: int
+    method: int
+
+
+class Space(NamedTuple):
+    """``to_index`` (3, 3): world velocity -> index velocity (inverse linear part of the
+    transform); ``to_world`` (3, 3): index displacement -> world displacement."""
+
+    to_index: np.ndarray
+    to_world: np.ndarray
+
+
+class Record(NamedTuple):
+    """Trajectory output: when ``traj_ws`` has rows, the world position after step ``s``
+    goes to ``traj_ws[s0 + s + 1]`` and the first-stage inside flag of step ``s`` to
+    ``inside[s0 + s]``; world positions are ``anchor_ws + to_world (x_is - anchor_is)``,
+    so a point that does not move keeps its world position exactly."""
+
+    anchor_is: np.ndarray
+    anchor_ws: np.ndarray
+    traj_ws: np.ndarray
+    inside: np.ndarray
+    s0: int
+
+
+EMPTY = np.int64(-1)
+# the 21-bit key packing (core/keys.py) inside the kernels: a literal in this file, so numba's
+# cache sees it, checked against the one definition
+_BIAS = 1 << 20
+if _BIAS != KEY_BIAS:  # pragma: no cover
+    raise ImportError("the kernels' key bias differs from core.keys.KEY_BIAS")
+_HASH_MUL = np.int64(-7046029254386353131)  # 0x9E3779B97F4A7C15 as a signed 64-bit integer
+LIMIT = float(1 << 23) - 16.0  # index coordinates beyond this are outside every grid
+
+
+# ----------------------------------------------------------------------------------------
+# hash tables
+# ----------------------------------------------------------------------------------------
+@numba.njit(cache=True, inline="always")
+def _pack(i, j, k, shift):
+    return ((((i >> shift) + _BIAS) << 42) | (((j >> shift) + _BIAS) << 21)
+            | ((k >> shift) + _BIAS))
+
+
+@numba.njit(cache=True, inline="always")
+def _slot(key, mask):
+    return ((key * _HASH_MUL) >> 24) & mask
+
+
+@numba.njit(cache=True)
+def build_table(keys, codes, table, off, size):
+    mask = size - 1
+    for n in range(len(keys)):
+        key = keys[n]
+        s = _slot(key, mask)
+        while table[off + 2 * s] != EMPTY and table[off + 2 * s] != key:
+            s = (s + 1) & mask
+        table[off + 2 * s] = key
+        table[off + 2 * s + 1] = codes[n]
+
+
+@numba.njit(cache=True, inline="always")
+def _lookup(table, i, j, k):
+    """The value row of voxel (i, j, k): a leaf voxel's row in the atlas, or
+    ``tile_base + t`` for active tile t, or the background row ``tile_base + T``."""
+    nl = table[0]
+    tile_base = table[1]
+    for lv in range(nl):
+        h = 3 + 3 * lv
+        shift = table[h]
+        off = table[h + 1]
+        mask = table[h + 2]
+        key = _pack(i, j, k, shift)
+        s = _slot(key, mask)
+        while True:
+            kk = table[off + 2 * s]
+            if kk == key:
+                code = table[off + 2 * s + 1]
+                if code >= 0:
+                    return code * 512 + (i & 7) * 64 + (j & 7) * 8 + (k & 7)
+                return tile_base - code - 1
+            if kk == EMPTY:
+                break
+            s = (s + 1) & mask
+    return table[2]
+
+
+# ----------------------------------------------------------------------------------------
+# point kernels
+# ----------------------------------------------------------------------------------------
+@numba.njit(cache=True, inline="always")
+def _lerp(a, b, w):
+    return a + (b - a) * w
+
+
+@numba.njit(cache=True, inline="always")
+def _tri(c000, c001, c010, c011, c100, c101, c110, c111, u, v, w):
+    # OpenVDB's BoxSampler order: along z, then y, then x
+    return _lerp(_lerp(_lerp(c000, c001, w), _lerp(c010, c011, w), v),
+                 _lerp(_lerp(c100, c101, w), _lerp(c110, c111, w), v), u)
+
+
+@numba.njit(cache=True, inline="always")
+def _renorm(m, u, v, w):
+    """Weights of the eight corners restricted to the active ones (bit n of ``m``
+    is corner n in the order 000 001 010 011 100 101 110 111), and their sum."""
+    w0 = (1.0 - u) * (1.0 - v) * (1.0 - w) if m & 1 else 0.0
+    w1 = (1.0 - u) * (1.0 - v) * w if m & 2 else 0.0
+    w2 = (1.0 - u) * v * (1.0 - w) if m & 4 else 0.0
+    w3 = (1.0 - u) * v * w if m & 8 else 0.0
+    w4 = u * (1.0 - v) * (1.0 - w) if m & 16 else 0.0
+    w5 = u * (1.0 - v) * w if m & 32 else 0.0
+    w6 = u * v * (1.0 - w) if m & 64 else 0.0
+    w7 = u * v * w if m & 128 else 0.0
+    return w0, w1, w2, w3, w4, w5, w6, w7, w0 + w1 + w2 + w3 + w4 + w5 + w6 + w7
+
+
+@numba.njit(cache=True, inline="always")
+def _row3(vals, amask, extra, tile_base, r):
+    if r < tile_base:
+        return np.float64(vals[r, 0]), np.float64(vals[r, 1]), np.float64(vals[r, 2]), amask[r]
+    e = r - tile_base
+    return (np.float64(extra[e, 0]), np.float64(extra[e, 1]), np.float64(extra[e, 2]),
+            e < extra.shape[0] - 1)
+
+
+@numba.njit(cache=True, inline="always")
+def sample3(f, x, y, z, method):
+    """Sample a 3-component field tuple at index position (x, y, z).
+
+    Returns ``(vx, vy, vz, inside)`` in the grid's value units (float64).
+    """
+    vx, vy, vz, ins, _, _ = sample3c(f, x, y, z, method, np.int64(-2), np.int64(0))
+    return vx, vy, vz, ins
+
+
+@numba.njit(cache=True, inline="always")
+def _cell(x, y, z):
+    """The cell of index position (x, y, z): its lower corner (int64) and the fractions in it."""
+    fx = np.floor(x)
+    fy = np.floor(y)
+    fz = np.floor(z)
+    return np.int64(fx), np.int64(fy), np.int64(fz), x - fx, y - fy, z - fz
+
+
+@numba.njit(cache=True, inline="always")
+def sample3c(f, x, y, z, method, ck, cb):
+    """:func:`sample3` with a one-leaf cache: ``ck`` is the packed key of the leaf
+    last found and ``cb`` its first row (pass -2 for an empty cache).  Returns
+    ``(vx, vy, vz, inside, ck, cb)`` with the cache updated."""
+    table, vals, amask, extra = f[0], f[1], f[2], f[3]
+    if not (abs(x) < LIMIT and abs(y) < LIMIT and abs(z) < LIMIT):
+        e = extra.shape[0] - 1
+        return np.float64(extra[e, 0]), np.float64(extra[e, 1]), np.float64(extra[e, 2]), False, ck, cb
+    i0, j0, k0, u, v, w = _cell(x, y, z)
+    key = _pack(i0, j0, k0, 3)
+    local = (i0 & 7) * 64 + (j0 & 7) * 8 + (k0 & 7)
+    if key == ck:
+        o = cb + local
+    else:
+        o = _lookup(table, i0, j0, k0)
+        if o < table[1]:
+            ck = key
+            cb = o - local
+    if o < table[1] and (i0 & 7) != 7 and (j0 & 7) != 7 and (k0 & 7) != 7:
+        # all eight corners in one leaf: fixed strides in the atlas
+        m = (np.int64(amask[o]) | (np.int64(amask[o + 1]) << 1) | (np.int64(amask[o + 8]) << 2)
+             | (np.int64(amask[o + 9]) << 3) | (np.int64(amask[o + 64]) << 4)
+             | (np.int64(amask[o + 65]) << 5) | (np.int64(amask[o + 72]) << 6)
+             | (np.int64(amask[o + 73]) << 7))
+        if method == 1 and m != 0 and m != 255:
+            w0, w1, w2, w3, w4, w5, w6, w7, ws = _renorm(m, u, v, w)
+            if ws > 0.0:
+                r = 1.0 / ws
+                rx = (w0 * vals[o, 0] + w1 * vals[o + 1, 0] + w2 * vals[o + 8, 0] + w3 * vals[o + 9, 0]
+                      + w4 * vals[o + 64, 0] + w5 * vals[o + 65, 0] + w6 * vals[o + 72, 0]
+                      + w7 * vals[o + 73, 0]) * r
+                ry = (w0 * vals[o, 1] + w1 * vals[o + 1, 1] + w2 * vals[o + 8, 1] + w3 * vals[o + 9, 1]
+                      + w4 * vals[o + 64, 1] + w5 * vals[o + 65, 1] + w6 * vals[o + 72, 1]
+                      + w7 * vals[o + 73, 1]) * r
+                rz = (w0 * vals[o, 2] + w1 * vals[o + 1, 2] + w2 * vals[o + 8, 2] + w3 * vals[o + 9, 2]
+                      + w4 * vals[o + 64, 2] + w5 * vals[o + 65, 2] + w6 * vals[o + 72, 2]
+                      + w7 * vals[o + 73, 2]) * r
+                return rx, ry, rz, True, ck, cb
+        rx = _tri(np.float64(vals[o, 0]), vals[o + 1, 0], vals[o + 8, 0], vals[o + 9, 0],
+                  vals[o + 64, 0], vals[o + 65, 0], vals[o + 72, 0], vals[o + 73, 0], u, v, w)
+        ry = _tri(np.float64(vals[o, 1]), vals[o + 1, 1], vals[o + 8, 1], vals[o + 9, 1],
+                  vals[o + 64, 1], vals[o + 65, 1], vals[o + 72, 1], vals[o + 73, 1], u, v, w)
+        rz = _tri(np.float64(vals[o, 2]), vals[o + 1, 2], vals[o + 8, 2], vals[o + 9, 2],
+                  vals[o + 64, 2], vals[o + 65, 2], vals[o + 72, 2], vals[o + 73, 2], u, v, w)
+        return rx, ry, rz, m != 0, ck, cb
+    vx, vy, vz, ins = _sample3_general(table, vals, amask, extra, i0, j0, k0, u, v, w, o, method)
+    return vx, vy, vz, ins, ck, cb
+
+
+@numba.njit(cache=True, inline="always")
+def _block(table, i, j, k):
+    """The 8^3 block holding voxel (i, j, k): ``(base, per_voxel)``; a leaf voxel's row
+    is ``base + local`` when ``per_voxel``, else every voxel of the block has row ``base``
+    (a tile or the background: one value for the whole block)."""
+    r = _lookup(table, i, j, k)
+    if r < table[1]:
+        return r - ((i & 7) * 64 + (j & 7) * 8 + (k & 7)), True
+    return r, False
+
+
+@numba.njit(cache=True, inline="always")
+def _corner_row(base, per_voxel, i, j, k):
+    return base + (i & 7) * 64 + (j & 7) * 8 + (k & 7) if per_voxel else base
+
+
+@numba.njit(cache=True)
+def _sample3_general(table, vals, amask, extra, i0, j0, k0, u, v, w, o, method):
+    """Cells across leaf boundaries, tiles or the background: one lookup per 8^3
+    block the eight corners touch (1, 2, 4 or 8 of them)."""
+    tb = table[1]
+    i1 = i0 + 1
+    j1 = j0 + 1
+    k1 = k0 + 1
+    cx = (i0 & 7) == 7
+    cy = (j0 & 7) == 7
+    cz = (k0 & 7) == 7
+    b000, p000 = (o - ((i0 & 7) * 64 + (j0 & 7) * 8 + (k0 & 7)), True) if o < tb else (o, False)
+    b001, p001 = _block(table, i0, j0, k1) if cz else (b000, p000)
+    b010, p010 = _block(table, i0, j1, k0) if cy else (b000, p000)
+    if cy and cz:
+        b011, p011 = _block(table, i0, j1, k1)
+    elif cy:
+        b011, p011 = b010, p010
+    else:
+        b011, p011 = b001, p001
+    if cx:
+        b100, p100 = _block(table, i1, j0, k0)
+        b101, p101 = _block(table, i1, j0, k1) if cz else (b100, p100)
+        b110, p110 = _block(table, i1, j1, k0) if cy else (b100, p100)
+        if cy and cz:
+            b111, p111 = _block(table, i1, j1, k1)
+        elif cy:
+            b111, p111 = b110, p110
+        else:
+            b111, p111 = b101, p101
+    else:
+        b100, p100 = b000, p000
+        b101, p101 = b001, p001
+        b110, p110 = b010, p010
+        b111, p111 = b011, p011
+    x000, y000, z000, a0 = _row3(vals, amask, extra, tb, _corner_row(b000, p000, i0, j0, k0))
+    x001, y001, z001, a1 = _row3(vals, amask, extra, tb, _corner_row(b001, p001, i0, j0, k1))
+    x010, y010, z010, a2 = _row3(vals, amask, extra, tb, _corner_row(b010, p010, i0, j1, k0))
+    x011, y011, z011, a3 = _row3(vals, amask, extra, tb, _corner_row(b011, p011, i0, j1, k1))
+    x100, y100, z100, a4 = _row3(vals, amask, extra, tb, _corner_row(b100, p100, i1, j0, k0))
+    x101, y101, z101, a5 = _row3(vals, amask, extra, tb, _corner_row(b101, p101, i1, j0, k1))
+    x110, y110, z110, a6 = _row3(vals, amask, extra, tb, _corner_row(b110, p110, i1, j1, k0))
+    x111, y111, z111, a7 = _row3(vals, amask, extra, tb, _corner_row(b111, p111, i1, j1, k1))
+    m = (np.int64(a0) | (np.int64(a1) << 1) | (np.int64(a2) << 2) | (np.int64(a3) << 3)
+         | (np.int64(a4) << 4) | (np.int64(a5) << 5) | (np.int64(a6) << 6) | (np.int64(a7) << 7))
+    if method == 1 and m != 0 and m != 255:
+        w0, w1, w2, w3, w4, w5, w6, w7, ws = _renorm(m, u, v, w)
+        if ws > 0.0:
+            r = 1.0 / ws
+            return ((w0 * x000 + w1 * x001 + w2 * x010 + w3 * x011 + w4 * x100 + w5 * x101
+                     + w6 * x110 + w7 * x111) * r,
+                    (w0 * y000 + w1 * y001 + w2 * y010 + w3 * y011 + w4 * y100 + w5 * y101
+                     + w6 * y110 + w7 * y111) * r,
+                    (w0 * z000 + w1 * z001 + w2 * z010 + w3 * z011 + w4 * z100 + w5 * z101
+                     + w6 * z110 + w7 * z111) * r, True)
+    return (_tri(x000, x001, x010, x011, x100, x101, x110, x111, u, v, w),
+            _tri(y000, y001, y010, y011, y100, y101, y110, y111, u, v, w),
+            _tri(z000, z001, z010, z011, z100, z101, z110, z111, u, v, w), m != 0)
+
+
+@numba.njit(cache=True, inline="always")
+def _row1(vals, amask, extra, tile_base, r):
+    if r < tile_base:
+        return np.float64(vals[r, 0]), amask[r]
+    e = r - tile_base
+    return np.float64(extra[e, 0]), e < extra.shape[0] - 1
+
+
+@numba.njit(cache=True, inline="always")
+def sample1(f, x, y, z, method):
+    """Sample a scalar field tuple at index position (x, y, z): ``(value, inside)``."""
+    table, vals, amask, extra = f[0], f[1], f[2], f[3]
+    if not (abs(x) < LIMIT and abs(y) < LIMIT and abs(z) < LIMIT):
+        return np.float64(extra[extra.shape[0] - 1, 0]), False
+    i0, j0, k0, u, v, w = _cell(x, y, z)
+    tb = table[1]
+    c0, a0 = _row1(vals, amask, extra, tb, _lookup(table, i0, j0, k0))
+    c1, a1 = _row1(vals, amask, extra, tb, _lookup(table, i0, j0, k0 + 1))
+    c2, a2 = _row1(vals, amask, extra, tb, _lookup(table, i0, j0 + 1, k0))
+    c3, a3 = _row1(vals, amask, extra, tb, _lookup(table, i0, j0 + 1, k0 + 1))
+    c4, a4 = _row1(vals, amask, extra, tb, _lookup(table, i0 + 1, j0, k0))
+    c5, a5 = _row1(vals, amask, extra, tb, _lookup(table, i0 + 1, j0, k0 + 1))
+    c6, a6 = _row1(vals, amask, extra, tb, _lookup(table, i0 + 1, j0 + 1, k0))
+    c7, a7 = _row1(vals, amask, extra, tb, _lookup(table, i0 + 1, j0 + 1, k0 + 1))
+    m = (np.int64(a0) | (np.int64(a1) << 1) | (np.int64(a2) << 2) | (np.int64(a3) << 3)
+         | (np.int64(a4) << 4) | (np.int64(a5) << 5) | (np.int64(a6) << 6) | (np.int64(a7) << 7))
+    if method == 1 and m != 0 and m != 255:
+        w0, w1, w2, w3, w4, w5, w6, w7, ws = _renorm(m, u, v, w)
+        if ws > 0.0:
+            return (w0 * c0 + w1 * c1 + w2 * c2 + w3 * c3 + w4 * c4 + w5 * c5 + w6 * c6
+                    + w7 * c7) / ws, True
+    return _tri(c0, c1, c2, c3, c4, c5, c6, c7, u, v, w), m != 0
+
+
+@numba.njit(cache=True, parallel=True)
+def sample3_many(f, xyz_is, method, out, inside):
+    for n in numba.prange(xyz_is.shape[0]):
+        vx, vy, vz, ins = sample3(f, xyz_is[n, 0], xyz_is[n, 1], xyz_is[n, 2], method)
+        out[n, 0] = vx
+        out[n, 1] = vy
+        out[n, 2] = vz
+        inside[n] = ins
+
+
+@numba.njit(cache=True, parallel=True)
+def sample1_many(f, xyz_is, method, out, inside):
+    for n in numba.prange(xyz_is.shape[0]):
+        val, ins = sample1(f, xyz_is[n, 0], xyz_is[n, 1], xyz_is[n, 2], method)
+        out[n] = val
+        inside[n] = ins
+
+
+
+@numba.njit(cache=True, nogil=True)
+def first_non_finite(flat):  # pragma: no cover - compiled
+    """Index of the first non-finite number of a 1-D float array, or -1 (no allocation)."""
+    for i in range(flat.shape[0]):
+        x = flat[i]
+        if not (x - x == 0.0):  # NaN - NaN and inf - inf are NaN
+            return i
+    return -1
+
+
+# ----------------------------------------------------------------------------------------
+# Runge-Kutta through the time blend of two fields
+# ----------------------------------------------------------------------------------------
+@numba.njit(cache=True, inline="always")
+def _velocity(fa, fb, x, y, z, alpha, method, M, cka, cba, ckb, cbb):
+    """Index-space velocity at (x, y, z) of ``(1 - alpha) A + alpha B``, whether a
+    contributing grid had an active corner, and the two grids' leaf caches."""
+    vx = 0.0
+    vy = 0.0
+    vz = 0.0
+    ins = False
+    for which in range(2):
+        wgt = 1.0 - alpha if which == 0 else alpha
+        if wgt > 0.0:
+            f = fa if which == 0 else fb
+            ck = cka if which == 0 else ckb
+            cb = cba if which == 0 else cbb
+            sx, sy, sz, si, ck, cb = sample3c(f, x, y, z, method, ck, cb)
+            if which == 0:
+                cka = ck
+                cba = cb
+            else:
+                ckb = ck
+                cbb = cb
+            vx += wgt * sx
+            vy += wgt * sy
+            vz += wgt * sz
+            ins = ins or si
+    return (M[0, 0] * vx + M[0, 1] * vy + M[0, 2] * vz,
+            M[1, 0] * vx + M[1, 1] * vy + M[1, 2] * vz,
+            M[2, 0] * vx + M[2, 1] * vy + M[2, 2] * vz, ins, cka, cba, ckb, cbb)
+
+
+@numba.njit(cache=True, inline="always")
+def _alpha(tau, clock):
+    if clock.hold >= 0.0:
+        return clock.hold
+    if clock.tb == clock.ta:
+        return 0.0
+    a = (tau - clock.ta) / (clock.tb - clock.ta)
+    return min(max(a, 0.0), 1.0)
+
+
+@numba.njit(cache=True, inline="always")
+def _rk_step(fa, fb, x, y, z, t, clock, A, B, C, stages, method, M, cka, cba, ckb, cbb):
+    """One step of the scheme ``(A, B, C, stages)`` (a :class:`Scheme`'s arrays) from
+    (x, y, z) at time t; returns the new position, whether the first stage found an
+    active voxel, and the leaf caches."""
+    h = clock.h
+    k1x = k1y = k1z = 0.0
+    k2x = k2y = k2z = 0.0
+    k3x = k3y = k3z = 0.0
+    sx = 0.0
+    sy = 0.0
+    sz = 0.0
+    ins = False
+    for st in range(stages):
+        # the stage's position from the earlier stages' velocities (row st of the tableau)
+        px = x + h * (A[st, 0] * k1x + A[st, 1] * k2x + A[st, 2] * k3x)
+        py = y + h * (A[st, 0] * k1y + A[st, 1] * k2y + A[st, 2] * k3y)
+        pz = z + h * (A[st, 0] * k1z + A[st, 1] * k2z + A[st, 2] * k3z)
+        a = _alpha(t + C[st] * h, clock)
+        kx, ky, kz, si, cka, cba, ckb, cbb = _velocity(fa, fb, px, py, pz, a, method, M, cka, cba, ckb, cbb)
+        b = B[st]
+        sx += b * kx
+        sy += b * ky
+        sz += b * kz
+        if st == 0:
+            ins = si
+            k1x, k1y, k1z = kx, ky, kz
+        elif st == 1:
+            k2x, k2y, k2z = kx, ky, kz
+        elif st == 2:
+            k3x, k3y, k3z = kx, ky, kz
+    return x + h * sx, y + h * sy, z + h * sz, ins, cka, cba, ckb, cbb
+
+
+@numba.njit(cache=True, parallel=True)
+def advect_kernel(fields, xyz_is, clock, scheme, space, record):
+    """Advance ``xyz_is`` (N, 3, index space, in place) by ``clock.steps`` steps of
+    ``clock.h`` from ``clock.t0`` through the blend of ``fields`` (see the groups above)."""
+    # unpack the groups outside the parallel loop: numba's parfors cannot take tuples of arrays
+    fa = fields[0]
+    fb = fields[1]
+    RA = scheme.a
+    RB = scheme.b
+    RC = scheme.c
+    stages = scheme.stages
+    method = scheme.method
+    M = space.to_index
+    inside = record.inside
+    traj_ws = record.traj_ws
+    anchor_is = record.anchor_is
+    anchor_ws = record.anchor_ws
+    A = space.to_world
+    s0 = record.s0
+    do_record = traj_ws.shape[0] > 0
+    for n in numba.prange(xyz_is.shape[0]):
+        x = xyz_is[n, 0]
+        y = xyz_is[n, 1]
+        z = xyz_is[n, 2]
+        cka = np.int64(-2)  # empty leaf caches
+        cba = np.int64(0)
+        ckb = np.int64(-2)
+        cbb = np.int64(0)
+        for s in range(clock.steps):
+            x, y, z, ins, cka, cba, ckb, cbb = _rk_step(fa, fb, x, y, z, clock.t0 + s * clock.h, clock,
+                                                        RA, RB, RC, stages, method, M, cka, cba, ckb, cbb)
+            if do_record:
+                r = s0 + s + 1
+                dx = x - anchor_is[n, 0]
+                dy = y - anchor_is[n, 1]
+                dz = z - anchor_is[n, 2]
+                traj_ws[r, n, 0] = anchor_ws[n, 0] + A[0, 0] * dx + A[0, 1] * dy + A[0, 2] * dz
+                traj_ws[r, n, 1] = anchor_ws[n, 1] + A[1, 0] * dx + A[1, 1] * dy + A[1, 2] * dz
+                traj_ws[r, n, 2] = anchor_ws[n, 2] + A[2, 0] * dx + A[2, 1] * dy + A[2, 2] * dz
+                inside[s0 + s, n] = ins
+        xyz_is[n, 0] = x
+        xyz_is[n, 1] = y
+        xyz_is[n, 2] = z
+
+
+@numba.njit(cache=True, parallel=True)
+def inside_kernel(fields, xyz_is, alpha, method, space, out):
+    """Whether each point of ``xyz_is`` sees an active voxel in the blend at ``alpha``."""
+    fa = fields[0]
+    fb = fields[1]
+    M = space.to_index
+    for n in numba.prange(xyz_is.shape[0]):
+        _, _, _, ins, _, _, _, _ = _velocity(fa, fb, xyz_is[n, 0], xyz_is[n, 1], xyz_is[n, 2], alpha, method, M,
+                                             np.int64(-2), np.int64(0), np.int64(-2), np.int64(0))
+        out[n] = ins

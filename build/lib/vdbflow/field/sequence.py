@@ -1,0 +1,553 @@
+"""Motion sequences on one stable index space, and streamed advection through them.
+
+This module owns
+
+* :class:`MotionSequence` -- the substep grids of a motion cache (or any list
+  of files or in-memory grids) with their times and one canonical transform.
+  Opening checks every file's transform from its header (no tree is read);
+  grids that differ by whole voxels are re-expressed exactly in the canonical
+  index space, any other difference is a :class:`TransformMismatchError`
+  unless ``resample=True`` (then the grid is resampled, with a
+  :class:`ResampleWarning`);
+* :func:`advect_sequence` and its result :class:`Trajectory`.
+
+Streaming: grids are read when first needed, one ahead on a background
+thread, and dropped as soon as the integration has passed them, so memory
+holds the grids of the current step, the next one, and the history window.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+import warnings
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from ..core.errors import SequenceError, TransformMismatchError, VdbflowError
+from ..core.grid import SparseGrid
+from ._kernels import advect_kernel, inside_kernel
+from .integrate import check_order, clock, record, scheme, space, velocity_field
+from ..core.limits import check_allocation
+from .sampling import as_points, check_finite, method_code
+from ..core.transform import Transform
+from .window import HistoryWindow
+
+__all__ = ["MotionSequence", "Trajectory", "advect_sequence", "ResampleWarning"]
+
+
+class ResampleWarning(UserWarning):
+    """A grid of a sequence was resampled onto the sequence's transform (values interpolated)."""
+
+
+# ----------------------------------------------------------------------------------------
+# re-expressing grids in the canonical index space
+# ----------------------------------------------------------------------------------------
+def reindex(grid: SparseGrid, offset, transform: Transform) -> SparseGrid:
+    """``grid`` re-expressed on ``transform``, whose index space is ``grid``'s moved by
+    the whole-voxel ``offset`` (see :meth:`Transform.index_offset_to`).  Exact: the
+    voxels keep their values; a multiple of 8 moves leaf origins only."""
+    d = np.asarray(offset, np.int64).reshape(3)
+    if not np.any(d):
+        return grid if grid.transform == transform else grid.replace(transform=transform)
+    if not np.any(d & 7):
+        t_ok = grid.tile_count == 0 or not np.any(d[None, :] % grid.tile_sizes[:, None])
+        g = grid if t_ok else grid.expand_tiles()
+        return g.replace(
+            transform=transform,
+            leaf_origins=(g.leaf_origins.astype(np.int64) + d).astype(np.int32),
+            tile_origins=(g.tile_origins.astype(np.int64) + d).astype(np.int32) if g.tile_count else None,
+        )
+    return SparseGrid.from_coords(grid.coords().astype(np.int64) + d, grid.values(), transform=transform,
+                                  name=grid.name, background=grid.background, metadata=dict(grid.metadata),
+                                  grid_class=grid.grid_class, vector_type=grid.vector_type,
+                                  value_type=grid.value_type)
+
+
+def resample_grid(grid: SparseGrid, transform: Transform) -> SparseGrid:
+    """``grid`` resampled onto ``transform``: every voxel of the new index space whose
+    cell touches the old active region gets the ``"active"`` trilinear value there."""
+    from .sampling import sample
+
+    c = grid.coords()
+    check_allocation(len(c) * 8 * 3 * 8 * 3, f"resampling grid {grid.name!r}")
+    base = np.floor(transform.world_to_index(grid.transform.index_to_world(c))).astype(np.int64)
+    corners = np.array([[a, b, cc] for a in (0, 1) for b in (0, 1) for cc in (0, 1)], np.int64)
+    ijk = np.unique((base[:, None, :] + corners[None]).reshape(-1, 3), axis=0)
+    vals, inside = sample(grid, transform.index_to_world(ijk), method="active")
+    return SparseGrid.from_coords(ijk[inside], vals[inside].astype(grid.dtype), transform=transform,
+                                  name=grid.name, background=grid.background, metadata=dict(grid.metadata),
+                                  grid_class=grid.grid_class, vector_type=grid.vector_type,
+                                  value_type=grid.value_type)
+
+
+# ----------------------------------------------------------------------------------------
+# the sequence
+# ----------------------------------------------------------------------------------------
+@dataclass(frozen=True, eq=False)
+class MotionSequence:
+    """Substep velocity grids on one transform, loaded on demand (frozen).
+
+    Build with :meth:`open` (a motion cache), :meth:`from_files` or
+    :meth:`from_grids`.
+
+    Attributes
+    ----------
+    times : ndarray of shape (S,), float64
+        Strictly increasing substep times in seconds.
+    transform : Transform
+        The canonical transform every grid is expressed on.
+    sources : tuple
+        Per substep a file path or an in-memory :class:`SparseGrid`.
+    grid_name : str or None
+        The grid read from each file (None: the first grid).
+    offsets : tuple of (ndarray of shape (3,) or None)
+        Whole-voxel re-expression per substep (None: resample; zeros: as is).
+    cache_dir : Path or None
+        The motion cache folder, when opened from one.
+    camera_relative : str or None
+        The camera (prim path) the velocities are relative to, for a
+        ``--camera-relative`` cache (its manifest's ``camera_relative``);
+        None for world velocities.
+    """
+
+    times: np.ndarray
+    transform: Transform
+    sources: tuple
+    grid_name: str | None = None
+    offsets: tuple = ()
+    cache_dir: Path | None = None
+    camera_relative: str | None = None
+
+    def __post_init__(self) -> None:
+        t = np.array(self.times, dtype=np.float64).reshape(-1)
+        t.setflags(write=False)
+        object.__setattr__(self, "times", t)
+        if len(t) != len(self.sources):
+            raise SequenceError(f"{len(self.sources)} grids but {len(t)} times")
+        if not len(t):
+            raise SequenceError("a motion sequence needs at least one grid")
+        if not np.all(np.isfinite(t)) or np.any(np.diff(t) <= 0):
+            raise SequenceError("sequence times must be finite and strictly increasing")
+        if not self.offsets:
+            object.__setattr__(self, "offsets", tuple(np.zeros(3, np.int64) for _ in t))
+
+    # -- construction ----------------------------------------------------------------------
+    @classmethod
+    def open(cls, cache, *, resample: bool = False) -> "MotionSequence":
+        """The sequence of a motion cache folder (its ``motion.json`` manifest)."""
+        from ..io.manifest import read_manifest
+
+        man = read_manifest(cache)
+        digest = man.extra.get("export_digest")
+        digest = digest if isinstance(digest, str) else None
+        seq = cls._checked_files([s.path for s in man.samples], man.times, grid=man.grid,
+                                 transform=man.transform, resample=resample,
+                                 expect=[(s.time, digest) for s in man.samples])
+        object.__setattr__(seq, "cache_dir", Path(man.cache_dir))
+        object.__setattr__(seq, "camera_relative", man.camera_relative)
+        return seq
+
+    @classmethod
+    def from_files(cls, paths: Sequence, times, *, grid: str | None = None,
+                   resample: bool = False, camera_relative: str | None = None) -> "MotionSequence":
+        """A sequence of ``.vdb`` files (one velocity grid each) at ``times`` (seconds).
+
+        The first file's transform is the canonical one.  ``grid`` names the grid to
+        read from each file (default: the first grid).  ``camera_relative`` names the
+        camera the velocities are relative to (None: world velocities).
+        """
+        paths = [Path(os.fspath(p)) for p in paths]
+        seq = cls._checked_files(paths, times, grid=grid, transform=None, resample=resample)
+        object.__setattr__(seq, "camera_relative", _relative_name(camera_relative))
+        return seq
+
+    @classmethod
+    def from_grids(cls, grids: Sequence[SparseGrid], times, *, resample: bool = False,
+                   camera_relative: str | None = None) -> "MotionSequence":
+        """A sequence of in-memory grids; the first grid's transform is the canonical one.
+        ``camera_relative`` as for :meth:`from_files`."""
+        grids = list(grids)
+        if not grids:
+            raise SequenceError("a motion sequence needs at least one grid")
+        for k, g in enumerate(grids):
+            if not isinstance(g, SparseGrid) or g.components != 3:
+                raise SequenceError(f"grid {k} of the sequence is not a 3-vector SparseGrid")
+        canon = grids[0].transform
+        offsets = tuple(_offset_or_resample(canon, g.transform, f"grid {k} ({g.name!r})", resample)
+                        for k, g in enumerate(grids))
+        return cls(times=_times(times, len(grids)), transform=canon, sources=tuple(grids), offsets=offsets,
+                   camera_relative=_relative_name(camera_relative))
+
+    @classmethod
+    def _checked_files(cls, paths, times, *, grid, transform, resample, expect=None):
+        """``expect``: per file the manifest's (time, export digest or None), checked
+        against the file's header (:func:`vdbflow.io.manifest.check_sample_header`)."""
+        from ..io.manifest import check_sample_header
+        from ..io.vdb import read_header
+
+        if not paths:
+            raise SequenceError("a motion sequence needs at least one file")
+        times = _times(times, len(paths))
+        canon = transform
+        offsets = []
+        for i, p in enumerate(paths):
+            headers = read_header(p)
+            h = next((h for h in headers if grid is None or h.name == grid), None)
+            if h is None:
+                raise SequenceError(f"{p}: no grid named {grid!r} (grids: {[x.name for x in headers]})")
+            if h.value_type not in ("vec3s", "vec3d"):
+                raise SequenceError(f"{p}: grid {h.name!r} holds {h.value_type or h.grid_type}, "
+                                    "not a vec3s/vec3d velocity")
+            if h.transform is None:
+                raise SequenceError(f"{p}: grid {h.name!r} uses a transform the codec does not read ({h.map_type})")
+            if expect is not None:
+                check_sample_header(p, h.metadata, time=expect[i][0], digest=expect[i][1])
+            if canon is None:
+                canon = h.transform
+            offsets.append(_offset_or_resample(canon, h.transform, str(p), resample))
+        return cls(times=times, transform=canon, sources=tuple(paths), grid_name=grid, offsets=tuple(offsets))
+
+    # -- access --------------------------------------------------------------------------------
+    def __len__(self) -> int:
+        return len(self.times)
+
+    def grid(self, k: int) -> SparseGrid:
+        """Grid ``k`` on the canonical transform (read from its file if needed)."""
+        return self._finish(k, self._read(k))
+
+    def _finish(self, k: int, g: SparseGrid) -> SparseGrid:
+        # resampling runs numba's parallel sampler: keep it on the calling thread
+        return resample_grid(g, self.transform) if self.offsets[k] is None else g
+
+    def _read(self, k: int) -> SparseGrid:
+        """Grid ``k`` read and re-expressed by whole voxels (not yet resampled);
+        safe to run on a background thread."""
+        k = int(k)
+        if not 0 <= k < len(self):
+            raise SequenceError(f"grid index {k} out of range for a sequence of {len(self)}")
+        src = self.sources[k]
+        if isinstance(src, SparseGrid):
+            g, where = src, f"grid {k} ({src.name!r})"
+        else:
+            from ..io.vdb import read_grid
+
+            g, where = read_grid(src, self.grid_name), str(src)
+            if g.components != 3:
+                raise SequenceError(f"{where}: grid {g.name!r} holds {g.value_type}, not a velocity")
+        check_finite(g, where)
+        off = self.offsets[k]
+        if off is None:
+            return g
+        if g.transform != self.transform and not np.any(off):
+            # the header said equal up to a zero offset; keep one exact transform object
+            g = g.replace(transform=self.transform)
+        return reindex(g, off, self.transform)
+
+    def __repr__(self) -> str:
+        where = f" in {self.cache_dir}" if self.cache_dir else ""
+        return (f"MotionSequence({len(self)} grids, t={self.times[0]:.6g}..{self.times[-1]:.6g} s{where}, "
+                f"{self.transform.describe()})")
+
+
+def _relative_name(name) -> str | None:
+    if name is not None and not isinstance(name, str):
+        raise SequenceError(f"camera_relative must be the camera's name (a string) or None, got {name!r}")
+    return name or None
+
+
+def _times(times, n: int) -> np.ndarray:
+    try:
+        t = np.asarray(times, dtype=np.float64).reshape(-1)
+    except (TypeError, ValueError):
+        raise SequenceError(f"times must be numbers, got {times!r}") from None
+    if len(t) != n:
+        raise SequenceError(f"{n} grids but {len(t)} times")
+    return t
+
+
+def _offset_or_resample(canon: Transform, tr: Transform, where: str, resample: bool):
+    if tr == canon:
+        return np.zeros(3, np.int64)
+    try:
+        return canon.index_offset_to(tr)
+    except TransformMismatchError as e:
+        if not resample:
+            raise TransformMismatchError(
+                f"{where}: transform {tr.describe()} does not match the sequence's {canon.describe()} "
+                f"({e}); pass resample=True to resample it") from None
+        warnings.warn(f"{where}: resampling from {tr.describe()} onto {canon.describe()}",
+                      ResampleWarning, stacklevel=4)
+        return None
+
+
+# ----------------------------------------------------------------------------------------
+# trajectories
+# ----------------------------------------------------------------------------------------
+@dataclass(frozen=True, eq=False)
+class Trajectory:
+    """Points carried through a sequence (frozen).
+
+    Attributes
+    ----------
+    times : ndarray of shape (S + 1,), float64
+        Step times in seconds, from ``t0`` to ``t1`` (decreasing when backward).
+    xyz_ws : ndarray of shape (S + 1, N, 3), float64
+        World positions at each time; ``xyz_ws[0]`` is the start.
+    inside : ndarray of shape (S + 1, N), bool
+        Whether each point saw an active voxel there.
+    """
+
+    times: np.ndarray
+    xyz_ws: np.ndarray
+    inside: np.ndarray
+
+    def __post_init__(self) -> None:
+        for k in ("times", "xyz_ws", "inside"):
+            a = np.ascontiguousarray(getattr(self, k))
+            a.setflags(write=False)
+            object.__setattr__(self, k, a)
+
+    @property
+    def final(self) -> np.ndarray:
+        """Positions at the last time, shape (N, 3)."""
+        return self.xyz_ws[-1]
+
+    def at(self, t: float) -> np.ndarray:
+        """Positions at time ``t`` (linear between steps), shape (N, 3)."""
+        ts = self.times
+        fwd = ts[-1] >= ts[0]
+        tt = ts if fwd else ts[::-1]
+        xx = self.xyz_ws if fwd else self.xyz_ws[::-1]
+        if not (tt[0] - 1e-12 <= t <= tt[-1] + 1e-12):
+            raise SequenceError(f"time {t} is outside the trajectory's {tt[0]}..{tt[-1]}")
+        k = int(np.clip(np.searchsorted(tt, t, side="right") - 1, 0, max(len(tt) - 2, 0)))
+        if len(tt) == 1 or tt[k + 1] == tt[k]:
+            return xx[k].copy()
+        a = (t - tt[k]) / (tt[k + 1] - tt[k])
+        return xx[k] + (xx[k + 1] - xx[k]) * a
+
+
+# ----------------------------------------------------------------------------------------
+# advection
+# ----------------------------------------------------------------------------------------
+def step_plan(times: np.ndarray, t0: float, t1: float):
+    """The integration intervals from ``t0`` to ``t1``: a list of ``(a, b, k)`` with
+    each ``[a, b]`` inside substep interval ``[times[k], times[k+1]]``."""
+    ts = times
+    span = ts[-1] - ts[0]
+    tol = 1e-9 * max(span, 1e-300) if len(ts) > 1 else 0.0
+    if not (ts[0] - tol <= min(t0, t1) and max(t0, t1) <= ts[-1] + tol):
+        raise SequenceError(f"times {t0:.9g}..{t1:.9g} s are outside the sequence's "
+                            f"{ts[0]:.9g}..{ts[-1]:.9g} s")
+
+    def snap(t):
+        k = int(np.argmin(np.abs(ts - t)))
+        return ts[k] if abs(ts[k] - t) <= tol else t
+
+    a0, a1 = snap(float(t0)), snap(float(t1))
+    if a0 == a1:
+        return [], a0, a1
+    lo, hi = min(a0, a1), max(a0, a1)
+    inner = [t for t in ts if lo < t < hi]
+    knots = [lo, *inner, hi]
+    if a1 < a0:
+        knots = knots[::-1]
+    plan = []
+    for a, b in zip(knots[:-1], knots[1:]):
+        m = 0.5 * (a + b)
+        k = int(np.clip(np.searchsorted(ts, m, side="right") - 1, 0, len(ts) - 2))
+        plan.append((a, b, k))
+    return plan, a0, a1
+
+
+class _Loader:
+    """Grids of a sequence in their order of use, the next one read ahead on a
+    background thread.  A grid handed out is forgotten by the loader."""
+
+    def __init__(self, seq: MotionSequence, order_of_use: list[int]):
+        self.seq = seq
+        self.order = order_of_use
+        self.pos = {k: n for n, k in enumerate(order_of_use)}
+        self.pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="vdbflow-read")
+        self.futures: dict = {}
+
+    def get(self, k: int) -> SparseGrid:
+        f = self.futures.pop(k, None)
+        if f is None:
+            f = self.pool.submit(self.seq._read, k)
+        n = self.pos.get(k)
+        if n is not None and n + 1 < len(self.order):
+            nxt = self.order[n + 1]
+            if nxt not in self.futures:
+                self.futures[nxt] = self.pool.submit(self.seq._read, nxt)
+        return self.seq._finish(k, f.result())
+
+    def close(self) -> None:
+        self.pool.shutdown(wait=True, cancel_futures=True)
+        self.futures.clear()
+
+
+def advect_sequence(seq: MotionSequence, xyz_ws, t0: float, t1: float, *, order: int = 4,
+                    steps_per_substep: int = 1, time_interpolation: str = "linear",
+                    window: HistoryWindow | None = None, method: str = "active",
+                    progress: bool | None = None, window_from: float | None = None) -> Trajectory:
+    """Carry points through a motion sequence from time ``t0`` to ``t1``.
+
+    Parameters
+    ----------
+    seq : MotionSequence
+    xyz_ws : ndarray of shape (N, 3)
+        World positions at ``t0``.
+    t0, t1 : float
+        Start and end times in seconds, within the sequence; ``t1 < t0``
+        integrates backward in time.
+    order : {1, 2, 3, 4}
+        Euler, RK2, RK3 or RK4 (see :mod:`vdbflow.integrate`).
+    steps_per_substep : int
+        Integration steps per substep interval (>= 1).
+    time_interpolation : {"linear", "hold"}
+        ``"linear"`` blends the two substep grids around each RK stage's time;
+        ``"hold"`` uses the grid at the start of each substep interval (in the
+        direction of integration), like a static field.
+    window : HistoryWindow or None
+        Integrate through the history window ``merge(window, grid_t)`` (merged
+        in the direction of integration, starting at ``t0``) instead of the raw grids.
+    method : {"active", "trilinear"}
+        Sampling method (see :func:`vdbflow.sample`).
+    progress : bool or None
+        Show a tqdm progress bar (None: when stderr is a terminal).
+    window_from : float or None
+        Pre-roll of the history window: the grids from this time up to ``t0``
+        (before ``t0`` in the direction of integration) are merged into the
+        window first, so points start in the wake of motion that happened
+        before ``t0``.  None starts the window at ``t0``.
+
+    Returns
+    -------
+    Trajectory
+        ``S = intervals * steps_per_substep`` steps; ``times`` runs from ``t0`` to ``t1``.
+    """
+    if not isinstance(seq, MotionSequence):
+        raise VdbflowError(f"advect_sequence needs a MotionSequence, got {type(seq).__name__}")
+    order = check_order(order)
+    code = method_code(method)
+    if time_interpolation not in ("linear", "hold"):
+        raise VdbflowError(f"time_interpolation must be 'linear' or 'hold', got {time_interpolation!r}")
+    if isinstance(steps_per_substep, bool) or not isinstance(steps_per_substep, (int, np.integer)) \
+            or steps_per_substep < 1:
+        raise VdbflowError(f"steps_per_substep must be a positive integer, got {steps_per_substep!r}")
+    if window is not None and not isinstance(window, HistoryWindow):
+        raise VdbflowError(f"window must be a HistoryWindow or None, got {type(window).__name__}")
+    try:
+        t0, t1 = float(t0), float(t1)
+    except (TypeError, ValueError):
+        raise VdbflowError(f"t0 and t1 must be numbers, got {t0!r}, {t1!r}") from None
+    if not (np.isfinite(t0) and np.isfinite(t1)):
+        raise VdbflowError(f"t0 and t1 must be finite, got {t0}, {t1}")
+    pts = as_points(xyz_ws)
+    n = len(pts)
+    ts = seq.times
+    if len(ts) < 2:
+        if t0 != t1:
+            raise SequenceError("advecting through time needs a sequence of at least two grids")
+    sps = int(steps_per_substep)
+    plan, a0, a1 = step_plan(ts, t0, t1) if len(ts) >= 2 else ([], t0, t1)
+    S = len(plan) * sps
+    check_allocation((S + 1) * n * 25 + (S + 1) * 8, f"a trajectory of {n} points x {S + 1} steps")
+    times = np.empty(S + 1)
+    traj = np.empty((S + 1, n, 3))
+    inside = np.zeros((S + 1, n), np.bool_)
+    traj[0] = pts
+    tr = seq.transform
+    sp = space(tr.linear)
+    rk = scheme(order, code)
+    anchor_is = np.ascontiguousarray(tr.world_to_index(pts))
+    xyz_is = anchor_is.copy()
+    times[0] = t0
+    if not plan:
+        if n:
+            f = velocity_field(seq.grid(0 if len(ts) == 1 else int(np.argmin(np.abs(ts - t0)))))
+            inside_kernel((f, f), xyz_is, 0.0, code, sp, inside[0])
+        return Trajectory(times=times, xyz_ws=traj, inside=inside)
+
+    backward = a1 < a0
+    hold = -1.0 if time_interpolation == "linear" else (1.0 if backward else 0.0)
+    # grids in the order of use
+    use: list[int] = []
+    for _a, _b, k in plan:
+        pair = (k + 1, k) if backward else (k, k + 1)
+        for g in (pair if hold < 0 else pair[:1]):
+            if g not in use:
+                use.append(g)
+    loader = _Loader(seq, use)
+    fields: dict[int, object] = {}      # grid index -> the SparseGrid sampled (raw or window)
+    state = None
+    show = sys.stderr.isatty() if progress is None else bool(progress)
+    bar = None
+    if show:
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(plan), desc="advect", unit="substep", leave=False)
+
+    def field_of(k: int) -> SparseGrid:
+        nonlocal state
+        if k in fields:
+            return fields[k]
+        g = loader.get(k)
+        if window is not None:
+            state = window.merge(state, g, time=float(ts[k]))
+            g = state.grid
+        fields[k] = g
+        return g
+
+    try:
+        if window is not None and window_from is not None:
+            wf = float(window_from)
+            eps = 1e-9 * max(1.0, abs(t0))
+            if backward:
+                pre = [k for k in range(len(ts)) if t0 + eps < ts[k] <= wf + eps][::-1]
+            else:
+                pre = [k for k in range(len(ts)) if wf - eps <= ts[k] < t0 - eps]
+            for k in pre:
+                if k not in use:
+                    state = window.merge(state, seq.grid(k), time=float(ts[k]))
+        s0 = 0
+        for n_int, (a, b, k) in enumerate(plan):
+            first, second = (k + 1, k) if backward else (k, k + 1)
+            if hold >= 0:  # the grid at the interval's start, as a static field
+                fa = fb = velocity_field(field_of(first))
+            else:          # fa at ts[k], fb at ts[k + 1]
+                g_first = field_of(first)
+                g_second = field_of(second)
+                ga, gb = (g_second, g_first) if backward else (g_first, g_second)
+                if ga.dtype != gb.dtype:
+                    raise SequenceError(f"the sequence mixes {ga.value_type} and {gb.value_type} grids "
+                                        f"(substeps {k} and {k + 1}); export them with one value type")
+                fa, fb = velocity_field(ga), velocity_field(gb)
+                del g_first, g_second, ga, gb
+            h = (b - a) / sps
+            times[s0 + 1:s0 + sps + 1] = a + h * np.arange(1, sps + 1)
+            times[s0 + sps] = b
+            if n:
+                advect_kernel((fa, fb), xyz_is, clock(a, h, sps, ts[k], ts[k + 1], -1.0 if hold < 0 else 0.0),
+                              rk, sp, record(anchor_is, pts, traj, inside, s0))
+                if n_int == len(plan) - 1:  # inside flags at the end time
+                    alpha = 0.0 if hold >= 0 else float(np.clip((b - ts[k]) / (ts[k + 1] - ts[k]), 0.0, 1.0))
+                    inside_kernel((fa, fb), xyz_is, alpha, code, sp, inside[S])
+            s0 += sps
+            # let go of what the next interval does not need before it reads ahead
+            del fa, fb
+            for kk in [x for x in fields if x != second]:
+                del fields[kk]
+            if bar is not None:
+                bar.update(1)
+    finally:
+        loader.close()
+        if bar is not None:
+            bar.close()
+    return Trajectory(times=times, xyz_ws=traj, inside=inside)

@@ -1,0 +1,304 @@
+"""The history window (thesis section 4.3): velocity that outlives the geometry.
+
+This module owns :class:`HistoryWindow` (the settings) and :class:`WindowState`
+(the merged grid after some substeps).  Each substep the window becomes
+``merge(window, grid_t)``: voxels active in the newer grid replace the older
+values, every other voxel keeps the last value it had, so points left behind
+a moving character keep following its past motion (contrails, trails, hair).
+
+* ``max_age`` (substeps) deactivates voxels that have not been refreshed for
+  more than that many merges;
+* ``shift`` moves the remembered voxels before each merge -- a constant offset
+  per merge in index voxels, or a callable giving the world position of a
+  moving reference (a camera) at a time.  Only whole voxels are applied; the
+  fractional remainder is carried to the next merge, so nothing is resampled;
+* ``anchor`` says where remembered velocities live: ``"world"`` (default)
+  keeps them where the geometry left them in the world; ``"frame"`` carries
+  them along with the advection's reference frame (:mod:`vdbflow.frames`) by
+  the frame's translation between merges (whole voxels, with the same carried
+  remainder as ``shift``).  A frame that rotates or scales between merges is
+  refused with a :class:`~vdbflow.frames.FrameError`: re-indexing a sparse
+  grid by a rotation would resample it.
+
+The merge works leaf by leaf on the atlas (a union of sorted leaf keys), so it
+costs time proportional to the active voxels, never to the bounding box.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numba
+import numpy as np
+
+from ..core.arrays import frozen, readonly_view
+from ..core.errors import TransformMismatchError, VdbflowError
+from ..core.grid import SparseGrid, keys_to_leaf, leaf_keys
+from ..core.limits import check_allocation
+
+__all__ = ["HistoryWindow", "WindowState", "ANCHORS"]
+
+ANCHORS = ("world", "frame")
+
+# a frame whose linear part changes by more than this between merges is not a translation
+_TRANSLATION_TOL = 1e-9
+
+
+@dataclass(frozen=True, eq=False)
+class WindowState:
+    """The window after some merges (frozen).
+
+    Attributes
+    ----------
+    grid : SparseGrid
+        The merged velocity grid (leaves only; tiles of the inputs are expanded).
+    ages : ndarray of shape (L, 8, 8, 8), int32
+        Merges since each voxel was last refreshed (0 = active in the latest grid),
+        aligned with ``grid``'s leaves; meaningless where the voxel is inactive.
+    carry : ndarray of shape (3,), float64
+        Fractional shift (index voxels) not applied yet.
+    time : float or None
+        Time of the latest merged grid (``grid.metadata['vdbflow_time']`` or the
+        time passed to :meth:`HistoryWindow.merge`).
+    merges : int
+        Number of grids merged so far.
+    """
+
+    grid: SparseGrid
+    ages: np.ndarray
+    carry: np.ndarray
+    time: float | None
+    merges: int
+
+
+def _as_offset(v, what: str) -> np.ndarray:
+    a = np.asarray(v, dtype=np.float64)
+    if a.shape != (3,) or not np.all(np.isfinite(a)):
+        raise VdbflowError(f"{what} must be three finite numbers, got {v!r}")
+    return a
+
+
+@dataclass(frozen=True)
+class HistoryWindow:
+    """Settings of the history window.
+
+    Parameters
+    ----------
+    max_age : int or None
+        Deactivate voxels not refreshed for more than this many substeps
+        (None keeps them forever).
+    shift : None, array-like of shape (3,), or callable
+        ``(3,)``: a constant offset in index voxels applied to the remembered
+        voxels at every merge (fractional parts are accumulated).  A callable
+        ``shift(time) -> (3,)`` gives the world position of a moving reference
+        (e.g. the camera); the window moves by its change between merges.
+    anchor : {"world", "frame"}
+        ``"world"``: remembered velocities stay where the geometry left them.
+        ``"frame"``: they move with the reference frame passed to :meth:`merge`
+        (``frame=``; translating frames only).  Added to ``shift``.
+    """
+
+    max_age: int | None = None
+    shift: object = None
+    anchor: str = "world"
+
+    def __post_init__(self) -> None:
+        if self.anchor not in ANCHORS:
+            raise VdbflowError(f"history-window anchor must be one of {ANCHORS}, got {self.anchor!r}")
+        if self.max_age is not None:
+            ok = isinstance(self.max_age, (int, np.integer, float, np.floating)) and not isinstance(self.max_age, bool)
+            if not ok or not np.isfinite(self.max_age) or self.max_age < 0 or int(self.max_age) != self.max_age:
+                raise VdbflowError(f"max_age must be a whole number of substeps >= 0 (or None), got {self.max_age!r}")
+            object.__setattr__(self, "max_age", int(self.max_age))
+        if self.shift is not None and not callable(self.shift):
+            object.__setattr__(self, "shift", tuple(_as_offset(self.shift, "shift")))
+
+    # -- the step ------------------------------------------------------------------------
+    def start(self, grid: SparseGrid, *, time: float | None = None) -> WindowState:
+        """The window holding just ``grid``."""
+        return self.merge(None, grid, time=time)
+
+    def merge(self, window: WindowState | None, grid: SparseGrid, *, time: float | None = None,
+              frame=None) -> WindowState:
+        """``merge(window, grid)``: the newer grid's active voxels replace, the others age.
+
+        Parameters
+        ----------
+        window : WindowState or None
+            The window so far (None starts a new one from ``grid``).
+        grid : SparseGrid
+            The next substep's velocity grid, on the window's transform.
+        time : float, optional
+            The grid's time in seconds (default: its ``vdbflow_time`` metadata);
+            needed only by a callable ``shift`` and by ``anchor="frame"``.
+        frame : vdbflow.frames.Frame or None
+            The reference frame of ``anchor="frame"`` (None: the world, which does not move).
+
+        Returns
+        -------
+        WindowState
+        """
+        if not isinstance(grid, SparseGrid):
+            raise VdbflowError(f"merge needs a vdbflow.SparseGrid, got {type(grid).__name__}")
+        if time is None and "vdbflow_time" in grid.metadata:
+            time = float(grid.metadata["vdbflow_time"])
+        grid = grid.expand_tiles()
+        if window is None:
+            ages = np.zeros(grid.leaf_masks.shape, np.int32)
+            return WindowState(grid=grid, ages=frozen(ages), carry=frozen(np.zeros(3)), time=time, merges=1)
+        old = window.grid
+        if old.transform != grid.transform:
+            raise TransformMismatchError(
+                f"history window: grid {grid.name!r} has transform {grid.transform.describe()}, "
+                f"the window {old.transform.describe()}")
+        if old.value_type != grid.value_type:
+            raise VdbflowError(f"history window: grid {grid.name!r} holds {grid.value_type}, "
+                               f"the window {old.value_type}")
+        # 1. move the remembered voxels
+        d = self._shift_voxels(window, grid, time) + self._frame_voxels(window, grid, time, frame)
+        total = window.carry + d
+        whole = np.rint(total).astype(np.int64)
+        carry = total - whole
+        o_org, o_val, o_msk, o_age = old.leaf_origins, old.leaf_values, old.leaf_masks, window.ages
+        if np.any(whole):
+            o_org, o_val, o_msk, o_age = _translate(old, window.ages, whole)
+        # 2. union of leaves
+        bg = grid.background
+        ka = leaf_keys(o_org.astype(np.int64) >> 3)
+        kb = leaf_keys(grid.leaf_origins.astype(np.int64) >> 3)
+        keys = np.union1d(ka, kb)
+        U = len(keys)
+        check_allocation(U * 512 * (grid.dtype.itemsize * grid.components + 5), "the history window")
+        ia = np.searchsorted(keys, ka)
+        ib = np.searchsorted(keys, kb)
+        vshape = o_val.shape[4:]
+        C = grid.components
+        vals = np.empty((U, 8, 8, 8, *vshape), grid.dtype)
+        msk = np.empty((U, 8, 8, 8), np.bool_)
+        age = np.empty((U, 8, 8, 8), np.int32)
+        # 3. one pass over the union: the newer grid's active voxels replace, the window's
+        #    others age by one (and go when older than max_age), inactive voxels keep a
+        #    stored value (the newer grid's where it has the leaf)
+        _merge_kernel(readonly_view(o_val, -1, C), readonly_view(o_msk, -1), readonly_view(o_age, -1), readonly_view(ia, -1),
+                      readonly_view(grid.leaf_values, -1, C), readonly_view(grid.leaf_masks, -1), readonly_view(ib, -1),
+                      readonly_view(bg, C), -1 if self.max_age is None else int(self.max_age),
+                      vals.reshape(-1, C), msk.reshape(-1), age.reshape(-1))
+        keep = msk.reshape(U, -1).any(axis=1)
+        if not keep.all():
+            keys, vals, msk, age = keys[keep], vals[keep], msk[keep], age[keep]
+        origins = (keys_to_leaf(keys) << 3).astype(np.int32)
+        merged = SparseGrid(name=grid.name, transform=grid.transform, value_type=grid.value_type,
+                            leaf_origins=origins, leaf_values=vals, leaf_masks=msk, background=bg,
+                            grid_class=grid.grid_class, vector_type=grid.vector_type,
+                            metadata=grid.metadata)
+        return WindowState(grid=merged, ages=frozen(age), carry=frozen(carry), time=time,
+                           merges=window.merges + 1)
+
+    def _shift_voxels(self, window: WindowState, grid: SparseGrid, time) -> np.ndarray:
+        if self.shift is None:
+            return np.zeros(3)
+        if not callable(self.shift):
+            return np.asarray(self.shift, np.float64)
+        if time is None or window.time is None:
+            raise VdbflowError("a callable history-window shift needs the grids' times "
+                               "(vdbflow_time metadata or merge(..., time=))")
+        a = _as_offset(self.shift(window.time), "shift(time)")
+        b = _as_offset(self.shift(time), "shift(time)")
+        return grid.transform.vector_to_index(b - a)
+
+    def _frame_voxels(self, window: WindowState, grid: SparseGrid, time, frame) -> np.ndarray:
+        if self.anchor != "frame" or frame is None:
+            return np.zeros(3)
+        from .frames import FrameError
+
+        if time is None or window.time is None:
+            raise FrameError("a history window anchored in the frame needs the grids' times "
+                             "(vdbflow_time metadata or merge(..., time=))")
+        m = frame.motion(window.time, time)
+        if np.abs(m[:3, :3] - np.eye(3)).max() > _TRANSLATION_TOL:
+            raise FrameError(f"history window anchored in frame {frame.name!r}: the frame rotates or scales "
+                             f"between t={window.time:.9g} and {time:.9g} s; anchor='frame' supports "
+                             "translating frames only (use anchor='world')")
+        return grid.transform.vector_to_index(m[:3, 3])
+
+
+@numba.njit(cache=True)
+def _merge_kernel(o_val, o_msk, o_age, ia, n_val, n_msk, ib, bg, max_age, out_val, out_msk, out_age):
+    U = out_msk.shape[0] // 512
+    C = out_val.shape[1]
+    src_old = np.full(U, -1, np.int64)
+    src_new = np.full(U, -1, np.int64)
+    for r in range(ia.shape[0]):
+        src_old[ia[r]] = r
+    for r in range(ib.shape[0]):
+        src_new[ib[r]] = r
+    for u in range(U):
+        a = src_old[u]
+        b = src_new[u]
+        for v in range(512):
+            o = u * 512 + v
+            if b >= 0 and n_msk[b * 512 + v]:
+                for c in range(C):
+                    out_val[o, c] = n_val[b * 512 + v, c]
+                out_msk[o] = True
+                out_age[o] = 0
+                continue
+            if a >= 0 and o_msk[a * 512 + v]:
+                g = o_age[a * 512 + v] + 1
+                if max_age < 0 or g <= max_age:
+                    for c in range(C):
+                        out_val[o, c] = o_val[a * 512 + v, c]
+                    out_msk[o] = True
+                    out_age[o] = g
+                    continue
+                for c in range(C):  # too old: forgotten
+                    out_val[o, c] = bg[c]
+            elif b >= 0:
+                for c in range(C):
+                    out_val[o, c] = n_val[b * 512 + v, c]
+            elif a >= 0:
+                for c in range(C):
+                    out_val[o, c] = o_val[a * 512 + v, c]
+            else:
+                for c in range(C):
+                    out_val[o, c] = bg[c]
+            out_msk[o] = False
+            out_age[o] = 0
+
+
+def _translate(grid: SparseGrid, ages: np.ndarray, d: np.ndarray):
+    """The leaves of ``grid`` (and their ages) moved by whole voxels ``d``.
+
+    A multiple of 8 moves the origins only.  Otherwise each leaf splits into at
+    most eight blocks that land in neighbouring destination leaves; the blocks
+    are copied as slices for all leaves at once (cost proportional to the leaves).
+    """
+    d = np.asarray(d, np.int64)
+    org = grid.leaf_origins.astype(np.int64)
+    if not np.any(d & 7):
+        return (org + d).astype(np.int32), grid.leaf_values, grid.leaf_masks, ages
+    s = d & 7                      # within-leaf part of the shift, 0..7 per axis
+    base = (org + d - s) >> 3      # destination leaf of each leaf's voxel (0, 0, 0)
+    parts = [(0,) if s[ax] == 0 else (0, 1) for ax in range(3)]
+    combos = [(a, b, c) for a in parts[0] for b in parts[1] for c in parts[2]]
+    dest_keys = [leaf_keys(base + np.array(cmb)) for cmb in combos]
+    keys = np.unique(np.concatenate(dest_keys))
+    n = len(keys)
+    check_allocation(n * 512 * (grid.dtype.itemsize * grid.components + 5), "shifting the history window")
+    vals = np.empty((n, 8, 8, 8, *grid.leaf_values.shape[4:]), grid.dtype)
+    vals[...] = grid.background
+    msk = np.zeros((n, 8, 8, 8), np.bool_)
+    age = np.zeros((n, 8, 8, 8), np.int32)
+
+    def span(ax, part):
+        # source and destination index ranges along one axis for block ``part``
+        k = int(s[ax])
+        return (slice(0, 8 - k), slice(k, 8)) if part == 0 else (slice(8 - k, 8), slice(0, k))
+
+    for cmb, dk in zip(combos, dest_keys):
+        rows = np.searchsorted(keys, dk)
+        (sx, dx), (sy, dy), (sz, dz) = (span(ax, cmb[ax]) for ax in range(3))
+        vals[rows, dx, dy, dz] = grid.leaf_values[:, sx, sy, sz]
+        msk[rows, dx, dy, dz] = grid.leaf_masks[:, sx, sy, sz]
+        age[rows, dx, dy, dz] = ages[:, sx, sy, sz]
+    return (keys_to_leaf(keys) << 3).astype(np.int32), vals, msk, age

@@ -1,0 +1,361 @@
+"""Key frames in: SVG drawings and the JSON stroke format, as :class:`Stroke2D` lists.
+
+This module owns reading a key-frame drawing into pixel-space NURBS strokes.
+
+**SVG** is parsed by ``svgelements`` (transforms, units, viewBox, arcs and the
+CSS cascade are its job).  Every ``path``, ``polyline``, ``polygon``, ``line``,
+``circle``, ``ellipse`` and ``rect`` becomes one stroke per subpath, in document
+order: lines and quadratic/cubic Béziers are converted exactly to degree-3
+NURBS pieces, arcs (and so circles, ellipses and rounded corners) to exact
+rational pieces.  Coordinates are the SVG viewport's pixels (the viewBox is
+mapped onto ``width`` x ``height``).  Style: ``stroke`` colour, ``stroke-width``
+(scaled by the element's transform), ``opacity`` x ``stroke-opacity``,
+``fill`` / ``fill-opacity`` (SVG's default fill is black; only closed subpaths
+are filled).  The element ``id`` names the stroke (``id``, ``id.1``, ``id.2``
+for further subpaths; ``stroke-N`` when there is no id).  ``data-depth`` gives
+an explicit depth (world units along the camera axis) for the element,
+``data-depth-hint`` a rough depth that picks which part of the motion field
+along each ray the element is lifted onto, and
+``data-frame`` on the root ``<svg>`` the key frame's frame number.
+
+**JSON** (schema ``vdbflow.strokes``, version 1) is documented in
+``docs/strokes.md`` and written by :func:`write_strokes_json`.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..core.deps import require
+from ..core.errors import StrokeError
+from ..core.strokes import (
+    Stroke2D,
+    StrokeStyle,
+    arc_pieces,
+    bezier_nurbs,
+    cubic_piece,
+    line_piece,
+    quadratic_piece,
+)
+
+__all__ = ["KeyFrame", "load_keyframe", "read_keyframe", "read_svg", "read_strokes_json",
+           "write_strokes_json", "JSON_SCHEMA", "JSON_VERSION"]
+
+JSON_SCHEMA = "vdbflow.strokes"
+JSON_VERSION = 1
+MAX_FILE_BYTES = 64 << 20
+
+
+@dataclass(frozen=True)
+class KeyFrame:
+    """A key-frame drawing: its strokes, canvas size and frame number.
+
+    Attributes
+    ----------
+    strokes : tuple of Stroke2D
+    width, height : float
+        Canvas size in pixels.
+    frame : float or None
+        The frame the drawing was made on (``data-frame`` / JSON ``frame``).
+    path : str
+        The file it came from.
+    """
+
+    strokes: tuple
+    width: float
+    height: float
+    frame: float | None = None
+    path: str = ""
+
+
+def load_keyframe(path) -> list[Stroke2D]:
+    """Strokes of a key-frame file (``.svg`` or ``.json``), in drawing order.
+
+    Kept for compatibility (deprecated): it is ``list(read_keyframe(path).strokes)``; use
+    :func:`read_keyframe`, which also gives the canvas size and frame of the drawing.
+    """
+    return list(read_keyframe(path).strokes)
+
+
+def read_keyframe(path) -> KeyFrame:
+    """Read a key-frame file (``.svg`` or ``.json``, by suffix)."""
+    p = os.fspath(path)
+    ext = os.path.splitext(p)[1].lower()
+    if ext == ".svg":
+        return read_svg(p)
+    if ext == ".json":
+        return read_strokes_json(p)
+    raise StrokeError(f"{p}: unknown key-frame format {ext!r} (expected .svg or .json)")
+
+
+def _check_file(p: str) -> None:
+    if not os.path.isfile(p):
+        raise StrokeError(f"{p}: no such key-frame file")
+    if os.path.getsize(p) > MAX_FILE_BYTES:
+        raise StrokeError(f"{p}: larger than {MAX_FILE_BYTES >> 20} MiB, not a key-frame drawing")
+
+
+# -- SVG ------------------------------------------------------------------------------------
+
+def _svg_color(c):
+    """(rgb 0..1, alpha 0..1) of an svgelements Color, or None for 'none'."""
+    if c is None or c.value is None:
+        return None
+    return (c.red / 255.0, c.green / 255.0, c.blue / 255.0), c.alpha / 255.0
+
+
+def _label(el) -> str:
+    return repr(el.id) if getattr(el, "id", None) else f"<{type(el).__name__.lower()}>"
+
+
+def _float_attr(el, key, p, default=None):
+    v = el.values.get(key)
+    if v is None:
+        return default
+    try:
+        x = float(str(v).strip().rstrip("%")) / (100.0 if str(v).strip().endswith("%") else 1.0)
+    except ValueError:
+        raise StrokeError(f"{p}: element {_label(el)}: {key}={v!r} is not a number") from None
+    if not math.isfinite(x):
+        raise StrokeError(f"{p}: element {_label(el)}: {key}={v!r} is not finite")
+    return x
+
+
+def _pt(q) -> np.ndarray:
+    return np.array([float(q.x), float(q.y)])
+
+
+def _subpaths(path, p, name):
+    """Yield (pieces, closed) for every subpath of an svgelements Path."""
+    from svgelements import Arc, Close, CubicBezier, Line, Move, QuadraticBezier
+
+    pieces, closed, start = [], False, None
+    for seg in path.segments():
+        if isinstance(seg, Move):
+            if pieces:
+                yield pieces, closed
+            pieces, closed, start = [], False, _pt(seg.end)
+            continue
+        a = _pt(seg.start) if seg.start is not None else start
+        if a is None or seg.end is None:  # a segment before any moveto
+            continue
+        b = _pt(seg.end)
+        if isinstance(seg, Close):
+            if np.abs(a - b).max() > 1e-9 * max(1.0, np.abs(a).max()):
+                pieces.append(line_piece(a, b))
+            closed = True
+            if pieces:
+                yield pieces, closed
+            pieces, closed = [], False
+            continue
+        if isinstance(seg, Line):
+            if np.abs(a - b).max() > 0:
+                pieces.append(line_piece(a, b))
+        elif isinstance(seg, QuadraticBezier):
+            pieces.append(quadratic_piece(a, _pt(seg.control), b))
+        elif isinstance(seg, CubicBezier):
+            pieces.append(cubic_piece(a, _pt(seg.control1), _pt(seg.control2), b))
+        elif isinstance(seg, Arc):
+            if seg.sweep is None or abs(seg.sweep) < 1e-12 or seg.center is None:
+                pieces.append(line_piece(a, b))
+                continue
+            c = _pt(seg.center)
+            arc = arc_pieces(c, _pt(seg.prx) - c, _pt(seg.pry) - c, float(seg.get_start_t()), float(seg.sweep))
+            scale = max(1.0, float(np.abs(_pt(seg.prx) - c).max()), float(np.abs(_pt(seg.pry) - c).max()))
+            if max(np.abs(arc[0][0, :2] - a).max(), np.abs(arc[-1][3, :2] - b).max()) > 1e-6 * scale:
+                raise StrokeError(f"{p}: element {name!r}: an arc's end points do not lie on its ellipse")
+            # snap the computed ends onto the segment's own end points (rounding only)
+            arc[0][0, :2], arc[-1][3, :2] = a, b
+            pieces.extend(arc)
+        else:  # pragma: no cover - svgelements has no other segment kinds
+            raise StrokeError(f"{p}: element {name!r}: unsupported segment {type(seg).__name__}")
+        if pieces:
+            start = b
+    if pieces:
+        yield pieces, closed
+
+
+def read_svg(path) -> KeyFrame:
+    """Read an SVG drawing; see the module docstring for what is kept."""
+    p = os.fspath(path)
+    _check_file(p)
+    svgelements = require("svgelements", "reading SVG")
+    SVG, Path, Shape = svgelements.SVG, svgelements.Path, svgelements.Shape
+    try:
+        svg = SVG.parse(p, reify=True)
+    except Exception as exc:  # svgelements raises ElementTree.ParseError, ValueError, ...
+        raise StrokeError(f"{p}: not a readable SVG file ({type(exc).__name__}: {exc})") from None
+    try:
+        width, height = float(svg.width), float(svg.height)
+    except (TypeError, ValueError):
+        raise StrokeError(f"{p}: the <svg> element has no usable width/height") from None
+    if not (width > 0 and height > 0 and math.isfinite(width) and math.isfinite(height)):
+        raise StrokeError(f"{p}: the <svg> element has no usable width/height ({width} x {height})")
+    frame = _float_attr(svg, "data-frame", p)
+    canvas = (width, height)
+    strokes: list[Stroke2D] = []
+    used: set[str] = set()
+    try:
+        elements = list(svg.elements())
+    except Exception as exc:
+        raise StrokeError(f"{p}: cannot read the SVG elements ({type(exc).__name__}: {exc})") from None
+    for el in elements:
+        if not isinstance(el, Shape):
+            continue
+        if el.values.get("visibility") == "hidden" or el.values.get("display") == "none":
+            continue
+        base = el.id or f"stroke-{len(strokes)}"
+        try:
+            path = Path(el)
+        except Exception as exc:
+            raise StrokeError(f"{p}: element {base!r} has bad geometry ({type(exc).__name__}: {exc})") from None
+        opacity = _float_attr(el, "opacity", p, 1.0)
+        sc = _svg_color(el.stroke)
+        fc = _svg_color(el.fill)
+        # a paint server (gradient, pattern) is not drawn: treat it as no paint
+        if str(el.values.get("stroke", "")).strip().startswith("url("):
+            sc = None
+        if str(el.values.get("fill", "")).strip().startswith("url("):
+            fc = None
+        # the 8-bit alpha of a parsed colour loses precision: prefer the attributes
+        if sc and el.values.get("stroke-opacity") is not None:
+            sc = sc[0], _float_attr(el, "stroke-opacity", p)
+        if fc and el.values.get("fill-opacity") is not None:
+            fc = fc[0], _float_attr(el, "fill-opacity", p)
+        sw = el.stroke_width if el.stroke_width is not None else 1.0
+        try:
+            sw = float(sw)
+        except (TypeError, ValueError):
+            raise StrokeError(f"{p}: element {base!r}: stroke-width {sw!r} is not a number") from None
+        style_kw = dict(
+            color=sc[0] if sc else (0.0, 0.0, 0.0),
+            opacity=min(1.0, max(0.0, (sc[1] if sc else 0.0) * opacity)),
+            width=sw if sc else 0.0,
+            fill=fc[0] if fc else None,
+            fill_opacity=min(1.0, max(0.0, (fc[1] if fc else 1.0) * opacity)),
+            canvas_width=width,
+        )
+        depth = _float_attr(el, "data-depth", p)
+        if depth is not None and depth <= 0:
+            raise StrokeError(f"{p}: element {base!r}: data-depth must be positive, got {depth}")
+        hint = _float_attr(el, "data-depth-hint", p)
+        if hint is not None and hint <= 0:
+            raise StrokeError(f"{p}: element {base!r}: data-depth-hint must be positive, got {hint}")
+        try:
+            subs = list(_subpaths(path, p, base))
+        except StrokeError as exc:
+            raise StrokeError(f"{p}: element {base!r}: {exc}") from None
+        for n, (pieces, closed) in enumerate(subs):
+            name = base if n == 0 else f"{base}.{n}"
+            while name in used:
+                name += "_"
+            used.add(name)
+            pts, w, knots = bezier_nurbs(pieces, tol=1e-6)
+            st = StrokeStyle(**{**style_kw, "fill": style_kw["fill"] if closed else None})
+            strokes.append(Stroke2D(pts, weights=w, degree=3, knots=knots, closed=closed, style=st,
+                                    name=name, depth=depth, canvas=canvas, depth_hint=hint))
+    if not strokes:
+        raise StrokeError(f"{p}: the drawing has no strokes (path, line, polyline, polygon, circle, "
+                          "ellipse or rect elements)")
+    return KeyFrame(tuple(strokes), width, height, frame, p)
+
+
+# -- JSON -----------------------------------------------------------------------------------
+
+def _stroke_to_json(s) -> dict:
+    d = {
+        "name": s.name,
+        "degree": s.degree,
+        "points": s.points.tolist(),
+        "weights": s.weights.tolist(),
+        "knots": s.knots.tolist(),
+        "closed": s.closed,
+        "style": s.style.to_dict(),
+    }
+    if getattr(s, "depth", None) is not None:
+        d["depth"] = s.depth
+    if getattr(s, "depth_hint", None) is not None:
+        d["depth_hint"] = s.depth_hint
+    return d
+
+
+def write_strokes_json(path, strokes, *, width: float, height: float, frame: float | None = None) -> None:
+    """Write 2D strokes in the ``vdbflow.strokes`` JSON format (temporary name, then rename)."""
+    p = os.fspath(path)
+    doc = {"schema": JSON_SCHEMA, "version": JSON_VERSION, "width": float(width), "height": float(height),
+           "frame": frame, "strokes": [_stroke_to_json(s) for s in strokes]}
+    tmp = p + ".tmp"
+    with open(tmp, "w", encoding="utf-8") as f:
+        json.dump(doc, f, indent=1)
+    os.replace(tmp, p)
+
+
+def read_strokes_json(path) -> KeyFrame:
+    """Read a ``vdbflow.strokes`` JSON file (see ``docs/strokes.md``)."""
+    p = os.fspath(path)
+    _check_file(p)
+    try:
+        with open(p, "rb") as f:
+            doc = json.loads(f.read().decode("utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise StrokeError(f"{p}: not valid JSON ({exc})") from None
+    if not isinstance(doc, dict) or doc.get("schema") != JSON_SCHEMA:
+        raise StrokeError(f"{p}: not a {JSON_SCHEMA!r} file (schema {doc.get('schema') if isinstance(doc, dict) else None!r})")
+    version = doc.get("version")
+    if not isinstance(version, int) or isinstance(version, bool) or version < 1:
+        raise StrokeError(f"{p}: bad version {version!r}")
+    if version > JSON_VERSION:
+        raise StrokeError(f"{p}: version {version} is newer than this vdbflow reads ({JSON_VERSION})")
+    try:
+        width, height = float(doc["width"]), float(doc["height"])
+    except (KeyError, TypeError, ValueError):
+        raise StrokeError(f"{p}: needs numeric 'width' and 'height'") from None
+    if not (width > 0 and height > 0 and math.isfinite(width) and math.isfinite(height)):
+        raise StrokeError(f"{p}: 'width' and 'height' must be positive")
+    frame = doc.get("frame")
+    if frame is not None and (isinstance(frame, bool) or not isinstance(frame, (int, float))):
+        raise StrokeError(f"{p}: 'frame' must be a number or null")
+    items = doc.get("strokes")
+    if not isinstance(items, list) or not items:
+        raise StrokeError(f"{p}: 'strokes' must be a non-empty list")
+    known = {"name", "degree", "points", "weights", "knots", "closed", "style", "depth", "depth_hint"}
+    strokes = []
+    for i, s in enumerate(items):
+        where = f"{p}: stroke {i}"
+        if not isinstance(s, dict):
+            raise StrokeError(f"{where}: must be an object")
+        extra = set(s) - known
+        if extra:
+            raise StrokeError(f"{where}: unknown keys {sorted(extra)}")
+        if "points" not in s:
+            raise StrokeError(f"{where}: has no 'points'")
+        try:
+            pts = np.asarray(s["points"], dtype=np.float64)
+            w = None if s.get("weights") is None else np.asarray(s["weights"], dtype=np.float64)
+            kn = None if s.get("knots") is None else np.asarray(s["knots"], dtype=np.float64)
+        except (TypeError, ValueError):
+            raise StrokeError(f"{where}: points, weights and knots must be numbers") from None
+        name = s.get("name", f"stroke-{i}")
+        if not isinstance(name, str):
+            raise StrokeError(f"{where}: 'name' must be a string")
+        degree = s.get("degree", 3)
+        closed = s.get("closed", False)
+        if not isinstance(closed, bool):
+            raise StrokeError(f"{where}: 'closed' must be true or false")
+        try:
+            style = StrokeStyle.from_dict(s.get("style", {}) or {})
+            if style.canvas_width is None:
+                style = StrokeStyle(**{**style.to_dict(), "canvas_width": width})
+            strokes.append(Stroke2D(pts, weights=w, degree=degree, knots=kn, closed=closed, style=style,
+                                    name=name, depth=s.get("depth"), canvas=(width, height),
+                                    depth_hint=s.get("depth_hint")))
+        except StrokeError as exc:
+            raise StrokeError(f"{where} ({name!r}): {exc}") from None
+        except (TypeError, ValueError) as exc:
+            raise StrokeError(f"{where} ({name!r}): {exc}") from None
+    return KeyFrame(tuple(strokes), width, height, None if frame is None else float(frame), p)
