@@ -4,7 +4,7 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 OUT ?= demo_out
 
-.PHONY: setup demo test test-slow test-numpy2 test-wheel lint bench clean
+.PHONY: setup demo test test-slow test-numpy2 test-wheel lint format bench clean
 
 setup:
 	@tools/bootstrap.sh
@@ -19,6 +19,10 @@ test: setup
 lint: setup
 	$(VENV)/bin/lint-imports --config .importlinter
 	$(VENV)/bin/ruff check .
+
+# Reformat the tree with ruff (one separate commit; see docs/architecture.md).
+format: setup
+	$(VENV)/bin/ruff format .
 
 test-slow: setup
 	$(PY) -m pytest -m slow
