@@ -1,1 +1,0 @@
-"""USD adapters (import ``pxr``): cameras, the motion manifest, stroke curves, mesh stages."""

@@ -1,4 +1,0 @@
-"""Strokes to pictures: depth lifting, the display list and raster, SVG, previews.
-
-Builds on :mod:`vdbflow.io` and :mod:`vdbflow.core`.
-"""
