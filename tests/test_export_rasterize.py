@@ -153,6 +153,33 @@ def test_interior_fill_is_exact_for_rigid_rotation():
     assert find_voxel(t, (0, 0, 7)) < nb
 
 
+@pytest.mark.parametrize("moving", ["rigid", "deforming"])
+def test_linear_extension_holds_the_surface_motion_at_every_voxel_centre(moving):
+    # a closed octahedron; rigid motion is affine in space, so with extension="linear" every band
+    # voxel (faces, edges and vertices alike) holds the rigid velocity of its own centre, while
+    # "nearest" holds that of its closest surface point
+    pts = np.array([[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]], float) * 6 + 0.3
+    tris = np.array([[0, 2, 4], [2, 1, 4], [1, 3, 4], [3, 0, 4], [2, 0, 5], [1, 2, 5], [3, 1, 5], [0, 3, 5]])
+    omega, c0 = np.array([0.3, -0.7, 0.5]), np.array([1.0, 2.0, -0.5])
+    vel = np.cross(omega, pts) + c0
+    if moving == "deforming":  # a uniform stretch along x on top: affine too, but not skew
+        vel = vel + pts * np.array([0.2, 0.0, 0.0])
+    got = {}
+    for ext in ("nearest", "linear"):
+        t = VoxelTable()
+        rasterize_band(t, pts, vel, tris, band=2.0, extension=ext)
+        c = t.coords().astype(float)
+        exact = np.cross(omega, c) + c0 + (c * np.array([0.2, 0.0, 0.0]) if moving == "deforming" else 0)
+        got[ext] = np.abs(t.vectors() - exact).max()
+    assert got["nearest"] > 0.5
+    if moving == "rigid":
+        assert got["linear"] < 1e-5
+    else:  # the normal derivative is taken as a rigid one's: off by the stretch's normal part only
+        assert got["linear"] < 0.5 * got["nearest"]
+    with pytest.raises(ValueError, match="extension"):
+        rasterize_band(VoxelTable(), pts, vel, tris, extension="cubic")
+
+
 def test_interior_adds_exactly_the_core_beyond_the_band():
     pts, tris = _cube((-3.5, -3.5, -3.5), (3.5, 3.5, 3.5))
     vel = np.zeros_like(pts)

@@ -70,6 +70,11 @@ def test_changed_settings_redo_every_file(tmp_path):
     assert s.written == s.files and s.kept == 0
     s = export_motion(_motion(v=(0, 0, 12.0)), out, voxel_size=0.5, substeps=2, band=3.0, progress=False)
     assert s.written == s.files
+    s = export_motion(_motion(v=(0, 0, 12.0)), out, voxel_size=0.5, substeps=2, band=3.0, progress=False,
+                      extension="linear")
+    assert s.written == s.files
+    with pytest.raises(ExportError, match="extension must be one of nearest, linear"):
+        export_motion(_motion(), out, voxel_size=0.5, substeps=2, progress=False, extension="cubic")
 
 
 def test_farm_pieces_equal_one_run_and_merge_manifests(tmp_path):

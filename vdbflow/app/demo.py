@@ -56,6 +56,9 @@ class DemoSettings:
     preroll: int = 12
     substeps: int = 10  # scenes.DEMO_SUBSTEPS
     voxel_size: float = 0.5  # scenes.DEMO_VOXEL_SIZE
+    #: what a band voxel holds (export_motion's ``extension``): "linear", the surface's local
+    #: affine motion, keeps Table 7.1 at the demo's voxel size near the finer cache's figure
+    extension: str = "linear"
     width: int = 960
     height: int = 540
     accuracy_substeps: int = 1250
@@ -268,7 +271,8 @@ def _run_demo(out, *, settings, keyframe, quiet, verbose, client) -> dict:
 
     with log.stage("export") as rec:
         summ = distributed.export_stage(scene, cache, voxel_size=st.voxel_size, substeps=st.substeps,
-                                        frames=(first - st.preroll, last), progress=progress, client=client)
+                                        frames=(first - st.preroll, last), progress=progress, client=client,
+                                        extension=st.extension)
         rec.note = f"{summ.written} written, {summ.kept} kept"
         say(summ.format(), detail=True)
         say(f"export    {summ.files} substep grids in {cache} ({rec.note})")
@@ -401,7 +405,8 @@ def _accuracy_stage(out: Path, scene: Path, cache: Path, st: DemoSettings, *, fi
     if st.accuracy_voxel_size is not None and st.accuracy_voxel_size != st.voxel_size:
         acc_last = min(last, first + int(math.ceil(st.accuracy_substeps / st.substeps)))
         fine = export_stage(scene, out / "cache_accuracy", voxel_size=st.accuracy_voxel_size,
-                            substeps=st.substeps, frames=(first - st.preroll, acc_last), progress=progress)
+                            substeps=st.substeps, frames=(first - st.preroll, acc_last), progress=progress,
+                            extension=st.extension)
         acc = accuracy_test(fine.cache_dir, substeps=st.accuracy_substeps, start_frame=first, shot=st.shot)
         acc["voxel_size"] = st.accuracy_voxel_size
         rec.note = f"fine cache {fine.written} written, {fine.kept} kept"

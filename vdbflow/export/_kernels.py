@@ -208,6 +208,14 @@ def _put(slot_keys, slot_idx, bits, keys, values, dist2, gen, n, capacity, key, 
 
 
 @numba.njit(cache=True, inline="always")
+def _vat(vel, grad, pts, ia, x, y, z, c):
+    """Component ``c`` of vertex ``ia``'s first-order velocity at index position (x, y, z):
+    ``vel[ia] + grad[ia] @ ((x, y, z) - pts[ia])``."""
+    return (vel[ia, c] + grad[ia, c, 0] * (x - pts[ia, 0]) + grad[ia, c, 1] * (y - pts[ia, 1])
+            + grad[ia, c, 2] * (z - pts[ia, 2]))
+
+
+@numba.njit(cache=True, inline="always")
 def _clip(lo, hi, a, b):
     """Intersect [lo, hi] with {s : a + b s >= 0}."""
     if b > 1e-14:
@@ -220,7 +228,7 @@ def _clip(lo, hi, a, b):
 
 
 @numba.njit(cache=True)
-def _band_features_kernel(pts, vel, tris, edges, opp, verts, nbr_ptr, nbr, band, slot_keys, slot_idx, bits,
+def _band_features_kernel(pts, vel, grad, tris, edges, opp, verts, nbr_ptr, nbr, band, slot_keys, slot_idx, bits,
                           keys, values, dist2, gen, n, capacity):
     """Band voxels of a mesh as the union of its features (nearest wins).
 
@@ -241,6 +249,7 @@ def _band_features_kernel(pts, vel, tris, edges, opp, verts, nbr_ptr, nbr, band,
     b = band
     b2 = band * band * (1.0 + 1e-10)
     # -- faces --------------------------------------------------------------------------
+    lin = grad.shape[0] > 0
     for t in range(tris.shape[0]):
         ia, ib, ic = tris[t, 0], tris[t, 1], tris[t, 2]
         ax, ay, az = pts[ia, 0], pts[ia, 1], pts[ia, 2]
@@ -299,10 +308,19 @@ def _band_features_kernel(pts, vel, tris, edges, opp, verts, nbr_ptr, nbr, band,
                     d2 = dp * dp
                     if d2 > b2:
                         continue
-                    n = _put(slot_keys, slot_idx, bits, keys, values, dist2, gen, n, capacity, _key(i, j, k), d2,
-                             u * vel[ia, 0] + v * vel[ib, 0] + w * vel[ic, 0],
-                             u * vel[ia, 1] + v * vel[ib, 1] + w * vel[ic, 1],
-                             u * vel[ia, 2] + v * vel[ib, 2] + w * vel[ic, 2])
+                    if lin:
+                        n = _put(slot_keys, slot_idx, bits, keys, values, dist2, gen, n, capacity, _key(i, j, k),
+                                 d2, u * _vat(vel, grad, pts, ia, i, j, k, 0) + v * _vat(vel, grad, pts, ib, i, j, k, 0)
+                                 + w * _vat(vel, grad, pts, ic, i, j, k, 0),
+                                 u * _vat(vel, grad, pts, ia, i, j, k, 1) + v * _vat(vel, grad, pts, ib, i, j, k, 1)
+                                 + w * _vat(vel, grad, pts, ic, i, j, k, 1),
+                                 u * _vat(vel, grad, pts, ia, i, j, k, 2) + v * _vat(vel, grad, pts, ib, i, j, k, 2)
+                                 + w * _vat(vel, grad, pts, ic, i, j, k, 2))
+                    else:
+                        n = _put(slot_keys, slot_idx, bits, keys, values, dist2, gen, n, capacity, _key(i, j, k), d2,
+                                 u * vel[ia, 0] + v * vel[ib, 0] + w * vel[ic, 0],
+                                 u * vel[ia, 1] + v * vel[ib, 1] + w * vel[ic, 1],
+                                 u * vel[ia, 2] + v * vel[ib, 2] + w * vel[ic, 2])
                     if n < 0:
                         return -1
     # -- edges ---------------------------------------------------------------------------
@@ -399,10 +417,16 @@ def _band_features_kernel(pts, vel, tris, edges, opp, verts, nbr_ptr, nbr, band,
                     if qx * m0x + qy * m0y + s * m0z > 0.0 or qx * m1x + qy * m1y + s * m1z > 0.0:
                         continue
                     t = tl / el
-                    n = _put(slot_keys, slot_idx, bits, keys, values, dist2, gen, n, capacity, _key(i, j, k), d2,
-                             (1.0 - t) * vel[ia, 0] + t * vel[ib, 0],
-                             (1.0 - t) * vel[ia, 1] + t * vel[ib, 1],
-                             (1.0 - t) * vel[ia, 2] + t * vel[ib, 2])
+                    if lin:
+                        n = _put(slot_keys, slot_idx, bits, keys, values, dist2, gen, n, capacity, _key(i, j, k),
+                                 d2, (1.0 - t) * _vat(vel, grad, pts, ia, i, j, k, 0) + t * _vat(vel, grad, pts, ib, i, j, k, 0),
+                                 (1.0 - t) * _vat(vel, grad, pts, ia, i, j, k, 1) + t * _vat(vel, grad, pts, ib, i, j, k, 1),
+                                 (1.0 - t) * _vat(vel, grad, pts, ia, i, j, k, 2) + t * _vat(vel, grad, pts, ib, i, j, k, 2))
+                    else:
+                        n = _put(slot_keys, slot_idx, bits, keys, values, dist2, gen, n, capacity, _key(i, j, k), d2,
+                                 (1.0 - t) * vel[ia, 0] + t * vel[ib, 0],
+                                 (1.0 - t) * vel[ia, 1] + t * vel[ib, 1],
+                                 (1.0 - t) * vel[ia, 2] + t * vel[ib, 2])
                     if n < 0:
                         return -1
     # -- vertices ------------------------------------------------------------------------
@@ -444,8 +468,13 @@ def _band_features_kernel(pts, vel, tris, edges, opp, verts, nbr_ptr, nbr, band,
                             break
                     if not away:
                         continue
-                    n = _put(slot_keys, slot_idx, bits, keys, values, dist2, gen, n, capacity, _key(i, j, k), d2,
-                             vel[ia, 0], vel[ia, 1], vel[ia, 2])
+                    if lin:
+                        n = _put(slot_keys, slot_idx, bits, keys, values, dist2, gen, n, capacity, _key(i, j, k), d2,
+                                 _vat(vel, grad, pts, ia, i, j, k, 0), _vat(vel, grad, pts, ia, i, j, k, 1),
+                                 _vat(vel, grad, pts, ia, i, j, k, 2))
+                    else:
+                        n = _put(slot_keys, slot_idx, bits, keys, values, dist2, gen, n, capacity, _key(i, j, k), d2,
+                                 vel[ia, 0], vel[ia, 1], vel[ia, 2])
                     if n < 0:
                         return -1
     return n

@@ -92,9 +92,55 @@ def estimate_voxels(area_is: float, *, band: float, dilation: int = 0, triangles
     return int(area_is * (2.0 * band + 1.0 + 2.0 * dilation) * 1.25) + 8 * int(triangles) + 4096
 
 
+def velocity_gradients(points_is: np.ndarray, velocities: np.ndarray, triangles: np.ndarray) -> np.ndarray:
+    """Per-vertex velocity gradients (N, 3, 3), ``d velocity / d index position``.
+
+    Each face's gradient ``J`` maps its edges to their velocity differences
+    (``J e = dv``) and its normal ``n`` to the in-plane vector ``w`` with
+    ``w . e = -n . dv`` for both edges (``w . n = 0``): the normal's own
+    derivative under a locally rigid motion (``J`` skew on the normal), the
+    only one the vertex motion leaves open.  A vertex takes the area-weighted
+    mean of its faces' gradients; a vertex of degenerate faces only gets zero.
+    """
+    p = np.asarray(points_is, np.float64)
+    v = np.asarray(velocities, np.float64)
+    t = np.asarray(triangles, np.int64).reshape(-1, 3)
+    grad = np.zeros((len(p), 3, 3))
+    if not len(t):
+        return grad
+    e1 = p[t[:, 1]] - p[t[:, 0]]
+    e2 = p[t[:, 2]] - p[t[:, 0]]
+    dv1 = v[t[:, 1]] - v[t[:, 0]]
+    dv2 = v[t[:, 2]] - v[t[:, 0]]
+    nrm = np.cross(e1, e2)
+    area2 = np.linalg.norm(nrm, axis=1)
+    ok = area2 > 1e-12 * np.maximum((e1 * e1).sum(1) * (e2 * e2).sum(1), 1e-300) ** 0.5
+    e1, e2, dv1, dv2, nrm, area2, t = e1[ok], e2[ok], dv1[ok], dv2[ok], nrm[ok], area2[ok], t[ok]
+    n = nrm / area2[:, None]
+    g11, g12, g22 = (e1 * e1).sum(1), (e1 * e2).sum(1), (e2 * e2).sum(1)
+    r1, r2 = -(n * dv1).sum(1), -(n * dv2).sum(1)
+    det = g11 * g22 - g12 * g12
+    al, be = (g22 * r1 - g12 * r2) / det, (g11 * r2 - g12 * r1) / det
+    w = al[:, None] * e1 + be[:, None] * e2
+    # J = [dv1 dv2 w] [e1 e2 n]^-1; the inverse's rows are (e2 x n, n x e1, e1 x e2) / det, written
+    # out (a batched LAPACK inverse of many 3x3 matrices is far slower on a busy machine)
+    rows = np.stack([np.cross(e2, n), np.cross(n, e1), np.cross(e1, e2)], axis=1)
+    det = (e1 * rows[:, 0]).sum(1)
+    D = np.stack([dv1, dv2, w], axis=2)
+    J = D @ (rows / det[:, None, None])    # (T, 3, 3)
+    idx = t.T.reshape(-1)                  # each face once per corner
+    wgt = np.tile((area2[:, None] * J.reshape(-1, 9)), (3, 1))
+    a = np.bincount(idx, weights=np.tile(area2, 3), minlength=len(p))
+    for c in range(9):
+        grad.reshape(-1, 9)[:, c] = np.bincount(idx, weights=wgt[:, c], minlength=len(p))
+    has = a > 0
+    grad[has] /= a[has, None, None]
+    return grad
+
+
 def rasterize_band(table: VoxelTable, points_is: np.ndarray, velocities: np.ndarray,
                    triangles: np.ndarray, *, band: float = 2.0, reserve: bool = True,
-                   topology: MeshTopology | None = None) -> int:
+                   topology: MeshTopology | None = None, extension: str = "nearest") -> int:
     """Add the band voxels of a triangle mesh to ``table`` (nearest surface wins).
 
     Parameters
@@ -113,6 +159,11 @@ def rasterize_band(table: VoxelTable, points_is: np.ndarray, velocities: np.ndar
         Size an empty table from the surface area first (else it only grows on demand).
     topology : MeshTopology, keyword-only
         The triangles' features, if already known (they do not change with the points).
+    extension : {"nearest", "linear"}, keyword-only
+        ``"nearest"``: a voxel holds the velocity of its closest surface point.
+        ``"linear"``: that velocity plus the surface's velocity gradient times the
+        offset from the closest point to the voxel centre (:func:`velocity_gradients`),
+        so trilinear sampling at the surface reproduces a locally affine motion.
 
     Returns
     -------
@@ -131,8 +182,14 @@ def rasterize_band(table: VoxelTable, points_is: np.ndarray, velocities: np.ndar
         raise ValueError("topology was built for other triangles")
     if len(pts) and len(tris) and (tris.min() < 0 or tris.max() >= len(pts)):
         raise ValueError(f"triangle indices outside 0..{len(pts) - 1}")
+    if extension == "linear":
+        grad = velocity_gradients(pts, vel, tris)
+    elif extension == "nearest":
+        grad = np.zeros((0, 3, 3))
+    else:
+        raise ValueError(f"unknown band velocity extension {extension!r}")
     while True:
-        n = _band_features_kernel(pts, vel, tris, topo.edges, topo.opposite, topo.vertices,
+        n = _band_features_kernel(pts, vel, grad, tris, topo.edges, topo.opposite, topo.vertices,
                                   topo.neighbour_ptr, topo.neighbours, band, table.slot_keys,
                                   table.slot_idx, table.bits, table.keys, table.values, table.dist2,
                                   table.gen, start, table.capacity)

@@ -115,14 +115,21 @@ def _size(n: float) -> str:
     return str(n)  # pragma: no cover
 
 
+#: what a band voxel holds (see :func:`export_motion`)
+EXTENSIONS = ("nearest", "linear")
+
+
 def _settings_digest(motion: MeshMotion, *, voxel_size, origin, band, interior, dilation, substeps,
-                     camera: CameraPath | None) -> str:
+                     camera: CameraPath | None, extension: str = "nearest") -> str:
     h = hashlib.blake2b(digest_size=12)
-    h.update(json.dumps({
+    settings = {
         "format": 1, "voxel_size": float(voxel_size), "origin": [float(x) for x in origin],
         "band": float(band), "interior": bool(interior), "dilation": dilation, "substeps": int(substeps),
         "camera": None if camera is None else [camera.path, camera.fingerprint],
-    }, sort_keys=True).encode())
+    }
+    if extension != "nearest":  # caches written before the option keep their digest
+        settings["extension"] = extension
+    h.update(json.dumps(settings, sort_keys=True).encode())
     h.update(motion.fingerprint().encode())
     return h.hexdigest()
 
@@ -232,7 +239,8 @@ def export_motion(motion: MeshMotion, out, *, voxel_size: float, substeps: int =
                   dilation: int | None = None, origin: Sequence[float] = (0.0, 0.0, 0.0),
                   camera: CameraPath | None = None, resume: bool = True, verify: bool = False,
                   progress: bool | str | None = True,
-                  compression: str = "blosc", write_usd: bool = True, finish: bool = True) -> ExportSummary:
+                  compression: str = "blosc", write_usd: bool = True, finish: bool = True,
+                  extension: str = "nearest") -> ExportSummary:
     """Export the motion of ``motion`` as a vdbflow motion cache in folder ``out``.
 
     Parameters
@@ -277,6 +285,12 @@ def export_motion(motion: MeshMotion, out, *, voxel_size: float, substeps: int =
         Merge this run's frames into the folder's record and write the
         manifests (default).  ``False`` writes the substep files only (a chunk
         of a distributed export; :func:`finish_export` is called once at the end).
+    extension : {"nearest", "linear"}, keyword-only
+        What a band voxel holds: the velocity of its closest surface point
+        (``"nearest"``, default), or that plus the surface's velocity gradient
+        times the offset from that point to the voxel centre (``"linear"``: the
+        field is the local affine motion of the surface, which trilinear sampling
+        reproduces exactly; see :func:`vdbflow.export.rasterize.velocity_gradients`).
 
     Returns
     -------
@@ -294,6 +308,8 @@ def export_motion(motion: MeshMotion, out, *, voxel_size: float, substeps: int =
     h = float(voxel_size)
     if not (math.isfinite(h) and h > 0):
         raise ExportError(f"voxel size must be a positive number, got {voxel_size!r}")
+    if extension not in EXTENSIONS:
+        raise ExportError(f"extension must be one of {', '.join(EXTENSIONS)}, got {extension!r}")
     n_sub = int(substeps)
     if n_sub < 1:
         raise ExportError(f"substeps must be at least 1, got {substeps!r}")
@@ -329,7 +345,7 @@ def export_motion(motion: MeshMotion, out, *, voxel_size: float, substeps: int =
         manifest = dataclasses.replace(manifest, samples=tuple(s for s in manifest.samples if s.frame in keep))
     digest = _settings_digest(motion, voxel_size=h, origin=origin, band=band, interior=interior,
                               dilation=None if dilation is None else int(dilation), substeps=n_sub,
-                              camera=camera)
+                              camera=camera, extension=extension)
     positions = _Positions(motion, n_sub)
 
     # -- pre-flight: everything that can fail on the input, before a byte is written --------
@@ -409,7 +425,8 @@ def export_motion(motion: MeshMotion, out, *, voxel_size: float, substeps: int =
             check_index_range(p_is.min(axis=0) - reach, p_is.max(axis=0) + reach, f"frame {tc:g}")
             c1 = clock()
             table.clear()
-            rasterize_band(table, p_is, vel, tris, band=band, reserve=False, topology=topology)
+            rasterize_band(table, p_is, vel, tris, band=band, reserve=False, topology=topology,
+                           extension=extension)
             if interior:
                 for i in closed:
                     fill_interior(table, p_is, vel, motion.prim_triangles(i))

@@ -34,6 +34,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--band", type=float, default=2.0, metavar="VOXELS",
                    help="band radius around the surfaces in voxels (default 2)")
     p.add_argument("--interior", action="store_true", help="also fill the inside of closed meshes")
+    p.add_argument("--extension", choices=("nearest", "linear"), default="nearest",
+                   help="what a band voxel holds: its closest surface point's velocity (nearest, default) or "
+                        "that extended by the surface's velocity gradient to the voxel centre (linear: more "
+                        "accurate advection at a coarse voxel size)")
     p.add_argument("--dilation", type=int, metavar="K",
                    help="dilation iterations (default per substep: 1 + ceil(max|v| dt / H))")
     p.add_argument("--origin", type=_origin, default=(0.0, 0.0, 0.0), metavar="X,Y,Z",
@@ -62,6 +66,6 @@ def run(args) -> int:
         voxel_size=args.voxel_size, substeps=args.substeps, frames=args.frames, band=args.band,
         interior=args.interior, dilation=args.dilation, origin=args.origin,
         resume=not args.no_resume, verify=args.verify, progress=progress_of(args), compression=args.compression,
-        write_usd=not args.no_usd, workers=args.workers, scheduler=args.scheduler)
+        write_usd=not args.no_usd, workers=args.workers, scheduler=args.scheduler, extension=args.extension)
     print(summary.format())
     return 0
