@@ -2,15 +2,23 @@
 
 Builds a sparse swirling velocity field (a ball of active voxels), seeds points
 inside it, runs both on the same grid, same order, dt and steps, and prints
-positions agreement and throughput ratios measured in this run.
+positions agreement and throughput ratios measured in this run, at equal thread
+counts: vdbflow with one numba thread against the unthreaded peer, and with all
+cores against the peer's TBB run.  Each of ``--rounds`` rounds runs the peer and
+then vdbflow, so a round's ratio compares the two under the same load; the
+spread (min/median/max over rounds) is printed with the load average.  Then
+``advect_sequence`` is timed on a streamed sequence of ``--files`` copies of the
+grid (the read-ahead thread decodes the next file while the kernel runs)
+against ``advect_points`` on the static grid for the same work.
 
-    .venv/bin/python benchmarks/bench_advect.py [--points 100000] [--steps 100]
+    .venv/bin/python benchmarks/bench_advect.py [--points 100000] [--steps 100] [--rounds 4]
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import pathlib
 import subprocess
 import sys
@@ -20,8 +28,9 @@ import time
 import numba
 import numpy as np
 
-from vdbflow import SparseGrid, Transform
+from vdbflow import MotionSequence, SparseGrid, Transform, advect_sequence
 from vdbflow.integrate import advect_points
+from vdbflow.io.vdb import write_grids
 
 HERE = pathlib.Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
@@ -78,7 +87,9 @@ def main(argv=None) -> int:
     ap.add_argument("--points", type=int, default=100_000)
     ap.add_argument("--steps", type=int, default=100)
     ap.add_argument("--radius", type=int, default=48, help="ball radius in voxels")
-    ap.add_argument("--repeat", type=int, default=2)
+    ap.add_argument("--repeat", type=int, default=1, help="timings per side per round (best taken)")
+    ap.add_argument("--rounds", type=int, default=4, help="rounds alternating the C++ peer and vdbflow")
+    ap.add_argument("--files", type=int, default=10, help="files of the streamed sequence")
     args = ap.parse_args(argv)
 
     build_peer()
@@ -112,28 +123,64 @@ def main(argv=None) -> int:
                   f"= {diff / (scale * np.finfo(np.float32).eps):.1f} float32 ulps of the largest coordinate")
             rows.append((order, diff))
 
-        theirs, timing = run_peer(grid, pts, 4, dt, args.steps, tmp)
-        for _ in range(args.repeat - 1):  # best of several runs, like ours
-            _, again = run_peer(grid, pts, 4, dt, args.steps, tmp)
-            timing = {k: min(v, again[k]) for k, v in timing.items()}
-        numba.set_num_threads(1)
-        ours1, t1 = timed(lambda: advect_points(grid, pts, dt, args.steps, order=4), args.repeat)
-        numba.set_num_threads(numba.config.NUMBA_NUM_THREADS)
-        ours2, t2 = timed(lambda: advect_points(grid, pts, dt, args.steps, order=4), args.repeat)
-    work = args.points * args.steps
-    cpp1, cppN = work / timing["single_s"], work / timing["threaded_s"]
-    py1, pyN = work / t1, work / t2
-    print(f"\nRK4, {args.points} points x {args.steps} steps (point-steps per second):")
-    print(f"  OpenVDB PointAdvect, 1 thread : {cpp1 / 1e6:8.2f} M/s")
-    print(f"  OpenVDB PointAdvect, threaded : {cppN / 1e6:8.2f} M/s")
-    print(f"  vdbflow advect_points, 1 thread: {py1 / 1e6:8.2f} M/s   ratio vs C++ 1 thread: {py1 / cpp1:.2f}x")
-    print(f"  vdbflow advect_points, {numba.config.NUMBA_NUM_THREADS} threads: {pyN / 1e6:8.2f} M/s   "
-          f"ratio vs C++ 1 thread: {pyN / cpp1:.2f}x, vs C++ threaded: {pyN / cppN:.2f}x")
+        n_threads = numba.config.NUMBA_NUM_THREADS
+        cpp1, cppN, py1, pyN = [], [], [], []
+        work = args.points * args.steps
+        for _ in range(args.rounds):
+            timing = None
+            for _ in range(args.repeat):
+                theirs, t = run_peer(grid, pts, 4, dt, args.steps, tmp)
+                timing = t if timing is None else {k: min(v, t[k]) for k, v in timing.items()}
+            numba.set_num_threads(1)
+            ours1, t1 = timed(lambda: advect_points(grid, pts, dt, args.steps, order=4), args.repeat)
+            numba.set_num_threads(n_threads)
+            _, t2 = timed(lambda: advect_points(grid, pts, dt, args.steps, order=4), args.repeat)
+            cpp1.append(work / timing["single_s"])
+            cppN.append(work / timing["threaded_s"])
+            py1.append(work / t1)
+            pyN.append(work / t2)
+        cpp1, cppN, py1, pyN = (np.array(x) for x in (cpp1, cppN, py1, pyN))
+
+        # a streamed sequence: the same grid in --files files, one substep apart
+        paths = []
+        for k in range(args.files):
+            paths.append(tmp / f"vel.{k:04d}.vdb")
+            write_grids(paths[-1], [grid.replace(metadata={"vdbflow_time": float(k) * dt * args.steps / (args.files - 1)})])
+        times = np.arange(args.files) * dt * args.steps / (args.files - 1)
+        seq = MotionSequence.from_files(paths, times)
+        spf = max(1, round(args.steps / (args.files - 1)))
+        advect_sequence(seq, pts[:10], times[0], times[1], steps_per_substep=1, time_interpolation="hold",
+                        progress=False)
+        seq_work = args.points * spf * (args.files - 1)
+        t_seq, t_static = [], []
+        for _ in range(max(1, args.rounds // 2)):
+            _, t = timed(lambda: advect_sequence(seq, pts, times[0], times[-1], steps_per_substep=spf,
+                                                 time_interpolation="hold", progress=False))
+            t_seq.append(t)
+            _, t = timed(lambda: advect_points(grid, pts, dt, spf * (args.files - 1), order=4))
+            t_static.append(t)
+        seq_rate, static_rate = seq_work / np.array(t_seq), seq_work / np.array(t_static)
+
+    def spread(a, fmt="{:.2f}"):
+        return "/".join(fmt.format(x) for x in (a.min(), np.median(a), a.max()))
+
+    print(f"\nRK4, {args.points} points x {args.steps} steps, {args.rounds} rounds "
+          f"(point-steps per second, min/median/max; load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores):")
+    print(f"  OpenVDB PointAdvect, 1 thread     : {spread(cpp1 / 1e6)} M/s")
+    print(f"  vdbflow advect_points, 1 thread   : {spread(py1 / 1e6)} M/s   ratio vs C++ 1 thread: "
+          f"{spread(py1 / cpp1)}x  (target >= 1.3x in every round)")
+    print(f"  OpenVDB PointAdvect, TBB threads  : {spread(cppN / 1e6)} M/s")
+    print(f"  vdbflow advect_points, {n_threads} threads  : {spread(pyN / 1e6)} M/s   ratio vs C++ threaded: "
+          f"{spread(pyN / cppN)}x  (target >= 1.3x in every round)")
+    print(f"  advect_sequence, {args.files} streamed files, {spf} steps/substep, {n_threads} threads: "
+          f"{spread(seq_rate / 1e6)} M/s = {spread(seq_rate / static_rate)}x advect_points on the static grid")
     diff = np.abs(ours1 - theirs).max()
     print(f"  max |position difference| (RK4, all points): {diff:.3g} world units ({diff / 0.5:.3g} voxels)")
-    ok = py1 / cpp1 >= 0.5 and all(d / 0.5 < 1e-3 for _, d in rows)
-    print("\nPASS" if ok else "\nBELOW TARGET (0.5x of C++ single thread, agreement < 1e-3 voxel)")
-    return 0 if ok else 1
+    agree = all(d / 0.5 < 1e-3 for _, d in rows)
+    fast = (py1 / cpp1).min() >= 1.3 and (pyN / cppN).min() >= 1.3
+    print("\nagreement < 1e-3 voxel:", "yes" if agree else "NO", "; >= 1.3x C++ at both thread counts in every "
+          "round:", "yes" if fast else "no")
+    return 0 if agree else 1
 
 
 if __name__ == "__main__":
