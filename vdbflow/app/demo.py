@@ -282,7 +282,7 @@ def _run_demo(out, *, settings, keyframe, quiet, verbose, client) -> dict:
                                            int(summ.active_voxels.max())]}
 
     # 3. advect
-    import vdbflow
+    from ..field.window import HistoryWindow
     from ..adapters.usd.camera import read_usd_camera
     from ..draw.refit import DEFAULTS as REFIT_DEFAULTS
     from ..io.manifest import read_manifest
@@ -301,7 +301,7 @@ def _run_demo(out, *, settings, keyframe, quiet, verbose, client) -> dict:
             cam = read_usd_camera(scene, scenes.CAMERA, times=man.times)
             res = distributed.advect_keyframe(cache, key, cam, client=client, key_frame=first,
                                   frames=(first, last + (st.substeps - 1) / st.substeps),
-                                  window=vdbflow.HistoryWindow(max_age=st.window_max_age),
+                                  window=HistoryWindow(max_age=st.window_max_age),
                                   window_from=first - st.preroll, inset_voxels=st.inset_voxels, frame=st.frame)
             save_result(result_path, res)
             stamp.write(d)
@@ -472,13 +472,13 @@ def accuracy_test(cache, *, substeps: int = 1250, start_frame: float = 1.0, vert
     ``vertex`` (S+1, 3), ``max_error``, ``box`` (longest side of the motion
     bounding box), ``percent`` (max_error / box in %) and ``steps``.
     """
-    import vdbflow
+    from ..field.sequence import MotionSequence, advect_sequence
     from . import scenes
 
     from ..io.manifest import read_manifest
 
     fps = read_manifest(cache).fps
-    seq = vdbflow.MotionSequence.open(cache)
+    seq = MotionSequence.open(cache)
     k0 = int(np.searchsorted(seq.times, start_frame / fps - 1e-9))
     if k0 >= len(seq.times) - 1:
         raise VdbflowError(f"{cache}: the cache ends before frame {start_frame:g}")
@@ -487,7 +487,7 @@ def accuracy_test(cache, *, substeps: int = 1250, start_frame: float = 1.0, vert
     mesh = scenes.bird_mesh()
     vi = mesh.tail_vertex if vertex is None else int(vertex)
     p0 = scenes.bird_points(t0 * fps, shot)[vi][None]
-    traj = vdbflow.advect_sequence(seq, p0, t0, t1, order=4, method="active", progress=False)
+    traj = advect_sequence(seq, p0, t0, t1, order=4, method="active", progress=False)
     truth = np.stack([scenes.bird_points(t * fps, shot)[vi] for t in traj.times])
     adv = np.asarray(traj.xyz_ws)[:, 0]
     err = np.linalg.norm(adv - truth, axis=1)

@@ -286,9 +286,9 @@ def export_stage(scene, out, *, prims=None, camera_relative: str | None = None, 
 # -- advection ------------------------------------------------------------------------------------
 
 def _advect_task(seq, xyz_ws, t0: float, t1: float, options: dict):
-    import vdbflow
+    from ..field.sequence import advect_sequence
 
-    tr = vdbflow.advect_sequence(seq, xyz_ws, t0, t1, progress=False, **options)
+    tr = advect_sequence(seq, xyz_ws, t0, t1, progress=False, **options)
     return np.asarray(tr.times), np.asarray(tr.xyz_ws), np.asarray(tr.inside)
 
 

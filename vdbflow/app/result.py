@@ -334,12 +334,12 @@ def advect_keyframe(cache, keyframe, camera=None, *, key_frame: float | None = N
                           perspective_widths=perspective_widths and space != "pixels")
     xyz0, params, counts = _carried_points(kf.strokes, lifted, settings)
 
-    import vdbflow
+    from ..field.sequence import MotionSequence, advect_sequence
 
-    seq = vdbflow.MotionSequence.open(man.cache_dir)
+    seq = MotionSequence.open(man.cache_dir)
     kw = dict(order=order, steps_per_substep=steps_per_substep, time_interpolation=time_interpolation,
               window=window, method=method, frame=fr, outside=outside)
-    advect = vdbflow.advect_sequence if advect is None else advect
+    advect = advect_sequence if advect is None else advect
     parts_t, parts_x, parts_in = [], [], []
     if t0 < t_key - eps:
         back = advect(seq, xyz0, t_key, t0, **kw)
@@ -470,13 +470,14 @@ def _advect_two_keys(man, ka, kb, camera, fa, fb, *, order, steps_per_substep, w
                       perspective_widths=perspective_widths)
     lb = lift_strokes(b_s, camera, t_b, field=read_grid(_nearest_sample(man, t_b).path, man.grid),
                       fallback_depth=fallback_depth, preserve_projection=False, inset=inset)
-    import vdbflow
+    from ..field.inbetweening import inbetween
+    from ..field.sequence import MotionSequence
 
-    seq = vdbflow.MotionSequence.open(man.cache_dir)
+    seq = MotionSequence.open(man.cache_dir)
     settings = settings or _refit_settings("control", 1.0, 0.0, 0.0, False)
     xa, params, counts = _carried_points(a_s, la, settings)
     xb, _, _ = _carried_points(a_s, lb, settings)  # key A's parameters: the same material on both keys
-    ib = vdbflow.inbetween(seq, xa, xb, t_a=t_a, t_b=t_b, order=order, steps_per_substep=steps_per_substep,
+    ib = inbetween(seq, xa, xb, t_a=t_a, t_b=t_b, order=order, steps_per_substep=steps_per_substep,
                            time_interpolation=time_interpolation, window=window, method=method, weight=blend,
                            frame=frame, outside=outside)
     inside = np.asarray(ib.forward.inside) | np.asarray(ib.backward.inside)

@@ -77,7 +77,8 @@ def _trail(path: np.ndarray, k: int, n_back: int, count: int = 7) -> np.ndarray:
 
 def run_wasp_demo(out="demo_wasp", *, settings: WaspSettings | None = None, quiet: bool = False) -> dict:
     """Run the wasp pipeline into ``out``; returns the summary (also written as ``summary.json``)."""
-    import vdbflow
+    from ..field.sequence import MotionSequence, advect_sequence
+    from ..field.window import HistoryWindow
 
     from ..adapters.gltf import GltfScene, import_gltf
     from ..adapters.usd.stage import export_stage
@@ -113,9 +114,9 @@ def run_wasp_demo(out="demo_wasp", *, settings: WaspSettings | None = None, quie
                for n in TIPS]
     xyz0 = np.concatenate([s.points for s in strokes])
     t_key = seconds[k]
-    seq = vdbflow.MotionSequence.open(out / "cache")
+    seq = MotionSequence.open(out / "cache")
     t_end = min(seconds[-1], seq.times[-1] if hasattr(seq, "times") else seconds[-1])
-    traj = vdbflow.advect_sequence(seq, xyz0, t_key, t_end, order=4, window=vdbflow.HistoryWindow(),
+    traj = advect_sequence(seq, xyz0, t_key, t_end, order=4, window=HistoryWindow(),
                                    window_from=seconds[max(0, k - st.trail_frames)], progress=False)
     cam = _camera()
     res = AdvectResult(tuple(strokes), np.asarray(traj.times), np.asarray(traj.xyz_ws), np.asarray(traj.inside),
