@@ -22,6 +22,7 @@ COMMANDS = {
     "render": "render",
     "import-mv": "import_mv",
     "import-gltf": "import_gltf",
+    "index": "index",
     "demo": "demo",
 }
 

@@ -480,7 +480,24 @@ def export_motion(motion: MeshMotion, out, *, voxel_size: float, substeps: int =
                          pending=pending)
 
 
-def _world_box(transform: Transform, index_bbox) -> np.ndarray | None:
+def header_world_box(path: Path, grid: str = GRID_NAME) -> np.ndarray | None:
+    """World box (2, 3) of the active voxels a file's header records for grid ``grid`` (or ``grid.x``
+    of a split vector), through the file's own transform; None when empty or unreadable."""
+    from ..io.vdb import read_header
+
+    try:
+        h = next((h for h in read_header(path) if h.name in (grid, f"{grid}.x")), None)
+        fmd = h.file_metadata if h is not None else {}
+        if h is None or h.transform is None or not int(fmd.get("file_voxel_count", 0)):
+            return None
+        box = np.stack([np.asarray(fmd["file_bbox_min"], np.int64).reshape(3),
+                        np.asarray(fmd["file_bbox_max"], np.int64).reshape(3)])
+    except (VdbflowError, KeyError, TypeError, ValueError):
+        return None
+    return world_box(h.transform, box)
+
+
+def world_box(transform: Transform, index_bbox) -> np.ndarray | None:
     """World box (2, 3) around the voxels of an inclusive index bbox: centres +- half a voxel, all 8 corners."""
     if index_bbox is None:
         return None
@@ -615,6 +632,6 @@ def finish_export(manifest: Manifest, digest: str, sample_boxes: dict, *, write_
         if write_usd:
             from ..adapters.usd.manifest import write_usd_manifest
 
-            extents = [_world_box(manifest.transform, files[s.file]) for s in full.samples]
+            extents = [world_box(manifest.transform, files[s.file]) for s in full.samples]
             write_usd_manifest(full, extent=extents, meters_per_unit=meters_per_unit, up_axis=up_axis)
     return full, pending

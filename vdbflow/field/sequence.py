@@ -123,6 +123,7 @@ class MotionSequence:
     offsets: tuple = ()
     cache_dir: Path | None = None
     camera_relative: str | None = None
+    split: bool = False
 
     def __post_init__(self) -> None:
         t = np.array(self.times, dtype=np.float64).reshape(-1)
@@ -146,6 +147,7 @@ class MotionSequence:
         man = read_manifest(cache)
         digest = man.extra.get("export_digest")
         digest = digest if isinstance(digest, str) else None
+        resample = resample or man.extra.get("resample") is True  # an index made with --resample
         seq = cls._checked_files([s.path for s in man.samples], man.times, grid=man.grid,
                                  transform=man.transform, resample=resample,
                                  expect=[(s.time, digest) for s in man.samples])
@@ -196,12 +198,18 @@ class MotionSequence:
         times = _times(times, len(paths))
         canon = transform
         offsets = []
+        split = False
         for i, p in enumerate(paths):
             headers = read_header(p)
             h = next((h for h in headers if grid is None or h.name == grid), None)
+            if h is None and grid is not None:
+                h = split_header(headers, grid, p)
+                split = split or h is not None
             if h is None:
                 raise SequenceError(f"{p}: no grid named {grid!r} (grids: {[x.name for x in headers]})")
-            if h.value_type not in ("vec3s", "vec3d"):
+            if split:
+                pass  # three scalar grids: checked by split_header
+            elif h.value_type not in ("vec3s", "vec3d"):
                 raise SequenceError(f"{p}: grid {h.name!r} holds {h.value_type or h.grid_type}, "
                                     "not a vec3s/vec3d velocity")
             if h.transform is None:
@@ -211,7 +219,8 @@ class MotionSequence:
             if canon is None:
                 canon = h.transform
             offsets.append(_offset_or_resample(canon, h.transform, str(p), resample))
-        return cls(times=times, transform=canon, sources=tuple(paths), grid_name=grid, offsets=tuple(offsets))
+        return cls(times=times, transform=canon, sources=tuple(paths), grid_name=grid, offsets=tuple(offsets),
+                   split=split)
 
     # -- access --------------------------------------------------------------------------------
     def __len__(self) -> int:
@@ -235,9 +244,13 @@ class MotionSequence:
         if isinstance(src, SparseGrid):
             g, where = src, f"grid {k} ({src.name!r})"
         else:
-            from ..io.vdb import read_grid
+            from ..io.vdb import read_grid, read_grids
 
-            g, where = read_grid(src, self.grid_name), str(src)
+            where = str(src)
+            if self.split:
+                g = vector_from_components(read_grids(src), self.grid_name, where)
+            else:
+                g = read_grid(src, self.grid_name)
             if g.components != 3:
                 raise SequenceError(f"{where}: grid {g.name!r} holds {g.value_type}, not a velocity")
         check_finite(g, where)
@@ -253,6 +266,44 @@ class MotionSequence:
         where = f" in {self.cache_dir}" if self.cache_dir else ""
         return (f"MotionSequence({len(self)} grids, t={self.times[0]:.6g}..{self.times[-1]:.6g} s{where}, "
                 f"{self.transform.describe()})")
+
+
+def split_header(headers, name: str, where):
+    """The header of ``name.x`` when a file holds a velocity as three scalar grids ``name.x/.y/.z``
+    (Houdini's split vector), else None; the three must share their transform."""
+    parts = [next((h for h in headers if h.name == f"{name}.{c}"), None) for c in "xyz"]
+    if not all(parts):
+        return None
+    for h in parts:
+        if h.value_type not in ("float", "double"):
+            raise SequenceError(f"{where}: grid {h.name!r} holds {h.value_type}, not a scalar velocity component")
+        if h.transform is None or h.transform != parts[0].transform:
+            raise SequenceError(f"{where}: the grids {name}.x/.y/.z do not share one transform")
+    return parts[0]
+
+
+def vector_from_components(grids, name: str, where) -> SparseGrid:
+    """One vec3s grid from the scalar grids ``name.x``, ``name.y``, ``name.z`` (active where any is;
+    a component inactive there takes its grid's background)."""
+    comps = []
+    for c in "xyz":
+        g = next((g for g in grids if g.name == f"{name}.{c}"), None)
+        if g is None:
+            raise SequenceError(f"{where}: no grid {name}.{c}")
+        comps.append(g)
+    coords = [g.coords().astype(np.int64) for g in comps]
+    allc = np.concatenate(coords)
+    uniq, inv = np.unique(allc, axis=0, return_inverse=True)
+    inv = inv.reshape(-1)
+    vals = np.empty((len(uniq), 3), np.float32)
+    start = 0
+    for j, (g, c) in enumerate(zip(comps, coords)):
+        vals[:, j] = np.float32(g.background if np.ndim(g.background) == 0 else 0.0)
+        vals[inv[start:start + len(c)], j] = g.values().astype(np.float32).reshape(-1)
+        start += len(c)
+    meta = dict(comps[0].metadata)
+    return SparseGrid.from_coords(uniq.astype(np.int32), vals, transform=comps[0].transform, name=name,
+                                  vector_type="contravariant relative", metadata=meta)
 
 
 def _relative_name(name) -> str | None:

@@ -1,0 +1,140 @@
+"""``vdbflow index`` (issue 12.5): manifests for VDB sequences as Houdini, simulations and mantaflow
+write them; the frame tokens; whole-voxel re-indexing and --resample; split vel.x/.y/.z grids."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import vdbflow
+import vdbflow.app.index
+from vdbflow import SequenceError
+from vdbflow.cli import main
+from vdbflow.core.grid import SparseGrid
+from vdbflow.core.transform import Transform
+from vdbflow.io.manifest import read_manifest
+from vdbflow.io.patterns import find_sequence
+from vdbflow.io.vdb import write_grids
+
+SHARED = Path(__file__).parent / "data" / "vdb-samples"
+V = np.array([1.5, -0.5, 0.25], np.float32)
+
+
+def _cube(name="velocity", *, origin=(0.0, 0.0, 0.0), voxel=0.25, half=8, value=V, **kw):
+    xf = Transform.uniform(voxel, origin)
+    r = np.arange(-half, half + 1)
+    ijk = np.stack(np.meshgrid(r, r, r, indexing="ij"), axis=-1).reshape(-1, 3)
+    vals = np.tile(np.float32(value), (len(ijk), 1)) if np.ndim(value) else np.full(len(ijk), value, np.float32)
+    return SparseGrid.from_coords(ijk, vals, transform=xf, name=name, **kw)
+
+
+def test_mantaflow_sequence_is_indexed_and_advects(tmp_path, capsys):
+    sim = tmp_path / "cache_fluid"
+    sim.mkdir()
+    for f in range(1, 5):
+        # a simulation domain that moves by whole voxels from frame to frame (re-indexed exactly)
+        g = _cube(origin=(0.25 * (f - 1), 0.0, 0.0), vector_type="contravariant relative")
+        write_grids(sim / f"fluid_data_{f:04d}.vdb", [g, _cube("density", value=np.float32(1.0))])
+    rc = main(["index", str(sim / "fluid_data_%04d.vdb"), "--fps", "24"])
+    assert rc == 0, capsys.readouterr().err
+    out = capsys.readouterr().out
+    assert "indexed 4 files of grid 'velocity', frames 1-4 at 24 fps" in out
+    man = read_manifest(sim)
+    assert [s.file for s in man.samples] == [f"fluid_data_{f:04d}.vdb" for f in range(1, 5)]
+    np.testing.assert_allclose(man.times, np.arange(1, 5) / 24)
+    assert (sim / "motion.usda").is_file()
+    seq = vdbflow.MotionSequence.open(sim)
+    assert [tuple(o) for o in seq.offsets] == [(k, 0, 0) for k in range(4)]
+    traj = vdbflow.advect_sequence(seq, [[0.1, 0.2, 0.3]], 1 / 24, 3 / 24, progress=False)
+    np.testing.assert_allclose(traj.xyz_ws[-1, 0], [0.1, 0.2, 0.3] + V * (2 / 24), atol=1e-6)
+
+
+def test_fractional_offsets_are_refused_unless_resample(tmp_path, capsys):
+    d = tmp_path / "sim"
+    d.mkdir()
+    write_grids(d / "vel.0001.vdb", [_cube("vel")])
+    write_grids(d / "vel.0002.vdb", [_cube("vel", origin=(0.1, 0.0, 0.0))])
+    rc = main(["index", str(d / "vel.$F4.vdb"), "--fps", "24"])
+    err = capsys.readouterr().err
+    assert rc == 1 and "vel.0002.vdb" in err and "does not match" in err
+    assert not (d / "motion.json").exists()
+    with pytest.warns(vdbflow.field.sequence.ResampleWarning):
+        rc = main(["index", str(d / "vel.$F4.vdb"), "--fps", "24", "--resample"])
+    assert rc == 0
+    assert json.loads((d / "motion.json").read_text())["resample"] is True
+    with pytest.warns(vdbflow.field.sequence.ResampleWarning):
+        seq = vdbflow.MotionSequence.open(d)
+    np.testing.assert_allclose(seq.grid(1).values()[0], V, atol=1e-6)
+
+
+@pytest.mark.parametrize("token, names, substeps, codes", [
+    ("$F4", ["v.-002.vdb", "v.-001.vdb", "v.0000.vdb", "v.0001.vdb", "v.0002.vdb"], 1, [-2, -1, 0, 1, 2]),
+    ("%04d", ["v.0009.vdb", "v.0010.vdb", "v.10000.vdb"], 1, [9, 10, 10000]),
+    ("####", ["v.0001.vdb", "v.0002.vdb"], 1, [1, 2]),
+    ("$F", ["v.-1.vdb", "v.1.vdb", "v.2.vdb", "v.10.vdb"], 1, [-1, 1, 2, 10]),
+    ("$FF", ["v.1.vdb", "v.1.5.vdb", "v.2.vdb", "v.-0.5.vdb"], 2, [-0.5, 1, 1.5, 2]),
+    ("$SF", ["v.1.vdb", "v.2.vdb", "v.3.vdb", "v.4.vdb"], 2, [1, 1.5, 2, 2.5]),
+])
+def test_frame_tokens_sort_in_time_order(tmp_path, token, names, substeps, codes):
+    for n in names + ["v.notaframe.vdb", "w.0001.vdb"]:
+        (tmp_path / n).write_bytes(b"")
+    found = find_sequence(tmp_path / f"v.{token}.vdb", substeps=substeps)
+    assert [f.time_code for f in found] == codes
+    assert sorted(f.path.name for f in found) == sorted(names)
+
+
+def test_pattern_errors(tmp_path):
+    with pytest.raises(SequenceError, match="exactly one frame token"):
+        find_sequence(tmp_path / "v.vdb")
+    with pytest.raises(SequenceError, match="no file matches"):
+        find_sequence(tmp_path / "v.$F4.vdb")
+    (tmp_path / "v.1.vdb").write_bytes(b"")
+    (tmp_path / "v.01.vdb").write_bytes(b"")
+    with pytest.raises(SequenceError, match="the same frame"):
+        find_sequence(tmp_path / "v.$F.vdb")
+
+
+def test_houdini_samples_and_substeps(tmp_path, capsys):
+    """The real Houdini file from the shared samples, as a $FF sequence at two substeps; a density-only
+    file (also Houdini's) is refused with its grids named."""
+    d = tmp_path / "hou"
+    d.mkdir()
+    for tc in ("1", "1.5", "2", "2.5"):
+        shutil.copy(SHARED / "zeno__vel_VDB_bound_v02.vdb", d / f"vel.{tc}.vdb")
+    rc = main(["index", str(d / "vel.$FF.vdb"), "--fps", "30", "--substeps", "2", "--out", str(d)])
+    assert rc == 0, capsys.readouterr().err
+    man = read_manifest(d)
+    assert man.grid == "vel" and [(s.frame, s.substep) for s in man.samples] == [(1, 0), (1, 1), (2, 0), (2, 1)]
+    np.testing.assert_allclose(man.times, [1 / 30, 1.5 / 30, 2 / 30, 2.5 / 30])
+    assert vdbflow.MotionSequence.open(d).grid(0).value_type == "vec3s"
+    rc = main(["index", str(d / "vel.$FF.vdb"), "--fps", "30", "--substeps", "3"])
+    assert rc == 1 and "not on the substep grid of --substeps 3" in capsys.readouterr().err
+    e = tmp_path / "dens"
+    e.mkdir()
+    shutil.copy(SHARED / "arnold-usd__grids.vdb", e / "d.0001.vdb")
+    rc = main(["index", str(e / "d.$F4.vdb"), "--fps", "24"])
+    assert rc == 1 and "no velocity grid found (grids: ['density', 'density', 'density'])" in capsys.readouterr().err
+    rc = main(["index", str(d / "vel.$FF.vdb"), "--fps", "30", "--substeps", "2", "--out", str(e)])
+    assert rc == 1 and "not inside the cache folder" in capsys.readouterr().err
+
+
+def test_split_vector_grids_are_one_velocity(tmp_path):
+    d = tmp_path / "split"
+    d.mkdir()
+    for f in (1, 2):
+        comps = [_cube(f"vel.{c}", value=np.float32(V[k])) for k, c in enumerate("xyz")]
+        write_grids(d / f"f.{f:04d}.vdb", comps)
+    man = vdbflow.app.index.index_sequence(str(d / "f.%04d.vdb"), fps=24)
+    assert man.grid == "vel"
+    seq = vdbflow.MotionSequence.open(d)
+    g = seq.grid(0)
+    assert g.components == 3 and g.active_voxel_count == 17 ** 3
+    np.testing.assert_array_equal(np.unique(g.values(), axis=0), V[None])
+    write_grids(d / "f.0003.vdb", [_cube(f"vel.{c}", origin=(0.01 * (c == "y"), 0, 0), value=np.float32(1))
+                                   for c in "xyz"])
+    with pytest.raises(SequenceError, match=r"f.0003.vdb: the grids vel.x/.y/.z do not share one transform"):
+        vdbflow.app.index.index_sequence(str(d / "f.%04d.vdb"), fps=24)

@@ -1,0 +1,111 @@
+"""``vdbflow index``: a motion cache manifest for an existing VDB sequence (Houdini, a pyro/FLIP
+simulation, Blender mantaflow), so ``advect`` reads it like an exported cache.
+
+Owns :func:`index_sequence`. The files stay where they are; ``motion.json`` and ``motion.usda`` are
+written into the cache folder, which must contain them (the manifest names files relative to it; by
+default it is the files' own folder). The grid is ``--grid`` or the first of ``vel``, ``velocity``,
+``v`` present, or the file's only vec3 grid; Houdini's split ``vel.x``/``vel.y``/``vel.z`` scalar grids
+count as one vector field. The first file's transform is the sequence's; files whose transform differs
+by whole voxels are re-indexed (DESIGN.md's stable index), others are refused unless ``resample``
+(then the manifest says ``"resample": true`` and every reader resamples them).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from pathlib import Path
+
+import numpy as np
+
+from ..core.errors import SequenceError
+from ..io.manifest import Manifest, Sample, write_manifest
+from ..io.patterns import find_sequence
+
+VELOCITY_NAMES = ("vel", "velocity", "v")
+
+
+def _grid_name(path: Path, grid: str | None) -> str:
+    from ..io.vdb import read_header
+
+    headers = read_header(path)
+    names = [h.name for h in headers]
+    vec = [h.name for h in headers if h.value_type in ("vec3s", "vec3d")]
+
+    def split(n):
+        return all(f"{n}.{c}" in names for c in "xyz")
+
+    if grid is not None:
+        if grid in names or split(grid):
+            return grid
+        raise SequenceError(f"{path}: no grid named {grid!r} (grids: {names})")
+    for n in VELOCITY_NAMES:
+        if n in vec or split(n):
+            return n
+    if len(vec) == 1:
+        return vec[0]
+    raise SequenceError(f"{path}: no velocity grid found (grids: {names}); name it with --grid")
+
+
+def index_sequence(pattern, out=None, *, fps: float, substeps: int = 1, grid: str | None = None,
+                   resample: bool = False, write_usd: bool = True) -> Manifest:
+    """Write ``motion.json`` (and ``motion.usda``) for the VDB sequence ``pattern``; returns the manifest.
+
+    Parameters
+    ----------
+    pattern : str
+        A file pattern with one frame token (see :mod:`vdbflow.io.patterns`).
+    out : path, optional
+        The cache folder; default the files' folder. It must contain every file.
+    fps : float
+        Frames per second; time code ``tc`` is at ``tc / fps`` seconds.
+    substeps : int
+        Samples per frame: every file's time code must be ``frame + k / substeps``.
+    grid : str, optional
+        The velocity grid's name (default: see the module docstring).
+    resample : bool
+        Accept files whose transform is not a whole-voxel shift of the first file's.
+    """
+    from ..field.sequence import MotionSequence
+
+    fps = float(fps)
+    n = int(substeps)
+    if not (math.isfinite(fps) and fps > 0) or n < 1:
+        raise SequenceError(f"fps must be positive and substeps at least 1 (got {fps}, {substeps})")
+    files = find_sequence(pattern, substeps=n)
+    name = _grid_name(files[0].path, grid)
+    cache = Path(out).absolute() if out is not None else files[0].path.parent.absolute()
+    samples = []
+    for f in files:
+        rel = os.path.relpath(f.path.absolute(), cache)
+        if rel.startswith(".."):
+            raise SequenceError(f"{f.path}: not inside the cache folder {cache} (the manifest names files "
+                                "relative to it; leave --out unset to write it next to the files)")
+        frame = math.floor(f.time_code + 1e-9)
+        sub = round((f.time_code - frame) * n)
+        if sub == n:
+            frame, sub = frame + 1, 0
+        if abs(frame + sub / n - f.time_code) > 1e-6:
+            raise SequenceError(f"{f.path}: frame {f.number:g} is not on the substep grid of --substeps {n}")
+        samples.append(Sample(time=f.time_code / fps, time_code=f.time_code, frame=frame, substep=sub,
+                              file=Path(rel).as_posix(), path=f.path.absolute()))
+    seq = MotionSequence.from_files([s.path for s in samples], [s.time for s in samples], grid=name,
+                                    resample=resample)
+    xf = seq.transform
+    vs = np.asarray(xf.voxel_size, np.float64)
+    extra = {"source": str(pattern), "space": "world"}
+    if resample and any(o is None for o in seq.offsets):
+        extra["resample"] = True
+    man = Manifest(cache_dir=cache, grid=name, fps=fps, substeps=n, dt=1.0 / (fps * n),
+                   voxel_size=float(vs.max()), transform=xf, frames=(samples[0].frame, samples[-1].frame),
+                   samples=tuple(samples), extra=extra)
+    cache.mkdir(parents=True, exist_ok=True)
+    write_manifest(man)
+    if write_usd:
+        from ..adapters.usd.manifest import write_usd_manifest
+
+        from ..export.writer import header_world_box
+
+        write_usd_manifest(man, extent=[header_world_box(s.path, name) for s in samples])
+    return man
+
