@@ -107,6 +107,11 @@ class SparseGrid:
     grid_class: str = "unknown"
     vector_type: str | None = None
     metadata: Mapping[str, Any] = field(default_factory=dict)
+    #: inactive tiles whose value is not the background (a level set's interior, -background):
+    #: kept through read and write so the inside stays inside; sampling never sees them
+    inactive_tile_origins: np.ndarray | None = None
+    inactive_tile_sizes: np.ndarray | None = None
+    inactive_tile_values: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         if self.value_type not in VALUE_TYPES:
@@ -141,8 +146,21 @@ class SparseGrid:
             raise VdbflowError(f"grid {self.name!r}: tile arrays do not match ({nt} origins)")
         if nt and (np.any(t_s <= 0) or np.any(t_o % t_s[:, None])):
             raise VdbflowError(f"grid {self.name!r}: tile origins must be multiples of their sizes")
+        i_o = np.zeros((0, 3), np.int32) if self.inactive_tile_origins is None else \
+            np.asarray(self.inactive_tile_origins, np.int32).reshape(-1, 3)
+        ni = len(i_o)
+        i_s = np.zeros(0, np.int32) if self.inactive_tile_sizes is None else \
+            np.asarray(self.inactive_tile_sizes, np.int32).reshape(-1)
+        i_v = np.zeros((0, *vshape), dt) if self.inactive_tile_values is None else \
+            np.asarray(self.inactive_tile_values, dtype=dt)
+        if i_s.shape != (ni,) or i_v.shape != (ni, *vshape):
+            raise VdbflowError(f"grid {self.name!r}: inactive tile arrays do not match ({ni} origins)")
+        if ni and (np.any(~np.isin(i_s, (8, 128, 4096))) or np.any(i_o % i_s[:, None])):
+            raise VdbflowError(f"grid {self.name!r}: inactive tiles must be 8, 128 or 4096 voxels wide, "
+                               "at multiples of their size")
         for k, v in (("leaf_origins", origins), ("leaf_values", values), ("leaf_masks", masks),
-                     ("tile_origins", t_o), ("tile_sizes", t_s), ("tile_values", t_v)):
+                     ("tile_origins", t_o), ("tile_sizes", t_s), ("tile_values", t_v),
+                     ("inactive_tile_origins", i_o), ("inactive_tile_sizes", i_s), ("inactive_tile_values", i_v)):
             object.__setattr__(self, k, frozen(v))
         bg.setflags(write=False)
         object.__setattr__(self, "background", bg)

@@ -280,6 +280,7 @@ class _Ctx:
     flags: int
     label: str
     background: np.ndarray | None = None  # shape (comps,)
+    inactive: tuple | None = None  # collectors of non-background inactive tiles (origins, sizes, values)
 
     @property
     def stored_dtype(self) -> np.dtype:
@@ -346,6 +347,9 @@ class _Tree:
     tile_origins: np.ndarray
     tile_sizes: np.ndarray
     tile_values: np.ndarray
+    inactive_tile_origins: np.ndarray
+    inactive_tile_sizes: np.ndarray
+    inactive_tile_values: np.ndarray
 
 
 def _read_tree(ctx: _Ctx) -> _Tree:
@@ -362,6 +366,7 @@ def _read_tree(ctx: _Ctx) -> _Tree:
         c.fail(f"corrupt file: {ctx.label}: {ntiles} root tiles and {nchildren} children "
                f"do not fit in the remaining {c.end - c.pos} bytes", pos)
     tile_o, tile_s, tile_v = [], [], []
+    ctx.inactive = None if info.name in ("bool", "mask") else ([], [], [])
     if ntiles:
         rec = np.dtype([("c", "<i4", (3,)), ("v", info.dtype, (comps,)), ("a", "u1")])
         t = c.array(rec, ntiles, f"{ctx.label}: root tiles")
@@ -371,6 +376,11 @@ def _read_tree(ctx: _Ctx) -> _Tree:
         tile_o.append(t["c"][act].astype(np.int32))
         tile_s.append(np.full(int(act.sum()), 4096, np.int32))
         tile_v.append(t["v"][act])
+        if ctx.inactive is not None:
+            off = ~act & np.any(t["v"].reshape(ntiles, -1) != bg.reshape(1, -1), axis=1)
+            ctx.inactive[0].append(t["c"][off].astype(np.int32))
+            ctx.inactive[1].append(np.full(int(off.sum()), 4096, np.int32))
+            ctx.inactive[2].append(t["v"][off])
     leaf_o: list[np.ndarray] = []  # per internal-4 node: (k, 3) origins
     leaf_m: list = []  # per internal-4 node: k*64 bytes of value masks
     root_children = []
@@ -411,7 +421,13 @@ def _read_tree(ctx: _Ctx) -> _Tree:
     tv = np.concatenate(tile_v).astype(out_dt) if tile_v else np.zeros((0, comps), out_dt)
     if info.name == "mask":
         tv = np.ones_like(tv)
+    ins = ctx.inactive
+    io_ = np.concatenate(ins[0]) if ins and ins[0] else np.zeros((0, 3), np.int32)
+    is_ = np.concatenate(ins[1]) if ins and ins[1] else np.zeros(0, np.int32)
+    iv = np.concatenate([x.reshape(-1, comps) for x in ins[2]]).astype(out_dt) if ins and ins[2] else \
+        np.zeros((0, comps), out_dt)
     return _Tree(
+        inactive_tile_origins=io_, inactive_tile_sizes=is_, inactive_tile_values=iv.reshape(len(is_), *vshape),
         background=bg.reshape(vshape),
         leaf_origins=origins,
         leaf_values=values.reshape(nleaves, 8, 8, 8, *vshape),
@@ -433,6 +449,15 @@ def _read_internal(ctx: _Ctx, origin: np.ndarray, log2: int, leaf_o, leaf_m, til
         tile_o.append((origin + (_offsets_to_xyz(tiles, log2) << child_log2)).astype(np.int32))
         tile_s.append(np.full(len(tiles), 1 << child_log2, np.int32))
         tile_v.append(values[tiles])
+    off = np.flatnonzero(~vmask & ~cmask)
+    if len(off) and ctx.inactive is not None:
+        # inactive tiles that are not the background (a level set's inside): kept, not dropped
+        v = values[off].reshape(len(off), -1)
+        keep = off[np.any(v != ctx.background.reshape(1, -1), axis=1)]
+        if len(keep):
+            ctx.inactive[0].append((origin + (_offsets_to_xyz(keep, log2) << child_log2)).astype(np.int32))
+            ctx.inactive[1].append(np.full(len(keep), 1 << child_log2, np.int32))
+            ctx.inactive[2].append(values[keep])
     kids = np.flatnonzero(cmask)
     if not len(kids):
         return
@@ -911,7 +936,9 @@ def _make_grid(rec: _GridRecord, tree: _Tree) -> SparseGrid:
             name=h.name, transform=h.transform, value_type=rec.info.name,
             leaf_origins=tree.leaf_origins, leaf_values=tree.leaf_values, leaf_masks=tree.leaf_masks,
             background=tree.background, tile_origins=tree.tile_origins, tile_sizes=tree.tile_sizes,
-            tile_values=tree.tile_values, grid_class=h.grid_class, vector_type=h.vector_type,
+            tile_values=tree.tile_values, inactive_tile_origins=tree.inactive_tile_origins,
+            inactive_tile_sizes=tree.inactive_tile_sizes, inactive_tile_values=tree.inactive_tile_values,
+            grid_class=h.grid_class, vector_type=h.vector_type,
             metadata=h.metadata,
         )
     except VdbflowError as exc:

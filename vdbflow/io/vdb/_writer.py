@@ -393,6 +393,15 @@ def _encode_tree(g: SparseGrid, enc: _Enc) -> bytes:
     t_v = enc.truncate(t_v).reshape(-1, comps)
     if info.name == "mask":
         t_v = np.ones_like(t_v)
+    # inactive tiles that are not the background (a level set's inside) go where active ones go, with
+    # their value-mask bit off
+    n_inact = len(g.inactive_tile_sizes)
+    t_a = np.ones(len(t_s) + n_inact, bool)
+    if n_inact:
+        t_a[len(t_s):] = False
+        t_o = np.concatenate([t_o, g.inactive_tile_origins.astype(np.int64)])
+        t_s = np.concatenate([t_s, g.inactive_tile_sizes.astype(np.int64)])
+        t_v = np.concatenate([t_v, enc.truncate(g.inactive_tile_values).reshape(-1, comps).astype(t_v.dtype)])
     o5 = origins & ~np.int64(4095)
     o4 = origins & ~np.int64(127)
     order = np.lexsort((leaf_keys(origins >> 3), leaf_keys(o4 >> 3), leaf_keys(o5 >> 3)))
@@ -417,23 +426,25 @@ def _encode_tree(g: SparseGrid, enc: _Enc) -> bytes:
     rt_o = t_o[root_t]
     if len(rt_o):
         ko = np.argsort(leaf_keys(rt_o >> 3))
-        rt_o, rt_v = rt_o[ko], t_v[root_t][ko]
+        rt_o, rt_v, rt_a = rt_o[ko], t_v[root_t][ko], t_a[root_t][ko]
         if np.isin(leaf_keys(rt_o >> 3), k5).any():
-            raise VdbFormatError(f"grid {g.name!r}: an active 4096-tile overlaps leaves or smaller tiles")
+            raise VdbFormatError(f"grid {g.name!r}: a 4096-tile overlaps leaves or smaller tiles")
+        if len(rt_o) > 1 and np.any(np.diff(leaf_keys(rt_o >> 3)) == 0):
+            raise VdbFormatError(f"grid {g.name!r}: two 4096-tiles share an origin")
     else:
-        rt_v = t_v[root_t]
+        rt_v, rt_a = t_v[root_t], t_a[root_t]
 
     topo = [struct.pack("<i", 1), bg.astype(info.dtype.newbyteorder("<")).tobytes(),
             struct.pack("<II", len(rt_o), len(nodes5))]
     if len(rt_o):
         rec = np.empty(len(rt_o), [("c", "<i4", (3,)), ("v", info.dtype.newbyteorder("<"), (comps,)), ("a", "u1")])
-        rec["c"], rec["v"], rec["a"] = rt_o, rt_v, 1
+        rec["c"], rec["v"], rec["a"] = rt_o, rt_v, rt_a.astype(np.uint8)
         topo.append(rec.tobytes())
 
     leaf_k5 = leaf_keys(o5 >> 3)
     leaf_k4 = leaf_keys(o4 >> 3)
-    mid_o, mid_v = t_o[mid_t], t_v[mid_t]
-    low_o, low_v = t_o[low_t], t_v[low_t]
+    mid_o, mid_v, mid_a = t_o[mid_t], t_v[mid_t], t_a[mid_t]
+    low_o, low_v, low_a = t_o[low_t], t_v[low_t], t_a[low_t]
     mid_k5 = leaf_keys((mid_o & ~np.int64(4095)) >> 3)
     low_k4 = leaf_keys((low_o & ~np.int64(127)) >> 3)
     low_k5 = leaf_keys((low_o & ~np.int64(4095)) >> 3)
@@ -461,9 +472,9 @@ def _encode_tree(g: SparseGrid, enc: _Enc) -> bytes:
             cmask[_local_offset(n4_origins, origin5, 7, 5)] = True
         if len(mids):
             off = _local_offset(mid_o[mids], origin5, 7, 5)
-            if cmask[off].any():
-                raise VdbFormatError(f"grid {g.name!r}: an active 128-tile overlaps leaves or 8-tiles")
-            vmask[off] = True
+            if cmask[off].any() or len(np.unique(off)) != len(off):
+                raise VdbFormatError(f"grid {g.name!r}: a 128-tile overlaps leaves, 8-tiles or another 128-tile")
+            vmask[off] = mid_a[mids]
             vals[off] = mid_v[mids]
         topo += [struct.pack("<3i", *origin5.tolist()),
                  np.packbits(cmask, bitorder="little").tobytes(), np.packbits(vmask, bitorder="little").tobytes(),
@@ -482,9 +493,9 @@ def _encode_tree(g: SparseGrid, enc: _Enc) -> bytes:
             tl = lows[low_sub_k4 == n4_keys[n4]]
             if len(tl):
                 off = _local_offset(low_o[tl], origin4, 3, 4)
-                if cm[off].any():
-                    raise VdbFormatError(f"grid {g.name!r}: an active 8-tile overlaps a leaf")
-                vm[off] = True
+                if cm[off].any() or len(np.unique(off)) != len(off):
+                    raise VdbFormatError(f"grid {g.name!r}: an 8-tile overlaps a leaf or another 8-tile")
+                vm[off] = low_a[tl]
                 v4[off] = low_v[tl]
             topo += [np.packbits(cm, bitorder="little").tobytes(), np.packbits(vm, bitorder="little").tobytes(),
                      _node_values(enc, v4, vm, cm, bg), leaf_masks_packed[la:lb].tobytes()]
@@ -550,6 +561,8 @@ def _same_tree(a: SparseGrid, b: SparseGrid) -> bool:
             and np.array_equal(a.leaf_origins, b.leaf_origins) and np.array_equal(a.tile_origins, b.tile_origins)
             and np.array_equal(a.tile_sizes, b.tile_sizes)
             and a.tile_values.tobytes() == b.tile_values.tobytes()
+            and np.array_equal(a.inactive_tile_origins, b.inactive_tile_origins)
+            and a.inactive_tile_values.tobytes() == b.inactive_tile_values.tobytes()
             and a.background.tobytes() == b.background.tobytes())
 
 
