@@ -102,11 +102,13 @@ def test_mp4_animation(tmp_path):
     reader = imageio_ffmpeg.read_frames(str(tmp_path / "p.mp4"))
     try:
         meta = next(reader)
-        assert meta["size"] == (42, 32)
-        got = [np.frombuffer(f, np.uint8).reshape(32, 42, 3) for f in reader]
+        # at least 960 px wide: 41 px enlarged 24 times (984 x 744, already even)
+        assert meta["size"] == (984, 744)
+        got = [np.frombuffer(f, np.uint8).reshape(744, 984, 3) for f in reader]
         assert len(got) == 5
         # the red bar sits where it was drawn (H.264 is lossy: loose thresholds)
-        assert got[3][15, 13, 0] > 180 and got[3][15, 13, 1] < 80 and 40 < got[3][15, 30, 1] < 90  # grey elsewhere
+        c = lambda y, x: (y * 24 + 12, x * 24 + 12)  # noqa: E731  (source pixel -> enlarged centre)
+        assert got[3][c(15, 13)][0] > 180 and got[3][c(15, 13)][1] < 80 and 40 < got[3][c(15, 30)][1] < 90
     finally:
         reader.close()
 

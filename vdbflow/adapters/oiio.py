@@ -14,6 +14,7 @@ Every file is written to a temporary name in the same folder and renamed.
 
 from __future__ import annotations
 
+import math
 import os
 
 import numpy as np
@@ -29,7 +30,21 @@ def _oiio():
     return require("OpenImageIO", "image I/O")
 
 
-def write_image(path, pixels, *, channels=None, dtype: str | None = None, colorspace: str | None = None) -> None:
+def smpte_timecode(frame: float, fps: float) -> int:
+    """SMPTE 12M time-code word (BCD hh:mm:ss:ff, non-drop) of ``frame`` (frame 0 = 00:00:00:00) at ``fps``."""
+    nominal = max(1, int(round(fps)))
+    n = max(0, int(math.floor(frame + 1e-9)))
+    ff, s = n % nominal, n // nominal
+    ss, mm, hh = s % 60, (s // 60) % 60, (s // 3600) % 24
+
+    def bcd(v):
+        return ((v // 10) << 4) | (v % 10)
+
+    return (bcd(hh) << 24) | (bcd(mm) << 16) | (bcd(ss) << 8) | bcd(ff)
+
+
+def write_image(path, pixels, *, channels=None, dtype: str | None = None, colorspace: str | None = None,
+                timecode: tuple[float, float] | None = None) -> None:
     """Write pixels ``(H, W, C)`` (float, premultiplied if there is alpha) to ``path``.
 
     Parameters
@@ -40,6 +55,9 @@ def write_image(path, pixels, *, channels=None, dtype: str | None = None, colors
     channels : sequence of str or None
         Channel names (default R, G, B, A for 4 channels, Y for 1).
     dtype : {"uint8", "uint16", "half", "float"} or None
+    timecode : (frame, fps) or None
+        Recorded as ``smpte:TimeCode`` (the frame number as hh:mm:ss:ff at ``fps``, non-drop; EXR's
+        ``timeCode``) and ``FramesPerSecond`` (EXR's ``framesPerSecond``).
     colorspace : str or None
         Recorded as ``oiio:ColorSpace`` (e.g. ``"sRGB"``, ``"lin_rec709"``);
         the pixels are written as given.
@@ -70,6 +88,11 @@ def write_image(path, pixels, *, channels=None, dtype: str | None = None, colors
         spec.attribute("compression", "zip")
     if colorspace:
         spec.attribute("oiio:ColorSpace", str(colorspace))
+    if timecode is not None:
+        frame, fps = (float(x) for x in timecode)
+        spec.attribute("smpte:TimeCode", oiio.TypeTimeCode, (smpte_timecode(frame, fps), 0))
+        num, den = (int(round(fps * 1000)), 1000) if abs(fps - round(fps)) > 1e-9 else (int(round(fps)), 1)
+        spec.attribute("FramesPerSecond", oiio.TypeRational, (num, den))
     d = os.path.dirname(os.path.abspath(p))
     if not os.path.isdir(d):
         raise RenderError(f"{p}: the folder {d} does not exist")

@@ -640,5 +640,5 @@ def _write_report(out: Path, log: StageLog, summary: dict, acc: dict, sheet_png:
     ]
     if first.exists():
         sections.insert(2, ("Frame 1 (strokes only, as written for compositing)",
-                            report.image_fragment(first.read_bytes(), "frame 1")))
+                            report.image_fragment(first.read_bytes(), "frame 1", dark=True)))
     return report.write_report(out / "report.html", title="vdbflow demo report", sections=sections)

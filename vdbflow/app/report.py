@@ -209,6 +209,8 @@ h1{font-size:1.6em}h2{font-size:1.2em;border-bottom:1px solid #ddd;padding-botto
 table{border-collapse:collapse;margin:.6em 0}td,th{border:1px solid #ccc;padding:.25em .6em;text-align:right}
 th{background:#f3f3f3}td:first-child,th:first-child{text-align:left}img{max-width:100%}
 .ok{color:#17702a;font-weight:600}.bad{color:#b3261e;font-weight:600}
+.card{background:#262626;padding:10px;border-radius:4px;display:inline-block;margin:.6em 0}
+.card img{display:block}
 """
 
 
@@ -242,7 +244,10 @@ def disk_fragment(bytes_on_disk: int, dense_bytes: int, files: int) -> str:
     ])
 
 
-def image_fragment(png: bytes, alt: str) -> str:
+def image_fragment(png: bytes, alt: str, *, dark: bool = False) -> str:
+    """An inline PNG; ``dark`` puts it on a dark card (a transparent frame's pale strokes stay visible)."""
+    if dark:
+        return f"<div class='card'><img alt='{html.escape(alt)}' src='{_png_data_uri(png)}'></div>"
     return f"<p><img alt='{html.escape(alt)}' src='{_png_data_uri(png)}'></p>"
 
 

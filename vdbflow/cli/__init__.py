@@ -48,6 +48,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name, module in _available():
         p = sub.add_parser(name, help=module.HELP, description=module.HELP)
+        p.add_argument("--version", action="version", version=f"vdbflow {__version__}")  # also after a command
         module.add_arguments(p)
         p.set_defaults(_run=module.run)
     return parser

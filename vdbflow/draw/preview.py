@@ -16,7 +16,7 @@ import numpy as np
 from ..core.deps import require
 from ..core.errors import RenderError
 
-__all__ = ["thumbnail", "contact_sheet", "write_animation", "over_background"]
+__all__ = ["thumbnail", "contact_sheet", "write_animation", "over_background", "gif_durations", "Mp4Writer"]
 
 
 def over_background(rgba, background=(0.25, 0.25, 0.25)) -> np.ndarray:
@@ -63,6 +63,68 @@ def contact_sheet(frames, path, *, columns: int | None = None, labels=None, back
     return sheet
 
 
+def gif_durations(n: int, fps: float) -> list[int]:
+    """Per-frame GIF delays in milliseconds (whole centiseconds, as GIF stores them) whose running sum
+    stays within 5 ms of ``k / fps``: 24 fps alternates 40 and 50 ms (4, 4, 5, ...), not a flat 40 ms
+    that would play at 25 fps."""
+    edges = [int(round(100.0 * k / fps)) for k in range(n + 1)]
+    return [max(1, b - a) * 10 for a, b in zip(edges, edges[1:])]
+
+
+#: the MP4 preview is at least this wide (smaller renders are scaled up by whole pixels)
+MP4_MIN_WIDTH = 960
+
+
+class Mp4Writer:
+    """H.264 MP4 preview written frame by frame (no clip held in memory), tagged BT.709.
+
+    Frames (premultiplied RGBA float, any size) are composited over ``background``, reduced by a whole
+    factor to at most 1920 px wide or enlarged by a whole factor to at least :data:`MP4_MIN_WIDTH`, and
+    encoded yuv420p with the BT.709 matrix, primaries and transfer (``colorspace``, ``color_primaries``,
+    ``color_trc`` = bt709, limited range), so players show the colours the PNGs have.
+    """
+
+    def __init__(self, path, *, fps: float = 24.0, background=(0.25, 0.25, 0.25)):
+        self.path, self.fps, self.background = os.fspath(path), float(fps), background
+        self._w = None
+        self.size = None
+
+    def _open(self, w: int, h: int):
+        imageio_ffmpeg = require("imageio_ffmpeg", "MP4 previews", "imageio-ffmpeg")
+        self.down = max(1, w // 1920 + (w % 1920 > 0)) if w > 1920 else 1
+        self.up = max(1, -(-MP4_MIN_WIDTH // w)) if w < MP4_MIN_WIDTH else 1
+        ww, hh = (w // self.down) * self.up, (h // self.down) * self.up
+        self.size = (ww + ww % 2, hh + hh % 2)  # H.264 / yuv420p needs even sizes
+        self._w = imageio_ffmpeg.write_frames(
+            self.path, self.size, fps=self.fps, codec="libx264", pix_fmt_out="yuv420p", macro_block_size=1,
+            quality=8, ffmpeg_log_level="error",
+            output_params=["-vf", "scale=out_color_matrix=bt709:out_range=tv", "-colorspace", "bt709",
+                           "-color_primaries", "bt709", "-color_trc", "bt709", "-color_range", "tv"])
+        self._w.send(None)
+        self._src = (w, h)
+
+    def add(self, rgba) -> None:
+        a = np.asarray(rgba, np.float32)
+        h, w = a.shape[:2]
+        if self._w is None:
+            self._open(w, h)
+        elif (w, h) != self._src:
+            raise RenderError(f"{self.path}: frames of {w} x {h} after frames of {self._src[0]} x {self._src[1]}")
+        if self.down > 1:
+            a = thumbnail(a, max_width=w // self.down)
+        im = over_background(a, self.background)
+        if self.up > 1:
+            im = np.repeat(np.repeat(im, self.up, axis=0), self.up, axis=1)
+        buf = np.zeros((self.size[1], self.size[0], 3), np.uint8)
+        buf[:im.shape[0], :im.shape[1]] = im
+        self._w.send(np.ascontiguousarray(buf))
+
+    def finish(self) -> None:
+        if self._w is None:
+            raise RenderError("an animation needs at least one frame")
+        self._w.close()
+
+
 def write_animation(frames, path, *, fps: float = 24.0, background=(0.25, 0.25, 0.25)) -> None:
     """Write frames (premultiplied RGBA) as an animated ``.gif`` or an ``.mp4``."""
     p = os.fspath(path)
@@ -75,19 +137,12 @@ def write_animation(frames, path, *, fps: float = 24.0, background=(0.25, 0.25, 
     try:
         if ext == ".gif":
             iio = require("imageio.v3", "GIF previews", "imageio")
-            iio.imwrite(tmp, np.stack(imgs), extension=".gif", duration=1000.0 / fps, loop=0)
+            iio.imwrite(tmp, np.stack(imgs), extension=".gif", duration=gif_durations(len(imgs), fps), loop=0)
         elif ext == ".mp4":
-            imageio_ffmpeg = require("imageio_ffmpeg", "MP4 previews", "imageio-ffmpeg")
-            h, w = imgs[0].shape[:2]
-            h2, w2 = h + h % 2, w + w % 2  # H.264 / yuv420p needs even sizes
-            writer = imageio_ffmpeg.write_frames(tmp, (w2, h2), fps=fps, codec="libx264", pix_fmt_out="yuv420p",
-                                                 macro_block_size=1, quality=8, ffmpeg_log_level="error")
-            writer.send(None)
-            for im in imgs:
-                buf = np.zeros((h2, w2, 3), np.uint8)
-                buf[:h, :w] = im
-                writer.send(np.ascontiguousarray(buf))
-            writer.close()
+            movie = Mp4Writer(tmp, fps=fps, background=background)
+            for f in frames:
+                movie.add(f)
+            movie.finish()
         else:
             raise RenderError(f"{p}: an animated preview must be .gif or .mp4")
         os.replace(tmp, p)
