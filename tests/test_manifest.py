@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 
 import numpy as np
 import pytest
@@ -29,12 +30,41 @@ def _cache(tmp_path, *, touch=True, frames=(1, 3), substeps=4):
     return m
 
 
-def test_sample_file_names_sort_by_time():
+def test_sample_file_names_are_time_codes():
     assert sample_file(1, 0) == "vel/vel.0001.00.vdb"
-    assert sample_file(144, 9, substeps=10) == "vel/vel.0144.09.vdb"
-    assert sample_file(7, 5, substeps=250) == "vel/vel.0007.005.vdb"
+    assert sample_file(144, 9, substeps=10) == "vel/vel.0144.90.vdb"
+    assert sample_file(7, 5, substeps=250) == "vel/vel.0007.020.vdb"
+    assert sample_file(-1, 0, substeps=4) == "vel/vel.-001.00.vdb"   # Houdini's $F4 padding of -1
+    assert sample_file(-1, 1, substeps=4) == "vel/vel.-000.75.vdb"   # time code -0.75
     names = [sample_file(f, s, substeps=12) for f in (9, 10) for s in range(12)]
-    assert names == sorted(names)
+    assert names == sorted(names) and len(set(names)) == 24
+
+
+@pytest.mark.parametrize("substeps", [1, 3, 4, 10])
+def test_sample_files_are_one_time_ordered_sequence_for_fileseq_and_index(tmp_path, substeps):
+    """fileseq (subframes) and ``vdbflow index``'s $FF see one sequence, pre-roll first, in time order."""
+    import random
+    from decimal import Decimal
+
+    import fileseq
+
+    from vdbflow.io.patterns import find_sequence
+
+    codes = [f + s / substeps for f in range(-2, 4) for s in range(substeps)]
+    names = [sample_file(math.floor(tc), round((tc - math.floor(tc)) * substeps), substeps=substeps)
+             for tc in codes]
+    shuffled = names[:]
+    random.Random(3).shuffle(shuffled)
+    seqs = fileseq.findSequencesInList([n.split("/")[1] for n in shuffled], allow_subframes=True)
+    assert len(seqs) == 1, seqs
+    got = [float(x) for x in seqs[0].frameSet()]
+    np.testing.assert_allclose(got, codes, atol=0.006)       # the names' decimals, in time order
+    assert [Decimal(str(x)) for x in got] == sorted(Decimal(str(x)) for x in got)
+    (tmp_path / "vel").mkdir()
+    for n in names:
+        (tmp_path / n).write_bytes(b"")
+    found = find_sequence(tmp_path / "vel" / "vel.$FF.vdb", substeps=substeps)
+    assert [f.path.name for f in found] == [n.split("/")[1] for n in names]
 
 
 def test_round_trip(tmp_path):
@@ -52,7 +82,7 @@ def test_round_trip(tmp_path):
     assert (s.frame, s.substep) == (2, 1)
     assert s.time_code == pytest.approx(2.25)
     assert s.time == pytest.approx(2.25 / 24)
-    assert s.path.is_absolute() and s.path == (tmp_path / "vel/vel.0002.01.vdb").absolute()
+    assert s.path.is_absolute() and s.path == (tmp_path / "vel/vel.0002.25.vdb").absolute()
     assert np.all(np.diff(r.times) > 0)
 
 
@@ -152,3 +182,17 @@ def test_make_manifest_rejects_bad_settings(tmp_path):
         make_manifest(tmp_path, fps=24, substeps=2, voxel_size=1.0, transform=t, frames=(5, 4))
     with pytest.raises(SequenceError, match="substeps"):
         make_manifest(tmp_path, fps=24, substeps=0, voxel_size=1.0, transform=t, frames=(1, 2))
+
+
+def test_caches_in_the_earlier_naming_are_still_read(tmp_path):
+    """vel.FFFF.SS (substep index) names from earlier vdbflow: the manifest names them, so they read."""
+    m = _cache(tmp_path)
+    doc = json.loads((tmp_path / "motion.json").read_text())
+    for s in doc["samples"]:
+        old = f"vel/vel.{s['frame']:04d}.{s['substep']:02d}.vdb"
+        (tmp_path / s["file"]).rename(tmp_path / old)
+        s["file"] = old
+    (tmp_path / "motion.json").write_text(json.dumps(doc))
+    r = read_manifest(tmp_path)
+    assert [s.file for s in r.samples][:2] == ["vel/vel.0001.00.vdb", "vel/vel.0001.01.vdb"]
+    np.testing.assert_allclose(r.times, m.times)

@@ -40,13 +40,25 @@ _MAX_MANIFEST_BYTES = 256 << 20
 
 
 def sample_file(frame: int, substep: int, *, substeps: int = 10, grid: str = GRID_NAME) -> str:
-    """The cache-relative file name of one substep, e.g. ``vel/vel.0001.03.vdb``.
+    """The cache-relative file name of one substep: its **time code as a decimal**, e.g.
+    ``vel/vel.0001.30.vdb`` for frame 1, substep 3 of 10 (time code 1.3).
 
-    The frame is zero-padded to 4 digits and the substep to at least 2
-    (wider when ``substeps`` > 100), so names sort by time.
+    The whole part is zero-padded to 4 characters counting the sign, as Houdini's ``$F4`` pads
+    (``-001`` for -1), and the fraction has at least 2 digits (more when ``substeps`` > 100), so
+    standard tools see one sequence ordered by time: ``fileseq`` with ``allow_subframes=True``
+    (``vel.-1.00-3.75x0.25#.@@.vdb``), ``vdbflow index 'vel/vel.$FF.vdb'``; pre-roll time codes
+    (negative) are named by their value (``-0.75`` is ``vel.-000.75.vdb``), so they sort before
+    frame 0 in time, not by their frame number. Caches written with the earlier naming
+    (``vel.FFFF.SS``, the substep index) are still read: the manifest names every file.
     """
-    width = max(2, len(str(max(int(substeps) - 1, 0))))
-    return f"{grid}/{grid}.{int(frame):04d}.{int(substep):0{width}d}.vdb"
+    n = max(int(substeps), 1)
+    digits = max(2, len(str(max(n - 1, 0))))
+    scale = 10 ** digits
+    # the time code in units of 10**-digits, rounded (exact for substeps dividing 10**digits)
+    units = int(frame) * scale + (int(substep) * scale + n // 2) // n
+    sign = "-" if units < 0 else ""
+    whole, frac = divmod(abs(units), scale)
+    return f"{grid}/{grid}.{sign}{whole:0{4 - len(sign)}d}.{frac:0{digits}d}.vdb"
 
 
 @dataclass(frozen=True)
