@@ -5,7 +5,9 @@
 //   double matrix[16] (column-vector index-to-world, row-major),
 //   int32 ijk[nvox*3], float vel[nvox*3], double xyz_ws[npts*3]
 // Output: float32 xyz[npts*3] after the single-threaded run, to argv[2];
-// one line of JSON timings on stdout.
+// one line of JSON timings on stdout.  An optional argv[3] "staggered" makes the
+// grid class GRID_STAGGERED and advects with PointAdvect<..., true> (OpenVDB's
+// StaggeredBoxSampler: component c sampled at the index position + 0.5 along c).
 #include <openvdb/openvdb.h>
 #include <openvdb/tools/PointAdvect.h>
 
@@ -14,6 +16,7 @@
 #include <cstdint>
 #include <fstream>
 #include <iostream>
+#include <string>
 #include <vector>
 
 template <typename T>
@@ -23,7 +26,8 @@ static void readv(std::ifstream& in, T* p, size_t n) {
 }
 
 int main(int argc, char** argv) {
-    if (argc != 3) { std::cerr << "usage: point_advect IN OUT\n"; return 2; }
+    if (argc != 3 && argc != 4) { std::cerr << "usage: point_advect IN OUT [staggered]\n"; return 2; }
+    const bool staggered = argc == 4 && std::string(argv[3]) == "staggered";
     openvdb::initialize();
     std::ifstream in(argv[1], std::ios::binary);
     int32_t nvox, npts, order, steps;
@@ -51,20 +55,27 @@ int main(int argc, char** argv) {
     for (int32_t n = 0; n < npts; ++n)
         start[n] = openvdb::Vec3f(float(xyz[3 * n]), float(xyz[3 * n + 1]), float(xyz[3 * n + 2]));
 
-    openvdb::tools::PointAdvect<openvdb::Vec3fGrid, Points, false> advect(*grid);
-    advect.setIntegrationOrder(order);
-
-    Points single = start;
-    advect.setThreaded(false);
-    auto t0 = std::chrono::steady_clock::now();
-    advect.advect(single, dt, steps);
-    auto t1 = std::chrono::steady_clock::now();
-
-    Points threaded = start;
-    advect.setThreaded(true);
-    auto t2 = std::chrono::steady_clock::now();
-    advect.advect(threaded, dt, steps);
-    auto t3 = std::chrono::steady_clock::now();
+    if (staggered) grid->setGridClass(openvdb::GRID_STAGGERED);
+    Points single = start, threaded = start;
+    std::chrono::steady_clock::time_point t0, t1, t2, t3;
+    auto run = [&](auto& advect) {
+        advect.setIntegrationOrder(order);
+        advect.setThreaded(false);
+        t0 = std::chrono::steady_clock::now();
+        advect.advect(single, dt, steps);
+        t1 = std::chrono::steady_clock::now();
+        advect.setThreaded(true);
+        t2 = std::chrono::steady_clock::now();
+        advect.advect(threaded, dt, steps);
+        t3 = std::chrono::steady_clock::now();
+    };
+    if (staggered) {
+        openvdb::tools::PointAdvect<openvdb::Vec3fGrid, Points, true> advect(*grid);
+        run(advect);
+    } else {
+        openvdb::tools::PointAdvect<openvdb::Vec3fGrid, Points, false> advect(*grid);
+        run(advect);
+    }
 
     std::ofstream out(argv[2], std::ios::binary);
     for (const auto& p : single) out.write(reinterpret_cast<const char*>(p.asPointer()), sizeof(float) * 3);

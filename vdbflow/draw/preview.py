@@ -86,6 +86,8 @@ class Mp4Writer:
 
     def __init__(self, path, *, fps: float = 24.0, background=(0.25, 0.25, 0.25)):
         self.path, self.fps, self.background = os.fspath(path), float(fps), background
+        root, ext = os.path.splitext(self.path)
+        self.tmp = f"{root}.tmp{os.getpid()}{ext}"  # renamed to ``path`` by finish()
         self._w = None
         self.size = None
 
@@ -96,7 +98,7 @@ class Mp4Writer:
         ww, hh = (w // self.down) * self.up, (h // self.down) * self.up
         self.size = (ww + ww % 2, hh + hh % 2)  # H.264 / yuv420p needs even sizes
         self._w = imageio_ffmpeg.write_frames(
-            self.path, self.size, fps=self.fps, codec="libx264", pix_fmt_out="yuv420p", macro_block_size=1,
+            self.tmp, self.size, fps=self.fps, codec="libx264", pix_fmt_out="yuv420p", macro_block_size=1,
             quality=8, ffmpeg_log_level="error",
             output_params=["-vf", "scale=out_color_matrix=bt709:out_range=tv", "-colorspace", "bt709",
                            "-color_primaries", "bt709", "-color_trc", "bt709", "-color_range", "tv"])
@@ -120,9 +122,28 @@ class Mp4Writer:
         self._w.send(np.ascontiguousarray(buf))
 
     def finish(self) -> None:
-        if self._w is None:
-            raise RenderError("an animation needs at least one frame")
-        self._w.close()
+        """Close the encoder and rename the file into place (RenderError on failure, nothing left behind)."""
+        try:
+            if self._w is None:
+                raise RenderError("an animation needs at least one frame")
+            self._w.close()
+            self._w = None
+            os.replace(self.tmp, self.path)
+        except (OSError, RuntimeError) as exc:
+            raise RenderError(f"{self.path}: writing the preview failed ({exc})") from None
+        finally:
+            self.abort()
+
+    def abort(self) -> None:
+        """Stop without a file (after an error elsewhere)."""
+        if self._w is not None:
+            try:
+                self._w.close()
+            except (OSError, RuntimeError):
+                pass
+            self._w = None
+        if os.path.exists(self.tmp):
+            os.unlink(self.tmp)
 
 
 def write_animation(frames, path, *, fps: float = 24.0, background=(0.25, 0.25, 0.25)) -> None:
@@ -132,17 +153,18 @@ def write_animation(frames, path, *, fps: float = 24.0, background=(0.25, 0.25, 
     imgs = [over_background(f, background) for f in frames]
     if not imgs:
         raise RenderError("an animation needs at least one frame")
+    if ext == ".mp4":
+        movie = Mp4Writer(p, fps=fps, background=background)
+        for f in frames:
+            movie.add(f)
+        movie.finish()
+        return
     root, e = os.path.splitext(p)
     tmp = f"{root}.tmp{os.getpid()}{e}"
     try:
         if ext == ".gif":
             iio = require("imageio.v3", "GIF previews", "imageio")
             iio.imwrite(tmp, np.stack(imgs), extension=".gif", duration=gif_durations(len(imgs), fps), loop=0)
-        elif ext == ".mp4":
-            movie = Mp4Writer(tmp, fps=fps, background=background)
-            for f in frames:
-                movie.add(f)
-            movie.finish()
         else:
             raise RenderError(f"{p}: an animated preview must be .gif or .mp4")
         os.replace(tmp, p)
