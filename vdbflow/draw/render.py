@@ -462,6 +462,12 @@ def render_frames(frames, camera=None, out_dir=None, *, formats=("png",), width:
     from ..core.progress import Progress
 
     bar = Progress(len(frames), progress=progress, desc="render", unit="frame")
+    movie = None
+    if "preview" in fm and preview == "mp4" and clip is None:
+        from .preview import Mp4Writer
+
+        # streamed from the full frames (a chunked render builds it from the chunks' thumbnails)
+        movie = Mp4Writer(os.path.join(out, f"{prefix}_preview.mp4"), fps=fps)
 
     def draw(frame, time, strokes):
         cam = camera.at(time)
@@ -469,39 +475,47 @@ def render_frames(frames, camera=None, out_dir=None, *, formats=("png",), width:
         return display_list(strokes, cam, width, height, per_span=per_span, tolerance=tolerance,
                             segment_samples=segment_samples, occluder=occ, margin_voxels=margin_voxels)
 
-    for frame, time, strokes in frames:
-        tag = f"{int(frame):04d}" if float(frame).is_integer() else f"{float(frame):07.2f}"
-        need_raster = any(f in fm for f in ("png", "exr", "preview"))
-        if not need_raster and "svg" not in fm:     # only the files of the whole clip (usd)
+    try:
+        for frame, time, strokes in frames:
+            tag = f"{int(frame):04d}" if float(frame).is_integer() else f"{float(frame):07.2f}"
+            need_raster = any(f in fm for f in ("png", "exr", "preview"))
+            if not need_raster and "svg" not in fm:     # only the files of the whole clip (usd)
+                bar.update(1)
+                continue
+            items = draw(frame, time, strokes)
+            if need_raster:
+                rgba = rasterize(items, width, height, plate=pl)
+                if "png" in fm or "exr" in fm:
+                    from ..adapters.oiio import write_image
+                    if "png" in fm:
+                        p = os.path.join(out, f"{prefix}.{tag}.png")
+                        write_image(p, rgba, colorspace="sRGB")
+                        written["png"].append(p)
+                    if "exr" in fm:
+                        p = os.path.join(out, f"{prefix}.{tag}.exr")
+                        write_image(p, srgb_to_linear(rgba), colorspace="lin_rec709", timecode=(frame, fps))
+                        written["exr"].append(p)
+                if "preview" in fm:
+                    from .preview import thumbnail
+                    thumbs.append(thumbnail(rgba, max_width=320))
+                    if movie is not None:
+                        movie.add(rgba)
+            if "svg" in fm:
+                from .svg_out import write_svg
+                p = os.path.join(out, f"{prefix}.{tag}.svg")
+                write_svg(p, items, width, height)
+                written["svg"].append(p)
             bar.update(1)
-            continue
-        items = draw(frame, time, strokes)
-        if need_raster:
-            rgba = rasterize(items, width, height, plate=pl)
-            if "png" in fm or "exr" in fm:
-                from ..adapters.oiio import write_image
-                if "png" in fm:
-                    p = os.path.join(out, f"{prefix}.{tag}.png")
-                    write_image(p, rgba, colorspace="sRGB")
-                    written["png"].append(p)
-                if "exr" in fm:
-                    p = os.path.join(out, f"{prefix}.{tag}.exr")
-                    write_image(p, srgb_to_linear(rgba), colorspace="lin_rec709")
-                    written["exr"].append(p)
-            if "preview" in fm:
-                from .preview import thumbnail
-                thumbs.append(thumbnail(rgba, max_width=320))
-        if "svg" in fm:
-            from .svg_out import write_svg
-            p = os.path.join(out, f"{prefix}.{tag}.svg")
-            write_svg(p, items, width, height)
-            written["svg"].append(p)
-        bar.update(1)
+    except BaseException:
+        if movie is not None:
+            movie.abort()  # no encoder or half-written file left behind
+        raise
     bar.close()
     if clip is None or not ("usd" in fm or "preview" in fm):
         _write_clip_files(out, frames, thumbs, fm, written, prefix=prefix, fps=fps, camera=camera, width=width,
                           preview=preview, usd_frames=usd_frames,
-                          usd_velocities=usd_velocities, meters_per_unit=meters_per_unit, up_axis=up_axis)
+                          usd_velocities=usd_velocities, meters_per_unit=meters_per_unit, up_axis=up_axis,
+                          movie=movie)
         return written
     settings = dict(width=width, height=height, fps=fps, per_span=per_span, tolerance=tolerance,
                     segment_samples=segment_samples, margin_voxels=margin_voxels,
@@ -544,7 +558,7 @@ def _owned(samples, clip, frames: set):
 
 
 def _write_clip_files(out, frames, thumbs, fm, written, *, prefix, fps, camera, width, preview, usd_frames,
-                      usd_velocities, meters_per_unit, up_axis) -> None:
+                      usd_velocities, meters_per_unit, up_axis, movie=None) -> None:
     """The files made from the whole clip: the USD curves layer, the contact sheet and the animation."""
     if "usd" in fm:
         from ..adapters.usd.curves import write_usd_curves
@@ -559,5 +573,8 @@ def _write_clip_files(out, frames, thumbs, fm, written, *, prefix, fps, camera, 
         contact_sheet(thumbs, p, labels=[str(f) for f, _, _ in frames])
         written["preview"].append(p)
         p = os.path.join(out, f"{prefix}_preview.{preview}")
-        write_animation(thumbs, p, fps=fps)
+        if movie is not None:
+            movie.finish()   # streamed while rendering
+        else:
+            write_animation(thumbs, p, fps=fps)
         written["preview"].append(p)
