@@ -97,6 +97,8 @@ if _BIAS != KEY_BIAS:  # pragma: no cover
     raise ImportError("the kernels' key bias differs from core.keys.KEY_BIAS")
 _HASH_MUL = np.int64(-7046029254386353131)  # 0x9E3779B97F4A7C15 as a signed 64-bit integer
 LIMIT = float(1 << 23) - 16.0  # index coordinates beyond this are outside every grid
+#: bit of the sampling method code: the grid is staggered (MAC), sampled as OpenVDB's StaggeredBoxSampler
+STAGGERED = 2
 
 
 # ----------------------------------------------------------------------------------------
@@ -260,6 +262,20 @@ def sample3c(f, x, y, z, method, ck, cb):
 
 
 @numba.njit(cache=True, inline="always")
+def sample3m(f, x, y, z, method, ck, cb):
+    """:func:`sample3c` for any method code: with the :data:`STAGGERED` bit, component c is sampled at
+    the index position + 0.5 along axis c (a MAC grid's face centre, as OpenVDB's
+    ``StaggeredBoxSampler``), inside where any of the three samples is."""
+    if method & STAGGERED:
+        m = method & 1
+        vx, _, _, ix, ck, cb = sample3c(f, x + 0.5, y, z, m, ck, cb)
+        _, vy, _, iy, ck, cb = sample3c(f, x, y + 0.5, z, m, ck, cb)
+        _, _, vz, iz, ck, cb = sample3c(f, x, y, z + 0.5, m, ck, cb)
+        return vx, vy, vz, ix or iy or iz, ck, cb
+    return sample3c(f, x, y, z, method, ck, cb)
+
+
+@numba.njit(cache=True, inline="always")
 def _block(table, i, j, k):
     """The 8^3 block holding voxel (i, j, k): ``(base, per_voxel)``; a leaf voxel's row
     is ``base + local`` when ``per_voxel``, else every voxel of the block has row ``base``
@@ -372,7 +388,8 @@ def sample1(f, x, y, z, method):
 @numba.njit(cache=True, parallel=True)
 def sample3_many(f, xyz_is, method, out, inside):
     for n in numba.prange(xyz_is.shape[0]):
-        vx, vy, vz, ins = sample3(f, xyz_is[n, 0], xyz_is[n, 1], xyz_is[n, 2], method)
+        vx, vy, vz, ins, _, _ = sample3m(f, xyz_is[n, 0], xyz_is[n, 1], xyz_is[n, 2], method,
+                                         np.int64(-2), np.int64(0))
         out[n, 0] = vx
         out[n, 1] = vy
         out[n, 2] = vz
@@ -415,7 +432,7 @@ def _velocity(fa, fb, x, y, z, alpha, method, M, cka, cba, ckb, cbb):
             f = fa if which == 0 else fb
             ck = cka if which == 0 else ckb
             cb = cba if which == 0 else cbb
-            sx, sy, sz, si, ck, cb = sample3c(f, x, y, z, method, ck, cb)
+            sx, sy, sz, si, ck, cb = sample3m(f, x, y, z, method, ck, cb)
             if which == 0:
                 cka = ck
                 cba = cb

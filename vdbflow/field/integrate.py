@@ -36,6 +36,7 @@ from ..core.errors import VdbflowError
 from ..core.grid import SparseGrid
 from ..core.limits import check_allocation
 from ._kernels import Clock, FrameMaps, Record, Scheme, Space, advect_kernel
+from ._kernels import STAGGERED
 from .sampling import as_points, method_code, sampler_index
 
 __all__ = ["advect_points", "ORDERS", "TABLEAUX", "Tableau"]
@@ -154,7 +155,8 @@ def advect_points(field: SparseGrid, xyz_ws, dt: float, steps: int, *, order: in
         Euler, midpoint RK2, RK3 or RK4 (OpenVDB's ``VelocityIntegrator`` schemes).
     method : {"trilinear", "active"}
         Sampling method (see :func:`vdbflow.sample`); ``"trilinear"`` matches
-        OpenVDB's ``tools::PointAdvect``.
+        OpenVDB's ``tools::PointAdvect``. A ``staggered`` grid is sampled as
+        ``PointAdvect<..., true>`` does (``StaggeredBoxSampler``).
 
     Returns
     -------
@@ -164,6 +166,8 @@ def advect_points(field: SparseGrid, xyz_ws, dt: float, steps: int, *, order: in
     order = check_order(order)
     code = method_code(method)
     f = velocity_field(field)
+    if field.grid_class == "staggered":
+        code |= STAGGERED
     pts = as_points(xyz_ws)
     try:
         dt = float(dt)

@@ -40,7 +40,7 @@ from ..core.errors import SequenceError, VdbflowError
 from ..core.grid import SparseGrid
 from ..core.arrays import readonly_view
 from ..core.limits import check_allocation
-from ._kernels import EMPTY, build_table, first_non_finite, sample1_many, sample3_many
+from ._kernels import EMPTY, STAGGERED, build_table, first_non_finite, sample1_many, sample3_many
 
 __all__ = ["sample", "SamplerIndex", "sampler_index", "METHODS", "check_finite"]
 
@@ -216,10 +216,16 @@ def sample(grid: SparseGrid, xyz_ws, *, method: str = "trilinear"):
         The sampled values, in the grid's units (not converted to index space).
     inside : ndarray of shape (N,), bool
         True where at least one of the eight corners is active.
+
+    A 3-vector grid of class ``staggered`` (MAC: component c stored at the face centre half a voxel
+    below the voxel centre along c) is sampled as OpenVDB's ``StaggeredBoxSampler`` does: component c
+    trilinearly at the index position + 0.5 along c.
     """
     code = method_code(method)
     pts = as_points(xyz_ws)
     idx = sampler_index(grid)
+    if grid.grid_class == "staggered" and idx.components == 3:
+        code |= STAGGERED
     n = len(pts)
     check_allocation(n * (8 * idx.components + 1 + 24), f"sampling {n} points")
     xyz_is = grid.transform.world_to_index(pts)

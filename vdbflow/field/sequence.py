@@ -33,7 +33,7 @@ from ..core.grid import SparseGrid
 from ..core.limits import check_allocation
 from ..core.transform import Transform
 from .frames import Frame, as_frame, frame_relative, stage_maps, world_motions
-from ._kernels import advect_kernel, inside_kernel
+from ._kernels import STAGGERED, advect_kernel, inside_kernel
 from .integrate import NO_FRAME, TABLEAUX, check_order, clock, frame_maps, record, scheme, space, velocity_field
 from .sampling import as_points, check_finite, method_code
 from .window import HistoryWindow
@@ -124,6 +124,8 @@ class MotionSequence:
     cache_dir: Path | None = None
     camera_relative: str | None = None
     split: bool = False
+    #: the grids are staggered (MAC; class ``staggered``): sampled as OpenVDB's StaggeredBoxSampler
+    staggered: bool = False
 
     def __post_init__(self) -> None:
         t = np.array(self.times, dtype=np.float64).reshape(-1)
@@ -183,8 +185,9 @@ class MotionSequence:
         canon = grids[0].transform
         offsets = tuple(_offset_or_resample(canon, g.transform, f"grid {k} ({g.name!r})", resample)
                         for k, g in enumerate(grids))
+        stag = _one_class([g.grid_class == "staggered" for g in grids], "grids")
         return cls(times=_times(times, len(grids)), transform=canon, sources=tuple(grids), offsets=offsets,
-                   camera_relative=_relative_name(camera_relative))
+                   camera_relative=_relative_name(camera_relative), staggered=stag)
 
     @classmethod
     def _checked_files(cls, paths, times, *, grid, transform, resample, expect=None):
@@ -199,6 +202,7 @@ class MotionSequence:
         canon = transform
         offsets = []
         split = False
+        classes = []
         for i, p in enumerate(paths):
             headers = read_header(p)
             h = next((h for h in headers if grid is None or h.name == grid), None)
@@ -219,8 +223,9 @@ class MotionSequence:
             if canon is None:
                 canon = h.transform
             offsets.append(_offset_or_resample(canon, h.transform, str(p), resample))
+            classes.append(h.grid_class == "staggered")
         return cls(times=times, transform=canon, sources=tuple(paths), grid_name=grid, offsets=tuple(offsets),
-                   split=split)
+                   split=split, staggered=_one_class(classes, f"files ({paths[0]} ...)"))
 
     # -- access --------------------------------------------------------------------------------
     def __len__(self) -> int:
@@ -304,6 +309,16 @@ def vector_from_components(grids, name: str, where) -> SparseGrid:
     meta = dict(comps[0].metadata)
     return SparseGrid.from_coords(uniq.astype(np.int32), vals, transform=comps[0].transform, name=name,
                                   vector_type="contravariant relative", metadata=meta)
+
+
+def _one_class(staggered: list, what: str) -> bool:
+    """Whether every grid is staggered; a sequence mixing staggered and collocated grids is refused."""
+    if any(staggered) and not all(staggered):
+        k = staggered.index(not staggered[0])
+        raise SequenceError(f"the sequence's {what} mix staggered and collocated velocity grids (grid 0 is "
+                            f"{'' if staggered[0] else 'not '}staggered, grid {k} is {'' if staggered[k] else 'not '}"
+                            "staggered)")
+    return bool(staggered and staggered[0])
 
 
 def _relative_name(name) -> str | None:
@@ -540,6 +555,8 @@ def advect_sequence(seq: MotionSequence, xyz_ws, t0: float, t1: float, *, order:
     traj[0] = pts
     tr = seq.transform
     sp = space(tr.linear)
+    if seq.staggered:
+        code |= STAGGERED
     rk = scheme(order, code)
     anchor_is = np.ascontiguousarray(tr.world_to_index(pts))
     xyz_is = anchor_is.copy()
