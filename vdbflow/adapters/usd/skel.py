@@ -52,14 +52,11 @@ class SkinnedPoints:
             out.update(float(t) for t in self._anim.GetJointTransformTimeSamples())
             out.update(float(t) for t in self._anim.GetBlendShapeWeightTimeSamples())
         out.update(float(t) for t in self.query.GetTimeSamples())
-        p = self.skel_query.GetPrim()
         from pxr import UsdGeom
 
-        while p and not p.IsPseudoRoot():
-            x = UsdGeom.Xformable(p)
-            if x:
-                out.update(float(t) for t in x.GetTimeSamples())
-            p = p.GetParent()
+        from .stage import _xform_times  # the skeleton's and its ancestors' transform samples
+
+        out.update(_xform_times(self.skel_query.GetPrim(), UsdGeom))
         return sorted(out)
 
     def at(self, tc: float) -> np.ndarray:
