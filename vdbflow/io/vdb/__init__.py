@@ -76,7 +76,8 @@ def read_header(path) -> list[GridHeader]:
     return read_header_impl(path)
 
 
-def write_grids(path, grids, *, compression: str = "blosc", half: bool = False) -> None:
+def write_grids(path, grids, *, compression: str = "blosc", half: bool = False,
+                file_uuid: str | None = None) -> None:
     """Write grids to an OpenVDB file (format version 224), atomically.
 
     Parameters
@@ -89,10 +90,15 @@ def write_grids(path, grids, *, compression: str = "blosc", half: bool = False) 
     half : bool, keyword-only
         Store real values (float, double, vec3s, vec3d) as 16-bit floats
         (OpenVDB's ``saveFloatAsHalf``).
+    file_uuid : str or None, keyword-only
+        None (default): the file's UUID is derived from its content (grids,
+        metadata, compression), so equal grids give byte-equal files;
+        ``"random"``: a random one (what OpenVDB writes); or a UUID string.
 
-    The data go to a temporary file in the same folder, renamed over ``path``.
+    The data go to a temporary file in the same folder, fsynced, then renamed
+    over ``path``.
     """
-    write_grids_impl(path, grids, compression=compression, half=half)
+    write_grids_impl(path, grids, compression=compression, half=half, file_uuid=file_uuid)
 
 
 def decode_grids(data: bytes, *, name: str = "<memory>", skip_unsupported: bool = False) -> list[SparseGrid]:

@@ -11,6 +11,7 @@ equals the background; inactive voxel values inside leaves are kept as well.
 
 from __future__ import annotations
 
+import hashlib
 import os
 import struct
 import tempfile
@@ -566,8 +567,25 @@ def _same_tree(a: SparseGrid, b: SparseGrid) -> bool:
             and a.background.tobytes() == b.background.tobytes())
 
 
-def encode_file(grids, *, compression: str = "blosc", half: bool = False, flags: int | None = None) -> bytes:
+def _file_uuid(choice: str | None, body: bytes) -> bytes:
+    """The 36 ASCII bytes of a file's UUID: derived from ``body`` (None), random, or given."""
+    if choice is None:
+        return str(uuid.UUID(bytes=hashlib.blake2b(body, digest_size=16).digest(), version=4)).encode("ascii")
+    if choice == "random":
+        return str(uuid.uuid4()).encode("ascii")
+    try:
+        return str(uuid.UUID(str(choice))).encode("ascii")
+    except ValueError:
+        raise VdbFormatError(f"file_uuid {choice!r} is not a UUID, None or 'random'") from None
+
+
+def encode_file(grids, *, compression: str = "blosc", half: bool = False, flags: int | None = None,
+                file_uuid: str | None = None) -> bytes:
     """The bytes of a .vdb file holding ``grids`` (see :func:`vdbflow.vdb.write_grids`).
+
+    ``file_uuid``: None (default) derives the file's UUID from everything else it
+    holds, so equal grids give byte-equal files; ``"random"`` draws one; a UUID
+    string is used as given.
 
     ``flags`` overrides ``compression`` with raw OpenVDB compression flags
     (``_format.COMPRESS_*``), e.g. 0 for no active-mask compression; for tests.
@@ -581,7 +599,7 @@ def encode_file(grids, *, compression: str = "blosc", half: bool = False, flags:
         if not isinstance(g, SparseGrid):
             raise VdbFormatError(f"write_grids needs SparseGrid objects, got {type(g).__name__}")
     head = [struct.pack("<qIIIB", F.MAGIC, F.FILE_VERSION, *F.LIBRARY_VERSION, 1),
-            str(uuid.uuid4()).encode("ascii"), struct.pack("<I", 0), struct.pack("<i", len(grids))]
+            b"-" * 36, struct.pack("<I", 0), struct.pack("<i", len(grids))]
     out = [b"".join(head)]
     offset = len(out[0])
     counts: dict[str, int] = {}
@@ -618,14 +636,16 @@ def encode_file(grids, *, compression: str = "blosc", half: bool = False, flags:
         out += [desc, struct.pack("<qqq", grid_pos, block_pos, end_pos), body_head, tree]
         offset = end_pos
         written.append((g, name, g_half))
-    return b"".join(out)
+    data = b"".join(out)
+    at = len(head[0])  # the UUID follows the magic, versions and offsets flag
+    return data[:at] + _file_uuid(file_uuid, data) + data[at + 36:]
 
 
 def write_grids_impl(path, grids, *, compression: str = "blosc", half: bool = False,
-                     flags: int | None = None) -> None:
+                     flags: int | None = None, file_uuid: str | None = None) -> None:
     p = os.fspath(path)
     try:
-        data = encode_file(grids, compression=compression, half=half, flags=flags)
+        data = encode_file(grids, compression=compression, half=half, flags=flags, file_uuid=file_uuid)
     except VdbFormatError as exc:
         raise VdbFormatError(f"{p}: cannot write: {exc}") from None
     d = os.path.dirname(os.path.abspath(p))
@@ -634,6 +654,8 @@ def write_grids_impl(path, grids, *, compression: str = "blosc", half: bool = Fa
         fd, tmp = tempfile.mkstemp(prefix=os.path.basename(p) + ".", suffix=".tmp", dir=d)
         with os.fdopen(fd, "wb") as f:
             f.write(data)
+            f.flush()
+            os.fsync(f.fileno())  # the data are on disk before the name points to them
         publish(tmp, p)
         tmp = None
     except OSError as exc:
