@@ -25,7 +25,7 @@ import numpy as np
 
 from ..core.errors import ExportError, MemoryCapError, VdbflowError
 from ..core.grid import SparseGrid
-from ..core.limits import memory_cap
+from ..core.limits import MAX_EXPORT_BYTES, MAX_EXPORT_FILES, memory_cap
 from ..core.files import replacing
 from ..core.framespec import FrameSpec, runs_of
 from ..core.progress import Progress
@@ -34,6 +34,7 @@ from ..io.manifest import (DIGEST_KEY, GRID_NAME, Manifest, make_manifest, read_
                           write_manifest)
 from ..core.transform import Transform
 from .dilate import dilate, dilation_iterations
+from .lock import CacheLock
 from .motion import CameraPath, MeshMotion
 from .rasterize import MeshTopology, estimate_voxels, fill_interior, rasterize_band, surface_area
 from .velocity import TIME_EPS, central_difference, difference_kind
@@ -190,6 +191,26 @@ def _camera_velocity(camera: CameraPath, points_ws, index, substeps, kind, delta
     return central_difference(minus, here, plus, kind=kind, delta_seconds=delta_s)
 
 
+def _remove_stale_temporaries(out: Path) -> None:
+    """Delete the temporary files an interrupted export left (our own names only:
+    ``vel/*.vdb.*.tmp`` and ``.motion.*.tmp``); called holding the export lock alone."""
+    for pattern in (f"{GRID_NAME}/*.vdb.*.tmp", ".motion.json.*.tmp", ".motion.usda.*.tmp"):
+        for p in out.glob(pattern):
+            try:
+                p.unlink()
+            except FileNotFoundError:
+                pass
+
+
+def _fsync_dir(folder: Path) -> None:
+    """Make the names in ``folder`` (renames included) durable."""
+    fd = os.open(folder, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
 def _file_ok(path: Path, *, digest: str, sample, transform: Transform,
              full: bool = False) -> tuple[bool, int, int, int, np.ndarray | None]:
     """(valid, active voxels, dilation, dense bytes, index bbox (2, 3)) of an existing file.
@@ -240,7 +261,8 @@ def export_motion(motion: MeshMotion, out, *, voxel_size: float, substeps: int =
                   camera: CameraPath | None = None, resume: bool = True, verify: bool = False,
                   progress: bool | str | None = True,
                   compression: str = "blosc", write_usd: bool = True, finish: bool = True,
-                  extension: str = "nearest") -> ExportSummary:
+                  extension: str = "nearest", max_files: int | None = None,
+                  max_bytes: int | None = None) -> ExportSummary:
     """Export the motion of ``motion`` as a vdbflow motion cache in folder ``out``.
 
     Parameters
@@ -291,6 +313,10 @@ def export_motion(motion: MeshMotion, out, *, voxel_size: float, substeps: int =
         times the offset from that point to the voxel centre (``"linear"``: the
         field is the local affine motion of the surface, which trilinear sampling
         reproduces exactly; see :func:`vdbflow.export.rasterize.velocity_gradients`).
+    max_files, max_bytes : int, keyword-only
+        Refuse, before writing anything, an export that plans more substep files
+        or more bytes (estimated, uncompressed) than this; defaults
+        :data:`vdbflow.limits.MAX_EXPORT_FILES` and :data:`~vdbflow.limits.MAX_EXPORT_BYTES`.
 
     Returns
     -------
@@ -300,7 +326,8 @@ def export_motion(motion: MeshMotion, out, *, voxel_size: float, substeps: int =
     ------
     ExportError
         Bad settings or geometry (non-finite positions, out-of-range indices,
-        changing topology), detected before any file is written where possible.
+        changing topology), a plan over ``max_files`` / ``max_bytes``, or another
+        export writing into ``out`` -- detected before any file is written where possible.
     MemoryCapError
         The voxel size would need more memory than the cap allows.
     """
@@ -331,6 +358,11 @@ def export_motion(motion: MeshMotion, out, *, voxel_size: float, substeps: int =
     f0, f1 = wanted[0], wanted[-1]
     if f0 < f_lo or f1 > f_hi:
         raise ExportError(f"frames {f0}:{f1} lie outside the animation's frames {f_lo}:{f_hi}")
+    n_files = len(wanted) * n_sub
+    max_files = MAX_EXPORT_FILES if max_files is None else int(max_files)
+    if n_files > max_files:
+        raise ExportError(f"{len(wanted)} frames at {n_sub} substeps would write {n_files:,} files, over the "
+                          f"limit of {max_files:,} (use fewer --substeps or frames, or raise --max-files)")
     transform = Transform.uniform(h, origin)
     step = 1.0 / n_sub                       # substep interval in time codes
     delta_s = step / fps                     # ... in seconds
@@ -376,9 +408,15 @@ def export_motion(motion: MeshMotion, out, *, voxel_size: float, substeps: int =
             f"voxel size {h:g} would make about {est:,} voxels per substep "
             f"({est * per_voxel / 2**30:.2f} GiB), over the memory cap of {memory_cap() / 2**30:.2f} GiB; "
             "use a larger --voxel-size (or set VDBFLOW_MEMORY_CAP)")
+    planned = n_files * est * 12                # Vec3f values, before compression
+    max_bytes = MAX_EXPORT_BYTES if max_bytes is None else int(max_bytes)
+    if planned > max_bytes:
+        raise ExportError(
+            f"{n_files:,} files of about {est:,} voxels would be about {_size(planned)} "
+            f"(uncompressed), over the limit of {_size(max_bytes)} "
+            "(use a larger --voxel-size, fewer --substeps or frames, or raise --max-bytes)")
 
     out.mkdir(parents=True, exist_ok=True)
-    (out / GRID_NAME).mkdir(exist_ok=True)
     from ..io.vdb import write_grids
 
     bar = Progress(len(manifest.samples), progress=progress, desc="export", unit="substep")
@@ -392,7 +430,11 @@ def export_motion(motion: MeshMotion, out, *, voxel_size: float, substeps: int =
     prim_list = ",".join(motion.names)
     clock = _time.perf_counter
     st = dict.fromkeys(("check", "positions", "rasterize", "dilate", "grid", "write"), 0.0)
+    lock = CacheLock(out, digest)  # exports with other settings never interleave (see .lock)
     try:
+        (out / GRID_NAME).mkdir(exist_ok=True)
+        if lock.alone:  # chunks of this export running at once have temporaries of their own
+            _remove_stale_temporaries(out)
         for si, sample in enumerate(manifest.samples):
             path = sample.path
             if resume:
@@ -409,8 +451,8 @@ def export_motion(motion: MeshMotion, out, *, voxel_size: float, substeps: int =
                     continue
             c0 = clock()
             tc = sample.time_code
-            kind = difference_kind(tc, step, d_lo, d_hi)
             gi = sample.frame * n_sub + sample.substep
+            kind = difference_kind(tc, step, d_lo, d_hi)
             p = positions(gi)
             p_minus = positions(gi - 1) if kind != "forward" else p
             p_plus = positions(gi + 1) if kind != "backward" else p
@@ -463,7 +505,11 @@ def export_motion(motion: MeshMotion, out, *, voxel_size: float, substeps: int =
             written += 1
             if bar is not None:
                 bar.update(1)
+        # every .vdb (each fsynced by write_grids) and its name are on disk before a manifest names them
+        _fsync_dir(out / GRID_NAME)
+        _fsync_dir(out)
     finally:
+        lock.release()
         if bar is not None:
             bar.close()
 

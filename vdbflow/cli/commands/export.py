@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import argparse
 
-from ...core.errors import ExportError
+from ...core.errors import ExportError, VdbflowError
+from ...core.limits import MAX_EXPORT_BYTES, MAX_EXPORT_FILES, parse_size
 from . import FRAMES_HELP, add_dask, add_progress, frames, progress_of
 
 HELP = "export the motion of animated USD meshes as a sparse velocity cache (one .vdb per substep)"
@@ -18,6 +19,13 @@ def _origin(text: str) -> tuple[float, float, float]:
     if len(v) != 3:
         raise argparse.ArgumentTypeError(f"expected X,Y,Z, got {text!r}")
     return v
+
+
+def _bytes(text: str) -> int:
+    try:
+        return parse_size(text, "--max-bytes")
+    except VdbflowError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -50,6 +58,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--verify", action="store_true",
                    help="when resuming, decode every existing file completely (default: check its header)")
     p.add_argument("--no-usd", action="store_true", help="write motion.json only, not motion.usda")
+    p.add_argument("--max-files", type=int, metavar="N",
+                   help=f"refuse to plan more substep files than this (default {MAX_EXPORT_FILES:,})")
+    p.add_argument("--max-bytes", type=_bytes, metavar="SIZE",
+                   help=f"refuse to plan more bytes than this, estimated uncompressed "
+                        f"(default {MAX_EXPORT_BYTES >> 30}G; K/M/G/T suffixes)")
     p.add_argument("--quiet", action="store_true", help="no progress report (--progress none)")
     add_progress(p)
     add_dask(p)
@@ -66,6 +79,7 @@ def run(args) -> int:
         voxel_size=args.voxel_size, substeps=args.substeps, frames=args.frames, band=args.band,
         interior=args.interior, dilation=args.dilation, origin=args.origin,
         resume=not args.no_resume, verify=args.verify, progress=progress_of(args), compression=args.compression,
-        write_usd=not args.no_usd, workers=args.workers, scheduler=args.scheduler, extension=args.extension)
+        write_usd=not args.no_usd, workers=args.workers, scheduler=args.scheduler, extension=args.extension,
+        max_files=args.max_files, max_bytes=args.max_bytes)
     print(summary.format())
     return 0
