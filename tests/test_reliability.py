@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import gc
 import json
+import os
 import shutil
 import tracemalloc
 
@@ -121,3 +122,187 @@ def test_reading_a_file_many_times_without_gc_does_not_grow_memory():
         gc.enable()
     # with the cycle, every read kept the file's bytes (and more): 80 reads >= 80 x size
     assert grown < 8 * size, f"memory grew by {grown / 2**20:.1f} MiB over 80 reads of a {size / 2**20:.2f} MiB file"
+
+
+# -- 2. one export at a time in a cache folder -------------------------------------------------------
+
+def _motion(frames=(1, 6), v=(24.0, 6.0, 0.0)):
+    from test_export_writer import _motion as m
+
+    return m(frames=frames, v=v)
+
+
+def test_a_second_export_into_a_locked_folder_is_refused_with_the_pid(tmp_path):
+    from vdbflow import ExportError
+    from vdbflow.export import export_motion
+    from vdbflow.export.lock import cache_lock
+
+    out = tmp_path / "c"
+    out.mkdir()
+    with cache_lock(out):
+        with pytest.raises(ExportError, match=rf"another export is writing {out} \(pid {os.getpid()}\)"):
+            export_motion(_motion(), out, voxel_size=0.5, substeps=2, progress=False)
+        assert not (out / "vel").exists() and not (out / "motion.json").exists()
+    s = export_motion(_motion(), out, voxel_size=0.5, substeps=2, progress=False)  # released: fine
+    assert s.written == s.files == 12
+
+
+def _moving_stage(path):
+    from test_export_usd import QUAD, _stage
+
+    return _stage(path, points=lambda f: QUAD + [0.5 * f, 0.0, 0.0])
+
+
+# -- 5. OSError / MemoryError at a command's edge: one line, exit 1 ------------------------------------
+
+def _one_line_error(capsys, argv):
+    rc = main(argv)
+    err = capsys.readouterr().err
+    assert rc == 1 and err.startswith("error: ") and err.count("\n") == 1 and "Traceback" not in err, err
+    return err
+
+
+def test_render_out_onto_an_existing_file_or_under_a_file(tmp_path, capsys):
+    from test_cmd_advect_render import synthetic_result
+    from vdbflow.result import save_result
+
+    res = tmp_path / "r.npz"
+    save_result(res, synthetic_result())
+    taken = tmp_path / "taken"
+    taken.write_text("x")
+    err = _one_line_error(capsys, ["render", str(res), "--out", str(taken), "--formats", "svg", "--quiet"])
+    assert f"{taken}: exists and is not a folder" in err
+    err = _one_line_error(capsys, ["render", str(res), "--out", str(taken / "sub"), "--formats", "svg", "--quiet"])
+    assert str(taken / "sub") in err
+    assert taken.read_text() == "x"
+
+
+def test_export_onto_a_read_only_or_impossible_folder(tmp_path, capsys, monkeypatch):
+    import errno
+    import pathlib
+
+    scene = _moving_stage(tmp_path / "s.usda")
+    taken = tmp_path / "taken"
+    taken.write_text("x")
+    err = _one_line_error(capsys, ["export", str(scene), "--out", str(taken / "c"), "--voxel-size", "0.5",
+                                   "--quiet", "--no-usd"])
+    assert str(taken / "c") in err
+    real_mkdir = pathlib.Path.mkdir
+
+    def read_only(self, *a, **k):
+        if self.name == "ro":
+            raise OSError(errno.EROFS, os.strerror(errno.EROFS), str(self))
+        return real_mkdir(self, *a, **k)
+
+    monkeypatch.setattr(pathlib.Path, "mkdir", read_only)
+    err = _one_line_error(capsys, ["export", str(scene), "--out", str(tmp_path / "ro"), "--voxel-size", "0.5",
+                                   "--quiet", "--no-usd"])
+    assert err == f"error: {tmp_path / 'ro'}: Read-only file system\n"
+
+
+def test_memory_error_at_the_edge_is_one_line(tmp_path, capsys, monkeypatch):
+    import vdbflow.result
+
+    def no_memory(path):
+        raise MemoryError()
+
+    monkeypatch.setattr(vdbflow.result, "load_result", no_memory)
+    err = _one_line_error(capsys, ["render", str(tmp_path / "r.npz"), "--out", str(tmp_path / "o")])
+    assert "out of memory" in err and "vdbflow render" in err
+
+
+# -- 6. bounds on the work asked for -----------------------------------------------------------------
+
+def test_export_plans_over_the_limits_are_refused_before_writing(tmp_path):
+    from vdbflow import ExportError
+    from vdbflow.export import export_motion
+
+    out = tmp_path / "c"
+    with pytest.raises(ExportError, match=r"12,000,000 files, over the limit of 100,000.*--max-files"):
+        export_motion(_motion(), out, voxel_size=0.5, substeps=2_000_000, progress=False)
+    with pytest.raises(ExportError, match=r"12 files of about .* over the limit of 97.7 KiB.*--max-bytes"):
+        export_motion(_motion(), out, voxel_size=0.5, substeps=2, progress=False, max_bytes=100_000)
+    assert not out.exists()
+    s = export_motion(_motion(frames=(1, 2)), out, voxel_size=0.5, substeps=3, progress=False, max_files=6)
+    assert s.written == 6
+    with pytest.raises(ExportError, match="would write 9 files, over the limit of 6"):
+        export_motion(_motion(frames=(1, 3)), tmp_path / "d", voxel_size=0.5, substeps=3, progress=False,
+                      max_files=6)
+
+
+def test_export_command_refuses_two_million_substeps_at_once(tmp_path):
+    import subprocess
+    import sys
+
+    scene = _moving_stage(tmp_path / "s.usda")
+    # the timeout only guards against the old behaviour (writing for minutes); it is not a speed claim
+    r = subprocess.run([sys.executable, "-m", "vdbflow.cli", "export", str(scene), "--out", str(tmp_path / "c"),
+                        "--voxel-size", "0.5", "--substeps", "2000000", "--quiet"],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 1 and r.stderr.startswith("error: ") and r.stderr.count("\n") == 1, r.stderr
+    assert "--max-files" in r.stderr and not (tmp_path / "c").exists()
+
+
+# -- 8. reproducibility and durability ---------------------------------------------------------------
+
+def _bytes_of(folder):
+    return {p.relative_to(folder): p.read_bytes() for p in sorted((folder / "vel").glob("*.vdb"))}
+
+
+def test_files_are_bit_equal_across_restarts_pieces_and_reruns(tmp_path):
+    import random
+
+    from vdbflow.export import export_motion
+
+    m = _motion(frames=(1, 12))
+    kw = dict(voxel_size=0.5, substeps=3, progress=False, write_usd=False)
+    whole = export_motion(m, tmp_path / "whole", **kw)
+    ref = _bytes_of(tmp_path / "whole")
+    assert len(ref) == 36
+    # an identical export gives byte-equal files (no random UUID)
+    export_motion(m, tmp_path / "again", **kw)
+    assert _bytes_of(tmp_path / "again") == ref
+    # restarts: files lost at random, redone by resuming
+    shutil.copytree(tmp_path / "whole", tmp_path / "restart")
+    files = [tmp_path / "restart" / s.file for s in whole.manifest.samples]
+    for p in random.Random(1).sample(files, 12):
+        p.unlink()
+    assert export_motion(m, tmp_path / "restart", **kw).written == 12
+    assert _bytes_of(tmp_path / "restart") == ref
+    # render-farm pieces
+    for a, b in [(1, 3), (4, 7), (8, 12)]:
+        export_motion(m, tmp_path / "farm", frames=(a, b), **kw)
+    assert _bytes_of(tmp_path / "farm") == ref
+
+
+def test_resume_removes_stale_temporary_files_only(tmp_path):
+    from vdbflow.export import export_motion
+
+    out = tmp_path / "c"
+    export_motion(_motion(), out, voxel_size=0.5, substeps=2, progress=False, write_usd=False)
+    stale = [out / "vel" / "vel.0003.01.vdb.k2j3h4.tmp", out / ".motion.json.x8y9.tmp"]
+    for p in stale:
+        p.write_bytes(b"half a file")
+    mine = out / "vel" / "notes.tmp"
+    mine.write_text("not ours")
+    export_motion(_motion(), out, voxel_size=0.5, substeps=2, progress=False, write_usd=False)
+    assert not any(p.exists() for p in stale) and mine.exists()
+
+
+def test_every_vdb_and_the_folders_are_fsynced_before_the_manifest(tmp_path, monkeypatch):
+    from vdbflow.export import export_motion
+
+    synced = []
+    real = os.fsync
+
+    def record(fd):
+        synced.append(os.readlink(f"/proc/self/fd/{fd}"))
+        real(fd)
+
+    monkeypatch.setattr(os, "fsync", record)
+    out = tmp_path / "c"
+    s = export_motion(_motion(), out, voxel_size=0.5, substeps=2, progress=False, write_usd=False)
+    manifest_at = next(i for i, p in enumerate(synced) if ".motion.json." in p)
+    before = synced[:manifest_at]
+    assert len([p for p in before if p.endswith(".tmp") and "/vel/" in p]) == s.files
+    assert str(out / "vel") in before and str(out) in before

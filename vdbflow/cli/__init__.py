@@ -1,14 +1,17 @@
 """The ``vdbflow`` command: a parser of subcommands, each in ``vdbflow/cli/commands/``.
 
 A subcommand module defines ``HELP`` (one line), ``add_arguments(parser)`` and
-``run(args) -> int``.  :func:`main` turns a :class:`VdbflowError` into
-``error: ...`` on stderr and exit status 1; other exceptions keep their traceback.
+``run(args) -> int``.  :func:`main` is the commands' edge: a :class:`VdbflowError`
+becomes ``error: ...`` on stderr and exit status 1, and so does any ``OSError``
+(``error: PATH: what happened``) or ``MemoryError``; other exceptions are bugs
+and keep their traceback.
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 
 from .. import __version__
@@ -74,6 +77,17 @@ def join_dash_values(argv: list[str]) -> list[str]:
     return out
 
 
+def os_error_text(exc: OSError) -> str:
+    """``PATH: what happened`` for an OSError (both paths for a rename or copy)."""
+    what = exc.strerror or str(exc)
+    if exc.filename is None:
+        return what
+    where = os.fsdecode(exc.filename)
+    if exc.filename2 is not None:
+        where += f" -> {os.fsdecode(exc.filename2)}"
+    return f"{where}: {what}"
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run the command; returns the exit status: 0 done, 1 a vdbflow error (bad input, named on stderr),
     2 a usage error (argparse), 130 interrupted (Ctrl-C; no file is left half-written)."""
@@ -87,6 +101,13 @@ def main(argv: list[str] | None = None) -> int:
         return int(args._run(args) or 0)
     except VdbflowError as exc:
         print(f"error: {exc}", file=sys.stderr)
+        return 1
+    except OSError as exc:
+        print(f"error: {os_error_text(exc)}", file=sys.stderr)
+        return 1
+    except MemoryError:
+        print(f"error: out of memory running `vdbflow {args.command}` (ask for less work, or free memory)",
+              file=sys.stderr)
         return 1
     except KeyboardInterrupt:
         print("error: interrupted", file=sys.stderr)

@@ -455,7 +455,12 @@ def render_frames(frames, camera=None, out_dir=None, *, formats=("png",), width:
     if preview not in ("gif", "mp4"):
         raise RenderError(f"the preview must be 'gif' or 'mp4', got {preview!r}")
     out = os.fspath(out_dir)
-    os.makedirs(out, exist_ok=True)
+    if os.path.exists(out) and not os.path.isdir(out):
+        raise RenderError(f"{out}: exists and is not a folder (--out names the folder the frames go to)")
+    try:
+        os.makedirs(out, exist_ok=True)
+    except OSError as exc:
+        raise RenderError(f"{out}: cannot create the output folder ({exc.strerror or exc})") from None
     pl = _load_plate(plate, width, height)
     written: dict = {f: [] for f in fm}
     thumbs = []
