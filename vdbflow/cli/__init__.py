@@ -13,6 +13,7 @@ import argparse
 import importlib
 import os
 import sys
+import warnings
 
 from .. import __version__
 from ..core.errors import VdbflowError
@@ -77,6 +78,10 @@ def join_dash_values(argv: list[str]) -> list[str]:
     return out
 
 
+def _show_warning(message, category, filename, lineno, file=None, line=None):
+    print(f"warning: {message}", file=sys.stderr)
+
+
 def os_error_text(exc: OSError) -> str:
     """``PATH: what happened`` for an OSError (both paths for a rename or copy)."""
     what = exc.strerror or str(exc)
@@ -98,7 +103,11 @@ def main(argv: list[str] | None = None) -> int:
         parser.print_help()
         return 2
     try:
-        return int(args._run(args) or 0)
+        with warnings.catch_warnings():
+            # vdbflow's own warnings (a dropped SVG element, a resampled grid) are one line each
+            warnings.filterwarnings("always", category=UserWarning, module=r"vdbflow\.")
+            warnings.showwarning = _show_warning
+            return int(args._run(args) or 0)
     except VdbflowError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1

@@ -18,6 +18,13 @@ an explicit depth (world units along the camera axis) for the element,
 along each ray the element is lifted onto, and
 ``data-frame`` on the root ``<svg>`` the key frame's frame number.
 
+Nothing is dropped silently: an element whose path data are malformed
+(``d`` that does not follow the SVG path grammar -- svgelements would keep
+only the part before the error) or that has nothing to draw is left out with
+a :class:`DroppedElementWarning` naming it, or refused with ``strict=True``.
+A drawing of more than :data:`MAX_POINTS` coordinates pairs is refused before
+it is parsed.
+
 **JSON** (schema ``vdbflow.strokes``, version 1) is documented in
 ``docs/strokes.md`` and written by :func:`write_strokes_json`.
 """
@@ -27,6 +34,8 @@ from __future__ import annotations
 import json
 import math
 import os
+import re
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -44,11 +53,17 @@ from ..core.strokes import (
 )
 
 __all__ = ["KeyFrame", "load_keyframe", "read_keyframe", "read_svg", "read_strokes_json",
-           "write_strokes_json", "JSON_SCHEMA", "JSON_VERSION"]
+           "write_strokes_json", "JSON_SCHEMA", "JSON_VERSION", "DroppedElementWarning", "MAX_POINTS"]
 
 JSON_SCHEMA = "vdbflow.strokes"
 JSON_VERSION = 1
 MAX_FILE_BYTES = 64 << 20
+#: the most points (coordinate pairs) a key-frame drawing may hold
+MAX_POINTS = 200_000
+
+
+class DroppedElementWarning(UserWarning):
+    """An element of a key-frame drawing was left out (malformed or nothing to draw)."""
 
 
 @dataclass(frozen=True)
@@ -82,12 +97,12 @@ def load_keyframe(path) -> list[Stroke2D]:
     return list(read_keyframe(path).strokes)
 
 
-def read_keyframe(path) -> KeyFrame:
-    """Read a key-frame file (``.svg`` or ``.json``, by suffix)."""
+def read_keyframe(path, *, strict: bool = False) -> KeyFrame:
+    """Read a key-frame file (``.svg`` or ``.json``, by suffix); ``strict``: see :func:`read_svg`."""
     p = os.fspath(path)
     ext = os.path.splitext(p)[1].lower()
     if ext == ".svg":
-        return read_svg(p)
+        return read_svg(p, strict=strict)
     if ext == ".json":
         return read_strokes_json(p)
     raise StrokeError(f"{p}: unknown key-frame format {ext!r} (expected .svg or .json)")
@@ -101,6 +116,63 @@ def _check_file(p: str) -> None:
 
 
 # -- SVG ------------------------------------------------------------------------------------
+
+_NUMBER = r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?"
+_PATH_TOKEN = re.compile(r"[\s,]*([MmLlHhVvCcSsQqTtAaZz]|" + _NUMBER + ")")
+_PATH_ARGS = {"m": 2, "l": 2, "h": 1, "v": 1, "c": 6, "s": 4, "q": 4, "t": 2, "a": 7, "z": 0}
+_POINT_ATTR = re.compile(rb"""\s(?:d|points)\s*=\s*("[^"]*"|'[^']*')""")
+_NUMBER_B = re.compile(_NUMBER.encode())
+
+
+def path_data_problem(d: str) -> str | None:
+    """What is wrong with SVG path data ``d`` (the path grammar), or None."""
+    pos, cmd, count, n = 0, None, 0, len(d)
+
+    def check():
+        if cmd is None:
+            return None
+        need = _PATH_ARGS[cmd.lower()]
+        if need == 0 and count:
+            return f"'{cmd}' takes no numbers, got {count}"
+        if need and (count == 0 or (cmd.lower() != "a" and count % need)):
+            return f"'{cmd}' needs a multiple of {need} numbers, got {count}"
+        return None
+
+    while pos < n:
+        m = _PATH_TOKEN.match(d, pos)
+        if m is None:
+            if not d[pos:].strip(" \t\r\n,"):
+                break
+            return f"unexpected {d[pos:pos + 12].strip()!r} at character {pos}"
+        tok = m.group(1)
+        if tok[0].isalpha():
+            if cmd is None and tok not in "Mm":
+                return f"path data must start with a moveto (M or m), not {tok!r}"
+            bad = check()
+            if bad:
+                return bad
+            cmd, count = tok, 0
+        else:
+            if cmd is None:
+                return "path data must start with a moveto (M or m), not a number"
+            count += 1
+        pos = m.end()
+    return check()
+
+
+def _count_points(p: str) -> int:
+    """Coordinate pairs in the ``d`` and ``points`` attributes of a file (a cheap first pass)."""
+    with open(p, "rb") as f:
+        data = f.read()
+    return sum(len(_NUMBER_B.findall(m.group(1))) for m in _POINT_ATTR.finditer(data)) // 2
+
+
+def _drop(p: str, name: str, why: str, strict: bool) -> None:
+    msg = f"{p}: element {name!r}: {why}"
+    if strict:
+        raise StrokeError(msg + " (refused: --strict)")
+    warnings.warn(msg + "; left out of the drawing", DroppedElementWarning, stacklevel=3)
+
 
 def _svg_color(c):
     """(rgb 0..1, alpha 0..1) of an svgelements Color, or None for 'none'."""
@@ -180,10 +252,20 @@ def _subpaths(path, p, name):
         yield pieces, closed
 
 
-def read_svg(path) -> KeyFrame:
-    """Read an SVG drawing; see the module docstring for what is kept."""
+def read_svg(path, *, strict: bool = False) -> KeyFrame:
+    """Read an SVG drawing; see the module docstring for what is kept.
+
+    An element with malformed path data or nothing to draw is left out with a
+    :class:`DroppedElementWarning` naming it, or, with ``strict``, refused
+    (:class:`StrokeError`).  More than :data:`MAX_POINTS` points are refused
+    before parsing.
+    """
     p = os.fspath(path)
     _check_file(p)
+    npts = _count_points(p)
+    if npts > MAX_POINTS:
+        raise StrokeError(f"{p}: the drawing holds about {npts:,} points, more than the {MAX_POINTS:,} a key "
+                          "frame may have (simplify the drawing)")
     svgelements = require("svgelements", "reading SVG")
     SVG, Path, Shape = svgelements.SVG, svgelements.Path, svgelements.Shape
     try:
@@ -210,6 +292,11 @@ def read_svg(path) -> KeyFrame:
         if el.values.get("visibility") == "hidden" or el.values.get("display") == "none":
             continue
         base = el.id or f"stroke-{len(strokes)}"
+        d = el.values.get("d") if type(el).__name__ == "Path" else None
+        bad = path_data_problem(str(d)) if d is not None else None
+        if bad:
+            _drop(p, base, f"malformed path data ({bad})", strict)
+            continue
         try:
             path = Path(el)
         except Exception as exc:
@@ -250,6 +337,9 @@ def read_svg(path) -> KeyFrame:
             subs = list(_subpaths(path, p, base))
         except StrokeError as exc:
             raise StrokeError(f"{p}: element {base!r}: {exc}") from None
+        if not subs:
+            _drop(p, base, "has nothing to draw (no segment)", strict)
+            continue
         for n, (pieces, closed) in enumerate(subs):
             name = base if n == 0 else f"{base}.{n}"
             while name in used:
@@ -324,6 +414,10 @@ def read_strokes_json(path) -> KeyFrame:
     if not isinstance(items, list) or not items:
         raise StrokeError(f"{p}: 'strokes' must be a non-empty list")
     known = {"name", "degree", "points", "weights", "knots", "closed", "style", "depth", "depth_hint"}
+    npts = sum(len(s["points"]) for s in items if isinstance(s, dict) and isinstance(s.get("points"), list))
+    if npts > MAX_POINTS:
+        raise StrokeError(f"{p}: the strokes hold {npts:,} points, more than the {MAX_POINTS:,} a key frame "
+                          "may have")
     strokes = []
     for i, s in enumerate(items):
         where = f"{p}: stroke {i}"

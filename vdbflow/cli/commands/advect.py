@@ -17,6 +17,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="a Camera prim path of --stage, or 'eye=X,Y,Z;target=X,Y,Z[;focal=F;aperture=WxH;"
                         "offset=X,Y;clip=N,F;up=X,Y,Z;ortho]' (default: the stage's first camera)")
     p.add_argument("--stage", metavar="SCENE.usd", help="USD stage holding the camera")
+    p.add_argument("--strict", action="store_true",
+                   help="refuse a key-frame SVG with malformed or empty elements (default: warn and leave them out)")
     p.add_argument("--keyframe-b", metavar="KEY_B.svg",
                    help="a second, later key drawing with the same strokes: in-between the two keys "
                         "(follows the 3D motion, hits both keys exactly)")
@@ -163,6 +165,11 @@ def run(args) -> int:
     from ...io.manifest import read_manifest
     from ...app.distributed import advect_keyframe
     from ...app.result import save_result
+    from ...io.keyframes import read_keyframe
+
+    if args.strict:
+        for key in filter(None, (args.keyframe, args.keyframe_b)):
+            read_keyframe(key, strict=True)
 
     man = read_manifest(args.cache)
     args.frames = span_of(args.frames)
