@@ -306,3 +306,108 @@ def test_every_vdb_and_the_folders_are_fsynced_before_the_manifest(tmp_path, mon
     before = synced[:manifest_at]
     assert len([p for p in before if p.endswith(".tmp") and "/vel/" in p]) == s.files
     assert str(out / "vel") in before and str(out) in before
+
+
+# -- 7. silent drops and misleading messages ---------------------------------------------------------
+
+BAD_SVG = """<svg xmlns="http://www.w3.org/2000/svg" width="96" height="64" data-frame="2">
+<path id="good" d="M 40 30 C 45 34 50 30 55 34" stroke="black" fill="none"/>
+<path id="cut" d="M 10 10 L 20 20 L abc" stroke="black" fill="none"/>
+<path id="junk" d="garbage" stroke="black" fill="none"/>
+</svg>
+"""
+
+
+def test_svg_malformed_paths_warn_by_name_or_are_refused_with_strict(tmp_path, capsys):
+    from vdbflow import StrokeError
+    from vdbflow.io.keyframes import DroppedElementWarning, read_svg
+
+    p = tmp_path / "key.svg"
+    p.write_text(BAD_SVG)
+    with pytest.warns(DroppedElementWarning) as rec:
+        k = read_svg(p)
+    assert [s.name for s in k.strokes] == ["good"]
+    msgs = [str(w.message) for w in rec]
+    assert len(msgs) == 2 and "'cut'" in msgs[0] and "'junk'" in msgs[1] and all(str(p) in m for m in msgs)
+    with pytest.raises(StrokeError, match=r"element 'cut': malformed path data"):
+        read_svg(p, strict=True)
+    man = uniform_cache(tmp_path / "c")
+    base = ["advect", str(man.cache_dir), "--keyframe", str(p), "--camera", CAM_SPEC, "--out", str(tmp_path / "r.npz")]
+    assert main(base) == 0
+    err = capsys.readouterr().err
+    assert err.count("warning: ") == 2 and "'cut'" in err and "'junk'" in err and "Traceback" not in err
+    err = _one_line_error(capsys, base + ["--strict"])
+    assert "'cut'" in err and "--strict" in err
+
+
+def test_svg_with_too_many_points_is_refused_before_parsing_naming_the_file(tmp_path):
+    from vdbflow import StrokeError
+    from vdbflow.io.keyframes import MAX_POINTS, read_keyframe
+
+    p = tmp_path / "huge.svg"
+    pts = " ".join(f"{i % 90},{i % 60}" for i in range(MAX_POINTS + 1))
+    p.write_text(f'<svg xmlns="http://www.w3.org/2000/svg" width="96" height="64">'
+                 f'<polyline points="{pts}" stroke="black" fill="none"/></svg>')
+    with pytest.raises(StrokeError, match=rf"{p}: the drawing holds about {MAX_POINTS + 1:,} points"):
+        read_keyframe(p)
+    j = tmp_path / "huge.json"
+    j.write_text(json.dumps({"schema": "vdbflow.strokes", "version": 1, "width": 96, "height": 64,
+                             "strokes": [{"points": [[1, 2]] * (MAX_POINTS + 1)}]}))
+    with pytest.raises(StrokeError, match=rf"{j}: the strokes hold"):
+        read_keyframe(j)
+
+
+def test_backward_frame_ranges_get_a_clear_message(capsys, tmp_path):
+    for cmd in (["advect", "c", "--keyframe", "k.svg", "--out", "r.npz"], ["render", "r.npz", "--out", "o"]):
+        with pytest.raises(SystemExit) as e:
+            main(cmd + ["--frames", "4:1"])
+        err = capsys.readouterr().err
+        assert e.value.code == 2 and "needs LAST >= FIRST" in err and "as many cameras" not in err
+
+
+@pytest.mark.parametrize("kind", ["folder", "fifo", "loop", "dangling"])
+def test_a_sample_that_is_not_a_file_is_named_for_what_it_is(tmp_path, kind):
+    man = uniform_cache(tmp_path / "c")
+    p = man.samples[2].path
+    p.unlink()
+    if kind == "folder":
+        p.mkdir()
+    elif kind == "fifo":
+        os.mkfifo(p)
+    elif kind == "loop":
+        os.symlink(p.name + ".b", p)
+        os.symlink(p.name, str(p) + ".b")
+    else:
+        os.symlink(tmp_path / "nowhere.vdb", p)
+    want = {"folder": "are folders", "fifo": "are FIFOs", "loop": "are symlink loops",
+            "dangling": "are links to nothing"}[kind]
+    with pytest.raises(SequenceError, match=rf"1 of {len(man.samples)} sample files {want}.*{man.samples[2].file}"):
+        MotionSequence.open(tmp_path / "c")
+
+
+def test_huge_positions_give_a_clean_message():
+    from vdbflow import ExportError
+    from vdbflow.export import array_motion, export_motion
+
+    pts = np.array([[-2, -2, 0], [2, -2, 0], [2, 2, 0], [1e30, 2, 0]], float)
+    motion = array_motion([1.0, 2.0, 3.0], np.stack([pts, pts + 1, pts + 2]), np.array([[0, 1, 2], [0, 2, 3]]),
+                          fps=24.0)
+    with pytest.raises(ExportError) as e:
+        export_motion(motion, "/nonexistent/never", voxel_size=0.5, progress=False)
+    msg = str(e.value)
+    assert "2e+30" in msg and "9223372036854775808" not in msg and "beyond" in msg
+
+
+def test_render_shape_errors_name_the_npz(tmp_path, capsys):
+    from test_cmd_advect_render import synthetic_result
+    from vdbflow.result import save_result
+
+    p = tmp_path / "r.npz"
+    save_result(p, synthetic_result())
+    with np.load(p, allow_pickle=False) as z:
+        d = dict(z)
+    for change in ({"xyz_ws": d["xyz_ws"][:, :-1]}, {"xyz_ws": np.full_like(d["xyz_ws"], np.nan)}):
+        bad = tmp_path / "bad.npz"
+        np.savez(bad, **{**d, **change})
+        err = _one_line_error(capsys, ["render", str(bad), "--out", str(tmp_path / "o"), "--formats", "svg"])
+        assert err.startswith(f"error: {bad}: ")

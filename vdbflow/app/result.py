@@ -124,6 +124,9 @@ class AdvectResult:
                                 f"({len(t)}, {n}, 3) / ({len(t)}, {n})")
         if len(t) == 0 or np.any(np.diff(t) <= 0):
             raise SequenceError("result times must be increasing")
+        if not np.isfinite(x).all():
+            i = np.argwhere(~np.isfinite(x))[0]
+            raise SequenceError(f"result positions are not finite (xyz_ws[{i[0]}, {i[1]}] = {x[i[0], i[1]].tolist()})")
         cam = self.camera if isinstance(self.camera, CameraTrack) else CameraTrack([self.key_time], (self.camera,))
         for k, v in (("times", t), ("xyz_ws", x), ("inside", ins)):
             v.setflags(write=False)

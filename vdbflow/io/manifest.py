@@ -12,9 +12,11 @@ of keys it does not know (a newer writer may add them within version 1).
 
 from __future__ import annotations
 
+import errno
 import json
 import math
 import os
+import stat
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Sequence
@@ -236,6 +238,25 @@ def _need(doc: dict, key: str, kinds, where: str):
     return value
 
 
+def _not_a_file(path: Path) -> str:
+    """"" for a regular file (or a link to one), else what the path is, in the plural."""
+    try:
+        mode = path.stat().st_mode
+    except FileNotFoundError:
+        return "are missing" if not path.is_symlink() else "are links to nothing"
+    except OSError as exc:
+        if exc.errno == errno.ELOOP:
+            return "are symlink loops"
+        return f"cannot be read ({exc.strerror})"
+    if stat.S_ISREG(mode):
+        return ""
+    if stat.S_ISDIR(mode):
+        return "are folders, not files"
+    if stat.S_ISFIFO(mode):
+        return "are FIFOs (named pipes), not files"
+    return "are not regular files"
+
+
 def read_manifest(cache_dir, *, check_files: bool = True) -> Manifest:
     """Read ``CACHE/motion.json``.
 
@@ -334,11 +355,17 @@ def read_manifest(cache_dir, *, check_files: bool = True) -> Manifest:
         raise SequenceError(f"{where}: two samples share the time {times[i]} s "
                             f"({samples[i].file}, {samples[i + 1].file})")
     if check_files:
-        missing = [s.file for s in samples if not s.path.is_file()]
-        if missing:
-            more = f" and {len(missing) - 3} more" if len(missing) > 3 else ""
-            raise SequenceError(f"{where}: {len(missing)} of {len(samples)} sample files are missing: "
-                                f"{', '.join(missing[:3])}{more}")
+        bad: dict[str, list[str]] = {}
+        for s in samples:
+            what = _not_a_file(s.path)
+            if what:
+                bad.setdefault(what, []).append(s.file)
+        if bad:
+            parts = []
+            for what, files in bad.items():
+                more = f" and {len(files) - 3} more" if len(files) > 3 else ""
+                parts.append(f"{len(files)} of {len(samples)} sample files {what}: {', '.join(files[:3])}{more}")
+            raise SequenceError(f"{where}: " + "; ".join(parts))
     prims = doc.get("prims") or []
     dil = doc.get("dilation")
     cam = doc.get("camera_relative")
