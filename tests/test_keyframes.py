@@ -151,6 +151,7 @@ def test_json_minimal_stroke(tmp_path):
     ("<svg xmlns='http://www.w3.org/2000/svg' width='10' height='10'><path d='M0 0 L 1 1' "
      "data-depth='-2'/></svg>", "must be positive"),
 ])
+@pytest.mark.filterwarnings("ignore::vdbflow.io.keyframes.DroppedElementWarning")  # the elements left out
 def test_malformed_svg(tmp_path, text, match):
     p = tmp_path / "bad.svg"
     p.write_text(text)

@@ -568,9 +568,13 @@ def load_result(path) -> AdvectResult:
         raise ResultFileError(f"{p}: not a readable .npz result ({exc})") from None
     except Exception as exc:  # zipfile.BadZipFile and friends
         raise ResultFileError(f"{p}: not a readable .npz result ({type(exc).__name__}: {exc})") from None
-    if str(d.get("schema", "")) != RESULT_SCHEMA:
+    schema = np.asarray(d.get("schema", ""))
+    if schema.shape != () or str(schema) != RESULT_SCHEMA:
         raise ResultFileError(f"{p}: not a {RESULT_SCHEMA!r} file")
-    ver = int(d.get("version", 0))
+    try:
+        ver = int(np.asarray(d.get("version", 0)).item())
+    except (TypeError, ValueError):
+        raise ResultFileError(f"{p}: the result version is not one integer") from None
     if ver < 1 or ver > RESULT_VERSION:
         raise ResultFileError(f"{p}: result version {ver} is not one this vdbflow reads ({RESULT_VERSION})")
     need = ["times", "xyz_ws", "inside", "stroke_names", "stroke_counts", "stroke_degrees", "stroke_closed",

@@ -274,7 +274,7 @@ def read_svg(path, *, strict: bool = False) -> KeyFrame:
         raise StrokeError(f"{p}: not a readable SVG file ({type(exc).__name__}: {exc})") from None
     try:
         width, height = float(svg.width), float(svg.height)
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, AttributeError):  # AttributeError: the root is not an <svg>
         raise StrokeError(f"{p}: the <svg> element has no usable width/height") from None
     if not (width > 0 and height > 0 and math.isfinite(width) and math.isfinite(height)):
         raise StrokeError(f"{p}: the <svg> element has no usable width/height ({width} x {height})")
