@@ -4,7 +4,11 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 OUT ?= demo_out
 
-.PHONY: setup demo test test-slow test-numpy2 test-wheel lint format bench clean
+FUZZ_SECONDS ?= 60
+FUZZ_SEED ?= 14
+FUZZ_OUT ?= fuzz_out
+
+.PHONY: setup demo test test-slow test-numpy2 test-wheel lint format bench fuzz clean
 
 setup:
 	@tools/bootstrap.sh
@@ -32,12 +36,18 @@ test-numpy2:
 	@VENV=.venv-np2 NUMPY_SPEC='numpy>=2' WITH_PYOPENVDB=0 tools/bootstrap.sh
 	.venv-np2/bin/python -m pytest -m 'not slow and not pyopenvdb'
 
+# The mutation fuzzer of the readers (tests/fuzz/, docs/reliability.md): FUZZ_SECONDS long, seeded;
+# failures are saved as reproducers in tests/fuzz/reproducers/, the summary to $(FUZZ_OUT)/summary.json.
+fuzz: setup
+	$(PY) tests/fuzz/fuzz.py --seconds $(FUZZ_SECONDS) --seed $(FUZZ_SEED) --save \
+		--summary $(FUZZ_OUT)/summary.json
+
 bench:
 	@WITH_BENCH=1 tools/bootstrap.sh
 	$(PY) benchmarks/run_all.py
 
 clean:
-	rm -rf $(VENV) .venv-np2 $(OUT)
+	rm -rf $(VENV) .venv-np2 $(OUT) $(FUZZ_OUT)
 
 # The wheel: built, installed into a fresh venv, `vdbflow demo --quick` run from it in an empty folder.
 test-wheel: setup
