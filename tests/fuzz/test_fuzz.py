@@ -70,7 +70,8 @@ def _fake(kind):
 def test_the_runner_classifies_each_outcome(monkeypatch, kind, outcome):
     monkeypatch.setitem(targets.TARGETS, "fake", ".bin")
     monkeypatch.setitem(targets._RUN, "fake", _fake(kind))
-    runner = fuzz.Runner(timeout=3.0, as_headroom_mb=1024, rss_cap_mb=64)
+    # a short timeout only where a hang is wanted: the machine may be loaded
+    runner = fuzz.Runner(timeout=2.0 if kind == "hang" else 60.0, as_headroom_mb=1024, rss_cap_mb=64)
     got, detail, seconds, growth = runner.run("fake", b"data")
     assert got == outcome, detail
     assert fuzz.is_failure(got) == (kind not in ("ok", "refuse"))
