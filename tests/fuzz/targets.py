@@ -47,7 +47,7 @@ def _vdb(data: bytes, path: str) -> None:
             raise
     for g in grids:
         g.coords()
-        g.index_bbox
+        assert g.index_bbox is None or g.index_bbox.shape == (2, 3)
         if g.components == 3 and np.issubdtype(g.dtype, np.floating):
             check_finite(g, path)          # what advection checks first
         if g.components in (1, 3) and g.value_type not in ("bool", "mask") and g.active_voxel_count:
