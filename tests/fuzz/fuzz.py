@@ -225,18 +225,11 @@ def mutate(target: str, seed_data: bytes, corpus: list[tuple[str, bytes]], r: ra
 
 # -- running one input in a capped child process ----------------------------------------------------
 
-def _rss_kib() -> int:
+def _status_kib(key: str) -> int:
+    """A size from /proc/self/status, e.g. ``VmRSS`` or ``VmSize``, in KiB."""
     with open("/proc/self/status") as f:
         for line in f:
-            if line.startswith("VmRSS:"):
-                return int(line.split()[1])
-    return 0
-
-
-def _vm_kib() -> int:
-    with open("/proc/self/status") as f:
-        for line in f:
-            if line.startswith("VmSize:"):
+            if line.startswith(key + ":"):
                 return int(line.split()[1])
     return 0
 
@@ -246,14 +239,14 @@ class Runner:
 
     def __init__(self, *, timeout: float, as_headroom_mb: int, rss_cap_mb: int):
         self.timeout = timeout
-        self.as_cap = (_vm_kib() << 10) + (as_headroom_mb << 20)
+        self.as_cap = (_status_kib("VmSize") << 10) + (as_headroom_mb << 20)
         self.rss_cap_kib = rss_cap_mb << 10
 
     def run(self, target: str, data: bytes) -> tuple[str, str, float, int]:
         """(outcome, detail, seconds, peak RSS growth KiB); :attr:`last_peak_kib` is the child's peak RSS.  Outcomes: ``ok``, the name of a
         VdbflowError subclass, or a failure: ``exception:<Type>``, ``crash:<signal>``, ``hang``, ``rss``."""
         rfd, wfd = os.pipe()
-        base_rss = _rss_kib()
+        base_rss = _status_kib("VmRSS")
         t0 = time.perf_counter()
         pid = os.fork()
         if pid == 0:  # the child: caps, run, report, exit without cleanup
