@@ -243,8 +243,11 @@ class Runner:
         self.rss_cap_kib = rss_cap_mb << 10
 
     def run(self, target: str, data: bytes) -> tuple[str, str, float, int]:
-        """(outcome, detail, seconds, peak RSS growth KiB); :attr:`last_peak_kib` is the child's peak RSS.  Outcomes: ``ok``, the name of a
-        VdbflowError subclass, or a failure: ``exception:<Type>``, ``crash:<signal>``, ``hang``, ``rss``."""
+        """(outcome, detail, seconds, peak RSS growth KiB); :attr:`last_peak_kib` is the child's peak RSS.
+
+        Outcomes: ``ok``, the name of a VdbflowError subclass, or a failure:
+        ``exception:<Type>``, ``crash:<signal>``, ``hang``, ``rss``.  The child measures its
+        own growth (``VmHWM`` at the end minus ``VmRSS`` at the start, both from /proc)."""
         rfd, wfd = os.pipe()
         base_rss = _status_kib("VmRSS")
         t0 = time.perf_counter()
@@ -253,6 +256,7 @@ class Runner:
             os.close(rfd)
             code = 3
             try:
+                start = _status_kib("VmRSS")
                 resource.setrlimit(resource.RLIMIT_AS, (self.as_cap, self.as_cap))
                 cpu = int(self.timeout) + 1
                 resource.setrlimit(resource.RLIMIT_CPU, (cpu, cpu + 1))
@@ -266,6 +270,8 @@ class Runner:
                 except BaseException as exc:  # noqa: BLE001 - everything else is the finding
                     msg = f"exception:{type(exc).__name__}\n{''.join(traceback.format_exc())[-3000:]}"
                     code = 2
+                hwm = _status_kib("VmHWM")
+                msg = f"{max(0, hwm - start)} {hwm}\n" + msg
                 os.write(wfd, msg.encode("utf-8", "replace"))
             finally:
                 os._exit(code)
@@ -288,6 +294,12 @@ class Runner:
             report = f.read().decode("utf-8", "replace")
         self.last_peak_kib = ru.ru_maxrss
         growth = max(0, ru.ru_maxrss - base_rss)
+        sizes, _, rest = report.partition("\n")
+        try:
+            growth, self.last_peak_kib = (int(x) for x in sizes.split())
+            report = rest
+        except ValueError:  # the child died before reporting: keep what wait4 saw
+            pass
         if status is None:
             return "hang", f"no answer in {self.timeout:g} s", dt, growth
         if os.WIFSIGNALED(status):
