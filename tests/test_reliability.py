@@ -132,17 +132,25 @@ def _motion(frames=(1, 6), v=(24.0, 6.0, 0.0)):
     return m(frames=frames, v=v)
 
 
-def test_a_second_export_into_a_locked_folder_is_refused_with_the_pid(tmp_path):
+def test_a_second_export_with_other_settings_is_refused_with_the_pid(tmp_path):
     from vdbflow import ExportError
     from vdbflow.export import export_motion
-    from vdbflow.export.lock import cache_lock
+    from vdbflow.export.lock import CacheLock
 
     out = tmp_path / "c"
     out.mkdir()
-    with cache_lock(out):
-        with pytest.raises(ExportError, match=rf"another export is writing {out} \(pid {os.getpid()}\)"):
+    running = CacheLock(out, "another-digest")  # an export with other settings, still running
+    try:
+        assert running.alone
+        with pytest.raises(ExportError, match=rf"another export is writing {out} \(pid {os.getpid()}\) with other"):
             export_motion(_motion(), out, voxel_size=0.5, substeps=2, progress=False)
         assert not (out / "vel").exists() and not (out / "motion.json").exists()
+        # a chunk of the same export (same digest) shares the lock, and does not clean up its temporaries
+        chunk = CacheLock(out, "another-digest")
+        assert not chunk.alone
+        chunk.release()
+    finally:
+        running.release()
     s = export_motion(_motion(), out, voxel_size=0.5, substeps=2, progress=False)  # released: fine
     assert s.written == s.files == 12
 
@@ -406,7 +414,8 @@ def test_render_shape_errors_name_the_npz(tmp_path, capsys):
     save_result(p, synthetic_result())
     with np.load(p, allow_pickle=False) as z:
         d = dict(z)
-    for change in ({"xyz_ws": d["xyz_ws"][:, :-1]}, {"xyz_ws": np.full_like(d["xyz_ws"], np.nan)}):
+    for change in ({"xyz_ws": d["xyz_ws"][:, :-1]}, {"xyz_ws": np.full_like(d["xyz_ws"], np.nan)},
+                   {"times": d["times"] + np.r_[np.zeros(len(d["times"]) - 1), np.inf]}, {"fps": np.float64(0)}):
         bad = tmp_path / "bad.npz"
         np.savez(bad, **{**d, **change})
         err = _one_line_error(capsys, ["render", str(bad), "--out", str(tmp_path / "o"), "--formats", "svg"])

@@ -122,8 +122,10 @@ class AdvectResult:
         if x.shape != (len(t), n, 3) or ins.shape != (len(t), n):
             raise SequenceError(f"result arrays have shapes {x.shape} / {ins.shape}, expected "
                                 f"({len(t)}, {n}, 3) / ({len(t)}, {n})")
-        if len(t) == 0 or np.any(np.diff(t) <= 0):
-            raise SequenceError("result times must be increasing")
+        if len(t) == 0 or not np.all(np.isfinite(t)) or np.any(np.diff(t) <= 0):
+            raise SequenceError("result times must be finite and increasing")
+        if not (math.isfinite(float(self.fps)) and float(self.fps) > 0):
+            raise SequenceError(f"result fps must be a positive number, got {self.fps!r}")
         if not np.isfinite(x).all():
             i = np.argwhere(~np.isfinite(x))[0]
             raise SequenceError(f"result positions are not finite (xyz_ws[{i[0]}, {i[1]}] = {x[i[0], i[1]].tolist()})")
