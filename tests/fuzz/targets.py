@@ -91,7 +91,21 @@ def run(target: str, data: bytes) -> None:
 
 
 def warm_up() -> None:
-    """Import every reader and compile its kernels once (before forking workers)."""
+    """Import every reader and compile its kernels once (before forking workers), for every
+    value type a mutated file may hold -- a child compiling a kernel would look like a hang."""
     import vdbflow.app.result  # noqa: F401
     import vdbflow.io.keyframes  # noqa: F401
     import vdbflow.io.vdb  # noqa: F401
+    from vdbflow import SparseGrid, Transform, sample
+    from vdbflow.field.sampling import check_finite
+
+    ijk = np.array([[0, 0, 0], [1, 0, 0]])
+    for vt, shape in (("float", ()), ("double", ()), ("int32", ()), ("int64", ()), ("vec3s", (3,)),
+                      ("vec3d", (3,)), ("vec3i", (3,))):
+        from vdbflow.core.grid import VALUE_TYPES
+
+        g = SparseGrid.from_coords(ijk, np.ones((2, *shape), VALUE_TYPES[vt][0]), transform=Transform.uniform(0.5),
+                                   value_type=vt)
+        sample(g, np.array([[0.1, 0.0, 0.0]]), method="trilinear")
+        if np.issubdtype(g.dtype, np.floating):
+            check_finite(g, "warm-up")
