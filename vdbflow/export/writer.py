@@ -16,6 +16,7 @@ import dataclasses
 import hashlib
 import json
 import math
+import os
 import time as _time
 from dataclasses import dataclass, field
 from pathlib import Path
