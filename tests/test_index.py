@@ -62,9 +62,9 @@ def test_fractional_offsets_are_refused_unless_resample(tmp_path, capsys):
     err = capsys.readouterr().err
     assert rc == 1 and "vel.0002.vdb" in err and "does not match" in err
     assert not (d / "motion.json").exists()
-    with pytest.warns(vdbflow.field.sequence.ResampleWarning):
-        rc = main(["index", str(d / "vel.$F4.vdb"), "--fps", "24", "--resample"])
-    assert rc == 0
+    rc = main(["index", str(d / "vel.$F4.vdb"), "--fps", "24", "--resample"])
+    err = capsys.readouterr().err  # the CLI prints each vdbflow warning as one line
+    assert rc == 0 and err.startswith("warning: ") and "vel.0002.vdb: resampling from" in err
     assert json.loads((d / "motion.json").read_text())["resample"] is True
     with pytest.warns(vdbflow.field.sequence.ResampleWarning):
         seq = vdbflow.MotionSequence.open(d)

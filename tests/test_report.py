@@ -1,6 +1,7 @@
 from __future__ import annotations
 
 import base64
+import mmap
 import re
 import time
 
@@ -14,9 +15,14 @@ def test_stage_log_records_time_and_peak_memory():
     with log.stage("sleep"):
         time.sleep(0.05)
     with log.stage("allocate"):
-        block = np.ones(64 << 20, np.uint8)  # 64 MiB, touched
+        # 64 MiB of fresh anonymous pages, each touched: an allocator's cache of freed blocks
+        # (already resident after a long test session) cannot serve it
+        block = mmap.mmap(-1, 64 << 20)
+        pages = np.frombuffer(block, np.uint8)
+        pages[::mmap.PAGESIZE] = 1
         time.sleep(0.03)
-        del block
+        del pages
+        block.close()
     assert [s.name for s in log.stages] == ["sleep", "allocate"]
     assert log.stages[0].seconds >= 0.05
     assert log.stages[1].peak_rss >= log.stages[0].peak_rss + (48 << 20)
