@@ -19,12 +19,13 @@ demo: setup
 test: setup
 	$(PY) -m pytest
 
-# The layer contract (.importlinter) and ruff's lint.
+# The layer contract (.importlinter), ruff's lint and ruff's formatting.
 lint: setup
 	$(VENV)/bin/lint-imports --config .importlinter
 	$(VENV)/bin/ruff check .
+	$(VENV)/bin/ruff format --check .
 
-# Reformat the tree with ruff (one separate commit; see docs/architecture.md).
+# Reformat the tree with ruff (`make lint` checks it).
 format: setup
 	$(VENV)/bin/ruff format .
 

@@ -47,7 +47,7 @@ def swirl_grid(radius_vox: int, voxel: float) -> SparseGrid:
     """A ball of active voxels holding a smooth swirl (rotation about z, varying with height)."""
     r = np.arange(-radius_vox, radius_vox + 1)
     ijk = np.stack(np.meshgrid(r, r, r, indexing="ij"), -1).reshape(-1, 3)
-    ijk = ijk[np.sum(ijk.astype(np.int64) ** 2, axis=1) <= radius_vox ** 2]
+    ijk = ijk[np.sum(ijk.astype(np.int64) ** 2, axis=1) <= radius_vox**2]
     tr = Transform.uniform(voxel, (0.25, -0.5, 1.0))
     xyz = tr.index_to_world(ijk) - tr.translation
     R = radius_vox * voxel
@@ -100,8 +100,10 @@ def main(argv=None) -> int:
     d *= (0.6 * R * rng.uniform(0, 1, args.points) ** (1 / 3) / np.linalg.norm(d, axis=1))[:, None]
     pts = c + d
     dt = 0.25 * 0.5 / (1.5 * 0.6 * R)  # about a quarter voxel per step at the fastest
-    print(f"grid: {grid.active_voxel_count} active voxels in {grid.leaf_count} leaves; "
-          f"{args.points} points x {args.steps} steps, dt={dt:.4g}")
+    print(
+        f"grid: {grid.active_voxel_count} active voxels in {grid.leaf_count} leaves; "
+        f"{args.points} points x {args.steps} steps, dt={dt:.4g}"
+    )
 
     # compile once on a few points (numba caches to disk)
     advect_points(grid, pts[:10], dt, 2, order=4)
@@ -119,8 +121,10 @@ def main(argv=None) -> int:
             theirs, _ = run_peer(grid, pts[:n_check], order, dt, args.steps, tmp)
             diff = np.abs(ours - theirs).max()
             scale = np.abs(theirs).max()
-            print(f"  order {order}: max |diff| = {diff:.3g} world units = {diff / 0.5:.3g} voxels "
-                  f"= {diff / (scale * np.finfo(np.float32).eps):.1f} float32 ulps of the largest coordinate")
+            print(
+                f"  order {order}: max |diff| = {diff:.3g} world units = {diff / 0.5:.3g} voxels "
+                f"= {diff / (scale * np.finfo(np.float32).eps):.1f} float32 ulps of the largest coordinate"
+            )
             rows.append((order, diff))
 
         n_threads = numba.config.NUMBA_NUM_THREADS
@@ -145,17 +149,23 @@ def main(argv=None) -> int:
         paths = []
         for k in range(args.files):
             paths.append(tmp / f"vel.{k:04d}.vdb")
-            write_grids(paths[-1], [grid.replace(metadata={"vdbflow_time": float(k) * dt * args.steps / (args.files - 1)})])
+            write_grids(
+                paths[-1], [grid.replace(metadata={"vdbflow_time": float(k) * dt * args.steps / (args.files - 1)})]
+            )
         times = np.arange(args.files) * dt * args.steps / (args.files - 1)
         seq = MotionSequence.from_files(paths, times)
         spf = max(1, round(args.steps / (args.files - 1)))
-        advect_sequence(seq, pts[:10], times[0], times[1], steps_per_substep=1, time_interpolation="hold",
-                        progress=False)
+        advect_sequence(
+            seq, pts[:10], times[0], times[1], steps_per_substep=1, time_interpolation="hold", progress=False
+        )
         seq_work = args.points * spf * (args.files - 1)
         t_seq, t_static = [], []
         for _ in range(max(1, args.rounds // 2)):
-            _, t = timed(lambda: advect_sequence(seq, pts, times[0], times[-1], steps_per_substep=spf,
-                                                 time_interpolation="hold", progress=False))
+            _, t = timed(
+                lambda: advect_sequence(
+                    seq, pts, times[0], times[-1], steps_per_substep=spf, time_interpolation="hold", progress=False
+                )
+            )
             t_seq.append(t)
             _, t = timed(lambda: advect_points(grid, pts, dt, spf * (args.files - 1), order=4))
             t_static.append(t)
@@ -164,22 +174,34 @@ def main(argv=None) -> int:
     def spread(a, fmt="{:.2f}"):
         return "/".join(fmt.format(x) for x in (a.min(), np.median(a), a.max()))
 
-    print(f"\nRK4, {args.points} points x {args.steps} steps, {args.rounds} rounds "
-          f"(point-steps per second, min/median/max; load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores):")
+    print(
+        f"\nRK4, {args.points} points x {args.steps} steps, {args.rounds} rounds "
+        f"(point-steps per second, min/median/max; load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores):"
+    )
     print(f"  OpenVDB PointAdvect, 1 thread     : {spread(cpp1 / 1e6)} M/s")
-    print(f"  vdbflow advect_points, 1 thread   : {spread(py1 / 1e6)} M/s   ratio vs C++ 1 thread: "
-          f"{spread(py1 / cpp1)}x  (target >= 1.3x in every round)")
+    print(
+        f"  vdbflow advect_points, 1 thread   : {spread(py1 / 1e6)} M/s   ratio vs C++ 1 thread: "
+        f"{spread(py1 / cpp1)}x  (target >= 1.3x in every round)"
+    )
     print(f"  OpenVDB PointAdvect, TBB threads  : {spread(cppN / 1e6)} M/s")
-    print(f"  vdbflow advect_points, {n_threads} threads  : {spread(pyN / 1e6)} M/s   ratio vs C++ threaded: "
-          f"{spread(pyN / cppN)}x  (target >= 1.3x in every round)")
-    print(f"  advect_sequence, {args.files} streamed files, {spf} steps/substep, {n_threads} threads: "
-          f"{spread(seq_rate / 1e6)} M/s = {spread(seq_rate / static_rate)}x advect_points on the static grid")
+    print(
+        f"  vdbflow advect_points, {n_threads} threads  : {spread(pyN / 1e6)} M/s   ratio vs C++ threaded: "
+        f"{spread(pyN / cppN)}x  (target >= 1.3x in every round)"
+    )
+    print(
+        f"  advect_sequence, {args.files} streamed files, {spf} steps/substep, {n_threads} threads: "
+        f"{spread(seq_rate / 1e6)} M/s = {spread(seq_rate / static_rate)}x advect_points on the static grid"
+    )
     diff = np.abs(ours1 - theirs).max()
     print(f"  max |position difference| (RK4, all points): {diff:.3g} world units ({diff / 0.5:.3g} voxels)")
     agree = all(d / 0.5 < 1e-3 for _, d in rows)
     fast = (py1 / cpp1).min() >= 1.3 and (pyN / cppN).min() >= 1.3
-    print("\nagreement < 1e-3 voxel:", "yes" if agree else "NO", "; >= 1.3x C++ at both thread counts in every "
-          "round:", "yes" if fast else "no")
+    print(
+        "\nagreement < 1e-3 voxel:",
+        "yes" if agree else "NO",
+        "; >= 1.3x C++ at both thread counts in every round:",
+        "yes" if fast else "no",
+    )
     return 0 if agree else 1
 
 

@@ -60,20 +60,43 @@ def bird_motion(first: int, last: int, substeps: int, shot: str = scenes.DEFAULT
     tcs = substep_time_codes(first, last, substeps)
     pts = np.stack([scenes.bird_points(tc, shot) for tc in tcs])
     owner = np.searchsorted(mesh.offsets, mesh.triangles[:, 0], side="right") - 1
-    return array_motion(tcs, pts, mesh.triangles, fps=scenes.FPS, prim_names=scenes.PRIMS,
-                        prim_point_counts=np.diff(mesh.offsets),
-                        prim_triangle_counts=np.bincount(owner, minlength=len(scenes.PRIMS))), pts
+    return array_motion(
+        tcs,
+        pts,
+        mesh.triangles,
+        fps=scenes.FPS,
+        prim_names=scenes.PRIMS,
+        prim_point_counts=np.diff(mesh.offsets),
+        prim_triangle_counts=np.bincount(owner, minlength=len(scenes.PRIMS)),
+    ), pts
 
 
-def run(cache: pathlib.Path, voxel_size: float, *, frames: int = FRAMES, substeps: int = SUBSTEPS,
-        steps_per_substep: int = 1, progress: bool = False, shot: str = scenes.DEFAULT_SHOT,
-        **export_options) -> dict:
+def run(
+    cache: pathlib.Path,
+    voxel_size: float,
+    *,
+    frames: int = FRAMES,
+    substeps: int = SUBSTEPS,
+    steps_per_substep: int = 1,
+    progress: bool = False,
+    shot: str = scenes.DEFAULT_SHOT,
+    **export_options,
+) -> dict:
     first = scenes.FIRST_FRAME
     last = first + frames  # the substep after the last advected one lives in frame first + frames
     motion, pts = bird_motion(first, last + 1, substeps, shot)
     t = time.perf_counter()
-    export_motion(motion, cache, voxel_size=voxel_size, substeps=substeps, frames=(first, last),
-                  progress=progress, write_usd=False, resume=True, **export_options)
+    export_motion(
+        motion,
+        cache,
+        voxel_size=voxel_size,
+        substeps=substeps,
+        frames=(first, last),
+        progress=progress,
+        write_usd=False,
+        resume=True,
+        **export_options,
+    )
     t_export = time.perf_counter() - t
     seq = MotionSequence.open(cache)
     n_sub = frames * substeps
@@ -88,10 +111,22 @@ def run(cache: pathlib.Path, voxel_size: float, *, frames: int = FRAMES, substep
     box = pts[: n_sub + 1].reshape(-1, 3)
     extent = box.max(axis=0) - box.min(axis=0)
     mib = sum(f.stat().st_size for f in pathlib.Path(cache).rglob("*.vdb")) / 2**20
-    return dict(times=tj.times, frames=tj.times * scenes.FPS, err=err, advected=tj.xyz_ws[:, 0], truth=truth,
-                extent=extent, pct=100 * err.max() / extent.max(), t_export=t_export, t_adv=t_adv,
-                inside=tj.inside[:, 0], steps=len(tj.times) - 1, mib=mib, shot=shot,
-                extension=export_options.get("extension", "nearest"))
+    return dict(
+        times=tj.times,
+        frames=tj.times * scenes.FPS,
+        err=err,
+        advected=tj.xyz_ws[:, 0],
+        truth=truth,
+        extent=extent,
+        pct=100 * err.max() / extent.max(),
+        t_export=t_export,
+        t_adv=t_adv,
+        inside=tj.inside[:, 0],
+        steps=len(tj.times) - 1,
+        mib=mib,
+        shot=shot,
+        extension=export_options.get("extension", "nearest"),
+    )
 
 
 def write_outputs(res: dict, out: pathlib.Path, voxel_size: float) -> tuple[pathlib.Path, pathlib.Path]:
@@ -103,12 +138,20 @@ def write_outputs(res: dict, out: pathlib.Path, voxel_size: float) -> tuple[path
     out.mkdir(parents=True, exist_ok=True)
     fig, ax = plt.subplots(figsize=(8, 3.6), dpi=120)
     ax.plot(res["frames"], res["err"], lw=1.2, label="|advected - vertex|")
-    ax.axhline(res["extent"].max() * TARGET_PCT / 100, color="tab:red", ls="--", lw=1,
-               label=f"target {TARGET_PCT}% of the motion box")
+    ax.axhline(
+        res["extent"].max() * TARGET_PCT / 100,
+        color="tab:red",
+        ls="--",
+        lw=1,
+        label=f"target {TARGET_PCT}% of the motion box",
+    )
     ax.set_xlabel("frame")
     ax.set_ylabel("deviation (world units)")
-    ax.set_title(f"Tail vertex, {res['shot']} shot, through the exported cache (H = {voxel_size}, "
-                 f"{res['extension']}, RK4, {res['steps']} substeps)", fontsize=9)
+    ax.set_title(
+        f"Tail vertex, {res['shot']} shot, through the exported cache (H = {voxel_size}, "
+        f"{res['extension']}, RK4, {res['steps']} substeps)",
+        fontsize=9,
+    )
     ax.legend(loc="upper left", fontsize=8)
     ax.grid(alpha=0.3)
     fig.tight_layout()
@@ -145,18 +188,30 @@ def write_outputs(res: dict, out: pathlib.Path, voxel_size: float) -> tuple[path
 def breakdown(out: pathlib.Path, voxel_size: float, shot: str, frames: int) -> list[dict]:
     """Run every :data:`VARIANTS` entry (one export each, kept in ``out`` for re-runs) and print the table."""
     rows = []
-    print(f"\nbreakdown, {shot} shot, H = {voxel_size:g}, {frames} frames "
-          f"(load average {os.getloadavg()[0]:.1f}: export times are noisy)")
+    print(
+        f"\nbreakdown, {shot} shot, H = {voxel_size:g}, {frames} frames "
+        f"(load average {os.getloadavg()[0]:.1f}: export times are noisy)"
+    )
     print(f"{'variant':56s} {'max dev %':>9s} {'vs ref':>7s} {'export s':>9s} {'MiB':>6s}")
     for label, opts, steps in VARIANTS:
         opts = dict(opts)
         substeps = opts.pop("substeps", SUBSTEPS)
         tag = "_".join(f"{k}{v}" for k, v in sorted(opts.items())) + f"_s{substeps}"
-        res = run(out / f"cache_{shot}_H{voxel_size:g}_{tag}_f{frames}", voxel_size, frames=frames,
-                  substeps=substeps, steps_per_substep=steps, shot=shot, **opts)
+        res = run(
+            out / f"cache_{shot}_H{voxel_size:g}_{tag}_f{frames}",
+            voxel_size,
+            frames=frames,
+            substeps=substeps,
+            steps_per_substep=steps,
+            shot=shot,
+            **opts,
+        )
         rows.append(dict(label=label, **{k: res[k] for k in ("pct", "t_export", "mib", "t_adv")}))
-        print(f"{label:56s} {res['pct']:9.4f} {res['pct'] / rows[0]['pct']:6.2f}x {res['t_export']:9.1f} "
-              f"{res['mib']:6.0f}", flush=True)
+        print(
+            f"{label:56s} {res['pct']:9.4f} {res['pct'] / rows[0]['pct']:6.2f}x {res['t_export']:9.1f} "
+            f"{res['mib']:6.0f}",
+            flush=True,
+        )
     return rows
 
 
@@ -174,15 +229,24 @@ def main(argv=None) -> int:
     ok = True
     for shot in shots:
         cache = args.out / f"cache_{shot}_H{args.voxel_size:g}_{args.extension}"
-        res = run(cache, args.voxel_size, steps_per_substep=args.steps_per_substep, progress=sys.stderr.isatty(),
-                  shot=shot, extension=args.extension)
+        res = run(
+            cache,
+            args.voxel_size,
+            steps_per_substep=args.steps_per_substep,
+            progress=sys.stderr.isatty(),
+            shot=shot,
+            extension=args.extension,
+        )
         png, md = write_outputs(res, args.out, args.voxel_size)
         print(md.read_text())
         print(f"plot: {png}")
         good = res["pct"] <= TARGET_PCT
         ok = ok and good
-        print("PASS" if good else "ABOVE TARGET", f"({res['pct']:.4f}% vs {TARGET_PCT}%; moonshot {MOONSHOT_PCT}%:"
-              f" {'met' if res['pct'] <= MOONSHOT_PCT else 'not met'})\n")
+        print(
+            "PASS" if good else "ABOVE TARGET",
+            f"({res['pct']:.4f}% vs {TARGET_PCT}%; moonshot {MOONSHOT_PCT}%:"
+            f" {'met' if res['pct'] <= MOONSHOT_PCT else 'not met'})\n",
+        )
         if args.breakdown:
             breakdown(args.out, args.voxel_size, shot, args.breakdown_frames)
     return 0 if ok else 1

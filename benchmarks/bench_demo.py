@@ -38,10 +38,12 @@ def main(argv=None) -> int:
             return 2
         summary = json.loads((pathlib.Path(td) / "summary.json").read_text())
     load1 = os.getloadavg()
-    print(f"vdbflow demo --shot {args.shot}: {wall:.1f} s wall (load average {load0[0]:.1f} before, "
-          f"{load1[0]:.1f} after, {os.cpu_count()} cores)")
+    print(
+        f"vdbflow demo --shot {args.shot}: {wall:.1f} s wall (load average {load0[0]:.1f} before, "
+        f"{load1[0]:.1f} after, {os.cpu_count()} cores)"
+    )
     for s in summary["stages"]:
-        print(f"  {s['name']:<11} {s['seconds']:7.1f} s  peak {s['peak_rss'] / 2 ** 20:7.0f} MiB  {s['note']}")
+        print(f"  {s['name']:<11} {s['seconds']:7.1f} s  peak {s['peak_rss'] / 2**20:7.0f} MiB  {s['note']}")
     ok = wall <= args.budget
     print(f"budget {args.budget:.0f} s: {'met' if ok else 'NOT met'} ({wall / args.budget:.2f} of it)")
     return 0 if ok else 1

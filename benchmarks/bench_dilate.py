@@ -101,8 +101,10 @@ def main(argv=None) -> int:
     build_peer()
     cases = [("bird band, voxel 0.25", *bird_band(0.25)), ("shell r=120 voxels", *shell(120.0))]
     print(f"dilation, {args.iterations} iterations, NN_FACE; best of {args.repeat}")
-    print(f"{'grid':24s} {'voxels in':>10s} {'out':>10s} {'vdbflow':>10s} {'openvdb 1t':>11s} "
-          f"{'openvdb mt':>11s} {'ratio 1t':>9s}")
+    print(
+        f"{'grid':24s} {'voxels in':>10s} {'out':>10s} {'vdbflow':>10s} {'openvdb 1t':>11s} "
+        f"{'openvdb mt':>11s} {'ratio 1t':>9s}"
+    )
     worst = 0.0
     for name, ijk, vals in cases:
         t_ours, n_ours = time_vdbflow(ijk, vals, args.iterations, args.repeat)
@@ -112,8 +114,10 @@ def main(argv=None) -> int:
             return 1
         ratio = t_ours / peer["serial_s"]
         worst = max(worst, ratio)
-        print(f"{name:24s} {len(ijk):10,d} {n_ours:10,d} {t_ours * 1e3:8.1f}ms {peer['serial_s'] * 1e3:9.1f}ms "
-              f"{peer['threaded_s'] * 1e3:9.1f}ms {ratio:8.2f}x")
+        print(
+            f"{name:24s} {len(ijk):10,d} {n_ours:10,d} {t_ours * 1e3:8.1f}ms {peer['serial_s'] * 1e3:9.1f}ms "
+            f"{peer['threaded_s'] * 1e3:9.1f}ms {ratio:8.2f}x"
+        )
     print(f"worst ratio vdbflow / openvdb single-threaded: {worst:.2f}x (aim: within 10x)")
     return 0
 

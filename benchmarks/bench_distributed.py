@@ -65,14 +65,25 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     first, last = scenes.FIRST_FRAME, scenes.FIRST_FRAME + args.frames - 1
     frames = (first - d.preroll, last)
-    fig: dict = {"frames": args.frames, "preroll": d.preroll, "substeps": d.substeps, "voxel_size": d.voxel_size,
-                 "workers": args.workers, "cpus": os.cpu_count(), "load_before": _load()}
-    print(f"demo bird: {args.frames} frames + {d.preroll} pre-roll x {d.substeps} substeps, voxel {d.voxel_size}; "
-          f"{os.cpu_count()} CPUs; load average {fig['load_before']}", flush=True)
+    fig: dict = {
+        "frames": args.frames,
+        "preroll": d.preroll,
+        "substeps": d.substeps,
+        "voxel_size": d.voxel_size,
+        "workers": args.workers,
+        "cpus": os.cpu_count(),
+        "load_before": _load(),
+    }
+    print(
+        f"demo bird: {args.frames} frames + {d.preroll} pre-roll x {d.substeps} substeps, voxel {d.voxel_size}; "
+        f"{os.cpu_count()} CPUs; load average {fig['load_before']}",
+        flush=True,
+    )
     with tempfile.TemporaryDirectory() as td:
         td = pathlib.Path(td)
-        scene = scenes.write_bird_scene(td / "bird.usdc", frames=args.frames, preroll=d.preroll,
-                                        samples_per_frame=d.substeps)
+        scene = scenes.write_bird_scene(
+            td / "bird.usdc", frames=args.frames, preroll=d.preroll, samples_per_frame=d.substeps
+        )
         opts = dict(voxel_size=d.voxel_size, substeps=d.substeps, frames=frames, progress=False)
         with dd.dask_client(workers=args.workers) as client:
             client.wait_for_workers(args.workers, timeout=300)
@@ -93,8 +104,11 @@ def main(argv=None) -> int:
                 client.submit(_noop, i, pure=False).result()
             round_trip = (time.perf_counter() - t) / 20
             fig.update(task_overhead_s=per_task, task_round_trip_s=round_trip)
-            print(f"per-task overhead       : {per_task * 1e3:6.2f} ms a task in a batch of {n}; "
-                  f"{round_trip * 1e3:.2f} ms for one task's round trip", flush=True)
+            print(
+                f"per-task overhead       : {per_task * 1e3:6.2f} ms a task in a batch of {n}; "
+                f"{round_trip * 1e3:.2f} ms for one task's round trip",
+                flush=True,
+            )
 
             # -- export -----------------------------------------------------------------------------
             t = time.perf_counter()
@@ -105,31 +119,51 @@ def main(argv=None) -> int:
             many = dd.export_stage(scene, td / "cache2", client=client, transfer=tr, **opts)
             t_many = time.perf_counter() - t
             grid_bytes = sum(s.path.stat().st_size for s in one.manifest.samples)
-            fig["export"] = {"files": one.files, "one_process_s": t_one, "cluster_s": t_many,
-                             "speedup": t_one / t_many, "tasks": tr.tasks, "scheduler_bytes": tr.total,
-                             "bytes_sent": tr.sent, "bytes_received": tr.received, "grid_bytes": grid_bytes}
-            print(f"export 1 process        : {t_one:7.2f} s  ({one.files} substep files, "
-                  f"{grid_bytes / 2**20:.1f} MiB)", flush=True)
-            print(f"export {args.workers} workers        : {t_many:7.2f} s  -> {t_one / t_many:.2f}x; "
-                  f"{tr.tasks} tasks, {tr.total / 1024:.1f} KiB through the scheduler "
-                  f"({tr.sent / 1024:.1f} sent, {tr.received / 1024:.1f} received)", flush=True)
+            fig["export"] = {
+                "files": one.files,
+                "one_process_s": t_one,
+                "cluster_s": t_many,
+                "speedup": t_one / t_many,
+                "tasks": tr.tasks,
+                "scheduler_bytes": tr.total,
+                "bytes_sent": tr.sent,
+                "bytes_received": tr.received,
+                "grid_bytes": grid_bytes,
+            }
+            print(
+                f"export 1 process        : {t_one:7.2f} s  ({one.files} substep files, {grid_bytes / 2**20:.1f} MiB)",
+                flush=True,
+            )
+            print(
+                f"export {args.workers} workers        : {t_many:7.2f} s  -> {t_one / t_many:.2f}x; "
+                f"{tr.tasks} tasks, {tr.total / 1024:.1f} KiB through the scheduler "
+                f"({tr.sent / 1024:.1f} sent, {tr.received / 1024:.1f} received)",
+                flush=True,
+            )
             assert many.files == one.files
 
             # -- the advection the render draws (in process; not compared here) ----------------------
             man = read_manifest(td / "cache1")
             cam = read_usd_camera(scene, scenes.CAMERA, times=man.times)
             t = time.perf_counter()
-            res = advect_keyframe(td / "cache1", KEYFRAME, cam, key_frame=first,
-                                  frames=(first, last + (d.substeps - 1) / d.substeps),
-                                  window=HistoryWindow(max_age=d.window_max_age), window_from=first - d.preroll,
-                                  inset_voxels=d.inset_voxels)
+            res = advect_keyframe(
+                td / "cache1",
+                KEYFRAME,
+                cam,
+                key_frame=first,
+                frames=(first, last + (d.substeps - 1) / d.substeps),
+                window=HistoryWindow(max_age=d.window_max_age),
+                window_from=first - d.preroll,
+                inset_voxels=d.inset_voxels,
+            )
             print(f"advect (in process)     : {time.perf_counter() - t:7.2f} s", flush=True)
             result = td / "result.npz"
             save_result(result, res)
 
             # -- render -----------------------------------------------------------------------------
-            ropts = dict(formats=("png", "exr", "svg", "usd"), width=d.width, height=d.height, occlude_cache="",
-                         progress=False)
+            ropts = dict(
+                formats=("png", "exr", "svg", "usd"), width=d.width, height=d.height, occlude_cache="", progress=False
+            )
             t = time.perf_counter()
             dd.render_result(result, td / "frames1", **ropts)
             r_one = time.perf_counter() - t
@@ -138,12 +172,24 @@ def main(argv=None) -> int:
             dd.render_result(result, td / "frames2", client=client, transfer=tr, **ropts)
             r_many = time.perf_counter() - t
             n_frames = len(list((td / "frames1").glob("*.png")))
-            fig["render"] = {"frames": n_frames, "one_process_s": r_one, "cluster_s": r_many,
-                             "speedup": r_one / r_many, "tasks": tr.tasks, "scheduler_bytes": tr.total}
-            print(f"render 1 process        : {r_one:7.2f} s  ({n_frames} frames at {d.width} x {d.height}: "
-                  "PNG, EXR, SVG, USD)", flush=True)
-            print(f"render {args.workers} workers        : {r_many:7.2f} s  -> {r_one / r_many:.2f}x; "
-                  f"{tr.tasks} tasks, {tr.total / 1024:.1f} KiB through the scheduler", flush=True)
+            fig["render"] = {
+                "frames": n_frames,
+                "one_process_s": r_one,
+                "cluster_s": r_many,
+                "speedup": r_one / r_many,
+                "tasks": tr.tasks,
+                "scheduler_bytes": tr.total,
+            }
+            print(
+                f"render 1 process        : {r_one:7.2f} s  ({n_frames} frames at {d.width} x {d.height}: "
+                "PNG, EXR, SVG, USD)",
+                flush=True,
+            )
+            print(
+                f"render {args.workers} workers        : {r_many:7.2f} s  -> {r_one / r_many:.2f}x; "
+                f"{tr.tasks} tasks, {tr.total / 1024:.1f} KiB through the scheduler",
+                flush=True,
+            )
     fig["load_after"] = _load()
     print(f"load average after      : {fig['load_after']}")
     ok = fig["export"]["speedup"] >= 1.6 and fig["render"]["speedup"] >= 1.6

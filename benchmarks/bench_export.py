@@ -59,25 +59,36 @@ def main(argv=None) -> int:
     with tempfile.TemporaryDirectory() as td:
         scene = scenes.write_bird_scene(pathlib.Path(td) / "bird.usda", frames=args.frames)
         # warm the numba cache on a tiny export so compilation is not timed
-        export_stage(scene, pathlib.Path(td) / "warm", voxel_size=args.voxel_size, substeps=2, frames=(1, 2),
-                     progress=False, write_usd=False)
+        export_stage(
+            scene,
+            pathlib.Path(td) / "warm",
+            voxel_size=args.voxel_size,
+            substeps=2,
+            frames=(1, 2),
+            progress=False,
+            write_usd=False,
+        )
         base = peak_rss_mib()
         t0 = time.perf_counter()
         c0 = time.process_time()
-        s = export_stage(scene, pathlib.Path(td) / "cache", voxel_size=args.voxel_size, substeps=args.substeps,
-                         progress=False)
+        s = export_stage(
+            scene, pathlib.Path(td) / "cache", voxel_size=args.voxel_size, substeps=args.substeps, progress=False
+        )
         wall = time.perf_counter() - t0
         cpu = time.process_time() - c0
         peak = peak_rss_mib()
         t1 = time.perf_counter()
-        s2 = export_stage(scene, pathlib.Path(td) / "cache", voxel_size=args.voxel_size, substeps=args.substeps,
-                          progress=False)
+        s2 = export_stage(
+            scene, pathlib.Path(td) / "cache", voxel_size=args.voxel_size, substeps=args.substeps, progress=False
+        )
         resume = time.perf_counter() - t1
     print(f"demo bird: {args.frames} frames x {args.substeps} substeps, voxel size {args.voxel_size}, band 2")
     print(s.format())
-    print(f"export                : {wall:7.2f} s  = {s.files / wall:6.1f} substeps/s "
-          f"({wall / s.files * 1e3:.1f} ms per substep); CPU {cpu:.2f} s = {s.files / cpu:.1f} substeps/s "
-          "(the machine is shared: CPU time is the load-independent figure)")
+    print(
+        f"export                : {wall:7.2f} s  = {s.files / wall:6.1f} substeps/s "
+        f"({wall / s.files * 1e3:.1f} ms per substep); CPU {cpu:.2f} s = {s.files / cpu:.1f} substeps/s "
+        "(the machine is shared: CPU time is the load-independent figure)"
+    )
     for k, v in s.stage_seconds.items():
         print(f"  {k:20s}: {v:7.2f} s  ({v / s.files * 1e3:5.2f} ms per substep)")
     print(f"re-run (all kept)     : {resume:7.2f} s  ({s2.kept} files validated)")
@@ -97,8 +108,10 @@ def main(argv=None) -> int:
         best = min(best, time.perf_counter() - a)
     peer = time_peer_mesh(pts, tris, 2.0)
     print(f"rasterize one substep : vdbflow {best * 1e3:6.2f} ms ({table.n:,} voxels, velocities, nearest wins)")
-    print(f"  openvdb meshToUnsignedDistanceField band 2: {peer['serial_s'] * 1e3:6.2f} ms single-threaded, "
-          f"{peer['threaded_s'] * 1e3:6.2f} ms threaded ({peer['active']:,} voxels)")
+    print(
+        f"  openvdb meshToUnsignedDistanceField band 2: {peer['serial_s'] * 1e3:6.2f} ms single-threaded, "
+        f"{peer['threaded_s'] * 1e3:6.2f} ms threaded ({peer['active']:,} voxels)"
+    )
     print(f"  ratio vdbflow / openvdb single-threaded: {best / peer['serial_s']:.2f}x")
     return 0
 

@@ -34,7 +34,7 @@ def peak_rss_bytes() -> int:
 def blob_grid(t: float, radius: int, tr: Transform) -> SparseGrid:
     r = np.arange(-radius, radius + 1, dtype=np.int64)
     ball = np.stack(np.meshgrid(r, r, r, indexing="ij"), -1).reshape(-1, 3)
-    ball = ball[np.sum(ball ** 2, axis=1) <= radius ** 2]
+    ball = ball[np.sum(ball**2, axis=1) <= radius**2]
     drift = int(round(4 * t))  # the blobs move a few voxels over the sequence
     parts, vels = [], []
     for sign in (-1, 1):
@@ -45,8 +45,9 @@ def blob_grid(t: float, radius: int, tr: Transform) -> SparseGrid:
         v = np.stack([-w * p[:, 1], w * p[:, 0], 0.2 * np.cos(p[:, 0] + t)], 1) + [4 * VOXEL, 4 * VOXEL, 4 * VOXEL]
         parts.append(ijk)
         vels.append(v.astype(np.float32))
-    return SparseGrid.from_coords(np.concatenate(parts), np.concatenate(vels), transform=tr, name="vel",
-                                  metadata={"vdbflow_time": float(t)})
+    return SparseGrid.from_coords(
+        np.concatenate(parts), np.concatenate(vels), transform=tr, name="vel", metadata={"vdbflow_time": float(t)}
+    )
 
 
 def main(argv=None) -> int:
@@ -79,24 +80,41 @@ def main(argv=None) -> int:
         rng = np.random.default_rng(3)
         centres = np.array([[-1, -1, -1], [1, 1, 1]]) * (EDGE // 2 - args.radius - 8) * VOXEL
         d = rng.normal(size=(args.points, 3))
-        d *= (0.6 * args.radius * VOXEL * rng.uniform(0, 1, args.points) ** (1 / 3) / np.linalg.norm(d, axis=1))[:, None]
+        d *= (0.6 * args.radius * VOXEL * rng.uniform(0, 1, args.points) ** (1 / 3) / np.linalg.norm(d, axis=1))[
+            :, None
+        ]
         pts = centres[rng.integers(0, 2, args.points)] + d
         t0 = time.perf_counter()
-        tj = advect_sequence(seq, pts, times[0], times[-1], steps_per_substep=args.steps_per_substep,
-                             window=HistoryWindow(max_age=4), progress=False)
+        tj = advect_sequence(
+            seq,
+            pts,
+            times[0],
+            times[-1],
+            steps_per_substep=args.steps_per_substep,
+            window=HistoryWindow(max_age=4),
+            progress=False,
+        )
         t_adv = time.perf_counter() - t0
 
     span = (bbox[1] - bbox[0] + 1).astype(np.int64)
     dense_grid = int(np.prod(span)) * 12
     peak = peak_rss_bytes()
-    print(f"{args.grids} grids, {np.mean(active) / 1e6:.2f}M active voxels each, index bbox {tuple(span)} voxels; "
-          f"{file_mb:.1f} MB of .vdb files (written in {t_write:.1f} s)")
-    print(f"advected {args.points} points x {len(tj.times) - 1} steps with a history window in {t_adv:.2f} s; "
-          f"{tj.inside[-1].mean() * 100:.1f}% inside at the end")
-    print(f"peak RSS of the whole run: {peak / 2**20:.0f} MiB (after writing the files: {rss_after_write / 2**20:.0f} MiB)")
-    print(f"a dense Vec3f array of the bounding box: {dense_grid / 2**30:,.0f} GiB per grid, "
-          f"{dense_grid * args.grids / 2**40:,.1f} TiB for the sequence "
-          f"({dense_grid / peak:,.0f}x the peak RSS)")
+    print(
+        f"{args.grids} grids, {np.mean(active) / 1e6:.2f}M active voxels each, index bbox {tuple(span)} voxels; "
+        f"{file_mb:.1f} MB of .vdb files (written in {t_write:.1f} s)"
+    )
+    print(
+        f"advected {args.points} points x {len(tj.times) - 1} steps with a history window in {t_adv:.2f} s; "
+        f"{tj.inside[-1].mean() * 100:.1f}% inside at the end"
+    )
+    print(
+        f"peak RSS of the whole run: {peak / 2**20:.0f} MiB (after writing the files: {rss_after_write / 2**20:.0f} MiB)"
+    )
+    print(
+        f"a dense Vec3f array of the bounding box: {dense_grid / 2**30:,.0f} GiB per grid, "
+        f"{dense_grid * args.grids / 2**40:,.1f} TiB for the sequence "
+        f"({dense_grid / peak:,.0f}x the peak RSS)"
+    )
     ok = peak < 1 << 30
     print("PASS (peak RSS < 1 GiB)" if ok else "FAIL (peak RSS >= 1 GiB)")
     return 0 if ok else 1

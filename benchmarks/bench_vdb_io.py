@@ -58,8 +58,14 @@ def band_grid(radius: int, half_width: float = 4.0) -> SparseGrid:
         out_v.append(v.astype(np.float32))
     ijk = np.concatenate(out_ijk)
     vel = np.concatenate(out_v)
-    return SparseGrid.from_coords(ijk, vel, transform=Transform.uniform(0.02, (0.1, 0.2, 0.3)), name="vel",
-                                  vector_type="contravariant relative", metadata={"vdbflow_time": 0.5})
+    return SparseGrid.from_coords(
+        ijk,
+        vel,
+        transform=Transform.uniform(0.02, (0.1, 0.2, 0.3)),
+        name="vel",
+        vector_type="contravariant relative",
+        metadata={"vdbflow_time": 0.5},
+    )
 
 
 def best_of(fn, repeat):
@@ -93,8 +99,9 @@ def main(argv=None) -> int:
         # made under the same load; each side takes its best of --repeat per round ---------
         cpp_t, rd_t, flat_t, part = [], [], [], {"read": [], "coords": [], "values": []}
         for _ in range(args.rounds):
-            res = subprocess.run([str(peer), "read", str(path), "vel", str(args.repeat)], check=True,
-                                 capture_output=True, text=True)
+            res = subprocess.run(
+                [str(peer), "read", str(path), "vel", str(args.repeat)], check=True, capture_output=True, text=True
+            )
             cpp = json.loads(res.stdout.strip().splitlines()[-1])
             assert cpp["voxels"] == n, (cpp, n)
             cpp_t.append(cpp["best_s"])
@@ -128,9 +135,11 @@ def main(argv=None) -> int:
         if args.skip_pyopenvdb_walk:
             t_py = float("nan")
         else:
+
             def py_walk():
                 pg = pyopenvdb.read(str(path), "vel")
                 return [(it.min, it.value) for it in pg.citerOnValues()]
+
             items, t_py = best_of(py_walk, 1)
             assert len(items) == n
 
@@ -139,8 +148,12 @@ def main(argv=None) -> int:
         pg = pyopenvdb.read(str(path), "vel")
         _, t_wpy = best_of(lambda: pyopenvdb.write(str(out), grids=[pg]), args.repeat)
         _, t_wus = best_of(lambda: write_grids(out, [g], compression="blosc"), args.repeat)
-        res = subprocess.run([str(peer), "write", str(path), "vel", str(out), str(args.repeat)], check=True,
-                             capture_output=True, text=True)
+        res = subprocess.run(
+            [str(peer), "write", str(path), "vel", str(out), str(args.repeat)],
+            check=True,
+            capture_output=True,
+            text=True,
+        )
         cpp_w = json.loads(res.stdout.strip().splitlines()[-1])
 
     def spread(a, scale=1.0, fmt="{:.2f}"):
@@ -150,25 +163,43 @@ def main(argv=None) -> int:
     ms = dict(scale=1e3, fmt="{:.1f}")
     load = os.getloadavg()[0]
     print()
-    print(f"{args.rounds} rounds, best of {args.repeat} per side per round; min/median/max over rounds;"
-          f" load average {load:.1f} on {os.cpu_count()} cores")
+    print(
+        f"{args.rounds} rounds, best of {args.repeat} per side per round; min/median/max over rounds;"
+        f" load average {load:.1f} on {os.cpu_count()} cores"
+    )
     print(f"read  C++ readGrid + walk to flat arrays : {spread(cpp_t, **ms):>20} ms")
-    print(f"read  vdbflow read_grid -> SparseGrid    : {spread(rd_t, **ms):>20} ms   ratio to C++ "
-          f"{spread(ratio_read)}x   (target <= 3x)")
-    print(f"read  vdbflow read_grid + coords/values  : {spread(flat_t, **ms):>20} ms   ratio to C++ "
-          f"{spread(ratio_flat)}x   (target <= 1.5x)")
-    print(f"        of which read / coords / values  : {np.median(part['read']) * 1e3:.1f} / "
-          f"{np.median(part['coords']) * 1e3:.1f} / {np.median(part['values']) * 1e3:.1f} ms (medians)")
-    print(f"read  pyopenvdb read + iterate           : {t_py * 1e3:8.1f} ms   vdbflow is {t_py / t_read:5.1f}x faster"
-          f" (target >= 15x)")
-    print(f"peak  Python heap during read_grid       : {peak / 2**20:8.1f} MiB  result {result / 2**20:.1f} MiB"
-          f"  ratio {peak / result:4.2f}")
+    print(
+        f"read  vdbflow read_grid -> SparseGrid    : {spread(rd_t, **ms):>20} ms   ratio to C++ "
+        f"{spread(ratio_read)}x   (target <= 3x)"
+    )
+    print(
+        f"read  vdbflow read_grid + coords/values  : {spread(flat_t, **ms):>20} ms   ratio to C++ "
+        f"{spread(ratio_flat)}x   (target <= 1.5x)"
+    )
+    print(
+        f"        of which read / coords / values  : {np.median(part['read']) * 1e3:.1f} / "
+        f"{np.median(part['coords']) * 1e3:.1f} / {np.median(part['values']) * 1e3:.1f} ms (medians)"
+    )
+    print(
+        f"read  pyopenvdb read + iterate           : {t_py * 1e3:8.1f} ms   vdbflow is {t_py / t_read:5.1f}x faster"
+        f" (target >= 15x)"
+    )
+    print(
+        f"peak  Python heap during read_grid       : {peak / 2**20:8.1f} MiB  result {result / 2**20:.1f} MiB"
+        f"  ratio {peak / result:4.2f}"
+    )
     print(f"write pyopenvdb.write                    : {t_wpy * 1e3:8.1f} ms")
-    print(f"write vdbflow.write_grids                : {t_wus * 1e3:8.1f} ms   ratio to pyopenvdb {t_wus / t_wpy:5.2f}x"
-          f"   (target <= 3x)")
+    print(
+        f"write vdbflow.write_grids                : {t_wus * 1e3:8.1f} ms   ratio to pyopenvdb {t_wus / t_wpy:5.2f}x"
+        f"   (target <= 3x)"
+    )
     print(f"write C++ io::File::write                : {cpp_w['best_s'] * 1e3:8.1f} ms")
-    ok = (ratio_read.max() <= 3 and ratio_flat.max() <= 1.5 and (np.isnan(t_py) or t_py / t_read >= 15)
-          and t_wus / t_wpy <= 3)
+    ok = (
+        ratio_read.max() <= 3
+        and ratio_flat.max() <= 1.5
+        and (np.isnan(t_py) or t_py / t_read >= 15)
+        and t_wus / t_wpy <= 3
+    )
     print("\nall targets met" if ok else "\nsome targets missed")
     return 0
 

@@ -49,9 +49,20 @@ def main(argv=None) -> int:
 
     try:
         summary = export_sampled(
-            sop_sampler(a.sop), a.out, fps=hou.fps(), first=first, last=last, voxel_size=a.voxel_size,
-            substeps=a.substeps, default_name=a.sop, band=a.band, interior=a.interior, dilation=a.dilation,
-            origin=tuple(float(x) for x in a.origin.split(",")), write_usd=not a.no_usd)
+            sop_sampler(a.sop),
+            a.out,
+            fps=hou.fps(),
+            first=first,
+            last=last,
+            voxel_size=a.voxel_size,
+            substeps=a.substeps,
+            default_name=a.sop,
+            band=a.band,
+            interior=a.interior,
+            dilation=a.dilation,
+            origin=tuple(float(x) for x in a.origin.split(",")),
+            write_usd=not a.no_usd,
+        )
     except (VdbflowError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1

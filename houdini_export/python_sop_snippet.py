@@ -28,8 +28,15 @@ if _parm("vdbflow_export", 0):
     first = int(_parm("vdbflow_first", first))
     last = int(_parm("vdbflow_last", last))
     summary = export_sampled(
-        sop_sampler(node.inputs()[0].path()), _parm("vdbflow_out", os.path.join(here, "cache")),
-        fps=hou.fps(), first=first, last=last, voxel_size=float(_parm("vdbflow_voxel_size", 0.75)),
-        substeps=int(_parm("vdbflow_substeps", 10)), default_name=node.inputs()[0].path(), progress=False)
+        sop_sampler(node.inputs()[0].path()),
+        _parm("vdbflow_out", os.path.join(here, "cache")),
+        fps=hou.fps(),
+        first=first,
+        last=last,
+        voxel_size=float(_parm("vdbflow_voxel_size", 0.75)),
+        substeps=int(_parm("vdbflow_substeps", 10)),
+        default_name=node.inputs()[0].path(),
+        progress=False,
+    )
     print(summary.format())
     node.parm("vdbflow_export").set(0)  # one export per click

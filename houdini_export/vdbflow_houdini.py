@@ -95,8 +95,9 @@ def triangles_and_prims(cooked: Cooked, *, default_name: str = "/sop"):
         g = uniq.index(nm)
         other = [int(owner[v]) for v in p if owner[v] != g]
         if other:
-            raise ValueError(f"prims {uniq[g]!r} and {uniq[other[0]]!r} share points; "
-                             "give each named piece its own points")
+            raise ValueError(
+                f"prims {uniq[g]!r} and {uniq[other[0]]!r} share points; give each named piece its own points"
+            )
         for k in range(1, len(p) - 1):
             tris_by[g].append((new_index[p[0]], new_index[p[k]], new_index[p[k + 1]]))
     tri_counts = [len(t) for t in tris_by]
@@ -105,8 +106,13 @@ def triangles_and_prims(cooked: Cooked, *, default_name: str = "/sop"):
     return order, tris, uniq, counts, tri_counts
 
 
-def collect(sampler: Callable[[float], Cooked], frames: np.ndarray, *, default_name: str = "/sop",
-            progress: Callable[[int, int], None] | None = None):
+def collect(
+    sampler: Callable[[float], Cooked],
+    frames: np.ndarray,
+    *,
+    default_name: str = "/sop",
+    progress: Callable[[int, int], None] | None = None,
+):
     """Cook every frame and stack the positions.
 
     Returns ``(points (K, N, 3), triangles, names, point_counts, triangle_counts)``;
@@ -121,16 +127,28 @@ def collect(sampler: Callable[[float], Cooked], frames: np.ndarray, *, default_n
         c = first if i == 0 else sampler(float(f))
         pts = np.asarray(c.points, np.float64).reshape(-1, 3)
         if len(pts) != n or (i and [list(map(int, p)) for p in c.polygons] != key):
-            raise ValueError(f"the topology changes at frame {f:g}: {len(pts)} points (first frame: {n}); "
-                             "vdbflow needs constant topology")
+            raise ValueError(
+                f"the topology changes at frame {f:g}: {len(pts)} points (first frame: {n}); "
+                "vdbflow needs constant topology"
+            )
         out[i] = pts[order]
         if progress is not None:
             progress(i + 1, len(frames))
     return out, tris, names, pc, tc
 
 
-def export_sampled(sampler: Callable[[float], Cooked], out, *, fps: float, first: int, last: int,
-                   voxel_size: float, substeps: int = 10, default_name: str = "/sop", **options):
+def export_sampled(
+    sampler: Callable[[float], Cooked],
+    out,
+    *,
+    fps: float,
+    first: int,
+    last: int,
+    voxel_size: float,
+    substeps: int = 10,
+    default_name: str = "/sop",
+    **options,
+):
     """Cook the SOP at every substep of ``first..last`` and write the cache with vdbflow.
 
     ``options`` go to :func:`vdbflow.export.export_motion` (``band``,
@@ -141,10 +159,10 @@ def export_sampled(sampler: Callable[[float], Cooked], out, *, fps: float, first
 
     frames = sample_frames(first, last, substeps)
     pts, tris, names, pc, tc = collect(sampler, frames, default_name=default_name)
-    motion = array_motion(frames, pts, tris, fps=fps, prim_names=names, prim_point_counts=pc,
-                          prim_triangle_counts=tc)
-    return export_motion(motion, out, voxel_size=voxel_size, substeps=substeps,
-                         frames=(int(first), int(last)), **options)
+    motion = array_motion(frames, pts, tris, fps=fps, prim_names=names, prim_point_counts=pc, prim_triangle_counts=tc)
+    return export_motion(
+        motion, out, voxel_size=voxel_size, substeps=substeps, frames=(int(first), int(last)), **options
+    )
 
 
 def sop_sampler(node_path: str) -> Callable[[float], Cooked]:  # pragma: no cover - needs Houdini

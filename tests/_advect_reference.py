@@ -22,10 +22,14 @@ class DictGrid:
             for x in range(8):
                 for y in range(8):
                     for z in range(8):
-                        self.vox[(o[0] + x, o[1] + y, o[2] + z)] = (np.asarray(vals[x, y, z], np.float64),
-                                                                   bool(mask[x, y, z]))
-        self.tiles = [(np.asarray(o), int(s), np.asarray(v, np.float64))
-                      for o, s, v in zip(grid.tile_origins, grid.tile_sizes, grid.tile_values)]
+                        self.vox[(o[0] + x, o[1] + y, o[2] + z)] = (
+                            np.asarray(vals[x, y, z], np.float64),
+                            bool(mask[x, y, z]),
+                        )
+        self.tiles = [
+            (np.asarray(o), int(s), np.asarray(v, np.float64))
+            for o, s, v in zip(grid.tile_origins, grid.tile_sizes, grid.tile_values)
+        ]
         self.transform = grid.transform
 
     def get(self, ijk):

@@ -13,9 +13,11 @@ TR = Transform.uniform(0.5, (0.25, 0.0, -0.5))
 
 def track():
     ts = np.array([0.0, 0.5, 1.0])
-    cams = (Camera(look_at_matrix((0, 0, 10), (0, 0, 0))),
-            Camera(look_at_matrix((3, 1, 10), (1, 0, 0))),
-            Camera(look_at_matrix((6, 2, 8), (4, 1, 0), (0.1, 1, 0))))
+    cams = (
+        Camera(look_at_matrix((0, 0, 10), (0, 0, 0))),
+        Camera(look_at_matrix((3, 1, 10), (1, 0, 0))),
+        Camera(look_at_matrix((6, 2, 8), (4, 1, 0), (0.1, 1, 0))),
+    )
     return CameraTrack(ts, cams)
 
 
@@ -36,8 +38,9 @@ def block(v, lo=-24, hi=24, t=None, tr=TR):
     r = np.arange(lo, hi)
     ijk = np.stack(np.meshgrid(r, r, r, indexing="ij"), -1).reshape(-1, 3)
     vals = np.broadcast_to(np.asarray(v, np.float32), (len(ijk), 3))
-    return SparseGrid.from_coords(ijk, vals, transform=tr, name="vel",
-                                  metadata={} if t is None else {"vdbflow_time": float(t)})
+    return SparseGrid.from_coords(
+        ijk, vals, transform=tr, name="vel", metadata={} if t is None else {"vdbflow_time": float(t)}
+    )
 
 
 def swirl(phase=0.0, span=16):

@@ -37,7 +37,7 @@ def test_rigid_rotation_stays_on_the_circle(method):
     r0 = np.linalg.norm(p0[:, :2], axis=1)
     p = advect_points(g, p0, 2 * np.pi / 250, 250, order=4, method=method)
     assert np.abs(np.linalg.norm(p[:, :2], axis=1) - r0).max() < 1e-4
-    np.testing.assert_allclose(p, p0, atol=1e-3)   # one full turn
+    np.testing.assert_allclose(p, p0, atol=1e-3)  # one full turn
     np.testing.assert_allclose(p[:, 2], p0[:, 2], atol=1e-6)
     # the same through a sequence of identical grids
     seq = MotionSequence.from_grids([g] * 11, np.linspace(0, 2 * np.pi, 11))
@@ -50,8 +50,7 @@ def test_rigid_rotation_stays_on_the_circle(method):
 def test_euler_and_rk2_drift_off_the_circle_by_their_order():
     g = _linear_grid(ROT)
     p0 = np.array([[10.0, 0.0, 0.0]])
-    dr = [abs(np.linalg.norm(advect_points(g, p0, 2 * np.pi / 250, 250, order=o)[0, :2]) - 10.0)
-          for o in (1, 2, 4)]
+    dr = [abs(np.linalg.norm(advect_points(g, p0, 2 * np.pi / 250, 250, order=o)[0, :2]) - 10.0) for o in (1, 2, 4)]
     assert dr[0] > 0.5 and 1e-5 < dr[1] < 1e-3 and dr[2] < 1e-7
 
 
@@ -83,11 +82,17 @@ def test_measured_convergence_order(time_varying, order):
     p0 = np.array([[3.0, 1.0, 0.5], [-2.0, 2.5, -1.0], [0.5, -3.0, 2.0]])
     exact = _exact(p0, 0.0, 1.0)
     sps = np.array([1, 2, 4, 8, 16])
-    errs = np.array([np.abs(advect_sequence(time_varying, p0, 0.0, 1.0, order=order,
-                                            steps_per_substep=int(k)).final - exact).max() for k in sps])
+    errs = np.array(
+        [
+            np.abs(
+                advect_sequence(time_varying, p0, 0.0, 1.0, order=order, steps_per_substep=int(k)).final - exact
+            ).max()
+            for k in sps
+        ]
+    )
     h = 0.25 / sps
     if order == 4:
-        keep = errs > 1e-11   # stop before float64 round-off
+        keep = errs > 1e-11  # stop before float64 round-off
         h, errs = h[keep], errs[keep]
         assert len(h) >= 3
     slope = np.polyfit(np.log(h), np.log(errs), 1)[0]
@@ -97,8 +102,7 @@ def test_measured_convergence_order(time_varying, order):
 def test_backward_convergence_matches_forward(time_varying):
     p1 = np.array([[3.0, 1.0, 0.5]])
     exact = _exact(p1, 1.0, 0.0)
-    e = [np.abs(advect_sequence(time_varying, p1, 1.0, 0.0, steps_per_substep=k).final - exact).max()
-         for k in (2, 4)]
+    e = [np.abs(advect_sequence(time_varying, p1, 1.0, 0.0, steps_per_substep=k).final - exact).max() for k in (2, 4)]
     assert e[1] < e[0] / 10 and e[1] < 1e-5
 
 
@@ -106,8 +110,10 @@ def test_identities(time_varying, rng):
     p0 = rng.uniform(-3, 3, (10, 3))
     same = advect_sequence(time_varying, p0, 0.5, 0.5)
     np.testing.assert_array_equal(same.final, p0)
-    zero = MotionSequence.from_grids([g.replace(leaf_values=np.zeros_like(g.leaf_values))
-                                      for g in (time_varying.grid(0), time_varying.grid(1))], [0.0, 1.0])
+    zero = MotionSequence.from_grids(
+        [g.replace(leaf_values=np.zeros_like(g.leaf_values)) for g in (time_varying.grid(0), time_varying.grid(1))],
+        [0.0, 1.0],
+    )
     for order in (1, 2, 3, 4):
         tj = advect_sequence(zero, p0, 0.0, 1.0, order=order, steps_per_substep=3)
         np.testing.assert_array_equal(tj.xyz_ws, np.broadcast_to(p0, tj.xyz_ws.shape))
@@ -128,11 +134,24 @@ def test_table_7_1_tail_vertex_through_the_exported_bird_cache(tmp_path):
     tcs = substep_time_codes(first, first + frames + 1, n)
     pts = np.stack([scenes.bird_points(tc) for tc in tcs])
     owner = np.searchsorted(mesh.offsets, mesh.triangles[:, 0], side="right") - 1
-    motion = array_motion(tcs, pts, mesh.triangles, fps=scenes.FPS, prim_names=scenes.PRIMS,
-                          prim_point_counts=np.diff(mesh.offsets),
-                          prim_triangle_counts=np.bincount(owner, minlength=len(scenes.PRIMS)))
-    export_motion(motion, tmp_path / "cache", voxel_size=0.25, substeps=n, frames=(first, first + frames),
-                  progress=False, write_usd=False)
+    motion = array_motion(
+        tcs,
+        pts,
+        mesh.triangles,
+        fps=scenes.FPS,
+        prim_names=scenes.PRIMS,
+        prim_point_counts=np.diff(mesh.offsets),
+        prim_triangle_counts=np.bincount(owner, minlength=len(scenes.PRIMS)),
+    )
+    export_motion(
+        motion,
+        tmp_path / "cache",
+        voxel_size=0.25,
+        substeps=n,
+        frames=(first, first + frames),
+        progress=False,
+        write_usd=False,
+    )
     seq = MotionSequence.open(tmp_path / "cache")
     t0, t1 = seq.times[0], seq.times[frames * n]
     tv = mesh.tail_vertex

@@ -12,6 +12,7 @@ from vdbflow.field.frames import Frame, FrameError, as_frame, frame_relative
 
 # -- advection in a frame ---------------------------------------------------------------------
 
+
 def _seq(grids, dt=0.1, **kw):
     return MotionSequence.from_grids(grids, dt * np.arange(len(grids)), **kw)
 
@@ -28,7 +29,7 @@ def test_a_frame_equal_to_the_world_gives_the_world_result(rng, order):
 
 @pytest.mark.parametrize("frame", [rigid, track()], ids=["callable", "track"])
 def test_no_velocity_rides_with_the_frame_or_stays_in_the_world(frame):
-    seq = _seq([block([0, 0, 0], lo=100, hi=104)] * 11)      # the points never see an active voxel
+    seq = _seq([block([0, 0, 0], lo=100, hi=104)] * 11)  # the points never see an active voxel
     p0 = np.array([[1.0, 2.0, 3.0], [-2.0, 0.5, -1.0]])
     f = as_frame(frame)
     ride = advect_sequence(seq, p0, 0.0, 1.0, frame=frame, steps_per_substep=2)
@@ -51,18 +52,23 @@ def test_a_field_co_moving_with_the_frame_gives_no_relative_motion():
     ts = np.linspace(0.0, 1.0, 11)
     r = np.arange(-40, 40)
     ijk = np.stack(np.meshgrid(r, r, r, indexing="ij"), -1).reshape(-1, 3)
-    grids = [SparseGrid.from_coords(ijk, f.rigid_velocity(TR.index_to_world(ijk), t).astype(np.float32),
-                                    transform=TR, name="vel") for t in ts]
+    grids = [
+        SparseGrid.from_coords(
+            ijk, f.rigid_velocity(TR.index_to_world(ijk), t).astype(np.float32), transform=TR, name="vel"
+        )
+        for t in ts
+    ]
     seq = MotionSequence.from_grids(grids, ts)
     p0 = np.array([[1.0, 2.0, 3.0], [-2.0, 0.5, -1.0], [4.0, -3.0, 0.0]])
     tj = advect_sequence(seq, p0, 0.0, 1.0, frame=f, steps_per_substep=2)
     for t, x in zip(tj.times, tj.xyz_ws):
         m = f.motion(0.0, t)
-        np.testing.assert_allclose(x, p0 @ m[:3, :3].T + m[:3, 3], atol=1e-5)   # float32 storage
+        np.testing.assert_allclose(x, p0 @ m[:3, :3].T + m[:3, 3], atol=1e-5)  # float32 storage
     assert tj.inside.all()
     # a camera-relative cache of the same motion stores zeros: the same trajectories
-    zeros = MotionSequence.from_grids([g.replace(leaf_values=np.zeros_like(g.leaf_values)) for g in grids], ts,
-                                      camera_relative="frame")
+    zeros = MotionSequence.from_grids(
+        [g.replace(leaf_values=np.zeros_like(g.leaf_values)) for g in grids], ts, camera_relative="frame"
+    )
     tz = advect_sequence(zeros, p0, 0.0, 1.0, frame=f, steps_per_substep=2)
     np.testing.assert_allclose(tz.xyz_ws, tj.xyz_ws, atol=1e-5)
 
@@ -76,8 +82,7 @@ def test_world_and_camera_relative_sequences_agree():
     p0 = np.array([[1.0, 2.0, 0.5], [-2.0, 0.5, -1.0], [0.5, -1.5, 0.0]])
     w = HistoryWindow(max_age=3)
     a = advect_sequence(MotionSequence.from_grids(world, ts), p0, 0.0, 1.0, frame=f, window=w)
-    b = advect_sequence(MotionSequence.from_grids(rel, ts, camera_relative="frame"), p0, 0.0, 1.0, frame=f,
-                        window=w)
+    b = advect_sequence(MotionSequence.from_grids(rel, ts, camera_relative="frame"), p0, 0.0, 1.0, frame=f, window=w)
     np.testing.assert_allclose(a.xyz_ws, b.xyz_ws, atol=1e-12)
     np.testing.assert_array_equal(a.inside, b.inside)
     # where the field covers the points, the frame is only a change of coordinates: the world
@@ -101,7 +106,7 @@ def test_advecting_with_a_frame_anchored_window():
 
     def frame(t):
         m = np.eye(4)
-        m[0, 3] = 10 * vs * t        # one voxel per 0.1 s, the substep
+        m[0, 3] = 10 * vs * t  # one voxel per 0.1 s, the substep
         return m
 
     f = as_frame(frame)
@@ -112,12 +117,13 @@ def test_advecting_with_a_frame_anchored_window():
     seq = MotionSequence.from_grids([first] + [empty] * 10, ts)
     p0 = np.array([[0.1, 0.2, 0.0]])
     tw = advect_sequence(seq, p0, 0.0, 1.0, frame=f, window=HistoryWindow(anchor="frame"), outside="world")
-    assert tw.inside[:-1].all()            # the remembered block moved along with the point
+    assert tw.inside[:-1].all()  # the remembered block moved along with the point
     tw0 = advect_sequence(seq, p0, 0.0, 1.0, frame=f, window=HistoryWindow(anchor="world"), outside="world")
     assert not tw0.inside[-1].any()
 
 
 # -- the two cache routes ---------------------------------------------------------------------
+
 
 def test_world_cache_and_camera_relative_export_agree_over_a_clip(tmp_path):
     """Exported both ways with a moving (accelerating) camera, the two routes give the same
@@ -131,7 +137,7 @@ def test_world_cache_and_camera_relative_export_agree_over_a_clip(tmp_path):
     tcs = np.arange(1, 9, dtype=float)
     sec = (tcs - 1) / fps
     P = pts[None] + np.array([12.0, 3.0, 0.0]) * sec[:, None, None]
-    P[:, :, 2] += 1.5 * np.sin(6 * sec)[:, None] * pts[None, :, 0]      # a flapping plate
+    P[:, :, 2] += 1.5 * np.sin(6 * sec)[:, None] * pts[None, :, 0]  # a flapping plate
     motion = array_motion(tcs, P, tris, fps=fps)
     vel, acc = np.array([10.0, -2.0, 1.0]), np.array([-30.0, 12.0, 0.0])
 
@@ -149,8 +155,9 @@ def test_world_cache_and_camera_relative_export_agree_over_a_clip(tmp_path):
     assert sw.camera_relative is None and sr.camera_relative == "/cam"
     f = Frame.from_callable(lambda t: cam(t * fps), name="/cam")
     rng = np.random.default_rng(7)
-    p0 = np.concatenate([rng.uniform([-2.5, -2.5, -1], [2.5, 2.5, 1], (60, 3)),
-                         [[9.0, 9.0, 9.0]]])                                  # one point far outside
+    p0 = np.concatenate(
+        [rng.uniform([-2.5, -2.5, -1], [2.5, 2.5, 1], (60, 3)), [[9.0, 9.0, 9.0]]]
+    )  # one point far outside
     # the export's camera velocity is one-sided at the source's first and last substeps
     # (first order: off by |acc| dt / 2 there), so the clip leaves those two grids out
     t0, t1 = float(sw.times[1]), float(sw.times[-2])
@@ -158,7 +165,7 @@ def test_world_cache_and_camera_relative_export_agree_over_a_clip(tmp_path):
         for outside in ("frame", "world"):
             a = advect_sequence(sw, p0, t0, t1, frame=f, window=window, outside=outside)
             b = advect_sequence(sr, p0, t0, t1, frame=f, window=window, outside=outside)
-            assert np.abs(a.xyz_ws - b.xyz_ws).max() < 1e-3 * 0.5      # 1e-3 voxel
+            assert np.abs(a.xyz_ws - b.xyz_ws).max() < 1e-3 * 0.5  # 1e-3 voxel
             np.testing.assert_array_equal(a.inside, b.inside)
             assert a.inside.any() and not a.inside.all()
     # the far point rides with the camera (outside="frame") or stays (outside="world")

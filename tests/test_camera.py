@@ -16,10 +16,16 @@ from vdbflow.camera_usd import camera_from_gf, read_usd_camera
 def random_gf_camera(rng, projection):
     xf = Gf.Matrix4d().SetRotate(Gf.Rotation(Gf.Vec3d(*rng.normal(size=3)), float(rng.uniform(0, 360))))
     xf.SetTranslateOnly(Gf.Vec3d(*rng.normal(size=3) * 5))
-    return Gf.Camera(xf, projection,
-                     horizontalAperture=float(rng.uniform(10, 40)), verticalAperture=float(rng.uniform(8, 30)),
-                     horizontalApertureOffset=float(rng.uniform(-3, 3)), verticalApertureOffset=float(rng.uniform(-3, 3)),
-                     focalLength=float(rng.uniform(15, 120)), clippingRange=Gf.Range1f(0.1, 1000))
+    return Gf.Camera(
+        xf,
+        projection,
+        horizontalAperture=float(rng.uniform(10, 40)),
+        verticalAperture=float(rng.uniform(8, 30)),
+        horizontalApertureOffset=float(rng.uniform(-3, 3)),
+        verticalApertureOffset=float(rng.uniform(-3, 3)),
+        focalLength=float(rng.uniform(15, 120)),
+        clippingRange=Gf.Range1f(0.1, 1000),
+    )
 
 
 @pytest.mark.parametrize("projection", ["perspective", "orthographic"])
@@ -43,8 +49,14 @@ def test_projection_matches_gf_camera(rng, projection):
 
 
 def test_pixel_round_trip_and_rays(rng):
-    cam = Camera.look_at((1, 2, 10), (0, 0, 0), focal_length=35, horizontal_aperture=36, vertical_aperture=24,
-                         horizontal_aperture_offset=1.0)
+    cam = Camera.look_at(
+        (1, 2, 10),
+        (0, 0, 0),
+        focal_length=35,
+        horizontal_aperture=36,
+        vertical_aperture=24,
+        horizontal_aperture_offset=1.0,
+    )
     px = rng.uniform(0, [640, 480], (50, 2))
     d = rng.uniform(1, 20, 50)
     xyz = cam.pixel_to_world(px, d, 640, 480)
@@ -62,8 +74,14 @@ def test_pixel_round_trip_and_rays(rng):
 
 
 def test_orthographic_rays_are_parallel(rng):
-    cam = Camera.look_at((0, 0, 10), (0, 0, 0), projection="orthographic", horizontal_aperture=40,
-                         vertical_aperture=30, clipping_range=(0, 100))
+    cam = Camera.look_at(
+        (0, 0, 10),
+        (0, 0, 0),
+        projection="orthographic",
+        horizontal_aperture=40,
+        vertical_aperture=30,
+        clipping_range=(0, 100),
+    )
     o, u, _ = cam.pixel_rays(rng.uniform(0, 100, (5, 2)), 100, 75)
     np.testing.assert_allclose(u, np.tile([0, 0, -1], (5, 1)), atol=1e-12)
     px, _ = cam.world_to_pixel([[2.0, 1.5, 0.0]], 100, 75)  # window is 4 x 3 world units

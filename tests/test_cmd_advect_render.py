@@ -23,10 +23,19 @@ CAM = Camera.look_at((0, 0, 20), (0, 0, 0), focal_length=50, horizontal_aperture
 
 def synthetic_result():
     pts, w, knots = circle_nurbs((0, 0), 2.0)
-    ring = Stroke(np.c_[pts, np.zeros(len(pts))], weights=w, knots=knots, closed=True, name="ring",
-                  style=StrokeStyle(color=(1, 0, 0), width=3, fill=(0, 1, 0), fill_opacity=0.5, canvas_width=W))
-    tail = Stroke(np.array([[-4, -2, 1], [-2, 0, 1], [0, -2, 1], [2, 0, 1.0]]), name="tail",
-                  style=StrokeStyle(color=(0, 0, 1), width=2))
+    ring = Stroke(
+        np.c_[pts, np.zeros(len(pts))],
+        weights=w,
+        knots=knots,
+        closed=True,
+        name="ring",
+        style=StrokeStyle(color=(1, 0, 0), width=3, fill=(0, 1, 0), fill_opacity=0.5, canvas_width=W),
+    )
+    tail = Stroke(
+        np.array([[-4, -2, 1], [-2, 0, 1], [0, -2, 1], [2, 0, 1.0]]),
+        name="tail",
+        style=StrokeStyle(color=(0, 0, 1), width=2),
+    )
     fps = 24.0
     times = (np.arange(1, 4 * 2 + 1) / 2) / fps  # frames 0.5 .. 4 in half-frame substeps
     x0 = np.concatenate([ring.points, tail.points])
@@ -70,13 +79,21 @@ def refit_result():
     n_ring = len(us[0])
     xyz[:, n_ring:, 0] = x0[None, n_ring:, 0] * (1 + 2 * np.arange(len(xyz)))[:, None] + shift[:, :, 0]
     cuts = np.cumsum([0] + [len(u) for u in us])
-    per = [refit_stroke(s, u, xyz[:, cuts[m]:cuts[m + 1]], 0, frames=res.frames)
-           for m, (s, u) in enumerate(zip(res.strokes, us))]
+    per = [
+        refit_stroke(s, u, xyz[:, cuts[m] : cuts[m + 1]], 0, frames=res.frames)
+        for m, (s, u) in enumerate(zip(res.strokes, us))
+    ]
     import dataclasses
 
-    return dataclasses.replace(res, xyz_ws=xyz, inside=np.ones(xyz.shape[:2], bool),
-                               sample_params=np.concatenate(us), sample_counts=[len(u) for u in us],
-                               curves=CurveTrack.from_curves(per, [3, 3]), refit={"samples": "dense", "smoothing": 1.0})
+    return dataclasses.replace(
+        res,
+        xyz_ws=xyz,
+        inside=np.ones(xyz.shape[:2], bool),
+        sample_params=np.concatenate(us),
+        sample_counts=[len(u) for u in us],
+        curves=CurveTrack.from_curves(per, [3, 3]),
+        refit={"samples": "dense", "smoothing": 1.0},
+    )
 
 
 def test_v2_round_trip_keeps_samples_curves_and_settings(tmp_path):
@@ -151,8 +168,12 @@ def test_bad_result_files(tmp_path):
     with pytest.raises(SequenceError, match="not a 'vdbflow.result' file"):
         load_result(tmp_path / "other.npz")
     # a pickled object array is refused, not executed
-    np.savez(tmp_path / "pickled.npz", schema=np.array("vdbflow.result"), version=np.array(1),
-             times=np.array([object()], dtype=object))
+    np.savez(
+        tmp_path / "pickled.npz",
+        schema=np.array("vdbflow.result"),
+        version=np.array(1),
+        times=np.array([object()], dtype=object),
+    )
     with pytest.raises(SequenceError):
         load_result(tmp_path / "pickled.npz")
     good = tmp_path / "good.npz"
@@ -202,17 +223,41 @@ def test_render_command_errors(tmp_path, capsys):
 def test_render_command_as_subprocess(tmp_path):
     p = tmp_path / "r.npz"
     save_result(p, synthetic_result())
-    r = subprocess.run([sys.executable, "-m", "vdbflow.cli", "render", str(p), "--out", str(tmp_path / "o"),
-                        "--formats", "svg,preview", "--preview", "mp4", "--frames", "2:3", "--quiet"],
-                       capture_output=True, text=True)
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "vdbflow.cli",
+            "render",
+            str(p),
+            "--out",
+            str(tmp_path / "o"),
+            "--formats",
+            "svg,preview",
+            "--preview",
+            "mp4",
+            "--frames",
+            "2:3",
+            "--quiet",
+        ],
+        capture_output=True,
+        text=True,
+    )
     assert r.returncode == 0, r.stderr
     names = sorted(x.name for x in (tmp_path / "o").iterdir())
     # the chunk record and its lock (hidden), no temporaries
-    assert names == [".strokes.frames.json", ".strokes.lock", "strokes.0002.svg", "strokes.0003.svg",
-                     "strokes_contact.png", "strokes_preview.mp4"]
+    assert names == [
+        ".strokes.frames.json",
+        ".strokes.lock",
+        "strokes.0002.svg",
+        "strokes.0003.svg",
+        "strokes_contact.png",
+        "strokes_preview.mp4",
+    ]
 
 
 # -- end to end through a real (tiny) motion cache ------------------------------------------------
+
 
 def uniform_cache(folder, v=(2.0, 0.0, 0.0), frames=(1, 4), substeps=2, half=6, voxel=0.5):
     """A cache whose every grid is a cube of constant velocity ``v``."""
@@ -226,11 +271,24 @@ def uniform_cache(folder, v=(2.0, 0.0, 0.0), frames=(1, 4), substeps=2, half=6, 
     r = np.arange(-half, half + 1)
     ijk = np.stack(np.meshgrid(r, r, r, indexing="ij"), axis=-1).reshape(-1, 3)
     for s in man.samples:
-        meta = {"vdbflow_time": s.time, "vdbflow_frame": np.int32(s.frame), "vdbflow_substep": np.int32(s.substep),
-                "vdbflow_dt": man.dt, "vdbflow_fps": 24.0, "vdbflow_voxel_size": voxel,
-                "vdbflow_dilation": np.int32(0), "vdbflow_prims": "/cube"}
-        g = SparseGrid.from_coords(ijk, np.tile(np.float32(v), (len(ijk), 1)), transform=xf, name="vel",
-                                   vector_type="contravariant relative", metadata=meta)
+        meta = {
+            "vdbflow_time": s.time,
+            "vdbflow_frame": np.int32(s.frame),
+            "vdbflow_substep": np.int32(s.substep),
+            "vdbflow_dt": man.dt,
+            "vdbflow_fps": 24.0,
+            "vdbflow_voxel_size": voxel,
+            "vdbflow_dilation": np.int32(0),
+            "vdbflow_prims": "/cube",
+        }
+        g = SparseGrid.from_coords(
+            ijk,
+            np.tile(np.float32(v), (len(ijk), 1)),
+            transform=xf,
+            name="vel",
+            vector_type="contravariant relative",
+            metadata=meta,
+        )
         s.path.parent.mkdir(parents=True, exist_ok=True)
         write_grids(s.path, [g])
     write_manifest(man)
@@ -274,19 +332,57 @@ def test_advect_and_render_end_to_end(tmp_path, capsys):
     for i in range(len(res.times)):
         np.testing.assert_allclose(res.strokes_at(i)[0].points, on.points + move[i], atol=1e-6)
     # through the history window, pre-rolled from frame 1: a uniform field gives the same motion
-    rc = main(["advect", str(tmp_path / "cache"), "--keyframe", str(key), "--camera", CAM_SPEC,
-               "--window", "on", "--window-from", "1", "--out", str(tmp_path / "w.npz")])
+    rc = main(
+        [
+            "advect",
+            str(tmp_path / "cache"),
+            "--keyframe",
+            str(key),
+            "--camera",
+            CAM_SPEC,
+            "--window",
+            "on",
+            "--window-from",
+            "1",
+            "--out",
+            str(tmp_path / "w.npz"),
+        ]
+    )
     assert rc == 0, capsys.readouterr().err
     np.testing.assert_allclose(load_result(tmp_path / "w.npz").xyz_ws[:, :n_on], res.xyz_ws[:, :n_on], atol=1e-9)
     # control points only (version-1 behaviour), from the command line
-    rc = main(["advect", str(tmp_path / "cache"), "--keyframe", str(key), "--camera", CAM_SPEC,
-               "--samples", "control", "--out", str(tmp_path / "c.npz")])
+    rc = main(
+        [
+            "advect",
+            str(tmp_path / "cache"),
+            "--keyframe",
+            str(key),
+            "--camera",
+            CAM_SPEC,
+            "--samples",
+            "control",
+            "--out",
+            str(tmp_path / "c.npz"),
+        ]
+    )
     assert rc == 0 and "advected 2 strokes (8 control points)" in capsys.readouterr().out
     ctl = load_result(tmp_path / "c.npz")
     assert ctl.curves is None and ctl.sample_params is None and ctl.refit["samples"] == "control"
     np.testing.assert_allclose(ctl.xyz_ws[:, :4], on.points[None] + move, atol=1e-6)
-    rc = main(["advect", str(tmp_path / "cache"), "--keyframe", str(key), "--camera", CAM_SPEC,
-               "--smoothing", "-1", "--out", str(tmp_path / "c.npz")])
+    rc = main(
+        [
+            "advect",
+            str(tmp_path / "cache"),
+            "--keyframe",
+            str(key),
+            "--camera",
+            CAM_SPEC,
+            "--smoothing",
+            "-1",
+            "--out",
+            str(tmp_path / "c.npz"),
+        ]
+    )
     assert rc == 1 and "smoothing must be a number >= 0" in capsys.readouterr().err
     capsys.readouterr()
     rc = main(["render", str(out), "--out", str(tmp_path / "frames"), "--formats", "png,usd", "--quiet", "--occlude"])
@@ -311,15 +407,17 @@ def test_advect_2d_motion_vectors(tmp_path, capsys):
     key = tmp_path / "key.json"
     key.write_text(KEY_JSON.replace('"frame": 2', '"frame": 1'))
     out = tmp_path / "r2.npz"
-    assert main(["advect", str(tmp_path / "c2"), "--keyframe", str(key), "--out", str(out)]) == 0, \
+    assert main(["advect", str(tmp_path / "c2"), "--keyframe", str(key), "--out", str(out)]) == 0, (
         capsys.readouterr().err
+    )
     res = load_result(out)
     assert res.space == "pixels"
     frames = res.frame_list()
     cam = res.camera.at(frames[-1][1])
     px, _ = cam.world_to_pixel(frames[-1][2][0].points, 96, 64)
-    np.testing.assert_allclose(px, np.array([[40, 30], [45, 34], [50, 30], [55, 34]]) + [2 * (frames[-1][0] - 1), 0],
-                               atol=1e-4)
+    np.testing.assert_allclose(
+        px, np.array([[40, 30], [45, 34], [50, 30], [55, 34]]) + [2 * (frames[-1][0] - 1), 0], atol=1e-4
+    )
 
 
 def test_advect_errors_and_plate(tmp_path, capsys):
@@ -330,19 +428,68 @@ def test_advect_errors_and_plate(tmp_path, capsys):
     key.write_text(KEY_JSON.replace('"frame": 2', '"frame": 1'))
     rc = main(["advect", str(tmp_path / "cache"), "--keyframe", str(key), "--out", str(tmp_path / "r.npz")])
     assert rc == 1 and "give --camera" in capsys.readouterr().err
-    rc = main(["advect", str(tmp_path / "cache"), "--keyframe", str(key), "--camera", CAM_SPEC,
-               "--key-frame", "9", "--out", str(tmp_path / "r.npz")])
+    rc = main(
+        [
+            "advect",
+            str(tmp_path / "cache"),
+            "--keyframe",
+            str(key),
+            "--camera",
+            CAM_SPEC,
+            "--key-frame",
+            "9",
+            "--out",
+            str(tmp_path / "r.npz"),
+        ]
+    )
     assert rc == 1 and "do not fit in the cache's frames 1..2" in capsys.readouterr().err
-    rc = main(["advect", str(tmp_path / "cache"), "--keyframe", str(key), "--camera", CAM_SPEC,
-               "--window", "max_age=x", "--out", str(tmp_path / "r.npz")])
+    rc = main(
+        [
+            "advect",
+            str(tmp_path / "cache"),
+            "--keyframe",
+            str(key),
+            "--camera",
+            CAM_SPEC,
+            "--window",
+            "max_age=x",
+            "--out",
+            str(tmp_path / "r.npz"),
+        ]
+    )
     assert rc == 1 and "max_age='x' is not a whole number" in capsys.readouterr().err
-    rc = main(["advect", str(tmp_path / "cache"), "--keyframe", str(key), "--camera", CAM_SPEC,
-               "--window", "max_age=4;shift=camera", "--out", str(tmp_path / "r.npz")])
+    rc = main(
+        [
+            "advect",
+            str(tmp_path / "cache"),
+            "--keyframe",
+            str(key),
+            "--camera",
+            CAM_SPEC,
+            "--window",
+            "max_age=4;shift=camera",
+            "--out",
+            str(tmp_path / "r.npz"),
+        ]
+    )
     assert rc == 0, capsys.readouterr().err
     # a background plate from a file, under the strokes
     write_image(tmp_path / "plate.png", np.full((64, 96, 3), 0.5, np.float32))
-    rc = main(["render", str(tmp_path / "r.npz"), "--out", str(tmp_path / "o"), "--formats", "png",
-               "--plate", str(tmp_path / "plate.png"), "--frames", "1:1", "--quiet"])
+    rc = main(
+        [
+            "render",
+            str(tmp_path / "r.npz"),
+            "--out",
+            str(tmp_path / "o"),
+            "--formats",
+            "png",
+            "--plate",
+            str(tmp_path / "plate.png"),
+            "--frames",
+            "1:1",
+            "--quiet",
+        ]
+    )
     assert rc == 0, capsys.readouterr().err
     img, _ = read_image(tmp_path / "o" / "strokes.0001.png")
     np.testing.assert_allclose(img[60, 90], [0.5, 0.5, 0.5, 1], atol=1 / 255)  # the plate
@@ -350,8 +497,19 @@ def test_advect_errors_and_plate(tmp_path, capsys):
     best = patch[np.argmax(patch[:, 0] - patch[:, 1])]
     np.testing.assert_allclose(best, [1, 0, 0, 1], atol=2 / 255)  # the red stroke over it
     write_image(tmp_path / "small.png", np.zeros((8, 8, 3), np.float32))
-    rc = main(["render", str(tmp_path / "r.npz"), "--out", str(tmp_path / "o"), "--formats", "png",
-               "--plate", str(tmp_path / "small.png"), "--quiet"])
+    rc = main(
+        [
+            "render",
+            str(tmp_path / "r.npz"),
+            "--out",
+            str(tmp_path / "o"),
+            "--formats",
+            "png",
+            "--plate",
+            str(tmp_path / "small.png"),
+            "--quiet",
+        ]
+    )
     assert rc == 1 and "the plate is 8 x 8, the frames 96 x 64" in capsys.readouterr().err
 
 
@@ -366,8 +524,20 @@ def test_two_key_inbetweening(tmp_path, capsys):
     key_b = tmp_path / "b.json"
     key_b.write_text(json.dumps(doc))
     out = tmp_path / "r.npz"
-    rc = main(["advect", str(tmp_path / "cache"), "--keyframe", str(key_a), "--keyframe-b", str(key_b),
-               "--camera", CAM_SPEC, "--out", str(out)])
+    rc = main(
+        [
+            "advect",
+            str(tmp_path / "cache"),
+            "--keyframe",
+            str(key_a),
+            "--keyframe-b",
+            str(key_b),
+            "--camera",
+            CAM_SPEC,
+            "--out",
+            str(out),
+        ]
+    )
     assert rc == 0, capsys.readouterr().err
     assert "two keys: the largest departure" in capsys.readouterr().out
     res = load_result(out)
@@ -383,8 +553,20 @@ def test_two_key_inbetweening(tmp_path, capsys):
     bad = tmp_path / "bad.json"
     doc["strokes"] = doc["strokes"][:1]
     bad.write_text(json.dumps(doc))
-    rc = main(["advect", str(tmp_path / "cache"), "--keyframe", str(key_a), "--keyframe-b", str(bad),
-               "--camera", CAM_SPEC, "--out", str(out)])
+    rc = main(
+        [
+            "advect",
+            str(tmp_path / "cache"),
+            "--keyframe",
+            str(key_a),
+            "--keyframe-b",
+            str(bad),
+            "--camera",
+            CAM_SPEC,
+            "--out",
+            str(out),
+        ]
+    )
     assert rc == 1 and "1 strokes, key A has 2" in capsys.readouterr().err
 
 
@@ -417,42 +599,113 @@ def test_advect_relative_to_a_moving_camera(tmp_path, capsys):
     def run(*extra):
         out = tmp_path / f"r{len(list(tmp_path.glob('r*.npz')))}.npz"
         # control points, so that the point columns below are the strokes' control points
-        rc = main(["advect", str(tmp_path / "cache"), "--keyframe", str(key), "--stage", str(stage),
-                   "--camera", "/cam", "--out", str(out), "--samples", "control", *extra])
+        rc = main(
+            [
+                "advect",
+                str(tmp_path / "cache"),
+                "--keyframe",
+                str(key),
+                "--stage",
+                str(stage),
+                "--camera",
+                "/cam",
+                "--out",
+                str(out),
+                "--samples",
+                "control",
+                *extra,
+            ]
+        )
         assert rc == 0, capsys.readouterr().err
         return load_result(out)
 
-    cam_rel, world, prim, stay = (run(), run("--relative-to", "world"), run("--relative-to", "/cam"),
-                                  run("--outside", "world"))
+    cam_rel, world, prim, stay = (
+        run(),
+        run("--relative-to", "world"),
+        run("--relative-to", "/cam"),
+        run("--outside", "world"),
+    )
     dt = world.times - world.key_time
     # "on" is inside the uniform field: the same world motion in every frame
     for r in (cam_rel, world, prim, stay):
-        np.testing.assert_allclose(r.xyz_ws[:, :4], r.xyz_ws[world.times == world.key_time][0, :4][None]
-                                   + np.array([2.0, 0, 0]) * dt[:, None, None], atol=1e-5)
+        np.testing.assert_allclose(
+            r.xyz_ws[:, :4],
+            r.xyz_ws[world.times == world.key_time][0, :4][None] + np.array([2.0, 0, 0]) * dt[:, None, None],
+            atol=1e-5,
+        )
     # "off" finds no velocity: it rides with the camera (12 u/s), or stays put in the world
     off0 = world.strokes[1].points
     assert not world.inside[:, 4:].any()
     np.testing.assert_allclose(world.xyz_ws[:, 4:], np.broadcast_to(off0, world.xyz_ws[:, 4:].shape), atol=1e-12)
     np.testing.assert_allclose(stay.xyz_ws[:, 4:], world.xyz_ws[:, 4:], atol=1e-9)
-    np.testing.assert_allclose(cam_rel.xyz_ws[:, 4:], off0[None] + np.array([12.0, 0, 0]) * dt[:, None, None],
-                               atol=1e-9)
+    np.testing.assert_allclose(
+        cam_rel.xyz_ws[:, 4:], off0[None] + np.array([12.0, 0, 0]) * dt[:, None, None], atol=1e-9
+    )
     np.testing.assert_allclose(prim.xyz_ws, cam_rel.xyz_ws, atol=1e-6)
     # so on screen it keeps its drawn place
     c = cam_rel.camera.at(cam_rel.times[-1])
     px, _ = c.world_to_pixel(cam_rel.xyz_ws[-1, 4:], W, H)
     np.testing.assert_allclose(px, [[2, 2], [4, 2], [6, 2], [8, 2]], atol=1e-6)
     # bad values
-    rc = main(["advect", str(tmp_path / "cache"), "--keyframe", str(key), "--camera", CAM_SPEC,
-               "--relative-to", "cam", "--out", str(tmp_path / "x.npz")])
+    rc = main(
+        [
+            "advect",
+            str(tmp_path / "cache"),
+            "--keyframe",
+            str(key),
+            "--camera",
+            CAM_SPEC,
+            "--relative-to",
+            "cam",
+            "--out",
+            str(tmp_path / "x.npz"),
+        ]
+    )
     assert rc == 1 and "give 'camera', 'world' or a prim path" in capsys.readouterr().err
-    rc = main(["advect", str(tmp_path / "cache"), "--keyframe", str(key), "--camera", CAM_SPEC,
-               "--relative-to", "/cam", "--out", str(tmp_path / "x.npz")])
+    rc = main(
+        [
+            "advect",
+            str(tmp_path / "cache"),
+            "--keyframe",
+            str(key),
+            "--camera",
+            CAM_SPEC,
+            "--relative-to",
+            "/cam",
+            "--out",
+            str(tmp_path / "x.npz"),
+        ]
+    )
     assert rc == 1 and "needs --stage" in capsys.readouterr().err
-    rc = main(["advect", str(tmp_path / "cache"), "--keyframe", str(key), "--stage", str(stage),
-               "--relative-to", "/nothing", "--out", str(tmp_path / "x.npz")])
+    rc = main(
+        [
+            "advect",
+            str(tmp_path / "cache"),
+            "--keyframe",
+            str(key),
+            "--stage",
+            str(stage),
+            "--relative-to",
+            "/nothing",
+            "--out",
+            str(tmp_path / "x.npz"),
+        ]
+    )
     assert rc == 1 and "no prim '/nothing'" in capsys.readouterr().err
-    rc = main(["advect", str(tmp_path / "cache"), "--keyframe", str(key), "--stage", str(stage),
-               "--window", "anchor=sideways", "--out", str(tmp_path / "x.npz")])
+    rc = main(
+        [
+            "advect",
+            str(tmp_path / "cache"),
+            "--keyframe",
+            str(key),
+            "--stage",
+            str(stage),
+            "--window",
+            "anchor=sideways",
+            "--out",
+            str(tmp_path / "x.npz"),
+        ]
+    )
     assert rc == 1 and "anchor='sideways' must be 'world' or 'frame'" in capsys.readouterr().err
 
 
@@ -463,7 +716,20 @@ def test_two_keys_refuse_frames_and_window_from(tmp_path, capsys, extra):
     key_a.write_text(KEY_JSON.replace('"frame": 2', '"frame": 1'))
     key_b = tmp_path / "b.json"
     key_b.write_text(KEY_JSON.replace('"frame": 2', '"frame": 3'))
-    rc = main(["advect", str(tmp_path / "cache"), "--keyframe", str(key_a), "--keyframe-b", str(key_b),
-               "--camera", CAM_SPEC, "--out", str(tmp_path / "r.npz"), *extra])
+    rc = main(
+        [
+            "advect",
+            str(tmp_path / "cache"),
+            "--keyframe",
+            str(key_a),
+            "--keyframe-b",
+            str(key_b),
+            "--camera",
+            CAM_SPEC,
+            "--out",
+            str(tmp_path / "r.npz"),
+            *extra,
+        ]
+    )
     assert rc == 1 and "takes neither frames nor window_from" in capsys.readouterr().err
     assert not (tmp_path / "r.npz").exists()

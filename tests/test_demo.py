@@ -12,8 +12,17 @@ import pytest
 
 from vdbflow.demo import DemoSettings, run_demo
 
-SHORT = DemoSettings(frames=6, preroll=2, substeps=2, voxel_size=1.0, width=320, height=180, accuracy_substeps=8,
-                     accuracy_voxel_size=0.5, contact_every=2)
+SHORT = DemoSettings(
+    frames=6,
+    preroll=2,
+    substeps=2,
+    voxel_size=1.0,
+    width=320,
+    height=180,
+    accuracy_substeps=8,
+    accuracy_voxel_size=0.5,
+    contact_every=2,
+)
 
 
 @pytest.fixture(scope="module")
@@ -29,8 +38,19 @@ def test_every_output_is_written(demo_run):
     for ext in ("png", "exr", "svg"):
         assert len(sorted(frames.glob(f"strokes.*.{ext}"))) == SHORT.frames, ext
     assert (frames / "strokes.usda").is_file()
-    for name in ("contact_sheet.png", "compare_2d.png", "cache2d/motion.json", "preview.gif", "report.html", "summary.json", "result.npz",
-                 "accuracy.npz", "cache/motion.json", "cache/motion.usda", "scene/bird.usdc"):
+    for name in (
+        "contact_sheet.png",
+        "compare_2d.png",
+        "cache2d/motion.json",
+        "preview.gif",
+        "report.html",
+        "summary.json",
+        "result.npz",
+        "accuracy.npz",
+        "cache/motion.json",
+        "cache/motion.usda",
+        "scene/bird.usdc",
+    ):
         assert (out / name).is_file(), name
     assert len(list((out / "cache").rglob("*.vdb"))) == (SHORT.preroll + SHORT.frames) * SHORT.substeps
     assert json.loads((out / "summary.json").read_text())["report"] == str(out / "report.html")
@@ -46,9 +66,9 @@ def test_first_frame_shows_the_strokes(demo_run):
     assert px.shape == (SHORT.height, SHORT.width, 4)
     alpha = px[..., 3]
     coverage = float((alpha > 0.5).mean())
-    assert 0.001 < coverage < 0.2          # thin lines, not an empty or a filled frame
+    assert 0.001 < coverage < 0.2  # thin lines, not an empty or a filled frame
     covered = px[alpha > 0.9][:, :3]
-    assert covered.min() > 0.5             # the key frame's colours are all light
+    assert covered.min() > 0.5  # the key frame's colours are all light
 
 
 def test_report_has_the_accuracy_table_and_pictures(demo_run):
@@ -99,7 +119,7 @@ def test_the_frames_of_the_sheet_are_over_a_sky(demo_run):
     px = img.read_image("float")
     img.close()
     # the first tile is over the sky plate: blue near its top (the bird alone would leave it black)
-    top = px[8:14, 8: px.shape[1] // 4, :3].reshape(-1, 3).mean(axis=0)
+    top = px[8:14, 8 : px.shape[1] // 4, :3].reshape(-1, 3).mean(axis=0)
     assert top[2] > top[0] + 0.1 and top.min() > 0.2, top
 
 
@@ -112,8 +132,12 @@ def test_the_sky_has_parallax_layers():
     # the near layers (hills, near clouds) change more than the far ones between the two frames:
     # project each layer's anchor points and compare how far they slide on screen
     shifts = []
-    for pts in (np.array([p[0] for p in sky._clouds[0][0]]), sky._hills[0][0],
-                np.array([p[0] for p in sky._clouds[1][0]]), sky._hills[1][0]):
+    for pts in (
+        np.array([p[0] for p in sky._clouds[0][0]]),
+        sky._hills[0][0],
+        np.array([p[0] for p in sky._clouds[1][0]]),
+        sky._hills[1][0],
+    ):
         p0, d0 = cam0.world_to_pixel(pts, 240, 135)
         p1, d1 = cam1.world_to_pixel(pts, 240, 135)
         ok = (d0 > 0) & (d1 > 0) & (np.abs(p0[:, 0] - 120) < 120)
@@ -170,9 +194,27 @@ def test_rerun_reuses_valid_stages(demo_run):
 def test_demo_cli_as_installed_script(tmp_path):
     exe = Path(sys.executable).with_name("vdbflow")
     out = tmp_path / "d"
-    r = subprocess.run([str(exe), "demo", "--out", str(out), "--frames", "3", "--substeps", "1",
-                        "--voxel-size", "1.5", "--size", "160x90", "--accuracy-substeps", "2", "-q"],
-                       capture_output=True, text=True)
+    r = subprocess.run(
+        [
+            str(exe),
+            "demo",
+            "--out",
+            str(out),
+            "--frames",
+            "3",
+            "--substeps",
+            "1",
+            "--voxel-size",
+            "1.5",
+            "--size",
+            "160x90",
+            "--accuracy-substeps",
+            "2",
+            "-q",
+        ],
+        capture_output=True,
+        text=True,
+    )
     assert r.returncode == 0, r.stderr
     assert r.stdout == "" and r.stderr == ""
     assert (out / "report.html").is_file()

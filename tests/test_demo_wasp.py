@@ -11,8 +11,22 @@ from vdbflow.cli import main
 
 def test_wasp_demo_contrails_follow_the_wing_tips(tmp_path, capsys):
     out = tmp_path / "wasp"
-    rc = main(["demo", "--character", "wasp", "--out", str(out), "--frames", "12", "--substeps", "2",
-               "--size", "320x180", "--quiet"])
+    rc = main(
+        [
+            "demo",
+            "--character",
+            "wasp",
+            "--out",
+            str(out),
+            "--frames",
+            "12",
+            "--substeps",
+            "2",
+            "--size",
+            "320x180",
+            "--quiet",
+        ]
+    )
     assert rc == 0, capsys.readouterr().err
     s = json.loads((out / "summary.json").read_text())
     assert s["character"] == "wasp" and s["clip"] == "WaspArmature|Wasp_Flying"

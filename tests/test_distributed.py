@@ -22,7 +22,7 @@ from test_cmd_advect_render import synthetic_result
 pxr = pytest.importorskip("pxr")
 from pxr import Usd, UsdGeom, Vt  # noqa: E402
 
-N = 12   # grid mesh vertices per side
+N = 12  # grid mesh vertices per side
 
 
 def _scene(path, frames=range(1, 9)):
@@ -53,7 +53,7 @@ def client():
         c.wait_for_workers(2, timeout=120)
         info = c.scheduler_info()
         assert len(info["workers"]) == 2
-        assert all(a.startswith("tcp://127.0.0.1:") for a in info["workers"])   # loopback only
+        assert all(a.startswith("tcp://127.0.0.1:") for a in info["workers"])  # loopback only
         yield c
 
 
@@ -73,10 +73,9 @@ def _same_grids(a, b):
 def test_export_on_two_workers_equals_one_process(tmp_path, client):
     scene = _scene(tmp_path / "s.usda")
     opts = dict(voxel_size=0.25, substeps=3)
-    one = dd.export_stage(scene, tmp_path / "one", progress=False, **opts)      # in process, no cluster
+    one = dd.export_stage(scene, tmp_path / "one", progress=False, **opts)  # in process, no cluster
     tr = dd.Transfer()
-    many = dd.export_stage(scene, tmp_path / "many", client=client, progress=False, transfer=tr, tasks=5,
-                           **opts)
+    many = dd.export_stage(scene, tmp_path / "many", client=client, progress=False, transfer=tr, tasks=5, **opts)
     assert many.files == one.files == 24 and many.written == 24 and tr.tasks == 5
     for s in one.manifest.samples:
         _same_grids(s.path, tmp_path / "many" / s.file)
@@ -105,10 +104,15 @@ def test_advect_on_two_workers_equals_one_process(tmp_path, client):
     dd.export_stage(scene, tmp_path / "c", voxel_size=0.25, substeps=3, progress=False)
     key = tmp_path / "key.json"
     pts = [[x, 30 + 8 * np.sin(x / 9)] for x in range(20, 80, 4)]
-    key.write_text('{"schema": "vdbflow.strokes", "version": 1, "width": 96, "height": 64, "frame": 4, '
-                   '"strokes": [' + ",".join(
-                       f'{{"name": "s{i}", "points": {pts[i:i + 4]}, "style": {{"width": 2}}}}'
-                       for i in range(0, len(pts) - 3, 3)) + "]}")
+    key.write_text(
+        '{"schema": "vdbflow.strokes", "version": 1, "width": 96, "height": 64, "frame": 4, '
+        '"strokes": ['
+        + ",".join(
+            f'{{"name": "s{i}", "points": {pts[i : i + 4]}, "style": {{"width": 2}}}}'
+            for i in range(0, len(pts) - 3, 3)
+        )
+        + "]}"
+    )
     cam = Camera.look_at((0, 0, 20), (0, 0, 0), focal_length=50, horizontal_aperture=36, vertical_aperture=24)
     import vdbflow
 
@@ -120,8 +124,8 @@ def test_advect_on_two_workers_equals_one_process(tmp_path, client):
     np.testing.assert_allclose(many.xyz_ws, one.xyz_ws, rtol=0, atol=1e-12)
     np.testing.assert_array_equal(many.inside, one.inside)
     np.testing.assert_array_equal(many.times, one.times)
-    assert not np.allclose(one.xyz_ws[0], one.xyz_ws[-1])          # the points did move
-    assert tr.tasks == 6 and tr.total < 256 * 1024                  # two passes of three chunks
+    assert not np.allclose(one.xyz_ws[0], one.xyz_ws[-1])  # the points did move
+    assert tr.tasks == 6 and tr.total < 256 * 1024  # two passes of three chunks
 
 
 def test_render_on_two_workers_equals_one_process(tmp_path, client):
@@ -138,7 +142,7 @@ def test_render_on_two_workers_equals_one_process(tmp_path, client):
     for f in fm:
         for a in one[f]:
             b = tmp_path / "many" / os.path.basename(a)
-            if f in ("png", "exr"):      # the pixels and channels (an EXR header holds the writer's details)
+            if f in ("png", "exr"):  # the pixels and channels (an EXR header holds the writer's details)
                 pa, ca = read_image(a)
                 pb, cb = read_image(b)
                 assert ca == cb and pa.tobytes() == pb.tobytes(), b
@@ -151,15 +155,38 @@ def test_render_on_two_workers_equals_one_process(tmp_path, client):
 def test_cli_workers_option_and_no_dask_by_default(tmp_path):
     p = tmp_path / "r.npz"
     save_result(p, synthetic_result())
-    code = ("import sys\nfrom vdbflow.cli import main\n"
-            "rc = main(sys.argv[1:])\nassert 'distributed' not in sys.modules, 'dask imported'\nsys.exit(rc)")
-    r = subprocess.run([sys.executable, "-c", code, "render", str(p), "--out", str(tmp_path / "a"),
-                        "--formats", "svg", "--quiet"], capture_output=True, text=True, timeout=300,
-                       env={k: v for k, v in os.environ.items() if k != dd.SCHEDULER_ENV})
+    code = (
+        "import sys\nfrom vdbflow.cli import main\n"
+        "rc = main(sys.argv[1:])\nassert 'distributed' not in sys.modules, 'dask imported'\nsys.exit(rc)"
+    )
+    r = subprocess.run(
+        [sys.executable, "-c", code, "render", str(p), "--out", str(tmp_path / "a"), "--formats", "svg", "--quiet"],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        env={k: v for k, v in os.environ.items() if k != dd.SCHEDULER_ENV},
+    )
     assert r.returncode == 0, r.stderr
-    r = subprocess.run([sys.executable, "-m", "vdbflow.cli", "render", str(p), "--out", str(tmp_path / "b"),
-                        "--formats", "svg", "--workers", "2", "--progress", "deadline"],
-                       capture_output=True, text=True, timeout=300)
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "vdbflow.cli",
+            "render",
+            str(p),
+            "--out",
+            str(tmp_path / "b"),
+            "--formats",
+            "svg",
+            "--workers",
+            "2",
+            "--progress",
+            "deadline",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert r.returncode == 0, r.stderr
     lines = r.stdout.splitlines()
     assert lines[0] == "Progress: 0%" and "Progress: 100%" in lines
@@ -170,8 +197,7 @@ def test_cli_workers_option_and_no_dask_by_default(tmp_path):
 def test_unreachable_scheduler_is_a_clear_error(tmp_path, capsys):
     p = tmp_path / "r.npz"
     save_result(p, synthetic_result())
-    rc = main(["render", str(p), "--out", str(tmp_path / "o"), "--formats", "svg",
-               "--scheduler", "tcp://127.0.0.1:9"])
+    rc = main(["render", str(p), "--out", str(tmp_path / "o"), "--formats", "svg", "--scheduler", "tcp://127.0.0.1:9"])
     assert rc == 1
     assert "Dask scheduler at tcp://127.0.0.1:9" in capsys.readouterr().err
 
@@ -179,8 +205,17 @@ def test_unreachable_scheduler_is_a_clear_error(tmp_path, capsys):
 def test_demo_on_the_cluster_equals_one_process(tmp_path, client):
     from vdbflow.app.demo import DemoSettings, run_demo
 
-    st = DemoSettings(frames=3, preroll=1, substeps=2, voxel_size=1.5, width=160, height=90, accuracy_substeps=2,
-                      accuracy_voxel_size=None, compare_2d=False)
+    st = DemoSettings(
+        frames=3,
+        preroll=1,
+        substeps=2,
+        voxel_size=1.5,
+        width=160,
+        height=90,
+        accuracy_substeps=2,
+        accuracy_voxel_size=None,
+        compare_2d=False,
+    )
     run_demo(tmp_path / "one", settings=st, quiet=True)
     run_demo(tmp_path / "many", settings=st, quiet=True, scheduler=client.scheduler.address)
     svgs = sorted((tmp_path / "one" / "frames").glob("*.svg"))
@@ -219,4 +254,4 @@ def test_a_killed_worker_s_chunk_is_redone(tmp_path, client):
     assert many.files == one.files
     for s in one.manifest.samples:
         _same_grids(s.path, tmp_path / "many" / s.file)
-    client.wait_for_workers(2, timeout=120)      # the nanny restarted the killed worker
+    client.wait_for_workers(2, timeout=120)  # the nanny restarted the killed worker

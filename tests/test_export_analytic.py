@@ -87,9 +87,14 @@ def test_rigid_rotation_band_voxels_match_the_closest_surface_point(tmp_path):
     times = substep_time_codes(1, 4, N)
     ang = omega * (times - 1) / FPS
     c, s = np.cos(ang), np.sin(ang)
-    P = np.stack([c[:, None] * pts[:, 0] - s[:, None] * pts[:, 1],
-                  s[:, None] * pts[:, 0] + c[:, None] * pts[:, 1],
-                  np.zeros((len(times), len(pts)))], axis=-1)
+    P = np.stack(
+        [
+            c[:, None] * pts[:, 0] - s[:, None] * pts[:, 1],
+            s[:, None] * pts[:, 0] + c[:, None] * pts[:, 1],
+            np.zeros((len(times), len(pts))),
+        ],
+        axis=-1,
+    )
     # frames 2..3 of samples 1..3.75: every substep has both neighbours (central differences)
     summ, grids = _cache(tmp_path, times, P, tris, voxel_size=0.25, frames=(2, 3), dilation=2)
     checked = 0
@@ -119,8 +124,7 @@ def test_pulsating_sphere_radial_velocity(tmp_path, interior):
     sec = (times - 1) / FPS
     r = r0 * (1 + amp * np.sin(2 * np.pi * hz * sec))
     P = pts[None] * r[:, None, None]
-    summ, grids = _cache(tmp_path, times, P, tris, voxel_size=0.25, frames=(1, 2), interior=interior,
-                         dilation=0)
+    summ, grids = _cache(tmp_path, times, P, tris, voxel_size=0.25, frames=(1, 2), interior=interior, dilation=0)
     for sample, g in zip(summ.manifest.samples, grids):
         t = (sample.time_code - 1) / FPS
         rt = r0 * (1 + amp * np.sin(2 * np.pi * hz * t))
@@ -148,8 +152,14 @@ def test_demo_bird_export_matches_its_analytic_velocity(tmp_path):
     from vdbflow.export.stage_usd import export_stage
 
     scene = scenes.write_bird_scene(tmp_path / "bird.usda", frames=14)
-    s = export_stage(scene, tmp_path / "c", voxel_size=scenes.DEMO_VOXEL_SIZE, substeps=scenes.DEMO_SUBSTEPS,
-                     frames=(5, 7), progress=False)
+    s = export_stage(
+        scene,
+        tmp_path / "c",
+        voxel_size=scenes.DEMO_VOXEL_SIZE,
+        substeps=scenes.DEMO_SUBSTEPS,
+        frames=(5, 7),
+        progress=False,
+    )
     assert s.files == 30 and s.manifest.prims == scenes.PRIMS
     for sample in s.manifest.samples[::5]:
         g = read_grid(sample.path, "vel")
@@ -172,8 +182,9 @@ def test_full_demo_export(tmp_path):
     from vdbflow.manifest import read_manifest
 
     scene = scenes.write_bird_scene(tmp_path / "bird.usda")
-    s = export_stage(scene, tmp_path / "c", voxel_size=scenes.DEMO_VOXEL_SIZE, substeps=scenes.DEMO_SUBSTEPS,
-                     progress=False)
+    s = export_stage(
+        scene, tmp_path / "c", voxel_size=scenes.DEMO_VOXEL_SIZE, substeps=scenes.DEMO_SUBSTEPS, progress=False
+    )
     m = read_manifest(tmp_path / "c")
     assert s.files == len(m.samples) == scenes.FRAMES * scenes.DEMO_SUBSTEPS
     assert {read_header(x.path)[0].transform for x in m.samples[::97]} == {m.transform}

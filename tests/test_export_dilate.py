@@ -110,13 +110,16 @@ def test_pack_round_trip(rng):
     np.testing.assert_array_equal(unpack(pack(ijk)), ijk)
 
 
-@pytest.mark.parametrize("speed, dt, h, expected", [
-    (0.0, 0.1, 1.0, 1),
-    (10.0, 0.1, 1.0, 2),     # exactly one voxel per substep
-    (10.0, 0.1, 0.5, 3),
-    (10.0, 0.1, 0.3, 5),     # 3.33 voxels -> ceil 4
-    (1e-6, 1 / 240, 0.5, 2),
-])
+@pytest.mark.parametrize(
+    "speed, dt, h, expected",
+    [
+        (0.0, 0.1, 1.0, 1),
+        (10.0, 0.1, 1.0, 2),  # exactly one voxel per substep
+        (10.0, 0.1, 0.5, 3),
+        (10.0, 0.1, 0.3, 5),  # 3.33 voxels -> ceil 4
+        (1e-6, 1 / 240, 0.5, 2),
+    ],
+)
 def test_iteration_count(speed, dt, h, expected):
     assert dilation_iterations(speed, dt, h) == expected
 

@@ -60,8 +60,9 @@ def test_changing_topology_is_refused():
 
 
 def test_houdini_cache_equals_the_usd_export(tmp_path):
-    s = vh.export_sampled(_sampler(named=True), tmp_path / "h", fps=24.0, first=2, last=4, voxel_size=0.5,
-                          substeps=3, progress=False)
+    s = vh.export_sampled(
+        _sampler(named=True), tmp_path / "h", fps=24.0, first=2, last=4, voxel_size=0.5, substeps=3, progress=False
+    )
     m = read_manifest(tmp_path / "h")
     assert m.frames == (2, 4) and len(m.samples) == 9 and m.prims == ("/bird/a", "/bird/b")
     assert (tmp_path / "h" / "motion.usda").is_file()
@@ -73,11 +74,11 @@ def test_houdini_cache_equals_the_usd_export(tmp_path):
         mesh.CreateFaceVertexCountsAttr().Set(Vt.IntArray([4]))
         mesh.CreateFaceVertexIndicesAttr().Set(Vt.IntArray([0, 1, 2, 3]))
         for f in range(1, 7):
-            mesh.CreatePointsAttr().Set(Vt.Vec3fArray.FromNumpy((QUAD + [0, 0, off] + V * f / 24.0)
-                                                               .astype(np.float32)), f)
+            mesh.CreatePointsAttr().Set(
+                Vt.Vec3fArray.FromNumpy((QUAD + [0, 0, off] + V * f / 24.0).astype(np.float32)), f
+            )
     stage.Save()
-    u = export_stage(tmp_path / "s.usda", tmp_path / "u", voxel_size=0.5, substeps=3, frames=(2, 4),
-                     progress=False)
+    u = export_stage(tmp_path / "s.usda", tmp_path / "u", voxel_size=0.5, substeps=3, frames=(2, 4), progress=False)
     for a, b in zip(s.manifest.samples, u.manifest.samples):
         assert a.file == b.file
         ga, gb = read_grid(a.path, "vel"), read_grid(b.path, "vel")
@@ -85,8 +86,16 @@ def test_houdini_cache_equals_the_usd_export(tmp_path):
         np.testing.assert_array_equal(ga.coords(), gb.coords())
         np.testing.assert_allclose(ga.values(), gb.values(), rtol=1e-5)
         np.testing.assert_allclose(ga.values(), np.broadcast_to(V, ga.values().shape), rtol=1e-5)
-        for k in ("vdbflow_time", "vdbflow_frame", "vdbflow_substep", "vdbflow_dt", "vdbflow_fps",
-                  "vdbflow_voxel_size", "vdbflow_dilation", "vdbflow_prims"):
+        for k in (
+            "vdbflow_time",
+            "vdbflow_frame",
+            "vdbflow_substep",
+            "vdbflow_dt",
+            "vdbflow_fps",
+            "vdbflow_voxel_size",
+            "vdbflow_dilation",
+            "vdbflow_prims",
+        ):
             assert ga.metadata[k] == gb.metadata[k], k
 
 

@@ -117,7 +117,7 @@ def test_band_radius_and_capacity_growth():
     c = t.coords()
     assert set(np.unique(c[:, 2])) == {-2, -1, 0, 1, 2}
     g = np.stack(np.meshgrid(*[np.arange(-23, 24)] * 3, indexing="ij"), -1).reshape(-1, 3)
-    d2 = (np.maximum(np.abs(g[:, 0]) - 20, 0) ** 2 + np.maximum(np.abs(g[:, 1]) - 20, 0) ** 2 + g[:, 2] ** 2)
+    d2 = np.maximum(np.abs(g[:, 0]) - 20, 0) ** 2 + np.maximum(np.abs(g[:, 1]) - 20, 0) ** 2 + g[:, 2] ** 2
     assert set(map(tuple, c)) == set(map(tuple, g[d2 <= 4]))
     assert t.capacity >= n > 64
     np.testing.assert_allclose(t.vectors(), np.tile([0.0, 0.0, 2.5], (n, 1)), rtol=1e-12)
@@ -143,7 +143,9 @@ def test_interior_fill_is_exact_for_rigid_rotation():
     c = t.coords()
     assert t.n > nb
     # every voxel centre inside the box is present
-    inside = np.stack(np.meshgrid(np.arange(-10, 10), np.arange(-8, 9), np.arange(-6, 8), indexing="ij"), -1).reshape(-1, 3)
+    inside = np.stack(np.meshgrid(np.arange(-10, 10), np.arange(-8, 9), np.arange(-6, 8), indexing="ij"), -1).reshape(
+        -1, 3
+    )
     have = set(map(tuple, c))
     assert all(tuple(x) in have for x in inside)
     # interior values interpolate linearly along columns: exact for an affine velocity field
@@ -187,7 +189,7 @@ def test_interior_adds_exactly_the_core_beyond_the_band():
     rasterize_band(t, pts, vel, tris, band=1.0)
     before = t.n
     n = fill_interior(t, pts, vel, tris)
-    assert n - before == 5 ** 3  # voxels -2..2 are farther than one voxel from the faces at +-3.5
+    assert n - before == 5**3  # voxels -2..2 are farther than one voxel from the faces at +-3.5
     assert find_voxel(t, (0, 0, 0)) >= before
     assert find_voxel(t, (0, 0, 9)) == -1
 
@@ -213,9 +215,20 @@ def _reference_band(pts, vel, tris, band, lo, hi):
                 px, py, pz = float(lo[0] + i), float(lo[1] + j), float(lo[2] + k)
                 for t in range(tris.shape[0]):
                     a, b, c = tris[t, 0], tris[t, 1], tris[t, 2]
-                    u, v, w = closest_point_barycentric(px, py, pz, pts[a, 0], pts[a, 1], pts[a, 2],
-                                                        pts[b, 0], pts[b, 1], pts[b, 2],
-                                                        pts[c, 0], pts[c, 1], pts[c, 2])
+                    u, v, w = closest_point_barycentric(
+                        px,
+                        py,
+                        pz,
+                        pts[a, 0],
+                        pts[a, 1],
+                        pts[a, 2],
+                        pts[b, 0],
+                        pts[b, 1],
+                        pts[b, 2],
+                        pts[c, 0],
+                        pts[c, 1],
+                        pts[c, 2],
+                    )
                     qx = u * pts[a, 0] + v * pts[b, 0] + w * pts[c, 0] - px
                     qy = u * pts[a, 1] + v * pts[b, 1] + w * pts[c, 1] - py
                     qz = u * pts[a, 2] + v * pts[b, 2] + w * pts[c, 2] - pz
@@ -243,6 +256,7 @@ def _compare_with_reference(pts, vel, tris, band):
 
 def test_feature_rasterization_equals_the_per_triangle_reference_on_a_jittered_sphere(rng):
     import sys
+
     sys.path.insert(0, str(__import__("pathlib").Path(__file__).parent))
     from test_export_analytic import _sphere
 
@@ -254,12 +268,13 @@ def test_feature_rasterization_equals_the_per_triangle_reference_on_a_jittered_s
 
 def test_feature_rasterization_equals_the_reference_on_a_triangle_soup_with_slivers(rng):
     pts = rng.uniform(-3, 3, size=(14, 3))
-    pts[5] = (pts[3] + pts[4]) / 2                 # a zero-area (collinear) triangle below
-    pts[9] = pts[8] + 1e-9                         # a near-duplicate vertex
+    pts[5] = (pts[3] + pts[4]) / 2  # a zero-area (collinear) triangle below
+    pts[9] = pts[8] + 1e-9  # a near-duplicate vertex
     vel = rng.normal(size=pts.shape)
     # coincident surface points carry one velocity (else "the nearest" is a coin toss)
     vel[5] = (vel[3] + vel[4]) / 2
     vel[9] = vel[8]
-    tris = np.array([[0, 1, 2], [1, 2, 3], [3, 4, 5], [6, 6, 7], [8, 9, 10], [11, 11, 11], [0, 2, 12],
-                     [2, 12, 13], [1, 2, 13]])     # edge (1, 2) is shared by three faces
+    tris = np.array(
+        [[0, 1, 2], [1, 2, 3], [3, 4, 5], [6, 6, 7], [8, 9, 10], [11, 11, 11], [0, 2, 12], [2, 12, 13], [1, 2, 13]]
+    )  # edge (1, 2) is shared by three faces
     assert _compare_with_reference(pts, vel, tris, 1.3) > 50

@@ -16,8 +16,18 @@ from vdbflow.manifest_usd import read_usd_manifest_paths
 QUAD = np.array([[-2, -2, 0], [2, -2, 0], [2, 2, 0], [-2, 2, 0]], float)
 
 
-def _stage(path, *, frames=range(1, 6), points=None, counts=(4,), indices=(0, 1, 2, 3), velocity=None,
-           xform_translate=None, name="/world/geo", fps=24.0):
+def _stage(
+    path,
+    *,
+    frames=range(1, 6),
+    points=None,
+    counts=(4,),
+    indices=(0, 1, 2, 3),
+    velocity=None,
+    xform_translate=None,
+    name="/world/geo",
+    fps=24.0,
+):
     stage = Usd.Stage.CreateNew(str(path))
     stage.SetTimeCodesPerSecond(fps)
     stage.SetStartTimeCode(min(frames))
@@ -144,8 +154,19 @@ def test_camera_path_and_errors(tmp_path):
 def test_cli_export_and_resume(tmp_path, capsys):
     scene = _stage(tmp_path / "s.usda", points=lambda f: QUAD + [f, 0, 0])
     out = tmp_path / "cache"
-    args = ["export", str(scene), "--out", str(out), "--voxel-size", "0.5", "--substeps", "2",
-            "--frames", "1:3", "--quiet"]
+    args = [
+        "export",
+        str(scene),
+        "--out",
+        str(out),
+        "--voxel-size",
+        "0.5",
+        "--substeps",
+        "2",
+        "--frames",
+        "1:3",
+        "--quiet",
+    ]
     assert cli.main(args) == 0
     text = capsys.readouterr().out
     assert "6 (6 written, 0 kept" in text and "active per file" in text and "dense equivalent" in text
@@ -176,8 +197,25 @@ def test_cli_camera_relative_with_a_camera_following_the_geometry(tmp_path):
         op.Set(Gf.Vec3d(*(v * f / 24.0 + [0, 0, 40])), f)
     stage.Save()
     out = tmp_path / "c"
-    assert cli.main(["export", str(scene), "--out", str(out), "--voxel-size", "0.5", "--substeps", "2",
-                     "--camera-relative", "/cam", "--quiet", "--no-usd"]) == 0
+    assert (
+        cli.main(
+            [
+                "export",
+                str(scene),
+                "--out",
+                str(out),
+                "--voxel-size",
+                "0.5",
+                "--substeps",
+                "2",
+                "--camera-relative",
+                "/cam",
+                "--quiet",
+                "--no-usd",
+            ]
+        )
+        == 0
+    )
     m = read_manifest(out)
     assert m.camera_relative == "/cam" and not (out / "motion.usda").exists()
     g = read_grid(m.samples[4].path, "vel")
@@ -192,10 +230,30 @@ def test_installed_script_exports(tmp_path):
     exe = shutil.which("vdbflow", path=str(__import__("pathlib").Path(sys.executable).parent))
     assert exe
     scene = _stage(tmp_path / "s.usda", points=lambda f: QUAD + [f, 0, 0])
-    r = subprocess.run([exe, "export", str(scene), "--out", str(tmp_path / "c"), "--voxel-size", "0.5",
-                        "--substeps", "2", "--frames", "2:3", "--progress", "bar"], capture_output=True, text=True)
+    r = subprocess.run(
+        [
+            exe,
+            "export",
+            str(scene),
+            "--out",
+            str(tmp_path / "c"),
+            "--voxel-size",
+            "0.5",
+            "--substeps",
+            "2",
+            "--frames",
+            "2:3",
+            "--progress",
+            "bar",
+        ],
+        capture_output=True,
+        text=True,
+    )
     assert r.returncode == 0, r.stderr
     assert "4 (4 written" in r.stdout and "substep" in r.stderr  # the progress bar goes to stderr
-    bad = subprocess.run([exe, "export", str(tmp_path / "none.usda"), "--out", str(tmp_path / "d"),
-                          "--voxel-size", "0.5"], capture_output=True, text=True)
+    bad = subprocess.run(
+        [exe, "export", str(tmp_path / "none.usda"), "--out", str(tmp_path / "d"), "--voxel-size", "0.5"],
+        capture_output=True,
+        text=True,
+    )
     assert bad.returncode == 1 and bad.stderr.startswith("error: ") and "no such USD file" in bad.stderr

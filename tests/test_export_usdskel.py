@@ -12,7 +12,7 @@ from vdbflow.manifest import read_manifest
 from vdbflow.vdb import read_grid
 
 SUBSTEPS = 2
-TIMES = [1 + k / SUBSTEPS for k in range(7)]        # 1 .. 4, every substep of the export
+TIMES = [1 + k / SUBSTEPS for k in range(7)]  # 1 .. 4, every substep of the export
 JOINTS = ["shoulder", "shoulder/elbow"]
 ELBOW = np.array([2.0, 0.0, 0.0])
 
@@ -20,20 +20,22 @@ ELBOW = np.array([2.0, 0.0, 0.0])
 def _anim(t):
     """Joint local (translation, quaternion (w, x, y, z)) per joint, and the blend-shape weight."""
     a = 0.3 + 0.35 * (t - 1)  # never axis-aligned: no voxel sits exactly between two faces
-    return ([np.array([0.0, 0.3 * (t - 1), 0.1 * (t - 1) ** 2]), ELBOW],
-            [np.array([np.cos(a / 2), 0, 0, np.sin(a / 2)]), np.array([np.cos(a), 0, np.sin(a), 0])],
-            0.5 + 0.5 * np.sin(2 * t))
+    return (
+        [np.array([0.0, 0.3 * (t - 1), 0.1 * (t - 1) ** 2]), ELBOW],
+        [np.array([np.cos(a / 2), 0, 0, np.sin(a / 2)]), np.array([np.cos(a), 0, np.sin(a), 0])],
+        0.5 + 0.5 * np.sin(2 * t),
+    )
 
 
 def _arm_mesh():
     xs = np.linspace(0, 4, 9)
-    pts = np.array([[x, y, z] for x in xs for (y, z) in ((-.3, -.3), (.3, -.3), (.3, .3), (-.3, .3))])
+    pts = np.array([[x, y, z] for x in xs for (y, z) in ((-0.3, -0.3), (0.3, -0.3), (0.3, 0.3), (-0.3, 0.3))])
     faces = []
     for i in range(len(xs) - 1):
         for k in range(4):
             a, b = 4 * i + k, 4 * i + (k + 1) % 4
             faces += [a, b, b + 4, a + 4]
-    w1 = np.clip((pts[:, 0] - 1) / 2, 0, 1)              # shoulder -> elbow between x = 1 and 3
+    w1 = np.clip((pts[:, 0] - 1) / 2, 0, 1)  # shoulder -> elbow between x = 1 and 3
     weights = np.stack([1 - w1, w1], axis=1)
     bulge_idx = np.nonzero(np.abs(pts[:, 0] - 2) < 0.6)[0]
     bulge = np.c_[np.zeros(len(bulge_idx)), np.sign(pts[bulge_idx, 1]) * 0.2, np.sign(pts[bulge_idx, 2]) * 0.2]
@@ -92,9 +94,13 @@ def write_skel_arm(path, *, skel_offset=(0.0, 0.0, 0.0)):
 
 def _rot(q):
     w, x, y, z = q / np.linalg.norm(q)
-    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-                     [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-                     [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
 
 
 def lbs_points(t, skel_offset=(0.0, 0.0, 0.0)):
@@ -109,7 +115,7 @@ def lbs_points(t, skel_offset=(0.0, 0.0, 0.0)):
     binds = [np.zeros(3), ELBOW]  # bind transforms are pure translations
     out = np.zeros_like(p)
     for j, ((r, tt), b) in enumerate(zip(world, binds)):
-        out += weights[:, j:j + 1] * ((p - b) @ r.T + tt)
+        out += weights[:, j : j + 1] * ((p - b) @ r.T + tt)
     return out + np.asarray(skel_offset)
 
 
@@ -146,8 +152,7 @@ def test_skinned_points_are_usdskel_and_match_own_lbs(tmp_path):
     stage = Usd.Stage.Open(str(skel))
     assert UsdSkel.BakeSkinning(stage.Traverse())
     baked = np.array(UsdGeom.Mesh(stage.GetPrimAtPath("/arm/mesh")).GetPointsAttr().Get(2.5), np.float64)
-    local_to_world = np.array(UsdGeom.Xformable(stage.GetPrimAtPath("/arm/mesh"))
-                              .ComputeLocalToWorldTransform(2.5))
+    local_to_world = np.array(UsdGeom.Xformable(stage.GetPrimAtPath("/arm/mesh")).ComputeLocalToWorldTransform(2.5))
     np.testing.assert_allclose(baked @ local_to_world[:3, :3] + local_to_world[3, :3], mine, atol=2e-6)
 
 

@@ -86,8 +86,7 @@ def test_central_difference_exact_for_quadratic_motion():
     sp = SampledPoints(times, _quadratic(times))
     fps, step = 24.0, 0.1
     t = 3.3
-    v = central_difference(sp.at(t - step), sp.at(t), sp.at(t + step), kind="central",
-                           delta_seconds=step / fps)
+    v = central_difference(sp.at(t - step), sp.at(t), sp.at(t + step), kind="central", delta_seconds=step / fps)
     # d/dt in seconds of the quadratic in frames: (2 + t, -2t, 0) * fps
     np.testing.assert_allclose(v[0], np.array([2 + t, -2 * t, 0.0]) * fps, rtol=1e-9)
     f = central_difference(sp.at(t), sp.at(t), sp.at(t + step), kind="forward", delta_seconds=step / fps)
@@ -122,12 +121,20 @@ def test_array_motion_splits_prims_and_checks_shapes():
     times = np.array([1.0, 2.0, 3.0])
     pts = np.zeros((3, 7, 3))
     tris = np.array([[0, 1, 2], [3, 4, 5], [4, 5, 6]])
-    m = array_motion(times, pts, tris, fps=24, prim_names=["/a", "/b"], prim_point_counts=[3, 4],
-                     prim_triangle_counts=[1, 2])
+    m = array_motion(
+        times, pts, tris, fps=24, prim_names=["/a", "/b"], prim_point_counts=[3, 4], prim_triangle_counts=[1, 2]
+    )
     assert m.names == ("/a", "/b")
     np.testing.assert_array_equal(m.prim_triangles(1), [[3, 4, 5], [4, 5, 6]])
     with pytest.raises(ExportError, match="another prim"):
-        array_motion(times, pts, np.array([[0, 1, 4], [3, 4, 5], [4, 5, 6]]), fps=24,
-                     prim_names=["/a", "/b"], prim_point_counts=[3, 4], prim_triangle_counts=[1, 2])
+        array_motion(
+            times,
+            pts,
+            np.array([[0, 1, 4], [3, 4, 5], [4, 5, 6]]),
+            fps=24,
+            prim_names=["/a", "/b"],
+            prim_point_counts=[3, 4],
+            prim_triangle_counts=[1, 2],
+        )
     with pytest.raises(ExportError, match="shape"):
         array_motion(times, pts[:2], tris, fps=24)

@@ -70,8 +70,9 @@ def test_changed_settings_redo_every_file(tmp_path):
     assert s.written == s.files and s.kept == 0
     s = export_motion(_motion(v=(0, 0, 12.0)), out, voxel_size=0.5, substeps=2, band=3.0, progress=False)
     assert s.written == s.files
-    s = export_motion(_motion(v=(0, 0, 12.0)), out, voxel_size=0.5, substeps=2, band=3.0, progress=False,
-                      extension="linear")
+    s = export_motion(
+        _motion(v=(0, 0, 12.0)), out, voxel_size=0.5, substeps=2, band=3.0, progress=False, extension="linear"
+    )
     assert s.written == s.files
     with pytest.raises(ExportError, match="extension must be one of nearest, linear"):
         export_motion(_motion(), out, voxel_size=0.5, substeps=2, progress=False, extension="cubic")
@@ -98,8 +99,14 @@ def test_camera_rigidly_following_the_geometry_sees_no_motion(tmp_path):
         m[:3, 3] = v * (tc - 1) / FPS + [0, 0, 50]
         return m
 
-    s = export_motion(_motion(v=v), tmp_path / "c", voxel_size=0.5, substeps=2, progress=False,
-                      camera=CameraPath("/cam", cam, "follow"))
+    s = export_motion(
+        _motion(v=v),
+        tmp_path / "c",
+        voxel_size=0.5,
+        substeps=2,
+        progress=False,
+        camera=CameraPath("/cam", cam, "follow"),
+    )
     g = read_grid(s.manifest.samples[4].path, "vel")
     np.testing.assert_allclose(g.values(), 0.0, atol=1e-4)
     assert g.metadata["vdbflow_camera_relative"] == "/cam"
@@ -115,8 +122,15 @@ def test_camera_relative_removes_a_camera_rotation(tmp_path):
         m[:3, :3] = [[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]]
         return m
 
-    s = export_motion(_motion(v=(0, 0, 0)), tmp_path / "c", voxel_size=0.5, substeps=2, progress=False,
-                      camera=CameraPath("/cam", cam, "turn"), dilation=0)
+    s = export_motion(
+        _motion(v=(0, 0, 0)),
+        tmp_path / "c",
+        voxel_size=0.5,
+        substeps=2,
+        progress=False,
+        camera=CameraPath("/cam", cam, "turn"),
+        dilation=0,
+    )
     g = read_grid(s.manifest.samples[4].path, "vel")
     xyz = g.transform.index_to_world(g.coords())
     # the vertex values interpolated at the closest point of the plate (z = 0, |x|, |y| <= 2)
@@ -168,16 +182,16 @@ def test_dilation_override_and_default(tmp_path):
     s = export_motion(_motion(v=(240.0, 0, 0)), tmp_path / "a", voxel_size=0.5, substeps=2, progress=False)
     # 240 units/s * (1/48 s) / 0.5 = 10 voxels per substep -> 11 iterations
     assert set(s.dilation.tolist()) == {11}
-    s = export_motion(_motion(v=(240.0, 0, 0)), tmp_path / "b", voxel_size=0.5, substeps=2, dilation=1,
-                      progress=False)
+    s = export_motion(_motion(v=(240.0, 0, 0)), tmp_path / "b", voxel_size=0.5, substeps=2, dilation=1, progress=False)
     assert set(s.dilation.tolist()) == {1}
     assert read_grid(s.manifest.samples[0].path, "vel").metadata["vdbflow_dilation"] == 1
 
 
 @pytest.mark.pyopenvdb
 def test_every_file_reads_in_pyopenvdb_with_one_transform(tmp_path, pyopenvdb):
-    s = export_motion(_motion(wobble=1.0), tmp_path / "c", voxel_size=0.25, substeps=2, progress=False,
-                      origin=(0.125, -3.0, 0.5))
+    s = export_motion(
+        _motion(wobble=1.0), tmp_path / "c", voxel_size=0.25, substeps=2, progress=False, origin=(0.125, -3.0, 0.5)
+    )
     mats = set()
     for sample, n_act in zip(s.manifest.samples, s.active_voxels):
         grids, _meta = pyopenvdb.readAll(str(sample.path))
@@ -236,10 +250,8 @@ def _brute_dilate(ijk, vals, iterations):
 
 def test_written_halo_equals_a_brute_force_averaging_of_the_written_band(tmp_path):
     m = _motion(wobble=3.0)
-    band = export_motion(m, tmp_path / "band", voxel_size=0.5, substeps=2, frames=(2, 3), dilation=0,
-                         progress=False)
-    full = export_motion(m, tmp_path / "full", voxel_size=0.5, substeps=2, frames=(2, 3), dilation=3,
-                         progress=False)
+    band = export_motion(m, tmp_path / "band", voxel_size=0.5, substeps=2, frames=(2, 3), dilation=0, progress=False)
+    full = export_motion(m, tmp_path / "full", voxel_size=0.5, substeps=2, frames=(2, 3), dilation=3, progress=False)
     for a, b in zip(band.manifest.samples, full.manifest.samples):
         gb, gf = read_grid(a.path, "vel"), read_grid(b.path, "vel")
         ref_ijk, ref_val = _brute_dilate(gb.coords().astype(np.int64), gb.values().astype(np.float64), 3)

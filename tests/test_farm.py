@@ -38,14 +38,18 @@ def _motion(frames=(1, 6), v=(24.0, 6.0, 0.0)):
 
 # -- frame specs -----------------------------------------------------------------------------------
 
-@pytest.mark.parametrize("text, frames", [
-    ("1-10", list(range(1, 11))),
-    ("1-3,5,7-20x2", [1, 2, 3, 5, 7, 9, 11, 13, 15, 17, 19]),
-    ("-11-144", list(range(-11, 145))),
-    ("-3--1", [-3, -2, -1]),
-    ("7", [7]),
-    ("5,1-2", [1, 2, 5]),
-])
+
+@pytest.mark.parametrize(
+    "text, frames",
+    [
+        ("1-10", list(range(1, 11))),
+        ("1-3,5,7-20x2", [1, 2, 3, 5, 7, 9, 11, 13, 15, 17, 19]),
+        ("-11-144", list(range(-11, 145))),
+        ("-3--1", [-3, -2, -1]),
+        ("7", [7]),
+        ("5,1-2", [1, 2, 5]),
+    ],
+)
 def test_farm_frame_specs_through_fileseq(text, frames):
     spec = parse_frames(text)
     assert list(spec.frames) == frames and spec.span is None
@@ -85,13 +89,29 @@ def test_negative_frames_need_no_equals_sign():
 
 # -- progress lines ------------------------------------------------------------------------------
 
-@pytest.mark.parametrize("mode, lines", [
-    ("deadline", ["Progress: 0%", "Progress: 25%", "Progress: 50%", "Progress: 75%", "Progress: 100%"]),
-    ("tractor", ["ALF_PROGRESS 0%", "ALF_PROGRESS 25%", "ALF_PROGRESS 50%", "ALF_PROGRESS 75%",
-                 "ALF_PROGRESS 100%"]),
-    ("openjd", ["openjd_status: export: 4 substeps", "openjd_progress: 0", "openjd_progress: 25",
-                "openjd_progress: 50", "openjd_progress: 75", "openjd_progress: 100", "openjd_status: export: done"]),
-])
+
+@pytest.mark.parametrize(
+    "mode, lines",
+    [
+        ("deadline", ["Progress: 0%", "Progress: 25%", "Progress: 50%", "Progress: 75%", "Progress: 100%"]),
+        (
+            "tractor",
+            ["ALF_PROGRESS 0%", "ALF_PROGRESS 25%", "ALF_PROGRESS 50%", "ALF_PROGRESS 75%", "ALF_PROGRESS 100%"],
+        ),
+        (
+            "openjd",
+            [
+                "openjd_status: export: 4 substeps",
+                "openjd_progress: 0",
+                "openjd_progress: 25",
+                "openjd_progress: 50",
+                "openjd_progress: 75",
+                "openjd_progress: 100",
+                "openjd_status: export: done",
+            ],
+        ),
+    ],
+)
 def test_farm_progress_lines(mode, lines):
     out = io.StringIO()
     with Progress(4, progress=mode, desc="export", unit="substep", stream=out) as bar:
@@ -131,6 +151,7 @@ def test_export_prints_deadline_progress_on_stdout(tmp_path, capsys):
 
 # -- chunked exports -----------------------------------------------------------------------------
 
+
 def _export(out, frames, **kw):
     return export_motion(_motion(), out, voxel_size=0.5, substeps=2, frames=frames, progress=False, **kw)
 
@@ -146,7 +167,7 @@ def test_chunks_in_any_order_give_the_one_run_manifest(tmp_path):
     s = _export(farm, (1, 1))
     assert read_manifest(farm).frames == (1, 1) and not s.pending
     s = _export(farm, (3, 3))
-    assert s.pending == (2,) and "pending   frames 2 " in s.format()   # said, not dropped
+    assert s.pending == (2,) and "pending   frames 2 " in s.format()  # said, not dropped
     assert read_manifest(farm).frames == (3, 3)
     s = _export(farm, (2, 2))
     assert not s.pending
@@ -189,7 +210,7 @@ def test_other_settings_start_a_new_record(tmp_path):
     out = tmp_path / "c"
     _export(out, (1, 2))
     export_motion(_motion(), out, voxel_size=0.25, substeps=2, frames=(3, 3), progress=False)
-    assert read_manifest(out).frames == (3, 3)      # the 0.5 files are not of these settings
+    assert read_manifest(out).frames == (3, 3)  # the 0.5 files are not of these settings
 
 
 def test_a_deleted_chunk_leaves_the_record(tmp_path):
@@ -202,6 +223,7 @@ def test_a_deleted_chunk_leaves_the_record(tmp_path):
 
 
 # -- chunked renders -----------------------------------------------------------------------------
+
 
 def _render(res_path, out, frames=None, formats="usd,preview,svg"):
     argv = ["render", str(res_path), "--out", str(out), "--formats", formats, "--quiet"]
@@ -230,13 +252,14 @@ def test_a_render_chunk_alone_covers_its_frames(tmp_path):
     _render(p, tmp_path / "o", "3-4", formats="usd")
     st = Usd.Stage.Open(str(tmp_path / "o" / "strokes.usda"))
     assert (st.GetStartTimeCode(), st.GetEndTimeCode()) == (3.0, 4.0)
-    del st      # (USD keeps an open layer cached by its path)
+    del st  # (USD keeps an open layer cached by its path)
     _render(p, tmp_path / "o", "1", formats="usd")
     st = Usd.Stage.Open(str(tmp_path / "o" / "strokes.usda"))
     assert (st.GetStartTimeCode(), st.GetEndTimeCode()) == (1.0, 4.0)
 
 
 # -- exit codes ------------------------------------------------------------------------------------
+
 
 def _cli(*argv, **kw):
     return subprocess.run([sys.executable, "-m", "vdbflow.cli", *argv], capture_output=True, text=True, **kw)
@@ -288,8 +311,9 @@ except KeyboardInterrupt:
 
 def test_ctrl_c_leaves_nothing_half_written(tmp_path):
     out = tmp_path / "c"
-    proc = subprocess.Popen([sys.executable, "-c", _SLOW_EXPORT, str(out)], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [sys.executable, "-c", _SLOW_EXPORT, str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+    )
     try:
         deadline = time.monotonic() + 120
         while time.monotonic() < deadline and len(list((out / "vel").glob("*.vdb"))) < 3:
@@ -303,11 +327,11 @@ def test_ctrl_c_leaves_nothing_half_written(tmp_path):
             proc.communicate()
     assert proc.returncode == 130
     assert stdout.startswith("Progress: 0%")
-    assert not [p for p in out.rglob("*") if ".tmp" in p.name]      # no temporary left
-    assert not (out / "motion.json").exists()                       # no manifest of a half-done run
+    assert not [p for p in out.rglob("*") if ".tmp" in p.name]  # no temporary left
+    assert not (out / "motion.json").exists()  # no manifest of a half-done run
     from vdbflow import read_grid
 
-    for p in (out / "vel").glob("*.vdb"):                           # every file there is whole
+    for p in (out / "vel").glob("*.vdb"):  # every file there is whole
         assert read_grid(p, "vel").active_voxel_count > 0
 
 
@@ -317,8 +341,20 @@ def test_advect_prints_farm_progress_in_process(tmp_path, capsys):
     uniform_cache(tmp_path / "cache")
     key = tmp_path / "key.json"
     key.write_text(KEY_JSON)
-    rc = main(["advect", str(tmp_path / "cache"), "--keyframe", str(key), "--camera", CAM_SPEC,
-               "--out", str(tmp_path / "r.npz"), "--progress", "tractor"])
+    rc = main(
+        [
+            "advect",
+            str(tmp_path / "cache"),
+            "--keyframe",
+            str(key),
+            "--camera",
+            CAM_SPEC,
+            "--out",
+            str(tmp_path / "r.npz"),
+            "--progress",
+            "tractor",
+        ]
+    )
     assert rc == 0
     lines = capsys.readouterr().out.splitlines()
     assert lines[:2] == ["ALF_PROGRESS 0%", "ALF_PROGRESS 100%"] and lines[2].startswith("advected")

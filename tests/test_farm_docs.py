@@ -17,15 +17,28 @@ openjd = pytest.importorskip("openjd.model")
 
 
 def _job(frames="-11-30", chunk="12"):
-    from openjd.model import (DocumentType, create_job, decode_job_template, document_string_to_object,
-                              preprocess_job_parameters)
+    from openjd.model import (
+        DocumentType,
+        create_job,
+        decode_job_template,
+        document_string_to_object,
+        preprocess_job_parameters,
+    )
 
     doc = document_string_to_object(document=TEMPLATE.read_text(), document_type=DocumentType.YAML)
     jt = decode_job_template(template=doc, supported_extensions=["TASK_CHUNKING"])
     vals = preprocess_job_parameters(
-        job_template=jt, job_parameter_values={"Scene": "/shots/a.usd", "KeyFrame": "/shots/k.svg",
-                                               "OutDir": "/shots/out", "Frames": frames, "ChunkSize": chunk},
-        job_template_dir=TEMPLATE.parent, current_working_dir=ROOT)
+        job_template=jt,
+        job_parameter_values={
+            "Scene": "/shots/a.usd",
+            "KeyFrame": "/shots/k.svg",
+            "OutDir": "/shots/out",
+            "Frames": frames,
+            "ChunkSize": chunk,
+        },
+        job_template_dir=TEMPLATE.parent,
+        current_working_dir=ROOT,
+    )
     return jt, create_job(job_template=jt, job_parameter_values=vals), vals
 
 
@@ -50,7 +63,7 @@ def test_openjd_template_validates_and_chunks_cover_the_frames():
         frames = []
         for task in tasks:
             argv = _argv(step, vals, task)
-            args = parser.parse_args(join_dash_values(argv))   # vdbflow accepts the task's command line
+            args = parser.parse_args(join_dash_values(argv))  # vdbflow accepts the task's command line
             assert args.command == step.name and args.progress == "openjd"
             if "Chunk" in task:
                 spec = parse_frames(task["Chunk"].value)
@@ -62,6 +75,14 @@ def test_openjd_template_validates_and_chunks_cover_the_frames():
 
 def test_docs_farm_page_names_every_farm():
     text = (ROOT / "docs" / "farm.md").read_text()
-    for word in ("Deadline", "OpenCue", "#FRAME_START#", "#FRAME_END#", "openjd", "Tractor",
-                 "farm/vdbflow-shot.openjd.yaml", "130"):
+    for word in (
+        "Deadline",
+        "OpenCue",
+        "#FRAME_START#",
+        "#FRAME_END#",
+        "openjd",
+        "Tractor",
+        "farm/vdbflow-shot.openjd.yaml",
+        "130",
+    ):
         assert word in text, word

@@ -12,14 +12,14 @@ from vdbflow.field.frames import Frame, FrameError, as_frame, frame_relative
 
 # -- the frame abstraction -------------------------------------------------------------------
 
+
 def test_track_derivative_is_analytic_and_matches_finite_differences():
     tr = track()
     fa = Frame.from_track(tr)
     fc = Frame.from_callable(lambda t: tr.at(t).camera_to_world, step=1e-6)
     for t in (0.2, 0.7):
         for side in (-1, 0, 1):
-            np.testing.assert_allclose(fa.velocity_matrix(t, side=side), fc.velocity_matrix(t, side=side),
-                                       atol=2e-8)
+            np.testing.assert_allclose(fa.velocity_matrix(t, side=side), fc.velocity_matrix(t, side=side), atol=2e-8)
     # at a sample time the two sides differ and side=0 is their mean
     left, right = fa.velocity_matrix(0.5, side=-1), fa.velocity_matrix(0.5, side=1)
     assert np.abs(left - right).max() > 0.1
@@ -85,10 +85,11 @@ def test_frame_relative_subtracts_the_rigid_velocity_at_voxel_centres():
 
 # -- the history window's anchor ------------------------------------------------------------
 
+
 def test_window_anchored_in_the_frame_moves_with_a_translating_frame():
     vs = 0.5
 
-    def frame(t):          # moves +x by 2 voxels per 0.1 s
+    def frame(t):  # moves +x by 2 voxels per 0.1 s
         m = np.eye(4)
         m[0, 3] = 20 * vs * t
         return m
@@ -104,9 +105,9 @@ def test_window_anchored_in_the_frame_moves_with_a_translating_frame():
     # fractional motion is carried to the next merge, as with shift
     w = HistoryWindow(anchor="frame")
     s = w.start(g0, time=0.0)
-    s = w.merge(s, g1, time=0.02, frame=f)          # 0.4 voxel: not yet
+    s = w.merge(s, g1, time=0.02, frame=f)  # 0.4 voxel: not yet
     assert (0, 0, 0) in {tuple(c) for c in s.grid.coords()}
-    s = w.merge(s, g1, time=0.04, frame=f)          # 0.8 voxel in all: one voxel
+    s = w.merge(s, g1, time=0.04, frame=f)  # 0.8 voxel in all: one voxel
     assert (1, 0, 0) in {tuple(c) for c in s.grid.coords()}
     # without a frame (the world) nothing moves
     s = w.merge(w.start(g0, time=0.0), g1, time=0.1)

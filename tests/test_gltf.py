@@ -27,8 +27,9 @@ def _raw(g, i):
     n = {"SCALAR": 1, "VEC3": 3, "VEC4": 4, "MAT4": 16}[acc.type]
     dt = {5126: np.float32, 5121: np.uint8, 5123: np.uint16}[acc.componentType]
     assert view.byteStride in (None, n * np.dtype(dt).itemsize)
-    return np.frombuffer(g.binary_blob(), dt, count=acc.count * n,
-                         offset=(view.byteOffset or 0) + (acc.byteOffset or 0)).reshape(acc.count, n)
+    return np.frombuffer(
+        g.binary_blob(), dt, count=acc.count * n, offset=(view.byteOffset or 0) + (acc.byteOffset or 0)
+    ).reshape(acc.count, n)
 
 
 def _reference_points_t0(clip):
@@ -37,8 +38,10 @@ def _reference_points_t0(clip):
 
     g = GLTF2().load(str(WASP))
     anim = next(a for a in g.animations if a.name == clip)
-    trs = {i: [np.array(n.translation or [0, 0, 0]), np.array(n.rotation or [0, 0, 0, 1]),
-               np.array(n.scale or [1, 1, 1])] for i, n in enumerate(g.nodes)}
+    trs = {
+        i: [np.array(n.translation or [0, 0, 0]), np.array(n.rotation or [0, 0, 0, 1]), np.array(n.scale or [1, 1, 1])]
+        for i, n in enumerate(g.nodes)
+    }
     for c in anim.channels:
         s = anim.samplers[c.sampler]
         assert _raw(g, s.input)[0, 0] == 0.0
@@ -71,8 +74,21 @@ def _reference_points_t0(clip):
 
 def test_wasp_first_frame_is_the_clip_pose_at_t0(tmp_path, capsys):
     out = tmp_path / "wasp.usdc"
-    rc = main(["import-gltf", str(WASP), "--clip", FLY, "--out", str(out), "--substeps", "2", "--frames", "1:5",
-               "--repair-weights"])
+    rc = main(
+        [
+            "import-gltf",
+            str(WASP),
+            "--clip",
+            FLY,
+            "--out",
+            str(out),
+            "--substeps",
+            "2",
+            "--frames",
+            "1:5",
+            "--repair-weights",
+        ]
+    )
     assert rc == 0, capsys.readouterr().err
     text = capsys.readouterr().out
     assert "9 time samples, 4 meshes, 7472 points, 6 vertices' weights repaired" in text
@@ -88,14 +104,18 @@ def test_wasp_first_frame_is_the_clip_pose_at_t0(tmp_path, capsys):
         np.testing.assert_allclose(got[ok], q[ok], atol=2e-5 * np.abs(q).max())
         assert np.isfinite(got).all()  # the repaired vertices too
     # something (the wings) moves between frames 1 and 2: real motion, not a static pose
-    moved = max(np.abs(np.array(m.GetPointsAttr().Get(1.0)) - np.array(m.GetPointsAttr().Get(2.0))).max()
-                for m in meshes)
+    moved = max(
+        np.abs(np.array(m.GetPointsAttr().Get(1.0)) - np.array(m.GetPointsAttr().Get(2.0))).max() for m in meshes
+    )
     assert moved > 0.1
 
 
 def test_wasp_broken_weights_are_named_and_clips_listed(tmp_path):
-    with pytest.raises(ExportError, match=r"Wasp.glb: mesh 'Wasp' primitive 0: 3 of 5423 vertices have no skin "
-                                          r"weights .*--repair-weights"):
+    with pytest.raises(
+        ExportError,
+        match=r"Wasp.glb: mesh 'Wasp' primitive 0: 3 of 5423 vertices have no skin "
+        r"weights .*--repair-weights",
+    ):
         GltfScene(WASP)
     s = GltfScene(WASP, repair_weights=True)
     assert s.repaired == 6 and set(s.clips) == {FLY, "WaspArmature|Wasp_Attack", "WaspArmature|Wasp_Death"}
@@ -110,11 +130,26 @@ def test_wasp_broken_weights_are_named_and_clips_listed(tmp_path):
 
 # -- a tiny glTF written here ----------------------------------------------------------------------
 
+
 def _tiny_gltf(path, *, interpolation="LINEAR", weights=None, morph=True):
     """One triangle skinned to two joints (j0 at the origin, j1 translated by the clip), one morph target."""
-    from pygltflib import (GLTF2, Accessor, Animation, AnimationChannel, AnimationChannelTarget,
-                           AnimationSampler, Asset, Attributes, Buffer, BufferView, Mesh, Node, Primitive,
-                           Scene, Skin)
+    from pygltflib import (
+        GLTF2,
+        Accessor,
+        Animation,
+        AnimationChannel,
+        AnimationChannelTarget,
+        AnimationSampler,
+        Asset,
+        Attributes,
+        Buffer,
+        BufferView,
+        Mesh,
+        Node,
+        Primitive,
+        Scene,
+        Skin,
+    )
 
     pos = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0]], np.float32)
     joints = np.array([[0, 1, 0, 0]] * 3, np.uint8)
@@ -122,10 +157,11 @@ def _tiny_gltf(path, *, interpolation="LINEAR", weights=None, morph=True):
     ibm = np.tile(np.eye(4, dtype=np.float32), (2, 1, 1))
     target = np.array([[0, 0, 1], [0, 0, 1], [0, 0, 1]], np.float32)
     times = np.array([0.0, 1.0, 2.0], np.float32)
-    if interpolation == "CUBICSPLINE":   # (in-tangent, value, out-tangent) per key
-        trans = np.array([[0, 0, 0], [0, 0, 0], [1, 0, 0],
-                          [0, 0, 0], [2, 0, 0], [0, 0, 0],
-                          [0, 0, 0], [0, 0, 0], [0, 0, 0]], np.float32)
+    if interpolation == "CUBICSPLINE":  # (in-tangent, value, out-tangent) per key
+        trans = np.array(
+            [[0, 0, 0], [0, 0, 0], [1, 0, 0], [0, 0, 0], [2, 0, 0], [0, 0, 0], [0, 0, 0], [0, 0, 0], [0, 0, 0]],
+            np.float32,
+        )
         mw = np.array([[0], [0], [0], [0], [1], [0], [0], [1], [0]], np.float32)
     else:
         trans = np.array([[0, 0, 0], [2, 0, 0], [0, 0, 0]], np.float32)
@@ -138,24 +174,35 @@ def _tiny_gltf(path, *, interpolation="LINEAR", weights=None, morph=True):
         views.append(BufferView(buffer=0, byteOffset=off, byteLength=len(b.tobytes())))
         data += raw
         off += len(raw)
-    acc = [Accessor(bufferView=0, componentType=5126, count=3, type="VEC3", min=[0, 0, 0], max=[1, 1, 0]),
-           Accessor(bufferView=1, componentType=5123, count=3, type="SCALAR"),
-           Accessor(bufferView=2, componentType=5121, count=3, type="VEC4"),
-           Accessor(bufferView=3, componentType=5126, count=3, type="VEC4"),
-           Accessor(bufferView=4, componentType=5126, count=2, type="MAT4"),
-           Accessor(bufferView=5, componentType=5126, count=3, type="SCALAR", min=[0], max=[2]),
-           Accessor(bufferView=6, componentType=5126, count=len(trans), type="VEC3"),
-           Accessor(bufferView=7, componentType=5126, count=3, type="VEC3"),
-           Accessor(bufferView=8, componentType=5126, count=len(mw), type="SCALAR")]
-    prim = Primitive(attributes=Attributes(POSITION=0, JOINTS_0=2, WEIGHTS_0=3), indices=1,
-                     targets=[{"POSITION": 7}] if morph else [])
-    g = GLTF2(asset=Asset(version="2.0"), scene=0, scenes=[Scene(nodes=[0, 1, 2])],
-              nodes=[Node(name="j0"), Node(name="j1"), Node(name="tri", mesh=0, skin=0)],
-              meshes=[Mesh(primitives=[prim], weights=[0.0] if morph else None)],
-              skins=[Skin(joints=[0, 1], inverseBindMatrices=4)],
-              accessors=acc, bufferViews=views,
-              buffers=[Buffer(byteLength=len(data),
-                              uri="data:application/octet-stream;base64," + base64.b64encode(data).decode())])
+    acc = [
+        Accessor(bufferView=0, componentType=5126, count=3, type="VEC3", min=[0, 0, 0], max=[1, 1, 0]),
+        Accessor(bufferView=1, componentType=5123, count=3, type="SCALAR"),
+        Accessor(bufferView=2, componentType=5121, count=3, type="VEC4"),
+        Accessor(bufferView=3, componentType=5126, count=3, type="VEC4"),
+        Accessor(bufferView=4, componentType=5126, count=2, type="MAT4"),
+        Accessor(bufferView=5, componentType=5126, count=3, type="SCALAR", min=[0], max=[2]),
+        Accessor(bufferView=6, componentType=5126, count=len(trans), type="VEC3"),
+        Accessor(bufferView=7, componentType=5126, count=3, type="VEC3"),
+        Accessor(bufferView=8, componentType=5126, count=len(mw), type="SCALAR"),
+    ]
+    prim = Primitive(
+        attributes=Attributes(POSITION=0, JOINTS_0=2, WEIGHTS_0=3),
+        indices=1,
+        targets=[{"POSITION": 7}] if morph else [],
+    )
+    g = GLTF2(
+        asset=Asset(version="2.0"),
+        scene=0,
+        scenes=[Scene(nodes=[0, 1, 2])],
+        nodes=[Node(name="j0"), Node(name="j1"), Node(name="tri", mesh=0, skin=0)],
+        meshes=[Mesh(primitives=[prim], weights=[0.0] if morph else None)],
+        skins=[Skin(joints=[0, 1], inverseBindMatrices=4)],
+        accessors=acc,
+        bufferViews=views,
+        buffers=[
+            Buffer(byteLength=len(data), uri="data:application/octet-stream;base64," + base64.b64encode(data).decode())
+        ],
+    )
     samplers = [AnimationSampler(input=5, output=6, interpolation=interpolation)]
     channels = [AnimationChannel(sampler=0, target=AnimationChannelTarget(node=1, path="translation"))]
     if morph:
@@ -166,14 +213,17 @@ def _tiny_gltf(path, *, interpolation="LINEAR", weights=None, morph=True):
     return path
 
 
-@pytest.mark.parametrize("interp, t, dx, mz", [
-    ("LINEAR", 0.25, 0.5, 0.25),   # halfway up the first key interval's lerp: 2 * 0.25
-    ("STEP", 0.75, 0.0, 0.0),      # holds the first key
-    ("STEP", 1.5, 2.0, 1.0),
-    # Hermite on [0, 1]: p0 = 0, m0 = out-tangent 1 (x dt = 1), p1 = 2, m1 = in-tangent 0; at s = 0.5:
-    # h00 0.5, h10 0.125, h01 0.5, h11 -0.125 -> 0.125 * 1 + 0.5 * 2 = 1.125
-    ("CUBICSPLINE", 0.5, 1.125, 0.5),
-])
+@pytest.mark.parametrize(
+    "interp, t, dx, mz",
+    [
+        ("LINEAR", 0.25, 0.5, 0.25),  # halfway up the first key interval's lerp: 2 * 0.25
+        ("STEP", 0.75, 0.0, 0.0),  # holds the first key
+        ("STEP", 1.5, 2.0, 1.0),
+        # Hermite on [0, 1]: p0 = 0, m0 = out-tangent 1 (x dt = 1), p1 = 2, m1 = in-tangent 0; at s = 0.5:
+        # h00 0.5, h10 0.125, h01 0.5, h11 -0.125 -> 0.125 * 1 + 0.5 * 2 = 1.125
+        ("CUBICSPLINE", 0.5, 1.125, 0.5),
+    ],
+)
 def test_interpolations_skinning_and_morph(tmp_path, interp, t, dx, mz):
     s = GltfScene(_tiny_gltf(tmp_path / "t.gltf", interpolation=interp))
     s.use_clip("go")
@@ -192,5 +242,5 @@ def test_tiny_gltf_bad_weights(tmp_path):
         GltfScene(path)
     s = GltfScene(path, repair_weights=True)
     s.use_clip("go")
-    (p,) = s.points_at(1.0)   # vertex 1 takes its nearest neighbour's (vertex 0's, j0) weights; row 2 normalised
+    (p,) = s.points_at(1.0)  # vertex 1 takes its nearest neighbour's (vertex 0's, j0) weights; row 2 normalised
     np.testing.assert_allclose(p, [[0, 0, 1], [1, 0, 1], [2, 1, 1]], atol=1e-6)

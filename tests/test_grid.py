@@ -28,8 +28,19 @@ def test_from_coords_round_trip(rng, comps):
     np.testing.assert_array_equal(g.index_bbox, [ijk.min(0), ijk.max(0)])
 
 
-@pytest.mark.parametrize("dtype,comps", [(np.float32, 3), (np.float64, 3), (np.int32, 3), (np.float32, 1),
-                                         (np.float64, 1), (np.int32, 1), (np.int64, 1), (np.bool_, 1)])
+@pytest.mark.parametrize(
+    "dtype,comps",
+    [
+        (np.float32, 3),
+        (np.float64, 3),
+        (np.int32, 3),
+        (np.float32, 1),
+        (np.float64, 1),
+        (np.int32, 1),
+        (np.int64, 1),
+        (np.bool_, 1),
+    ],
+)
 def test_coords_and_values_in_leaf_order(rng, dtype, comps):
     # the compiled walk gives what numpy's mask gather gives, in the same order, for every type
     ijk = rng.integers(-70, 70, (3000, 3))
@@ -48,15 +59,13 @@ def test_coords_and_values_in_leaf_order(rng, dtype, comps):
 
 
 def test_negative_coordinates_land_in_the_right_leaf():
-    g = SparseGrid.from_coords(np.array([[-1, -8, -9]]), np.array([1.0], np.float32),
-                               transform=Transform.uniform(1.0))
+    g = SparseGrid.from_coords(np.array([[-1, -8, -9]]), np.array([1.0], np.float32), transform=Transform.uniform(1.0))
     np.testing.assert_array_equal(g.leaf_origins, [[-8, -8, -16]])
     np.testing.assert_array_equal(g.coords(), [[-1, -8, -9]])
 
 
 def test_tiles_expand_consistently():
-    g = SparseGrid.from_coords(np.array([[0, 0, 0]]), np.array([2.0], np.float32),
-                               transform=Transform.uniform(1.0))
+    g = SparseGrid.from_coords(np.array([[0, 0, 0]]), np.array([2.0], np.float32), transform=Transform.uniform(1.0))
     g = g.replace(tile_origins=[[128, 0, 0]], tile_sizes=[8], tile_values=[5.0])
     assert g.active_voxel_count == 1 + 512
     c, v = g.coords(), g.values()
@@ -77,8 +86,9 @@ def test_grids_are_frozen(rng):
 
 
 def test_memory_cap_applies_to_tile_expansion():
-    g = SparseGrid.from_coords(np.zeros((0, 3), np.int32), np.zeros((0, 3), np.float32),
-                               transform=Transform.uniform(1.0))
+    g = SparseGrid.from_coords(
+        np.zeros((0, 3), np.int32), np.zeros((0, 3), np.float32), transform=Transform.uniform(1.0)
+    )
     g = g.replace(tile_origins=[[0, 0, 0]], tile_sizes=[4096], tile_values=[[1, 2, 3]])
     set_memory_cap(1 << 30)
     try:
@@ -88,10 +98,13 @@ def test_memory_cap_applies_to_tile_expansion():
         set_memory_cap(None)
 
 
-@pytest.mark.parametrize("kw, match", [
-    (dict(grid_class="blob"), "grid class"),
-    (dict(vector_type="sideways"), "vector type"),
-])
+@pytest.mark.parametrize(
+    "kw, match",
+    [
+        (dict(grid_class="blob"), "grid class"),
+        (dict(vector_type="sideways"), "vector type"),
+    ],
+)
 def test_bad_fields_rejected(rng, kw, match):
     _, _, g = _random_grid(rng)
     with pytest.raises(VdbflowError, match=match):

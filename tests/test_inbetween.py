@@ -25,7 +25,7 @@ def seq():
 def test_hits_both_keys_exactly_and_follows_the_motion(seq, rng):
     key_a = np.c_[rng.uniform(2, 6, (6, 2)), np.zeros(6)]
     true_b = advect_sequence(seq, key_a, 0.0, 1.0, steps_per_substep=4).final
-    key_b = true_b + rng.normal(scale=0.3, size=true_b.shape) * [1, 1, 0]   # the artist's key departs
+    key_b = true_b + rng.normal(scale=0.3, size=true_b.shape) * [1, 1, 0]  # the artist's key departs
     ib = inbetween(seq, key_a, key_b, t_a=0.0, t_b=1.0, steps_per_substep=4)
     np.testing.assert_array_equal(ib.xyz_ws[0], key_a)
     np.testing.assert_array_equal(ib.xyz_ws[-1], key_b)

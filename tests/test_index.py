@@ -71,14 +71,17 @@ def test_fractional_offsets_are_refused_unless_resample(tmp_path, capsys):
     np.testing.assert_allclose(seq.grid(1).values()[0], V, atol=1e-6)
 
 
-@pytest.mark.parametrize("token, names, substeps, codes", [
-    ("$F4", ["v.-002.vdb", "v.-001.vdb", "v.0000.vdb", "v.0001.vdb", "v.0002.vdb"], 1, [-2, -1, 0, 1, 2]),
-    ("%04d", ["v.0009.vdb", "v.0010.vdb", "v.10000.vdb"], 1, [9, 10, 10000]),
-    ("####", ["v.0001.vdb", "v.0002.vdb"], 1, [1, 2]),
-    ("$F", ["v.-1.vdb", "v.1.vdb", "v.2.vdb", "v.10.vdb"], 1, [-1, 1, 2, 10]),
-    ("$FF", ["v.1.vdb", "v.1.5.vdb", "v.2.vdb", "v.-0.5.vdb"], 2, [-0.5, 1, 1.5, 2]),
-    ("$SF", ["v.1.vdb", "v.2.vdb", "v.3.vdb", "v.4.vdb"], 2, [1, 1.5, 2, 2.5]),
-])
+@pytest.mark.parametrize(
+    "token, names, substeps, codes",
+    [
+        ("$F4", ["v.-002.vdb", "v.-001.vdb", "v.0000.vdb", "v.0001.vdb", "v.0002.vdb"], 1, [-2, -1, 0, 1, 2]),
+        ("%04d", ["v.0009.vdb", "v.0010.vdb", "v.10000.vdb"], 1, [9, 10, 10000]),
+        ("####", ["v.0001.vdb", "v.0002.vdb"], 1, [1, 2]),
+        ("$F", ["v.-1.vdb", "v.1.vdb", "v.2.vdb", "v.10.vdb"], 1, [-1, 1, 2, 10]),
+        ("$FF", ["v.1.vdb", "v.1.5.vdb", "v.2.vdb", "v.-0.5.vdb"], 2, [-0.5, 1, 1.5, 2]),
+        ("$SF", ["v.1.vdb", "v.2.vdb", "v.3.vdb", "v.4.vdb"], 2, [1, 1.5, 2, 2.5]),
+    ],
+)
 def test_frame_tokens_sort_in_time_order(tmp_path, token, names, substeps, codes):
     for n in names + ["v.notaframe.vdb", "w.0001.vdb"]:
         (tmp_path / n).write_bytes(b"")
@@ -132,9 +135,10 @@ def test_split_vector_grids_are_one_velocity(tmp_path):
     assert man.grid == "vel"
     seq = vdbflow.MotionSequence.open(d)
     g = seq.grid(0)
-    assert g.components == 3 and g.active_voxel_count == 17 ** 3
+    assert g.components == 3 and g.active_voxel_count == 17**3
     np.testing.assert_array_equal(np.unique(g.values(), axis=0), V[None])
-    write_grids(d / "f.0003.vdb", [_cube(f"vel.{c}", origin=(0.01 * (c == "y"), 0, 0), value=np.float32(1))
-                                   for c in "xyz"])
+    write_grids(
+        d / "f.0003.vdb", [_cube(f"vel.{c}", origin=(0.01 * (c == "y"), 0, 0), value=np.float32(1)) for c in "xyz"]
+    )
     with pytest.raises(SequenceError, match=r"f.0003.vdb: the grids vel.x/.y/.z do not share one transform"):
         vdbflow.app.index.index_sequence(str(d / "f.%04d.vdb"), fps=24)

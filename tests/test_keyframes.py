@@ -67,8 +67,9 @@ def test_path_segments_convert_exactly(svg_file):
     t = np.linspace(0, 1, 51)[:, None]
     quad = ((1 - t) ** 2 * [10, 10] + 2 * (1 - t) * t * [50, 90] + t**2 * [90, 10]) / 2
     np.testing.assert_allclose(wave.evaluate(t[:, 0]), quad, atol=1e-9)
-    cub = ((1 - t) ** 3 * [90, 10] + 3 * (1 - t) ** 2 * t * [120, -20] + 3 * (1 - t) * t**2 * [150, 40]
-           + t**3 * [180, 10]) / 2
+    cub = (
+        (1 - t) ** 3 * [90, 10] + 3 * (1 - t) ** 2 * t * [120, -20] + 3 * (1 - t) * t**2 * [150, 40] + t**3 * [180, 10]
+    ) / 2
     np.testing.assert_allclose(wave.evaluate(1 + t[:, 0]), cub, atol=1e-9)
     # the arc: ellipse rx 40, ry 20 around (240, 50) in user units
     arc = wave.evaluate(3 + 2 * t[:, 0]) * 2 - [240, 50]
@@ -130,27 +131,48 @@ def test_json_round_trip(svg_file, tmp_path):
 
 def test_json_minimal_stroke(tmp_path):
     p = tmp_path / "k.json"
-    p.write_text(json.dumps({"schema": "vdbflow.strokes", "version": 1, "width": 100, "height": 50,
-                             "strokes": [{"points": [[0, 0], [10, 0], [20, 5], [30, 0]], "depth": 4}]}))
+    p.write_text(
+        json.dumps(
+            {
+                "schema": "vdbflow.strokes",
+                "version": 1,
+                "width": 100,
+                "height": 50,
+                "strokes": [{"points": [[0, 0], [10, 0], [20, 5], [30, 0]], "depth": 4}],
+            }
+        )
+    )
     (s,) = read_strokes_json(p).strokes
     assert s.degree == 3 and s.depth == 4 and s.name == "stroke-0"
     np.testing.assert_array_equal(s.knots, [0, 0, 0, 0, 1, 1, 1, 1])
 
 
-@pytest.mark.parametrize("text, match", [
-    ("<svg", "not a readable SVG"),
-    ("<svg xmlns='http://www.w3.org/2000/svg' width='10' height='10'><g/></svg>", "no strokes"),
-    ("<svg xmlns='http://www.w3.org/2000/svg' width='10' height='10'><path d='Z'/><circle r='0'/></svg>",
-     "no strokes"),
-    ("<svg xmlns='http://www.w3.org/2000/svg' width='10' height='10'><path d='M0 0 L 1 1' opacity='nan'/></svg>",
-     "element <path>: opacity='nan' is not finite"),
-    ("<svg xmlns='http://www.w3.org/2000/svg' width='0' height='10'><path d='M0 0 L 1 1'/></svg>",
-     "width/height"),
-    ("<svg xmlns='http://www.w3.org/2000/svg' width='10' height='10'><path d='M0 0 L 1 1' "
-     "data-depth='far'/></svg>", "data-depth='far' is not a number"),
-    ("<svg xmlns='http://www.w3.org/2000/svg' width='10' height='10'><path d='M0 0 L 1 1' "
-     "data-depth='-2'/></svg>", "must be positive"),
-])
+@pytest.mark.parametrize(
+    "text, match",
+    [
+        ("<svg", "not a readable SVG"),
+        ("<svg xmlns='http://www.w3.org/2000/svg' width='10' height='10'><g/></svg>", "no strokes"),
+        (
+            "<svg xmlns='http://www.w3.org/2000/svg' width='10' height='10'><path d='Z'/><circle r='0'/></svg>",
+            "no strokes",
+        ),
+        (
+            "<svg xmlns='http://www.w3.org/2000/svg' width='10' height='10'><path d='M0 0 L 1 1' opacity='nan'/></svg>",
+            "element <path>: opacity='nan' is not finite",
+        ),
+        ("<svg xmlns='http://www.w3.org/2000/svg' width='0' height='10'><path d='M0 0 L 1 1'/></svg>", "width/height"),
+        (
+            "<svg xmlns='http://www.w3.org/2000/svg' width='10' height='10'><path d='M0 0 L 1 1' "
+            "data-depth='far'/></svg>",
+            "data-depth='far' is not a number",
+        ),
+        (
+            "<svg xmlns='http://www.w3.org/2000/svg' width='10' height='10'><path d='M0 0 L 1 1' "
+            "data-depth='-2'/></svg>",
+            "must be positive",
+        ),
+    ],
+)
 @pytest.mark.filterwarnings("ignore::vdbflow.io.keyframes.DroppedElementWarning")  # the elements left out
 def test_malformed_svg(tmp_path, text, match):
     p = tmp_path / "bad.svg"
@@ -160,20 +182,32 @@ def test_malformed_svg(tmp_path, text, match):
     assert "bad.svg" in str(info.value)
 
 
-@pytest.mark.parametrize("doc, match", [
-    ("{", "not valid JSON"),
-    ('{"schema": "other", "version": 1}', "not a 'vdbflow.strokes' file"),
-    ('{"schema": "vdbflow.strokes", "version": 9, "width": 1, "height": 1, "strokes": []}', "newer"),
-    ('{"schema": "vdbflow.strokes", "version": 1, "width": 1, "height": 1, "strokes": []}', "non-empty"),
-    ('{"schema": "vdbflow.strokes", "version": 1, "width": 1, "height": 1, "strokes": [{"points": [[0,0]]}]}',
-     "at least 4 control points"),
-    ('{"schema": "vdbflow.strokes", "version": 1, "width": 1, "height": 1, "strokes": [{"points": "ab"}]}',
-     "must be numbers|shape"),
-    ('{"schema": "vdbflow.strokes", "version": 1, "width": 1, "height": 1, "strokes": [{"pts": []}]}',
-     "unknown keys"),
-    ('{"schema": "vdbflow.strokes", "version": 1, "width": 1, "height": 1, '
-     '"strokes": [{"points": [[0,0],[1,1],[2,2],[3,3]], "style": {"color": [5,0,0]}}]}', "0..1"),
-])
+@pytest.mark.parametrize(
+    "doc, match",
+    [
+        ("{", "not valid JSON"),
+        ('{"schema": "other", "version": 1}', "not a 'vdbflow.strokes' file"),
+        ('{"schema": "vdbflow.strokes", "version": 9, "width": 1, "height": 1, "strokes": []}', "newer"),
+        ('{"schema": "vdbflow.strokes", "version": 1, "width": 1, "height": 1, "strokes": []}', "non-empty"),
+        (
+            '{"schema": "vdbflow.strokes", "version": 1, "width": 1, "height": 1, "strokes": [{"points": [[0,0]]}]}',
+            "at least 4 control points",
+        ),
+        (
+            '{"schema": "vdbflow.strokes", "version": 1, "width": 1, "height": 1, "strokes": [{"points": "ab"}]}',
+            "must be numbers|shape",
+        ),
+        (
+            '{"schema": "vdbflow.strokes", "version": 1, "width": 1, "height": 1, "strokes": [{"pts": []}]}',
+            "unknown keys",
+        ),
+        (
+            '{"schema": "vdbflow.strokes", "version": 1, "width": 1, "height": 1, '
+            '"strokes": [{"points": [[0,0],[1,1],[2,2],[3,3]], "style": {"color": [5,0,0]}}]}',
+            "0..1",
+        ),
+    ],
+)
 def test_malformed_json(tmp_path, doc, match):
     p = tmp_path / "bad.json"
     p.write_text(doc)
@@ -192,8 +226,10 @@ def test_missing_and_unknown_files(tmp_path):
 
 def test_depth_hint_attribute(tmp_path):
     p = tmp_path / "h.svg"
-    p.write_text("<svg xmlns='http://www.w3.org/2000/svg' width='10' height='10'>"
-                 "<path id='far' d='M0 0 L 5 5' stroke='red' data-depth-hint='70'/></svg>")
+    p.write_text(
+        "<svg xmlns='http://www.w3.org/2000/svg' width='10' height='10'>"
+        "<path id='far' d='M0 0 L 5 5' stroke='red' data-depth-hint='70'/></svg>"
+    )
     (s,) = load_keyframe(p)
     assert s.depth_hint == 70 and s.depth is None
     out = tmp_path / "h.json"

@@ -10,17 +10,38 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 LINT_IMPORTS = Path(sys.executable).parent / "lint-imports"
 
-CORE = ["vdbflow", "vdbflow.core.grid", "vdbflow.core.transform", "vdbflow.io.vdb", "vdbflow.io.manifest",
-        "vdbflow.field.sampling", "vdbflow.field.integrate", "vdbflow.field.window", "vdbflow.field.sequence",
-        "vdbflow.field.inbetweening", "vdbflow.export", "vdbflow.export.writer", "vdbflow.app.scenes",
-        "vdbflow.core.camera", "vdbflow.core.strokes", "vdbflow.io.keyframes", "vdbflow.draw.lift",
-        "vdbflow.draw.render", "vdbflow.app.result", "vdbflow.cli"]
+CORE = [
+    "vdbflow",
+    "vdbflow.core.grid",
+    "vdbflow.core.transform",
+    "vdbflow.io.vdb",
+    "vdbflow.io.manifest",
+    "vdbflow.field.sampling",
+    "vdbflow.field.integrate",
+    "vdbflow.field.window",
+    "vdbflow.field.sequence",
+    "vdbflow.field.inbetweening",
+    "vdbflow.export",
+    "vdbflow.export.writer",
+    "vdbflow.app.scenes",
+    "vdbflow.core.camera",
+    "vdbflow.core.strokes",
+    "vdbflow.io.keyframes",
+    "vdbflow.draw.lift",
+    "vdbflow.draw.render",
+    "vdbflow.app.result",
+    "vdbflow.cli",
+]
 
 
 def _lint(root: Path) -> subprocess.CompletedProcess:
-    return subprocess.run([str(LINT_IMPORTS), "--config", str(root / ".importlinter"), "--no-cache"],
-                          capture_output=True, text=True, cwd=root,
-                          env={"PYTHONPATH": str(root), "PATH": "/usr/bin:/bin"})
+    return subprocess.run(
+        [str(LINT_IMPORTS), "--config", str(root / ".importlinter"), "--no-cache"],
+        capture_output=True,
+        text=True,
+        cwd=root,
+        env={"PYTHONPATH": str(root), "PATH": "/usr/bin:/bin"},
+    )
 
 
 def test_the_layer_contract_is_kept():

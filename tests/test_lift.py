@@ -52,10 +52,17 @@ def test_dda_agrees_with_dense_marching(rng):
 
 
 def test_active_tiles_are_hit():
-    g = SparseGrid(name="t", transform=Transform.uniform(1.0), value_type="float",
-                   leaf_origins=np.zeros((0, 3)), leaf_values=np.zeros((0, 8, 8, 8)),
-                   leaf_masks=np.zeros((0, 8, 8, 8), bool), tile_origins=[[8, 8, 8]], tile_sizes=[8],
-                   tile_values=[1.0])
+    g = SparseGrid(
+        name="t",
+        transform=Transform.uniform(1.0),
+        value_type="float",
+        leaf_origins=np.zeros((0, 3)),
+        leaf_values=np.zeros((0, 8, 8, 8)),
+        leaf_masks=np.zeros((0, 8, 8, 8), bool),
+        tile_origins=[[8, 8, 8]],
+        tile_sizes=[8],
+        tile_values=[1.0],
+    )
     t, hit = first_active_hit(g, [[10.0, 10.0, -5.0]], [[0.0, 0.0, 1.0]])
     assert hit[0] and t[0] == pytest.approx(12.5)
 
@@ -130,8 +137,13 @@ def test_lines_drawn_on_the_bird_lie_on_it():
     off = np.array([[i, j, k] for i in (-1, 0, 1) for j in (-1, 0, 1) for k in (-1, 0, 1)])
     ijk = np.unique((ijk[:, None, :] + off[None]).reshape(-1, 3), axis=0)
     g = SparseGrid.from_coords(ijk, np.zeros((len(ijk), 3), np.float32), transform=xf, name="vel")
-    cam = Camera(scenes.camera_matrix(1), focal_length=35, horizontal_aperture=36, vertical_aperture=20.25,
-                 clipping_range=(1, 2000))
+    cam = Camera(
+        scenes.camera_matrix(1),
+        focal_length=35,
+        horizontal_aperture=36,
+        vertical_aperture=20.25,
+        clipping_range=(1, 2000),
+    )
     px, _ = cam.world_to_pixel(pts, 960, 540)
     centre = px.mean(axis=0)
     s = Stroke2D(centre + np.array([[-20, 0], [-10, 2], [0, 0], [10, -2.0]]), canvas=(960, 540), name="on-body")

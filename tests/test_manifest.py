@@ -19,9 +19,16 @@ from vdbflow.manifest import (
 
 
 def _cache(tmp_path, *, touch=True, frames=(1, 3), substeps=4):
-    m = make_manifest(tmp_path, fps=24.0, substeps=substeps, voxel_size=0.5,
-                      transform=Transform.uniform(0.5, (1.0, -2.0, 0.25)), frames=frames,
-                      prims=("/bird/body", "/bird/wing_l"), dilation=3)
+    m = make_manifest(
+        tmp_path,
+        fps=24.0,
+        substeps=substeps,
+        voxel_size=0.5,
+        transform=Transform.uniform(0.5, (1.0, -2.0, 0.25)),
+        frames=frames,
+        prims=("/bird/body", "/bird/wing_l"),
+        dilation=3,
+    )
     if touch:
         for s in m.samples:
             s.path.parent.mkdir(parents=True, exist_ok=True)
@@ -34,8 +41,8 @@ def test_sample_file_names_are_time_codes():
     assert sample_file(1, 0) == "vel/vel.0001.00.vdb"
     assert sample_file(144, 9, substeps=10) == "vel/vel.0144.90.vdb"
     assert sample_file(7, 5, substeps=250) == "vel/vel.0007.020.vdb"
-    assert sample_file(-1, 0, substeps=4) == "vel/vel.-001.00.vdb"   # Houdini's $F4 padding of -1
-    assert sample_file(-1, 1, substeps=4) == "vel/vel.-000.75.vdb"   # time code -0.75
+    assert sample_file(-1, 0, substeps=4) == "vel/vel.-001.00.vdb"  # Houdini's $F4 padding of -1
+    assert sample_file(-1, 1, substeps=4) == "vel/vel.-000.75.vdb"  # time code -0.75
     names = [sample_file(f, s, substeps=12) for f in (9, 10) for s in range(12)]
     assert names == sorted(names) and len(set(names)) == 24
 
@@ -51,14 +58,13 @@ def test_sample_files_are_one_time_ordered_sequence_for_fileseq_and_index(tmp_pa
     from vdbflow.io.patterns import find_sequence
 
     codes = [f + s / substeps for f in range(-2, 4) for s in range(substeps)]
-    names = [sample_file(math.floor(tc), round((tc - math.floor(tc)) * substeps), substeps=substeps)
-             for tc in codes]
+    names = [sample_file(math.floor(tc), round((tc - math.floor(tc)) * substeps), substeps=substeps) for tc in codes]
     shuffled = names[:]
     random.Random(3).shuffle(shuffled)
     seqs = fileseq.findSequencesInList([n.split("/")[1] for n in shuffled], allow_subframes=True)
     assert len(seqs) == 1, seqs
     got = [float(x) for x in seqs[0].frameSet()]
-    np.testing.assert_allclose(got, codes, atol=0.006)       # the names' decimals, in time order
+    np.testing.assert_allclose(got, codes, atol=0.006)  # the names' decimals, in time order
     assert [Decimal(str(x)) for x in got] == sorted(Decimal(str(x)) for x in got)
     (tmp_path / "vel").mkdir()
     for n in names:
@@ -136,14 +142,17 @@ def test_missing_sample_files_are_named(tmp_path):
     assert len(read_manifest(tmp_path, check_files=False).samples) == 12
 
 
-@pytest.mark.parametrize("key, value, message", [
-    ("fps", "24", "'fps' has the wrong type"),
-    ("substeps", 0, "must be positive"),
-    ("dt", 0.5, "does not equal"),
-    ("transform", [[1, 0], [0, 1]], "transform"),
-    ("frames", [1], "frames"),
-    ("samples", [], "no samples"),
-])
+@pytest.mark.parametrize(
+    "key, value, message",
+    [
+        ("fps", "24", "'fps' has the wrong type"),
+        ("substeps", 0, "must be positive"),
+        ("dt", 0.5, "does not equal"),
+        ("transform", [[1, 0], [0, 1]], "transform"),
+        ("frames", [1], "frames"),
+        ("samples", [], "no samples"),
+    ],
+)
 def test_bad_fields(tmp_path, key, value, message):
     _cache(tmp_path)
     doc = json.loads((tmp_path / MANIFEST_JSON).read_text())

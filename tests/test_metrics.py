@@ -57,8 +57,7 @@ def test_turns_below_the_angle_are_not_cusps_and_hairpins_are_one():
     # a tight loop (radius 2 px: 120 degrees over ~4 px) is a cusp; a wide one (radius 50 px) is not
     a = np.linspace(0, 2 * math.pi, 400)
     for r, want in ((2.0, 1), (50.0, 0)):
-        loop = np.concatenate([[[-100.0, 0.0]], np.stack([r * np.sin(a), r * (1 - np.cos(a))], axis=1),
-                               [[100.0, 0.0]]])
+        loop = np.concatenate([[[-100.0, 0.0]], np.stack([r * np.sin(a), r * (1 - np.cos(a))], axis=1), [[100.0, 0.0]]])
         assert metrics.count_cusps(loop, W) == want, r
 
 
@@ -66,13 +65,13 @@ def test_the_window_decides_what_within_means():
     # two 90-degree corners 30 px apart make a 180-degree turn over 30 px: one cusp only if the
     # window (as a fraction of the width) spans them
     u = np.array([[0.0, 0.0], [100.0, 0.0], [100.0, 30.0], [0.0, 30.0]])
-    assert metrics.count_cusps(u, W) == 0                         # 1 % of 1000 px = 10 px < 30 px
-    assert metrics.count_cusps(u, W, window=0.04) == 1            # 40 px
+    assert metrics.count_cusps(u, W) == 0  # 1 % of 1000 px = 10 px < 30 px
+    assert metrics.count_cusps(u, W, window=0.04) == 1  # 40 px
 
 
 def test_recent_path_is_cut_to_length_from_now_backwards():
     t = np.arange(11.0)
-    x = np.stack([t * 2.0, np.zeros(11), np.zeros(11)], axis=1)   # 2 units per second along x
+    x = np.stack([t * 2.0, np.zeros(11), np.zeros(11)], axis=1)  # 2 units per second along x
     p = metrics.recent_path(t, x, 7.5, 5.0)
     np.testing.assert_allclose(p[0], [15.0, 0, 0])
     np.testing.assert_allclose(p[-1], [10.0, 0, 0])
@@ -94,6 +93,7 @@ def test_trail_distance_of_an_offset_curve_is_the_offset():
 
 # -- on strokes and a camera -------------------------------------------------------------------
 
+
 def _ortho_camera(x_offset: float = 0.0) -> Camera:
     """An orthographic camera looking down -Z whose film maps world x, y in [0, 1000] x [0, 500]
     to pixels one to one (y flipped), shifted by ``x_offset`` world units."""
@@ -110,8 +110,9 @@ def _arc(scale: float, centre=(500.0, 250.0)) -> Stroke:
 
 
 def test_the_camera_helper_maps_world_to_pixels_one_to_one():
-    px = metrics.stroke_polyline(Stroke(np.array([[0.0, 0.0, 0.0], [1000.0, 500.0, 0.0]]), degree=1),
-                                 _ortho_camera(), W, H, per_span=1)
+    px = metrics.stroke_polyline(
+        Stroke(np.array([[0.0, 0.0, 0.0], [1000.0, 500.0, 0.0]]), degree=1), _ortho_camera(), W, H, per_span=1
+    )
     np.testing.assert_allclose(px, [[0.0, 500.0], [1000.0, 0.0]], atol=1e-6)
 
 
@@ -141,8 +142,9 @@ def test_a_camera_that_moves_with_a_stroke_keeps_its_ratio_and_distance():
     cam = CameraTrack([0.0, 1.0], (_ortho_camera(), _ortho_camera(250.0)))
     path_t = np.array([-1.0, 0.0, 1.0])
     path_x = np.array([[-100.0, 250.0, 0.0], [600.0, 250.0, 0.0], [850.0, 250.0, 0.0]])
-    m = metrics.coherence_metrics([(1.0, 0.0, [key]), (2.0, 1.0, [moved])], cam, (W, H), key_time=0.0, fps=1.0,
-                                  emitters={"arc": (path_t, path_x)})
+    m = metrics.coherence_metrics(
+        [(1.0, 0.0, [key]), (2.0, 1.0, [moved])], cam, (W, H), key_time=0.0, fps=1.0, emitters={"arc": (path_t, path_x)}
+    )
     np.testing.assert_allclose(m.arc_ratio[:, 0], 1.0, rtol=1e-9)
     np.testing.assert_allclose(m.trail_distance[1], m.trail_distance[0], rtol=1e-9)
 
@@ -152,8 +154,9 @@ def test_a_zigzag_stroke_counts_its_cusps_per_frame():
     zz = np.concatenate([z + [200.0, 200.0], np.zeros((len(z), 1))], axis=1)
     zig = Stroke(zz, degree=1, name="zig")
     line = Stroke(np.array([[100.0, 100.0, 0.0], [300.0, 120.0, 0.0]]), degree=1, name="zig")
-    m = metrics.coherence_metrics([(1.0, 0.0, [line]), (2.0, 1.0, [zig])], _ortho_camera(), (W, H),
-                                  key_time=0.0, fps=1.0)
+    m = metrics.coherence_metrics(
+        [(1.0, 0.0, [line]), (2.0, 1.0, [zig])], _ortho_camera(), (W, H), key_time=0.0, fps=1.0
+    )
     assert m.cusps[:, 0].tolist() == [0, 4]
     assert np.isnan(m.trail_distance).all()
     s = m.summary()
@@ -165,12 +168,19 @@ def test_bad_input_is_a_metrics_error():
     with pytest.raises(MetricsError, match="no frames"):
         metrics.coherence_metrics([], _ortho_camera(), (W, H), key_time=0.0, fps=1.0)
     with pytest.raises(MetricsError, match="not in the result"):
-        metrics.coherence_metrics([(1.0, 0.0, [key])], _ortho_camera(), (W, H), key_time=0.0, fps=1.0,
-                                  emitters={"nope": (np.zeros(1), np.zeros((1, 3)))})
+        metrics.coherence_metrics(
+            [(1.0, 0.0, [key])],
+            _ortho_camera(),
+            (W, H),
+            key_time=0.0,
+            fps=1.0,
+            emitters={"nope": (np.zeros(1), np.zeros((1, 3)))},
+        )
     other = key.replace(name="other")
     with pytest.raises(MetricsError, match="expected"):
-        metrics.coherence_metrics([(1.0, 0.0, [key]), (2.0, 1.0, [other])], _ortho_camera(), (W, H),
-                                  key_time=0.0, fps=1.0)
+        metrics.coherence_metrics(
+            [(1.0, 0.0, [key]), (2.0, 1.0, [other])], _ortho_camera(), (W, H), key_time=0.0, fps=1.0
+        )
     with pytest.raises(MetricsError, match="width must be positive"):
         metrics.count_cusps(np.zeros((3, 2)), 0.0)
     with pytest.raises(MetricsError, match=r"shape \(M, 2\)"):

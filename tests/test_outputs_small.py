@@ -18,7 +18,7 @@ from vdbflow.result import save_result
 @pytest.mark.parametrize("fps", [24.0, 25.0, 30.0, 23.976, 12.0])
 def test_gif_durations_keep_the_clip_rate(fps):
     d = gif_durations(96, fps)
-    assert all(x % 10 == 0 and x > 0 for x in d)          # whole centiseconds, as GIF stores them
+    assert all(x % 10 == 0 and x > 0 for x in d)  # whole centiseconds, as GIF stores them
     ends = np.cumsum(d)
     np.testing.assert_allclose(ends, 1000 * np.arange(1, 97) / fps, atol=5.0)
 
@@ -28,8 +28,12 @@ def rendered(tmp_path_factory):
     d = tmp_path_factory.mktemp("out")
     save_result(d / "r.npz", synthetic_result())
     assert main(["render", str(d / "r.npz"), "--out", str(d / "gif"), "--formats", "exr,preview", "--quiet"]) == 0
-    assert main(["render", str(d / "r.npz"), "--out", str(d / "mp4"), "--formats", "preview", "--preview", "mp4",
-                 "--quiet"]) == 0
+    assert (
+        main(
+            ["render", str(d / "r.npz"), "--out", str(d / "mp4"), "--formats", "preview", "--preview", "mp4", "--quiet"]
+        )
+        == 0
+    )
     return d
 
 
@@ -48,8 +52,11 @@ def test_gif_plays_at_the_clip_rate(rendered):
 def test_mp4_is_960_wide_and_tagged_bt709(rendered):
     import imageio_ffmpeg
 
-    r = subprocess.run([imageio_ffmpeg.get_ffmpeg_exe(), "-hide_banner", "-i",
-                        str(rendered / "mp4" / "strokes_preview.mp4")], capture_output=True, text=True)
+    r = subprocess.run(
+        [imageio_ffmpeg.get_ffmpeg_exe(), "-hide_banner", "-i", str(rendered / "mp4" / "strokes_preview.mp4")],
+        capture_output=True,
+        text=True,
+    )
     stream = next(line for line in r.stderr.splitlines() if "Video:" in line)
     assert "yuv420p(tv, bt709" in stream, stream
     w, h = (int(x) for x in re.search(r", (\d+)x(\d+)", stream).groups())
@@ -64,7 +71,7 @@ def test_exr_carries_colour_space_and_time_code(rendered):
         assert spec.getattribute("oiio:ColorSpace") == "lin_rec709"
         tc = spec.getattribute("smpte:TimeCode")
         word = tc[0] if isinstance(tc, (tuple, list)) else tc
-        assert word & 0xFF == frame                     # BCD frames field: 00:00:00:0f
+        assert word & 0xFF == frame  # BCD frames field: 00:00:00:0f
         assert spec.getattribute("FramesPerSecond") in ((24, 1), 24.0, "24/1")
 
 

@@ -73,21 +73,38 @@ def test_every_output_is_readable_by_another_user(shared_dir, capsys):
     from vdbflow.scenes import write_bird_scene
 
     scene = write_bird_scene(shared_dir / "bird.usda", frames=3)
-    rc = main(["export", str(scene), "--out", str(shared_dir / "cache"), "--voxel-size", "0.5",
-               "--substeps", "2", "--frames", "1:2", "--quiet"])
+    rc = main(
+        [
+            "export",
+            str(scene),
+            "--out",
+            str(shared_dir / "cache"),
+            "--voxel-size",
+            "0.5",
+            "--substeps",
+            "2",
+            "--frames",
+            "1:2",
+            "--quiet",
+        ]
+    )
     assert rc == 0, capsys.readouterr().err
     res = shared_dir / "r.npz"
     save_result(res, synthetic_result())
-    rc = main(["render", str(res), "--out", str(shared_dir / "frames"), "--quiet",
-               "--formats", "png,exr,svg,usd,preview"])
+    rc = main(
+        ["render", str(res), "--out", str(shared_dir / "frames"), "--quiet", "--formats", "png,exr,svg,usd,preview"]
+    )
     assert rc == 0, capsys.readouterr().err
 
     files = sorted(p for p in shared_dir.rglob("*") if p.is_file())
     names = {p.name for p in files}
     assert {"bird.usda", "motion.json", "motion.usda", "strokes.usda", "strokes.0001.exr"} <= names
     assert any(n.endswith(".vdb") for n in names)
-    wrong = {str(p.relative_to(shared_dir)): oct(stat.S_IMODE(p.stat().st_mode))
-             for p in files if stat.S_IMODE(p.stat().st_mode) != 0o644}
+    wrong = {
+        str(p.relative_to(shared_dir)): oct(stat.S_IMODE(p.stat().st_mode))
+        for p in files
+        if stat.S_IMODE(p.stat().st_mode) != 0o644
+    }
     assert not wrong, f"not created with umask 022 (expected 0o644): {wrong}"
 
     if os.geteuid() != 0:

@@ -17,8 +17,9 @@ def wave_stroke(k=10, length=100.0, amp=5.0):
 
 
 def bezier_stroke():
-    pts, w, kn = bezier_nurbs([cubic_piece((0, 0, 0), (10, 10, 0), (20, -10, 0), (30, 0, 0)),
-                               line_piece((30, 0, 0), (60, 5, 0))])
+    pts, w, kn = bezier_nurbs(
+        [cubic_piece((0, 0, 0), (10, 10, 0), (20, -10, 0), (30, 0, 0)), line_piece((30, 0, 0), (60, 5, 0))]
+    )
     return Stroke(pts, weights=w, knots=kn, degree=3, name="bez")
 
 
@@ -45,8 +46,7 @@ def test_sample_params_spacing_and_minimum():
     assert gaps.max() <= 2.0 + 1e-6 and np.all(gaps > 0)
     short = Stroke2D(np.array([[0, 0], [1, 0], [2, 0], [3, 0.0]]), degree=3)
     assert len(sample_params(short, 2.0)) >= 16  # at least 4 per control point
-    capped = sample_params(Stroke2D(np.array([[0, 0], [1e6, 0], [2e6, 0], [3e6, 0.0]]), degree=3), 2.0,
-                           max_samples=500)
+    capped = sample_params(Stroke2D(np.array([[0, 0], [1e6, 0], [2e6, 0], [3e6, 0.0]]), degree=3), 2.0, max_samples=500)
     assert 500 <= len(capped) <= 510
     with pytest.raises(StrokeError, match="spacing"):
         sample_params(s2, 0.0)
@@ -80,8 +80,9 @@ def test_rigid_rotation_keeps_the_shape():
 
     u, xyz, curves = run(key, rot, s_count=5, smoothing=1.0, coherence=0.0)
     for j, c in enumerate(curves):
-        np.testing.assert_allclose(curve_points(c), curve_points((rot(key.points, j), key.weights, key.knots)),
-                                   atol=1e-6)
+        np.testing.assert_allclose(
+            curve_points(c), curve_points((rot(key.points, j), key.weights, key.knots)), atol=1e-6
+        )
 
 
 def zigzag_motion(x, j):
@@ -110,9 +111,11 @@ def test_smoothing_removes_a_synthetic_zigzag():
     assert roughness(smooth) < 0.5 * roughness(plain)
     assert roughness(smooth) < 0.2 * rough_cp
     # the motion as a whole (2 units per sample along x) is kept
-    np.testing.assert_allclose(curve_points(smooth)[:, 0].mean(), curve_points((key.points, key.weights,
-                                                                                key.knots))[:, 0].mean() + 8,
-                               atol=0.05)
+    np.testing.assert_allclose(
+        curve_points(smooth)[:, 0].mean(),
+        curve_points((key.points, key.weights, key.knots))[:, 0].mean() + 8,
+        atol=0.05,
+    )
 
 
 def test_dynamic_points_are_added_where_the_stroke_stretched():
@@ -136,9 +139,11 @@ def test_dynamic_points_are_added_where_the_stroke_stretched():
     assert new and min(new) > u_mid - 0.1  # only the stretched half gains knots
     fixed = refit_stroke(key, u, xyz, 0, smoothing=0.0, coherence=0.0, dynamic_points=False)
     assert all(len(c[0]) == key.count for c in fixed)
+
     def err(cs):
-        return np.abs(np.concatenate([(Stroke(p, weights=w, knots=k, degree=3).evaluate(u) - x)
-                                      for (p, w, k), x in zip(cs, xyz)])).max()
+        return np.abs(
+            np.concatenate([(Stroke(p, weights=w, knots=k, degree=3).evaluate(u) - x) for (p, w, k), x in zip(cs, xyz)])
+        ).max()
 
     assert err(curves) < 0.7 * err(fixed)
 

@@ -40,6 +40,7 @@ def _with_digest(man, digest):
 
 # -- 1. files that do not belong to the cache ------------------------------------------------------
 
+
 def test_a_file_of_another_time_is_refused_naming_it(tmp_path, capsys):
     man = uniform_cache(tmp_path / "c")
     a, b = man.samples[3].path, man.samples[4].path
@@ -68,6 +69,7 @@ def test_a_file_of_another_export_is_refused_naming_both_digests(tmp_path, capsy
 
 
 # -- 3. NaN / Inf velocities -------------------------------------------------------------------------
+
 
 @pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
 def test_non_finite_velocity_is_refused_with_file_and_voxel(tmp_path, capsys, bad):
@@ -102,6 +104,7 @@ def test_inspect_json_is_valid_json_with_null_for_nan(tmp_path, capsys):
 
 # -- 4. read_grids frees each file's bytes without the garbage collector -----------------------------
 
+
 def test_reading_a_file_many_times_without_gc_does_not_grow_memory():
     path = SAMPLES / "mjurczyk-openvdb__sphere.vdb"
     size = path.stat().st_size
@@ -125,6 +128,7 @@ def test_reading_a_file_many_times_without_gc_does_not_grow_memory():
 
 
 # -- 2. one export at a time in a cache folder -------------------------------------------------------
+
 
 def _motion(frames=(1, 6), v=(24.0, 6.0, 0.0)):
     from test_export_writer import _motion as m
@@ -163,6 +167,7 @@ def _moving_stage(path):
 
 # -- 5. OSError / MemoryError at a command's edge: one line, exit 1 ------------------------------------
 
+
 def _one_line_error(capsys, argv):
     rc = main(argv)
     err = capsys.readouterr().err
@@ -192,8 +197,9 @@ def test_export_onto_a_read_only_or_impossible_folder(tmp_path, capsys, monkeypa
     scene = _moving_stage(tmp_path / "s.usda")
     taken = tmp_path / "taken"
     taken.write_text("x")
-    err = _one_line_error(capsys, ["export", str(scene), "--out", str(taken / "c"), "--voxel-size", "0.5",
-                                   "--quiet", "--no-usd"])
+    err = _one_line_error(
+        capsys, ["export", str(scene), "--out", str(taken / "c"), "--voxel-size", "0.5", "--quiet", "--no-usd"]
+    )
     assert str(taken / "c") in err
     real_mkdir = pathlib.Path.mkdir
 
@@ -203,8 +209,9 @@ def test_export_onto_a_read_only_or_impossible_folder(tmp_path, capsys, monkeypa
         return real_mkdir(self, *a, **k)
 
     monkeypatch.setattr(pathlib.Path, "mkdir", read_only)
-    err = _one_line_error(capsys, ["export", str(scene), "--out", str(tmp_path / "ro"), "--voxel-size", "0.5",
-                                   "--quiet", "--no-usd"])
+    err = _one_line_error(
+        capsys, ["export", str(scene), "--out", str(tmp_path / "ro"), "--voxel-size", "0.5", "--quiet", "--no-usd"]
+    )
     assert err == f"error: {tmp_path / 'ro'}: Read-only file system\n"
 
 
@@ -221,6 +228,7 @@ def test_memory_error_at_the_edge_is_one_line(tmp_path, capsys, monkeypatch):
 
 # -- 6. bounds on the work asked for -----------------------------------------------------------------
 
+
 def test_export_plans_over_the_limits_are_refused_before_writing(tmp_path):
     from vdbflow import ExportError
     from vdbflow.export import export_motion
@@ -234,8 +242,7 @@ def test_export_plans_over_the_limits_are_refused_before_writing(tmp_path):
     s = export_motion(_motion(frames=(1, 2)), out, voxel_size=0.5, substeps=3, progress=False, max_files=6)
     assert s.written == 6
     with pytest.raises(ExportError, match="would write 9 files, over the limit of 6"):
-        export_motion(_motion(frames=(1, 3)), tmp_path / "d", voxel_size=0.5, substeps=3, progress=False,
-                      max_files=6)
+        export_motion(_motion(frames=(1, 3)), tmp_path / "d", voxel_size=0.5, substeps=3, progress=False, max_files=6)
 
 
 def test_export_command_refuses_two_million_substeps_at_once(tmp_path):
@@ -244,14 +251,31 @@ def test_export_command_refuses_two_million_substeps_at_once(tmp_path):
 
     scene = _moving_stage(tmp_path / "s.usda")
     # the timeout only guards against the old behaviour (writing for minutes); it is not a speed claim
-    r = subprocess.run([sys.executable, "-m", "vdbflow.cli", "export", str(scene), "--out", str(tmp_path / "c"),
-                        "--voxel-size", "0.5", "--substeps", "2000000", "--quiet"],
-                       capture_output=True, text=True, timeout=120)
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "vdbflow.cli",
+            "export",
+            str(scene),
+            "--out",
+            str(tmp_path / "c"),
+            "--voxel-size",
+            "0.5",
+            "--substeps",
+            "2000000",
+            "--quiet",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert r.returncode == 1 and r.stderr.startswith("error: ") and r.stderr.count("\n") == 1, r.stderr
     assert "--max-files" in r.stderr and not (tmp_path / "c").exists()
 
 
 # -- 8. reproducibility and durability ---------------------------------------------------------------
+
 
 def _bytes_of(folder):
     return {p.relative_to(folder): p.read_bytes() for p in sorted((folder / "vel").glob("*.vdb"))}
@@ -354,13 +378,24 @@ def test_svg_with_too_many_points_is_refused_before_parsing_naming_the_file(tmp_
 
     p = tmp_path / "huge.svg"
     pts = " ".join(f"{i % 90},{i % 60}" for i in range(MAX_POINTS + 1))
-    p.write_text(f'<svg xmlns="http://www.w3.org/2000/svg" width="96" height="64">'
-                 f'<polyline points="{pts}" stroke="black" fill="none"/></svg>')
+    p.write_text(
+        f'<svg xmlns="http://www.w3.org/2000/svg" width="96" height="64">'
+        f'<polyline points="{pts}" stroke="black" fill="none"/></svg>'
+    )
     with pytest.raises(StrokeError, match=rf"{p}: the drawing holds about {MAX_POINTS + 1:,} points"):
         read_keyframe(p)
     j = tmp_path / "huge.json"
-    j.write_text(json.dumps({"schema": "vdbflow.strokes", "version": 1, "width": 96, "height": 64,
-                             "strokes": [{"points": [[1, 2]] * (MAX_POINTS + 1)}]}))
+    j.write_text(
+        json.dumps(
+            {
+                "schema": "vdbflow.strokes",
+                "version": 1,
+                "width": 96,
+                "height": 64,
+                "strokes": [{"points": [[1, 2]] * (MAX_POINTS + 1)}],
+            }
+        )
+    )
     with pytest.raises(StrokeError, match=rf"{j}: the strokes hold"):
         read_keyframe(j)
 
@@ -387,8 +422,12 @@ def test_a_sample_that_is_not_a_file_is_named_for_what_it_is(tmp_path, kind):
         os.symlink(p.name, str(p) + ".b")
     else:
         os.symlink(tmp_path / "nowhere.vdb", p)
-    want = {"folder": "are folders", "fifo": "are FIFOs", "loop": "are symlink loops",
-            "dangling": "are links to nothing"}[kind]
+    want = {
+        "folder": "are folders",
+        "fifo": "are FIFOs",
+        "loop": "are symlink loops",
+        "dangling": "are links to nothing",
+    }[kind]
     with pytest.raises(SequenceError, match=rf"1 of {len(man.samples)} sample files {want}.*{man.samples[2].file}"):
         MotionSequence.open(tmp_path / "c")
 
@@ -398,8 +437,9 @@ def test_huge_positions_give_a_clean_message():
     from vdbflow.export import array_motion, export_motion
 
     pts = np.array([[-2, -2, 0], [2, -2, 0], [2, 2, 0], [1e30, 2, 0]], float)
-    motion = array_motion([1.0, 2.0, 3.0], np.stack([pts, pts + 1, pts + 2]), np.array([[0, 1, 2], [0, 2, 3]]),
-                          fps=24.0)
+    motion = array_motion(
+        [1.0, 2.0, 3.0], np.stack([pts, pts + 1, pts + 2]), np.array([[0, 1, 2], [0, 2, 3]]), fps=24.0
+    )
     with pytest.raises(ExportError) as e:
         export_motion(motion, "/nonexistent/never", voxel_size=0.5, progress=False)
     msg = str(e.value)
@@ -414,8 +454,12 @@ def test_render_shape_errors_name_the_npz(tmp_path, capsys):
     save_result(p, synthetic_result())
     with np.load(p, allow_pickle=False) as z:
         d = dict(z)
-    for change in ({"xyz_ws": d["xyz_ws"][:, :-1]}, {"xyz_ws": np.full_like(d["xyz_ws"], np.nan)},
-                   {"times": d["times"] + np.r_[np.zeros(len(d["times"]) - 1), np.inf]}, {"fps": np.float64(0)}):
+    for change in (
+        {"xyz_ws": d["xyz_ws"][:, :-1]},
+        {"xyz_ws": np.full_like(d["xyz_ws"], np.nan)},
+        {"times": d["times"] + np.r_[np.zeros(len(d["times"]) - 1), np.inf]},
+        {"fps": np.float64(0)},
+    ):
         bad = tmp_path / "bad.npz"
         np.savez(bad, **{**d, **change})
         err = _one_line_error(capsys, ["render", str(bad), "--out", str(tmp_path / "o"), "--formats", "svg"])

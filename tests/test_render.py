@@ -63,8 +63,9 @@ def test_pixel_statistics_of_a_filled_circle():
     assert edge.sum() > 2 * math.pi * r_px * 0.5  # anti-aliased rim
     # colour is uniform wherever the shape fully covers
     full = alpha > 0.5 - 1e-6
-    np.testing.assert_allclose(img[full][:, :3] / img[full][:, 3:], np.tile([0.2, 0.6, 1.0], (full.sum(), 1)),
-                               atol=1e-5)
+    np.testing.assert_allclose(
+        img[full][:, :3] / img[full][:, 3:], np.tile([0.2, 0.6, 1.0], (full.sum(), 1)), atol=1e-5
+    )
 
 
 def test_stroke_width_and_semi_transparent_pieces_blend_once():

@@ -16,10 +16,18 @@ CAM = Camera.look_at((0, 0, 20), (0, 0, 0), focal_length=50, horizontal_aperture
 
 
 def scene():
-    near = Stroke(CAM.pixel_to_world([(10, 30), (110, 30)], [15, 15], W, H), degree=1, name="near",
-                  style=StrokeStyle(color=(1, 0, 0), opacity=0.5, width=6, canvas_width=W))
-    far = Stroke(CAM.pixel_to_world([(60, 5), (60, 55)], [25, 25], W, H), degree=1, name="far",
-                 style=StrokeStyle(color=(0, 0, 1), width=6, canvas_width=W))
+    near = Stroke(
+        CAM.pixel_to_world([(10, 30), (110, 30)], [15, 15], W, H),
+        degree=1,
+        name="near",
+        style=StrokeStyle(color=(1, 0, 0), opacity=0.5, width=6, canvas_width=W),
+    )
+    far = Stroke(
+        CAM.pixel_to_world([(60, 5), (60, 55)], [25, 25], W, H),
+        degree=1,
+        name="far",
+        style=StrokeStyle(color=(0, 0, 1), width=6, canvas_width=W),
+    )
     return [near, far]
 
 
@@ -97,7 +105,7 @@ def test_mp4_animation(tmp_path):
 
     frames = [np.zeros((31, 41, 4), np.float32) for _ in range(5)]
     for i, f in enumerate(frames):
-        f[:, i * 4: i * 4 + 4] = [1, 0, 0, 1]
+        f[:, i * 4 : i * 4 + 4] = [1, 0, 0, 1]
     write_animation(frames, tmp_path / "p.mp4", fps=10)
     reader = imageio_ffmpeg.read_frames(str(tmp_path / "p.mp4"))
     try:

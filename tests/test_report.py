@@ -19,7 +19,7 @@ def test_stage_log_records_time_and_peak_memory():
         # (already resident after a long test session) cannot serve it
         block = mmap.mmap(-1, 64 << 20)
         pages = np.frombuffer(block, np.uint8)
-        pages[::mmap.PAGESIZE] = 1
+        pages[:: mmap.PAGESIZE] = 1
         time.sleep(0.03)
         del pages
         block.close()
@@ -34,11 +34,19 @@ def test_report_is_self_contained(tmp_path):
         pass
     png = report.error_plot_png(np.linspace(0, 1, 20), np.linspace(0, 0.1, 20), box=200.0)
     assert png[:8] == b"\x89PNG\r\n\x1a\n"
-    frag = report.accuracy_fragment(vertex_final=[1, 2, 3], point_final=[1.1, 2, 3],
-                                    max_error=0.1, box=200.0, steps=1250)
-    out = report.write_report(tmp_path / "r.html", title="t", sections=[
-        ("stages", report.stages_fragment(log)), ("plot", report.image_fragment(png, "err")),
-        ("accuracy", frag), ("disk", report.disk_fragment(1000, 64000, 3))])
+    frag = report.accuracy_fragment(
+        vertex_final=[1, 2, 3], point_final=[1.1, 2, 3], max_error=0.1, box=200.0, steps=1250
+    )
+    out = report.write_report(
+        tmp_path / "r.html",
+        title="t",
+        sections=[
+            ("stages", report.stages_fragment(log)),
+            ("plot", report.image_fragment(png, "err")),
+            ("accuracy", frag),
+            ("disk", report.disk_fragment(1000, 64000, 3)),
+        ],
+    )
     text = out.read_text()
     assert "http" not in text and "src='data:image/png;base64," in text
     uri = re.search(r"base64,([A-Za-z0-9+/=]+)", text).group(1)
@@ -52,14 +60,22 @@ def _metrics(ratio, cusps, dist):
 
     f = np.arange(1.0, len(ratio) + 1)
     names = ("contrail_wing_l", "contrail_tail")
-    return CoherenceMetrics(names=names, frames=f, times=(f - 1) / 24, arc_ratio=np.array(ratio, float),
-                            cusps=np.array(cusps, np.int64), trail_distance=np.array(dist, float),
-                            image_size=(960.0, 540.0), key_frame=1.0)
+    return CoherenceMetrics(
+        names=names,
+        frames=f,
+        times=(f - 1) / 24,
+        arc_ratio=np.array(ratio, float),
+        cusps=np.array(cusps, np.int64),
+        trail_distance=np.array(dist, float),
+        image_size=(960.0, 540.0),
+        key_frame=1.0,
+    )
 
 
 def test_coherence_verdicts_follow_the_goals():
-    good = _metrics([[1.0, 1.0], [1.2, 0.9], [1.7, 0.7]], [[0, 0], [0, 1], [0, 0]],
-                    [[0.01, 0.005], [0.015, 0.004], [0.02, 0.003]])
+    good = _metrics(
+        [[1.0, 1.0], [1.2, 0.9], [1.7, 0.7]], [[0, 0], [0, 1], [0, 0]], [[0.01, 0.005], [0.015, 0.004], [0.02, 0.003]]
+    )
     bad = _metrics([[1.0, 1.0], [2.5, 0.9], [1.7, 0.5]], [[0, 0]] * 3, [[0.03, 0.0], [0.03, 0.0], [0.03, 0.0]])
     g = report.coherence_fragment({"camera": good.summary()})
     assert g.count("&mdash; met") == 3 and "NOT met" not in g

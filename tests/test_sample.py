@@ -85,8 +85,9 @@ def test_linear_field_is_sampled_exactly_on_an_affine_transform(rng):
 
 def test_active_method_keeps_the_region_value_at_its_edge():
     # one active voxel of value 2 with background 0: trilinear fades, active keeps 2
-    g = SparseGrid.from_coords(np.array([[0, 0, 0]]), np.array([[2.0, 0, 0]], np.float32),
-                               transform=Transform.uniform(1.0))
+    g = SparseGrid.from_coords(
+        np.array([[0, 0, 0]]), np.array([[2.0, 0, 0]], np.float32), transform=Transform.uniform(1.0)
+    )
     p = np.array([[0.5, 0.5, 0.5], [-0.9, 0.0, 0.0], [1.5, 0.0, 0.0]])
     tri, ins_t = sample(g, p)
     act, ins_a = sample(g, p, method="active")
@@ -96,8 +97,12 @@ def test_active_method_keeps_the_region_value_at_its_edge():
 
 
 def test_points_far_away_are_outside_and_non_finite_ones_rejected():
-    g = SparseGrid.from_coords(np.array([[0, 0, 0]]), np.ones((1, 3), np.float32),
-                               transform=Transform.uniform(1.0), background=np.float32([1, 2, 3]))
+    g = SparseGrid.from_coords(
+        np.array([[0, 0, 0]]),
+        np.ones((1, 3), np.float32),
+        transform=Transform.uniform(1.0),
+        background=np.float32([1, 2, 3]),
+    )
     p = np.array([[1e12, 0, 0], [-1e300, 0, 0], [9e6, 9e6, 9e6]])
     got, inside = sample(g, p)
     assert not inside.any()
@@ -107,8 +112,7 @@ def test_points_far_away_are_outside_and_non_finite_ones_rejected():
 
 
 def test_empty_grid_and_no_points():
-    g = SparseGrid.from_coords(np.zeros((0, 3), int), np.zeros((0, 3), np.float32),
-                               transform=Transform.uniform(1.0))
+    g = SparseGrid.from_coords(np.zeros((0, 3), int), np.zeros((0, 3), np.float32), transform=Transform.uniform(1.0))
     got, inside = sample(g, np.zeros((3, 3)))
     assert got.shape == (3, 3) and not inside.any() and not got.any()
     got, inside = sample(g, np.zeros((0, 3)))
@@ -137,7 +141,7 @@ def test_tree_semantics_match_libopenvdb(pyopenvdb, tmp_path, rng):
     g = vdb.Vec3SGrid(background=(0.5, -0.5, 0.25))
     g.name = "vel"
     g.transform = vdb.createLinearTransform(voxelSize=0.5)
-    g.fill((8, 0, 0), (15, 7, 7), (1.0, 2.0, 3.0), active=True)          # one 8^3 tile
+    g.fill((8, 0, 0), (15, 7, 7), (1.0, 2.0, 3.0), active=True)  # one 8^3 tile
     g.fill((128, 0, 0), (255, 127, 127), (-1.0, 0.5, 2.0), active=True)  # one 128^3 tile
     acc = g.getAccessor()
     ijk = rng.integers(-12, 8, (400, 3))
@@ -167,9 +171,13 @@ def test_tree_semantics_match_libopenvdb(pyopenvdb, tmp_path, rng):
         def lerp(x, y, t):
             return x + (y - x) * t
 
-        want.append(lerp(lerp(lerp(vals[0, 0, 0], vals[0, 0, 1], u[2]), lerp(vals[0, 1, 0], vals[0, 1, 1], u[2]), u[1]),
-                         lerp(lerp(vals[1, 0, 0], vals[1, 0, 1], u[2]), lerp(vals[1, 1, 0], vals[1, 1, 1], u[2]), u[1]),
-                         u[0]))
+        want.append(
+            lerp(
+                lerp(lerp(vals[0, 0, 0], vals[0, 0, 1], u[2]), lerp(vals[0, 1, 0], vals[0, 1, 1], u[2]), u[1]),
+                lerp(lerp(vals[1, 0, 0], vals[1, 0, 1], u[2]), lerp(vals[1, 1, 0], vals[1, 1, 1], u[2]), u[1]),
+                u[0],
+            )
+        )
         want_in.append(act)
     np.testing.assert_allclose(got, np.array(want), rtol=0, atol=1e-6)
     np.testing.assert_array_equal(inside, want_in)

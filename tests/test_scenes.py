@@ -34,11 +34,11 @@ def test_the_body_has_a_head_and_a_beak_in_front():
     p = scenes.bird_points(1.0)
     o = scenes.bird_mesh().offsets
     _, rot = scenes._frame(0.0, scenes.get_shot("glide"))
-    along = (p - p[: o[1]].mean(axis=0)) @ rot[:, 0]       # along the flight direction
+    along = (p - p[: o[1]].mean(axis=0)) @ rot[:, 0]  # along the flight direction
     body = along[: o[1]]
     # the beak's tip is the foremost point of the bird, well ahead of the wings and the tail
-    assert body.max() > 12.0 and body.max() > along[o[1]:].max() + 8.0
-    assert along[o[3]:].min() < -12.0
+    assert body.max() > 12.0 and body.max() > along[o[1] :].max() + 8.0
+    assert along[o[3] :].min() < -12.0
 
 
 def test_unknown_shot_is_a_scene_error():
@@ -65,14 +65,14 @@ def test_banking_flight_spans_about_200_units_with_fast_motion_on_every_axis():
     allp = np.concatenate([scenes.bird_points(f, "banking") for f in frames[::4]])
     ext = allp.max(axis=0) - allp.min(axis=0)
     assert 170 <= ext.max() <= 230
-    speed = np.abs(np.diff(centres, axis=0)) * scenes.FPS   # units / s per axis
+    speed = np.abs(np.diff(centres, axis=0)) * scenes.FPS  # units / s per axis
     assert (speed.max(axis=0) > 25).all(), speed.max(axis=0)
     # it dives: the lowest point comes late and far below the start
     assert centres[:, 1].argmin() > 100 and centres[0, 1] - centres[:, 1].min() > 60
     # the wings flap: the wing tips move much faster than the body
     v = scenes.bird_velocities(60.0, "banking")
     body = v[: scenes.bird_mesh().offsets[1]]
-    wing = v[scenes.bird_mesh().offsets[1]: scenes.bird_mesh().offsets[3]]
+    wing = v[scenes.bird_mesh().offsets[1] : scenes.bird_mesh().offsets[3]]
     assert np.linalg.norm(wing, axis=1).max() > 1.5 * np.linalg.norm(body, axis=1).max()
 
 
@@ -89,21 +89,25 @@ def test_glide_camera_only_translates_and_stays_orthogonal_to_the_flight():
     eyes = mats[:, :3, 3]
     centres = np.array([scenes.bird_points(f).mean(axis=0) for f in frames])
     flight = centres[-1] - centres[0]
-    assert np.linalg.norm(flight) > 250                          # it really flies (56 units/s for 6 s)
+    assert np.linalg.norm(flight) > 250  # it really flies (56 units/s for 6 s)
     view = -mats[0, :3, 2]
-    assert abs(view @ flight / np.linalg.norm(flight)) < 0.02    # the view is orthogonal to the flight
+    assert abs(view @ flight / np.linalg.norm(flight)) < 0.02  # the view is orthogonal to the flight
     # relative to the camera the bird keeps moving on all three axes (weave, bob, drift in depth),
     # gently: a few units, not tens
-    rel = np.einsum("fij,fi->fj", mats[:, :3, :3], centres - eyes)   # camera coordinates
+    rel = np.einsum("fij,fi->fj", mats[:, :3, :3], centres - eyes)  # camera coordinates
     span = rel.max(axis=0) - rel.min(axis=0)
     assert (span > 2.5).all() and (span < 20).all(), span
 
 
 def _camera(tc, shot):
     lens = scenes.CAMERA_LENS
-    return Camera(scenes.camera_matrix(tc, shot), focal_length=lens["focalLength"],
-                  horizontal_aperture=lens["horizontalAperture"], vertical_aperture=lens["verticalAperture"],
-                  clipping_range=lens["clippingRange"])
+    return Camera(
+        scenes.camera_matrix(tc, shot),
+        focal_length=lens["focalLength"],
+        horizontal_aperture=lens["horizontalAperture"],
+        vertical_aperture=lens["verticalAperture"],
+        clipping_range=lens["clippingRange"],
+    )
 
 
 def _tip_path_cusp_frames(shot, seconds):
@@ -132,11 +136,11 @@ def test_glide_wings_are_seen_at_an_angle_not_edge_on():
     o = m.offsets
     tris = m.triangles[(m.triangles >= o[2]).all(axis=1) & (m.triangles < o[3]).all(axis=1)]  # the near wing
     angles = []
-    for f in range(1, 25):     # more than one flap (1.25 Hz at 24 fps: 19.2 frames)
+    for f in range(1, 25):  # more than one flap (1.25 Hz at 24 fps: 19.2 frames)
         p = scenes.bird_points(f)
         a, b, c = p[tris[:, 0]], p[tris[:, 1]], p[tris[:, 2]]
         n = np.cross(b - a, c - a).sum(axis=0)
-        view = scenes.camera_matrix(f)[:3, 3] - p[o[2]:o[3]].mean(axis=0)
+        view = scenes.camera_matrix(f)[:3, 3] - p[o[2] : o[3]].mean(axis=0)
         angles.append(np.degrees(np.arcsin(abs(n @ view) / np.linalg.norm(n) / np.linalg.norm(view))))
     angles = np.array(angles)
     # the wing plane turns through a wide range of angles to the line of sight during a flap, and is
@@ -177,14 +181,14 @@ def _occluded(eye, targets, tri_pts):
     """For each target: does the segment eye->target hit a triangle before it? (Moller-Trumbore)."""
     a, b, c = tri_pts[:, 0], tri_pts[:, 1], tri_pts[:, 2]
     e1, e2 = b - a, c - a
-    d = targets - eye                                   # (R, 3)
-    p = np.cross(d[:, None, :], e2[None])               # (R, T, 3)
+    d = targets - eye  # (R, 3)
+    p = np.cross(d[:, None, :], e2[None])  # (R, T, 3)
     det = np.einsum("rtk,tk->rt", p, e1)
     ok = np.abs(det) > 1e-12
     inv = np.where(ok, 1.0 / np.where(ok, det, 1.0), 0.0)
-    s = eye - a                                         # (T, 3)
+    s = eye - a  # (T, 3)
     u = np.einsum("tk,rtk->rt", s, p) * inv
-    q = np.cross(s, e1)                                 # (T, 3)
+    q = np.cross(s, e1)  # (T, 3)
     v = np.einsum("rk,tk->rt", d, q) * inv
     t = np.einsum("tk,tk->t", e2, q)[None] * inv
     hit = ok & (u >= 0) & (v >= 0) & (u + v <= 1) & (t > 1e-6) & (t < 1 - 1e-6)

@@ -19,7 +19,7 @@ def test_preroll_samples_the_same_analytic_motion(tmp_path):
     o = scenes.bird_mesh().offsets
     for f in (-1.0, 0.0, 2.0):
         got = np.asarray(attr.Get(f), dtype=np.float64)
-        np.testing.assert_allclose(got, scenes.bird_points(f)[o[3]:o[4]], atol=1e-4)
+        np.testing.assert_allclose(got, scenes.bird_points(f)[o[3] : o[4]], atol=1e-4)
 
 
 def test_negative_preroll_is_rejected(tmp_path):
@@ -34,5 +34,6 @@ def test_substep_samples(tmp_path):
     stage = Usd.Stage.Open(str(path))
     attr = UsdGeom.Mesh(stage.GetPrimAtPath("/bird/body")).GetPointsAttr()
     assert attr.GetTimeSamples() == [0.0, 0.25, 0.5, 0.75, 1.0, 1.25, 1.5, 1.75, 2.0]
-    np.testing.assert_allclose(np.asarray(attr.Get(1.25), np.float64),
-                               scenes.bird_points(1.25)[: scenes.bird_mesh().offsets[1]], atol=1e-4)
+    np.testing.assert_allclose(
+        np.asarray(attr.Get(1.25), np.float64), scenes.bird_points(1.25)[: scenes.bird_mesh().offsets[1]], atol=1e-4
+    )

@@ -6,8 +6,17 @@ import numpy as np
 import pytest
 
 import vdbflow
-from vdbflow import (HistoryWindow, MotionSequence, SequenceError, SparseGrid, Transform,
-                     TransformMismatchError, VdbflowError, advect_points, advect_sequence)
+from vdbflow import (
+    HistoryWindow,
+    MotionSequence,
+    SequenceError,
+    SparseGrid,
+    Transform,
+    TransformMismatchError,
+    VdbflowError,
+    advect_points,
+    advect_sequence,
+)
 from vdbflow.sequence import ResampleWarning, Trajectory
 
 TR = Transform.uniform(0.5, (0.25, 0.0, -0.5))
@@ -52,7 +61,7 @@ def test_linear_time_blend_integrates_a_quadratic_exactly(order, exact):
     p0 = np.array([[0.0, 0.0, 0.0], [1.0, -1.0, 0.5]])
     tj = advect_sequence(seq, p0, 0.0, 1.0, order=order, steps_per_substep=4)
     t = tj.times[:, None, None]
-    want = p0[None] + v0 * t + (v1 - v0) * t ** 2 / 2
+    want = p0[None] + v0 * t + (v1 - v0) * t**2 / 2
     err = np.abs(tj.xyz_ws - want).max()
     assert (err < 1e-6) == exact
     # backward from the end retraces it
@@ -102,7 +111,7 @@ def test_inside_flags_and_the_edge_of_the_field():
 
 def test_history_window_keeps_past_motion():
     a = _block([1.0, 0, 0], lo=-8, hi=8)
-    b = _block([0.0, 1.0, 0], lo=40, hi=48)   # the motion has moved away
+    b = _block([0.0, 1.0, 0], lo=40, hi=48)  # the motion has moved away
     seq = MotionSequence.from_grids([a, b, b], [0.0, 1.0, 2.0])
     p0 = np.zeros((1, 3))
     plain = advect_sequence(seq, p0, 1.0, 2.0)
@@ -134,8 +143,7 @@ def test_from_files_reexpresses_whole_voxel_offsets_exactly(tmp_path, rng):
         np.testing.assert_array_equal(back.coords()[np.lexsort(back.coords().T)], g.coords()[np.lexsort(g.coords().T)])
         p0 = rng.uniform(-3, 3, (10, 3))
         got = advect_sequence(seq, p0, 0.0, 0.2, steps_per_substep=2)
-        want = advect_sequence(MotionSequence.from_grids([g, g, g], [0.0, 0.1, 0.2]), p0, 0.0, 0.2,
-                               steps_per_substep=2)
+        want = advect_sequence(MotionSequence.from_grids([g, g, g], [0.0, 0.1, 0.2]), p0, 0.0, 0.2, steps_per_substep=2)
         np.testing.assert_allclose(got.xyz_ws, want.xyz_ws, atol=1e-12)
 
 
@@ -195,8 +203,9 @@ def test_bad_arguments(rng):
     with pytest.raises(SequenceError, match="2 grids but 3 times"):
         MotionSequence.from_grids([g, g], [0.0, 1.0, 2.0])
     with pytest.raises(SequenceError, match="not a 3-vector"):
-        MotionSequence.from_grids([SparseGrid.from_coords(np.zeros((1, 3), int), np.ones(1, np.float32),
-                                                          transform=TR)], [0.0])
+        MotionSequence.from_grids(
+            [SparseGrid.from_coords(np.zeros((1, 3), int), np.ones(1, np.float32), transform=TR)], [0.0]
+        )
 
 
 def test_missing_file_is_a_vdbflow_error(tmp_path):

@@ -23,8 +23,14 @@ def _staggered_grid(rng, *, half=6, voxel=0.25, origin=(0.3, -0.2, 0.1)):
     r = np.arange(-half, half + 1)
     ijk = np.stack(np.meshgrid(r, r, r, indexing="ij"), axis=-1).reshape(-1, 3)
     vals = rng.uniform(-1.0, 1.0, (len(ijk), 3)).astype(np.float32)
-    g = SparseGrid.from_coords(ijk, vals, transform=Transform.uniform(voxel, origin), name="vel",
-                               grid_class="staggered", vector_type="contravariant relative")
+    g = SparseGrid.from_coords(
+        ijk,
+        vals,
+        transform=Transform.uniform(voxel, origin),
+        name="vel",
+        grid_class="staggered",
+        vector_type="contravariant relative",
+    )
     return g, ijk, vals
 
 
@@ -62,7 +68,7 @@ def peer():
         import _peer
     finally:
         sys.path.pop(0)
-    return _peer.build_peer("point_advect")   # OpenVDB's C++ (Debian's libopenvdb-dev), built once
+    return _peer.build_peer("point_advect")  # OpenVDB's C++ (Debian's libopenvdb-dev), built once
 
 
 @pytest.mark.parametrize("order", [1, 2, 4])
@@ -71,16 +77,22 @@ def test_staggered_advection_matches_openvdb_point_advect(tmp_path, rng, peer, o
     pts = g.transform.index_to_world(rng.uniform(-3.0, 3.0, (64, 3)))
     dt, steps = 0.05, 8
     m = g.transform.matrix.astype(np.float64)
-    blob = struct.pack("<4if", len(ijk), len(pts), order, steps, dt) + m.astype("<f8").tobytes() \
-        + ijk.astype("<i4").tobytes() + vals.astype("<f4").tobytes() + pts.astype("<f8").tobytes()
+    blob = (
+        struct.pack("<4if", len(ijk), len(pts), order, steps, dt)
+        + m.astype("<f8").tobytes()
+        + ijk.astype("<i4").tobytes()
+        + vals.astype("<f4").tobytes()
+        + pts.astype("<f8").tobytes()
+    )
     (tmp_path / "in.bin").write_bytes(blob)
-    subprocess.run([str(peer), str(tmp_path / "in.bin"), str(tmp_path / "out.bin"), "staggered"], check=True,
-                   capture_output=True)
+    subprocess.run(
+        [str(peer), str(tmp_path / "in.bin"), str(tmp_path / "out.bin"), "staggered"], check=True, capture_output=True
+    )
     theirs = np.frombuffer((tmp_path / "out.bin").read_bytes(), "<f4").reshape(-1, 3).astype(np.float64)
     ours = vdbflow.advect_points(g, pts, dt, steps, order=order)
     np.testing.assert_allclose(ours, theirs, atol=1e-5)
     moved = np.abs(ours - pts).max()
-    assert moved > 0.01                                                  # the points really moved
+    assert moved > 0.01  # the points really moved
     # and not as a collocated grid would move them
     plain = vdbflow.advect_points(g.replace(grid_class="unknown"), pts, dt, steps, order=order)
     assert np.abs(plain - theirs).max() > 1e-3

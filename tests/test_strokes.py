@@ -24,18 +24,18 @@ from vdbflow.strokes import (
 
 def bernstein_cubic(p, s):
     s = s[:, None]
-    return ((1 - s) ** 3 * p[0] + 3 * (1 - s) ** 2 * s * p[1] + 3 * (1 - s) * s**2 * p[2] + s**3 * p[3])
+    return (1 - s) ** 3 * p[0] + 3 * (1 - s) ** 2 * s * p[1] + 3 * (1 - s) * s**2 * p[2] + s**3 * p[3]
 
 
 def test_cubic_beziers_convert_exactly(rng):
     ctrl = rng.normal(size=(3 * 5 + 1, 3)) * 10
-    pieces = [cubic_piece(*ctrl[3 * i: 3 * i + 4]) for i in range(5)]
+    pieces = [cubic_piece(*ctrl[3 * i : 3 * i + 4]) for i in range(5)]
     pts, w, knots = bezier_nurbs(pieces)
     assert np.array_equal(knots, [0, 0, 0, 0, 1, 1, 1, 2, 2, 2, 3, 3, 3, 4, 4, 4, 5, 5, 5, 5])
     assert np.all(w == 1)
     s = rng.uniform(0, 1, 500)
     for i in range(5):
-        want = bernstein_cubic(ctrl[3 * i: 3 * i + 4], s)
+        want = bernstein_cubic(ctrl[3 * i : 3 * i + 4], s)
         got = evaluate_nurbs(pts, w, knots, 3, i + s)
         np.testing.assert_allclose(got, want, rtol=0, atol=1e-11)
 
@@ -92,15 +92,18 @@ def test_stroke_sampling_and_with_points():
         s.points[0, 0] = 1.0
 
 
-@pytest.mark.parametrize("kwargs, match", [
-    (dict(points=np.zeros((3, 3))), "at least 4 control points"),
-    (dict(points=np.zeros((5, 2))), r"shape \(K, 3\)"),
-    (dict(points=np.zeros((5, 3)), weights=[1, 1, 0, 1, 1]), "weights"),
-    (dict(points=np.zeros((5, 3)), knots=np.arange(8)), "need 9 knots"),
-    (dict(points=np.zeros((5, 3)), knots=[0, 0, 0, 0, 2, 1, 1, 1, 1]), "non-decreasing"),
-    (dict(points=np.full((5, 3), np.nan)), "finite"),
-    (dict(points=np.zeros((5, 3)), degree=0), "degree"),
-])
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        (dict(points=np.zeros((3, 3))), "at least 4 control points"),
+        (dict(points=np.zeros((5, 2))), r"shape \(K, 3\)"),
+        (dict(points=np.zeros((5, 3)), weights=[1, 1, 0, 1, 1]), "weights"),
+        (dict(points=np.zeros((5, 3)), knots=np.arange(8)), "need 9 knots"),
+        (dict(points=np.zeros((5, 3)), knots=[0, 0, 0, 0, 2, 1, 1, 1, 1]), "non-decreasing"),
+        (dict(points=np.full((5, 3), np.nan)), "finite"),
+        (dict(points=np.zeros((5, 3)), degree=0), "degree"),
+    ],
+)
 def test_bad_strokes_raise(kwargs, match):
     with pytest.raises(StrokeError, match=match):
         Stroke(**kwargs)

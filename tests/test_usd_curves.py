@@ -16,10 +16,19 @@ CAM = Camera.look_at((0, 0, 20), (0, 0, 0), focal_length=50, horizontal_aperture
 
 def strokes():
     pts, w, knots = circle_nurbs((0, 0), 2.0)
-    ring = Stroke(np.c_[pts, np.zeros(len(pts))], weights=w, knots=knots, closed=True, name="wing tip.L",
-                  style=StrokeStyle(color=(1, 0.5, 0), opacity=0.75, width=10, canvas_width=1000))
-    tail = Stroke(np.array([[0, 0, 0], [1, 1, 0], [2, 0, 0], [3, 1, 0.0]]), name="tail",
-                  style=StrokeStyle(color=(0, 0, 1), width=2))
+    ring = Stroke(
+        np.c_[pts, np.zeros(len(pts))],
+        weights=w,
+        knots=knots,
+        closed=True,
+        name="wing tip.L",
+        style=StrokeStyle(color=(1, 0.5, 0), opacity=0.75, width=10, canvas_width=1000),
+    )
+    tail = Stroke(
+        np.array([[0, 0, 0], [1, 1, 0], [2, 0, 0], [3, 1, 0.0]]),
+        name="tail",
+        style=StrokeStyle(color=(0, 0, 1), width=2),
+    )
     return [ring, tail]
 
 

@@ -79,8 +79,9 @@ def test_curves_layer_validates_with_velocities(tmp_path):
     times = [1 / 24, 1.5 / 24, 2 / 24, 3 / 24]  # uneven, as substeps and frames mixed
     frames = [(t, [s.with_points(s.points + v * t) for s in base]) for t in times]
     path = tmp_path / "strokes.usda"
-    write_usd_curves(path, frames, fps=24, camera=CAM, image_width=1000, velocities=True,
-                     meters_per_unit=0.01, up_axis="Z")
+    write_usd_curves(
+        path, frames, fps=24, camera=CAM, image_width=1000, velocities=True, meters_per_unit=0.01, up_axis="Z"
+    )
     assert _errors(path) == []
     stage = Usd.Stage.Open(str(path))
     assert UsdGeom.GetStageMetersPerUnit(stage) == pytest.approx(0.01)
@@ -109,8 +110,19 @@ def test_render_command_usd_every_substep_with_velocities(tmp_path, capsys):
 
     p = tmp_path / "r.npz"
     save_result(p, synthetic_result())  # samples every half frame, 0.5 .. 4, moving +x 0.5 units a frame
-    rc = main(["render", str(p), "--out", str(tmp_path / "o"), "--formats", "png,usd", "--quiet",
-               "--usd-every-substep", "--usd-velocities"])
+    rc = main(
+        [
+            "render",
+            str(p),
+            "--out",
+            str(tmp_path / "o"),
+            "--formats",
+            "png,usd",
+            "--quiet",
+            "--usd-every-substep",
+            "--usd-velocities",
+        ]
+    )
     assert rc == 0, capsys.readouterr().err
     assert sorted(x.name for x in (tmp_path / "o").glob("*.png")) == [f"strokes.000{f}.png" for f in (1, 2, 3, 4)]
     stage = Usd.Stage.Open(str(tmp_path / "o" / "strokes.usda"))

@@ -12,8 +12,14 @@ from vdbflow import SparseGrid, Transform
 from vdbflow.vdb import encode_file, read_grids, read_header, write_grids
 
 VALUE_DTYPES = {
-    "float": (np.float32, ()), "double": (np.float64, ()), "int32": (np.int32, ()), "int64": (np.int64, ()),
-    "bool": (np.bool_, ()), "vec3s": (np.float32, (3,)), "vec3d": (np.float64, (3,)), "vec3i": (np.int32, (3,)),
+    "float": (np.float32, ()),
+    "double": (np.float64, ()),
+    "int32": (np.int32, ()),
+    "int64": (np.int64, ()),
+    "bool": (np.bool_, ()),
+    "vec3s": (np.float32, (3,)),
+    "vec3d": (np.float64, (3,)),
+    "vec3i": (np.int32, (3,)),
 }
 
 
@@ -29,8 +35,9 @@ def make_grid(rng, value_type, n=300, name="g", tiles=True):
     g = SparseGrid.from_coords(ijk, vals, transform=Transform.uniform(0.5), name=name, value_type=value_type)
     if tiles:
         tv = vals[:3]
-        g = g.replace(tile_origins=[[-8192, 0, 0], [1024, 1024, 1152], [520, 8, -16]],
-                      tile_sizes=[4096, 128, 8], tile_values=tv)
+        g = g.replace(
+            tile_origins=[[-8192, 0, 0], [1024, 1024, 1152], [520, 8, -16]], tile_sizes=[4096, 128, 8], tile_values=tv
+        )
     return g
 
 
@@ -65,8 +72,7 @@ def test_every_value_type_roundtrips(tmp_path, rng, value_type, compression):
 
 def test_mask_grid_roundtrips(tmp_path, rng):
     ijk = rng.integers(-60, 60, (500, 3))
-    g = SparseGrid.from_coords(ijk, np.ones(500, bool), transform=Transform.uniform(1.0), name="m",
-                               value_type="mask")
+    g = SparseGrid.from_coords(ijk, np.ones(500, bool), transform=Transform.uniform(1.0), name="m", value_type="mask")
     g = g.replace(leaf_values=g.leaf_masks)
     write_grids(tmp_path / "m.vdb", [g])
     (r,) = read_grids(tmp_path / "m.vdb")
@@ -263,28 +269,49 @@ def test_transform_map_types_roundtrip(tmp_path, rng):
     c, s = np.cos(0.3), np.sin(0.3)
     rot[:3, :3] = [[c, -s, 0], [s, c, 0], [0, 0, 1]]
     transforms = [
-        Transform.uniform(0.5), Transform.uniform(0.5, (1, 2, 3)),
-        Transform(np.diag([0.5, 0.25, 2.0, 1.0]), "ScaleMap"), Transform.scale_translate((1, 2, 3), (4, 5, 6)),
+        Transform.uniform(0.5),
+        Transform.uniform(0.5, (1, 2, 3)),
+        Transform(np.diag([0.5, 0.25, 2.0, 1.0]), "ScaleMap"),
+        Transform.scale_translate((1, 2, 3), (4, 5, 6)),
         Transform(np.array([[1, 0, 0, 4], [0, 1, 0, 5], [0, 0, 1, 6], [0, 0, 0, 1.0]]), "TranslationMap"),
-        Transform.affine(rot @ np.diag([0.5, 0.5, 0.5, 1.0])), Transform(rot, "UnitaryMap"),
+        Transform.affine(rot @ np.diag([0.5, 0.5, 0.5, 1.0])),
+        Transform(rot, "UnitaryMap"),
     ]
-    grids = [make_grid(rng, "float", n=5, name=f"g{k}", tiles=False).replace(transform=t)
-             for k, t in enumerate(transforms)]
+    grids = [
+        make_grid(rng, "float", n=5, name=f"g{k}", tiles=False).replace(transform=t) for k, t in enumerate(transforms)
+    ]
     write_grids(tmp_path / "x.vdb", grids)
     for t, r in zip(transforms, read_grids(tmp_path / "x.vdb")):
         assert r.transform == t and r.transform.map_type == t.map_type
 
 
 def test_metadata_types_roundtrip(tmp_path, rng):
-    meta = {"s": "text", "b": True, "i32": np.int32(-3), "i64": np.int64(1 << 40), "pyint": 5, "f": np.float32(0.5),
-            "d": 0.25, "v3i": np.array([1, 2, 3], np.int32), "v3s": np.array([1, 2, 3], np.float32),
-            "v3d": np.array([1, 2, 3], np.float64), "m4d": np.arange(16.0).reshape(4, 4)}
+    meta = {
+        "s": "text",
+        "b": True,
+        "i32": np.int32(-3),
+        "i64": np.int64(1 << 40),
+        "pyint": 5,
+        "f": np.float32(0.5),
+        "d": 0.25,
+        "v3i": np.array([1, 2, 3], np.int32),
+        "v3s": np.array([1, 2, 3], np.float32),
+        "v3d": np.array([1, 2, 3], np.float64),
+        "m4d": np.arange(16.0).reshape(4, 4),
+    }
     g = make_grid(rng, "float", n=5, tiles=False).replace(metadata=meta)
     write_grids(tmp_path / "meta.vdb", [g])
     (r,) = read_grids(tmp_path / "meta.vdb")
     assert set(r.metadata) == set(meta)
-    expect_types = {"s": str, "b": bool, "i32": np.int32, "i64": np.int64, "pyint": np.int64, "f": np.float32,
-                    "d": np.float64}
+    expect_types = {
+        "s": str,
+        "b": bool,
+        "i32": np.int32,
+        "i64": np.int64,
+        "pyint": np.int64,
+        "f": np.float32,
+        "d": np.float64,
+    }
     for k, t in expect_types.items():
         assert type(r.metadata[k]) is t and r.metadata[k] == meta[k]
     for k in ("v3i", "v3s", "v3d", "m4d"):
@@ -297,10 +324,22 @@ def test_metadata_types_roundtrip(tmp_path, rng):
 
 
 def test_empty_grid_and_grid_classes(tmp_path):
-    e = SparseGrid.from_coords(np.zeros((0, 3), int), np.zeros((0, 3), np.float32), transform=Transform.uniform(1.0),
-                               name="empty", grid_class="staggered", vector_type="covariant")
-    ls = SparseGrid.from_coords(np.array([[0, 0, 0]]), np.array([0.1], np.float32), transform=Transform.uniform(1.0),
-                                name="ls", grid_class="level set", background=0.3)
+    e = SparseGrid.from_coords(
+        np.zeros((0, 3), int),
+        np.zeros((0, 3), np.float32),
+        transform=Transform.uniform(1.0),
+        name="empty",
+        grid_class="staggered",
+        vector_type="covariant",
+    )
+    ls = SparseGrid.from_coords(
+        np.array([[0, 0, 0]]),
+        np.array([0.1], np.float32),
+        transform=Transform.uniform(1.0),
+        name="ls",
+        grid_class="level set",
+        background=0.3,
+    )
     write_grids(tmp_path / "e.vdb", [e, ls], compression="zip")
     re, rls = read_grids(tmp_path / "e.vdb")
     assert re.active_voxel_count == 0 and re.grid_class == "staggered" and re.vector_type == "covariant"
@@ -349,8 +388,14 @@ def test_metadata_written_by_pyopenvdb(tmp_path, pyopenvdb):
     # and back: libopenvdb sees the same values
     write_grids(tmp_path / "n.vdb", [g])
     back = pyopenvdb.read(str(tmp_path / "n.vdb"), "m").metadata
-    assert {k: back[k] for k in meta} == {"s": "text", "b": True, "i": 7, "f": 0.25, "v3i": (1, 2, 3),
-                                          "v3d": (0.5, 1.5, 2.5)}
+    assert {k: back[k] for k in meta} == {
+        "s": "text",
+        "b": True,
+        "i": 7,
+        "f": 0.25,
+        "v3i": (1, 2, 3),
+        "v3d": (0.5, 1.5, 2.5),
+    }
 
 
 @pytest.mark.pyopenvdb

@@ -19,9 +19,15 @@ def small_file(compression="blosc", half=False) -> bytes:
     in about 12 KB (most of it the root's internal node masks)."""
     rng = np.random.default_rng(5)
     ijk = np.concatenate([rng.integers(0, 20, (40, 3)), [[100, 2, 5]]])
-    vel = SparseGrid.from_coords(ijk, rng.standard_normal((41, 3)).astype(np.float32), transform=Transform.uniform(0.5),
-                                 name="vel", vector_type="contravariant relative", metadata={"t": 0.5, "s": "x"},
-                                 background=(0.0, 0.5, 0.0))
+    vel = SparseGrid.from_coords(
+        ijk,
+        rng.standard_normal((41, 3)).astype(np.float32),
+        transform=Transform.uniform(0.5),
+        name="vel",
+        vector_type="contravariant relative",
+        metadata={"t": 0.5, "s": "x"},
+        background=(0.0, 0.5, 0.0),
+    )
     vel = vel.replace(tile_origins=[[64, 64, 64]], tile_sizes=[8], tile_values=[[1.0, 2.0, 3.0]])
     inst = vel.replace(name="vel2", transform=Transform.uniform(0.25))
     return encode_file([vel, inst], compression=compression, half=half)
@@ -117,32 +123,42 @@ def _find(data: bytes, needle: bytes) -> int:
     return k
 
 
-@pytest.mark.parametrize("what", ["grid count", "metadata count", "string length", "root tiles", "root children",
-                                  "block size", "uncompressed block size"])
+@pytest.mark.parametrize(
+    "what",
+    [
+        "grid count",
+        "metadata count",
+        "string length",
+        "root tiles",
+        "root children",
+        "block size",
+        "uncompressed block size",
+    ],
+)
 def test_absurd_counts(tmp_path, what):
     data = bytearray(small_file("zip" if what == "uncompressed block size" else "blosc"))
     huge = 0x7FFFFFF0
     if what == "grid count":
         k = 8 + 4 + 8 + 1 + 36 + 4
-        data[k:k + 4] = struct.pack("<i", huge)
+        data[k : k + 4] = struct.pack("<i", huge)
     elif what == "metadata count":
         k = 8 + 4 + 8 + 1 + 36
-        data[k:k + 4] = struct.pack("<I", huge)
+        data[k : k + 4] = struct.pack("<I", huge)
     elif what == "string length":
         k = 8 + 4 + 8 + 1 + 36 + 4 + 4
-        data[k:k + 4] = struct.pack("<I", 0xFFFFFFFF)
+        data[k : k + 4] = struct.pack("<I", 0xFFFFFFFF)
     else:
         # the first tree: buffer count 1, the vec3s background, then the tile and child counts
         bg = np.array([0.0, 0.5, 0.0], "<f4").tobytes()
         k = _find(bytes(data), struct.pack("<i", 1) + bg + struct.pack("<II", 0, 1)) + 16
         if what == "root tiles":
-            data[k:k + 4] = struct.pack("<I", huge)
+            data[k : k + 4] = struct.pack("<I", huge)
         elif what == "root children":
-            data[k + 4:k + 8] = struct.pack("<I", huge)
+            data[k + 4 : k + 8] = struct.pack("<I", huge)
         else:
             # the first leaf's data block size (after root child origin, two 8 KiB + 1 KiB of masks ...)
             m = data.find(struct.pack("<q", 0), k)  # first node's empty block (no active tiles)
-            data[m:m + 8] = struct.pack("<q", (1 << 62) if what == "block size" else -(1 << 62))
+            data[m : m + 8] = struct.pack("<q", (1 << 62) if what == "block size" else -(1 << 62))
     path = tmp_path / "absurd.vdb"
     path.write_bytes(bytes(data))
     start = time.perf_counter()

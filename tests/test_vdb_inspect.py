@@ -21,12 +21,22 @@ VDBFLOW = pathlib.Path(sys.executable).parent / "vdbflow"
 @pytest.fixture
 def two_grids(tmp_path):
     ijk = np.array([[-3, 0, 9], [4, 5, 6], [100, -50, 2]])
-    vel = SparseGrid.from_coords(ijk, np.array([[3, 4, 0], [0, 0, 1], [1, 2, 2]], np.float32),
-                                 transform=Transform.uniform(0.5, (1, 2, 3)), name="vel",
-                                 vector_type="contravariant relative", metadata={"vdbflow_frame": np.int32(12)})
+    vel = SparseGrid.from_coords(
+        ijk,
+        np.array([[3, 4, 0], [0, 0, 1], [1, 2, 2]], np.float32),
+        transform=Transform.uniform(0.5, (1, 2, 3)),
+        name="vel",
+        vector_type="contravariant relative",
+        metadata={"vdbflow_frame": np.int32(12)},
+    )
     vel = vel.replace(tile_origins=[[64, 64, 64]], tile_sizes=[8], tile_values=[[0, 0, 2]])
-    dens = SparseGrid.from_coords(ijk[:2], np.array([-1.5, 2.5], np.float32), transform=Transform.uniform(0.5),
-                                  name="density", grid_class="fog volume")
+    dens = SparseGrid.from_coords(
+        ijk[:2],
+        np.array([-1.5, 2.5], np.float32),
+        transform=Transform.uniform(0.5),
+        name="density",
+        grid_class="fog volume",
+    )
     path = tmp_path / "two.vdb"
     write_grids(path, [vel, dens])
     return path
@@ -65,8 +75,9 @@ def test_every_sample_file_inspects(capsys):
 
 
 def test_unsupported_grid_is_listed(tmp_path, capsys):
-    g = SparseGrid.from_coords(np.array([[1, 2, 3]]), np.array([1.0], np.float32), transform=Transform.uniform(1.0),
-                               name="odd")
+    g = SparseGrid.from_coords(
+        np.array([[1, 2, 3]]), np.array([1.0], np.float32), transform=Transform.uniform(1.0), name="odd"
+    )
     data = encode_file([g]).replace(b"Tree_float_5_4_3", b"Tree_quat4_5_4_3")
     (tmp_path / "odd.vdb").write_bytes(data)
     assert main(["inspect", str(tmp_path / "odd.vdb")]) == 0

@@ -48,12 +48,18 @@ def test_level_set_sphere_round_trips_with_its_inside(tmp_path, pyopenvdb, rng, 
     probes = _probe_points(rng, 60.0)
     centre = np.zeros((1, 3), int)
     ours, theirs = _values(back, np.r_[probes, centre]), _values(src, np.r_[probes, centre])
-    np.testing.assert_array_equal(ours, theirs)          # exact, inside, band and outside
-    assert theirs[-1] == -src.background                  # the centre is inside
+    np.testing.assert_array_equal(ours, theirs)  # exact, inside, band and outside
+    assert theirs[-1] == -src.background  # the centre is inside
     assert back.activeVoxelCount() == src.activeVoxelCount()
+
     # every inactive tile comes back with its value, and so does our own reading of it
-    tiles = lambda grid: sorted((tuple(it.min), it.count, float(it.value))  # noqa: E731
-                                for it in grid.citerOffValues() if it.count > 1 and it.value != grid.background)
+    def tiles(grid):
+        return sorted(
+            (tuple(it.min), it.count, float(it.value))
+            for it in grid.citerOffValues()
+            if it.count > 1 and it.value != grid.background
+        )
+
     assert tiles(back) == tiles(src)
     again = read_grid(p_out, "ls")
     np.testing.assert_array_equal(again.inactive_tile_origins, g.inactive_tile_origins)

@@ -23,8 +23,9 @@ pytestmark = pytest.mark.slow  # compiling the peer takes minutes on a busy mach
 def peer():
     EXE.parent.mkdir(exist_ok=True)
     if not EXE.exists() or EXE.stat().st_mtime < SRC.stat().st_mtime:
-        subprocess.run(["g++", "-O2", "-std=c++17", str(SRC), "-lopenvdb", "-ltbb", "-lImath-3_1", "-o", str(EXE)],
-                       check=True)
+        subprocess.run(
+            ["g++", "-O2", "-std=c++17", str(SRC), "-lopenvdb", "-ltbb", "-lImath-3_1", "-o", str(EXE)], check=True
+        )
     return EXE
 
 
@@ -62,8 +63,12 @@ def assert_matches(grid, entry):
     keys = sorted(voxels)
     theirs = as_values([voxels[k] for k in keys], grid.dtype)
     assert np.array_equal(np.array([ours[k] for k in keys]).reshape(theirs.shape), theirs)
-    our_tiles = {(*o, s): v for o, s, v in zip(grid.tile_origins.tolist(), grid.tile_sizes.tolist(),
-                                               grid.tile_values.reshape(grid.tile_count, -1))}
+    our_tiles = {
+        (*o, s): v
+        for o, s, v in zip(
+            grid.tile_origins.tolist(), grid.tile_sizes.tolist(), grid.tile_values.reshape(grid.tile_count, -1)
+        )
+    }
     assert set(our_tiles) == set(tiles)
     for k, v in our_tiles.items():
         assert np.array_equal(v, as_values([tiles[k]], grid.dtype)[0])
@@ -93,7 +98,9 @@ def test_libopenvdb_reads_what_we_write(tmp_path, peer, compression):
         theirs = dump(peer, out)
         for g in grids:
             if half and g.value_type in ("float", "double", "vec3s", "vec3d"):
-                g = g.replace(leaf_values=g.leaf_values.astype(np.float16).astype(g.dtype),
-                              tile_values=g.tile_values.astype(np.float16).astype(g.dtype))
+                g = g.replace(
+                    leaf_values=g.leaf_values.astype(np.float16).astype(g.dtype),
+                    tile_values=g.tile_values.astype(np.float16).astype(g.dtype),
+                )
                 assert theirs[g.name][1]  # saved as half
             assert_matches(g, theirs[g.name])

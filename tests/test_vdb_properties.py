@@ -13,9 +13,16 @@ from vdbflow import SparseGrid, Transform
 from vdbflow.vdb import decode_grids, decode_headers, encode_file
 
 SETTINGS = settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
-TYPES = {"float": (np.float32, ()), "vec3s": (np.float32, (3,)), "double": (np.float64, ()),
-         "vec3d": (np.float64, (3,)), "int32": (np.int32, ()), "int64": (np.int64, ()), "vec3i": (np.int32, (3,)),
-         "bool": (np.bool_, ())}
+TYPES = {
+    "float": (np.float32, ()),
+    "vec3s": (np.float32, (3,)),
+    "double": (np.float64, ()),
+    "vec3d": (np.float64, (3,)),
+    "int32": (np.int32, ()),
+    "int64": (np.int64, ()),
+    "vec3i": (np.int32, (3,)),
+    "bool": (np.bool_, ()),
+}
 
 
 @st.composite
@@ -59,9 +66,15 @@ def values_for(value_type, n, seed):
 
 def build(value_type, ijk, tile_list, seed, background=None):
     vals = values_for(value_type, len(ijk), seed)
-    g = SparseGrid.from_coords(ijk, vals, transform=Transform.uniform(0.1, (0.5, 0, -1)), name="g",
-                               value_type=value_type, background=background,
-                               metadata={"seed": seed, "label": f"s{seed}", "ratio": np.float32(seed % 7) / 3})
+    g = SparseGrid.from_coords(
+        ijk,
+        vals,
+        transform=Transform.uniform(0.1, (0.5, 0, -1)),
+        name="g",
+        value_type=value_type,
+        background=background,
+        metadata={"seed": seed, "label": f"s{seed}", "ratio": np.float32(seed % 7) / 3},
+    )
     if tile_list:
         tv = values_for(value_type, len(tile_list), seed + 1)
         g = g.replace(tile_origins=[o for o, _ in tile_list], tile_sizes=[s for _, s in tile_list], tile_values=tv)
@@ -71,13 +84,18 @@ def build(value_type, ijk, tile_list, seed, background=None):
 def leaves_sorted(g):
     o = np.lexsort(g.leaf_origins.T[::-1])
     t = np.lexsort(g.tile_origins.T[::-1])
-    return (g.leaf_origins[o], g.leaf_masks[o], g.leaf_values[o], g.tile_origins[t], g.tile_sizes[t],
-            g.tile_values[t])
+    return (g.leaf_origins[o], g.leaf_masks[o], g.leaf_values[o], g.tile_origins[t], g.tile_sizes[t], g.tile_values[t])
 
 
 @SETTINGS
-@given(ijk=topologies(), tile_list=tiles(), value_type=st.sampled_from(sorted(TYPES)),
-       compression=st.sampled_from(["blosc", "zip", "none"]), half=st.booleans(), seed=st.integers(0, 10**6))
+@given(
+    ijk=topologies(),
+    tile_list=tiles(),
+    value_type=st.sampled_from(sorted(TYPES)),
+    compression=st.sampled_from(["blosc", "zip", "none"]),
+    half=st.booleans(),
+    seed=st.integers(0, 10**6),
+)
 def test_vdbflow_roundtrip(ijk, tile_list, value_type, compression, half, seed):
     g = build(value_type, ijk, tile_list, seed)
     data = encode_file([g], compression=compression, half=half)
@@ -90,8 +108,10 @@ def test_vdbflow_roundtrip(ijk, tile_list, value_type, compression, half, seed):
     real = TYPES[value_type][0] in (np.float32, np.float64)
     expect = g
     if half and real:
-        expect = g.replace(leaf_values=g.leaf_values.astype(np.float16).astype(g.dtype),
-                           tile_values=g.tile_values.astype(np.float16).astype(g.dtype))
+        expect = g.replace(
+            leaf_values=g.leaf_values.astype(np.float16).astype(g.dtype),
+            tile_values=g.tile_values.astype(np.float16).astype(g.dtype),
+        )
     for a, b in zip(leaves_sorted(expect), leaves_sorted(r)):
         assert np.array_equal(a, b)
     assert r.transform == g.transform and dict(r.metadata) == dict(g.metadata)
@@ -99,8 +119,14 @@ def test_vdbflow_roundtrip(ijk, tile_list, value_type, compression, half, seed):
 
 @pytest.mark.pyopenvdb
 @SETTINGS
-@given(ijk=topologies(), tile_list=tiles(), value_type=st.sampled_from(["float", "vec3s", "bool"]),
-       compression=st.sampled_from(["blosc", "zip", "none"]), half=st.booleans(), seed=st.integers(0, 10**6))
+@given(
+    ijk=topologies(),
+    tile_list=tiles(),
+    value_type=st.sampled_from(["float", "vec3s", "bool"]),
+    compression=st.sampled_from(["blosc", "zip", "none"]),
+    half=st.booleans(),
+    seed=st.integers(0, 10**6),
+)
 def test_pyopenvdb_reads_vdbflow(tmp_path, pyopenvdb, ijk, tile_list, value_type, compression, half, seed):
     g = build(value_type, ijk, [t for t in tile_list if t[1] == 8], seed)  # keep the expansion small
     path = tmp_path / "w.vdb"
@@ -120,9 +146,13 @@ def test_pyopenvdb_reads_vdbflow(tmp_path, pyopenvdb, ijk, tile_list, value_type
 
 @pytest.mark.pyopenvdb
 @SETTINGS
-@given(ijk=topologies(), value_type=st.sampled_from(["float", "vec3s", "bool"]), half=st.booleans(),
-       seed=st.integers(0, 10**6), fills=st.lists(st.tuples(st.integers(-300, 300), st.integers(1, 40),
-                                                           st.booleans()), max_size=2))
+@given(
+    ijk=topologies(),
+    value_type=st.sampled_from(["float", "vec3s", "bool"]),
+    half=st.booleans(),
+    seed=st.integers(0, 10**6),
+    fills=st.lists(st.tuples(st.integers(-300, 300), st.integers(1, 40), st.booleans()), max_size=2),
+)
 def test_vdbflow_reads_pyopenvdb(tmp_path, pyopenvdb, ijk, value_type, half, seed, fills):
     cls = {"float": pyopenvdb.FloatGrid, "vec3s": pyopenvdb.Vec3SGrid, "bool": pyopenvdb.BoolGrid}[value_type]
     pg = cls()
@@ -131,7 +161,7 @@ def test_vdbflow_reads_pyopenvdb(tmp_path, pyopenvdb, ijk, value_type, half, see
     vals = values_for(value_type, len(ijk) + len(fills), seed)
     for c, v in zip(ijk.tolist(), vals.tolist()):
         acc.setValueOn(tuple(c), tuple(v) if isinstance(v, list) else v)
-    for (start, size, active), v in zip(fills, vals[len(ijk):].tolist()):
+    for (start, size, active), v in zip(fills, vals[len(ijk) :].tolist()):
         lo = (start, start - 7, 2 * start)
         hi = (start + size, start + 2 * size, 2 * start + size)
         pg.fill(lo, hi, tuple(v) if isinstance(v, list) else v, active)

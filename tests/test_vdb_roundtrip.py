@@ -34,7 +34,7 @@ def pyopenvdb_voxels(pgrid):
         r = [np.arange(lo[k, a], hi[k, a] + 1) for a in range(3)]
         g = np.stack(np.meshgrid(*r, indexing="ij"), axis=-1).reshape(-1, 3)
         coords.append(g)
-        values.append(np.repeat(val[k:k + 1], len(g), axis=0))
+        values.append(np.repeat(val[k : k + 1], len(g), axis=0))
     c = np.concatenate(coords)
     v = np.concatenate(values)
     order = np.lexsort((c[:, 2], c[:, 1], c[:, 0]))
@@ -45,9 +45,14 @@ def random_vec3_grid(rng, n=3000, spread=300, name="vel"):
     ijk = rng.integers(-spread, spread, (n, 3))
     vals = rng.standard_normal((n, 3)).astype(np.float32)
     vals[: n // 10] = 0.0  # active voxels equal to the background must stay active
-    return SparseGrid.from_coords(ijk, vals, transform=Transform.uniform(0.25, (1.0, -2.0, 0.5)), name=name,
-                                  vector_type="contravariant relative",
-                                  metadata={"vdbflow_time": 0.125, "vdbflow_frame": np.int32(7)})
+    return SparseGrid.from_coords(
+        ijk,
+        vals,
+        transform=Transform.uniform(0.25, (1.0, -2.0, 0.5)),
+        name=name,
+        vector_type="contravariant relative",
+        metadata={"vdbflow_time": 0.125, "vdbflow_frame": np.int32(7)},
+    )
 
 
 @pytest.mark.parametrize("compression", COMPRESSIONS)
@@ -70,8 +75,9 @@ def test_vec3s_roundtrip_is_exact(tmp_path, rng, compression):
 @pytest.mark.parametrize("compression", COMPRESSIONS)
 def test_float_roundtrip_keeps_inactive_leaf_values(tmp_path, rng, compression):
     ijk = rng.integers(-40, 40, (400, 3))
-    g = SparseGrid.from_coords(ijk, rng.random(400).astype(np.float32), transform=Transform.uniform(0.1),
-                               name="density", background=0.5)
+    g = SparseGrid.from_coords(
+        ijk, rng.random(400).astype(np.float32), transform=Transform.uniform(0.1), name="density", background=0.5
+    )
     lv = np.array(g.leaf_values)
     lv[~g.leaf_masks] = rng.random(int((~g.leaf_masks).sum())).astype(np.float32)
     lv[0][~g.leaf_masks[0]] = -0.5  # one leaf whose inactive values are all -background

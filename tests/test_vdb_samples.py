@@ -38,14 +38,21 @@ def test_sample_equals_pyopenvdb(path, pyopenvdb, rng):
         for k in rng.choice(g.leaf_count, size=min(40, g.leaf_count), replace=False):
             block = _leaf_block(pg, g.leaf_origins[k], g.components)
             assert np.array_equal(g.leaf_values[k], block)
-        assert np.array_equal(np.asarray(g.background, np.float32).ravel(),
-                              np.asarray(pg.background, np.float32).ravel())
+        assert np.array_equal(
+            np.asarray(g.background, np.float32).ravel(), np.asarray(pg.background, np.float32).ravel()
+        )
         probe = np.array([[3, -4, 5], [0, 0, 0], [17, 2, -9]])
-        assert np.allclose(g.transform.index_to_world(probe), [pg.transform.indexToWorld(tuple(p)) for p in probe.tolist()],
-                           rtol=0, atol=1e-9)
-        theirs_meta = {k: v for k, v in pg.metadata.items()
-                       if k not in ("class", "name", "vector_type", "is_saved_as_half_float")
-                       and not k.startswith("file_")}
+        assert np.allclose(
+            g.transform.index_to_world(probe),
+            [pg.transform.indexToWorld(tuple(p)) for p in probe.tolist()],
+            rtol=0,
+            atol=1e-9,
+        )
+        theirs_meta = {
+            k: v
+            for k, v in pg.metadata.items()
+            if k not in ("class", "name", "vector_type", "is_saved_as_half_float") and not k.startswith("file_")
+        }
         assert set(g.metadata) == set(theirs_meta)
         for k, v in theirs_meta.items():
             assert np.all(np.asarray(g.metadata[k]) == np.asarray(v)), k

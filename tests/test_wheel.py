@@ -18,11 +18,21 @@ ROOT = Path(__file__).resolve().parents[1]
 def test_the_demo_runs_from_an_installed_wheel(tmp_path):
     # build from a copy: setuptools leaves build/ beside the sources it builds
     src = tmp_path / "src"
-    shutil.copytree(ROOT, src, symlinks=True, ignore=shutil.ignore_patterns(
-        ".git", ".venv*", "build", "dist", "*.egg-info", "__pycache__", ".*_cache", "demo_out", "tests"))
+    shutil.copytree(
+        ROOT,
+        src,
+        symlinks=True,
+        ignore=shutil.ignore_patterns(
+            ".git", ".venv*", "build", "dist", "*.egg-info", "__pycache__", ".*_cache", "demo_out", "tests"
+        ),
+    )
     dist = tmp_path / "dist"
-    subprocess.run([sys.executable, "-m", "pip", "wheel", str(src), "--no-deps", "-q", "-w", str(dist)],
-                   check=True, capture_output=True, text=True)
+    subprocess.run(
+        [sys.executable, "-m", "pip", "wheel", str(src), "--no-deps", "-q", "-w", str(dist)],
+        check=True,
+        capture_output=True,
+        text=True,
+    )
     (wheel,) = dist.glob("vdbflow-*.whl")
     names = zipfile.ZipFile(wheel).namelist()
     for data in sorted(p.relative_to(ROOT).as_posix() for p in (ROOT / "data").rglob("*") if p.is_file()):
@@ -39,13 +49,24 @@ def test_the_demo_runs_from_an_installed_wheel(tmp_path):
     work.mkdir()
     env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "VIRTUAL_ENV")}
     env["PATH"] = f"{venv / 'bin'}:/usr/bin:/bin"
-    r = subprocess.run([str(venv / "bin" / "vdbflow"), "demo", "--quick", "--out", "out", "--quiet"], cwd=work,
-                       env=env, capture_output=True, text=True)
+    r = subprocess.run(
+        [str(venv / "bin" / "vdbflow"), "demo", "--quick", "--out", "out", "--quiet"],
+        cwd=work,
+        env=env,
+        capture_output=True,
+        text=True,
+    )
     assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-3000:]
     out = work / "out"
     for name in ("report.html", "summary.json", "result.npz", "cache/motion.json", "frames/strokes.0001.png"):
         assert (out / name).is_file(), name
     # the installed package, not this checkout, ran the demo
-    r = subprocess.run([str(py), "-c", "import vdbflow; print(vdbflow.__file__)"], cwd=work, env=env,
-                       capture_output=True, text=True, check=True)
+    r = subprocess.run(
+        [str(py), "-c", "import vdbflow; print(vdbflow.__file__)"],
+        cwd=work,
+        env=env,
+        capture_output=True,
+        text=True,
+        check=True,
+    )
     assert str(venv) in r.stdout and str(ROOT) not in r.stdout

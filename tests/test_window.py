@@ -10,8 +10,9 @@ TR = Transform.uniform(0.5)
 
 def _g(ijk, vals, t=None, tr=TR):
     meta = {} if t is None else {"vdbflow_time": t}
-    return SparseGrid.from_coords(np.asarray(ijk), np.asarray(vals, np.float32), transform=tr,
-                                  name="vel", metadata=meta)
+    return SparseGrid.from_coords(
+        np.asarray(ijk), np.asarray(vals, np.float32), transform=tr, name="vel", metadata=meta
+    )
 
 
 def _d(grid):
@@ -26,8 +27,10 @@ def test_newer_active_voxels_replace_and_others_keep_their_last_value():
     assert _d(s.grid) == {(0, 0, 0): (1, 0, 0), (1, 0, 0): (5, 0, 0), (20, 0, 0): (3, 0, 0), (-9, 0, 0): (6, 0, 0)}
     assert s.merges == 2
     # ages: refreshed voxels 0, remembered ones 1
-    ages = {tuple(c): int(s.ages[l, x, y, z]) for (l, x, y, z), c in
-            zip(np.argwhere(s.grid.leaf_masks), s.grid.coords().tolist())}
+    ages = {
+        tuple(c): int(s.ages[l, x, y, z])
+        for (l, x, y, z), c in zip(np.argwhere(s.grid.leaf_masks), s.grid.coords().tolist())
+    }
     assert ages == {(0, 0, 0): 1, (1, 0, 0): 0, (20, 0, 0): 1, (-9, 0, 0): 0}
 
 

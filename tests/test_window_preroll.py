@@ -30,16 +30,14 @@ def test_without_preroll_the_wake_is_empty(seq):
 
 
 def test_preroll_remembers_the_earlier_motion(seq):
-    tj = advect_sequence(seq, [[0.0, 0, 0]], 5.0, 7.0, window=HistoryWindow(), window_from=0.0,
-                         progress=False)
+    tj = advect_sequence(seq, [[0.0, 0, 0]], 5.0, 7.0, window=HistoryWindow(), window_from=0.0, progress=False)
     np.testing.assert_allclose(tj.xyz_ws[-1], [[2.0, 0, 0]], atol=1e-6)
     assert tj.inside[-1, 0]
 
 
 def test_preroll_respects_max_age(seq):
     # merged at t = 0..4, then 5 and 6 arrive: with max_age 1 the origin's voxels are forgotten by t=6
-    tj = advect_sequence(seq, [[0.0, 0, 0]], 5.0, 7.0, window=HistoryWindow(max_age=1), window_from=0.0,
-                         progress=False)
+    tj = advect_sequence(seq, [[0.0, 0, 0]], 5.0, 7.0, window=HistoryWindow(max_age=1), window_from=0.0, progress=False)
     assert tj.xyz_ws[-1, 0, 0] < 1.5
 
 

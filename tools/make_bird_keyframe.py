@@ -28,9 +28,13 @@ SHOTS = {"glide": ("bird_contrails.svg", 0.45, 0.3), "banking": ("bird_contrails
 
 def camera(tc: float, shot: str) -> Camera:
     lens = scenes.CAMERA_LENS
-    return Camera(scenes.camera_matrix(tc, shot), focal_length=lens["focalLength"],
-                  horizontal_aperture=lens["horizontalAperture"], vertical_aperture=lens["verticalAperture"],
-                  clipping_range=lens["clippingRange"])
+    return Camera(
+        scenes.camera_matrix(tc, shot),
+        focal_length=lens["focalLength"],
+        horizontal_aperture=lens["horizontalAperture"],
+        vertical_aperture=lens["verticalAperture"],
+        clipping_range=lens["clippingRange"],
+    )
 
 
 def past_path(cam: Camera, vertex: int, seconds: float, shot: str, samples: int = 9):
@@ -64,21 +68,27 @@ def keyframe_svg(shot: str) -> str:
     tips = scenes.bird_mesh().tips
     _, wing_secs, tail_secs = SHOTS[shot]
     # (name, colour, width, explicit depth?); the emitters are scenes.CONTRAILS
-    spec = [("contrail_wing_l", "#e8f4ff", 4.0, True),
-            ("contrail_wing_r", "#c9e2ff", 3.5, True),
-            ("contrail_tail", "#ffe2b8", 3.0, False)]
+    spec = [
+        ("contrail_wing_l", "#e8f4ff", 4.0, True),
+        ("contrail_wing_r", "#c9e2ff", 3.5, True),
+        ("contrail_tail", "#ffe2b8", 3.0, False),
+    ]
     paths = []
     for name, colour, width, explicit in spec:
         secs = tail_secs if name == "contrail_tail" else wing_secs
         samples = 9 if secs <= 0.3 else 13
         px, depth = past_path(cam, tips[scenes.CONTRAILS[name]], secs, shot, samples)
         extra = f' data-depth="{float(np.mean(depth)):.3f}"' if explicit else ""
-        paths.append(f'  <path id="{name}" d="{bezier_through(px)}" fill="none" stroke="{colour}" '
-                     f'stroke-width="{width}" stroke-linecap="round"{extra}/>')
+        paths.append(
+            f'  <path id="{name}" d="{bezier_through(px)}" fill="none" stroke="{colour}" '
+            f'stroke-width="{width}" stroke-linecap="round"{extra}/>'
+        )
     body = "\n".join(paths)
-    return (f'<svg xmlns="http://www.w3.org/2000/svg" width="{W}" height="{H}" viewBox="0 0 {W} {H}" '
-            f'data-frame="{FRAME:g}">\n'
-            f'  <title>vdbflow demo key frame ({shot} shot): contrails at frame {FRAME:g}</title>\n{body}\n</svg>\n')
+    return (
+        f'<svg xmlns="http://www.w3.org/2000/svg" width="{W}" height="{H}" viewBox="0 0 {W} {H}" '
+        f'data-frame="{FRAME:g}">\n'
+        f"  <title>vdbflow demo key frame ({shot} shot): contrails at frame {FRAME:g}</title>\n{body}\n</svg>\n"
+    )
 
 
 def main() -> None:

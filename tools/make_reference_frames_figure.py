@@ -42,11 +42,13 @@ def main() -> int:
     last = first + args.after + 1
     scene = work / "scene" / "bird.usdc"
     if not scene.exists():
-        scenes.write_bird_scene(scene, frames=last - first + 1, preroll=st.preroll, samples_per_frame=st.substeps,
-                                shot=st.shot)
+        scenes.write_bird_scene(
+            scene, frames=last - first + 1, preroll=st.preroll, samples_per_frame=st.substeps, shot=st.shot
+        )
     cache = work / "cache"
-    export_stage(scene, cache, voxel_size=st.voxel_size, substeps=st.substeps, frames=(first - st.preroll, last),
-                 progress=False)
+    export_stage(
+        scene, cache, voxel_size=st.voxel_size, substeps=st.substeps, frames=(first - st.preroll, last), progress=False
+    )
     man = read_manifest(cache)
     cam = read_usd_camera(scene, scenes.CAMERA, times=man.times)
     w = int(args.width)
@@ -61,9 +63,17 @@ def main() -> int:
 
     panels = []
     for frame in ("world", "camera"):
-        res = advect_keyframe(cache, KEYFRAMES[st.shot], cam, key_frame=first, frames=(first, frame_no),
-                              window=vdbflow.HistoryWindow(max_age=st.window_max_age),
-                              window_from=first - st.preroll, inset_voxels=st.inset_voxels, frame=frame)
+        res = advect_keyframe(
+            cache,
+            KEYFRAMES[st.shot],
+            cam,
+            key_frame=first,
+            frames=(first, frame_no),
+            window=vdbflow.HistoryWindow(max_age=st.window_max_age),
+            window_from=first - st.preroll,
+            inset_voxels=st.inset_voxels,
+            frame=frame,
+        )
         if not panels:
             panels.append(panel(res, int(np.argmin(np.abs(res.frames - first))), first))
         panels.append(panel(res, int(np.argmin(np.abs(res.frames - frame_no))), frame_no))
@@ -71,7 +81,7 @@ def main() -> int:
     gap = np.ones((h, 6, 4), np.float32)
     img = np.concatenate([panels[0], gap, panels[1], gap, panels[2]], axis=1)
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    write_image(args.out, np.ascontiguousarray(img[..., :3]), dtype="uint8")   # opaque: no unpremultiply
+    write_image(args.out, np.ascontiguousarray(img[..., :3]), dtype="uint8")  # opaque: no unpremultiply
     print(f"wrote {args.out} ({img.shape[1]} x {img.shape[0]}), frame {frame_no} ({args.after} after the key)")
     return 0
 

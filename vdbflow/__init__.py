@@ -137,7 +137,7 @@ def _moved_target(fullname: str) -> str | None:
     for old in (fullname, *(fullname.rsplit(".", k)[0] for k in range(1, fullname.count(".")))):
         new = _MOVED.get(old)
         if new is not None:
-            return new + fullname[len(old):]
+            return new + fullname[len(old) :]
     return None
 
 

@@ -53,6 +53,7 @@ MAX_INPUT = 4 << 20
 
 # -- the corpus ------------------------------------------------------------------------------------
 
+
 def load_corpus(targets) -> dict[str, list[tuple[str, bytes]]]:
     out = {}
     for t in targets:
@@ -71,8 +72,28 @@ def load_corpus(targets) -> dict[str, list[tuple[str, bytes]]]:
 _EDGE32 = [0, 1, 2, 7, 8, 255, 256, 511, 512, 4095, 4096, 0x7FFF, 0xFFFF, 0x7FFFFFFF, 0x80000000, 0xFFFFFFFF]
 _EDGE64 = [0, 1, 0x7FFFFFFF, 0xFFFFFFFF, 1 << 32, 1 << 40, 0x7FFFFFFFFFFFFFFF, 0xFFFFFFFFFFFFFFFF]
 _NUM = re.compile(rb"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?")
-_NUM_SUBST = [b"1e30", b"-1e30", b"1e308", b"1e999", b"nan", b"NaN", b"inf", b"-inf", b"-1", b"0", b"-0",
-              b"4294967296", b"9223372036854775808", b"1e-320", b".", b"--1", b"1..2", b"", b"0x10", b"1e"]
+_NUM_SUBST = [
+    b"1e30",
+    b"-1e30",
+    b"1e308",
+    b"1e999",
+    b"nan",
+    b"NaN",
+    b"inf",
+    b"-inf",
+    b"-1",
+    b"0",
+    b"-0",
+    b"4294967296",
+    b"9223372036854775808",
+    b"1e-320",
+    b".",
+    b"--1",
+    b"1..2",
+    b"",
+    b"0x10",
+    b"1e",
+]
 
 
 def _flip(d: bytearray, r: random.Random) -> str:
@@ -85,18 +106,18 @@ def _flip(d: bytearray, r: random.Random) -> str:
 def _randbytes(d: bytearray, r: random.Random) -> str:
     i = r.randrange(len(d))
     n = r.randint(1, 16)
-    d[i:i + n] = bytes(r.randrange(256) for _ in range(n))
+    d[i : i + n] = bytes(r.randrange(256) for _ in range(n))
     return "bytes"
 
 
 def _truncate(d: bytearray, r: random.Random) -> str:
-    del d[r.randrange(len(d)):]
+    del d[r.randrange(len(d)) :]
     return "truncate"
 
 
 def _delete(d: bytearray, r: random.Random) -> str:
     i = r.randrange(len(d))
-    del d[i:i + r.choice([1, 4, 8, 16, 64, 512])]
+    del d[i : i + r.choice([1, 4, 8, 16, 64, 512])]
     return "delete"
 
 
@@ -111,7 +132,7 @@ def _duplicate(d: bytearray, r: random.Random) -> str:
     i = r.randrange(len(d))
     n = r.randint(1, min(4096, len(d) - i))
     j = r.randrange(len(d) + 1)
-    d[j:j] = d[i:i + n]
+    d[j:j] = d[i : i + n]
     return "duplicate"
 
 
@@ -134,7 +155,7 @@ def _splice(d: bytearray, r: random.Random, other: bytes) -> str:
         return _flip(d, r)
     i = r.randrange(len(d) + 1)
     j = r.randrange(len(other))
-    d[i:] = other[j:j + r.randint(1, len(other) - j)]
+    d[i:] = other[j : j + r.randint(1, len(other) - j)]
     return "splice"
 
 
@@ -144,7 +165,7 @@ def _number(d: bytearray, r: random.Random) -> str:
         return _flip(d, r)
     for _ in range(r.randint(1, 3)):
         m = r.choice(found)
-        d[m.start():m.end()] = r.choice(_NUM_SUBST)
+        d[m.start() : m.end()] = r.choice(_NUM_SUBST)
         found = list(_NUM.finditer(bytes(d)))
         if not found:
             break
@@ -224,6 +245,7 @@ def mutate(target: str, seed_data: bytes, corpus: list[tuple[str, bytes]], r: ra
 
 
 # -- running one input in a capped child process ----------------------------------------------------
+
 
 def _status_kib(key: str) -> int:
     """A size from /proc/self/status, e.g. ``VmRSS`` or ``VmSize``, in KiB."""
@@ -324,7 +346,7 @@ def minimise(runner: Runner, target: str, data: bytes, outcome: str, budget: flo
     while chunk >= 1 and time.perf_counter() < end:
         i, shrunk = 0, False
         while i < len(data) and time.perf_counter() < end:
-            cand = data[:i] + data[i + chunk:]
+            cand = data[:i] + data[i + chunk :]
             if cand and runner.run(target, cand)[0] == outcome:
                 data, shrunk = cand, True
             else:
@@ -335,6 +357,7 @@ def minimise(runner: Runner, target: str, data: bytes, outcome: str, budget: flo
 
 
 # -- the campaign ----------------------------------------------------------------------------------
+
 
 def campaign(args) -> dict:
     targets = args.targets.split(",")
@@ -372,8 +395,15 @@ def campaign(args) -> dict:
         if is_failure(outcome):
             small = minimise(runner, t, data, outcome, budget=args.minimise_seconds)
             digest = hashlib.sha1(small).hexdigest()[:10]
-            record = {"target": t, "outcome": outcome, "from": name, "mutation": how, "bytes": len(small),
-                      "detail": detail.strip()[-2000:], "file": f"{t}-{digest}{TARGETS[t]}"}
+            record = {
+                "target": t,
+                "outcome": outcome,
+                "from": name,
+                "mutation": how,
+                "bytes": len(small),
+                "detail": detail.strip()[-2000:],
+                "file": f"{t}-{digest}{TARGETS[t]}",
+            }
             failures.append(record)
             print(f"FAIL {outcome} {record['file']}: {how} of {name}\n{detail.strip()[-600:]}", file=sys.stderr)
             if args.save:
@@ -385,24 +415,38 @@ def campaign(args) -> dict:
         for k, v in per.items():
             total[k] = total.get(k, 0) + v
     return {
-        "seed": args.seed, "seconds": args.seconds, "inputs": n, "targets": targets,
+        "seed": args.seed,
+        "seconds": args.seconds,
+        "inputs": n,
+        "targets": targets,
         "corpus": {t: len(c) for t, c in corpus.items()},
-        "outcomes": dict(sorted(total.items())), "outcomes_by_target": outcomes,
-        "failures": len(failures), "failure_records": failures,
-        "peak_rss_mib": round(peak_abs / 1024, 1), "peak_rss_growth_mib": round(peak / 1024, 1),
+        "outcomes": dict(sorted(total.items())),
+        "outcomes_by_target": outcomes,
+        "failures": len(failures),
+        "failure_records": failures,
+        "peak_rss_mib": round(peak_abs / 1024, 1),
+        "peak_rss_growth_mib": round(peak / 1024, 1),
         "slowest": {"seconds": round(slowest[0], 3), "input": slowest[1], "outcome": slowest[2]},
-        "caps": {"timeout_s": args.timeout, "address_space_bytes": runner.as_cap, "rss_growth_mib": args.rss_cap_mb,
-                 "VDBFLOW_MEMORY_CAP": os.environ["VDBFLOW_MEMORY_CAP"]},
+        "caps": {
+            "timeout_s": args.timeout,
+            "address_space_bytes": runner.as_cap,
+            "rss_growth_mib": args.rss_cap_mb,
+            "VDBFLOW_MEMORY_CAP": os.environ["VDBFLOW_MEMORY_CAP"],
+        },
     }
 
 
 def format_summary(s: dict) -> str:
-    lines = [f"fuzz: {s['inputs']} inputs in {s['seconds']:g} s (seed {s['seed']}), targets {', '.join(s['targets'])}",
-             f"  failures: {s['failures']}"]
+    lines = [
+        f"fuzz: {s['inputs']} inputs in {s['seconds']:g} s (seed {s['seed']}), targets {', '.join(s['targets'])}",
+        f"  failures: {s['failures']}",
+    ]
     for k, v in s["outcomes"].items():
         lines.append(f"  {v:8d}  {k}")
-    lines.append(f"  peak RSS of one input's process: {s['peak_rss_mib']} MiB "
-                 f"(at most {s['peak_rss_growth_mib']} MiB over the fork server's)")
+    lines.append(
+        f"  peak RSS of one input's process: {s['peak_rss_mib']} MiB "
+        f"(at most {s['peak_rss_growth_mib']} MiB over the fork server's)"
+    )
     sl = s["slowest"]
     lines.append(f"  slowest input: {sl['seconds']} s, {sl['input']} -> {sl['outcome']}")
     return "\n".join(lines)
@@ -415,8 +459,12 @@ def main(argv=None) -> int:
     ap.add_argument("--targets", default=",".join(TARGETS), help=f"comma-separated, of {sorted(TARGETS)}")
     ap.add_argument("--max-inputs", type=int, help="stop after this many inputs")
     ap.add_argument("--timeout", type=float, default=20.0, help="seconds per input before it counts as a hang")
-    ap.add_argument("--as-headroom-mb", type=int, default=1024,
-                    help="address space a child may add to the server's (RLIMIT_AS; default 1024)")
+    ap.add_argument(
+        "--as-headroom-mb",
+        type=int,
+        default=1024,
+        help="address space a child may add to the server's (RLIMIT_AS; default 1024)",
+    )
     ap.add_argument("--rss-cap-mb", type=int, default=512, help="RSS growth per input that is a failure")
     ap.add_argument("--memory-cap-mb", type=int, default=256, help="VDBFLOW_MEMORY_CAP in the children")
     ap.add_argument("--minimise-seconds", type=float, default=60.0, help="time to shrink each failure")

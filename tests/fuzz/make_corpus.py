@@ -28,19 +28,29 @@ def main() -> None:
     xf = Transform.uniform(0.5, (0.25, -1.0, 3.0))
     ijk = rng.integers(-12, 12, size=(300, 3))
     vel = rng.normal(size=(300, 3)).astype(np.float32)
-    meta = {"vdbflow_time": 0.125, "vdbflow_frame": np.int32(3), "vdbflow_substep": np.int32(0),
-            "vdbflow_export_digest": "0123456789abcdef01234567"}
-    g = SparseGrid.from_coords(ijk, vel, transform=xf, name="vel", vector_type="contravariant relative",
-                               metadata=meta)
+    meta = {
+        "vdbflow_time": 0.125,
+        "vdbflow_frame": np.int32(3),
+        "vdbflow_substep": np.int32(0),
+        "vdbflow_export_digest": "0123456789abcdef01234567",
+    }
+    g = SparseGrid.from_coords(ijk, vel, transform=xf, name="vel", vector_type="contravariant relative", metadata=meta)
     for comp in ("blosc", "zip", "none"):
         write_grids(c / "vdb" / f"vel_{comp}.vdb", [g], compression=comp)
     write_grids(c / "vdb" / "vel_half.vdb", [g], half=True, compression="zip")
     dens = SparseGrid.from_coords(ijk[:50], rng.random(50).astype(np.float32), transform=xf, name="density")
     write_grids(c / "vdb" / "two_grids_instance.vdb", [dens, dens.replace(name="copy"), g], compression="none")
-    tiles = SparseGrid(name="tiled", transform=xf, value_type="float",
-                       leaf_origins=np.zeros((0, 3), np.int32), leaf_values=np.zeros((0, 8, 8, 8), np.float32),
-                       leaf_masks=np.zeros((0, 8, 8, 8), bool), tile_origins=np.array([[0, 0, 0], [128, 0, 0]]),
-                       tile_sizes=np.array([8, 128]), tile_values=np.array([1.5, -2.0], np.float32))
+    tiles = SparseGrid(
+        name="tiled",
+        transform=xf,
+        value_type="float",
+        leaf_origins=np.zeros((0, 3), np.int32),
+        leaf_values=np.zeros((0, 8, 8, 8), np.float32),
+        leaf_masks=np.zeros((0, 8, 8, 8), bool),
+        tile_origins=np.array([[0, 0, 0], [128, 0, 0]]),
+        tile_sizes=np.array([8, 128]),
+        tile_values=np.array([1.5, -2.0], np.float32),
+    )
     write_grids(c / "vdb" / "tiles.vdb", [tiles], compression="zip")
 
     (c / "json" / "key.json").write_text(KEY_JSON)
@@ -55,7 +65,8 @@ def main() -> None:
         '<polyline id="p" points="1,1 3,4 6,2 9,5" stroke="black" fill="none"/>\n'
         '<line id="l" x1="30" y1="30" x2="44" y2="24" stroke="black" data-depth-hint="20"/>\n'
         '<ellipse id="e" cx="38" cy="18" rx="4" ry="2" stroke="black" fill="none"/>\n'
-        '</g></svg>\n')
+        "</g></svg>\n"
+    )
     save_result(c / "npz" / "result.npz", synthetic_result())
 
 

@@ -36,10 +36,10 @@ def _vdb(data: bytes, path: str) -> None:
     from vdbflow.io.vdb import decode_grids, decode_headers, read_grid, read_header
 
     decode_headers(data, name=path)
-    read_header(path)                      # the mmap + seek path
+    read_header(path)  # the mmap + seek path
     grids = decode_grids(data, name=path, skip_unsupported=True)
     try:
-        read_grid(path)                    # the select path (first grid only)
+        read_grid(path)  # the select path (first grid only)
     except Exception as exc:  # an unsupported first grid is a VdbflowError; re-raise the rest
         from vdbflow import VdbflowError
 
@@ -49,7 +49,7 @@ def _vdb(data: bytes, path: str) -> None:
         g.coords()
         assert g.index_bbox is None or g.index_bbox.shape == (2, 3)
         if g.components == 3 and np.issubdtype(g.dtype, np.floating):
-            check_finite(g, path)          # what advection checks first
+            check_finite(g, path)  # what advection checks first
         if g.components in (1, 3) and g.value_type not in ("bool", "mask") and g.active_voxel_count:
             c = g.coords()[:: max(1, g.active_voxel_count // 64)].astype(np.float64) + 0.25
             sample(g, g.transform.index_to_world(c), method="trilinear")
@@ -61,7 +61,7 @@ def _svg(data: bytes, path: str) -> None:
     from vdbflow.io.keyframes import read_svg
 
     with warnings.catch_warnings():
-        warnings.simplefilter("ignore")    # dropped-element warnings are expected here
+        warnings.simplefilter("ignore")  # dropped-element warnings are expected here
         read_svg(path)
 
 
@@ -100,12 +100,20 @@ def warm_up() -> None:
     from vdbflow.field.sampling import check_finite
 
     ijk = np.array([[0, 0, 0], [1, 0, 0]])
-    for vt, shape in (("float", ()), ("double", ()), ("int32", ()), ("int64", ()), ("vec3s", (3,)),
-                      ("vec3d", (3,)), ("vec3i", (3,))):
+    for vt, shape in (
+        ("float", ()),
+        ("double", ()),
+        ("int32", ()),
+        ("int64", ()),
+        ("vec3s", (3,)),
+        ("vec3d", (3,)),
+        ("vec3i", (3,)),
+    ):
         from vdbflow.core.grid import VALUE_TYPES
 
-        g = SparseGrid.from_coords(ijk, np.ones((2, *shape), VALUE_TYPES[vt][0]), transform=Transform.uniform(0.5),
-                                   value_type=vt)
+        g = SparseGrid.from_coords(
+            ijk, np.ones((2, *shape), VALUE_TYPES[vt][0]), transform=Transform.uniform(0.5), value_type=vt
+        )
         sample(g, np.array([[0.1, 0.0, 0.0]]), method="trilinear")
         if np.issubdtype(g.dtype, np.floating):
             check_finite(g, "warm-up")

@@ -60,13 +60,23 @@ def _fake(kind):
             x = b"x" * (160 << 20)  # touched pages: RSS grows
             assert x
         if kind == "huge":
-            bytearray(4 << 30)      # beyond the address-space cap
+            bytearray(4 << 30)  # beyond the address-space cap
+
     return f
 
 
-@pytest.mark.parametrize("kind, outcome", [("ok", "ok"), ("refuse", "VdbflowError"), ("bug", "exception:KeyError"),
-                                           ("hang", "hang"), ("segv", "crash:SIGSEGV"), ("hog", "rss"),
-                                           ("huge", "exception:MemoryError")])
+@pytest.mark.parametrize(
+    "kind, outcome",
+    [
+        ("ok", "ok"),
+        ("refuse", "VdbflowError"),
+        ("bug", "exception:KeyError"),
+        ("hang", "hang"),
+        ("segv", "crash:SIGSEGV"),
+        ("hog", "rss"),
+        ("huge", "exception:MemoryError"),
+    ],
+)
 def test_the_runner_classifies_each_outcome(monkeypatch, kind, outcome):
     monkeypatch.setitem(targets.TARGETS, "fake", ".bin")
     monkeypatch.setitem(targets._RUN, "fake", _fake(kind))

@@ -43,9 +43,13 @@ def _pygltflib():
 
 def _quat_matrix(q) -> np.ndarray:
     x, y, z, w = np.asarray(q, np.float64) / (np.linalg.norm(q) or 1.0)
-    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-                     [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-                     [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
 
 
 def _slerp(a, b, s):
@@ -63,8 +67,8 @@ def _slerp(a, b, s):
 
 @dataclass(frozen=True)
 class _Sampler:
-    times: np.ndarray        # (K,)
-    values: np.ndarray       # (K, C), or (3K, C) for CUBICSPLINE (in-tangent, value, out-tangent)
+    times: np.ndarray  # (K,)
+    values: np.ndarray  # (K, C), or (3K, C) for CUBICSPLINE (in-tangent, value, out-tangent)
     interpolation: str
 
     def at(self, t: float, *, rotation: bool = False) -> np.ndarray:
@@ -86,8 +90,12 @@ class _Sampler:
                 v0, b0 = self.values[3 * k + 1], self.values[3 * k + 2]
                 v1, a1 = self.values[3 * (k + 1) + 1], self.values[3 * (k + 1)]
                 s2, s3 = s * s, s * s * s
-                out = ((2 * s3 - 3 * s2 + 1) * v0 + (s3 - 2 * s2 + s) * dt * b0
-                       + (-2 * s3 + 3 * s2) * v1 + (s3 - s2) * dt * a1)
+                out = (
+                    (2 * s3 - 3 * s2 + 1) * v0
+                    + (s3 - 2 * s2 + s) * dt * b0
+                    + (-2 * s3 + 3 * s2) * v1
+                    + (s3 - s2) * dt * a1
+                )
             elif rotation:
                 out = _slerp(val(k), val(k + 1), s)
             else:
@@ -103,11 +111,11 @@ class _Primitive:
     mesh: str
     node: int
     skin: int | None
-    points: np.ndarray       # (N, 3) bind-pose positions
-    triangles: np.ndarray    # (T, 3)
-    joints: np.ndarray       # (N, J) skin-joint slots
-    weights: np.ndarray      # (N, J)
-    targets: np.ndarray      # (M, N, 3) morph-target displacements
+    points: np.ndarray  # (N, 3) bind-pose positions
+    triangles: np.ndarray  # (T, 3)
+    joints: np.ndarray  # (N, J) skin-joint slots
+    weights: np.ndarray  # (N, J)
+    targets: np.ndarray  # (M, N, 3) morph-target displacements
     default_weights: np.ndarray  # (M,)
     mesh_index: int
 
@@ -207,8 +215,9 @@ class GltfScene:
             ib = self._buffer(iv.buffer)
             idx = np.frombuffer(ib, idt, count=sp.count, offset=(iv.byteOffset or 0) + (sp.indices.byteOffset or 0))
             vb = self._buffer(vv.buffer)
-            vals = np.frombuffer(vb, dt, count=sp.count * comps,
-                                 offset=(vv.byteOffset or 0) + (sp.values.byteOffset or 0)).reshape(-1, comps)
+            vals = np.frombuffer(
+                vb, dt, count=sp.count * comps, offset=(vv.byteOffset or 0) + (sp.values.byteOffset or 0)
+            ).reshape(-1, comps)
             if len(idx) and int(idx.max()) >= count:
                 raise self._err(f"sparse accessor {index} indexes past its count")
             out = out.copy()
@@ -248,8 +257,9 @@ class GltfScene:
             if interp not in ("LINEAR", "STEP", "CUBICSPLINE"):
                 raise self._err(f"clip {clip!r}: unknown interpolation {interp!r}")
             if len(times) == 0 or not np.isfinite(times).all() or np.any(np.diff(times) <= 0):
-                raise self._err(f"clip {clip!r}: key times of node {self.names[c.target.node]!r} "
-                                "are not increasing finite seconds")
+                raise self._err(
+                    f"clip {clip!r}: key times of node {self.names[c.target.node]!r} are not increasing finite seconds"
+                )
             if not np.isfinite(vals).all():
                 raise self._err(f"clip {clip!r}: non-finite key values on node {self.names[c.target.node]!r}")
             if c.target.path == "weights":
@@ -262,8 +272,10 @@ class GltfScene:
 
     def local_matrices(self, t: float) -> np.ndarray:
         """(nodes, 4, 4) local matrices at clip time ``t`` (seconds), column vectors."""
-        trs = [r if isinstance(r, np.ndarray) and r.shape == (4, 4) else [r[0].copy(), r[1].copy(), r[2].copy()]
-               for r in self._rest]
+        trs = [
+            r if isinstance(r, np.ndarray) and r.shape == (4, 4) else [r[0].copy(), r[1].copy(), r[2].copy()]
+            for r in self._rest
+        ]
         for node, path, smp in self._channels:
             if isinstance(trs[node], np.ndarray):
                 continue  # a node with a matrix is not animated (spec)
@@ -341,12 +353,18 @@ class GltfScene:
                 n = len(pts)
                 if not np.isfinite(pts).all():
                     raise self._err(f"{label}: non-finite positions")
-                tri = (self.accessor(prim.indices)[:, 0].astype(np.int64) if prim.indices is not None
-                       else np.arange(n, dtype=np.int64))
+                tri = (
+                    self.accessor(prim.indices)[:, 0].astype(np.int64)
+                    if prim.indices is not None
+                    else np.arange(n, dtype=np.int64)
+                )
                 if len(tri) % 3 or (len(tri) and (tri.min() < 0 or tri.max() >= n)):
                     raise self._err(f"{label}: triangle indices are not triples inside 0..{n - 1}")
-                joints, weights = self._skin_weights(a, n, label, repair) if node.skin is not None else \
-                    (np.zeros((n, 0), np.int64), np.zeros((n, 0)))
+                joints, weights = (
+                    self._skin_weights(a, n, label, repair)
+                    if node.skin is not None
+                    else (np.zeros((n, 0), np.int64), np.zeros((n, 0)))
+                )
                 targets = []
                 for tg in prim.targets or []:
                     pos = tg.get("POSITION") if isinstance(tg, dict) else getattr(tg, "POSITION", None)
@@ -356,8 +374,9 @@ class GltfScene:
                     raise self._err(f"{label}: morph targets do not match its {n} positions or are not finite")
                 dw = getattr(node, "weights", None) if getattr(node, "weights", None) is not None else mesh.weights
                 dw = np.array(dw if dw is not None else [0.0] * len(targets), np.float64)
-                out.append(_Primitive(mname, ni, node.skin, pts, tri.reshape(-1, 3), joints, weights, tg_arr,
-                                      dw, node.mesh))
+                out.append(
+                    _Primitive(mname, ni, node.skin, pts, tri.reshape(-1, 3), joints, weights, tg_arr, dw, node.mesh)
+                )
         if not out:
             raise self._err("no mesh")
         return out
@@ -380,16 +399,20 @@ class GltfScene:
         empty = (np.isnan(w) | (w == 0)).all(axis=1)
         bad = ~empty & (~finite.all(axis=1) | (np.where(finite, w, 0) < 0).any(axis=1))
         if bad.any():
-            raise self._err(f"{label}: {int(bad.sum())} of {n} vertices have partly NaN, infinite or negative skin "
-                            f"weights (first: vertex {int(np.argmax(bad))}); fix the weights in the DCC")
+            raise self._err(
+                f"{label}: {int(bad.sum())} of {n} vertices have partly NaN, infinite or negative skin "
+                f"weights (first: vertex {int(np.argmax(bad))}); fix the weights in the DCC"
+            )
         w = np.where(empty[:, None], 0.0, w)
         total = w.sum(axis=1)
         zero = total <= 0
         if zero.any():
             if not repair:
-                raise self._err(f"{label}: {int(zero.sum())} of {n} vertices have no skin weights (all NaN or all "
-                                f"zero; first: vertex {int(np.argmax(zero))}); --repair-weights gives them their "
-                                "nearest weighted neighbour's weights")
+                raise self._err(
+                    f"{label}: {int(zero.sum())} of {n} vertices have no skin weights (all NaN or all "
+                    f"zero; first: vertex {int(np.argmax(zero))}); --repair-weights gives them their "
+                    "nearest weighted neighbour's weights"
+                )
             if zero.all():
                 raise self._err(f"{label}: every vertex has all-zero skin weights; nothing to repair from")
             from scipy.spatial import cKDTree
@@ -420,11 +443,12 @@ class GltfScene:
             h = np.c_[pts, np.ones(len(pts))]
             if p.skin is not None:
                 joints = self.g.skins[p.skin].joints
-                mats = world[np.asarray(joints)] @ self._ibm[p.skin]           # (J, 4, 4)
+                mats = world[np.asarray(joints)] @ self._ibm[p.skin]  # (J, 4, 4)
                 if p.joints.max(initial=0) >= len(joints):
-                    raise self._err(f"mesh {p.mesh!r}: joint index {int(p.joints.max())} outside the skin's "
-                                    f"{len(joints)} joints")
-                blend = np.einsum("nk,nkij->nij", p.weights, mats[p.joints])    # (N, 4, 4)
+                    raise self._err(
+                        f"mesh {p.mesh!r}: joint index {int(p.joints.max())} outside the skin's {len(joints)} joints"
+                    )
+                blend = np.einsum("nk,nkij->nij", p.weights, mats[p.joints])  # (N, 4, 4)
                 q = np.einsum("nij,nj->ni", blend, h)
             else:
                 q = h @ world[p.node].T
@@ -440,8 +464,17 @@ def _times(duration: float, fps: float, frames, substeps: int):
     return codes, f0
 
 
-def import_gltf(path, out, *, clip: str | None = None, frames=None, substeps: int = 1, fps: float = 24.0,
-                prim_path: str = "/character", repair_weights: bool = False) -> dict:
+def import_gltf(
+    path,
+    out,
+    *,
+    clip: str | None = None,
+    frames=None,
+    substeps: int = 1,
+    fps: float = 24.0,
+    prim_path: str = "/character",
+    repair_weights: bool = False,
+) -> dict:
     """Bake a glTF clip into a USD stage of time-sampled mesh points; returns a summary dict.
 
     Parameters
@@ -468,13 +501,17 @@ def import_gltf(path, out, *, clip: str | None = None, frames=None, substeps: in
     scene = GltfScene(path, repair_weights=repair_weights)
     if clip is None:
         if len(scene.clips) > 1:
-            raise ExportError(f"{scene.path}: several clips ({', '.join(map(repr, scene.clips))}); name one with --clip")
+            raise ExportError(
+                f"{scene.path}: several clips ({', '.join(map(repr, scene.clips))}); name one with --clip"
+            )
         clip = next(iter(scene.clips), None)
     duration = scene.use_clip(clip)
     if not (fps > 0 and math.isfinite(fps)) or int(substeps) < 1:
         raise ExportError(f"fps must be positive and substeps at least 1 (got {fps}, {substeps})")
     codes, first = _times(duration, fps, frames, int(substeps))
-    if not Sdf.Path.IsValidPathString(prim_path) or not (Sdf.Path(prim_path).IsRootPrimPath() and Sdf.Path(prim_path).IsAbsolutePath()):
+    if not Sdf.Path.IsValidPathString(prim_path) or not (
+        Sdf.Path(prim_path).IsRootPrimPath() and Sdf.Path(prim_path).IsAbsolutePath()
+    ):
         raise ExportError(f"--path must be a root prim path like /character, got {prim_path!r}")
     out = Path(out)
     if out.suffix not in (".usda", ".usdc", ".usd"):
@@ -523,6 +560,13 @@ def import_gltf(path, out, *, clip: str | None = None, frames=None, substeps: in
         if os.path.exists(tmp):
             os.unlink(tmp)
         raise
-    return {"path": out, "clip": clip, "frames": (first, codes[-1]), "samples": len(codes),
-            "meshes": len(meshes), "points": sum(len(p.points) for p in scene.primitives),
-            "repaired_vertices": scene.repaired, "seconds": duration}
+    return {
+        "path": out,
+        "clip": clip,
+        "frames": (first, codes[-1]),
+        "samples": len(codes),
+        "meshes": len(meshes),
+        "points": sum(len(p.points) for p in scene.primitives),
+        "repaired_vertices": scene.repaired,
+        "seconds": duration,
+    }

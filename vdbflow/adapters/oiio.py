@@ -43,8 +43,15 @@ def smpte_timecode(frame: float, fps: float) -> int:
     return (bcd(hh) << 24) | (bcd(mm) << 16) | (bcd(ss) << 8) | bcd(ff)
 
 
-def write_image(path, pixels, *, channels=None, dtype: str | None = None, colorspace: str | None = None,
-                timecode: tuple[float, float] | None = None) -> None:
+def write_image(
+    path,
+    pixels,
+    *,
+    channels=None,
+    dtype: str | None = None,
+    colorspace: str | None = None,
+    timecode: tuple[float, float] | None = None,
+) -> None:
     """Write pixels ``(H, W, C)`` (float, premultiplied if there is alpha) to ``path``.
 
     Parameters
@@ -76,8 +83,11 @@ def write_image(path, pixels, *, channels=None, dtype: str | None = None, colors
     fmt = {"uint8": oiio.UINT8, "uint16": oiio.UINT16, "half": oiio.HALF, "float": oiio.FLOAT}.get(dtype)
     if fmt is None:
         raise RenderError(f"{p}: unknown pixel type {dtype!r}")
-    names = list(channels) if channels else (["R", "G", "B", "A"][:c] if c in (3, 4) else
-                                              ["Y"] if c == 1 else [f"C{i}" for i in range(c)])
+    names = (
+        list(channels)
+        if channels
+        else (["R", "G", "B", "A"][:c] if c in (3, 4) else ["Y"] if c == 1 else [f"C{i}" for i in range(c)])
+    )
     if len(names) != c:
         raise RenderError(f"{p}: {c} channels but {len(names)} channel names")
     spec = oiio.ImageSpec(w, h, c, fmt)

@@ -136,6 +136,7 @@ class _Stamp:
 
 # -- pictures of the bird (for the contact sheet, the preview and the report) -------------------
 
+
 def bird_plate(time_code: float, camera, width: int, height: int, shot: str = "glide") -> np.ndarray:
     """A flat-shaded render of the bird at ``time_code``: premultiplied RGBA (H, W, 4) float32."""
     from . import scenes
@@ -181,8 +182,11 @@ def shot_sky(shot: str = "glide"):
     frames = np.arange(scenes.FIRST_FRAME, scenes.FIRST_FRAME + scenes.FRAMES, 4.0)
     eyes = np.array([scenes.camera_matrix(f, shot)[:3, 3] for f in frames])
     low = min(eyes[:, 1].min(), min(scenes.bird_points(f, shot)[:, 1].min() for f in frames))
-    return SkyPlate(centre=(float(eyes[:, 0].mean()), float(eyes[:, 2].mean())), ground=float(low) - 40.0,
-                    eye=float(eyes[:, 1].mean()))
+    return SkyPlate(
+        centre=(float(eyes[:, 0].mean()), float(eyes[:, 2].mean())),
+        ground=float(low) - 40.0,
+        eye=float(eyes[:, 1].mean()),
+    )
 
 
 def backdrop(time_code: float, camera, width: int, height: int, shot: str = "glide", *, sky=None) -> np.ndarray:
@@ -204,9 +208,17 @@ def _over(top: np.ndarray, bottom: np.ndarray) -> np.ndarray:
 
 # -- the stages ---------------------------------------------------------------------------------
 
-def run_demo(out="demo_out", *, settings: DemoSettings | None = None, keyframe=None,
-             quiet: bool = False, verbose: bool = False, workers: int | None = None,
-             scheduler: str | None = None) -> dict:
+
+def run_demo(
+    out="demo_out",
+    *,
+    settings: DemoSettings | None = None,
+    keyframe=None,
+    quiet: bool = False,
+    verbose: bool = False,
+    workers: int | None = None,
+    scheduler: str | None = None,
+) -> dict:
     """Run the demo into folder ``out``; returns a summary dict (also ``out/summary.json``).
 
     ``workers`` / ``scheduler`` run the export, the advection and the render as
@@ -242,8 +254,9 @@ def _run_demo(out, *, settings, keyframe, quiet, verbose, client) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     key = Path(keyframe) if keyframe else KEYFRAMES[st.shot]
     if not key.is_file():
-        raise VdbflowError(f"{key}: the demo's key-frame drawing is missing (run from a source checkout, "
-                           "or pass --keyframe)")
+        raise VdbflowError(
+            f"{key}: the demo's key-frame drawing is missing (run from a source checkout, or pass --keyframe)"
+        )
     log = StageLog()
     summary: dict = {"settings": asdict(st)}
 
@@ -256,11 +269,14 @@ def _run_demo(out, *, settings, keyframe, quiet, verbose, client) -> dict:
             rec.note = "reused"
         else:
             # baked at every substep, as a DCC would bake it for a motion export
-            scenes.write_bird_scene(scene, frames=st.frames, preroll=st.preroll, samples_per_frame=st.substeps,
-                                    shot=st.shot)
+            scenes.write_bird_scene(
+                scene, frames=st.frames, preroll=st.preroll, samples_per_frame=st.substeps, shot=st.shot
+            )
             stamp.write(d)
-        say(f"scene     {scene} ({st.shot} shot, {st.frames} frames at {scenes.FPS:g} fps)"
-            f"{' [reused]' if rec.note else ''}")
+        say(
+            f"scene     {scene} ({st.shot} shot, {st.frames} frames at {scenes.FPS:g} fps)"
+            f"{' [reused]' if rec.note else ''}"
+        )
 
     # 2. export
     cache = out / "cache"
@@ -270,16 +286,29 @@ def _run_demo(out, *, settings, keyframe, quiet, verbose, client) -> dict:
     first, last = scenes.FIRST_FRAME, scenes.FIRST_FRAME + st.frames - 1
 
     with log.stage("export") as rec:
-        summ = distributed.export_stage(scene, cache, voxel_size=st.voxel_size, substeps=st.substeps,
-                                        frames=(first - st.preroll, last), progress=progress, client=client,
-                                        extension=st.extension)
+        summ = distributed.export_stage(
+            scene,
+            cache,
+            voxel_size=st.voxel_size,
+            substeps=st.substeps,
+            frames=(first - st.preroll, last),
+            progress=progress,
+            client=client,
+            extension=st.extension,
+        )
         rec.note = f"{summ.written} written, {summ.kept} kept"
         say(summ.format(), detail=True)
         say(f"export    {summ.files} substep grids in {cache} ({rec.note})")
-    summary["export"] = {"files": summ.files, "bytes_on_disk": summ.bytes_on_disk,
-                         "dense_bytes": summ.dense_bytes,
-                         "active_voxels": [int(summ.active_voxels.min()), int(np.median(summ.active_voxels)),
-                                           int(summ.active_voxels.max())]}
+    summary["export"] = {
+        "files": summ.files,
+        "bytes_on_disk": summ.bytes_on_disk,
+        "dense_bytes": summ.dense_bytes,
+        "active_voxels": [
+            int(summ.active_voxels.min()),
+            int(np.median(summ.active_voxels)),
+            int(summ.active_voxels.max()),
+        ],
+    }
 
     # 3. advect
     from ..field.window import HistoryWindow
@@ -292,23 +321,42 @@ def _run_demo(out, *, settings, keyframe, quiet, verbose, client) -> dict:
     result_path = out / "result.npz"
     with log.stage("advect") as rec:
         stamp = _Stamp(out / ".advect.stamp.json")
-        d = _digest("advect", (cache / "motion.json").read_bytes(), key.read_bytes(), st.window_max_age,
-                    st.preroll, st.inset_voxels, st.frame, RESULT_VERSION, sorted(REFIT_DEFAULTS.items()))
+        d = _digest(
+            "advect",
+            (cache / "motion.json").read_bytes(),
+            key.read_bytes(),
+            st.window_max_age,
+            st.preroll,
+            st.inset_voxels,
+            st.frame,
+            RESULT_VERSION,
+            sorted(REFIT_DEFAULTS.items()),
+        )
         if stamp.matches(d, result_path):
             res = load_result(result_path)
             rec.note = "reused"
         else:
             cam = read_usd_camera(scene, scenes.CAMERA, times=man.times)
-            res = distributed.advect_keyframe(cache, key, cam, client=client, key_frame=first,
-                                  frames=(first, last + (st.substeps - 1) / st.substeps),
-                                  window=HistoryWindow(max_age=st.window_max_age),
-                                  window_from=first - st.preroll, inset_voxels=st.inset_voxels, frame=st.frame)
+            res = distributed.advect_keyframe(
+                cache,
+                key,
+                cam,
+                client=client,
+                key_frame=first,
+                frames=(first, last + (st.substeps - 1) / st.substeps),
+                window=HistoryWindow(max_age=st.window_max_age),
+                window_from=first - st.preroll,
+                inset_voxels=st.inset_voxels,
+                frame=st.frame,
+            )
             save_result(result_path, res)
             stamp.write(d)
         n = res.xyz_ws.shape[1]
         what = "control points" if res.sample_params is None else "samples"
-        say(f"advect    {len(res.strokes)} strokes, {n} {what} over {len(res.times)} substeps "
-            f"-> {result_path}{' [reused]' if rec.note else ''}")
+        say(
+            f"advect    {len(res.strokes)} strokes, {n} {what} over {len(res.times)} substeps "
+            f"-> {result_path}{' [reused]' if rec.note else ''}"
+        )
     with log.stage("metrics"):
         # Each labelled result is measured and shown side by side in the report. Issue 11 part 1 (advection
         # in the camera's frame) adds its result here, e.g. {"world": ..., "camera": ...}, and a frame of
@@ -318,9 +366,11 @@ def _run_demo(out, *, settings, keyframe, quiet, verbose, client) -> dict:
         summary["coherence"] = dict(coherence[main].summary(), result=main)
         summary["coherence_over_time"] = {k: _over_time(m) for k, m in coherence.items()}
         c = summary["coherence"]
-        say(f"metrics   arc length {c['arc_ratio_min']:.2f}-{c['arc_ratio_max']:.2f} x the key, cusps in "
+        say(
+            f"metrics   arc length {c['arc_ratio_min']:.2f}-{c['arc_ratio_max']:.2f} x the key, cusps in "
             f"{c['frames_with_cusps']} of {c['frames']} frames, worst contrail "
-            f"{100 * c.get('trail_distance_mean_worst', float('nan')):.1f} % of the width from its tip's path")
+            f"{100 * c.get('trail_distance_mean_worst', float('nan')):.1f} % of the width from its tip's path"
+        )
 
     # 4. render
     frames_dir = out / "frames"
@@ -331,16 +381,33 @@ def _run_demo(out, *, settings, keyframe, quiet, verbose, client) -> dict:
         if stamp.matches(d, frames_dir / "strokes.usda"):
             rec.note = "reused"
         else:
-            written = distributed.render_result(result_path, frames_dir, formats=st.formats, width=st.width,
-                                                height=st.height, progress=progress, occlude_cache="",
-                                                client=client, loaded=res)
+            written = distributed.render_result(
+                result_path,
+                frames_dir,
+                formats=st.formats,
+                width=st.width,
+                height=st.height,
+                progress=progress,
+                occlude_cache="",
+                client=client,
+                loaded=res,
+            )
             stamp.write(d)
             rec.note = ", ".join(f"{len(v)} {k}" for k, v in written.items())
         say(f"render    {len(flist)} frames in {frames_dir}{' [reused]' if rec.note == 'reused' else ''}")
     with log.stage("preview") as rec:
         stamp = _Stamp(out / ".preview.stamp.json")
-        d = _digest("preview", stamp_of(result_path), st.width, st.height, st.preview_every, st.contact_every,
-                    st.shot, Path(__file__).read_bytes(), (Path(__file__).parent / "sky.py").read_bytes())
+        d = _digest(
+            "preview",
+            stamp_of(result_path),
+            st.width,
+            st.height,
+            st.preview_every,
+            st.contact_every,
+            st.shot,
+            Path(__file__).read_bytes(),
+            (Path(__file__).parent / "sky.py").read_bytes(),
+        )
         preview = out / "preview.gif"
         if stamp.matches(d, out / "contact_sheet.png", preview):
             sheet_png = (out / "contact_sheet.png").read_bytes()
@@ -353,29 +420,51 @@ def _run_demo(out, *, settings, keyframe, quiet, verbose, client) -> dict:
     # 5. accuracy
     with log.stage("accuracy") as rec:
         stamp = _Stamp(out / ".accuracy.stamp.json")
-        d = _digest("accuracy", (cache / "motion.json").read_bytes(), st.accuracy_substeps,
-                    st.accuracy_voxel_size, st.shot, Path(__file__).read_bytes())
+        d = _digest(
+            "accuracy",
+            (cache / "motion.json").read_bytes(),
+            st.accuracy_substeps,
+            st.accuracy_voxel_size,
+            st.shot,
+            Path(__file__).read_bytes(),
+        )
         if stamp.matches(d, out / "accuracy.npz", out / "accuracy.json"):
             acc = json.loads((out / "accuracy.json").read_text())
             with np.load(out / "accuracy.npz") as z:
                 acc.update({k: z[k] for k in z.files})
             rec.note = "reused"
         else:
-            acc = _accuracy_stage(out, scene, cache, st, first=first, last=last, progress=progress, rec=rec,
-                                  say=say, export_stage=export_stage)
+            acc = _accuracy_stage(
+                out,
+                scene,
+                cache,
+                st,
+                first=first,
+                last=last,
+                progress=progress,
+                rec=rec,
+                say=say,
+                export_stage=export_stage,
+            )
             stamp.write(d)
-        say(f"accuracy  H = {acc['voxel_size']:g}: max deviation {acc['max_error']:.4f} units over {acc['steps']} "
-            f"substeps = {acc['percent']:.4f} % of the {acc['box']:.1f}-unit motion box (thesis: 0.71 %)")
-    summary["accuracy"] = {k: (float(v) if isinstance(v, (float, np.floating)) else v)
-                           for k, v in acc.items() if not isinstance(v, np.ndarray)}
+        say(
+            f"accuracy  H = {acc['voxel_size']:g}: max deviation {acc['max_error']:.4f} units over {acc['steps']} "
+            f"substeps = {acc['percent']:.4f} % of the {acc['box']:.1f}-unit motion box (thesis: 0.71 %)"
+        )
+    summary["accuracy"] = {
+        k: (float(v) if isinstance(v, (float, np.floating)) else v)
+        for k, v in acc.items()
+        if not isinstance(v, np.ndarray)
+    }
 
     # 6. the 2D motion-vector path on the same key frame, for comparison
     compare_png = None
     if st.compare_2d:
         with log.stage("compare-2d") as rec:
             stamp = _Stamp(out / ".compare.stamp.json")
-            d = _digest("compare", stamp_of(result_path), key.read_bytes(), st.width, st.height, st.compare_every,
-                        st.shot)
+            d = _digest(
+                "compare", stamp_of(result_path), key.read_bytes(), st.width, st.height, st.compare_every, st.shot
+            )
             if stamp.matches(d, out / "compare_2d.png"):
                 compare_png = (out / "compare_2d.png").read_bytes()
                 rec.note = "reused"
@@ -396,17 +485,34 @@ def _run_demo(out, *, settings, keyframe, quiet, verbose, client) -> dict:
     return summary
 
 
-def _accuracy_stage(out: Path, scene: Path, cache: Path, st: DemoSettings, *, first: int, last: int,
-                    progress: bool, rec, say, export_stage) -> dict:
+def _accuracy_stage(
+    out: Path,
+    scene: Path,
+    cache: Path,
+    st: DemoSettings,
+    *,
+    first: int,
+    last: int,
+    progress: bool,
+    rec,
+    say,
+    export_stage,
+) -> dict:
     """Table 7.1 through the demo cache and, when asked, a finer cache of the test's frames."""
     acc_demo = accuracy_test(cache, substeps=st.accuracy_substeps, start_frame=first, shot=st.shot)
     acc_demo["voxel_size"] = st.voxel_size
     acc = acc_demo
     if st.accuracy_voxel_size is not None and st.accuracy_voxel_size != st.voxel_size:
         acc_last = min(last, first + int(math.ceil(st.accuracy_substeps / st.substeps)))
-        fine = export_stage(scene, out / "cache_accuracy", voxel_size=st.accuracy_voxel_size,
-                            substeps=st.substeps, frames=(first - st.preroll, acc_last), progress=progress,
-                            extension=st.extension)
+        fine = export_stage(
+            scene,
+            out / "cache_accuracy",
+            voxel_size=st.accuracy_voxel_size,
+            substeps=st.substeps,
+            frames=(first - st.preroll, acc_last),
+            progress=progress,
+            extension=st.extension,
+        )
         acc = accuracy_test(fine.cache_dir, substeps=st.accuracy_substeps, start_frame=first, shot=st.shot)
         acc["voxel_size"] = st.accuracy_voxel_size
         rec.note = f"fine cache {fine.written} written, {fine.kept} kept"
@@ -414,10 +520,12 @@ def _accuracy_stage(out: Path, scene: Path, cache: Path, st: DemoSettings, *, fi
     with open(out / "accuracy.npz.tmp", "wb") as f:
         np.savez(f, **{k: v for k, v in acc.items() if isinstance(v, np.ndarray)})
     os.replace(out / "accuracy.npz.tmp", out / "accuracy.npz")
-    say(f"accuracy  demo cache (H = {st.voxel_size:g}): {acc_demo['percent']:.4f} % of the motion box",
-        detail=True)
-    scalars = {k: (float(v) if isinstance(v, (float, np.floating)) else v)
-               for k, v in acc.items() if not isinstance(v, np.ndarray)}
+    say(f"accuracy  demo cache (H = {st.voxel_size:g}): {acc_demo['percent']:.4f} % of the motion box", detail=True)
+    scalars = {
+        k: (float(v) if isinstance(v, (float, np.floating)) else v)
+        for k, v in acc.items()
+        if not isinstance(v, np.ndarray)
+    }
     tmp = out / "accuracy.json.tmp"
     tmp.write_text(json.dumps(scalars, default=float))
     os.replace(tmp, out / "accuracy.json")
@@ -442,6 +550,7 @@ def _previews(out: Path, res, flist, st: DemoSettings, *, progress: bool):
     it = list(enumerate(flist))
     if progress:
         from tqdm import tqdm
+
         it = tqdm(it, desc="preview", unit="frame")
     for i, (frame, time, strokes) in it:
         want_sheet = i % st.contact_every == 0
@@ -463,8 +572,9 @@ def _previews(out: Path, res, flist, st: DemoSettings, *, progress: bool):
     return sheet_path.read_bytes(), preview
 
 
-def accuracy_test(cache, *, substeps: int = 1250, start_frame: float = 1.0, vertex: int | None = None,
-                  shot: str = "glide") -> dict:
+def accuracy_test(
+    cache, *, substeps: int = 1250, start_frame: float = 1.0, vertex: int | None = None, shot: str = "glide"
+) -> dict:
     """Table 7.1: seed a point at a tail vertex at ``start_frame``, advect it ``substeps`` substeps
     through the cache, and compare it with the vertex at every substep.
 
@@ -491,12 +601,18 @@ def accuracy_test(cache, *, substeps: int = 1250, start_frame: float = 1.0, vert
     truth = np.stack([scenes.bird_points(t * fps, shot)[vi] for t in traj.times])
     adv = np.asarray(traj.xyz_ws)[:, 0]
     err = np.linalg.norm(adv - truth, axis=1)
-    allp = np.concatenate([scenes.bird_points(f, shot)
-                           for f in np.arange(t0 * fps, t1 * fps + 1e-9, 1.0)])
+    allp = np.concatenate([scenes.bird_points(f, shot) for f in np.arange(t0 * fps, t1 * fps + 1e-9, 1.0)])
     box = float((allp.max(axis=0) - allp.min(axis=0)).max())
-    return {"times": np.asarray(traj.times), "error": err, "advected": adv, "vertex": truth,
-            "max_error": float(err.max()), "box": box, "percent": 100.0 * float(err.max()) / box,
-            "steps": steps}
+    return {
+        "times": np.asarray(traj.times),
+        "error": err,
+        "advected": adv,
+        "vertex": truth,
+        "max_error": float(err.max()),
+        "box": box,
+        "percent": 100.0 * float(err.max()) / box,
+        "steps": steps,
+    }
 
 
 def _demo_camera(time_code: float, shot: str = "glide"):
@@ -505,9 +621,13 @@ def _demo_camera(time_code: float, shot: str = "glide"):
     from ..core.camera import Camera
 
     lens = scenes.CAMERA_LENS
-    return Camera(scenes.camera_matrix(time_code, shot), focal_length=lens["focalLength"],
-                  horizontal_aperture=lens["horizontalAperture"], vertical_aperture=lens["verticalAperture"],
-                  clipping_range=lens["clippingRange"])
+    return Camera(
+        scenes.camera_matrix(time_code, shot),
+        focal_length=lens["focalLength"],
+        horizontal_aperture=lens["horizontalAperture"],
+        vertical_aperture=lens["verticalAperture"],
+        clipping_range=lens["clippingRange"],
+    )
 
 
 def compare_2d(out: Path, res3d, key: Path, st: DemoSettings, *, first: int, last: int, progress: bool):
@@ -529,10 +649,18 @@ def compare_2d(out: Path, res3d, key: Path, st: DemoSettings, *, first: int, las
     it = range(first, last + 1)
     if progress:
         from tqdm import tqdm
+
         it = tqdm(it, desc="motion vectors", unit="frame")
     for f in it:
-        mv, z = render_motion_vectors(scenes.bird_points(f, st.shot), scenes.bird_points(f + 1, st.shot), tris,
-                                      _demo_camera(f, st.shot), _demo_camera(f + 1, st.shot), w2, h2)
+        mv, z = render_motion_vectors(
+            scenes.bird_points(f, st.shot),
+            scenes.bird_points(f + 1, st.shot),
+            tris,
+            _demo_camera(f, st.shot),
+            _demo_camera(f + 1, st.shot),
+            w2,
+            h2,
+        )
         write_motion_vectors(mvdir / f"mv.{f:04d}.exr", mv, z)
     import_motion_vectors(str(mvdir / "mv.%04d.exr"), out / "cache2d", fps=res3d.fps, frames=(first, last))
     res2 = advect_keyframe(out / "cache2d", key, None, key_frame=first, frames=(first, last))
@@ -574,12 +702,21 @@ def coherence_of(res, st: DemoSettings, *, first: int, last: int):
 
 def _over_time(m) -> dict:
     """Per stroke, the measures at every frame (lists for summary.json)."""
+
     def col(a, j, scale=1.0):
         return [None if not np.isfinite(v) else round(float(v) * scale, 5) for v in np.asarray(a)[:, j]]
 
-    return {"frames": [float(f) for f in m.frames],
-            "strokes": {n: {"arc_ratio": col(m.arc_ratio, j), "cusps": [int(v) for v in m.cusps[:, j]],
-                            "trail_distance": col(m.trail_distance, j)} for j, n in enumerate(m.names)}}
+    return {
+        "frames": [float(f) for f in m.frames],
+        "strokes": {
+            n: {
+                "arc_ratio": col(m.arc_ratio, j),
+                "cusps": [int(v) for v in m.cusps[:, j]],
+                "trail_distance": col(m.trail_distance, j),
+            }
+            for j, n in enumerate(m.names)
+        },
+    }
 
 
 def _coherence_section(summary: dict, coherence: dict, frames_png: bytes | None) -> tuple[str, str]:
@@ -587,58 +724,97 @@ def _coherence_section(summary: dict, coherence: dict, frames_png: bytes | None)
 
     shot = summary["settings"]["shot"]
     goals = shot == "glide"
-    text = ("<p>Measured per stroke and frame on the evaluated curves in screen space "
-            "(<code>vdbflow.metrics</code>): arc length against the key frame's, cusps (turns of more than "
-            "120&deg; within 1 % of the image width) and, for each contrail, the mean distance from the curve "
-            "to its emitter's recent path (the stretch as long as the key-frame contrail, projected with the "
-            "current camera), as a fraction of the width. "
-            + ("The goals are issue 11's for this shot.</p>" if goals else
-               f"The {html.escape(shot)} shot is the harder one: its figures are reported without a goal.</p>"))
+    text = (
+        "<p>Measured per stroke and frame on the evaluated curves in screen space "
+        "(<code>vdbflow.metrics</code>): arc length against the key frame's, cusps (turns of more than "
+        "120&deg; within 1 % of the image width) and, for each contrail, the mean distance from the curve "
+        "to its emitter's recent path (the stretch as long as the key-frame contrail, projected with the "
+        "current camera), as a fraction of the width. "
+        + (
+            "The goals are issue 11's for this shot.</p>"
+            if goals
+            else f"The {html.escape(shot)} shot is the harder one: its figures are reported without a goal.</p>"
+        )
+    )
     frag = text + report.coherence_fragment({k: m.summary() for k, m in coherence.items()}, goals=goals)
     for label, m in coherence.items():
-        frag += report.image_fragment(report.coherence_plot_png(m, title=f"{label}-relative advection, {shot} shot",
-                                                                goals=goals), f"coherence ({label})")
+        frag += report.image_fragment(
+            report.coherence_plot_png(m, title=f"{label}-relative advection, {shot} shot", goals=goals),
+            f"coherence ({label})",
+        )
     if frames_png is not None:
         frag += report.image_fragment(frames_png, "one frame of each result, side by side")
     return "Coherence of the strokes over time", frag
 
 
-def _write_report(out: Path, log: StageLog, summary: dict, acc: dict, sheet_png: bytes, summ,
-                  compare_png: bytes | None = None, *, coherence: dict | None = None,
-                  frames_png: bytes | None = None) -> Path:
+def _write_report(
+    out: Path,
+    log: StageLog,
+    summary: dict,
+    acc: dict,
+    sheet_png: bytes,
+    summ,
+    compare_png: bytes | None = None,
+    *,
+    coherence: dict | None = None,
+    frames_png: bytes | None = None,
+) -> Path:
     from . import report
 
     first = Path(out / "frames" / "strokes.0001.png")
     sections = [
-        ("What this is", "<p>The vdbflow demo: a procedural bird's motion exported as sparse OpenVDB velocity "
-                         "grids (one per substep, one fixed transform), and the contrails of a key frame drawn "
-                         "at frame 1 carried through the history window with RK4, drawn by true depth.</p>"),
+        (
+            "What this is",
+            "<p>The vdbflow demo: a procedural bird's motion exported as sparse OpenVDB velocity "
+            "grids (one per substep, one fixed transform), and the contrails of a key frame drawn "
+            "at frame 1 carried through the history window with RK4, drawn by true depth.</p>",
+        ),
         ("Contact sheet (strokes over the bird)", report.image_fragment(sheet_png, "contact sheet")),
-        ("Vertex tracking accuracy (thesis Table 7.1)",
-         report.accuracy_fragment(vertex_final=acc["vertex"][-1], point_final=acc["advected"][-1],
-                                  max_error=acc["max_error"], box=acc["box"], steps=acc["steps"])
-         + (f"<p>Through a cache of voxel size {acc['voxel_size']:g} exported from the same scene for these "
-            f"frames. Through the demo's own cache (voxel size {acc['demo_cache']['voxel_size']:g}, which the "
-            f"strokes use) the maximum deviation is {acc['demo_cache']['max_error']:.4f} units = "
-            f"{acc['demo_cache']['percent']:.4f} % of the box.</p>"
-            if acc["demo_cache"]["voxel_size"] != acc["voxel_size"] else "")
-         + report.image_fragment(report.error_plot_png(acc["times"], acc["error"], box=acc["box"]),
-                                 "error over time")),
+        (
+            "Vertex tracking accuracy (thesis Table 7.1)",
+            report.accuracy_fragment(
+                vertex_final=acc["vertex"][-1],
+                point_final=acc["advected"][-1],
+                max_error=acc["max_error"],
+                box=acc["box"],
+                steps=acc["steps"],
+            )
+            + (
+                f"<p>Through a cache of voxel size {acc['voxel_size']:g} exported from the same scene for these "
+                f"frames. Through the demo's own cache (voxel size {acc['demo_cache']['voxel_size']:g}, which the "
+                f"strokes use) the maximum deviation is {acc['demo_cache']['max_error']:.4f} units = "
+                f"{acc['demo_cache']['percent']:.4f} % of the box.</p>"
+                if acc["demo_cache"]["voxel_size"] != acc["voxel_size"]
+                else ""
+            )
+            + report.image_fragment(
+                report.error_plot_png(acc["times"], acc["error"], box=acc["box"]), "error over time"
+            ),
+        ),
         ("Time and peak memory per stage", report.stages_fragment(log)),
     ]
     if compare_png is not None:
-        sections.append(("The 2D motion-vector path beside the 3D one",
-                         "<p>Left: vdbflow's 3D path. Right: the same key frame advected through the bird's "
-                         "screen-space motion vectors (thesis section 4.1), one motion per pixel, every "
-                         f"{summary['settings']['compare_every']} frames. The 2D path has no depth: the far "
-                         "wing's contrail follows whatever surface is in front of it, lines cannot be ordered "
-                         "and motion stops at the image's edge.</p>" + report.image_fragment(compare_png, "2D vs 3D")))
+        sections.append(
+            (
+                "The 2D motion-vector path beside the 3D one",
+                "<p>Left: vdbflow's 3D path. Right: the same key frame advected through the bird's "
+                "screen-space motion vectors (thesis section 4.1), one motion per pixel, every "
+                f"{summary['settings']['compare_every']} frames. The 2D path has no depth: the far "
+                "wing's contrail follows whatever surface is in front of it, lines cannot be ordered "
+                "and motion stops at the image's edge.</p>" + report.image_fragment(compare_png, "2D vs 3D"),
+            )
+        )
     if coherence:
         sections.insert(2, _coherence_section(summary, coherence, frames_png))
     sections += [
         ("Bytes on disk", report.disk_fragment(summ.bytes_on_disk, summ.dense_bytes, summ.files)),
     ]
     if first.exists():
-        sections.insert(2, ("Frame 1 (strokes only, as written for compositing)",
-                            report.image_fragment(first.read_bytes(), "frame 1", dark=True)))
+        sections.insert(
+            2,
+            (
+                "Frame 1 (strokes only, as written for compositing)",
+                report.image_fragment(first.read_bytes(), "frame 1", dark=True),
+            ),
+        )
     return report.write_report(out / "report.html", title="vdbflow demo report", sections=sections)

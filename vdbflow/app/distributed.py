@@ -104,15 +104,22 @@ def dask_client(*, workers: int | None = None, scheduler: str | None = None, cli
     try:
         from distributed import Client, LocalCluster
     except ImportError as exc:  # pragma: no cover - a dependency
-        raise DistributedError("--workers / --scheduler need dask.distributed: pip install 'dask[distributed]'") \
-            from exc
+        raise DistributedError(
+            "--workers / --scheduler need dask.distributed: pip install 'dask[distributed]'"
+        ) from exc
     if workers:
         n = int(workers)
         if n < 1:
             raise DistributedError(f"--workers must be at least 1, got {workers!r}")
         try:
-            cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
-                                   dashboard_address="127.0.0.1:0", silence_logs=logging.ERROR)
+            cluster = LocalCluster(
+                n_workers=n,
+                threads_per_worker=1,
+                processes=True,
+                host="127.0.0.1",
+                dashboard_address="127.0.0.1:0",
+                silence_logs=logging.ERROR,
+            )
         except Exception as exc:
             raise DistributedError(f"could not start a local Dask cluster of {n} workers: {exc}") from None
         try:
@@ -171,10 +178,11 @@ def _chunks(items: list, n: int) -> list[list]:
     """``items`` in ``n`` consecutive chunks of nearly equal length (fewer when there are fewer items)."""
     n = max(1, min(int(n), len(items)))
     cut = [round(i * len(items) / n) for i in range(n + 1)]
-    return [items[cut[i]:cut[i + 1]] for i in range(n)]
+    return [items[cut[i] : cut[i + 1]] for i in range(n)]
 
 
 # -- export ---------------------------------------------------------------------------------------
+
 
 @functools.lru_cache(maxsize=4)
 def _stage_inputs(scene: str, mtime_ns: int, prims: tuple | None, camera_relative: str | None):
@@ -192,15 +200,36 @@ def _export_task(scene: str, out: str, frames: list, prims, camera_relative, opt
 
     motion, camera = _stage_inputs(scene, os.stat(scene).st_mtime_ns, prims, camera_relative)
     s = export_motion(motion, out, camera=camera, frames=list(frames), progress=False, finish=False, **options)
-    return {"samples": [x.file for x in s.manifest.samples], "boxes": s.sample_boxes, "digest": s.digest,
-            "written": s.written, "kept": s.kept, "active_voxels": s.active_voxels, "dilation": s.dilation,
-            "dense_bytes": s.dense_bytes, "stage_seconds": s.stage_seconds}
+    return {
+        "samples": [x.file for x in s.manifest.samples],
+        "boxes": s.sample_boxes,
+        "digest": s.digest,
+        "written": s.written,
+        "kept": s.kept,
+        "active_voxels": s.active_voxels,
+        "dilation": s.dilation,
+        "dense_bytes": s.dense_bytes,
+        "stage_seconds": s.stage_seconds,
+    }
 
 
-def export_stage(scene, out, *, prims=None, camera_relative: str | None = None, frames=None,
-                 workers: int | None = None, scheduler: str | None = None, client=None, tasks: int | None = None,
-                 retries: int = 2, progress=None, transfer: Transfer | None = None, write_usd: bool = True,
-                 **options):
+def export_stage(
+    scene,
+    out,
+    *,
+    prims=None,
+    camera_relative: str | None = None,
+    frames=None,
+    workers: int | None = None,
+    scheduler: str | None = None,
+    client=None,
+    tasks: int | None = None,
+    retries: int = 2,
+    progress=None,
+    transfer: Transfer | None = None,
+    write_usd: bool = True,
+    **options,
+):
     """:func:`vdbflow.export.stage_usd.export_stage` with frame chunks as Dask tasks.
 
     Parameters
@@ -232,8 +261,16 @@ def export_stage(scene, out, *, prims=None, camera_relative: str | None = None, 
 
     t_start = time.perf_counter()
     if not wants_dask(workers, scheduler) and client is None:
-        return export_local(scene, out, prims=prims, camera_relative=camera_relative, frames=frames,
-                            progress=progress, write_usd=write_usd, **options)
+        return export_local(
+            scene,
+            out,
+            prims=prims,
+            camera_relative=camera_relative,
+            frames=frames,
+            progress=progress,
+            write_usd=write_usd,
+            **options,
+        )
     scene = os.path.abspath(os.fspath(scene))
     if not os.path.isfile(scene):
         raise VdbflowError(f"{scene}: no such scene file")
@@ -246,8 +283,9 @@ def export_stage(scene, out, *, prims=None, camera_relative: str | None = None, 
         parts = _chunks(wanted, n)
         args = [(scene, str(out), part, prims_t, camera_relative, dict(options)) for part in parts]
         futures = [c.submit(_export_task, *a, retries=int(retries), pure=False) for a in args]
-        results = _gather_in_order(c, futures, progress=progress, desc="export", unit="chunk",
-                                   transfer=transfer, args=args)
+        results = _gather_in_order(
+            c, futures, progress=progress, desc="export", unit="chunk", transfer=transfer, args=args
+        )
     digests = {r["digest"] for r in results}
     if len(digests) != 1:  # pragma: no cover - one scene, one set of settings
         raise DistributedError(f"{out}: the export tasks disagree on their settings digest")
@@ -260,30 +298,48 @@ def export_stage(scene, out, *, prims=None, camera_relative: str | None = None, 
 
     h = float(options["voxel_size"])
     n_sub = int(options.get("substeps", 10))
-    man = make_manifest(out, fps=motion.fps, substeps=n_sub, voxel_size=h,
-                        transform=Transform.uniform(h, options.get("origin", (0.0, 0.0, 0.0))),
-                        frames=(wanted[0], wanted[-1]), prims=motion.names,
-                        dilation=None if options.get("dilation") is None else int(options["dilation"]),
-                        camera_relative=None if camera is None else camera.path)
+    man = make_manifest(
+        out,
+        fps=motion.fps,
+        substeps=n_sub,
+        voxel_size=h,
+        transform=Transform.uniform(h, options.get("origin", (0.0, 0.0, 0.0))),
+        frames=(wanted[0], wanted[-1]),
+        prims=motion.names,
+        dilation=None if options.get("dilation") is None else int(options["dilation"]),
+        camera_relative=None if camera is None else camera.path,
+    )
     keep = set(wanted)
     man = dataclasses.replace(man, samples=tuple(s for s in man.samples if s.frame in keep))
-    full, pending = finish_export(man, digests.pop(), boxes, write_usd=write_usd,
-                                  meters_per_unit=motion.meters_per_unit, up_axis=motion.up_axis)
+    full, pending = finish_export(
+        man, digests.pop(), boxes, write_usd=write_usd, meters_per_unit=motion.meters_per_unit, up_axis=motion.up_axis
+    )
     sizes = sum(s.path.stat().st_size for s in man.samples)
     cat = np.concatenate
     stage = {}
     for r in results:
         for k, v in r["stage_seconds"].items():
             stage[k] = stage.get(k, 0.0) + v
-    return ExportSummary(cache_dir=out, files=len(man.samples), written=sum(r["written"] for r in results),
-                         kept=sum(r["kept"] for r in results), active_voxels=cat([r["active_voxels"] for r in results]),
-                         dilation=cat([r["dilation"] for r in results]), bytes_on_disk=int(sizes),
-                         dense_bytes=int(sum(r["dense_bytes"] for r in results)),
-                         seconds=time.perf_counter() - t_start, manifest=full, stage_seconds=stage,
-                         sample_boxes=boxes, digest=full.extra["export_digest"], pending=pending)
+    return ExportSummary(
+        cache_dir=out,
+        files=len(man.samples),
+        written=sum(r["written"] for r in results),
+        kept=sum(r["kept"] for r in results),
+        active_voxels=cat([r["active_voxels"] for r in results]),
+        dilation=cat([r["dilation"] for r in results]),
+        bytes_on_disk=int(sizes),
+        dense_bytes=int(sum(r["dense_bytes"] for r in results)),
+        seconds=time.perf_counter() - t_start,
+        manifest=full,
+        stage_seconds=stage,
+        sample_boxes=boxes,
+        digest=full.extra["export_digest"],
+        pending=pending,
+    )
 
 
 # -- advection ------------------------------------------------------------------------------------
+
 
 def _advect_task(seq, xyz_ws, t0: float, t1: float, options: dict):
     from ..field.sequence import advect_sequence
@@ -298,8 +354,9 @@ class DaskAdvect:
     The sequence must be read from files (a cache), which workers open by path.
     """
 
-    def __init__(self, client, *, tasks: int | None = None, progress=None, transfer: Transfer | None = None,
-                 retries: int = 2):
+    def __init__(
+        self, client, *, tasks: int | None = None, progress=None, transfer: Transfer | None = None, retries: int = 2
+    ):
         self.client = client
         self.tasks = tasks
         self.progress = progress
@@ -310,27 +367,40 @@ class DaskAdvect:
         from ..field.sequence import Trajectory
 
         if any(not isinstance(s, (str, os.PathLike)) for s in seq.sources):
-            raise DistributedError("a distributed advection needs a sequence of files (a motion cache), "
-                                   "not grids in memory")
+            raise DistributedError(
+                "a distributed advection needs a sequence of files (a motion cache), not grids in memory"
+            )
         options.pop("progress", None)
         xyz = np.asarray(xyz_ws, np.float64)
         n = self.tasks or 4 * _n_workers(self.client)
         idx = _chunks(list(range(len(xyz))), n)
         seq_f = self.client.scatter(seq, broadcast=True, hash=False)
-        args = [(xyz[i[0]:i[-1] + 1], float(t0), float(t1), dict(options)) for i in idx]
+        args = [(xyz[i[0] : i[-1] + 1], float(t0), float(t1), dict(options)) for i in idx]
         futures = [self.client.submit(_advect_task, seq_f, *a, retries=self.retries, pure=False) for a in args]
-        parts = _gather_in_order(self.client, futures, progress=self.progress, desc="advect", unit="chunk",
-                                 transfer=self.transfer, args=args)
+        parts = _gather_in_order(
+            self.client, futures, progress=self.progress, desc="advect", unit="chunk", transfer=self.transfer, args=args
+        )
         if self.transfer is not None:
-            self.transfer.sent += len(_dumps(seq))   # scattered once per worker
+            self.transfer.sent += len(_dumps(seq))  # scattered once per worker
         times = parts[0][0]
-        return Trajectory(times, np.concatenate([p[1] for p in parts], axis=1),
-                          np.concatenate([p[2] for p in parts], axis=1))
+        return Trajectory(
+            times, np.concatenate([p[1] for p in parts], axis=1), np.concatenate([p[2] for p in parts], axis=1)
+        )
 
 
-def advect_keyframe(cache, keyframe, camera=None, *, workers: int | None = None, scheduler: str | None = None,
-                    client=None, tasks: int | None = None, progress=None, transfer: Transfer | None = None,
-                    **options):
+def advect_keyframe(
+    cache,
+    keyframe,
+    camera=None,
+    *,
+    workers: int | None = None,
+    scheduler: str | None = None,
+    client=None,
+    tasks: int | None = None,
+    progress=None,
+    transfer: Transfer | None = None,
+    **options,
+):
     """:func:`vdbflow.app.result.advect_keyframe` with the points carried in chunks as Dask tasks.
 
     ``options`` are that function's.  The result equals the in-process one
@@ -343,17 +413,19 @@ def advect_keyframe(cache, keyframe, camera=None, *, workers: int | None = None,
         if c is None:
             from ..core.progress import FARM_MODES, Progress
 
-            if progress not in FARM_MODES:   # (a terminal gets the advection's own bar)
+            if progress not in FARM_MODES:  # (a terminal gets the advection's own bar)
                 return advect_local(cache, keyframe, camera, **options)
-            with Progress(1, progress=progress, desc="advect", unit="pass") as bar:   # a farm sees start and end
+            with Progress(1, progress=progress, desc="advect", unit="pass") as bar:  # a farm sees start and end
                 res = advect_local(cache, keyframe, camera, **options)
                 bar.update(1)
             return res
-        return advect_local(cache, keyframe, camera,
-                            advect=DaskAdvect(c, tasks=tasks, progress=progress, transfer=transfer), **options)
+        return advect_local(
+            cache, keyframe, camera, advect=DaskAdvect(c, tasks=tasks, progress=progress, transfer=transfer), **options
+        )
 
 
 # -- render ---------------------------------------------------------------------------------------
+
 
 @functools.lru_cache(maxsize=2)
 def _result(path: str, mtime_ns: int):
@@ -380,10 +452,23 @@ def chosen_frames(res, frames, every_sample: bool) -> tuple[list, list]:
     return clip, chosen
 
 
-def render_result(result, out, *, frames=None, every_sample: bool = False, formats=("png",),
-                  occlude_cache=None, workers: int | None = None, scheduler: str | None = None, client=None,
-                  tasks: int | None = None, progress=None, transfer: Transfer | None = None, loaded=None,
-                  **options) -> dict:
+def render_result(
+    result,
+    out,
+    *,
+    frames=None,
+    every_sample: bool = False,
+    formats=("png",),
+    occlude_cache=None,
+    workers: int | None = None,
+    scheduler: str | None = None,
+    client=None,
+    tasks: int | None = None,
+    progress=None,
+    transfer: Transfer | None = None,
+    loaded=None,
+    **options,
+) -> dict:
     """Render a result file (.npz) with frame chunks as Dask tasks.
 
     Parameters
@@ -424,8 +509,9 @@ def render_result(result, out, *, frames=None, every_sample: bool = False, forma
     occ = res.occluders(occlude_cache or None) if occlude_cache is not None else None
     with dask_client(workers=workers, scheduler=scheduler, client=client) as c:
         if c is None:
-            return render_frames(chosen, res.camera, out, formats=fm, occluders=occ, progress=progress,
-                                 clip=clip, **options)
+            return render_frames(
+                chosen, res.camera, out, formats=fm, occluders=occ, progress=progress, clip=clip, **options
+            )
         per_frame = [f for f in fm if f in ("png", "exr", "svg")]
         os.makedirs(out, exist_ok=True)
         written: dict = {f: [] for f in fm}
@@ -433,18 +519,20 @@ def render_result(result, out, *, frames=None, every_sample: bool = False, forma
             n = tasks or 4 * _n_workers(c)
             parts = _chunks([float(f) for f, _, _ in chosen], n)
             task_opts = {k: v for k, v in options.items() if k not in ("preview", "usd_frames", "usd_velocities")}
-            args = [(result, os.path.abspath(out), part, every_sample, occlude_cache,
-                     dict(task_opts, formats=per_frame)) for part in parts]
+            args = [
+                (result, os.path.abspath(out), part, every_sample, occlude_cache, dict(task_opts, formats=per_frame))
+                for part in parts
+            ]
             futures = [c.submit(_render_task, *a, retries=2, pure=False) for a in args]
-            done = _gather_in_order(c, futures, progress=progress, desc="render", unit="chunk",
-                                    transfer=transfer, args=args)
+            done = _gather_in_order(
+                c, futures, progress=progress, desc="render", unit="chunk", transfer=transfer, args=args
+            )
             for d in done:
                 for k, v in d.items():
                     written[k] += [os.path.join(os.fspath(out), x) for x in v]
     rest = [f for f in fm if f in ("usd", "preview")]
-    if rest:   # the files of the whole clip, here (the preview draws its thumbnails again)
-        more = render_frames(chosen, res.camera, out, formats=rest, occluders=occ, progress=False, clip=clip,
-                             **options)
+    if rest:  # the files of the whole clip, here (the preview draws its thumbnails again)
+        more = render_frames(chosen, res.camera, out, formats=rest, occluders=occ, progress=False, clip=clip, **options)
         for k, v in more.items():
             written[k] = v
     return written

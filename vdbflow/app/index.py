@@ -47,8 +47,16 @@ def _grid_name(path: Path, grid: str | None) -> str:
     raise SequenceError(f"{path}: no velocity grid found (grids: {names}); name it with --grid")
 
 
-def index_sequence(pattern, out=None, *, fps: float, substeps: int = 1, grid: str | None = None,
-                   resample: bool = False, write_usd: bool = True) -> Manifest:
+def index_sequence(
+    pattern,
+    out=None,
+    *,
+    fps: float,
+    substeps: int = 1,
+    grid: str | None = None,
+    resample: bool = False,
+    write_usd: bool = True,
+) -> Manifest:
     """Write ``motion.json`` (and ``motion.usda``) for the VDB sequence ``pattern``; returns the manifest.
 
     Parameters
@@ -79,26 +87,44 @@ def index_sequence(pattern, out=None, *, fps: float, substeps: int = 1, grid: st
     for f in files:
         rel = os.path.relpath(f.path.absolute(), cache)
         if rel.startswith(".."):
-            raise SequenceError(f"{f.path}: not inside the cache folder {cache} (the manifest names files "
-                                "relative to it; leave --out unset to write it next to the files)")
+            raise SequenceError(
+                f"{f.path}: not inside the cache folder {cache} (the manifest names files "
+                "relative to it; leave --out unset to write it next to the files)"
+            )
         frame = math.floor(f.time_code + 1e-9)
         sub = round((f.time_code - frame) * n)
         if sub == n:
             frame, sub = frame + 1, 0
         if abs(frame + sub / n - f.time_code) > 1e-6:
             raise SequenceError(f"{f.path}: frame {f.number:g} is not on the substep grid of --substeps {n}")
-        samples.append(Sample(time=f.time_code / fps, time_code=f.time_code, frame=frame, substep=sub,
-                              file=Path(rel).as_posix(), path=f.path.absolute()))
-    seq = MotionSequence.from_files([s.path for s in samples], [s.time for s in samples], grid=name,
-                                    resample=resample)
+        samples.append(
+            Sample(
+                time=f.time_code / fps,
+                time_code=f.time_code,
+                frame=frame,
+                substep=sub,
+                file=Path(rel).as_posix(),
+                path=f.path.absolute(),
+            )
+        )
+    seq = MotionSequence.from_files([s.path for s in samples], [s.time for s in samples], grid=name, resample=resample)
     xf = seq.transform
     vs = np.asarray(xf.voxel_size, np.float64)
     extra = {"source": str(pattern), "space": "world"}
     if resample and any(o is None for o in seq.offsets):
         extra["resample"] = True
-    man = Manifest(cache_dir=cache, grid=name, fps=fps, substeps=n, dt=1.0 / (fps * n),
-                   voxel_size=float(vs.max()), transform=xf, frames=(samples[0].frame, samples[-1].frame),
-                   samples=tuple(samples), extra=extra)
+    man = Manifest(
+        cache_dir=cache,
+        grid=name,
+        fps=fps,
+        substeps=n,
+        dt=1.0 / (fps * n),
+        voxel_size=float(vs.max()),
+        transform=xf,
+        frames=(samples[0].frame, samples[-1].frame),
+        samples=tuple(samples),
+        extra=extra,
+    )
     cache.mkdir(parents=True, exist_ok=True)
     write_manifest(man)
     if write_usd:
@@ -108,4 +134,3 @@ def index_sequence(pattern, out=None, *, fps: float, substeps: int = 1, grid: st
 
         write_usd_manifest(man, extent=[header_world_box(s.path, name) for s in samples])
     return man
-

@@ -33,9 +33,22 @@ import numpy as np
 
 from ..core.errors import MetricsError
 
-__all__ = ["polyline_length", "resample_polyline", "count_cusps", "cusp_spans", "recent_path",
-           "distance_to_polyline", "trail_distance", "stroke_polyline", "CoherenceMetrics",
-           "coherence_metrics", "result_metrics", "CUSP_ANGLE", "CUSP_WINDOW", "CUSP_SPACING"]
+__all__ = [
+    "polyline_length",
+    "resample_polyline",
+    "count_cusps",
+    "cusp_spans",
+    "recent_path",
+    "distance_to_polyline",
+    "trail_distance",
+    "stroke_polyline",
+    "CoherenceMetrics",
+    "coherence_metrics",
+    "result_metrics",
+    "CUSP_ANGLE",
+    "CUSP_WINDOW",
+    "CUSP_SPACING",
+]
 
 #: a cusp turns by more than this many degrees ...
 CUSP_ANGLE = 120.0
@@ -87,8 +100,9 @@ def resample_polyline(px, spacing: float) -> np.ndarray:
     return np.stack([np.interp(at, cum, p[:, d]) for d in range(p.shape[1])], axis=1)
 
 
-def cusp_spans(px, width: float, *, angle: float = CUSP_ANGLE, window: float = CUSP_WINDOW,
-               spacing: float = CUSP_SPACING) -> list[tuple[int, int]]:
+def cusp_spans(
+    px, width: float, *, angle: float = CUSP_ANGLE, window: float = CUSP_WINDOW, spacing: float = CUSP_SPACING
+) -> list[tuple[int, int]]:
     """The cusps of a screen polyline as ``(first, last)`` point index spans of its resampling.
 
     The polyline ``(M, 2)`` (pixels) is resampled at ``spacing * width``
@@ -118,7 +132,7 @@ def cusp_spans(px, width: float, *, angle: float = CUSP_ANGLE, window: float = C
             break
         c = np.einsum("ij,ij->i", d[:-k], d[k:])
         for i in np.nonzero(c < cos_lim)[0]:
-            marked[i + 1:i + k + 1] = True
+            marked[i + 1 : i + k + 1] = True
     if not marked.any():
         return []
     v = np.concatenate([[0], marked.astype(np.int8), [0]])
@@ -174,11 +188,11 @@ def distance_to_polyline(points, polyline) -> np.ndarray:
     ll = np.einsum("ij,ij->i", ab, ab)
     out = np.empty(len(p))
     for lo in range(0, len(p), 512):  # (chunk, segments) at a time: bounded memory
-        pp = p[lo:lo + 512, None, :]
+        pp = p[lo : lo + 512, None, :]
         f = np.einsum("nij,ij->ni", pp - a[None], ab) / np.where(ll > 0, ll, 1.0)
         f = np.clip(f, 0.0, 1.0)
         gap = pp - (a[None] + f[..., None] * ab[None])
-        out[lo:lo + 512] = np.sqrt(np.einsum("nij,nij->ni", gap, gap).min(axis=1))
+        out[lo : lo + 512] = np.sqrt(np.einsum("nij,nij->ni", gap, gap).min(axis=1))
     return out
 
 
@@ -245,19 +259,29 @@ class CoherenceMetrics:
         per = {}
         for j, n in enumerate(self.names):
             r, c, d = self.arc_ratio[:, j], self.cusps[:, j], self.trail_distance[:, j]
-            e = {"arc_ratio_min": _num(np.nanmin(r)) if np.isfinite(r).any() else None,
-                 "arc_ratio_max": _num(np.nanmax(r)) if np.isfinite(r).any() else None,
-                 "frames_with_cusps": int((c > 0).sum()), "cusps": int(c.sum())}
+            e = {
+                "arc_ratio_min": _num(np.nanmin(r)) if np.isfinite(r).any() else None,
+                "arc_ratio_max": _num(np.nanmax(r)) if np.isfinite(r).any() else None,
+                "frames_with_cusps": int((c > 0).sum()),
+                "cusps": int(c.sum()),
+            }
             if np.isfinite(d).any():
-                e.update(trail_distance_mean=_num(np.nanmean(d)), trail_distance_max=_num(np.nanmax(d)),
-                         trail_distance_mean_px=_num(np.nanmean(d) * w))
+                e.update(
+                    trail_distance_mean=_num(np.nanmean(d)),
+                    trail_distance_max=_num(np.nanmax(d)),
+                    trail_distance_mean_px=_num(np.nanmean(d) * w),
+                )
             per[n] = e
         fin = np.isfinite(self.arc_ratio)
-        out = {"frames": len(self.frames), "image_width": w,
-               "arc_ratio_min": _num(self.arc_ratio[fin].min()) if fin.any() else None,
-               "arc_ratio_max": _num(self.arc_ratio[fin].max()) if fin.any() else None,
-               "frames_with_cusps": int((self.cusps > 0).any(axis=1).sum()),
-               "cusps": int(self.cusps.sum()), "strokes": per}
+        out = {
+            "frames": len(self.frames),
+            "image_width": w,
+            "arc_ratio_min": _num(self.arc_ratio[fin].min()) if fin.any() else None,
+            "arc_ratio_max": _num(self.arc_ratio[fin].max()) if fin.any() else None,
+            "frames_with_cusps": int((self.cusps > 0).any(axis=1).sum()),
+            "cusps": int(self.cusps.sum()),
+            "strokes": per,
+        }
         trails = [per[n]["trail_distance_mean"] for n in self.names if "trail_distance_mean" in per[n]]
         if trails:
             out["trail_distance_mean_worst"] = max(trails)
@@ -268,8 +292,9 @@ def _num(x) -> float:
     return round(float(x), 6)
 
 
-def coherence_metrics(frames, camera, image_size, *, key_time: float, fps: float, emitters=None,
-                      per_span: int = 32) -> CoherenceMetrics:
+def coherence_metrics(
+    frames, camera, image_size, *, key_time: float, fps: float, emitters=None, per_span: int = 32
+) -> CoherenceMetrics:
     """The three measures for strokes over time.
 
     Parameters
@@ -301,8 +326,7 @@ def coherence_metrics(frames, camera, image_size, *, key_time: float, fps: float
     times = np.array([t for _, t, _ in frames], dtype=np.float64)
     k = int(np.argmin(np.abs(times - key_time)))
     key_cam = cam_at(times[k])
-    key_len = np.array([polyline_length(stroke_polyline(s, key_cam, w, h, per_span=per_span))
-                        for s in frames[k][2]])
+    key_len = np.array([polyline_length(stroke_polyline(s, key_cam, w, h, per_span=per_span)) for s in frames[k][2]])
     key_len_ws = np.array([_world_length(s, per_span) for s in frames[k][2]])
     emitters = dict(emitters or {})
     unknown = set(emitters) - set(names)
@@ -328,8 +352,16 @@ def coherence_metrics(frames, camera, image_size, *, key_time: float, fps: float
     fr = np.array([f for f, _, _ in frames], dtype=np.float64)
     for a in (fr, times, ratio, cusps, dist):
         a.setflags(write=False)
-    return CoherenceMetrics(names=names, frames=fr, times=times, arc_ratio=ratio, cusps=cusps,
-                            trail_distance=dist, image_size=(w, h), key_frame=float(key_time * fps))
+    return CoherenceMetrics(
+        names=names,
+        frames=fr,
+        times=times,
+        arc_ratio=ratio,
+        cusps=cusps,
+        trail_distance=dist,
+        image_size=(w, h),
+        key_frame=float(key_time * fps),
+    )
 
 
 def result_metrics(result, *, emitters=None, image_size=None, per_span: int = 32) -> CoherenceMetrics:
@@ -339,5 +371,12 @@ def result_metrics(result, *, emitters=None, image_size=None, per_span: int = 32
     """
     if getattr(result, "space", "world") != "world":
         raise MetricsError("coherence measures need a world-space result (not the 2D motion-vector path)")
-    return coherence_metrics(result.frame_list(), result.camera, image_size or result.image_size,
-                             key_time=result.key_time, fps=result.fps, emitters=emitters, per_span=per_span)
+    return coherence_metrics(
+        result.frame_list(),
+        result.camera,
+        image_size or result.image_size,
+        key_time=result.key_time,
+        fps=result.fps,
+        emitters=emitters,
+        per_span=per_span,
+    )

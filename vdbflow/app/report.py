@@ -88,8 +88,13 @@ def figure_png(fig) -> bytes:
     return buf.getvalue()
 
 
-def error_plot_png(times: np.ndarray, errors: np.ndarray, *, box: float | None = None,
-                   title: str = "Deviation of the advected point from the tracked vertex") -> bytes:
+def error_plot_png(
+    times: np.ndarray,
+    errors: np.ndarray,
+    *,
+    box: float | None = None,
+    title: str = "Deviation of the advected point from the tracked vertex",
+) -> bytes:
     """An error-over-time plot (matplotlib, Agg) as PNG bytes."""
     import matplotlib
 
@@ -134,8 +139,9 @@ def coherence_plot_png(metrics, *, title: str = "", goals: bool = True) -> bytes
     axes[0].set_yscale("log")
     if goals:
         axes[0].axhspan(lo, hi, color="#17702a", alpha=0.08, label=f"goal {lo:g}-{hi:g}")
-        axes[2].axhline(100 * COHERENCE_GOALS["trail_distance"], color="#17702a", lw=1, ls="--",
-                        label="goal (clip mean)")
+        axes[2].axhline(
+            100 * COHERENCE_GOALS["trail_distance"], color="#17702a", lw=1, ls="--", label="goal (clip mean)"
+        )
         axes[2].legend(fontsize=8, loc="upper left")
     axes[0].axhline(1.0, color="#888", lw=0.8)
     axes[0].set_ylabel("arc length / key")
@@ -162,8 +168,11 @@ def coherence_fragment(summaries: dict, *, goals: bool = True) -> str:
         for lab in labels:
             e = summaries[lab]["strokes"][name]
             d = e.get("trail_distance_mean")
-            row += [f"{e['arc_ratio_min']:.2f}-{e['arc_ratio_max']:.2f}", f"{e['frames_with_cusps']} ({e['cusps']})",
-                    "" if d is None else f"{100 * d:.1f} % ({e['trail_distance_mean_px']:.0f} px)"]
+            row += [
+                f"{e['arc_ratio_min']:.2f}-{e['arc_ratio_max']:.2f}",
+                f"{e['frames_with_cusps']} ({e['cusps']})",
+                "" if d is None else f"{100 * d:.1f} % ({e['trail_distance_mean_px']:.0f} px)",
+            ]
         rows.append(row)
     header = ["stroke"]
     for lab in labels:
@@ -175,15 +184,26 @@ def coherence_fragment(summaries: dict, *, goals: bool = True) -> str:
             trails = [s["strokes"][n].get("trail_distance_mean") for n in names if n.startswith("contrail_wing")]
             trails = [t for t in trails if t is not None]
             checks = [
-                (f"every stroke within {lo:g}-{hi:g} x its key-frame length",
-                 s["arc_ratio_min"] is not None and lo <= s["arc_ratio_min"] and s["arc_ratio_max"] <= hi),
-                (f"cusps in at most {COHERENCE_GOALS['frames_with_cusps']} of {s['frames']} frames "
-                 f"(here {s['frames_with_cusps']})", s["frames_with_cusps"] <= COHERENCE_GOALS["frames_with_cusps"]),
-                (f"each wing-tip contrail at most {100 * COHERENCE_GOALS['trail_distance']:g} % of the width from "
-                 "its tip's path, averaged over the clip", bool(trails) and max(trails) <= COHERENCE_GOALS["trail_distance"]),
+                (
+                    f"every stroke within {lo:g}-{hi:g} x its key-frame length",
+                    s["arc_ratio_min"] is not None and lo <= s["arc_ratio_min"] and s["arc_ratio_max"] <= hi,
+                ),
+                (
+                    f"cusps in at most {COHERENCE_GOALS['frames_with_cusps']} of {s['frames']} frames "
+                    f"(here {s['frames_with_cusps']})",
+                    s["frames_with_cusps"] <= COHERENCE_GOALS["frames_with_cusps"],
+                ),
+                (
+                    f"each wing-tip contrail at most {100 * COHERENCE_GOALS['trail_distance']:g} % of the width from "
+                    "its tip's path, averaged over the clip",
+                    bool(trails) and max(trails) <= COHERENCE_GOALS["trail_distance"],
+                ),
             ]
-            out += "".join(f"<p class='{'ok' if ok else 'bad'}'>{html.escape(lab)}: {html.escape(text)} &mdash; "
-                           f"{'met' if ok else 'NOT met'}</p>" for text, ok in checks)
+            out += "".join(
+                f"<p class='{'ok' if ok else 'bad'}'>{html.escape(lab)}: {html.escape(text)} &mdash; "
+                f"{'met' if ok else 'NOT met'}</p>"
+                for text, ok in checks
+            )
     return out
 
 
@@ -197,9 +217,7 @@ def _fmt_bytes(n: float) -> str:
 
 def _table(header: Sequence[str], rows: Iterable[Sequence[object]]) -> str:
     th = "".join(f"<th>{html.escape(str(h))}</th>" for h in header)
-    body = "".join(
-        "<tr>" + "".join(f"<td>{html.escape(str(c))}</td>" for c in row) + "</tr>" for row in rows
-    )
+    body = "".join("<tr>" + "".join(f"<td>{html.escape(str(c))}</td>" for c in row) + "</tr>" for row in rows)
     return f"<table><thead><tr>{th}</tr></thead><tbody>{body}</tbody></table>"
 
 
@@ -217,8 +235,10 @@ th{background:#f3f3f3}td:first-child,th:first-child{text-align:left}img{max-widt
 def write_report(path, *, title: str, sections: Sequence[tuple[str, str]]) -> Path:
     """Write a self-contained HTML page from ``(heading, html_fragment)`` sections (atomic)."""
     path = Path(path)
-    parts = [f"<!doctype html><html><head><meta charset='utf-8'><title>{html.escape(title)}</title>",
-             f"<style>{_CSS}</style></head><body><h1>{html.escape(title)}</h1>"]
+    parts = [
+        f"<!doctype html><html><head><meta charset='utf-8'><title>{html.escape(title)}</title>",
+        f"<style>{_CSS}</style></head><body><h1>{html.escape(title)}</h1>",
+    ]
     for heading, fragment in sections:
         parts.append(f"<h2>{html.escape(heading)}</h2>{fragment}")
     parts.append("</body></html>")
@@ -236,12 +256,15 @@ def stages_fragment(log: StageLog) -> str:
 
 def disk_fragment(bytes_on_disk: int, dense_bytes: int, files: int) -> str:
     ratio = dense_bytes / bytes_on_disk if bytes_on_disk else float("nan")
-    return _table(("", "value"), [
-        ("files", files),
-        ("bytes on disk (sparse, compressed)", _fmt_bytes(bytes_on_disk)),
-        ("dense equivalent (bounding box, float32 x3)", _fmt_bytes(dense_bytes)),
-        ("dense / sparse", f"{ratio:.1f}x"),
-    ])
+    return _table(
+        ("", "value"),
+        [
+            ("files", files),
+            ("bytes on disk (sparse, compressed)", _fmt_bytes(bytes_on_disk)),
+            ("dense equivalent (bounding box, float32 x3)", _fmt_bytes(dense_bytes)),
+            ("dense / sparse", f"{ratio:.1f}x"),
+        ],
+    )
 
 
 def image_fragment(png: bytes, alt: str, *, dark: bool = False) -> str:
@@ -251,9 +274,16 @@ def image_fragment(png: bytes, alt: str, *, dark: bool = False) -> str:
     return f"<p><img alt='{html.escape(alt)}' src='{_png_data_uri(png)}'></p>"
 
 
-def accuracy_fragment(*, vertex_final, point_final, max_error: float, box: float,
-                      steps: int, target_percent: float = 0.07,
-                      thesis=(1.42, 200.0)) -> str:
+def accuracy_fragment(
+    *,
+    vertex_final,
+    point_final,
+    max_error: float,
+    box: float,
+    steps: int,
+    target_percent: float = 0.07,
+    thesis=(1.42, 200.0),
+) -> str:
     """The thesis's Table 7.1 in our terms: final positions and the maximum deviation."""
     v = np.asarray(vertex_final, float)
     p = np.asarray(point_final, float)
@@ -265,12 +295,17 @@ def accuracy_fragment(*, vertex_final, point_final, max_error: float, box: float
         ("difference", *(f"{c:.4f}" for c in p - v)),
     ]
     table = _table(("", "x", "y", "z"), rows)
-    summary = _table(("", "vdbflow", "thesis (Ellsworth 2018)"), [
-        ("substeps advected", steps, 1250),
-        ("maximum deviation (units)", f"{max_error:.4f}", f"{thesis[0]:.2f}"),
-        ("motion box (longest side)", f"{box:.1f}", f"{thesis[1]:.0f}"),
-        ("maximum deviation / box", f"{pct:.4f} %", f"{100 * thesis[0] / thesis[1]:.2f} %"),
-    ])
-    verdict = (f"<p class='{'ok' if ok else 'bad'}'>target: at most {target_percent} % of the motion box "
-               f"&mdash; {'met' if ok else 'NOT met'}</p>")
+    summary = _table(
+        ("", "vdbflow", "thesis (Ellsworth 2018)"),
+        [
+            ("substeps advected", steps, 1250),
+            ("maximum deviation (units)", f"{max_error:.4f}", f"{thesis[0]:.2f}"),
+            ("motion box (longest side)", f"{box:.1f}", f"{thesis[1]:.0f}"),
+            ("maximum deviation / box", f"{pct:.4f} %", f"{100 * thesis[0] / thesis[1]:.2f} %"),
+        ],
+    )
+    verdict = (
+        f"<p class='{'ok' if ok else 'bad'}'>target: at most {target_percent} % of the motion box "
+        f"&mdash; {'met' if ok else 'NOT met'}</p>"
+    )
     return table + summary + verdict

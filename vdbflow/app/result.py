@@ -102,26 +102,32 @@ class AdvectResult:
             sp = np.asarray(self.sample_params, dtype=np.float64).reshape(-1)
             sc = np.asarray(self.sample_counts, dtype=np.int64).reshape(-1)
             if sc.shape != (len(self.strokes),) or np.any(sc < 2) or sc.sum() != len(sp):
-                raise SequenceError(f"{len(sp)} sample parameters do not match the sample counts {sc.tolist()} "
-                                    f"of {len(self.strokes)} strokes")
+                raise SequenceError(
+                    f"{len(sp)} sample parameters do not match the sample counts {sc.tolist()} "
+                    f"of {len(self.strokes)} strokes"
+                )
             for k, v in (("sample_params", sp), ("sample_counts", sc)):
                 v.setflags(write=False)
                 object.__setattr__(self, k, v)
             n = len(sp)
         if self.curves is not None:
             c = self.curves
-            if c.shape != (len(np.reshape(self.times, -1)), len(self.strokes)) \
-                    or c.degrees.tolist() != [s.degree for s in self.strokes]:
-                raise SequenceError(f"the refit curves are {c.shape[0]} times x {c.shape[1]} strokes of degrees "
-                                    f"{c.degrees.tolist()}, the result has {len(np.reshape(self.times, -1))} x "
-                                    f"{len(self.strokes)} of {[s.degree for s in self.strokes]}")
+            if c.shape != (len(np.reshape(self.times, -1)), len(self.strokes)) or c.degrees.tolist() != [
+                s.degree for s in self.strokes
+            ]:
+                raise SequenceError(
+                    f"the refit curves are {c.shape[0]} times x {c.shape[1]} strokes of degrees "
+                    f"{c.degrees.tolist()}, the result has {len(np.reshape(self.times, -1))} x "
+                    f"{len(self.strokes)} of {[s.degree for s in self.strokes]}"
+                )
         object.__setattr__(self, "refit", dict(self.refit))
         t = np.asarray(self.times, dtype=np.float64).reshape(-1)
         x = np.asarray(self.xyz_ws, dtype=np.float64)
         ins = np.asarray(self.inside, dtype=bool)
         if x.shape != (len(t), n, 3) or ins.shape != (len(t), n):
-            raise SequenceError(f"result arrays have shapes {x.shape} / {ins.shape}, expected "
-                                f"({len(t)}, {n}, 3) / ({len(t)}, {n})")
+            raise SequenceError(
+                f"result arrays have shapes {x.shape} / {ins.shape}, expected ({len(t)}, {n}, 3) / ({len(t)}, {n})"
+            )
         if len(t) == 0 or not np.all(np.isfinite(t)) or np.any(np.diff(t) <= 0):
             raise SequenceError("result times must be finite and increasing")
         if not (math.isfinite(float(self.fps)) and float(self.fps) > 0):
@@ -147,7 +153,7 @@ class AdvectResult:
             return self.curves.strokes_at(i, self.strokes)
         from ..draw.render import strokes_over_time
 
-        return strokes_over_time(self.strokes, self.xyz_ws[i:i + 1])[0]
+        return strokes_over_time(self.strokes, self.xyz_ws[i : i + 1])[0]
 
     def occluders(self, cache=None):
         """``time -> SparseGrid``: the motion field nearest each time (for
@@ -186,22 +192,42 @@ class AdvectResult:
 
 # -- the advection step ------------------------------------------------------------------------
 
+
 def _nearest_sample(manifest, time):
     ts = manifest.times
     i = int(np.argmin(np.abs(ts - time)))
     return manifest.samples[i]
 
 
-def advect_keyframe(cache, keyframe, camera=None, *, key_frame: float | None = None,
-                    frames: tuple | None = None, order: int = 4, steps_per_substep: int = 1,
-                    window=None, method: str = "active", depth=None, fallback_depth=None,
-                    time_interpolation: str = "linear", inset_voxels: float = 0.0, key_b=None,
-                    key_b_frame: float | None = None, blend: str = "smoothstep",
-                    perspective_widths: bool = False, window_from: float | None = None, frame="camera",
-                    outside: str | None = None, advect=None,
-                    samples: str = "dense", sample_spacing_px: float = REFIT_DEFAULTS["sample_spacing_px"],
-                    smoothing: float = REFIT_DEFAULTS["smoothing"], coherence: float = REFIT_DEFAULTS["coherence"],
-                    dynamic_points: bool = REFIT_DEFAULTS["dynamic_points"]) -> AdvectResult:
+def advect_keyframe(
+    cache,
+    keyframe,
+    camera=None,
+    *,
+    key_frame: float | None = None,
+    frames: tuple | None = None,
+    order: int = 4,
+    steps_per_substep: int = 1,
+    window=None,
+    method: str = "active",
+    depth=None,
+    fallback_depth=None,
+    time_interpolation: str = "linear",
+    inset_voxels: float = 0.0,
+    key_b=None,
+    key_b_frame: float | None = None,
+    blend: str = "smoothstep",
+    perspective_widths: bool = False,
+    window_from: float | None = None,
+    frame="camera",
+    outside: str | None = None,
+    advect=None,
+    samples: str = "dense",
+    sample_spacing_px: float = REFIT_DEFAULTS["sample_spacing_px"],
+    smoothing: float = REFIT_DEFAULTS["smoothing"],
+    coherence: float = REFIT_DEFAULTS["coherence"],
+    dynamic_points: bool = REFIT_DEFAULTS["dynamic_points"],
+) -> AdvectResult:
     """Lift a key frame's strokes and carry them through a motion cache.
 
     Parameters
@@ -294,13 +320,31 @@ def advect_keyframe(cache, keyframe, camera=None, *, key_frame: float | None = N
     settings = _refit_settings(samples, sample_spacing_px, smoothing, coherence, dynamic_points)
     if key_b is not None:
         if frames is not None or window_from is not None:
-            raise SequenceError("two-key in-betweening runs from key A's frame to key B's: it takes neither "
-                                "frames nor window_from (advect each key on its own for other spans)")
-        return _advect_two_keys(man, kf, as_keyframe(key_b), camera, key_frame, key_b_frame, order=order,
-                                steps_per_substep=steps_per_substep, window=window, method=method, depth=depth,
-                                fallback_depth=fallback_depth, time_interpolation=time_interpolation,
-                                inset_voxels=inset_voxels, blend=blend, perspective_widths=perspective_widths,
-                                frame=fr, outside=outside, settings=settings)
+            raise SequenceError(
+                "two-key in-betweening runs from key A's frame to key B's: it takes neither "
+                "frames nor window_from (advect each key on its own for other spans)"
+            )
+        return _advect_two_keys(
+            man,
+            kf,
+            as_keyframe(key_b),
+            camera,
+            key_frame,
+            key_b_frame,
+            order=order,
+            steps_per_substep=steps_per_substep,
+            window=window,
+            method=method,
+            depth=depth,
+            fallback_depth=fallback_depth,
+            time_interpolation=time_interpolation,
+            inset_voxels=inset_voxels,
+            blend=blend,
+            perspective_widths=perspective_widths,
+            frame=fr,
+            outside=outside,
+            settings=settings,
+        )
     fps = man.fps
     f0, f1 = (man.frames[0], man.frames[1] + (man.substeps - 1) / man.substeps) if frames is None else frames
     kfr = key_frame if key_frame is not None else (kf.frame if kf.frame is not None else man.frames[0])
@@ -308,8 +352,10 @@ def advect_keyframe(cache, keyframe, camera=None, *, key_frame: float | None = N
     ts = man.times
     eps = 1e-9
     if not (ts[0] - eps <= t0 <= t_key <= t1 <= ts[-1] + eps):
-        raise SequenceError(f"{man.cache_dir}: frames {f0}..{f1} with the key frame {kfr} do not fit in the "
-                            f"cache's frames {man.frames[0]}..{man.frames[1]}")
+        raise SequenceError(
+            f"{man.cache_dir}: frames {f0}..{f1} with the key frame {kfr} do not fit in the "
+            f"cache's frames {man.frames[0]}..{man.frames[1]}"
+        )
     strokes2d = list(kf.strokes)
     if space == "pixels":
         from ..export.motion2d import PLANE_DEPTH, pixel_camera
@@ -317,12 +363,20 @@ def advect_keyframe(cache, keyframe, camera=None, *, key_frame: float | None = N
         w, h = man.extra["image_size"]
         sx, sy = w / kf.width, h / kf.height
         if not math.isclose(sx, sy, rel_tol=1e-3):
-            raise StrokeError(f"the key frame ({kf.width:g} x {kf.height:g}) and the motion vectors "
-                              f"({w} x {h}) have different aspect ratios")
-        strokes2d = [dataclasses.replace(s, points=s.points * sx, depth=PLANE_DEPTH, canvas=(w, h),
-                                         style=dataclasses.replace(s.style, canvas_width=float(w),
-                                                                   width=s.style.width * sx))
-                     for s in strokes2d]
+            raise StrokeError(
+                f"the key frame ({kf.width:g} x {kf.height:g}) and the motion vectors "
+                f"({w} x {h}) have different aspect ratios"
+            )
+        strokes2d = [
+            dataclasses.replace(
+                s,
+                points=s.points * sx,
+                depth=PLANE_DEPTH,
+                canvas=(w, h),
+                style=dataclasses.replace(s.style, canvas_width=float(w), width=s.style.width * sx),
+            )
+            for s in strokes2d
+        ]
         camera = pixel_camera(w, h)
         field = None
         image_size = (float(w), float(h))
@@ -334,16 +388,30 @@ def advect_keyframe(cache, keyframe, camera=None, *, key_frame: float | None = N
         s = _nearest_sample(man, t_key)
         field = read_grid(s.path, man.grid)
         image_size = (kf.width, kf.height)
-    lifted = lift_strokes(strokes2d, camera, t_key, field=field, depth=depth, fallback_depth=fallback_depth,
-                          inset=float(inset_voxels) * man.voxel_size,
-                          perspective_widths=perspective_widths and space != "pixels")
+    lifted = lift_strokes(
+        strokes2d,
+        camera,
+        t_key,
+        field=field,
+        depth=depth,
+        fallback_depth=fallback_depth,
+        inset=float(inset_voxels) * man.voxel_size,
+        perspective_widths=perspective_widths and space != "pixels",
+    )
     xyz0, params, counts = _carried_points(kf.strokes, lifted, settings)
 
     from ..field.sequence import MotionSequence, advect_sequence
 
     seq = MotionSequence.open(man.cache_dir)
-    kw = dict(order=order, steps_per_substep=steps_per_substep, time_interpolation=time_interpolation,
-              window=window, method=method, frame=fr, outside=outside)
+    kw = dict(
+        order=order,
+        steps_per_substep=steps_per_substep,
+        time_interpolation=time_interpolation,
+        window=window,
+        method=method,
+        frame=fr,
+        outside=outside,
+    )
     advect = advect_sequence if advect is None else advect
     parts_t, parts_x, parts_in = [], [], []
     if t0 < t_key - eps:
@@ -366,19 +434,38 @@ def advect_keyframe(cache, keyframe, camera=None, *, key_frame: float | None = N
     else:
         track = CameraTrack([t_key], (camera,))
     xyz = np.concatenate(parts_x)
-    curves = None if params is None else _refit_curves(lifted, params, counts, xyz, len(times) - len(parts_t[-1]),
-                                                       times * fps, settings)
-    return AdvectResult(tuple(lifted), times, xyz, np.concatenate(parts_in), track,
-                        fps, t_key, image_size, space, str(man.cache_dir), sample_params=params,
-                        sample_counts=counts, curves=curves, refit=settings)
+    curves = (
+        None
+        if params is None
+        else _refit_curves(lifted, params, counts, xyz, len(times) - len(parts_t[-1]), times * fps, settings)
+    )
+    return AdvectResult(
+        tuple(lifted),
+        times,
+        xyz,
+        np.concatenate(parts_in),
+        track,
+        fps,
+        t_key,
+        image_size,
+        space,
+        str(man.cache_dir),
+        sample_params=params,
+        sample_counts=counts,
+        curves=curves,
+        refit=settings,
+    )
 
 
 def _refit_settings(samples, spacing, smoothing, coherence, dynamic_points) -> dict:
     if samples not in ("dense", "control"):
         raise StrokeError(f"samples must be 'dense' or 'control', got {samples!r}")
     out = {"samples": samples}
-    for name, v, lo in (("sample_spacing_px", spacing, 0.0), ("smoothing", smoothing, None),
-                        ("coherence", coherence, None)):
+    for name, v, lo in (
+        ("sample_spacing_px", spacing, 0.0),
+        ("smoothing", smoothing, None),
+        ("coherence", coherence, None),
+    ):
         try:
             f = float(v)
         except (TypeError, ValueError):
@@ -412,15 +499,17 @@ def _refit_one(strokes, params, counts, xyz, key_index, frames, settings) -> lis
     from ..draw.refit import refit_stroke
 
     cuts = np.concatenate([[0], np.cumsum(counts)])
-    kw = {k: settings[k] for k in ("smoothing", "coherence", "dynamic_points", "max_points_factor",
-                                   "stretch_split")}
-    return [refit_stroke(s, params[cuts[m]:cuts[m + 1]], xyz[:, cuts[m]:cuts[m + 1]], key_index, frames=frames, **kw)
-            for m, s in enumerate(strokes)]
+    kw = {k: settings[k] for k in ("smoothing", "coherence", "dynamic_points", "max_points_factor", "stretch_split")}
+    return [
+        refit_stroke(s, params[cuts[m] : cuts[m + 1]], xyz[:, cuts[m] : cuts[m + 1]], key_index, frames=frames, **kw)
+        for m, s in enumerate(strokes)
+    ]
 
 
 def _refit_curves(strokes, params, counts, xyz, key_index, frames, settings) -> CurveTrack:
-    return CurveTrack.from_curves(_refit_one(strokes, params, counts, xyz, key_index, frames, settings),
-                                  [s.degree for s in strokes])
+    return CurveTrack.from_curves(
+        _refit_one(strokes, params, counts, xyz, key_index, frames, settings), [s.degree for s in strokes]
+    )
 
 
 def advection_frame(frame, camera, space: str = "world"):
@@ -434,14 +523,32 @@ def advection_frame(frame, camera, space: str = "world"):
         m = np.stack([c.camera_to_world for c in camera.cameras])
         return Frame.from_track(camera) if np.any(m != m[0]) else None
     if space == "pixels" and frame not in (None, "world"):
-        raise FrameError("a 2D motion-vector cache is advected in its image plane: frame must be 'camera' or "
-                         "'world'")
+        raise FrameError("a 2D motion-vector cache is advected in its image plane: frame must be 'camera' or 'world'")
     return as_frame(frame)
 
 
-def _advect_two_keys(man, ka, kb, camera, fa, fb, *, order, steps_per_substep, window, method, depth,
-                     fallback_depth, time_interpolation, inset_voxels, blend,
-                     perspective_widths=False, frame=None, outside=None, settings=None) -> AdvectResult:
+def _advect_two_keys(
+    man,
+    ka,
+    kb,
+    camera,
+    fa,
+    fb,
+    *,
+    order,
+    steps_per_substep,
+    window,
+    method,
+    depth,
+    fallback_depth,
+    time_interpolation,
+    inset_voxels,
+    blend,
+    perspective_widths=False,
+    frame=None,
+    outside=None,
+    settings=None,
+) -> AdvectResult:
     from ..draw.lift import lift_strokes
     from ..io.vdb import read_grid
 
@@ -459,22 +566,45 @@ def _advect_two_keys(man, ka, kb, camera, fa, fb, *, order, steps_per_substep, w
     if len(a_s) != len(b_s):
         raise StrokeError(f"{kb.path or 'key B'}: {len(b_s)} strokes, key A has {len(a_s)}")
     for i, (x, y) in enumerate(zip(a_s, b_s)):
-        if x.count != y.count or x.degree != y.degree or not np.allclose(x.knots, y.knots) \
-                or not np.allclose(x.weights, y.weights):
-            raise StrokeError(f"{kb.path or 'key B'}: stroke {i} ({y.name!r}) does not match key A's "
-                              f"{x.name!r} (control points, degree, knots and weights must agree)")
+        if (
+            x.count != y.count
+            or x.degree != y.degree
+            or not np.allclose(x.knots, y.knots)
+            or not np.allclose(x.weights, y.weights)
+        ):
+            raise StrokeError(
+                f"{kb.path or 'key B'}: stroke {i} ({y.name!r}) does not match key A's "
+                f"{x.name!r} (control points, degree, knots and weights must agree)"
+            )
     fps = man.fps
     t_a, t_b = fa / fps, fb / fps
     ts = man.times
     if not (ts[0] - 1e-9 <= t_a and t_b <= ts[-1] + 1e-9):
-        raise SequenceError(f"{man.cache_dir}: key frames {fa:g} and {fb:g} are not both inside the cache's "
-                            f"frames {man.frames[0]}..{man.frames[1]}")
+        raise SequenceError(
+            f"{man.cache_dir}: key frames {fa:g} and {fb:g} are not both inside the cache's "
+            f"frames {man.frames[0]}..{man.frames[1]}"
+        )
     inset = float(inset_voxels) * man.voxel_size
-    la = lift_strokes(a_s, camera, t_a, field=read_grid(_nearest_sample(man, t_a).path, man.grid), depth=depth,
-                      fallback_depth=fallback_depth, preserve_projection=False, inset=inset,
-                      perspective_widths=perspective_widths)
-    lb = lift_strokes(b_s, camera, t_b, field=read_grid(_nearest_sample(man, t_b).path, man.grid),
-                      fallback_depth=fallback_depth, preserve_projection=False, inset=inset)
+    la = lift_strokes(
+        a_s,
+        camera,
+        t_a,
+        field=read_grid(_nearest_sample(man, t_a).path, man.grid),
+        depth=depth,
+        fallback_depth=fallback_depth,
+        preserve_projection=False,
+        inset=inset,
+        perspective_widths=perspective_widths,
+    )
+    lb = lift_strokes(
+        b_s,
+        camera,
+        t_b,
+        field=read_grid(_nearest_sample(man, t_b).path, man.grid),
+        fallback_depth=fallback_depth,
+        preserve_projection=False,
+        inset=inset,
+    )
     from ..field.inbetweening import inbetween
     from ..field.sequence import MotionSequence
 
@@ -482,9 +612,21 @@ def _advect_two_keys(man, ka, kb, camera, fa, fb, *, order, steps_per_substep, w
     settings = settings or _refit_settings("control", 1.0, 0.0, 0.0, False)
     xa, params, counts = _carried_points(a_s, la, settings)
     xb, _, _ = _carried_points(a_s, lb, settings)  # key A's parameters: the same material on both keys
-    ib = inbetween(seq, xa, xb, t_a=t_a, t_b=t_b, order=order, steps_per_substep=steps_per_substep,
-                           time_interpolation=time_interpolation, window=window, method=method, weight=blend,
-                           frame=frame, outside=outside)
+    ib = inbetween(
+        seq,
+        xa,
+        xb,
+        t_a=t_a,
+        t_b=t_b,
+        order=order,
+        steps_per_substep=steps_per_substep,
+        time_interpolation=time_interpolation,
+        window=window,
+        method=method,
+        weight=blend,
+        frame=frame,
+        outside=outside,
+    )
     inside = np.asarray(ib.forward.inside) | np.asarray(ib.backward.inside)
     track = camera if hasattr(camera, "times") else CameraTrack([t_a], (camera,))
     curves = None
@@ -494,15 +636,30 @@ def _advect_two_keys(man, ka, kb, camera, fa, fb, *, order, steps_per_substep, w
         times = np.asarray(ib.times)
         fwd = _refit_one(la, params, counts, np.asarray(ib.forward.xyz_ws), 0, times * fps, settings)
         bwd = _refit_one(lb, params, counts, np.asarray(ib.backward.xyz_ws), len(times) - 1, times * fps, settings)
-        curves = CurveTrack.from_curves([blend_curves(f, b, ib.weights, s.degree) for f, b, s in zip(fwd, bwd, la)],
-                                        [s.degree for s in la])
-    return AdvectResult(tuple(la), np.asarray(ib.times), np.asarray(ib.xyz_ws), inside, track, fps, t_a,
-                        (ka.width, ka.height), "world", str(man.cache_dir),
-                        (float(ib.max_gap), float(ib.max_gap_time)), sample_params=params, sample_counts=counts,
-                        curves=curves, refit=settings)
+        curves = CurveTrack.from_curves(
+            [blend_curves(f, b, ib.weights, s.degree) for f, b, s in zip(fwd, bwd, la)], [s.degree for s in la]
+        )
+    return AdvectResult(
+        tuple(la),
+        np.asarray(ib.times),
+        np.asarray(ib.xyz_ws),
+        inside,
+        track,
+        fps,
+        t_a,
+        (ka.width, ka.height),
+        "world",
+        str(man.cache_dir),
+        (float(ib.max_gap), float(ib.max_gap_time)),
+        sample_params=params,
+        sample_counts=counts,
+        curves=curves,
+        refit=settings,
+    )
 
 
 # -- the file ----------------------------------------------------------------------------------
+
 
 def save_result(path, result: AdvectResult) -> None:
     """Write ``result`` as an ``.npz`` (temporary name, then rename); see ``docs/strokes.md``."""
@@ -534,10 +691,12 @@ def save_result(path, result: AdvectResult) -> None:
         "style_width": np.array([st.width for st in styles], np.float64),
         "style_fill": np.array([st.fill if st.fill is not None else nan3 for st in styles], np.float64).reshape(-1, 3),
         "style_fill_opacity": np.array([st.fill_opacity for st in styles], np.float64),
-        "style_canvas_width": np.array([st.canvas_width if st.canvas_width is not None else math.nan
-                                        for st in styles], np.float64),
-        "style_width_depth": np.array([st.width_depth if st.width_depth is not None else math.nan
-                                       for st in styles], np.float64),
+        "style_canvas_width": np.array(
+            [st.canvas_width if st.canvas_width is not None else math.nan for st in styles], np.float64
+        ),
+        "style_width_depth": np.array(
+            [st.width_depth if st.width_depth is not None else math.nan for st in styles], np.float64
+        ),
         "camera_times": cam["times"],
         "camera_matrices": cam["matrices"],
         "camera_lens": cam["lens"],
@@ -579,10 +738,32 @@ def load_result(path) -> AdvectResult:
         raise ResultFileError(f"{p}: the result version is not one integer") from None
     if ver < 1 or ver > RESULT_VERSION:
         raise ResultFileError(f"{p}: result version {ver} is not one this vdbflow reads ({RESULT_VERSION})")
-    need = ["times", "xyz_ws", "inside", "stroke_names", "stroke_counts", "stroke_degrees", "stroke_closed",
-            "weights", "knots", "key_points", "style_color", "style_opacity", "style_width", "style_fill",
-            "style_fill_opacity", "style_canvas_width", "camera_times", "camera_matrices", "camera_lens",
-            "camera_projection", "fps", "key_time", "image_size", "space"]
+    need = [
+        "times",
+        "xyz_ws",
+        "inside",
+        "stroke_names",
+        "stroke_counts",
+        "stroke_degrees",
+        "stroke_closed",
+        "weights",
+        "knots",
+        "key_points",
+        "style_color",
+        "style_opacity",
+        "style_width",
+        "style_fill",
+        "style_fill_opacity",
+        "style_canvas_width",
+        "camera_times",
+        "camera_matrices",
+        "camera_lens",
+        "camera_projection",
+        "fps",
+        "key_time",
+        "image_size",
+        "space",
+    ]
     missing = [k for k in need if k not in d]
     if missing:
         raise ResultFileError(f"{p}: missing arrays {missing}")
@@ -590,8 +771,12 @@ def load_result(path) -> AdvectResult:
         counts = d["stroke_counts"].astype(np.int64)
         degrees = d["stroke_degrees"].astype(np.int64)
         m = len(counts)
-        if np.any(counts < 1) or len(d["key_points"]) != counts.sum() or len(d["weights"]) != counts.sum() \
-                or len(d["knots"]) != int((counts + degrees + 1).sum()):
+        if (
+            np.any(counts < 1)
+            or len(d["key_points"]) != counts.sum()
+            or len(d["weights"]) != counts.sum()
+            or len(d["knots"]) != int((counts + degrees + 1).sum())
+        ):
             raise ResultFileError(f"{p}: stroke arrays do not add up")
         pc = np.concatenate([[0], np.cumsum(counts)])
         kc = np.concatenate([[0], np.cumsum(counts + degrees + 1)])
@@ -600,27 +785,50 @@ def load_result(path) -> AdvectResult:
             fill = d["style_fill"][i]
             cw = float(d["style_canvas_width"][i])
             wd = float(d["style_width_depth"][i]) if "style_width_depth" in d else math.nan
-            st = StrokeStyle(color=tuple(d["style_color"][i]), opacity=float(d["style_opacity"][i]),
-                             width=float(d["style_width"][i]),
-                             fill=None if np.isnan(fill).any() else tuple(fill),
-                             fill_opacity=float(d["style_fill_opacity"][i]),
-                             canvas_width=None if math.isnan(cw) else cw,
-                             width_depth=None if math.isnan(wd) else wd)
-            strokes.append(Stroke(d["key_points"][pc[i]:pc[i + 1]], weights=d["weights"][pc[i]:pc[i + 1]],
-                                  degree=int(degrees[i]), knots=d["knots"][kc[i]:kc[i + 1]],
-                                  closed=bool(d["stroke_closed"][i]), style=st, name=str(d["stroke_names"][i])))
-        cam = CameraTrack.from_arrays(d["camera_times"], d["camera_matrices"], d["camera_lens"],
-                                      str(d["camera_projection"]))
+            st = StrokeStyle(
+                color=tuple(d["style_color"][i]),
+                opacity=float(d["style_opacity"][i]),
+                width=float(d["style_width"][i]),
+                fill=None if np.isnan(fill).any() else tuple(fill),
+                fill_opacity=float(d["style_fill_opacity"][i]),
+                canvas_width=None if math.isnan(cw) else cw,
+                width_depth=None if math.isnan(wd) else wd,
+            )
+            strokes.append(
+                Stroke(
+                    d["key_points"][pc[i] : pc[i + 1]],
+                    weights=d["weights"][pc[i] : pc[i + 1]],
+                    degree=int(degrees[i]),
+                    knots=d["knots"][kc[i] : kc[i + 1]],
+                    closed=bool(d["stroke_closed"][i]),
+                    style=st,
+                    name=str(d["stroke_names"][i]),
+                )
+            )
+        cam = CameraTrack.from_arrays(
+            d["camera_times"], d["camera_matrices"], d["camera_lens"], str(d["camera_projection"])
+        )
         extra = _load_v2(p, d, degrees) if ver >= 2 else {}
-        return AdvectResult(tuple(strokes), d["times"], d["xyz_ws"], d["inside"], cam, float(d["fps"]),
-                            float(d["key_time"]), tuple(float(x) for x in d["image_size"]), str(d["space"]),
-                            str(d["cache"]) if "cache" in d else "", **extra)
+        return AdvectResult(
+            tuple(strokes),
+            d["times"],
+            d["xyz_ws"],
+            d["inside"],
+            cam,
+            float(d["fps"]),
+            float(d["key_time"]),
+            tuple(float(x) for x in d["image_size"]),
+            str(d["space"]),
+            str(d["cache"]) if "cache" in d else "",
+            **extra,
+        )
     except (StrokeError, SequenceError) as exc:
         if str(exc).startswith(p):
             raise
         raise type(exc)(f"{p}: {exc}") from None
     except Exception as exc:
         from ..core.errors import VdbflowError
+
         if isinstance(exc, VdbflowError):
             raise ResultFileError(f"{p}: {exc}") from None
         raise ResultFileError(f"{p}: inconsistent result arrays ({type(exc).__name__}: {exc})") from None
@@ -647,16 +855,23 @@ def _load_v2(p, d, degrees) -> dict:
         raise ResultFileError(f"{p}: refit curves need all of {list(names)}, found {have}")
     if have:
         try:
-            c = CurveTrack(d["curve_counts"].astype(np.int64), degrees, d["curve_points"], d["curve_weights"],
-                           d["curve_knots"])
+            c = CurveTrack(
+                d["curve_counts"].astype(np.int64), degrees, d["curve_points"], d["curve_weights"], d["curve_knots"]
+            )
         except StrokeError as exc:
             raise ResultFileError(f"{p}: {exc}") from None
         first = c._ko[:-1]
         steps = np.diff(c.knots)
         steps[first[1:] - 1] = 0.0  # the step from one curve's last knot to the next curve's first
-        if not (np.all(np.isfinite(c.points)) and np.all(np.isfinite(c.knots)) and np.all(np.isfinite(c.weights))
-                and np.all(c.weights > 0) and np.all(steps >= 0)):
-            raise ResultFileError(f"{p}: the refit curves hold non-finite values, non-positive weights or "
-                                "decreasing knots")
+        if not (
+            np.all(np.isfinite(c.points))
+            and np.all(np.isfinite(c.knots))
+            and np.all(np.isfinite(c.weights))
+            and np.all(c.weights > 0)
+            and np.all(steps >= 0)
+        ):
+            raise ResultFileError(
+                f"{p}: the refit curves hold non-finite values, non-positive weights or decreasing knots"
+            )
         out["curves"] = c
     return out

@@ -77,10 +77,20 @@ class Shot:
 
 
 SHOTS = {
-    "glide": Shot("glide", 1.25, math.radians(32.0), math.radians(6.0),
-                  "a gentle flight along +X, the camera orthogonal to it, tracking by translation"),
-    "banking": Shot("banking", 3.0, math.radians(34.0), 0.0,
-                    "a banked, diving arc, the camera rotating to track it from the bird's left"),
+    "glide": Shot(
+        "glide",
+        1.25,
+        math.radians(32.0),
+        math.radians(6.0),
+        "a gentle flight along +X, the camera orthogonal to it, tracking by translation",
+    ),
+    "banking": Shot(
+        "banking",
+        3.0,
+        math.radians(34.0),
+        0.0,
+        "a banked, diving arc, the camera rotating to track it from the bird's left",
+    ),
 }
 DEFAULT_SHOT = "glide"
 
@@ -155,15 +165,16 @@ def _grid_faces(nu: int, nv: int, *, wrap_u: bool = False) -> np.ndarray:
 
 
 # -- local (rest) geometry ---------------------------------------------------------------
-_BODY_NU, _BODY_NV = 64, 39   # around x along (poles separate)
+_BODY_NU, _BODY_NV = 64, 39  # around x along (poles separate)
 _HEAD_NU, _HEAD_NV = 24, 11
 _BEAK_NU, _BEAK_NV = 16, 4
-_WING_NS, _WING_NC = 25, 9    # span x chord
+_WING_NS, _WING_NC = 25, 9  # span x chord
 _TAIL_NS, _TAIL_NC = 11, 7
 
 
-def _revolved(x: np.ndarray, r: np.ndarray, nu: int, poles, *, centre=(0.0, 0.0, 0.0),
-              squash: float = 1.0) -> np.ndarray:
+def _revolved(
+    x: np.ndarray, r: np.ndarray, nu: int, poles, *, centre=(0.0, 0.0, 0.0), squash: float = 1.0
+) -> np.ndarray:
     """Rings of radius ``r`` at positions ``x`` along local X (nu points each, y scaled by ``squash``),
     then the two poles (back, front), all moved by ``centre``: (len(x) * nu + 2, 3)."""
     a = np.linspace(0, 2 * np.pi, nu, endpoint=False)
@@ -186,14 +197,21 @@ def _revolved_faces(nu: int, nv: int) -> tuple[np.ndarray, np.ndarray]:
 def _body_rest() -> np.ndarray:
     """Body (a spindle, fuller at the chest), head (a sphere) and beak (a cone), one prim."""
     xs = np.linspace(-1.0, 1.0, _BODY_NV + 2)[1:-1]
-    r = _BODY_R * np.sqrt(1 - xs ** 2) * (1 + 0.22 * xs)
+    r = _BODY_R * np.sqrt(1 - xs**2) * (1 + 0.22 * xs)
     body = _revolved(xs * _BODY_LEN / 2, r, _BODY_NU, [[-_BODY_LEN / 2, 0, 0], [_BODY_LEN / 2, 0, 0]])
     hs = np.linspace(-1.0, 1.0, _HEAD_NV + 2)[1:-1]
-    head = _revolved(hs * _HEAD_R, _HEAD_R * np.sqrt(1 - hs ** 2), _HEAD_NU, [[-_HEAD_R, 0, 0], [_HEAD_R, 0, 0]],
-                     centre=_HEAD_AT)
+    head = _revolved(
+        hs * _HEAD_R, _HEAD_R * np.sqrt(1 - hs**2), _HEAD_NU, [[-_HEAD_R, 0, 0], [_HEAD_R, 0, 0]], centre=_HEAD_AT
+    )
     bx = np.linspace(0.0, _BEAK_LEN, _BEAK_NV)
-    beak = _revolved(bx, 0.85 * (1 - bx / _BEAK_LEN) + 0.05, _BEAK_NU, [[0.0, 0, 0], [_BEAK_LEN + 0.4, -0.3, 0]],
-                     squash=0.7, centre=_HEAD_AT + [_HEAD_R * 0.8, -0.35, 0.0])
+    beak = _revolved(
+        bx,
+        0.85 * (1 - bx / _BEAK_LEN) + 0.05,
+        _BEAK_NU,
+        [[0.0, 0, 0], [_BEAK_LEN + 0.4, -0.3, 0]],
+        squash=0.7,
+        centre=_HEAD_AT + [_HEAD_R * 0.8, -0.35, 0.0],
+    )
     return np.concatenate([body, head, beak])
 
 
@@ -213,15 +231,15 @@ def _wing_rest() -> np.ndarray:
     c = np.linspace(0, 1, _WING_NC)
     S, C = np.meshgrid(s, c, indexing="xy")  # (NC, NS): index = chord * NS + span
     chord = _WING_CHORD * (1 - 0.55 * S)
-    lead = 2.5 - 1.5 * S ** 2
+    lead = 2.5 - 1.5 * S**2
     x = lead - C * chord
-    y = 0.35 * np.sin(np.pi * C) * (1 - S)    # a little camber
+    y = 0.35 * np.sin(np.pi * C) * (1 - S)  # a little camber
     z = _WING_ROOT + _WING_SPAN * S
     return np.stack([x, y, z], axis=-1).reshape(-1, 3)
 
 
 def _tail_rest() -> np.ndarray:
-    s = np.linspace(0, 1, _TAIL_NS)   # along -X
+    s = np.linspace(0, 1, _TAIL_NS)  # along -X
     c = np.linspace(-1, 1, _TAIL_NC)  # across
     S, C = np.meshgrid(s, c, indexing="xy")
     x = -_BODY_LEN / 2 + 1.0 - 7.0 * S
@@ -245,12 +263,13 @@ def bird_mesh() -> BirdMesh:
 
     tris = np.concatenate([triangulate(c, i) + o for c, i, o in zip(counts, indices, offsets[:-1])])
     tail_tip = offsets[3] + (_TAIL_NC // 2) * _TAIL_NS + (_TAIL_NS - 1)
-    wing_tip = (_WING_NC - 1) * _WING_NS + (_WING_NS - 1)   # trailing edge, outermost span station
+    wing_tip = (_WING_NC - 1) * _WING_NS + (_WING_NS - 1)  # trailing edge, outermost span station
     tips = {"wing_l": int(offsets[1] + wing_tip), "wing_r": int(offsets[2] + wing_tip), "tail": int(tail_tip)}
     for a in (tris, offsets, *counts, *indices):
         a.setflags(write=False)
-    return BirdMesh(triangles=tris, face_counts=counts, face_indices=indices, offsets=offsets,
-                    tail_vertex=int(tail_tip), tips=tips)
+    return BirdMesh(
+        triangles=tris, face_counts=counts, face_indices=indices, offsets=offsets, tail_vertex=int(tail_tip), tips=tips
+    )
 
 
 @lru_cache(maxsize=1)
@@ -283,9 +302,13 @@ def _glide_track(s: float) -> np.ndarray:
 def _glide_path(u: float) -> np.ndarray:
     """The bird in the glide shot: the camera's track plus its own motion relative to the camera."""
     s = u * DURATION
-    rel = np.array([3.0 * math.sin(2 * math.pi * s / 4.0 + 0.4),     # weave along the flight
-                    1.5 * math.sin(2 * math.pi * s / 2.4 + 0.5),     # bob
-                    6.0 * math.sin(2 * math.pi * s / 6.0 + 0.7)])    # drift in depth
+    rel = np.array(
+        [
+            3.0 * math.sin(2 * math.pi * s / 4.0 + 0.4),  # weave along the flight
+            1.5 * math.sin(2 * math.pi * s / 2.4 + 0.5),  # bob
+            6.0 * math.sin(2 * math.pi * s / 6.0 + 0.7),
+        ]
+    )  # drift in depth
     return _glide_track(s) + rel
 
 
@@ -342,7 +365,7 @@ def _local_points(s: float, sh: Shot) -> np.ndarray:
         out.append(np.einsum("kij,kj->ki", rot, rel) + hinge * np.array([1, 1, side]) + bob)
     t = tail.copy()
     ts = np.clip((-t[:, 0] - (_BODY_LEN / 2 - 1.0)) / 7.0, 0, 1)
-    t[:, 1] += 1.4 * ts ** 2 * math.sin(phase + math.pi / 2)
+    t[:, 1] += 1.4 * ts**2 * math.sin(phase + math.pi / 2)
     return np.concatenate(out + [t + bob])
 
 
@@ -362,8 +385,7 @@ def bird_velocities(time_code: float, shot: str | Shot = DEFAULT_SHOT, *, h: flo
     return (bird_points(time_code + h, shot) - bird_points(time_code - h, shot)) / (2 * h / FPS)
 
 
-def emitter_paths(first: float, last: float, shot: str | Shot = DEFAULT_SHOT, *,
-                  samples_per_frame: int = 10) -> dict:
+def emitter_paths(first: float, last: float, shot: str | Shot = DEFAULT_SHOT, *, samples_per_frame: int = 10) -> dict:
     """Where each contrail's emitter was from frame ``first`` to ``last``, for :mod:`vdbflow.metrics`.
 
     Returns ``{contrail name: (times in seconds (T,), world positions (T, 3))}``
@@ -397,7 +419,7 @@ def camera_matrix(time_code: float, shot: str | Shot = DEFAULT_SHOT) -> np.ndarr
     right = rot[:, 2]
     eye = centre - _CAM_DIST * right
     back = eye - centre
-    back /= np.linalg.norm(back)          # camera +Z points away from the subject
+    back /= np.linalg.norm(back)  # camera +Z points away from the subject
     x = np.cross(np.array([0.0, 1.0, 0.0]), back)
     x /= np.linalg.norm(x)
     y = np.cross(back, x)
@@ -406,12 +428,17 @@ def camera_matrix(time_code: float, shot: str | Shot = DEFAULT_SHOT) -> np.ndarr
 
 
 #: camera lens (mm), as authored on /camera
-CAMERA_LENS = {"focalLength": 35.0, "horizontalAperture": 36.0, "verticalAperture": 20.25,
-               "clippingRange": (1.0, 2000.0)}
+CAMERA_LENS = {
+    "focalLength": 35.0,
+    "horizontalAperture": 36.0,
+    "verticalAperture": 20.25,
+    "clippingRange": (1.0, 2000.0),
+}
 
 
-def write_bird_scene(path, *, frames: int = FRAMES, preroll: int = 0, samples_per_frame: int = 1,
-                     shot: str | Shot = DEFAULT_SHOT) -> Path:
+def write_bird_scene(
+    path, *, frames: int = FRAMES, preroll: int = 0, samples_per_frame: int = 1, shot: str | Shot = DEFAULT_SHOT
+) -> Path:
     """Write a shot of the bird scene to a USD file (``.usda``/``.usdc``/``.usd``) atomically; returns its path.
 
     Points of the four prims are time-sampled at frames ``1 - preroll..frames``

@@ -22,11 +22,15 @@ __all__ = ["SkyPlate"]
 _HORIZON = np.array([0.93, 0.86, 0.76])
 _ZENITH = np.array([0.33, 0.52, 0.82])
 #: (radius, elevation range in degrees, count, angular size in degrees, lit colour, shadow colour)
-_CLOUDS = ((2400.0, (4.0, 28.0), 70, (3.0, 7.0), (0.99, 0.97, 0.93), (0.74, 0.76, 0.84)),
-           (650.0, (9.0, 34.0), 46, (4.0, 9.0), (1.0, 0.98, 0.95), (0.70, 0.72, 0.82)))
+_CLOUDS = (
+    (2400.0, (4.0, 28.0), 70, (3.0, 7.0), (0.99, 0.97, 0.93), (0.74, 0.76, 0.84)),
+    (650.0, (9.0, 34.0), 46, (4.0, 9.0), (1.0, 0.98, 0.95), (0.70, 0.72, 0.82)),
+)
 #: (radius, height above the ground: base, amplitude; top colour, bottom colour)
-_HILLS = ((1100.0, (70.0, 40.0), (0.62, 0.68, 0.78), (0.52, 0.58, 0.70)),
-          (420.0, (38.0, 30.0), (0.46, 0.58, 0.38), (0.24, 0.34, 0.22)))
+_HILLS = (
+    (1100.0, (70.0, 40.0), (0.62, 0.68, 0.78), (0.52, 0.58, 0.70)),
+    (420.0, (38.0, 30.0), (0.46, 0.58, 0.38), (0.24, 0.34, 0.22)),
+)
 
 
 @dataclass(frozen=True)
@@ -59,8 +63,13 @@ class SkyPlate:
                 az = rng.uniform(0, 2 * math.pi)
                 el = math.radians(rng.uniform(e0, e1))
                 size = radius * math.radians(rng.uniform(s0, s1))
-                base = np.array([self.centre[0] + radius * math.cos(az), self.eye + radius * math.tan(el),
-                                 self.centre[1] + radius * math.sin(az)])
+                base = np.array(
+                    [
+                        self.centre[0] + radius * math.cos(az),
+                        self.eye + radius * math.tan(el),
+                        self.centre[1] + radius * math.sin(az),
+                    ]
+                )
                 tangent = np.array([-math.sin(az), 0.0, math.cos(az)])
                 for _ in range(int(rng.integers(6, 11))):
                     off = tangent * rng.normal(0, 0.55) * size + np.array([0.0, abs(rng.normal(0, 0.18)) * size, 0])
@@ -77,8 +86,9 @@ class SkyPlate:
             h = np.full_like(a, h0)
             for k, w in ((3, 0.5), (7, 0.35), (16, 0.25), (37, 0.12), (71, 0.05)):
                 h += amp * w * np.sin(k * a + rng.uniform(0, 2 * math.pi))
-            pts = np.stack([self.centre[0] + radius * np.cos(a), self.ground + h,
-                            self.centre[1] + radius * np.sin(a)], axis=1)
+            pts = np.stack(
+                [self.centre[0] + radius * np.cos(a), self.ground + h, self.centre[1] + radius * np.sin(a)], axis=1
+            )
             out.append((pts, np.array(top), np.array(bottom)))
         return out
 
@@ -116,7 +126,7 @@ class SkyPlate:
         # a painter's unevenness: slow, world-fixed variations of tone
         wob = 0.035 * np.sin(3 * az + 5 * el + 0.7) + 0.025 * np.sin(7 * az - 9 * el + 2.1)
         rgb = (1 - f)[:, None] * _HORIZON + f[:, None] * _ZENITH + wob[:, None] * np.array([1.0, 0.8, 0.5])
-        glow = np.exp(-((az - 0.9) ** 2 / 0.3 + el ** 2 / 0.02))  # a warm band low in one direction
+        glow = np.exp(-((az - 0.9) ** 2 / 0.3 + el**2 / 0.02))  # a warm band low in one direction
         rgb += 0.08 * glow[:, None] * np.array([1.0, 0.6, 0.2])
         rgba = np.concatenate([np.clip(rgb, 0, 1), np.ones((len(rgb), 1))], axis=1)
         return rgba.reshape(gh, gw, 4).astype(np.float32)
@@ -141,8 +151,9 @@ class SkyPlate:
             for cx, cy, col, a in ((x, y + 0.28 * rr, shade, 0.75), (x, y, lit * k + (1 - k) * shade, 0.9)):
                 c0 = skia.Color4f(*col, a)
                 c1 = skia.Color4f(*col, 0.0)
-                shader = skia.GradientShader.MakeRadial(skia.Point(cx, cy), rr, [c0.toColor(), c1.toColor()],
-                                                        [0.0, 1.0])
+                shader = skia.GradientShader.MakeRadial(
+                    skia.Point(cx, cy), rr, [c0.toColor(), c1.toColor()], [0.0, 1.0]
+                )
                 paint = skia.Paint(AntiAlias=True, Shader=shader)
                 canvas.drawCircle(cx, cy, rr, paint)
 
@@ -156,7 +167,7 @@ class SkyPlate:
         # the visible arc is one run (the camera is inside the cylinder); start it after a gap
         idx = np.nonzero(ok)[0]
         gap = np.argmax(np.diff(idx)) if len(idx) > 1 and np.diff(idx).max() > 1 else -1
-        idx = np.concatenate([idx[gap + 1:], idx[:gap + 1]])
+        idx = np.concatenate([idx[gap + 1 :], idx[: gap + 1]])
         q = px[idx]
         if q[-1, 0] < q[0, 0]:
             q = q[::-1]
@@ -169,5 +180,6 @@ class SkyPlate:
         path.close()
         shader = skia.GradientShader.MakeLinear(
             [skia.Point(0, top_y), skia.Point(0, float(h))],
-            [skia.Color4f(*top, 1.0).toColor(), skia.Color4f(*bottom, 1.0).toColor()])
+            [skia.Color4f(*top, 1.0).toColor(), skia.Color4f(*bottom, 1.0).toColor()],
+        )
         canvas.drawPath(path, skia.Paint(AntiAlias=True, Shader=shader))

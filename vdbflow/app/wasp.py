@@ -36,11 +36,11 @@ FPS = 24.0
 
 @dataclass(frozen=True)
 class WaspSettings:
-    frames: int = 37            # the whole 1.5 s clip at 24 fps
+    frames: int = 37  # the whole 1.5 s clip at 24 fps
     substeps: int = 4
-    voxel_size: float = 0.06    # the wasp is about 4 units (metres in the file) long
+    voxel_size: float = 0.06  # the wasp is about 4 units (metres in the file) long
     key_frame: int = 13
-    trail_frames: int = 2       # the key contrail covers the tip's path over this many frames
+    trail_frames: int = 2  # the key contrail covers the tip's path over this many frames
     width: int = 960
     height: int = 540
 
@@ -61,13 +61,19 @@ def wasp_path() -> Path:
 
 def _camera() -> Camera:
     # from the wasp's left-front, far enough to keep both wings and their contrails in frame
-    return Camera.look_at((4.0, 4.0, 7.5), (-0.6, 3.0, 0.0), focal_length=35.0, horizontal_aperture=36.0,
-                          vertical_aperture=20.25, clipping_range=(0.1, 1000.0))
+    return Camera.look_at(
+        (4.0, 4.0, 7.5),
+        (-0.6, 3.0, 0.0),
+        focal_length=35.0,
+        horizontal_aperture=36.0,
+        vertical_aperture=20.25,
+        clipping_range=(0.1, 1000.0),
+    )
 
 
 def _trail(path: np.ndarray, k: int, n_back: int, count: int = 7) -> np.ndarray:
     """``count`` control points along ``path[k - n_back .. k]``, from the tip (now) backwards, by arc length."""
-    seg = path[max(0, k - n_back):k + 1][::-1]
+    seg = path[max(0, k - n_back) : k + 1][::-1]
     d = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(seg, axis=0), axis=1))])
     if d[-1] <= 0:
         raise VdbflowError("the wing tip does not move before the key frame")
@@ -88,17 +94,29 @@ def run_wasp_demo(out="demo_wasp", *, settings: WaspSettings | None = None, quie
 
     st = settings or WaspSettings()
     if not (2 <= st.key_frame - st.trail_frames and st.key_frame < st.frames):
-        raise VdbflowError(f"the key frame {st.key_frame} needs {st.trail_frames} frames before it and one after "
-                           f"it within 1..{st.frames}")
+        raise VdbflowError(
+            f"the key frame {st.key_frame} needs {st.trail_frames} frames before it and one after "
+            f"it within 1..{st.frames}"
+        )
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     say = (lambda *a: None) if quiet else print
     glb = wasp_path()
     scene = out / "wasp.usdc"
-    imp = import_gltf(glb, scene, clip=CLIP, frames=(1, st.frames), substeps=st.substeps, fps=FPS,
-                      prim_path="/wasp", repair_weights=True)
-    say(f"scene     {scene} ({imp['samples']} samples, {imp['points']} points, "
-        f"{imp['repaired_vertices']} vertices without skin weights repaired)")
+    imp = import_gltf(
+        glb,
+        scene,
+        clip=CLIP,
+        frames=(1, st.frames),
+        substeps=st.substeps,
+        fps=FPS,
+        prim_path="/wasp",
+        repair_weights=True,
+    )
+    say(
+        f"scene     {scene} ({imp['samples']} samples, {imp['points']} points, "
+        f"{imp['repaired_vertices']} vertices without skin weights repaired)"
+    )
     summ = export_stage(scene, out / "cache", voxel_size=st.voxel_size, substeps=st.substeps, progress=not quiet)
     say(f"cache     {out / 'cache'} ({summ.files} files)")
 
@@ -109,27 +127,56 @@ def run_wasp_demo(out="demo_wasp", *, settings: WaspSettings | None = None, quie
     tips = {name: np.stack([g.node_position(node, t) for t in seconds]) for name, node in TIPS.items()}
     k = st.key_frame - 1
     colours = {"contrail_L": (0.95, 0.55, 0.1), "contrail_R": (0.2, 0.6, 1.0)}
-    strokes = [Stroke(_trail(tips[n], k, st.trail_frames), name=n,
-                      style=StrokeStyle(color=colours[n], width=4.0, canvas_width=float(st.width)))
-               for n in TIPS]
+    strokes = [
+        Stroke(
+            _trail(tips[n], k, st.trail_frames),
+            name=n,
+            style=StrokeStyle(color=colours[n], width=4.0, canvas_width=float(st.width)),
+        )
+        for n in TIPS
+    ]
     xyz0 = np.concatenate([s.points for s in strokes])
     t_key = seconds[k]
     seq = MotionSequence.open(out / "cache")
     t_end = min(seconds[-1], seq.times[-1] if hasattr(seq, "times") else seconds[-1])
-    traj = advect_sequence(seq, xyz0, t_key, t_end, order=4, window=HistoryWindow(),
-                                   window_from=seconds[max(0, k - st.trail_frames)], progress=False)
+    traj = advect_sequence(
+        seq,
+        xyz0,
+        t_key,
+        t_end,
+        order=4,
+        window=HistoryWindow(),
+        window_from=seconds[max(0, k - st.trail_frames)],
+        progress=False,
+    )
     cam = _camera()
-    res = AdvectResult(tuple(strokes), np.asarray(traj.times), np.asarray(traj.xyz_ws), np.asarray(traj.inside),
-                       CameraTrack([t_key], (cam,)), FPS, t_key, (float(st.width), float(st.height)), "world",
-                       str(out / "cache"))
+    res = AdvectResult(
+        tuple(strokes),
+        np.asarray(traj.times),
+        np.asarray(traj.xyz_ws),
+        np.asarray(traj.inside),
+        CameraTrack([t_key], (cam,)),
+        FPS,
+        t_key,
+        (float(st.width), float(st.height)),
+        "world",
+        str(out / "cache"),
+    )
     save_result(out / "result.npz", res)
     written = render_frames(res, out_dir=out / "frames", formats=("png", "preview"), progress=not quiet)
     emitters = {n: (seconds, tips[n]) for n in TIPS}
     metrics = result_metrics(res, emitters=emitters).summary()
-    summary = {"character": "wasp", "source": glb.name, "clip": CLIP, "settings": asdict(st),
-               "repaired_vertices": int(imp["repaired_vertices"]), "cache_files": int(summ.files),
-               "frames_rendered": len(written.get("png", [])), "metrics": metrics,
-               "report": str(out / "summary.json")}
+    summary = {
+        "character": "wasp",
+        "source": glb.name,
+        "clip": CLIP,
+        "settings": asdict(st),
+        "repaired_vertices": int(imp["repaired_vertices"]),
+        "cache_files": int(summ.files),
+        "frames_rendered": len(written.get("png", [])),
+        "metrics": metrics,
+        "report": str(out / "summary.json"),
+    }
     tmp = out / "summary.json.tmp"
     tmp.write_text(json.dumps(summary, indent=1, default=float))
     os.replace(tmp, out / "summary.json")

@@ -45,8 +45,8 @@ def build_parser() -> argparse.ArgumentParser:
         prog="vdbflow",
         description="Carry hand-drawn key-frame strokes through sparse OpenVDB velocity fields.",
         epilog="Exit status: 0 done; 1 a vdbflow error (bad input, named on stderr as 'error: ...'); "
-               "2 a usage error (bad options); 130 interrupted (Ctrl-C; no file is left half-written). "
-               "See docs/farm.md for render-farm jobs.",
+        "2 a usage error (bad options); 130 interrupted (Ctrl-C; no file is left half-written). "
+        "See docs/farm.md for render-farm jobs.",
     )
     parser.add_argument("--version", action="version", version=f"vdbflow {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
@@ -68,8 +68,12 @@ def join_dash_values(argv: list[str]) -> list[str]:
     i = 0
     while i < len(argv):
         a = argv[i]
-        if a in _DASH_VALUE_OPTIONS and i + 1 < len(argv) and argv[i + 1].startswith("-") \
-                and argv[i + 1][1:2].isdigit():
+        if (
+            a in _DASH_VALUE_OPTIONS
+            and i + 1 < len(argv)
+            and argv[i + 1].startswith("-")
+            and argv[i + 1][1:2].isdigit()
+        ):
             out.append(f"{a}={argv[i + 1]}")
             i += 2
             continue
@@ -98,7 +102,7 @@ def main(argv: list[str] | None = None) -> int:
     2 a usage error (argparse), 130 interrupted (Ctrl-C; no file is left half-written)."""
     parser = build_parser()
     argv = join_dash_values(list(sys.argv[1:] if argv is None else argv))
-    args = parser.parse_args(argv)      # a usage error exits 2 (SystemExit), as argparse does
+    args = parser.parse_args(argv)  # a usage error exits 2 (SystemExit), as argparse does
     if not getattr(args, "_run", None):
         parser.print_help()
         return 2
@@ -115,8 +119,10 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {os_error_text(exc)}", file=sys.stderr)
         return 1
     except MemoryError:
-        print(f"error: out of memory running `vdbflow {args.command}` (ask for less work, or free memory)",
-              file=sys.stderr)
+        print(
+            f"error: out of memory running `vdbflow {args.command}` (ask for less work, or free memory)",
+            file=sys.stderr,
+        )
         return 1
     except KeyboardInterrupt:
         print("error: interrupted", file=sys.stderr)

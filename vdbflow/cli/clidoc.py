@@ -27,9 +27,16 @@ def _help(parser: argparse.ArgumentParser) -> str:
 def reference() -> str:
     parser = build_parser()
     parser.prog = "vdbflow"
-    out = ["# vdbflow command reference", "",
-           "Generated from the parser (`python -m vdbflow.cli.clidoc > docs/cli.md`).", "",
-           "```", _help(parser).rstrip(), "```", ""]
+    out = [
+        "# vdbflow command reference",
+        "",
+        "Generated from the parser (`python -m vdbflow.cli.clidoc > docs/cli.md`).",
+        "",
+        "```",
+        _help(parser).rstrip(),
+        "```",
+        "",
+    ]
     sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
     for name, p in sub.choices.items():
         out += [f"## vdbflow {name}", "", "```", _help(p).rstrip(), "```", ""]

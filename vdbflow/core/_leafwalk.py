@@ -73,8 +73,11 @@ def _kernels():
 
 
 #: the first bit of the byte of a row's word that holds voxel z of the row
-_SHIFTS = (np.arange(8, dtype=np.uint64) * np.uint64(8) if sys.byteorder == "little"
-           else (7 - np.arange(8, dtype=np.uint64)) * np.uint64(8))
+_SHIFTS = (
+    np.arange(8, dtype=np.uint64) * np.uint64(8)
+    if sys.byteorder == "little"
+    else (7 - np.arange(8, dtype=np.uint64)) * np.uint64(8)
+)
 
 
 def _rows(masks: np.ndarray) -> np.ndarray:

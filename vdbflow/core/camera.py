@@ -164,8 +164,10 @@ class Camera:
             elif key == "ortho":
                 opts["projection"] = "orthographic"
             else:
-                raise CameraError(f"unknown camera parameter {key!r} in {spec!r} "
-                                  "(known: eye, target, up, focal, aperture, offset, clip, ortho)")
+                raise CameraError(
+                    f"unknown camera parameter {key!r} in {spec!r} "
+                    "(known: eye, target, up, focal, aperture, offset, clip, ortho)"
+                )
         if eye is None or target is None:
             raise CameraError(f"camera parameters {spec!r} need eye=X,Y,Z and target=X,Y,Z")
         return cls.look_at(eye, target, up, **opts)
@@ -295,6 +297,7 @@ class Camera:
 
 # -- animation ------------------------------------------------------------------------------
 
+
 def polar_decomposition(m3: np.ndarray):
     """``m3 = R S``: the rotation R (det +1) and the symmetric stretch S (right polar decomposition)."""
     from scipy.linalg import polar
@@ -359,7 +362,8 @@ class CameraTrack:
             return (1 - f) * getattr(a, name) + f * getattr(b, name)
 
         return Camera(
-            m, a.projection,
+            m,
+            a.projection,
             focal_length=lerp("focal_length"),
             horizontal_aperture=lerp("horizontal_aperture"),
             vertical_aperture=lerp("vertical_aperture"),
@@ -370,11 +374,25 @@ class CameraTrack:
 
     def to_arrays(self) -> dict:
         """Plain arrays (for the ``.npz`` result): times (T,), matrices (T, 4, 4), lens (T, 7), projection."""
-        lens = np.array([[c.focal_length, c.horizontal_aperture, c.vertical_aperture,
-                          c.horizontal_aperture_offset, c.vertical_aperture_offset, *c.clipping_range]
-                         for c in self.cameras])
-        return {"times": self.times.copy(), "matrices": np.stack([c.camera_to_world for c in self.cameras]),
-                "lens": lens, "projection": self.cameras[0].projection}
+        lens = np.array(
+            [
+                [
+                    c.focal_length,
+                    c.horizontal_aperture,
+                    c.vertical_aperture,
+                    c.horizontal_aperture_offset,
+                    c.vertical_aperture_offset,
+                    *c.clipping_range,
+                ]
+                for c in self.cameras
+            ]
+        )
+        return {
+            "times": self.times.copy(),
+            "matrices": np.stack([c.camera_to_world for c in self.cameras]),
+            "lens": lens,
+            "projection": self.cameras[0].projection,
+        }
 
     @classmethod
     def from_arrays(cls, times, matrices, lens, projection: str) -> "CameraTrack":
@@ -384,8 +402,17 @@ class CameraTrack:
         t = np.asarray(times, dtype=np.float64).reshape(-1)
         if m.shape != (len(t), 4, 4) or ln.shape != (len(t), 7):
             raise CameraError(f"camera arrays have shapes {m.shape} / {ln.shape} for {len(t)} times")
-        cams = [Camera(m[i], str(projection), focal_length=ln[i, 0], horizontal_aperture=ln[i, 1],
-                       vertical_aperture=ln[i, 2], horizontal_aperture_offset=ln[i, 3],
-                       vertical_aperture_offset=ln[i, 4], clipping_range=(ln[i, 5], ln[i, 6]))
-                for i in range(len(t))]
+        cams = [
+            Camera(
+                m[i],
+                str(projection),
+                focal_length=ln[i, 0],
+                horizontal_aperture=ln[i, 1],
+                vertical_aperture=ln[i, 2],
+                horizontal_aperture_offset=ln[i, 3],
+                vertical_aperture_offset=ln[i, 4],
+                clipping_range=(ln[i, 5], ln[i, 6]),
+            )
+            for i in range(len(t))
+        ]
         return cls(t, tuple(cams))

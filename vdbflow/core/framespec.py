@@ -110,8 +110,10 @@ def parse_frames(text: str) -> FrameSpec:
     try:
         fs = FrameSet(s.replace(" ", ""))
     except (FileSeqException, ValueError) as exc:
-        raise VdbflowError(f"frames {text!r}: not a frame spec ({str(exc).splitlines()[0]}); "
-                           "write e.g. 1-144, 1-3,5,7-20x2, -11-144 or 1:144") from None
+        raise VdbflowError(
+            f"frames {text!r}: not a frame spec ({str(exc).splitlines()[0]}); "
+            "write e.g. 1-144, 1-3,5,7-20x2, -11-144 or 1:144"
+        ) from None
     if len(fs) > MAX_FRAMES:
         raise VdbflowError(f"frames {text!r}: {len(fs):,} frames, over the limit of {MAX_FRAMES:,}")
     vals = []

@@ -34,8 +34,11 @@ from .transform import Transform
 LEAF_DIM = 8
 
 #: (512, 3) int32: the (x, y, z) of each linear offset in a leaf, OpenVDB's order (x major)
-LEAF_OFFSETS = np.stack(np.meshgrid(np.arange(8), np.arange(8), np.arange(8), indexing="ij"),
-                        axis=-1).reshape(512, 3).astype(np.int32)
+LEAF_OFFSETS = (
+    np.stack(np.meshgrid(np.arange(8), np.arange(8), np.arange(8), indexing="ij"), axis=-1)
+    .reshape(512, 3)
+    .astype(np.int32)
+)
 LEAF_OFFSETS.setflags(write=False)
 
 #: value type name -> (numpy dtype, components)
@@ -138,7 +141,11 @@ class SparseGrid:
         bg = np.zeros(vshape, dt) if self.background is None else np.asarray(self.background, dtype=dt)
         if bg.shape != vshape:
             raise VdbflowError(f"grid {self.name!r}: background has shape {bg.shape}, expected {vshape}")
-        t_o = np.zeros((0, 3), np.int32) if self.tile_origins is None else np.asarray(self.tile_origins, np.int32).reshape(-1, 3)
+        t_o = (
+            np.zeros((0, 3), np.int32)
+            if self.tile_origins is None
+            else np.asarray(self.tile_origins, np.int32).reshape(-1, 3)
+        )
         nt = len(t_o)
         t_s = np.zeros(0, np.int32) if self.tile_sizes is None else np.asarray(self.tile_sizes, np.int32).reshape(-1)
         t_v = np.zeros((0, *vshape), dt) if self.tile_values is None else np.asarray(self.tile_values, dtype=dt)
@@ -146,21 +153,39 @@ class SparseGrid:
             raise VdbflowError(f"grid {self.name!r}: tile arrays do not match ({nt} origins)")
         if nt and (np.any(t_s <= 0) or np.any(t_o % t_s[:, None])):
             raise VdbflowError(f"grid {self.name!r}: tile origins must be multiples of their sizes")
-        i_o = np.zeros((0, 3), np.int32) if self.inactive_tile_origins is None else \
-            np.asarray(self.inactive_tile_origins, np.int32).reshape(-1, 3)
+        i_o = (
+            np.zeros((0, 3), np.int32)
+            if self.inactive_tile_origins is None
+            else np.asarray(self.inactive_tile_origins, np.int32).reshape(-1, 3)
+        )
         ni = len(i_o)
-        i_s = np.zeros(0, np.int32) if self.inactive_tile_sizes is None else \
-            np.asarray(self.inactive_tile_sizes, np.int32).reshape(-1)
-        i_v = np.zeros((0, *vshape), dt) if self.inactive_tile_values is None else \
-            np.asarray(self.inactive_tile_values, dtype=dt)
+        i_s = (
+            np.zeros(0, np.int32)
+            if self.inactive_tile_sizes is None
+            else np.asarray(self.inactive_tile_sizes, np.int32).reshape(-1)
+        )
+        i_v = (
+            np.zeros((0, *vshape), dt)
+            if self.inactive_tile_values is None
+            else np.asarray(self.inactive_tile_values, dtype=dt)
+        )
         if i_s.shape != (ni,) or i_v.shape != (ni, *vshape):
             raise VdbflowError(f"grid {self.name!r}: inactive tile arrays do not match ({ni} origins)")
         if ni and (np.any(~np.isin(i_s, (8, 128, 4096))) or np.any(i_o % i_s[:, None])):
-            raise VdbflowError(f"grid {self.name!r}: inactive tiles must be 8, 128 or 4096 voxels wide, "
-                               "at multiples of their size")
-        for k, v in (("leaf_origins", origins), ("leaf_values", values), ("leaf_masks", masks),
-                     ("tile_origins", t_o), ("tile_sizes", t_s), ("tile_values", t_v),
-                     ("inactive_tile_origins", i_o), ("inactive_tile_sizes", i_s), ("inactive_tile_values", i_v)):
+            raise VdbflowError(
+                f"grid {self.name!r}: inactive tiles must be 8, 128 or 4096 voxels wide, at multiples of their size"
+            )
+        for k, v in (
+            ("leaf_origins", origins),
+            ("leaf_values", values),
+            ("leaf_masks", masks),
+            ("tile_origins", t_o),
+            ("tile_sizes", t_s),
+            ("tile_values", t_v),
+            ("inactive_tile_origins", i_o),
+            ("inactive_tile_sizes", i_s),
+            ("inactive_tile_values", i_v),
+        ):
             object.__setattr__(self, k, frozen(v))
         bg.setflags(write=False)
         object.__setattr__(self, "background", bg)
@@ -168,9 +193,19 @@ class SparseGrid:
 
     # -- construction -------------------------------------------------------------------
     @classmethod
-    def from_coords(cls, ijk, values, *, transform: Transform, name: str = "", background=None,
-                    metadata=None, grid_class: str | None = None, vector_type: str | None = None,
-                    value_type: str | None = None) -> "SparseGrid":
+    def from_coords(
+        cls,
+        ijk,
+        values,
+        *,
+        transform: Transform,
+        name: str = "",
+        background=None,
+        metadata=None,
+        grid_class: str | None = None,
+        vector_type: str | None = None,
+        value_type: str | None = None,
+    ) -> "SparseGrid":
         """Build a grid whose active voxels are ``ijk`` (N, 3) with ``values`` (N,) or (N, 3).
 
         Inactive voxels inside a leaf hold the background.  Where a coordinate
@@ -197,13 +232,21 @@ class SparseGrid:
         leaf_values = np.empty((n, 8, 8, 8, *vshape), dt)
         leaf_values[...] = bg
         masks = np.zeros((n, 8, 8, 8), np.bool_)
-        local = (ijk & 7)
+        local = ijk & 7
         leaf_values[inverse, local[:, 0], local[:, 1], local[:, 2]] = values
         masks[inverse, local[:, 0], local[:, 1], local[:, 2]] = True
-        return cls(name=name, transform=transform, value_type=vt, leaf_origins=origins,
-                   leaf_values=leaf_values, leaf_masks=masks, background=bg,
-                   grid_class=grid_class or "unknown", vector_type=vector_type,
-                   metadata=metadata or {})
+        return cls(
+            name=name,
+            transform=transform,
+            value_type=vt,
+            leaf_origins=origins,
+            leaf_values=leaf_values,
+            leaf_masks=masks,
+            background=bg,
+            grid_class=grid_class or "unknown",
+            vector_type=vector_type,
+            metadata=metadata or {},
+        )
 
     def replace(self, **changes) -> "SparseGrid":
         """A copy with some fields changed (validated again)."""
@@ -234,8 +277,10 @@ class SparseGrid:
     # -- voxel access ---------------------------------------------------------------------
     def _tile_expansion_size(self) -> int:
         n = int(np.sum(self.tile_sizes.astype(np.int64) ** 3))
-        check_allocation(n * (12 + self.dtype.itemsize * self.components),
-                         f"expanding the {self.tile_count} active tiles of grid {self.name!r}")
+        check_allocation(
+            n * (12 + self.dtype.itemsize * self.components),
+            f"expanding the {self.tile_count} active tiles of grid {self.name!r}",
+        )
         return n
 
     def _leaf_active_count(self) -> int:
@@ -289,7 +334,9 @@ class SparseGrid:
             leaf_origins=np.concatenate([self.leaf_origins, t_o]),
             leaf_values=np.concatenate([self.leaf_values, lv]),
             leaf_masks=np.concatenate([self.leaf_masks, np.ones((n, 8, 8, 8), np.bool_)]),
-            tile_origins=None, tile_sizes=None, tile_values=None,
+            tile_origins=None,
+            tile_sizes=None,
+            tile_values=None,
         )
 
     # -- bounds -------------------------------------------------------------------------
@@ -334,5 +381,7 @@ class SparseGrid:
         return int(np.prod(b[1] - b[0] + 1)) * self.dtype.itemsize * self.components
 
     def __repr__(self) -> str:
-        return (f"SparseGrid(name={self.name!r}, value_type={self.value_type!r}, "
-                f"leaves={self.leaf_count}, tiles={self.tile_count}, transform={self.transform!r})")
+        return (
+            f"SparseGrid(name={self.name!r}, value_type={self.value_type!r}, "
+            f"leaves={self.leaf_count}, tiles={self.tile_count}, transform={self.transform!r})"
+        )

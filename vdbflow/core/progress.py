@@ -57,8 +57,7 @@ class Progress:
         Where farm lines go (default ``sys.stdout``).
     """
 
-    def __init__(self, total: int, *, progress=None, desc: str = "", unit: str = "it", stream=None,
-                 leave: bool = True):
+    def __init__(self, total: int, *, progress=None, desc: str = "", unit: str = "it", stream=None, leave: bool = True):
         self.total = max(int(total), 0)
         self.mode = progress_mode(progress)
         self.desc = desc
@@ -71,8 +70,7 @@ class Progress:
         if self.mode == "bar":
             from tqdm import tqdm
 
-            self._bar = tqdm(total=self.total, desc=desc, unit=unit, file=sys.stderr, dynamic_ncols=True,
-                             leave=leave)
+            self._bar = tqdm(total=self.total, desc=desc, unit=unit, file=sys.stderr, dynamic_ncols=True, leave=leave)
         elif self.mode in FARM_MODES:
             self.status(f"{desc}: {self.total} {unit}s" if desc else f"{self.total} {unit}s")
             self._report()

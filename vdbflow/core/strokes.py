@@ -150,6 +150,7 @@ class StrokeStyle:
 
 # -- NURBS evaluation -----------------------------------------------------------------------
 
+
 def clamped_uniform_knots(count: int, degree: int) -> np.ndarray:
     """Clamped knots on 0..1 with uniform interior knots for ``count`` control points."""
     if count < degree + 1:
@@ -171,14 +172,17 @@ def _check_nurbs(points, weights, degree, knots, dim: int, name: str):
         raise StrokeError(f"stroke {name!r}: degree must be an integer 1..9, got {degree!r}")
     degree = int(degree)
     if k < degree + 1:
-        raise StrokeError(f"stroke {name!r}: a degree-{degree} curve needs at least {degree + 1} control points, got {k}")
+        raise StrokeError(
+            f"stroke {name!r}: a degree-{degree} curve needs at least {degree + 1} control points, got {k}"
+        )
     w = np.ones(k) if weights is None else np.array(weights, dtype=np.float64).reshape(-1)
     if w.shape != (k,) or not np.all(np.isfinite(w)) or np.any(w <= 0):
         raise StrokeError(f"stroke {name!r}: weights must be {k} positive finite numbers")
     t = clamped_uniform_knots(k, degree) if knots is None else np.array(knots, dtype=np.float64).reshape(-1)
     if t.shape != (k + degree + 1,):
         raise StrokeError(
-            f"stroke {name!r}: {k} control points of degree {degree} need {k + degree + 1} knots, got {t.size}")
+            f"stroke {name!r}: {k} control points of degree {degree} need {k + degree + 1} knots, got {t.size}"
+        )
     if not np.all(np.isfinite(t)) or np.any(np.diff(t) < 0):
         raise StrokeError(f"stroke {name!r}: knots must be finite and non-decreasing")
     if t[degree] >= t[k]:
@@ -379,6 +383,7 @@ class Stroke2D(_Curve):
 # -- exact constructors -------------------------------------------------------------------------
 # A "piece" is one cubic rational Bézier in homogeneous coordinates: shape (4, D+1),
 # rows (w*x, w*y[, w*z], w).  End weights are 1 so that pieces join exactly.
+
 
 def _h(p, w=1.0) -> np.ndarray:
     p = np.asarray(p, dtype=np.float64)

@@ -88,8 +88,9 @@ def first_active_hit(grid: SparseGrid | ActiveSet, origins_ws, directions_ws, *,
     return first_transition(grid, origins_ws, directions_ws, t_min=t_min, t_max=t_max, active=True)
 
 
-def first_transition(grid: SparseGrid | ActiveSet, origins_ws, directions_ws, *, t_min=0.0, t_max=np.inf,
-                     active: bool = True):
+def first_transition(
+    grid: SparseGrid | ActiveSet, origins_ws, directions_ws, *, t_min=0.0, t_max=np.inf, active: bool = True
+):
     """Distance along each ray to where it enters the first active (or, with
     ``active=False``, the first inactive) voxel at or after ``t_min``.
 
@@ -181,8 +182,9 @@ def first_transition(grid: SparseGrid | ActiveSet, origins_ws, directions_ws, *,
     return t_out, hit
 
 
-def active_entries(grid: SparseGrid | ActiveSet, origins_ws, directions_ws, *, t_min=0.0, t_max=np.inf,
-                   max_runs: int = 16) -> np.ndarray:
+def active_entries(
+    grid: SparseGrid | ActiveSet, origins_ws, directions_ws, *, t_min=0.0, t_max=np.inf, max_runs: int = 16
+) -> np.ndarray:
     """Ray parameters where each ray enters a run of active voxels, in order.
 
     Returns
@@ -309,10 +311,18 @@ def _read_depth(depth):
     return read_depth_exr(depth)
 
 
-def lift_strokes(strokes2d, camera, time: float | None = None, *, field: SparseGrid | None = None,
-                 depth=None, fallback_depth: float | Mapping[str, float] | None = None,
-                 preserve_projection: bool = True, inset: float = 0.0,
-                 perspective_widths: bool = False) -> list[Stroke]:
+def lift_strokes(
+    strokes2d,
+    camera,
+    time: float | None = None,
+    *,
+    field: SparseGrid | None = None,
+    depth=None,
+    fallback_depth: float | Mapping[str, float] | None = None,
+    preserve_projection: bool = True,
+    inset: float = 0.0,
+    perspective_widths: bool = False,
+) -> list[Stroke]:
     """Lift key-frame strokes into world space (see the module docstring).
 
     Parameters
@@ -376,8 +386,11 @@ def lift_strokes(strokes2d, camera, time: float | None = None, *, field: SparseG
                         # only runs near the hint count; the others leave the point to the fallback
                         gap[gap > HINT_TOLERANCE * s.depth_hint] = np.inf
                         hit = np.isfinite(gap).any(axis=1)
-                        t = np.where(hit, ent[np.arange(len(ent)), np.argmin(gap, axis=1)], np.nan) \
-                            if ent.shape[1] else np.full(len(o), np.nan)
+                        t = (
+                            np.where(hit, ent[np.arange(len(ent)), np.argmin(gap, axis=1)], np.nan)
+                            if ent.shape[1]
+                            else np.full(len(o), np.nan)
+                        )
                     if inset > 0 and hit.any():
                         t[hit] = _inset_hits(act, o[hit], d[hit], t[hit], float(inset))
                     zz = np.where(hit, t * dpu, np.nan)
@@ -392,11 +405,19 @@ def lift_strokes(strokes2d, camera, time: float | None = None, *, field: SparseG
                 else:
                     fb = fallback_depth.get(s.name) if isinstance(fallback_depth, Mapping) else fallback_depth
                     if fb is None:
-                        src = "the depth image and the motion field" if (act is not None and depth_img is not None) \
-                            else "the motion field" if act is not None else "the depth image" if depth_img is not None \
+                        src = (
+                            "the depth image and the motion field"
+                            if (act is not None and depth_img is not None)
+                            else "the motion field"
+                            if act is not None
+                            else "the depth image"
+                            if depth_img is not None
                             else "nothing (no field, depth image or explicit depth given)"
-                        raise StrokeError(f"stroke {s.name!r}: no control point got a depth from {src}; "
-                                          "give the stroke a depth (data-depth) or a fallback depth")
+                        )
+                        raise StrokeError(
+                            f"stroke {s.name!r}: no control point got a depth from {src}; "
+                            "give the stroke a depth (data-depth) or a fallback depth"
+                        )
                     fb = float(fb)
                     if not fb > 0:
                         raise StrokeError(f"stroke {s.name!r}: fallback depth must be positive, got {fb}")
@@ -409,7 +430,7 @@ def lift_strokes(strokes2d, camera, time: float | None = None, *, field: SparseG
         style = s.style
         if perspective_widths:
             import dataclasses
+
             style = dataclasses.replace(style, width_depth=float(np.mean(z)))
-        out.append(Stroke(xyz, weights=wts, degree=s.degree, knots=s.knots, closed=s.closed,
-                          style=style, name=s.name))
+        out.append(Stroke(xyz, weights=wts, degree=s.degree, knots=s.knots, closed=s.closed, style=style, name=s.name))
     return out

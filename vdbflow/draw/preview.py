@@ -37,8 +37,9 @@ def thumbnail(rgba, *, max_width: int = 320) -> np.ndarray:
     return a[: hh * f, : ww * f].reshape(hh, f, ww, f, a.shape[2]).mean(axis=(1, 3))
 
 
-def contact_sheet(frames, path, *, columns: int | None = None, labels=None, background=(0.25, 0.25, 0.25),
-                  gap: int = 4) -> np.ndarray:
+def contact_sheet(
+    frames, path, *, columns: int | None = None, labels=None, background=(0.25, 0.25, 0.25), gap: int = 4
+) -> np.ndarray:
     """Tile frames (premultiplied RGBA, same size) into one PNG; returns the sheet (uint8 RGB).
 
     ``labels`` are kept for the caller's captions; the frame order is row-major.
@@ -56,7 +57,7 @@ def contact_sheet(frames, path, *, columns: int | None = None, labels=None, back
     for i, f in enumerate(frames):
         r, c = divmod(i, cols)
         y, x = gap + r * (h + gap), gap + c * (w + gap)
-        sheet[y:y + h, x:x + w] = over_background(f, background)
+        sheet[y : y + h, x : x + w] = over_background(f, background)
     from ..adapters.oiio import write_image
 
     write_image(path, sheet.astype(np.float32) / 255.0)
@@ -98,10 +99,27 @@ class Mp4Writer:
         ww, hh = (w // self.down) * self.up, (h // self.down) * self.up
         self.size = (ww + ww % 2, hh + hh % 2)  # H.264 / yuv420p needs even sizes
         self._w = imageio_ffmpeg.write_frames(
-            self.tmp, self.size, fps=self.fps, codec="libx264", pix_fmt_out="yuv420p", macro_block_size=1,
-            quality=8, ffmpeg_log_level="error",
-            output_params=["-vf", "scale=out_color_matrix=bt709:out_range=tv", "-colorspace", "bt709",
-                           "-color_primaries", "bt709", "-color_trc", "bt709", "-color_range", "tv"])
+            self.tmp,
+            self.size,
+            fps=self.fps,
+            codec="libx264",
+            pix_fmt_out="yuv420p",
+            macro_block_size=1,
+            quality=8,
+            ffmpeg_log_level="error",
+            output_params=[
+                "-vf",
+                "scale=out_color_matrix=bt709:out_range=tv",
+                "-colorspace",
+                "bt709",
+                "-color_primaries",
+                "bt709",
+                "-color_trc",
+                "bt709",
+                "-color_range",
+                "tv",
+            ],
+        )
         self._w.send(None)
         self._src = (w, h)
 
@@ -118,7 +136,7 @@ class Mp4Writer:
         if self.up > 1:
             im = np.repeat(np.repeat(im, self.up, axis=0), self.up, axis=1)
         buf = np.zeros((self.size[1], self.size[0], 3), np.uint8)
-        buf[:im.shape[0], :im.shape[1]] = im
+        buf[: im.shape[0], : im.shape[1]] = im
         self._w.send(np.ascontiguousarray(buf))
 
     def finish(self) -> None:

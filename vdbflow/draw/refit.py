@@ -58,12 +58,17 @@ import numpy as np
 
 from ..core.errors import StrokeError
 
-__all__ = ["sample_params", "refit_stroke", "blend_curves", "CurveTrack", "Curve", "DEFAULTS",
-           "MAX_SAMPLES_PER_STROKE"]
+__all__ = ["sample_params", "refit_stroke", "blend_curves", "CurveTrack", "Curve", "DEFAULTS", "MAX_SAMPLES_PER_STROKE"]
 
 #: the refit's default settings (chosen by measurement, see docs/strokes.md)
-DEFAULTS = {"sample_spacing_px": 2.0, "smoothing": 0.5, "coherence": 0.5, "dynamic_points": True,
-            "max_points_factor": 4.0, "stretch_split": 2.0}
+DEFAULTS = {
+    "sample_spacing_px": 2.0,
+    "smoothing": 0.5,
+    "coherence": 0.5,
+    "dynamic_points": True,
+    "max_points_factor": 4.0,
+    "stretch_split": 2.0,
+}
 
 #: at most this many samples per stroke
 MAX_SAMPLES_PER_STROKE = 2048
@@ -73,8 +78,10 @@ Curve = tuple  # (points (K, 3), weights (K,), knots (K + degree + 1,))
 
 # -- samples --------------------------------------------------------------------------------------
 
-def sample_params(stroke, spacing: float = 2.0, *, per_point: int = 4,
-                  max_samples: int = MAX_SAMPLES_PER_STROKE) -> np.ndarray:
+
+def sample_params(
+    stroke, spacing: float = 2.0, *, per_point: int = 4, max_samples: int = MAX_SAMPLES_PER_STROKE
+) -> np.ndarray:
     """Material parameters of a stroke's samples, increasing, both ends of the domain included.
 
     Parameters
@@ -115,6 +122,7 @@ def sample_params(stroke, spacing: float = 2.0, *, per_point: int = 4,
 
 
 # -- B-spline helpers -----------------------------------------------------------------------------
+
 
 def _penalty_weight(smoothing: float, count: int) -> float:
     """``lam`` of the fit for ``smoothing`` = a wavelength as a fraction of the stroke's material
@@ -169,8 +177,8 @@ def _insert_knot(knots, degree, ctrl_h, ubar):
     k = int(np.searchsorted(knots, ubar, side="right")) - 1
     k = min(max(k, p), len(ctrl_h) - 1)
     new = np.empty((len(ctrl_h) + 1, ctrl_h.shape[1]))
-    new[:k - p + 1] = ctrl_h[:k - p + 1]
-    new[k + 1:] = ctrl_h[k:]
+    new[: k - p + 1] = ctrl_h[: k - p + 1]
+    new[k + 1 :] = ctrl_h[k:]
     for i in range(k - p + 1, k + 1):
         den = knots[i + p] - knots[i]
         a = 0.0 if den <= 0 else (ubar - knots[i]) / den
@@ -198,6 +206,7 @@ def _span_lengths(xyz, um, breaks):
 
 
 # -- the refit ------------------------------------------------------------------------------------
+
 
 class _Fitter:
     """The state of one stroke's refit while stepping away from its key."""
@@ -229,7 +238,7 @@ class _Fitter:
         k = len(self.weights)
         self.B = _basis(self.knots, self.p, k, self.weights, self.u)
         self.D = _second_differences(self.knots, self.p, k, self.h0)
-        self.breaks = np.unique(self.knots[self.p:k + 1])
+        self.breaks = np.unique(self.knots[self.p : k + 1])
         if self.closed:
             j = np.eye(k)[:, :-1]
             j[-1, 0] = 1.0
@@ -250,8 +259,9 @@ class _Fitter:
         room = self.max_points - len(self.weights)
         want = want[np.argsort(-cur[want] / np.maximum(self.ref_len[want], floor))][:room]
         _, _, seg = _span_lengths(xyz, self.um, self.breaks)
-        cols = np.concatenate([self.key_pts * self.weights[:, None], prev_pts * self.weights[:, None],
-                               self.weights[:, None]], axis=1)
+        cols = np.concatenate(
+            [self.key_pts * self.weights[:, None], prev_pts * self.weights[:, None], self.weights[:, None]], axis=1
+        )
         knots = self.knots
         ref = list(self.ref_len)
         for s in sorted(want, reverse=True):  # right to left: earlier span indices stay valid
@@ -310,10 +320,20 @@ class _Fitter:
         return f @ target + rr @ ps
 
 
-def refit_stroke(key, u, xyz, key_index: int, *, frames=None, smoothing: float = DEFAULTS["smoothing"],
-                 coherence: float = DEFAULTS["coherence"], dynamic_points: bool = DEFAULTS["dynamic_points"],
-                 max_points_factor: float = DEFAULTS["max_points_factor"],
-                 stretch_split: float = DEFAULTS["stretch_split"], sample_weights=None) -> list:
+def refit_stroke(
+    key,
+    u,
+    xyz,
+    key_index: int,
+    *,
+    frames=None,
+    smoothing: float = DEFAULTS["smoothing"],
+    coherence: float = DEFAULTS["coherence"],
+    dynamic_points: bool = DEFAULTS["dynamic_points"],
+    max_points_factor: float = DEFAULTS["max_points_factor"],
+    stretch_split: float = DEFAULTS["stretch_split"],
+    sample_weights=None,
+) -> list:
     """The stroke's curve at every output sample, fitted to its advected samples.
 
     Parameters
@@ -371,8 +391,15 @@ def refit_stroke(key, u, xyz, key_index: int, *, frames=None, smoothing: float =
     out: list = [None] * s_count
     out[ki] = (key.points, key.weights, key.knots)
     for step in (1, -1):
-        f = _Fitter(key, u, x[ki], smoothing=smoothing, dynamic_points=dynamic_points, max_points=cap,
-                    stretch_split=stretch_split)
+        f = _Fitter(
+            key,
+            u,
+            x[ki],
+            smoothing=smoothing,
+            dynamic_points=dynamic_points,
+            max_points=cap,
+            stretch_split=stretch_split,
+        )
         prev = key.points
         j = ki + step
         while 0 <= j < s_count:
@@ -429,6 +456,7 @@ def _missing(src, dst):
 
 # -- curves over time, as flat arrays --------------------------------------------------------------
 
+
 @dataclass(frozen=True, eq=False)
 class CurveTrack:
     """The NURBS curves of ``M`` strokes at ``S`` times, control point counts varying (frozen).
@@ -463,12 +491,21 @@ class CurveTrack:
             raise StrokeError("a curve has fewer control points than its degree needs")
         total = int(c.sum())
         if p.shape != (total, 3) or w.shape != (total,) or k.shape != (total + int((d + 1).sum()) * len(c),):
-            raise StrokeError(f"curve arrays do not add up: {total} control points in the counts, "
-                              f"points {p.shape}, weights {w.shape}, knots {k.shape}")
+            raise StrokeError(
+                f"curve arrays do not add up: {total} control points in the counts, "
+                f"points {p.shape}, weights {w.shape}, knots {k.shape}"
+            )
         po = np.concatenate([[0], np.cumsum(c.reshape(-1))])
         ko = np.concatenate([[0], np.cumsum((c + d[None, :] + 1).reshape(-1))])
-        for name, v in (("counts", c), ("degrees", d), ("points", p), ("weights", w), ("knots", k),
-                        ("_po", po), ("_ko", ko)):
+        for name, v in (
+            ("counts", c),
+            ("degrees", d),
+            ("points", p),
+            ("weights", w),
+            ("knots", k),
+            ("_po", po),
+            ("_ko", ko),
+        ):
             v.setflags(write=False)
             object.__setattr__(self, name, v)
 
@@ -481,14 +518,16 @@ class CurveTrack:
         """``(points, weights, knots)`` of stroke ``m`` at time ``i``."""
         j = int(i) * self.counts.shape[1] + int(m)
         a, b = self._po[j], self._po[j + 1]
-        return self.points[a:b], self.weights[a:b], self.knots[self._ko[j]:self._ko[j + 1]]
+        return self.points[a:b], self.weights[a:b], self.knots[self._ko[j] : self._ko[j + 1]]
 
     def strokes_at(self, i: int, like) -> list:
         """The strokes ``like`` (same order) with their curves at time ``i``."""
         import dataclasses
 
-        return [dataclasses.replace(s, points=p, weights=w, knots=k)
-                for s, (p, w, k) in ((s, self.curve(i, m)) for m, s in enumerate(like))]
+        return [
+            dataclasses.replace(s, points=p, weights=w, knots=k)
+            for s, (p, w, k) in ((s, self.curve(i, m)) for m, s in enumerate(like))
+        ]
 
     @classmethod
     def from_curves(cls, per_stroke, degrees) -> "CurveTrack":
@@ -504,6 +543,7 @@ class CurveTrack:
                 pts.append(p)
                 ws.append(w)
                 ks.append(k)
+
         def cat(a, shape):
             return np.concatenate(a) if a else np.zeros(shape)
 

@@ -43,8 +43,17 @@ from ..core.files import replacing
 from ..core.limits import check_allocation
 from ..core.strokes import Stroke, StrokeStyle
 
-__all__ = ["DrawItem", "sample_stroke", "display_list", "rasterize", "render_frame", "render_frames",
-           "strokes_over_time", "srgb_to_linear", "FORMATS"]
+__all__ = [
+    "DrawItem",
+    "sample_stroke",
+    "display_list",
+    "rasterize",
+    "render_frame",
+    "render_frames",
+    "strokes_over_time",
+    "srgb_to_linear",
+    "FORMATS",
+]
 
 FORMATS = ("png", "exr", "svg", "usd", "preview")
 MAX_PIXELS = 1 << 28
@@ -75,8 +84,16 @@ class DrawItem:
     width_px: float
 
 
-def sample_stroke(stroke: Stroke, camera, width: float, height: float, *, per_span: int = 16,
-                  tolerance: float | None = None, max_samples: int = 100_000):
+def sample_stroke(
+    stroke: Stroke,
+    camera,
+    width: float,
+    height: float,
+    *,
+    per_span: int = 16,
+    tolerance: float | None = None,
+    max_samples: int = 100_000,
+):
     """Sample a stroke and project it.
 
     Parameters
@@ -141,9 +158,18 @@ def stroke_width_px(style: StrokeStyle, width: float, depth: float | None = None
     return style.width * scale
 
 
-def display_list(strokes, camera, width: float, height: float, *, per_span: int = 16,
-                 tolerance: float | None = None, segment_samples: int = 8, occluder=None,
-                 margin_voxels: float = 2.0) -> list[DrawItem]:
+def display_list(
+    strokes,
+    camera,
+    width: float,
+    height: float,
+    *,
+    per_span: int = 16,
+    tolerance: float | None = None,
+    segment_samples: int = 8,
+    occluder=None,
+    margin_voxels: float = 2.0,
+) -> list[DrawItem]:
     """The frame's draw calls, far to near (see the module docstring).
 
     Parameters
@@ -177,8 +203,7 @@ def display_list(strokes, camera, width: float, height: float, *, per_span: int 
 
             hidden = occluded(occluder, camera, s.evaluate(u), margin_voxels=margin_voxels)
         # a fill cannot be cut by the silhouette: it is drawn whole unless all of it is hidden
-        if s.closed and st.fill is not None and st.fill_opacity > 0 and valid.sum() >= 3 \
-                and not hidden[valid].all():
+        if s.closed and st.fill is not None and st.fill_opacity > 0 and valid.sum() >= 3 and not hidden[valid].all():
             pieces.append((float(np.mean(z[valid])), 0, si, "fill", px[valid], 0))
         valid &= ~hidden
         if st.opacity <= 0 or st.width <= 0:
@@ -218,8 +243,12 @@ def display_list(strokes, camera, width: float, height: float, *, per_span: int 
         return stroke_width_px(strokes[p[2]].style, width, p[0])
 
     for p in pieces:
-        if run and not (p[3] == "stroke" and run[-1][3] == "stroke" and p[2] == run[-1][2]
-                        and abs(piece_width(p) - piece_width(run[0])) <= 0.02 * piece_width(run[0])):
+        if run and not (
+            p[3] == "stroke"
+            and run[-1][3] == "stroke"
+            and p[2] == run[-1][2]
+            and abs(piece_width(p) - piece_width(run[0])) <= 0.02 * piece_width(run[0])
+        ):
             flush()
         run.append(p)
     flush()
@@ -267,8 +296,13 @@ def rasterize(items, width: int, height: int, *, plate=None) -> np.ndarray:
             paint = skia.Paint(AntiAlias=True, Style=skia.Paint.kFill_Style)
             paint.setColor4f(skia.Color4f(*st.fill, st.fill_opacity))
         else:
-            paint = skia.Paint(AntiAlias=True, Style=skia.Paint.kStroke_Style, StrokeWidth=float(it.width_px),
-                               StrokeCap=skia.Paint.kRound_Cap, StrokeJoin=skia.Paint.kRound_Join)
+            paint = skia.Paint(
+                AntiAlias=True,
+                Style=skia.Paint.kStroke_Style,
+                StrokeWidth=float(it.width_px),
+                StrokeCap=skia.Paint.kRound_Cap,
+                StrokeJoin=skia.Paint.kRound_Join,
+            )
             paint.setColor4f(skia.Color4f(*st.color, st.opacity))
         canvas.drawPath(path, paint)
     out = np.zeros((h, w, 4), np.float32)
@@ -294,12 +328,31 @@ def srgb_to_linear(rgba_premul: np.ndarray) -> np.ndarray:
     return np.concatenate([lin * a, a], axis=-1).astype(np.float32)
 
 
-def render_frame(strokes, camera, width: int, height: int, *, plate=None, per_span: int = 16,
-                 tolerance: float | None = None, segment_samples: int = 8, occluder=None,
-                 margin_voxels: float = 2.0):
+def render_frame(
+    strokes,
+    camera,
+    width: int,
+    height: int,
+    *,
+    plate=None,
+    per_span: int = 16,
+    tolerance: float | None = None,
+    segment_samples: int = 8,
+    occluder=None,
+    margin_voxels: float = 2.0,
+):
     """One frame: ``(premultiplied RGBA (H, W, 4), display list)``."""
-    items = display_list(strokes, camera, width, height, per_span=per_span, tolerance=tolerance,
-                         segment_samples=segment_samples, occluder=occluder, margin_voxels=margin_voxels)
+    items = display_list(
+        strokes,
+        camera,
+        width,
+        height,
+        per_span=per_span,
+        tolerance=tolerance,
+        segment_samples=segment_samples,
+        occluder=occluder,
+        margin_voxels=margin_voxels,
+    )
     return rasterize(items, width, height, plate=plate), items
 
 
@@ -323,7 +376,7 @@ def strokes_over_time(strokes, xyz_ws) -> list[list[Stroke]]:
     if x.ndim != 3 or x.shape[1:] != (n, 3):
         raise RenderError(f"advected points have shape {x.shape}, expected (S, {n}, 3) for these strokes")
     cuts = np.cumsum([0] + [s.count for s in strokes])
-    return [[s.with_points(x[t, cuts[i]:cuts[i + 1]]) for i, s in enumerate(strokes)] for t in range(len(x))]
+    return [[s.with_points(x[t, cuts[i] : cuts[i + 1]]) for i, s in enumerate(strokes)] for t in range(len(x))]
 
 
 def _load_plate(plate, width, height):
@@ -375,12 +428,30 @@ def _merge_chunk(out: str, prefix: str, clip, mine: set, settings: dict) -> set:
     return done
 
 
-def render_frames(frames, camera=None, out_dir=None, *, formats=("png",), width: int | None = None,
-                  height: int | None = None, fps: float | None = None, plate=None, per_span: int = 16, tolerance: float | None = None,
-                  segment_samples: int = 8, prefix: str = "strokes", progress: bool | str | None = False,
-                  occluders=None, margin_voxels: float = 2.0, preview: str = "gif", usd_frames=None,
-                  usd_velocities: bool = False, meters_per_unit: float = 1.0, up_axis: str = "Y",
-                  clip=None) -> dict:
+def render_frames(
+    frames,
+    camera=None,
+    out_dir=None,
+    *,
+    formats=("png",),
+    width: int | None = None,
+    height: int | None = None,
+    fps: float | None = None,
+    plate=None,
+    per_span: int = 16,
+    tolerance: float | None = None,
+    segment_samples: int = 8,
+    prefix: str = "strokes",
+    progress: bool | str | None = False,
+    occluders=None,
+    margin_voxels: float = 2.0,
+    preview: str = "gif",
+    usd_frames=None,
+    usd_velocities: bool = False,
+    meters_per_unit: float = 1.0,
+    up_axis: str = "Y",
+    clip=None,
+) -> dict:
     """Render a clip.
 
     Parameters
@@ -477,14 +548,23 @@ def render_frames(frames, camera=None, out_dir=None, *, formats=("png",), width:
     def draw(frame, time, strokes):
         cam = camera.at(time)
         occ = occluders(time) if occluders is not None else None
-        return display_list(strokes, cam, width, height, per_span=per_span, tolerance=tolerance,
-                            segment_samples=segment_samples, occluder=occ, margin_voxels=margin_voxels)
+        return display_list(
+            strokes,
+            cam,
+            width,
+            height,
+            per_span=per_span,
+            tolerance=tolerance,
+            segment_samples=segment_samples,
+            occluder=occ,
+            margin_voxels=margin_voxels,
+        )
 
     try:
         for frame, time, strokes in frames:
             tag = f"{int(frame):04d}" if float(frame).is_integer() else f"{float(frame):07.2f}"
             need_raster = any(f in fm for f in ("png", "exr", "preview"))
-            if not need_raster and "svg" not in fm:     # only the files of the whole clip (usd)
+            if not need_raster and "svg" not in fm:  # only the files of the whole clip (usd)
                 bar.update(1)
                 continue
             items = draw(frame, time, strokes)
@@ -492,6 +572,7 @@ def render_frames(frames, camera=None, out_dir=None, *, formats=("png",), width:
                 rgba = rasterize(items, width, height, plate=pl)
                 if "png" in fm or "exr" in fm:
                     from ..adapters.oiio import write_image
+
                     if "png" in fm:
                         p = os.path.join(out, f"{prefix}.{tag}.png")
                         write_image(p, rgba, colorspace="sRGB")
@@ -502,11 +583,13 @@ def render_frames(frames, camera=None, out_dir=None, *, formats=("png",), width:
                         written["exr"].append(p)
                 if "preview" in fm:
                     from .preview import thumbnail
+
                     thumbs.append(thumbnail(rgba, max_width=320))
                     if movie is not None:
                         movie.add(rgba)
             if "svg" in fm:
                 from .svg_out import write_svg
+
                 p = os.path.join(out, f"{prefix}.{tag}.svg")
                 write_svg(p, items, width, height)
                 written["svg"].append(p)
@@ -517,14 +600,35 @@ def render_frames(frames, camera=None, out_dir=None, *, formats=("png",), width:
         raise
     bar.close()
     if clip is None or not ("usd" in fm or "preview" in fm):
-        _write_clip_files(out, frames, thumbs, fm, written, prefix=prefix, fps=fps, camera=camera, width=width,
-                          preview=preview, usd_frames=usd_frames,
-                          usd_velocities=usd_velocities, meters_per_unit=meters_per_unit, up_axis=up_axis,
-                          movie=movie)
+        _write_clip_files(
+            out,
+            frames,
+            thumbs,
+            fm,
+            written,
+            prefix=prefix,
+            fps=fps,
+            camera=camera,
+            width=width,
+            preview=preview,
+            usd_frames=usd_frames,
+            usd_velocities=usd_velocities,
+            meters_per_unit=meters_per_unit,
+            up_axis=up_axis,
+            movie=movie,
+        )
         return written
-    settings = dict(width=width, height=height, fps=fps, per_span=per_span, tolerance=tolerance,
-                    segment_samples=segment_samples, margin_voxels=margin_voxels,
-                    occluded=occluders is not None, plate=None if plate is None else str(plate))
+    settings = dict(
+        width=width,
+        height=height,
+        fps=fps,
+        per_span=per_span,
+        tolerance=tolerance,
+        segment_samples=segment_samples,
+        margin_voxels=margin_voxels,
+        occluded=occluders is not None,
+        plate=None if plate is None else str(plate),
+    )
     mine = {float(f) for f, _, _ in frames}
     from ..io.folderlock import folder_lock
 
@@ -535,14 +639,28 @@ def render_frames(frames, camera=None, out_dir=None, *, formats=("png",), width:
             extra = [c for c in clip if float(c[0]) in union and float(c[0]) not in mine]
             if "preview" in fm:
                 from .preview import thumbnail
+
                 have = dict(zip((float(f) for f, _, _ in frames), thumbs))
                 for c in extra:
                     have[float(c[0])] = thumbnail(rasterize(draw(*c), width, height, plate=pl), max_width=320)
                 thumbs = [have[float(c[0])] for c in clip if float(c[0]) in union]
             frames = [c for c in clip if float(c[0]) in union]
-        _write_clip_files(out, frames, thumbs, fm, written, prefix=prefix, fps=fps, camera=camera, width=width,
-                          preview=preview, usd_frames=_owned(usd_frames, clip, union),
-                          usd_velocities=usd_velocities, meters_per_unit=meters_per_unit, up_axis=up_axis)
+        _write_clip_files(
+            out,
+            frames,
+            thumbs,
+            fm,
+            written,
+            prefix=prefix,
+            fps=fps,
+            camera=camera,
+            width=width,
+            preview=preview,
+            usd_frames=_owned(usd_frames, clip, union),
+            usd_velocities=usd_velocities,
+            meters_per_unit=meters_per_unit,
+            up_axis=up_axis,
+        )
     return written
 
 
@@ -562,24 +680,49 @@ def _owned(samples, clip, frames: set):
     return out
 
 
-def _write_clip_files(out, frames, thumbs, fm, written, *, prefix, fps, camera, width, preview, usd_frames,
-                      usd_velocities, meters_per_unit, up_axis, movie=None) -> None:
+def _write_clip_files(
+    out,
+    frames,
+    thumbs,
+    fm,
+    written,
+    *,
+    prefix,
+    fps,
+    camera,
+    width,
+    preview,
+    usd_frames,
+    usd_velocities,
+    meters_per_unit,
+    up_axis,
+    movie=None,
+) -> None:
     """The files made from the whole clip: the USD curves layer, the contact sheet and the animation."""
     if "usd" in fm:
         from ..adapters.usd.curves import write_usd_curves
+
         p = os.path.join(out, f"{prefix}.usda")
-        write_usd_curves(p, [(t, s) for _, t, s in (frames if usd_frames is None else usd_frames)], fps=fps,
-                         camera=camera, image_width=width, velocities=usd_velocities,
-                         meters_per_unit=meters_per_unit, up_axis=up_axis)
+        write_usd_curves(
+            p,
+            [(t, s) for _, t, s in (frames if usd_frames is None else usd_frames)],
+            fps=fps,
+            camera=camera,
+            image_width=width,
+            velocities=usd_velocities,
+            meters_per_unit=meters_per_unit,
+            up_axis=up_axis,
+        )
         written["usd"].append(p)
     if "preview" in fm:
         from .preview import contact_sheet, write_animation
+
         p = os.path.join(out, f"{prefix}_contact.png")
         contact_sheet(thumbs, p, labels=[str(f) for f, _, _ in frames])
         written["preview"].append(p)
         p = os.path.join(out, f"{prefix}_preview.{preview}")
         if movie is not None:
-            movie.finish()   # streamed while rendering
+            movie.finish()  # streamed while rendering
         else:
             write_animation(thumbs, p, fps=fps)
         written["preview"].append(p)

@@ -30,8 +30,7 @@ def _d(polylines, close: bool) -> str:
     for p in polylines:
         pts = np.asarray(p)
         coords = " ".join(f"{x:.3f},{y:.3f}" for x, y in pts)
-        parts.append(f"M {coords.split(' ', 1)[0]} L {coords.split(' ', 1)[1]}" if len(pts) > 1
-                     else f"M {coords}")
+        parts.append(f"M {coords.split(' ', 1)[0]} L {coords.split(' ', 1)[1]}" if len(pts) > 1 else f"M {coords}")
         if close:
             parts.append("Z")
     return " ".join(parts)
@@ -48,12 +47,16 @@ def svg_text(items, width: float, height: float) -> str:
         st = it.style
         common = f'data-stroke={quoteattr(it.name)} data-depth="{it.depth:.6g}"'
         if it.kind == "fill":
-            lines.append(f'  <path id="item{i}" {common} d="{_d(it.polylines, True)}" fill="{_hex(st.fill)}" '
-                         f'fill-opacity="{st.fill_opacity:.4g}" stroke="none"/>')
+            lines.append(
+                f'  <path id="item{i}" {common} d="{_d(it.polylines, True)}" fill="{_hex(st.fill)}" '
+                f'fill-opacity="{st.fill_opacity:.4g}" stroke="none"/>'
+            )
         else:
-            lines.append(f'  <path id="item{i}" {common} d="{_d(it.polylines, False)}" fill="none" '
-                         f'stroke="{_hex(st.color)}" stroke-opacity="{st.opacity:.4g}" '
-                         f'stroke-width="{it.width_px:.4g}" stroke-linecap="round" stroke-linejoin="round"/>')
+            lines.append(
+                f'  <path id="item{i}" {common} d="{_d(it.polylines, False)}" fill="none" '
+                f'stroke="{_hex(st.color)}" stroke-opacity="{st.opacity:.4g}" '
+                f'stroke-width="{it.width_px:.4g}" stroke-linecap="round" stroke-linejoin="round"/>'
+            )
     lines.append("</svg>")
     return "\n".join(lines) + "\n"
 

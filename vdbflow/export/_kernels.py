@@ -163,8 +163,9 @@ def _cone_max(vx, vy, vz, ux, uy, uz, m0x, m0y, m0z, m1x, m1y, m1z, has0, has1):
     if pl <= 1e-300:
         return 0.0
     tol = 1e-9
-    if (not has0 or px * m0x + py * m0y + pz * m0z <= tol * pl) and \
-            (not has1 or px * m1x + py * m1y + pz * m1z <= tol * pl):
+    if (not has0 or px * m0x + py * m0y + pz * m0z <= tol * pl) and (
+        not has1 or px * m1x + py * m1y + pz * m1z <= tol * pl
+    ):
         return pl
     best = -1e300
     for which in range(2):
@@ -211,8 +212,12 @@ def _put(slot_keys, slot_idx, bits, keys, values, dist2, gen, n, capacity, key, 
 def _vat(vel, grad, pts, ia, x, y, z, c):
     """Component ``c`` of vertex ``ia``'s first-order velocity at index position (x, y, z):
     ``vel[ia] + grad[ia] @ ((x, y, z) - pts[ia])``."""
-    return (vel[ia, c] + grad[ia, c, 0] * (x - pts[ia, 0]) + grad[ia, c, 1] * (y - pts[ia, 1])
-            + grad[ia, c, 2] * (z - pts[ia, 2]))
+    return (
+        vel[ia, c]
+        + grad[ia, c, 0] * (x - pts[ia, 0])
+        + grad[ia, c, 1] * (y - pts[ia, 1])
+        + grad[ia, c, 2] * (z - pts[ia, 2])
+    )
 
 
 @numba.njit(cache=True, inline="always")
@@ -228,8 +233,27 @@ def _clip(lo, hi, a, b):
 
 
 @numba.njit(cache=True)
-def _band_features_kernel(pts, vel, grad, tris, edges, opp, verts, nbr_ptr, nbr, band, slot_keys, slot_idx, bits,
-                          keys, values, dist2, gen, n, capacity):
+def _band_features_kernel(
+    pts,
+    vel,
+    grad,
+    tris,
+    edges,
+    opp,
+    verts,
+    nbr_ptr,
+    nbr,
+    band,
+    slot_keys,
+    slot_idx,
+    bits,
+    keys,
+    values,
+    dist2,
+    gen,
+    n,
+    capacity,
+):
     """Band voxels of a mesh as the union of its features (nearest wins).
 
     The distance from a point to a triangle mesh is the least of: its distance
@@ -309,18 +333,45 @@ def _band_features_kernel(pts, vel, grad, tris, edges, opp, verts, nbr_ptr, nbr,
                     if d2 > b2:
                         continue
                     if lin:
-                        n = _put(slot_keys, slot_idx, bits, keys, values, dist2, gen, n, capacity, _key(i, j, k),
-                                 d2, u * _vat(vel, grad, pts, ia, i, j, k, 0) + v * _vat(vel, grad, pts, ib, i, j, k, 0)
-                                 + w * _vat(vel, grad, pts, ic, i, j, k, 0),
-                                 u * _vat(vel, grad, pts, ia, i, j, k, 1) + v * _vat(vel, grad, pts, ib, i, j, k, 1)
-                                 + w * _vat(vel, grad, pts, ic, i, j, k, 1),
-                                 u * _vat(vel, grad, pts, ia, i, j, k, 2) + v * _vat(vel, grad, pts, ib, i, j, k, 2)
-                                 + w * _vat(vel, grad, pts, ic, i, j, k, 2))
+                        n = _put(
+                            slot_keys,
+                            slot_idx,
+                            bits,
+                            keys,
+                            values,
+                            dist2,
+                            gen,
+                            n,
+                            capacity,
+                            _key(i, j, k),
+                            d2,
+                            u * _vat(vel, grad, pts, ia, i, j, k, 0)
+                            + v * _vat(vel, grad, pts, ib, i, j, k, 0)
+                            + w * _vat(vel, grad, pts, ic, i, j, k, 0),
+                            u * _vat(vel, grad, pts, ia, i, j, k, 1)
+                            + v * _vat(vel, grad, pts, ib, i, j, k, 1)
+                            + w * _vat(vel, grad, pts, ic, i, j, k, 1),
+                            u * _vat(vel, grad, pts, ia, i, j, k, 2)
+                            + v * _vat(vel, grad, pts, ib, i, j, k, 2)
+                            + w * _vat(vel, grad, pts, ic, i, j, k, 2),
+                        )
                     else:
-                        n = _put(slot_keys, slot_idx, bits, keys, values, dist2, gen, n, capacity, _key(i, j, k), d2,
-                                 u * vel[ia, 0] + v * vel[ib, 0] + w * vel[ic, 0],
-                                 u * vel[ia, 1] + v * vel[ib, 1] + w * vel[ic, 1],
-                                 u * vel[ia, 2] + v * vel[ib, 2] + w * vel[ic, 2])
+                        n = _put(
+                            slot_keys,
+                            slot_idx,
+                            bits,
+                            keys,
+                            values,
+                            dist2,
+                            gen,
+                            n,
+                            capacity,
+                            _key(i, j, k),
+                            d2,
+                            u * vel[ia, 0] + v * vel[ib, 0] + w * vel[ic, 0],
+                            u * vel[ia, 1] + v * vel[ib, 1] + w * vel[ic, 1],
+                            u * vel[ia, 2] + v * vel[ib, 2] + w * vel[ic, 2],
+                        )
                     if n < 0:
                         return -1
     # -- edges ---------------------------------------------------------------------------
@@ -378,7 +429,7 @@ def _band_features_kernel(pts, vel, grad, tris, edges, opp, verts, nbr_ptr, nbr,
                 rx, ry = qx - tx * ex, qy - tx * ey
                 if rx * rx + ry * ry > b2:
                     continue
-                p0 = qx * ux + qy * uy            # (q0 . u), q0 = (qx, qy, 0)
+                p0 = qx * ux + qy * uy  # (q0 . u), q0 = (qx, qy, 0)
                 # projection parameter along the edge, t * el = p0 + s uz in [0, el]
                 slo, shi = zb0, zb1
                 slo, shi = _clip(slo, shi, p0, uz)
@@ -418,15 +469,39 @@ def _band_features_kernel(pts, vel, grad, tris, edges, opp, verts, nbr_ptr, nbr,
                         continue
                     t = tl / el
                     if lin:
-                        n = _put(slot_keys, slot_idx, bits, keys, values, dist2, gen, n, capacity, _key(i, j, k),
-                                 d2, (1.0 - t) * _vat(vel, grad, pts, ia, i, j, k, 0) + t * _vat(vel, grad, pts, ib, i, j, k, 0),
-                                 (1.0 - t) * _vat(vel, grad, pts, ia, i, j, k, 1) + t * _vat(vel, grad, pts, ib, i, j, k, 1),
-                                 (1.0 - t) * _vat(vel, grad, pts, ia, i, j, k, 2) + t * _vat(vel, grad, pts, ib, i, j, k, 2))
+                        n = _put(
+                            slot_keys,
+                            slot_idx,
+                            bits,
+                            keys,
+                            values,
+                            dist2,
+                            gen,
+                            n,
+                            capacity,
+                            _key(i, j, k),
+                            d2,
+                            (1.0 - t) * _vat(vel, grad, pts, ia, i, j, k, 0) + t * _vat(vel, grad, pts, ib, i, j, k, 0),
+                            (1.0 - t) * _vat(vel, grad, pts, ia, i, j, k, 1) + t * _vat(vel, grad, pts, ib, i, j, k, 1),
+                            (1.0 - t) * _vat(vel, grad, pts, ia, i, j, k, 2) + t * _vat(vel, grad, pts, ib, i, j, k, 2),
+                        )
                     else:
-                        n = _put(slot_keys, slot_idx, bits, keys, values, dist2, gen, n, capacity, _key(i, j, k), d2,
-                                 (1.0 - t) * vel[ia, 0] + t * vel[ib, 0],
-                                 (1.0 - t) * vel[ia, 1] + t * vel[ib, 1],
-                                 (1.0 - t) * vel[ia, 2] + t * vel[ib, 2])
+                        n = _put(
+                            slot_keys,
+                            slot_idx,
+                            bits,
+                            keys,
+                            values,
+                            dist2,
+                            gen,
+                            n,
+                            capacity,
+                            _key(i, j, k),
+                            d2,
+                            (1.0 - t) * vel[ia, 0] + t * vel[ib, 0],
+                            (1.0 - t) * vel[ia, 1] + t * vel[ib, 1],
+                            (1.0 - t) * vel[ia, 2] + t * vel[ib, 2],
+                        )
                     if n < 0:
                         return -1
     # -- vertices ------------------------------------------------------------------------
@@ -469,12 +544,39 @@ def _band_features_kernel(pts, vel, grad, tris, edges, opp, verts, nbr_ptr, nbr,
                     if not away:
                         continue
                     if lin:
-                        n = _put(slot_keys, slot_idx, bits, keys, values, dist2, gen, n, capacity, _key(i, j, k), d2,
-                                 _vat(vel, grad, pts, ia, i, j, k, 0), _vat(vel, grad, pts, ia, i, j, k, 1),
-                                 _vat(vel, grad, pts, ia, i, j, k, 2))
+                        n = _put(
+                            slot_keys,
+                            slot_idx,
+                            bits,
+                            keys,
+                            values,
+                            dist2,
+                            gen,
+                            n,
+                            capacity,
+                            _key(i, j, k),
+                            d2,
+                            _vat(vel, grad, pts, ia, i, j, k, 0),
+                            _vat(vel, grad, pts, ia, i, j, k, 1),
+                            _vat(vel, grad, pts, ia, i, j, k, 2),
+                        )
                     else:
-                        n = _put(slot_keys, slot_idx, bits, keys, values, dist2, gen, n, capacity, _key(i, j, k), d2,
-                                 vel[ia, 0], vel[ia, 1], vel[ia, 2])
+                        n = _put(
+                            slot_keys,
+                            slot_idx,
+                            bits,
+                            keys,
+                            values,
+                            dist2,
+                            gen,
+                            n,
+                            capacity,
+                            _key(i, j, k),
+                            d2,
+                            vel[ia, 0],
+                            vel[ia, 1],
+                            vel[ia, 2],
+                        )
                     if n < 0:
                         return -1
     return n

@@ -64,8 +64,21 @@ def dilate(table: VoxelTable, iterations: int) -> int:
         # a shell is usually about as large as the frontier; grow (and redo the shell) only if not
         table.reserve(table.n + 2 * (hi - lo))
         while True:
-            n = _shell(lo, hi, _STEPS, table.slot_keys, table.slot_idx, table.bits, table.keys,
-                       table.values, table.dist2, table.gen, g, table.n, table.capacity)
+            n = _shell(
+                lo,
+                hi,
+                _STEPS,
+                table.slot_keys,
+                table.slot_idx,
+                table.bits,
+                table.keys,
+                table.values,
+                table.dist2,
+                table.gen,
+                g,
+                table.n,
+                table.capacity,
+            )
             if n >= 0:
                 break
             _rebuild(table.slot_keys, table.slot_idx, table.bits, table.keys, table.n)

@@ -58,8 +58,10 @@ class CacheLock:
                 except BlockingIOError:  # held (shared) by a running export
                     held_digest, _, pid = os.pread(fd, 200, 0).decode("ascii", "replace").strip().partition(" ")
                     if held_digest != digest:
-                        raise ExportError(f"another export is writing {folder} (pid {pid or 'unknown'}) with other "
-                                          "settings; wait for it to end, or export into another folder") from None
+                        raise ExportError(
+                            f"another export is writing {folder} (pid {pid or 'unknown'}) with other "
+                            "settings; wait for it to end, or export into another folder"
+                        ) from None
                     self.alone = False
                 if self.alone:
                     os.ftruncate(fd, 0)

@@ -34,8 +34,9 @@ def triangulate(face_counts, face_indices, *, name: str = "mesh", point_count: i
     counts = np.asarray(face_counts, dtype=np.int64).reshape(-1)
     idx = np.asarray(face_indices, dtype=np.int64).reshape(-1)
     if np.any(counts < 0) or counts.sum() != len(idx):
-        raise ExportError(f"{name}: faceVertexCounts sum to {int(counts.sum())} but there are "
-                          f"{len(idx)} faceVertexIndices")
+        raise ExportError(
+            f"{name}: faceVertexCounts sum to {int(counts.sum())} but there are {len(idx)} faceVertexIndices"
+        )
     if point_count is not None and len(idx) and (idx.min() < 0 or idx.max() >= point_count):
         raise ExportError(f"{name}: faceVertexIndices refer to points outside 0..{point_count - 1}")
     starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
@@ -162,17 +163,18 @@ class MeshMotion:
         for p, a, b in zip(self.prims, self.offsets[:-1], self.offsets[1:]):
             w = p.world_points(time_code)
             if w.shape != (b - a, 3):
-                raise ExportError(f"{p.path}: {len(w)} points at time code {time_code:g}, expected {b - a} "
-                                  "(the topology must stay constant)")
+                raise ExportError(
+                    f"{p.path}: {len(w)} points at time code {time_code:g}, expected {b - a} "
+                    "(the topology must stay constant)"
+                )
             if not np.isfinite(w).all():
-                raise ExportError(f"{p.path}: non-finite (NaN or infinite) world positions at frame "
-                                  f"{time_code:g}")
+                raise ExportError(f"{p.path}: non-finite (NaN or infinite) world positions at frame {time_code:g}")
             out[a:b] = w
         return out
 
     def prim_triangles(self, index: int) -> np.ndarray:
         """The concatenated-index triangles of prim ``index``."""
-        return self.triangles[self.triangle_offsets[index]:self.triangle_offsets[index + 1]]
+        return self.triangles[self.triangle_offsets[index] : self.triangle_offsets[index + 1]]
 
     def fingerprint(self) -> str:
         """A digest of the prims' identities and data (resuming compares it)."""
@@ -236,9 +238,16 @@ def digest(*arrays) -> str:
     return h.hexdigest()
 
 
-def array_motion(times, points_ws, triangles, *, fps: float, prim_names: Sequence[str] = ("/mesh",),
-                 prim_point_counts: Sequence[int] | None = None,
-                 prim_triangle_counts: Sequence[int] | None = None) -> MeshMotion:
+def array_motion(
+    times,
+    points_ws,
+    triangles,
+    *,
+    fps: float,
+    prim_names: Sequence[str] = ("/mesh",),
+    prim_point_counts: Sequence[int] | None = None,
+    prim_triangle_counts: Sequence[int] | None = None,
+) -> MeshMotion:
     """A :class:`MeshMotion` from world-space points already evaluated at some time codes.
 
     This is the exporter's plain-numpy entry point (used by ``houdini_export``).
@@ -274,18 +283,28 @@ def array_motion(times, points_ws, triangles, *, fps: float, prim_names: Sequenc
             raise ExportError("several prims need prim_point_counts and prim_triangle_counts")
         pc, tc = [int(x) for x in prim_point_counts], [int(x) for x in prim_triangle_counts]
     if len(pc) != len(names) or len(tc) != len(names) or sum(pc) != n or sum(tc) != len(tris):
-        raise ExportError(f"the prim split ({len(names)} names, point counts {pc}, triangle counts {tc}) "
-                          f"does not match {n} points and {len(tris)} triangles")
+        raise ExportError(
+            f"the prim split ({len(names)} names, point counts {pc}, triangle counts {tc}) "
+            f"does not match {n} points and {len(tris)} triangles"
+        )
     prims = []
     po = np.concatenate([[0], np.cumsum(pc)])
     to = np.concatenate([[0], np.cumsum(tc)])
     for i, name in enumerate(names):
-        t = tris[to[i]:to[i + 1]] - po[i]
+        t = tris[to[i] : to[i + 1]] - po[i]
         if len(t) and (t.min() < 0 or t.max() >= pc[i]):
             raise ExportError(f"{name}: triangles index points of another prim")
-        sub = pts[:, po[i]:po[i + 1]]
+        sub = pts[:, po[i] : po[i + 1]]
         sp = SampledPoints(times, sub, name=name)
-        prims.append(PrimMotion(path=name, triangles=t, points=sp, count=pc[i],
-                                time_range=(float(times[0]), float(times[-1])),
-                                closed=is_closed(t), fingerprint=digest(times, sub)))
+        prims.append(
+            PrimMotion(
+                path=name,
+                triangles=t,
+                points=sp,
+                count=pc[i],
+                time_range=(float(times[0]), float(times[-1])),
+                closed=is_closed(t),
+                fingerprint=digest(times, sub),
+            )
+        )
     return MeshMotion(tuple(prims), float(fps))

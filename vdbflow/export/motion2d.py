@@ -42,14 +42,28 @@ from ..core.grid import SparseGrid
 from ..core.limits import check_allocation
 from ..core.transform import Transform
 
-__all__ = ["find_frames", "read_motion_vectors", "motion_grid", "import_motion_vectors", "pixel_camera",
-           "render_motion_vectors", "write_motion_vectors", "PLANE_DEPTH"]
+__all__ = [
+    "find_frames",
+    "read_motion_vectors",
+    "motion_grid",
+    "import_motion_vectors",
+    "pixel_camera",
+    "render_motion_vectors",
+    "write_motion_vectors",
+    "PLANE_DEPTH",
+]
 
 #: the depth (along the pixel camera's axis) of the z = 0 plane the 2D field lives on
 PLANE_DEPTH = 10.0
 
-_CHANNEL_CHOICES = (("motion.x", "motion.y"), ("motionvector.x", "motionvector.y"), ("mv.x", "mv.y"),
-                    ("vel.x", "vel.y"), ("x", "y"), ("r", "g"))
+_CHANNEL_CHOICES = (
+    ("motion.x", "motion.y"),
+    ("motionvector.x", "motionvector.y"),
+    ("mv.x", "mv.y"),
+    ("vel.x", "vel.y"),
+    ("x", "y"),
+    ("r", "g"),
+)
 
 
 def find_frames(pattern: str) -> list[tuple[int, str]]:
@@ -57,7 +71,7 @@ def find_frames(pattern: str) -> list[tuple[int, str]]:
     m = re.search(r"%0?(\d*)d|#+|\$F(\d*)", pattern)
     if not m:
         raise SequenceError(f"{pattern!r} has no frame number placeholder (%04d, #### or $F4)")
-    head, tail = pattern[: m.start()], pattern[m.end():]
+    head, tail = pattern[: m.start()], pattern[m.end() :]
     found = []
     rx = re.compile(re.escape(os.path.basename(head)) + r"(-?\d+)" + re.escape(tail) + "$")
     for f in glob.glob(glob.escape(head) + "*" + glob.escape(tail)):
@@ -89,12 +103,15 @@ def read_motion_vectors(path, *, channels=None) -> np.ndarray:
                 a = px[..., lower.index("a")][..., None]
                 mv = np.where(a > 0, mv / np.where(a > 0, a, 1), mv)
             return np.ascontiguousarray(mv, dtype=np.float32)
-    raise SequenceError(f"{path}: no motion-vector channels {choices[0] if channels else 'found'} "
-                        f"(channels: {', '.join(names)}); name them with --channels")
+    raise SequenceError(
+        f"{path}: no motion-vector channels {choices[0] if channels else 'found'} "
+        f"(channels: {', '.join(names)}); name them with --channels"
+    )
 
 
-def motion_grid(mv, *, fps: float, scale: float = 1.0, y_down: bool = False, name: str = "vel",
-                metadata=None) -> SparseGrid:
+def motion_grid(
+    mv, *, fps: float, scale: float = 1.0, y_down: bool = False, name: str = "vel", metadata=None
+) -> SparseGrid:
     """A one-layer velocity grid from motion vectors (H, W, 2) in pixels per frame.
 
     Every pixel with finite vectors is an active voxel; velocity is
@@ -111,8 +128,14 @@ def motion_grid(mv, *, fps: float, scale: float = 1.0, y_down: bool = False, nam
         v[:, 1] = -v[:, 1]
     ijk = np.stack([cols, h - 1 - rows, np.zeros_like(rows)], axis=1).astype(np.int64)
     vel = np.concatenate([v, np.zeros((len(v), 1))], axis=1).astype(np.float32)
-    return SparseGrid.from_coords(ijk, vel, transform=Transform.uniform(1.0, (0.5, 0.5, 0.0)), name=name,
-                                  vector_type="contravariant relative", metadata=metadata or {})
+    return SparseGrid.from_coords(
+        ijk,
+        vel,
+        transform=Transform.uniform(1.0, (0.5, 0.5, 0.0)),
+        name=name,
+        vector_type="contravariant relative",
+        metadata=metadata or {},
+    )
 
 
 def pixel_camera(width: float, height: float) -> Camera:
@@ -120,13 +143,27 @@ def pixel_camera(width: float, height: float) -> Camera:
 
     ``pixel_to_world(px, PLANE_DEPTH, width, height)`` is ``(x, height - y, 0)``.
     """
-    return Camera.look_at((width / 2, height / 2, PLANE_DEPTH), (width / 2, height / 2, 0.0),
-                          projection="orthographic", horizontal_aperture=width * 10.0,
-                          vertical_aperture=height * 10.0, clipping_range=(0.0, 2 * PLANE_DEPTH))
+    return Camera.look_at(
+        (width / 2, height / 2, PLANE_DEPTH),
+        (width / 2, height / 2, 0.0),
+        projection="orthographic",
+        horizontal_aperture=width * 10.0,
+        vertical_aperture=height * 10.0,
+        clipping_range=(0.0, 2 * PLANE_DEPTH),
+    )
 
 
-def import_motion_vectors(pattern: str, out_dir, *, fps: float = 24.0, frames=None, channels=None,
-                          scale: float = 1.0, y_down: bool = False, progress: bool = False):
+def import_motion_vectors(
+    pattern: str,
+    out_dir,
+    *,
+    fps: float = 24.0,
+    frames=None,
+    channels=None,
+    scale: float = 1.0,
+    y_down: bool = False,
+    progress: bool = False,
+):
     """Write a one-layer motion cache (``CACHE/motion.json`` + one ``.vdb`` per frame).
 
     Parameters
@@ -152,38 +189,59 @@ def import_motion_vectors(pattern: str, out_dir, *, fps: float = 24.0, frames=No
     f0, f1 = (min(found), max(found)) if frames is None else (int(frames[0]), int(frames[1]))
     missing = [f for f in range(f0, f1 + 1) if f not in found]
     if missing:
-        raise SequenceError(f"{pattern!r}: frames {missing[:5]}{'...' if len(missing) > 5 else ''} are missing "
-                            f"from {f0}..{f1}")
+        raise SequenceError(
+            f"{pattern!r}: frames {missing[:5]}{'...' if len(missing) > 5 else ''} are missing from {f0}..{f1}"
+        )
     xf = Transform.uniform(1.0, (0.5, 0.5, 0.0))
-    man = make_manifest(out_dir, fps=fps, substeps=1, voxel_size=1.0, transform=xf, frames=(f0, f1),
-                        prims=(f"motion vectors {pattern}",), dilation=0)
+    man = make_manifest(
+        out_dir,
+        fps=fps,
+        substeps=1,
+        voxel_size=1.0,
+        transform=xf,
+        frames=(f0, f1),
+        prims=(f"motion vectors {pattern}",),
+        dilation=0,
+    )
     size = None
     it = man.samples
     if progress:
         from tqdm import tqdm
+
         it = tqdm(it, desc="import-mv", unit="frame")
     for s in it:
         mv = read_motion_vectors(found[s.frame], channels=channels)
         if size is None:
             size = mv.shape[:2]
         elif mv.shape[:2] != size:
-            raise SequenceError(f"{found[s.frame]}: {mv.shape[1]} x {mv.shape[0]} pixels, the first frame had "
-                                f"{size[1]} x {size[0]}")
-        meta = {"vdbflow_time": float(s.time), "vdbflow_frame": np.int32(s.frame), "vdbflow_substep": np.int32(0),
-                "vdbflow_dt": float(man.dt), "vdbflow_fps": float(fps), "vdbflow_voxel_size": 1.0,
-                "vdbflow_dilation": np.int32(0), "vdbflow_prims": man.prims[0],
-                "vdbflow_image_width": np.int32(size[1]), "vdbflow_image_height": np.int32(size[0])}
+            raise SequenceError(
+                f"{found[s.frame]}: {mv.shape[1]} x {mv.shape[0]} pixels, the first frame had {size[1]} x {size[0]}"
+            )
+        meta = {
+            "vdbflow_time": float(s.time),
+            "vdbflow_frame": np.int32(s.frame),
+            "vdbflow_substep": np.int32(0),
+            "vdbflow_dt": float(man.dt),
+            "vdbflow_fps": float(fps),
+            "vdbflow_voxel_size": 1.0,
+            "vdbflow_dilation": np.int32(0),
+            "vdbflow_prims": man.prims[0],
+            "vdbflow_image_width": np.int32(size[1]),
+            "vdbflow_image_height": np.int32(size[0]),
+        }
         g = motion_grid(mv, fps=fps, scale=scale, y_down=y_down, metadata=meta)
         s.path.parent.mkdir(parents=True, exist_ok=True)
         write_grids(s.path, [g])
     extra = {"image_size": [int(size[1]), int(size[0])], "space": "pixels"}
     import dataclasses
+
     man = dataclasses.replace(man, extra=extra)
     write_manifest(man)
     return man
 
 
 # -- making motion vectors from geometry -----------------------------------------------------
+
 
 @numba.njit(cache=True)
 def _raster_mv(px0, z0, mv, tris, width, height, out_mv, out_z):
@@ -256,8 +314,7 @@ def render_motion_vectors(points0_ws, points1_ws, triangles, camera0, camera1, w
     mv[:, 1] = -mv[:, 1]  # y up
     out_mv = np.zeros((h, w, 2), np.float64)
     out_z = np.full((h, w), np.inf)
-    _raster_mv(np.ascontiguousarray(px0), np.ascontiguousarray(z0), np.ascontiguousarray(mv), tri, w, h,
-               out_mv, out_z)
+    _raster_mv(np.ascontiguousarray(px0), np.ascontiguousarray(z0), np.ascontiguousarray(mv), tri, w, h, out_mv, out_z)
     return out_mv.astype(np.float32), out_z.astype(np.float32)
 
 

@@ -127,8 +127,8 @@ def velocity_gradients(points_is: np.ndarray, velocities: np.ndarray, triangles:
     rows = np.stack([np.cross(e2, n), np.cross(n, e1), np.cross(e1, e2)], axis=1)
     det = (e1 * rows[:, 0]).sum(1)
     D = np.stack([dv1, dv2, w], axis=2)
-    J = D @ (rows / det[:, None, None])    # (T, 3, 3)
-    idx = t.T.reshape(-1)                  # each face once per corner
+    J = D @ (rows / det[:, None, None])  # (T, 3, 3)
+    idx = t.T.reshape(-1)  # each face once per corner
     wgt = np.tile((area2[:, None] * J.reshape(-1, 9)), (3, 1))
     a = np.bincount(idx, weights=np.tile(area2, 3), minlength=len(p))
     for c in range(9):
@@ -138,9 +138,17 @@ def velocity_gradients(points_is: np.ndarray, velocities: np.ndarray, triangles:
     return grad
 
 
-def rasterize_band(table: VoxelTable, points_is: np.ndarray, velocities: np.ndarray,
-                   triangles: np.ndarray, *, band: float = 2.0, reserve: bool = True,
-                   topology: MeshTopology | None = None, extension: str = "nearest") -> int:
+def rasterize_band(
+    table: VoxelTable,
+    points_is: np.ndarray,
+    velocities: np.ndarray,
+    triangles: np.ndarray,
+    *,
+    band: float = 2.0,
+    reserve: bool = True,
+    topology: MeshTopology | None = None,
+    extension: str = "nearest",
+) -> int:
     """Add the band voxels of a triangle mesh to ``table`` (nearest surface wins).
 
     Parameters
@@ -189,10 +197,27 @@ def rasterize_band(table: VoxelTable, points_is: np.ndarray, velocities: np.ndar
     else:
         raise ValueError(f"unknown band velocity extension {extension!r}")
     while True:
-        n = _band_features_kernel(pts, vel, grad, tris, topo.edges, topo.opposite, topo.vertices,
-                                  topo.neighbour_ptr, topo.neighbours, band, table.slot_keys,
-                                  table.slot_idx, table.bits, table.keys, table.values, table.dist2,
-                                  table.gen, start, table.capacity)
+        n = _band_features_kernel(
+            pts,
+            vel,
+            grad,
+            tris,
+            topo.edges,
+            topo.opposite,
+            topo.vertices,
+            topo.neighbour_ptr,
+            topo.neighbours,
+            band,
+            table.slot_keys,
+            table.slot_idx,
+            table.bits,
+            table.keys,
+            table.values,
+            table.dist2,
+            table.gen,
+            start,
+            table.capacity,
+        )
         if n >= 0:
             table.n = n
             return n
@@ -206,9 +231,7 @@ def rasterize_band(table: VoxelTable, points_is: np.ndarray, velocities: np.ndar
 # -- interior --------------------------------------------------------------------------
 
 
-
-def fill_interior(table: VoxelTable, points_is: np.ndarray, velocities: np.ndarray,
-                  triangles: np.ndarray) -> int:
+def fill_interior(table: VoxelTable, points_is: np.ndarray, velocities: np.ndarray, triangles: np.ndarray) -> int:
     """Add the voxels inside one closed triangle mesh not yet in ``table``.
 
     Parameters
@@ -242,8 +265,21 @@ def fill_interior(table: VoxelTable, points_is: np.ndarray, velocities: np.ndarr
     start = table.n
     # interior volume estimate: the spans' lengths
     while True:
-        n = _fill_kernel(order, col, zs, vs, table.slot_keys, table.slot_idx, table.bits,
-                         table.keys, table.values, table.dist2, table.gen, start, table.capacity)
+        n = _fill_kernel(
+            order,
+            col,
+            zs,
+            vs,
+            table.slot_keys,
+            table.slot_idx,
+            table.bits,
+            table.keys,
+            table.values,
+            table.dist2,
+            table.gen,
+            start,
+            table.capacity,
+        )
         if n >= 0:
             table.n = n
             return n

@@ -107,9 +107,9 @@ def _bessel_tangents(t: np.ndarray, p: np.ndarray) -> np.ndarray:
     if k == 2:
         m[:] = (p[1] - p[0]) / (t[1] - t[0])
         return m
-    h = np.diff(t)                                   # (K-1,)
-    d = (p[1:] - p[:-1]) / h[:, None, None]          # secant slopes
-    w0 = h[1:] / (h[:-1] + h[1:])                    # weight of the left slope
+    h = np.diff(t)  # (K-1,)
+    d = (p[1:] - p[:-1]) / h[:, None, None]  # secant slopes
+    w0 = h[1:] / (h[:-1] + h[1:])  # weight of the left slope
     m[1:-1] = w0[:, None, None] * d[:-1] + (1 - w0)[:, None, None] * d[1:]
     # end tangents: the parabola through the first / last three samples
     h0, h1 = h[0], h[1]
@@ -134,8 +134,9 @@ def difference_kind(time_code: float, step: float, lo: float, hi: float) -> str:
     return "central"
 
 
-def central_difference(p_minus: np.ndarray, p: np.ndarray, p_plus: np.ndarray, *, kind: str,
-                       delta_seconds: float) -> np.ndarray:
+def central_difference(
+    p_minus: np.ndarray, p: np.ndarray, p_plus: np.ndarray, *, kind: str, delta_seconds: float
+) -> np.ndarray:
     """Velocity (N, 3) from positions at ``t - d``, ``t``, ``t + d`` (only two are used one-sided)."""
     if kind == "central":
         return (p_plus - p_minus) / (2.0 * delta_seconds)

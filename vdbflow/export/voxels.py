@@ -113,10 +113,12 @@ class VoxelTable:
 def check_index_range(lo_is: np.ndarray, hi_is: np.ndarray, where: str) -> None:
     """Raise :class:`ExportError` if index-space bounds leave the packable range."""
     if np.any(np.asarray(lo_is) < -COORD_LIMIT) or np.any(np.asarray(hi_is) > COORD_LIMIT):
+
         def fmt(v):  # floats: a huge or infinite coordinate has no int64
             return "[" + ", ".join(f"{float(x):.6g}" for x in np.asarray(v, np.float64).reshape(-1)) + "]"
 
         raise ExportError(
             f"{where}: the geometry spans index coordinates {fmt(np.floor(lo_is))} .. "
             f"{fmt(np.ceil(hi_is))}, beyond +-{COORD_LIMIT} voxels; "
-            "use a larger voxel size or an --origin nearer the geometry")
+            "use a larger voxel size or an --origin nearer the geometry"
+        )

@@ -31,8 +31,7 @@ from ..core.files import replacing
 from ..core.framespec import FrameSpec, runs_of
 from ..core.progress import Progress
 from ..io.folderlock import folder_lock
-from ..io.manifest import (DIGEST_KEY, GRID_NAME, Manifest, make_manifest, read_manifest, sample_file,
-                          write_manifest)
+from ..io.manifest import DIGEST_KEY, GRID_NAME, Manifest, make_manifest, read_manifest, sample_file, write_manifest
 from ..core.transform import Transform
 from .dilate import dilate, dilation_iterations
 from .lock import CacheLock
@@ -104,8 +103,10 @@ class ExportSummary:
         m = self.manifest
         lines.append(f"manifest  frames {m.frames[0]}..{m.frames[1]}")
         if self.pending:
-            lines.append(f"pending   frames {_runs_text(self.pending)} are not exported yet; the chunks around "
-                         "them are kept and join the manifest when they are")
+            lines.append(
+                f"pending   frames {_runs_text(self.pending)} are not exported yet; the chunks around "
+                "them are kept and join the manifest when they are"
+            )
         return "\n".join(lines)
 
 
@@ -121,12 +122,27 @@ def _size(n: float) -> str:
 EXTENSIONS = ("nearest", "linear")
 
 
-def _settings_digest(motion: MeshMotion, *, voxel_size, origin, band, interior, dilation, substeps,
-                     camera: CameraPath | None, extension: str = "nearest") -> str:
+def _settings_digest(
+    motion: MeshMotion,
+    *,
+    voxel_size,
+    origin,
+    band,
+    interior,
+    dilation,
+    substeps,
+    camera: CameraPath | None,
+    extension: str = "nearest",
+) -> str:
     h = hashlib.blake2b(digest_size=12)
     settings = {
-        "format": 1, "voxel_size": float(voxel_size), "origin": [float(x) for x in origin],
-        "band": float(band), "interior": bool(interior), "dilation": dilation, "substeps": int(substeps),
+        "format": 1,
+        "voxel_size": float(voxel_size),
+        "origin": [float(x) for x in origin],
+        "band": float(band),
+        "interior": bool(interior),
+        "dilation": dilation,
+        "substeps": int(substeps),
         "camera": None if camera is None else [camera.path, camera.fingerprint],
     }
     if extension != "nearest":  # caches written before the option keep their digest
@@ -212,8 +228,9 @@ def _fsync_dir(folder: Path) -> None:
         os.close(fd)
 
 
-def _file_ok(path: Path, *, digest: str, sample, transform: Transform,
-             full: bool = False) -> tuple[bool, int, int, int, np.ndarray | None]:
+def _file_ok(
+    path: Path, *, digest: str, sample, transform: Transform, full: bool = False
+) -> tuple[bool, int, int, int, np.ndarray | None]:
     """(valid, active voxels, dilation, dense bytes, index bbox (2, 3)) of an existing file.
 
     Invalid when anything differs.
@@ -236,10 +253,12 @@ def _file_ok(path: Path, *, digest: str, sample, transform: Transform,
     md = g.metadata
     fmd = g.file_metadata
     try:
-        ok = (str(md.get(DIGEST_KEY)) == digest
-              and int(md.get("vdbflow_frame")) == sample.frame
-              and int(md.get("vdbflow_substep")) == sample.substep
-              and abs(float(md.get("vdbflow_time")) - sample.time) < 1e-12)
+        ok = (
+            str(md.get(DIGEST_KEY)) == digest
+            and int(md.get("vdbflow_frame")) == sample.frame
+            and int(md.get("vdbflow_substep")) == sample.substep
+            and abs(float(md.get("vdbflow_time")) - sample.time) < 1e-12
+        )
         dil = int(md.get("vdbflow_dilation"))
         count = int(fmd.get("file_voxel_count"))
         lo = np.asarray(fmd.get("file_bbox_min"), np.int64).reshape(3)
@@ -256,14 +275,28 @@ def _file_ok(path: Path, *, digest: str, sample, transform: Transform,
     return ok, count, dil, dense, (np.stack([lo, hi]) if count else None)
 
 
-def export_motion(motion: MeshMotion, out, *, voxel_size: float, substeps: int = 10,
-                  frames: tuple[int, int] | None = None, band: float = 2.0, interior: bool = False,
-                  dilation: int | None = None, origin: Sequence[float] = (0.0, 0.0, 0.0),
-                  camera: CameraPath | None = None, resume: bool = True, verify: bool = False,
-                  progress: bool | str | None = True,
-                  compression: str = "blosc", write_usd: bool = True, finish: bool = True,
-                  extension: str = "nearest", max_files: int | None = None,
-                  max_bytes: int | None = None) -> ExportSummary:
+def export_motion(
+    motion: MeshMotion,
+    out,
+    *,
+    voxel_size: float,
+    substeps: int = 10,
+    frames: tuple[int, int] | None = None,
+    band: float = 2.0,
+    interior: bool = False,
+    dilation: int | None = None,
+    origin: Sequence[float] = (0.0, 0.0, 0.0),
+    camera: CameraPath | None = None,
+    resume: bool = True,
+    verify: bool = False,
+    progress: bool | str | None = True,
+    compression: str = "blosc",
+    write_usd: bool = True,
+    finish: bool = True,
+    extension: str = "nearest",
+    max_files: int | None = None,
+    max_bytes: int | None = None,
+) -> ExportSummary:
     """Export the motion of ``motion`` as a vdbflow motion cache in folder ``out``.
 
     Parameters
@@ -362,23 +395,40 @@ def export_motion(motion: MeshMotion, out, *, voxel_size: float, substeps: int =
     n_files = len(wanted) * n_sub
     max_files = MAX_EXPORT_FILES if max_files is None else int(max_files)
     if n_files > max_files:
-        raise ExportError(f"{len(wanted)} frames at {n_sub} substeps would write {n_files:,} files, over the "
-                          f"limit of {max_files:,} (use fewer --substeps or frames, or raise --max-files)")
+        raise ExportError(
+            f"{len(wanted)} frames at {n_sub} substeps would write {n_files:,} files, over the "
+            f"limit of {max_files:,} (use fewer --substeps or frames, or raise --max-files)"
+        )
     transform = Transform.uniform(h, origin)
-    step = 1.0 / n_sub                       # substep interval in time codes
-    delta_s = step / fps                     # ... in seconds
+    step = 1.0 / n_sub  # substep interval in time codes
+    delta_s = step / fps  # ... in seconds
     # one-sided differences only at the ends of the source's full substep range
     d_lo, d_hi = lo, f_hi + (n_sub - 1) / n_sub
-    manifest = make_manifest(out, fps=fps, substeps=n_sub, voxel_size=h, transform=transform,
-                             frames=(f0, f1), prims=motion.names,
-                             dilation=None if dilation is None else int(dilation),
-                             camera_relative=None if camera is None else camera.path)
-    if len(wanted) != f1 - f0 + 1:          # a farm spec with holes or steps: only its frames
+    manifest = make_manifest(
+        out,
+        fps=fps,
+        substeps=n_sub,
+        voxel_size=h,
+        transform=transform,
+        frames=(f0, f1),
+        prims=motion.names,
+        dilation=None if dilation is None else int(dilation),
+        camera_relative=None if camera is None else camera.path,
+    )
+    if len(wanted) != f1 - f0 + 1:  # a farm spec with holes or steps: only its frames
         keep = set(wanted)
         manifest = dataclasses.replace(manifest, samples=tuple(s for s in manifest.samples if s.frame in keep))
-    digest = _settings_digest(motion, voxel_size=h, origin=origin, band=band, interior=interior,
-                              dilation=None if dilation is None else int(dilation), substeps=n_sub,
-                              camera=camera, extension=extension)
+    digest = _settings_digest(
+        motion,
+        voxel_size=h,
+        origin=origin,
+        band=band,
+        interior=interior,
+        dilation=None if dilation is None else int(dilation),
+        substeps=n_sub,
+        camera=camera,
+        extension=extension,
+    )
     positions = _Positions(motion, n_sub)
 
     # -- pre-flight: everything that can fail on the input, before a byte is written --------
@@ -403,19 +453,21 @@ def export_motion(motion: MeshMotion, out, *, voxel_size: float, substeps: int =
         prev = (tc, p)
     est_dil = int(dilation) if dilation is not None else dilation_iterations(max_speed, delta_s, h)
     est = estimate_voxels(max_area, band=band, dilation=est_dil, triangles=len(tris))
-    per_voxel = BYTES_PER_VOXEL + 2 * (12 + 1) + 16   # table + leaf atlas (~half full) + coords
+    per_voxel = BYTES_PER_VOXEL + 2 * (12 + 1) + 16  # table + leaf atlas (~half full) + coords
     if est * per_voxel > memory_cap():
         raise MemoryCapError(
             f"voxel size {h:g} would make about {est:,} voxels per substep "
             f"({est * per_voxel / 2**30:.2f} GiB), over the memory cap of {memory_cap() / 2**30:.2f} GiB; "
-            "use a larger --voxel-size (or set VDBFLOW_MEMORY_CAP)")
-    planned = n_files * est * 12                # Vec3f values, before compression
+            "use a larger --voxel-size (or set VDBFLOW_MEMORY_CAP)"
+        )
+    planned = n_files * est * 12  # Vec3f values, before compression
     max_bytes = MAX_EXPORT_BYTES if max_bytes is None else int(max_bytes)
     if planned > max_bytes:
         raise ExportError(
             f"{n_files:,} files of about {est:,} voxels would be about {_size(planned)} "
             f"(uncompressed), over the limit of {_size(max_bytes)} "
-            "(use a larger --voxel-size, fewer --substeps or frames, or raise --max-bytes)")
+            "(use a larger --voxel-size, fewer --substeps or frames, or raise --max-bytes)"
+        )
 
     out.mkdir(parents=True, exist_ok=True)
     from ..io.vdb import write_grids
@@ -426,7 +478,7 @@ def export_motion(motion: MeshMotion, out, *, voxel_size: float, substeps: int =
     counts = np.zeros(len(manifest.samples), np.int64)
     dils = np.zeros(len(manifest.samples), np.int64)
     dense = np.zeros(len(manifest.samples), np.int64)
-    boxes: list = [None] * len(manifest.samples)    # index bbox of each file, for the Volume's extent
+    boxes: list = [None] * len(manifest.samples)  # index bbox of each file, for the Volume's extent
     written = kept = 0
     prim_list = ",".join(motion.names)
     clock = _time.perf_counter
@@ -440,8 +492,9 @@ def export_motion(motion: MeshMotion, out, *, voxel_size: float, substeps: int =
             path = sample.path
             if resume:
                 c0 = clock()
-                ok, n_act, d_it, d_b, box = _file_ok(path, digest=digest, sample=sample, transform=transform,
-                                                     full=verify)
+                ok, n_act, d_it, d_b, box = _file_ok(
+                    path, digest=digest, sample=sample, transform=transform, full=verify
+                )
                 st["check"] += clock() - c0
                 if ok:
                     counts[si], dils[si], dense[si] = n_act, d_it, d_b
@@ -468,8 +521,7 @@ def export_motion(motion: MeshMotion, out, *, voxel_size: float, substeps: int =
             check_index_range(p_is.min(axis=0) - reach, p_is.max(axis=0) + reach, f"frame {tc:g}")
             c1 = clock()
             table.clear()
-            rasterize_band(table, p_is, vel, tris, band=band, reserve=False, topology=topology,
-                           extension=extension)
+            rasterize_band(table, p_is, vel, tris, band=band, reserve=False, topology=topology, extension=extension)
             if interior:
                 for i in closed:
                     fill_interior(table, p_is, vel, motion.prim_triangles(i))
@@ -490,9 +542,16 @@ def export_motion(motion: MeshMotion, out, *, voxel_size: float, substeps: int =
             }
             if camera is not None:
                 md["vdbflow_camera_relative"] = camera.path
-            grid = SparseGrid(name=GRID_NAME, transform=transform, value_type="vec3s", leaf_origins=origins,
-                              leaf_values=leaf_values, leaf_masks=leaf_masks, vector_type=VECTOR_TYPE,
-                              metadata=md)
+            grid = SparseGrid(
+                name=GRID_NAME,
+                transform=transform,
+                value_type="vec3s",
+                leaf_origins=origins,
+                leaf_values=leaf_values,
+                leaf_masks=leaf_masks,
+                vector_type=VECTOR_TYPE,
+                metadata=md,
+            )
             c4 = clock()
             write_grids(path, [grid], compression=compression)
             c5 = clock()
@@ -517,14 +576,26 @@ def export_motion(motion: MeshMotion, out, *, voxel_size: float, substeps: int =
     full, pending = manifest, ()
     mine = {s.file: b for s, b in zip(manifest.samples, boxes)}
     if finish:
-        full, pending = finish_export(manifest, digest, mine, write_usd=write_usd,
-                                      meters_per_unit=motion.meters_per_unit, up_axis=motion.up_axis)
+        full, pending = finish_export(
+            manifest, digest, mine, write_usd=write_usd, meters_per_unit=motion.meters_per_unit, up_axis=motion.up_axis
+        )
     sizes = sum(s.path.stat().st_size for s in manifest.samples)
-    return ExportSummary(cache_dir=out, files=len(manifest.samples), written=written, kept=kept,
-                         active_voxels=counts, dilation=dils, bytes_on_disk=int(sizes),
-                         dense_bytes=int(dense.sum()), seconds=_time.perf_counter() - t_start,
-                         manifest=full, stage_seconds=st, sample_boxes=mine, digest=digest,
-                         pending=pending)
+    return ExportSummary(
+        cache_dir=out,
+        files=len(manifest.samples),
+        written=written,
+        kept=kept,
+        active_voxels=counts,
+        dilation=dils,
+        bytes_on_disk=int(sizes),
+        dense_bytes=int(dense.sum()),
+        seconds=_time.perf_counter() - t_start,
+        manifest=full,
+        stage_seconds=st,
+        sample_boxes=mine,
+        digest=digest,
+        pending=pending,
+    )
 
 
 def header_world_box(path: Path, grid: str = GRID_NAME) -> np.ndarray | None:
@@ -537,8 +608,12 @@ def header_world_box(path: Path, grid: str = GRID_NAME) -> np.ndarray | None:
         fmd = h.file_metadata if h is not None else {}
         if h is None or h.transform is None or not int(fmd.get("file_voxel_count", 0)):
             return None
-        box = np.stack([np.asarray(fmd["file_bbox_min"], np.int64).reshape(3),
-                        np.asarray(fmd["file_bbox_max"], np.int64).reshape(3)])
+        box = np.stack(
+            [
+                np.asarray(fmd["file_bbox_min"], np.int64).reshape(3),
+                np.asarray(fmd["file_bbox_max"], np.int64).reshape(3),
+            ]
+        )
     except (VdbflowError, KeyError, TypeError, ValueError):
         return None
     return world_box(h.transform, box)
@@ -594,22 +669,32 @@ def _read_ledger(out: Path, digest: str) -> dict[str, np.ndarray | None] | None:
         doc = json.loads((out / LEDGER).read_text(encoding="utf-8"))
         if doc.get("export_digest") != digest:
             return None
-        return {str(f): (None if b is None else np.asarray(b, np.int64).reshape(2, 3))
-                for f, b in doc["files"].items()}
+        return {str(f): (None if b is None else np.asarray(b, np.int64).reshape(2, 3)) for f, b in doc["files"].items()}
     except (OSError, ValueError, KeyError, TypeError, AttributeError):
         return None
 
 
 def _write_ledger(out: Path, digest: str, files: dict) -> None:
-    doc = {"schema": "vdbflow.export-record", "version": 1, "export_digest": digest,
-           "files": {f: (None if b is None else np.asarray(b).tolist()) for f, b in sorted(files.items())}}
+    doc = {
+        "schema": "vdbflow.export-record",
+        "version": 1,
+        "export_digest": digest,
+        "files": {f: (None if b is None else np.asarray(b).tolist()) for f, b in sorted(files.items())},
+    }
     with replacing(out / LEDGER) as tmp, open(tmp, "w", encoding="utf-8") as f:
         json.dump(doc, f)
         f.write("\n")
 
 
-def finish_export(manifest: Manifest, digest: str, sample_boxes: dict, *, write_usd: bool = True,
-                  meters_per_unit: float = 1.0, up_axis: str = "Y") -> tuple[Manifest, tuple[int, ...]]:
+def finish_export(
+    manifest: Manifest,
+    digest: str,
+    sample_boxes: dict,
+    *,
+    write_usd: bool = True,
+    meters_per_unit: float = 1.0,
+    up_axis: str = "Y",
+) -> tuple[Manifest, tuple[int, ...]]:
     """Merge a run's files into the cache folder's record and write ``motion.json`` / ``motion.usda``.
 
     Chunks of one export (``--frames 1-10``, ``11-20``, ... on the same
@@ -648,7 +733,7 @@ def finish_export(manifest: Manifest, digest: str, sample_boxes: dict, *, write_
         files = _read_ledger(out, digest)
         if files is None:
             files = {}
-            try:   # an earlier run on the same settings, from before the record existed
+            try:  # an earlier run on the same settings, from before the record existed
                 old = read_manifest(out, check_files=False)
             except VdbflowError:
                 old = None
@@ -660,8 +745,9 @@ def finish_export(manifest: Manifest, digest: str, sample_boxes: dict, *, write_
         files.update(sample_boxes)
         files = {f: b for f, b in files.items() if (out / f).is_file()}
         # a frame is done when all its substep files are (names: vel/vel.FRAME.SUBSTEP.vdb)
-        frames = sorted(f for f in {int(name.rsplit(".", 3)[-3]) for name in files}
-                        if all(x in files for x in files_of(f)))
+        frames = sorted(
+            f for f in {int(name.rsplit(".", 3)[-3]) for name in files} if all(x in files for x in files_of(f))
+        )
         _write_ledger(out, digest, files)
         if not frames:
             raise ExportError(f"{out}: no complete frame to write a manifest for")
@@ -670,10 +756,18 @@ def finish_export(manifest: Manifest, digest: str, sample_boxes: dict, *, write_
         a, b = max(runs, key=lambda r: (r[1] - r[0], bool(mine & set(range(r[0], r[1] + 1))), r[0]))
         have = set(frames)
         pending = tuple(f for f in range(runs[0][0], runs[-1][1] + 1) if f not in have)
-        full = make_manifest(out, fps=manifest.fps, substeps=n_sub, voxel_size=manifest.voxel_size,
-                             transform=manifest.transform, frames=(a, b), prims=manifest.prims,
-                             dilation=manifest.dilation, camera_relative=manifest.camera_relative,
-                             grid=manifest.grid)
+        full = make_manifest(
+            out,
+            fps=manifest.fps,
+            substeps=n_sub,
+            voxel_size=manifest.voxel_size,
+            transform=manifest.transform,
+            frames=(a, b),
+            prims=manifest.prims,
+            dilation=manifest.dilation,
+            camera_relative=manifest.camera_relative,
+            grid=manifest.grid,
+        )
         full = dataclasses.replace(full, extra={"export_digest": digest})
         write_manifest(full)
         if write_usd:

@@ -106,8 +106,7 @@ STAGGERED = 2
 # ----------------------------------------------------------------------------------------
 @numba.njit(cache=True, inline="always")
 def _pack(i, j, k, shift):
-    return ((((i >> shift) + _BIAS) << 42) | (((j >> shift) + _BIAS) << 21)
-            | ((k >> shift) + _BIAS))
+    return (((i >> shift) + _BIAS) << 42) | (((j >> shift) + _BIAS) << 21) | ((k >> shift) + _BIAS)
 
 
 @numba.njit(cache=True, inline="always")
@@ -164,8 +163,9 @@ def _lerp(a, b, w):
 @numba.njit(cache=True, inline="always")
 def _tri(c000, c001, c010, c011, c100, c101, c110, c111, u, v, w):
     # OpenVDB's BoxSampler order: along z, then y, then x
-    return _lerp(_lerp(_lerp(c000, c001, w), _lerp(c010, c011, w), v),
-                 _lerp(_lerp(c100, c101, w), _lerp(c110, c111, w), v), u)
+    return _lerp(
+        _lerp(_lerp(c000, c001, w), _lerp(c010, c011, w), v), _lerp(_lerp(c100, c101, w), _lerp(c110, c111, w), v), u
+    )
 
 
 @numba.njit(cache=True, inline="always")
@@ -188,8 +188,7 @@ def _row3(vals, amask, extra, tile_base, r):
     if r < tile_base:
         return np.float64(vals[r, 0]), np.float64(vals[r, 1]), np.float64(vals[r, 2]), amask[r]
     e = r - tile_base
-    return (np.float64(extra[e, 0]), np.float64(extra[e, 1]), np.float64(extra[e, 2]),
-            e < extra.shape[0] - 1)
+    return (np.float64(extra[e, 0]), np.float64(extra[e, 1]), np.float64(extra[e, 2]), e < extra.shape[0] - 1)
 
 
 @numba.njit(cache=True, inline="always")
@@ -232,30 +231,90 @@ def sample3c(f, x, y, z, method, ck, cb):
             cb = o - local
     if o < table[1] and (i0 & 7) != 7 and (j0 & 7) != 7 and (k0 & 7) != 7:
         # all eight corners in one leaf: fixed strides in the atlas
-        m = (np.int64(amask[o]) | (np.int64(amask[o + 1]) << 1) | (np.int64(amask[o + 8]) << 2)
-             | (np.int64(amask[o + 9]) << 3) | (np.int64(amask[o + 64]) << 4)
-             | (np.int64(amask[o + 65]) << 5) | (np.int64(amask[o + 72]) << 6)
-             | (np.int64(amask[o + 73]) << 7))
+        m = (
+            np.int64(amask[o])
+            | (np.int64(amask[o + 1]) << 1)
+            | (np.int64(amask[o + 8]) << 2)
+            | (np.int64(amask[o + 9]) << 3)
+            | (np.int64(amask[o + 64]) << 4)
+            | (np.int64(amask[o + 65]) << 5)
+            | (np.int64(amask[o + 72]) << 6)
+            | (np.int64(amask[o + 73]) << 7)
+        )
         if method == 1 and m != 0 and m != 255:
             w0, w1, w2, w3, w4, w5, w6, w7, ws = _renorm(m, u, v, w)
             if ws > 0.0:
                 r = 1.0 / ws
-                rx = (w0 * vals[o, 0] + w1 * vals[o + 1, 0] + w2 * vals[o + 8, 0] + w3 * vals[o + 9, 0]
-                      + w4 * vals[o + 64, 0] + w5 * vals[o + 65, 0] + w6 * vals[o + 72, 0]
-                      + w7 * vals[o + 73, 0]) * r
-                ry = (w0 * vals[o, 1] + w1 * vals[o + 1, 1] + w2 * vals[o + 8, 1] + w3 * vals[o + 9, 1]
-                      + w4 * vals[o + 64, 1] + w5 * vals[o + 65, 1] + w6 * vals[o + 72, 1]
-                      + w7 * vals[o + 73, 1]) * r
-                rz = (w0 * vals[o, 2] + w1 * vals[o + 1, 2] + w2 * vals[o + 8, 2] + w3 * vals[o + 9, 2]
-                      + w4 * vals[o + 64, 2] + w5 * vals[o + 65, 2] + w6 * vals[o + 72, 2]
-                      + w7 * vals[o + 73, 2]) * r
+                rx = (
+                    w0 * vals[o, 0]
+                    + w1 * vals[o + 1, 0]
+                    + w2 * vals[o + 8, 0]
+                    + w3 * vals[o + 9, 0]
+                    + w4 * vals[o + 64, 0]
+                    + w5 * vals[o + 65, 0]
+                    + w6 * vals[o + 72, 0]
+                    + w7 * vals[o + 73, 0]
+                ) * r
+                ry = (
+                    w0 * vals[o, 1]
+                    + w1 * vals[o + 1, 1]
+                    + w2 * vals[o + 8, 1]
+                    + w3 * vals[o + 9, 1]
+                    + w4 * vals[o + 64, 1]
+                    + w5 * vals[o + 65, 1]
+                    + w6 * vals[o + 72, 1]
+                    + w7 * vals[o + 73, 1]
+                ) * r
+                rz = (
+                    w0 * vals[o, 2]
+                    + w1 * vals[o + 1, 2]
+                    + w2 * vals[o + 8, 2]
+                    + w3 * vals[o + 9, 2]
+                    + w4 * vals[o + 64, 2]
+                    + w5 * vals[o + 65, 2]
+                    + w6 * vals[o + 72, 2]
+                    + w7 * vals[o + 73, 2]
+                ) * r
                 return rx, ry, rz, True, ck, cb
-        rx = _tri(np.float64(vals[o, 0]), vals[o + 1, 0], vals[o + 8, 0], vals[o + 9, 0],
-                  vals[o + 64, 0], vals[o + 65, 0], vals[o + 72, 0], vals[o + 73, 0], u, v, w)
-        ry = _tri(np.float64(vals[o, 1]), vals[o + 1, 1], vals[o + 8, 1], vals[o + 9, 1],
-                  vals[o + 64, 1], vals[o + 65, 1], vals[o + 72, 1], vals[o + 73, 1], u, v, w)
-        rz = _tri(np.float64(vals[o, 2]), vals[o + 1, 2], vals[o + 8, 2], vals[o + 9, 2],
-                  vals[o + 64, 2], vals[o + 65, 2], vals[o + 72, 2], vals[o + 73, 2], u, v, w)
+        rx = _tri(
+            np.float64(vals[o, 0]),
+            vals[o + 1, 0],
+            vals[o + 8, 0],
+            vals[o + 9, 0],
+            vals[o + 64, 0],
+            vals[o + 65, 0],
+            vals[o + 72, 0],
+            vals[o + 73, 0],
+            u,
+            v,
+            w,
+        )
+        ry = _tri(
+            np.float64(vals[o, 1]),
+            vals[o + 1, 1],
+            vals[o + 8, 1],
+            vals[o + 9, 1],
+            vals[o + 64, 1],
+            vals[o + 65, 1],
+            vals[o + 72, 1],
+            vals[o + 73, 1],
+            u,
+            v,
+            w,
+        )
+        rz = _tri(
+            np.float64(vals[o, 2]),
+            vals[o + 1, 2],
+            vals[o + 8, 2],
+            vals[o + 9, 2],
+            vals[o + 64, 2],
+            vals[o + 65, 2],
+            vals[o + 72, 2],
+            vals[o + 73, 2],
+            u,
+            v,
+            w,
+        )
         return rx, ry, rz, m != 0, ck, cb
     vx, vy, vz, ins = _sample3_general(table, vals, amask, extra, i0, j0, k0, u, v, w, o, method)
     return vx, vy, vz, ins, ck, cb
@@ -334,21 +393,32 @@ def _sample3_general(table, vals, amask, extra, i0, j0, k0, u, v, w, o, method):
     x101, y101, z101, a5 = _row3(vals, amask, extra, tb, _corner_row(b101, p101, i1, j0, k1))
     x110, y110, z110, a6 = _row3(vals, amask, extra, tb, _corner_row(b110, p110, i1, j1, k0))
     x111, y111, z111, a7 = _row3(vals, amask, extra, tb, _corner_row(b111, p111, i1, j1, k1))
-    m = (np.int64(a0) | (np.int64(a1) << 1) | (np.int64(a2) << 2) | (np.int64(a3) << 3)
-         | (np.int64(a4) << 4) | (np.int64(a5) << 5) | (np.int64(a6) << 6) | (np.int64(a7) << 7))
+    m = (
+        np.int64(a0)
+        | (np.int64(a1) << 1)
+        | (np.int64(a2) << 2)
+        | (np.int64(a3) << 3)
+        | (np.int64(a4) << 4)
+        | (np.int64(a5) << 5)
+        | (np.int64(a6) << 6)
+        | (np.int64(a7) << 7)
+    )
     if method == 1 and m != 0 and m != 255:
         w0, w1, w2, w3, w4, w5, w6, w7, ws = _renorm(m, u, v, w)
         if ws > 0.0:
             r = 1.0 / ws
-            return ((w0 * x000 + w1 * x001 + w2 * x010 + w3 * x011 + w4 * x100 + w5 * x101
-                     + w6 * x110 + w7 * x111) * r,
-                    (w0 * y000 + w1 * y001 + w2 * y010 + w3 * y011 + w4 * y100 + w5 * y101
-                     + w6 * y110 + w7 * y111) * r,
-                    (w0 * z000 + w1 * z001 + w2 * z010 + w3 * z011 + w4 * z100 + w5 * z101
-                     + w6 * z110 + w7 * z111) * r, True)
-    return (_tri(x000, x001, x010, x011, x100, x101, x110, x111, u, v, w),
-            _tri(y000, y001, y010, y011, y100, y101, y110, y111, u, v, w),
-            _tri(z000, z001, z010, z011, z100, z101, z110, z111, u, v, w), m != 0)
+            return (
+                (w0 * x000 + w1 * x001 + w2 * x010 + w3 * x011 + w4 * x100 + w5 * x101 + w6 * x110 + w7 * x111) * r,
+                (w0 * y000 + w1 * y001 + w2 * y010 + w3 * y011 + w4 * y100 + w5 * y101 + w6 * y110 + w7 * y111) * r,
+                (w0 * z000 + w1 * z001 + w2 * z010 + w3 * z011 + w4 * z100 + w5 * z101 + w6 * z110 + w7 * z111) * r,
+                True,
+            )
+    return (
+        _tri(x000, x001, x010, x011, x100, x101, x110, x111, u, v, w),
+        _tri(y000, y001, y010, y011, y100, y101, y110, y111, u, v, w),
+        _tri(z000, z001, z010, z011, z100, z101, z110, z111, u, v, w),
+        m != 0,
+    )
 
 
 @numba.njit(cache=True, inline="always")
@@ -375,21 +445,27 @@ def sample1(f, x, y, z, method):
     c5, a5 = _row1(vals, amask, extra, tb, _lookup(table, i0 + 1, j0, k0 + 1))
     c6, a6 = _row1(vals, amask, extra, tb, _lookup(table, i0 + 1, j0 + 1, k0))
     c7, a7 = _row1(vals, amask, extra, tb, _lookup(table, i0 + 1, j0 + 1, k0 + 1))
-    m = (np.int64(a0) | (np.int64(a1) << 1) | (np.int64(a2) << 2) | (np.int64(a3) << 3)
-         | (np.int64(a4) << 4) | (np.int64(a5) << 5) | (np.int64(a6) << 6) | (np.int64(a7) << 7))
+    m = (
+        np.int64(a0)
+        | (np.int64(a1) << 1)
+        | (np.int64(a2) << 2)
+        | (np.int64(a3) << 3)
+        | (np.int64(a4) << 4)
+        | (np.int64(a5) << 5)
+        | (np.int64(a6) << 6)
+        | (np.int64(a7) << 7)
+    )
     if method == 1 and m != 0 and m != 255:
         w0, w1, w2, w3, w4, w5, w6, w7, ws = _renorm(m, u, v, w)
         if ws > 0.0:
-            return (w0 * c0 + w1 * c1 + w2 * c2 + w3 * c3 + w4 * c4 + w5 * c5 + w6 * c6
-                    + w7 * c7) / ws, True
+            return (w0 * c0 + w1 * c1 + w2 * c2 + w3 * c3 + w4 * c4 + w5 * c5 + w6 * c6 + w7 * c7) / ws, True
     return _tri(c0, c1, c2, c3, c4, c5, c6, c7, u, v, w), m != 0
 
 
 @numba.njit(cache=True, parallel=True)
 def sample3_many(f, xyz_is, method, out, inside):
     for n in numba.prange(xyz_is.shape[0]):
-        vx, vy, vz, ins, _, _ = sample3m(f, xyz_is[n, 0], xyz_is[n, 1], xyz_is[n, 2], method,
-                                         np.int64(-2), np.int64(0))
+        vx, vy, vz, ins, _, _ = sample3m(f, xyz_is[n, 0], xyz_is[n, 1], xyz_is[n, 2], method, np.int64(-2), np.int64(0))
         out[n, 0] = vx
         out[n, 1] = vy
         out[n, 2] = vz
@@ -402,7 +478,6 @@ def sample1_many(f, xyz_is, method, out, inside):
         val, ins = sample1(f, xyz_is[n, 0], xyz_is[n, 1], xyz_is[n, 2], method)
         out[n] = val
         inside[n] = ins
-
 
 
 @numba.njit(cache=True, nogil=True)
@@ -443,9 +518,16 @@ def _velocity(fa, fb, x, y, z, alpha, method, M, cka, cba, ckb, cbb):
             vy += wgt * sy
             vz += wgt * sz
             ins = ins or si
-    return (M[0, 0] * vx + M[0, 1] * vy + M[0, 2] * vz,
-            M[1, 0] * vx + M[1, 1] * vy + M[1, 2] * vz,
-            M[2, 0] * vx + M[2, 1] * vy + M[2, 2] * vz, ins, cka, cba, ckb, cbb)
+    return (
+        M[0, 0] * vx + M[0, 1] * vy + M[0, 2] * vz,
+        M[1, 0] * vx + M[1, 1] * vy + M[1, 2] * vz,
+        M[2, 0] * vx + M[2, 1] * vy + M[2, 2] * vz,
+        ins,
+        cka,
+        cba,
+        ckb,
+        cbb,
+    )
 
 
 @numba.njit(cache=True, inline="always")
@@ -548,9 +630,28 @@ def advect_kernel(fields, xyz_is, clock, scheme, space, record, frame):
         cbb = np.int64(0)
         for s in range(clock.steps):
             fm = maps[s if framed else 0]
-            x, y, z, ins, cka, cba, ckb, cbb = _rk_step(fa, fb, x, y, z, clock.t0 + s * clock.h, clock,
-                                                        RA, RB, RC, stages, method, M, cka, cba, ckb, cbb,
-                                                        framed, fm, outw)
+            x, y, z, ins, cka, cba, ckb, cbb = _rk_step(
+                fa,
+                fb,
+                x,
+                y,
+                z,
+                clock.t0 + s * clock.h,
+                clock,
+                RA,
+                RB,
+                RC,
+                stages,
+                method,
+                M,
+                cka,
+                cba,
+                ckb,
+                cbb,
+                framed,
+                fm,
+                outw,
+            )
             if do_record:
                 r = s0 + s + 1
                 dx = x - anchor_is[n, 0]
@@ -572,6 +673,18 @@ def inside_kernel(fields, xyz_is, alpha, method, space, out):
     fb = fields[1]
     M = space.to_index
     for n in numba.prange(xyz_is.shape[0]):
-        _, _, _, ins, _, _, _, _ = _velocity(fa, fb, xyz_is[n, 0], xyz_is[n, 1], xyz_is[n, 2], alpha, method, M,
-                                             np.int64(-2), np.int64(0), np.int64(-2), np.int64(0))
+        _, _, _, ins, _, _, _, _ = _velocity(
+            fa,
+            fb,
+            xyz_is[n, 0],
+            xyz_is[n, 1],
+            xyz_is[n, 2],
+            alpha,
+            method,
+            M,
+            np.int64(-2),
+            np.int64(0),
+            np.int64(-2),
+            np.int64(0),
+        )
         out[n] = ins

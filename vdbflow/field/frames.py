@@ -156,7 +156,7 @@ class Frame:
             if side == 0:
                 ts = self._track.times
                 tol = 1e-9 * max(1.0, ts[-1] - ts[0])
-                if abs(t - ts[0]) <= tol:          # the first / last sample: the inner side
+                if abs(t - ts[0]) <= tol:  # the first / last sample: the inner side
                     return self._track_velocity(t, 1)
                 if abs(t - ts[-1]) <= tol:
                     return self._track_velocity(t, -1)
@@ -192,7 +192,7 @@ class Frame:
             ma, mb = cams[i - 1].camera_to_world, cams[i].camera_to_world
             ra, sa = polar_decomposition(ma[:3, :3])
             rb, sb = polar_decomposition(mb[:3, :3])
-            w = Rotation.from_matrix(ra.T @ rb).as_rotvec()     # body-frame rotation over the interval
+            w = Rotation.from_matrix(ra.T @ rb).as_rotvec()  # body-frame rotation over the interval
             got = (float(ts[i - 1]), float(ts[i] - ts[i - 1]), ra, sa, sb, w, ma[:3, 3], mb[:3, 3])
             self._intervals[i] = got
         return got
@@ -208,9 +208,9 @@ class Frame:
         if abs(ts[j] - t) <= 1e-9 * max(1.0, ts[-1] - ts[0]):
             t = float(ts[j])
         cams = self._track.cameras
-        if t < ts[0] or (t == ts[0] and side < 0):       # before the track: it holds its first sample
+        if t < ts[0] or (t == ts[0] and side < 0):  # before the track: it holds its first sample
             return np.array(cams[0].camera_to_world), np.zeros((4, 4))
-        if t > ts[-1] or (t == ts[-1] and side > 0):     # after it: the last
+        if t > ts[-1] or (t == ts[-1] and side > 0):  # after it: the last
             return np.array(cams[-1].camera_to_world), np.zeros((4, 4))
         # the interval [ts[i-1], ts[i]] that the side points into
         i = int(np.clip(np.searchsorted(ts, t, side="right" if side > 0 else "left"), 1, len(ts) - 1))
@@ -255,12 +255,15 @@ def as_frame(frame, *, name: str | None = None) -> Frame | None:
     if isinstance(frame, CameraTrack):
         return Frame.from_track(frame, name=name or "camera")
     if isinstance(frame, str):
-        raise FrameError(f"unknown frame {frame!r}: give 'world', a CameraTrack, a Frame or a callable "
-                         "time -> 4x4 (a USD prim is read with vdbflow.adapters.usd.camera.read_usd_frame)")
+        raise FrameError(
+            f"unknown frame {frame!r}: give 'world', a CameraTrack, a Frame or a callable "
+            "time -> 4x4 (a USD prim is read with vdbflow.adapters.usd.camera.read_usd_frame)"
+        )
     if callable(frame):
         return Frame.from_callable(frame, name=name or "frame")
-    raise FrameError(f"a frame must be None, 'world', a Frame, a CameraTrack or a callable time -> 4x4, "
-                     f"got {type(frame).__name__}")
+    raise FrameError(
+        f"a frame must be None, 'world', a Frame, a CameraTrack or a callable time -> 4x4, got {type(frame).__name__}"
+    )
 
 
 def frame_relative(grid: SparseGrid, frame: Frame, time: float) -> SparseGrid:
@@ -283,10 +286,10 @@ def frame_relative(grid: SparseGrid, frame: Frame, time: float) -> SparseGrid:
     L = len(g.leaf_origins)
     check_allocation(L * 512 * 3 * 8, f"making grid {grid.name!r} relative to frame {frame.name!r}")
     r = np.arange(8.0)
-    off = np.stack(np.meshgrid(r, r, r, indexing="ij"), axis=-1) @ Vi.T          # (8, 8, 8, 3)
-    base = g.leaf_origins.astype(np.float64) @ Vi.T + vo                          # (L, 3)
+    off = np.stack(np.meshgrid(r, r, r, indexing="ij"), axis=-1) @ Vi.T  # (8, 8, 8, 3)
+    base = g.leaf_origins.astype(np.float64) @ Vi.T + vo  # (L, 3)
     vf = base[:, None, None, None, :] + off[None]
-    vf *= g.leaf_masks[..., None]                                                 # inactive voxels keep their value
+    vf *= g.leaf_masks[..., None]  # inactive voxels keep their value
     vals = (g.leaf_values.astype(np.float64) - vf).astype(g.dtype)
     md = dict(g.metadata)
     md["vdbflow_relative_to"] = frame.name
@@ -325,7 +328,7 @@ def stage_maps(frame: Frame, transform, t_ref: float, times, sides) -> np.ndarra
             Ft = frame.matrix(t)
             G = W @ Ft @ F0i @ Wi
             D = frame.velocity_matrix(t, side=int(sd))
-            dG = W @ D @ Wi @ G                       # d/dt (W F F0^-1 W^-1) = W D F F0^-1 W^-1
+            dG = W @ D @ Wi @ G  # d/dt (W F F0^-1 W^-1) = W D F F0^-1 W^-1
             Gli = _inv3(G[:3, :3])
             K = -Gli @ dG[:3, :]
             memo[key] = np.concatenate([G[:3, :].ravel(), Gli.ravel(), K.ravel()])

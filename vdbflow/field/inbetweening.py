@@ -75,10 +75,23 @@ class InBetween:
             object.__setattr__(self, k, a)
 
 
-def inbetween(seq: MotionSequence, key_a, key_b, *, t_a: float, t_b: float, order: int = 4,
-              steps_per_substep: int = 1, time_interpolation: str = "linear", window=None,
-              method: str = "active", weight: str = "smoothstep", progress: bool | None = None, frame=None,
-              outside: str | None = None) -> InBetween:
+def inbetween(
+    seq: MotionSequence,
+    key_a,
+    key_b,
+    *,
+    t_a: float,
+    t_b: float,
+    order: int = 4,
+    steps_per_substep: int = 1,
+    time_interpolation: str = "linear",
+    window=None,
+    method: str = "active",
+    weight: str = "smoothstep",
+    progress: bool | None = None,
+    frame=None,
+    outside: str | None = None,
+) -> InBetween:
     """In-betweens of two key drawings' control points that follow the 3D motion.
 
     Parameters
@@ -100,8 +113,10 @@ def inbetween(seq: MotionSequence, key_a, key_b, *, t_a: float, t_b: float, orde
     a = as_points(key_a, "key_a")
     b = as_points(key_b, "key_b")
     if a.shape != b.shape:
-        raise VdbflowError(f"key_a has {len(a)} control points but key_b has {len(b)}; "
-                           "in-betweening needs the same points in both keys")
+        raise VdbflowError(
+            f"key_a has {len(a)} control points but key_b has {len(b)}; "
+            "in-betweening needs the same points in both keys"
+        )
     if weight not in WEIGHTS:
         raise VdbflowError(f"unknown blend weight {weight!r}; expected one of {tuple(WEIGHTS)}")
     try:
@@ -110,13 +125,22 @@ def inbetween(seq: MotionSequence, key_a, key_b, *, t_a: float, t_b: float, orde
         raise VdbflowError(f"t_a and t_b must be numbers, got {t_a!r}, {t_b!r}") from None
     if not t_a < t_b:
         raise VdbflowError(f"key A must come before key B (t_a={t_a}, t_b={t_b})")
-    kw = dict(order=order, steps_per_substep=steps_per_substep, time_interpolation=time_interpolation,
-              window=window, method=method, progress=progress, frame=frame, outside=outside)
+    kw = dict(
+        order=order,
+        steps_per_substep=steps_per_substep,
+        time_interpolation=time_interpolation,
+        window=window,
+        method=method,
+        progress=progress,
+        frame=frame,
+        outside=outside,
+    )
     fwd = advect_sequence(seq, a, t_a, t_b, **kw)
     bwd = advect_sequence(seq, b, t_b, t_a, **kw)
     times = fwd.times
-    if bwd.times.shape != times.shape or not np.allclose(bwd.times[::-1], times, rtol=0,
-                                                         atol=1e-9 * max(1.0, abs(t_b - t_a))):
+    if bwd.times.shape != times.shape or not np.allclose(
+        bwd.times[::-1], times, rtol=0, atol=1e-9 * max(1.0, abs(t_b - t_a))
+    ):
         raise VdbflowError("internal: forward and backward step times differ")  # pragma: no cover
     back = Trajectory(times=times, xyz_ws=bwd.xyz_ws[::-1], inside=bwd.inside[::-1])
     s = np.clip((times - t_a) / (t_b - t_a), 0.0, 1.0)
@@ -124,7 +148,7 @@ def inbetween(seq: MotionSequence, key_a, key_b, *, t_a: float, t_b: float, orde
     w[0], w[-1] = 0.0, 1.0
     xa, xb = fwd.xyz_ws, back.xyz_ws
     blend = xa + (xb - xa) * w[:, None, None]
-    blend[0] = a       # exactly the keys
+    blend[0] = a  # exactly the keys
     blend[-1] = b
     gap = np.linalg.norm(xa - xb, axis=2)
     if gap.size:
@@ -132,5 +156,13 @@ def inbetween(seq: MotionSequence, key_a, key_b, *, t_a: float, t_b: float, orde
         max_gap, max_time = float(gap[r]), float(times[r[0]])
     else:
         max_gap, max_time = 0.0, float(t_a)
-    return InBetween(times=times, xyz_ws=blend, forward=fwd, backward=back, weights=w, gap=gap,
-                     max_gap=max_gap, max_gap_time=max_time)
+    return InBetween(
+        times=times,
+        xyz_ws=blend,
+        forward=fwd,
+        backward=back,
+        weights=w,
+        gap=gap,
+        max_gap=max_gap,
+        max_gap_time=max_time,
+    )

@@ -62,8 +62,12 @@ TABLEAUX = {
     1: Tableau("Euler", a=((),), b=(1.0,), c=(0.0,)),
     2: Tableau("midpoint", a=((), (0.5,)), b=(0.0, 1.0), c=(0.0, 0.5)),
     3: Tableau("Kutta", a=((), (0.5,), (-1.0, 2.0)), b=(1.0 / 6.0, 4.0 / 6.0, 1.0 / 6.0), c=(0.0, 0.5, 1.0)),
-    4: Tableau("classic RK4", a=((), (0.5,), (0.0, 0.5), (0.0, 0.0, 1.0)),
-               b=(1.0 / 6.0, 2.0 / 6.0, 2.0 / 6.0, 1.0 / 6.0), c=(0.0, 0.5, 0.5, 1.0)),
+    4: Tableau(
+        "classic RK4",
+        a=((), (0.5,), (0.0, 0.5), (0.0, 0.0, 1.0)),
+        b=(1.0 / 6.0, 2.0 / 6.0, 2.0 / 6.0, 1.0 / 6.0),
+        c=(0.0, 0.5, 0.5, 1.0),
+    ),
 }
 
 ORDERS = tuple(TABLEAUX)
@@ -72,11 +76,11 @@ ORDERS = tuple(TABLEAUX)
 def _packed(t: Tableau) -> tuple:
     A = np.zeros((4, 4))
     for i, row in enumerate(t.a):
-        A[i, :len(row)] = row
+        A[i, : len(row)] = row
     B = np.zeros(4)
-    B[:t.stages] = t.b
+    B[: t.stages] = t.b
     C = np.zeros(4)
-    C[:t.stages] = t.c
+    C[: t.stages] = t.c
     return frozen(A), frozen(B), frozen(C), t.stages
 
 
@@ -137,8 +141,9 @@ def velocity_field(grid: SparseGrid):
     return sampler_index(grid).field
 
 
-def advect_points(field: SparseGrid, xyz_ws, dt: float, steps: int, *, order: int = 4,
-                  method: str = "trilinear") -> np.ndarray:
+def advect_points(
+    field: SparseGrid, xyz_ws, dt: float, steps: int, *, order: int = 4, method: str = "trilinear"
+) -> np.ndarray:
     """Carry points through one static velocity grid.
 
     Parameters
@@ -184,8 +189,15 @@ def advect_points(field: SparseGrid, xyz_ws, dt: float, steps: int, *, order: in
     start_is = np.ascontiguousarray(tr.world_to_index(pts))
     xyz_is = start_is.copy()
     sp = space(tr.linear)
-    advect_kernel((f, f), xyz_is, clock(0.0, dt, steps, 0.0, 0.0, 0.0), scheme(order, code), sp,
-                  record(start_is, pts, _NO_TRAJ, _NO_INSIDE, 0), NO_FRAME)
+    advect_kernel(
+        (f, f),
+        xyz_is,
+        clock(0.0, dt, steps, 0.0, 0.0, 0.0),
+        scheme(order, code),
+        sp,
+        record(start_is, pts, _NO_TRAJ, _NO_INSIDE, 0),
+        NO_FRAME,
+    )
     return to_world(pts, start_is, xyz_is, sp.to_world)
 
 

@@ -47,6 +47,7 @@ __all__ = ["sample", "SamplerIndex", "sampler_index", "METHODS", "check_finite"]
 #: method name -> kernel code
 METHODS = {"trilinear": 0, "active": 1}
 
+
 # ----------------------------------------------------------------------------------------
 # the per-grid index
 # ----------------------------------------------------------------------------------------
@@ -84,8 +85,12 @@ def _build_index(grid: SparseGrid) -> SamplerIndex:
     T = grid.tile_count
     values = np.asarray(grid.leaf_values, dtype=vdt).reshape(L * 512, comps)
     active = grid.leaf_masks.reshape(L * 512)
-    extra = np.concatenate([np.asarray(grid.tile_values, dtype=vdt).reshape(T, comps),
-                            np.asarray(grid.background, dtype=vdt).reshape(1, comps)])
+    extra = np.concatenate(
+        [
+            np.asarray(grid.tile_values, dtype=vdt).reshape(T, comps),
+            np.asarray(grid.background, dtype=vdt).reshape(1, comps),
+        ]
+    )
     # levels: shift 3 holds leaves and 8-voxel tiles; larger tiles get one level per size
     sizes = grid.tile_sizes.astype(np.int64)
     levels: dict[int, tuple[list, list]] = {3: ([], [])}
@@ -111,7 +116,7 @@ def _build_index(grid: SparseGrid) -> SamplerIndex:
     table[2] = L * 512 + T
     off = header
     for lv, ((shift, (coords, codes)), size) in enumerate(zip(used, sizes_l)):
-        table[3 + 3 * lv: 6 + 3 * lv] = (shift, off, size - 1)
+        table[3 + 3 * lv : 6 + 3 * lv] = (shift, off, size - 1)
         if coords:
             c = np.concatenate(coords)
             build_table(leaf_keys(c), np.concatenate(codes).astype(np.int64), table, off, size)
@@ -163,17 +168,22 @@ def check_finite(grid: SparseGrid, where: str) -> None:
         ijk = tuple(int(v) for v in grid.leaf_origins[leaf] + (x, y, z))
         value = lv.reshape(len(lv), 512, comps)[leaf, rest]
         state = "active" if grid.leaf_masks.reshape(len(lv), 512)[leaf, rest] else "inactive"
-        raise SequenceError(f"{where}: grid {grid.name!r} holds a non-finite value {value.tolist()} at "
-                           f"{state} voxel {ijk}; a velocity must be finite (re-export the cache)")
+        raise SequenceError(
+            f"{where}: grid {grid.name!r} holds a non-finite value {value.tolist()} at "
+            f"{state} voxel {ijk}; a velocity must be finite (re-export the cache)"
+        )
     tv = grid.tile_values
     bad = first_non_finite(np.ascontiguousarray(tv).reshape(-1)) if tv.size else -1
     if bad >= 0:
         t = bad // comps
-        raise SequenceError(f"{where}: grid {grid.name!r} holds a non-finite value in the active tile at "
-                           f"{tuple(int(v) for v in grid.tile_origins[t])}; a velocity must be finite")
+        raise SequenceError(
+            f"{where}: grid {grid.name!r} holds a non-finite value in the active tile at "
+            f"{tuple(int(v) for v in grid.tile_origins[t])}; a velocity must be finite"
+        )
     if not np.all(np.isfinite(grid.background)):
-        raise SequenceError(f"{where}: grid {grid.name!r} has a non-finite background "
-                           f"{np.asarray(grid.background).tolist()}")
+        raise SequenceError(
+            f"{where}: grid {grid.name!r} has a non-finite background {np.asarray(grid.background).tolist()}"
+        )
 
 
 def method_code(method: str) -> int:

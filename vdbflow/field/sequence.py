@@ -63,10 +63,17 @@ def reindex(grid: SparseGrid, offset, transform: Transform) -> SparseGrid:
             leaf_origins=(g.leaf_origins.astype(np.int64) + d).astype(np.int32),
             tile_origins=(g.tile_origins.astype(np.int64) + d).astype(np.int32) if g.tile_count else None,
         )
-    return SparseGrid.from_coords(grid.coords().astype(np.int64) + d, grid.values(), transform=transform,
-                                  name=grid.name, background=grid.background, metadata=dict(grid.metadata),
-                                  grid_class=grid.grid_class, vector_type=grid.vector_type,
-                                  value_type=grid.value_type)
+    return SparseGrid.from_coords(
+        grid.coords().astype(np.int64) + d,
+        grid.values(),
+        transform=transform,
+        name=grid.name,
+        background=grid.background,
+        metadata=dict(grid.metadata),
+        grid_class=grid.grid_class,
+        vector_type=grid.vector_type,
+        value_type=grid.value_type,
+    )
 
 
 def resample_grid(grid: SparseGrid, transform: Transform) -> SparseGrid:
@@ -80,10 +87,17 @@ def resample_grid(grid: SparseGrid, transform: Transform) -> SparseGrid:
     corners = np.array([[a, b, cc] for a in (0, 1) for b in (0, 1) for cc in (0, 1)], np.int64)
     ijk = np.unique((base[:, None, :] + corners[None]).reshape(-1, 3), axis=0)
     vals, inside = sample(grid, transform.index_to_world(ijk), method="active")
-    return SparseGrid.from_coords(ijk[inside], vals[inside].astype(grid.dtype), transform=transform,
-                                  name=grid.name, background=grid.background, metadata=dict(grid.metadata),
-                                  grid_class=grid.grid_class, vector_type=grid.vector_type,
-                                  value_type=grid.value_type)
+    return SparseGrid.from_coords(
+        ijk[inside],
+        vals[inside].astype(grid.dtype),
+        transform=transform,
+        name=grid.name,
+        background=grid.background,
+        metadata=dict(grid.metadata),
+        grid_class=grid.grid_class,
+        vector_type=grid.vector_type,
+        value_type=grid.value_type,
+    )
 
 
 # ----------------------------------------------------------------------------------------
@@ -150,16 +164,28 @@ class MotionSequence:
         digest = man.extra.get("export_digest")
         digest = digest if isinstance(digest, str) else None
         resample = resample or man.extra.get("resample") is True  # an index made with --resample
-        seq = cls._checked_files([s.path for s in man.samples], man.times, grid=man.grid,
-                                 transform=man.transform, resample=resample,
-                                 expect=[(s.time, digest) for s in man.samples])
+        seq = cls._checked_files(
+            [s.path for s in man.samples],
+            man.times,
+            grid=man.grid,
+            transform=man.transform,
+            resample=resample,
+            expect=[(s.time, digest) for s in man.samples],
+        )
         object.__setattr__(seq, "cache_dir", Path(man.cache_dir))
         object.__setattr__(seq, "camera_relative", man.camera_relative)
         return seq
 
     @classmethod
-    def from_files(cls, paths: Sequence, times, *, grid: str | None = None,
-                   resample: bool = False, camera_relative: str | None = None) -> "MotionSequence":
+    def from_files(
+        cls,
+        paths: Sequence,
+        times,
+        *,
+        grid: str | None = None,
+        resample: bool = False,
+        camera_relative: str | None = None,
+    ) -> "MotionSequence":
         """A sequence of ``.vdb`` files (one velocity grid each) at ``times`` (seconds).
 
         The first file's transform is the canonical one.  ``grid`` names the grid to
@@ -172,8 +198,9 @@ class MotionSequence:
         return seq
 
     @classmethod
-    def from_grids(cls, grids: Sequence[SparseGrid], times, *, resample: bool = False,
-                   camera_relative: str | None = None) -> "MotionSequence":
+    def from_grids(
+        cls, grids: Sequence[SparseGrid], times, *, resample: bool = False, camera_relative: str | None = None
+    ) -> "MotionSequence":
         """A sequence of in-memory grids; the first grid's transform is the canonical one.
         ``camera_relative`` as for :meth:`from_files`."""
         grids = list(grids)
@@ -183,11 +210,18 @@ class MotionSequence:
             if not isinstance(g, SparseGrid) or g.components != 3:
                 raise SequenceError(f"grid {k} of the sequence is not a 3-vector SparseGrid")
         canon = grids[0].transform
-        offsets = tuple(_offset_or_resample(canon, g.transform, f"grid {k} ({g.name!r})", resample)
-                        for k, g in enumerate(grids))
+        offsets = tuple(
+            _offset_or_resample(canon, g.transform, f"grid {k} ({g.name!r})", resample) for k, g in enumerate(grids)
+        )
         stag = _one_class([g.grid_class == "staggered" for g in grids], "grids")
-        return cls(times=_times(times, len(grids)), transform=canon, sources=tuple(grids), offsets=offsets,
-                   camera_relative=_relative_name(camera_relative), staggered=stag)
+        return cls(
+            times=_times(times, len(grids)),
+            transform=canon,
+            sources=tuple(grids),
+            offsets=offsets,
+            camera_relative=_relative_name(camera_relative),
+            staggered=stag,
+        )
 
     @classmethod
     def _checked_files(cls, paths, times, *, grid, transform, resample, expect=None):
@@ -214,8 +248,9 @@ class MotionSequence:
             if split:
                 pass  # three scalar grids: checked by split_header
             elif h.value_type not in ("vec3s", "vec3d"):
-                raise SequenceError(f"{p}: grid {h.name!r} holds {h.value_type or h.grid_type}, "
-                                    "not a vec3s/vec3d velocity")
+                raise SequenceError(
+                    f"{p}: grid {h.name!r} holds {h.value_type or h.grid_type}, not a vec3s/vec3d velocity"
+                )
             if h.transform is None:
                 raise SequenceError(f"{p}: grid {h.name!r} uses a transform the codec does not read ({h.map_type})")
             if expect is not None:
@@ -224,8 +259,15 @@ class MotionSequence:
                 canon = h.transform
             offsets.append(_offset_or_resample(canon, h.transform, str(p), resample))
             classes.append(h.grid_class == "staggered")
-        return cls(times=times, transform=canon, sources=tuple(paths), grid_name=grid, offsets=tuple(offsets),
-                   split=split, staggered=_one_class(classes, f"files ({paths[0]} ...)"))
+        return cls(
+            times=times,
+            transform=canon,
+            sources=tuple(paths),
+            grid_name=grid,
+            offsets=tuple(offsets),
+            split=split,
+            staggered=_one_class(classes, f"files ({paths[0]} ...)"),
+        )
 
     # -- access --------------------------------------------------------------------------------
     def __len__(self) -> int:
@@ -269,8 +311,10 @@ class MotionSequence:
 
     def __repr__(self) -> str:
         where = f" in {self.cache_dir}" if self.cache_dir else ""
-        return (f"MotionSequence({len(self)} grids, t={self.times[0]:.6g}..{self.times[-1]:.6g} s{where}, "
-                f"{self.transform.describe()})")
+        return (
+            f"MotionSequence({len(self)} grids, t={self.times[0]:.6g}..{self.times[-1]:.6g} s{where}, "
+            f"{self.transform.describe()})"
+        )
 
 
 def split_header(headers, name: str, where):
@@ -304,20 +348,28 @@ def vector_from_components(grids, name: str, where) -> SparseGrid:
     start = 0
     for j, (g, c) in enumerate(zip(comps, coords)):
         vals[:, j] = np.float32(g.background if np.ndim(g.background) == 0 else 0.0)
-        vals[inv[start:start + len(c)], j] = g.values().astype(np.float32).reshape(-1)
+        vals[inv[start : start + len(c)], j] = g.values().astype(np.float32).reshape(-1)
         start += len(c)
     meta = dict(comps[0].metadata)
-    return SparseGrid.from_coords(uniq.astype(np.int32), vals, transform=comps[0].transform, name=name,
-                                  vector_type="contravariant relative", metadata=meta)
+    return SparseGrid.from_coords(
+        uniq.astype(np.int32),
+        vals,
+        transform=comps[0].transform,
+        name=name,
+        vector_type="contravariant relative",
+        metadata=meta,
+    )
 
 
 def _one_class(staggered: list, what: str) -> bool:
     """Whether every grid is staggered; a sequence mixing staggered and collocated grids is refused."""
     if any(staggered) and not all(staggered):
         k = staggered.index(not staggered[0])
-        raise SequenceError(f"the sequence's {what} mix staggered and collocated velocity grids (grid 0 is "
-                            f"{'' if staggered[0] else 'not '}staggered, grid {k} is {'' if staggered[k] else 'not '}"
-                            "staggered)")
+        raise SequenceError(
+            f"the sequence's {what} mix staggered and collocated velocity grids (grid 0 is "
+            f"{'' if staggered[0] else 'not '}staggered, grid {k} is {'' if staggered[k] else 'not '}"
+            "staggered)"
+        )
     return bool(staggered and staggered[0])
 
 
@@ -346,9 +398,11 @@ def _offset_or_resample(canon: Transform, tr: Transform, where: str, resample: b
         if not resample:
             raise TransformMismatchError(
                 f"{where}: transform {tr.describe()} does not match the sequence's {canon.describe()} "
-                f"({e}); pass resample=True to resample it") from None
-        warnings.warn(f"{where}: resampling from {tr.describe()} onto {canon.describe()}",
-                      ResampleWarning, stacklevel=4)
+                f"({e}); pass resample=True to resample it"
+            ) from None
+        warnings.warn(
+            f"{where}: resampling from {tr.describe()} onto {canon.describe()}", ResampleWarning, stacklevel=4
+        )
         return None
 
 
@@ -409,8 +463,7 @@ def step_plan(times: np.ndarray, t0: float, t1: float):
     span = ts[-1] - ts[0]
     tol = 1e-9 * max(span, 1e-300) if len(ts) > 1 else 0.0
     if not (ts[0] - tol <= min(t0, t1) and max(t0, t1) <= ts[-1] + tol):
-        raise SequenceError(f"times {t0:.9g}..{t1:.9g} s are outside the sequence's "
-                            f"{ts[0]:.9g}..{ts[-1]:.9g} s")
+        raise SequenceError(f"times {t0:.9g}..{t1:.9g} s are outside the sequence's {ts[0]:.9g}..{ts[-1]:.9g} s")
 
     def snap(t):
         k = int(np.argmin(np.abs(ts - t)))
@@ -459,11 +512,22 @@ class _Loader:
         self.futures.clear()
 
 
-def advect_sequence(seq: MotionSequence, xyz_ws, t0: float, t1: float, *, order: int = 4,
-                    steps_per_substep: int = 1, time_interpolation: str = "linear",
-                    window: HistoryWindow | None = None, method: str = "active",
-                    progress: bool | None = None, window_from: float | None = None, frame=None,
-                    outside: str | None = None) -> Trajectory:
+def advect_sequence(
+    seq: MotionSequence,
+    xyz_ws,
+    t0: float,
+    t1: float,
+    *,
+    order: int = 4,
+    steps_per_substep: int = 1,
+    time_interpolation: str = "linear",
+    window: HistoryWindow | None = None,
+    method: str = "active",
+    progress: bool | None = None,
+    window_from: float | None = None,
+    frame=None,
+    outside: str | None = None,
+) -> Trajectory:
     """Carry points through a motion sequence from time ``t0`` to ``t1``.
 
     Parameters
@@ -518,8 +582,11 @@ def advect_sequence(seq: MotionSequence, xyz_ws, t0: float, t1: float, *, order:
     code = method_code(method)
     if time_interpolation not in ("linear", "hold"):
         raise VdbflowError(f"time_interpolation must be 'linear' or 'hold', got {time_interpolation!r}")
-    if isinstance(steps_per_substep, bool) or not isinstance(steps_per_substep, (int, np.integer)) \
-            or steps_per_substep < 1:
+    if (
+        isinstance(steps_per_substep, bool)
+        or not isinstance(steps_per_substep, (int, np.integer))
+        or steps_per_substep < 1
+    ):
         raise VdbflowError(f"steps_per_substep must be a positive integer, got {steps_per_substep!r}")
     if window is not None and not isinstance(window, HistoryWindow):
         raise VdbflowError(f"window must be a HistoryWindow or None, got {type(window).__name__}")
@@ -534,11 +601,17 @@ def advect_sequence(seq: MotionSequence, xyz_ws, t0: float, t1: float, *, order:
         outside = "frame"
     if outside not in ("frame", "world"):
         raise VdbflowError(f"outside must be 'frame' or 'world', got {outside!r}")
-    relative = fr is not None and seq.camera_relative is None   # subtract v_F from each grid
-    if fr is not None and seq.camera_relative is not None and fr.name.startswith("/") \
-            and fr.name != seq.camera_relative:
-        raise FrameError(f"the cache's velocities are relative to {seq.camera_relative!r}, not to the frame "
-                         f"{fr.name!r}; export it without --camera-relative or advect in that camera's frame")
+    relative = fr is not None and seq.camera_relative is None  # subtract v_F from each grid
+    if (
+        fr is not None
+        and seq.camera_relative is not None
+        and fr.name.startswith("/")
+        and fr.name != seq.camera_relative
+    ):
+        raise FrameError(
+            f"the cache's velocities are relative to {seq.camera_relative!r}, not to the frame "
+            f"{fr.name!r}; export it without --camera-relative or advect in that camera's frame"
+        )
     pts = as_points(xyz_ws)
     n = len(pts)
     ts = seq.times
@@ -573,11 +646,11 @@ def advect_sequence(seq: MotionSequence, xyz_ws, t0: float, t1: float, *, order:
     use: list[int] = []
     for _a, _b, k in plan:
         pair = (k + 1, k) if backward else (k, k + 1)
-        for g in (pair if hold < 0 else pair[:1]):
+        for g in pair if hold < 0 else pair[:1]:
             if g not in use:
                 use.append(g)
     loader = _Loader(seq, use)
-    fields: dict[int, object] = {}      # grid index -> the SparseGrid sampled (raw or window)
+    fields: dict[int, object] = {}  # grid index -> the SparseGrid sampled (raw or window)
     state = None
     show = sys.stderr.isatty() if progress is None else bool(progress)
     bar = None
@@ -618,31 +691,44 @@ def advect_sequence(seq: MotionSequence, xyz_ws, t0: float, t1: float, *, order:
             first, second = (k + 1, k) if backward else (k, k + 1)
             if hold >= 0:  # the grid at the interval's start, as a static field
                 fa = fb = velocity_field(field_of(first))
-            else:          # fa at ts[k], fb at ts[k + 1]
+            else:  # fa at ts[k], fb at ts[k + 1]
                 g_first = field_of(first)
                 g_second = field_of(second)
                 ga, gb = (g_second, g_first) if backward else (g_first, g_second)
                 if ga.dtype != gb.dtype:
-                    raise SequenceError(f"the sequence mixes {ga.value_type} and {gb.value_type} grids "
-                                        f"(substeps {k} and {k + 1}); export them with one value type")
+                    raise SequenceError(
+                        f"the sequence mixes {ga.value_type} and {gb.value_type} grids "
+                        f"(substeps {k} and {k + 1}); export them with one value type"
+                    )
                 fa, fb = velocity_field(ga), velocity_field(gb)
                 del g_first, g_second, ga, gb
             h = (b - a) / sps
-            times[s0 + 1:s0 + sps + 1] = a + h * np.arange(1, sps + 1)
+            times[s0 + 1 : s0 + sps + 1] = a + h * np.arange(1, sps + 1)
             times[s0 + sps] = b
             if n:
-                fm = NO_FRAME if fr is None else frame_maps(_interval_maps(fr, tr, a0, a, h, sps, order),
-                                                              outside == "world")
-                advect_kernel((fa, fb), xyz_is, clock(a, h, sps, ts[k], ts[k + 1], -1.0 if hold < 0 else 0.0),
-                              rk, sp, record(anchor_is, pts, traj, inside, s0), fm)
+                fm = (
+                    NO_FRAME
+                    if fr is None
+                    else frame_maps(_interval_maps(fr, tr, a0, a, h, sps, order), outside == "world")
+                )
+                advect_kernel(
+                    (fa, fb),
+                    xyz_is,
+                    clock(a, h, sps, ts[k], ts[k + 1], -1.0 if hold < 0 else 0.0),
+                    rk,
+                    sp,
+                    record(anchor_is, pts, traj, inside, s0),
+                    fm,
+                )
                 if n_int == len(plan) - 1:  # inside flags at the end time
                     alpha = 0.0 if hold >= 0 else float(np.clip((b - ts[k]) / (ts[k + 1] - ts[k]), 0.0, 1.0))
                     if fr is None:
                         inside_kernel((fa, fb), xyz_is, alpha, code, sp, inside[S])
                     else:  # the frame state at the end time -> index positions
                         G = stage_maps(fr, tr, a0, [b], [-1 if b > a else 1])[0, :12].reshape(3, 4)
-                        inside_kernel((fa, fb), np.ascontiguousarray(xyz_is @ G[:, :3].T + G[:, 3]), alpha, code,
-                                      sp, inside[S])
+                        inside_kernel(
+                            (fa, fb), np.ascontiguousarray(xyz_is @ G[:, :3].T + G[:, 3]), alpha, code, sp, inside[S]
+                        )
             s0 += sps
             # let go of what the next interval does not need before it reads ahead
             del fa, fb
@@ -668,5 +754,6 @@ def _interval_maps(fr: Frame, tr: Transform, t_ref: float, a: float, h: float, s
     t = a + h * (np.arange(steps)[:, None] + c[None, :])
     fwd = 1 if h > 0 else -1
     sides = np.where(c == 0.0, fwd, np.where(c == 1.0, -fwd, 0))
-    return np.ascontiguousarray(stage_maps(fr, tr, t_ref, t.ravel(), np.broadcast_to(sides, t.shape).ravel())
-                                .reshape(steps, order, -1))
+    return np.ascontiguousarray(
+        stage_maps(fr, tr, t_ref, t.ravel(), np.broadcast_to(sides, t.shape).ravel()).reshape(steps, order, -1)
+    )

@@ -118,8 +118,9 @@ class HistoryWindow:
         """The window holding just ``grid``."""
         return self.merge(None, grid, time=time)
 
-    def merge(self, window: WindowState | None, grid: SparseGrid, *, time: float | None = None,
-              frame=None) -> WindowState:
+    def merge(
+        self, window: WindowState | None, grid: SparseGrid, *, time: float | None = None, frame=None
+    ) -> WindowState:
         """``merge(window, grid)``: the newer grid's active voxels replace, the others age.
 
         Parameters
@@ -150,10 +151,12 @@ class HistoryWindow:
         if old.transform != grid.transform:
             raise TransformMismatchError(
                 f"history window: grid {grid.name!r} has transform {grid.transform.describe()}, "
-                f"the window {old.transform.describe()}")
+                f"the window {old.transform.describe()}"
+            )
         if old.value_type != grid.value_type:
-            raise VdbflowError(f"history window: grid {grid.name!r} holds {grid.value_type}, "
-                               f"the window {old.value_type}")
+            raise VdbflowError(
+                f"history window: grid {grid.name!r} holds {grid.value_type}, the window {old.value_type}"
+            )
         # 1. move the remembered voxels
         d = self._shift_voxels(window, grid, time) + self._frame_voxels(window, grid, time, frame)
         total = window.carry + d
@@ -179,20 +182,37 @@ class HistoryWindow:
         # 3. one pass over the union: the newer grid's active voxels replace, the window's
         #    others age by one (and go when older than max_age), inactive voxels keep a
         #    stored value (the newer grid's where it has the leaf)
-        _merge_kernel(readonly_view(o_val, -1, C), readonly_view(o_msk, -1), readonly_view(o_age, -1), readonly_view(ia, -1),
-                      readonly_view(grid.leaf_values, -1, C), readonly_view(grid.leaf_masks, -1), readonly_view(ib, -1),
-                      readonly_view(bg, C), -1 if self.max_age is None else int(self.max_age),
-                      vals.reshape(-1, C), msk.reshape(-1), age.reshape(-1))
+        _merge_kernel(
+            readonly_view(o_val, -1, C),
+            readonly_view(o_msk, -1),
+            readonly_view(o_age, -1),
+            readonly_view(ia, -1),
+            readonly_view(grid.leaf_values, -1, C),
+            readonly_view(grid.leaf_masks, -1),
+            readonly_view(ib, -1),
+            readonly_view(bg, C),
+            -1 if self.max_age is None else int(self.max_age),
+            vals.reshape(-1, C),
+            msk.reshape(-1),
+            age.reshape(-1),
+        )
         keep = msk.reshape(U, -1).any(axis=1)
         if not keep.all():
             keys, vals, msk, age = keys[keep], vals[keep], msk[keep], age[keep]
         origins = (keys_to_leaf(keys) << 3).astype(np.int32)
-        merged = SparseGrid(name=grid.name, transform=grid.transform, value_type=grid.value_type,
-                            leaf_origins=origins, leaf_values=vals, leaf_masks=msk, background=bg,
-                            grid_class=grid.grid_class, vector_type=grid.vector_type,
-                            metadata=grid.metadata)
-        return WindowState(grid=merged, ages=frozen(age), carry=frozen(carry), time=time,
-                           merges=window.merges + 1)
+        merged = SparseGrid(
+            name=grid.name,
+            transform=grid.transform,
+            value_type=grid.value_type,
+            leaf_origins=origins,
+            leaf_values=vals,
+            leaf_masks=msk,
+            background=bg,
+            grid_class=grid.grid_class,
+            vector_type=grid.vector_type,
+            metadata=grid.metadata,
+        )
+        return WindowState(grid=merged, ages=frozen(age), carry=frozen(carry), time=time, merges=window.merges + 1)
 
     def _shift_voxels(self, window: WindowState, grid: SparseGrid, time) -> np.ndarray:
         if self.shift is None:
@@ -200,8 +220,9 @@ class HistoryWindow:
         if not callable(self.shift):
             return np.asarray(self.shift, np.float64)
         if time is None or window.time is None:
-            raise VdbflowError("a callable history-window shift needs the grids' times "
-                               "(vdbflow_time metadata or merge(..., time=))")
+            raise VdbflowError(
+                "a callable history-window shift needs the grids' times (vdbflow_time metadata or merge(..., time=))"
+            )
         a = _as_offset(self.shift(window.time), "shift(time)")
         b = _as_offset(self.shift(time), "shift(time)")
         return grid.transform.vector_to_index(b - a)
@@ -210,13 +231,17 @@ class HistoryWindow:
         if self.anchor != "frame" or frame is None:
             return np.zeros(3)
         if time is None or window.time is None:
-            raise FrameError("a history window anchored in the frame needs the grids' times "
-                             "(vdbflow_time metadata or merge(..., time=))")
+            raise FrameError(
+                "a history window anchored in the frame needs the grids' times "
+                "(vdbflow_time metadata or merge(..., time=))"
+            )
         m = frame.motion(window.time, time)
         if np.abs(m[:3, :3] - np.eye(3)).max() > _TRANSLATION_TOL:
-            raise FrameError(f"history window anchored in frame {frame.name!r}: the frame rotates or scales "
-                             f"between t={window.time:.9g} and {time:.9g} s; anchor='frame' supports "
-                             "translating frames only (use anchor='world')")
+            raise FrameError(
+                f"history window anchored in frame {frame.name!r}: the frame rotates or scales "
+                f"between t={window.time:.9g} and {time:.9g} s; anchor='frame' supports "
+                "translating frames only (use anchor='world')"
+            )
         return grid.transform.vector_to_index(m[:3, 3])
 
 
@@ -275,8 +300,8 @@ def _translate(grid: SparseGrid, ages: np.ndarray, d: np.ndarray):
     org = grid.leaf_origins.astype(np.int64)
     if not np.any(d & 7):
         return (org + d).astype(np.int32), grid.leaf_values, grid.leaf_masks, ages
-    s = d & 7                      # within-leaf part of the shift, 0..7 per axis
-    base = (org + d - s) >> 3      # destination leaf of each leaf's voxel (0, 0, 0)
+    s = d & 7  # within-leaf part of the shift, 0..7 per axis
+    base = (org + d - s) >> 3  # destination leaf of each leaf's voxel (0, 0, 0)
     parts = [(0,) if s[ax] == 0 else (0, 1) for ax in range(3)]
     combos = [(a, b, c) for a in parts[0] for b in parts[1] for c in parts[2]]
     dest_keys = [leaf_keys(base + np.array(cmb)) for cmb in combos]

@@ -48,8 +48,10 @@ def folder_lock(folder, name: str, *, timeout: float = 600.0, error=VdbflowError
                 pause = min(pause * 2, 0.25)
             except OSError as exc:
                 if exc.errno in (errno.ENOLCK, errno.EOPNOTSUPP):
-                    raise error(f"{folder}: the filesystem does not support file locks ({exc.strerror}); "
-                                "run the chunks into a local folder or one after another") from None
+                    raise error(
+                        f"{folder}: the filesystem does not support file locks ({exc.strerror}); "
+                        "run the chunks into a local folder or one after another"
+                    ) from None
                 raise
         try:
             yield path

@@ -52,8 +52,18 @@ from ..core.strokes import (
     quadratic_piece,
 )
 
-__all__ = ["KeyFrame", "load_keyframe", "read_keyframe", "read_svg", "read_strokes_json",
-           "write_strokes_json", "JSON_SCHEMA", "JSON_VERSION", "DroppedElementWarning", "MAX_POINTS"]
+__all__ = [
+    "KeyFrame",
+    "load_keyframe",
+    "read_keyframe",
+    "read_svg",
+    "read_strokes_json",
+    "write_strokes_json",
+    "JSON_SCHEMA",
+    "JSON_VERSION",
+    "DroppedElementWarning",
+    "MAX_POINTS",
+]
 
 JSON_SCHEMA = "vdbflow.strokes"
 JSON_VERSION = 1
@@ -143,7 +153,7 @@ def path_data_problem(d: str) -> str | None:
         if m is None:
             if not d[pos:].strip(" \t\r\n,"):
                 break
-            return f"unexpected {d[pos:pos + 12].strip()!r} at character {pos}"
+            return f"unexpected {d[pos : pos + 12].strip()!r} at character {pos}"
         tok = m.group(1)
         if tok[0].isalpha():
             if cmd is None and tok not in "Mm":
@@ -264,8 +274,10 @@ def read_svg(path, *, strict: bool = False) -> KeyFrame:
     _check_file(p)
     npts = _count_points(p)
     if npts > MAX_POINTS:
-        raise StrokeError(f"{p}: the drawing holds about {npts:,} points, more than the {MAX_POINTS:,} a key "
-                          "frame may have (simplify the drawing)")
+        raise StrokeError(
+            f"{p}: the drawing holds about {npts:,} points, more than the {MAX_POINTS:,} a key "
+            "frame may have (simplify the drawing)"
+        )
     svgelements = require("svgelements", "reading SVG")
     SVG, Path, Shape = svgelements.SVG, svgelements.Path, svgelements.Shape
     try:
@@ -347,15 +359,29 @@ def read_svg(path, *, strict: bool = False) -> KeyFrame:
             used.add(name)
             pts, w, knots = bezier_nurbs(pieces, tol=1e-6)
             st = StrokeStyle(**{**style_kw, "fill": style_kw["fill"] if closed else None})
-            strokes.append(Stroke2D(pts, weights=w, degree=3, knots=knots, closed=closed, style=st,
-                                    name=name, depth=depth, canvas=canvas, depth_hint=hint))
+            strokes.append(
+                Stroke2D(
+                    pts,
+                    weights=w,
+                    degree=3,
+                    knots=knots,
+                    closed=closed,
+                    style=st,
+                    name=name,
+                    depth=depth,
+                    canvas=canvas,
+                    depth_hint=hint,
+                )
+            )
     if not strokes:
-        raise StrokeError(f"{p}: the drawing has no strokes (path, line, polyline, polygon, circle, "
-                          "ellipse or rect elements)")
+        raise StrokeError(
+            f"{p}: the drawing has no strokes (path, line, polyline, polygon, circle, ellipse or rect elements)"
+        )
     return KeyFrame(tuple(strokes), width, height, frame, p)
 
 
 # -- JSON -----------------------------------------------------------------------------------
+
 
 def _stroke_to_json(s) -> dict:
     d = {
@@ -377,8 +403,14 @@ def _stroke_to_json(s) -> dict:
 def write_strokes_json(path, strokes, *, width: float, height: float, frame: float | None = None) -> None:
     """Write 2D strokes in the ``vdbflow.strokes`` JSON format (temporary name, then rename)."""
     p = os.fspath(path)
-    doc = {"schema": JSON_SCHEMA, "version": JSON_VERSION, "width": float(width), "height": float(height),
-           "frame": frame, "strokes": [_stroke_to_json(s) for s in strokes]}
+    doc = {
+        "schema": JSON_SCHEMA,
+        "version": JSON_VERSION,
+        "width": float(width),
+        "height": float(height),
+        "frame": frame,
+        "strokes": [_stroke_to_json(s) for s in strokes],
+    }
     tmp = p + ".tmp"
     with open(tmp, "w", encoding="utf-8") as f:
         json.dump(doc, f, indent=1)
@@ -395,7 +427,9 @@ def read_strokes_json(path) -> KeyFrame:
     except (UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise StrokeError(f"{p}: not valid JSON ({exc})") from None
     if not isinstance(doc, dict) or doc.get("schema") != JSON_SCHEMA:
-        raise StrokeError(f"{p}: not a {JSON_SCHEMA!r} file (schema {doc.get('schema') if isinstance(doc, dict) else None!r})")
+        raise StrokeError(
+            f"{p}: not a {JSON_SCHEMA!r} file (schema {doc.get('schema') if isinstance(doc, dict) else None!r})"
+        )
     version = doc.get("version")
     if not isinstance(version, int) or isinstance(version, bool) or version < 1:
         raise StrokeError(f"{p}: bad version {version!r}")
@@ -416,8 +450,7 @@ def read_strokes_json(path) -> KeyFrame:
     known = {"name", "degree", "points", "weights", "knots", "closed", "style", "depth", "depth_hint"}
     npts = sum(len(s["points"]) for s in items if isinstance(s, dict) and isinstance(s.get("points"), list))
     if npts > MAX_POINTS:
-        raise StrokeError(f"{p}: the strokes hold {npts:,} points, more than the {MAX_POINTS:,} a key frame "
-                          "may have")
+        raise StrokeError(f"{p}: the strokes hold {npts:,} points, more than the {MAX_POINTS:,} a key frame may have")
     strokes = []
     for i, s in enumerate(items):
         where = f"{p}: stroke {i}"
@@ -445,9 +478,20 @@ def read_strokes_json(path) -> KeyFrame:
             style = StrokeStyle.from_dict(s.get("style", {}) or {})
             if style.canvas_width is None:
                 style = StrokeStyle(**{**style.to_dict(), "canvas_width": width})
-            strokes.append(Stroke2D(pts, weights=w, degree=degree, knots=kn, closed=closed, style=style,
-                                    name=name, depth=s.get("depth"), canvas=(width, height),
-                                    depth_hint=s.get("depth_hint")))
+            strokes.append(
+                Stroke2D(
+                    pts,
+                    weights=w,
+                    degree=degree,
+                    knots=kn,
+                    closed=closed,
+                    style=style,
+                    name=name,
+                    depth=s.get("depth"),
+                    canvas=(width, height),
+                    depth_hint=s.get("depth_hint"),
+                )
+            )
         except StrokeError as exc:
             raise StrokeError(f"{where} ({name!r}): {exc}") from None
         except (TypeError, ValueError) as exc:

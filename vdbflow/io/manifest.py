@@ -55,7 +55,7 @@ def sample_file(frame: int, substep: int, *, substeps: int = 10, grid: str = GRI
     """
     n = max(int(substeps), 1)
     digits = max(2, len(str(max(n - 1, 0))))
-    scale = 10 ** digits
+    scale = 10**digits
     # the time code in units of 10**-digits, rounded (exact for substeps dividing 10**digits)
     units = int(frame) * scale + (int(substep) * scale + n // 2) // n
     sign = "-" if units < 0 else ""
@@ -150,31 +150,48 @@ class Manifest:
     def to_json(self) -> dict[str, Any]:
         """The JSON document (a dict) of this manifest."""
         doc: dict[str, Any] = dict(self.extra)
-        doc.update({
-            "schema": SCHEMA,
-            "version": VERSION,
-            "grid": self.grid,
-            "fps": float(self.fps),
-            "substeps": int(self.substeps),
-            "dt": float(self.dt),
-            "voxel_size": float(self.voxel_size),
-            "transform": [[float(x) for x in row] for row in self.transform.matrix],
-            "frames": [int(self.frames[0]), int(self.frames[1])],
-            "prims": list(self.prims),
-            "dilation": None if self.dilation is None else int(self.dilation),
-            "camera_relative": self.camera_relative,
-            "samples": [
-                {"time": float(s.time), "time_code": float(s.time_code), "frame": int(s.frame),
-                 "substep": int(s.substep), "file": s.file}
-                for s in self.samples
-            ],
-        })
+        doc.update(
+            {
+                "schema": SCHEMA,
+                "version": VERSION,
+                "grid": self.grid,
+                "fps": float(self.fps),
+                "substeps": int(self.substeps),
+                "dt": float(self.dt),
+                "voxel_size": float(self.voxel_size),
+                "transform": [[float(x) for x in row] for row in self.transform.matrix],
+                "frames": [int(self.frames[0]), int(self.frames[1])],
+                "prims": list(self.prims),
+                "dilation": None if self.dilation is None else int(self.dilation),
+                "camera_relative": self.camera_relative,
+                "samples": [
+                    {
+                        "time": float(s.time),
+                        "time_code": float(s.time_code),
+                        "frame": int(s.frame),
+                        "substep": int(s.substep),
+                        "file": s.file,
+                    }
+                    for s in self.samples
+                ],
+            }
+        )
         return doc
 
 
-def make_manifest(cache_dir, *, fps: float, substeps: int, voxel_size: float, transform: Transform,
-                  frames: tuple[int, int], prims: Sequence[str] = (), dilation: int | None = None,
-                  camera_relative: str | None = None, grid: str = GRID_NAME) -> Manifest:
+def make_manifest(
+    cache_dir,
+    *,
+    fps: float,
+    substeps: int,
+    voxel_size: float,
+    transform: Transform,
+    frames: tuple[int, int],
+    prims: Sequence[str] = (),
+    dilation: int | None = None,
+    camera_relative: str | None = None,
+    grid: str = GRID_NAME,
+) -> Manifest:
     """The manifest of a cache covering every substep of ``frames`` (inclusive).
 
     Sample ``s`` of frame ``f`` has time code ``f + s / substeps`` and time
@@ -195,12 +212,21 @@ def make_manifest(cache_dir, *, fps: float, substeps: int, voxel_size: float, tr
         for s in range(n):
             tc = f + s / n
             rel = sample_file(f, s, substeps=n, grid=grid)
-            samples.append(Sample(time=tc / fps, time_code=tc, frame=f, substep=s, file=rel,
-                                  path=cache_dir / rel))
-    return Manifest(cache_dir=cache_dir, grid=grid, fps=fps, substeps=n, dt=1.0 / (fps * n),
-                    voxel_size=float(voxel_size), transform=transform, frames=(f0, f1),
-                    samples=tuple(samples), prims=tuple(prims), dilation=dilation,
-                    camera_relative=camera_relative)
+            samples.append(Sample(time=tc / fps, time_code=tc, frame=f, substep=s, file=rel, path=cache_dir / rel))
+    return Manifest(
+        cache_dir=cache_dir,
+        grid=grid,
+        fps=fps,
+        substeps=n,
+        dt=1.0 / (fps * n),
+        voxel_size=float(voxel_size),
+        transform=transform,
+        frames=(f0, f1),
+        samples=tuple(samples),
+        prims=tuple(prims),
+        dilation=dilation,
+        camera_relative=camera_relative,
+    )
 
 
 def _atomic_write_text(path: Path, text: str) -> None:
@@ -239,7 +265,7 @@ def _need(doc: dict, key: str, kinds, where: str):
 
 
 def _not_a_file(path: Path) -> str:
-    """"" for a regular file (or a link to one), else what the path is, in the plural."""
+    """ "" for a regular file (or a link to one), else what the path is, in the plural."""
     try:
         mode = path.stat().st_mode
     except FileNotFoundError:
@@ -303,8 +329,9 @@ def read_manifest(cache_dir, *, check_files: bool = True) -> Manifest:
         raise SequenceError(f"{where}: unknown schema {schema!r} (expected {SCHEMA!r})")
     version = _need(doc, "version", int, where)
     if version > VERSION:
-        raise SequenceError(f"{where}: manifest version {version} is newer than this vdbflow reads "
-                            f"(up to {VERSION}); upgrade vdbflow")
+        raise SequenceError(
+            f"{where}: manifest version {version} is newer than this vdbflow reads (up to {VERSION}); upgrade vdbflow"
+        )
     if version < 1:
         raise SequenceError(f"{where}: invalid manifest version {version}")
     grid = _need(doc, "grid", str, where)
@@ -346,14 +373,23 @@ def read_manifest(cache_dir, *, check_files: bool = True) -> Manifest:
         tc = float(_need(s, "time_code", (int, float), w))
         if not (math.isfinite(t) and math.isfinite(tc)):
             raise SequenceError(f"{w}: non-finite time")
-        samples.append(Sample(time=t, time_code=tc, frame=_need(s, "frame", int, w),
-                              substep=_need(s, "substep", int, w), file=rel, path=folder / rp))
+        samples.append(
+            Sample(
+                time=t,
+                time_code=tc,
+                frame=_need(s, "frame", int, w),
+                substep=_need(s, "substep", int, w),
+                file=rel,
+                path=folder / rp,
+            )
+        )
     samples.sort(key=lambda s: s.time)
     times = np.array([s.time for s in samples])
     if len(times) > 1 and np.any(np.diff(times) <= 0):
         i = int(np.argmin(np.diff(times)))
-        raise SequenceError(f"{where}: two samples share the time {times[i]} s "
-                            f"({samples[i].file}, {samples[i + 1].file})")
+        raise SequenceError(
+            f"{where}: two samples share the time {times[i]} s ({samples[i].file}, {samples[i + 1].file})"
+        )
     if check_files:
         bad: dict[str, list[str]] = {}
         for s in samples:
@@ -369,14 +405,36 @@ def read_manifest(cache_dir, *, check_files: bool = True) -> Manifest:
     prims = doc.get("prims") or []
     dil = doc.get("dilation")
     cam = doc.get("camera_relative")
-    known = {"schema", "version", "grid", "fps", "substeps", "dt", "voxel_size", "transform", "frames",
-             "samples", "prims", "dilation", "camera_relative"}
-    return Manifest(cache_dir=folder, grid=grid, fps=fps, substeps=substeps, dt=dt, voxel_size=voxel_size,
-                    transform=transform, frames=(frames[0], frames[1]), samples=tuple(samples),
-                    prims=tuple(str(x) for x in prims) if isinstance(prims, list) else (),
-                    dilation=dil if isinstance(dil, int) and not isinstance(dil, bool) else None,
-                    camera_relative=cam if isinstance(cam, str) else None,
-                    extra={k: v for k, v in doc.items() if k not in known})
+    known = {
+        "schema",
+        "version",
+        "grid",
+        "fps",
+        "substeps",
+        "dt",
+        "voxel_size",
+        "transform",
+        "frames",
+        "samples",
+        "prims",
+        "dilation",
+        "camera_relative",
+    }
+    return Manifest(
+        cache_dir=folder,
+        grid=grid,
+        fps=fps,
+        substeps=substeps,
+        dt=dt,
+        voxel_size=voxel_size,
+        transform=transform,
+        frames=(frames[0], frames[1]),
+        samples=tuple(samples),
+        prims=tuple(str(x) for x in prims) if isinstance(prims, list) else (),
+        dilation=dil if isinstance(dil, int) and not isinstance(dil, bool) else None,
+        camera_relative=cam if isinstance(cam, str) else None,
+        extra={k: v for k, v in doc.items() if k not in known},
+    )
 
 
 def check_sample_header(path, metadata, *, time: float, digest: str | None) -> None:
@@ -401,13 +459,17 @@ def check_sample_header(path, metadata, *, time: float, digest: str | None) -> N
         except (TypeError, ValueError):
             raise SequenceError(f"{path}: its {TIME_KEY} metadata {stored!r} is not a time") from None
         if not (math.isfinite(t) and abs(t - time) <= 1e-9 * max(1.0, abs(time))):
-            raise SequenceError(f"{path}: the file holds the velocity of time {t!r} s, but the manifest "
-                                f"puts it at {time!r} s (a file from another time or another cache; "
-                                "re-export it)")
+            raise SequenceError(
+                f"{path}: the file holds the velocity of time {t!r} s, but the manifest "
+                f"puts it at {time!r} s (a file from another time or another cache; "
+                "re-export it)"
+            )
     if digest is not None:
         got = metadata.get(DIGEST_KEY)
         if got is None or str(got) != digest:
             held = "no export digest" if got is None else f"export digest {str(got)!r}"
-            raise SequenceError(f"{path}: the file holds {held}, but the manifest says {digest!r} "
-                                "(it was written by another export, with other settings or input; "
-                                "re-export the cache)")
+            raise SequenceError(
+                f"{path}: the file holds {held}, but the manifest says {digest!r} "
+                "(it was written by another export, with other settings or input; "
+                "re-export the cache)"
+            )

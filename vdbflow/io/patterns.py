@@ -28,6 +28,7 @@ from pathlib import Path
 
 from ..core.errors import SequenceError
 
+
 @dataclass(frozen=True)
 class SequenceFile:
     """One file of a sequence: its path, the number in its name and its time code."""
@@ -41,8 +42,10 @@ def _token(pattern: str):
     name = Path(pattern).name
     found = list(re.finditer(r"\$FF|\$SF|\$F\d*|%0?\d*d|#+", name))
     if len(found) != 1:
-        raise SequenceError(f"{pattern}: the file name needs exactly one frame token ($F4, $F, $FF, $SF, %04d or "
-                            f"####), found {len(found)}")
+        raise SequenceError(
+            f"{pattern}: the file name needs exactly one frame token ($F4, $F, $FF, $SF, %04d or "
+            f"####), found {len(found)}"
+        )
     return name, found[0]
 
 
@@ -65,7 +68,7 @@ def find_sequence(pattern, *, substeps: int = 1) -> list[SequenceFile]:
         num = r"(-?\d+)"
         # the padded width counts the sign, as Houdini and printf write -1 as -001 under $F4 / %04d
         width = len(tok) if tok.startswith("#") else int(re.sub(r"\D", "", tok) or 0)
-    rx = re.compile("^" + re.escape(name[:m.start()]) + num + re.escape(name[m.end():]) + "$")
+    rx = re.compile("^" + re.escape(name[: m.start()]) + num + re.escape(name[m.end() :]) + "$")
     if not folder.is_dir():
         raise SequenceError(f"{pattern}: no folder {folder}")
     out = []

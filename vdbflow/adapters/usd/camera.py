@@ -25,12 +25,16 @@ def camera_from_gf(gf_camera) -> Camera:
     m = np.array(gf_camera.transform, dtype=np.float64).T  # Gf is row-vector
     proj = "orthographic" if gf_camera.projection == Gf.Camera.Orthographic else "perspective"
     cr = gf_camera.clippingRange
-    return Camera(m, proj, focal_length=gf_camera.focalLength,
-                  horizontal_aperture=gf_camera.horizontalAperture,
-                  vertical_aperture=gf_camera.verticalAperture,
-                  horizontal_aperture_offset=gf_camera.horizontalApertureOffset,
-                  vertical_aperture_offset=gf_camera.verticalApertureOffset,
-                  clipping_range=(cr.min, cr.max))
+    return Camera(
+        m,
+        proj,
+        focal_length=gf_camera.focalLength,
+        horizontal_aperture=gf_camera.horizontalAperture,
+        vertical_aperture=gf_camera.verticalAperture,
+        horizontal_aperture_offset=gf_camera.horizontalApertureOffset,
+        vertical_aperture_offset=gf_camera.verticalApertureOffset,
+        clipping_range=(cr.min, cr.max),
+    )
 
 
 def _open(stage_or_path):
@@ -117,10 +121,11 @@ def read_usd_frame(stage_or_path, prim_path: str):
         raise CameraError(f"{name}: {prim_path!r} is not a transformable prim")
     tcps = stage.GetTimeCodesPerSecond() or 24.0
 
-    def matrix(t, _xf=xf, _tcps=tcps, _stage=stage):   # the prim lives as long as its stage
+    def matrix(t, _xf=xf, _tcps=tcps, _stage=stage):  # the prim lives as long as its stage
         # Gf matrices are row-vector: transpose to column vectors
         return np.array(_xf.ComputeLocalToWorldTransform(Usd.TimeCode(float(t) * _tcps)), dtype=np.float64).T
 
-    span = (stage.GetStartTimeCode() / tcps, stage.GetEndTimeCode() / tcps) if stage.HasAuthoredTimeCodeRange() \
-        else None
+    span = (
+        (stage.GetStartTimeCode() / tcps, stage.GetEndTimeCode() / tcps) if stage.HasAuthoredTimeCodeRange() else None
+    )
     return Frame.from_callable(matrix, name=prim_path, span=span)

@@ -72,9 +72,18 @@ def _point_velocities(curves, seconds) -> list:
     return out
 
 
-def write_usd_curves(path, frames, *, fps: float = 24.0, camera=None, image_width: float = 1920.0,
-                     root: str = "/Strokes", velocities: bool = False, meters_per_unit: float = 1.0,
-                     up_axis: str = "Y") -> None:
+def write_usd_curves(
+    path,
+    frames,
+    *,
+    fps: float = 24.0,
+    camera=None,
+    image_width: float = 1920.0,
+    root: str = "/Strokes",
+    velocities: bool = False,
+    meters_per_unit: float = 1.0,
+    up_axis: str = "Y",
+) -> None:
     """Write animated strokes as NurbsCurves.
 
     Parameters
@@ -103,8 +112,7 @@ def write_usd_curves(path, frames, *, fps: float = 24.0, camera=None, image_widt
         raise RenderError("no frames to write as USD curves")
     first_t, first = frames[0]
     for t, strokes in frames:
-        if len(strokes) != len(first) or any(a.name != b.name or a.degree != b.degree
-                                             for a, b in zip(strokes, first)):
+        if len(strokes) != len(first) or any(a.name != b.name or a.degree != b.degree for a, b in zip(strokes, first)):
             raise RenderError(f"the strokes at time {t} do not match those at time {first_t}")
     if velocities and len(frames) < 2:
         raise RenderError("velocities of USD curves need two frames or more")
@@ -136,14 +144,26 @@ def write_usd_curves(path, frames, *, fps: float = 24.0, camera=None, image_widt
             used.add(name)
             curve = UsdGeom.NurbsCurves.Define(stage, f"{root}/{name}")
             curve.CreateOrderAttr(Vt.IntArray([s.order]))
-            varying = any(f[1][i].count != s.count or not np.array_equal(f[1][i].knots, s.knots)
-                          or not np.array_equal(f[1][i].weights, s.weights) for f in frames)
-            topo = (curve.CreateCurveVertexCountsAttr(), curve.CreateKnotsAttr(), curve.CreatePointWeightsAttr(),
-                    curve.CreateRangesAttr())
-            for code, (_, strokes) in (zip(codes, frames) if varying else [(None, frames[0])]):
+            varying = any(
+                f[1][i].count != s.count
+                or not np.array_equal(f[1][i].knots, s.knots)
+                or not np.array_equal(f[1][i].weights, s.weights)
+                for f in frames
+            )
+            topo = (
+                curve.CreateCurveVertexCountsAttr(),
+                curve.CreateKnotsAttr(),
+                curve.CreatePointWeightsAttr(),
+                curve.CreateRangesAttr(),
+            )
+            for code, (_, strokes) in zip(codes, frames) if varying else [(None, frames[0])]:
                 c = strokes[i]
-                vals = (Vt.IntArray([c.count]), Vt.DoubleArray(c.knots.tolist()), Vt.DoubleArray(c.weights.tolist()),
-                        Vt.Vec2dArray([Gf.Vec2d(*c.domain)]))
+                vals = (
+                    Vt.IntArray([c.count]),
+                    Vt.DoubleArray(c.knots.tolist()),
+                    Vt.DoubleArray(c.weights.tolist()),
+                    Vt.Vec2dArray([Gf.Vec2d(*c.domain)]),
+                )
                 for attr, v in zip(topo, vals):
                     if code is None:
                         attr.Set(v)

@@ -27,8 +27,9 @@ def _pxr():
     return require_pxr("writing motion.usda", "Gf", "Sdf", "Usd", "UsdGeom", "UsdVol", "Vt")
 
 
-def write_usd_manifest(manifest: Manifest, cache_dir=None, *, extent=None, meters_per_unit: float = 1.0,
-                       up_axis: str = "Y") -> Path:
+def write_usd_manifest(
+    manifest: Manifest, cache_dir=None, *, extent=None, meters_per_unit: float = 1.0, up_axis: str = "Y"
+) -> Path:
     """Write ``motion.usda`` for ``manifest``; returns its path.
 
     Parameters
@@ -111,7 +112,7 @@ def _box(b, Gf, Vt):
 def _author_extent(vol, manifest: Manifest, extent, Gf, Usd, Vt) -> None:
     attr = vol.CreateExtentAttr()
     if not isinstance(extent, (list, tuple)) and getattr(extent, "ndim", 0) == 2:
-        attr.Set(_box(extent, Gf, Vt))           # one box over the whole motion
+        attr.Set(_box(extent, Gf, Vt))  # one box over the whole motion
         return
     boxes = list(extent)
     if len(boxes) != len(manifest.samples):

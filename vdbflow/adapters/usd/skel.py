@@ -41,8 +41,7 @@ class SkinnedPoints:
             self._blend = UsdSkel.BlendShapeQuery(UsdSkel.BindingAPI(prim))
             self._blend_points = self._blend.ComputeBlendShapePointIndices()
             self._blend_offsets = self._blend.ComputeSubShapePointOffsets()
-        rest = self._points.Get(self._points.GetTimeSamples()[0] if self._points.GetNumTimeSamples() else
-                                _default())
+        rest = self._points.Get(self._points.GetTimeSamples()[0] if self._points.GetNumTimeSamples() else _default())
         self.count = 0 if rest is None else len(rest)
 
     def time_samples(self) -> list[float]:
@@ -65,21 +64,26 @@ class SkinnedPoints:
         t = Usd.TimeCode(float(tc))
         pts = self._points.Get(t)
         if pts is None or len(pts) != self.count:
-            raise ExportError(f"{self.name}: {0 if pts is None else len(pts)} points at frame {tc:g}, expected "
-                              f"{self.count} (the topology must stay constant)")
+            raise ExportError(
+                f"{self.name}: {0 if pts is None else len(pts)} points at frame {tc:g}, expected "
+                f"{self.count} (the topology must stay constant)"
+            )
         if self._blend is not None:
             weights = self._anim.ComputeBlendShapeWeights(t)
             mapper = self.query.GetBlendShapeMapper()
             if mapper is not None and not mapper.IsNull():
                 weights = mapper.RemapFloat(weights, 0.0) if hasattr(mapper, "RemapFloat") else mapper.Remap(weights)
             sub_w, blend_i, sub_i = self._blend.ComputeSubShapeWeights(weights)
-            if not self._blend.ComputeDeformedPoints(sub_w, blend_i, sub_i, self._blend_points,
-                                                     self._blend_offsets, pts):
+            if not self._blend.ComputeDeformedPoints(
+                sub_w, blend_i, sub_i, self._blend_points, self._blend_offsets, pts
+            ):
                 raise ExportError(f"{self.name}: UsdSkel could not apply the blend shapes at frame {tc:g}")
         xforms = self.skel_query.ComputeSkinningTransforms(t)
         if not self.query.ComputeSkinnedPoints(xforms, pts, t):
-            raise ExportError(f"{self.name}: UsdSkel could not skin the points at frame {tc:g} "
-                              "(joint influences or the skeleton's joints are inconsistent)")
+            raise ExportError(
+                f"{self.name}: UsdSkel could not skin the points at frame {tc:g} "
+                "(joint influences or the skeleton's joints are inconsistent)"
+            )
         a = np.array(pts, dtype=np.float64).reshape(-1, 3)
         m = np.array(self._skel_xf.ComputeLocalToWorldTransform(t), dtype=np.float64)  # row vectors
         w = a @ m[:3, :3] + m[3, :3]
@@ -109,8 +113,10 @@ def skinned_sources(stage) -> dict[str, SkinnedPoints]:
         for binding in cache.ComputeSkelBindings(root, pred):
             skel_query = cache.GetSkelQuery(binding.GetSkeleton())
             if not skel_query:
-                raise ExportError(f"{binding.GetSkeleton().GetPrim().GetPath()}: not a valid UsdSkel skeleton "
-                                  "(joints, bind or rest transforms missing or inconsistent)")
+                raise ExportError(
+                    f"{binding.GetSkeleton().GetPrim().GetPath()}: not a valid UsdSkel skeleton "
+                    "(joints, bind or rest transforms missing or inconsistent)"
+                )
             for q in binding.GetSkinningTargets():
                 p = q.GetPrim()
                 if not q.HasJointInfluences() and not q.HasBlendShapes():

@@ -86,8 +86,7 @@ def _xform_times(prim, UsdGeom) -> list[float]:
 
 
 def _selected(path: str, patterns: Sequence[str]) -> bool:
-    return any(fnmatch.fnmatchcase(path, p) or fnmatch.fnmatchcase(path, p.rstrip("/") + "/*")
-               for p in patterns)
+    return any(fnmatch.fnmatchcase(path, p) or fnmatch.fnmatchcase(path, p.rstrip("/") + "/*") for p in patterns)
 
 
 class _UsdPoints:
@@ -106,12 +105,14 @@ class _UsdPoints:
         base = self.base_times[max(k, 0)]
         pts = self.pb.ComputePointsAtTime(float(tc), float(base))
         if pts is None:
-            raise ExportError(f"{self.name}: USD could not compute points at frame {tc:g} "
-                              "(velocities and points disagree in length?)")
+            raise ExportError(
+                f"{self.name}: USD could not compute points at frame {tc:g} (velocities and points disagree in length?)"
+            )
         a = np.array(pts, dtype=np.float64).reshape(-1, 3)
         if len(a) != self.count:
-            raise ExportError(f"{self.name}: {len(a)} points at frame {tc:g}, expected {self.count} "
-                              "(the topology must stay constant)")
+            raise ExportError(
+                f"{self.name}: {len(a)} points at frame {tc:g}, expected {self.count} (the topology must stay constant)"
+            )
         return a
 
 
@@ -130,8 +131,10 @@ def _prim_motion(stage, prim, UsdGeom, Usd, t_stage):
             count = len(a)
             check_allocation(count * 24 * len(sample_times), f"{name}: points over {len(sample_times)} samples")
         elif len(a) != count:
-            raise ExportError(f"{name}: the topology changes at frame {t:g}: {len(a)} points instead of "
-                              f"{count} (constant topology is required)")
+            raise ExportError(
+                f"{name}: the topology changes at frame {t:g}: {len(a)} points instead of "
+                f"{count} (constant topology is required)"
+            )
         pts.append(a)
     if not count:
         return None
@@ -139,15 +142,19 @@ def _prim_motion(stage, prim, UsdGeom, Usd, t_stage):
     if prim.IsA(UsdGeom.Mesh):
         mesh = UsdGeom.Mesh(prim)
         fc_attr, fi_attr = mesh.GetFaceVertexCountsAttr(), mesh.GetFaceVertexIndicesAttr()
-        fc0, fi0 = np.array(fc_attr.Get(times[0] if times else Usd.TimeCode.Default()) or [], np.int64), \
-            np.array(fi_attr.Get(times[0] if times else Usd.TimeCode.Default()) or [], np.int64)
+        fc0, fi0 = (
+            np.array(fc_attr.Get(times[0] if times else Usd.TimeCode.Default()) or [], np.int64),
+            np.array(fi_attr.Get(times[0] if times else Usd.TimeCode.Default()) or [], np.int64),
+        )
         for a in (fc_attr, fi_attr):
             for t in a.GetTimeSamples():
                 fc = np.array(fc_attr.Get(t) or [], np.int64)
                 fi = np.array(fi_attr.Get(t) or [], np.int64)
                 if not (np.array_equal(fc, fc0) and np.array_equal(fi, fi0)):
-                    raise ExportError(f"{name}: the topology changes at frame {float(t):g} "
-                                      "(faceVertexCounts/faceVertexIndices differ; constant topology is required)")
+                    raise ExportError(
+                        f"{name}: the topology changes at frame {float(t):g} "
+                        "(faceVertexCounts/faceVertexIndices differ; constant topology is required)"
+                    )
         tris = triangulate(fc0, fi0, name=name, point_count=count)
     else:
         idx = np.arange(count, dtype=np.int64)
@@ -173,8 +180,10 @@ def _prim_motion(stage, prim, UsdGeom, Usd, t_stage):
     xf = UsdGeom.Xformable(prim)
     xtimes = _xform_times(prim, UsdGeom)
     if _xform_varying(prim, UsdGeom):
+
         def xform(tc, _xf=xf, _stage=stage):
             return _matrix(_xf.ComputeLocalToWorldTransform(Usd.TimeCode(float(tc))))
+
         mats_x = np.stack([xform(t) for t in xtimes]) if xtimes else np.eye(4)[None]
         animated_xform = len(mats_x) > 1 and bool(np.ptp(mats_x, axis=0).max() > 0)
     else:
@@ -182,6 +191,7 @@ def _prim_motion(stage, prim, UsdGeom, Usd, t_stage):
 
         def xform(tc, _m=m0):
             return _m
+
         animated_xform = False
     all_t = sorted(set(times) | set(xtimes))
     if not all_t:
@@ -191,9 +201,16 @@ def _prim_motion(stage, prim, UsdGeom, Usd, t_stage):
     fp_parts.append(mats)
     stacked = np.stack(pts)
     animated = (len(times) > 1 and bool(np.ptp(stacked, axis=0).max() > 0)) or animated_xform
-    pm = PrimMotion(path=name, triangles=tris, points=source, count=count, time_range=(lo, hi),
-                    xform=xform, closed=prim.IsA(UsdGeom.Mesh) and is_closed(tris),
-                    fingerprint=digest(*fp_parts))
+    pm = PrimMotion(
+        path=name,
+        triangles=tris,
+        points=source,
+        count=count,
+        time_range=(lo, hi),
+        xform=xform,
+        closed=prim.IsA(UsdGeom.Mesh) and is_closed(tris),
+        fingerprint=digest(*fp_parts),
+    )
     return pm, animated
 
 
@@ -208,8 +225,9 @@ def _skinned_motion(pm: PrimMotion, source, t_stage) -> tuple[PrimMotion, bool]:
     check_allocation(source.count * 24 * len(probe), f"{pm.path}: skinned points over {len(probe)} frames")
     pts = np.stack([source.at(t) for t in probe])
     animated = len(probe) > 1 and bool(np.ptp(pts, axis=0).max() > 0)
-    return dataclasses.replace(pm, points=source, xform=None, time_range=(lo, hi),
-                               fingerprint=digest(pm.fingerprint, probe, pts)), animated
+    return dataclasses.replace(
+        pm, points=source, xform=None, time_range=(lo, hi), fingerprint=digest(pm.fingerprint, probe, pts)
+    ), animated
 
 
 def stage_motion(stage_or_path, *, prims: Sequence[str] | None = None) -> MeshMotion:
@@ -259,11 +277,14 @@ def stage_motion(stage_or_path, *, prims: Sequence[str] | None = None) -> MeshMo
         raise ExportError(f"{where}: no point-based prim matches {', '.join(patterns)}")
     if not any(a for _, a in found):
         what = "the selected prims" if patterns is not None else "the stage"
-        raise ExportError(f"{where}: {what} have no animated points (no PointBased prim with time-sampled "
-                          "points or an animated transform)")
+        raise ExportError(
+            f"{where}: {what} have no animated points (no PointBased prim with time-sampled "
+            "points or an animated transform)"
+        )
     up = "Z" if UsdGeom.GetStageUpAxis(stage) == UsdGeom.Tokens.z else "Y"
-    return MeshMotion(tuple(pm for pm, _ in found), fps, meters_per_unit=float(UsdGeom.GetStageMetersPerUnit(stage)),
-                      up_axis=up)
+    return MeshMotion(
+        tuple(pm for pm, _ in found), fps, meters_per_unit=float(UsdGeom.GetStageMetersPerUnit(stage)), up_axis=up
+    )
 
 
 def camera_path(stage_or_path, prim_path: str) -> CameraPath:
@@ -288,8 +309,9 @@ def camera_path(stage_or_path, prim_path: str) -> CameraPath:
     return CameraPath(path=prim_path, matrix=matrix, fingerprint=digest(frames, mats))
 
 
-def export_stage(stage_or_path, out, *, prims: Sequence[str] | None = None,
-                 camera_relative: str | None = None, **options):
+def export_stage(
+    stage_or_path, out, *, prims: Sequence[str] | None = None, camera_relative: str | None = None, **options
+):
     """Export a USD stage's motion: :func:`stage_motion` + :func:`camera_path` + :func:`export_motion`.
 
     ``options`` are those of :func:`vdbflow.export.writer.export_motion`

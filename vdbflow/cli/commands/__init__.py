@@ -23,20 +23,31 @@ def add_progress(p: argparse.ArgumentParser) -> None:
     """``--progress {auto,bar,deadline,tractor,openjd,none}`` (and ``--quiet``, the same as ``none``)."""
     from ...core.progress import MODES
 
-    p.add_argument("--progress", choices=MODES, default="auto",
-                   help="progress report: auto (a bar on a terminal, default), bar, none, or a farm's lines on "
-                        "stdout: deadline 'Progress: N%%', tractor 'ALF_PROGRESS N%%', openjd "
-                        "'openjd_progress: N' / 'openjd_status: ...'")
+    p.add_argument(
+        "--progress",
+        choices=MODES,
+        default="auto",
+        help="progress report: auto (a bar on a terminal, default), bar, none, or a farm's lines on "
+        "stdout: deadline 'Progress: N%%', tractor 'ALF_PROGRESS N%%', openjd "
+        "'openjd_progress: N' / 'openjd_status: ...'",
+    )
 
 
 def add_dask(p: argparse.ArgumentParser) -> None:
     """``--workers N`` / ``--scheduler ADDRESS``: run the work as Dask tasks (default: in this process)."""
     g = p.add_mutually_exclusive_group()
-    g.add_argument("--workers", type=int, metavar="N",
-                   help="run the work as tasks on a local Dask cluster of N worker processes (loopback only)")
-    g.add_argument("--scheduler", metavar="ADDRESS",
-                   help="run the work as tasks on a running Dask cluster, e.g. tcp://host:8786 (default: "
-                        "$DASK_SCHEDULER_ADDRESS if set; workers read the files by path: a shared filesystem)")
+    g.add_argument(
+        "--workers",
+        type=int,
+        metavar="N",
+        help="run the work as tasks on a local Dask cluster of N worker processes (loopback only)",
+    )
+    g.add_argument(
+        "--scheduler",
+        metavar="ADDRESS",
+        help="run the work as tasks on a running Dask cluster, e.g. tcp://host:8786 (default: "
+        "$DASK_SCHEDULER_ADDRESS if set; workers read the files by path: a shared filesystem)",
+    )
 
 
 def progress_of(args) -> str:

@@ -13,60 +13,130 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("cache", metavar="CACHE", help="motion cache folder (motion.json)")
     p.add_argument("--keyframe", required=True, metavar="KEY.svg", help="key-frame drawing (.svg or .json strokes)")
     p.add_argument("--out", required=True, metavar="RESULT.npz", help="the trajectories, a documented .npz")
-    p.add_argument("--camera", metavar="PRIM|PARAMS",
-                   help="a Camera prim path of --stage, or 'eye=X,Y,Z;target=X,Y,Z[;focal=F;aperture=WxH;"
-                        "offset=X,Y;clip=N,F;up=X,Y,Z;ortho]' (default: the stage's first camera)")
+    p.add_argument(
+        "--camera",
+        metavar="PRIM|PARAMS",
+        help="a Camera prim path of --stage, or 'eye=X,Y,Z;target=X,Y,Z[;focal=F;aperture=WxH;"
+        "offset=X,Y;clip=N,F;up=X,Y,Z;ortho]' (default: the stage's first camera)",
+    )
     p.add_argument("--stage", metavar="SCENE.usd", help="USD stage holding the camera")
-    p.add_argument("--strict", action="store_true",
-                   help="refuse a key-frame SVG with malformed or empty elements (default: warn and leave them out)")
-    p.add_argument("--keyframe-b", metavar="KEY_B.svg",
-                   help="a second, later key drawing with the same strokes: in-between the two keys "
-                        "(follows the 3D motion, hits both keys exactly)")
+    p.add_argument(
+        "--strict",
+        action="store_true",
+        help="refuse a key-frame SVG with malformed or empty elements (default: warn and leave them out)",
+    )
+    p.add_argument(
+        "--keyframe-b",
+        metavar="KEY_B.svg",
+        help="a second, later key drawing with the same strokes: in-between the two keys "
+        "(follows the 3D motion, hits both keys exactly)",
+    )
     p.add_argument("--key-frame-b", type=float, metavar="F", help="frame of --keyframe-b (default: its data-frame)")
-    p.add_argument("--blend", choices=("smoothstep", "smootherstep", "linear"), default="smoothstep",
-                   help="two-key blend weight (default smoothstep)")
-    p.add_argument("--key-frame", type=float, metavar="F",
-                   help="frame the drawing belongs to (default: its data-frame, else the cache's first frame)")
-    p.add_argument("--frames", type=frames, metavar="SPEC",
-                   help=f"frames to advect over, one continuous span ({FRAMES_HELP}; default: the whole cache)")
+    p.add_argument(
+        "--blend",
+        choices=("smoothstep", "smootherstep", "linear"),
+        default="smoothstep",
+        help="two-key blend weight (default smoothstep)",
+    )
+    p.add_argument(
+        "--key-frame",
+        type=float,
+        metavar="F",
+        help="frame the drawing belongs to (default: its data-frame, else the cache's first frame)",
+    )
+    p.add_argument(
+        "--frames",
+        type=frames,
+        metavar="SPEC",
+        help=f"frames to advect over, one continuous span ({FRAMES_HELP}; default: the whole cache)",
+    )
     p.add_argument("--order", type=int, default=4, choices=(1, 2, 3, 4), help="Runge-Kutta order (default 4)")
     p.add_argument("--steps-per-substep", type=int, default=1, metavar="K", help="integration steps per substep")
-    p.add_argument("--sampling", choices=("active", "trilinear"), default="active",
-                   help="velocity sampling at the edge of the active region (default active)")
-    p.add_argument("--window", metavar="SPEC", default="off",
-                   help="history window: 'off' (default), 'on', or 'max_age=SUBSTEPS;shift=X,Y,Z' "
-                        "(voxels per merge) or 'shift=camera' (follow the camera), ';anchor=world|frame' "
-                        "(remembered velocities stay in the world, default, or move with --relative-to)")
-    p.add_argument("--relative-to", metavar="FRAME", default="camera",
-                   help="reference frame to advect in: 'camera' (default: the camera's frame when it moves), "
-                        "'world', or an xform prim path of --stage")
-    p.add_argument("--outside", choices=("frame", "world"), default="frame",
-                   help="where a point finds no velocity: ride with the frame (default) or stay put in the world")
-    p.add_argument("--window-from", type=float, metavar="F",
-                   help="pre-roll the history window from frame F before the key frame (forward pass)")
+    p.add_argument(
+        "--sampling",
+        choices=("active", "trilinear"),
+        default="active",
+        help="velocity sampling at the edge of the active region (default active)",
+    )
+    p.add_argument(
+        "--window",
+        metavar="SPEC",
+        default="off",
+        help="history window: 'off' (default), 'on', or 'max_age=SUBSTEPS;shift=X,Y,Z' "
+        "(voxels per merge) or 'shift=camera' (follow the camera), ';anchor=world|frame' "
+        "(remembered velocities stay in the world, default, or move with --relative-to)",
+    )
+    p.add_argument(
+        "--relative-to",
+        metavar="FRAME",
+        default="camera",
+        help="reference frame to advect in: 'camera' (default: the camera's frame when it moves), "
+        "'world', or an xform prim path of --stage",
+    )
+    p.add_argument(
+        "--outside",
+        choices=("frame", "world"),
+        default="frame",
+        help="where a point finds no velocity: ride with the frame (default) or stay put in the world",
+    )
+    p.add_argument(
+        "--window-from",
+        type=float,
+        metavar="F",
+        help="pre-roll the history window from frame F before the key frame (forward pass)",
+    )
     p.add_argument("--depth", metavar="DEPTH.exr", help="lift onto this depth image instead of the motion field")
-    p.add_argument("--fallback-depth", type=float, metavar="Z",
-                   help="depth for strokes whose rays all miss the field")
-    p.add_argument("--perspective-widths", action="store_true",
-                   help="lines thin out as they recede (width scales with key depth / depth)")
-    p.add_argument("--inset", type=float, default=0.0, metavar="VOXELS",
-                   help="lift points this many voxels past the field's first active voxel, toward the surface "
-                        "(default 0)")
+    p.add_argument("--fallback-depth", type=float, metavar="Z", help="depth for strokes whose rays all miss the field")
+    p.add_argument(
+        "--perspective-widths",
+        action="store_true",
+        help="lines thin out as they recede (width scales with key depth / depth)",
+    )
+    p.add_argument(
+        "--inset",
+        type=float,
+        default=0.0,
+        metavar="VOXELS",
+        help="lift points this many voxels past the field's first active voxel, toward the surface (default 0)",
+    )
     from ...draw.refit import DEFAULTS
 
-    p.add_argument("--samples", choices=("dense", "control"), default="dense",
-                   help="carry each stroke as dense samples along its curve and refit the curve at every sample "
-                        "(dense, default), or carry only its control points (control)")
-    p.add_argument("--sample-spacing", type=float, default=DEFAULTS["sample_spacing_px"], metavar="PX",
-                   help=f"key-frame pixels between dense samples (default {DEFAULTS['sample_spacing_px']:g})")
-    p.add_argument("--smoothing", type=float, default=DEFAULTS["smoothing"], metavar="L",
-                   help="refit smoothing: the wavelength, as a fraction of a stroke's length, at which its departure "
-                        f"from the drawn shape is halved; 0 = off (default {DEFAULTS['smoothing']:g})")
-    p.add_argument("--coherence", type=float, default=DEFAULTS["coherence"], metavar="C",
-                   help="pull of the refit toward the previous frame's shape moved by the samples' mean motion, "
-                        f"per frame; 0 = off (default {DEFAULTS['coherence']:g})")
-    p.add_argument("--dynamic-points", action=argparse.BooleanOptionalAction, default=DEFAULTS["dynamic_points"],
-                   help="add control points where a stroke has stretched (default on)")
+    p.add_argument(
+        "--samples",
+        choices=("dense", "control"),
+        default="dense",
+        help="carry each stroke as dense samples along its curve and refit the curve at every sample "
+        "(dense, default), or carry only its control points (control)",
+    )
+    p.add_argument(
+        "--sample-spacing",
+        type=float,
+        default=DEFAULTS["sample_spacing_px"],
+        metavar="PX",
+        help=f"key-frame pixels between dense samples (default {DEFAULTS['sample_spacing_px']:g})",
+    )
+    p.add_argument(
+        "--smoothing",
+        type=float,
+        default=DEFAULTS["smoothing"],
+        metavar="L",
+        help="refit smoothing: the wavelength, as a fraction of a stroke's length, at which its departure "
+        f"from the drawn shape is halved; 0 = off (default {DEFAULTS['smoothing']:g})",
+    )
+    p.add_argument(
+        "--coherence",
+        type=float,
+        default=DEFAULTS["coherence"],
+        metavar="C",
+        help="pull of the refit toward the previous frame's shape moved by the samples' mean motion, "
+        f"per frame; 0 = off (default {DEFAULTS['coherence']:g})",
+    )
+    p.add_argument(
+        "--dynamic-points",
+        action=argparse.BooleanOptionalAction,
+        default=DEFAULTS["dynamic_points"],
+        help="add control points where a stroke has stretched (default on)",
+    )
     add_progress(p)
     add_dask(p)
 
@@ -141,8 +211,10 @@ def span_of(spec):
     if spec is None:
         return None
     if not spec.contiguous():
-        raise UsageError(f"--frames {spec.text}: advection runs over one continuous span of frames; "
-                            f"give FIRST-LAST or FIRST:LAST (e.g. {spec.first:g}-{spec.last:g})")
+        raise UsageError(
+            f"--frames {spec.text}: advection runs over one continuous span of frames; "
+            f"give FIRST-LAST or FIRST:LAST (e.g. {spec.first:g}-{spec.last:g})"
+        )
     return spec.bounds()
 
 
@@ -175,25 +247,48 @@ def run(args) -> int:
     args.frames = span_of(args.frames)
     cam = _camera(args, man, args.frames)
     frame = _frame(args)
-    res = advect_keyframe(args.cache, args.keyframe, cam, key_frame=args.key_frame, frames=args.frames,
-                          order=args.order, steps_per_substep=args.steps_per_substep,
-                          window=parse_window(args.window, cam), method=args.sampling, depth=args.depth,
-                          fallback_depth=args.fallback_depth, inset_voxels=args.inset, key_b=args.keyframe_b,
-                          key_b_frame=args.key_frame_b, blend=args.blend,
-                          perspective_widths=args.perspective_widths, window_from=args.window_from,
-                          frame=frame, outside=args.outside,
-                          workers=args.workers, scheduler=args.scheduler, progress=progress_of(args),
-                          samples=args.samples, sample_spacing_px=args.sample_spacing, smoothing=args.smoothing,
-                          coherence=args.coherence, dynamic_points=args.dynamic_points)
+    res = advect_keyframe(
+        args.cache,
+        args.keyframe,
+        cam,
+        key_frame=args.key_frame,
+        frames=args.frames,
+        order=args.order,
+        steps_per_substep=args.steps_per_substep,
+        window=parse_window(args.window, cam),
+        method=args.sampling,
+        depth=args.depth,
+        fallback_depth=args.fallback_depth,
+        inset_voxels=args.inset,
+        key_b=args.keyframe_b,
+        key_b_frame=args.key_frame_b,
+        blend=args.blend,
+        perspective_widths=args.perspective_widths,
+        window_from=args.window_from,
+        frame=frame,
+        outside=args.outside,
+        workers=args.workers,
+        scheduler=args.scheduler,
+        progress=progress_of(args),
+        samples=args.samples,
+        sample_spacing_px=args.sample_spacing,
+        smoothing=args.smoothing,
+        coherence=args.coherence,
+        dynamic_points=args.dynamic_points,
+    )
     save_result(args.out, res)
     n = res.xyz_ws.shape[1]
     what = "control points" if res.sample_params is None else "samples"
     inside = float(res.inside.mean()) if res.inside.size else 0.0
-    print(f"advected {len(res.strokes)} strokes ({n} {what}) over {len(res.times)} samples, "
-          f"frames {res.frames[0]:g}..{res.frames[-1]:g}; {inside:.0%} of point-samples inside the field; "
-          f"wrote {args.out}")
+    print(
+        f"advected {len(res.strokes)} strokes ({n} {what}) over {len(res.times)} samples, "
+        f"frames {res.frames[0]:g}..{res.frames[-1]:g}; {inside:.0%} of point-samples inside the field; "
+        f"wrote {args.out}"
+    )
     gap = res.key_gap
     if gap is not None:
-        print(f"two keys: the largest departure of key B from key A's advected motion is {gap[0]:.4g} world units "
-              f"at frame {gap[1] * res.fps:.4g}")
+        print(
+            f"two keys: the largest departure of key B from key A's advected motion is {gap[0]:.4g} world units "
+            f"at frame {gap[1] * res.fps:.4g}"
+        )
     return 0

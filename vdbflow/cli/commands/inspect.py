@@ -77,16 +77,27 @@ def describe(path) -> dict:
     out = []
     for h in headers:
         entry = {
-            "name": h.name, "unique_name": h.unique_name, "grid_type": h.grid_type, "value_type": h.value_type,
-            "class": h.grid_class, "vector_type": h.vector_type, "saved_as_half": h.saved_as_half,
-            "instance_of": h.instance_parent or None, "compression": h.compression,
-            "transform": None, "metadata": {k: _plain(v) for k, v in h.metadata.items()},
+            "name": h.name,
+            "unique_name": h.unique_name,
+            "grid_type": h.grid_type,
+            "value_type": h.value_type,
+            "class": h.grid_class,
+            "vector_type": h.vector_type,
+            "saved_as_half": h.saved_as_half,
+            "instance_of": h.instance_parent or None,
+            "compression": h.compression,
+            "transform": None,
+            "metadata": {k: _plain(v) for k, v in h.metadata.items()},
             "metadata_types": {k: _type_name(v) for k, v in h.metadata.items()},
         }
         if h.transform is not None:
             t = h.transform
-            entry["transform"] = {"map_type": t.map_type, "voxel_size": t.voxel_size.tolist(),
-                                  "translation": t.translation.tolist(), "matrix": t.matrix.tolist()}
+            entry["transform"] = {
+                "map_type": t.map_type,
+                "voxel_size": t.voxel_size.tolist(),
+                "translation": t.translation.tolist(),
+                "matrix": t.matrix.tolist(),
+            }
         else:
             entry["transform"] = {"map_type": h.map_type}
         if h.value_type is None or h.transform is None:
@@ -94,14 +105,18 @@ def describe(path) -> dict:
         else:
             g = next(grids)
             ib, wb = g.index_bbox, g.world_bbox
-            entry.update({
-                "supported": True,
-                "active_voxels": g.active_voxel_count, "leaves": g.leaf_count, "tiles": g.tile_count,
-                "background": _plain(g.background),
-                "index_bbox": None if ib is None else ib.tolist(),
-                "world_bbox": None if wb is None else wb.tolist(),
-                "value_range": value_range(g),
-            })
+            entry.update(
+                {
+                    "supported": True,
+                    "active_voxels": g.active_voxel_count,
+                    "leaves": g.leaf_count,
+                    "tiles": g.tile_count,
+                    "background": _plain(g.background),
+                    "index_bbox": None if ib is None else ib.tolist(),
+                    "world_bbox": None if wb is None else wb.tolist(),
+                    "value_range": value_range(g),
+                }
+            )
         out.append(entry)
     version = headers[0].file_version if headers else None
     return {"file": str(path), "format_version": version, "grids": out}
@@ -127,8 +142,10 @@ def format_text(info: dict) -> str:
             lines.append(f"  vector type    {g['vector_type']}")
         t = g["transform"]
         if "voxel_size" in t:
-            lines.append(f"  transform      {t['map_type']}, voxel size {_fmt(t['voxel_size'])}, "
-                         f"translation {_fmt(t['translation'])}")
+            lines.append(
+                f"  transform      {t['map_type']}, voxel size {_fmt(t['voxel_size'])}, "
+                f"translation {_fmt(t['translation'])}"
+            )
         else:
             lines.append(f"  transform      {t['map_type']} (not read by vdbflow)")
         if g["instance_of"]:

@@ -20,25 +20,51 @@ def _size(text: str) -> tuple[int, int]:
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("result", metavar="RESULT.npz", help="written by `vdbflow advect`")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder (created)")
-    p.add_argument("--formats", default="png,exr,svg,usd,preview",
-                   help="comma-separated: png, exr, svg, usd, preview (default: all)")
+    p.add_argument(
+        "--formats",
+        default="png,exr,svg,usd,preview",
+        help="comma-separated: png, exr, svg, usd, preview (default: all)",
+    )
     p.add_argument("--size", type=_size, metavar="WxH", help="image size (default: the key frame's canvas)")
-    p.add_argument("--frames", type=frames, metavar="SPEC",
-                   help=f"only these frames ({FRAMES_HELP}); chunks rendered into one folder, in any order or "
-                        "at once, merge into one USD layer and preview")
+    p.add_argument(
+        "--frames",
+        type=frames,
+        metavar="SPEC",
+        help=f"only these frames ({FRAMES_HELP}); chunks rendered into one folder, in any order or "
+        "at once, merge into one USD layer and preview",
+    )
     p.add_argument("--every-substep", action="store_true", help="render every sample, not only whole frames")
-    p.add_argument("--usd-every-substep", action="store_true",
-                   help="write the USD curves layer at every sample (substep) while images stay whole frames")
-    p.add_argument("--usd-velocities", action="store_true",
-                   help="the USD curves layer also carries control-point `velocities` (world units per second)")
+    p.add_argument(
+        "--usd-every-substep",
+        action="store_true",
+        help="write the USD curves layer at every sample (substep) while images stay whole frames",
+    )
+    p.add_argument(
+        "--usd-velocities",
+        action="store_true",
+        help="the USD curves layer also carries control-point `velocities` (world units per second)",
+    )
     p.add_argument("--plate", metavar="IMAGE", help="background plate for PNG/EXR (same size)")
-    p.add_argument("--tolerance", type=float, default=0.25, metavar="PX",
-                   help="adaptive curve sampling tolerance in pixels (default 0.25)")
-    p.add_argument("--occlude", action="store_true",
-                   help="hide the parts of strokes behind the motion field's active voxels (the character)")
+    p.add_argument(
+        "--tolerance",
+        type=float,
+        default=0.25,
+        metavar="PX",
+        help="adaptive curve sampling tolerance in pixels (default 0.25)",
+    )
+    p.add_argument(
+        "--occlude",
+        action="store_true",
+        help="hide the parts of strokes behind the motion field's active voxels (the character)",
+    )
     p.add_argument("--cache", metavar="CACHE", help="motion cache for --occlude (default: the one advected through)")
-    p.add_argument("--occlusion-margin", type=float, default=2.0, metavar="VOXELS",
-                   help="lines closer than this to the field's surface are not hidden by it (default 2)")
+    p.add_argument(
+        "--occlusion-margin",
+        type=float,
+        default=2.0,
+        metavar="VOXELS",
+        help="lines closer than this to the field's surface are not hidden by it (default 2)",
+    )
     p.add_argument("--preview", choices=("gif", "mp4"), default="gif", help="animated preview format (default gif)")
     p.add_argument("--prefix", default="strokes", help="file name prefix (default 'strokes')")
     p.add_argument("--quiet", action="store_true", help="no progress report (--progress none)")
@@ -55,13 +81,27 @@ def run(args) -> int:
     formats = [f for f in args.formats.split(",") if f.strip()]
     # every sample of the clip: render_frames keeps those of the frames this run (and earlier chunks) drew
     usd_frames = res.frame_list(every_sample=True) if args.usd_every_substep else None
-    out = render_result(args.result, args.out, frames=args.frames, every_sample=args.every_substep,
-                        formats=formats, width=w, height=h, plate=args.plate, tolerance=args.tolerance,
-                        prefix=args.prefix, progress=progress_of(args),
-                        occlude_cache=(args.cache or "") if args.occlude else None,
-                        margin_voxels=args.occlusion_margin, preview=args.preview, usd_frames=usd_frames,
-                        usd_velocities=args.usd_velocities, workers=args.workers, scheduler=args.scheduler,
-                        loaded=res)
+    out = render_result(
+        args.result,
+        args.out,
+        frames=args.frames,
+        every_sample=args.every_substep,
+        formats=formats,
+        width=w,
+        height=h,
+        plate=args.plate,
+        tolerance=args.tolerance,
+        prefix=args.prefix,
+        progress=progress_of(args),
+        occlude_cache=(args.cache or "") if args.occlude else None,
+        margin_voxels=args.occlusion_margin,
+        preview=args.preview,
+        usd_frames=usd_frames,
+        usd_velocities=args.usd_velocities,
+        workers=args.workers,
+        scheduler=args.scheduler,
+        loaded=res,
+    )
     total = sum(len(v) for v in out.values())
     n = len(chosen_frames(res, args.frames, args.every_substep)[1])
     print(f"rendered {n} frames at {w} x {h}: {total} files in {args.out}")

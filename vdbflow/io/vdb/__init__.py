@@ -14,8 +14,16 @@ from ._format import GridHeader
 from ._reader import _headers_by_decoding, read_grids_impl, read_header_impl
 from ._writer import encode_file, write_grids_impl
 
-__all__ = ["read_grids", "read_grid", "write_grids", "read_header", "GridHeader", "encode_file", "decode_grids",
-           "decode_headers"]
+__all__ = [
+    "read_grids",
+    "read_grid",
+    "write_grids",
+    "read_header",
+    "GridHeader",
+    "encode_file",
+    "decode_grids",
+    "decode_headers",
+]
 
 
 def read_grids(path, *, skip_unsupported: bool = False) -> list[SparseGrid]:
@@ -76,8 +84,7 @@ def read_header(path) -> list[GridHeader]:
     return read_header_impl(path)
 
 
-def write_grids(path, grids, *, compression: str = "blosc", half: bool = False,
-                file_uuid: str | None = None) -> None:
+def write_grids(path, grids, *, compression: str = "blosc", half: bool = False, file_uuid: str | None = None) -> None:
     """Write grids to an OpenVDB file (format version 224), atomically.
 
     Parameters

@@ -90,11 +90,20 @@ VECTOR_TYPE_STRINGS = (
 )
 
 #: grid metadata keys that become SparseGrid fields or are regenerated on write
-STANDARD_KEYS = frozenset({
-    "class", "name", "vector_type",
-    "file_bbox_min", "file_bbox_max", "file_mem_bytes", "file_voxel_count",
-    "file_compression", "file_delayed_load", "is_saved_as_half_float",
-})
+STANDARD_KEYS = frozenset(
+    {
+        "class",
+        "name",
+        "vector_type",
+        "file_bbox_min",
+        "file_bbox_max",
+        "file_mem_bytes",
+        "file_voxel_count",
+        "file_compression",
+        "file_delayed_load",
+        "is_saved_as_half_float",
+    }
+)
 
 
 def compression_to_string(flags: int) -> str:

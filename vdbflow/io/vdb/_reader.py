@@ -42,11 +42,19 @@ _METADATA_SIMPLE = {
     "double": np.dtype("<f8"),
 }
 _METADATA_ARRAYS = {
-    "vec2i": ("<i4", (2,)), "vec2s": ("<f4", (2,)), "vec2d": ("<f8", (2,)),
-    "vec3i": ("<i4", (3,)), "vec3s": ("<f4", (3,)), "vec3d": ("<f8", (3,)),
-    "vec4i": ("<i4", (4,)), "vec4s": ("<f4", (4,)), "vec4d": ("<f8", (4,)),
-    "mat3s": ("<f4", (3, 3)), "mat3d": ("<f8", (3, 3)),
-    "mat4s": ("<f4", (4, 4)), "mat4d": ("<f8", (4, 4)),
+    "vec2i": ("<i4", (2,)),
+    "vec2s": ("<f4", (2,)),
+    "vec2d": ("<f8", (2,)),
+    "vec3i": ("<i4", (3,)),
+    "vec3s": ("<f4", (3,)),
+    "vec3d": ("<f8", (3,)),
+    "vec4i": ("<i4", (4,)),
+    "vec4s": ("<f4", (4,)),
+    "vec4d": ("<f8", (4,)),
+    "mat3s": ("<f4", (3, 3)),
+    "mat3d": ("<f8", (3, 3)),
+    "mat4s": ("<f4", (4, 4)),
+    "mat4d": ("<f8", (4, 4)),
 }
 
 
@@ -66,14 +74,13 @@ class _Cursor:
 
     def need(self, n: int, what: str) -> None:
         if n < 0 or n > self.end - self.pos:
-            self.fail(f"truncated or corrupt file: {what} needs {n} bytes, "
-                      f"{max(self.end - self.pos, 0)} remain")
+            self.fail(f"truncated or corrupt file: {what} needs {n} bytes, {max(self.end - self.pos, 0)} remain")
 
     def take(self, n: int, what: str):
         self.need(n, what)
         p = self.pos
         self.pos = p + n
-        return self.buf[p:p + n]
+        return self.buf[p : p + n]
 
     def _unpack(self, st: struct.Struct, what: str):
         self.need(st.size, what)
@@ -115,6 +122,7 @@ class _Cursor:
 
 # -- file header ---------------------------------------------------------------------------
 
+
 @dataclass
 class _FileHeader:
     version: int
@@ -132,8 +140,11 @@ def _read_file_header(c: _Cursor) -> _FileHeader:
         c.fail("not an OpenVDB file (bad magic number)", 0)
     version = c.u32("file format version")
     if version < F.MIN_FILE_VERSION:
-        c.fail(f"file format version {version} is older than 222, which vdbflow does not read "
-               f"(re-save the file with OpenVDB 3 or newer)", 8)
+        c.fail(
+            f"file format version {version} is older than 222, which vdbflow does not read "
+            f"(re-save the file with OpenVDB 3 or newer)",
+            8,
+        )
     if version > F.FILE_VERSION:
         c.fail(f"file format version {version} is newer than {F.FILE_VERSION}, which vdbflow does not read", 8)
     major = c.u32("library major version")
@@ -192,6 +203,7 @@ def _read_metamap(c: _Cursor, what: str) -> dict:
 
 # -- transforms -----------------------------------------------------------------------------
 
+
 def _read_transform(c: _Cursor, label: str) -> tuple[str, Transform | None]:
     map_type = c.string(f"{label}: map type")
     pos = c.pos
@@ -218,6 +230,7 @@ def _read_transform(c: _Cursor, label: str) -> tuple[str, Transform | None]:
 
 # -- value decoding ---------------------------------------------------------------------------
 
+
 def _decompress(c: _Cursor, flags: int, nbytes: int, what: str):
     """One data block of ``nbytes`` decoded bytes (OpenVDB's readData)."""
     if not flags & (F.COMPRESS_BLOSC | F.COMPRESS_ZIP):
@@ -240,8 +253,13 @@ def _unblosc(c: _Cursor, chunk, nbytes: int, what: str, pos: int):
     if len(chunk) < 16:
         c.fail(f"corrupt blosc block in {what}", pos)
     _ver, _vlz, bflags, typesize, n, blocksize, cbytes = _BLOSC_HEADER.unpack_from(chunk, 0)
-    if (n != nbytes or cbytes != len(chunk) or typesize == 0 or (n and not 0 < blocksize <= max(n, 1 << 16))
-            or (bflags & _BLOSC_MEMCPYED and cbytes != n + 16)):
+    if (
+        n != nbytes
+        or cbytes != len(chunk)
+        or typesize == 0
+        or (n and not 0 < blocksize <= max(n, 1 << 16))
+        or (bflags & _BLOSC_MEMCPYED and cbytes != n + 16)
+    ):
         c.fail(f"corrupt blosc block in {what} (header says {n} bytes, expected {nbytes})", pos)
     try:
         out = blosc.decompress(chunk)
@@ -308,8 +326,7 @@ def _read_node_values(ctx: _Ctx, count: int, active: np.ndarray) -> np.ndarray:
             in1 = c.array(info.dtype, comps, f"{ctx.label}: inactive value")
     sel = None
     if mode in (3, 4, 5):
-        sel = np.unpackbits(c.array("u1", count // 8, f"{ctx.label}: selection mask"),
-                            bitorder="little").view(np.bool_)
+        sel = np.unpackbits(c.array("u1", count // 8, f"{ctx.label}: selection mask"), bitorder="little").view(np.bool_)
     ntemp = count
     if ctx.flags & F.COMPRESS_ACTIVE_MASK and mode != F.NO_MASK_AND_ALL_VALS:
         ntemp = int(np.count_nonzero(active))
@@ -363,8 +380,11 @@ def _read_tree(ctx: _Ctx) -> _Tree:
     nchildren = c.u32(f"{ctx.label}: root child count")
     tile_rec = 12 + info.itemsize + 1
     if ntiles * tile_rec + nchildren * (12 + 8192 + 1) > c.end - c.pos:
-        c.fail(f"corrupt file: {ctx.label}: {ntiles} root tiles and {nchildren} children "
-               f"do not fit in the remaining {c.end - c.pos} bytes", pos)
+        c.fail(
+            f"corrupt file: {ctx.label}: {ntiles} root tiles and {nchildren} children "
+            f"do not fit in the remaining {c.end - c.pos} bytes",
+            pos,
+        )
     tile_o, tile_s, tile_v = [], [], []
     ctx.inactive = None if info.name in ("bool", "mask") else ([], [], [])
     if ntiles:
@@ -392,8 +412,7 @@ def _read_tree(ctx: _Ctx) -> _Tree:
             c.fail(f"corrupt file: {ctx.label}: root child origin {origin} is not a multiple of 4096", cpos)
         root_children.append(origin)
         first = len(leaf_o)
-        _read_internal(ctx, np.array(origin, np.int64), F.INTERNAL2_LOG2, leaf_o, leaf_m,
-                       tile_o, tile_s, tile_v)
+        _read_internal(ctx, np.array(origin, np.int64), F.INTERNAL2_LOG2, leaf_o, leaf_m, tile_o, tile_s, tile_v)
         root_leaf_ranges.append((first, len(leaf_o)))
     if len(set(root_children)) != len(root_children):
         c.fail(f"corrupt file: {ctx.label}: two root children share an origin")
@@ -424,15 +443,22 @@ def _read_tree(ctx: _Ctx) -> _Tree:
     ins = ctx.inactive
     io_ = np.concatenate(ins[0]) if ins and ins[0] else np.zeros((0, 3), np.int32)
     is_ = np.concatenate(ins[1]) if ins and ins[1] else np.zeros(0, np.int32)
-    iv = np.concatenate([x.reshape(-1, comps) for x in ins[2]]).astype(out_dt) if ins and ins[2] else \
-        np.zeros((0, comps), out_dt)
+    iv = (
+        np.concatenate([x.reshape(-1, comps) for x in ins[2]]).astype(out_dt)
+        if ins and ins[2]
+        else np.zeros((0, comps), out_dt)
+    )
     return _Tree(
-        inactive_tile_origins=io_, inactive_tile_sizes=is_, inactive_tile_values=iv.reshape(len(is_), *vshape),
+        inactive_tile_origins=io_,
+        inactive_tile_sizes=is_,
+        inactive_tile_values=iv.reshape(len(is_), *vshape),
         background=bg.reshape(vshape),
         leaf_origins=origins,
         leaf_values=values.reshape(nleaves, 8, 8, 8, *vshape),
         leaf_masks=masks.reshape(nleaves, 8, 8, 8),
-        tile_origins=to, tile_sizes=ts, tile_values=tv.reshape(len(ts), *vshape),
+        tile_origins=to,
+        tile_sizes=ts,
+        tile_values=tv.reshape(len(ts), *vshape),
     )
 
 
@@ -487,13 +513,18 @@ def _read_leaf_buffers(ctx: _Ctx, masks: np.ndarray) -> np.ndarray:
     label = ctx.label
     # the per-leaf headers, walked by a compiled kernel; an error comes back as a code and
     # is raised here with the message the checks have always given
-    st, ln, nb, comp, modes_a, ext = (np.empty(nleaves, np.int64), np.empty(nleaves, np.int64),
-                                      np.empty(nleaves, np.int64), np.empty(nleaves, np.bool_),
-                                      np.zeros(nleaves, np.uint8), np.full((nleaves, 3), -1, np.int64))
+    st, ln, nb, comp, modes_a, ext = (
+        np.empty(nleaves, np.int64),
+        np.empty(nleaves, np.int64),
+        np.empty(nleaves, np.int64),
+        np.empty(nleaves, np.bool_),
+        np.zeros(nleaves, np.uint8),
+        np.full((nleaves, 3), -1, np.int64),
+    )
     u8 = np.frombuffer(buf, np.uint8)
     status, i, at, val, pos = _leaf_kernels()[0](
-        u8, c.pos, end, counts, mask_comp, ctx.half, use_blosc or use_zip, isz, fsz,
-        st, ln, nb, comp, modes_a, ext)
+        u8, c.pos, end, counts, mask_comp, ctx.half, use_blosc or use_zip, isz, fsz, st, ln, nb, comp, modes_a, ext
+    )
     if status == _SCAN_MISSING:
         c.pos = at
         c.fail(f"truncated file: {label}: leaf {i} of {nleaves} is missing")
@@ -539,17 +570,18 @@ def _read_leaf_buffers(ctx: _Ctx, masks: np.ndarray) -> np.ndarray:
         for k, i in enumerate(special.tolist()):
             m = modes[i]
             e0, e1, es = extras[i]
-            in0[k] = np.frombuffer(buf[e0:e0 + fsz], info.dtype) if e0 >= 0 else (bg if m == 0 else nbg)
-            in1[k] = np.frombuffer(buf[e1:e1 + fsz], info.dtype) if e1 >= 0 else bg
+            in0[k] = np.frombuffer(buf[e0 : e0 + fsz], info.dtype) if e0 >= 0 else (bg if m == 0 else nbg)
+            in1[k] = np.frombuffer(buf[e1 : e1 + fsz], info.dtype) if e1 >= 0 else bg
             if es >= 0:
-                sel[k] = np.unpackbits(np.frombuffer(buf[es:es + 64], np.uint8), bitorder="little")
+                sel[k] = np.unpackbits(np.frombuffer(buf[es : es + 64], np.uint8), bitorder="little")
         fill = np.where(sel[:, :, None], in1[:, None, :], in0[:, None, :])
         values[special] = np.where(stored[special][:, :, None], values[special], fill)
     return values
 
 
-def _decode_blocks(c: _Cursor, chunks, out: np.ndarray, stride: int, use_blosc: bool, use_zip: bool,
-                   label: str) -> None:
+def _decode_blocks(
+    c: _Cursor, chunks, out: np.ndarray, stride: int, use_blosc: bool, use_zip: bool, label: str
+) -> None:
     """Decode every leaf block into the byte array ``out``: block ``i`` at ``i * stride``,
     or one after the other when ``stride`` is 0.  Every block fits: its size was checked.
     ``chunks`` are the arrays (start, length, decoded bytes, compressed) of the blocks."""
@@ -563,16 +595,17 @@ def _decode_blocks(c: _Cursor, chunks, out: np.ndarray, stride: int, use_blosc: 
         if status == _BLOSC_SHORT:
             c.fail(f"corrupt blosc block in {label}: leaf values", int(st[i]) - 8)
         if status == _BLOSC_HEADER_BAD:
-            c.fail(f"corrupt blosc block in {label}: leaf values (header says {n} bytes, "
-                   f"expected {nb[i]})", int(st[i]) - 8)
+            c.fail(
+                f"corrupt blosc block in {label}: leaf values (header says {n} bytes, expected {nb[i]})", int(st[i]) - 8
+            )
         base = out.ctypes.data
         # the extension's own function: blosc.decompress_ptr only adds type checks, which
         # cost more than the decompression of a small leaf block
-        decompress_ptr = getattr(getattr(blosc, "blosc_extension", None), "decompress_ptr",
-                                 blosc.decompress_ptr)
+        decompress_ptr = getattr(getattr(blosc, "blosc_extension", None), "decompress_ptr", blosc.decompress_ptr)
         packed = np.flatnonzero(comp)
-        for s0, s1, d, want in zip(st[packed].tolist(), (st + ln)[packed].tolist(), dst[packed].tolist(),
-                                   nb[packed].tolist()):
+        for s0, s1, d, want in zip(
+            st[packed].tolist(), (st + ln)[packed].tolist(), dst[packed].tolist(), nb[packed].tolist()
+        ):
             try:
                 got = decompress_ptr(buf[s0:s1], base + d)
             except Exception as exc:  # the blosc module raises several types
@@ -587,10 +620,10 @@ def _decode_blocks(c: _Cursor, chunks, out: np.ndarray, stride: int, use_blosc: 
             if not want:
                 continue
             if packed:
-                raw = _unzip(c, buf[s0:s0 + n0], want, f"{label}: leaf values", s0 - 8)
+                raw = _unzip(c, buf[s0 : s0 + n0], want, f"{label}: leaf values", s0 - 8)
             else:
-                raw = buf[s0:s0 + want]
-            out[d:d + want] = np.frombuffer(raw, np.uint8)
+                raw = buf[s0 : s0 + want]
+            out[d : d + want] = np.frombuffer(raw, np.uint8)
 
 
 # status codes of the leaf-header kernels
@@ -614,8 +647,9 @@ def _leaf_kernels():
             return v
 
         @numba.njit(cache=True, nogil=True)
-        def scan(u8, pos, end, counts, mask_comp, half, compressed, isz, fsz,
-                 st, ln, nb, comp, modes, ext):  # pragma: no cover - compiled
+        def scan(
+            u8, pos, end, counts, mask_comp, half, compressed, isz, fsz, st, ln, nb, comp, modes, ext
+        ):  # pragma: no cover - compiled
             # returns (status, leaf, position for the message, value for the message, end position)
             for i in range(counts.shape[0]):
                 start = pos
@@ -679,16 +713,20 @@ def _leaf_kernels():
                 n = le(u8, s + 4, 4)
                 blocksize = le(u8, s + 8, 4)
                 cbytes = le(u8, s + 12, 4)
-                if (n != nb[i] or cbytes != ln[i] or typesize == 0
-                        or (n != 0 and not (0 < blocksize <= max(n, 1 << 16)))
-                        or ((bflags & 2) != 0 and cbytes != n + 16)):
+                if (
+                    n != nb[i]
+                    or cbytes != ln[i]
+                    or typesize == 0
+                    or (n != 0 and not (0 < blocksize <= max(n, 1 << 16)))
+                    or ((bflags & 2) != 0 and cbytes != n + 16)
+                ):
                     return 2, i, n
             return 0, 0, 0
 
         @numba.njit(cache=True, nogil=True)
         def copy_raw(u8, st, nb, dst, out):  # pragma: no cover - compiled
             for i in range(st.shape[0]):
-                out[dst[i]:dst[i] + nb[i]] = u8[st[i]:st[i] + nb[i]]
+                out[dst[i] : dst[i] + nb[i]] = u8[st[i] : st[i] + nb[i]]
 
         _LEAF_KERNELS = (scan, check_blosc, copy_raw)
     return _LEAF_KERNELS
@@ -791,6 +829,7 @@ def _read_bool_leaves(ctx: _Ctx, origins: np.ndarray, topo_masks: np.ndarray):
 
 # -- grids ---------------------------------------------------------------------------------
 
+
 @dataclass
 class _Descriptor:
     unique_name: str
@@ -863,17 +902,27 @@ def _read_grid_head(c: _Cursor, fh: _FileHeader, d: _Descriptor) -> _GridRecord:
         # the background is the first value of the tree, after the buffer count
         p = tree_pos + 4
         if p + info.itemsize <= c.end:
-            b = np.frombuffer(c.buf[p:p + info.itemsize], info.dtype).astype(info.native)
+            b = np.frombuffer(c.buf[p : p + info.itemsize], info.dtype).astype(info.native)
             bg = b[0] if info.components == 1 else b
             if info.name in ("bool", "mask"):
                 bg = bool(bg)
     header = F.GridHeader(
-        name=name, unique_name=d.unique_name, grid_type=d.grid_type,
-        value_type=info.name if info is not None else None, saved_as_half=d.half,
-        instance_parent=d.parent, transform=transform, map_type=map_type,
-        grid_class=cls, vector_type=vt, metadata=MappingProxyType(user), file_metadata=MappingProxyType(std),
-        compression=F.compression_to_string(flags), background=bg,
-        file_version=fh.version, offsets=(d.grid_pos, d.block_pos, d.end_pos),
+        name=name,
+        unique_name=d.unique_name,
+        grid_type=d.grid_type,
+        value_type=info.name if info is not None else None,
+        saved_as_half=d.half,
+        instance_parent=d.parent,
+        transform=transform,
+        map_type=map_type,
+        grid_class=cls,
+        vector_type=vt,
+        metadata=MappingProxyType(user),
+        file_metadata=MappingProxyType(std),
+        compression=F.compression_to_string(flags),
+        background=bg,
+        file_version=fh.version,
+        offsets=(d.grid_pos, d.block_pos, d.end_pos),
     )
     return _GridRecord(header, info, reason, d, tree_pos, flags)
 
@@ -892,11 +941,12 @@ def _iter_records(c: _Cursor, fh: _FileHeader):
                 checks.append(("tree start", d.block_pos))
             for what, p in checks:
                 if not c.pos <= p <= c.end:
-                    c.fail(f"corrupt file: grid {d.unique_name!r}: {what} offset {p} is outside "
-                           f"[{c.pos}, {c.end}]")
+                    c.fail(f"corrupt file: grid {d.unique_name!r}: {what} offset {p} is outside [{c.pos}, {c.end}]")
             if not d.grid_pos <= d.end_pos or not (d.parent or d.grid_pos <= d.block_pos <= d.end_pos):
-                c.fail(f"corrupt file: grid {d.unique_name!r}: offsets {d.grid_pos}, {d.block_pos}, "
-                       f"{d.end_pos} are out of order")
+                c.fail(
+                    f"corrupt file: grid {d.unique_name!r}: offsets {d.grid_pos}, {d.block_pos}, "
+                    f"{d.end_pos} are out of order"
+                )
             c.seek(d.grid_pos, "grid start")
             rec = _read_grid_head(c, fh, d)
             c.seek(d.end_pos, "grid end")
@@ -906,8 +956,10 @@ def _iter_records(c: _Cursor, fh: _FileHeader):
             tree = None
             if not d.parent:
                 if rec.info is None:
-                    c.fail(f"grid {rec.header.name!r}: {rec.reason}; the file has no grid offsets, "
-                           f"so the grids after it cannot be reached either")
+                    c.fail(
+                        f"grid {rec.header.name!r}: {rec.reason}; the file has no grid offsets, "
+                        f"so the grids after it cannot be reached either"
+                    )
                 tree = _decode_tree(c, rec)
             yield rec, tree
 
@@ -933,20 +985,30 @@ def _make_grid(rec: _GridRecord, tree: _Tree) -> SparseGrid:
     h = rec.header
     try:
         return SparseGrid(
-            name=h.name, transform=h.transform, value_type=rec.info.name,
-            leaf_origins=tree.leaf_origins, leaf_values=tree.leaf_values, leaf_masks=tree.leaf_masks,
-            background=tree.background, tile_origins=tree.tile_origins, tile_sizes=tree.tile_sizes,
-            tile_values=tree.tile_values, inactive_tile_origins=tree.inactive_tile_origins,
-            inactive_tile_sizes=tree.inactive_tile_sizes, inactive_tile_values=tree.inactive_tile_values,
-            grid_class=h.grid_class, vector_type=h.vector_type,
+            name=h.name,
+            transform=h.transform,
+            value_type=rec.info.name,
+            leaf_origins=tree.leaf_origins,
+            leaf_values=tree.leaf_values,
+            leaf_masks=tree.leaf_masks,
+            background=tree.background,
+            tile_origins=tree.tile_origins,
+            tile_sizes=tree.tile_sizes,
+            tile_values=tree.tile_values,
+            inactive_tile_origins=tree.inactive_tile_origins,
+            inactive_tile_sizes=tree.inactive_tile_sizes,
+            inactive_tile_values=tree.inactive_tile_values,
+            grid_class=h.grid_class,
+            vector_type=h.vector_type,
             metadata=h.metadata,
         )
     except VdbflowError as exc:
         raise VdbFormatError(f"grid {h.name!r}: {exc}") from None
 
 
-def read_grids_impl(path, *, skip_unsupported: bool = False, select=None, data: bytes | None = None
-                    ) -> list[SparseGrid]:
+def read_grids_impl(
+    path, *, skip_unsupported: bool = False, select=None, data: bytes | None = None
+) -> list[SparseGrid]:
     """Decode the grids of the file ``path`` (or of ``data``, then ``path`` only names it)."""
     if data is None:
         p, data = _load(path)
@@ -971,13 +1033,16 @@ def read_grids_impl(path, *, skip_unsupported: bool = False, select=None, data: 
                 break
             j = by_unique.get(rec.desc.parent)
             if j is None or j == k or len(chain) > len(records):
-                c.fail(f"corrupt file: grid {rec.header.name!r} is an instance of "
-                       f"{rec.desc.parent!r}, which is not in the file")
+                c.fail(
+                    f"corrupt file: grid {rec.header.name!r} is an instance of "
+                    f"{rec.desc.parent!r}, which is not in the file"
+                )
             prec = records[j][0]
             if prec.info is None or prec.info.name != rec.info.name:
                 raise UnsupportedGridError(
                     f"{p}: grid {rec.header.name!r} shares the tree of grid {prec.header.name!r}, "
-                    f"whose type {prec.desc.grid_type!r} it cannot be read as")
+                    f"whose type {prec.desc.grid_type!r} it cannot be read as"
+                )
             chain.append(k)
             k = j
         if tree is None:
@@ -995,7 +1060,8 @@ def read_grids_impl(path, *, skip_unsupported: bool = False, select=None, data: 
                 continue
             raise UnsupportedGridError(
                 f"{p}: grid {rec.header.name!r}: {rec.reason} "
-                f"(read_grids(..., skip_unsupported=True) reads the other grids)")
+                f"(read_grids(..., skip_unsupported=True) reads the other grids)"
+            )
         try:
             out.append(_make_grid(rec, tree_of(k)))
         except UnsupportedGridError:
@@ -1020,8 +1086,7 @@ def read_header_impl(path) -> list[F.GridHeader]:
                 c = _Cursor(mm, p)
                 fh = _read_file_header(c)
                 if fh.has_offsets:
-                    return _with_parent_backgrounds(
-                        [rec.header for rec, _t in _iter_records(c, fh)])
+                    return _with_parent_backgrounds([rec.header for rec, _t in _iter_records(c, fh)])
     except OSError as exc:
         raise VdbFormatError(f"{p}: cannot read ({exc.strerror or exc})") from None
     return _headers_by_decoding(p)
@@ -1034,8 +1099,7 @@ def _headers_by_decoding(p: str, data: bytes | None = None) -> list[F.GridHeader
         _p, data = _load(p)
     c = _Cursor(memoryview(data), p)
     fh = _read_file_header(c)
-    return _with_parent_backgrounds(
-        [rec.header for rec, _t in _iter_records(c, fh)])
+    return _with_parent_backgrounds([rec.header for rec, _t in _iter_records(c, fh)])
 
 
 def _with_parent_backgrounds(headers: list[F.GridHeader]) -> list[F.GridHeader]:

@@ -41,6 +41,7 @@ def _string(s: str) -> bytes:
 
 # -- metadata -------------------------------------------------------------------------------
 
+
 def _encode_meta_value(key: str, v) -> tuple[str, bytes]:
     if isinstance(v, (bool, np.bool_)):
         return "bool", bytes([1 if v else 0])
@@ -67,7 +68,8 @@ def _encode_meta_value(key: str, v) -> tuple[str, bytes]:
         f"metadata {key!r}: cannot store a {type(v).__name__}"
         f"{' ' + str(v.dtype) + ' ' + str(v.shape) if isinstance(v, np.ndarray) else ''} "
         "(use str, bool, int, float, numpy int32/int64/float32/float64 scalars, or int32/float32/float64 "
-        "arrays of shape (2,), (3,), (4,), (3, 3), (4, 4))")
+        "arrays of shape (2,), (3,), (4,), (3, 3), (4, 4))"
+    )
 
 
 def _encode_metamap(items: dict) -> bytes:
@@ -79,6 +81,7 @@ def _encode_metamap(items: dict) -> bytes:
 
 
 # -- transform --------------------------------------------------------------------------------
+
 
 def _scale_block(s: np.ndarray) -> bytes:
     inv = 1.0 / s
@@ -105,6 +108,7 @@ def _encode_transform(t) -> bytes:
 
 
 # -- values -------------------------------------------------------------------------------------
+
 
 class _Enc:
     """Per-grid encoding settings."""
@@ -156,8 +160,16 @@ def _blosc_compress():
             shuffle = blosc.SHUFFLE
             _BLOSC = lambda raw: ext.compress(raw, 4, 9, shuffle, "lz4")  # noqa: E731
         else:  # pragma: no cover - other builds of the blosc module
-            _BLOSC = lambda raw: blosc.compress(raw, typesize=4, clevel=9, shuffle=blosc.SHUFFLE,  # noqa: E731
-                                                cname="lz4")
+
+            def _BLOSC(raw):
+                return blosc.compress(
+                    raw,
+                    typesize=4,
+                    clevel=9,
+                    shuffle=blosc.SHUFFLE,  # noqa: E731
+                    cname="lz4",
+                )
+
     return _BLOSC
 
 
@@ -246,8 +258,7 @@ def _node_values(enc: _Enc, values: np.ndarray, active: np.ndarray, child: np.nd
     return bytes([mode]) + extra + enc.block(raw)
 
 
-def _leaf_buffers(enc: _Enc, origins: np.ndarray, values: np.ndarray, masks: np.ndarray,
-                  bg: np.ndarray) -> bytes:
+def _leaf_buffers(enc: _Enc, origins: np.ndarray, values: np.ndarray, masks: np.ndarray, bg: np.ndarray) -> bytes:
     """The buffer section: every leaf's mask, mode, inactive values and data block."""
     info = enc.info
     nleaves = len(origins)
@@ -296,7 +307,7 @@ def _leaf_buffers(enc: _Enc, origins: np.ndarray, values: np.ndarray, masks: np.
         for i in range(nleaves):
             end = ends_l[i]
             md = modes_l[i]
-            add(packed_b[64 * i:64 * i + 64])
+            add(packed_b[64 * i : 64 * i + 64])
             add(mode_bytes[md])
             if md == F.NO_MASK_AND_ONE_INACTIVE_VAL:
                 add(first_vals[i])
@@ -312,7 +323,7 @@ def _leaf_buffers(enc: _Enc, origins: np.ndarray, values: np.ndarray, masks: np.
         for i in range(nleaves):
             end = ends_l[i]
             md = modes_l[i]
-            add(packed_b[64 * i:64 * i + 64])
+            add(packed_b[64 * i : 64 * i + 64])
             add(mode_bytes[md])
             if md == F.NO_MASK_AND_ONE_INACTIVE_VAL:
                 add(first_vals[i])
@@ -350,6 +361,7 @@ def _pack_kernel():
 
 # -- tree --------------------------------------------------------------------------------------
 
+
 def _split_tiles(g: SparseGrid):
     """Active tiles as (origins (T,3) int64, sizes (T,), values (T,C)) of sizes 8, 128, 4096."""
     o = g.tile_origins.astype(np.int64)
@@ -367,14 +379,15 @@ def _split_tiles(g: SparseGrid):
         if sub is None:
             raise VdbFormatError(
                 f"grid {g.name!r}: an active tile of edge {size} cannot be stored (edges must be "
-                "multiples of 8); use SparseGrid.expand_tiles() first")
+                "multiples of 8); use SparseGrid.expand_tiles() first"
+            )
         k = size // sub
-        check_allocation(int(sel.sum()) * k ** 3 * 40, f"splitting the tiles of grid {g.name!r}")
+        check_allocation(int(sel.sum()) * k**3 * 40, f"splitting the tiles of grid {g.name!r}")
         r = np.arange(k, dtype=np.int64) * sub
         grid3 = np.stack(np.meshgrid(r, r, r, indexing="ij"), axis=-1).reshape(-1, 3)
         outs_o.append((o[sel][:, None, :] + grid3[None]).reshape(-1, 3))
-        outs_s.append(np.full(int(sel.sum()) * k ** 3, sub, np.int64))
-        outs_v.append(np.repeat(v[sel], k ** 3, axis=0))
+        outs_s.append(np.full(int(sel.sum()) * k**3, sub, np.int64))
+        outs_v.append(np.repeat(v[sel], k**3, axis=0))
     if not outs_o:
         return np.zeros((0, 3), np.int64), np.zeros(0, np.int64), np.zeros((0, v.shape[1]), v.dtype)
     return np.concatenate(outs_o), np.concatenate(outs_s), np.concatenate(outs_v)
@@ -399,7 +412,7 @@ def _encode_tree(g: SparseGrid, enc: _Enc) -> bytes:
     n_inact = len(g.inactive_tile_sizes)
     t_a = np.ones(len(t_s) + n_inact, bool)
     if n_inact:
-        t_a[len(t_s):] = False
+        t_a[len(t_s) :] = False
         t_o = np.concatenate([t_o, g.inactive_tile_origins.astype(np.int64)])
         t_s = np.concatenate([t_s, g.inactive_tile_sizes.astype(np.int64)])
         t_v = np.concatenate([t_v, enc.truncate(g.inactive_tile_values).reshape(-1, comps).astype(t_v.dtype)])
@@ -435,8 +448,11 @@ def _encode_tree(g: SparseGrid, enc: _Enc) -> bytes:
     else:
         rt_v, rt_a = t_v[root_t], t_a[root_t]
 
-    topo = [struct.pack("<i", 1), bg.astype(info.dtype.newbyteorder("<")).tobytes(),
-            struct.pack("<II", len(rt_o), len(nodes5))]
+    topo = [
+        struct.pack("<i", 1),
+        bg.astype(info.dtype.newbyteorder("<")).tobytes(),
+        struct.pack("<II", len(rt_o), len(nodes5)),
+    ]
     if len(rt_o):
         rec = np.empty(len(rt_o), [("c", "<i4", (3,)), ("v", info.dtype.newbyteorder("<"), (comps,)), ("a", "u1")])
         rec["c"], rec["v"], rec["a"] = rt_o, rt_v, rt_a.astype(np.uint8)
@@ -451,8 +467,9 @@ def _encode_tree(g: SparseGrid, enc: _Enc) -> bytes:
     low_k5 = leaf_keys((low_o & ~np.int64(4095)) >> 3)
     leaf_masks_packed = np.packbits(masks.reshape(len(origins), 512), axis=1, bitorder="little")
     if info.name == "mask":
-        leaf_masks_packed = np.packbits((masks & values.astype(bool)).reshape(len(origins), 512),
-                                        axis=1, bitorder="little")
+        leaf_masks_packed = np.packbits(
+            (masks & values.astype(bool)).reshape(len(origins), 512), axis=1, bitorder="little"
+        )
     l_lo = np.searchsorted(leaf_k5, k5, "left")
     l_hi = np.searchsorted(leaf_k5, k5, "right")
     for n5 in range(len(k5)):
@@ -463,8 +480,11 @@ def _encode_tree(g: SparseGrid, enc: _Enc) -> bytes:
         lows = np.flatnonzero(low_k5 == key5)
         mids = np.flatnonzero(mid_k5 == key5)
         n4_keys = np.unique(np.concatenate([sub_k4, low_k4[lows]]))
-        n4_origins = np.unique(np.concatenate([o4[a:b], low_o[lows] & ~np.int64(127)]), axis=0) \
-            if len(n4_keys) else np.zeros((0, 3), np.int64)
+        n4_origins = (
+            np.unique(np.concatenate([o4[a:b], low_o[lows] & ~np.int64(127)]), axis=0)
+            if len(n4_keys)
+            else np.zeros((0, 3), np.int64)
+        )
         cmask = np.zeros(32768, bool)
         vmask = np.zeros(32768, bool)
         vals = np.empty((32768, comps), info.dtype)
@@ -477,9 +497,12 @@ def _encode_tree(g: SparseGrid, enc: _Enc) -> bytes:
                 raise VdbFormatError(f"grid {g.name!r}: a 128-tile overlaps leaves, 8-tiles or another 128-tile")
             vmask[off] = mid_a[mids]
             vals[off] = mid_v[mids]
-        topo += [struct.pack("<3i", *origin5.tolist()),
-                 np.packbits(cmask, bitorder="little").tobytes(), np.packbits(vmask, bitorder="little").tobytes(),
-                 _node_values(enc, vals, vmask, cmask, bg)]
+        topo += [
+            struct.pack("<3i", *origin5.tolist()),
+            np.packbits(cmask, bitorder="little").tobytes(),
+            np.packbits(vmask, bitorder="little").tobytes(),
+            _node_values(enc, vals, vmask, cmask, bg),
+        ]
         s_lo = np.searchsorted(sub_k4, n4_keys, "left") + a
         s_hi = np.searchsorted(sub_k4, n4_keys, "right") + a
         low_sub_k4 = low_k4[lows]
@@ -498,13 +521,18 @@ def _encode_tree(g: SparseGrid, enc: _Enc) -> bytes:
                     raise VdbFormatError(f"grid {g.name!r}: an 8-tile overlaps a leaf or another 8-tile")
                 vm[off] = low_a[tl]
                 v4[off] = low_v[tl]
-            topo += [np.packbits(cm, bitorder="little").tobytes(), np.packbits(vm, bitorder="little").tobytes(),
-                     _node_values(enc, v4, vm, cm, bg), leaf_masks_packed[la:lb].tobytes()]
+            topo += [
+                np.packbits(cm, bitorder="little").tobytes(),
+                np.packbits(vm, bitorder="little").tobytes(),
+                _node_values(enc, v4, vm, cm, bg),
+                leaf_masks_packed[la:lb].tobytes(),
+            ]
     buffers = _leaf_buffers(enc, origins.astype(np.int32), values, masks, bg)
     return b"".join(topo) + buffers
 
 
 # -- grids and files -----------------------------------------------------------------------------
+
 
 def _index_bbox(g: SparseGrid) -> np.ndarray | None:
     """Inclusive bbox (2, 3) of the active voxels and tiles, from 64-bit words of the masks."""
@@ -516,7 +544,7 @@ def _index_bbox(g: SparseGrid) -> np.ndarray | None:
         any_x = nz.any(axis=2)
         any_y = nz.any(axis=1)
         zbits = np.bitwise_or.reduce(words.reshape(n, 64), axis=1)
-        any_z = (zbits[:, None].view(np.uint8).reshape(n, 8) != 0)
+        any_z = zbits[:, None].view(np.uint8).reshape(n, 8) != 0
         keep = any_x.any(axis=1)
         if keep.any():
             o = g.leaf_origins[keep].astype(np.int64)
@@ -537,8 +565,9 @@ def _index_bbox(g: SparseGrid) -> np.ndarray | None:
 def _grid_metadata(g: SparseGrid, half: bool, flags: int) -> dict:
     for k in g.metadata:
         if k in F.STANDARD_KEYS:
-            raise VdbFormatError(f"grid {g.name!r}: metadata key {k!r} is reserved (it is written from "
-                                 "the grid's own fields)")
+            raise VdbFormatError(
+                f"grid {g.name!r}: metadata key {k!r} is reserved (it is written from the grid's own fields)"
+            )
     meta = dict(g.metadata)
     meta["name"] = g.name
     meta["class"] = g.grid_class
@@ -558,13 +587,18 @@ def _grid_metadata(g: SparseGrid, half: bool, flags: int) -> dict:
 
 def _same_tree(a: SparseGrid, b: SparseGrid) -> bool:
     """True when ``b`` shares ``a``'s leaf arrays (then it is written as an instance of ``a``)."""
-    return (a.value_type == b.value_type and a.leaf_values is b.leaf_values and a.leaf_masks is b.leaf_masks
-            and np.array_equal(a.leaf_origins, b.leaf_origins) and np.array_equal(a.tile_origins, b.tile_origins)
-            and np.array_equal(a.tile_sizes, b.tile_sizes)
-            and a.tile_values.tobytes() == b.tile_values.tobytes()
-            and np.array_equal(a.inactive_tile_origins, b.inactive_tile_origins)
-            and a.inactive_tile_values.tobytes() == b.inactive_tile_values.tobytes()
-            and a.background.tobytes() == b.background.tobytes())
+    return (
+        a.value_type == b.value_type
+        and a.leaf_values is b.leaf_values
+        and a.leaf_masks is b.leaf_masks
+        and np.array_equal(a.leaf_origins, b.leaf_origins)
+        and np.array_equal(a.tile_origins, b.tile_origins)
+        and np.array_equal(a.tile_sizes, b.tile_sizes)
+        and a.tile_values.tobytes() == b.tile_values.tobytes()
+        and np.array_equal(a.inactive_tile_origins, b.inactive_tile_origins)
+        and a.inactive_tile_values.tobytes() == b.inactive_tile_values.tobytes()
+        and a.background.tobytes() == b.background.tobytes()
+    )
 
 
 def _file_uuid(choice: str | None, body: bytes) -> bytes:
@@ -579,8 +613,9 @@ def _file_uuid(choice: str | None, body: bytes) -> bytes:
         raise VdbFormatError(f"file_uuid {choice!r} is not a UUID, None or 'random'") from None
 
 
-def encode_file(grids, *, compression: str = "blosc", half: bool = False, flags: int | None = None,
-                file_uuid: str | None = None) -> bytes:
+def encode_file(
+    grids, *, compression: str = "blosc", half: bool = False, flags: int | None = None, file_uuid: str | None = None
+) -> bytes:
     """The bytes of a .vdb file holding ``grids`` (see :func:`vdbflow.vdb.write_grids`).
 
     ``file_uuid``: None (default) derives the file's UUID from everything else it
@@ -598,8 +633,12 @@ def encode_file(grids, *, compression: str = "blosc", half: bool = False, flags:
     for g in grids:
         if not isinstance(g, SparseGrid):
             raise VdbFormatError(f"write_grids needs SparseGrid objects, got {type(g).__name__}")
-    head = [struct.pack("<qIIIB", F.MAGIC, F.FILE_VERSION, *F.LIBRARY_VERSION, 1),
-            b"-" * 36, struct.pack("<I", 0), struct.pack("<i", len(grids))]
+    head = [
+        struct.pack("<qIIIB", F.MAGIC, F.FILE_VERSION, *F.LIBRARY_VERSION, 1),
+        b"-" * 36,
+        struct.pack("<I", 0),
+        struct.pack("<i", len(grids)),
+    ]
     out = [b"".join(head)]
     offset = len(out[0])
     counts: dict[str, int] = {}
@@ -622,8 +661,11 @@ def encode_file(grids, *, compression: str = "blosc", half: bool = False, flags:
         parent = next((u for (w, u, h) in written if h == g_half and _same_tree(w, g)), "")
         gtype = f"Tree_{g.value_type}{F.TREE_SUFFIX}" + (F.HALF_SUFFIX if g_half else "")
         try:
-            body_head = (struct.pack("<I", flags) + _encode_metamap(_grid_metadata(g, g_half, flags))
-                         + _encode_transform(g.transform))
+            body_head = (
+                struct.pack("<I", flags)
+                + _encode_metamap(_grid_metadata(g, g_half, flags))
+                + _encode_transform(g.transform)
+            )
             tree = b"" if parent else _encode_tree(g, enc)
         except VdbFormatError:
             raise
@@ -638,11 +680,18 @@ def encode_file(grids, *, compression: str = "blosc", half: bool = False, flags:
         written.append((g, name, g_half))
     data = b"".join(out)
     at = len(head[0])  # the UUID follows the magic, versions and offsets flag
-    return data[:at] + _file_uuid(file_uuid, data) + data[at + 36:]
+    return data[:at] + _file_uuid(file_uuid, data) + data[at + 36 :]
 
 
-def write_grids_impl(path, grids, *, compression: str = "blosc", half: bool = False,
-                     flags: int | None = None, file_uuid: str | None = None) -> None:
+def write_grids_impl(
+    path,
+    grids,
+    *,
+    compression: str = "blosc",
+    half: bool = False,
+    flags: int | None = None,
+    file_uuid: str | None = None,
+) -> None:
     p = os.fspath(path)
     try:
         data = encode_file(grids, compression=compression, half=half, flags=flags, file_uuid=file_uuid)
