@@ -21,8 +21,11 @@ def _parm(name, default):
 
 if _parm("vdbflow_export", 0):
     here = hou.text.expandString("$HIP")
-    sys.path.insert(0, os.path.join(here, "houdini_export"))  # where vdbflow_houdini.py lives
-    from vdbflow_houdini import export_sampled, sop_sampler
+    try:  # vdbflow installed (the wheel carries these scripts as vdbflow.houdini)
+        from vdbflow.houdini.vdbflow_houdini import export_sampled, sop_sampler
+    except ImportError:  # a copy of houdini_export/ beside the .hip file
+        sys.path.insert(0, os.path.join(here, "houdini_export"))
+        from vdbflow_houdini import export_sampled, sop_sampler
 
     first, last = (int(round(x)) for x in hou.playbar.frameRange())
     first = int(_parm("vdbflow_first", first))

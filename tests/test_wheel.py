@@ -37,6 +37,8 @@ def test_the_demo_runs_from_an_installed_wheel(tmp_path):
     names = zipfile.ZipFile(wheel).namelist()
     for data in sorted(p.relative_to(ROOT).as_posix() for p in (ROOT / "data").rglob("*") if p.is_file()):
         assert f"vdbflow/{data}" in names, f"{data} is not in the wheel"
+    for script in ("hython_export.py", "python_sop_snippet.py", "vdbflow_houdini.py", "README.md"):
+        assert f"vdbflow/houdini/{script}" in names, f"houdini_export/{script} is not in the wheel"
 
     venv = tmp_path / "venv"
     subprocess.run([sys.executable, "-m", "venv", str(venv)], check=True)  # no system site packages
@@ -70,3 +72,13 @@ def test_the_demo_runs_from_an_installed_wheel(tmp_path):
         check=True,
     )
     assert str(venv) in r.stdout and str(ROOT) not in r.stdout
+    # the Houdini scripts come with it: their module imports (no `hou` needed until a SOP is cooked)
+    r = subprocess.run(
+        [str(py), "-c", "import vdbflow.houdini.vdbflow_houdini as h; print(h.__file__, callable(h.export_sampled))"],
+        cwd=work,
+        env=env,
+        capture_output=True,
+        text=True,
+    )
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert r.stdout.startswith(str(venv)) and r.stdout.split()[-1] == "True"
