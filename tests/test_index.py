@@ -137,6 +137,20 @@ def test_split_vector_grids_are_one_velocity(tmp_path):
     g = seq.grid(0)
     assert g.components == 3 and g.active_voxel_count == 17**3
     np.testing.assert_array_equal(np.unique(g.values(), axis=0), V[None])
+    # motion.usda names the grids the files hold: one float field per component, not a float3 'vel'
+    from pxr import Usd, UsdVol
+
+    from tests.test_usd_validation import _errors
+
+    stage = Usd.Stage.Open(str(d / "motion.usda"))
+    vol = UsdVol.Volume(stage.GetDefaultPrim())
+    fields = {n: UsdVol.OpenVDBAsset(stage.GetPrimAtPath(p)) for n, p in vol.GetFieldPaths().items()}
+    assert sorted(fields) == ["vel_x", "vel_y", "vel_z"]
+    for c in "xyz":
+        f = fields[f"vel_{c}"]
+        assert f.GetFieldNameAttr().Get() == f"vel.{c}" and f.GetFieldDataTypeAttr().Get() == "float"
+        assert f.GetFilePathAttr().Get(2).path == "./f.0002.vdb"
+    assert _errors(d / "motion.usda") == []
     write_grids(
         d / "f.0003.vdb", [_cube(f"vel.{c}", origin=(0.01 * (c == "y"), 0, 0), value=np.float32(1)) for c in "xyz"]
     )

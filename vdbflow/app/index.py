@@ -132,5 +132,8 @@ def index_sequence(
 
         from ..export.writer import header_world_box
 
-        write_usd_manifest(man, extent=[header_world_box(s.path, name) for s in samples])
+        from ..io.vdb import read_header
+
+        split = name not in {h.name for h in read_header(samples[0].path)}
+        write_usd_manifest(man, extent=[header_world_box(s.path, name) for s in samples], split=split)
     return man

@@ -28,7 +28,13 @@ def _pxr():
 
 
 def write_usd_manifest(
-    manifest: Manifest, cache_dir=None, *, extent=None, meters_per_unit: float = 1.0, up_axis: str = "Y"
+    manifest: Manifest,
+    cache_dir=None,
+    *,
+    extent=None,
+    meters_per_unit: float = 1.0,
+    up_axis: str = "Y",
+    split: bool = False,
 ) -> Path:
     """Write ``motion.usda`` for ``manifest``; returns its path.
 
@@ -43,6 +49,10 @@ def write_usd_manifest(
         none); a single (2, 3) box is authored once, for the whole motion.
     meters_per_unit, up_axis : keyword-only
         The stage metrics of the scene the cache came from (world units are the scene's units).
+    split : bool, keyword-only
+        The files hold the velocity as three float grids ``GRID.x``, ``GRID.y``, ``GRID.z`` (Houdini's
+        split vectors): the Volume gets one float field per component (prims ``GRID_x`` ...,
+        ``fieldName`` as in the files) instead of one ``float3`` field.
     """
     Gf, Sdf, Usd, UsdGeom, UsdVol, Vt = _pxr()
     folder = Path(cache_dir) if cache_dir is not None else manifest.cache_dir
@@ -56,14 +66,20 @@ def write_usd_manifest(
     UsdGeom.SetStageMetersPerUnit(stage, _meters_per_unit(meters_per_unit))
     vol = UsdVol.Volume.Define(stage, "/motion")
     stage.SetDefaultPrim(vol.GetPrim())
-    field = UsdVol.OpenVDBAsset.Define(stage, "/motion/" + manifest.grid)
-    field.CreateFieldNameAttr().Set(manifest.grid)
-    field.CreateFieldDataTypeAttr().Set("float3")
-    field.CreateVectorDataRoleHintAttr().Set("Vector")
-    attr = field.CreateFilePathAttr()
-    for s in manifest.samples:
-        attr.Set(Sdf.AssetPath("./" + s.file), Usd.TimeCode(s.time_code))
-    vol.CreateFieldRelationship(manifest.grid, field.GetPath())
+    if split:  # Houdini's vel.x / vel.y / vel.z: one float field per component, named as in the files
+        fields = [(f"{manifest.grid}_{c}", f"{manifest.grid}.{c}", "float") for c in "xyz"]
+    else:
+        fields = [(manifest.grid, manifest.grid, "float3")]
+    for prim_name, grid_name, data_type in fields:
+        field = UsdVol.OpenVDBAsset.Define(stage, "/motion/" + prim_name)
+        field.CreateFieldNameAttr().Set(grid_name)
+        field.CreateFieldDataTypeAttr().Set(data_type)
+        if not split:
+            field.CreateVectorDataRoleHintAttr().Set("Vector")
+        attr = field.CreateFilePathAttr()
+        for s in manifest.samples:
+            attr.Set(Sdf.AssetPath("./" + s.file), Usd.TimeCode(s.time_code))
+        vol.CreateFieldRelationship(prim_name, field.GetPath())
     if extent is not None:
         _author_extent(vol, manifest, extent, Gf, Usd, Vt)
     prim = vol.GetPrim()
