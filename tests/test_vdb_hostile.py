@@ -1,9 +1,11 @@
-"""vdbflow.vdb on hostile input: truncations, flipped bytes, absurd counts -- only VdbflowError, quickly."""
+"""vdbflow.vdb on hostile input: truncations, flipped bytes, absurd counts -- only VdbflowError.
+
+How long the hostile inputs take is measured by benchmarks/bench_vdb_hostile.py (against a
+clean decode of the same file), not here."""
 
 from __future__ import annotations
 
 import struct
-import time
 
 import numpy as np
 import pytest
@@ -51,8 +53,8 @@ def without_offsets(data: bytes) -> bytes:
     return bytes(b)
 
 
-def _truncations(data, lengths, *, headers=True):
-    start = time.perf_counter()
+def truncations(data, lengths, *, headers=True) -> None:
+    """Decode every prefix ``data[:n]`` of ``lengths``: each must raise a VdbFormatError naming the file."""
     for n in lengths:
         with pytest.raises(vdbflow.VdbFormatError, match="cut.vdb"):
             decode_grids(data[:n], name="cut.vdb")
@@ -61,19 +63,22 @@ def _truncations(data, lengths, *, headers=True):
                 decode_headers(data[:n], name="cut.vdb")
             except vdbflow.VdbFormatError as exc:
                 assert "cut.vdb" in str(exc)
-    return time.perf_counter() - start
+
+
+def stream_lengths(stream: bytes) -> list:
+    """A stride through a stream without offsets, and every length in its last 600 bytes (the leaves)."""
+    return sorted(set(range(0, len(stream), 37)) | set(range(len(stream) - 600, len(stream))))
 
 
 @pytest.mark.parametrize("compression,half", [("blosc", False), ("zip", True), ("none", False)])
 def test_every_truncation_raises_a_vdbflow_error(compression, half):
     data = small_file(compression, half)
-    assert _truncations(data, range(len(data)), headers=False) < 30
-    assert _truncations(data, range(0, len(data), 3)) < 30
+    truncations(data, range(len(data)), headers=False)
+    truncations(data, range(0, len(data), 3))
     # without grid offsets the cut is found inside the tree: a stride through the
     # file, every length in its last 600 bytes (the leaves); all lengths under -m slow
     stream = without_offsets(data)
-    lengths = sorted(set(range(0, len(stream), 37)) | set(range(len(stream) - 600, len(stream))))
-    assert _truncations(stream, lengths, headers=False) < 30
+    truncations(stream, stream_lengths(stream), headers=False)
 
 
 def test_truncated_file_on_disk(tmp_path):
@@ -90,21 +95,23 @@ def test_truncated_file_on_disk(tmp_path):
 @pytest.mark.parametrize("compression,half", [("blosc", False), ("zip", True), ("none", False)])
 def test_every_truncation_of_a_stream(compression, half):
     stream = without_offsets(small_file(compression, half))
-    _truncations(stream, range(len(stream)))
+    truncations(stream, range(len(stream)))
 
 
 @pytest.mark.parametrize("compression", ["blosc", "zip", "none"])
 def test_flipped_bytes_only_raise_vdbflow_errors(compression):
-    data = small_file(compression)
+    flipped_bytes(small_file(compression))
+
+
+def flipped_bytes(data: bytes) -> None:
+    """The first 250 bytes and 250 random ones, each flipped by 0x01 and 0xFF: only VdbflowErrors."""
     rng = np.random.default_rng(11)
     positions = list(range(min(250, len(data)))) + rng.integers(0, len(data), 250).tolist()
-    start = time.perf_counter()
     for k, pos in enumerate(positions):
         for mask in (0x01, 0xFF):
             b = bytearray(data)
             b[pos] ^= mask
             attempt(bytes(b), stream=k % 3 == 0)
-    assert time.perf_counter() - start < 60
 
 
 @pytest.mark.slow
@@ -123,19 +130,19 @@ def _find(data: bytes, needle: bytes) -> int:
     return k
 
 
-@pytest.mark.parametrize(
-    "what",
-    [
-        "grid count",
-        "metadata count",
-        "string length",
-        "root tiles",
-        "root children",
-        "block size",
-        "uncompressed block size",
-    ],
+ABSURD = (
+    "grid count",
+    "metadata count",
+    "string length",
+    "root tiles",
+    "root children",
+    "block size",
+    "uncompressed block size",
 )
-def test_absurd_counts(tmp_path, what):
+
+
+def absurd_file(what: str) -> bytes:
+    """The small file with one count or size (``what``, see ABSURD) made absurdly large."""
     data = bytearray(small_file("zip" if what == "uncompressed block size" else "blosc"))
     huge = 0x7FFFFFF0
     if what == "grid count":
@@ -159,12 +166,15 @@ def test_absurd_counts(tmp_path, what):
             # the first leaf's data block size (after root child origin, two 8 KiB + 1 KiB of masks ...)
             m = data.find(struct.pack("<q", 0), k)  # first node's empty block (no active tiles)
             data[m : m + 8] = struct.pack("<q", (1 << 62) if what == "block size" else -(1 << 62))
+    return bytes(data)
+
+
+@pytest.mark.parametrize("what", ABSURD)
+def test_absurd_counts(tmp_path, what):
     path = tmp_path / "absurd.vdb"
-    path.write_bytes(bytes(data))
-    start = time.perf_counter()
+    path.write_bytes(absurd_file(what))
     with pytest.raises(vdbflow.VdbFormatError, match="absurd.vdb"):
         read_grids(path)
-    assert time.perf_counter() - start < 2
 
 
 def test_memory_cap_stops_large_trees(tmp_path):
