@@ -128,6 +128,47 @@ def test_advect_on_two_workers_equals_one_process(tmp_path, client):
     assert tr.tasks == 6 and tr.total < 256 * 1024  # two passes of three chunks
 
 
+def test_two_key_advect_relative_to_a_prim_on_two_workers_equals_one_process(tmp_path, client):
+    """Both in-betweening passes run as tasks, in the frame of a moving prim read from a USD file."""
+    import vdbflow
+    from vdbflow.adapters.usd.camera import read_usd_frame
+
+    scene = _scene(tmp_path / "s.usda")
+    stage = Usd.Stage.Open(str(scene))
+    rig = UsdGeom.Xform.Define(stage, "/rig")
+    op = rig.AddTranslateOp()
+    for f in range(1, 9):
+        op.Set((0.15 * f, 0.02 * f * f, 0.0), f)
+    stage.Save()
+    dd.export_stage(scene, tmp_path / "c", voxel_size=0.25, substeps=3, progress=False)
+    keys = []
+    for name, frame, dy in (("a", 2, 0.0), ("b", 6, 3.0)):
+        pts = [[x, 30 + dy + 8 * np.sin(x / 9)] for x in range(20, 80, 5)]
+        keys.append(tmp_path / f"{name}.json")
+        keys[-1].write_text(
+            '{"schema": "vdbflow.strokes", "version": 1, "width": 96, "height": 64, '
+            f'"frame": {frame}, "strokes": [{{"name": "s", "points": {pts}, "style": {{"width": 2}}}}]}}'
+        )
+    cam = Camera.look_at((0, 0, 20), (0, 0, 0), focal_length=50, horizontal_aperture=36, vertical_aperture=24)
+    frame = read_usd_frame(scene, "/rig")
+    kw = dict(window=vdbflow.HistoryWindow(), fallback_depth=20.0, key_b=keys[1], frame=frame)
+    one = advect_keyframe(tmp_path / "c", keys[0], cam, **kw)
+    tr = dd.Transfer()
+    many = dd.advect_keyframe(tmp_path / "c", keys[0], cam, client=client, tasks=2, transfer=tr, **kw)
+    assert one.key_gap is not None and one.xyz_ws.shape == many.xyz_ws.shape
+    np.testing.assert_allclose(many.xyz_ws, one.xyz_ws, rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(many.inside, one.inside)
+    assert tr.tasks == 4  # forward and backward, two chunks each
+    # a frame of an in-memory stage cannot go to the workers: a clear error, not a pickling traceback
+    mem = Usd.Stage.Open(str(scene))
+    mem_stage = Usd.Stage.CreateInMemory()
+    mem_stage.GetRootLayer().TransferContent(mem.GetRootLayer())
+    with pytest.raises(dd.DistributedError, match="cannot be sent"):
+        dd.advect_keyframe(
+            tmp_path / "c", keys[0], cam, client=client, **dict(kw, frame=read_usd_frame(mem_stage, "/rig"))
+        )
+
+
 def test_render_on_two_workers_equals_one_process(tmp_path, client):
     p = tmp_path / "r.npz"
     save_result(p, synthetic_result())

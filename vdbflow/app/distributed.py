@@ -371,6 +371,13 @@ class DaskAdvect:
                 "a distributed advection needs a sequence of files (a motion cache), not grids in memory"
             )
         options.pop("progress", None)
+        try:
+            _dumps(options)
+        except Exception as exc:  # what cloudpickle cannot carry (e.g. a frame of an in-memory USD stage)
+            raise DistributedError(
+                f"a distributed advection sends its options to the workers, and these cannot be sent ({exc}); "
+                "give a reference frame from a USD file (or a camera track), or advect in process"
+            ) from None
         xyz = np.asarray(xyz_ws, np.float64)
         n = self.tasks or 4 * _n_workers(self.client)
         idx = _chunks(list(range(len(xyz))), n)
@@ -404,8 +411,8 @@ def advect_keyframe(
     """:func:`vdbflow.app.result.advect_keyframe` with the points carried in chunks as Dask tasks.
 
     ``options`` are that function's.  The result equals the in-process one
-    (each point's path does not depend on the others).  Two-key in-betweens
-    (``key_b``) advect in this process.
+    (each point's path does not depend on the others); with two keys
+    (``key_b``), both passes (forward from key A, backward from key B) run as tasks.
     """
     from .result import advect_keyframe as advect_local
 

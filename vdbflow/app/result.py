@@ -280,7 +280,7 @@ def advect_keyframe(
         What carries the points, with :func:`vdbflow.advect_sequence`'s
         signature (default: that function, in this process).
         :mod:`vdbflow.app.distributed` passes one that runs point chunks as
-        Dask tasks (one key only; two keys advect in this process).
+        Dask tasks (with two keys, both passes).
     samples : {"dense", "control"}
         ``dense``: carry each stroke as samples along its lifted curve (about one
         per ``sample_spacing_px`` of key-frame length, at least 4 per control
@@ -344,6 +344,7 @@ def advect_keyframe(
             frame=fr,
             outside=outside,
             settings=settings,
+            advect=advect,
         )
     fps = man.fps
     f0, f1 = (man.frames[0], man.frames[1] + (man.substeps - 1) / man.substeps) if frames is None else frames
@@ -548,6 +549,7 @@ def _advect_two_keys(
     frame=None,
     outside=None,
     settings=None,
+    advect=None,
 ) -> AdvectResult:
     from ..draw.lift import lift_strokes
     from ..io.vdb import read_grid
@@ -626,6 +628,7 @@ def _advect_two_keys(
         weight=blend,
         frame=frame,
         outside=outside,
+        advect=advect,
     )
     inside = np.asarray(ib.forward.inside) | np.asarray(ib.backward.inside)
     track = camera if hasattr(camera, "times") else CameraTrack([t_a], (camera,))

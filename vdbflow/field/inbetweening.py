@@ -91,6 +91,7 @@ def inbetween(
     progress: bool | None = None,
     frame=None,
     outside: str | None = None,
+    advect=None,
 ) -> InBetween:
     """In-betweens of two key drawings' control points that follow the 3D motion.
 
@@ -105,6 +106,9 @@ def inbetween(
         As for :func:`vdbflow.advect_sequence`.
     weight : {"smoothstep", "smootherstep", "linear"}
         The blend weight ``w(s)``, ``s = (t - t_a) / (t_b - t_a)``.
+    advect : callable or None
+        What carries the points, with :func:`vdbflow.advect_sequence`'s signature (its default);
+        e.g. a :class:`vdbflow.app.distributed.DaskAdvect`.
 
     Returns
     -------
@@ -135,8 +139,9 @@ def inbetween(
         frame=frame,
         outside=outside,
     )
-    fwd = advect_sequence(seq, a, t_a, t_b, **kw)
-    bwd = advect_sequence(seq, b, t_b, t_a, **kw)
+    advect = advect_sequence if advect is None else advect
+    fwd = advect(seq, a, t_a, t_b, **kw)
+    bwd = advect(seq, b, t_b, t_a, **kw)
     times = fwd.times
     if bwd.times.shape != times.shape or not np.allclose(
         bwd.times[::-1], times, rtol=0, atol=1e-9 * max(1.0, abs(t_b - t_a))

@@ -101,6 +101,36 @@ def read_usd_camera(stage_or_path, prim_path: str | None = None, *, times=None) 
     return CameraTrack(secs, tuple(out))
 
 
+def _local_to_world(xf, t: float, tcps: float) -> np.ndarray:
+    Usd, _, _ = _pxr()
+    # Gf matrices are row-vector: transpose to column vectors
+    return np.array(xf.ComputeLocalToWorldTransform(Usd.TimeCode(float(t) * tcps)), dtype=np.float64).T
+
+
+class _PrimMatrix:
+    """``t -> local-to-world`` of a prim of a USD file; pickles as (file, prim path, time codes a second)."""
+
+    def __init__(self, path: str, prim_path: str, tcps: float):
+        self.path, self.prim_path, self.tcps = path, prim_path, float(tcps)
+        self._xf = None
+
+    def __getstate__(self):
+        return {"path": self.path, "prim_path": self.prim_path, "tcps": self.tcps}
+
+    def __setstate__(self, state):
+        self.__dict__.update(state, _xf=None)
+
+    def __call__(self, t: float) -> np.ndarray:
+        if self._xf is None:
+            Usd, UsdGeom, _ = _pxr()
+            stage, name = _open(self.path)
+            xf = UsdGeom.Xformable(stage.GetPrimAtPath(self.prim_path))
+            if not xf:
+                raise CameraError(f"{name}: {self.prim_path!r} is not a transformable prim")
+            self._stage, self._xf = stage, xf  # the prim lives as long as its stage
+        return _local_to_world(self._xf, t, self.tcps)
+
+
 def read_usd_frame(stage_or_path, prim_path: str):
     """The reference frame of any xformable prim: its local-to-world matrix over time.
 
@@ -120,10 +150,20 @@ def read_usd_frame(stage_or_path, prim_path: str):
     if not xf:
         raise CameraError(f"{name}: {prim_path!r} is not a transformable prim")
     tcps = stage.GetTimeCodesPerSecond() or 24.0
+    layer = stage.GetRootLayer()
+    if isinstance(stage_or_path, (str, os.PathLike)):
+        path = os.fspath(stage_or_path)
+    else:
+        path = None if layer.anonymous else layer.realPath
+    if path:
+        # a file: the frame pickles as (file, prim) and reopens it where it runs (Dask workers);
+        # edits to an open stage that are not saved are not seen there
+        matrix = _PrimMatrix(path, prim_path, tcps)
+        matrix._stage, matrix._xf = stage, xf
+    else:  # an in-memory stage: this process only
 
-    def matrix(t, _xf=xf, _tcps=tcps, _stage=stage):  # the prim lives as long as its stage
-        # Gf matrices are row-vector: transpose to column vectors
-        return np.array(_xf.ComputeLocalToWorldTransform(Usd.TimeCode(float(t) * _tcps)), dtype=np.float64).T
+        def matrix(t, _xf=xf, _tcps=tcps, _stage=stage):  # the prim lives as long as its stage
+            return _local_to_world(_xf, t, _tcps)
 
     span = (
         (stage.GetStartTimeCode() / tcps, stage.GetEndTimeCode() / tcps) if stage.HasAuthoredTimeCodeRange() else None
