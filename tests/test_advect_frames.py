@@ -174,3 +174,37 @@ def test_world_cache_and_camera_relative_export_agree_over_a_clip(tmp_path):
     # a frame named after another prim does not match the camera-relative cache
     with pytest.raises(FrameError, match="relative to '/cam'"):
         advect_sequence(sr, p0, t0, t1, frame=Frame.from_callable(f.matrix, name="/elsewhere"))
+
+
+@pytest.mark.parametrize("frame", [rigid, translating], ids=["rotating", "accelerating"])
+def test_a_world_anchored_window_remembers_world_motion(frame):
+    """Remembered velocity is the motion the geometry had there, whatever the frame does later:
+    a point inside a wake that only the first grid wrote moves as in the world, although the
+    frame accelerates (and rotates) afterwards, because each merge re-expresses the remembered
+    frame-relative velocities at the new time (``v - v_F(x, t_now)``, not ``v_F`` of their own time)."""
+    swirl0 = swirl(0.3, span=24)
+    empty = block([0, 0, 0], lo=300, hi=301)
+    seq = _seq([swirl0] + [empty] * 10)
+    p0 = np.array([[0.3, 0.2, -0.1], [1.0, -0.5, 0.4], [-0.7, 0.1, 0.2]])
+    world = advect_sequence(seq, p0, 0.0, 1.0, window=HistoryWindow(), steps_per_substep=2)
+    framed = advect_sequence(seq, p0, 0.0, 1.0, window=HistoryWindow(), steps_per_substep=2, frame=frame)
+    assert world.inside.all() and framed.inside.all()
+    # (to the blend of v_F between substeps, linear in time: 4e-4 here; without re-expressing, 0.4;
+    # smooth frames: at a camera track's sample time v_F has a kink that a blend cannot follow)
+    np.testing.assert_allclose(framed.xyz_ws, world.xyz_ws, rtol=0, atol=2e-3)
+    # the merge itself: a remembered voxel holds v - v_F(x, t_new) after each merge
+    f = as_frame(frame)
+    w = HistoryWindow()
+    g0 = frame_relative(block([1.0, 2.0, 3.0], lo=0, hi=1), f, 0.0)
+    s = w.merge(w.merge(w.start(g0, time=0.0), empty, time=0.4, frame=f), empty, time=0.7, frame=f)
+    x = TR.index_to_world(np.zeros((1, 3)))
+    want = np.array([1.0, 2.0, 3.0]) - f.rigid_velocity(x, 0.7)[0]
+    got = {tuple(c): v for c, v in zip(s.grid.coords(), s.grid.values())}[(0, 0, 0)]
+    np.testing.assert_allclose(got, want, atol=1e-5)
+    # anchored in the frame, the remembered values are the frame-relative ones of their own time
+    wf = HistoryWindow(anchor="frame")
+    ft = as_frame(translating)
+    g0 = frame_relative(block([1.0, 2.0, 3.0], lo=0, hi=1), ft, 0.0)
+    s = wf.merge(wf.start(g0, time=0.0), empty, time=0.5, frame=ft)
+    vals = s.grid.values()
+    np.testing.assert_allclose(vals[np.abs(vals).sum(axis=1) > 0], g0.values(), atol=1e-6)

@@ -13,7 +13,11 @@ a moving character keep following its past motion (contrails, trails, hair).
   moving reference (a camera) at a time.  Only whole voxels are applied; the
   fractional remainder is carried to the next merge, so nothing is resampled;
 * ``anchor`` says where remembered velocities live: ``"world"`` (default)
-  keeps them where the geometry left them in the world; ``"frame"`` carries
+  keeps them where the geometry left them in the world, as the world motion
+  the geometry had there: when the merged grids are relative to a moving
+  frame (``merge(..., frame=)``), each remembered voxel is re-expressed
+  relative to the frame at the new grid's time (``u += v_F(x, t_old) -
+  v_F(x, t_new)``, docs/reference-frames.md); ``"frame"`` carries
   them along with the advection's reference frame (:mod:`vdbflow.field.frames`) by
   the frame's translation between merges (whole voxels, with the same carried
   remainder as ``shift``).  A frame that rotates or scales between merges is
@@ -133,7 +137,9 @@ class HistoryWindow:
             The grid's time in seconds (default: its ``vdbflow_time`` metadata);
             needed only by a callable ``shift`` and by ``anchor="frame"``.
         frame : vdbflow.field.frames.Frame or None
-            The reference frame of ``anchor="frame"`` (None: the world, which does not move).
+            The reference frame the grids' velocities are relative to (None: the world).
+            ``anchor="frame"`` moves the remembered voxels with it; ``anchor="world"``
+            re-expresses their velocities relative to it at ``time``.
 
         Returns
         -------
@@ -159,6 +165,7 @@ class HistoryWindow:
             )
         # 1. move the remembered voxels
         d = self._shift_voxels(window, grid, time) + self._frame_voxels(window, grid, time, frame)
+        rel = self._rebase(window, grid, time, frame)
         total = window.carry + d
         whole = np.rint(total).astype(np.int64)
         carry = total - whole
@@ -192,6 +199,8 @@ class HistoryWindow:
             readonly_view(ib, -1),
             readonly_view(bg, C),
             -1 if self.max_age is None else int(self.max_age),
+            readonly_view(o_org.astype(np.float64), -1, 3),
+            rel,
             vals.reshape(-1, C),
             msk.reshape(-1),
             age.reshape(-1),
@@ -227,6 +236,27 @@ class HistoryWindow:
         b = _as_offset(self.shift(time), "shift(time)")
         return grid.transform.vector_to_index(b - a)
 
+    def _rebase(self, window: WindowState, grid: SparseGrid, time, frame) -> np.ndarray:
+        """The affine map (3, 4) of index position that re-expresses remembered frame-relative
+        velocities at the new time: ``v_F(x, t_old) - v_F(x, t_new)`` (zeros: nothing to do)."""
+        if self.anchor != "world" or frame is None or grid.components != 3:
+            return np.zeros((3, 4))
+        if time is None or window.time is None:
+            raise FrameError(
+                "a history window of frame-relative velocities needs the grids' times "
+                "(vdbflow_time metadata or merge(..., time=))"
+            )
+        d_old = frame.velocity_matrix(window.time, side=0)
+        dD = d_old - frame.velocity_matrix(time, side=0)
+        if np.abs(dD).max() <= _TRANSLATION_TOL * max(1.0, np.abs(d_old).max()):
+            # a frame of constant velocity (rounding of a finite difference aside): values stay bit for bit
+            return np.zeros((3, 4))
+        tr = grid.transform
+        out = np.empty((3, 4))
+        out[:, :3] = dD[:3, :3] @ tr.linear
+        out[:, 3] = dD[:3, :3] @ tr.translation + dD[:3, 3]
+        return out
+
     def _frame_voxels(self, window: WindowState, grid: SparseGrid, time, frame) -> np.ndarray:
         if self.anchor != "frame" or frame is None:
             return np.zeros(3)
@@ -246,9 +276,19 @@ class HistoryWindow:
 
 
 @numba.njit(cache=True)
-def _merge_kernel(o_val, o_msk, o_age, ia, n_val, n_msk, ib, bg, max_age, out_val, out_msk, out_age):
+def _merge_kernel(o_val, o_msk, o_age, ia, n_val, n_msk, ib, bg, max_age, o_org, rel, out_val, out_msk, out_age):
+    """One pass over the union of leaves (see :meth:`HistoryWindow.merge`).  ``rel`` (3, 4): an
+    affine map of index position added to every remembered (not refreshed) active voxel's value
+    (all zeros: values kept as they are)."""
     U = out_msk.shape[0] // 512
     C = out_val.shape[1]
+    do_rel = C == 3
+    if do_rel:
+        do_rel = False
+        for r in range(3):
+            for c in range(4):
+                if rel[r, c] != 0.0:
+                    do_rel = True
     src_old = np.full(U, -1, np.int64)
     src_new = np.full(U, -1, np.int64)
     for r in range(ia.shape[0]):
@@ -271,6 +311,12 @@ def _merge_kernel(o_val, o_msk, o_age, ia, n_val, n_msk, ib, bg, max_age, out_va
                 if max_age < 0 or g <= max_age:
                     for c in range(C):
                         out_val[o, c] = o_val[a * 512 + v, c]
+                    if do_rel:  # re-expressed relative to the frame at the new time
+                        xi = o_org[a, 0] + (v >> 6)
+                        yi = o_org[a, 1] + ((v >> 3) & 7)
+                        zi = o_org[a, 2] + (v & 7)
+                        for c in range(3):
+                            out_val[o, c] += rel[c, 0] * xi + rel[c, 1] * yi + rel[c, 2] * zi + rel[c, 3]
                     out_msk[o] = True
                     out_age[o] = g
                     continue
