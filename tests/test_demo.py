@@ -84,7 +84,17 @@ def test_report_has_the_accuracy_table_and_pictures(demo_run):
     # the point seeded on the tail stays near its vertex over a few substeps even on coarse voxels
     assert 0 <= acc["max_error"] < SHORT.voxel_size
     names = [s["name"] for s in summary["stages"]]
-    assert names == ["scene", "export", "advect", "metrics", "render", "preview", "accuracy", "compare-2d"]
+    assert names == [
+        "scene",
+        "export",
+        "advect",
+        "metrics",
+        "render",
+        "preview",
+        "accuracy",
+        "compare-2d",
+        "compare-frames",
+    ]
     assert all(s["seconds"] >= 0 and s["peak_rss"] > 0 for s in summary["stages"])
 
 
@@ -94,15 +104,21 @@ def test_summary_has_the_coherence_measures(demo_run):
     out, summary = demo_run
     saved = json.loads((out / "summary.json").read_text())
     c = saved["coherence"]
-    assert c == summary["coherence"] and c["frames"] == SHORT.frames and c["result"] == "world"
-    over = saved["coherence_over_time"]["world"]
+    assert c == summary["coherence"] and c["frames"] == SHORT.frames and c["result"] == "camera"
+    over = saved["coherence_over_time"]["camera"]
     assert over["frames"] == [float(f) for f in range(1, SHORT.frames + 1)]
     for name, e in over["strokes"].items():
         assert len(e["arc_ratio"]) == len(e["cusps"]) == SHORT.frames
         assert min(e["arc_ratio"]) == pytest.approx(c["strokes"][name]["arc_ratio_min"], abs=1e-5)
         assert sum(e["cusps"]) == c["strokes"][name]["cusps"]
     text = (out / "report.html").read_text()
-    assert "Coherence of the strokes over time" in text and "world: arc length / key" in text
+    assert "Coherence of the strokes over time" in text and "camera: arc length / key" in text
+    # one frame of the world-relative and of the camera-relative result, side by side
+    assert "world-relative (left) and camera-relative (right)" in text
+    import OpenImageIO as oiio
+
+    pair = oiio.ImageBuf(str(out / "world_vs_camera.png"))
+    assert pair.spec().width >= 2 * 320 * 0.9, pair.spec().width  # two tiles of the frame side by side
     assert "goals are issue 11" in text and ("&mdash; met" in text or "NOT met" in text)
     assert set(c["strokes"]) == set(scenes.CONTRAILS)
     for name, e in c["strokes"].items():

@@ -73,6 +73,10 @@ class DemoSettings:
     contact_every: int = 8
     compare_2d: bool = True
     compare_every: int = 24
+    #: the report shows one frame of the key frame advected world-relative beside the camera-relative
+    #: result, ``compare_after`` frames after the key (at most the clip's last frame)
+    compare_frames: bool = True
+    compare_after: int = 40
     #: the scene's shot (vdbflow.scenes.SHOTS)
     shot: str = "glide"
 
@@ -331,6 +335,7 @@ def _run_demo(out, *, settings, keyframe, quiet, verbose, client) -> dict:
             st.frame,
             RESULT_VERSION,
             sorted(REFIT_DEFAULTS.items()),
+            Path(sys.modules[HistoryWindow.__module__].__file__).read_bytes(),
         )
         if stamp.matches(d, result_path):
             res = load_result(result_path)
@@ -358,10 +363,8 @@ def _run_demo(out, *, settings, keyframe, quiet, verbose, client) -> dict:
             f"-> {result_path}{' [reused]' if rec.note else ''}"
         )
     with log.stage("metrics"):
-        # Each labelled result is measured and shown side by side in the report. Issue 11 part 1 (advection
-        # in the camera's frame) adds its result here, e.g. {"world": ..., "camera": ...}, and a frame of
-        # each for `frames_png` of _write_report.
-        coherence = {"world": coherence_of(res, st, first=first, last=last)}
+        # each labelled result is measured and shown in the report; the label is the frame advected in
+        coherence = {st.frame: coherence_of(res, st, first=first, last=last)}
         main = next(iter(coherence))
         summary["coherence"] = dict(coherence[main].summary(), result=main)
         summary["coherence_over_time"] = {k: _over_time(m) for k, m in coherence.items()}
@@ -474,9 +477,27 @@ def _run_demo(out, *, settings, keyframe, quiet, verbose, client) -> dict:
                 rec.note = f"{inside2d:.0%} of 2D point-samples inside the image"
             say(f"compare   the 2D motion-vector path beside the 3D one: {out / 'compare_2d.png'}")
 
-    # 7. report (its own time is not in it)
+    # 7. one frame of the same key frame advected in the world and in the camera's frame, side by side
+    frames_png = None
+    if st.compare_frames and st.frame == "camera":
+        with log.stage("compare-frames") as rec:
+            stamp = _Stamp(out / ".frames.stamp.json")
+            png = out / "world_vs_camera.png"
+            d = _digest("frames", stamp_of(result_path), key.read_bytes(), st.width, st.height, st.shot, RESULT_VERSION)
+            if stamp.matches(d, png):
+                rec.note = "reused"
+            else:
+                cam = read_usd_camera(scene, scenes.CAMERA, times=man.times)
+                compare_frames(out, res, key, cam, st, first=first, last=last, png=png)
+                stamp.write(d)
+            frames_png = png.read_bytes()
+            say(f"frames    world- and camera-relative results side by side: {png}")
+
+    # 8. report (its own time is not in it)
     summary["stages"] = [asdict(s) for s in log.stages]
-    report_path = _write_report(out, log, summary, acc, sheet_png, summ, compare_png, coherence=coherence)
+    report_path = _write_report(
+        out, log, summary, acc, sheet_png, summ, compare_png, coherence=coherence, frames_png=frames_png
+    )
     summary["report"] = str(report_path)
     tmp = out / "summary.json.tmp"
     tmp.write_text(json.dumps(summary, indent=2, default=str))
@@ -688,6 +709,44 @@ def compare_2d(out: Path, res3d, key: Path, st: DemoSettings, *, first: int, las
     return sheet.read_bytes(), float(np.asarray(res2.inside).mean())
 
 
+def compare_frames(out: Path, res, key: Path, camera, st: DemoSettings, *, first: int, last: int, png: Path) -> int:
+    """The key frame advected in the **world** frame (control points, the demo's other settings) up to
+    ``compare_after`` frames after the key, and that frame of it beside the same frame of the demo's
+    camera-relative result ``res``, both over the bird and the sky; written to ``png``.  Returns the frame."""
+    from ..draw.preview import contact_sheet, thumbnail
+    from ..draw.render import display_list, rasterize
+    from ..field.window import HistoryWindow
+    from .result import advect_keyframe
+
+    f = min(last, first + max(1, int(st.compare_after)))
+    world = advect_keyframe(
+        out / "cache",
+        key,
+        camera,
+        key_frame=first,
+        frames=(first, f),
+        window=HistoryWindow(max_age=st.window_max_age),
+        window_from=first - st.preroll,
+        inset_voxels=st.inset_voxels,
+        frame="world",
+        samples="control",
+    )
+    sky = shot_sky(st.shot)
+    tiles = []
+    for r in (world, res):
+        i = int(np.argmin(np.abs(r.frames - f)))
+        t = float(r.times[i])
+        cam = r.camera.at(t)
+        top = rasterize(
+            display_list(r.strokes_at(i), cam, st.width, st.height, occluder=r.occluders()(t)), st.width, st.height
+        )
+        tiles.append(thumbnail(_over(top, backdrop(f, cam, st.width, st.height, st.shot, sky=sky)), max_width=480))
+    hh = min(t.shape[0] for t in tiles)
+    ww = min(t.shape[1] for t in tiles)
+    contact_sheet([t[:hh, :ww] for t in tiles], png, columns=2)
+    return f
+
+
 def coherence_of(res, st: DemoSettings, *, first: int, last: int):
     """:func:`vdbflow.metrics.result_metrics` of the demo's result, with the shot's emitter paths
     (from the start of the pre-roll, so the trails at the key frame have their history)."""
@@ -743,7 +802,14 @@ def _coherence_section(summary: dict, coherence: dict, frames_png: bytes | None)
             f"coherence ({label})",
         )
     if frames_png is not None:
-        frag += report.image_fragment(frames_png, "one frame of each result, side by side")
+        n = summary["settings"]["compare_after"]
+        frag += (
+            f"<p>One frame ({n} frames after the key, or the last) of the same key frame advected "
+            "<b>world-relative</b> (left: a point that finds no velocity stays where it is in the world, "
+            "so the camera leaves it behind and the stroke stretches back to it) and <b>camera-relative</b> "
+            "(right: the demo's result; such a point rides with the camera).</p>"
+            + report.image_fragment(frames_png, "world-relative (left) and camera-relative (right)")
+        )
     return "Coherence of the strokes over time", frag
 
 
