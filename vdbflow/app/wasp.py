@@ -7,8 +7,9 @@ run on a character that arrives as glTF:
    vertices without skin weights are repaired from their neighbours, and the summary says how many);
 2. ``export``: the sparse velocity cache of the skinned mesh;
 3. key frame: one contrail stroke per wing tip, laid along the tip's path over the frames before the
-   key frame (the tips are the glTF nodes ``Wing.L_end`` / ``Wing.R_end``), advected forward through
-   the history window by RK4;
+   key frame (the tips are the glTF nodes ``Wing.L_end`` / ``Wing.R_end``), carried as dense samples
+   (one per 2 px of the camera's view) forward through the history window by RK4, its curve refit at
+   every substep (:mod:`vdbflow.draw.refit`, as the bird's demo does);
 4. frames (PNG and a GIF preview) and the coherence measures of :mod:`vdbflow.app.metrics`, the same
    the bird demo reports: arc-length ratio, cusps, and the trail distance to the wing tip's own path.
 
@@ -89,7 +90,9 @@ def run_wasp_demo(out="demo_wasp", *, settings: WaspSettings | None = None, quie
     from ..adapters.gltf import GltfScene, import_gltf
     from ..adapters.usd.stage import export_stage
     from ..app.metrics import result_metrics
-    from ..app.result import AdvectResult, save_result
+    from ..app.result import AdvectResult, _refit_curves, _refit_settings, save_result
+    from ..draw.refit import DEFAULTS as REFIT_DEFAULTS
+    from ..draw.refit import sample_params
     from ..draw.render import render_frames
 
     st = settings or WaspSettings()
@@ -135,7 +138,23 @@ def run_wasp_demo(out="demo_wasp", *, settings: WaspSettings | None = None, quie
         )
         for n in TIPS
     ]
-    xyz0 = np.concatenate([s.points for s in strokes])
+    # dense samples along each key stroke (the bird's default spacing in pixels of this camera) and a
+    # refit of its curve at every substep, as the bird's demo does (docs/strokes.md)
+    cam = _camera()
+    settings = _refit_settings(
+        "dense",
+        REFIT_DEFAULTS["sample_spacing_px"],
+        REFIT_DEFAULTS["smoothing"],
+        REFIT_DEFAULTS["coherence"],
+        REFIT_DEFAULTS["dynamic_points"],
+    )
+    params = []
+    for s in strokes:
+        depth = float(np.mean(-cam.world_to_camera_points(s.points)[:, 2]))
+        px_per_unit = st.width * cam.focal_length / (cam.horizontal_aperture * depth)
+        params.append(sample_params(s, settings["sample_spacing_px"] / px_per_unit))
+    counts = np.array([len(u) for u in params], np.int64)
+    xyz0 = np.concatenate([s.evaluate(u) for s, u in zip(strokes, params)])
     t_key = seconds[k]
     seq = MotionSequence.open(out / "cache")
     t_end = min(seconds[-1], seq.times[-1] if hasattr(seq, "times") else seconds[-1])
@@ -149,11 +168,13 @@ def run_wasp_demo(out="demo_wasp", *, settings: WaspSettings | None = None, quie
         window_from=seconds[max(0, k - st.trail_frames)],
         progress=False,
     )
-    cam = _camera()
+    xyz = np.asarray(traj.xyz_ws)
+    times = np.asarray(traj.times)
+    params = np.concatenate(params)
     res = AdvectResult(
         tuple(strokes),
-        np.asarray(traj.times),
-        np.asarray(traj.xyz_ws),
+        times,
+        xyz,
         np.asarray(traj.inside),
         CameraTrack([t_key], (cam,)),
         FPS,
@@ -161,6 +182,10 @@ def run_wasp_demo(out="demo_wasp", *, settings: WaspSettings | None = None, quie
         (float(st.width), float(st.height)),
         "world",
         str(out / "cache"),
+        sample_params=params,
+        sample_counts=counts,
+        curves=_refit_curves(strokes, params, counts, xyz, 0, times * FPS, settings),
+        refit=settings,
     )
     save_result(out / "result.npz", res)
     written = render_frames(res, out_dir=out / "frames", formats=("png", "preview"), progress=not quiet)
