@@ -292,7 +292,7 @@ def test_keyboard_interrupt_is_exit_130(monkeypatch, capsys):
 _SLOW_EXPORT = """
 import sys, numpy as np
 from vdbflow.export import array_motion
-from vdbflow.export.writer import export_motion
+from vdbflow.export import export_motion
 times = np.arange(1, 41, dtype=float)
 g = np.stack(np.meshgrid(np.linspace(-6, 6, 40), np.linspace(-6, 6, 40)), -1).reshape(-1, 2)
 pts = np.c_[g, np.zeros(len(g))]

@@ -115,14 +115,16 @@ def test_explicit_and_fallback_depth():
 
 
 def test_depth_exr(tmp_path):
-    from vdbflow.render_oiio import write_image
+    from vdbflow.adapters.oiio import read_depth_exr, write_image
 
     z = np.full((50, 50), 6.0, np.float32)
     z[:, 25:] = np.inf  # background
     write_image(tmp_path / "z.exr", z[..., None], channels=("Z",))
     s = stroke([[10, 10], [20, 50], [30, 50], [90, 90]], name="z")
-    (lifted,) = lift_strokes([s], CAM, depth=tmp_path / "z.exr")
+    (lifted,) = lift_strokes([s], CAM, depth=read_depth_exr(tmp_path / "z.exr"))
     np.testing.assert_allclose(CAM.world_to_screen(lifted.points)[1], 6.0)
+    with pytest.raises(StrokeError, match="z.exr: lift_strokes takes a depth image as an array"):
+        lift_strokes([s], CAM, depth=tmp_path / "z.exr")
 
 
 def test_lines_drawn_on_the_bird_lie_on_it():

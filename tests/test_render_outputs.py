@@ -7,7 +7,7 @@ import pytest
 
 from vdbflow import RenderError
 from vdbflow.camera import Camera, CameraTrack
-from vdbflow.render import render_frames
+from vdbflow import render_frames
 from vdbflow.render_oiio import read_image, write_image
 from vdbflow.strokes import Stroke, StrokeStyle
 

@@ -73,7 +73,7 @@ _LAZY = {
     "AdvectResult": "app.result",
     "load_result": "app.result",
     "save_result": "app.result",
-    "render_frames": "draw.render",
+    "render_frames": "app.render",
     "render_frame": "draw.render",
     "coherence_metrics": "app.metrics",
     "result_metrics": "app.metrics",

@@ -561,7 +561,8 @@ def stamp_of(path: Path) -> str:
 
 def _previews(out: Path, res, flist, st: DemoSettings, *, progress: bool):
     """Contact sheet and animated preview of the strokes over the bird (premultiplied composites)."""
-    from ..draw.preview import contact_sheet, thumbnail, write_animation
+    from ..draw.preview import thumbnail, write_animation
+    from .render import write_contact_sheet
     from ..draw.render import display_list, rasterize
 
     occ = res.occluders()
@@ -587,7 +588,7 @@ def _previews(out: Path, res, flist, st: DemoSettings, *, progress: bool):
         if want_sheet:
             sheet.append(small)
     sheet_path = out / "contact_sheet.png"
-    contact_sheet(sheet, sheet_path, columns=min(6, len(sheet)))
+    write_contact_sheet(sheet, sheet_path, columns=min(6, len(sheet)))
     preview = out / "preview.gif"
     write_animation(thumbs, preview, fps=res.fps / max(1, st.preview_every))
     return sheet_path.read_bytes(), preview
@@ -658,8 +659,10 @@ def compare_2d(out: Path, res3d, key: Path, st: DemoSettings, *, first: int, las
     Returns ``(side-by-side PNG bytes, fraction of 2D point-samples inside the image)``.
     """
     from . import scenes
-    from ..export.motion2d import import_motion_vectors, render_motion_vectors, write_motion_vectors
-    from ..draw.preview import contact_sheet, thumbnail
+    from ..adapters.motion_vectors import import_motion_vectors, write_motion_vectors
+    from ..draw.preview import thumbnail
+    from ..export.motion2d import render_motion_vectors
+    from .render import write_contact_sheet
     from ..draw.render import display_list, rasterize
     from .result import advect_keyframe
 
@@ -705,7 +708,7 @@ def compare_2d(out: Path, res3d, key: Path, st: DemoSettings, *, first: int, las
     # tiles must share one size: thumbnails of the 3D frames may differ by a pixel from the 2D ones
     hh = min(t.shape[0] for t in tiles)
     ww = min(t.shape[1] for t in tiles)
-    contact_sheet([t[:hh, :ww] for t in tiles], sheet, columns=2)
+    write_contact_sheet([t[:hh, :ww] for t in tiles], sheet, columns=2)
     return sheet.read_bytes(), float(np.asarray(res2.inside).mean())
 
 

@@ -257,7 +257,8 @@ def export_stage(
     import time
 
     from ..adapters.usd.stage import export_stage as export_local
-    from ..export.writer import ExportSummary, default_frames, export_frames, finish_export
+    from ..adapters.usd.export import finish_export
+    from ..export.writer import ExportSummary, default_frames, export_frames
 
     t_start = time.perf_counter()
     if not wants_dask(workers, scheduler) and client is None:
@@ -442,7 +443,7 @@ def _result(path: str, mtime_ns: int):
 
 
 def _render_task(result_path: str, out: str, frames: list, every_sample: bool, occlude_cache, options: dict):
-    from ..draw.render import render_frames
+    from .render import render_frames
 
     res = _result(result_path, os.stat(result_path).st_mtime_ns)
     want = set(frames)
@@ -501,7 +502,7 @@ def render_result(
     dict
         format -> list of written paths.
     """
-    from ..draw.render import render_frames
+    from .render import render_frames
     from .result import load_result
 
     result = os.path.abspath(os.fspath(result))

@@ -303,6 +303,10 @@ def advect_keyframe(
     from ..core.strokes import Stroke2D
 
     man = read_manifest(cache)
+    if isinstance(depth, (str, os.PathLike)):  # a depth EXR: the drawing layer takes arrays
+        from ..adapters.oiio import read_depth_exr
+
+        depth = read_depth_exr(depth)
 
     def as_keyframe(k):
         if isinstance(k, KeyFrame):

@@ -93,7 +93,7 @@ def run_wasp_demo(out="demo_wasp", *, settings: WaspSettings | None = None, quie
     from ..app.result import AdvectResult, _refit_curves, _refit_settings, save_result
     from ..draw.refit import DEFAULTS as REFIT_DEFAULTS
     from ..draw.refit import sample_params
-    from ..draw.render import render_frames
+    from .render import render_frames
 
     st = settings or WaspSettings()
     if not (2 <= st.key_frame - st.trail_frames and st.key_frame < st.frames):

@@ -7,8 +7,8 @@ stroke, in this order:
 
 1. an **explicit depth** on the stroke (SVG ``data-depth``, JSON ``depth``):
    every control point at that distance along the viewing axis;
-2. a **depth image** (``depth=``, an array or a depth EXR read with
-   OpenImageIO): the planar depth under the control point's pixel;
+2. a **depth image** (``depth=``, an array; a depth EXR is read with
+   :func:`vdbflow.adapters.oiio.read_depth_exr`): the planar depth under the control point's pixel;
 3. the **motion field** (``field=``, a :class:`~vdbflow.grid.SparseGrid`):
    the point where the pixel's ray enters the first active voxel (a voxel
    ``(i,j,k)`` is the cube of side 1 centred on index position ``(i,j,k)``),
@@ -34,6 +34,7 @@ different depths.
 
 from __future__ import annotations
 
+import os
 from typing import Mapping
 
 import numpy as np
@@ -303,12 +304,15 @@ def _sample_depth_image(depth, px, canvas):
     return out
 
 
-def _read_depth(depth):
+def _depth_image(depth):
     if depth is None or isinstance(depth, np.ndarray):
         return depth
-    from ..adapters.oiio import read_depth_exr
-
-    return read_depth_exr(depth)
+    if isinstance(depth, (str, os.PathLike)):
+        raise StrokeError(
+            f"{os.fspath(depth)}: lift_strokes takes a depth image as an array; "
+            "read the file with vdbflow.adapters.oiio.read_depth_exr"
+        )
+    return np.asarray(depth)
 
 
 def lift_strokes(
@@ -335,7 +339,7 @@ def lift_strokes(
         The key frame's time in seconds (needed for a :class:`CameraTrack`).
     field : SparseGrid or None
         The motion field at the key frame (its active voxels are the surface).
-    depth : ndarray of shape (H, W), path or None
+    depth : ndarray of shape (H, W) or None
         A planar depth image (distance along the viewing axis) covering the canvas.
     fallback_depth : float, mapping or None
         Depth for strokes where no point got one.
@@ -358,7 +362,7 @@ def lift_strokes(
     cam = camera.at(time) if time is not None else camera
     if not hasattr(cam, "pixel_rays"):
         raise StrokeError("lift_strokes needs a Camera, or a CameraTrack and a time")
-    depth_img = _read_depth(depth)
+    depth_img = _depth_image(depth)
     act = ActiveSet(field) if field is not None else None
     out = []
     for s in strokes2d:

@@ -1,4 +1,4 @@
-"""Previews of a clip: thumbnails, a contact sheet PNG and an animated GIF or MP4.
+"""Previews of a clip: thumbnails, a contact sheet and an animated GIF or MP4.
 
 This module owns turning rendered frames (premultiplied RGBA float) into
 quick-look files.  Frames are composited over a flat background (dark grey by
@@ -16,7 +16,7 @@ import numpy as np
 from ..core.deps import require
 from ..core.errors import RenderError
 
-__all__ = ["thumbnail", "contact_sheet", "write_animation", "over_background", "gif_durations", "Mp4Writer"]
+__all__ = ["thumbnail", "contact_sheet_image", "write_animation", "over_background", "gif_durations", "Mp4Writer"]
 
 
 def over_background(rgba, background=(0.25, 0.25, 0.25)) -> np.ndarray:
@@ -37,10 +37,11 @@ def thumbnail(rgba, *, max_width: int = 320) -> np.ndarray:
     return a[: hh * f, : ww * f].reshape(hh, f, ww, f, a.shape[2]).mean(axis=(1, 3))
 
 
-def contact_sheet(
-    frames, path, *, columns: int | None = None, labels=None, background=(0.25, 0.25, 0.25), gap: int = 4
+def contact_sheet_image(
+    frames, *, columns: int | None = None, labels=None, background=(0.25, 0.25, 0.25), gap: int = 4
 ) -> np.ndarray:
-    """Tile frames (premultiplied RGBA, same size) into one PNG; returns the sheet (uint8 RGB).
+    """Tile frames (premultiplied RGBA, same size) into one sheet, uint8 RGB ``(H', W', 3)``
+    (written as a PNG by :func:`vdbflow.app.render.write_contact_sheet`).
 
     ``labels`` are kept for the caller's captions; the frame order is row-major.
     """
@@ -58,9 +59,6 @@ def contact_sheet(
         r, c = divmod(i, cols)
         y, x = gap + r * (h + gap), gap + c * (w + gap)
         sheet[y : y + h, x : x + w] = over_background(f, background)
-    from ..adapters.oiio import write_image
-
-    write_image(path, sheet.astype(np.float32) / 255.0)
     return sheet
 
 

@@ -1,4 +1,4 @@
-"""Drawing strokes: sampling in screen space, far-to-near ordering, anti-aliased raster, frame output.
+"""Drawing strokes: sampling in screen space, far-to-near ordering, anti-aliased raster.
 
 This module owns
 
@@ -20,26 +20,23 @@ This module owns
 * :func:`rasterize` -- the display list as a premultiplied RGBA float image
   ``(H, W, 4)`` through Skia (``skia-python``: analytic anti-aliasing, round
   caps and joins, non-zero fill), optionally over a background plate;
-* :func:`render_frames` -- a whole clip to PNG/EXR (:mod:`vdbflow.render_oiio`),
-  SVG (:mod:`vdbflow.svg_out`), a USD curves layer (:mod:`vdbflow.usd_curves`)
-  and a contact sheet + GIF/MP4 preview (:mod:`vdbflow.preview`);
+* :func:`render_frame` -- one frame: its display list and its raster;
 * :func:`strokes_over_time` -- key-frame strokes with their control points
   replaced by advected positions, one list per time.
 
 Colours are sRGB-encoded and blended as such (as a 2D paint program does);
 EXR frames are converted to linear sRGB primaries (see :func:`srgb_to_linear`).
+Pictures are arrays and display lists here; :mod:`vdbflow.app.render` writes a clip's files.
 """
 
 from __future__ import annotations
 
-import os
 from dataclasses import dataclass
 
 import numpy as np
 
 from ..core.deps import require
 from ..core.errors import RenderError
-from ..core.files import replacing
 from ..core.limits import check_allocation
 from ..core.strokes import Stroke, StrokeStyle
 
@@ -49,7 +46,6 @@ __all__ = [
     "display_list",
     "rasterize",
     "render_frame",
-    "render_frames",
     "strokes_over_time",
     "srgb_to_linear",
     "FORMATS",
@@ -377,352 +373,3 @@ def strokes_over_time(strokes, xyz_ws) -> list[list[Stroke]]:
         raise RenderError(f"advected points have shape {x.shape}, expected (S, {n}, 3) for these strokes")
     cuts = np.cumsum([0] + [s.count for s in strokes])
     return [[s.with_points(x[t, cuts[i] : cuts[i + 1]]) for i, s in enumerate(strokes)] for t in range(len(x))]
-
-
-def _load_plate(plate, width, height):
-    if plate is None or isinstance(plate, np.ndarray):
-        return plate
-    from ..adapters.oiio import read_image
-
-    px, names = read_image(plate)
-    if px.shape[:2] != (height, width):
-        raise RenderError(f"{plate}: the plate is {px.shape[1]} x {px.shape[0]}, the frames {width} x {height}")
-    if px.shape[2] == 4:
-        return px
-    if px.shape[2] >= 3:
-        return px[..., :3]
-    return np.repeat(px[..., :1], 3, axis=2)
-
-
-def _clip_key(clip, settings: dict) -> str:
-    """A digest of a clip (frames, times, every stroke's points and style) and of the render settings."""
-    import hashlib
-    import json
-
-    h = hashlib.sha256(json.dumps(settings, sort_keys=True).encode())
-    for frame, time, strokes in clip:
-        h.update(np.float64([frame, time]).tobytes())
-        for st in strokes:
-            h.update(np.ascontiguousarray(st.points, np.float64).tobytes())
-            h.update(repr((st.name, st.style)).encode())
-    return h.hexdigest()[:32]
-
-
-def _merge_chunk(out: str, prefix: str, clip, mine: set, settings: dict) -> set:
-    """Record this chunk's frames in ``out/.{prefix}.frames.json`` and return every frame of the same
-    clip and settings rendered into ``out`` so far (this chunk's included).  Call it holding the lock."""
-    import json
-
-    key = _clip_key(clip, settings)
-    known = {float(f) for f, _, _ in clip}
-    record = os.path.join(out, f".{prefix}.frames.json")
-    try:
-        with open(record, encoding="utf-8") as f:
-            doc = json.load(f)
-        done = {float(x) for x in doc["frames"]} if doc.get("clip") == key else set()
-    except (OSError, ValueError, KeyError, TypeError):
-        done = set()
-    done = (done & known) | mine
-    with replacing(record) as tmp, open(tmp, "w", encoding="utf-8") as f:
-        json.dump({"schema": "vdbflow.render-frames", "version": 1, "clip": key, "frames": sorted(done)}, f)
-    return done
-
-
-def render_frames(
-    frames,
-    camera=None,
-    out_dir=None,
-    *,
-    formats=("png",),
-    width: int | None = None,
-    height: int | None = None,
-    fps: float | None = None,
-    plate=None,
-    per_span: int = 16,
-    tolerance: float | None = None,
-    segment_samples: int = 8,
-    prefix: str = "strokes",
-    progress: bool | str | None = False,
-    occluders=None,
-    margin_voxels: float = 2.0,
-    preview: str = "gif",
-    usd_frames=None,
-    usd_velocities: bool = False,
-    meters_per_unit: float = 1.0,
-    up_axis: str = "Y",
-    clip=None,
-) -> dict:
-    """Render a clip.
-
-    Parameters
-    ----------
-    frames : sequence of (frame, time, strokes), or AdvectResult
-        ``frame`` numbers name the files (``{prefix}.{frame:04d}.png``; a
-        fractional frame is written ``0012.50``), ``time`` in seconds picks the
-        camera and the USD time code (``time * fps``), ``strokes`` a list of
-        :class:`Stroke`.  An :class:`~vdbflow.result.AdvectResult` gives its
-        whole frames, its camera, canvas size and fps as defaults.
-    camera : Camera or CameraTrack
-        (Optional for an AdvectResult.)
-    out_dir : path
-        Created if missing.
-    formats : sequence of str
-        Any of ``png``, ``exr``, ``svg``, ``usd``, ``preview``.
-    width, height : int
-        Default 1920 x 1080 (an AdvectResult: its canvas).
-    fps : float
-        Frames per second of the clip (USD time codes and the preview); default 24.
-    plate : path, ndarray or None
-        Background plate for PNG/EXR.
-    occluders : callable or None
-        ``occluders(time) -> SparseGrid or None``: the motion field at that
-        time, whose active voxels hide the parts of strokes behind them
-        (the character); see :func:`vdbflow.lift.occluded`.
-    margin_voxels : float
-        Self-occlusion margin for lines drawn on the field.
-    preview : {"gif", "mp4"}
-        The animated preview's format.
-    usd_frames : sequence of (frame, time, strokes), optional
-        The samples of the USD curves layer when they differ from ``frames`` (e.g. every substep of a
-        result while the images are whole frames); default ``frames``.  With ``clip``, every sample of the
-        clip: those belonging to the frames drawn (a sample belongs to the last frame at or before it) are written.
-    usd_velocities : bool
-        The curves layer also carries ``velocities`` (see :func:`vdbflow.usd_curves.write_usd_curves`).
-    meters_per_unit, up_axis : float, str
-        The curves layer's stage metrics.
-    clip : sequence of (frame, time, strokes), or None
-        The whole clip ``frames`` is a chunk of (a farm task's ``--frames``).
-        The USD layer and the preview then cover every frame of the clip that
-        any chunk has rendered into ``out_dir`` with the same settings (recorded
-        in ``.{prefix}.frames.json``, merged under a lock, so chunks may run in
-        any order or at once): the same files one run over those frames writes.
-    progress : bool, str or None
-        See :mod:`vdbflow.core.progress` (``"deadline"``, ``"tractor"``, ``"openjd"`` print farm lines).
-
-    Returns
-    -------
-    dict
-        format -> list of written paths.
-    """
-    if hasattr(frames, "frame_list") and hasattr(frames, "xyz_ws"):  # an AdvectResult
-        res = frames
-        camera = res.camera if camera is None else camera
-        width = int(round(res.image_size[0])) if width is None else width
-        height = int(round(res.image_size[1])) if height is None else height
-        fps = res.fps if fps is None else fps
-        frames = res.frame_list()
-    width = 1920 if width is None else int(width)
-    height = 1080 if height is None else int(height)
-    fps = 24.0 if fps is None else float(fps)
-    if camera is None or out_dir is None:
-        raise RenderError("render_frames needs a camera and an output folder")
-    fm = [f.strip().lower() for f in formats]
-    bad = sorted(set(fm) - set(FORMATS))
-    if bad:
-        raise RenderError(f"unknown output formats {bad}; known: {', '.join(FORMATS)}")
-    frames = list(frames)
-    if not frames:
-        raise RenderError("nothing to render: no frames")
-    if preview not in ("gif", "mp4"):
-        raise RenderError(f"the preview must be 'gif' or 'mp4', got {preview!r}")
-    out = os.fspath(out_dir)
-    if os.path.exists(out) and not os.path.isdir(out):
-        raise RenderError(f"{out}: exists and is not a folder (--out names the folder the frames go to)")
-    try:
-        os.makedirs(out, exist_ok=True)
-    except OSError as exc:
-        raise RenderError(f"{out}: cannot create the output folder ({exc.strerror or exc})") from None
-    pl = _load_plate(plate, width, height)
-    written: dict = {f: [] for f in fm}
-    thumbs = []
-    from ..core.progress import Progress
-
-    bar = Progress(len(frames), progress=progress, desc="render", unit="frame")
-    movie = None
-    if "preview" in fm and preview == "mp4" and clip is None:
-        from .preview import Mp4Writer
-
-        # streamed from the full frames (a chunked render builds it from the chunks' thumbnails)
-        movie = Mp4Writer(os.path.join(out, f"{prefix}_preview.mp4"), fps=fps)
-
-    def draw(frame, time, strokes):
-        cam = camera.at(time)
-        occ = occluders(time) if occluders is not None else None
-        return display_list(
-            strokes,
-            cam,
-            width,
-            height,
-            per_span=per_span,
-            tolerance=tolerance,
-            segment_samples=segment_samples,
-            occluder=occ,
-            margin_voxels=margin_voxels,
-        )
-
-    try:
-        for frame, time, strokes in frames:
-            tag = f"{int(frame):04d}" if float(frame).is_integer() else f"{float(frame):07.2f}"
-            need_raster = any(f in fm for f in ("png", "exr", "preview"))
-            if not need_raster and "svg" not in fm:  # only the files of the whole clip (usd)
-                bar.update(1)
-                continue
-            items = draw(frame, time, strokes)
-            if need_raster:
-                rgba = rasterize(items, width, height, plate=pl)
-                if "png" in fm or "exr" in fm:
-                    from ..adapters.oiio import write_image
-
-                    if "png" in fm:
-                        p = os.path.join(out, f"{prefix}.{tag}.png")
-                        write_image(p, rgba, colorspace="sRGB")
-                        written["png"].append(p)
-                    if "exr" in fm:
-                        p = os.path.join(out, f"{prefix}.{tag}.exr")
-                        write_image(p, srgb_to_linear(rgba), colorspace="lin_rec709", timecode=(frame, fps))
-                        written["exr"].append(p)
-                if "preview" in fm:
-                    from .preview import thumbnail
-
-                    thumbs.append(thumbnail(rgba, max_width=320))
-                    if movie is not None:
-                        movie.add(rgba)
-            if "svg" in fm:
-                from .svg_out import write_svg
-
-                p = os.path.join(out, f"{prefix}.{tag}.svg")
-                write_svg(p, items, width, height)
-                written["svg"].append(p)
-            bar.update(1)
-    except BaseException:
-        if movie is not None:
-            movie.abort()  # no encoder or half-written file left behind
-        raise
-    bar.close()
-    if clip is None or not ("usd" in fm or "preview" in fm):
-        _write_clip_files(
-            out,
-            frames,
-            thumbs,
-            fm,
-            written,
-            prefix=prefix,
-            fps=fps,
-            camera=camera,
-            width=width,
-            preview=preview,
-            usd_frames=usd_frames,
-            usd_velocities=usd_velocities,
-            meters_per_unit=meters_per_unit,
-            up_axis=up_axis,
-            movie=movie,
-        )
-        return written
-    settings = dict(
-        width=width,
-        height=height,
-        fps=fps,
-        per_span=per_span,
-        tolerance=tolerance,
-        segment_samples=segment_samples,
-        margin_voxels=margin_voxels,
-        occluded=occluders is not None,
-        plate=None if plate is None else str(plate),
-    )
-    mine = {float(f) for f, _, _ in frames}
-    from ..io.folderlock import folder_lock
-
-    # the record, the USD layer and the preview change together, one chunk at a time
-    with folder_lock(out, f".{prefix}.lock", error=RenderError):
-        union = _merge_chunk(out, prefix, clip, mine, settings)
-        if union != mine:
-            extra = [c for c in clip if float(c[0]) in union and float(c[0]) not in mine]
-            if "preview" in fm:
-                from .preview import thumbnail
-
-                have = dict(zip((float(f) for f, _, _ in frames), thumbs))
-                for c in extra:
-                    have[float(c[0])] = thumbnail(rasterize(draw(*c), width, height, plate=pl), max_width=320)
-                thumbs = [have[float(c[0])] for c in clip if float(c[0]) in union]
-            frames = [c for c in clip if float(c[0]) in union]
-        _write_clip_files(
-            out,
-            frames,
-            thumbs,
-            fm,
-            written,
-            prefix=prefix,
-            fps=fps,
-            camera=camera,
-            width=width,
-            preview=preview,
-            usd_frames=_owned(usd_frames, clip, union),
-            usd_velocities=usd_velocities,
-            meters_per_unit=meters_per_unit,
-            up_axis=up_axis,
-        )
-    return written
-
-
-def _owned(samples, clip, frames: set):
-    """The ``samples`` (frame, time, strokes) belonging to ``frames`` of ``clip``: a sample belongs to the
-    last clip frame at or before it (the first frame for one before the clip)."""
-    if samples is None:
-        return None
-    import bisect
-
-    cf = sorted(float(c[0]) for c in clip)
-    out = []
-    for c in samples:
-        i = max(bisect.bisect_right(cf, float(c[0]) + 1e-9) - 1, 0)
-        if cf[i] in frames:
-            out.append(c)
-    return out
-
-
-def _write_clip_files(
-    out,
-    frames,
-    thumbs,
-    fm,
-    written,
-    *,
-    prefix,
-    fps,
-    camera,
-    width,
-    preview,
-    usd_frames,
-    usd_velocities,
-    meters_per_unit,
-    up_axis,
-    movie=None,
-) -> None:
-    """The files made from the whole clip: the USD curves layer, the contact sheet and the animation."""
-    if "usd" in fm:
-        from ..adapters.usd.curves import write_usd_curves
-
-        p = os.path.join(out, f"{prefix}.usda")
-        write_usd_curves(
-            p,
-            [(t, s) for _, t, s in (frames if usd_frames is None else usd_frames)],
-            fps=fps,
-            camera=camera,
-            image_width=width,
-            velocities=usd_velocities,
-            meters_per_unit=meters_per_unit,
-            up_axis=up_axis,
-        )
-        written["usd"].append(p)
-    if "preview" in fm:
-        from .preview import contact_sheet, write_animation
-
-        p = os.path.join(out, f"{prefix}_contact.png")
-        contact_sheet(thumbs, p, labels=[str(f) for f, _, _ in frames])
-        written["preview"].append(p)
-        p = os.path.join(out, f"{prefix}_preview.{preview}")
-        if movie is not None:
-            movie.finish()  # streamed while rendering
-        else:
-            write_animation(thumbs, p, fps=fps)
-        written["preview"].append(p)

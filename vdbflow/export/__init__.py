@@ -10,7 +10,8 @@ The package owns the first half of the pipeline (thesis chapter 4):
 * :mod:`.writer`    -- :func:`export_motion`: one ``.vdb`` per substep, manifests, resume, summary;
 * :mod:`.motion2d`  -- the 2D path: motion-vector images <-> a planar velocity cache;
 * :mod:`vdbflow.adapters.usd.stage` -- the USD adapter (:func:`stage_motion`, :func:`camera_path`; imports ``pxr``),
-  re-exported here.
+  and :mod:`vdbflow.adapters.usd.export` (:func:`export_motion` with ``write_usd``, the writer plus
+  ``motion.usda``), re-exported here for the public API: this package's own modules import nothing above it.
 
 The cache format is ``docs/cache-format.md``; read it back with
 :func:`vdbflow.io.manifest.read_manifest`.
@@ -21,7 +22,7 @@ from __future__ import annotations
 import importlib
 
 _LAZY = {
-    "export_motion": "writer",
+    "export_motion": "..adapters.usd.export",
     "ExportSummary": "writer",
     "MeshMotion": "motion",
     "PrimMotion": "motion",

@@ -25,6 +25,9 @@ What it cannot do (by construction -- this is why vdbflow works in 3D):
   shutter), and their units (pixels vs. normalised, per frame vs. per
   shutter) and y direction differ between renderers: see ``--scale`` and
   ``--y-down``.
+
+This module works on arrays; the image files (reading, writing, importing a
+numbered sequence into a cache) are :mod:`vdbflow.adapters.motion_vectors`.
 """
 
 from __future__ import annotations
@@ -44,26 +47,14 @@ from ..core.transform import Transform
 
 __all__ = [
     "find_frames",
-    "read_motion_vectors",
     "motion_grid",
-    "import_motion_vectors",
     "pixel_camera",
     "render_motion_vectors",
-    "write_motion_vectors",
     "PLANE_DEPTH",
 ]
 
 #: the depth (along the pixel camera's axis) of the z = 0 plane the 2D field lives on
 PLANE_DEPTH = 10.0
-
-_CHANNEL_CHOICES = (
-    ("motion.x", "motion.y"),
-    ("motionvector.x", "motionvector.y"),
-    ("mv.x", "mv.y"),
-    ("vel.x", "vel.y"),
-    ("x", "y"),
-    ("r", "g"),
-)
 
 
 def find_frames(pattern: str) -> list[tuple[int, str]]:
@@ -82,31 +73,6 @@ def find_frames(pattern: str) -> list[tuple[int, str]]:
     if not found:
         raise SequenceError(f"no files match {pattern!r}")
     return found
-
-
-def read_motion_vectors(path, *, channels=None) -> np.ndarray:
-    """The 2D motion vectors of one image, shape (H, W, 2) float32 (x, y as stored).
-
-    ``channels`` names the two channels; by default the first of
-    ``motion.x/y``, ``motionvector.x/y``, ``mv.x/y``, ``vel.x/y``, ``x/y``, ``R/G``.
-    """
-    from ..adapters.oiio import read_image
-
-    px, names = read_image(path, error=SequenceError)
-    lower = [n.lower() for n in names]
-    choices = [tuple(c.lower() for c in channels)] if channels else _CHANNEL_CHOICES
-    for cx, cy in choices:
-        if cx in lower and cy in lower:
-            # read_image associates alpha; motion vectors are data: undo it when there is an alpha
-            mv = px[..., [lower.index(cx), lower.index(cy)]]
-            if "a" in lower and lower.index("a") not in (lower.index(cx), lower.index(cy)):
-                a = px[..., lower.index("a")][..., None]
-                mv = np.where(a > 0, mv / np.where(a > 0, a, 1), mv)
-            return np.ascontiguousarray(mv, dtype=np.float32)
-    raise SequenceError(
-        f"{path}: no motion-vector channels {choices[0] if channels else 'found'} "
-        f"(channels: {', '.join(names)}); name them with --channels"
-    )
 
 
 def motion_grid(
@@ -151,93 +117,6 @@ def pixel_camera(width: float, height: float) -> Camera:
         vertical_aperture=height * 10.0,
         clipping_range=(0.0, 2 * PLANE_DEPTH),
     )
-
-
-def import_motion_vectors(
-    pattern: str,
-    out_dir,
-    *,
-    fps: float = 24.0,
-    frames=None,
-    channels=None,
-    scale: float = 1.0,
-    y_down: bool = False,
-    progress: bool = False,
-):
-    """Write a one-layer motion cache (``CACHE/motion.json`` + one ``.vdb`` per frame).
-
-    Parameters
-    ----------
-    pattern : str
-        ``mv.%04d.exr`` style pattern.
-    out_dir : path
-        The cache folder.
-    fps : float
-    frames : (int, int) or None
-        First and last frame (default: every matching file; frames must be contiguous).
-    channels, scale, y_down
-        As for :func:`read_motion_vectors` and :func:`motion_grid`.
-
-    Returns
-    -------
-    vdbflow.manifest.Manifest
-    """
-    from ..io.manifest import make_manifest, write_manifest
-    from ..io.vdb import write_grids
-
-    found = dict(find_frames(pattern))
-    f0, f1 = (min(found), max(found)) if frames is None else (int(frames[0]), int(frames[1]))
-    missing = [f for f in range(f0, f1 + 1) if f not in found]
-    if missing:
-        raise SequenceError(
-            f"{pattern!r}: frames {missing[:5]}{'...' if len(missing) > 5 else ''} are missing from {f0}..{f1}"
-        )
-    xf = Transform.uniform(1.0, (0.5, 0.5, 0.0))
-    man = make_manifest(
-        out_dir,
-        fps=fps,
-        substeps=1,
-        voxel_size=1.0,
-        transform=xf,
-        frames=(f0, f1),
-        prims=(f"motion vectors {pattern}",),
-        dilation=0,
-    )
-    size = None
-    it = man.samples
-    if progress:
-        from tqdm import tqdm
-
-        it = tqdm(it, desc="import-mv", unit="frame")
-    for s in it:
-        mv = read_motion_vectors(found[s.frame], channels=channels)
-        if size is None:
-            size = mv.shape[:2]
-        elif mv.shape[:2] != size:
-            raise SequenceError(
-                f"{found[s.frame]}: {mv.shape[1]} x {mv.shape[0]} pixels, the first frame had {size[1]} x {size[0]}"
-            )
-        meta = {
-            "vdbflow_time": float(s.time),
-            "vdbflow_frame": np.int32(s.frame),
-            "vdbflow_substep": np.int32(0),
-            "vdbflow_dt": float(man.dt),
-            "vdbflow_fps": float(fps),
-            "vdbflow_voxel_size": 1.0,
-            "vdbflow_dilation": np.int32(0),
-            "vdbflow_prims": man.prims[0],
-            "vdbflow_image_width": np.int32(size[1]),
-            "vdbflow_image_height": np.int32(size[0]),
-        }
-        g = motion_grid(mv, fps=fps, scale=scale, y_down=y_down, metadata=meta)
-        s.path.parent.mkdir(parents=True, exist_ok=True)
-        write_grids(s.path, [g])
-    extra = {"image_size": [int(size[1]), int(size[0])], "space": "pixels"}
-    import dataclasses
-
-    man = dataclasses.replace(man, extra=extra)
-    write_manifest(man)
-    return man
 
 
 # -- making motion vectors from geometry -----------------------------------------------------
@@ -316,16 +195,3 @@ def render_motion_vectors(points0_ws, points1_ws, triangles, camera0, camera1, w
     out_z = np.full((h, w), np.inf)
     _raster_mv(np.ascontiguousarray(px0), np.ascontiguousarray(z0), np.ascontiguousarray(mv), tri, w, h, out_mv, out_z)
     return out_mv.astype(np.float32), out_z.astype(np.float32)
-
-
-def write_motion_vectors(path, mv, depth=None) -> None:
-    """Write motion vectors (H, W, 2) as a float EXR with channels R, G, B (= 0)[, Z]."""
-    from ..adapters.oiio import write_image
-
-    m = np.asarray(mv, dtype=np.float32)
-    chans = [m[..., 0], m[..., 1], np.zeros(m.shape[:2], np.float32)]
-    names = ["R", "G", "B"]
-    if depth is not None:
-        chans.append(np.asarray(depth, dtype=np.float32))
-        names.append("Z")
-    write_image(path, np.stack(chans, axis=-1), channels=names, dtype="float")

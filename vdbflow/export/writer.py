@@ -20,7 +20,7 @@ import os
 import time as _time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Sequence
+from typing import Callable, Sequence
 
 import numpy as np
 
@@ -291,7 +291,7 @@ def export_motion(
     verify: bool = False,
     progress: bool | str | None = True,
     compression: str = "blosc",
-    write_usd: bool = True,
+    sidecar: Callable[[Manifest, list], None] | None = None,
     finish: bool = True,
     extension: str = "nearest",
     max_files: int | None = None,
@@ -335,8 +335,11 @@ def export_motion(
         ``"tractor"``, ``"openjd"``; see :mod:`vdbflow.core.progress`).
     compression : str, keyword-only
         ``"blosc"`` (default), ``"zip"`` or ``"none"``.
-    write_usd : bool, keyword-only
-        Also write ``motion.usda`` (needs ``usd-core``).
+    sidecar : callable or None, keyword-only
+        ``sidecar(manifest, extents)``, called with the manifest written and its samples' world boxes
+        under the folder's merge lock, to write a file beside ``motion.json`` (``motion.usda``:
+        :func:`vdbflow.export.export_motion`, i.e. :func:`vdbflow.adapters.usd.export.export_motion`,
+        passes one).
     finish : bool, keyword-only
         Merge this run's frames into the folder's record and write the
         manifests (default).  ``False`` writes the substep files only (a chunk
@@ -576,9 +579,7 @@ def export_motion(
     full, pending = manifest, ()
     mine = {s.file: b for s, b in zip(manifest.samples, boxes)}
     if finish:
-        full, pending = finish_export(
-            manifest, digest, mine, write_usd=write_usd, meters_per_unit=motion.meters_per_unit, up_axis=motion.up_axis
-        )
+        full, pending = finish_export(manifest, digest, mine, sidecar=sidecar)
     sizes = sum(s.path.stat().st_size for s in manifest.samples)
     return ExportSummary(
         cache_dir=out,
@@ -691,11 +692,9 @@ def finish_export(
     digest: str,
     sample_boxes: dict,
     *,
-    write_usd: bool = True,
-    meters_per_unit: float = 1.0,
-    up_axis: str = "Y",
+    sidecar: Callable[[Manifest, list], None] | None = None,
 ) -> tuple[Manifest, tuple[int, ...]]:
-    """Merge a run's files into the cache folder's record and write ``motion.json`` / ``motion.usda``.
+    """Merge a run's files into the cache folder's record and write ``motion.json`` (and a sidecar).
 
     Chunks of one export (``--frames 1-10``, ``11-20``, ... on the same
     settings) may finish in any order, even at once (a lock serialises this
@@ -715,8 +714,9 @@ def finish_export(
         The settings digest of the run.
     sample_boxes : dict of str -> ndarray of shape (2, 3) or None
         Cache-relative file name -> the index bounding box of its active voxels.
-    meters_per_unit, up_axis : float, str
-        The stage metrics of ``motion.usda``.
+    sidecar : callable or None
+        ``sidecar(manifest, extents)`` after ``motion.json`` is written, still under the lock
+        (e.g. ``motion.usda``; see :func:`export_motion`).
 
     Returns
     -------
@@ -770,9 +770,6 @@ def finish_export(
         )
         full = dataclasses.replace(full, extra={"export_digest": digest})
         write_manifest(full)
-        if write_usd:
-            from ..adapters.usd.manifest import write_usd_manifest
-
-            extents = [world_box(manifest.transform, files[s.file]) for s in full.samples]
-            write_usd_manifest(full, extent=extents, meters_per_unit=meters_per_unit, up_axis=up_axis)
+        if sidecar is not None:
+            sidecar(full, [world_box(manifest.transform, files[s.file]) for s in full.samples])
     return full, pending

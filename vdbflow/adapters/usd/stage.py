@@ -314,10 +314,10 @@ def export_stage(
 ):
     """Export a USD stage's motion: :func:`stage_motion` + :func:`camera_path` + :func:`export_motion`.
 
-    ``options`` are those of :func:`vdbflow.export.writer.export_motion`
-    (``voxel_size`` is required).  Returns its :class:`ExportSummary`.
+    ``options`` are those of :func:`vdbflow.adapters.usd.export.export_motion`
+    (``voxel_size`` is required; ``write_usd``).  Returns its :class:`ExportSummary`.
     """
-    from ...export.writer import export_motion
+    from .export import export_motion
 
     stage = open_stage(stage_or_path)
     motion = stage_motion(stage, prims=prims)

@@ -37,7 +37,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args) -> int:
     from ...core.errors import UsageError
-    from ...export.motion2d import import_motion_vectors
+    from ...adapters.motion_vectors import import_motion_vectors
 
     channels = None
     if args.channels:
