@@ -733,3 +733,49 @@ def test_two_keys_refuse_frames_and_window_from(tmp_path, capsys, extra):
     )
     assert rc == 1 and "takes neither frames nor window_from" in capsys.readouterr().err
     assert not (tmp_path / "r.npz").exists()
+
+
+def _count_manifest_reads(monkeypatch):
+    import vdbflow.io.manifest as manifest_mod
+
+    reads = []
+    real = manifest_mod.read_manifest
+
+    def counting(cache, *a, **kw):
+        reads.append(str(cache))
+        return real(cache, *a, **kw)
+
+    monkeypatch.setattr(manifest_mod, "read_manifest", counting)
+    return reads
+
+
+def test_advect_reads_motion_json_once(tmp_path, capsys, monkeypatch):
+    uniform_cache(tmp_path / "cache")
+    key = tmp_path / "key.json"
+    key.write_text(KEY_JSON)
+    reads = _count_manifest_reads(monkeypatch)
+    argv = ["advect", str(tmp_path / "cache"), "--keyframe", str(key), "--camera", CAM_SPEC, "--out"]
+    rc = main([*argv, str(tmp_path / "r.npz")])
+    assert rc == 0, capsys.readouterr().err
+    assert reads == [str(tmp_path / "cache")]  # the CLI opens the cache; advect_keyframe uses its manifest
+
+
+def test_advect_keyframe_takes_an_opened_sequence(tmp_path, monkeypatch):
+    from vdbflow import MotionSequence, SparseGrid, advect_keyframe
+    from vdbflow.io.keyframes import read_keyframe
+
+    uniform_cache(tmp_path / "cache")
+    key = tmp_path / "key.json"
+    key.write_text(KEY_JSON)
+    cam = Camera.look_at((0, 0, 20), (0, 0, 0), focal_length=50, horizontal_aperture=36, vertical_aperture=24)
+    seq = MotionSequence.open(tmp_path / "cache")
+    assert seq.manifest is not None and seq.manifest.cache_dir == seq.cache_dir
+    reads = _count_manifest_reads(monkeypatch)
+    res = advect_keyframe(seq, read_keyframe(key), cam, samples="control")
+    assert reads == []  # the opened sequence's manifest serves the whole advection
+    by_path = advect_keyframe(tmp_path / "cache", read_keyframe(key), cam, samples="control")
+    assert len(reads) == 1
+    np.testing.assert_allclose(res.xyz_ws, by_path.xyz_ws, atol=0)
+    g = SparseGrid.from_coords(np.zeros((1, 3), np.int64), np.zeros((1, 3), np.float32))
+    with pytest.raises(SequenceError, match="needs a motion cache: a MotionSequence opened with MotionSequence.open"):
+        advect_keyframe(MotionSequence.from_grids([g, g], [0.0, 1.0]), read_keyframe(key), cam)

@@ -12,7 +12,7 @@ import pytest
 
 import vdbflow
 import vdbflow.app.index
-from vdbflow import SequenceError
+from vdbflow import SequenceError, UsageError
 from vdbflow.cli import main
 from vdbflow.core.grid import SparseGrid
 from vdbflow.core.transform import Transform
@@ -91,7 +91,7 @@ def test_frame_tokens_sort_in_time_order(tmp_path, token, names, substeps, codes
 
 
 def test_pattern_errors(tmp_path):
-    with pytest.raises(SequenceError, match="exactly one frame token"):
+    with pytest.raises(UsageError, match="exactly one frame token"):
         find_sequence(tmp_path / "v.vdb")
     with pytest.raises(SequenceError, match="no file matches"):
         find_sequence(tmp_path / "v.$F4.vdb")

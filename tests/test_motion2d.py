@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from vdbflow import SequenceError
+from vdbflow import SequenceError, UsageError
 from vdbflow.integrate import advect_points
 from vdbflow.lift import lift_strokes
 from vdbflow.manifest import read_manifest
@@ -65,7 +65,7 @@ def test_frame_patterns(tmp_path):
     assert [f for f, _ in find_frames(str(tmp_path / "mv.####.exr"))] == [1, 2, 4]
     with pytest.raises(SequenceError, match="missing"):
         import_motion_vectors(str(tmp_path / "mv.%04d.exr"), tmp_path / "c")
-    with pytest.raises(SequenceError, match="placeholder"):
+    with pytest.raises(UsageError, match="placeholder"):
         find_frames(str(tmp_path / "mv.exr"))
     with pytest.raises(SequenceError, match="no files match"):
         find_frames(str(tmp_path / "nope.%04d.exr"))

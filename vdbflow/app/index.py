@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..core.errors import SequenceError
+from ..core.errors import SequenceError, UsageError
 from ..io.manifest import Manifest, Sample, write_manifest
 from ..io.patterns import find_sequence
 
@@ -79,7 +79,7 @@ def index_sequence(
     fps = float(fps)
     n = int(substeps)
     if not (math.isfinite(fps) and fps > 0) or n < 1:
-        raise SequenceError(f"fps must be positive and substeps at least 1 (got {fps}, {substeps})")
+        raise UsageError(f"fps must be positive and substeps at least 1 (got {fps}, {substeps})")
     files = find_sequence(pattern, substeps=n)
     name = _grid_name(files[0].path, grid)
     cache = Path(out).absolute() if out is not None else files[0].path.parent.absolute()

@@ -232,8 +232,9 @@ def advect_keyframe(
 
     Parameters
     ----------
-    cache : path
-        Motion cache folder (``motion.json``).
+    cache : MotionSequence or path
+        The motion cache, opened (:meth:`vdbflow.MotionSequence.open`, which keeps its
+        ``motion.json``) or its folder (opened here).
     keyframe : path, KeyFrame or sequence of Stroke2D
     camera : Camera, CameraTrack or None
         None only for a 2D (motion-vector) cache, whose pixel camera is implied.
@@ -299,10 +300,10 @@ def advect_keyframe(
     """
     from ..io.keyframes import KeyFrame, read_keyframe
     from ..draw.lift import lift_strokes
-    from ..io.manifest import read_manifest
     from ..core.strokes import Stroke2D
 
-    man = read_manifest(cache)
+    seq = open_cache(cache)
+    man = seq.manifest
     if isinstance(depth, (str, os.PathLike)):  # a depth EXR: the drawing layer takes arrays
         from ..adapters.oiio import read_depth_exr
 
@@ -329,7 +330,7 @@ def advect_keyframe(
                 "frames nor window_from (advect each key on its own for other spans)"
             )
         return _advect_two_keys(
-            man,
+            seq,
             kf,
             as_keyframe(key_b),
             camera,
@@ -405,9 +406,8 @@ def advect_keyframe(
     )
     xyz0, params, counts = _carried_points(kf.strokes, lifted, settings)
 
-    from ..field.sequence import MotionSequence, advect_sequence
+    from ..field.sequence import advect_sequence
 
-    seq = MotionSequence.open(man.cache_dir)
     kw = dict(
         order=order,
         steps_per_substep=steps_per_substep,
@@ -460,6 +460,21 @@ def advect_keyframe(
         curves=curves,
         refit=settings,
     )
+
+
+def open_cache(cache):
+    """``cache`` as an opened :class:`~vdbflow.field.sequence.MotionSequence` that keeps its manifest:
+    itself, or the sequence of the cache folder ``cache`` (``motion.json`` read once, here)."""
+    from ..field.sequence import MotionSequence
+
+    if isinstance(cache, MotionSequence):
+        if cache.manifest is None:
+            raise SequenceError(
+                "advect_keyframe needs a motion cache: a MotionSequence opened with "
+                "MotionSequence.open (it keeps the cache's motion.json) or the cache folder"
+            )
+        return cache
+    return MotionSequence.open(cache)
 
 
 def _refit_settings(samples, spacing, smoothing, coherence, dynamic_points) -> dict:
@@ -533,7 +548,7 @@ def advection_frame(frame, camera, space: str = "world"):
 
 
 def _advect_two_keys(
-    man,
+    seq,
     ka,
     kb,
     camera,
@@ -558,6 +573,7 @@ def _advect_two_keys(
     from ..draw.lift import lift_strokes
     from ..io.vdb import read_grid
 
+    man = seq.manifest
     if man.extra.get("space") == "pixels":
         raise SequenceError("two-key in-betweening is for 3D motion caches")
     if camera is None:
@@ -612,9 +628,7 @@ def _advect_two_keys(
         inset=inset,
     )
     from ..field.inbetweening import inbetween
-    from ..field.sequence import MotionSequence
 
-    seq = MotionSequence.open(man.cache_dir)
     settings = settings or _refit_settings("control", 1.0, 0.0, 0.0, False)
     xa, params, counts = _carried_points(a_s, la, settings)
     xb, _, _ = _carried_points(a_s, lb, settings)  # key A's parameters: the same material on both keys

@@ -40,7 +40,7 @@ import numba
 import numpy as np
 
 from ..core.camera import Camera
-from ..core.errors import SequenceError
+from ..core.errors import SequenceError, UsageError
 from ..core.grid import SparseGrid
 from ..core.limits import check_allocation
 from ..core.transform import Transform
@@ -61,7 +61,7 @@ def find_frames(pattern: str) -> list[tuple[int, str]]:
     """Files matching a frame pattern (``mv.%04d.exr``, ``mv.####.exr`` or ``mv.$F4.exr``), by frame."""
     m = re.search(r"%0?(\d*)d|#+|\$F(\d*)", pattern)
     if not m:
-        raise SequenceError(f"{pattern!r} has no frame number placeholder (%04d, #### or $F4)")
+        raise UsageError(f"{pattern!r} has no frame number placeholder (%04d, #### or $F4)")
     head, tail = pattern[: m.start()], pattern[m.end() :]
     found = []
     rx = re.compile(re.escape(os.path.basename(head)) + r"(-?\d+)" + re.escape(tail) + "$")

@@ -32,6 +32,7 @@ from ..core.errors import FrameError, SequenceError, TransformMismatchError, Vdb
 from ..core.grid import SparseGrid
 from ..core.limits import check_allocation
 from ..core.transform import Transform
+from ..io.manifest import Manifest
 from .frames import Frame, as_frame, frame_relative, stage_maps, world_motions
 from ._kernels import STAGGERED, advect_kernel, inside_kernel
 from .integrate import NO_FRAME, TABLEAUX, check_order, clock, frame_maps, record, scheme, space, velocity_field
@@ -128,6 +129,8 @@ class MotionSequence:
         The camera (prim path) the velocities are relative to, for a
         ``--camera-relative`` cache (its manifest's ``camera_relative``);
         None for world velocities.
+    manifest : Manifest or None
+        The cache's ``motion.json``, when opened from one (read once, kept for the callers).
     """
 
     times: np.ndarray
@@ -140,6 +143,7 @@ class MotionSequence:
     split: bool = False
     #: the grids are staggered (MAC; class ``staggered``): sampled as OpenVDB's StaggeredBoxSampler
     staggered: bool = False
+    manifest: Manifest | None = None
 
     def __post_init__(self) -> None:
         t = np.array(self.times, dtype=np.float64).reshape(-1)
@@ -156,11 +160,12 @@ class MotionSequence:
 
     # -- construction ----------------------------------------------------------------------
     @classmethod
-    def open(cls, cache, *, resample: bool = False) -> "MotionSequence":
-        """The sequence of a motion cache folder (its ``motion.json`` manifest)."""
+    def open(cls, cache, *, resample: bool = False, manifest: Manifest | None = None) -> "MotionSequence":
+        """The sequence of a motion cache folder (its ``motion.json`` manifest, read here unless
+        ``manifest`` is given; kept as :attr:`manifest`)."""
         from ..io.manifest import read_manifest
 
-        man = read_manifest(cache)
+        man = read_manifest(cache) if manifest is None else manifest
         digest = man.extra.get("export_digest")
         digest = digest if isinstance(digest, str) else None
         resample = resample or man.extra.get("resample") is True  # an index made with --resample
@@ -174,6 +179,7 @@ class MotionSequence:
         )
         object.__setattr__(seq, "cache_dir", Path(man.cache_dir))
         object.__setattr__(seq, "camera_relative", man.camera_relative)
+        object.__setattr__(seq, "manifest", man)
         return seq
 
     @classmethod

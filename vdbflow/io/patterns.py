@@ -26,7 +26,7 @@ import re
 from dataclasses import dataclass
 from pathlib import Path
 
-from ..core.errors import SequenceError
+from ..core.errors import SequenceError, UsageError
 
 
 @dataclass(frozen=True)
@@ -42,7 +42,7 @@ def _token(pattern: str):
     name = Path(pattern).name
     found = list(re.finditer(r"\$FF|\$SF|\$F\d*|%0?\d*d|#+", name))
     if len(found) != 1:
-        raise SequenceError(
+        raise UsageError(
             f"{pattern}: the file name needs exactly one frame token ($F4, $F, $FF, $SF, %04d or "
             f"####), found {len(found)}"
         )
@@ -54,9 +54,10 @@ def find_sequence(pattern, *, substeps: int = 1) -> list[SequenceFile]:
 
     Raises
     ------
+    UsageError
+        The pattern has no token or several.
     SequenceError
-        No token or several, no file matches, or two files have the same time code
-        (``f.1.vdb`` and ``f.01.vdb``).
+        No file matches, or two files have the same time code (``f.1.vdb`` and ``f.01.vdb``).
     """
     pattern = str(pattern)
     name, m = _token(pattern)

@@ -234,8 +234,8 @@ def _frame(args):
 
 
 def run(args) -> int:
-    from ...io.manifest import read_manifest
     from ...app.distributed import advect_keyframe
+    from ...field.sequence import MotionSequence
     from ...app.result import save_result
     from ...io.keyframes import read_keyframe
 
@@ -243,12 +243,12 @@ def run(args) -> int:
         for key in filter(None, (args.keyframe, args.keyframe_b)):
             read_keyframe(key, strict=True)
 
-    man = read_manifest(args.cache)
+    seq = MotionSequence.open(args.cache)  # motion.json read once, here
     args.frames = span_of(args.frames)
-    cam = _camera(args, man, args.frames)
+    cam = _camera(args, seq.manifest, args.frames)
     frame = _frame(args)
     res = advect_keyframe(
-        args.cache,
+        seq,
         args.keyframe,
         cam,
         key_frame=args.key_frame,
