@@ -29,7 +29,7 @@ import numba
 import numpy as np
 
 from vdbflow import MotionSequence, SparseGrid, Transform, advect_sequence
-from vdbflow.integrate import advect_points
+from vdbflow.field.integrate import advect_points
 from vdbflow.io.vdb import write_grids
 
 HERE = pathlib.Path(__file__).resolve().parent

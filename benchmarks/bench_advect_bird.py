@@ -32,7 +32,9 @@ import time
 
 import numpy as np
 
-from vdbflow import MotionSequence, advect_sequence, scenes
+from vdbflow import MotionSequence, advect_sequence
+
+from vdbflow.app import scenes
 from vdbflow.export import array_motion, export_motion
 from vdbflow.export.velocity import substep_time_codes
 

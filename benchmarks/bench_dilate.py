@@ -32,7 +32,7 @@ def build_peer() -> pathlib.Path:
 
 
 def bird_band(voxel_size: float):
-    from vdbflow import scenes
+    from vdbflow.app import scenes
     from vdbflow.export.rasterize import rasterize_band
     from vdbflow.export.voxels import VoxelTable
 

@@ -45,9 +45,9 @@ def time_peer_mesh(points_is, tris, band, repeat=5):
 
 
 def main(argv=None) -> int:
-    from vdbflow import scenes
+    from vdbflow.app import scenes
     from vdbflow.export.rasterize import MeshTopology, rasterize_band
-    from vdbflow.export.stage_usd import export_stage
+    from vdbflow.adapters.usd.stage import export_stage
     from vdbflow.export.voxels import VoxelTable
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])

@@ -1,4 +1,4 @@
-"""How long vdbflow.vdb takes to refuse hostile input, against a clean decode of the same file.
+"""How long vdbflow.io.vdb takes to refuse hostile input, against a clean decode of the same file.
 
 tests/test_vdb_hostile.py checks that truncated, bit-flipped and absurd-count files raise
 only VdbflowErrors naming the file; this script times the same inputs (the test module's
@@ -22,7 +22,7 @@ import time
 
 import numpy as np
 
-from vdbflow.vdb import decode_grids, read_grids
+from vdbflow.io.vdb import decode_grids, read_grids
 
 HERE = pathlib.Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent / "tests"))

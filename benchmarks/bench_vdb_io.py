@@ -30,7 +30,7 @@ import tracemalloc
 import numpy as np
 
 from vdbflow import SparseGrid, Transform
-from vdbflow.vdb import read_grid, write_grids
+from vdbflow.io.vdb import read_grid, write_grids
 
 HERE = pathlib.Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))

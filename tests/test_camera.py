@@ -6,11 +6,11 @@ import numpy as np
 import pytest
 
 from vdbflow import CameraError
-from vdbflow.camera import Camera, CameraTrack
+from vdbflow.core.camera import Camera, CameraTrack
 
 from pxr import Gf, Usd, UsdGeom
 
-from vdbflow.camera_usd import camera_from_gf, read_usd_camera
+from vdbflow.adapters.usd.camera import camera_from_gf, read_usd_camera
 
 
 def random_gf_camera(rng, projection):
@@ -135,7 +135,7 @@ def test_read_animated_usd_camera(tmp_path):
 
 
 def test_demo_bird_camera(tmp_path):
-    from vdbflow import scenes
+    from vdbflow.app import scenes
 
     path = scenes.write_bird_scene(tmp_path / "bird.usda", frames=3)
     track = read_usd_camera(path, scenes.CAMERA)

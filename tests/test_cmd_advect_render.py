@@ -11,11 +11,11 @@ import numpy as np
 import pytest
 
 from vdbflow import SequenceError
-from vdbflow.camera import Camera, CameraTrack
+from vdbflow.core.camera import Camera, CameraTrack
 from vdbflow.cli import main
-from vdbflow.render_oiio import read_image
-from vdbflow.result import AdvectResult, load_result, save_result
-from vdbflow.strokes import Stroke, StrokeStyle, circle_nurbs
+from vdbflow.adapters.oiio import read_image
+from vdbflow.app.result import AdvectResult, load_result, save_result
+from vdbflow.core.strokes import Stroke, StrokeStyle, circle_nurbs
 
 W, H = 96, 64
 CAM = Camera.look_at((0, 0, 20), (0, 0, 0), focal_length=50, horizontal_aperture=36, vertical_aperture=24)
@@ -261,10 +261,10 @@ def test_render_command_as_subprocess(tmp_path):
 
 def uniform_cache(folder, v=(2.0, 0.0, 0.0), frames=(1, 4), substeps=2, half=6, voxel=0.5):
     """A cache whose every grid is a cube of constant velocity ``v``."""
-    from vdbflow.grid import SparseGrid
-    from vdbflow.manifest import make_manifest, write_manifest
-    from vdbflow.transform import Transform
-    from vdbflow.vdb import write_grids
+    from vdbflow.core.grid import SparseGrid
+    from vdbflow.io.manifest import make_manifest, write_manifest
+    from vdbflow.core.transform import Transform
+    from vdbflow.io.vdb import write_grids
 
     xf = Transform.uniform(voxel)
     man = make_manifest(folder, fps=24.0, substeps=substeps, voxel_size=voxel, transform=xf, frames=frames)
@@ -397,7 +397,7 @@ def test_advect_and_render_end_to_end(tmp_path, capsys):
 
 
 def test_advect_2d_motion_vectors(tmp_path, capsys):
-    from vdbflow.render_oiio import write_image
+    from vdbflow.adapters.oiio import write_image
 
     for f in (1, 2, 3):
         mv = np.zeros((64, 96, 3), np.float32)
@@ -421,7 +421,7 @@ def test_advect_2d_motion_vectors(tmp_path, capsys):
 
 
 def test_advect_errors_and_plate(tmp_path, capsys):
-    from vdbflow.render_oiio import write_image
+    from vdbflow.adapters.oiio import write_image
 
     uniform_cache(tmp_path / "cache", frames=(1, 2))
     key = tmp_path / "key.json"

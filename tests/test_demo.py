@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from vdbflow.demo import DemoSettings, run_demo
+from vdbflow.app.demo import DemoSettings, run_demo
 
 SHORT = DemoSettings(
     frames=6,
@@ -99,7 +99,7 @@ def test_report_has_the_accuracy_table_and_pictures(demo_run):
 
 
 def test_summary_has_the_coherence_measures(demo_run):
-    from vdbflow import scenes
+    from vdbflow.app import scenes
 
     out, summary = demo_run
     saved = json.loads((out / "summary.json").read_text())
@@ -140,7 +140,7 @@ def test_the_frames_of_the_sheet_are_over_a_sky(demo_run):
 
 
 def test_the_sky_has_parallax_layers():
-    from vdbflow import demo, scenes
+    from vdbflow.app import demo, scenes
 
     sky = demo.shot_sky("glide")
     cam0, cam1 = demo._demo_camera(1.0), demo._demo_camera(25.0)  # 1 s apart: the camera moved 56 units
@@ -177,11 +177,11 @@ def test_the_banking_shot_runs_with_its_own_key_frame(tmp_path, shot):
     assert "reported without a goal" in section and "&mdash; met" not in section and "NOT met" not in section
     from pxr import Usd
 
-    from vdbflow import scenes
-    from vdbflow.demo import KEYFRAMES
-    from vdbflow.export.stage_usd import stage_motion
-    from vdbflow.keyframes import read_keyframe
-    from vdbflow.result import load_result
+    from vdbflow.app import scenes
+    from vdbflow.app.demo import KEYFRAMES
+    from vdbflow.adapters.usd.stage import stage_motion
+    from vdbflow.io.keyframes import read_keyframe
+    from vdbflow.app.result import load_result
 
     # the scene is the banking flight ...
     m = stage_motion(Usd.Stage.Open(str(tmp_path / "scene" / "bird.usdc")))
@@ -244,7 +244,7 @@ def test_demo_cli_bad_size_is_a_clean_error(tmp_path):
 
 
 def test_demo_defaults_are_the_documented_scene_settings():
-    from vdbflow import scenes
+    from vdbflow.app import scenes
 
     d = DemoSettings()
     assert (d.voxel_size, d.substeps, d.frames) == (scenes.DEMO_VOXEL_SIZE, scenes.DEMO_SUBSTEPS, scenes.FRAMES)

@@ -25,7 +25,7 @@ def test_examples_run(doc, tmp_path, monkeypatch):
 
 
 def test_cli_reference_is_current():
-    from vdbflow.clidoc import reference
+    from vdbflow.cli.clidoc import reference
 
     doc = (ROOT / "docs" / "cli.md").read_text()
     assert doc == reference(), "docs/cli.md is stale: run `python -m vdbflow.cli.clidoc > docs/cli.md`"

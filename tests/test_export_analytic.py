@@ -148,8 +148,8 @@ def test_pulsating_sphere_radial_velocity(tmp_path, interior):
 
 
 def test_demo_bird_export_matches_its_analytic_velocity(tmp_path):
-    from vdbflow import scenes
-    from vdbflow.export.stage_usd import export_stage
+    from vdbflow.app import scenes
+    from vdbflow.adapters.usd.stage import export_stage
 
     scene = scenes.write_bird_scene(tmp_path / "bird.usda", frames=14)
     s = export_stage(
@@ -177,9 +177,10 @@ def test_demo_bird_export_matches_its_analytic_velocity(tmp_path):
 @pytest.mark.slow
 def test_full_demo_export(tmp_path):
     """The demo's 1440 substeps: every file present, one transform, the tail follows the analytic path."""
-    from vdbflow import read_header, scenes
-    from vdbflow.export.stage_usd import export_stage
-    from vdbflow.manifest import read_manifest
+    from vdbflow import read_header
+    from vdbflow.app import scenes
+    from vdbflow.adapters.usd.stage import export_stage
+    from vdbflow.io.manifest import read_manifest
 
     scene = scenes.write_bird_scene(tmp_path / "bird.usda")
     s = export_stage(

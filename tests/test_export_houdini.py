@@ -10,8 +10,8 @@ import pytest
 from pxr import Usd, UsdGeom, Vt
 
 from vdbflow import read_grid
-from vdbflow.export.stage_usd import export_stage
-from vdbflow.manifest import read_manifest
+from vdbflow.adapters.usd.stage import export_stage
+from vdbflow.io.manifest import read_manifest
 
 sys.path.insert(0, str(pathlib.Path(__file__).parents[1] / "houdini_export"))
 import vdbflow_houdini as vh  # noqa: E402

@@ -9,9 +9,9 @@ import pytest
 from pxr import Gf, Usd, UsdGeom, UsdVol, Vt
 
 from vdbflow import CameraError, ExportError, cli, read_grid
-from vdbflow.export.stage_usd import camera_path, export_stage, stage_motion
-from vdbflow.manifest import read_manifest
-from vdbflow.manifest_usd import read_usd_manifest_paths
+from vdbflow.adapters.usd.stage import camera_path, export_stage, stage_motion
+from vdbflow.io.manifest import read_manifest
+from vdbflow.adapters.usd.manifest import read_usd_manifest_paths
 
 QUAD = np.array([[-2, -2, 0], [2, -2, 0], [2, 2, 0], [-2, 2, 0]], float)
 

@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 from pxr import Gf, Sdf, Usd, UsdGeom, UsdSkel, Vt
 
-from vdbflow.export.stage_usd import export_stage, stage_motion
-from vdbflow.manifest import read_manifest
-from vdbflow.vdb import read_grid
+from vdbflow.adapters.usd.stage import export_stage, stage_motion
+from vdbflow.io.manifest import read_manifest
+from vdbflow.io.vdb import read_grid
 
 SUBSTEPS = 2
 TIMES = [1 + k / SUBSTEPS for k in range(7)]  # 1 .. 4, every substep of the export

@@ -10,8 +10,8 @@ import pytest
 from vdbflow import ExportError, MemoryCapError, Transform, read_grid
 from vdbflow.export import array_motion, export_motion
 from vdbflow.export.motion import CameraPath
-from vdbflow.limits import set_memory_cap
-from vdbflow.manifest import read_manifest
+from vdbflow.core.limits import set_memory_cap
+from vdbflow.io.manifest import read_manifest
 
 FPS = 24.0
 

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from vdbflow import SparseGrid, Transform, VdbflowError
-from vdbflow.limits import set_memory_cap
+from vdbflow.core.limits import set_memory_cap
 
 
 def _random_grid(rng, n=300, comps=3):

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from vdbflow import StrokeError
-from vdbflow.keyframes import load_keyframe, read_keyframe, read_strokes_json, write_strokes_json
+from vdbflow.io.keyframes import load_keyframe, read_keyframe, read_strokes_json, write_strokes_json
 
 SVG = """<svg xmlns="http://www.w3.org/2000/svg" width="400" height="200" viewBox="0 0 800 400" data-frame="1">
  <g transform="translate(100,50)" opacity="1">

@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import importlib
 import shutil
 import subprocess
 import sys
 from pathlib import Path
+
+import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 LINT_IMPORTS = Path(sys.executable).parent / "lint-imports"
@@ -77,12 +80,12 @@ def test_import_vdbflow_is_cheap():
     assert out.split() == ["False", "False"]
 
 
-def test_the_old_module_paths_are_the_moved_modules():
-    import vdbflow.draw.render
-    import vdbflow.io.vdb._format
-    import vdbflow.render
-    import vdbflow.vdb._format
+def test_the_flat_module_paths_of_0_1_are_gone_and_the_public_names_stay():
+    import vdbflow
+    from vdbflow.app.render import render_frames
+    from vdbflow.draw.render import render_frame
 
-    assert vdbflow.render is vdbflow.draw.render
-    assert vdbflow.vdb._format is vdbflow.io.vdb._format
-    assert vdbflow.render.__spec__.name == "vdbflow.draw.render"
+    for old in ("vdbflow.draw.render", "vdbflow.io.vdb", "vdbflow.adapters.usd.stage", "vdbflow.result"):
+        with pytest.raises(ModuleNotFoundError):
+            importlib.import_module(old)
+    assert vdbflow.render_frames is render_frames and vdbflow.render_frame is render_frame

@@ -6,11 +6,11 @@ import numpy as np
 import pytest
 
 from vdbflow import StrokeError
-from vdbflow.camera import Camera
-from vdbflow.grid import SparseGrid
-from vdbflow.lift import ActiveSet, first_active_hit, lift_strokes
-from vdbflow.strokes import Stroke2D, StrokeStyle
-from vdbflow.transform import Transform
+from vdbflow.core.camera import Camera
+from vdbflow.core.grid import SparseGrid
+from vdbflow.draw.lift import ActiveSet, first_active_hit, lift_strokes
+from vdbflow.core.strokes import Stroke2D, StrokeStyle
+from vdbflow.core.transform import Transform
 
 
 def cube_grid(half=1, voxel=0.5, translation=(0, 0, 0)):
@@ -130,7 +130,7 @@ def test_depth_exr(tmp_path):
 def test_lines_drawn_on_the_bird_lie_on_it():
     from scipy.spatial import cKDTree
 
-    from vdbflow import scenes
+    from vdbflow.app import scenes
 
     pts = scenes.bird_points(1)
     xf = Transform.uniform(0.5)
@@ -167,7 +167,7 @@ def test_inset_moves_into_the_field_but_not_through_it():
 
 
 def test_active_entries_find_every_run(rng):
-    from vdbflow.lift import active_entries, first_transition
+    from vdbflow.draw.lift import active_entries, first_transition
 
     # three slabs along z: [-10,-8], [0,1], [6,6] (index), voxel 1, at x,y in -3..3
     zs = [*range(-10, -7), 0, 1, 6]

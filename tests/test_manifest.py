@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from vdbflow import SequenceError, Transform
-from vdbflow.manifest import (
+from vdbflow.io.manifest import (
     MANIFEST_JSON,
     make_manifest,
     read_manifest,

@@ -7,9 +7,11 @@ import math
 import numpy as np
 import pytest
 
-from vdbflow import MetricsError, metrics
-from vdbflow.camera import Camera, CameraTrack
-from vdbflow.strokes import Stroke
+from vdbflow import MetricsError
+
+from vdbflow.app import metrics
+from vdbflow.core.camera import Camera, CameraTrack
+from vdbflow.core.strokes import Stroke
 
 W, H = 1000.0, 500.0
 

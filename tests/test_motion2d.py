@@ -6,14 +6,14 @@ import numpy as np
 import pytest
 
 from vdbflow import SequenceError, UsageError
-from vdbflow.integrate import advect_points
-from vdbflow.lift import lift_strokes
-from vdbflow.manifest import read_manifest
+from vdbflow.field.integrate import advect_points
+from vdbflow.draw.lift import lift_strokes
+from vdbflow.io.manifest import read_manifest
 from vdbflow.adapters.motion_vectors import import_motion_vectors
 from vdbflow.export.motion2d import PLANE_DEPTH, find_frames, motion_grid, pixel_camera
-from vdbflow.render_oiio import write_image
-from vdbflow.strokes import Stroke2D
-from vdbflow.vdb import read_grid
+from vdbflow.adapters.oiio import write_image
+from vdbflow.core.strokes import Stroke2D
+from vdbflow.io.vdb import read_grid
 
 W, H = 40, 24
 
@@ -87,10 +87,10 @@ def test_import_mv_command(tmp_path, capsys):
 
 
 def test_render_motion_vectors_of_a_moving_square(tmp_path):
-    from vdbflow.camera import Camera
+    from vdbflow.core.camera import Camera
     from vdbflow.adapters.motion_vectors import read_motion_vectors, write_motion_vectors
     from vdbflow.export.motion2d import render_motion_vectors
-    from vdbflow.render_oiio import read_depth_exr
+    from vdbflow.adapters.oiio import read_depth_exr
 
     cam = Camera.look_at((0, 0, 10), (0, 0, 0), focal_length=50, horizontal_aperture=20, vertical_aperture=12)
     quad = np.array([[-1, -1, 0], [1, -1, 0], [1, 1, 0], [-1, 1, 0.0]])

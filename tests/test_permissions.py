@@ -69,8 +69,8 @@ def _read_as(uid: int, files: list[Path]) -> list[str]:
 
 def test_every_output_is_readable_by_another_user(shared_dir, capsys):
     from tests.test_cmd_advect_render import synthetic_result
-    from vdbflow.result import save_result
-    from vdbflow.scenes import write_bird_scene
+    from vdbflow.app.result import save_result
+    from vdbflow.app.scenes import write_bird_scene
 
     scene = write_bird_scene(shared_dir / "bird.usda", frames=3)
     rc = main(
@@ -113,7 +113,7 @@ def test_every_output_is_readable_by_another_user(shared_dir, capsys):
 
 
 def test_mode_follows_a_stricter_umask(shared_dir):
-    from vdbflow.files import publish
+    from vdbflow.core.files import publish
 
     os.umask(0o027)
     fd, tmp = tempfile.mkstemp(dir=shared_dir)

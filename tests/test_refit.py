@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from vdbflow.errors import StrokeError
+from vdbflow.core.errors import StrokeError
 from vdbflow.draw.refit import CurveTrack, _insert_knot, blend_curves, refit_stroke, sample_params
-from vdbflow.strokes import Stroke, Stroke2D, bezier_nurbs, circle_nurbs, cubic_piece, line_piece
+from vdbflow.core.strokes import Stroke, Stroke2D, bezier_nurbs, circle_nurbs, cubic_piece, line_piece
 
 
 def wave_stroke(k=10, length=100.0, amp=5.0):

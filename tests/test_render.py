@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 from vdbflow import RenderError
-from vdbflow.camera import Camera
-from vdbflow.render import display_list, rasterize, render_frame, sample_stroke, srgb_to_linear, strokes_over_time
-from vdbflow.strokes import Stroke, StrokeStyle, circle_nurbs
+from vdbflow.core.camera import Camera
+from vdbflow.draw.render import display_list, rasterize, render_frame, sample_stroke, srgb_to_linear, strokes_over_time
+from vdbflow.core.strokes import Stroke, StrokeStyle, circle_nurbs
 
 W, H = 200, 100
 CAM = Camera.look_at((0, 0, 20), (0, 0, 0), focal_length=50, horizontal_aperture=36, vertical_aperture=18)
@@ -120,8 +120,8 @@ def test_strokes_over_time():
 
 
 def test_occluder_hides_what_is_behind_the_field():
-    from vdbflow.grid import SparseGrid
-    from vdbflow.transform import Transform
+    from vdbflow.core.grid import SparseGrid
+    from vdbflow.core.transform import Transform
 
     # a slab of active voxels around z = 0, covering the middle of the image (x in -1..1)
     r = np.arange(-4, 5)

@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 
 from vdbflow import RenderError
-from vdbflow.camera import Camera, CameraTrack
+from vdbflow.core.camera import Camera, CameraTrack
 from vdbflow import render_frames
-from vdbflow.render_oiio import read_image, write_image
-from vdbflow.strokes import Stroke, StrokeStyle
+from vdbflow.adapters.oiio import read_image, write_image
+from vdbflow.core.strokes import Stroke, StrokeStyle
 
 W, H = 120, 60
 CAM = Camera.look_at((0, 0, 20), (0, 0, 0), focal_length=50, horizontal_aperture=36, vertical_aperture=18)
@@ -101,7 +101,7 @@ def test_preview_contact_sheet_and_gif(tmp_path):
 def test_mp4_animation(tmp_path):
     import imageio_ffmpeg
 
-    from vdbflow.preview import write_animation
+    from vdbflow.draw.preview import write_animation
 
     frames = [np.zeros((31, 41, 4), np.float32) for _ in range(5)]
     for i, f in enumerate(frames):

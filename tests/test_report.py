@@ -7,7 +7,7 @@ import time
 
 import numpy as np
 
-from vdbflow import report
+from vdbflow.app import report
 
 
 def test_stage_log_records_time_and_peak_memory():

@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 from pxr import Usd, UsdGeom
 
-from vdbflow import metrics, scenes
-from vdbflow.camera import Camera
-from vdbflow.export.stage_usd import camera_path, stage_motion
+from vdbflow.app import metrics, scenes
+from vdbflow.core.camera import Camera
+from vdbflow.adapters.usd.stage import camera_path, stage_motion
 
 
 def test_topology_and_sizes():
@@ -111,7 +111,7 @@ def _camera(tc, shot):
 
 
 def _tip_path_cusp_frames(shot, seconds):
-    """Frames whose wing tips' recent screen paths (``seconds`` of them) hold a cusp (vdbflow.metrics)."""
+    """Frames whose wing tips' recent screen paths (``seconds`` of them) hold a cusp (vdbflow.app.metrics)."""
     em = scenes.emitter_paths(1 - 12, scenes.FRAMES, shot, samples_per_frame=5)
     out = []
     for f in range(1, scenes.FRAMES + 1):

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from vdbflow import scenes
+from vdbflow.app import scenes
 
 
 def test_preroll_samples_the_same_analytic_motion(tmp_path):

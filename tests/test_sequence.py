@@ -17,7 +17,7 @@ from vdbflow import (
     advect_points,
     advect_sequence,
 )
-from vdbflow.sequence import ResampleWarning, Trajectory
+from vdbflow.field.sequence import ResampleWarning, Trajectory
 
 TR = Transform.uniform(0.5, (0.25, 0.0, -0.5))
 
@@ -167,7 +167,7 @@ def test_mismatched_transform_is_rejected_naming_the_file_or_resampled(tmp_path,
 
 
 def test_open_reads_the_cache_manifest(tmp_path, rng):
-    from vdbflow.manifest import make_manifest, write_manifest
+    from vdbflow.io.manifest import make_manifest, write_manifest
 
     man = make_manifest(tmp_path, fps=24.0, substeps=2, voxel_size=0.5, transform=TR, frames=(1, 2))
     g = _swirl()
@@ -248,9 +248,9 @@ def test_progress_bar_can_be_forced(capsys, rng):
 
 
 def test_public_names_are_the_functions_after_the_modules_are_imported():
-    import vdbflow.inbetweening  # noqa: F401 - the modules imported before the names
-    import vdbflow.integrate  # noqa: F401
-    import vdbflow.sampling  # noqa: F401
+    import vdbflow.field.inbetweening  # noqa: F401 - the modules imported before the names
+    import vdbflow.field.integrate  # noqa: F401
+    import vdbflow.field.sampling  # noqa: F401
 
     assert callable(vdbflow.sample) and vdbflow.sample.__module__ == "vdbflow.field.sampling"
     assert vdbflow.inbetween.__module__ == "vdbflow.field.inbetweening"

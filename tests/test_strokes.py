@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from vdbflow import StrokeError
-from vdbflow.strokes import (
+from vdbflow.core.strokes import (
     Stroke,
     Stroke2D,
     StrokeStyle,

@@ -7,9 +7,9 @@ import pytest
 from pxr import Usd, UsdGeom
 
 from vdbflow import RenderError
-from vdbflow.camera import Camera
-from vdbflow.strokes import Stroke, StrokeStyle, circle_nurbs
-from vdbflow.usd_curves import write_usd_curves
+from vdbflow.core.camera import Camera
+from vdbflow.core.strokes import Stroke, StrokeStyle, circle_nurbs
+from vdbflow.adapters.usd.curves import write_usd_curves
 
 CAM = Camera.look_at((0, 0, 20), (0, 0, 0), focal_length=50, horizontal_aperture=36, vertical_aperture=18)
 

@@ -9,9 +9,9 @@ from pxr import Usd, UsdGeom, UsdValidation, UsdVol
 
 from tests.test_usd_curves import CAM, strokes
 from vdbflow import RenderError
-from vdbflow.export.stage_usd import export_stage
-from vdbflow.scenes import METERS_PER_UNIT, write_bird_scene
-from vdbflow.usd_curves import write_usd_curves
+from vdbflow.adapters.usd.stage import export_stage
+from vdbflow.app.scenes import METERS_PER_UNIT, write_bird_scene
+from vdbflow.adapters.usd.curves import write_usd_curves
 
 
 def _errors(path) -> list[str]:
@@ -59,7 +59,7 @@ def test_motion_usda_validates_and_has_an_extent_per_file(bird_cache):
     asset = UsdVol.OpenVDBAsset(stage.GetPrimAtPath(vol.GetFieldPaths()["vel"]))
     times = asset.GetFilePathAttr().GetTimeSamples()
     assert ext.GetTimeSamples() == times and len(times) == 6
-    from vdbflow.vdb import read_grid
+    from vdbflow.io.vdb import read_grid
 
     boxes = []
     for tc in times:
@@ -106,7 +106,7 @@ def test_curves_velocities_need_two_frames(tmp_path):
 def test_render_command_usd_every_substep_with_velocities(tmp_path, capsys):
     from tests.test_cmd_advect_render import synthetic_result
     from vdbflow.cli import main
-    from vdbflow.result import save_result
+    from vdbflow.app.result import save_result
 
     p = tmp_path / "r.npz"
     save_result(p, synthetic_result())  # samples every half frame, 0.5 .. 4, moving +x 0.5 units a frame

@@ -1,4 +1,4 @@
-"""vdbflow.vdb: value types, half floats, mask-compression modes, tiles, instancing,
+"""vdbflow.io.vdb: value types, half floats, mask-compression modes, tiles, instancing,
 duplicate names, unsupported grids, versions and streams without grid offsets."""
 
 from __future__ import annotations
@@ -9,7 +9,7 @@ import pytest
 import vdbflow
 from test_vdb_roundtrip import pyopenvdb_voxels, sorted_voxels
 from vdbflow import SparseGrid, Transform
-from vdbflow.vdb import encode_file, read_grids, read_header, write_grids
+from vdbflow.io.vdb import encode_file, read_grids, read_header, write_grids
 
 VALUE_DTYPES = {
     "float": (np.float32, ()),

@@ -1,4 +1,4 @@
-"""vdbflow.vdb on hostile input: truncations, flipped bytes, absurd counts -- only VdbflowError.
+"""vdbflow.io.vdb on hostile input: truncations, flipped bytes, absurd counts -- only VdbflowError.
 
 How long the hostile inputs take is measured by benchmarks/bench_vdb_hostile.py (against a
 clean decode of the same file), not here."""
@@ -12,8 +12,8 @@ import pytest
 
 import vdbflow
 from vdbflow import SparseGrid, Transform
-from vdbflow.limits import set_memory_cap
-from vdbflow.vdb import decode_grids, decode_headers, encode_file, read_grids, read_header
+from vdbflow.core.limits import set_memory_cap
+from vdbflow.io.vdb import decode_grids, decode_headers, encode_file, read_grids, read_header
 
 
 def small_file(compression="blosc", half=False) -> bytes:

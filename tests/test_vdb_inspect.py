@@ -13,7 +13,7 @@ import pytest
 from conftest import SAMPLES
 from vdbflow import SparseGrid, Transform
 from vdbflow.cli import main
-from vdbflow.vdb import encode_file, write_grids
+from vdbflow.io.vdb import encode_file, write_grids
 
 VDBFLOW = pathlib.Path(sys.executable).parent / "vdbflow"
 

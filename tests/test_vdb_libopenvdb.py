@@ -1,4 +1,4 @@
-"""vdbflow.vdb against libopenvdb's C++ for the value types pyopenvdb cannot handle
+"""vdbflow.io.vdb against libopenvdb's C++ for the value types pyopenvdb cannot handle
 (double, int32, int64, vec3d, vec3i, mask; also float, vec3s, bool and half doubles),
 both directions, through benchmarks/peers/vdb_types_peer.cpp (compiled on first use)."""
 
@@ -10,7 +10,7 @@ import subprocess
 import numpy as np
 import pytest
 
-from vdbflow.vdb import read_grids, read_header, write_grids
+from vdbflow.io.vdb import read_grids, read_header, write_grids
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 SRC = ROOT / "benchmarks" / "peers" / "vdb_types_peer.cpp"

@@ -1,4 +1,4 @@
-"""Property tests (hypothesis) for vdbflow.vdb: random sparse topologies x value types x
+"""Property tests (hypothesis) for vdbflow.io.vdb: random sparse topologies x value types x
 compressions x half precision, written by vdbflow and read by libopenvdb, and the reverse."""
 
 from __future__ import annotations
@@ -10,7 +10,7 @@ from hypothesis import strategies as st
 
 from test_vdb_roundtrip import pyopenvdb_voxels, sorted_voxels
 from vdbflow import SparseGrid, Transform
-from vdbflow.vdb import decode_grids, decode_headers, encode_file
+from vdbflow.io.vdb import decode_grids, decode_headers, encode_file
 
 SETTINGS = settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 TYPES = {

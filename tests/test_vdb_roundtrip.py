@@ -1,4 +1,4 @@
-"""vdbflow.vdb: write -> read round trips and cross-checks with libopenvdb (pyopenvdb), both ways."""
+"""vdbflow.io.vdb: write -> read round trips and cross-checks with libopenvdb (pyopenvdb), both ways."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import pytest
 
 import vdbflow
 from vdbflow import SparseGrid, Transform
-from vdbflow.vdb import read_grid, read_grids, read_header, write_grids
+from vdbflow.io.vdb import read_grid, read_grids, read_header, write_grids
 
 COMPRESSIONS = ("blosc", "zip", "none")
 
@@ -159,7 +159,7 @@ def test_read_grid_by_name_and_missing(tmp_path, rng):
 @pytest.mark.pyopenvdb
 @pytest.mark.parametrize("flags", [0, 1, 4])  # none, zip, blosc -- all without active-mask compression
 def test_without_mask_compression(tmp_path, rng, pyopenvdb, flags):
-    from vdbflow.vdb import decode_grids, encode_file
+    from vdbflow.io.vdb import decode_grids, encode_file
 
     g = random_vec3_grid(rng, n=500)
     g = g.replace(tile_origins=[[4096, 0, 0]], tile_sizes=[8], tile_values=[[1.0, 2.0, 3.0]])

@@ -1,4 +1,4 @@
-"""vdbflow.vdb reads every real file in tests/data/vdb-samples/ exactly as libopenvdb does."""
+"""vdbflow.io.vdb reads every real file in tests/data/vdb-samples/ exactly as libopenvdb does."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import pytest
 
 from conftest import sample_files
 from test_vdb_roundtrip import pyopenvdb_voxels, sorted_voxels
-from vdbflow.vdb import read_grids, read_header
+from vdbflow.io.vdb import read_grids, read_header
 
 _CLASS = {"unknown": "unknown", "level set": "level set", "fog volume": "fog volume", "staggered": "staggered"}
 

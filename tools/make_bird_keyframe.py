@@ -17,8 +17,8 @@ import pathlib
 
 import numpy as np
 
-from vdbflow import scenes
-from vdbflow.camera import Camera
+from vdbflow.app import scenes
+from vdbflow.core.camera import Camera
 
 W, H = 960, 540
 FRAME = 1.0

@@ -14,16 +14,12 @@ The subpackages are the layers; a module imports only from its own package or a 
   SparseGrid, strokes, cameras)
 
 Only ``adapters`` imports ``pxr``, ``OpenImageIO`` or ``openvdb``.  Public names are
-loaded on first use, so ``import vdbflow`` stays cheap.  The flat module paths of
-vdbflow 0.1 (``vdbflow.render``, ``vdbflow.keyframes``, ...) still import: they are
-aliases of the modules' new homes (``_MOVED``).
+loaded on first use, so ``import vdbflow`` stays cheap.
 """
 
 from __future__ import annotations
 
 import importlib
-import importlib.util
-import sys
 
 from .core.errors import (  # noqa: F401
     CameraError,
@@ -92,75 +88,3 @@ def __getattr__(name: str):
 
 def __dir__():
     return sorted(list(globals()) + list(_LAZY))
-
-
-# vdbflow 0.1's flat module paths -> their homes since the layered layout (docs/architecture.md).
-# ``import vdbflow.render`` gives the very module object of ``vdbflow.draw.render``.
-_MOVED = {
-    "vdbflow.errors": "vdbflow.core.errors",
-    "vdbflow.limits": "vdbflow.core.limits",
-    "vdbflow.files": "vdbflow.core.files",
-    "vdbflow.transform": "vdbflow.core.transform",
-    "vdbflow.grid": "vdbflow.core.grid",
-    "vdbflow.strokes": "vdbflow.core.strokes",
-    "vdbflow.camera": "vdbflow.core.camera",
-    "vdbflow.vdb": "vdbflow.io.vdb",
-    "vdbflow.manifest": "vdbflow.io.manifest",
-    "vdbflow.keyframes": "vdbflow.io.keyframes",
-    "vdbflow.sampling": "vdbflow.field.sampling",
-    "vdbflow.frames": "vdbflow.field.frames",
-    "vdbflow.integrate": "vdbflow.field.integrate",
-    "vdbflow.window": "vdbflow.field.window",
-    "vdbflow.sequence": "vdbflow.field.sequence",
-    "vdbflow.inbetweening": "vdbflow.field.inbetweening",
-    "vdbflow.motion2d": "vdbflow.export.motion2d",
-    "vdbflow.export.stage_usd": "vdbflow.adapters.usd.stage",
-    "vdbflow.lift": "vdbflow.draw.lift",
-    "vdbflow.render": "vdbflow.draw.render",
-    "vdbflow.svg_out": "vdbflow.draw.svg_out",
-    "vdbflow.preview": "vdbflow.draw.preview",
-    "vdbflow.camera_usd": "vdbflow.adapters.usd.camera",
-    "vdbflow.manifest_usd": "vdbflow.adapters.usd.manifest",
-    "vdbflow.usd_curves": "vdbflow.adapters.usd.curves",
-    "vdbflow.render_oiio": "vdbflow.adapters.oiio",
-    "vdbflow.result": "vdbflow.app.result",
-    "vdbflow.demo": "vdbflow.app.demo",
-    "vdbflow.scenes": "vdbflow.app.scenes",
-    "vdbflow.report": "vdbflow.app.report",
-    "vdbflow.metrics": "vdbflow.app.metrics",
-    "vdbflow.commands": "vdbflow.cli.commands",
-    "vdbflow.clidoc": "vdbflow.cli.clidoc",
-}
-
-
-def _moved_target(fullname: str) -> str | None:
-    for old in (fullname, *(fullname.rsplit(".", k)[0] for k in range(1, fullname.count(".")))):
-        new = _MOVED.get(old)
-        if new is not None:
-            return new + fullname[len(old) :]
-    return None
-
-
-class _MovedModule:
-    """A meta-path finder and loader: an old module path gives the module at its new path."""
-
-    def find_spec(self, fullname, path=None, target=None):
-        if not fullname.startswith("vdbflow."):
-            return None
-        new = _moved_target(fullname)
-        if new is None:
-            return None
-        return importlib.util.spec_from_loader(fullname, self, is_package=False)
-
-    def create_module(self, spec):
-        module = importlib.import_module(_moved_target(spec.name))
-        spec.loader_state = module.__spec__
-        return module
-
-    def exec_module(self, module):
-        # the import machinery gave the module the alias's spec; give it back its own
-        module.__spec__ = module.__spec__.loader_state
-
-
-if not any(isinstance(f, _MovedModule) for f in sys.meta_path):
-    sys.meta_path.insert(0, _MovedModule())

@@ -93,7 +93,7 @@ def import_motion_vectors(
 
     Returns
     -------
-    vdbflow.manifest.Manifest
+    vdbflow.io.manifest.Manifest
     """
     found = dict(find_frames(pattern))
     f0, f1 = (min(found), max(found)) if frames is None else (int(frames[0]), int(frames[1]))

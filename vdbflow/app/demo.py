@@ -3,16 +3,16 @@
 This module owns the orchestration of ``vdbflow demo``; each stage calls the
 library's public pieces and records its time and peak memory:
 
-1. **scene** -- :func:`vdbflow.scenes.write_bird_scene` (USD, with its camera);
-2. **export** -- the velocity cache (:func:`vdbflow.export.stage_usd.export_stage`),
+1. **scene** -- :func:`vdbflow.app.scenes.write_bird_scene` (USD, with its camera);
+2. **export** -- the velocity cache (:func:`vdbflow.adapters.usd.stage.export_stage`),
    10 substeps per frame;
 3. **advect** -- the shot's key frame (``data/bird_contrails.svg`` for the
    default ``glide`` shot) lifted into 3D at its key frame and carried through
-   the history window (:func:`vdbflow.result.advect_keyframe`), then measured
-   (:mod:`vdbflow.metrics`: arc length against the key, cusps, distance from
+   the history window (:func:`vdbflow.app.result.advect_keyframe`), then measured
+   (:mod:`vdbflow.app.metrics`: arc length against the key, cusps, distance from
    each contrail to its emitter's recent path);
 4. **render** -- PNG, EXR and SVG frames and the USD curves layer
-   (:func:`vdbflow.render.render_frames`, strokes hidden where the bird is in
+   (:func:`vdbflow.app.render.render_frames`, strokes hidden where the bird is in
    front of them), then a contact sheet and an animated preview of the strokes
    over a flat-shaded render of the bird and a painted sky (:mod:`vdbflow.sky`);
 5. **accuracy** -- the thesis's Table 7.1 test: a point seeded on the back edge
@@ -77,7 +77,7 @@ class DemoSettings:
     #: result, ``compare_after`` frames after the key (at most the clip's last frame)
     compare_frames: bool = True
     compare_after: int = 40
-    #: the scene's shot (vdbflow.scenes.SHOTS)
+    #: the scene's shot (vdbflow.app.scenes.SHOTS)
     shot: str = "glide"
 
     def check(self) -> None:
@@ -716,9 +716,10 @@ def compare_frames(out: Path, res, key: Path, camera, st: DemoSettings, *, first
     """The key frame advected in the **world** frame (control points, the demo's other settings) up to
     ``compare_after`` frames after the key, and that frame of it beside the same frame of the demo's
     camera-relative result ``res``, both over the bird and the sky; written to ``png``.  Returns the frame."""
-    from ..draw.preview import contact_sheet, thumbnail
+    from ..draw.preview import thumbnail
     from ..draw.render import display_list, rasterize
     from ..field.window import HistoryWindow
+    from .render import write_contact_sheet
     from .result import advect_keyframe
 
     f = min(last, first + max(1, int(st.compare_after)))
@@ -746,12 +747,12 @@ def compare_frames(out: Path, res, key: Path, camera, st: DemoSettings, *, first
         tiles.append(thumbnail(_over(top, backdrop(f, cam, st.width, st.height, st.shot, sky=sky)), max_width=480))
     hh = min(t.shape[0] for t in tiles)
     ww = min(t.shape[1] for t in tiles)
-    contact_sheet([t[:hh, :ww] for t in tiles], png, columns=2)
+    write_contact_sheet([t[:hh, :ww] for t in tiles], png, columns=2)
     return f
 
 
 def coherence_of(res, st: DemoSettings, *, first: int, last: int):
-    """:func:`vdbflow.metrics.result_metrics` of the demo's result, with the shot's emitter paths
+    """:func:`vdbflow.app.metrics.result_metrics` of the demo's result, with the shot's emitter paths
     (from the start of the pre-roll, so the trails at the key frame have their history)."""
     from . import scenes
     from .metrics import result_metrics
@@ -788,7 +789,7 @@ def _coherence_section(summary: dict, coherence: dict, frames_png: bytes | None)
     goals = shot == "glide"
     text = (
         "<p>Measured per stroke and frame on the evaluated curves in screen space "
-        "(<code>vdbflow.metrics</code>): arc length against the key frame's, cusps (turns of more than "
+        "(<code>vdbflow.app.metrics</code>): arc length against the key frame's, cusps (turns of more than "
         "120&deg; within 1 % of the image width) and, for each contrail, the mean distance from the curve "
         "to its emitter's recent path (the stretch as long as the key-frame contrail, projected with the "
         "current camera), as a fraction of the width. "

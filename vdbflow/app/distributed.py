@@ -230,7 +230,7 @@ def export_stage(
     write_usd: bool = True,
     **options,
 ):
-    """:func:`vdbflow.export.stage_usd.export_stage` with frame chunks as Dask tasks.
+    """:func:`vdbflow.adapters.usd.stage.export_stage` with frame chunks as Dask tasks.
 
     Parameters
     ----------

@@ -157,7 +157,7 @@ class AdvectResult:
 
     def occluders(self, cache=None):
         """``time -> SparseGrid``: the motion field nearest each time (for
-        :func:`vdbflow.render.render_frames`' ``occluders``), from ``cache`` or :attr:`cache`."""
+        :func:`vdbflow.app.render.render_frames`' ``occluders``), from ``cache`` or :attr:`cache`."""
         from ..io.manifest import read_manifest
         from ..io.vdb import read_grid
 
@@ -177,7 +177,7 @@ class AdvectResult:
         return at
 
     def frame_list(self, *, every_sample: bool = False, frames=None) -> list:
-        """``(frame, time, strokes)`` for :func:`vdbflow.render.render_frames`: whole frames only
+        """``(frame, time, strokes)`` for :func:`vdbflow.app.render.render_frames`: whole frames only
         (unless ``every_sample``), optionally restricted to ``frames`` = (first, last)."""
         f = self.frames
         keep = np.ones(len(f), bool) if every_sample else np.abs(f - np.round(f)) < 1e-6
@@ -246,10 +246,10 @@ def advect_keyframe(
     order, steps_per_substep, window, method, time_interpolation
         Passed to :func:`vdbflow.advect_sequence`.
     depth, fallback_depth
-        Passed to :func:`vdbflow.lift.lift_strokes`.
+        Passed to :func:`vdbflow.draw.lift.lift_strokes`.
     inset_voxels : float
         Lift field hits this many voxel edges into the field (``inset`` of
-        :func:`vdbflow.lift.lift_strokes`).
+        :func:`vdbflow.draw.lift.lift_strokes`).
     window_from : float or None
         Frame from which the history window is pre-rolled before the key frame
         (forward pass only; see ``window_from`` of :func:`vdbflow.advect_sequence`).
@@ -266,7 +266,7 @@ def advect_keyframe(
         The in-betweening weight.
     perspective_widths : bool
         Strokes thin out with distance (``perspective_widths`` of
-        :func:`vdbflow.lift.lift_strokes`).
+        :func:`vdbflow.draw.lift.lift_strokes`).
     frame : "camera", "world", Frame, CameraTrack or callable
         The reference frame the strokes are advected in (see
         ``docs/reference-frames.md``).  ``"camera"`` (the default, the thesis's

@@ -386,7 +386,7 @@ def bird_velocities(time_code: float, shot: str | Shot = DEFAULT_SHOT, *, h: flo
 
 
 def emitter_paths(first: float, last: float, shot: str | Shot = DEFAULT_SHOT, *, samples_per_frame: int = 10) -> dict:
-    """Where each contrail's emitter was from frame ``first`` to ``last``, for :mod:`vdbflow.metrics`.
+    """Where each contrail's emitter was from frame ``first`` to ``last``, for :mod:`vdbflow.app.metrics`.
 
     Returns ``{contrail name: (times in seconds (T,), world positions (T, 3))}``
     for the strokes of :data:`CONTRAILS`, sampled ``samples_per_frame`` times a frame.

@@ -22,7 +22,7 @@ Spaces:
 
 The image's aspect ratio should match the aperture's; if it does not, the
 film window is stretched to the image (no conform policy is applied).
-The USD reader lives in :mod:`vdbflow.camera_usd`.
+The USD reader lives in :mod:`vdbflow.adapters.usd.camera`.
 """
 
 from __future__ import annotations

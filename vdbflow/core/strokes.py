@@ -342,7 +342,7 @@ class Stroke2D(_Curve):
         As for :class:`Stroke`.
     depth : float or None
         Explicit depth (distance along the camera's viewing axis, world units)
-        for every control point; None lets :func:`vdbflow.lift.lift_strokes` find it.
+        for every control point; None lets :func:`vdbflow.draw.lift.lift_strokes` find it.
     canvas : tuple of 2 float
         ``(width, height)`` of the drawing in pixels.
     depth_hint : float or None

@@ -1,7 +1,7 @@
 """Lifting 2D key-frame strokes into 3D: a depth for every control point.
 
-This module owns turning :class:`~vdbflow.strokes.Stroke2D` (pixels) into
-:class:`~vdbflow.strokes.Stroke` (world space) at the key frame's time.
+This module owns turning :class:`~vdbflow.core.strokes.Stroke2D` (pixels) into
+:class:`~vdbflow.core.strokes.Stroke` (world space) at the key frame's time.
 Each control point is unprojected through the camera at a depth chosen, per
 stroke, in this order:
 
@@ -9,7 +9,7 @@ stroke, in this order:
    every control point at that distance along the viewing axis;
 2. a **depth image** (``depth=``, an array; a depth EXR is read with
    :func:`vdbflow.adapters.oiio.read_depth_exr`): the planar depth under the control point's pixel;
-3. the **motion field** (``field=``, a :class:`~vdbflow.grid.SparseGrid`):
+3. the **motion field** (``field=``, a :class:`~vdbflow.core.grid.SparseGrid`):
    the point where the pixel's ray enters the first active voxel (a voxel
    ``(i,j,k)`` is the cube of side 1 centred on index position ``(i,j,k)``),
    found by exact voxel traversal (Amanatides-Woo) -- so lines drawn on the
@@ -353,7 +353,7 @@ def lift_strokes(
         never passed through).
     perspective_widths : bool
         Give each stroke ``style.width_depth`` = its mean lifted depth, so its
-        drawn width scales with distance (see :class:`~vdbflow.strokes.StrokeStyle`).
+        drawn width scales with distance (see :class:`~vdbflow.core.strokes.StrokeStyle`).
 
     Returns
     -------

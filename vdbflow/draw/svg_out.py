@@ -1,6 +1,6 @@
 """SVG frames out: a display list as one editable, z-ordered SVG file per frame.
 
-This module owns writing :class:`~vdbflow.render.DrawItem` lists as SVG.
+This module owns writing :class:`~vdbflow.draw.render.DrawItem` lists as SVG.
 Items appear in draw order (far to near), so later elements cover earlier
 ones exactly as in the raster frames; each is a ``<path>`` of the projected
 polyline (a perspective projection of a NURBS is not a polynomial Bézier, so

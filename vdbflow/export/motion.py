@@ -6,7 +6,7 @@ prims of a scene with their frame rate and sampled range, concatenated for
 rasterization), :func:`array_motion` (the shortcut for points already
 evaluated in world space at some time codes -- what a Houdini script
 produces) and :class:`CameraPath` (a camera's world matrix over time, for
-camera-relative velocities).  The USD adapter :mod:`vdbflow.export.stage_usd`
+camera-relative velocities).  The USD adapter :mod:`vdbflow.adapters.usd.stage`
 builds the same objects from a stage.
 
 Matrices are 4x4 *column-vector* (``xyz_ws = M[:3, :3] @ p + M[:3, 3]``).

@@ -303,7 +303,7 @@ def export_motion(
     ----------
     motion : MeshMotion
         The animated prims (see :func:`vdbflow.export.array_motion` and
-        :func:`vdbflow.export.stage_usd.stage_motion`).
+        :func:`vdbflow.adapters.usd.stage.stage_motion`).
     out : path
         The cache folder (created).
     voxel_size : float, keyword-only
@@ -353,7 +353,7 @@ def export_motion(
     max_files, max_bytes : int, keyword-only
         Refuse, before writing anything, an export that plans more substep files
         or more bytes (estimated, uncompressed) than this; defaults
-        :data:`vdbflow.limits.MAX_EXPORT_FILES` and :data:`~vdbflow.limits.MAX_EXPORT_BYTES`.
+        :data:`vdbflow.core.limits.MAX_EXPORT_FILES` and :data:`~vdbflow.core.limits.MAX_EXPORT_BYTES`.
 
     Returns
     -------

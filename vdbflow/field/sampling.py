@@ -3,7 +3,7 @@
 This module owns
 
 * the per-grid lookup structure (:class:`SamplerIndex`): an open-addressing
-  hash table from packed leaf keys (:func:`vdbflow.grid.leaf_keys`) to leaf
+  hash table from packed leaf keys (:func:`vdbflow.core.grid.leaf_keys`) to leaf
   atlas rows, plus one table per active-tile size; it is built once per grid
   and cached (grids are frozen);
 * the public :func:`sample` (its numba point kernels live in :mod:`._kernels`,

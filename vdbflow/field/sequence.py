@@ -545,7 +545,7 @@ def advect_sequence(
         Start and end times in seconds, within the sequence; ``t1 < t0``
         integrates backward in time.
     order : {1, 2, 3, 4}
-        Euler, RK2, RK3 or RK4 (see :mod:`vdbflow.integrate`).
+        Euler, RK2, RK3 or RK4 (see :mod:`vdbflow.field.integrate`).
     steps_per_substep : int
         Integration steps per substep interval (>= 1).
     time_interpolation : {"linear", "hold"}

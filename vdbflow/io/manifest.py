@@ -3,7 +3,7 @@
 Owns the JSON mirror of a motion cache (schema ``vdbflow.motion``, see
 ``docs/cache-format.md``) and the file naming of the per-substep ``.vdb`` files.
 It knows nothing of USD: the USD manifest ``motion.usda`` is written by the
-adapter :mod:`vdbflow.manifest_usd`.
+adapter :mod:`vdbflow.adapters.usd.manifest`.
 
 A reader is strict where a mistake would silently mis-time or mis-place the
 motion (schema, version, transform, sample times, missing files) and tolerant

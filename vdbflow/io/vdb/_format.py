@@ -2,7 +2,7 @@
 
 Owns: the compression flags, the per-node mask-compression modes, the table of
 grid value types the codec reads and writes, the standard grid-metadata keys,
-and :class:`GridHeader` (what :func:`vdbflow.vdb.read_header` returns).
+and :class:`GridHeader` (what :func:`vdbflow.io.vdb.read_header` returns).
 """
 
 from __future__ import annotations

@@ -5,7 +5,7 @@ typed metadata, transforms (maps), and the tree decoder (root, internal
 nodes 5 and 4, leaves 3; every compression flag and per-node mask mode).
 
 Every size read from a file is checked against the bytes that remain and,
-before a large allocation, against :func:`vdbflow.limits.check_allocation`;
+before a large allocation, against :func:`vdbflow.core.limits.check_allocation`;
 corrupt input raises :class:`~vdbflow.VdbFormatError` naming the file and the
 byte offset.
 """

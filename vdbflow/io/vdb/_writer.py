@@ -616,7 +616,7 @@ def _file_uuid(choice: str | None, body: bytes) -> bytes:
 def encode_file(
     grids, *, compression: str = "blosc", half: bool = False, flags: int | None = None, file_uuid: str | None = None
 ) -> bytes:
-    """The bytes of a .vdb file holding ``grids`` (see :func:`vdbflow.vdb.write_grids`).
+    """The bytes of a .vdb file holding ``grids`` (see :func:`vdbflow.io.vdb.write_grids`).
 
     ``file_uuid``: None (default) derives the file's UUID from everything else it
     holds, so equal grids give byte-equal files; ``"random"`` draws one; a UUID
