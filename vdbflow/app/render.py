@@ -241,24 +241,18 @@ def render_frames(
             movie.abort()  # no encoder or half-written file left behind
         raise
     bar.close()
+    clip_files = dict(
+        prefix=prefix,
+        fps=fps,
+        camera=camera,
+        width=width,
+        preview=preview,
+        usd_velocities=usd_velocities,
+        meters_per_unit=meters_per_unit,
+        up_axis=up_axis,
+    )
     if clip is None or not ("usd" in fm or "preview" in fm):
-        _write_clip_files(
-            out,
-            frames,
-            thumbs,
-            fm,
-            written,
-            prefix=prefix,
-            fps=fps,
-            camera=camera,
-            width=width,
-            preview=preview,
-            usd_frames=usd_frames,
-            usd_velocities=usd_velocities,
-            meters_per_unit=meters_per_unit,
-            up_axis=up_axis,
-            movie=movie,
-        )
+        _write_clip_files(out, frames, thumbs, fm, written, usd_frames=usd_frames, movie=movie, **clip_files)
         return written
     settings = dict(
         width=width,
@@ -283,22 +277,7 @@ def render_frames(
                     have[float(c[0])] = thumbnail(rasterize(draw(*c), width, height, plate=pl), max_width=320)
                 thumbs = [have[float(c[0])] for c in clip if float(c[0]) in union]
             frames = [c for c in clip if float(c[0]) in union]
-        _write_clip_files(
-            out,
-            frames,
-            thumbs,
-            fm,
-            written,
-            prefix=prefix,
-            fps=fps,
-            camera=camera,
-            width=width,
-            preview=preview,
-            usd_frames=_owned(usd_frames, clip, union),
-            usd_velocities=usd_velocities,
-            meters_per_unit=meters_per_unit,
-            up_axis=up_axis,
-        )
+        _write_clip_files(out, frames, thumbs, fm, written, usd_frames=_owned(usd_frames, clip, union), **clip_files)
     return written
 
 
