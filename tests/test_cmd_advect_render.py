@@ -761,7 +761,7 @@ def test_advect_reads_motion_json_once(tmp_path, capsys, monkeypatch):
 
 
 def test_advect_keyframe_takes_an_opened_sequence(tmp_path, monkeypatch):
-    from vdbflow import MotionSequence, SparseGrid, advect_keyframe
+    from vdbflow import MotionSequence, SparseGrid, Transform, advect_keyframe
     from vdbflow.io.keyframes import read_keyframe
 
     uniform_cache(tmp_path / "cache")
@@ -776,6 +776,8 @@ def test_advect_keyframe_takes_an_opened_sequence(tmp_path, monkeypatch):
     by_path = advect_keyframe(tmp_path / "cache", read_keyframe(key), cam, samples="control")
     assert len(reads) == 1
     np.testing.assert_allclose(res.xyz_ws, by_path.xyz_ws, atol=0)
-    g = SparseGrid.from_coords(np.zeros((1, 3), np.int64), np.zeros((1, 3), np.float32))
+    g = SparseGrid.from_coords(
+        np.zeros((1, 3), np.int64), np.zeros((1, 3), np.float32), transform=Transform.uniform(1.0)
+    )
     with pytest.raises(SequenceError, match="needs a motion cache: a MotionSequence opened with MotionSequence.open"):
         advect_keyframe(MotionSequence.from_grids([g, g], [0.0, 1.0]), read_keyframe(key), cam)
