@@ -85,7 +85,7 @@ def test_the_flat_module_paths_of_0_1_are_gone_and_the_public_names_stay():
     from vdbflow.app.render import render_frames
     from vdbflow.draw.render import render_frame
 
-    for old in ("vdbflow.draw.render", "vdbflow.io.vdb", "vdbflow.adapters.usd.stage", "vdbflow.result"):
+    for old in ("vdbflow.render", "vdbflow.vdb", "vdbflow.export.stage_usd", "vdbflow.result"):
         with pytest.raises(ModuleNotFoundError):
             importlib.import_module(old)
     assert vdbflow.render_frames is render_frames and vdbflow.render_frame is render_frame
