@@ -364,28 +364,8 @@ def advect_keyframe(
         )
     strokes2d = list(kf.strokes)
     if space == "pixels":
-        from ..export.motion2d import PLANE_DEPTH, pixel_camera
-
-        w, h = man.extra["image_size"]
-        sx, sy = w / kf.width, h / kf.height
-        if not math.isclose(sx, sy, rel_tol=1e-3):
-            raise StrokeError(
-                f"the key frame ({kf.width:g} x {kf.height:g}) and the motion vectors "
-                f"({w} x {h}) have different aspect ratios"
-            )
-        strokes2d = [
-            dataclasses.replace(
-                s,
-                points=s.points * sx,
-                depth=PLANE_DEPTH,
-                canvas=(w, h),
-                style=dataclasses.replace(s.style, canvas_width=float(w), width=s.style.width * sx),
-            )
-            for s in strokes2d
-        ]
-        camera = pixel_camera(w, h)
+        strokes2d, camera, image_size = _on_the_image_plane(kf, man)
         field = None
-        image_size = (float(w), float(h))
     else:
         if camera is None:
             raise StrokeError("advecting a 3D motion cache needs a camera")
@@ -418,37 +398,18 @@ def advect_keyframe(
         outside=outside,
     )
     advect = advect_sequence if advect is None else advect
-    parts_t, parts_x, parts_in = [], [], []
-    if t0 < t_key - eps:
-        back = advect(seq, xyz0, t_key, t0, **kw)
-        parts_t.append(np.asarray(back.times)[::-1][:-1])
-        parts_x.append(np.asarray(back.xyz_ws)[::-1][:-1])
-        parts_in.append(np.asarray(back.inside)[::-1][:-1])
-    if t1 > t_key + eps:
-        fwd = advect(seq, xyz0, t_key, t1, **kw, window_from=None if window_from is None else window_from / fps)
-        parts_t.append(np.asarray(fwd.times))
-        parts_x.append(np.asarray(fwd.xyz_ws))
-        parts_in.append(np.asarray(fwd.inside))
-    else:
-        parts_t.append(np.array([t_key]))
-        parts_x.append(xyz0[None])
-        parts_in.append(np.ones((1, len(xyz0)), bool))
-    times = np.concatenate(parts_t)
+    wf = None if window_from is None else window_from / fps
+    times, xyz, inside, key_index = _advect_from_key(advect, seq, xyz0, t_key, t0, t1, kw, window_from=wf)
     if isinstance(camera, CameraTrack) or hasattr(camera, "times"):
         track = camera
     else:
         track = CameraTrack([t_key], (camera,))
-    xyz = np.concatenate(parts_x)
-    curves = (
-        None
-        if params is None
-        else _refit_curves(lifted, params, counts, xyz, len(times) - len(parts_t[-1]), times * fps, settings)
-    )
+    curves = None if params is None else _refit_curves(lifted, params, counts, xyz, key_index, times * fps, settings)
     return AdvectResult(
         tuple(lifted),
         times,
         xyz,
-        np.concatenate(parts_in),
+        inside,
         track,
         fps,
         t_key,
@@ -460,6 +421,56 @@ def advect_keyframe(
         curves=curves,
         refit=settings,
     )
+
+
+def _on_the_image_plane(kf, man):
+    """A 2D (motion-vector) cache's key strokes scaled onto its images, on the plane the field lives on:
+    ``(strokes2d, pixel camera, image size)``."""
+    from ..export.motion2d import PLANE_DEPTH, pixel_camera
+
+    w, h = man.extra["image_size"]
+    sx, sy = w / kf.width, h / kf.height
+    if not math.isclose(sx, sy, rel_tol=1e-3):
+        raise StrokeError(
+            f"the key frame ({kf.width:g} x {kf.height:g}) and the motion vectors "
+            f"({w} x {h}) have different aspect ratios"
+        )
+    strokes2d = [
+        dataclasses.replace(
+            s,
+            points=s.points * sx,
+            depth=PLANE_DEPTH,
+            canvas=(w, h),
+            style=dataclasses.replace(s.style, canvas_width=float(w), width=s.style.width * sx),
+        )
+        for s in kf.strokes
+    ]
+    camera = pixel_camera(w, h)
+    image_size = (float(w), float(h))
+    return strokes2d, camera, image_size
+
+
+def _advect_from_key(advect, seq, xyz0, t_key, t0, t1, kw, *, window_from=None):
+    """Carry ``xyz0`` from the key time back to ``t0`` and forward to ``t1``: ``(times, xyz, inside, key index)``
+    in increasing time (the key sample once)."""
+    eps = 1e-9
+    parts_t, parts_x, parts_in = [], [], []
+    if t0 < t_key - eps:
+        back = advect(seq, xyz0, t_key, t0, **kw)
+        parts_t.append(np.asarray(back.times)[::-1][:-1])
+        parts_x.append(np.asarray(back.xyz_ws)[::-1][:-1])
+        parts_in.append(np.asarray(back.inside)[::-1][:-1])
+    if t1 > t_key + eps:
+        fwd = advect(seq, xyz0, t_key, t1, **kw, window_from=window_from)
+        parts_t.append(np.asarray(fwd.times))
+        parts_x.append(np.asarray(fwd.xyz_ws))
+        parts_in.append(np.asarray(fwd.inside))
+    else:
+        parts_t.append(np.array([t_key]))
+        parts_x.append(xyz0[None])
+        parts_in.append(np.ones((1, len(xyz0)), bool))
+    times = np.concatenate(parts_t)
+    return times, np.concatenate(parts_x), np.concatenate(parts_in), len(times) - len(parts_t[-1])
 
 
 def open_cache(cache):
