@@ -33,13 +33,15 @@ import math
 import os
 import sys
 from dataclasses import asdict, dataclass
-from importlib import resources
+from importlib import import_module, resources
 from pathlib import Path
 
 import numpy as np
 
 from ..core.errors import VdbflowError
 from .report import StageLog
+
+_LIFT, _RESULT = "vdbflow.draw.lift", "vdbflow.app.result"
 
 #: the demo's inputs: the repository's data/ folder, shipped in the package as vdbflow/data
 DATA_DIR = Path(str(resources.files("vdbflow") / "data"))
@@ -335,7 +337,8 @@ def _run_demo(out, *, settings, keyframe, quiet, verbose, client) -> dict:
             st.frame,
             RESULT_VERSION,
             sorted(REFIT_DEFAULTS.items()),
-            Path(sys.modules[HistoryWindow.__module__].__file__).read_bytes(),
+            # the code the result depends on most: the window, the lift and advect_keyframe
+            *(Path(import_module(m).__file__).read_bytes() for m in (HistoryWindow.__module__, _LIFT, _RESULT)),
         )
         if stamp.matches(d, result_path):
             res = load_result(result_path)
