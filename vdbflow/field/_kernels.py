@@ -99,6 +99,12 @@ _HASH_MUL = np.int64(-7046029254386353131)  # 0x9E3779B97F4A7C15 as a signed 64-
 LIMIT = float(1 << 23) - 16.0  # index coordinates beyond this are outside every grid
 #: bit of the sampling method code: the grid is staggered (MAC), sampled as OpenVDB's StaggeredBoxSampler
 STAGGERED = 2
+#: the options of the parallel point kernels.  They allocate nothing, so numba's reference
+#: counting (``_nrt=False``) is switched off: with it, every array a kernel binds (a field tuple
+#: unpacked, a view such as a frame's ``maps[s]``) took an atomic increment and decrement of the
+#: array's shared count, many per RK stage, and two threads fought over its cache line
+#: (docs/advection.md, "Where the RK4 time goes").
+_POINTS = dict(cache=True, parallel=True, _nrt=False)
 
 
 # ----------------------------------------------------------------------------------------
@@ -462,7 +468,7 @@ def sample1(f, x, y, z, method):
     return _tri(c0, c1, c2, c3, c4, c5, c6, c7, u, v, w), m != 0
 
 
-@numba.njit(cache=True, parallel=True)
+@numba.njit(**_POINTS)
 def sample3_many(f, xyz_is, method, out, inside):
     for n in numba.prange(xyz_is.shape[0]):
         vx, vy, vz, ins, _, _ = sample3m(f, xyz_is[n, 0], xyz_is[n, 1], xyz_is[n, 2], method, np.int64(-2), np.int64(0))
@@ -472,7 +478,7 @@ def sample3_many(f, xyz_is, method, out, inside):
         inside[n] = ins
 
 
-@numba.njit(cache=True, parallel=True)
+@numba.njit(**_POINTS)
 def sample1_many(f, xyz_is, method, out, inside):
     for n in numba.prange(xyz_is.shape[0]):
         val, ins = sample1(f, xyz_is[n, 0], xyz_is[n, 1], xyz_is[n, 2], method)
@@ -541,11 +547,12 @@ def _alpha(tau, clock):
 
 
 @numba.njit(cache=True, inline="always")
-def _rk_step(fa, fb, x, y, z, t, clock, A, B, C, stages, method, M, cka, cba, ckb, cbb, framed, fm, outw):
+def _rk_step(fa, fb, x, y, z, t, clock, A, B, C, stages, method, M, cka, cba, ckb, cbb, framed, fm, ms, outw):
     """One step of the scheme ``(A, B, C, stages)`` (a :class:`Scheme`'s arrays) from
     (x, y, z) at time t; returns the new position, whether the first stage found an
     active voxel, and the leaf caches.  ``framed``: (x, y, z) is a frame state and
-    ``fm[st]`` stage ``st``'s maps (see :class:`FrameMaps`; ``outw`` its ``outside_world``)."""
+    ``fm[ms, st]`` stage ``st``'s maps (see :class:`FrameMaps`; ``outw`` its ``outside_world``),
+    read element by element (no array view in the loop)."""
     h = clock.h
     k1x = k1y = k1z = 0.0
     k2x = k2y = k2z = 0.0
@@ -561,19 +568,18 @@ def _rk_step(fa, fb, x, y, z, t, clock, A, B, C, stages, method, M, cka, cba, ck
         pz = z + h * (A[st, 0] * k1z + A[st, 1] * k2z + A[st, 2] * k3z)
         a = _alpha(t + C[st] * h, clock)
         if framed:
-            g = fm[st]
-            qx = g[0] * px + g[1] * py + g[2] * pz + g[3]
-            qy = g[4] * px + g[5] * py + g[6] * pz + g[7]
-            qz = g[8] * px + g[9] * py + g[10] * pz + g[11]
+            qx = fm[ms, st, 0] * px + fm[ms, st, 1] * py + fm[ms, st, 2] * pz + fm[ms, st, 3]
+            qy = fm[ms, st, 4] * px + fm[ms, st, 5] * py + fm[ms, st, 6] * pz + fm[ms, st, 7]
+            qz = fm[ms, st, 8] * px + fm[ms, st, 9] * py + fm[ms, st, 10] * pz + fm[ms, st, 11]
             ux, uy, uz, si, cka, cba, ckb, cbb = _velocity(fa, fb, qx, qy, qz, a, method, M, cka, cba, ckb, cbb)
             if si:
-                kx = g[12] * ux + g[13] * uy + g[14] * uz
-                ky = g[15] * ux + g[16] * uy + g[17] * uz
-                kz = g[18] * ux + g[19] * uy + g[20] * uz
+                kx = fm[ms, st, 12] * ux + fm[ms, st, 13] * uy + fm[ms, st, 14] * uz
+                ky = fm[ms, st, 15] * ux + fm[ms, st, 16] * uy + fm[ms, st, 17] * uz
+                kz = fm[ms, st, 18] * ux + fm[ms, st, 19] * uy + fm[ms, st, 20] * uz
             elif outw:
-                kx = g[21] * px + g[22] * py + g[23] * pz + g[24]
-                ky = g[25] * px + g[26] * py + g[27] * pz + g[28]
-                kz = g[29] * px + g[30] * py + g[31] * pz + g[32]
+                kx = fm[ms, st, 21] * px + fm[ms, st, 22] * py + fm[ms, st, 23] * pz + fm[ms, st, 24]
+                ky = fm[ms, st, 25] * px + fm[ms, st, 26] * py + fm[ms, st, 27] * pz + fm[ms, st, 28]
+                kz = fm[ms, st, 29] * px + fm[ms, st, 30] * py + fm[ms, st, 31] * pz + fm[ms, st, 32]
             else:
                 kx = 0.0
                 ky = 0.0
@@ -594,7 +600,7 @@ def _rk_step(fa, fb, x, y, z, t, clock, A, B, C, stages, method, M, cka, cba, ck
     return x + h * sx, y + h * sy, z + h * sz, ins, cka, cba, ckb, cbb
 
 
-@numba.njit(cache=True, parallel=True)
+@numba.njit(**_POINTS)
 def advect_kernel(fields, xyz_is, clock, scheme, space, record, frame):
     """Advance ``xyz_is`` (N, 3, index space, in place) by ``clock.steps`` steps of
     ``clock.h`` from ``clock.t0`` through the blend of ``fields`` (see the groups above).
@@ -629,7 +635,6 @@ def advect_kernel(fields, xyz_is, clock, scheme, space, record, frame):
         ckb = np.int64(-2)
         cbb = np.int64(0)
         for s in range(clock.steps):
-            fm = maps[s if framed else 0]
             x, y, z, ins, cka, cba, ckb, cbb = _rk_step(
                 fa,
                 fb,
@@ -649,7 +654,8 @@ def advect_kernel(fields, xyz_is, clock, scheme, space, record, frame):
                 ckb,
                 cbb,
                 framed,
-                fm,
+                maps,
+                s if framed else 0,
                 outw,
             )
             if do_record:
@@ -666,7 +672,7 @@ def advect_kernel(fields, xyz_is, clock, scheme, space, record, frame):
         xyz_is[n, 2] = z
 
 
-@numba.njit(cache=True, parallel=True)
+@numba.njit(**_POINTS)
 def inside_kernel(fields, xyz_is, alpha, method, space, out):
     """Whether each point of ``xyz_is`` sees an active voxel in the blend at ``alpha``."""
     fa = fields[0]
