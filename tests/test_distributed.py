@@ -103,7 +103,7 @@ def test_advect_on_two_workers_equals_one_process(tmp_path, client):
     scene = _scene(tmp_path / "s.usda")
     dd.export_stage(scene, tmp_path / "c", voxel_size=0.25, substeps=3, progress=False)
     key = tmp_path / "key.json"
-    pts = [[x, 30 + 8 * np.sin(x / 9)] for x in range(20, 80, 4)]
+    pts = [[x, round(float(30 + 8 * np.sin(x / 9)), 6)] for x in range(20, 80, 4)]  # JSON numbers
     key.write_text(
         '{"schema": "vdbflow.strokes", "version": 1, "width": 96, "height": 64, "frame": 4, '
         '"strokes": ['
@@ -143,7 +143,7 @@ def test_two_key_advect_relative_to_a_prim_on_two_workers_equals_one_process(tmp
     dd.export_stage(scene, tmp_path / "c", voxel_size=0.25, substeps=3, progress=False)
     keys = []
     for name, frame, dy in (("a", 2, 0.0), ("b", 6, 3.0)):
-        pts = [[x, 30 + dy + 8 * np.sin(x / 9)] for x in range(20, 80, 5)]
+        pts = [[x, round(float(30 + dy + 8 * np.sin(x / 9)), 6)] for x in range(20, 80, 5)]  # JSON numbers
         keys.append(tmp_path / f"{name}.json")
         keys[-1].write_text(
             '{"schema": "vdbflow.strokes", "version": 1, "width": 96, "height": 64, '

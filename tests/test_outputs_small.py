@@ -68,7 +68,8 @@ def test_exr_carries_colour_space_and_time_code(rendered):
 
     for frame in (1, 4):
         spec = oiio.ImageInput.open(str(rendered / "gif" / f"strokes.000{frame}.exr")).spec()
-        assert spec.getattribute("oiio:ColorSpace") == "lin_rec709"
+        # OpenImageIO releases differ in spelling: lin_rec709 / lin_rec709_scene
+        assert spec.getattribute("oiio:ColorSpace") in ("lin_rec709", "lin_rec709_scene")
         tc = spec.getattribute("smpte:TimeCode")
         word = tc[0] if isinstance(tc, (tuple, list)) else tc
         assert word & 0xFF == frame  # BCD frames field: 00:00:00:0f
