@@ -11,18 +11,9 @@ import numpy as np
 import pytest
 
 from vdbflow.app.demo import DemoSettings, run_demo
+from vdbflow.cli.commands.demo import QUICK
 
-SHORT = DemoSettings(
-    frames=6,
-    preroll=2,
-    substeps=2,
-    voxel_size=1.0,
-    width=320,
-    height=180,
-    accuracy_substeps=8,
-    accuracy_voxel_size=0.5,
-    contact_every=2,
-)
+SHORT = DemoSettings(**QUICK)  # what `vdbflow demo --quick` runs
 
 
 @pytest.fixture(scope="module")
