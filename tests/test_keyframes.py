@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from vdbflow import StrokeError
+from vdbflow.core.strokes import Stroke2D
 from vdbflow.io.keyframes import load_keyframe, read_keyframe, read_strokes_json, write_strokes_json
 
 SVG = """<svg xmlns="http://www.w3.org/2000/svg" width="400" height="200" viewBox="0 0 800 400" data-frame="1">
@@ -238,3 +239,45 @@ def test_depth_hint_attribute(tmp_path):
     p.write_text(p.read_text().replace("'70'", "'-1'"))
     with pytest.raises(StrokeError, match="data-depth-hint must be positive"):
         load_keyframe(p)
+
+
+def test_a_depth_per_node_or_per_control_point(tmp_path):
+    p = tmp_path / "d.svg"
+    svg = (
+        "<svg xmlns='http://www.w3.org/2000/svg' width='10' height='10'>"
+        "<path id='trail' d='M0 0 C 1 0 2 0 3 0 C 4 0 5 0 6 0' stroke='red' data-depth='{}'/></svg>"
+    )
+    p.write_text(svg.format("10 13 16"))  # one per node: the handles take the depths between
+    (s,) = load_keyframe(p)
+    np.testing.assert_allclose(s.depth, [10, 11, 12, 13, 14, 15, 16])
+    assert not s.depth.flags.writeable
+    p.write_text(svg.format("10,11,12,13,14,15,9"))  # one per control point
+    (s,) = load_keyframe(p)
+    np.testing.assert_allclose(s.depth, [10, 11, 12, 13, 14, 15, 9])
+    out = tmp_path / "d.json"
+    write_strokes_json(out, [s], width=10, height=10)
+    np.testing.assert_allclose(load_keyframe(out)[0].depth, s.depth)
+    p.write_text(svg.format("10 12"))
+    with pytest.raises(StrokeError, match="lists 2 depths; its path has 3 nodes and 7 control points"):
+        load_keyframe(p)
+    p.write_text(svg.format("10 0 12"))
+    with pytest.raises(StrokeError, match="data-depth must be positive"):
+        load_keyframe(p)
+    p.write_text(svg.format("1 2 3").replace("C 4 0", "M 4 0 C 4 0"))
+    with pytest.raises(StrokeError, match="a data-depth list needs a path of one subpath"):
+        load_keyframe(p)
+    with pytest.raises(StrokeError, match="a depth per control point needs 7 values, got 2"):
+        Stroke2D(s.points, knots=s.knots, weights=s.weights, name="trail", depth=[1.0, 2.0])
+
+
+def test_a_depth_per_control_point_lifts_each_point_to_its_depth():
+    from vdbflow.core.camera import Camera
+    from vdbflow.draw.lift import lift_strokes
+
+    cam = Camera.look_at((0, 0, 10), (0, 0, 0), focal_length=50, horizontal_aperture=20, vertical_aperture=20)
+    s = Stroke2D(np.array([[10.0, 10], [40, 80], [70, 20], [90, 60]]), canvas=(100, 100), depth=[4, 5, 6, 9])
+    (lifted,) = lift_strokes([s], cam)
+    np.testing.assert_allclose(cam.world_to_screen(lifted.points)[1], [4, 5, 6, 9])
+    u = np.linspace(0, 1, 33)
+    px, _ = cam.world_to_pixel(lifted.evaluate(u), 100, 100)
+    np.testing.assert_allclose(px, s.evaluate(u), atol=1e-9)

@@ -200,3 +200,41 @@ def test_depth_hint_picks_the_nearest_run():
     # a hint far from every run lifts nothing (here: the stroke falls back to its fallback depth)
     (none,) = lift_strokes([s.replace(depth_hint=30.0)], CAM, field=g, fallback_depth=30.0)
     np.testing.assert_allclose(CAM.world_to_screen(none.points)[1], 30.0)
+
+
+def test_points_outside_the_carrying_field_snap_onto_it_along_their_rays():
+    # the field the points are carried through: a cube at depth 9.25..10.75 in front of the camera
+    g = cube_grid()
+    s = stroke([[50, 50], [55, 50], [60, 50], [2, 50]], name="s", depth=8.5)
+    (plain,) = lift_strokes([s], CAM, support=g, snap=0.0)
+    np.testing.assert_allclose(CAM.world_to_screen(plain.points)[1], 8.5)
+    (snapped,) = lift_strokes([s], CAM, support=g)
+    _, z = CAM.world_to_screen(snapped.points)
+    # the three points over the cube moved onto it (8.5 is within 20 % of 9.25); the fourth has nothing near
+    assert np.all((z[:3] >= 9.25 - 1e-9) & (z[:3] <= 9.25 + 0.25 + 1e-9)), z
+    assert z[3] == pytest.approx(8.5)
+    q = np.floor(g.transform.world_to_index(snapped.points[:3]) + 0.5).astype(np.int64)
+    assert ActiveSet(g).contains(q).all()
+    # the drawing does not change: the lifted curve still projects onto the 2D one
+    u = np.linspace(0, 1, 41)
+    px, _ = CAM.world_to_pixel(snapped.evaluate(u), 100, 100)
+    np.testing.assert_allclose(px, s.evaluate(u), atol=1e-9)
+    # behind the cube, a point comes forward onto its back face; too far away, it stays
+    (back,) = lift_strokes([stroke([[50, 50], [51, 50], [52, 50], [53, 50]], name="b", depth=11.5)], CAM, support=g)
+    assert CAM.world_to_screen(back.points)[1] == pytest.approx([10.5] * 4, abs=0.26)
+    (far,) = lift_strokes([stroke([[50, 50], [51, 50], [52, 50], [53, 50]], name="f", depth=6.0)], CAM, support=g)
+    np.testing.assert_allclose(CAM.world_to_screen(far.points)[1], 6.0)
+
+
+def test_snapping_with_an_inset_goes_into_the_field_the_way_it_came():
+    from vdbflow.draw.lift import snap_onto_field
+
+    g = cube_grid(half=3)  # covers world [-1.75, 1.75]^3: depth 8.25..11.75 from the camera at z=10
+    o = np.array([[0.0, 0.0, 10.0], [0.0, 0.0, 10.0], [0.0, 0.0, 10.0]])
+    d = np.array([[0.0, 0.0, -1.0]] * 3)
+    t, moved = snap_onto_field(g, o, d, [7.5, 12.5, 10.0], inset=1.0)
+    assert moved.tolist() == [True, True, False]  # the third is inside already
+    # in front: the first active voxel (at most half a voxel past its face), then 1 unit further in
+    assert 8.25 + 1.0 - 1e-9 <= t[0] <= 8.25 + 0.25 + 1.0 + 1e-9
+    assert 11.75 - 0.25 - 1.0 - 1e-9 <= t[1] <= 11.75 - 1.0 + 1e-9  # behind: from the back face, 1 toward the camera
+    assert t[2] == 10.0

@@ -6,9 +6,11 @@ drawn where an animator would draw them: along the screen path each tip
 (``scenes.bird_mesh().tips``, the emitters of ``scenes.CONTRAILS``) took over
 the last 0.45 s (the glide shot's wing tips) or 0.3 s (its tail, and the banking shot), a smooth cubic Bézier through it as
 seen from the camera at frame 1. The wing contrails carry an explicit
-``data-depth`` (a ray through a wing contrail's pixels can land on the body or
-the near wing, and the far wing's tip can be hidden behind the body); the
-tail's is lifted onto the motion field. Run: ``.venv/bin/python tools/make_bird_keyframe.py``.
+``data-depth`` per node of the path: the depth of the tip where it was (a ray
+through a wing contrail's pixels can land on the body or the near wing, the far
+wing's tip can be hidden behind the body, and the tip's path turns toward and
+away from the camera within one contrail); the tail's is lifted onto the
+motion field. Run: ``.venv/bin/python tools/make_bird_keyframe.py``.
 """
 
 from __future__ import annotations
@@ -78,7 +80,7 @@ def keyframe_svg(shot: str) -> str:
         secs = tail_secs if name == "contrail_tail" else wing_secs
         samples = 9 if secs <= 0.3 else 13
         px, depth = past_path(cam, tips[scenes.CONTRAILS[name]], secs, shot, samples)
-        extra = f' data-depth="{float(np.mean(depth)):.3f}"' if explicit else ""
+        extra = f' data-depth="{" ".join(f"{z:.3f}" for z in depth)}"' if explicit else ""
         paths.append(
             f'  <path id="{name}" d="{bezier_through(px)}" fill="none" stroke="{colour}" '
             f'stroke-width="{width}" stroke-linecap="round"{extra}/>'

@@ -32,6 +32,7 @@ from ..core.errors import ResultFileError, SequenceError, StrokeError
 from ..core.strokes import Stroke, StrokeStyle
 from ..draw.refit import DEFAULTS as REFIT_DEFAULTS
 from ..draw.refit import CurveTrack
+from ..draw.lift import SNAP_TOLERANCE
 
 __all__ = ["AdvectResult", "advect_keyframe", "save_result", "load_result", "RESULT_SCHEMA", "RESULT_VERSION"]
 
@@ -227,6 +228,7 @@ def advect_keyframe(
     smoothing: float = REFIT_DEFAULTS["smoothing"],
     coherence: float = REFIT_DEFAULTS["coherence"],
     dynamic_points: bool = REFIT_DEFAULTS["dynamic_points"],
+    snap: float = SNAP_TOLERANCE,
 ) -> AdvectResult:
     """Lift a key frame's strokes and carry them through a motion cache.
 
@@ -293,6 +295,12 @@ def advect_keyframe(
     smoothing, coherence, dynamic_points
         The refit's settings (see :func:`vdbflow.draw.refit.refit_stroke`; 0 turns
         smoothing or coherence off).
+    snap : float
+        A lifted control point where the field it is carried through has no data
+        at the key (the history window pre-rolled from ``window_from``, else the
+        key's own grid) moves along its ray to the nearest depth that has, by at
+        most this fraction of its depth (``snap`` of
+        :func:`vdbflow.draw.lift.lift_strokes`; 0 turns it off).
 
     Returns
     -------
@@ -374,6 +382,10 @@ def advect_keyframe(
         s = _nearest_sample(man, t_key)
         field = read_grid(s.path, man.grid)
         image_size = (kf.width, kf.height)
+    wf = None if window_from is None else window_from / fps
+    support = None
+    if field is not None and snap > 0:
+        support = _support_at_key(seq, window, wf, t_key, field)
     lifted = lift_strokes(
         strokes2d,
         camera,
@@ -383,6 +395,8 @@ def advect_keyframe(
         fallback_depth=fallback_depth,
         inset=float(inset_voxels) * man.voxel_size,
         perspective_widths=perspective_widths and space != "pixels",
+        support=support,
+        snap=snap,
     )
     xyz0, params, counts = _carried_points(kf.strokes, lifted, settings)
 
@@ -398,7 +412,6 @@ def advect_keyframe(
         outside=outside,
     )
     advect = advect_sequence if advect is None else advect
-    wf = None if window_from is None else window_from / fps
     times, xyz, inside, key_index = _advect_from_key(advect, seq, xyz0, t_key, t0, t1, kw, window_from=wf)
     if isinstance(camera, CameraTrack) or hasattr(camera, "times"):
         track = camera
@@ -448,6 +461,26 @@ def _on_the_image_plane(kf, man):
     camera = pixel_camera(w, h)
     image_size = (float(w), float(h))
     return strokes2d, camera, image_size
+
+
+def _support_at_key(seq, window, t_from, t_key, field):
+    """The active voxels the points will be carried through at the key time, in the world.
+
+    With a history window pre-rolled from ``t_from``: the window's merged grid at the key
+    (its world-anchored memory of every substep from ``t_from`` to the key); else the key's grid.
+    A window that moves its memory with the frame (``anchor="frame"``) gives the key's grid too.
+    """
+    if window is None or t_from is None or getattr(window, "anchor", "world") != "world":
+        return field
+    from ..field.window import HistoryWindow
+
+    world = HistoryWindow(max_age=window.max_age, shift=window.shift)
+    eps = 1e-9 * max(1.0, abs(t_key))
+    state = None
+    for k, t in enumerate(seq.times):
+        if t_from - eps <= t <= t_key + eps:
+            state = world.merge(state, seq.grid(k), time=float(t))
+    return field if state is None else state.grid
 
 
 def _advect_from_key(advect, seq, xyz0, t_key, t0, t1, kw, *, window_from=None):

@@ -340,9 +340,10 @@ class Stroke2D(_Curve):
         Control points in pixels.
     weights, degree, knots, closed, style, name
         As for :class:`Stroke`.
-    depth : float or None
-        Explicit depth (distance along the camera's viewing axis, world units)
-        for every control point; None lets :func:`vdbflow.draw.lift.lift_strokes` find it.
+    depth : float, ndarray of shape (K,) or None
+        Explicit depth (distance along the camera's viewing axis, world units):
+        one for every control point, or one per control point (a read-only
+        array); None lets :func:`vdbflow.draw.lift.lift_strokes` find it.
     canvas : tuple of 2 float
         ``(width, height)`` of the drawing in pixels.
     depth_hint : float or None
@@ -358,7 +359,7 @@ class Stroke2D(_Curve):
     closed: bool = False
     style: StrokeStyle = field(default_factory=StrokeStyle)
     name: str = ""
-    depth: float | None = None
+    depth: float | np.ndarray | None = None
     canvas: tuple = (1920.0, 1080.0)
     depth_hint: float | None = None
 
@@ -369,7 +370,18 @@ class Stroke2D(_Curve):
         object.__setattr__(self, "closed", bool(self.closed))
         if not isinstance(self.style, StrokeStyle):
             raise StrokeError(f"stroke {self.name!r}: style must be a StrokeStyle")
-        _positive_field(self, "depth", f"stroke {self.name!r}: depth must be a positive number")
+        if self.depth is not None and not isinstance(self.depth, str) and np.ndim(self.depth) == 1:
+            z = np.array(self.depth, dtype=np.float64)
+            if z.shape != (len(p),):
+                raise StrokeError(
+                    f"stroke {self.name!r}: a depth per control point needs {len(p)} values, got {len(z)}"
+                )
+            if not np.all(np.isfinite(z) & (z > 0)):
+                raise StrokeError(f"stroke {self.name!r}: every control point's depth must be a positive number")
+            z.setflags(write=False)
+            object.__setattr__(self, "depth", z)
+        else:
+            _positive_field(self, "depth", f"stroke {self.name!r}: depth must be a positive number")
         _positive_field(self, "depth_hint", f"stroke {self.name!r}: depth hint must be a positive number")
         try:
             cw, ch = (float(x) for x in self.canvas)

@@ -26,6 +26,15 @@ control point of the same stroke that got one; a stroke where no point did
 takes ``fallback_depth`` (a number, or a mapping stroke name -> number), or
 raises :class:`StrokeError`.
 
+Then, given the field the points will be carried through (``support=``: at
+the key time, e.g. the history window's merged grid), a control point that
+landed where that field has no data -- it would never move with the
+character -- is moved along its own ray to the nearest depth where the field
+has data, within ``snap`` (20 %, :data:`SNAP_TOLERANCE`) of its depth, and
+``inset`` further in.  Its pixel does not change, so the drawing does not
+either.  A contrail drawn at one depth behind a wing tip whose path turns
+toward the camera keeps its old end on the path this way.
+
 With ``preserve_projection=True`` (default) a pinhole camera's lifted weights
 become ``w_i / depth_i``: the rational 3D curve then projects *exactly* onto
 the drawn 2D curve at the key frame even though its control points lie at
@@ -46,8 +55,19 @@ from ..core.strokes import Stroke, Stroke2D
 
 #: a depth hint accepts runs of active voxels whose entry is within this fraction of it
 HINT_TOLERANCE = 0.2
+#: a point outside the carrying field moves along its ray by at most this fraction of its depth
+SNAP_TOLERANCE = 0.2
 
-__all__ = ["lift_strokes", "first_active_hit", "first_transition", "active_entries", "occluded", "ActiveSet"]
+__all__ = [
+    "lift_strokes",
+    "snap_onto_field",
+    "SNAP_TOLERANCE",
+    "first_active_hit",
+    "first_transition",
+    "active_entries",
+    "occluded",
+    "ActiveSet",
+]
 
 
 class ActiveSet:
@@ -289,6 +309,71 @@ def _inset_hits(act: ActiveSet, o, d, t, inset: float) -> np.ndarray:
     return out
 
 
+def _voxel_of(xf, xyz) -> np.ndarray:
+    return np.floor(xf.world_to_index(xyz) + 0.5).astype(np.int64)
+
+
+def snap_onto_field(
+    support: SparseGrid | ActiveSet, origins, directions, t, *, tolerance: float = SNAP_TOLERANCE, inset: float = 0.0
+):
+    """Move ray points that lie outside ``support``'s active voxels to the nearest active depth on their ray.
+
+    Point ``i`` is ``origins[i] + t[i] * directions[i]``.  A point whose voxel
+    is inactive is searched for along its ray, both ways, in steps of half a
+    voxel, up to ``tolerance * t[i]`` away; the first active voxel found (the
+    nearest; toward the origin on a tie) takes it, then ``inset`` further the
+    same way while the ray stays active.
+
+    Returns
+    -------
+    t : ndarray of shape (N,)
+        The new ray parameters (unchanged for points inside or with nothing near).
+    moved : ndarray of shape (N,) bool
+    """
+    act = support if isinstance(support, ActiveSet) else ActiveSet(support)
+    xf = act.grid.transform
+    o = np.asarray(origins, dtype=np.float64).reshape(-1, 3)
+    d = np.asarray(directions, dtype=np.float64).reshape(-1, 3)
+    t = np.asarray(t, dtype=np.float64).reshape(-1).copy()
+    moved = np.zeros(len(t), bool)
+    if not len(t) or act.bbox is None or not tolerance > 0:
+        return t, moved
+    check_allocation(len(t) * 96, "snapping points onto the field")
+    out = ~act.contains(_voxel_of(xf, o + t[:, None] * d))
+    out &= np.isfinite(t) & (t > 0)
+    if not out.any():
+        return t, moved
+    idx = np.nonzero(out)[0]
+    dl = np.linalg.norm(d[idx], axis=1)
+    step = 0.5 * float(xf.voxel_size.min()) / dl  # half a voxel, in ray units
+    n_steps = np.ceil(float(tolerance) * t[idx] / step).astype(np.int64)
+    found = np.zeros(len(idx), bool)
+    t_new = t[idx].copy()
+    sign = np.zeros(len(idx))
+    for k in range(1, int(n_steps.max()) + 1):
+        live = ~found & (k <= n_steps)
+        if not live.any():
+            break
+        for sg in (-1.0, 1.0):
+            cand = t[idx] + sg * k * step
+            ok = live & ~found & (cand > 0)
+            if not ok.any():
+                continue
+            j = np.nonzero(ok)[0]
+            hit = act.contains(_voxel_of(xf, o[idx[j]] + cand[j, None] * d[idx[j]]))
+            j = j[hit]
+            t_new[j], sign[j], found[j] = cand[j], sg, True
+    if inset > 0 and found.any():
+        j = np.nonzero(found)[0]
+        # _inset_hits walks along +d: walk along sign * d with the parameter's sign flipped to match
+        sg = sign[j]
+        tt = _inset_hits(act, o[idx[j]], sg[:, None] * d[idx[j]], sg * t_new[j], float(inset) * float(dl[j].min()))
+        t_new[j] = sg * tt
+    t[idx[found]] = t_new[found]
+    moved[idx[found]] = True
+    return t, moved
+
+
 def _sample_depth_image(depth, px, canvas):
     img = np.asarray(depth, dtype=np.float64)
     if img.ndim == 3:
@@ -326,6 +411,8 @@ def lift_strokes(
     preserve_projection: bool = True,
     inset: float = 0.0,
     perspective_widths: bool = False,
+    support: SparseGrid | None = None,
+    snap: float = SNAP_TOLERANCE,
 ) -> list[Stroke]:
     """Lift key-frame strokes into world space (see the module docstring).
 
@@ -354,6 +441,12 @@ def lift_strokes(
     perspective_widths : bool
         Give each stroke ``style.width_depth`` = its mean lifted depth, so its
         drawn width scales with distance (see :class:`~vdbflow.core.strokes.StrokeStyle`).
+    support : SparseGrid or None
+        The field the lifted points will be carried through, at the key time
+        (for example the history window's merged grid); control points outside
+        its active voxels are moved onto it along their rays (:func:`snap_onto_field`).
+    snap : float
+        How far (a fraction of its depth) a point may move to reach ``support``; 0 turns it off.
 
     Returns
     -------
@@ -364,6 +457,7 @@ def lift_strokes(
         raise StrokeError("lift_strokes needs a Camera, or a CameraTrack and a time")
     depth_img = _depth_image(depth)
     act = ActiveSet(field) if field is not None else None
+    sup = None if support is None or not snap > 0 else (act if support is field else ActiveSet(support))
     out = []
     for s in strokes2d:
         if not isinstance(s, Stroke2D):
@@ -426,6 +520,10 @@ def lift_strokes(
                     if not fb > 0:
                         raise StrokeError(f"stroke {s.name!r}: fallback depth must be positive, got {fb}")
                     z[:] = fb
+        if sup is not None:
+            o, d, dpu = cam.pixel_rays(px, w, h)
+            t, moved = snap_onto_field(sup, o, d, z / dpu, tolerance=float(snap), inset=float(inset))
+            z = np.where(moved, t * dpu, z)
         xyz = cam.pixel_to_world(px, z, w, h)
         wts = s.weights
         if preserve_projection and cam.projection == "perspective":

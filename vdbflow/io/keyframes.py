@@ -13,7 +13,11 @@ mapped onto ``width`` x ``height``).  Style: ``stroke`` colour, ``stroke-width``
 ``fill`` / ``fill-opacity`` (SVG's default fill is black; only closed subpaths
 are filled).  The element ``id`` names the stroke (``id``, ``id.1``, ``id.2``
 for further subpaths; ``stroke-N`` when there is no id).  ``data-depth`` gives
-an explicit depth (world units along the camera axis) for the element,
+an explicit depth (world units along the camera axis) for the element, or a
+list of depths (space- or comma-separated) for a one-subpath element: one per
+node of its path (the start and the end of each segment) or one per control
+point (three per segment, plus one); handles between two nodes take depths
+in between,
 ``data-depth-hint`` a rough depth that picks which part of the motion field
 along each ray the element is lifted onto, and
 ``data-frame`` on the root ``<svg>`` the key frame's frame number.
@@ -208,6 +212,38 @@ def _float_attr(el, key, p, default=None):
     return x
 
 
+def _depth_attr(el, p, base):
+    """``data-depth``: None, or its depths (1 or more positive numbers) as a float array."""
+    v = el.values.get("data-depth")
+    if v is None:
+        return None
+    parts = [x for x in re.split(r"[\s,]+", str(v).strip()) if x]
+    try:
+        z = np.array([float(x) for x in parts], dtype=np.float64)
+    except ValueError:
+        raise StrokeError(f"{p}: element {base!r}: data-depth={v!r} is not a number or a list of numbers") from None
+    if not len(z) or not np.all(np.isfinite(z) & (z > 0)):
+        raise StrokeError(f"{p}: element {base!r}: data-depth must be positive numbers, got {v!r}")
+    return z
+
+
+def _node_depths(z, n_pieces: int, p, base):
+    """A stroke's depth from ``data-depth``: one number, or one per control point (3n+1) from one per
+    node (n+1: each handle takes the depth a third and two thirds of the way between its nodes)."""
+    if len(z) == 1:
+        return float(z[0])
+    k = 3 * n_pieces + 1
+    if len(z) == k:
+        return z
+    if len(z) == n_pieces + 1:
+        f = np.arange(k) / 3.0
+        return np.interp(f, np.arange(n_pieces + 1, dtype=np.float64), z)
+    raise StrokeError(
+        f"{p}: element {base!r}: data-depth lists {len(z)} depths; its path has {n_pieces + 1} nodes "
+        f"and {k} control points"
+    )
+
+
 def _pt(q) -> np.ndarray:
     return np.array([float(q.x), float(q.y)])
 
@@ -339,9 +375,7 @@ def read_svg(path, *, strict: bool = False) -> KeyFrame:
             fill_opacity=min(1.0, max(0.0, (fc[1] if fc else 1.0) * opacity)),
             canvas_width=width,
         )
-        depth = _float_attr(el, "data-depth", p)
-        if depth is not None and depth <= 0:
-            raise StrokeError(f"{p}: element {base!r}: data-depth must be positive, got {depth}")
+        depth = _depth_attr(el, p, base)
         hint = _float_attr(el, "data-depth-hint", p)
         if hint is not None and hint <= 0:
             raise StrokeError(f"{p}: element {base!r}: data-depth-hint must be positive, got {hint}")
@@ -352,6 +386,10 @@ def read_svg(path, *, strict: bool = False) -> KeyFrame:
         if not subs:
             _drop(p, base, "has nothing to draw (no segment)", strict)
             continue
+        if depth is not None and len(depth) > 1 and len(subs) > 1:
+            raise StrokeError(
+                f"{p}: element {base!r}: a data-depth list needs a path of one subpath, this one has {len(subs)}"
+            )
         for n, (pieces, closed) in enumerate(subs):
             name = base if n == 0 else f"{base}.{n}"
             while name in used:
@@ -368,7 +406,7 @@ def read_svg(path, *, strict: bool = False) -> KeyFrame:
                     closed=closed,
                     style=st,
                     name=name,
-                    depth=depth,
+                    depth=None if depth is None else _node_depths(depth, len(pieces), p, base),
                     canvas=canvas,
                     depth_hint=hint,
                 )
@@ -394,7 +432,7 @@ def _stroke_to_json(s) -> dict:
         "style": s.style.to_dict(),
     }
     if getattr(s, "depth", None) is not None:
-        d["depth"] = s.depth
+        d["depth"] = s.depth.tolist() if isinstance(s.depth, np.ndarray) else s.depth
     if getattr(s, "depth_hint", None) is not None:
         d["depth_hint"] = s.depth_hint
     return d
