@@ -259,8 +259,8 @@ def test_render_command_as_subprocess(tmp_path):
 # -- end to end through a real (tiny) motion cache ------------------------------------------------
 
 
-def uniform_cache(folder, v=(2.0, 0.0, 0.0), frames=(1, 4), substeps=2, half=6, voxel=0.5):
-    """A cache whose every grid is a cube of constant velocity ``v``."""
+def uniform_cache(folder, v=(2.0, 0.0, 0.0), frames=(1, 4), substeps=2, half=6, voxel=0.5, step=(0, 0, 0)):
+    """A cache whose every grid is a cube of constant velocity ``v`` (moved by ``step`` voxels a sample)."""
     from vdbflow.core.grid import SparseGrid
     from vdbflow.io.manifest import make_manifest, write_manifest
     from vdbflow.core.transform import Transform
@@ -270,7 +270,7 @@ def uniform_cache(folder, v=(2.0, 0.0, 0.0), frames=(1, 4), substeps=2, half=6, 
     man = make_manifest(folder, fps=24.0, substeps=substeps, voxel_size=voxel, transform=xf, frames=frames)
     r = np.arange(-half, half + 1)
     ijk = np.stack(np.meshgrid(r, r, r, indexing="ij"), axis=-1).reshape(-1, 3)
-    for s in man.samples:
+    for n, s in enumerate(man.samples):
         meta = {
             "vdbflow_time": s.time,
             "vdbflow_frame": np.int32(s.frame),
@@ -282,7 +282,7 @@ def uniform_cache(folder, v=(2.0, 0.0, 0.0), frames=(1, 4), substeps=2, half=6, 
             "vdbflow_prims": "/cube",
         }
         g = SparseGrid.from_coords(
-            ijk,
+            ijk + n * np.asarray(step, np.int64),
             np.tile(np.float32(v), (len(ijk), 1)),
             transform=xf,
             name="vel",
@@ -781,3 +781,44 @@ def test_advect_keyframe_takes_an_opened_sequence(tmp_path, monkeypatch):
     )
     with pytest.raises(SequenceError, match="needs a motion cache: a MotionSequence opened with MotionSequence.open"):
         advect_keyframe(MotionSequence.from_grids([g, g], [0.0, 1.0]), read_keyframe(key), cam)
+
+
+def test_points_lifted_off_the_windows_wake_snap_onto_it(tmp_path):
+    """A stroke drawn at one depth behind where a cube was before the key lands on the window's memory
+    of it (pre-rolled from window_from); without the pre-roll, or with snap=0, it keeps its depth."""
+    from vdbflow import HistoryWindow, advect_keyframe
+    from vdbflow.io.keyframes import read_keyframe
+
+    # a cube of half-size 1.25 moving +1 unit in x per sample: at x=0 at frame 1, x=6 at the key (frame 4)
+    uniform_cache(tmp_path / "cache", v=(0.0, 0.0, 0.0), half=2, step=(2, 0, 0))
+    key = tmp_path / "key.json"
+    key.write_text(
+        json.dumps(
+            {
+                "schema": "vdbflow.strokes",
+                "version": 1,
+                "width": 96,
+                "height": 64,
+                "frame": 4,
+                "strokes": [{"name": "trail", "points": [[45, 31], [47, 32], [49, 33], [51, 32]], "depth": 24}],
+            }
+        )
+    )
+    cam = Camera.look_at((0, 0, 20), (0, 0, 0), focal_length=50, horizontal_aperture=36, vertical_aperture=24)
+    kw = dict(key_frame=4, frames=(4, 4.5), samples="control", window=HistoryWindow())
+
+    def depths(res):
+        return cam.world_to_screen(res.strokes[0].points)[1]
+
+    snapped = advect_keyframe(tmp_path / "cache", read_keyframe(key), cam, window_from=1, **kw)
+    z = depths(snapped)
+    assert np.all((z > 18.75) & (z <= 21.25 + 1e-9)), z  # on the remembered cube (depth 18.75..21.25)
+    assert snapped.inside[0].all()
+    px, _ = cam.world_to_pixel(snapped.strokes[0].points, 96, 64)
+    np.testing.assert_allclose(px, read_keyframe(key).strokes[0].points, atol=1e-9)  # the drawing stays
+    for res in (
+        advect_keyframe(tmp_path / "cache", read_keyframe(key), cam, **kw),  # no pre-roll: nothing there at the key
+        advect_keyframe(tmp_path / "cache", read_keyframe(key), cam, window_from=1, snap=0.0, **kw),
+    ):
+        np.testing.assert_allclose(depths(res), 24.0)
+        assert not res.inside[0].any()

@@ -99,6 +99,16 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         metavar="VOXELS",
         help="lift points this many voxels past the field's first active voxel, toward the surface (default 0)",
     )
+    from ...draw.lift import SNAP_TOLERANCE
+
+    p.add_argument(
+        "--snap",
+        type=float,
+        default=SNAP_TOLERANCE,
+        metavar="FRACTION",
+        help="a lifted point where the field has no data at the key moves along its ray onto it, by at most "
+        f"this fraction of its depth (default {SNAP_TOLERANCE:g}; 0: off)",
+    )
     from ...draw.refit import DEFAULTS
 
     p.add_argument(
@@ -260,6 +270,7 @@ def run(args) -> int:
         depth=args.depth,
         fallback_depth=args.fallback_depth,
         inset_voxels=args.inset,
+        snap=args.snap,
         key_b=args.keyframe_b,
         key_b_frame=args.key_frame_b,
         blend=args.blend,
