@@ -339,8 +339,11 @@ def snap_onto_field(
     if not len(t) or act.bbox is None or not tolerance > 0:
         return t, moved
     check_allocation(len(t) * 96, "snapping points onto the field")
-    out = ~act.contains(_voxel_of(xf, o + t[:, None] * d))
-    out &= np.isfinite(t) & (t > 0)
+    # a point on an active voxel's face (a field hit without inset) counts as on the field
+    eps = 1e-6 * float(xf.voxel_size.min()) / np.linalg.norm(d, axis=1)
+    out = np.isfinite(t) & (t > 0)
+    for e in (0.0, -1.0, 1.0):
+        out &= ~act.contains(_voxel_of(xf, o + (t + e * eps)[:, None] * d))
     if not out.any():
         return t, moved
     idx = np.nonzero(out)[0]
