@@ -64,9 +64,15 @@ class DemoSettings:
     width: int = 960
     height: int = 540
     accuracy_substeps: int = 1250
-    #: the Table 7.1 test runs through a second, finer cache of just its frames (None: the demo cache)
-    accuracy_voxel_size: float | None = 0.25
-    window_max_age: int | None = None
+    #: the Table 7.1 test runs through a second cache of just its frames at this voxel size
+    #: (None: through the demo cache itself; with the "linear" extension the glide shot measures
+    #: 0.0012 % of the motion box at 0.5 against 0.0011 % at 0.25, which costs a second export)
+    accuracy_voxel_size: float | None = None
+    #: the history window forgets velocities older than this many substeps (240: 1 s at 10 a frame).
+    #: The contrails trail 0.45 s of the tips' paths, so none of their samples sits in older wake;
+    #: a window that never forgets (None) grows with the flight, and its merges then took as long as
+    #: the rest of the advection (the same strokes, to the last bit of the measures)
+    window_max_age: int | None = 240
     inset_voxels: float = 2.0
     #: the reference frame the strokes are advected in ("camera": the tracking camera's; "world")
     frame: str = "camera"
@@ -858,7 +864,7 @@ def _write_report(
                 f"strokes use) the maximum deviation is {acc['demo_cache']['max_error']:.4f} units = "
                 f"{acc['demo_cache']['percent']:.4f} % of the box.</p>"
                 if acc["demo_cache"]["voxel_size"] != acc["voxel_size"]
-                else ""
+                else f"<p>Through the demo's own cache (voxel size {acc['voxel_size']:g}), which the strokes use.</p>"
             )
             + report.image_fragment(
                 report.error_plot_png(acc["times"], acc["error"], box=acc["box"]), "error over time"

@@ -36,9 +36,14 @@ import numpy as np
 from ..core.camera import CameraTrack, polar_decomposition
 from ..core.errors import FrameError
 from ..core.grid import SparseGrid
+from ..core.arrays import frozen
 from ..core.limits import check_allocation
 
 __all__ = ["Frame", "as_frame", "frame_relative", "FrameError"]
+
+
+#: how many (time, side) states of a camera track a Frame memoises
+_STATES = 65536
 
 
 def _checked(m, what: str, t: float) -> np.ndarray:
@@ -105,6 +110,7 @@ class Frame:
     step: float = 1e-5
     span: tuple | None = None
     _intervals: dict = field(default_factory=dict, repr=False, compare=False)
+    _states: dict = field(default_factory=dict, repr=False, compare=False)
 
     # -- construction ------------------------------------------------------------------------
     @classmethod
@@ -128,6 +134,13 @@ class Frame:
             if len(span) != 2 or not all(np.isfinite(span)) or span[1] < span[0]:
                 raise FrameError(f"span must be (first, last) times in seconds, got {span!r}")
         return cls(name=str(name), _matrix=matrix, step=step, span=span)
+
+    def __getstate__(self) -> dict:
+        # the memos are rebuilt where the frame is used (a Dask worker need not receive them)
+        return {**self.__dict__, "_intervals": {}, "_states": {}}
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
 
     # -- values ------------------------------------------------------------------------------
     def matrix(self, t: float) -> np.ndarray:
@@ -198,6 +211,18 @@ class Frame:
         return got
 
     def _track_state(self, t: float, side: int):
+        """``(F(t), D(t))`` of the track, read-only, memoised per ``(t, side)`` (an advection asks
+        for the same substep and stage times many times; at most :data:`_STATES` are kept)."""
+        key = (float(t), int(side))
+        got = self._states.get(key)
+        if got is None:
+            if len(self._states) >= _STATES:
+                self._states.clear()
+            got = tuple(frozen(a) for a in self._track_state_of(*key))
+            self._states[key] = got
+        return got
+
+    def _track_state_of(self, t: float, side: int):
         """``(F(t), D(t))`` of the track: CameraTrack's interpolation (slerp, linear scale and
         position) and its analytic derivative from the interval ``side`` points into."""
         ts = self._track.times
@@ -285,14 +310,18 @@ def frame_relative(grid: SparseGrid, frame: Frame, time: float) -> SparseGrid:
     # per leaf origin plus per voxel offset: a broadcast sum, no gather over the active voxels
     L = len(g.leaf_origins)
     check_allocation(L * 512 * 3 * 8, f"making grid {grid.name!r} relative to frame {frame.name!r}")
+    md = dict(g.metadata)
+    md["vdbflow_relative_to"] = frame.name
+    if not np.any(Vi):  # a frame that only translates: one velocity for every voxel
+        rel = (g.leaf_values.astype(np.float64) - vo).astype(g.dtype)
+        vals = np.where(g.leaf_masks[..., None], rel, g.leaf_values)
+        return g.replace(leaf_values=vals, metadata=md)
     r = np.arange(8.0)
     off = np.stack(np.meshgrid(r, r, r, indexing="ij"), axis=-1) @ Vi.T  # (8, 8, 8, 3)
     base = g.leaf_origins.astype(np.float64) @ Vi.T + vo  # (L, 3)
     vf = base[:, None, None, None, :] + off[None]
     vf *= g.leaf_masks[..., None]  # inactive voxels keep their value
     vals = (g.leaf_values.astype(np.float64) - vf).astype(g.dtype)
-    md = dict(g.metadata)
-    md["vdbflow_relative_to"] = frame.name
     return g.replace(leaf_values=vals, metadata=md)
 
 
