@@ -71,9 +71,9 @@ def keyframe_svg(shot: str) -> str:
     _, wing_secs, tail_secs = SHOTS[shot]
     # (name, colour, width, explicit depth?); the emitters are scenes.CONTRAILS
     spec = [
-        ("contrail_wing_l", "#e8f4ff", 4.0, True),
-        ("contrail_wing_r", "#c9e2ff", 3.5, True),
-        ("contrail_tail", "#ffe2b8", 3.0, False),
+        ("contrail_wing_l", "#e8f4ff", 6.0, True),
+        ("contrail_wing_r", "#c9e2ff", 5.0, True),
+        ("contrail_tail", "#ffe2b8", 4.5, False),
     ]
     paths = []
     for name, colour, width, explicit in spec:

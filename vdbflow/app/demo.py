@@ -48,6 +48,8 @@ DATA_DIR = Path(str(resources.files("vdbflow") / "data"))
 #: each shot's key-frame drawing (tools/make_bird_keyframe.py draws them)
 KEYFRAMES = {"glide": DATA_DIR / "bird_contrails.svg", "banking": DATA_DIR / "bird_contrails_banking.svg"}
 KEYFRAME = KEYFRAMES["glide"]
+#: the contact sheet's and the preview GIF's frames are at most this wide (pixels)
+PREVIEW_WIDTH = 480
 
 
 @dataclass(frozen=True)
@@ -570,12 +572,14 @@ def stamp_of(path: Path) -> str:
 
 def _previews(out: Path, res, flist, st: DemoSettings, *, progress: bool):
     """Contact sheet and animated preview of the strokes over the bird (premultiplied composites)."""
-    from ..draw.preview import thumbnail, write_animation
+    from ..draw.preview import write_animation
     from .render import write_contact_sheet
     from ..draw.render import display_list, rasterize
 
     occ = res.occluders()
-    w, h = st.width, st.height
+    # drawn at the thumbnails' size (stroke widths scale with it), not drawn full size and reduced
+    f = max(1, int(math.ceil(st.width / PREVIEW_WIDTH)))
+    w, h = st.width // f, st.height // f
     sky = shot_sky(st.shot)
     thumbs, sheet = [], []
     it = list(enumerate(flist))
@@ -590,8 +594,7 @@ def _previews(out: Path, res, flist, st: DemoSettings, *, progress: bool):
         cam = res.camera.at(time)
         items = display_list(strokes, cam, w, h, occluder=occ(time))
         top = rasterize(items, w, h)
-        comp = _over(top, backdrop(frame, cam, w, h, st.shot, sky=sky))
-        small = thumbnail(comp, max_width=480)
+        small = _over(top, backdrop(frame, cam, w, h, st.shot, sky=sky))
         if i % st.preview_every == 0:
             thumbs.append(small)
         if want_sheet:
