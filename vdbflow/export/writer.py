@@ -18,6 +18,7 @@ import json
 import math
 import os
 import time as _time
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Sequence
@@ -275,6 +276,84 @@ def _file_ok(
     return ok, count, dil, dense, (np.stack([lo, hi]) if count else None)
 
 
+@dataclass(frozen=True)
+class Sampling:
+    """Where and when an export samples the motion: the voxel grid and the substeps of its frames.
+
+    Attributes
+    ----------
+    voxel_size : float
+        Voxel edge ``H`` in world units.
+    origin : ndarray of shape (3,)
+        World position of index (0, 0, 0).
+    substeps : int
+        Substeps per frame ``N``.
+    frames : tuple of int
+        The whole frames written, sorted.
+    """
+
+    voxel_size: float
+    origin: np.ndarray
+    substeps: int
+    frames: tuple[int, ...]
+
+    @property
+    def transform(self) -> Transform:
+        return Transform.uniform(self.voxel_size, self.origin)
+
+    def index(self, sample) -> int:
+        """The global substep index (``frame * substeps + substep``) of a manifest sample."""
+        return sample.frame * self.substeps + sample.substep
+
+
+@dataclass(frozen=True)
+class Halo:
+    """Which voxels around the surfaces are active, and what a band voxel holds.
+
+    Attributes
+    ----------
+    band : float
+        Band radius in voxels around the surfaces.
+    interior : bool
+        Also fill the inside of closed meshes.
+    dilation : int or None
+        Dilation iterations; None: ``1 + ceil(max|v| dt / H)`` per substep.
+    extension : {"nearest", "linear"}
+        See :func:`export_motion`.
+    """
+
+    band: float = 2.0
+    interior: bool = False
+    dilation: int | None = None
+    extension: str = "nearest"
+
+    def iterations(self, speed: float, delta_s: float, h: float) -> int:
+        """Dilation iterations of a substep whose fastest point moves at ``speed``."""
+        return self.dilation if self.dilation is not None else dilation_iterations(speed, delta_s, h)
+
+    def reach(self, iterations: int) -> float:
+        """How far (voxels) the active voxels reach beyond the points, with a margin of 2."""
+        return self.band + iterations + 2
+
+
+@dataclass(frozen=True)
+class Output:
+    """How an export writes its files: resuming, compression, the manifests, limits and progress.
+
+    The attributes are :func:`export_motion`'s parameters of the same names
+    (``max_files`` and ``max_bytes`` resolved to numbers).
+    """
+
+    resume: bool = True
+    verify: bool = False
+    progress: bool | str | None = True
+    compression: str = "blosc"
+    sidecar: Callable[[Manifest, list], None] | None = None
+    finish: bool = True
+    max_files: int = MAX_EXPORT_FILES
+    max_bytes: int = MAX_EXPORT_BYTES
+
+
 def export_motion(
     motion: MeshMotion,
     out,
@@ -338,7 +417,7 @@ def export_motion(
     sidecar : callable or None, keyword-only
         ``sidecar(manifest, extents)``, called with the manifest written and its samples' world boxes
         under the folder's merge lock, to write a file beside ``motion.json`` (``motion.usda``:
-        :func:`vdbflow.export.export_motion`, i.e. :func:`vdbflow.adapters.usd.export.export_motion`,
+        :func:`vdbflow.export_motion`, i.e. :func:`vdbflow.adapters.usd.export.export_motion`,
         passes one).
     finish : bool, keyword-only
         Merge this run's frames into the folder's record and write the
@@ -367,8 +446,70 @@ def export_motion(
         export writing into ``out`` -- detected before any file is written where possible.
     MemoryCapError
         The voxel size would need more memory than the cap allows.
+
+    Notes
+    -----
+    The steps: :func:`_settings` checks the options and groups them (:class:`Sampling`,
+    :class:`Halo`, :class:`Output`), :func:`_plan` makes the run's manifest and settings
+    digest, :func:`_preflight` checks the geometry and the size before anything is written,
+    :func:`_write_samples` writes (or keeps) one file per substep, each made by
+    :func:`_velocities` and :func:`_substep_grid`, and :func:`finish_export` writes the manifests.
     """
     t_start = _time.perf_counter()
+    out, sampling, halo, output = _settings(
+        motion,
+        out,
+        voxel_size=voxel_size,
+        substeps=substeps,
+        frames=frames,
+        band=band,
+        interior=interior,
+        dilation=dilation,
+        origin=origin,
+        extension=extension,
+        output=Output(
+            resume=resume,
+            verify=verify,
+            progress=progress,
+            compression=compression,
+            sidecar=sidecar,
+            finish=finish,
+            max_files=MAX_EXPORT_FILES if max_files is None else int(max_files),
+            max_bytes=MAX_EXPORT_BYTES if max_bytes is None else int(max_bytes),
+        ),
+    )
+    plan = _plan(motion, out, sampling, halo, camera)
+    positions = _Positions(motion, sampling.substeps)
+    est = _preflight(motion, plan, positions, output)
+    done = _write_samples(motion, plan, positions, output, est)
+    manifest = plan.manifest
+    full, pending = manifest, ()
+    mine = {s.file: b for s, b in zip(manifest.samples, done.boxes)}
+    if output.finish:
+        full, pending = finish_export(manifest, plan.digest, mine, sidecar=output.sidecar)
+    sizes = sum(s.path.stat().st_size for s in manifest.samples)
+    return ExportSummary(
+        cache_dir=out,
+        files=len(manifest.samples),
+        written=done.written,
+        kept=done.kept,
+        active_voxels=done.counts,
+        dilation=done.dilation,
+        bytes_on_disk=int(sizes),
+        dense_bytes=int(done.dense.sum()),
+        seconds=_time.perf_counter() - t_start,
+        manifest=full,
+        stage_seconds=done.stage_seconds,
+        sample_boxes=mine,
+        digest=plan.digest,
+        pending=pending,
+    )
+
+
+def _settings(
+    motion: MeshMotion, out, *, voxel_size, substeps, frames, band, interior, dilation, origin, extension, output
+) -> tuple[Path, Sampling, Halo, Output]:
+    """The export's options checked (an :class:`ExportError` naming the bad one) and grouped."""
     h = float(voxel_size)
     if not (math.isfinite(h) and h > 0):
         raise ExportError(f"voxel size must be a positive number, got {voxel_size!r}")
@@ -388,34 +529,54 @@ def export_motion(
     out = Path(out).absolute()
     if out.exists() and not out.is_dir():
         raise ExportError(f"{out}: exists and is not a folder")
-    fps = float(motion.fps)
-    lo, hi = motion.time_range
-    f_lo, f_hi = default_frames(motion)
-    wanted = export_frames(frames, (f_lo, f_hi))
-    f0, f1 = wanted[0], wanted[-1]
-    if f0 < f_lo or f1 > f_hi:
-        raise ExportError(f"frames {f0}:{f1} lie outside the animation's frames {f_lo}:{f_hi}")
+    wanted = export_frames(frames, default_frames(motion))
     n_files = len(wanted) * n_sub
-    max_files = MAX_EXPORT_FILES if max_files is None else int(max_files)
-    if n_files > max_files:
+    if n_files > output.max_files:
         raise ExportError(
             f"{len(wanted)} frames at {n_sub} substeps would write {n_files:,} files, over the "
-            f"limit of {max_files:,} (use fewer --substeps or frames, or raise --max-files)"
+            f"limit of {output.max_files:,} (use fewer --substeps or frames, or raise --max-files)"
         )
-    transform = Transform.uniform(h, origin)
-    step = 1.0 / n_sub  # substep interval in time codes
-    delta_s = step / fps  # ... in seconds
-    # one-sided differences only at the ends of the source's full substep range
-    d_lo, d_hi = lo, f_hi + (n_sub - 1) / n_sub
+    sampling = Sampling(voxel_size=h, origin=origin, substeps=n_sub, frames=tuple(wanted))
+    halo = Halo(
+        band=band, interior=bool(interior), dilation=None if dilation is None else int(dilation), extension=extension
+    )
+    return out, sampling, halo, output
+
+
+@dataclass(frozen=True)
+class _Plan:
+    """One run of an export: its settings, the files it makes (``manifest``) and their digest."""
+
+    out: Path
+    sampling: Sampling
+    halo: Halo
+    camera: CameraPath | None
+    transform: Transform
+    fps: float
+    #: the substep interval in seconds
+    delta_s: float
+    #: the source's full substep range (time codes): differences are one-sided only at its ends
+    ends: tuple[float, float]
+    manifest: Manifest
+    digest: str
+
+
+def _plan(motion: MeshMotion, out: Path, sampling: Sampling, halo: Halo, camera: CameraPath | None) -> _Plan:
+    """The run's manifest (only the frames wanted) and settings digest."""
+    n_sub = sampling.substeps
+    wanted = sampling.frames
+    f0, f1 = wanted[0], wanted[-1]
+    fps = float(motion.fps)
+    transform = sampling.transform
     manifest = make_manifest(
         out,
         fps=fps,
         substeps=n_sub,
-        voxel_size=h,
+        voxel_size=sampling.voxel_size,
         transform=transform,
         frames=(f0, f1),
         prims=motion.names,
-        dilation=None if dilation is None else int(dilation),
+        dilation=halo.dilation,
         camera_relative=None if camera is None else camera.path,
     )
     if len(wanted) != f1 - f0 + 1:  # a farm spec with holes or steps: only its frames
@@ -423,39 +584,59 @@ def export_motion(
         manifest = dataclasses.replace(manifest, samples=tuple(s for s in manifest.samples if s.frame in keep))
     digest = _settings_digest(
         motion,
-        voxel_size=h,
-        origin=origin,
-        band=band,
-        interior=interior,
-        dilation=None if dilation is None else int(dilation),
+        voxel_size=sampling.voxel_size,
+        origin=sampling.origin,
+        band=halo.band,
+        interior=halo.interior,
+        dilation=halo.dilation,
         substeps=n_sub,
         camera=camera,
-        extension=extension,
+        extension=halo.extension,
     )
-    positions = _Positions(motion, n_sub)
+    return _Plan(
+        out=out,
+        sampling=sampling,
+        halo=halo,
+        camera=camera,
+        transform=transform,
+        fps=fps,
+        delta_s=1.0 / n_sub / fps,
+        ends=(motion.time_range[0], default_frames(motion)[1] + (n_sub - 1) / n_sub),
+        manifest=manifest,
+        digest=digest,
+    )
 
-    # -- pre-flight: everything that can fail on the input, before a byte is written --------
+
+def _preflight(motion: MeshMotion, plan: _Plan, positions: _Positions, output: Output) -> int:
+    """Everything that can fail on the input, before a byte is written: the interior's closed
+    meshes, the index range at each frame, the memory cap and ``max_bytes``.
+
+    Returns the estimated active voxels per substep.
+    """
+    sampling, halo = plan.sampling, plan.halo
+    n_sub = sampling.substeps
     tris = motion.triangles
-    closed = [i for i, p in enumerate(motion.prims) if p.closed]
-    if interior and not closed:
+    if halo.interior and not any(p.closed for p in motion.prims):
         raise ExportError("--interior: none of the prims " + ", ".join(motion.names) + " is a closed mesh")
-    last = manifest.samples[-1]
-    check_at = sorted(set([f * n_sub for f in wanted] + [last.frame * n_sub + last.substep]))
+    last = plan.manifest.samples[-1]
+    check_at = sorted(set([f * n_sub for f in sampling.frames] + [sampling.index(last)]))
     max_area = 0.0
     max_speed = 0.0
     prev = None
     for gi in check_at:
         tc = time_code_of(gi, n_sub)
         p = positions(gi)
-        p_is = transform.world_to_index(p)
-        reach = band + 2 + (int(dilation) if dilation is not None else 0)
+        p_is = plan.transform.world_to_index(p)
+        reach = halo.reach(halo.dilation or 0)
         check_index_range(p_is.min(axis=0) - reach, p_is.max(axis=0) + reach, f"frame {tc:g}")
         max_area = max(max_area, surface_area(p_is, tris))
         if prev is not None:
-            max_speed = max(max_speed, float(np.linalg.norm(p - prev[1], axis=1).max()) * fps / (tc - prev[0]))
+            max_speed = max(max_speed, float(np.linalg.norm(p - prev[1], axis=1).max()) * plan.fps / (tc - prev[0]))
         prev = (tc, p)
-    est_dil = int(dilation) if dilation is not None else dilation_iterations(max_speed, delta_s, h)
-    est = estimate_voxels(max_area, band=band, dilation=est_dil, triangles=len(tris))
+    h = sampling.voxel_size
+    est = estimate_voxels(
+        max_area, band=halo.band, dilation=halo.iterations(max_speed, plan.delta_s, h), triangles=len(tris)
+    )
     per_voxel = BYTES_PER_VOXEL + 2 * (12 + 1) + 16  # table + leaf atlas (~half full) + coords
     if est * per_voxel > memory_cap():
         raise MemoryCapError(
@@ -463,140 +644,174 @@ def export_motion(
             f"({est * per_voxel / 2**30:.2f} GiB), over the memory cap of {memory_cap() / 2**30:.2f} GiB; "
             "use a larger --voxel-size (or set VDBFLOW_MEMORY_CAP)"
         )
+    n_files = len(plan.manifest.samples)
     planned = n_files * est * 12  # Vec3f values, before compression
-    max_bytes = MAX_EXPORT_BYTES if max_bytes is None else int(max_bytes)
-    if planned > max_bytes:
+    if planned > output.max_bytes:
         raise ExportError(
             f"{n_files:,} files of about {est:,} voxels would be about {_size(planned)} "
-            f"(uncompressed), over the limit of {_size(max_bytes)} "
+            f"(uncompressed), over the limit of {_size(output.max_bytes)} "
             "(use a larger --voxel-size, fewer --substeps or frames, or raise --max-bytes)"
         )
+    return est
 
+
+#: the stages of :attr:`ExportSummary.stage_seconds`, in order
+STAGES = ("check", "positions", "rasterize", "dilate", "grid", "write")
+
+
+class _Stopwatch:
+    """Seconds per stage, summed over the substeps: ``with watch("rasterize"): ...``."""
+
+    def __init__(self):
+        self.seconds = dict.fromkeys(STAGES, 0.0)
+
+    @contextmanager
+    def __call__(self, stage: str):
+        t0 = _time.perf_counter()
+        try:
+            yield
+        finally:
+            self.seconds[stage] += _time.perf_counter() - t0
+
+
+@dataclass
+class _Written:
+    """Per substep file of a run (in time order): active voxels, dilation iterations, dense
+    bytes and index bbox; how many were written and kept; the seconds per stage."""
+
+    counts: np.ndarray
+    dilation: np.ndarray
+    dense: np.ndarray
+    boxes: list
+    written: int = 0
+    kept: int = 0
+    stage_seconds: dict = field(default_factory=dict)
+
+    def record(self, si: int, count: int, iterations: int, dense: int, box) -> None:
+        self.counts[si], self.dilation[si], self.dense[si] = count, iterations, dense
+        self.boxes[si] = box
+
+
+def _write_samples(motion: MeshMotion, plan: _Plan, positions: _Positions, output: Output, est: int) -> _Written:
+    """One ``.vdb`` per substep of the plan, written atomically under the folder's export lock, or
+    kept from an earlier run when it reads back with the same settings (``output.resume``)."""
+    out, manifest, digest = plan.out, plan.manifest, plan.digest
     out.mkdir(parents=True, exist_ok=True)
     from ..io.vdb import write_grids
 
-    bar = Progress(len(manifest.samples), progress=progress, desc="export", unit="substep")
-    topology = MeshTopology(tris)
-    table = VoxelTable(max(4096, est), what=f"velocity grid at voxel size {h:g}")
-    counts = np.zeros(len(manifest.samples), np.int64)
-    dils = np.zeros(len(manifest.samples), np.int64)
-    dense = np.zeros(len(manifest.samples), np.int64)
-    boxes: list = [None] * len(manifest.samples)  # index bbox of each file, for the Volume's extent
-    written = kept = 0
-    prim_list = ",".join(motion.names)
-    clock = _time.perf_counter
-    st = dict.fromkeys(("check", "positions", "rasterize", "dilate", "grid", "write"), 0.0)
+    n = len(manifest.samples)
+    done = _Written(np.zeros(n, np.int64), np.zeros(n, np.int64), np.zeros(n, np.int64), [None] * n)
+    watch = _Stopwatch()
+    topology = MeshTopology(motion.triangles)
+    closed = [i for i, p in enumerate(motion.prims) if p.closed]
+    table = VoxelTable(max(4096, est), what=f"velocity grid at voxel size {plan.sampling.voxel_size:g}")
+    bar = Progress(n, progress=output.progress, desc="export", unit="substep")
     lock = CacheLock(out, digest)  # exports with other settings never interleave (see .lock)
     try:
         (out / GRID_NAME).mkdir(exist_ok=True)
         if lock.alone:  # chunks of this export running at once have temporaries of their own
             _remove_stale_temporaries(out)
         for si, sample in enumerate(manifest.samples):
-            path = sample.path
-            if resume:
-                c0 = clock()
-                ok, n_act, d_it, d_b, box = _file_ok(
-                    path, digest=digest, sample=sample, transform=transform, full=verify
-                )
-                st["check"] += clock() - c0
+            if output.resume:
+                with watch("check"):
+                    ok, *kept = _file_ok(
+                        sample.path, digest=digest, sample=sample, transform=plan.transform, full=output.verify
+                    )
                 if ok:
-                    counts[si], dils[si], dense[si] = n_act, d_it, d_b
-                    boxes[si] = box
-                    kept += 1
-                    if bar is not None:
-                        bar.update(1)
+                    done.record(si, *kept)
+                    done.kept += 1
+                    bar.update(1)
                     continue
-            c0 = clock()
-            tc = sample.time_code
-            gi = sample.frame * n_sub + sample.substep
-            kind = difference_kind(tc, step, d_lo, d_hi)
-            p = positions(gi)
-            p_minus = positions(gi - 1) if kind != "forward" else p
-            p_plus = positions(gi + 1) if kind != "backward" else p
-            vel = central_difference(p_minus, p, p_plus, kind=kind, delta_seconds=delta_s)
-            if camera is not None:
-                vel = vel - _camera_velocity(camera, p, gi, n_sub, kind, delta_s)
-            p_is = transform.world_to_index(p)
-            speed = float(np.sqrt((vel * vel).sum(axis=1)).max()) if len(vel) else 0.0
-            iters = int(dilation) if dilation is not None else dilation_iterations(speed, delta_s, h)
-            # the band and the halo must stay inside the packable index range
-            reach = band + iters + 2
-            check_index_range(p_is.min(axis=0) - reach, p_is.max(axis=0) + reach, f"frame {tc:g}")
-            c1 = clock()
-            table.clear()
-            rasterize_band(table, p_is, vel, tris, band=band, reserve=False, topology=topology, extension=extension)
-            if interior:
-                for i in closed:
-                    fill_interior(table, p_is, vel, motion.prim_triangles(i))
-            c2 = clock()
-            dilate(table, iters)
-            c3 = clock()
-            origins, leaf_values, leaf_masks = table.leaf_atlas()
-            md = {
-                "vdbflow_time": np.float64(sample.time),
-                "vdbflow_frame": np.int32(sample.frame),
-                "vdbflow_substep": np.int32(sample.substep),
-                "vdbflow_dt": np.float64(delta_s),
-                "vdbflow_fps": np.float64(fps),
-                "vdbflow_voxel_size": np.float64(h),
-                "vdbflow_dilation": np.int32(iters),
-                "vdbflow_prims": prim_list,
-                DIGEST_KEY: digest,
-            }
-            if camera is not None:
-                md["vdbflow_camera_relative"] = camera.path
-            grid = SparseGrid(
-                name=GRID_NAME,
-                transform=transform,
-                value_type="vec3s",
-                leaf_origins=origins,
-                leaf_values=leaf_values,
-                leaf_masks=leaf_masks,
-                vector_type=VECTOR_TYPE,
-                metadata=md,
-            )
-            c4 = clock()
-            write_grids(path, [grid], compression=compression)
-            c5 = clock()
-            st["positions"] += c1 - c0
-            st["rasterize"] += c2 - c1
-            st["dilate"] += c3 - c2
-            st["grid"] += c4 - c3
-            st["write"] += c5 - c4
-            counts[si], dils[si], dense[si] = table.n, iters, grid.dense_nbytes()
-            boxes[si] = grid.index_bbox
-            written += 1
-            if bar is not None:
-                bar.update(1)
+            with watch("positions"):
+                p, vel = _velocities(plan, positions, sample)
+            grid, iters = _substep_grid(motion, plan, sample, table, p, vel, topology, closed, watch)
+            with watch("write"):
+                write_grids(sample.path, [grid], compression=output.compression)
+            done.record(si, table.n, iters, grid.dense_nbytes(), grid.index_bbox)
+            done.written += 1
+            bar.update(1)
         # every .vdb (each fsynced by write_grids) and its name are on disk before a manifest names them
         _fsync_dir(out / GRID_NAME)
         _fsync_dir(out)
     finally:
         lock.release()
-        if bar is not None:
-            bar.close()
+        bar.close()
+    done.stage_seconds = watch.seconds
+    return done
 
-    full, pending = manifest, ()
-    mine = {s.file: b for s, b in zip(manifest.samples, boxes)}
-    if finish:
-        full, pending = finish_export(manifest, digest, mine, sidecar=sidecar)
-    sizes = sum(s.path.stat().st_size for s in manifest.samples)
-    return ExportSummary(
-        cache_dir=out,
-        files=len(manifest.samples),
-        written=written,
-        kept=kept,
-        active_voxels=counts,
-        dilation=dils,
-        bytes_on_disk=int(sizes),
-        dense_bytes=int(dense.sum()),
-        seconds=_time.perf_counter() - t_start,
-        manifest=full,
-        stage_seconds=st,
-        sample_boxes=mine,
-        digest=digest,
-        pending=pending,
-    )
+
+def _velocities(plan: _Plan, positions: _Positions, sample) -> tuple[np.ndarray, np.ndarray]:
+    """World positions (N, 3) and velocities (N, 3) at a substep: central differences of the
+    positions (one-sided at the source's ends), relative to the camera when there is one."""
+    n_sub = plan.sampling.substeps
+    gi = plan.sampling.index(sample)
+    kind = difference_kind(sample.time_code, 1.0 / n_sub, *plan.ends)
+    p = positions(gi)
+    p_minus = positions(gi - 1) if kind != "forward" else p
+    p_plus = positions(gi + 1) if kind != "backward" else p
+    vel = central_difference(p_minus, p, p_plus, kind=kind, delta_seconds=plan.delta_s)
+    if plan.camera is not None:
+        vel = vel - _camera_velocity(plan.camera, p, gi, n_sub, kind, plan.delta_s)
+    return p, vel
+
+
+def _substep_grid(
+    motion: MeshMotion, plan: _Plan, sample, table: VoxelTable, p, vel, topology, closed, watch: _Stopwatch
+) -> tuple[SparseGrid, int]:
+    """The velocity grid of one substep and its dilation iterations: the band around the
+    surfaces (and the closed meshes' interiors) rasterized into ``table``, dilated, as a leaf atlas."""
+    halo = plan.halo
+    h = plan.sampling.voxel_size
+    with watch("positions"):
+        p_is = plan.transform.world_to_index(p)
+        speed = float(np.sqrt((vel * vel).sum(axis=1)).max()) if len(vel) else 0.0
+        iters = halo.iterations(speed, plan.delta_s, h)
+        # the band and the halo must stay inside the packable index range
+        reach = halo.reach(iters)
+        check_index_range(p_is.min(axis=0) - reach, p_is.max(axis=0) + reach, f"frame {sample.time_code:g}")
+    with watch("rasterize"):
+        table.clear()
+        rasterize_band(
+            table,
+            p_is,
+            vel,
+            motion.triangles,
+            band=halo.band,
+            reserve=False,
+            topology=topology,
+            extension=halo.extension,
+        )
+        if halo.interior:
+            for i in closed:
+                fill_interior(table, p_is, vel, motion.prim_triangles(i))
+    with watch("dilate"):
+        dilate(table, iters)
+    with watch("grid"):
+        origins, leaf_values, leaf_masks = table.leaf_atlas()
+        md = {
+            "vdbflow_time": np.float64(sample.time),
+            "vdbflow_frame": np.int32(sample.frame),
+            "vdbflow_substep": np.int32(sample.substep),
+            "vdbflow_dt": np.float64(plan.delta_s),
+            "vdbflow_fps": np.float64(plan.fps),
+            "vdbflow_voxel_size": np.float64(h),
+            "vdbflow_dilation": np.int32(iters),
+            "vdbflow_prims": ",".join(motion.names),
+            DIGEST_KEY: plan.digest,
+        }
+        if plan.camera is not None:
+            md["vdbflow_camera_relative"] = plan.camera.path
+        grid = SparseGrid(
+            name=GRID_NAME,
+            transform=plan.transform,
+            value_type="vec3s",
+            leaf_origins=origins,
+            leaf_values=leaf_values,
+            leaf_masks=leaf_masks,
+            vector_type=VECTOR_TYPE,
+            metadata=md,
+        )
+    return grid, iters
 
 
 def header_world_box(path: Path, grid: str = GRID_NAME) -> np.ndarray | None:
