@@ -34,8 +34,6 @@ Two shots (:data:`SHOTS`):
 from __future__ import annotations
 
 import math
-import os
-import tempfile
 from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
@@ -43,7 +41,7 @@ from pathlib import Path
 import numpy as np
 
 from ..core.errors import VdbflowError
-from ..core.files import publish
+from ..core.files import replacing
 
 FPS = 24.0
 FRAMES = 144
@@ -498,18 +496,8 @@ def write_bird_scene(
             lo, hi = sub.min(axis=0), sub.max(axis=0)
             ext.Set(Vt.Vec3fArray([Gf.Vec3f(*map(float, lo)), Gf.Vec3f(*map(float, hi))]), f)
         cam_op.Set(Gf.Matrix4d(camera_matrix(f, sh).T.tolist()), f)
-    text_or_layer = stage.GetRootLayer()
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=path.suffix or ".usda", dir=path.parent)
-    os.close(fd)
-    try:
-        if not text_or_layer.Export(tmp):
+    with replacing(path, suffix=path.suffix or ".usda") as tmp:  # USD picks the format by the suffix
+        if not stage.GetRootLayer().Export(tmp):
             raise OSError(f"USD could not write {tmp}")
-        publish(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
     return path
