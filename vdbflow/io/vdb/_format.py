@@ -1,7 +1,7 @@
 """Constants and small value types of the OpenVDB file format (versions 222-224).
 
 Owns: the compression flags, the per-node mask-compression modes, the table of
-grid value types the codec reads and writes, the standard grid-metadata keys,
+grid value types the codec reads and writes, the leaf record of bit grids, the standard grid-metadata keys,
 and :class:`GridHeader` (what :func:`vdbflow.io.vdb.read_header` returns).
 """
 
@@ -32,6 +32,11 @@ MASK_AND_NO_INACTIVE_VALS = 3  # a selection mask picks -background / +backgroun
 MASK_AND_ONE_INACTIVE_VAL = 4  # a selection mask picks background / one stored value
 MASK_AND_TWO_INACTIVE_VALS = 5  # a selection mask picks between two stored values
 NO_MASK_AND_ALL_VALS = 6  # every value is stored
+
+# a leaf of a bit grid as one record: its value mask (512 bits, little-endian bit order), its
+# origin and, for bool grids, its value bits (a mask grid's values are its mask)
+_MASK_LEAF = [("m", "u1", (64,)), ("o", "<i4", (3,))]
+BIT_LEAF_RECORDS = {"mask": np.dtype(_MASK_LEAF), "bool": np.dtype(_MASK_LEAF + [("v", "u1", (64,))])}
 
 HALF_SUFFIX = "_HalfFloat"
 NAME_SEP = "\x1e"  # separates a grid name from the index that makes it unique

@@ -811,12 +811,8 @@ def _read_bool_leaves(ctx: _Ctx, origins: np.ndarray, topo_masks: np.ndarray):
     """Bool leaves (value mask, origin, value bits) and mask leaves (bits, origin)."""
     c = ctx.c
     n = len(origins)
-    if ctx.info.name == "bool":
-        rec = np.dtype([("m", "u1", (64,)), ("o", "<i4", (3,)), ("v", "u1", (64,))])
-    else:
-        rec = np.dtype([("m", "u1", (64,)), ("o", "<i4", (3,))])
     pos = c.pos
-    t = c.array(rec, n, f"{ctx.label}: leaf buffers")
+    t = c.array(F.BIT_LEAF_RECORDS["bool" if ctx.info.name == "bool" else "mask"], n, f"{ctx.label}: leaf buffers")
     if not np.array_equal(t["o"], origins):
         c.fail(f"corrupt file: {ctx.label}: leaf buffer origins disagree with the topology", pos)
     masks = np.unpackbits(t["m"], axis=1, bitorder="little").view(np.bool_)

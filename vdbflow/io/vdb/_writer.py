@@ -263,14 +263,11 @@ def _leaf_buffers(enc: _Enc, origins: np.ndarray, values: np.ndarray, masks: np.
     info = enc.info
     nleaves = len(origins)
     packed = np.packbits(masks.reshape(nleaves, 512), axis=1, bitorder="little")
-    if info.name == "mask":
-        rec = np.empty(nleaves, [("m", "u1", (64,)), ("o", "<i4", (3,))])
+    if info.name in F.BIT_LEAF_RECORDS:
+        rec = np.empty(nleaves, F.BIT_LEAF_RECORDS[info.name])
         rec["m"], rec["o"] = packed, origins
-        return rec.tobytes()
-    if info.name == "bool":
-        rec = np.empty(nleaves, [("m", "u1", (64,)), ("o", "<i4", (3,)), ("v", "u1", (64,))])
-        rec["m"], rec["o"] = packed, origins
-        rec["v"] = np.packbits(values.reshape(nleaves, 512).astype(bool), axis=1, bitorder="little")
+        if info.name == "bool":
+            rec["v"] = np.packbits(values.reshape(nleaves, 512).astype(bool), axis=1, bitorder="little")
         return rec.tobytes()
     comps = enc.comps
     v = enc.truncate(values).reshape(nleaves, 512, comps)
@@ -304,31 +301,25 @@ def _leaf_buffers(enc: _Enc, origins: np.ndarray, values: np.ndarray, masks: np.
     if enc.flags & F.COMPRESS_BLOSC and not enc.half:
         compress = _blosc_compress()
         pack_size = struct.Struct("<q").pack
-        for i in range(nleaves):
-            end = ends_l[i]
-            md = modes_l[i]
-            add(packed_b[64 * i : 64 * i + 64])
-            add(mode_bytes[md])
-            if md == F.NO_MASK_AND_ONE_INACTIVE_VAL:
-                add(first_vals[i])
-            if end > start:
-                comp = compress(flat[start:end])
-                add(pack_size(len(comp)))
-                add(comp)
-            else:
-                add(pack_size(0))
-            start = end
+        no_values = pack_size(0)
+
+        def block(raw) -> bytes:  # enc.block for blosc, without its checks on every leaf
+            if not raw:
+                return no_values
+            comp = compress(raw)
+            return pack_size(len(comp)) + comp
+
     else:
         block = enc.block
-        for i in range(nleaves):
-            end = ends_l[i]
-            md = modes_l[i]
-            add(packed_b[64 * i : 64 * i + 64])
-            add(mode_bytes[md])
-            if md == F.NO_MASK_AND_ONE_INACTIVE_VAL:
-                add(first_vals[i])
-            add(block(flat[start:end]))
-            start = end
+    for i in range(nleaves):
+        end = ends_l[i]
+        md = modes_l[i]
+        add(packed_b[64 * i : 64 * i + 64])
+        add(mode_bytes[md])
+        if md == F.NO_MASK_AND_ONE_INACTIVE_VAL:
+            add(first_vals[i])
+        add(block(flat[start:end]))
+        start = end
     return b"".join(out)
 
 
