@@ -118,29 +118,26 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="carry each stroke as dense samples along its curve and refit the curve at every sample "
         "(dense, default), or carry only its control points (control)",
     )
-    p.add_argument(
-        "--sample-spacing",
-        type=float,
-        default=DEFAULTS["sample_spacing_px"],
-        metavar="PX",
-        help=f"key-frame pixels between dense samples (default {DEFAULTS['sample_spacing_px']:g})",
-    )
-    p.add_argument(
-        "--smoothing",
-        type=float,
-        default=DEFAULTS["smoothing"],
-        metavar="L",
-        help="refit smoothing: the wavelength, as a fraction of a stroke's length, at which its departure "
-        f"from the drawn shape is halved; 0 = off (default {DEFAULTS['smoothing']:g})",
-    )
-    p.add_argument(
-        "--coherence",
-        type=float,
-        default=DEFAULTS["coherence"],
-        metavar="C",
-        help="pull of the refit toward the previous frame's shape moved by the samples' mean motion, "
-        f"per frame; 0 = off (default {DEFAULTS['coherence']:g})",
-    )
+    # the refit's numbers, defaults from draw.refit.DEFAULTS: flag, DEFAULTS key, metavar, help
+    for flag, key, metavar, text in (
+        ("--sample-spacing", "sample_spacing_px", "PX", "key-frame pixels between dense samples"),
+        (
+            "--smoothing",
+            "smoothing",
+            "L",
+            "refit smoothing: the wavelength, as a fraction of a stroke's length, at which its departure "
+            "from the drawn shape is halved; 0 = off",
+        ),
+        (
+            "--coherence",
+            "coherence",
+            "C",
+            "pull of the refit toward the previous frame's shape moved by the samples' mean motion, per frame; 0 = off",
+        ),
+    ):
+        p.add_argument(
+            flag, type=float, default=DEFAULTS[key], metavar=metavar, help=f"{text} (default {DEFAULTS[key]:g})"
+        )
     p.add_argument(
         "--dynamic-points",
         action=argparse.BooleanOptionalAction,
