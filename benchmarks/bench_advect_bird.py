@@ -35,7 +35,7 @@ import numpy as np
 from vdbflow import MotionSequence, advect_sequence
 
 from vdbflow.app import scenes
-from vdbflow.export import array_motion, export_motion
+from vdbflow import array_motion, export_motion
 from vdbflow.export.velocity import substep_time_codes
 
 HERE = pathlib.Path(__file__).resolve().parent

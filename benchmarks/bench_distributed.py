@@ -40,7 +40,7 @@ def _warm_worker(scene: str, voxel: float) -> int:
     from vdbflow.app import distributed as dd
 
     motion, _ = dd._stage_inputs(scene, os.stat(scene).st_mtime_ns, None, None)
-    from vdbflow.export import export_motion
+    from vdbflow import export_motion
 
     with tempfile.TemporaryDirectory() as td:
         export_motion(motion, td, voxel_size=voxel, substeps=2, frames=(1, 1), progress=False, write_usd=False)

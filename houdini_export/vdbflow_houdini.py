@@ -2,8 +2,8 @@
 
 Owns the sampling plan (which frames to cook), the polygon -> triangle and
 per-name prim split of a cooked geometry, and the hand-over of the sampled
-positions to vdbflow's exporter (:func:`vdbflow.export.array_motion` +
-:func:`vdbflow.export.export_motion`), so a Houdini export writes exactly what
+positions to vdbflow's exporter (:func:`vdbflow.array_motion` +
+:func:`vdbflow.export_motion`), so a Houdini export writes exactly what
 ``vdbflow export`` writes.  ``hou`` is only touched by the thin adapter
 :func:`sop_sampler`; everything else takes plain Python / numpy data and is
 tested outside Houdini (``tests/test_export_houdini.py``).
@@ -151,11 +151,11 @@ def export_sampled(
 ):
     """Cook the SOP at every substep of ``first..last`` and write the cache with vdbflow.
 
-    ``options`` go to :func:`vdbflow.export.export_motion` (``band``,
+    ``options`` go to :func:`vdbflow.export_motion` (``band``,
     ``interior``, ``dilation``, ``origin``, ``progress``, ...).  Returns its
     :class:`~vdbflow.export.writer.ExportSummary`.
     """
-    from vdbflow.export import array_motion, export_motion
+    from vdbflow import array_motion, export_motion
 
     frames = sample_frames(first, last, substeps)
     pts, tris, names, pc, tc = collect(sampler, frames, default_name=default_name)

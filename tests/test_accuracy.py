@@ -125,7 +125,7 @@ def test_table_7_1_tail_vertex_through_the_exported_bird_cache(tmp_path):
     bird's tail, advected for 125 frames x 10 substeps through the exported cache,
     stays within 0.07% of the motion box of the vertex at every substep."""
     from vdbflow.app import scenes
-    from vdbflow.export import array_motion, export_motion
+    from vdbflow import array_motion, export_motion
     from vdbflow.export.velocity import substep_time_codes
 
     frames, n = 125, 10

@@ -128,7 +128,7 @@ def test_advecting_with_a_frame_anchored_window():
 def test_world_cache_and_camera_relative_export_agree_over_a_clip(tmp_path):
     """Exported both ways with a moving (accelerating) camera, the two routes give the same
     trajectories: the world cache made frame-relative as it enters vs the --camera-relative cache."""
-    from vdbflow.export import array_motion, export_motion
+    from vdbflow import array_motion, export_motion
     from vdbflow.export.motion import CameraPath
 
     fps = 24.0

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from vdbflow import read_grid
-from vdbflow.export import array_motion, export_motion
+from vdbflow import array_motion, export_motion
 from vdbflow.export.velocity import substep_time_codes
 
 FPS = 24.0

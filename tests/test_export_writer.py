@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from vdbflow import ExportError, MemoryCapError, Transform, read_grid
-from vdbflow.export import array_motion, export_motion
+from vdbflow import array_motion, export_motion
 from vdbflow.export.motion import CameraPath
 from vdbflow.core.limits import set_memory_cap
 from vdbflow.io.manifest import read_manifest

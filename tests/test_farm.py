@@ -17,7 +17,7 @@ from vdbflow import VdbflowError
 from vdbflow.cli import build_parser, join_dash_values, main
 from vdbflow.core.framespec import parse_frames
 from vdbflow.core.progress import Progress, progress_mode
-from vdbflow.export import array_motion, export_motion
+from vdbflow import array_motion, export_motion
 from vdbflow.io.manifest import read_manifest
 from vdbflow.app.result import save_result
 
@@ -292,7 +292,7 @@ def test_keyboard_interrupt_is_exit_130(monkeypatch, capsys):
 _SLOW_EXPORT = """
 import sys, numpy as np
 from vdbflow.export import array_motion
-from vdbflow.export import export_motion
+from vdbflow import export_motion
 times = np.arange(1, 41, dtype=float)
 g = np.stack(np.meshgrid(np.linspace(-6, 6, 40), np.linspace(-6, 6, 40)), -1).reshape(-1, 2)
 pts = np.c_[g, np.zeros(len(g))]

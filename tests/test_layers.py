@@ -89,3 +89,25 @@ def test_the_flat_module_paths_of_0_1_are_gone_and_the_public_names_stay():
         with pytest.raises(ModuleNotFoundError):
             importlib.import_module(old)
     assert vdbflow.render_frames is render_frames and vdbflow.render_frame is render_frame
+
+
+def test_vdbflow_export_names_only_its_own_modules():
+    """The USD export names are vdbflow.X (the adapter's); vdbflow.export says so instead of serving them."""
+    import vdbflow
+    import vdbflow.export as ex
+    from vdbflow.adapters.usd import export as usd_export, stage
+    from vdbflow.export.motion import array_motion
+
+    for name in ex.MOVED:
+        with pytest.raises(ImportError, match=rf"vdbflow\.export\.{name} is now vdbflow\.{name}"):
+            exec(f"from vdbflow.export import {name}", {})
+        assert name not in dir(ex)
+    assert vdbflow.export_motion is usd_export.export_motion
+    assert (vdbflow.stage_motion, vdbflow.camera_path, vdbflow.export_stage) == (
+        stage.stage_motion,
+        stage.camera_path,
+        stage.export_stage,
+    )
+    assert vdbflow.array_motion is ex.array_motion is array_motion
+    for name in ex.__all__:  # every name it serves is one of its own modules'
+        assert getattr(ex, name).__module__.startswith("vdbflow.export."), name

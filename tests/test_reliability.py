@@ -138,7 +138,7 @@ def _motion(frames=(1, 6), v=(24.0, 6.0, 0.0)):
 
 def test_a_second_export_with_other_settings_is_refused_with_the_pid(tmp_path):
     from vdbflow import ExportError
-    from vdbflow.export import export_motion
+    from vdbflow import export_motion
     from vdbflow.export.lock import CacheLock
 
     out = tmp_path / "c"
@@ -231,7 +231,7 @@ def test_memory_error_at_the_edge_is_one_line(tmp_path, capsys, monkeypatch):
 
 def test_export_plans_over_the_limits_are_refused_before_writing(tmp_path):
     from vdbflow import ExportError
-    from vdbflow.export import export_motion
+    from vdbflow import export_motion
 
     out = tmp_path / "c"
     with pytest.raises(ExportError, match=r"12,000,000 files, over the limit of 100,000.*--max-files"):
@@ -284,7 +284,7 @@ def _bytes_of(folder):
 def test_files_are_bit_equal_across_restarts_pieces_and_reruns(tmp_path):
     import random
 
-    from vdbflow.export import export_motion
+    from vdbflow import export_motion
 
     m = _motion(frames=(1, 12))
     kw = dict(voxel_size=0.5, substeps=3, progress=False, write_usd=False)
@@ -308,7 +308,7 @@ def test_files_are_bit_equal_across_restarts_pieces_and_reruns(tmp_path):
 
 
 def test_resume_removes_stale_temporary_files_only(tmp_path):
-    from vdbflow.export import export_motion
+    from vdbflow import export_motion
 
     out = tmp_path / "c"
     export_motion(_motion(), out, voxel_size=0.5, substeps=2, progress=False, write_usd=False)
@@ -322,7 +322,7 @@ def test_resume_removes_stale_temporary_files_only(tmp_path):
 
 
 def test_every_vdb_and_the_folders_are_fsynced_before_the_manifest(tmp_path, monkeypatch):
-    from vdbflow.export import export_motion
+    from vdbflow import export_motion
 
     synced = []
     real = os.fsync
@@ -434,7 +434,7 @@ def test_a_sample_that_is_not_a_file_is_named_for_what_it_is(tmp_path, kind):
 
 def test_huge_positions_give_a_clean_message():
     from vdbflow import ExportError
-    from vdbflow.export import array_motion, export_motion
+    from vdbflow import array_motion, export_motion
 
     pts = np.array([[-2, -2, 0], [2, -2, 0], [2, 2, 0], [1e30, 2, 0]], float)
     motion = array_motion(
