@@ -190,22 +190,21 @@ def _cone_max(vx, vy, vz, ux, uy, uz, m0x, m0y, m0z, m1x, m1y, m1z, has0, has1):
 
 
 @numba.njit(cache=True, inline="always")
-def _put(slot_keys, slot_idx, bits, keys, values, dist2, gen, n, capacity, key, d2, vx, vy, vz):
-    """Insert or improve one voxel; returns the new count, or -1 when out of room."""
+def _claim(slot_keys, slot_idx, bits, keys, dist2, gen, n, capacity, key, d2):
+    """Claim voxel ``key`` for a feature at squared distance ``d2`` (nearest wins): returns
+    ``(row, count)``, the row whose values the caller then writes, or -1 when the voxel keeps a
+    nearer feature's values, and the new count, or -1 when the table is out of room."""
     idx, new = find_or_insert(slot_keys, slot_idx, bits, key, n)
     if new:
         if n >= capacity:
-            return -1
+            return -1, -1
         keys[n] = key
         gen[n] = 0
         n += 1
     elif d2 >= dist2[idx]:
-        return n
+        return -1, n
     dist2[idx] = d2
-    values[idx, 0] = vx
-    values[idx, 1] = vy
-    values[idx, 2] = vz
-    return n
+    return idx, n
 
 
 @numba.njit(cache=True, inline="always")
@@ -218,6 +217,15 @@ def _vat(vel, grad, pts, ia, x, y, z, c):
         + grad[ia, c, 1] * (y - pts[ia, 1])
         + grad[ia, c, 2] * (z - pts[ia, 2])
     )
+
+
+@numba.njit(cache=True, inline="always")
+def _vel(vel, grad, pts, lin, ia, x, y, z, c):
+    """Component ``c`` of the velocity vertex ``ia`` gives a voxel at index position (x, y, z):
+    first order (:func:`_vat`) when ``lin``, else the vertex's own ``vel[ia, c]``."""
+    if lin:
+        return _vat(vel, grad, pts, ia, x, y, z, c)
+    return vel[ia, c]
 
 
 @numba.njit(cache=True, inline="always")
@@ -332,48 +340,16 @@ def _band_features_kernel(
                     d2 = dp * dp
                     if d2 > b2:
                         continue
-                    if lin:
-                        n = _put(
-                            slot_keys,
-                            slot_idx,
-                            bits,
-                            keys,
-                            values,
-                            dist2,
-                            gen,
-                            n,
-                            capacity,
-                            _key(i, j, k),
-                            d2,
-                            u * _vat(vel, grad, pts, ia, i, j, k, 0)
-                            + v * _vat(vel, grad, pts, ib, i, j, k, 0)
-                            + w * _vat(vel, grad, pts, ic, i, j, k, 0),
-                            u * _vat(vel, grad, pts, ia, i, j, k, 1)
-                            + v * _vat(vel, grad, pts, ib, i, j, k, 1)
-                            + w * _vat(vel, grad, pts, ic, i, j, k, 1),
-                            u * _vat(vel, grad, pts, ia, i, j, k, 2)
-                            + v * _vat(vel, grad, pts, ib, i, j, k, 2)
-                            + w * _vat(vel, grad, pts, ic, i, j, k, 2),
-                        )
-                    else:
-                        n = _put(
-                            slot_keys,
-                            slot_idx,
-                            bits,
-                            keys,
-                            values,
-                            dist2,
-                            gen,
-                            n,
-                            capacity,
-                            _key(i, j, k),
-                            d2,
-                            u * vel[ia, 0] + v * vel[ib, 0] + w * vel[ic, 0],
-                            u * vel[ia, 1] + v * vel[ib, 1] + w * vel[ic, 1],
-                            u * vel[ia, 2] + v * vel[ib, 2] + w * vel[ic, 2],
-                        )
+                    idx, n = _claim(slot_keys, slot_idx, bits, keys, dist2, gen, n, capacity, _key(i, j, k), d2)
                     if n < 0:
                         return -1
+                    if idx >= 0:
+                        for c in range(3):
+                            values[idx, c] = (
+                                u * _vel(vel, grad, pts, lin, ia, i, j, k, c)
+                                + v * _vel(vel, grad, pts, lin, ib, i, j, k, c)
+                                + w * _vel(vel, grad, pts, lin, ic, i, j, k, c)
+                            )
     # -- edges ---------------------------------------------------------------------------
     for e in range(edges.shape[0]):
         ia, ib = edges[e, 0], edges[e, 1]
@@ -468,42 +444,14 @@ def _band_features_kernel(
                     if qx * m0x + qy * m0y + s * m0z > 0.0 or qx * m1x + qy * m1y + s * m1z > 0.0:
                         continue
                     t = tl / el
-                    if lin:
-                        n = _put(
-                            slot_keys,
-                            slot_idx,
-                            bits,
-                            keys,
-                            values,
-                            dist2,
-                            gen,
-                            n,
-                            capacity,
-                            _key(i, j, k),
-                            d2,
-                            (1.0 - t) * _vat(vel, grad, pts, ia, i, j, k, 0) + t * _vat(vel, grad, pts, ib, i, j, k, 0),
-                            (1.0 - t) * _vat(vel, grad, pts, ia, i, j, k, 1) + t * _vat(vel, grad, pts, ib, i, j, k, 1),
-                            (1.0 - t) * _vat(vel, grad, pts, ia, i, j, k, 2) + t * _vat(vel, grad, pts, ib, i, j, k, 2),
-                        )
-                    else:
-                        n = _put(
-                            slot_keys,
-                            slot_idx,
-                            bits,
-                            keys,
-                            values,
-                            dist2,
-                            gen,
-                            n,
-                            capacity,
-                            _key(i, j, k),
-                            d2,
-                            (1.0 - t) * vel[ia, 0] + t * vel[ib, 0],
-                            (1.0 - t) * vel[ia, 1] + t * vel[ib, 1],
-                            (1.0 - t) * vel[ia, 2] + t * vel[ib, 2],
-                        )
+                    idx, n = _claim(slot_keys, slot_idx, bits, keys, dist2, gen, n, capacity, _key(i, j, k), d2)
                     if n < 0:
                         return -1
+                    if idx >= 0:
+                        for c in range(3):
+                            values[idx, c] = (1.0 - t) * _vel(vel, grad, pts, lin, ia, i, j, k, c) + t * _vel(
+                                vel, grad, pts, lin, ib, i, j, k, c
+                            )
     # -- vertices ------------------------------------------------------------------------
     for m in range(verts.shape[0]):
         ia = verts[m]
@@ -543,42 +491,12 @@ def _band_features_kernel(
                             break
                     if not away:
                         continue
-                    if lin:
-                        n = _put(
-                            slot_keys,
-                            slot_idx,
-                            bits,
-                            keys,
-                            values,
-                            dist2,
-                            gen,
-                            n,
-                            capacity,
-                            _key(i, j, k),
-                            d2,
-                            _vat(vel, grad, pts, ia, i, j, k, 0),
-                            _vat(vel, grad, pts, ia, i, j, k, 1),
-                            _vat(vel, grad, pts, ia, i, j, k, 2),
-                        )
-                    else:
-                        n = _put(
-                            slot_keys,
-                            slot_idx,
-                            bits,
-                            keys,
-                            values,
-                            dist2,
-                            gen,
-                            n,
-                            capacity,
-                            _key(i, j, k),
-                            d2,
-                            vel[ia, 0],
-                            vel[ia, 1],
-                            vel[ia, 2],
-                        )
+                    idx, n = _claim(slot_keys, slot_idx, bits, keys, dist2, gen, n, capacity, _key(i, j, k), d2)
                     if n < 0:
                         return -1
+                    if idx >= 0:
+                        for c in range(3):
+                            values[idx, c] = _vel(vel, grad, pts, lin, ia, i, j, k, c)
     return n
 
 
