@@ -20,7 +20,7 @@ import math
 
 import numpy as np
 
-from ._kernels import _rebuild, _shell
+from ._kernels import _shell
 from .voxels import VoxelTable
 
 _STEPS = np.array([1 << 42, -(1 << 42), 1 << 21, -(1 << 21), 1, -1], dtype=np.int64)
@@ -63,26 +63,5 @@ def dilate(table: VoxelTable, iterations: int) -> int:
             break
         # a shell is usually about as large as the frontier; grow (and redo the shell) only if not
         table.reserve(table.n + 2 * (hi - lo))
-        while True:
-            n = _shell(
-                lo,
-                hi,
-                _STEPS,
-                table.slot_keys,
-                table.slot_idx,
-                table.bits,
-                table.keys,
-                table.values,
-                table.dist2,
-                table.gen,
-                g,
-                table.n,
-                table.capacity,
-            )
-            if n >= 0:
-                break
-            _rebuild(table.slot_keys, table.slot_idx, table.bits, table.keys, table.n)
-            table.reserve(table.capacity * 2)
-        lo, hi = table.n, n
-        table.n = n
+        lo, hi = table.n, table.insert_with(_shell, lo, hi, _STEPS, tail=(g,))
     return table.n

@@ -196,36 +196,20 @@ def rasterize_band(
         grad = np.zeros((0, 3, 3))
     else:
         raise ValueError(f"unknown band velocity extension {extension!r}")
-    while True:
-        n = _band_features_kernel(
-            pts,
-            vel,
-            grad,
-            tris,
-            topo.edges,
-            topo.opposite,
-            topo.vertices,
-            topo.neighbour_ptr,
-            topo.neighbours,
-            band,
-            table.slot_keys,
-            table.slot_idx,
-            table.bits,
-            table.keys,
-            table.values,
-            table.dist2,
-            table.gen,
-            start,
-            table.capacity,
-        )
-        if n >= 0:
-            table.n = n
-            return n
-        # out of room: the partial insertions are discarded and the pass redone larger
-        keep = start
-        table.n = keep
-        _rebuild(table.slot_keys, table.slot_idx, table.bits, table.keys, keep)
-        table.reserve(table.capacity * 2)
+    # out of room, the partial insertions are discarded and the pass redone larger (VoxelTable.insert_with)
+    return table.insert_with(
+        _band_features_kernel,
+        pts,
+        vel,
+        grad,
+        tris,
+        topo.edges,
+        topo.opposite,
+        topo.vertices,
+        topo.neighbour_ptr,
+        topo.neighbours,
+        band,
+    )
 
 
 # -- interior --------------------------------------------------------------------------
@@ -262,30 +246,7 @@ def fill_interior(table: VoxelTable, points_is: np.ndarray, velocities: np.ndarr
     vs = np.empty((nh, 3), np.float64)
     _hits(pts, vel, tris, False, col, zs, vs)
     order = np.lexsort((zs, col)).astype(np.int64)
-    start = table.n
-    # interior volume estimate: the spans' lengths
-    while True:
-        n = _fill_kernel(
-            order,
-            col,
-            zs,
-            vs,
-            table.slot_keys,
-            table.slot_idx,
-            table.bits,
-            table.keys,
-            table.values,
-            table.dist2,
-            table.gen,
-            start,
-            table.capacity,
-        )
-        if n >= 0:
-            table.n = n
-            return n
-        table.n = start
-        _rebuild(table.slot_keys, table.slot_idx, table.bits, table.keys, start)
-        table.reserve(table.capacity * 2)
+    return table.insert_with(_fill_kernel, order, col, zs, vs)
 
 
 def find_voxel(table: VoxelTable, ijk) -> int:

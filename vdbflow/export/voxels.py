@@ -85,6 +85,32 @@ class VoxelTable:
         self.gen[:n] = gen[:n]
         _rebuild(self.slot_keys, self.slot_idx, self.bits, self.keys, n)
 
+    def insert_with(self, kernel, *args, tail: tuple = ()) -> int:
+        """Run a kernel that inserts voxels, ``kernel(*args, slot_keys, slot_idx, bits, keys, values,
+        dist2, gen, *tail, n, capacity)``, returning the new count or -1 when it runs out of room;
+        then its insertions are dropped (the table is back at ``n`` voxels), the table doubles and
+        the kernel runs again.  Returns the new count (also ``self.n``)."""
+        start = self.n
+        while True:
+            n = kernel(
+                *args,
+                self.slot_keys,
+                self.slot_idx,
+                self.bits,
+                self.keys,
+                self.values,
+                self.dist2,
+                self.gen,
+                *tail,
+                start,
+                self.capacity,
+            )
+            if n >= 0:
+                self.n = n
+                return n
+            _rebuild(self.slot_keys, self.slot_idx, self.bits, self.keys, start)
+            self.reserve(self.capacity * 2)
+
     # -- results -------------------------------------------------------------------
     def coords(self) -> np.ndarray:
         """Index coordinates of the stored voxels, (n, 3) int32, insertion order."""
