@@ -25,7 +25,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass, field
-from typing import Sequence
+from typing import ClassVar, Sequence
 
 import numpy as np
 
@@ -225,16 +225,28 @@ def evaluate_nurbs(points, weights, knots, degree: int, u) -> np.ndarray:
     return val[:, :-1] / val[:, -1:]
 
 
+@dataclass(frozen=True, eq=False)
 class _Curve:
-    """Shared behaviour of :class:`Stroke` and :class:`Stroke2D`."""
+    """The fields and behaviour :class:`Stroke` and :class:`Stroke2D` share (their control points
+    have ``DIM`` coordinates)."""
+
+    DIM: ClassVar[int]
 
     points: np.ndarray
-    weights: np.ndarray
-    degree: int
-    knots: np.ndarray
-    closed: bool
-    style: StrokeStyle
-    name: str
+    weights: np.ndarray | None = None
+    degree: int = 3
+    knots: np.ndarray | None = None
+    closed: bool = False
+    style: StrokeStyle = field(default_factory=StrokeStyle)
+    name: str = ""
+
+    def __post_init__(self) -> None:
+        p, w, d, t = _check_nurbs(self.points, self.weights, self.degree, self.knots, self.DIM, self.name)
+        for k, v in (("points", p), ("weights", w), ("degree", d), ("knots", t)):
+            object.__setattr__(self, k, v)
+        object.__setattr__(self, "closed", bool(self.closed))
+        if not isinstance(self.style, StrokeStyle):
+            raise StrokeError(f"stroke {self.name!r}: style must be a StrokeStyle")
 
     @property
     def count(self) -> int:
@@ -310,21 +322,7 @@ class Stroke(_Curve):
         The stroke's name (the SVG element id).
     """
 
-    points: np.ndarray
-    weights: np.ndarray | None = None
-    degree: int = 3
-    knots: np.ndarray | None = None
-    closed: bool = False
-    style: StrokeStyle = field(default_factory=StrokeStyle)
-    name: str = ""
-
-    def __post_init__(self) -> None:
-        p, w, d, t = _check_nurbs(self.points, self.weights, self.degree, self.knots, 3, self.name)
-        for k, v in (("points", p), ("weights", w), ("degree", d), ("knots", t)):
-            object.__setattr__(self, k, v)
-        object.__setattr__(self, "closed", bool(self.closed))
-        if not isinstance(self.style, StrokeStyle):
-            raise StrokeError(f"stroke {self.name!r}: style must be a StrokeStyle")
+    DIM: ClassVar[int] = 3
 
 
 @dataclass(frozen=True, eq=False)
@@ -352,29 +350,19 @@ class Stroke2D(_Curve):
         depth instead of the first (for lines on a part behind another).
     """
 
-    points: np.ndarray
-    weights: np.ndarray | None = None
-    degree: int = 3
-    knots: np.ndarray | None = None
-    closed: bool = False
-    style: StrokeStyle = field(default_factory=StrokeStyle)
-    name: str = ""
+    DIM: ClassVar[int] = 2
+
     depth: float | np.ndarray | None = None
     canvas: tuple = (1920.0, 1080.0)
     depth_hint: float | None = None
 
     def __post_init__(self) -> None:
-        p, w, d, t = _check_nurbs(self.points, self.weights, self.degree, self.knots, 2, self.name)
-        for k, v in (("points", p), ("weights", w), ("degree", d), ("knots", t)):
-            object.__setattr__(self, k, v)
-        object.__setattr__(self, "closed", bool(self.closed))
-        if not isinstance(self.style, StrokeStyle):
-            raise StrokeError(f"stroke {self.name!r}: style must be a StrokeStyle")
+        super().__post_init__()
         if self.depth is not None and not isinstance(self.depth, str) and np.ndim(self.depth) == 1:
             z = np.array(self.depth, dtype=np.float64)
-            if z.shape != (len(p),):
+            if z.shape != (len(self.points),):
                 raise StrokeError(
-                    f"stroke {self.name!r}: a depth per control point needs {len(p)} values, got {len(z)}"
+                    f"stroke {self.name!r}: a depth per control point needs {len(self.points)} values, got {len(z)}"
                 )
             if not np.all(np.isfinite(z) & (z > 0)):
                 raise StrokeError(f"stroke {self.name!r}: every control point's depth must be a positive number")
