@@ -97,6 +97,10 @@ if _BIAS != KEY_BIAS:  # pragma: no cover
     raise ImportError("the kernels' key bias differs from core.keys.KEY_BIAS")
 _HASH_MUL = np.int64(-7046029254386353131)  # 0x9E3779B97F4A7C15 as a signed 64-bit integer
 LIMIT = float(1 << 23) - 16.0  # index coordinates beyond this are outside every grid
+#: rows per leaf in the sampler's padded atlas: a leaf's 8^3 voxels plus the +1 face, edge and corner
+#: of its neighbours (9^3, x-major: ``x * 81 + y * 9 + z``), so the eight corners of every cell whose
+#: lower corner is a leaf voxel are read at fixed strides from one block (:func:`pad_leaves`)
+PAD = 729
 #: bit of the sampling method code: the grid is staggered (MAC), sampled as OpenVDB's StaggeredBoxSampler
 STAGGERED = 2
 #: the options of the parallel point kernels.  They allocate nothing, so numba's reference
@@ -132,9 +136,54 @@ def build_table(keys, codes, table, off, size):
         table[off + 2 * s + 1] = codes[n]
 
 
+@numba.njit(cache=True)
+def pad_leaves(table, values, active, extra, origins, pvals, pmask):
+    """Fill the padded atlas (``pvals`` (L*PAD, C), ``pmask`` (L*PAD,)) from the leaf atlas
+    (``values`` (L*512, C), ``active`` (L*512,)): each leaf's own voxels, then the +1 face, edge
+    and corner of its neighbours as the sampler would read them through ``table`` (a neighbour
+    leaf's voxel, an active tile's value, else the background, with their active states).
+    ``table`` must already map the leaves to their padded rows."""
+    tb = table[1]
+    last = extra.shape[0] - 1
+    C = values.shape[1]
+    for n in range(origins.shape[0]):
+        ox = origins[n, 0]
+        oy = origins[n, 1]
+        oz = origins[n, 2]
+        for a in range(9):
+            for b in range(9):
+                for c in range(9):
+                    d = n * PAD + a * 81 + b * 9 + c
+                    if a < 8 and b < 8 and c < 8:
+                        r = n * 512 + a * 64 + b * 8 + c
+                        for q in range(C):
+                            pvals[d, q] = values[r, q]
+                        pmask[d] = active[r]
+                        continue
+                    r = _lookup(table, ox + a, oy + b, oz + c)
+                    if r < tb:  # a neighbour leaf's voxel, already in its own block
+                        r0 = r - _local(ox + a, oy + b, oz + c)
+                        leaf = r0 // PAD
+                        ra = leaf * 512 + ((ox + a) & 7) * 64 + ((oy + b) & 7) * 8 + ((oz + c) & 7)
+                        for q in range(C):
+                            pvals[d, q] = values[ra, q]
+                        pmask[d] = active[ra]
+                    else:
+                        e = r - tb
+                        for q in range(C):
+                            pvals[d, q] = extra[e, q]
+                        pmask[d] = e < last
+
+
+@numba.njit(cache=True, inline="always")
+def _local(i, j, k):
+    """Row of voxel (i, j, k) inside its leaf's padded block (see :data:`PAD`)."""
+    return (i & 7) * 81 + (j & 7) * 9 + (k & 7)
+
+
 @numba.njit(cache=True, inline="always")
 def _lookup(table, i, j, k):
-    """The value row of voxel (i, j, k): a leaf voxel's row in the atlas, or
+    """The value row of voxel (i, j, k): a leaf voxel's row in the padded atlas, or
     ``tile_base + t`` for active tile t, or the background row ``tile_base + T``."""
     nl = table[0]
     tile_base = table[1]
@@ -150,7 +199,7 @@ def _lookup(table, i, j, k):
             if kk == key:
                 code = table[off + 2 * s + 1]
                 if code >= 0:
-                    return code * 512 + (i & 7) * 64 + (j & 7) * 8 + (k & 7)
+                    return code * PAD + _local(i, j, k)
                 return tile_base - code - 1
             if kk == EMPTY:
                 break
@@ -198,6 +247,40 @@ def _row3(vals, amask, extra, tile_base, r):
 
 
 @numba.njit(cache=True, inline="always")
+def _tri_block(vals, o, c, u, v, w):
+    """Trilinear value of component ``c`` of the cell whose lower corner is padded row ``o``
+    (its eight corners at fixed strides in the block), in float64."""
+    return _tri(
+        np.float64(vals[o, c]),
+        np.float64(vals[o + 1, c]),
+        np.float64(vals[o + 9, c]),
+        np.float64(vals[o + 10, c]),
+        np.float64(vals[o + 81, c]),
+        np.float64(vals[o + 82, c]),
+        np.float64(vals[o + 90, c]),
+        np.float64(vals[o + 91, c]),
+        u,
+        v,
+        w,
+    )
+
+
+@numba.njit(cache=True, inline="always")
+def _weighted(vals, o, c, w0, w1, w2, w3, w4, w5, w6, w7):
+    """:func:`_tri_block` with explicit corner weights (the ``"active"`` method's), unnormalised."""
+    return (
+        w0 * vals[o, c]
+        + w1 * vals[o + 1, c]
+        + w2 * vals[o + 9, c]
+        + w3 * vals[o + 10, c]
+        + w4 * vals[o + 81, c]
+        + w5 * vals[o + 82, c]
+        + w6 * vals[o + 90, c]
+        + w7 * vals[o + 91, c]
+    )
+
+
+@numba.njit(cache=True, inline="always")
 def sample3(f, x, y, z, method):
     """Sample a 3-component field tuple at index position (x, y, z).
 
@@ -227,7 +310,7 @@ def sample3c(f, x, y, z, method, ck, cb):
         return np.float64(extra[e, 0]), np.float64(extra[e, 1]), np.float64(extra[e, 2]), False, ck, cb
     i0, j0, k0, u, v, w = _cell(x, y, z)
     key = _pack(i0, j0, k0, 3)
-    local = (i0 & 7) * 64 + (j0 & 7) * 8 + (k0 & 7)
+    local = _local(i0, j0, k0)
     if key == ck:
         o = cb + local
     else:
@@ -235,93 +318,38 @@ def sample3c(f, x, y, z, method, ck, cb):
         if o < table[1]:
             ck = key
             cb = o - local
-    if o < table[1] and (i0 & 7) != 7 and (j0 & 7) != 7 and (k0 & 7) != 7:
-        # all eight corners in one leaf: fixed strides in the atlas
+    if o < table[1]:
+        # the lower corner is a leaf voxel: all eight corners in its padded block, fixed strides
         m = (
             np.int64(amask[o])
             | (np.int64(amask[o + 1]) << 1)
-            | (np.int64(amask[o + 8]) << 2)
-            | (np.int64(amask[o + 9]) << 3)
-            | (np.int64(amask[o + 64]) << 4)
-            | (np.int64(amask[o + 65]) << 5)
-            | (np.int64(amask[o + 72]) << 6)
-            | (np.int64(amask[o + 73]) << 7)
+            | (np.int64(amask[o + 9]) << 2)
+            | (np.int64(amask[o + 10]) << 3)
+            | (np.int64(amask[o + 81]) << 4)
+            | (np.int64(amask[o + 82]) << 5)
+            | (np.int64(amask[o + 90]) << 6)
+            | (np.int64(amask[o + 91]) << 7)
         )
         if method == 1 and m != 0 and m != 255:
             w0, w1, w2, w3, w4, w5, w6, w7, ws = _renorm(m, u, v, w)
             if ws > 0.0:
                 r = 1.0 / ws
-                rx = (
-                    w0 * vals[o, 0]
-                    + w1 * vals[o + 1, 0]
-                    + w2 * vals[o + 8, 0]
-                    + w3 * vals[o + 9, 0]
-                    + w4 * vals[o + 64, 0]
-                    + w5 * vals[o + 65, 0]
-                    + w6 * vals[o + 72, 0]
-                    + w7 * vals[o + 73, 0]
-                ) * r
-                ry = (
-                    w0 * vals[o, 1]
-                    + w1 * vals[o + 1, 1]
-                    + w2 * vals[o + 8, 1]
-                    + w3 * vals[o + 9, 1]
-                    + w4 * vals[o + 64, 1]
-                    + w5 * vals[o + 65, 1]
-                    + w6 * vals[o + 72, 1]
-                    + w7 * vals[o + 73, 1]
-                ) * r
-                rz = (
-                    w0 * vals[o, 2]
-                    + w1 * vals[o + 1, 2]
-                    + w2 * vals[o + 8, 2]
-                    + w3 * vals[o + 9, 2]
-                    + w4 * vals[o + 64, 2]
-                    + w5 * vals[o + 65, 2]
-                    + w6 * vals[o + 72, 2]
-                    + w7 * vals[o + 73, 2]
-                ) * r
-                return rx, ry, rz, True, ck, cb
-        rx = _tri(
-            np.float64(vals[o, 0]),
-            vals[o + 1, 0],
-            vals[o + 8, 0],
-            vals[o + 9, 0],
-            vals[o + 64, 0],
-            vals[o + 65, 0],
-            vals[o + 72, 0],
-            vals[o + 73, 0],
-            u,
-            v,
-            w,
+                return (
+                    _weighted(vals, o, 0, w0, w1, w2, w3, w4, w5, w6, w7) * r,
+                    _weighted(vals, o, 1, w0, w1, w2, w3, w4, w5, w6, w7) * r,
+                    _weighted(vals, o, 2, w0, w1, w2, w3, w4, w5, w6, w7) * r,
+                    True,
+                    ck,
+                    cb,
+                )
+        return (
+            _tri_block(vals, o, 0, u, v, w),
+            _tri_block(vals, o, 1, u, v, w),
+            _tri_block(vals, o, 2, u, v, w),
+            m != 0,
+            ck,
+            cb,
         )
-        ry = _tri(
-            np.float64(vals[o, 1]),
-            vals[o + 1, 1],
-            vals[o + 8, 1],
-            vals[o + 9, 1],
-            vals[o + 64, 1],
-            vals[o + 65, 1],
-            vals[o + 72, 1],
-            vals[o + 73, 1],
-            u,
-            v,
-            w,
-        )
-        rz = _tri(
-            np.float64(vals[o, 2]),
-            vals[o + 1, 2],
-            vals[o + 8, 2],
-            vals[o + 9, 2],
-            vals[o + 64, 2],
-            vals[o + 65, 2],
-            vals[o + 72, 2],
-            vals[o + 73, 2],
-            u,
-            v,
-            w,
-        )
-        return rx, ry, rz, m != 0, ck, cb
     vx, vy, vz, ins = _sample3_general(table, vals, amask, extra, i0, j0, k0, u, v, w, o, method)
     return vx, vy, vz, ins, ck, cb
 
@@ -347,19 +375,19 @@ def _block(table, i, j, k):
     (a tile or the background: one value for the whole block)."""
     r = _lookup(table, i, j, k)
     if r < table[1]:
-        return r - ((i & 7) * 64 + (j & 7) * 8 + (k & 7)), True
+        return r - _local(i, j, k), True
     return r, False
 
 
 @numba.njit(cache=True, inline="always")
 def _corner_row(base, per_voxel, i, j, k):
-    return base + (i & 7) * 64 + (j & 7) * 8 + (k & 7) if per_voxel else base
+    return base + _local(i, j, k) if per_voxel else base
 
 
 @numba.njit(cache=True)
 def _sample3_general(table, vals, amask, extra, i0, j0, k0, u, v, w, o, method):
-    """Cells across leaf boundaries, tiles or the background: one lookup per 8^3
-    block the eight corners touch (1, 2, 4 or 8 of them)."""
+    """Cells whose lower corner is not a leaf voxel (a tile or the background): one lookup
+    per 8^3 block the eight corners touch (1, 2, 4 or 8 of them)."""
     tb = table[1]
     i1 = i0 + 1
     j1 = j0 + 1
@@ -367,7 +395,7 @@ def _sample3_general(table, vals, amask, extra, i0, j0, k0, u, v, w, o, method):
     cx = (i0 & 7) == 7
     cy = (j0 & 7) == 7
     cz = (k0 & 7) == 7
-    b000, p000 = (o - ((i0 & 7) * 64 + (j0 & 7) * 8 + (k0 & 7)), True) if o < tb else (o, False)
+    b000, p000 = (o - _local(i0, j0, k0), True) if o < tb else (o, False)
     b001, p001 = _block(table, i0, j0, k1) if cz else (b000, p000)
     b010, p010 = _block(table, i0, j1, k0) if cy else (b000, p000)
     if cy and cz:
@@ -443,14 +471,25 @@ def sample1(f, x, y, z, method):
         return np.float64(extra[extra.shape[0] - 1, 0]), False
     i0, j0, k0, u, v, w = _cell(x, y, z)
     tb = table[1]
-    c0, a0 = _row1(vals, amask, extra, tb, _lookup(table, i0, j0, k0))
-    c1, a1 = _row1(vals, amask, extra, tb, _lookup(table, i0, j0, k0 + 1))
-    c2, a2 = _row1(vals, amask, extra, tb, _lookup(table, i0, j0 + 1, k0))
-    c3, a3 = _row1(vals, amask, extra, tb, _lookup(table, i0, j0 + 1, k0 + 1))
-    c4, a4 = _row1(vals, amask, extra, tb, _lookup(table, i0 + 1, j0, k0))
-    c5, a5 = _row1(vals, amask, extra, tb, _lookup(table, i0 + 1, j0, k0 + 1))
-    c6, a6 = _row1(vals, amask, extra, tb, _lookup(table, i0 + 1, j0 + 1, k0))
-    c7, a7 = _row1(vals, amask, extra, tb, _lookup(table, i0 + 1, j0 + 1, k0 + 1))
+    o = _lookup(table, i0, j0, k0)
+    if o < tb:  # the lower corner is a leaf voxel: the eight corners in its padded block
+        c0, a0 = _row1(vals, amask, extra, tb, o)
+        c1, a1 = _row1(vals, amask, extra, tb, o + 1)
+        c2, a2 = _row1(vals, amask, extra, tb, o + 9)
+        c3, a3 = _row1(vals, amask, extra, tb, o + 10)
+        c4, a4 = _row1(vals, amask, extra, tb, o + 81)
+        c5, a5 = _row1(vals, amask, extra, tb, o + 82)
+        c6, a6 = _row1(vals, amask, extra, tb, o + 90)
+        c7, a7 = _row1(vals, amask, extra, tb, o + 91)
+    else:
+        c0, a0 = _row1(vals, amask, extra, tb, o)
+        c1, a1 = _row1(vals, amask, extra, tb, _lookup(table, i0, j0, k0 + 1))
+        c2, a2 = _row1(vals, amask, extra, tb, _lookup(table, i0, j0 + 1, k0))
+        c3, a3 = _row1(vals, amask, extra, tb, _lookup(table, i0, j0 + 1, k0 + 1))
+        c4, a4 = _row1(vals, amask, extra, tb, _lookup(table, i0 + 1, j0, k0))
+        c5, a5 = _row1(vals, amask, extra, tb, _lookup(table, i0 + 1, j0, k0 + 1))
+        c6, a6 = _row1(vals, amask, extra, tb, _lookup(table, i0 + 1, j0 + 1, k0))
+        c7, a7 = _row1(vals, amask, extra, tb, _lookup(table, i0 + 1, j0 + 1, k0 + 1))
     m = (
         np.int64(a0)
         | (np.int64(a1) << 1)
@@ -658,6 +697,80 @@ def advect_kernel(fields, xyz_is, clock, scheme, space, record, frame):
                 s if framed else 0,
                 outw,
             )
+            if do_record:
+                r = s0 + s + 1
+                dx = x - anchor_is[n, 0]
+                dy = y - anchor_is[n, 1]
+                dz = z - anchor_is[n, 2]
+                traj_ws[r, n, 0] = anchor_ws[n, 0] + A[0, 0] * dx + A[0, 1] * dy + A[0, 2] * dz
+                traj_ws[r, n, 1] = anchor_ws[n, 1] + A[1, 0] * dx + A[1, 1] * dy + A[1, 2] * dz
+                traj_ws[r, n, 2] = anchor_ws[n, 2] + A[2, 0] * dx + A[2, 1] * dy + A[2, 2] * dz
+                inside[s0 + s, n] = ins
+        xyz_is[n, 0] = x
+        xyz_is[n, 1] = y
+        xyz_is[n, 2] = z
+
+
+@numba.njit(cache=True, inline="always")
+def _rk_step_static(f, x, y, z, h, A, B, stages, method, M, ck, cb):
+    """:func:`_rk_step` through one static field in the world frame (no time blend, no frame
+    maps): the same arithmetic, so the same positions bit for bit, without the branches."""
+    k1x = k1y = k1z = 0.0
+    k2x = k2y = k2z = 0.0
+    k3x = k3y = k3z = 0.0
+    sx = 0.0
+    sy = 0.0
+    sz = 0.0
+    ins = False
+    for st in range(stages):
+        px = x + h * (A[st, 0] * k1x + A[st, 1] * k2x + A[st, 2] * k3x)
+        py = y + h * (A[st, 0] * k1y + A[st, 1] * k2y + A[st, 2] * k3y)
+        pz = z + h * (A[st, 0] * k1z + A[st, 1] * k2z + A[st, 2] * k3z)
+        vx, vy, vz, si, ck, cb = sample3m(f, px, py, pz, method, ck, cb)
+        kx = M[0, 0] * vx + M[0, 1] * vy + M[0, 2] * vz
+        ky = M[1, 0] * vx + M[1, 1] * vy + M[1, 2] * vz
+        kz = M[2, 0] * vx + M[2, 1] * vy + M[2, 2] * vz
+        b = B[st]
+        sx += b * kx
+        sy += b * ky
+        sz += b * kz
+        if st == 0:
+            ins = si
+            k1x, k1y, k1z = kx, ky, kz
+        elif st == 1:
+            k2x, k2y, k2z = kx, ky, kz
+        elif st == 2:
+            k3x, k3y, k3z = kx, ky, kz
+    return x + h * sx, y + h * sy, z + h * sz, ins, ck, cb
+
+
+@numba.njit(**_POINTS)
+def advect_static_kernel(f, xyz_is, clock, scheme, space, record):
+    """:func:`advect_kernel` for one field tuple ``f`` held fixed in time, in the world frame
+    (``advect_points``, and ``advect_sequence`` with ``time_interpolation="hold"``): one sample
+    per stage, no blend weight, no frame maps.  Same arguments otherwise, same results."""
+    RA = scheme.a
+    RB = scheme.b
+    stages = scheme.stages
+    method = scheme.method
+    M = space.to_index
+    inside = record.inside
+    traj_ws = record.traj_ws
+    anchor_is = record.anchor_is
+    anchor_ws = record.anchor_ws
+    A = space.to_world
+    s0 = record.s0
+    h = clock.h
+    steps = clock.steps
+    do_record = traj_ws.shape[0] > 0
+    for n in numba.prange(xyz_is.shape[0]):
+        x = xyz_is[n, 0]
+        y = xyz_is[n, 1]
+        z = xyz_is[n, 2]
+        ck = np.int64(-2)  # empty leaf cache
+        cb = np.int64(0)
+        for s in range(steps):
+            x, y, z, ins, ck, cb = _rk_step_static(f, x, y, z, h, RA, RB, stages, method, M, ck, cb)
             if do_record:
                 r = s0 + s + 1
                 dx = x - anchor_is[n, 0]

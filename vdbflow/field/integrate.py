@@ -35,7 +35,7 @@ from ..core.arrays import frozen
 from ..core.errors import VdbflowError
 from ..core.grid import SparseGrid
 from ..core.limits import check_allocation
-from ._kernels import Clock, FrameMaps, Record, Scheme, Space, advect_kernel
+from ._kernels import Clock, FrameMaps, Record, Scheme, Space, advect_kernel, advect_static_kernel
 from ._kernels import STAGGERED
 from .sampling import as_points, method_code, sampler_index
 
@@ -189,7 +189,7 @@ def advect_points(
     start_is = np.ascontiguousarray(tr.world_to_index(pts))
     xyz_is = start_is.copy()
     sp = space(tr.linear)
-    advect_kernel(
+    advect(
         (f, f),
         xyz_is,
         clock(0.0, dt, steps, 0.0, 0.0, 0.0),
@@ -199,6 +199,16 @@ def advect_points(
         NO_FRAME,
     )
     return to_world(pts, start_is, xyz_is, sp.to_world)
+
+
+def advect(fields: tuple, xyz_is: np.ndarray, clk: Clock, rk: Scheme, sp: Space, rec: Record, frame: FrameMaps):
+    """Run the point kernel of one call (arguments as :func:`~._kernels.advect_kernel`), chosen
+    once per call: the static kernel when one field is held fixed (``clk.hold`` 0 or 1) in the
+    world frame, so its hot loop has no time blend and no frame branches; else the full one."""
+    if not frame.framed and clk.hold in (0.0, 1.0):
+        advect_static_kernel(fields[0] if clk.hold == 0.0 else fields[1], xyz_is, clk, rk, sp, rec)
+    else:
+        advect_kernel(fields, xyz_is, clk, rk, sp, rec, frame)
 
 
 def to_world(anchor_ws: np.ndarray, anchor_is: np.ndarray, xyz_is: np.ndarray, A: np.ndarray) -> np.ndarray:

@@ -40,7 +40,7 @@ from ..core.errors import SequenceError, VdbflowError
 from ..core.grid import SparseGrid
 from ..core.arrays import readonly_view
 from ..core.limits import check_allocation
-from ._kernels import EMPTY, STAGGERED, build_table, first_non_finite, sample1_many, sample3_many
+from ._kernels import EMPTY, PAD, STAGGERED, build_table, first_non_finite, pad_leaves, sample1_many, sample3_many
 
 __all__ = ["sample", "SamplerIndex", "sampler_index", "METHODS", "check_finite"]
 
@@ -62,12 +62,16 @@ def _table_size(n: int) -> int:
 class SamplerIndex:
     """The lookup structure of one grid, in the form the numba kernels take.
 
-    ``field`` is the tuple ``(table, values (L*512, C), active (L*512,), extra (T+1, C))``:
-    ``table`` (int64) holds a header (number of levels, ``L*512``, the background
+    ``field`` is the tuple ``(table, values (L*729, C), active (L*729,), extra (T+1, C))``:
+    ``table`` (int64) holds a header (number of levels, ``L*729``, the background
     row, then shift / offset / mask per level) and the open-addressing slots
-    (key, code) of each level, a code being a leaf row (>= 0) or ``-(tile + 1)``;
-    ``extra`` holds the tile values and, last, the background.  A value row
-    ``r < L*512`` is a leaf voxel, else ``extra[r - L*512]``.
+    (key, code) of each level, a code being a leaf (>= 0) or ``-(tile + 1)``;
+    ``extra`` holds the tile values and, last, the background.  ``values`` and
+    ``active`` are the padded leaf atlas: each leaf's 9^3 block holds its 8^3 voxels
+    and, on the +1 faces, the values and active states the sampler reads there (a
+    neighbour leaf's voxel, a tile's value or the background), so a cell whose lower
+    corner is a leaf voxel is read from one block at fixed strides.  A value row
+    ``r < L*729`` is a leaf block's row, else ``extra[r - L*729]``.
     """
 
     field: tuple
@@ -84,7 +88,7 @@ def _build_index(grid: SparseGrid) -> SamplerIndex:
     L = grid.leaf_count
     T = grid.tile_count
     values = np.asarray(grid.leaf_values, dtype=vdt).reshape(L * 512, comps)
-    active = grid.leaf_masks.reshape(L * 512)
+    active = np.ascontiguousarray(grid.leaf_masks.reshape(L * 512))
     extra = np.concatenate(
         [
             np.asarray(grid.tile_values, dtype=vdt).reshape(T, comps),
@@ -112,8 +116,8 @@ def _build_index(grid: SparseGrid) -> SamplerIndex:
     check_allocation(total * 8, f"the sampler index of grid {grid.name!r}")
     table = np.full(total, EMPTY, np.int64)
     table[0] = len(used)
-    table[1] = L * 512
-    table[2] = L * 512 + T
+    table[1] = L * PAD
+    table[2] = L * PAD + T
     off = header
     for lv, ((shift, (coords, codes)), size) in enumerate(zip(used, sizes_l)):
         table[3 + 3 * lv : 6 + 3 * lv] = (shift, off, size - 1)
@@ -121,8 +125,14 @@ def _build_index(grid: SparseGrid) -> SamplerIndex:
             c = np.concatenate(coords)
             build_table(leaf_keys(c), np.concatenate(codes).astype(np.int64), table, off, size)
         off += 2 * size
-    field = tuple(readonly_view(a) for a in (table, values, active, extra))
-    nbytes = table.nbytes + extra.nbytes + (values.nbytes if vdt != dt else 0)
+    check_allocation(L * PAD * (comps * np.dtype(vdt).itemsize + 1), f"the sampler atlas of grid {grid.name!r}")
+    pvals = np.empty((L * PAD, comps), vdt)
+    pmask = np.empty(L * PAD, np.bool_)
+    if L:
+        origins = np.ascontiguousarray(grid.leaf_origins, dtype=np.int64)
+        pad_leaves(table, np.ascontiguousarray(values), active, extra, origins, pvals, pmask)
+    field = tuple(readonly_view(a) for a in (table, pvals, pmask, extra))
+    nbytes = table.nbytes + extra.nbytes + pvals.nbytes + pmask.nbytes
     return SamplerIndex(field=field, components=comps, nbytes=nbytes)
 
 

@@ -34,8 +34,8 @@ from ..core.limits import check_allocation
 from ..core.transform import Transform
 from ..io.manifest import Manifest
 from .frames import Frame, as_frame, frame_relative, stage_maps, world_motions
-from ._kernels import STAGGERED, advect_kernel, inside_kernel
-from .integrate import NO_FRAME, TABLEAUX, check_order, clock, frame_maps, record, scheme, space, velocity_field
+from ._kernels import STAGGERED, inside_kernel
+from .integrate import NO_FRAME, TABLEAUX, advect, check_order, clock, frame_maps, record, scheme, space, velocity_field
 from .sampling import as_points, check_finite, method_code
 from .window import HistoryWindow
 
@@ -717,7 +717,7 @@ def advect_sequence(
                     if fr is None
                     else frame_maps(_interval_maps(fr, tr, a0, a, h, sps, order), outside == "world")
                 )
-                advect_kernel(
+                advect(
                     (fa, fb),
                     xyz_is,
                     clock(a, h, sps, ts[k], ts[k + 1], -1.0 if hold < 0 else 0.0),
