@@ -6,7 +6,8 @@ Runs ``vdbflow demo`` once in a temporary folder, in its own process (as a
 user runs it, numba's on-disk cache warm or not as it is), and prints the wall
 time of every stage (the demo's own StageLog) and in all, the machine's load
 average before and after (the machine is shared, so a loaded run is slower),
-and whether the total is within the budget.  The peer is the budget: there is
+and whether the total is within the budget; then the result's coherence
+measures and Table 7.1 against the goals the report shows.  The peer is the budget: there is
 no C++ demo to compare with.  Exit status 1 when over budget.
 """
 
@@ -44,6 +45,20 @@ def main(argv=None) -> int:
     )
     for s in summary["stages"]:
         print(f"  {s['name']:<11} {s['seconds']:7.1f} s  peak {s['peak_rss'] / 2**20:7.0f} MiB  {s['note']}")
+    # what the result must hold, as the report measures it
+    c, acc = summary.get("coherence"), summary.get("accuracy", {})
+    if c:
+        print(
+            f"arc length {c['arc_ratio_min']:.2f}-{c['arc_ratio_max']:.2f} x the key (goal 0.6-1.8), "
+            f"cusps in {c['frames_with_cusps']} of {c['frames']} frames (goal <= 5)"
+        )
+        for name, e in c["strokes"].items():
+            if "trail_distance_mean" in e:
+                print(
+                    f"  {name:<16} {100 * e['trail_distance_mean']:.2f} % of the width from its tip's path (goal <= 2)"
+                )
+    if "percent" in acc:
+        print(f"Table 7.1: {acc['percent']:.4f} % of the motion box (goal <= 0.07)")
     ok = wall <= args.budget
     print(f"budget {args.budget:.0f} s: {'met' if ok else 'NOT met'} ({wall / args.budget:.2f} of it)")
     return 0 if ok else 1

@@ -110,7 +110,7 @@ def test_summary_has_the_coherence_measures(demo_run):
 
     pair = oiio.ImageBuf(str(out / "world_vs_camera.png"))
     assert pair.spec().width >= 2 * 320 * 0.9, pair.spec().width  # two tiles of the frame side by side
-    assert "goals are issue 11" in text and ("&mdash; met" in text or "NOT met" in text)
+    assert "The goals for this shot" in text and ("&mdash; met" in text or "NOT met" in text)
     assert set(c["strokes"]) == set(scenes.CONTRAILS)
     for name, e in c["strokes"].items():
         # the key frame is in the clip: its ratio is 1, so every range holds 1

@@ -806,7 +806,7 @@ def _coherence_section(summary: dict, coherence: dict, frames_png: bytes | None)
         "to its emitter's recent path (the stretch as long as the key-frame contrail, projected with the "
         "current camera), as a fraction of the width. "
         + (
-            "The goals are issue 11's for this shot.</p>"
+            "The goals for this shot: every stroke within 0.6-1.8 times its key-frame length, cusps in at most 5 frames, each contrail within 2 % of the width of its emitter's path.</p>"
             if goals
             else f"The {html.escape(shot)} shot is the harder one: its figures are reported without a goal.</p>"
         )

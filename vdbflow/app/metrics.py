@@ -1,4 +1,4 @@
-"""Coherence measures of strokes over time (issue 11), in screen space on the evaluated curves.
+"""Coherence measures of strokes over time, in screen space on the evaluated curves.
 
 This module owns three measures, each per stroke per frame, on the pixel
 polylines of the strokes' evaluated curves as the current camera sees them:

@@ -113,7 +113,7 @@ def error_plot_png(
     return figure_png(fig)
 
 
-#: the goals of issue 11 for the demo's default shot (all strokes, all frames)
+#: the goals for the demo's default shot (all strokes, all frames)
 COHERENCE_GOALS = {"arc_ratio": (0.6, 1.8), "frames_with_cusps": 5, "trail_distance": 0.02}
 
 
