@@ -303,14 +303,19 @@ def _leaf_buffers(enc: _Enc, origins: np.ndarray, values: np.ndarray, masks: np.
         pack_size = struct.Struct("<q").pack
         no_values = pack_size(0)
 
-        def block(raw) -> bytes:  # enc.block for blosc, without its checks on every leaf
-            if not raw:
-                return no_values
-            comp = compress(raw)
-            return pack_size(len(comp)) + comp
+        def add_block(raw) -> None:  # enc.block for blosc, without its checks and a copy on every leaf
+            if raw:
+                comp = compress(raw)
+                add(pack_size(len(comp)))
+                add(comp)
+            else:
+                add(no_values)
 
     else:
-        block = enc.block
+
+        def add_block(raw) -> None:
+            add(enc.block(raw))
+
     for i in range(nleaves):
         end = ends_l[i]
         md = modes_l[i]
@@ -318,7 +323,7 @@ def _leaf_buffers(enc: _Enc, origins: np.ndarray, values: np.ndarray, masks: np.
         add(mode_bytes[md])
         if md == F.NO_MASK_AND_ONE_INACTIVE_VAL:
             add(first_vals[i])
-        add(block(flat[start:end]))
+        add_block(flat[start:end])
         start = end
     return b"".join(out)
 
