@@ -331,6 +331,16 @@ def advect_keyframe(
     space = man.extra.get("space", "world") if isinstance(man.extra, dict) else "world"
     fr = advection_frame(frame, camera, space)
     settings = _refit_settings(samples, sample_spacing_px, smoothing, coherence, dynamic_points)
+    # how the points are carried: the options advect_sequence and inbetween share
+    integration = dict(
+        order=order,
+        steps_per_substep=steps_per_substep,
+        time_interpolation=time_interpolation,
+        window=window,
+        method=method,
+        frame=fr,
+        outside=outside,
+    )
     if key_b is not None:
         if frames is not None or window_from is not None:
             raise SequenceError(
@@ -344,18 +354,12 @@ def advect_keyframe(
             camera,
             key_frame,
             key_b_frame,
-            order=order,
-            steps_per_substep=steps_per_substep,
-            window=window,
-            method=method,
+            integration=integration,
             depth=depth,
             fallback_depth=fallback_depth,
-            time_interpolation=time_interpolation,
             inset_voxels=inset_voxels,
             blend=blend,
             perspective_widths=perspective_widths,
-            frame=fr,
-            outside=outside,
             settings=settings,
             advect=advect,
         )
@@ -402,17 +406,8 @@ def advect_keyframe(
 
     from ..field.sequence import advect_sequence
 
-    kw = dict(
-        order=order,
-        steps_per_substep=steps_per_substep,
-        time_interpolation=time_interpolation,
-        window=window,
-        method=method,
-        frame=fr,
-        outside=outside,
-    )
     advect = advect_sequence if advect is None else advect
-    times, xyz, inside, key_index = _advect_from_key(advect, seq, xyz0, t_key, t0, t1, kw, window_from=wf)
+    times, xyz, inside, key_index = _advect_from_key(advect, seq, xyz0, t_key, t0, t1, integration, window_from=wf)
     if isinstance(camera, CameraTrack) or hasattr(camera, "times"):
         track = camera
     else:
@@ -599,18 +594,12 @@ def _advect_two_keys(
     fa,
     fb,
     *,
-    order,
-    steps_per_substep,
-    window,
-    method,
+    integration: dict,
     depth,
     fallback_depth,
-    time_interpolation,
     inset_voxels,
     blend,
     perspective_widths=False,
-    frame=None,
-    outside=None,
     settings=None,
     advect=None,
 ) -> AdvectResult:
@@ -682,15 +671,9 @@ def _advect_two_keys(
         xb,
         t_a=t_a,
         t_b=t_b,
-        order=order,
-        steps_per_substep=steps_per_substep,
-        time_interpolation=time_interpolation,
-        window=window,
-        method=method,
         weight=blend,
-        frame=frame,
-        outside=outside,
         advect=advect,
+        **integration,
     )
     inside = np.asarray(ib.forward.inside) | np.asarray(ib.backward.inside)
     track = camera if hasattr(camera, "times") else CameraTrack([t_a], (camera,))
