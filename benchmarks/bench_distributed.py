@@ -8,7 +8,9 @@ export of the demo bird (``--frames`` frames plus the demo's pre-roll, 10
 substeps, voxel 0.5) and the render of the demo's advection result (PNG, EXR,
 SVG per frame, the USD curves layer once).  The cluster is started and its
 workers warmed (numba kernels loaded, the scene opened once) before timing,
-as a farm's long-lived workers would be.  The target on a 2-core machine is
+as a farm's long-lived workers would be; before the render they load its
+writers and the .vdb reader once, as this process has after its export and
+advection.  The target on a 2-core machine is
 a speed-up of at least 1.6x for each; the machine's load average is printed
 with the figures, because other processes on a shared machine take cores
 from both sides unequally.
@@ -44,6 +46,21 @@ def _warm_worker(scene: str, voxel: float) -> int:
 
     with tempfile.TemporaryDirectory() as td:
         export_motion(motion, td, voxel_size=voxel, substeps=2, frames=(1, 1), progress=False, write_usd=False)
+    return os.getpid()
+
+
+def _warm_render(cache: str) -> int:
+    """On a worker: load the render path once (the image, SVG and USD writers; the .vdb reader's kernels
+    through one substep grid of the cache, which the occlusion reads), as the process that exported and
+    advected has it loaded before its own render."""
+    import vdbflow.adapters.oiio  # noqa: F401
+    import vdbflow.adapters.usd.curves  # noqa: F401
+    import vdbflow.app.render  # noqa: F401
+    from vdbflow import read_grid
+    from vdbflow.io.manifest import read_manifest
+
+    man = read_manifest(cache)
+    read_grid(man.samples[0].path, man.grid)
     return os.getpid()
 
 
@@ -161,6 +178,7 @@ def main(argv=None) -> int:
             save_result(result, res)
 
             # -- render -----------------------------------------------------------------------------
+            client.run(_warm_render, str(td / "cache1"))
             ropts = dict(
                 formats=("png", "exr", "svg", "usd"), width=d.width, height=d.height, occlude_cache="", progress=False
             )

@@ -23,6 +23,9 @@ pxr = pytest.importorskip("pxr")
 from pxr import Usd, UsdGeom, Vt  # noqa: E402
 
 N = 12  # grid mesh vertices per side
+#: this process's own setting, before a cluster started here (dask's nanny writes its worker environment
+#: into the environment of the process that spawns the workers too)
+TRIM_BEFORE = os.environ.get("MALLOC_TRIM_THRESHOLD_")
 
 
 def _scene(path, frames=range(1, 9)):
@@ -55,6 +58,16 @@ def client():
         assert len(info["workers"]) == 2
         assert all(a.startswith("tcp://127.0.0.1:") for a in info["workers"])  # loopback only
         yield c
+
+
+def test_local_workers_keep_adaptive_malloc_and_one_blas_thread(client):
+    # dask's nanny sets MALLOC_TRIM_THRESHOLD_=65536 by default: a fixed threshold switches off glibc's
+    # adaptive mmap threshold and a worker rendered frames at half the speed of one process
+    trim = client.run(os.getenv, "MALLOC_TRIM_THRESHOLD_")
+    blas = client.run(os.getenv, "OPENBLAS_NUM_THREADS")
+    assert len(trim) == len(blas) == 2
+    assert set(trim.values()) == {TRIM_BEFORE}
+    assert set(blas.values()) == {"1"}  # the other limits of dask's worker environment stay
 
 
 def _same_grids(a, b):

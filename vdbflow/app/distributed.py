@@ -112,14 +112,15 @@ def dask_client(*, workers: int | None = None, scheduler: str | None = None, cli
         if n < 1:
             raise DistributedError(f"--workers must be at least 1, got {workers!r}")
         try:
-            cluster = LocalCluster(
-                n_workers=n,
-                threads_per_worker=1,
-                processes=True,
-                host="127.0.0.1",
-                dashboard_address="127.0.0.1:0",
-                silence_logs=logging.ERROR,
-            )
+            with _worker_environment():
+                cluster = LocalCluster(
+                    n_workers=n,
+                    threads_per_worker=1,
+                    processes=True,
+                    host="127.0.0.1",
+                    dashboard_address="127.0.0.1:0",
+                    silence_logs=logging.ERROR,
+                )
         except Exception as exc:
             raise DistributedError(f"could not start a local Dask cluster of {n} workers: {exc}") from None
         try:
@@ -136,6 +137,20 @@ def dask_client(*, workers: int | None = None, scheduler: str | None = None, cli
         yield c
     finally:
         c.close()
+
+
+def _worker_environment():
+    """Dask's configuration for the worker processes a ``LocalCluster`` spawns, without the
+    ``MALLOC_TRIM_THRESHOLD_`` its nanny sets by default (65536; the thread limits of OpenMP,
+    MKL and OpenBLAS stay).  Any fixed trim threshold switches off glibc's adaptive mmap
+    threshold, so every frame-sized array (8-66 MB in a render) was a fresh mapping whose pages
+    the kernel zeroed again: the workers rendered at half the speed of one process
+    (docs/farm.md, "Workers")."""
+    import dask
+
+    env = dict(dask.config.get("distributed.nanny.pre-spawn-environ", default={}) or {})
+    env.pop("MALLOC_TRIM_THRESHOLD_", None)
+    return dask.config.set({"distributed.nanny.pre-spawn-environ": env})
 
 
 def _n_workers(client) -> int:
