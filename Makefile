@@ -34,7 +34,7 @@ test-slow: setup
 
 # The suite, less the libopenvdb cross-checks, in a second venv with numpy 2.x.
 test-numpy2:
-	@VENV=.venv-np2 NUMPY_SPEC='numpy>=2' WITH_PYOPENVDB=0 tools/bootstrap.sh
+	@VENV=.venv-np2 NUMPY_SPEC='numpy>=2' WITH_PYOPENVDB=0 WARM_KERNELS=0 tools/bootstrap.sh
 	.venv-np2/bin/python -m pytest -m 'not slow and not pyopenvdb'
 
 # The mutation fuzzer of the readers (tests/fuzz/, docs/reliability.md): FUZZ_SECONDS long, seeded;

@@ -7,6 +7,7 @@
 #   NUMPY_SPEC='numpy<2'  numpy requirement (Debian's pyopenvdb needs numpy 1.x)
 #   WITH_PYOPENVDB=1      install python3-openvdb and link it into the venv
 #   WITH_BENCH=0          also install the C++ toolchain pieces the benchmarks compile against
+#   WARM_KERNELS=1        compile numba's kernels now (a --quick demo) instead of on first use
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -14,6 +15,7 @@ VENV=${VENV:-.venv}
 NUMPY_SPEC=${NUMPY_SPEC:-numpy<2}
 WITH_PYOPENVDB=${WITH_PYOPENVDB:-1}
 WITH_BENCH=${WITH_BENCH:-0}
+WARM_KERNELS=${WARM_KERNELS:-1}
 PYTHON=${PYTHON:-}
 
 say() { printf 'bootstrap: %s\n' "$*" >&2; }
@@ -66,4 +68,24 @@ if [ "$WITH_PYOPENVDB" = 1 ]; then
   site=$("$VENV/bin/python" -c 'import sysconfig; print(sysconfig.get_paths()["platlib"])')
   [ -e "$site/$(basename "$so")" ] || ln -sf "$so" "$site/$(basename "$so")"
   "$VENV/bin/python" -c 'import pyopenvdb' || { say "error: pyopenvdb does not import in $VENV"; exit 1; }
+fi
+
+# --- numba's kernels, compiled once per change of the jitted sources -----------------------
+# numba compiles each kernel on its first call and caches it in vdbflow's __pycache__; a first
+# `vdbflow demo` or test run would otherwise spend minutes compiling. A --quick demo calls them all.
+if [ "$WARM_KERNELS" = 1 ]; then
+  wkey=$( (cat $(grep -rl numba vdbflow --include='*.py' | sort) && \
+           "$VENV/bin/python" -c 'import numba, numpy, sys; print(numba.__version__, numpy.__version__, sys.version)') \
+         | sha256sum | cut -c1-16)
+  wstamp="$VENV/.vdbflow-kernels"
+  if [ "$(cat "$wstamp" 2>/dev/null)" != "$wkey" ]; then
+    say "compiling vdbflow's numba kernels (once; a few minutes on a first set-up)"
+    wdir=$(mktemp -d)
+    if "$VENV/bin/vdbflow" demo --quick --out "$wdir/demo" -q; then
+      echo "$wkey" > "$wstamp"
+    else
+      say "warning: compiling the kernels failed; they compile on first use instead"
+    fi
+    rm -rf "$wdir"
+  fi
 fi
