@@ -13,7 +13,11 @@ writers and the .vdb reader once, as this process has after its export and
 advection.  The target on a 2-core machine is
 a speed-up of at least 1.6x for each; the machine's load average is printed
 with the figures, because other processes on a shared machine take cores
-from both sides unequally.
+from both sides unequally.  So are the CPU seconds of each side (the one
+process; the workers plus the client), which other processes change much
+less: their ratio is what the cluster costs on top of the work.  (The one
+process's CPU includes OpenBLAS's second thread spinning between calls, about
+half of it in the render; Dask's workers run one BLAS thread.)
 """
 
 from __future__ import annotations
@@ -35,6 +39,21 @@ def _load() -> str:
 
 def _noop(x):
     return x
+
+
+def _cpu(client=None) -> float:
+    """CPU seconds (user + system, every thread) of this process, plus of every worker with ``client``."""
+    own = time.process_time()
+    return own if client is None else own + sum(client.run(time.process_time).values())
+
+
+def _timed(fn, client=None) -> tuple[float, float]:
+    """(wall seconds, CPU seconds) of ``fn()``: this process's CPU, plus the workers' with ``client``.
+    The CPU time does not depend on what else runs on the machine the way the wall time does: the
+    cluster's CPU over the one process's says what the workers cost on top of the work itself."""
+    c0, t0 = _cpu(client), time.perf_counter()
+    fn()
+    return time.perf_counter() - t0, _cpu(client) - c0
 
 
 def _warm_worker(scene: str, voxel: float) -> int:
@@ -128,19 +147,22 @@ def main(argv=None) -> int:
             )
 
             # -- export -----------------------------------------------------------------------------
-            t = time.perf_counter()
-            one = dd.export_stage(scene, td / "cache1", **opts)
-            t_one = time.perf_counter() - t
+            out: dict = {}
+            t_one, c_one = _timed(lambda: out.update(one=dd.export_stage(scene, td / "cache1", **opts)))
             tr = dd.Transfer()
-            t = time.perf_counter()
-            many = dd.export_stage(scene, td / "cache2", client=client, transfer=tr, **opts)
-            t_many = time.perf_counter() - t
+            t_many, c_many = _timed(
+                lambda: out.update(many=dd.export_stage(scene, td / "cache2", client=client, transfer=tr, **opts)),
+                client,
+            )
+            one, many = out["one"], out["many"]
             grid_bytes = sum(s.path.stat().st_size for s in one.manifest.samples)
             fig["export"] = {
                 "files": one.files,
                 "one_process_s": t_one,
                 "cluster_s": t_many,
                 "speedup": t_one / t_many,
+                "one_process_cpu_s": c_one,
+                "cluster_cpu_s": c_many,
                 "tasks": tr.tasks,
                 "scheduler_bytes": tr.total,
                 "bytes_sent": tr.sent,
@@ -155,6 +177,11 @@ def main(argv=None) -> int:
                 f"export {args.workers} workers        : {t_many:7.2f} s  -> {t_one / t_many:.2f}x; "
                 f"{tr.tasks} tasks, {tr.total / 1024:.1f} KiB through the scheduler "
                 f"({tr.sent / 1024:.1f} sent, {tr.received / 1024:.1f} received)",
+                flush=True,
+            )
+            print(
+                f"export CPU seconds      : {c_one:7.2f} s in 1 process, {c_many:.2f} s on the cluster "
+                f"(workers + client) = {c_many / c_one:.2f}x",
                 flush=True,
             )
             assert many.files == one.files
@@ -182,19 +209,19 @@ def main(argv=None) -> int:
             ropts = dict(
                 formats=("png", "exr", "svg", "usd"), width=d.width, height=d.height, occlude_cache="", progress=False
             )
-            t = time.perf_counter()
-            dd.render_result(result, td / "frames1", **ropts)
-            r_one = time.perf_counter() - t
+            r_one, rc_one = _timed(lambda: dd.render_result(result, td / "frames1", **ropts))
             tr = dd.Transfer()
-            t = time.perf_counter()
-            dd.render_result(result, td / "frames2", client=client, transfer=tr, **ropts)
-            r_many = time.perf_counter() - t
+            r_many, rc_many = _timed(
+                lambda: dd.render_result(result, td / "frames2", client=client, transfer=tr, **ropts), client
+            )
             n_frames = len(list((td / "frames1").glob("*.png")))
             fig["render"] = {
                 "frames": n_frames,
                 "one_process_s": r_one,
                 "cluster_s": r_many,
                 "speedup": r_one / r_many,
+                "one_process_cpu_s": rc_one,
+                "cluster_cpu_s": rc_many,
                 "tasks": tr.tasks,
                 "scheduler_bytes": tr.total,
             }
@@ -206,6 +233,11 @@ def main(argv=None) -> int:
             print(
                 f"render {args.workers} workers        : {r_many:7.2f} s  -> {r_one / r_many:.2f}x; "
                 f"{tr.tasks} tasks, {tr.total / 1024:.1f} KiB through the scheduler",
+                flush=True,
+            )
+            print(
+                f"render CPU seconds      : {rc_one:7.2f} s in 1 process, {rc_many:.2f} s on the cluster "
+                f"(workers + client) = {rc_many / rc_one:.2f}x",
                 flush=True,
             )
     fig["load_after"] = _load()
