@@ -586,6 +586,42 @@ def _alpha(tau, clock):
 
 
 @numba.njit(cache=True, inline="always")
+def _stage_point(x, y, z, h, A, st, k1x, k1y, k1z, k2x, k2y, k2z, k3x, k3y, k3z):
+    """Stage ``st``'s position ``x + h sum_j A[st, j] k_j`` (row ``st`` of the tableau)."""
+    return (
+        x + h * (A[st, 0] * k1x + A[st, 1] * k2x + A[st, 2] * k3x),
+        y + h * (A[st, 0] * k1y + A[st, 1] * k2y + A[st, 2] * k3y),
+        z + h * (A[st, 0] * k1z + A[st, 1] * k2z + A[st, 2] * k3z),
+    )
+
+
+@numba.njit(cache=True, inline="always")
+def _keep_stage(st, kx, ky, kz, k1x, k1y, k1z, k2x, k2y, k2z, k3x, k3y, k3z):
+    """The stage velocities ``k1, k2, k3`` with stage ``st``'s ``k`` stored in its slot (the last
+    stage of a 4-stage scheme needs none)."""
+    if st == 0:
+        return kx, ky, kz, k2x, k2y, k2z, k3x, k3y, k3z
+    if st == 1:
+        return k1x, k1y, k1z, kx, ky, kz, k3x, k3y, k3z
+    if st == 2:
+        return k1x, k1y, k1z, k2x, k2y, k2z, kx, ky, kz
+    return k1x, k1y, k1z, k2x, k2y, k2z, k3x, k3y, k3z
+
+
+@numba.njit(cache=True, inline="always")
+def _record(traj_ws, inside, anchor_is, anchor_ws, A, s, n, x, y, z, ins):
+    """Point ``n`` after step ``s`` of the trajectory (see :class:`Record`): its world position as
+    a displacement from its anchor, and the step's first-stage inside flag."""
+    dx = x - anchor_is[n, 0]
+    dy = y - anchor_is[n, 1]
+    dz = z - anchor_is[n, 2]
+    traj_ws[s + 1, n, 0] = anchor_ws[n, 0] + A[0, 0] * dx + A[0, 1] * dy + A[0, 2] * dz
+    traj_ws[s + 1, n, 1] = anchor_ws[n, 1] + A[1, 0] * dx + A[1, 1] * dy + A[1, 2] * dz
+    traj_ws[s + 1, n, 2] = anchor_ws[n, 2] + A[2, 0] * dx + A[2, 1] * dy + A[2, 2] * dz
+    inside[s, n] = ins
+
+
+@numba.njit(cache=True, inline="always")
 def _rk_step(fa, fb, x, y, z, t, clock, A, B, C, stages, method, M, cka, cba, ckb, cbb, framed, fm, ms, outw):
     """One step of the scheme ``(A, B, C, stages)`` (a :class:`Scheme`'s arrays) from
     (x, y, z) at time t; returns the new position, whether the first stage found an
@@ -602,9 +638,7 @@ def _rk_step(fa, fb, x, y, z, t, clock, A, B, C, stages, method, M, cka, cba, ck
     ins = False
     for st in range(stages):
         # the stage's position from the earlier stages' velocities (row st of the tableau)
-        px = x + h * (A[st, 0] * k1x + A[st, 1] * k2x + A[st, 2] * k3x)
-        py = y + h * (A[st, 0] * k1y + A[st, 1] * k2y + A[st, 2] * k3y)
-        pz = z + h * (A[st, 0] * k1z + A[st, 1] * k2z + A[st, 2] * k3z)
+        px, py, pz = _stage_point(x, y, z, h, A, st, k1x, k1y, k1z, k2x, k2y, k2z, k3x, k3y, k3z)
         a = _alpha(t + C[st] * h, clock)
         if framed:
             qx = fm[ms, st, 0] * px + fm[ms, st, 1] * py + fm[ms, st, 2] * pz + fm[ms, st, 3]
@@ -631,11 +665,9 @@ def _rk_step(fa, fb, x, y, z, t, clock, A, B, C, stages, method, M, cka, cba, ck
         sz += b * kz
         if st == 0:
             ins = si
-            k1x, k1y, k1z = kx, ky, kz
-        elif st == 1:
-            k2x, k2y, k2z = kx, ky, kz
-        elif st == 2:
-            k3x, k3y, k3z = kx, ky, kz
+        k1x, k1y, k1z, k2x, k2y, k2z, k3x, k3y, k3z = _keep_stage(
+            st, kx, ky, kz, k1x, k1y, k1z, k2x, k2y, k2z, k3x, k3y, k3z
+        )
     return x + h * sx, y + h * sy, z + h * sz, ins, cka, cba, ckb, cbb
 
 
@@ -698,14 +730,7 @@ def advect_kernel(fields, xyz_is, clock, scheme, space, record, frame):
                 outw,
             )
             if do_record:
-                r = s0 + s + 1
-                dx = x - anchor_is[n, 0]
-                dy = y - anchor_is[n, 1]
-                dz = z - anchor_is[n, 2]
-                traj_ws[r, n, 0] = anchor_ws[n, 0] + A[0, 0] * dx + A[0, 1] * dy + A[0, 2] * dz
-                traj_ws[r, n, 1] = anchor_ws[n, 1] + A[1, 0] * dx + A[1, 1] * dy + A[1, 2] * dz
-                traj_ws[r, n, 2] = anchor_ws[n, 2] + A[2, 0] * dx + A[2, 1] * dy + A[2, 2] * dz
-                inside[s0 + s, n] = ins
+                _record(traj_ws, inside, anchor_is, anchor_ws, A, s0 + s, n, x, y, z, ins)
         xyz_is[n, 0] = x
         xyz_is[n, 1] = y
         xyz_is[n, 2] = z
@@ -723,9 +748,7 @@ def _rk_step_static(f, x, y, z, h, A, B, stages, method, M, ck, cb):
     sz = 0.0
     ins = False
     for st in range(stages):
-        px = x + h * (A[st, 0] * k1x + A[st, 1] * k2x + A[st, 2] * k3x)
-        py = y + h * (A[st, 0] * k1y + A[st, 1] * k2y + A[st, 2] * k3y)
-        pz = z + h * (A[st, 0] * k1z + A[st, 1] * k2z + A[st, 2] * k3z)
+        px, py, pz = _stage_point(x, y, z, h, A, st, k1x, k1y, k1z, k2x, k2y, k2z, k3x, k3y, k3z)
         vx, vy, vz, si, ck, cb = sample3m(f, px, py, pz, method, ck, cb)
         kx = M[0, 0] * vx + M[0, 1] * vy + M[0, 2] * vz
         ky = M[1, 0] * vx + M[1, 1] * vy + M[1, 2] * vz
@@ -736,11 +759,9 @@ def _rk_step_static(f, x, y, z, h, A, B, stages, method, M, ck, cb):
         sz += b * kz
         if st == 0:
             ins = si
-            k1x, k1y, k1z = kx, ky, kz
-        elif st == 1:
-            k2x, k2y, k2z = kx, ky, kz
-        elif st == 2:
-            k3x, k3y, k3z = kx, ky, kz
+        k1x, k1y, k1z, k2x, k2y, k2z, k3x, k3y, k3z = _keep_stage(
+            st, kx, ky, kz, k1x, k1y, k1z, k2x, k2y, k2z, k3x, k3y, k3z
+        )
     return x + h * sx, y + h * sy, z + h * sz, ins, ck, cb
 
 
@@ -772,14 +793,7 @@ def advect_static_kernel(f, xyz_is, clock, scheme, space, record):
         for s in range(steps):
             x, y, z, ins, ck, cb = _rk_step_static(f, x, y, z, h, RA, RB, stages, method, M, ck, cb)
             if do_record:
-                r = s0 + s + 1
-                dx = x - anchor_is[n, 0]
-                dy = y - anchor_is[n, 1]
-                dz = z - anchor_is[n, 2]
-                traj_ws[r, n, 0] = anchor_ws[n, 0] + A[0, 0] * dx + A[0, 1] * dy + A[0, 2] * dz
-                traj_ws[r, n, 1] = anchor_ws[n, 1] + A[1, 0] * dx + A[1, 1] * dy + A[1, 2] * dz
-                traj_ws[r, n, 2] = anchor_ws[n, 2] + A[2, 0] * dx + A[2, 1] * dy + A[2, 2] * dz
-                inside[s0 + s, n] = ins
+                _record(traj_ws, inside, anchor_is, anchor_ws, A, s0 + s, n, x, y, z, ins)
         xyz_is[n, 0] = x
         xyz_is[n, 1] = y
         xyz_is[n, 2] = z
