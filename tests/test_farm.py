@@ -293,7 +293,7 @@ _SLOW_EXPORT = """
 import sys, numpy as np
 from vdbflow.export import array_motion
 from vdbflow import export_motion
-times = np.arange(1, 41, dtype=float)
+times = np.arange(1, 401, dtype=float)  # far more work than the test waits for: SIGINT lands mid-export
 g = np.stack(np.meshgrid(np.linspace(-6, 6, 40), np.linspace(-6, 6, 40)), -1).reshape(-1, 2)
 pts = np.c_[g, np.zeros(len(g))]
 n = 40
