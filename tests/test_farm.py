@@ -290,7 +290,9 @@ def test_keyboard_interrupt_is_exit_130(monkeypatch, capsys):
 
 
 _SLOW_EXPORT = """
-import sys, numpy as np
+import signal, sys, numpy as np
+# Ctrl-C raises KeyboardInterrupt here even when the test process left SIGINT ignored for its children
+signal.signal(signal.SIGINT, signal.default_int_handler)
 from vdbflow.export import array_motion
 from vdbflow import export_motion
 times = np.arange(1, 401, dtype=float)  # far more work than the test waits for: SIGINT lands mid-export
