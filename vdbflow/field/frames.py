@@ -139,9 +139,6 @@ class Frame:
         # the memos are rebuilt where the frame is used (a Dask worker need not receive them)
         return {**self.__dict__, "_intervals": {}, "_states": {}}
 
-    def __setstate__(self, state: dict) -> None:
-        self.__dict__.update(state)
-
     # -- values ------------------------------------------------------------------------------
     def matrix(self, t: float) -> np.ndarray:
         """``F(t)``, the local-to-world 4x4 at ``t`` seconds."""
