@@ -522,7 +522,7 @@ def _read_leaf_buffers(ctx: _Ctx, masks: np.ndarray) -> np.ndarray:
         np.full((nleaves, 3), -1, np.int64),
     )
     u8 = np.frombuffer(buf, np.uint8)
-    status, i, at, val, pos = _leaf_kernels()[0](
+    status, i, at, val, pos = _compiled().scan(
         u8, c.pos, end, counts, mask_comp, ctx.half, use_blosc or use_zip, isz, fsz, st, ln, nb, comp, modes_a, ext
     )
     if status == _SCAN_MISSING:
@@ -557,11 +557,11 @@ def _read_leaf_buffers(ctx: _Ctx, masks: np.ndarray) -> np.ndarray:
         flat = np.empty(total, np.uint8)
         _decode_blocks(c, chunks, flat, 0, use_blosc, use_zip, label)
         flat = flat.view(ctx.stored_dtype).reshape(-1, comps).astype(out_dt)
-        _scatter()(values, stored, plain, flat, bg)
+        _compiled().scatter(values, stored, plain, flat, bg)
     else:
         # each leaf's block goes to the start of its own row, then spreads out in place
         _decode_blocks(c, chunks, values.reshape(-1).view(np.uint8), 512 * fsz, use_blosc, use_zip, label)
-        _expand()(values, stored, plain, bg)
+        _compiled().expand(values, stored, plain, bg)
     if special is not None and len(special):
         nbg = _negative(info, bg)
         in0 = np.empty((len(special), comps), out_dt)
@@ -591,7 +591,7 @@ def _decode_blocks(
     if use_blosc:
         import blosc
 
-        status, i, n = _leaf_kernels()[1](np.frombuffer(buf, np.uint8), st, ln, nb, comp)
+        status, i, n = _compiled().check_blosc(np.frombuffer(buf, np.uint8), st, ln, nb, comp)
         if status == _BLOSC_SHORT:
             c.fail(f"corrupt blosc block in {label}: leaf values", int(st[i]) - 8)
         if status == _BLOSC_HEADER_BAD:
@@ -614,7 +614,7 @@ def _decode_blocks(
                 c.fail(f"corrupt blosc block in {label}: leaf values", s0 - 8)
         raw = np.flatnonzero(~comp & (nb > 0))
         if len(raw):
-            _leaf_kernels()[2](np.frombuffer(buf, np.uint8), st[raw], nb[raw], dst[raw], out)
+            _compiled().copy_raw(np.frombuffer(buf, np.uint8), st[raw], nb[raw], dst[raw], out)
     else:
         for s0, n0, want, d, packed in zip(st.tolist(), ln.tolist(), nb.tolist(), dst.tolist(), comp.tolist()):
             if not want:
@@ -629,182 +629,14 @@ def _decode_blocks(
 # status codes of the leaf-header kernels
 _SCAN_OK, _SCAN_MISSING, _SCAN_MODE, _SCAN_SHORT, _SCAN_SIZE = range(5)
 _BLOSC_OK, _BLOSC_SHORT, _BLOSC_HEADER_BAD = range(3)
-_LEAF_KERNELS = None
 
 
-def _leaf_kernels():
-    """The compiled kernels that walk the leaf headers of the buffer section and check
-    the header of every blosc block (the checks of the Python loop they replace)."""
-    global _LEAF_KERNELS
-    if _LEAF_KERNELS is None:
-        import numba
+def _compiled():
+    """The reader's compiled kernels (:mod:`vdbflow.io.vdb._kernels`), imported on first
+    use so that importing the reader does not import numba."""
+    from . import _kernels
 
-        @numba.njit(inline="always")
-        def le(u8, p, n):  # pragma: no cover - compiled
-            v = np.int64(0)
-            for k in range(n - 1, -1, -1):
-                v = (v << 8) | np.int64(u8[p + k])
-            return v
-
-        @numba.njit(cache=True, nogil=True)
-        def scan(
-            u8, pos, end, counts, mask_comp, half, compressed, isz, fsz, st, ln, nb, comp, modes, ext
-        ):  # pragma: no cover - compiled
-            # returns (status, leaf, position for the message, value for the message, end position)
-            for i in range(counts.shape[0]):
-                start = pos
-                p = pos + 64  # the value mask repeats the topology's (OpenVDB uses the topology's)
-                if p + 1 > end:
-                    return 1, i, start, 0, pos
-                m = u8[p]
-                p += 1
-                if m:
-                    if m > 6:
-                        return 2, i, p - 1, m, pos
-                    modes[i] = m
-                    if m == 2 or m == 4 or m == 5:
-                        ext[i, 0] = p
-                        p += fsz
-                        if m == 5:
-                            ext[i, 1] = p
-                            p += fsz
-                    if m == 3 or m == 4 or m == 5:
-                        ext[i, 2] = p
-                        p += 64
-                    if p > end:
-                        return 3, i, start, 0, pos
-                n = counts[i] if (mask_comp and m != 6) else 512
-                want = n * isz
-                nb[i] = want
-                if half and n == 0:
-                    st[i], ln[i], nb[i], comp[i] = p, 0, 0, False  # no block at all for zero half values
-                elif compressed:
-                    if p + 8 > end:
-                        return 3, i, start, 0, pos
-                    size = le(u8, p, 8)
-                    p += 8
-                    if size <= 0:
-                        if -size != want:
-                            return 4, i, p - 8, -size, pos
-                        st[i], ln[i], comp[i] = p, want, False
-                        p += want
-                    else:
-                        st[i], ln[i], comp[i] = p, size, True
-                        p += size
-                else:
-                    st[i], ln[i], comp[i] = p, want, False
-                    p += want
-                if p > end:
-                    return 3, i, start, 0, pos
-                pos = p
-            return 0, 0, 0, 0, pos
-
-        @numba.njit(cache=True, nogil=True)
-        def check_blosc(u8, st, ln, nb, comp):  # pragma: no cover - compiled
-            # header: version, codec version, flags, typesize (u8), nbytes, blocksize, cbytes (u32)
-            for i in range(st.shape[0]):
-                if not comp[i]:
-                    continue
-                s = st[i]
-                if ln[i] < 16:
-                    return 1, i, 0
-                bflags = u8[s + 2]
-                typesize = u8[s + 3]
-                n = le(u8, s + 4, 4)
-                blocksize = le(u8, s + 8, 4)
-                cbytes = le(u8, s + 12, 4)
-                if (
-                    n != nb[i]
-                    or cbytes != ln[i]
-                    or typesize == 0
-                    or (n != 0 and not (0 < blocksize <= max(n, 1 << 16)))
-                    or ((bflags & 2) != 0 and cbytes != n + 16)
-                ):
-                    return 2, i, n
-            return 0, 0, 0
-
-        @numba.njit(cache=True, nogil=True)
-        def copy_raw(u8, st, nb, dst, out):  # pragma: no cover - compiled
-            for i in range(st.shape[0]):
-                out[dst[i] : dst[i] + nb[i]] = u8[st[i] : st[i] + nb[i]]
-
-        _LEAF_KERNELS = (scan, check_blosc, copy_raw)
-    return _LEAF_KERNELS
-
-
-_EXPAND = None
-
-
-def _expand():
-    """The compiled kernel that spreads each leaf's stored values (packed at the start of its
-    row) to their voxels, back to front in place, and fills the rest with the background."""
-    global _EXPAND
-    if _EXPAND is None:
-        import numba
-
-        @numba.njit(cache=True, nogil=True)
-        def expand(values, stored, plain, bg):  # pragma: no cover - compiled
-            comps = values.shape[2]
-            for leaf in range(values.shape[0]):
-                k = 0
-                for i in range(512):
-                    k += stored[leaf, i]
-                if k == 512:
-                    continue  # every value stored: already in place
-                k -= 1
-                fill = plain[leaf]
-                for i in range(511, -1, -1):
-                    if k < 0 and not fill:
-                        break  # the rest of the row is in place and keeps its special fill
-                    if stored[leaf, i]:
-                        if k != i:
-                            if comps == 3:
-                                values[leaf, i, 0] = values[leaf, k, 0]
-                                values[leaf, i, 1] = values[leaf, k, 1]
-                                values[leaf, i, 2] = values[leaf, k, 2]
-                            else:
-                                for j in range(comps):
-                                    values[leaf, i, j] = values[leaf, k, j]
-                        k -= 1
-                    elif fill:
-                        if comps == 3:
-                            values[leaf, i, 0] = bg[0]
-                            values[leaf, i, 1] = bg[1]
-                            values[leaf, i, 2] = bg[2]
-                        else:
-                            for j in range(comps):
-                                values[leaf, i, j] = bg[j]
-
-        _EXPAND = expand
-    return _EXPAND
-
-
-_SCATTER = None
-
-
-def _scatter():
-    """The compiled kernel that places stored leaf values and fills the rest with the background."""
-    global _SCATTER
-    if _SCATTER is None:
-        import numba
-
-        @numba.njit(cache=True, nogil=True)
-        def scatter(values, stored, plain, flat, bg):  # pragma: no cover - compiled
-            k = 0
-            comps = values.shape[2]
-            for leaf in range(values.shape[0]):
-                fill = plain[leaf]
-                for i in range(512):
-                    if stored[leaf, i]:
-                        for j in range(comps):
-                            values[leaf, i, j] = flat[k, j]
-                        k += 1
-                    elif fill:
-                        for j in range(comps):
-                            values[leaf, i, j] = bg[j]
-
-        _SCATTER = scatter
-    return _SCATTER
+    return _kernels
 
 
 def _read_bool_leaves(ctx: _Ctx, origins: np.ndarray, topo_masks: np.ndarray):
