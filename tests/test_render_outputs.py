@@ -68,6 +68,86 @@ def test_png_and_exr_alpha_conventions(tmp_path):
     assert e[0, 0, 3] == 0
 
 
+def _oiio_own(path, px, fmt):
+    """``px`` written by OpenImageIO's own conversion (float pixels handed to it as they are)."""
+    import OpenImageIO as oiio
+
+    h, w, c = px.shape
+    spec = oiio.ImageSpec(w, h, c, fmt)
+    spec.channelnames = ("R", "G", "B", "A")
+    spec.alpha_channel = 3
+    if str(path).endswith(".exr"):
+        spec.attribute("compression", "zip")
+    out = oiio.ImageOutput.create(str(path))
+    assert out.open(str(path), spec) and out.write_image(np.ascontiguousarray(px, np.float32))
+    out.close()
+
+
+def _stored(path):
+    """The values a file stores (straight alpha for a PNG), in the file's own type."""
+    import OpenImageIO as oiio
+
+    cfg = oiio.ImageSpec()
+    cfg.attribute("oiio:UnassociatedAlpha", 1)
+    inp = oiio.ImageInput.open(str(path), cfg)
+    px = inp.read_image(inp.spec().format)
+    inp.close()
+    return np.asarray(px)
+
+
+@pytest.mark.parametrize("covered", [0.02, 1.0])
+def test_written_values_are_openimageio_s_own(tmp_path, covered):
+    """write_image converts premultiplied float pixels to straight 8-bit PNG values, and the
+    renderer's EXR pixels to half floats, itself (for only the pixels that are not empty): the
+    files store what OpenImageIO's own conversion stores, value for value, for a mostly empty
+    frame and for a full one (a plate), including alpha 0 with colour, tiny alpha and values
+    out of range."""
+    import OpenImageIO as oiio
+
+    from vdbflow.draw.render import srgb_to_linear
+
+    rng = np.random.default_rng(7)
+    h, w = 64, 96
+    a = rng.random((h, w, 1)).astype(np.float32)
+    a[rng.random((h, w, 1)) > covered] = 0
+    a[0, :8] = [[1e-6], [1 / 510], [0.5 / 255], [1.0], [0.0], [0.0], [1.0], [2e-3]]
+    px = np.concatenate([rng.random((h, w, 3)).astype(np.float32) * a, a], axis=-1)
+    px[0, 4, :3] = [0.25, 0.0, 0.5]  # colour over alpha 0 (additive)
+    px[0, 5, :3] = [-0.2, 1.7, 0.0]  # out of range
+    px[0, 6, :3] = [1.3, -0.01, 0.999]
+    write_image(tmp_path / "ours.png", px)
+    _oiio_own(tmp_path / "theirs.png", px, oiio.UINT8)
+    ours, theirs = _stored(tmp_path / "ours.png"), _stored(tmp_path / "theirs.png")
+    assert ours.dtype == np.uint8 and np.count_nonzero(ours) > 0
+    np.testing.assert_array_equal(ours, theirs)
+    # the EXR path: srgb_to_linear straight to half floats against OpenImageIO's float -> half
+    write_image(tmp_path / "ours.exr", srgb_to_linear(px, np.float16))
+    _oiio_own(tmp_path / "theirs.exr", srgb_to_linear(px), oiio.HALF)
+    ours, theirs = _stored(tmp_path / "ours.exr"), _stored(tmp_path / "theirs.exr")
+    assert ours.dtype == np.float16
+    np.testing.assert_array_equal(ours.view(np.uint16), theirs.view(np.uint16))
+
+
+def test_srgb_to_linear_converts_the_covered_pixels_only():
+    """The sparse conversion gives the formula's values everywhere: covered pixels converted,
+    empty ones 0, alpha kept."""
+    from vdbflow.draw.render import srgb_to_linear
+
+    rng = np.random.default_rng(3)
+    px = rng.random((40, 50, 4)).astype(np.float32)
+    px[..., 3][rng.random((40, 50)) < 0.7] = 0
+    px[..., :3] *= px[..., 3:4]
+    a = px[..., 3:4]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        c = np.clip(np.where(a > 0, px[..., :3] / a, 0.0), 0.0, None)
+    lin = np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
+    want = np.concatenate([lin * a, a], axis=-1).astype(np.float32)
+    got = srgb_to_linear(px)
+    assert got.dtype == np.float32
+    np.testing.assert_array_equal(got, want)
+    np.testing.assert_array_equal(srgb_to_linear(px, np.float16), want.astype(np.float16))
+
+
 def test_svg_frames_are_z_ordered(tmp_path):
     from svgelements import SVG, Path
 

@@ -43,6 +43,31 @@ def smpte_timecode(frame: float, fps: float) -> int:
     return (bcd(hh) << 24) | (bcd(mm) << 16) | (bcd(ss) << 8) | bcd(ff)
 
 
+def _straight_uint8(px: np.ndarray, alpha: int) -> tuple[np.ndarray, float]:
+    """Premultiplied float32 pixels -> (straight (unassociated) alpha in 8 bits, the fraction of pixels
+    that are not all zero).
+
+    The same values as OpenImageIO's own conversion when it writes premultiplied float pixels to a
+    PNG (colour / alpha where alpha > 0, then ``floor(255 x + 0.5)`` clamped to 0..255), computed
+    for only the pixels that are not all zero: a frame of strokes is mostly empty, and
+    OpenImageIO's conversion visits every value."""
+    h, w, c = px.shape
+    flat = np.ascontiguousarray(px).reshape(-1, c)
+    bits = flat.view(np.uint32)
+    any_bits = bits[:, 0].copy()
+    for k in range(1, c):
+        any_bits |= bits[:, k]
+    idx = np.flatnonzero(any_bits)
+    out = np.zeros((h * w, c), np.uint8)
+    sel = flat[idx]
+    a = sel[:, alpha : alpha + 1]
+    colour = [k for k in range(c) if k != alpha]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        sel[:, colour] = np.where(a > 0, sel[:, colour] / a, sel[:, colour])
+    out[idx] = np.clip(np.floor(sel * np.float32(255) + np.float32(0.5)), 0, 255)
+    return out.reshape(h, w, c), idx.size / max(1, h * w)
+
+
 def write_image(
     path,
     pixels,
@@ -71,7 +96,9 @@ def write_image(
     """
     oiio = _oiio()
     p = os.fspath(path)
-    px = np.asarray(pixels, dtype=np.float32)
+    px = np.asarray(pixels)
+    if px.dtype != np.float16 or dtype not in (None, "half"):
+        px = px.astype(np.float32, copy=False)  # half-float pixels go to a half-float file as they are
     if px.ndim == 2:
         px = px[..., None]
     if px.ndim != 3 or px.shape[2] < 1:
@@ -96,6 +123,13 @@ def write_image(
         spec.alpha_channel = names.index("A")
     if ext == ".exr":
         spec.attribute("compression", "zip")
+    if fmt == oiio.UINT8 and "A" in names and px.dtype == np.float32:
+        px, covered = _straight_uint8(px, names.index("A"))
+        spec.attribute("oiio:UnassociatedAlpha", 1)  # already straight: OpenImageIO writes them as they are
+        if ext == ".png" and covered < 0.5:
+            # rows that are mostly empty compress best unfiltered, and twice as fast as libpng's
+            # adaptive choice (which suits a picture, such as a plate behind the strokes)
+            spec.attribute("png:filter", 8)  # PNG_FILTER_NONE
     if colorspace:
         spec.attribute("oiio:ColorSpace", str(colorspace))
     if timecode is not None:

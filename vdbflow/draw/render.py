@@ -314,14 +314,24 @@ def rasterize(items, width: int, height: int, *, plate=None) -> np.ndarray:
     return out
 
 
-def srgb_to_linear(rgba_premul: np.ndarray) -> np.ndarray:
-    """Premultiplied sRGB-encoded RGBA -> premultiplied linear RGBA (alpha kept)."""
-    a = rgba_premul[..., 3:4]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        c = np.where(a > 0, rgba_premul[..., :3] / a, 0.0)
-    c = np.clip(c, 0.0, None)
+def srgb_to_linear(rgba_premul: np.ndarray, dtype=np.float32) -> np.ndarray:
+    """Premultiplied sRGB-encoded RGBA -> premultiplied linear RGBA (alpha kept), as ``dtype``.
+
+    Only the pixels with alpha > 0 are converted (the others have no colour:
+    0, as the formula gives); strokes cover a few per cent of a frame.  The
+    arithmetic is the input's (float32 for a rendered frame), so the values do
+    not depend on how many pixels are covered; ``dtype=np.float16`` rounds to
+    nearest even, as OpenImageIO does when it writes a half-float EXR."""
+    px = np.asarray(rgba_premul)
+    out = np.zeros(px.shape, dtype)
+    out[..., 3] = px[..., 3]
+    covered = px[..., 3] > 0
+    sel = px[covered]
+    a = sel[:, 3:4]
+    c = np.clip(sel[:, :3] / a, 0.0, None)
     lin = np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
-    return np.concatenate([lin * a, a], axis=-1).astype(np.float32)
+    out[covered, :3] = lin * a
+    return out
 
 
 def render_frame(
