@@ -323,15 +323,20 @@ def srgb_to_linear(rgba_premul: np.ndarray, dtype=np.float32) -> np.ndarray:
     not depend on how many pixels are covered; ``dtype=np.float16`` rounds to
     nearest even, as OpenImageIO does when it writes a half-float EXR."""
     px = np.asarray(rgba_premul)
-    out = np.zeros(px.shape, dtype)
-    out[..., 3] = px[..., 3]
-    covered = px[..., 3] > 0
-    sel = px[covered]
+    flat = px.reshape(-1, px.shape[-1])
+    alpha = flat[:, 3]
+    covered = np.flatnonzero(alpha > 0)
+    out = np.zeros(flat.shape, dtype)
+    sel = flat[covered]
     a = sel[:, 3:4]
     c = np.clip(sel[:, :3] / a, 0.0, None)
     lin = np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
     out[covered, :3] = lin * a
-    return out
+    out[covered, 3] = a[:, 0]
+    if np.count_nonzero(alpha) != covered.size:  # negative or NaN alpha: kept, no colour
+        rest = np.flatnonzero((alpha != 0) & ~(alpha > 0))
+        out[rest, 3] = alpha[rest]
+    return out.reshape(px.shape)
 
 
 def render_frame(
