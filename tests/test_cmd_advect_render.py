@@ -822,3 +822,52 @@ def test_points_lifted_off_the_windows_wake_snap_onto_it(tmp_path):
     ):
         np.testing.assert_allclose(depths(res), 24.0)
         assert not res.inside[0].any()
+
+
+def test_one_preroll_serves_the_lift_and_the_forward_pass(tmp_path):
+    """advect_keyframe merges the window's pre-roll once (start_window) for the lift's support and the
+    forward pass: the result equals a forward pass that pre-rolls on its own, to the last bit, and the
+    support has the active voxels of the world window of the raw grids up to the key (the lift's before)."""
+    from vdbflow import HistoryWindow, MotionSequence, advect_keyframe, advect_sequence
+    from vdbflow.field.sequence import start_window
+    from vdbflow.io.keyframes import read_keyframe
+
+    man = uniform_cache(tmp_path / "cache", v=(40.0, 10.0, 0.0), half=2, step=(2, 0, 0))
+    key = tmp_path / "key.json"
+    key.write_text(KEY_JSON.replace('"frame": 2', '"frame": 3'))
+    cam = Camera.look_at((0, 0, 20), (0, 0, 0), focal_length=50, horizontal_aperture=36, vertical_aperture=24)
+
+    def drift(t):  # a frame that moves in y: the grids are made relative to it before the merge
+        m = np.eye(4)
+        m[1, 3] = 0.4 * t
+        return m
+
+    window = HistoryWindow(max_age=3)
+    kw = dict(
+        key_frame=3, frames=(2, 4.5), samples="control", window=window, window_from=1, frame=drift, fallback_depth=21.0
+    )
+    once = advect_keyframe(tmp_path / "cache", read_keyframe(key), cam, **kw)
+    calls = []
+
+    def pre_rolling_itself(*args, **options):
+        calls.append("window_state" in options)
+        return advect_sequence(*args, **options)
+
+    twice = advect_keyframe(tmp_path / "cache", read_keyframe(key), cam, advect=pre_rolling_itself, **kw)
+    assert calls == [False, False]  # backward and forward, each without a state
+    assert once.inside.any() and once.inside[-1].any()  # points ride the remembered field
+    assert np.array_equal(once.times, twice.times)
+    assert np.array_equal(once.xyz_ws, twice.xyz_ws)
+    assert np.array_equal(once.inside, twice.inside)
+    for a, b in zip(once.strokes, twice.strokes):
+        assert np.array_equal(a.points, b.points)
+    seq = MotionSequence.open(tmp_path / "cache")
+    t_key, t_from = 3 / man.fps, 1 / man.fps
+    start = start_window(seq, t_key, window=window, window_from=t_from, frame=drift)
+    ref = None
+    for k, t in enumerate(seq.times):
+        if t_from - 1e-9 <= t <= t_key + 1e-9:
+            ref = HistoryWindow(max_age=3).merge(ref, seq.grid(k), time=float(t))
+    assert ref.merges == 5 and start.merges == 5
+    assert np.array_equal(start.grid.leaf_origins, ref.grid.leaf_origins)
+    assert np.array_equal(start.grid.leaf_masks, ref.grid.leaf_masks)

@@ -387,9 +387,18 @@ def advect_keyframe(
         field = read_grid(s.path, man.grid)
         image_size = (kf.width, kf.height)
     wf = None if window_from is None else window_from / fps
+    from ..field.sequence import advect_sequence, start_window
+
+    # the history window pre-rolled up to the key, merged once: the lift snaps onto its active
+    # voxels, and the forward pass (in this process) starts with it
+    world_support = field is not None and snap > 0 and getattr(window, "anchor", "world") == "world"
+    hand_on = advect is None and t1 > t_key + _KEY_EPS
+    start = None
+    if window is not None and wf is not None and (world_support or hand_on):
+        start = start_window(seq, t_key, window=window, window_from=wf, frame=fr)
     support = None
     if field is not None and snap > 0:
-        support = _support_at_key(seq, window, wf, t_key, field)
+        support = start.grid if (world_support and start is not None) else field
     lifted = lift_strokes(
         strokes2d,
         camera,
@@ -404,10 +413,10 @@ def advect_keyframe(
     )
     xyz0, params, counts = _carried_points(kf.strokes, lifted, settings)
 
-    from ..field.sequence import advect_sequence
-
     advect = advect_sequence if advect is None else advect
-    times, xyz, inside, key_index = _advect_from_key(advect, seq, xyz0, t_key, t0, t1, integration, window_from=wf)
+    times, xyz, inside, key_index = _advect_from_key(
+        advect, seq, xyz0, t_key, t0, t1, integration, window_from=wf, window_state=start if hand_on else None
+    )
     if isinstance(camera, CameraTrack) or hasattr(camera, "times"):
         track = camera
     else:
@@ -458,30 +467,14 @@ def _on_the_image_plane(kf, man):
     return strokes2d, camera, image_size
 
 
-def _support_at_key(seq, window, t_from, t_key, field):
-    """The active voxels the points will be carried through at the key time, in the world.
-
-    With a history window pre-rolled from ``t_from``: the window's merged grid at the key
-    (its world-anchored memory of every substep from ``t_from`` to the key); else the key's grid.
-    A window that moves its memory with the frame (``anchor="frame"``) gives the key's grid too.
-    """
-    if window is None or t_from is None or getattr(window, "anchor", "world") != "world":
-        return field
-    from ..field.window import HistoryWindow
-
-    world = HistoryWindow(max_age=window.max_age, shift=window.shift)
-    eps = 1e-9 * max(1.0, abs(t_key))
-    state = None
-    for k, t in enumerate(seq.times):
-        if t_from - eps <= t <= t_key + eps:
-            state = world.merge(state, seq.grid(k), time=float(t))
-    return field if state is None else state.grid
+_KEY_EPS = 1e-9  # seconds: a pass shorter than this from the key is none
 
 
-def _advect_from_key(advect, seq, xyz0, t_key, t0, t1, kw, *, window_from=None):
+def _advect_from_key(advect, seq, xyz0, t_key, t0, t1, kw, *, window_from=None, window_state=None):
     """Carry ``xyz0`` from the key time back to ``t0`` and forward to ``t1``: ``(times, xyz, inside, key index)``
-    in increasing time (the key sample once)."""
-    eps = 1e-9
+    in increasing time (the key sample once).  ``window_state`` (the window pre-rolled from
+    ``window_from``, :func:`vdbflow.field.sequence.start_window`) goes to the forward pass when given."""
+    eps = _KEY_EPS
     parts_t, parts_x, parts_in = [], [], []
     if t0 < t_key - eps:
         back = advect(seq, xyz0, t_key, t0, **kw)
@@ -489,7 +482,8 @@ def _advect_from_key(advect, seq, xyz0, t_key, t0, t1, kw, *, window_from=None):
         parts_x.append(np.asarray(back.xyz_ws)[::-1][:-1])
         parts_in.append(np.asarray(back.inside)[::-1][:-1])
     if t1 > t_key + eps:
-        fwd = advect(seq, xyz0, t_key, t1, **kw, window_from=window_from)
+        more = {} if window_state is None else {"window_state": window_state}
+        fwd = advect(seq, xyz0, t_key, t1, **kw, window_from=window_from, **more)
         parts_t.append(np.asarray(fwd.times))
         parts_x.append(np.asarray(fwd.xyz_ws))
         parts_in.append(np.asarray(fwd.inside))

@@ -9,7 +9,10 @@ This module owns
   index space, any other difference is a :class:`TransformMismatchError`
   unless ``resample=True`` (then the grid is resampled, with a
   :class:`ResampleWarning`);
-* :func:`advect_sequence` and its result :class:`Trajectory`.
+* :func:`advect_sequence` and its result :class:`Trajectory`;
+* :func:`start_window` -- the history window an advection starts with (its
+  pre-roll), built once and handed to :func:`advect_sequence` and to others
+  that need it (the lift's support in :func:`vdbflow.advect_keyframe`).
 
 Streaming: grids are read when first needed, one ahead on a background
 thread, and dropped as soon as the integration has passed them, so memory
@@ -37,9 +40,9 @@ from .frames import Frame, as_frame, frame_relative, stage_maps, world_motions
 from ._kernels import STAGGERED, inside_kernel
 from .integrate import NO_FRAME, TABLEAUX, advect, check_order, clock, frame_maps, record, scheme, space, velocity_field
 from .sampling import as_points, check_finite, method_code
-from .window import HistoryWindow
+from .window import HistoryWindow, WindowState
 
-__all__ = ["MotionSequence", "Trajectory", "advect_sequence", "ResampleWarning"]
+__all__ = ["MotionSequence", "Trajectory", "advect_sequence", "start_window", "ResampleWarning"]
 
 
 class ResampleWarning(UserWarning):
@@ -466,16 +469,10 @@ def step_plan(times: np.ndarray, t0: float, t1: float):
     """The integration intervals from ``t0`` to ``t1``: a list of ``(a, b, k)`` with
     each ``[a, b]`` inside substep interval ``[times[k], times[k+1]]``."""
     ts = times
-    span = ts[-1] - ts[0]
-    tol = 1e-9 * max(span, 1e-300) if len(ts) > 1 else 0.0
+    tol = _snap_tolerance(ts)
     if not (ts[0] - tol <= min(t0, t1) and max(t0, t1) <= ts[-1] + tol):
         raise SequenceError(f"times {t0:.9g}..{t1:.9g} s are outside the sequence's {ts[0]:.9g}..{ts[-1]:.9g} s")
-
-    def snap(t):
-        k = int(np.argmin(np.abs(ts - t)))
-        return ts[k] if abs(ts[k] - t) <= tol else t
-
-    a0, a1 = snap(float(t0)), snap(float(t1))
+    a0, a1 = _snap(ts, float(t0), tol), _snap(ts, float(t1), tol)
     if a0 == a1:
         return [], a0, a1
     lo, hi = min(a0, a1), max(a0, a1)
@@ -489,6 +486,99 @@ def step_plan(times: np.ndarray, t0: float, t1: float):
         k = int(np.clip(np.searchsorted(ts, m, side="right") - 1, 0, len(ts) - 2))
         plan.append((a, b, k))
     return plan, a0, a1
+
+
+def _snap_tolerance(ts: np.ndarray) -> float:
+    return 1e-9 * max(ts[-1] - ts[0], 1e-300) if len(ts) > 1 else 0.0
+
+
+def _snap(ts: np.ndarray, t: float, tol: float):
+    """``t``, or the sample time within ``tol`` of it."""
+    k = int(np.argmin(np.abs(ts - t)))
+    return ts[k] if abs(ts[k] - t) <= tol else t
+
+
+def _relative_grids(seq: "MotionSequence", fr: Frame | None) -> bool:
+    """Whether each grid of ``seq`` gets ``fr``'s velocity subtracted (a world sequence advected in a
+    frame); refuses a camera-relative sequence in another camera's frame."""
+    if (
+        fr is not None
+        and seq.camera_relative is not None
+        and fr.name.startswith("/")
+        and fr.name != seq.camera_relative
+    ):
+        raise FrameError(
+            f"the cache's velocities are relative to {seq.camera_relative!r}, not to the frame "
+            f"{fr.name!r}; export it without --camera-relative or advect in that camera's frame"
+        )
+    return fr is not None and seq.camera_relative is None
+
+
+def _start_window(seq, window, t0: float, window_from: float, first: int, backward: bool, relative, fr):
+    """The window pre-rolled from ``window_from`` (the grids before ``t0`` in the direction of
+    integration, but the one the integration starts with), then merged with grid ``first``:
+    what the integration samples over its first interval."""
+    ts = seq.times
+    wf = float(window_from)
+    eps = 1e-9 * max(1.0, abs(t0))
+    if backward:
+        pre = [k for k in range(len(ts)) if t0 + eps < ts[k] <= wf + eps][::-1]
+    else:
+        pre = [k for k in range(len(ts)) if wf - eps <= ts[k] < t0 - eps]
+    state = None
+    for k in [*(k for k in pre if k != first), first]:
+        g = seq.grid(k)
+        if relative:
+            g = frame_relative(g, fr, float(ts[k]))
+        state = window.merge(state, g, time=float(ts[k]), frame=fr)
+    return state
+
+
+def start_window(
+    seq: "MotionSequence", t0: float, *, window: HistoryWindow, window_from: float, backward: bool = False, frame=None
+) -> WindowState:
+    """The history window an advection from ``t0`` starts with: pre-rolled from ``window_from``
+    and merged with the grid it starts in.
+
+    This is the window :func:`advect_sequence` (with the same ``window``, ``window_from``,
+    ``frame`` and direction) samples over its first substep interval; pass it as that
+    function's ``window_state`` to merge the pre-roll once for several uses.
+
+    Parameters
+    ----------
+    seq : MotionSequence
+    t0 : float
+        Start time in seconds.
+    window : HistoryWindow
+    window_from : float
+        Start of the pre-roll (see :func:`advect_sequence`).
+    backward : bool
+        The direction of the integration (``t1 < t0``).
+    frame : None, "world", Frame, CameraTrack or callable
+        The reference frame of the integration (see :func:`advect_sequence`).
+
+    Returns
+    -------
+    WindowState
+        Its ``time`` is the time of the grid the integration starts in: the last
+        sample at or before ``t0`` (forward), at or after it (backward).
+    """
+    if not isinstance(seq, MotionSequence):
+        raise VdbflowError(f"start_window needs a MotionSequence, got {type(seq).__name__}")
+    if not isinstance(window, HistoryWindow):
+        raise VdbflowError(f"window must be a HistoryWindow, got {type(window).__name__}")
+    t0, wf = float(t0), float(window_from)
+    ts = seq.times
+    tol = _snap_tolerance(ts)
+    if not (np.isfinite(t0) and np.isfinite(wf) and ts[0] - tol <= t0 <= ts[-1] + tol):
+        raise SequenceError(f"start time {t0:.9g} s is outside the sequence's {ts[0]:.9g}..{ts[-1]:.9g} s")
+    a0 = _snap(ts, t0, tol)
+    if backward:
+        first = min(int(np.searchsorted(ts, a0, side="left")), len(ts) - 1)
+    else:
+        first = max(int(np.searchsorted(ts, a0, side="right")) - 1, 0)
+    fr = as_frame(frame)
+    return _start_window(seq, window, t0, wf, first, bool(backward), _relative_grids(seq, fr), fr)
 
 
 class _Loader:
@@ -533,6 +623,7 @@ def advect_sequence(
     window_from: float | None = None,
     frame=None,
     outside: str | None = None,
+    window_state: WindowState | None = None,
 ) -> Trajectory:
     """Carry points through a motion sequence from time ``t0`` to ``t1``.
 
@@ -575,6 +666,11 @@ def advect_sequence(
         What a point that finds no velocity does: ride with the frame (``"frame"``,
         the default) or stay where it is in the world (``"world"``).  In the world
         frame both are the same.
+    window_state : WindowState or None
+        The window to start with, as :func:`start_window` gives it for the same
+        sequence, ``t0``, direction, ``window``, ``window_from`` and ``frame``: used
+        as it is instead of merging the pre-roll again (a state of another start
+        grid is refused).
 
     Returns
     -------
@@ -596,6 +692,8 @@ def advect_sequence(
         raise VdbflowError(f"steps_per_substep must be a positive integer, got {steps_per_substep!r}")
     if window is not None and not isinstance(window, HistoryWindow):
         raise VdbflowError(f"window must be a HistoryWindow or None, got {type(window).__name__}")
+    if window_state is not None and (window is None or not isinstance(window_state, WindowState)):
+        raise VdbflowError("window_state needs a window, and must be a WindowState (from start_window)")
     try:
         t0, t1 = float(t0), float(t1)
     except (TypeError, ValueError):
@@ -607,17 +705,7 @@ def advect_sequence(
         outside = "frame"
     if outside not in ("frame", "world"):
         raise VdbflowError(f"outside must be 'frame' or 'world', got {outside!r}")
-    relative = fr is not None and seq.camera_relative is None  # subtract v_F from each grid
-    if (
-        fr is not None
-        and seq.camera_relative is not None
-        and fr.name.startswith("/")
-        and fr.name != seq.camera_relative
-    ):
-        raise FrameError(
-            f"the cache's velocities are relative to {seq.camera_relative!r}, not to the frame "
-            f"{fr.name!r}; export it without --camera-relative or advect in that camera's frame"
-        )
+    relative = _relative_grids(seq, fr)  # subtract v_F from each grid
     pts = as_points(xyz_ws)
     n = len(pts)
     ts = seq.times
@@ -679,19 +767,17 @@ def advect_sequence(
         return g
 
     try:
-        if window is not None and window_from is not None:
-            wf = float(window_from)
-            eps = 1e-9 * max(1.0, abs(t0))
-            if backward:
-                pre = [k for k in range(len(ts)) if t0 + eps < ts[k] <= wf + eps][::-1]
-            else:
-                pre = [k for k in range(len(ts)) if wf - eps <= ts[k] < t0 - eps]
-            for k in pre:
-                if k not in use:
-                    g = seq.grid(k)
-                    if relative:
-                        g = frame_relative(g, fr, float(ts[k]))
-                    state = window.merge(state, g, time=float(ts[k]), frame=fr)
+        if window_state is not None or (window is not None and window_from is not None):
+            first = use[0]  # the grid the integration starts in
+            if window_state is None:
+                window_state = _start_window(seq, window, t0, float(window_from), first, backward, relative, fr)
+            elif window_state.time != float(ts[first]):
+                raise VdbflowError(
+                    f"window_state is the window at t={window_state.time} s, not at the grid the "
+                    f"integration from t0={t0:.9g} s starts in (t={float(ts[first]):.9g} s)"
+                )
+            state = window_state
+            fields[first] = state.grid
         s0 = 0
         for n_int, (a, b, k) in enumerate(plan):
             first, second = (k + 1, k) if backward else (k, k + 1)
