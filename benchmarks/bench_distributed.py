@@ -15,9 +15,9 @@ a speed-up of at least 1.6x for each; the machine's load average is printed
 with the figures, because other processes on a shared machine take cores
 from both sides unequally.  So are the CPU seconds of each side (the one
 process; the workers plus the client), which other processes change much
-less: their ratio is what the cluster costs on top of the work.  (The one
-process's CPU includes OpenBLAS's second thread spinning between calls, about
-half of it in the render; Dask's workers run one BLAS thread.)
+less: their ratio is what the cluster costs on top of the work.  (Both sides
+run numpy's BLAS on one thread: vdbflow's calls limit it, Dask's workers start
+with it.)
 """
 
 from __future__ import annotations

@@ -22,6 +22,7 @@ from ..adapters.oiio import read_image, write_image
 from ..core.errors import RenderError
 from ..core.files import replacing
 from ..core.progress import Progress
+from ..core.threads import one_blas_thread
 from ..draw.preview import Mp4Writer, contact_sheet_image, thumbnail, write_animation
 from ..draw.render import FORMATS, display_list, rasterize, srgb_to_linear
 from ..draw.svg_out import write_svg
@@ -80,6 +81,7 @@ def _merge_chunk(out: str, prefix: str, clip, mine: set, settings: dict) -> set:
     return done
 
 
+@one_blas_thread()
 def render_frames(
     frames,
     camera=None,

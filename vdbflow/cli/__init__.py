@@ -17,6 +17,7 @@ import warnings
 
 from .. import __version__
 from ..core.errors import VdbflowError
+from ..core.threads import one_blas_thread
 
 #: subcommand name -> module under vdbflow.cli.commands
 COMMANDS = {
@@ -111,7 +112,8 @@ def main(argv: list[str] | None = None) -> int:
             # vdbflow's own warnings (a dropped SVG element, a resampled grid) are one line each
             warnings.filterwarnings("always", category=UserWarning, module=r"vdbflow\.")
             warnings.showwarning = _show_warning
-            return int(args._run(args) or 0)
+            with one_blas_thread():
+                return int(args._run(args) or 0)
     except VdbflowError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1

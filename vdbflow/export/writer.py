@@ -34,6 +34,7 @@ from ..core.progress import Progress
 from ..io.folderlock import folder_lock
 from ..io.manifest import DIGEST_KEY, GRID_NAME, Manifest, make_manifest, read_manifest, sample_file, write_manifest
 from ..core.transform import Transform
+from ..core.threads import one_blas_thread
 from .dilate import dilate, dilation_iterations
 from .lock import CacheLock
 from .motion import CameraPath, MeshMotion
@@ -354,6 +355,7 @@ class Output:
     max_bytes: int = MAX_EXPORT_BYTES
 
 
+@one_blas_thread()
 def export_motion(
     motion: MeshMotion,
     out,

@@ -35,6 +35,7 @@ from ..core.errors import FrameError, SequenceError, TransformMismatchError, Vdb
 from ..core.grid import SparseGrid
 from ..core.limits import check_allocation
 from ..core.transform import Transform
+from ..core.threads import one_blas_thread
 from ..io.manifest import Manifest
 from .frames import Frame, as_frame, frame_relative, stage_maps, world_motions
 from ._kernels import STAGGERED, inside_kernel
@@ -608,6 +609,7 @@ class _Loader:
         self.futures.clear()
 
 
+@one_blas_thread()
 def advect_sequence(
     seq: MotionSequence,
     xyz_ws,
