@@ -8,15 +8,20 @@ FUZZ_SECONDS ?= 60
 FUZZ_SEED ?= 14
 FUZZ_OUT ?= fuzz_out
 
-.PHONY: setup demo test test-slow test-numpy2 test-wheel lint format bench fuzz clean
+.PHONY: setup setup-cxx demo test test-slow test-numpy2 test-wheel lint format bench fuzz clean
 
 setup:
 	@tools/bootstrap.sh
 
+# setup, plus the C++ pieces (libopenvdb-dev, its headers' dependencies, g++) that the tests'
+# and benchmarks' cross-checks against OpenVDB's own C++ compile against.
+setup-cxx:
+	@WITH_BENCH=1 tools/bootstrap.sh
+
 demo: setup
 	$(VENV)/bin/vdbflow demo --out $(OUT)
 
-test: setup
+test: setup-cxx
 	$(PY) -m pytest
 
 # The layer contract (.importlinter), ruff's lint and ruff's formatting.
@@ -29,7 +34,7 @@ lint: setup
 format: setup
 	$(VENV)/bin/ruff format .
 
-test-slow: setup
+test-slow: setup-cxx
 	$(PY) -m pytest -m slow
 
 # The suite, less the libopenvdb cross-checks, in a second venv with numpy 2.x.
@@ -43,8 +48,7 @@ fuzz: setup
 	$(PY) tests/fuzz/fuzz.py --seconds $(FUZZ_SECONDS) --seed $(FUZZ_SEED) --save \
 		--summary $(FUZZ_OUT)/summary.json
 
-bench:
-	@WITH_BENCH=1 tools/bootstrap.sh
+bench: setup-cxx
 	$(PY) benchmarks/run_all.py
 
 clean:

@@ -6,7 +6,7 @@
 #   VENV=.venv            where the environment lives
 #   NUMPY_SPEC='numpy<2'  numpy requirement (Debian's pyopenvdb needs numpy 1.x)
 #   WITH_PYOPENVDB=1      install python3-openvdb and link it into the venv
-#   WITH_BENCH=0          also install the C++ toolchain pieces the benchmarks compile against
+#   WITH_BENCH=0          also install the C++ pieces the tests' and benchmarks' OpenVDB peers compile against
 #   WARM_KERNELS=1        compile numba's kernels now (a --quick demo) instead of on first use
 set -euo pipefail
 cd "$(dirname "$0")/.."
