@@ -69,9 +69,11 @@ def _warm_worker(scene: str, voxel: float) -> int:
 
 
 def _warm_render(cache: str) -> int:
-    """On a worker: load the render path once (the image, SVG and USD writers; the .vdb reader's kernels
-    through one substep grid of the cache, which the occlusion reads), as the process that exported and
-    advected has it loaded before its own render."""
+    """On a worker: load the render path once (the image, SVG and USD writers; the strokes' B-spline
+    evaluation; the .vdb reader's kernels through one substep grid of the cache, which the occlusion
+    reads), as the process that exported and advected has it loaded before its own render."""
+    import scipy.interpolate  # noqa: F401  (the strokes' B-splines: the advection loaded it in this process)
+
     import vdbflow.adapters.oiio  # noqa: F401
     import vdbflow.adapters.usd.curves  # noqa: F401
     import vdbflow.app.render  # noqa: F401

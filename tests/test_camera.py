@@ -113,6 +113,45 @@ def test_camera_track_interpolates():
     np.testing.assert_allclose(back.at(1.0).camera_to_world, b.camera_to_world)
 
 
+def test_from_arrays_builds_the_cameras_camera_would(rng):
+    """from_arrays checks and inverts a whole track at once: every camera equals the one Camera()
+    builds from the same numbers, bit for bit, and a bad camera anywhere in the track still raises
+    Camera's own error."""
+    n = 50
+    cams = [
+        Camera.look_at(
+            rng.normal(size=3) * 10 + [0, 0, 30],
+            rng.normal(size=3),
+            focal_length=float(rng.uniform(20, 80)),
+            horizontal_aperture_offset=float(rng.normal()),
+            clipping_range=(float(rng.uniform(0.1, 1)), 1e5),
+        )
+        for _ in range(n)
+    ]
+    arrays = CameraTrack(np.arange(n) / 24.0, tuple(cams)).to_arrays()
+    back = CameraTrack.from_arrays(**arrays)
+    names = [f.name for f in __import__("dataclasses").fields(Camera)]
+    for a, b in zip(cams, back.cameras):
+        for name in names:
+            va, vb = getattr(a, name), getattr(b, name)
+            if isinstance(va, np.ndarray):
+                assert np.array_equal(va, vb) and not vb.flags.writeable
+            else:
+                assert va == vb and type(va) is type(vb), name
+        assert np.array_equal(a._world_to_camera, b._world_to_camera)
+        np.testing.assert_array_equal(
+            a.world_to_pixel([[1.0, 2.0, 3.0]], 640, 480)[0], b.world_to_pixel([[1.0, 2.0, 3.0]], 640, 480)[0]
+        )
+    bad = {k: (v.copy() if isinstance(v, np.ndarray) else v) for k, v in arrays.items()}
+    bad["lens"][37, 0] = -1.0
+    with pytest.raises(CameraError, match="focal_length must be positive"):
+        CameraTrack.from_arrays(**bad)
+    bad = {k: (v.copy() if isinstance(v, np.ndarray) else v) for k, v in arrays.items()}
+    bad["matrices"][12, 3, 0] = 0.5
+    with pytest.raises(CameraError, match="affine"):
+        CameraTrack.from_arrays(**bad)
+
+
 def test_read_animated_usd_camera(tmp_path):
     stage = Usd.Stage.CreateNew(str(tmp_path / "cam.usda"))
     stage.SetTimeCodesPerSecond(24)

@@ -128,6 +128,55 @@ def test_written_values_are_openimageio_s_own(tmp_path, covered):
     np.testing.assert_array_equal(ours.view(np.uint16), theirs.view(np.uint16))
 
 
+def test_a_cropped_exr_stores_the_strokes_box_and_reads_back_whole(tmp_path):
+    """crop=True: the EXR's data window is the bounding box of the non-empty pixels, its display
+    window the whole frame; read_image gives back the whole frame, the same values as an uncropped
+    file. An empty frame stores one zero pixel."""
+    import OpenImageIO as oiio
+
+    px = np.zeros((40, 70, 4), np.float16)
+    px[7, 12] = [0.5, 0, 0, 0.5]
+    px[30, 55, 2] = np.float16(-0.0)  # bits set: a value, although it compares equal to 0
+    px[19, 33] = [0.1, 0.2, 0.3, 1.0]
+    write_image(tmp_path / "crop.exr", px, crop=True)
+    write_image(tmp_path / "full.exr", px)
+    spec = oiio.ImageInput.open(str(tmp_path / "crop.exr")).spec()
+    assert (spec.x, spec.y, spec.width, spec.height) == (12, 7, 55 - 12 + 1, 30 - 7 + 1)
+    assert (spec.full_x, spec.full_y, spec.full_width, spec.full_height) == (0, 0, 70, 40)
+    a, names = read_image(tmp_path / "crop.exr")
+    b, _ = read_image(tmp_path / "full.exr")
+    assert names == ["R", "G", "B", "A"] and a.shape == (40, 70, 4)
+    np.testing.assert_array_equal(a, b)
+    assert a[19, 33, 2] == np.float32(np.float16(0.3))
+    write_image(tmp_path / "empty.exr", np.zeros((40, 70, 4), np.float16), crop=True)
+    spec = oiio.ImageInput.open(str(tmp_path / "empty.exr")).spec()
+    assert (spec.width, spec.height, spec.full_width, spec.full_height) == (1, 1, 70, 40)
+    e, _ = read_image(tmp_path / "empty.exr")
+    assert e.shape == (40, 70, 4) and not e.any()
+    # crop is for EXR only: a PNG keeps every pixel
+    write_image(tmp_path / "p.png", px.astype(np.float32), crop=True)
+    assert oiio.ImageInput.open(str(tmp_path / "p.png")).spec().width == 70
+
+
+def test_read_image_places_a_data_window_in_the_display_window(tmp_path):
+    """A data window offset from the display window, and partly outside it (as an EXR from a
+    compositor can have): read_image returns the display window with the data in place."""
+    import OpenImageIO as oiio
+
+    spec = oiio.ImageSpec(6, 4, 1, oiio.FLOAT)
+    spec.x, spec.y = 7, -2  # rows -2..1, columns 7..12 of a 10 x 5 frame
+    spec.full_x, spec.full_y, spec.full_width, spec.full_height = 0, 0, 10, 5
+    spec.channelnames = ("Y",)
+    data = np.arange(24, dtype=np.float32).reshape(4, 6, 1) + 1
+    out = oiio.ImageOutput.create(str(tmp_path / "w.exr"))
+    assert out.open(str(tmp_path / "w.exr"), spec) and out.write_image(data)
+    out.close()
+    got, _ = read_image(tmp_path / "w.exr")
+    want = np.zeros((5, 10, 1), np.float32)
+    want[0:2, 7:10] = data[2:4, 0:3]
+    np.testing.assert_array_equal(got, want)
+
+
 def test_srgb_to_linear_converts_the_covered_pixels_only():
     """The sparse conversion gives the formula's values everywhere: covered pixels converted,
     empty ones 0, alpha kept."""

@@ -7,7 +7,10 @@ Alpha: the renderer's RGBA is *premultiplied* (associated), the convention
 of EXR and of compositors such as Nuke, and EXR files are written as such.
 PNG stores straight (unassociated) alpha by specification; OpenImageIO
 un-premultiplies when it writes a PNG, so both files composite the same.
-EXR frames are half float by default (``dtype="float"`` for 32-bit).
+EXR frames are half float by default (``dtype="float"`` for 32-bit).  With
+``crop=True`` an EXR stores only the bounding box of its non-empty pixels as its
+data window, the whole frame as its display window (a renderer's "autocrop";
+compositors read the box in place); ``read_image`` returns the display window.
 
 Every file is written to a temporary name in the same folder and renamed.
 """
@@ -68,10 +71,31 @@ def _straight_uint8(px: np.ndarray, alpha: int) -> tuple[np.ndarray, float]:
     return out.reshape(h, w, c), idx.size / max(1, h * w)
 
 
+def _data_window(px: np.ndarray) -> tuple[int, int, int, int]:
+    """(y0, y1, x0, x1): the bounding box of the pixels with any channel's bits not zero; a 1 x 1 box
+    at the origin when every pixel is zero (OpenEXR needs a data window of at least one pixel)."""
+    h, w, c = px.shape
+    size = c * px.dtype.itemsize  # bytes a pixel
+    word = next(b for b in (8, 4, 2, 1) if size % b == 0)
+    # a pixel's bytes as a few machine words, OR-ed together: a reduction over the short channel
+    # axis is many times slower in numpy
+    words = np.ascontiguousarray(px).view(np.dtype(f"u{word}")).reshape(h, w, size // word)
+    acc = words[..., 0].copy()
+    for k in range(1, size // word):
+        acc |= words[..., k]
+    rows = np.flatnonzero(acc.any(axis=1))
+    if rows.size == 0:
+        return 0, 1, 0, 1
+    y0, y1 = int(rows[0]), int(rows[-1]) + 1
+    cols = np.flatnonzero(acc[y0:y1].any(axis=0))
+    return y0, y1, int(cols[0]), int(cols[-1]) + 1
+
+
 def write_image(
     path,
     pixels,
     *,
+    crop: bool = False,
     channels=None,
     dtype: str | None = None,
     colorspace: str | None = None,
@@ -84,6 +108,11 @@ def write_image(
     path : str or path
         ``.png`` (8-bit), ``.exr`` (half, or ``dtype="float"``), ``.tif`` ...
     pixels : ndarray of shape (H, W, C)
+    crop : bool
+        For an EXR: store only the bounding box of the pixels that are not all zero, as the
+        file's data window (its display window stays ``W x H``).  A frame of strokes is mostly
+        empty, and OpenEXR's compression visits every stored scanline: about 4x faster for the
+        demo's frames.  Other formats ignore it.
     channels : sequence of str or None
         Channel names (default R, G, B, A for 4 channels, Y for 1).
     dtype : {"uint8", "uint16", "half", "float"} or None
@@ -117,7 +146,14 @@ def write_image(
     )
     if len(names) != c:
         raise RenderError(f"{p}: {c} channels but {len(names)} channel names")
-    spec = oiio.ImageSpec(w, h, c, fmt)
+    if crop and ext == ".exr":
+        y0, y1, x0, x1 = _data_window(px)
+        spec = oiio.ImageSpec(x1 - x0, y1 - y0, c, fmt)
+        spec.x, spec.y = x0, y0
+        spec.full_x, spec.full_y, spec.full_width, spec.full_height = 0, 0, w, h
+        px = px[y0:y1, x0:x1]
+    else:
+        spec = oiio.ImageSpec(w, h, c, fmt)
     spec.channelnames = tuple(names)
     if "A" in names:
         spec.alpha_channel = names.index("A")
@@ -161,8 +197,10 @@ def write_image(
 def read_image(path, *, error=RenderError):
     """Read an image: ``(pixels (H, W, C) float32, channel names)``.
 
-    Alpha comes back associated (premultiplied) whatever the file stores
-    (OpenImageIO premultiplies a PNG's straight alpha when reading)."""
+    The pixels are the file's display window (``H x W``): a data window smaller than it (an
+    EXR cropped to its content) is placed in it, zero around it, and the part of a data
+    window outside it is left out.  Alpha comes back associated (premultiplied) whatever the
+    file stores (OpenImageIO premultiplies a PNG's straight alpha when reading)."""
     oiio = _oiio()
     p = os.fspath(path)
     if not os.path.isfile(p):
@@ -172,7 +210,11 @@ def read_image(path, *, error=RenderError):
         raise error(f"{p}: not an image OpenImageIO can read ({oiio.geterror()})")
     try:
         spec = inp.spec()
+        fw, fh = spec.full_width, spec.full_height
+        if fw <= 0 or fh <= 0:
+            fw, fh = spec.width, spec.height
         check_allocation(spec.width * spec.height * spec.nchannels * 4, f"image {p}")
+        check_allocation(fw * fh * spec.nchannels * 4, f"image {p}")
         px = inp.read_image(format=oiio.FLOAT)
         if px is None:
             raise error(f"{p}: cannot read pixels ({inp.geterror()})")
@@ -180,6 +222,14 @@ def read_image(path, *, error=RenderError):
     finally:
         inp.close()
     px = np.asarray(px, dtype=np.float32).reshape(spec.height, spec.width, spec.nchannels)
+    dx, dy = spec.x - spec.full_x, spec.y - spec.full_y
+    if (dx, dy, spec.width, spec.height) != (0, 0, fw, fh):
+        full = np.zeros((fh, fw, spec.nchannels), np.float32)
+        ya, yb = max(0, dy), min(fh, dy + spec.height)
+        xa, xb = max(0, dx), min(fw, dx + spec.width)
+        if ya < yb and xa < xb:
+            full[ya:yb, xa:xb] = px[ya - dy : yb - dy, xa - dx : xb - dx]
+        px = full
     return px, names
 
 

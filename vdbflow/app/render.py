@@ -227,7 +227,13 @@ def render_frames(
                         written["png"].append(p)
                     if "exr" in fm:
                         p = os.path.join(out, f"{prefix}.{tag}.exr")
-                        write_image(p, srgb_to_linear(rgba, np.float16), colorspace="lin_rec709", timecode=(frame, fps))
+                        write_image(
+                            p,
+                            srgb_to_linear(rgba, np.float16),
+                            crop=True,
+                            colorspace="lin_rec709",
+                            timecode=(frame, fps),
+                        )
                         written["exr"].append(p)
                 if "preview" in fm:
                     thumbs.append(thumbnail(rgba, max_width=320))

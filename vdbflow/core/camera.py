@@ -57,6 +57,50 @@ def look_at_matrix(eye, target, up=(0.0, 1.0, 0.0)) -> np.ndarray:
     return m
 
 
+def _cameras_checked_together(m: np.ndarray, ln: np.ndarray, projection: str):
+    """The cameras of ``from_arrays``, their matrices checked and inverted as one stack (a result's
+    track has a camera per time sample, and :class:`Camera`'s own checks cost about 0.2 ms each);
+    None when any camera fails a check, so that the caller builds them one by one and the
+    first bad one raises its own error.  The checks are :class:`Camera`'s."""
+    n = len(m)
+    if n == 0 or projection not in ("perspective", "orthographic"):
+        return None
+    with np.errstate(all="ignore"):
+        ok = (
+            np.all(np.isfinite(m))
+            and np.all(np.isfinite(ln))
+            and np.allclose(m[:, 3], (0, 0, 0, 1))
+            and np.all(np.abs(np.linalg.det(m[:, :3, :3])) > 1e-300)
+            and np.all(ln[:, :3] > 0)
+            and np.all((ln[:, 5] >= 0) & (ln[:, 5] < ln[:, 6]))
+            and (projection != "perspective" or np.all(ln[:, 5] > 0))
+        )
+    if not ok:
+        return None
+    mats = np.array(m, dtype=np.float64)
+    invs = np.linalg.inv(mats)
+    mats.setflags(write=False)
+    invs.setflags(write=False)
+    cams = []
+    for i in range(n):
+        c = object.__new__(Camera)
+        fl, ha, va, hao, vao, near, far = (float(x) for x in ln[i])
+        for name, v in (
+            ("camera_to_world", mats[i]),
+            ("projection", projection),
+            ("focal_length", fl),
+            ("horizontal_aperture", ha),
+            ("vertical_aperture", va),
+            ("horizontal_aperture_offset", hao),
+            ("vertical_aperture_offset", vao),
+            ("clipping_range", (near, far)),
+            ("_world_to_camera", invs[i]),
+        ):
+            object.__setattr__(c, name, v)
+        cams.append(c)
+    return tuple(cams)
+
+
 @dataclass(frozen=True, eq=False)
 class Camera:
     """A camera at one instant (frozen).
@@ -402,7 +446,10 @@ class CameraTrack:
         t = np.asarray(times, dtype=np.float64).reshape(-1)
         if m.shape != (len(t), 4, 4) or ln.shape != (len(t), 7):
             raise CameraError(f"camera arrays have shapes {m.shape} / {ln.shape} for {len(t)} times")
-        cams = [
+        fast = _cameras_checked_together(m, ln, str(projection))
+        if fast is not None:
+            return cls(t, fast)
+        cams = [  # one at a time: the first camera that is not valid raises its own error
             Camera(
                 m[i],
                 str(projection),
