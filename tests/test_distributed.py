@@ -70,6 +70,18 @@ def test_local_workers_keep_adaptive_malloc_and_one_blas_thread(client):
     assert set(blas.values()) == {"1"}  # the other limits of dask's worker environment stay
 
 
+def _oiio_threads():
+    import OpenImageIO as oiio
+
+    return oiio.get_int_attribute("threads"), oiio.get_int_attribute("exr_threads")
+
+
+def test_local_workers_run_openimageio_on_one_thread(client):
+    # its pools (and OpenEXR's) default to a thread per core, which only contend with the other workers
+    assert set(client.run(_oiio_threads).values()) == {(1, 1)}
+    assert _oiio_threads() == (os.cpu_count(), os.cpu_count()) or os.environ.get("OPENIMAGEIO_THREADS")  # not here
+
+
 def _same_grids(a, b):
     ga, gb = read_grids(a), read_grids(b)
     assert len(ga) == len(gb)

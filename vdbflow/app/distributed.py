@@ -125,6 +125,9 @@ def dask_client(*, workers: int | None = None, scheduler: str | None = None, cli
             raise DistributedError(f"could not start a local Dask cluster of {n} workers: {exc}") from None
         try:
             with Client(cluster) as c:
+                from ._dask_plugins import OneImageThread
+
+                c.register_plugin(OneImageThread())
                 yield c
         finally:
             cluster.close()
@@ -457,13 +460,34 @@ def _result(path: str, mtime_ns: int):
     return load_result(path)
 
 
+def _occluders(path: str, mtime_ns: int, occlude_cache: str):
+    """The result's occluders once per worker process and cache: its manifest read once, and the
+    last grid read kept from one task to the next (consecutive chunks meet at a sample)."""
+    from ..io.manifest import MANIFEST_JSON
+
+    folder = occlude_cache or _result(path, mtime_ns).cache or ""
+    try:
+        cache_mtime = os.stat(os.path.join(folder, MANIFEST_JSON)).st_mtime_ns
+    except OSError:
+        cache_mtime = 0  # occluders() names the problem
+    return _occluders_of(path, mtime_ns, occlude_cache, cache_mtime)
+
+
+@functools.lru_cache(maxsize=2)
+def _occluders_of(path: str, mtime_ns: int, occlude_cache: str, cache_mtime_ns: int):
+    return _result(path, mtime_ns).occluders(occlude_cache or None)
+
+
 def _render_task(result_path: str, out: str, frames: list, every_sample: bool, occlude_cache, options: dict):
     from .render import render_frames
 
-    res = _result(result_path, os.stat(result_path).st_mtime_ns)
+    mtime = os.stat(result_path).st_mtime_ns
+    res = _result(result_path, mtime)
     want = set(frames)
-    chunk = [c for c in res.frame_list(every_sample=every_sample) if float(c[0]) in want]
-    occ = res.occluders(occlude_cache or None) if occlude_cache is not None else None
+    # the strokes of this chunk's span only (a chunk is consecutive frames)
+    span = (min(frames), max(frames)) if frames else None
+    chunk = [c for c in res.frame_list(every_sample=every_sample, frames=span) if float(c[0]) in want]
+    occ = _occluders(result_path, mtime, occlude_cache) if occlude_cache is not None else None
     written = render_frames(chunk, res.camera, out, occluders=occ, progress=False, **options)
     return {k: [os.path.basename(p) for p in v] for k, v in written.items()}
 

@@ -170,10 +170,12 @@ class AdvectResult:
 
         def at(time):
             s = _nearest_sample(man, time)
-            if s.file not in memo:
+            g = memo.get(s.file)
+            if g is None:  # one grid kept (thread-safe: a worker may run tasks on several threads)
+                g = read_grid(s.path, man.grid)
                 memo.clear()
-                memo[s.file] = read_grid(s.path, man.grid)
-            return memo[s.file]
+                memo[s.file] = g
+            return g
 
         return at
 
