@@ -274,11 +274,13 @@ def rasterize(items, width: int, height: int, *, plate=None) -> np.ndarray:
         raise RenderError(f"image size {width} x {height} is out of range")
     check_allocation(w * h * 16 * 2, f"a {w} x {h} float image")
     info = skia.ImageInfo.Make(w, h, skia.kRGBA_F32_ColorType, skia.kPremul_AlphaType)
-    surface = skia.Surface.MakeRaster(info)
+    # skia draws straight into the returned array, which starts transparent (zero pages): no
+    # surface of its own to clear and copy back
+    out = np.zeros((h, w, 4), np.float32)
+    surface = skia.Surface.MakeRasterDirect(info, out, w * 16)
     if surface is None:
         raise RenderError(f"cannot make a {w} x {h} drawing surface")
     canvas = surface.getCanvas()
-    canvas.clear(skia.Color4f(0, 0, 0, 0))
     for it in items:
         path = skia.Path()
         for poly in it.polylines:
@@ -301,9 +303,7 @@ def rasterize(items, width: int, height: int, *, plate=None) -> np.ndarray:
             )
             paint.setColor4f(skia.Color4f(*st.color, st.opacity))
         canvas.drawPath(path, paint)
-    out = np.zeros((h, w, 4), np.float32)
-    if not surface.readPixels(info, out):
-        raise RenderError("reading the drawing surface back failed")
+    del canvas, surface  # the drawing is in ``out``
     if plate is not None:
         pl = np.asarray(plate, dtype=np.float32)
         if pl.ndim != 3 or pl.shape[:2] != (h, w) or pl.shape[2] not in (3, 4):
