@@ -526,7 +526,7 @@ def render_result(
         Only these frames (default: all whole frames; ``every_sample``: every sample).
     formats : sequence of str
         As :func:`vdbflow.draw.render.render_frames`; ``png``, ``exr``, ``svg``
-        are made by the tasks, ``usd`` and ``preview`` once here at the end.
+        are made by the tasks, ``usd`` and ``preview`` once here while they run.
     occlude_cache : path, "" or None
         Hide strokes behind the motion field of this cache ("" : the one the
         result was advected through; None: no occlusion).
@@ -553,33 +553,43 @@ def render_result(
     options.setdefault("height", int(round(res.image_size[1])))
     options.setdefault("fps", res.fps)
     fm = [f.strip().lower() for f in formats]
-    occ = res.occluders(occlude_cache or None) if occlude_cache is not None else None
+
+    def occluders():
+        return res.occluders(occlude_cache or None) if occlude_cache is not None else None
+
     with dask_client(workers=workers, scheduler=scheduler, client=client) as c:
         if c is None:
             return render_frames(
-                chosen, res.camera, out, formats=fm, occluders=occ, progress=progress, clip=clip, **options
+                chosen, res.camera, out, formats=fm, occluders=occluders(), progress=progress, clip=clip, **options
             )
         per_frame = [f for f in fm if f in ("png", "exr", "svg")]
+        rest = [f for f in fm if f in ("usd", "preview")]
         os.makedirs(out, exist_ok=True)
         written: dict = {f: [] for f in fm}
-        if per_frame:
-            n = tasks or 4 * _n_workers(c)
-            parts = _chunks([float(f) for f, _, _ in chosen], n)
-            task_opts = {k: v for k, v in options.items() if k not in ("preview", "usd_frames", "usd_velocities")}
-            args = [
-                (result, os.path.abspath(out), part, every_sample, occlude_cache, dict(task_opts, formats=per_frame))
-                for part in parts
-            ]
-            futures = [c.submit(_render_task, *a, retries=2, pure=False) for a in args]
-            done = _gather_in_order(
-                c, futures, progress=progress, desc="render", unit="chunk", transfer=transfer, args=args
-            )
-            for d in done:
-                for k, v in d.items():
-                    written[k] += [os.path.join(os.fspath(out), x) for x in v]
-    rest = [f for f in fm if f in ("usd", "preview")]
-    if rest:  # the files of the whole clip, here (the preview draws its thumbnails again)
-        more = render_frames(chosen, res.camera, out, formats=rest, occluders=occ, progress=False, clip=clip, **options)
-        for k, v in more.items():
-            written[k] = v
+
+        def whole_clip():  # the files of the whole clip, here (the preview draws its thumbnails again)
+            if rest:
+                more = render_frames(
+                    chosen, res.camera, out, formats=rest, occluders=occluders(), progress=False, clip=clip, **options
+                )
+                written.update(more)
+
+        if not per_frame:
+            whole_clip()
+            return written
+        n = tasks or 4 * _n_workers(c)
+        parts = _chunks([float(f) for f, _, _ in chosen], n)
+        task_opts = {k: v for k, v in options.items() if k not in ("preview", "usd_frames", "usd_velocities")}
+        args = [
+            (result, os.path.abspath(out), part, every_sample, occlude_cache, dict(task_opts, formats=per_frame))
+            for part in parts
+        ]
+        futures = [c.submit(_render_task, *a, retries=2, pure=False) for a in args]
+        whole_clip()  # while the workers render the frames
+        done = _gather_in_order(
+            c, futures, progress=progress, desc="render", unit="chunk", transfer=transfer, args=args
+        )
+        for d in done:
+            for k, v in d.items():
+                written[k] += [os.path.join(os.fspath(out), x) for x in v]
     return written
