@@ -195,6 +195,13 @@ def test_srgb_to_linear_converts_the_covered_pixels_only():
     assert got.dtype == np.float32
     np.testing.assert_array_equal(got, want)
     np.testing.assert_array_equal(srgb_to_linear(px, np.float16), want.astype(np.float16))
+    # negative and NaN alpha are kept, with no colour (a compositor's input can hold them)
+    px[0, 0] = [0.3, 0.3, 0.3, -0.25]
+    px[0, 1] = [0.3, 0.3, 0.3, np.nan]
+    got = srgb_to_linear(px)
+    assert got[0, 0].tolist() == [0, 0, 0, -0.25]
+    assert got[0, 1, :3].tolist() == [0, 0, 0] and np.isnan(got[0, 1, 3])
+    np.testing.assert_array_equal(got[1:], want[1:])
 
 
 def test_svg_frames_are_z_ordered(tmp_path):

@@ -56,9 +56,12 @@ def _straight_uint8(px: np.ndarray, alpha: int) -> tuple[np.ndarray, float]:
     OpenImageIO's conversion visits every value."""
     h, w, c = px.shape
     flat = np.ascontiguousarray(px).reshape(-1, c)
-    bits = flat.view(np.uint32)
+    if c % 2 == 0:  # a pixel's channels as 64-bit words: one pass over the frame instead of c
+        bits = flat.view(np.uint64)
+    else:
+        bits = flat.view(np.uint32)
     any_bits = bits[:, 0].copy()
-    for k in range(1, c):
+    for k in range(1, bits.shape[1]):
         any_bits |= bits[:, k]
     idx = np.flatnonzero(any_bits)
     out = np.zeros((h * w, c), np.uint8)

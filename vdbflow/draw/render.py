@@ -325,7 +325,9 @@ def srgb_to_linear(rgba_premul: np.ndarray, dtype=np.float32) -> np.ndarray:
     px = np.asarray(rgba_premul)
     flat = px.reshape(-1, px.shape[-1])
     alpha = flat[:, 3]
-    covered = np.flatnonzero(alpha > 0)
+    nonzero = np.flatnonzero(alpha)  # one pass over the frame; the rest looks at these only
+    positive = alpha[nonzero] > 0
+    covered = nonzero[positive]
     out = np.zeros(flat.shape, dtype)
     sel = flat[covered]
     a = sel[:, 3:4]
@@ -333,8 +335,8 @@ def srgb_to_linear(rgba_premul: np.ndarray, dtype=np.float32) -> np.ndarray:
     lin = np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
     out[covered, :3] = lin * a
     out[covered, 3] = a[:, 0]
-    if np.count_nonzero(alpha) != covered.size:  # negative or NaN alpha: kept, no colour
-        rest = np.flatnonzero((alpha != 0) & ~(alpha > 0))
+    if covered.size != nonzero.size:  # negative or NaN alpha: kept, no colour
+        rest = nonzero[~positive]
         out[rest, 3] = alpha[rest]
     return out.reshape(px.shape)
 
