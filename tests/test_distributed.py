@@ -197,7 +197,7 @@ def test_two_key_advect_relative_to_a_prim_on_two_workers_equals_one_process(tmp
 def test_render_on_two_workers_equals_one_process(tmp_path, client):
     p = tmp_path / "r.npz"
     save_result(p, synthetic_result())
-    fm = ("png", "exr", "svg", "usd")
+    fm = ("png", "exr", "svg", "usd", "preview")
     one = dd.render_result(p, tmp_path / "one", formats=fm, progress=False)
     tr = dd.Transfer()
     many = dd.render_result(p, tmp_path / "many", formats=fm, client=client, tasks=3, progress=False, transfer=tr)
@@ -215,6 +215,7 @@ def test_render_on_two_workers_equals_one_process(tmp_path, client):
                 assert pa.max() > 0
             else:
                 assert Path(a).read_bytes() == b.read_bytes(), b
+    assert len(one["preview"]) == len(many["preview"]) == 2  # the contact sheet and the animation
     assert tr.tasks == 3 and tr.total < 64 * 1024
 
 

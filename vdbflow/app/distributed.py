@@ -526,7 +526,7 @@ def render_result(
         Only these frames (default: all whole frames; ``every_sample``: every sample).
     formats : sequence of str
         As :func:`vdbflow.draw.render.render_frames`; ``png``, ``exr``, ``svg``
-        are made by the tasks, ``usd`` and ``preview`` once here while they run.
+        are made by the tasks, ``usd`` once here while they run, ``preview`` here after them.
     occlude_cache : path, "" or None
         Hide strokes behind the motion field of this cache ("" : the one the
         result was advected through; None: no occlusion).
@@ -567,15 +567,15 @@ def render_result(
         os.makedirs(out, exist_ok=True)
         written: dict = {f: [] for f in fm}
 
-        def whole_clip():  # the files of the whole clip, here (the preview draws its thumbnails again)
-            if rest:
+        def whole_clip(which):  # the files of the whole clip, here (the preview draws its thumbnails again)
+            if which:
                 more = render_frames(
-                    chosen, res.camera, out, formats=rest, occluders=occluders(), progress=False, clip=clip, **options
+                    chosen, res.camera, out, formats=which, occluders=occluders(), progress=False, clip=clip, **options
                 )
                 written.update(more)
 
         if not per_frame:
-            whole_clip()
+            whole_clip(rest)
             return written
         n = tasks or 4 * _n_workers(c)
         parts = _chunks([float(f) for f, _, _ in chosen], n)
@@ -585,11 +585,14 @@ def render_result(
             for part in parts
         ]
         futures = [c.submit(_render_task, *a, retries=2, pure=False) for a in args]
-        whole_clip()  # while the workers render the frames
+        # the USD curves (quick) while the workers render the frames; the preview (as long as a
+        # render of its own) after them, so that the progress of the frames shows from the start
+        whole_clip([f for f in rest if f == "usd"])
         done = _gather_in_order(
             c, futures, progress=progress, desc="render", unit="chunk", transfer=transfer, args=args
         )
         for d in done:
             for k, v in d.items():
                 written[k] += [os.path.join(os.fspath(out), x) for x in v]
+        whole_clip([f for f in rest if f != "usd"])
     return written
