@@ -26,11 +26,19 @@ from ..core.deps import require
 from ..core.errors import RenderError, StrokeError
 from ..core.limits import check_allocation
 
-__all__ = ["write_image", "read_image", "read_depth_exr"]
+__all__ = ["write_image", "read_image", "read_depth_exr", "use_one_thread"]
 
 
 def _oiio():
     return require("OpenImageIO", "image I/O")
+
+
+def use_one_thread() -> None:
+    """Run OpenImageIO's and OpenEXR's thread pools on one thread in this process: for a worker that
+    is one of several on a machine (by default each pool has a thread per core)."""
+    oiio = _oiio()
+    oiio.attribute("threads", 1)
+    oiio.attribute("exr_threads", 1)
 
 
 def smpte_timecode(frame: float, fps: float) -> int:

@@ -15,9 +15,6 @@ class OneImageThread(WorkerPlugin):
     name = "vdbflow-one-image-thread"
 
     def setup(self, worker=None):
-        try:
-            import OpenImageIO as oiio
-        except ImportError:  # pragma: no cover - a dependency
-            return
-        oiio.attribute("threads", 1)
-        oiio.attribute("exr_threads", 1)
+        from ..adapters.oiio import use_one_thread
+
+        use_one_thread()
