@@ -115,11 +115,23 @@ def test_written_values_are_openimageio_s_own(tmp_path, covered):
     px[0, 4, :3] = [0.25, 0.0, 0.5]  # colour over alpha 0 (additive)
     px[0, 5, :3] = [-0.2, 1.7, 0.0]  # out of range
     px[0, 6, :3] = [1.3, -0.01, 0.999]
+    px[1, :3, 3] = np.float32([2.5, 0.49999997, 7.5]) / np.float32(255)  # exact ties, and a near one
+    px[1, :3, :3] = 0
     write_image(tmp_path / "ours.png", px)
     _oiio_own(tmp_path / "theirs.png", px, oiio.UINT8)
     ours, theirs = _stored(tmp_path / "ours.png"), _stored(tmp_path / "theirs.png")
     assert ours.dtype == np.uint8 and np.count_nonzero(ours) > 0
-    np.testing.assert_array_equal(ours, theirs)
+    # 255 x in float32 of the straight values: OpenImageIO 3.2 rounds an exact tie (k + 0.5) to even
+    # in its vectorised conversion, 3.0 (and write_image) up; everything else is the same value
+    with np.errstate(divide="ignore", invalid="ignore"):
+        a = px[..., 3:4]
+        straight = np.concatenate([np.where(a > 0, px[..., :3] / a, px[..., :3]), a], axis=-1)
+    p = straight * np.float32(255)
+    tie = (p == np.floor(p) + 0.5) & (p > 0) & (p < 255)
+    assert tie.sum() >= 4
+    np.testing.assert_array_equal(ours[~tie], theirs[~tie])
+    assert np.all(ours[tie] == np.floor(p[tie]) + 1)
+    assert np.all((theirs[tie] == ours[tie]) | (theirs[tie] == ours[tie] - 1))
     # the EXR path: srgb_to_linear straight to half floats against OpenImageIO's float -> half
     write_image(tmp_path / "ours.exr", srgb_to_linear(px, np.float16))
     _oiio_own(tmp_path / "theirs.exr", srgb_to_linear(px), oiio.HALF)

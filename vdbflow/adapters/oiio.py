@@ -54,14 +54,23 @@ def smpte_timecode(frame: float, fps: float) -> int:
     return (bcd(hh) << 24) | (bcd(mm) << 16) | (bcd(ss) << 8) | bcd(ff)
 
 
+def _to_uint8(x: np.ndarray) -> np.ndarray:
+    """Floats 0..1 -> 8-bit values as OpenImageIO 3.0 makes them: ``p = 255 x`` in float32, then
+    ``floor(p + 0.5)`` with the sum not rounded (in float64), clamped to 0..255.  OpenImageIO 3.2
+    rounds an exact tie (``p = k + 0.5``) to even in its vectorised conversion and up in the rest,
+    so its files differ from these in such ties only (docs/rendering.md)."""
+    p = x * np.float32(255)
+    return np.clip(np.floor(p.astype(np.float64) + 0.5), 0, 255).astype(np.uint8)
+
+
 def _straight_uint8(px: np.ndarray, alpha: int) -> tuple[np.ndarray, float]:
     """Premultiplied float32 pixels -> (straight (unassociated) alpha in 8 bits, the fraction of pixels
     that are not all zero).
 
     The same values as OpenImageIO's own conversion when it writes premultiplied float pixels to a
-    PNG (colour / alpha where alpha > 0, then ``floor(255 x + 0.5)`` clamped to 0..255), computed
-    for only the pixels that are not all zero: a frame of strokes is mostly empty, and
-    OpenImageIO's conversion visits every value."""
+    PNG (colour / alpha where alpha > 0, then ``255 x`` rounded, see ``_to_uint8``), computed for
+    only the pixels that are not all zero: a frame of strokes is mostly empty, and OpenImageIO's
+    conversion visits every value."""
     h, w, c = px.shape
     flat = np.ascontiguousarray(px).reshape(-1, c)
     if c % 2 == 0:  # a pixel's channels as 64-bit words: one pass over the frame instead of c
@@ -78,7 +87,7 @@ def _straight_uint8(px: np.ndarray, alpha: int) -> tuple[np.ndarray, float]:
     colour = [k for k in range(c) if k != alpha]
     with np.errstate(divide="ignore", invalid="ignore"):
         sel[:, colour] = np.where(a > 0, sel[:, colour] / a, sel[:, colour])
-    out[idx] = np.clip(np.floor(sel * np.float32(255) + np.float32(0.5)), 0, 255)
+    out[idx] = _to_uint8(sel)
     return out.reshape(h, w, c), idx.size / max(1, h * w)
 
 
