@@ -63,6 +63,21 @@ def _to_uint8(x: np.ndarray) -> np.ndarray:
     return np.clip(np.floor(p.astype(np.float64) + 0.5), 0, 255).astype(np.uint8)
 
 
+def _pixel_bits(px: np.ndarray) -> np.ndarray:
+    """``(H, W)`` unsigned words, not zero where any channel of the pixel has a bit set (-0.0 counts).
+
+    A pixel's bytes as a few machine words OR-ed together (one or two passes over the frame): a
+    reduction over numpy's short channel axis is many times slower."""
+    h, w, c = px.shape
+    size = c * px.dtype.itemsize  # bytes a pixel
+    word = next(b for b in (8, 4, 2, 1) if size % b == 0)
+    words = np.ascontiguousarray(px).view(np.dtype(f"u{word}")).reshape(h, w, size // word)
+    acc = words[..., 0].copy()
+    for k in range(1, size // word):
+        acc |= words[..., k]
+    return acc
+
+
 def _straight_uint8(px: np.ndarray, alpha: int) -> tuple[np.ndarray, float]:
     """Premultiplied float32 pixels -> (straight (unassociated) alpha in 8 bits, the fraction of pixels
     that are not all zero).
@@ -73,14 +88,7 @@ def _straight_uint8(px: np.ndarray, alpha: int) -> tuple[np.ndarray, float]:
     conversion visits every value."""
     h, w, c = px.shape
     flat = np.ascontiguousarray(px).reshape(-1, c)
-    if c % 2 == 0:  # a pixel's channels as 64-bit words: one pass over the frame instead of c
-        bits = flat.view(np.uint64)
-    else:
-        bits = flat.view(np.uint32)
-    any_bits = bits[:, 0].copy()
-    for k in range(1, bits.shape[1]):
-        any_bits |= bits[:, k]
-    idx = np.flatnonzero(any_bits)
+    idx = np.flatnonzero(_pixel_bits(px))
     out = np.zeros((h * w, c), np.uint8)
     sel = flat[idx]
     a = sel[:, alpha : alpha + 1]
@@ -94,15 +102,7 @@ def _straight_uint8(px: np.ndarray, alpha: int) -> tuple[np.ndarray, float]:
 def _data_window(px: np.ndarray) -> tuple[int, int, int, int]:
     """(y0, y1, x0, x1): the bounding box of the pixels with any channel's bits not zero; a 1 x 1 box
     at the origin when every pixel is zero (OpenEXR needs a data window of at least one pixel)."""
-    h, w, c = px.shape
-    size = c * px.dtype.itemsize  # bytes a pixel
-    word = next(b for b in (8, 4, 2, 1) if size % b == 0)
-    # a pixel's bytes as a few machine words, OR-ed together: a reduction over the short channel
-    # axis is many times slower in numpy
-    words = np.ascontiguousarray(px).view(np.dtype(f"u{word}")).reshape(h, w, size // word)
-    acc = words[..., 0].copy()
-    for k in range(1, size // word):
-        acc |= words[..., k]
+    acc = _pixel_bits(px)
     rows = np.flatnonzero(acc.any(axis=1))
     if rows.size == 0:
         return 0, 1, 0, 1
