@@ -70,6 +70,22 @@ def test_local_workers_keep_adaptive_malloc_and_one_blas_thread(client):
     assert set(blas.values()) == {"1"}  # the other limits of dask's worker environment stay
 
 
+def _worker_callbacks(dask_worker):
+    return sorted(dask_worker.periodic_callbacks)
+
+
+def test_local_workers_run_without_dask_s_profiler(client):
+    # the statistical profiler walks every thread's stack each 10 ms, for the dashboard only
+    cbs = client.run(_worker_callbacks)
+    assert len(cbs) == 2
+    for names in cbs.values():
+        assert "heartbeat" in names  # a worker's own callbacks are there ...
+        assert "profile" not in names  # ... and the profiler's is not
+    import dask
+
+    assert dask.config.get("distributed.worker.profile.enabled")  # this process's configuration is as it was
+
+
 def _oiio_threads():
     import OpenImageIO as oiio
 

@@ -143,17 +143,25 @@ def dask_client(*, workers: int | None = None, scheduler: str | None = None, cli
 
 
 def _worker_environment():
-    """Dask's configuration for the worker processes a ``LocalCluster`` spawns, without the
-    ``MALLOC_TRIM_THRESHOLD_`` its nanny sets by default (65536; the thread limits of OpenMP,
-    MKL and OpenBLAS stay).  Any fixed trim threshold switches off glibc's adaptive mmap
-    threshold, so every frame-sized array (8-66 MB in a render) was a fresh mapping whose pages
-    the kernel zeroed again: the workers rendered at half the speed of one process
+    """Dask's configuration for the worker processes a ``LocalCluster`` spawns (the nanny hands its
+    configuration to each worker), with two of Dask's defaults changed for a batch of numeric tasks:
+
+    - without the ``MALLOC_TRIM_THRESHOLD_`` its nanny sets (65536; the thread limits of OpenMP,
+      MKL and OpenBLAS stay).  Any fixed trim threshold switches off glibc's adaptive mmap
+      threshold, so every frame-sized array (8-66 MB in a render) was a fresh mapping whose pages
+      the kernel zeroed again: the workers rendered at half the speed of one process.
+    - without the worker's statistical profiler (``distributed.worker.profile.enabled``), which
+      walks every thread's stack each 10 ms for the dashboard's profile page: about 7 % of a
+      render worker's CPU time on two cores.
+
     (docs/farm.md, "Workers")."""
     import dask
 
     env = dict(dask.config.get("distributed.nanny.pre-spawn-environ", default={}) or {})
     env.pop("MALLOC_TRIM_THRESHOLD_", None)
-    return dask.config.set({"distributed.nanny.pre-spawn-environ": env})
+    return dask.config.set(
+        {"distributed.nanny.pre-spawn-environ": env, "distributed.worker.profile.enabled": False}
+    )
 
 
 def _n_workers(client) -> int:
