@@ -159,9 +159,7 @@ def _worker_environment():
 
     env = dict(dask.config.get("distributed.nanny.pre-spawn-environ", default={}) or {})
     env.pop("MALLOC_TRIM_THRESHOLD_", None)
-    return dask.config.set(
-        {"distributed.nanny.pre-spawn-environ": env, "distributed.worker.profile.enabled": False}
-    )
+    return dask.config.set({"distributed.nanny.pre-spawn-environ": env, "distributed.worker.profile.enabled": False})
 
 
 def _n_workers(client) -> int:
