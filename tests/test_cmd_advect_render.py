@@ -66,6 +66,40 @@ def test_result_round_trip(tmp_path):
     assert len(back.frame_list(every_sample=True)) == 8
 
 
+def test_write_npz_deflates_only_what_compresses(tmp_path):
+    import zipfile
+
+    from vdbflow.core.arrays import write_npz
+
+    rng = np.random.default_rng(3)
+    arrays = {
+        "noise": rng.normal(size=(300, 200, 3)).astype(np.float32),  # positions: barely compress
+        "zeros": np.zeros((400, 300), bool),
+        "small": np.arange(5.0),
+        "text": np.array("vdbflow.result"),
+    }
+    a, b = tmp_path / "a.npz", tmp_path / "b.npz"
+    write_npz(a, arrays)
+    write_npz(b, arrays)
+    assert a.read_bytes() == b.read_bytes()  # fixed member dates: the same arrays, the same bytes
+    with zipfile.ZipFile(a) as zf:
+        kinds = {i.filename: i.compress_type for i in zf.infolist()}
+        noise = zf.getinfo("noise.npy")
+        assert noise.compress_size == noise.file_size  # stored as it is
+        assert zf.getinfo("zeros.npy").compress_size < 0.01 * zf.getinfo("zeros.npy").file_size
+    assert kinds == {
+        "noise.npy": zipfile.ZIP_STORED,
+        "zeros.npy": zipfile.ZIP_DEFLATED,
+        "small.npy": zipfile.ZIP_DEFLATED,
+        "text.npy": zipfile.ZIP_DEFLATED,
+    }
+    with np.load(a, allow_pickle=False) as z:
+        assert sorted(z.files) == sorted(arrays)
+        for k, v in arrays.items():
+            assert z[k].dtype == v.dtype
+            np.testing.assert_array_equal(z[k], v)
+
+
 def refit_result():
     """synthetic_result's strokes carried as dense samples and refit (a rigid translation)."""
     from vdbflow.draw.refit import CurveTrack, refit_stroke, sample_params

@@ -26,6 +26,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..core.arrays import write_npz
 from ..core.camera import CameraTrack
 from ..core.files import replacing
 from ..core.errors import ResultFileError, SequenceError, StrokeError
@@ -756,7 +757,7 @@ def save_result(path, result: AdvectResult) -> None:
         arrays.update(curve_counts=c.counts, curve_points=c.points, curve_weights=c.weights, curve_knots=c.knots)
     try:
         with replacing(p, suffix=".npz") as tmp:
-            np.savez_compressed(tmp, **arrays)
+            write_npz(tmp, arrays)
     except OSError as exc:
         raise ResultFileError(f"{p}: cannot write the result ({exc})") from None
 

@@ -1,10 +1,18 @@
-"""Read-only arrays: the frozen value types and the numba kernels' one-signature inputs."""
+"""Read-only arrays (the frozen value types and the numba kernels' one-signature inputs), and
+``.npz`` files whose arrays are compressed only where that pays."""
 
 from __future__ import annotations
 
+import zipfile
+import zlib
+
 import numpy as np
 
-__all__ = ["frozen", "readonly_view"]
+__all__ = ["frozen", "readonly_view", "write_npz"]
+
+#: bytes of an array's start that decide whether it is compressed, and the ratio that must be beaten
+_PROBE_BYTES = 1 << 18
+_WORTH = 0.8
 
 
 def frozen(a) -> np.ndarray:
@@ -23,3 +31,28 @@ def readonly_view(a, *shape) -> np.ndarray:
     v = (v.reshape(shape) if shape else v).view()
     v.setflags(write=False)
     return v
+
+
+def _compresses(a: np.ndarray) -> bool:
+    """Whether deflate makes ``a`` smaller by a useful amount, judged on its first bytes at level 1
+    (floating-point positions barely compress: deflating them only costs time, on writing and on
+    every read)."""
+    if a.nbytes <= 4096:
+        return True
+    probe = np.ascontiguousarray(a.reshape(-1)[: max(1, _PROBE_BYTES // max(1, a.itemsize))]).view(np.uint8)
+    return len(zlib.compress(probe.tobytes(), 1)) < _WORTH * probe.size
+
+
+def write_npz(path, arrays: dict) -> None:
+    """Write ``arrays`` (name -> array) as an ``.npz`` that ``numpy.load`` reads (one ``.npy``
+    member per array, no pickles), like ``numpy.savez_compressed`` but with each member deflated
+    only if its first bytes compress to less than 80 %; the others are stored.  Members carry a fixed
+    date, so the same arrays give the same bytes."""
+    with zipfile.ZipFile(path, "w", allowZip64=True) as zf:
+        for name, value in arrays.items():
+            a = np.asanyarray(value)
+            info = zipfile.ZipInfo(f"{name}.npy", date_time=(1980, 1, 1, 0, 0, 0))
+            info.compress_type = zipfile.ZIP_DEFLATED if _compresses(a) else zipfile.ZIP_STORED
+            info.external_attr = 0o644 << 16
+            with zf.open(info, "w", force_zip64=True) as fh:
+                np.lib.format.write_array(fh, a, allow_pickle=False)
