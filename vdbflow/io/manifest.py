@@ -366,8 +366,8 @@ def read_manifest(cache_dir, *, check_files: bool = True) -> Manifest:
         if not isinstance(s, dict):
             raise SequenceError(f"{w} is not an object")
         rel = _need(s, "file", str, w)
-        rp = Path(rel)
-        if rp.is_absolute() or ".." in rp.parts:
+        # (os.path and str.split, not a Path per sample: a cache has thousands of samples)
+        if os.path.isabs(rel) or ".." in rel.replace(os.sep, "/").split("/"):
             raise SequenceError(f"{w}: file {rel!r} must be relative to the cache folder")
         t = float(_need(s, "time", (int, float), w))
         tc = float(_need(s, "time_code", (int, float), w))
@@ -380,7 +380,7 @@ def read_manifest(cache_dir, *, check_files: bool = True) -> Manifest:
                 frame=_need(s, "frame", int, w),
                 substep=_need(s, "substep", int, w),
                 file=rel,
-                path=folder / rp,
+                path=folder / rel,
             )
         )
     samples.sort(key=lambda s: s.time)
@@ -393,7 +393,12 @@ def read_manifest(cache_dir, *, check_files: bool = True) -> Manifest:
     if check_files:
         bad: dict[str, list[str]] = {}
         for s in samples:
-            what = _not_a_file(s.path)
+            try:
+                if stat.S_ISREG(os.stat(s.path).st_mode):
+                    continue
+            except OSError:
+                pass
+            what = _not_a_file(s.path)  # what the path is instead
             if what:
                 bad.setdefault(what, []).append(s.file)
         if bad:
