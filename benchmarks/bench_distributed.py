@@ -1,7 +1,7 @@
 """The demo's export and render in one process against a 2-worker Dask LocalCluster, in the same run;
 the per-task overhead and the bytes through the scheduler.
 
-    .venv/bin/python benchmarks/bench_distributed.py [--frames 144] [--workers 2] [--json OUT.json]
+    .venv/bin/python benchmarks/bench_distributed.py [--frames 144] [--workers 2] [--render-runs 3] [--json OUT.json]
 
 Both sides run the same code on the same inputs into fresh folders: the
 export of the demo bird (``--frames`` frames plus the demo's pre-roll, 10
@@ -10,7 +10,10 @@ SVG per frame, the USD curves layer once).  The cluster is started and its
 workers warmed (numba kernels loaded, the scene opened once) before timing,
 as a farm's long-lived workers would be; before the render they load its
 writers and the .vdb reader once, as this process has after its export and
-advection.  The target on a 2-core machine is
+advection.  The render (about 10 s) runs ``--render-runs`` times on each side,
+interleaved, each run on a fresh copy of the result file (a file neither side has
+read: the workers' cache of it does not carry over), and the medians are
+compared; the export (about 50 s a pair) runs once.  The target on a 2-core machine is
 a speed-up of at least 1.6x for each; the machine's load average is printed
 with the figures, because other processes on a shared machine take cores
 from both sides unequally.  So are the CPU seconds of each side (the one
@@ -23,9 +26,12 @@ with it.)
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import os
 import pathlib
+import shutil
+import statistics
 import sys
 import tempfile
 import time
@@ -99,6 +105,9 @@ def main(argv=None) -> int:
     ap.add_argument("--frames", type=int, default=d.frames)
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--overhead-tasks", type=int, default=200)
+    ap.add_argument(
+        "--render-runs", type=int, default=3, help="interleaved render runs of each side; their medians are compared"
+    )
     ap.add_argument("--json", metavar="OUT.json", help="also write the figures as JSON")
     args = ap.parse_args(argv)
     first, last = scenes.FIRST_FRAME, scenes.FIRST_FRAME + args.frames - 1
@@ -206,19 +215,34 @@ def main(argv=None) -> int:
             result = td / "result.npz"
             save_result(result, res)
 
-            # -- render -----------------------------------------------------------------------------
+            # -- render: interleaved runs, each of a fresh copy of the result (a new file to each side:
+            # no worker keeps it from the run before), the medians compared ------------------------
             client.run(_warm_render, str(td / "cache1"))
             ropts = dict(
                 formats=("png", "exr", "svg", "usd"), width=d.width, height=d.height, occlude_cache="", progress=False
             )
-            r_one, rc_one = _timed(lambda: dd.render_result(result, td / "frames1", **ropts))
-            tr = dd.Transfer()
-            r_many, rc_many = _timed(
-                lambda: dd.render_result(result, td / "frames2", client=client, transfer=tr, **ropts), client
-            )
-            n_frames = len(list((td / "frames1").glob("*.png")))
+            runs = []
+            for k in range(args.render_runs):
+                rk = td / f"result{k}.npz"
+                shutil.copyfile(result, rk)
+                one = functools.partial(dd.render_result, rk, td / f"frames1_{k}", **ropts)
+                r_one, rc_one = _timed(one)
+                tr = dd.Transfer()
+                many = functools.partial(dd.render_result, rk, td / f"frames2_{k}", client=client, transfer=tr, **ropts)
+                r_many, rc_many = _timed(many, client)
+                runs.append((r_one, r_many, rc_one, rc_many))
+                print(
+                    f"render run {k + 1}            : {r_one:7.2f} s in 1 process, {r_many:.2f} s on {args.workers} "
+                    f"workers -> {r_one / r_many:.2f}x (CPU {rc_one:.2f} s, {rc_many:.2f} s)",
+                    flush=True,
+                )
+            r_one, r_many, rc_one, rc_many = (statistics.median(x) for x in zip(*runs))
+            n_frames = len(list((td / "frames1_0").glob("*.png")))
             fig["render"] = {
                 "frames": n_frames,
+                "runs": [
+                    dict(zip(("one_process_s", "cluster_s", "one_process_cpu_s", "cluster_cpu_s"), r)) for r in runs
+                ],
                 "one_process_s": r_one,
                 "cluster_s": r_many,
                 "speedup": r_one / r_many,
@@ -227,9 +251,10 @@ def main(argv=None) -> int:
                 "tasks": tr.tasks,
                 "scheduler_bytes": tr.total,
             }
+            med = f"median of {len(runs)}" if len(runs) > 1 else "1 run"
             print(
                 f"render 1 process        : {r_one:7.2f} s  ({n_frames} frames at {d.width} x {d.height}: "
-                "PNG, EXR, SVG, USD)",
+                f"PNG, EXR, SVG, USD; {med})",
                 flush=True,
             )
             print(
