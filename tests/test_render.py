@@ -155,3 +155,42 @@ def test_perspective_widths():
     items = display_list([slant], CAM, W, H, per_span=64, segment_samples=4)
     widths = [it.width_px for it in items]
     assert len(items) > 3 and widths == sorted(widths) and widths[0] < 2.2 and widths[-1] > 7
+
+
+def _slab_with_gap(gap: int):
+    """Active voxels (0.25 units) around z = 0 over x in -6..6, but for a gap of ``gap`` voxel columns at x = 0."""
+    from vdbflow.core.grid import SparseGrid
+    from vdbflow.core.transform import Transform
+
+    xs = [i for i in range(-24, 25) if not (0 <= i < gap)]
+    ijk = np.stack(np.meshgrid(xs, np.arange(-20, 21), [-1, 0, 1], indexing="ij"), axis=-1).reshape(-1, 3)
+    return SparseGrid.from_coords(ijk, np.zeros((len(ijk), 3), np.float32), transform=Transform.uniform(0.25))
+
+
+def _lengths(items):
+    return [float(np.sum(np.hypot(*np.diff(p, axis=0).T))) for it in items for p in it.polylines]
+
+
+def test_specks_beside_hidden_parts_are_dropped():
+    # a line behind the slab shows only through its gap: a piece shorter than twice the stroke width
+    # (6 px) is a speck the voxels cannot decide, and is not drawn; a longer one is
+    behind = Stroke(np.array([[-5.0, 0.5, -3], [5.0, 0.5, -3]]), degree=1, style=RED, name="behind")
+    short = long = 0
+    for gap in range(1, 9):
+        field = _slab_with_gap(gap)
+        every = _lengths(display_list([behind], CAM, W, H, per_span=200, occluder=field, speck_widths=0))
+        assert len(every) == 1  # the piece in the gap, kept when asked to keep every piece
+        drawn = _lengths(display_list([behind], CAM, W, H, per_span=200, occluder=field))
+        if every[0] < 2 * 6:
+            assert drawn == []
+            short += 1
+        else:
+            assert drawn == every
+            long += 1
+        wider = _lengths(display_list([behind], CAM, W, H, per_span=200, occluder=field, speck_widths=8))
+        assert wider == ([] if every[0] < 8 * 6 else every)
+    assert short >= 2 and long >= 2  # both cases met
+    # a short stroke that nothing hides is drawn, occluder or not
+    dot = line((20, 20), (24, 20), 15, 15, RED, "dot")
+    for occ in (None, _slab_with_gap(4)):
+        assert len(_lengths(display_list([dot], CAM, W, H, per_span=50, occluder=occ))) == 1

@@ -16,7 +16,9 @@ This module owns
   outline.  Samples behind a pinhole camera's near plane are dropped, and so,
   given an *occluder* (the motion field at that time), are samples hidden
   behind its active voxels: a line that passes behind the character
-  disappears there and reappears where its advected control points take it;
+  disappears there and reappears where its advected control points take it
+  (a visible piece beside a hidden one shorter than twice its stroke width
+  is dropped: a speck the voxels cannot decide, which would flicker);
 * :func:`rasterize` -- the display list as a premultiplied RGBA float image
   ``(H, W, 4)`` through Skia (``skia-python``: analytic anti-aliasing, round
   caps and joins, non-zero fill), optionally over a background plate;
@@ -53,6 +55,8 @@ __all__ = [
 
 FORMATS = ("png", "exr", "svg", "usd", "preview")
 MAX_PIXELS = 1 << 28
+#: a visible piece beside a hidden one shorter than this many stroke widths is not drawn
+SPECK_WIDTHS = 2.0
 
 
 @dataclass(frozen=True, eq=False)
@@ -165,6 +169,7 @@ def display_list(
     segment_samples: int = 8,
     occluder=None,
     margin_voxels: float = 2.0,
+    speck_widths: float = SPECK_WIDTHS,
 ) -> list[DrawItem]:
     """The frame's draw calls, far to near (see the module docstring).
 
@@ -180,6 +185,11 @@ def display_list(
         Sample intervals per depth-sorted piece of an outline.
     occluder, margin_voxels
         Hide samples behind a motion field's active voxels (see :func:`sample_stroke`).
+    speck_widths : float
+        With an occluder: a visible piece of a stroke next to a hidden one is dropped when it is
+        shorter than this many of its stroke widths (a speck where the stroke slips out between
+        two hidden parts, or at its end beside one, which the voxels' resolution cannot decide and
+        which flickers from frame to frame); 0 keeps every piece.
 
     Returns
     -------
@@ -208,6 +218,10 @@ def display_list(
         for a, b in _runs(valid):
             if b - a < 2:
                 continue
+            if speck_widths > 0 and ((a > 0 and hidden[a - 1]) or (b < len(hidden) and hidden[b])):
+                length = float(np.sum(np.hypot(*np.diff(px[a:b], axis=0).T)))
+                if length < speck_widths * stroke_width_px(st, width, float(np.mean(z[a:b]))):
+                    continue
             starts = np.arange(a, b - 1, n_seg)
             for j in starts:
                 k = min(j + n_seg + 1, b)
@@ -353,6 +367,7 @@ def render_frame(
     segment_samples: int = 8,
     occluder=None,
     margin_voxels: float = 2.0,
+    speck_widths: float = SPECK_WIDTHS,
 ):
     """One frame: ``(premultiplied RGBA (H, W, 4), display list)``."""
     items = display_list(
@@ -365,6 +380,7 @@ def render_frame(
         segment_samples=segment_samples,
         occluder=occluder,
         margin_voxels=margin_voxels,
+        speck_widths=speck_widths,
     )
     return rasterize(items, width, height, plate=plate), items
 
