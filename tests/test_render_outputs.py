@@ -170,6 +170,75 @@ def test_a_cropped_exr_stores_the_strokes_box_and_reads_back_whole(tmp_path):
     assert oiio.ImageInput.open(str(tmp_path / "p.png")).spec().width == 70
 
 
+def _spec_and_pixels(path):
+    import OpenImageIO as oiio
+
+    inp = oiio.ImageInput.open(str(path))
+    s = inp.spec()
+    px = inp.read_image()
+    inp.close()
+    return (s.x, s.y, s.width, s.height, s.full_width, s.full_height, s.format), px
+
+
+def test_a_window_of_a_frame_writes_the_whole_frame_s_file(tmp_path):
+    """window=(x, y, W, H): the pixels are that part of a frame that is zero elsewhere; each file
+    (8-bit PNG, 16-bit PNG, cropped and whole EXR, float TIFF) is the one the whole frame gives."""
+    rng = np.random.default_rng(5)
+    frame = np.zeros((40, 70, 4), np.float32)
+    part = rng.random((9, 23, 4)).astype(np.float32)
+    part[..., :3] *= part[..., 3:4]  # premultiplied
+    part[0, :] = 0  # the box may be larger than what is drawn
+    frame[11:20, 30:53] = part
+    cases = [("a.png", {}), ("b.png", {"dtype": "uint16"}), ("c.exr", {"crop": True}), ("d.exr", {}), ("e.tif", {})]
+    for name, kw in cases:
+        whole, windowed = tmp_path / f"whole_{name}", tmp_path / f"part_{name}"
+        write_image(whole, frame, **kw)
+        write_image(windowed, part, window=(30, 11, 70, 40), **kw)
+        if name.endswith(".png"):
+            assert whole.read_bytes() == windowed.read_bytes(), name
+        sa, pa = _spec_and_pixels(whole)
+        sb, pb = _spec_and_pixels(windowed)
+        assert sa == sb, name
+        np.testing.assert_array_equal(pa, pb)
+    sc, _ = _spec_and_pixels(tmp_path / "part_c.exr")
+    assert sc[:4] == (30, 12, 23, 8)  # the data window: the part's non-zero pixels, in the frame
+    # nothing drawn: an empty part gives an empty frame
+    write_image(tmp_path / "none.png", np.zeros((0, 0, 4), np.float32), window=(0, 0, 70, 40))
+    write_image(tmp_path / "none.exr", np.zeros((0, 0, 4), np.float16), window=(0, 0, 70, 40), crop=True)
+    for f in ("none.png", "none.exr"):
+        e, _ = read_image(tmp_path / f)
+        assert e.shape == (40, 70, 4) and not e.any()
+    with pytest.raises(RenderError, match="not inside a 70 x 40 image"):
+        write_image(tmp_path / "bad.png", part, window=(60, 11, 70, 40))
+
+
+def test_drawn_box_holds_everything_rasterize_draws():
+    from vdbflow.draw.render import display_list, drawn_box, rasterize
+
+    rng = np.random.default_rng(8)
+    tight = 0
+    for trial in range(24):
+        lo, hi = ([-30, -20], [W + 30, H + 20]) if trial % 2 else ([20, 15], [W - 20, H - 15])
+        pts = CAM.pixel_to_world(rng.uniform(lo, hi, (4, 2)), rng.uniform(12, 30, 4), W, H)
+        style = StrokeStyle(color=(1, 0.5, 0.2), width=float(rng.uniform(0.5, 14)), canvas_width=W)
+        items = display_list([Stroke(pts, degree=3, style=style)], CAM, W, H)
+        img = rasterize(items, W, H)
+        x, y, bw, bh = drawn_box(items, W, H)
+        assert 0 <= x and 0 <= y and x + bw <= W and y + bh <= H
+        outside = img.copy()
+        outside[y : y + bh, x : x + bw] = 0
+        assert not outside.any(), trial
+        pts_px = np.concatenate([p for it in items for p in it.polylines])
+        if np.all((pts_px >= 0) & (pts_px <= [W, H])):  # a stroke inside the frame: its box is a tight one
+            rows, cols = np.nonzero(img[..., 3])
+            slack = 0.5 * items[0].width_px + 4
+            assert x >= cols.min() - slack and x + bw <= cols.max() + 1 + slack
+            assert y >= rows.min() - slack and y + bh <= rows.max() + 1 + slack
+            tight += 1
+    assert tight >= 2
+    assert drawn_box([], W, H) == (0, 0, 0, 0)
+
+
 def test_read_image_places_a_data_window_in_the_display_window(tmp_path):
     """A data window offset from the display window, and partly outside it (as an EXR from a
     compositor can have): read_image returns the display window with the data in place."""

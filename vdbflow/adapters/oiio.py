@@ -11,6 +11,8 @@ EXR frames are half float by default (``dtype="float"`` for 32-bit).  With
 ``crop=True`` an EXR stores only the bounding box of its non-empty pixels as its
 data window, the whole frame as its display window (a renderer's "autocrop";
 compositors read the box in place); ``read_image`` returns the display window.
+``window=(x, y, W, H)`` writes a part of a frame that is zero elsewhere as that
+whole frame's file, converting only the part.
 
 Every file is written to a temporary name in the same folder and renamed.
 """
@@ -99,13 +101,20 @@ def _straight_uint8(px: np.ndarray, alpha: int) -> tuple[np.ndarray, float]:
     return out.reshape(h, w, c), idx.size / max(1, h * w)
 
 
-def _data_window(px: np.ndarray) -> tuple[int, int, int, int]:
-    """(y0, y1, x0, x1): the bounding box of the pixels with any channel's bits not zero; a 1 x 1 box
-    at the origin when every pixel is zero (OpenEXR needs a data window of at least one pixel)."""
+def _placed(px: np.ndarray, x: int, y: int, width: int, height: int) -> np.ndarray:
+    """``px`` at column ``x``, row ``y`` of a ``width x height`` array of zeros."""
+    out = np.zeros((height, width, px.shape[2]), px.dtype)
+    out[y : y + px.shape[0], x : x + px.shape[1]] = px
+    return out
+
+
+def _data_window(px: np.ndarray) -> tuple[int, int, int, int] | None:
+    """(y0, y1, x0, x1): the bounding box of the pixels with any channel's bits not zero; None when
+    every pixel is zero."""
     acc = _pixel_bits(px)
     rows = np.flatnonzero(acc.any(axis=1))
     if rows.size == 0:
-        return 0, 1, 0, 1
+        return None
     y0, y1 = int(rows[0]), int(rows[-1]) + 1
     cols = np.flatnonzero(acc[y0:y1].any(axis=0))
     return y0, y1, int(cols[0]), int(cols[-1]) + 1
@@ -120,6 +129,7 @@ def write_image(
     dtype: str | None = None,
     colorspace: str | None = None,
     timecode: tuple[float, float] | None = None,
+    window: tuple[int, int, int, int] | None = None,
 ) -> None:
     """Write pixels ``(H, W, C)`` (float, premultiplied if there is alpha) to ``path``.
 
@@ -142,6 +152,10 @@ def write_image(
     colorspace : str or None
         Recorded as ``oiio:ColorSpace`` (e.g. ``"sRGB"``, ``"lin_rec709"``);
         the pixels are written as given.
+    window : (x, y, width, height) or None
+        ``pixels`` are the part at column ``x``, row ``y`` of a ``width x height`` image that is
+        zero everywhere else (a renderer's box around what it drew): the file is that whole
+        image, the same file as for the whole array, but the conversions visit only the part.
     """
     oiio = _oiio()
     p = os.fspath(path)
@@ -153,6 +167,13 @@ def write_image(
     if px.ndim != 3 or px.shape[2] < 1:
         raise RenderError(f"{p}: pixels must have shape (H, W, C), got {px.shape}")
     h, w, c = px.shape
+    if window is None:
+        fx, fy, fw, fh = 0, 0, w, h
+    else:
+        fx, fy, fw, fh = (int(v) for v in window)
+        if fx < 0 or fy < 0 or fx + w > fw or fy + h > fh:
+            raise RenderError(f"{p}: a {w} x {h} part at ({fx}, {fy}) is not inside a {fw} x {fh} image")
+        check_allocation(fw * fh * c * 4, f"{p}: a {fw} x {fh} image")
     ext = os.path.splitext(p)[1].lower()
     if dtype is None:
         dtype = {".exr": "half", ".png": "uint8"}.get(ext, "float")
@@ -166,21 +187,30 @@ def write_image(
     )
     if len(names) != c:
         raise RenderError(f"{p}: {c} channels but {len(names)} channel names")
+    straight = fmt == oiio.UINT8 and "A" in names and px.dtype == np.float32
+    if window is not None and not (crop and ext == ".exr") and not straight:
+        px = _placed(px, fx, fy, fw, fh)  # (only the conversions below look at the part alone)
     if crop and ext == ".exr":
-        y0, y1, x0, x1 = _data_window(px)
-        spec = oiio.ImageSpec(x1 - x0, y1 - y0, c, fmt)
-        spec.x, spec.y = x0, y0
-        spec.full_x, spec.full_y, spec.full_width, spec.full_height = 0, 0, w, h
-        px = px[y0:y1, x0:x1]
+        box = _data_window(px)
+        if box is None:  # nothing drawn: OpenEXR needs a data window of at least one pixel
+            px, ox, oy = np.zeros((1, 1, c), px.dtype), 0, 0
+        else:
+            y0, y1, x0, x1 = box
+            px, ox, oy = px[y0:y1, x0:x1], fx + x0, fy + y0
+        spec = oiio.ImageSpec(px.shape[1], px.shape[0], c, fmt)
+        spec.x, spec.y = ox, oy
+        spec.full_x, spec.full_y, spec.full_width, spec.full_height = 0, 0, fw, fh
     else:
-        spec = oiio.ImageSpec(w, h, c, fmt)
+        spec = oiio.ImageSpec(fw, fh, c, fmt)
     spec.channelnames = tuple(names)
     if "A" in names:
         spec.alpha_channel = names.index("A")
     if ext == ".exr":
         spec.attribute("compression", "zip")
-    if fmt == oiio.UINT8 and "A" in names and px.dtype == np.float32:
+    if straight:
         px, covered = _straight_uint8(px, names.index("A"))
+        if window is not None:
+            px, covered = _placed(px, fx, fy, fw, fh), covered * (w * h) / (fw * fh)
         spec.attribute("oiio:UnassociatedAlpha", 1)  # already straight: OpenImageIO writes them as they are
         if ext == ".png" and covered < 0.5:
             # rows that are mostly empty compress best unfiltered, and twice as fast as libpng's

@@ -24,7 +24,7 @@ from ..core.files import replacing
 from ..core.progress import Progress
 from ..core.threads import one_blas_thread
 from ..draw.preview import Mp4Writer, contact_sheet_image, thumbnail, write_animation
-from ..draw.render import FORMATS, display_list, rasterize, srgb_to_linear
+from ..draw.render import FORMATS, display_list, drawn_box, rasterize, srgb_to_linear
 from ..draw.svg_out import write_svg
 from ..io.folderlock import folder_lock
 from .result import AdvectResult
@@ -221,18 +221,23 @@ def render_frames(
             if need_raster:
                 rgba = rasterize(items, width, height, plate=pl)
                 if "png" in fm or "exr" in fm:
+                    # the files' conversions visit only the box around the strokes (none outside it
+                    # without a plate): the files are those of the whole frame
+                    bx, by, bw, bh = (0, 0, width, height) if pl is not None else drawn_box(items, width, height)
+                    part, window = rgba[by : by + bh, bx : bx + bw], (bx, by, width, height)
                     if "png" in fm:
                         p = os.path.join(out, f"{prefix}.{tag}.png")
-                        write_image(p, rgba, colorspace="sRGB")
+                        write_image(p, part, colorspace="sRGB", window=window)
                         written["png"].append(p)
                     if "exr" in fm:
                         p = os.path.join(out, f"{prefix}.{tag}.exr")
                         write_image(
                             p,
-                            srgb_to_linear(rgba, np.float16),
+                            srgb_to_linear(part, np.float16),
                             crop=True,
                             colorspace="lin_rec709",
                             timecode=(frame, fps),
+                            window=window,
                         )
                         written["exr"].append(p)
                 if "preview" in fm:

@@ -33,6 +33,7 @@ Pictures are arrays and display lists here; :mod:`vdbflow.app.render` writes a c
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -50,6 +51,7 @@ __all__ = [
     "render_frame",
     "strokes_over_time",
     "srgb_to_linear",
+    "drawn_box",
     "FORMATS",
 ]
 
@@ -326,6 +328,31 @@ def rasterize(items, width: int, height: int, *, plate=None) -> np.ndarray:
             pl = np.concatenate([pl, np.ones((h, w, 1), np.float32)], axis=2)
         out = out + pl * (1.0 - out[..., 3:4])
     return out
+
+
+def drawn_box(items, width: int, height: int) -> tuple[int, int, int, int]:
+    """``(x, y, w, h)``: a box of the ``width x height`` frame outside which :func:`rasterize` draws
+    nothing for ``items`` (without a plate): every polyline's bounds grown by half its stroke width
+    (round caps and joins reach that far) and 2 pixels of anti-aliasing, whole pixels, clipped to
+    the frame; ``(0, 0, 0, 0)`` when nothing is drawn in the frame."""
+    x0 = y0 = math.inf
+    x1 = y1 = -math.inf
+    for it in items:
+        reach = (0.5 * float(it.width_px) if it.kind == "stroke" else 0.0) + 2.0
+        for poly in it.polylines:
+            p = np.asarray(poly, np.float64)
+            if len(p) == 0:
+                continue
+            lo, hi = p.min(axis=0), p.max(axis=0)
+            x0, y0 = min(x0, lo[0] - reach), min(y0, lo[1] - reach)
+            x1, y1 = max(x1, hi[0] + reach), max(y1, hi[1] + reach)
+    if not (x0 < x1 and y0 < y1):
+        return 0, 0, 0, 0
+    bx0, by0 = max(0, int(math.floor(x0))), max(0, int(math.floor(y0)))
+    bx1, by1 = min(int(width), int(math.ceil(x1)) + 1), min(int(height), int(math.ceil(y1)) + 1)
+    if bx0 >= bx1 or by0 >= by1:
+        return 0, 0, 0, 0
+    return bx0, by0, bx1 - bx0, by1 - by0
 
 
 def srgb_to_linear(rgba_premul: np.ndarray, dtype=np.float32) -> np.ndarray:
