@@ -71,19 +71,22 @@ def test_local_workers_keep_adaptive_malloc_and_one_blas_thread(client):
 
 
 def _worker_callbacks(dask_worker):
-    return sorted(dask_worker.periodic_callbacks)
+    return {k: pc.callback_time for k, pc in dask_worker.periodic_callbacks.items()}
 
 
-def test_local_workers_run_without_dask_s_profiler(client):
+def test_local_workers_run_without_dask_s_profiler_and_tick_each_second(client):
     # the statistical profiler walks every thread's stack each 10 ms, for the dashboard only
     cbs = client.run(_worker_callbacks)
     assert len(cbs) == 2
     for names in cbs.values():
         assert "heartbeat" in names  # a worker's own callbacks are there ...
         assert "profile" not in names  # ... and the profiler's is not
+        assert names["tick"] == 1000  # ms: the event loop's health check each second, not each 20 ms
     import dask
 
-    assert dask.config.get("distributed.worker.profile.enabled")  # this process's configuration is as it was
+    # this process's configuration is as it was
+    assert dask.config.get("distributed.worker.profile.enabled")
+    assert dask.config.get("distributed.admin.tick.interval") == "20ms"
 
 
 def _oiio_threads():

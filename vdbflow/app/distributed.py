@@ -153,13 +153,22 @@ def _worker_environment():
     - without the worker's statistical profiler (``distributed.worker.profile.enabled``), which
       walks every thread's stack each 10 ms for the dashboard's profile page: about 7 % of a
       render worker's CPU time on two cores.
+    - with the event loop's health check (``distributed.admin.tick.interval``) each second, not
+      each 20 ms: each tick takes the GIL from the task's thread, 2-3 % of a worker's time on a
+      task that keeps the GIL; a loop blocked for longer than ``tick.limit`` (3 s) is still reported.
 
     (docs/farm.md, "Workers")."""
     import dask
 
     env = dict(dask.config.get("distributed.nanny.pre-spawn-environ", default={}) or {})
     env.pop("MALLOC_TRIM_THRESHOLD_", None)
-    return dask.config.set({"distributed.nanny.pre-spawn-environ": env, "distributed.worker.profile.enabled": False})
+    return dask.config.set(
+        {
+            "distributed.nanny.pre-spawn-environ": env,
+            "distributed.worker.profile.enabled": False,
+            "distributed.admin.tick.interval": "1s",
+        }
+    )
 
 
 def _n_workers(client) -> int:
