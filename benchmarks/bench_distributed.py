@@ -12,9 +12,11 @@ as a farm's long-lived workers would be; before the render they load its
 writers and the .vdb reader once, as this process has after its export and
 advection.  The render (about 10 s) runs ``--render-runs`` times on each side,
 interleaved, each run on a fresh copy of the result file (a file neither side has
-read: the workers' cache of it does not carry over), and the medians are
-compared; the export (about 50 s a pair) runs once.  The target on a 2-core machine is
-a speed-up of at least 1.6x for each; the machine's load average is printed
+read: the workers' cache of it does not carry over); the figure is the median of
+the runs' ratios (each pair back to back, while the machine's speed drifts from
+run to run), the ratio of the medians is printed beside it; the export (about
+50 s a pair) runs once.  The target on a 2-core machine is a speed-up of at
+least 1.6x for each; the machine's load average is printed
 with the figures, because other processes on a shared machine take cores
 from both sides unequally.  So are the CPU seconds of each side (the one
 process; the workers plus the client), which other processes change much
@@ -106,7 +108,10 @@ def main(argv=None) -> int:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--overhead-tasks", type=int, default=200)
     ap.add_argument(
-        "--render-runs", type=int, default=3, help="interleaved render runs of each side; their medians are compared"
+        "--render-runs",
+        type=int,
+        default=3,
+        help="interleaved render runs of each side; the median of their ratios is the figure",
     )
     ap.add_argument("--json", metavar="OUT.json", help="also write the figures as JSON")
     args = ap.parse_args(argv)
@@ -237,6 +242,10 @@ def main(argv=None) -> int:
                     flush=True,
                 )
             r_one, r_many, rc_one, rc_many = (statistics.median(x) for x in zip(*runs))
+            # each run's pair is measured back to back, and the machine's speed drifts from one run
+            # to the next: the median of the pairs' ratios is the figure (the ratio of the medians,
+            # which mixes runs, is printed beside it)
+            paired = statistics.median(a / b for a, b, _, _ in runs)
             n_frames = len(list((td / "frames1_0").glob("*.png")))
             fig["render"] = {
                 "frames": n_frames,
@@ -245,7 +254,8 @@ def main(argv=None) -> int:
                 ],
                 "one_process_s": r_one,
                 "cluster_s": r_many,
-                "speedup": r_one / r_many,
+                "speedup": paired,
+                "ratio_of_medians": r_one / r_many,
                 "one_process_cpu_s": rc_one,
                 "cluster_cpu_s": rc_many,
                 "tasks": tr.tasks,
@@ -258,8 +268,9 @@ def main(argv=None) -> int:
                 flush=True,
             )
             print(
-                f"render {args.workers} workers        : {r_many:7.2f} s  -> {r_one / r_many:.2f}x; "
-                f"{tr.tasks} tasks, {tr.total / 1024:.1f} KiB through the scheduler",
+                f"render {args.workers} workers        : {r_many:7.2f} s  -> {paired:.2f}x (the runs' ratios' median; "
+                f"the medians' ratio {r_one / r_many:.2f}x); {tr.tasks} tasks, {tr.total / 1024:.1f} KiB through the "
+                "scheduler",
                 flush=True,
             )
             print(
