@@ -221,7 +221,7 @@ def main(argv=None) -> int:
             save_result(result, res)
 
             # -- render: interleaved runs, each of a fresh copy of the result (a new file to each side:
-            # no worker keeps it from the run before), the medians compared ------------------------
+            # no worker keeps it from the run before), the median of the runs' ratios ---------------
             client.run(_warm_render, str(td / "cache1"))
             ropts = dict(
                 formats=("png", "exr", "svg", "usd"), width=d.width, height=d.height, occlude_cache="", progress=False

@@ -144,7 +144,7 @@ def dask_client(*, workers: int | None = None, scheduler: str | None = None, cli
 
 def _worker_environment():
     """Dask's configuration for the worker processes a ``LocalCluster`` spawns (the nanny hands its
-    configuration to each worker), with two of Dask's defaults changed for a batch of numeric tasks:
+    configuration to each worker), with three of Dask's defaults changed for a batch of numeric tasks:
 
     - without the ``MALLOC_TRIM_THRESHOLD_`` its nanny sets (65536; the thread limits of OpenMP,
       MKL and OpenBLAS stay).  Any fixed trim threshold switches off glibc's adaptive mmap

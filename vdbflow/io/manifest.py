@@ -267,7 +267,7 @@ def _need(doc: dict, key: str, kinds, where: str):
 def _not_a_file(path: Path) -> str:
     """ "" for a regular file (or a link to one), else what the path is, in the plural."""
     try:
-        mode = path.stat().st_mode
+        mode = os.stat(path).st_mode  # (not Path.stat: a cache has thousands of samples)
     except FileNotFoundError:
         return "are missing" if not path.is_symlink() else "are links to nothing"
     except OSError as exc:
@@ -393,12 +393,7 @@ def read_manifest(cache_dir, *, check_files: bool = True) -> Manifest:
     if check_files:
         bad: dict[str, list[str]] = {}
         for s in samples:
-            try:
-                if stat.S_ISREG(os.stat(s.path).st_mode):
-                    continue
-            except OSError:
-                pass
-            what = _not_a_file(s.path)  # what the path is instead
+            what = _not_a_file(s.path)
             if what:
                 bad.setdefault(what, []).append(s.file)
         if bad:
