@@ -207,6 +207,13 @@ def _lookup(table, i, j, k):
     return table[2]
 
 
+@numba.njit(cache=True)
+def lookup_called(table, i, j, k):
+    """:func:`_lookup` as a called function, for the cold paths (a cell whose corners are not all in
+    one leaf) that look up several blocks: each inlined copy of the hash probe is compiled again."""
+    return _lookup(table, i, j, k)
+
+
 # ----------------------------------------------------------------------------------------
 # point kernels
 # ----------------------------------------------------------------------------------------
@@ -358,14 +365,35 @@ def sample3c(f, x, y, z, method, ck, cb):
 def sample3m(f, x, y, z, method, ck, cb):
     """:func:`sample3c` for any method code: with the :data:`STAGGERED` bit, component c is sampled at
     the index position + 0.5 along axis c (a MAC grid's face centre, as OpenVDB's
-    ``StaggeredBoxSampler``), inside where any of the three samples is."""
-    if method & STAGGERED:
-        m = method & 1
-        vx, _, _, ix, ck, cb = sample3c(f, x + 0.5, y, z, m, ck, cb)
-        _, vy, _, iy, ck, cb = sample3c(f, x, y + 0.5, z, m, ck, cb)
-        _, _, vz, iz, ck, cb = sample3c(f, x, y, z + 0.5, m, ck, cb)
-        return vx, vy, vz, ix or iy or iz, ck, cb
-    return sample3c(f, x, y, z, method, ck, cb)
+    ``StaggeredBoxSampler``), inside where any of the three samples is.
+
+    One call site of :func:`sample3c` in a loop (not one per component): every call site of an
+    ``inline="always"`` function is a copy that numba types and compiles again, and the kernels
+    that inline this one compiled for minutes with four."""
+    staggered = (method & STAGGERED) != 0
+    m = method & 1 if staggered else method
+    n = 3 if staggered else 1
+    vx = 0.0
+    vy = 0.0
+    vz = 0.0
+    ins = False
+    for c in range(n):
+        ox = 0.5 if staggered and c == 0 else 0.0
+        oy = 0.5 if c == 1 else 0.0
+        oz = 0.5 if c == 2 else 0.0
+        sx, sy, sz, si, ck, cb = sample3c(f, x + ox, y + oy, z + oz, m, ck, cb)
+        if not staggered:
+            vx = sx
+            vy = sy
+            vz = sz
+        elif c == 0:
+            vx = sx
+        elif c == 1:
+            vy = sy
+        else:
+            vz = sz
+        ins = ins or si
+    return vx, vy, vz, ins, ck, cb
 
 
 @numba.njit(cache=True, inline="always")
@@ -373,7 +401,7 @@ def _block(table, i, j, k):
     """The 8^3 block holding voxel (i, j, k): ``(base, per_voxel)``; a leaf voxel's row
     is ``base + local`` when ``per_voxel``, else every voxel of the block has row ``base``
     (a tile or the background: one value for the whole block)."""
-    r = _lookup(table, i, j, k)
+    r = lookup_called(table, i, j, k)
     if r < table[1]:
         return r - _local(i, j, k), True
     return r, False
@@ -483,13 +511,13 @@ def sample1(f, x, y, z, method):
         c7, a7 = _row1(vals, amask, extra, tb, o + 91)
     else:
         c0, a0 = _row1(vals, amask, extra, tb, o)
-        c1, a1 = _row1(vals, amask, extra, tb, _lookup(table, i0, j0, k0 + 1))
-        c2, a2 = _row1(vals, amask, extra, tb, _lookup(table, i0, j0 + 1, k0))
-        c3, a3 = _row1(vals, amask, extra, tb, _lookup(table, i0, j0 + 1, k0 + 1))
-        c4, a4 = _row1(vals, amask, extra, tb, _lookup(table, i0 + 1, j0, k0))
-        c5, a5 = _row1(vals, amask, extra, tb, _lookup(table, i0 + 1, j0, k0 + 1))
-        c6, a6 = _row1(vals, amask, extra, tb, _lookup(table, i0 + 1, j0 + 1, k0))
-        c7, a7 = _row1(vals, amask, extra, tb, _lookup(table, i0 + 1, j0 + 1, k0 + 1))
+        c1, a1 = _row1(vals, amask, extra, tb, lookup_called(table, i0, j0, k0 + 1))
+        c2, a2 = _row1(vals, amask, extra, tb, lookup_called(table, i0, j0 + 1, k0))
+        c3, a3 = _row1(vals, amask, extra, tb, lookup_called(table, i0, j0 + 1, k0 + 1))
+        c4, a4 = _row1(vals, amask, extra, tb, lookup_called(table, i0 + 1, j0, k0))
+        c5, a5 = _row1(vals, amask, extra, tb, lookup_called(table, i0 + 1, j0, k0 + 1))
+        c6, a6 = _row1(vals, amask, extra, tb, lookup_called(table, i0 + 1, j0 + 1, k0))
+        c7, a7 = _row1(vals, amask, extra, tb, lookup_called(table, i0 + 1, j0 + 1, k0 + 1))
     m = (
         np.int64(a0)
         | (np.int64(a1) << 1)
@@ -640,25 +668,32 @@ def _rk_step(fa, fb, x, y, z, t, clock, A, B, C, stages, method, M, cka, cba, ck
         # the stage's position from the earlier stages' velocities (row st of the tableau)
         px, py, pz = _stage_point(x, y, z, h, A, st, k1x, k1y, k1z, k2x, k2y, k2z, k3x, k3y, k3z)
         a = _alpha(t + C[st] * h, clock)
+        # one call site of the inlined sampler for both cases (each site is compiled again)
         if framed:
             qx = fm[ms, st, 0] * px + fm[ms, st, 1] * py + fm[ms, st, 2] * pz + fm[ms, st, 3]
             qy = fm[ms, st, 4] * px + fm[ms, st, 5] * py + fm[ms, st, 6] * pz + fm[ms, st, 7]
             qz = fm[ms, st, 8] * px + fm[ms, st, 9] * py + fm[ms, st, 10] * pz + fm[ms, st, 11]
-            ux, uy, uz, si, cka, cba, ckb, cbb = _velocity(fa, fb, qx, qy, qz, a, method, M, cka, cba, ckb, cbb)
-            if si:
-                kx = fm[ms, st, 12] * ux + fm[ms, st, 13] * uy + fm[ms, st, 14] * uz
-                ky = fm[ms, st, 15] * ux + fm[ms, st, 16] * uy + fm[ms, st, 17] * uz
-                kz = fm[ms, st, 18] * ux + fm[ms, st, 19] * uy + fm[ms, st, 20] * uz
-            elif outw:
-                kx = fm[ms, st, 21] * px + fm[ms, st, 22] * py + fm[ms, st, 23] * pz + fm[ms, st, 24]
-                ky = fm[ms, st, 25] * px + fm[ms, st, 26] * py + fm[ms, st, 27] * pz + fm[ms, st, 28]
-                kz = fm[ms, st, 29] * px + fm[ms, st, 30] * py + fm[ms, st, 31] * pz + fm[ms, st, 32]
-            else:
-                kx = 0.0
-                ky = 0.0
-                kz = 0.0
         else:
-            kx, ky, kz, si, cka, cba, ckb, cbb = _velocity(fa, fb, px, py, pz, a, method, M, cka, cba, ckb, cbb)
+            qx = px
+            qy = py
+            qz = pz
+        ux, uy, uz, si, cka, cba, ckb, cbb = _velocity(fa, fb, qx, qy, qz, a, method, M, cka, cba, ckb, cbb)
+        if not framed:
+            kx = ux
+            ky = uy
+            kz = uz
+        elif si:
+            kx = fm[ms, st, 12] * ux + fm[ms, st, 13] * uy + fm[ms, st, 14] * uz
+            ky = fm[ms, st, 15] * ux + fm[ms, st, 16] * uy + fm[ms, st, 17] * uz
+            kz = fm[ms, st, 18] * ux + fm[ms, st, 19] * uy + fm[ms, st, 20] * uz
+        elif outw:
+            kx = fm[ms, st, 21] * px + fm[ms, st, 22] * py + fm[ms, st, 23] * pz + fm[ms, st, 24]
+            ky = fm[ms, st, 25] * px + fm[ms, st, 26] * py + fm[ms, st, 27] * pz + fm[ms, st, 28]
+            kz = fm[ms, st, 29] * px + fm[ms, st, 30] * py + fm[ms, st, 31] * pz + fm[ms, st, 32]
+        else:
+            kx = 0.0
+            ky = 0.0
+            kz = 0.0
         b = B[st]
         sx += b * kx
         sy += b * ky
