@@ -109,17 +109,28 @@ STAGGERED = 2
 #: array's shared count, many per RK stage, and two threads fought over its cache line
 #: (docs/advection.md, "Where the RK4 time goes").
 _POINTS = dict(cache=True, parallel=True, _nrt=False)
+#: the options of a point kernel's loop body.  Each parallel kernel's ``prange`` body is one call
+#: of a function compiled with these (not inlined): numba's parfor passes and the parfor's own
+#: compile of its body (typed again as a function of its own) then see a few lines, not the
+#: thousands the inlined sampler makes, and the call costs nothing beside a point's RK steps
+#: (docs/advection.md, "What a first run compiles").
+_POINT = dict(cache=True, nogil=True, _nrt=False)
+#: the options of the small arithmetic helpers (a few lines, no loop): called, not IR-inlined.
+#: numba compiles each once per signature and LLVM inlines the calls when it optimises the
+#: kernel that links them; IR inlining (``inline="always"``) would type and compile them again
+#: at every call site (the trilinear blend alone is seven ``_lerp`` sites, three times a sample).
+_SMALL = dict(cache=True, nogil=True, _nrt=False)
 
 
 # ----------------------------------------------------------------------------------------
 # hash tables
 # ----------------------------------------------------------------------------------------
-@numba.njit(cache=True, inline="always")
+@numba.njit(**_SMALL)
 def _pack(i, j, k, shift):
     return (((i >> shift) + _BIAS) << 42) | (((j >> shift) + _BIAS) << 21) | ((k >> shift) + _BIAS)
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(**_SMALL)
 def _slot(key, mask):
     return ((key * _HASH_MUL) >> 24) & mask
 
@@ -175,7 +186,7 @@ def pad_leaves(table, values, active, extra, origins, pvals, pmask):
                         pmask[d] = e < last
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(**_SMALL)
 def _local(i, j, k):
     """Row of voxel (i, j, k) inside its leaf's padded block (see :data:`PAD`)."""
     return (i & 7) * 81 + (j & 7) * 9 + (k & 7)
@@ -217,12 +228,12 @@ def lookup_called(table, i, j, k):
 # ----------------------------------------------------------------------------------------
 # point kernels
 # ----------------------------------------------------------------------------------------
-@numba.njit(cache=True, inline="always")
+@numba.njit(**_SMALL)
 def _lerp(a, b, w):
     return a + (b - a) * w
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(**_SMALL)
 def _tri(c000, c001, c010, c011, c100, c101, c110, c111, u, v, w):
     # OpenVDB's BoxSampler order: along z, then y, then x
     return _lerp(
@@ -230,7 +241,7 @@ def _tri(c000, c001, c010, c011, c100, c101, c110, c111, u, v, w):
     )
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(**_SMALL)
 def _renorm(m, u, v, w):
     """Weights of the eight corners restricted to the active ones (bit n of ``m``
     is corner n in the order 000 001 010 011 100 101 110 111), and their sum."""
@@ -245,7 +256,7 @@ def _renorm(m, u, v, w):
     return w0, w1, w2, w3, w4, w5, w6, w7, w0 + w1 + w2 + w3 + w4 + w5 + w6 + w7
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(**_SMALL)
 def _row3(vals, amask, extra, tile_base, r):
     if r < tile_base:
         return np.float64(vals[r, 0]), np.float64(vals[r, 1]), np.float64(vals[r, 2]), amask[r]
@@ -253,7 +264,7 @@ def _row3(vals, amask, extra, tile_base, r):
     return (np.float64(extra[e, 0]), np.float64(extra[e, 1]), np.float64(extra[e, 2]), e < extra.shape[0] - 1)
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(**_SMALL)
 def _tri_block(vals, o, c, u, v, w):
     """Trilinear value of component ``c`` of the cell whose lower corner is padded row ``o``
     (its eight corners at fixed strides in the block), in float64."""
@@ -272,7 +283,7 @@ def _tri_block(vals, o, c, u, v, w):
     )
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(**_SMALL)
 def _weighted(vals, o, c, w0, w1, w2, w3, w4, w5, w6, w7):
     """:func:`_tri_block` with explicit corner weights (the ``"active"`` method's), unnormalised."""
     return (
@@ -297,7 +308,7 @@ def sample3(f, x, y, z, method):
     return vx, vy, vz, ins
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(**_SMALL)
 def _cell(x, y, z):
     """The cell of index position (x, y, z): its lower corner (int64) and the fractions in it."""
     fx = np.floor(x)
@@ -396,7 +407,7 @@ def sample3m(f, x, y, z, method, ck, cb):
     return vx, vy, vz, ins, ck, cb
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(**_SMALL)
 def _block(table, i, j, k):
     """The 8^3 block holding voxel (i, j, k): ``(base, per_voxel)``; a leaf voxel's row
     is ``base + local`` when ``per_voxel``, else every voxel of the block has row ``base``
@@ -407,7 +418,7 @@ def _block(table, i, j, k):
     return r, False
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(**_SMALL)
 def _corner_row(base, per_voxel, i, j, k):
     return base + _local(i, j, k) if per_voxel else base
 
@@ -483,7 +494,7 @@ def _sample3_general(table, vals, amask, extra, i0, j0, k0, u, v, w, o, method):
     )
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(**_SMALL)
 def _row1(vals, amask, extra, tile_base, r):
     if r < tile_base:
         return np.float64(vals[r, 0]), amask[r]
@@ -535,10 +546,20 @@ def sample1(f, x, y, z, method):
     return _tri(c0, c1, c2, c3, c4, c5, c6, c7, u, v, w), m != 0
 
 
+@numba.njit(**_POINT)
+def sample3m_called(f, x, y, z, method, ck, cb):
+    """:func:`sample3m` as a called function: one compiled copy of the sampler for the kernels
+    that take one sample per point (:func:`sample3_many`, :func:`inside_kernel`)."""
+    return sample3m(f, x, y, z, method, ck, cb)
+
+
 @numba.njit(**_POINTS)
 def sample3_many(f, xyz_is, method, out, inside):
+    t, v, m, e = f
     for n in numba.prange(xyz_is.shape[0]):
-        vx, vy, vz, ins, _, _ = sample3m(f, xyz_is[n, 0], xyz_is[n, 1], xyz_is[n, 2], method, np.int64(-2), np.int64(0))
+        vx, vy, vz, ins, _, _ = sample3m_called(
+            (t, v, m, e), xyz_is[n, 0], xyz_is[n, 1], xyz_is[n, 2], method, np.int64(-2), np.int64(0)
+        )
         out[n, 0] = vx
         out[n, 1] = vy
         out[n, 2] = vz
@@ -603,7 +624,7 @@ def _velocity(fa, fb, x, y, z, alpha, method, M, cka, cba, ckb, cbb):
     )
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(**_SMALL)
 def _alpha(tau, clock):
     if clock.hold >= 0.0:
         return clock.hold
@@ -613,7 +634,7 @@ def _alpha(tau, clock):
     return min(max(a, 0.0), 1.0)
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(**_SMALL)
 def _stage_point(x, y, z, h, A, st, k1x, k1y, k1z, k2x, k2y, k2z, k3x, k3y, k3z):
     """Stage ``st``'s position ``x + h sum_j A[st, j] k_j`` (row ``st`` of the tableau)."""
     return (
@@ -623,7 +644,7 @@ def _stage_point(x, y, z, h, A, st, k1x, k1y, k1z, k2x, k2y, k2z, k3x, k3y, k3z)
     )
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(**_SMALL)
 def _keep_stage(st, kx, ky, kz, k1x, k1y, k1z, k2x, k2y, k2z, k3x, k3y, k3z):
     """The stage velocities ``k1, k2, k3`` with stage ``st``'s ``k`` stored in its slot (the last
     stage of a 4-stage scheme needs none)."""
@@ -636,7 +657,7 @@ def _keep_stage(st, kx, ky, kz, k1x, k1y, k1z, k2x, k2y, k2z, k3x, k3y, k3z):
     return k1x, k1y, k1z, k2x, k2y, k2z, k3x, k3y, k3z
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(**_SMALL)
 def _record(traj_ws, inside, anchor_is, anchor_ws, A, s, n, x, y, z, ins):
     """Point ``n`` after step ``s`` of the trajectory (see :class:`Record`): its world position as
     a displacement from its anchor, and the step's first-stage inside flag."""
@@ -706,69 +727,107 @@ def _rk_step(fa, fb, x, y, z, t, clock, A, B, C, stages, method, M, cka, cba, ck
     return x + h * sx, y + h * sy, z + h * sz, ins, cka, cba, ckb, cbb
 
 
+@numba.njit(**_POINT)
+def _advect_point(
+    ta, va, ma, ea, tb, vb, mb, eb, xyz_is, n, clock, RA, RB, RC, stages, method, M, framed, maps, outw, rec, A, s0
+):
+    """Point ``n`` of :func:`advect_kernel`: its ``clock.steps`` steps, recorded when ``rec``
+    (``traj_ws, inside, anchor_is, anchor_ws``, see :class:`Record`) has rows.  The field tuples
+    come as their arrays (a parfor cannot pass a tuple of arrays into its body)."""
+    fa = (ta, va, ma, ea)
+    fb = (tb, vb, mb, eb)
+    traj_ws, inside, anchor_is, anchor_ws = rec
+    do_record = traj_ws.shape[0] > 0
+    x = xyz_is[n, 0]
+    y = xyz_is[n, 1]
+    z = xyz_is[n, 2]
+    cka = np.int64(-2)  # empty leaf caches
+    cba = np.int64(0)
+    ckb = np.int64(-2)
+    cbb = np.int64(0)
+    for s in range(clock.steps):
+        x, y, z, ins, cka, cba, ckb, cbb = _rk_step(
+            fa,
+            fb,
+            x,
+            y,
+            z,
+            clock.t0 + s * clock.h,
+            clock,
+            RA,
+            RB,
+            RC,
+            stages,
+            method,
+            M,
+            cka,
+            cba,
+            ckb,
+            cbb,
+            framed,
+            maps,
+            s if framed else 0,
+            outw,
+        )
+        if do_record:
+            _record(traj_ws, inside, anchor_is, anchor_ws, A, s0 + s, n, x, y, z, ins)
+    xyz_is[n, 0] = x
+    xyz_is[n, 1] = y
+    xyz_is[n, 2] = z
+
+
 @numba.njit(**_POINTS)
 def advect_kernel(fields, xyz_is, clock, scheme, space, record, frame):
     """Advance ``xyz_is`` (N, 3, index space, in place) by ``clock.steps`` steps of
     ``clock.h`` from ``clock.t0`` through the blend of ``fields`` (see the groups above).
     In a moving ``frame`` (:class:`FrameMaps`) ``xyz_is`` and the recorded positions are
     frame states (index positions of the frame frozen at its reference time), which the
-    caller maps to the world."""
+    caller maps to the world.  The loop body is one call of :func:`_advect_point` (see
+    :data:`_POINT`)."""
     # unpack the groups outside the parallel loop: numba's parfors cannot take tuples of arrays
-    fa = fields[0]
-    fb = fields[1]
+    ta, va, ma, ea = fields[0]
+    tb, vb, mb, eb = fields[1]
     RA = scheme.a
     RB = scheme.b
     RC = scheme.c
     stages = scheme.stages
     method = scheme.method
     M = space.to_index
-    inside = record.inside
+    A = space.to_world
     traj_ws = record.traj_ws
+    inside = record.inside
     anchor_is = record.anchor_is
     anchor_ws = record.anchor_ws
-    A = space.to_world
     s0 = record.s0
     framed = frame.framed
     maps = frame.maps
     outw = frame.outside_world
-    do_record = traj_ws.shape[0] > 0
     for n in numba.prange(xyz_is.shape[0]):
-        x = xyz_is[n, 0]
-        y = xyz_is[n, 1]
-        z = xyz_is[n, 2]
-        cka = np.int64(-2)  # empty leaf caches
-        cba = np.int64(0)
-        ckb = np.int64(-2)
-        cbb = np.int64(0)
-        for s in range(clock.steps):
-            x, y, z, ins, cka, cba, ckb, cbb = _rk_step(
-                fa,
-                fb,
-                x,
-                y,
-                z,
-                clock.t0 + s * clock.h,
-                clock,
-                RA,
-                RB,
-                RC,
-                stages,
-                method,
-                M,
-                cka,
-                cba,
-                ckb,
-                cbb,
-                framed,
-                maps,
-                s if framed else 0,
-                outw,
-            )
-            if do_record:
-                _record(traj_ws, inside, anchor_is, anchor_ws, A, s0 + s, n, x, y, z, ins)
-        xyz_is[n, 0] = x
-        xyz_is[n, 1] = y
-        xyz_is[n, 2] = z
+        _advect_point(
+            ta,
+            va,
+            ma,
+            ea,
+            tb,
+            vb,
+            mb,
+            eb,
+            xyz_is,
+            np.int64(n),
+            clock,
+            RA,
+            RB,
+            RC,
+            stages,
+            method,
+            M,
+            framed,
+            maps,
+            outw,
+            (traj_ws, inside, anchor_is, anchor_ws),
+            A,
+            s0,
+        )
 
 
 @numba.njit(cache=True, inline="always")
@@ -800,59 +859,81 @@ def _rk_step_static(f, x, y, z, h, A, B, stages, method, M, ck, cb):
     return x + h * sx, y + h * sy, z + h * sz, ins, ck, cb
 
 
+@numba.njit(**_POINT)
+def _advect_static_point(t, v, m, e, xyz_is, n, h, steps, RA, RB, stages, method, M, rec, A, s0):
+    """Point ``n`` of :func:`advect_static_kernel` (arguments as :func:`_advect_point`'s)."""
+    f = (t, v, m, e)
+    traj_ws, inside, anchor_is, anchor_ws = rec
+    do_record = traj_ws.shape[0] > 0
+    x = xyz_is[n, 0]
+    y = xyz_is[n, 1]
+    z = xyz_is[n, 2]
+    ck = np.int64(-2)  # empty leaf cache
+    cb = np.int64(0)
+    for s in range(steps):
+        x, y, z, ins, ck, cb = _rk_step_static(f, x, y, z, h, RA, RB, stages, method, M, ck, cb)
+        if do_record:
+            _record(traj_ws, inside, anchor_is, anchor_ws, A, s0 + s, n, x, y, z, ins)
+    xyz_is[n, 0] = x
+    xyz_is[n, 1] = y
+    xyz_is[n, 2] = z
+
+
 @numba.njit(**_POINTS)
 def advect_static_kernel(f, xyz_is, clock, scheme, space, record):
     """:func:`advect_kernel` for one field tuple ``f`` held fixed in time, in the world frame
     (``advect_points``, and ``advect_sequence`` with ``time_interpolation="hold"``): one sample
     per stage, no blend weight, no frame maps.  Same arguments otherwise, same results."""
+    t, v, m, e = f
     RA = scheme.a
     RB = scheme.b
     stages = scheme.stages
     method = scheme.method
     M = space.to_index
-    inside = record.inside
+    A = space.to_world
     traj_ws = record.traj_ws
+    inside = record.inside
     anchor_is = record.anchor_is
     anchor_ws = record.anchor_ws
-    A = space.to_world
     s0 = record.s0
     h = clock.h
     steps = clock.steps
-    do_record = traj_ws.shape[0] > 0
     for n in numba.prange(xyz_is.shape[0]):
-        x = xyz_is[n, 0]
-        y = xyz_is[n, 1]
-        z = xyz_is[n, 2]
-        ck = np.int64(-2)  # empty leaf cache
-        cb = np.int64(0)
-        for s in range(steps):
-            x, y, z, ins, ck, cb = _rk_step_static(f, x, y, z, h, RA, RB, stages, method, M, ck, cb)
-            if do_record:
-                _record(traj_ws, inside, anchor_is, anchor_ws, A, s0 + s, n, x, y, z, ins)
-        xyz_is[n, 0] = x
-        xyz_is[n, 1] = y
-        xyz_is[n, 2] = z
+        _advect_static_point(
+            t,
+            v,
+            m,
+            e,
+            xyz_is,
+            np.int64(n),
+            h,
+            steps,
+            RA,
+            RB,
+            stages,
+            method,
+            M,
+            (traj_ws, inside, anchor_is, anchor_ws),
+            A,
+            s0,
+        )
+
+
+@numba.njit(**_POINT)
+def _inside_point(ta, va, ma, ea, tb, vb, mb, eb, x, y, z, alpha, method):
+    """Whether (x, y, z) sees an active voxel in the blend of the two fields at ``alpha``."""
+    ins = False
+    if 1.0 - alpha > 0.0:
+        ins = sample3m_called((ta, va, ma, ea), x, y, z, method, np.int64(-2), np.int64(0))[3]
+    if alpha > 0.0 and not ins:
+        ins = sample3m_called((tb, vb, mb, eb), x, y, z, method, np.int64(-2), np.int64(0))[3]
+    return ins
 
 
 @numba.njit(**_POINTS)
 def inside_kernel(fields, xyz_is, alpha, method, space, out):
     """Whether each point of ``xyz_is`` sees an active voxel in the blend at ``alpha``."""
-    fa = fields[0]
-    fb = fields[1]
-    M = space.to_index
+    ta, va, ma, ea = fields[0]
+    tb, vb, mb, eb = fields[1]
     for n in numba.prange(xyz_is.shape[0]):
-        _, _, _, ins, _, _, _, _ = _velocity(
-            fa,
-            fb,
-            xyz_is[n, 0],
-            xyz_is[n, 1],
-            xyz_is[n, 2],
-            alpha,
-            method,
-            M,
-            np.int64(-2),
-            np.int64(0),
-            np.int64(-2),
-            np.int64(0),
-        )
-        out[n] = ins
+        out[n] = _inside_point(ta, va, ma, ea, tb, vb, mb, eb, xyz_is[n, 0], xyz_is[n, 1], xyz_is[n, 2], alpha, method)
