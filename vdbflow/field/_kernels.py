@@ -2,7 +2,8 @@
 
 numba caches a compiled kernel per source file and invalidates it only when *that* file
 changes; a kernel that inlines a function of another file would keep running stale
-machine code after an edit there.  So every kernel that inlines the sampler lives here,
+machine code after an edit there (a called jitted function is linked into its caller's cached
+code, so the same holds for calls).  So every kernel that inlines or calls the sampler lives here,
 beside it: the leaf hash tables, the point samplers (:func:`sample3c`, :func:`sample1`),
 the Runge-Kutta step (driven by a Butcher tableau, see :mod:`vdbflow.field.integrate`)
 and the parallel kernels over points.  The Python-facing modules (``sampling``,
