@@ -152,7 +152,7 @@ def test_the_sky_has_parallax_layers():
     far_clouds, far_hills, near_clouds, near_hills = shifts
     assert near_hills > 2 * far_hills and near_clouds > 2 * far_clouds, shifts
     assert not np.allclose(a0, a1) and a0[..., 3].min() == 1.0
-    assert scenes.DEFAULT_SHOT == "glide"
+    assert scenes.DEFAULT_SHOT == "flap"
 
 
 @pytest.mark.parametrize("shot", ["banking"])

@@ -1,4 +1,4 @@
-"""The demo bird in its two shots: deterministic analytic motion, its USD file, the camera hiding the far wing,
+"""The demo bird in its three shots: deterministic analytic motion, its USD file, the camera hiding the far wing,
 wing-tip paths a contrail can follow."""
 
 from __future__ import annotations
@@ -31,7 +31,7 @@ def test_topology_and_sizes():
 
 
 def test_the_body_has_a_head_and_a_beak_in_front():
-    p = scenes.bird_points(1.0)
+    p = scenes.bird_points(1.0, "glide")
     o = scenes.bird_mesh().offsets
     _, rot = scenes._frame(0.0, scenes.get_shot("glide"))
     along = (p - p[: o[1]].mean(axis=0)) @ rot[:, 0]  # along the flight direction
@@ -44,7 +44,7 @@ def test_the_body_has_a_head_and_a_beak_in_front():
 def test_unknown_shot_is_a_scene_error():
     from vdbflow import VdbflowError
 
-    with pytest.raises(VdbflowError, match="no shot 'diving'.*glide, banking"):
+    with pytest.raises(VdbflowError, match="no shot 'diving'.*flap, glide, banking"):
         scenes.bird_points(1.0, "diving")
 
 
@@ -56,7 +56,8 @@ def test_motion_is_deterministic_and_smooth(shot):
     # continuous in time: a tiny step moves every vertex a tiny amount
     d = np.linalg.norm(scenes.bird_points(33.3 + 1e-4, shot) - a, axis=1).max()
     assert d < 0.05
-    assert not np.allclose(a, scenes.bird_points(33.3, "glide" if shot == "banking" else "banking"))
+    for other in set(scenes.SHOTS) - {shot}:
+        assert not np.allclose(a, scenes.bird_points(33.3, other))
 
 
 def test_banking_flight_spans_about_200_units_with_fast_motion_on_every_axis():
@@ -82,12 +83,13 @@ def test_banks_into_the_turn():
     assert abs(rot[:, 1] @ [0, 1, 0]) < np.cos(np.radians(5))
 
 
-def test_glide_camera_only_translates_and_stays_orthogonal_to_the_flight():
+@pytest.mark.parametrize("shot", ["flap", "glide"])
+def test_tracking_camera_only_translates_and_stays_orthogonal_to_the_flight(shot):
     frames = np.arange(1, scenes.FRAMES + 1, 3.0)
-    mats = np.array([scenes.camera_matrix(f) for f in frames])
+    mats = np.array([scenes.camera_matrix(f, shot) for f in frames])
     np.testing.assert_allclose(mats[:, :3, :3], np.broadcast_to(mats[0, :3, :3], mats[:, :3, :3].shape), atol=1e-12)
     eyes = mats[:, :3, 3]
-    centres = np.array([scenes.bird_points(f).mean(axis=0) for f in frames])
+    centres = np.array([scenes.bird_points(f, shot).mean(axis=0) for f in frames])
     flight = centres[-1] - centres[0]
     assert np.linalg.norm(flight) > 250  # it really flies (56 units/s for 6 s)
     view = -mats[0, :3, 2]
@@ -126,6 +128,33 @@ def _tip_path_cusp_frames(shot, seconds):
     return out
 
 
+def test_flap_is_the_default_and_flaps_hard_in_the_tracking_camera():
+    sh = scenes.get_shot()
+    assert sh.name == scenes.DEFAULT_SHOT == "flap" and sh.flap_hz >= 2.0
+    tips = scenes.bird_mesh().tips
+    period = scenes.FPS / sh.flap_hz  # frames
+    # every whole flap in the clip, seen through the shot's camera at each instant: each wing tip's
+    # screen path spans at least 40 % of the image height
+    spans = {"wing_l": [], "wing_r": []}
+    for start in np.arange(1.0, scenes.FRAMES - period, period / 3):
+        tcs = np.linspace(start, start + period, 33)
+        for part in spans:
+            px = np.array(
+                [
+                    _camera(t, "flap").world_to_pixel(scenes.bird_points(t, "flap")[tips[part]][None], 960, 540)[0][0]
+                    for t in tcs
+                ]
+            )
+            spans[part].append(np.ptp(px[:, 1]) / 540)
+    for part, s in spans.items():
+        assert min(s) >= 0.4, (part, min(s))
+    # and the whole bird stays in the picture
+    allpx = np.concatenate(
+        [_camera(f, "flap").world_to_pixel(scenes.bird_points(f, "flap"), 960, 540)[0] for f in range(1, 145, 2)]
+    )
+    assert (allpx > 0).all() and (allpx[:, 0] < 960).all() and (allpx[:, 1] < 540).all()
+
+
 def test_glide_wing_tips_draw_gentle_waves_and_the_banking_ones_do_not():
     assert _tip_path_cusp_frames("glide", 0.45) == []
     assert len(_tip_path_cusp_frames("banking", 0.3)) >= 10
@@ -137,10 +166,10 @@ def test_glide_wings_are_seen_at_an_angle_not_edge_on():
     tris = m.triangles[(m.triangles >= o[2]).all(axis=1) & (m.triangles < o[3]).all(axis=1)]  # the near wing
     angles = []
     for f in range(1, 25):  # more than one flap (1.25 Hz at 24 fps: 19.2 frames)
-        p = scenes.bird_points(f)
+        p = scenes.bird_points(f, "glide")
         a, b, c = p[tris[:, 0]], p[tris[:, 1]], p[tris[:, 2]]
         n = np.cross(b - a, c - a).sum(axis=0)
-        view = scenes.camera_matrix(f)[:3, 3] - p[o[2] : o[3]].mean(axis=0)
+        view = scenes.camera_matrix(f, "glide")[:3, 3] - p[o[2] : o[3]].mean(axis=0)
         angles.append(np.degrees(np.arcsin(abs(n @ view) / np.linalg.norm(n) / np.linalg.norm(view))))
     angles = np.array(angles)
     # the wing plane turns through a wide range of angles to the line of sight during a flap, and is

@@ -14,9 +14,15 @@ prims ``/bird/body`` (body, head and beak), ``/bird/wing_l``, ``/bird/wing_r``,
 ``/bird/tail``, baked in world space.  6 s at 24 fps, frames 1..144 (time
 code ``tc`` is ``(tc - 1) / 24`` s into the flight).
 
-Two shots (:data:`SHOTS`):
+Three shots (:data:`SHOTS`):
 
-* ``"glide"`` (the default, the thesis's setting): the bird flies a gentle
+* ``"flap"`` (the default, the thesis's subject as artists animate it): the
+  glide shot's flight and tracking camera (translation only, here looking up
+  by 4 degrees), but the bird flaps hard, 2.5 times a second with 44 degrees
+  of amplitude, so each wing tip's screen path spans 44-79 % of the
+  image height in every flap: a trail that is its emitter's path is a steep
+  wave, which no stroke carried with the camera can hold.
+* ``"glide"`` (the thesis's setting): the bird flies a gentle
   path along +X at 56 units/s, flapping at 1.25 Hz, so each wing tip draws a
   gentle wave 45 units long in the air.  The camera, 60 units to the bird's
   right and 14 degrees below it looking up, is orthogonal to the flight and
@@ -75,6 +81,13 @@ class Shot:
 
 
 SHOTS = {
+    "flap": Shot(
+        "flap",
+        2.5,
+        math.radians(44.0),
+        math.radians(6.0),
+        "a hard-flapping flight along +X, the camera orthogonal to it, tracking by translation",
+    ),
     "glide": Shot(
         "glide",
         1.25,
@@ -90,7 +103,7 @@ SHOTS = {
         "a banked, diving arc, the camera rotating to track it from the bird's left",
     ),
 }
-DEFAULT_SHOT = "glide"
+DEFAULT_SHOT = "flap"
 
 
 def get_shot(name: str | Shot = DEFAULT_SHOT) -> Shot:
@@ -117,6 +130,9 @@ _G = 60.0  # "gravity" of the banking rule, in world units / s^2
 _GLIDE_SPEED = 56.0
 _GLIDE_PITCH = math.radians(14.0)  # the camera looks up at the bird by this much
 _GLIDE_LEAD = np.array([-8.0, 2.5, 0.0])  # the camera aims behind and above the bird: room for the wake
+#: the shots whose camera tracks the glide path by translation only: (pitch up, aim relative to the track);
+#: the flap shot's looks up less and aims lower (its wing tips sweep about 20 units up and down)
+_TRACKING = {"glide": (_GLIDE_PITCH, _GLIDE_LEAD), "flap": (math.radians(4.0), np.array([-8.0, 1.0, 0.0]))}
 
 
 @dataclass(frozen=True)
@@ -312,8 +328,9 @@ def _glide_path(u: float) -> np.ndarray:
 
 def _frame(s: float, sh: Shot):
     """(position, rotation 3x3 with columns forward/up/right) at s seconds."""
-    path = _glide_path if sh.name == "glide" else _banking_path
-    max_bank = math.radians(12.0 if sh.name == "glide" else 40.0)
+    tracked = sh.name in _TRACKING
+    path = _glide_path if tracked else _banking_path
+    max_bank = math.radians(12.0 if tracked else 40.0)
     u = s / DURATION
     e = 1e-4
     p = path(u)
@@ -405,12 +422,13 @@ def camera_matrix(time_code: float, shot: str | Shot = DEFAULT_SHOT) -> np.ndarr
     sh = get_shot(shot)
     s = _seconds(time_code)
     m = np.eye(4)
-    if sh.name == "glide":
+    if sh.name in _TRACKING:
         # fixed orientation: looking along -Z, tilted up by the pitch; only the position moves
-        c, si = math.cos(_GLIDE_PITCH), math.sin(_GLIDE_PITCH)
+        pitch, lead = _TRACKING[sh.name]
+        c, si = math.cos(pitch), math.sin(pitch)
         back = np.array([0.0, -si, c])
         m[:3, 0], m[:3, 1], m[:3, 2] = [1.0, 0.0, 0.0], [0.0, c, si], back
-        m[:3, 3] = _glide_track(s) + _GLIDE_LEAD + _CAM_DIST * back
+        m[:3, 3] = _glide_track(s) + lead + _CAM_DIST * back
         return m
     p, rot = _frame(s, sh)
     centre = p
