@@ -103,19 +103,27 @@ def test_summary_has_the_coherence_measures(demo_run):
         assert min(e["arc_ratio"]) == pytest.approx(c["strokes"][name]["arc_ratio_min"], abs=1e-5)
         assert sum(e["cusps"]) == c["strokes"][name]["cusps"]
     text = (out / "report.html").read_text()
-    assert "Coherence of the strokes over time" in text and "camera: arc length / key" in text
+    assert "Coherence of the strokes over time" in text and "<b>camera</b>-relative advection" in text
     # one frame of the world-relative and of the camera-relative result, side by side
     assert "world-relative (left) and camera-relative (right)" in text
     import OpenImageIO as oiio
 
     pair = oiio.ImageBuf(str(out / "world_vs_camera.png"))
     assert pair.spec().width >= 2 * 320 * 0.9, pair.spec().width  # two tiles of the frame side by side
-    assert "The goals for this shot" in text and ("&mdash; met" in text or "NOT met" in text)
+    assert "The goals (issue 21) hold for every shot" in text and ("&mdash; met" in text or "NOT met" in text)
     assert set(c["strokes"]) == set(scenes.CONTRAILS)
     for name, e in c["strokes"].items():
         # the key frame is in the clip: its ratio is 1, so every range holds 1
         assert e["arc_ratio_min"] <= 1.0 + 1e-9 <= e["arc_ratio_max"] + 2e-9, name
         assert 0 <= e["trail_distance_mean"] < 1 and e["frames_with_cusps"] <= SHORT.frames
+        # measured both ways against the tip's true path, with the anchor's drift and the key's error
+        assert e["trail_distance_mean"] == pytest.approx(
+            np.mean(np.maximum(over["strokes"][name]["curve_to_path"], over["strokes"][name]["path_to_curve"])),
+            abs=1e-4,
+        )
+        assert 0 <= e["anchor_drift_mean"] <= e["anchor_drift_max"] < 1 and e["trail_seconds"] > 0
+        # the key frame's curve is the drawing, lifted and projected back (sub-pixel)
+        assert e["key_error_px"] < 1.0 and set(e["goals"]) >= {"key_frame", "cusps", "trail_distance_mean"}
 
 
 def test_the_frames_of_the_sheet_are_over_a_sky(demo_run):
@@ -165,7 +173,7 @@ def test_the_banking_shot_runs_with_its_own_key_frame(tmp_path, shot):
     assert summary["coherence"]["frames"] == SHORT.frames
     text = (tmp_path / "report.html").read_text()
     section = text.split("Coherence of the strokes over time</h2>")[1].split("<h2>")[0]
-    assert "reported without a goal" in section and "&mdash; met" not in section and "NOT met" not in section
+    assert "The goals (issue 21) hold for every shot" in section and ("&mdash; met" in section or "NOT met" in section)
     from pxr import Usd
 
     from vdbflow.app import scenes

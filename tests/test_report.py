@@ -55,7 +55,7 @@ def test_report_is_self_contained(tmp_path):
     assert not list(tmp_path.glob("*.tmp"))
 
 
-def _metrics(ratio, cusps, dist):
+def _metrics(ratio, cusps, dist, *, emitter_cusps=None, key_error=(0.1, 0.2)):
     from vdbflow.app.metrics import CoherenceMetrics
 
     f = np.arange(1.0, len(ratio) + 1)
@@ -69,21 +69,41 @@ def _metrics(ratio, cusps, dist):
         trail_distance=np.array(dist, float),
         image_size=(960.0, 540.0),
         key_frame=1.0,
+        curve_to_path=np.array(dist, float) / 2,
+        path_to_curve=np.array(dist, float),
+        anchor_drift=np.array(dist, float) / 4,
+        emitter_cusps=np.zeros((len(ratio), 2), np.int64) if emitter_cusps is None else np.array(emitter_cusps),
+        emit=("start", ""),
+        trail_seconds=np.array([1 / 24, 1 / 24]),
+        key_error_px=np.array(key_error, float),
     )
 
 
 def test_coherence_verdicts_follow_the_goals():
     good = _metrics(
-        [[1.0, 1.0], [1.2, 0.9], [1.7, 0.7]], [[0, 0], [0, 1], [0, 0]], [[0.01, 0.005], [0.015, 0.004], [0.02, 0.003]]
+        [[1.0, 1.0], [1.2, 0.9], [1.7, 0.7]], [[0, 0], [0, 1], [0, 0]], [[0.005, 0.005], [0.004, 0.004], [0.02, 0.003]]
     )
-    bad = _metrics([[1.0, 1.0], [2.5, 0.9], [1.7, 0.5]], [[0, 0]] * 3, [[0.03, 0.0], [0.03, 0.0], [0.03, 0.0]])
     g = report.coherence_fragment({"camera": good.summary()})
-    assert g.count("&mdash; met") == 3 and "NOT met" not in g
-    assert "1.00-1.70" in g and "1 (1)" in g
+    # five goals, each met by both strokes (the frame 3 is the only one more than T = 1 frame from the key)
+    assert g.count("&mdash; met") == 5 and "NOT met" not in g, g
+    assert "1.00-1.70" in g and "from its start" in g and "no (carried)" in g
+    assert "0.97 % / 2.00 %" in g  # the wing's mean and its worst frame after T
+    # the wing's trail is 2.6 % at frame 3, its arc 2.5 x, the tail has 3 cusp frames where its emitter has 0,
+    # the key frame is 0.7 px off
+    bad = _metrics(
+        [[1.0, 1.0], [2.5, 0.9], [1.7, 0.5]],
+        [[0, 1], [0, 1], [0, 1]],
+        [[0.0, 0.0], [0.0, 0.0], [0.026, 0.0]],
+        key_error=(0.7, 0.1),
+    )
     b = report.coherence_fragment({"world": bad.summary()})
-    assert b.count("NOT met") == 2 and "cusps in at most 5 of 3 frames (here 0) &mdash; met" in b
-    # without goals (the banking shot) no verdicts, the numbers only; two results give two column groups
+    assert b.count("NOT met") == 4 and b.count("&mdash; met") == 1, b
+    assert "NOT met (contrail_tail)" in b and "NOT met (contrail_wing_l)" in b
+    # the emitter's own cusps raise the bar: with 1 cusp frame in its path the tail's 3 pass
+    ok = _metrics([[1.0, 1.0]] * 3, [[0, 1]] * 3, [[0.0, 0.0]] * 3, emitter_cusps=[[0, 1], [0, 0], [0, 0]])
+    assert ok.summary()["strokes"]["contrail_tail"]["goals"]["cusps"]
+    # without goals no verdicts, the numbers only; two results give two tables
     both = report.coherence_fragment({"world": bad.summary(), "camera": good.summary()}, goals=False)
-    assert "met" not in both and "world: arc length / key" in both and "camera: arc length / key" in both
+    assert "met" not in both and both.count("<table>") == 2 and "<b>world</b>" in both
     png = report.coherence_plot_png(good, title="t")
     assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 10_000

@@ -1,11 +1,14 @@
-"""Regenerate the demo's key frames at frame 1: data/bird_contrails.svg (the glide shot) and
-data/bird_contrails_banking.svg (the banking shot).
+"""Regenerate the demo's key frames at frame 1: data/bird_contrails_flap.svg (the flap shot),
+data/bird_contrails.svg (the glide shot) and data/bird_contrails_banking.svg (the banking shot).
 
 Three contrails trail the bird's wing tips and tail tip on a 960x540 canvas,
 drawn where an animator would draw them: along the screen path each tip
 (``scenes.bird_mesh().tips``, the emitters of ``scenes.CONTRAILS``) took over
-the last 0.45 s (the glide shot's wing tips) or 0.3 s (its tail, and the banking shot), a smooth cubic Bézier through it as
-seen from the camera at frame 1. The wing contrails carry an explicit
+the last 0.4 s (the flap shot's wing tips: one whole flap), 0.45 s (the glide
+shot's) or 0.3 s (every tail, and the banking shot), a smooth cubic Bézier
+through it as seen from the camera at frame 1. Each path starts at its tip and
+says so: ``data-emit="start"`` (the end attached to the bird; the trail's
+duration is left to the reader's default). The wing contrails carry an explicit
 ``data-depth`` per node of the path: the depth of the tip where it was (a ray
 through a wing contrail's pixels can land on the body or the near wing, the far
 wing's tip can be hidden behind the body, and the tip's path turns toward and
@@ -25,7 +28,11 @@ from vdbflow.core.camera import Camera
 W, H = 960, 540
 FRAME = 1.0
 #: per shot: the output file and the seconds of trail behind the wing tips and the tail
-SHOTS = {"glide": ("bird_contrails.svg", 0.45, 0.3), "banking": ("bird_contrails_banking.svg", 0.3, 0.3)}
+SHOTS = {
+    "flap": ("bird_contrails_flap.svg", 0.4, 0.3),
+    "glide": ("bird_contrails.svg", 0.45, 0.3),
+    "banking": ("bird_contrails_banking.svg", 0.3, 0.3),
+}
 
 
 def camera(tc: float, shot: str) -> Camera:
@@ -78,12 +85,12 @@ def keyframe_svg(shot: str) -> str:
     paths = []
     for name, colour, width, explicit in spec:
         secs = tail_secs if name == "contrail_tail" else wing_secs
-        samples = 9 if secs <= 0.3 else 13
+        samples = 9 if secs <= 0.3 else 13 if secs <= 0.45 else 17
         px, depth = past_path(cam, tips[scenes.CONTRAILS[name]], secs, shot, samples)
         extra = f' data-depth="{" ".join(f"{z:.3f}" for z in depth)}"' if explicit else ""
         paths.append(
             f'  <path id="{name}" d="{bezier_through(px)}" fill="none" stroke="{colour}" '
-            f'stroke-width="{width}" stroke-linecap="round"{extra}/>'
+            f'stroke-width="{width}" stroke-linecap="round" data-emit="start"{extra}/>'
         )
     body = "\n".join(paths)
     return (

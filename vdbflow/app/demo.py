@@ -6,11 +6,12 @@ library's public pieces and records its time and peak memory:
 1. **scene** -- :func:`vdbflow.app.scenes.write_bird_scene` (USD, with its camera);
 2. **export** -- the velocity cache (:func:`vdbflow.adapters.usd.stage.export_stage`),
    10 substeps per frame;
-3. **advect** -- the shot's key frame (``data/bird_contrails.svg`` for the
-   default ``glide`` shot) lifted into 3D at its key frame and carried through
+3. **advect** -- the shot's key frame (``data/bird_contrails_flap.svg`` for the
+   default ``flap`` shot) lifted into 3D at its key frame and carried through
    the history window (:func:`vdbflow.app.result.advect_keyframe`), then measured
-   (:mod:`vdbflow.app.metrics`: arc length against the key, cusps, distance from
-   each contrail to its emitter's recent path);
+   (:mod:`vdbflow.app.metrics`: arc length against the key, cusps, the distance
+   both ways between each contrail and its tip's true recent path, the anchor's
+   drift, the key frame against the drawing);
 4. **render** -- PNG, EXR and SVG frames and the USD curves layer
    (:func:`vdbflow.app.render.render_frames`, strokes hidden where the bird is in
    front of them), then a contact sheet and an animated preview of the strokes
@@ -27,7 +28,6 @@ stage records a digest of its inputs).
 from __future__ import annotations
 
 import hashlib
-import html
 import json
 import math
 import os
@@ -46,8 +46,12 @@ _LIFT, _RESULT = "vdbflow.draw.lift", "vdbflow.app.result"
 #: the demo's inputs: the repository's data/ folder, shipped in the package as vdbflow/data
 DATA_DIR = Path(str(resources.files("vdbflow") / "data"))
 #: each shot's key-frame drawing (tools/make_bird_keyframe.py draws them)
-KEYFRAMES = {"glide": DATA_DIR / "bird_contrails.svg", "banking": DATA_DIR / "bird_contrails_banking.svg"}
-KEYFRAME = KEYFRAMES["glide"]
+KEYFRAMES = {
+    "flap": DATA_DIR / "bird_contrails_flap.svg",
+    "glide": DATA_DIR / "bird_contrails.svg",
+    "banking": DATA_DIR / "bird_contrails_banking.svg",
+}
+KEYFRAME = KEYFRAMES["flap"]
 #: the contact sheet's and the preview GIF's frames are at most this wide (pixels)
 PREVIEW_WIDTH = 480
 
@@ -87,8 +91,8 @@ class DemoSettings:
     #: result, ``compare_after`` frames after the key (at most the clip's last frame)
     compare_frames: bool = True
     compare_after: int = 40
-    #: the scene's shot (vdbflow.app.scenes.SHOTS)
-    shot: str = "glide"
+    #: the scene's shot (vdbflow.app.scenes.SHOTS; scenes.DEFAULT_SHOT)
+    shot: str = "flap"
 
     def check(self) -> None:
         from .scenes import get_shot
@@ -375,7 +379,7 @@ def _run_demo(out, *, settings, keyframe, quiet, verbose, client) -> dict:
         )
     with log.stage("metrics"):
         # each labelled result is measured and shown in the report; the label is the frame advected in
-        coherence = {st.frame: coherence_of(res, st, first=first, last=last)}
+        coherence = {st.frame: coherence_of(res, st, first=first, last=last, key=key)}
         main = next(iter(coherence))
         summary["coherence"] = dict(coherence[main].summary(), result=main)
         summary["coherence_over_time"] = {k: _over_time(m) for k, m in coherence.items()}
@@ -383,7 +387,8 @@ def _run_demo(out, *, settings, keyframe, quiet, verbose, client) -> dict:
         say(
             f"metrics   arc length {c['arc_ratio_min']:.2f}-{c['arc_ratio_max']:.2f} x the key, cusps in "
             f"{c['frames_with_cusps']} of {c['frames']} frames, worst contrail "
-            f"{100 * c.get('trail_distance_mean_worst', float('nan')):.1f} % of the width from its tip's path"
+            f"{100 * c.get('trail_distance_mean_worst', float('nan')):.1f} % of the width from its tip's path "
+            f"(both ways); issue 21's goals {'met' if c['goals_met'] else 'NOT met'}"
         )
 
     # 4. render
@@ -763,16 +768,21 @@ def compare_frames(out: Path, res, key: Path, camera, st: DemoSettings, *, first
     return f
 
 
-def coherence_of(res, st: DemoSettings, *, first: int, last: int):
-    """:func:`vdbflow.app.metrics.result_metrics` of the demo's result, with the shot's emitter paths
-    (from the start of the pre-roll, so the trails at the key frame have their history)."""
+def coherence_of(res, st: DemoSettings, *, first: int, last: int, key=None):
+    """:func:`vdbflow.app.metrics.result_metrics` of the demo's result, with the shot's true emitter paths
+    (the tips' vertices, from the start of the pre-roll, so the trails at the key frame have their history)
+    and the key-frame drawing ``key`` (an SVG/JSON path; default the shot's)."""
+    from ..io.keyframes import read_keyframe
     from . import scenes
     from .metrics import result_metrics
+
+    drawing = {s.name: s.evaluate(s.sample_params(32)) for s in read_keyframe(key or KEYFRAMES[st.shot]).strokes}
+    drawing = {k: v for k, v in drawing.items() if k in {s.name for s in res.strokes}}
 
     # 4 samples a frame resolve the tips' paths (a flap lasts 8 frames or more) at a quarter of the cost of 10
     emitters = scenes.emitter_paths(first - st.preroll, last, st.shot, samples_per_frame=4)
     names = {s.name for s in res.strokes}
-    return result_metrics(res, emitters={k: v for k, v in emitters.items() if k in names})
+    return result_metrics(res, emitters={k: v for k, v in emitters.items() if k in names}, drawing=drawing)
 
 
 def _over_time(m) -> dict:
@@ -788,6 +798,10 @@ def _over_time(m) -> dict:
                 "arc_ratio": col(m.arc_ratio, j),
                 "cusps": [int(v) for v in m.cusps[:, j]],
                 "trail_distance": col(m.trail_distance, j),
+                "curve_to_path": col(m.curve_to_path, j),
+                "path_to_curve": col(m.path_to_curve, j),
+                "anchor_drift": col(m.anchor_drift, j),
+                "emitter_cusps": [int(v) for v in m.emitter_cusps[:, j]],
             }
             for j, n in enumerate(m.names)
         },
@@ -798,23 +812,21 @@ def _coherence_section(summary: dict, coherence: dict, frames_png: bytes | None)
     from . import report
 
     shot = summary["settings"]["shot"]
-    goals = shot == "glide"
     text = (
         "<p>Measured per stroke and frame on the evaluated curves in screen space "
-        "(<code>vdbflow.app.metrics</code>): arc length against the key frame's, cusps (turns of more than "
-        "120&deg; within 1 % of the image width) and, for each contrail, the mean distance from the curve "
-        "to its emitter's recent path (the stretch as long as the key-frame contrail, projected with the "
-        "current camera), as a fraction of the width. "
-        + (
-            "The goals for this shot: every stroke within 0.6-1.8 times its key-frame length, cusps in at most 5 frames, each contrail within 2 % of the width of its emitter's path.</p>"
-            if goals
-            else f"The {html.escape(shot)} shot is the harder one: its figures are reported without a goal.</p>"
-        )
+        "(<code>vdbflow.app.metrics</code>), against each contrail's emitter's <b>true</b> path (the wing "
+        "or tail tip's vertex in the scene, never a carried point) over its last T seconds, projected with "
+        "the current camera: the distance both ways (the larger of the mean distance from the curve to "
+        "the path and from the path to the curve, so a short trail does not pass), the anchor's drift "
+        "(its attached end from the tip), cusps (turns of more than 120&deg; within 1 % of the image "
+        "width) against the tip's own recent path's, arc length against the key frame's and the key "
+        "frame against the drawing; distances in % of the image width. A carried stroke's T is the time "
+        "its tip took to travel the key-frame stroke's length. The goals (issue 21) hold for every shot.</p>"
     )
-    frag = text + report.coherence_fragment({k: m.summary() for k, m in coherence.items()}, goals=goals)
+    frag = text + report.coherence_fragment({k: m.summary() for k, m in coherence.items()})
     for label, m in coherence.items():
         frag += report.image_fragment(
-            report.coherence_plot_png(m, title=f"{label}-relative advection, {shot} shot", goals=goals),
+            report.coherence_plot_png(m, title=f"{label}-relative advection, {shot} shot"),
             f"coherence ({label})",
         )
     if frames_png is not None:

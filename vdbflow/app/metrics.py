@@ -1,7 +1,8 @@
 """Coherence measures of strokes over time, in screen space on the evaluated curves.
 
-This module owns three measures, each per stroke per frame, on the pixel
-polylines of the strokes' evaluated curves as the current camera sees them:
+This module owns the measures of strokes over time, each per stroke per frame,
+on the pixel polylines of the strokes' evaluated curves as the current camera
+sees them:
 
 * **arc ratio** -- the stroke's screen arc length divided by its arc length at
   the key frame (1 = unchanged; a stroke that folds up shrinks, one that is
@@ -12,12 +13,28 @@ polylines of the strokes' evaluated curves as the current camera sees them:
   ``window`` (1 % of the width) further along differ by more than ``angle``
   (120 degrees); overlapping or touching such turns are one cusp;
 * **trail distance** -- for a stroke that trails an emitter (a contrail behind
-  a wing tip): the mean distance from the stroke's curve to the emitter's
-  recent path (:func:`recent_path`: the stretch of its world path back from
-  now as long as the key-frame stroke is in 3D) projected with the current
-  camera, as a fraction of the image width (:func:`trail_distance`).
+  a wing tip) whose **true** path is given (the scene's own geometry, never a
+  carried point): the emitter's recent path (:func:`recent_path_seconds`: its
+  world path over the last ``T`` seconds, the stroke's trail duration)
+  projected with the current camera, and the *symmetric* mean distance between
+  it and the stroke's curve (:func:`symmetric_trail_distance`: the larger of the
+  mean distance from the curve to the path and that from the path to the
+  curve, so a trail that is short, or that covers only part of the path, does
+  not pass), as a fraction of the image width; both directed means are kept;
+* **anchor drift** -- the distance on screen from the stroke's attached end
+  (the emitted end; for a carried stroke the end nearer the emitter at the
+  key) to where the emitter is now, as a fraction of the width;
+* **emitter cusps** -- the cusps of the emitter's own recent path on screen,
+  the baseline for the stroke's cusps;
+* **key error** -- at the key frame, the largest distance (both ways) in
+  pixels between the measured curve and the drawing.
 
-:func:`coherence_metrics` computes all three from strokes per frame, a camera
+``T`` is the stroke's trail duration when given (an emitted stroke's), else
+the time the emitter took, back from the key, to travel the key-frame stroke's
+length in 3D (:func:`seconds_for_length`).  :data:`GOALS` and :func:`goal_checks`
+say what a result must meet (issue 21's goals).
+
+:func:`coherence_metrics` computes them all from strokes per frame, a camera
 track and the image size; :func:`result_metrics` from an
 :class:`~vdbflow.app.result.AdvectResult`.  :meth:`CoherenceMetrics.summary` is the
 digest the demo's report and ``summary.json`` carry.  Pure numpy: strokes and
@@ -39,8 +56,13 @@ __all__ = [
     "count_cusps",
     "cusp_spans",
     "recent_path",
+    "recent_path_seconds",
+    "seconds_for_length",
     "distance_to_polyline",
     "trail_distance",
+    "symmetric_trail_distance",
+    "GOALS",
+    "goal_checks",
     "stroke_polyline",
     "CoherenceMetrics",
     "coherence_metrics",
@@ -56,6 +78,19 @@ CUSP_ANGLE = 120.0
 CUSP_WINDOW = 0.01
 #: ... measured on a polyline resampled at this fraction of the width
 CUSP_SPACING = 0.0025
+
+#: what an emitted trail must meet (fractions of the image width; see :func:`goal_checks`):
+#: its symmetric distance to the emitter's recent path on average over the clip and at any frame
+#: more than ``T`` from the key; frames with cusps at most those of the emitter's own recent path
+#: plus ``cusp_frames_over_emitter``; the arc length within ``arc_ratio`` x the key's at every frame;
+#: at the key, the curve within ``key_error_px`` pixels of the drawing
+GOALS = {
+    "trail_distance_mean": 0.01,
+    "trail_distance_max_after": 0.025,
+    "cusp_frames_over_emitter": 2,
+    "arc_ratio": (0.5, 2.0),
+    "key_error_px": 0.5,
+}
 
 
 def _polyline(px, what: str = "polyline") -> np.ndarray:
@@ -175,6 +210,44 @@ def recent_path(times, xyz_ws, now: float, length: float) -> np.ndarray:
     return np.concatenate([pts[:n], tail[None]])
 
 
+def _path(times, xyz_ws) -> tuple[np.ndarray, np.ndarray]:
+    t = np.asarray(times, dtype=np.float64).reshape(-1)
+    x = np.asarray(xyz_ws, dtype=np.float64)
+    if x.shape != (len(t), 3) or len(t) < 1:
+        raise MetricsError(f"a path needs times (T,) and positions (T, 3), got {t.shape} and {x.shape}")
+    if len(t) > 1 and np.any(np.diff(t) <= 0):
+        raise MetricsError("path times must be increasing")
+    return t, x
+
+
+def recent_path_seconds(times, xyz_ws, now: float, seconds: float) -> np.ndarray:
+    """Where a path was over ``[now - seconds, now]``: (K, 3), newest first.
+
+    ``times`` (T,) increasing and ``xyz_ws`` (T, 3) sample the path; both ends
+    are interpolated linearly (clamped to the path's first and last samples).
+    """
+    t, x = _path(times, xyz_ws)
+    now, lo = float(now), float(now) - max(float(seconds), 0.0)
+    inner = x[(t > lo) & (t < now)][::-1]
+    ends = [np.array([np.interp(v, t, x[:, d]) for d in range(3)]) for v in (now, lo)]
+    return np.concatenate([ends[0][None], inner, ends[1][None]])
+
+
+def seconds_for_length(times, xyz_ws, now: float, length: float) -> float:
+    """How many seconds back from ``now`` the path took to travel ``length`` (world units);
+    all of the path's time before ``now`` if it is shorter."""
+    t, x = _path(times, xyz_ws)
+    now = float(now)
+    head = np.array([np.interp(now, t, x[:, d]) for d in range(3)])
+    keep = t < now
+    pts = np.concatenate([head[None], x[keep][::-1]])
+    ts = np.concatenate([[now], t[keep][::-1]])
+    cum = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(pts, axis=0), axis=1))])
+    if len(pts) < 2 or cum[-1] <= length:
+        return float(now - ts[-1])
+    return float(now - np.interp(float(length), cum, ts))
+
+
 def distance_to_polyline(points, polyline) -> np.ndarray:
     """Distance from each point ``(N, D)`` to the nearest point of a polyline ``(M, D)``: (N,)."""
     p = _polyline(points, "points")
@@ -212,6 +285,29 @@ def trail_distance(curve_px, path_px, width: float, *, spacing: float = 0.005) -
     return float(distance_to_polyline(c, path).mean() / w)
 
 
+def symmetric_trail_distance(curve_px, path_px, width: float, *, spacing: float = 0.005) -> tuple:
+    """``(symmetric, curve to path, path to curve)``: mean distances between two pixel polylines, as
+    fractions of ``width``.
+
+    Each directed mean is :func:`trail_distance` (the first polyline resampled at
+    equal arc-length steps of ``spacing * width``, each point's distance to the
+    nearest point of the other); the symmetric distance is the larger of the
+    two, so a curve that covers only part of the path (a short trail) is as far
+    as the part it misses.  NaNs when either is empty.
+    """
+    a = trail_distance(curve_px, path_px, width, spacing=spacing)
+    b = trail_distance(path_px, curve_px, width, spacing=spacing)
+    return (max(a, b) if np.isfinite(a) and np.isfinite(b) else float("nan")), a, b
+
+
+def _hausdorff_px(a, b, width: float) -> float:
+    """The largest distance from either pixel polyline to the other (resampled at 0.05 % of the width)."""
+    if len(a) == 0 or len(b) == 0:
+        return float("nan")
+    ra, rb = resample_polyline(a, 5e-4 * width), resample_polyline(b, 5e-4 * width)
+    return float(max(distance_to_polyline(ra, b).max(), distance_to_polyline(rb, a).max()))
+
+
 def stroke_polyline(stroke, camera, width: float, height: float, *, per_span: int = 32) -> np.ndarray:
     """The pixel polyline ``(M, 2)`` of a world stroke as ``camera`` sees it (points behind it dropped)."""
     xyz = stroke.evaluate(stroke.sample_params(per_span))
@@ -224,9 +320,20 @@ def _world_length(stroke, per_span: int) -> float:
     return polyline_length(stroke.evaluate(stroke.sample_params(per_span)))
 
 
+def _pixels(camera, xyz, w: float, h: float) -> np.ndarray:
+    px = camera.world_to_pixel(np.asarray(xyz, dtype=np.float64).reshape(-1, 3), w, h)
+    return np.asarray(px[0] if isinstance(px, tuple) else px, dtype=np.float64)
+
+
+def _frozen(a):
+    if a is not None:
+        a.setflags(write=False)
+    return a
+
+
 @dataclass(frozen=True, eq=False)
 class CoherenceMetrics:
-    """The three measures per frame and stroke (frozen).
+    """The measures per frame and stroke (frozen).
 
     Attributes
     ----------
@@ -238,9 +345,21 @@ class CoherenceMetrics:
         Screen arc length over the key frame's.
     cusps : ndarray of shape (F, S) int
     trail_distance : ndarray of shape (F, S)
-        Fraction of the image width; NaN for strokes without an emitter.
+        The symmetric trail distance (fraction of the image width); NaN for strokes without an emitter.
     image_size : (float, float)
     key_frame : float
+    curve_to_path, path_to_curve : ndarray of shape (F, S) or None
+        The two directed mean distances the symmetric one is the larger of.
+    anchor_drift : ndarray of shape (F, S) or None
+        Screen distance from the attached end to the emitter now (fraction of the width).
+    emitter_cusps : ndarray of shape (F, S) int or None
+        Cusps of the emitter's own recent path on screen.
+    emit : tuple of str
+        Per stroke, its emitted end (``"start"``/``"end"``) or ``""`` for a carried stroke.
+    trail_seconds : ndarray of shape (S,) or None
+        ``T``, the recent path's duration per stroke (NaN without an emitter).
+    key_error_px : ndarray of shape (S,) or None
+        At the key frame, the largest distance between the curve and the drawing (pixels; NaN: no drawing).
     """
 
     names: tuple
@@ -251,26 +370,56 @@ class CoherenceMetrics:
     trail_distance: np.ndarray
     image_size: tuple
     key_frame: float
+    curve_to_path: np.ndarray | None = None
+    path_to_curve: np.ndarray | None = None
+    anchor_drift: np.ndarray | None = None
+    emitter_cusps: np.ndarray | None = None
+    emit: tuple = ()
+    trail_seconds: np.ndarray | None = None
+    key_error_px: np.ndarray | None = None
 
     def summary(self) -> dict:
-        """Per stroke: min/max arc ratio, frames with cusps and cusps in all, mean and max trail distance
-        (fraction of width, and pixels); over all strokes: the arc-ratio range and the frames with any cusp."""
+        """Per stroke: whether it is emitted, min/max arc ratio, frames with cusps and cusps in all (and
+        the emitter's own), the symmetric trail distance's mean, max and max more than ``T`` from the
+        key (fraction of width, and pixels), both directed means, the anchor's drift, the key error and
+        the goals' verdicts (:func:`goal_checks`); over all strokes: the arc-ratio range and the frames
+        with any cusp."""
         w = float(self.image_size[0])
+        key_t = float(self.times[int(np.argmin(np.abs(self.frames - self.key_frame)))])
         per = {}
         for j, n in enumerate(self.names):
             r, c, d = self.arc_ratio[:, j], self.cusps[:, j], self.trail_distance[:, j]
             e = {
+                "emitted": bool(self.emit and self.emit[j]),
                 "arc_ratio_min": _num(np.nanmin(r)) if np.isfinite(r).any() else None,
                 "arc_ratio_max": _num(np.nanmax(r)) if np.isfinite(r).any() else None,
                 "frames_with_cusps": int((c > 0).sum()),
                 "cusps": int(c.sum()),
             }
+            if self.emit and self.emit[j]:
+                e["emit"] = self.emit[j]
             if np.isfinite(d).any():
                 e.update(
                     trail_distance_mean=_num(np.nanmean(d)),
                     trail_distance_max=_num(np.nanmax(d)),
                     trail_distance_mean_px=_num(np.nanmean(d) * w),
                 )
+                if self.trail_seconds is not None:
+                    tt = float(self.trail_seconds[j])
+                    far = (np.abs(self.times - key_t) > tt + 1e-9) & np.isfinite(d)
+                    e["trail_seconds"] = _num(tt)
+                    e["frames_after_trail"] = int(far.sum())
+                    e["trail_distance_max_after"] = _num(d[far].max()) if far.any() else None
+                for k in ("curve_to_path", "path_to_curve", "anchor_drift"):
+                    a = getattr(self, k)
+                    if a is not None and np.isfinite(a[:, j]).any():
+                        e[f"{k}_mean"] = _num(np.nanmean(a[:, j]))
+                        e[f"{k}_max"] = _num(np.nanmax(a[:, j]))
+                if self.emitter_cusps is not None:
+                    e["emitter_frames_with_cusps"] = int((self.emitter_cusps[:, j] > 0).sum())
+            if self.key_error_px is not None and np.isfinite(self.key_error_px[j]):
+                e["key_error_px"] = _num(self.key_error_px[j])
+            e["goals"] = goal_checks(e)
             per[n] = e
         fin = np.isfinite(self.arc_ratio)
         out = {
@@ -280,12 +429,42 @@ class CoherenceMetrics:
             "arc_ratio_max": _num(self.arc_ratio[fin].max()) if fin.any() else None,
             "frames_with_cusps": int((self.cusps > 0).any(axis=1).sum()),
             "cusps": int(self.cusps.sum()),
+            "emitted": [n for n in self.names if per[n]["emitted"]],
             "strokes": per,
         }
         trails = [per[n]["trail_distance_mean"] for n in self.names if "trail_distance_mean" in per[n]]
         if trails:
             out["trail_distance_mean_worst"] = max(trails)
+        verdicts = [ok for n in self.names for ok in per[n]["goals"].values() if ok is not None]
+        out["goals_met"] = bool(verdicts) and all(verdicts)
         return out
+
+
+def goal_checks(stroke_summary: dict) -> dict:
+    """The verdicts of :data:`GOALS` on one stroke's :meth:`CoherenceMetrics.summary` entry.
+
+    ``{"trail_distance_mean", "trail_distance_max_after", "cusps", "arc_ratio", "key_frame"}`` ->
+    True (met), False (not met) or None (not measured: no emitter, no frame more than ``T`` from
+    the key, no drawing).  The cusp goal: frames with cusps at most the emitter's own recent path's
+    plus ``GOALS["cusp_frames_over_emitter"]`` (at most that many without an emitter).
+    """
+    e, g = stroke_summary, GOALS
+    lo, hi = g["arc_ratio"]
+
+    def at_most(key, limit):
+        v = e.get(key)
+        return None if v is None else bool(v <= limit)
+
+    base = e.get("emitter_frames_with_cusps", 0)
+    return {
+        "trail_distance_mean": at_most("trail_distance_mean", g["trail_distance_mean"]),
+        "trail_distance_max_after": at_most("trail_distance_max_after", g["trail_distance_max_after"]),
+        "cusps": bool(e["frames_with_cusps"] <= base + g["cusp_frames_over_emitter"]),
+        "arc_ratio": None
+        if e.get("arc_ratio_min") is None
+        else bool(lo <= e["arc_ratio_min"] and e["arc_ratio_max"] <= hi),
+        "key_frame": at_most("key_error_px", g["key_error_px"]),
+    }
 
 
 def _num(x) -> float:
@@ -293,9 +472,19 @@ def _num(x) -> float:
 
 
 def coherence_metrics(
-    frames, camera, image_size, *, key_time: float, fps: float, emitters=None, per_span: int = 32
+    frames,
+    camera,
+    image_size,
+    *,
+    key_time: float,
+    fps: float,
+    emitters=None,
+    emit=None,
+    trail_seconds=None,
+    drawing=None,
+    per_span: int = 32,
 ) -> CoherenceMetrics:
-    """The three measures for strokes over time.
+    """The measures for strokes over time.
 
     Parameters
     ----------
@@ -310,7 +499,14 @@ def coherence_metrics(
         Seconds; the strokes at the sample nearest it are the key frame's.
     fps : float
     emitters : mapping of stroke name -> (times (T,), xyz_ws (T, 3)), optional
-        World path of what each trailing stroke trails (seconds, world units).
+        The **true** world path of what each trailing stroke trails (seconds, world units): the
+        scene's own geometry, covering ``T`` seconds before the first frame measured.
+    emit : mapping of stroke name -> "start" | "end", optional
+        The emitted strokes and their attached ends (the rest are carried).
+    trail_seconds : mapping of stroke name -> float, optional
+        ``T`` per stroke (default :func:`seconds_for_length` of the key-frame stroke's 3D length).
+    drawing : mapping of stroke name -> pixel polyline (M, 2), optional
+        The key-frame drawing, to measure the key frame's error against.
     per_span : int
         Curve samples per knot span for the polylines.
     """
@@ -326,51 +522,107 @@ def coherence_metrics(
     times = np.array([t for _, t, _ in frames], dtype=np.float64)
     k = int(np.argmin(np.abs(times - key_time)))
     key_cam = cam_at(times[k])
-    key_len = np.array([polyline_length(stroke_polyline(s, key_cam, w, h, per_span=per_span)) for s in frames[k][2]])
-    key_len_ws = np.array([_world_length(s, per_span) for s in frames[k][2]])
+    key_polys = [stroke_polyline(s, key_cam, w, h, per_span=per_span) for s in frames[k][2]]
+    key_len = np.array([polyline_length(p) for p in key_polys])
     emitters = dict(emitters or {})
-    unknown = set(emitters) - set(names)
-    if unknown:
-        raise MetricsError(f"emitters for strokes that are not in the result: {sorted(unknown)}")
+    emit = {str(n): str(v) for n, v in dict(emit or {}).items()}
+    given_t = {str(n): float(v) for n, v in dict(trail_seconds or {}).items()}
+    drawing = dict(drawing or {})
+    for what, m in (("emitters", emitters), ("emit", emit), ("trail_seconds", given_t), ("drawing", drawing)):
+        unknown = set(m) - set(names)
+        if unknown:
+            raise MetricsError(f"{what} for strokes that are not in the result: {sorted(unknown)}")
+    bad = {n: v for n, v in emit.items() if v not in ("start", "end")}
+    if bad:
+        raise MetricsError(f"emit must name the attached end ('start' or 'end'), got {bad}")
     nf, ns = len(frames), len(names)
+    tsec = np.full(ns, np.nan)
+    attached = {}  # stroke index -> 0 (start) or -1 (end)
+    for j, s in enumerate(frames[k][2]):
+        if s.name not in emitters:
+            continue
+        et, ex = emitters[s.name]
+        if s.name in given_t:
+            tsec[j] = given_t[s.name]
+        else:
+            tsec[j] = seconds_for_length(et, ex, times[k], _world_length(s, per_span))
+        if s.name in emit:
+            attached[j] = 0 if emit[s.name] == "start" else -1
+        else:  # a carried contrail: the end nearer the emitter at the key
+            tip = _pixels(key_cam, recent_path_seconds(et, ex, times[k], 0.0)[0], w, h)[0]
+            p = key_polys[j]
+            attached[j] = -1 if len(p) and np.linalg.norm(p[-1] - tip) < np.linalg.norm(p[0] - tip) else 0
     ratio = np.full((nf, ns), np.nan)
     cusps = np.zeros((nf, ns), np.int64)
-    dist = np.full((nf, ns), np.nan)
+    dist, c2p, p2c, drift = (np.full((nf, ns), np.nan) for _ in range(4))
+    ecusps = np.zeros((nf, ns), np.int64)
     for i, (_, t, ss) in enumerate(frames):
         cam = cam_at(t)
         for j, s in enumerate(ss):
-            poly = stroke_polyline(s, cam, w, h, per_span=per_span)
+            poly = key_polys[j] if i == k else stroke_polyline(s, cam, w, h, per_span=per_span)
             if key_len[j] > 0:
                 ratio[i, j] = polyline_length(poly) / key_len[j]
             cusps[i, j] = count_cusps(poly, w)
             if s.name in emitters:
                 et, ex = emitters[s.name]
-                path = recent_path(et, ex, t, key_len_ws[j])
-                ppx = cam.world_to_pixel(path, w, h)
-                ppx = ppx[0] if isinstance(ppx, tuple) else ppx
-                dist[i, j] = trail_distance(poly, ppx, w)
+                ppx = _pixels(cam, recent_path_seconds(et, ex, t, tsec[j]), w, h)
+                ppx = ppx[np.all(np.isfinite(ppx), axis=1)]
+                dist[i, j], c2p[i, j], p2c[i, j] = symmetric_trail_distance(poly, ppx, w)
+                ecusps[i, j] = count_cusps(ppx, w)
+                if len(poly) and len(ppx):
+                    drift[i, j] = np.linalg.norm(poly[attached[j]] - ppx[0]) / w
+    kerr = np.full(ns, np.nan)
+    for j, n in enumerate(names):
+        if n in drawing:
+            kerr[j] = _hausdorff_px(key_polys[j], _polyline(drawing[n], f"the drawing of {n!r}"), w)
     fr = np.array([f for f, _, _ in frames], dtype=np.float64)
-    for a in (fr, times, ratio, cusps, dist):
-        a.setflags(write=False)
     return CoherenceMetrics(
         names=names,
-        frames=fr,
-        times=times,
-        arc_ratio=ratio,
-        cusps=cusps,
-        trail_distance=dist,
+        frames=_frozen(fr),
+        times=_frozen(times),
+        arc_ratio=_frozen(ratio),
+        cusps=_frozen(cusps),
+        trail_distance=_frozen(dist),
         image_size=(w, h),
         key_frame=float(key_time * fps),
+        curve_to_path=_frozen(c2p),
+        path_to_curve=_frozen(p2c),
+        anchor_drift=_frozen(drift),
+        emitter_cusps=_frozen(ecusps),
+        emit=tuple(emit.get(n, "") for n in names),
+        trail_seconds=_frozen(tsec),
+        key_error_px=_frozen(kerr),
     )
 
 
-def result_metrics(result, *, emitters=None, image_size=None, per_span: int = 32) -> CoherenceMetrics:
+def result_emit(result) -> tuple[dict, dict]:
+    """``({name: "start" | "end"}, {name: T seconds})`` for the emitted strokes of a result: each
+    stroke's ``emission`` (its attached end, and its trail's duration where it is set); empty: all
+    carried."""
+    ends, trails = {}, {}
+    for s in result.strokes:
+        e = getattr(s, "emission", None)
+        if e is None:
+            continue
+        ends[s.name] = str(e.end)
+        if getattr(e, "trail", None) is not None:
+            trails[s.name] = float(e.trail)
+    return ends, trails
+
+
+def result_metrics(
+    result, *, emitters=None, image_size=None, drawing=None, trail_seconds=None, per_span: int = 32
+) -> CoherenceMetrics:
     """:func:`coherence_metrics` on an :class:`~vdbflow.app.result.AdvectResult`'s whole frames.
 
-    ``image_size`` defaults to the key-frame canvas (``result.image_size``).
+    ``image_size`` defaults to the key-frame canvas (``result.image_size``); the emitted strokes,
+    their ends and their trails' durations are the result's own (:func:`result_emit`;
+    ``trail_seconds`` overrides).
     """
     if getattr(result, "space", "world") != "world":
         raise MetricsError("coherence measures need a world-space result (not the 2D motion-vector path)")
+    ends, trails = result_emit(result)
+    trails.update(trail_seconds or {})
     return coherence_metrics(
         result.frame_list(),
         result.camera,
@@ -378,5 +630,8 @@ def result_metrics(result, *, emitters=None, image_size=None, per_span: int = 32
         key_time=result.key_time,
         fps=result.fps,
         emitters=emitters,
+        emit=ends,
+        trail_seconds=trails,
+        drawing=drawing,
         per_span=per_span,
     )

@@ -114,39 +114,48 @@ def error_plot_png(
 
 
 #: the goals for the demo's default shot (all strokes, all frames)
-COHERENCE_GOALS = {"arc_ratio": (0.6, 1.8), "frames_with_cusps": 5, "trail_distance": 0.02}
-
-
 def coherence_plot_png(metrics, *, title: str = "", goals: bool = True) -> bytes:
-    """Per stroke over time: arc length against the key, cusps, and the distance from each trail to its
-    emitter's recent path (:class:`vdbflow.app.metrics.CoherenceMetrics`), as PNG bytes."""
+    """Per stroke over time: arc length against the key, cusps (dotted: the emitter's own recent path's),
+    and the symmetric distance from each trail to its emitter's recent path
+    (:class:`vdbflow.app.metrics.CoherenceMetrics`), as PNG bytes; ``goals`` shades :data:`~vdbflow.app.metrics.GOALS`."""
     import matplotlib
 
     matplotlib.use("Agg", force=False)
     import matplotlib.pyplot as plt
 
+    from .metrics import GOALS
+
     m = metrics
     fig, axes = plt.subplots(3, 1, figsize=(7.5, 6.6), sharex=True)
     colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
-    lo, hi = COHERENCE_GOALS["arc_ratio"]
+    lo, hi = GOALS["arc_ratio"]
     ratio = np.where(np.asarray(m.arc_ratio) > 0, m.arc_ratio, np.nan)
     for j, name in enumerate(m.names):
         c = colours[j % len(colours)]
-        axes[0].plot(m.frames, ratio[:, j], lw=1.4, color=c, label=name)
+        axes[0].plot(
+            m.frames, ratio[:, j], lw=1.4, color=c, label=name + (" (emitted)" if m.emit and m.emit[j] else "")
+        )
         axes[1].step(m.frames, m.cusps[:, j], where="mid", lw=1.2, color=c)
+        if m.emitter_cusps is not None and m.emitter_cusps[:, j].any():
+            axes[1].step(m.frames, m.emitter_cusps[:, j], where="mid", lw=1.0, ls=":", color=c)
         if np.isfinite(m.trail_distance[:, j]).any():
             axes[2].plot(m.frames, 100 * m.trail_distance[:, j], lw=1.4, color=c)
     axes[0].set_yscale("log")
     if goals:
         axes[0].axhspan(lo, hi, color="#17702a", alpha=0.08, label=f"goal {lo:g}-{hi:g}")
+        axes[2].axhline(100 * GOALS["trail_distance_mean"], color="#17702a", lw=1, ls="--", label="goal (clip mean)")
         axes[2].axhline(
-            100 * COHERENCE_GOALS["trail_distance"], color="#17702a", lw=1, ls="--", label="goal (clip mean)"
+            100 * GOALS["trail_distance_max_after"],
+            color="#b3261e",
+            lw=1,
+            ls=":",
+            label="goal (any frame > T from the key)",
         )
         axes[2].legend(fontsize=8, loc="upper left")
     axes[0].axhline(1.0, color="#888", lw=0.8)
     axes[0].set_ylabel("arc length / key")
-    axes[1].set_ylabel("cusps")
-    axes[2].set_ylabel("trail distance\n(% of width)")
+    axes[1].set_ylabel("cusps\n(dotted: emitter)")
+    axes[2].set_ylabel("trail distance\n(% of width, both ways)")
     axes[2].set_xlabel("frame")
     axes[0].legend(fontsize=8, loc="upper left")
     for ax in axes:
@@ -156,54 +165,81 @@ def coherence_plot_png(metrics, *, title: str = "", goals: bool = True) -> bytes
     return figure_png(fig)
 
 
+def _pct(v, digits: int = 2) -> str:
+    return "" if v is None else f"{100 * v:.{digits}f} %"
+
+
+#: the goals' names in the report, in the order of :func:`vdbflow.app.metrics.goal_checks`
+_GOAL_TEXT = {
+    "trail_distance_mean": "trail distance (both ways) <= {trail_distance_mean_pct} of the width on average over the clip",
+    "trail_distance_max_after": "<= {trail_distance_max_after_pct} at every frame more than T from the key",
+    "cusps": "frames with cusps <= the emitter's own recent path's + {cusp_frames_over_emitter}",
+    "arc_ratio": "arc length within {arc_lo:g}-{arc_hi:g} x the key's at every frame",
+    "key_frame": "the key frame within {key_error_px:g} px of the drawing",
+}
+
+
 def coherence_fragment(summaries: dict, *, goals: bool = True) -> str:
-    """A table per stroke of the coherence measures, one column group per labelled result
-    (``{"world": CoherenceMetrics.summary(), ...}``), with the goals' verdicts when ``goals``."""
-    lo, hi = COHERENCE_GOALS["arc_ratio"]
-    rows = []
-    labels = list(summaries)
-    names = list(next(iter(summaries.values()))["strokes"])
-    for name in names:
-        row = [name]
-        for lab in labels:
-            e = summaries[lab]["strokes"][name]
-            d = e.get("trail_distance_mean")
-            row += [
-                f"{e['arc_ratio_min']:.2f}-{e['arc_ratio_max']:.2f}",
-                f"{e['frames_with_cusps']} ({e['cusps']})",
-                "" if d is None else f"{100 * d:.1f} % ({e['trail_distance_mean_px']:.0f} px)",
-            ]
-        rows.append(row)
-    header = ["stroke"]
-    for lab in labels:
-        header += [f"{lab}: arc length / key", f"{lab}: frames with cusps (cusps)", f"{lab}: mean trail distance"]
-    out = _table(header, rows)
-    if goals:
-        for lab in labels:
-            s = summaries[lab]
-            trails = [s["strokes"][n].get("trail_distance_mean") for n in names if n.startswith("contrail_wing")]
-            trails = [t for t in trails if t is not None]
-            checks = [
-                (
-                    f"every stroke within {lo:g}-{hi:g} x its key-frame length",
-                    s["arc_ratio_min"] is not None and lo <= s["arc_ratio_min"] and s["arc_ratio_max"] <= hi,
-                ),
-                (
-                    f"cusps in at most {COHERENCE_GOALS['frames_with_cusps']} of {s['frames']} frames "
-                    f"(here {s['frames_with_cusps']})",
-                    s["frames_with_cusps"] <= COHERENCE_GOALS["frames_with_cusps"],
-                ),
-                (
-                    f"each wing-tip contrail at most {100 * COHERENCE_GOALS['trail_distance']:g} % of the width from "
-                    "its tip's path, averaged over the clip",
-                    bool(trails) and max(trails) <= COHERENCE_GOALS["trail_distance"],
-                ),
-            ]
-            out += "".join(
-                f"<p class='{'ok' if ok else 'bad'}'>{html.escape(lab)}: {html.escape(text)} &mdash; "
-                f"{'met' if ok else 'NOT met'}</p>"
-                for text, ok in checks
+    """A table per labelled result (``{"camera": CoherenceMetrics.summary(), ...}``): per stroke whether it
+    is emitted, its trail duration ``T``, arc length against the key, frames with cusps (the emitter's own),
+    the symmetric trail distance (mean, and worst more than ``T`` from the key), both directed means, the
+    anchor's drift and the key frame's error; then, when ``goals``, each goal's verdict per stroke."""
+    from .metrics import GOALS
+
+    g = dict(
+        GOALS,
+        trail_distance_mean_pct=_pct(GOALS["trail_distance_mean"], 1),
+        trail_distance_max_after_pct=_pct(GOALS["trail_distance_max_after"], 1),
+        arc_lo=GOALS["arc_ratio"][0],
+        arc_hi=GOALS["arc_ratio"][1],
+    )
+    header = (
+        "stroke",
+        "emitted",
+        "T (s)",
+        "arc length / key",
+        "frames with cusps (emitter's)",
+        "trail distance: mean / max > T",
+        "curve to path / path to curve",
+        "anchor drift: mean / max",
+        "key frame (px)",
+    )
+    out = ""
+    for lab, s in summaries.items():
+        rows = []
+        for name, e in s["strokes"].items():
+            trail = e.get("trail_distance_mean")
+            rows.append(
+                [
+                    name,
+                    f"from its {e['emit']}" if e.get("emitted") else "no (carried)",
+                    "" if e.get("trail_seconds") is None else f"{e['trail_seconds']:.2f}",
+                    "" if e["arc_ratio_min"] is None else f"{e['arc_ratio_min']:.2f}-{e['arc_ratio_max']:.2f}",
+                    f"{e['frames_with_cusps']}"
+                    + (f" ({e['emitter_frames_with_cusps']})" if "emitter_frames_with_cusps" in e else ""),
+                    "" if trail is None else f"{_pct(trail)} / {_pct(e.get('trail_distance_max_after')) or '-'}",
+                    ""
+                    if trail is None
+                    else f"{_pct(e.get('curve_to_path_mean'))} / {_pct(e.get('path_to_curve_mean'))}",
+                    ""
+                    if "anchor_drift_mean" not in e
+                    else f"{_pct(e['anchor_drift_mean'])} / {_pct(e['anchor_drift_max'])}",
+                    "" if "key_error_px" not in e else f"{e['key_error_px']:.2f}",
+                ]
             )
+        out += f"<p><b>{html.escape(lab)}</b>-relative advection, {s['frames']} frames</p>" + _table(header, rows)
+        if goals:
+            for key, text in _GOAL_TEXT.items():
+                verdicts = [(n, e["goals"][key]) for n, e in s["strokes"].items() if e["goals"].get(key) is not None]
+                if not verdicts:
+                    continue
+                ok = all(v for _, v in verdicts)
+                failed = [n for n, v in verdicts if not v]
+                out += (
+                    f"<p class='{'ok' if ok else 'bad'}'>{html.escape(lab)}: {html.escape(text.format(**g))} &mdash; "
+                    + ("met" if ok else f"NOT met ({html.escape(', '.join(failed))})")
+                    + "</p>"
+                )
     return out
 
 

@@ -34,15 +34,16 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument(
         "--shot",
-        choices=("glide", "banking"),
+        choices=("flap", "glide", "banking"),
         default=d.shot,
-        help=f"the scene's shot: a gentle flight with a translating camera, or a banked dive with a "
-        f"rotating one (default {d.shot})",
+        help=f"the scene's shot: a hard-flapping flight with a translating camera, a gentle one, or a "
+        f"banked dive with a rotating camera (default {d.shot})",
     )
     p.add_argument(
         "--keyframe",
         metavar="KEY.svg",
-        help="key-frame drawing (default the shot's: data/bird_contrails.svg, data/bird_contrails_banking.svg)",
+        help="key-frame drawing (default the shot's: data/bird_contrails_flap.svg, data/bird_contrails.svg, "
+        "data/bird_contrails_banking.svg)",
     )
     p.add_argument("--frames", type=int, default=d.frames, metavar="N", help=f"frames of the clip (default {d.frames})")
     p.add_argument(
