@@ -244,3 +244,29 @@ def test_tiny_gltf_bad_weights(tmp_path):
     s.use_clip("go")
     (p,) = s.points_at(1.0)  # vertex 1 takes its nearest neighbour's (vertex 0's, j0) weights; row 2 normalised
     np.testing.assert_allclose(p, [[0, 0, 1], [1, 0, 1], [2, 1, 1]], atol=1e-6)
+
+
+def test_import_adds_a_side_camera_that_keeps_the_character_in_view(tmp_path, capsys):
+    from vdbflow.adapters.usd.camera import read_usd_camera
+    from vdbflow.adapters.usd.stage import stage_motion
+
+    out = tmp_path / "wasp.usda"
+    args = ["import-gltf", str(WASP), "--out", str(out), "--clip", FLY, "--frames", "1:9", "--repair-weights"]
+    assert main([*args, "--camera", "side"]) == 0
+    assert "camera /camera" in capsys.readouterr().out
+    track = read_usd_camera(out, "/camera")
+    motion = stage_motion(out)
+    for f in range(1, 10):
+        cam = track.at(f / 24.0)
+        pts = np.concatenate([p.world_points(f) for p in motion.prims])
+        px, _ = cam.world_to_pixel(pts, 960, 540)
+        assert px.min(axis=0).min() > 0 and (px.max(axis=0) < (960, 540)).all()  # all of it in frame
+        assert (px.max(axis=0) - px.min(axis=0)).max() > 150  # and not a speck
+        # level, and across the wasp's long (X) axis: the side view
+        forward = -cam.camera_to_world[:3, 2]
+        assert abs(forward[1]) < 1e-9 and abs(forward[0]) < 0.2
+    # a placed camera
+    assert main([*args, "--camera", "eye=0,3,9;target=0,3,0;focal=50"]) == 0
+    cam = read_usd_camera(out, "/camera").at(0.1)
+    np.testing.assert_allclose(cam.position, [0, 3, 9], atol=1e-6)
+    assert cam.focal_length == pytest.approx(50)

@@ -15,6 +15,12 @@ and :func:`import_gltf` (a USD stage of baked, time-sampled mesh points that ``v
   or the mesh's default weights.
 * Units: glTF is metres, Y up, seconds; the stage says so (``metersPerUnit = 1``, ``upAxis = Y``).
   Frame ``f`` is clip time ``(f - first) / fps`` seconds.
+* Camera (optional, glTF characters rarely carry the shot's): ``camera="side"`` adds ``/camera``, a
+  level camera looking at the character from its side -- across its direction of travel, or, for a
+  clip that stays in place, across the longest horizontal axis of its first pose -- that follows the
+  centre of its bounds (averaged over a second, so a wing beat does not shake it) at a distance that
+  keeps the bounds of every frame in view (:func:`side_camera`); a
+  :class:`~vdbflow.core.camera.Camera` is written as it is.
 """
 
 from __future__ import annotations
@@ -474,6 +480,7 @@ def import_gltf(
     fps: float = 24.0,
     prim_path: str = "/character",
     repair_weights: bool = False,
+    camera=None,
 ) -> dict:
     """Bake a glTF clip into a USD stage of time-sampled mesh points; returns a summary dict.
 
@@ -496,6 +503,8 @@ def import_gltf(
         The root prim (an Xform, the default prim); meshes are its children.
     repair_weights : bool
         See :class:`GltfScene`.
+    camera : {"side"}, Camera or None
+        Add a camera prim ``/camera`` (see the module docstring); the summary's ``camera`` names it.
     """
     Gf, Sdf, Tf, Usd, UsdGeom, Vt = require_pxr("writing USD", "Gf", "Sdf", "Tf", "Usd", "UsdGeom", "Vt")
     scene = GltfScene(path, repair_weights=repair_weights)
@@ -541,14 +550,36 @@ def import_gltf(
         m.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)
         meshes.append((m.CreatePointsAttr(), m.CreateExtentAttr()))
     check_allocation(sum(len(p.points) for p in scene.primitives) * 12 * len(codes), f"{scene.path}: baked points")
+    side = isinstance(camera, str) and camera == "side"
+    if camera is not None and not (side or hasattr(camera, "camera_to_world")):
+        raise ExportError(f"camera must be 'side' or a Camera, got {camera!r}")
+    bounds, first_pose = [], None
     for tc in codes:
         t = (tc - first) / fps
-        for (pa, ea), pts in zip(meshes, scene.points_at(t)):
+        posed = scene.points_at(t)
+        for (pa, ea), pts in zip(meshes, posed):
             if not np.isfinite(pts).all():
                 raise ExportError(f"{scene.path}: non-finite skinned points at frame {tc:g}")
             pa.Set(Vt.Vec3fArray.FromNumpy(pts.astype(np.float32)), tc)
             lo, hi = pts.min(axis=0), pts.max(axis=0)
             ea.Set(Vt.Vec3fArray([Gf.Vec3f(*map(float, lo)), Gf.Vec3f(*map(float, hi))]), tc)
+        if side and posed:
+            every = np.concatenate([p.reshape(-1, 3) for p in posed])
+            first_pose = every if first_pose is None else first_pose
+            bounds.append((every.min(axis=0), every.max(axis=0)))
+    cam_path = None
+    if camera is not None:
+        from .usd.camera import define_usd_camera
+
+        cam_path = "/camera" if prim_path != "/camera" else "/shot_camera"
+        if side:
+            if not bounds:
+                raise ExportError(f"{scene.path}: no points to aim a side camera at")
+            lo_hi = np.array(bounds)
+            cams = side_camera(lo_hi[:, 0], lo_hi[:, 1], fps * substeps, pose=first_pose)
+            define_usd_camera(stage, cam_path, list(zip(codes, cams)))
+        else:
+            define_usd_camera(stage, cam_path, camera)
     out.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{out.stem}.", suffix=out.suffix, dir=out.parent)
     os.close(fd)
@@ -569,4 +600,58 @@ def import_gltf(
         "points": sum(len(p.points) for p in scene.primitives),
         "repaired_vertices": scene.repaired,
         "seconds": duration,
+        "camera": cam_path,
     }
+
+
+def side_camera(lo, hi, samples_per_second: float, *, pose=None, focal_length: float = 35.0) -> list:
+    """Cameras (:class:`~vdbflow.core.camera.Camera`, one per sample) seeing bounds from the side.
+
+    Parameters
+    ----------
+    lo, hi : ndarray of shape (S, 3)
+        The character's bounds at each sample (Y up).
+    samples_per_second : float
+        Samples a second: the tracked centre is the bounds' centre averaged over one second.
+    pose : ndarray of shape (N, 3) or None
+        Points of one pose: a character that does not travel (its centre moves less than its size) is
+        seen across the longest horizontal axis of these points (none: across X).
+    focal_length : float
+        On a 36 x 20.25 film (16:9).
+
+    The camera looks level at the tracked centre, across the direction of travel (or the pose's long
+    axis), from a fixed distance at which the largest half-diagonal of the bounds, 10 % larger, plus
+    the tracked centre's largest departure from the bounds' centre, fits the film's height.
+    """
+    from ..core.camera import Camera
+
+    lo, hi = np.asarray(lo, np.float64), np.asarray(hi, np.float64)
+    centre = (lo + hi) / 2
+    k = max(1, int(round(samples_per_second)))
+    pad = np.concatenate([np.repeat(centre[:1], k // 2, 0), centre, np.repeat(centre[-1:], k - 1 - k // 2, 0)])
+    kernel = np.ones(k) / k
+    smooth = np.stack([np.convolve(pad[:, c], kernel, mode="valid") for c in range(3)], axis=1)
+    radius = 1.1 * float(np.max(np.linalg.norm(hi - lo, axis=1))) / 2 + float(np.max(np.abs(smooth - centre)))
+    radius = max(radius, 1e-3)
+    travel = (smooth[-1] - smooth[0]) * (1.0, 0.0, 1.0)
+    if np.linalg.norm(travel) > radius:
+        forward = travel
+    elif pose is not None and len(pose) > 1:
+        xz = np.asarray(pose, np.float64)[:, [0, 2]]
+        _, _, vt = np.linalg.svd(xz - xz.mean(axis=0), full_matrices=False)
+        forward = np.array([vt[0, 0], 0.0, vt[0, 1]])
+    else:
+        forward = np.array([0.0, 0.0, 1.0])
+    side = np.cross(forward, (0.0, 1.0, 0.0))
+    side /= np.linalg.norm(side)
+    if side[2] < 0 or (side[2] == 0 and side[0] < 0):  # the +Z (or +X) side, glTF's front and right
+        side = -side
+    aperture = (36.0, 20.25)
+    dist = radius / (aperture[1] / 2 / focal_length)
+    lens = dict(
+        focal_length=focal_length,
+        horizontal_aperture=aperture[0],
+        vertical_aperture=aperture[1],
+        clipping_range=(dist / 100, dist * 100),
+    )
+    return [Camera.look_at(c + dist * side, c, **lens) for c in smooth]

@@ -154,38 +154,9 @@ class _Stamp:
 def bird_plate(time_code: float, camera, width: int, height: int, shot: str = "glide") -> np.ndarray:
     """A flat-shaded render of the bird at ``time_code``: premultiplied RGBA (H, W, 4) float32."""
     from . import scenes
-    from ..draw.render import skia_module
+    from ..draw.shade import shade_mesh
 
-    skia = skia_module()
-    mesh = scenes.bird_mesh()
-    pts = scenes.bird_points(time_code, shot)
-    px, depth = _project(camera, pts, width, height)
-    tri = mesh.triangles
-    a, b, c = pts[tri[:, 0]], pts[tri[:, 1]], pts[tri[:, 2]]
-    n = np.cross(b - a, c - a)
-    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
-    view = camera.position - (a + b + c) / 3
-    view /= np.linalg.norm(view, axis=1, keepdims=True)
-    shade = 0.35 + 0.5 * np.abs(np.einsum("ij,ij->i", n, view))
-    zt = depth[tri].mean(axis=1)
-    ok = np.all(np.isfinite(px[tri]).reshape(len(tri), -1), axis=1) & (zt > 0)
-    order = np.argsort(-zt[ok])
-    tri, shade = tri[ok][order], shade[ok][order]
-    info = skia.ImageInfo.Make(width, height, skia.kRGBA_F32_ColorType, skia.kPremul_AlphaType)
-    surface = skia.Surface.MakeRaster(info)
-    canvas = surface.getCanvas()
-    canvas.clear(skia.Color4f(0.0, 0.0, 0.0, 0.0))
-    if len(tri):
-        # one draw call, far to near: skia draws the triangles of a Vertices in order
-        xy = px[tri].reshape(-1, 2)
-        positions = [skia.Point(x, y) for x, y in xy.tolist()]
-        rgb = np.clip(np.stack([0.55 * shade, 0.42 * shade, 0.30 * shade], axis=1) * 255, 0, 255).astype(np.uint32)
-        argb = (0xFF << 24) | (rgb[:, 0] << 16) | (rgb[:, 1] << 8) | rgb[:, 2]
-        colors = np.repeat(argb, 3).tolist()
-        verts = skia.Vertices(skia.Vertices.kTriangles_VertexMode, positions, None, colors)
-        canvas.drawVertices(verts, skia.Paint(), skia.BlendMode.kDst)
-    img = surface.makeImageSnapshot()
-    return np.asarray(img.toarray(colorType=skia.kRGBA_F32_ColorType), dtype=np.float32).reshape(height, width, 4)
+    return shade_mesh(scenes.bird_points(time_code, shot), scenes.bird_mesh().triangles, camera, width, height)
 
 
 def shot_sky(shot: str = "glide"):
@@ -207,13 +178,6 @@ def backdrop(time_code: float, camera, width: int, height: int, shot: str = "gli
     """The bird (:func:`bird_plate`) over the shot's painted sky: opaque premultiplied RGBA (H, W, 4) float32."""
     sky = sky or shot_sky(shot)
     return _over(bird_plate(time_code, camera, width, height, shot), sky.render(camera, width, height))
-
-
-def _project(camera, pts, width, height):
-    px = camera.world_to_pixel(pts, width, height)
-    px = px[0] if isinstance(px, tuple) else px
-    depth = -camera.world_to_camera_points(pts)[:, 2]
-    return np.asarray(px, np.float64), depth
 
 
 def _over(top: np.ndarray, bottom: np.ndarray) -> np.ndarray:

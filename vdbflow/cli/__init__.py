@@ -25,6 +25,7 @@ COMMANDS = {
     "export": "export",
     "advect": "advect",
     "render": "render",
+    "plate": "plate",
     "import-mv": "import_mv",
     "import-gltf": "import_gltf",
     "index": "index",

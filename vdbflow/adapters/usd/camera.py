@@ -169,3 +169,29 @@ def read_usd_frame(stage_or_path, prim_path: str):
         (stage.GetStartTimeCode() / tcps, stage.GetEndTimeCode() / tcps) if stage.HasAuthoredTimeCodeRange() else None
     )
     return Frame.from_callable(matrix, name=prim_path, span=span)
+
+
+def define_usd_camera(stage, prim_path: str, cameras) -> None:
+    """Author a ``UsdGeomCamera`` at ``prim_path``: one :class:`Camera`, or ``[(time_code, Camera), ...]``.
+
+    The lens (focal length, apertures, offsets, clipping range, projection) is the first camera's; the
+    transform is one ``xformOp:transform``, time-sampled when several cameras are given.
+    """
+    Usd, UsdGeom, Gf = _pxr()
+    samples = [(None, cameras)] if isinstance(cameras, Camera) else list(cameras)
+    if not samples:
+        raise CameraError(f"{prim_path}: no camera to write")
+    first = samples[0][1]
+    cam = UsdGeom.Camera.Define(stage, prim_path)
+    cam.CreateFocalLengthAttr().Set(float(first.focal_length))
+    cam.CreateHorizontalApertureAttr().Set(float(first.horizontal_aperture))
+    cam.CreateVerticalApertureAttr().Set(float(first.vertical_aperture))
+    cam.CreateHorizontalApertureOffsetAttr().Set(float(first.horizontal_aperture_offset))
+    cam.CreateVerticalApertureOffsetAttr().Set(float(first.vertical_aperture_offset))
+    cam.CreateClippingRangeAttr().Set(Gf.Vec2f(*map(float, first.clipping_range)))
+    ortho = first.projection == "orthographic"
+    cam.CreateProjectionAttr().Set(UsdGeom.Tokens.orthographic if ortho else UsdGeom.Tokens.perspective)
+    op = cam.AddTransformOp()
+    for tc, c in samples:
+        m = Gf.Matrix4d(np.asarray(c.camera_to_world, np.float64).T.tolist())  # Gf is row-vector
+        op.Set(m) if tc is None else op.Set(m, Usd.TimeCode(float(tc)))

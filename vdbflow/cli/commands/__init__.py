@@ -19,6 +19,27 @@ def frames(text: str):
 FRAMES_HELP = "A:B, or a farm frame spec: 1-144, 1-3,5,7-20x2, -11-144"
 
 
+CAMERA_HELP = (
+    "a Camera prim path of {stage}, or 'eye=X,Y,Z;target=X,Y,Z[;focal=F;aperture=WxH;"
+    "offset=X,Y;clip=N,F;up=X,Y,Z;ortho]' (default: the stage's first camera)"
+)
+
+
+def camera_of(spec: str | None, stage, times=None):
+    """A ``--camera`` value: ``eye=..;target=..`` parameters -> Camera; a prim path of ``stage`` (None: its
+    first camera) -> CameraTrack sampled at ``times`` seconds (None: every time code of the stage)."""
+    from ...core.camera import Camera
+    from ...core.errors import CameraError
+
+    if spec and "=" in spec:
+        return Camera.from_spec(spec)
+    if not stage:
+        raise CameraError("give --camera 'eye=..;target=..' or a camera prim with --stage SCENE.usd")
+    from ...adapters.usd.camera import read_usd_camera
+
+    return read_usd_camera(stage, spec, times=times)
+
+
 def add_progress(p: argparse.ArgumentParser) -> None:
     """``--progress {auto,bar,deadline,tractor,openjd,none}`` (and ``--quiet``, the same as ``none``)."""
     from ...core.progress import MODES

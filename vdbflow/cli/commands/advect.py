@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from . import FRAMES_HELP, add_dask, add_progress, frames, progress_of
+from . import CAMERA_HELP, FRAMES_HELP, add_dask, add_progress, camera_of, frames, progress_of
 
 HELP = "lift a key-frame drawing into 3D and carry its strokes through a motion cache"
 
@@ -13,12 +13,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("cache", metavar="CACHE", help="motion cache folder (motion.json)")
     p.add_argument("--keyframe", required=True, metavar="KEY.svg", help="key-frame drawing (.svg or .json strokes)")
     p.add_argument("--out", required=True, metavar="RESULT.npz", help="the trajectories, a documented .npz")
-    p.add_argument(
-        "--camera",
-        metavar="PRIM|PARAMS",
-        help="a Camera prim path of --stage, or 'eye=X,Y,Z;target=X,Y,Z[;focal=F;aperture=WxH;"
-        "offset=X,Y;clip=N,F;up=X,Y,Z;ortho]' (default: the stage's first camera)",
-    )
+    p.add_argument("--camera", metavar="PRIM|PARAMS", help=CAMERA_HELP.format(stage="--stage"))
     p.add_argument("--stage", metavar="SCENE.usd", help="USD stage holding the camera")
     p.add_argument(
         "--strict",
@@ -194,21 +189,12 @@ def parse_window(spec: str, camera=None):
 
 
 def _camera(args, manifest, frames):
-    from ...core.camera import Camera
-    from ...core.errors import CameraError
-
-    if args.camera and "=" in args.camera:
-        return Camera.from_spec(args.camera)
-    if manifest.extra.get("space") == "pixels":
+    if not (args.camera and "=" in args.camera) and manifest.extra.get("space") == "pixels":
         return None
-    if not args.stage:
-        raise CameraError("give --camera 'eye=..;target=..' or a camera prim with --stage SCENE.usd")
-    from ...adapters.usd.camera import read_usd_camera
-
     ts = manifest.times
     if frames is not None:
         ts = ts[(ts >= frames[0] / manifest.fps - 1e-9) & (ts <= frames[1] / manifest.fps + 1e-9)]
-    return read_usd_camera(args.stage, args.camera, times=ts)
+    return camera_of(args.camera, args.stage, ts)
 
 
 def span_of(spec):

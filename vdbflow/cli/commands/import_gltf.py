@@ -31,11 +31,23 @@ def add_arguments(p) -> None:
         action="store_true",
         help="give vertices with all-zero skin weights their nearest weighted neighbour's weights",
     )
+    p.add_argument(
+        "--camera",
+        metavar="side|PARAMS",
+        help="also write a camera prim /camera: 'side' (from the character's side, following it, every frame "
+        "in view) or 'eye=X,Y,Z;target=X,Y,Z[;focal=F;...]' as for `advect --camera`",
+    )
 
 
 def run(args) -> int:
     from ...adapters.gltf import import_gltf
+    from ...core.camera import Camera
 
+    camera = args.camera
+    if camera is not None and camera.strip().lower() != "side":
+        camera = Camera.from_spec(camera)
+    elif camera is not None:
+        camera = "side"
     s = import_gltf(
         args.model,
         args.out,
@@ -45,10 +57,12 @@ def run(args) -> int:
         fps=args.fps,
         prim_path=args.path,
         repair_weights=args.repair_weights,
+        camera=camera,
     )
     fixed = f", {s['repaired_vertices']} vertices' weights repaired" if s["repaired_vertices"] else ""
     print(
         f"wrote {s['path']}: clip {s['clip']!r} ({s['seconds']:g} s), frames {s['frames'][0]:g}-{s['frames'][1]:g}, "
         f"{s['samples']} time samples, {s['meshes']} meshes, {s['points']} points{fixed}"
+        + (f"; camera {s['camera']}" if s["camera"] else "")
     )
     return 0

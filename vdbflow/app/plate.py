@@ -1,0 +1,189 @@
+"""``vdbflow plate``: what an artist draws a key frame on -- a plate, its depth and an Inkscape template.
+
+Owns :func:`write_plate`, which writes into a folder, for one frame of a USD stage seen by a camera:
+
+* ``plate.png`` -- the stage's meshes as the camera sees them, flat-shaded as the previews are
+  (:func:`vdbflow.draw.shade.shade_mesh`) over the previews' grey; optionally the ``onion`` previous
+  frames faded behind them, and the paths over the last ``trail_seconds`` of the ``trails`` points
+  that moved furthest in that time (spread over the picture), fading into the past: where a contrail
+  or a speed line would go;
+* ``depth.exr`` -- the planar camera depth of the meshes at that frame, channel ``Z`` (float), ``inf``
+  where no mesh is (:func:`vdbflow.draw.shade.mesh_depth`): what ``vdbflow advect --depth`` reads
+  (:func:`vdbflow.adapters.oiio.read_depth_exr`);
+* ``key.svg`` -- the drawing's template (:func:`key_template`): the canvas and viewBox are the image
+  size, ``data-frame`` the frame; a locked Inkscape layer holds an ``<image>`` linking ``plate.png``
+  (which ``vdbflow advect`` ignores, as every ``<image>``), and an empty layer ``strokes`` is where to draw.
+
+Every file is written to a temporary name and renamed.
+"""
+
+from __future__ import annotations
+
+import html
+from pathlib import Path
+
+import numpy as np
+
+from ..core.errors import VdbflowError
+
+__all__ = ["write_plate", "key_template", "stage_pose", "fastest_paths", "BACKGROUND"]
+
+#: the previews' background (sRGB grey)
+BACKGROUND = (0.25, 0.25, 0.25)
+
+
+def stage_pose(motion, frame: float):
+    """World points ``(N, 3)`` of every prim of a :class:`~vdbflow.export.motion.MeshMotion` at ``frame``
+    (a time code), in the order of ``motion.triangles``' indices."""
+    return np.concatenate([p.world_points(float(frame)) for p in motion.prims])
+
+
+def fastest_paths(paths_ws, camera, width: int, height: int, count: int, *, spacing: float = 0.06) -> np.ndarray:
+    """Indices of the ``count`` points whose paths are longest, at least ``spacing`` of the image's width
+    apart on the picture (at the paths' last sample), longest first.
+
+    Parameters
+    ----------
+    paths_ws : ndarray of shape (S, N, 3)
+        Positions of N points at S times, oldest first.
+    """
+    p = np.asarray(paths_ws, np.float64)
+    length = np.linalg.norm(np.diff(p, axis=0), axis=2).sum(axis=0)
+    px = camera.world_to_pixel(p[-1], width, height)
+    px = np.asarray(px[0] if isinstance(px, tuple) else px, np.float64)
+    inside = np.all(np.isfinite(px), axis=1) & (px[:, 0] >= 0) & (px[:, 0] < width)
+    inside &= (px[:, 1] >= 0) & (px[:, 1] < height)
+    chosen: list[int] = []
+    for i in np.argsort(-length, kind="stable"):
+        if len(chosen) >= count or length[i] <= 0:
+            break
+        if not inside[i]:
+            continue
+        if all(np.hypot(*(px[i] - px[j])) >= spacing * width for j in chosen):
+            chosen.append(int(i))
+    return np.array(chosen, np.int64)
+
+
+def key_template(width: int, height: int, frame: float, *, plate: str = "plate.png") -> str:
+    """The key drawing's template: an SVG of ``width x height`` pixels, ``data-frame`` = ``frame``.
+
+    Two Inkscape layers: ``plate`` (locked, an ``<image>`` linking ``plate``) and an empty ``strokes``.
+    """
+    w, h = int(width), int(height)
+    href = html.escape(plate, quote=True)
+    return f"""<?xml version="1.0" encoding="UTF-8" standalone="no"?>
+<!-- vdbflow key frame {frame:g}: draw in the layer "strokes"; `vdbflow advect` ignores the plate -->
+<svg xmlns="http://www.w3.org/2000/svg" xmlns:xlink="http://www.w3.org/1999/xlink"
+   xmlns:inkscape="http://www.inkscape.org/namespaces/inkscape"
+   xmlns:sodipodi="http://sodipodi.sourceforge.net/DTD/sodipodi-0.dtd"
+   width="{w}" height="{h}" viewBox="0 0 {w} {h}" version="1.1" data-frame="{frame:g}">
+  <sodipodi:namedview id="namedview" pagecolor="#404040" inkscape:document-units="px"
+     inkscape:current-layer="strokes"/>
+  <g id="plate" inkscape:groupmode="layer" inkscape:label="plate (frame {frame:g})"
+     sodipodi:insensitive="true">
+    <image id="plate-image" x="0" y="0" width="{w}" height="{h}" preserveAspectRatio="none"
+       xlink:href="{href}" href="{href}"/>
+  </g>
+  <g id="strokes" inkscape:groupmode="layer" inkscape:label="strokes"/>
+</svg>
+"""
+
+
+def _write_text(path: Path, text: str) -> None:
+    from ..core.files import replacing
+
+    with replacing(path, suffix=path.suffix) as tmp:
+        Path(tmp).write_text(text, encoding="utf-8")
+
+
+def write_plate(
+    stage,
+    camera,
+    frame: float,
+    out,
+    *,
+    size: tuple[int, int] = (960, 540),
+    onion: int = 0,
+    trails: int = 0,
+    trail_seconds: float = 1.0,
+) -> dict:
+    """Write ``plate.png``, ``depth.exr`` and ``key.svg`` for ``frame`` of ``stage`` into ``out``.
+
+    Parameters
+    ----------
+    stage : path or Usd.Stage
+    camera : Camera or CameraTrack
+        A track is taken at the frame's time (``frame / fps`` seconds).
+    frame : float
+        The key frame (a time code of the stage).
+    out : path
+        The folder (created).
+    size : (int, int)
+        Image width and height in pixels.
+    onion : int
+        Previous frames drawn faded behind the key frame's meshes.
+    trails : int
+        Points whose paths over the last ``trail_seconds`` are drawn.
+
+    Returns
+    -------
+    dict
+        ``plate``, ``depth``, ``key`` (paths), ``trails`` (the points' indices), ``coverage`` (the fraction
+        of the picture the meshes cover).
+    """
+    from ..adapters.oiio import write_image
+    from ..adapters.usd.stage import stage_motion
+    from ..draw.shade import draw_trails, mesh_depth, shade_mesh
+
+    w, h = (int(v) for v in size)
+    if w < 1 or h < 1:
+        raise VdbflowError(f"plate size {w} x {h}: both must be positive")
+    if onion < 0 or trails < 0 or not trail_seconds > 0:
+        raise VdbflowError("--onion and --trails must be >= 0 and the trail's seconds positive")
+    motion = stage_motion(stage, prims=["/*"])
+    fps = motion.fps
+    lo = min(p.time_range[0] for p in motion.prims)
+    hi = max(p.time_range[1] for p in motion.prims)
+    f = float(frame)
+    if not lo - 1e-9 <= f <= hi + 1e-9:
+        raise VdbflowError(f"frame {f:g} is outside the stage's animation (frames {lo:g}..{hi:g})")
+    cam = camera.at(f / fps)
+    tris = motion.triangles
+    pts = stage_pose(motion, f)
+    picture = np.zeros((h, w, 4), np.float32)
+    for k in range(int(onion), 0, -1):  # the oldest first: nearer frames over it
+        if f - k < lo - 1e-9:
+            continue
+        ghost = shade_mesh(stage_pose(motion, f - k), tris, cam, w, h)
+        fade = 0.5 * (1.0 - k / (onion + 1.0))
+        picture = ghost * fade + picture * (1.0 - ghost[..., 3:4] * fade)
+    now = shade_mesh(pts, tris, cam, w, h)
+    picture = now + picture * (1.0 - now[..., 3:4])
+    chosen = np.zeros(0, np.int64)
+    if trails:
+        past = np.arange(max(lo, f - trail_seconds * fps), f + 1e-9, 0.5)
+        if len(past) >= 2:
+            paths = np.stack([stage_pose(motion, t) for t in past])
+            chosen = fastest_paths(paths, cam, w, h, int(trails))
+            trail_px = []
+            for i in chosen:
+                px = cam.world_to_pixel(paths[:, i], w, h)
+                trail_px.append(np.asarray(px[0] if isinstance(px, tuple) else px))
+            picture = draw_trails(picture, trail_px)
+    picture = picture + np.array([*BACKGROUND, 1.0], np.float32) * (1.0 - picture[..., 3:4])
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    plate, depth_path, key = out / "plate.png", out / "depth.exr", out / "key.svg"
+    write_image(plate, picture, colorspace="sRGB")
+    depth = mesh_depth(pts, tris, cam, w, h)
+    write_image(depth_path, depth[..., None], channels=["Z"], dtype="float")
+    _write_text(key, key_template(w, h, f, plate=plate.name))
+    return {
+        "plate": plate,
+        "depth": depth_path,
+        "key": key,
+        "trails": chosen,
+        "coverage": float(np.isfinite(depth).mean()),
+        "fps": fps,
+        "camera": cam,
+    }
