@@ -98,7 +98,8 @@ def main(argv=None) -> int:
     from vdbflow.app import distributed as dd
     from vdbflow.app import scenes
     from vdbflow.app.demo import KEYFRAME, DemoSettings
-    from vdbflow.app.result import advect_keyframe, save_result
+    from vdbflow.app.advect import advect_keyframe
+    from vdbflow.io.result import save_result
     from vdbflow.field.window import HistoryWindow
     from vdbflow.io.manifest import read_manifest
 

@@ -14,7 +14,7 @@ from vdbflow import SequenceError
 from vdbflow.core.camera import Camera, CameraTrack
 from vdbflow.cli import main
 from vdbflow.adapters.oiio import read_image
-from vdbflow.app.result import AdvectResult, load_result, save_result
+from vdbflow.io.result import AdvectResult, load_result, save_result
 from vdbflow.core.strokes import Stroke, StrokeStyle, circle_nurbs
 
 W, H = 96, 64
@@ -102,7 +102,8 @@ def test_write_npz_deflates_only_what_compresses(tmp_path):
 
 def refit_result():
     """synthetic_result's strokes carried as dense samples and refit (a rigid translation)."""
-    from vdbflow.draw.refit import CurveTrack, refit_stroke, sample_params
+    from vdbflow.core.curves import CurveTrack
+    from vdbflow.draw.refit import refit_stroke, sample_params
 
     res = synthetic_result()
     us = [sample_params(s, 0.25) for s in res.strokes]

@@ -172,7 +172,7 @@ def test_the_banking_shot_runs_with_its_own_key_frame(tmp_path, shot):
     from vdbflow.app.demo import KEYFRAMES
     from vdbflow.adapters.usd.stage import stage_motion
     from vdbflow.io.keyframes import read_keyframe
-    from vdbflow.app.result import load_result
+    from vdbflow.io.result import load_result
 
     # the scene is the banking flight ...
     m = stage_motion(Usd.Stage.Open(str(tmp_path / "scene" / "bird.usdc")))

@@ -11,7 +11,8 @@ import numpy as np
 import pytest
 
 from vdbflow.app import distributed as dd
-from vdbflow.app.result import advect_keyframe, save_result
+from vdbflow.app.advect import advect_keyframe
+from vdbflow.io.result import save_result
 from vdbflow.cli import main
 from vdbflow.core.camera import Camera
 from vdbflow.core.framespec import parse_frames

@@ -19,7 +19,7 @@ from vdbflow.core.framespec import parse_frames
 from vdbflow.core.progress import Progress, progress_mode
 from vdbflow import array_motion, export_motion
 from vdbflow.io.manifest import read_manifest
-from vdbflow.app.result import save_result
+from vdbflow.io.result import save_result
 
 from test_cmd_advect_render import synthetic_result
 

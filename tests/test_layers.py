@@ -32,7 +32,9 @@ CORE = [
     "vdbflow.io.keyframes",
     "vdbflow.draw.lift",
     "vdbflow.draw.render",
-    "vdbflow.app.result",
+    "vdbflow.core.curves",
+    "vdbflow.io.result",
+    "vdbflow.app.advect",
     "vdbflow.cli",
 ]
 

@@ -92,6 +92,14 @@ def test_round_trip(tmp_path):
     assert np.all(np.diff(r.times) > 0)
 
 
+def test_nearest_sample_is_the_one_closest_in_time(tmp_path):
+    _cache(tmp_path)
+    r = read_manifest(tmp_path)
+    assert r.nearest(2.25 / 24) == r.samples[5]
+    assert r.nearest(2.3 / 24) == r.samples[5] and r.nearest(2.4 / 24) == r.samples[6]
+    assert r.nearest(-10.0) == r.samples[0] and r.nearest(10.0) == r.samples[-1]
+
+
 def test_reader_accepts_the_json_file_path_and_sorts_samples(tmp_path):
     _cache(tmp_path)
     doc = json.loads((tmp_path / MANIFEST_JSON).read_text())

@@ -12,7 +12,7 @@ import pytest
 from tests.test_cmd_advect_render import synthetic_result
 from vdbflow.cli import main
 from vdbflow.draw.preview import gif_durations
-from vdbflow.app.result import save_result
+from vdbflow.io.result import save_result
 
 
 @pytest.mark.parametrize("fps", [24.0, 25.0, 30.0, 23.976, 12.0])

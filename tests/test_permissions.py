@@ -69,7 +69,7 @@ def _read_as(uid: int, files: list[Path]) -> list[str]:
 
 def test_every_output_is_readable_by_another_user(shared_dir, capsys):
     from tests.test_cmd_advect_render import synthetic_result
-    from vdbflow.app.result import save_result
+    from vdbflow.io.result import save_result
     from vdbflow.app.scenes import write_bird_scene
 
     scene = write_bird_scene(shared_dir / "bird.usda", frames=3)

@@ -177,7 +177,7 @@ def _one_line_error(capsys, argv):
 
 def test_render_out_onto_an_existing_file_or_under_a_file(tmp_path, capsys):
     from test_cmd_advect_render import synthetic_result
-    from vdbflow.app.result import save_result
+    from vdbflow.io.result import save_result
 
     res = tmp_path / "r.npz"
     save_result(res, synthetic_result())
@@ -216,12 +216,12 @@ def test_export_onto_a_read_only_or_impossible_folder(tmp_path, capsys, monkeypa
 
 
 def test_memory_error_at_the_edge_is_one_line(tmp_path, capsys, monkeypatch):
-    import vdbflow.app.result
+    import vdbflow.io.result
 
     def no_memory(path):
         raise MemoryError()
 
-    monkeypatch.setattr(vdbflow.app.result, "load_result", no_memory)
+    monkeypatch.setattr(vdbflow.io.result, "load_result", no_memory)
     err = _one_line_error(capsys, ["render", str(tmp_path / "r.npz"), "--out", str(tmp_path / "o")])
     assert "out of memory" in err and "vdbflow render" in err
 
@@ -448,7 +448,7 @@ def test_huge_positions_give_a_clean_message():
 
 def test_render_shape_errors_name_the_npz(tmp_path, capsys):
     from test_cmd_advect_render import synthetic_result
-    from vdbflow.app.result import save_result
+    from vdbflow.io.result import save_result
 
     p = tmp_path / "r.npz"
     save_result(p, synthetic_result())

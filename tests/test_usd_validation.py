@@ -106,7 +106,7 @@ def test_curves_velocities_need_two_frames(tmp_path):
 def test_render_command_usd_every_substep_with_velocities(tmp_path, capsys):
     from tests.test_cmd_advect_render import synthetic_result
     from vdbflow.cli import main
-    from vdbflow.app.result import save_result
+    from vdbflow.io.result import save_result
 
     p = tmp_path / "r.npz"
     save_result(p, synthetic_result())  # samples every half frame, 0.5 .. 4, moving +x 0.5 units a frame

@@ -32,7 +32,7 @@ def main() -> int:
     from vdbflow.adapters.usd.camera import read_usd_camera
     from vdbflow.adapters.usd.stage import export_stage
     from vdbflow.app.demo import KEYFRAMES, DemoSettings, _over, backdrop, shot_sky
-    from vdbflow.app.result import advect_keyframe
+    from vdbflow.app.advect import advect_keyframe
     from vdbflow.draw.render import render_frame
     from vdbflow.io.manifest import read_manifest
 

@@ -4,14 +4,14 @@ The subpackages are the layers; a module imports only from its own package or a 
 (``docs/architecture.md``):
 
 * ``cli``       -- the ``vdbflow`` command, its subcommands and generated reference
-* ``app``       -- use cases: advect a key frame into a result, coherence metrics, the demo,
+* ``app``       -- use cases: advect a key frame into a result (``app.advect``), coherence metrics, the demo,
   its scene, its report
 * ``adapters``  -- the edge: ``usd`` (pxr) and ``oiio`` (OpenImageIO)
 * ``draw`` | ``export`` | ``field`` -- independent siblings: strokes to pictures; mesh motion to a
   velocity cache; sampling, reference frames, RK integration, windows, sequences, in-betweens
-* ``io``        -- file formats: the .vdb codec, motion.json, key-frame input
+* ``io``        -- file formats: the .vdb codec, motion.json, key-frame input, the result .npz
 * ``core``      -- errors, the memory cap, output files (umask), value types (Transform,
-  SparseGrid, strokes, cameras)
+  SparseGrid, strokes, curves over time, cameras)
 
 Only ``adapters`` imports ``pxr``, ``OpenImageIO`` or ``openvdb``.  Public names are
 loaded on first use, so ``import vdbflow`` stays cheap.
@@ -70,10 +70,10 @@ _LAZY = {
     "load_keyframe": "io.keyframes",
     "read_keyframe": "io.keyframes",
     "lift_strokes": "draw.lift",
-    "advect_keyframe": "app.result",
-    "AdvectResult": "app.result",
-    "load_result": "app.result",
-    "save_result": "app.result",
+    "advect_keyframe": "app.advect",
+    "AdvectResult": "io.result",
+    "load_result": "io.result",
+    "save_result": "io.result",
     "render_frames": "app.render",
     "render_frame": "draw.render",
     "coherence_metrics": "app.metrics",

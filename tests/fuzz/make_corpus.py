@@ -21,7 +21,7 @@ sys.path.insert(0, str(ROOT / "tests"))
 def main() -> None:
     from test_cmd_advect_render import KEY_JSON, synthetic_result
     from vdbflow import SparseGrid, Transform, write_grids
-    from vdbflow.app.result import save_result
+    from vdbflow.io.result import save_result
 
     c = HERE / "corpus"
     rng = np.random.default_rng(14)

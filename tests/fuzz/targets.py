@@ -72,7 +72,7 @@ def _json(data: bytes, path: str) -> None:
 
 
 def _npz(data: bytes, path: str) -> None:
-    from vdbflow.app.result import load_result
+    from vdbflow.io.result import load_result
 
     res = load_result(path)
     res.frame_list()
@@ -93,7 +93,7 @@ def run(target: str, data: bytes) -> None:
 def warm_up() -> None:
     """Import every reader and compile its kernels once (before forking workers), for every
     value type a mutated file may hold -- a child compiling a kernel would look like a hang."""
-    import vdbflow.app.result  # noqa: F401
+    import vdbflow.io.result  # noqa: F401
     import vdbflow.io.keyframes  # noqa: F401
     import vdbflow.io.vdb  # noqa: F401
     from vdbflow import SparseGrid, Transform, sample

@@ -8,7 +8,7 @@ library's public pieces and records its time and peak memory:
    10 substeps per frame;
 3. **advect** -- the shot's key frame (``data/bird_contrails.svg`` for the
    default ``glide`` shot) lifted into 3D at its key frame and carried through
-   the history window (:func:`vdbflow.app.result.advect_keyframe`), then measured
+   the history window (:func:`vdbflow.app.advect.advect_keyframe`), then measured
    (:mod:`vdbflow.app.metrics`: arc length against the key, cusps, distance from
    each contrail to its emitter's recent path);
 4. **render** -- PNG, EXR and SVG frames and the USD curves layer
@@ -41,7 +41,7 @@ import numpy as np
 from ..core.errors import VdbflowError
 from .report import StageLog
 
-_LIFT, _RESULT = "vdbflow.draw.lift", "vdbflow.app.result"
+_LIFT, _ADVECT = "vdbflow.draw.lift", "vdbflow.app.advect"
 
 #: the demo's inputs: the repository's data/ folder, shipped in the package as vdbflow/data
 DATA_DIR = Path(str(resources.files("vdbflow") / "data"))
@@ -329,7 +329,7 @@ def _run_demo(out, *, settings, keyframe, quiet, verbose, client) -> dict:
     from ..adapters.usd.camera import read_usd_camera
     from ..draw.refit import DEFAULTS as REFIT_DEFAULTS
     from ..io.manifest import read_manifest
-    from .result import RESULT_VERSION, load_result, save_result
+    from ..io.result import RESULT_VERSION, load_result, save_result
 
     man = read_manifest(cache)
     result_path = out / "result.npz"
@@ -346,7 +346,7 @@ def _run_demo(out, *, settings, keyframe, quiet, verbose, client) -> dict:
             RESULT_VERSION,
             sorted(REFIT_DEFAULTS.items()),
             # the code the result depends on most: the window, the lift and advect_keyframe
-            *(Path(import_module(m).__file__).read_bytes() for m in (HistoryWindow.__module__, _LIFT, _RESULT)),
+            *(Path(import_module(m).__file__).read_bytes() for m in (HistoryWindow.__module__, _LIFT, _ADVECT)),
         )
         if stamp.matches(d, result_path):
             res = load_result(result_path)
@@ -676,7 +676,7 @@ def compare_2d(out: Path, res3d, key: Path, st: DemoSettings, *, first: int, las
     from ..export.motion2d import render_motion_vectors
     from .render import write_contact_sheet
     from ..draw.render import display_list, rasterize
-    from .result import advect_keyframe
+    from .advect import advect_keyframe
 
     w2, h2 = max(2, st.width // 2), max(2, st.height // 2)
     mvdir = out / "mv2d"
@@ -732,7 +732,7 @@ def compare_frames(out: Path, res, key: Path, camera, st: DemoSettings, *, first
     from ..draw.render import display_list, rasterize
     from ..field.window import HistoryWindow
     from .render import write_contact_sheet
-    from .result import advect_keyframe
+    from .advect import advect_keyframe
 
     f = min(last, first + max(1, int(st.compare_after)))
     world = advect_keyframe(

@@ -11,7 +11,7 @@ and the three distributed use cases:
   manifests are written once (:func:`vdbflow.export.writer.finish_export`).
   Failed tasks are retried (``retries``), and a killed worker's task is
   rescheduled by Dask.
-* :func:`advect_keyframe` -- :func:`vdbflow.app.result.advect_keyframe` with
+* :func:`advect_keyframe` -- :func:`vdbflow.app.advect.advect_keyframe` with
   its point advection split into point chunks; each task streams the
   sequence with its own history window (:func:`vdbflow.advect_sequence`), and
   the chunks are joined in order.
@@ -442,13 +442,13 @@ def advect_keyframe(
     transfer: Transfer | None = None,
     **options,
 ):
-    """:func:`vdbflow.app.result.advect_keyframe` with the points carried in chunks as Dask tasks.
+    """:func:`vdbflow.app.advect.advect_keyframe` with the points carried in chunks as Dask tasks.
 
     ``options`` are that function's.  The result equals the in-process one
     (each point's path does not depend on the others); with two keys
     (``key_b``), both passes (forward from key A, backward from key B) run as tasks.
     """
-    from .result import advect_keyframe as advect_local
+    from .advect import advect_keyframe as advect_local
 
     with dask_client(workers=workers, scheduler=scheduler, client=client) as c:
         if c is None:
@@ -470,7 +470,7 @@ def advect_keyframe(
 
 @functools.lru_cache(maxsize=2)
 def _result(path: str, mtime_ns: int):
-    from .result import load_result
+    from ..io.result import load_result
 
     return load_result(path)
 
@@ -557,7 +557,7 @@ def render_result(
         format -> list of written paths.
     """
     from .render import render_frames
-    from .result import load_result
+    from ..io.result import load_result
 
     result = os.path.abspath(os.fspath(result))
     res = load_result(result) if loaded is None else loaded

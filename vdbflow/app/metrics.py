@@ -19,7 +19,7 @@ polylines of the strokes' evaluated curves as the current camera sees them:
 
 :func:`coherence_metrics` computes all three from strokes per frame, a camera
 track and the image size; :func:`result_metrics` from an
-:class:`~vdbflow.app.result.AdvectResult`.  :meth:`CoherenceMetrics.summary` is the
+:class:`~vdbflow.io.result.AdvectResult`.  :meth:`CoherenceMetrics.summary` is the
 digest the demo's report and ``summary.json`` carry.  Pure numpy: strokes and
 cameras are only asked for ``evaluate``/``sample_params`` and ``world_to_pixel``.
 """
@@ -365,7 +365,7 @@ def coherence_metrics(
 
 
 def result_metrics(result, *, emitters=None, image_size=None, per_span: int = 32) -> CoherenceMetrics:
-    """:func:`coherence_metrics` on an :class:`~vdbflow.app.result.AdvectResult`'s whole frames.
+    """:func:`coherence_metrics` on an :class:`~vdbflow.io.result.AdvectResult`'s whole frames.
 
     ``image_size`` defaults to the key-frame canvas (``result.image_size``).
     """

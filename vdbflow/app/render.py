@@ -27,7 +27,7 @@ from ..draw.preview import Mp4Writer, contact_sheet_image, thumbnail, write_anim
 from ..draw.render import FORMATS, display_list, drawn_box, rasterize, srgb_to_linear
 from ..draw.svg_out import write_svg
 from ..io.folderlock import folder_lock
-from .result import AdvectResult
+from ..io.result import AdvectResult
 
 __all__ = ["render_frames", "write_contact_sheet"]
 
@@ -114,7 +114,7 @@ def render_frames(
         ``frame`` numbers name the files (``{prefix}.{frame:04d}.png``; a
         fractional frame is written ``0012.50``), ``time`` in seconds picks the
         camera and the USD time code (``time * fps``), ``strokes`` a list of
-        :class:`Stroke`.  An :class:`~vdbflow.app.result.AdvectResult` gives its
+        :class:`Stroke`.  An :class:`~vdbflow.io.result.AdvectResult` gives its
         whole frames, its camera, canvas size and fps as defaults.
     camera : Camera or CameraTrack
         (Optional for an AdvectResult.)

@@ -90,7 +90,8 @@ def run_wasp_demo(out="demo_wasp", *, settings: WaspSettings | None = None, quie
     from ..adapters.gltf import GltfScene, import_gltf
     from ..adapters.usd.stage import export_stage
     from ..app.metrics import result_metrics
-    from ..app.result import AdvectResult, _refit_curves, _refit_settings, save_result
+    from ..io.result import AdvectResult, save_result
+    from .advect import _refit_curves, _refit_settings
     from ..draw.refit import DEFAULTS as REFIT_DEFAULTS
     from ..draw.refit import sample_params
     from .render import render_frames

@@ -6,6 +6,8 @@ This module owns
 * :class:`Stroke` -- a NURBS curve in world space, control points ``(K, 3)``;
 * :class:`Stroke2D` -- the same in the pixel space of a key-frame drawing,
   control points ``(K, 2)``, with an optional explicit depth;
+* :func:`strokes_over_time` -- key-frame strokes with their control points
+  replaced by advected positions, one list per time;
 * :func:`evaluate_nurbs` -- vectorised rational NURBS evaluation,
   ``C(u) = sum_i N_ip(u) w_i P_i / sum_i N_ip(u) w_i`` (thesis eq. 5.1),
   done on homogeneous coordinates with :class:`scipy.interpolate.BSpline`;
@@ -29,7 +31,7 @@ from typing import ClassVar, Sequence
 
 import numpy as np
 
-from .errors import StrokeError
+from .errors import RenderError, StrokeError
 from .limits import check_allocation
 
 __all__ = [
@@ -43,6 +45,7 @@ __all__ = [
     "arc_pieces",
     "bezier_nurbs",
     "circle_nurbs",
+    "strokes_over_time",
 ]
 
 #: the largest number of control points a stroke may have
@@ -484,3 +487,26 @@ def circle_nurbs(center, radius: float):
     if not math.isfinite(r) or r <= 0:
         raise StrokeError(f"a circle needs a positive radius, got {radius!r}")
     return bezier_nurbs(arc_pieces(center, (r, 0.0), (0.0, r), 0.0, 2 * math.pi))
+
+
+def strokes_over_time(strokes, xyz_ws) -> list[list[Stroke]]:
+    """Strokes whose control points follow advected positions.
+
+    Parameters
+    ----------
+    strokes : sequence of Stroke
+        The key-frame strokes; their control points, concatenated in order,
+        are the ``N`` advected points.
+    xyz_ws : ndarray of shape (S, N, 3)
+        Positions per time.
+
+    Returns
+    -------
+    list (length S) of list of Stroke
+    """
+    x = np.asarray(xyz_ws, dtype=np.float64)
+    n = sum(s.count for s in strokes)
+    if x.ndim != 3 or x.shape[1:] != (n, 3):
+        raise RenderError(f"advected points have shape {x.shape}, expected (S, {n}, 3) for these strokes")
+    cuts = np.cumsum([0] + [s.count for s in strokes])
+    return [[s.with_points(x[t, cuts[i] : cuts[i + 1]]) for i, s in enumerate(strokes)] for t in range(len(x))]

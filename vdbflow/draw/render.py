@@ -23,7 +23,7 @@ This module owns
   ``(H, W, 4)`` through Skia (``skia-python``: analytic anti-aliasing, round
   caps and joins, non-zero fill), optionally over a background plate;
 * :func:`render_frame` -- one frame: its display list and its raster;
-* :func:`strokes_over_time` -- key-frame strokes with their control points
+* :func:`strokes_over_time` (from :mod:`vdbflow.core.strokes`) -- key-frame strokes with their control points
   replaced by advected positions, one list per time.
 
 Colours are sRGB-encoded and blended as such (as a 2D paint program does);
@@ -41,7 +41,7 @@ import numpy as np
 from ..core.deps import require
 from ..core.errors import RenderError
 from ..core.limits import check_allocation
-from ..core.strokes import Stroke, StrokeStyle
+from ..core.strokes import Stroke, StrokeStyle, strokes_over_time
 
 __all__ = [
     "DrawItem",
@@ -410,26 +410,3 @@ def render_frame(
         speck_widths=speck_widths,
     )
     return rasterize(items, width, height, plate=plate), items
-
-
-def strokes_over_time(strokes, xyz_ws) -> list[list[Stroke]]:
-    """Strokes whose control points follow advected positions.
-
-    Parameters
-    ----------
-    strokes : sequence of Stroke
-        The key-frame strokes; their control points, concatenated in order,
-        are the ``N`` advected points.
-    xyz_ws : ndarray of shape (S, N, 3)
-        Positions per time.
-
-    Returns
-    -------
-    list (length S) of list of Stroke
-    """
-    x = np.asarray(xyz_ws, dtype=np.float64)
-    n = sum(s.count for s in strokes)
-    if x.ndim != 3 or x.shape[1:] != (n, 3):
-        raise RenderError(f"advected points have shape {x.shape}, expected (S, {n}, 3) for these strokes")
-    cuts = np.cumsum([0] + [s.count for s in strokes])
-    return [[s.with_points(x[t, cuts[i] : cuts[i + 1]]) for i, s in enumerate(strokes)] for t in range(len(x))]

@@ -147,6 +147,10 @@ class Manifest:
         """Absolute sample file paths, in time order."""
         return [s.path for s in self.samples]
 
+    def nearest(self, time: float) -> Sample:
+        """The sample whose time is nearest ``time`` (seconds)."""
+        return self.samples[int(np.argmin(np.abs(self.times - time)))]
+
     def to_json(self) -> dict[str, Any]:
         """The JSON document (a dict) of this manifest."""
         doc: dict[str, Any] = dict(self.extra)

@@ -243,7 +243,7 @@ def _frame(args):
 def run(args) -> int:
     from ...app.distributed import advect_keyframe
     from ...field.sequence import MotionSequence
-    from ...app.result import save_result
+    from ...io.result import save_result
     from ...io.keyframes import read_keyframe
 
     if args.strict:

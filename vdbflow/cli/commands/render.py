@@ -74,7 +74,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args) -> int:
     from ...app.distributed import chosen_frames, render_result
-    from ...app.result import load_result
+    from ...io.result import load_result
 
     res = load_result(args.result)
     w, h = args.size or (int(round(res.image_size[0])), int(round(res.image_size[1])))
