@@ -3,6 +3,8 @@
 This module owns
 
 * :class:`StrokeStyle` -- colour, opacity, width and fill of a stroke;
+* :class:`Emission` -- what makes a stroke *emitted* (a trail): its attached end,
+  its duration and the air that moves what it left behind (``docs/strokes.md``);
 * :class:`Stroke` -- a NURBS curve in world space, control points ``(K, 3)``;
 * :class:`Stroke2D` -- the same in the pixel space of a key-frame drawing,
   control points ``(K, 2)``, with an optional explicit depth;
@@ -24,6 +26,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 from dataclasses import dataclass, field
 from typing import ClassVar, Sequence
 
@@ -34,6 +37,9 @@ from .limits import check_allocation
 
 __all__ = [
     "StrokeStyle",
+    "Emission",
+    "EMIT_ENDS",
+    "AIRS",
     "Stroke",
     "Stroke2D",
     "evaluate_nurbs",
@@ -47,6 +53,12 @@ __all__ = [
 
 #: the largest number of control points a stroke may have
 MAX_CONTROL_POINTS = 1_000_000
+
+
+#: the ends an emitted stroke may be attached by
+EMIT_ENDS = ("start", "end")
+#: the kinds of air (``"wind=X,Y,Z"`` carries its velocity)
+AIRS = ("world", "camera", "wind")
 
 
 def _color(value, what: str) -> tuple[float, float, float]:
@@ -72,6 +84,93 @@ def _positive_field(obj, name: str, message: str) -> None:
     if not math.isfinite(v) or v <= 0:
         raise StrokeError(f"{message}, got {value!r}")
     object.__setattr__(obj, name, v)
+
+
+@dataclass(frozen=True)
+class Emission:
+    """What makes a stroke *emitted*: a trail left behind by its attached end (frozen).
+
+    Parameters
+    ----------
+    end : {"start", "end"}
+        The end of the curve attached to the character (the anchor).
+    trail : float or None
+        The trail's duration in seconds (> 0); None: chosen at the key from the
+        drawn length and the anchor's speed (see ``docs/strokes.md``).
+    air : str
+        What the air does with what was emitted: ``"world"`` (it stays), ``"camera"``
+        (rigid with the camera) or ``"wind=X,Y,Z"`` (drifts at that world velocity,
+        world units per second).  Stored normalised (``"wind=1,0,0"``).
+    """
+
+    end: str
+    trail: float | None = None
+    air: str = "world"
+
+    def __post_init__(self) -> None:
+        if self.end not in EMIT_ENDS:
+            raise StrokeError(f"emit must be 'start' or 'end', got {self.end!r}")
+        if self.trail is not None:
+            _positive_field(self, "trail", "the trail's duration must be a positive number of seconds")
+        object.__setattr__(self, "air", _air(self.air))
+
+    @property
+    def air_kind(self) -> str:
+        """``"world"``, ``"camera"`` or ``"wind"``."""
+        return self.air.split("=", 1)[0]
+
+    @property
+    def wind(self) -> np.ndarray | None:
+        """The wind's world velocity (3,), or None when the air is not wind."""
+        if self.air_kind != "wind":
+            return None
+        return np.array([float(x) for x in self.air.split("=", 1)[1].split(",")])
+
+    @classmethod
+    def parse(cls, emit, trail=None, air=None) -> "Emission":
+        """From the key frame's text: ``emit`` ("start"/"end"), ``trail`` (``"0.45s"``, ``"0.45"`` or a
+        number, seconds) and ``air`` ("world", "camera", "wind=X,Y,Z"); StrokeError on bad values."""
+        e = str(emit).strip().lower() if isinstance(emit, str) else emit
+        return cls(e, _trail_seconds(trail), "world" if air is None else air)
+
+
+def _trail_seconds(value) -> float | None:
+    if value is None:
+        return None
+    if isinstance(value, bool):
+        raise StrokeError(f"trail must be a duration in seconds (e.g. 0.45s), got {value!r}")
+    if isinstance(value, (int, float)):
+        return float(value)
+    text = str(value).strip().lower()
+    num = text[:-1].strip() if text.endswith("s") else text
+    try:
+        return float(num)
+    except ValueError:
+        raise StrokeError(f"trail must be a duration in seconds (e.g. 0.45s), got {value!r}") from None
+
+
+def _air(value) -> str:
+    """The normalised air of an :class:`Emission` (StrokeError when it is none of the kinds)."""
+    text = str(value).strip().lower() if isinstance(value, str) else None
+    if text in ("world", "camera"):
+        return text
+    if text is not None and text.startswith("wind="):
+        parts = [x for x in re.split(r"[\s,]+", text[5:].strip()) if x]
+        try:
+            w = [float(x) for x in parts]
+        except ValueError:
+            w = []
+        if len(w) == 3 and all(math.isfinite(x) for x in w):
+            return "wind=" + ",".join(repr(x) for x in w)
+    raise StrokeError(f"air must be 'world', 'camera' or 'wind=X,Y,Z' (world units/s), got {value!r}")
+
+
+def _check_emission(obj) -> None:
+    e = obj.emission
+    if e is not None and not isinstance(e, Emission):
+        raise StrokeError(f"stroke {obj.name!r}: emission must be an Emission or None, got {e!r}")
+    if e is not None and obj.closed:
+        raise StrokeError(f"stroke {obj.name!r}: a closed stroke cannot be emitted (it has no free end)")
 
 
 @dataclass(frozen=True)
@@ -320,9 +419,17 @@ class Stroke(_Curve):
     style : StrokeStyle
     name : str
         The stroke's name (the SVG element id).
+    emission : Emission or None
+        None: a carried stroke; else an emitted one (a trail; see :class:`Emission`).
     """
 
     DIM: ClassVar[int] = 3
+
+    emission: Emission | None = None
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        _check_emission(self)
 
 
 @dataclass(frozen=True, eq=False)
@@ -348,6 +455,8 @@ class Stroke2D(_Curve):
         Roughly how far the stroke is: lifting onto the motion field then takes,
         along each ray, the run of active voxels whose entry is nearest this
         depth instead of the first (for lines on a part behind another).
+    emission : Emission or None
+        As for :class:`Stroke` (SVG ``data-emit``, ``data-trail``, ``data-air``).
     """
 
     DIM: ClassVar[int] = 2
@@ -355,9 +464,11 @@ class Stroke2D(_Curve):
     depth: float | np.ndarray | None = None
     canvas: tuple = (1920.0, 1080.0)
     depth_hint: float | None = None
+    emission: Emission | None = None
 
     def __post_init__(self) -> None:
         super().__post_init__()
+        _check_emission(self)
         if self.depth is not None and not isinstance(self.depth, str) and np.ndim(self.depth) == 1:
             z = np.array(self.depth, dtype=np.float64)
             if z.shape != (len(self.points),):

@@ -537,5 +537,16 @@ def lift_strokes(
             import dataclasses
 
             style = dataclasses.replace(style, width_depth=float(np.mean(z)))
-        out.append(Stroke(xyz, weights=wts, degree=s.degree, knots=s.knots, closed=s.closed, style=style, name=s.name))
+        out.append(
+            Stroke(
+                xyz,
+                weights=wts,
+                degree=s.degree,
+                knots=s.knots,
+                closed=s.closed,
+                style=style,
+                name=s.name,
+                emission=s.emission,
+            )
+        )
     return out

@@ -21,6 +21,10 @@ in between,
 ``data-depth-hint`` a rough depth that picks which part of the motion field
 along each ray the element is lifted onto, and
 ``data-frame`` on the root ``<svg>`` the key frame's frame number.
+``data-emit="start|end"`` makes the element an *emitted* stroke (a trail whose
+named end is attached to the character), with optional ``data-trail`` (its
+duration: ``"0.45s"`` or a bare number of seconds) and ``data-air``
+(``world``, ``camera`` or ``wind=X,Y,Z``); see :class:`~vdbflow.core.strokes.Emission`.
 
 Nothing is dropped silently: an element whose path data are malformed
 (``d`` that does not follow the SVG path grammar -- svgelements would keep
@@ -29,8 +33,9 @@ a :class:`DroppedElementWarning` naming it, or refused with ``strict=True``.
 A drawing of more than :data:`MAX_POINTS` coordinates pairs is refused before
 it is parsed.
 
-**JSON** (schema ``vdbflow.strokes``, version 1) is documented in
-``docs/strokes.md`` and written by :func:`write_strokes_json`.
+**JSON** (schema ``vdbflow.strokes``, version 2; version 1, which has no
+emitted strokes, still read and written when no stroke is emitted) is
+documented in ``docs/strokes.md`` and written by :func:`write_strokes_json`.
 """
 
 from __future__ import annotations
@@ -47,6 +52,7 @@ import numpy as np
 from ..core.deps import require
 from ..core.errors import StrokeError
 from ..core.strokes import (
+    Emission,
     Stroke2D,
     StrokeStyle,
     arc_pieces,
@@ -70,7 +76,7 @@ __all__ = [
 ]
 
 JSON_SCHEMA = "vdbflow.strokes"
-JSON_VERSION = 1
+JSON_VERSION = 2
 MAX_FILE_BYTES = 64 << 20
 #: the most points (coordinate pairs) a key-frame drawing may hold
 MAX_POINTS = 200_000
@@ -244,6 +250,21 @@ def _node_depths(z, n_pieces: int, p, base):
     )
 
 
+def _emission(values, where: str, keys=("data-emit", "data-trail", "data-air")):
+    """The :class:`Emission` an element (or JSON stroke) declares with ``keys`` (emit, trail, air), or
+    None; a StrokeError names ``where`` and the attribute."""
+    emit, trail, air = (values.get(k) for k in keys)
+    if emit is None:
+        extra = [k for k, v in zip(keys[1:], (trail, air)) if v is not None]
+        if extra:
+            raise StrokeError(f"{where}: {extra[0]} needs {keys[0]}='start' or 'end' (the attached end)")
+        return None
+    try:
+        return Emission.parse(emit, trail, air)
+    except StrokeError as exc:
+        raise StrokeError(f"{where}: {exc}") from None
+
+
 def _pt(q) -> np.ndarray:
     return np.array([float(q.x), float(q.y)])
 
@@ -386,6 +407,9 @@ def read_svg(path, *, strict: bool = False) -> KeyFrame:
         if not subs:
             _drop(p, base, "has nothing to draw (no segment)", strict)
             continue
+        emission = _emission(el.values, f"{p}: element {base!r}")
+        if emission is not None and any(c for _, c in subs):
+            raise StrokeError(f"{p}: element {base!r}: data-emit needs an open path (a closed one has no free end)")
         if depth is not None and len(depth) > 1 and len(subs) > 1:
             raise StrokeError(
                 f"{p}: element {base!r}: a data-depth list needs a path of one subpath, this one has {len(subs)}"
@@ -409,6 +433,7 @@ def read_svg(path, *, strict: bool = False) -> KeyFrame:
                     depth=None if depth is None else _node_depths(depth, len(pieces), p, base),
                     canvas=canvas,
                     depth_hint=hint,
+                    emission=emission,
                 )
             )
     if not strokes:
@@ -435,15 +460,23 @@ def _stroke_to_json(s) -> dict:
         d["depth"] = s.depth.tolist() if isinstance(s.depth, np.ndarray) else s.depth
     if getattr(s, "depth_hint", None) is not None:
         d["depth_hint"] = s.depth_hint
+    e = getattr(s, "emission", None)
+    if e is not None:
+        d["emit"] = e.end
+        if e.trail is not None:
+            d["trail"] = e.trail
+        d["air"] = e.air
     return d
 
 
 def write_strokes_json(path, strokes, *, width: float, height: float, frame: float | None = None) -> None:
-    """Write 2D strokes in the ``vdbflow.strokes`` JSON format (temporary name, then rename)."""
+    """Write 2D strokes in the ``vdbflow.strokes`` JSON format (temporary name, then rename): version 1
+    when no stroke is emitted (readable by older vdbflow), else :data:`JSON_VERSION`."""
     p = os.fspath(path)
+    strokes = list(strokes)
     doc = {
         "schema": JSON_SCHEMA,
-        "version": JSON_VERSION,
+        "version": JSON_VERSION if any(getattr(s, "emission", None) is not None for s in strokes) else 1,
         "width": float(width),
         "height": float(height),
         "frame": frame,
@@ -486,6 +519,8 @@ def read_strokes_json(path) -> KeyFrame:
     if not isinstance(items, list) or not items:
         raise StrokeError(f"{p}: 'strokes' must be a non-empty list")
     known = {"name", "degree", "points", "weights", "knots", "closed", "style", "depth", "depth_hint"}
+    if version >= 2:
+        known |= {"emit", "trail", "air"}
     npts = sum(len(s["points"]) for s in items if isinstance(s, dict) and isinstance(s.get("points"), list))
     if npts > MAX_POINTS:
         raise StrokeError(f"{p}: the strokes hold {npts:,} points, more than the {MAX_POINTS:,} a key frame may have")
@@ -512,6 +547,7 @@ def read_strokes_json(path) -> KeyFrame:
         closed = s.get("closed", False)
         if not isinstance(closed, bool):
             raise StrokeError(f"{where}: 'closed' must be true or false")
+        emission = _emission(s, f"{where} ({name!r})", ("emit", "trail", "air"))
         try:
             style = StrokeStyle.from_dict(s.get("style", {}) or {})
             if style.canvas_width is None:
@@ -528,6 +564,7 @@ def read_strokes_json(path) -> KeyFrame:
                     depth=s.get("depth"),
                     canvas=(width, height),
                     depth_hint=s.get("depth_hint"),
+                    emission=emission,
                 )
             )
         except StrokeError as exc:
