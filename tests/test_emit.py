@@ -1,0 +1,143 @@
+"""Emitted strokes' trail synthesis (vdbflow.draw.emit): the key, the path beyond T, the air, continuity."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from vdbflow import StrokeError
+from vdbflow.core.camera import Camera
+from vdbflow.core.strokes import Emission, Stroke, Stroke2D
+from vdbflow.draw.emit import (
+    TRAIL_RANGE,
+    air_for,
+    default_trail,
+    drawn_at_ages,
+    frame_air,
+    screen_speed,
+    trail_positions,
+    wind_air,
+)
+
+KEY, T = 1.0, 0.4
+TIMES = np.linspace(0.0, 2.0, 401)  # 200 samples a second
+
+
+def anchor(t):
+    """A flapping emitter: forward at 1 unit/s, up and down twice a second."""
+    t = np.asarray(t, dtype=np.float64)
+    return np.stack([t, 0.3 * np.sin(4 * np.pi * t), 0.1 * t], axis=-1)
+
+
+AGES = np.linspace(0.0, 1.0, 41)
+# the drawing: a straight line back from the anchor at the key, off the path
+DRAWN = anchor(KEY) + np.outer(AGES, [-0.5, 0.2, 0.0])
+
+
+def trail(**kw):
+    return trail_positions(TIMES, anchor(TIMES), DRAWN, AGES, AGES, key_time=KEY, trail=T, **kw)
+
+
+def test_the_key_is_the_drawing():
+    out = trail()
+    k = int(np.argmin(np.abs(TIMES - KEY)))
+    np.testing.assert_allclose(out[k], DRAWN, atol=1e-12)
+    # the anchor end is the anchor at every time
+    np.testing.assert_allclose(out[:, 0], anchor(TIMES), atol=1e-12)
+
+
+def test_beyond_T_from_the_key_the_trail_is_the_path():
+    out = trail()
+    far = np.abs(TIMES - KEY) > T + 1e-9
+    far &= TIMES - T >= TIMES[0]  # the whole trail inside the advected span
+    assert far.sum() > 100
+    tau = TIMES[far, None] - AGES[None, :] * T
+    np.testing.assert_allclose(out[far], anchor(tau), atol=1e-4)  # linear between 5 ms samples
+    # and in between it is neither
+    mid = int(np.argmin(np.abs(TIMES - (KEY + T / 2))))
+    assert np.abs(out[mid] - anchor(TIMES[mid] - AGES[:, None] * T)).max() > 0.05
+
+
+def test_clamped_to_the_advected_span():
+    out = trail()
+    # at the first time the whole trail was emitted "before" the span: it sits at the first sample
+    np.testing.assert_allclose(out[0], np.broadcast_to(anchor(TIMES[0]), (len(AGES), 3)), atol=1e-12)
+
+
+def test_camera_air_moves_what_was_emitted_with_the_camera():
+    cam_t = np.linspace(0.0, 2.0, 5)
+    mats = np.stack([np.eye(4)] * len(cam_t))
+    mats[:, 0, 3] = 2.0 * cam_t  # a camera translating at 2 units/s along x
+    out = trail(air=frame_air(cam_t, mats))
+    i = int(np.argmin(np.abs(TIMES - (KEY + 0.6))))
+    tau = TIMES[i] - AGES * T
+    expect = anchor(tau) + np.outer(TIMES[i] - tau, [2.0, 0.0, 0.0])
+    np.testing.assert_allclose(out[i], expect, atol=1e-4)
+    # after the key the drawn part moves with the camera from the key
+    j = int(np.argmin(np.abs(TIMES - (KEY + 0.1))))
+    old = AGES >= 0.25 + 1e-9  # emitted before the key
+    f = (KEY - (TIMES[j] - AGES[old] * T)) / T
+    d = np.stack([np.interp(f, AGES, DRAWN[:, k]) for k in range(3)], axis=-1)
+    np.testing.assert_allclose(out[j, old], d + [2.0 * (TIMES[j] - KEY), 0, 0], atol=1e-9)
+
+
+def test_wind_drifts_the_trail():
+    w = np.array([0.0, 0.0, -1.5])
+    out = trail(air=wind_air(w))
+    i = int(np.argmin(np.abs(TIMES - 0.5)))  # more than T before the key
+    tau = TIMES[i] - AGES * T
+    np.testing.assert_allclose(out[i], anchor(tau) + np.outer(TIMES[i] - tau, w), atol=1e-4)
+    k = int(np.argmin(np.abs(TIMES - KEY)))
+    np.testing.assert_allclose(out[k], DRAWN, atol=1e-12)  # the key is still the drawing
+    assert air_for(Emission("start", air="wind=0,0,-1.5"))(np.zeros(3), 0.0, 2.0).tolist() == [0, 0, -3]
+
+
+@pytest.mark.parametrize("air", [None, wind_air([0.3, 0, 0])])
+def test_continuous_in_time_and_along_the_trail(air):
+    fine = np.linspace(0.0, 2.0, 4001)
+    ages = np.linspace(0.0, 1.0, 401)
+    drawn = anchor(KEY) + np.outer(ages, [-0.5, -0.6, 0.0])
+    out = trail_positions(fine, anchor(fine), drawn, ages, ages, key_time=KEY, trail=T, air=air, times=fine)
+    # frame to frame: no pop (the anchor moves about 4 units/s at most, so 0.002 per 0.5 ms step)
+    step_t = np.linalg.norm(np.diff(out, axis=0), axis=2).max()
+    # along the trail: neighbouring ages 1 ms of emission apart
+    step_s = np.linalg.norm(np.diff(out, axis=1), axis=2).max()
+    assert step_t < 0.01 and step_s < 0.01
+    # the rule without the shifted path before the drawn tail would jump there by |d(1) - a(t_key - T)|
+    assert np.linalg.norm(drawn[-1] - anchor(KEY - T)) > 0.8
+
+
+def test_drawn_at_ages_from_either_end():
+    pts2 = np.array([[0.0, 0.0], [10.0, 0.0], [20.0, 0.0], [30.0, 0.0]])
+    s2 = Stroke2D(pts2, canvas=(100, 100))
+    s3 = Stroke(np.c_[pts2, np.zeros(4)])
+    u, xyz, length = drawn_at_ages(s2, s3, [0.0, 0.5, 1.0], "end")
+    assert length == pytest.approx(30.0)
+    assert np.all(np.diff(u) < 0)  # from the last point back: the parameters decrease
+    np.testing.assert_allclose(xyz[:, 0], [30.0, 15.0, 0.0], atol=1e-6)
+    u, xyz, _ = drawn_at_ages(s2, s3, [0.0, 0.5, 1.0], "start")
+    np.testing.assert_allclose(xyz[:, 0], [0.0, 15.0, 30.0], atol=1e-6)
+    with pytest.raises(StrokeError, match="emit must be"):
+        drawn_at_ages(s2, s3, [0.0], "middle")
+
+
+def test_default_trail_is_length_over_speed_clamped():
+    assert default_trail(100.0, 250.0)[0] == pytest.approx(0.4)
+    t, why = default_trail(100.0, 10.0)
+    assert t == TRAIL_RANGE[1] and "clamped" in why
+    assert default_trail(1.0, 1000.0)[0] == TRAIL_RANGE[0]
+    assert default_trail(50.0, 0.0)[0] == TRAIL_RANGE[1]
+    cam = Camera.look_at((0, 0, 10), (0, 0, 0), focal_length=50, horizontal_aperture=20, vertical_aperture=20)
+    # 1 unit/s across at 10 units in front: 50/20 * 100 px/unit-of-width... measured against the camera
+    px = cam.world_to_pixel(np.array([[0.0, 0, 0], [1.0, 0, 0]]), 100, 100)[0]
+    assert screen_speed(cam, [0, 0, 0], [1, 0, 0], 100, 100) == pytest.approx(px[1, 0] - px[0, 0], rel=1e-6)
+    assert screen_speed(cam, [0, 0, 0], [0, 0, 1], 100, 100) == pytest.approx(0.0, abs=1e-9)
+
+
+def test_bad_inputs():
+    with pytest.raises(StrokeError, match="positive number of seconds"):
+        trail_positions(TIMES, anchor(TIMES), DRAWN, AGES, AGES, key_time=KEY, trail=0.0)
+    with pytest.raises(StrokeError, match="increasing times"):
+        trail_positions(TIMES[::-1], anchor(TIMES), DRAWN, AGES, AGES, key_time=KEY, trail=T)
+    with pytest.raises(StrokeError, match="frame's air"):
+        frame_air([0.0, 1.0], np.eye(4)[None])

@@ -1,0 +1,292 @@
+"""Emitted strokes: a trail made from its anchor's path, moved by the air, equal to the drawing at the key.
+
+This module owns the pure-array part of emitted strokes (``docs/strokes.md``, *Emitted strokes*):
+
+* :func:`trail_positions` -- the trail's samples at every output time, shape (S, M, 3), from the
+  anchor's trajectory, the drawn (lifted) stroke, the key time, the trail's duration and the air;
+* the air: :func:`world_air`, :func:`wind_air`, :func:`frame_air` (rigid with a moving frame such
+  as the camera), callables ``move(xyz, tau, t)`` that carry what was emitted at ``tau`` to ``t``;
+* :func:`drawn_at_ages` -- the drawn stroke at arc-length fractions from its anchor (its samples'
+  material parameters and lifted positions);
+* :func:`default_trail` -- the trail's duration when the drawing does not give one.
+
+The trail at time ``t`` is ``M`` samples at age fractions ``s`` in [0, 1] (0 the anchor, 1 the
+tail), emitted at ``tau = t - s T``.  With ``a(tau)`` the anchor's position (interpolated between
+its samples, ``tau`` clamped to them), ``d(f)`` the drawn stroke at arc fraction ``f`` from its
+anchor and ``A(p, tau, t)`` the air:
+
+* ``tau >= t_key``: ``A(a(tau), tau, t)`` (the path since the key);
+* ``t_key - T <= tau < t_key`` (the drawn part, emitted before the key), ``f = (t_key - tau) / T``:
+  after the key ``A(d(f), t_key, t)``; before it the blend of ``A(a(tau), tau, t)`` and
+  ``A(d(f), t_key, t)`` with weight ``smoothstep((t - tau) / (t_key - tau))`` on the drawing;
+* ``tau < t_key - T`` (only before the key): the path, shifted toward the drawing's tail:
+  the blend of ``A(a(tau), tau, t)`` and ``A(d(1) + a(tau) - a(t_key - T), t_key, t)`` with weight
+  ``smoothstep((t - t_key + T) / T)``: 0 from ``T`` before the key on, equal to the drawn part's
+  weight at its tail, so the trail has no jump there.
+
+So the trail is the drawing at ``t_key``, the pure path more than ``T`` from the key, and
+continuous in ``t`` and ``s``.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Callable
+
+import numpy as np
+
+from ..core.errors import StrokeError
+
+__all__ = [
+    "TRAIL_RANGE",
+    "trail_positions",
+    "world_air",
+    "wind_air",
+    "frame_air",
+    "air_for",
+    "drawn_at_ages",
+    "default_trail",
+    "screen_speed",
+    "smoothstep",
+]
+
+#: the range (seconds) a trail's default duration is clamped to
+TRAIL_RANGE = (0.1, 2.0)
+
+Air = Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]
+
+
+def smoothstep(x):
+    """``3 x^2 - 2 x^3`` of ``x`` clipped to [0, 1]."""
+    x = np.clip(x, 0.0, 1.0)
+    return x * x * (3.0 - 2.0 * x)
+
+
+# -- the air --------------------------------------------------------------------------------------
+
+
+def world_air() -> Air:
+    """Still air: what was emitted stays where it was."""
+
+    def move(xyz, tau, t):
+        return np.asarray(xyz, dtype=np.float64)
+
+    return move
+
+
+def wind_air(wind) -> Air:
+    """Air drifting at the world velocity ``wind`` (3,): ``p + wind (t - tau)``."""
+    w = np.asarray(wind, dtype=np.float64).reshape(3)
+
+    def move(xyz, tau, t):
+        dt = np.asarray(t, dtype=np.float64) - np.asarray(tau, dtype=np.float64)
+        return np.asarray(xyz, dtype=np.float64) + dt[..., None] * w
+
+    return move
+
+
+def frame_air(times, matrices) -> Air:
+    """Air rigid with a moving frame (e.g. the camera): ``p(t) = F(t) F(tau)^-1 p``.
+
+    Parameters
+    ----------
+    times : ndarray of shape (T,)
+        Increasing seconds.
+    matrices : ndarray of shape (T, 4, 4)
+        The frame's local-to-world matrices (column vectors) at ``times``; between them the
+        frame's coordinates of a point are interpolated linearly (exact for a frame that only
+        translates at a steady speed between samples), outside them held.
+    """
+    ts = np.asarray(times, dtype=np.float64).reshape(-1)
+    m = np.asarray(matrices, dtype=np.float64)
+    if m.shape != (len(ts), 4, 4) or len(ts) == 0 or np.any(np.diff(ts) <= 0):
+        raise StrokeError(f"a frame's air needs increasing times and (T, 4, 4) matrices, got {m.shape}")
+    inv = np.linalg.inv(m)
+
+    def at(mats, time):
+        tt = np.asarray(time, dtype=np.float64)
+        if len(ts) == 1:
+            return np.broadcast_to(mats[0], tt.shape + (4, 4))
+        i = np.clip(np.searchsorted(ts, tt, side="right") - 1, 0, len(ts) - 2)
+        f = np.clip((tt - ts[i]) / (ts[i + 1] - ts[i]), 0.0, 1.0)[..., None, None]
+        return (1.0 - f) * mats[i] + f * mats[i + 1]
+
+    def move(xyz, tau, t):
+        p = np.asarray(xyz, dtype=np.float64)
+        tau_b, t_b = np.broadcast_arrays(np.asarray(tau, np.float64), np.asarray(t, np.float64))
+        g = at(inv, tau_b)
+        q = np.einsum("...ij,...j->...i", g[..., :3, :3], p) + g[..., :3, 3]
+        f = at(m, t_b)
+        return np.einsum("...ij,...j->...i", f[..., :3, :3], q) + f[..., :3, 3]
+
+    return move
+
+
+def air_for(emission, camera_times=None, camera_matrices=None) -> Air:
+    """The air of an :class:`~vdbflow.core.strokes.Emission`; ``"camera"`` needs the camera's
+    camera-to-world matrices at some times (a still camera: the air is the world's)."""
+    kind = emission.air_kind
+    if kind == "wind":
+        return wind_air(emission.wind)
+    if kind == "camera":
+        if camera_times is None:
+            raise StrokeError("camera air needs the camera's matrices over time")
+        return frame_air(camera_times, camera_matrices)
+    return world_air()
+
+
+# -- the drawn stroke, by age ---------------------------------------------------------------------
+
+
+def drawn_at_ages(stroke2d, stroke, ages, end: str, *, per_span: int = 64):
+    """The drawn stroke at arc-length fractions ``ages`` from its anchor end.
+
+    Parameters
+    ----------
+    stroke2d : Stroke2D
+        The drawing (arc length is measured on it, in key-frame pixels).
+    stroke : Stroke
+        The same stroke lifted (same parameterisation).
+    ages : ndarray of shape (M,)
+        Fractions in [0, 1] of the drawn length from the anchor.
+    end : {"start", "end"}
+        The anchor end.
+
+    Returns
+    -------
+    u : ndarray of shape (M,)
+        The material parameters at those fractions (decreasing for ``end == "end"``).
+    xyz : ndarray of shape (M, 3)
+        ``stroke.evaluate(u)``.
+    length_px : float
+        The drawn length in pixels.
+    """
+    s = np.asarray(ages, dtype=np.float64).reshape(-1)
+    u_dense = stroke2d.sample_params(per_span)
+    xy = stroke2d.evaluate(u_dense)
+    arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(xy, axis=0), axis=1))])
+    length = float(arc[-1])
+    if length > 0:
+        frac = arc / length
+    else:
+        frac = np.linspace(0.0, 1.0, len(arc))
+    if end == "start":
+        u = np.interp(s, frac, u_dense)
+    elif end == "end":
+        u = np.interp(s, (1.0 - frac)[::-1], u_dense[::-1])
+    else:
+        raise StrokeError(f"emit must be 'start' or 'end', got {end!r}")
+    return u, stroke.evaluate(u), length
+
+
+def screen_speed(camera, xyz_ws, velocity_ws, width: float, height: float, *, h: float = 1e-3) -> float:
+    """Pixels per second of a point at ``xyz_ws`` (3,) moving at ``velocity_ws`` (3,), projected by
+    ``camera`` held still (a central difference over ``h`` seconds)."""
+    p = np.asarray(xyz_ws, dtype=np.float64).reshape(1, 3)
+    v = np.asarray(velocity_ws, dtype=np.float64).reshape(1, 3)
+    a = np.asarray(camera.world_to_pixel(p - v * h, width, height)[0], dtype=np.float64).reshape(-1)[:2]
+    b = np.asarray(camera.world_to_pixel(p + v * h, width, height)[0], dtype=np.float64).reshape(-1)[:2]
+    return float(np.linalg.norm(b - a) / (2 * h))
+
+
+def default_trail(length_px: float, speed_px: float, *, clamp=TRAIL_RANGE) -> tuple[float, str]:
+    """The trail's duration: the drawn length over the anchor's screen speed relative to the air,
+    clamped to ``clamp``; and a sentence saying how it was chosen."""
+    lo, hi = clamp
+    if not (speed_px > 0 and math.isfinite(speed_px)):
+        return float(hi), f"the anchor does not move against the air at the key: {hi:g} s (the longest)"
+    t = float(length_px) / float(speed_px)
+    c = min(max(t, lo), hi)
+    why = f"{length_px:.0f} px drawn / {speed_px:.0f} px/s = {t:.3g} s"
+    if c != t:
+        why += f", clamped to {c:g} s ({lo:g}-{hi:g} s)"
+    return c, why
+
+
+# -- the trail ------------------------------------------------------------------------------------
+
+
+def trail_positions(
+    anchor_times,
+    anchor_xyz,
+    drawn_xyz,
+    drawn_ages,
+    ages,
+    *,
+    key_time: float,
+    trail: float,
+    air: Air | None = None,
+    times=None,
+) -> np.ndarray:
+    """The trail's samples at every output time (see the module docstring for the rule).
+
+    Parameters
+    ----------
+    anchor_times : ndarray of shape (A,)
+        Increasing seconds of the anchor's samples (its advected trajectory; it must include the key).
+    anchor_xyz : ndarray of shape (A, 3)
+        The anchor's world positions there.
+    drawn_xyz : ndarray of shape (P, 3)
+        The drawn stroke, lifted, at arc fractions ``drawn_ages`` from its anchor end.
+    drawn_ages : ndarray of shape (P,)
+        Increasing fractions, 0 (the anchor) to 1 (the tail).
+    ages : ndarray of shape (M,)
+        The trail's age fractions in [0, 1].
+    key_time, trail : float
+        The key's time and the trail's duration ``T`` (seconds, > 0).
+    air : callable or None
+        ``move(xyz (..., 3), tau (...), t (...)) -> (..., 3)`` (:func:`world_air`, the default,
+        :func:`wind_air`, :func:`frame_air`).
+    times : ndarray of shape (S,) or None
+        The output times (default ``anchor_times``).
+
+    Returns
+    -------
+    ndarray of shape (S, M, 3)
+    """
+    ta = np.asarray(anchor_times, dtype=np.float64).reshape(-1)
+    xa = np.asarray(anchor_xyz, dtype=np.float64)
+    xd = np.asarray(drawn_xyz, dtype=np.float64)
+    fd = np.asarray(drawn_ages, dtype=np.float64).reshape(-1)
+    s = np.asarray(ages, dtype=np.float64).reshape(-1)
+    t = ta if times is None else np.asarray(times, dtype=np.float64).reshape(-1)
+    T = float(trail)
+    tk = float(key_time)
+    if xa.shape != (len(ta), 3) or len(ta) == 0 or np.any(np.diff(ta) <= 0):
+        raise StrokeError(f"the anchor needs increasing times and (A, 3) positions, got {xa.shape}")
+    if xd.shape != (len(fd), 3) or len(fd) < 2 or np.any(np.diff(fd) < 0):
+        raise StrokeError(f"the drawn stroke needs (P, 3) points at increasing fractions, got {xd.shape}")
+    if not (math.isfinite(T) and T > 0):
+        raise StrokeError(f"the trail's duration must be a positive number of seconds, got {trail!r}")
+    move = world_air() if air is None else air
+
+    def anchor(tau):
+        return np.stack([np.interp(tau, ta, xa[:, k]) for k in range(3)], axis=-1)
+
+    def drawn(f):
+        return np.stack([np.interp(f, fd, xd[:, k]) for k in range(3)], axis=-1)
+
+    tt = np.broadcast_to(t[:, None], (len(t), len(s)))
+    tau = tt - s[None, :] * T
+    tau_c = np.clip(tau, ta[0], ta[-1])
+    tkey = np.full_like(tau, tk)
+    path = move(anchor(tau_c), tau_c, tt)
+    out = path.copy()
+    in_drawn = (tau >= tk - T) & (tau < tk)
+    before = tt < tk
+    # the drawn part, emitted before the key
+    f = np.clip((tk - tau) / T, 0.0, 1.0)
+    d = move(drawn(f), tkey, tt)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        w = np.where(before, smoothstep((tt - tau) / np.maximum(tk - tau, 1e-300)), 1.0)
+    sel = in_drawn
+    out[sel] = (1.0 - w[sel, None]) * path[sel] + w[sel, None] * d[sel]
+    # before the drawn tail (only before the key): the path shifted toward the drawing's tail
+    ext = (tau < tk - T) & before
+    if np.any(ext):
+        tail_key = float(np.clip(tk - T, ta[0], ta[-1]))
+        shift = xd[-1] - anchor(np.array(tail_key))
+        de = move(anchor(tau_c) + shift, tkey, tt)
+        we = smoothstep((tt - (tk - T)) / T)
+        out[ext] = (1.0 - we[ext, None]) * path[ext] + we[ext, None] * de[ext]
+    return out
