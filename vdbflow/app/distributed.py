@@ -342,12 +342,12 @@ def export_stage(
         prims=motion.names,
         dilation=None if options.get("dilation") is None else int(options["dilation"]),
         camera_relative=None if camera is None else camera.path,
+        meters_per_unit=motion.meters_per_unit,
+        up_axis=motion.up_axis,
     )
     keep = set(wanted)
     man = dataclasses.replace(man, samples=tuple(s for s in man.samples if s.frame in keep))
-    full, pending = finish_export(
-        man, digests.pop(), boxes, write_usd=write_usd, meters_per_unit=motion.meters_per_unit, up_axis=motion.up_axis
-    )
+    full, pending = finish_export(man, digests.pop(), boxes, write_usd=write_usd)
     sizes = sum(s.path.stat().st_size for s in man.samples)
     cat = np.concatenate
     stage = {}
@@ -549,7 +549,9 @@ def render_result(
         ``result`` already loaded (saves reading it again here).
     options
         ``width``, ``height``, ``plate``, ``tolerance``, ``prefix``,
-        ``margin_voxels``, ``preview``, ... of ``render_frames``.
+        ``margin_voxels``, ``preview``, ... of ``render_frames``; ``meters_per_unit`` and ``up_axis``
+        (the USD layer's stage metrics) default to those of the result's motion cache
+        (:meth:`AdvectResult.stage_metrics`).
 
     Returns
     -------
@@ -567,6 +569,10 @@ def render_result(
     options.setdefault("width", int(round(res.image_size[0])))
     options.setdefault("height", int(round(res.image_size[1])))
     options.setdefault("fps", res.fps)
+    if options.get("meters_per_unit") is None or options.get("up_axis") is None:  # the scene's, by default
+        mpu, up = res.stage_metrics(occlude_cache or None)
+        options["meters_per_unit"] = mpu if options.get("meters_per_unit") is None else options["meters_per_unit"]
+        options["up_axis"] = up if options.get("up_axis") is None else options["up_axis"]
     fm = [f.strip().lower() for f in formats]
 
     def occluders():

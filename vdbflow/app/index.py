@@ -56,6 +56,8 @@ def index_sequence(
     grid: str | None = None,
     resample: bool = False,
     write_usd: bool = True,
+    meters_per_unit: float = 1.0,
+    up_axis: str = "Y",
 ) -> Manifest:
     """Write ``motion.json`` (and ``motion.usda``) for the VDB sequence ``pattern``; returns the manifest.
 
@@ -73,6 +75,9 @@ def index_sequence(
         The velocity grid's name (default: see the module docstring).
     resample : bool
         Accept files whose transform is not a whole-voxel shift of the first file's.
+    meters_per_unit, up_axis : float, str
+        The stage metrics of the scene the simulation ran in (a VDB file does not say them; default
+        1 m per unit, Y up), written to both manifests.
     """
     from ..field.sequence import MotionSequence
 
@@ -123,6 +128,8 @@ def index_sequence(
         transform=xf,
         frames=(samples[0].frame, samples[-1].frame),
         samples=tuple(samples),
+        meters_per_unit=meters_per_unit,
+        up_axis=up_axis,
         extra=extra,
     )
     cache.mkdir(parents=True, exist_ok=True)

@@ -157,6 +157,21 @@ class AdvectResult:
 
         return strokes_over_time(self.strokes, self.xyz_ws[i : i + 1])[0]
 
+    def stage_metrics(self, cache=None) -> tuple[float, str]:
+        """``(meters_per_unit, up_axis)`` of the scene: those of the motion cache's manifest (``cache`` or
+        :attr:`cache`); ``(1.0, "Y")`` when the result records no cache or it cannot be read."""
+        from ..io.manifest import read_manifest
+
+        folder = cache or self.cache
+        if folder:
+            try:
+                man = read_manifest(folder, check_files=False)
+            except SequenceError:
+                pass
+            else:
+                return man.meters_per_unit, man.up_axis
+        return 1.0, "Y"
+
     def occluders(self, cache=None):
         """``time -> SparseGrid``: the motion field nearest each time (for
         :func:`vdbflow.app.render.render_frames`' ``occluders``), from ``cache`` or :attr:`cache`."""

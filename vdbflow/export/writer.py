@@ -580,6 +580,8 @@ def _plan(motion: MeshMotion, out: Path, sampling: Sampling, halo: Halo, camera:
         prims=motion.names,
         dilation=halo.dilation,
         camera_relative=None if camera is None else camera.path,
+        meters_per_unit=motion.meters_per_unit,
+        up_axis=motion.up_axis,
     )
     if len(wanted) != f1 - f0 + 1:  # a farm spec with holes or steps: only its frames
         keep = set(wanted)
@@ -984,6 +986,8 @@ def finish_export(
             dilation=manifest.dilation,
             camera_relative=manifest.camera_relative,
             grid=manifest.grid,
+            meters_per_unit=manifest.meters_per_unit,
+            up_axis=manifest.up_axis,
         )
         full = dataclasses.replace(full, extra={"export_digest": digest})
         write_manifest(full)

@@ -119,6 +119,10 @@ class Manifest:
         Dilation iterations, when constant over the cache (``None`` if per file).
     camera_relative : str or None
         The camera prim the velocities are relative to, if any.
+    meters_per_unit : float
+        The source scene's linear unit in metres (USD ``metersPerUnit``): world units are the scene's.
+    up_axis : {"Y", "Z"}
+        The source scene's up axis (USD ``upAxis``).
     extra : dict
         Keys of the JSON this reader does not interpret (kept on rewrite).
     """
@@ -135,7 +139,12 @@ class Manifest:
     prims: tuple[str, ...] = ()
     dilation: int | None = None
     camera_relative: str | None = None
+    meters_per_unit: float = 1.0
+    up_axis: str = "Y"
     extra: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        check_stage_metrics(self.meters_per_unit, self.up_axis, where="a manifest")
 
     @property
     def times(self) -> np.ndarray:
@@ -164,6 +173,8 @@ class Manifest:
                 "prims": list(self.prims),
                 "dilation": None if self.dilation is None else int(self.dilation),
                 "camera_relative": self.camera_relative,
+                "meters_per_unit": float(self.meters_per_unit),
+                "up_axis": self.up_axis,
                 "samples": [
                     {
                         "time": float(s.time),
@@ -191,11 +202,13 @@ def make_manifest(
     dilation: int | None = None,
     camera_relative: str | None = None,
     grid: str = GRID_NAME,
+    meters_per_unit: float = 1.0,
+    up_axis: str = "Y",
 ) -> Manifest:
     """The manifest of a cache covering every substep of ``frames`` (inclusive).
 
     Sample ``s`` of frame ``f`` has time code ``f + s / substeps`` and time
-    ``time_code / fps``.
+    ``time_code / fps``; ``meters_per_unit`` / ``up_axis`` are the source scene's stage metrics.
     """
     cache_dir = Path(cache_dir).absolute()
     fps = float(fps)
@@ -226,7 +239,19 @@ def make_manifest(
         prims=tuple(prims),
         dilation=dilation,
         camera_relative=camera_relative,
+        meters_per_unit=float(meters_per_unit),
+        up_axis=str(up_axis),
     )
+
+
+def check_stage_metrics(meters_per_unit, up_axis, *, where: str) -> None:
+    """Raise :class:`SequenceError` unless ``meters_per_unit`` is a positive finite number and
+    ``up_axis`` is ``"Y"`` or ``"Z"`` (USD's ``metersPerUnit`` / ``upAxis``)."""
+    ok = isinstance(meters_per_unit, (int, float)) and not isinstance(meters_per_unit, bool)
+    if not (ok and math.isfinite(meters_per_unit) and meters_per_unit > 0):
+        raise SequenceError(f"{where}: meters_per_unit must be a positive number, got {meters_per_unit!r}")
+    if up_axis not in ("Y", "Z"):
+        raise SequenceError(f"{where}: up_axis must be 'Y' or 'Z', got {up_axis!r}")
 
 
 def _atomic_write_text(path: Path, text: str) -> None:
@@ -405,6 +430,9 @@ def read_manifest(cache_dir, *, check_files: bool = True) -> Manifest:
     prims = doc.get("prims") or []
     dil = doc.get("dilation")
     cam = doc.get("camera_relative")
+    mpu = doc.get("meters_per_unit", 1.0)  # caches written before the key: 1 m, Y up
+    up = doc.get("up_axis", "Y")
+    check_stage_metrics(mpu, up, where=where)
     known = {
         "schema",
         "version",
@@ -419,6 +447,8 @@ def read_manifest(cache_dir, *, check_files: bool = True) -> Manifest:
         "prims",
         "dilation",
         "camera_relative",
+        "meters_per_unit",
+        "up_axis",
     }
     return Manifest(
         cache_dir=folder,
@@ -433,6 +463,8 @@ def read_manifest(cache_dir, *, check_files: bool = True) -> Manifest:
         prims=tuple(str(x) for x in prims) if isinstance(prims, list) else (),
         dilation=dil if isinstance(dil, int) and not isinstance(dil, bool) else None,
         camera_relative=cam if isinstance(cam, str) else None,
+        meters_per_unit=float(mpu),
+        up_axis=up,
         extra={k: v for k, v in doc.items() if k not in known},
     )
 

@@ -15,21 +15,15 @@ from .manifest import write_usd_manifest
 __all__ = ["export_motion", "finish_export", "usd_manifest_sidecar"]
 
 
-def usd_manifest_sidecar(*, meters_per_unit: float = 1.0, up_axis: str = "Y"):
-    """``sidecar(manifest, extents)`` writing ``motion.usda`` with these stage metrics."""
-
-    def write(manifest: Manifest, extents: list) -> None:
-        write_usd_manifest(manifest, extent=extents, meters_per_unit=meters_per_unit, up_axis=up_axis)
-
-    return write
+def usd_manifest_sidecar(manifest: Manifest, extents: list) -> None:
+    """The export's sidecar: writes ``motion.usda`` (the stage metrics are the manifest's)."""
+    write_usd_manifest(manifest, extent=extents)
 
 
 def export_motion(motion, out, *, write_usd: bool = True, **options) -> writer.ExportSummary:
     """:func:`vdbflow.export.writer.export_motion`, also writing ``motion.usda`` when ``write_usd``
-    (needs ``usd-core``; the stage metrics are ``motion``'s)."""
-    sidecar = (
-        usd_manifest_sidecar(meters_per_unit=motion.meters_per_unit, up_axis=motion.up_axis) if write_usd else None
-    )
+    (needs ``usd-core``; the stage metrics are ``motion``'s, kept in the manifest)."""
+    sidecar = usd_manifest_sidecar if write_usd else None
     return writer.export_motion(motion, out, sidecar=sidecar, **options)
 
 
@@ -39,9 +33,8 @@ def finish_export(
     sample_boxes: dict,
     *,
     write_usd: bool = True,
-    meters_per_unit: float = 1.0,
-    up_axis: str = "Y",
 ):
-    """:func:`vdbflow.export.writer.finish_export`, also writing ``motion.usda`` when ``write_usd``."""
-    sidecar = usd_manifest_sidecar(meters_per_unit=meters_per_unit, up_axis=up_axis) if write_usd else None
+    """:func:`vdbflow.export.writer.finish_export`, also writing ``motion.usda`` when ``write_usd``
+    (with the manifest's stage metrics)."""
+    sidecar = usd_manifest_sidecar if write_usd else None
     return writer.finish_export(manifest, digest, sample_boxes, sidecar=sidecar)

@@ -32,8 +32,8 @@ def write_usd_manifest(
     cache_dir=None,
     *,
     extent=None,
-    meters_per_unit: float = 1.0,
-    up_axis: str = "Y",
+    meters_per_unit: float | None = None,
+    up_axis: str | None = None,
     split: bool = False,
 ) -> Path:
     """Write ``motion.usda`` for ``manifest``; returns its path.
@@ -47,8 +47,9 @@ def write_usd_manifest(
         World bounding box of each file (one per sample of ``manifest``), authored as the Volume's
         ``extent`` time-sampled at the files' time codes (a sample without a box, an empty grid, gets
         none); a single (2, 3) box is authored once, for the whole motion.
-    meters_per_unit, up_axis : keyword-only
-        The stage metrics of the scene the cache came from (world units are the scene's units).
+    meters_per_unit, up_axis : float, str or None, keyword-only
+        The stage metrics of the scene the cache came from (world units are the scene's units);
+        default the manifest's own (``Manifest.meters_per_unit`` / ``up_axis``).
     split : bool, keyword-only
         The files hold the velocity as three float grids ``GRID.x``, ``GRID.y``, ``GRID.z`` (Houdini's
         split vectors): the Volume gets one float field per component (prims ``GRID_x`` ...,
@@ -62,8 +63,9 @@ def write_usd_manifest(
     stage.SetFramesPerSecond(manifest.fps)
     stage.SetStartTimeCode(manifest.samples[0].time_code)
     stage.SetEndTimeCode(manifest.samples[-1].time_code)
-    UsdGeom.SetStageUpAxis(stage, _up_axis(up_axis, UsdGeom))
-    UsdGeom.SetStageMetersPerUnit(stage, _meters_per_unit(meters_per_unit))
+    UsdGeom.SetStageUpAxis(stage, _up_axis(manifest.up_axis if up_axis is None else up_axis, UsdGeom))
+    mpu = manifest.meters_per_unit if meters_per_unit is None else meters_per_unit
+    UsdGeom.SetStageMetersPerUnit(stage, _meters_per_unit(mpu))
     vol = UsdVol.Volume.Define(stage, "/motion")
     stage.SetDefaultPrim(vol.GetPrim())
     if split:  # Houdini's vel.x / vel.y / vel.z: one float field per component, named as in the files

@@ -33,6 +33,18 @@ def add_progress(p: argparse.ArgumentParser) -> None:
     )
 
 
+def add_stage_metrics(p: argparse.ArgumentParser, *, default: str) -> None:
+    """``--meters-per-unit M`` / ``--up-axis {Y,Z}``: the scene's USD stage metrics (``default`` says where
+    they come from when not given)."""
+    p.add_argument(
+        "--meters-per-unit",
+        type=float,
+        metavar="M",
+        help=f"the scene's linear unit in metres, USD metersPerUnit (default: {default})",
+    )
+    p.add_argument("--up-axis", choices=("Y", "Z"), help=f"the scene's up axis, USD upAxis (default: {default})")
+
+
 def add_dask(p: argparse.ArgumentParser) -> None:
     """``--workers N`` / ``--scheduler ADDRESS``: run the work as Dask tasks (default: in this process)."""
     g = p.add_mutually_exclusive_group()

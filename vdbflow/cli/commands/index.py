@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from . import add_stage_metrics
+
 HELP = "write motion.json / motion.usda for an existing VDB velocity sequence (Houdini, pyro/FLIP, mantaflow)"
 
 
@@ -36,6 +38,7 @@ def add_arguments(p) -> None:
         help="accept files whose transform is not a whole-voxel shift of the first (resampled on read)",
     )
     p.add_argument("--no-usd", action="store_true", help="write motion.json only, not motion.usda")
+    add_stage_metrics(p, default="1 and Y")
 
 
 def run(args) -> int:
@@ -49,6 +52,8 @@ def run(args) -> int:
         grid=args.grid,
         resample=args.resample,
         write_usd=not args.no_usd,
+        meters_per_unit=1.0 if args.meters_per_unit is None else args.meters_per_unit,
+        up_axis=args.up_axis or "Y",
     )
     how = ", resampled on read" if man.extra.get("resample") else ""
     print(

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from . import FRAMES_HELP, add_dask, add_progress, frames, progress_of
+from . import FRAMES_HELP, add_dask, add_progress, add_stage_metrics, frames, progress_of
 
 HELP = "render an advection result (.npz) as PNG/EXR/SVG frames, USD NurbsCurves and a preview"
 
@@ -44,6 +44,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         action="store_true",
         help="the USD curves layer also carries control-point `velocities` (world units per second)",
     )
+    add_stage_metrics(p, default="the motion cache's, else 1 and Y")
     p.add_argument("--plate", metavar="IMAGE", help="background plate for PNG/EXR (same size)")
     p.add_argument(
         "--tolerance",
@@ -98,6 +99,8 @@ def run(args) -> int:
         preview=args.preview,
         usd_frames=usd_frames,
         usd_velocities=args.usd_velocities,
+        meters_per_unit=args.meters_per_unit,
+        up_axis=args.up_axis,
         workers=args.workers,
         scheduler=args.scheduler,
         loaded=res,
