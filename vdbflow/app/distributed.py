@@ -11,7 +11,7 @@ and the three distributed use cases:
   manifests are written once (:func:`vdbflow.export.writer.finish_export`).
   Failed tasks are retried (``retries``), and a killed worker's task is
   rescheduled by Dask.
-* :func:`advect_keyframe` -- :func:`vdbflow.app.result.advect_keyframe` with
+* :func:`advect_keyframe` -- :func:`vdbflow.app.advect.advect_keyframe` with
   its point advection split into point chunks; each task streams the
   sequence with its own history window (:func:`vdbflow.advect_sequence`), and
   the chunks are joined in order.
@@ -342,12 +342,12 @@ def export_stage(
         prims=motion.names,
         dilation=None if options.get("dilation") is None else int(options["dilation"]),
         camera_relative=None if camera is None else camera.path,
+        meters_per_unit=motion.meters_per_unit,
+        up_axis=motion.up_axis,
     )
     keep = set(wanted)
     man = dataclasses.replace(man, samples=tuple(s for s in man.samples if s.frame in keep))
-    full, pending = finish_export(
-        man, digests.pop(), boxes, write_usd=write_usd, meters_per_unit=motion.meters_per_unit, up_axis=motion.up_axis
-    )
+    full, pending = finish_export(man, digests.pop(), boxes, write_usd=write_usd)
     sizes = sum(s.path.stat().st_size for s in man.samples)
     cat = np.concatenate
     stage = {}
@@ -442,13 +442,13 @@ def advect_keyframe(
     transfer: Transfer | None = None,
     **options,
 ):
-    """:func:`vdbflow.app.result.advect_keyframe` with the points carried in chunks as Dask tasks.
+    """:func:`vdbflow.app.advect.advect_keyframe` with the points carried in chunks as Dask tasks.
 
     ``options`` are that function's.  The result equals the in-process one
     (each point's path does not depend on the others); with two keys
     (``key_b``), both passes (forward from key A, backward from key B) run as tasks.
     """
-    from .result import advect_keyframe as advect_local
+    from .advect import advect_keyframe as advect_local
 
     with dask_client(workers=workers, scheduler=scheduler, client=client) as c:
         if c is None:
@@ -470,7 +470,7 @@ def advect_keyframe(
 
 @functools.lru_cache(maxsize=2)
 def _result(path: str, mtime_ns: int):
-    from .result import load_result
+    from ..io.result import load_result
 
     return load_result(path)
 
@@ -549,7 +549,9 @@ def render_result(
         ``result`` already loaded (saves reading it again here).
     options
         ``width``, ``height``, ``plate``, ``tolerance``, ``prefix``,
-        ``margin_voxels``, ``preview``, ... of ``render_frames``.
+        ``margin_voxels``, ``preview``, ... of ``render_frames``; ``meters_per_unit`` and ``up_axis``
+        (the USD layer's stage metrics) default to those of the result's motion cache
+        (:meth:`AdvectResult.stage_metrics`).
 
     Returns
     -------
@@ -557,7 +559,7 @@ def render_result(
         format -> list of written paths.
     """
     from .render import render_frames
-    from .result import load_result
+    from ..io.result import load_result
 
     result = os.path.abspath(os.fspath(result))
     res = load_result(result) if loaded is None else loaded
@@ -567,6 +569,10 @@ def render_result(
     options.setdefault("width", int(round(res.image_size[0])))
     options.setdefault("height", int(round(res.image_size[1])))
     options.setdefault("fps", res.fps)
+    if options.get("meters_per_unit") is None or options.get("up_axis") is None:  # the scene's, by default
+        mpu, up = res.stage_metrics(occlude_cache or None)
+        options["meters_per_unit"] = mpu if options.get("meters_per_unit") is None else options["meters_per_unit"]
+        options["up_axis"] = up if options.get("up_axis") is None else options["up_axis"]
     fm = [f.strip().lower() for f in formats]
 
     def occluders():
