@@ -1,5 +1,5 @@
 """``vdbflow plate`` (issue 22.1): the plate, its depth image (as ``advect --depth`` reads it) and the
-Inkscape template, read back after drawing; the meshes' depth raster and shading of draw/shade.py."""
+Inkscape template, read back after drawing; the shading of draw/shade.py and the depth of its meshes."""
 
 from __future__ import annotations
 
@@ -15,12 +15,18 @@ from vdbflow.app.plate import fastest_paths, key_template
 from vdbflow.cli import main
 from vdbflow.core.camera import Camera
 from vdbflow.core.errors import StrokeError, VdbflowError
-from vdbflow.draw.shade import mesh_depth, shade_mesh
+from vdbflow.draw.shade import shade_mesh
+from vdbflow.export.motion2d import render_motion_vectors
 from vdbflow.io.keyframes import read_keyframe
 
 W, H = 64, 36
 CAM = Camera.look_at((0, 0, 10), (0, 0, 0), focal_length=35, horizontal_aperture=36, vertical_aperture=20.25)
 QUAD = np.array([[0, 1, 2], [0, 2, 3]])
+
+
+def mesh_depth(pts, tris, cam, w, h):
+    """The plate's depth image: the depth AOV of the motion-vector renderer."""
+    return render_motion_vectors(pts, pts, tris, cam, cam, w, h)[1]
 
 
 def _quad(z, half=2.0, tilt=0.0):

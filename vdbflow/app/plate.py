@@ -8,7 +8,7 @@ Owns :func:`write_plate`, which writes into a folder, for one frame of a USD sta
   that moved furthest in that time (spread over the picture), fading into the past: where a contrail
   or a speed line would go;
 * ``depth.exr`` -- the planar camera depth of the meshes at that frame, channel ``Z`` (float), ``inf``
-  where no mesh is (:func:`vdbflow.draw.shade.mesh_depth`): what ``vdbflow advect --depth`` reads
+  where no mesh is (the depth AOV of :func:`vdbflow.export.motion2d.render_motion_vectors`): what ``vdbflow advect --depth`` reads
   (:func:`vdbflow.adapters.oiio.read_depth_exr`);
 * ``key.svg`` -- the drawing's template (:func:`key_template`): the canvas and viewBox are the image
   size, ``data-frame`` the frame; a locked Inkscape layer holds an ``<image>`` linking ``plate.png``
@@ -133,7 +133,8 @@ def write_plate(
     """
     from ..adapters.oiio import write_image
     from ..adapters.usd.stage import stage_motion
-    from ..draw.shade import draw_trails, mesh_depth, shade_mesh
+    from ..draw.shade import draw_trails, shade_mesh
+    from ..export.motion2d import render_motion_vectors
 
     w, h = (int(v) for v in size)
     if w < 1 or h < 1:
@@ -175,7 +176,7 @@ def write_plate(
     out.mkdir(parents=True, exist_ok=True)
     plate, depth_path, key = out / "plate.png", out / "depth.exr", out / "key.svg"
     write_image(plate, picture, colorspace="sRGB")
-    depth = mesh_depth(pts, tris, cam, w, h)
+    _, depth = render_motion_vectors(pts, pts, tris, cam, cam, w, h)  # its depth AOV: the z-buffer
     write_image(depth_path, depth[..., None], channels=["Z"], dtype="float")
     _write_text(key, key_template(w, h, f, plate=plate.name))
     return {

@@ -3,10 +3,8 @@
 This module owns
 
 * :func:`shade_mesh` -- the look of the previews and the report: each triangle flat-shaded by how
-  squarely it faces the camera, drawn far to near by Skia (one anti-aliased draw call);
-* :func:`mesh_depth` -- a z-buffer of the same triangles: per pixel, the planar depth (distance along
-  the camera's viewing axis) of the nearest triangle covering the pixel's centre, ``inf`` where none
-  does -- the depth image ``vdbflow advect --depth`` lifts a drawing onto;
+  squarely it faces the camera, drawn far to near by Skia (one anti-aliased draw call; the depth image of the same triangles is
+  :func:`vdbflow.export.motion2d.render_motion_vectors`');
 * :func:`draw_trails` -- polylines (the paths of points over time) over an image, fading with age.
 
 Arrays in, arrays out: images are premultiplied RGBA float32 ``(H, W, 4)``; pixel ``(x, y)`` covers
@@ -15,15 +13,12 @@ Arrays in, arrays out: images are premultiplied RGBA float32 ``(H, W, 4)``; pixe
 
 from __future__ import annotations
 
-import math
-
-import numba
 import numpy as np
 
 from ..core.errors import RenderError
 from ..core.limits import check_allocation
 
-__all__ = ["shade_mesh", "mesh_depth", "draw_trails", "MESH_COLOR"]
+__all__ = ["shade_mesh", "draw_trails", "MESH_COLOR"]
 
 #: the previews' mesh colour (sRGB, before shading)
 MESH_COLOR = (0.55, 0.42, 0.30)
@@ -91,63 +86,6 @@ def shade_mesh(points_ws, triangles, camera, width: int, height: int, *, color=M
         canvas.drawVertices(verts, skia.Paint(), skia.BlendMode.kDst)
     del canvas, surface  # the drawing is in ``out``
     return out
-
-
-@numba.njit(cache=True)
-def _zbuffer(px, key, tris, out):  # pragma: no cover - compiled
-    # out[y, x] keeps the largest key (the nearest surface) of the triangles covering the pixel centre
-    h, w = out.shape
-    for t in range(tris.shape[0]):
-        a, b, c = tris[t, 0], tris[t, 1], tris[t, 2]
-        x0, y0, x1, y1, x2, y2 = px[a, 0], px[a, 1], px[b, 0], px[b, 1], px[c, 0], px[c, 1]
-        ka, kb, kc = key[a], key[b], key[c]
-        if not (
-            math.isfinite(x0 + y0 + x1 + y1 + x2 + y2) and math.isfinite(ka) and math.isfinite(kb) and math.isfinite(kc)
-        ):
-            continue
-        area = (x1 - x0) * (y2 - y0) - (x2 - x0) * (y1 - y0)
-        if area == 0.0:
-            continue
-        xa = max(0, int(math.floor(min(x0, x1, x2) - 0.5)))
-        xb = min(w - 1, int(math.ceil(max(x0, x1, x2) - 0.5)))
-        ya = max(0, int(math.floor(min(y0, y1, y2) - 0.5)))
-        yb = min(h - 1, int(math.ceil(max(y0, y1, y2) - 0.5)))
-        for y in range(ya, yb + 1):
-            py = y + 0.5
-            for x in range(xa, xb + 1):
-                qx = x + 0.5
-                w0 = ((x1 - qx) * (y2 - py) - (x2 - qx) * (y1 - py)) / area
-                w1 = ((x2 - qx) * (y0 - py) - (x0 - qx) * (y2 - py)) / area
-                w2 = 1.0 - w0 - w1
-                if w0 < 0.0 or w1 < 0.0 or w2 < 0.0:
-                    continue
-                k = w0 * ka + w1 * kb + w2 * kc
-                if k > out[y, x]:
-                    out[y, x] = k
-
-
-def mesh_depth(points_ws, triangles, camera, width: int, height: int) -> np.ndarray:
-    """Planar depth of the nearest triangle at each pixel centre: ``(height, width)`` float32, ``inf`` where none.
-
-    Depth is the distance along the camera's viewing axis (what :func:`vdbflow.draw.lift.lift_strokes`
-    takes).  A pinhole camera's depth is interpolated as ``1 / z`` across each triangle (exact for planar
-    triangles); triangles with a corner before the near clipping plane are left out.
-    """
-    pts = np.asarray(points_ws, np.float64).reshape(-1, 3)
-    tri = np.ascontiguousarray(np.asarray(triangles, np.int64).reshape(-1, 3))
-    w, h = int(width), int(height)
-    check_allocation(w * h * 8, f"a {w} x {h} depth image")
-    px, z = _project(camera, pts, w, h)
-    near = float(camera.clipping_range[0]) if camera.clipping_range else 0.0
-    ortho = camera.projection == "orthographic"
-    with np.errstate(divide="ignore", invalid="ignore"):
-        key = np.where(z > max(near, 0.0) if not ortho else z >= near, -z if ortho else 1.0 / z, np.nan)
-    out = np.full((h, w), -np.inf)
-    _zbuffer(np.ascontiguousarray(px), np.ascontiguousarray(key), tri, out)
-    hit = np.isfinite(out)
-    depth = np.full((h, w), np.inf, np.float32)
-    depth[hit] = (-out[hit]) if ortho else (1.0 / out[hit])
-    return depth
 
 
 def draw_trails(image, trails_px, *, color=(1.0, 0.85, 0.35), width_px: float = 2.0) -> np.ndarray:
