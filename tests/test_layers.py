@@ -113,3 +113,17 @@ def test_vdbflow_export_names_only_its_own_modules():
     assert vdbflow.array_motion is ex.array_motion is array_motion
     for name in ex.__all__:  # every name it serves is one of its own modules'
         assert getattr(ex, name).__module__.startswith("vdbflow.export."), name
+
+
+def test_no_module_imports_itself_through_others():
+    """No import cycle between vdbflow's modules, deferred imports included (grimp sees them all)."""
+    import grimp
+
+    g = grimp.build_graph("vdbflow", cache_dir=None)
+    cycles = [
+        (a, b)
+        for a in sorted(g.modules)
+        for b in sorted(g.find_modules_directly_imported_by(a))
+        if g.find_shortest_chain(importer=b, imported=a)
+    ]
+    assert len(g.modules) > 50 and cycles == []

@@ -22,6 +22,7 @@ from __future__ import annotations
 import numpy as np
 
 from ...core.errors import ExportError
+from .xform import xform_times
 
 
 class SkinnedPoints:
@@ -51,11 +52,7 @@ class SkinnedPoints:
             out.update(float(t) for t in self._anim.GetJointTransformTimeSamples())
             out.update(float(t) for t in self._anim.GetBlendShapeWeightTimeSamples())
         out.update(float(t) for t in self.query.GetTimeSamples())
-        from pxr import UsdGeom
-
-        from .stage import _xform_times  # the skeleton's and its ancestors' transform samples
-
-        out.update(_xform_times(self.skel_query.GetPrim(), UsdGeom))
+        out.update(xform_times(self.skel_query.GetPrim()))  # the skeleton's and its ancestors' transforms
         return sorted(out)
 
     def at(self, tc: float) -> np.ndarray:

@@ -35,6 +35,8 @@ from ...core.errors import CameraError, ExportError
 from ...core.limits import check_allocation
 from ...export.motion import CameraPath, MeshMotion, PrimMotion, digest, is_closed, triangulate
 from ...export.velocity import SampledPoints
+from .skel import skinned_sources
+from .xform import column_matrix, xform_times, xform_varying
 
 
 def _pxr():
@@ -57,32 +59,6 @@ def open_stage(stage_or_path):
     if stage is None:
         raise ExportError(f"{path}: cannot open the USD stage")
     return stage
-
-
-def _matrix(m) -> np.ndarray:
-    """Gf.Matrix4d (row vectors) -> column-vector numpy matrix."""
-    return np.array(m, dtype=np.float64).T
-
-
-def _xform_varying(prim, UsdGeom) -> bool:
-    p = prim
-    while p and not p.IsPseudoRoot():
-        x = UsdGeom.Xformable(p)
-        if x and x.TransformMightBeTimeVarying():
-            return True
-        p = p.GetParent()
-    return False
-
-
-def _xform_times(prim, UsdGeom) -> list[float]:
-    out: set[float] = set()
-    p = prim
-    while p and not p.IsPseudoRoot():
-        x = UsdGeom.Xformable(p)
-        if x:
-            out.update(float(t) for t in x.GetTimeSamples())
-        p = p.GetParent()
-    return sorted(out)
 
 
 def _selected(path: str, patterns: Sequence[str]) -> bool:
@@ -178,16 +154,16 @@ def _prim_motion(stage, prim, UsdGeom, Usd, t_stage):
         source = SampledPoints(st, np.stack(pts), name=name)
     # transform
     xf = UsdGeom.Xformable(prim)
-    xtimes = _xform_times(prim, UsdGeom)
-    if _xform_varying(prim, UsdGeom):
+    xtimes = xform_times(prim)
+    if xform_varying(prim):
 
         def xform(tc, _xf=xf, _stage=stage):
-            return _matrix(_xf.ComputeLocalToWorldTransform(Usd.TimeCode(float(tc))))
+            return column_matrix(_xf.ComputeLocalToWorldTransform(Usd.TimeCode(float(tc))))
 
         mats_x = np.stack([xform(t) for t in xtimes]) if xtimes else np.eye(4)[None]
         animated_xform = len(mats_x) > 1 and bool(np.ptp(mats_x, axis=0).max() > 0)
     else:
-        m0 = _matrix(xf.ComputeLocalToWorldTransform(Usd.TimeCode.Default()))
+        m0 = column_matrix(xf.ComputeLocalToWorldTransform(Usd.TimeCode.Default()))
 
         def xform(tc, _m=m0):
             return _m
@@ -252,8 +228,6 @@ def stage_motion(stage_or_path, *, prims: Sequence[str] | None = None) -> MeshMo
     fps = float(stage.GetTimeCodesPerSecond())
     t_stage = (float(stage.GetStartTimeCode()), float(stage.GetEndTimeCode()))
     patterns = [p.strip() for p in prims] if prims else None
-    from .skel import skinned_sources
-
     skinned = skinned_sources(stage)
     found = []
     matched = 0
@@ -299,7 +273,7 @@ def camera_path(stage_or_path, prim_path: str) -> CameraPath:
         raise CameraError(f"{prim_path}: not a transformable prim (a UsdGeomCamera is expected)")
 
     def matrix(tc, _xf=xf, _stage=stage):
-        return _matrix(_xf.ComputeLocalToWorldTransform(Usd.TimeCode(float(tc))))
+        return column_matrix(_xf.ComputeLocalToWorldTransform(Usd.TimeCode(float(tc))))
 
     lo, hi = float(stage.GetStartTimeCode()), float(stage.GetEndTimeCode())
     frames = np.arange(np.floor(lo), np.ceil(hi) + 1) if hi > lo else np.array([lo])
