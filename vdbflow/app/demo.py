@@ -8,7 +8,7 @@ library's public pieces and records its time and peak memory:
    10 substeps per frame;
 3. **advect** -- the shot's key frame (``data/bird_contrails_flap.svg`` for the
    default ``flap`` shot) lifted into 3D at its key frame and carried through
-   the history window (:func:`vdbflow.app.result.advect_keyframe`), then measured
+   the history window (:func:`vdbflow.app.advect.advect_keyframe`), then measured
    (:mod:`vdbflow.app.metrics`: arc length against the key, cusps, the distance
    both ways between each contrail and its tip's true recent path, the anchor's
    drift, the key frame against the drawing);
@@ -41,7 +41,7 @@ import numpy as np
 from ..core.errors import VdbflowError
 from .report import StageLog
 
-_LIFT, _RESULT = "vdbflow.draw.lift", "vdbflow.app.result"
+_LIFT, _ADVECT = "vdbflow.draw.lift", "vdbflow.app.advect"
 
 #: the demo's inputs: the repository's data/ folder, shipped in the package as vdbflow/data
 DATA_DIR = Path(str(resources.files("vdbflow") / "data"))
@@ -158,38 +158,9 @@ class _Stamp:
 def bird_plate(time_code: float, camera, width: int, height: int, shot: str = "glide") -> np.ndarray:
     """A flat-shaded render of the bird at ``time_code``: premultiplied RGBA (H, W, 4) float32."""
     from . import scenes
-    from ..draw.render import skia_module
+    from ..draw.shade import shade_mesh
 
-    skia = skia_module()
-    mesh = scenes.bird_mesh()
-    pts = scenes.bird_points(time_code, shot)
-    px, depth = _project(camera, pts, width, height)
-    tri = mesh.triangles
-    a, b, c = pts[tri[:, 0]], pts[tri[:, 1]], pts[tri[:, 2]]
-    n = np.cross(b - a, c - a)
-    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
-    view = camera.position - (a + b + c) / 3
-    view /= np.linalg.norm(view, axis=1, keepdims=True)
-    shade = 0.35 + 0.5 * np.abs(np.einsum("ij,ij->i", n, view))
-    zt = depth[tri].mean(axis=1)
-    ok = np.all(np.isfinite(px[tri]).reshape(len(tri), -1), axis=1) & (zt > 0)
-    order = np.argsort(-zt[ok])
-    tri, shade = tri[ok][order], shade[ok][order]
-    info = skia.ImageInfo.Make(width, height, skia.kRGBA_F32_ColorType, skia.kPremul_AlphaType)
-    surface = skia.Surface.MakeRaster(info)
-    canvas = surface.getCanvas()
-    canvas.clear(skia.Color4f(0.0, 0.0, 0.0, 0.0))
-    if len(tri):
-        # one draw call, far to near: skia draws the triangles of a Vertices in order
-        xy = px[tri].reshape(-1, 2)
-        positions = [skia.Point(x, y) for x, y in xy.tolist()]
-        rgb = np.clip(np.stack([0.55 * shade, 0.42 * shade, 0.30 * shade], axis=1) * 255, 0, 255).astype(np.uint32)
-        argb = (0xFF << 24) | (rgb[:, 0] << 16) | (rgb[:, 1] << 8) | rgb[:, 2]
-        colors = np.repeat(argb, 3).tolist()
-        verts = skia.Vertices(skia.Vertices.kTriangles_VertexMode, positions, None, colors)
-        canvas.drawVertices(verts, skia.Paint(), skia.BlendMode.kDst)
-    img = surface.makeImageSnapshot()
-    return np.asarray(img.toarray(colorType=skia.kRGBA_F32_ColorType), dtype=np.float32).reshape(height, width, 4)
+    return shade_mesh(scenes.bird_points(time_code, shot), scenes.bird_mesh().triangles, camera, width, height)
 
 
 def shot_sky(shot: str = "glide"):
@@ -211,13 +182,6 @@ def backdrop(time_code: float, camera, width: int, height: int, shot: str = "gli
     """The bird (:func:`bird_plate`) over the shot's painted sky: opaque premultiplied RGBA (H, W, 4) float32."""
     sky = sky or shot_sky(shot)
     return _over(bird_plate(time_code, camera, width, height, shot), sky.render(camera, width, height))
-
-
-def _project(camera, pts, width, height):
-    px = camera.world_to_pixel(pts, width, height)
-    px = px[0] if isinstance(px, tuple) else px
-    depth = -camera.world_to_camera_points(pts)[:, 2]
-    return np.asarray(px, np.float64), depth
 
 
 def _over(top: np.ndarray, bottom: np.ndarray) -> np.ndarray:
@@ -333,7 +297,7 @@ def _run_demo(out, *, settings, keyframe, quiet, verbose, client) -> dict:
     from ..adapters.usd.camera import read_usd_camera
     from ..draw.refit import DEFAULTS as REFIT_DEFAULTS
     from ..io.manifest import read_manifest
-    from .result import RESULT_VERSION, load_result, save_result
+    from ..io.result import RESULT_VERSION, load_result, save_result
 
     man = read_manifest(cache)
     result_path = out / "result.npz"
@@ -350,7 +314,7 @@ def _run_demo(out, *, settings, keyframe, quiet, verbose, client) -> dict:
             RESULT_VERSION,
             sorted(REFIT_DEFAULTS.items()),
             # the code the result depends on most: the window, the lift and advect_keyframe
-            *(Path(import_module(m).__file__).read_bytes() for m in (HistoryWindow.__module__, _LIFT, _RESULT)),
+            *(Path(import_module(m).__file__).read_bytes() for m in (HistoryWindow.__module__, _LIFT, _ADVECT)),
         )
         if stamp.matches(d, result_path):
             res = load_result(result_path)
@@ -681,7 +645,7 @@ def compare_2d(out: Path, res3d, key: Path, st: DemoSettings, *, first: int, las
     from ..export.motion2d import render_motion_vectors
     from .render import write_contact_sheet
     from ..draw.render import display_list, rasterize
-    from .result import advect_keyframe
+    from .advect import advect_keyframe
 
     w2, h2 = max(2, st.width // 2), max(2, st.height // 2)
     mvdir = out / "mv2d"
@@ -737,7 +701,7 @@ def compare_frames(out: Path, res, key: Path, camera, st: DemoSettings, *, first
     from ..draw.render import display_list, rasterize
     from ..field.window import HistoryWindow
     from .render import write_contact_sheet
-    from .result import advect_keyframe
+    from .advect import advect_keyframe
 
     f = min(last, first + max(1, int(st.compare_after)))
     world = advect_keyframe(

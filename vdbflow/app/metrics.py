@@ -36,7 +36,7 @@ say what a result must meet (issue 21's goals).
 
 :func:`coherence_metrics` computes them all from strokes per frame, a camera
 track and the image size; :func:`result_metrics` from an
-:class:`~vdbflow.app.result.AdvectResult`.  :meth:`CoherenceMetrics.summary` is the
+:class:`~vdbflow.io.result.AdvectResult`.  :meth:`CoherenceMetrics.summary` is the
 digest the demo's report and ``summary.json`` carry.  Pure numpy: strokes and
 cameras are only asked for ``evaluate``/``sample_params`` and ``world_to_pixel``.
 """
@@ -181,6 +181,16 @@ def count_cusps(px, width: float, **options) -> int:
     return len(cusp_spans(px, width, **options))
 
 
+def _path(times, xyz_ws) -> tuple[np.ndarray, np.ndarray]:
+    t = np.asarray(times, dtype=np.float64).reshape(-1)
+    x = np.asarray(xyz_ws, dtype=np.float64)
+    if x.shape != (len(t), 3) or len(t) < 1:
+        raise MetricsError(f"a path needs times (T,) and positions (T, 3), got {t.shape} and {x.shape}")
+    if len(t) > 1 and np.any(np.diff(t) <= 0):
+        raise MetricsError("path times must be increasing")
+    return t, x
+
+
 def recent_path(times, xyz_ws, now: float, length: float) -> np.ndarray:
     """The stretch of a path back from ``now`` as long as ``length`` (world units): (K, 3), newest first.
 
@@ -188,12 +198,7 @@ def recent_path(times, xyz_ws, now: float, length: float) -> np.ndarray:
     position at ``now`` and at the far end are interpolated linearly.  If the
     path before ``now`` is shorter than ``length``, all of it is returned.
     """
-    t = np.asarray(times, dtype=np.float64).reshape(-1)
-    x = np.asarray(xyz_ws, dtype=np.float64)
-    if x.shape != (len(t), 3) or len(t) < 1:
-        raise MetricsError(f"a path needs times (T,) and positions (T, 3), got {t.shape} and {x.shape}")
-    if len(t) > 1 and np.any(np.diff(t) <= 0):
-        raise MetricsError("path times must be increasing")
+    t, x = _path(times, xyz_ws)
     now = float(now)
     head = np.array([np.interp(now, t, x[:, d]) for d in range(3)])
     back = x[t < now][::-1]
@@ -208,16 +213,6 @@ def recent_path(times, xyz_ws, now: float, length: float) -> np.ndarray:
     f = (length - cum[n - 1]) / seg[n - 1]
     tail = pts[n - 1] + f * (pts[n] - pts[n - 1])
     return np.concatenate([pts[:n], tail[None]])
-
-
-def _path(times, xyz_ws) -> tuple[np.ndarray, np.ndarray]:
-    t = np.asarray(times, dtype=np.float64).reshape(-1)
-    x = np.asarray(xyz_ws, dtype=np.float64)
-    if x.shape != (len(t), 3) or len(t) < 1:
-        raise MetricsError(f"a path needs times (T,) and positions (T, 3), got {t.shape} and {x.shape}")
-    if len(t) > 1 and np.any(np.diff(t) <= 0):
-        raise MetricsError("path times must be increasing")
-    return t, x
 
 
 def recent_path_seconds(times, xyz_ws, now: float, seconds: float) -> np.ndarray:
@@ -613,7 +608,7 @@ def result_emit(result) -> tuple[dict, dict]:
 def result_metrics(
     result, *, emitters=None, image_size=None, drawing=None, trail_seconds=None, per_span: int = 32
 ) -> CoherenceMetrics:
-    """:func:`coherence_metrics` on an :class:`~vdbflow.app.result.AdvectResult`'s whole frames.
+    """:func:`coherence_metrics` on an :class:`~vdbflow.io.result.AdvectResult`'s whole frames.
 
     ``image_size`` defaults to the key-frame canvas (``result.image_size``); the emitted strokes,
     their ends and their trails' durations are the result's own (:func:`result_emit`;
