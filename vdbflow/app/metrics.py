@@ -592,9 +592,11 @@ def coherence_metrics(
 
 def result_emit(result) -> tuple[dict, dict]:
     """``({name: "start" | "end"}, {name: T seconds})`` for the emitted strokes of a result: each
-    stroke's ``emission`` (its attached end, and its trail's duration where it is set); empty: all
-    carried."""
+    stroke's ``emission`` (its attached end, and its trail's duration where it is set) when the
+    result advected anchors for them (``emit_anchors``); empty: all carried."""
     ends, trails = {}, {}
+    if getattr(result, "emit_anchors", None) is None:
+        return ends, trails  # a key frame's marks alone do not make a carried result's strokes trails
     for s in result.strokes:
         e = getattr(s, "emission", None)
         if e is None:
