@@ -8,7 +8,7 @@ FUZZ_SECONDS ?= 60
 FUZZ_SEED ?= 14
 FUZZ_OUT ?= fuzz_out
 
-.PHONY: setup setup-cxx demo test test-slow test-numpy2 test-wheel lint format bench fuzz clean
+.PHONY: setup setup-cxx setup-browser demo test test-slow test-browser test-numpy2 test-wheel lint format bench fuzz clean
 
 setup:
 	@tools/bootstrap.sh
@@ -17,6 +17,10 @@ setup:
 # and benchmarks' cross-checks against OpenVDB's own C++ compile against.
 setup-cxx:
 	@WITH_BENCH=1 tools/bootstrap.sh
+
+# setup, plus Debian's chromium and chromium-driver, which the browser test drives (selenium).
+setup-browser:
+	@WITH_BROWSER=1 tools/bootstrap.sh
 
 demo: setup
 	$(VENV)/bin/vdbflow demo --out $(OUT)
@@ -37,10 +41,14 @@ format: setup
 test-slow: setup-cxx
 	$(PY) -m pytest -m slow
 
+# `vdbflow view`'s page in a real headless Chromium (tests marked `browser`, left out of `make test`).
+test-browser: setup-browser
+	$(PY) -m pytest -m browser
+
 # The suite, less the libopenvdb cross-checks, in a second venv with numpy 2.x.
 test-numpy2:
 	@VENV=.venv-np2 NUMPY_SPEC='numpy>=2' WITH_PYOPENVDB=0 WARM_KERNELS=0 tools/bootstrap.sh
-	.venv-np2/bin/python -m pytest -m 'not slow and not pyopenvdb'
+	.venv-np2/bin/python -m pytest -m 'not slow and not pyopenvdb and not browser'
 
 # The mutation fuzzer of the readers (tests/fuzz/, docs/reliability.md): FUZZ_SECONDS long, seeded;
 # failures are saved as reproducers in tests/fuzz/reproducers/, the summary to $(FUZZ_OUT)/summary.json.

@@ -7,6 +7,7 @@
 #   NUMPY_SPEC='numpy<2'  numpy requirement (Debian's pyopenvdb needs numpy 1.x)
 #   WITH_PYOPENVDB=1      install python3-openvdb and link it into the venv
 #   WITH_BENCH=0          also install the C++ pieces the tests' and benchmarks' OpenVDB peers compile against
+#   WITH_BROWSER=0        also install Debian's chromium and chromium-driver (the browser test, `make test-browser`)
 #   WARM_KERNELS=1        compile numba's kernels now (a --quick demo) instead of on first use
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -15,6 +16,7 @@ VENV=${VENV:-.venv}
 NUMPY_SPEC=${NUMPY_SPEC:-numpy<2}
 WITH_PYOPENVDB=${WITH_PYOPENVDB:-1}
 WITH_BENCH=${WITH_BENCH:-0}
+WITH_BROWSER=${WITH_BROWSER:-0}
 WARM_KERNELS=${WARM_KERNELS:-1}
 PYTHON=${PYTHON:-}
 
@@ -24,6 +26,7 @@ say() { printf 'bootstrap: %s\n' "$*" >&2; }
 debs=()
 [ "$WITH_PYOPENVDB" = 1 ] && debs+=(python3-openvdb)
 [ "$WITH_BENCH" = 1 ] && debs+=(libopenvdb-dev libboost-dev libtbb-dev libimath-dev g++)
+[ "$WITH_BROWSER" = 1 ] && debs+=(chromium chromium-driver)
 missing=()
 for d in "${debs[@]}"; do
   dpkg-query -W -f='${Status}' "$d" 2>/dev/null | grep -q "install ok installed" || missing+=("$d")
@@ -58,7 +61,7 @@ key=$(cat pyproject.toml tools/bootstrap.sh | sha256sum | cut -c1-16)-$NUMPY_SPE
 if [ "$(cat "$stamp" 2>/dev/null)" != "$key" ]; then
   say "installing vdbflow and its dependencies into $VENV ($NUMPY_SPEC)"
   "$VENV/bin/python" -m pip install -q --upgrade pip >&2
-  "$VENV/bin/python" -m pip install -q -e ".[test,bench,lint]" "$NUMPY_SPEC" >&2
+  "$VENV/bin/python" -m pip install -q -e ".[test,bench,lint,browser]" "$NUMPY_SPEC" >&2
   echo "$key" > "$stamp"
 fi
 

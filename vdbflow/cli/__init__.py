@@ -26,6 +26,7 @@ COMMANDS = {
     "advect": "advect",
     "render": "render",
     "plate": "plate",
+    "view": "view",
     "import-mv": "import_mv",
     "import-gltf": "import_gltf",
     "index": "index",

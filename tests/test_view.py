@@ -1,0 +1,153 @@
+"""``vdbflow view`` (issue 22.3): the self-contained page, and (``-m browser``, ``make test-browser``) the
+page in a real headless Chromium, its stroke layer at three frames against ``vdbflow render``'s PNGs."""
+
+from __future__ import annotations
+
+import base64
+import json
+import re
+import shutil
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from vdbflow.cli import main
+from vdbflow.io.result import load_result
+
+RESULT = Path(__file__).parent / "data" / "result_v1.npz"
+
+
+def _data(page: str) -> dict:
+    m = re.search(r'<script id="data" type="application/json">(.*?)</script>', page, flags=re.S)
+    return json.loads(m.group(1))
+
+
+def test_the_page_holds_every_frame_and_needs_nothing_else(tmp_path, capsys):
+    assert main(["view", str(RESULT), "--out", str(tmp_path / "v"), "--onion", "3"]) == 0
+    assert "index.html" in capsys.readouterr().out
+    page = (tmp_path / "v" / "index.html").read_text()
+    # self-contained: no file, script, style or image is fetched
+    assert not re.search(r"""(src|href)\s*=\s*["'](?!data:)""", page)
+    assert "http://" not in page and "https://" not in page
+    d = _data(page)
+    res = load_result(RESULT)
+    assert d["frames"] == [f for f, _, _ in res.frame_list()]
+    assert d["fps"] == res.fps and d["onion"] == 3 and d["plates"] is None
+    assert [s["name"] for s in d["strokes"]] == [s.name for s in res.strokes]
+    assert len(d["lists"]) == len(d["frames"]) and all(d["lists"])
+    # every frame's coherence measures, one series per stroke
+    assert set(d["plots"]["series"]) >= {"arc ratio", "cusps"}
+    assert all(len(row) == len(d["plots"]["frames"]) for row in d["plots"]["series"]["arc ratio"])
+
+
+def test_plates_from_a_sequence_or_a_stage(tmp_path):
+    import imageio.v3 as iio
+
+    from vdbflow.app.view import write_view
+
+    res = load_result(RESULT)
+    frames = [f for f, _, _ in res.frame_list()]
+    for f in frames[:-1]:  # the last frame has no plate
+        iio.imwrite(tmp_path / f"bg.{int(f):04d}.png", np.full((64, 96, 3), 40 * int(f), np.uint8))
+    d = _data(write_view(res, tmp_path / "a", plates=str(tmp_path / "bg.####.png")).read_text())
+    assert [p is not None for p in d["plates"]] == [True] * (len(frames) - 1) + [False]
+    first = iio.imread(base64.b64decode(d["plates"][0].split(",", 1)[1]))
+    assert first.shape == (64, 96, 3) and first[0, 0, 0] == 40 * int(frames[0])
+    with pytest.raises(Exception, match="no files match"):
+        write_view(res, tmp_path / "b", plates=str(tmp_path / "none.####.png"))
+
+
+def test_stage_and_plates_are_exclusive(tmp_path, capsys):
+    with pytest.raises(SystemExit) as e:
+        main(["view", str(RESULT), "--out", str(tmp_path), "--stage", "a.usd", "--plates", "b.####.png"])
+    assert e.value.code == 2 and "not allowed with" in capsys.readouterr().err
+
+
+# -- in a real browser ------------------------------------------------------------------------------
+
+CHROMIUM, DRIVER = shutil.which("chromium"), shutil.which("chromedriver")
+
+
+@pytest.fixture
+def browser():
+    if not (CHROMIUM and DRIVER):
+        pytest.fail("the browser test needs Debian's chromium and chromium-driver: run `make test-browser`")
+    from selenium import webdriver
+    from selenium.webdriver.chrome.service import Service
+
+    opts = webdriver.ChromeOptions()
+    opts.binary_location = CHROMIUM
+    profile = tempfile.mkdtemp(prefix="vdbflow-chromium-")
+    for a in (
+        "--headless",
+        "--no-sandbox",
+        "--disable-gpu",
+        "--no-first-run",
+        "--disable-background-networking",
+        "--disable-component-update",
+        "--disable-sync",
+        f"--user-data-dir={profile}",
+    ):
+        opts.add_argument(a)
+    driver = webdriver.Chrome(options=opts, service=Service(DRIVER))
+    try:
+        yield driver
+    finally:
+        driver.quit()
+        shutil.rmtree(profile, ignore_errors=True)
+
+
+def _premultiplied(rgba_u8) -> np.ndarray:
+    a = np.asarray(rgba_u8, np.float32) / 255.0
+    return np.concatenate([a[..., :3] * a[..., 3:4], a[..., 3:4]], axis=2)
+
+
+@pytest.mark.browser
+def test_the_page_in_chromium_draws_what_render_draws(tmp_path, browser):
+    import imageio.v3 as iio
+    from selenium.webdriver.common.by import By
+    from selenium.webdriver.common.keys import Keys
+
+    assert main(["view", str(RESULT), "--out", str(tmp_path / "v")]) == 0
+    assert main(["render", str(RESULT), "--out", str(tmp_path / "r"), "--formats", "png", "--quiet"]) == 0
+    browser.get((tmp_path / "v" / "index.html").as_uri())
+    frames = browser.execute_script("return D.frames")
+    slider = browser.find_element(By.ID, "frame")
+
+    def stroke_layer(i=None):
+        if i is not None:  # the page shows that frame
+            assert browser.find_element(By.TAG_NAME, "body").get_attribute("data-frame") == f"{frames[i]:g}"
+        url = browser.execute_script("return document.getElementById('strokes').toDataURL('image/png')")
+        return _premultiplied(iio.imread(base64.b64decode(url.split(",", 1)[1])))
+
+    def move_to(i):
+        browser.execute_script(
+            "arguments[0].value = arguments[1]; arguments[0].dispatchEvent(new Event('input'))", slider, i
+        )
+
+    seen = {}
+    for i in (2, 0):  # moved as a script would
+        move_to(i)
+        seen[i] = stroke_layer(i)
+    slider.send_keys(Keys.ARROW_RIGHT)  # and by the keyboard, as a person would: from 0 to 1
+    seen[1] = stroke_layer(1)
+    for i, page in seen.items():
+        f = frames[i]
+        ref = _premultiplied(iio.imread(tmp_path / "r" / f"strokes.{int(f):04d}.png"))
+        assert page.shape == ref.shape
+        drawn = (page[..., 3] > 0) | (ref[..., 3] > 0)
+        assert drawn.sum() > 200  # the strokes are there
+        off = np.abs(page - ref).max(axis=2)[drawn] > 32 / 255
+        assert off.mean() <= 0.01, f"frame {f:g}: {off.mean():.1%} of the stroke pixels differ"
+    # the frames differ from each other (the slider moved the strokes)
+    assert np.abs(seen[0] - seen[2]).max() > 0.5
+    # a stroke's toggle hides it; play runs and pauses
+    browser.find_element(By.ID, "stroke-0").click()
+    assert np.abs(stroke_layer() - seen[1]).max() > 0.5
+    play = browser.find_element(By.ID, "play")
+    play.click()
+    assert play.text == "pause" and browser.execute_script("return D.fps") == 24.0
+    play.click()
+    assert play.text == "play"

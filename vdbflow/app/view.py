@@ -1,0 +1,351 @@
+"""``vdbflow view``: a self-contained page to scrub an advection result in a browser (no server).
+
+Owns :func:`view_page` (the HTML, one string: data and script inline, so it works from ``file://``
+and the report can embed it in an ``<iframe srcdoc>``) and :func:`write_view` (``DIR/index.html``).
+
+The page has a frame slider, play/pause at the shot's fps, the strokes over the character (each
+frame's plate: the stage flat-shaded as the previews are, or a given image sequence), onion skins
+of the strokes (the previous frames, faded, under the current one), a toggle per stroke, and the
+coherence plots (:mod:`vdbflow.app.metrics`: arc ratio, cusps, trail distance where there is an
+emitter) with a cursor at the slider's frame.
+
+The strokes are not re-derived in the browser: each frame's display list -- the very polylines,
+widths, colours and far-to-near order :func:`vdbflow.app.render.render_frames` rasterizes with Skia
+(:func:`vdbflow.draw.render.display_list`) -- is drawn by the page's 2D canvas (Chromium's own
+Skia), with round caps and joins and non-zero fills, as :func:`vdbflow.draw.render.rasterize` does.
+The stroke layer is the canvas ``#strokes`` (onion skins are on ``#onion`` below it), so a test can
+compare it with ``vdbflow render``'s PNG of the same frame.
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+
+from ..core.errors import RenderError
+
+__all__ = ["view_page", "write_view", "display_lists", "stage_plates", "sequence_plates"]
+
+#: ``vdbflow render``'s default curve tolerance (pixels): the page draws what it draws
+TOLERANCE = 0.25
+
+
+def _item_json(it, index: dict) -> list:
+    st = it.style
+    rgba = [*st.fill, st.fill_opacity] if it.kind == "fill" else [*st.color, st.opacity]
+    polys = [np.round(np.asarray(p, np.float64), 2).reshape(-1).tolist() for p in it.polylines]
+    return [index[it.name], "f" if it.kind == "fill" else "s", round(float(it.width_px), 4), rgba, polys]
+
+
+def display_lists(result, *, tolerance: float | None = TOLERANCE, occluders=None, margin_voxels: float = 2.0):
+    """``(frames, lists)``: the result's whole frames and, per frame, its display list as the page's JSON
+    (``[stroke index, "s" | "f", width px, [r, g, b, a], [[x0, y0, x1, y1, ...], ...]]``, far to near)."""
+    from ..draw.render import display_list
+
+    w, h = (int(round(v)) for v in result.image_size)
+    index = {s.name: i for i, s in enumerate(result.strokes)}
+    frames, lists = [], []
+    for frame, time, strokes in result.frame_list():
+        items = display_list(
+            strokes,
+            result.camera.at(time),
+            w,
+            h,
+            tolerance=tolerance,
+            occluder=occluders(time) if occluders is not None else None,
+            margin_voxels=margin_voxels,
+        )
+        frames.append(frame)
+        lists.append([_item_json(it, index) for it in items])
+    return frames, lists
+
+
+def _png_data_url(rgba) -> str:
+    from ..core.deps import require
+    from ..draw.preview import over_background
+
+    iio = require("imageio.v3", "the view page's plates", "imageio")
+    data = iio.imwrite("<bytes>", over_background(rgba), extension=".png")
+    return "data:image/png;base64," + base64.b64encode(data).decode("ascii")
+
+
+def stage_plates(stage, result, frames) -> list[str]:
+    """Each frame's plate as a PNG data URL: the stage's meshes seen by the result's camera."""
+    from ..adapters.usd.stage import stage_motion
+    from ..draw.shade import shade_mesh
+    from .plate import stage_pose
+
+    motion = stage_motion(stage, prims=["/*"])
+    w, h = (int(round(v)) for v in result.image_size)
+    out = []
+    for f in frames:
+        cam = result.camera.at(f / result.fps)
+        out.append(_png_data_url(shade_mesh(stage_pose(motion, f), motion.triangles, cam, w, h)))
+    return out
+
+
+_MIME = {".png": "image/png", ".jpg": "image/jpeg", ".jpeg": "image/jpeg", ".webp": "image/webp"}
+
+
+def sequence_plates(pattern: str, frames) -> list[str | None]:
+    """Each frame's plate from an image sequence (``plate.%04d.png``, ``plate.####.png``, ``$F4``) as a
+    data URL (PNG, JPEG and WebP as they are; other formats, such as EXR, converted to PNG); None for a
+    frame the sequence lacks."""
+    from ..adapters.oiio import read_image
+    from ..export.motion2d import find_frames
+
+    files = dict(find_frames(pattern))
+    out: list[str | None] = []
+    for f in frames:
+        p = files.get(int(round(f)))
+        if p is None:
+            out.append(None)
+            continue
+        mime = _MIME.get(os.path.splitext(p)[1].lower())
+        if mime:
+            out.append(f"data:{mime};base64," + base64.b64encode(Path(p).read_bytes()).decode("ascii"))
+        else:
+            px, _ = read_image(p)
+            if px.shape[2] == 3:
+                px = np.concatenate([px, np.ones_like(px[..., :1])], axis=2)
+            out.append(_png_data_url(px[..., :4]))
+    return out
+
+
+def _plots(result) -> dict:
+    from ..core.errors import MetricsError
+    from .metrics import result_metrics
+
+    try:
+        m = result_metrics(result)
+    except MetricsError:
+        return {}
+
+    def col(a):
+        return [[None if not np.isfinite(v) else round(float(v), 5) for v in row] for row in np.asarray(a, float).T]
+
+    plots = {"arc ratio": col(m.arc_ratio), "cusps": col(m.cusps)}
+    if np.isfinite(m.trail_distance).any():
+        plots["trail distance (fraction of width)"] = col(m.trail_distance)
+    return {"frames": [float(f) for f in m.frames], "series": plots}
+
+
+def view_page(
+    result,
+    *,
+    plates=None,
+    onion: int = 2,
+    tolerance: float | None = TOLERANCE,
+    occluders=None,
+    margin_voxels: float = 2.0,
+    title: str = "",
+) -> str:
+    """The page (HTML text) for an :class:`~vdbflow.io.result.AdvectResult`.
+
+    Parameters
+    ----------
+    plates : list of str or None, optional
+        One image URL (a ``data:`` URL keeps the page self-contained) or None per whole frame.
+    onion : int
+        Onion skins shown at first (the page has a control for it).
+    tolerance, occluders, margin_voxels
+        As for ``vdbflow render`` (``--tolerance``, ``--occlude``, ``--occlusion-margin``).
+    """
+    frames, lists = display_lists(result, tolerance=tolerance, occluders=occluders, margin_voxels=margin_voxels)
+    if not frames:
+        raise RenderError("the result has no whole frame to show")
+    if plates is not None and len(plates) != len(frames):
+        raise RenderError(f"{len(plates)} plates for {len(frames)} frames")
+    w, h = (int(round(v)) for v in result.image_size)
+    key = int(np.argmin(np.abs(np.asarray(frames) - result.key_time * result.fps)))
+    strokes = [
+        {"name": s.name, "color": [*s.style.color] if s.style.width > 0 else [*(s.style.fill or (1, 1, 1))]}
+        for s in result.strokes
+    ]
+    data = {
+        "width": w,
+        "height": h,
+        "fps": float(result.fps),
+        "key": key,
+        "onion": int(onion),
+        "frames": frames,
+        "lists": lists,
+        "plates": plates,
+        "strokes": strokes,
+        "plots": _plots(result),
+    }
+    blob = json.dumps(data, separators=(",", ":"), allow_nan=False).replace("</", "<\\/")
+    name = html.escape(title or "vdbflow view")
+    return _PAGE.replace("@TITLE@", name).replace("@W@", str(w)).replace("@H@", str(h)).replace("@DATA@", blob)
+
+
+def write_view(result, out, *, stage=None, plates=None, **options) -> Path:
+    """Write ``out/index.html`` for ``result`` (an AdvectResult or a ``.npz`` path); returns its path.
+
+    ``stage`` (a USD stage) draws the character under the strokes; ``plates`` (an image-sequence
+    pattern) takes the frames of a sequence instead.  ``options`` are :func:`view_page`'s.
+    """
+    from ..core.files import replacing
+    from ..io.result import AdvectResult, load_result
+
+    res = result if isinstance(result, AdvectResult) else load_result(result)
+    if stage is not None and plates is not None:
+        raise RenderError("give a stage or a plate sequence, not both")
+    frames = [f for f, _, _ in res.frame_list()]
+    urls = None
+    if stage is not None:
+        urls = stage_plates(stage, res, frames)
+    elif plates is not None:
+        urls = sequence_plates(os.fspath(plates), frames)
+    title = options.pop("title", "") or (
+        os.path.basename(os.fspath(result)) if not isinstance(result, AdvectResult) else ""
+    )
+    page = view_page(res, plates=urls, title=title, **options)
+    folder = Path(out)
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / "index.html"
+    with replacing(path, suffix=".html") as tmp:
+        Path(tmp).write_text(page, encoding="utf-8")
+    return path
+
+
+_PAGE = """<!doctype html>
+<html lang="en"><head><meta charset="utf-8"><title>@TITLE@</title>
+<style>
+body { background: #202020; color: #ddd; font: 13px sans-serif; margin: 12px; }
+#view { position: relative; width: @W@px; height: @H@px; background: #404040; }
+#view img, #view canvas { position: absolute; left: 0; top: 0; width: @W@px; height: @H@px; }
+#controls { margin: 8px 0; display: flex; gap: 10px; align-items: center; }
+#frame { width: @W@px; max-width: 70vw; }
+#toggles label { margin-right: 12px; }
+.plot { display: block; margin-top: 6px; background: #2a2a2a; }
+</style></head>
+<body>
+<h3>@TITLE@</h3>
+<div id="view"><img id="plate" alt=""><canvas id="onion" width="@W@" height="@H@"></canvas>
+<canvas id="strokes" width="@W@" height="@H@"></canvas></div>
+<div id="controls"><button id="play" type="button">play</button>
+<input id="frame" type="range" min="0" value="0" step="1"><span id="label"></span>
+<label>onion skins <input id="onion-count" type="number" min="0" max="12" step="1"></label></div>
+<div id="toggles"></div>
+<div id="plots"></div>
+<script id="data" type="application/json">@DATA@</script>
+<script>
+"use strict";
+const D = JSON.parse(document.getElementById("data").textContent);
+const slider = document.getElementById("frame"), label = document.getElementById("label");
+const onionInput = document.getElementById("onion-count"), plate = document.getElementById("plate");
+const strokesCtx = document.getElementById("strokes").getContext("2d");
+const onionCtx = document.getElementById("onion").getContext("2d");
+const visible = D.strokes.map(() => true);
+let index = D.key, timer = null;
+slider.max = D.frames.length - 1;
+onionInput.value = D.onion;
+
+function css(c, a) {
+  return "rgba(" + c[0] * 255 + "," + c[1] * 255 + "," + c[2] * 255 + "," + a + ")";
+}
+function drawList(ctx, items, fade) {
+  for (const [si, kind, width, rgba, polys] of items) {
+    if (!visible[si]) continue;
+    ctx.beginPath();
+    for (const p of polys) {
+      ctx.moveTo(p[0], p[1]);
+      for (let i = 2; i < p.length; i += 2) ctx.lineTo(p[i], p[i + 1]);
+      if (kind === "f") ctx.closePath();
+    }
+    if (kind === "f") {
+      ctx.fillStyle = css(rgba, rgba[3] * fade);
+      ctx.fill("nonzero");
+    } else {
+      ctx.lineWidth = width;
+      ctx.lineCap = "round";
+      ctx.lineJoin = "round";
+      ctx.strokeStyle = css(rgba, rgba[3] * fade);
+      ctx.stroke();
+    }
+  }
+}
+function show(i) {
+  index = Math.max(0, Math.min(D.frames.length - 1, i | 0));
+  slider.value = index;
+  label.textContent = "frame " + D.frames[index] + (index === D.key ? " (key)" : "");
+  if (D.plates && D.plates[index]) { plate.src = D.plates[index]; plate.style.display = ""; }
+  else plate.style.display = "none";
+  onionCtx.clearRect(0, 0, D.width, D.height);
+  const n = Math.max(0, parseInt(onionInput.value, 10) || 0);
+  for (let k = n; k >= 1; k--) {
+    if (index - k >= 0) drawList(onionCtx, D.lists[index - k], 0.4 * (1 - k / (n + 1)));
+  }
+  strokesCtx.clearRect(0, 0, D.width, D.height);
+  drawList(strokesCtx, D.lists[index], 1.0);
+  drawPlots();
+  document.body.dataset.frame = D.frames[index];
+}
+function drawPlots() {
+  const P = D.plots;
+  if (!P.series) return;
+  for (const [name, rows] of Object.entries(P.series)) {
+    const cv = document.getElementById("plot-" + name);
+    const ctx = cv.getContext("2d"), w = cv.width, h = cv.height, m = 28;
+    ctx.clearRect(0, 0, w, h);
+    let lo = Infinity, hi = -Infinity;
+    rows.forEach((r, j) => { if (visible[j]) for (const v of r) if (v !== null) { lo = Math.min(lo, v); hi = Math.max(hi, v); } });
+    if (!(hi >= lo)) { lo = 0; hi = 1; }
+    if (hi === lo) { hi += 0.5; lo -= 0.5; }
+    const f0 = P.frames[0], f1 = P.frames[P.frames.length - 1] || f0 + 1;
+    const X = (f) => m + (w - 2 * m) * (f - f0) / Math.max(f1 - f0, 1e-9);
+    const Y = (v) => h - 16 - (h - 30) * (v - lo) / (hi - lo);
+    ctx.fillStyle = "#aaa";
+    ctx.fillText(name + "  [" + lo.toPrecision(3) + ", " + hi.toPrecision(3) + "]", m, 11);
+    rows.forEach((r, j) => {
+      if (!visible[j]) return;
+      ctx.strokeStyle = css(D.strokes[j].color, 1);
+      ctx.lineWidth = 1.5;
+      ctx.beginPath();
+      let up = false;
+      r.forEach((v, k) => {
+        if (v === null) { up = false; return; }
+        if (up) ctx.lineTo(X(P.frames[k]), Y(v)); else ctx.moveTo(X(P.frames[k]), Y(v));
+        up = true;
+      });
+      ctx.stroke();
+    });
+    ctx.strokeStyle = "#fff";
+    ctx.lineWidth = 1;
+    ctx.beginPath();
+    ctx.moveTo(X(D.frames[index]), 14);
+    ctx.lineTo(X(D.frames[index]), h - 14);
+    ctx.stroke();
+  }
+}
+D.strokes.forEach((s, j) => {
+  const l = document.createElement("label"), c = document.createElement("input");
+  c.type = "checkbox"; c.checked = true; c.id = "stroke-" + j; c.dataset.stroke = s.name;
+  c.addEventListener("change", () => { visible[j] = c.checked; show(index); });
+  l.appendChild(c); l.appendChild(document.createTextNode(" " + s.name));
+  l.style.color = css(s.color, 1);
+  document.getElementById("toggles").appendChild(l);
+});
+if (D.plots.series) for (const name of Object.keys(D.plots.series)) {
+  const cv = document.createElement("canvas");
+  cv.className = "plot"; cv.id = "plot-" + name; cv.width = Math.max(480, Math.min(D.width, 960)); cv.height = 120;
+  document.getElementById("plots").appendChild(cv);
+}
+slider.addEventListener("input", () => show(parseInt(slider.value, 10)));
+onionInput.addEventListener("input", () => show(index));
+document.getElementById("play").addEventListener("click", () => {
+  const b = document.getElementById("play");
+  if (timer) { clearInterval(timer); timer = null; b.textContent = "play"; return; }
+  b.textContent = "pause";
+  timer = setInterval(() => show(index + 1 < D.frames.length ? index + 1 : 0), 1000 / D.fps);
+});
+show(index);
+</script>
+</body></html>
+"""
