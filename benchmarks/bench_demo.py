@@ -14,7 +14,8 @@ coherence measures of :mod:`vdbflow.app.metrics` against issue 21's goals
 distance to the emitter's true recent path (mean over the clip, worst frame
 more than T from the key), both directed means, the anchor's drift, frames
 with cusps against the emitter path's own, the arc length against the key's,
-and the key frame against the drawing; and Table 7.1.  The peer is the budget:
+and the key frame against the drawing, the advected anchor's worst distance from
+the tip in world units (``RK4 u``; emitted strokes only); and Table 7.1.  The peer is the budget:
 there is no C++ demo to compare with.  Exit status 1 when a bird shot is over
 budget (the goals are reported, not enforced: the figures are the point).
 """
@@ -53,7 +54,7 @@ def print_goals(c: dict) -> None:
     )
     print(
         f"  {'stroke':<16} {'emit':<6} {'T s':>5} {'trail':>6} {'>T max':>6} {'c->p':>6} {'p->c':>6} "
-        f"{'drift':>6} {'dmax':>6} {'cusp fr':>8} {'arc':>10} {'key px':>6}  verdicts"
+        f"{'drift':>6} {'dmax':>6} {'RK4 u':>6} {'cusp fr':>8} {'arc':>10} {'key px':>6}  verdicts"
     )
     for name, e in c["strokes"].items():
         g = e.get("goals", {})
@@ -61,11 +62,13 @@ def print_goals(c: dict) -> None:
         arc = "" if e["arc_ratio_min"] is None else f"{e['arc_ratio_min']:.2f}-{e['arc_ratio_max']:.2f}"
         t = e.get("trail_seconds")
         key = e.get("key_error_px")
+        ws = e.get("anchor_drift_ws_max")  # the advected anchor's worst distance from the tip, world units
         print(
             f"  {name:<16} {e.get('emit', 'no'):<6} {'' if t is None else f'{t:.2f}':>5} "
             f"{_pct(e.get('trail_distance_mean'))} {_pct(e.get('trail_distance_max_after'))} "
             f"{_pct(e.get('curve_to_path_mean'))} {_pct(e.get('path_to_curve_mean'))} "
             f"{_pct(e.get('anchor_drift_mean'))} {_pct(e.get('anchor_drift_max'))} "
+            f"{'' if ws is None else f'{ws:.2f}':>6} "
             f"{e['frames_with_cusps']:>3} ({e.get('emitter_frames_with_cusps', '-'):>2}) {arc:>10} "
             f"{'' if key is None else f'{key:.2f}':>6}  {'all met' if not bad else 'NOT met: ' + ', '.join(bad)}"
         )

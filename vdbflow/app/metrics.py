@@ -43,6 +43,7 @@ cameras are only asked for ``evaluate``/``sample_params`` and ``world_to_pixel``
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -355,6 +356,9 @@ class CoherenceMetrics:
         ``T``, the recent path's duration per stroke (NaN without an emitter).
     key_error_px : ndarray of shape (S,) or None
         At the key frame, the largest distance between the curve and the drawing (pixels; NaN: no drawing).
+    anchor_drift_ws : ndarray of shape (F, S) or None
+        The advected anchor's distance from the emitter's true position (world units; NaN: no anchor
+        advected, or no emitter): what RK4 itself drifts, before any trail is drawn.
     """
 
     names: tuple
@@ -372,6 +376,7 @@ class CoherenceMetrics:
     emit: tuple = ()
     trail_seconds: np.ndarray | None = None
     key_error_px: np.ndarray | None = None
+    anchor_drift_ws: np.ndarray | None = None
 
     def summary(self) -> dict:
         """Per stroke: whether it is emitted, min/max arc ratio, frames with cusps and cusps in all (and
@@ -405,7 +410,7 @@ class CoherenceMetrics:
                     e["trail_seconds"] = _num(tt)
                     e["frames_after_trail"] = int(far.sum())
                     e["trail_distance_max_after"] = _num(d[far].max()) if far.any() else None
-                for k in ("curve_to_path", "path_to_curve", "anchor_drift"):
+                for k in ("curve_to_path", "path_to_curve", "anchor_drift", "anchor_drift_ws"):
                     a = getattr(self, k)
                     if a is not None and np.isfinite(a[:, j]).any():
                         e[f"{k}_mean"] = _num(np.nanmean(a[:, j]))
@@ -620,7 +625,7 @@ def result_metrics(
         raise MetricsError("coherence measures need a world-space result (not the 2D motion-vector path)")
     ends, trails = result_emit(result)
     trails.update(trail_seconds or {})
-    return coherence_metrics(
+    m = coherence_metrics(
         result.frame_list(),
         result.camera,
         image_size or result.image_size,
@@ -632,3 +637,15 @@ def result_metrics(
         drawing=drawing,
         per_span=per_span,
     )
+    anchors = getattr(result, "emit_anchors", None)
+    emitters = dict(emitters or {})
+    if anchors is None or not any(a >= 0 and s.name in emitters for a, s in zip(anchors, result.strokes)):
+        return m
+    rows = np.array([int(np.argmin(np.abs(result.times - t))) for t in m.times])
+    drift = np.full((len(m.times), len(m.names)), np.nan)
+    for j, (a, s) in enumerate(zip(anchors, result.strokes)):
+        if a >= 0 and s.name in emitters:
+            et, ex = _path(*emitters[s.name])
+            true = np.stack([np.interp(m.times, et, ex[:, d]) for d in range(3)], axis=1)
+            drift[:, j] = np.linalg.norm(np.asarray(result.xyz_ws)[rows, int(a)] - true, axis=1)
+    return dataclasses.replace(m, anchor_drift_ws=_frozen(drift))

@@ -202,6 +202,7 @@ def coherence_fragment(summaries: dict, *, goals: bool = True) -> str:
         "trail distance: mean / max > T",
         "curve to path / path to curve",
         "anchor drift: mean / max",
+        "advected anchor from the tip: max (units)",
         "key frame (px)",
     )
     out = ""
@@ -224,6 +225,7 @@ def coherence_fragment(summaries: dict, *, goals: bool = True) -> str:
                     ""
                     if "anchor_drift_mean" not in e
                     else f"{_pct(e['anchor_drift_mean'])} / {_pct(e['anchor_drift_max'])}",
+                    "" if "anchor_drift_ws_max" not in e else f"{e['anchor_drift_ws_max']:.3f}",
                     "" if "key_error_px" not in e else f"{e['key_error_px']:.2f}",
                 ]
             )
