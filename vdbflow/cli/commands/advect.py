@@ -139,6 +139,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         default=DEFAULTS["dynamic_points"],
         help="add control points where a stroke has stretched (default on)",
     )
+    p.add_argument(
+        "--watch",
+        action="store_true",
+        help="after the first run, run again each time the key file is saved (Ctrl-C stops): each run rewrites "
+        "the result, renders its frames into RESULT_frames/ (--render) and prints one line",
+    )
+    p.add_argument("--render", default="png", metavar="FORMATS", help="with --watch: the frames' formats (default png)")
+    p.add_argument("--watch-runs", type=int, metavar="N", help=argparse.SUPPRESS)  # tests: stop after N runs
     add_progress(p)
     add_dask(p)
 
@@ -230,16 +238,53 @@ def run(args) -> int:
     from ...app.distributed import advect_keyframe
     from ...field.sequence import MotionSequence
     from ...io.result import save_result
-    from ...io.keyframes import read_keyframe
-
-    if args.strict:
-        for key in filter(None, (args.keyframe, args.keyframe_b)):
-            read_keyframe(key, strict=True)
 
     seq = MotionSequence.open(args.cache)  # motion.json read once, here
     args.frames = span_of(args.frames)
     cam = _camera(args, seq.manifest, args.frames)
     frame = _frame(args)
+
+    def once():
+        return _advect_once(args, seq, cam, frame, advect_keyframe, save_result)
+
+    if not args.watch:
+        print("\n".join(once()[1]))
+        return 0
+    from ...app.watch import watch_files
+
+    from ...core.errors import UsageError
+    from ...draw.render import FORMATS
+
+    frames_dir = _frames_dir(args.out)
+    formats = [f.strip() for f in args.render.split(",") if f.strip()]
+    if not formats or set(formats) - set(FORMATS):
+        raise UsageError(f"--render {args.render!r}: give formats among {', '.join(FORMATS)}")
+
+    def again() -> str:
+        from ...app.render import render_frames
+
+        res, lines = once()
+        written = render_frames(res, out_dir=frames_dir, formats=formats)
+        return "; ".join([*lines, f"rendered {sum(len(v) for v in written.values())} files into {frames_dir}"])
+
+    watch_files([k for k in (args.keyframe, args.keyframe_b) if k], again, runs=args.watch_runs)
+    return 0
+
+
+def _frames_dir(out) -> str:
+    import os
+
+    root = os.path.splitext(os.fspath(out))[0]
+    return root + "_frames"
+
+
+def _advect_once(args, seq, cam, frame, advect_keyframe, save_result):
+    """One advection of the key file(s) as they are now: ``(result, the lines to print)``."""
+    from ...io.keyframes import read_keyframe
+
+    if args.strict:
+        for key in filter(None, (args.keyframe, args.keyframe_b)):
+            read_keyframe(key, strict=True)
     res = advect_keyframe(
         seq,
         args.keyframe,
@@ -274,15 +319,15 @@ def run(args) -> int:
     n = res.xyz_ws.shape[1]
     what = "control points" if res.sample_params is None else "samples"
     inside = float(res.inside.mean()) if res.inside.size else 0.0
-    print(
+    lines = [
         f"advected {len(res.strokes)} strokes ({n} {what}) over {len(res.times)} samples, "
         f"frames {res.frames[0]:g}..{res.frames[-1]:g}; {inside:.0%} of point-samples inside the field; "
         f"wrote {args.out}"
-    )
+    ]
     gap = res.key_gap
     if gap is not None:
-        print(
+        lines.append(
             f"two keys: the largest departure of key B from key A's advected motion is {gap[0]:.4g} world units "
             f"at frame {gap[1] * res.fps:.4g}"
         )
-    return 0
+    return res, lines

@@ -1,0 +1,73 @@
+"""An artist's loop: run something now and again each time a file is saved (``vdbflow advect --watch``).
+
+Owns :func:`watch_files`: it polls the files' modification time and size (no inotify: it works the
+same on network file systems and under every editor, including those that save by writing a new file
+and renaming it over the old one, as Inkscape does), waits until a changed file has stopped changing,
+then runs again.  A run that fails with a :class:`~vdbflow.VdbflowError` (a drawing saved half-way, a
+path with nothing in it) prints ``error: ...`` and the loop keeps watching; Ctrl-C stops it.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+
+from ..core.errors import VdbflowError
+
+__all__ = ["watch_files"]
+
+
+def _stamp(paths) -> tuple:
+    out = []
+    for p in paths:
+        try:
+            st = os.stat(p)
+        except OSError:
+            out.append(None)  # being replaced: not there for a moment
+        else:
+            out.append((st.st_mtime_ns, st.st_size))
+    return tuple(out)
+
+
+def watch_files(paths, run, *, interval: float = 0.2, settle: float = 0.3, runs: int | None = None, say=print) -> int:
+    """Call ``run()`` now and after each change of ``paths``; print one line a run; returns the runs made.
+
+    Parameters
+    ----------
+    paths : sequence of path
+    run : callable
+        ``run() -> str``: what the run did (printed after the run's number and wall time).
+    interval : float
+        Seconds between looks at the files.
+    settle : float
+        A change is acted on once the files have not changed for this long (and all exist).
+    runs : int or None
+        Stop after this many runs (None: until interrupted).
+    """
+    paths = [os.fspath(p) for p in paths]
+    n = 0
+    while True:
+        seen = _stamp(paths)
+        n += 1
+        t0 = time.perf_counter()
+        try:
+            line = run()
+        except VdbflowError as exc:
+            line = f"error: {exc}"
+        say(f"[run {n}] {time.perf_counter() - t0:.2f} s: {line}", flush=True)
+        if runs is not None and n >= runs:
+            return n
+        say(f"watching {', '.join(paths)} (Ctrl-C stops)", flush=True)
+        while True:
+            time.sleep(interval)
+            now = _stamp(paths)
+            if now == seen:
+                continue
+            # changed: wait until it holds still, and every file is there
+            while True:
+                time.sleep(settle)
+                later = _stamp(paths)
+                if later == now and None not in later:
+                    break
+                now = later
+            break
