@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
+from vdbflow.app.plate import draw_in_template
 from vdbflow.cli import main
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -32,16 +33,9 @@ def _draw(key: Path, stage: Path, frame: float) -> None:
     tip = scene.node_position  # frame f is clip time (f - 1) / 24
     path = np.stack([tip("Wing.L_end", (f - 1) / 24.0) for f in np.linspace(frame, frame - 2, 7)])
     px, _ = cam.world_to_pixel(path, 960, 540)
-    px = px - (5, 5)  # the layer's transform adds them back
-    d = "M " + " L ".join(f"{x:.2f},{y:.2f}" for x, y in px)
-    text = key.read_text().replace(
-        '<g id="strokes" inkscape:groupmode="layer" inkscape:label="strokes"/>',
-        '<g id="strokes" inkscape:groupmode="layer" inkscape:label="strokes" transform="translate(5,5)">'
-        f'<path id="contrail" d="{d}" sodipodi:nodetypes="ccccccc" '
-        'style="fill:none;stroke:#ffffff;stroke-width:3;stroke-opacity:0.9"/></g>',
-    )
-    assert "contrail" in text
-    key.write_text(text)
+    style = "fill:none;stroke:#ffffff;stroke-width:3;stroke-opacity:0.9"
+    draw_in_template(key, [("contrail", px - (5, 5), style)], transform="translate(5,5)")  # the layer moved
+    assert "contrail" in key.read_text()
 
 
 def test_the_drawing_guide_runs_on_the_wasp(tmp_path, monkeypatch, capsys):

@@ -187,3 +187,16 @@ def test_the_template_reads_back_after_drawing_in_it(tmp_path):
     np.testing.assert_allclose(s.points[0], [110, 195])  # the layer's transform applied
     np.testing.assert_allclose(s.points[-1], [260, 195])
     assert s.style.width == pytest.approx(3) and s.style.color == pytest.approx((1, 0, 0))
+
+
+def test_drawing_in_the_template_by_script(tmp_path):
+    from vdbflow.app.plate import draw_in_template
+
+    key = tmp_path / "key.svg"
+    key.write_text(key_template(96, 54, 2))
+    draw_in_template(key, [("a", [[10, 10], [40, 20], [60, 10]], "fill:none;stroke:#0f0")], transform="scale(0.5)")
+    kf = read_keyframe(key)
+    assert [s.name for s in kf.strokes] == ["a"] and kf.frame == 2
+    np.testing.assert_allclose(kf.strokes[0].points[[0, -1]], [[5, 5], [30, 5]])
+    with pytest.raises(VdbflowError, match="no empty layer"):
+        draw_in_template(key, [])

@@ -26,7 +26,7 @@ import numpy as np
 
 from ..core.errors import VdbflowError
 
-__all__ = ["write_plate", "key_template", "stage_pose", "fastest_paths", "BACKGROUND"]
+__all__ = ["write_plate", "key_template", "draw_in_template", "stage_pose", "fastest_paths", "BACKGROUND"]
 
 #: the previews' background (sRGB grey)
 BACKGROUND = (0.25, 0.25, 0.25)
@@ -87,6 +87,36 @@ def key_template(width: int, height: int, frame: float, *, plate: str = "plate.p
   <g id="strokes" inkscape:groupmode="layer" inkscape:label="strokes"/>
 </svg>
 """
+
+
+_EMPTY_LAYER = '<g id="strokes" inkscape:groupmode="layer" inkscape:label="strokes"/>'
+
+
+def draw_in_template(key, paths, *, transform: str | None = None) -> None:
+    """Draw into a template's empty ``strokes`` layer, as a script (or a test) would instead of a person.
+
+    Parameters
+    ----------
+    key : path
+        A ``key.svg`` written by :func:`write_plate` whose layer ``strokes`` is still empty.
+    paths : sequence of (id, points, style)
+        ``points`` an array of shape (M, 2) in the layer's coordinates (pixels, without ``transform``),
+        drawn as a polyline; ``style`` the SVG ``style`` attribute (e.g. ``"fill:none;stroke:#fff;stroke-width:3"``).
+    transform : str or None
+        A ``transform`` on the layer (as Inkscape writes one when the layer is moved).
+    """
+    key = Path(key)
+    text = key.read_text(encoding="utf-8")
+    if _EMPTY_LAYER not in text:
+        raise VdbflowError(f"{key}: no empty layer 'strokes' to draw in (already drawn in, or not a template)")
+    els = []
+    for name, pts, style in paths:
+        p = np.asarray(pts, np.float64).reshape(-1, 2)
+        d = "M " + " L ".join(f"{x:.3f},{y:.3f}" for x, y in p)
+        els.append(f'<path id="{html.escape(name, quote=True)}" d="{d}" style="{html.escape(style, quote=True)}"/>')
+    move = f' transform="{html.escape(transform, quote=True)}"' if transform else ""
+    layer = _EMPTY_LAYER[:-2] + f"{move}>" + "".join(els) + "</g>"
+    _write_text(key, text.replace(_EMPTY_LAYER, layer))
 
 
 def _write_text(path: Path, text: str) -> None:

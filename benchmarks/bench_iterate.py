@@ -1,0 +1,140 @@
+"""The artist's loop, as an artist waits for it: a changed drawing advected again, cold and in ``--watch``.
+
+    .venv/bin/python benchmarks/bench_iterate.py [--work DIR] [--rounds 2]    (about a minute)
+
+On the wasp of docs/drawing.md (``import-gltf --camera side``, ``plate`` at frame 8, ``export`` at
+voxel 0.1, 13 frames, 2 substeps; made once in ``--work``), with a contrail drawn along the left wing
+tip: ``vdbflow advect ... --window on`` as a new process (start-up included), ``--rounds`` times; then
+one ``vdbflow advect ... --watch`` process in which the drawing is changed and saved ``--rounds``
+times, each re-run's wall time as the process prints it (advect *and* the PNG frames' render).
+Checks that a re-run's trajectories are bit for bit those of a cold run of the same drawing, and
+prints the load average (absolute times on a shared machine are the load's too).
+
+What it does not do yet: keep the merged history window between runs (issue 22, part 2), so a
+re-run still merges it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import pathlib
+import re
+import subprocess
+import sys
+import tempfile
+import time
+
+import numpy as np
+
+HERE = pathlib.Path(__file__).resolve().parents[1]
+CLIP = "WaspArmature|Wasp_Flying"
+KEY_FRAME = 8.0
+STYLE = "fill:none;stroke:#ffffff;stroke-width:{w};stroke-opacity:0.9"
+
+
+def _vdbflow(*args, cwd, check=True, **kw):
+    env = dict(os.environ, PYTHONPATH=str(HERE))
+    return subprocess.run([sys.executable, "-m", "vdbflow.cli", *args], cwd=cwd, env=env, check=check, **kw)
+
+
+def _setup(work: pathlib.Path) -> None:
+    if (work / "cache" / "motion.json").is_file():
+        return
+    glb = HERE / "data" / "wasp" / "Wasp.glb"
+    _vdbflow("import-gltf", str(glb), "--out", "wasp.usdc", "--clip", CLIP, "--frames", "1:13", "--substeps", "2",
+             "--repair-weights", "--camera", "side", cwd=work)  # fmt: skip
+    _vdbflow("export", "wasp.usdc", "--out", "cache", "--voxel-size", "0.1", "--substeps", "2", "--quiet", cwd=work)
+
+
+def _tip_path_px(work: pathlib.Path) -> np.ndarray:
+    sys.path.insert(0, str(HERE))
+    from vdbflow.adapters.gltf import GltfScene
+    from vdbflow.adapters.usd.camera import read_usd_camera
+
+    cam = read_usd_camera(work / "wasp.usdc", "/camera").at(KEY_FRAME / 24.0)
+    scene = GltfScene(HERE / "data" / "wasp" / "Wasp.glb", repair_weights=True)
+    scene.use_clip(CLIP)
+    path = np.stack([scene.node_position("Wing.L_end", (f - 1) / 24.0) for f in np.linspace(8, 6, 7)])
+    return cam.world_to_pixel(path, 960, 540)[0]
+
+
+def _draw(work: pathlib.Path, px: np.ndarray, shift: float) -> None:
+    """A fresh template with the contrail drawn ``shift`` pixels to the right (a changed drawing)."""
+    from vdbflow.app.plate import draw_in_template
+
+    _vdbflow("plate", "wasp.usdc", "--camera", "/camera", "--frame", f"{KEY_FRAME:g}", "--out", "key",
+             cwd=work, capture_output=True)  # fmt: skip
+    draw_in_template(work / "key" / "key.svg", [("contrail", px + (shift, 0), STYLE.format(w=3))])
+
+
+ADVECT = ["advect", "cache", "--keyframe", "key/key.svg", "--depth", "key/depth.exr", "--stage", "wasp.usdc"]
+ADVECT += ["--camera", "/camera", "--window", "on", "--progress", "none"]
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--work", type=pathlib.Path, help="folder kept for the next run (default: a temporary one)")
+    ap.add_argument("--rounds", type=int, default=2)
+    a = ap.parse_args()
+    if a.work is None:
+        with tempfile.TemporaryDirectory(prefix="bench_iterate.") as td:
+            a.work = pathlib.Path(td)
+            _bench(a)
+    else:
+        _bench(a)
+
+
+def _bench(a) -> None:
+    work = a.work.resolve()
+    work.mkdir(parents=True, exist_ok=True)
+    _setup(work)
+    px = _tip_path_px(work)
+    _draw(work, px, 0.0)
+    _vdbflow(*ADVECT, "--out", "warm.npz", cwd=work, capture_output=True)  # numba's cache warm
+    cold = []
+    for r in range(a.rounds):
+        _draw(work, px, 2.0 * (r + 1))
+        t = time.perf_counter()
+        _vdbflow(*ADVECT, "--out", f"cold{r}.npz", cwd=work, capture_output=True)
+        cold.append(time.perf_counter() - t)
+        print(f"cold process {r + 1}: {cold[-1]:.2f} s (start-up, advect, result)")
+    _draw(work, px, 0.0)  # each save moves it 2 px: the last re-run draws the last cold run's drawing
+    env = dict(os.environ, PYTHONPATH=str(HERE))
+    cmd = [sys.executable, "-m", "vdbflow.cli", *ADVECT, "--out", "watch.npz", "--watch"]
+    cmd += ["--watch-runs", str(a.rounds + 1)]
+    proc = subprocess.Popen(cmd, cwd=work, env=env, stdout=subprocess.PIPE, text=True)
+    runs = []
+    for line in proc.stdout:
+        m = re.match(r"\[run (\d+)\] ([\d.]+) s", line)
+        if not m:
+            continue
+        runs.append(float(m.group(2)))
+        n = int(m.group(1))
+        if n <= a.rounds:
+            time.sleep(0.5)
+            key = work / "key" / "key.svg"
+            text = key.read_text()
+            # the same layer, the contrail moved 2 px further (Inkscape saves in place)
+            new = re.sub(r'd="M ([^"]*)"', lambda mm: 'd="M ' + _moved(mm.group(1), 2.0) + '"', text, count=1)
+            key.write_text(new)
+    proc.wait(timeout=300)
+    for i, t in enumerate(runs):
+        print(f"watch run {i + 1}: {t:.2f} s (advect + {'first ' if i == 0 else 're-'}render of the PNG frames)")
+    from vdbflow.io.result import load_result
+
+    last_cold = load_result(work / f"cold{a.rounds - 1}.npz")
+    watched = load_result(work / "watch.npz")
+    same = np.array_equal(last_cold.xyz_ws, watched.xyz_ws) and np.array_equal(last_cold.inside, watched.inside)
+    print(f"the last re-run's trajectories equal the cold run's of the same drawing bit for bit: {same}")
+    print(f"median cold process {np.median(cold):.2f} s, median watch re-run {np.median(runs[1:]):.2f} s")
+    print(f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
+
+
+def _moved(d: str, dx: float) -> str:
+    pts = [tuple(map(float, p.split(","))) for p in d.replace("L", " ").split()]
+    return " L ".join(f"{x + dx:.3f},{y:.3f}" for x, y in pts)
+
+
+if __name__ == "__main__":
+    main()
