@@ -99,6 +99,8 @@ def main(argv=None) -> int:
     from vdbflow.app import scenes
     from vdbflow.app.demo import KEYFRAME, DemoSettings
     from vdbflow.app.advect import advect_keyframe
+    from vdbflow.draw.lift import Lift
+    from vdbflow.field.options import Window
     from vdbflow.io.result import save_result
     from vdbflow.field.window import HistoryWindow
     from vdbflow.io.manifest import read_manifest
@@ -213,9 +215,8 @@ def main(argv=None) -> int:
                 cam,
                 key_frame=first,
                 frames=(first, last + (d.substeps - 1) / d.substeps),
-                window=HistoryWindow(max_age=d.window_max_age),
-                window_from=first - d.preroll,
-                inset_voxels=d.inset_voxels,
+                window=Window(HistoryWindow(max_age=d.window_max_age), first - d.preroll),
+                lift=Lift(inset_voxels=d.inset_voxels),
             )
             print(f"advect (in process)     : {time.perf_counter() - t:7.2f} s", flush=True)
             result = td / "result.npz"

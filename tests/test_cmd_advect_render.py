@@ -14,6 +14,9 @@ from vdbflow import SequenceError
 from vdbflow.core.camera import Camera, CameraTrack
 from vdbflow.cli import main
 from vdbflow.adapters.oiio import read_image
+from vdbflow.draw.lift import Lift
+from vdbflow.draw.refit import Refit
+from vdbflow.field.options import Integration, Window
 from vdbflow.io.result import AdvectResult, load_result, save_result
 from vdbflow.core.strokes import Stroke, StrokeStyle, circle_nurbs
 
@@ -806,9 +809,9 @@ def test_advect_keyframe_takes_an_opened_sequence(tmp_path, monkeypatch):
     seq = MotionSequence.open(tmp_path / "cache")
     assert seq.manifest is not None and seq.manifest.cache_dir == seq.cache_dir
     reads = _count_manifest_reads(monkeypatch)
-    res = advect_keyframe(seq, read_keyframe(key), cam, samples="control")
+    res = advect_keyframe(seq, read_keyframe(key), cam, refit=Refit(samples="control"))
     assert reads == []  # the opened sequence's manifest serves the whole advection
-    by_path = advect_keyframe(tmp_path / "cache", read_keyframe(key), cam, samples="control")
+    by_path = advect_keyframe(tmp_path / "cache", read_keyframe(key), cam, refit=Refit(samples="control"))
     assert len(reads) == 1
     np.testing.assert_allclose(res.xyz_ws, by_path.xyz_ws, atol=0)
     g = SparseGrid.from_coords(
@@ -840,20 +843,23 @@ def test_points_lifted_off_the_windows_wake_snap_onto_it(tmp_path):
         )
     )
     cam = Camera.look_at((0, 0, 20), (0, 0, 0), focal_length=50, horizontal_aperture=36, vertical_aperture=24)
-    kw = dict(key_frame=4, frames=(4, 4.5), samples="control", window=HistoryWindow())
+    kw = dict(key_frame=4, frames=(4, 4.5), refit=Refit(samples="control"))
 
     def depths(res):
         return cam.world_to_screen(res.strokes[0].points)[1]
 
-    snapped = advect_keyframe(tmp_path / "cache", read_keyframe(key), cam, window_from=1, **kw)
+    snapped = advect_keyframe(tmp_path / "cache", read_keyframe(key), cam, window=Window(HistoryWindow(), 1), **kw)
     z = depths(snapped)
     assert np.all((z > 18.75) & (z <= 21.25 + 1e-9)), z  # on the remembered cube (depth 18.75..21.25)
     assert snapped.inside[0].all()
     px, _ = cam.world_to_pixel(snapped.strokes[0].points, 96, 64)
     np.testing.assert_allclose(px, read_keyframe(key).strokes[0].points, atol=1e-9)  # the drawing stays
     for res in (
-        advect_keyframe(tmp_path / "cache", read_keyframe(key), cam, **kw),  # no pre-roll: nothing there at the key
-        advect_keyframe(tmp_path / "cache", read_keyframe(key), cam, window_from=1, snap=0.0, **kw),
+        # no pre-roll: nothing there at the key
+        advect_keyframe(tmp_path / "cache", read_keyframe(key), cam, window=Window(HistoryWindow()), **kw),
+        advect_keyframe(
+            tmp_path / "cache", read_keyframe(key), cam, window=Window(HistoryWindow(), 1), lift=Lift(snap=0.0), **kw
+        ),
     ):
         np.testing.assert_allclose(depths(res), 24.0)
         assert not res.inside[0].any()
@@ -879,7 +885,12 @@ def test_one_preroll_serves_the_lift_and_the_forward_pass(tmp_path):
 
     window = HistoryWindow(max_age=3)
     kw = dict(
-        key_frame=3, frames=(2, 4.5), samples="control", window=window, window_from=1, frame=drift, fallback_depth=21.0
+        key_frame=3,
+        frames=(2, 4.5),
+        refit=Refit(samples="control"),
+        window=Window(window, 1),
+        integration=Integration(frame=drift),
+        lift=Lift(fallback_depth=21.0),
     )
     once = advect_keyframe(tmp_path / "cache", read_keyframe(key), cam, **kw)
     calls = []

@@ -12,6 +12,8 @@ import pytest
 
 from vdbflow.app import distributed as dd
 from vdbflow.app.advect import advect_keyframe
+from vdbflow.draw.lift import Lift
+from vdbflow.field.options import Integration, Window
 from vdbflow.io.result import save_result
 from vdbflow.cli import main
 from vdbflow.core.camera import Camera
@@ -161,7 +163,7 @@ def test_advect_on_two_workers_equals_one_process(tmp_path, client):
     cam = Camera.look_at((0, 0, 20), (0, 0, 0), focal_length=50, horizontal_aperture=36, vertical_aperture=24)
     import vdbflow
 
-    kw = dict(window=vdbflow.HistoryWindow(), fallback_depth=20.0, frames=(1.0, 8.0))
+    kw = dict(window=Window(vdbflow.HistoryWindow()), lift=Lift(fallback_depth=20.0), frames=(1.0, 8.0))
     one = advect_keyframe(tmp_path / "c", key, cam, **kw)
     tr = dd.Transfer()
     many = dd.advect_keyframe(tmp_path / "c", key, cam, client=client, tasks=3, transfer=tr, **kw)
@@ -196,7 +198,12 @@ def test_two_key_advect_relative_to_a_prim_on_two_workers_equals_one_process(tmp
         )
     cam = Camera.look_at((0, 0, 20), (0, 0, 0), focal_length=50, horizontal_aperture=36, vertical_aperture=24)
     frame = read_usd_frame(scene, "/rig")
-    kw = dict(window=vdbflow.HistoryWindow(), fallback_depth=20.0, key_b=keys[1], frame=frame)
+    kw = dict(
+        window=Window(vdbflow.HistoryWindow()),
+        lift=Lift(fallback_depth=20.0),
+        key_b=keys[1],
+        integration=Integration(frame=frame),
+    )
     one = advect_keyframe(tmp_path / "c", keys[0], cam, **kw)
     tr = dd.Transfer()
     many = dd.advect_keyframe(tmp_path / "c", keys[0], cam, client=client, tasks=2, transfer=tr, **kw)
@@ -210,7 +217,11 @@ def test_two_key_advect_relative_to_a_prim_on_two_workers_equals_one_process(tmp
     mem_stage.GetRootLayer().TransferContent(mem.GetRootLayer())
     with pytest.raises(dd.DistributedError, match="cannot be sent"):
         dd.advect_keyframe(
-            tmp_path / "c", keys[0], cam, client=client, **dict(kw, frame=read_usd_frame(mem_stage, "/rig"))
+            tmp_path / "c",
+            keys[0],
+            cam,
+            client=client,
+            **dict(kw, integration=Integration(frame=read_usd_frame(mem_stage, "/rig"))),
         )
 
 

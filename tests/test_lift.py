@@ -238,3 +238,17 @@ def test_snapping_with_an_inset_goes_into_the_field_the_way_it_came():
     assert 8.25 + 1.0 - 1e-9 <= t[0] <= 8.25 + 0.25 + 1.0 + 1e-9
     assert 11.75 - 0.25 - 1.0 - 1e-9 <= t[1] <= 11.75 - 1.0 + 1e-9  # behind: from the back face, 1 toward the camera
     assert t[2] == 10.0
+
+
+def test_lift_group_checks_its_numbers():
+    import dataclasses
+
+    from vdbflow.draw.lift import SNAP_TOLERANCE, Lift
+
+    lift = Lift(inset_voxels=1)
+    assert lift.inset_voxels == 1.0 and lift.snap == SNAP_TOLERANCE and lift.perspective_widths is False
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        lift.snap = 0.0
+    for bad, match in ((dict(inset_voxels=-1), "inset_voxels must be a number >= 0"), (dict(snap="x"), "snap must")):
+        with pytest.raises(StrokeError, match=match):
+            Lift(**bad)

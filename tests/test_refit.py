@@ -214,3 +214,23 @@ def test_bad_settings_are_refused():
         refit_stroke(key, u, xyz, 0, coherence=-1)
     with pytest.raises(StrokeError, match="shape"):
         refit_stroke(key, u[:-1], xyz, 0)
+
+
+def test_refit_group_checks_and_records_its_settings():
+    import dataclasses
+
+    from vdbflow.draw.refit import DEFAULTS, Refit
+
+    r = Refit()
+    assert r.settings() == {k: DEFAULTS[k] for k in DEFAULTS} | {"samples": "dense"}
+    assert Refit("control", 1, 0, 0, False).settings()["sample_spacing_px"] == 1.0
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        r.smoothing = 1.0
+    for bad, match in (
+        (dict(samples="every"), "samples must be 'dense' or 'control'"),
+        (dict(sample_spacing_px=0), "sample_spacing_px must be a number > 0"),
+        (dict(smoothing=-1), "smoothing must be a number >= 0"),
+        (dict(coherence="lots"), "coherence must be a number >= 0"),
+    ):
+        with pytest.raises(StrokeError, match=match):
+            Refit(**bad)

@@ -33,6 +33,8 @@ def main() -> int:
     from vdbflow.adapters.usd.stage import export_stage
     from vdbflow.app.demo import KEYFRAMES, DemoSettings, _over, backdrop, shot_sky
     from vdbflow.app.advect import advect_keyframe
+    from vdbflow.draw.lift import Lift
+    from vdbflow.field.options import Integration, Window
     from vdbflow.draw.render import render_frame
     from vdbflow.io.manifest import read_manifest
 
@@ -69,10 +71,9 @@ def main() -> int:
             cam,
             key_frame=first,
             frames=(first, frame_no),
-            window=vdbflow.HistoryWindow(max_age=st.window_max_age),
-            window_from=first - st.preroll,
-            inset_voxels=st.inset_voxels,
-            frame=frame,
+            integration=Integration(frame=frame),
+            window=Window(vdbflow.HistoryWindow(max_age=st.window_max_age), first - st.preroll),
+            lift=Lift(inset_voxels=st.inset_voxels),
         )
         if not panels:
             panels.append(panel(res, int(np.argmin(np.abs(res.frames - first))), first))

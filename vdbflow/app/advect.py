@@ -17,9 +17,10 @@ import numpy as np
 
 from ..core.camera import CameraTrack
 from ..core.curves import CurveTrack
-from ..core.errors import SequenceError, StrokeError
-from ..draw.lift import SNAP_TOLERANCE
-from ..draw.refit import DEFAULTS as REFIT_DEFAULTS
+from ..core.errors import SequenceError, StrokeError, UsageError
+from ..draw.lift import Lift
+from ..draw.refit import Refit
+from ..field.options import Integration, Window
 from ..io.result import AdvectResult
 
 __all__ = ["advect_keyframe", "advection_frame", "open_cache"]
@@ -32,28 +33,14 @@ def advect_keyframe(
     *,
     key_frame: float | None = None,
     frames: tuple | None = None,
-    order: int = 4,
-    steps_per_substep: int = 1,
-    window=None,
-    method: str = "active",
-    depth=None,
-    fallback_depth=None,
-    time_interpolation: str = "linear",
-    inset_voxels: float = 0.0,
+    integration: Integration | None = None,
+    window: Window | None = None,
+    lift: Lift | None = None,
+    refit: Refit | None = None,
     key_b=None,
     key_b_frame: float | None = None,
     blend: str = "smoothstep",
-    perspective_widths: bool = False,
-    window_from: float | None = None,
-    frame="camera",
-    outside: str | None = None,
     advect=None,
-    samples: str = "dense",
-    sample_spacing_px: float = REFIT_DEFAULTS["sample_spacing_px"],
-    smoothing: float = REFIT_DEFAULTS["smoothing"],
-    coherence: float = REFIT_DEFAULTS["coherence"],
-    dynamic_points: bool = REFIT_DEFAULTS["dynamic_points"],
-    snap: float = SNAP_TOLERANCE,
 ) -> AdvectResult:
     """Lift a key frame's strokes and carry them through a motion cache.
 
@@ -70,16 +57,33 @@ def advect_keyframe(
         ``data-frame``, else the cache's first frame).
     frames : (float, float) or None
         First and last frame to advect to (default: the cache's range).
-    order, steps_per_substep, window, method, time_interpolation
-        Passed to :func:`vdbflow.advect_sequence`.
-    depth, fallback_depth
-        Passed to :func:`vdbflow.draw.lift.lift_strokes`.
-    inset_voxels : float
-        Lift field hits this many voxel edges into the field (``inset`` of
-        :func:`vdbflow.draw.lift.lift_strokes`).
-    window_from : float or None
-        Frame from which the history window is pre-rolled before the key frame
-        (forward pass only; see ``window_from`` of :func:`vdbflow.advect_sequence`).
+    integration : Integration or None
+        How the points are carried (:class:`vdbflow.field.options.Integration`, passed to
+        :func:`vdbflow.advect_sequence` and :func:`vdbflow.inbetween`).  Default
+        ``Integration(frame="camera")``.  Its ``frame`` ``"camera"`` (the thesis's way) is
+        ``camera``'s own frame when it moves, else the world; ``"world"`` (or None) integrates
+        world motion; or a Frame, CameraTrack or callable (see ``docs/reference-frames.md``).  A 2D
+        (motion-vector) cache is always advected in its image plane.  Lifting, occlusion and
+        rendering use world positions whatever the frame.
+    window : Window or None
+        The history window (:class:`vdbflow.field.options.Window`): its ``history`` settings and
+        ``window_from``, the frame from which it is pre-rolled before the key frame (forward pass
+        only; see ``window_from`` of :func:`vdbflow.advect_sequence`).  None: no window.
+    lift : Lift or None
+        How the strokes are lifted at the key (:class:`vdbflow.draw.lift.Lift`, see
+        :func:`vdbflow.draw.lift.lift_strokes`): ``depth`` (an array, or a depth EXR's path, read
+        here), ``fallback_depth``, ``inset_voxels`` (field hits this many voxel edges into the
+        field), ``perspective_widths``, and ``snap``: a lifted control point where the field it is
+        carried through has no data at the key (the window pre-rolled from ``window_from``, else
+        the key's own grid) moves along its ray to the nearest depth that has, by at most this
+        fraction of its depth.  Default ``Lift()``.
+    refit : Refit or None
+        How strokes are carried over time (:class:`vdbflow.draw.refit.Refit`): ``samples="dense"``
+        carries each stroke as samples along its lifted curve (about one per ``sample_spacing_px``
+        of key-frame length, at least 4 per control point) and refits its NURBS curve at every
+        output sample (:func:`vdbflow.draw.refit.refit_stroke`, with ``smoothing``, ``coherence``,
+        ``dynamic_points``); ``"control"`` carries only the control points (version-1
+        behaviour).  Default ``Refit()``.
     key_b : path, KeyFrame, sequence of Stroke2D or None
         A second key drawing, later in time, with the same strokes (same
         order and control point counts): the result is then the two-key
@@ -91,41 +95,11 @@ def advect_keyframe(
         Key B's frame (default: its ``data-frame``).
     blend : {"smoothstep", "smootherstep", "linear"}
         The in-betweening weight.
-    perspective_widths : bool
-        Strokes thin out with distance (``perspective_widths`` of
-        :func:`vdbflow.draw.lift.lift_strokes`).
-    frame : "camera", "world", Frame, CameraTrack or callable
-        The reference frame the strokes are advected in (see
-        ``docs/reference-frames.md``).  ``"camera"`` (the default, the thesis's
-        way) is ``camera``'s own frame when it moves, else the world; ``"world"``
-        integrates world motion.  A 2D (motion-vector) cache is always advected
-        in its image plane.  Lifting, occlusion and rendering use world positions
-        whatever the frame.
-    outside : {"frame", "world"} or None
-        Where a point finds no velocity it rides with the frame (default) or stays
-        put in the world (see :func:`vdbflow.advect_sequence`).
     advect : callable or None
         What carries the points, with :func:`vdbflow.advect_sequence`'s
         signature (default: that function, in this process).
         :mod:`vdbflow.app.distributed` passes one that runs point chunks as
         Dask tasks (with two keys, both passes).
-    samples : {"dense", "control"}
-        ``dense``: carry each stroke as samples along its lifted curve (about one
-        per ``sample_spacing_px`` of key-frame length, at least 4 per control
-        point) and refit its NURBS curve at every output sample
-        (:func:`vdbflow.draw.refit.refit_stroke`); ``control``: carry only the
-        control points (version-1 behaviour).
-    sample_spacing_px : float
-        Key-frame pixels between samples.
-    smoothing, coherence, dynamic_points
-        The refit's settings (see :func:`vdbflow.draw.refit.refit_stroke`; 0 turns
-        smoothing or coherence off).
-    snap : float
-        A lifted control point where the field it is carried through has no data
-        at the key (the history window pre-rolled from ``window_from``, else the
-        key's own grid) moves along its ray to the nearest depth that has, by at
-        most this fraction of its depth (``snap`` of
-        :func:`vdbflow.draw.lift.lift_strokes`; 0 turns it off).
 
     Returns
     -------
@@ -135,12 +109,16 @@ def advect_keyframe(
     from ..draw.lift import lift_strokes
     from ..core.strokes import Stroke2D
 
+    integration = Integration.of(integration if integration is not None else Integration(frame="camera"))
+    window = _group(window, Window, "window")
+    lift = _group(lift, Lift, "lift")
+    refit = _group(refit, Refit, "refit")
     seq = open_cache(cache)
     man = seq.manifest
-    if isinstance(depth, (str, os.PathLike)):  # a depth EXR: the drawing layer takes arrays
+    if isinstance(lift.depth, (str, os.PathLike)):  # a depth EXR: the drawing layer takes arrays
         from ..adapters.oiio import read_depth_exr
 
-        depth = read_depth_exr(depth)
+        lift = dataclasses.replace(lift, depth=read_depth_exr(lift.depth))
 
     def as_keyframe(k):
         if isinstance(k, KeyFrame):
@@ -154,20 +132,11 @@ def advect_keyframe(
 
     kf = as_keyframe(keyframe)
     space = man.extra.get("space", "world") if isinstance(man.extra, dict) else "world"
-    fr = advection_frame(frame, camera, space)
-    settings = _refit_settings(samples, sample_spacing_px, smoothing, coherence, dynamic_points)
-    # how the points are carried: the options advect_sequence and inbetween share
-    integration = dict(
-        order=order,
-        steps_per_substep=steps_per_substep,
-        time_interpolation=time_interpolation,
-        window=window,
-        method=method,
-        frame=fr,
-        outside=outside,
-    )
+    # how the points are carried: the group advect_sequence and inbetween share, its frame resolved
+    integration = dataclasses.replace(integration, frame=advection_frame(integration.frame, camera, space))
+    settings = refit.settings()
     if key_b is not None:
-        if frames is not None or window_from is not None:
+        if frames is not None or window.window_from is not None:
             raise SequenceError(
                 "two-key in-betweening runs from key A's frame to key B's: it takes neither "
                 "frames nor window_from (advect each key on its own for other spans)"
@@ -180,11 +149,9 @@ def advect_keyframe(
             key_frame,
             key_b_frame,
             integration=integration,
-            depth=depth,
-            fallback_depth=fallback_depth,
-            inset_voxels=inset_voxels,
+            window=window.history,
+            lift=lift,
             blend=blend,
-            perspective_widths=perspective_widths,
             settings=settings,
             advect=advect,
         )
@@ -211,16 +178,17 @@ def advect_keyframe(
         s = man.nearest(t_key)
         field = read_grid(s.path, man.grid)
         image_size = (kf.width, kf.height)
-    wf = None if window_from is None else window_from / fps
+    wf = None if window.window_from is None else window.window_from / fps
+    history, fr, snap = window.history, integration.frame, lift.snap
     from ..field.sequence import advect_sequence, start_window
 
     # the history window pre-rolled up to the key, merged once: the lift snaps onto its active
     # voxels, and the forward pass (in this process) starts with it
-    world_support = field is not None and snap > 0 and getattr(window, "anchor", "world") == "world"
+    world_support = field is not None and snap > 0 and getattr(history, "anchor", "world") == "world"
     hand_on = advect is None and t1 > t_key + _KEY_EPS
     start = None
-    if window is not None and wf is not None and (world_support or hand_on):
-        start = start_window(seq, t_key, window=window, window_from=wf, frame=fr)
+    if history is not None and wf is not None and (world_support or hand_on):
+        start = start_window(seq, t_key, window=history, window_from=wf, frame=fr)
     support = None
     if field is not None and snap > 0:
         support = start.grid if (world_support and start is not None) else field
@@ -229,10 +197,10 @@ def advect_keyframe(
         camera,
         t_key,
         field=field,
-        depth=depth,
-        fallback_depth=fallback_depth,
-        inset=float(inset_voxels) * man.voxel_size,
-        perspective_widths=perspective_widths and space != "pixels",
+        depth=lift.depth,
+        fallback_depth=lift.fallback_depth,
+        inset=lift.inset_voxels * man.voxel_size,
+        perspective_widths=lift.perspective_widths and space != "pixels",
         support=support,
         snap=snap,
     )
@@ -240,7 +208,15 @@ def advect_keyframe(
 
     advect = advect_sequence if advect is None else advect
     times, xyz, inside, key_index = _advect_from_key(
-        advect, seq, xyz0, t_key, t0, t1, integration, window_from=wf, window_state=start if hand_on else None
+        advect,
+        seq,
+        xyz0,
+        t_key,
+        t0,
+        t1,
+        {"integration": integration, "window": history},
+        window_from=wf,
+        window_state=start if hand_on else None,
     )
     if isinstance(camera, CameraTrack) or hasattr(camera, "times"):
         track = camera
@@ -335,26 +311,13 @@ def open_cache(cache):
     return MotionSequence.open(cache)
 
 
-def _refit_settings(samples, spacing, smoothing, coherence, dynamic_points) -> dict:
-    if samples not in ("dense", "control"):
-        raise StrokeError(f"samples must be 'dense' or 'control', got {samples!r}")
-    out = {"samples": samples}
-    for name, v, lo in (
-        ("sample_spacing_px", spacing, 0.0),
-        ("smoothing", smoothing, None),
-        ("coherence", coherence, None),
-    ):
-        try:
-            f = float(v)
-        except (TypeError, ValueError):
-            f = math.nan
-        if not math.isfinite(f) or f < 0 or (lo is not None and f <= lo):
-            raise StrokeError(f"{name} must be a number {'> 0' if lo is not None else '>= 0'}, got {v!r}")
-        out[name] = f
-    out["dynamic_points"] = bool(dynamic_points)
-    out["max_points_factor"] = REFIT_DEFAULTS["max_points_factor"]
-    out["stretch_split"] = REFIT_DEFAULTS["stretch_split"]
-    return out
+def _group(value, kind, name: str):
+    """An option group as given, or its defaults (None); anything else is refused."""
+    if value is None:
+        return kind()
+    if not isinstance(value, kind):
+        raise UsageError(f"advect_keyframe's {name}= must be a {kind.__name__}, got {type(value).__name__}")
+    return value
 
 
 def _carried_points(strokes2d, lifted, settings):
@@ -391,7 +354,8 @@ def _refit_curves(strokes, params, counts, xyz, key_index, frames, settings) -> 
 
 
 def advection_frame(frame, camera, space: str = "world"):
-    """The :class:`~vdbflow.field.frames.Frame` (or None: the world) that ``advect_keyframe(frame=)`` names."""
+    """The :class:`~vdbflow.field.frames.Frame` (or None: the world) that ``advect_keyframe``'s
+    ``Integration.frame`` names."""
     from ..core.errors import FrameError
     from ..field.frames import Frame, as_frame
 
@@ -413,12 +377,10 @@ def _advect_two_keys(
     fa,
     fb,
     *,
-    integration: dict,
-    depth,
-    fallback_depth,
-    inset_voxels,
+    integration: Integration,
+    window,
+    lift: Lift,
     blend,
-    perspective_widths=False,
     settings=None,
     advect=None,
 ) -> AdvectResult:
@@ -458,30 +420,30 @@ def _advect_two_keys(
             f"{man.cache_dir}: key frames {fa:g} and {fb:g} are not both inside the cache's "
             f"frames {man.frames[0]}..{man.frames[1]}"
         )
-    inset = float(inset_voxels) * man.voxel_size
+    inset = lift.inset_voxels * man.voxel_size
     la = lift_strokes(
         a_s,
         camera,
         t_a,
         field=read_grid(man.nearest(t_a).path, man.grid),
-        depth=depth,
-        fallback_depth=fallback_depth,
+        depth=lift.depth,
+        fallback_depth=lift.fallback_depth,
         preserve_projection=False,
         inset=inset,
-        perspective_widths=perspective_widths,
+        perspective_widths=lift.perspective_widths,
     )
     lb = lift_strokes(
         b_s,
         camera,
         t_b,
         field=read_grid(man.nearest(t_b).path, man.grid),
-        fallback_depth=fallback_depth,
+        fallback_depth=lift.fallback_depth,
         preserve_projection=False,
         inset=inset,
     )
     from ..field.inbetweening import inbetween
 
-    settings = settings or _refit_settings("control", 1.0, 0.0, 0.0, False)
+    settings = settings or Refit("control", 1.0, 0.0, 0.0, False).settings()
     xa, params, counts = _carried_points(a_s, la, settings)
     xb, _, _ = _carried_points(a_s, lb, settings)  # key A's parameters: the same material on both keys
     ib = inbetween(
@@ -492,7 +454,8 @@ def _advect_two_keys(
         t_b=t_b,
         weight=blend,
         advect=advect,
-        **integration,
+        integration=integration,
+        window=window,
     )
     inside = np.asarray(ib.forward.inside) | np.asarray(ib.backward.inside)
     track = camera if hasattr(camera, "times") else CameraTrack([t_a], (camera,))

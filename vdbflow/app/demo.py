@@ -325,6 +325,8 @@ def _run_demo(out, *, settings, keyframe, quiet, verbose, client) -> dict:
     }
 
     # 3. advect
+    from ..draw.lift import Lift
+    from ..field.options import Integration, Window
     from ..field.window import HistoryWindow
     from ..adapters.usd.camera import read_usd_camera
     from ..draw.refit import DEFAULTS as REFIT_DEFAULTS
@@ -360,10 +362,9 @@ def _run_demo(out, *, settings, keyframe, quiet, verbose, client) -> dict:
                 client=client,
                 key_frame=first,
                 frames=(first, last + (st.substeps - 1) / st.substeps),
-                window=HistoryWindow(max_age=st.window_max_age),
-                window_from=first - st.preroll,
-                inset_voxels=st.inset_voxels,
-                frame=st.frame,
+                integration=Integration(frame=st.frame),
+                window=Window(HistoryWindow(max_age=st.window_max_age), first - st.preroll),
+                lift=Lift(inset_voxels=st.inset_voxels),
             )
             save_result(result_path, res)
             stamp.write(d)
@@ -730,6 +731,9 @@ def compare_frames(out: Path, res, key: Path, camera, st: DemoSettings, *, first
     camera-relative result ``res``, both over the bird and the sky; written to ``png``.  Returns the frame."""
     from ..draw.preview import thumbnail
     from ..draw.render import display_list, rasterize
+    from ..draw.lift import Lift
+    from ..draw.refit import Refit
+    from ..field.options import Integration, Window
     from ..field.window import HistoryWindow
     from .render import write_contact_sheet
     from .advect import advect_keyframe
@@ -741,11 +745,10 @@ def compare_frames(out: Path, res, key: Path, camera, st: DemoSettings, *, first
         camera,
         key_frame=first,
         frames=(first, f),
-        window=HistoryWindow(max_age=st.window_max_age),
-        window_from=first - st.preroll,
-        inset_voxels=st.inset_voxels,
-        frame="world",
-        samples="control",
+        integration=Integration(frame="world"),
+        window=Window(HistoryWindow(max_age=st.window_max_age), first - st.preroll),
+        lift=Lift(inset_voxels=st.inset_voxels),
+        refit=Refit(samples="control"),
     )
     sky = shot_sky(st.shot)
     tiles = []

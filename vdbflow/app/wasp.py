@@ -91,8 +91,8 @@ def run_wasp_demo(out="demo_wasp", *, settings: WaspSettings | None = None, quie
     from ..adapters.usd.stage import export_stage
     from ..app.metrics import result_metrics
     from ..io.result import AdvectResult, save_result
-    from .advect import _refit_curves, _refit_settings
-    from ..draw.refit import DEFAULTS as REFIT_DEFAULTS
+    from .advect import _refit_curves
+    from ..draw.refit import Refit
     from ..draw.refit import sample_params
     from .render import render_frames
 
@@ -142,13 +142,7 @@ def run_wasp_demo(out="demo_wasp", *, settings: WaspSettings | None = None, quie
     # dense samples along each key stroke (the bird's default spacing in pixels of this camera) and a
     # refit of its curve at every substep, as the bird's demo does (docs/strokes.md)
     cam = _camera()
-    settings = _refit_settings(
-        "dense",
-        REFIT_DEFAULTS["sample_spacing_px"],
-        REFIT_DEFAULTS["smoothing"],
-        REFIT_DEFAULTS["coherence"],
-        REFIT_DEFAULTS["dynamic_points"],
-    )
+    settings = Refit().settings()
     params = []
     for s in strokes:
         depth = float(np.mean(-cam.world_to_camera_points(s.points)[:, 2]))

@@ -43,8 +43,10 @@ different depths.
 
 from __future__ import annotations
 
+import math
 import os
-from typing import Mapping
+from dataclasses import dataclass
+from typing import Any, Mapping
 
 import numpy as np
 
@@ -59,6 +61,7 @@ HINT_TOLERANCE = 0.2
 SNAP_TOLERANCE = 0.2
 
 __all__ = [
+    "Lift",
     "lift_strokes",
     "snap_onto_field",
     "SNAP_TOLERANCE",
@@ -68,6 +71,45 @@ __all__ = [
     "occluded",
     "ActiveSet",
 ]
+
+
+@dataclass(frozen=True, eq=False)
+class Lift:
+    """How :func:`vdbflow.app.advect.advect_keyframe` lifts a key frame into 3D (frozen; checked when made).
+
+    Attributes
+    ----------
+    depth : ndarray of shape (H, W), path or None
+        A planar depth image to lift onto instead of the motion field (a path: a depth EXR,
+        read by the use case).
+    fallback_depth : float, mapping or None
+        Depth for strokes whose rays all miss (``fallback_depth`` of :func:`lift_strokes`).
+    inset_voxels : float
+        Lift field hits this many voxel edges into the field (>= 0).
+    snap : float
+        A point where the carrying field has no data at the key moves along its ray onto it, by at
+        most this fraction of its depth (>= 0; 0 turns it off).
+    perspective_widths : bool
+        Strokes thin out with distance.
+    """
+
+    depth: Any = None
+    fallback_depth: Any = None
+    inset_voxels: float = 0.0
+    snap: float = SNAP_TOLERANCE
+    perspective_widths: bool = False
+
+    def __post_init__(self) -> None:
+        for name in ("inset_voxels", "snap"):
+            v = getattr(self, name)
+            try:
+                f = float(v)
+            except (TypeError, ValueError):
+                f = math.nan
+            if isinstance(v, bool) or not math.isfinite(f) or f < 0:
+                raise StrokeError(f"{name} must be a number >= 0, got {v!r}")
+            object.__setattr__(self, name, f)
+        object.__setattr__(self, "perspective_widths", bool(self.perspective_widths))
 
 
 class ActiveSet:

@@ -52,13 +52,23 @@ instead (``dynamic_points``).
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 
 from ..core.curves import Curve, CurveTrack
 from ..core.errors import StrokeError
 
-__all__ = ["sample_params", "refit_stroke", "blend_curves", "CurveTrack", "Curve", "DEFAULTS", "MAX_SAMPLES_PER_STROKE"]
+__all__ = [
+    "Refit",
+    "sample_params",
+    "refit_stroke",
+    "blend_curves",
+    "CurveTrack",
+    "Curve",
+    "DEFAULTS",
+    "MAX_SAMPLES_PER_STROKE",
+]
 
 #: the refit's default settings (chosen by measurement, see docs/strokes.md)
 DEFAULTS = {
@@ -72,6 +82,57 @@ DEFAULTS = {
 
 #: at most this many samples per stroke
 MAX_SAMPLES_PER_STROKE = 2048
+
+
+@dataclass(frozen=True)
+class Refit:
+    """How the strokes are carried and refit over time (frozen; checked when made).
+
+    Attributes
+    ----------
+    samples : {"dense", "control"}
+        Carry each stroke as samples along its lifted curve and refit its curve at every output
+        sample (:func:`refit_stroke`), or carry only its control points.
+    sample_spacing_px : float
+        Key-frame pixels between samples (> 0).
+    smoothing, coherence : float
+        The refit's settings (>= 0; 0 turns one off; see :func:`refit_stroke`).
+    dynamic_points : bool
+        Add control points where a stroke has stretched.
+    """
+
+    samples: str = "dense"
+    sample_spacing_px: float = DEFAULTS["sample_spacing_px"]
+    smoothing: float = DEFAULTS["smoothing"]
+    coherence: float = DEFAULTS["coherence"]
+    dynamic_points: bool = DEFAULTS["dynamic_points"]
+
+    def __post_init__(self) -> None:
+        if self.samples not in ("dense", "control"):
+            raise StrokeError(f"samples must be 'dense' or 'control', got {self.samples!r}")
+        for name, positive in (("sample_spacing_px", True), ("smoothing", False), ("coherence", False)):
+            v = getattr(self, name)
+            try:
+                f = float(v)
+            except (TypeError, ValueError):
+                f = math.nan
+            if not math.isfinite(f) or f < 0 or (positive and f <= 0):
+                raise StrokeError(f"{name} must be a number {'> 0' if positive else '>= 0'}, got {v!r}")
+            object.__setattr__(self, name, f)
+        object.__setattr__(self, "dynamic_points", bool(self.dynamic_points))
+
+    def settings(self) -> dict:
+        """The settings a result records (``AdvectResult.refit``): these fields and the fixed
+        ``max_points_factor`` and ``stretch_split``."""
+        return {
+            "samples": self.samples,
+            "sample_spacing_px": self.sample_spacing_px,
+            "smoothing": self.smoothing,
+            "coherence": self.coherence,
+            "dynamic_points": self.dynamic_points,
+            "max_points_factor": DEFAULTS["max_points_factor"],
+            "stretch_split": DEFAULTS["stretch_split"],
+        }
 
 
 # -- samples --------------------------------------------------------------------------------------

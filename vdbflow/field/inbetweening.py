@@ -17,6 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..core.errors import VdbflowError
+from .options import Integration
 from .sampling import as_points
 from .sequence import MotionSequence, Trajectory, advect_sequence
 
@@ -82,16 +83,12 @@ def inbetween(
     *,
     t_a: float,
     t_b: float,
-    order: int = 4,
-    steps_per_substep: int = 1,
-    time_interpolation: str = "linear",
+    integration: Integration | None = None,
     window=None,
-    method: str = "active",
     weight: str = "smoothstep",
     progress: bool | None = None,
-    frame=None,
-    outside: str | None = None,
     advect=None,
+    **options,
 ) -> InBetween:
     """In-betweens of two key drawings' control points that follow the 3D motion.
 
@@ -102,8 +99,9 @@ def inbetween(
         The same control points (same order) at key A and key B, world space.
     t_a, t_b : float
         The keys' times in seconds, ``t_a < t_b``.
-    order, steps_per_substep, time_interpolation, window, method, progress, frame, outside
-        As for :func:`vdbflow.advect_sequence`.
+    integration, window, progress, **options
+        As for :func:`vdbflow.advect_sequence` (``options``: the fields of the
+        :class:`~vdbflow.field.options.Integration` one by one).
     weight : {"smoothstep", "smootherstep", "linear"}
         The blend weight ``w(s)``, ``s = (t - t_a) / (t_b - t_a)``.
     advect : callable or None
@@ -129,16 +127,7 @@ def inbetween(
         raise VdbflowError(f"t_a and t_b must be numbers, got {t_a!r}, {t_b!r}") from None
     if not t_a < t_b:
         raise VdbflowError(f"key A must come before key B (t_a={t_a}, t_b={t_b})")
-    kw = dict(
-        order=order,
-        steps_per_substep=steps_per_substep,
-        time_interpolation=time_interpolation,
-        window=window,
-        method=method,
-        progress=progress,
-        frame=frame,
-        outside=outside,
-    )
+    kw = dict(integration=Integration.of(integration, **options), window=window, progress=progress)
     advect = advect_sequence if advect is None else advect
     fwd = advect(seq, a, t_a, t_b, **kw)
     bwd = advect(seq, b, t_b, t_a, **kw)

@@ -39,7 +39,8 @@ from ..core.threads import one_blas_thread
 from ..io.manifest import Manifest
 from .frames import Frame, as_frame, frame_relative, stage_maps, world_motions
 from ._kernels import STAGGERED, inside_kernel
-from .integrate import NO_FRAME, TABLEAUX, advect, check_order, clock, frame_maps, record, scheme, space, velocity_field
+from .integrate import NO_FRAME, TABLEAUX, advect, clock, frame_maps, record, scheme, space, velocity_field
+from .options import Integration
 from .sampling import as_points, check_finite, method_code
 from .window import HistoryWindow, WindowState
 
@@ -616,16 +617,12 @@ def advect_sequence(
     t0: float,
     t1: float,
     *,
-    order: int = 4,
-    steps_per_substep: int = 1,
-    time_interpolation: str = "linear",
+    integration: Integration | None = None,
     window: HistoryWindow | None = None,
-    method: str = "active",
     progress: bool | None = None,
     window_from: float | None = None,
-    frame=None,
-    outside: str | None = None,
     window_state: WindowState | None = None,
+    **options,
 ) -> Trajectory:
     """Carry points through a motion sequence from time ``t0`` to ``t1``.
 
@@ -637,19 +634,19 @@ def advect_sequence(
     t0, t1 : float
         Start and end times in seconds, within the sequence; ``t1 < t0``
         integrates backward in time.
-    order : {1, 2, 3, 4}
-        Euler, RK2, RK3 or RK4 (see :mod:`vdbflow.field.integrate`).
-    steps_per_substep : int
-        Integration steps per substep interval (>= 1).
-    time_interpolation : {"linear", "hold"}
-        ``"linear"`` blends the two substep grids around each RK stage's time;
-        ``"hold"`` uses the grid at the start of each substep interval (in the
-        direction of integration), like a static field.
+    integration : Integration or None
+        How the points are integrated (:class:`vdbflow.field.options.Integration`: ``order``
+        1-4 = Euler, RK2, RK3, RK4; ``steps_per_substep``; ``time_interpolation``
+        ``"linear"``, blending the two substep grids around each RK stage's time, or
+        ``"hold"``, the grid at the start of each substep interval in the direction of
+        integration, like a static field; ``method`` and ``frame`` and ``outside`` below).
+        Default ``Integration()``.
+    **options
+        The fields of ``integration`` one by one (``order=``, ``steps_per_substep=``,
+        ``time_interpolation=``, ``method=``, ``frame=``, ``outside=``), replacing its own.
     window : HistoryWindow or None
         Integrate through the history window ``merge(window, grid_t)`` (merged
         in the direction of integration, starting at ``t0``) instead of the raw grids.
-    method : {"active", "trilinear"}
-        Sampling method (see :func:`vdbflow.sample`).
     progress : bool or None
         Show a tqdm progress bar (None: when stderr is a terminal).
     window_from : float or None
@@ -657,14 +654,16 @@ def advect_sequence(
         (before ``t0`` in the direction of integration) are merged into the
         window first, so points start in the wake of motion that happened
         before ``t0``.  None starts the window at ``t0``.
-    frame : None, "world", Frame, CameraTrack or callable
+    integration.method : {"active", "trilinear"}
+        Sampling method (see :func:`vdbflow.sample`).
+    integration.frame : None, "world", Frame, CameraTrack or callable
         The reference frame to integrate in (see :mod:`vdbflow.field.frames`): positions
         follow ``dx_f/dt = L(t)^-1 u(F(t) x_f, t)`` in the frame's coordinates, with
         ``u`` the velocity relative to the frame.  From a camera-relative sequence
         (``seq.camera_relative``) ``u`` is used as stored; from a world sequence each
         grid gets the frame's rigid velocity subtracted at its active voxels, at its
         own time, before the window merge.  None (the world) is today's integration.
-    outside : {"frame", "world"} or None
+    integration.outside : {"frame", "world"} or None
         What a point that finds no velocity does: ride with the frame (``"frame"``,
         the default) or stay where it is in the world (``"world"``).  In the world
         frame both are the same.
@@ -682,16 +681,10 @@ def advect_sequence(
     """
     if not isinstance(seq, MotionSequence):
         raise VdbflowError(f"advect_sequence needs a MotionSequence, got {type(seq).__name__}")
-    order = check_order(order)
-    code = method_code(method)
-    if time_interpolation not in ("linear", "hold"):
-        raise VdbflowError(f"time_interpolation must be 'linear' or 'hold', got {time_interpolation!r}")
-    if (
-        isinstance(steps_per_substep, bool)
-        or not isinstance(steps_per_substep, (int, np.integer))
-        or steps_per_substep < 1
-    ):
-        raise VdbflowError(f"steps_per_substep must be a positive integer, got {steps_per_substep!r}")
+    ig = Integration.of(integration, **options)
+    order, steps_per_substep, time_interpolation = ig.order, ig.steps_per_substep, ig.time_interpolation
+    frame, outside = ig.frame, ig.outside
+    code = method_code(ig.method)
     if window is not None and not isinstance(window, HistoryWindow):
         raise VdbflowError(f"window must be a HistoryWindow or None, got {type(window).__name__}")
     if window_state is not None and (window is None or not isinstance(window_state, WindowState)):
@@ -705,8 +698,6 @@ def advect_sequence(
     fr = as_frame(frame)
     if outside is None:
         outside = "frame"
-    if outside not in ("frame", "world"):
-        raise VdbflowError(f"outside must be 'frame' or 'world', got {outside!r}")
     relative = _relative_grids(seq, fr)  # subtract v_F from each grid
     pts = as_points(xyz_ws)
     n = len(pts)

@@ -240,6 +240,40 @@ def _frame(args):
     return read_usd_frame(args.stage, rel)
 
 
+def option_groups(args, camera) -> dict:
+    """The advection's option groups from the parsed arguments, built once: ``integration``,
+    ``window``, ``lift`` and ``refit`` for :func:`vdbflow.app.advect.advect_keyframe` (and the
+    Dask tasks, which get the same objects)."""
+    from ...draw.lift import Lift
+    from ...draw.refit import Refit
+    from ...field.options import Integration, Window
+
+    return {
+        "integration": Integration(
+            order=args.order,
+            steps_per_substep=args.steps_per_substep,
+            method=args.sampling,
+            frame=_frame(args),
+            outside=args.outside,
+        ),
+        "window": Window(parse_window(args.window, camera), args.window_from),
+        "lift": Lift(
+            depth=args.depth,
+            fallback_depth=args.fallback_depth,
+            inset_voxels=args.inset,
+            snap=args.snap,
+            perspective_widths=args.perspective_widths,
+        ),
+        "refit": Refit(
+            samples=args.samples,
+            sample_spacing_px=args.sample_spacing,
+            smoothing=args.smoothing,
+            coherence=args.coherence,
+            dynamic_points=args.dynamic_points,
+        ),
+    }
+
+
 def run(args) -> int:
     from ...app.distributed import advect_keyframe
     from ...field.sequence import MotionSequence
@@ -253,36 +287,19 @@ def run(args) -> int:
     seq = MotionSequence.open(args.cache)  # motion.json read once, here
     args.frames = span_of(args.frames)
     cam = _camera(args, seq.manifest, args.frames)
-    frame = _frame(args)
     res = advect_keyframe(
         seq,
         args.keyframe,
         cam,
         key_frame=args.key_frame,
         frames=args.frames,
-        order=args.order,
-        steps_per_substep=args.steps_per_substep,
-        window=parse_window(args.window, cam),
-        method=args.sampling,
-        depth=args.depth,
-        fallback_depth=args.fallback_depth,
-        inset_voxels=args.inset,
-        snap=args.snap,
         key_b=args.keyframe_b,
         key_b_frame=args.key_frame_b,
         blend=args.blend,
-        perspective_widths=args.perspective_widths,
-        window_from=args.window_from,
-        frame=frame,
-        outside=args.outside,
         workers=args.workers,
         scheduler=args.scheduler,
         progress=progress_of(args),
-        samples=args.samples,
-        sample_spacing_px=args.sample_spacing,
-        smoothing=args.smoothing,
-        coherence=args.coherence,
-        dynamic_points=args.dynamic_points,
+        **option_groups(args, cam),
     )
     save_result(args.out, res)
     n = res.xyz_ws.shape[1]
