@@ -8,7 +8,7 @@ FUZZ_SECONDS ?= 60
 FUZZ_SEED ?= 14
 FUZZ_OUT ?= fuzz_out
 
-.PHONY: setup setup-cxx demo test test-slow test-numpy2 test-wheel lint format bench fuzz clean
+.PHONY: setup setup-cxx demo test test-slow test-numpy2 test-wheel test-blender blender-addon lint format bench fuzz clean
 
 setup:
 	@tools/bootstrap.sh
@@ -40,7 +40,17 @@ test-slow: setup-cxx
 # The suite, less the libopenvdb cross-checks, in a second venv with numpy 2.x.
 test-numpy2:
 	@VENV=.venv-np2 NUMPY_SPEC='numpy>=2' WITH_PYOPENVDB=0 WARM_KERNELS=0 tools/bootstrap.sh
-	.venv-np2/bin/python -m pytest -m 'not slow and not pyopenvdb'
+	.venv-np2/bin/python -m pytest -m 'not slow and not pyopenvdb and not blender'
+
+# The add-on and interchange tests (marker `blender`) in a real Blender: a third venv with bpy 4.5
+# (Blender as a Python module, a 373 MB wheel; it pins numpy<2 as .venv does) and vdbflow (docs/blender.md).
+test-blender:
+	@VENV=.venv-blender EXTRA_SPEC='bpy==4.5.*' WITH_PYOPENVDB=0 WARM_KERNELS=0 tools/bootstrap.sh
+	.venv-blender/bin/python -m pytest -m blender tests/blender
+
+# The installable Blender add-on, dist/vdbflow_blender-VERSION.zip (Edit > Preferences > Add-ons > Install).
+blender-addon:
+	python3 tools/build_blender_addon.py
 
 # The mutation fuzzer of the readers (tests/fuzz/, docs/reliability.md): FUZZ_SECONDS long, seeded;
 # failures are saved as reproducers in tests/fuzz/reproducers/, the summary to $(FUZZ_OUT)/summary.json.
@@ -52,7 +62,7 @@ bench: setup-cxx
 	$(PY) benchmarks/run_all.py
 
 clean:
-	rm -rf $(VENV) .venv-np2 $(OUT) $(FUZZ_OUT)
+	rm -rf $(VENV) .venv-np2 .venv-blender $(OUT) $(FUZZ_OUT)
 
 # The wheel: built, installed into a fresh venv, `vdbflow demo --quick` run from it in an empty folder.
 test-wheel: setup

@@ -1,4 +1,5 @@
-"""The layer contract holds (and bites); the core never imports pxr, OpenImageIO or pyopenvdb; import vdbflow is cheap."""
+"""The layer contract holds (and bites); the core never imports pxr, OpenImageIO or pyopenvdb, nothing but
+vdbflow.blender imports bpy; import vdbflow is cheap."""
 
 from __future__ import annotations
 
@@ -50,7 +51,18 @@ def _lint(root: Path) -> subprocess.CompletedProcess:
 def test_the_layer_contract_is_kept():
     r = _lint(ROOT)
     assert r.returncode == 0, r.stdout + r.stderr
-    assert "Contracts: 2 kept, 0 broken." in r.stdout
+    assert "Contracts: 3 kept, 0 broken." in r.stdout
+
+
+def test_bpy_outside_vdbflow_blender_breaks_the_contract(tmp_path):
+    shutil.copytree(ROOT / "vdbflow", tmp_path / "vdbflow", ignore=shutil.ignore_patterns("__pycache__"))
+    shutil.copy(ROOT / ".importlinter", tmp_path / ".importlinter")
+    render = tmp_path / "vdbflow" / "app" / "render.py"
+    render.write_text(render.read_text() + "\n\ndef _bl():\n    import bpy  # noqa\n")
+    r = _lint(tmp_path)
+    assert r.returncode != 0
+    assert "Only vdbflow.blender imports bpy (Blender's modules) BROKEN" in r.stdout
+    assert "vdbflow.app.render -> bpy" in r.stdout
 
 
 def test_a_wrong_way_import_breaks_the_contract(tmp_path):

@@ -24,10 +24,9 @@ FRAMES = 3
 PICK = [0, 7, 19, 33]
 
 
-@pytest.fixture(scope="module")
-def shot(tmp_path_factory):
-    """The bird scene, its cache, and a result whose one stroke runs through body vertices at each frame."""
-    d = tmp_path_factory.mktemp("metrics")
+def make_shot(d):
+    """In folder ``d``: the bird scene ``bird.usda``, its cache ``cache/`` and a result ``r.npz`` whose one
+    stroke (degree 1) runs through body vertices ``PICK`` at each frame; returns ``(d, points (F, 4, 3))``."""
     scene = scenes.write_bird_scene(d / "bird.usda", frames=FRAMES)
     export_stage(scene, d / "cache", voxel_size=1.0, substeps=1, frames=(1, FRAMES), progress=False)
     stage = Usd.Stage.Open(str(scene))
@@ -35,13 +34,18 @@ def shot(tmp_path_factory):
     frames = np.arange(1, FRAMES + 1, dtype=float)
     times = frames / scenes.FPS
     xyz = np.stack([np.array(body.Get(f), dtype=np.float64)[PICK] for f in frames])
-    key = Stroke(xyz[0], name="line", style=StrokeStyle(color=(1, 0, 0), width=2, canvas_width=320))
+    key = Stroke(xyz[0], degree=1, name="line", style=StrokeStyle(color=(1, 0, 0), width=2, canvas_width=320))
     cam = read_usd_camera(scene, scenes.CAMERA, times=times)
     res = AdvectResult(
         (key,), times, xyz, np.ones(xyz.shape[:2], bool), cam, scenes.FPS, times[0], (320, 180), cache=str(d / "cache")
     )
     save_result(d / "r.npz", res)
     return d, xyz
+
+
+@pytest.fixture(scope="module")
+def shot(tmp_path_factory):
+    return make_shot(tmp_path_factory.mktemp("metrics"))
 
 
 def test_manifest_json_carries_the_scenes_metrics(shot):

@@ -8,6 +8,7 @@
 #   WITH_PYOPENVDB=1      install python3-openvdb and link it into the venv
 #   WITH_BENCH=0          also install the C++ pieces the tests' and benchmarks' OpenVDB peers compile against
 #   WARM_KERNELS=1        compile numba's kernels now (a --quick demo) instead of on first use
+#   EXTRA_SPEC=''         further requirements for this venv (make test-blender: 'bpy==4.5.*')
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -16,6 +17,7 @@ NUMPY_SPEC=${NUMPY_SPEC:-numpy<2}
 WITH_PYOPENVDB=${WITH_PYOPENVDB:-1}
 WITH_BENCH=${WITH_BENCH:-0}
 WARM_KERNELS=${WARM_KERNELS:-1}
+EXTRA_SPEC=${EXTRA_SPEC:-}
 PYTHON=${PYTHON:-}
 
 say() { printf 'bootstrap: %s\n' "$*" >&2; }
@@ -54,11 +56,12 @@ fi
 
 # --- Python packages, redone only when the inputs change ---------------------
 stamp="$VENV/.vdbflow-bootstrap"
-key=$(cat pyproject.toml tools/bootstrap.sh | sha256sum | cut -c1-16)-$NUMPY_SPEC
+key=$(cat pyproject.toml tools/bootstrap.sh | sha256sum | cut -c1-16)-$NUMPY_SPEC-$EXTRA_SPEC
 if [ "$(cat "$stamp" 2>/dev/null)" != "$key" ]; then
-  say "installing vdbflow and its dependencies into $VENV ($NUMPY_SPEC)"
+  say "installing vdbflow and its dependencies into $VENV ($NUMPY_SPEC${EXTRA_SPEC:+ $EXTRA_SPEC})"
   "$VENV/bin/python" -m pip install -q --upgrade pip >&2
-  "$VENV/bin/python" -m pip install -q -e ".[test,bench,lint]" "$NUMPY_SPEC" >&2
+  # shellcheck disable=SC2086  # EXTRA_SPEC is a list of requirements
+  "$VENV/bin/python" -m pip install -q -e ".[test,bench,lint]" "$NUMPY_SPEC" $EXTRA_SPEC >&2
   echo "$key" > "$stamp"
 fi
 

@@ -22,6 +22,7 @@ from __future__ import annotations
 import importlib
 
 from .core.errors import (  # noqa: F401
+    BlenderError,
     CameraError,
     DependencyError,
     ExportError,

@@ -68,3 +68,7 @@ class MetricsError(VdbflowError):
 
 class DependencyError(VdbflowError):
     """An optional library needed by an adapter is missing; the message has the install hint."""
+
+
+class BlenderError(VdbflowError):
+    """Blender interchange (``vdbflow.blender``): a wrong object, layer or frame, or a stroke it cannot carry."""
