@@ -14,7 +14,7 @@ from vdbflow import SequenceError  # noqa: E402
 from vdbflow.adapters.usd.camera import read_usd_camera  # noqa: E402
 from vdbflow.adapters.usd.stage import export_stage  # noqa: E402
 from vdbflow.app import scenes  # noqa: E402
-from vdbflow.app.result import AdvectResult, save_result  # noqa: E402
+from vdbflow.io.result import AdvectResult, save_result  # noqa: E402
 from vdbflow.cli import main  # noqa: E402
 from vdbflow.core.strokes import Stroke, StrokeStyle  # noqa: E402
 from vdbflow.io.manifest import read_manifest, write_manifest  # noqa: E402
@@ -90,7 +90,7 @@ def test_render_takes_metrics_from_an_option(shot, tmp_path):
 
 def test_without_a_cache_the_default_is_one_metre_y_up(shot, tmp_path):
     d, _ = shot
-    from vdbflow.app.result import load_result
+    from vdbflow.io.result import load_result
 
     res = load_result(d / "r.npz")
     assert res.stage_metrics() == (pytest.approx(scenes.METERS_PER_UNIT), "Y")

@@ -7,6 +7,7 @@
 #   NUMPY_SPEC='numpy<2'  numpy requirement (Debian's pyopenvdb needs numpy 1.x)
 #   WITH_PYOPENVDB=1      install python3-openvdb and link it into the venv
 #   WITH_BENCH=0          also install the C++ pieces the tests' and benchmarks' OpenVDB peers compile against
+#   WITH_BROWSER=0        also install Debian's chromium and chromium-driver (the browser test, `make test-browser`)
 #   WARM_KERNELS=1        compile numba's kernels now (a --quick demo) instead of on first use
 #   EXTRA_SPEC=''         further requirements for this venv (make test-blender: 'bpy==4.5.*')
 set -euo pipefail
@@ -16,6 +17,7 @@ VENV=${VENV:-.venv}
 NUMPY_SPEC=${NUMPY_SPEC:-numpy<2}
 WITH_PYOPENVDB=${WITH_PYOPENVDB:-1}
 WITH_BENCH=${WITH_BENCH:-0}
+WITH_BROWSER=${WITH_BROWSER:-0}
 WARM_KERNELS=${WARM_KERNELS:-1}
 EXTRA_SPEC=${EXTRA_SPEC:-}
 PYTHON=${PYTHON:-}
@@ -26,6 +28,7 @@ say() { printf 'bootstrap: %s\n' "$*" >&2; }
 debs=()
 [ "$WITH_PYOPENVDB" = 1 ] && debs+=(python3-openvdb)
 [ "$WITH_BENCH" = 1 ] && debs+=(libopenvdb-dev libboost-dev libtbb-dev libimath-dev g++)
+[ "$WITH_BROWSER" = 1 ] && debs+=(chromium chromium-driver)
 missing=()
 for d in "${debs[@]}"; do
   dpkg-query -W -f='${Status}' "$d" 2>/dev/null | grep -q "install ok installed" || missing+=("$d")
@@ -61,7 +64,7 @@ if [ "$(cat "$stamp" 2>/dev/null)" != "$key" ]; then
   say "installing vdbflow and its dependencies into $VENV ($NUMPY_SPEC${EXTRA_SPEC:+ $EXTRA_SPEC})"
   "$VENV/bin/python" -m pip install -q --upgrade pip >&2
   # shellcheck disable=SC2086  # EXTRA_SPEC is a list of requirements
-  "$VENV/bin/python" -m pip install -q -e ".[test,bench,lint]" "$NUMPY_SPEC" $EXTRA_SPEC >&2
+  "$VENV/bin/python" -m pip install -q -e ".[test,bench,lint,browser]" "$NUMPY_SPEC" $EXTRA_SPEC >&2
   echo "$key" > "$stamp"
 fi
 

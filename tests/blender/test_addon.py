@@ -38,7 +38,7 @@ print("disabled")
 def test_the_addon_zip_installs_and_imports_a_result(tmp_path):
     from tests.test_cmd_advect_render import synthetic_result
     from vdbflow import read_keyframe
-    from vdbflow.app.result import save_result
+    from vdbflow.io.result import save_result
 
     out = subprocess.run(
         [sys.executable, str(ROOT / "tools" / "build_blender_addon.py"), "--out", str(tmp_path / "dist")],

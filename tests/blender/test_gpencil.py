@@ -51,7 +51,7 @@ def _gp_points(obj, frame):
 def test_imported_result_has_a_stroke_per_stroke_per_frame_where_the_character_is(bpy, shot):
     from tests.test_stage_metrics import PICK
     from vdbflow.app import scenes
-    from vdbflow.app.result import load_result
+    from vdbflow.io.result import load_result
     from vdbflow.blender.gpencil import import_result
 
     d, xyz = shot
@@ -83,7 +83,7 @@ def test_imported_result_has_a_stroke_per_stroke_per_frame_where_the_character_i
 
 def test_radius_gives_vdbflows_pixel_width_on_screen(bpy, tmp_path):
     from tests.test_cmd_advect_render import CAM, W, synthetic_result
-    from vdbflow.app.result import save_result
+    from vdbflow.io.result import save_result
     from vdbflow.blender.gpencil import import_result
 
     save_result(tmp_path / "r.npz", synthetic_result())

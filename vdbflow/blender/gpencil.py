@@ -8,7 +8,7 @@ whole frame of the result a key frame of that layer holds one stroke per vdbflow
 curve (the refit curve at that sample) evaluated at ``per_span`` points a span, as a poly stroke
 (closed strokes cyclic).  The points are in vdbflow world units and the object's matrix is
 :func:`vdbflow.blender.units.to_blender` of the scene's stage metrics (the result's motion cache's,
-:meth:`vdbflow.app.result.AdvectResult.stage_metrics`), the same transform Blender's USD importer gives
+:meth:`vdbflow.io.result.AdvectResult.stage_metrics`), the same transform Blender's USD importer gives
 the scene, so the strokes sit where they are beside the imported character and render from the scene
 camera with it (and behind it).  Colour: one material per distinct colour / fill (Blender's linear
 colour from vdbflow's sRGB); opacity: the points' opacity; width: each point's radius is the stroke's
@@ -150,7 +150,7 @@ def import_result(
         Its data a ``GreasePencilv3``; custom properties ``vdbflow_result`` (the file, when given as
         one), ``vdbflow_meters_per_unit``, ``vdbflow_up_axis``.
     """
-    from ..app.result import AdvectResult, load_result
+    from ..io.result import AdvectResult, load_result
 
     path = None
     if not isinstance(result, AdvectResult):
@@ -388,7 +388,7 @@ def export_keyframe(
     res = None
     src = obj.get("vdbflow_result")
     if (camera is None or width is None or height is None) and src and os.path.isfile(src):
-        from ..app.result import load_result
+        from ..io.result import load_result
 
         res = load_result(src)
     if camera is None:
