@@ -56,23 +56,24 @@ def test_the_layer_contract_is_kept():
     assert "Contracts: 3 kept, 0 broken." in r.stdout
 
 
-def test_bpy_outside_vdbflow_blender_breaks_the_contract(tmp_path):
+def _lint_with(tmp_path, module: str, code: str) -> subprocess.CompletedProcess:
+    """The contracts run on a copy of the package whose ``module`` (a path under vdbflow/) ends with ``code``."""
     shutil.copytree(ROOT / "vdbflow", tmp_path / "vdbflow", ignore=shutil.ignore_patterns("__pycache__"))
     shutil.copy(ROOT / ".importlinter", tmp_path / ".importlinter")
-    render = tmp_path / "vdbflow" / "app" / "render.py"
-    render.write_text(render.read_text() + "\n\ndef _bl():\n    import bpy  # noqa\n")
-    r = _lint(tmp_path)
+    f = tmp_path / "vdbflow" / module
+    f.write_text(f.read_text() + code)
+    return _lint(tmp_path)
+
+
+def test_bpy_outside_vdbflow_blender_breaks_the_contract(tmp_path):
+    r = _lint_with(tmp_path, "app/render.py", "\n\ndef _bl():\n    import bpy  # noqa\n")
     assert r.returncode != 0
     assert "Only vdbflow.blender imports bpy (Blender's modules) BROKEN" in r.stdout
     assert "vdbflow.app.render -> bpy" in r.stdout
 
 
 def test_a_wrong_way_import_breaks_the_contract(tmp_path):
-    shutil.copytree(ROOT / "vdbflow", tmp_path / "vdbflow", ignore=shutil.ignore_patterns("__pycache__"))
-    shutil.copy(ROOT / ".importlinter", tmp_path / ".importlinter")
-    grid = tmp_path / "vdbflow" / "core" / "grid.py"
-    grid.write_text(grid.read_text() + "\n\ndef _up():\n    from ..draw.render import display_list  # noqa\n")
-    r = _lint(tmp_path)
+    r = _lint_with(tmp_path, "core/grid.py", "\n\ndef _up():\n    from ..draw.render import display_list  # noqa\n")
     assert r.returncode != 0
     assert "vdbflow.core.grid -> vdbflow.draw.render" in r.stdout
 
