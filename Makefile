@@ -37,10 +37,33 @@ format: setup
 test-slow: setup-cxx
 	$(PY) -m pytest -m slow
 
-# The suite, less the libopenvdb cross-checks, in a second venv with numpy 2.x.
+# The tests of what numpy 2.x changes, in a second venv with numpy 2.x (less the libopenvdb
+# cross-checks: Debian's pyopenvdb is built for numpy 1.x). `make test` runs every test, these
+# included, under numpy 1.x; what numpy 2 changes for vdbflow is
+#   - bytes <-> arrays: frombuffer/view/tobytes, dtypes, half floats, byte order -- the .vdb codec
+#     (test_vdb_*, test_grid), the cache writer and the readers of caches that lie (test_export_writer,
+#     test_reliability), glTF buffers (test_gltf), OpenImageIO's and USD's arrays (test_motion2d,
+#     test_render_outputs, test_outputs_small, test_usd_curves, test_camera, test_export_usd);
+#   - the files vdbflow writes and reads back: motion.json and manifests (test_manifest, test_index),
+#     key frames (test_keyframes), the .npz result file (test_cmd_advect_render), reports and JSON
+#     (test_report, test_vdb_inspect);
+#   - NEP 50's promotion rules (a Python or numpy scalar no longer widens a float32 array otherwise) and
+#     the reprs of numpy scalars in messages: the value types (test_transform, test_strokes), sampling
+#     (test_sample), and np.unique's return_inverse shape (test_sequence, test_export_rasterize);
+#   - numba's kernels compiled against numpy 2: one shortened demo end to end (test_demo).
+# The numerical tests of advection, export and drawing (convergence orders, analytic motions, refits)
+# compute inside those same kernels and are left to `make test`; the numpy 2.0 removals (np.trapz, ...)
+# are ruff's NPY rules over the whole tree in `make lint`.
+NUMPY2_TESTS := $(addprefix tests/,$(addsuffix .py, \
+	test_vdb_features test_vdb_roundtrip test_vdb_hostile test_vdb_levelset test_vdb_kernels \
+	test_vdb_samples test_vdb_inspect test_grid test_export_writer test_reliability test_gltf \
+	test_motion2d test_render_outputs test_outputs_small test_usd_curves test_camera test_export_usd \
+	test_manifest test_index test_keyframes test_cmd_advect_render test_report \
+	test_transform test_strokes test_sample test_sequence test_export_rasterize test_demo))
+
 test-numpy2:
 	@VENV=.venv-np2 NUMPY_SPEC='numpy>=2' WITH_PYOPENVDB=0 WARM_KERNELS=0 tools/bootstrap.sh
-	.venv-np2/bin/python -m pytest -m 'not slow and not pyopenvdb'
+	.venv-np2/bin/python -m pytest -m 'not slow and not pyopenvdb' $(NUMPY2_TESTS)
 
 # The mutation fuzzer of the readers (tests/fuzz/, docs/reliability.md): FUZZ_SECONDS long, seeded;
 # failures are saved as reproducers in tests/fuzz/reproducers/, the summary to $(FUZZ_OUT)/summary.json.
