@@ -45,20 +45,22 @@ test-slow: setup-cxx
 #     test_reliability), glTF buffers (test_gltf), OpenImageIO's and USD's arrays (test_motion2d,
 #     test_render_outputs, test_outputs_small, test_usd_curves, test_camera, test_export_usd);
 #   - the files vdbflow writes and reads back: motion.json and manifests (test_manifest, test_index),
-#     key frames (test_keyframes), the .npz result file (test_cmd_advect_render), reports and JSON
-#     (test_report, test_vdb_inspect);
+#     key frames (test_keyframes, test_emit_keyframes), the .npz result file (test_cmd_advect_render),
+#     reports and JSON (test_report, test_vdb_inspect);
 #   - NEP 50's promotion rules (a Python or numpy scalar no longer widens a float32 array otherwise) and
 #     the reprs of numpy scalars in messages: the value types (test_transform, test_strokes), sampling
 #     (test_sample), and np.unique's return_inverse shape (test_sequence, test_export_rasterize);
-#   - numba's kernels compiled against numpy 2: one shortened demo end to end (test_demo).
+#   - the numpy 2 arrays handed between numba's kernels: one shortened demo end to end (test_demo);
+#     the kernels are the same machine code (numba's cache is keyed by numba's version and the CPU,
+#     not numpy's: with the same numba in both venvs this run loads what `make test` compiled).
 # The numerical tests of advection, export and drawing (convergence orders, analytic motions, refits)
 # compute inside those same kernels and are left to `make test`; the numpy 2.0 removals (np.trapz, ...)
 # are ruff's NPY rules over the whole tree in `make lint`.
 NUMPY2_TESTS := $(addprefix tests/,$(addsuffix .py, \
-	test_vdb_features test_vdb_roundtrip test_vdb_hostile test_vdb_levelset test_vdb_kernels \
-	test_vdb_samples test_vdb_inspect test_grid test_export_writer test_reliability test_gltf \
-	test_motion2d test_render_outputs test_outputs_small test_usd_curves test_camera test_export_usd \
-	test_manifest test_index test_keyframes test_cmd_advect_render test_report \
+	test_vdb_features test_vdb_roundtrip test_vdb_hostile test_vdb_properties test_vdb_levelset \
+	test_vdb_kernels test_vdb_samples test_vdb_inspect test_grid test_export_writer test_reliability \
+	test_gltf test_motion2d test_render_outputs test_outputs_small test_usd_curves test_camera test_export_usd \
+	test_manifest test_index test_keyframes test_emit_keyframes test_cmd_advect_render test_report \
 	test_transform test_strokes test_sample test_sequence test_export_rasterize test_demo))
 
 test-numpy2:
