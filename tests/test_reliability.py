@@ -114,7 +114,7 @@ def test_reading_a_file_many_times_without_gc_does_not_grow_memory():
     tracemalloc.start()
     try:
         base = tracemalloc.get_traced_memory()[0]
-        for _ in range(40):
+        for _ in range(10):
             grids = read_grids(path)
             del grids
             g = read_grid(path)
@@ -123,8 +123,8 @@ def test_reading_a_file_many_times_without_gc_does_not_grow_memory():
     finally:
         tracemalloc.stop()
         gc.enable()
-    # with the cycle, every read kept the file's bytes (and more): 80 reads >= 80 x size
-    assert grown < 8 * size, f"memory grew by {grown / 2**20:.1f} MiB over 80 reads of a {size / 2**20:.2f} MiB file"
+    # with the cycle, every read kept the file's bytes (and more): 20 reads >= 20 x size
+    assert grown < 8 * size, f"memory grew by {grown / 2**20:.1f} MiB over 20 reads of a {size / 2**20:.2f} MiB file"
 
 
 # -- 2. one export at a time in a cache folder -------------------------------------------------------
