@@ -283,10 +283,9 @@ def test_render_command_as_subprocess(tmp_path):
     )
     assert r.returncode == 0, r.stderr
     names = sorted(x.name for x in (tmp_path / "o").iterdir())
-    # the chunk record and its lock (hidden), no temporaries
+    # the chunk record (hidden), no lock file and no temporaries
     assert names == [
         ".strokes.frames.json",
-        ".strokes.lock",
         "strokes.0002.svg",
         "strokes.0003.svg",
         "strokes_contact.png",

@@ -13,14 +13,16 @@ content names the settings digest and the pid of the export that took it:
 
 Deciding and taking happen under the short exclusive lock
 ``CACHE/.vdbflow-export.state`` (:func:`vdbflow.io.folderlock.folder_lock`), so two
-starts cannot race.  The kernel drops every lock when its process ends, however
-it ends: a crash or SIGKILL leaves no stale lock (the files stay and are reused).
+starts cannot race.  The last chunk to let go of the lock removes its file (under the state lock,
+so no start can be opening it then).  The kernel drops every lock when its process ends, however
+it ends: a crash or SIGKILL leaves no stale lock (the files stay, are free, and are reused).
 Readers (``advect``) take no lock; they check each file's time and export digest
 against the manifest instead.
 """
 
 from __future__ import annotations
 
+import contextlib
 import fcntl
 import os
 from pathlib import Path
@@ -73,7 +75,21 @@ class CacheLock:
         self._fd: int | None = fd
 
     def release(self) -> None:
-        """Let go of the lock (idempotent)."""
-        if self._fd is not None:
-            fd, self._fd = self._fd, None
+        """Let go of the lock (idempotent); the last export chunk to hold it removes the lock file."""
+        if self._fd is None:
+            return
+        fd, self._fd = self._fd, None
+        try:
+            # under the state lock no export can be opening the file: if no other chunk shares it, remove it
+            with folder_lock(self.path.parent, STATE_LOCK, timeout=60.0, error=ExportError):
+                try:
+                    fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                except BlockingIOError:
+                    pass  # another chunk of this export still holds it
+                else:
+                    with contextlib.suppress(OSError):
+                        os.unlink(self.path)
+        except ExportError:
+            pass  # the state lock is busy for a minute: leave the file, the next export reuses it
+        finally:
             os.close(fd)  # closing the last descriptor drops the flock
