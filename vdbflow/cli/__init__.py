@@ -30,6 +30,7 @@ COMMANDS = {
     "import-mv": "import_mv",
     "import-gltf": "import_gltf",
     "index": "index",
+    "dcc-sequence": "dcc_sequence",
     "demo": "demo",
 }
 

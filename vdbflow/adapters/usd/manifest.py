@@ -35,6 +35,8 @@ def write_usd_manifest(
     meters_per_unit: float | None = None,
     up_axis: str | None = None,
     split: bool = False,
+    name: str = MANIFEST_USD,
+    schema: str = "vdbflow.motion",
 ) -> Path:
     """Write ``motion.usda`` for ``manifest``; returns its path.
 
@@ -54,10 +56,14 @@ def write_usd_manifest(
         The files hold the velocity as three float grids ``GRID.x``, ``GRID.y``, ``GRID.z`` (Houdini's
         split vectors): the Volume gets one float field per component (prims ``GRID_x`` ...,
         ``fieldName`` as in the files) instead of one ``float3`` field.
+    name : str, keyword-only
+        The layer's file name in the cache folder (the DCC layer: ``motion_dcc.usda``).
+    schema : str, keyword-only
+        The Volume's ``vdbflow:schema`` custom data.
     """
     Gf, Sdf, Usd, UsdGeom, UsdVol, Vt = _pxr()
     folder = Path(cache_dir) if cache_dir is not None else manifest.cache_dir
-    path = folder / MANIFEST_USD
+    path = folder / name
     stage = Usd.Stage.CreateInMemory()
     stage.SetTimeCodesPerSecond(manifest.fps)
     stage.SetFramesPerSecond(manifest.fps)
@@ -85,7 +91,7 @@ def write_usd_manifest(
     if extent is not None:
         _author_extent(vol, manifest, extent, Gf, Usd, Vt)
     prim = vol.GetPrim()
-    prim.SetCustomDataByKey("vdbflow:schema", "vdbflow.motion")
+    prim.SetCustomDataByKey("vdbflow:schema", schema)
     prim.SetCustomDataByKey("vdbflow:substeps", int(manifest.substeps))
     prim.SetCustomDataByKey("vdbflow:voxel_size", float(manifest.voxel_size))
     prim.SetCustomDataByKey("vdbflow:prims", ",".join(manifest.prims))

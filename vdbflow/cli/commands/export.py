@@ -99,6 +99,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help=f"refuse to plan more bytes than this, estimated uncompressed "
         f"(default {MAX_EXPORT_BYTES >> 30}G; K/M/G/T suffixes)",
     )
+    p.add_argument(
+        "--dcc-sequence",
+        action="store_true",
+        help="also write dcc/vel.FFFF.vdb (each frame's first substep, hard-linked) and motion_dcc.usda "
+        "at integer time codes, which DCCs play (see `vdbflow dcc-sequence`)",
+    )
     p.add_argument("--quiet", action="store_true", help="no progress report (--progress none)")
     add_progress(p)
     add_dask(p)
@@ -134,4 +140,9 @@ def run(args) -> int:
         max_bytes=args.max_bytes,
     )
     print(summary.format())
+    if args.dcc_sequence:
+        from ...app.dcc import DCC_DIR, write_dcc_sequence
+
+        man, _ = write_dcc_sequence(args.out, write_usd=not args.no_usd)
+        print(f"{len(man.samples)} whole-frame files for DCCs in {man.cache_dir / DCC_DIR}")
     return 0
