@@ -1,5 +1,5 @@
 """vdbflow.app.dcc and `vdbflow dcc-sequence` / `vdbflow export --dcc-sequence`: whole-frame files and
-motion_dcc.usda (Blender plays them: tests/blender/test_dcc.py)."""
+motion_dcc.usda (Blender plays them: tests/blender/test_dcc_in_blender.py)."""
 
 from __future__ import annotations
 
