@@ -110,7 +110,9 @@ def test_the_page_in_chromium_draws_what_render_draws(tmp_path, browser):
     from selenium.webdriver.common.by import By
     from selenium.webdriver.common.keys import Keys
 
-    assert main(["view", str(RESULT), "--out", str(tmp_path / "v")]) == 0
+    for f in range(1, 5):  # a plate sequence of flat greys, 40 * frame
+        iio.imwrite(tmp_path / f"bg.{f:04d}.png", np.full((64, 96, 3), 40 * f, np.uint8))
+    assert main(["view", str(RESULT), "--out", str(tmp_path / "v"), "--plates", str(tmp_path / "bg.%04d.png")]) == 0
     assert main(["render", str(RESULT), "--out", str(tmp_path / "r"), "--formats", "png", "--quiet"]) == 0
     browser.get((tmp_path / "v" / "index.html").as_uri())
     frames = browser.execute_script("return D.frames")
@@ -133,6 +135,13 @@ def test_the_page_in_chromium_draws_what_render_draws(tmp_path, browser):
         seen[i] = stroke_layer(i)
     slider.send_keys(Keys.ARROW_RIGHT)  # and by the keyboard, as a person would: from 0 to 1
     seen[1] = stroke_layer(1)
+    # the plate under the strokes is the frame's own
+    browser.execute_script("arguments[0].value = 3; arguments[0].dispatchEvent(new Event('input'))", slider)
+    pixel = "return Array.from(document.getElementById('plate').getContext('2d').getImageData(0, 0, 1, 1).data)"
+    from selenium.webdriver.support.ui import WebDriverWait
+
+    want = [40 * int(frames[3])] * 3 + [255]
+    WebDriverWait(browser, 10).until(lambda b: b.execute_script(pixel) == want)  # once the image has decoded
     for i, page in seen.items():
         f = frames[i]
         ref = _premultiplied(iio.imread(tmp_path / "r" / f"strokes.{int(f):04d}.png"))

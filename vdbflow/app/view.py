@@ -219,7 +219,7 @@ _PAGE = """<!doctype html>
 <style>
 body { background: #202020; color: #ddd; font: 13px sans-serif; margin: 12px; }
 #view { position: relative; width: @W@px; height: @H@px; background: #404040; }
-#view img, #view canvas { position: absolute; left: 0; top: 0; width: @W@px; height: @H@px; }
+#view canvas { position: absolute; left: 0; top: 0; width: @W@px; height: @H@px; }
 #controls { margin: 8px 0; display: flex; gap: 10px; align-items: center; }
 #frame { width: @W@px; max-width: 70vw; }
 #toggles label { margin-right: 12px; }
@@ -227,7 +227,7 @@ body { background: #202020; color: #ddd; font: 13px sans-serif; margin: 12px; }
 </style></head>
 <body>
 <h3>@TITLE@</h3>
-<div id="view"><img id="plate" alt=""><canvas id="onion" width="@W@" height="@H@"></canvas>
+<div id="view"><canvas id="plate" width="@W@" height="@H@"></canvas><canvas id="onion" width="@W@" height="@H@"></canvas>
 <canvas id="strokes" width="@W@" height="@H@"></canvas></div>
 <div id="controls"><button id="play" type="button">play</button>
 <input id="frame" type="range" min="0" value="0" step="1"><span id="label"></span>
@@ -239,7 +239,10 @@ body { background: #202020; color: #ddd; font: 13px sans-serif; margin: 12px; }
 "use strict";
 const D = JSON.parse(document.getElementById("data").textContent);
 const slider = document.getElementById("frame"), label = document.getElementById("label");
-const onionInput = document.getElementById("onion-count"), plate = document.getElementById("plate");
+const onionInput = document.getElementById("onion-count");
+const plateCtx = document.getElementById("plate").getContext("2d");
+// every plate decoded once, up front, so scrubbing does not wait for an image to decode
+const plates = D.plates ? D.plates.map((u) => { if (!u) return null; const i = new Image(); i.src = u; return i; }) : null;
 const strokesCtx = document.getElementById("strokes").getContext("2d");
 const onionCtx = document.getElementById("onion").getContext("2d");
 const visible = D.strokes.map(() => true);
@@ -275,8 +278,10 @@ function show(i) {
   index = Math.max(0, Math.min(D.frames.length - 1, i | 0));
   slider.value = index;
   label.textContent = "frame " + D.frames[index] + (index === D.key ? " (key)" : "");
-  if (D.plates && D.plates[index]) { plate.src = D.plates[index]; plate.style.display = ""; }
-  else plate.style.display = "none";
+  const pl = plates && plates[index];
+  plateCtx.clearRect(0, 0, D.width, D.height);
+  if (pl && pl.complete) plateCtx.drawImage(pl, 0, 0, D.width, D.height);
+  else if (pl) pl.onload = () => { if (plates[index] === pl) plateCtx.drawImage(pl, 0, 0, D.width, D.height); };
   onionCtx.clearRect(0, 0, D.width, D.height);
   const n = Math.max(0, parseInt(onionInput.value, 10) || 0);
   for (let k = n; k >= 1; k--) {
