@@ -247,3 +247,13 @@ def test_demo_defaults_are_the_documented_scene_settings():
 
     d = DemoSettings()
     assert (d.voxel_size, d.substeps, d.frames) == (scenes.DEMO_VOXEL_SIZE, scenes.DEMO_SUBSTEPS, scenes.FRAMES)
+
+
+def test_the_hidden_files_left_are_documented_and_no_lock_is(demo_run):
+    out, _ = demo_run
+    doc = (Path(__file__).resolve().parents[1] / "docs" / "reliability.md").read_text()
+    section = doc.split("## The hidden files a run leaves")[1].split("\n## ")[0]
+    hidden = sorted({p.name for p in out.rglob(".*") if p.is_file()})
+    assert ".advect.stamp.json" in hidden and ".vdbflow-frames.json" in hidden and ".strokes.frames.json" in hidden
+    assert [n for n in hidden if n.endswith((".lock", ".state", ".tmp"))] == []
+    assert [n for n in hidden if f"{n}`" not in section] == []

@@ -21,8 +21,10 @@ library's public pieces and records its time and peak memory:
    every substep;
 6. **report** -- ``report.html``, self-contained.
 
-Re-running reuses every stage whose inputs have not changed (a stamp file per
-stage records a digest of its inputs).
+Each stage is a function of the run (:data:`STAGES`, in order); what one makes for the next ones
+(the cache, the result, the pictures) it leaves on the run.  Re-running reuses every stage whose
+inputs have not changed (a stamp file per stage records a digest of its inputs; see
+``docs/reliability.md``).
 """
 
 from __future__ import annotations
@@ -32,7 +34,7 @@ import json
 import math
 import os
 import sys
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from importlib import import_module, resources
 from pathlib import Path
 
@@ -212,8 +214,36 @@ def run_demo(
         return _run_demo(out, settings=settings, keyframe=keyframe, quiet=quiet, verbose=verbose, client=client)
 
 
+@dataclass
+class _Run:
+    """One demo run: its settings and folders, and what each stage hands on to the next ones."""
+
+    out: Path
+    st: DemoSettings
+    key: Path
+    say: _Say
+    progress: bool
+    client: object
+    first: int
+    last: int
+    log: StageLog = field(default_factory=StageLog)
+    summary: dict = field(default_factory=dict)
+    scene: Path | None = None
+    cache: Path | None = None
+    export: object = None  # the export's summary
+    manifest: object = None
+    result_path: Path | None = None
+    res: object = None  # the AdvectResult
+    coherence: dict = field(default_factory=dict)
+    flist: list = field(default_factory=list)
+    sheet_png: bytes | None = None
+    acc: dict = field(default_factory=dict)
+    compare_png: bytes | None = None
+    frames_png: bytes | None = None
+
+
 def _run_demo(out, *, settings, keyframe, quiet, verbose, client) -> dict:
-    """:func:`run_demo` on ``client`` (None: in this process).
+    """:func:`run_demo` on ``client`` (None: in this process): the :data:`STAGES` in order.
 
     Parameters
     ----------
@@ -222,7 +252,7 @@ def _run_demo(out, *, settings, keyframe, quiet, verbose, client) -> dict:
     settings : DemoSettings, optional
         Shorter or coarser runs for tests; the defaults are the documented demo.
     keyframe : path, optional
-        The key-frame drawing (default ``data/bird_contrails.svg``).
+        The key-frame drawing (default: the shot's, :data:`KEYFRAMES`).
     quiet, verbose : bool
         No output at all / more detail.
     """
@@ -230,8 +260,6 @@ def _run_demo(out, *, settings, keyframe, quiet, verbose, client) -> dict:
 
     st = settings or DemoSettings()
     st.check()
-    say = _Say(quiet, verbose)
-    progress = not quiet
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     key = Path(keyframe) if keyframe else KEYFRAMES[st.shot]
@@ -239,49 +267,66 @@ def _run_demo(out, *, settings, keyframe, quiet, verbose, client) -> dict:
         raise VdbflowError(
             f"{key}: the demo's key-frame drawing is missing (run from a source checkout, or pass --keyframe)"
         )
-    log = StageLog()
-    summary: dict = {"settings": asdict(st)}
+    run = _Run(
+        out=out,
+        st=st,
+        key=key,
+        say=_Say(quiet, verbose),
+        progress=not quiet,
+        client=client,
+        first=scenes.FIRST_FRAME,
+        last=scenes.FIRST_FRAME + st.frames - 1,
+    )
+    run.summary["settings"] = asdict(st)
+    for stage in STAGES:
+        stage(run)
+    return run.summary
 
-    # 1. scene
-    scene = out / "scene" / "bird.usdc"
-    with log.stage("scene") as rec:
+
+def _scene(run: _Run) -> None:
+    """1. The bird's USD scene, baked at every substep as a DCC would bake it for a motion export."""
+    from . import scenes
+
+    st, out = run.st, run.out
+    run.scene = scene = out / "scene" / "bird.usdc"
+    with run.log.stage("scene") as rec:
         stamp = _Stamp(out / "scene" / ".stamp.json")
         d = _digest("scene", st.frames, st.preroll, st.substeps, st.shot, Path(scenes.__file__).read_bytes())
         if stamp.matches(d, scene):
             rec.note = "reused"
         else:
-            # baked at every substep, as a DCC would bake it for a motion export
             scenes.write_bird_scene(
                 scene, frames=st.frames, preroll=st.preroll, samples_per_frame=st.substeps, shot=st.shot
             )
             stamp.write(d)
-        say(
+        run.say(
             f"scene     {scene} ({st.shot} shot, {st.frames} frames at {scenes.FPS:g} fps)"
             f"{' [reused]' if rec.note else ''}"
         )
 
-    # 2. export
-    cache = out / "cache"
-    from ..adapters.usd.stage import export_stage
+
+def _export(run: _Run) -> None:
+    """2. The velocity cache (the export resumes by itself: valid files are kept)."""
     from . import distributed
 
-    first, last = scenes.FIRST_FRAME, scenes.FIRST_FRAME + st.frames - 1
-
-    with log.stage("export") as rec:
+    st = run.st
+    run.cache = cache = run.out / "cache"
+    with run.log.stage("export") as rec:
         summ = distributed.export_stage(
-            scene,
+            run.scene,
             cache,
             voxel_size=st.voxel_size,
             substeps=st.substeps,
-            frames=(first - st.preroll, last),
-            progress=progress,
-            client=client,
+            frames=(run.first - st.preroll, run.last),
+            progress=run.progress,
+            client=run.client,
             extension=st.extension,
         )
         rec.note = f"{summ.written} written, {summ.kept} kept"
-        say(summ.format(), detail=True)
-        say(f"export    {summ.files} substep grids in {cache} ({rec.note})")
-    summary["export"] = {
+        run.say(summ.format(), detail=True)
+        run.say(f"export    {summ.files} substep grids in {cache} ({rec.note})")
+    run.export = summ
+    run.summary["export"] = {
         "files": summ.files,
         "bytes_on_disk": summ.bytes_on_disk,
         "dense_bytes": summ.dense_bytes,
@@ -292,18 +337,22 @@ def _run_demo(out, *, settings, keyframe, quiet, verbose, client) -> dict:
         ],
     }
 
-    # 3. advect
+
+def _advect(run: _Run) -> None:
+    """3. The key frame lifted and carried through the history window, pre-rolled: ``result.npz``."""
+    from ..adapters.usd.camera import read_usd_camera
     from ..draw.lift import Lift
+    from ..draw.refit import DEFAULTS as REFIT_DEFAULTS
     from ..field.options import Integration, Window
     from ..field.window import HistoryWindow
-    from ..adapters.usd.camera import read_usd_camera
-    from ..draw.refit import DEFAULTS as REFIT_DEFAULTS
     from ..io.manifest import read_manifest
     from ..io.result import RESULT_VERSION, load_result, save_result
+    from . import distributed, scenes
 
-    man = read_manifest(cache)
-    result_path = out / "result.npz"
-    with log.stage("advect") as rec:
+    st, out, cache, key, first, last = run.st, run.out, run.cache, run.key, run.first, run.last
+    run.manifest = man = read_manifest(cache)
+    run.result_path = result_path = out / "result.npz"
+    with run.log.stage("advect") as rec:
         stamp = _Stamp(out / ".advect.stamp.json")
         d = _digest(
             "advect",
@@ -322,12 +371,12 @@ def _run_demo(out, *, settings, keyframe, quiet, verbose, client) -> dict:
             res = load_result(result_path)
             rec.note = "reused"
         else:
-            cam = read_usd_camera(scene, scenes.CAMERA, times=man.times)
+            cam = read_usd_camera(run.scene, scenes.CAMERA, times=man.times)
             res = distributed.advect_keyframe(
                 cache,
                 key,
                 cam,
-                client=client,
+                client=run.client,
                 key_frame=first,
                 frames=(first, last + (st.substeps - 1) / st.substeps),
                 integration=Integration(frame=st.frame),
@@ -338,52 +387,69 @@ def _run_demo(out, *, settings, keyframe, quiet, verbose, client) -> dict:
             stamp.write(d)
         n = res.xyz_ws.shape[1]
         what = "control points" if res.sample_params is None else "samples"
-        say(
+        run.say(
             f"advect    {len(res.strokes)} strokes, {n} {what} over {len(res.times)} substeps "
             f"-> {result_path}{' [reused]' if rec.note else ''}"
         )
-    with log.stage("metrics"):
-        # each labelled result is measured and shown in the report; the label is the frame advected in
-        coherence = {st.frame: coherence_of(res, st, first=first, last=last, key=key)}
+    run.res = res
+
+
+def _metrics(run: _Run) -> None:
+    """The result's coherence measures (each labelled result is measured and shown in the report; the
+    label is the frame advected in)."""
+    st = run.st
+    with run.log.stage("metrics"):
+        coherence = {st.frame: coherence_of(run.res, st, first=run.first, last=run.last, key=run.key)}
         main = next(iter(coherence))
-        summary["coherence"] = dict(coherence[main].summary(), result=main)
-        summary["coherence_over_time"] = {k: _over_time(m) for k, m in coherence.items()}
-        c = summary["coherence"]
-        say(
+        run.coherence = coherence
+        run.summary["coherence"] = dict(coherence[main].summary(), result=main)
+        run.summary["coherence_over_time"] = {k: _over_time(m) for k, m in coherence.items()}
+        c = run.summary["coherence"]
+        run.say(
             f"metrics   arc length {c['arc_ratio_min']:.2f}-{c['arc_ratio_max']:.2f} x the key, cusps in "
             f"{c['frames_with_cusps']} of {c['frames']} frames, worst contrail "
             f"{100 * c.get('trail_distance_mean_worst', float('nan')):.1f} % of the width from its tip's path "
             f"(both ways); issue 21's goals {'met' if c['goals_met'] else 'NOT met'}"
         )
 
-    # 4. render
-    frames_dir = out / "frames"
-    with log.stage("render") as rec:
+
+def _render(run: _Run) -> None:
+    """4. The frames (PNG, EXR, SVG) and the USD curves layer, strokes hidden behind the bird."""
+    from . import distributed
+
+    st = run.st
+    frames_dir = run.out / "frames"
+    with run.log.stage("render") as rec:
         stamp = _Stamp(frames_dir / ".stamp.json")
-        d = _digest("render", stamp_of(result_path), st.width, st.height, list(st.formats))
-        flist = res.frame_list()
+        d = _digest("render", stamp_of(run.result_path), st.width, st.height, list(st.formats))
+        run.flist = run.res.frame_list()
         if stamp.matches(d, frames_dir / "strokes.usda"):
             rec.note = "reused"
         else:
             written = distributed.render_result(
-                result_path,
+                run.result_path,
                 frames_dir,
                 formats=st.formats,
                 width=st.width,
                 height=st.height,
-                progress=progress,
+                progress=run.progress,
                 occlude_cache="",
-                client=client,
-                loaded=res,
+                client=run.client,
+                loaded=run.res,
             )
             stamp.write(d)
             rec.note = ", ".join(f"{len(v)} {k}" for k, v in written.items())
-        say(f"render    {len(flist)} frames in {frames_dir}{' [reused]' if rec.note == 'reused' else ''}")
-    with log.stage("preview") as rec:
+        run.say(f"render    {len(run.flist)} frames in {frames_dir}{' [reused]' if rec.note == 'reused' else ''}")
+
+
+def _preview(run: _Run) -> None:
+    """The contact sheet and the animated preview over the bird and the sky."""
+    st, out = run.st, run.out
+    with run.log.stage("preview") as rec:
         stamp = _Stamp(out / ".preview.stamp.json")
         d = _digest(
             "preview",
-            stamp_of(result_path),
+            stamp_of(run.result_path),
             st.width,
             st.height,
             st.preview_every,
@@ -394,15 +460,20 @@ def _run_demo(out, *, settings, keyframe, quiet, verbose, client) -> dict:
         )
         preview = out / "preview.gif"
         if stamp.matches(d, out / "contact_sheet.png", preview):
-            sheet_png = (out / "contact_sheet.png").read_bytes()
+            run.sheet_png = (out / "contact_sheet.png").read_bytes()
             rec.note = "reused"
         else:
-            sheet_png, preview = _previews(out, res, flist, st, progress=progress)
+            run.sheet_png, preview = _previews(out, run.res, run.flist, st, progress=run.progress)
             stamp.write(d)
-        say(f"preview   {out / 'contact_sheet.png'}, {preview.name}{' [reused]' if rec.note else ''}")
+        run.say(f"preview   {out / 'contact_sheet.png'}, {preview.name}{' [reused]' if rec.note else ''}")
 
-    # 5. accuracy
-    with log.stage("accuracy") as rec:
+
+def _accuracy(run: _Run) -> None:
+    """5. The thesis's Table 7.1 test on the tail's back edge."""
+    from ..adapters.usd.stage import export_stage
+
+    st, out, cache = run.st, run.out, run.cache
+    with run.log.stage("accuracy") as rec:
         stamp = _Stamp(out / ".accuracy.stamp.json")
         d = _digest(
             "accuracy",
@@ -420,71 +491,98 @@ def _run_demo(out, *, settings, keyframe, quiet, verbose, client) -> dict:
         else:
             acc = _accuracy_stage(
                 out,
-                scene,
+                run.scene,
                 cache,
                 st,
-                first=first,
-                last=last,
-                progress=progress,
+                first=run.first,
+                last=run.last,
+                progress=run.progress,
                 rec=rec,
-                say=say,
+                say=run.say,
                 export_stage=export_stage,
             )
             stamp.write(d)
-        say(
+        run.say(
             f"accuracy  H = {acc['voxel_size']:g}: max deviation {acc['max_error']:.4f} units over {acc['steps']} "
             f"substeps = {acc['percent']:.4f} % of the {acc['box']:.1f}-unit motion box (thesis: 0.71 %)"
         )
-    summary["accuracy"] = {
+    run.acc = acc
+    run.summary["accuracy"] = {
         k: (float(v) if isinstance(v, (float, np.floating)) else v)
         for k, v in acc.items()
         if not isinstance(v, np.ndarray)
     }
 
-    # 6. the 2D motion-vector path on the same key frame, for comparison
-    compare_png = None
-    if st.compare_2d:
-        with log.stage("compare-2d") as rec:
-            stamp = _Stamp(out / ".compare.stamp.json")
-            d = _digest(
-                "compare", stamp_of(result_path), key.read_bytes(), st.width, st.height, st.compare_every, st.shot
+
+def _compare_2d(run: _Run) -> None:
+    """6. The 2D motion-vector path on the same key frame, beside the 3D one (when the settings ask)."""
+    st, out, key = run.st, run.out, run.key
+    if not st.compare_2d:
+        return
+    with run.log.stage("compare-2d") as rec:
+        stamp = _Stamp(out / ".compare.stamp.json")
+        d = _digest(
+            "compare", stamp_of(run.result_path), key.read_bytes(), st.width, st.height, st.compare_every, st.shot
+        )
+        if stamp.matches(d, out / "compare_2d.png"):
+            run.compare_png = (out / "compare_2d.png").read_bytes()
+            rec.note = "reused"
+        else:
+            run.compare_png, inside2d = compare_2d(
+                out, run.res, key, st, first=run.first, last=run.last, progress=run.progress
             )
-            if stamp.matches(d, out / "compare_2d.png"):
-                compare_png = (out / "compare_2d.png").read_bytes()
-                rec.note = "reused"
-            else:
-                compare_png, inside2d = compare_2d(out, res, key, st, first=first, last=last, progress=progress)
-                stamp.write(d)
-                rec.note = f"{inside2d:.0%} of 2D point-samples inside the image"
-            say(f"compare   the 2D motion-vector path beside the 3D one: {out / 'compare_2d.png'}")
+            stamp.write(d)
+            rec.note = f"{inside2d:.0%} of 2D point-samples inside the image"
+        run.say(f"compare   the 2D motion-vector path beside the 3D one: {out / 'compare_2d.png'}")
 
-    # 7. one frame of the same key frame advected in the world and in the camera's frame, side by side
-    frames_png = None
-    if st.compare_frames and st.frame == "camera":
-        with log.stage("compare-frames") as rec:
-            stamp = _Stamp(out / ".frames.stamp.json")
-            png = out / "world_vs_camera.png"
-            d = _digest("frames", stamp_of(result_path), key.read_bytes(), st.width, st.height, st.shot, RESULT_VERSION)
-            if stamp.matches(d, png):
-                rec.note = "reused"
-            else:
-                cam = read_usd_camera(scene, scenes.CAMERA, times=man.times)
-                compare_frames(out, res, key, cam, st, first=first, last=last, png=png)
-                stamp.write(d)
-            frames_png = png.read_bytes()
-            say(f"frames    world- and camera-relative results side by side: {png}")
 
-    # 8. report (its own time is not in it)
-    summary["stages"] = [asdict(s) for s in log.stages]
+def _compare_frames(run: _Run) -> None:
+    """7. One frame of the key frame advected in the world and in the camera's frame, side by side."""
+    from ..adapters.usd.camera import read_usd_camera
+    from ..io.result import RESULT_VERSION
+    from . import scenes
+
+    st, out, key = run.st, run.out, run.key
+    if not (st.compare_frames and st.frame == "camera"):
+        return
+    with run.log.stage("compare-frames") as rec:
+        stamp = _Stamp(out / ".frames.stamp.json")
+        png = out / "world_vs_camera.png"
+        d = _digest("frames", stamp_of(run.result_path), key.read_bytes(), st.width, st.height, st.shot, RESULT_VERSION)
+        if stamp.matches(d, png):
+            rec.note = "reused"
+        else:
+            cam = read_usd_camera(run.scene, scenes.CAMERA, times=run.manifest.times)
+            compare_frames(out, run.res, key, cam, st, first=run.first, last=run.last, png=png)
+            stamp.write(d)
+        run.frames_png = png.read_bytes()
+        run.say(f"frames    world- and camera-relative results side by side: {png}")
+
+
+def _report(run: _Run) -> None:
+    """8. ``report.html`` and ``summary.json`` (the report's own time is not in it)."""
+    out, summary = run.out, run.summary
+    summary["stages"] = [asdict(s) for s in run.log.stages]
     report_path = _write_report(
-        out, log, summary, acc, sheet_png, summ, compare_png, coherence=coherence, frames_png=frames_png
+        out,
+        run.log,
+        summary,
+        run.acc,
+        run.sheet_png,
+        run.export,
+        run.compare_png,
+        coherence=run.coherence,
+        frames_png=run.frames_png,
     )
     summary["report"] = str(report_path)
     tmp = out / "summary.json.tmp"
     tmp.write_text(json.dumps(summary, indent=2, default=str))
     os.replace(tmp, out / "summary.json")
-    say(f"report    {report_path}  (total {log.total_seconds:.1f} s)")
-    return summary
+    run.say(f"report    {report_path}  (total {run.log.total_seconds:.1f} s)")
+
+
+#: the demo's stages, in order; each reads what the ones before it left on the run
+STAGES = (_scene, _export, _advect, _metrics, _render, _preview, _accuracy, _compare_2d, _compare_frames, _report)
 
 
 def _accuracy_stage(
