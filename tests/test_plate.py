@@ -140,6 +140,18 @@ def test_plate_onion_skins_and_trails_add_to_the_picture(tmp_path):
     np.testing.assert_array_equal(read_depth_exr(tmp_path / "b" / "depth.exr"), depth)
 
 
+def test_trails_of_named_prims(tmp_path, capsys):
+    from vdbflow.app.plate import write_plate
+    from vdbflow.adapters.usd.camera import read_usd_camera
+
+    _write_stage(tmp_path / "s.usda")
+    cam = read_usd_camera(tmp_path / "s.usda", "/cam")
+    r = write_plate(tmp_path / "s.usda", cam, 4, tmp_path / "p", size=(96, 54), trails=2, trail_prims=["/thing"])
+    assert len(r["trails"]) == 2  # the quad's corners are its points
+    with pytest.raises(VdbflowError, match=r"--trail-prims /other: no prim matches \(the prims: /thing/quad\)"):
+        write_plate(tmp_path / "s.usda", cam, 4, tmp_path / "p", trails=2, trail_prims=["/other"])
+
+
 def test_plate_refuses_a_frame_outside_the_animation(tmp_path, capsys):
     _write_stage(tmp_path / "s.usda")
     assert main(["plate", str(tmp_path / "s.usda"), "--frame", "9", "--out", str(tmp_path / "p")]) == 1

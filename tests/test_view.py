@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 
 from vdbflow.cli import main
+from vdbflow.core.errors import VdbflowError
 from vdbflow.io.result import load_result
 
 RESULT = Path(__file__).parent / "data" / "result_v1.npz"
@@ -55,7 +56,7 @@ def test_plates_from_a_sequence_or_a_stage(tmp_path):
     assert [p is not None for p in d["plates"]] == [True] * (len(frames) - 1) + [False]
     first = iio.imread(base64.b64decode(d["plates"][0].split(",", 1)[1]))
     assert first.shape == (64, 96, 3) and first[0, 0, 0] == 40 * int(frames[0])
-    with pytest.raises(Exception, match="no files match"):
+    with pytest.raises(VdbflowError, match="none.####.png: no file matches"):
         write_view(res, tmp_path / "b", plates=str(tmp_path / "none.####.png"))
 
 

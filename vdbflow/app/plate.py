@@ -38,7 +38,9 @@ def stage_pose(motion, frame: float):
     return np.concatenate([p.world_points(float(frame)) for p in motion.prims])
 
 
-def fastest_paths(paths_ws, camera, width: int, height: int, count: int, *, spacing: float = 0.06) -> np.ndarray:
+def fastest_paths(
+    paths_ws, camera, width: int, height: int, count: int, *, spacing: float = 0.06, among=None
+) -> np.ndarray:
     """Indices of the ``count`` points whose paths are longest, at least ``spacing`` of the image's width
     apart on the picture (at the paths' last sample), longest first.
 
@@ -46,6 +48,8 @@ def fastest_paths(paths_ws, camera, width: int, height: int, count: int, *, spac
     ----------
     paths_ws : ndarray of shape (S, N, 3)
         Positions of N points at S times, oldest first.
+    among : ndarray of shape (N,) bool or None
+        Only these points are candidates.
     """
     p = np.asarray(paths_ws, np.float64)
     length = np.linalg.norm(np.diff(p, axis=0), axis=2).sum(axis=0)
@@ -53,6 +57,8 @@ def fastest_paths(paths_ws, camera, width: int, height: int, count: int, *, spac
     px = np.asarray(px[0] if isinstance(px, tuple) else px, np.float64)
     inside = np.all(np.isfinite(px), axis=1) & (px[:, 0] >= 0) & (px[:, 0] < width)
     inside &= (px[:, 1] >= 0) & (px[:, 1] < height)
+    if among is not None:
+        inside &= np.asarray(among, bool)
     chosen: list[int] = []
     for i in np.argsort(-length, kind="stable"):
         if len(chosen) >= count or length[i] <= 0:
@@ -62,6 +68,21 @@ def fastest_paths(paths_ws, camera, width: int, height: int, count: int, *, spac
         if all(np.hypot(*(px[i] - px[j])) >= spacing * width for j in chosen):
             chosen.append(int(i))
     return np.array(chosen, np.int64)
+
+
+def _prim_mask(motion, patterns):
+    """Which of the motion's points belong to prims matching ``patterns`` (None: all)."""
+    from ..adapters.usd.stage import prim_selected
+
+    if not patterns:
+        return None
+    mask = np.zeros(int(motion.offsets[-1]), bool)
+    for p, a, b in zip(motion.prims, motion.offsets[:-1], motion.offsets[1:]):
+        mask[a:b] = prim_selected(p.path, patterns)
+    if not mask.any():
+        names = ", ".join(p.path for p in motion.prims)
+        raise VdbflowError(f"--trail-prims {', '.join(patterns)}: no prim matches (the prims: {names})")
+    return mask
 
 
 def key_template(width: int, height: int, frame: float, *, plate: str = "plate.png") -> str:
@@ -136,6 +157,7 @@ def write_plate(
     onion: int = 0,
     trails: int = 0,
     trail_seconds: float = 1.0,
+    trail_prims=None,
 ) -> dict:
     """Write ``plate.png``, ``depth.exr`` and ``key.svg`` for ``frame`` of ``stage`` into ``out``.
 
@@ -154,6 +176,8 @@ def write_plate(
         Previous frames drawn faded behind the key frame's meshes.
     trails : int
         Points whose paths over the last ``trail_seconds`` are drawn.
+    trail_prims : sequence of str or None
+        ``fnmatch`` patterns of prim paths whose points the trails are chosen from (default: every prim's).
 
     Returns
     -------
@@ -195,7 +219,7 @@ def write_plate(
         past = np.arange(max(lo, f - trail_seconds * fps), f + 1e-9, 0.5)
         if len(past) >= 2:
             paths = np.stack([stage_pose(motion, t) for t in past])
-            chosen = fastest_paths(paths, cam, w, h, int(trails))
+            chosen = fastest_paths(paths, cam, w, h, int(trails), among=_prim_mask(motion, trail_prims))
             trail_px = []
             for i in chosen:
                 px = cam.world_to_pixel(paths[:, i], w, h)

@@ -93,16 +93,17 @@ _MIME = {".png": "image/png", ".jpg": "image/jpeg", ".jpeg": "image/jpeg", ".web
 
 
 def sequence_plates(pattern: str, frames) -> list[str | None]:
-    """Each frame's plate from an image sequence (``plate.%04d.png``, ``plate.####.png``, ``$F4``) as a
+    """Each frame's plate from an image sequence (``plate.%04d.png``, ``plate.####.png``, ``$F4``, the tokens
+    of :func:`vdbflow.io.patterns.find_sequence`) as a
     data URL (PNG, JPEG and WebP as they are; other formats, such as EXR, converted to PNG); None for a
     frame the sequence lacks."""
     from ..adapters.oiio import read_image
-    from ..export.motion2d import find_frames
+    from ..io.patterns import find_sequence
 
-    files = dict(find_frames(pattern))
+    files = {round(s.time_code, 6): str(s.path) for s in find_sequence(pattern)}
     out: list[str | None] = []
     for f in frames:
-        p = files.get(int(round(f)))
+        p = files.get(round(float(f), 6))
         if p is None:
             out.append(None)
             continue

@@ -61,7 +61,8 @@ def open_stage(stage_or_path):
     return stage
 
 
-def _selected(path: str, patterns: Sequence[str]) -> bool:
+def prim_selected(path: str, patterns: Sequence[str]) -> bool:
+    """Whether prim ``path`` matches one of the ``fnmatch`` ``patterns`` (a pattern also selects the prims below it)."""
     return any(fnmatch.fnmatchcase(path, p) or fnmatch.fnmatchcase(path, p.rstrip("/") + "/*") for p in patterns)
 
 
@@ -235,7 +236,7 @@ def stage_motion(stage_or_path, *, prims: Sequence[str] | None = None) -> MeshMo
         if not prim.IsA(UsdGeom.PointBased):
             continue
         path = str(prim.GetPath())
-        if patterns is not None and not _selected(path, patterns):
+        if patterns is not None and not prim_selected(path, patterns):
             continue
         matched += 1
         r = _prim_motion(stage, prim, UsdGeom, Usd, t_stage)

@@ -24,6 +24,12 @@ def add_arguments(p) -> None:
         help="draw the paths of the N points that moved furthest over the last --trail-seconds (default 0)",
     )
     p.add_argument(
+        "--trail-prims",
+        metavar="PATTERN",
+        action="append",
+        help="choose the trails among the points of these prims (fnmatch on the prim path; repeatable)",
+    )
+    p.add_argument(
         "--trail-seconds", type=float, default=1.0, metavar="S", help="how far back the trails go (default 1)"
     )
 
@@ -42,6 +48,7 @@ def run(args) -> int:
         onion=args.onion,
         trails=args.trails,
         trail_seconds=args.trail_seconds,
+        trail_prims=args.trail_prims,
     )
     w, h = args.size
     print(
