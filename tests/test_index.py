@@ -122,7 +122,8 @@ def test_houdini_samples_and_substeps(tmp_path, capsys):
     rc = main(["index", str(e / "d.$F4.vdb"), "--fps", "24"])
     assert rc == 1 and "no velocity grid found (grids: ['density', 'density', 'density'])" in capsys.readouterr().err
     rc = main(["index", str(d / "vel.$FF.vdb"), "--fps", "30", "--substeps", "2", "--out", str(e)])
-    assert rc == 1 and "not inside the cache folder" in capsys.readouterr().err
+    assert rc == 0, capsys.readouterr().err  # the manifests elsewhere name the files through ..
+    assert [s.file for s in read_manifest(e).samples][0] == "../hou/vel.1.vdb"
 
 
 def test_split_vector_grids_are_one_velocity(tmp_path):
@@ -156,3 +157,74 @@ def test_split_vector_grids_are_one_velocity(tmp_path):
     )
     with pytest.raises(SequenceError, match=r"f.0003.vdb: the grids vel.x/.y/.z do not share one transform"):
         vdbflow.app.index.index_sequence(str(d / "f.%04d.vdb"), fps=24)
+
+
+def _snapshot(folder: Path) -> dict:
+    """Every entry under ``folder`` with its mode, size and modification time."""
+    out = {}
+    for p in sorted(folder.rglob("*")) + [folder]:
+        st = p.stat()
+        out[str(p.relative_to(folder))] = (st.st_mode, st.st_size, st.st_mtime_ns)
+    return out
+
+
+def test_a_read_only_folder_is_indexed_into_another_and_advected(tmp_path, capsys):
+    import os
+
+    from tests.test_cmd_advect_render import CAM_SPEC, KEY_JSON, uniform_cache
+    from vdbflow.io.result import load_result
+
+    sim = tmp_path / "dept" / "sim"
+    uniform_cache(sim, frames=(1, 4), substeps=2)  # vel/vel.FFFF.ss.vdb, moving +x at 2 units/s
+    (sim / "motion.json").unlink()  # a simulation's files, no manifest
+    for p in [*sim.rglob("*.vdb")]:
+        os.chmod(p, 0o444)
+    for p in [sim / "vel", sim]:
+        os.chmod(p, 0o555)
+    before = _snapshot(sim)
+    try:
+        cache = tmp_path / "shots" / "sh010" / "motion"
+        rc = main(["index", str(sim / "vel" / "vel.$FF.vdb"), "--fps", "24", "--substeps", "2", "--out", str(cache)])
+        assert rc == 0, capsys.readouterr().err
+        man = read_manifest(cache)
+        assert man.extra["external_files"] is True
+        assert man.samples[1].file == "../../../dept/sim/vel/vel.0001.50.vdb"  # relative, leaving the folder
+        assert man.samples[0].path.resolve() == (sim / "vel" / "vel.0001.00.vdb").resolve()
+        key = tmp_path / "key.json"
+        key.write_text(KEY_JSON)
+        args = ["advect", str(cache), "--keyframe", str(key), "--camera", CAM_SPEC, "--out", str(tmp_path / "r.npz")]
+        assert main(args) == 0, capsys.readouterr().err
+        res = load_result(tmp_path / "r.npz")
+        k = int(np.argmin(np.abs(res.times - res.key_time)))
+        n_on = int(res.sample_counts[0])
+        move = np.array([2.0, 0, 0]) * (res.times - res.key_time)[:, None, None]
+        np.testing.assert_allclose(res.xyz_ws[:, :n_on], res.xyz_ws[k, :n_on][None] + move, atol=1e-6)
+        assert _snapshot(sim) == before  # nothing in the simulation's folder was written, made or touched
+        # every check of the files stays: one missing file is named
+        os.chmod(sim / "vel", 0o755)
+        (sim / "vel" / "vel.0002.50.vdb").rename(tmp_path / "away.vdb")
+        with pytest.raises(SequenceError, match="1 of 8 sample files .*vel.0002.50.vdb"):
+            read_manifest(cache)
+    finally:
+        for p in [sim, sim / "vel"]:
+            os.chmod(p, 0o755)
+
+
+def test_only_an_external_index_may_leave_its_folder(tmp_path):
+    import json
+
+    from tests.test_cmd_advect_render import uniform_cache
+
+    man = uniform_cache(tmp_path / "c", frames=(1, 1), substeps=1)
+    doc = man.to_json()
+    doc["samples"][0]["file"] = "../c/" + doc["samples"][0]["file"]
+    (tmp_path / "c" / "motion.json").write_text(json.dumps(doc))
+    with pytest.raises(SequenceError, match='must be relative to the cache folder \\(or the manifest says "external'):
+        read_manifest(tmp_path / "c")
+    doc["external_files"] = True
+    (tmp_path / "c" / "motion.json").write_text(json.dumps(doc))
+    assert read_manifest(tmp_path / "c").samples[0].path.resolve() == man.samples[0].path.resolve()
+    doc["samples"][0]["file"] = str(man.samples[0].path)  # absolute: never
+    (tmp_path / "c" / "motion.json").write_text(json.dumps(doc))
+    with pytest.raises(SequenceError, match="must be relative"):
+        read_manifest(tmp_path / "c")

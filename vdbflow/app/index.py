@@ -1,9 +1,12 @@
 """``vdbflow index``: a motion cache manifest for an existing VDB sequence (Houdini, a pyro/FLIP
 simulation, Blender mantaflow), so ``advect`` reads it like an exported cache.
 
-Owns :func:`index_sequence`. The files stay where they are; ``motion.json`` and ``motion.usda`` are
-written into the cache folder, which must contain them (the manifest names files relative to it; by
-default it is the files' own folder). The grid is ``--grid`` or the first of ``vel``, ``velocity``,
+Owns :func:`index_sequence`. The files stay where they are and are only read; ``motion.json`` and
+``motion.usda`` are written into the cache folder (by default the files' own folder; with ``out``
+anywhere else, e.g. beside a simulation folder another department owns and nobody may write to). The
+manifests name the files relative to the cache folder, with ``..`` where they lie outside it
+(``../../sim/vel.0001.vdb``; ``motion.json`` then says ``"external_files": true``): the two folders
+can move together, and no absolute path is written. The grid is ``--grid`` or the first of ``vel``, ``velocity``,
 ``v`` present, or the file's only vec3 grid; Houdini's split ``vel.x``/``vel.y``/``vel.z`` scalar grids
 count as one vector field. The first file's transform is the sequence's; files whose transform differs
 by whole voxels are re-indexed (DESIGN.md's stable index), others are refused unless ``resample``
@@ -66,7 +69,8 @@ def index_sequence(
     pattern : str
         A file pattern with one frame token (see :mod:`vdbflow.io.patterns`).
     out : path, optional
-        The cache folder; default the files' folder. It must contain every file.
+        The cache folder for the manifests; default the files' folder. Elsewhere, the manifests name
+        the files relative to it through ``..`` (the files' folder is never written to).
     fps : float
         Frames per second; time code ``tc`` is at ``tc / fps`` seconds.
     substeps : int
@@ -90,12 +94,7 @@ def index_sequence(
     cache = Path(out).absolute() if out is not None else files[0].path.parent.absolute()
     samples = []
     for f in files:
-        rel = os.path.relpath(f.path.absolute(), cache)
-        if rel.startswith(".."):
-            raise SequenceError(
-                f"{f.path}: not inside the cache folder {cache} (the manifest names files "
-                "relative to it; leave --out unset to write it next to the files)"
-            )
+        rel = os.path.relpath(f.path.absolute(), cache)  # leaves the folder ("../sim/...") for files elsewhere
         frame = math.floor(f.time_code + 1e-9)
         sub = round((f.time_code - frame) * n)
         if sub == n:
@@ -116,6 +115,8 @@ def index_sequence(
     xf = seq.transform
     vs = np.asarray(xf.voxel_size, np.float64)
     extra = {"source": str(pattern), "space": "world"}
+    if any(s.file.split("/")[0] == ".." for s in samples):
+        extra["external_files"] = True  # the files stay where they are, maybe read-only: see read_manifest
     if resample and any(o is None for o in seq.offsets):
         extra["resample"] = True
     man = Manifest(

@@ -390,14 +390,20 @@ def read_manifest(cache_dir, *, check_files: bool = True) -> Manifest:
     if not raw:
         raise SequenceError(f"{where}: the cache has no samples")
     samples = []
+    # an index of files kept elsewhere (`vdbflow index --out`, a read-only simulation folder) names them
+    # relative to this folder with "..": only such a manifest may leave the folder; none names absolute paths
+    external = doc.get("external_files") is True
     for i, s in enumerate(raw):
         w = f"{where}: sample {i}"
         if not isinstance(s, dict):
             raise SequenceError(f"{w} is not an object")
         rel = _need(s, "file", str, w)
         # (os.path and str.split, not a Path per sample: a cache has thousands of samples)
-        if os.path.isabs(rel) or ".." in rel.replace(os.sep, "/").split("/"):
-            raise SequenceError(f"{w}: file {rel!r} must be relative to the cache folder")
+        if os.path.isabs(rel) or (not external and ".." in rel.replace(os.sep, "/").split("/")):
+            raise SequenceError(
+                f"{w}: file {rel!r} must be relative to the cache folder"
+                + ("" if external else ' (or the manifest says "external_files": true)')
+            )
         t = float(_need(s, "time", (int, float), w))
         tc = float(_need(s, "time_code", (int, float), w))
         if not (math.isfinite(t) and math.isfinite(tc)):

@@ -30,7 +30,8 @@ def add_arguments(p) -> None:
     p.add_argument(
         "--out",
         metavar="CACHE",
-        help="cache folder for the manifests (default: the files' folder; it must contain the files)",
+        help="cache folder for the manifests (default: the files' folder; elsewhere, e.g. when that folder is "
+        "read-only, the manifests name the files by relative paths through ..)",
     )
     p.add_argument(
         "--resample",
