@@ -55,6 +55,16 @@ def test_the_drawing_guide_runs_on_the_wasp(tmp_path, monkeypatch, capsys):
 
     res = load_result(tmp_path / "result.npz")
     assert res.key_time * res.fps == 8.0  # the template's data-frame
+    # drawn over the wasp, a point is lifted onto the plate's depth; off it, onto the motion field
+    from vdbflow.adapters.oiio import read_depth_exr
+
+    depth = read_depth_exr(tmp_path / "key" / "depth.exr")
+    px, z = res.camera.at(res.key_time).world_to_pixel(res.strokes[0].points, 960, 540)
+    under = depth[px[:, 1].astype(int), px[:, 0].astype(int)]
+    on = np.isfinite(under)
+    assert on.sum() >= 4 and (~on).sum() >= 4
+    np.testing.assert_allclose(z[on], under[on], rtol=1e-5)
+    assert np.isfinite(z).all()
     assert (tmp_path / "view" / "index.html").stat().st_size > 10_000
     assert len(list((tmp_path / "frames").glob("strokes.*.png"))) == len(res.frame_list())
     assert (tmp_path / "frames" / "strokes_preview.gif").is_file()
