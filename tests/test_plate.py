@@ -155,7 +155,7 @@ def test_trails_of_named_prims(tmp_path, capsys):
 def test_plate_refuses_a_frame_outside_the_animation(tmp_path, capsys):
     _write_stage(tmp_path / "s.usda")
     assert main(["plate", str(tmp_path / "s.usda"), "--frame", "9", "--out", str(tmp_path / "p")]) == 1
-    assert "frame 9 is outside the stage's animation (frames 1..5)" in capsys.readouterr().err
+    assert "s.usda: frame 9 is outside its animation (frames 1..5)" in capsys.readouterr().err
     with pytest.raises(VdbflowError, match="camera"):
         from vdbflow.cli.commands import camera_of
 

@@ -20,11 +20,12 @@ Every file is written to a temporary name and renamed.
 from __future__ import annotations
 
 import html
+import os
 from pathlib import Path
 
 import numpy as np
 
-from ..core.errors import VdbflowError
+from ..core.errors import StrokeError, UsageError
 
 __all__ = ["write_plate", "key_template", "draw_in_template", "stage_pose", "fastest_paths", "BACKGROUND"]
 
@@ -81,7 +82,7 @@ def _prim_mask(motion, patterns):
         mask[a:b] = prim_selected(p.path, patterns)
     if not mask.any():
         names = ", ".join(p.path for p in motion.prims)
-        raise VdbflowError(f"--trail-prims {', '.join(patterns)}: no prim matches (the prims: {names})")
+        raise UsageError(f"--trail-prims {', '.join(patterns)}: no prim matches (the prims: {names})")
     return mask
 
 
@@ -129,7 +130,7 @@ def draw_in_template(key, paths, *, transform: str | None = None) -> None:
     key = Path(key)
     text = key.read_text(encoding="utf-8")
     if _EMPTY_LAYER not in text:
-        raise VdbflowError(f"{key}: no empty layer 'strokes' to draw in (already drawn in, or not a template)")
+        raise StrokeError(f"{key}: no empty layer 'strokes' to draw in (already drawn in, or not a template)")
     els = []
     for name, pts, style in paths:
         p = np.asarray(pts, np.float64).reshape(-1, 2)
@@ -192,16 +193,17 @@ def write_plate(
 
     w, h = (int(v) for v in size)
     if w < 1 or h < 1:
-        raise VdbflowError(f"plate size {w} x {h}: both must be positive")
+        raise UsageError(f"plate size {w} x {h}: both must be positive")
     if onion < 0 or trails < 0 or not trail_seconds > 0:
-        raise VdbflowError("--onion and --trails must be >= 0 and the trail's seconds positive")
+        raise UsageError("--onion and --trails must be >= 0 and the trail's seconds positive")
     motion = stage_motion(stage, prims=["/*"])
     fps = motion.fps
     lo = min(p.time_range[0] for p in motion.prims)
     hi = max(p.time_range[1] for p in motion.prims)
     f = float(frame)
     if not lo - 1e-9 <= f <= hi + 1e-9:
-        raise VdbflowError(f"frame {f:g} is outside the stage's animation (frames {lo:g}..{hi:g})")
+        where = stage if isinstance(stage, (str, os.PathLike)) else "the stage"
+        raise UsageError(f"{os.fspath(where)}: frame {f:g} is outside its animation (frames {lo:g}..{hi:g})")
     cam = camera.at(f / fps)
     tris = motion.triangles
     pts = stage_pose(motion, f)
