@@ -50,7 +50,7 @@ def test_result_round_trip(tmp_path):
     p = tmp_path / "r.npz"
     save_result(p, res)
     with np.load(p, allow_pickle=False) as z:  # documented, no pickles
-        assert str(z["schema"]) == "vdbflow.result" and int(z["version"]) == 2
+        assert str(z["schema"]) == "vdbflow.result" and int(z["version"]) == 3
         assert z["xyz_ws"].shape == (8, 17, 3) and z["stroke_counts"].tolist() == [13, 4]
     back = load_result(p)
     assert [s.name for s in back.strokes] == ["ring", "tail"]
@@ -294,7 +294,8 @@ def test_render_command_as_subprocess(tmp_path):
 
 
 def uniform_cache(folder, v=(2.0, 0.0, 0.0), frames=(1, 4), substeps=2, half=6, voxel=0.5, step=(0, 0, 0)):
-    """A cache whose every grid is a cube of constant velocity ``v`` (moved by ``step`` voxels a sample)."""
+    """A cache whose every grid is a cube of constant velocity ``v`` (moved by ``step`` voxels a sample);
+    ``v`` and ``step`` may also be functions of the sample's time (its velocity, and its offset in voxels)."""
     from vdbflow.core.grid import SparseGrid
     from vdbflow.io.manifest import make_manifest, write_manifest
     from vdbflow.core.transform import Transform
@@ -315,9 +316,10 @@ def uniform_cache(folder, v=(2.0, 0.0, 0.0), frames=(1, 4), substeps=2, half=6, 
             "vdbflow_dilation": np.int32(0),
             "vdbflow_prims": "/cube",
         }
+        shift = step(s.time) if callable(step) else n * np.asarray(step, np.int64)
         g = SparseGrid.from_coords(
-            ijk + n * np.asarray(step, np.int64),
-            np.tile(np.float32(v), (len(ijk), 1)),
+            ijk + np.asarray(shift, np.int64),
+            np.tile(np.float32(v(s.time) if callable(v) else v), (len(ijk), 1)),
             transform=xf,
             name="vel",
             vector_type="contravariant relative",

@@ -214,3 +214,14 @@ def test_bad_settings_are_refused():
         refit_stroke(key, u, xyz, 0, coherence=-1)
     with pytest.raises(StrokeError, match="shape"):
         refit_stroke(key, u[:-1], xyz, 0)
+
+
+def test_insert_knots_keeps_the_curve():
+    from vdbflow.core.strokes import Stroke
+    from vdbflow.draw.refit import insert_knots
+
+    s = Stroke(np.array([[0.0, 0, 0], [1, 2, 0], [3, 2, 1], [4, 0, 0], [6, 1, 0]]), weights=[1, 2, 1, 0.5, 1])
+    r = insert_knots(s, [0.2, 0.7, 0.7])
+    assert r.count == s.count + 3 and r.emission is None
+    u = np.linspace(*s.domain, 101)
+    np.testing.assert_allclose(r.evaluate(u), s.evaluate(u), atol=1e-12)

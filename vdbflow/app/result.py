@@ -4,14 +4,14 @@ This module owns
 
 * :class:`AdvectResult` -- the key-frame strokes lifted into 3D, the
   trajectories of the points carried for them (dense samples along each
-  stroke, or its control points), the strokes' refit curves at every
-  sample, and the camera;
+  carried stroke, or its control points, and the anchor of each emitted
+  stroke), the strokes' refit curves at every sample, and the camera;
 * :func:`advect_keyframe` -- key frame + motion cache + camera -> result
   (lift at the key frame, sample the lifted curves, advect forward to the
   last frame and backward to the first with the advection engine, refit the
   curves with :mod:`vdbflow.draw.refit`);
 * :func:`save_result` / :func:`load_result` -- the documented ``.npz`` file
-  (schema ``vdbflow.result`` version 2, version 1 still read; see
+  (schema ``vdbflow.result`` version 3, versions 1 and 2 still read; see
   ``docs/strokes.md``), plain arrays only, readable with
   ``numpy.load(path, allow_pickle=False)``.
 """
@@ -38,7 +38,7 @@ from ..draw.lift import SNAP_TOLERANCE
 __all__ = ["AdvectResult", "advect_keyframe", "save_result", "load_result", "RESULT_SCHEMA", "RESULT_VERSION"]
 
 RESULT_SCHEMA = "vdbflow.result"
-RESULT_VERSION = 2
+RESULT_VERSION = 3
 
 
 @dataclass(frozen=True, eq=False)
@@ -80,6 +80,13 @@ class AdvectResult:
     refit : dict
         The settings the curves were made with (``samples``, ``sample_spacing_px``,
         ``smoothing``, ``coherence``, ``dynamic_points``, ...).
+    emit_anchors : ndarray of shape (M,) int64 or None
+        Per stroke, the index in ``xyz_ws``'s second axis of its anchor's trajectory if it is
+        emitted (``strokes[m].emission`` set, with its duration), else -1; the anchors follow
+        all the samples.  Emitted strokes have no samples (``sample_counts`` 0).  None: no
+        stroke is emitted.
+    emit_notes : tuple of str
+        Per stroke, how it came to be emitted and its duration chosen ("" for a carried one).
     """
 
     strokes: tuple
@@ -97,21 +104,44 @@ class AdvectResult:
     sample_counts: np.ndarray | None = None
     curves: CurveTrack | None = None
     refit: dict = dataclasses.field(default_factory=dict)
+    emit_anchors: np.ndarray | None = None
+    emit_notes: tuple = ()
 
     def __post_init__(self) -> None:
         n = sum(s.count for s in self.strokes)
+        emitted = np.array([s.emission is not None for s in self.strokes], bool)
         if self.sample_params is not None:
             sp = np.asarray(self.sample_params, dtype=np.float64).reshape(-1)
             sc = np.asarray(self.sample_counts, dtype=np.int64).reshape(-1)
-            if sc.shape != (len(self.strokes),) or np.any(sc < 2) or sc.sum() != len(sp):
+            if (
+                sc.shape != (len(self.strokes),)
+                or np.any(sc[~emitted] < 2)
+                or np.any(sc[emitted] != 0)
+                or sc.sum() != len(sp)
+            ):
                 raise SequenceError(
                     f"{len(sp)} sample parameters do not match the sample counts {sc.tolist()} "
-                    f"of {len(self.strokes)} strokes"
+                    f"of {len(self.strokes)} strokes ({int(emitted.sum())} emitted, which have none)"
                 )
             for k, v in (("sample_params", sp), ("sample_counts", sc)):
                 v.setflags(write=False)
                 object.__setattr__(self, k, v)
             n = len(sp)
+        if emitted.any() or self.emit_anchors is not None:
+            ea = np.asarray(self.emit_anchors if self.emit_anchors is not None else [], dtype=np.int64).reshape(-1)
+            want = n + np.cumsum(emitted) - 1
+            if self.sample_params is None or ea.shape != emitted.shape or np.any(ea != np.where(emitted, want, -1)):
+                raise SequenceError(
+                    f"emitted strokes need dense samples and their anchors after the {n} samples, "
+                    f"got anchors {ea.tolist()} for {emitted.tolist()}"
+                )
+            ea.setflags(write=False)
+            object.__setattr__(self, "emit_anchors", ea if emitted.any() else None)
+            n += int(emitted.sum())
+        notes = tuple(str(x) for x in self.emit_notes) or ("",) * len(self.strokes)
+        if len(notes) != len(self.strokes):
+            raise SequenceError(f"{len(notes)} emit notes for {len(self.strokes)} strokes")
+        object.__setattr__(self, "emit_notes", notes)
         if self.curves is not None:
             c = self.curves
             if c.shape != (len(np.reshape(self.times, -1)), len(self.strokes)) or c.degrees.tolist() != [
@@ -232,6 +262,7 @@ def advect_keyframe(
     coherence: float = REFIT_DEFAULTS["coherence"],
     dynamic_points: bool = REFIT_DEFAULTS["dynamic_points"],
     snap: float = SNAP_TOLERANCE,
+    emit: str = "attr",
 ) -> AdvectResult:
     """Lift a key frame's strokes and carry them through a motion cache.
 
@@ -304,6 +335,13 @@ def advect_keyframe(
         key's own grid) moves along its ray to the nearest depth that has, by at
         most this fraction of its depth (``snap`` of
         :func:`vdbflow.draw.lift.lift_strokes`; 0 turns it off).
+    emit : {"attr", "auto", "none"}
+        Which strokes are emitted (trails drawn from their anchor's path, see
+        ``docs/strokes.md``): ``attr`` those the key frame marks (``data-emit``), ``auto``
+        also every unmarked open stroke with exactly one end on the carrying field at the key
+        and most of the rest off it (:func:`vdbflow.app.emitting.choose_emissions`; the
+        result's ``emit_notes`` say why), ``none`` none (every stroke carried).  Emitted
+        strokes need ``samples="dense"`` and a single key.
 
     Returns
     -------
@@ -331,6 +369,16 @@ def advect_keyframe(
         return KeyFrame(ss, ss[0].canvas[0], ss[0].canvas[1])
 
     kf = as_keyframe(keyframe)
+    from .emitting import EMIT_CHOICES, anchors, choose_emissions
+
+    if emit not in EMIT_CHOICES:
+        raise StrokeError(f"emit must be one of {', '.join(EMIT_CHOICES)}, got {emit!r}")
+    marked = emit == "attr" and any(s.emission is not None for s in kf.strokes)
+    if (marked or emit == "auto") and (key_b is not None or samples != "dense"):
+        raise StrokeError(
+            f"emitted strokes need samples='dense' and a single key (two-key in-betweening and control points "
+            f"carry every stroke): use emit='none' (--emit none){' or remove data-emit' if marked else ''}"
+        )
     space = man.extra.get("space", "world") if isinstance(man.extra, dict) else "world"
     fr = advection_frame(frame, camera, space)
     settings = _refit_settings(samples, sample_spacing_px, smoothing, coherence, dynamic_points)
@@ -414,7 +462,12 @@ def advect_keyframe(
         support=support,
         snap=snap,
     )
+    lifted, picks = choose_emissions(lifted, emit, support=support if support is not None else field)
     xyz0, params, counts = _carried_points(kf.strokes, lifted, settings)
+    n_samples = len(xyz0)
+    anchor0 = anchors(lifted)  # the emitted strokes' anchors: points like any others, after the samples
+    if len(anchor0):
+        xyz0 = np.concatenate([xyz0, anchor0])
 
     advect = advect_sequence if advect is None else advect
     times, xyz, inside, key_index = _advect_from_key(
@@ -424,7 +477,36 @@ def advect_keyframe(
         track = camera
     else:
         track = CameraTrack([t_key], (camera,))
-    curves = None if params is None else _refit_curves(lifted, params, counts, xyz, key_index, times * fps, settings)
+    emit_anchors, notes = None, [""] * len(lifted)
+    if len(anchor0):
+        from .emitting import emitted_curves
+
+        per = _refit_one(lifted, params, counts, xyz, key_index, times * fps, settings)
+        emitted = np.array([s.emission is not None for s in lifted])
+        emit_anchors = np.where(emitted, n_samples + np.cumsum(emitted) - 1, -1)
+        for m, s in enumerate(lifted):
+            if s.emission is None:
+                continue
+            per[m], lifted[m], how = emitted_curves(
+                strokes2d[m],
+                s,
+                times,
+                xyz[:, emit_anchors[m]],
+                key_index,
+                camera=track,
+                image_size=image_size,
+                frames=times * fps,
+                settings=settings,
+            )
+            notes[m] = f"{picks.get(s.name, 'emitted (data-emit)')}; from its {s.emission.end}, trail {how}"
+        curves = CurveTrack.from_curves(per, [s.degree for s in lifted])
+    else:
+        curves = (
+            None if params is None else _refit_curves(lifted, params, counts, xyz, key_index, times * fps, settings)
+        )
+    for name, why in picks.items():
+        if why.startswith("carried"):
+            notes[[s.name for s in lifted].index(name)] = why
     return AdvectResult(
         tuple(lifted),
         times,
@@ -440,6 +522,8 @@ def advect_keyframe(
         sample_counts=counts,
         curves=curves,
         refit=settings,
+        emit_anchors=emit_anchors,
+        emit_notes=tuple(notes),
     )
 
 
@@ -545,8 +629,12 @@ def _carried_points(strokes2d, lifted, settings):
         return np.concatenate([s.points for s in lifted]), None, None
     from ..draw.refit import sample_params
 
-    us = [sample_params(s2, settings["sample_spacing_px"]) for s2 in strokes2d]
-    xyz = np.concatenate([s.evaluate(u) for s, u in zip(lifted, us)])
+    # an emitted stroke has no samples: its anchor is carried instead (see advect_keyframe)
+    us = [
+        sample_params(s2, settings["sample_spacing_px"]) if s.emission is None else np.zeros(0)
+        for s2, s in zip(strokes2d, lifted)
+    ]
+    xyz = np.concatenate([s.evaluate(u) if len(u) else np.zeros((0, 3)) for s, u in zip(lifted, us)])
     return xyz, np.concatenate(us), np.array([len(u) for u in us], np.int64)
 
 
@@ -558,6 +646,8 @@ def _refit_one(strokes, params, counts, xyz, key_index, frames, settings) -> lis
     kw = {k: settings[k] for k in ("smoothing", "coherence", "dynamic_points", "max_points_factor", "stretch_split")}
     return [
         refit_stroke(s, params[cuts[m] : cuts[m + 1]], xyz[:, cuts[m] : cuts[m + 1]], key_index, frames=frames, **kw)
+        if s.emission is None
+        else None  # an emitted stroke's curves come from its trail (vdbflow.app.emitting)
         for m, s in enumerate(strokes)
     ]
 
@@ -755,6 +845,15 @@ def save_result(path, result: AdvectResult) -> None:
     c = result.curves
     if c is not None:
         arrays.update(curve_counts=c.counts, curve_points=c.points, curve_weights=c.weights, curve_knots=c.knots)
+    if result.emit_anchors is not None:
+        es = [s.emission for s in ss]
+        arrays.update(
+            emit_end=np.array([e.end if e else "" for e in es], dtype=str),
+            emit_trail=np.array([e.trail if e and e.trail is not None else math.nan for e in es], np.float64),
+            emit_air=np.array([e.air if e else "" for e in es], dtype=str),
+            emit_anchors=result.emit_anchors,
+            emit_notes=np.array(result.emit_notes, dtype=str),
+        )
     try:
         with replacing(p, suffix=".npz") as tmp:
             write_npz(tmp, arrays)
@@ -854,6 +953,9 @@ def load_result(path) -> AdvectResult:
             d["camera_times"], d["camera_matrices"], d["camera_lens"], str(d["camera_projection"])
         )
         extra = _load_v2(p, d, degrees) if ver >= 2 else {}
+        if ver >= 3:
+            strokes, more = _load_v3(p, d, strokes)
+            extra.update(more)
         return AdvectResult(
             tuple(strokes),
             d["times"],
@@ -877,6 +979,33 @@ def load_result(path) -> AdvectResult:
         if isinstance(exc, VdbflowError):
             raise ResultFileError(f"{p}: {exc}") from None
         raise ResultFileError(f"{p}: inconsistent result arrays ({type(exc).__name__}: {exc})") from None
+
+
+def _load_v3(p, d, strokes) -> tuple[list, dict]:
+    """Version 3's emitted strokes (optional: all of ``emit_*`` or none)."""
+    from ..core.strokes import Emission
+
+    names = ("emit_end", "emit_trail", "emit_air", "emit_anchors", "emit_notes")
+    have = [k for k in names if k in d]
+    if not have:
+        return strokes, {}
+    if len(have) != len(names):
+        raise ResultFileError(f"{p}: emitted strokes need all of {list(names)}, found {have}")
+    m = len(strokes)
+    if any(d[k].shape != (m,) for k in names):
+        raise ResultFileError(f"{p}: the emit_* arrays must have one entry per stroke ({m})")
+    out = []
+    for i, s in enumerate(strokes):
+        end = str(d["emit_end"][i])
+        if not end:
+            out.append(s)
+            continue
+        tr = float(d["emit_trail"][i])
+        out.append(s.replace(emission=Emission(end, None if math.isnan(tr) else tr, str(d["emit_air"][i]))))
+    return out, {
+        "emit_anchors": d["emit_anchors"].astype(np.int64),
+        "emit_notes": tuple(str(x) for x in d["emit_notes"]),
+    }
 
 
 def _load_v2(p, d, degrees) -> dict:

@@ -10,6 +10,7 @@ This module owns
   coherence, with control points added where the stroke has stretched),
   stepping outward from the key, which it reproduces exactly;
 * :func:`blend_curves` -- the two-key in-between of two such curve sequences;
+* :func:`insert_knots` -- the same curve with more control points (exact knot insertion);
 * :class:`CurveTrack` -- the curves of several strokes at several times with
   varying control point counts, as flat arrays plus counts (the form the
   result file stores).
@@ -58,7 +59,16 @@ import numpy as np
 
 from ..core.errors import StrokeError
 
-__all__ = ["sample_params", "refit_stroke", "blend_curves", "CurveTrack", "Curve", "DEFAULTS", "MAX_SAMPLES_PER_STROKE"]
+__all__ = [
+    "sample_params",
+    "refit_stroke",
+    "blend_curves",
+    "insert_knots",
+    "CurveTrack",
+    "Curve",
+    "DEFAULTS",
+    "MAX_SAMPLES_PER_STROKE",
+]
 
 #: the refit's default settings (chosen by measurement, see docs/strokes.md)
 DEFAULTS = {
@@ -439,6 +449,18 @@ def blend_curves(a, b, w, degree: int) -> list:
         h = (1.0 - wj) * ha + wj * hb
         out.append((h[:, :3] / h[:, 3:], h[:, 3].copy(), ta2))
     return out
+
+
+def insert_knots(stroke, knots):
+    """``stroke`` with the parameters ``knots`` inserted into its knot vector: the same curve exactly,
+    with one more control point per knot (Boehm's algorithm on homogeneous coordinates)."""
+    p = stroke.points
+    h = np.concatenate([p * stroke.weights[:, None], stroke.weights[:, None]], axis=1)
+    kn = stroke.knots
+    for k in np.sort(np.asarray(knots, dtype=np.float64).reshape(-1)):
+        kn, h = _insert_knot(kn, stroke.degree, h, float(k))
+    d = p.shape[1]
+    return stroke.replace(points=h[:, :d] / h[:, d:], weights=h[:, d].copy(), knots=kn)
 
 
 def _missing(src, dst):

@@ -112,6 +112,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     from ...draw.refit import DEFAULTS
 
     p.add_argument(
+        "--emit",
+        choices=("attr", "auto", "none"),
+        default="attr",
+        help="which strokes are emitted (trails drawn from their attached end's path, see docs/strokes.md): "
+        "attr (default) those the key frame marks with data-emit; auto also every unmarked open stroke with "
+        "exactly one end on the moving field at the key, from that end (it says which and why); none carries "
+        "every stroke",
+    )
+    p.add_argument(
         "--samples",
         choices=("dense", "control"),
         default="dense",
@@ -283,8 +292,12 @@ def run(args) -> int:
         smoothing=args.smoothing,
         coherence=args.coherence,
         dynamic_points=args.dynamic_points,
+        emit=args.emit,
     )
     save_result(args.out, res)
+    for s, note in zip(res.strokes, res.emit_notes):
+        if note:
+            print(f"{s.name}: {note}")
     n = res.xyz_ws.shape[1]
     what = "control points" if res.sample_params is None else "samples"
     inside = float(res.inside.mean()) if res.inside.size else 0.0

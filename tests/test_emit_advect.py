@@ -1,0 +1,267 @@
+"""Emitted strokes through the advection use case: the key, the anchor's path, the air, the result file, --emit."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from vdbflow import StrokeError, advect_keyframe
+from vdbflow.app.result import load_result, save_result
+from vdbflow.core.camera import CameraTrack
+from vdbflow.core.errors import SequenceError
+from vdbflow.cli import main
+
+from _emit_scene import CAM, FPS, H, W, bobbing_cache, contrail, keyframe
+
+KEY_T = 7 / FPS
+
+
+@pytest.fixture(scope="module")
+def cache(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("emit") / "cache"
+    bobbing_cache(folder)
+    return folder
+
+
+def px(xyz, cam=CAM):
+    return cam.world_to_pixel(np.asarray(xyz).reshape(-1, 3), W, H)[0]
+
+
+def curve_px(res, i, m, n=300, cam=CAM):
+    s = res.strokes_at(i)[m]
+    return px(s.evaluate(np.linspace(*s.domain, n)), cam)
+
+
+def path_px(res, m, t, T, cam=CAM, move=None):
+    """The anchor's own path over [t - T, t], projected (moved by ``move(p, tau)`` first)."""
+    a = res.xyz_ws[:, res.emit_anchors[m]]
+    tau = np.linspace(t - T, t, 300)
+    p = np.stack([np.interp(tau, res.times, a[:, k]) for k in range(3)], axis=-1)
+    return px(p if move is None else move(p, tau), cam)
+
+
+def sym_dist(a, b):
+    d = np.linalg.norm(a[:, None] - b[None], axis=2)
+    return max(d.min(axis=1).max(), d.min(axis=0).max())
+
+
+def far_from_key(res, T):
+    return [i for i, t in enumerate(res.times) if abs(t - KEY_T) > T + 1e-9 and t - T >= res.times[0] - 1e-9]
+
+
+@pytest.fixture(scope="module")
+def result(cache, tmp_path_factory):
+    key = keyframe(
+        tmp_path_factory.mktemp("key") / "key.json",
+        [contrail("tip"), contrail("back", end="end", trail=0.15), contrail("free", end=None)],
+    )
+    return advect_keyframe(cache, key, CAM), key
+
+
+def test_the_key_is_the_drawing_and_far_from_it_the_path(result):
+    from vdbflow.io.keyframes import read_keyframe
+
+    res, key = result
+    drawn = {s.name: s for s in read_keyframe(key).strokes}
+    k = int(np.argmin(np.abs(res.times - KEY_T)))
+    assert res.emit_anchors.tolist() == [res.xyz_ws.shape[1] - 2, res.xyz_ws.shape[1] - 1, -1]
+    assert res.sample_counts[:2].tolist() == [0, 0] and res.sample_counts[2] >= 16
+    for m, name in enumerate(("tip", "back")):
+        s = res.strokes_at(k)[m]
+        u = np.linspace(*s.domain, 200)
+        assert np.abs(px(s.evaluate(u)) - drawn[name].evaluate(u)).max() <= 0.5  # the drawing, <= 0.5 px
+        T = res.strokes[m].emission.trail
+        far = far_from_key(res, T)
+        assert len(far) >= 3
+        worst = max(sym_dist(curve_px(res, i, m), path_px(res, m, res.times[i], T)) for i in far)
+        assert worst < 0.5, (name, worst)  # the trail lies on the anchor's path, both ways
+    assert res.strokes[0].emission.trail == pytest.approx(0.214, abs=0.01)  # 38 px / 175 px/s
+    assert res.strokes[1].emission.trail == 0.15
+    assert "by default" in res.emit_notes[0] and "from the key frame" in res.emit_notes[1]
+    assert res.emit_notes[2] == ""
+
+
+def test_the_anchor_stays_on_the_emitter(result):
+    from _emit_scene import HALF, VOXEL, centre
+
+    res, _ = result
+    a = res.xyz_ws[:, res.emit_anchors[0]]
+    assert res.inside[:, res.emit_anchors[0]].all()
+    np.testing.assert_allclose(a[:, :2], centre(res.times)[:, :2], atol=0.05)
+    np.testing.assert_allclose(a[:, 2], (HALF + 0.5) * VOXEL, atol=1e-9)
+
+
+def test_continuous_frame_to_frame(result):
+    res, _ = result
+    for m in (0, 1):
+        steps = [sym_dist(curve_px(res, i, m), curve_px(res, i + 1, m)) for i in range(len(res.times) - 1)]
+        # the anchor moves about 175 px/s, 1.8 px a substep: no step is a pop
+        assert max(steps) < 4.0, (m, max(steps))
+
+
+def test_emit_end_keeps_the_drawn_direction(result):
+    res, _ = result
+    for i in (0, len(res.times) // 2, len(res.times) - 1):
+        s = res.strokes_at(i)[1]
+        a, b = s.evaluate(list(s.domain))
+        np.testing.assert_allclose(b, res.xyz_ws[i, res.emit_anchors[1]], atol=2e-3)  # the anchor is the end
+        s = res.strokes_at(i)[0]
+        np.testing.assert_allclose(s.evaluate([s.domain[0]])[0], res.xyz_ws[i, res.emit_anchors[0]], atol=2e-3)
+
+
+def test_carried_strokes_are_untouched_by_emitted_ones(result, cache, tmp_path):
+    res, _ = result
+    alone = advect_keyframe(cache, keyframe(tmp_path / "k.json", [contrail("free", end=None)]), CAM)
+    n = int(res.sample_counts[2])
+    np.testing.assert_array_equal(res.xyz_ws[:, :n], alone.xyz_ws)
+    for i in range(len(res.times)):
+        np.testing.assert_array_equal(res.curves.curve(i, 2)[0], alone.curves.curve(i, 0)[0])
+
+
+def test_carried_results_equal_the_code_before_emitted_strokes(tmp_path):
+    """The arrays of tests/data/carried_before_emit.npz were written by main's advect_keyframe
+    before emitted strokes existed (commit 03cdf8a), on these inputs."""
+    from test_cmd_advect_render import uniform_cache
+
+    from vdbflow import HistoryWindow
+    from vdbflow.io.keyframes import read_keyframe
+
+    from conftest import DATA
+
+    uniform_cache(tmp_path / "cache", v=(24.0, 0.0, 0.0), step=(1, 0, 0), half=4, frames=(1, 4), substeps=2)
+    key = tmp_path / "key.json"
+    strokes = [
+        {"name": "on", "points": [[44, 30], [47, 34], [50, 30], [53, 34]], "style": {"color": [1, 0, 0], "width": 3}},
+        {"name": "off", "points": [[2, 2], [4, 2], [6, 2], [8, 2]], "depth": 30},
+    ]
+    key.write_text(
+        json.dumps(
+            {"schema": "vdbflow.strokes", "version": 1, "width": 96, "height": 64, "frame": 2, "strokes": strokes}
+        )
+    )
+    cam = CAM.look_at((0, 0, 20), (0, 0, 0), focal_length=50, horizontal_aperture=36, vertical_aperture=24)
+    res = advect_keyframe(tmp_path / "cache", read_keyframe(key), cam, window=HistoryWindow(), window_from=1)
+    with np.load(DATA / "carried_before_emit.npz") as z:
+        for k in ("times", "xyz_ws", "inside", "sample_params", "sample_counts"):
+            np.testing.assert_array_equal(getattr(res, k), z[k], err_msg=k)
+        c = res.curves
+        for k in ("counts", "points", "weights", "knots"):
+            np.testing.assert_array_equal(getattr(c, k), z["curve_" + k], err_msg=k)
+    assert res.emit_anchors is None
+
+
+def test_camera_air_moves_with_the_camera_and_wind_drifts(cache, tmp_path):
+    t = np.linspace(0, 14 / FPS, 15)
+    cams = []
+    for x in t:  # a camera that tracks the emitter along x (it only translates)
+        m = CAM.camera_to_world.copy()
+        m[0, 3] = 6.0 * (x - KEY_T)
+        cams.append(CAM.replace(camera_to_world=m))
+    track = CameraTrack(t, tuple(cams))
+    wind = np.array([0.0, -3.0, 0.0])
+    key = keyframe(
+        tmp_path / "key.json",
+        [contrail("cam", air="camera", trail=0.15), contrail("wind", air="wind=0,-3,0", trail=0.15)],
+    )
+    res = advect_keyframe(cache, key, track, frame="world")
+    T = 0.15
+    far = far_from_key(res, T)
+    assert len(far) >= 10
+    for i in far:
+        ti = res.times[i]
+        cam_i = track.at(ti)
+        # camera air: emitted at tau, moved since with the camera (6 units/s along x)
+        moved = path_px(res, 0, ti, T, cam_i, lambda p, tau, ti=ti: p + np.outer(ti - tau, [6.0, 0, 0]))
+        assert sym_dist(curve_px(res, i, 0, cam=cam_i), moved) < 0.5
+        drift = path_px(res, 1, ti, T, cam_i, lambda p, tau, ti=ti: p + np.outer(ti - tau, wind))
+        assert sym_dist(curve_px(res, i, 1, cam=cam_i), drift) < 0.5
+        # and not the still path
+        assert sym_dist(curve_px(res, i, 1, cam=cam_i), path_px(res, 1, ti, T, cam_i)) > 2.0
+
+
+def test_save_load_round_trip(result, cache, tmp_path):
+    res, _ = result
+    p = tmp_path / "r.npz"
+    save_result(p, res)
+    with np.load(p, allow_pickle=False) as z:
+        assert int(z["version"]) == 3 and z["emit_end"].tolist() == ["start", "end", ""]
+    back = load_result(p)
+    assert [s.emission for s in back.strokes] == [s.emission for s in res.strokes]
+    np.testing.assert_array_equal(back.emit_anchors, res.emit_anchors)
+    assert back.emit_notes == res.emit_notes
+    for i in (0, 20, len(res.times) - 1):
+        for a, b in zip(back.strokes_at(i), res.strokes_at(i)):
+            np.testing.assert_array_equal(a.points, b.points)
+    # a version 2 file (no emit_* arrays) still loads, every stroke carried
+    free = tmp_path / "free.npz"
+    save_result(free, advect_keyframe(cache, keyframe(tmp_path / "k.json", [contrail("free", end=None)]), CAM))
+    with np.load(free, allow_pickle=False) as z:
+        d = {k: z[k] for k in z.files}
+    assert not any(k.startswith("emit_") for k in d)
+    d["version"] = np.array(2)
+    v2 = tmp_path / "v2.npz"
+    np.savez(v2, **d)
+    old = load_result(v2)
+    assert old.emit_anchors is None and old.strokes[0].emission is None and old.curves is not None
+    # half the emit arrays: refused, naming the file
+    d = dict(np.load(p, allow_pickle=False))
+    del d["emit_air"]
+    bad = tmp_path / "bad.npz"
+    np.savez(bad, **d)
+    with pytest.raises(Exception, match="bad.npz.*emit_air"):
+        load_result(bad)
+
+
+def test_result_checks_the_anchors(result):
+    import dataclasses
+
+    res, _ = result
+    with pytest.raises(SequenceError, match="anchors"):
+        dataclasses.replace(res, emit_anchors=np.array([0, 1, -1]))
+
+
+def test_auto_picks_strokes_with_one_end_on_the_field(cache, tmp_path):
+    from _emit_scene import centre, key_pixel
+
+    c = key_pixel(centre(KEY_T))[0]
+    on_body = {"name": "body", "points": [list(c + [-3, -3]), list(c + [-1, -3]), list(c + [1, -3]), list(c + [3, -3])]}
+    off = {"name": "away", "points": [[5, 5], [15, 5], [25, 5], [35, 5]], "depth": 20}
+    key = keyframe(
+        tmp_path / "key.json", [contrail("tip", end=None, dx=-0.8), contrail("back", end=None, dx=-0.8), on_body, off]
+    )
+    # "back" drawn toward the anchor: the same points reversed
+    doc = json.loads(key.read_text())
+    doc["strokes"][1]["points"] = doc["strokes"][1]["points"][::-1]
+    key.write_text(json.dumps(doc))
+    res = advect_keyframe(cache, key, CAM, emit="auto")
+    ends = [s.emission.end if s.emission else None for s in res.strokes]
+    assert ends == ["start", "end", None, None]
+    assert "emitted from its start" in res.emit_notes[0] and "emitted from its end" in res.emit_notes[1]
+    assert res.emit_notes[2].startswith("carried: both ends") and res.emit_notes[3].startswith("carried: neither")
+    none = advect_keyframe(cache, keyframe(tmp_path / "k2.json", [contrail("tip")]), CAM, emit="none")
+    assert none.emit_anchors is None and none.strokes[0].emission is None
+
+
+def test_emit_errors(cache, tmp_path):
+    key = keyframe(tmp_path / "key.json", [contrail("tip")])
+    with pytest.raises(StrokeError, match="emit must be one of attr, auto, none"):
+        advect_keyframe(cache, key, CAM, emit="some")
+    with pytest.raises(StrokeError, match="samples='dense'.*--emit none"):
+        advect_keyframe(cache, key, CAM, samples="control")
+
+
+def test_cli_end_to_end(cache, tmp_path, capsys):
+    key = keyframe(tmp_path / "key.json", [contrail("tip", end=None, dx=-0.8), contrail("free", end=None)])
+    out = tmp_path / "r.npz"
+    cam = "eye=0,0,20;target=0,0,0;focal=50;aperture=36x24;clip=0.1,1000"
+    rc = main(["advect", str(cache), "--keyframe", str(key), "--camera", cam, "--emit", "auto", "--out", str(out)])
+    text = capsys.readouterr().out
+    assert rc == 0
+    assert "tip: emitted from its start" in text and "free: carried" in text and "trail 0.2" in text
+    res = load_result(out)
+    assert res.strokes[0].emission is not None and res.strokes[1].emission is None
+    png = tmp_path / "png"
+    assert main(["render", str(out), "--out", str(png), "--size", f"{W}x{H}", "--format", "png"]) == 0
+    assert len(list(png.glob("*.png"))) == 13

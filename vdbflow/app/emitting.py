@@ -1,0 +1,200 @@
+"""Emitted strokes in the advection use case: which strokes are emitted, their anchors, their trails.
+
+This module owns the emit parts of :func:`vdbflow.app.result.advect_keyframe` (``docs/strokes.md``,
+*Emitted strokes*):
+
+* :func:`choose_emissions` -- ``emit="attr"`` keeps the key frame's ``data-emit``, ``"none"`` carries
+  every stroke, ``"auto"`` also emits every unmarked open stroke with exactly one end on the
+  carrying field at the key (and most of the rest off it), from that end, and says why;
+* :func:`anchors` -- the attached ends of the emitted strokes, the points advected for them;
+* :func:`emitted_curves` -- each emitted stroke's refit curves at every sample, from its trail
+  (:func:`vdbflow.draw.emit.trail_positions`), and its resolved :class:`Emission` (the duration chosen).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+
+from ..core.errors import StrokeError
+
+__all__ = ["EMIT_CHOICES", "EMIT_REFIT", "choose_emissions", "anchors", "emitted_curves"]
+
+#: the values of ``advect_keyframe(emit=)`` / ``vdbflow advect --emit``
+EMIT_CHOICES = ("attr", "auto", "none")
+
+#: the refit of an emitted stroke's trail: less smoothing than a carried stroke's and no coherence pull
+#: (the trail is made anew each sample from the anchor's path, which is coherent already), so that a
+#: flapping emitter's wave survives (see docs/strokes.md)
+EMIT_REFIT = {"smoothing": 0.0, "coherence": 0.0, "samples_per_span": 8}
+
+#: ``auto``: at most this fraction of a stroke's samples (its ends left out) may lie on the field
+AUTO_REST_OFF = 0.5
+
+
+def _on_field(support, xyz) -> np.ndarray:
+    """(N,) bool: is an active voxel of ``support`` within one voxel of each point (N, 3)?  (The lift
+    has already moved a point whose ray meets the field within the snap tolerance onto it, to its
+    surface, which is a voxel's face.)"""
+    from ..draw.lift import ActiveSet
+
+    act = support if isinstance(support, ActiveSet) else ActiveSet(support)
+    ijk = np.floor(act.grid.transform.world_to_index(np.asarray(xyz, np.float64).reshape(-1, 3)) + 0.5)
+    r = np.arange(-1, 2)
+    near = np.stack(np.meshgrid(r, r, r, indexing="ij"), axis=-1).reshape(-1, 3)
+    cells = ijk.astype(np.int64)[:, None, :] + near[None]
+    return act.contains(cells.reshape(-1, 3)).reshape(len(ijk), len(near)).any(axis=1)
+
+
+def choose_emissions(lifted, emit: str, *, support=None) -> tuple[list, dict]:
+    """The lifted strokes with their emissions as ``emit`` chooses, and why for each ``auto`` pick.
+
+    Parameters
+    ----------
+    lifted : sequence of Stroke
+        The key strokes lifted (and snapped) at the key.
+    emit : {"attr", "auto", "none"}
+    support : SparseGrid or None
+        The field the points are carried through, at the key (``auto`` needs it).
+
+    Returns
+    -------
+    strokes : list of Stroke
+    picks : dict
+        ``name -> sentence`` for every stroke ``auto`` made emitted, or left carried and why.
+    """
+    from ..core.strokes import Emission
+
+    if emit not in EMIT_CHOICES:
+        raise StrokeError(f"emit must be one of {', '.join(EMIT_CHOICES)}, got {emit!r}")
+    if emit == "none":
+        return [s if s.emission is None else dataclasses.replace(s, emission=None) for s in lifted], {}
+    if emit == "attr":
+        return list(lifted), {}
+    if support is None:
+        raise StrokeError("emit='auto' needs the motion field at the key (a 3D cache)")
+    out, picks = [], {}
+    for s in lifted:
+        if s.emission is not None or s.closed:
+            out.append(s)
+            continue
+        u = np.linspace(*s.domain, 33)
+        on = _on_field(support, s.evaluate(u))
+        rest = float(on[1:-1].mean())
+        if on[0] != on[-1] and rest <= AUTO_REST_OFF:
+            end = "start" if on[0] else "end"
+            out.append(dataclasses.replace(s, emission=Emission(end)))
+            picks[s.name] = (
+                f"emitted from its {end}: that end is on the moving field, the other end and {1 - rest:.0%} of the rest off it"
+            )
+        else:
+            out.append(s)
+            why = "both ends" if on[0] and on[-1] else "neither end" if not on[0] else "one end"
+            picks[s.name] = f"carried: {why} on the moving field" + (
+                f", {rest:.0%} of the rest on it" if on[0] != on[-1] else ""
+            )
+    return out, picks
+
+
+def anchors(strokes) -> np.ndarray:
+    """The attached ends of the emitted ``strokes`` (in order), shape (E, 3)."""
+    pts = [s.evaluate([s.domain[0] if s.emission.end == "start" else s.domain[1]])[0] for s in strokes if s.emission]
+    return np.array(pts, dtype=np.float64).reshape(-1, 3)
+
+
+def _anchor_velocity(times, xyz, k) -> np.ndarray:
+    if len(times) < 2:
+        return np.zeros(3)
+    a, b = max(k - 1, 0), min(k + 1, len(times) - 1)
+    return (xyz[b] - xyz[a]) / (times[b] - times[a])
+
+
+def emitted_curves(stroke2d, stroke, times, anchor_xyz, key_index: int, *, camera, image_size, frames, settings):
+    """One emitted stroke's refit curves at every sample, and the stroke with its duration resolved.
+
+    Parameters
+    ----------
+    stroke2d : Stroke2D
+        The drawing.
+    stroke : Stroke
+        The lifted key stroke (its ``emission`` set).
+    times : ndarray of shape (S,)
+    anchor_xyz : ndarray of shape (S, 3)
+        The anchor's advected trajectory.
+    key_index : int
+        The sample of the key time.
+    camera : CameraTrack
+    image_size : (float, float)
+    frames : ndarray of shape (S,)
+    settings : dict
+        The refit settings (``sample_spacing_px``, ``dynamic_points``, ...); the emitted defaults
+        of :data:`EMIT_REFIT` replace smoothing and coherence.
+
+    Returns
+    -------
+    curves : list (S) of (points, weights, knots)
+    stroke : Stroke
+        ``stroke`` with ``emission.trail`` the duration used.
+    note : str
+        How the duration was chosen.
+    """
+    from ..draw.emit import air_for, default_trail, drawn_at_ages, screen_speed, trail_positions
+    from ..draw.refit import MAX_SAMPLES_PER_STROKE, insert_knots, refit_stroke, sample_params
+
+    e = stroke.emission
+    t = np.asarray(times, dtype=np.float64)
+    t_key = float(t[key_index])
+    cam_t = cam_m = None
+    if e.air_kind == "camera":
+        cam_t = t
+        cam_m = np.stack([camera.at(float(x)).camera_to_world for x in t])
+    air = air_for(e, cam_t, cam_m)
+    _, _, length = drawn_at_ages(stroke2d, stroke, [0.0], e.end)
+    if e.trail is not None:
+        trail, note = e.trail, f"{e.trail:g} s (from the key frame)"
+    else:
+        p = anchor_xyz[key_index]
+        h = 1e-3
+        v_air = (air(p, t_key, t_key + h) - air(p, t_key, t_key - h)) / (2 * h)
+        v = _anchor_velocity(t, anchor_xyz, key_index) - v_air
+        speed = screen_speed(camera.at(t_key), p, v, *image_size)
+        trail, why = default_trail(length, speed)
+        note = f"{trail:.3g} s by default ({why})"
+    dt = float(np.median(np.diff(t))) if len(t) > 1 else trail
+    m = len(sample_params(stroke2d, settings["sample_spacing_px"]))
+    m = int(min(max(m, math.ceil(trail / dt) + 1), MAX_SAMPLES_PER_STROKE))
+    ages = np.linspace(0.0, 1.0, m)
+    u, drawn, _ = drawn_at_ages(stroke2d, stroke, ages, e.end)
+    xyz = trail_positions(t, anchor_xyz, drawn, ages, ages, key_time=t_key, trail=trail, air=air)
+    if e.end == "end":  # the curve keeps the drawn direction: parameters increase along it
+        u, xyz = u[::-1], xyz[:, ::-1]
+    # room for the path's shape: a knot every samples_per_span samples (exact: the key is unchanged)
+    spans = len(stroke.span_breaks()) - 1
+    want = max(spans, (m - 1) // EMIT_REFIT["samples_per_span"])
+    if want > spans:
+        extra = np.interp(np.linspace(0, m - 1, want + 1)[1:-1], np.arange(m), u)
+        have = stroke.span_breaks()
+        extra = extra[np.min(np.abs(extra[:, None] - have[None, :]), axis=1) > 1e-9 * (have[-1] - have[0])]
+        key = insert_knots(stroke, extra)
+    else:
+        key = stroke
+    # the anchor's sample weighs as much as the rest together: the trail starts on its emitter
+    weights = np.ones(xyz.shape[:2])
+    weights[:, 0 if e.end == "start" else -1] = m
+    curves = refit_stroke(
+        key,
+        u,
+        xyz,
+        key_index,
+        frames=frames,
+        sample_weights=weights,
+        smoothing=EMIT_REFIT["smoothing"],
+        coherence=EMIT_REFIT["coherence"],
+        dynamic_points=settings["dynamic_points"],
+        max_points_factor=settings["max_points_factor"],
+        stretch_split=settings["stretch_split"],
+    )
+    curves[key_index] = (stroke.points, stroke.weights, stroke.knots)
+    return curves, dataclasses.replace(stroke, emission=dataclasses.replace(e, trail=float(trail))), note
