@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from vdbflow import StrokeError, advect_keyframe
-from vdbflow.app.result import load_result, save_result
+from vdbflow.io.result import load_result, save_result
 from vdbflow.core.camera import CameraTrack
 from vdbflow.core.errors import SequenceError
 from vdbflow.cli import main

@@ -1,6 +1,6 @@
 """Emitted strokes in the advection use case: which strokes are emitted, their anchors, their trails.
 
-This module owns the emit parts of :func:`vdbflow.app.result.advect_keyframe` (``docs/strokes.md``,
+This module owns the emit parts of :func:`vdbflow.app.advect.advect_keyframe` (``docs/strokes.md``,
 *Emitted strokes*):
 
 * :func:`choose_emissions` -- ``emit="attr"`` keeps the key frame's ``data-emit``, ``"none"`` carries

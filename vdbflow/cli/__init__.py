@@ -25,6 +25,8 @@ COMMANDS = {
     "export": "export",
     "advect": "advect",
     "render": "render",
+    "plate": "plate",
+    "view": "view",
     "import-mv": "import_mv",
     "import-gltf": "import_gltf",
     "index": "index",
