@@ -173,6 +173,21 @@ def test_advect_on_two_workers_equals_one_process(tmp_path, client):
     assert tr.tasks == 6 and tr.total < 256 * 1024  # two passes of three chunks
 
 
+def test_emitted_strokes_on_two_workers_equal_one_process(tmp_path, client):
+    """An emitted stroke's anchor is a point like any other: chunked across workers, the same trail."""
+    from _emit_scene import CAM, bobbing_cache, contrail, keyframe
+
+    bobbing_cache(tmp_path / "c", frames=(1, 9))
+    key = keyframe(tmp_path / "key.json", [contrail("tip"), contrail("free", end=None)], frame=5)
+    one = advect_keyframe(tmp_path / "c", key, CAM)
+    many = dd.advect_keyframe(tmp_path / "c", key, CAM, client=client, tasks=2)
+    assert one.emit_anchors.tolist() == many.emit_anchors.tolist() == [one.xyz_ws.shape[1] - 1, -1]
+    np.testing.assert_allclose(many.xyz_ws, one.xyz_ws, rtol=0, atol=1e-12)
+    for i in range(len(one.times)):
+        np.testing.assert_allclose(many.curves.curve(i, 0)[0], one.curves.curve(i, 0)[0], rtol=0, atol=1e-9)
+    assert many.strokes[0].emission == one.strokes[0].emission
+
+
 def test_two_key_advect_relative_to_a_prim_on_two_workers_equals_one_process(tmp_path, client):
     """Both in-betweening passes run as tasks, in the frame of a moving prim read from a USD file."""
     import vdbflow

@@ -715,6 +715,7 @@ def compare_frames(out: Path, res, key: Path, camera, st: DemoSettings, *, first
         inset_voxels=st.inset_voxels,
         frame="world",
         samples="control",
+        emit="none",  # control points carry every stroke (emitted strokes need dense samples)
     )
     sky = shot_sky(st.shot)
     tiles = []
