@@ -11,6 +11,8 @@ from vdbflow import StrokeError, advect_keyframe
 from vdbflow.io.result import load_result, save_result
 from vdbflow.core.camera import CameraTrack
 from vdbflow.core.errors import SequenceError
+from vdbflow.draw.refit import Refit
+from vdbflow.field.options import Integration
 from vdbflow.cli import main
 
 from _emit_scene import CAM, FPS, H, W, bobbing_cache, contrail, keyframe
@@ -126,6 +128,7 @@ def test_carried_results_equal_the_code_before_emitted_strokes(tmp_path):
     from test_cmd_advect_render import uniform_cache
 
     from vdbflow import HistoryWindow
+    from vdbflow.field.options import Window
     from vdbflow.io.keyframes import read_keyframe
 
     from conftest import DATA
@@ -142,7 +145,7 @@ def test_carried_results_equal_the_code_before_emitted_strokes(tmp_path):
         )
     )
     cam = CAM.look_at((0, 0, 20), (0, 0, 0), focal_length=50, horizontal_aperture=36, vertical_aperture=24)
-    res = advect_keyframe(tmp_path / "cache", read_keyframe(key), cam, window=HistoryWindow(), window_from=1)
+    res = advect_keyframe(tmp_path / "cache", read_keyframe(key), cam, window=Window(HistoryWindow(), 1))
     with np.load(DATA / "carried_before_emit.npz") as z:
         for k in ("times", "xyz_ws", "inside", "sample_params", "sample_counts"):
             np.testing.assert_array_equal(getattr(res, k), z[k], err_msg=k)
@@ -165,7 +168,7 @@ def test_camera_air_moves_with_the_camera_and_wind_drifts(cache, tmp_path):
         tmp_path / "key.json",
         [contrail("cam", air="camera", trail=0.15), contrail("wind", air="wind=0,-3,0", trail=0.15)],
     )
-    res = advect_keyframe(cache, key, track, frame="world")
+    res = advect_keyframe(cache, key, track, integration=Integration(frame="world"))
     T = 0.15
     far = far_from_key(res, T)
     assert len(far) >= 10
@@ -249,7 +252,7 @@ def test_emit_errors(cache, tmp_path):
     with pytest.raises(StrokeError, match="emit must be one of attr, auto, none"):
         advect_keyframe(cache, key, CAM, emit="some")
     with pytest.raises(StrokeError, match="samples='dense'.*--emit none"):
-        advect_keyframe(cache, key, CAM, samples="control")
+        advect_keyframe(cache, key, CAM, refit=Refit(samples="control"))
 
 
 def test_cli_end_to_end(cache, tmp_path, capsys):
