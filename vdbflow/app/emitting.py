@@ -27,8 +27,9 @@ EMIT_CHOICES = ("attr", "auto", "none")
 
 #: the refit of an emitted stroke's trail: less smoothing than a carried stroke's and no coherence pull
 #: (the trail is made anew each sample from the anchor's path, which is coherent already), so that a
-#: flapping emitter's wave survives (see docs/strokes.md)
-EMIT_REFIT = {"smoothing": 0.0, "coherence": 0.0, "samples_per_span": 8}
+#: flapping emitter's wave survives; a knot every ``samples_per_span`` samples inserted into the key up
+#: front (every span keeps its samples whatever the speed, so no knots are added on the way)
+EMIT_REFIT = {"smoothing": 0.0, "coherence": 0.0, "samples_per_span": 8, "dynamic_points": False}
 
 #: ``auto``: at most this fraction of a stroke's samples (its ends left out) may lie on the field
 AUTO_REST_OFF = 0.5
@@ -129,8 +130,8 @@ def emitted_curves(stroke2d, stroke, times, anchor_xyz, key_index: int, *, camer
     image_size : (float, float)
     frames : ndarray of shape (S,)
     settings : dict
-        The refit settings (``sample_spacing_px``, ``dynamic_points``, ...); the emitted defaults
-        of :data:`EMIT_REFIT` replace smoothing and coherence.
+        The refit settings (``sample_spacing_px``, ``max_points_factor``, ...); the emitted defaults
+        of :data:`EMIT_REFIT` replace smoothing, coherence and dynamic points.
 
     Returns
     -------
@@ -192,7 +193,7 @@ def emitted_curves(stroke2d, stroke, times, anchor_xyz, key_index: int, *, camer
         sample_weights=weights,
         smoothing=EMIT_REFIT["smoothing"],
         coherence=EMIT_REFIT["coherence"],
-        dynamic_points=settings["dynamic_points"],
+        dynamic_points=EMIT_REFIT["dynamic_points"],
         max_points_factor=settings["max_points_factor"],
         stretch_split=settings["stretch_split"],
     )
