@@ -3,7 +3,8 @@
 This module owns :func:`advect_keyframe` -- lift the key frame's strokes at the key frame, sample
 the lifted curves, advect them forward to the last frame and backward to the first with the
 advection engine (or, with a second key, in-between the two with :func:`vdbflow.inbetween`), and
-refit the curves with :mod:`vdbflow.draw.refit`.  The result and its ``.npz`` file are
+refit the curves with :mod:`vdbflow.draw.refit`; an emitted stroke carries only its anchor, and
+its curves come from its trail (:mod:`vdbflow.app.emitting`).  The result and its ``.npz`` file are
 :mod:`vdbflow.io.result`'s.
 """
 
@@ -41,6 +42,7 @@ def advect_keyframe(
     key_b_frame: float | None = None,
     blend: str = "smoothstep",
     advect=None,
+    emit: str = "attr",
 ) -> AdvectResult:
     """Lift a key frame's strokes and carry them through a motion cache.
 
@@ -100,6 +102,13 @@ def advect_keyframe(
         signature (default: that function, in this process).
         :mod:`vdbflow.app.distributed` passes one that runs point chunks as
         Dask tasks (with two keys, both passes).
+    emit : {"attr", "auto", "none"}
+        Which strokes are emitted (trails drawn from their anchor's path, see
+        ``docs/strokes.md``): ``attr`` those the key frame marks (``data-emit``), ``auto``
+        also every unmarked open stroke with exactly one end on the carrying field at the key
+        and most of the rest off it (:func:`vdbflow.app.emitting.choose_emissions`; the
+        result's ``emit_notes`` say why), ``none`` none (every stroke carried).  Emitted
+        strokes need ``samples="dense"`` and a single key.
 
     Returns
     -------
@@ -131,6 +140,16 @@ def advect_keyframe(
         return KeyFrame(ss, ss[0].canvas[0], ss[0].canvas[1])
 
     kf = as_keyframe(keyframe)
+    from .emitting import EMIT_CHOICES, anchors, choose_emissions
+
+    if emit not in EMIT_CHOICES:
+        raise StrokeError(f"emit must be one of {', '.join(EMIT_CHOICES)}, got {emit!r}")
+    marked = emit == "attr" and any(s.emission is not None for s in kf.strokes)
+    if (marked or emit == "auto") and (key_b is not None or refit.samples != "dense"):
+        raise StrokeError(
+            f"emitted strokes need samples='dense' and a single key (two-key in-betweening and control points "
+            f"carry every stroke): use emit='none' (--emit none){' or remove data-emit' if marked else ''}"
+        )
     space = man.extra.get("space", "world") if isinstance(man.extra, dict) else "world"
     # how the points are carried: the group advect_sequence and inbetween share, its frame resolved
     integration = dataclasses.replace(integration, frame=advection_frame(integration.frame, camera, space))
@@ -204,7 +223,12 @@ def advect_keyframe(
         support=support,
         snap=snap,
     )
+    lifted, picks = choose_emissions(lifted, emit, support=support if support is not None else field)
     xyz0, params, counts = _carried_points(kf.strokes, lifted, settings)
+    n_samples = len(xyz0)
+    anchor0 = anchors(lifted)  # the emitted strokes' anchors: points like any others, after the samples
+    if len(anchor0):
+        xyz0 = np.concatenate([xyz0, anchor0])
 
     advect = advect_sequence if advect is None else advect
     times, xyz, inside, key_index = _advect_from_key(
@@ -222,7 +246,36 @@ def advect_keyframe(
         track = camera
     else:
         track = CameraTrack([t_key], (camera,))
-    curves = None if params is None else _refit_curves(lifted, params, counts, xyz, key_index, times * fps, settings)
+    emit_anchors, notes = None, [""] * len(lifted)
+    if len(anchor0):
+        from .emitting import emitted_curves
+
+        per = _refit_one(lifted, params, counts, xyz, key_index, times * fps, settings)
+        emitted = np.array([s.emission is not None for s in lifted])
+        emit_anchors = np.where(emitted, n_samples + np.cumsum(emitted) - 1, -1)
+        for m, s in enumerate(lifted):
+            if s.emission is None:
+                continue
+            per[m], lifted[m], how = emitted_curves(
+                strokes2d[m],
+                s,
+                times,
+                xyz[:, emit_anchors[m]],
+                key_index,
+                camera=track,
+                image_size=image_size,
+                frames=times * fps,
+                settings=settings,
+            )
+            notes[m] = f"{picks.get(s.name, 'emitted (data-emit)')}; from its {s.emission.end}, trail {how}"
+        curves = CurveTrack.from_curves(per, [s.degree for s in lifted])
+    else:
+        curves = (
+            None if params is None else _refit_curves(lifted, params, counts, xyz, key_index, times * fps, settings)
+        )
+    for name, why in picks.items():
+        if why.startswith("carried"):
+            notes[[s.name for s in lifted].index(name)] = why
     return AdvectResult(
         tuple(lifted),
         times,
@@ -238,6 +291,8 @@ def advect_keyframe(
         sample_counts=counts,
         curves=curves,
         refit=settings,
+        emit_anchors=emit_anchors,
+        emit_notes=tuple(notes),
     )
 
 
@@ -330,8 +385,12 @@ def _carried_points(strokes2d, lifted, settings):
         return np.concatenate([s.points for s in lifted]), None, None
     from ..draw.refit import sample_params
 
-    us = [sample_params(s2, settings["sample_spacing_px"]) for s2 in strokes2d]
-    xyz = np.concatenate([s.evaluate(u) for s, u in zip(lifted, us)])
+    # an emitted stroke has no samples: its anchor is carried instead (see advect_keyframe)
+    us = [
+        sample_params(s2, settings["sample_spacing_px"]) if s.emission is None else np.zeros(0)
+        for s2, s in zip(strokes2d, lifted)
+    ]
+    xyz = np.concatenate([s.evaluate(u) if len(u) else np.zeros((0, 3)) for s, u in zip(lifted, us)])
     return xyz, np.concatenate(us), np.array([len(u) for u in us], np.int64)
 
 
@@ -343,6 +402,8 @@ def _refit_one(strokes, params, counts, xyz, key_index, frames, settings) -> lis
     kw = {k: settings[k] for k in ("smoothing", "coherence", "dynamic_points", "max_points_factor", "stretch_split")}
     return [
         refit_stroke(s, params[cuts[m] : cuts[m + 1]], xyz[:, cuts[m] : cuts[m + 1]], key_index, frames=frames, **kw)
+        if s.emission is None
+        else None  # an emitted stroke's curves come from its trail (vdbflow.app.emitting)
         for m, s in enumerate(strokes)
     ]
 

@@ -816,6 +816,7 @@ def compare_frames(out: Path, res, key: Path, camera, st: DemoSettings, *, first
         window=Window(HistoryWindow(max_age=st.window_max_age), first - st.preroll),
         lift=Lift(inset_voxels=st.inset_voxels),
         refit=Refit(samples="control"),
+        emit="none",  # control points carry every stroke (emitted strokes need dense samples)
     )
     sky = shot_sky(st.shot)
     tiles = []
