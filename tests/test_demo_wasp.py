@@ -36,6 +36,9 @@ def test_wasp_demo_contrails_follow_the_wing_tips(tmp_path, capsys):
     assert len(pngs) == s["frames_rendered"] == s["metrics"]["frames"] >= 2
     m = s["metrics"]
     assert set(m["strokes"]) == {"contrail_L", "contrail_R"}
+    # emitted from the wing tips (its key's strokes carry Emission("start")), the key frame is the drawing
+    assert m["emitted"] == ["contrail_L", "contrail_R"]
+    assert all(st["emit"] == "start" and st["key_error_px"] < 0.5 for st in m["strokes"].values())
     for st in m["strokes"].values():
         # the contrails stay near the path their wing tip flew (a fraction of the image width) ...
         assert np.isfinite(st["trail_distance_mean"]) and st["trail_distance_mean"] < 0.1

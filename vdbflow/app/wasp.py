@@ -6,10 +6,11 @@ run on a character that arrives as glTF:
 1. ``import-gltf``: the ``Wasp_Flying`` clip baked to a USD stage at every substep (the file's few
    vertices without skin weights are repaired from their neighbours, and the summary says how many);
 2. ``export``: the sparse velocity cache of the skinned mesh;
-3. key frame: one contrail stroke per wing tip, laid along the tip's path over the frames before the
-   key frame (the tips are the glTF nodes ``Wing.L_end`` / ``Wing.R_end``), carried as dense samples
-   (one per 2 px of the camera's view) forward through the history window by RK4, its curve refit at
-   every substep (:mod:`vdbflow.draw.refit`, as the bird's demo does);
+3. key frame: one contrail stroke per wing tip, drawn along the tip's path over the frames before the
+   key frame as the camera sees it, with the depth of each control point (the tips are the glTF nodes
+   ``Wing.L_end`` / ``Wing.R_end``), emitted from its start (the tip; ``Emission("start")``, as the
+   bird's keys' ``data-emit="start"``), and advected as the bird's are
+   (:func:`vdbflow.app.advect.advect_keyframe`, through the history window by RK4);
 4. frames (PNG and a GIF preview) and the coherence measures of :mod:`vdbflow.app.metrics`, the same
    the bird demo reports: arc-length ratio, cusps, and the trail distance to the wing tip's own path.
 
@@ -28,7 +29,7 @@ import numpy as np
 
 from ..core.camera import Camera, CameraTrack
 from ..core.errors import VdbflowError
-from ..core.strokes import Stroke, StrokeStyle
+from ..core.strokes import Emission, Stroke2D, StrokeStyle
 
 CLIP = "WaspArmature|Wasp_Flying"
 TIPS = {"contrail_L": "Wing.L_end", "contrail_R": "Wing.R_end"}
@@ -84,16 +85,15 @@ def _trail(path: np.ndarray, k: int, n_back: int, count: int = 7) -> np.ndarray:
 
 def run_wasp_demo(out="demo_wasp", *, settings: WaspSettings | None = None, quiet: bool = False) -> dict:
     """Run the wasp pipeline into ``out``; returns the summary (also written as ``summary.json``)."""
-    from ..field.sequence import MotionSequence, advect_sequence
+    from ..field.options import Window
     from ..field.window import HistoryWindow
+    from ..io.keyframes import KeyFrame
 
     from ..adapters.gltf import GltfScene, import_gltf
     from ..adapters.usd.stage import export_stage
     from ..app.metrics import result_metrics
-    from ..io.result import AdvectResult, save_result
-    from .advect import _refit_curves
-    from ..draw.refit import Refit
-    from ..draw.refit import sample_params
+    from ..io.result import save_result
+    from .advect import advect_keyframe
     from .render import render_frames
 
     st = settings or WaspSettings()
@@ -131,61 +131,42 @@ def run_wasp_demo(out="demo_wasp", *, settings: WaspSettings | None = None, quie
     tips = {name: np.stack([g.node_position(node, t) for t in seconds]) for name, node in TIPS.items()}
     k = st.key_frame - 1
     colours = {"contrail_L": (0.95, 0.55, 0.1), "contrail_R": (0.2, 0.6, 1.0)}
-    strokes = [
-        Stroke(
-            _trail(tips[n], k, st.trail_frames),
-            name=n,
-            style=StrokeStyle(color=colours[n], width=4.0, canvas_width=float(st.width)),
-        )
-        for n in TIPS
-    ]
-    # dense samples along each key stroke (the bird's default spacing in pixels of this camera) and a
-    # refit of its curve at every substep, as the bird's demo does (docs/strokes.md)
+    # the key frame as an artist's drawing: each contrail's control points seen from the camera, with
+    # their depths (so each lifts back onto the tip's path), emitted from its start (the tip)
     cam = _camera()
-    settings = Refit().settings()
-    params = []
-    for s in strokes:
-        depth = float(np.mean(-cam.world_to_camera_points(s.points)[:, 2]))
-        px_per_unit = st.width * cam.focal_length / (cam.horizontal_aperture * depth)
-        params.append(sample_params(s, settings["sample_spacing_px"] / px_per_unit))
-    counts = np.array([len(u) for u in params], np.int64)
-    xyz0 = np.concatenate([s.evaluate(u) for s, u in zip(strokes, params)])
+    strokes = []
+    for n in TIPS:
+        pts = _trail(tips[n], k, st.trail_frames)
+        px = cam.world_to_pixel(pts, st.width, st.height)[0]
+        depth = -cam.world_to_camera_points(pts)[:, 2]  # along the viewing axis, as data-depth
+        strokes.append(
+            Stroke2D(
+                px,
+                name=n,
+                depth=depth,
+                canvas=(float(st.width), float(st.height)),
+                style=StrokeStyle(color=colours[n], width=4.0, canvas_width=float(st.width)),
+                emission=Emission("start"),
+            )
+        )
+    key = KeyFrame(tuple(strokes), float(st.width), float(st.height), frame=float(st.key_frame))
+    # dense samples along each key stroke and a refit of its curve at every substep, through the history
+    # window from the contrails' first frame, as the bird's demo does (docs/strokes.md)
     t_key = seconds[k]
-    seq = MotionSequence.open(out / "cache")
-    t_end = min(seconds[-1], seq.times[-1] if hasattr(seq, "times") else seconds[-1])
-    traj = advect_sequence(
-        seq,
-        xyz0,
-        t_key,
-        t_end,
-        order=4,
-        window=HistoryWindow(),
-        window_from=seconds[max(0, k - st.trail_frames)],
-        progress=False,
-    )
-    xyz = np.asarray(traj.xyz_ws)
-    times = np.asarray(traj.times)
-    params = np.concatenate(params)
-    res = AdvectResult(
-        tuple(strokes),
-        times,
-        xyz,
-        np.asarray(traj.inside),
+    res = advect_keyframe(
+        out / "cache",
+        key,
         CameraTrack([t_key], (cam,)),
-        FPS,
-        t_key,
-        (float(st.width), float(st.height)),
-        "world",
-        str(out / "cache"),
-        sample_params=params,
-        sample_counts=counts,
-        curves=_refit_curves(strokes, params, counts, xyz, 0, times * FPS, settings),
-        refit=settings,
+        key_frame=float(st.key_frame),
+        frames=(float(st.key_frame), float(st.frames)),
+        window=Window(HistoryWindow(), window_from=float(max(1, st.key_frame - st.trail_frames))),
     )
     save_result(out / "result.npz", res)
     written = render_frames(res, out_dir=out / "frames", formats=("png", "preview"), progress=not quiet)
-    emitters = {n: (seconds, tips[n]) for n in TIPS}
-    metrics = result_metrics(res, emitters=emitters).summary()
+    # the tips in the result's time: the cache's seconds are the stage's time codes (frame f at f / FPS)
+    emitters = {n: (frames_t / FPS, tips[n]) for n in TIPS}
+    drawing = {s.name: s.evaluate(s.sample_params(32)) for s in strokes}
+    metrics = result_metrics(res, emitters=emitters, drawing=drawing).summary()
     summary = {
         "character": "wasp",
         "source": glb.name,
