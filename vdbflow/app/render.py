@@ -104,6 +104,7 @@ def render_frames(
     usd_velocities: bool = False,
     meters_per_unit: float = 1.0,
     up_axis: str = "Y",
+    usd_curves: str = "nurbs",
     clip=None,
 ) -> dict:
     """Render a clip.
@@ -144,6 +145,10 @@ def render_frames(
         The curves layer also carries ``velocities`` (see :func:`vdbflow.adapters.usd.curves.write_usd_curves`).
     meters_per_unit, up_axis : float, str
         The curves layer's stage metrics.
+    usd_curves : {"nurbs", "basis"}
+        The curves layer's prims: ``NurbsCurves`` (vdbflow's curves exactly), or ``BasisCurves``, cubic
+        Bézier within 0.5 px of them, which Blender draws as vdbflow does
+        (:mod:`vdbflow.adapters.usd.basis`).
     clip : sequence of (frame, time, strokes), or None
         The whole clip ``frames`` is a chunk of (a farm task's ``--frames``).
         The USD layer and the preview then cover every frame of the clip that
@@ -263,6 +268,7 @@ def render_frames(
         usd_velocities=usd_velocities,
         meters_per_unit=meters_per_unit,
         up_axis=up_axis,
+        usd_curves=usd_curves,
     )
     if clip is None or not ("usd" in fm or "preview" in fm):
         _write_clip_files(out, frames, thumbs, fm, written, usd_frames=usd_frames, movie=movie, **clip_files)
@@ -324,6 +330,7 @@ def _write_clip_files(
     usd_velocities,
     meters_per_unit,
     up_axis,
+    usd_curves="nurbs",
     movie=None,
 ) -> None:
     """The files made from the whole clip: the USD curves layer, the contact sheet and the animation."""
@@ -340,6 +347,7 @@ def _write_clip_files(
             velocities=usd_velocities,
             meters_per_unit=meters_per_unit,
             up_axis=up_axis,
+            kind=usd_curves,
         )
         written["usd"].append(p)
     if "preview" in fm:

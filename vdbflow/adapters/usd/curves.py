@@ -49,6 +49,16 @@ def world_width(stroke, camera, image_width: float) -> float:
     return px * span / image_width
 
 
+def _look(curve, s) -> None:
+    """A curve prim's constant colour and opacity, and the stroke's custom data."""
+    Gf, _, _, _, UsdGeom, Vt = _pxr()
+    curve.CreateDisplayColorPrimvar(UsdGeom.Tokens.constant).Set(Vt.Vec3fArray([Gf.Vec3f(*s.style.color)]))
+    curve.CreateDisplayOpacityPrimvar(UsdGeom.Tokens.constant).Set(Vt.FloatArray([s.style.opacity]))
+    prim = curve.GetPrim()
+    prim.SetCustomDataByKey("vdbflow:closed", bool(s.closed))
+    prim.SetCustomDataByKey("vdbflow:name", s.name)
+
+
 def _point_velocities(curves, seconds) -> list:
     """Control-point velocities per time sample (second-order differences, as ``np.gradient``),
     taken only between neighbouring samples whose curves share their knots: where a refit curve
@@ -83,8 +93,10 @@ def write_usd_curves(
     velocities: bool = False,
     meters_per_unit: float = 1.0,
     up_axis: str = "Y",
+    kind: str = "nurbs",
+    tolerance: float = 0.5,
 ) -> None:
-    """Write animated strokes as NurbsCurves.
+    """Write animated strokes as NurbsCurves (or, ``kind="basis"``, cubic Bézier BasisCurves).
 
     Parameters
     ----------
@@ -105,6 +117,12 @@ def write_usd_curves(
         the time derivative of the points over the given frames, second order; needs two frames or more).
     meters_per_unit, up_axis : float, str
         The layer's stage metrics (those of the scene the strokes were drawn in; default 1 m, Y up).
+    kind : {"nurbs", "basis"}
+        ``"basis"``: ``UsdGeom.BasisCurves``, cubic Bézier within ``tolerance`` pixels of the curves
+        (:mod:`vdbflow.adapters.usd.basis`), widths per vertex; no ``velocities``.
+    tolerance : float
+        For ``kind="basis"``: the largest distance in pixels (through ``camera``) between the written
+        segments and vdbflow's curves.
     """
     Gf, Sdf, Tf, Usd, UsdGeom, Vt = _pxr()
     frames = list(frames)
@@ -116,6 +134,10 @@ def write_usd_curves(
             raise RenderError(f"the strokes at time {t} do not match those at time {first_t}")
     if velocities and len(frames) < 2:
         raise RenderError("velocities of USD curves need two frames or more")
+    if kind not in ("nurbs", "basis"):
+        raise RenderError(f"USD curves are 'nurbs' or 'basis', got {kind!r}")
+    if kind == "basis" and velocities:
+        raise RenderError("velocities are written on NurbsCurves only (--usd-curves nurbs)")
     if up_axis not in ("Y", "Z") or not (float(meters_per_unit) > 0 and np.isfinite(meters_per_unit)):
         raise RenderError(f"bad USD stage metrics: up axis {up_axis!r}, metersPerUnit {meters_per_unit!r}")
     p = os.fspath(path)
@@ -137,7 +159,22 @@ def write_usd_curves(
         stage.SetDefaultPrim(stage.GetPrimAtPath(root))
         used: set[str] = set()
         cam0 = camera.at(first_t) if camera is not None else None
-        for i, s in enumerate(first):
+        if kind == "basis":
+            from .basis import check_tolerance, write_basis_curves
+
+            made = write_basis_curves(
+                stage, root, frames, codes, camera=camera, image_width=image_width, tolerance=check_tolerance(tolerance)
+            )
+            for curve, _name, i in made:
+                s = first[i]
+                _look(curve, s)
+                ext_attr = curve.CreateExtentAttr()
+                pts_attr, w_attr = curve.GetPointsAttr(), curve.GetWidthsAttr()
+                for code in codes:
+                    pts, w = np.array(pts_attr.Get(code)), np.array(w_attr.Get(code))
+                    lo, hi = (pts - w[:, None] / 2).min(axis=0), (pts + w[:, None] / 2).max(axis=0)
+                    ext_attr.Set(Vt.Vec3fArray([Gf.Vec3f(*lo.tolist()), Gf.Vec3f(*hi.tolist())]), code)
+        for i, s in enumerate(first if kind == "nurbs" else ()):
             name = Tf.MakeValidIdentifier(s.name or f"stroke_{i}")
             while name in used:
                 name += "_"
@@ -172,11 +209,7 @@ def write_usd_curves(
             w = world_width(s, cam0, image_width) if cam0 is not None else s.style.width
             curve.CreateWidthsAttr(Vt.FloatArray([float(w)]))
             curve.SetWidthsInterpolation(UsdGeom.Tokens.constant)
-            curve.CreateDisplayColorPrimvar(UsdGeom.Tokens.constant).Set(Vt.Vec3fArray([Gf.Vec3f(*s.style.color)]))
-            curve.CreateDisplayOpacityPrimvar(UsdGeom.Tokens.constant).Set(Vt.FloatArray([s.style.opacity]))
-            prim = curve.GetPrim()
-            prim.SetCustomDataByKey("vdbflow:closed", bool(s.closed))
-            prim.SetCustomDataByKey("vdbflow:name", s.name)
+            _look(curve, s)
             pts_attr = curve.CreatePointsAttr()
             ext_attr = curve.CreateExtentAttr()
             if velocities:

@@ -44,6 +44,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         action="store_true",
         help="the USD curves layer also carries control-point `velocities` (world units per second)",
     )
+    p.add_argument(
+        "--usd-curves",
+        choices=("nurbs", "basis"),
+        default="nurbs",
+        help="the USD layer's curves: nurbs (NurbsCurves, vdbflow's curves exactly; default) or basis "
+        "(BasisCurves, cubic Bezier within 0.5 px, widths per vertex: what Blender draws faithfully)",
+    )
     add_stage_metrics(p, default="the motion cache's, else 1 and Y")
     p.add_argument("--plate", metavar="IMAGE", help="background plate for PNG/EXR (same size)")
     p.add_argument(
@@ -99,6 +106,7 @@ def run(args) -> int:
         preview=args.preview,
         usd_frames=usd_frames,
         usd_velocities=args.usd_velocities,
+        usd_curves=args.usd_curves,
         meters_per_unit=args.meters_per_unit,
         up_axis=args.up_axis,
         workers=args.workers,

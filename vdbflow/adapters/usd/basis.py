@@ -1,0 +1,175 @@
+"""Adapter: the animated strokes as ``UsdGeom.BasisCurves`` (cubic Bézier), for DCCs that draw NURBS
+curves otherwise (Blender draws a uniform B-spline of a NurbsCurves' control points, dropping its
+knots and weights).
+
+Owns :func:`bezier_of` (a stroke as a chain of cubic Bézier segments within a pixel tolerance of
+vdbflow's own curve) and :func:`write_basis_curves` (the layer).  Each stroke's every knot span is
+cut into ``k`` equal pieces, each piece the cubic Hermite segment through the curve's points and
+tangents at its ends (``P1 = P0 + C'(a) (b - a) / 3``, ``P2 = P3 - C'(b) (b - a) / 3``): exact for a
+non-rational cubic span, and for any span within ``O(h^4)``.  ``k`` doubles (up to 64) until the
+segments' points at a quarter, half and three quarters lie within the tolerance of the curve at the
+same parameters, measured in pixels through the camera at every written sample (the parametric
+distance bounds the drawn one); one ``k`` per stroke over the clip, so the vertex count stays the
+same while the curve's knots do.  Widths are per vertex (``widths`` interpolation ``vertex``): the
+stroke's pixel width at each vertex's depth, in world units.  Closed strokes are ``periodic``
+(their last segment ends at the first vertex).  Everything else (stage metrics, time codes,
+colours, custom data, ``extent``) is as :mod:`vdbflow.adapters.usd.curves` writes it.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ...core.errors import RenderError
+
+__all__ = ["bezier_of", "write_basis_curves", "MAX_PIECES"]
+
+#: the most pieces a knot span is cut into
+MAX_PIECES = 64
+_PROBES = np.array([0.25, 0.5, 0.75])
+
+
+def _tangents(stroke, u, lo, hi) -> np.ndarray:
+    """Derivatives at ``u`` (M,), one-sided inwards of each segment [lo, hi] (second-order differences)."""
+    a, b = stroke.domain
+    h = 1e-6 * (b - a)
+    out = np.empty((len(u), stroke.points.shape[1]))
+    fwd = u < (lo + hi) / 2  # a segment's start: differences forward into it; its end: backward
+    for sign, mask in ((1.0, fwd), (-1.0, ~fwd)):
+        if not mask.any():
+            continue
+        x = u[mask]
+        p0 = stroke.evaluate(x)
+        p1 = stroke.evaluate(np.clip(x + sign * h, a, b))
+        p2 = stroke.evaluate(np.clip(x + sign * 2 * h, a, b))
+        out[mask] = sign * (-3 * p0 + 4 * p1 - p2) / (2 * h)
+    return out
+
+
+def _segments(stroke, k: int):
+    """(params of the segment ends (S+1,), Bézier control points (3S+1, D))."""
+    br = stroke.span_breaks()
+    f = np.arange(k) / k
+    u = np.concatenate([(br[:-1, None] + (br[1:] - br[:-1])[:, None] * f[None, :]).reshape(-1), br[-1:]])
+    lo, hi = u[:-1], u[1:]
+    p = stroke.evaluate(u)
+    d0 = _tangents(stroke, lo, lo, hi)
+    d1 = _tangents(stroke, hi, lo, hi)
+    step = (hi - lo)[:, None] / 3
+    cv = np.empty((3 * len(lo) + 1, p.shape[1]))
+    cv[0::3] = p
+    cv[1::3] = p[:-1] + d0 * step
+    cv[2::3] = p[1:] - d1 * step
+    return u, cv
+
+
+def _bezier_at(cv: np.ndarray, t) -> np.ndarray:
+    """Points of every segment at local parameters ``t`` (T,): shape (S, T, D)."""
+    t = np.asarray(t)[None, :, None]
+    p0, p1, p2, p3 = (cv[i:-1:3][:, None, :] if i < 3 else cv[3::3][:, None, :] for i in range(4))
+    s = 1 - t
+    return s**3 * p0 + 3 * s * s * t * p1 + 3 * s * t * t * p2 + t**3 * p3
+
+
+def bezier_error(stroke, cv: np.ndarray, u: np.ndarray, project=None) -> float:
+    """The largest distance (pixels through ``project``, else world units) between the Bézier segments
+    ``cv`` and ``stroke`` at the same parameters, probed at a quarter, half and three quarters."""
+    lo, hi = u[:-1], u[1:]
+    ref = stroke.evaluate((lo[:, None] + (hi - lo)[:, None] * _PROBES[None, :]).reshape(-1))
+    got = _bezier_at(cv, _PROBES).reshape(-1, cv.shape[1])
+    if project is not None:
+        ref, got = project(ref), project(got)
+    return float(np.max(np.linalg.norm(got - ref, axis=1))) if len(ref) else 0.0
+
+
+def bezier_of(strokes_over_time, *, tolerance: float = 0.5, projections=None) -> tuple[int, list]:
+    """One stroke over time as cubic Bézier chains within ``tolerance`` of its curve.
+
+    Parameters
+    ----------
+    strokes_over_time : sequence of Stroke
+        The stroke at each written sample.
+    tolerance : float, keyword-only
+        Pixels when ``projections`` are given (one ``world (N, 3) -> pixels (N, 2)`` per sample), else
+        world units.
+
+    Returns
+    -------
+    (int, list of ndarray of shape (3S+1, 3))
+        The pieces per knot span, and each sample's Bézier vertices.
+    """
+    projections = projections or [None] * len(strokes_over_time)
+    k = 1
+    while True:
+        chains = [_segments(s, k) for s in strokes_over_time]
+        worst = max(bezier_error(s, cv, u, pr) for s, (u, cv), pr in zip(strokes_over_time, chains, projections))
+        if worst <= tolerance or k >= MAX_PIECES:
+            return k, [cv for _, cv in chains]
+        k *= 2
+
+
+def _pixels(cam, image_width: float):
+    """``world (N, 3) -> pixels (N, 2)`` through ``cam`` on a canvas ``image_width`` wide (square pixels)."""
+
+    def project(xyz):
+        return cam.world_to_pixel(xyz, image_width, image_width / cam.aspect)[0]
+
+    return project
+
+
+def write_basis_curves(stage, root: str, frames, codes, *, camera, image_width: float, tolerance: float = 0.5):
+    """Define ``root/NAME`` BasisCurves (cubic, Bézier) on ``stage`` for ``frames`` ((time, strokes)) at
+    time codes ``codes``; returns ``[(prim, name, stroke_index)]`` for the caller's shared attributes."""
+    from pxr import Tf, UsdGeom, Vt
+
+    from ...draw.render import stroke_width_px
+
+    first = frames[0][1]
+    cams = [camera.at(t) for t, _ in frames] if camera is not None else [None] * len(frames)
+    out = []
+    used: set[str] = set()
+    for i, s in enumerate(first):
+        name = Tf.MakeValidIdentifier(s.name or f"stroke_{i}")
+        while name in used:
+            name += "_"
+        used.add(name)
+        over = [st[i] for _, st in frames]
+        proj = [_pixels(c, image_width) if c is not None else None for c in cams]
+        _, chains = bezier_of(over, tolerance=tolerance, projections=proj)
+        curve = UsdGeom.BasisCurves.Define(stage, f"{root}/{name}")
+        curve.CreateTypeAttr(UsdGeom.Tokens.cubic)
+        curve.CreateBasisAttr(UsdGeom.Tokens.bezier)
+        curve.CreateWrapAttr(UsdGeom.Tokens.periodic if s.closed else UsdGeom.Tokens.nonperiodic)
+        counts_attr, pts_attr, w_attr = (
+            curve.CreateCurveVertexCountsAttr(),
+            curve.CreatePointsAttr(),
+            curve.CreateWidthsAttr(),
+        )
+        curve.SetWidthsInterpolation(UsdGeom.Tokens.vertex)
+        same = len({len(c) for c in chains}) == 1
+        if same:
+            counts_attr.Set(Vt.IntArray([len(chains[0]) - (1 if s.closed else 0)]))
+        for code, cv, st, cam in zip(codes, chains, over, cams):
+            pts = cv[:-1] if s.closed else cv  # periodic: the last segment ends at the first vertex
+            if not same:
+                counts_attr.Set(Vt.IntArray([len(pts)]), code)
+            pts_attr.Set(Vt.Vec3fArray.FromNumpy(pts.astype(np.float32)), code)
+            if cam is not None:
+                _, z = cam.world_to_screen(pts)
+                zm = float(np.mean(z[z > 0])) if np.any(z > 0) else 1.0
+                span = cam.window()[1, 0] - cam.window()[0, 0]
+                px = stroke_width_px(st.style, image_width, zm)
+                depth = np.where(z > 0, z, zm) if cam.projection == "perspective" else np.ones(len(pts))
+                w = px * depth * span / image_width
+            else:
+                w = np.full(len(pts), st.style.width)
+            w_attr.Set(Vt.FloatArray.FromNumpy(w.astype(np.float32)), code)
+        out.append((curve, name, i))
+    return out
+
+
+def check_tolerance(tolerance: float) -> float:
+    t = float(tolerance)
+    if not (t > 0 and np.isfinite(t)):
+        raise RenderError(f"the BasisCurves tolerance must be a positive number of pixels, got {tolerance!r}")
+    return t
