@@ -7,6 +7,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from tests.blender._nodes import probe
+
 pytestmark = pytest.mark.blender
 
 
@@ -15,18 +17,8 @@ def _drawn(bpy, obj, count=400):
     Nodes on a mesh: a Curves object's curves ``count`` points a curve (Curve to Points -> Points to
     Vertices), joined with the vertices of what evaluates to a mesh (a NURBS Curve object read from USD,
     tessellated by Blender)."""
-    me = bpy.data.meshes.new("probe")
-    ob = bpy.data.objects.new("probe", me)
-    bpy.context.scene.collection.objects.link(ob)
-    ng = bpy.data.node_groups.new("drawn", "GeometryNodeTree")
-    ng.interface.new_socket("Geometry", in_out="INPUT", socket_type="NodeSocketGeometry")
-    ng.interface.new_socket("Geometry", in_out="OUTPUT", socket_type="NodeSocketGeometry")
+    ob, ng, _, out, info = probe(bpy, "drawn", (), obj)
     n, link = ng.nodes, ng.links.new
-    out = n.new("NodeGroupOutput")
-    n.new("NodeGroupInput")
-    info = n.new("GeometryNodeObjectInfo")
-    info.inputs["Object"].default_value = obj
-    info.transform_space = "ORIGINAL"
     pts = n.new("GeometryNodeCurveToPoints")
     pts.mode = "COUNT"
     pts.inputs["Count"].default_value = count
@@ -37,7 +29,6 @@ def _drawn(bpy, obj, count=400):
     link(verts.outputs["Mesh"], join.inputs["Geometry"])
     link(info.outputs["Geometry"], join.inputs["Geometry"])
     link(join.outputs["Geometry"], out.inputs[0])
-    ob.modifiers.new("drawn", "NODES").node_group = ng
     ev = ob.evaluated_get(bpy.context.evaluated_depsgraph_get())
     co = np.zeros(len(ev.data.vertices) * 3)
     ev.data.vertices.foreach_get("co", co)

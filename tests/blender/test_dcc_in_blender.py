@@ -7,24 +7,16 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from tests.blender._nodes import probe
+
 pytestmark = pytest.mark.blender
 
 
 def _sampler(bpy, volume, points):
     """A mesh of ``points`` (the volume's own coordinates) whose Geometry Nodes sample the volume's ``vel``
     grid at them (Blender's Sample Grid node) into the point attribute ``v``."""
-    me = bpy.data.meshes.new("probe")
-    me.from_pydata([tuple(p) for p in points], [], [])
-    ob = bpy.data.objects.new("probe", me)
-    bpy.context.scene.collection.objects.link(ob)
-    ng = bpy.data.node_groups.new("sample vel", "GeometryNodeTree")
-    ng.interface.new_socket("Geometry", in_out="INPUT", socket_type="NodeSocketGeometry")
-    ng.interface.new_socket("Geometry", in_out="OUTPUT", socket_type="NodeSocketGeometry")
+    ob, ng, gin, gout, info = probe(bpy, "sample vel", points, volume)
     n, link = ng.nodes, ng.links.new
-    gin, gout = n.new("NodeGroupInput"), n.new("NodeGroupOutput")
-    info = n.new("GeometryNodeObjectInfo")
-    info.inputs["Object"].default_value = volume
-    info.transform_space = "ORIGINAL"  # the grid in the file's coordinates, as the probe's points are
     get = n.new("GeometryNodeGetNamedGrid")
     get.data_type = "VECTOR"
     get.inputs["Name"].default_value = "vel"
@@ -39,7 +31,6 @@ def _sampler(bpy, volume, points):
     link(gin.outputs[0], store.inputs["Geometry"])
     link(sample.outputs["Value"], store.inputs["Value"])
     link(store.outputs["Geometry"], gout.inputs[0])
-    ob.modifiers.new("sample", "NODES").node_group = ng
     return ob
 
 
