@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from vdbflow.blender.units import apply, to_blender
+from vdbflow.core.strokes import Emission
 
 pytestmark = pytest.mark.blender
 
@@ -168,23 +169,33 @@ def test_the_scene_camera_projects_as_blender_does(bpy):
 
 
 def test_emitted_strokes_stay_emitted_through_blender(bpy, tmp_path):
-    import dataclasses
+    from _emit_scene import CAM, H, W, bobbing_cache, contrail, keyframe
 
-    from tests.test_cmd_advect_render import synthetic_result
-    from vdbflow import read_keyframe
+    from vdbflow import advect_keyframe, read_keyframe
     from vdbflow.blender.gpencil import export_keyframe, import_result
-    from vdbflow.core.strokes import Emission
+    from vdbflow.io.result import save_result
 
-    res = synthetic_result()
-    tail = dataclasses.replace(res.strokes[1], emission=Emission("end", 0.4, "wind=1,0,0"))
-    obj = import_result(dataclasses.replace(res, strokes=(res.strokes[0], tail)))  # (result files keep no emission)
-    key = export_keyframe(obj, tmp_path / "k.json", frame=2, camera=res.camera, width=96, height=64)
+    bobbing_cache(tmp_path / "cache")
+    key = keyframe(
+        tmp_path / "key.json",
+        [contrail("tip", trail=0.2), contrail("back", end="end", trail=0.15), contrail("free", end=None)],
+    )
+    res = advect_keyframe(tmp_path / "cache", key, CAM)
+    save_result(tmp_path / "r.npz", res)
+    obj = import_result(tmp_path / "r.npz")  # the result file keeps each stroke's emission
+    frame = int(round(res.frames[len(res.frames) // 2]))
+    export_keyframe(obj, tmp_path / "k.json", frame=frame, camera=CAM, width=W, height=H)
     back = read_keyframe(tmp_path / "k.json")
-    assert [s.name for s in back.strokes] == ["ring", "tail"]
-    assert back.strokes[0].emission is None and back.strokes[0].closed
-    assert back.strokes[1].emission == Emission("end", 0.4, "wind=1,0,0")
-    assert [s.emission for s in back.strokes] == [s.emission for s in key.strokes]
-    assert back.strokes[0].style.fill == pytest.approx((0.0, 1.0, 0.0))  # the ring's fill comes back
+    assert [s.name for s in back.strokes] == ["tip", "back", "free"]
+    assert [s.emission for s in back.strokes] == [s.emission for s in res.strokes]
+    assert back.strokes[1].emission.end == "end" and back.strokes[1].emission.trail == 0.15
+    assert back.strokes[2].emission is None
+    # a stroke drawn in Blender is emitted once its curve attribute says so
+    drawing = obj.data.layers[0].get_frame_at(frame).drawing
+    drawing.attributes["vdbflow_emit"].data[2].value = 1
+    drawing.attributes["vdbflow_air"].data[2].value = 1
+    again = export_keyframe(obj, frame=frame, camera=CAM, width=W, height=H)
+    assert again.strokes[2].emission == Emission("start", None, "camera")
 
 
 def test_bad_objects_and_frames_are_clear_errors(bpy, tmp_path):
