@@ -14,7 +14,10 @@ from vdbflow import SequenceError
 from vdbflow.core.camera import Camera, CameraTrack
 from vdbflow.cli import main
 from vdbflow.adapters.oiio import read_image
-from vdbflow.app.result import AdvectResult, load_result, save_result
+from vdbflow.draw.lift import Lift
+from vdbflow.draw.refit import Refit
+from vdbflow.field.options import Integration, Window
+from vdbflow.io.result import AdvectResult, load_result, save_result
 from vdbflow.core.strokes import Stroke, StrokeStyle, circle_nurbs
 
 W, H = 96, 64
@@ -50,7 +53,7 @@ def test_result_round_trip(tmp_path):
     p = tmp_path / "r.npz"
     save_result(p, res)
     with np.load(p, allow_pickle=False) as z:  # documented, no pickles
-        assert str(z["schema"]) == "vdbflow.result" and int(z["version"]) == 2
+        assert str(z["schema"]) == "vdbflow.result" and int(z["version"]) == 3
         assert z["xyz_ws"].shape == (8, 17, 3) and z["stroke_counts"].tolist() == [13, 4]
     back = load_result(p)
     assert [s.name for s in back.strokes] == ["ring", "tail"]
@@ -102,7 +105,8 @@ def test_write_npz_deflates_only_what_compresses(tmp_path):
 
 def refit_result():
     """synthetic_result's strokes carried as dense samples and refit (a rigid translation)."""
-    from vdbflow.draw.refit import CurveTrack, refit_stroke, sample_params
+    from vdbflow.core.curves import CurveTrack
+    from vdbflow.draw.refit import refit_stroke, sample_params
 
     res = synthetic_result()
     us = [sample_params(s, 0.25) for s in res.strokes]
@@ -279,10 +283,9 @@ def test_render_command_as_subprocess(tmp_path):
     )
     assert r.returncode == 0, r.stderr
     names = sorted(x.name for x in (tmp_path / "o").iterdir())
-    # the chunk record and its lock (hidden), no temporaries
+    # the chunk record (hidden), no lock file and no temporaries
     assert names == [
         ".strokes.frames.json",
-        ".strokes.lock",
         "strokes.0002.svg",
         "strokes.0003.svg",
         "strokes_contact.png",
@@ -294,7 +297,8 @@ def test_render_command_as_subprocess(tmp_path):
 
 
 def uniform_cache(folder, v=(2.0, 0.0, 0.0), frames=(1, 4), substeps=2, half=6, voxel=0.5, step=(0, 0, 0)):
-    """A cache whose every grid is a cube of constant velocity ``v`` (moved by ``step`` voxels a sample)."""
+    """A cache whose every grid is a cube of constant velocity ``v`` (moved by ``step`` voxels a sample);
+    ``v`` and ``step`` may also be functions of the sample's time (its velocity, and its offset in voxels)."""
     from vdbflow.core.grid import SparseGrid
     from vdbflow.io.manifest import make_manifest, write_manifest
     from vdbflow.core.transform import Transform
@@ -315,9 +319,10 @@ def uniform_cache(folder, v=(2.0, 0.0, 0.0), frames=(1, 4), substeps=2, half=6, 
             "vdbflow_dilation": np.int32(0),
             "vdbflow_prims": "/cube",
         }
+        shift = step(s.time) if callable(step) else n * np.asarray(step, np.int64)
         g = SparseGrid.from_coords(
-            ijk + n * np.asarray(step, np.int64),
-            np.tile(np.float32(v), (len(ijk), 1)),
+            ijk + np.asarray(shift, np.int64),
+            np.tile(np.float32(v(s.time) if callable(v) else v), (len(ijk), 1)),
             transform=xf,
             name="vel",
             vector_type="contravariant relative",
@@ -805,9 +810,9 @@ def test_advect_keyframe_takes_an_opened_sequence(tmp_path, monkeypatch):
     seq = MotionSequence.open(tmp_path / "cache")
     assert seq.manifest is not None and seq.manifest.cache_dir == seq.cache_dir
     reads = _count_manifest_reads(monkeypatch)
-    res = advect_keyframe(seq, read_keyframe(key), cam, samples="control")
+    res = advect_keyframe(seq, read_keyframe(key), cam, refit=Refit(samples="control"))
     assert reads == []  # the opened sequence's manifest serves the whole advection
-    by_path = advect_keyframe(tmp_path / "cache", read_keyframe(key), cam, samples="control")
+    by_path = advect_keyframe(tmp_path / "cache", read_keyframe(key), cam, refit=Refit(samples="control"))
     assert len(reads) == 1
     np.testing.assert_allclose(res.xyz_ws, by_path.xyz_ws, atol=0)
     g = SparseGrid.from_coords(
@@ -839,20 +844,23 @@ def test_points_lifted_off_the_windows_wake_snap_onto_it(tmp_path):
         )
     )
     cam = Camera.look_at((0, 0, 20), (0, 0, 0), focal_length=50, horizontal_aperture=36, vertical_aperture=24)
-    kw = dict(key_frame=4, frames=(4, 4.5), samples="control", window=HistoryWindow())
+    kw = dict(key_frame=4, frames=(4, 4.5), refit=Refit(samples="control"))
 
     def depths(res):
         return cam.world_to_screen(res.strokes[0].points)[1]
 
-    snapped = advect_keyframe(tmp_path / "cache", read_keyframe(key), cam, window_from=1, **kw)
+    snapped = advect_keyframe(tmp_path / "cache", read_keyframe(key), cam, window=Window(HistoryWindow(), 1), **kw)
     z = depths(snapped)
     assert np.all((z > 18.75) & (z <= 21.25 + 1e-9)), z  # on the remembered cube (depth 18.75..21.25)
     assert snapped.inside[0].all()
     px, _ = cam.world_to_pixel(snapped.strokes[0].points, 96, 64)
     np.testing.assert_allclose(px, read_keyframe(key).strokes[0].points, atol=1e-9)  # the drawing stays
     for res in (
-        advect_keyframe(tmp_path / "cache", read_keyframe(key), cam, **kw),  # no pre-roll: nothing there at the key
-        advect_keyframe(tmp_path / "cache", read_keyframe(key), cam, window_from=1, snap=0.0, **kw),
+        # no pre-roll: nothing there at the key
+        advect_keyframe(tmp_path / "cache", read_keyframe(key), cam, window=Window(HistoryWindow()), **kw),
+        advect_keyframe(
+            tmp_path / "cache", read_keyframe(key), cam, window=Window(HistoryWindow(), 1), lift=Lift(snap=0.0), **kw
+        ),
     ):
         np.testing.assert_allclose(depths(res), 24.0)
         assert not res.inside[0].any()
@@ -878,7 +886,12 @@ def test_one_preroll_serves_the_lift_and_the_forward_pass(tmp_path):
 
     window = HistoryWindow(max_age=3)
     kw = dict(
-        key_frame=3, frames=(2, 4.5), samples="control", window=window, window_from=1, frame=drift, fallback_depth=21.0
+        key_frame=3,
+        frames=(2, 4.5),
+        refit=Refit(samples="control"),
+        window=Window(window, 1),
+        integration=Integration(frame=drift),
+        lift=Lift(fallback_depth=21.0),
     )
     once = advect_keyframe(tmp_path / "cache", read_keyframe(key), cam, **kw)
     calls = []

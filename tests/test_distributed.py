@@ -11,7 +11,10 @@ import numpy as np
 import pytest
 
 from vdbflow.app import distributed as dd
-from vdbflow.app.result import advect_keyframe, save_result
+from vdbflow.app.advect import advect_keyframe
+from vdbflow.draw.lift import Lift
+from vdbflow.field.options import Integration, Window
+from vdbflow.io.result import save_result
 from vdbflow.cli import main
 from vdbflow.core.camera import Camera
 from vdbflow.core.framespec import parse_frames
@@ -160,7 +163,7 @@ def test_advect_on_two_workers_equals_one_process(tmp_path, client):
     cam = Camera.look_at((0, 0, 20), (0, 0, 0), focal_length=50, horizontal_aperture=36, vertical_aperture=24)
     import vdbflow
 
-    kw = dict(window=vdbflow.HistoryWindow(), fallback_depth=20.0, frames=(1.0, 8.0))
+    kw = dict(window=Window(vdbflow.HistoryWindow()), lift=Lift(fallback_depth=20.0), frames=(1.0, 8.0))
     one = advect_keyframe(tmp_path / "c", key, cam, **kw)
     tr = dd.Transfer()
     many = dd.advect_keyframe(tmp_path / "c", key, cam, client=client, tasks=3, transfer=tr, **kw)
@@ -170,6 +173,21 @@ def test_advect_on_two_workers_equals_one_process(tmp_path, client):
     np.testing.assert_array_equal(many.times, one.times)
     assert not np.allclose(one.xyz_ws[0], one.xyz_ws[-1])  # the points did move
     assert tr.tasks == 6 and tr.total < 256 * 1024  # two passes of three chunks
+
+
+def test_emitted_strokes_on_two_workers_equal_one_process(tmp_path, client):
+    """An emitted stroke's anchor is a point like any other: chunked across workers, the same trail."""
+    from _emit_scene import CAM, bobbing_cache, contrail, keyframe
+
+    bobbing_cache(tmp_path / "c", frames=(1, 9))
+    key = keyframe(tmp_path / "key.json", [contrail("tip"), contrail("free", end=None)], frame=5)
+    one = advect_keyframe(tmp_path / "c", key, CAM)
+    many = dd.advect_keyframe(tmp_path / "c", key, CAM, client=client, tasks=2)
+    assert one.emit_anchors.tolist() == many.emit_anchors.tolist() == [one.xyz_ws.shape[1] - 1, -1]
+    np.testing.assert_allclose(many.xyz_ws, one.xyz_ws, rtol=0, atol=1e-12)
+    for i in range(len(one.times)):
+        np.testing.assert_allclose(many.curves.curve(i, 0)[0], one.curves.curve(i, 0)[0], rtol=0, atol=1e-9)
+    assert many.strokes[0].emission == one.strokes[0].emission
 
 
 def test_two_key_advect_relative_to_a_prim_on_two_workers_equals_one_process(tmp_path, client):
@@ -195,7 +213,12 @@ def test_two_key_advect_relative_to_a_prim_on_two_workers_equals_one_process(tmp
         )
     cam = Camera.look_at((0, 0, 20), (0, 0, 0), focal_length=50, horizontal_aperture=36, vertical_aperture=24)
     frame = read_usd_frame(scene, "/rig")
-    kw = dict(window=vdbflow.HistoryWindow(), fallback_depth=20.0, key_b=keys[1], frame=frame)
+    kw = dict(
+        window=Window(vdbflow.HistoryWindow()),
+        lift=Lift(fallback_depth=20.0),
+        key_b=keys[1],
+        integration=Integration(frame=frame),
+    )
     one = advect_keyframe(tmp_path / "c", keys[0], cam, **kw)
     tr = dd.Transfer()
     many = dd.advect_keyframe(tmp_path / "c", keys[0], cam, client=client, tasks=2, transfer=tr, **kw)
@@ -209,7 +232,11 @@ def test_two_key_advect_relative_to_a_prim_on_two_workers_equals_one_process(tmp
     mem_stage.GetRootLayer().TransferContent(mem.GetRootLayer())
     with pytest.raises(dd.DistributedError, match="cannot be sent"):
         dd.advect_keyframe(
-            tmp_path / "c", keys[0], cam, client=client, **dict(kw, frame=read_usd_frame(mem_stage, "/rig"))
+            tmp_path / "c",
+            keys[0],
+            cam,
+            client=client,
+            **dict(kw, integration=Integration(frame=read_usd_frame(mem_stage, "/rig"))),
         )
 
 

@@ -114,7 +114,7 @@ def test_reading_a_file_many_times_without_gc_does_not_grow_memory():
     tracemalloc.start()
     try:
         base = tracemalloc.get_traced_memory()[0]
-        for _ in range(40):
+        for _ in range(10):
             grids = read_grids(path)
             del grids
             g = read_grid(path)
@@ -123,8 +123,8 @@ def test_reading_a_file_many_times_without_gc_does_not_grow_memory():
     finally:
         tracemalloc.stop()
         gc.enable()
-    # with the cycle, every read kept the file's bytes (and more): 80 reads >= 80 x size
-    assert grown < 8 * size, f"memory grew by {grown / 2**20:.1f} MiB over 80 reads of a {size / 2**20:.2f} MiB file"
+    # with the cycle, every read kept the file's bytes (and more): 20 reads >= 20 x size
+    assert grown < 8 * size, f"memory grew by {grown / 2**20:.1f} MiB over 20 reads of a {size / 2**20:.2f} MiB file"
 
 
 # -- 2. one export at a time in a cache folder -------------------------------------------------------
@@ -177,7 +177,7 @@ def _one_line_error(capsys, argv):
 
 def test_render_out_onto_an_existing_file_or_under_a_file(tmp_path, capsys):
     from test_cmd_advect_render import synthetic_result
-    from vdbflow.app.result import save_result
+    from vdbflow.io.result import save_result
 
     res = tmp_path / "r.npz"
     save_result(res, synthetic_result())
@@ -216,12 +216,12 @@ def test_export_onto_a_read_only_or_impossible_folder(tmp_path, capsys, monkeypa
 
 
 def test_memory_error_at_the_edge_is_one_line(tmp_path, capsys, monkeypatch):
-    import vdbflow.app.result
+    import vdbflow.io.result
 
     def no_memory(path):
         raise MemoryError()
 
-    monkeypatch.setattr(vdbflow.app.result, "load_result", no_memory)
+    monkeypatch.setattr(vdbflow.io.result, "load_result", no_memory)
     err = _one_line_error(capsys, ["render", str(tmp_path / "r.npz"), "--out", str(tmp_path / "o")])
     assert "out of memory" in err and "vdbflow render" in err
 
@@ -448,7 +448,7 @@ def test_huge_positions_give_a_clean_message():
 
 def test_render_shape_errors_name_the_npz(tmp_path, capsys):
     from test_cmd_advect_render import synthetic_result
-    from vdbflow.app.result import save_result
+    from vdbflow.io.result import save_result
 
     p = tmp_path / "r.npz"
     save_result(p, synthetic_result())

@@ -6,11 +6,12 @@ library's public pieces and records its time and peak memory:
 1. **scene** -- :func:`vdbflow.app.scenes.write_bird_scene` (USD, with its camera);
 2. **export** -- the velocity cache (:func:`vdbflow.adapters.usd.stage.export_stage`),
    10 substeps per frame;
-3. **advect** -- the shot's key frame (``data/bird_contrails.svg`` for the
-   default ``glide`` shot) lifted into 3D at its key frame and carried through
-   the history window (:func:`vdbflow.app.result.advect_keyframe`), then measured
-   (:mod:`vdbflow.app.metrics`: arc length against the key, cusps, distance from
-   each contrail to its emitter's recent path);
+3. **advect** -- the shot's key frame (``data/bird_contrails_flap.svg`` for the
+   default ``flap`` shot) lifted into 3D at its key frame and carried through
+   the history window (:func:`vdbflow.app.advect.advect_keyframe`), then measured
+   (:mod:`vdbflow.app.metrics`: arc length against the key, cusps, the distance
+   both ways between each contrail and its tip's true recent path, the anchor's
+   drift, the key frame against the drawing);
 4. **render** -- PNG, EXR and SVG frames and the USD curves layer
    (:func:`vdbflow.app.render.render_frames`, strokes hidden where the bird is in
    front of them), then a contact sheet and an animated preview of the strokes
@@ -20,19 +21,20 @@ library's public pieces and records its time and peak memory:
    every substep;
 6. **report** -- ``report.html``, self-contained.
 
-Re-running reuses every stage whose inputs have not changed (a stamp file per
-stage records a digest of its inputs).
+Each stage is a function of the run (:data:`STAGES`, in order); what one makes for the next ones
+(the cache, the result, the pictures) it leaves on the run.  Re-running reuses every stage whose
+inputs have not changed (a stamp file per stage records a digest of its inputs; see
+``docs/reliability.md``).
 """
 
 from __future__ import annotations
 
 import hashlib
-import html
 import json
 import math
 import os
 import sys
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from importlib import import_module, resources
 from pathlib import Path
 
@@ -41,13 +43,17 @@ import numpy as np
 from ..core.errors import VdbflowError
 from .report import StageLog
 
-_LIFT, _RESULT = "vdbflow.draw.lift", "vdbflow.app.result"
+_LIFT, _ADVECT = "vdbflow.draw.lift", "vdbflow.app.advect"
 
 #: the demo's inputs: the repository's data/ folder, shipped in the package as vdbflow/data
 DATA_DIR = Path(str(resources.files("vdbflow") / "data"))
 #: each shot's key-frame drawing (tools/make_bird_keyframe.py draws them)
-KEYFRAMES = {"glide": DATA_DIR / "bird_contrails.svg", "banking": DATA_DIR / "bird_contrails_banking.svg"}
-KEYFRAME = KEYFRAMES["glide"]
+KEYFRAMES = {
+    "flap": DATA_DIR / "bird_contrails_flap.svg",
+    "glide": DATA_DIR / "bird_contrails.svg",
+    "banking": DATA_DIR / "bird_contrails_banking.svg",
+}
+KEYFRAME = KEYFRAMES["flap"]
 #: the contact sheet's and the preview GIF's frames are at most this wide (pixels)
 PREVIEW_WIDTH = 480
 
@@ -87,8 +93,8 @@ class DemoSettings:
     #: result, ``compare_after`` frames after the key (at most the clip's last frame)
     compare_frames: bool = True
     compare_after: int = 40
-    #: the scene's shot (vdbflow.app.scenes.SHOTS)
-    shot: str = "glide"
+    #: the scene's shot (vdbflow.app.scenes.SHOTS; scenes.DEFAULT_SHOT)
+    shot: str = "flap"
 
     def check(self) -> None:
         from .scenes import get_shot
@@ -154,38 +160,9 @@ class _Stamp:
 def bird_plate(time_code: float, camera, width: int, height: int, shot: str = "glide") -> np.ndarray:
     """A flat-shaded render of the bird at ``time_code``: premultiplied RGBA (H, W, 4) float32."""
     from . import scenes
-    from ..draw.render import skia_module
+    from ..draw.shade import shade_mesh
 
-    skia = skia_module()
-    mesh = scenes.bird_mesh()
-    pts = scenes.bird_points(time_code, shot)
-    px, depth = _project(camera, pts, width, height)
-    tri = mesh.triangles
-    a, b, c = pts[tri[:, 0]], pts[tri[:, 1]], pts[tri[:, 2]]
-    n = np.cross(b - a, c - a)
-    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
-    view = camera.position - (a + b + c) / 3
-    view /= np.linalg.norm(view, axis=1, keepdims=True)
-    shade = 0.35 + 0.5 * np.abs(np.einsum("ij,ij->i", n, view))
-    zt = depth[tri].mean(axis=1)
-    ok = np.all(np.isfinite(px[tri]).reshape(len(tri), -1), axis=1) & (zt > 0)
-    order = np.argsort(-zt[ok])
-    tri, shade = tri[ok][order], shade[ok][order]
-    info = skia.ImageInfo.Make(width, height, skia.kRGBA_F32_ColorType, skia.kPremul_AlphaType)
-    surface = skia.Surface.MakeRaster(info)
-    canvas = surface.getCanvas()
-    canvas.clear(skia.Color4f(0.0, 0.0, 0.0, 0.0))
-    if len(tri):
-        # one draw call, far to near: skia draws the triangles of a Vertices in order
-        xy = px[tri].reshape(-1, 2)
-        positions = [skia.Point(x, y) for x, y in xy.tolist()]
-        rgb = np.clip(np.stack([0.55 * shade, 0.42 * shade, 0.30 * shade], axis=1) * 255, 0, 255).astype(np.uint32)
-        argb = (0xFF << 24) | (rgb[:, 0] << 16) | (rgb[:, 1] << 8) | rgb[:, 2]
-        colors = np.repeat(argb, 3).tolist()
-        verts = skia.Vertices(skia.Vertices.kTriangles_VertexMode, positions, None, colors)
-        canvas.drawVertices(verts, skia.Paint(), skia.BlendMode.kDst)
-    img = surface.makeImageSnapshot()
-    return np.asarray(img.toarray(colorType=skia.kRGBA_F32_ColorType), dtype=np.float32).reshape(height, width, 4)
+    return shade_mesh(scenes.bird_points(time_code, shot), scenes.bird_mesh().triangles, camera, width, height)
 
 
 def shot_sky(shot: str = "glide"):
@@ -207,13 +184,6 @@ def backdrop(time_code: float, camera, width: int, height: int, shot: str = "gli
     """The bird (:func:`bird_plate`) over the shot's painted sky: opaque premultiplied RGBA (H, W, 4) float32."""
     sky = sky or shot_sky(shot)
     return _over(bird_plate(time_code, camera, width, height, shot), sky.render(camera, width, height))
-
-
-def _project(camera, pts, width, height):
-    px = camera.world_to_pixel(pts, width, height)
-    px = px[0] if isinstance(px, tuple) else px
-    depth = -camera.world_to_camera_points(pts)[:, 2]
-    return np.asarray(px, np.float64), depth
 
 
 def _over(top: np.ndarray, bottom: np.ndarray) -> np.ndarray:
@@ -244,8 +214,36 @@ def run_demo(
         return _run_demo(out, settings=settings, keyframe=keyframe, quiet=quiet, verbose=verbose, client=client)
 
 
+@dataclass
+class _Run:
+    """One demo run: its settings and folders, and what each stage hands on to the next ones."""
+
+    out: Path
+    st: DemoSettings
+    key: Path
+    say: _Say
+    progress: bool
+    client: object
+    first: int
+    last: int
+    log: StageLog = field(default_factory=StageLog)
+    summary: dict = field(default_factory=dict)
+    scene: Path | None = None
+    cache: Path | None = None
+    export: object = None  # the export's summary
+    manifest: object = None
+    result_path: Path | None = None
+    res: object = None  # the AdvectResult
+    coherence: dict = field(default_factory=dict)
+    flist: list = field(default_factory=list)
+    sheet_png: bytes | None = None
+    acc: dict = field(default_factory=dict)
+    compare_png: bytes | None = None
+    frames_png: bytes | None = None
+
+
 def _run_demo(out, *, settings, keyframe, quiet, verbose, client) -> dict:
-    """:func:`run_demo` on ``client`` (None: in this process).
+    """:func:`run_demo` on ``client`` (None: in this process): the :data:`STAGES` in order.
 
     Parameters
     ----------
@@ -254,7 +252,7 @@ def _run_demo(out, *, settings, keyframe, quiet, verbose, client) -> dict:
     settings : DemoSettings, optional
         Shorter or coarser runs for tests; the defaults are the documented demo.
     keyframe : path, optional
-        The key-frame drawing (default ``data/bird_contrails.svg``).
+        The key-frame drawing (default: the shot's, :data:`KEYFRAMES`).
     quiet, verbose : bool
         No output at all / more detail.
     """
@@ -262,8 +260,6 @@ def _run_demo(out, *, settings, keyframe, quiet, verbose, client) -> dict:
 
     st = settings or DemoSettings()
     st.check()
-    say = _Say(quiet, verbose)
-    progress = not quiet
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     key = Path(keyframe) if keyframe else KEYFRAMES[st.shot]
@@ -271,49 +267,66 @@ def _run_demo(out, *, settings, keyframe, quiet, verbose, client) -> dict:
         raise VdbflowError(
             f"{key}: the demo's key-frame drawing is missing (run from a source checkout, or pass --keyframe)"
         )
-    log = StageLog()
-    summary: dict = {"settings": asdict(st)}
+    run = _Run(
+        out=out,
+        st=st,
+        key=key,
+        say=_Say(quiet, verbose),
+        progress=not quiet,
+        client=client,
+        first=scenes.FIRST_FRAME,
+        last=scenes.FIRST_FRAME + st.frames - 1,
+    )
+    run.summary["settings"] = asdict(st)
+    for stage in STAGES:
+        stage(run)
+    return run.summary
 
-    # 1. scene
-    scene = out / "scene" / "bird.usdc"
-    with log.stage("scene") as rec:
+
+def _scene(run: _Run) -> None:
+    """1. The bird's USD scene, baked at every substep as a DCC would bake it for a motion export."""
+    from . import scenes
+
+    st, out = run.st, run.out
+    run.scene = scene = out / "scene" / "bird.usdc"
+    with run.log.stage("scene") as rec:
         stamp = _Stamp(out / "scene" / ".stamp.json")
         d = _digest("scene", st.frames, st.preroll, st.substeps, st.shot, Path(scenes.__file__).read_bytes())
         if stamp.matches(d, scene):
             rec.note = "reused"
         else:
-            # baked at every substep, as a DCC would bake it for a motion export
             scenes.write_bird_scene(
                 scene, frames=st.frames, preroll=st.preroll, samples_per_frame=st.substeps, shot=st.shot
             )
             stamp.write(d)
-        say(
+        run.say(
             f"scene     {scene} ({st.shot} shot, {st.frames} frames at {scenes.FPS:g} fps)"
             f"{' [reused]' if rec.note else ''}"
         )
 
-    # 2. export
-    cache = out / "cache"
-    from ..adapters.usd.stage import export_stage
+
+def _export(run: _Run) -> None:
+    """2. The velocity cache (the export resumes by itself: valid files are kept)."""
     from . import distributed
 
-    first, last = scenes.FIRST_FRAME, scenes.FIRST_FRAME + st.frames - 1
-
-    with log.stage("export") as rec:
+    st = run.st
+    run.cache = cache = run.out / "cache"
+    with run.log.stage("export") as rec:
         summ = distributed.export_stage(
-            scene,
+            run.scene,
             cache,
             voxel_size=st.voxel_size,
             substeps=st.substeps,
-            frames=(first - st.preroll, last),
-            progress=progress,
-            client=client,
+            frames=(run.first - st.preroll, run.last),
+            progress=run.progress,
+            client=run.client,
             extension=st.extension,
         )
         rec.note = f"{summ.written} written, {summ.kept} kept"
-        say(summ.format(), detail=True)
-        say(f"export    {summ.files} substep grids in {cache} ({rec.note})")
-    summary["export"] = {
+        run.say(summ.format(), detail=True)
+        run.say(f"export    {summ.files} substep grids in {cache} ({rec.note})")
+    run.export = summ
+    run.summary["export"] = {
         "files": summ.files,
         "bytes_on_disk": summ.bytes_on_disk,
         "dense_bytes": summ.dense_bytes,
@@ -324,16 +337,22 @@ def _run_demo(out, *, settings, keyframe, quiet, verbose, client) -> dict:
         ],
     }
 
-    # 3. advect
-    from ..field.window import HistoryWindow
-    from ..adapters.usd.camera import read_usd_camera
-    from ..draw.refit import DEFAULTS as REFIT_DEFAULTS
-    from ..io.manifest import read_manifest
-    from .result import RESULT_VERSION, load_result, save_result
 
-    man = read_manifest(cache)
-    result_path = out / "result.npz"
-    with log.stage("advect") as rec:
+def _advect(run: _Run) -> None:
+    """3. The key frame lifted and carried through the history window, pre-rolled: ``result.npz``."""
+    from ..adapters.usd.camera import read_usd_camera
+    from ..draw.lift import Lift
+    from ..draw.refit import DEFAULTS as REFIT_DEFAULTS
+    from ..field.options import Integration, Window
+    from ..field.window import HistoryWindow
+    from ..io.manifest import read_manifest
+    from ..io.result import RESULT_VERSION, load_result, save_result
+    from . import distributed, scenes
+
+    st, out, cache, key, first, last = run.st, run.out, run.cache, run.key, run.first, run.last
+    run.manifest = man = read_manifest(cache)
+    run.result_path = result_path = out / "result.npz"
+    with run.log.stage("advect") as rec:
         stamp = _Stamp(out / ".advect.stamp.json")
         d = _digest(
             "advect",
@@ -346,74 +365,91 @@ def _run_demo(out, *, settings, keyframe, quiet, verbose, client) -> dict:
             RESULT_VERSION,
             sorted(REFIT_DEFAULTS.items()),
             # the code the result depends on most: the window, the lift and advect_keyframe
-            *(Path(import_module(m).__file__).read_bytes() for m in (HistoryWindow.__module__, _LIFT, _RESULT)),
+            *(Path(import_module(m).__file__).read_bytes() for m in (HistoryWindow.__module__, _LIFT, _ADVECT)),
         )
         if stamp.matches(d, result_path):
             res = load_result(result_path)
             rec.note = "reused"
         else:
-            cam = read_usd_camera(scene, scenes.CAMERA, times=man.times)
+            cam = read_usd_camera(run.scene, scenes.CAMERA, times=man.times)
             res = distributed.advect_keyframe(
                 cache,
                 key,
                 cam,
-                client=client,
+                client=run.client,
                 key_frame=first,
                 frames=(first, last + (st.substeps - 1) / st.substeps),
-                window=HistoryWindow(max_age=st.window_max_age),
-                window_from=first - st.preroll,
-                inset_voxels=st.inset_voxels,
-                frame=st.frame,
+                integration=Integration(frame=st.frame),
+                window=Window(HistoryWindow(max_age=st.window_max_age), first - st.preroll),
+                lift=Lift(inset_voxels=st.inset_voxels),
             )
             save_result(result_path, res)
             stamp.write(d)
         n = res.xyz_ws.shape[1]
         what = "control points" if res.sample_params is None else "samples"
-        say(
+        run.say(
             f"advect    {len(res.strokes)} strokes, {n} {what} over {len(res.times)} substeps "
             f"-> {result_path}{' [reused]' if rec.note else ''}"
         )
-    with log.stage("metrics"):
-        # each labelled result is measured and shown in the report; the label is the frame advected in
-        coherence = {st.frame: coherence_of(res, st, first=first, last=last)}
+    run.res = res
+
+
+def _metrics(run: _Run) -> None:
+    """The result's coherence measures (each labelled result is measured and shown in the report; the
+    label is the frame advected in)."""
+    st = run.st
+    with run.log.stage("metrics"):
+        coherence = {st.frame: coherence_of(run.res, st, first=run.first, last=run.last, key=run.key)}
         main = next(iter(coherence))
-        summary["coherence"] = dict(coherence[main].summary(), result=main)
-        summary["coherence_over_time"] = {k: _over_time(m) for k, m in coherence.items()}
-        c = summary["coherence"]
-        say(
+        run.coherence = coherence
+        run.summary["coherence"] = dict(coherence[main].summary(), result=main)
+        run.summary["coherence_over_time"] = {k: _over_time(m) for k, m in coherence.items()}
+        c = run.summary["coherence"]
+        run.say(
             f"metrics   arc length {c['arc_ratio_min']:.2f}-{c['arc_ratio_max']:.2f} x the key, cusps in "
             f"{c['frames_with_cusps']} of {c['frames']} frames, worst contrail "
-            f"{100 * c.get('trail_distance_mean_worst', float('nan')):.1f} % of the width from its tip's path"
+            f"{100 * c.get('trail_distance_mean_worst', float('nan')):.1f} % of the width from its tip's path "
+            f"(both ways); issue 21's goals {'met' if c['goals_met'] else 'NOT met'}"
         )
 
-    # 4. render
-    frames_dir = out / "frames"
-    with log.stage("render") as rec:
+
+def _render(run: _Run) -> None:
+    """4. The frames (PNG, EXR, SVG) and the USD curves layer, strokes hidden behind the bird."""
+    from . import distributed
+
+    st = run.st
+    frames_dir = run.out / "frames"
+    with run.log.stage("render") as rec:
         stamp = _Stamp(frames_dir / ".stamp.json")
-        d = _digest("render", stamp_of(result_path), st.width, st.height, list(st.formats))
-        flist = res.frame_list()
+        d = _digest("render", stamp_of(run.result_path), st.width, st.height, list(st.formats))
+        run.flist = run.res.frame_list()
         if stamp.matches(d, frames_dir / "strokes.usda"):
             rec.note = "reused"
         else:
             written = distributed.render_result(
-                result_path,
+                run.result_path,
                 frames_dir,
                 formats=st.formats,
                 width=st.width,
                 height=st.height,
-                progress=progress,
+                progress=run.progress,
                 occlude_cache="",
-                client=client,
-                loaded=res,
+                client=run.client,
+                loaded=run.res,
             )
             stamp.write(d)
             rec.note = ", ".join(f"{len(v)} {k}" for k, v in written.items())
-        say(f"render    {len(flist)} frames in {frames_dir}{' [reused]' if rec.note == 'reused' else ''}")
-    with log.stage("preview") as rec:
+        run.say(f"render    {len(run.flist)} frames in {frames_dir}{' [reused]' if rec.note == 'reused' else ''}")
+
+
+def _preview(run: _Run) -> None:
+    """The contact sheet and the animated preview over the bird and the sky."""
+    st, out = run.st, run.out
+    with run.log.stage("preview") as rec:
         stamp = _Stamp(out / ".preview.stamp.json")
         d = _digest(
             "preview",
-            stamp_of(result_path),
+            stamp_of(run.result_path),
             st.width,
             st.height,
             st.preview_every,
@@ -424,15 +460,20 @@ def _run_demo(out, *, settings, keyframe, quiet, verbose, client) -> dict:
         )
         preview = out / "preview.gif"
         if stamp.matches(d, out / "contact_sheet.png", preview):
-            sheet_png = (out / "contact_sheet.png").read_bytes()
+            run.sheet_png = (out / "contact_sheet.png").read_bytes()
             rec.note = "reused"
         else:
-            sheet_png, preview = _previews(out, res, flist, st, progress=progress)
+            run.sheet_png, preview = _previews(out, run.res, run.flist, st, progress=run.progress)
             stamp.write(d)
-        say(f"preview   {out / 'contact_sheet.png'}, {preview.name}{' [reused]' if rec.note else ''}")
+        run.say(f"preview   {out / 'contact_sheet.png'}, {preview.name}{' [reused]' if rec.note else ''}")
 
-    # 5. accuracy
-    with log.stage("accuracy") as rec:
+
+def _accuracy(run: _Run) -> None:
+    """5. The thesis's Table 7.1 test on the tail's back edge."""
+    from ..adapters.usd.stage import export_stage
+
+    st, out, cache = run.st, run.out, run.cache
+    with run.log.stage("accuracy") as rec:
         stamp = _Stamp(out / ".accuracy.stamp.json")
         d = _digest(
             "accuracy",
@@ -450,71 +491,98 @@ def _run_demo(out, *, settings, keyframe, quiet, verbose, client) -> dict:
         else:
             acc = _accuracy_stage(
                 out,
-                scene,
+                run.scene,
                 cache,
                 st,
-                first=first,
-                last=last,
-                progress=progress,
+                first=run.first,
+                last=run.last,
+                progress=run.progress,
                 rec=rec,
-                say=say,
+                say=run.say,
                 export_stage=export_stage,
             )
             stamp.write(d)
-        say(
+        run.say(
             f"accuracy  H = {acc['voxel_size']:g}: max deviation {acc['max_error']:.4f} units over {acc['steps']} "
             f"substeps = {acc['percent']:.4f} % of the {acc['box']:.1f}-unit motion box (thesis: 0.71 %)"
         )
-    summary["accuracy"] = {
+    run.acc = acc
+    run.summary["accuracy"] = {
         k: (float(v) if isinstance(v, (float, np.floating)) else v)
         for k, v in acc.items()
         if not isinstance(v, np.ndarray)
     }
 
-    # 6. the 2D motion-vector path on the same key frame, for comparison
-    compare_png = None
-    if st.compare_2d:
-        with log.stage("compare-2d") as rec:
-            stamp = _Stamp(out / ".compare.stamp.json")
-            d = _digest(
-                "compare", stamp_of(result_path), key.read_bytes(), st.width, st.height, st.compare_every, st.shot
+
+def _compare_2d(run: _Run) -> None:
+    """6. The 2D motion-vector path on the same key frame, beside the 3D one (when the settings ask)."""
+    st, out, key = run.st, run.out, run.key
+    if not st.compare_2d:
+        return
+    with run.log.stage("compare-2d") as rec:
+        stamp = _Stamp(out / ".compare.stamp.json")
+        d = _digest(
+            "compare", stamp_of(run.result_path), key.read_bytes(), st.width, st.height, st.compare_every, st.shot
+        )
+        if stamp.matches(d, out / "compare_2d.png"):
+            run.compare_png = (out / "compare_2d.png").read_bytes()
+            rec.note = "reused"
+        else:
+            run.compare_png, inside2d = compare_2d(
+                out, run.res, key, st, first=run.first, last=run.last, progress=run.progress
             )
-            if stamp.matches(d, out / "compare_2d.png"):
-                compare_png = (out / "compare_2d.png").read_bytes()
-                rec.note = "reused"
-            else:
-                compare_png, inside2d = compare_2d(out, res, key, st, first=first, last=last, progress=progress)
-                stamp.write(d)
-                rec.note = f"{inside2d:.0%} of 2D point-samples inside the image"
-            say(f"compare   the 2D motion-vector path beside the 3D one: {out / 'compare_2d.png'}")
+            stamp.write(d)
+            rec.note = f"{inside2d:.0%} of 2D point-samples inside the image"
+        run.say(f"compare   the 2D motion-vector path beside the 3D one: {out / 'compare_2d.png'}")
 
-    # 7. one frame of the same key frame advected in the world and in the camera's frame, side by side
-    frames_png = None
-    if st.compare_frames and st.frame == "camera":
-        with log.stage("compare-frames") as rec:
-            stamp = _Stamp(out / ".frames.stamp.json")
-            png = out / "world_vs_camera.png"
-            d = _digest("frames", stamp_of(result_path), key.read_bytes(), st.width, st.height, st.shot, RESULT_VERSION)
-            if stamp.matches(d, png):
-                rec.note = "reused"
-            else:
-                cam = read_usd_camera(scene, scenes.CAMERA, times=man.times)
-                compare_frames(out, res, key, cam, st, first=first, last=last, png=png)
-                stamp.write(d)
-            frames_png = png.read_bytes()
-            say(f"frames    world- and camera-relative results side by side: {png}")
 
-    # 8. report (its own time is not in it)
-    summary["stages"] = [asdict(s) for s in log.stages]
+def _compare_frames(run: _Run) -> None:
+    """7. One frame of the key frame advected in the world and in the camera's frame, side by side."""
+    from ..adapters.usd.camera import read_usd_camera
+    from ..io.result import RESULT_VERSION
+    from . import scenes
+
+    st, out, key = run.st, run.out, run.key
+    if not (st.compare_frames and st.frame == "camera"):
+        return
+    with run.log.stage("compare-frames") as rec:
+        stamp = _Stamp(out / ".frames.stamp.json")
+        png = out / "world_vs_camera.png"
+        d = _digest("frames", stamp_of(run.result_path), key.read_bytes(), st.width, st.height, st.shot, RESULT_VERSION)
+        if stamp.matches(d, png):
+            rec.note = "reused"
+        else:
+            cam = read_usd_camera(run.scene, scenes.CAMERA, times=run.manifest.times)
+            compare_frames(out, run.res, key, cam, st, first=run.first, last=run.last, png=png)
+            stamp.write(d)
+        run.frames_png = png.read_bytes()
+        run.say(f"frames    world- and camera-relative results side by side: {png}")
+
+
+def _report(run: _Run) -> None:
+    """8. ``report.html`` and ``summary.json`` (the report's own time is not in it)."""
+    out, summary = run.out, run.summary
+    summary["stages"] = [asdict(s) for s in run.log.stages]
     report_path = _write_report(
-        out, log, summary, acc, sheet_png, summ, compare_png, coherence=coherence, frames_png=frames_png
+        out,
+        run.log,
+        summary,
+        run.acc,
+        run.sheet_png,
+        run.export,
+        run.compare_png,
+        coherence=run.coherence,
+        frames_png=run.frames_png,
     )
     summary["report"] = str(report_path)
     tmp = out / "summary.json.tmp"
     tmp.write_text(json.dumps(summary, indent=2, default=str))
     os.replace(tmp, out / "summary.json")
-    say(f"report    {report_path}  (total {log.total_seconds:.1f} s)")
-    return summary
+    run.say(f"report    {report_path}  (total {run.log.total_seconds:.1f} s)")
+
+
+#: the demo's stages, in order; each reads what the ones before it left on the run
+STAGES = (_scene, _export, _advect, _metrics, _render, _preview, _accuracy, _compare_2d, _compare_frames, _report)
 
 
 def _accuracy_stage(
@@ -676,7 +744,7 @@ def compare_2d(out: Path, res3d, key: Path, st: DemoSettings, *, first: int, las
     from ..export.motion2d import render_motion_vectors
     from .render import write_contact_sheet
     from ..draw.render import display_list, rasterize
-    from .result import advect_keyframe
+    from .advect import advect_keyframe
 
     w2, h2 = max(2, st.width // 2), max(2, st.height // 2)
     mvdir = out / "mv2d"
@@ -730,9 +798,12 @@ def compare_frames(out: Path, res, key: Path, camera, st: DemoSettings, *, first
     camera-relative result ``res``, both over the bird and the sky; written to ``png``.  Returns the frame."""
     from ..draw.preview import thumbnail
     from ..draw.render import display_list, rasterize
+    from ..draw.lift import Lift
+    from ..draw.refit import Refit
+    from ..field.options import Integration, Window
     from ..field.window import HistoryWindow
     from .render import write_contact_sheet
-    from .result import advect_keyframe
+    from .advect import advect_keyframe
 
     f = min(last, first + max(1, int(st.compare_after)))
     world = advect_keyframe(
@@ -741,11 +812,11 @@ def compare_frames(out: Path, res, key: Path, camera, st: DemoSettings, *, first
         camera,
         key_frame=first,
         frames=(first, f),
-        window=HistoryWindow(max_age=st.window_max_age),
-        window_from=first - st.preroll,
-        inset_voxels=st.inset_voxels,
-        frame="world",
-        samples="control",
+        integration=Integration(frame="world"),
+        window=Window(HistoryWindow(max_age=st.window_max_age), first - st.preroll),
+        lift=Lift(inset_voxels=st.inset_voxels),
+        refit=Refit(samples="control"),
+        emit="none",  # control points carry every stroke (emitted strokes need dense samples)
     )
     sky = shot_sky(st.shot)
     tiles = []
@@ -763,16 +834,21 @@ def compare_frames(out: Path, res, key: Path, camera, st: DemoSettings, *, first
     return f
 
 
-def coherence_of(res, st: DemoSettings, *, first: int, last: int):
-    """:func:`vdbflow.app.metrics.result_metrics` of the demo's result, with the shot's emitter paths
-    (from the start of the pre-roll, so the trails at the key frame have their history)."""
+def coherence_of(res, st: DemoSettings, *, first: int, last: int, key=None):
+    """:func:`vdbflow.app.metrics.result_metrics` of the demo's result, with the shot's true emitter paths
+    (the tips' vertices, from the start of the pre-roll, so the trails at the key frame have their history)
+    and the key-frame drawing ``key`` (an SVG/JSON path; default the shot's)."""
+    from ..io.keyframes import read_keyframe
     from . import scenes
     from .metrics import result_metrics
+
+    drawing = {s.name: s.evaluate(s.sample_params(32)) for s in read_keyframe(key or KEYFRAMES[st.shot]).strokes}
+    drawing = {k: v for k, v in drawing.items() if k in {s.name for s in res.strokes}}
 
     # 4 samples a frame resolve the tips' paths (a flap lasts 8 frames or more) at a quarter of the cost of 10
     emitters = scenes.emitter_paths(first - st.preroll, last, st.shot, samples_per_frame=4)
     names = {s.name for s in res.strokes}
-    return result_metrics(res, emitters={k: v for k, v in emitters.items() if k in names})
+    return result_metrics(res, emitters={k: v for k, v in emitters.items() if k in names}, drawing=drawing)
 
 
 def _over_time(m) -> dict:
@@ -788,6 +864,10 @@ def _over_time(m) -> dict:
                 "arc_ratio": col(m.arc_ratio, j),
                 "cusps": [int(v) for v in m.cusps[:, j]],
                 "trail_distance": col(m.trail_distance, j),
+                "curve_to_path": col(m.curve_to_path, j),
+                "path_to_curve": col(m.path_to_curve, j),
+                "anchor_drift": col(m.anchor_drift, j),
+                "emitter_cusps": [int(v) for v in m.emitter_cusps[:, j]],
             }
             for j, n in enumerate(m.names)
         },
@@ -798,23 +878,21 @@ def _coherence_section(summary: dict, coherence: dict, frames_png: bytes | None)
     from . import report
 
     shot = summary["settings"]["shot"]
-    goals = shot == "glide"
     text = (
         "<p>Measured per stroke and frame on the evaluated curves in screen space "
-        "(<code>vdbflow.app.metrics</code>): arc length against the key frame's, cusps (turns of more than "
-        "120&deg; within 1 % of the image width) and, for each contrail, the mean distance from the curve "
-        "to its emitter's recent path (the stretch as long as the key-frame contrail, projected with the "
-        "current camera), as a fraction of the width. "
-        + (
-            "The goals for this shot: every stroke within 0.6-1.8 times its key-frame length, cusps in at most 5 frames, each contrail within 2 % of the width of its emitter's path.</p>"
-            if goals
-            else f"The {html.escape(shot)} shot is the harder one: its figures are reported without a goal.</p>"
-        )
+        "(<code>vdbflow.app.metrics</code>), against each contrail's emitter's <b>true</b> path (the wing "
+        "or tail tip's vertex in the scene, never a carried point) over its last T seconds, projected with "
+        "the current camera: the distance both ways (the larger of the mean distance from the curve to "
+        "the path and from the path to the curve, so a short trail does not pass), the anchor's drift "
+        "(its attached end from the tip), cusps (turns of more than 120&deg; within 1 % of the image "
+        "width) against the tip's own recent path's, arc length against the key frame's and the key "
+        "frame against the drawing; distances in % of the image width. A carried stroke's T is the time "
+        "its tip took to travel the key-frame stroke's length. The goals (issue 21) hold for every shot.</p>"
     )
-    frag = text + report.coherence_fragment({k: m.summary() for k, m in coherence.items()}, goals=goals)
+    frag = text + report.coherence_fragment({k: m.summary() for k, m in coherence.items()})
     for label, m in coherence.items():
         frag += report.image_fragment(
-            report.coherence_plot_png(m, title=f"{label}-relative advection, {shot} shot", goals=goals),
+            report.coherence_plot_png(m, title=f"{label}-relative advection, {shot} shot"),
             f"coherence ({label})",
         )
     if frames_png is not None:

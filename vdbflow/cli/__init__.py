@@ -25,9 +25,12 @@ COMMANDS = {
     "export": "export",
     "advect": "advect",
     "render": "render",
+    "plate": "plate",
+    "view": "view",
     "import-mv": "import_mv",
     "import-gltf": "import_gltf",
     "index": "index",
+    "dcc-sequence": "dcc_sequence",
     "demo": "demo",
 }
 

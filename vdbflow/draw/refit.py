@@ -10,9 +10,10 @@ This module owns
   coherence, with control points added where the stroke has stretched),
   stepping outward from the key, which it reproduces exactly;
 * :func:`blend_curves` -- the two-key in-between of two such curve sequences;
-* :class:`CurveTrack` -- the curves of several strokes at several times with
-  varying control point counts, as flat arrays plus counts (the form the
-  result file stores).
+* :func:`insert_knots` -- the same curve with more control points (exact knot insertion);
+* :class:`CurveTrack` (defined in :mod:`vdbflow.core.curves`, a value type the
+  result file stores) -- the curves of several strokes at several times with
+  varying control point counts, as flat arrays plus counts.
 
 The fit at output sample ``j`` with control points ``P`` (the key's weights
 and knots, refined by knot insertion) minimises
@@ -56,9 +57,20 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..core.curves import Curve, CurveTrack
 from ..core.errors import StrokeError
 
-__all__ = ["sample_params", "refit_stroke", "blend_curves", "CurveTrack", "Curve", "DEFAULTS", "MAX_SAMPLES_PER_STROKE"]
+__all__ = [
+    "Refit",
+    "sample_params",
+    "refit_stroke",
+    "blend_curves",
+    "insert_knots",
+    "CurveTrack",
+    "Curve",
+    "DEFAULTS",
+    "MAX_SAMPLES_PER_STROKE",
+]
 
 #: the refit's default settings (chosen by measurement, see docs/strokes.md)
 DEFAULTS = {
@@ -73,7 +85,56 @@ DEFAULTS = {
 #: at most this many samples per stroke
 MAX_SAMPLES_PER_STROKE = 2048
 
-Curve = tuple  # (points (K, 3), weights (K,), knots (K + degree + 1,))
+
+@dataclass(frozen=True)
+class Refit:
+    """How the strokes are carried and refit over time (frozen; checked when made).
+
+    Attributes
+    ----------
+    samples : {"dense", "control"}
+        Carry each stroke as samples along its lifted curve and refit its curve at every output
+        sample (:func:`refit_stroke`), or carry only its control points.
+    sample_spacing_px : float
+        Key-frame pixels between samples (> 0).
+    smoothing, coherence : float
+        The refit's settings (>= 0; 0 turns one off; see :func:`refit_stroke`).
+    dynamic_points : bool
+        Add control points where a stroke has stretched.
+    """
+
+    samples: str = "dense"
+    sample_spacing_px: float = DEFAULTS["sample_spacing_px"]
+    smoothing: float = DEFAULTS["smoothing"]
+    coherence: float = DEFAULTS["coherence"]
+    dynamic_points: bool = DEFAULTS["dynamic_points"]
+
+    def __post_init__(self) -> None:
+        if self.samples not in ("dense", "control"):
+            raise StrokeError(f"samples must be 'dense' or 'control', got {self.samples!r}")
+        for name, positive in (("sample_spacing_px", True), ("smoothing", False), ("coherence", False)):
+            v = getattr(self, name)
+            try:
+                f = float(v)
+            except (TypeError, ValueError):
+                f = math.nan
+            if not math.isfinite(f) or f < 0 or (positive and f <= 0):
+                raise StrokeError(f"{name} must be a number {'> 0' if positive else '>= 0'}, got {v!r}")
+            object.__setattr__(self, name, f)
+        object.__setattr__(self, "dynamic_points", bool(self.dynamic_points))
+
+    def settings(self) -> dict:
+        """The settings a result records (``AdvectResult.refit``): these fields and the fixed
+        ``max_points_factor`` and ``stretch_split``."""
+        return {
+            "samples": self.samples,
+            "sample_spacing_px": self.sample_spacing_px,
+            "smoothing": self.smoothing,
+            "coherence": self.coherence,
+            "dynamic_points": self.dynamic_points,
+            "max_points_factor": DEFAULTS["max_points_factor"],
+            "stretch_split": DEFAULTS["stretch_split"],
+        }
 
 
 # -- samples --------------------------------------------------------------------------------------
@@ -441,6 +502,18 @@ def blend_curves(a, b, w, degree: int) -> list:
     return out
 
 
+def insert_knots(stroke, knots):
+    """``stroke`` with the parameters ``knots`` inserted into its knot vector: the same curve exactly,
+    with one more control point per knot (Boehm's algorithm on homogeneous coordinates)."""
+    p = stroke.points
+    h = np.concatenate([p * stroke.weights[:, None], stroke.weights[:, None]], axis=1)
+    kn = stroke.knots
+    for k in np.sort(np.asarray(knots, dtype=np.float64).reshape(-1)):
+        kn, h = _insert_knot(kn, stroke.degree, h, float(k))
+    d = p.shape[1]
+    return stroke.replace(points=h[:, :d] / h[:, d:], weights=h[:, d].copy(), knots=kn)
+
+
 def _missing(src, dst):
     """Knots of ``src`` not in ``dst`` (with multiplicity), tolerance 1e-12."""
     out = []
@@ -452,99 +525,3 @@ def _missing(src, dst):
         else:
             d.pop(hit)
     return out
-
-
-# -- curves over time, as flat arrays --------------------------------------------------------------
-
-
-@dataclass(frozen=True, eq=False)
-class CurveTrack:
-    """The NURBS curves of ``M`` strokes at ``S`` times, control point counts varying (frozen).
-
-    Attributes
-    ----------
-    counts : ndarray of shape (S, M) int64
-        Control points of stroke ``m`` at time ``i``.
-    degrees : ndarray of shape (M,) int64
-    points : ndarray of shape (sum(counts), 3)
-        Time-major, then stroke order.
-    weights : ndarray of shape (sum(counts),)
-    knots : ndarray of shape (sum over curves of counts + degree + 1,)
-        Each curve's knots, same order.
-    """
-
-    counts: np.ndarray
-    degrees: np.ndarray
-    points: np.ndarray
-    weights: np.ndarray
-    knots: np.ndarray
-
-    def __post_init__(self) -> None:
-        c = np.asarray(self.counts, dtype=np.int64)
-        d = np.asarray(self.degrees, dtype=np.int64).reshape(-1)
-        p = np.asarray(self.points, dtype=np.float64)
-        w = np.asarray(self.weights, dtype=np.float64).reshape(-1)
-        k = np.asarray(self.knots, dtype=np.float64).reshape(-1)
-        if c.ndim != 2 or c.shape[1] != len(d):
-            raise StrokeError(f"curve counts have shape {c.shape}, expected (S, {len(d)})")
-        if np.any(c < d[None, :] + 1):
-            raise StrokeError("a curve has fewer control points than its degree needs")
-        total = int(c.sum())
-        if p.shape != (total, 3) or w.shape != (total,) or k.shape != (total + int((d + 1).sum()) * len(c),):
-            raise StrokeError(
-                f"curve arrays do not add up: {total} control points in the counts, "
-                f"points {p.shape}, weights {w.shape}, knots {k.shape}"
-            )
-        po = np.concatenate([[0], np.cumsum(c.reshape(-1))])
-        ko = np.concatenate([[0], np.cumsum((c + d[None, :] + 1).reshape(-1))])
-        for name, v in (
-            ("counts", c),
-            ("degrees", d),
-            ("points", p),
-            ("weights", w),
-            ("knots", k),
-            ("_po", po),
-            ("_ko", ko),
-        ):
-            v.setflags(write=False)
-            object.__setattr__(self, name, v)
-
-    @property
-    def shape(self) -> tuple:
-        """``(S, M)``."""
-        return self.counts.shape
-
-    def curve(self, i: int, m: int) -> Curve:
-        """``(points, weights, knots)`` of stroke ``m`` at time ``i``."""
-        j = int(i) * self.counts.shape[1] + int(m)
-        a, b = self._po[j], self._po[j + 1]
-        return self.points[a:b], self.weights[a:b], self.knots[self._ko[j] : self._ko[j + 1]]
-
-    def strokes_at(self, i: int, like) -> list:
-        """The strokes ``like`` (same order) with their curves at time ``i``."""
-        import dataclasses
-
-        return [
-            dataclasses.replace(s, points=p, weights=w, knots=k)
-            for s, (p, w, k) in ((s, self.curve(i, m)) for m, s in enumerate(like))
-        ]
-
-    @classmethod
-    def from_curves(cls, per_stroke, degrees) -> "CurveTrack":
-        """From ``per_stroke[m][i] = (points, weights, knots)``."""
-        m = len(per_stroke)
-        s = len(per_stroke[0]) if m else 0
-        pts, ws, ks = [], [], []
-        counts = np.zeros((s, m), np.int64)
-        for i in range(s):
-            for j in range(m):
-                p, w, k = per_stroke[j][i]
-                counts[i, j] = len(p)
-                pts.append(p)
-                ws.append(w)
-                ks.append(k)
-
-        def cat(a, shape):
-            return np.concatenate(a) if a else np.zeros(shape)
-
-        return cls(counts, np.asarray(degrees, np.int64), cat(pts, (0, 3)), cat(ws, (0,)), cat(ks, (0,)))

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from . import add_stage_metrics
+
 HELP = "write motion.json / motion.usda for an existing VDB velocity sequence (Houdini, pyro/FLIP, mantaflow)"
 
 
@@ -28,7 +30,8 @@ def add_arguments(p) -> None:
     p.add_argument(
         "--out",
         metavar="CACHE",
-        help="cache folder for the manifests (default: the files' folder; it must contain the files)",
+        help="cache folder for the manifests (default: the files' folder; elsewhere, e.g. when that folder is "
+        "read-only, the manifests name the files by relative paths through ..)",
     )
     p.add_argument(
         "--resample",
@@ -36,6 +39,7 @@ def add_arguments(p) -> None:
         help="accept files whose transform is not a whole-voxel shift of the first (resampled on read)",
     )
     p.add_argument("--no-usd", action="store_true", help="write motion.json only, not motion.usda")
+    add_stage_metrics(p, default="1 and Y")
 
 
 def run(args) -> int:
@@ -49,6 +53,8 @@ def run(args) -> int:
         grid=args.grid,
         resample=args.resample,
         write_usd=not args.no_usd,
+        meters_per_unit=1.0 if args.meters_per_unit is None else args.meters_per_unit,
+        up_axis=args.up_axis or "Y",
     )
     how = ", resampled on read" if man.extra.get("resample") else ""
     print(

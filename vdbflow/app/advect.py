@@ -1,0 +1,549 @@
+"""Advecting a key frame: key drawing + motion cache + camera -> :class:`~vdbflow.io.result.AdvectResult`.
+
+This module owns :func:`advect_keyframe` -- lift the key frame's strokes at the key frame, sample
+the lifted curves, advect them forward to the last frame and backward to the first with the
+advection engine (or, with a second key, in-between the two with :func:`vdbflow.inbetween`), and
+refit the curves with :mod:`vdbflow.draw.refit`; an emitted stroke carries only its anchor, and
+its curves come from its trail (:mod:`vdbflow.app.emitting`).  The result and its ``.npz`` file are
+:mod:`vdbflow.io.result`'s.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+
+import numpy as np
+
+from ..core.camera import CameraTrack
+from ..core.curves import CurveTrack
+from ..core.errors import SequenceError, StrokeError, UsageError
+from ..draw.lift import Lift
+from ..draw.refit import Refit
+from ..field.options import Integration, Window
+from ..io.result import AdvectResult
+
+__all__ = ["advect_keyframe", "advection_frame", "open_cache"]
+
+
+def advect_keyframe(
+    cache,
+    keyframe,
+    camera=None,
+    *,
+    key_frame: float | None = None,
+    frames: tuple | None = None,
+    integration: Integration | None = None,
+    window: Window | None = None,
+    lift: Lift | None = None,
+    refit: Refit | None = None,
+    key_b=None,
+    key_b_frame: float | None = None,
+    blend: str = "smoothstep",
+    advect=None,
+    emit: str = "attr",
+) -> AdvectResult:
+    """Lift a key frame's strokes and carry them through a motion cache.
+
+    Parameters
+    ----------
+    cache : MotionSequence or path
+        The motion cache, opened (:meth:`vdbflow.MotionSequence.open`, which keeps its
+        ``motion.json``) or its folder (opened here).
+    keyframe : path, KeyFrame or sequence of Stroke2D
+    camera : Camera, CameraTrack or None
+        None only for a 2D (motion-vector) cache, whose pixel camera is implied.
+    key_frame : float or None
+        The frame the drawing belongs to (default: the drawing's own
+        ``data-frame``, else the cache's first frame).
+    frames : (float, float) or None
+        First and last frame to advect to (default: the cache's range).
+    integration : Integration or None
+        How the points are carried (:class:`vdbflow.field.options.Integration`, passed to
+        :func:`vdbflow.advect_sequence` and :func:`vdbflow.inbetween`).  Default
+        ``Integration(frame="camera")``.  Its ``frame`` ``"camera"`` (the thesis's way) is
+        ``camera``'s own frame when it moves, else the world; ``"world"`` (or None) integrates
+        world motion; or a Frame, CameraTrack or callable (see ``docs/reference-frames.md``).  A 2D
+        (motion-vector) cache is always advected in its image plane.  Lifting, occlusion and
+        rendering use world positions whatever the frame.
+    window : Window or None
+        The history window (:class:`vdbflow.field.options.Window`): its ``history`` settings and
+        ``window_from``, the frame from which it is pre-rolled before the key frame (forward pass
+        only; see ``window_from`` of :func:`vdbflow.advect_sequence`).  None: no window.
+    lift : Lift or None
+        How the strokes are lifted at the key (:class:`vdbflow.draw.lift.Lift`, see
+        :func:`vdbflow.draw.lift.lift_strokes`): ``depth`` (an array, or a depth EXR's path, read
+        here), ``fallback_depth``, ``inset_voxels`` (field hits this many voxel edges into the
+        field), ``perspective_widths``, and ``snap``: a lifted control point where the field it is
+        carried through has no data at the key (the window pre-rolled from ``window_from``, else
+        the key's own grid) moves along its ray to the nearest depth that has, by at most this
+        fraction of its depth.  Default ``Lift()``.
+    refit : Refit or None
+        How strokes are carried over time (:class:`vdbflow.draw.refit.Refit`): ``samples="dense"``
+        carries each stroke as samples along its lifted curve (about one per ``sample_spacing_px``
+        of key-frame length, at least 4 per control point) and refits its NURBS curve at every
+        output sample (:func:`vdbflow.draw.refit.refit_stroke`, with ``smoothing``, ``coherence``,
+        ``dynamic_points``); ``"control"`` carries only the control points (version-1
+        behaviour).  Default ``Refit()``.
+    key_b : path, KeyFrame, sequence of Stroke2D or None
+        A second key drawing, later in time, with the same strokes (same
+        order and control point counts): the result is then the two-key
+        in-betweening of :func:`vdbflow.inbetween` from key A to key B, which
+        follows the 3D motion and equals each key at its time.  Both keys are
+        lifted with the drawn weights (``preserve_projection=False``) so that
+        one set of weights serves every in-between.
+    key_b_frame : float or None
+        Key B's frame (default: its ``data-frame``).
+    blend : {"smoothstep", "smootherstep", "linear"}
+        The in-betweening weight.
+    advect : callable or None
+        What carries the points, with :func:`vdbflow.advect_sequence`'s
+        signature (default: that function, in this process).
+        :mod:`vdbflow.app.distributed` passes one that runs point chunks as
+        Dask tasks (with two keys, both passes).
+    emit : {"attr", "auto", "none"}
+        Which strokes are emitted (trails drawn from their anchor's path, see
+        ``docs/strokes.md``): ``attr`` those the key frame marks (``data-emit``), ``auto``
+        also every unmarked open stroke with exactly one end on the carrying field at the key
+        and most of the rest off it (:func:`vdbflow.app.emitting.choose_emissions`; the
+        result's ``emit_notes`` say why), ``none`` none (every stroke carried).  Emitted
+        strokes need ``samples="dense"`` and a single key.
+
+    Returns
+    -------
+    AdvectResult
+    """
+    from ..io.keyframes import KeyFrame, read_keyframe
+    from ..draw.lift import lift_strokes
+    from ..core.strokes import Stroke2D
+
+    integration = Integration.of(integration if integration is not None else Integration(frame="camera"))
+    window = _group(window, Window, "window")
+    lift = _group(lift, Lift, "lift")
+    refit = _group(refit, Refit, "refit")
+    seq = open_cache(cache)
+    man = seq.manifest
+    if isinstance(lift.depth, (str, os.PathLike)):  # a depth EXR: the drawing layer takes arrays
+        from ..adapters.oiio import read_depth_exr
+
+        lift = dataclasses.replace(lift, depth=read_depth_exr(lift.depth))
+
+    def as_keyframe(k):
+        if isinstance(k, KeyFrame):
+            return k
+        if isinstance(k, (str, os.PathLike)):
+            return read_keyframe(k)
+        ss = tuple(k)
+        if not ss or not all(isinstance(s, Stroke2D) for s in ss):
+            raise StrokeError("advect_keyframe needs a key-frame path, a KeyFrame or Stroke2D objects")
+        return KeyFrame(ss, ss[0].canvas[0], ss[0].canvas[1])
+
+    kf = as_keyframe(keyframe)
+    from .emitting import EMIT_CHOICES, anchors, choose_emissions
+
+    if emit not in EMIT_CHOICES:
+        raise StrokeError(f"emit must be one of {', '.join(EMIT_CHOICES)}, got {emit!r}")
+    marked = emit == "attr" and any(s.emission is not None for s in kf.strokes)
+    if (marked or emit == "auto") and (key_b is not None or refit.samples != "dense"):
+        raise StrokeError(
+            f"emitted strokes need samples='dense' and a single key (two-key in-betweening and control points "
+            f"carry every stroke): use emit='none' (--emit none){' or remove data-emit' if marked else ''}"
+        )
+    space = man.extra.get("space", "world") if isinstance(man.extra, dict) else "world"
+    # how the points are carried: the group advect_sequence and inbetween share, its frame resolved
+    integration = dataclasses.replace(integration, frame=advection_frame(integration.frame, camera, space))
+    settings = refit.settings()
+    if key_b is not None:
+        if frames is not None or window.window_from is not None:
+            raise SequenceError(
+                "two-key in-betweening runs from key A's frame to key B's: it takes neither "
+                "frames nor window_from (advect each key on its own for other spans)"
+            )
+        return _advect_two_keys(
+            seq,
+            kf,
+            as_keyframe(key_b),
+            camera,
+            key_frame,
+            key_b_frame,
+            integration=integration,
+            window=window.history,
+            lift=lift,
+            blend=blend,
+            settings=settings,
+            advect=advect,
+        )
+    fps = man.fps
+    f0, f1 = (man.frames[0], man.frames[1] + (man.substeps - 1) / man.substeps) if frames is None else frames
+    kfr = key_frame if key_frame is not None else (kf.frame if kf.frame is not None else man.frames[0])
+    t_key, t0, t1 = kfr / fps, f0 / fps, f1 / fps
+    ts = man.times
+    eps = 1e-9
+    if not (ts[0] - eps <= t0 <= t_key <= t1 <= ts[-1] + eps):
+        raise SequenceError(
+            f"{man.cache_dir}: frames {f0}..{f1} with the key frame {kfr} do not fit in the "
+            f"cache's frames {man.frames[0]}..{man.frames[1]}"
+        )
+    strokes2d = list(kf.strokes)
+    if space == "pixels":
+        strokes2d, camera, image_size = _on_the_image_plane(kf, man)
+        field = None
+    else:
+        if camera is None:
+            raise StrokeError("advecting a 3D motion cache needs a camera")
+        from ..io.vdb import read_grid
+
+        s = man.nearest(t_key)
+        field = read_grid(s.path, man.grid)
+        image_size = (kf.width, kf.height)
+    wf = None if window.window_from is None else window.window_from / fps
+    history, fr, snap = window.history, integration.frame, lift.snap
+    from ..field.sequence import advect_sequence, start_window
+
+    # the history window pre-rolled up to the key, merged once: the lift snaps onto its active
+    # voxels, and the forward pass (in this process) starts with it
+    world_support = field is not None and snap > 0 and getattr(history, "anchor", "world") == "world"
+    hand_on = advect is None and t1 > t_key + _KEY_EPS
+    start = None
+    if history is not None and wf is not None and (world_support or hand_on):
+        start = start_window(seq, t_key, window=history, window_from=wf, frame=fr)
+    support = None
+    if field is not None and snap > 0:
+        support = start.grid if (world_support and start is not None) else field
+    lifted = lift_strokes(
+        strokes2d,
+        camera,
+        t_key,
+        field=field,
+        depth=lift.depth,
+        fallback_depth=lift.fallback_depth,
+        inset=lift.inset_voxels * man.voxel_size,
+        perspective_widths=lift.perspective_widths and space != "pixels",
+        support=support,
+        snap=snap,
+    )
+    lifted, picks = choose_emissions(lifted, emit, support=support if support is not None else field)
+    xyz0, params, counts = _carried_points(kf.strokes, lifted, settings)
+    n_samples = len(xyz0)
+    anchor0 = anchors(lifted)  # the emitted strokes' anchors: points like any others, after the samples
+    if len(anchor0):
+        xyz0 = np.concatenate([xyz0, anchor0])
+
+    advect = advect_sequence if advect is None else advect
+    times, xyz, inside, key_index = _advect_from_key(
+        advect,
+        seq,
+        xyz0,
+        t_key,
+        t0,
+        t1,
+        {"integration": integration, "window": history},
+        window_from=wf,
+        window_state=start if hand_on else None,
+    )
+    if isinstance(camera, CameraTrack) or hasattr(camera, "times"):
+        track = camera
+    else:
+        track = CameraTrack([t_key], (camera,))
+    emit_anchors, notes = None, [""] * len(lifted)
+    if len(anchor0):
+        from .emitting import emitted_curves
+
+        per = _refit_one(lifted, params, counts, xyz, key_index, times * fps, settings)
+        emitted = np.array([s.emission is not None for s in lifted])
+        emit_anchors = np.where(emitted, n_samples + np.cumsum(emitted) - 1, -1)
+        for m, s in enumerate(lifted):
+            if s.emission is None:
+                continue
+            per[m], lifted[m], how = emitted_curves(
+                strokes2d[m],
+                s,
+                times,
+                xyz[:, emit_anchors[m]],
+                key_index,
+                camera=track,
+                image_size=image_size,
+                frames=times * fps,
+                settings=settings,
+            )
+            notes[m] = f"{picks.get(s.name, 'emitted (data-emit)')}; from its {s.emission.end}, trail {how}"
+        curves = CurveTrack.from_curves(per, [s.degree for s in lifted])
+    else:
+        curves = (
+            None if params is None else _refit_curves(lifted, params, counts, xyz, key_index, times * fps, settings)
+        )
+    for name, why in picks.items():
+        if why.startswith("carried"):
+            notes[[s.name for s in lifted].index(name)] = why
+    return AdvectResult(
+        tuple(lifted),
+        times,
+        xyz,
+        inside,
+        track,
+        fps,
+        t_key,
+        image_size,
+        space,
+        str(man.cache_dir),
+        sample_params=params,
+        sample_counts=counts,
+        curves=curves,
+        refit=settings,
+        emit_anchors=emit_anchors,
+        emit_notes=tuple(notes),
+    )
+
+
+def _on_the_image_plane(kf, man):
+    """A 2D (motion-vector) cache's key strokes scaled onto its images, on the plane the field lives on:
+    ``(strokes2d, pixel camera, image size)``."""
+    from ..export.motion2d import PLANE_DEPTH, pixel_camera
+
+    w, h = man.extra["image_size"]
+    sx, sy = w / kf.width, h / kf.height
+    if not math.isclose(sx, sy, rel_tol=1e-3):
+        raise StrokeError(
+            f"the key frame ({kf.width:g} x {kf.height:g}) and the motion vectors "
+            f"({w} x {h}) have different aspect ratios"
+        )
+    strokes2d = [
+        dataclasses.replace(
+            s,
+            points=s.points * sx,
+            depth=PLANE_DEPTH,
+            canvas=(w, h),
+            style=dataclasses.replace(s.style, canvas_width=float(w), width=s.style.width * sx),
+        )
+        for s in kf.strokes
+    ]
+    camera = pixel_camera(w, h)
+    image_size = (float(w), float(h))
+    return strokes2d, camera, image_size
+
+
+_KEY_EPS = 1e-9  # seconds: a pass shorter than this from the key is none
+
+
+def _advect_from_key(advect, seq, xyz0, t_key, t0, t1, kw, *, window_from=None, window_state=None):
+    """Carry ``xyz0`` from the key time back to ``t0`` and forward to ``t1``: ``(times, xyz, inside, key index)``
+    in increasing time (the key sample once).  ``window_state`` (the window pre-rolled from
+    ``window_from``, :func:`vdbflow.field.sequence.start_window`) goes to the forward pass when given."""
+    eps = _KEY_EPS
+    parts_t, parts_x, parts_in = [], [], []
+    if t0 < t_key - eps:
+        back = advect(seq, xyz0, t_key, t0, **kw)
+        parts_t.append(np.asarray(back.times)[::-1][:-1])
+        parts_x.append(np.asarray(back.xyz_ws)[::-1][:-1])
+        parts_in.append(np.asarray(back.inside)[::-1][:-1])
+    if t1 > t_key + eps:
+        more = {} if window_state is None else {"window_state": window_state}
+        fwd = advect(seq, xyz0, t_key, t1, **kw, window_from=window_from, **more)
+        parts_t.append(np.asarray(fwd.times))
+        parts_x.append(np.asarray(fwd.xyz_ws))
+        parts_in.append(np.asarray(fwd.inside))
+    else:
+        parts_t.append(np.array([t_key]))
+        parts_x.append(xyz0[None])
+        parts_in.append(np.ones((1, len(xyz0)), bool))
+    times = np.concatenate(parts_t)
+    return times, np.concatenate(parts_x), np.concatenate(parts_in), len(times) - len(parts_t[-1])
+
+
+def open_cache(cache):
+    """``cache`` as an opened :class:`~vdbflow.field.sequence.MotionSequence` that keeps its manifest:
+    itself, or the sequence of the cache folder ``cache`` (``motion.json`` read once, here)."""
+    from ..field.sequence import MotionSequence
+
+    if isinstance(cache, MotionSequence):
+        if cache.manifest is None:
+            raise SequenceError(
+                "advect_keyframe needs a motion cache: a MotionSequence opened with "
+                "MotionSequence.open (it keeps the cache's motion.json) or the cache folder"
+            )
+        return cache
+    return MotionSequence.open(cache)
+
+
+def _group(value, kind, name: str):
+    """An option group as given, or its defaults (None); anything else is refused."""
+    if value is None:
+        return kind()
+    if not isinstance(value, kind):
+        raise UsageError(f"advect_keyframe's {name}= must be a {kind.__name__}, got {type(value).__name__}")
+    return value
+
+
+def _carried_points(strokes2d, lifted, settings):
+    """The points advected for the lifted strokes: ``(xyz (N, 3), params (N,) or None, counts (M,) or None)``.
+
+    Dense samples are placed on the key drawing (key-frame pixels) and evaluated on
+    the lifted curves at the same parameters, so they start exactly on the key curve.
+    """
+    if settings["samples"] == "control":
+        return np.concatenate([s.points for s in lifted]), None, None
+    from ..draw.refit import sample_params
+
+    # an emitted stroke has no samples: its anchor is carried instead (see advect_keyframe)
+    us = [
+        sample_params(s2, settings["sample_spacing_px"]) if s.emission is None else np.zeros(0)
+        for s2, s in zip(strokes2d, lifted)
+    ]
+    xyz = np.concatenate([s.evaluate(u) if len(u) else np.zeros((0, 3)) for s, u in zip(lifted, us)])
+    return xyz, np.concatenate(us), np.array([len(u) for u in us], np.int64)
+
+
+def _refit_one(strokes, params, counts, xyz, key_index, frames, settings) -> list:
+    """Per stroke, its refit curves at every sample (stepping outward from ``key_index``)."""
+    from ..draw.refit import refit_stroke
+
+    cuts = np.concatenate([[0], np.cumsum(counts)])
+    kw = {k: settings[k] for k in ("smoothing", "coherence", "dynamic_points", "max_points_factor", "stretch_split")}
+    return [
+        refit_stroke(s, params[cuts[m] : cuts[m + 1]], xyz[:, cuts[m] : cuts[m + 1]], key_index, frames=frames, **kw)
+        if s.emission is None
+        else None  # an emitted stroke's curves come from its trail (vdbflow.app.emitting)
+        for m, s in enumerate(strokes)
+    ]
+
+
+def _refit_curves(strokes, params, counts, xyz, key_index, frames, settings) -> CurveTrack:
+    return CurveTrack.from_curves(
+        _refit_one(strokes, params, counts, xyz, key_index, frames, settings), [s.degree for s in strokes]
+    )
+
+
+def advection_frame(frame, camera, space: str = "world"):
+    """The :class:`~vdbflow.field.frames.Frame` (or None: the world) that ``advect_keyframe``'s
+    ``Integration.frame`` names."""
+    from ..core.errors import FrameError
+    from ..field.frames import Frame, as_frame
+
+    if isinstance(frame, str) and frame == "camera":
+        if space == "pixels" or not isinstance(camera, CameraTrack) or len(camera.times) < 2:
+            return None
+        m = np.stack([c.camera_to_world for c in camera.cameras])
+        return Frame.from_track(camera) if np.any(m != m[0]) else None
+    if space == "pixels" and frame not in (None, "world"):
+        raise FrameError("a 2D motion-vector cache is advected in its image plane: frame must be 'camera' or 'world'")
+    return as_frame(frame)
+
+
+def _advect_two_keys(
+    seq,
+    ka,
+    kb,
+    camera,
+    fa,
+    fb,
+    *,
+    integration: Integration,
+    window,
+    lift: Lift,
+    blend,
+    settings=None,
+    advect=None,
+) -> AdvectResult:
+    from ..draw.lift import lift_strokes
+    from ..io.vdb import read_grid
+
+    man = seq.manifest
+    if man.extra.get("space") == "pixels":
+        raise SequenceError("two-key in-betweening is for 3D motion caches")
+    if camera is None:
+        raise StrokeError("advecting a 3D motion cache needs a camera")
+    fa = fa if fa is not None else ka.frame
+    fb = fb if fb is not None else kb.frame
+    if fa is None or fb is None:
+        raise StrokeError("two-key in-betweening needs both keys' frames (data-frame, or give them)")
+    if not fa < fb:
+        raise StrokeError(f"key A (frame {fa:g}) must come before key B (frame {fb:g})")
+    a_s, b_s = list(ka.strokes), list(kb.strokes)
+    if len(a_s) != len(b_s):
+        raise StrokeError(f"{kb.path or 'key B'}: {len(b_s)} strokes, key A has {len(a_s)}")
+    for i, (x, y) in enumerate(zip(a_s, b_s)):
+        if (
+            x.count != y.count
+            or x.degree != y.degree
+            or not np.allclose(x.knots, y.knots)
+            or not np.allclose(x.weights, y.weights)
+        ):
+            raise StrokeError(
+                f"{kb.path or 'key B'}: stroke {i} ({y.name!r}) does not match key A's "
+                f"{x.name!r} (control points, degree, knots and weights must agree)"
+            )
+    fps = man.fps
+    t_a, t_b = fa / fps, fb / fps
+    ts = man.times
+    if not (ts[0] - 1e-9 <= t_a and t_b <= ts[-1] + 1e-9):
+        raise SequenceError(
+            f"{man.cache_dir}: key frames {fa:g} and {fb:g} are not both inside the cache's "
+            f"frames {man.frames[0]}..{man.frames[1]}"
+        )
+    inset = lift.inset_voxels * man.voxel_size
+    la = lift_strokes(
+        a_s,
+        camera,
+        t_a,
+        field=read_grid(man.nearest(t_a).path, man.grid),
+        depth=lift.depth,
+        fallback_depth=lift.fallback_depth,
+        preserve_projection=False,
+        inset=inset,
+        perspective_widths=lift.perspective_widths,
+    )
+    lb = lift_strokes(
+        b_s,
+        camera,
+        t_b,
+        field=read_grid(man.nearest(t_b).path, man.grid),
+        fallback_depth=lift.fallback_depth,
+        preserve_projection=False,
+        inset=inset,
+    )
+    from ..field.inbetweening import inbetween
+
+    settings = settings or Refit("control", 1.0, 0.0, 0.0, False).settings()
+    xa, params, counts = _carried_points(a_s, la, settings)
+    xb, _, _ = _carried_points(a_s, lb, settings)  # key A's parameters: the same material on both keys
+    ib = inbetween(
+        seq,
+        xa,
+        xb,
+        t_a=t_a,
+        t_b=t_b,
+        weight=blend,
+        advect=advect,
+        integration=integration,
+        window=window,
+    )
+    inside = np.asarray(ib.forward.inside) | np.asarray(ib.backward.inside)
+    track = camera if hasattr(camera, "times") else CameraTrack([t_a], (camera,))
+    curves = None
+    if params is not None:
+        from ..draw.refit import blend_curves
+
+        times = np.asarray(ib.times)
+        fwd = _refit_one(la, params, counts, np.asarray(ib.forward.xyz_ws), 0, times * fps, settings)
+        bwd = _refit_one(lb, params, counts, np.asarray(ib.backward.xyz_ws), len(times) - 1, times * fps, settings)
+        curves = CurveTrack.from_curves(
+            [blend_curves(f, b, ib.weights, s.degree) for f, b, s in zip(fwd, bwd, la)], [s.degree for s in la]
+        )
+    return AdvectResult(
+        tuple(la),
+        np.asarray(ib.times),
+        np.asarray(ib.xyz_ws),
+        inside,
+        track,
+        fps,
+        t_a,
+        (ka.width, ka.height),
+        "world",
+        str(man.cache_dir),
+        (float(ib.max_gap), float(ib.max_gap_time)),
+        sample_params=params,
+        sample_counts=counts,
+        curves=curves,
+        refit=settings,
+    )
