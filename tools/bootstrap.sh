@@ -77,15 +77,17 @@ if [ "$WITH_PYOPENVDB" = 1 ]; then
 fi
 
 # --- numba's kernels, compiled once per change of the jitted sources -----------------------
-# numba compiles each kernel on its first call and caches it in vdbflow's __pycache__; a first
-# `vdbflow demo` or test run would otherwise spend minutes compiling. A --quick demo calls them all.
+# numba compiles each kernel on its first call and caches it in vdbflow's __pycache__, keyed on the
+# CPU (a cache made on another CPU is not loaded: tests/test_kernels_cache.py); a first `vdbflow demo`
+# or test run would otherwise start by compiling. A --quick demo calls every kernel the full demo
+# does (benchmarks/bench_first_run.py measures it).
 if [ "$WARM_KERNELS" = 1 ]; then
   wkey=$( (cat $(grep -rl numba vdbflow --include='*.py' | sort) && \
-           "$VENV/bin/python" -c 'import numba, numpy, sys; print(numba.__version__, numpy.__version__, sys.version)') \
+           "$VENV/bin/python" -c 'import numba, numpy, sys, llvmlite.binding as ll; print(numba.__version__, numpy.__version__, sys.version, ll.get_host_cpu_name())') \
          | sha256sum | cut -c1-16)
   wstamp="$VENV/.vdbflow-kernels"
   if [ "$(cat "$wstamp" 2>/dev/null)" != "$wkey" ]; then
-    say "compiling vdbflow's numba kernels (once; a few minutes on a first set-up)"
+    say "compiling vdbflow's numba kernels (once; about a minute on a first set-up)"
     wdir=$(mktemp -d)
     if "$VENV/bin/vdbflow" demo --quick --out "$wdir/demo" -q; then
       echo "$wkey" > "$wstamp"

@@ -8,10 +8,10 @@ rasterization kernels (:mod:`vdbflow.export.rasterize`) and the dilation shell
 kernel (:mod:`vdbflow.export.dilate`).  Nothing here allocates without bound:
 the callers size every array.
 
-The helpers are called, not IR-inlined (``inline="always"``): numba types and compiles
-an inlined function again at every call site (``_cone_max`` had six in the band kernel,
-``_clip`` ten), while a called one compiles once per signature and LLVM inlines it
-into the kernel that links it (docs/advection.md, "What a first run compiles").
+``_cone_max`` (six call sites in the band kernel, once per edge) is called, not IR-inlined:
+numba types and compiles an ``inline="always"`` function again at every call site.  The
+per-voxel helpers stay IR-inlined: called, the band rasterization ran 1.3-2.7x slower
+(docs/advection.md, "What a first run compiles").
 """
 
 from __future__ import annotations
@@ -36,7 +36,7 @@ _E2 = 2.3456789e-6
 _BLOCK_BITS = np.int64((1 << 42) | (1 << 21) | 3)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def _slot(key, bits):
     # 2x2x4 blocks of voxels share 16 consecutive slots (two cache lines of keys): face
     # neighbours are often in the same block; the block is placed by Fibonacci hashing
@@ -82,7 +82,7 @@ def _rebuild(slot_keys, slot_idx, bits, keys, n):
         find_or_insert(slot_keys, slot_idx, bits, keys[i], i)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def _key(i, j, k):
     return ((np.int64(i) + _OFF) << 42) | ((np.int64(j) + _OFF) << 21) | (np.int64(k) + _OFF)
 
@@ -194,7 +194,7 @@ def _cone_max(vx, vy, vz, ux, uy, uz, m0x, m0y, m0z, m1x, m1y, m1z, has0, has1):
     return best
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def _claim(slot_keys, slot_idx, bits, keys, dist2, gen, n, capacity, key, d2):
     """Claim voxel ``key`` for a feature at squared distance ``d2`` (nearest wins): returns
     ``(row, count)``, the row whose values the caller then writes, or -1 when the voxel keeps a
@@ -212,7 +212,7 @@ def _claim(slot_keys, slot_idx, bits, keys, dist2, gen, n, capacity, key, d2):
     return idx, n
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def _vat(vel, grad, pts, ia, x, y, z, c):
     """Component ``c`` of vertex ``ia``'s first-order velocity at index position (x, y, z):
     ``vel[ia] + grad[ia] @ ((x, y, z) - pts[ia])``."""
@@ -224,7 +224,7 @@ def _vat(vel, grad, pts, ia, x, y, z, c):
     )
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def _vel(vel, grad, pts, lin, ia, x, y, z, c):
     """Component ``c`` of the velocity vertex ``ia`` gives a voxel at index position (x, y, z):
     first order (:func:`_vat`) when ``lin``, else the vertex's own ``vel[ia, c]``."""
@@ -233,7 +233,7 @@ def _vel(vel, grad, pts, lin, ia, x, y, z, c):
     return vel[ia, c]
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def _clip(lo, hi, a, b):
     """Intersect [lo, hi] with {s : a + b s >= 0}."""
     if b > 1e-14:
