@@ -45,8 +45,11 @@ def test_the_demo_runs_from_an_installed_wheel(tmp_path):
     venv = tmp_path / "venv"
     subprocess.run([sys.executable, "-m", "venv", str(venv)], check=True)  # no system site packages
     py = venv / "bin" / "python"
-    # numpy 1.x as in the project's own venv (tools/bootstrap.sh)
-    r = subprocess.run([str(py), "-m", "pip", "install", "-q", str(wheel), "numpy<2"], capture_output=True, text=True)
+    # numpy 1.x as in the project's own venv (tools/bootstrap.sh); --no-compile: pip would byte-compile
+    # every module of every dependency (~20 s CPU), where the demo below imports a few of them
+    r = subprocess.run(
+        [str(py), "-m", "pip", "install", "-q", "--no-compile", str(wheel), "numpy<2"], capture_output=True, text=True
+    )
     assert r.returncode == 0, r.stderr[-3000:]
 
     work = tmp_path / "empty"
