@@ -10,8 +10,9 @@ times, each re-run's wall time as the process prints it (advect *and* the PNG fr
 Checks that a re-run's trajectories are bit for bit those of a cold run of the same drawing, and
 prints the load average (absolute times on a shared machine are the load's too).
 
-What it does not do yet: keep the merged history window between runs (issue 22, part 2), so a
-re-run still merges it.
+A ``--watch`` process keeps the fields each substep is sampled in (read, made frame-relative, merged
+into the history window) between its runs (``advect_sequence(fields_memo=)``): a re-run reads and
+merges nothing.  Not done yet: keeping them on disk for a *new* process (issue 22, part 2).
 """
 
 from __future__ import annotations
@@ -104,12 +105,13 @@ def _bench(a) -> None:
     cmd = [sys.executable, "-m", "vdbflow.cli", *ADVECT, "--out", "watch.npz", "--watch"]
     cmd += ["--watch-runs", str(a.rounds + 1)]
     proc = subprocess.Popen(cmd, cwd=work, env=env, stdout=subprocess.PIPE, text=True)
-    runs = []
+    runs, advects = [], []
     for line in proc.stdout:
         m = re.match(r"\[run (\d+)\] ([\d.]+) s", line)
         if not m:
             continue
         runs.append(float(m.group(2)))
+        advects.append(float(re.search(r"\(advect ([\d.]+) s", line).group(1)))
         n = int(m.group(1))
         if n <= a.rounds:
             time.sleep(0.5)
@@ -119,15 +121,18 @@ def _bench(a) -> None:
             new = re.sub(r'd="M ([^"]*)"', lambda mm: 'd="M ' + _moved(mm.group(1), 2.0) + '"', text, count=1)
             key.write_text(new)
     proc.wait(timeout=300)
-    for i, t in enumerate(runs):
-        print(f"watch run {i + 1}: {t:.2f} s (advect + {'first ' if i == 0 else 're-'}render of the PNG frames)")
+    for i, (t, ta) in enumerate(zip(runs, advects)):
+        print(f"watch run {i + 1}: {t:.2f} s, of which advect {ta:.2f} s (the rest: the PNG frames' render)")
     from vdbflow.io.result import load_result
 
     last_cold = load_result(work / f"cold{a.rounds - 1}.npz")
     watched = load_result(work / "watch.npz")
     same = np.array_equal(last_cold.xyz_ws, watched.xyz_ws) and np.array_equal(last_cold.inside, watched.inside)
     print(f"the last re-run's trajectories equal the cold run's of the same drawing bit for bit: {same}")
-    print(f"median cold process {np.median(cold):.2f} s, median watch re-run {np.median(runs[1:]):.2f} s")
+    print(
+        f"median cold process {np.median(cold):.2f} s; median watch re-run {np.median(runs[1:]):.2f} s, "
+        f"its advect {np.median(advects[1:]):.2f} s ({np.median(advects[1:]) / np.median(cold):.0%} of a cold process)"
+    )
     print(f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
 
 

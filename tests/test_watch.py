@@ -82,3 +82,34 @@ def test_advect_watch_rewrites_the_result_and_its_frames(tmp_path, capsys):
     assert second.xyz_ws.shape == first.xyz_ws.shape and not np.allclose(second.xyz_ws[k], first.xyz_ws[k])
     text = capsys.readouterr().out
     assert text.count("[run ") == 2 and "rendered 4 files into" in text and "advected 2 strokes" in text
+
+
+def test_kept_fields_give_a_changed_drawing_bit_for_bit_without_reading_a_grid(tmp_path, monkeypatch):
+    from vdbflow.app.advect import advect_keyframe
+    from vdbflow.core.camera import Camera
+    from vdbflow.field.options import Window
+    from vdbflow.field.sequence import MotionSequence
+    from vdbflow.field.window import HistoryWindow
+
+    uniform_cache(tmp_path / "cache", step=(1, 0, 0))  # the cube moves: the window remembers where it was
+    a, b = tmp_path / "a.json", tmp_path / "b.json"
+    a.write_text(KEY_JSON)
+    b.write_text(KEY_JSON.replace("[40, 30], [45, 34]", "[38, 28], [44, 33]"))  # a changed drawing
+    seq = MotionSequence.open(tmp_path / "cache")
+    cam = Camera.from_spec(CAM_SPEC)
+    opts = dict(window=Window(HistoryWindow(max_age=3)))
+    cold = advect_keyframe(seq, b, cam, **opts)
+    memo = {}
+    advect_keyframe(seq, a, cam, fields_memo=memo, **opts)
+    assert memo["bytes"] > 0 and len(memo) > 5
+    reads = []
+    real = MotionSequence._read
+    monkeypatch.setattr(MotionSequence, "_read", lambda self, k: reads.append(k) or real(self, k))
+    warm = advect_keyframe(seq, b, cam, fields_memo=memo, **opts)
+    assert reads == []  # every field came from the memo
+    np.testing.assert_array_equal(warm.xyz_ws, cold.xyz_ws)
+    np.testing.assert_array_equal(warm.inside, cold.inside)
+    np.testing.assert_array_equal(warm.times, cold.times)
+    # without the memo the same call reads the grids again
+    advect_keyframe(seq, b, cam, **opts)
+    assert len(reads) >= 8

@@ -41,6 +41,7 @@ def advect_keyframe(
     key_b_frame: float | None = None,
     blend: str = "smoothstep",
     advect=None,
+    fields_memo: dict | None = None,
 ) -> AdvectResult:
     """Lift a key frame's strokes and carry them through a motion cache.
 
@@ -100,6 +101,10 @@ def advect_keyframe(
         signature (default: that function, in this process).
         :mod:`vdbflow.app.distributed` passes one that runs point chunks as
         Dask tasks (with two keys, both passes).
+    fields_memo : dict or None
+        Kept between calls with the same cache and options (``vdbflow advect --watch``): the fields
+        the points were carried through are kept and reused (see :func:`vdbflow.advect_sequence`);
+        used by the one-key path in this process only (not with ``advect=`` or two keys).
 
     Returns
     -------
@@ -206,6 +211,9 @@ def advect_keyframe(
     )
     xyz0, params, counts = _carried_points(kf.strokes, lifted, settings)
 
+    kw = {"integration": integration, "window": history}
+    if advect is None and fields_memo is not None:
+        kw["fields_memo"] = fields_memo
     advect = advect_sequence if advect is None else advect
     times, xyz, inside, key_index = _advect_from_key(
         advect,
@@ -214,7 +222,7 @@ def advect_keyframe(
         t_key,
         t0,
         t1,
-        {"integration": integration, "window": history},
+        kw,
         window_from=wf,
         window_state=start if hand_on else None,
     )

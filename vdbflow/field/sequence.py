@@ -33,7 +33,7 @@ import numpy as np
 
 from ..core.errors import FrameError, SequenceError, TransformMismatchError, VdbflowError
 from ..core.grid import SparseGrid
-from ..core.limits import check_allocation
+from ..core.limits import check_allocation, memory_cap
 from ..core.transform import Transform
 from ..core.threads import one_blas_thread
 from ..io.manifest import Manifest
@@ -622,6 +622,7 @@ def advect_sequence(
     progress: bool | None = None,
     window_from: float | None = None,
     window_state: WindowState | None = None,
+    fields_memo: dict | None = None,
     **options,
 ) -> Trajectory:
     """Carry points through a motion sequence from time ``t0`` to ``t1``.
@@ -672,6 +673,14 @@ def advect_sequence(
         sequence, ``t0``, direction, ``window``, ``window_from`` and ``frame``: used
         as it is instead of merging the pre-roll again (a state of another start
         grid is refused).
+    fields_memo : dict or None
+        Kept by the caller between calls that differ only in their points and their span
+        (``vdbflow advect --watch``: the same sequence, ``integration``, ``window`` and
+        ``window_from`` every time): the field each substep is sampled in -- its grid after the
+        frame's velocity is taken off and the window merged, with the window's state -- is kept
+        here (up to a quarter of the memory cap, :func:`vdbflow.core.limits.memory_cap`) and a
+        later call that integrates from the same first grid in the same direction reuses it
+        instead of reading and merging again: the same objects, so the same result bit for bit.
 
     Returns
     -------
@@ -736,7 +745,10 @@ def advect_sequence(
         for g in pair if hold < 0 else pair[:1]:
             if g not in use:
                 use.append(g)
-    loader = _Loader(seq, use)
+    # the fields of an earlier call (fields_memo) are keyed by where their window's chain starts
+    chain = ("fields", backward, None if window is None else (window_from, use[0] if use else None))
+    memo_budget = memory_cap() // 4
+    loader = _Loader(seq, [k for k in use if fields_memo is None or (chain, k) not in fields_memo])
     fields: dict[int, object] = {}  # grid index -> the SparseGrid sampled (raw or window)
     state = None
     show = sys.stderr.isatty() if progress is None else bool(progress)
@@ -750,6 +762,11 @@ def advect_sequence(
         nonlocal state
         if k in fields:
             return fields[k]
+        if fields_memo is not None and (chain, k) in fields_memo:
+            g, kept = fields_memo[(chain, k)]
+            state = kept if window is not None else state
+            fields[k] = g
+            return g
         g = loader.get(k)
         if relative:
             g = frame_relative(g, fr, float(ts[k]))
@@ -757,6 +774,12 @@ def advect_sequence(
             state = window.merge(state, g, time=float(ts[k]), frame=fr)
             g = state.grid
         fields[k] = g
+        if fields_memo is not None:
+            size = g.leaf_values.nbytes + g.leaf_masks.nbytes + (state.ages.nbytes if window is not None else 0)
+            used = fields_memo.get("bytes", 0)
+            if used + size <= memo_budget:
+                fields_memo[(chain, k)] = (g, state if window is not None else None)
+                fields_memo["bytes"] = used + size
         return g
 
     try:

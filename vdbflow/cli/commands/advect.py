@@ -278,12 +278,17 @@ def run(args) -> int:
     cam = _camera(args, seq.manifest, args.frames)
     groups = option_groups(args, cam)  # built once, for every run of --watch
 
+    # --watch keeps the fields each substep is sampled in between its runs (the drawing never changes them)
+    memo = {} if args.watch else None
+
     def once():
-        return _advect_once(args, seq, cam, groups, advect_keyframe, save_result)
+        return _advect_once(args, seq, cam, groups, advect_keyframe, save_result, memo)
 
     if not args.watch:
         print("\n".join(once()[1]))
         return 0
+    import time
+
     from ...app.watch import watch_files
 
     from ...core.errors import UsageError
@@ -297,9 +302,17 @@ def run(args) -> int:
     def again() -> str:
         from ...app.render import render_frames
 
+        t0 = time.perf_counter()
         res, lines = once()
+        t1 = time.perf_counter()
         written = render_frames(res, out_dir=frames_dir, formats=formats)
-        return "; ".join([*lines, f"rendered {sum(len(v) for v in written.values())} files into {frames_dir}"])
+        n = sum(len(v) for v in written.values())
+        return "; ".join(
+            [
+                *lines,
+                f"rendered {n} files into {frames_dir} (advect {t1 - t0:.2f} s, render {time.perf_counter() - t1:.2f} s)",
+            ]
+        )
 
     watch_files([k for k in (args.keyframe, args.keyframe_b) if k], again, runs=args.watch_runs)
     return 0
@@ -312,7 +325,7 @@ def _frames_dir(out) -> str:
     return root + "_frames"
 
 
-def _advect_once(args, seq, cam, groups, advect_keyframe, save_result):
+def _advect_once(args, seq, cam, groups, advect_keyframe, save_result, memo=None):
     """One advection of the key file(s) as they are now: ``(result, the lines to print)``."""
     from ...io.keyframes import read_keyframe
 
@@ -332,6 +345,7 @@ def _advect_once(args, seq, cam, groups, advect_keyframe, save_result):
         scheduler=args.scheduler,
         progress=progress_of(args),
         **groups,
+        **({} if memo is None else {"fields_memo": memo}),
     )
     save_result(args.out, res)
     n = res.xyz_ws.shape[1]
