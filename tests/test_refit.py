@@ -234,3 +234,14 @@ def test_refit_group_checks_and_records_its_settings():
     ):
         with pytest.raises(StrokeError, match=match):
             Refit(**bad)
+
+
+def test_insert_knots_keeps_the_curve():
+    from vdbflow.core.strokes import Stroke
+    from vdbflow.draw.refit import insert_knots
+
+    s = Stroke(np.array([[0.0, 0, 0], [1, 2, 0], [3, 2, 1], [4, 0, 0], [6, 1, 0]]), weights=[1, 2, 1, 0.5, 1])
+    r = insert_knots(s, [0.2, 0.7, 0.7])
+    assert r.count == s.count + 3 and r.emission is None
+    u = np.linspace(*s.domain, 101)
+    np.testing.assert_allclose(r.evaluate(u), s.evaluate(u), atol=1e-12)
