@@ -265,6 +265,9 @@ def test_cli_end_to_end(cache, tmp_path, capsys):
     assert "tip: emitted from its start" in text and "free: carried" in text and "trail 0.2" in text
     res = load_result(out)
     assert res.strokes[0].emission is not None and res.strokes[1].emission is None
-    png = tmp_path / "png"
-    assert main(["render", str(out), "--out", str(png), "--size", f"{W}x{H}", "--format", "png"]) == 0
-    assert len(list(png.glob("*.png"))) == 13
+    o = tmp_path / "o"
+    assert main(["render", str(out), "--out", str(o), "--formats", "png,exr,svg,usd", "--quiet"]) == 0
+    assert len(list(o.glob("strokes.*.png"))) == len(list(o.glob("strokes.*.exr"))) == 13
+    # the emitted trail is drawn like any stroke: in every SVG frame and as a USD curve
+    assert all('data-stroke="tip"' in f.read_text() for f in o.glob("strokes.*.svg"))
+    assert 'NurbsCurves "tip"' in (o / "strokes.usda").read_text()
