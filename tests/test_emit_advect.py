@@ -263,6 +263,7 @@ def test_cli_end_to_end(cache, tmp_path, capsys):
     text = capsys.readouterr().out
     assert rc == 0
     assert "tip: emitted from its start" in text and "free: carried" in text and "trail 0.2" in text
+    assert "samples and 1 anchor) over" in text
     res = load_result(out)
     assert res.strokes[0].emission is not None and res.strokes[1].emission is None
     o = tmp_path / "o"

@@ -385,10 +385,8 @@ def _advect(run: _Run) -> None:
             )
             save_result(result_path, res)
             stamp.write(d)
-        n = res.xyz_ws.shape[1]
-        what = "control points" if res.sample_params is None else "samples"
         run.say(
-            f"advect    {len(res.strokes)} strokes, {n} {what} over {len(res.times)} substeps "
+            f"advect    {len(res.strokes)} strokes, {res.points_carried()} over {len(res.times)} substeps "
             f"-> {result_path}{' [reused]' if rec.note else ''}"
         )
     run.res = res

@@ -172,6 +172,15 @@ class AdvectResult:
         object.__setattr__(self, "strokes", tuple(self.strokes))
         object.__setattr__(self, "camera", cam)
 
+    def points_carried(self) -> str:
+        """What ``xyz_ws`` carries, in words: ``"N control points"``, ``"N samples"`` or
+        ``"N samples and E anchors"`` (the emitted strokes')."""
+        n = self.xyz_ws.shape[1]
+        if self.sample_params is None:
+            return f"{n} control points"
+        e = 0 if self.emit_anchors is None else int((self.emit_anchors >= 0).sum())
+        return f"{n - e} samples" + (f" and {e} anchor{'s' * (e != 1)}" if e else "")
+
     @property
     def frames(self) -> np.ndarray:
         """Frame numbers of the samples, ``times * fps`` (S,)."""

@@ -347,11 +347,9 @@ def _advect_once(args, seq, cam, groups, advect_keyframe, save_result):
     for s, note in zip(res.strokes, res.emit_notes):
         if note:
             print(f"{s.name}: {note}")
-    n = res.xyz_ws.shape[1]
-    what = "control points" if res.sample_params is None else "samples"
     inside = float(res.inside.mean()) if res.inside.size else 0.0
     lines = [
-        f"advected {len(res.strokes)} strokes ({n} {what}) over {len(res.times)} samples, "
+        f"advected {len(res.strokes)} strokes ({res.points_carried()}) over {len(res.times)} samples, "
         f"frames {res.frames[0]:g}..{res.frames[-1]:g}; {inside:.0%} of point-samples inside the field; "
         f"wrote {args.out}"
     ]
