@@ -678,7 +678,9 @@ def advect_sequence(
         (``vdbflow advect --watch``: the same sequence, ``integration``, ``window`` and
         ``window_from`` every time): the field each substep is sampled in -- its grid after the
         frame's velocity is taken off and the window merged, with the window's state -- is kept
-        here (up to a quarter of the memory cap, :func:`vdbflow.core.limits.memory_cap`) and a
+        here (their leaves and ages up to a quarter of the memory cap,
+        :func:`vdbflow.core.limits.memory_cap`; the sampling indexes kept with them take about as
+        much again; entries of other starts stay until the dict is dropped) and a
         later call that integrates from the same first grid in the same direction reuses it
         instead of reading and merging again: the same objects, so the same result bit for bit.
 
