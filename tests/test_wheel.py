@@ -45,17 +45,22 @@ def test_the_demo_runs_from_an_installed_wheel(tmp_path):
     venv = tmp_path / "venv"
     subprocess.run([sys.executable, "-m", "venv", str(venv)], check=True)  # no system site packages
     py = venv / "bin" / "python"
+    # nothing of this checkout on the path: pip would take a vdbflow*.egg-info on PYTHONPATH as installed
+    env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "VIRTUAL_ENV")}
+    env["PATH"] = f"{venv / 'bin'}:/usr/bin:/bin"
     # numpy 1.x as in the project's own venv (tools/bootstrap.sh); --no-compile: pip would byte-compile
     # every module of every dependency (~20 s CPU), where the demo below imports a few of them
     r = subprocess.run(
-        [str(py), "-m", "pip", "install", "-q", "--no-compile", str(wheel), "numpy<2"], capture_output=True, text=True
+        [str(py), "-m", "pip", "install", "-q", "--no-compile", str(wheel), "numpy<2"],
+        env=env,
+        capture_output=True,
+        text=True,
     )
     assert r.returncode == 0, r.stderr[-3000:]
+    assert (venv / "bin" / "vdbflow").is_file(), "pip installed no vdbflow script"
 
     work = tmp_path / "empty"
     work.mkdir()
-    env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "VIRTUAL_ENV")}
-    env["PATH"] = f"{venv / 'bin'}:/usr/bin:/bin"
     r = subprocess.run(
         [str(venv / "bin" / "vdbflow"), "demo", "--quick", "--out", "out", "--quiet"],
         cwd=work,
