@@ -404,7 +404,9 @@ def emitter_paths(first: float, last: float, shot: str | Shot = DEFAULT_SHOT, *,
     """Where each contrail's emitter was from frame ``first`` to ``last``, for :mod:`vdbflow.app.metrics`.
 
     Returns ``{contrail name: (times in seconds (T,), world positions (T, 3))}``
-    for the strokes of :data:`CONTRAILS`, sampled ``samples_per_frame`` times a frame.
+    for the strokes of :data:`CONTRAILS`, sampled ``samples_per_frame`` times a frame.  The times are
+    on a result's clock, ``frame / FPS`` (an :class:`~vdbflow.io.result.AdvectResult`'s ``times``, which
+    the metrics compare them with), not the scene's own seconds from :data:`FIRST_FRAME`.
     """
     n = int(round((float(last) - float(first)) * samples_per_frame)) + 1
     if n < 2:
@@ -413,7 +415,7 @@ def emitter_paths(first: float, last: float, shot: str | Shot = DEFAULT_SHOT, *,
     tips = bird_mesh().tips
     idx = [tips[part] for part in CONTRAILS.values()]
     pts = np.stack([bird_points(t, shot)[idx] for t in tcs])
-    secs = (tcs - FIRST_FRAME) / FPS
+    secs = tcs / FPS
     return {name: (secs, pts[:, k]) for k, name in enumerate(CONTRAILS)}
 
 
