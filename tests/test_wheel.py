@@ -39,7 +39,7 @@ def test_the_demo_runs_from_an_installed_wheel(tmp_path):
         assert f"vdbflow/{data}" in names, f"{data} is not in the wheel"
     for script in ("hython_export.py", "python_sop_snippet.py", "vdbflow_houdini.py", "README.md"):
         assert f"vdbflow/houdini/{script}" in names, f"houdini_export/{script} is not in the wheel"
-    for module in ("__init__.py", "addon.py", "gpencil.py", "units.py"):  # the Blender add-on's package
+    for module in ("__init__.py", "addon.py", "gpencil.py", "motion.py", "units.py"):  # the Blender add-on's package
         assert f"vdbflow/blender/{module}" in names, f"vdbflow/blender/{module} is not in the wheel"
 
     venv = tmp_path / "venv"

@@ -23,14 +23,24 @@ assert bpy.ops.preferences.addon_install(filepath=zip_path) == {"FINISHED"}
 assert bpy.ops.preferences.addon_enable(module="vdbflow_blender") == {"FINISHED"}
 import vdbflow
 print("vdbflow from", vdbflow.__file__)
+assert "vdbflow_motion" in dir(bpy.ops.export_scene) and "vdbflow_advect" in dir(bpy.ops.object)
 assert bpy.ops.import_scene.vdbflow_result(filepath=result) == {"FINISHED"}
 ob = bpy.context.active_object
 print("imported", ob.type, len(ob.data.layers[0].frames))
 assert bpy.ops.export_scene.vdbflow_keyframe.poll()
 bpy.context.scene.frame_set(2)
 assert bpy.ops.export_scene.vdbflow_keyframe(filepath=result[:-4] + ".json") == {"FINISHED"}
+bpy.ops.mesh.primitive_cube_add()
+cube = bpy.context.active_object
+cube.location = (0, 0, 0); cube.keyframe_insert("location", frame=1)
+cube.location = (1, 0, 0); cube.keyframe_insert("location", frame=2)
+bpy.context.scene.frame_start, bpy.context.scene.frame_end = 1, 2
+cache = result[:-4] + "_cache"
+r = bpy.ops.export_scene.vdbflow_motion(directory=cache, voxel_size=0.25, substeps=2)
+assert r == {"FINISHED"}, r
+print("exported", sorted(__import__("os").listdir(cache)))
 bpy.ops.preferences.addon_disable(module="vdbflow_blender")
-assert hasattr(bpy.types, "VDBFLOW_OT_import_result") is False
+assert "vdbflow_result" not in dir(bpy.ops.import_scene)
 print("disabled")
 """
 
@@ -65,5 +75,6 @@ def test_the_addon_zip_installs_and_imports_a_result(tmp_path):
     assert run.returncode == 0, run.stdout[-2000:] + run.stderr[-2000:]
     assert f"vdbflow from {tmp_path / 'user'}" in run.stdout  # the add-on's own copy
     assert "imported GREASEPENCIL 4" in run.stdout and "disabled" in run.stdout
+    assert "'motion.json', 'motion.usda', 'vel']" in run.stdout  # the operator's cache (usd-core is in this venv)
     key = read_keyframe(tmp_path / "r.json")
     assert key.frame == 2.0 and [s.name for s in key.strokes] == ["ring", "tail"]

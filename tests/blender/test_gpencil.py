@@ -97,7 +97,7 @@ def test_radius_gives_vdbflows_pixel_width_on_screen(bpy, tmp_path):
     np.testing.assert_allclose(2 * r * W / (z * span), 2.0, rtol=1e-5)  # the tail is 2 px wide
 
 
-def _draw(bpy, points_list, *, cyclic=(), name="drawn"):
+def _draw(bpy, points_list, *, cyclic=(), name="drawn", frame=5):
     gp = bpy.data.grease_pencils_v3.new(name)
     obj = bpy.data.objects.new(name, gp)
     bpy.context.scene.collection.objects.link(obj)
@@ -106,7 +106,7 @@ def _draw(bpy, points_list, *, cyclic=(), name="drawn"):
     mat.grease_pencil.color = (0.0, 0.2140, 1.0, 1.0)  # linear of sRGB (0, 0.5, 1)
     gp.materials.append(mat)
     lay = gp.layers.new("ink")
-    d = lay.frames.new(5).drawing
+    d = lay.frames.new(frame).drawing
     d.add_strokes([len(p) for p in points_list])
     for s, pts in zip(d.strokes, points_list):
         for q, p in zip(s.points, pts):
@@ -238,3 +238,32 @@ def test_strokes_layer_and_manifest_line_up_with_the_scene_in_blenders_units(bpy
         lo, hi = box.min(axis=0), box.max(axis=0)
         assert np.all(verts >= lo - 1e-4) and np.all(verts <= hi + 1e-4), f  # inside the velocity field
         assert np.all(hi - lo < 10.0)  # metres: the bird is about 2 m across, not 10x that
+
+
+def test_a_layer_advected_through_a_cache_comes_back_moved(bpy, tmp_path):
+    import math
+
+    from tests.test_cmd_advect_render import uniform_cache
+    from vdbflow.blender.gpencil import advect_layer
+    from vdbflow.io.result import load_result
+
+    uniform_cache(tmp_path / "cache")  # a cube of +2 units/s along x, frames 1-4, Y up, 1 m a unit
+    sc = bpy.context.scene
+    sc.render.fps, sc.render.resolution_x, sc.render.resolution_y = 24, 320, 240
+    cam = bpy.data.objects.new("cam", bpy.data.cameras.new("cam"))
+    sc.collection.objects.link(cam)
+    cam.location, cam.rotation_euler = (0.0, -20.0, 0.0), (math.pi / 2, 0.0, 0.0)  # vdbflow's (0, 0, 20), looking at it
+    sc.camera = cam
+    # a line on the cube's front face (vdbflow z = 3.25 is Blender's y = -3.25)
+    obj = _draw(bpy, [np.array([[-2.0, -3.25, 0.5], [0.0, -3.25, -0.5], [2.0, -3.25, 0.5]])], frame=2)
+    sc.frame_set(5)
+    back = advect_layer(obj, tmp_path / "cache", frame=3, out=tmp_path / "r.npz")  # the drawing at or before 3
+    assert back.type == "GREASEPENCIL" and sc.frame_current == 5
+    res = load_result(tmp_path / "r.npz")
+    assert res.key_time == pytest.approx(2 / 24)
+    k = int(np.argmin(np.abs(res.times - res.key_time)))
+    key_pts = res.strokes_at(k)[0].points
+    np.testing.assert_allclose(key_pts[:, 2], 3.25, atol=1e-6)  # lifted where it was drawn, no depth guess
+    for i, t in enumerate(res.times):
+        np.testing.assert_allclose(res.strokes_at(i)[0].points, key_pts + [2.0 * (t - res.key_time), 0, 0], atol=1e-5)
+    assert [f.frame_number for f in back.data.layers[0].frames] == [1, 2, 3, 4]

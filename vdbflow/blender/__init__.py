@@ -7,6 +7,8 @@ library for Blender's Python (``bpy`` as a module, or Blender's own console) and
   Pencil v3 object, placed in 3D where the strokes are;
 * :func:`vdbflow.blender.gpencil.export_keyframe` -- a Grease Pencil layer's strokes at a frame as a
   vdbflow key frame (JSON, a depth per point);
+* :func:`vdbflow.blender.motion.export_objects` -- animated objects to a motion cache, and
+  :func:`vdbflow.blender.gpencil.advect_layer` -- a layer's drawing through a cache and back;
 * :mod:`vdbflow.blender.addon` -- the operators (File > Import / Export) and ``register`` /
   ``unregister``; ``make blender-addon`` builds the installable ``.zip`` (``docs/blender.md``).
 

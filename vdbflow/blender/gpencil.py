@@ -1,7 +1,8 @@
 """Grease Pencil v3 in and out: a vdbflow result as an animated Grease Pencil object, a Grease Pencil
 layer's strokes at a frame as a vdbflow key frame.
 
-Owns :func:`import_result`, :func:`export_keyframe` and :func:`scene_camera`.
+Owns :func:`import_result`, :func:`export_keyframe`, :func:`advect_layer` (a layer's drawing carried
+through a motion cache by vdbflow and brought back) and :func:`scene_camera` / :func:`scene_camera_track`.
 
 **Import.**  One Grease Pencil v3 object (``bpy.data.grease_pencils_v3``) with one layer; at every
 whole frame of the result a key frame of that layer holds one stroke per vdbflow stroke: the stroke's
@@ -41,7 +42,16 @@ from ..core.errors import BlenderError
 from ..core.strokes import Emission, Stroke2D, StrokeStyle
 from .units import apply, from_blender, to_blender
 
-__all__ = ["import_result", "export_keyframe", "scene_camera", "BlenderWarning", "EMIT_CODES", "AIR_CODES"]
+__all__ = [
+    "import_result",
+    "export_keyframe",
+    "advect_layer",
+    "scene_camera",
+    "scene_camera_track",
+    "BlenderWarning",
+    "EMIT_CODES",
+    "AIR_CODES",
+]
 
 #: ``vdbflow_emit`` attribute values
 EMIT_CODES = {None: 0, "start": 1, "end": 2}
@@ -473,3 +483,53 @@ def export_keyframe(
     if path is not None:
         write_strokes_json(path, strokes, width=width, height=height, frame=float(fr.frame_number))
     return key
+
+
+def scene_camera_track(scene=None, *, frames: tuple[int, int], meters_per_unit: float = 1.0, up_axis: str = "Z"):
+    """The scene's camera at every frame of ``frames`` (inclusive) as a vdbflow
+    :class:`~vdbflow.core.camera.CameraTrack` (times ``frame / fps``); the current frame is restored."""
+    from ..core.camera import CameraTrack
+
+    scene = scene or bpy.context.scene
+    fps = scene.render.fps / scene.render.fps_base
+    old = (scene.frame_current, scene.frame_subframe)
+    cams, times = [], []
+    try:
+        for f in range(int(frames[0]), int(frames[1]) + 1):
+            scene.frame_set(f)
+            cams.append(scene_camera(scene, meters_per_unit=meters_per_unit, up_axis=up_axis))
+            times.append(f / fps)
+    finally:
+        scene.frame_set(old[0], subframe=old[1])
+    if len(cams) == 1:
+        cams, times = cams * 2, [times[0], times[0] + 1 / fps]
+    return CameraTrack(times, tuple(cams))
+
+
+def advect_layer(obj, cache, *, layer: str | None = None, frame: int | None = None, out=None, scene=None, **options):
+    """Run vdbflow's advection on a Grease Pencil layer's drawing and bring the result back.
+
+    The layer's strokes at ``frame`` (:func:`export_keyframe`, a depth per point, through the scene's
+    camera) are carried through the motion cache ``cache`` (:func:`vdbflow.advect_keyframe`, camera:
+    the scene's camera over the cache's frames, :func:`scene_camera_track`, in the cache's stage
+    metrics), saved to ``out`` (default ``CACHE/../OBJECT.npz``) and imported as a new Grease Pencil
+    object (:func:`import_result`), which is returned.  ``options`` go to ``advect_keyframe``.
+    """
+    from ..app.advect import advect_keyframe
+    from ..io.manifest import read_manifest
+    from ..io.result import save_result
+
+    scene = scene or bpy.context.scene
+    man = read_manifest(cache)
+    mpu, up = man.meters_per_unit, man.up_axis
+    track = scene_camera_track(scene, frames=man.frames, meters_per_unit=mpu, up_axis=up)
+    frame = scene.frame_current if frame is None else int(frame)
+    pct = scene.render.resolution_percentage / 100.0
+    w, h = scene.render.resolution_x * pct, scene.render.resolution_y * pct
+    key = export_keyframe(
+        obj, layer=layer, frame=frame, camera=track, width=w, height=h, meters_per_unit=mpu, up_axis=up, scene=scene
+    )
+    res = advect_keyframe(man.cache_dir, key, track, key_frame=float(key.frame), **options)
+    path = os.fspath(out) if out is not None else os.path.join(os.path.dirname(man.cache_dir), f"{obj.name}.npz")
+    save_result(path, res)
+    return import_result(path, scene=scene, name=f"{obj.name} advected")
