@@ -79,20 +79,29 @@ def test_the_key_is_the_drawing_and_far_from_it_the_path(result):
         assert len(far) >= 3
         worst = max(sym_dist(curve_px(res, i, m), path_px(res, m, res.times[i], T)) for i in far)
         assert worst < 0.5, (name, worst)  # the trail lies on the anchor's path, both ways
-    assert res.strokes[0].emission.trail == pytest.approx(0.214, abs=0.01)  # 38 px / 175 px/s
+    assert res.strokes[0].emission.trail == pytest.approx(0.227, abs=0.01)  # 38 px / 167 px/s
     assert res.strokes[1].emission.trail == 0.15
     assert "by default" in res.emit_notes[0] and "from the key frame" in res.emit_notes[1]
     assert res.emit_notes[2] == ""
 
 
 def test_the_anchor_stays_on_the_emitter(result):
-    from _emit_scene import HALF, VOXEL, centre
+    from _emit_scene import centre
 
     res, _ = result
     a = res.xyz_ws[:, res.emit_anchors[0]]
     assert res.inside[:, res.emit_anchors[0]].all()
     np.testing.assert_allclose(a[:, :2], centre(res.times)[:, :2], atol=0.05)
-    np.testing.assert_allclose(a[:, 2], (HALF + 0.5) * VOXEL, atol=1e-9)
+    # drawn without a depth: lifted onto the cube's front face, then to the middle of the cube along its ray
+    np.testing.assert_allclose(a[:, 2], 0.0, atol=1e-9)
+
+
+def test_an_explicit_depth_keeps_the_anchor(cache, tmp_path):
+    from _emit_scene import HALF, VOXEL
+
+    face = 20.0 - (HALF + 0.5) * VOXEL  # the cube's front face, where the ray enters the field
+    res = advect_keyframe(cache, keyframe(tmp_path / "k.json", [contrail("tip", depth=face)]), CAM)
+    np.testing.assert_allclose(res.xyz_ws[:, res.emit_anchors[0], 2], (HALF + 0.5) * VOXEL, atol=1e-9)
 
 
 def test_continuous_frame_to_frame(result):

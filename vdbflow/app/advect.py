@@ -229,6 +229,12 @@ def advect_keyframe(
         snap=snap,
     )
     lifted, picks = choose_emissions(lifted, emit, support=support if support is not None else field)
+    if field is not None and lift.depth is None and any(s.emission is not None for s in lifted):
+        from .emitting import centre_anchors
+
+        lifted = centre_anchors(
+            lifted, strokes2d, camera.at(t_key), support if support is not None else field, voxel_size=man.voxel_size
+        )
     xyz0, params, counts = _carried_points(kf.strokes, lifted, settings)
     n_samples = len(xyz0)
     anchor0 = anchors(lifted)  # the emitted strokes' anchors: points like any others, after the samples

@@ -6,6 +6,9 @@ This module owns the emit parts of :func:`vdbflow.app.advect.advect_keyframe` (`
 * :func:`choose_emissions` -- ``emit="attr"`` keeps the key frame's ``data-emit``, ``"none"`` carries
   every stroke, ``"auto"`` also emits every unmarked open stroke with exactly one end on the
   carrying field at the key (and most of the rest off it), from that end, and says why;
+* :func:`centre_anchors` -- an emitted stroke's anchor that has no explicit depth moved along its
+  ray to the middle of the run of active voxels it was lifted onto (the emitter's surface, not the
+  front of the band of voxels around it);
 * :func:`anchors` -- the attached ends of the emitted strokes, the points advected for them;
 * :func:`emitted_curves` -- each emitted stroke's refit curves at every sample, from its trail
   (:func:`vdbflow.draw.emit.trail_positions`), and its resolved :class:`Emission` (the duration chosen).
@@ -20,7 +23,7 @@ import numpy as np
 
 from ..core.errors import StrokeError
 
-__all__ = ["EMIT_CHOICES", "EMIT_REFIT", "choose_emissions", "anchors", "emitted_curves"]
+__all__ = ["EMIT_CHOICES", "EMIT_REFIT", "choose_emissions", "centre_anchors", "anchors", "emitted_curves"]
 
 #: the values of ``advect_keyframe(emit=)`` / ``vdbflow advect --emit``
 EMIT_CHOICES = ("attr", "auto", "none")
@@ -97,6 +100,56 @@ def choose_emissions(lifted, emit: str, *, support=None) -> tuple[list, dict]:
                 f", {rest:.0%} of the rest on it" if on[0] != on[-1] else ""
             )
     return out, picks
+
+
+def centre_anchors(lifted, strokes2d, camera, support, *, voxel_size: float) -> list:
+    """The emitted strokes' anchors lifted onto the field (their drawing gave no depth) moved along
+    their rays to the middle of the run of active voxels they lie in.
+
+    The lift puts a point where its ray enters the field: the front of the band of voxels the export
+    rasterises around the surface and dilates by the motion, which for a thin part (a wing tip, a
+    tail) lies up to the band's half-thickness nearer than the part itself; the middle of the run is
+    the part.  The pixel does not change, and with a pinhole camera the control point's weight is
+    scaled by ``old depth / new depth``, so the key stroke still projects exactly onto the drawing.
+
+    Parameters
+    ----------
+    lifted : list of Stroke
+    strokes2d : list of Stroke2D
+        The drawings (a stroke with an explicit ``depth`` keeps its anchor).
+    camera : Camera
+        The camera at the key.
+    support : SparseGrid
+        The field the points are carried through, at the key.
+    voxel_size : float
+    """
+    from ..draw.lift import ActiveSet, first_transition
+
+    act = ActiveSet(support)
+    out = list(lifted)
+    w, h = strokes2d[0].canvas if strokes2d else (1.0, 1.0)
+    for m, (s, s2) in enumerate(zip(lifted, strokes2d)):
+        if s.emission is None or s2.depth is not None:
+            continue
+        i = 0 if s.emission.end == "start" else s.count - 1
+        px = s2.points[i : i + 1]
+        o, d, dpu = camera.pixel_rays(px, w, h)
+        z = float(camera.world_to_screen(s.points[i : i + 1])[1][0])
+        t = z / float(dpu[0])
+        e, hit = first_transition(act, o, d, t_min=t - 2 * voxel_size)
+        if not hit[0] or e[0] > t + voxel_size:
+            continue  # not on the field: keep it
+        x, ok = first_transition(act, o, d, t_min=e + 1e-9, active=False)
+        if not ok[0]:
+            continue
+        z_new = 0.5 * (float(e[0]) + float(x[0])) * float(dpu[0])
+        pts = s.points.copy()
+        pts[i] = camera.pixel_to_world(px, np.array([z_new]), w, h)[0]
+        wts = s.weights.copy()
+        if camera.projection == "perspective":
+            wts[i] *= z / z_new
+        out[m] = s.replace(points=pts, weights=wts)
+    return out
 
 
 def anchors(strokes) -> np.ndarray:
@@ -181,9 +234,9 @@ def emitted_curves(stroke2d, stroke, times, anchor_xyz, key_index: int, *, camer
         key = insert_knots(stroke, extra)
     else:
         key = stroke
-    # the anchor's sample weighs as much as the rest together: the trail starts on its emitter
+    # the anchor's sample weighs ten times the rest together: the trail starts on its emitter
     weights = np.ones(xyz.shape[:2])
-    weights[:, 0 if e.end == "start" else -1] = m
+    weights[:, 0 if e.end == "start" else -1] = 10 * m
     curves = refit_stroke(
         key,
         u,
