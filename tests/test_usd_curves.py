@@ -106,3 +106,90 @@ def test_mismatched_frames_and_bad_names(tmp_path):
     with pytest.raises(RenderError, match=r"\.usda"):
         write_usd_curves(tmp_path / "x.txt", [(0.0, [a])])
     assert not list(tmp_path.iterdir())  # nothing half-written left behind
+
+
+def _projected_px(cam, xyz, image_width):
+    """World points (N, 3) as pixels of an image ``image_width`` wide (square pixels)."""
+    ndc, _ = cam.world_to_screen(xyz)
+    w = cam.window()
+    return ndc * (w[1] - w[0]) / 2 * image_width / (w[1, 0] - w[0, 0])
+
+
+def _bezier_points(pts, n=4000):
+    """Dense points of a USD cubic Bézier chain ``pts`` (3 M + 1, 3), evaluated here (Bernstein form)."""
+    hulls = np.stack([pts[i : i + 4] for i in range(0, len(pts) - 3, 3)])
+    t = np.linspace(0, 1, n)[None, :, None]
+    b = hulls[:, :, None, :]
+    out = (1 - t) ** 3 * b[:, 0] + 3 * (1 - t) ** 2 * t * b[:, 1] + 3 * (1 - t) * t**2 * b[:, 2] + t**3 * b[:, 3]
+    return out.reshape(-1, 3)
+
+
+def _drawn_distance_px(a_px, b_px) -> float:
+    """The symmetric (Hausdorff) distance between two dense point sets in pixels."""
+    from scipy.spatial import cKDTree
+
+    return max(cKDTree(b_px).query(a_px)[0].max(), cKDTree(a_px).query(b_px)[0].max())
+
+
+def test_basis_curves_stay_within_half_a_pixel_of_the_nurbs(tmp_path):
+    base = strokes()
+    # a rational circle (not a cubic: many pieces), a cubic, and a wobbly degree-5 curve in depth
+    rng = np.random.default_rng(3)
+    wob = Stroke(
+        np.c_[np.linspace(-4, 4, 9), rng.uniform(-1, 1, 9), rng.uniform(-6, 3, 9)],
+        weights=rng.uniform(0.5, 2.0, 9),
+        degree=5,
+        name="wobble",
+        style=StrokeStyle(width=3, width_depth=20.0),
+    )
+    base.append(wob)
+    frames = [(t / 24.0, [s.with_points(s.points * (1 + 0.2 * t) + [t, 0, 0]) for s in base]) for t in range(3)]
+    path = tmp_path / "strokes.usda"
+    write_usd_curves(
+        path, frames, fps=24, camera=CAM, image_width=1000, curves="basis", meters_per_unit=0.1, up_axis="Z"
+    )
+    stage = Usd.Stage.Open(str(path))
+    assert UsdGeom.GetStageMetersPerUnit(stage) == pytest.approx(0.1) and UsdGeom.GetStageUpAxis(stage) == "Z"
+    prims = [p for p in stage.Traverse() if p.IsA(UsdGeom.BasisCurves)]
+    assert [p.GetName() for p in prims] == ["wing_tip_L", "tail", "wobble"]
+    worst = 0.0
+    for j, prim in enumerate(prims):
+        c = UsdGeom.BasisCurves(prim)
+        assert (c.GetTypeAttr().Get(), c.GetBasisAttr().Get(), c.GetWrapAttr().Get()) == (
+            "cubic",
+            "bezier",
+            "nonperiodic",
+        )
+        assert c.GetWidthsInterpolation() == UsdGeom.Tokens.vertex
+        for t, st in frames:
+            code = t * 24
+            pts = np.array(c.GetPointsAttr().Get(code), np.float64)
+            counts = list(c.GetCurveVertexCountsAttr().Get(code))
+            assert counts == [len(pts)] and (len(pts) - 1) % 3 == 0  # the bezier basis: 3 M + 1 vertices
+            widths = np.array(c.GetWidthsAttr().Get(code))
+            assert widths.shape == (len(pts),) and np.all(widths > 0)
+            sk = st[j]
+            nurbs = sk.evaluate(np.linspace(*sk.domain, 40000))  # (dense: well under 0.1 px apart)
+            d = _drawn_distance_px(_projected_px(CAM, nurbs, 1000), _projected_px(CAM, _bezier_points(pts), 1000))
+            worst = max(worst, d)
+            ext = np.array(c.GetExtentAttr().Get(code))
+            assert np.all(ext[0] <= nurbs.min(axis=0) + 1e-5) and np.all(ext[1] >= nurbs.max(axis=0) - 1e-5)
+    assert 0.0 < worst < 0.5, worst
+    # the cubic tail is exact: one Bézier for its one span, its ends the control points' ends
+    tail = np.array(UsdGeom.BasisCurves(prims[1]).GetPointsAttr().Get(0.0))
+    np.testing.assert_allclose(tail, base[1].points, atol=1e-6)
+    # the width follows depth: world width = px * depth * window / image (width_depth keeps it constant)
+    ww = np.array(UsdGeom.BasisCurves(prims[2]).GetWidthsAttr().Get(0.0))
+    np.testing.assert_allclose(ww, 3 * 20 * 0.72 / 1000, rtol=1e-5)
+    ring_w = np.array(UsdGeom.BasisCurves(prims[0]).GetWidthsAttr().Get(0.0))
+    np.testing.assert_allclose(ring_w, 10 * 20 * 0.72 / 1000, rtol=1e-5)  # the ring lies at depth 20
+
+
+def test_basis_curves_need_a_camera_and_no_velocities(tmp_path):
+    frames = [(0.0, strokes()), (1 / 24, strokes())]
+    with pytest.raises(RenderError, match="basis curves need the camera"):
+        write_usd_curves(tmp_path / "a.usda", frames, curves="basis")
+    with pytest.raises(RenderError, match="nurbs, basis"):
+        write_usd_curves(tmp_path / "a.usda", frames, camera=CAM, curves="bspline")
+    with pytest.raises(RenderError, match="NURBS curves only"):
+        write_usd_curves(tmp_path / "a.usda", frames, camera=CAM, curves="basis", velocities=True)
