@@ -10,7 +10,6 @@ from vdbflow import RenderError
 from vdbflow.core.camera import Camera
 from vdbflow.core.strokes import Stroke, StrokeStyle, circle_nurbs
 from vdbflow.adapters.usd.curves import write_usd_curves
-from vdbflow.draw.bezier import bezier_chain, evaluate_beziers
 
 CAM = Camera.look_at((0, 0, 20), (0, 0, 0), focal_length=50, horizontal_aperture=36, vertical_aperture=18)
 
@@ -176,17 +175,9 @@ def test_basis_curves_stay_within_half_a_pixel_of_the_nurbs(tmp_path):
             ext = np.array(c.GetExtentAttr().Get(code))
             assert np.all(ext[0] <= nurbs.min(axis=0) + 1e-5) and np.all(ext[1] >= nurbs.max(axis=0) - 1e-5)
     assert 0.0 < worst < 0.5, worst
-    # the cubic tail is exact: its pieces are pieces of the cubic itself (the vertices are split by
-    # Blender's 12 chords per Bézier only); measured exactly, it is one Bézier, its control points
-    tail = np.array(UsdGeom.BasisCurves(prims[1]).GetPointsAttr().Get(0.0), np.float64)
-    hulls = np.stack([tail[i : i + 4] for i in range(0, len(tail) - 3, 3)])
-    u = np.linspace(0, 1, len(hulls) + 1)  # (a cubic's pieces split its one span evenly)
-    for h, u0, u1 in zip(hulls, u[:-1], u[1:]):
-        t = np.linspace(0, 1, 9)
-        np.testing.assert_allclose(evaluate_beziers(h[None], t)[0], base[1].evaluate(u0 + (u1 - u0) * t), atol=1e-5)
-    pts, params = bezier_chain(base[1], CAM, 1000, chords=None)
-    np.testing.assert_allclose(pts, base[1].points, atol=1e-12)
-    np.testing.assert_allclose(params, [0, 1 / 3, 2 / 3, 1])
+    # the cubic tail is exact: one Bézier for its one span, its ends the control points' ends
+    tail = np.array(UsdGeom.BasisCurves(prims[1]).GetPointsAttr().Get(0.0))
+    np.testing.assert_allclose(tail, base[1].points, atol=1e-6)
     # the width follows depth: world width = px * depth * window / image (width_depth keeps it constant)
     ww = np.array(UsdGeom.BasisCurves(prims[2]).GetWidthsAttr().Get(0.0))
     np.testing.assert_allclose(ww, 3 * 20 * 0.72 / 1000, rtol=1e-5)

@@ -10,9 +10,7 @@ cubic Hermite of the curve there -- its ends ``C(u0)``, ``C(u1)`` and end tangen
 tangents, and exact where the curve is a polynomial of degree 3 or less (a non-rational cubic
 stroke: one piece per span).  A piece is halved while the distance between the Bézier and the curve
 at equal parameters (an upper bound of the drawn distance), projected to the image by the camera,
-exceeds the tolerance at any of its check points.  The Bézier is measured as a DCC draws it: Blender
-tessellates each one into 12 chords (its curve resolution, which its USD importer keeps), so by
-default the chord polyline at those parameters must stay within the tolerance too.
+exceeds the tolerance at any of its check points.
 """
 
 from __future__ import annotations
@@ -21,12 +19,10 @@ import numpy as np
 
 from ..core.errors import RenderError
 
-__all__ = ["bezier_chain", "evaluate_beziers", "CHORDS"]
+__all__ = ["bezier_chain", "evaluate_beziers"]
 
 #: check points per piece (inside it, equally spaced in its parameter)
 _CHECKS = 16
-#: chords per Bézier a DCC draws it with: Blender's default curve resolution (12)
-CHORDS = 12
 #: the most halvings of one span
 _MAX_DEPTH = 24
 
@@ -65,18 +61,7 @@ def evaluate_beziers(hulls, t) -> np.ndarray:
     return mt**3 * b[:, 0] + 3 * mt**2 * t * b[:, 1] + 3 * mt * t**2 * b[:, 2] + t**3 * b[:, 3]
 
 
-def _drawn(hulls, t, chords: int | None) -> np.ndarray:
-    """Points at parameters ``t`` of the Béziers ``hulls`` (M, 4, 3) as drawn: exact (``chords`` None) or
-    on the polyline of ``chords`` equal parameter steps, (M, T, 3)."""
-    if chords is None:
-        return evaluate_beziers(hulls, t)
-    k = np.minimum(np.floor(t * chords), chords - 1)
-    a, b = evaluate_beziers(hulls, k / chords), evaluate_beziers(hulls, (k + 1) / chords)
-    f = (t * chords - k)[None, :, None]
-    return a + (b - a) * f
-
-
-def bezier_chain(stroke, camera, image_width: float, *, tolerance: float = 0.25, chords: int | None = CHORDS):
+def bezier_chain(stroke, camera, image_width: float, *, tolerance: float = 0.25):
     """The stroke as a chain of cubic Béziers within ``tolerance`` pixels of its curve.
 
     Parameters
@@ -88,9 +73,6 @@ def bezier_chain(stroke, camera, image_width: float, *, tolerance: float = 0.25,
     image_width : float
     tolerance : float, keyword-only
         Pixels; the largest projected distance at equal parameters, at the check points.
-    chords : int or None, keyword-only
-        Measure the Bézier as a DCC draws it, a polyline of this many chords (default 12, Blender's
-        curve resolution, which its USD importer keeps), or exactly (None).
 
     Returns
     -------
@@ -109,8 +91,6 @@ def bezier_chain(stroke, camera, image_width: float, *, tolerance: float = 0.25,
     px_per_unit = float(image_width) / float(w[1, 0] - w[0, 0])
     half = (w[1] - w[0]) / 2
     t = (np.arange(_CHECKS) + 1.0) / (_CHECKS + 1)
-    if chords is not None:  # also every chord's middle, where a polyline strays most
-        t = np.union1d(t, (np.arange(chords) + 0.5) / chords)
     done = []  # (u0, u1, span, hull)
     for _ in range(_MAX_DEPTH + 1):
         p0, d0 = _value_and_tangent(x, c, span, lo)
@@ -118,11 +98,11 @@ def bezier_chain(stroke, camera, image_width: float, *, tolerance: float = 0.25,
         du = (hi - lo)[:, None]
         hull = np.stack([p0, p0 + d0 * du / 3, p1 - d1 * du / 3, p1], axis=1)
         uu = lo[:, None] + (hi - lo)[:, None] * t[None, :]
-        truth, _ = _value_and_tangent(x, c, np.repeat(span, len(t)), uu.reshape(-1))
-        approx = _drawn(hull, t, chords).reshape(-1, 3)
+        truth, _ = _value_and_tangent(x, c, np.repeat(span, _CHECKS), uu.reshape(-1))
+        approx = evaluate_beziers(hull, t).reshape(-1, 3)
         a, _ = camera.world_to_screen(truth)
         b, _ = camera.world_to_screen(approx)
-        err = np.linalg.norm((a - b) * half * px_per_unit, axis=1).reshape(len(lo), len(t))
+        err = np.linalg.norm((a - b) * half * px_per_unit, axis=1).reshape(len(lo), _CHECKS)
         bad = np.nanmax(np.where(np.isfinite(err), err, 0.0), axis=1) > tolerance
         done += [(u0, u1, h) for u0, u1, h in zip(lo[~bad], hi[~bad], hull[~bad])]
         if not bad.any():
