@@ -121,8 +121,6 @@ def test_render_command_usd_every_substep_with_velocities(tmp_path, capsys):
             "--quiet",
             "--usd-every-substep",
             "--usd-velocities",
-            "--usd-curves",
-            "nurbs",
         ]
     )
     assert rc == 0, capsys.readouterr().err
@@ -132,40 +130,3 @@ def test_render_command_usd_every_substep_with_velocities(tmp_path, capsys):
     assert c.GetPointsAttr().GetTimeSamples() == [0.5 * k for k in range(1, 9)]
     np.testing.assert_allclose(np.array(c.GetVelocitiesAttr().Get(2.5)), np.tile([12.0, 0, 0], (4, 1)), atol=1e-4)
     assert _errors(tmp_path / "o" / "strokes.usda") == []
-
-
-def test_render_command_writes_basis_curves_by_default(tmp_path, capsys):
-    """``vdbflow render``'s layer is cubic Bézier BasisCurves by default, valid, and each curve within 0.5 px
-    (projected by the result's camera) of the result's own NURBS at every frame."""
-    from tests.test_cmd_advect_render import synthetic_result
-    from tests.test_usd_curves import _bezier_points, _drawn_distance_px, _projected_px
-    from vdbflow.cli import main
-    from vdbflow.io.result import save_result
-
-    res = synthetic_result()
-    p = tmp_path / "r.npz"
-    save_result(p, res)
-    rc = main(["render", str(p), "--out", str(tmp_path / "o"), "--formats", "usd", "--quiet"])
-    assert rc == 0, capsys.readouterr().err
-    path = tmp_path / "o" / "strokes.usda"
-    assert _errors(path) == []
-    stage = Usd.Stage.Open(str(path))
-    width = res.image_size[0]
-    checked = 0
-    for frame, t, strokes_ in res.frame_list():
-        cam = res.camera.at(t)
-        for s in strokes_:
-            prim = stage.GetPrimAtPath(f"/Strokes/{s.name}")
-            assert prim.IsA(UsdGeom.BasisCurves), s.name
-            c = UsdGeom.BasisCurves(prim)
-            assert c.GetBasisAttr().Get() == UsdGeom.Tokens.bezier
-            pts = np.array(c.GetPointsAttr().Get(t * res.fps), np.float64)
-            nurbs = s.evaluate(np.linspace(*s.domain, 40000))
-            d = _drawn_distance_px(_projected_px(cam, nurbs, width), _projected_px(cam, _bezier_points(pts), width))
-            assert d < 0.5, (frame, s.name, d)
-            checked += 1
-    assert checked >= 4
-    capsys.readouterr()
-    rc = main(["render", str(p), "--out", str(tmp_path / "o2"), "--formats", "png,usd", "--quiet", "--usd-velocities"])
-    assert rc == 1 and "velocities are written for NURBS curves only (--usd-curves nurbs)" in capsys.readouterr().err
-    assert not (tmp_path / "o2").exists()  # refused before any frame is drawn

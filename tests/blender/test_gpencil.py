@@ -25,9 +25,7 @@ def shot(tmp_path_factory):
     from vdbflow.cli import main
 
     d, xyz = make_shot(tmp_path_factory.mktemp("blender"))
-    # the NURBS layer (its control points are compared below; the basis layer: tests/blender/test_basis_curves.py)
-    args = ["render", str(d / "r.npz"), "--out", str(d / "o"), "--formats", "usd", "--quiet", "--usd-curves", "nurbs"]
-    assert main(args) == 0
+    assert main(["render", str(d / "r.npz"), "--out", str(d / "o"), "--formats", "usd", "--quiet"]) == 0
     return d, xyz
 
 

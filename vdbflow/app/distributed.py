@@ -574,10 +574,6 @@ def render_result(
         options["meters_per_unit"] = mpu if options.get("meters_per_unit") is None else options["meters_per_unit"]
         options["up_axis"] = up if options.get("up_axis") is None else options["up_axis"]
     fm = [f.strip().lower() for f in formats]
-    if "usd" in fm:  # refused before any task starts
-        from ..adapters.usd.curves import check_curves_options
-
-        check_curves_options(options.get("usd_curves", "basis"), velocities=options.get("usd_velocities", False))
 
     def occluders():
         return res.occluders(occlude_cache or None) if occlude_cache is not None else None
@@ -604,9 +600,7 @@ def render_result(
             return written
         n = tasks or 4 * _n_workers(c)
         parts = _chunks([float(f) for f, _, _ in chosen], n)
-        task_opts = {
-            k: v for k, v in options.items() if k not in ("preview", "usd_frames", "usd_velocities", "usd_curves")
-        }
+        task_opts = {k: v for k, v in options.items() if k not in ("preview", "usd_frames", "usd_velocities")}
         args = [
             (result, os.path.abspath(out), part, every_sample, occlude_cache, dict(task_opts, formats=per_frame))
             for part in parts

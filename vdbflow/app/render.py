@@ -102,7 +102,6 @@ def render_frames(
     preview: str = "gif",
     usd_frames=None,
     usd_velocities: bool = False,
-    usd_curves: str = "basis",
     meters_per_unit: float = 1.0,
     up_axis: str = "Y",
     clip=None,
@@ -143,9 +142,6 @@ def render_frames(
         clip: those belonging to the frames drawn (a sample belongs to the last frame at or before it) are written.
     usd_velocities : bool
         The curves layer also carries ``velocities`` (see :func:`vdbflow.adapters.usd.curves.write_usd_curves`).
-    usd_curves : {"basis", "nurbs"}
-        The curves layer's prims: cubic Bézier ``BasisCurves`` within 0.25 px of the strokes (the default:
-        what Blender and usdview draw as vdbflow does), or the strokes' own ``NurbsCurves`` (``docs/rendering.md``).
     meters_per_unit, up_axis : float, str
         The curves layer's stage metrics.
     clip : sequence of (frame, time, strokes), or None
@@ -181,10 +177,6 @@ def render_frames(
     frames = list(frames)
     if not frames:
         raise RenderError("nothing to render: no frames")
-    if "usd" in fm:
-        from ..adapters.usd.curves import check_curves_options  # (no pxr import)
-
-        check_curves_options(usd_curves, velocities=usd_velocities)
     if preview not in ("gif", "mp4"):
         raise RenderError(f"the preview must be 'gif' or 'mp4', got {preview!r}")
     out = os.fspath(out_dir)
@@ -269,7 +261,6 @@ def render_frames(
         width=width,
         preview=preview,
         usd_velocities=usd_velocities,
-        usd_curves=usd_curves,
         meters_per_unit=meters_per_unit,
         up_axis=up_axis,
     )
@@ -331,7 +322,6 @@ def _write_clip_files(
     preview,
     usd_frames,
     usd_velocities,
-    usd_curves,
     meters_per_unit,
     up_axis,
     movie=None,
@@ -348,7 +338,6 @@ def _write_clip_files(
             camera=camera,
             image_width=width,
             velocities=usd_velocities,
-            curves=usd_curves,
             meters_per_unit=meters_per_unit,
             up_axis=up_axis,
         )

@@ -1,4 +1,4 @@
-"""Adapter: the animated strokes as a USD layer of ``UsdGeom.NurbsCurves`` (or ``BasisCurves``).
+"""Adapter: the animated strokes as a USD layer of ``UsdGeom.NurbsCurves``.
 
 This module owns writing one ``NurbsCurves`` prim per stroke under
 ``/Strokes``: ``points`` time-sampled (time code = seconds x fps),
@@ -12,12 +12,7 @@ knots over time (a refit with dynamic control points) gets
 ``curveVertexCounts``, ``knots``, ``pointWeights`` and ``ranges``
 time-sampled too, at every time code, so each time code is a valid curve on
 its own (USD holds rather than interpolates arrays whose sizes differ).  The stage's ``timeCodesPerSecond`` and
-``framesPerSecond`` are the clip's fps; the stage metrics are the scene's.
-
-With ``curves="basis"`` each stroke is instead a ``BasisCurves`` prim (cubic, Bézier basis,
-nonperiodic) within ``tolerance`` pixels of its NURBS as the camera sees it at each time
-(:func:`vdbflow.draw.bezier.bezier_chain`), with widths per vertex: the curves every DCC draws
-alike (``docs/rendering.md``).
+``framesPerSecond`` are the clip's fps; the up axis is Y.
 
 ``pxr`` is imported lazily (:class:`DependencyError` when missing).  The
 layer is written to a temporary name and renamed.
@@ -32,25 +27,11 @@ import numpy as np
 from ...core.deps import require_pxr
 from ...core.errors import RenderError
 
-__all__ = ["write_usd_curves", "world_width", "check_curves_options", "CURVES", "BASIS_TOLERANCE"]
-
-#: the kinds of curves layer (``vdbflow render --usd-curves``)
-CURVES = ("nurbs", "basis")
-#: pixels: how far a basis curve may stray from the stroke's NURBS at its check points (bound: 0.5 px)
-BASIS_TOLERANCE = 0.25
+__all__ = ["write_usd_curves", "world_width"]
 
 
 def _pxr():
     return require_pxr("writing USD curves", "Gf", "Sdf", "Tf", "Usd", "UsdGeom", "Vt")
-
-
-def check_curves_options(curves: str, *, velocities: bool = False) -> None:
-    """Raise :class:`RenderError` unless ``curves`` is one of :data:`CURVES` and, with ``velocities``,
-    ``"nurbs"`` (a basis curve's vertex count may change between samples: no velocities for it)."""
-    if curves not in CURVES:
-        raise RenderError(f"USD curves must be one of {', '.join(CURVES)}, got {curves!r}")
-    if curves == "basis" and velocities:
-        raise RenderError("USD curve velocities are written for NURBS curves only (--usd-curves nurbs)")
 
 
 def world_width(stroke, camera, image_width: float) -> float:
@@ -66,58 +47,6 @@ def world_width(stroke, camera, image_width: float) -> float:
         depth = float(np.mean(z)) if len(z) else 1.0
         return px * depth * span / image_width
     return px * span / image_width
-
-
-def _vertex_widths(stroke, camera, image_width: float, xyz_ws) -> np.ndarray:
-    """World widths (N,) at points ``xyz_ws`` (N, 3) of ``stroke``: its pixel width at each point's
-    depth (``width_depth`` scales it), converted through the camera there."""
-    from ...draw.render import stroke_width_px
-
-    w = camera.window()
-    per_px = (w[1, 0] - w[0, 0]) / image_width
-    _, z = camera.world_to_screen(xyz_ws)
-    if camera.projection != "perspective":
-        return np.full(len(z), stroke_width_px(stroke.style, image_width) * per_px)
-    z = np.where(z > 0, z, np.nan)
-    out = np.array([stroke_width_px(stroke.style, image_width, d) * d * per_px for d in z])
-    return np.where(np.isfinite(out), out, np.nanmean(out) if np.isfinite(out).any() else stroke.style.width)
-
-
-def _write_basis(stage, path: str, samples, codes, camera, image_width: float, tolerance: float) -> None:
-    """One stroke over time ``samples`` (time, Stroke) as a cubic Bézier ``BasisCurves`` at ``path``."""
-    from ...draw.bezier import bezier_chain
-
-    Gf, _, _, _, UsdGeom, Vt = _pxr()
-    s = samples[0][1]
-    curve = UsdGeom.BasisCurves.Define(stage, path)
-    curve.CreateTypeAttr(UsdGeom.Tokens.cubic)
-    curve.CreateBasisAttr(UsdGeom.Tokens.bezier)
-    curve.CreateWrapAttr(UsdGeom.Tokens.nonperiodic)
-    curve.CreateDisplayColorPrimvar(UsdGeom.Tokens.constant).Set(Vt.Vec3fArray([Gf.Vec3f(*s.style.color)]))
-    curve.CreateDisplayOpacityPrimvar(UsdGeom.Tokens.constant).Set(Vt.FloatArray([s.style.opacity]))
-    prim = curve.GetPrim()
-    prim.SetCustomDataByKey("vdbflow:closed", bool(s.closed))
-    prim.SetCustomDataByKey("vdbflow:name", s.name)
-    prim.SetCustomDataByKey("vdbflow:tolerancePixels", float(tolerance))
-    chains = []
-    for t, st in samples:
-        cam = camera.at(t)
-        pts, _ = bezier_chain(st, cam, image_width, tolerance=tolerance)
-        chains.append((pts, _vertex_widths(st, cam, image_width, pts)))
-    counts_attr = curve.CreateCurveVertexCountsAttr()
-    varying = len({len(p) for p, _ in chains}) > 1
-    if not varying:
-        counts_attr.Set(Vt.IntArray([len(chains[0][0])]))
-    pts_attr, w_attr, ext_attr = curve.CreatePointsAttr(), curve.CreateWidthsAttr(), curve.CreateExtentAttr()
-    curve.SetWidthsInterpolation(UsdGeom.Tokens.vertex)
-    for code, (pts, widths) in zip(codes, chains):
-        if varying:
-            counts_attr.Set(Vt.IntArray([len(pts)]), code)
-        pts_attr.Set(Vt.Vec3fArray.FromNumpy(pts.astype(np.float32)), code)
-        w_attr.Set(Vt.FloatArray.FromNumpy(widths.astype(np.float32)), code)
-        r = float(np.max(widths)) / 2
-        lo, hi = pts.min(axis=0) - r, pts.max(axis=0) + r
-        ext_attr.Set(Vt.Vec3fArray([Gf.Vec3f(*lo.tolist()), Gf.Vec3f(*hi.tolist())]), code)
 
 
 def _point_velocities(curves, seconds) -> list:
@@ -154,10 +83,8 @@ def write_usd_curves(
     velocities: bool = False,
     meters_per_unit: float = 1.0,
     up_axis: str = "Y",
-    curves: str = "nurbs",
-    tolerance: float = BASIS_TOLERANCE,
 ) -> None:
-    """Write animated strokes as NurbsCurves (or, ``curves="basis"``, as cubic Bézier BasisCurves).
+    """Write animated strokes as NurbsCurves.
 
     Parameters
     ----------
@@ -178,12 +105,6 @@ def write_usd_curves(
         the time derivative of the points over the given frames, second order; needs two frames or more).
     meters_per_unit, up_axis : float, str
         The layer's stage metrics (those of the scene the strokes were drawn in; default 1 m, Y up).
-    curves : {"nurbs", "basis"}
-        ``"basis"``: each stroke a ``BasisCurves`` (cubic, Bézier basis, widths per vertex) within
-        ``tolerance`` pixels of its NURBS, projected by ``camera`` (needed) at each time
-        (:func:`vdbflow.draw.bezier.bezier_chain`); the vertex count may change over time.
-    tolerance : float
-        Pixels, for ``"basis"``.
     """
     Gf, Sdf, Tf, Usd, UsdGeom, Vt = _pxr()
     frames = list(frames)
@@ -193,9 +114,6 @@ def write_usd_curves(
     for t, strokes in frames:
         if len(strokes) != len(first) or any(a.name != b.name or a.degree != b.degree for a, b in zip(strokes, first)):
             raise RenderError(f"the strokes at time {t} do not match those at time {first_t}")
-    check_curves_options(curves, velocities=velocities)
-    if curves == "basis" and camera is None:
-        raise RenderError("basis curves need the camera (their tolerance is in its pixels)")
     if velocities and len(frames) < 2:
         raise RenderError("velocities of USD curves need two frames or more")
     if up_axis not in ("Y", "Z") or not (float(meters_per_unit) > 0 and np.isfinite(meters_per_unit)):
@@ -224,11 +142,6 @@ def write_usd_curves(
             while name in used:
                 name += "_"
             used.add(name)
-            if curves == "basis":
-                _write_basis(
-                    stage, f"{root}/{name}", [(t, st[i]) for t, st in frames], codes, camera, image_width, tolerance
-                )
-                continue
             curve = UsdGeom.NurbsCurves.Define(stage, f"{root}/{name}")
             curve.CreateOrderAttr(Vt.IntArray([s.order]))
             varying = any(

@@ -6,7 +6,7 @@ import argparse
 
 from . import FRAMES_HELP, add_dask, add_progress, add_stage_metrics, frames, progress_of
 
-HELP = "render an advection result (.npz) as PNG/EXR/SVG frames, a USD curves layer and a preview"
+HELP = "render an advection result (.npz) as PNG/EXR/SVG frames, USD NurbsCurves and a preview"
 
 
 def _size(text: str) -> tuple[int, int]:
@@ -42,15 +42,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--usd-velocities",
         action="store_true",
-        help="the USD curves layer also carries control-point `velocities` (world units per second; "
-        "with --usd-curves nurbs)",
-    )
-    p.add_argument(
-        "--usd-curves",
-        choices=("basis", "nurbs"),
-        default="basis",
-        help="the USD layer's curves: cubic Bezier BasisCurves within 0.25 px of the strokes, drawn alike by "
-        "Blender and usdview (default), or the strokes' own NurbsCurves (needed for --usd-velocities)",
+        help="the USD curves layer also carries control-point `velocities` (world units per second)",
     )
     add_stage_metrics(p, default="the motion cache's, else 1 and Y")
     p.add_argument("--plate", metavar="IMAGE", help="background plate for PNG/EXR (same size)")
@@ -107,7 +99,6 @@ def run(args) -> int:
         preview=args.preview,
         usd_frames=usd_frames,
         usd_velocities=args.usd_velocities,
-        usd_curves=args.usd_curves,
         meters_per_unit=args.meters_per_unit,
         up_axis=args.up_axis,
         workers=args.workers,
