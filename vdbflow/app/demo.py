@@ -385,10 +385,8 @@ def _advect(run: _Run) -> None:
             )
             save_result(result_path, res)
             stamp.write(d)
-        n = res.xyz_ws.shape[1]
-        what = "control points" if res.sample_params is None else "samples"
         run.say(
-            f"advect    {len(res.strokes)} strokes, {n} {what} over {len(res.times)} substeps "
+            f"advect    {len(res.strokes)} strokes, {res.points_carried()} over {len(res.times)} substeps "
             f"-> {result_path}{' [reused]' if rec.note else ''}"
         )
     run.res = res
@@ -816,6 +814,7 @@ def compare_frames(out: Path, res, key: Path, camera, st: DemoSettings, *, first
         window=Window(HistoryWindow(max_age=st.window_max_age), first - st.preroll),
         lift=Lift(inset_voxels=st.inset_voxels),
         refit=Refit(samples="control"),
+        emit="none",  # control points carry every stroke (emitted strokes need dense samples)
     )
     sky = shot_sky(st.shot)
     tiles = []

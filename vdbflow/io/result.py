@@ -4,10 +4,11 @@ This module owns
 
 * :class:`AdvectResult` -- the key-frame strokes lifted into 3D, the
   trajectories of the points carried for them (dense samples along each
-  stroke, or its control points), the strokes' refit curves at every
-  sample (a :class:`~vdbflow.core.curves.CurveTrack`), and the camera;
+  carried stroke, or its control points, and the anchor of each emitted
+  stroke), the strokes' refit curves at every sample (a
+  :class:`~vdbflow.core.curves.CurveTrack`), and the camera;
 * :func:`save_result` / :func:`load_result` -- the documented ``.npz`` file
-  (schema ``vdbflow.result`` version 2, version 1 still read; see
+  (schema ``vdbflow.result`` version 3, versions 1 and 2 still read; see
   ``docs/strokes.md``), plain arrays only, readable with
   ``numpy.load(path, allow_pickle=False)``.
 
@@ -35,7 +36,7 @@ from ..core.strokes import Stroke, StrokeStyle, strokes_over_time
 __all__ = ["AdvectResult", "save_result", "load_result", "RESULT_SCHEMA", "RESULT_VERSION"]
 
 RESULT_SCHEMA = "vdbflow.result"
-RESULT_VERSION = 2
+RESULT_VERSION = 3
 
 
 @dataclass(frozen=True, eq=False)
@@ -77,6 +78,13 @@ class AdvectResult:
     refit : dict
         The settings the curves were made with (``samples``, ``sample_spacing_px``,
         ``smoothing``, ``coherence``, ``dynamic_points``, ...).
+    emit_anchors : ndarray of shape (M,) int64 or None
+        Per stroke, the index in ``xyz_ws``'s second axis of its anchor's trajectory if it is
+        emitted (``strokes[m].emission`` set, with its duration), else -1; the anchors follow
+        all the samples.  Emitted strokes have no samples (``sample_counts`` 0).  None: no
+        stroke is emitted.
+    emit_notes : tuple of str
+        Per stroke, how it came to be emitted and its duration chosen ("" for a carried one).
     """
 
     strokes: tuple
@@ -94,21 +102,44 @@ class AdvectResult:
     sample_counts: np.ndarray | None = None
     curves: CurveTrack | None = None
     refit: dict = dataclasses.field(default_factory=dict)
+    emit_anchors: np.ndarray | None = None
+    emit_notes: tuple = ()
 
     def __post_init__(self) -> None:
         n = sum(s.count for s in self.strokes)
+        emitted = np.array([s.emission is not None for s in self.strokes], bool)
         if self.sample_params is not None:
             sp = np.asarray(self.sample_params, dtype=np.float64).reshape(-1)
             sc = np.asarray(self.sample_counts, dtype=np.int64).reshape(-1)
-            if sc.shape != (len(self.strokes),) or np.any(sc < 2) or sc.sum() != len(sp):
+            if (
+                sc.shape != (len(self.strokes),)
+                or np.any(sc[~emitted] < 2)
+                or np.any(sc[emitted] != 0)
+                or sc.sum() != len(sp)
+            ):
                 raise SequenceError(
                     f"{len(sp)} sample parameters do not match the sample counts {sc.tolist()} "
-                    f"of {len(self.strokes)} strokes"
+                    f"of {len(self.strokes)} strokes ({int(emitted.sum())} emitted, which have none)"
                 )
             for k, v in (("sample_params", sp), ("sample_counts", sc)):
                 v.setflags(write=False)
                 object.__setattr__(self, k, v)
             n = len(sp)
+        if emitted.any() or self.emit_anchors is not None:
+            ea = np.asarray(self.emit_anchors if self.emit_anchors is not None else [], dtype=np.int64).reshape(-1)
+            want = n + np.cumsum(emitted) - 1
+            if self.sample_params is None or ea.shape != emitted.shape or np.any(ea != np.where(emitted, want, -1)):
+                raise SequenceError(
+                    f"emitted strokes need dense samples and their anchors after the {n} samples, "
+                    f"got anchors {ea.tolist()} for {emitted.tolist()}"
+                )
+            ea.setflags(write=False)
+            object.__setattr__(self, "emit_anchors", ea if emitted.any() else None)
+            n += int(emitted.sum())
+        notes = tuple(str(x) for x in self.emit_notes) or ("",) * len(self.strokes)
+        if len(notes) != len(self.strokes):
+            raise SequenceError(f"{len(notes)} emit notes for {len(self.strokes)} strokes")
+        object.__setattr__(self, "emit_notes", notes)
         if self.curves is not None:
             c = self.curves
             if c.shape != (len(np.reshape(self.times, -1)), len(self.strokes)) or c.degrees.tolist() != [
@@ -140,6 +171,15 @@ class AdvectResult:
             object.__setattr__(self, k, v)
         object.__setattr__(self, "strokes", tuple(self.strokes))
         object.__setattr__(self, "camera", cam)
+
+    def points_carried(self) -> str:
+        """What ``xyz_ws`` carries, in words: ``"N control points"``, ``"N samples"`` or
+        ``"N samples and E anchors"`` (the emitted strokes')."""
+        n = self.xyz_ws.shape[1]
+        if self.sample_params is None:
+            return f"{n} control points"
+        e = 0 if self.emit_anchors is None else int((self.emit_anchors >= 0).sum())
+        return f"{n - e} samples" + (f" and {e} anchor{'s' * (e != 1)}" if e else "")
 
     @property
     def frames(self) -> np.ndarray:
@@ -256,6 +296,15 @@ def save_result(path, result: AdvectResult) -> None:
     c = result.curves
     if c is not None:
         arrays.update(curve_counts=c.counts, curve_points=c.points, curve_weights=c.weights, curve_knots=c.knots)
+    if result.emit_anchors is not None:
+        es = [s.emission for s in ss]
+        arrays.update(
+            emit_end=np.array([e.end if e else "" for e in es], dtype=str),
+            emit_trail=np.array([e.trail if e and e.trail is not None else math.nan for e in es], np.float64),
+            emit_air=np.array([e.air if e else "" for e in es], dtype=str),
+            emit_anchors=result.emit_anchors,
+            emit_notes=np.array(result.emit_notes, dtype=str),
+        )
     try:
         with replacing(p, suffix=".npz") as tmp:
             write_npz(tmp, arrays)
@@ -355,6 +404,9 @@ def load_result(path) -> AdvectResult:
             d["camera_times"], d["camera_matrices"], d["camera_lens"], str(d["camera_projection"])
         )
         extra = _load_v2(p, d, degrees) if ver >= 2 else {}
+        if ver >= 3:
+            strokes, more = _load_v3(p, d, strokes)
+            extra.update(more)
         return AdvectResult(
             tuple(strokes),
             d["times"],
@@ -378,6 +430,33 @@ def load_result(path) -> AdvectResult:
         if isinstance(exc, VdbflowError):
             raise ResultFileError(f"{p}: {exc}") from None
         raise ResultFileError(f"{p}: inconsistent result arrays ({type(exc).__name__}: {exc})") from None
+
+
+def _load_v3(p, d, strokes) -> tuple[list, dict]:
+    """Version 3's emitted strokes (optional: all of ``emit_*`` or none)."""
+    from ..core.strokes import Emission
+
+    names = ("emit_end", "emit_trail", "emit_air", "emit_anchors", "emit_notes")
+    have = [k for k in names if k in d]
+    if not have:
+        return strokes, {}
+    if len(have) != len(names):
+        raise ResultFileError(f"{p}: emitted strokes need all of {list(names)}, found {have}")
+    m = len(strokes)
+    if any(d[k].shape != (m,) for k in names):
+        raise ResultFileError(f"{p}: the emit_* arrays must have one entry per stroke ({m})")
+    out = []
+    for i, s in enumerate(strokes):
+        end = str(d["emit_end"][i])
+        if not end:
+            out.append(s)
+            continue
+        tr = float(d["emit_trail"][i])
+        out.append(s.replace(emission=Emission(end, None if math.isnan(tr) else tr, str(d["emit_air"][i]))))
+    return out, {
+        "emit_anchors": d["emit_anchors"].astype(np.int64),
+        "emit_notes": tuple(str(x) for x in d["emit_notes"]),
+    }
 
 
 def _load_v2(p, d, degrees) -> dict:
