@@ -9,7 +9,8 @@ tangents at its ends (``P1 = P0 + C'(a) (b - a) / 3``, ``P2 = P3 - C'(b) (b - a)
 non-rational cubic span, and for any span within ``O(h^4)``.  ``k`` doubles (up to 64) until the
 segments' points at a quarter, half and three quarters lie within the tolerance of the curve at the
 same parameters, measured in pixels through the camera at every written sample (the parametric
-distance bounds the drawn one); one ``k`` per stroke over the clip, so the vertex count stays the
+distance bounds the drawn one), with each segment taken as Blender draws it, 12 chords
+(:data:`DRAWN_CHORDS`; the chords' middles probed too); one ``k`` per stroke over the clip, so the vertex count stays the
 same while the curve's knots do.  Widths are per vertex (``widths`` interpolation ``vertex``): the
 stroke's pixel width at each vertex's depth, in world units.  Closed strokes are ``periodic``
 (their last segment ends at the first vertex).  Everything else (stage metrics, time codes,
@@ -22,10 +23,13 @@ import numpy as np
 
 from ...core.errors import RenderError
 
-__all__ = ["bezier_of", "write_basis_curves", "MAX_PIECES"]
+__all__ = ["bezier_of", "write_basis_curves", "MAX_PIECES", "DRAWN_CHORDS"]
 
 #: the most pieces a knot span is cut into
 MAX_PIECES = 64
+#: chords a DCC draws each Bézier segment with: Blender's default curve resolution, which its USD
+#: importer keeps (a 300 px cubic span drawn as 12 chords strays 0.56 px; tests/blender)
+DRAWN_CHORDS = 12
 _PROBES = np.array([0.25, 0.5, 0.75])
 
 
@@ -71,18 +75,34 @@ def _bezier_at(cv: np.ndarray, t) -> np.ndarray:
     return s**3 * p0 + 3 * s * s * t * p1 + 3 * s * t * t * p2 + t**3 * p3
 
 
-def bezier_error(stroke, cv: np.ndarray, u: np.ndarray, project=None) -> float:
+def _drawn_at(cv: np.ndarray, t, chords: int | None) -> np.ndarray:
+    """Points of every segment at ``t`` (T,) as drawn: exactly (``chords`` None) or on the polyline of
+    ``chords`` equal parameter steps a segment, shape (S, T, D)."""
+    if chords is None:
+        return _bezier_at(cv, t)
+    t = np.asarray(t, np.float64)
+    j = np.minimum(np.floor(t * chords), chords - 1)
+    a, b = _bezier_at(cv, j / chords), _bezier_at(cv, (j + 1) / chords)
+    return a + (b - a) * (t * chords - j)[None, :, None]
+
+
+def bezier_error(stroke, cv: np.ndarray, u: np.ndarray, project=None, *, chords: int | None = None) -> float:
     """The largest distance (pixels through ``project``, else world units) between the Bézier segments
-    ``cv`` and ``stroke`` at the same parameters, probed at a quarter, half and three quarters."""
+    ``cv`` and ``stroke`` at the same parameters, probed at a quarter, half and three quarters; with
+    ``chords``, the segments as a DCC draws them, polylines of that many chords, probed also at every
+    chord's middle (where a polyline strays most)."""
     lo, hi = u[:-1], u[1:]
-    ref = stroke.evaluate((lo[:, None] + (hi - lo)[:, None] * _PROBES[None, :]).reshape(-1))
-    got = _bezier_at(cv, _PROBES).reshape(-1, cv.shape[1])
+    probes = _PROBES if chords is None else np.union1d(_PROBES, (np.arange(chords) + 0.5) / chords)
+    ref = stroke.evaluate((lo[:, None] + (hi - lo)[:, None] * probes[None, :]).reshape(-1))
+    got = _drawn_at(cv, probes, chords).reshape(-1, cv.shape[1])
     if project is not None:
         ref, got = project(ref), project(got)
     return float(np.max(np.linalg.norm(got - ref, axis=1))) if len(ref) else 0.0
 
 
-def bezier_of(strokes_over_time, *, tolerance: float = 0.5, projections=None) -> tuple[int, list]:
+def bezier_of(
+    strokes_over_time, *, tolerance: float = 0.5, projections=None, chords: int | None = None
+) -> tuple[int, list]:
     """One stroke over time as cubic Bézier chains within ``tolerance`` of its curve.
 
     Parameters
@@ -92,6 +112,9 @@ def bezier_of(strokes_over_time, *, tolerance: float = 0.5, projections=None) ->
     tolerance : float, keyword-only
         Pixels when ``projections`` are given (one ``world (N, 3) -> pixels (N, 2)`` per sample), else
         world units.
+    chords : int or None, keyword-only
+        Hold the segments as drawn with this many chords each to the tolerance (see :func:`bezier_error`;
+        the layer uses :data:`DRAWN_CHORDS`); None: the exact segments.
 
     Returns
     -------
@@ -102,7 +125,9 @@ def bezier_of(strokes_over_time, *, tolerance: float = 0.5, projections=None) ->
     k = 1
     while True:
         chains = [_segments(s, k) for s in strokes_over_time]
-        worst = max(bezier_error(s, cv, u, pr) for s, (u, cv), pr in zip(strokes_over_time, chains, projections))
+        worst = max(
+            bezier_error(s, cv, u, pr, chords=chords) for s, (u, cv), pr in zip(strokes_over_time, chains, projections)
+        )
         if worst <= tolerance or k >= MAX_PIECES:
             return k, [cv for _, cv in chains]
         k *= 2
@@ -135,7 +160,7 @@ def write_basis_curves(stage, root: str, frames, codes, *, camera, image_width: 
         used.add(name)
         over = [st[i] for _, st in frames]
         proj = [_pixels(c, image_width) if c is not None else None for c in cams]
-        _, chains = bezier_of(over, tolerance=tolerance, projections=proj)
+        _, chains = bezier_of(over, tolerance=tolerance, projections=proj, chords=DRAWN_CHORDS)
         curve = UsdGeom.BasisCurves.Define(stage, f"{root}/{name}")
         curve.CreateTypeAttr(UsdGeom.Tokens.cubic)
         curve.CreateBasisAttr(UsdGeom.Tokens.bezier)
