@@ -271,4 +271,4 @@ def test_cli_end_to_end(cache, tmp_path, capsys):
     assert len(list(o.glob("strokes.*.png"))) == len(list(o.glob("strokes.*.exr"))) == 13
     # the emitted trail is drawn like any stroke: in every SVG frame and as a USD curve
     assert all('data-stroke="tip"' in f.read_text() for f in o.glob("strokes.*.svg"))
-    assert 'NurbsCurves "tip"' in (o / "strokes.usda").read_text()
+    assert 'BasisCurves "tip"' in (o / "strokes.usda").read_text()  # (the default --usd-curves basis)

@@ -58,7 +58,12 @@ def test_manifest_json_carries_the_scenes_metrics(shot):
 
 def test_scene_strokes_and_manifest_line_up_in_one_stage(shot, capsys):
     d, xyz = shot
-    assert main(["render", str(d / "r.npz"), "--out", str(d / "o"), "--formats", "usd", "--quiet"]) == 0
+    assert (
+        main(
+            ["render", str(d / "r.npz"), "--out", str(d / "o"), "--formats", "usd", "--quiet", "--usd-curves", "nurbs"]
+        )
+        == 0
+    )
     layers = [d / "o" / "strokes.usda", d / "cache" / "motion.usda", d / "bird.usda"]
     for p in layers:  # each layer on its own says the scene's units: a DCC scales them all alike
         s = Usd.Stage.Open(str(p))

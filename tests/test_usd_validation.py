@@ -121,6 +121,8 @@ def test_render_command_usd_every_substep_with_velocities(tmp_path, capsys):
             "--quiet",
             "--usd-every-substep",
             "--usd-velocities",
+            "--usd-curves",
+            "nurbs",
         ]
     )
     assert rc == 0, capsys.readouterr().err

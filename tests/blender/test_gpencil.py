@@ -26,7 +26,9 @@ def shot(tmp_path_factory):
     from vdbflow.cli import main
 
     d, xyz = make_shot(tmp_path_factory.mktemp("blender"))
-    assert main(["render", str(d / "r.npz"), "--out", str(d / "o"), "--formats", "usd", "--quiet"]) == 0
+    # the NURBS layer: its control points are compared with the body's vertices below
+    args = ["render", str(d / "r.npz"), "--out", str(d / "o"), "--formats", "usd", "--quiet", "--usd-curves", "nurbs"]
+    assert main(args) == 0
     return d, xyz
 
 

@@ -104,7 +104,7 @@ def render_frames(
     usd_velocities: bool = False,
     meters_per_unit: float = 1.0,
     up_axis: str = "Y",
-    usd_curves: str = "nurbs",
+    usd_curves: str = "basis",
     clip=None,
 ) -> dict:
     """Render a clip.
@@ -145,10 +145,10 @@ def render_frames(
         The curves layer also carries ``velocities`` (see :func:`vdbflow.adapters.usd.curves.write_usd_curves`).
     meters_per_unit, up_axis : float, str
         The curves layer's stage metrics.
-    usd_curves : {"nurbs", "basis"}
-        The curves layer's prims: ``NurbsCurves`` (vdbflow's curves exactly), or ``BasisCurves``, cubic
-        Bézier within 0.5 px of them, which Blender draws as vdbflow does
-        (:mod:`vdbflow.adapters.usd.basis`).
+    usd_curves : {"basis", "nurbs"}
+        The curves layer's prims: ``BasisCurves``, cubic Bézier within 0.5 px of vdbflow's curves, which
+        Blender and usdview draw as vdbflow does (the default; :mod:`vdbflow.adapters.usd.basis`), or
+        ``NurbsCurves`` (vdbflow's curves exactly, for applications that evaluate them in full).
     clip : sequence of (frame, time, strokes), or None
         The whole clip ``frames`` is a chunk of (a farm task's ``--frames``).
         The USD layer and the preview then cover every frame of the clip that
@@ -182,6 +182,8 @@ def render_frames(
     frames = list(frames)
     if not frames:
         raise RenderError("nothing to render: no frames")
+    if "usd" in fm and usd_velocities and usd_curves == "basis":  # refused before any frame is drawn
+        raise RenderError("velocities are written on NurbsCurves only (--usd-curves nurbs)")
     if preview not in ("gif", "mp4"):
         raise RenderError(f"the preview must be 'gif' or 'mp4', got {preview!r}")
     out = os.fspath(out_dir)
@@ -330,7 +332,7 @@ def _write_clip_files(
     usd_velocities,
     meters_per_unit,
     up_axis,
-    usd_curves="nurbs",
+    usd_curves="basis",
     movie=None,
 ) -> None:
     """The files made from the whole clip: the USD curves layer, the contact sheet and the animation."""

@@ -42,14 +42,16 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--usd-velocities",
         action="store_true",
-        help="the USD curves layer also carries control-point `velocities` (world units per second)",
+        help="the USD curves layer also carries control-point `velocities` (world units per second; "
+        "with --usd-curves nurbs)",
     )
     p.add_argument(
         "--usd-curves",
-        choices=("nurbs", "basis"),
-        default="nurbs",
-        help="the USD layer's curves: nurbs (NurbsCurves, vdbflow's curves exactly; default) or basis "
-        "(BasisCurves, cubic Bezier within 0.5 px, widths per vertex: what Blender draws faithfully)",
+        choices=("basis", "nurbs"),
+        default="basis",
+        help="the USD layer's curves: basis (BasisCurves, cubic Bezier within 0.5 px as Blender draws them, "
+        "widths per vertex: what Blender and usdview draw as vdbflow does; default) or nurbs (NurbsCurves, "
+        "vdbflow's curves exactly; needed for --usd-velocities)",
     )
     add_stage_metrics(p, default="the motion cache's, else 1 and Y")
     p.add_argument("--plate", metavar="IMAGE", help="background plate for PNG/EXR (same size)")
