@@ -228,3 +228,43 @@ def test_only_an_external_index_may_leave_its_folder(tmp_path):
     (tmp_path / "c" / "motion.json").write_text(json.dumps(doc))
     with pytest.raises(SequenceError, match="must be relative"):
         read_manifest(tmp_path / "c")
+
+
+def test_an_external_index_advects_renders_and_plays_as_one_in_place(tmp_path, capsys):
+    """The same files indexed in place and from another folder give equal results: the advection, the
+    render's occlusion by the field (read through the result's cache), and the DCC sequence."""
+    import shutil
+
+    from tests.test_cmd_advect_render import CAM_SPEC, KEY_JSON, uniform_cache
+    from vdbflow.adapters.oiio import read_image
+    from vdbflow.io.result import load_result
+
+    sim = tmp_path / "dept" / "sim"
+    uniform_cache(sim, frames=(1, 4), substeps=2, step=(1, 0, 0))  # the field moves: frames differ
+    (sim / "motion.json").unlink()
+    here = tmp_path / "copy"
+    shutil.copytree(sim, here)
+    ext = tmp_path / "shots" / "motion"
+    key = tmp_path / "key.json"
+    key.write_text(KEY_JSON)
+    pattern = "vel/vel.$FF.vdb"
+    assert main(["index", str(sim / pattern), "--fps", "24", "--substeps", "2", "--out", str(ext)]) == 0
+    assert main(["index", str(here / pattern), "--fps", "24", "--substeps", "2", "--out", str(here)]) == 0
+    assert read_manifest(ext).extra.get("external_files") is True
+    assert "external_files" not in read_manifest(here).extra
+    out = {}
+    for name, cache in (("ext", ext), ("here", here)):
+        r = tmp_path / f"{name}.npz"
+        args = ["advect", str(cache), "--keyframe", str(key), "--camera", CAM_SPEC, "--out", str(r)]
+        assert main(args) == 0, capsys.readouterr().err
+        frames = tmp_path / f"{name}_frames"
+        args = ["render", str(r), "--out", str(frames), "--formats", "png", "--quiet", "--occlude"]
+        assert main(args) == 0, capsys.readouterr().err
+        out[name] = (load_result(r), sorted(frames.glob("*.png")))
+    (a, pa), (b, pb) = out["ext"], out["here"]
+    np.testing.assert_array_equal(a.xyz_ws, b.xyz_ws)
+    np.testing.assert_array_equal(a.times, b.times)
+    assert len(pa) == len(pb) == 4
+    for x, y in zip(pa, pb):
+        assert x.name == y.name and read_image(x)[0].tobytes() == read_image(y)[0].tobytes(), x.name
+    assert any(read_image(x)[0].max() > 0 for x in pa)
