@@ -6,7 +6,7 @@ import argparse
 
 from . import FRAMES_HELP, add_dask, add_progress, add_stage_metrics, frames, progress_of
 
-HELP = "render an advection result (.npz) as PNG/EXR/SVG frames, USD NurbsCurves and a preview"
+HELP = "render an advection result (.npz) as PNG/EXR/SVG frames, a USD curves layer and a preview"
 
 
 def _size(text: str) -> tuple[int, int]:
