@@ -368,3 +368,22 @@ def test_a_killed_worker_s_chunk_is_redone(tmp_path, client):
     for s in one.manifest.samples:
         _same_grids(s.path, tmp_path / "many" / s.file)
     client.wait_for_workers(2, timeout=120)  # the nanny restarted the killed worker
+
+
+def test_advect_on_two_workers_through_an_external_index(tmp_path, client):
+    """Dask tasks follow a manifest kept in another folder (``vdbflow index --out``, external_files) to the
+    files: equal to advecting them in process through the manifest beside them."""
+    from test_cmd_advect_render import KEY_JSON, uniform_cache
+
+    uniform_cache(tmp_path / "sim", frames=(1, 4), substeps=2, step=(1, 0, 0))
+    ext = tmp_path / "shot" / "motion"
+    pattern = str(tmp_path / "sim" / "vel" / "vel.$FF.vdb")
+    assert main(["index", pattern, "--fps", "24", "--substeps", "2", "--out", str(ext)]) == 0
+    key = tmp_path / "key.json"
+    key.write_text(KEY_JSON)
+    cam = Camera.look_at((0, 0, 20), (0, 0, 0), focal_length=50, horizontal_aperture=36, vertical_aperture=24)
+    one = advect_keyframe(tmp_path / "sim", key, cam)  # the cache's own motion.json, beside the files
+    many = dd.advect_keyframe(ext, key, cam, client=client, tasks=2)
+    np.testing.assert_allclose(many.xyz_ws, one.xyz_ws, rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(many.times, one.times)
+    assert not np.allclose(one.xyz_ws[0], one.xyz_ws[-1])
