@@ -51,10 +51,11 @@ test-browser: setup-browser
 #   - bytes <-> arrays: frombuffer/view/tobytes, dtypes, half floats, byte order -- the .vdb codec
 #     (test_vdb_*, test_grid), the cache writer and the readers of caches that lie (test_export_writer,
 #     test_reliability), glTF buffers (test_gltf), OpenImageIO's and USD's arrays (test_motion2d,
-#     test_render_outputs, test_outputs_small, test_usd_curves, test_camera, test_export_usd);
+#     test_render_outputs, test_outputs_small, test_plate, test_usd_curves, test_usd_basis, test_camera,
+#     test_export_usd, test_dcc);
 #   - the files vdbflow writes and reads back: motion.json and manifests (test_manifest, test_index),
-#     key frames (test_keyframes, test_emit_keyframes), the .npz result file (test_cmd_advect_render),
-#     reports and JSON (test_report, test_vdb_inspect);
+#     key frames (test_keyframes, test_emit_keyframes), the .npz result file (test_cmd_advect_render,
+#     test_emit_advect), reports and JSON (test_report, test_vdb_inspect);
 #   - NEP 50's promotion rules (a Python or numpy scalar no longer widens a float32 array otherwise) and
 #     the reprs of numpy scalars in messages: the value types (test_transform, test_strokes), sampling
 #     (test_sample), and np.unique's return_inverse shape (test_sequence, test_export_rasterize);
@@ -67,9 +68,10 @@ test-browser: setup-browser
 NUMPY2_TESTS := $(addprefix tests/,$(addsuffix .py, \
 	test_vdb_features test_vdb_roundtrip test_vdb_hostile test_vdb_properties test_vdb_levelset \
 	test_vdb_kernels test_vdb_samples test_vdb_inspect test_grid test_export_writer test_reliability \
-	test_gltf test_motion2d test_render_outputs test_outputs_small test_usd_curves test_camera test_export_usd \
-	test_manifest test_index test_keyframes test_emit_keyframes test_cmd_advect_render test_report \
-	test_transform test_strokes test_sample test_sequence test_export_rasterize test_demo))
+	test_gltf test_motion2d test_render_outputs test_outputs_small test_plate test_usd_curves test_usd_basis \
+	test_camera test_export_usd test_dcc \
+	test_manifest test_index test_keyframes test_emit_keyframes test_cmd_advect_render test_emit_advect \
+	test_report test_transform test_strokes test_sample test_sequence test_export_rasterize test_demo))
 
 test-numpy2:
 	@VENV=.venv-np2 NUMPY_SPEC='numpy>=2' WITH_PYOPENVDB=0 WARM_KERNELS=0 tools/bootstrap.sh
