@@ -147,11 +147,15 @@ def test_pulsating_sphere_radial_velocity(tmp_path, interior):
             np.testing.assert_allclose(vals[core], (dr / rt) * xyz[core], atol=0.03 * abs(dr) + 1e-3)
 
 
-def test_demo_bird_export_matches_its_analytic_velocity(tmp_path):
+@pytest.mark.parametrize("shot, per_frame", [("glide", 1), ("flap", 10)])
+def test_demo_bird_export_matches_its_analytic_velocity(tmp_path, shot, per_frame):
+    """The glide shot baked once a frame; the flap shot (wings at 2.5 Hz) baked at the export's
+    substeps, as the demo bakes it: once a frame its central differences across 1/24 s miss the
+    flap's curvature (95th percentile 0.12 of the largest speed, against 0.019 baked at substeps)."""
     from vdbflow.app import scenes
     from vdbflow.adapters.usd.stage import export_stage
 
-    scene = scenes.write_bird_scene(tmp_path / "bird.usda", frames=14)
+    scene = scenes.write_bird_scene(tmp_path / "bird.usda", frames=14, shot=shot, samples_per_frame=per_frame)
     s = export_stage(
         scene,
         tmp_path / "c",
@@ -163,8 +167,8 @@ def test_demo_bird_export_matches_its_analytic_velocity(tmp_path):
     assert s.files == 30 and s.manifest.prims == scenes.PRIMS
     for sample in s.manifest.samples[::5]:
         g = read_grid(sample.path, "vel")
-        p = scenes.bird_points(sample.time_code)
-        v = scenes.bird_velocities(sample.time_code)
+        p = scenes.bird_points(sample.time_code, shot)
+        v = scenes.bird_velocities(sample.time_code, shot)
         ijk = np.rint(g.transform.world_to_index(p)).astype(np.int64)
         look = dict(zip(map(tuple, g.coords()), g.values()))
         got = np.array([look[tuple(c)] for c in ijk])  # every vertex's voxel is active
