@@ -43,6 +43,7 @@ def advect_keyframe(
     blend: str = "smoothstep",
     advect=None,
     emit: str = "attr",
+    fields_memo: dict | None = None,
 ) -> AdvectResult:
     """Lift a key frame's strokes and carry them through a motion cache.
 
@@ -109,6 +110,10 @@ def advect_keyframe(
         and most of the rest off it (:func:`vdbflow.app.emitting.choose_emissions`; the
         result's ``emit_notes`` say why), ``none`` none (every stroke carried).  Emitted
         strokes need ``samples="dense"`` and a single key.
+    fields_memo : dict or None
+        Kept between calls with the same cache and options (``vdbflow advect --watch``): the fields
+        the points were carried through are kept and reused (see :func:`vdbflow.advect_sequence`);
+        used by the one-key path in this process only (not with ``advect=`` or two keys).
 
     Returns
     -------
@@ -224,12 +229,21 @@ def advect_keyframe(
         snap=snap,
     )
     lifted, picks = choose_emissions(lifted, emit, support=support if support is not None else field)
+    if field is not None and lift.depth is None and any(s.emission is not None for s in lifted):
+        from .emitting import centre_anchors
+
+        lifted = centre_anchors(
+            lifted, strokes2d, camera.at(t_key), support if support is not None else field, voxel_size=man.voxel_size
+        )
     xyz0, params, counts = _carried_points(kf.strokes, lifted, settings)
     n_samples = len(xyz0)
     anchor0 = anchors(lifted)  # the emitted strokes' anchors: points like any others, after the samples
     if len(anchor0):
         xyz0 = np.concatenate([xyz0, anchor0])
 
+    kw = {"integration": integration, "window": history}
+    if advect is None and fields_memo is not None:
+        kw["fields_memo"] = fields_memo
     advect = advect_sequence if advect is None else advect
     times, xyz, inside, key_index = _advect_from_key(
         advect,
@@ -238,7 +252,7 @@ def advect_keyframe(
         t_key,
         t0,
         t1,
-        {"integration": integration, "window": history},
+        kw,
         window_from=wf,
         window_state=start if hand_on else None,
     )
