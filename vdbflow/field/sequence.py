@@ -683,6 +683,11 @@ def advect_sequence(
         much again; entries of other starts stay until the dict is dropped) and a
         later call that integrates from the same first grid in the same direction reuses it
         instead of reading and merging again: the same objects, so the same result bit for bit.
+        A :class:`vdbflow.field.windowstore.WindowStore` keeps them on disk instead, in the
+        cache's folder, for a later *process* (``vdbflow advect`` without ``--no-window-cache``):
+        keyed by a digest of everything they depend on, checked when read, written at the end
+        of the call (whole or not at all); a window without a digest (a callable ``shift`` or
+        frame) or a sequence not opened from a cache is advected as without a memo.
 
     Returns
     -------
@@ -749,7 +754,10 @@ def advect_sequence(
                 use.append(g)
     # the fields of an earlier call (fields_memo) are keyed by where their window's chain starts
     chain = ("fields", backward, None if window is None else (window_from, use[0] if use else None))
-    memo_budget = memory_cap() // 4
+    store = None
+    if fields_memo is not None and hasattr(fields_memo, "chain"):  # a WindowStore: this chain's on disk
+        store = fields_memo = fields_memo.chain(seq, window=window, frame=fr, chain=chain, relative=relative)
+    memo_budget = getattr(fields_memo, "budget", memory_cap() // 4)
     loader = _Loader(seq, [k for k in use if fields_memo is None or (chain, k) not in fields_memo])
     fields: dict[int, object] = {}  # grid index -> the SparseGrid sampled (raw or window)
     state = None
@@ -764,8 +772,9 @@ def advect_sequence(
         nonlocal state
         if k in fields:
             return fields[k]
-        if fields_memo is not None and (chain, k) in fields_memo:
-            g, kept = fields_memo[(chain, k)]
+        hit = None if fields_memo is None else fields_memo.get((chain, k))
+        if hit is not None:
+            g, kept = hit
             state = kept if window is not None else state
             fields[k] = g
             return g
@@ -778,10 +787,12 @@ def advect_sequence(
         fields[k] = g
         if fields_memo is not None:
             size = g.leaf_values.nbytes + g.leaf_masks.nbytes + (state.ages.nbytes if window is not None else 0)
-            used = fields_memo.get("bytes", 0)
+            used = getattr(fields_memo, "used", None)
+            used = fields_memo.get("bytes", 0) if used is None else used
             if used + size <= memo_budget:
                 fields_memo[(chain, k)] = (g, state if window is not None else None)
-                fields_memo["bytes"] = used + size
+                if store is None:
+                    fields_memo["bytes"] = used + size
         return g
 
     try:
@@ -846,7 +857,11 @@ def advect_sequence(
                 del fields[kk]
             if bar is not None:
                 bar.update(1)
+        if store is not None:
+            store.commit()
     finally:
+        if store is not None:
+            store.close()
         loader.close()
         if bar is not None:
             bar.close()

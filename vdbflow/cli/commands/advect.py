@@ -154,6 +154,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="after the first run, run again each time the key file is saved (Ctrl-C stops): each run rewrites "
         "the result, renders its frames into RESULT_frames/ (--render) and prints one line",
     )
+    p.add_argument(
+        "--no-window-cache",
+        dest="window_cache",
+        action="store_false",
+        help="with --window: neither reuse nor store the merged history-window fields in "
+        "CACHE/.vdbflow-windows/ (by default a run reuses the fields an earlier run with the same cache, "
+        "window and key frame stored, and stores its own; see docs/advection.md)",
+    )
     p.add_argument("--render", default="png", metavar="FORMATS", help="with --watch: the frames' formats (default png)")
     p.add_argument("--watch-runs", type=int, metavar="N", help=argparse.SUPPRESS)  # tests: stop after N runs
     add_progress(p)
@@ -288,7 +296,12 @@ def run(args) -> int:
     groups = option_groups(args, cam)  # built once, for every run of --watch
 
     # --watch keeps the fields each substep is sampled in between its runs (the drawing never changes them)
+    # a single run keeps them on disk for the next process (the same cache, window and key frame)
     memo = {} if args.watch else None
+    if memo is None and args.window_cache and args.window != "off":
+        from ...field.windowstore import WindowStore
+
+        memo = WindowStore(seq.cache_dir)
 
     def once():
         return _advect_once(args, seq, cam, groups, advect_keyframe, save_result, memo)
@@ -367,6 +380,10 @@ def _advect_once(args, seq, cam, groups, advect_keyframe, save_result, memo=None
         f"frames {res.frames[0]:g}..{res.frames[-1]:g}; {inside:.0%} of point-samples inside the field; "
         f"wrote {args.out}"
     ]
+    if memo is not None and hasattr(memo, "reused"):
+        lines.append(
+            f"history window: {memo.reused} substep fields reused from {memo.root}, {memo.written} stored there"
+        )
     gap = res.key_gap
     if gap is not None:
         lines.append(

@@ -1,0 +1,169 @@
+"""Merged history-window fields on disk (issue 22.2): a new store (as a new process has) with a changed
+drawing reuses them bit for bit; a changed cache or a damaged file recomputes; two processes writing
+at once leave one valid store; storage that refuses writes just gets none."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from vdbflow.app.advect import advect_keyframe
+from vdbflow.core.camera import Camera
+from vdbflow.field.options import Window
+from vdbflow.field.sequence import MotionSequence
+from vdbflow.field.window import HistoryWindow
+from vdbflow.field.windowstore import STORE_DIR, WindowStore
+
+from test_cmd_advect_render import CAM_SPEC, KEY_JSON, uniform_cache
+
+OPTS = dict(window=Window(HistoryWindow(max_age=3)))
+CHANGED = KEY_JSON.replace("[40, 30], [45, 34]", "[38, 28], [44, 33]")
+
+
+@pytest.fixture
+def shot(tmp_path):
+    uniform_cache(tmp_path / "cache", step=(1, 0, 0))  # the cube moves: the window remembers where it was
+    a, b = tmp_path / "a.json", tmp_path / "b.json"
+    a.write_text(KEY_JSON)
+    b.write_text(CHANGED)
+    return tmp_path / "cache", a, b, Camera.from_spec(CAM_SPEC)
+
+
+def _same(x, y) -> None:
+    np.testing.assert_array_equal(x.xyz_ws, y.xyz_ws)
+    np.testing.assert_array_equal(x.inside, y.inside)
+    np.testing.assert_array_equal(x.times, y.times)
+
+
+def _counting_reads(monkeypatch) -> list:
+    reads = []
+    real = MotionSequence._read
+    monkeypatch.setattr(MotionSequence, "_read", lambda self, k: reads.append(k) or real(self, k))
+    return reads
+
+
+def _stores(cache: Path) -> list:
+    return sorted(p for p in (cache / STORE_DIR).iterdir())
+
+
+def test_a_new_store_gives_a_changed_drawing_the_cold_result_bit_for_bit(shot, monkeypatch):
+    cache, a, b, cam = shot
+    cold = advect_keyframe(MotionSequence.open(cache), b, cam, **OPTS)
+    first = WindowStore(cache)
+    advect_keyframe(MotionSequence.open(cache), a, cam, fields_memo=first, **OPTS)
+    assert first.written > 5 and first.reused == 0
+    stores = _stores(cache)
+    assert stores and all((d / "index.json").is_file() and not d.name.startswith(".") for d in stores)
+    reads = _counting_reads(monkeypatch)
+    again = WindowStore(cache)  # what a new process makes
+    warm = advect_keyframe(MotionSequence.open(cache), b, cam, fields_memo=again, **OPTS)
+    assert reads == [] and again.reused == first.written and again.written == 0
+    _same(warm, cold)
+    assert _stores(cache) == stores  # nothing new written, no temporary folder left
+
+
+def test_a_changed_cache_recomputes_and_a_damaged_file_is_refused(shot, monkeypatch):
+    cache, a, b, cam = shot
+    advect_keyframe(MotionSequence.open(cache), a, cam, fields_memo=WindowStore(cache), **OPTS)
+    chains = _stores(cache)  # the backward pass's and the forward pass's
+    assert len(chains) == 2
+    old = max(chains, key=lambda d: len(list(d.glob("*.npz"))))
+    # a damaged stored field (truncated): that one is read and merged again, the result unchanged
+    victim = sorted(old.glob("*.npz"))[1]
+    victim.write_bytes(victim.read_bytes()[:100])
+    cold = advect_keyframe(MotionSequence.open(cache), b, cam, **OPTS)
+    reads = _counting_reads(monkeypatch)
+    st = WindowStore(cache)
+    warm = advect_keyframe(MotionSequence.open(cache), b, cam, fields_memo=st, **OPTS)
+    _same(warm, cold)
+    assert 0 < len(reads) < 8 and st.reused > 0 and st.written > 0  # the rest reused, the store repaired
+    idx = json.loads((old / "index.json").read_text())
+    assert all((old / e["file"]).stat().st_size == e["size"] for e in idx["entries"].values())
+    # a sample file rewritten (its mtime changes): another digest, everything recomputed
+    sample = Path(MotionSequence.open(cache).sources[2])
+    data = sample.read_bytes()
+    sample.write_bytes(data)
+    os.utime(sample, ns=(sample.stat().st_atime_ns, sample.stat().st_mtime_ns + 10**9))
+    reads.clear()
+    st = WindowStore(cache)
+    advect_keyframe(MotionSequence.open(cache), b, cam, fields_memo=st, **OPTS)
+    assert st.reused == 0 and len(reads) >= 8 and len(_stores(cache)) == 4
+
+
+def test_other_settings_are_other_stores(shot):
+    cache, a, _, cam = shot
+    st = WindowStore(cache)
+    advect_keyframe(MotionSequence.open(cache), a, cam, fields_memo=st, **OPTS)
+    n = len(_stores(cache))
+    st = WindowStore(cache)
+    advect_keyframe(MotionSequence.open(cache), a, cam, fields_memo=st, window=Window(HistoryWindow(max_age=2)))
+    assert st.reused == 0 and len(_stores(cache)) == 2 * n
+
+
+def test_storage_that_refuses_writes_gets_no_store(shot, monkeypatch):
+    cache, a, _, cam = shot
+    cold = advect_keyframe(MotionSequence.open(cache), a, cam, **OPTS)
+
+    def refuse(*args, **kw):
+        raise PermissionError(30, "Read-only file system")
+
+    monkeypatch.setattr("tempfile.mkdtemp", refuse)
+    st = WindowStore(cache)
+    res = advect_keyframe(MotionSequence.open(cache), a, cam, fields_memo=st, **OPTS)
+    _same(res, cold)
+    assert st.written == 0
+    assert not (cache / STORE_DIR).exists() or not any((cache / STORE_DIR).iterdir())
+
+
+def test_the_store_is_bounded(shot):
+    cache, a, _, cam = shot
+    st = WindowStore(cache, max_bytes=1)  # room for nothing
+    advect_keyframe(MotionSequence.open(cache), a, cam, fields_memo=st, **OPTS)
+    assert st.written == 0
+
+
+def test_two_processes_writing_at_once_leave_one_valid_store(shot, monkeypatch):
+    cache, a, b, cam = shot
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(Path(__file__).parents[1]), env_path()]))
+    argv = [sys.executable, "-m", "vdbflow.cli", "advect", str(cache), "--keyframe", str(a)]
+    argv += ["--camera", CAM_SPEC, "--window", "max_age=3"]
+    procs = [
+        subprocess.Popen([*argv, "--out", str(cache.parent / f"p{i}.npz")], env=env, stdout=subprocess.PIPE, text=True)
+        for i in range(2)
+    ]
+    outs = [p.communicate(timeout=600)[0] for p in procs]
+    assert [p.returncode for p in procs] == [0, 0], outs
+    assert all("stored there" in o for o in outs)
+    stores = _stores(cache)
+    assert stores and not [d for d in stores if d.name.startswith(".")]  # no temporary folder left
+    cold = advect_keyframe(MotionSequence.open(cache), b, cam, **OPTS)
+    reads = _counting_reads(monkeypatch)
+    st = WindowStore(cache)
+    warm = advect_keyframe(MotionSequence.open(cache), b, cam, fields_memo=st, **OPTS)
+    assert reads == [] and st.reused > 5
+    _same(warm, cold)
+
+
+def env_path() -> str:
+    return os.environ.get("PYTHONPATH", "")
+
+
+def test_the_cli_stores_by_default_and_not_with_no_window_cache(shot, capsys):
+    from vdbflow.cli import main
+
+    cache, a, _, _ = shot
+    argv = ["advect", str(cache), "--keyframe", str(a), "--camera", CAM_SPEC, "--window", "max_age=3"]
+    assert main([*argv, "--out", str(cache.parent / "r.npz"), "--no-window-cache"]) == 0
+    assert not (cache / STORE_DIR).exists()
+    assert "history window" not in capsys.readouterr().out
+    assert main([*argv, "--out", str(cache.parent / "r.npz")]) == 0
+    assert "0 substep fields reused" in capsys.readouterr().out
+    assert main([*argv, "--out", str(cache.parent / "r2.npz")]) == 0
+    out = capsys.readouterr().out
+    assert "0 stored there" in out and "0 substep fields reused" not in out
