@@ -12,7 +12,14 @@ prints the load average (absolute times on a shared machine are the load's too).
 
 A ``--watch`` process keeps the fields each substep is sampled in (read, made frame-relative, merged
 into the history window) between its runs (``advect_sequence(fields_memo=)``): a re-run reads and
-merges nothing.  Not done yet: keeping them on disk for a *new* process (issue 22, part 2).
+merges nothing.
+
+The second-process case (issue 22, part 2): the cold runs above use ``--no-window-cache``; then a
+first ``vdbflow advect`` process (the store emptied) merges the fields and stores them in
+``cache/.vdbflow-windows/``, and ``--rounds`` new processes with a changed drawing reuse them,
+start-up included.  Their result is checked bit for bit against a ``--no-window-cache`` run of the
+same drawing, and the time of a new process that only starts up and exits (``--version``, with
+``import vdbflow.cli``) is printed beside them: what no store can save.
 """
 
 from __future__ import annotations
@@ -21,6 +28,7 @@ import argparse
 import os
 import pathlib
 import re
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -97,9 +105,10 @@ def _bench(a) -> None:
     for r in range(a.rounds):
         _draw(work, px, 2.0 * (r + 1))
         t = time.perf_counter()
-        _vdbflow(*ADVECT, "--out", f"cold{r}.npz", cwd=work, capture_output=True)
+        _vdbflow(*ADVECT, "--no-window-cache", "--out", f"cold{r}.npz", cwd=work, capture_output=True)
         cold.append(time.perf_counter() - t)
         print(f"cold process {r + 1}: {cold[-1]:.2f} s (start-up, advect, result)")
+    _second_process(a, work, px, cold)
     _draw(work, px, 0.0)  # each save moves it 2 px: the last re-run draws the last cold run's drawing
     env = dict(os.environ, PYTHONPATH=str(HERE))
     cmd = [sys.executable, "-m", "vdbflow.cli", *ADVECT, "--out", "watch.npz", "--watch"]
@@ -134,6 +143,36 @@ def _bench(a) -> None:
         f"its advect {np.median(advects[1:]):.2f} s ({np.median(advects[1:]) / np.median(cold):.0%} of a cold process)"
     )
     print(f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
+
+
+def _second_process(a, work: pathlib.Path, px: np.ndarray, cold: list) -> None:
+    """A first process that stores the merged fields, then new processes with a changed drawing."""
+    from vdbflow.io.result import load_result
+
+    shutil.rmtree(work / "cache" / ".vdbflow-windows", ignore_errors=True)
+    _draw(work, px, 1.0)
+    t = time.perf_counter()
+    out = _vdbflow(*ADVECT, "--out", "first.npz", cwd=work, capture_output=True, text=True).stdout
+    first = time.perf_counter() - t
+    print(f"first process (merges and stores the fields): {first:.2f} s; {out.strip().splitlines()[-1]}")
+    seconds, same = [], True
+    for r in range(a.rounds):
+        _draw(work, px, 2.0 * (r + 1))  # the drawing of cold run r
+        t = time.perf_counter()
+        out = _vdbflow(*ADVECT, "--out", f"second{r}.npz", cwd=work, capture_output=True, text=True).stdout
+        seconds.append(time.perf_counter() - t)
+        print(f"second process {r + 1} (a changed drawing): {seconds[-1]:.2f} s; {out.strip().splitlines()[-1]}")
+        x, y = load_result(work / f"second{r}.npz"), load_result(work / f"cold{r}.npz")
+        same = same and np.array_equal(x.xyz_ws, y.xyz_ws) and np.array_equal(x.inside, y.inside)
+    t = time.perf_counter()
+    _vdbflow("--version", cwd=work, capture_output=True)
+    bare = time.perf_counter() - t
+    print(f"the second processes' trajectories equal the --no-window-cache runs' of the same drawings: {same}")
+    print(
+        f"median second process {np.median(seconds):.2f} s = {np.median(seconds) / first:.0%} of the first "
+        f"({first:.2f} s) and {np.median(seconds) / np.median(cold):.0%} of a --no-window-cache process; "
+        f"a bare start-up (vdbflow --version) {bare:.2f} s; load average {os.getloadavg()[0]:.1f}"
+    )
 
 
 def _moved(d: str, dx: float) -> str:

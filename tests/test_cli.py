@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import os
 import shutil
+from pathlib import Path
 import subprocess
 import sys
 
@@ -41,7 +43,7 @@ def test_vdbflow_error_is_a_one_line_error_and_exit_1(monkeypatch, capsys):
         raise vdbflow.VdbflowError("the file is on fire")
 
     parser = cli.build_parser()
-    monkeypatch.setattr(cli, "build_parser", lambda: parser)
+    monkeypatch.setattr(cli, "build_parser", lambda only=None: parser)
     sub = next(a for a in parser._actions if a.dest == "command")
     p = sub.add_parser("boom")
     p.set_defaults(_run=boom)
@@ -52,9 +54,23 @@ def test_vdbflow_error_is_a_one_line_error_and_exit_1(monkeypatch, capsys):
 
 def test_unexpected_exception_keeps_traceback(monkeypatch):
     parser = cli.build_parser()
-    monkeypatch.setattr(cli, "build_parser", lambda: parser)
+    monkeypatch.setattr(cli, "build_parser", lambda only=None: parser)
     sub = next(a for a in parser._actions if a.dest == "command")
     p = sub.add_parser("bug")
     p.set_defaults(_run=lambda a: 1 / 0)
     with pytest.raises(ZeroDivisionError):
         cli.main(["bug"])
+
+
+def test_a_command_builds_only_its_own_parser():
+    # start-up of `vdbflow advect`: the demo command's defaults (vdbflow.app.demo) are not imported
+    code = (
+        "import sys; from vdbflow.cli import build_parser; "
+        "a = build_parser('advect').parse_args(['advect', 'C', '--keyframe', 'K', '--out', 'O']); "
+        "print(a.cache, a.window_cache, 'vdbflow.app.demo' in sys.modules)"
+    )
+    env = dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parents[1]))
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=300)
+    assert out.stdout.split() == ["C", "True", "False"], out.stderr
+    full = cli.build_parser()
+    assert {"advect", "demo", "export"} <= set(next(a for a in full._actions if a.dest == "command").choices)

@@ -35,8 +35,10 @@ COMMANDS = {
 }
 
 
-def _available():
+def _available(only=None):
     for name, mod in COMMANDS.items():
+        if only is not None and name != only:
+            continue
         try:
             yield name, importlib.import_module(f"{__package__}.commands.{mod}")
         except ModuleNotFoundError as exc:
@@ -44,7 +46,9 @@ def _available():
                 raise
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+    """The command line's parser; ``only`` (a command's name): with that command alone, so a run
+    imports and builds nothing of the others (their options' defaults may import much)."""
     parser = argparse.ArgumentParser(
         prog="vdbflow",
         description="Carry hand-drawn key-frame strokes through sparse OpenVDB velocity fields.",
@@ -54,7 +58,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--version", action="version", version=f"vdbflow {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    for name, module in _available():
+    for name, module in _available(only):
         p = sub.add_parser(name, help=module.HELP, description=module.HELP)
         p.add_argument("--version", action="version", version=f"vdbflow {__version__}")  # also after a command
         module.add_arguments(p)
@@ -104,8 +108,9 @@ def os_error_text(exc: OSError) -> str:
 def main(argv: list[str] | None = None) -> int:
     """Run the command; returns the exit status: 0 done, 1 a vdbflow error (bad input, named on stderr),
     2 a usage error (argparse), 130 interrupted (Ctrl-C; no file is left half-written)."""
-    parser = build_parser()
     argv = join_dash_values(list(sys.argv[1:] if argv is None else argv))
+    # a run of one command builds only its parser (`vdbflow --help` and a bad command name: all of them)
+    parser = build_parser(argv[0] if argv and argv[0] in COMMANDS else None)
     args = parser.parse_args(argv)  # a usage error exits 2 (SystemExit), as argparse does
     if not getattr(args, "_run", None):
         parser.print_help()
