@@ -42,6 +42,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..core.arrays import frozen
 from ..core.files import file_mode, replacing, umask
 from ..core.grid import SparseGrid
 
@@ -184,7 +185,8 @@ class _Chain:
             idx = json.loads((self.folder / _INDEX).read_text())
             if idx.get("format") == _FORMAT and idx.get("digest") == digest:
                 self.entries = {int(k): v for k, v in idx["entries"].items()}
-                os.utime(self.folder / _INDEX)  # recently used
+                with contextlib.suppress(OSError):  # read-only storage: still read
+                    os.utime(self.folder / _INDEX)  # recently used (the bound removes the least)
         except (OSError, ValueError, KeyError, TypeError, AttributeError):
             self.entries = {}
 
@@ -228,7 +230,7 @@ class _Chain:
             vector_type=e["vector_type"],
             metadata=e["metadata"],
         )
-        st = WindowState(grid=g, ages=a["ages"], carry=a["carry"], time=e["time"], merges=e["merges"])
+        st = WindowState(grid=g, ages=frozen(a["ages"]), carry=frozen(a["carry"]), time=e["time"], merges=e["merges"])
         return g, st
 
     def __setitem__(self, key, value) -> None:
