@@ -112,6 +112,14 @@ def test_summary_has_the_coherence_measures(demo_run):
     assert pair.spec().width >= 2 * 320 * 0.9, pair.spec().width  # two tiles of the frame side by side
     assert "The goals (issue 21) hold for every shot" in text and ("&mdash; met" in text or "NOT met" in text)
     assert set(c["strokes"]) == set(scenes.CONTRAILS)
+    # the emitters' paths are in the result's time (the cache's: frame f at f / fps), so each result
+    # sample is measured against where its tip was at that very frame
+    from vdbflow.io.result import load_result
+
+    res = load_result(out / "result.npz")
+    t, xyz = scenes.emitter_paths(1, 3, SHORT.shot)["contrail_wing_l"]
+    tip = scenes.bird_points(res.frames[3], SHORT.shot)[scenes.bird_mesh().tips["wing_l"]]
+    np.testing.assert_allclose([np.interp(res.times[3], t, xyz[:, d]) for d in range(3)], tip, atol=1e-9)
     for name, e in c["strokes"].items():
         # the key frame is in the clip: its ratio is 1, so every range holds 1
         assert e["arc_ratio_min"] <= 1.0 + 1e-9 <= e["arc_ratio_max"] + 2e-9, name

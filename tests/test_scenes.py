@@ -117,7 +117,7 @@ def _tip_path_cusp_frames(shot, seconds):
     em = scenes.emitter_paths(1 - 12, scenes.FRAMES, shot, samples_per_frame=5)
     out = []
     for f in range(1, scenes.FRAMES + 1):
-        cam, t = _camera(f, shot), (f - 1) / scenes.FPS
+        cam, t = _camera(f, shot), f / scenes.FPS
         for name in ("contrail_wing_l", "contrail_wing_r"):
             times, xyz = em[name]
             keep = (times <= t) & (times >= t - seconds)
@@ -181,7 +181,8 @@ def test_emitter_paths_follow_the_tips():
     em = scenes.emitter_paths(-2, 3, "banking", samples_per_frame=4)
     assert set(em) == set(scenes.CONTRAILS)
     times, xyz = em["contrail_wing_r"]
-    assert len(times) == 21 and times[0] == pytest.approx(-3 / scenes.FPS)
+    # in the cache's and the result's time: frame f at f / FPS seconds
+    assert len(times) == 21 and times[0] == pytest.approx(-2 / scenes.FPS)
     np.testing.assert_allclose(xyz[9], scenes.bird_points(0.25, "banking")[scenes.bird_mesh().tips["wing_r"]])
     with pytest.raises(scenes.SceneError, match="last > first"):
         scenes.emitter_paths(3, 3)

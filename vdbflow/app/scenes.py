@@ -405,6 +405,9 @@ def emitter_paths(first: float, last: float, shot: str | Shot = DEFAULT_SHOT, *,
 
     Returns ``{contrail name: (times in seconds (T,), world positions (T, 3))}``
     for the strokes of :data:`CONTRAILS`, sampled ``samples_per_frame`` times a frame.
+    The times are those of the motion cache and of an advection's result: the
+    stage's time codes over :data:`FPS` (frame ``f`` at ``f / FPS`` seconds), not
+    the flight's own clock (``(f - 1) / FPS``).
     """
     n = int(round((float(last) - float(first)) * samples_per_frame)) + 1
     if n < 2:
@@ -413,7 +416,7 @@ def emitter_paths(first: float, last: float, shot: str | Shot = DEFAULT_SHOT, *,
     tips = bird_mesh().tips
     idx = [tips[part] for part in CONTRAILS.values()]
     pts = np.stack([bird_points(t, shot)[idx] for t in tcs])
-    secs = (tcs - FIRST_FRAME) / FPS
+    secs = tcs / FPS
     return {name: (secs, pts[:, k]) for k, name in enumerate(CONTRAILS)}
 
 
