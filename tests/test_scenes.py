@@ -181,8 +181,7 @@ def test_emitter_paths_follow_the_tips():
     em = scenes.emitter_paths(-2, 3, "banking", samples_per_frame=4)
     assert set(em) == set(scenes.CONTRAILS)
     times, xyz = em["contrail_wing_r"]
-    # in the cache's and the result's time: frame f at f / FPS seconds
-    assert len(times) == 21 and times[0] == pytest.approx(-2 / scenes.FPS)
+    assert len(times) == 21 and times[0] == pytest.approx(-2 / scenes.FPS)  # a result's clock: frame / fps
     np.testing.assert_allclose(xyz[9], scenes.bird_points(0.25, "banking")[scenes.bird_mesh().tips["wing_r"]])
     with pytest.raises(scenes.SceneError, match="last > first"):
         scenes.emitter_paths(3, 3)

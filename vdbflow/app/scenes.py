@@ -404,10 +404,9 @@ def emitter_paths(first: float, last: float, shot: str | Shot = DEFAULT_SHOT, *,
     """Where each contrail's emitter was from frame ``first`` to ``last``, for :mod:`vdbflow.app.metrics`.
 
     Returns ``{contrail name: (times in seconds (T,), world positions (T, 3))}``
-    for the strokes of :data:`CONTRAILS`, sampled ``samples_per_frame`` times a frame.
-    The times are those of the motion cache and of an advection's result: the
-    stage's time codes over :data:`FPS` (frame ``f`` at ``f / FPS`` seconds), not
-    the flight's own clock (``(f - 1) / FPS``).
+    for the strokes of :data:`CONTRAILS`, sampled ``samples_per_frame`` times a frame.  The times are
+    on a result's clock, ``frame / FPS`` (an :class:`~vdbflow.io.result.AdvectResult`'s ``times``, which
+    the metrics compare them with), not the scene's own seconds from :data:`FIRST_FRAME`.
     """
     n = int(round((float(last) - float(first)) * samples_per_frame)) + 1
     if n < 2:
