@@ -132,6 +132,9 @@ def test_summary_has_the_coherence_measures(demo_run):
         assert 0 <= e["anchor_drift_mean"] <= e["anchor_drift_max"] < 1 and e["trail_seconds"] > 0
         # the key frame's curve is the drawing, lifted and projected back (sub-pixel)
         assert e["key_error_px"] < 1.0 and set(e["goals"]) >= {"key_frame", "cusps", "trail_distance_mean"}
+        # emitted from its tip (data-emit), its anchor lifted at the tip's depth (data-depth) and carried
+        # by RK4 stays on the tip (the tail's, lifted onto the fanned tail's near edge, started 5.4 units off)
+        assert e["emitted"] and e["anchor_drift_ws_max"] < 1.5 * SHORT.voxel_size, (name, e["anchor_drift_ws_max"])
 
 
 def test_the_frames_of_the_sheet_are_over_a_sky(demo_run):

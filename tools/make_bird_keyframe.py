@@ -8,12 +8,13 @@ the last 0.4 s (the flap shot's wing tips: one whole flap), 0.45 s (the glide
 shot's) or 0.3 s (every tail, and the banking shot), a smooth cubic Bézier
 through it as seen from the camera at frame 1. Each path starts at its tip and
 says so: ``data-emit="start"`` (the end attached to the bird; the trail's
-duration is left to the reader's default). The wing contrails carry an explicit
+duration is left to the reader's default). Every contrail carries an explicit
 ``data-depth`` per node of the path: the depth of the tip where it was (a ray
 through a wing contrail's pixels can land on the body or the near wing, the far
 wing's tip can be hidden behind the body, and the tip's path turns toward and
-away from the camera within one contrail); the tail's is lifted onto the
-motion field. Run: ``.venv/bin/python tools/make_bird_keyframe.py``.
+away from the camera within one contrail; a ray through the tail's tip lands on
+the fanned tail's near edge, 5.4 units in front of its tip, so an emitted tail
+contrail lifted onto the field started its anchor there). Run: ``.venv/bin/python tools/make_bird_keyframe.py``.
 """
 
 from __future__ import annotations
@@ -76,18 +77,14 @@ def keyframe_svg(shot: str) -> str:
     cam = camera(FRAME, shot)
     tips = scenes.bird_mesh().tips
     _, wing_secs, tail_secs = SHOTS[shot]
-    # (name, colour, width, explicit depth?); the emitters are scenes.CONTRAILS
-    spec = [
-        ("contrail_wing_l", "#e8f4ff", 6.0, True),
-        ("contrail_wing_r", "#c9e2ff", 5.0, True),
-        ("contrail_tail", "#ffe2b8", 4.5, False),
-    ]
+    # (name, colour, width); the emitters are scenes.CONTRAILS
+    spec = [("contrail_wing_l", "#e8f4ff", 6.0), ("contrail_wing_r", "#c9e2ff", 5.0), ("contrail_tail", "#ffe2b8", 4.5)]
     paths = []
-    for name, colour, width, explicit in spec:
+    for name, colour, width in spec:
         secs = tail_secs if name == "contrail_tail" else wing_secs
         samples = 9 if secs <= 0.3 else 13 if secs <= 0.45 else 17
         px, depth = past_path(cam, tips[scenes.CONTRAILS[name]], secs, shot, samples)
-        extra = f' data-depth="{" ".join(f"{z:.3f}" for z in depth)}"' if explicit else ""
+        extra = f' data-depth="{" ".join(f"{z:.3f}" for z in depth)}"'
         paths.append(
             f'  <path id="{name}" d="{bezier_through(px)}" fill="none" stroke="{colour}" '
             f'stroke-width="{width}" stroke-linecap="round" data-emit="start"{extra}/>'
