@@ -112,6 +112,14 @@ def test_summary_has_the_coherence_measures(demo_run):
     assert pair.spec().width >= 2 * 320 * 0.9, pair.spec().width  # two tiles of the frame side by side
     assert "The goals (issue 21) hold for every shot" in text and ("&mdash; met" in text or "NOT met" in text)
     assert set(c["strokes"]) == set(scenes.CONTRAILS)
+    # the emitters' paths are in the result's time (the cache's: frame f at f / fps), so each result
+    # sample is measured against where its tip was at that very frame
+    from vdbflow.io.result import load_result
+
+    res = load_result(out / "result.npz")
+    t, xyz = scenes.emitter_paths(1, 3, SHORT.shot)["contrail_wing_l"]
+    tip = scenes.bird_points(res.frames[3], SHORT.shot)[scenes.bird_mesh().tips["wing_l"]]
+    np.testing.assert_allclose([np.interp(res.times[3], t, xyz[:, d]) for d in range(3)], tip, atol=1e-9)
     for name, e in c["strokes"].items():
         # the key frame is in the clip: its ratio is 1, so every range holds 1
         assert e["arc_ratio_min"] <= 1.0 + 1e-9 <= e["arc_ratio_max"] + 2e-9, name
@@ -124,6 +132,9 @@ def test_summary_has_the_coherence_measures(demo_run):
         assert 0 <= e["anchor_drift_mean"] <= e["anchor_drift_max"] < 1 and e["trail_seconds"] > 0
         # the key frame's curve is the drawing, lifted and projected back (sub-pixel)
         assert e["key_error_px"] < 1.0 and set(e["goals"]) >= {"key_frame", "cusps", "trail_distance_mean"}
+        # emitted from its tip (data-emit), its anchor lifted at the tip's depth (data-depth) and carried
+        # by RK4 stays on the tip (the tail's, lifted onto the fanned tail's near edge, started 5.4 units off)
+        assert e["emitted"] and e["anchor_drift_ws_max"] < 1.5 * SHORT.voxel_size, (name, e["anchor_drift_ws_max"])
 
 
 def test_the_frames_of_the_sheet_are_over_a_sky(demo_run):
