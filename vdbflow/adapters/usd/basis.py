@@ -33,38 +33,37 @@ DRAWN_CHORDS = 12
 _PROBES = np.array([0.25, 0.5, 0.75])
 
 
-def _tangents(stroke, u, lo, hi) -> np.ndarray:
-    """Derivatives at ``u`` (M,), one-sided inwards of each segment [lo, hi] (second-order differences)."""
-    a, b = stroke.domain
-    h = 1e-6 * (b - a)
-    out = np.empty((len(u), stroke.points.shape[1]))
-    fwd = u < (lo + hi) / 2  # a segment's start: differences forward into it; its end: backward
-    for sign, mask in ((1.0, fwd), (-1.0, ~fwd)):
-        if not mask.any():
-            continue
-        x = u[mask]
-        p0 = stroke.evaluate(x)
-        p1 = stroke.evaluate(np.clip(x + sign * h, a, b))
-        p2 = stroke.evaluate(np.clip(x + sign * 2 * h, a, b))
-        out[mask] = sign * (-3 * p0 + 4 * p1 - p2) / (2 * h)
-    return out
+def _probes(chords: int | None) -> np.ndarray:
+    """Where a segment is probed: a quarter, half, three quarters, and with ``chords`` every chord's middle."""
+    return _PROBES if chords is None else np.union1d(_PROBES, (np.arange(chords) + 0.5) / chords)
 
 
-def _segments(stroke, k: int):
-    """(params of the segment ends (S+1,), Bézier control points (3S+1, D))."""
+def _segments(stroke, k: int, probes=None):
+    """(params of the segment ends (S+1,), Bézier control points (3S+1, D), the curve at ``probes`` of
+    every segment (S * P, D) or None).
+
+    The tangents are one-sided second-order differences inwards of each segment (forward at its start,
+    backward at its end); the curve is evaluated once, at the ends, the difference points and the probes."""
     br = stroke.span_breaks()
     f = np.arange(k) / k
     u = np.concatenate([(br[:-1, None] + (br[1:] - br[:-1])[:, None] * f[None, :]).reshape(-1), br[-1:]])
     lo, hi = u[:-1], u[1:]
-    p = stroke.evaluate(u)
-    d0 = _tangents(stroke, lo, lo, hi)
-    d1 = _tangents(stroke, hi, lo, hi)
+    a, b = stroke.domain
+    h = 1e-6 * (b - a)
+    n, m = len(u), len(lo)
+    at = [u, lo + h, lo + 2 * h, hi - h, hi - 2 * h]
+    if probes is not None:
+        at.append((lo[:, None] + (hi - lo)[:, None] * probes[None, :]).reshape(-1))
+    e = stroke.evaluate(np.clip(np.concatenate(at), a, b))
+    p, f1, f2, b1, b2 = e[:n], e[n : n + m], e[n + m : n + 2 * m], e[n + 2 * m : n + 3 * m], e[n + 3 * m : n + 4 * m]
+    d0 = (-3 * p[:-1] + 4 * f1 - f2) / (2 * h)
+    d1 = -(-3 * p[1:] + 4 * b1 - b2) / (2 * h)
     step = (hi - lo)[:, None] / 3
     cv = np.empty((3 * len(lo) + 1, p.shape[1]))
     cv[0::3] = p
     cv[1::3] = p[:-1] + d0 * step
     cv[2::3] = p[1:] - d1 * step
-    return u, cv
+    return u, cv, (e[n + 4 * m :] if probes is not None else None)
 
 
 def _bezier_at(cv: np.ndarray, t) -> np.ndarray:
@@ -92,8 +91,13 @@ def bezier_error(stroke, cv: np.ndarray, u: np.ndarray, project=None, *, chords:
     ``chords``, the segments as a DCC draws them, polylines of that many chords, probed also at every
     chord's middle (where a polyline strays most)."""
     lo, hi = u[:-1], u[1:]
-    probes = _PROBES if chords is None else np.union1d(_PROBES, (np.arange(chords) + 0.5) / chords)
+    probes = _probes(chords)
     ref = stroke.evaluate((lo[:, None] + (hi - lo)[:, None] * probes[None, :]).reshape(-1))
+    return _error(cv, ref, probes, project, chords)
+
+
+def _error(cv, ref, probes, project, chords) -> float:
+    """:func:`bezier_error` given the curve ``ref`` at the ``probes`` of every segment."""
     got = _drawn_at(cv, probes, chords).reshape(-1, cv.shape[1])
     if project is not None:
         ref, got = project(ref), project(got)
@@ -122,14 +126,17 @@ def bezier_of(
         The pieces per knot span, and each sample's Bézier vertices.
     """
     projections = projections or [None] * len(strokes_over_time)
+    probes = _probes(chords)
     k = 1
     while True:
-        chains = [_segments(s, k) for s in strokes_over_time]
-        worst = max(
-            bezier_error(s, cv, u, pr, chords=chords) for s, (u, cv), pr in zip(strokes_over_time, chains, projections)
-        )
-        if worst <= tolerance or k >= MAX_PIECES:
-            return k, [cv for _, cv in chains]
+        chains = []
+        for s, pr in zip(strokes_over_time, projections):
+            _, cv, ref = _segments(s, k, probes)
+            if k < MAX_PIECES and not _error(cv, ref, probes, pr, chords) <= tolerance:  # (NaN: not within)
+                break  # (the other samples need not be measured at this k)
+            chains.append(cv)
+        else:
+            return k, chains
         k *= 2
 
 
