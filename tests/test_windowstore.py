@@ -167,3 +167,19 @@ def test_the_cli_stores_by_default_and_not_with_no_window_cache(shot, capsys):
     assert main([*argv, "--out", str(cache.parent / "r2.npz")]) == 0
     out = capsys.readouterr().out
     assert "0 stored there" in out and "0 substep fields reused" not in out
+
+
+def test_a_store_on_storage_that_refuses_writes_is_still_read(shot, monkeypatch):
+    cache, a, b, cam = shot
+    advect_keyframe(MotionSequence.open(cache), a, cam, fields_memo=WindowStore(cache), **OPTS)
+    cold = advect_keyframe(MotionSequence.open(cache), b, cam, **OPTS)
+
+    def refuse(*args, **kw):
+        raise PermissionError(30, "Read-only file system")
+
+    monkeypatch.setattr("os.utime", refuse)  # the recently-used stamp cannot be set
+    monkeypatch.setattr("tempfile.mkdtemp", refuse)
+    st = WindowStore(cache)
+    warm = advect_keyframe(MotionSequence.open(cache), b, cam, fields_memo=st, **OPTS)
+    assert st.reused > 5 and st.written == 0
+    _same(warm, cold)
