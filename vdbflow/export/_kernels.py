@@ -7,6 +7,11 @@ helper's file changes.)  Owns the voxel hash primitives (see
 rasterization kernels (:mod:`vdbflow.export.rasterize`) and the dilation shell
 kernel (:mod:`vdbflow.export.dilate`).  Nothing here allocates without bound:
 the callers size every array.
+
+``_cone_max`` (six call sites in the band kernel, once per edge) is called, not IR-inlined:
+numba types and compiles an ``inline="always"`` function again at every call site.  The
+per-voxel helpers stay IR-inlined: called, the band rasterization ran 1.3-2.7x slower
+(docs/advection.md, "What a first run compiles").
 """
 
 from __future__ import annotations
@@ -149,7 +154,7 @@ def closest_point_barycentric(px, py, pz, ax, ay, az, bx, by, bz, cx, cy, cz):
     return 0.0, 1.0 - t3, t3
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True)
 def _cone_max(vx, vy, vz, ux, uy, uz, m0x, m0y, m0z, m1x, m1y, m1z, has0, has1):
     """max of d . v over unit d perpendicular to u with d . m0 <= 0 (if has0) and d . m1 <= 0 (if has1).
 
