@@ -14,6 +14,7 @@ from vdbflow.draw.emit import (
     default_trail,
     drawn_at_ages,
     frame_air,
+    path_trail,
     screen_speed,
     trail_positions,
     wind_air,
@@ -132,6 +133,29 @@ def test_default_trail_is_length_over_speed_clamped():
     px = cam.world_to_pixel(np.array([[0.0, 0, 0], [1.0, 0, 0]]), 100, 100)[0]
     assert screen_speed(cam, [0, 0, 0], [1, 0, 0], 100, 100) == pytest.approx(px[1, 0] - px[0, 0], rel=1e-6)
     assert screen_speed(cam, [0, 0, 0], [0, 0, 1], 100, 100) == pytest.approx(0.0, abs=1e-9)
+
+
+def test_path_trail_is_the_time_the_anchor_took_to_travel_the_drawn_length():
+    t = np.linspace(0.0, 2.0, 201)
+    k = 100  # the key at 1 s
+    # steady: 250 px/s, the same as the length over the speed
+    steady = np.stack([250.0 * t, np.zeros_like(t)], axis=-1)
+    assert path_trail(100.0, t, steady, k)[0] == pytest.approx(default_trail(100.0, 250.0)[0])
+    # nearly still at the key (a wing at the top of its stroke), 1000 px/s before 0.95 s: the drawn
+    # 100 px were covered in about 0.05 + (100 - 1) / 1000 s, not 100 px / 20 px/s (clamped to 2 s)
+    x = np.where(t < 0.95, 1000.0 * (t - 0.95), 20.0 * (t - 0.95))
+    slow = np.stack([x, np.zeros_like(t)], axis=-1)
+    trail, why = path_trail(100.0, t, slow, k)
+    assert trail == pytest.approx(0.05 + 99.0 / 1000.0, rel=1e-6) and "mean screen speed before the key" in why
+    # the key at the first sample: the stretch after it serves
+    assert path_trail(100.0, t, steady, 0)[0] == pytest.approx(0.4)
+    assert "after the key" in path_trail(100.0, t, steady, 0)[1]
+    # a path shorter than the drawing: its mean speed (25 px/s over 2 s: 4 s, clamped to the longest)
+    short = np.stack([25.0 * t, np.zeros_like(t)], axis=-1)
+    trail, why = path_trail(100.0, t, short, k)
+    assert trail == TRAIL_RANGE[1] and "whole advected span" in why
+    # an anchor that does not move: the longest
+    assert path_trail(100.0, t, np.zeros((len(t), 2)), k)[0] == TRAIL_RANGE[1]
 
 
 def test_bad_inputs():

@@ -76,10 +76,18 @@ def test_the_key_is_the_drawing_and_far_from_it_the_path(result):
         assert np.abs(px(s.evaluate(u)) - drawn[name].evaluate(u)).max() <= 0.5  # the drawing, <= 0.5 px
         T = res.strokes[m].emission.trail
         far = far_from_key(res, T)
-        assert len(far) >= 3
+        assert len(far) >= 2  # the clip is 0.53 s; the tip's default T (0.27 s) leaves two frames beyond it
         worst = max(sym_dist(curve_px(res, i, m), path_px(res, m, res.times[i], T)) for i in far)
         assert worst < 0.5, (name, worst)  # the trail lies on the anchor's path, both ways
-    assert res.strokes[0].emission.trail == pytest.approx(0.227, abs=0.01)  # 38 px / 167 px/s
+    # the default T: the time the anchor takes to travel the drawn length on screen (after the key
+    # here: the clip before it is shorter than the drawing)
+    T0 = res.strokes[0].emission.trail
+    a = res.xyz_ws[:, res.emit_anchors[0]]
+    tau = np.linspace(KEY_T, KEY_T + T0, 400)
+    path = px(np.stack([np.interp(tau, res.times, a[:, c]) for c in range(3)], axis=-1))
+    tip = drawn["tip"].evaluate(np.linspace(*drawn["tip"].domain, 400))
+    length = np.linalg.norm(np.diff(tip, axis=0), axis=1).sum()
+    assert np.linalg.norm(np.diff(path, axis=0), axis=1).sum() == pytest.approx(length, rel=0.02)
     assert res.strokes[1].emission.trail == 0.15
     assert "by default" in res.emit_notes[0] and "from the key frame" in res.emit_notes[1]
     assert res.emit_notes[2] == ""
@@ -254,6 +262,35 @@ def test_auto_picks_strokes_with_one_end_on_the_field(cache, tmp_path):
     assert res.emit_notes[2].startswith("carried: both ends") and res.emit_notes[3].startswith("carried: neither")
     none = advect_keyframe(cache, keyframe(tmp_path / "k2.json", [contrail("tip")]), CAM, emit="none")
     assert none.emit_anchors is None and none.strokes[0].emission is None
+
+
+def test_auto_judges_the_ends_on_the_character_not_on_its_wake(tmp_path):
+    """With a history window pre-rolled from the first frame, a contrail drawn along a fast cube's
+    past path ends on the cube's wake (the velocities the window remembers): ``auto`` still picks it,
+    because it judges the ends on the key's own grid (the character), not on the window."""
+    from test_cmd_advect_render import uniform_cache
+    from _emit_scene import SUBSTEPS, VOXEL, key_pixel
+    from vdbflow.app.emitting import _on_field
+    from vdbflow.field.options import Window
+    from vdbflow.field.sequence import MotionSequence, start_window
+    from vdbflow.field.window import HistoryWindow
+
+    speed = 24.0  # units/s along x: the cube (half-size 0.5) passed x = -4 at 0.125 s, after frame 1
+
+    def offset(t):
+        return np.round(np.array([speed * (t - KEY_T), 0.0, 0.0]) / VOXEL).astype(np.int64)
+
+    cache = tmp_path / "fast"
+    uniform_cache(cache, v=(speed, 0.0, 0.0), frames=(1, 13), substeps=SUBSTEPS, half=2, voxel=VOXEL, step=offset)
+    pts = [key_pixel([-x, 0.0, 0.0])[0].tolist() for x in (0.4, 1.6, 2.8, 4.0)]
+    key = keyframe(tmp_path / "key.json", [{"name": "trail", "points": pts}])
+    win = Window(history=HistoryWindow(), window_from=1)
+    res = advect_keyframe(cache, key, CAM, emit="auto", window=win)
+    assert res.strokes[0].emission is not None and res.strokes[0].emission.end == "start", res.emit_notes
+    # the far end does lie on the window's wake: judged there, both ends would be on the field
+    wake = start_window(MotionSequence.open(cache), KEY_T, window=HistoryWindow(), window_from=1 / FPS).grid
+    s = res.strokes[0]
+    assert _on_field(wake, s.evaluate([s.domain[0], s.domain[1]])).all()
 
 
 def test_emit_errors(cache, tmp_path):

@@ -106,7 +106,7 @@ def advect_keyframe(
     emit : {"attr", "auto", "none"}
         Which strokes are emitted (trails drawn from their anchor's path, see
         ``docs/strokes.md``): ``attr`` those the key frame marks (``data-emit``), ``auto``
-        also every unmarked open stroke with exactly one end on the carrying field at the key
+        also every unmarked open stroke with exactly one end on the key's own grid (the character, not the window's wake)
         and most of the rest off it (:func:`vdbflow.app.emitting.choose_emissions`; the
         result's ``emit_notes`` say why), ``none`` none (every stroke carried).  Emitted
         strokes need ``samples="dense"`` and a single key.
@@ -228,7 +228,8 @@ def advect_keyframe(
         support=support,
         snap=snap,
     )
-    lifted, picks = choose_emissions(lifted, emit, support=support if support is not None else field)
+    # auto: an end on the character at the key (its own grid), not on the wake the window remembers
+    lifted, picks = choose_emissions(lifted, emit, support=field)
     if field is not None and lift.depth is None and any(s.emission is not None for s in lifted):
         from .emitting import centre_anchors
 

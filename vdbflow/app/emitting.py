@@ -5,7 +5,7 @@ This module owns the emit parts of :func:`vdbflow.app.advect.advect_keyframe` (`
 
 * :func:`choose_emissions` -- ``emit="attr"`` keeps the key frame's ``data-emit``, ``"none"`` carries
   every stroke, ``"auto"`` also emits every unmarked open stroke with exactly one end on the
-  carrying field at the key (and most of the rest off it), from that end, and says why;
+  key's own grid (and most of the rest off it), from that end, and says why;
 * :func:`centre_anchors` -- an emitted stroke's anchor that has no explicit depth moved along its
   ray to the middle of the run of active voxels it was lifted onto (the emitter's surface, not the
   front of the band of voxels around it);
@@ -61,7 +61,8 @@ def choose_emissions(lifted, emit: str, *, support=None) -> tuple[list, dict]:
         The key strokes lifted (and snapped) at the key.
     emit : {"attr", "auto", "none"}
     support : SparseGrid or None
-        The field the points are carried through, at the key (``auto`` needs it).
+        The motion cache's own grid at the key (the character and its halo; ``auto`` needs it; not the
+        history window, whose wake lies under contrails drawn behind a moving part).
 
     Returns
     -------
@@ -158,13 +159,6 @@ def anchors(strokes) -> np.ndarray:
     return np.array(pts, dtype=np.float64).reshape(-1, 3)
 
 
-def _anchor_velocity(times, xyz, k) -> np.ndarray:
-    if len(times) < 2:
-        return np.zeros(3)
-    a, b = max(k - 1, 0), min(k + 1, len(times) - 1)
-    return (xyz[b] - xyz[a]) / (times[b] - times[a])
-
-
 def emitted_curves(stroke2d, stroke, times, anchor_xyz, key_index: int, *, camera, image_size, frames, settings):
     """One emitted stroke's refit curves at every sample, and the stroke with its duration resolved.
 
@@ -194,7 +188,7 @@ def emitted_curves(stroke2d, stroke, times, anchor_xyz, key_index: int, *, camer
     note : str
         How the duration was chosen.
     """
-    from ..draw.emit import air_for, default_trail, drawn_at_ages, screen_speed, trail_positions
+    from ..draw.emit import air_for, drawn_at_ages, path_trail, trail_positions
     from ..draw.refit import MAX_SAMPLES_PER_STROKE, insert_knots, refit_stroke, sample_params
 
     e = stroke.emission
@@ -209,12 +203,12 @@ def emitted_curves(stroke2d, stroke, times, anchor_xyz, key_index: int, *, camer
     if e.trail is not None:
         trail, note = e.trail, f"{e.trail:g} s (from the key frame)"
     else:
-        p = anchor_xyz[key_index]
-        h = 1e-3
-        v_air = (air(p, t_key, t_key + h) - air(p, t_key, t_key - h)) / (2 * h)
-        v = _anchor_velocity(t, anchor_xyz, key_index) - v_air
-        speed = screen_speed(camera.at(t_key), p, v, *image_size)
-        trail, why = default_trail(length, speed)
+        # where what the anchor emitted at each time is at the key (moved by the air), as the key's
+        # camera held still sees it: the drawn length along that path is the default duration
+        a = np.asarray(anchor_xyz, dtype=np.float64)
+        at_key = air(a, t, np.full(len(t), t_key))
+        path = camera.at(t_key).world_to_pixel(at_key, *image_size)[0]
+        trail, why = path_trail(length, t, path, key_index)
         note = f"{trail:.3g} s by default ({why})"
     dt = float(np.median(np.diff(t))) if len(t) > 1 else trail
     m = len(sample_params(stroke2d, settings["sample_spacing_px"]))

@@ -8,7 +8,7 @@ This module owns the pure-array part of emitted strokes (``docs/strokes.md``, *E
   as the camera), callables ``move(xyz, tau, t)`` that carry what was emitted at ``tau`` to ``t``;
 * :func:`drawn_at_ages` -- the drawn stroke at arc-length fractions from its anchor (its samples'
   material parameters and lifted positions);
-* :func:`default_trail` -- the trail's duration when the drawing does not give one.
+* :func:`path_trail` / :func:`default_trail` -- the trail's duration when the drawing does not give one.
 
 The trail at time ``t`` is ``M`` samples at age fractions ``s`` in [0, 1] (0 the anchor, 1 the
 tail), emitted at ``tau = t - s T``.  With ``a(tau)`` the anchor's position (interpolated between
@@ -46,6 +46,7 @@ __all__ = [
     "air_for",
     "drawn_at_ages",
     "default_trail",
+    "path_trail",
     "screen_speed",
     "smoothstep",
 ]
@@ -201,6 +202,65 @@ def default_trail(length_px: float, speed_px: float, *, clamp=TRAIL_RANGE) -> tu
     if c != t:
         why += f", clamped to {c:g} s ({lo:g}-{hi:g} s)"
     return c, why
+
+
+def path_trail(length_px: float, times, path_px, key_index: int, *, clamp=TRAIL_RANGE) -> tuple[float, str]:
+    """The trail's duration from the anchor's own path: the time the anchor took, up to the key, to
+    travel the drawn length on screen relative to the air (``path_px``: where what it emitted at each
+    time is at the key, projected by the key's camera held still), clamped to ``clamp``.
+
+    This is the drawn length over the anchor's *mean* screen speed along that stretch; the speed at the
+    key alone is wrong for an emitter whose speed changes within the trail (a wing tip at the top of
+    its stroke, nearly still, with the drawing covering a fast down-stroke).  Where the path before
+    the key is shorter than the drawing (a key near the first frame), the stretch after the key serves,
+    and where the whole path is shorter, its mean speed; an anchor that does not move gets the longest.
+
+    Parameters
+    ----------
+    length_px : float
+        The drawn stroke's length on screen.
+    times : ndarray of shape (S,)
+        Increasing seconds of the anchor's samples.
+    path_px : ndarray of shape (S, 2)
+        The anchor's path as described above, in pixels.
+    key_index : int
+        The key's sample.
+
+    Returns
+    -------
+    trail : float
+    why : str
+    """
+    t = np.asarray(times, dtype=np.float64).reshape(-1)
+    q = np.asarray(path_px, dtype=np.float64).reshape(len(t), -1)[:, :2]
+    k = int(key_index)
+    L = float(length_px)
+    step = np.linalg.norm(np.diff(q, axis=0), axis=1)
+    step[~np.isfinite(step)] = 0.0
+
+    def reach(lengths, durations):
+        c = np.concatenate([[0.0], np.cumsum(lengths)])
+        if len(c) < 2 or c[-1] < L:
+            return None
+        i = int(np.searchsorted(c, L))  # c[i-1] < L <= c[i]
+        f = (L - c[i - 1]) / max(c[i] - c[i - 1], 1e-300)
+        d = np.concatenate([[0.0], np.cumsum(durations)])
+        return float(d[i - 1] + f * (d[i] - d[i - 1]))
+
+    dt = np.diff(t)
+    before = reach(step[:k][::-1], dt[:k][::-1])
+    where = "before the key"
+    if before is None:
+        before = reach(step[k:], dt[k:])
+        where = "after the key"
+    if before is None:
+        total, span = float(step.sum()), float(t[-1] - t[0])
+        speed = total / span if span > 0 else 0.0
+        where = "over the whole advected span"
+    else:
+        speed = L / before if before > 0 else math.inf
+    trail, why = default_trail(L, speed, clamp=clamp)
+    return trail, f"{why}, the anchor's mean screen speed {where}"
 
 
 # -- the trail ------------------------------------------------------------------------------------
