@@ -74,7 +74,10 @@ def test_the_cli_runs_its_command_with_one_blas_thread(two_blas_threads, monkeyp
 
     seen = []
 
-    class Parser:
+    class Parser:  # build_parser(only) stand-in
+        def __init__(self, only=None):
+            self.only = only
+
         def parse_args(self, argv):
             return argparse.Namespace(command="probe", _run=lambda args: seen.append(_blas_threads()) or 0)
 
