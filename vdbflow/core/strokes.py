@@ -99,7 +99,7 @@ class Emission:
         The end of the curve attached to the character (the anchor).
     trail : float or None
         The trail's duration in seconds (> 0); None: chosen at the key from the
-        drawn length and the anchor's speed (see ``docs/strokes.md``).
+        drawn length and the time the anchor took to travel it on screen (see ``docs/strokes.md``).
     air : str
         What the air does with what was emitted: ``"world"`` (it stays), ``"camera"``
         (rigid with the camera) or ``"wind=X,Y,Z"`` (drifts at that world velocity,
