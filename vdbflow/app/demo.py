@@ -896,10 +896,11 @@ def _coherence_section(summary: dict, coherence: dict, frames_png: bytes | None)
     if frames_png is not None:
         n = summary["settings"]["compare_after"]
         frag += (
-            f"<p>One frame ({n} frames after the key, or the last) of the same key frame advected "
-            "<b>world-relative</b> (left: a point that finds no velocity stays where it is in the world, "
-            "so the camera leaves it behind and the stroke stretches back to it) and <b>camera-relative</b> "
-            "(right: the demo's result; such a point rides with the camera).</p>"
+            f"<p>One frame ({n} frames after the key, or the last) of the same key frame with every stroke "
+            "<b>carried</b> (its control points advected) <b>world-relative</b> (left: a point that finds no "
+            "velocity stays where it is in the world, so the camera leaves it behind and the stroke "
+            "stretches back to it), and the demo's result (right: camera-relative, its emitted strokes "
+            "drawn from their tips' paths).</p>"
             + report.image_fragment(frames_png, "world-relative (left) and camera-relative (right)")
         )
     return "Coherence of the strokes over time", frag
@@ -925,7 +926,8 @@ def _write_report(
             "What this is",
             "<p>The vdbflow demo: a procedural bird's motion exported as sparse OpenVDB velocity "
             "grids (one per substep, one fixed transform), and the contrails of a key frame drawn "
-            "at frame 1 carried through the history window with RK4, drawn by true depth.</p>",
+            "at frame 1: each contrail emitted from the tip it is drawn behind (the tip carried through "
+            "the history window with RK4, the trail its path), drawn by true depth.</p>",
         ),
         ("Contact sheet (strokes over the bird)", report.image_fragment(sheet_png, "contact sheet")),
         (

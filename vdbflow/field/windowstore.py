@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import contextlib
 import hashlib
+import io
 import json
 import os
 import shutil
@@ -212,12 +213,13 @@ class _Chain:
         from .window import WindowState
 
         path = self.folder / e["file"]
-        if path.stat().st_size != e["size"] or _sha(path) != e["sha256"]:
+        if not np.array_equal(np.asarray(e["transform"]), self.transform.matrix) or path.stat().st_size != e["size"]:
             return None
-        with np.load(path, allow_pickle=False) as z:
+        data = path.read_bytes()  # read once: checked, then decoded from memory
+        if hashlib.sha256(data).hexdigest() != e["sha256"]:
+            return None
+        with np.load(io.BytesIO(data), allow_pickle=False) as z:
             a = {n: z[n] for n in ("origins", "values", "masks", "ages", "background", "carry")}
-        if not np.array_equal(np.asarray(e["transform"]), self.transform.matrix):
-            return None
         g = SparseGrid(
             name=e["name"],
             transform=self.transform,
