@@ -1,14 +1,17 @@
 """`make demo`'s time and issue 21's goals: the whole demo from an empty folder, per stage, per shot.
 
-    .venv/bin/python benchmarks/bench_demo.py [--shot flap|glide|banking|wasp|all] [--budget 180]
+    .venv/bin/python benchmarks/bench_demo.py [--shot flap|glide|banking|wasp|all] [--budget 120]
 
 Runs ``vdbflow demo`` once per shot in a temporary folder, in its own process
 (as a user runs it, numba's on-disk cache warm or not as it is): the bird's
 shots ``flap`` (the default), ``glide`` and ``banking``, and ``wasp``
-(``vdbflow demo --character wasp``).  For each it prints the wall time, every
-stage's time (the demo's own StageLog; the wasp has none), the machine's load
-average before and after (the machine is shared, so a loaded run is slower),
-and whether the bird's total is within the budget; then, per stroke, the
+(``vdbflow demo --character wasp``).  For each it prints the wall time and the
+CPU time of the run (its own and its children's), every stage's wall and CPU
+time (the demo's own StageLog; the wasp has none) and its share of the goal
+(issue 24: ``vdbflow demo`` in at most 120 s on a quiet 2-core machine), the
+machine's load average before and after (the machine is shared: a loaded run is
+slower in wall time, much less in CPU time), and whether the bird's total is
+within the budget; then, per stroke, the
 coherence measures of :mod:`vdbflow.app.metrics` against issue 21's goals
 (:data:`vdbflow.app.metrics.GOALS`): which strokes are emitted, the symmetric
 distance to the emitter's true recent path (mean over the clip, worst frame
@@ -32,6 +35,8 @@ import tempfile
 import time
 
 SHOTS = ("flap", "glide", "banking", "wasp")
+#: issue 24's goal for a whole ``vdbflow demo`` on this 2-core machine, quiet (wall seconds)
+GOAL_SECONDS = 120.0
 
 
 def _pct(v) -> str:
@@ -80,20 +85,28 @@ def run_shot(shot: str, budget: float) -> bool:
     load0 = os.getloadavg()
     with tempfile.TemporaryDirectory(prefix="bench_demo.") as td:
         args = ["--character", "wasp"] if shot == "wasp" else ["--shot", shot]
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), os.times()
         r = subprocess.run([str(exe), "demo", "--out", td, *args, "-q"], capture_output=True, text=True)
-        wall = time.perf_counter() - t0
+        wall, c1 = time.perf_counter() - t0, os.times()
+        cpu = (c1.children_user + c1.children_system) - (c0.children_user + c0.children_system)
         if r.returncode:
             print(r.stderr)
             raise SystemExit(2)
         summary = json.loads((pathlib.Path(td) / "summary.json").read_text())
     load1 = os.getloadavg()
     print(
-        f"vdbflow demo {' '.join(args)}: {wall:.1f} s wall (load average {load0[0]:.1f} before, "
+        f"vdbflow demo {' '.join(args)}: {wall:.1f} s wall, {cpu:.1f} s CPU (load average {load0[0]:.1f} before, "
         f"{load1[0]:.1f} after, {os.cpu_count()} cores)"
     )
-    for s in summary.get("stages", []):
-        print(f"  {s['name']:<14} {s['seconds']:7.1f} s  peak {s['peak_rss'] / 2**20:7.0f} MiB  {s['note']}")
+    stages = summary.get("stages", [])
+    if stages:
+        print(f"  {'stage':<14} {'wall s':>7} {'CPU s':>7} {'of goal':>7} {'peak MiB':>9}  note")
+    for s in stages:
+        print(
+            f"  {s['name']:<14} {s['seconds']:7.1f} {s.get('cpu_seconds', float('nan')):7.1f} "
+            f"{s['seconds'] / budget:7.0%} {s['peak_rss'] / 2**20:9.0f}  "
+            f"{'(beside the others) ' if s.get('parallel') else ''}{s['note']}"
+        )
     c = summary.get("coherence") or summary.get("metrics")
     if c:
         print_goals(c)
@@ -103,14 +116,16 @@ def run_shot(shot: str, budget: float) -> bool:
     if shot == "wasp":
         return True
     ok = wall <= budget
-    print(f"  budget {budget:.0f} s: {'met' if ok else 'NOT met'} ({wall / budget:.2f} of it)")
+    print(f"  goal {budget:.0f} s wall: {'met' if ok else 'NOT met'} ({wall / budget:.2f} of it)")
     return ok
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--shot", default="flap", choices=(*SHOTS, "all"), help="default flap; all: the four")
-    ap.add_argument("--budget", type=float, default=180.0, help="seconds for a bird shot (default 180)")
+    ap.add_argument(
+        "--budget", type=float, default=GOAL_SECONDS, help=f"seconds for a bird shot (default {GOAL_SECONDS:g})"
+    )
     args = ap.parse_args(argv)
     shots = SHOTS if args.shot == "all" else (args.shot,)
     oks = [run_shot(s, args.budget) for s in shots]

@@ -140,3 +140,24 @@ def test_no_module_imports_itself_through_others():
         if g.find_shortest_chain(importer=b, imported=a)
     ]
     assert len(g.modules) > 50 and cycles == []
+
+
+def test_use_cases_pass_option_groups_and_import_no_private_names():
+    """vdbflow.app's callers of the advection engine hand it the option groups (Integration, Window,
+    Lift, Refit), not their fields one by one, and import no other module's private names."""
+    import ast
+
+    singles = {"order", "steps_per_substep", "time_interpolation", "method", "frame", "outside"}
+    bad = []
+    for f in sorted((ROOT / "vdbflow" / "app").glob("*.py")):
+        for n in ast.walk(ast.parse(f.read_text())):
+            if isinstance(n, ast.ImportFrom):
+                bad += [
+                    f"{f.name}: imports {a.name}" for a in n.names if a.name.startswith("_") and a.name != "__all__"
+                ]
+            if isinstance(n, ast.Call):
+                name = getattr(n.func, "id", getattr(n.func, "attr", None))
+                if name in ("advect_sequence", "inbetween"):
+                    given = singles & {k.arg for k in n.keywords}
+                    bad += [f"{f.name}:{n.lineno}: {name}({', '.join(sorted(given))}=...)"] if given else []
+    assert not bad, bad

@@ -23,8 +23,14 @@ def test_stage_log_records_time_and_peak_memory():
         time.sleep(0.03)
         del pages
         block.close()
-    assert [s.name for s in log.stages] == ["sleep", "allocate"]
+    with log.stage("spin"):
+        c0 = time.process_time()
+        while time.process_time() - c0 < 0.05:
+            pass
+    assert [s.name for s in log.stages] == ["sleep", "allocate", "spin"]
     assert log.stages[0].seconds >= 0.05
+    # CPU time is the process's: a sleep takes next to none, a busy loop all of its wall time
+    assert log.stages[0].cpu_seconds < 0.04 and log.stages[2].cpu_seconds >= 0.05
     assert log.stages[1].peak_rss >= log.stages[0].peak_rss + (48 << 20)
 
 

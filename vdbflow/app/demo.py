@@ -682,10 +682,10 @@ def accuracy_test(
     ``vertex`` (S+1, 3), ``max_error``, ``box`` (longest side of the motion
     bounding box), ``percent`` (max_error / box in %) and ``steps``.
     """
+    from ..field.options import Integration
     from ..field.sequence import MotionSequence, advect_sequence
-    from . import scenes
-
     from ..io.manifest import read_manifest
+    from . import scenes
 
     fps = read_manifest(cache).fps
     seq = MotionSequence.open(cache)
@@ -697,7 +697,7 @@ def accuracy_test(
     mesh = scenes.bird_mesh()
     vi = mesh.tail_vertex if vertex is None else int(vertex)
     p0 = scenes.bird_points(t0 * fps, shot)[vi][None]
-    traj = advect_sequence(seq, p0, t0, t1, order=4, method="active", progress=False)
+    traj = advect_sequence(seq, p0, t0, t1, integration=Integration(order=4, method="active"), progress=False)
     truth = np.stack([scenes.bird_points(t * fps, shot)[vi] for t in traj.times])
     adv = np.asarray(traj.xyz_ws)[:, 0]
     err = np.linalg.norm(adv - truth, axis=1)

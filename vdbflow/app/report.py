@@ -34,10 +34,15 @@ def rss_bytes() -> int:
 
 @dataclass
 class Stage:
+    """One stage's record: wall ``seconds``, ``cpu_seconds`` (the process's, every thread's), peak
+    resident memory, a note; ``parallel`` when it ran beside others (its time then overlaps theirs)."""
+
     name: str
     seconds: float
     peak_rss: int
     note: str = ""
+    cpu_seconds: float = 0.0
+    parallel: bool = False
 
 
 @dataclass
@@ -58,7 +63,7 @@ class StageLog:
 
         thread = threading.Thread(target=sample, daemon=True)
         thread.start()
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         record = Stage(name, 0.0, 0)
         try:
             yield record
@@ -66,6 +71,7 @@ class StageLog:
             stop.set()
             thread.join()
             record.seconds = time.perf_counter() - t0
+            record.cpu_seconds = time.process_time() - c0
             record.peak_rss = max(peak[0], rss_bytes())
             self.stages.append(record)
 
@@ -287,9 +293,9 @@ def write_report(path, *, title: str, sections: Sequence[tuple[str, str]]) -> Pa
 
 
 def stages_fragment(log: StageLog) -> str:
-    rows = [(s.name, f"{s.seconds:.2f}", _fmt_bytes(s.peak_rss), s.note) for s in log.stages]
-    rows.append(("total", f"{log.total_seconds:.2f}", "", ""))
-    return _table(("stage", "time (s)", "peak RSS", "note"), rows)
+    rows = [(s.name, f"{s.seconds:.2f}", f"{s.cpu_seconds:.2f}", _fmt_bytes(s.peak_rss), s.note) for s in log.stages]
+    rows.append(("total", f"{log.total_seconds:.2f}", f"{sum(s.cpu_seconds for s in log.stages):.2f}", "", ""))
+    return _table(("stage", "time (s)", "CPU (s)", "peak RSS", "note"), rows)
 
 
 def disk_fragment(bytes_on_disk: int, dense_bytes: int, files: int) -> str:
