@@ -14,6 +14,7 @@ from vdbflow.core.strokes import (
     StrokeStyle,
     arc_pieces,
     bezier_nurbs,
+    bspline_basis,
     circle_nurbs,
     cubic_piece,
     evaluate_nurbs,
@@ -123,3 +124,39 @@ def test_stroke2d_depth_and_canvas():
     assert s.depth == 3.0 and s.canvas == (640.0, 480.0)
     with pytest.raises(StrokeError, match="depth"):
         Stroke2D(np.zeros((4, 2)), depth=-1)
+
+
+def _random_knots(rng, trial):
+    """Clamped knots of a random degree and count: some with repeated and coinciding interior knots."""
+    k = int(rng.integers(1, 6))
+    count = int(rng.integers(k + 1, 20))
+    inner = np.sort(rng.uniform(0, 1, count - k - 1))
+    if trial % 3 == 0 and len(inner) > 2:
+        inner[1], inner[-1] = inner[0], inner[-2]
+    if trial % 5 == 0:
+        inner = np.round(inner * 4) / 4  # knots of multiplicity up to the degree, some on the ends
+    t = np.concatenate([np.zeros(k + 1), inner, np.ones(k + 1)]) * rng.uniform(0.1, 100) + rng.uniform(-5, 5)
+    return t, k, count
+
+
+def test_the_basis_and_the_curves_are_scipys_bit_for_bit(rng):
+    """bspline_basis does scipy's de Boor arithmetic in its order: the curves (and so the carried
+    strokes' refits) are what scipy.interpolate.BSpline gave, bit for bit, zeros' signs included."""
+    from scipy.interpolate import BSpline
+
+    for trial in range(600):
+        t, k, count = _random_knots(rng, trial)
+        u = np.concatenate([rng.uniform(t[k], t[count], 60), t[k : count + 1]])
+        pts, w = rng.normal(size=(count, 3)), rng.uniform(0.2, 3, count)
+        h = np.concatenate([pts * w[:, None], w[:, None]], axis=1)
+        with np.errstate(invalid="ignore"):  # an empty last span: 0/0 in both
+            want = BSpline(t, h, k, extrapolate=True)(u)
+            want = want[:, :-1] / want[:, -1:]
+            got = evaluate_nurbs(pts, w, t, k, u)
+        assert np.array_equal(got, want, equal_nan=True) and np.array_equal(np.signbit(got), np.signbit(want))
+        b, first = bspline_basis(t, k, u)
+        full = np.zeros((len(u), count))
+        for a in range(k + 1):
+            full[np.arange(len(u)), first + a] = b[:, a]
+        assert np.array_equal(full, BSpline(t, np.eye(count), k, extrapolate=True)(u))
+    assert np.isnan(bspline_basis(t, k, [np.nan])[0]).all()

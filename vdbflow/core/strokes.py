@@ -12,7 +12,8 @@ This module owns
   replaced by advected positions, one list per time;
 * :func:`evaluate_nurbs` -- vectorised rational NURBS evaluation,
   ``C(u) = sum_i N_ip(u) w_i P_i / sum_i N_ip(u) w_i`` (thesis eq. 5.1),
-  done on homogeneous coordinates with :class:`scipy.interpolate.BSpline`;
+  done on homogeneous coordinates with :func:`bspline_basis` (de Boor's recursion, bit for bit
+  :class:`scipy.interpolate.BSpline`'s values);
 * exact constructors: lines, quadratic and cubic Béziers become degree-3
   pieces of one clamped NURBS with knots of multiplicity 3 at the joins
   (:func:`bezier_nurbs`); elliptical arcs and circles become *rational*
@@ -45,6 +46,7 @@ __all__ = [
     "Stroke",
     "Stroke2D",
     "evaluate_nurbs",
+    "bspline_basis",
     "line_piece",
     "quadratic_piece",
     "cubic_piece",
@@ -294,6 +296,50 @@ def _check_nurbs(points, weights, degree, knots, dim: int, name: str):
     return p, w, degree, t
 
 
+def bspline_basis(knots, degree: int, u) -> tuple[np.ndarray, np.ndarray]:
+    """The B-spline basis functions that are non-zero at parameters ``u`` (de Boor's recursion).
+
+    The same arithmetic, in the same order, as :class:`scipy.interpolate.BSpline` (its
+    ``_deBoor_D``, with ``extrapolate=True``): the values equal scipy's bit for bit
+    (``tests/test_strokes.py``), without importing ``scipy.interpolate`` (0.3-0.6 s of a new
+    process's start-up).
+
+    Parameters
+    ----------
+    knots : ndarray of shape (K + degree + 1,)
+        Non-decreasing knot vector.
+    degree : int
+    u : ndarray of shape (M,)
+        Parameters inside the domain ``[knots[degree], knots[K]]`` (or NaN).
+
+    Returns
+    -------
+    basis : ndarray of shape (M, degree + 1)
+        ``basis[m, a]`` is ``N_{first[m] + a}(u[m])``.
+    first : ndarray of shape (M,) int64
+        The index of the first of them: the span ``knots[first + degree] <= u < knots[first + degree + 1]``
+        (the last span for the domain's upper end).
+    """
+    t = np.asarray(knots, dtype=np.float64)
+    x = np.asarray(u, dtype=np.float64).reshape(-1)
+    k = int(degree)
+    n = len(t) - k - 1
+    ell = np.clip(np.searchsorted(t, x, side="right") - 1, k, n - 1)
+    h = np.zeros((len(x), k + 1))
+    h[:, 0] = 1.0
+    for j in range(1, k + 1):
+        saved = np.zeros(len(x))
+        for i in range(1, j + 1):
+            xb, xa = t[ell + i], t[ell + i - j]
+            same = xb == xa
+            w = h[:, i - 1] / np.where(same, 1.0, xb - xa)
+            h[:, i - 1] = np.where(same, saved, saved + w * (xb - x))
+            saved = np.where(same, 0.0, w * (x - xa))
+        h[:, j] = saved
+    h[np.isnan(x)] = np.nan  # scipy's value for a NaN parameter
+    return h, ell - k
+
+
 def evaluate_nurbs(points, weights, knots, degree: int, u) -> np.ndarray:
     """Evaluate a rational NURBS curve at parameters ``u``.
 
@@ -313,17 +359,18 @@ def evaluate_nurbs(points, weights, knots, degree: int, u) -> np.ndarray:
     -------
     ndarray of shape (M, D)
     """
-    from scipy.interpolate import BSpline
-
     p = np.asarray(points, dtype=np.float64)
     w = np.asarray(weights, dtype=np.float64)
     t = np.asarray(knots, dtype=np.float64)
     uu = np.clip(np.asarray(u, dtype=np.float64).reshape(-1), t[degree], t[len(p)])
-    check_allocation(uu.size * (p.shape[1] + 1) * 8 * 4, "evaluating a curve")
+    check_allocation(uu.size * (p.shape[1] + 1) * 8 * (degree + 4), "evaluating a curve")
     h = np.concatenate([p * w[:, None], w[:, None]], axis=1)
-    # the upper end of the domain belongs to the last non-empty span (extrapolate=True
-    # makes scipy use that span's polynomial there)
-    val = BSpline(t, h, degree, extrapolate=True)(uu)
+    # the upper end of the domain belongs to the last non-empty span (as scipy's BSpline with
+    # extrapolate=True: that span's polynomial there); summed in scipy's order, bit for bit its value
+    basis, first = bspline_basis(t, degree, uu)
+    val = np.zeros((uu.size, h.shape[1]))
+    for a in range(degree + 1):
+        val += h[first + a] * basis[:, a : a + 1]
     return val[:, :-1] / val[:, -1:]
 
 

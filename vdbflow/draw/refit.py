@@ -58,6 +58,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..core.curves import Curve, CurveTrack
+from ..core.strokes import bspline_basis
 from ..core.errors import StrokeError
 
 __all__ = [
@@ -197,10 +198,12 @@ def _penalty_weight(smoothing: float, count: int) -> float:
 
 def _basis(knots, degree, count, weights, u) -> np.ndarray:
     """Rational basis matrix R (n, K): C(u) = R @ P."""
-    from scipy.interpolate import BSpline
-
     uu = np.clip(u, knots[degree], knots[count])
-    n = BSpline(knots, np.eye(count), degree, extrapolate=True)(uu)
+    b, first = bspline_basis(knots, degree, uu)
+    n = np.zeros((len(uu), count))
+    rows = np.arange(len(uu))
+    for a in range(degree + 1):
+        n[rows, first + a] = b[:, a]
     nw = n * weights[None, :]
     return nw / nw.sum(axis=1, keepdims=True)
 
