@@ -131,3 +131,23 @@ def test_a_sequence_records_what_its_velocities_are_relative_to():
     assert MotionSequence.from_grids([g, g], [0.0, 0.1], camera_relative="/cam").camera_relative == "/cam"
     with pytest.raises(SequenceError, match="camera_relative must be"):
         MotionSequence.from_grids([g, g], [0.0, 0.1], camera_relative=3)
+
+
+def test_the_rotation_vector_of_a_matrix_is_scipys():
+    """frames' own log map (no scipy.spatial at start-up) against scipy's, angles from 0 to pi."""
+    from scipy.spatial.transform import Rotation
+
+    from vdbflow.field.frames import _matrix_rotvec, _rotvec_matrix
+
+    rng = np.random.default_rng(5)
+    axes = rng.normal(size=(400, 3))
+    axes /= np.linalg.norm(axes, axis=1)[:, None]
+    angles = np.concatenate([[0.0, 1e-9, 1e-4, 1e-3, 2e-3, np.pi - 1e-6, np.pi], rng.uniform(0, np.pi, 393)])
+    for v in axes * angles[:, None]:
+        r = Rotation.from_rotvec(v).as_matrix()
+        got, want = _matrix_rotvec(r), Rotation.from_matrix(r).as_rotvec()
+        if np.linalg.norm(want) > np.pi - 1e-5:  # at pi, v and -v are the same rotation
+            assert np.allclose(_rotvec_matrix(got), r, atol=1e-12, rtol=0)
+        else:
+            np.testing.assert_allclose(got, want, atol=1e-14, rtol=0)
+        assert np.allclose(_rotvec_matrix(got), r, atol=1e-14, rtol=0)

@@ -29,6 +29,7 @@ is the linear part of ``F`` (its rotation for a rigid frame).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -80,6 +81,32 @@ def _rotvec_matrix(v: np.ndarray) -> np.ndarray:
     if a < 1e-12:
         return np.eye(3) + K
     return np.eye(3) + (np.sin(a) / a) * K + ((1 - np.cos(a)) / (a * a)) * (K @ K)
+
+
+def _matrix_rotvec(r: np.ndarray) -> np.ndarray:
+    """The rotation vector of the rotation matrix ``r`` (the inverse of :func:`_rotvec_matrix`):
+    its unit quaternion by Shepperd's choice of the largest component, then ``2 atan2(|xyz|, w)``
+    along ``xyz``.  Agrees with ``scipy.spatial.transform.Rotation.from_matrix(r).as_rotvec()`` to
+    1e-14 (``tests/test_frames.py``), without importing it (0.15-0.2 s of a new process's CPU)."""
+    tr = r[0, 0] + r[1, 1] + r[2, 2]
+    i = int(np.argmax([r[0, 0], r[1, 1], r[2, 2], tr]))
+    q = np.empty(4)  # x, y, z, w
+    if i == 3:
+        q[:3] = r[2, 1] - r[1, 2], r[0, 2] - r[2, 0], r[1, 0] - r[0, 1]
+        q[3] = 1.0 + tr
+    else:
+        j, k = (i + 1) % 3, (i + 2) % 3
+        q[i] = 1.0 - tr + 2.0 * r[i, i]
+        q[j] = r[j, i] + r[i, j]
+        q[k] = r[k, i] + r[i, k]
+        q[3] = r[k, j] - r[j, k]
+    q /= np.sqrt(q @ q)
+    if q[3] < 0:
+        q = -q
+    s = float(np.sqrt(q[:3] @ q[:3]))
+    a = 2.0 * math.atan2(s, q[3])
+    scale = 2.0 + a * a / 12.0 + 7.0 * a**4 / 2880.0 if a <= 1e-3 else a / math.sin(a / 2.0)
+    return scale * q[:3]
 
 
 def _skew(w: np.ndarray) -> np.ndarray:
@@ -196,13 +223,11 @@ class Frame:
         """The pieces of interval ``[ts[i-1], ts[i]]`` of the track's interpolation (memoised)."""
         got = self._intervals.get(i)
         if got is None:
-            from scipy.spatial.transform import Rotation
-
             ts, cams = self._track.times, self._track.cameras
             ma, mb = cams[i - 1].camera_to_world, cams[i].camera_to_world
             ra, sa = polar_decomposition(ma[:3, :3])
             rb, sb = polar_decomposition(mb[:3, :3])
-            w = Rotation.from_matrix(ra.T @ rb).as_rotvec()  # body-frame rotation over the interval
+            w = _matrix_rotvec(ra.T @ rb)  # body-frame rotation over the interval
             got = (float(ts[i - 1]), float(ts[i] - ts[i - 1]), ra, sa, sb, w, ma[:3, 3], mb[:3, 3])
             self._intervals[i] = got
         return got
