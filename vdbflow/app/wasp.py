@@ -34,6 +34,11 @@ from ..core.strokes import Emission, Stroke2D, StrokeStyle
 CLIP = "WaspArmature|Wasp_Flying"
 TIPS = {"contrail_L": "Wing.L_end", "contrail_R": "Wing.R_end"}
 FPS = 24.0
+#: the wing tips' true paths (the key's drawing and the measures' truth) are sampled this many times a
+#: frame: a tip moves up to 2.7 units a frame on a curved path, so whole frames alone give chords that
+#: lie 2 % of the width off it (the right wing's trail measured 1.79 % against them, 0.28 % against
+#: the path at 4 samples a frame)
+TIP_SAMPLES_PER_FRAME = 10
 
 
 @dataclass(frozen=True)
@@ -126,26 +131,27 @@ def run_wasp_demo(out="demo_wasp", *, settings: WaspSettings | None = None, quie
 
     g = GltfScene(glb, repair_weights=True)
     g.use_clip(CLIP)
-    frames_t = np.arange(1, st.frames + 1, dtype=np.float64)
+    n = TIP_SAMPLES_PER_FRAME
+    frames_t = 1.0 + np.arange((st.frames - 1) * n + 1, dtype=np.float64) / n
     seconds = (frames_t - 1) / FPS
     tips = {name: np.stack([g.node_position(node, t) for t in seconds]) for name, node in TIPS.items()}
-    k = st.key_frame - 1
+    k = (st.key_frame - 1) * n
     colours = {"contrail_L": (0.95, 0.55, 0.1), "contrail_R": (0.2, 0.6, 1.0)}
     # the key frame as an artist's drawing: each contrail's control points seen from the camera, with
     # their depths (so each lifts back onto the tip's path), emitted from its start (the tip)
     cam = _camera()
     strokes = []
-    for n in TIPS:
-        pts = _trail(tips[n], k, st.trail_frames)
+    for name in TIPS:
+        pts = _trail(tips[name], k, st.trail_frames * n)
         px = cam.world_to_pixel(pts, st.width, st.height)[0]
         depth = -cam.world_to_camera_points(pts)[:, 2]  # along the viewing axis, as data-depth
         strokes.append(
             Stroke2D(
                 px,
-                name=n,
+                name=name,
                 depth=depth,
                 canvas=(float(st.width), float(st.height)),
-                style=StrokeStyle(color=colours[n], width=4.0, canvas_width=float(st.width)),
+                style=StrokeStyle(color=colours[name], width=4.0, canvas_width=float(st.width)),
                 emission=Emission("start"),
             )
         )
@@ -164,7 +170,7 @@ def run_wasp_demo(out="demo_wasp", *, settings: WaspSettings | None = None, quie
     save_result(out / "result.npz", res)
     written = render_frames(res, out_dir=out / "frames", formats=("png", "preview"), progress=not quiet)
     # the tips in the result's time: the cache's seconds are the stage's time codes (frame f at f / FPS)
-    emitters = {n: (frames_t / FPS, tips[n]) for n in TIPS}
+    emitters = {name: (frames_t / FPS, tips[name]) for name in TIPS}
     drawing = {s.name: s.evaluate(s.sample_params(32)) for s in strokes}
     metrics = result_metrics(res, emitters=emitters, drawing=drawing).summary()
     summary = {
