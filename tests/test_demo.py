@@ -18,9 +18,62 @@ SHORT = DemoSettings(**QUICK)  # what `vdbflow demo --quick` runs
 
 @pytest.fixture(scope="module")
 def demo_run(tmp_path_factory):
+    from vdbflow.app.beside import ENV
+
     out = tmp_path_factory.mktemp("demo")
-    summary = run_demo(out, settings=SHORT, quiet=True)
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv(ENV, "2")  # half the export, the accuracy, the 2D path and the previews in a second process
+        summary = run_demo(out, settings=SHORT, quiet=True)
     return out, summary
+
+
+def test_the_second_process_changes_no_output(demo_run, tmp_path, monkeypatch):
+    """The demo in one process writes the same files, bit for bit, as with its stages beside each other."""
+    from vdbflow.app.beside import ENV
+    from vdbflow.io.result import load_result
+
+    out, summary = demo_run
+    side = {s["name"] for s in summary["stages"] if s["parallel"]}
+    assert side == {"preview", "accuracy", "compare-2d", "compare-frames"}, side
+    assert "in 2 processes" in next(s["note"] for s in summary["stages"] if s["name"] == "export")
+    monkeypatch.setenv(ENV, "1")
+    one = run_demo(tmp_path, settings=SHORT, quiet=True)
+    assert not any(s["parallel"] for s in one["stages"])
+    files = [
+        *(p.relative_to(out) for p in sorted((out / "cache" / "vel").glob("*.vdb"))),
+        *(p.relative_to(out) for p in sorted((out / "frames").glob("strokes.*.*")) if p.suffix != ".exr"),
+        *(p.relative_to(out) for p in sorted((out / "cache_accuracy" / "vel").glob("*.vdb"))),
+        Path("contact_sheet.png"),
+        Path("preview.gif"),
+        Path("compare_2d.png"),
+        Path("world_vs_camera.png"),
+        Path("accuracy.npz"),
+        Path("accuracy.json"),
+    ]
+    assert len(files) > 4 * SHORT.frames
+    differ = [str(f) for f in files if (out / f).read_bytes() != (tmp_path / f).read_bytes()]
+    assert differ == []
+    import OpenImageIO as oiio
+
+    from vdbflow.io.vdb import read_grid
+
+    two_d = sorted((out / "cache2d" / "vel").glob("*.vdb"))  # their metadata name the images' folder
+    assert len(two_d) == SHORT.frames
+    for f in two_d:
+        g, h = read_grid(f), read_grid(tmp_path / "cache2d" / "vel" / f.name)
+        np.testing.assert_array_equal(g.leaf_origins, h.leaf_origins)
+        np.testing.assert_array_equal(g.leaf_values, h.leaf_values)
+    for f in sorted((out / "frames").glob("*.exr")):  # an EXR's header has the time it was written
+        np.testing.assert_array_equal(
+            oiio.ImageBuf(str(f)).get_pixels(), oiio.ImageBuf(str(tmp_path / "frames" / f.name)).get_pixels()
+        )
+    a, b = load_result(out / "result.npz"), load_result(tmp_path / "result.npz")
+    np.testing.assert_array_equal(a.xyz_ws, b.xyz_ws)
+    assert (
+        json.loads((out / "cache" / "motion.json").read_text())["samples"]
+        == json.loads((tmp_path / "cache" / "motion.json").read_text())["samples"]
+    )
+    assert one["accuracy"] == summary["accuracy"] and one["coherence"] == summary["coherence"]
 
 
 def test_every_output_is_written(demo_run):

@@ -34,9 +34,11 @@ import json
 import math
 import os
 import sys
+import time
 from dataclasses import asdict, dataclass, field
 from importlib import import_module, resources
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 
@@ -240,6 +242,8 @@ class _Run:
     acc: dict = field(default_factory=dict)
     compare_png: bytes | None = None
     frames_png: bytes | None = None
+    #: the second process (:class:`vdbflow.app.beside.Beside`; false: none)
+    beside: object = None
 
 
 def _run_demo(out, *, settings, keyframe, quiet, verbose, client) -> dict:
@@ -278,9 +282,30 @@ def _run_demo(out, *, settings, keyframe, quiet, verbose, client) -> dict:
         last=scenes.FIRST_FRAME + st.frames - 1,
     )
     run.summary["settings"] = asdict(st)
-    for stage in STAGES:
-        stage(run)
+    from .beside import Beside, wanted
+
+    run.beside = Beside(enabled=client is None and wanted())
+    try:
+        for stage in STAGES:
+            if stage.start is not None and stage.after is None:
+                stage.start(run)
+        for stage in STAGES:
+            stage.run(run)
+            for later in STAGES:
+                if later.start is not None and later.after == stage.name:
+                    later.start(run)
+    finally:
+        run.beside.close()
     return run.summary
+
+
+def _beside(run: _Run, rec, got) -> None:
+    """Record a stage that ran in the second process (``got``: :meth:`Beside.take`'s pair): its own
+    time, CPU time and memory there, in place of the wait for it that ``rec`` measured here."""
+    side, _value = got
+    side.note = "; ".join(x for x in (side.note, rec.note, "beside the others") if x and x != "reused")
+    i = next(i for i in range(len(run.log.stages) - 1, -1, -1) if run.log.stages[i] is rec)
+    run.log.stages[i] = side
 
 
 def _scene(run: _Run) -> None:
@@ -311,20 +336,35 @@ def _export(run: _Run) -> None:
 
     st = run.st
     run.cache = cache = run.out / "cache"
+    frames = list(range(run.first - st.preroll, run.last + 1))
+    options = {"voxel_size": st.voxel_size, "substeps": st.substeps, "extension": st.extension}
+    side_cpu = 0.0
     with run.log.stage("export") as rec:
-        summ = distributed.export_stage(
-            run.scene,
-            cache,
-            voxel_size=st.voxel_size,
-            substeps=st.substeps,
-            frames=(run.first - st.preroll, run.last),
-            progress=run.progress,
-            client=run.client,
-            extension=st.extension,
-        )
-        rec.note = f"{summ.written} written, {summ.kept} kept"
+        if run.beside and len(frames) >= 2:
+            # two processes, half of the frames each (the files are the same whoever writes them)
+            t0 = time.perf_counter()
+            scene, cut = str(run.scene.absolute()), len(frames) // 2
+            run.beside.submit("export", distributed.export_chunk, scene, str(cache), frames[cut:], None, None, options)
+            mine = distributed.export_chunk(scene, str(cache), frames[:cut], None, None, options)
+            side, theirs = run.beside.take("export")
+            side_cpu = side.cpu_seconds
+            motion, camera = distributed.scene_inputs(scene)
+            summ = distributed.combine_chunks(
+                cache, motion, camera, frames, [mine, theirs], options, seconds=time.perf_counter() - t0
+            )
+        else:
+            summ = distributed.export_stage(
+                run.scene,
+                cache,
+                frames=(frames[0], frames[-1]),
+                progress=run.progress,
+                client=run.client,
+                **options,
+            )
+        rec.note = f"{summ.written} written, {summ.kept} kept{', in 2 processes' if side_cpu else ''}"
         run.say(summ.format(), detail=True)
         run.say(f"export    {summ.files} substep grids in {cache} ({rec.note})")
+    rec.cpu_seconds += side_cpu  # the second process's half
     run.export = summ
     run.summary["export"] = {
         "files": summ.files,
@@ -440,30 +480,90 @@ def _render(run: _Run) -> None:
         run.say(f"render    {len(run.flist)} frames in {frames_dir}{' [reused]' if rec.note == 'reused' else ''}")
 
 
+def _preview_stamp(run: _Run) -> tuple[_Stamp, str, tuple]:
+    st, out = run.st, run.out
+    d = _digest(
+        "preview",
+        stamp_of(run.result_path),
+        st.width,
+        st.height,
+        st.preview_every,
+        st.contact_every,
+        st.shot,
+        Path(__file__).read_bytes(),
+        (Path(__file__).parent / "sky.py").read_bytes(),
+    )
+    return _Stamp(out / ".preview.stamp.json"), d, (out / "contact_sheet.png", out / "preview.gif")
+
+
+def _preview_start(run: _Run) -> None:
+    stamp, d, outputs = _preview_stamp(run)
+    if not stamp.matches(d, *outputs):
+        run.beside.submit("preview", _previews_task, run.out, run.result_path, run.st)
+
+
+def _previews_task(out: Path, result_path: Path, st: DemoSettings):
+    """:func:`_previews` of a saved result (in the second process)."""
+    from ..io.result import load_result
+
+    res = load_result(result_path)
+    _previews(out, res, res.frame_list(), st, progress=False)
+
+
 def _preview(run: _Run) -> None:
     """The contact sheet and the animated preview over the bird and the sky."""
     st, out = run.st, run.out
+    got = None
     with run.log.stage("preview") as rec:
-        stamp = _Stamp(out / ".preview.stamp.json")
-        d = _digest(
-            "preview",
-            stamp_of(run.result_path),
-            st.width,
-            st.height,
-            st.preview_every,
-            st.contact_every,
-            st.shot,
-            Path(__file__).read_bytes(),
-            (Path(__file__).parent / "sky.py").read_bytes(),
-        )
-        preview = out / "preview.gif"
-        if stamp.matches(d, out / "contact_sheet.png", preview):
-            run.sheet_png = (out / "contact_sheet.png").read_bytes()
+        stamp, d, (sheet, preview) = _preview_stamp(run)
+        if stamp.matches(d, sheet, preview):
             rec.note = "reused"
         else:
-            run.sheet_png, preview = _previews(out, run.res, run.flist, st, progress=run.progress)
+            got = run.beside.take("preview")
+            if got is None:
+                _previews(out, run.res, run.flist or run.res.frame_list(), st, progress=run.progress)
             stamp.write(d)
-        run.say(f"preview   {out / 'contact_sheet.png'}, {preview.name}{' [reused]' if rec.note else ''}")
+        run.sheet_png = sheet.read_bytes()
+        run.say(f"preview   {sheet}, {preview.name}{' [reused]' if rec.note else ''}")
+    if got is not None:
+        _beside(run, rec, got)
+
+
+def _accuracy_stamp(run: _Run) -> tuple[_Stamp, str, tuple]:
+    st, out = run.st, run.out
+    d = _digest(
+        "accuracy",
+        (run.cache / "motion.json").read_bytes(),
+        st.accuracy_substeps,
+        st.accuracy_voxel_size,
+        st.shot,
+        Path(__file__).read_bytes(),
+    )
+    return _Stamp(out / ".accuracy.stamp.json"), d, (out / "accuracy.npz", out / "accuracy.json")
+
+
+def _accuracy_start(run: _Run) -> None:
+    stamp, d, outputs = _accuracy_stamp(run)
+    if not stamp.matches(d, *outputs):
+        run.beside.submit("accuracy", _accuracy_task, run.out, run.scene, run.cache, run.st, run.first, run.last)
+
+
+def _accuracy_task(out: Path, scene: Path, cache: Path, st: DemoSettings, first: int, last: int):
+    """:func:`_accuracy_stage` (in the second process): its files are written; returns its note."""
+    from ..adapters.usd.stage import export_stage
+    from .beside import Noted
+
+    _acc, note = _accuracy_stage(
+        out, scene, cache, st, first=first, last=last, progress=False, say=_Say(True, False), export_stage=export_stage
+    )
+    return Noted(note, None)
+
+
+def _read_accuracy(out: Path) -> dict:
+    acc = json.loads((out / "accuracy.json").read_text())
+    with np.load(out / "accuracy.npz") as z:
+        acc.update({k: z[k] for k in z.files})
+    return acc
 
 
 def _accuracy(run: _Run) -> None:
@@ -471,39 +571,35 @@ def _accuracy(run: _Run) -> None:
     from ..adapters.usd.stage import export_stage
 
     st, out, cache = run.st, run.out, run.cache
+    got = None
     with run.log.stage("accuracy") as rec:
-        stamp = _Stamp(out / ".accuracy.stamp.json")
-        d = _digest(
-            "accuracy",
-            (cache / "motion.json").read_bytes(),
-            st.accuracy_substeps,
-            st.accuracy_voxel_size,
-            st.shot,
-            Path(__file__).read_bytes(),
-        )
-        if stamp.matches(d, out / "accuracy.npz", out / "accuracy.json"):
-            acc = json.loads((out / "accuracy.json").read_text())
-            with np.load(out / "accuracy.npz") as z:
-                acc.update({k: z[k] for k in z.files})
+        stamp, d, outputs = _accuracy_stamp(run)
+        if stamp.matches(d, *outputs):
+            acc = _read_accuracy(out)
             rec.note = "reused"
         else:
-            acc = _accuracy_stage(
-                out,
-                run.scene,
-                cache,
-                st,
-                first=run.first,
-                last=run.last,
-                progress=run.progress,
-                rec=rec,
-                say=run.say,
-                export_stage=export_stage,
-            )
+            got = run.beside.take("accuracy")
+            if got is not None:
+                acc = _read_accuracy(out)
+            else:
+                acc, rec.note = _accuracy_stage(
+                    out,
+                    run.scene,
+                    cache,
+                    st,
+                    first=run.first,
+                    last=run.last,
+                    progress=run.progress,
+                    say=run.say,
+                    export_stage=export_stage,
+                )
             stamp.write(d)
         run.say(
             f"accuracy  H = {acc['voxel_size']:g}: max deviation {acc['max_error']:.4f} units over {acc['steps']} "
             f"substeps = {acc['percent']:.4f} % of the {acc['box']:.1f}-unit motion box (thesis: 0.71 %)"
         )
+    if got is not None:
+        _beside(run, rec, got)
     run.acc = acc
     run.summary["accuracy"] = {
         k: (float(v) if isinstance(v, (float, np.floating)) else v)
@@ -512,49 +608,106 @@ def _accuracy(run: _Run) -> None:
     }
 
 
+def _compare_stamp(run: _Run) -> tuple[_Stamp, str, tuple]:
+    st, out = run.st, run.out
+    result = stamp_of(run.result_path) if run.result_path.exists() else None
+    d = _digest("compare", result, run.key.read_bytes(), st.width, st.height, st.compare_every, st.shot)
+    return _Stamp(out / ".compare.stamp.json"), d, (out / "compare_2d.png",)
+
+
+def _compare_start(run: _Run) -> None:
+    """The 2D path needs only the scene and the key: it starts once the export is done (unless the
+    sheet of the result already there is still good: a re-run that re-advects then draws it here)."""
+    run.result_path = run.out / "result.npz"
+    stamp, d, outputs = _compare_stamp(run)
+    if run.st.compare_2d and not stamp.matches(d, *outputs):
+        run.beside.submit("compare-2d", field_2d, run.out, run.key, run.st, first=run.first, last=run.last)
+
+
 def _compare_2d(run: _Run) -> None:
     """6. The 2D motion-vector path on the same key frame, beside the 3D one (when the settings ask)."""
     st, out, key = run.st, run.out, run.key
     if not st.compare_2d:
         return
+    got = None
     with run.log.stage("compare-2d") as rec:
-        stamp = _Stamp(out / ".compare.stamp.json")
-        d = _digest(
-            "compare", stamp_of(run.result_path), key.read_bytes(), st.width, st.height, st.compare_every, st.shot
-        )
-        if stamp.matches(d, out / "compare_2d.png"):
-            run.compare_png = (out / "compare_2d.png").read_bytes()
+        stamp, d, (sheet,) = _compare_stamp(run)
+        if stamp.matches(d, sheet):
+            run.compare_png = sheet.read_bytes()
             rec.note = "reused"
         else:
-            run.compare_png, inside2d = compare_2d(
-                out, run.res, key, st, first=run.first, last=run.last, progress=run.progress
-            )
+            got = run.beside.take("compare-2d")
+            if got is not None:
+                res2 = got[1]
+            else:
+                res2 = field_2d(out, key, st, first=run.first, last=run.last, progress=run.progress)
+            t0, c0 = time.perf_counter(), time.process_time()
+            run.compare_png, inside2d = compare_sheet(out, run.res, res2, st, first=run.first, last=run.last)
+            sheet_s, sheet_cpu = time.perf_counter() - t0, time.process_time() - c0
             stamp.write(d)
             rec.note = f"{inside2d:.0%} of 2D point-samples inside the image"
         run.say(f"compare   the 2D motion-vector path beside the 3D one: {out / 'compare_2d.png'}")
+    if got is not None:  # the 2D path ran beside, the sheet was drawn here: both count
+        got[0].seconds += sheet_s
+        got[0].cpu_seconds += sheet_cpu
+        _beside(run, rec, got)
+
+
+def _frames_stamp(run: _Run) -> tuple[_Stamp, str, tuple]:
+    from ..io.result import RESULT_VERSION
+
+    st, out = run.st, run.out
+    png = out / "world_vs_camera.png"
+    d = _digest("frames", stamp_of(run.result_path), run.key.read_bytes(), st.width, st.height, st.shot, RESULT_VERSION)
+    return _Stamp(out / ".frames.stamp.json"), d, (png,)
+
+
+def _frames_wanted(run: _Run) -> bool:
+    return run.st.compare_frames and run.st.frame == "camera"
+
+
+def _frames_start(run: _Run) -> None:
+    stamp, d, (png,) = _frames_stamp(run)
+    if _frames_wanted(run) and not stamp.matches(d, png):
+        run.beside.submit(
+            "compare-frames", _frames_task, run.out, run.result_path, run.key, run.scene, run.st, run.first, run.last
+        )
+
+
+def _frames_task(out: Path, result_path: Path, key: Path, scene: Path, st: DemoSettings, first: int, last: int):
+    """:func:`compare_frames` of a saved result (in the second process)."""
+    from ..adapters.usd.camera import read_usd_camera
+    from ..io.manifest import read_manifest
+    from ..io.result import load_result
+    from . import scenes
+
+    cam = read_usd_camera(scene, scenes.CAMERA, times=read_manifest(out / "cache").times)
+    compare_frames(out, load_result(result_path), key, cam, st, first=first, last=last, png=out / "world_vs_camera.png")
 
 
 def _compare_frames(run: _Run) -> None:
     """7. One frame of the key frame advected in the world and in the camera's frame, side by side."""
     from ..adapters.usd.camera import read_usd_camera
-    from ..io.result import RESULT_VERSION
     from . import scenes
 
     st, out, key = run.st, run.out, run.key
-    if not (st.compare_frames and st.frame == "camera"):
+    if not _frames_wanted(run):
         return
+    got = None
     with run.log.stage("compare-frames") as rec:
-        stamp = _Stamp(out / ".frames.stamp.json")
-        png = out / "world_vs_camera.png"
-        d = _digest("frames", stamp_of(run.result_path), key.read_bytes(), st.width, st.height, st.shot, RESULT_VERSION)
+        stamp, d, (png,) = _frames_stamp(run)
         if stamp.matches(d, png):
             rec.note = "reused"
         else:
-            cam = read_usd_camera(run.scene, scenes.CAMERA, times=run.manifest.times)
-            compare_frames(out, run.res, key, cam, st, first=run.first, last=run.last, png=png)
+            got = run.beside.take("compare-frames")
+            if got is None:
+                cam = read_usd_camera(run.scene, scenes.CAMERA, times=run.manifest.times)
+                compare_frames(out, run.res, key, cam, st, first=run.first, last=run.last, png=png)
             stamp.write(d)
         run.frames_png = png.read_bytes()
         run.say(f"frames    world- and camera-relative results side by side: {png}")
+    if got is not None:
+        _beside(run, rec, got)
 
 
 def _report(run: _Run) -> None:
@@ -579,8 +732,34 @@ def _report(run: _Run) -> None:
     run.say(f"report    {report_path}  (total {run.log.total_seconds:.1f} s)")
 
 
-#: the demo's stages, in order; each reads what the ones before it left on the run
-STAGES = (_scene, _export, _advect, _metrics, _render, _preview, _accuracy, _compare_2d, _compare_frames, _report)
+@dataclass(frozen=True)
+class Stage:
+    """One of the demo's stages: ``run(run)`` in this process, in the order of :data:`STAGES`; when
+    ``start`` is given, ``start(run)`` queues the stage's work in the second process
+    (:mod:`vdbflow.app.beside`) as soon as the stage named ``after`` has run, and ``run`` then waits for it
+    (or, with no second process, does the work itself)."""
+
+    name: str
+    run: Callable
+    start: Callable | None = None
+    after: str | None = None
+
+
+#: the demo's stages, in order; each reads what the ones before it left on the run.  With a second
+#: process, half of the export, the Table 7.1 test and the 2D path (after the export), then the previews
+#: and the world-relative comparison (after the advection) run there, beside the chain here
+STAGES = (
+    Stage("scene", _scene),
+    Stage("export", _export),
+    Stage("advect", _advect),
+    Stage("metrics", _metrics),
+    Stage("render", _render),
+    Stage("preview", _preview, _preview_start, "advect"),
+    Stage("accuracy", _accuracy, _accuracy_start, "export"),
+    Stage("compare-2d", _compare_2d, _compare_start, "export"),
+    Stage("compare-frames", _compare_frames, _frames_start, "advect"),
+    Stage("report", _report),
+)
 
 
 def _accuracy_stage(
@@ -592,14 +771,14 @@ def _accuracy_stage(
     first: int,
     last: int,
     progress: bool,
-    rec,
     say,
     export_stage,
-) -> dict:
-    """Table 7.1 through the demo cache and, when asked, a finer cache of the test's frames."""
+) -> tuple[dict, str]:
+    """Table 7.1 through the demo cache and, when asked, a finer cache of the test's frames:
+    ``(the measures, a note for the stage's record)``; written to ``accuracy.npz`` and ``accuracy.json``."""
     acc_demo = accuracy_test(cache, substeps=st.accuracy_substeps, start_frame=first, shot=st.shot)
     acc_demo["voxel_size"] = st.voxel_size
-    acc = acc_demo
+    acc, note = acc_demo, ""
     if st.accuracy_voxel_size is not None and st.accuracy_voxel_size != st.voxel_size:
         acc_last = min(last, first + int(math.ceil(st.accuracy_substeps / st.substeps)))
         fine = export_stage(
@@ -613,7 +792,7 @@ def _accuracy_stage(
         )
         acc = accuracy_test(fine.cache_dir, substeps=st.accuracy_substeps, start_frame=first, shot=st.shot)
         acc["voxel_size"] = st.accuracy_voxel_size
-        rec.note = f"fine cache {fine.written} written, {fine.kept} kept"
+        note = f"fine cache {fine.written} written, {fine.kept} kept"
     acc["demo_cache"] = {k: acc_demo[k] for k in ("max_error", "percent", "voxel_size")}
     with open(out / "accuracy.npz.tmp", "wb") as f:
         np.savez(f, **{k: v for k, v in acc.items() if isinstance(v, np.ndarray)})
@@ -627,7 +806,7 @@ def _accuracy_stage(
     tmp = out / "accuracy.json.tmp"
     tmp.write_text(json.dumps(scalars, default=float))
     os.replace(tmp, out / "accuracy.json")
-    return acc
+    return acc, note
 
 
 def stamp_of(path: Path) -> str:
@@ -653,12 +832,12 @@ def _previews(out: Path, res, flist, st: DemoSettings, *, progress: bool):
         from tqdm import tqdm
 
         it = tqdm(it, desc="preview", unit="frame")
-    for i, (frame, time, strokes) in it:
+    for i, (frame, t, strokes) in it:
         want_sheet = i % st.contact_every == 0
         if i % st.preview_every and not want_sheet:
             continue
-        cam = res.camera.at(time)
-        items = display_list(strokes, cam, w, h, occluder=occ(time))
+        cam = res.camera.at(t)
+        items = display_list(strokes, cam, w, h, occluder=occ(t))
         top = rasterize(items, w, h)
         small = _over(top, backdrop(frame, cam, w, h, st.shot, sky=sky))
         if i % st.preview_every == 0:
@@ -732,16 +911,22 @@ def _demo_camera(time_code: float, shot: str = "glide"):
 
 def compare_2d(out: Path, res3d, key: Path, st: DemoSettings, *, first: int, last: int, progress: bool):
     """The thesis's 2D path (section 4.1) on the demo: motion-vector images of the bird, imported as a
-    one-layer field, the same key frame advected through it, shown beside the 3D result.
+    one-layer field, the same key frame advected through it, shown beside the 3D result
+    (:func:`field_2d`, then :func:`compare_sheet`).
 
     Returns ``(side-by-side PNG bytes, fraction of 2D point-samples inside the image)``.
     """
+    res2 = field_2d(out, key, st, first=first, last=last, progress=progress)
+    return compare_sheet(out, res3d, res2, st, first=first, last=last)
+
+
+def field_2d(out: Path, key: Path, st: DemoSettings, *, first: int, last: int, progress: bool = False):
+    """The 2D path's field and result: the bird's motion-vector images (``out/mv2d``) at half the frame
+    size, imported as a one-layer cache (``out/cache2d``), and the key frame advected through it
+    (an :class:`~vdbflow.io.result.AdvectResult`)."""
     from . import scenes
     from ..adapters.motion_vectors import import_motion_vectors, write_motion_vectors
-    from ..draw.preview import thumbnail
     from ..export.motion2d import render_motion_vectors
-    from .render import write_contact_sheet
-    from ..draw.render import display_list, rasterize
     from .advect import advect_keyframe
 
     w2, h2 = max(2, st.width // 2), max(2, st.height // 2)
@@ -764,8 +949,21 @@ def compare_2d(out: Path, res3d, key: Path, st: DemoSettings, *, first: int, las
             h2,
         )
         write_motion_vectors(mvdir / f"mv.{f:04d}.exr", mv, z)
-    import_motion_vectors(str(mvdir / "mv.%04d.exr"), out / "cache2d", fps=res3d.fps, frames=(first, last))
-    res2 = advect_keyframe(out / "cache2d", key, None, key_frame=first, frames=(first, last))
+    import_motion_vectors(str(mvdir / "mv.%04d.exr"), out / "cache2d", fps=scenes.FPS, frames=(first, last))
+    return advect_keyframe(out / "cache2d", key, None, key_frame=first, frames=(first, last))
+
+
+def compare_sheet(out: Path, res3d, res2, st: DemoSettings, *, first: int, last: int):
+    """Every ``compare_every``-th frame of the 3D result ``res3d`` beside the 2D one ``res2``
+    (:func:`field_2d`), each over the bird and the sky: ``out/compare_2d.png``.
+
+    Returns ``(its PNG bytes, fraction of 2D point-samples inside the image)``.
+    """
+    from ..draw.preview import thumbnail
+    from ..draw.render import display_list, rasterize
+    from .render import write_contact_sheet
+
+    w2, h2 = max(2, st.width // 2), max(2, st.height // 2)
     f3 = {int(round(fr)): (t, ss) for fr, t, ss in res3d.frame_list()}
     f2 = {int(round(fr)): (t, ss) for fr, t, ss in res2.frame_list()}
     occ = res3d.occluders()

@@ -228,7 +228,16 @@ def _stage_inputs(scene: str, mtime_ns: int, prims: tuple | None, camera_relativ
     return motion, camera
 
 
-def _export_task(scene: str, out: str, frames: list, prims, camera_relative, options: dict) -> dict:
+def scene_inputs(scene, prims=None, camera_relative: str | None = None):
+    """``(MeshMotion, CameraPath or None)`` of a USD scene file, read once per process (see :func:`export_chunk`)."""
+    scene = os.path.abspath(os.fspath(scene))
+    prims_t = tuple(prims) if prims is not None else None
+    return _stage_inputs(scene, os.stat(scene).st_mtime_ns, prims_t, camera_relative)
+
+
+def export_chunk(scene: str, out: str, frames: list, prims, camera_relative, options: dict) -> dict:
+    """Export ``frames`` of a USD scene into ``out`` without finishing the folder (a chunk of an export
+    run in several processes; :func:`combine_chunks` finishes it): a dict of what it wrote."""
     from ..export.writer import export_motion
 
     motion, camera = _stage_inputs(scene, os.stat(scene).st_mtime_ns, prims, camera_relative)
@@ -290,8 +299,7 @@ def export_stage(
     import time
 
     from ..adapters.usd.stage import export_stage as export_local
-    from ..adapters.usd.export import finish_export
-    from ..export.writer import ExportSummary, default_frames, export_frames
+    from ..export.writer import default_frames, export_frames
 
     t_start = time.perf_counter()
     if not wants_dask(workers, scheduler) and client is None:
@@ -316,10 +324,25 @@ def export_stage(
         n = tasks or 4 * _n_workers(c)
         parts = _chunks(wanted, n)
         args = [(scene, str(out), part, prims_t, camera_relative, dict(options)) for part in parts]
-        futures = [c.submit(_export_task, *a, retries=int(retries), pure=False) for a in args]
+        futures = [c.submit(export_chunk, *a, retries=int(retries), pure=False) for a in args]
         results = _gather_in_order(
             c, futures, progress=progress, desc="export", unit="chunk", transfer=transfer, args=args
         )
+    return combine_chunks(
+        out, motion, camera, wanted, results, options, write_usd=write_usd, seconds=time.perf_counter() - t_start
+    )
+
+
+def combine_chunks(
+    out, motion, camera, wanted, results, options: dict, *, write_usd: bool = True, seconds: float = 0.0
+):
+    """The :class:`~vdbflow.export.writer.ExportSummary` of an export run as chunks (each a result of
+    :func:`export_chunk`, in frame order), with the folder's record and manifests written
+    (:func:`vdbflow.adapters.usd.export.finish_export`): the manifest the single-process export makes."""
+    from ..adapters.usd.export import finish_export
+    from ..export.writer import ExportSummary
+
+    out = Path(out).absolute()
     digests = {r["digest"] for r in results}
     if len(digests) != 1:  # pragma: no cover - one scene, one set of settings
         raise DistributedError(f"{out}: the export tasks disagree on their settings digest")
@@ -363,7 +386,7 @@ def export_stage(
         dilation=cat([r["dilation"] for r in results]),
         bytes_on_disk=int(sizes),
         dense_bytes=int(sum(r["dense_bytes"] for r in results)),
-        seconds=time.perf_counter() - t_start,
+        seconds=seconds,
         manifest=full,
         stage_seconds=stage,
         sample_boxes=boxes,

@@ -47,10 +47,15 @@ class Stage:
 
 @dataclass
 class StageLog:
-    """Collects :class:`Stage` records; use ``with log.stage("export"): ...``."""
+    """Collects :class:`Stage` records; use ``with log.stage("export"): ...``.
+
+    Its :attr:`total_seconds` is the wall time from the log's making to the end of its last stage:
+    stages that ran beside others (``parallel``, recorded in another process) overlap it."""
 
     stages: list[Stage] = field(default_factory=list)
     interval: float = 0.02
+    started: float = field(default_factory=time.perf_counter)
+    ended: float | None = None
 
     @contextmanager
     def stage(self, name: str):
@@ -70,14 +75,15 @@ class StageLog:
         finally:
             stop.set()
             thread.join()
-            record.seconds = time.perf_counter() - t0
+            self.ended = time.perf_counter()
+            record.seconds = self.ended - t0
             record.cpu_seconds = time.process_time() - c0
             record.peak_rss = max(peak[0], rss_bytes())
             self.stages.append(record)
 
     @property
     def total_seconds(self) -> float:
-        return sum(s.seconds for s in self.stages)
+        return 0.0 if self.ended is None else self.ended - self.started
 
 
 def _png_data_uri(png: bytes) -> str:
