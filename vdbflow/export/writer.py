@@ -18,6 +18,8 @@ import json
 import math
 import os
 import time as _time
+from collections import deque
+from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -70,7 +72,8 @@ class ExportSummary:
     stage_seconds : dict
         Seconds spent per stage: ``check`` (validating existing files), ``positions``
         (positions and velocities), ``rasterize`` (band and interior), ``dilate``,
-        ``grid`` (building the leaf atlas) and ``write`` (encoding and writing files).
+        ``grid`` (building the leaf atlas) and ``write`` (waiting for the files to be encoded
+        and written, which a thread does while the next substeps are made).
     """
 
     cache_dir: Path
@@ -661,6 +664,8 @@ def _preflight(motion: MeshMotion, plan: _Plan, positions: _Positions, output: O
 
 #: the stages of :attr:`ExportSummary.stage_seconds`, in order
 STAGES = ("check", "positions", "rasterize", "dilate", "grid", "write")
+#: files being written (on the writer thread) while the next substep is made
+_IN_FLIGHT = 2
 
 
 class _Stopwatch:
@@ -711,6 +716,10 @@ def _write_samples(motion: MeshMotion, plan: _Plan, positions: _Positions, outpu
     table = VoxelTable(max(4096, est), what=f"velocity grid at voxel size {plan.sampling.voxel_size:g}")
     bar = Progress(n, progress=output.progress, desc="export", unit="substep")
     lock = CacheLock(out, digest)  # exports with other settings never interleave (see .lock)
+    # each file is encoded, written and fsynced on a thread of its own while the next substep is
+    # rasterized (the write waits on the disk, the rasterization on the CPU); at most _IN_FLIGHT wait
+    writer = ThreadPoolExecutor(max_workers=1, thread_name_prefix="vdbflow-write")
+    in_flight: deque = deque()
     try:
         (out / GRID_NAME).mkdir(exist_ok=True)
         if lock.alone:  # chunks of this export running at once have temporaries of their own
@@ -729,15 +738,21 @@ def _write_samples(motion: MeshMotion, plan: _Plan, positions: _Positions, outpu
             with watch("positions"):
                 p, vel = _velocities(plan, positions, sample)
             grid, iters = _substep_grid(motion, plan, sample, table, p, vel, topology, closed, watch)
-            with watch("write"):
-                write_grids(sample.path, [grid], compression=output.compression)
             done.record(si, table.n, iters, grid.dense_nbytes(), grid.index_bbox)
+            with watch("write"):
+                in_flight.append(writer.submit(write_grids, sample.path, [grid], compression=output.compression))
+                while len(in_flight) > _IN_FLIGHT:
+                    in_flight.popleft().result()
             done.written += 1
             bar.update(1)
+        with watch("write"):
+            while in_flight:
+                in_flight.popleft().result()
         # every .vdb (each fsynced by write_grids) and its name are on disk before a manifest names them
         _fsync_dir(out / GRID_NAME)
         _fsync_dir(out)
     finally:
+        writer.shutdown(wait=True, cancel_futures=True)
         lock.release()
         bar.close()
     done.stage_seconds = watch.seconds
