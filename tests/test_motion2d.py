@@ -44,6 +44,37 @@ def test_motion_grid_layout():
     np.testing.assert_allclose(g.transform.index_to_world([5, H - 3, 0]), [5.5, H - 2.5, 0])
 
 
+@pytest.mark.parametrize("shape", [(270, 480), (13, 21), (8, 8), (1, 1), (20, 5)])
+@pytest.mark.parametrize("y_down", [False, True])
+def test_motion_grid_is_the_grid_of_its_finite_pixels(shape, y_down):
+    """The leaf atlas cut out of the image is SparseGrid.from_coords of the finite pixels, bit for bit:
+    leaves in order, leaves of no finite pixel left out, the background in inactive voxels."""
+    from vdbflow.core.grid import SparseGrid
+
+    rng = np.random.default_rng(shape[0] * 1000 + shape[1])
+    h, w = shape
+    mv = (rng.normal(size=(h, w, 2)) * 3).astype(np.float32)
+    mv[rng.random((h, w)) < 0.2] = np.nan
+    mv[: min(h, 8) if h > 8 else 0] = np.inf  # the image's top: a row of leaves with no finite pixel
+    g = motion_grid(mv, fps=24, scale=0.7, y_down=y_down)
+    rows, cols = np.nonzero(np.all(np.isfinite(mv), axis=2))
+    v = mv.astype(np.float64)[rows, cols] * (0.7 * 24.0)
+    if y_down:
+        v[:, 1] = -v[:, 1]
+    ref = SparseGrid.from_coords(
+        np.stack([cols, h - 1 - rows, np.zeros_like(rows)], axis=1),
+        np.concatenate([v, np.zeros((len(v), 1))], axis=1).astype(np.float32),
+        transform=g.transform,
+        name="vel",
+        vector_type="contravariant relative",
+    )
+    assert g.active_voxel_count == len(rows) and (h <= 8 or g.leaf_count < -(-w // 8) * -(-h // 8))
+    for f in ("leaf_origins", "leaf_values", "leaf_masks", "background"):
+        a, b = getattr(g, f), getattr(ref, f)
+        assert a.dtype == b.dtype and a.shape == b.shape and np.array_equal(a, b), f
+    assert (g.value_type, g.grid_class, g.vector_type) == (ref.value_type, ref.grid_class, ref.vector_type)
+
+
 def test_import_and_advect_in_2d(tmp_path):
     write_mv(tmp_path, range(1, 4), 3.0, -1.0)  # 3 px right, 1 px down per frame (y up storage: -1 = down)
     man = import_motion_vectors(str(tmp_path / "mv.%04d.exr"), tmp_path / "cache", fps=24)

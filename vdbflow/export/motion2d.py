@@ -81,24 +81,44 @@ def motion_grid(
     """A one-layer velocity grid from motion vectors (H, W, 2) in pixels per frame.
 
     Every pixel with finite vectors is an active voxel; velocity is
-    ``mv * scale * fps`` pixels per second, y flipped when ``y_down``.
+    ``mv * scale * fps`` pixels per second, y flipped when ``y_down``.  The grid is
+    :meth:`SparseGrid.from_coords` of those voxels, its leaf atlas cut straight out of
+    the image (8 x 8 pixels a leaf, leaves in (i, j) order, those with no finite pixel
+    left out).
     """
     a = np.asarray(mv, dtype=np.float64)
     if a.ndim != 3 or a.shape[2] != 2:
         raise SequenceError(f"motion vectors must have shape (H, W, 2), got {a.shape}")
     h, w = a.shape[:2]
     check_allocation(h * w * 80 + (h * w // 8 + 1) * 512 * 13, f"a {w} x {h} motion field")
-    rows, cols = np.nonzero(np.all(np.isfinite(a), axis=2))
-    v = a[rows, cols] * (float(scale) * float(fps))
+    ok = np.all(np.isfinite(a), axis=2)
+    v = a * (float(scale) * float(fps))
     if y_down:
-        v[:, 1] = -v[:, 1]
-    ijk = np.stack([cols, h - 1 - rows, np.zeros_like(rows)], axis=1).astype(np.int64)
-    vel = np.concatenate([v, np.zeros((len(v), 1))], axis=1).astype(np.float32)
-    return SparseGrid.from_coords(
-        ijk,
-        vel,
-        transform=Transform.uniform(1.0, (0.5, 0.5, 0.0)),
+        v[..., 1] = -v[..., 1]
+    # voxel (i, j, 0) is pixel (column i, row h - 1 - j): the image flipped upside down, transposed
+    bw, bh = -(-w // 8), -(-h // 8)
+    img = np.zeros((bw * 8, bh * 8, 3), np.float32)
+    img[:w, :h, :2] = np.where(ok[..., None], v, 0.0)[::-1].transpose(1, 0, 2)
+    act = np.zeros((bw * 8, bh * 8), np.bool_)
+    act[:w, :h] = ok[::-1].T
+    blocks = img.reshape(bw, 8, bh, 8, 3).transpose(0, 2, 1, 3, 4).reshape(bw * bh, 8, 8, 3)
+    bmask = act.reshape(bw, 8, bh, 8).transpose(0, 2, 1, 3).reshape(bw * bh, 8, 8)
+    used = np.nonzero(bmask.any(axis=(1, 2)))[0]
+    values = np.zeros((len(used), 8, 8, 8, 3), np.float32)
+    values[:, :, :, 0] = blocks[used]
+    masks = np.zeros((len(used), 8, 8, 8), np.bool_)
+    masks[:, :, :, 0] = bmask[used]
+    bi, bj = np.divmod(used, bh)
+    origins = (np.stack([bi, bj, np.zeros_like(bi)], axis=1) * 8).astype(np.int32)
+    return SparseGrid(
         name=name,
+        transform=Transform.uniform(1.0, (0.5, 0.5, 0.0)),
+        value_type="vec3s",
+        leaf_origins=origins,
+        leaf_values=values,
+        leaf_masks=masks,
+        background=np.zeros(3, np.float32),
+        grid_class="unknown",
         vector_type="contravariant relative",
         metadata=metadata or {},
     )
