@@ -1,6 +1,7 @@
 """The artist's loop, as an artist waits for it: a changed drawing advected again, cold and in ``--watch``.
 
-    .venv/bin/python benchmarks/bench_iterate.py [--work DIR] [--rounds 2]    (about a minute)
+    .venv/bin/python benchmarks/bench_iterate.py [--work DIR] [--rounds 2] [--part all|watch|store]
+    (a few minutes)
 
 On the wasp of docs/drawing.md (``import-gltf --camera side``, ``plate`` at frame 8, ``export`` at
 voxel 0.1, 13 frames, 2 substeps; made once in ``--work``), with a contrail drawn along the left wing
@@ -85,6 +86,12 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--work", type=pathlib.Path, help="folder kept for the next run (default: a temporary one)")
     ap.add_argument("--rounds", type=int, default=2)
+    ap.add_argument(
+        "--part",
+        choices=("all", "watch", "store"),
+        default="all",
+        help="the --watch loop, the second process (the stored fields), or both (default)",
+    )
     a = ap.parse_args()
     if a.work is None:
         with tempfile.TemporaryDirectory(prefix="bench_iterate.") as td:
@@ -108,19 +115,29 @@ def _bench(a) -> None:
         _vdbflow(*ADVECT, "--no-window-cache", "--out", f"cold{r}.npz", cwd=work, capture_output=True)
         cold.append(time.perf_counter() - t)
         print(f"cold process {r + 1}: {cold[-1]:.2f} s (start-up, advect, result)")
-    _second_process(a, work, px, cold)
+    if a.part in ("all", "store"):
+        _second_process(a, work, px, cold)
+    if a.part == "store":
+        return
     _draw(work, px, 0.0)  # each save moves it 2 px: the last re-run draws the last cold run's drawing
     env = dict(os.environ, PYTHONPATH=str(HERE))
     cmd = [sys.executable, "-m", "vdbflow.cli", *ADVECT, "--out", "watch.npz", "--watch"]
     cmd += ["--watch-runs", str(a.rounds + 1)]
     proc = subprocess.Popen(cmd, cwd=work, env=env, stdout=subprocess.PIPE, text=True)
-    runs, advects = [], []
+    runs, advects, renders, saves, printed = [], [], [], [], []
+    saved = None
     for line in proc.stdout:
-        m = re.match(r"\[run (\d+)\] ([\d.]+) s", line)
+        m = re.match(r"\[run (\d+)\] ([\d.]+) s(?: \(([\d.]+) s after the save\))?", line)
         if not m:
             continue
+        if "error:" in line:
+            raise SystemExit(f"a --watch run failed: {line.strip()}")
+        if saved is not None:  # from the save (the file written) to the line (the frames written before it)
+            saves.append(time.perf_counter() - saved)
+            printed.append(float(m.group(3) or "nan"))
         runs.append(float(m.group(2)))
         advects.append(float(re.search(r"\(advect ([\d.]+) s", line).group(1)))
+        renders.append(float(re.search(r"render ([\d.]+) s\)", line).group(1)))
         n = int(m.group(1))
         if n <= a.rounds:
             time.sleep(0.5)
@@ -129,18 +146,27 @@ def _bench(a) -> None:
             # the same layer, the contrail moved 2 px further (Inkscape saves in place)
             new = re.sub(r'd="M ([^"]*)"', lambda mm: 'd="M ' + _moved(mm.group(1), 2.0) + '"', text, count=1)
             key.write_text(new)
+            saved = time.perf_counter()
     proc.wait(timeout=300)
-    for i, (t, ta) in enumerate(zip(runs, advects)):
-        print(f"watch run {i + 1}: {t:.2f} s, of which advect {ta:.2f} s (the rest: the PNG frames' render)")
+    for i, (t, ta, tr) in enumerate(zip(runs, advects, renders)):
+        after = (
+            ""
+            if i == 0
+            else f"; {saves[i - 1]:.2f} s from the save to the frames ({printed[i - 1]:.2f} s by its own count)"
+        )
+        print(f"watch run {i + 1}: {t:.2f} s: advect {ta:.2f} s, the PNG frames' render {tr:.2f} s{after}")
     from vdbflow.io.result import load_result
 
     last_cold = load_result(work / f"cold{a.rounds - 1}.npz")
     watched = load_result(work / "watch.npz")
     same = np.array_equal(last_cold.xyz_ws, watched.xyz_ws) and np.array_equal(last_cold.inside, watched.inside)
     print(f"the last re-run's trajectories equal the cold run's of the same drawing bit for bit: {same}")
+    print(f"its PNG frames' pixels equal render_frames' at libpng's default level: {_same_frames(work, watched)}")
     print(
-        f"median cold process {np.median(cold):.2f} s; median watch re-run {np.median(runs[1:]):.2f} s, "
-        f"its advect {np.median(advects[1:]):.2f} s ({np.median(advects[1:]) / np.median(cold):.0%} of a cold process)"
+        f"median cold process {np.median(cold):.2f} s; median watch re-run {np.median(runs[1:]):.2f} s "
+        f"({np.median(saves):.2f} s from the save to the frames, max {max(saves):.2f} s), "
+        f"its advect {np.median(advects[1:]):.2f} s ({np.median(advects[1:]) / np.median(cold):.0%} of a cold process), "
+        f"its render {np.median(renders[1:]):.2f} s"
     )
     print(f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
 
@@ -173,6 +199,19 @@ def _second_process(a, work: pathlib.Path, px: np.ndarray, cold: list) -> None:
         f"({first:.2f} s) and {np.median(seconds) / np.median(cold):.0%} of a --no-window-cache process; "
         f"a bare start-up (vdbflow --version) {bare:.2f} s; load average {os.getloadavg()[0]:.1f}"
     )
+
+
+def _same_frames(work: pathlib.Path, res) -> bool:
+    """Whether the --watch frames (zlib level 1) decode to the pixels of the same result's frames at
+    libpng's default level."""
+    import imageio.v3 as iio
+
+    from vdbflow.app.render import render_frames
+
+    ref = render_frames(res, out_dir=work / "watch_ref", formats=["png"])["png"]
+    return all(
+        np.array_equal(iio.imread(p), iio.imread(work / "watch_frames" / os.path.basename(p))) for p in ref
+    ) and len(ref) == len(list((work / "watch_frames").glob("*.png")))
 
 
 def _moved(d: str, dx: float) -> str:

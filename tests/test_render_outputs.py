@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -210,6 +212,26 @@ def test_a_window_of_a_frame_writes_the_whole_frame_s_file(tmp_path):
         assert e.shape == (40, 70, 4) and not e.any()
     with pytest.raises(RenderError, match="not inside a 70 x 40 image"):
         write_image(tmp_path / "bad.png", part, window=(60, 11, 70, 40))
+
+
+def test_a_png_s_compression_level_changes_its_bytes_not_its_pixels(tmp_path):
+    """png_level (--watch writes level 1): another zlib stream, the same pixels, in 8 and 16 bits."""
+    frames = render_frames(clip(2), CAM, tmp_path / "default", formats=["png"], width=W, height=H)["png"]
+    fast = render_frames(clip(2), CAM, tmp_path / "fast", formats=["png"], width=W, height=H, png_level=1)["png"]
+    for a, b in zip(frames, fast):
+        pa, pb = read_image(a)[0], read_image(b)[0]
+        assert pa[..., 3].any()
+        np.testing.assert_array_equal(pa, pb)
+        assert Path(a).read_bytes() != Path(b).read_bytes()  # another zlib stream
+    px = np.random.default_rng(3).random((H, W, 3)).astype(np.float32)
+    for dtype, size in (("uint8", 1), ("uint16", 2)):
+        write_image(tmp_path / "six.png", px, dtype=dtype)
+        write_image(tmp_path / "stored.png", px, dtype=dtype, png_level=0)  # zlib's stored blocks
+        np.testing.assert_array_equal(read_image(tmp_path / "stored.png")[0], read_image(tmp_path / "six.png")[0])
+        assert (tmp_path / "stored.png").stat().st_size > W * H * 3 * size
+    with pytest.raises(RenderError, match="compression level must be 0-9, got 12"):
+        write_image(tmp_path / "bad.png", np.zeros((4, 4, 4), np.float32), png_level=12)
+    assert not (tmp_path / "bad.png").exists()
 
 
 def test_drawn_box_holds_everything_rasterize_draws():

@@ -3,6 +3,7 @@ rewriting the result and its frames; a bad save prints an error and the loop kee
 
 from __future__ import annotations
 
+import re
 import threading
 import time
 
@@ -57,6 +58,9 @@ def test_watch_runs_again_after_each_save_and_survives_a_bad_one(tmp_path):
     assert not t.is_alive() and seen == ["1", "bad", "3"]
     runs = [s for s in lines if s.startswith("[run")]
     assert len(runs) == 3 and runs[0].endswith("read 1") and "error: key.txt: half-saved" in runs[1]
+    # a run after a save says how long after it its work was done
+    after = [float(re.search(r"\(([\d.]+) s after the save\)", s).group(1)) for s in runs[1:]]
+    assert "after the save" not in runs[0] and all(0 < a < 5 for a in after)
 
 
 def test_advect_watch_rewrites_the_result_and_its_frames(tmp_path, capsys):
@@ -113,3 +117,64 @@ def test_kept_fields_give_a_changed_drawing_bit_for_bit_without_reading_a_grid(t
     # without the memo the same call reads the grids again
     advect_keyframe(seq, b, cam, **opts)
     assert len(reads) >= 8
+
+
+def test_a_moving_camera_s_frame_is_resolved_once_and_computes_nothing_again(tmp_path, monkeypatch):
+    """--watch resolves the reference frame once: a re-run asks the camera track for nothing new (its
+    states memoised in the one Frame) and its trajectories are a cold run's bit for bit."""
+    from vdbflow.app.advect import advect_keyframe
+    from vdbflow.cli.commands.advect import _kept_between_runs
+    from vdbflow.core.camera import Camera, CameraTrack
+    from vdbflow.field.frames import Frame
+    from vdbflow.field.options import Integration, Window
+    from vdbflow.field.sequence import MotionSequence
+    from vdbflow.field.window import HistoryWindow
+
+    uniform_cache(tmp_path / "cache", step=(1, 0, 0))
+    key = tmp_path / "key.json"
+    key.write_text(KEY_JSON)
+    seq = MotionSequence.open(tmp_path / "cache")
+    ts = seq.times
+    cams = [Camera.look_at((0.3 * k, 0, 20), (0.3 * k, 0, 0), focal_length=50) for k in range(len(ts))]
+    track = CameraTrack(ts, cams)  # pans along x
+    groups = {"integration": Integration(frame="camera"), "window": Window(HistoryWindow(max_age=3))}
+    kept = _kept_between_runs(groups, seq, track)
+    assert isinstance(kept["integration"].frame, Frame) and groups["integration"].frame == "camera"
+    cold = advect_keyframe(seq, key, track, **groups)
+    memo = {}
+    advect_keyframe(seq, key, track, fields_memo=memo, **kept)  # the first run of --watch
+    asked = []
+    real = Frame._track_state_of
+    monkeypatch.setattr(Frame, "_track_state_of", lambda self, t, s: asked.append(t) or real(self, t, s))
+    again = advect_keyframe(seq, key, track, fields_memo=memo, **kept)
+    assert asked == []
+    np.testing.assert_array_equal(again.xyz_ws, cold.xyz_ws)
+    np.testing.assert_array_equal(again.inside, cold.inside)
+    advect_keyframe(seq, key, track, **groups)  # a Frame made anew computes every state again
+    assert len(asked) > 10
+
+
+def test_the_depth_image_is_read_once_and_again_when_it_changes(tmp_path, monkeypatch):
+    import os
+
+    import vdbflow.adapters.oiio as oiio
+    from vdbflow.adapters.oiio import write_image
+    from vdbflow.cli.commands.advect import _depth_read
+    from vdbflow.draw.lift import Lift
+
+    path = tmp_path / "depth.exr"
+    write_image(path, np.full((4, 6, 1), 7.0, np.float32), channels=["Z"], dtype="float")
+    reads = []
+    real = oiio.read_depth_exr
+    monkeypatch.setattr(oiio, "read_depth_exr", lambda p: reads.append(p) or real(p))
+    kept: dict = {}
+    a = _depth_read(Lift(), str(path), kept)
+    b = _depth_read(Lift(), str(path), kept)
+    assert len(reads) == 1 and b.depth is a.depth and not a.depth.flags.writeable
+    assert a.depth.shape == (4, 6) and np.all(a.depth == 7.0)
+    write_image(path, np.full((4, 6, 1), 9.0, np.float32), channels=["Z"], dtype="float")
+    st = os.stat(path)
+    os.utime(path, ns=(st.st_atime_ns, st.st_mtime_ns + 1_000_000))  # a later save
+    c = _depth_read(Lift(), str(path), kept)
+    assert len(reads) == 2 and np.all(c.depth == 9.0)
+    assert _depth_read(Lift(), None, kept).depth is None

@@ -130,6 +130,7 @@ def write_image(
     colorspace: str | None = None,
     timecode: tuple[float, float] | None = None,
     window: tuple[int, int, int, int] | None = None,
+    png_level: int | None = None,
 ) -> None:
     """Write pixels ``(H, W, C)`` (float, premultiplied if there is alpha) to ``path``.
 
@@ -156,6 +157,10 @@ def write_image(
         ``pixels`` are the part at column ``x``, row ``y`` of a ``width x height`` image that is
         zero everywhere else (a renderer's box around what it drew): the file is that whole
         image, the same file as for the whole array, but the conversions visit only the part.
+    png_level : int or None
+        For a PNG: zlib's compression level, 0-9 (None: libpng's default, 6).  The pixels are the
+        same at every level; 1 writes a frame of strokes in about half the time, in a file about
+        3x larger (``vdbflow advect --watch``'s frames).
     """
     oiio = _oiio()
     p = os.fspath(path)
@@ -216,6 +221,10 @@ def write_image(
             # rows that are mostly empty compress best unfiltered, and twice as fast as libpng's
             # adaptive choice (which suits a picture, such as a plate behind the strokes)
             spec.attribute("png:filter", 8)  # PNG_FILTER_NONE
+    if ext == ".png" and png_level is not None:
+        if not (isinstance(png_level, (int, np.integer)) and 0 <= png_level <= 9):
+            raise RenderError(f"{p}: the PNG compression level must be 0-9, got {png_level!r}")
+        spec.attribute("png:compressionLevel", int(png_level))
     if colorspace:
         spec.attribute("oiio:ColorSpace", str(colorspace))
     if timecode is not None:

@@ -106,6 +106,7 @@ def render_frames(
     up_axis: str = "Y",
     usd_curves: str = "basis",
     clip=None,
+    png_level: int | None = None,
 ) -> dict:
     """Render a clip.
 
@@ -155,6 +156,9 @@ def render_frames(
         any chunk has rendered into ``out_dir`` with the same settings (recorded
         in ``.{prefix}.frames.json``, merged under a lock, so chunks may run in
         any order or at once): the same files one run over those frames writes.
+    png_level : int or None
+        zlib's level for the PNG frames, 0-9 (None: libpng's default); the pixels are the same at
+        every level (:func:`vdbflow.adapters.oiio.write_image`).
     progress : bool, str or None
         See :mod:`vdbflow.core.progress` (``"deadline"``, ``"tractor"``, ``"openjd"`` print farm lines).
 
@@ -234,7 +238,7 @@ def render_frames(
                     part, window = rgba[by : by + bh, bx : bx + bw], (bx, by, width, height)
                     if "png" in fm:
                         p = os.path.join(out, f"{prefix}.{tag}.png")
-                        write_image(p, part, colorspace="sRGB", window=window)
+                        write_image(p, part, colorspace="sRGB", window=window, png_level=png_level)
                         written["png"].append(p)
                     if "exr" in fm:
                         p = os.path.join(out, f"{prefix}.{tag}.exr")

@@ -29,8 +29,19 @@ def _stamp(paths) -> tuple:
     return tuple(out)
 
 
-def watch_files(paths, run, *, interval: float = 0.2, settle: float = 0.3, runs: int | None = None, say=print) -> int:
+def _saved_ago(stamp) -> float | None:
+    """Seconds since the newest of the files was written (by their modification times), or None."""
+    if not stamp or None in stamp:
+        return None
+    return max(0.0, (time.time_ns() - max(s[0] for s in stamp)) / 1e9)
+
+
+def watch_files(paths, run, *, interval: float = 0.05, settle: float = 0.1, runs: int | None = None, say=print) -> int:
     """Call ``run()`` now and after each change of ``paths``; print one line a run; returns the runs made.
+
+    A run after a change prints how long after the save its work was done (from the newest file's
+    modification time to the end of the run: what the artist waits for, the look and the settle
+    included).
 
     Parameters
     ----------
@@ -40,7 +51,8 @@ def watch_files(paths, run, *, interval: float = 0.2, settle: float = 0.3, runs:
     interval : float
         Seconds between looks at the files.
     settle : float
-        A change is acted on once the files have not changed for this long (and all exist).
+        A change is acted on once the files have not changed for this long (and all exist), by
+        their modification times and by a second look.
     runs : int or None
         Stop after this many runs (None: until interrupted).
     """
@@ -54,7 +66,10 @@ def watch_files(paths, run, *, interval: float = 0.2, settle: float = 0.3, runs:
             line = run()
         except VdbflowError as exc:
             line = f"error: {exc}"
-        say(f"[run {n}] {time.perf_counter() - t0:.2f} s: {line}", flush=True)
+        took = time.perf_counter() - t0
+        ago = _saved_ago(seen) if n > 1 else None  # now, after the run
+        after = "" if ago is None else f" ({ago:.2f} s after the save)"
+        say(f"[run {n}] {took:.2f} s{after}: {line}", flush=True)
         if runs is not None and n >= runs:
             return n
         say(f"watching {', '.join(paths)} (Ctrl-C stops)", flush=True)
@@ -63,9 +78,11 @@ def watch_files(paths, run, *, interval: float = 0.2, settle: float = 0.3, runs:
             now = _stamp(paths)
             if now == seen:
                 continue
-            # changed: wait until it holds still, and every file is there
+            # changed: wait until it holds still, and every file is there (a file last written
+            # ``settle`` ago by its modification time has held still that long: no wait)
             while True:
-                time.sleep(settle)
+                ago = _saved_ago(now)
+                time.sleep(settle if ago is None else max(0.0, settle - ago))
                 later = _stamp(paths)
                 if later == now and None not in later:
                     break

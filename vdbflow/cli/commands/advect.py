@@ -7,6 +7,8 @@ import argparse
 from . import CAMERA_HELP, FRAMES_HELP, add_dask, add_progress, camera_of, frames, progress_of
 
 HELP = "lift a key-frame drawing into 3D and carry its strokes through a motion cache"
+#: zlib's level for the PNG frames ``--watch`` writes (the same pixels as ``vdbflow render``'s)
+WATCH_PNG_LEVEL = 1
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -302,8 +304,13 @@ def run(args) -> int:
         from ...field.windowstore import WindowStore
 
         memo = WindowStore(seq.cache_dir)
+    if args.watch:
+        groups = _kept_between_runs(groups, seq, cam)
+        depths: dict = {}  # the --depth image, read once (again when the file changes)
 
     def once():
+        if args.watch:
+            groups["lift"] = _depth_read(groups["lift"], args.depth, depths)
         return _advect_once(args, seq, cam, groups, advect_keyframe, save_result, memo)
 
     if not args.watch:
@@ -327,7 +334,8 @@ def run(args) -> int:
         t0 = time.perf_counter()
         res, lines = once()
         t1 = time.perf_counter()
-        written = render_frames(res, out_dir=frames_dir, formats=formats)
+        # zlib's fastest level: the same pixels, written in about half the time (the artist waits)
+        written = render_frames(res, out_dir=frames_dir, formats=formats, png_level=WATCH_PNG_LEVEL)
         n = sum(len(v) for v in written.values())
         return "; ".join(
             [
@@ -338,6 +346,42 @@ def run(args) -> int:
 
     watch_files([k for k in (args.keyframe, args.keyframe_b) if k], again, runs=args.watch_runs)
     return 0
+
+
+def _kept_between_runs(groups: dict, seq, cam) -> dict:
+    """``--watch``: the reference frame resolved once, so the camera's matrices and velocities it
+    computes at each substep and stage (memoised in the Frame, the same values every run) are kept
+    from one run to the next instead of being computed again."""
+    import dataclasses
+
+    from ...app.advect import advection_frame
+
+    man = seq.manifest
+    space = man.extra.get("space", "world") if isinstance(man.extra, dict) else "world"
+    ig = groups["integration"]
+    return {**groups, "integration": dataclasses.replace(ig, frame=advection_frame(ig.frame, cam, space))}
+
+
+def _depth_read(lift, path, kept: dict):
+    """``--watch``: ``lift`` with the ``--depth`` image read once and kept in ``kept`` (read again
+    when the file's modification time or size changes), not read every run."""
+    if not path:
+        return lift
+    import dataclasses
+    import os
+
+    from ...adapters.oiio import read_depth_exr
+    from ...core.arrays import frozen
+
+    try:
+        st = os.stat(path)
+    except OSError:
+        return dataclasses.replace(lift, depth=path)  # read_depth_exr names the problem
+    key = (os.fspath(path), st.st_mtime_ns, st.st_size)
+    if key not in kept:
+        kept.clear()
+        kept[key] = frozen(read_depth_exr(path))
+    return dataclasses.replace(lift, depth=kept[key])
 
 
 def _frames_dir(out) -> str:
