@@ -187,3 +187,75 @@ def test_demo_bird_camera(tmp_path):
         # the tracking camera frames the bird: in front, inside the image
         assert np.all(depth > 40) and np.all(depth < 80)
         assert np.all((px >= 0) & (px <= [1920, 1080]))
+
+
+def _animated_camera(path, x1=8.0, *, sublayer=None):
+    """A camera translating from x=0 to ``x1`` over frames 1..3; its animation in ``sublayer`` when given."""
+    stage = Usd.Stage.CreateNew(str(path))
+    stage.SetTimeCodesPerSecond(24)
+    stage.SetStartTimeCode(1)
+    stage.SetEndTimeCode(3)
+    if sublayer is not None:
+        from pxr import Sdf
+
+        Sdf.Layer.CreateNew(str(sublayer)).Save()
+        stage.GetRootLayer().subLayerPaths.append(sublayer.name)
+        stage.SetEditTarget(Usd.EditTarget(Sdf.Layer.FindOrOpen(str(sublayer))))
+    op = UsdGeom.Camera.Define(stage, "/cam").AddTranslateOp()
+    for f, x in ((1, 0.0), (3, x1)):
+        op.Set(Gf.Vec3d(x, 0, 10), f)
+    stage.Save()
+    return path
+
+
+def _arrays_equal(a: CameraTrack, b: CameraTrack) -> bool:
+    x, y = a.to_arrays(), b.to_arrays()
+    return all(np.array_equal(x[k], y[k]) for k in x)
+
+
+def test_a_camera_kept_in_a_memo_folder_is_the_one_read_until_a_layer_changes(tmp_path):
+    import os
+
+    memo = tmp_path / "memo"
+    stage = _animated_camera(tmp_path / "shot.usda", sublayer=tmp_path / "anim.usda")
+    times = np.array([1, 1.5, 2, 3]) / 24
+    first = read_usd_camera(stage, "/cam", times=times, memo_dir=memo)
+    assert len(list(memo.glob("*.npz"))) == 1
+    again = read_usd_camera(stage, "/cam", times=times, memo_dir=memo)
+    assert _arrays_equal(again, first) and _arrays_equal(again, read_usd_camera(stage, "/cam", times=times))
+    # other times or another prim are other entries
+    read_usd_camera(stage, "/cam", times=times[:2], memo_dir=memo)
+    assert len(list(memo.glob("*.npz"))) == 2
+    # the animation changed in the sublayer (the root file untouched): read again
+    _animated_camera(tmp_path / "other.usda", x1=16.0, sublayer=tmp_path / "anim2.usda")
+    os.replace(tmp_path / "anim2.usda", tmp_path / "anim.usda")
+    moved = read_usd_camera(stage, "/cam", times=times, memo_dir=memo)
+    assert moved.at(3 / 24).position[0] == 16.0
+    assert _arrays_equal(read_usd_camera(stage, "/cam", times=times, memo_dir=memo), moved)
+    # a kept file that is not one (truncated) is read past
+    for f in memo.glob("*.npz"):
+        f.write_bytes(f.read_bytes()[:100])
+    assert _arrays_equal(read_usd_camera(stage, "/cam", times=times, memo_dir=memo), moved)
+
+
+def test_a_kept_camera_is_read_without_pxr(tmp_path):
+    import subprocess
+    import sys
+
+    stage = _animated_camera(tmp_path / "shot.usda")
+    read_usd_camera(stage, "/cam", times=[1 / 24, 3 / 24], memo_dir=tmp_path / "memo")
+    code = (
+        "import sys; from vdbflow.adapters.usd.camera import read_usd_camera; "
+        f"t = read_usd_camera({str(stage)!r}, '/cam', times=[1 / 24, 3 / 24], memo_dir={str(tmp_path / 'memo')!r}); "
+        "print(t.at(3 / 24).position[0], 'pxr' in sys.modules)"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split()
+    assert out == ["8.0", "False"]
+
+
+def test_a_memo_folder_that_cannot_be_written_keeps_nothing_and_the_camera_is_read(tmp_path):
+    stage = _animated_camera(tmp_path / "shot.usda")
+    blocked = tmp_path / "a-file"
+    blocked.write_text("")  # a folder beneath a file cannot be made, as on read-only storage (even as root)
+    track = read_usd_camera(stage, "/cam", memo_dir=blocked / "memo")
+    assert track.at(3 / 24).position[0] == 8.0 and blocked.read_text() == ""

@@ -74,3 +74,54 @@ def test_a_command_builds_only_its_own_parser():
     assert out.stdout.split() == ["C", "True", "False"], out.stderr
     full = cli.build_parser()
     assert {"advect", "demo", "export"} <= set(next(a for a in full._actions if a.dest == "command").choices)
+
+
+#: what `vdbflow advect` never needs at start-up, and a second run (the camera kept) never needs at all
+_HEAVY = ("scipy", "pxr", "dask", "distributed", "OpenImageIO", "matplotlib", "numba", "skia", "imageio")
+
+_IMPORTED = """
+import runpy, sys
+before = set(sys.modules)
+sys.argv = ["vdbflow", *sys.argv[1:]]
+try:
+    runpy.run_module("vdbflow.cli", run_name="__main__")
+except SystemExit as exc:
+    assert not exc.code, exc.code
+print(" ".join(sorted({m for m in sys.modules if m.split(".")[0] in %r or m.startswith("scipy.")})))
+"""
+
+
+def _imported(*args, cwd) -> set:
+    env = dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parents[1]))
+    code = _IMPORTED % (_HEAVY,)
+    out = subprocess.run([sys.executable, "-c", code, *args], cwd=cwd, env=env, capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    return set(out.stdout.strip().splitlines()[-1].split())
+
+
+def test_advect_start_up_and_a_second_run_import_only_what_they_use(tmp_path):
+    """Start-up of `vdbflow advect` (the parser) imports none of the heavy libraries; a second run with a
+    stage's camera (kept in the cache, see read_usd_camera) and the stored window imports neither pxr nor
+    any of scipy but scipy.linalg (numba's own set-up imports it), dask or matplotlib."""
+    env = dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parents[1]))
+    code = (
+        "import sys; from vdbflow.cli import build_parser; build_parser('advect'); "
+        f"print(sorted(m for m in sys.modules if m.split('.')[0] in {_HEAVY!r}))"
+    )
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=300)
+    assert out.stdout.strip() == "[]", out.stdout + out.stderr
+
+    from test_cmd_advect_render import KEY_JSON, _moving_camera_stage, uniform_cache
+
+    uniform_cache(tmp_path / "cache", step=(1, 0, 0))
+    (tmp_path / "key.json").write_text(KEY_JSON)
+    _moving_camera_stage(tmp_path / "shot.usda")
+    run = ["advect", "cache", "--keyframe", "key.json", "--stage", "shot.usda", "--camera", "/cam"]
+    run += ["--window", "on", "--progress", "none", "--out", "r.npz"]
+    first = _imported(*run, cwd=tmp_path)
+    assert {"pxr", "numba"} <= {m.split(".")[0] for m in first}  # the first run reads the stage
+    second = _imported(*run, cwd=tmp_path)
+    assert "numba" in second
+    unused = ("pxr", "dask", "distributed", "matplotlib", "OpenImageIO", "skia", "imageio")
+    unused += ("scipy.interpolate", "scipy.spatial", "scipy.optimize", "scipy.sparse", "scipy.special")
+    assert not {m for m in second if m.split(".")[0] in unused or ".".join(m.split(".")[:2]) in unused}

@@ -7,6 +7,7 @@ Times are seconds: a time code ``tc`` is at ``tc / timeCodesPerSecond``.
 from __future__ import annotations
 
 import os
+from pathlib import Path
 
 import numpy as np
 
@@ -60,7 +61,7 @@ def find_camera_prims(stage_or_path) -> list[str]:
     return [str(p.GetPath()) for p in stage.Traverse() if p.IsA(UsdGeom.Camera)]
 
 
-def read_usd_camera(stage_or_path, prim_path: str | None = None, *, times=None) -> CameraTrack:
+def read_usd_camera(stage_or_path, prim_path: str | None = None, *, times=None, memo_dir=None) -> CameraTrack:
     """Read an animated camera.
 
     Parameters
@@ -71,11 +72,30 @@ def read_usd_camera(stage_or_path, prim_path: str | None = None, *, times=None) 
     times : array_like of shape (T,) or None
         Times in seconds to sample; None samples every time code from the
         stage's start to end time code (one sample if the stage has no range).
+    memo_dir : path or None
+        A folder that keeps the cameras read from stage files (``vdbflow advect`` passes
+        ``CACHE/.vdbflow-cameras``): a camera read before from the same file, prim and times,
+        with every layer the stage used unchanged (its size, inode and change times), is taken from there
+        without importing ``pxr`` (a third of a second of a new process); see :func:`_memo_key`.
 
     Returns
     -------
     CameraTrack
     """
+    memo = None
+    if memo_dir is not None and isinstance(stage_or_path, (str, os.PathLike)):
+        memo = _CameraMemo(memo_dir, stage_or_path, prim_path, times)
+        got = memo.get()
+        if got is not None:
+            return got
+    track, stage = _read_usd_camera(stage_or_path, prim_path, times)
+    if memo is not None:
+        memo.put(track, stage)
+    return track
+
+
+def _read_usd_camera(stage_or_path, prim_path, times):
+    """``(CameraTrack, the stage)``: :func:`read_usd_camera` read through ``pxr``."""
     Usd, UsdGeom, _ = _pxr()
     stage, name = _open(stage_or_path)
     if prim_path is None:
@@ -98,7 +118,106 @@ def read_usd_camera(stage_or_path, prim_path: str | None = None, *, times=None) 
         codes = secs * tcps
     cam = UsdGeom.Camera(prim)
     out = [camera_from_gf(cam.GetCamera(Usd.TimeCode(float(c)))) for c in codes]
-    return CameraTrack(secs, tuple(out))
+    return CameraTrack(secs, tuple(out)), stage
+
+
+#: the most cameras a memo folder keeps (the least recently used go first)
+MEMO_FILES = 32
+_MEMO_FORMAT = 1
+
+
+def _memo_key(path, prim_path, times) -> str:
+    """What a kept camera is filed under: the stage file's absolute path, the prim, the times, the
+    ``PXR_*`` environment (asset resolution), vdbflow's version and this module's code.  The layers
+    the stage used are checked on top (:meth:`_CameraMemo.get`)."""
+    import hashlib
+    import json
+
+    from ... import __version__
+
+    t = None if times is None else np.unique(np.asarray(times, dtype=np.float64).reshape(-1)).tobytes().hex()
+    env = sorted((k, v) for k, v in os.environ.items() if k.startswith("PXR_"))
+    code = hashlib.sha256(Path(__file__).read_bytes()).hexdigest()
+    text = json.dumps([_MEMO_FORMAT, __version__, code, os.path.abspath(path), prim_path, t, env])
+    return hashlib.sha256(text.encode()).hexdigest()[:32]
+
+
+def _layer_stats(paths) -> list | None:
+    out = []
+    for p in paths:
+        try:
+            st = os.stat(p)
+        except OSError:
+            return None
+        out.append([p, st.st_size, st.st_mtime_ns, st.st_ctime_ns, st.st_ino])
+    return out
+
+
+class _CameraMemo:
+    """One camera's entry of a memo folder: ``<key>.npz`` holds the track's arrays and the
+    layers the stage used, each with its size, ``st_mtime_ns``, ``st_ctime_ns`` and inode when it was read
+    (a file replaced or rewritten is another file)."""
+
+    def __init__(self, folder, path, prim_path, times):
+        self.folder = Path(folder)
+        self.file = self.folder / f"{_memo_key(path, prim_path, times)}.npz"
+
+    def get(self) -> CameraTrack | None:
+        """The kept camera, or None (none kept, a layer changed, an unreadable file)."""
+        import io
+        import json
+        import zipfile
+
+        try:
+            with np.load(io.BytesIO(self.file.read_bytes()), allow_pickle=False) as z:
+                a = {k: z[k] for k in ("times", "matrices", "lens", "projection", "layers")}
+            layers = json.loads(str(a["layers"]))
+            if not layers or _layer_stats([entry[0] for entry in layers]) != layers:
+                return None
+            track = CameraTrack.from_arrays(a["times"], a["matrices"], a["lens"], str(a["projection"]))
+        except (OSError, ValueError, KeyError, TypeError, EOFError, zipfile.BadZipFile, CameraError):
+            return None
+        try:
+            os.utime(self.file)  # recently used
+        except OSError:
+            pass
+        return track
+
+    def put(self, track: CameraTrack, stage) -> None:
+        """Keep ``track`` read from ``stage`` (not when a layer has no file or the composition had
+        errors: then nothing says when it changes).  Read-only or full storage keeps nothing."""
+        import json
+
+        from ...core.files import replacing
+
+        used = stage.GetUsedLayers()
+        errors = stage.GetCompositionErrors() if hasattr(stage, "GetCompositionErrors") else [None]
+        if errors or any(not layer.anonymous and not layer.realPath for layer in used):
+            return
+        layers = _layer_stats(sorted({layer.realPath for layer in used if not layer.anonymous}))
+        if not layers:
+            return
+        try:
+            self.folder.mkdir(exist_ok=True)
+            with replacing(self.file, suffix=".tmp.npz") as tmp:
+                np.savez(tmp, **track.to_arrays(), layers=json.dumps(layers))
+            _prune_memo(self.folder)
+        except OSError:
+            pass
+
+
+def _prune_memo(folder) -> None:
+    files = []
+    for f in folder.glob("*.npz"):
+        try:
+            files.append((f.stat().st_mtime, f))
+        except OSError:
+            pass
+    for _, f in sorted(files)[: max(len(files) - MEMO_FILES, 0)]:
+        try:
+            f.unlink()
+        except OSError:
+            pass
 
 
 def _local_to_world(xf, t: float, tcps: float) -> np.ndarray:

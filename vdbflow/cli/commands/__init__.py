@@ -25,9 +25,10 @@ CAMERA_HELP = (
 )
 
 
-def camera_of(spec: str | None, stage, times=None):
+def camera_of(spec: str | None, stage, times=None, *, memo_dir=None):
     """A ``--camera`` value: ``eye=..;target=..`` parameters -> Camera; a prim path of ``stage`` (None: its
-    first camera) -> CameraTrack sampled at ``times`` seconds (None: every time code of the stage)."""
+    first camera) -> CameraTrack sampled at ``times`` seconds (None: every time code of the stage), kept in
+    ``memo_dir`` for the next process when given (:func:`vdbflow.adapters.usd.camera.read_usd_camera`)."""
     from ...core.camera import Camera
     from ...core.errors import CameraError
 
@@ -37,7 +38,7 @@ def camera_of(spec: str | None, stage, times=None):
         raise CameraError("give --camera 'eye=..;target=..' or a camera prim with --stage SCENE.usd")
     from ...adapters.usd.camera import read_usd_camera
 
-    return read_usd_camera(stage, spec, times=times)
+    return read_usd_camera(stage, spec, times=times, memo_dir=memo_dir)
 
 
 def add_progress(p: argparse.ArgumentParser) -> None:

@@ -3,10 +3,13 @@
 from __future__ import annotations
 
 import argparse
+import os
 
 from . import CAMERA_HELP, FRAMES_HELP, add_dask, add_progress, camera_of, frames, progress_of
 
 HELP = "lift a key-frame drawing into 3D and carry its strokes through a motion cache"
+#: the folder of a motion cache that keeps the cameras read from --stage (see read_usd_camera's memo_dir)
+CAMERA_MEMO = ".vdbflow-cameras"
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -160,7 +163,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         action="store_false",
         help="with --window: neither reuse nor store the merged history-window fields in "
         "CACHE/.vdbflow-windows/ (by default a run reuses the fields an earlier run with the same cache, "
-        "window and key frame stored, and stores its own; see docs/advection.md)",
+        "window and key frame stored, and stores its own; see docs/advection.md); nor the camera read from "
+        "--stage, kept in CACHE/.vdbflow-cameras/ while the stage's files are unchanged",
     )
     p.add_argument("--render", default="png", metavar="FORMATS", help="with --watch: the frames' formats (default png)")
     p.add_argument("--watch-runs", type=int, metavar="N", help=argparse.SUPPRESS)  # tests: stop after N runs
@@ -219,7 +223,9 @@ def _camera(args, manifest, frames):
     ts = manifest.times
     if frames is not None:
         ts = ts[(ts >= frames[0] / manifest.fps - 1e-9) & (ts <= frames[1] / manifest.fps + 1e-9)]
-    return camera_of(args.camera, args.stage, ts)
+    # a new process with the same stage takes the camera read before (CACHE/.vdbflow-cameras), without pxr
+    memo = os.path.join(manifest.cache_dir, CAMERA_MEMO) if args.window_cache and manifest.cache_dir else None
+    return camera_of(args.camera, args.stage, ts, memo_dir=memo)
 
 
 def span_of(spec):
@@ -341,8 +347,6 @@ def run(args) -> int:
 
 
 def _frames_dir(out) -> str:
-    import os
-
     root = os.path.splitext(os.fspath(out))[0]
     return root + "_frames"
 
