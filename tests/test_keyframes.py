@@ -241,6 +241,36 @@ def test_depth_hint_attribute(tmp_path):
         load_keyframe(p)
 
 
+def test_taper_and_fade_along_a_path(tmp_path):
+    p = tmp_path / "t.svg"
+    p.write_text(
+        "<svg xmlns='http://www.w3.org/2000/svg' width='100' height='50'>"
+        "<path id='three' d='M0 0 L 40 0 L 80 20' stroke='red' stroke-width='8' data-taper='1 0.5 0'/>"
+        "<path id='ends' d='M0 10 L 40 10 L 80 30' stroke='red' data-taper='1 0' data-fade='1 0.25'/>"
+        "<path id='plain' d='M0 40 L 80 40' stroke='red'/></svg>"
+    )
+    s = by_name(load_keyframe(p))
+    # one factor per node (node i at parameter i), or two for the start and the end, linear in between
+    assert s["three"].style.profile == ((0.0, 1.0, 1.0), (1.0, 0.5, 1.0), (2.0, 0.0, 1.0))
+    assert s["ends"].style.profile == ((0.0, 1.0, 1.0), (1.0, 0.5, 0.625), (2.0, 0.0, 0.25))
+    assert s["plain"].style.profile is None and s["three"].style.width == 8
+    out = tmp_path / "t.json"  # the JSON style carries it
+    write_strokes_json(out, list(s.values()), width=100, height=50)
+    assert [b.style for b in load_keyframe(out)] == [a.style for a in s.values()]
+    for attr, match in (
+        ("data-taper='1 0 0 1'", "lists 4 numbers"),
+        ("data-fade='1'", "two or more numbers"),
+        ("data-taper='1 -1'", "two or more numbers"),
+        ("data-fade='a b'", "not a number or a list of numbers"),
+    ):
+        p.write_text(
+            f"<svg xmlns='http://www.w3.org/2000/svg' width='10' height='10'><path id='x' d='M0 0 L 5 5 L 9 9' "
+            f"stroke='red' {attr}/></svg>"
+        )
+        with pytest.raises(StrokeError, match=match):
+            load_keyframe(p)
+
+
 def test_a_depth_per_node_or_per_control_point(tmp_path):
     p = tmp_path / "d.svg"
     svg = (

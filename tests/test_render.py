@@ -194,3 +194,105 @@ def test_specks_beside_hidden_parts_are_dropped():
     dot = line((20, 20), (24, 20), 15, 15, RED, "dot")
     for occ in (None, _slab_with_gap(4)):
         assert len(_lengths(display_list([dot], CAM, W, H, per_span=50, occluder=occ))) == 1
+
+
+# -- width and opacity along a stroke (StrokeStyle.profile) ---------------------------------------
+
+
+def _uniform_scene():
+    """The scene of ``tests/data/render_uniform_styles.npz``: uniform styles only (an opaque stroke
+    across depths, a semi-transparent one, one with perspective widths, a filled disc), 120 x 60."""
+    w, h = 120, 60
+    cam = Camera.look_at((0, 0, 20), (0, 0, 0), focal_length=50, horizontal_aperture=36, vertical_aperture=18)
+
+    def curve(pxs, zs, style, name):
+        return Stroke(cam.pixel_to_world(pxs, zs, w, h), degree=2, style=style, name=name)
+
+    out = [
+        curve(
+            [(10, 50), (60, 5), (110, 45)], [15, 20, 25], StrokeStyle(color=(1, 0, 0), width=5, canvas_width=w), "arc"
+        ),
+        curve(
+            [(5, 30), (60, 40), (115, 20)],
+            [18, 18, 18],
+            StrokeStyle(color=(0, 0.5, 1), opacity=0.5, width=3, canvas_width=w),
+            "half",
+        ),
+        curve(
+            [(10, 10), (60, 20), (110, 8)],
+            [10, 20, 30],
+            StrokeStyle(color=(0, 1, 0), width=4, canvas_width=w, width_depth=20.0),
+            "persp",
+        ),
+    ]
+    pts, wts, knots = circle_nurbs((0, 0), 1.5)
+    disc = StrokeStyle(color=(0.2, 0.2, 0.2), width=2, fill=(1, 0.8, 0.1), fill_opacity=0.7, canvas_width=w)
+    out.append(Stroke(np.c_[pts, np.zeros(len(pts))], weights=wts, knots=knots, closed=True, name="disc", style=disc))
+    return out, cam, w, h
+
+
+def test_uniform_styles_render_bit_for_bit_as_before_profiles():
+    from pathlib import Path
+
+    # the reference was rendered by the code before StrokeStyle.profile existed (same scene, same skia)
+    ref = np.load(Path(__file__).parent / "data" / "render_uniform_styles.npz")["image"]
+    strokes, cam, w, h = _uniform_scene()
+    img, items = render_frame(strokes, cam, w, h)
+    assert all(it.widths is None and it.opacities is None for it in items)
+    assert img.dtype == ref.dtype and np.array_equal(img, ref)
+
+
+def _tapered(profile, width=10.0, opacity=1.0):
+    st = StrokeStyle(color=(0, 1, 0), opacity=opacity, width=width, canvas_width=W, profile=profile)
+    return line((20, 50), (180, 50), 20, 20, st, "t")
+
+
+def test_width_and_opacity_follow_the_profile_along_the_stroke():
+    # width 10 -> 2 px and opacity 1 -> 0.25 from the start (u = 0) to the end (u = 1) of a straight line
+    s = _tapered([(0.0, 1.0, 1.0), (1.0, 0.2, 0.25)])
+    img, items = render_frame([s], CAM, W, H, per_span=64, segment_samples=4)
+    assert len(items) == 1 and items[0].widths is not None  # pieces of every width merged: one draw
+    a = img[..., 3]
+    for x in (40, 60, 100, 140, 160):
+        u = (x - 20) / 160
+        col = a[:, x]
+        assert col.max() == pytest.approx(1 - 0.75 * u, abs=1 / 255 + 1e-3)  # the opacity there
+        assert col.sum() / col.max() == pytest.approx(10 * (1 - 0.8 * u), abs=0.05)  # the width there
+    # premultiplied colour: green all along
+    cov = a > 0.01
+    np.testing.assert_allclose(img[cov][:, 1], img[cov][:, 3], atol=1e-6)
+    assert np.all(img[cov][:, [0, 2]] == 0)
+
+
+def test_a_profile_blends_once_where_its_pieces_overlap():
+    # a sharp bend of a semi-transparent, width-varying stroke: discs and trapezoids overlap, one fill
+    st = StrokeStyle(color=(1, 0, 0), opacity=0.5, width=12, canvas_width=W, profile=[(0, 1, 1), (1, 0.5, 1)])
+    pts = CAM.pixel_to_world([(20, 80), (100, 20), (180, 80)], [20, 20, 20], W, H)
+    s = Stroke(pts, degree=1, style=st, name="bend")
+    img, _ = render_frame([s], CAM, W, H, per_span=32)
+    a = img[..., 3]
+    assert a.max() == pytest.approx(0.5, abs=1e-6)  # no double blending
+    assert a[50, 60] == pytest.approx(0.5, abs=1e-6) and a[22, 100] == pytest.approx(0.5, abs=1e-6)  # no holes
+    # opaque, with opacity varying too: covered all through the bend, never more than opaque
+    st2 = StrokeStyle(color=(1, 0, 0), width=12, canvas_width=W, profile=[(0, 1, 1), (1, 0.5, 0.5)])
+    img2, _ = render_frame([Stroke(pts, degree=1, style=st2, name="bend")], CAM, W, H, per_span=32)
+    assert img2[..., 3].max() <= 1.0 + 1e-6
+    assert img2[50, 60, 3] == pytest.approx(0.875, abs=0.02)  # u = 0.25: opacity factor 1 - 0.5 u
+
+
+def test_a_profile_of_ones_draws_like_the_uniform_stroke():
+    flat = _tapered([(0.0, 1.0, 1.0), (1.0, 1.0, 1.0)], width=6, opacity=0.5)
+    plain = line((20, 50), (180, 50), 20, 20, StrokeStyle(color=(0, 1, 0), opacity=0.5, width=6, canvas_width=W), "t")
+    a, _ = render_frame([flat], CAM, W, H, per_span=64)
+    b, _ = render_frame([plain], CAM, W, H, per_span=64)
+    # the same coverage (the outline is a union of discs and trapezoids, not skia's stroker: within AA)
+    assert np.abs(a[..., 3] - b[..., 3]).max() < 0.06
+    assert a[..., 3].sum() == pytest.approx(b[..., 3].sum(), rel=0.01)
+
+
+def test_profile_widths_scale_with_depth_per_point():
+    st = StrokeStyle(color=(0, 0, 1), width=4, canvas_width=W, width_depth=20.0, profile=[(0, 1, 1), (1, 1, 0.5)])
+    s = line((20, 50), (180, 50), 10, 40, st, "d")
+    items = display_list([s], CAM, W, H, per_span=64)
+    ws = np.concatenate([np.asarray(w) for it in items for w in it.widths])
+    assert ws.max() == pytest.approx(4 * 20 / 10, rel=0.02) and ws.min() == pytest.approx(4 * 20 / 40, rel=0.02)

@@ -299,6 +299,30 @@ def test_svg_frames_are_z_ordered(tmp_path):
     assert bb[0] == pytest.approx(10, abs=0.01) and bb[2] == pytest.approx(110, abs=0.01)
 
 
+def test_svg_frames_draw_width_and_opacity_along_a_stroke():
+    import skia
+
+    from vdbflow.draw.render import render_frame
+    from vdbflow.draw.svg_out import svg_text
+
+    # a bent stroke, 8 px wide and opaque at its start, 2 px and a quarter opaque at its end
+    st = StrokeStyle(color=(0, 1, 0), width=8, canvas_width=W, profile=[(0, 1, 1), (1, 0.25, 0.25)])
+    s = Stroke(CAM.pixel_to_world([(10, 50), (60, 10), (110, 40)], [20, 20, 20], W, H), degree=2, style=st, name="t")
+    img, items = render_frame([s], CAM, W, H, per_span=64)
+    text = svg_text(items, W, H)
+    assert 'mask="url(#item0-opacity)"' in text and 'fill-rule="nonzero"' in text
+    # drawn by skia's own SVG renderer (8 bits), the SVG frame is the raster frame
+    dom = skia.SVGDOM.MakeFromStream(skia.MemoryStream(text.encode()))
+    surface = skia.Surface(W, H)
+    with surface as canvas:
+        dom.render(canvas)
+    a = surface.makeImageSnapshot().toarray()[..., 3] / 255.0
+    ref = img[..., 3]
+    assert a.sum() == pytest.approx(ref.sum(), rel=0.01)
+    assert np.abs(a - ref).max() < 0.2 and (np.abs(a - ref) > 0.05).mean() < 0.002
+    assert a[50, 10] == pytest.approx(1.0, abs=0.01) and a[:, 108].max() == pytest.approx(0.27, abs=0.03)
+
+
 def test_preview_contact_sheet_and_gif(tmp_path):
     import imageio.v3 as iio
 

@@ -18,6 +18,7 @@ from vdbflow.core.strokes import (
     cubic_piece,
     evaluate_nurbs,
     line_piece,
+    profile_at_points,
     quadratic_piece,
 )
 
@@ -116,6 +117,41 @@ def test_style_validation_and_roundtrip():
         StrokeStyle(color=(2, 0, 0))
     with pytest.raises(StrokeError, match="unknown style keys"):
         StrokeStyle.from_dict({"colour": [1, 1, 1]})
+
+
+def test_style_profile_validation_factors_and_roundtrip():
+    st = StrokeStyle(width=4, opacity=0.8, profile=[(0, 1, 1), (2, 0.25, 0.5)])
+    assert st.profile == ((0.0, 1.0, 1.0), (2.0, 0.25, 0.5))  # stored as float triples: hashable, frozen
+    assert hash(st) == hash(StrokeStyle(width=4, opacity=0.8, profile=st.profile))
+    wf, of = st.factors_at([-1, 0, 1, 2, 3])
+    np.testing.assert_allclose(wf, [1, 1, 0.625, 0.25, 0.25])  # linear between nodes, held beyond them
+    np.testing.assert_allclose(of, [1, 1, 0.75, 0.5, 0.5])
+    assert StrokeStyle.from_dict(st.to_dict()) == st
+    # a uniform style writes no profile key (its JSON is as before)
+    assert "profile" not in StrokeStyle(width=4).to_dict()
+    np.testing.assert_array_equal(StrokeStyle().factors_at([0, 1])[0], [1, 1])
+    for bad, match in (
+        ([(0, 1)], "triples"),
+        ([(1, 1, 1), (0, 1, 1)], "increasing"),
+        ([(0, -1, 1)], ">= 0"),
+        ([(0, float("nan"), 1)], "finite"),
+        ("thin", "triples"),
+    ):
+        with pytest.raises(StrokeError, match=match):
+            StrokeStyle(profile=bad)
+
+
+def test_profile_from_per_point_values():
+    # a degree-1 stroke of 3 points: each point at its own parameter; factors of the mean
+    knots = np.array([0, 0, 0.5, 1, 1.0])
+    prof = profile_at_points(knots, 1, widths=[1, 2, 3], opacities=[0.5, 0.5, 0.5])
+    np.testing.assert_allclose(np.array(prof), [[0, 0.5, 1], [0.5, 1, 1], [1, 1.5, 1]])
+    # a cubic's control points sit at their Greville abscissae
+    prof3 = profile_at_points([0, 0, 0, 0, 1, 1, 1, 1], 3, opacities=[1, 1, 0, 0])
+    np.testing.assert_allclose(np.array(prof3)[:, 0], [0, 1 / 3, 2 / 3, 1])
+    assert profile_at_points(knots, 1, widths=[2, 2, 2], opacities=None) is None  # uniform: no profile
+    with pytest.raises(StrokeError, match="3 control points"):
+        profile_at_points(knots, 1, widths=[1, 2])
 
 
 def test_stroke2d_depth_and_canvas():

@@ -144,6 +144,29 @@ def test_a_drawn_layer_exports_as_a_key_frame_with_its_points_and_depths(bpy, tm
     assert back.strokes[2].closed and not back.strokes[0].closed
 
 
+def test_pressure_and_strength_export_as_width_and_opacity_along_the_stroke(bpy, tmp_path):
+    from vdbflow import read_keyframe
+    from vdbflow.core.camera import Camera
+    from vdbflow.blender.gpencil import export_keyframe
+
+    cam = Camera.look_at((0, 0, 20), (0, 0, 0), focal_length=50, horizontal_aperture=36, vertical_aperture=24)
+    pts = np.array([[-3.0, 0, 0], [0, 1, 0], [3, 0, 0]])
+    obj = _draw(bpy, [pts, pts + [0, -2, 0]])
+    first = obj.data.layers[0].frames[0].drawing.strokes[0]
+    for q, r, o in zip(first.points, (0.06, 0.04, 0.02), (1.0, 0.6, 0.2)):
+        q.radius, q.opacity = r, o
+    export_keyframe(
+        obj, tmp_path / "k.json", frame=5, camera=cam, width=640, height=426.67, meters_per_unit=1.0, up_axis="Z"
+    )
+    tapered, even = read_keyframe(tmp_path / "k.json").strokes
+    # the points' radii and opacities as factors of their means, at the points' parameters (0, 0.5, 1)
+    np.testing.assert_allclose(
+        np.array(tapered.style.profile), [[0, 1.5, 1 / 0.6], [0.5, 1, 1], [1, 0.5, 0.2 / 0.6]], atol=1e-6
+    )
+    assert tapered.style.opacity == pytest.approx(0.6)
+    assert even.style.profile is None  # uniform points: the uniform style, as before
+
+
 def test_the_scene_camera_projects_as_blender_does(bpy):
     from bpy_extras.object_utils import world_to_camera_view
     from mathutils import Vector

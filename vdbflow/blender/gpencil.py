@@ -25,8 +25,10 @@ depth per point (the points' distance along the camera's viewing axis): lifting 
 depth guess.  The same attributes give the emission back (``emit``/``trail``/``air`` of the JSON);
 a stroke drawn in Blender without them is carried.  Style: the material's stroke colour (mixed with
 the points' vertex colour by its alpha), the points' mean opacity times the colour's alpha, the
-width in pixels from the points' radii at their depths, a fill when the material shows one on a
-cyclic stroke.  Strokes of fewer than two points (dots) are left out with a :class:`BlenderWarning`.
+width in pixels from the points' radii at their depths (their mean), and where the points' radii or
+opacities vary, a ``profile`` of them along the stroke (:func:`vdbflow.core.strokes.profile_at_points`:
+factors of the means at the points' parameters), a fill when the material shows one on a cyclic
+stroke.  Strokes of fewer than two points (dots) are left out with a :class:`BlenderWarning`.
 """
 
 from __future__ import annotations
@@ -39,7 +41,7 @@ import numpy as np
 from mathutils import Matrix
 
 from ..core.errors import BlenderError
-from ..core.strokes import Emission, Stroke2D, StrokeStyle
+from ..core.strokes import Emission, Stroke2D, StrokeStyle, clamped_uniform_knots, profile_at_points
 from .units import apply, from_blender, to_blender
 
 __all__ = [
@@ -293,8 +295,12 @@ def _gp_object(obj):
     return obj.data
 
 
-def _style_of(obj, drawing, sl: slice, mat_index: int, z, px_w: float, span: float, ortho: bool, radius_scale):
-    """The StrokeStyle of the points ``sl`` of ``drawing`` (material ``mat_index``) at depths ``z``."""
+def _style_of(
+    obj, drawing, sl: slice, mat_index: int, z, px_w: float, span: float, ortho: bool, radius_scale, closed=False
+):
+    """The StrokeStyle of the points ``sl`` of ``drawing`` (material ``mat_index``) at depths ``z``: the
+    mean width and opacity, and where the points' radii or opacities vary, a profile of them along the
+    degree-1 stroke through the points (``closed``: with the first point repeated at the end)."""
     mats = [s.material for s in obj.material_slots] or list(obj.data.materials)
     mat = mats[mat_index] if 0 <= mat_index < len(mats) else None
     g = mat.grease_pencil if mat is not None and mat.grease_pencil is not None else None
@@ -313,8 +319,10 @@ def _style_of(obj, drawing, sl: slice, mat_index: int, z, px_w: float, span: flo
     if op is not None:
         allo = np.zeros(len(op.data), np.float32)
         op.data.foreach_get("value", allo)
-        opacity = float(np.mean(allo[sl]))
+        point_opacity = allo[sl].astype(np.float64)
+        opacity = float(np.mean(point_opacity))
     else:
+        point_opacity = None
         opacity = 1.0
     rad = drawing.attributes.get("radius")
     if rad is not None:
@@ -324,6 +332,13 @@ def _style_of(obj, drawing, sl: slice, mat_index: int, z, px_w: float, span: flo
     else:
         r = np.full(n, 0.01 * radius_scale)
     widths = 2 * r * px_w / span if ortho else 2 * r * px_w / (z * span)
+    ends = (lambda a: np.concatenate([a, a[:1]])) if closed else (lambda a: a)
+    profile = profile_at_points(
+        clamped_uniform_knots(n + bool(closed), 1),
+        1,
+        widths=ends(r) if rad is not None else None,  # the drawn radii (pressure), not the depths
+        opacities=None if point_opacity is None else ends(point_opacity),
+    )
     fill = None
     fill_opacity = 1.0
     if g is not None and g.show_fill:
@@ -336,6 +351,7 @@ def _style_of(obj, drawing, sl: slice, mat_index: int, z, px_w: float, span: flo
         fill=fill,
         fill_opacity=float(np.clip(fill_opacity, 0.0, 1.0)),
         canvas_width=px_w,
+        profile=profile,
     )
 
 
@@ -457,7 +473,7 @@ def export_keyframe(
         if closed:  # the key frame's closed curve ends where it starts
             px, z = np.vstack([px, px[:1]]), np.concatenate([z, z[:1]])
         mi = int(ints["material_index"][k]) if ints["material_index"] is not None else 0
-        style = _style_of(obj, drawing, sl, mi, z[: sl.stop - sl.start], width, span, ortho, radius_scale)
+        style = _style_of(obj, drawing, sl, mi, z[: sl.stop - sl.start], width, span, ortho, radius_scale, closed)
         strokes.append(
             Stroke2D(
                 px,

@@ -52,6 +52,7 @@ __all__ = [
     "bezier_nurbs",
     "circle_nurbs",
     "strokes_over_time",
+    "profile_at_points",
 ]
 
 #: the largest number of control points a stroke may have
@@ -200,6 +201,14 @@ class StrokeStyle:
         If given, ``width`` is the width at this depth and the drawn width
         scales as ``width_depth / depth`` (lines thin out as they recede, as
         a world-space width would); None keeps the width constant on screen.
+    profile : tuple of (u, width factor, opacity factor) or None
+        Width and opacity along the stroke: nodes at increasing curve parameters ``u`` (the
+        stroke's own, so they stay on the same material as it is carried and refit; an emitted
+        stroke's trail has at age ``s`` the drawn stroke's parameter at arc fraction ``s``, so
+        its profile is read as age), interpolated linearly between them and held beyond them.
+        At ``u`` the outline is ``width * factor`` wide and ``opacity * factor`` opaque (at most
+        1); factors are finite and >= 0.  None (the default): the same width and opacity all
+        along.  :func:`profile_at_points` makes one from per-control-point values.
     """
 
     color: tuple = (0.0, 0.0, 0.0)
@@ -209,9 +218,11 @@ class StrokeStyle:
     fill_opacity: float = 1.0
     canvas_width: float | None = None
     width_depth: float | None = None
+    profile: tuple | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "color", _color(self.color, "stroke colour"))
+        object.__setattr__(self, "profile", _profile(self.profile))
         if self.fill is not None:
             object.__setattr__(self, "fill", _color(self.fill, "fill colour"))
         for name in ("opacity", "fill_opacity"):
@@ -236,6 +247,7 @@ class StrokeStyle:
             "fill_opacity": self.fill_opacity,
             "canvas_width": self.canvas_width,
             "width_depth": self.width_depth,
+            **({} if self.profile is None else {"profile": [list(n) for n in self.profile]}),
         }
 
     @classmethod
@@ -248,6 +260,76 @@ class StrokeStyle:
         if extra:
             raise StrokeError(f"unknown style keys {sorted(extra)}; known: {sorted(known)}")
         return cls(**d)
+
+    def factors_at(self, u) -> tuple[np.ndarray, np.ndarray]:
+        """``(width factors (M,), opacity factors (M,))`` of the :attr:`profile` at parameters ``u``
+        (M,); ones without a profile."""
+        uu = np.asarray(u, dtype=np.float64).reshape(-1)
+        if self.profile is None:
+            return np.ones(len(uu)), np.ones(len(uu))
+        n = np.asarray(self.profile, dtype=np.float64)
+        return np.interp(uu, n[:, 0], n[:, 1]), np.interp(uu, n[:, 0], n[:, 2])
+
+
+def _profile(value):
+    """A style's ``profile`` checked and stored as a tuple of float triples (None stays None)."""
+    if value is None:
+        return None
+    try:
+        n = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise StrokeError(
+            f"a style's profile must be (u, width factor, opacity factor) triples, got {value!r}"
+        ) from None
+    if n.ndim != 2 or n.shape[1] != 3 or len(n) < 1:
+        raise StrokeError(f"a style's profile must be (u, width factor, opacity factor) triples, got shape {n.shape}")
+    if not np.all(np.isfinite(n)) or np.any(n[:, 1:] < 0):
+        raise StrokeError("a style's profile needs finite parameters and factors >= 0")
+    if np.any(np.diff(n[:, 0]) < 0):
+        raise StrokeError("a style's profile needs increasing parameters")
+    return tuple(tuple(float(x) for x in row) for row in n)
+
+
+def profile_at_points(knots, degree: int, widths=None, opacities=None) -> tuple | None:
+    """A :attr:`StrokeStyle.profile` from values at a curve's control points (a Grease Pencil
+    stroke's per-point radius and opacity), each at the point's Greville abscissa (its parameter on a
+    degree-1 curve), as factors of their mean.
+
+    Parameters
+    ----------
+    knots : ndarray of shape (K + degree + 1,)
+    degree : int
+    widths, opacities : ndarray of shape (K,) or None
+        Per-point values (None: uniform).
+
+    Returns
+    -------
+    tuple or None
+        The profile, and None when both are uniform (to 1e-9 of their mean), so a uniform stroke
+        keeps the uniform style.
+    """
+    kn = np.asarray(knots, dtype=np.float64).reshape(-1)
+    p = int(degree)
+    k = len(kn) - p - 1
+    u = np.array([kn[i + 1 : i + p + 1].mean() for i in range(k)]) if p > 0 else kn[:k]
+
+    def factors(v):
+        if v is None:
+            return np.ones(k), True
+        a = np.asarray(v, dtype=np.float64).reshape(-1)
+        if len(a) != k:
+            raise StrokeError(f"{len(a)} values for a curve of {k} control points")
+        m = float(a.mean())
+        if not (m > 0 and math.isfinite(m)):
+            return np.ones(k), True
+        f = a / m
+        return f, bool(np.all(np.abs(f - 1.0) <= 1e-9))
+
+    wf, w_flat = factors(widths)
+    of, o_flat = factors(opacities)
+    if w_flat and o_flat:
+        return None
+    return _profile(np.stack([u, wf, of], axis=1))
 
 
 # -- NURBS evaluation -----------------------------------------------------------------------

@@ -13,7 +13,9 @@ This module owns
   one stroke in that order are merged back into one path (one blend, so a
   semi-transparent stroke does not darken where its pieces meet);
   a closed stroke's fill is one item at its mean depth, drawn before its
-  outline.  Samples behind a pinhole camera's near plane are dropped, and so,
+  outline.  A stroke whose style has a ``profile`` (width and opacity along it,
+  :class:`~vdbflow.core.strokes.StrokeStyle`) gets per-point widths and opacities at its
+  samples' parameters, and its pieces merge whatever their widths.  Samples behind a pinhole camera's near plane are dropped, and so,
   given an *occluder* (the motion field at that time), are samples hidden
   behind its active voxels: a line that passes behind the character
   disappears there and reappears where its advected control points take it
@@ -21,7 +23,11 @@ This module owns
   is dropped: a speck the voxels cannot decide, which would flicker);
 * :func:`rasterize` -- the display list as a premultiplied RGBA float image
   ``(H, W, 4)`` through Skia (``skia-python``: analytic anti-aliasing, round
-  caps and joins, non-zero fill), optionally over a background plate;
+  caps and joins, non-zero fill), optionally over a background plate; an outline
+  with per-point widths is filled as the union of a disc at every point and a
+  trapezoid between neighbours (one fill, so it does not darken where they overlap),
+  and per-point opacities multiply it in a layer (a triangle strip of vertex
+  alphas, drawn over it with ``DstIn``) before it is blended over the frame;
 * :func:`render_frame` -- one frame: its display list and its raster;
 * :func:`strokes_over_time` (from :mod:`vdbflow.core.strokes`) -- key-frame strokes with their control points
   replaced by advected positions, one list per time.
@@ -75,7 +81,12 @@ class DrawItem:
     name : str
         The stroke's name.
     width_px : float
-        Outline width in output pixels.
+        Outline width in output pixels (with ``widths``: their mean).
+    widths : tuple of ndarray of shape (M,) or None
+        Per-point outline widths (output pixels), one array per polyline: a stroke with a
+        ``profile``; None: ``width_px`` all along.
+    opacities : tuple of ndarray of shape (M,) or None
+        Per-point opacities (0..1), one array per polyline (with ``widths``).
     """
 
     kind: str
@@ -84,6 +95,8 @@ class DrawItem:
     style: StrokeStyle
     name: str
     width_px: float
+    widths: tuple | None = None
+    opacities: tuple | None = None
 
 
 def sample_stroke(
@@ -200,7 +213,7 @@ def display_list(
     n_seg = int(segment_samples)
     if n_seg < 1:
         raise RenderError(f"segment_samples must be >= 1, got {segment_samples!r}")
-    pieces = []  # (depth, tie, stroke index, kind, polyline, seq)
+    pieces = []  # (depth, tie, stroke index, kind, polyline, seq, per-point (widths, opacities) or None)
     for si, s in enumerate(strokes):
         u, px, z = sample_stroke(s, camera, width, height, per_span=per_span, tolerance=tolerance)
         valid = np.all(np.isfinite(px), axis=1)
@@ -212,10 +225,19 @@ def display_list(
             hidden = occluded(occluder, camera, s.evaluate(u), margin_voxels=margin_voxels)
         # a fill cannot be cut by the silhouette: it is drawn whole unless all of it is hidden
         if s.closed and st.fill is not None and st.fill_opacity > 0 and valid.sum() >= 3 and not hidden[valid].all():
-            pieces.append((float(np.mean(z[valid])), 0, si, "fill", px[valid], 0))
+            pieces.append((float(np.mean(z[valid])), 0, si, "fill", px[valid], 0, None))
         valid &= ~hidden
         if st.opacity <= 0 or st.width <= 0:
             continue
+        along = None
+        if st.profile is not None:  # per-point width (at its own depth) and opacity
+            wf, of = st.factors_at(u)
+            zs = np.where(z > 0, z, np.nan)
+            base = np.array([stroke_width_px(st, width, float(d)) for d in zs]) if st.width_depth else None
+            along = (
+                (stroke_width_px(st, width) if base is None else base) * wf,
+                np.clip(st.opacity * of, 0.0, 1.0),
+            )
         seq = 0
         for a, b in _runs(valid):
             if b - a < 2:
@@ -227,7 +249,8 @@ def display_list(
             starts = np.arange(a, b - 1, n_seg)
             for j in starts:
                 k = min(j + n_seg + 1, b)
-                pieces.append((float(np.mean(z[j:k])), 1, si, "stroke", px[j:k], seq))
+                extra = None if along is None else (along[0][j:k], along[1][j:k])
+                pieces.append((float(np.mean(z[j:k])), 1, si, "stroke", px[j:k], seq, extra))
                 seq += 1
             seq += 1  # a gap (behind the camera) breaks contiguity
     # far first; at equal depth fills first, then strokes in drawing order
@@ -238,17 +261,25 @@ def display_list(
     def flush():
         if not run:
             return
-        d0, _, si, kind, _, _ = run[0]
+        d0, _, si, kind, _, _, _ = run[0]
         s = strokes[si]
-        polys, last_seq = [], None
+        polys, extras, last_seq = [], [], None
         for p in sorted(run, key=lambda q: q[5]):
             if polys and kind == "stroke" and p[5] == last_seq + 1:
                 polys[-1] = np.concatenate([polys[-1], p[4][1:]])
+                if p[6] is not None:
+                    extras[-1] = tuple(np.concatenate([a, b[1:]]) for a, b in zip(extras[-1], p[6]))
             else:
                 polys.append(p[4])
+                extras.append(p[6])
             last_seq = p[5]
         depth = float(np.mean([p[0] for p in run]))
-        items.append(DrawItem(kind, tuple(polys), depth, s.style, s.name, stroke_width_px(s.style, width, depth)))
+        if kind == "stroke" and extras[0] is not None:
+            ws, ops = tuple(e[0] for e in extras), tuple(e[1] for e in extras)
+            wpx = float(np.mean(np.concatenate(ws)))
+            items.append(DrawItem(kind, tuple(polys), depth, s.style, s.name, wpx, ws, ops))
+        else:
+            items.append(DrawItem(kind, tuple(polys), depth, s.style, s.name, stroke_width_px(s.style, width, depth)))
         run.clear()
 
     def piece_width(p):
@@ -259,7 +290,7 @@ def display_list(
             p[3] == "stroke"
             and run[-1][3] == "stroke"
             and p[2] == run[-1][2]
-            and abs(piece_width(p) - piece_width(run[0])) <= 0.02 * piece_width(run[0])
+            and (p[6] is not None or abs(piece_width(p) - piece_width(run[0])) <= 0.02 * piece_width(run[0]))
         ):
             flush()
         run.append(p)
@@ -298,6 +329,9 @@ def rasterize(items, width: int, height: int, *, plate=None) -> np.ndarray:
         raise RenderError(f"cannot make a {w} x {h} drawing surface")
     canvas = surface.getCanvas()
     for it in items:
+        if it.widths is not None:
+            _draw_varying(skia, canvas, it)
+            continue
         path = skia.Path()
         for poly in it.polylines:
             path.moveTo(float(poly[0, 0]), float(poly[0, 1]))
@@ -328,6 +362,84 @@ def rasterize(items, width: int, height: int, *, plate=None) -> np.ndarray:
             pl = np.concatenate([pl, np.ones((h, w, 1), np.float32)], axis=2)
         out = out + pl * (1.0 - out[..., 3:4])
     return out
+
+
+def _turn_normals(p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Unit normals of a polyline's segments (n - 1, 2) and at its points (n, 2), the latter scaled
+    by the miter factor (at most 4) so that an offset along them clears both neighbouring segments."""
+    d = np.diff(p, axis=0)
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    ns = np.stack([-d[:, 1], d[:, 0]], axis=1)
+    nv = np.concatenate([ns[:1], ns[:-1] + ns[1:], ns[-1:]])
+    ln = np.linalg.norm(nv, axis=1, keepdims=True)
+    nv = np.where(ln > 1e-9, nv / np.maximum(ln, 1e-300), np.concatenate([ns[:1], ns])[: len(nv)])
+    cos = np.einsum("ij,ij->i", nv, np.concatenate([ns[:1], ns])[: len(nv)])
+    return ns, nv / np.clip(np.abs(cos), 0.25, 1.0)[:, None]
+
+
+def _draw_varying(skia, canvas, it: DrawItem) -> None:
+    """An outline with per-point widths and opacities (see the module docstring)."""
+    st = it.style
+    cover = skia.Path()
+    cover.setFillType(skia.PathFillType.kWinding)
+    strips = []
+    for poly, ws, ops in zip(it.polylines, it.widths, it.opacities):
+        p = np.asarray(poly, np.float64)
+        w = np.asarray(ws, np.float64)
+        a = np.asarray(ops, np.float64)
+        keep = np.concatenate([[True], np.any(np.diff(p, axis=0) != 0, axis=1)])
+        p, w, a = p[keep], np.where(np.isfinite(w[keep]), w[keep], 0.0), a[keep]
+        r = 0.5 * np.maximum(w, 0.0)
+        for (x, y), rr in zip(p, r):
+            if rr > 0:
+                cover.addCircle(float(x), float(y), float(rr), skia.PathDirection.kCW)
+        if len(p) < 2:
+            continue
+        ns, nv = _turn_normals(p)
+        for i in range(len(p) - 1):
+            q = [p[i] + ns[i] * r[i], p[i + 1] + ns[i] * r[i + 1], p[i + 1] - ns[i] * r[i + 1], p[i] - ns[i] * r[i]]
+            x, y = np.array([c[0] for c in q]), np.array([c[1] for c in q])
+            if float(np.dot(x, np.roll(y, -1)) - np.dot(np.roll(x, -1), y)) < 0:  # the discs' winding
+                q = q[::-1]
+            cover.addPoly([skia.Point(float(c[0]), float(c[1])) for c in q], True)
+        if not np.all(a == a[0]):
+            # the opacity mask: a strip 2 px wider than the outline, its ends pushed out past the caps
+            t0, t1 = p[1] - p[0], p[-1] - p[-2]
+            t0, t1 = t0 / np.linalg.norm(t0), t1 / np.linalg.norm(t1)
+            reach = r + 2.0
+            q = np.concatenate([[p[0] - t0 * reach[0]], p, [p[-1] + t1 * reach[-1]]])
+            n = np.concatenate([nv[:1], nv, nv[-1:]])
+            rq = np.concatenate([reach[:1], reach, reach[-1:]])
+            aq = np.concatenate([a[:1], a, a[-1:]])
+            strips.append((q, n, rq, aq))
+    alphas = np.concatenate([np.asarray(o, np.float64) for o in it.opacities])
+    flat = not strips
+    paint = skia.Paint(AntiAlias=True, Style=skia.Paint.kFill_Style)
+    paint.setColor4f(skia.Color4f(*st.color, float(alphas[0]) if flat and len(alphas) else 1.0))
+    if flat:
+        canvas.drawPath(cover, paint)  # one opacity all along: one fill
+        return
+    bounds = cover.computeTightBounds().makeOutset(4.0, 4.0)
+    canvas.saveLayer(bounds, None)
+    canvas.drawPath(cover, paint)
+    mask = skia.Paint()
+    mask.setBlendMode(skia.BlendMode.kDstIn)
+    canvas.saveLayer(bounds, mask)
+    put = skia.Paint()
+    put.setBlendMode(skia.BlendMode.kSrc)
+    for q, n, rq, aq in strips:
+        pos = np.empty((2 * len(q), 2))
+        pos[0::2], pos[1::2] = q + n * rq[:, None], q - n * rq[:, None]
+        cols = np.repeat((np.round(np.clip(aq, 0.0, 1.0) * 255).astype(np.uint32) << 24) | 0xFFFFFF, 2)
+        v = skia.Vertices(
+            skia.Vertices.kTriangleStrip_VertexMode,
+            [skia.Point(float(x), float(y)) for x, y in pos],
+            None,
+            [int(c) for c in cols],
+        )
+        canvas.drawVertices(v, put, skia.BlendMode.kDst)
+    canvas.restore()
+    canvas.restore()
 
 
 def drawn_box(items, width: int, height: int) -> tuple[int, int, int, int]:

@@ -5,7 +5,12 @@ Items appear in draw order (far to near), so later elements cover earlier
 ones exactly as in the raster frames; each is a ``<path>`` of the projected
 polyline (a perspective projection of a NURBS is not a polynomial Bézier, so
 the samples are written), with ``data-stroke`` naming its stroke and
-``data-depth`` its mean depth.  Written to a temporary name, then renamed.
+``data-depth`` its mean depth.  An outline with per-point widths and opacities (a style's
+``profile``) is one filled ``<path>`` of a disc per point and a trapezoid between neighbours, all
+clockwise (with ``fill-rule="nonzero"`` their union: the outline, anti-aliased once), masked by a ``<mask>`` of opaque grey segments whose luminance is each segment's mean opacity
+(in 1/255 steps; neighbours overlap, and an opaque grey overwrites, so there is no seam), so it is
+composited once and its overlaps do not darken.  Written to a temporary name, then
+renamed.
 """
 
 from __future__ import annotations
@@ -36,6 +41,54 @@ def _d(polylines, close: bool) -> str:
     return " ".join(parts)
 
 
+def _pts(q) -> str:
+    return " ".join(f"{x:.3f},{y:.3f}" for x, y in q)
+
+
+def _varying(i: int, it, common: str, width: float, height: float) -> list[str]:
+    """The SVG of an outline with per-point widths and opacities (see the module docstring)."""
+    shape, mask = [], []
+    for poly, ws, ops in zip(it.polylines, it.widths, it.opacities):
+        p = np.asarray(poly, np.float64)
+        keep = np.concatenate([[True], np.any(np.diff(p, axis=0) != 0, axis=1)])
+        p = p[keep]
+        r = 0.5 * np.maximum(np.nan_to_num(np.asarray(ws, np.float64)[keep]), 0.0)
+        a = np.clip(np.asarray(ops, np.float64)[keep], 0.0, 1.0)
+        # one path, every part clockwise, filled nonzero: the exact union, anti-aliased once
+        shape += [
+            f"M {x - rr:.3f},{y:.3f} a {rr:.3f},{rr:.3f} 0 1 1 {2 * rr:.3f},0 a {rr:.3f},{rr:.3f} 0 1 1 {-2 * rr:.3f},0 Z"
+            for (x, y), rr in zip(p, r)
+            if rr > 0
+        ]
+        if len(p) < 2:
+            continue
+        d = np.diff(p, axis=0)
+        t = d / np.linalg.norm(d, axis=1, keepdims=True)
+        n = np.stack([-t[:, 1], t[:, 0]], axis=1)
+        reach = r + 1.0
+        for k in range(len(p) - 1):
+            q = [p[k] + n[k] * r[k], p[k + 1] + n[k] * r[k + 1], p[k + 1] - n[k] * r[k + 1], p[k] - n[k] * r[k]]
+            x, y = np.array(q).T
+            if float(np.dot(x, np.roll(y, -1)) - np.dot(np.roll(x, -1), y)) < 0:
+                q = q[::-1]
+            shape.append(f"M {_pts(q[:1])} L {_pts(q[1:])} Z")
+            # the mask: the segment 1 px wider on each side, the end segments pushed out past the caps
+            # (overlapping its neighbours by 0.5 px: opaque greys overwrite, so no seam and no sum)
+            a0 = p[k] - t[k] * (reach[k] if k == 0 else 0.5)
+            b0 = p[k + 1] + t[k] * (reach[k + 1] if k == len(p) - 2 else 0.5)
+            m = [a0 + n[k] * reach[k], b0 + n[k] * reach[k + 1], b0 - n[k] * reach[k + 1], a0 - n[k] * reach[k]]
+            g = 0.5 * (a[k] + a[k + 1])
+            mask.append(f'   <polygon points="{_pts(m)}" fill="{_hex((g, g, g))}"/>')
+    return [
+        f'  <mask id="item{i}-opacity" maskUnits="userSpaceOnUse" x="0" y="0" width="{width:g}" height="{height:g}" '
+        'stroke="none">',
+        *mask,
+        "  </mask>",
+        f'  <path id="item{i}" {common} mask="url(#item{i}-opacity)" fill="{_hex(it.style.color)}" '
+        f'fill-rule="nonzero" stroke="none" d="{" ".join(shape)}"/>',
+    ]
+
+
 def svg_text(items, width: float, height: float) -> str:
     """The SVG document for a display list (a string)."""
     lines = [
@@ -51,6 +104,8 @@ def svg_text(items, width: float, height: float) -> str:
                 f'  <path id="item{i}" {common} d="{_d(it.polylines, True)}" fill="{_hex(st.fill)}" '
                 f'fill-opacity="{st.fill_opacity:.4g}" stroke="none"/>'
             )
+        elif getattr(it, "widths", None) is not None:
+            lines += _varying(i, it, common, width, height)
         else:
             lines.append(
                 f'  <path id="item{i}" {common} d="{_d(it.polylines, False)}" fill="none" '

@@ -21,6 +21,9 @@ in between,
 ``data-depth-hint`` a rough depth that picks which part of the motion field
 along each ray the element is lifted onto, and
 ``data-frame`` on the root ``<svg>`` the key frame's frame number.
+``data-taper`` (width factors) and ``data-fade`` (opacity factors) vary the outline along the
+stroke: two numbers (start, end) or one per node of a one-subpath element, linear between nodes
+in the curve's parameter (:attr:`~vdbflow.core.strokes.StrokeStyle.profile`).
 ``data-emit="start|end"`` makes the element an *emitted* stroke (a trail whose
 named end is attached to the character), with optional ``data-trail`` (its
 duration: ``"0.45s"`` or a bare number of seconds) and ``data-air``
@@ -218,19 +221,54 @@ def _float_attr(el, key, p, default=None):
     return x
 
 
-def _depth_attr(el, p, base):
-    """``data-depth``: None, or its depths (1 or more positive numbers) as a float array."""
-    v = el.values.get("data-depth")
+def _numbers_attr(el, key: str, p, base):
+    """The attribute ``key`` as a float array of its numbers (spaces or commas), or None when absent."""
+    v = el.values.get(key)
     if v is None:
-        return None
+        return None, v
     parts = [x for x in re.split(r"[\s,]+", str(v).strip()) if x]
     try:
-        z = np.array([float(x) for x in parts], dtype=np.float64)
+        return np.array([float(x) for x in parts], dtype=np.float64), v
     except ValueError:
-        raise StrokeError(f"{p}: element {base!r}: data-depth={v!r} is not a number or a list of numbers") from None
-    if not len(z) or not np.all(np.isfinite(z) & (z > 0)):
+        raise StrokeError(f"{p}: element {base!r}: {key}={v!r} is not a number or a list of numbers") from None
+
+
+def _depth_attr(el, p, base):
+    """``data-depth``: None, or its depths (1 or more positive numbers) as a float array."""
+    z, v = _numbers_attr(el, "data-depth", p, base)
+    if z is not None and (not len(z) or not np.all(np.isfinite(z) & (z > 0))):
         raise StrokeError(f"{p}: element {base!r}: data-depth must be positive numbers, got {v!r}")
     return z
+
+
+def _factors_attr(el, key: str, p, base):
+    """``data-taper`` / ``data-fade``: None, or 2 or more factors >= 0 as a float array."""
+    f, v = _numbers_attr(el, key, p, base)
+    if f is not None and (len(f) < 2 or not np.all(np.isfinite(f) & (f >= 0))):
+        raise StrokeError(f"{p}: element {base!r}: {key} needs two or more numbers >= 0 (start .. end), got {v!r}")
+    return f
+
+
+def _node_profile(taper, fade, n_pieces: int, p, base):
+    """A style profile from ``data-taper`` (width factors) and ``data-fade`` (opacity factors), each
+    two numbers (the path's start and end) or one per node of its path (node ``i`` at parameter ``i``:
+    each segment is one knot span); None when neither is given."""
+    if taper is None and fade is None:
+        return None
+    u = np.arange(n_pieces + 1, dtype=np.float64)
+
+    def at_nodes(f, key):
+        if f is None:
+            return np.ones(len(u))
+        if len(f) == 2:
+            return np.interp(u, [0.0, float(n_pieces)], f)
+        if len(f) == len(u):
+            return f
+        raise StrokeError(
+            f"{p}: element {base!r}: {key} lists {len(f)} numbers; give 2 (start, end) or one per node ({len(u)})"
+        )
+
+    return tuple(zip(u, at_nodes(taper, "data-taper"), at_nodes(fade, "data-fade")))
 
 
 def _node_depths(z, n_pieces: int, p, base):
@@ -397,6 +435,7 @@ def read_svg(path, *, strict: bool = False) -> KeyFrame:
             canvas_width=width,
         )
         depth = _depth_attr(el, p, base)
+        taper, fade = _factors_attr(el, "data-taper", p, base), _factors_attr(el, "data-fade", p, base)
         hint = _float_attr(el, "data-depth-hint", p)
         if hint is not None and hint <= 0:
             raise StrokeError(f"{p}: element {base!r}: data-depth-hint must be positive, got {hint}")
@@ -420,7 +459,18 @@ def read_svg(path, *, strict: bool = False) -> KeyFrame:
                 name += "_"
             used.add(name)
             pts, w, knots = bezier_nurbs(pieces, tol=1e-6)
-            st = StrokeStyle(**{**style_kw, "fill": style_kw["fill"] if closed else None})
+            if any(f is not None and len(f) > 2 for f in (taper, fade)) and len(subs) > 1:
+                raise StrokeError(
+                    f"{p}: element {base!r}: a data-taper or data-fade per node needs a path of one subpath, "
+                    f"this one has {len(subs)}"
+                )
+            st = StrokeStyle(
+                **{
+                    **style_kw,
+                    "fill": style_kw["fill"] if closed else None,
+                    "profile": _node_profile(taper, fade, len(pieces), p, base),
+                }
+            )
             strokes.append(
                 Stroke2D(
                     pts,

@@ -290,6 +290,10 @@ def save_result(path, result: AdvectResult) -> None:
         "cache": np.array(result.cache),
         "refit_settings": np.array(json.dumps(result.refit, sort_keys=True)),
     }
+    if any(st.profile is not None for st in styles):  # width and opacity along strokes: (u, w, o) nodes
+        prof = [np.asarray(st.profile if st.profile is not None else [], np.float64).reshape(-1, 3) for st in styles]
+        arrays["style_profile"] = np.concatenate(prof)
+        arrays["style_profile_counts"] = np.array([len(q) for q in prof], np.int64)
     if result.sample_params is not None:
         arrays["sample_params"] = result.sample_params
         arrays["sample_counts"] = result.sample_counts
@@ -376,6 +380,14 @@ def load_result(path) -> AdvectResult:
         pc = np.concatenate([[0], np.cumsum(counts)])
         kc = np.concatenate([[0], np.cumsum(counts + degrees + 1)])
         strokes = []
+        profiles = [None] * m
+        if "style_profile" in d:
+            pcounts = d["style_profile_counts"].astype(np.int64)
+            nodes = d["style_profile"].astype(np.float64).reshape(-1, 3)
+            if len(pcounts) != m or np.any(pcounts < 0) or pcounts.sum() != len(nodes):
+                raise ResultFileError(f"{p}: style profile arrays do not add up")
+            at = np.concatenate([[0], np.cumsum(pcounts)])
+            profiles = [nodes[at[i] : at[i + 1]] if pcounts[i] else None for i in range(m)]
         for i in range(m):
             fill = d["style_fill"][i]
             cw = float(d["style_canvas_width"][i])
@@ -388,6 +400,7 @@ def load_result(path) -> AdvectResult:
                 fill_opacity=float(d["style_fill_opacity"][i]),
                 canvas_width=None if math.isnan(cw) else cw,
                 width_depth=None if math.isnan(wd) else wd,
+                profile=profiles[i],
             )
             strokes.append(
                 Stroke(
