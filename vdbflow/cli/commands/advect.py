@@ -3,12 +3,15 @@
 from __future__ import annotations
 
 import argparse
+import os
 
 from . import CAMERA_HELP, FRAMES_HELP, add_dask, add_progress, camera_of, frames, progress_of
 
 HELP = "lift a key-frame drawing into 3D and carry its strokes through a motion cache"
 #: zlib's level for the PNG frames ``--watch`` writes (the same pixels as ``vdbflow render``'s)
 WATCH_PNG_LEVEL = 1
+#: the folder of a motion cache that keeps the cameras read from --stage (see read_usd_camera's memo_dir)
+CAMERA_MEMO = ".vdbflow-cameras"
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -162,7 +165,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         action="store_false",
         help="with --window: neither reuse nor store the merged history-window fields in "
         "CACHE/.vdbflow-windows/ (by default a run reuses the fields an earlier run with the same cache, "
-        "window and key frame stored, and stores its own; see docs/advection.md)",
+        "window and key frame stored, and stores its own; see docs/advection.md); nor the camera read from "
+        "--stage, kept in CACHE/.vdbflow-cameras/ while the stage's files are unchanged",
     )
     p.add_argument("--render", default="png", metavar="FORMATS", help="with --watch: the frames' formats (default png)")
     p.add_argument("--watch-runs", type=int, metavar="N", help=argparse.SUPPRESS)  # tests: stop after N runs
@@ -221,7 +225,9 @@ def _camera(args, manifest, frames):
     ts = manifest.times
     if frames is not None:
         ts = ts[(ts >= frames[0] / manifest.fps - 1e-9) & (ts <= frames[1] / manifest.fps + 1e-9)]
-    return camera_of(args.camera, args.stage, ts)
+    # a new process with the same stage takes the camera read before (CACHE/.vdbflow-cameras), without pxr
+    memo = os.path.join(manifest.cache_dir, CAMERA_MEMO) if args.window_cache and manifest.cache_dir else None
+    return camera_of(args.camera, args.stage, ts, memo_dir=memo)
 
 
 def span_of(spec):
@@ -368,7 +374,6 @@ def _depth_read(lift, path, kept: dict):
     if not path:
         return lift
     import dataclasses
-    import os
 
     from ...adapters.oiio import read_depth_exr
     from ...core.arrays import frozen
@@ -385,8 +390,6 @@ def _depth_read(lift, path, kept: dict):
 
 
 def _frames_dir(out) -> str:
-    import os
-
     root = os.path.splitext(os.fspath(out))[0]
     return root + "_frames"
 
