@@ -181,6 +181,7 @@ def _second_process(a, work: pathlib.Path, px: np.ndarray, cold: list) -> None:
     out = _vdbflow(*ADVECT, "--out", "first.npz", cwd=work, capture_output=True, text=True).stdout
     first = time.perf_counter() - t
     print(f"first process (merges and stores the fields): {first:.2f} s; {out.strip().splitlines()[-1]}")
+    _store_size_and_read(work)
     seconds, same = [], True
     for r in range(a.rounds):
         _draw(work, px, 2.0 * (r + 1))  # the drawing of cold run r
@@ -212,6 +213,35 @@ def _same_frames(work: pathlib.Path, res) -> bool:
     return all(
         np.array_equal(iio.imread(p), iio.imread(work / "watch_frames" / os.path.basename(p))) for p in ref
     ) and len(ref) == len(list((work / "watch_frames").glob("*.png")))
+
+
+def _store_size_and_read(work: pathlib.Path, rounds: int = 5) -> None:
+    """The stores' bytes on disk beside the cache's, and the time to read every stored field back (its
+    file read, its SHA-256 checked, its arrays decoded: what a second process does), best of ``rounds``."""
+    import json
+
+    from vdbflow.field.sequence import MotionSequence
+    from vdbflow.field.windowstore import STORE_DIR, WindowStore, _Chain
+
+    cache = work / "cache"
+    root = cache / STORE_DIR
+    size = sum(f.stat().st_size for f in root.rglob("*") if f.is_file())
+    vdbs = sum(f.stat().st_size for f in cache.rglob("*.vdb"))
+    tr = MotionSequence.open(cache).transform
+    folders = [d for d in root.iterdir() if not d.name.startswith(".")]
+    times, n = [], 0
+    for _ in range(rounds):
+        t = time.perf_counter()
+        n = 0
+        for d in folders:
+            chain = _Chain(WindowStore(cache), d.name, tr)
+            for k in json.loads((d / "index.json").read_text())["entries"]:
+                n += chain.get((None, int(k))) is not None
+        times.append(time.perf_counter() - t)
+    print(
+        f"the stores: {size / 1e6:.1f} MB for {n} fields (the cache's .vdb files {vdbs / 1e6:.1f} MB); "
+        f"reading them all back {min(times):.3f} s (best of {rounds}; median {np.median(times):.3f} s)"
+    )
 
 
 def _moved(d: str, dx: float) -> str:

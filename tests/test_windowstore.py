@@ -183,3 +183,92 @@ def test_a_store_on_storage_that_refuses_writes_is_still_read(shot, monkeypatch)
     warm = advect_keyframe(MotionSequence.open(cache), b, cam, fields_memo=st, **OPTS)
     assert st.reused > 5 and st.written == 0
     _same(warm, cold)
+
+
+def _field(rng, *, inactive=0.0, ages_hi=13, leaves=5):
+    from vdbflow.core.grid import SparseGrid
+    from vdbflow.core.transform import Transform
+    from vdbflow.field.window import WindowState
+
+    masks = rng.random((leaves, 8, 8, 8)) < 0.4
+    values = rng.normal(size=(leaves, 8, 8, 8, 3)).astype(np.float32)
+    values[~masks] = inactive
+    g = SparseGrid(
+        name="v",
+        transform=Transform.uniform(0.5),
+        value_type="vec3s",
+        leaf_origins=(np.arange(leaves * 3, dtype=np.int32).reshape(leaves, 3) * 8),
+        leaf_values=values,
+        leaf_masks=masks,
+        background=np.zeros(3, np.float32),
+    )
+    ages = rng.integers(min(0, ages_hi), max(ages_hi, 1), size=masks.shape).astype(np.int32)
+    return g, WindowState(grid=g, ages=ages, carry=np.array([0.25, 0, -0.5]), time=0.1, merges=4)
+
+
+@pytest.mark.parametrize(
+    "inactive, ages_hi, packed_as",
+    [(0.0, 13, "|u1"), (-0.0, 300, "<u2"), (7.5, -3, "<i4")],  # -0.0 is not +0.0: every value is stored
+)
+def test_the_smaller_format_gives_the_arrays_back_bit_for_bit(inactive, ages_hi, packed_as):
+    """Format 2: bits for the mask, the narrowest type for the ages, the active values alone when every
+    inactive one is +0.0, blosc over each: decoded, every array is the computed one, bit for bit."""
+    import io
+
+    from vdbflow.field.windowstore import _packed, _unpacked
+
+    g, st = _field(np.random.default_rng(7), inactive=inactive, ages_hi=ages_hi)
+    arrays, layout = _packed(g, st)
+    assert layout["sparse"] == (np.signbit(inactive) == 0 and inactive == 0.0)
+    assert layout["ages"][2] == packed_as
+    buf = io.BytesIO()
+    np.savez(buf, **arrays)
+    in_memory = g.leaf_values.nbytes + g.leaf_masks.nbytes + st.ages.nbytes
+    assert len(buf.getvalue()) < (0.5 if layout["sparse"] else 0.9) * in_memory  # random values: barely compress
+    with np.load(io.BytesIO(buf.getvalue()), allow_pickle=False) as z:
+        origins, values, masks, ages, background, carry = _unpacked(z, layout)
+    for got, want in ((origins, g.leaf_origins), (values, g.leaf_values), (masks, g.leaf_masks), (ages, st.ages)):
+        assert got.dtype == want.dtype and got.shape == want.shape
+        np.testing.assert_array_equal(got.view(np.uint8), np.ascontiguousarray(want).view(np.uint8))
+    np.testing.assert_array_equal(carry, st.carry)
+    # a layout that does not fit its arrays (another shape, a hostile size) is a miss, not a crash
+    bad = {**layout, "values": [layout["values"][0], [10**9, 8, 8, 8, 3]]}
+    with np.load(io.BytesIO(buf.getvalue()), allow_pickle=False) as z:
+        assert _unpacked(z, bad) is None
+    bad = {**layout, "masks": [layout["masks"][0], [6, 8, 8, 8]], "values": [layout["values"][0], [6, 8, 8, 8, 3]]}
+    bad["ages"] = [layout["ages"][0], [6, 8, 8, 8], layout["ages"][2]]
+    with np.load(io.BytesIO(buf.getvalue()), allow_pickle=False) as z:
+        assert _unpacked(z, bad) is None
+
+
+def test_a_store_of_the_older_format_is_refused_and_replaced(shot, monkeypatch):
+    """A store written by format 1 (the arrays as in memory) under today's digest is not read: its fields
+    are merged again, the result is the cold one, and the folder is rewritten in today's format."""
+    from vdbflow.field import windowstore
+
+    cache, a, b, cam = shot
+    advect_keyframe(MotionSequence.open(cache), a, cam, fields_memo=WindowStore(cache), **OPTS)
+    sizes = {d: sum(f.stat().st_size for f in d.iterdir()) for d in _stores(cache)}
+    raw = 0
+    for d in _stores(cache):  # made into format 1's: its index says so, its files hold the raw arrays
+        idx = json.loads((d / "index.json").read_text())
+        idx["format"] = 1
+        for e in idx["entries"].values():
+            e.pop("layout")
+        (d / "index.json").write_text(json.dumps(idx))
+        raw += sum(f.stat().st_size for f in d.glob("*.npz"))
+    cold = advect_keyframe(MotionSequence.open(cache), b, cam, **OPTS)
+    reads = _counting_reads(monkeypatch)
+    st = WindowStore(cache)
+    warm = advect_keyframe(MotionSequence.open(cache), b, cam, fields_memo=st, **OPTS)
+    _same(warm, cold)
+    assert st.reused == 0 and len(reads) >= 8 and st.written > 5
+    for d in _stores(cache):
+        assert json.loads((d / "index.json").read_text())["format"] == windowstore._FORMAT
+    assert set(sizes) == set(_stores(cache))  # the same digests, the folders replaced
+    # and the format is part of the digest: a real store of format 1 lives in another folder, never read
+    seq = MotionSequence.open(cache)
+    kw = dict(window=HistoryWindow(max_age=3), frame=None, chain=("fields", False, (None, 0)), relative=False)
+    today = windowstore.chain_digest(seq, **kw)
+    monkeypatch.setattr(windowstore, "_FORMAT", 1)
+    assert today is not None and windowstore.chain_digest(seq, **kw) != today

@@ -15,11 +15,17 @@ first grid and ``window_from``), the direction, the frame (a camera track's time
 vdbflow's version and the source of the modules that compute the fields.  A window whose ``shift``
 or frame is an arbitrary callable has no digest: nothing is stored for it.
 
-The arrays are stored as they are in memory (``numpy.savez``, uncompressed): a stored field is the
-computed one bit for bit -- values (inactive voxels' too), active mask, leaf origins, background,
-ages, the carried shift -- and the index records each file's size and SHA-256, checked when it is
-read.  Anything that does not match (a missing, truncated or corrupt file, an index of another
-digest or version) is a miss: the field is read and merged again, as without a store.
+A stored field is the computed one bit for bit -- values (inactive voxels' too), active mask, leaf
+origins, background, ages, the carried shift -- in a smaller form (format 2; :func:`_packed`): the
+active mask as bits, the ages in the narrowest unsigned type that holds them, the values of the
+active voxels only when every inactive one is +0.0 (as the window's merge leaves them), each
+compressed with blosc (lz4, byte shuffle: it decodes at memory speed), in a ``numpy.savez`` file
+(no pickles).  The index records each file's size and SHA-256, checked when it is read, and each
+array's shape and type, checked against the blosc header and the memory cap before anything is
+decoded.  Anything that does not match (a missing, truncated or corrupt file, an index of another
+digest or format) is a miss: the field is read and merged again, as without a store.  The format is
+part of the digest: the stores of an older format (1: the arrays as they are in memory) are not
+read, and go when the bound needs their room.
 
 Writes are whole or not at all: a run writes its new fields into a private temporary folder beside
 the store and renames the folder into place at the end (``os.rename`` of a folder is atomic); if
@@ -35,6 +41,7 @@ import contextlib
 import hashlib
 import io
 import json
+import math
 import os
 import shutil
 import tempfile
@@ -44,6 +51,7 @@ from pathlib import Path
 import numpy as np
 
 from ..core.arrays import frozen
+from ..core.errors import MemoryCapError
 from ..core.files import file_mode, replacing, umask
 from ..core.grid import SparseGrid
 
@@ -53,7 +61,9 @@ __all__ = ["WindowStore", "chain_digest", "STORE_DIR", "MAX_BYTES"]
 STORE_DIR = ".vdbflow-windows"
 #: the stores of one cache take at most this many bytes together (least recently used removed first)
 MAX_BYTES = 4 << 30
-_FORMAT = 1
+_FORMAT = 2
+#: blosc's settings for a stored array (lz4 at level 5 with byte shuffle: fast both ways)
+_BLOSC = {"cname": "lz4", "clevel": 5}
 _INDEX = "index.json"
 # the modules whose code decides the merged fields: a change to any of them is a new digest
 _SOURCES = ("window.py", "frames.py", "sequence.py", "windowstore.py", "_kernels.py", "integrate.py")
@@ -144,6 +154,113 @@ def _json_meta(meta: dict):
         return {}
 
 
+def _narrowest(a: np.ndarray) -> np.dtype:
+    """The narrowest unsigned integer type holding every value of the integer array ``a`` (its own
+    type when it has negative values or none fits)."""
+    if a.size == 0 or a.dtype.kind not in "iu":
+        return a.dtype
+    lo, hi = int(a.min()), int(a.max())
+    for t in (np.uint8, np.uint16, np.uint32):
+        if lo >= 0 and hi <= np.iinfo(t).max and np.dtype(t).itemsize < a.dtype.itemsize:
+            return np.dtype(t)
+    return a.dtype
+
+
+def _squeezed(a: np.ndarray) -> np.ndarray:
+    """``a``'s bytes compressed with blosc, as a uint8 array (``typesize``: ``a``'s item size)."""
+    import blosc
+
+    raw = np.ascontiguousarray(a)
+    blob = blosc.compress(raw.tobytes(), typesize=max(1, raw.dtype.itemsize), shuffle=blosc.SHUFFLE, **_BLOSC)
+    return np.frombuffer(blob, np.uint8)
+
+
+def _packed(g: SparseGrid, st) -> tuple[dict, dict]:
+    """A merged field as format 2's arrays and their layout (for the index): ``(arrays, layout)``."""
+    masks = np.ascontiguousarray(g.leaf_masks, np.bool_)
+    values = np.ascontiguousarray(g.leaf_values)
+    bits = values.view(np.dtype(f"u{values.dtype.itemsize}"))
+    # the window's merge leaves inactive voxels at +0.0: then only the active ones need storing
+    sparse = not np.any(bits[~masks])
+    ages = np.asarray(st.ages)
+    narrow = _narrowest(ages)
+    arrays = {
+        "origins": np.ascontiguousarray(g.leaf_origins),
+        "masks": _squeezed(np.packbits(masks.reshape(-1))),
+        "values": _squeezed(values[masks] if sparse else values),
+        "ages": _squeezed(ages.astype(narrow)),
+        "background": np.asarray(g.background),
+        "carry": np.asarray(st.carry),
+    }
+    layout = {
+        "values": [values.dtype.str, list(values.shape)],
+        "masks": [masks.dtype.str, list(masks.shape)],
+        "ages": [ages.dtype.str, list(ages.shape), narrow.str],
+        "sparse": bool(sparse),
+    }
+    return arrays, layout
+
+
+def _unsqueezed(blob: np.ndarray, dtype, count: int, what: str) -> np.ndarray:
+    """``count`` items of ``dtype`` from a blosc blob, its header checked first (None: it does not hold them)."""
+    import blosc
+
+    from ..core.limits import check_allocation
+
+    dt = np.dtype(dtype)
+    nbytes = count * dt.itemsize
+    data = blob.tobytes()
+    try:
+        size, cbytes, _ = blosc.get_cbuffer_sizes(data)
+    except Exception:  # the blosc module raises several types
+        return None
+    if size != nbytes or cbytes != len(data):
+        return None
+    check_allocation(nbytes, f"a stored window field's {what}")
+    try:
+        out = blosc.decompress(data)
+    except Exception:
+        return None
+    if len(out) != nbytes:
+        return None
+    return np.frombuffer(out, dt)
+
+
+def _unpacked(z, layout: dict):
+    """Format 2's arrays back as they were in memory: ``(origins, values, masks, ages, background,
+    carry)``, or None when they do not fit their layout."""
+    vdt, vshape = np.dtype(layout["values"][0]), tuple(int(x) for x in layout["values"][1])
+    mshape = tuple(int(x) for x in layout["masks"][1])
+    adt, ashape, anarrow = np.dtype(layout["ages"][0]), tuple(int(x) for x in layout["ages"][1]), layout["ages"][2]
+    n_vox = math.prod(mshape)
+    origins = z["origins"]
+    if len(vshape) < 1 or vshape[: len(mshape)] != mshape or ashape != mshape or len(origins) != mshape[0]:
+        return None
+    bits = _unsqueezed(z["masks"], np.uint8, (n_vox + 7) // 8, "active mask")
+    if bits is None:
+        return None
+    masks = np.unpackbits(bits, count=n_vox).view(np.bool_).reshape(mshape)
+    per = math.prod(vshape[len(mshape) :])
+    if layout["sparse"]:
+        active = _unsqueezed(z["values"], vdt, int(np.count_nonzero(masks)) * per, "values")
+        if active is None:
+            return None
+        values = np.zeros(vshape, vdt)  # +0.0 in every inactive voxel, as stored
+        # a voxel's components as one record, placed by flat index: 7x faster than a boolean mask
+        rec = np.dtype((np.void, per * vdt.itemsize))
+        flat = values.reshape(n_vox, per).view(rec).reshape(n_vox)
+        flat[np.flatnonzero(masks)] = active.reshape(-1, per).view(rec).reshape(-1)
+    else:
+        values = _unsqueezed(z["values"], vdt, math.prod(vshape), "values")
+        if values is None:
+            return None
+        values = values.reshape(vshape)
+    ages = _unsqueezed(z["ages"], anarrow, n_vox, "ages")
+    if ages is None:
+        return None
+    return origins, values, masks, ages.astype(adt).reshape(ashape), z["background"], z["carry"]
+
+
 class WindowStore:
     """The on-disk stores of one motion cache's merged history-window fields.
 
@@ -201,8 +318,8 @@ class _Chain:
             return default
         try:
             out = self._load(k, self.entries[k])
-        except (OSError, ValueError, KeyError, TypeError, EOFError):
-            out = None
+        except (OSError, ValueError, KeyError, TypeError, IndexError, EOFError, MemoryCapError):
+            out = None  # a miss: the field is read and merged again
         if out is None:
             self.bad.add(k)
             return default
@@ -219,7 +336,10 @@ class _Chain:
         if hashlib.sha256(data).hexdigest() != e["sha256"]:
             return None
         with np.load(io.BytesIO(data), allow_pickle=False) as z:
-            a = {n: z[n] for n in ("origins", "values", "masks", "ages", "background", "carry")}
+            got = _unpacked(z, e["layout"])
+        if got is None:
+            return None
+        a = dict(zip(("origins", "values", "masks", "ages", "background", "carry"), got))
         g = SparseGrid(
             name=e["name"],
             transform=self.transform,
@@ -249,15 +369,8 @@ class _Chain:
                 self.tmp = Path(tempfile.mkdtemp(prefix=f".{self.digest}.", suffix=".tmp", dir=self.store.root))
             name = f"{k}.npz"
             path = self.tmp / name
-            np.savez(
-                path,
-                origins=g.leaf_origins,
-                values=g.leaf_values,
-                masks=g.leaf_masks,
-                ages=st.ages,
-                background=np.asarray(g.background),
-                carry=st.carry,
-            )
+            arrays, layout = _packed(g, st)
+            np.savez(path, **arrays)
             os.chmod(path, file_mode())
         except OSError:  # read-only or full storage: no store, the run goes on
             self.disabled = True
@@ -276,6 +389,7 @@ class _Chain:
             "transform": g.transform.matrix.tolist(),
             "time": None if st.time is None else float(st.time),
             "merges": int(st.merges),
+            "layout": layout,
         }
 
     # -- the end of a call --------------------------------------------------------------
@@ -323,9 +437,10 @@ class _Chain:
             pass
         # a folder is there: another process's (the same fields) or an older, smaller one
         try:
-            there = json.loads((self.folder / _INDEX).read_text())["entries"]
-        except (OSError, ValueError, KeyError, TypeError):
-            there = {}
+            idx = json.loads((self.folder / _INDEX).read_text())
+            there = idx["entries"] if idx.get("format") == _FORMAT and idx.get("digest") == self.digest else {}
+        except (OSError, ValueError, KeyError, TypeError, AttributeError):
+            there = {}  # none, or another format's: swapped out
         mine = json.loads((self.tmp / _INDEX).read_text())["entries"]
         if set(mine) <= set(there) and not self.bad:
             return  # as good as ours: keep it (close() removes ours)
