@@ -213,14 +213,19 @@ def advect_keyframe(
     start = None
     if history is not None and wf is not None and (world_support or hand_on):
         start = start_window(seq, t_key, window=history, window_from=wf, frame=fr)
+    from ..draw.lift import ActiveSet
+
+    # the key grid's and the window's active voxels, built once: the lift, the emit choice and the
+    # anchors' depths all ask them
+    field_act = None if field is None else ActiveSet(field)
     support = None
     if field is not None and snap > 0:
-        support = start.grid if (world_support and start is not None) else field
+        support = ActiveSet(start.grid) if (world_support and start is not None) else field_act
     lifted = lift_strokes(
         strokes2d,
         camera,
         t_key,
-        field=field,
+        field=field_act,
         depth=lift.depth,
         fallback_depth=lift.fallback_depth,
         inset=lift.inset_voxels * man.voxel_size,
@@ -229,18 +234,25 @@ def advect_keyframe(
         snap=snap,
     )
     # auto: an end on the character at the key (its own grid), not on the wake the window remembers
-    lifted, picks = choose_emissions(lifted, emit, support=field)
+    lifted, picks = choose_emissions(lifted, emit, support=field_act)
+    cands = [None] * len(lifted)
     if field is not None and lift.depth is None and any(s.emission is not None for s in lifted):
-        from .emitting import centre_anchors
+        from .emitting import anchor_candidates, centre_anchors
 
+        key_cam = camera.at(t_key)
         lifted = centre_anchors(
-            lifted, strokes2d, camera.at(t_key), support if support is not None else field, voxel_size=man.voxel_size
+            lifted, strokes2d, key_cam, support if support is not None else field_act, voxel_size=man.voxel_size
         )
+        # every surface along an emitted end's ray is a candidate; they ride with the other points and
+        # the one whose recent path matches the drawing is kept (emitting.choose_anchors)
+        cands = anchor_candidates(lifted, strokes2d, key_cam, field_act, voxel_size=man.voxel_size)
     xyz0, params, counts = _carried_points(kf.strokes, lifted, settings)
     n_samples = len(xyz0)
     anchor0 = anchors(lifted)  # the emitted strokes' anchors: points like any others, after the samples
     if len(anchor0):
-        xyz0 = np.concatenate([xyz0, anchor0])
+        from .emitting import candidate_points
+
+        xyz0 = np.concatenate([xyz0, anchor0, candidate_points(cands, lifted, strokes2d, camera.at(t_key))])
 
     kw = {"integration": integration, "window": history}
     if advect is None and fields_memo is not None:
@@ -261,6 +273,23 @@ def advect_keyframe(
         track = camera
     else:
         track = CameraTrack([t_key], (camera,))
+    depth_notes = {}
+    if len(xyz0) > n_samples + len(anchor0):
+        lifted, xyz, inside, depth_notes = _choose_anchor_depths(
+            lifted,
+            strokes2d,
+            cands,
+            times,
+            xyz,
+            inside,
+            key_index,
+            n_samples,
+            advect=advect,
+            seq=seq,
+            kw=kw,
+            camera=track,
+            image_size=image_size,
+        )
     emit_anchors, notes = None, [""] * len(lifted)
     if len(anchor0):
         from .emitting import emitted_curves
@@ -283,6 +312,8 @@ def advect_keyframe(
                 settings=settings,
             )
             notes[m] = f"{picks.get(s.name, 'emitted (data-emit)')}; from its {s.emission.end}, trail {how}"
+            if s.name in depth_notes:
+                notes[m] += f"; {depth_notes[s.name]}"
         curves = CurveTrack.from_curves(per, [s.degree for s in lifted])
     else:
         curves = (
@@ -309,6 +340,60 @@ def advect_keyframe(
         emit_anchors=emit_anchors,
         emit_notes=tuple(notes),
     )
+
+
+def _choose_anchor_depths(
+    lifted, strokes2d, cands, times, xyz, inside, key_index, n_samples, *, advect, seq, kw, camera, image_size
+):
+    """The emitted anchors at the candidate depth whose recent path matches the drawing
+    (:func:`vdbflow.app.emitting.choose_anchors`): ``(lifted, xyz, inside, notes)`` with the candidates'
+    extra columns (after the anchors) dropped and each chosen one in its anchor's place.
+
+    The candidates rode with the other points both ways; where the result starts at the key, they are
+    traced back alone, as far as the cache and the longest default trail allow."""
+    from ..draw.emit import TRAIL_RANGE
+    from .emitting import choose_anchors, with_anchor_depth
+
+    emitted = [m for m, s in enumerate(lifted) if s.emission is not None]
+    n_anchors = len(emitted)
+    col = {m: n_samples + e for e, m in enumerate(emitted)}
+    extra, at = {}, n_samples + n_anchors
+    for m in emitted:
+        k = 0 if cands[m] is None else len(cands[m]) - 1
+        extra[m] = list(range(at, at + k))
+        at += k
+    t_key = float(times[key_index])
+    ts, paths_all, k_at = np.asarray(times), np.asarray(xyz), int(key_index)
+    t_first = float(seq.manifest.times[0])
+    if key_index == 0 and t_first < t_key - _KEY_EPS:
+        cols = [c for m in emitted if extra[m] for c in [col[m], *extra[m]]]
+        back = advect(seq, np.asarray(xyz)[key_index, cols], t_key, max(t_first, t_key - TRAIL_RANGE[1]), **kw)
+        ts = np.asarray(back.times)[::-1]
+        paths_all = np.zeros((len(ts), np.asarray(xyz).shape[1], 3))
+        paths_all[:, cols] = np.asarray(back.xyz_ws)[::-1]
+        k_at = len(ts) - 1
+    paths = [None] * len(lifted)
+    for m in emitted:
+        if extra[m]:
+            paths[m] = paths_all[:, [col[m], *extra[m]]]
+    choice, notes = choose_anchors(lifted, strokes2d, cands, ts, paths, k_at, camera=camera, image_size=image_size)
+    keep = np.arange(n_samples + n_anchors)
+    out = list(lifted)
+    for m in emitted:
+        j = choice[m]
+        if j > 0:
+            keep[col[m]] = extra[m][j - 1]
+            s2 = strokes2d[m]
+            i = 0 if lifted[m].emission.end == "start" else lifted[m].count - 1
+            cam = camera.at(t_key)
+            out[m] = with_anchor_depth(lifted[m], cam, s2.points[i : i + 1], cands[m][0], cands[m][j], *s2.canvas)
+    # copies of the kept columns in the layout the advection gave (the refit of the carried strokes is then
+    # bit for bit that of a key without candidates), each chosen candidate moved into its anchor's place
+    n = n_samples + n_anchors
+    xyz_out, inside_out = np.array(np.asarray(xyz)[:, :n]), np.array(np.asarray(inside)[:, :n])
+    moved = np.nonzero(keep != np.arange(n))[0]
+    xyz_out[:, moved], inside_out[:, moved] = np.asarray(xyz)[:, keep[moved]], np.asarray(inside)[:, keep[moved]]
+    return out, xyz_out, inside_out, notes
 
 
 def _on_the_image_plane(kf, man):

@@ -23,7 +23,19 @@ import numpy as np
 
 from ..core.errors import StrokeError
 
-__all__ = ["EMIT_CHOICES", "EMIT_REFIT", "choose_emissions", "centre_anchors", "anchors", "emitted_curves"]
+__all__ = [
+    "EMIT_CHOICES",
+    "EMIT_REFIT",
+    "choose_emissions",
+    "centre_anchors",
+    "anchor_candidates",
+    "candidate_points",
+    "choose_anchors",
+    "with_anchor_depth",
+    "anchors",
+    "extended_back",
+    "emitted_curves",
+]
 
 #: the values of ``advect_keyframe(emit=)`` / ``vdbflow advect --emit``
 EMIT_CHOICES = ("attr", "auto", "none")
@@ -103,6 +115,35 @@ def choose_emissions(lifted, emit: str, *, support=None) -> tuple[list, dict]:
     return out, picks
 
 
+def _anchor_index(stroke) -> int:
+    return 0 if stroke.emission.end == "start" else stroke.count - 1
+
+
+def with_anchor_depth(stroke, camera, px, z_old: float, z_new: float, w: float, h: float):
+    """``stroke`` with its anchor control point moved along its pixel's ray from depth ``z_old`` to
+    ``z_new``; with a pinhole camera its weight is scaled by ``z_old / z_new``, so the key stroke still
+    projects exactly onto the drawing."""
+    i = _anchor_index(stroke)
+    pts = stroke.points.copy()
+    pts[i] = camera.pixel_to_world(px, np.array([z_new]), w, h)[0]
+    wts = stroke.weights.copy()
+    if camera.projection == "perspective":
+        wts[i] *= z_old / z_new
+    return stroke.replace(points=pts, weights=wts)
+
+
+def _run_middles(act, o, d, dpu, *, t_min, t_max) -> list:
+    """The depths of the middles of every run of active voxels along one ray (at most 16), front first."""
+    from ..draw.lift import active_entries, first_transition
+
+    ent = active_entries(act, o, d, t_min=t_min, t_max=t_max)[0]
+    ent = ent[np.isfinite(ent)]
+    if not len(ent):
+        return []
+    x, ok = first_transition(act, np.repeat(o, len(ent), 0), np.repeat(d, len(ent), 0), t_min=ent + 1e-9, active=False)
+    return [0.5 * (float(e) + float(xx)) * float(dpu[0]) for e, xx, k in zip(ent, x, ok) if k]
+
+
 def centre_anchors(lifted, strokes2d, camera, support, *, voxel_size: float) -> list:
     """The emitted strokes' anchors lifted onto the field (their drawing gave no depth) moved along
     their rays to the middle of the run of active voxels they lie in.
@@ -120,19 +161,19 @@ def centre_anchors(lifted, strokes2d, camera, support, *, voxel_size: float) -> 
         The drawings (a stroke with an explicit ``depth`` keeps its anchor).
     camera : Camera
         The camera at the key.
-    support : SparseGrid
+    support : SparseGrid or ActiveSet
         The field the points are carried through, at the key.
     voxel_size : float
     """
     from ..draw.lift import ActiveSet, first_transition
 
-    act = ActiveSet(support)
+    act = support if isinstance(support, ActiveSet) else ActiveSet(support)
     out = list(lifted)
     w, h = strokes2d[0].canvas if strokes2d else (1.0, 1.0)
     for m, (s, s2) in enumerate(zip(lifted, strokes2d)):
         if s.emission is None or s2.depth is not None:
             continue
-        i = 0 if s.emission.end == "start" else s.count - 1
+        i = _anchor_index(s)
         px = s2.points[i : i + 1]
         o, d, dpu = camera.pixel_rays(px, w, h)
         z = float(camera.world_to_screen(s.points[i : i + 1])[1][0])
@@ -144,13 +185,166 @@ def centre_anchors(lifted, strokes2d, camera, support, *, voxel_size: float) -> 
         if not ok[0]:
             continue
         z_new = 0.5 * (float(e[0]) + float(x[0])) * float(dpu[0])
-        pts = s.points.copy()
-        pts[i] = camera.pixel_to_world(px, np.array([z_new]), w, h)[0]
-        wts = s.weights.copy()
-        if camera.projection == "perspective":
-            wts[i] *= z / z_new
-        out[m] = s.replace(points=pts, weights=wts)
+        out[m] = with_anchor_depth(s, camera, px, z, z_new, w, h)
     return out
+
+
+def anchor_candidates(lifted, strokes2d, camera, field, *, voxel_size: float) -> list:
+    """Per stroke, the depths its anchor may take: ``None`` (a carried stroke, or one whose drawing gives
+    its depth), else ``[z0, z1, ...]``: ``z0`` the lifted (and centred) anchor's depth, today's
+    front-surface choice, then the middle of every other run of active voxels of the key's own grid
+    ``field`` (the character and its halo) that the anchor's ray crosses, front to back.
+
+    A plain 2D key cannot say which surface along the ray its end belongs to: a wing tip hidden behind
+    the body at the key lies on the second run, the body on the first.  :func:`choose_anchors` picks
+    among them by the candidates' recent paths.
+
+    Parameters
+    ----------
+    lifted : list of Stroke
+    strokes2d : list of Stroke2D
+    camera : Camera
+        The camera at the key.
+    field : SparseGrid or ActiveSet
+    voxel_size : float
+    """
+    from ..draw.lift import ActiveSet
+
+    act = field if isinstance(field, ActiveSet) else ActiveSet(field)
+    out = []
+    for s, s2 in zip(lifted, strokes2d):
+        if s.emission is None or s2.depth is not None:
+            out.append(None)
+            continue
+        w, h = s2.canvas
+        i = _anchor_index(s)
+        o, d, dpu = camera.pixel_rays(s2.points[i : i + 1], w, h)
+        z0 = float(camera.world_to_screen(s.points[i : i + 1])[1][0])
+        near, far = camera.clipping_range
+        zs = [z0]
+        for z in _run_middles(act, o, d, dpu, t_min=near / dpu, t_max=far / dpu):
+            if all(abs(z - y) > 2 * voxel_size for y in zs):
+                zs.append(z)
+        out.append(zs)
+    return out
+
+
+def candidate_points(candidates, lifted, strokes2d, camera) -> np.ndarray:
+    """The world positions of every candidate but the first (the anchors' own), in stroke order: (C, 3)."""
+    pts = []
+    for zs, s, s2 in zip(candidates, lifted, strokes2d):
+        if zs is None or len(zs) < 2:
+            continue
+        w, h = s2.canvas
+        px = s2.points[_anchor_index(s) : _anchor_index(s) + 1]
+        pts.extend(camera.pixel_to_world(np.repeat(px, len(zs) - 1, 0), np.array(zs[1:]), w, h))
+    return np.array(pts, dtype=np.float64).reshape(-1, 3)
+
+
+def recent_screen_path(path_px, key_index: int, length_px: float) -> np.ndarray:
+    """The stretch of a screen path (S, 2) back from sample ``key_index`` as long as ``length_px``
+    (all of it before the key if shorter): (K, 2), the key first."""
+    q = np.asarray(path_px, dtype=np.float64)[: int(key_index) + 1][::-1]
+    q = q[np.all(np.isfinite(q), axis=1)]
+    if len(q) < 2:
+        return q
+    seg = np.linalg.norm(np.diff(q, axis=0), axis=1)
+    cum = np.concatenate([[0.0], np.cumsum(seg)])
+    n = int(np.searchsorted(cum, length_px))
+    if n >= len(q):
+        return q
+    f = (length_px - cum[n - 1]) / max(seg[n - 1], 1e-300)
+    return np.concatenate([q[:n], (q[n - 1] + f * (q[n] - q[n - 1]))[None]])
+
+
+def choose_anchors(lifted, strokes2d, candidates, times, paths, key_index: int, *, camera, image_size):
+    """Which candidate depth each emitted anchor takes: the one whose recent path matches the drawing.
+
+    An emitted stroke says itself where its anchor is: its drawing is the emitter's recent path.  So
+    each candidate (:func:`anchor_candidates`) is traced back from the key through the field (its
+    trajectory in ``paths``), what it emitted is moved by the stroke's air to the key and projected
+    with the key's camera held still, the stretch back from the key as long as the drawing is kept
+    (the default trail's rule, :func:`vdbflow.draw.emit.path_trail`), and its symmetric mean
+    distance to the drawing (:func:`vdbflow.app.metrics.symmetric_trail_distance`, in pixels) is the
+    score: the lowest wins.  With one candidate, or no path before the key, the first (the front
+    surface) is kept.
+
+    Parameters
+    ----------
+    lifted, strokes2d : list of Stroke, list of Stroke2D
+    candidates : list of (list of float) or None
+        Per stroke, its candidate depths (:func:`anchor_candidates`).
+    times : ndarray of shape (S,)
+        Increasing seconds of the paths' samples.
+    paths : list of (ndarray of shape (S, E_m, 3)) or None
+        Per stroke with candidates, the candidates' trajectories (the key at ``key_index``).
+    key_index : int
+    camera : CameraTrack
+    image_size : (float, float)
+
+    Returns
+    -------
+    choice : list of int
+        Per stroke, the chosen candidate (0: today's anchor).
+    notes : dict
+        ``name -> sentence`` saying what was chosen and why.
+    """
+    from ..draw.emit import air_for
+    from .metrics import polyline_length, symmetric_trail_distance
+
+    t = np.asarray(times, dtype=np.float64)
+    k = int(key_index)
+    t_key = float(t[k])
+    cam = camera.at(t_key)
+    w, h = (float(v) for v in image_size)
+    choice, notes = [0] * len(lifted), {}
+    for m, (zs, s, s2) in enumerate(zip(candidates, lifted, strokes2d)):
+        if zs is None or len(zs) < 2 or paths[m] is None:
+            continue
+        if k < 1:
+            notes[s.name] = f"anchor at depth {zs[0]:.3g}, the front surface (no path before the key to choose by)"
+            continue
+        cam_t = cam_m = None
+        if s.emission.air_kind == "camera":
+            cam_t = t[: k + 1]
+            cam_m = np.stack([camera.at(float(x)).camera_to_world for x in cam_t])
+        air = air_for(s.emission, cam_t, cam_m)
+        drawn = s2.evaluate(s2.sample_params(32))
+        length = polyline_length(drawn)
+        scores = []
+        for j in range(len(zs)):
+            a = paths[m][: k + 1, j]
+            at_key = air(a, t[: k + 1], np.full(k + 1, t_key))
+            px = np.asarray(cam.world_to_pixel(at_key, w, h)[0], dtype=np.float64)
+            stretch = recent_screen_path(px, k, length)
+            d = symmetric_trail_distance(drawn, stretch, w)[0] * w if len(stretch) >= 2 else np.inf
+            scores.append(d if np.isfinite(d) else np.inf)
+        j = int(np.argmin(scores))
+        choice[m] = j
+        others = ", ".join(f"{z:.3g}: {sc:.3g} px" for z, sc in zip(zs, scores))
+        notes[s.name] = (
+            f"anchor at depth {zs[j]:.3g}{' (the front surface)' if j == 0 else ''}, of {len(zs)} surfaces along "
+            f"its ray the one whose recent path matches the drawing best ({others})"
+        )
+    return choice, notes
+
+
+def extended_back(times, xyz, seconds: float) -> tuple[np.ndarray, np.ndarray]:
+    """An anchor's trajectory with one sample ``seconds`` before its first, on the straight line its
+    first velocity (its first step) points back along: ``(times (S + 1,), xyz (S + 1, 3))``.
+
+    Nothing before the cache's first grid moves the anchor, but the emitter was there before: a trail
+    at the start of the advected span is made of what it emitted over the ``T`` seconds before, and
+    without this sample those would all sit at the first position (the trail collapsing to a point at
+    the first frame and growing back over ``T``).  One sample suffices: the trail interpolates linearly
+    between samples.  A trajectory of one sample is returned as it is.
+    """
+    t = np.asarray(times, dtype=np.float64).reshape(-1)
+    a = np.asarray(xyz, dtype=np.float64).reshape(len(t), 3)
+    if len(t) < 2 or not seconds > 0:
+        return t, a
+    v = (a[1] - a[0]) / (t[1] - t[0])
+    return np.concatenate([[t[0] - float(seconds)], t]), np.concatenate([(a[0] - float(seconds) * v)[None], a])
 
 
 def anchors(strokes) -> np.ndarray:
@@ -215,7 +409,8 @@ def emitted_curves(stroke2d, stroke, times, anchor_xyz, key_index: int, *, camer
     m = int(min(max(m, math.ceil(trail / dt) + 1), MAX_SAMPLES_PER_STROKE))
     ages = np.linspace(0.0, 1.0, m)
     u, drawn, _ = drawn_at_ages(stroke2d, stroke, ages, e.end)
-    xyz = trail_positions(t, anchor_xyz, drawn, ages, ages, key_time=t_key, trail=trail, air=air)
+    ta, xa = extended_back(t, anchor_xyz, trail)
+    xyz = trail_positions(ta, xa, drawn, ages, ages, key_time=t_key, trail=trail, air=air, times=t)
     if e.end == "end":  # the curve keeps the drawn direction: parameters increase along it
         u, xyz = u[::-1], xyz[:, ::-1]
     # room for the path's shape: a knot every samples_per_span samples (exact: the key is unchanged)

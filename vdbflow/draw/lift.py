@@ -450,13 +450,13 @@ def lift_strokes(
     camera,
     time: float | None = None,
     *,
-    field: SparseGrid | None = None,
+    field: SparseGrid | ActiveSet | None = None,
     depth=None,
     fallback_depth: float | Mapping[str, float] | None = None,
     preserve_projection: bool = True,
     inset: float = 0.0,
     perspective_widths: bool = False,
-    support: SparseGrid | None = None,
+    support: SparseGrid | ActiveSet | None = None,
     snap: float = SNAP_TOLERANCE,
 ) -> list[Stroke]:
     """Lift key-frame strokes into world space (see the module docstring).
@@ -469,8 +469,9 @@ def lift_strokes(
         The camera (a track is evaluated at ``time``).
     time : float or None
         The key frame's time in seconds (needed for a :class:`CameraTrack`).
-    field : SparseGrid or None
-        The motion field at the key frame (its active voxels are the surface).
+    field : SparseGrid, ActiveSet or None
+        The motion field at the key frame (its active voxels are the surface; an
+        :class:`ActiveSet` of it, built once by the caller, is used as it is).
     depth : ndarray of shape (H, W) or None
         A planar depth image (distance along the viewing axis) covering the canvas.
     fallback_depth : float, mapping or None
@@ -486,7 +487,7 @@ def lift_strokes(
     perspective_widths : bool
         Give each stroke ``style.width_depth`` = its mean lifted depth, so its
         drawn width scales with distance (see :class:`~vdbflow.core.strokes.StrokeStyle`).
-    support : SparseGrid or None
+    support : SparseGrid, ActiveSet or None
         The field the lifted points will be carried through, at the key time
         (for example the history window's merged grid); control points outside
         its active voxels are moved onto it along their rays (:func:`snap_onto_field`).
@@ -501,8 +502,11 @@ def lift_strokes(
     if not hasattr(cam, "pixel_rays"):
         raise StrokeError("lift_strokes needs a Camera, or a CameraTrack and a time")
     depth_img = _depth_image(depth)
-    act = ActiveSet(field) if field is not None else None
-    sup = None if support is None or not snap > 0 else (act if support is field else ActiveSet(support))
+    act = None if field is None else field if isinstance(field, ActiveSet) else ActiveSet(field)
+    sup = None
+    if support is not None and snap > 0:
+        same = support is field or (act is not None and support is act.grid)
+        sup = act if same else support if isinstance(support, ActiveSet) else ActiveSet(support)
     out = []
     for s in strokes2d:
         if not isinstance(s, Stroke2D):

@@ -1,0 +1,152 @@
+"""Issue 21's goals through the plain CLI, as a user with their own character runs it: plain keys, ``--emit auto``.
+
+    .venv/bin/python benchmarks/bench_plain_cli.py [--shot flap|glide|banking|all] [--work DIR]
+
+For each bird shot it writes the stage (:func:`vdbflow.app.scenes.write_bird_scene`, the demo's 144
+frames with 12 frames of pre-roll, baked at 10 samples a frame, as a DCC bakes a character), a
+**plain** key (the demo's key frame with every ``data-*`` attribute but the root's ``data-frame``
+dropped: no ``data-emit``, no ``data-depth``), and then runs, as subprocesses of the installed
+``vdbflow`` script, the commands issue 21 names for characters that are not in the repo::
+
+    vdbflow export STAGE --out CACHE --voxel-size 0.5 --substeps 10
+    vdbflow advect CACHE --keyframe KEY.svg --stage STAGE --camera /camera --window on --emit auto \\
+        --out R.npz --window-from F          (F: the stage's first frame, as the key is later)
+
+Each stroke of the result is measured with :mod:`vdbflow.app.metrics` against its emitter's true path
+(the tip's vertex, :func:`vdbflow.app.scenes.emitter_paths`) over every frame of the result: the
+symmetric trail distance (mean, and worst frame more than T from the key), both directed means, the
+anchor's drift, frames with cusps against the emitter path's own, the arc length against the key's
+and the key frame against the drawing, printed against :data:`vdbflow.app.metrics.GOALS` (the table
+of ``bench_demo.py``).  Figures are % of the image width.  ``advect``'s own lines (which strokes
+``--emit auto`` picked and why, the anchors' depth choice, each trail's duration) are printed too.
+
+``--work DIR`` keeps the stage and the cache there and reuses them (the export resumes by itself), so a
+second run only advects; times are wall seconds with the load average (the machine is shared).
+The goals are reported, not enforced: exit status 0 unless a command fails.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import pathlib
+import re
+import subprocess
+import sys
+import tempfile
+import time
+import xml.etree.ElementTree as ET
+
+HERE = pathlib.Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE))
+
+from bench_demo import print_goals  # noqa: E402
+
+SHOTS = ("flap", "glide", "banking")
+PREROLL = 12
+VOXEL_SIZE = 0.5
+SUBSTEPS = 10
+
+
+def plain_key(src: pathlib.Path, dst: pathlib.Path) -> pathlib.Path:
+    """``src`` with every ``data-*`` attribute dropped but the root's ``data-frame`` (as an artist's plain
+    SVG paths)."""
+    ET.register_namespace("", "http://www.w3.org/2000/svg")
+    tree = ET.parse(src)
+    for el in tree.getroot().iter():
+        for k in [k for k in el.attrib if k.startswith("data-") and not (el is tree.getroot() and k == "data-frame")]:
+            del el.attrib[k]
+    tree.write(dst, encoding="unicode")
+    return dst
+
+
+def _run(args: list, what: str) -> tuple[str, float]:
+    t = time.perf_counter()
+    r = subprocess.run([str(a) for a in args], capture_output=True, text=True)
+    wall = time.perf_counter() - t
+    if r.returncode:
+        print(r.stdout[-4000:], r.stderr[-4000:], sep="\n")
+        raise SystemExit(f"{what} failed (exit {r.returncode})")
+    return r.stdout + r.stderr, wall
+
+
+def run_shot(shot: str, work: pathlib.Path) -> dict:
+    import numpy as np
+
+    from vdbflow.app import scenes
+    from vdbflow.app.demo import KEYFRAMES
+    from vdbflow.app.metrics import result_metrics
+    from vdbflow.draw.emit import TRAIL_RANGE
+    from vdbflow.io.keyframes import read_keyframe
+    from vdbflow.io.result import load_result
+
+    exe = pathlib.Path(sys.executable).with_name("vdbflow")
+    d = work / shot
+    d.mkdir(parents=True, exist_ok=True)
+    stage = d / "bird.usdc"
+    first = scenes.FIRST_FRAME - PREROLL
+    last = scenes.FIRST_FRAME + scenes.FRAMES - 1
+    load0 = os.getloadavg()[0]
+    t = time.perf_counter()
+    if not stage.is_file():
+        scenes.write_bird_scene(stage, frames=scenes.FRAMES, preroll=PREROLL, samples_per_frame=SUBSTEPS, shot=shot)
+    t_stage = time.perf_counter() - t
+    key = plain_key(KEYFRAMES[shot], d / "key.svg")
+    kf = read_keyframe(key)
+    assert all(s.emission is None and s.depth is None for s in kf.strokes), "the plain key has data-emit/-depth"
+    cache, result = d / "cache", d / "result.npz"
+    _, t_export = _run(
+        [exe, "export", stage, "--out", cache, "--voxel-size", VOXEL_SIZE, "--substeps", SUBSTEPS, "--quiet"],
+        "export",
+    )
+    advect = [exe, "advect", cache, "--keyframe", key, "--stage", stage, "--camera", scenes.CAMERA]
+    advect += ["--window", "on", "--emit", "auto", "--out", result]
+    if kf.frame is not None and kf.frame > first:
+        advect += ["--window-from", first]
+    out, t_advect = _run(advect, "advect")
+    load1 = os.getloadavg()[0]
+    print(
+        f"{shot}: stage {t_stage:.1f} s, export {t_export:.1f} s, advect {t_advect:.1f} s "
+        f"(load average {load0:.1f} before, {load1:.1f} after, {os.cpu_count()} cores)"
+    )
+    print("  $ vdbflow " + " ".join(str(a) for a in advect[1:]))
+    for line in out.splitlines():
+        if re.search(r"emit|anchor|trail|depth", line):
+            print(f"  | {line.strip()}")
+    res = load_result(result)
+    # the tips' true paths from the longest default trail before the first frame measured (the bird flew
+    # before the stage's first frame too): the metrics' recent paths need T seconds of history
+    back = TRAIL_RANGE[1] * scenes.FPS
+    emitters = scenes.emitter_paths(first - back, last, shot, samples_per_frame=4)
+    names = {s.name for s in res.strokes}
+    drawing = {s.name: s.evaluate(s.sample_params(32)) for s in kf.strokes}
+    m = result_metrics(res, emitters={k: v for k, v in emitters.items() if k in names}, drawing=drawing)
+    c = m.summary()
+    print_goals(c)
+    # where each stroke's arc ratio is smallest (the frame, and how far from the key)
+    for j, n in enumerate(m.names):
+        r = m.arc_ratio[:, j]
+        if np.isfinite(r).any():
+            i = int(np.nanargmin(r))
+            print(f"  {n:<16} arc minimum {r[i]:.2f}x at frame {m.frames[i]:g} (key {m.key_frame:g})")
+    return c
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--shot", default="flap", choices=(*SHOTS, "all"), help="default flap; all: the three")
+    ap.add_argument("--work", type=pathlib.Path, help="keep the stages and caches here and reuse them")
+    args = ap.parse_args(argv)
+    shots = SHOTS if args.shot == "all" else (args.shot,)
+    if args.work is not None:
+        for s in shots:
+            run_shot(s, args.work)
+        return 0
+    with tempfile.TemporaryDirectory(prefix="bench_plain_cli.") as td:
+        for s in shots:
+            run_shot(s, pathlib.Path(td))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,206 @@
+"""Which surface along its ray an emitted stroke's anchor takes (vdbflow.app.emitting.choose_anchors): the one whose
+recent path matches the drawing, when a nearer moving part hides the emitter at the key."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from vdbflow import advect_keyframe
+from vdbflow.app.emitting import extended_back, recent_screen_path
+
+from _emit_scene import CAM, FPS, H, VOXEL, W
+
+KEY_FRAME = 7
+KEY_T = KEY_FRAME / FPS
+SPEED, AMP, FREQ = 6.0, 1.0, 2.0
+BODY_Z, TIP_Z = 4.0, -4.0  # depths 16 and 24 from the camera at z = 20
+BODY_HALF, TIP_HALF = 4, 2  # voxels
+
+
+def body(t):
+    t = np.asarray(t, dtype=np.float64)
+    return np.stack([SPEED * (t - KEY_T), np.zeros_like(t), np.full_like(t, BODY_Z)], axis=-1)
+
+
+def tip(t):
+    """The emitter: straight behind the body's centre at the key, bobbing up and down as it goes."""
+    t = np.asarray(t, dtype=np.float64)
+    w = 2 * np.pi * FREQ
+    return np.stack([SPEED * (t - KEY_T), AMP * np.sin(w * (t - KEY_T)), np.full_like(t, TIP_Z)], axis=-1)
+
+
+def tip_velocity(t):
+    w = 2 * np.pi * FREQ
+    return np.array([SPEED, AMP * w * np.cos(w * (t - KEY_T)), 0.0])
+
+
+def two_part_cache(folder, frames=(1, 13), substeps=4):
+    """Every grid: a body cube (velocity along x) in front of a smaller bobbing tip cube, at whole voxels."""
+    from vdbflow.core.grid import SparseGrid
+    from vdbflow.core.transform import Transform
+    from vdbflow.io.manifest import make_manifest, write_manifest
+    from vdbflow.io.vdb import write_grids
+
+    xf = Transform.uniform(VOXEL)
+    man = make_manifest(folder, fps=FPS, substeps=substeps, voxel_size=VOXEL, transform=xf, frames=frames)
+
+    def cube(half):
+        r = np.arange(-half, half + 1)
+        return np.stack(np.meshgrid(r, r, r, indexing="ij"), axis=-1).reshape(-1, 3)
+
+    for s in man.samples:
+        meta = {
+            "vdbflow_time": s.time,
+            "vdbflow_frame": np.int32(s.frame),
+            "vdbflow_substep": np.int32(s.substep),
+            "vdbflow_dt": man.dt,
+            "vdbflow_fps": FPS,
+            "vdbflow_voxel_size": VOXEL,
+            "vdbflow_dilation": np.int32(0),
+            "vdbflow_prims": "/body,/tip",
+        }
+        b = cube(BODY_HALF) + np.round(body(s.time) / VOXEL).astype(np.int64)
+        p = cube(TIP_HALF) + np.round(tip(s.time) / VOXEL).astype(np.int64)
+        vals = np.concatenate(
+            [np.tile(np.float32([SPEED, 0, 0]), (len(b), 1)), np.tile(np.float32(tip_velocity(s.time)), (len(p), 1))]
+        )
+        g = SparseGrid.from_coords(
+            np.concatenate([b, p]),
+            vals,
+            transform=xf,
+            name="vel",
+            vector_type="contravariant relative",
+            metadata=meta,
+        )
+        s.path.parent.mkdir(parents=True, exist_ok=True)
+        write_grids(s.path, [g])
+    write_manifest(man)
+    return man
+
+
+def px(xyz):
+    return CAM.world_to_pixel(np.atleast_2d(xyz), W, H)[0]
+
+
+def drawn_behind(path, seconds=0.2, n=7, **extra):
+    """A plain stroke along ``path``'s projection over the last ``seconds`` before the key, from the emitter."""
+    pts = px(path(np.linspace(KEY_T, KEY_T - seconds, n)))
+    return {"points": [list(map(float, p)) for p in pts], "emit": "start", "style": {"width": 2}, **extra}
+
+
+def key(tmp_path, strokes, name="key.json"):
+    doc = {"schema": "vdbflow.strokes", "version": 2, "width": W, "height": H, "frame": KEY_FRAME}
+    doc["strokes"] = strokes
+    p = tmp_path / name
+    p.write_text(json.dumps(doc))
+    return p
+
+
+def depth_of(xyz):
+    return 20.0 - np.asarray(xyz)[..., 2]
+
+
+@pytest.fixture(scope="module")
+def cache(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("hidden") / "cache"
+    two_part_cache(folder)
+    return folder
+
+
+CORNER = np.array([0.8, 0.8, 0.0])  # on the body, where no ray goes on to the tip
+
+
+def carried():
+    return {"name": "line", "points": [[90, 60], [96, 62], [102, 60], [108, 62]], "style": {"width": 2}}
+
+
+@pytest.fixture(scope="module")
+def result(cache, tmp_path_factory):
+    d = tmp_path_factory.mktemp("k")
+    strokes = [
+        dict(drawn_behind(tip), name="hidden"),
+        dict(drawn_behind(lambda t: body(t) + CORNER), name="front"),
+        carried(),
+    ]
+    return advect_keyframe(cache, key(d, strokes), CAM)
+
+
+def test_a_hidden_emitter_gets_its_own_depth(result):
+    res = result
+    a = res.xyz_ws[:, res.emit_anchors[0]]
+    # the lift puts the anchor on the body (depth 16); its drawing is the tip's path: it goes to the tip (24)
+    assert abs(depth_of(res.strokes[0].points[0]) - 24.0) < VOXEL
+    np.testing.assert_allclose(a, tip(res.times), atol=0.1)
+    note = res.emit_notes[0]
+    assert "anchor at depth 24" in note and "2 surfaces" in note, note
+    # the key still projects onto the drawing
+    s = res.strokes_at(int(np.argmin(np.abs(res.times - KEY_T))))[0]
+    np.testing.assert_allclose(px(s.evaluate([s.domain[0]]))[0], drawn_behind(tip)["points"][0], atol=1e-6)
+
+
+def test_an_unhidden_emitter_keeps_the_front_surface(result):
+    res = result
+    a = res.xyz_ws[:, res.emit_anchors[1]]
+    assert abs(depth_of(res.strokes[1].points[0]) - 16.0) < VOXEL  # the middle of the body along its ray
+    np.testing.assert_allclose(a[:, :2], (body(res.times) + CORNER)[:, :2], atol=0.1)
+    assert "depth" not in res.emit_notes[1]  # one surface: nothing to choose
+
+
+def test_an_explicit_depth_is_kept(cache, tmp_path):
+    res = advect_keyframe(cache, key(tmp_path, [dict(drawn_behind(tip), name="hidden", depth=16.0)]), CAM)
+    np.testing.assert_allclose(depth_of(res.xyz_ws[:, res.emit_anchors[0]]), 16.0, atol=1e-9)
+
+
+def test_the_key_at_the_first_sample_traces_the_candidates_back(cache, tmp_path):
+    """Advected forward only from the key (frames=(7, 13)): the candidates are traced back alone."""
+    res = advect_keyframe(cache, key(tmp_path, [dict(drawn_behind(tip), name="hidden")]), CAM, frames=(7, 13))
+    assert res.times[0] == pytest.approx(KEY_T)
+    np.testing.assert_allclose(res.xyz_ws[:, res.emit_anchors[0]], tip(res.times), atol=0.1)
+    assert res.xyz_ws.shape[1] == 1  # only the anchor: the candidate that lost is not in the result
+
+
+def test_carried_strokes_are_bit_for_bit_unchanged(result, cache, tmp_path):
+    alone = advect_keyframe(cache, key(tmp_path, [carried()], "alone.json"), CAM)
+    n = int(result.sample_counts[2])
+    np.testing.assert_array_equal(result.xyz_ws[:, :n], alone.xyz_ws)
+    np.testing.assert_array_equal(result.inside[:, :n], alone.inside)
+    for i in range(len(result.times)):
+        for a, b in zip(result.curves.curve(i, 2), alone.curves.curve(i, 0)):
+            np.testing.assert_array_equal(a, b)
+    assert result.xyz_ws.shape[1] == n + 2  # the samples and the two anchors, no candidates left over
+
+
+def test_recent_screen_path_is_the_stretch_back_from_the_key():
+    path = np.stack([np.arange(10.0), np.zeros(10)], axis=1)  # 1 px a sample, the key at sample 7
+    got = recent_screen_path(path, 7, 2.5)
+    np.testing.assert_allclose(got, [[7, 0], [6, 0], [5, 0], [4.5, 0]])
+    np.testing.assert_allclose(recent_screen_path(path, 2, 10.0), [[2, 0], [1, 0], [0, 0]])  # all there is
+
+
+def test_extended_back_continues_the_first_step():
+    t = np.array([1.0, 1.5, 2.0])
+    a = np.array([[0.0, 0, 0], [1.0, 2, 0], [3.0, 3, 0]])
+    tt, aa = extended_back(t, a, 0.25)
+    np.testing.assert_allclose(tt, [0.75, 1.0, 1.5, 2.0])
+    np.testing.assert_allclose(aa, [[-0.5, -1, 0], *a])
+    assert extended_back(t[:1], a[:1], 0.25)[0].shape == (1,)
+
+
+def test_a_trail_at_the_first_sample_is_not_a_point(tmp_path_factory):
+    """The first sample is more than T before the key and the cache has nothing before it: the trail is
+    what the anchor emitted on its first step's line, as long as the emitter's speed makes it."""
+    from _emit_scene import bobbing_cache, contrail, keyframe
+
+    folder = tmp_path_factory.mktemp("bob") / "cache"
+    bobbing_cache(folder)
+    res = advect_keyframe(folder, keyframe(tmp_path_factory.mktemp("k") / "k.json", [contrail("tip", trail=0.15)]), CAM)
+    assert res.times[0] < KEY_T - 0.15
+    k = int(np.argmin(np.abs(res.times - KEY_T)))
+    curves = [res.strokes_at(i)[0] for i in (0, k)]
+    length = [
+        np.linalg.norm(np.diff(px(s.evaluate(np.linspace(*s.domain, 200))), axis=0), axis=1).sum() for s in curves
+    ]
+    assert length[0] > 0.5 * length[1], length
