@@ -12,7 +12,8 @@ This module owns
   replaced by advected positions, one list per time;
 * :func:`evaluate_nurbs` -- vectorised rational NURBS evaluation,
   ``C(u) = sum_i N_ip(u) w_i P_i / sum_i N_ip(u) w_i`` (thesis eq. 5.1),
-  done on homogeneous coordinates with :class:`scipy.interpolate.BSpline`;
+  done on homogeneous coordinates with :func:`bspline_basis` (de Boor's recursion, bit for bit
+  :class:`scipy.interpolate.BSpline`'s values);
 * exact constructors: lines, quadratic and cubic Béziers become degree-3
   pieces of one clamped NURBS with knots of multiplicity 3 at the joins
   (:func:`bezier_nurbs`); elliptical arcs and circles become *rational*
@@ -45,6 +46,7 @@ __all__ = [
     "Stroke",
     "Stroke2D",
     "evaluate_nurbs",
+    "bspline_basis",
     "line_piece",
     "quadratic_piece",
     "cubic_piece",
@@ -52,6 +54,7 @@ __all__ = [
     "bezier_nurbs",
     "circle_nurbs",
     "strokes_over_time",
+    "profile_at_points",
 ]
 
 #: the largest number of control points a stroke may have
@@ -200,6 +203,14 @@ class StrokeStyle:
         If given, ``width`` is the width at this depth and the drawn width
         scales as ``width_depth / depth`` (lines thin out as they recede, as
         a world-space width would); None keeps the width constant on screen.
+    profile : tuple of (u, width factor, opacity factor) or None
+        Width and opacity along the stroke: nodes at increasing curve parameters ``u`` (the
+        stroke's own, so they stay on the same material as it is carried and refit; an emitted
+        stroke's trail has at age ``s`` the drawn stroke's parameter at arc fraction ``s``, so
+        its profile is read as age), interpolated linearly between them and held beyond them.
+        At ``u`` the outline is ``width * factor`` wide and ``opacity * factor`` opaque (at most
+        1); factors are finite and >= 0.  None (the default): the same width and opacity all
+        along.  :func:`profile_at_points` makes one from per-control-point values.
     """
 
     color: tuple = (0.0, 0.0, 0.0)
@@ -209,9 +220,11 @@ class StrokeStyle:
     fill_opacity: float = 1.0
     canvas_width: float | None = None
     width_depth: float | None = None
+    profile: tuple | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "color", _color(self.color, "stroke colour"))
+        object.__setattr__(self, "profile", _profile(self.profile))
         if self.fill is not None:
             object.__setattr__(self, "fill", _color(self.fill, "fill colour"))
         for name in ("opacity", "fill_opacity"):
@@ -236,6 +249,7 @@ class StrokeStyle:
             "fill_opacity": self.fill_opacity,
             "canvas_width": self.canvas_width,
             "width_depth": self.width_depth,
+            **({} if self.profile is None else {"profile": [list(n) for n in self.profile]}),
         }
 
     @classmethod
@@ -248,6 +262,76 @@ class StrokeStyle:
         if extra:
             raise StrokeError(f"unknown style keys {sorted(extra)}; known: {sorted(known)}")
         return cls(**d)
+
+    def factors_at(self, u) -> tuple[np.ndarray, np.ndarray]:
+        """``(width factors (M,), opacity factors (M,))`` of the :attr:`profile` at parameters ``u``
+        (M,); ones without a profile."""
+        uu = np.asarray(u, dtype=np.float64).reshape(-1)
+        if self.profile is None:
+            return np.ones(len(uu)), np.ones(len(uu))
+        n = np.asarray(self.profile, dtype=np.float64)
+        return np.interp(uu, n[:, 0], n[:, 1]), np.interp(uu, n[:, 0], n[:, 2])
+
+
+def _profile(value):
+    """A style's ``profile`` checked and stored as a tuple of float triples (None stays None)."""
+    if value is None:
+        return None
+    try:
+        n = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise StrokeError(
+            f"a style's profile must be (u, width factor, opacity factor) triples, got {value!r}"
+        ) from None
+    if n.ndim != 2 or n.shape[1] != 3 or len(n) < 1:
+        raise StrokeError(f"a style's profile must be (u, width factor, opacity factor) triples, got shape {n.shape}")
+    if not np.all(np.isfinite(n)) or np.any(n[:, 1:] < 0):
+        raise StrokeError("a style's profile needs finite parameters and factors >= 0")
+    if np.any(np.diff(n[:, 0]) < 0):
+        raise StrokeError("a style's profile needs increasing parameters")
+    return tuple(tuple(float(x) for x in row) for row in n)
+
+
+def profile_at_points(knots, degree: int, widths=None, opacities=None) -> tuple | None:
+    """A :attr:`StrokeStyle.profile` from values at a curve's control points (a Grease Pencil
+    stroke's per-point radius and opacity), each at the point's Greville abscissa (its parameter on a
+    degree-1 curve), as factors of their mean.
+
+    Parameters
+    ----------
+    knots : ndarray of shape (K + degree + 1,)
+    degree : int
+    widths, opacities : ndarray of shape (K,) or None
+        Per-point values (None: uniform).
+
+    Returns
+    -------
+    tuple or None
+        The profile, and None when both are uniform (to 1e-9 of their mean), so a uniform stroke
+        keeps the uniform style.
+    """
+    kn = np.asarray(knots, dtype=np.float64).reshape(-1)
+    p = int(degree)
+    k = len(kn) - p - 1
+    u = np.array([kn[i + 1 : i + p + 1].mean() for i in range(k)]) if p > 0 else kn[:k]
+
+    def factors(v):
+        if v is None:
+            return np.ones(k), True
+        a = np.asarray(v, dtype=np.float64).reshape(-1)
+        if len(a) != k:
+            raise StrokeError(f"{len(a)} values for a curve of {k} control points")
+        m = float(a.mean())
+        if not (m > 0 and math.isfinite(m)):
+            return np.ones(k), True
+        f = a / m
+        return f, bool(np.all(np.abs(f - 1.0) <= 1e-9))
+
+    wf, w_flat = factors(widths)
+    of, o_flat = factors(opacities)
+    if w_flat and o_flat:
+        return None
+    return _profile(np.stack([u, wf, of], axis=1))
 
 
 # -- NURBS evaluation -----------------------------------------------------------------------
@@ -294,6 +378,50 @@ def _check_nurbs(points, weights, degree, knots, dim: int, name: str):
     return p, w, degree, t
 
 
+def bspline_basis(knots, degree: int, u) -> tuple[np.ndarray, np.ndarray]:
+    """The B-spline basis functions that are non-zero at parameters ``u`` (de Boor's recursion).
+
+    The same arithmetic, in the same order, as :class:`scipy.interpolate.BSpline` (its
+    ``_deBoor_D``, with ``extrapolate=True``): the values equal scipy's bit for bit
+    (``tests/test_strokes.py``), without importing ``scipy.interpolate`` (0.3-0.6 s of a new
+    process's start-up).
+
+    Parameters
+    ----------
+    knots : ndarray of shape (K + degree + 1,)
+        Non-decreasing knot vector.
+    degree : int
+    u : ndarray of shape (M,)
+        Parameters inside the domain ``[knots[degree], knots[K]]`` (or NaN).
+
+    Returns
+    -------
+    basis : ndarray of shape (M, degree + 1)
+        ``basis[m, a]`` is ``N_{first[m] + a}(u[m])``.
+    first : ndarray of shape (M,) int64
+        The index of the first of them: the span ``knots[first + degree] <= u < knots[first + degree + 1]``
+        (the last span for the domain's upper end).
+    """
+    t = np.asarray(knots, dtype=np.float64)
+    x = np.asarray(u, dtype=np.float64).reshape(-1)
+    k = int(degree)
+    n = len(t) - k - 1
+    ell = np.clip(np.searchsorted(t, x, side="right") - 1, k, n - 1)
+    h = np.zeros((len(x), k + 1))
+    h[:, 0] = 1.0
+    for j in range(1, k + 1):
+        saved = np.zeros(len(x))
+        for i in range(1, j + 1):
+            xb, xa = t[ell + i], t[ell + i - j]
+            same = xb == xa
+            w = h[:, i - 1] / np.where(same, 1.0, xb - xa)
+            h[:, i - 1] = np.where(same, saved, saved + w * (xb - x))
+            saved = np.where(same, 0.0, w * (x - xa))
+        h[:, j] = saved
+    h[np.isnan(x)] = np.nan  # scipy's value for a NaN parameter
+    return h, ell - k
+
+
 def evaluate_nurbs(points, weights, knots, degree: int, u) -> np.ndarray:
     """Evaluate a rational NURBS curve at parameters ``u``.
 
@@ -313,17 +441,18 @@ def evaluate_nurbs(points, weights, knots, degree: int, u) -> np.ndarray:
     -------
     ndarray of shape (M, D)
     """
-    from scipy.interpolate import BSpline
-
     p = np.asarray(points, dtype=np.float64)
     w = np.asarray(weights, dtype=np.float64)
     t = np.asarray(knots, dtype=np.float64)
     uu = np.clip(np.asarray(u, dtype=np.float64).reshape(-1), t[degree], t[len(p)])
-    check_allocation(uu.size * (p.shape[1] + 1) * 8 * 4, "evaluating a curve")
+    check_allocation(uu.size * (p.shape[1] + 1) * 8 * (degree + 4), "evaluating a curve")
     h = np.concatenate([p * w[:, None], w[:, None]], axis=1)
-    # the upper end of the domain belongs to the last non-empty span (extrapolate=True
-    # makes scipy use that span's polynomial there)
-    val = BSpline(t, h, degree, extrapolate=True)(uu)
+    # the upper end of the domain belongs to the last non-empty span (as scipy's BSpline with
+    # extrapolate=True: that span's polynomial there); summed in scipy's order, bit for bit its value
+    basis, first = bspline_basis(t, degree, uu)
+    val = np.zeros((uu.size, h.shape[1]))
+    for a in range(degree + 1):
+        val += h[first + a] * basis[:, a : a + 1]
     return val[:, :-1] / val[:, -1:]
 
 
