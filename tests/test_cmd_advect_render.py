@@ -299,6 +299,19 @@ def test_render_command_as_subprocess(tmp_path):
 def uniform_cache(folder, v=(2.0, 0.0, 0.0), frames=(1, 4), substeps=2, half=6, voxel=0.5, step=(0, 0, 0)):
     """A cache whose every grid is a cube of constant velocity ``v`` (moved by ``step`` voxels a sample);
     ``v`` and ``step`` may also be functions of the sample's time (its velocity, and its offset in voxels)."""
+
+    def shift(n, t):
+        return step(t) if callable(step) else n * np.asarray(step, np.int64)
+
+    def vel(t):
+        return v(t) if callable(v) else v
+
+    return cubes_cache(folder, [(half, shift, vel)], frames=frames, substeps=substeps, voxel=voxel)
+
+
+def cubes_cache(folder, parts, *, frames, substeps, voxel, prims="/cube"):
+    """A cache whose every grid holds cubes of voxels: ``parts`` is a list of ``(half, shift, v)``, a cube of
+    half-size ``half`` voxels offset by ``shift(n, t)`` voxels at sample ``n`` (time ``t``), holding ``v(t)``."""
     from vdbflow.core.grid import SparseGrid
     from vdbflow.io.manifest import make_manifest, write_manifest
     from vdbflow.core.transform import Transform
@@ -306,8 +319,6 @@ def uniform_cache(folder, v=(2.0, 0.0, 0.0), frames=(1, 4), substeps=2, half=6, 
 
     xf = Transform.uniform(voxel)
     man = make_manifest(folder, fps=24.0, substeps=substeps, voxel_size=voxel, transform=xf, frames=frames)
-    r = np.arange(-half, half + 1)
-    ijk = np.stack(np.meshgrid(r, r, r, indexing="ij"), axis=-1).reshape(-1, 3)
     for n, s in enumerate(man.samples):
         meta = {
             "vdbflow_time": s.time,
@@ -317,12 +328,17 @@ def uniform_cache(folder, v=(2.0, 0.0, 0.0), frames=(1, 4), substeps=2, half=6, 
             "vdbflow_fps": 24.0,
             "vdbflow_voxel_size": voxel,
             "vdbflow_dilation": np.int32(0),
-            "vdbflow_prims": "/cube",
+            "vdbflow_prims": prims,
         }
-        shift = step(s.time) if callable(step) else n * np.asarray(step, np.int64)
+        coords, values = [], []
+        for half, shift, v in parts:
+            r = np.arange(-half, half + 1)
+            ijk = np.stack(np.meshgrid(r, r, r, indexing="ij"), axis=-1).reshape(-1, 3)
+            coords.append(ijk + np.asarray(shift(n, s.time), np.int64))
+            values.append(np.tile(np.float32(v(s.time)), (len(ijk), 1)))
         g = SparseGrid.from_coords(
-            ijk + np.asarray(shift, np.int64),
-            np.tile(np.float32(v(s.time) if callable(v) else v), (len(ijk), 1)),
+            np.concatenate(coords),
+            np.concatenate(values),
             transform=xf,
             name="vel",
             vector_type="contravariant relative",

@@ -39,46 +39,13 @@ def tip_velocity(t):
 
 def two_part_cache(folder, frames=(1, 13), substeps=4):
     """Every grid: a body cube (velocity along x) in front of a smaller bobbing tip cube, at whole voxels."""
-    from vdbflow.core.grid import SparseGrid
-    from vdbflow.core.transform import Transform
-    from vdbflow.io.manifest import make_manifest, write_manifest
-    from vdbflow.io.vdb import write_grids
+    from test_cmd_advect_render import cubes_cache
 
-    xf = Transform.uniform(VOXEL)
-    man = make_manifest(folder, fps=FPS, substeps=substeps, voxel_size=VOXEL, transform=xf, frames=frames)
+    def at(path):
+        return lambda n, t: np.round(path(t) / VOXEL).astype(np.int64)
 
-    def cube(half):
-        r = np.arange(-half, half + 1)
-        return np.stack(np.meshgrid(r, r, r, indexing="ij"), axis=-1).reshape(-1, 3)
-
-    for s in man.samples:
-        meta = {
-            "vdbflow_time": s.time,
-            "vdbflow_frame": np.int32(s.frame),
-            "vdbflow_substep": np.int32(s.substep),
-            "vdbflow_dt": man.dt,
-            "vdbflow_fps": FPS,
-            "vdbflow_voxel_size": VOXEL,
-            "vdbflow_dilation": np.int32(0),
-            "vdbflow_prims": "/body,/tip",
-        }
-        b = cube(BODY_HALF) + np.round(body(s.time) / VOXEL).astype(np.int64)
-        p = cube(TIP_HALF) + np.round(tip(s.time) / VOXEL).astype(np.int64)
-        vals = np.concatenate(
-            [np.tile(np.float32([SPEED, 0, 0]), (len(b), 1)), np.tile(np.float32(tip_velocity(s.time)), (len(p), 1))]
-        )
-        g = SparseGrid.from_coords(
-            np.concatenate([b, p]),
-            vals,
-            transform=xf,
-            name="vel",
-            vector_type="contravariant relative",
-            metadata=meta,
-        )
-        s.path.parent.mkdir(parents=True, exist_ok=True)
-        write_grids(s.path, [g])
-    write_manifest(man)
-    return man
+    parts = [(BODY_HALF, at(body), lambda t: [SPEED, 0.0, 0.0]), (TIP_HALF, at(tip), tip_velocity)]
+    return cubes_cache(folder, parts, frames=frames, substeps=substeps, voxel=VOXEL, prims="/body,/tip")
 
 
 def px(xyz):
