@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -212,6 +214,26 @@ def test_a_window_of_a_frame_writes_the_whole_frame_s_file(tmp_path):
         write_image(tmp_path / "bad.png", part, window=(60, 11, 70, 40))
 
 
+def test_a_png_s_compression_level_changes_its_bytes_not_its_pixels(tmp_path):
+    """png_level (--watch writes level 1): another zlib stream, the same pixels, in 8 and 16 bits."""
+    frames = render_frames(clip(2), CAM, tmp_path / "default", formats=["png"], width=W, height=H)["png"]
+    fast = render_frames(clip(2), CAM, tmp_path / "fast", formats=["png"], width=W, height=H, png_level=1)["png"]
+    for a, b in zip(frames, fast):
+        pa, pb = read_image(a)[0], read_image(b)[0]
+        assert pa[..., 3].any()
+        np.testing.assert_array_equal(pa, pb)
+        assert Path(a).read_bytes() != Path(b).read_bytes()  # another zlib stream
+    px = np.random.default_rng(3).random((H, W, 3)).astype(np.float32)
+    for dtype, size in (("uint8", 1), ("uint16", 2)):
+        write_image(tmp_path / "six.png", px, dtype=dtype)
+        write_image(tmp_path / "stored.png", px, dtype=dtype, png_level=0)  # zlib's stored blocks
+        np.testing.assert_array_equal(read_image(tmp_path / "stored.png")[0], read_image(tmp_path / "six.png")[0])
+        assert (tmp_path / "stored.png").stat().st_size > W * H * 3 * size
+    with pytest.raises(RenderError, match="compression level must be 0-9, got 12"):
+        write_image(tmp_path / "bad.png", np.zeros((4, 4, 4), np.float32), png_level=12)
+    assert not (tmp_path / "bad.png").exists()
+
+
 def test_drawn_box_holds_everything_rasterize_draws():
     from vdbflow.draw.render import display_list, drawn_box, rasterize
 
@@ -297,6 +319,30 @@ def test_svg_frames_are_z_ordered(tmp_path):
     assert paths[1].values["stroke"] == "#ff0000" and float(paths[1].values["stroke-opacity"]) == 0.5
     bb = paths[1].bbox()
     assert bb[0] == pytest.approx(10, abs=0.01) and bb[2] == pytest.approx(110, abs=0.01)
+
+
+def test_svg_frames_draw_width_and_opacity_along_a_stroke():
+    import skia
+
+    from vdbflow.draw.render import render_frame
+    from vdbflow.draw.svg_out import svg_text
+
+    # a bent stroke, 8 px wide and opaque at its start, 2 px and a quarter opaque at its end
+    st = StrokeStyle(color=(0, 1, 0), width=8, canvas_width=W, profile=[(0, 1, 1), (1, 0.25, 0.25)])
+    s = Stroke(CAM.pixel_to_world([(10, 50), (60, 10), (110, 40)], [20, 20, 20], W, H), degree=2, style=st, name="t")
+    img, items = render_frame([s], CAM, W, H, per_span=64)
+    text = svg_text(items, W, H)
+    assert 'mask="url(#item0-opacity)"' in text and 'fill-rule="nonzero"' in text
+    # drawn by skia's own SVG renderer (8 bits), the SVG frame is the raster frame
+    dom = skia.SVGDOM.MakeFromStream(skia.MemoryStream(text.encode()))
+    surface = skia.Surface(W, H)
+    with surface as canvas:
+        dom.render(canvas)
+    a = surface.makeImageSnapshot().toarray()[..., 3] / 255.0
+    ref = img[..., 3]
+    assert a.sum() == pytest.approx(ref.sum(), rel=0.01)
+    assert np.abs(a - ref).max() < 0.2 and (np.abs(a - ref) > 0.05).mean() < 0.002
+    assert a[50, 10] == pytest.approx(1.0, abs=0.01) and a[:, 108].max() == pytest.approx(0.27, abs=0.03)
 
 
 def test_preview_contact_sheet_and_gif(tmp_path):
