@@ -113,3 +113,15 @@ def test_coherence_verdicts_follow_the_goals():
     assert "met" not in both and both.count("<table>") == 2 and "<b>world</b>" in both
     png = report.coherence_plot_png(good, title="t")
     assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 10_000
+
+
+def test_the_stage_table_has_cpu_time_and_says_what_ran_beside():
+    log = report.StageLog()
+    with log.stage("here"):
+        pass
+    log.stages.append(report.Stage("there", 2.5, 1 << 20, "a note", cpu_seconds=2.25, parallel=True))
+    frag = report.stages_fragment(log)
+    assert "CPU (s)" in frag and "2.25" in frag
+    assert "beside the others (in a second process); a note" in frag
+    # the total is the wall time of this process's stages, not a sum over the overlapping ones
+    assert log.total_seconds < 2.5

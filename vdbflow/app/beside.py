@@ -55,7 +55,7 @@ def _init() -> None:
 
 def _warm() -> None:
     """Import what the tasks use while this process writes the scene."""
-    from . import advect, demo, distributed, render  # noqa: F401
+    from . import advect, distributed, metrics, render, scenes  # noqa: F401
     from ..field import sequence  # noqa: F401
 
 

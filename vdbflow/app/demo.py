@@ -303,7 +303,7 @@ def _beside(run: _Run, rec, got) -> None:
     """Record a stage that ran in the second process (``got``: :meth:`Beside.take`'s pair): its own
     time, CPU time and memory there, in place of the wait for it that ``rec`` measured here."""
     side, _value = got
-    side.note = "; ".join(x for x in (side.note, rec.note, "beside the others") if x and x != "reused")
+    side.note = "; ".join(x for x in (side.note, rec.note) if x and x != "reused")
     i = next(i for i in range(len(run.log.stages) - 1, -1, -1) if run.log.stages[i] is rec)
     run.log.stages[i] = side
 

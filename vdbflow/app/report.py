@@ -298,8 +298,12 @@ def write_report(path, *, title: str, sections: Sequence[tuple[str, str]]) -> Pa
     return path
 
 
+def _note(s: Stage) -> str:
+    return "; ".join(x for x in ("beside the others (in a second process)" if s.parallel else "", s.note) if x)
+
+
 def stages_fragment(log: StageLog) -> str:
-    rows = [(s.name, f"{s.seconds:.2f}", f"{s.cpu_seconds:.2f}", _fmt_bytes(s.peak_rss), s.note) for s in log.stages]
+    rows = [(s.name, f"{s.seconds:.2f}", f"{s.cpu_seconds:.2f}", _fmt_bytes(s.peak_rss), _note(s)) for s in log.stages]
     rows.append(("total", f"{log.total_seconds:.2f}", f"{sum(s.cpu_seconds for s in log.stages):.2f}", "", ""))
     return _table(("stage", "time (s)", "CPU (s)", "peak RSS", "note"), rows)
 
