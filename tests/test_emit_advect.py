@@ -361,3 +361,59 @@ def test_the_trails_width_and_opacity_are_the_drawings_read_as_age(cache, tmp_pa
     # the carried stroke: by its samples' parameter, its start wide and its end thin wherever it goes
     (item,) = display_list([back.strokes_at(len(res.times) - 1)[2]], CAM, W, H, per_span=64)
     assert item.widths[0][0] == pytest.approx(6) and item.widths[0][-1] == pytest.approx(0.6)
+
+
+def _drawn_at(t, name, **emit):
+    """A contrail drawn behind the cube where it is at time ``t`` (4 points, emitted from its start)."""
+    from _emit_scene import centre, key_pixel
+
+    a = key_pixel(centre(t), t)[0]
+    pts = [a, a + [-12, -6], a + [-24, -4], a + [-36, 2]]
+    return {
+        "name": name,
+        "points": [list(map(float, p)) for p in pts],
+        "style": {"color": [1, 0, 0], "width": 2},
+        **emit,
+    }
+
+
+def test_two_keys_each_the_drawing_at_its_key_and_the_path_between(cache, tmp_path):
+    """Two keys (frames 1 and 13): an emitted stroke is each key's single-key trail blended by the
+    in-betweening weight, so it is drawing A at key A, drawing B at key B, and the anchor's path
+    more than T from both."""
+    from vdbflow.io.keyframes import read_keyframe
+
+    ta, tb, T = 1 / FPS, 13 / FPS, 0.1
+    ka = keyframe(tmp_path / "a.json", [_drawn_at(ta, "tip", emit="start", trail=T), _drawn_at(ta, "free")], 1)
+    kb = keyframe(tmp_path / "b.json", [_drawn_at(tb, "tip", emit="start", trail=T), _drawn_at(tb, "free")], 13)
+    res = advect_keyframe(cache, ka, CAM, key_b=kb)
+    assert res.emit_anchors.tolist() == [res.xyz_ws.shape[1] - 1, -1] and res.strokes[0].emission.trail == T
+    assert "key A's trail 0.1 s (from the key frame)" in res.emit_notes[0]
+    for t, key in ((ta, ka), (tb, kb)):
+        i = int(np.argmin(np.abs(res.times - t)))
+        drawn = read_keyframe(key).strokes[0]
+        s = res.strokes_at(i)[0]
+        u = np.linspace(*s.domain, 200)
+        assert np.abs(px(s.evaluate(u)) - drawn.evaluate(u)).max() <= 0.5  # the drawing at its key
+    between = [i for i, t in enumerate(res.times) if t - T > ta + 1e-9 and t < tb - T - 1e-9]
+    assert len(between) >= 20
+    worst = max(sym_dist(curve_px(res, i, 0), path_px(res, 0, res.times[i], T)) for i in between)
+    assert worst < 0.5, worst  # the anchor's path, both ways
+    # no pop: frame to frame, as smooth as each key's own single-key trail with the same T (whose
+    # transition from the drawing to the path over T is the documented one), plus the blend's small share
+
+    def steps(r):
+        return [sym_dist(curve_px(r, i, 0), curve_px(r, i + 1, 0)) for i in range(len(r.times) - 1)]
+
+    single = max(max(steps(advect_keyframe(cache, k, CAM, frames=(1, 13)))) for k in (ka, kb))
+    assert max(steps(res)) < single + 0.25, (max(steps(res)), single)  # measured 5.00 against 4.96
+    # the anchor stays on the emitter all the way
+    from _emit_scene import centre
+
+    np.testing.assert_allclose(res.xyz_ws[:, res.emit_anchors[0], :2], centre(res.times)[:, :2], atol=0.05)
+    # keys that disagree on the attached end are refused; auto needs a single key
+    bad = keyframe(tmp_path / "c.json", [_drawn_at(tb, "tip", emit="end"), _drawn_at(tb, "free")], 13)
+    with pytest.raises(StrokeError, match="emitted from its end, key A's from its start"):
+        advect_keyframe(cache, ka, CAM, key_b=bad)
+    with pytest.raises(StrokeError, match="single key"):
+        advect_keyframe(cache, ka, CAM, key_b=kb, emit="auto")

@@ -109,7 +109,8 @@ def advect_keyframe(
         also every unmarked open stroke with exactly one end on the key's own grid (the character, not the window's wake)
         and most of the rest off it (:func:`vdbflow.app.emitting.choose_emissions`; the
         result's ``emit_notes`` say why), ``none`` none (every stroke carried).  Emitted
-        strokes need ``samples="dense"`` and a single key.
+        strokes need ``samples="dense"``; with two keys ``auto`` is refused, key A's marks serve both
+        keys, and an emitted stroke is the in-betweening blend of each key's own trail.
     fields_memo : dict or None
         Kept between calls with the same cache and options (``vdbflow advect --watch``): the fields
         the points were carried through are kept and reused (see :func:`vdbflow.advect_sequence`);
@@ -150,11 +151,13 @@ def advect_keyframe(
     if emit not in EMIT_CHOICES:
         raise StrokeError(f"emit must be one of {', '.join(EMIT_CHOICES)}, got {emit!r}")
     marked = emit == "attr" and any(s.emission is not None for s in kf.strokes)
-    if (marked or emit == "auto") and (key_b is not None or refit.samples != "dense"):
+    if (marked or emit == "auto") and refit.samples != "dense":
         raise StrokeError(
-            f"emitted strokes need samples='dense' and a single key (two-key in-betweening and control points "
-            f"carry every stroke): use emit='none' (--emit none){' or remove data-emit' if marked else ''}"
+            f"emitted strokes need samples='dense' (control points carry every stroke): use emit='none' "
+            f"(--emit none){' or remove data-emit' if marked else ''}"
         )
+    if emit == "auto" and key_b is not None:
+        raise StrokeError("emit='auto' picks strokes on a single key: with two keys mark them (data-emit) instead")
     space = man.extra.get("space", "world") if isinstance(man.extra, dict) else "world"
     # how the points are carried: the group advect_sequence and inbetween share, its frame resolved
     integration = dataclasses.replace(integration, frame=advection_frame(integration.frame, camera, space))
@@ -178,6 +181,7 @@ def advect_keyframe(
             blend=blend,
             settings=settings,
             advect=advect,
+            emit=emit,
         )
     fps = man.fps
     f0, f1 = (man.frames[0], man.frames[1] + (man.substeps - 1) / man.substeps) if frames is None else frames
@@ -459,9 +463,11 @@ def _advect_two_keys(
     blend,
     settings=None,
     advect=None,
+    emit: str = "attr",
 ) -> AdvectResult:
     from ..draw.lift import lift_strokes
     from ..io.vdb import read_grid
+    from .emitting import anchors, centre_anchors, choose_emissions, emitted_curves
 
     man = seq.manifest
     if man.extra.get("space") == "pixels":
@@ -488,6 +494,11 @@ def _advect_two_keys(
                 f"{kb.path or 'key B'}: stroke {i} ({y.name!r}) does not match key A's "
                 f"{x.name!r} (control points, degree, knots and weights must agree)"
             )
+        if x.emission is not None and y.emission is not None and x.emission.end != y.emission.end:
+            raise StrokeError(
+                f"{kb.path or 'key B'}: stroke {i} ({y.name!r}) is emitted from its {y.emission.end}, key A's "
+                f"from its {x.emission.end}"
+            )
     fps = man.fps
     t_a, t_b = fa / fps, fb / fps
     ts = man.times
@@ -497,11 +508,12 @@ def _advect_two_keys(
             f"frames {man.frames[0]}..{man.frames[1]}"
         )
     inset = lift.inset_voxels * man.voxel_size
+    field_a, field_b = (read_grid(man.nearest(t).path, man.grid) for t in (t_a, t_b))
     la = lift_strokes(
         a_s,
         camera,
         t_a,
-        field=read_grid(man.nearest(t_a).path, man.grid),
+        field=field_a,
         depth=lift.depth,
         fallback_depth=lift.fallback_depth,
         preserve_projection=False,
@@ -512,16 +524,26 @@ def _advect_two_keys(
         b_s,
         camera,
         t_b,
-        field=read_grid(man.nearest(t_b).path, man.grid),
+        field=field_b,
         fallback_depth=lift.fallback_depth,
         preserve_projection=False,
         inset=inset,
     )
+    # emitted strokes: key A's marks (and duration, air) for both keys, each key's anchor on its own field
+    la, _ = choose_emissions(la, emit)
+    lb = [dataclasses.replace(y, emission=x.emission) for x, y in zip(la, lb)]
+    emitted = np.array([s.emission is not None for s in la])
+    if emitted.any() and lift.depth is None:
+        la = centre_anchors(la, a_s, camera.at(t_a), field_a, voxel_size=man.voxel_size)
+        lb = centre_anchors(lb, b_s, camera.at(t_b), field_b, voxel_size=man.voxel_size)
     from ..field.inbetweening import inbetween
 
     settings = settings or Refit("control", 1.0, 0.0, 0.0, False).settings()
     xa, params, counts = _carried_points(a_s, la, settings)
     xb, _, _ = _carried_points(a_s, lb, settings)  # key A's parameters: the same material on both keys
+    n_samples = len(xa)
+    if emitted.any():  # each emitted stroke's anchor, after the samples: from key A forward, from B back
+        xa, xb = np.concatenate([xa, anchors(la)]), np.concatenate([xb, anchors(lb)])
     ib = inbetween(
         seq,
         xa,
@@ -535,13 +557,25 @@ def _advect_two_keys(
     )
     inside = np.asarray(ib.forward.inside) | np.asarray(ib.backward.inside)
     track = camera if hasattr(camera, "times") else CameraTrack([t_a], (camera,))
-    curves = None
+    curves = emit_anchors = None
+    notes = [""] * len(la)
     if params is not None:
         from ..draw.refit import blend_curves
 
         times = np.asarray(ib.times)
-        fwd = _refit_one(la, params, counts, np.asarray(ib.forward.xyz_ws), 0, times * fps, settings)
-        bwd = _refit_one(lb, params, counts, np.asarray(ib.backward.xyz_ws), len(times) - 1, times * fps, settings)
+        xf, xr = np.asarray(ib.forward.xyz_ws), np.asarray(ib.backward.xyz_ws)
+        fwd = _refit_one(la, params, counts, xf, 0, times * fps, settings)
+        bwd = _refit_one(lb, params, counts, xr, len(times) - 1, times * fps, settings)
+        if emitted.any():
+            # each key's single-key trail (the drawing at its key, the anchor's path more than T from it),
+            # blended by the in-betweening weight as the carried curves are
+            emit_anchors = np.where(emitted, n_samples + np.cumsum(emitted) - 1, -1)
+            kw = {"camera": track, "image_size": (ka.width, ka.height), "frames": times * fps, "settings": settings}
+            for m in np.nonzero(emitted)[0]:
+                j = emit_anchors[m]
+                fwd[m], la[m], how_a = emitted_curves(a_s[m], la[m], times, xf[:, j], 0, **kw)
+                bwd[m], lb[m], how_b = emitted_curves(b_s[m], lb[m], times, xr[:, j], len(times) - 1, **kw)
+                notes[m] = f"emitted (data-emit) from its {la[m].emission.end}; key A's trail {how_a}; key B's {how_b}"
         curves = CurveTrack.from_curves(
             [blend_curves(f, b, ib.weights, s.degree) for f, b, s in zip(fwd, bwd, la)], [s.degree for s in la]
         )
@@ -561,4 +595,6 @@ def _advect_two_keys(
         sample_counts=counts,
         curves=curves,
         refit=settings,
+        emit_anchors=emit_anchors,
+        emit_notes=tuple(notes),
     )
