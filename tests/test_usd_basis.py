@@ -80,6 +80,30 @@ def test_render_command_writes_basis_curves(tmp_path, capsys):
     np.testing.assert_allclose(np.array(tail.GetWidthsAttr().Get(2.0)) * W / (z * span), 2.0, rtol=1e-5)
 
 
+def test_basis_curves_carry_the_width_along_a_stroke(tmp_path, capsys):
+    import dataclasses
+
+    from vdbflow.adapters.usd.basis import vertex_params
+    from vdbflow.io.result import save_result
+
+    res = synthetic_result()
+    tail = res.strokes[1]
+    # 2 px at the tail's start, 0.5 px at its end (u over 0..1), linear in the curve's parameter
+    styled = dataclasses.replace(tail, style=dataclasses.replace(tail.style, profile=((0, 1, 1), (1, 0.25, 1))))
+    save_result(tmp_path / "r.npz", dataclasses.replace(res, strokes=(res.strokes[0], styled)))
+    args = ["render", str(tmp_path / "r.npz"), "--out", str(tmp_path / "o"), "--formats", "usd", "--quiet"]
+    assert main(args + ["--usd-curves", "basis"]) == 0, capsys.readouterr().err
+    stage = Usd.Stage.Open(str(tmp_path / "o" / "strokes.usda"))
+    c = UsdGeom.BasisCurves(stage.GetPrimAtPath("/Strokes/tail"))
+    pts = np.array(c.GetPointsAttr().Get(2.0))
+    _, z = CAM.world_to_screen(pts)
+    span = CAM.window()[1, 0] - CAM.window()[0, 0]
+    px = np.array(c.GetWidthsAttr().Get(2.0)) * W / (z * span)
+    u = vertex_params(res.strokes_at(0)[1], len(pts))
+    assert u[0] == 0 and u[-1] == 1 and np.all(np.diff(u) > 0)
+    np.testing.assert_allclose(px, 2.0 * (1 - 0.75 * u), rtol=1e-5)
+
+
 def test_basis_curves_refuse_velocities(tmp_path):
     res = synthetic_result()
     frames = [(t, s) for _, t, s in res.frame_list()]

@@ -12,7 +12,8 @@ same parameters, measured in pixels through the camera at every written sample (
 distance bounds the drawn one), with each segment taken as Blender draws it, 12 chords
 (:data:`DRAWN_CHORDS`; the chords' middles probed too); one ``k`` per stroke over the clip, so the vertex count stays the
 same while the curve's knots do.  Widths are per vertex (``widths`` interpolation ``vertex``): the
-stroke's pixel width at each vertex's depth, in world units.  Closed strokes are ``periodic``
+stroke's pixel width at each vertex's depth, in world units, times its style's ``profile`` width
+factor at the vertex's curve parameter (:func:`vertex_params`).  Closed strokes are ``periodic``
 (their last segment ends at the first vertex).  Everything else (stage metrics, time codes,
 colours, custom data, ``extent``) is as :mod:`vdbflow.adapters.usd.curves` writes it.
 """
@@ -64,6 +65,20 @@ def _segments(stroke, k: int, probes=None):
     cv[1::3] = p[:-1] + d0 * step
     cv[2::3] = p[1:] - d1 * step
     return u, cv, (e[n + 4 * m :] if probes is not None else None)
+
+
+def vertex_params(stroke, n_vertices: int) -> np.ndarray:
+    """The curve parameters of a Bézier chain's ``n_vertices`` vertices (``3S + 1``, as :func:`bezier_of`
+    gives them for ``stroke``): the segments' ends, and their handles a third and two thirds along."""
+    br = stroke.span_breaks()
+    k = (int(n_vertices) - 1) // (3 * (len(br) - 1))
+    f = np.arange(k) / k
+    u = np.concatenate([(br[:-1, None] + (br[1:] - br[:-1])[:, None] * f[None, :]).reshape(-1), br[-1:]])
+    out = np.empty(3 * (len(u) - 1) + 1)
+    out[0::3] = u
+    out[1::3] = u[:-1] + (u[1:] - u[:-1]) / 3
+    out[2::3] = u[:-1] + 2 * (u[1:] - u[:-1]) / 3
+    return out
 
 
 def _bezier_at(cv: np.ndarray, t) -> np.ndarray:
@@ -195,6 +210,8 @@ def write_basis_curves(stage, root: str, frames, codes, *, camera, image_width: 
                 w = px * depth * span / image_width
             else:
                 w = np.full(len(pts), st.style.width)
+            if st.style.profile is not None:  # the width along the stroke, at each vertex's parameter
+                w = w * st.style.factors_at(vertex_params(st, len(cv))[: len(pts)])[0]
             w_attr.Set(Vt.FloatArray.FromNumpy(w.astype(np.float32)), code)
         out.append((curve, name, i))
     return out
