@@ -278,3 +278,54 @@ def test_feature_rasterization_equals_the_reference_on_a_triangle_soup_with_sliv
         [[0, 1, 2], [1, 2, 3], [3, 4, 5], [6, 6, 7], [8, 9, 10], [11, 11, 11], [0, 2, 12], [2, 12, 13], [1, 2, 13]]
     )  # edge (1, 2) is shared by three faces
     assert _compare_with_reference(pts, vel, tris, 1.3) > 50
+
+
+def _gradients_by_arrays(p, v, t):
+    """velocity_gradients as whole-array numpy expressions (what its loops must equal bit for bit)."""
+    t = np.asarray(t, np.int64).reshape(-1, 3)
+    grad = np.zeros((len(p), 3, 3))
+    e1, e2 = p[t[:, 1]] - p[t[:, 0]], p[t[:, 2]] - p[t[:, 0]]
+    dv1, dv2 = v[t[:, 1]] - v[t[:, 0]], v[t[:, 2]] - v[t[:, 0]]
+    nrm = np.cross(e1, e2)
+    area2 = np.linalg.norm(nrm, axis=1)
+    ok = area2 > 1e-12 * np.maximum((e1 * e1).sum(1) * (e2 * e2).sum(1), 1e-300) ** 0.5
+    e1, e2, dv1, dv2, nrm, area2, t = e1[ok], e2[ok], dv1[ok], dv2[ok], nrm[ok], area2[ok], t[ok]
+    n = nrm / area2[:, None]
+    g11, g12, g22 = (e1 * e1).sum(1), (e1 * e2).sum(1), (e2 * e2).sum(1)
+    r1, r2 = -(n * dv1).sum(1), -(n * dv2).sum(1)
+    det = g11 * g22 - g12 * g12
+    al, be = (g22 * r1 - g12 * r2) / det, (g11 * r2 - g12 * r1) / det
+    w = al[:, None] * e1 + be[:, None] * e2
+    rows = np.stack([np.cross(e2, n), np.cross(n, e1), np.cross(e1, e2)], axis=1)
+    det = (e1 * rows[:, 0]).sum(1)
+    J = np.stack([dv1, dv2, w], axis=2) @ (rows / det[:, None, None])
+    idx = t.T.reshape(-1)
+    wgt = np.tile((area2[:, None] * J.reshape(-1, 9)), (3, 1))
+    a = np.bincount(idx, weights=np.tile(area2, 3), minlength=len(p))
+    for c in range(9):
+        grad.reshape(-1, 9)[:, c] = np.bincount(idx, weights=wgt[:, c], minlength=len(p))
+    grad[a > 0] /= a[a > 0, None, None]
+    return grad
+
+
+def test_velocity_gradients_are_the_array_formula_bit_for_bit(rng):
+    """On the demo bird in flight (every shot) and on soups with slivers, repeated corners and zero
+    (signed) velocities: the same bits as the array expressions, so an export's files do not change."""
+    from vdbflow.app import scenes
+    from vdbflow.export.rasterize import velocity_gradients
+
+    t = np.asarray(scenes.bird_mesh().triangles)
+    for shot in scenes.SHOTS:
+        for tc in (-11.0, 1.0, 37.3, 144.9):
+            p, v = scenes.bird_points(tc, shot) / 0.5, scenes.bird_velocities(tc, shot)
+            assert velocity_gradients(p, v, t).tobytes() == _gradients_by_arrays(p, v, t).tobytes(), (shot, tc)
+    for k in range(60):
+        p, v = rng.normal(size=(30, 3)), rng.normal(size=(30, 3)) * (k % 3 != 0)
+        if k % 5 == 0:
+            v[:] = -0.0
+        tt = rng.integers(0, 30, size=(50, 3))
+        tt[::7, 1] = tt[::7, 0]
+        p[3] = p[4]
+        g = velocity_gradients(p, v, tt)
+        assert g.tobytes() == _gradients_by_arrays(p, v, tt).tobytes(), k
+    assert not velocity_gradients(p, v, np.zeros((0, 3), np.int64)).any()

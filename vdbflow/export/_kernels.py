@@ -631,3 +631,69 @@ def _fill_atlas(keys, values, n, leaves, leaf_values, leaf_masks):
         leaf_values[li, x, y, z, 0] = values[q, 0]
         leaf_values[li, x, y, z, 1] = values[q, 1]
         leaf_values[li, x, y, z, 2] = values[q, 2]
+
+
+# -- per-vertex velocity gradients (rasterize.velocity_gradients) ------------------------------------
+# numpy's arithmetic, one face at a time and in numpy's order (sums of three from 0.0, np.cross's
+# products), so the result is bit for bit that of the array expressions; the 3x3 products stay numpy's.
+
+
+@numba.njit(cache=True)
+def _face_gradient_terms(p, v, tris, D, R, area2, kept):
+    """Per face with area, ``D = [dv1 dv2 w]`` and ``R = [e2 x n; n x e1; e1 x e2] / det`` (each (3, 3),
+    written at the face's row among the kept ones), its doubled area and its index; returns the count."""
+    m = 0
+    for f in range(tris.shape[0]):
+        i0, i1, i2 = tris[f, 0], tris[f, 1], tris[f, 2]
+        e1x, e1y, e1z = p[i1, 0] - p[i0, 0], p[i1, 1] - p[i0, 1], p[i1, 2] - p[i0, 2]
+        e2x, e2y, e2z = p[i2, 0] - p[i0, 0], p[i2, 1] - p[i0, 1], p[i2, 2] - p[i0, 2]
+        nx = e1y * e2z - e1z * e2y
+        ny = e1z * e2x - e1x * e2z
+        nz = e1x * e2y - e1y * e2x
+        a2 = math.sqrt(0.0 + nx * nx + ny * ny + nz * nz)
+        g11 = 0.0 + e1x * e1x + e1y * e1y + e1z * e1z
+        g22 = 0.0 + e2x * e2x + e2y * e2y + e2z * e2z
+        if not a2 > 1e-12 * math.sqrt(max(g11 * g22, 1e-300)):
+            continue
+        d1x, d1y, d1z = v[i1, 0] - v[i0, 0], v[i1, 1] - v[i0, 1], v[i1, 2] - v[i0, 2]
+        d2x, d2y, d2z = v[i2, 0] - v[i0, 0], v[i2, 1] - v[i0, 1], v[i2, 2] - v[i0, 2]
+        ux, uy, uz = nx / a2, ny / a2, nz / a2
+        g12 = 0.0 + e1x * e2x + e1y * e2y + e1z * e2z
+        r1 = -(0.0 + ux * d1x + uy * d1y + uz * d1z)
+        r2 = -(0.0 + ux * d2x + uy * d2y + uz * d2z)
+        det = g11 * g22 - g12 * g12
+        al = (g22 * r1 - g12 * r2) / det
+        be = (g11 * r2 - g12 * r1) / det
+        # rows: e2 x n, n x e1, e1 x e2 (np.cross: a1 b2 - a2 b1, a2 b0 - a0 b2, a0 b1 - a1 b0)
+        q0x, q0y, q0z = e2y * uz - e2z * uy, e2z * ux - e2x * uz, e2x * uy - e2y * ux
+        q1x, q1y, q1z = uy * e1z - uz * e1y, uz * e1x - ux * e1z, ux * e1y - uy * e1x
+        dt = 0.0 + e1x * q0x + e1y * q0y + e1z * q0z
+        R[m, 0, 0], R[m, 0, 1], R[m, 0, 2] = q0x / dt, q0y / dt, q0z / dt
+        R[m, 1, 0], R[m, 1, 1], R[m, 1, 2] = q1x / dt, q1y / dt, q1z / dt
+        R[m, 2, 0], R[m, 2, 1], R[m, 2, 2] = nx / dt, ny / dt, nz / dt
+        D[m, 0, 0], D[m, 0, 1], D[m, 0, 2] = d1x, d2x, al * e1x + be * e2x
+        D[m, 1, 0], D[m, 1, 1], D[m, 1, 2] = d1y, d2y, al * e1y + be * e2y
+        D[m, 2, 0], D[m, 2, 1], D[m, 2, 2] = d1z, d2z, al * e1z + be * e2z
+        area2[m] = a2
+        kept[m] = f
+        m += 1
+    return m
+
+
+@numba.njit(cache=True)
+def _vertex_gradient_means(tris, kept, J, area2, grad):
+    """The area-weighted mean of each vertex's faces' ``J`` into ``grad`` (N, 3, 3), summed as
+    ``np.bincount`` sums (corner 0 of every face, then corner 1, then 2); zero without faces."""
+    n = grad.shape[0]
+    a = np.zeros(n)
+    acc = np.zeros((n, 9))
+    m = kept.shape[0]
+    for c in range(3):
+        for r in range(m):
+            vtx = tris[kept[r], c]
+            a[vtx] += area2[r]
+            for q in range(9):
+                acc[vtx, q] += area2[r] * J[r, q // 3, q % 3]
+    for vtx in range(n):
+        for q in range(9):
+            grad[vtx, q // 3, q % 3] = acc[vtx, q] / a[vtx] if a[vtx] > 0 else acc[vtx, q]

@@ -22,7 +22,16 @@ from __future__ import annotations
 
 import numpy as np
 
-from ._kernels import _band_features_kernel, _fill_kernel, _hits, _key, _rebuild, closest_point_barycentric  # noqa: F401
+from ._kernels import (  # noqa: F401
+    _band_features_kernel,
+    _face_gradient_terms,
+    _fill_kernel,
+    _hits,
+    _key,
+    _rebuild,
+    _vertex_gradient_means,
+    closest_point_barycentric,
+)
 from .voxels import VoxelTable, find
 
 
@@ -102,39 +111,20 @@ def velocity_gradients(points_is: np.ndarray, velocities: np.ndarray, triangles:
     only one the vertex motion leaves open.  A vertex takes the area-weighted
     mean of its faces' gradients; a vertex of degenerate faces only gets zero.
     """
-    p = np.asarray(points_is, np.float64)
-    v = np.asarray(velocities, np.float64)
-    t = np.asarray(triangles, np.int64).reshape(-1, 3)
+    p = np.ascontiguousarray(points_is, np.float64)
+    v = np.ascontiguousarray(velocities, np.float64)
+    t = np.ascontiguousarray(triangles, np.int64).reshape(-1, 3)
     grad = np.zeros((len(p), 3, 3))
     if not len(t):
         return grad
-    e1 = p[t[:, 1]] - p[t[:, 0]]
-    e2 = p[t[:, 2]] - p[t[:, 0]]
-    dv1 = v[t[:, 1]] - v[t[:, 0]]
-    dv2 = v[t[:, 2]] - v[t[:, 0]]
-    nrm = np.cross(e1, e2)
-    area2 = np.linalg.norm(nrm, axis=1)
-    ok = area2 > 1e-12 * np.maximum((e1 * e1).sum(1) * (e2 * e2).sum(1), 1e-300) ** 0.5
-    e1, e2, dv1, dv2, nrm, area2, t = e1[ok], e2[ok], dv1[ok], dv2[ok], nrm[ok], area2[ok], t[ok]
-    n = nrm / area2[:, None]
-    g11, g12, g22 = (e1 * e1).sum(1), (e1 * e2).sum(1), (e2 * e2).sum(1)
-    r1, r2 = -(n * dv1).sum(1), -(n * dv2).sum(1)
-    det = g11 * g22 - g12 * g12
-    al, be = (g22 * r1 - g12 * r2) / det, (g11 * r2 - g12 * r1) / det
-    w = al[:, None] * e1 + be[:, None] * e2
-    # J = [dv1 dv2 w] [e1 e2 n]^-1; the inverse's rows are (e2 x n, n x e1, e1 x e2) / det, written
-    # out (a batched LAPACK inverse of many 3x3 matrices is far slower on a busy machine)
-    rows = np.stack([np.cross(e2, n), np.cross(n, e1), np.cross(e1, e2)], axis=1)
-    det = (e1 * rows[:, 0]).sum(1)
-    D = np.stack([dv1, dv2, w], axis=2)
-    J = D @ (rows / det[:, None, None])  # (T, 3, 3)
-    idx = t.T.reshape(-1)  # each face once per corner
-    wgt = np.tile((area2[:, None] * J.reshape(-1, 9)), (3, 1))
-    a = np.bincount(idx, weights=np.tile(area2, 3), minlength=len(p))
-    for c in range(9):
-        grad.reshape(-1, 9)[:, c] = np.bincount(idx, weights=wgt[:, c], minlength=len(p))
-    has = a > 0
-    grad[has] /= a[has, None, None]
+    # J = [dv1 dv2 w] [e1 e2 n]^-1 per face (the inverse's rows (e2 x n, n x e1, e1 x e2) / det written
+    # out: a batched LAPACK inverse of many 3x3 matrices is far slower on a busy machine); the faces'
+    # terms and the vertices' means are loops (_kernels), the products numpy's matmul
+    D, R = np.empty((len(t), 3, 3)), np.empty((len(t), 3, 3))
+    area2, kept = np.empty(len(t)), np.empty(len(t), np.int64)
+    m = _face_gradient_terms(p, v, t, D, R, area2, kept)
+    J = D[:m] @ R[:m]
+    _vertex_gradient_means(t, kept[:m], J, area2[:m], grad)
     return grad
 
 
