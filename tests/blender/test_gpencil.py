@@ -99,6 +99,30 @@ def test_radius_gives_vdbflows_pixel_width_on_screen(bpy, tmp_path):
     np.testing.assert_allclose(2 * r * W / (z * span), 2.0, rtol=1e-5)  # the tail is 2 px wide
 
 
+def test_a_profile_imports_as_radius_and_opacity_along_the_stroke(bpy, tmp_path):
+    import dataclasses
+
+    from tests.test_cmd_advect_render import CAM, W, synthetic_result
+    from vdbflow.io.result import save_result
+    from vdbflow.blender.gpencil import import_result
+
+    res = synthetic_result()
+    tail = res.strokes[1]
+    st = dataclasses.replace(tail.style, profile=((0.0, 1.0, 1.0), (1.0, 0.25, 0.5)))
+    save_result(
+        tmp_path / "r.npz", dataclasses.replace(res, strokes=(res.strokes[0], dataclasses.replace(tail, style=st)))
+    )
+    obj = import_result(tmp_path / "r.npz", meters_per_unit=1.0, up_axis="Y")
+    _, strokes = _gp_points(obj, 1)
+    pts = obj.data.layers[0].get_frame_at(1).drawing.strokes[1].points
+    r, o = np.array([p.radius for p in pts]), np.array([p.opacity for p in pts])
+    _, z = CAM.world_to_screen(strokes[1])
+    span = CAM.window()[1, 0] - CAM.window()[0, 0]
+    u = np.linspace(0.0, 1.0, len(pts))  # the points are at equal parameter steps along the one span
+    np.testing.assert_allclose(2 * r * W / (z * span), 2.0 * (1 - 0.75 * u), rtol=1e-5)
+    np.testing.assert_allclose(o, 1 - 0.5 * u, atol=1e-6)
+
+
 def _draw(bpy, points_list, *, cyclic=(), name="drawn", frame=5):
     gp = bpy.data.grease_pencils_v3.new(name)
     obj = bpy.data.objects.new(name, gp)

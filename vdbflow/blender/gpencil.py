@@ -14,7 +14,8 @@ the scene, so the strokes sit where they are beside the imported character and r
 camera with it (and behind it).  Colour: one material per distinct colour / fill (Blender's linear
 colour from vdbflow's sRGB); opacity: the points' opacity; width: each point's radius is the stroke's
 pixel width (``vdbflow.draw.render.stroke_width_px`` at the stroke's mean depth, on the result's canvas)
-at that point's depth, so the drawn width on screen is vdbflow's.  Per stroke (curve attributes):
+at that point's depth, so the drawn width on screen is vdbflow's; both times the style's ``profile``
+factors at the point's curve parameter (width and opacity along the stroke).  Per stroke (curve attributes):
 ``vdbflow_stroke`` (index of the key stroke, its name in the data-block's ``vdbflow_names``),
 ``vdbflow_emit`` (0 carried, 1 emitted from its start, 2 from its end), ``vdbflow_trail`` (seconds, 0:
 chosen at the key), ``vdbflow_air`` (0 world, 1 camera, 2 wind) and ``vdbflow_wind`` (the wind's velocity).
@@ -206,8 +207,10 @@ def import_result(
                 r = 0.5 * px * np.nan_to_num(z, nan=zm) * span / image_w
             else:
                 r = np.full(len(p), 0.5 * px * span / image_w)
-            radius.append(r)
-            opacity.append(np.full(len(p), s.style.opacity))
+            # width and opacity along the stroke (the style's profile, at the points' parameters)
+            wf, of = s.style.factors_at(s.sample_params(per_span)[: len(p)])
+            radius.append(r * wf)
+            opacity.append(np.clip(s.style.opacity * of, 0.0, 1.0))
         _set(drawing, "position", "FLOAT_VECTOR", "POINT", np.concatenate(pts).astype(np.float32), "vector")
         _set(drawing, "radius", "FLOAT", "POINT", np.concatenate(radius).astype(np.float32))
         _set(drawing, "opacity", "FLOAT", "POINT", np.concatenate(opacity).astype(np.float32))
