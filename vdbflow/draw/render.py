@@ -396,12 +396,13 @@ def _draw_varying(skia, canvas, it: DrawItem) -> None:
         if len(p) < 2:
             continue
         ns, nv = _turn_normals(p)
-        for i in range(len(p) - 1):
-            q = [p[i] + ns[i] * r[i], p[i + 1] + ns[i] * r[i + 1], p[i + 1] - ns[i] * r[i + 1], p[i] - ns[i] * r[i]]
-            x, y = np.array([c[0] for c in q]), np.array([c[1] for c in q])
-            if float(np.dot(x, np.roll(y, -1)) - np.dot(np.roll(x, -1), y)) < 0:  # the discs' winding
-                q = q[::-1]
-            cover.addPoly([skia.Point(float(c[0]), float(c[1])) for c in q], True)
+        ra, rb = ns * r[:-1, None], ns * r[1:, None]
+        quads = np.stack([p[:-1] + ra, p[1:] + rb, p[1:] - rb, p[:-1] - ra], axis=1)  # (n - 1, 4, 2)
+        x, y = quads[..., 0], quads[..., 1]
+        area = np.sum(x * np.roll(y, -1, axis=1) - np.roll(x, -1, axis=1) * y, axis=1)
+        quads[area < 0] = quads[area < 0, ::-1]  # the discs' winding
+        for q in quads.tolist():
+            cover.addPoly([skia.Point(*c) for c in q], True)
         if not np.all(a == a[0]):
             # the opacity mask: a strip 2 px wider than the outline, its ends pushed out past the caps
             t0, t1 = p[1] - p[0], p[-1] - p[-2]
