@@ -413,7 +413,10 @@ def test_two_keys_each_the_drawing_at_its_key_and_the_path_between(cache, tmp_pa
     np.testing.assert_allclose(res.xyz_ws[:, res.emit_anchors[0], :2], centre(res.times)[:, :2], atol=0.05)
     # keys that disagree on the attached end are refused; auto needs a single key
     bad = keyframe(tmp_path / "c.json", [_drawn_at(tb, "tip", emit="end"), _drawn_at(tb, "free")], 13)
-    with pytest.raises(StrokeError, match="emitted from its end, key A's from its start"):
+    with pytest.raises(StrokeError, match="emitted from its end, key A's is emitted from its start"):
         advect_keyframe(cache, ka, CAM, key_b=bad)
+    plain = keyframe(tmp_path / "d.json", [_drawn_at(ta, "tip"), _drawn_at(ta, "free")], 1)
+    with pytest.raises(StrokeError, match="emitted from its start, key A's is carried"):
+        advect_keyframe(cache, plain, CAM, key_b=kb)
     with pytest.raises(StrokeError, match="single key"):
         advect_keyframe(cache, ka, CAM, key_b=kb, emit="auto")

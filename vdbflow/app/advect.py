@@ -579,10 +579,11 @@ def _advect_two_keys(
                 f"{kb.path or 'key B'}: stroke {i} ({y.name!r}) does not match key A's "
                 f"{x.name!r} (control points, degree, knots and weights must agree)"
             )
-        if x.emission is not None and y.emission is not None and x.emission.end != y.emission.end:
+        if y.emission is not None and (x.emission is None or x.emission.end != y.emission.end):
+            theirs = "is carried" if x.emission is None else f"is emitted from its {x.emission.end}"
             raise StrokeError(
-                f"{kb.path or 'key B'}: stroke {i} ({y.name!r}) is emitted from its {y.emission.end}, key A's "
-                f"from its {x.emission.end}"
+                f"{kb.path or 'key B'}: stroke {i} ({y.name!r}) is emitted from its {y.emission.end}, key A's {theirs} "
+                "(key A's marks serve both keys)"
             )
     fps = man.fps
     t_a, t_b = fa / fps, fb / fps
