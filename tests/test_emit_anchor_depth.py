@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from vdbflow import advect_keyframe
-from vdbflow.app.emitting import extended_back, recent_screen_path
+from vdbflow.app.emitting import extended_back, onto_recent_path, recent_screen_path
 
 from _emit_scene import CAM, FPS, H, VOXEL, W
 
@@ -103,6 +103,9 @@ def test_a_hidden_emitter_gets_its_own_depth(result):
     np.testing.assert_allclose(a, tip(res.times), atol=0.1)
     note = res.emit_notes[0]
     assert "anchor at depth 24" in note and "2 surfaces" in note, note
+    # the drawn points, lifted first onto the body in front (or its depth, off the field), are on the tip's
+    # recent path: they are what it left behind
+    np.testing.assert_allclose(depth_of(res.strokes[0].points), 24.0, atol=VOXEL)
     # the key still projects onto the drawing
     s = res.strokes_at(int(np.argmin(np.abs(res.times - KEY_T))))[0]
     np.testing.assert_allclose(px(s.evaluate([s.domain[0]]))[0], drawn_behind(tip)["points"][0], atol=1e-6)
@@ -114,6 +117,7 @@ def test_an_unhidden_emitter_keeps_the_front_surface(result):
     assert abs(depth_of(res.strokes[1].points[0]) - 16.0) < VOXEL  # the middle of the body along its ray
     np.testing.assert_allclose(a[:, :2], (body(res.times) + CORNER)[:, :2], atol=0.1)
     assert "depth" not in res.emit_notes[1]  # one surface: nothing to choose
+    np.testing.assert_allclose(depth_of(res.strokes[1].points), 16.0, atol=VOXEL)  # on the body's path
 
 
 def test_an_explicit_depth_is_kept(cache, tmp_path):
@@ -171,3 +175,17 @@ def test_a_trail_at_the_first_sample_is_not_a_point(tmp_path_factory):
         np.linalg.norm(np.diff(px(s.evaluate(np.linspace(*s.domain, 200))), axis=0), axis=1).sum() for s in curves
     ]
     assert length[0] > 0.5 * length[1], length
+
+
+def test_onto_recent_path_keeps_the_pixels_and_the_anchor():
+    from vdbflow.core.strokes import Emission, Stroke2D
+    from vdbflow.draw.lift import lift_strokes
+
+    s2 = Stroke2D(np.array([[96.0, 64], [80, 60], [64, 62], [48, 64]]), canvas=(W, H), emission=Emission("start"))
+    (s,) = lift_strokes([s2], CAM, fallback_depth=10.0)
+    stretch = np.array([[96.0, 64, 10], [72, 61, 14], [48, 64, 18]])  # pixels and depth, the key first
+    out = onto_recent_path(s, s2, CAM, stretch)
+    np.testing.assert_allclose(depth_of(out.points), [10, 14, 14, 18])
+    np.testing.assert_array_equal(out.points[0], s.points[0])
+    u = np.linspace(*s2.domain, 50)
+    np.testing.assert_allclose(px(out.evaluate(u)), s2.evaluate(u), atol=1e-9)  # the key is still the drawing

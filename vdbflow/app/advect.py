@@ -274,7 +274,7 @@ def advect_keyframe(
     else:
         track = CameraTrack([t_key], (camera,))
     depth_notes = {}
-    if len(xyz0) > n_samples + len(anchor0):
+    if any(c is not None for c in cands):
         lifted, xyz, inside, depth_notes = _choose_anchor_depths(
             lifted,
             strokes2d,
@@ -346,13 +346,14 @@ def _choose_anchor_depths(
     lifted, strokes2d, cands, times, xyz, inside, key_index, n_samples, *, advect, seq, kw, camera, image_size
 ):
     """The emitted anchors at the candidate depth whose recent path matches the drawing
-    (:func:`vdbflow.app.emitting.choose_anchors`): ``(lifted, xyz, inside, notes)`` with the candidates'
-    extra columns (after the anchors) dropped and each chosen one in its anchor's place.
+    (:func:`vdbflow.app.emitting.choose_anchors`), their drawn points lifted onto that path
+    (:func:`vdbflow.app.emitting.onto_recent_path`): ``(lifted, xyz, inside, notes)`` with the
+    candidates' extra columns (after the anchors) dropped and each chosen one in its anchor's place.
 
     The candidates rode with the other points both ways; where the result starts at the key, they are
     traced back alone, as far as the cache and the longest default trail allow."""
     from ..draw.emit import TRAIL_RANGE
-    from .emitting import choose_anchors, with_anchor_depth
+    from .emitting import choose_anchors, onto_recent_path, with_anchor_depth
 
     emitted = [m for m, s in enumerate(lifted) if s.emission is not None]
     n_anchors = len(emitted)
@@ -366,7 +367,7 @@ def _choose_anchor_depths(
     ts, paths_all, k_at = np.asarray(times), np.asarray(xyz), int(key_index)
     t_first = float(seq.manifest.times[0])
     if key_index == 0 and t_first < t_key - _KEY_EPS:
-        cols = [c for m in emitted if extra[m] for c in [col[m], *extra[m]]]
+        cols = [c for m in emitted if cands[m] is not None for c in [col[m], *extra[m]]]
         back = advect(seq, np.asarray(xyz)[key_index, cols], t_key, max(t_first, t_key - TRAIL_RANGE[1]), **kw)
         ts = np.asarray(back.times)[::-1]
         paths_all = np.zeros((len(ts), np.asarray(xyz).shape[1], 3))
@@ -374,9 +375,11 @@ def _choose_anchor_depths(
         k_at = len(ts) - 1
     paths = [None] * len(lifted)
     for m in emitted:
-        if extra[m]:
+        if cands[m] is not None:
             paths[m] = paths_all[:, [col[m], *extra[m]]]
-    choice, notes = choose_anchors(lifted, strokes2d, cands, ts, paths, k_at, camera=camera, image_size=image_size)
+    choice, notes, stretches = choose_anchors(
+        lifted, strokes2d, cands, ts, paths, k_at, camera=camera, image_size=image_size
+    )
     keep = np.arange(n_samples + n_anchors)
     out = list(lifted)
     for m in emitted:
@@ -387,6 +390,8 @@ def _choose_anchor_depths(
             i = 0 if lifted[m].emission.end == "start" else lifted[m].count - 1
             cam = camera.at(t_key)
             out[m] = with_anchor_depth(lifted[m], cam, s2.points[i : i + 1], cands[m][0], cands[m][j], *s2.canvas)
+        if stretches[m] is not None:
+            out[m] = onto_recent_path(out[m], strokes2d[m], camera.at(t_key), stretches[m])
     # copies of the kept columns in the layout the advection gave (the refit of the carried strokes is then
     # bit for bit that of a key without candidates), each chosen candidate moved into its anchor's place
     n = n_samples + n_anchors

@@ -31,6 +31,7 @@ __all__ = [
     "anchor_candidates",
     "candidate_points",
     "choose_anchors",
+    "onto_recent_path",
     "with_anchor_depth",
     "anchors",
     "extended_back",
@@ -242,13 +243,14 @@ def candidate_points(candidates, lifted, strokes2d, camera) -> np.ndarray:
 
 
 def recent_screen_path(path_px, key_index: int, length_px: float) -> np.ndarray:
-    """The stretch of a screen path (S, 2) back from sample ``key_index`` as long as ``length_px``
-    (all of it before the key if shorter): (K, 2), the key first."""
+    """The stretch of a screen path (S, D) back from sample ``key_index`` as long as ``length_px`` on screen
+    (its first two columns, pixels; more columns, a depth, are carried along), all of it before the key
+    if shorter: (K, D), the key first."""
     q = np.asarray(path_px, dtype=np.float64)[: int(key_index) + 1][::-1]
     q = q[np.all(np.isfinite(q), axis=1)]
     if len(q) < 2:
         return q
-    seg = np.linalg.norm(np.diff(q, axis=0), axis=1)
+    seg = np.linalg.norm(np.diff(q[:, :2], axis=0), axis=1)
     cum = np.concatenate([[0.0], np.cumsum(seg)])
     n = int(np.searchsorted(cum, length_px))
     if n >= len(q):
@@ -287,7 +289,10 @@ def choose_anchors(lifted, strokes2d, candidates, times, paths, key_index: int, 
     choice : list of int
         Per stroke, the chosen candidate (0: today's anchor).
     notes : dict
-        ``name -> sentence`` saying what was chosen and why.
+        ``name -> sentence`` saying what was chosen and why (strokes with more than one candidate).
+    stretches : list of (ndarray of shape (K, 3)) or None
+        Per stroke, the chosen candidate's stretch as the key's camera sees it: pixels x, y and depth,
+        the key first (for :func:`onto_recent_path`).
     """
     from ..draw.emit import air_for
     from .metrics import polyline_length, symmetric_trail_distance
@@ -297,12 +302,13 @@ def choose_anchors(lifted, strokes2d, candidates, times, paths, key_index: int, 
     t_key = float(t[k])
     cam = camera.at(t_key)
     w, h = (float(v) for v in image_size)
-    choice, notes = [0] * len(lifted), {}
+    choice, notes, stretches = [0] * len(lifted), {}, [None] * len(lifted)
     for m, (zs, s, s2) in enumerate(zip(candidates, lifted, strokes2d)):
-        if zs is None or len(zs) < 2 or paths[m] is None:
+        if zs is None or paths[m] is None:
             continue
         if k < 1:
-            notes[s.name] = f"anchor at depth {zs[0]:.3g}, the front surface (no path before the key to choose by)"
+            if len(zs) > 1:
+                notes[s.name] = f"anchor at depth {zs[0]:.3g}, the front surface (no path before the key to choose by)"
             continue
         cam_t = cam_m = None
         if s.emission.air_kind == "camera":
@@ -311,22 +317,67 @@ def choose_anchors(lifted, strokes2d, candidates, times, paths, key_index: int, 
         air = air_for(s.emission, cam_t, cam_m)
         drawn = s2.evaluate(s2.sample_params(32))
         length = polyline_length(drawn)
-        scores = []
+        scores, seen = [], []
         for j in range(len(zs)):
             a = paths[m][: k + 1, j]
             at_key = air(a, t[: k + 1], np.full(k + 1, t_key))
-            px = np.asarray(cam.world_to_pixel(at_key, w, h)[0], dtype=np.float64)
-            stretch = recent_screen_path(px, k, length)
-            d = symmetric_trail_distance(drawn, stretch, w)[0] * w if len(stretch) >= 2 else np.inf
+            px, z = cam.world_to_pixel(at_key, w, h)
+            stretch = recent_screen_path(np.column_stack([px, z]), k, length)
+            d = symmetric_trail_distance(drawn, stretch[:, :2], w)[0] * w if len(stretch) >= 2 else np.inf
             scores.append(d if np.isfinite(d) else np.inf)
+            seen.append(stretch)
         j = int(np.argmin(scores))
         choice[m] = j
-        others = ", ".join(f"{z:.3g}: {sc:.3g} px" for z, sc in zip(zs, scores))
-        notes[s.name] = (
-            f"anchor at depth {zs[j]:.3g}{' (the front surface)' if j == 0 else ''}, of {len(zs)} surfaces along "
-            f"its ray the one whose recent path matches the drawing best ({others})"
-        )
-    return choice, notes
+        stretches[m] = seen[j] if np.isfinite(scores[j]) else None
+        if len(zs) > 1:
+            others = ", ".join(f"{z:.3g}: {sc:.3g} px" for z, sc in zip(zs, scores))
+            notes[s.name] = (
+                f"anchor at depth {zs[j]:.3g}{' (the front surface)' if j == 0 else ''}, of {len(zs)} surfaces along "
+                f"its ray the one whose recent path matches the drawing best ({others})"
+            )
+    return choice, notes, stretches
+
+
+def onto_recent_path(stroke, stroke2d, camera, stretch):
+    """An emitted stroke's drawn control points (all but its anchor) lifted onto its anchor's recent path.
+
+    The drawing is what the emitter left behind before the key; where the drawing gives no depth, each
+    control point takes the depth of the point of ``stretch`` (:func:`choose_anchors`: the anchor's
+    recent path as the key's camera sees it, pixels and depth) nearest it on screen.  Its pixel stays
+    and, with a pinhole camera, its weight is scaled by old / new depth, so the key stroke still
+    projects exactly onto the drawing.  The first lift put them on whatever the field held along their
+    rays (the body in front of a hidden wing tip, the wake behind it): on the flap shot's plain key the
+    far wing's contrail lay at depths 45-61 where the tip's path is at 63-71, and the drawn part, still
+    in the air, then slid against the path on screen as the camera moved.
+
+    Parameters
+    ----------
+    stroke : Stroke
+    stroke2d : Stroke2D
+    camera : Camera
+        The camera at the key.
+    stretch : ndarray of shape (K, 3)
+        Pixel x, y and depth along the path.
+    """
+    q = np.asarray(stretch, dtype=np.float64)
+    if q.ndim != 2 or len(q) < 2:
+        return stroke
+    i = _anchor_index(stroke)
+    w, h = stroke2d.canvas
+    px = stroke2d.points
+    z_old = np.asarray(camera.world_to_screen(stroke.points)[1], dtype=np.float64)
+    near = np.argmin(np.linalg.norm(px[:, None, :] - q[None, :, :2], axis=2), axis=1)
+    z_new = q[near, 2].copy()
+    z_new[i] = z_old[i]
+    if not np.all(np.isfinite(z_new) & (z_new > 0)):
+        return stroke
+    pts = camera.pixel_to_world(px, z_new, w, h)
+    pts[i] = stroke.points[i]
+    wts = stroke.weights.copy()
+    if camera.projection == "perspective":
+        wts = wts * z_old / z_new
+        wts = wts / wts.max()
+    return stroke.replace(points=pts, weights=wts)
 
 
 def extended_back(times, xyz, seconds: float) -> tuple[np.ndarray, np.ndarray]:
