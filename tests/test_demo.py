@@ -82,11 +82,29 @@ def test_report_has_the_accuracy_table_and_pictures(demo_run):
         "metrics",
         "render",
         "preview",
+        "view",
         "accuracy",
         "compare-2d",
         "compare-frames",
     ]
     assert all(s["seconds"] >= 0 and s["peak_rss"] > 0 for s in summary["stages"])
+
+
+def test_the_report_embeds_the_page_to_scrub(demo_run):
+    """The report carries `vdbflow view`'s page inline (an iframe's srcdoc: one file, from file://), the
+    same page as view/index.html, with a plate (the bird over the sky) for every frame."""
+    import html
+    import re
+
+    out, _ = demo_run
+    page = (out / "view" / "index.html").read_text()
+    text = (out / "report.html").read_text()
+    m = re.search(r"<iframe class='page'[^>]* srcdoc='([^']*)'", text)
+    assert m and html.unescape(m.group(1)) == page
+    data = json.loads(re.search(r'<script id="data" type="application/json">(.*?)</script>', page, re.S).group(1))
+    assert data["frames"] == [float(f) for f in range(1, SHORT.frames + 1)]
+    assert len(data["plates"]) == SHORT.frames and all(p.startswith("data:image/jpeg;base64,") for p in data["plates"])
+    assert all(data["lists"]) and set(data["plots"]["series"]) >= {"arc ratio", "cusps"}
 
 
 def test_summary_has_the_coherence_measures(demo_run):

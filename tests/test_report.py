@@ -113,3 +113,16 @@ def test_coherence_verdicts_follow_the_goals():
     assert "met" not in both and both.count("<table>") == 2 and "<b>world</b>" in both
     png = report.coherence_plot_png(good, title="t")
     assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 10_000
+
+
+def test_a_page_inline_in_the_report_comes_back_whole(tmp_path):
+    import html
+    import re
+
+    page = """<!doctype html><p class="x">'quotes' & "more" </script></p>"""
+    out = report.write_report(
+        tmp_path / "r.html", title="t", sections=[("page", report.page_fragment(page, title="a & b", height=700))]
+    )
+    text = out.read_text()
+    m = re.search(r"<iframe class='page' title='a &amp; b' height='700' onload=\"[^\"]*\" srcdoc='([^']*)'>", text)
+    assert m and html.unescape(m.group(1)) == page

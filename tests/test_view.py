@@ -106,6 +106,56 @@ def _premultiplied(rgba_u8) -> np.ndarray:
 
 
 @pytest.mark.browser
+def test_the_page_inside_a_report_scrubs_in_chromium(tmp_path, browser):
+    """The report's embedded page (an iframe's srcdoc, from file://): its slider moves the frames, and
+    each frame's stroke layer is the frame `vdbflow render` draws."""
+    import imageio.v3 as iio
+    from selenium.webdriver.common.by import By
+
+    from vdbflow.app import report
+    from vdbflow.app.view import plate_url, view_page
+
+    res = load_result(RESULT)
+    w, h = (int(round(v)) for v in res.image_size)
+    grey = [plate_url(np.full((h // 2, w // 2, 4), [0.1 * k, 0.1 * k, 0.1 * k, 1.0], np.float32)) for k in range(4)]
+    page = view_page(res, plates=grey)
+    path = report.write_report(
+        tmp_path / "report.html",
+        title="a report",
+        sections=[("before", "<p>text</p>"), ("the page", report.page_fragment(page, title="view", height=h + 560))],
+    )
+    assert main(["render", str(RESULT), "--out", str(tmp_path / "r"), "--formats", "png", "--quiet"]) == 0
+    browser.get(path.as_uri())
+    browser.switch_to.frame(browser.find_element(By.CSS_SELECTOR, "iframe.page"))
+    frames = browser.execute_script("return D.frames")
+    slider = browser.find_element(By.ID, "frame")
+    layers = {}
+    for i in (2, 0, 1):
+        browser.execute_script(
+            "arguments[0].value = arguments[1]; arguments[0].dispatchEvent(new Event('input'))", slider, i
+        )
+        assert browser.find_element(By.TAG_NAME, "body").get_attribute("data-frame") == f"{frames[i]:g}"
+        url = browser.execute_script("return document.getElementById('strokes').toDataURL('image/png')")
+        layers[i] = _premultiplied(iio.imread(base64.b64decode(url.split(",", 1)[1])))
+        ref = _premultiplied(iio.imread(tmp_path / "r" / f"strokes.{int(frames[i]):04d}.png"))
+        drawn = (layers[i][..., 3] > 0) | (ref[..., 3] > 0)
+        assert drawn.sum() > 200
+        off = np.abs(layers[i] - ref).max(axis=2)[drawn] > 32 / 255
+        assert off.mean() <= 0.01, f"frame {frames[i]:g}: {off.mean():.1%} of the stroke pixels differ"
+    assert np.abs(layers[0] - layers[2]).max() > 0.5  # the slider moved the strokes
+    plots = browser.execute_script("return document.querySelectorAll('canvas.plot').length")
+    browser.switch_to.default_content()
+    assert plots >= 2
+    # the frame is as tall as its page once loaded (no scrolling inside it)
+    fits = (
+        "const f = document.querySelector('iframe.page'); return [f.clientHeight, f.contentDocument.body.scrollHeight]"
+    )
+    outer, inner = browser.execute_script(fits)
+    assert outer >= inner > h
+    assert browser.find_element(By.TAG_NAME, "h1").text == "a report"
+
+
+@pytest.mark.browser
 def test_the_page_in_chromium_draws_what_render_draws(tmp_path, browser):
     import imageio.v3 as iio
     from selenium.webdriver.common.by import By

@@ -240,6 +240,8 @@ class _Run:
     acc: dict = field(default_factory=dict)
     compare_png: bytes | None = None
     frames_png: bytes | None = None
+    plates: dict = field(default_factory=dict)  # the view page's plates the previews drew, by frame index
+    page_path: Path | None = None  # the page to scrub, view/index.html
 
 
 def _run_demo(out, *, settings, keyframe, quiet, verbose, client) -> dict:
@@ -461,9 +463,50 @@ def _preview(run: _Run) -> None:
             run.sheet_png = (out / "contact_sheet.png").read_bytes()
             rec.note = "reused"
         else:
-            run.sheet_png, preview = _previews(out, run.res, run.flist, st, progress=run.progress)
+            run.sheet_png, preview = _previews(out, run.res, run.flist, st, progress=run.progress, plates=run.plates)
             stamp.write(d)
         run.say(f"preview   {out / 'contact_sheet.png'}, {preview.name}{' [reused]' if rec.note else ''}")
+
+
+def _view(run: _Run) -> None:
+    """The page to scrub (``vdbflow view``'s) of the result over the bird and the sky: ``view/index.html``,
+    which the report embeds."""
+    from . import view
+
+    st, out = run.st, run.out
+    folder = out / "view"
+    page_path = folder / "index.html"
+    with run.log.stage("view") as rec:
+        folder.mkdir(exist_ok=True)
+        stamp = _Stamp(folder / ".stamp.json")
+        d = _digest(
+            "view",
+            stamp_of(run.result_path),
+            st.width,
+            st.height,
+            st.shot,
+            Path(view.__file__).read_bytes(),
+            Path(__file__).read_bytes(),
+            (Path(__file__).parent / "sky.py").read_bytes(),
+        )
+        if stamp.matches(d, page_path):
+            rec.note = "reused"
+        else:
+            res = run.res
+            # the bird over the sky, as the previews draw it (and kept by them when they ran), at their
+            # size: the page scales a plate up to its own
+            f = max(1, int(math.ceil(st.width / PREVIEW_WIDTH)))
+            w, h = st.width // f, st.height // f
+            sky = shot_sky(st.shot)
+            plates = [
+                run.plates.get(i) or view.plate_url(backdrop(fr, res.camera.at(t), w, h, st.shot, sky=sky))
+                for i, (fr, t, _) in enumerate(run.flist)
+            ]
+            page = view.view_page(res, plates=plates, occluders=res.occluders(), title="vdbflow demo: the result")
+            view.write_page(page, folder)
+            stamp.write(d)
+        run.say(f"view      {page_path}{' [reused]' if rec.note else ''}")
+    run.page_path = page_path
 
 
 def _accuracy(run: _Run) -> None:
@@ -571,6 +614,8 @@ def _report(run: _Run) -> None:
         run.compare_png,
         coherence=run.coherence,
         frames_png=run.frames_png,
+        page_path=run.page_path,
+        page_height=int(round(run.res.image_size[1])) + 560,
     )
     summary["report"] = str(report_path)
     tmp = out / "summary.json.tmp"
@@ -580,7 +625,19 @@ def _report(run: _Run) -> None:
 
 
 #: the demo's stages, in order; each reads what the ones before it left on the run
-STAGES = (_scene, _export, _advect, _metrics, _render, _preview, _accuracy, _compare_2d, _compare_frames, _report)
+STAGES = (
+    _scene,
+    _export,
+    _advect,
+    _metrics,
+    _render,
+    _preview,
+    _view,
+    _accuracy,
+    _compare_2d,
+    _compare_frames,
+    _report,
+)
 
 
 def _accuracy_stage(
@@ -636,8 +693,10 @@ def stamp_of(path: Path) -> str:
     return f"{s.st_size}:{s.st_mtime_ns}"
 
 
-def _previews(out: Path, res, flist, st: DemoSettings, *, progress: bool):
-    """Contact sheet and animated preview of the strokes over the bird (premultiplied composites)."""
+def _previews(out: Path, res, flist, st: DemoSettings, *, progress: bool, plates: dict | None = None):
+    """Contact sheet and animated preview of the strokes over the bird (premultiplied composites);
+    ``plates`` gets each drawn frame's backdrop (the bird over the sky, half size) as the view page's
+    plate (:func:`vdbflow.app.view.plate_url`), by the frame's index."""
     from ..draw.preview import write_animation
     from .render import write_contact_sheet
     from ..draw.render import display_list, rasterize
@@ -660,7 +719,12 @@ def _previews(out: Path, res, flist, st: DemoSettings, *, progress: bool):
         cam = res.camera.at(time)
         items = display_list(strokes, cam, w, h, occluder=occ(time))
         top = rasterize(items, w, h)
-        small = _over(top, backdrop(frame, cam, w, h, st.shot, sky=sky))
+        back = backdrop(frame, cam, w, h, st.shot, sky=sky)
+        if plates is not None:
+            from .view import plate_url
+
+            plates[i] = plate_url(back)
+        small = _over(top, back)
         if i % st.preview_every == 0:
             thumbs.append(small)
         if want_sheet:
@@ -917,6 +981,8 @@ def _write_report(
     *,
     coherence: dict | None = None,
     frames_png: bytes | None = None,
+    page_path: Path | None = None,
+    page_height: int = 1100,
 ) -> Path:
     from . import report
 
@@ -966,6 +1032,21 @@ def _write_report(
         )
     if coherence:
         sections.insert(2, _coherence_section(summary, coherence, frames_png))
+    if page_path is not None and Path(page_path).is_file():
+        sections.insert(
+            3 if coherence else 2,
+            (
+                "The result to scrub (vdbflow view)",
+                "<p>The page <code>vdbflow view</code> writes (also in <code>view/index.html</code>): a frame "
+                "slider, play/pause, onion skins, a toggle per stroke and the coherence plots, the strokes "
+                "drawn as the frames are, over the bird.</p>"
+                + report.page_fragment(
+                    Path(page_path).read_text(encoding="utf-8"),
+                    title="vdbflow view",
+                    height=page_height,
+                ),
+            ),
+        )
     sections += [
         ("Bytes on disk", report.disk_fragment(summ.bytes_on_disk, summ.dense_bytes, summ.files)),
     ]

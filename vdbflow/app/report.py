@@ -273,6 +273,7 @@ th{background:#f3f3f3}td:first-child,th:first-child{text-align:left}img{max-widt
 .ok{color:#17702a;font-weight:600}.bad{color:#b3261e;font-weight:600}
 .card{background:#262626;padding:10px;border-radius:4px;display:inline-block;margin:.6em 0}
 .card img{display:block}
+iframe.page{width:100%;border:1px solid #ccc;background:#202020}
 """
 
 
@@ -316,6 +317,17 @@ def image_fragment(png: bytes, alt: str, *, dark: bool = False) -> str:
     if dark:
         return f"<div class='card'><img alt='{html.escape(alt)}' src='{_png_data_uri(png)}'></div>"
     return f"<p><img alt='{html.escape(alt)}' src='{_png_data_uri(png)}'></p>"
+
+
+def page_fragment(page: str, *, title: str, height: int) -> str:
+    """A whole page (``vdbflow view``'s, :func:`vdbflow.app.view.view_page`) inline in an ``<iframe
+    srcdoc>``: its script runs, and the report stays one file that works from ``file://``.  The frame
+    is ``height`` pixels tall until the page has loaded, then as tall as the page."""
+    fit = "try{this.style.height=this.contentDocument.body.scrollHeight+40+'px'}catch(e){}"
+    return (
+        f"<iframe class='page' title='{html.escape(title)}' height='{int(height)}' onload=\"{fit}\" "
+        f"srcdoc='{html.escape(page, quote=True)}'></iframe>"
+    )
 
 
 def accuracy_fragment(

@@ -29,7 +29,7 @@ import numpy as np
 
 from ..core.errors import RenderError
 
-__all__ = ["view_page", "write_view", "display_lists", "stage_plates", "sequence_plates"]
+__all__ = ["view_page", "write_view", "write_page", "display_lists", "stage_plates", "sequence_plates", "plate_url"]
 
 #: ``vdbflow render``'s default curve tolerance (pixels): the page draws what it draws
 TOLERANCE = 0.25
@@ -72,6 +72,18 @@ def _png_data_url(rgba) -> str:
     iio = require("imageio.v3", "the view page's plates", "imageio")
     data = iio.imwrite("<bytes>", over_background(rgba), extension=".png")
     return "data:image/png;base64," + base64.b64encode(data).decode("ascii")
+
+
+def plate_url(rgba, *, quality: int = 85) -> str:
+    """A plate (premultiplied RGBA ``(H, W, 4)``, over the page's grey) as a JPEG data URL: a picture of
+    the character and its sky is a few times smaller as a JPEG than as a PNG (the demo's report
+    carries one a frame).  The page draws a plate at its own size, so a smaller one is scaled up."""
+    from ..core.deps import require
+    from ..draw.preview import over_background
+
+    iio = require("imageio.v3", "the view page's plates", "imageio")
+    data = iio.imwrite("<bytes>", over_background(rgba), extension=".jpg", quality=int(quality))
+    return "data:image/jpeg;base64," + base64.b64encode(data).decode("ascii")
 
 
 def stage_plates(stage, result, frames) -> list[str]:
@@ -191,7 +203,6 @@ def write_view(result, out, *, stage=None, plates=None, **options) -> Path:
     ``stage`` (a USD stage) draws the character under the strokes; ``plates`` (an image-sequence
     pattern) takes the frames of a sequence instead.  ``options`` are :func:`view_page`'s.
     """
-    from ..core.files import replacing
     from ..io.result import AdvectResult, load_result
 
     res = result if isinstance(result, AdvectResult) else load_result(result)
@@ -206,7 +217,13 @@ def write_view(result, out, *, stage=None, plates=None, **options) -> Path:
     title = options.pop("title", "") or (
         os.path.basename(os.fspath(result)) if not isinstance(result, AdvectResult) else ""
     )
-    page = view_page(res, plates=urls, title=title, **options)
+    return write_page(view_page(res, plates=urls, title=title, **options), out)
+
+
+def write_page(page: str, out) -> Path:
+    """Write a page (:func:`view_page`'s text) as ``out/index.html`` (atomic); returns its path."""
+    from ..core.files import replacing
+
     folder = Path(out)
     folder.mkdir(parents=True, exist_ok=True)
     path = folder / "index.html"
