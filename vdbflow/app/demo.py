@@ -212,9 +212,13 @@ def run_demo(
     ``workers`` / ``scheduler`` run the export, the advection and the render as
     Dask tasks (see :mod:`vdbflow.app.distributed`); default: in this process.
     """
+    from ..core.threads import one_blas_thread
     from .distributed import dask_client
 
-    with dask_client(workers=workers, scheduler=scheduler) as client:
+    # numpy's BLAS on one thread for the whole run, not only inside the engine's calls: the small
+    # products and 4x4 inverses of the stages around them (cameras, transforms, refits) spun
+    # OpenBLAS's idle threads, which took the second process's core (core/threads.py)
+    with dask_client(workers=workers, scheduler=scheduler) as client, one_blas_thread():
         return _run_demo(out, settings=settings, keyframe=keyframe, quiet=quiet, verbose=verbose, client=client)
 
 
