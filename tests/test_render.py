@@ -234,12 +234,20 @@ def _uniform_scene():
 def test_uniform_styles_render_bit_for_bit_as_before_profiles():
     from pathlib import Path
 
-    # the reference was rendered by the code before StrokeStyle.profile existed (same scene, same skia)
-    ref = np.load(Path(__file__).parent / "data" / "render_uniform_styles.npz")["image"]
+    import skia
+
+    # the reference was rendered by the code before StrokeStyle.profile existed (the same scene), with
+    # the skia-python it names: bit for bit with that one; another release may anti-alias a little
+    # differently, so there within 1/255
+    ref = np.load(Path(__file__).parent / "data" / "render_uniform_styles.npz")
     strokes, cam, w, h = _uniform_scene()
     img, items = render_frame(strokes, cam, w, h)
     assert all(it.widths is None and it.opacities is None for it in items)
-    assert img.dtype == ref.dtype and np.array_equal(img, ref)
+    assert img.dtype == ref["image"].dtype and img.shape == ref["image"].shape
+    if str(ref["skia_version"]) == str(skia.__version__):
+        assert np.array_equal(img, ref["image"])
+    else:
+        assert np.abs(img - ref["image"]).max() <= 1 / 255
 
 
 def _tapered(profile, width=10.0, opacity=1.0):
