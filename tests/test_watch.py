@@ -143,11 +143,14 @@ def test_a_moving_camera_s_frame_is_resolved_once_and_computes_nothing_again(tmp
     cold = advect_keyframe(seq, key, track, **groups)
     memo = {}
     advect_keyframe(seq, key, track, fields_memo=memo, **kept)  # the first run of --watch
+    frame = kept["integration"].frame
+    rows = {k: len(v) for k, v in frame._maps.items()}  # the kernel's stage maps, kept with the frame
+    assert rows and all(rows.values())
     asked = []
     real = Frame._track_state_of
     monkeypatch.setattr(Frame, "_track_state_of", lambda self, t, s: asked.append(t) or real(self, t, s))
     again = advect_keyframe(seq, key, track, fields_memo=memo, **kept)
-    assert asked == []
+    assert asked == [] and {k: len(v) for k, v in frame._maps.items()} == rows
     np.testing.assert_array_equal(again.xyz_ws, cold.xyz_ws)
     np.testing.assert_array_equal(again.inside, cold.inside)
     advect_keyframe(seq, key, track, **groups)  # a Frame made anew computes every state again

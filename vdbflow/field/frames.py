@@ -138,6 +138,7 @@ class Frame:
     span: tuple | None = None
     _intervals: dict = field(default_factory=dict, repr=False, compare=False)
     _states: dict = field(default_factory=dict, repr=False, compare=False)
+    _maps: dict = field(default_factory=dict, repr=False, compare=False)
 
     # -- construction ------------------------------------------------------------------------
     @classmethod
@@ -164,7 +165,7 @@ class Frame:
 
     def __getstate__(self) -> dict:
         # the memos are rebuilt where the frame is used (a Dask worker need not receive them)
-        return {**self.__dict__, "_intervals": {}, "_states": {}}
+        return {**self.__dict__, "_intervals": {}, "_states": {}, "_maps": {}}
 
     # -- values ------------------------------------------------------------------------------
     def matrix(self, t: float) -> np.ndarray:
@@ -369,21 +370,32 @@ def stage_maps(frame: Frame, transform, t_ref: float, times, sides) -> np.ndarra
     times = np.asarray(times, dtype=np.float64).reshape(-1)
     sides = np.broadcast_to(np.asarray(sides, dtype=np.int64), times.shape)
     Wi = transform.matrix
-    W = affine_inverse(Wi)
-    F0i = frame.inverse(t_ref)
+    # the rows are kept with the frame, per transform and t_ref: a later advection through the same
+    # frame (``vdbflow advect --watch``'s next run) asks for the same stage times again
+    ctx = (np.ascontiguousarray(Wi, np.float64).tobytes(), float(t_ref))
+    memo = frame._maps.get(ctx)
+    if memo is None:
+        if len(frame._maps) >= 64:
+            frame._maps.clear()
+        memo = frame._maps[ctx] = {}
+    W = F0i = None
     out = np.empty((len(times), STAGE_FLOATS))
-    memo: dict = {}
     for k, (t, sd) in enumerate(zip(times, sides)):
         key = (float(t), int(sd))
-        if key not in memo:
+        row = memo.get(key)
+        if row is None:
+            if W is None:
+                W, F0i = affine_inverse(Wi), frame.inverse(t_ref)
             Ft = frame.matrix(t)
             G = W @ Ft @ F0i @ Wi
             D = frame.velocity_matrix(t, side=int(sd))
             dG = W @ D @ Wi @ G  # d/dt (W F F0^-1 W^-1) = W D F F0^-1 W^-1
             Gli = _inv3(G[:3, :3])
             K = -Gli @ dG[:3, :]
-            memo[key] = np.concatenate([G[:3, :].ravel(), Gli.ravel(), K.ravel()])
-        out[k] = memo[key]
+            if len(memo) >= _STATES:
+                memo.clear()
+            row = memo[key] = frozen(np.concatenate([G[:3, :].ravel(), Gli.ravel(), K.ravel()]))
+        out[k] = row
     return out
 
 
