@@ -151,3 +151,13 @@ def test_the_rotation_vector_of_a_matrix_is_scipys():
         else:
             np.testing.assert_allclose(got, want, atol=1e-14, rtol=0)
         assert np.allclose(_rotvec_matrix(got), r, atol=1e-14, rtol=0)
+
+
+def test_the_adjugate_inverse_is_np_cross_s_bit_for_bit():
+    from vdbflow.field.frames import _inv3
+
+    rng = np.random.default_rng(9)
+    for m in rng.normal(size=(2000, 3, 3)) * 10 ** rng.uniform(-3, 3, (2000, 1, 1)):
+        c = np.array([np.cross(m[1], m[2]), np.cross(m[2], m[0]), np.cross(m[0], m[1])]).T
+        np.testing.assert_array_equal(_inv3(m), c / float(np.dot(m[0], c[:, 0])))
+        np.testing.assert_allclose(_inv3(m) @ m, np.eye(3), atol=1e-6)
