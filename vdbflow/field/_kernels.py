@@ -659,9 +659,13 @@ def _keep_stage(st, kx, ky, kz, k1x, k1y, k1z, k2x, k2y, k2z, k3x, k3y, k3z):
 
 
 @numba.njit(**_SMALL)
-def _record(traj_ws, inside, anchor_is, anchor_ws, A, s, n, x, y, z, ins):
-    """Point ``n`` after step ``s`` of the trajectory (see :class:`Record`): its world position as
-    a displacement from its anchor, and the step's first-stage inside flag."""
+def _record(rec, A, s, n, x, y, z, ins):
+    """Point ``n`` after step ``s`` of the trajectory ``rec`` (``traj_ws, inside, anchor_is,
+    anchor_ws``, see :class:`Record`), when it has rows: its world position as a displacement
+    from its anchor, and the step's first-stage inside flag."""
+    traj_ws, inside, anchor_is, anchor_ws = rec
+    if traj_ws.shape[0] == 0:
+        return
     dx = x - anchor_is[n, 0]
     dy = y - anchor_is[n, 1]
     dz = z - anchor_is[n, 2]
@@ -728,6 +732,20 @@ def _rk_step(fa, fb, x, y, z, t, clock, A, B, C, stages, method, M, cka, cba, ck
     return x + h * sx, y + h * sy, z + h * sz, ins, cka, cba, ckb, cbb
 
 
+@numba.njit(**_SMALL)
+def _load_point(xyz_is, n):
+    """Point ``n`` of ``xyz_is`` as three coordinates, and an empty leaf cache (``ck, cb``) for
+    each field it samples (see :func:`sample3m`)."""
+    return xyz_is[n, 0], xyz_is[n, 1], xyz_is[n, 2], np.int64(-2), np.int64(0)
+
+
+@numba.njit(**_SMALL)
+def _store_point(xyz_is, n, x, y, z):
+    xyz_is[n, 0] = x
+    xyz_is[n, 1] = y
+    xyz_is[n, 2] = z
+
+
 @numba.njit(**_POINT)
 def _advect_point(
     ta, va, ma, ea, tb, vb, mb, eb, xyz_is, n, clock, RA, RB, RC, stages, method, M, framed, maps, outw, rec, A, s0
@@ -737,15 +755,8 @@ def _advect_point(
     come as their arrays (a parfor cannot pass a tuple of arrays into its body)."""
     fa = (ta, va, ma, ea)
     fb = (tb, vb, mb, eb)
-    traj_ws, inside, anchor_is, anchor_ws = rec
-    do_record = traj_ws.shape[0] > 0
-    x = xyz_is[n, 0]
-    y = xyz_is[n, 1]
-    z = xyz_is[n, 2]
-    cka = np.int64(-2)  # empty leaf caches
-    cba = np.int64(0)
-    ckb = np.int64(-2)
-    cbb = np.int64(0)
+    x, y, z, cka, cba = _load_point(xyz_is, n)
+    ckb, cbb = cka, cba
     for s in range(clock.steps):
         x, y, z, ins, cka, cba, ckb, cbb = _rk_step(
             fa,
@@ -770,11 +781,8 @@ def _advect_point(
             s if framed else 0,
             outw,
         )
-        if do_record:
-            _record(traj_ws, inside, anchor_is, anchor_ws, A, s0 + s, n, x, y, z, ins)
-    xyz_is[n, 0] = x
-    xyz_is[n, 1] = y
-    xyz_is[n, 2] = z
+        _record(rec, A, s0 + s, n, x, y, z, ins)
+    _store_point(xyz_is, n, x, y, z)
 
 
 @numba.njit(**_POINTS)
@@ -864,20 +872,11 @@ def _rk_step_static(f, x, y, z, h, A, B, stages, method, M, ck, cb):
 def _advect_static_point(t, v, m, e, xyz_is, n, h, steps, RA, RB, stages, method, M, rec, A, s0):
     """Point ``n`` of :func:`advect_static_kernel` (arguments as :func:`_advect_point`'s)."""
     f = (t, v, m, e)
-    traj_ws, inside, anchor_is, anchor_ws = rec
-    do_record = traj_ws.shape[0] > 0
-    x = xyz_is[n, 0]
-    y = xyz_is[n, 1]
-    z = xyz_is[n, 2]
-    ck = np.int64(-2)  # empty leaf cache
-    cb = np.int64(0)
+    x, y, z, ck, cb = _load_point(xyz_is, n)
     for s in range(steps):
         x, y, z, ins, ck, cb = _rk_step_static(f, x, y, z, h, RA, RB, stages, method, M, ck, cb)
-        if do_record:
-            _record(traj_ws, inside, anchor_is, anchor_ws, A, s0 + s, n, x, y, z, ins)
-    xyz_is[n, 0] = x
-    xyz_is[n, 1] = y
-    xyz_is[n, 2] = z
+        _record(rec, A, s0 + s, n, x, y, z, ins)
+    _store_point(xyz_is, n, x, y, z)
 
 
 @numba.njit(**_POINTS)
