@@ -15,11 +15,14 @@ into the history window) between its runs (``advect_sequence(fields_memo=)``): a
 merges nothing.
 
 The second-process case (issue 22, part 2): the cold runs above use ``--no-window-cache``; then a
-first ``vdbflow advect`` process (the store emptied) merges the fields and stores them in
-``cache/.vdbflow-windows/``, and ``--rounds`` new processes with a changed drawing reuse them,
-start-up included.  Their result is checked bit for bit against a ``--no-window-cache`` run of the
-same drawing, and the time of a new process that only starts up and exits (``--version``, with
-``import vdbflow.cli``) is printed beside them: what no store can save.
+first ``vdbflow advect`` process (the stores emptied) merges the fields and stores them in
+``cache/.vdbflow-windows/`` (and the stage's camera in ``cache/.vdbflow-cameras/``), and ``--rounds``
+new processes with a changed drawing reuse them, start-up included.  Their result is checked bit for
+bit against a ``--no-window-cache`` run of the same drawing.  Printed beside them: each process's CPU
+seconds (user + system, what a loaded machine changes least), the goal (a second process <= 2 s wall
+and <= 10 % of the first) met or not, and two floors no store can save: a new process that only
+starts up and exits (``--version``, with ``import vdbflow.cli``), and one that imports numpy and
+numba and loads one cached kernel (numba's own set-up, which every advection pays).
 """
 
 from __future__ import annotations
@@ -28,6 +31,7 @@ import argparse
 import os
 import pathlib
 import re
+import resource
 import shutil
 import subprocess
 import sys
@@ -42,9 +46,31 @@ KEY_FRAME = 8.0
 STYLE = "fill:none;stroke:#ffffff;stroke-width:{w};stroke-opacity:0.9"
 
 
-def _vdbflow(*args, cwd, check=True, **kw):
+def _env() -> dict:
+    """The children's environment: this checkout first, and Python's bytecode cache on, as an installed
+    vdbflow has it (with PYTHONDONTWRITEBYTECODE set, every new process compiled vdbflow's ~50 modules
+    from source: 0.25 s of CPU, a sixth of a second process)."""
     env = dict(os.environ, PYTHONPATH=str(HERE))
-    return subprocess.run([sys.executable, "-m", "vdbflow.cli", *args], cwd=cwd, env=env, check=check, **kw)
+    env.pop("PYTHONDONTWRITEBYTECODE", None)
+    return env
+
+
+def _vdbflow(*args, cwd, check=True, **kw):
+    return subprocess.run([sys.executable, "-m", "vdbflow.cli", *args], cwd=cwd, env=_env(), check=check, **kw)
+
+
+def _timed(fn):
+    """``(fn(), wall seconds, CPU seconds of the processes it ran)``."""
+    r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    t = time.perf_counter()
+    out = fn()
+    wall = time.perf_counter() - t
+    r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return out, wall, (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime)
+
+
+#: numba's own set-up, as every advection pays it: numpy, numba, one cached kernel loaded
+_NUMBA_FLOOR = "import numpy as np; from vdbflow.field._kernels import first_non_finite; first_non_finite(np.zeros(3))"
 
 
 def _setup(work: pathlib.Path) -> None:
@@ -104,13 +130,14 @@ def _bench(a) -> None:
     cold = []
     for r in range(a.rounds):
         _draw(work, px, 2.0 * (r + 1))
-        t = time.perf_counter()
-        _vdbflow(*ADVECT, "--no-window-cache", "--out", f"cold{r}.npz", cwd=work, capture_output=True)
-        cold.append(time.perf_counter() - t)
-        print(f"cold process {r + 1}: {cold[-1]:.2f} s (start-up, advect, result)")
+        _, wall, cpu = _timed(
+            lambda r=r: _vdbflow(*ADVECT, "--no-window-cache", "--out", f"cold{r}.npz", cwd=work, capture_output=True)
+        )
+        cold.append(wall)
+        print(f"cold process {r + 1}: {wall:.2f} s, CPU {cpu:.2f} s (start-up, advect, result)")
     _second_process(a, work, px, cold)
     _draw(work, px, 0.0)  # each save moves it 2 px: the last re-run draws the last cold run's drawing
-    env = dict(os.environ, PYTHONPATH=str(HERE))
+    env = _env()
     cmd = [sys.executable, "-m", "vdbflow.cli", *ADVECT, "--out", "watch.npz", "--watch"]
     cmd += ["--watch-runs", str(a.rounds + 1)]
     proc = subprocess.Popen(cmd, cwd=work, env=env, stdout=subprocess.PIPE, text=True)
@@ -149,29 +176,45 @@ def _second_process(a, work: pathlib.Path, px: np.ndarray, cold: list) -> None:
     """A first process that stores the merged fields, then new processes with a changed drawing."""
     from vdbflow.io.result import load_result
 
-    shutil.rmtree(work / "cache" / ".vdbflow-windows", ignore_errors=True)
+    for d in (".vdbflow-windows", ".vdbflow-cameras"):
+        shutil.rmtree(work / "cache" / d, ignore_errors=True)
     _draw(work, px, 1.0)
-    t = time.perf_counter()
-    out = _vdbflow(*ADVECT, "--out", "first.npz", cwd=work, capture_output=True, text=True).stdout
-    first = time.perf_counter() - t
-    print(f"first process (merges and stores the fields): {first:.2f} s; {out.strip().splitlines()[-1]}")
-    seconds, same = [], True
+    out, first, first_cpu = _timed(
+        lambda: _vdbflow(*ADVECT, "--out", "first.npz", cwd=work, capture_output=True, text=True)
+    )
+    print(
+        f"first process (merges and stores the fields): {first:.2f} s, CPU {first_cpu:.2f} s; {out.stdout.strip().splitlines()[-1]}"
+    )
+    seconds, cpus, same = [], [], True
     for r in range(a.rounds):
         _draw(work, px, 2.0 * (r + 1))  # the drawing of cold run r
-        t = time.perf_counter()
-        out = _vdbflow(*ADVECT, "--out", f"second{r}.npz", cwd=work, capture_output=True, text=True).stdout
-        seconds.append(time.perf_counter() - t)
-        print(f"second process {r + 1} (a changed drawing): {seconds[-1]:.2f} s; {out.strip().splitlines()[-1]}")
+        out, wall, cpu = _timed(
+            lambda r=r: _vdbflow(*ADVECT, "--out", f"second{r}.npz", cwd=work, capture_output=True, text=True)
+        )
+        seconds.append(wall)
+        cpus.append(cpu)
+        print(
+            f"second process {r + 1} (a changed drawing): {wall:.2f} s, CPU {cpu:.2f} s; {out.stdout.strip().splitlines()[-1]}"
+        )
         x, y = load_result(work / f"second{r}.npz"), load_result(work / f"cold{r}.npz")
         same = same and np.array_equal(x.xyz_ws, y.xyz_ws) and np.array_equal(x.inside, y.inside)
-    t = time.perf_counter()
-    _vdbflow("--version", cwd=work, capture_output=True)
-    bare = time.perf_counter() - t
+    _, bare, bare_cpu = _timed(lambda: _vdbflow("--version", cwd=work, capture_output=True))
+    env = _env()
+    floor = [
+        _timed(lambda: subprocess.run([sys.executable, "-c", _NUMBA_FLOOR], env=env, check=True))[1:] for _ in range(2)
+    ]
     print(f"the second processes' trajectories equal the --no-window-cache runs' of the same drawings: {same}")
+    med, ratio = float(np.median(seconds)), float(np.median(seconds)) / first
     print(
-        f"median second process {np.median(seconds):.2f} s = {np.median(seconds) / first:.0%} of the first "
-        f"({first:.2f} s) and {np.median(seconds) / np.median(cold):.0%} of a --no-window-cache process; "
-        f"a bare start-up (vdbflow --version) {bare:.2f} s; load average {os.getloadavg()[0]:.1f}"
+        f"median second process {med:.2f} s (CPU {np.median(cpus):.2f} s) = {ratio:.0%} of the first "
+        f"({first:.2f} s, CPU {first_cpu:.2f} s) and {med / np.median(cold):.0%} of a --no-window-cache process; "
+        f"a bare start-up (vdbflow --version) {bare:.2f} s (CPU {bare_cpu:.2f} s); numpy + numba + one cached kernel "
+        f"{floor[-1][0]:.2f} s (CPU {floor[-1][1]:.2f} s); load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores"
+    )
+    print(
+        f"goal (issue 22.2): a second process <= 2 s wall: {'met' if med <= 2.0 else 'not met'} ({med:.2f} s); "
+        f"<= 10 % of the first: {'met' if ratio <= 0.10 else 'not met'} ({ratio:.0%}); "
+        f"bit for bit: {'met' if same else 'NOT MET'}"
     )
 
 
