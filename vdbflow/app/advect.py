@@ -109,7 +109,8 @@ def advect_keyframe(
         also every unmarked open stroke with exactly one end on the key's own grid (the character, not the window's wake)
         and most of the rest off it (:func:`vdbflow.app.emitting.choose_emissions`; the
         result's ``emit_notes`` say why), ``none`` none (every stroke carried).  Emitted
-        strokes need ``samples="dense"`` and a single key.
+        strokes need ``samples="dense"``; with two keys ``auto`` is refused, key A's marks serve both
+        keys, and an emitted stroke is the in-betweening blend of each key's own trail.
     fields_memo : dict or None
         Kept between calls with the same cache and options (``vdbflow advect --watch``): the fields
         the points were carried through are kept and reused (see :func:`vdbflow.advect_sequence`);
@@ -150,11 +151,13 @@ def advect_keyframe(
     if emit not in EMIT_CHOICES:
         raise StrokeError(f"emit must be one of {', '.join(EMIT_CHOICES)}, got {emit!r}")
     marked = emit == "attr" and any(s.emission is not None for s in kf.strokes)
-    if (marked or emit == "auto") and (key_b is not None or refit.samples != "dense"):
+    if (marked or emit == "auto") and refit.samples != "dense":
         raise StrokeError(
-            f"emitted strokes need samples='dense' and a single key (two-key in-betweening and control points "
-            f"carry every stroke): use emit='none' (--emit none){' or remove data-emit' if marked else ''}"
+            f"emitted strokes need samples='dense' (control points carry every stroke): use emit='none' "
+            f"(--emit none){' or remove data-emit' if marked else ''}"
         )
+    if emit == "auto" and key_b is not None:
+        raise StrokeError("emit='auto' picks strokes on a single key: with two keys mark them (data-emit) instead")
     space = man.extra.get("space", "world") if isinstance(man.extra, dict) else "world"
     # how the points are carried: the group advect_sequence and inbetween share, its frame resolved
     integration = dataclasses.replace(integration, frame=advection_frame(integration.frame, camera, space))
@@ -178,6 +181,7 @@ def advect_keyframe(
             blend=blend,
             settings=settings,
             advect=advect,
+            emit=emit,
         )
     fps = man.fps
     f0, f1 = (man.frames[0], man.frames[1] + (man.substeps - 1) / man.substeps) if frames is None else frames
@@ -213,14 +217,19 @@ def advect_keyframe(
     start = None
     if history is not None and wf is not None and (world_support or hand_on):
         start = start_window(seq, t_key, window=history, window_from=wf, frame=fr)
+    from ..draw.lift import ActiveSet
+
+    # the key grid's and the window's active voxels, built once: the lift, the emit choice and the
+    # anchors' depths all ask them
+    field_act = None if field is None else ActiveSet(field)
     support = None
     if field is not None and snap > 0:
-        support = start.grid if (world_support and start is not None) else field
+        support = ActiveSet(start.grid) if (world_support and start is not None) else field_act
     lifted = lift_strokes(
         strokes2d,
         camera,
         t_key,
-        field=field,
+        field=field_act,
         depth=lift.depth,
         fallback_depth=lift.fallback_depth,
         inset=lift.inset_voxels * man.voxel_size,
@@ -229,18 +238,25 @@ def advect_keyframe(
         snap=snap,
     )
     # auto: an end on the character at the key (its own grid), not on the wake the window remembers
-    lifted, picks = choose_emissions(lifted, emit, support=field)
+    lifted, picks = choose_emissions(lifted, emit, support=field_act)
+    cands = [None] * len(lifted)
     if field is not None and lift.depth is None and any(s.emission is not None for s in lifted):
-        from .emitting import centre_anchors
+        from .emitting import anchor_candidates, centre_anchors
 
+        key_cam = camera.at(t_key)
         lifted = centre_anchors(
-            lifted, strokes2d, camera.at(t_key), support if support is not None else field, voxel_size=man.voxel_size
+            lifted, strokes2d, key_cam, support if support is not None else field_act, voxel_size=man.voxel_size
         )
+        # every surface along an emitted end's ray is a candidate; they ride with the other points and
+        # the one whose recent path matches the drawing is kept (emitting.choose_anchors)
+        cands = anchor_candidates(lifted, strokes2d, key_cam, field_act, voxel_size=man.voxel_size)
     xyz0, params, counts = _carried_points(kf.strokes, lifted, settings)
     n_samples = len(xyz0)
     anchor0 = anchors(lifted)  # the emitted strokes' anchors: points like any others, after the samples
     if len(anchor0):
-        xyz0 = np.concatenate([xyz0, anchor0])
+        from .emitting import candidate_points
+
+        xyz0 = np.concatenate([xyz0, anchor0, candidate_points(cands, lifted, strokes2d, camera.at(t_key))])
 
     kw = {"integration": integration, "window": history}
     if advect is None and fields_memo is not None:
@@ -261,6 +277,23 @@ def advect_keyframe(
         track = camera
     else:
         track = CameraTrack([t_key], (camera,))
+    depth_notes = {}
+    if any(c is not None for c in cands):
+        lifted, xyz, inside, depth_notes = _choose_anchor_depths(
+            lifted,
+            strokes2d,
+            cands,
+            times,
+            xyz,
+            inside,
+            key_index,
+            n_samples,
+            advect=advect,
+            seq=seq,
+            kw=kw,
+            camera=track,
+            image_size=image_size,
+        )
     emit_anchors, notes = None, [""] * len(lifted)
     if len(anchor0):
         from .emitting import emitted_curves
@@ -283,6 +316,8 @@ def advect_keyframe(
                 settings=settings,
             )
             notes[m] = f"{picks.get(s.name, 'emitted (data-emit)')}; from its {s.emission.end}, trail {how}"
+            if s.name in depth_notes:
+                notes[m] += f"; {depth_notes[s.name]}"
         curves = CurveTrack.from_curves(per, [s.degree for s in lifted])
     else:
         curves = (
@@ -309,6 +344,65 @@ def advect_keyframe(
         emit_anchors=emit_anchors,
         emit_notes=tuple(notes),
     )
+
+
+def _choose_anchor_depths(
+    lifted, strokes2d, cands, times, xyz, inside, key_index, n_samples, *, advect, seq, kw, camera, image_size
+):
+    """The emitted anchors at the candidate depth whose recent path matches the drawing
+    (:func:`vdbflow.app.emitting.choose_anchors`), their drawn points lifted onto that path
+    (:func:`vdbflow.app.emitting.onto_recent_path`): ``(lifted, xyz, inside, notes)`` with the
+    candidates' extra columns (after the anchors) dropped and each chosen one in its anchor's place.
+
+    The candidates rode with the other points both ways; where the result starts at the key, they are
+    traced back alone, as far as the cache and the longest default trail allow."""
+    from ..draw.emit import TRAIL_RANGE
+    from .emitting import choose_anchors, onto_recent_path, with_anchor_depth
+
+    emitted = [m for m, s in enumerate(lifted) if s.emission is not None]
+    n_anchors = len(emitted)
+    col = {m: n_samples + e for e, m in enumerate(emitted)}
+    extra, at = {}, n_samples + n_anchors
+    for m in emitted:
+        k = 0 if cands[m] is None else len(cands[m]) - 1
+        extra[m] = list(range(at, at + k))
+        at += k
+    t_key = float(times[key_index])
+    ts, paths_all, k_at = np.asarray(times), np.asarray(xyz), int(key_index)
+    t_first = float(seq.manifest.times[0])
+    if key_index == 0 and t_first < t_key - _KEY_EPS:
+        cols = [c for m in emitted if cands[m] is not None for c in [col[m], *extra[m]]]
+        back = advect(seq, np.asarray(xyz)[key_index, cols], t_key, max(t_first, t_key - TRAIL_RANGE[1]), **kw)
+        ts = np.asarray(back.times)[::-1]
+        paths_all = np.zeros((len(ts), np.asarray(xyz).shape[1], 3))
+        paths_all[:, cols] = np.asarray(back.xyz_ws)[::-1]
+        k_at = len(ts) - 1
+    paths = [None] * len(lifted)
+    for m in emitted:
+        if cands[m] is not None:
+            paths[m] = paths_all[:, [col[m], *extra[m]]]
+    choice, notes, stretches = choose_anchors(
+        lifted, strokes2d, cands, ts, paths, k_at, camera=camera, image_size=image_size
+    )
+    keep = np.arange(n_samples + n_anchors)
+    out = list(lifted)
+    for m in emitted:
+        j = choice[m]
+        if j > 0:
+            keep[col[m]] = extra[m][j - 1]
+            s2 = strokes2d[m]
+            i = 0 if lifted[m].emission.end == "start" else lifted[m].count - 1
+            cam = camera.at(t_key)
+            out[m] = with_anchor_depth(lifted[m], cam, s2.points[i : i + 1], cands[m][0], cands[m][j], *s2.canvas)
+        if stretches[m] is not None:
+            out[m] = onto_recent_path(out[m], strokes2d[m], camera.at(t_key), stretches[m])
+    # copies of the kept columns in the layout the advection gave (the refit of the carried strokes is then
+    # bit for bit that of a key without candidates), each chosen candidate moved into its anchor's place
+    n = n_samples + n_anchors
+    xyz_out, inside_out = np.array(np.asarray(xyz)[:, :n]), np.array(np.asarray(inside)[:, :n])
+    moved = np.nonzero(keep != np.arange(n))[0]
+    xyz_out[:, moved], inside_out[:, moved] = np.asarray(xyz)[:, keep[moved]], np.asarray(inside)[:, keep[moved]]
+    return out, xyz_out, inside_out, notes
 
 
 def _on_the_image_plane(kf, man):
@@ -459,9 +553,11 @@ def _advect_two_keys(
     blend,
     settings=None,
     advect=None,
+    emit: str = "attr",
 ) -> AdvectResult:
     from ..draw.lift import lift_strokes
     from ..io.vdb import read_grid
+    from .emitting import anchors, centre_anchors, choose_emissions, emitted_curves
 
     man = seq.manifest
     if man.extra.get("space") == "pixels":
@@ -488,6 +584,12 @@ def _advect_two_keys(
                 f"{kb.path or 'key B'}: stroke {i} ({y.name!r}) does not match key A's "
                 f"{x.name!r} (control points, degree, knots and weights must agree)"
             )
+        if y.emission is not None and (x.emission is None or x.emission.end != y.emission.end):
+            theirs = "is carried" if x.emission is None else f"is emitted from its {x.emission.end}"
+            raise StrokeError(
+                f"{kb.path or 'key B'}: stroke {i} ({y.name!r}) is emitted from its {y.emission.end}, key A's {theirs} "
+                "(key A's marks serve both keys)"
+            )
     fps = man.fps
     t_a, t_b = fa / fps, fb / fps
     ts = man.times
@@ -497,11 +599,12 @@ def _advect_two_keys(
             f"frames {man.frames[0]}..{man.frames[1]}"
         )
     inset = lift.inset_voxels * man.voxel_size
+    field_a, field_b = (read_grid(man.nearest(t).path, man.grid) for t in (t_a, t_b))
     la = lift_strokes(
         a_s,
         camera,
         t_a,
-        field=read_grid(man.nearest(t_a).path, man.grid),
+        field=field_a,
         depth=lift.depth,
         fallback_depth=lift.fallback_depth,
         preserve_projection=False,
@@ -512,16 +615,26 @@ def _advect_two_keys(
         b_s,
         camera,
         t_b,
-        field=read_grid(man.nearest(t_b).path, man.grid),
+        field=field_b,
         fallback_depth=lift.fallback_depth,
         preserve_projection=False,
         inset=inset,
     )
+    # emitted strokes: key A's marks (and duration, air) for both keys, each key's anchor on its own field
+    la, _ = choose_emissions(la, emit)
+    lb = [dataclasses.replace(y, emission=x.emission) for x, y in zip(la, lb)]
+    emitted = np.array([s.emission is not None for s in la])
+    if emitted.any() and lift.depth is None:
+        la = centre_anchors(la, a_s, camera.at(t_a), field_a, voxel_size=man.voxel_size)
+        lb = centre_anchors(lb, b_s, camera.at(t_b), field_b, voxel_size=man.voxel_size)
     from ..field.inbetweening import inbetween
 
     settings = settings or Refit("control", 1.0, 0.0, 0.0, False).settings()
     xa, params, counts = _carried_points(a_s, la, settings)
     xb, _, _ = _carried_points(a_s, lb, settings)  # key A's parameters: the same material on both keys
+    n_samples = len(xa)
+    if emitted.any():  # each emitted stroke's anchor, after the samples: from key A forward, from B back
+        xa, xb = np.concatenate([xa, anchors(la)]), np.concatenate([xb, anchors(lb)])
     ib = inbetween(
         seq,
         xa,
@@ -535,13 +648,25 @@ def _advect_two_keys(
     )
     inside = np.asarray(ib.forward.inside) | np.asarray(ib.backward.inside)
     track = camera if hasattr(camera, "times") else CameraTrack([t_a], (camera,))
-    curves = None
+    curves = emit_anchors = None
+    notes = [""] * len(la)
     if params is not None:
         from ..draw.refit import blend_curves
 
         times = np.asarray(ib.times)
-        fwd = _refit_one(la, params, counts, np.asarray(ib.forward.xyz_ws), 0, times * fps, settings)
-        bwd = _refit_one(lb, params, counts, np.asarray(ib.backward.xyz_ws), len(times) - 1, times * fps, settings)
+        xf, xr = np.asarray(ib.forward.xyz_ws), np.asarray(ib.backward.xyz_ws)
+        fwd = _refit_one(la, params, counts, xf, 0, times * fps, settings)
+        bwd = _refit_one(lb, params, counts, xr, len(times) - 1, times * fps, settings)
+        if emitted.any():
+            # each key's single-key trail (the drawing at its key, the anchor's path more than T from it),
+            # blended by the in-betweening weight as the carried curves are
+            emit_anchors = np.where(emitted, n_samples + np.cumsum(emitted) - 1, -1)
+            kw = {"camera": track, "image_size": (ka.width, ka.height), "frames": times * fps, "settings": settings}
+            for m in np.nonzero(emitted)[0]:
+                j = emit_anchors[m]
+                fwd[m], la[m], how_a = emitted_curves(a_s[m], la[m], times, xf[:, j], 0, **kw)
+                bwd[m], lb[m], how_b = emitted_curves(b_s[m], lb[m], times, xr[:, j], len(times) - 1, **kw)
+                notes[m] = f"emitted (data-emit) from its {la[m].emission.end}; key A's trail {how_a}; key B's {how_b}"
         curves = CurveTrack.from_curves(
             [blend_curves(f, b, ib.weights, s.degree) for f, b, s in zip(fwd, bwd, la)], [s.degree for s in la]
         )
@@ -561,4 +686,6 @@ def _advect_two_keys(
         sample_counts=counts,
         curves=curves,
         refit=settings,
+        emit_anchors=emit_anchors,
+        emit_notes=tuple(notes),
     )

@@ -47,10 +47,15 @@ class Stage:
 
 @dataclass
 class StageLog:
-    """Collects :class:`Stage` records; use ``with log.stage("export"): ...``."""
+    """Collects :class:`Stage` records; use ``with log.stage("export"): ...``.
+
+    Its :attr:`total_seconds` is the wall time from the log's making to the end of its last stage:
+    stages that ran beside others (``parallel``, recorded in another process) overlap it."""
 
     stages: list[Stage] = field(default_factory=list)
     interval: float = 0.02
+    started: float = field(default_factory=time.perf_counter)
+    ended: float | None = None
 
     @contextmanager
     def stage(self, name: str):
@@ -70,14 +75,15 @@ class StageLog:
         finally:
             stop.set()
             thread.join()
-            record.seconds = time.perf_counter() - t0
+            self.ended = time.perf_counter()
+            record.seconds = self.ended - t0
             record.cpu_seconds = time.process_time() - c0
             record.peak_rss = max(peak[0], rss_bytes())
             self.stages.append(record)
 
     @property
     def total_seconds(self) -> float:
-        return sum(s.seconds for s in self.stages)
+        return 0.0 if self.ended is None else self.ended - self.started
 
 
 def _png_data_uri(png: bytes) -> str:
@@ -273,6 +279,7 @@ th{background:#f3f3f3}td:first-child,th:first-child{text-align:left}img{max-widt
 .ok{color:#17702a;font-weight:600}.bad{color:#b3261e;font-weight:600}
 .card{background:#262626;padding:10px;border-radius:4px;display:inline-block;margin:.6em 0}
 .card img{display:block}
+iframe.page{width:100%;border:1px solid #ccc;background:#202020}
 """
 
 
@@ -292,8 +299,12 @@ def write_report(path, *, title: str, sections: Sequence[tuple[str, str]]) -> Pa
     return path
 
 
+def _note(s: Stage) -> str:
+    return "; ".join(x for x in ("beside the others (in a second process)" if s.parallel else "", s.note) if x)
+
+
 def stages_fragment(log: StageLog) -> str:
-    rows = [(s.name, f"{s.seconds:.2f}", f"{s.cpu_seconds:.2f}", _fmt_bytes(s.peak_rss), s.note) for s in log.stages]
+    rows = [(s.name, f"{s.seconds:.2f}", f"{s.cpu_seconds:.2f}", _fmt_bytes(s.peak_rss), _note(s)) for s in log.stages]
     rows.append(("total", f"{log.total_seconds:.2f}", f"{sum(s.cpu_seconds for s in log.stages):.2f}", "", ""))
     return _table(("stage", "time (s)", "CPU (s)", "peak RSS", "note"), rows)
 
@@ -316,6 +327,17 @@ def image_fragment(png: bytes, alt: str, *, dark: bool = False) -> str:
     if dark:
         return f"<div class='card'><img alt='{html.escape(alt)}' src='{_png_data_uri(png)}'></div>"
     return f"<p><img alt='{html.escape(alt)}' src='{_png_data_uri(png)}'></p>"
+
+
+def page_fragment(page: str, *, title: str, height: int) -> str:
+    """A whole page (``vdbflow view``'s, :func:`vdbflow.app.view.view_page`) inline in an ``<iframe
+    srcdoc>``: its script runs, and the report stays one file that works from ``file://``.  The frame
+    is ``height`` pixels tall until the page has loaded, then as tall as the page."""
+    fit = "try{this.style.height=this.contentDocument.body.scrollHeight+40+'px'}catch(e){}"
+    return (
+        f"<iframe class='page' title='{html.escape(title)}' height='{int(height)}' onload=\"{fit}\" "
+        f"srcdoc='{html.escape(page, quote=True)}'></iframe>"
+    )
 
 
 def accuracy_fragment(
