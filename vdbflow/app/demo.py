@@ -58,6 +58,8 @@ KEYFRAMES = {
 KEYFRAME = KEYFRAMES["flap"]
 #: the contact sheet's and the preview GIF's frames are at most this wide (pixels)
 PREVIEW_WIDTH = 480
+#: the page to scrub that the previews write beside them, and the report embeds
+VIEW_PAGE = "view/index.html"
 
 
 @dataclass(frozen=True)
@@ -492,8 +494,10 @@ def _preview_stamp(run: _Run) -> tuple[_Stamp, str, tuple]:
         st.shot,
         Path(__file__).read_bytes(),
         (Path(__file__).parent / "sky.py").read_bytes(),
+        (Path(__file__).parent / "view.py").read_bytes(),
     )
-    return _Stamp(out / ".preview.stamp.json"), d, (out / "contact_sheet.png", out / "preview.gif")
+    outputs = (out / "contact_sheet.png", out / "preview.gif", out / VIEW_PAGE)
+    return _Stamp(out / ".preview.stamp.json"), d, outputs
 
 
 def _preview_start(run: _Run) -> None:
@@ -515,7 +519,7 @@ def _preview(run: _Run) -> None:
     st, out = run.st, run.out
     got = None
     with run.log.stage("preview") as rec:
-        stamp, d, (sheet, preview) = _preview_stamp(run)
+        stamp, d, (sheet, preview, _page) = _preview_stamp(run)
         if stamp.matches(d, sheet, preview):
             rec.note = "reused"
         else:
@@ -724,6 +728,8 @@ def _report(run: _Run) -> None:
         run.compare_png,
         coherence=run.coherence,
         frames_png=run.frames_png,
+        page_path=out / VIEW_PAGE,
+        page_height=int(round(run.res.image_size[1])) + 560,
     )
     summary["report"] = str(report_path)
     tmp = out / "summary.json.tmp"
@@ -816,17 +822,21 @@ def stamp_of(path: Path) -> str:
 
 
 def _previews(out: Path, res, flist, st: DemoSettings, *, progress: bool):
-    """Contact sheet and animated preview of the strokes over the bird (premultiplied composites)."""
+    """Contact sheet and animated preview of the strokes over the bird (premultiplied composites), and
+    the page to scrub (``vdbflow view``'s, :data:`VIEW_PAGE`) over the same pictures of the bird: each
+    frame's backdrop, drawn once for both, is the page's plate (JPEG at the previews' size, scaled up
+    by the page), its strokes the frames' display lists, hidden behind the bird as the frames are."""
     from ..draw.preview import write_animation
     from .render import write_contact_sheet
     from ..draw.render import display_list, rasterize
+    from . import view
 
     occ = res.occluders()
     # drawn at the thumbnails' size (stroke widths scale with it), not drawn full size and reduced
     f = max(1, int(math.ceil(st.width / PREVIEW_WIDTH)))
     w, h = st.width // f, st.height // f
     sky = shot_sky(st.shot)
-    thumbs, sheet = [], []
+    thumbs, sheet, plates = [], [], []
     it = list(enumerate(flist))
     if progress:
         from tqdm import tqdm
@@ -834,12 +844,14 @@ def _previews(out: Path, res, flist, st: DemoSettings, *, progress: bool):
         it = tqdm(it, desc="preview", unit="frame")
     for i, (frame, t, strokes) in it:
         want_sheet = i % st.contact_every == 0
+        cam = res.camera.at(t)
+        back = backdrop(frame, cam, w, h, st.shot, sky=sky)
+        plates.append(view.plate_url(back))
         if i % st.preview_every and not want_sheet:
             continue
-        cam = res.camera.at(t)
         items = display_list(strokes, cam, w, h, occluder=occ(t))
         top = rasterize(items, w, h)
-        small = _over(top, backdrop(frame, cam, w, h, st.shot, sky=sky))
+        small = _over(top, back)
         if i % st.preview_every == 0:
             thumbs.append(small)
         if want_sheet:
@@ -848,6 +860,9 @@ def _previews(out: Path, res, flist, st: DemoSettings, *, progress: bool):
     write_contact_sheet(sheet, sheet_path, columns=min(6, len(sheet)))
     preview = out / "preview.gif"
     write_animation(thumbs, preview, fps=res.fps / max(1, st.preview_every))
+    if [f for f, _, _ in flist] == [f for f, _, _ in res.frame_list()]:  # (the page shows every frame)
+        page = view.view_page(res, plates=plates, occluders=occ, title="vdbflow demo: the result")
+        view.write_page(page, (out / VIEW_PAGE).parent)
     return sheet_path.read_bytes(), preview
 
 
@@ -1115,6 +1130,8 @@ def _write_report(
     *,
     coherence: dict | None = None,
     frames_png: bytes | None = None,
+    page_path: Path | None = None,
+    page_height: int = 1100,
 ) -> Path:
     from . import report
 
@@ -1164,6 +1181,19 @@ def _write_report(
         )
     if coherence:
         sections.insert(2, _coherence_section(summary, coherence, frames_png))
+    if page_path is not None and Path(page_path).is_file():
+        sections.insert(
+            3 if coherence else 2,
+            (
+                "The result to scrub (vdbflow view)",
+                "<p>The page <code>vdbflow view</code> writes (also in <code>view/index.html</code>): a frame "
+                "slider, play/pause, onion skins, a toggle per stroke and the coherence plots, the strokes "
+                "drawn as the frames are, over the bird.</p>"
+                + report.page_fragment(
+                    Path(page_path).read_text(encoding="utf-8"), title="vdbflow view", height=page_height
+                ),
+            ),
+        )
     sections += [
         ("Bytes on disk", report.disk_fragment(summ.bytes_on_disk, summ.dense_bytes, summ.files)),
     ]
