@@ -181,3 +181,30 @@ def test_the_depth_image_is_read_once_and_again_when_it_changes(tmp_path, monkey
     c = _depth_read(Lift(), str(path), kept)
     assert len(reads) == 2 and np.all(c.depth == 9.0)
     assert _depth_read(Lift(), None, kept).depth is None
+
+
+def test_a_file_truncated_by_a_save_in_place_is_not_read_until_written(tmp_path):
+    """An editor that saves in place truncates the file first, and the truncated file may keep its old
+    modification time: the loop waits for the content, it never runs on an empty file."""
+    import os
+
+    f = tmp_path / "key.svg"
+    f.write_text("<svg/>")
+    seen = []
+    t = threading.Thread(
+        target=watch_files,
+        args=([f], lambda: seen.append(f.read_text()) or "ok"),
+        kwargs=dict(interval=0.02, settle=0.05, runs=2, say=lambda s, **k: None),
+    )
+    t.start()
+    try:
+        assert _wait_for(lambda: len(seen) == 1)
+        old = os.stat(f).st_mtime_ns - 5 * 10**9
+        f.write_text("")  # truncated, as if the rest were still to come ...
+        os.utime(f, ns=(old, old))  # ... with its old modification time
+        time.sleep(0.5)
+        assert len(seen) == 1  # no run on the empty file
+        f.write_text("<svg><path/></svg>")
+    finally:
+        t.join(10)
+    assert seen == ["<svg/>", "<svg><path/></svg>"]

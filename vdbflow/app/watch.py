@@ -29,6 +29,11 @@ def _stamp(paths) -> tuple:
     return tuple(out)
 
 
+def _complete(stamp) -> bool:
+    """Every file is there and has something in it."""
+    return None not in stamp and all(size > 0 for _, size in stamp)
+
+
 def _saved_ago(stamp) -> float | None:
     """Seconds since the newest of the files was written (by their modification times), or None."""
     if not stamp or None in stamp:
@@ -51,8 +56,8 @@ def watch_files(paths, run, *, interval: float = 0.05, settle: float = 0.1, runs
     interval : float
         Seconds between looks at the files.
     settle : float
-        A change is acted on once the files have not changed for this long (and all exist), by
-        their modification times and by a second look.
+        A change is acted on once the files have not changed for this long, and all exist and are
+        not empty.
     runs : int or None
         Stop after this many runs (None: until interrupted).
     """
@@ -78,13 +83,13 @@ def watch_files(paths, run, *, interval: float = 0.05, settle: float = 0.1, runs
             now = _stamp(paths)
             if now == seen:
                 continue
-            # changed: wait until it holds still, and every file is there (a file last written
-            # ``settle`` ago by its modification time has held still that long: no wait)
+            # changed: wait until it holds still for ``settle`` and every file is there and not empty
+            # (an editor that saves in place truncates the file first, and a truncated file may keep
+            # its old modification time: only a second look tells it from a saved one)
             while True:
-                ago = _saved_ago(now)
-                time.sleep(settle if ago is None else max(0.0, settle - ago))
+                time.sleep(settle)
                 later = _stamp(paths)
-                if later == now and None not in later:
+                if later == now and _complete(later):
                     break
                 now = later
             break
