@@ -666,7 +666,8 @@ def _frames_stamp(run: _Run) -> tuple[_Stamp, str, tuple]:
 
     st, out = run.st, run.out
     png = out / "world_vs_camera.png"
-    d = _digest("frames", stamp_of(run.result_path), run.key.read_bytes(), st.width, st.height, st.shot, RESULT_VERSION)
+    result = stamp_of(run.result_path) if run.result_path.exists() else None
+    d = _digest("frames", result, run.key.read_bytes(), st.width, st.height, st.shot, RESULT_VERSION)
     return _Stamp(out / ".frames.stamp.json"), d, (png,)
 
 
@@ -675,22 +676,22 @@ def _frames_wanted(run: _Run) -> bool:
 
 
 def _frames_start(run: _Run) -> None:
+    """The world-relative advection needs only the cache: it starts once the export is done (unless the
+    picture of the result already there is still good; see :func:`_compare_start`)."""
+    run.result_path = run.out / "result.npz"
     stamp, d, (png,) = _frames_stamp(run)
     if _frames_wanted(run) and not stamp.matches(d, png):
-        run.beside.submit(
-            "compare-frames", _frames_task, run.out, run.result_path, run.key, run.scene, run.st, run.first, run.last
-        )
+        run.beside.submit("compare-frames", _world_task, run.out, run.key, run.scene, run.st, run.first, run.last)
 
 
-def _frames_task(out: Path, result_path: Path, key: Path, scene: Path, st: DemoSettings, first: int, last: int):
-    """:func:`compare_frames` of a saved result (in the second process)."""
+def _world_task(out: Path, key: Path, scene: Path, st: DemoSettings, first: int, last: int):
+    """:func:`world_result` (in the second process), with the scene's camera."""
     from ..adapters.usd.camera import read_usd_camera
     from ..io.manifest import read_manifest
-    from ..io.result import load_result
     from . import scenes
 
     cam = read_usd_camera(scene, scenes.CAMERA, times=read_manifest(out / "cache").times)
-    compare_frames(out, load_result(result_path), key, cam, st, first=first, last=last, png=out / "world_vs_camera.png")
+    return world_result(out, key, cam, st, first=first, last=last)
 
 
 def _compare_frames(run: _Run) -> None:
@@ -708,13 +709,17 @@ def _compare_frames(run: _Run) -> None:
             rec.note = "reused"
         else:
             got = run.beside.take("compare-frames")
-            if got is None:
-                cam = read_usd_camera(run.scene, scenes.CAMERA, times=run.manifest.times)
-                compare_frames(out, run.res, key, cam, st, first=run.first, last=run.last, png=png)
+            cam = None if got is not None else read_usd_camera(run.scene, scenes.CAMERA, times=run.manifest.times)
+            t0, c0 = time.perf_counter(), time.process_time()
+            world = None if got is None else got[1]
+            compare_frames(out, run.res, key, cam, st, first=run.first, last=run.last, png=png, world=world)
+            tile_s, tile_cpu = time.perf_counter() - t0, time.process_time() - c0
             stamp.write(d)
         run.frames_png = png.read_bytes()
         run.say(f"frames    world- and camera-relative results side by side: {png}")
-    if got is not None:
+    if got is not None:  # the world-relative advection ran beside, the picture was drawn here: both count
+        got[0].seconds += tile_s
+        got[0].cpu_seconds += tile_cpu
         _beside(run, rec, got)
 
 
@@ -756,8 +761,8 @@ class Stage:
 
 
 #: the demo's stages, in order; each reads what the ones before it left on the run.  With a second
-#: process, half of the export, the Table 7.1 test and the 2D path (after the export), then the previews
-#: and the world-relative comparison (after the advection) run there, beside the chain here
+#: process, half of the export, then the Table 7.1 test, the 2D path and the world-relative advection
+#: (after the export), then the previews (after the advection) run there, beside the chain here
 STAGES = (
     Stage("scene", _scene),
     Stage("export", _export),
@@ -767,7 +772,7 @@ STAGES = (
     Stage("preview", _preview, _preview_start, "advect"),
     Stage("accuracy", _accuracy, _accuracy_start, "export"),
     Stage("compare-2d", _compare_2d, _compare_start, "export"),
-    Stage("compare-frames", _compare_frames, _frames_start, "advect"),
+    Stage("compare-frames", _compare_frames, _frames_start, "export"),
     Stage("report", _report),
 )
 
@@ -1007,32 +1012,20 @@ def compare_sheet(out: Path, res3d, res2, st: DemoSettings, *, first: int, last:
     return sheet.read_bytes(), float(np.asarray(res2.inside).mean())
 
 
-def compare_frames(out: Path, res, key: Path, camera, st: DemoSettings, *, first: int, last: int, png: Path) -> int:
+def compare_frames(
+    out: Path, res, key: Path, camera, st: DemoSettings, *, first: int, last: int, png: Path, world=None
+) -> int:
     """The key frame advected in the **world** frame (control points, the demo's other settings) up to
-    ``compare_after`` frames after the key, and that frame of it beside the same frame of the demo's
-    camera-relative result ``res``, both over the bird and the sky; written to ``png``.  Returns the frame."""
+    ``compare_after`` frames after the key (:func:`world_result`, unless ``world`` is it already), and
+    that frame of it beside the same frame of the demo's camera-relative result ``res``, both over the
+    bird and the sky; written to ``png``.  Returns the frame."""
     from ..draw.preview import thumbnail
     from ..draw.render import display_list, rasterize
-    from ..draw.lift import Lift
-    from ..draw.refit import Refit
-    from ..field.options import Integration, Window
-    from ..field.window import HistoryWindow
     from .render import write_contact_sheet
-    from .advect import advect_keyframe
 
     f = min(last, first + max(1, int(st.compare_after)))
-    world = advect_keyframe(
-        out / "cache",
-        key,
-        camera,
-        key_frame=first,
-        frames=(first, f),
-        integration=Integration(frame="world"),
-        window=Window(HistoryWindow(max_age=st.window_max_age), first - st.preroll),
-        lift=Lift(inset_voxels=st.inset_voxels),
-        refit=Refit(samples="control"),
-        emit="none",  # control points carry every stroke (emitted strokes need dense samples)
-    )
+    if world is None:
+        world = world_result(out, key, camera, st, first=first, last=last)
     sky = shot_sky(st.shot)
     tiles = []
     for r in (world, res):
@@ -1047,6 +1040,29 @@ def compare_frames(out: Path, res, key: Path, camera, st: DemoSettings, *, first
     ww = min(t.shape[1] for t in tiles)
     write_contact_sheet([t[:hh, :ww] for t in tiles], png, columns=2)
     return f
+
+
+def world_result(out: Path, key: Path, camera, st: DemoSettings, *, first: int, last: int):
+    """The key frame's control points advected world-relative through ``out/cache`` from the key
+    ``first`` to ``compare_after`` frames later (the demo's window and lift): an AdvectResult."""
+    from ..draw.lift import Lift
+    from ..draw.refit import Refit
+    from ..field.options import Integration, Window
+    from ..field.window import HistoryWindow
+    from .advect import advect_keyframe
+
+    return advect_keyframe(
+        out / "cache",
+        key,
+        camera,
+        key_frame=first,
+        frames=(first, min(last, first + max(1, int(st.compare_after)))),
+        integration=Integration(frame="world"),
+        window=Window(HistoryWindow(max_age=st.window_max_age), first - st.preroll),
+        lift=Lift(inset_voxels=st.inset_voxels),
+        refit=Refit(samples="control"),
+        emit="none",  # control points carry every stroke (emitted strokes need dense samples)
+    )
 
 
 def coherence_of(res, st: DemoSettings, *, first: int, last: int, key=None):
