@@ -1,6 +1,6 @@
 """Issue 21's goals through the plain CLI, as a user with their own character runs it: plain keys, ``--emit auto``.
 
-    .venv/bin/python benchmarks/bench_plain_cli.py [--shot flap|glide|banking|all] [--work DIR]
+    .venv/bin/python benchmarks/bench_plain_cli.py [--shot flap|glide|banking|wasp|all] [--work DIR]
 
 For each bird shot it writes the stage (:func:`vdbflow.app.scenes.write_bird_scene`, the demo's 144
 frames with 12 frames of pre-roll, baked at 10 samples a frame, as a DCC bakes a character), a
@@ -19,6 +19,11 @@ anchor's drift, frames with cusps against the emitter path's own, the arc length
 and the key frame against the drawing, printed against :data:`vdbflow.app.metrics.GOALS` (the table
 of ``bench_demo.py``).  Figures are % of the image width.  ``advect``'s own lines (which strokes
 ``--emit auto`` picked and why, the anchors' depth choice, each trail's duration) are printed too.
+
+``--shot wasp`` runs the wasp the same way (not in the repo's bird scene: the Quaternius glTF):
+``vdbflow import-gltf Wasp.glb --camera side --substeps 10``, a plain key at frame 13 with one path per
+wing tip along its path over the two frames before (as the stage's camera sees it), the same export and
+advect with ``--window-from 1``, measured against the tips' glTF nodes.
 
 ``--work DIR`` keeps the stage and the cache there and reuses them (the export resumes by itself), so a
 second run only advects; times are wall seconds with the load average (the machine is shared).
@@ -132,19 +137,106 @@ def run_shot(shot: str, work: pathlib.Path) -> dict:
     return c
 
 
+WASP_KEY, WASP_FRAMES, WASP_VOXEL, WASP_TRAIL_FRAMES = 13, 37, 0.06, 2
+
+
+def wasp_key(stage: pathlib.Path, dst: pathlib.Path, width: int = 960, height: int = 540) -> pathlib.Path:
+    """A plain SVG key at frame 13 of the wasp's stage: one path per wing tip along the tip's path over the two
+    frames before, as the stage's ``/camera`` sees it at the key (the wasp demo's contrails, without their
+    ``data-depth`` and ``data-emit``), from the tip back."""
+    import numpy as np
+
+    from vdbflow.adapters.gltf import GltfScene
+    from vdbflow.adapters.usd.camera import read_usd_camera
+    from vdbflow.app.wasp import CLIP, FPS, TIPS, wasp_path
+
+    g = GltfScene(wasp_path(), repair_weights=True)
+    g.use_clip(CLIP)
+    cam = read_usd_camera(stage, "/camera").at(WASP_KEY / FPS)
+    frames = np.linspace(WASP_KEY, WASP_KEY - WASP_TRAIL_FRAMES, 9)
+    paths = []
+    for name, node in TIPS.items():
+        xyz = np.stack([g.node_position(node, (f - 1) / FPS) for f in frames])
+        px = cam.world_to_pixel(xyz, width, height)[0]
+        d = "M " + " L ".join(f"{x:.2f},{y:.2f}" for x, y in px)
+        paths.append(f'  <path id="{name}" d="{d}" fill="none" stroke="#ffb040" stroke-width="4"/>')
+    dst.write_text(
+        f'<svg xmlns="http://www.w3.org/2000/svg" width="{width}" height="{height}" '
+        f'viewBox="0 0 {width} {height}" data-frame="{WASP_KEY}">\n' + "\n".join(paths) + "\n</svg>\n"
+    )
+    return dst
+
+
+def wasp_emitters() -> dict:
+    """The wing tips' true paths (the glTF nodes), 10 samples a frame, on the cache's clock (frame f at f / fps)."""
+    import numpy as np
+
+    from vdbflow.adapters.gltf import GltfScene
+    from vdbflow.app.wasp import CLIP, FPS, TIPS, wasp_path
+
+    g = GltfScene(wasp_path(), repair_weights=True)
+    g.use_clip(CLIP)
+    frames = np.linspace(1, WASP_FRAMES, (WASP_FRAMES - 1) * 10 + 1)
+    return {
+        n: (frames / FPS, np.stack([g.node_position(node, (f - 1) / FPS) for f in frames])) for n, node in TIPS.items()
+    }
+
+
+def run_wasp(work: pathlib.Path) -> dict:
+    """The wasp through the plain CLI: ``import-gltf --camera side``, then export and advect as for the bird."""
+    from vdbflow.app.metrics import result_metrics
+    from vdbflow.app.wasp import CLIP, wasp_path
+    from vdbflow.io.keyframes import read_keyframe
+    from vdbflow.io.result import load_result
+
+    exe = pathlib.Path(sys.executable).with_name("vdbflow")
+    d = work / "wasp"
+    d.mkdir(parents=True, exist_ok=True)
+    stage, cache, result = d / "wasp.usdc", d / "cache", d / "result.npz"
+    load0 = os.getloadavg()[0]
+    if not stage.is_file():
+        _run(
+            [exe, "import-gltf", wasp_path(), "--out", stage, "--clip", CLIP, "--frames", f"1:{WASP_FRAMES}"]
+            + ["--substeps", SUBSTEPS, "--repair-weights", "--camera", "side"],
+            "import-gltf",
+        )
+    key = wasp_key(stage, d / "key.svg")
+    _, t_export = _run(
+        [exe, "export", stage, "--out", cache, "--voxel-size", WASP_VOXEL, "--substeps", SUBSTEPS, "--quiet"], "export"
+    )
+    advect = [exe, "advect", cache, "--keyframe", key, "--stage", stage, "--camera", "/camera", "--window", "on"]
+    advect += ["--emit", "auto", "--out", result, "--window-from", 1]
+    out, t_advect = _run(advect, "advect")
+    print(
+        f"wasp: export {t_export:.1f} s, advect {t_advect:.1f} s (load average {load0:.1f} before, {os.cpu_count()} cores)"
+    )
+    print("  $ vdbflow " + " ".join(str(a) for a in advect[1:]))
+    for line in out.splitlines():
+        if re.search(r"emit|anchor|trail|depth", line):
+            print(f"  | {line.strip()}")
+    res = load_result(result)
+    kf = read_keyframe(key)
+    drawing = {s.name: s.evaluate(s.sample_params(32)) for s in kf.strokes}
+    c = result_metrics(res, emitters=wasp_emitters(), drawing=drawing).summary()
+    print_goals(c)
+    return c
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--shot", default="flap", choices=(*SHOTS, "all"), help="default flap; all: the three")
+    ap.add_argument(
+        "--shot", default="flap", choices=(*SHOTS, "wasp", "all"), help="default flap; all: the three and the wasp"
+    )
     ap.add_argument("--work", type=pathlib.Path, help="keep the stages and caches here and reuse them")
     args = ap.parse_args(argv)
-    shots = SHOTS if args.shot == "all" else (args.shot,)
+    shots = (*SHOTS, "wasp") if args.shot == "all" else (args.shot,)
     if args.work is not None:
         for s in shots:
-            run_shot(s, args.work)
+            run_wasp(args.work) if s == "wasp" else run_shot(s, args.work)
         return 0
     with tempfile.TemporaryDirectory(prefix="bench_plain_cli.") as td:
         for s in shots:
-            run_shot(s, pathlib.Path(td))
+            run_wasp(pathlib.Path(td)) if s == "wasp" else run_shot(s, pathlib.Path(td))
     return 0
 
 
