@@ -76,7 +76,6 @@ def _run(args: list, what: str) -> tuple[str, float]:
 
 
 def run_shot(shot: str, work: pathlib.Path) -> dict:
-    import numpy as np
 
     from vdbflow.app import scenes
     from vdbflow.app.demo import KEYFRAMES
@@ -126,14 +125,34 @@ def run_shot(shot: str, work: pathlib.Path) -> dict:
     names = {s.name for s in res.strokes}
     drawing = {s.name: s.evaluate(s.sample_params(32)) for s in kf.strokes}
     m = result_metrics(res, emitters={k: v for k, v in emitters.items() if k in names}, drawing=drawing)
+    return report(m, res)
+
+
+def report(m, res) -> dict:
+    """Print the goals table of metrics ``m`` (of result ``res``), then per stroke where its arc ratio is
+    smallest and its worst trail distance more than T from the key, over all frames and over the frames
+    at least T after the result's first (whose trails need what the emitter did before the cache began)."""
+    import numpy as np
+
     c = m.summary()
     print_goals(c)
-    # where each stroke's arc ratio is smallest (the frame, and how far from the key)
     for j, n in enumerate(m.names):
-        r = m.arc_ratio[:, j]
-        if np.isfinite(r).any():
-            i = int(np.nanargmin(r))
-            print(f"  {n:<16} arc minimum {r[i]:.2f}x at frame {m.frames[i]:g} (key {m.key_frame:g})")
+        r, d, tt = m.arc_ratio[:, j], m.trail_distance[:, j], float(m.trail_seconds[j])
+        if not np.isfinite(r).any():
+            continue
+        i = int(np.nanargmin(r))
+        line = f"  {n:<16} arc minimum {r[i]:.2f}x at frame {m.frames[i]:g} (key {m.key_frame:g})"
+        far = np.isfinite(d) & (np.abs(m.times - res.key_time) > tt + 1e-9)
+        late = far & (m.times >= m.times[0] + tt - 1e-9)
+        if far.any():
+            k = int(np.flatnonzero(far)[np.argmax(d[far])])
+            line += f"; worst > T from the key {100 * d[k]:.2f} % at frame {m.frames[k]:g}"
+        if late.any():
+            k = int(np.flatnonzero(late)[np.argmax(d[late])])
+            line += f", {100 * d[k]:.2f} % at frame {m.frames[k]:g} from T after the first frame on"
+            lo, hi = np.nanmin(r[m.times >= m.times[0] + tt - 1e-9]), np.nanmax(r[m.times >= m.times[0] + tt - 1e-9])
+            line += f" (arc {lo:.2f}-{hi:.2f}x there)"
+        print(line)
     return c
 
 
@@ -217,9 +236,7 @@ def run_wasp(work: pathlib.Path) -> dict:
     res = load_result(result)
     kf = read_keyframe(key)
     drawing = {s.name: s.evaluate(s.sample_params(32)) for s in kf.strokes}
-    c = result_metrics(res, emitters=wasp_emitters(), drawing=drawing).summary()
-    print_goals(c)
-    return c
+    return report(result_metrics(res, emitters=wasp_emitters(), drawing=drawing), res)
 
 
 def main(argv=None) -> int:
