@@ -75,14 +75,29 @@ def _run(args: list, what: str) -> tuple[str, float]:
     return r.stdout + r.stderr, wall
 
 
-def run_shot(shot: str, work: pathlib.Path) -> dict:
+def _advect(advect: list, result: pathlib.Path, head: str, load0: float):
+    """Run the ``vdbflow advect`` command ``advect``, print its time, itself and its lines on the emitted
+    strokes (which ``--emit auto`` picked, the anchors' depths, the trails' durations); the result."""
+    from vdbflow.io.result import load_result
 
+    out, t_advect = _run(advect, "advect")
+    print(
+        f"{head}, advect {t_advect:.1f} s (load average {load0:.1f} before, {os.getloadavg()[0]:.1f} after, "
+        f"{os.cpu_count()} cores)"
+    )
+    print("  $ vdbflow " + " ".join(str(a) for a in advect[1:]))
+    for line in out.splitlines():
+        if re.search(r"emit|anchor|trail|depth", line):
+            print(f"  | {line.strip()}")
+    return load_result(result)
+
+
+def run_shot(shot: str, work: pathlib.Path) -> dict:
     from vdbflow.app import scenes
     from vdbflow.app.demo import KEYFRAMES
     from vdbflow.app.metrics import result_metrics
     from vdbflow.draw.emit import TRAIL_RANGE
     from vdbflow.io.keyframes import read_keyframe
-    from vdbflow.io.result import load_result
 
     exe = pathlib.Path(sys.executable).with_name("vdbflow")
     d = work / shot
@@ -107,17 +122,7 @@ def run_shot(shot: str, work: pathlib.Path) -> dict:
     advect += ["--window", "on", "--emit", "auto", "--out", result]
     if kf.frame is not None and kf.frame > first:
         advect += ["--window-from", first]
-    out, t_advect = _run(advect, "advect")
-    load1 = os.getloadavg()[0]
-    print(
-        f"{shot}: stage {t_stage:.1f} s, export {t_export:.1f} s, advect {t_advect:.1f} s "
-        f"(load average {load0:.1f} before, {load1:.1f} after, {os.cpu_count()} cores)"
-    )
-    print("  $ vdbflow " + " ".join(str(a) for a in advect[1:]))
-    for line in out.splitlines():
-        if re.search(r"emit|anchor|trail|depth", line):
-            print(f"  | {line.strip()}")
-    res = load_result(result)
+    res = _advect(advect, result, f"{shot}: stage {t_stage:.1f} s, export {t_export:.1f} s", load0)
     # the tips' true paths from the longest default trail before the first frame measured (the bird flew
     # before the stage's first frame too): the metrics' recent paths need T seconds of history
     back = TRAIL_RANGE[1] * scenes.FPS
@@ -206,7 +211,6 @@ def run_wasp(work: pathlib.Path) -> dict:
     from vdbflow.app.metrics import result_metrics
     from vdbflow.app.wasp import CLIP, wasp_path
     from vdbflow.io.keyframes import read_keyframe
-    from vdbflow.io.result import load_result
 
     exe = pathlib.Path(sys.executable).with_name("vdbflow")
     d = work / "wasp"
@@ -225,15 +229,7 @@ def run_wasp(work: pathlib.Path) -> dict:
     )
     advect = [exe, "advect", cache, "--keyframe", key, "--stage", stage, "--camera", "/camera", "--window", "on"]
     advect += ["--emit", "auto", "--out", result, "--window-from", 1]
-    out, t_advect = _run(advect, "advect")
-    print(
-        f"wasp: export {t_export:.1f} s, advect {t_advect:.1f} s (load average {load0:.1f} before, {os.cpu_count()} cores)"
-    )
-    print("  $ vdbflow " + " ".join(str(a) for a in advect[1:]))
-    for line in out.splitlines():
-        if re.search(r"emit|anchor|trail|depth", line):
-            print(f"  | {line.strip()}")
-    res = load_result(result)
+    res = _advect(advect, result, f"wasp: export {t_export:.1f} s", load0)
     kf = read_keyframe(key)
     drawing = {s.name: s.evaluate(s.sample_params(32)) for s in kf.strokes}
     return report(result_metrics(res, emitters=wasp_emitters(), drawing=drawing), res)
