@@ -38,6 +38,14 @@ def test_installed_script_version():
     assert out.strip() == f"vdbflow {vdbflow.__version__}"
 
 
+def test_version_builds_no_command():
+    code = "import sys; from vdbflow import cli\ntry:\n    cli.main(['--version'])\nexcept SystemExit as e:\n"
+    code += "    print(e.code, sorted(m for m in sys.modules if m.startswith('vdbflow.cli.commands.')))"
+    env = dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parents[1]))
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=300)
+    assert out.stdout.strip().splitlines()[-1] == "0 []", out.stdout + out.stderr
+
+
 def test_vdbflow_error_is_a_one_line_error_and_exit_1(monkeypatch, capsys):
     def boom(args):
         raise vdbflow.VdbflowError("the file is on fire")

@@ -48,7 +48,8 @@ def _available(only=None):
 
 def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     """The command line's parser; ``only`` (a command's name): with that command alone, so a run
-    imports and builds nothing of the others (their options' defaults may import much)."""
+    imports and builds nothing of the others (their options' defaults may import much); ``""``:
+    with none."""
     parser = argparse.ArgumentParser(
         prog="vdbflow",
         description="Carry hand-drawn key-frame strokes through sparse OpenVDB velocity fields.",
@@ -109,8 +110,9 @@ def main(argv: list[str] | None = None) -> int:
     """Run the command; returns the exit status: 0 done, 1 a vdbflow error (bad input, named on stderr),
     2 a usage error (argparse), 130 interrupted (Ctrl-C; no file is left half-written)."""
     argv = join_dash_values(list(sys.argv[1:] if argv is None else argv))
-    # a run of one command builds only its parser (`vdbflow --help` and a bad command name: all of them)
-    parser = build_parser(argv[0] if argv and argv[0] in COMMANDS else None)
+    # a run of one command builds only its parser, `vdbflow --version` none (`vdbflow --help` and a bad
+    # command name: all of them)
+    parser = build_parser(argv[0] if argv and argv[0] in COMMANDS else ("" if argv == ["--version"] else None))
     args = parser.parse_args(argv)  # a usage error exits 2 (SystemExit), as argparse does
     if not getattr(args, "_run", None):
         parser.print_help()
