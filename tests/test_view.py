@@ -211,3 +211,13 @@ def test_the_page_in_chromium_draws_what_render_draws(tmp_path, browser):
     assert play.text == "pause" and browser.execute_script("return D.fps") == 24.0
     play.click()
     assert play.text == "play"
+
+
+def test_display_lists_made_frame_by_frame_make_the_same_page():
+    from vdbflow.app.view import frame_json, view_page
+
+    res = load_result(RESULT)
+    lists = [frame_json(res, strokes, t) for _, t, strokes in res.frame_list()]
+    assert view_page(res, lists=lists) == view_page(res)
+    with pytest.raises(VdbflowError, match="1 display lists for 4 frames"):
+        view_page(res, lists=lists[:1])

@@ -836,7 +836,7 @@ def _previews(out: Path, res, flist, st: DemoSettings, *, progress: bool):
     f = max(1, int(math.ceil(st.width / PREVIEW_WIDTH)))
     w, h = st.width // f, st.height // f
     sky = shot_sky(st.shot)
-    thumbs, sheet, plates = [], [], []
+    thumbs, sheet, plates, lists = [], [], [], []
     it = list(enumerate(flist))
     if progress:
         from tqdm import tqdm
@@ -847,6 +847,7 @@ def _previews(out: Path, res, flist, st: DemoSettings, *, progress: bool):
         cam = res.camera.at(t)
         back = backdrop(frame, cam, w, h, st.shot, sky=sky)
         plates.append(view.plate_url(back))
+        lists.append(view.frame_json(res, strokes, t, occluder=occ(t)))  # the frame's field read once for both
         if i % st.preview_every and not want_sheet:
             continue
         items = display_list(strokes, cam, w, h, occluder=occ(t))
@@ -861,7 +862,7 @@ def _previews(out: Path, res, flist, st: DemoSettings, *, progress: bool):
     preview = out / "preview.gif"
     write_animation(thumbs, preview, fps=res.fps / max(1, st.preview_every))
     if [f for f, _, _ in flist] == [f for f, _, _ in res.frame_list()]:  # (the page shows every frame)
-        page = view.view_page(res, plates=plates, occluders=occ, title="vdbflow demo: the result")
+        page = view.view_page(res, plates=plates, lists=lists, title="vdbflow demo: the result")
         view.write_page(page, (out / VIEW_PAGE).parent)
     return sheet_path.read_bytes(), preview
 

@@ -29,7 +29,16 @@ import numpy as np
 
 from ..core.errors import RenderError
 
-__all__ = ["view_page", "write_view", "write_page", "display_lists", "stage_plates", "sequence_plates", "plate_url"]
+__all__ = [
+    "view_page",
+    "write_view",
+    "write_page",
+    "display_lists",
+    "frame_json",
+    "stage_plates",
+    "sequence_plates",
+    "plate_url",
+]
 
 #: ``vdbflow render``'s default curve tolerance (pixels): the page draws what it draws
 TOLERANCE = 0.25
@@ -45,24 +54,31 @@ def _item_json(it, index: dict) -> list:
 def display_lists(result, *, tolerance: float | None = TOLERANCE, occluders=None, margin_voxels: float = 2.0):
     """``(frames, lists)``: the result's whole frames and, per frame, its display list as the page's JSON
     (``[stroke index, "s" | "f", width px, [r, g, b, a], [[x0, y0, x1, y1, ...], ...]]``, far to near)."""
+    frames, lists = [], []
+    for frame, time, strokes in result.frame_list():
+        occ = occluders(time) if occluders is not None else None
+        frames.append(frame)
+        lists.append(frame_json(result, strokes, time, tolerance=tolerance, occluder=occ, margin_voxels=margin_voxels))
+    return frames, lists
+
+
+def frame_json(result, strokes, time: float, *, tolerance=TOLERANCE, occluder=None, margin_voxels: float = 2.0):
+    """One frame's display list as the page's JSON (see :func:`display_lists`): for a caller that draws
+    the frames itself and has the frame's ``occluder`` (the motion field at ``time``) at hand."""
     from ..draw.render import display_list
 
     w, h = (int(round(v)) for v in result.image_size)
     index = {s.name: i for i, s in enumerate(result.strokes)}
-    frames, lists = [], []
-    for frame, time, strokes in result.frame_list():
-        items = display_list(
-            strokes,
-            result.camera.at(time),
-            w,
-            h,
-            tolerance=tolerance,
-            occluder=occluders(time) if occluders is not None else None,
-            margin_voxels=margin_voxels,
-        )
-        frames.append(frame)
-        lists.append([_item_json(it, index) for it in items])
-    return frames, lists
+    items = display_list(
+        strokes,
+        result.camera.at(time),
+        w,
+        h,
+        tolerance=tolerance,
+        occluder=occluder,
+        margin_voxels=margin_voxels,
+    )
+    return [_item_json(it, index) for it in items]
 
 
 def _png_data_url(rgba) -> str:
@@ -157,6 +173,7 @@ def view_page(
     occluders=None,
     margin_voxels: float = 2.0,
     title: str = "",
+    lists=None,
 ) -> str:
     """The page (HTML text) for an :class:`~vdbflow.io.result.AdvectResult`.
 
@@ -168,8 +185,16 @@ def view_page(
         Onion skins shown at first (the page has a control for it).
     tolerance, occluders, margin_voxels
         As for ``vdbflow render`` (``--tolerance``, ``--occlude``, ``--occlusion-margin``).
+    lists : list or None
+        Each whole frame's display list already made (:func:`frame_json`, with these options), in
+        place of making them here.
     """
-    frames, lists = display_lists(result, tolerance=tolerance, occluders=occluders, margin_voxels=margin_voxels)
+    if lists is None:
+        frames, lists = display_lists(result, tolerance=tolerance, occluders=occluders, margin_voxels=margin_voxels)
+    else:
+        frames, lists = [f for f, _, _ in result.frame_list()], list(lists)
+        if len(lists) != len(frames):
+            raise RenderError(f"{len(lists)} display lists for {len(frames)} frames")
     if not frames:
         raise RenderError("the result has no whole frame to show")
     if plates is not None and len(plates) != len(frames):
