@@ -125,6 +125,22 @@ def test_an_explicit_depth_is_kept(cache, tmp_path):
     np.testing.assert_allclose(depth_of(res.xyz_ws[:, res.emit_anchors[0]]), 16.0, atol=1e-9)
 
 
+def test_a_depth_image_of_the_front_surface_does_not_hide_the_emitter(cache, tmp_path):
+    """A plate's depth image holds only the nearest surface: the body in front of the tip.  The hidden
+    emitter still gets its own depth; an unhidden one keeps the image's depth exactly, its drawing too."""
+    from vdbflow.draw.lift import Lift
+
+    front = 16.0 - BODY_HALF * VOXEL  # the body's near face, where the camera's rays meet it
+    image = np.full((H, W), front)
+    strokes = [dict(drawn_behind(tip), name="hidden"), dict(drawn_behind(lambda t: body(t) + CORNER), name="front")]
+    res = advect_keyframe(cache, key(tmp_path, strokes), CAM, lift=Lift(depth=image))
+    assert abs(depth_of(res.strokes[0].points[0]) - 24.0) < VOXEL
+    np.testing.assert_allclose(res.xyz_ws[:, res.emit_anchors[0]], tip(res.times), atol=0.1)
+    assert "anchor at depth 24" in res.emit_notes[0], res.emit_notes[0]
+    np.testing.assert_allclose(depth_of(res.strokes[1].points), front, atol=1e-9)
+    assert "depth" not in res.emit_notes[1]  # its own surface is the image's: nothing else along the ray
+
+
 def test_the_key_at_the_first_sample_traces_the_candidates_back(cache, tmp_path):
     """Advected forward only from the key (frames=(7, 13)): the candidates are traced back alone."""
     res = advect_keyframe(cache, key(tmp_path, [dict(drawn_behind(tip), name="hidden")]), CAM, frames=(7, 13))

@@ -240,16 +240,22 @@ def advect_keyframe(
     # auto: an end on the character at the key (its own grid), not on the wake the window remembers
     lifted, picks = choose_emissions(lifted, emit, support=field_act)
     cands = [None] * len(lifted)
-    if field is not None and lift.depth is None and any(s.emission is not None for s in lifted):
+    if field is not None and any(s.emission is not None for s in lifted):
         from .emitting import anchor_candidates, centre_anchors
 
         key_cam = camera.at(t_key)
-        lifted = centre_anchors(
-            lifted, strokes2d, key_cam, support if support is not None else field_act, voxel_size=man.voxel_size
-        )
+        if lift.depth is None:
+            lifted = centre_anchors(
+                lifted, strokes2d, key_cam, support if support is not None else field_act, voxel_size=man.voxel_size
+            )
         # every surface along an emitted end's ray is a candidate; they ride with the other points and
-        # the one whose recent path matches the drawing is kept (emitting.choose_anchors)
-        cands = anchor_candidates(lifted, strokes2d, key_cam, field_act, voxel_size=man.voxel_size)
+        # the one whose recent path matches the drawing is kept (emitting.choose_anchors).  A depth image
+        # holds the front surface only, so an emitter hidden behind a nearer part at the key is found the
+        # same way; the depth image's own depth is the first candidate, and the run of voxels it lies in
+        # is not another one
+        cands = anchor_candidates(
+            lifted, strokes2d, key_cam, field_act, voxel_size=man.voxel_size, depth_image=lift.depth is not None
+        )
     xyz0, params, counts = _carried_points(kf.strokes, lifted, settings)
     n_samples = len(xyz0)
     anchor0 = anchors(lifted)  # the emitted strokes' anchors: points like any others, after the samples
@@ -291,6 +297,7 @@ def advect_keyframe(
             advect=advect,
             seq=seq,
             kw=kw,
+            depth_image=lift.depth is not None,
             camera=track,
             image_size=image_size,
         )
@@ -347,7 +354,21 @@ def advect_keyframe(
 
 
 def _choose_anchor_depths(
-    lifted, strokes2d, cands, times, xyz, inside, key_index, n_samples, *, advect, seq, kw, camera, image_size
+    lifted,
+    strokes2d,
+    cands,
+    times,
+    xyz,
+    inside,
+    key_index,
+    n_samples,
+    *,
+    advect,
+    seq,
+    kw,
+    camera,
+    image_size,
+    depth_image=False,
 ):
     """The emitted anchors at the candidate depth whose recent path matches the drawing
     (:func:`vdbflow.app.emitting.choose_anchors`), their drawn points lifted onto that path
@@ -355,7 +376,8 @@ def _choose_anchor_depths(
     candidates' extra columns (after the anchors) dropped and each chosen one in its anchor's place.
 
     The candidates rode with the other points both ways; where the result starts at the key, they are
-    traced back alone, as far as the cache and the longest default trail allow."""
+    traced back alone, as far as the cache and the longest default trail allow.  With a ``depth_image``
+    the drawn points keep the image's depths unless a hidden surface's path won."""
     from ..draw.emit import TRAIL_RANGE
     from .emitting import choose_anchors, onto_recent_path, with_anchor_depth
 
@@ -394,7 +416,7 @@ def _choose_anchor_depths(
             i = 0 if lifted[m].emission.end == "start" else lifted[m].count - 1
             cam = camera.at(t_key)
             out[m] = with_anchor_depth(lifted[m], cam, s2.points[i : i + 1], cands[m][0], cands[m][j], *s2.canvas)
-        if stretches[m] is not None:
+        if stretches[m] is not None and (j > 0 or not depth_image):
             out[m] = onto_recent_path(out[m], strokes2d[m], camera.at(t_key), stretches[m])
     # copies of the kept columns in the layout the advection gave (the refit of the carried strokes is then
     # bit for bit that of a key without candidates), each chosen candidate moved into its anchor's place

@@ -133,8 +133,8 @@ def with_anchor_depth(stroke, camera, px, z_old: float, z_new: float, w: float, 
     return stroke.replace(points=pts, weights=wts)
 
 
-def _run_middles(act, o, d, dpu, *, t_min, t_max) -> list:
-    """The depths of the middles of every run of active voxels along one ray (at most 16), front first."""
+def _runs(act, o, d, dpu, *, t_min, t_max) -> list:
+    """The depths ``(entry, exit, middle)`` of every run of active voxels along one ray (at most 16), front first."""
     from ..draw.lift import active_entries, first_transition
 
     ent = active_entries(act, o, d, t_min=t_min, t_max=t_max)[0]
@@ -142,7 +142,8 @@ def _run_middles(act, o, d, dpu, *, t_min, t_max) -> list:
     if not len(ent):
         return []
     x, ok = first_transition(act, np.repeat(o, len(ent), 0), np.repeat(d, len(ent), 0), t_min=ent + 1e-9, active=False)
-    return [0.5 * (float(e) + float(xx)) * float(dpu[0]) for e, xx, k in zip(ent, x, ok) if k]
+    f = float(dpu[0])
+    return [(float(e) * f, float(xx) * f, 0.5 * (float(e) + float(xx)) * f) for e, xx, k in zip(ent, x, ok) if k]
 
 
 def centre_anchors(lifted, strokes2d, camera, support, *, voxel_size: float) -> list:
@@ -190,7 +191,7 @@ def centre_anchors(lifted, strokes2d, camera, support, *, voxel_size: float) -> 
     return out
 
 
-def anchor_candidates(lifted, strokes2d, camera, field, *, voxel_size: float) -> list:
+def anchor_candidates(lifted, strokes2d, camera, field, *, voxel_size: float, depth_image: bool = False) -> list:
     """Per stroke, the depths its anchor may take: ``None`` (a carried stroke, or one whose drawing gives
     its depth), else ``[z0, z1, ...]``: ``z0`` the lifted (and centred) anchor's depth, today's
     front-surface choice, then the middle of every other run of active voxels of the key's own grid
@@ -208,6 +209,9 @@ def anchor_candidates(lifted, strokes2d, camera, field, *, voxel_size: float) ->
         The camera at the key.
     field : SparseGrid or ActiveSet
     voxel_size : float
+    depth_image : bool
+        The anchors were lifted onto a depth image (``z0`` is the visible surface's depth, not a
+        run's middle): the run of voxels ``z0`` lies in, within a voxel, is that surface, not another.
     """
     from ..draw.lift import ActiveSet
 
@@ -223,7 +227,9 @@ def anchor_candidates(lifted, strokes2d, camera, field, *, voxel_size: float) ->
         z0 = float(camera.world_to_screen(s.points[i : i + 1])[1][0])
         near, far = camera.clipping_range
         zs = [z0]
-        for z in _run_middles(act, o, d, dpu, t_min=near / dpu, t_max=far / dpu):
+        for z_in, z_out, z in _runs(act, o, d, dpu, t_min=near / dpu, t_max=far / dpu):
+            if depth_image and z_in - voxel_size <= z0 <= z_out + voxel_size:
+                continue  # the visible surface the depth image gave
             if all(abs(z - y) > 2 * voxel_size for y in zs):
                 zs.append(z)
         out.append(zs)
