@@ -23,14 +23,17 @@ def test_stage_log_records_time_and_peak_memory():
         time.sleep(0.03)
         del pages
         block.close()
+    outer = time.process_time()
     with log.stage("spin"):
         c0 = time.process_time()
         while time.process_time() - c0 < 0.05:
             pass
+    outer = time.process_time() - outer
     assert [s.name for s in log.stages] == ["sleep", "allocate", "spin"]
     assert log.stages[0].seconds >= 0.05
-    # CPU time is the process's: a sleep takes next to none, a busy loop all of its wall time
-    assert log.stages[0].cpu_seconds < 0.04 and log.stages[2].cpu_seconds >= 0.05
+    # CPU time is the process's (every thread's, so other threads of a test session add to a sleep's):
+    # a busy loop's is at least its own, and no more than the process's around the stage
+    assert 0.05 <= log.stages[2].cpu_seconds <= outer and log.stages[0].cpu_seconds >= 0
     assert log.stages[1].peak_rss >= log.stages[0].peak_rss + (48 << 20)
 
 
