@@ -181,3 +181,45 @@ def test_tree_semantics_match_libopenvdb(pyopenvdb, tmp_path, rng):
         want_in.append(act)
     np.testing.assert_allclose(got, np.array(want), rtol=0, atol=1e-6)
     np.testing.assert_array_equal(inside, want_in)
+
+
+@pytest.mark.parametrize("tiles", [False, True])
+def test_padded_atlas_borders_are_what_the_sampler_reads_there(rng, tiles):
+    """Each leaf's +1 face, edge and corner (pad_leaves: one lookup per neighbouring 8-voxel block) hold, voxel
+    by voxel, what a lookup of that voxel gives: a neighbour leaf's voxel, a tile's value or the background."""
+    from vdbflow.field._kernels import PAD, _lookup
+    from vdbflow.field.sampling import _build_index
+
+    ijk = np.unique(rng.integers(-20, 32, (500, 3)), axis=0)
+    vals = rng.normal(size=(len(ijk), 3)).astype(np.float32)
+    g = SparseGrid.from_coords(ijk, vals, transform=Transform.uniform(0.5), background=np.full(3, 0.25, np.float32))
+    lv = np.array(g.leaf_values)
+    lv[~g.leaf_masks] = rng.normal(size=lv[~g.leaf_masks].shape)  # inactive voxels' values differ too
+    g = g.replace(leaf_values=lv)
+    if tiles:  # beside the leaves at x origin 24 (a 32-voxel tile) and below those at x origin -24 (an 8-voxel one)
+        tv = rng.normal(size=(2, 3)).astype(np.float32)
+        lo = g.leaf_origins
+        assert (lo[:, 0] == 24).any() and not (lo[:, 0] >= 32).any()
+        g = g.replace(tile_origins=[[32, 0, 0], [-32, 0, 0]], tile_sizes=[32, 8], tile_values=tv)
+    table, pvals, pmask, extra = _build_index(g).field
+    tb, last = int(table[1]), len(extra) - 1
+    values = np.asarray(g.leaf_values, np.float32).reshape(-1, 3)
+    active = g.leaf_masks.reshape(-1)
+    seen = set()
+    for n, (ox, oy, oz) in enumerate(g.leaf_origins.astype(np.int64)):
+        for a in range(9):
+            for b in range(9):
+                for c in range(9):
+                    if a < 8 and b < 8 and c < 8:
+                        continue
+                    d = n * PAD + a * 81 + b * 9 + c
+                    r = int(_lookup(table, ox + a, oy + b, oz + c))
+                    if r < tb:
+                        ra = (r // PAD) * 512 + ((ox + a) & 7) * 64 + ((oy + b) & 7) * 8 + ((oz + c) & 7)
+                        want, on, kind = values[ra], active[ra], "leaf"
+                    else:
+                        want, on, kind = extra[r - tb], r - tb < last, ("tile" if r - tb < last else "background")
+                    np.testing.assert_array_equal(pvals[d], want)
+                    assert pmask[d] == on
+                    seen.add(kind)
+    assert seen == ({"leaf", "tile", "background"} if tiles else {"leaf", "background"})

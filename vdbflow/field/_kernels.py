@@ -162,29 +162,36 @@ def pad_leaves(table, values, active, extra, origins, pvals, pmask):
         ox = origins[n, 0]
         oy = origins[n, 1]
         oz = origins[n, 2]
-        for a in range(9):
-            for b in range(9):
-                for c in range(9):
+        for a in range(8):
+            for b in range(8):
+                for c in range(8):
                     d = n * PAD + a * 81 + b * 9 + c
-                    if a < 8 and b < 8 and c < 8:
-                        r = n * 512 + a * 64 + b * 8 + c
-                        for q in range(C):
-                            pvals[d, q] = values[r, q]
-                        pmask[d] = active[r]
-                        continue
-                    r = _lookup(table, ox + a, oy + b, oz + c)
-                    if r < tb:  # a neighbour leaf's voxel, already in its own block
-                        r0 = r - _local(ox + a, oy + b, oz + c)
-                        leaf = r0 // PAD
-                        ra = leaf * 512 + ((ox + a) & 7) * 64 + ((oy + b) & 7) * 8 + ((oz + c) & 7)
-                        for q in range(C):
-                            pvals[d, q] = values[ra, q]
-                        pmask[d] = active[ra]
-                    else:
-                        e = r - tb
-                        for q in range(C):
-                            pvals[d, q] = extra[e, q]
-                        pmask[d] = e < last
+                    r = n * 512 + a * 64 + b * 8 + c
+                    for q in range(C):
+                        pvals[d, q] = values[r, q]
+                    pmask[d] = active[r]
+        # the +1 face, edge and corner lie in 7 neighbouring 8-voxel blocks: each block is one leaf, or lies
+        # in one tile or the background (tiles are aligned to their size), so one lookup serves all its voxels
+        for m in range(1, 8):
+            da = m >> 2
+            db = (m >> 1) & 1
+            dc = m & 1
+            r = _lookup(table, ox + 8 * da, oy + 8 * db, oz + 8 * dc)
+            leaf = r // PAD  # the neighbour's block starts at its lower corner: local row 0
+            e = r - tb
+            for a in range(8 * da, 8 + da):
+                for b in range(8 * db, 8 + db):
+                    for c in range(8 * dc, 8 + dc):
+                        d = n * PAD + a * 81 + b * 9 + c
+                        if r < tb:
+                            ra = leaf * 512 + (a & 7) * 64 + (b & 7) * 8 + (c & 7)
+                            for q in range(C):
+                                pvals[d, q] = values[ra, q]
+                            pmask[d] = active[ra]
+                        else:
+                            for q in range(C):
+                                pvals[d, q] = extra[e, q]
+                            pmask[d] = e < last
 
 
 @numba.njit(**_SMALL)
