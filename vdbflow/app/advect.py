@@ -577,7 +577,7 @@ def _advect_two_keys(
     advect=None,
     emit: str = "attr",
 ) -> AdvectResult:
-    from ..draw.lift import lift_strokes
+    from ..draw.lift import ActiveSet, lift_strokes
     from ..io.vdb import read_grid
     from .emitting import anchors, centre_anchors, choose_emissions, emitted_curves
 
@@ -621,7 +621,8 @@ def _advect_two_keys(
             f"frames {man.frames[0]}..{man.frames[1]}"
         )
     inset = lift.inset_voxels * man.voxel_size
-    field_a, field_b = (read_grid(man.nearest(t).path, man.grid) for t in (t_a, t_b))
+    # each key's active voxels, indexed once for its lift and its anchors' centring
+    field_a, field_b = (ActiveSet(read_grid(man.nearest(t).path, man.grid)) for t in (t_a, t_b))
     la = lift_strokes(
         a_s,
         camera,

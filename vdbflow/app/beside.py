@@ -105,9 +105,6 @@ class Beside:
         self.futures[name] = self.pool.submit(_timed, name, fn, args, kwargs)
         return True
 
-    def has(self, name: str) -> bool:
-        return name in self.futures
-
     def take(self, name: str):
         """``(Stage record, value)`` of the task ``name`` once it is done (None: none was queued)."""
         fut = self.futures.pop(name, None)

@@ -523,8 +523,9 @@ def _preview(run: _Run) -> None:
     st, out = run.st, run.out
     got = None
     with run.log.stage("preview") as rec:
-        stamp, d, (sheet, preview, _page) = _preview_stamp(run)
-        if stamp.matches(d, sheet, preview):
+        stamp, d, outputs = _preview_stamp(run)
+        sheet, preview, _page = outputs
+        if stamp.matches(d, *outputs):  # the page too, as the second process judges it (_preview_start)
             rec.note = "reused"
         else:
             got = run.beside.take("preview")

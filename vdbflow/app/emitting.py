@@ -265,6 +265,17 @@ def recent_screen_path(path_px, key_index: int, length_px: float) -> np.ndarray:
     return np.concatenate([q[:n], (q[n - 1] + f * (q[n] - q[n - 1]))[None]])
 
 
+def _air(emission, camera, times):
+    """What moves what ``emission`` emitted (:func:`vdbflow.draw.emit.air_for`); for the camera's air,
+    with the camera track's matrices at ``times``."""
+    from ..draw.emit import air_for
+
+    if emission.air_kind != "camera":
+        return air_for(emission, None, None)
+    t = np.asarray(times, dtype=np.float64)
+    return air_for(emission, t, np.stack([camera.at(float(x)).camera_to_world for x in t]))
+
+
 def choose_anchors(lifted, strokes2d, candidates, times, paths, key_index: int, *, camera, image_size):
     """Which candidate depth each emitted anchor takes: the one whose recent path matches the drawing.
 
@@ -300,7 +311,6 @@ def choose_anchors(lifted, strokes2d, candidates, times, paths, key_index: int, 
         Per stroke, the chosen candidate's stretch as the key's camera sees it: pixels x, y and depth,
         the key first (for :func:`onto_recent_path`).
     """
-    from ..draw.emit import air_for
     from .metrics import polyline_length, symmetric_trail_distance
 
     t = np.asarray(times, dtype=np.float64)
@@ -316,11 +326,7 @@ def choose_anchors(lifted, strokes2d, candidates, times, paths, key_index: int, 
             if len(zs) > 1:
                 notes[s.name] = f"anchor at depth {zs[0]:.3g}, the front surface (no path before the key to choose by)"
             continue
-        cam_t = cam_m = None
-        if s.emission.air_kind == "camera":
-            cam_t = t[: k + 1]
-            cam_m = np.stack([camera.at(float(x)).camera_to_world for x in cam_t])
-        air = air_for(s.emission, cam_t, cam_m)
+        air = _air(s.emission, camera, t[: k + 1])
         drawn = s2.evaluate(s2.sample_params(32))
         length = polyline_length(drawn)
         scores, seen = [], []
@@ -439,17 +445,13 @@ def emitted_curves(stroke2d, stroke, times, anchor_xyz, key_index: int, *, camer
     note : str
         How the duration was chosen.
     """
-    from ..draw.emit import air_for, drawn_at_ages, path_trail, trail_positions
+    from ..draw.emit import drawn_at_ages, path_trail, trail_positions
     from ..draw.refit import MAX_SAMPLES_PER_STROKE, insert_knots, refit_stroke, sample_params
 
     e = stroke.emission
     t = np.asarray(times, dtype=np.float64)
     t_key = float(t[key_index])
-    cam_t = cam_m = None
-    if e.air_kind == "camera":
-        cam_t = t
-        cam_m = np.stack([camera.at(float(x)).camera_to_world for x in t])
-    air = air_for(e, cam_t, cam_m)
+    air = _air(e, camera, t)
     _, _, length = drawn_at_ages(stroke2d, stroke, [0.0], e.end)
     if e.trail is not None:
         trail, note = e.trail, f"{e.trail:g} s (from the key frame)"

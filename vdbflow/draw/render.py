@@ -372,8 +372,9 @@ def _turn_normals(p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     ns = np.stack([-d[:, 1], d[:, 0]], axis=1)
     nv = np.concatenate([ns[:1], ns[:-1] + ns[1:], ns[-1:]])
     ln = np.linalg.norm(nv, axis=1, keepdims=True)
-    nv = np.where(ln > 1e-9, nv / np.maximum(ln, 1e-300), np.concatenate([ns[:1], ns])[: len(nv)])
-    cos = np.einsum("ij,ij->i", nv, np.concatenate([ns[:1], ns])[: len(nv)])
+    before = np.concatenate([ns[:1], ns])  # each point's incoming segment's normal (the first: its own)
+    nv = np.where(ln > 1e-9, nv / np.maximum(ln, 1e-300), before)
+    cos = np.einsum("ij,ij->i", nv, before)
     return ns, nv / np.clip(np.abs(cos), 0.25, 1.0)[:, None]
 
 

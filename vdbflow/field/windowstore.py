@@ -38,6 +38,7 @@ recently used go first), and a cache on read-only storage simply gets none.
 from __future__ import annotations
 
 import contextlib
+import functools
 import hashlib
 import io
 import json
@@ -69,6 +70,7 @@ _INDEX = "index.json"
 _SOURCES = ("window.py", "frames.py", "sequence.py", "windowstore.py", "_kernels.py", "integrate.py")
 
 
+@functools.cache
 def _source_digest() -> str:
     h = hashlib.sha256()
     here = Path(__file__).parent
@@ -370,7 +372,10 @@ class _Chain:
             name = f"{k}.npz"
             path = self.tmp / name
             arrays, layout = _packed(g, st)
-            np.savez(path, **arrays)
+            buf = io.BytesIO()
+            np.savez(buf, **arrays)
+            data = buf.getvalue()
+            path.write_bytes(data)  # digested from memory: not read back
             os.chmod(path, file_mode())
         except OSError:  # read-only or full storage: no store, the run goes on
             self.disabled = True
@@ -379,8 +384,8 @@ class _Chain:
         self.used += size
         self.new[k] = {
             "file": name,
-            "size": path.stat().st_size,
-            "sha256": _sha(path),
+            "size": len(data),
+            "sha256": hashlib.sha256(data).hexdigest(),
             "name": g.name,
             "value_type": g.value_type,
             "grid_class": g.grid_class,
