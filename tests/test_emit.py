@@ -13,6 +13,7 @@ from vdbflow.draw.emit import (
     air_for,
     default_trail,
     drawn_at_ages,
+    follow_trail,
     frame_air,
     path_trail,
     screen_speed,
@@ -165,3 +166,63 @@ def test_bad_inputs():
         trail_positions(TIMES[::-1], anchor(TIMES), DRAWN, AGES, AGES, key_time=KEY, trail=T)
     with pytest.raises(StrokeError, match="frame's air"):
         frame_air([0.0, 1.0], np.eye(4)[None])
+
+
+def slowing(t):
+    """An emitter that slows from 2 to 0.4 units/s over 2 s, bobbing a little."""
+    t = np.asarray(t, dtype=np.float64)
+    return np.stack([2.0 * t - 0.4 * t * t, 0.01 * np.sin(6 * np.pi * t), 0.0 * t], axis=-1)
+
+
+def project(xyz, ts):  # a still orthographic camera, 100 px a unit
+    return 100.0 * np.asarray(xyz)[..., :2]
+
+
+def test_follow_trail_keeps_the_drawn_length_of_a_slowing_emitter():
+    fine = np.linspace(0.0, 2.0, 801)
+    tk, tkey = 0.6, 0.3
+    ages = np.linspace(0.0, 1.0, 201)
+    drawn = slowing(tk - ages * tkey)  # the drawing is the emitter's path over tkey before the key
+    kw = {"key_time": tk, "key_trail": tkey, "air": None, "times": fine}
+    ta, xa = (
+        np.concatenate([[-2.0], fine]),
+        np.concatenate([[slowing(0.0) - 2.0 * np.array([2.0, 0, 0])], slowing(fine)]),
+    )
+    sec = follow_trail(ta, xa, drawn, ages, project=project, **kw)
+    k = int(np.argmin(np.abs(fine - tk)))
+    assert sec[k] == pytest.approx(tkey, abs=1e-6)  # at the key: the drawn part's duration
+    assert np.abs(np.diff(sec)).max() < 0.01  # no jump from one sample to the next (2.5 ms apart)
+    # at the end the emitter moves at 0.4-1.0 units/s (1.64 on average over the drawn part): the drawn
+    # 0.492 units take 0.716 s (0.4 T + 0.4 T^2 = 0.492), its bobbing aside
+    assert sec[-1] == pytest.approx(0.716, abs=0.02)
+    out = trail_positions(ta, xa, drawn, ages, ages, trail=sec, **{k_: v for k_, v in kw.items() if k_ != "air"})
+    np.testing.assert_allclose(out[k], drawn, atol=1e-12)  # the key is still the drawing
+    length = np.linalg.norm(np.diff(project(out, fine), axis=1), axis=2).sum(axis=1)
+    key_len = length[k]
+    ok = sec < TRAIL_RANGE[1] - 1e-9
+    assert ok.sum() > 700
+    assert np.all(np.abs(length[ok] / key_len - 1.0) < 0.02)  # the drawn length at every time
+    # with the key's duration held, the trail would shrink with the emitter's speed
+    held = trail_positions(ta, xa, drawn, ages, ages, trail=tkey, key_time=tk, times=fine)
+    assert np.linalg.norm(np.diff(project(held, fine), axis=1), axis=2).sum(axis=1)[-1] / key_len < 0.45
+    # more than T(t) after the key the trail is the emitter's path over T(t)
+    far = fine - tk > sec + 1e-9
+    assert far.sum() > 100
+    tau = fine[far, None] - ages[None, :] * sec[far, None]
+    np.testing.assert_allclose(out[far], slowing(tau), atol=2e-4)
+    # and it moves on smoothly: frame to frame no pop (the emitter moves 5 mm in a 2.5 ms step)
+    assert np.linalg.norm(np.diff(out, axis=0), axis=2).max() < 0.02
+
+
+def test_follow_trail_between_key_and_t_when_it_outgrows_the_drawn_part():
+    # a trail whose duration grows faster than the time since the key: the part older than the
+    # drawing is the path shifted to the drawing's tail, continuous with it along the trail
+    fine = np.linspace(0.0, 2.0, 801)
+    tk, tkey = 0.6, 0.3
+    ages = np.linspace(0.0, 1.0, 201)
+    drawn = slowing(tk - ages * tkey) + np.outer(ages, [0.0, 0.1, 0.0])  # off the path toward its tail
+    sec = np.full(len(fine), tkey)
+    sec[fine > tk] = tkey + 2.0 * (fine[fine > tk] - tk)  # grows 2 s a second after the key
+    out = trail_positions(fine, slowing(fine), drawn, ages, ages, key_time=tk, trail=sec, key_trail=tkey, times=fine)
+    assert np.linalg.norm(np.diff(out, axis=1), axis=2).max() < 0.05  # no gap along the trail
+    assert np.linalg.norm(np.diff(out, axis=0), axis=2).max() < 0.05  # nor from one time to the next

@@ -74,10 +74,10 @@ def test_the_key_is_the_drawing_and_far_from_it_the_path(result):
         s = res.strokes_at(k)[m]
         u = np.linspace(*s.domain, 200)
         assert np.abs(px(s.evaluate(u)) - drawn[name].evaluate(u)).max() <= 0.5  # the drawing, <= 0.5 px
-        T = res.strokes[m].emission.trail
-        far = far_from_key(res, T)
+        T = res.emit_trail_seconds[:, m]  # the default follows the emitter; data-trail holds
+        far = [i for i in range(len(T)) if i in far_from_key(res, T[i])]
         assert len(far) >= 2  # the clip is 0.53 s; the tip's default T (0.27 s) leaves two frames beyond it
-        worst = max(sym_dist(curve_px(res, i, m), path_px(res, m, res.times[i], T)) for i in far)
+        worst = max(sym_dist(curve_px(res, i, m), path_px(res, m, res.times[i], T[i])) for i in far)
         assert worst < 0.5, (name, worst)  # the trail lies on the anchor's path, both ways
     # the default T: the time the anchor takes to travel the drawn length on screen (after the key
     # here: the clip before it is shorter than the drawing)
@@ -211,6 +211,13 @@ def test_save_load_round_trip(result, cache, tmp_path):
     assert [s.emission for s in back.strokes] == [s.emission for s in res.strokes]
     np.testing.assert_array_equal(back.emit_anchors, res.emit_anchors)
     assert back.emit_notes == res.emit_notes
+    # each trail's duration per sample: the default follows the emitter (its key value the stroke's),
+    # the key frame's data-trail holds, a carried stroke has none
+    sec = res.emit_trail_seconds
+    np.testing.assert_array_equal(back.emit_trail_seconds, sec)
+    k = int(np.argmin(np.abs(res.times - KEY_T)))
+    assert sec[k, 0] == pytest.approx(res.strokes[0].emission.trail, abs=1e-6)
+    assert np.all(sec[:, 1] == 0.15) and np.all(np.isnan(sec[:, 2]))
     for i in (0, 20, len(res.times) - 1):
         for a, b in zip(back.strokes_at(i), res.strokes_at(i)):
             np.testing.assert_array_equal(a.points, b.points)

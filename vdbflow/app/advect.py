@@ -301,17 +301,18 @@ def advect_keyframe(
             camera=track,
             image_size=image_size,
         )
-    emit_anchors, notes = None, [""] * len(lifted)
+    emit_anchors, notes, seconds = None, [""] * len(lifted), None
     if len(anchor0):
         from .emitting import emitted_curves
 
         per = _refit_one(lifted, params, counts, xyz, key_index, times * fps, settings)
         emitted = np.array([s.emission is not None for s in lifted])
         emit_anchors = np.where(emitted, n_samples + np.cumsum(emitted) - 1, -1)
+        seconds = np.full((len(times), len(lifted)), np.nan)
         for m, s in enumerate(lifted):
             if s.emission is None:
                 continue
-            per[m], lifted[m], how = emitted_curves(
+            per[m], lifted[m], how, seconds[:, m] = emitted_curves(
                 strokes2d[m],
                 s,
                 times,
@@ -350,6 +351,7 @@ def advect_keyframe(
         refit=settings,
         emit_anchors=emit_anchors,
         emit_notes=tuple(notes),
+        emit_trail_seconds=seconds,
     )
 
 
@@ -671,7 +673,7 @@ def _advect_two_keys(
     )
     inside = np.asarray(ib.forward.inside) | np.asarray(ib.backward.inside)
     track = camera if hasattr(camera, "times") else CameraTrack([t_a], (camera,))
-    curves = emit_anchors = None
+    curves = emit_anchors = seconds = None
     notes = [""] * len(la)
     if params is not None:
         from ..draw.refit import blend_curves
@@ -685,10 +687,13 @@ def _advect_two_keys(
             # blended by the in-betweening weight as the carried curves are
             emit_anchors = np.where(emitted, n_samples + np.cumsum(emitted) - 1, -1)
             kw = {"camera": track, "image_size": (ka.width, ka.height), "frames": times * fps, "settings": settings}
+            seconds = np.full((len(times), len(la)), np.nan)
+            wb = np.asarray(ib.weights, dtype=np.float64)
             for m in np.nonzero(emitted)[0]:
                 j = emit_anchors[m]
-                fwd[m], la[m], how_a = emitted_curves(a_s[m], la[m], times, xf[:, j], 0, **kw)
-                bwd[m], lb[m], how_b = emitted_curves(b_s[m], lb[m], times, xr[:, j], len(times) - 1, **kw)
+                fwd[m], la[m], how_a, sa = emitted_curves(a_s[m], la[m], times, xf[:, j], 0, **kw)
+                bwd[m], lb[m], how_b, sb = emitted_curves(b_s[m], lb[m], times, xr[:, j], len(times) - 1, **kw)
+                seconds[:, m] = (1.0 - wb) * sa + wb * sb  # as the curves are blended
                 notes[m] = f"emitted (data-emit) from its {la[m].emission.end}; key A's trail {how_a}; key B's {how_b}"
         curves = CurveTrack.from_curves(
             [blend_curves(f, b, ib.weights, s.degree) for f, b, s in zip(fwd, bwd, la)], [s.degree for s in la]
@@ -711,4 +716,5 @@ def _advect_two_keys(
         refit=settings,
         emit_anchors=emit_anchors,
         emit_notes=tuple(notes),
+        emit_trail_seconds=seconds,
     )

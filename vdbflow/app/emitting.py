@@ -441,11 +441,14 @@ def emitted_curves(stroke2d, stroke, times, anchor_xyz, key_index: int, *, camer
     -------
     curves : list (S) of (points, weights, knots)
     stroke : Stroke
-        ``stroke`` with ``emission.trail`` the duration used.
+        ``stroke`` with ``emission.trail`` the duration at the key (the drawn part's).
     note : str
         How the duration was chosen.
+    seconds : ndarray of shape (S,)
+        The trail's duration at every sample: ``emission.trail`` throughout when the key frame gives it,
+        else :func:`vdbflow.draw.emit.follow_trail` (the drawn length kept on screen).
     """
-    from ..draw.emit import drawn_at_ages, path_trail, trail_positions
+    from ..draw.emit import TRAIL_RANGE, drawn_at_ages, follow_trail, path_trail, trail_positions
     from ..draw.refit import MAX_SAMPLES_PER_STROKE, insert_knots, refit_stroke, sample_params
 
     e = stroke.emission
@@ -453,6 +456,7 @@ def emitted_curves(stroke2d, stroke, times, anchor_xyz, key_index: int, *, camer
     t_key = float(t[key_index])
     air = _air(e, camera, t)
     _, _, length = drawn_at_ages(stroke2d, stroke, [0.0], e.end)
+    w, h = image_size
     if e.trail is not None:
         trail, note = e.trail, f"{e.trail:g} s (from the key frame)"
     else:
@@ -460,16 +464,30 @@ def emitted_curves(stroke2d, stroke, times, anchor_xyz, key_index: int, *, camer
         # camera held still sees it: the drawn length along that path is the default duration
         a = np.asarray(anchor_xyz, dtype=np.float64)
         at_key = air(a, t, np.full(len(t), t_key))
-        path = camera.at(t_key).world_to_pixel(at_key, *image_size)[0]
+        path = camera.at(t_key).world_to_pixel(at_key, w, h)[0]
         trail, why = path_trail(length, t, path, key_index)
-        note = f"{trail:.3g} s by default ({why})"
+        note = f"{trail:.3g} s at the key by default ({why})"
     dt = float(np.median(np.diff(t))) if len(t) > 1 else trail
+    ta, xa = extended_back(t, anchor_xyz, TRAIL_RANGE[1] if e.trail is None else trail)
+    if e.trail is None:
+        # the duration follows the emitter: at each time, the trail keeps the drawn length on screen
+        fine = np.linspace(0.0, 1.0, 257)
+        _, drawn_fine, _ = drawn_at_ages(stroke2d, stroke, fine, e.end)
+
+        def project(xyz, ts):
+            return np.stack([camera.at(float(x)).world_to_pixel(p, w, h)[0] for p, x in zip(xyz, ts)])
+
+        seconds = follow_trail(
+            ta, xa, drawn_fine, fine, key_time=t_key, key_trail=trail, project=project, air=air, times=t
+        )
+        note += f"; then {seconds.min():.3g}-{seconds.max():.3g} s, keeping the drawn length (follows the emitter)"
+    else:
+        seconds = np.full(len(t), float(trail))
     m = len(sample_params(stroke2d, settings["sample_spacing_px"]))
-    m = int(min(max(m, math.ceil(trail / dt) + 1), MAX_SAMPLES_PER_STROKE))
+    m = int(min(max(m, math.ceil(float(seconds.max()) / dt) + 1), MAX_SAMPLES_PER_STROKE))
     ages = np.linspace(0.0, 1.0, m)
     u, drawn, _ = drawn_at_ages(stroke2d, stroke, ages, e.end)
-    ta, xa = extended_back(t, anchor_xyz, trail)
-    xyz = trail_positions(ta, xa, drawn, ages, ages, key_time=t_key, trail=trail, air=air, times=t)
+    xyz = trail_positions(ta, xa, drawn, ages, ages, key_time=t_key, trail=seconds, key_trail=trail, air=air, times=t)
     if e.end == "end":  # the curve keeps the drawn direction: parameters increase along it
         u, xyz = u[::-1], xyz[:, ::-1]
     # room for the path's shape: a knot every samples_per_span samples (exact: the key is unchanged)
@@ -499,4 +517,4 @@ def emitted_curves(stroke2d, stroke, times, anchor_xyz, key_index: int, *, camer
         stretch_split=settings["stretch_split"],
     )
     curves[key_index] = (stroke.points, stroke.weights, stroke.knots)
-    return curves, dataclasses.replace(stroke, emission=dataclasses.replace(e, trail=float(trail))), note
+    return curves, dataclasses.replace(stroke, emission=dataclasses.replace(e, trail=float(trail))), note, seconds

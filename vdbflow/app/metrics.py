@@ -29,9 +29,12 @@ sees them:
 * **key error** -- at the key frame, the largest distance (both ways) in
   pixels between the measured curve and the drawing.
 
-``T`` is the stroke's trail duration when given (an emitted stroke's), else
-the time the emitter took, back from the key, to travel the key-frame stroke's
-length in 3D (:func:`seconds_for_length`).  :data:`GOALS` and :func:`goal_checks`
+``T`` is the stroke's trail duration when given (an emitted stroke's: one
+number, or one per frame for a duration that follows the emitter, as the
+result's ``emit_trail_seconds`` holds it), else the time the emitter took, back
+from the key, to travel the key-frame stroke's length in 3D
+(:func:`seconds_for_length`).  "More than ``T`` from the key" is judged with the
+frame's own ``T``.  :data:`GOALS` and :func:`goal_checks`
 say what a result must meet (issue 21's goals).
 
 :func:`coherence_metrics` computes them all from strokes per frame, a camera
@@ -353,12 +356,14 @@ class CoherenceMetrics:
     emit : tuple of str
         Per stroke, its emitted end (``"start"``/``"end"``) or ``""`` for a carried stroke.
     trail_seconds : ndarray of shape (S,) or None
-        ``T``, the recent path's duration per stroke (NaN without an emitter).
+        ``T`` at the key, the recent path's duration per stroke (NaN without an emitter).
     key_error_px : ndarray of shape (S,) or None
         At the key frame, the largest distance between the curve and the drawing (pixels; NaN: no drawing).
     anchor_drift_ws : ndarray of shape (F, S) or None
         The advected anchor's distance from the emitter's true position (world units; NaN: no anchor
         advected, or no emitter): what RK4 itself drifts, before any trail is drawn.
+    trail_seconds_t : ndarray of shape (F, S) or None
+        ``T`` at each frame (the trail's own duration there; NaN without an emitter).
     """
 
     names: tuple
@@ -377,6 +382,7 @@ class CoherenceMetrics:
     trail_seconds: np.ndarray | None = None
     key_error_px: np.ndarray | None = None
     anchor_drift_ws: np.ndarray | None = None
+    trail_seconds_t: np.ndarray | None = None
 
     def summary(self) -> dict:
         """Per stroke: whether it is emitted, min/max arc ratio, frames with cusps and cusps in all (and
@@ -406,8 +412,11 @@ class CoherenceMetrics:
                 )
                 if self.trail_seconds is not None:
                     tt = float(self.trail_seconds[j])
-                    far = (np.abs(self.times - key_t) > tt + 1e-9) & np.isfinite(d)
+                    tf = self.trail_seconds_t[:, j] if self.trail_seconds_t is not None else np.full(len(d), tt)
+                    far = (np.abs(self.times - key_t) > tf + 1e-9) & np.isfinite(d)
                     e["trail_seconds"] = _num(tt)
+                    if np.nanmax(tf) - np.nanmin(tf) > 1e-9:
+                        e["trail_seconds_min"], e["trail_seconds_max"] = _num(np.nanmin(tf)), _num(np.nanmax(tf))
                     e["frames_after_trail"] = int(far.sum())
                     e["trail_distance_max_after"] = _num(d[far].max()) if far.any() else None
                 for k in ("curve_to_path", "path_to_curve", "anchor_drift", "anchor_drift_ws"):
@@ -503,8 +512,9 @@ def coherence_metrics(
         scene's own geometry, covering ``T`` seconds before the first frame measured.
     emit : mapping of stroke name -> "start" | "end", optional
         The emitted strokes and their attached ends (the rest are carried).
-    trail_seconds : mapping of stroke name -> float, optional
-        ``T`` per stroke (default :func:`seconds_for_length` of the key-frame stroke's 3D length).
+    trail_seconds : mapping of stroke name -> float or ndarray of shape (F,), optional
+        ``T`` per stroke, one for every frame or one per frame (default :func:`seconds_for_length` of
+        the key-frame stroke's 3D length).
     drawing : mapping of stroke name -> pixel polyline (M, 2), optional
         The key-frame drawing, to measure the key frame's error against.
     per_span : int
@@ -526,7 +536,10 @@ def coherence_metrics(
     key_len = np.array([polyline_length(p) for p in key_polys])
     emitters = dict(emitters or {})
     emit = {str(n): str(v) for n, v in dict(emit or {}).items()}
-    given_t = {str(n): float(v) for n, v in dict(trail_seconds or {}).items()}
+    given_t = {str(n): np.asarray(v, dtype=np.float64) for n, v in dict(trail_seconds or {}).items()}
+    bad_t = [n for n, v in given_t.items() if v.shape not in ((), (len(frames),))]
+    if bad_t:
+        raise MetricsError(f"trail_seconds must be one number or one per frame ({len(frames)}), not so for {bad_t}")
     drawing = dict(drawing or {})
     for what, m in (("emitters", emitters), ("emit", emit), ("trail_seconds", given_t), ("drawing", drawing)):
         unknown = set(m) - set(names)
@@ -537,15 +550,18 @@ def coherence_metrics(
         raise MetricsError(f"emit must name the attached end ('start' or 'end'), got {bad}")
     nf, ns = len(frames), len(names)
     tsec = np.full(ns, np.nan)
+    tsec_t = np.full((nf, ns), np.nan)
     attached = {}  # stroke index -> 0 (start) or -1 (end)
     for j, s in enumerate(frames[k][2]):
         if s.name not in emitters:
             continue
         et, ex = emitters[s.name]
         if s.name in given_t:
-            tsec[j] = given_t[s.name]
+            tsec_t[:, j] = given_t[s.name]
+            tsec[j] = tsec_t[k, j]
         else:
             tsec[j] = seconds_for_length(et, ex, times[k], _world_length(s, per_span))
+            tsec_t[:, j] = tsec[j]
         if s.name in emit:
             attached[j] = 0 if emit[s.name] == "start" else -1
         else:  # a carried contrail: the end nearer the emitter at the key
@@ -565,7 +581,7 @@ def coherence_metrics(
             cusps[i, j] = count_cusps(poly, w)
             if s.name in emitters:
                 et, ex = emitters[s.name]
-                ppx = _pixels(cam, recent_path_seconds(et, ex, t, tsec[j]), w, h)
+                ppx = _pixels(cam, recent_path_seconds(et, ex, t, tsec_t[i, j]), w, h)
                 ppx = ppx[np.all(np.isfinite(ppx), axis=1)]
                 dist[i, j], c2p[i, j], p2c[i, j] = symmetric_trail_distance(poly, ppx, w)
                 ecusps[i, j] = count_cusps(ppx, w)
@@ -592,22 +608,27 @@ def coherence_metrics(
         emit=tuple(emit.get(n, "") for n in names),
         trail_seconds=_frozen(tsec),
         key_error_px=_frozen(kerr),
+        trail_seconds_t=_frozen(tsec_t),
     )
 
 
 def result_emit(result) -> tuple[dict, dict]:
     """``({name: "start" | "end"}, {name: T seconds})`` for the emitted strokes of a result: each
-    stroke's ``emission`` (its attached end, and its trail's duration where it is set) when the
-    result advected anchors for them (``emit_anchors``); empty: all carried."""
+    stroke's ``emission`` (its attached end, and its trail's duration where it is set: per sample,
+    ``(S,)``, where the result holds ``emit_trail_seconds``) when the result advected anchors for
+    them (``emit_anchors``); empty: all carried."""
     ends, trails = {}, {}
     if getattr(result, "emit_anchors", None) is None:
         return ends, trails  # a key frame's marks alone do not make a carried result's strokes trails
-    for s in result.strokes:
+    for j, s in enumerate(result.strokes):
         e = getattr(s, "emission", None)
         if e is None:
             continue
         ends[s.name] = str(e.end)
-        if getattr(e, "trail", None) is not None:
+        per = getattr(result, "emit_trail_seconds", None)
+        if per is not None and np.all(np.isfinite(per[:, j])):
+            trails[s.name] = np.asarray(per[:, j], dtype=np.float64)
+        elif getattr(e, "trail", None) is not None:
             trails[s.name] = float(e.trail)
     return ends, trails
 
@@ -624,9 +645,12 @@ def result_metrics(
     if getattr(result, "space", "world") != "world":
         raise MetricsError("coherence measures need a world-space result (not the 2D motion-vector path)")
     ends, trails = result_emit(result)
+    frames = result.frame_list()
+    rows = np.array([int(np.argmin(np.abs(result.times - t))) for _, t, _ in frames], dtype=np.int64)
+    trails = {n: (v[rows] if np.ndim(v) else v) for n, v in trails.items()}  # per sample -> per frame
     trails.update(trail_seconds or {})
     m = coherence_metrics(
-        result.frame_list(),
+        frames,
         result.camera,
         image_size or result.image_size,
         key_time=result.key_time,

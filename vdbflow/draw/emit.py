@@ -8,10 +8,12 @@ This module owns the pure-array part of emitted strokes (``docs/strokes.md``, *E
   as the camera), callables ``move(xyz, tau, t)`` that carry what was emitted at ``tau`` to ``t``;
 * :func:`drawn_at_ages` -- the drawn stroke at arc-length fractions from its anchor (its samples'
   material parameters and lifted positions);
-* :func:`path_trail` / :func:`default_trail` -- the trail's duration when the drawing does not give one.
+* :func:`path_trail` / :func:`default_trail` -- the trail's duration at the key when the drawing does not
+  give one, and :func:`follow_trail` -- then the duration at every time, which keeps the drawn length.
 
 The trail at time ``t`` is ``M`` samples at age fractions ``s`` in [0, 1] (0 the anchor, 1 the
-tail), emitted at ``tau = t - s T``.  With ``a(tau)`` the anchor's position (interpolated between
+tail), emitted at ``tau = t - s T(t)`` (``T(t)`` the duration at ``t``, ``T`` its value at the key, the
+drawn part's).  With ``a(tau)`` the anchor's position (interpolated between
 its samples, ``tau`` clamped to them), ``d(f)`` the drawn stroke at arc fraction ``f`` from its
 anchor and ``A(p, tau, t)`` the air:
 
@@ -19,10 +21,11 @@ anchor and ``A(p, tau, t)`` the air:
 * ``t_key - T <= tau < t_key`` (the drawn part, emitted before the key), ``f = (t_key - tau) / T``:
   after the key ``A(d(f), t_key, t)``; before it the blend of ``A(a(tau), tau, t)`` and
   ``A(d(f), t_key, t)`` with weight ``smoothstep((t - tau) / (t_key - tau))`` on the drawing;
-* ``tau < t_key - T`` (only before the key): the path, shifted toward the drawing's tail:
-  the blend of ``A(a(tau), tau, t)`` and ``A(d(1) + a(tau) - a(t_key - T), t_key, t)`` with weight
+* ``tau < t_key - T``: the path, shifted toward the drawing's tail: before the key the blend of
+  ``A(a(tau), tau, t)`` and ``A(d(1) + a(tau) - a(t_key - T), t_key, t)`` with weight
   ``smoothstep((t - t_key + T) / T)``: 0 from ``T`` before the key on, equal to the drawn part's
-  weight at its tail, so the trail has no jump there.
+  weight at its tail, so the trail has no jump there; after the key (where ``T(t)`` has grown faster
+  than the time since the key) the shifted path moved by the air, as the drawn part is.
 
 So the trail is the drawing at ``t_key``, the pure path more than ``T`` from the key, and
 continuous in ``t`` and ``s``.
@@ -40,6 +43,7 @@ from ..core.errors import StrokeError
 __all__ = [
     "TRAIL_RANGE",
     "trail_positions",
+    "follow_trail",
     "world_air",
     "wind_air",
     "frame_air",
@@ -266,6 +270,59 @@ def path_trail(length_px: float, times, path_px, key_index: int, *, clamp=TRAIL_
 # -- the trail ------------------------------------------------------------------------------------
 
 
+def _trail(ta, xa, xd, fd, tau, tt, tk, Tk, move):
+    """What the trail holds at times ``tt`` for emission times ``tau`` (same shape): (..., 3)."""
+
+    def anchor(x):
+        return np.stack([np.interp(x, ta, xa[:, k]) for k in range(3)], axis=-1)
+
+    def drawn(f):
+        return np.stack([np.interp(f, fd, xd[:, k]) for k in range(3)], axis=-1)
+
+    tau_c = np.clip(tau, ta[0], ta[-1])
+    tkey = np.full_like(tau, tk)
+    path = move(anchor(tau_c), tau_c, tt)
+    out = path.copy()
+    before = tt < tk
+    # the drawn part, emitted before the key
+    in_drawn = (tau >= tk - Tk) & (tau < tk)
+    if np.any(in_drawn):
+        f = np.clip((tk - tau) / Tk, 0.0, 1.0)
+        d = move(drawn(f), tkey, tt)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            w = np.where(before, smoothstep((tt - tau) / np.maximum(tk - tau, 1e-300)), 1.0)
+        out[in_drawn] = (1.0 - w[in_drawn, None]) * path[in_drawn] + w[in_drawn, None] * d[in_drawn]
+    # before the drawn tail: the path shifted toward the drawing's tail (after the key, only when the
+    # trail has grown longer than the drawn part: a duration that follows a slowing emitter)
+    ext = tau < tk - Tk
+    if np.any(ext):
+        tail_key = float(np.clip(tk - Tk, ta[0], ta[-1]))
+        shift = xd[-1] - anchor(np.array(tail_key))
+        de = move(anchor(tau_c) + shift, tkey, tt)
+        we = np.where(before, smoothstep((tt - (tk - Tk)) / Tk), 1.0)
+        out[ext] = (1.0 - we[ext, None]) * path[ext] + we[ext, None] * de[ext]
+    return out
+
+
+def _checked(anchor_times, anchor_xyz, drawn_xyz, drawn_ages):
+    ta = np.asarray(anchor_times, dtype=np.float64).reshape(-1)
+    xa = np.asarray(anchor_xyz, dtype=np.float64)
+    xd = np.asarray(drawn_xyz, dtype=np.float64)
+    fd = np.asarray(drawn_ages, dtype=np.float64).reshape(-1)
+    if xa.shape != (len(ta), 3) or len(ta) == 0 or np.any(np.diff(ta) <= 0):
+        raise StrokeError(f"the anchor needs increasing times and (A, 3) positions, got {xa.shape}")
+    if xd.shape != (len(fd), 3) or len(fd) < 2 or np.any(np.diff(fd) < 0):
+        raise StrokeError(f"the drawn stroke needs (P, 3) points at increasing fractions, got {xd.shape}")
+    return ta, xa, xd, fd
+
+
+def _positive(x, what="the trail's duration") -> float:
+    x = float(x)
+    if not (math.isfinite(x) and x > 0):
+        raise StrokeError(f"{what} must be a positive number of seconds, got {x!r}")
+    return x
+
+
 def trail_positions(
     anchor_times,
     anchor_xyz,
@@ -274,7 +331,8 @@ def trail_positions(
     ages,
     *,
     key_time: float,
-    trail: float,
+    trail,
+    key_trail: float | None = None,
     air: Air | None = None,
     times=None,
 ) -> np.ndarray:
@@ -292,8 +350,15 @@ def trail_positions(
         Increasing fractions, 0 (the anchor) to 1 (the tail).
     ages : ndarray of shape (M,)
         The trail's age fractions in [0, 1].
-    key_time, trail : float
-        The key's time and the trail's duration ``T`` (seconds, > 0).
+    key_time : float
+        The key's time.
+    trail : float or ndarray of shape (S,)
+        The trail's duration ``T`` (seconds, > 0): one for every output time, or one per output time
+        (:func:`follow_trail`, a duration that follows the emitter).
+    key_trail : float or None
+        The drawn part's duration: the drawing is what was emitted over ``key_trail`` seconds before
+        the key (default: ``trail`` when it is one number, else its value at the output time nearest
+        the key).
     air : callable or None
         ``move(xyz (..., 3), tau (...), t (...)) -> (..., 3)`` (:func:`world_air`, the default,
         :func:`wind_air`, :func:`frame_air`).
@@ -304,49 +369,94 @@ def trail_positions(
     -------
     ndarray of shape (S, M, 3)
     """
-    ta = np.asarray(anchor_times, dtype=np.float64).reshape(-1)
-    xa = np.asarray(anchor_xyz, dtype=np.float64)
-    xd = np.asarray(drawn_xyz, dtype=np.float64)
-    fd = np.asarray(drawn_ages, dtype=np.float64).reshape(-1)
+    ta, xa, xd, fd = _checked(anchor_times, anchor_xyz, drawn_xyz, drawn_ages)
     s = np.asarray(ages, dtype=np.float64).reshape(-1)
     t = ta if times is None else np.asarray(times, dtype=np.float64).reshape(-1)
-    T = float(trail)
+    tr = np.asarray(trail, dtype=np.float64)
+    if tr.ndim == 0:
+        T = np.full(len(t), _positive(tr))
+    elif tr.shape == (len(t),) and np.all(np.isfinite(tr) & (tr > 0)):
+        T = tr.copy()
+    else:
+        raise StrokeError(f"the trail's duration must be positive seconds, one or one per output time, got {trail!r}")
     tk = float(key_time)
-    if xa.shape != (len(ta), 3) or len(ta) == 0 or np.any(np.diff(ta) <= 0):
-        raise StrokeError(f"the anchor needs increasing times and (A, 3) positions, got {xa.shape}")
-    if xd.shape != (len(fd), 3) or len(fd) < 2 or np.any(np.diff(fd) < 0):
-        raise StrokeError(f"the drawn stroke needs (P, 3) points at increasing fractions, got {xd.shape}")
-    if not (math.isfinite(T) and T > 0):
-        raise StrokeError(f"the trail's duration must be a positive number of seconds, got {trail!r}")
+    Tk = _positive(T[int(np.argmin(np.abs(t - tk)))] if key_trail is None else key_trail, "the drawn part's duration")
+    move = world_air() if air is None else air
+    tt = np.broadcast_to(t[:, None], (len(t), len(s)))
+    tau = tt - s[None, :] * T[:, None]
+    return _trail(ta, xa, xd, fd, tau, tt, tk, Tk, move)
+
+
+def follow_trail(
+    anchor_times,
+    anchor_xyz,
+    drawn_xyz,
+    drawn_ages,
+    *,
+    key_time: float,
+    key_trail: float,
+    project,
+    air: Air | None = None,
+    times=None,
+    step: float | None = None,
+    clamp=TRAIL_RANGE,
+    chunk: int = 64,
+) -> np.ndarray:
+    """A duration that follows the emitter: at each output time ``t``, how far back the trail keeps the
+    drawn length on screen.
+
+    ``T(t)`` is the time back from ``t`` over which what the trail holds (:func:`trail_positions` with
+    ``key_trail``: the emitter's path moved by the air, the drawing near the key) is as long on screen,
+    as the camera at ``t`` sees it, as the drawn part is at the key; clamped to ``clamp``.  At the key
+    it is ``key_trail`` (the drawn part is the drawing), and more than ``T`` from the key it is the
+    time the emitter took, relative to the air, to travel the drawn length on screen: a slowing
+    emitter leaves a trail as long as the drawing, over a longer time.
+
+    Parameters
+    ----------
+    anchor_times, anchor_xyz, drawn_xyz, drawn_ages, key_time, air, times
+        As :func:`trail_positions`.
+    key_trail : float
+        The drawn part's duration (seconds).
+    project : callable
+        ``project(xyz (B, J, 3), t (B,)) -> (B, J, 2)`` pixels of world points as the camera at each
+        time sees them.
+    step : float or None
+        The emission-time step the length is measured at (default the anchor's median step).
+    clamp : (float, float)
+        The range of the result (seconds).
+
+    Returns
+    -------
+    ndarray of shape (S,)
+    """
+    ta, xa, xd, fd = _checked(anchor_times, anchor_xyz, drawn_xyz, drawn_ages)
+    t = ta if times is None else np.asarray(times, dtype=np.float64).reshape(-1)
+    tk, Tk = float(key_time), _positive(key_trail, "the drawn part's duration")
+    lo, hi = (float(v) for v in clamp)
+    dt = float(step) if step else (float(np.median(np.diff(ta))) if len(ta) > 1 else Tk / 32)
+    dt = min(dt, Tk / 8)
+    back = np.arange(int(math.ceil(max(hi, Tk) / dt)) + 1) * dt  # (J,) seconds back
     move = world_air() if air is None else air
 
-    def anchor(tau):
-        return np.stack([np.interp(tau, ta, xa[:, k]) for k in range(3)], axis=-1)
+    def lengths(ts):
+        tt = np.broadcast_to(ts[:, None], (len(ts), len(back)))
+        xyz = _trail(ta, xa, xd, fd, tt - back[None, :], tt, tk, Tk, move)
+        px = np.asarray(project(xyz, ts), dtype=np.float64)[..., :2]
+        seg = np.linalg.norm(np.diff(px, axis=1), axis=2)
+        seg[~np.isfinite(seg)] = 0.0
+        return np.concatenate([np.zeros((len(ts), 1)), np.cumsum(seg, axis=1)], axis=1)
 
-    def drawn(f):
-        return np.stack([np.interp(f, fd, xd[:, k]) for k in range(3)], axis=-1)
-
-    tt = np.broadcast_to(t[:, None], (len(t), len(s)))
-    tau = tt - s[None, :] * T
-    tau_c = np.clip(tau, ta[0], ta[-1])
-    tkey = np.full_like(tau, tk)
-    path = move(anchor(tau_c), tau_c, tt)
-    out = path.copy()
-    in_drawn = (tau >= tk - T) & (tau < tk)
-    before = tt < tk
-    # the drawn part, emitted before the key
-    f = np.clip((tk - tau) / T, 0.0, 1.0)
-    d = move(drawn(f), tkey, tt)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        w = np.where(before, smoothstep((tt - tau) / np.maximum(tk - tau, 1e-300)), 1.0)
-    sel = in_drawn
-    out[sel] = (1.0 - w[sel, None]) * path[sel] + w[sel, None] * d[sel]
-    # before the drawn tail (only before the key): the path shifted toward the drawing's tail
-    ext = (tau < tk - T) & before
-    if np.any(ext):
-        tail_key = float(np.clip(tk - T, ta[0], ta[-1]))
-        shift = xd[-1] - anchor(np.array(tail_key))
-        de = move(anchor(tau_c) + shift, tkey, tt)
-        we = smoothstep((tt - (tk - T)) / T)
-        out[ext] = (1.0 - we[ext, None]) * path[ext] + we[ext, None] * de[ext]
-    return out
+    # the drawn part's own length at the key, measured the same way: so that T(t_key) is key_trail
+    L = float(np.interp(Tk, back, lengths(np.array([tk]))[0]))
+    out = np.empty(len(t))
+    for a in range(0, len(t), chunk):
+        cum = lengths(t[a : a + chunk])
+        for i, c in enumerate(cum):
+            if not (L > 0) or c[-1] < L:
+                out[a + i] = hi
+                continue
+            j = int(np.searchsorted(c, L))  # c[j-1] < L <= c[j]
+            f = (L - c[j - 1]) / max(c[j] - c[j - 1], 1e-300) if j > 0 else 0.0
+            out[a + i] = back[max(j - 1, 0)] + f * (back[j] - back[max(j - 1, 0)])
+    return np.clip(out, lo, hi)

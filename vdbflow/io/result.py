@@ -85,6 +85,10 @@ class AdvectResult:
         stroke is emitted.
     emit_notes : tuple of str
         Per stroke, how it came to be emitted and its duration chosen ("" for a carried one).
+    emit_trail_seconds : ndarray of shape (S, M) or None
+        Per sample and stroke, the emitted trail's duration there (seconds; NaN for a carried stroke):
+        the key frame's ``data-trail`` throughout, or the default that follows the emitter.  None: no
+        stroke emitted, or a file from before it (then ``emission.trail`` throughout).
     """
 
     strokes: tuple
@@ -104,6 +108,7 @@ class AdvectResult:
     refit: dict = dataclasses.field(default_factory=dict)
     emit_anchors: np.ndarray | None = None
     emit_notes: tuple = ()
+    emit_trail_seconds: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         n = sum(s.count for s in self.strokes)
@@ -140,6 +145,15 @@ class AdvectResult:
         if len(notes) != len(self.strokes):
             raise SequenceError(f"{len(notes)} emit notes for {len(self.strokes)} strokes")
         object.__setattr__(self, "emit_notes", notes)
+        if self.emit_trail_seconds is not None:
+            ts = np.array(self.emit_trail_seconds, dtype=np.float64)
+            if ts.shape != (len(np.reshape(self.times, -1)), len(self.strokes)) or self.emit_anchors is None:
+                raise SequenceError(
+                    f"the trails' durations are {ts.shape}, the result has {len(np.reshape(self.times, -1))} "
+                    f"times x {len(self.strokes)} strokes{'' if self.emit_anchors is not None else ' and none emitted'}"
+                )
+            ts.setflags(write=False)
+            object.__setattr__(self, "emit_trail_seconds", ts)
         if self.curves is not None:
             c = self.curves
             if c.shape != (len(np.reshape(self.times, -1)), len(self.strokes)) or c.degrees.tolist() != [
@@ -309,6 +323,8 @@ def save_result(path, result: AdvectResult) -> None:
             emit_anchors=result.emit_anchors,
             emit_notes=np.array(result.emit_notes, dtype=str),
         )
+        if result.emit_trail_seconds is not None:
+            arrays["emit_trail_seconds"] = result.emit_trail_seconds
     try:
         with replacing(p, suffix=".npz") as tmp:
             write_npz(tmp, arrays)
@@ -466,10 +482,13 @@ def _load_v3(p, d, strokes) -> tuple[list, dict]:
             continue
         tr = float(d["emit_trail"][i])
         out.append(s.replace(emission=Emission(end, None if math.isnan(tr) else tr, str(d["emit_air"][i]))))
-    return out, {
+    extra = {
         "emit_anchors": d["emit_anchors"].astype(np.int64),
         "emit_notes": tuple(str(x) for x in d["emit_notes"]),
     }
+    if "emit_trail_seconds" in d:  # optional: files before the duration followed the emitter lack it
+        extra["emit_trail_seconds"] = np.asarray(d["emit_trail_seconds"], dtype=np.float64)
+    return out, extra
 
 
 def _load_v2(p, d, degrees) -> dict:
