@@ -61,11 +61,14 @@ def print_goals(c: dict) -> None:
         f"  {'stroke':<16} {'emit':<6} {'T s':>5} {'trail':>6} {'>T max':>6} {'c->p':>6} {'p->c':>6} "
         f"{'drift':>6} {'dmax':>6} {'RK4 u':>6} {'cusp fr':>8} {'arc':>10} {'key px':>6}  verdicts"
     )
+    spans = []
     for name, e in c["strokes"].items():
         g = e.get("goals", {})
         bad = [k for k, v in g.items() if v is False]
         arc = "" if e["arc_ratio_min"] is None else f"{e['arc_ratio_min']:.2f}-{e['arc_ratio_max']:.2f}"
         t = e.get("trail_seconds")
+        if "trail_seconds_max" in e:  # a duration that follows the emitter: its range over the clip
+            spans.append(f"{name} {e['trail_seconds_min']:.2f}-{e['trail_seconds_max']:.2f} s")
         key = e.get("key_error_px")
         ws = e.get("anchor_drift_ws_max")  # the advected anchor's worst distance from the tip, world units
         print(
@@ -77,6 +80,8 @@ def print_goals(c: dict) -> None:
             f"{e['frames_with_cusps']:>3} ({e.get('emitter_frames_with_cusps', '-'):>2}) {arc:>10} "
             f"{'' if key is None else f'{key:.2f}':>6}  {'all met' if not bad else 'NOT met: ' + ', '.join(bad)}"
         )
+    if spans:
+        print(f"  T (at the key above) over the clip, following the emitter: {'; '.join(spans)}")
     print(f"  emitted: {', '.join(c.get('emitted', [])) or 'none'}; all goals {_verdict(c.get('goals_met'))}")
 
 

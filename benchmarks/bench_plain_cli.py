@@ -136,13 +136,15 @@ def run_shot(shot: str, work: pathlib.Path) -> dict:
 def report(m, res) -> dict:
     """Print the goals table of metrics ``m`` (of result ``res``), then per stroke where its arc ratio is
     smallest and its worst trail distance more than T from the key, over all frames and over the frames
-    at least T after the result's first (whose trails need what the emitter did before the cache began)."""
+    at least T after the result's first (whose trails need what the emitter did before the cache began);
+    T is each frame's own (a default duration follows the emitter)."""
     import numpy as np
 
     c = m.summary()
     print_goals(c)
     for j, n in enumerate(m.names):
-        r, d, tt = m.arc_ratio[:, j], m.trail_distance[:, j], float(m.trail_seconds[j])
+        r, d = m.arc_ratio[:, j], m.trail_distance[:, j]
+        tt = m.trail_seconds_t[:, j] if m.trail_seconds_t is not None else float(m.trail_seconds[j])
         if not np.isfinite(r).any():
             continue
         i = int(np.nanargmin(r))
@@ -155,8 +157,8 @@ def report(m, res) -> dict:
         if late.any():
             k = int(np.flatnonzero(late)[np.argmax(d[late])])
             line += f", {100 * d[k]:.2f} % at frame {m.frames[k]:g} from T after the first frame on"
-            lo, hi = np.nanmin(r[m.times >= m.times[0] + tt - 1e-9]), np.nanmax(r[m.times >= m.times[0] + tt - 1e-9])
-            line += f" (arc {lo:.2f}-{hi:.2f}x there)"
+            on = m.times >= m.times[0] + tt - 1e-9
+            line += f" (arc {np.nanmin(r[on]):.2f}-{np.nanmax(r[on]):.2f}x there, trail mean {100 * np.nanmean(d[on]):.2f} %)"
         print(line)
     return c
 

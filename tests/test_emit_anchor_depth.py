@@ -205,3 +205,16 @@ def test_onto_recent_path_keeps_the_pixels_and_the_anchor():
     np.testing.assert_array_equal(out.points[0], s.points[0])
     u = np.linspace(*s2.domain, 50)
     np.testing.assert_allclose(px(out.evaluate(u)), s2.evaluate(u), atol=1e-9)  # the key is still the drawing
+
+
+def test_auto_judges_the_rest_behind_the_part_in_front(cache, tmp_path):
+    # a plain trail drawn behind the hidden emitter: at the nearest surface most of it lies on the body
+    # in front, but at the emitter's own depth it is off the field: --emit auto emits it from that end
+    s = dict(drawn_behind(tip, seconds=0.4), name="hidden")
+    del s["emit"]
+    res = advect_keyframe(cache, key(tmp_path, [s, carried()]), CAM, emit="auto")
+    note = res.emit_notes[0]
+    assert res.strokes[0].emission is not None and res.strokes[0].emission.end == "start", note
+    assert "at depth 24, a surface behind the nearest" in note and "97% of the rest lies on a part in front" in note
+    assert "anchor at depth 24" in note  # and its anchor takes the emitter's depth
+    assert res.strokes[1].emission is None and res.emit_notes[1].startswith("carried: both ends")

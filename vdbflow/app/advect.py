@@ -238,7 +238,9 @@ def advect_keyframe(
         snap=snap,
     )
     # auto: an end on the character at the key (its own grid), not on the wake the window remembers
-    lifted, picks = choose_emissions(lifted, emit, support=field_act)
+    lifted, picks = choose_emissions(
+        lifted, emit, support=field_act, strokes2d=strokes2d, camera=camera.at(t_key) if emit == "auto" else None
+    )
     cands = [None] * len(lifted)
     if field is not None and any(s.emission is not None for s in lifted):
         from .emitting import anchor_candidates, centre_anchors

@@ -65,17 +65,51 @@ def _on_field(support, xyz) -> np.ndarray:
     return act.contains(cells.reshape(-1, 3)).reshape(len(ijk), len(near)).any(axis=1)
 
 
-def choose_emissions(lifted, emit: str, *, support=None) -> tuple[list, dict]:
+def _rest_behind(act, stroke, stroke2d, camera, end: int, u) -> list:
+    """``[(depth, fraction on), ...]``: for every run of active voxels but the first along the ray of the
+    stroke's end ``end`` (0 or -1 of the samples at ``u``), the fraction of the samples between the
+    ends that lie on the field at that run's depths (their own rays, from the run's entry to its exit,
+    widened by a voxel each way)."""
+    w, h = stroke2d.canvas
+    px = stroke2d.evaluate(u)
+    o, d, dpu = camera.pixel_rays(px[[end]], w, h)
+    near, far = camera.clipping_range
+    runs = _runs(act, o, d, dpu, t_min=near / dpu, t_max=far / dpu)
+    v = float(np.max(act.grid.transform.voxel_size))
+    rest = px[1:-1]
+    out = []
+    for z_in, z_out, z in runs[1:]:
+        zs = np.arange(z_in - v, z_out + v + 1e-9, v)
+        pts = camera.pixel_to_world(np.repeat(rest, len(zs), 0), np.tile(zs, len(rest)), w, h)
+        on = _on_field(act, pts).reshape(len(rest), len(zs)).any(axis=1)
+        out.append((z, float(on.mean())))
+    return out
+
+
+def choose_emissions(lifted, emit: str, *, support=None, strokes2d=None, camera=None) -> tuple[list, dict]:
     """The lifted strokes with their emissions as ``emit`` chooses, and why for each ``auto`` pick.
+
+    ``auto`` makes emitted every unmarked open stroke with exactly one end on the field and at most
+    :data:`AUTO_REST_OFF` of its samples between the ends on it, judged where the lift put them (the
+    nearest surface along each ray).  A trail drawn behind an emitter hidden by a nearer part at the
+    key (a far wing tip behind the body) lies on that nearer part on screen, so when the nearest
+    surface fails only by the rest being on it, the rest is judged again at the depths of every
+    other surface along the attached end's ray (the other runs of active voxels, front to back): a
+    trail lies where its emitter is, and if at one of them at most that fraction is on the field, the
+    stroke is emitted, and the sentence says at which depth.
 
     Parameters
     ----------
     lifted : sequence of Stroke
         The key strokes lifted (and snapped) at the key.
     emit : {"attr", "auto", "none"}
-    support : SparseGrid or None
+    support : SparseGrid or ActiveSet or None
         The motion cache's own grid at the key (the character and its halo; ``auto`` needs it; not the
         history window, whose wake lies under contrails drawn behind a moving part).
+    strokes2d : sequence of Stroke2D or None
+        The drawings (with ``camera``: the rest judged behind the nearest surface too).
+    camera : Camera or None
+        The camera at the key.
 
     Returns
     -------
@@ -84,6 +118,7 @@ def choose_emissions(lifted, emit: str, *, support=None) -> tuple[list, dict]:
         ``name -> sentence`` for every stroke ``auto`` made emitted, or left carried and why.
     """
     from ..core.strokes import Emission
+    from ..draw.lift import ActiveSet
 
     if emit not in EMIT_CHOICES:
         raise StrokeError(f"emit must be one of {', '.join(EMIT_CHOICES)}, got {emit!r}")
@@ -93,26 +128,40 @@ def choose_emissions(lifted, emit: str, *, support=None) -> tuple[list, dict]:
         return list(lifted), {}
     if support is None:
         raise StrokeError("emit='auto' needs the motion field at the key (a 3D cache)")
+    act = support if isinstance(support, ActiveSet) else ActiveSet(support)
     out, picks = [], {}
-    for s in lifted:
+    for m, s in enumerate(lifted):
         if s.emission is not None or s.closed:
             out.append(s)
             continue
         u = np.linspace(*s.domain, 33)
-        on = _on_field(support, s.evaluate(u))
+        on = _on_field(act, s.evaluate(u))
         rest = float(on[1:-1].mean())
-        if on[0] != on[-1] and rest <= AUTO_REST_OFF:
+        behind = []
+        if on[0] != on[-1] and rest > AUTO_REST_OFF and strokes2d is not None and camera is not None:
+            behind = _rest_behind(act, s, strokes2d[m], camera, 0 if on[0] else -1, u)
+        ok = [(z, r) for z, r in behind if r <= AUTO_REST_OFF]
+        if on[0] != on[-1] and (rest <= AUTO_REST_OFF or ok):
             end = "start" if on[0] else "end"
             out.append(dataclasses.replace(s, emission=Emission(end)))
-            picks[s.name] = (
-                f"emitted from its {end}: that end is on the moving field, the other end and {1 - rest:.0%} of the rest off it"
-            )
+            why = f"emitted from its {end}: that end is on the moving field, the other end and "
+            if rest <= AUTO_REST_OFF:
+                why += f"{1 - rest:.0%} of the rest off it"
+            else:
+                z, r = min(ok, key=lambda zr: zr[1])
+                why += (
+                    f"{1 - r:.0%} of the rest off it at depth {z:.3g}, a surface behind the nearest along that "
+                    f"end's ray (at the nearest, {rest:.0%} of the rest lies on a part in front of it)"
+                )
+            picks[s.name] = why
         else:
             out.append(s)
             why = "both ends" if on[0] and on[-1] else "neither end" if not on[0] else "one end"
             picks[s.name] = f"carried: {why} on the moving field" + (
                 f", {rest:.0%} of the rest on it" if on[0] != on[-1] else ""
             )
+            if behind:
+                picks[s.name] += " (" + ", ".join(f"{r:.0%} at depth {z:.3g}" for z, r in behind) + " behind)"
     return out, picks
 
 
@@ -251,18 +300,13 @@ def candidate_points(candidates, lifted, strokes2d, camera) -> np.ndarray:
 def recent_screen_path(path_px, key_index: int, length_px: float) -> np.ndarray:
     """The stretch of a screen path (S, D) back from sample ``key_index`` as long as ``length_px`` on screen
     (its first two columns, pixels; more columns, a depth, are carried along), all of it before the key
-    if shorter: (K, D), the key first."""
+    if shorter: (K, D), the key first (:func:`vdbflow.app.metrics.stretch_back`, as the metrics' recent
+    path is cut)."""
+    from .metrics import stretch_back
+
     q = np.asarray(path_px, dtype=np.float64)[: int(key_index) + 1][::-1]
     q = q[np.all(np.isfinite(q), axis=1)]
-    if len(q) < 2:
-        return q
-    seg = np.linalg.norm(np.diff(q[:, :2], axis=0), axis=1)
-    cum = np.concatenate([[0.0], np.cumsum(seg)])
-    n = int(np.searchsorted(cum, length_px))
-    if n >= len(q):
-        return q
-    f = (length_px - cum[n - 1]) / max(seg[n - 1], 1e-300)
-    return np.concatenate([q[:n], (q[n - 1] + f * (q[n] - q[n - 1]))[None]])
+    return stretch_back(q, length_px, columns=2)
 
 
 def _air(emission, camera, times):

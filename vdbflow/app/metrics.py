@@ -59,6 +59,7 @@ __all__ = [
     "resample_polyline",
     "count_cusps",
     "cusp_spans",
+    "stretch_back",
     "recent_path",
     "recent_path_seconds",
     "seconds_for_length",
@@ -195,6 +196,25 @@ def _path(times, xyz_ws) -> tuple[np.ndarray, np.ndarray]:
     return t, x
 
 
+def stretch_back(pts, length: float, *, columns: int | None = None) -> np.ndarray:
+    """The first stretch of a polyline ``pts`` (K, D) as long as ``length``, measured on its first
+    ``columns`` columns (default all; the rest are carried along), the far end interpolated: all of
+    it if shorter, its first point if ``length`` is not positive."""
+    pts = np.asarray(pts, dtype=np.float64)
+    if len(pts) < 2:
+        return pts
+    seg = np.linalg.norm(np.diff(pts[:, :columns], axis=0), axis=1)
+    cum = np.concatenate([[0.0], np.cumsum(seg)])
+    n = int(np.searchsorted(cum, length, side="left"))
+    if n >= len(pts):
+        return pts
+    if n == 0:
+        return pts[:1]
+    f = (length - cum[n - 1]) / seg[n - 1]
+    tail = pts[n - 1] + f * (pts[n] - pts[n - 1])
+    return np.concatenate([pts[:n], tail[None]])
+
+
 def recent_path(times, xyz_ws, now: float, length: float) -> np.ndarray:
     """The stretch of a path back from ``now`` as long as ``length`` (world units): (K, 3), newest first.
 
@@ -206,17 +226,7 @@ def recent_path(times, xyz_ws, now: float, length: float) -> np.ndarray:
     now = float(now)
     head = np.array([np.interp(now, t, x[:, d]) for d in range(3)])
     back = x[t < now][::-1]
-    pts = np.concatenate([head[None], back])
-    seg = np.linalg.norm(np.diff(pts, axis=0), axis=1)
-    cum = np.concatenate([[0.0], np.cumsum(seg)])
-    n = int(np.searchsorted(cum, length, side="left"))
-    if n >= len(pts):
-        return pts
-    if n == 0:
-        return pts[:1]
-    f = (length - cum[n - 1]) / seg[n - 1]
-    tail = pts[n - 1] + f * (pts[n] - pts[n - 1])
-    return np.concatenate([pts[:n], tail[None]])
+    return stretch_back(np.concatenate([head[None], back]), length)
 
 
 def recent_path_seconds(times, xyz_ws, now: float, seconds: float) -> np.ndarray:
