@@ -242,6 +242,22 @@ def test_result_checks_the_anchors(result):
         dataclasses.replace(res, emit_anchors=np.array([0, 1, -1]))
 
 
+def test_result_derives_the_anchors_from_its_strokes(result):
+    """The anchors' columns are the strokes' (io.result.anchor_columns): a result made without them has
+    the same as the one advect_keyframe made; a file's are checked against them (above)."""
+    import dataclasses
+
+    from vdbflow.io.result import anchor_columns
+
+    res, _ = result
+    n = res.xyz_ws.shape[1] - 2  # two emitted strokes: their anchors are the last two columns
+    assert anchor_columns(res.strokes, n).tolist() == [n, n + 1, -1]
+    assert anchor_columns(res.strokes[::-1], 7).tolist() == [-1, 7, 8]
+    np.testing.assert_array_equal(dataclasses.replace(res, emit_anchors=None).emit_anchors, res.emit_anchors)
+    carried = [s.replace(emission=None) for s in res.strokes]
+    assert anchor_columns(carried, 3).tolist() == [-1, -1, -1]
+
+
 def test_auto_picks_strokes_with_one_end_on_the_field(cache, tmp_path):
     from _emit_scene import centre, key_pixel
 

@@ -22,7 +22,7 @@ from ..core.errors import SequenceError, StrokeError, UsageError
 from ..draw.lift import Lift
 from ..draw.refit import Refit
 from ..field.options import Integration, Window
-from ..io.result import AdvectResult
+from ..io.result import AdvectResult, anchor_columns
 
 __all__ = ["advect_keyframe", "advection_frame", "open_cache"]
 
@@ -301,35 +301,30 @@ def advect_keyframe(
             camera=track,
             image_size=image_size,
         )
-    emit_anchors, notes = None, [""] * len(lifted)
-    if len(anchor0):
-        from .emitting import emitted_curves
+    # the curves: each carried stroke refit on its samples, each emitted one from its anchor's trail (control
+    # points: no curves, and no stroke is emitted)
+    from .emitting import emitted_curves
 
-        per = _refit_one(lifted, params, counts, xyz, key_index, times * fps, settings)
-        emitted = np.array([s.emission is not None for s in lifted])
-        emit_anchors = np.where(emitted, n_samples + np.cumsum(emitted) - 1, -1)
-        for m, s in enumerate(lifted):
-            if s.emission is None:
-                continue
-            per[m], lifted[m], how = emitted_curves(
-                strokes2d[m],
-                s,
-                times,
-                xyz[:, emit_anchors[m]],
-                key_index,
-                camera=track,
-                image_size=image_size,
-                frames=times * fps,
-                settings=settings,
-            )
-            notes[m] = f"{picks.get(s.name, 'emitted (data-emit)')}; from its {s.emission.end}, trail {how}"
-            if s.name in depth_notes:
-                notes[m] += f"; {depth_notes[s.name]}"
-        curves = CurveTrack.from_curves(per, [s.degree for s in lifted])
-    else:
-        curves = (
-            None if params is None else _refit_curves(lifted, params, counts, xyz, key_index, times * fps, settings)
+    notes, cols = [""] * len(lifted), anchor_columns(lifted, n_samples)
+    per = None if params is None else _refit_one(lifted, params, counts, xyz, key_index, times * fps, settings)
+    for m, s in enumerate(lifted):
+        if s.emission is None:
+            continue
+        per[m], lifted[m], how = emitted_curves(
+            strokes2d[m],
+            s,
+            times,
+            xyz[:, cols[m]],
+            key_index,
+            camera=track,
+            image_size=image_size,
+            frames=times * fps,
+            settings=settings,
         )
+        notes[m] = f"{picks.get(s.name, 'emitted (data-emit)')}; from its {s.emission.end}, trail {how}"
+        if s.name in depth_notes:
+            notes[m] += f"; {depth_notes[s.name]}"
+    curves = None if per is None else CurveTrack.from_curves(per, [s.degree for s in lifted])
     for name, why in picks.items():
         if why.startswith("carried"):
             notes[[s.name for s in lifted].index(name)] = why
@@ -348,7 +343,6 @@ def advect_keyframe(
         sample_counts=counts,
         curves=curves,
         refit=settings,
-        emit_anchors=emit_anchors,
         emit_notes=tuple(notes),
     )
 
@@ -383,7 +377,7 @@ def _choose_anchor_depths(
 
     emitted = [m for m, s in enumerate(lifted) if s.emission is not None]
     n_anchors = len(emitted)
-    col = {m: n_samples + e for e, m in enumerate(emitted)}
+    col = anchor_columns(lifted, n_samples)
     extra, at = {}, n_samples + n_anchors
     for m in emitted:
         k = 0 if cands[m] is None else len(cands[m]) - 1
@@ -539,12 +533,6 @@ def _refit_one(strokes, params, counts, xyz, key_index, frames, settings) -> lis
     ]
 
 
-def _refit_curves(strokes, params, counts, xyz, key_index, frames, settings) -> CurveTrack:
-    return CurveTrack.from_curves(
-        _refit_one(strokes, params, counts, xyz, key_index, frames, settings), [s.degree for s in strokes]
-    )
-
-
 def advection_frame(frame, camera, space: str = "world"):
     """The :class:`~vdbflow.field.frames.Frame` (or None: the world) that ``advect_keyframe``'s
     ``Integration.frame`` names."""
@@ -671,7 +659,7 @@ def _advect_two_keys(
     )
     inside = np.asarray(ib.forward.inside) | np.asarray(ib.backward.inside)
     track = camera if hasattr(camera, "times") else CameraTrack([t_a], (camera,))
-    curves = emit_anchors = None
+    curves = None
     notes = [""] * len(la)
     if params is not None:
         from ..draw.refit import blend_curves
@@ -683,10 +671,10 @@ def _advect_two_keys(
         if emitted.any():
             # each key's single-key trail (the drawing at its key, the anchor's path more than T from it),
             # blended by the in-betweening weight as the carried curves are
-            emit_anchors = np.where(emitted, n_samples + np.cumsum(emitted) - 1, -1)
+            cols = anchor_columns(la, n_samples)
             kw = {"camera": track, "image_size": (ka.width, ka.height), "frames": times * fps, "settings": settings}
             for m in np.nonzero(emitted)[0]:
-                j = emit_anchors[m]
+                j = cols[m]
                 fwd[m], la[m], how_a = emitted_curves(a_s[m], la[m], times, xf[:, j], 0, **kw)
                 bwd[m], lb[m], how_b = emitted_curves(b_s[m], lb[m], times, xr[:, j], len(times) - 1, **kw)
                 notes[m] = f"emitted (data-emit) from its {la[m].emission.end}; key A's trail {how_a}; key B's {how_b}"
@@ -709,6 +697,5 @@ def _advect_two_keys(
         sample_counts=counts,
         curves=curves,
         refit=settings,
-        emit_anchors=emit_anchors,
         emit_notes=tuple(notes),
     )

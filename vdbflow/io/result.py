@@ -33,10 +33,31 @@ from ..core.errors import ResultFileError, SequenceError, StrokeError
 from ..core.files import replacing
 from ..core.strokes import Stroke, StrokeStyle, strokes_over_time
 
-__all__ = ["AdvectResult", "save_result", "load_result", "RESULT_SCHEMA", "RESULT_VERSION"]
+__all__ = ["AdvectResult", "anchor_columns", "save_result", "load_result", "RESULT_SCHEMA", "RESULT_VERSION"]
 
 RESULT_SCHEMA = "vdbflow.result"
 RESULT_VERSION = 3
+
+
+def anchor_columns(strokes, n_samples: int) -> np.ndarray:
+    """Per stroke, the column of the carried points that holds its anchor if it is emitted, else -1.
+
+    The emitted strokes' anchors follow the ``n_samples`` samples, in stroke order: the layout of
+    :attr:`AdvectResult.emit_anchors` (and of the points :func:`vdbflow.app.advect.advect_keyframe`
+    carries).
+
+    Parameters
+    ----------
+    strokes : sequence of Stroke
+    n_samples : int
+        The samples (or control points) carried before the anchors.
+
+    Returns
+    -------
+    ndarray of shape (M,) int64
+    """
+    emitted = np.array([s.emission is not None for s in strokes], bool)
+    return np.where(emitted, n_samples + np.cumsum(emitted, dtype=np.int64) - 1, -1).astype(np.int64)
 
 
 @dataclass(frozen=True, eq=False)
@@ -81,8 +102,9 @@ class AdvectResult:
     emit_anchors : ndarray of shape (M,) int64 or None
         Per stroke, the index in ``xyz_ws``'s second axis of its anchor's trajectory if it is
         emitted (``strokes[m].emission`` set, with its duration), else -1; the anchors follow
-        all the samples.  Emitted strokes have no samples (``sample_counts`` 0).  None: no
-        stroke is emitted.
+        all the samples (:func:`anchor_columns`).  Emitted strokes have no samples
+        (``sample_counts`` 0).  None: no stroke is emitted.  Derived from the strokes when not
+        given; given (a file's), it must be that.
     emit_notes : tuple of str
         Per stroke, how it came to be emitted and its duration chosen ("" for a carried one).
     """
@@ -126,9 +148,9 @@ class AdvectResult:
                 object.__setattr__(self, k, v)
             n = len(sp)
         if emitted.any() or self.emit_anchors is not None:
-            ea = np.asarray(self.emit_anchors if self.emit_anchors is not None else [], dtype=np.int64).reshape(-1)
-            want = n + np.cumsum(emitted) - 1
-            if self.sample_params is None or ea.shape != emitted.shape or np.any(ea != np.where(emitted, want, -1)):
+            want = anchor_columns(self.strokes, n)
+            ea = want if self.emit_anchors is None else np.asarray(self.emit_anchors, dtype=np.int64).reshape(-1)
+            if self.sample_params is None or ea.shape != want.shape or np.any(ea != want):
                 raise SequenceError(
                     f"emitted strokes need dense samples and their anchors after the {n} samples, "
                     f"got anchors {ea.tolist()} for {emitted.tolist()}"
