@@ -280,6 +280,21 @@ def test_auto_picks_strokes_with_one_end_on_the_field(cache, tmp_path):
     assert none.emit_anchors is None and none.strokes[0].emission is None
 
 
+def test_auto_notes_follow_each_stroke_not_its_name(cache, tmp_path):
+    """``auto``'s choice is per stroke (emitting.EmitPick: its kind and why), so strokes that share a name
+    each keep their own note: one emitted, one carried."""
+    from _emit_scene import centre, key_pixel
+
+    c = key_pixel(centre(KEY_T))[0]
+    on_body = {"name": "line", "points": [list(c + [-3, -3]), list(c + [-1, -3]), list(c + [1, -3]), list(c + [3, -3])]}
+    key = keyframe(tmp_path / "same.json", [contrail("line", end=None, dx=-0.8), on_body])
+    res = advect_keyframe(cache, key, CAM, emit="auto")
+    assert [s.emission.end if s.emission else None for s in res.strokes] == ["start", None]
+    assert res.emit_notes[0].startswith("emitted from its start: that end is on the moving field"), res.emit_notes
+    assert res.emit_notes[0].endswith("after the key)") and "trail" in res.emit_notes[0]
+    assert res.emit_notes[1] == "carried: both ends on the moving field", res.emit_notes
+
+
 def test_auto_judges_the_ends_on_the_character_not_on_its_wake(tmp_path):
     """With a history window pre-rolled from the first frame, a contrail drawn along a fast cube's
     past path ends on the cube's wake (the velocities the window remembers): ``auto`` still picks it,

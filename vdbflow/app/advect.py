@@ -283,7 +283,7 @@ def advect_keyframe(
         track = camera
     else:
         track = CameraTrack([t_key], (camera,))
-    depth_notes = {}
+    depth_notes = [""] * len(lifted)
     if any(c is not None for c in cands):
         lifted, xyz, inside, depth_notes = _choose_anchor_depths(
             lifted,
@@ -321,13 +321,12 @@ def advect_keyframe(
             frames=times * fps,
             settings=settings,
         )
-        notes[m] = f"{picks.get(s.name, 'emitted (data-emit)')}; from its {s.emission.end}, trail {how}"
-        if s.name in depth_notes:
-            notes[m] += f"; {depth_notes[s.name]}"
+        why = "emitted (data-emit)" if picks[m] is None else picks[m].why
+        notes[m] = f"{why}; from its {s.emission.end}, trail {how}" + (f"; {depth_notes[m]}" if depth_notes[m] else "")
     curves = None if per is None else CurveTrack.from_curves(per, [s.degree for s in lifted])
-    for name, why in picks.items():
-        if why.startswith("carried"):
-            notes[[s.name for s in lifted].index(name)] = why
+    for m, pick in enumerate(picks):
+        if pick is not None and pick.kind == "carried":
+            notes[m] = pick.why
     return AdvectResult(
         tuple(lifted),
         times,

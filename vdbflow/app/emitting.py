@@ -26,6 +26,7 @@ from ..core.errors import StrokeError
 __all__ = [
     "EMIT_CHOICES",
     "EMIT_REFIT",
+    "EmitPick",
     "choose_emissions",
     "centre_anchors",
     "anchor_candidates",
@@ -65,7 +66,16 @@ def _on_field(support, xyz) -> np.ndarray:
     return act.contains(cells.reshape(-1, 3)).reshape(len(ijk), len(near)).any(axis=1)
 
 
-def choose_emissions(lifted, emit: str, *, support=None) -> tuple[list, dict]:
+@dataclasses.dataclass(frozen=True)
+class EmitPick:
+    """How ``emit="auto"`` chose one stroke (:func:`choose_emissions`): ``kind`` ``"emitted"`` or
+    ``"carried"``, and ``why``, a sentence for the result's ``emit_notes``."""
+
+    kind: str
+    why: str
+
+
+def choose_emissions(lifted, emit: str, *, support=None) -> tuple[list, list]:
     """The lifted strokes with their emissions as ``emit`` chooses, and why for each ``auto`` pick.
 
     Parameters
@@ -80,23 +90,26 @@ def choose_emissions(lifted, emit: str, *, support=None) -> tuple[list, dict]:
     Returns
     -------
     strokes : list of Stroke
-    picks : dict
-        ``name -> sentence`` for every stroke ``auto`` made emitted, or left carried and why.
+    picks : list of EmitPick or None
+        Per stroke, how ``auto`` chose it (None: the drawing's own mark, or ``attr`` / ``none``).
     """
     from ..core.strokes import Emission
 
     if emit not in EMIT_CHOICES:
         raise StrokeError(f"emit must be one of {', '.join(EMIT_CHOICES)}, got {emit!r}")
     if emit == "none":
-        return [s if s.emission is None else dataclasses.replace(s, emission=None) for s in lifted], {}
+        return [s if s.emission is None else dataclasses.replace(s, emission=None) for s in lifted], [None] * len(
+            lifted
+        )
     if emit == "attr":
-        return list(lifted), {}
+        return list(lifted), [None] * len(lifted)
     if support is None:
         raise StrokeError("emit='auto' needs the motion field at the key (a 3D cache)")
-    out, picks = [], {}
+    out, picks = [], []
     for s in lifted:
         if s.emission is not None or s.closed:
             out.append(s)
+            picks.append(None)
             continue
         u = np.linspace(*s.domain, 33)
         on = _on_field(support, s.evaluate(u))
@@ -104,15 +117,17 @@ def choose_emissions(lifted, emit: str, *, support=None) -> tuple[list, dict]:
         if on[0] != on[-1] and rest <= AUTO_REST_OFF:
             end = "start" if on[0] else "end"
             out.append(dataclasses.replace(s, emission=Emission(end)))
-            picks[s.name] = (
-                f"emitted from its {end}: that end is on the moving field, the other end and {1 - rest:.0%} of the rest off it"
+            picks.append(
+                EmitPick(
+                    "emitted",
+                    f"emitted from its {end}: that end is on the moving field, the other end and {1 - rest:.0%} of the rest off it",
+                )
             )
         else:
             out.append(s)
             why = "both ends" if on[0] and on[-1] else "neither end" if not on[0] else "one end"
-            picks[s.name] = f"carried: {why} on the moving field" + (
-                f", {rest:.0%} of the rest on it" if on[0] != on[-1] else ""
-            )
+            on_rest = f", {rest:.0%} of the rest on it" if on[0] != on[-1] else ""
+            picks.append(EmitPick("carried", f"carried: {why} on the moving field{on_rest}"))
     return out, picks
 
 
@@ -305,8 +320,8 @@ def choose_anchors(lifted, strokes2d, candidates, times, paths, key_index: int, 
     -------
     choice : list of int
         Per stroke, the chosen candidate (0: today's anchor).
-    notes : dict
-        ``name -> sentence`` saying what was chosen and why (strokes with more than one candidate).
+    notes : list of str
+        Per stroke, a sentence saying what was chosen and why ("" unless it has more than one candidate).
     stretches : list of (ndarray of shape (K, 3)) or None
         Per stroke, the chosen candidate's stretch as the key's camera sees it: pixels x, y and depth,
         the key first (for :func:`onto_recent_path`).
@@ -318,13 +333,13 @@ def choose_anchors(lifted, strokes2d, candidates, times, paths, key_index: int, 
     t_key = float(t[k])
     cam = camera.at(t_key)
     w, h = (float(v) for v in image_size)
-    choice, notes, stretches = [0] * len(lifted), {}, [None] * len(lifted)
+    choice, notes, stretches = [0] * len(lifted), [""] * len(lifted), [None] * len(lifted)
     for m, (zs, s, s2) in enumerate(zip(candidates, lifted, strokes2d)):
         if zs is None or paths[m] is None:
             continue
         if k < 1:
             if len(zs) > 1:
-                notes[s.name] = f"anchor at depth {zs[0]:.3g}, the front surface (no path before the key to choose by)"
+                notes[m] = f"anchor at depth {zs[0]:.3g}, the front surface (no path before the key to choose by)"
             continue
         air = _air(s.emission, camera, t[: k + 1])
         drawn = s2.evaluate(s2.sample_params(32))
@@ -343,7 +358,7 @@ def choose_anchors(lifted, strokes2d, candidates, times, paths, key_index: int, 
         stretches[m] = seen[j] if np.isfinite(scores[j]) else None
         if len(zs) > 1:
             others = ", ".join(f"{z:.3g}: {sc:.3g} px" for z, sc in zip(zs, scores))
-            notes[s.name] = (
+            notes[m] = (
                 f"anchor at depth {zs[j]:.3g}{' (the front surface)' if j == 0 else ''}, of {len(zs)} surfaces along "
                 f"its ray the one whose recent path matches the drawing best ({others})"
             )
