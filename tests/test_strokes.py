@@ -18,6 +18,7 @@ from vdbflow.core.strokes import (
     circle_nurbs,
     cubic_piece,
     evaluate_nurbs,
+    greville,
     line_piece,
     profile_at_points,
     quadratic_piece,
@@ -153,6 +154,17 @@ def test_profile_from_per_point_values():
     assert profile_at_points(knots, 1, widths=[2, 2, 2], opacities=None) is None  # uniform: no profile
     with pytest.raises(StrokeError, match="3 control points"):
         profile_at_points(knots, 1, widths=[1, 2])
+
+
+def test_greville_abscissae():
+    # each control point's parameter: the mean of the degree knots after its first
+    knots = np.array([0, 0, 0, 0, 0.25, 0.5, 1, 1, 1, 1.0])
+    want = [np.mean(knots[i + 1 : i + 4]) for i in range(6)]
+    np.testing.assert_array_equal(greville(knots, 3), want)
+    np.testing.assert_array_equal(greville(knots, 3, 6), want)
+    assert greville(knots, 3)[[0, -1]].tolist() == [0.0, 1.0]  # clamped: the ends at the domain's ends
+    assert greville([0, 0.5, 1.0], 1).tolist() == [0.5]
+    assert greville([0, 0.5, 1.0], 0).tolist() == [0.0, 0.5]  # degree 0: the knots
 
 
 def test_stroke2d_depth_and_canvas():

@@ -47,6 +47,7 @@ __all__ = [
     "Stroke2D",
     "evaluate_nurbs",
     "bspline_basis",
+    "greville",
     "line_piece",
     "quadratic_piece",
     "cubic_piece",
@@ -313,7 +314,7 @@ def profile_at_points(knots, degree: int, widths=None, opacities=None) -> tuple 
     kn = np.asarray(knots, dtype=np.float64).reshape(-1)
     p = int(degree)
     k = len(kn) - p - 1
-    u = np.array([kn[i + 1 : i + p + 1].mean() for i in range(k)]) if p > 0 else kn[:k]
+    u = greville(kn, p)
 
     def factors(v):
         if v is None:
@@ -376,6 +377,29 @@ def _check_nurbs(points, weights, degree, knots, dim: int, name: str):
     for a in (p, w, t):
         a.setflags(write=False)
     return p, w, degree, t
+
+
+def greville(knots, degree: int, count: int | None = None) -> np.ndarray:
+    """The Greville abscissae of a B-spline's control points: each the mean of the ``degree`` knots
+    after its first (its parameter on a degree-1 curve); degree 0: the knots themselves.
+
+    Parameters
+    ----------
+    knots : ndarray of shape (K + degree + 1,)
+    degree : int
+    count : int or None
+        The control points ``K`` (default: from the knots).
+
+    Returns
+    -------
+    ndarray of shape (K,)
+    """
+    kn = np.asarray(knots, dtype=np.float64).reshape(-1)
+    p = int(degree)
+    k = len(kn) - p - 1 if count is None else int(count)
+    if p == 0:
+        return kn[:k].copy()
+    return kn[np.arange(k)[:, None] + np.arange(1, p + 1)[None, :]].mean(axis=1)
 
 
 def bspline_basis(knots, degree: int, u) -> tuple[np.ndarray, np.ndarray]:

@@ -58,7 +58,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..core.curves import Curve, CurveTrack
-from ..core.strokes import bspline_basis
+from ..core.strokes import bspline_basis, greville
 from ..core.errors import StrokeError
 
 __all__ = [
@@ -208,11 +208,6 @@ def _basis(knots, degree, count, weights, u) -> np.ndarray:
     return nw / nw.sum(axis=1, keepdims=True)
 
 
-def _greville(knots, degree, count) -> np.ndarray:
-    idx = np.arange(count)[:, None] + np.arange(1, degree + 1)[None, :]
-    return knots[idx].mean(axis=1)
-
-
 def _second_differences(knots, degree, count, h0: float) -> np.ndarray:
     """Rows (K-2, K) whose squared sum approximates ``h0^3 * integral |d''(u)|^2 du`` of a field
     ``d`` over the control points (at their Greville abscissae): second divided differences
@@ -221,7 +216,7 @@ def _second_differences(knots, degree, count, h0: float) -> np.ndarray:
     smooth field, only how finely it can bend."""
     if count < 3:
         return np.zeros((0, count))
-    g = _greville(knots, degree, count)
+    g = greville(knots, degree, count)
     d = np.maximum(np.diff(g), 1e-12 * max(float(g[-1] - g[0]), 1e-300))
     rows = np.zeros((count - 2, count))
     i = np.arange(count - 2)
@@ -290,7 +285,7 @@ class _Fitter:
         self.weights = key.weights.copy()
         self.key_pts = key.points.copy()
         self.ref_len = None
-        g = _greville(self.knots, self.p, self.k0)
+        g = greville(self.knots, self.p, self.k0)
         self.h0 = max(float(g[-1] - g[0]) / max(self.k0 - 1, 1), 1e-300)
         self._rebuild()
         self.ref_len = _span_lengths(key_xyz, self.um, self.breaks)[0]
