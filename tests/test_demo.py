@@ -287,6 +287,23 @@ def test_rerun_reuses_valid_stages(demo_run):
     assert (out / "frames" / "strokes.0001.png").stat().st_mtime_ns == before
 
 
+def test_a_missing_page_is_not_reused(demo_run, monkeypatch):
+    """The preview stage's outputs include the page to scrub (view/index.html), here as in the second
+    process: without it the stage is not reported reused, and it is made again."""
+    from vdbflow.app.beside import ENV
+    from vdbflow.app.demo import VIEW_PAGE
+
+    out, _ = demo_run
+    page = out / VIEW_PAGE
+    assert page.is_file()
+    page.unlink()
+    monkeypatch.setenv(ENV, "1")  # no second process: this one judges the stamp and draws the previews
+    summary = run_demo(out, settings=SHORT, quiet=True)
+    notes = {s["name"]: s["note"] for s in summary["stages"]}
+    assert notes["preview"] != "reused" and notes["advect"] == "reused", notes
+    assert page.is_file()
+
+
 def test_demo_cli_as_installed_script(tmp_path):
     exe = Path(sys.executable).with_name("vdbflow")
     out = tmp_path / "d"

@@ -123,6 +123,16 @@ def test_mode_follows_a_stricter_umask(shared_dir):
     assert not Path(tmp).exists()
 
 
+def test_write_text_is_whole_and_has_the_umask_mode(shared_dir):
+    from vdbflow.core.files import write_text
+
+    p = shared_dir / "page.html"
+    write_text(p, "<p>état</p>", suffix=".html")
+    assert p.read_text(encoding="utf-8") == "<p>état</p>" and stat.S_IMODE(p.stat().st_mode) == 0o644
+    write_text(p, "second")
+    assert p.read_text() == "second" and os.listdir(shared_dir) == ["page.html"]  # no temporary left
+
+
 def test_second_user_check_can_fail(shared_dir):
     """The child really is another user: a 0600 file is refused to it."""
     p = shared_dir / "private"

@@ -32,7 +32,6 @@ from __future__ import annotations
 import hashlib
 import json
 import math
-import os
 import sys
 import time
 from dataclasses import asdict, dataclass, field
@@ -43,6 +42,7 @@ from typing import Callable
 import numpy as np
 
 from ..core.errors import VdbflowError
+from ..core.files import replacing, write_text
 from .report import StageLog
 
 _LIFT, _ADVECT = "vdbflow.draw.lift", "vdbflow.app.advect"
@@ -153,9 +153,7 @@ class _Stamp:
         return ok and all(Path(o).exists() for o in outputs)
 
     def write(self, digest: str) -> None:
-        tmp = self.path.with_name(self.path.name + ".tmp")
-        tmp.write_text(json.dumps({"digest": digest}))
-        os.replace(tmp, self.path)
+        write_text(self.path, json.dumps({"digest": digest}))
 
 
 # -- pictures of the bird (for the contact sheet, the preview and the report) -------------------
@@ -240,7 +238,6 @@ class _Run:
     cache: Path | None = None
     export: object = None  # the export's summary
     manifest: object = None
-    result_path: Path | None = None
     res: object = None  # the AdvectResult
     coherence: dict = field(default_factory=dict)
     flist: list = field(default_factory=list)
@@ -250,6 +247,11 @@ class _Run:
     frames_png: bytes | None = None
     #: the second process (:class:`vdbflow.app.beside.Beside`; false: none)
     beside: object = None
+
+    @property
+    def result_path(self) -> Path:
+        """The advection's result file (``result.npz`` in the output folder)."""
+        return self.out / "result.npz"
 
 
 def _run_demo(out, *, settings, keyframe, quiet, verbose, client) -> dict:
@@ -397,7 +399,7 @@ def _advect(run: _Run) -> None:
 
     st, out, cache, key, first, last = run.st, run.out, run.cache, run.key, run.first, run.last
     run.manifest = man = read_manifest(cache)
-    run.result_path = result_path = out / "result.npz"
+    result_path = run.result_path
     with run.log.stage("advect") as rec:
         stamp = _Stamp(out / ".advect.stamp.json")
         d = _digest(
@@ -627,7 +629,6 @@ def _compare_stamp(run: _Run) -> tuple[_Stamp, str, tuple]:
 def _compare_start(run: _Run) -> None:
     """The 2D path needs only the scene and the key: it starts once the export is done (unless the
     sheet of the result already there is still good: a re-run that re-advects then draws it here)."""
-    run.result_path = run.out / "result.npz"
     stamp, d, outputs = _compare_stamp(run)
     if run.st.compare_2d and not stamp.matches(d, *outputs):
         run.beside.submit("compare-2d", field_2d, run.out, run.key, run.st, first=run.first, last=run.last)
@@ -679,7 +680,6 @@ def _frames_wanted(run: _Run) -> bool:
 def _frames_start(run: _Run) -> None:
     """The world-relative advection needs only the cache: it starts once the export is done (unless the
     picture of the result already there is still good; see :func:`_compare_start`)."""
-    run.result_path = run.out / "result.npz"
     stamp, d, (png,) = _frames_stamp(run)
     if _frames_wanted(run) and not stamp.matches(d, png):
         run.beside.submit("compare-frames", _world_task, run.out, run.key, run.scene, run.st, run.first, run.last)
@@ -742,9 +742,7 @@ def _report(run: _Run) -> None:
         page_height=int(round(run.res.image_size[1])) + 560,
     )
     summary["report"] = str(report_path)
-    tmp = out / "summary.json.tmp"
-    tmp.write_text(json.dumps(summary, indent=2, default=str))
-    os.replace(tmp, out / "summary.json")
+    write_text(out / "summary.json", json.dumps(summary, indent=2, default=str))
     run.say(f"report    {report_path}  (total {run.log.total_seconds:.1f} s)")
 
 
@@ -810,18 +808,15 @@ def _accuracy_stage(
         acc["voxel_size"] = st.accuracy_voxel_size
         note = f"fine cache {fine.written} written, {fine.kept} kept"
     acc["demo_cache"] = {k: acc_demo[k] for k in ("max_error", "percent", "voxel_size")}
-    with open(out / "accuracy.npz.tmp", "wb") as f:
-        np.savez(f, **{k: v for k, v in acc.items() if isinstance(v, np.ndarray)})
-    os.replace(out / "accuracy.npz.tmp", out / "accuracy.npz")
+    with replacing(out / "accuracy.npz", suffix=".npz") as tmp:
+        np.savez(tmp, **{k: v for k, v in acc.items() if isinstance(v, np.ndarray)})
     say(f"accuracy  demo cache (H = {st.voxel_size:g}): {acc_demo['percent']:.4f} % of the motion box", detail=True)
     scalars = {
         k: (float(v) if isinstance(v, (float, np.floating)) else v)
         for k, v in acc.items()
         if not isinstance(v, np.ndarray)
     }
-    tmp = out / "accuracy.json.tmp"
-    tmp.write_text(json.dumps(scalars, default=float))
-    os.replace(tmp, out / "accuracy.json")
+    write_text(out / "accuracy.json", json.dumps(scalars, default=float))
     return acc, note
 
 

@@ -26,6 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from ..core.errors import StrokeError, UsageError
+from ..core.files import write_text
 
 __all__ = ["write_plate", "key_template", "draw_in_template", "stage_pose", "fastest_paths", "BACKGROUND"]
 
@@ -138,14 +139,7 @@ def draw_in_template(key, paths, *, transform: str | None = None) -> None:
         els.append(f'<path id="{html.escape(name, quote=True)}" d="{d}" style="{html.escape(style, quote=True)}"/>')
     move = f' transform="{html.escape(transform, quote=True)}"' if transform else ""
     layer = _EMPTY_LAYER[:-2] + f"{move}>" + "".join(els) + "</g>"
-    _write_text(key, text.replace(_EMPTY_LAYER, layer))
-
-
-def _write_text(path: Path, text: str) -> None:
-    from ..core.files import replacing
-
-    with replacing(path, suffix=path.suffix) as tmp:
-        Path(tmp).write_text(text, encoding="utf-8")
+    write_text(key, text.replace(_EMPTY_LAYER, layer), suffix=key.suffix)
 
 
 def write_plate(
@@ -234,7 +228,7 @@ def write_plate(
     write_image(plate, picture, colorspace="sRGB")
     _, depth = render_motion_vectors(pts, pts, tris, cam, cam, w, h)  # its depth AOV: the z-buffer
     write_image(depth_path, depth[..., None], channels=["Z"], dtype="float")
-    _write_text(key, key_template(w, h, f, plate=plate.name))
+    write_text(key, key_template(w, h, f, plate=plate.name), suffix=key.suffix)
     return {
         "plate": plate,
         "depth": depth_path,

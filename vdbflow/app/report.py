@@ -20,6 +20,8 @@ from typing import Iterable, Sequence
 
 import numpy as np
 
+from ..core.files import write_text
+
 _PAGE = os.sysconf("SC_PAGE_SIZE") if hasattr(os, "sysconf") else 4096
 
 
@@ -293,9 +295,7 @@ def write_report(path, *, title: str, sections: Sequence[tuple[str, str]]) -> Pa
     for heading, fragment in sections:
         parts.append(f"<h2>{html.escape(heading)}</h2>{fragment}")
     parts.append("</body></html>")
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text("".join(parts), encoding="utf-8")
-    os.replace(tmp, path)
+    write_text(path, "".join(parts), suffix=".html")
     return path
 
 

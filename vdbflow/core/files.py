@@ -60,3 +60,9 @@ def replacing(path, *, suffix: str = ".tmp"):
         except FileNotFoundError:
             pass
         raise
+
+
+def write_text(path, text: str, *, suffix: str = ".tmp") -> None:
+    """Write ``text`` (UTF-8) to ``path`` whole or not at all (:func:`replacing`)."""
+    with replacing(path, suffix=suffix) as tmp:
+        Path(tmp).write_text(text, encoding="utf-8")
