@@ -15,7 +15,8 @@ A ``--watch`` process keeps the fields each substep is sampled in (read, made fr
 into the history window) between its runs (``advect_sequence(fields_memo=)``): a re-run reads and
 merges nothing.
 
-The second-process case (issue 22, part 2): the cold runs above use ``--no-window-cache``; then a
+The second-process case (issue 22, part 2): the cold runs above use ``--no-window-cache
+--no-camera-cache``; then a
 first ``vdbflow advect`` process (the stores emptied) merges the fields and stores them in
 ``cache/.vdbflow-windows/`` (and the stage's camera in ``cache/.vdbflow-cameras/``), and ``--rounds``
 new processes with a changed drawing reuse them, start-up included.  Their result is checked bit for
@@ -106,6 +107,8 @@ def _draw(work: pathlib.Path, px: np.ndarray, shift: float) -> None:
 
 ADVECT = ["advect", "cache", "--keyframe", "key/key.svg", "--depth", "key/depth.exr", "--stage", "wasp.usdc"]
 ADVECT += ["--camera", "/camera", "--window", "on", "--progress", "none"]
+#: a cold process: neither the window's fields nor the camera kept in the cache
+COLD = ("--no-window-cache", "--no-camera-cache")
 
 
 def main() -> None:
@@ -138,7 +141,7 @@ def _bench(a) -> None:
     for r in range(a.rounds):
         _draw(work, px, 2.0 * (r + 1))
         _, wall, cpu = _timed(
-            lambda r=r: _vdbflow(*ADVECT, "--no-window-cache", "--out", f"cold{r}.npz", cwd=work, capture_output=True)
+            lambda r=r: _vdbflow(*ADVECT, *COLD, "--out", f"cold{r}.npz", cwd=work, capture_output=True)
         )
         cold.append(wall)
         print(f"cold process {r + 1}: {wall:.2f} s, CPU {cpu:.2f} s (start-up, advect, result)")

@@ -133,3 +133,23 @@ def test_advect_start_up_and_a_second_run_import_only_what_they_use(tmp_path):
     unused = ("pxr", "dask", "distributed", "matplotlib", "OpenImageIO", "skia", "imageio")
     unused += ("scipy.interpolate", "scipy.spatial", "scipy.optimize", "scipy.sparse", "scipy.special")
     assert not {m for m in second if m.split(".")[0] in unused or ".".join(m.split(".")[:2]) in unused}
+
+
+def test_the_camera_is_kept_unless_no_camera_cache(tmp_path, monkeypatch):
+    """The stage's camera goes to CACHE/.vdbflow-cameras/ by default and with --no-window-cache (which is
+    about the window's fields only); --no-camera-cache neither reads nor writes it."""
+    from test_cmd_advect_render import KEY_JSON, _moving_camera_stage, uniform_cache
+
+    from vdbflow.cli.commands.advect import CAMERA_MEMO
+
+    uniform_cache(tmp_path / "cache", step=(1, 0, 0))
+    (tmp_path / "key.json").write_text(KEY_JSON)
+    _moving_camera_stage(tmp_path / "shot.usda")
+    monkeypatch.chdir(tmp_path)
+    run = ["advect", "cache", "--keyframe", "key.json", "--stage", "shot.usda", "--camera", "/cam"]
+    run += ["--window", "on", "--progress", "none", "--out", "r.npz"]
+    memo = tmp_path / "cache" / CAMERA_MEMO
+    assert cli.main([*run, "--no-camera-cache"]) == 0
+    assert not memo.exists() and (tmp_path / "cache" / ".vdbflow-windows").is_dir()
+    assert cli.main([*run, "--no-window-cache"]) == 0
+    assert len(list(memo.glob("*.npz"))) == 1

@@ -165,8 +165,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         action="store_false",
         help="with --window: neither reuse nor store the merged history-window fields in "
         "CACHE/.vdbflow-windows/ (by default a run reuses the fields an earlier run with the same cache, "
-        "window and key frame stored, and stores its own; see docs/advection.md); nor the camera read from "
-        "--stage, kept in CACHE/.vdbflow-cameras/ while the stage's files are unchanged",
+        "window and key frame stored, and stores its own; see docs/advection.md)",
+    )
+    p.add_argument(
+        "--no-camera-cache",
+        dest="camera_cache",
+        action="store_false",
+        help="with --stage: neither reuse nor store the camera read from the stage in CACHE/.vdbflow-cameras/ "
+        "(by default a run takes the camera an earlier run read from the same stage, prim and times while the "
+        "stage's files are unchanged, without importing pxr)",
     )
     p.add_argument("--render", default="png", metavar="FORMATS", help="with --watch: the frames' formats (default png)")
     p.add_argument("--watch-runs", type=int, metavar="N", help=argparse.SUPPRESS)  # tests: stop after N runs
@@ -226,7 +233,7 @@ def _camera(args, manifest, frames):
     if frames is not None:
         ts = ts[(ts >= frames[0] / manifest.fps - 1e-9) & (ts <= frames[1] / manifest.fps + 1e-9)]
     # a new process with the same stage takes the camera read before (CACHE/.vdbflow-cameras), without pxr
-    memo = os.path.join(manifest.cache_dir, CAMERA_MEMO) if args.window_cache and manifest.cache_dir else None
+    memo = os.path.join(manifest.cache_dir, CAMERA_MEMO) if args.camera_cache and manifest.cache_dir else None
     return camera_of(args.camera, args.stage, ts, memo_dir=memo)
 
 
