@@ -320,20 +320,22 @@ def test_cli_end_to_end(cache, tmp_path, capsys):
     assert 'BasisCurves "tip"' in (o / "strokes.usda").read_text()  # (the default --usd-curves basis)
 
 
-def test_the_trails_width_and_opacity_are_the_drawings_read_as_age(cache, tmp_path):
-    """A drawn profile (wide and opaque at the anchor, thin and faint at the tail) on an emitted trail
-    far from the key: where the trail is the anchor's path of ``age`` seconds ago, it is drawn as the
-    drawing is at that arc-length fraction from its anchor; carried along a carried stroke by its
-    parameter; and it survives the result file."""
+def test_the_trails_width_opacity_and_colour_are_the_drawings_read_as_age(cache, tmp_path):
+    """A drawn profile (wide, opaque and red at the anchor, thin, faint and blue at the tail) on an
+    emitted trail far from the key: where the trail is the anchor's path of ``age`` seconds ago, it is
+    drawn as the drawing is at that arc-length fraction from its anchor; carried along a carried stroke
+    by its parameter; and it survives the result file."""
     from vdbflow.draw.emit import drawn_at_ages
     from vdbflow.draw.render import display_list
     from vdbflow.io.keyframes import read_keyframe
 
     prof = [[0.0, 1.0, 1.0], [1.0, 0.1, 0.2]]  # u = 0 (the anchor of emit="start") .. 1 (the tail)
     strokes = [contrail("tip"), contrail("back", end="end"), contrail("free", end=None)]
+    colors = [[0.0, 1.0, 0.0, 0.0], [1.0, 0.0, 0.0, 1.0]]  # red at the anchor, blue at the tail
     for d in strokes:
-        d["style"] = {"color": [1, 0, 0], "width": 6, "profile": prof}
+        d["style"] = {"color": [1, 0, 0], "width": 6, "profile": prof, "color_profile": colors}
     strokes[1]["style"]["profile"] = [[0.0, 0.1, 0.2], [1.0, 1.0, 1.0]]  # its anchor is its end, u = 1
+    strokes[1]["style"]["color_profile"] = [[0.0, 0.0, 0.0, 1.0], [1.0, 1.0, 0.0, 0.0]]
     key = keyframe(tmp_path / "k.json", strokes)
     res = advect_keyframe(cache, key, CAM)
     drawn = {s.name: s for s in read_keyframe(key).strokes}
@@ -342,12 +344,13 @@ def test_the_trails_width_and_opacity_are_the_drawings_read_as_age(cache, tmp_pa
     back = load_result(p)
     assert [s.style for s in back.strokes] == [s.style for s in res.strokes]
     assert back.strokes[0].style.profile == tuple(tuple(n) for n in prof)
+    assert back.strokes[0].style.color_profile == tuple(tuple(n) for n in colors)
     for m, name in enumerate(("tip", "back")):
         T = res.strokes[m].emission.trail
         i = far_from_key(res, T)[-1]
         t = res.times[i]
         (item,) = display_list([back.strokes_at(i)[m]], CAM, W, H, per_span=64)
-        poly, ws, ops = item.polylines[0], item.widths[0], item.opacities[0]
+        poly, ws, ops, cs = item.polylines[0], item.widths[0], item.opacities[0], item.colors[0]
         end = res.strokes[m].emission.end
         for age in (0.0, 0.5, 1.0):
             where = path_px(res, m, t - age * T, 0.0)[0]  # the anchor's position age * T ago
@@ -357,6 +360,7 @@ def test_the_trails_width_and_opacity_are_the_drawings_read_as_age(cache, tmp_pa
             wf, of = drawn[name].style.factors_at(u)
             assert ws[j] == pytest.approx(6 * wf[0], abs=0.15), (name, age)
             assert ops[j] == pytest.approx(of[0], abs=0.03), (name, age)
+            np.testing.assert_allclose(cs[j], [1 - age, 0, age], atol=0.03, err_msg=f"{name} at age {age}")
         assert ws.max() == pytest.approx(6, abs=0.1) and ws.min() == pytest.approx(0.6, abs=0.1)
     # the carried stroke: by its samples' parameter, its start wide and its end thin wherever it goes
     (item,) = display_list([back.strokes_at(len(res.times) - 1)[2]], CAM, W, H, per_span=64)

@@ -271,6 +271,93 @@ def test_taper_and_fade_along_a_path(tmp_path):
             load_keyframe(p)
 
 
+GRADIENTS = """<svg xmlns="http://www.w3.org/2000/svg" xmlns:xlink="http://www.w3.org/1999/xlink"
+ width="200" height="100" viewBox="0 0 100 50">
+ <defs>
+  <linearGradient id="stops"><stop offset="0" style="stop-color:#ff0000;stop-opacity:1"/>
+   <stop offset="100%" style="stop-color:#0000ff;stop-opacity:0.5"/></linearGradient>
+  <linearGradient id="user" xlink:href="#stops" x1="5" y1="0" x2="25" y2="0" gradientUnits="userSpaceOnUse"/>
+  <linearGradient id="turned" xlink:href="#stops" x1="0" y1="0" x2="40" y2="0" gradientUnits="userSpaceOnUse"
+   gradientTransform="rotate(90)"/>
+  <linearGradient id="mirror" xlink:href="#stops" x2="50%" spreadMethod="reflect"/>
+  <radialGradient id="round" xlink:href="#stops" cx="50" cy="40" r="20" gradientUnits="userSpaceOnUse"/>
+  <linearGradient id="empty"/>
+  <linearGradient id="solid"><stop offset="0" stop-color="#00ff00"/></linearGradient>
+ </defs>
+ <g transform="translate(5,0)"><path id="user" d="M 5 10 L 25 10" stroke="url(#user)" stroke-width="4"
+   transform="scale(2 1)" fill="none" data-taper="1 0.5"/></g>
+ <path id="turned" d="M 60 0 L 60 40" stroke="url(#turned)" fill="none"/>
+ <path id="box" d="M 10 30 L 90 32" style="stroke:url(#mirror);fill:none"/>
+ <path id="round" d="M 30 40 L 70 40" stroke="url(#round)" fill="none"/>
+ <path id="empty" d="M 0 45 L 10 45" stroke="url(#empty)" fill="none"/>
+ <path id="solid" d="M 0 48 L 10 48" stroke="url(#solid)" fill="none"/>
+</svg>
+"""
+
+
+def test_gradient_strokes_become_colour_along_the_curve(tmp_path):
+    p = tmp_path / "g.svg"
+    p.write_text(GRADIENTS)
+    s = by_name(load_keyframe(p))
+
+    def look(name, x):
+        st, c = s[name].style, s[name]
+        u = np.interp(x, c.evaluate(c.sample_params(64))[:, 0], c.sample_params(64))
+        return st.colors_at([u])[0], st.factors_at([u])[1][0] * st.opacity
+
+    # userSpaceOnUse in the element's own space (its transforms), through the href chain: red at
+    # local x 5 (viewport 30), blue at 25 (viewport 110); the stops' opacity 1 -> 0.5 times the fade
+    for x, t in ((30, 0.0), (50, 0.25), (70, 0.5), (90, 0.75)):
+        rgb, a = look("user", x)
+        np.testing.assert_allclose(rgb, [1 - t, 0, t], atol=1 / 255)
+        assert a == pytest.approx(1 - 0.5 * t, abs=1 / 255)
+    assert s["user"].style.factors_at([0, 1])[0].tolist() == [1.0, 0.5]  # the taper kept
+    # the gradient's own transform: rotated 90 degrees, it runs down the vertical path
+    c = s["turned"]
+    y = c.evaluate([c.domain[0], c.domain[1]])[:, 1]
+    assert y.tolist() == [0.0, 80.0]
+    np.testing.assert_allclose(c.style.colors_at(list(c.domain)), [[1, 0, 0], [0, 0, 1]], atol=1 / 255)
+    # objectBoundingBox (the default): half the box, then reflected back
+    for x, t in ((20, 0.0), (60, 0.5), (100, 1.0), (140, 0.5), (180, 0.0)):
+        np.testing.assert_allclose(look("box", x)[0], [1 - t, 0, t], atol=1 / 255)
+    # radial: red at the centre, blue at the radius
+    for x, t in ((60, 1.0), (80, 0.5), (100, 0.0), (120, 0.5), (140, 1.0)):
+        np.testing.assert_allclose(look("round", x)[0], [1 - t, 0, t], atol=2 / 255)
+    # no stops: no paint (SVG's rule); one stop: one colour, a uniform style
+    assert s["empty"].style.width == 0
+    assert s["solid"].style.color == (0.0, 1.0, 0.0) and s["solid"].style.color_profile is None
+    # the JSON style carries it
+    out = tmp_path / "g.json"
+    write_strokes_json(out, list(s.values()), width=200, height=100)
+    assert [b.style for b in load_keyframe(out)] == [a.style for a in s.values()]
+
+
+@pytest.mark.parametrize(
+    "defs, stroke, match",
+    [
+        ("", "url(#nothing)", "names no element"),
+        ("<pattern id='pat'/>", "url(#pat)", "is a <pattern>; only gradients"),
+        ("<linearGradient id='a' xlink:href='#b'/><linearGradient id='b' xlink:href='#a'/>", "url(#a)", "itself"),
+        ("<radialGradient id='f' fr='2'><stop offset='0' stop-color='red'/></radialGradient>", "url(#f)", "focal"),
+        ("<linearGradient id='o'><stop offset='x' stop-color='red'/></linearGradient>", "url(#o)", "offset"),
+        (
+            "<linearGradient id='h'><stop offset='0' stop-color='red'/><stop offset='1' stop-color='blue'/></linearGradient>",
+            "url(#h)",
+            "no width",
+        ),
+    ],
+)
+def test_bad_gradient_strokes_are_refused_naming_the_element(tmp_path, defs, stroke, match):
+    p = tmp_path / "g.svg"
+    y0 = 9 if stroke == "url(#h)" else 0  # a horizontal line: a box of no height
+    p.write_text(
+        "<svg xmlns='http://www.w3.org/2000/svg' xmlns:xlink='http://www.w3.org/1999/xlink' width='10' height='10'>"
+        f"<defs>{defs}</defs><path id='line' d='M0 {y0} L 9 9' stroke='{stroke}'/></svg>"
+    )
+    with pytest.raises(StrokeError, match=f"g.svg: element 'line'.*{match}"):
+        load_keyframe(p)
+
+
 def test_a_depth_per_node_or_per_control_point(tmp_path):
     p = tmp_path / "d.svg"
     svg = (

@@ -304,3 +304,42 @@ def test_profile_widths_scale_with_depth_per_point():
     items = display_list([s], CAM, W, H, per_span=64)
     ws = np.concatenate([np.asarray(w) for it in items for w in it.widths])
     assert ws.max() == pytest.approx(4 * 20 / 10, rel=0.02) and ws.min() == pytest.approx(4 * 20 / 40, rel=0.02)
+
+
+# -- colour along a stroke (StrokeStyle.color_profile) --------------------------------------------
+
+
+def test_colour_follows_the_colour_profile_along_the_stroke():
+    # red -> blue from the start (u = 0) to the end (u = 1), opacity 1 -> 0.5, width 8 -> 4
+    st = StrokeStyle(
+        color=(0.5, 0, 0.5),
+        width=8,
+        canvas_width=W,
+        profile=[(0, 1, 1), (1, 0.5, 0.5)],
+        color_profile=[(0, 1, 0, 0), (1, 0, 0, 1)],
+    )
+    s = line((20, 50), (180, 50), 20, 20, st, "c")
+    img, items = render_frame([s], CAM, W, H, per_span=64, segment_samples=4)
+    assert len(items) == 1 and items[0].colors is not None
+    for x in (30, 60, 100, 140, 170):
+        u = (x - 20) / 160
+        r, g, b, a = (float(v) for v in img[50, x])
+        assert a == pytest.approx(1 - 0.5 * u, abs=2 / 255)
+        assert r / a == pytest.approx(1 - u, abs=2 / 255) and b / a == pytest.approx(u, abs=2 / 255)
+        assert g == 0
+    # no colour outside the outline, and coverage as without colours (the same outline)
+    plain = line((20, 50), (180, 50), 20, 20, StrokeStyle(width=8, canvas_width=W, profile=st.profile), "c")
+    ref, _ = render_frame([plain], CAM, W, H, per_span=64, segment_samples=4)
+    assert np.abs(img[..., 3] - ref[..., 3]).max() <= 2 / 255
+    assert np.all(img[..., :3] <= img[..., 3:4] + 1e-6)
+
+
+def test_a_colour_profile_alone_keeps_the_uniform_width_and_opacity():
+    st = StrokeStyle(width=6, opacity=0.5, canvas_width=W, color_profile=[(0, 0, 1, 0), (1, 1, 1, 0)])
+    s = line((20, 50), (180, 50), 20, 20, st, "c")
+    img, items = render_frame([s], CAM, W, H, per_span=64)
+    assert items[0].widths is not None and np.allclose(np.concatenate(items[0].widths), 6)
+    a = img[..., 3]
+    assert a.max() == pytest.approx(0.5, abs=1 / 255)
+    assert img[50, 25, 0] / a[50, 25] < 0.1 and img[50, 175, 0] / a[50, 175] > 0.9
+    assert np.all(img[..., 2] == 0)

@@ -405,3 +405,37 @@ def test_bad_requests(tmp_path):
         write_image(tmp_path / "nope" / "x.png", np.zeros((2, 2, 4)))
     with pytest.raises(RenderError, match="no such image"):
         read_image(tmp_path / "missing.exr")
+
+
+def test_svg_frames_draw_colour_along_a_stroke():
+    import skia
+
+    from vdbflow.draw.render import render_frame
+    from vdbflow.draw.svg_out import svg_text
+
+    # a bent stroke red -> blue, its opacity 1 -> 0.5: the SVG frame is the raster frame
+    st = StrokeStyle(
+        width=8, canvas_width=W, profile=[(0, 1, 1), (1, 0.5, 0.5)], color_profile=[(0, 1, 0, 0), (1, 0, 0, 1)]
+    )
+    s = Stroke(CAM.pixel_to_world([(10, 50), (60, 10), (110, 40)], [20, 20, 20], W, H), degree=2, style=st, name="c")
+    img, items = render_frame([s], CAM, W, H, per_span=64)
+    text = svg_text(items, W, H)
+    assert 'mask="url(#item0-shape)"' in text and 'mask="url(#item0-opacity)"' in text
+    dom = skia.SVGDOM.MakeFromStream(skia.MemoryStream(text.encode()))
+    surface = skia.Surface(W, H)
+    with surface as canvas:
+        dom.render(canvas)
+    got = (
+        surface.makeImageSnapshot()
+        .toarray(colorType=skia.kRGBA_8888_ColorType, alphaType=skia.kPremul_AlphaType)
+        .astype(np.float64)
+        / 255.0
+    )
+    assert got[..., 3].sum() == pytest.approx(img[..., 3].sum(), rel=0.01)
+    off = np.abs(got - img).max(axis=2)
+    assert (off > 0.05).mean() < 0.003  # (anti-aliased edges only)
+    inside = (img[..., 3] > 0.4) & (got[..., 3] > 0.4)
+    hue = np.abs(got[inside, :3] / got[inside, 3:] - img[inside, :3] / img[inside, 3:])
+    assert hue.max() < 0.03  # the colours (8 bits, a mean per segment)
+    start, end = img[50, 10], img[40, 110]  # red at the start, blue at the end
+    assert start[0] / start[3] > 0.95 and end[2] / end[3] > 0.95 and start[2] / start[3] < 0.01 > end[0] / end[3]

@@ -20,6 +20,8 @@ from vdbflow.core.strokes import (
     evaluate_nurbs,
     line_piece,
     profile_at_points,
+    color_profile_at_points,
+    greville,
     quadratic_piece,
 )
 
@@ -153,6 +155,36 @@ def test_profile_from_per_point_values():
     assert profile_at_points(knots, 1, widths=[2, 2, 2], opacities=None) is None  # uniform: no profile
     with pytest.raises(StrokeError, match="3 control points"):
         profile_at_points(knots, 1, widths=[1, 2])
+
+
+def test_style_colour_profile_validation_colours_and_roundtrip():
+    st = StrokeStyle(color=(0.5, 0, 0.5), color_profile=[(0, 1, 0, 0), (2, 0, 0, 1)])
+    assert st.color_profile == ((0.0, 1.0, 0.0, 0.0), (2.0, 0.0, 0.0, 1.0)) and st.varies
+    np.testing.assert_allclose(
+        st.colors_at([-1, 0, 1, 2, 3]), [[1, 0, 0], [1, 0, 0], [0.5, 0, 0.5], [0, 0, 1], [0, 0, 1]]
+    )
+    assert StrokeStyle.from_dict(st.to_dict()) == st
+    assert "color_profile" not in StrokeStyle().to_dict() and not StrokeStyle().varies
+    np.testing.assert_array_equal(StrokeStyle(color=(0, 1, 0)).colors_at([0, 1]), [[0, 1, 0], [0, 1, 0]])
+    for bad, match in (
+        ([(0, 1, 0)], r"\(u, r, g, b\)"),
+        ([(1, 1, 1, 1), (0, 1, 1, 1)], "increasing"),
+        ([(0, 1.5, 0, 0)], "0..1"),
+        ([(0, float("nan"), 0, 0)], "finite"),
+    ):
+        with pytest.raises(StrokeError, match=match):
+            StrokeStyle(color_profile=bad)
+
+
+def test_colour_profile_from_per_point_colours():
+    knots = np.array([0, 0, 0.5, 1, 1.0])
+    np.testing.assert_allclose(greville(knots, 1), [0, 0.5, 1])
+    np.testing.assert_allclose(greville([0, 0, 0, 0, 1, 1, 1, 1], 3), [0, 1 / 3, 2 / 3, 1])
+    cp = color_profile_at_points(knots, 1, [(1, 0, 0), (0, 1, 0), (0, 0, 1)])
+    np.testing.assert_allclose(np.array(cp), [[0, 1, 0, 0], [0.5, 0, 1, 0], [1, 0, 0, 1]])
+    assert color_profile_at_points(knots, 1, [(0.2, 0.3, 0.4)] * 3) is None  # one colour: uniform
+    with pytest.raises(StrokeError, match="3 control points"):
+        color_profile_at_points(knots, 1, [(1, 0, 0)])
 
 
 def test_stroke2d_depth_and_canvas():

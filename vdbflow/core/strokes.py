@@ -2,7 +2,7 @@
 
 This module owns
 
-* :class:`StrokeStyle` -- colour, opacity, width and fill of a stroke;
+* :class:`StrokeStyle` -- colour, opacity, width and fill of a stroke, and how they vary along it;
 * :class:`Emission` -- what makes a stroke *emitted* (a trail): its attached end,
   its duration and the air that moves what it left behind (``docs/strokes.md``);
 * :class:`Stroke` -- a NURBS curve in world space, control points ``(K, 3)``;
@@ -55,6 +55,8 @@ __all__ = [
     "circle_nurbs",
     "strokes_over_time",
     "profile_at_points",
+    "color_profile_at_points",
+    "greville",
 ]
 
 #: the largest number of control points a stroke may have
@@ -211,6 +213,12 @@ class StrokeStyle:
         At ``u`` the outline is ``width * factor`` wide and ``opacity * factor`` opaque (at most
         1); factors are finite and >= 0.  None (the default): the same width and opacity all
         along.  :func:`profile_at_points` makes one from per-control-point values.
+    color_profile : tuple of (u, r, g, b) or None
+        Colour along the stroke: nodes at increasing curve parameters ``u`` (read as the
+        ``profile`` is: material, and age on an emitted trail), sRGB-encoded colours in 0..1,
+        interpolated linearly (in sRGB, as an SVG gradient) and held beyond them; where given it
+        replaces ``color`` on the outline (``color`` stays the stroke's one colour where one is
+        needed, e.g. a Grease Pencil material).  None (the default): ``color`` all along.
     """
 
     color: tuple = (0.0, 0.0, 0.0)
@@ -221,10 +229,12 @@ class StrokeStyle:
     canvas_width: float | None = None
     width_depth: float | None = None
     profile: tuple | None = None
+    color_profile: tuple | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "color", _color(self.color, "stroke colour"))
         object.__setattr__(self, "profile", _profile(self.profile))
+        object.__setattr__(self, "color_profile", _color_profile(self.color_profile))
         if self.fill is not None:
             object.__setattr__(self, "fill", _color(self.fill, "fill colour"))
         for name in ("opacity", "fill_opacity"):
@@ -250,6 +260,7 @@ class StrokeStyle:
             "canvas_width": self.canvas_width,
             "width_depth": self.width_depth,
             **({} if self.profile is None else {"profile": [list(n) for n in self.profile]}),
+            **({} if self.color_profile is None else {"color_profile": [list(n) for n in self.color_profile]}),
         }
 
     @classmethod
@@ -272,6 +283,20 @@ class StrokeStyle:
         n = np.asarray(self.profile, dtype=np.float64)
         return np.interp(uu, n[:, 0], n[:, 1]), np.interp(uu, n[:, 0], n[:, 2])
 
+    def colors_at(self, u) -> np.ndarray:
+        """The outline's colours (M, 3) at parameters ``u`` (M,): the :attr:`color_profile`
+        interpolated, or ``color`` everywhere without one."""
+        uu = np.asarray(u, dtype=np.float64).reshape(-1)
+        if self.color_profile is None:
+            return np.tile(np.asarray(self.color, np.float64), (len(uu), 1))
+        n = np.asarray(self.color_profile, dtype=np.float64)
+        return np.stack([np.interp(uu, n[:, 0], n[:, c]) for c in (1, 2, 3)], axis=1)
+
+    @property
+    def varies(self) -> bool:
+        """True when width, opacity or colour vary along the stroke."""
+        return self.profile is not None or self.color_profile is not None
+
 
 def _profile(value):
     """A style's ``profile`` checked and stored as a tuple of float triples (None stays None)."""
@@ -289,6 +314,23 @@ def _profile(value):
         raise StrokeError("a style's profile needs finite parameters and factors >= 0")
     if np.any(np.diff(n[:, 0]) < 0):
         raise StrokeError("a style's profile needs increasing parameters")
+    return tuple(tuple(float(x) for x in row) for row in n)
+
+
+def _color_profile(value):
+    """A style's ``color_profile`` checked and stored as a tuple of float quadruples (None stays None)."""
+    if value is None:
+        return None
+    try:
+        n = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise StrokeError(f"a style's colour profile must be (u, r, g, b) nodes, got {value!r}") from None
+    if n.ndim != 2 or n.shape[1] != 4 or len(n) < 1:
+        raise StrokeError(f"a style's colour profile must be (u, r, g, b) nodes, got shape {n.shape}")
+    if not np.all(np.isfinite(n)) or np.any(n[:, 1:] < 0) or np.any(n[:, 1:] > 1):
+        raise StrokeError("a style's colour profile needs finite parameters and colours in 0..1")
+    if np.any(np.diff(n[:, 0]) < 0):
+        raise StrokeError("a style's colour profile needs increasing parameters")
     return tuple(tuple(float(x) for x in row) for row in n)
 
 
@@ -310,10 +352,8 @@ def profile_at_points(knots, degree: int, widths=None, opacities=None) -> tuple 
         The profile, and None when both are uniform (to 1e-9 of their mean), so a uniform stroke
         keeps the uniform style.
     """
-    kn = np.asarray(knots, dtype=np.float64).reshape(-1)
-    p = int(degree)
-    k = len(kn) - p - 1
-    u = np.array([kn[i + 1 : i + p + 1].mean() for i in range(k)]) if p > 0 else kn[:k]
+    u = greville(knots, degree)
+    k = len(u)
 
     def factors(v):
         if v is None:
@@ -332,6 +372,28 @@ def profile_at_points(knots, degree: int, widths=None, opacities=None) -> tuple 
     if w_flat and o_flat:
         return None
     return _profile(np.stack([u, wf, of], axis=1))
+
+
+def greville(knots, degree: int) -> np.ndarray:
+    """The Greville abscissae of a curve's control points (K,): each point's parameter on the curve
+    (the mean of its ``degree`` inner knots; a degree-0 curve's own knots)."""
+    kn = np.asarray(knots, dtype=np.float64).reshape(-1)
+    p = int(degree)
+    k = len(kn) - p - 1
+    return np.array([kn[i + 1 : i + p + 1].mean() for i in range(k)]) if p > 0 else kn[:k].copy()
+
+
+def color_profile_at_points(knots, degree: int, colors) -> tuple | None:
+    """A :attr:`StrokeStyle.color_profile` from colours (K, 3) at a curve's control points (a Grease
+    Pencil stroke's vertex colours), each at the point's Greville abscissa; None when they are all the
+    same (to 1e-9), so a one-colour stroke keeps the uniform style."""
+    u = greville(knots, degree)
+    c = np.asarray(colors, dtype=np.float64).reshape(-1, 3)
+    if len(c) != len(u):
+        raise StrokeError(f"{len(c)} colours for a curve of {len(u)} control points")
+    if np.all(np.abs(c - c[:1]) <= 1e-9):
+        return None
+    return _color_profile(np.concatenate([u[:, None], np.clip(c, 0.0, 1.0)], axis=1))
 
 
 # -- NURBS evaluation -----------------------------------------------------------------------

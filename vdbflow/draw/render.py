@@ -87,6 +87,9 @@ class DrawItem:
         ``profile``; None: ``width_px`` all along.
     opacities : tuple of ndarray of shape (M,) or None
         Per-point opacities (0..1), one array per polyline (with ``widths``).
+    colors : tuple of ndarray of shape (M, 3) or None
+        Per-point colours (sRGB, 0..1), one array per polyline: a stroke with a ``color_profile``
+        (with ``widths``); None: the style's ``color`` all along.
     """
 
     kind: str
@@ -97,6 +100,7 @@ class DrawItem:
     width_px: float
     widths: tuple | None = None
     opacities: tuple | None = None
+    colors: tuple | None = None
 
 
 def sample_stroke(
@@ -230,13 +234,14 @@ def display_list(
         if st.opacity <= 0 or st.width <= 0:
             continue
         along = None
-        if st.profile is not None:  # per-point width (at its own depth) and opacity
+        if st.varies:  # per-point width (at its own depth), opacity and colour
             wf, of = st.factors_at(u)
             zs = np.where(z > 0, z, np.nan)
             base = np.array([stroke_width_px(st, width, float(d)) for d in zs]) if st.width_depth else None
             along = (
                 (stroke_width_px(st, width) if base is None else base) * wf,
                 np.clip(st.opacity * of, 0.0, 1.0),
+                st.colors_at(u),
             )
         seq = 0
         for a, b in _runs(valid):
@@ -249,7 +254,7 @@ def display_list(
             starts = np.arange(a, b - 1, n_seg)
             for j in starts:
                 k = min(j + n_seg + 1, b)
-                extra = None if along is None else (along[0][j:k], along[1][j:k])
+                extra = None if along is None else tuple(a[j:k] for a in along)
                 pieces.append((float(np.mean(z[j:k])), 1, si, "stroke", px[j:k], seq, extra))
                 seq += 1
             seq += 1  # a gap (behind the camera) breaks contiguity
@@ -276,8 +281,9 @@ def display_list(
         depth = float(np.mean([p[0] for p in run]))
         if kind == "stroke" and extras[0] is not None:
             ws, ops = tuple(e[0] for e in extras), tuple(e[1] for e in extras)
+            cols = tuple(e[2] for e in extras) if s.style.color_profile is not None else None
             wpx = float(np.mean(np.concatenate(ws)))
-            items.append(DrawItem(kind, tuple(polys), depth, s.style, s.name, wpx, ws, ops))
+            items.append(DrawItem(kind, tuple(polys), depth, s.style, s.name, wpx, ws, ops, cols))
         else:
             items.append(DrawItem(kind, tuple(polys), depth, s.style, s.name, stroke_width_px(s.style, width, depth)))
         run.clear()
@@ -378,18 +384,29 @@ def _turn_normals(p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return ns, nv / np.clip(np.abs(cos), 0.25, 1.0)[:, None]
 
 
+def _argb(alpha: np.ndarray, rgb: np.ndarray | None = None) -> list[int]:
+    """8-bit ARGB colours (skia's) of alphas (N,) and colours (N, 3) (None: white)."""
+    a = np.round(np.clip(alpha, 0.0, 1.0) * 255).astype(np.uint32) << 24
+    if rgb is None:
+        return [int(c) for c in a | 0xFFFFFF]
+    c = np.round(np.clip(rgb, 0.0, 1.0) * 255).astype(np.uint32)
+    return [int(x) for x in a | (c[:, 0] << 16) | (c[:, 1] << 8) | c[:, 2]]
+
+
 def _draw_varying(skia, canvas, it: DrawItem) -> None:
-    """An outline with per-point widths and opacities (see the module docstring)."""
+    """An outline with per-point widths, opacities and colours (see the module docstring)."""
     st = it.style
     cover = skia.Path()
     cover.setFillType(skia.PathFillType.kWinding)
     strips = []
-    for poly, ws, ops in zip(it.polylines, it.widths, it.opacities):
+    colors = it.colors if it.colors is not None else (None,) * len(it.polylines)
+    for poly, ws, ops, cs in zip(it.polylines, it.widths, it.opacities, colors):
         p = np.asarray(poly, np.float64)
         w = np.asarray(ws, np.float64)
         a = np.asarray(ops, np.float64)
         keep = np.concatenate([[True], np.any(np.diff(p, axis=0) != 0, axis=1)])
         p, w, a = p[keep], np.where(np.isfinite(w[keep]), w[keep], 0.0), a[keep]
+        c = None if cs is None else np.asarray(cs, np.float64)[keep]
         r = 0.5 * np.maximum(w, 0.0)
         for (x, y), rr in zip(p, r):
             if rr > 0:
@@ -404,8 +421,8 @@ def _draw_varying(skia, canvas, it: DrawItem) -> None:
         quads[area < 0] = quads[area < 0, ::-1]  # the discs' winding
         for q in quads.tolist():
             cover.addPoly([skia.Point(*c) for c in q], True)
-        if not np.all(a == a[0]):
-            # the opacity mask: a strip 2 px wider than the outline, its ends pushed out past the caps
+        if c is not None or not np.all(a == a[0]):
+            # the opacity (and colour) strip: 2 px wider than the outline, its ends pushed out past the caps
             t0, t1 = p[1] - p[0], p[-1] - p[-2]
             t0, t1 = t0 / np.linalg.norm(t0), t1 / np.linalg.norm(t1)
             reach = r + 2.0
@@ -413,26 +430,32 @@ def _draw_varying(skia, canvas, it: DrawItem) -> None:
             n = np.concatenate([nv[:1], nv, nv[-1:]])
             rq = np.concatenate([reach[:1], reach, reach[-1:]])
             aq = np.concatenate([a[:1], a, a[-1:]])
-            strips.append((q, n, rq, aq))
+            cq = None if c is None else np.concatenate([c[:1], c, c[-1:]])
+            strips.append((q, n, rq, aq, cq))
     alphas = np.concatenate([np.asarray(o, np.float64) for o in it.opacities])
     flat = not strips
     paint = skia.Paint(AntiAlias=True, Style=skia.Paint.kFill_Style)
-    paint.setColor4f(skia.Color4f(*st.color, float(alphas[0]) if flat and len(alphas) else 1.0))
-    if flat:
-        canvas.drawPath(cover, paint)  # one opacity all along: one fill
+    if flat:  # one opacity and colour all along: one fill
+        rgb = st.color if it.colors is None else np.asarray(it.colors[0], np.float64).reshape(-1, 3)[0]
+        paint.setColor4f(skia.Color4f(*(float(v) for v in rgb), float(alphas[0]) if len(alphas) else 1.0))
+        canvas.drawPath(cover, paint)
         return
+    tinted = it.colors is not None
+    # the outline's coverage in a layer, then the strip: kept where it covers (DstIn, its alphas only),
+    # or with colours, drawn in its place (SrcIn: the strip's colour and alpha times the coverage)
+    paint.setColor4f(skia.Color4f(*((1.0, 1.0, 1.0) if tinted else st.color), 1.0))
     bounds = cover.computeTightBounds().makeOutset(4.0, 4.0)
     canvas.saveLayer(bounds, None)
     canvas.drawPath(cover, paint)
     mask = skia.Paint()
-    mask.setBlendMode(skia.BlendMode.kDstIn)
+    mask.setBlendMode(skia.BlendMode.kSrcIn if tinted else skia.BlendMode.kDstIn)
     canvas.saveLayer(bounds, mask)
     put = skia.Paint()
     put.setBlendMode(skia.BlendMode.kSrc)
-    for q, n, rq, aq in strips:
+    for q, n, rq, aq, cq in strips:
         pos = np.empty((2 * len(q), 2))
         pos[0::2], pos[1::2] = q + n * rq[:, None], q - n * rq[:, None]
-        cols = np.repeat((np.round(np.clip(aq, 0.0, 1.0) * 255).astype(np.uint32) << 24) | 0xFFFFFF, 2)
+        cols = np.repeat(_argb(aq, cq), 2)
         v = skia.Vertices(
             skia.Vertices.kTriangleStrip_VertexMode,
             [skia.Point(float(x), float(y)) for x, y in pos],

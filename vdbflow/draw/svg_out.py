@@ -9,8 +9,12 @@ the samples are written), with ``data-stroke`` naming its stroke and
 ``profile``) is one filled ``<path>`` of a disc per point and a trapezoid between neighbours, all
 clockwise (with ``fill-rule="nonzero"`` their union: the outline, anti-aliased once), masked by a ``<mask>`` of opaque grey segments whose luminance is each segment's mean opacity
 (in 1/255 steps; neighbours overlap, and an opaque grey overwrites, so there is no seam), so it is
-composited once and its overlaps do not darken.  Written to a temporary name, then
-renamed.
+composited once and its overlaps do not darken.  With colours along it (a ``color_profile``) that
+shape is a white ``<mask>`` instead, masking the grey segments of the opacity mask (so that mask is
+the outline's coverage times its opacity), and what the opacity mask masks is a ``<g>`` of the same
+segments filled with each segment's mean colour (masks, unlike clip paths, are anti-aliased by
+every renderer: skia's SVG renderer clips without, 1.3 % of the coverage lost at the edges).
+Written to a temporary name, then renamed.
 """
 
 from __future__ import annotations
@@ -47,13 +51,15 @@ def _pts(q) -> str:
 
 def _varying(i: int, it, common: str, width: float, height: float) -> list[str]:
     """The SVG of an outline with per-point widths and opacities (see the module docstring)."""
-    shape, mask = [], []
-    for poly, ws, ops in zip(it.polylines, it.widths, it.opacities):
+    shape, mask, paint = [], [], []
+    colors = getattr(it, "colors", None)
+    for poly, ws, ops, cs in zip(it.polylines, it.widths, it.opacities, colors or (None,) * len(it.polylines)):
         p = np.asarray(poly, np.float64)
         keep = np.concatenate([[True], np.any(np.diff(p, axis=0) != 0, axis=1)])
         p = p[keep]
         r = 0.5 * np.maximum(np.nan_to_num(np.asarray(ws, np.float64)[keep]), 0.0)
         a = np.clip(np.asarray(ops, np.float64)[keep], 0.0, 1.0)
+        c = None if cs is None else np.clip(np.asarray(cs, np.float64)[keep], 0.0, 1.0)
         # one path, every part clockwise, filled nonzero: the exact union, anti-aliased once
         shape += [
             f"M {x - rr:.3f},{y:.3f} a {rr:.3f},{rr:.3f} 0 1 1 {2 * rr:.3f},0 a {rr:.3f},{rr:.3f} 0 1 1 {-2 * rr:.3f},0 Z"
@@ -79,6 +85,22 @@ def _varying(i: int, it, common: str, width: float, height: float) -> list[str]:
             m = [a0 + n[k] * reach[k], b0 + n[k] * reach[k + 1], b0 - n[k] * reach[k + 1], a0 - n[k] * reach[k]]
             g = 0.5 * (a[k] + a[k + 1])
             mask.append(f'   <polygon points="{_pts(m)}" fill="{_hex((g, g, g))}"/>')
+            if c is not None:
+                paint.append(f'   <polygon points="{_pts(m)}" fill="{_hex(0.5 * (c[k] + c[k + 1]))}"/>')
+    if colors is not None:
+        box = f'maskUnits="userSpaceOnUse" x="0" y="0" width="{width:g}" height="{height:g}"'
+        return [
+            f'  <mask id="item{i}-shape" {box}><path fill="#ffffff" fill-rule="nonzero" stroke="none" '
+            f'd="{" ".join(shape)}"/></mask>',
+            f'  <mask id="item{i}-opacity" {box} stroke="none">',
+            f'   <g mask="url(#item{i}-shape)">',
+            *mask,
+            "   </g>",
+            "  </mask>",
+            f'  <g id="item{i}" {common} mask="url(#item{i}-opacity)" stroke="none">',
+            *paint,
+            "  </g>",
+        ]
     return [
         f'  <mask id="item{i}-opacity" maskUnits="userSpaceOnUse" x="0" y="0" width="{width:g}" height="{height:g}" '
         'stroke="none">',

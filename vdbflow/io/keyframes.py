@@ -43,6 +43,7 @@ documented in ``docs/strokes.md`` and written by :func:`write_strokes_json`.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import os
@@ -357,6 +358,238 @@ def _subpaths(path, p, name):
         yield pieces, closed
 
 
+# -- gradient strokes ---------------------------------------------------------------------------
+
+_XLINK_HREF = "{http://www.w3.org/1999/xlink}href"
+_GRADIENT_KEYS = ("x1", "y1", "x2", "y2", "cx", "cy", "r", "fx", "fy", "fr", "gradientUnits", "gradientTransform")
+#: samples per knot span a gradient is read at (then thinned to the nodes that matter)
+GRADIENT_SAMPLES = 32
+#: the largest colour (or opacity) error, 0..1, of thinning a gradient's samples to profile nodes
+GRADIENT_TOLERANCE = 0.5 / 255
+
+
+def _paint_ref(el) -> str | None:
+    """The id of the paint server a ``stroke: url(#id)`` names, or None."""
+    m = re.match(r"\s*url\(\s*['\"]?#([^'\")\s]+)['\"]?\s*\)", str(el.values.get("stroke", "")))
+    return m.group(1) if m else None
+
+
+def _svg_ids(p: str) -> dict:
+    """The elements of the file with an id, by id (the paint servers' source): the first of each id,
+    a gradient before any other element (ids should be unique; drawings do repeat them)."""
+    import xml.etree.ElementTree as ET
+
+    try:
+        root = ET.parse(p).getroot()
+    except ET.ParseError as exc:
+        raise StrokeError(f"{p}: not a readable SVG file ({exc})") from None
+    out: dict = {}
+    for e in root.iter():
+        k = e.get("id")
+        if k and (k not in out or (_tag(e).endswith("Gradient") and not _tag(out[k]).endswith("Gradient"))):
+            out[k] = e
+    return out
+
+
+def _tag(e) -> str:
+    return str(e.tag).rsplit("}", 1)[-1]
+
+
+def _style_value(e, key: str):
+    """A presentation attribute of an XML element, its ``style`` declaration first."""
+    for decl in str(e.get("style") or "").split(";"):
+        k, _, v = decl.partition(":")
+        if k.strip() == key:
+            return v.strip()
+    return e.get(key)
+
+
+def _offset(text, where: str) -> float:
+    t = str(text if text is not None else "0").strip()
+    try:
+        v = float(t[:-1]) / 100.0 if t.endswith("%") else float(t)
+    except ValueError:
+        raise StrokeError(f"{where}: a gradient stop's offset {text!r} is not a number") from None
+    return min(1.0, max(0.0, v))
+
+
+def _gradient(ids: dict, ref: str, where: str):
+    """``(kind, attributes, stops (n, 5) of offset, r, g, b, alpha)`` of the gradient ``ref``, its
+    ``href`` chain followed (attributes and stops come from the first gradient along it that has them)."""
+    from svgelements import Color
+
+    kind, attrs, stops, seen, cur = None, {}, None, set(), ref
+    while cur is not None:
+        if cur in seen:
+            raise StrokeError(f"{where}: the gradient #{ref} refers to itself (through #{cur})")
+        seen.add(cur)
+        e = ids.get(cur)
+        if e is None:
+            raise StrokeError(f"{where}: stroke url(#{cur}) names no element of the file")
+        if _tag(e) not in ("linearGradient", "radialGradient"):
+            raise StrokeError(f"{where}: stroke url(#{cur}) is a <{_tag(e)}>; only gradients are read")
+        kind = kind or _tag(e)
+        for k in _GRADIENT_KEYS + ("spreadMethod",):
+            if e.get(k) is not None:
+                attrs.setdefault(k, e.get(k))
+        found = [c for c in e if _tag(c) == "stop"]
+        if stops is None and found:
+            stops, last = [], 0.0
+            for c in found:
+                col = Color(_style_value(c, "stop-color") or "black")
+                a = _offset(_style_value(c, "stop-opacity") or "1", where)
+                last = max(last, _offset(c.get("offset"), where))  # SVG: offsets never decrease
+                rgb = (0.0, 0.0, 0.0) if col.value is None else (col.red / 255, col.green / 255, col.blue / 255)
+                stops.append((last, *rgb, a * (1.0 if col.value is None else col.alpha / 255)))
+        href = e.get(_XLINK_HREF) or e.get("href")
+        cur = href[1:] if href and href.startswith("#") else None
+    return kind, attrs, None if stops is None else np.array(stops, np.float64)
+
+
+def _length(text, default: str, extent: float, bbox: bool, where: str) -> float:
+    t = str(default if text is None else text).strip()
+    try:
+        if t.endswith("%"):
+            return float(t[:-1]) / 100.0 * (1.0 if bbox else extent)
+        return float(t)
+    except ValueError:
+        raise StrokeError(f"{where}: gradient coordinate {text!r} is not a number") from None
+
+
+def _gradient_t(kind: str, attrs: dict, g: np.ndarray, bbox: bool, canvas, where: str) -> np.ndarray:
+    """The gradient's parameter (before spreading) at points ``g`` (N, 2) of its own space."""
+    cw, ch = canvas
+    if kind == "linearGradient":
+        x1, x2 = (_length(attrs.get(k), d, cw, bbox, where) for k, d in (("x1", "0%"), ("x2", "100%")))
+        y1, y2 = (_length(attrs.get(k), "0%", ch, bbox, where) for k in ("y1", "y2"))
+        d = np.array([x2 - x1, y2 - y1])
+        dd = float(d @ d)
+        if dd == 0:  # SVG: the area takes the last stop's colour
+            return np.ones(len(g))
+        return ((g - [x1, y1]) @ d) / dd
+    diag = math.hypot(cw, ch) / math.sqrt(2.0)
+    cx = _length(attrs.get("cx"), "50%", cw, bbox, where)
+    cy = _length(attrs.get("cy"), "50%", ch, bbox, where)
+    r = _length(attrs.get("r"), "50%", diag, bbox, where)
+    fx = _length(attrs.get("fx"), str(cx), cw, bbox, where) if attrs.get("fx") is not None else cx
+    fy = _length(attrs.get("fy"), str(cy), ch, bbox, where) if attrs.get("fy") is not None else cy
+    if _length(attrs.get("fr"), "0", diag, bbox, where) != 0:
+        raise StrokeError(f"{where}: a radial gradient with a focal radius (fr) is not read")
+    if not r > 0:  # SVG: the area takes the last stop's colour
+        return np.ones(len(g))
+    # the point lies on the circle of centre f + t (c - f) and radius t r: the larger root
+    d = g - [fx, fy]
+    e = np.array([cx - fx, cy - fy])
+    a = float(e @ e) - r * r
+    b = d @ e
+    c = np.einsum("ij,ij->i", d, d)
+    if abs(a) < 1e-12 * r * r:
+        return np.where(b != 0, c / np.where(b != 0, 2 * b, 1.0), 0.0)
+    disc = np.sqrt(np.maximum(b * b - a * c, 0.0))
+    return np.maximum((b + disc) / a, (b - disc) / a) if a > 0 else (b - disc) / a
+
+
+def _spread(t: np.ndarray, method) -> np.ndarray:
+    m = str(method or "pad").strip()
+    if m == "repeat":
+        return t - np.floor(t)
+    if m == "reflect":
+        return 1.0 - np.abs(np.mod(t, 2.0) - 1.0)
+    return np.clip(t, 0.0, 1.0)
+
+
+def _thin(u: np.ndarray, v: np.ndarray, tol: float) -> np.ndarray:
+    """Indices of the samples (u (N,), values (N, C)) to keep so that linear interpolation between them
+    is within ``tol`` of every sample (Douglas-Peucker on the parameter)."""
+    keep = np.zeros(len(u), bool)
+    keep[[0, -1]] = True
+    todo = [(0, len(u) - 1)]
+    while todo:
+        a, b = todo.pop()
+        if b - a < 2:
+            continue
+        f = ((u[a + 1 : b] - u[a]) / (u[b] - u[a]))[:, None] if u[b] > u[a] else 0.0
+        err = np.abs(v[a + 1 : b] - (v[a] + f * (v[b] - v[a]))).max(axis=1)
+        k = int(np.argmax(err))
+        if err[k] > tol:
+            keep[a + 1 + k] = True
+            todo += [(a, a + 1 + k), (a + 1 + k, b)]
+    return np.flatnonzero(keep)
+
+
+class _GradientPaint:
+    """A ``stroke: url(#id)`` gradient of one element, read at points of its curves (viewport pixels)."""
+
+    def __init__(self, ids: dict, ref: str, ctm, canvas, where: str):
+        self.kind, self.attrs, self.stops = _gradient(ids, ref, where)
+        self.where, self.canvas = where, canvas
+        self.bbox = str(self.attrs.get("gradientUnits", "objectBoundingBox")).strip() != "userSpaceOnUse"
+        from svgelements import Matrix
+
+        inv = ~Matrix(ctm)
+        self.to_user = np.array([[inv.a, inv.c, inv.e], [inv.b, inv.d, inv.f]])
+        gt = self.attrs.get("gradientTransform")
+        try:
+            m = ~Matrix(gt) if gt else Matrix()
+        except Exception:  # svgelements raises ValueError, ZeroDivisionError, ...
+            raise StrokeError(f"{where}: gradientTransform {gt!r} is not an invertible transform") from None
+        self.to_gradient = np.array([[m.a, m.c, m.e], [m.b, m.d, m.f]])
+        self.box = None
+
+    @property
+    def none(self) -> bool:
+        """No stops: SVG paints nothing."""
+        return self.stops is None
+
+    def fit_box(self, curves) -> None:
+        """The element's bounding box in its user space (for ``objectBoundingBox`` units), from its curves."""
+        pts = np.concatenate([self._user(c.evaluate(c.sample_params(GRADIENT_SAMPLES))) for c in curves])
+        lo, hi = pts.min(axis=0), pts.max(axis=0)
+        if self.bbox and len(self.stops) > 1 and np.any(hi - lo <= 0):  # SVG: then a bbox gradient paints nothing
+            raise StrokeError(
+                f"{self.where}: a gradient in objectBoundingBox units on a shape of no width or height "
+                "paints nothing (SVG's rule); give the gradient gradientUnits='userSpaceOnUse'"
+            )
+        self.box = lo, hi
+
+    def _user(self, xy):
+        return xy @ self.to_user[:, :2].T + self.to_user[:, 2]
+
+    def rgba(self, xy: np.ndarray) -> np.ndarray:
+        """The gradient's colour and alpha (N, 4) at viewport points ``xy`` (N, 2)."""
+        q = self._user(xy)
+        if self.bbox:
+            lo, hi = self.box
+            q = (q - lo) / np.where(hi > lo, hi - lo, 1.0)  # (one stop: any box)
+        g = q @ self.to_gradient[:, :2].T + self.to_gradient[:, 2]
+        t = _spread(
+            _gradient_t(self.kind, self.attrs, g, self.bbox, self.canvas, self.where), self.attrs.get("spreadMethod")
+        )
+        s = self.stops
+        return np.stack([np.interp(t, s[:, 0], s[:, c]) for c in range(1, 5)], axis=1)
+
+
+def _gradient_style(paint: _GradientPaint, curve, profile):
+    """``(color, color_profile, profile)`` of a subpath stroked with ``paint``: its colours sampled along
+    the curve and thinned to the nodes that matter (:data:`GRADIENT_TOLERANCE`), its stops' opacities
+    multiplied into the opacity factors of ``profile`` (the taper and fade) at the union of their nodes."""
+    u = curve.sample_params(GRADIENT_SAMPLES)
+    c = paint.rgba(curve.evaluate(u))
+    keep = _thin(u, c, GRADIENT_TOLERANCE)
+    color = tuple(float(x) for x in c[:, :3].mean(axis=0))
+    cp = None
+    if np.ptp(c[:, :3], axis=0).max() > GRADIENT_TOLERANCE:
+        cp = tuple(zip(u[keep], *c[keep, :3].T))
+    if np.all(np.abs(c[:, 3] - 1.0) <= GRADIENT_TOLERANCE):
+        return color, cp, profile
+    ka = _thin(u, c[:, 3:], GRADIENT_TOLERANCE)
+    n = None if profile is None else np.asarray(profile, np.float64)
+    uu = u[ka] if n is None else np.union1d(u[ka], n[:, 0])
+    wf = np.ones(len(uu)) if n is None else np.interp(uu, n[:, 0], n[:, 1])
+    of = np.interp(uu, u, c[:, 3]) * (1.0 if n is None else np.interp(uu, n[:, 0], n[:, 2]))
+    return color, cp, tuple(zip(uu, wf, of))
+
+
 def read_svg(path, *, strict: bool = False) -> KeyFrame:
     """Read an SVG drawing; see the module docstring for what is kept.
 
@@ -393,7 +626,8 @@ def read_svg(path, *, strict: bool = False) -> KeyFrame:
         elements = list(svg.elements())
     except Exception as exc:
         raise StrokeError(f"{p}: cannot read the SVG elements ({type(exc).__name__}: {exc})") from None
-    for el in elements:
+    plain = ids = None  # for gradient strokes: the elements' own transforms and the paint servers
+    for index, el in enumerate(elements):
         if not isinstance(el, Shape):
             continue
         if el.values.get("visibility") == "hidden" or el.values.get("display") == "none":
@@ -411,8 +645,15 @@ def read_svg(path, *, strict: bool = False) -> KeyFrame:
         opacity = _float_attr(el, "opacity", p, 1.0)
         sc = _svg_color(el.stroke)
         fc = _svg_color(el.fill)
-        # a paint server (gradient, pattern) is not drawn: treat it as no paint
-        if str(el.values.get("stroke", "")).strip().startswith("url("):
+        # a gradient stroke is read along the curve (below); a fill's paint server is not drawn
+        paint = None
+        if _paint_ref(el) is not None:
+            if plain is None:
+                plain, ids = list(SVG.parse(p, reify=False).elements()), _svg_ids(p)
+            paint = _GradientPaint(ids, _paint_ref(el), plain[index].transform, canvas, f"{p}: element {base!r}")
+            if paint.none:
+                sc, paint = None, None
+        elif str(el.values.get("stroke", "")).strip().startswith("url("):
             sc = None
         if str(el.values.get("fill", "")).strip().startswith("url("):
             fc = None
@@ -453,6 +694,7 @@ def read_svg(path, *, strict: bool = False) -> KeyFrame:
             raise StrokeError(
                 f"{p}: element {base!r}: a data-depth list needs a path of one subpath, this one has {len(subs)}"
             )
+        made = []
         for n, (pieces, closed) in enumerate(subs):
             name = base if n == 0 else f"{base}.{n}"
             while name in used:
@@ -471,7 +713,7 @@ def read_svg(path, *, strict: bool = False) -> KeyFrame:
                     "profile": _node_profile(taper, fade, len(pieces), p, base),
                 }
             )
-            strokes.append(
+            made.append(
                 Stroke2D(
                     pts,
                     weights=w,
@@ -486,6 +728,12 @@ def read_svg(path, *, strict: bool = False) -> KeyFrame:
                     emission=emission,
                 )
             )
+        if paint is not None and sc:
+            paint.fit_box(made)
+            for k, c in enumerate(made):
+                color, cp, prof = _gradient_style(paint, c, c.style.profile)
+                made[k] = c.replace(style=dataclasses.replace(c.style, color=color, color_profile=cp, profile=prof))
+        strokes += made
     if not strokes:
         raise StrokeError(
             f"{p}: the drawing has no strokes (path, line, polyline, polygon, circle, ellipse or rect elements)"

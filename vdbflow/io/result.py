@@ -294,6 +294,10 @@ def save_result(path, result: AdvectResult) -> None:
         prof = [np.asarray(st.profile if st.profile is not None else [], np.float64).reshape(-1, 3) for st in styles]
         arrays["style_profile"] = np.concatenate(prof)
         arrays["style_profile_counts"] = np.array([len(q) for q in prof], np.int64)
+    if any(st.color_profile is not None for st in styles):  # colour along strokes: (u, r, g, b) nodes
+        cp = [np.asarray(st.color_profile or [], np.float64).reshape(-1, 4) for st in styles]
+        arrays["style_color_profile"] = np.concatenate(cp)
+        arrays["style_color_profile_counts"] = np.array([len(q) for q in cp], np.int64)
     if result.sample_params is not None:
         arrays["sample_params"] = result.sample_params
         arrays["sample_counts"] = result.sample_counts
@@ -314,6 +318,19 @@ def save_result(path, result: AdvectResult) -> None:
             write_npz(tmp, arrays)
     except OSError as exc:
         raise ResultFileError(f"{p}: cannot write the result ({exc})") from None
+
+
+def _style_nodes(p: str, d, key: str, columns: int, m: int) -> list:
+    """Every stroke's style nodes stored as ``key`` (concatenated rows of ``columns``) and
+    ``key + "_counts"``, or None for a stroke without (and for all when the file has none)."""
+    if key not in d:
+        return [None] * m
+    counts = d[key + "_counts"].astype(np.int64)
+    nodes = d[key].astype(np.float64).reshape(-1, columns)
+    if len(counts) != m or np.any(counts < 0) or counts.sum() != len(nodes):
+        raise ResultFileError(f"{p}: {key.replace('_', ' ')} arrays do not add up")
+    at = np.concatenate([[0], np.cumsum(counts)])
+    return [nodes[at[i] : at[i + 1]] if counts[i] else None for i in range(m)]
 
 
 def load_result(path) -> AdvectResult:
@@ -380,14 +397,8 @@ def load_result(path) -> AdvectResult:
         pc = np.concatenate([[0], np.cumsum(counts)])
         kc = np.concatenate([[0], np.cumsum(counts + degrees + 1)])
         strokes = []
-        profiles = [None] * m
-        if "style_profile" in d:
-            pcounts = d["style_profile_counts"].astype(np.int64)
-            nodes = d["style_profile"].astype(np.float64).reshape(-1, 3)
-            if len(pcounts) != m or np.any(pcounts < 0) or pcounts.sum() != len(nodes):
-                raise ResultFileError(f"{p}: style profile arrays do not add up")
-            at = np.concatenate([[0], np.cumsum(pcounts)])
-            profiles = [nodes[at[i] : at[i + 1]] if pcounts[i] else None for i in range(m)]
+        profiles = _style_nodes(p, d, "style_profile", 3, m)
+        color_profiles = _style_nodes(p, d, "style_color_profile", 4, m)
         for i in range(m):
             fill = d["style_fill"][i]
             cw = float(d["style_canvas_width"][i])
@@ -401,6 +412,7 @@ def load_result(path) -> AdvectResult:
                 canvas_width=None if math.isnan(cw) else cw,
                 width_depth=None if math.isnan(wd) else wd,
                 profile=profiles[i],
+                color_profile=color_profiles[i],
             )
             strokes.append(
                 Stroke(
