@@ -242,6 +242,22 @@ def test_result_checks_the_anchors(result):
         dataclasses.replace(res, emit_anchors=np.array([0, 1, -1]))
 
 
+def test_result_derives_the_anchors_from_its_strokes(result):
+    """The anchors' columns are the strokes' (io.result.anchor_columns): a result made without them has
+    the same as the one advect_keyframe made; a file's are checked against them (above)."""
+    import dataclasses
+
+    from vdbflow.io.result import anchor_columns
+
+    res, _ = result
+    n = res.xyz_ws.shape[1] - 2  # two emitted strokes: their anchors are the last two columns
+    assert anchor_columns(res.strokes, n).tolist() == [n, n + 1, -1]
+    assert anchor_columns(res.strokes[::-1], 7).tolist() == [-1, 7, 8]
+    np.testing.assert_array_equal(dataclasses.replace(res, emit_anchors=None).emit_anchors, res.emit_anchors)
+    carried = [s.replace(emission=None) for s in res.strokes]
+    assert anchor_columns(carried, 3).tolist() == [-1, -1, -1]
+
+
 def test_auto_picks_strokes_with_one_end_on_the_field(cache, tmp_path):
     from _emit_scene import centre, key_pixel
 
@@ -262,6 +278,21 @@ def test_auto_picks_strokes_with_one_end_on_the_field(cache, tmp_path):
     assert res.emit_notes[2].startswith("carried: both ends") and res.emit_notes[3].startswith("carried: neither")
     none = advect_keyframe(cache, keyframe(tmp_path / "k2.json", [contrail("tip")]), CAM, emit="none")
     assert none.emit_anchors is None and none.strokes[0].emission is None
+
+
+def test_auto_notes_follow_each_stroke_not_its_name(cache, tmp_path):
+    """``auto``'s choice is per stroke (emitting.EmitPick: its kind and why), so strokes that share a name
+    each keep their own note: one emitted, one carried."""
+    from _emit_scene import centre, key_pixel
+
+    c = key_pixel(centre(KEY_T))[0]
+    on_body = {"name": "line", "points": [list(c + [-3, -3]), list(c + [-1, -3]), list(c + [1, -3]), list(c + [3, -3])]}
+    key = keyframe(tmp_path / "same.json", [contrail("line", end=None, dx=-0.8), on_body])
+    res = advect_keyframe(cache, key, CAM, emit="auto")
+    assert [s.emission.end if s.emission else None for s in res.strokes] == ["start", None]
+    assert res.emit_notes[0].startswith("emitted from its start: that end is on the moving field"), res.emit_notes
+    assert res.emit_notes[0].endswith("after the key)") and "trail" in res.emit_notes[0]
+    assert res.emit_notes[1] == "carried: both ends on the moving field", res.emit_notes
 
 
 def test_auto_judges_the_ends_on_the_character_not_on_its_wake(tmp_path):
