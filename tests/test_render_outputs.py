@@ -321,9 +321,19 @@ def test_svg_frames_are_z_ordered(tmp_path):
     assert bb[0] == pytest.approx(10, abs=0.01) and bb[2] == pytest.approx(110, abs=0.01)
 
 
-def test_svg_frames_draw_width_and_opacity_along_a_stroke():
+def _skia_svg(text: str) -> np.ndarray:
+    """An SVG document drawn by skia's own SVG renderer: premultiplied RGBA (H, W, 4) in 0..1."""
     import skia
 
+    dom = skia.SVGDOM.MakeFromStream(skia.MemoryStream(text.encode()))
+    surface = skia.Surface(W, H)
+    with surface as canvas:
+        dom.render(canvas)
+    snap = surface.makeImageSnapshot()
+    return snap.toarray(colorType=skia.kRGBA_8888_ColorType, alphaType=skia.kPremul_AlphaType) / 255.0
+
+
+def test_svg_frames_draw_width_and_opacity_along_a_stroke():
     from vdbflow.draw.render import render_frame
     from vdbflow.draw.svg_out import svg_text
 
@@ -334,11 +344,7 @@ def test_svg_frames_draw_width_and_opacity_along_a_stroke():
     text = svg_text(items, W, H)
     assert 'mask="url(#item0-opacity)"' in text and 'fill-rule="nonzero"' in text
     # drawn by skia's own SVG renderer (8 bits), the SVG frame is the raster frame
-    dom = skia.SVGDOM.MakeFromStream(skia.MemoryStream(text.encode()))
-    surface = skia.Surface(W, H)
-    with surface as canvas:
-        dom.render(canvas)
-    a = surface.makeImageSnapshot().toarray()[..., 3] / 255.0
+    a = _skia_svg(text)[..., 3]
     ref = img[..., 3]
     assert a.sum() == pytest.approx(ref.sum(), rel=0.01)
     assert np.abs(a - ref).max() < 0.2 and (np.abs(a - ref) > 0.05).mean() < 0.002
@@ -408,8 +414,6 @@ def test_bad_requests(tmp_path):
 
 
 def test_svg_frames_draw_colour_along_a_stroke():
-    import skia
-
     from vdbflow.draw.render import render_frame
     from vdbflow.draw.svg_out import svg_text
 
@@ -421,16 +425,7 @@ def test_svg_frames_draw_colour_along_a_stroke():
     img, items = render_frame([s], CAM, W, H, per_span=64)
     text = svg_text(items, W, H)
     assert 'mask="url(#item0-shape)"' in text and 'mask="url(#item0-opacity)"' in text
-    dom = skia.SVGDOM.MakeFromStream(skia.MemoryStream(text.encode()))
-    surface = skia.Surface(W, H)
-    with surface as canvas:
-        dom.render(canvas)
-    got = (
-        surface.makeImageSnapshot()
-        .toarray(colorType=skia.kRGBA_8888_ColorType, alphaType=skia.kPremul_AlphaType)
-        .astype(np.float64)
-        / 255.0
-    )
+    got = _skia_svg(text)
     assert got[..., 3].sum() == pytest.approx(img[..., 3].sum(), rel=0.01)
     off = np.abs(got - img).max(axis=2)
     assert (off > 0.05).mean() < 0.003  # (anti-aliased edges only)

@@ -298,40 +298,34 @@ class StrokeStyle:
         return self.profile is not None or self.color_profile is not None
 
 
-def _profile(value):
-    """A style's ``profile`` checked and stored as a tuple of float triples (None stays None)."""
+def _nodes(value, what: str, columns: str, values: str, top: float, rows: str = "nodes"):
+    """A style's nodes along the stroke (``what``: its name; ``columns``: what a row holds) checked and
+    stored as a tuple of float tuples: finite, increasing parameters, values in ``values``
+    (0..``top``); None stays None."""
     if value is None:
         return None
+    k = columns.count(",") + 1
     try:
         n = np.asarray(value, dtype=np.float64)
     except (TypeError, ValueError):
-        raise StrokeError(
-            f"a style's profile must be (u, width factor, opacity factor) triples, got {value!r}"
-        ) from None
-    if n.ndim != 2 or n.shape[1] != 3 or len(n) < 1:
-        raise StrokeError(f"a style's profile must be (u, width factor, opacity factor) triples, got shape {n.shape}")
-    if not np.all(np.isfinite(n)) or np.any(n[:, 1:] < 0):
-        raise StrokeError("a style's profile needs finite parameters and factors >= 0")
+        raise StrokeError(f"a style's {what} must be ({columns}) {rows}, got {value!r}") from None
+    if n.ndim != 2 or n.shape[1] != k or len(n) < 1:
+        raise StrokeError(f"a style's {what} must be ({columns}) {rows}, got shape {n.shape}")
+    if not np.all(np.isfinite(n)) or np.any(n[:, 1:] < 0) or np.any(n[:, 1:] > top):
+        raise StrokeError(f"a style's {what} needs finite parameters and {values}")
     if np.any(np.diff(n[:, 0]) < 0):
-        raise StrokeError("a style's profile needs increasing parameters")
+        raise StrokeError(f"a style's {what} needs increasing parameters")
     return tuple(tuple(float(x) for x in row) for row in n)
+
+
+def _profile(value):
+    """A style's ``profile`` checked and stored as a tuple of float triples (None stays None)."""
+    return _nodes(value, "profile", "u, width factor, opacity factor", "factors >= 0", math.inf, "triples")
 
 
 def _color_profile(value):
     """A style's ``color_profile`` checked and stored as a tuple of float quadruples (None stays None)."""
-    if value is None:
-        return None
-    try:
-        n = np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise StrokeError(f"a style's colour profile must be (u, r, g, b) nodes, got {value!r}") from None
-    if n.ndim != 2 or n.shape[1] != 4 or len(n) < 1:
-        raise StrokeError(f"a style's colour profile must be (u, r, g, b) nodes, got shape {n.shape}")
-    if not np.all(np.isfinite(n)) or np.any(n[:, 1:] < 0) or np.any(n[:, 1:] > 1):
-        raise StrokeError("a style's colour profile needs finite parameters and colours in 0..1")
-    if np.any(np.diff(n[:, 0]) < 0):
-        raise StrokeError("a style's colour profile needs increasing parameters")
-    return tuple(tuple(float(x) for x in row) for row in n)
+    return _nodes(value, "colour profile", "u, r, g, b", "colours in 0..1", 1.0)
 
 
 def profile_at_points(knots, degree: int, widths=None, opacities=None) -> tuple | None:
