@@ -321,9 +321,19 @@ def test_svg_frames_are_z_ordered(tmp_path):
     assert bb[0] == pytest.approx(10, abs=0.01) and bb[2] == pytest.approx(110, abs=0.01)
 
 
-def test_svg_frames_draw_width_and_opacity_along_a_stroke():
+def _skia_svg(text: str) -> np.ndarray:
+    """An SVG document drawn by skia's own SVG renderer: premultiplied RGBA (H, W, 4) in 0..1."""
     import skia
 
+    dom = skia.SVGDOM.MakeFromStream(skia.MemoryStream(text.encode()))
+    surface = skia.Surface(W, H)
+    with surface as canvas:
+        dom.render(canvas)
+    snap = surface.makeImageSnapshot()
+    return snap.toarray(colorType=skia.kRGBA_8888_ColorType, alphaType=skia.kPremul_AlphaType) / 255.0
+
+
+def test_svg_frames_draw_width_and_opacity_along_a_stroke():
     from vdbflow.draw.render import render_frame
     from vdbflow.draw.svg_out import svg_text
 
@@ -334,11 +344,7 @@ def test_svg_frames_draw_width_and_opacity_along_a_stroke():
     text = svg_text(items, W, H)
     assert 'mask="url(#item0-opacity)"' in text and 'fill-rule="nonzero"' in text
     # drawn by skia's own SVG renderer (8 bits), the SVG frame is the raster frame
-    dom = skia.SVGDOM.MakeFromStream(skia.MemoryStream(text.encode()))
-    surface = skia.Surface(W, H)
-    with surface as canvas:
-        dom.render(canvas)
-    a = surface.makeImageSnapshot().toarray()[..., 3] / 255.0
+    a = _skia_svg(text)[..., 3]
     ref = img[..., 3]
     assert a.sum() == pytest.approx(ref.sum(), rel=0.01)
     assert np.abs(a - ref).max() < 0.2 and (np.abs(a - ref) > 0.05).mean() < 0.002
@@ -405,3 +411,26 @@ def test_bad_requests(tmp_path):
         write_image(tmp_path / "nope" / "x.png", np.zeros((2, 2, 4)))
     with pytest.raises(RenderError, match="no such image"):
         read_image(tmp_path / "missing.exr")
+
+
+def test_svg_frames_draw_colour_along_a_stroke():
+    from vdbflow.draw.render import render_frame
+    from vdbflow.draw.svg_out import svg_text
+
+    # a bent stroke red -> blue, its opacity 1 -> 0.5: the SVG frame is the raster frame
+    st = StrokeStyle(
+        width=8, canvas_width=W, profile=[(0, 1, 1), (1, 0.5, 0.5)], color_profile=[(0, 1, 0, 0), (1, 0, 0, 1)]
+    )
+    s = Stroke(CAM.pixel_to_world([(10, 50), (60, 10), (110, 40)], [20, 20, 20], W, H), degree=2, style=st, name="c")
+    img, items = render_frame([s], CAM, W, H, per_span=64)
+    text = svg_text(items, W, H)
+    assert 'mask="url(#item0-shape)"' in text and 'mask="url(#item0-opacity)"' in text
+    got = _skia_svg(text)
+    assert got[..., 3].sum() == pytest.approx(img[..., 3].sum(), rel=0.01)
+    off = np.abs(got - img).max(axis=2)
+    assert (off > 0.05).mean() < 0.003  # (anti-aliased edges only)
+    inside = (img[..., 3] > 0.4) & (got[..., 3] > 0.4)
+    hue = np.abs(got[inside, :3] / got[inside, 3:] - img[inside, :3] / img[inside, 3:])
+    assert hue.max() < 0.03  # the colours (8 bits, a mean per segment)
+    start, end = img[50, 10], img[40, 110]  # red at the start, blue at the end
+    assert start[0] / start[3] > 0.95 and end[2] / end[3] > 0.95 and start[2] / start[3] < 0.01 > end[0] / end[3]
