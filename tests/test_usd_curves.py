@@ -106,3 +106,70 @@ def test_mismatched_frames_and_bad_names(tmp_path):
     with pytest.raises(RenderError, match=r"\.usda"):
         write_usd_curves(tmp_path / "x.txt", [(0.0, [a])])
     assert not list(tmp_path.iterdir())  # nothing half-written left behind
+
+
+def _styled(s, **style):
+    import dataclasses
+
+    return s.replace(style=dataclasses.replace(s.style, **style))
+
+
+@pytest.mark.parametrize("kind", ["nurbs", "basis"])
+@pytest.mark.parametrize("grow", [False, True])
+def test_width_opacity_and_colour_along_a_stroke_per_vertex(tmp_path, kind, grow):
+    """A stroke whose style varies along it: per-vertex widths, displayOpacity and displayColor at the
+    vertices' curve parameters (a NURBS control point's Greville abscissa), on both kinds of curves,
+    read back with UsdGeom; as the knots change too (every time code its own)."""
+    from tests.test_usd_validation import _errors
+    from vdbflow.adapters.usd.basis import vertex_params
+    from vdbflow.draw.refit import _insert_knot
+
+    _, tail = strokes()
+    tail = _styled(
+        tail,
+        width=4,
+        canvas_width=1000,
+        opacity=0.8,
+        profile=((0, 1, 1), (1, 0.25, 0.5)),
+        color_profile=((0, 1, 0, 0), (1, 0, 0, 1)),
+    )
+    plain = strokes()[1]
+    frames, cur = [], tail
+    for t in range(1, 4):
+        frames.append((t / 24.0, [cur.with_points(cur.points + [t, 0, 0]), plain]))
+        if grow:
+            h = np.c_[cur.points * cur.weights[:, None], cur.weights]
+            kn, h = _insert_knot(cur.knots, cur.degree, h, 0.3 + 0.1 * t)
+            cur = cur.replace(points=h[:, :3] / h[:, 3:], weights=h[:, 3], knots=kn)
+    path = tmp_path / "s.usda"
+    write_usd_curves(path, frames, fps=24, camera=CAM, image_width=1000, kind=kind)
+    stage = Usd.Stage.Open(str(path))
+    schema = UsdGeom.NurbsCurves if kind == "nurbs" else UsdGeom.BasisCurves
+    c = schema(stage.GetPrimAtPath("/Strokes/tail"))
+    api = UsdGeom.PrimvarsAPI(c)
+    col, op = api.GetPrimvar("displayColor"), api.GetPrimvar("displayOpacity")
+    assert col.GetInterpolation() == op.GetInterpolation() == c.GetWidthsInterpolation() == UsdGeom.Tokens.vertex
+    w0 = None
+    for code, (_, (s, _)) in zip((1.0, 2.0, 3.0), frames):
+        pts = np.array(c.GetPointsAttr().Get(code))
+        if kind == "nurbs":
+            assert len(pts) == s.count
+            u = np.array([s.knots[j + 1 : j + 4].mean() for j in range(s.count)])  # Greville abscissae
+        else:
+            u = vertex_params(s, len(pts))
+        w = np.array(c.GetWidthsAttr().Get(code))
+        a = np.array(op.Get(code))
+        rgb = np.array(col.Get(code))
+        assert len(w) == len(a) == len(rgb) == len(pts)  # one per vertex, at every time code
+        np.testing.assert_allclose(a, 0.8 * (1 - 0.5 * u), atol=1e-6)
+        np.testing.assert_allclose(rgb, np.c_[1 - u, 0 * u, u], atol=1e-6)
+        if kind == "nurbs":  # the first frame's world width times the width factor
+            w0 = w0 or 4 * 20 * 0.72 / 1000 * float(np.mean(CAM.world_to_screen(frames[0][1][0].points)[1])) / 20
+            np.testing.assert_allclose(w, w0 * (1 - 0.75 * u), rtol=1e-5)
+        else:
+            assert w[0] > 3.5 * w[-1]
+    # the uniform stroke beside it keeps constant primvars and width
+    q = UsdGeom.PrimvarsAPI(stage.GetPrimAtPath("/Strokes/tail_"))
+    assert q.GetPrimvar("displayColor").GetInterpolation() == UsdGeom.Tokens.constant
+    assert q.GetPrimvar("displayOpacity").GetInterpolation() == UsdGeom.Tokens.constant
+    assert _errors(path) == []  # every UsdValidation validator passes

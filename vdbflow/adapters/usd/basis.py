@@ -13,7 +13,9 @@ distance bounds the drawn one), with each segment taken as Blender draws it, 12 
 (:data:`DRAWN_CHORDS`; the chords' middles probed too); one ``k`` per stroke over the clip, so the vertex count stays the
 same while the curve's knots do.  Widths are per vertex (``widths`` interpolation ``vertex``): the
 stroke's pixel width at each vertex's depth, in world units, times its style's ``profile`` width
-factor at the vertex's curve parameter (:func:`vertex_params`).  Closed strokes are ``periodic``
+factor at the vertex's curve parameter (:func:`vertex_params`); where the style varies colour or
+opacity along the stroke, ``displayColor`` / ``displayOpacity`` are per vertex too, at the same
+parameters (:func:`vdbflow.adapters.usd.curves.vertex_look`).  Closed strokes are ``periodic``
 (their last segment ends at the first vertex).  Everything else (stage metrics, time codes,
 colours, custom data, ``extent``) is as :mod:`vdbflow.adapters.usd.curves` writes it.
 """
@@ -170,6 +172,7 @@ def write_basis_curves(stage, root: str, frames, codes, *, camera, image_width: 
     from pxr import Tf, UsdGeom, Vt
 
     from ...draw.render import stroke_width_px
+    from .curves import vertex_look
 
     first = frames[0][1]
     cams = [camera.at(t) for t, _ in frames] if camera is not None else [None] * len(frames)
@@ -210,8 +213,11 @@ def write_basis_curves(stage, root: str, frames, codes, *, camera, image_width: 
                 w = px * depth * span / image_width
             else:
                 w = np.full(len(pts), st.style.width)
-            if st.style.profile is not None:  # the width along the stroke, at each vertex's parameter
-                w = w * st.style.factors_at(vertex_params(st, len(cv))[: len(pts)])[0]
+            if st.style.varies:  # the width, colour and opacity along the stroke, at each vertex's parameter
+                u = vertex_params(st, len(cv))[: len(pts)]
+                if st.style.profile is not None:
+                    w = w * st.style.factors_at(u)[0]
+                vertex_look(curve, st.style, u, code)
             w_attr.Set(Vt.FloatArray.FromNumpy(w.astype(np.float32)), code)
         out.append((curve, name, i))
     return out

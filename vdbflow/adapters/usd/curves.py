@@ -4,14 +4,18 @@ This module owns writing one ``NurbsCurves`` prim per stroke under
 ``/Strokes``: ``points`` time-sampled (time code = seconds x fps),
 ``curveVertexCounts`` ``[K]``, ``order`` ``[degree + 1]``, ``knots``
 (``K + order`` values), ``pointWeights``, ``ranges`` (the knot domain),
-``widths`` (one constant value in world units: the stroke's pixel width at
-the first frame, converted at its mean depth through the camera), and the
-``displayColor`` / ``displayOpacity`` primvars (constant), ``extent``
-per time sample.  A stroke whose curve changes its control point count or
+``widths`` (in world units: the stroke's pixel width at the first frame,
+converted at its mean depth through the camera; one constant value, or with a
+style ``profile`` one per control point, ``vertex`` interpolation, times the
+profile's width factor at the point's Greville abscissa, its parameter on the
+curve), and the ``displayColor`` / ``displayOpacity`` primvars (constant, or
+per control point, ``vertex``, where the style's ``color_profile`` / ``profile``
+vary them along the stroke: :func:`vertex_look`), ``extent`` per time sample.  A stroke whose curve changes its control point count or
 knots over time (a refit with dynamic control points) gets
 ``curveVertexCounts``, ``knots``, ``pointWeights`` and ``ranges``
 time-sampled too, at every time code, so each time code is a valid curve on
-its own (USD holds rather than interpolates arrays whose sizes differ).  The stage's ``timeCodesPerSecond`` and
+its own (USD holds rather than interpolates arrays whose sizes differ), and
+so do its per-vertex widths and primvars.  The stage's ``timeCodesPerSecond`` and
 ``framesPerSecond`` are the clip's fps; the up axis is Y.
 
 ``pxr`` is imported lazily (:class:`DependencyError` when missing).  The
@@ -26,8 +30,9 @@ import numpy as np
 
 from ...core.deps import require_pxr
 from ...core.errors import RenderError
+from ...core.strokes import greville
 
-__all__ = ["write_usd_curves", "world_width"]
+__all__ = ["write_usd_curves", "world_width", "vertex_look"]
 
 
 def _pxr():
@@ -50,13 +55,36 @@ def world_width(stroke, camera, image_width: float) -> float:
 
 
 def _look(curve, s) -> None:
-    """A curve prim's constant colour and opacity, and the stroke's custom data."""
+    """A curve prim's constant colour and opacity (those that do not vary along the stroke:
+    :func:`vertex_look` writes the others), and the stroke's custom data."""
     Gf, _, _, _, UsdGeom, Vt = _pxr()
-    curve.CreateDisplayColorPrimvar(UsdGeom.Tokens.constant).Set(Vt.Vec3fArray([Gf.Vec3f(*s.style.color)]))
-    curve.CreateDisplayOpacityPrimvar(UsdGeom.Tokens.constant).Set(Vt.FloatArray([s.style.opacity]))
+    if s.style.color_profile is None:
+        curve.CreateDisplayColorPrimvar(UsdGeom.Tokens.constant).Set(Vt.Vec3fArray([Gf.Vec3f(*s.style.color)]))
+    if s.style.profile is None:
+        curve.CreateDisplayOpacityPrimvar(UsdGeom.Tokens.constant).Set(Vt.FloatArray([s.style.opacity]))
     prim = curve.GetPrim()
     prim.SetCustomDataByKey("vdbflow:closed", bool(s.closed))
     prim.SetCustomDataByKey("vdbflow:name", s.name)
+
+
+def vertex_look(curve, style, params, code=None) -> None:
+    """A curve prim's ``displayColor`` and ``displayOpacity`` per vertex (``vertex`` interpolation) at
+    the vertices' curve parameters ``params`` (V,), at time ``code`` (None: not time-sampled), for
+    those that ``style`` varies along the stroke (its ``color_profile``; its ``profile``'s opacity)."""
+    _, _, _, _, UsdGeom, Vt = _pxr()
+    u = np.asarray(params, np.float64)
+    put = []
+    if style.color_profile is not None:
+        put.append((curve.CreateDisplayColorPrimvar, Vt.Vec3fArray.FromNumpy(style.colors_at(u).astype(np.float32))))
+    if style.profile is not None:
+        a = np.clip(style.opacity * style.factors_at(u)[1], 0.0, 1.0)
+        put.append((curve.CreateDisplayOpacityPrimvar, Vt.FloatArray.FromNumpy(a.astype(np.float32))))
+    for make, value in put:
+        pv = make(UsdGeom.Tokens.vertex)
+        if code is None:
+            pv.Set(value)
+        else:
+            pv.Set(value, code)
 
 
 def _point_velocities(curves, seconds) -> list:
@@ -207,9 +235,25 @@ def write_usd_curves(
                     else:
                         attr.Set(v, code)
             w = world_width(s, cam0, image_width) if cam0 is not None else s.style.width
-            curve.CreateWidthsAttr(Vt.FloatArray([float(w)]))
-            curve.SetWidthsInterpolation(UsdGeom.Tokens.constant)
+            w_attr = curve.CreateWidthsAttr()
+            if s.style.profile is None:
+                w_attr.Set(Vt.FloatArray([float(w)]))
+                curve.SetWidthsInterpolation(UsdGeom.Tokens.constant)
+            else:  # per control point, at its Greville abscissa (every time code when the knots change)
+                curve.SetWidthsInterpolation(UsdGeom.Tokens.vertex)
             _look(curve, s)
+            reach = float(w) * (1.0 if s.style.profile is None else max(1.0, max(n[1] for n in s.style.profile)))
+            if s.style.varies:
+                for code, (_, strokes) in zip(codes, frames) if varying else [(None, frames[0])]:
+                    c = strokes[i]
+                    u = greville(c.knots, c.degree)
+                    if s.style.profile is not None:
+                        wv = Vt.FloatArray.FromNumpy((float(w) * s.style.factors_at(u)[0]).astype(np.float32))
+                        if code is None:
+                            w_attr.Set(wv)
+                        else:
+                            w_attr.Set(wv, code)
+                    vertex_look(curve, s.style, u, code)
             pts_attr = curve.CreatePointsAttr()
             ext_attr = curve.CreateExtentAttr()
             if velocities:
@@ -221,7 +265,7 @@ def write_usd_curves(
                 pts_attr.Set(Vt.Vec3fArray.FromNumpy(pts.astype(np.float32)), code)
                 if velocities:
                     vel_attr.Set(Vt.Vec3fArray.FromNumpy(vel[k].astype(np.float32)), code)
-                lo, hi = pts.min(axis=0) - w / 2, pts.max(axis=0) + w / 2
+                lo, hi = pts.min(axis=0) - reach / 2, pts.max(axis=0) + reach / 2
                 ext_attr.Set(Vt.Vec3fArray([Gf.Vec3f(*lo.tolist()), Gf.Vec3f(*hi.tolist())]), code)
         layer.Save()
         del stage, layer
