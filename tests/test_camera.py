@@ -183,6 +183,11 @@ def test_demo_bird_camera(tmp_path):
         cam = track.at(f / scenes.FPS)
         np.testing.assert_allclose(cam.camera_to_world, scenes.camera_matrix(f), atol=1e-9)
         assert cam.focal_length == 35 and cam.aspect == pytest.approx(16 / 9)
+        ours = scenes.scene_camera(f)  # the analytic camera the scene authors
+        np.testing.assert_allclose(ours.camera_to_world, cam.camera_to_world, atol=1e-9)
+        lens = ("focal_length", "horizontal_aperture", "vertical_aperture")
+        assert [getattr(ours, k) for k in lens] == pytest.approx([getattr(cam, k) for k in lens])
+        assert tuple(ours.clipping_range) == pytest.approx(tuple(cam.clipping_range))
         px, depth = cam.world_to_pixel(scenes.bird_points(f), 1920, 1080)
         # the tracking camera frames the bird: in front, inside the image
         assert np.all(depth > 40) and np.all(depth < 80)

@@ -223,7 +223,10 @@ def test_the_sky_has_parallax_layers():
     from vdbflow.app import demo, scenes
 
     sky = demo.shot_sky("glide")
-    cam0, cam1 = demo._demo_camera(1.0), demo._demo_camera(25.0)  # 1 s apart: the camera moved 56 units
+    cam0, cam1 = (
+        scenes.scene_camera(1.0, "glide"),
+        scenes.scene_camera(25.0, "glide"),
+    )  # 1 s apart: the camera moved 56 units
     a0, a1 = sky.render(cam0, 240, 135), sky.render(cam1, 240, 135)
     # the near layers (hills, near clouds) change more than the far ones between the two frames:
     # project each layer's anchor points and compare how far they slide on screen

@@ -8,7 +8,6 @@ import pytest
 from pxr import Usd, UsdGeom
 
 from vdbflow.app import metrics, scenes
-from vdbflow.core.camera import Camera
 from vdbflow.adapters.usd.stage import camera_path, stage_motion
 
 
@@ -101,15 +100,7 @@ def test_tracking_camera_only_translates_and_stays_orthogonal_to_the_flight(shot
     assert (span > 2.5).all() and (span < 20).all(), span
 
 
-def _camera(tc, shot):
-    lens = scenes.CAMERA_LENS
-    return Camera(
-        scenes.camera_matrix(tc, shot),
-        focal_length=lens["focalLength"],
-        horizontal_aperture=lens["horizontalAperture"],
-        vertical_aperture=lens["verticalAperture"],
-        clipping_range=lens["clippingRange"],
-    )
+_camera = scenes.scene_camera
 
 
 def _tip_path_cusp_frames(shot, seconds):

@@ -36,15 +36,7 @@ SHOTS = {
 }
 
 
-def camera(tc: float, shot: str) -> Camera:
-    lens = scenes.CAMERA_LENS
-    return Camera(
-        scenes.camera_matrix(tc, shot),
-        focal_length=lens["focalLength"],
-        horizontal_aperture=lens["horizontalAperture"],
-        vertical_aperture=lens["verticalAperture"],
-        clipping_range=lens["clippingRange"],
-    )
+camera = scenes.scene_camera
 
 
 def past_path(cam: Camera, vertex: int, seconds: float, shot: str, samples: int = 9):

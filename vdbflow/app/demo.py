@@ -915,21 +915,6 @@ def accuracy_test(
     }
 
 
-def _demo_camera(time_code: float, shot: str = "glide"):
-    """The demo camera from the scene's analytic track (defined at any time code)."""
-    from . import scenes
-    from ..core.camera import Camera
-
-    lens = scenes.CAMERA_LENS
-    return Camera(
-        scenes.camera_matrix(time_code, shot),
-        focal_length=lens["focalLength"],
-        horizontal_aperture=lens["horizontalAperture"],
-        vertical_aperture=lens["verticalAperture"],
-        clipping_range=lens["clippingRange"],
-    )
-
-
 def compare_2d(out: Path, res3d, key: Path, st: DemoSettings, *, first: int, last: int, progress: bool):
     """The thesis's 2D path (section 4.1) on the demo: motion-vector images of the bird, imported as a
     one-layer field, the same key frame advected through it, shown beside the 3D result
@@ -964,8 +949,8 @@ def field_2d(out: Path, key: Path, st: DemoSettings, *, first: int, last: int, p
             scenes.bird_points(f, st.shot),
             scenes.bird_points(f + 1, st.shot),
             tris,
-            _demo_camera(f, st.shot),
-            _demo_camera(f + 1, st.shot),
+            scenes.scene_camera(f, st.shot),
+            scenes.scene_camera(f + 1, st.shot),
             w2,
             h2,
         )
@@ -982,6 +967,7 @@ def compare_sheet(out: Path, res3d, res2, st: DemoSettings, *, first: int, last:
     """
     from ..draw.preview import thumbnail
     from ..draw.render import display_list, rasterize
+    from . import scenes
     from .render import write_contact_sheet
 
     w2, h2 = max(2, st.width // 2), max(2, st.height // 2)
@@ -999,7 +985,7 @@ def compare_sheet(out: Path, res3d, res2, st: DemoSettings, *, first: int, last:
         tiles.append(thumbnail(_over(top, backdrop(f, cam, st.width, st.height, st.shot, sky=sky)), max_width=w2))
         t2, ss2 = f2[f]
         top2 = rasterize(display_list(ss2, res2.camera.at(t2), w2, h2), w2, h2)
-        cam2 = _demo_camera(f, st.shot)
+        cam2 = scenes.scene_camera(f, st.shot)
         tiles.append(thumbnail(_over(top2, backdrop(f, cam2, w2, h2, st.shot, sky=sky)), max_width=w2))
     sheet = out / "compare_2d.png"
     # tiles must share one size: thumbnails of the 3D frames may differ by a pixel from the 2D ones

@@ -454,6 +454,21 @@ CAMERA_LENS = {
 }
 
 
+def scene_camera(time_code: float, shot: str | Shot = DEFAULT_SHOT):
+    """The shot's camera at ``time_code`` from its analytic track (defined at any time code): the
+    :class:`~vdbflow.core.camera.Camera` the scene authors on :data:`CAMERA`."""
+    from ..core.camera import Camera
+
+    lens = CAMERA_LENS
+    return Camera(
+        camera_matrix(time_code, shot),
+        focal_length=lens["focalLength"],
+        horizontal_aperture=lens["horizontalAperture"],
+        vertical_aperture=lens["verticalAperture"],
+        clipping_range=lens["clippingRange"],
+    )
+
+
 def write_bird_scene(
     path, *, frames: int = FRAMES, preroll: int = 0, samples_per_frame: int = 1, shot: str | Shot = DEFAULT_SHOT
 ) -> Path:
