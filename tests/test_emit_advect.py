@@ -328,8 +328,30 @@ def test_emit_errors(cache, tmp_path):
     key = keyframe(tmp_path / "key.json", [contrail("tip")])
     with pytest.raises(StrokeError, match="emit must be one of attr, auto, none"):
         advect_keyframe(cache, key, CAM, emit="some")
-    with pytest.raises(StrokeError, match="samples='dense'.*--emit none"):
+    with pytest.raises(StrokeError, match=r"key.json: emitted strokes \('tip'\) need samples='dense'.*--emit none"):
         advect_keyframe(cache, key, CAM, refit=Refit(samples="control"))
+    with pytest.raises(StrokeError, match=r"emitted strokes \(emit='auto'\) need samples='dense'"):
+        advect_keyframe(
+            cache,
+            keyframe(tmp_path / "k2.json", [contrail("tip", end=None)]),
+            CAM,
+            emit="auto",
+            refit=Refit(samples="control"),
+        )
+
+
+def test_control_points_and_emitted_strokes_on_the_command_line(cache, tmp_path, capsys):
+    """``--samples control`` refuses emitted strokes with the reason and the way out; carried strokes
+    (``--emit none``) are carried as control points as before."""
+    key = keyframe(tmp_path / "key.json", [contrail("tip"), contrail("free", end=None)])
+    cam = "eye=0,0,20;target=0,0,0;focal=50;aperture=36x24;clip=0.1,1000"
+    args = ["advect", str(cache), "--keyframe", str(key), "--camera", cam, "--samples", "control"]
+    assert main(args + ["--out", str(tmp_path / "a.npz")]) == 1
+    err = capsys.readouterr().err
+    assert "error: " in err and "('tip') need samples='dense' (--samples dense)" in err and "--emit none" in err
+    assert main(args + ["--emit", "none", "--out", str(tmp_path / "b.npz")]) == 0
+    res = load_result(tmp_path / "b.npz")
+    assert res.sample_params is None and res.points_carried() == f"{sum(s.count for s in res.strokes)} control points"
 
 
 def test_cli_end_to_end(cache, tmp_path, capsys):

@@ -152,9 +152,13 @@ def advect_keyframe(
         raise StrokeError(f"emit must be one of {', '.join(EMIT_CHOICES)}, got {emit!r}")
     marked = emit == "attr" and any(s.emission is not None for s in kf.strokes)
     if (marked or emit == "auto") and refit.samples != "dense":
+        # a trail is made anew at every sample from its anchor's path (docs/strokes.md, Emitted strokes):
+        # it has no control points to carry, and carrying the drawn ones is what a trail must not be
+        which = ", ".join(repr(s.name) for s in kf.strokes if s.emission is not None) if marked else "emit='auto'"
         raise StrokeError(
-            f"emitted strokes need samples='dense' (control points carry every stroke): use emit='none' "
-            f"(--emit none){' or remove data-emit' if marked else ''}"
+            f"{kf.path or 'the key frame'}: emitted strokes ({which}) need samples='dense' (--samples dense): a "
+            "trail is made anew at every sample from its anchor's path, not carried as control points; with "
+            f"samples='control' use emit='none' (--emit none){' or remove data-emit' if marked else ''}"
         )
     if emit == "auto" and key_b is not None:
         raise StrokeError("emit='auto' picks strokes on a single key: with two keys mark them (data-emit) instead")
