@@ -157,6 +157,17 @@ def test_profile_from_per_point_values():
         profile_at_points(knots, 1, widths=[1, 2])
 
 
+def test_greville_abscissae():
+    # each control point's parameter: the mean of the degree knots after its first
+    knots = np.array([0, 0, 0, 0, 0.25, 0.5, 1, 1, 1, 1.0])
+    want = [np.mean(knots[i + 1 : i + 4]) for i in range(6)]
+    np.testing.assert_array_equal(greville(knots, 3), want)
+    np.testing.assert_array_equal(greville(knots, 3, 6), want)
+    assert greville(knots, 3)[[0, -1]].tolist() == [0.0, 1.0]  # clamped: the ends at the domain's ends
+    assert greville([0, 0.5, 1.0], 1).tolist() == [0.5]
+    assert greville([0, 0.5, 1.0], 0).tolist() == [0.0, 0.5]  # degree 0: the knots
+
+
 def test_style_colour_profile_validation_colours_and_roundtrip():
     st = StrokeStyle(color=(0.5, 0, 0.5), color_profile=[(0, 1, 0, 0), (2, 0, 0, 1)])
     assert st.color_profile == ((0.0, 1.0, 0.0, 0.0), (2.0, 0.0, 0.0, 1.0)) and st.varies

@@ -47,6 +47,7 @@ __all__ = [
     "Stroke2D",
     "evaluate_nurbs",
     "bspline_basis",
+    "greville",
     "line_piece",
     "quadratic_piece",
     "cubic_piece",
@@ -56,7 +57,6 @@ __all__ = [
     "strokes_over_time",
     "profile_at_points",
     "color_profile_at_points",
-    "greville",
 ]
 
 #: the largest number of control points a stroke may have
@@ -368,15 +368,6 @@ def profile_at_points(knots, degree: int, widths=None, opacities=None) -> tuple 
     return _profile(np.stack([u, wf, of], axis=1))
 
 
-def greville(knots, degree: int) -> np.ndarray:
-    """The Greville abscissae of a curve's control points (K,): each point's parameter on the curve
-    (the mean of its ``degree`` inner knots; a degree-0 curve's own knots)."""
-    kn = np.asarray(knots, dtype=np.float64).reshape(-1)
-    p = int(degree)
-    k = len(kn) - p - 1
-    return np.array([kn[i + 1 : i + p + 1].mean() for i in range(k)]) if p > 0 else kn[:k].copy()
-
-
 def color_profile_at_points(knots, degree: int, colors) -> tuple | None:
     """A :attr:`StrokeStyle.color_profile` from colours (K, 3) at a curve's control points (a Grease
     Pencil stroke's vertex colours), each at the point's Greville abscissa; None when they are all the
@@ -432,6 +423,29 @@ def _check_nurbs(points, weights, degree, knots, dim: int, name: str):
     for a in (p, w, t):
         a.setflags(write=False)
     return p, w, degree, t
+
+
+def greville(knots, degree: int, count: int | None = None) -> np.ndarray:
+    """The Greville abscissae of a B-spline's control points: each the mean of the ``degree`` knots
+    after its first (its parameter on a degree-1 curve); degree 0: the knots themselves.
+
+    Parameters
+    ----------
+    knots : ndarray of shape (K + degree + 1,)
+    degree : int
+    count : int or None
+        The control points ``K`` (default: from the knots).
+
+    Returns
+    -------
+    ndarray of shape (K,)
+    """
+    kn = np.asarray(knots, dtype=np.float64).reshape(-1)
+    p = int(degree)
+    k = len(kn) - p - 1 if count is None else int(count)
+    if p == 0:
+        return kn[:k].copy()
+    return kn[np.arange(k)[:, None] + np.arange(1, p + 1)[None, :]].mean(axis=1)
 
 
 def bspline_basis(knots, degree: int, u) -> tuple[np.ndarray, np.ndarray]:
