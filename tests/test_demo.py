@@ -223,7 +223,10 @@ def test_the_sky_has_parallax_layers():
     from vdbflow.app import demo, scenes
 
     sky = demo.shot_sky("glide")
-    cam0, cam1 = demo._demo_camera(1.0), demo._demo_camera(25.0)  # 1 s apart: the camera moved 56 units
+    cam0, cam1 = (
+        scenes.scene_camera(1.0, "glide"),
+        scenes.scene_camera(25.0, "glide"),
+    )  # 1 s apart: the camera moved 56 units
     a0, a1 = sky.render(cam0, 240, 135), sky.render(cam1, 240, 135)
     # the near layers (hills, near clouds) change more than the far ones between the two frames:
     # project each layer's anchor points and compare how far they slide on screen
@@ -285,6 +288,23 @@ def test_rerun_reuses_valid_stages(demo_run):
     assert summary["accuracy"]["voxel_size"] == 0.5
     assert notes["export"].startswith("0 written")
     assert (out / "frames" / "strokes.0001.png").stat().st_mtime_ns == before
+
+
+def test_a_missing_page_is_not_reused(demo_run, monkeypatch):
+    """The preview stage's outputs include the page to scrub (view/index.html), here as in the second
+    process: without it the stage is not reported reused, and it is made again."""
+    from vdbflow.app.beside import ENV
+    from vdbflow.app.demo import VIEW_PAGE
+
+    out, _ = demo_run
+    page = out / VIEW_PAGE
+    assert page.is_file()
+    page.unlink()
+    monkeypatch.setenv(ENV, "1")  # no second process: this one judges the stamp and draws the previews
+    summary = run_demo(out, settings=SHORT, quiet=True)
+    notes = {s["name"]: s["note"] for s in summary["stages"]}
+    assert notes["preview"] != "reused" and notes["advect"] == "reused", notes
+    assert page.is_file()
 
 
 def test_demo_cli_as_installed_script(tmp_path):

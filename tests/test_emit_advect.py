@@ -249,6 +249,22 @@ def test_result_checks_the_anchors(result):
         dataclasses.replace(res, emit_anchors=np.array([0, 1, -1]))
 
 
+def test_result_derives_the_anchors_from_its_strokes(result):
+    """The anchors' columns are the strokes' (io.result.anchor_columns): a result made without them has
+    the same as the one advect_keyframe made; a file's are checked against them (above)."""
+    import dataclasses
+
+    from vdbflow.io.result import anchor_columns
+
+    res, _ = result
+    n = res.xyz_ws.shape[1] - 2  # two emitted strokes: their anchors are the last two columns
+    assert anchor_columns(res.strokes, n).tolist() == [n, n + 1, -1]
+    assert anchor_columns(res.strokes[::-1], 7).tolist() == [-1, 7, 8]
+    np.testing.assert_array_equal(dataclasses.replace(res, emit_anchors=None).emit_anchors, res.emit_anchors)
+    carried = [s.replace(emission=None) for s in res.strokes]
+    assert anchor_columns(carried, 3).tolist() == [-1, -1, -1]
+
+
 def test_auto_picks_strokes_with_one_end_on_the_field(cache, tmp_path):
     from _emit_scene import centre, key_pixel
 
@@ -269,6 +285,21 @@ def test_auto_picks_strokes_with_one_end_on_the_field(cache, tmp_path):
     assert res.emit_notes[2].startswith("carried: both ends") and res.emit_notes[3].startswith("carried: neither")
     none = advect_keyframe(cache, keyframe(tmp_path / "k2.json", [contrail("tip")]), CAM, emit="none")
     assert none.emit_anchors is None and none.strokes[0].emission is None
+
+
+def test_auto_notes_follow_each_stroke_not_its_name(cache, tmp_path):
+    """``auto``'s choice is per stroke (emitting.EmitPick: its kind and why), so strokes that share a name
+    each keep their own note: one emitted, one carried."""
+    from _emit_scene import centre, key_pixel
+
+    c = key_pixel(centre(KEY_T))[0]
+    on_body = {"name": "line", "points": [list(c + [-3, -3]), list(c + [-1, -3]), list(c + [1, -3]), list(c + [3, -3])]}
+    key = keyframe(tmp_path / "same.json", [contrail("line", end=None, dx=-0.8), on_body])
+    res = advect_keyframe(cache, key, CAM, emit="auto")
+    assert [s.emission.end if s.emission else None for s in res.strokes] == ["start", None]
+    assert res.emit_notes[0].startswith("emitted from its start: that end is on the moving field"), res.emit_notes
+    assert "screen speed after the key)" in res.emit_notes[0] and res.emit_notes[0].endswith("(follows the emitter)")
+    assert res.emit_notes[1] == "carried: both ends on the moving field", res.emit_notes
 
 
 def test_auto_judges_the_ends_on_the_character_not_on_its_wake(tmp_path):
@@ -304,8 +335,30 @@ def test_emit_errors(cache, tmp_path):
     key = keyframe(tmp_path / "key.json", [contrail("tip")])
     with pytest.raises(StrokeError, match="emit must be one of attr, auto, none"):
         advect_keyframe(cache, key, CAM, emit="some")
-    with pytest.raises(StrokeError, match="samples='dense'.*--emit none"):
+    with pytest.raises(StrokeError, match=r"key.json: emitted strokes \('tip'\) need samples='dense'.*--emit none"):
         advect_keyframe(cache, key, CAM, refit=Refit(samples="control"))
+    with pytest.raises(StrokeError, match=r"emitted strokes \(emit='auto'\) need samples='dense'"):
+        advect_keyframe(
+            cache,
+            keyframe(tmp_path / "k2.json", [contrail("tip", end=None)]),
+            CAM,
+            emit="auto",
+            refit=Refit(samples="control"),
+        )
+
+
+def test_control_points_and_emitted_strokes_on_the_command_line(cache, tmp_path, capsys):
+    """``--samples control`` refuses emitted strokes with the reason and the way out; carried strokes
+    (``--emit none``) are carried as control points as before."""
+    key = keyframe(tmp_path / "key.json", [contrail("tip"), contrail("free", end=None)])
+    cam = "eye=0,0,20;target=0,0,0;focal=50;aperture=36x24;clip=0.1,1000"
+    args = ["advect", str(cache), "--keyframe", str(key), "--camera", cam, "--samples", "control"]
+    assert main(args + ["--out", str(tmp_path / "a.npz")]) == 1
+    err = capsys.readouterr().err
+    assert "error: " in err and "('tip') need samples='dense' (--samples dense)" in err and "--emit none" in err
+    assert main(args + ["--emit", "none", "--out", str(tmp_path / "b.npz")]) == 0
+    res = load_result(tmp_path / "b.npz")
+    assert res.sample_params is None and res.points_carried() == f"{sum(s.count for s in res.strokes)} control points"
 
 
 def test_cli_end_to_end(cache, tmp_path, capsys):
@@ -327,20 +380,22 @@ def test_cli_end_to_end(cache, tmp_path, capsys):
     assert 'BasisCurves "tip"' in (o / "strokes.usda").read_text()  # (the default --usd-curves basis)
 
 
-def test_the_trails_width_and_opacity_are_the_drawings_read_as_age(cache, tmp_path):
-    """A drawn profile (wide and opaque at the anchor, thin and faint at the tail) on an emitted trail
-    far from the key: where the trail is the anchor's path of ``age`` seconds ago, it is drawn as the
-    drawing is at that arc-length fraction from its anchor; carried along a carried stroke by its
-    parameter; and it survives the result file."""
+def test_the_trails_width_opacity_and_colour_are_the_drawings_read_as_age(cache, tmp_path):
+    """A drawn profile (wide, opaque and red at the anchor, thin, faint and blue at the tail) on an
+    emitted trail far from the key: where the trail is the anchor's path of ``age`` seconds ago, it is
+    drawn as the drawing is at that arc-length fraction from its anchor; carried along a carried stroke
+    by its parameter; and it survives the result file."""
     from vdbflow.draw.emit import drawn_at_ages
     from vdbflow.draw.render import display_list
     from vdbflow.io.keyframes import read_keyframe
 
     prof = [[0.0, 1.0, 1.0], [1.0, 0.1, 0.2]]  # u = 0 (the anchor of emit="start") .. 1 (the tail)
     strokes = [contrail("tip"), contrail("back", end="end"), contrail("free", end=None)]
+    colors = [[0.0, 1.0, 0.0, 0.0], [1.0, 0.0, 0.0, 1.0]]  # red at the anchor, blue at the tail
     for d in strokes:
-        d["style"] = {"color": [1, 0, 0], "width": 6, "profile": prof}
+        d["style"] = {"color": [1, 0, 0], "width": 6, "profile": prof, "color_profile": colors}
     strokes[1]["style"]["profile"] = [[0.0, 0.1, 0.2], [1.0, 1.0, 1.0]]  # its anchor is its end, u = 1
+    strokes[1]["style"]["color_profile"] = [[0.0, 0.0, 0.0, 1.0], [1.0, 1.0, 0.0, 0.0]]
     key = keyframe(tmp_path / "k.json", strokes)
     res = advect_keyframe(cache, key, CAM)
     drawn = {s.name: s for s in read_keyframe(key).strokes}
@@ -349,12 +404,13 @@ def test_the_trails_width_and_opacity_are_the_drawings_read_as_age(cache, tmp_pa
     back = load_result(p)
     assert [s.style for s in back.strokes] == [s.style for s in res.strokes]
     assert back.strokes[0].style.profile == tuple(tuple(n) for n in prof)
+    assert back.strokes[0].style.color_profile == tuple(tuple(n) for n in colors)
     for m, name in enumerate(("tip", "back")):
         T = res.strokes[m].emission.trail
         i = far_from_key(res, T)[-1]
         t = res.times[i]
         (item,) = display_list([back.strokes_at(i)[m]], CAM, W, H, per_span=64)
-        poly, ws, ops = item.polylines[0], item.widths[0], item.opacities[0]
+        poly, ws, ops, cs = item.polylines[0], item.widths[0], item.opacities[0], item.colors[0]
         end = res.strokes[m].emission.end
         for age in (0.0, 0.5, 1.0):
             where = path_px(res, m, t - age * T, 0.0)[0]  # the anchor's position age * T ago
@@ -364,6 +420,7 @@ def test_the_trails_width_and_opacity_are_the_drawings_read_as_age(cache, tmp_pa
             wf, of = drawn[name].style.factors_at(u)
             assert ws[j] == pytest.approx(6 * wf[0], abs=0.15), (name, age)
             assert ops[j] == pytest.approx(of[0], abs=0.03), (name, age)
+            np.testing.assert_allclose(cs[j], [1 - age, 0, age], atol=0.03, err_msg=f"{name} at age {age}")
         assert ws.max() == pytest.approx(6, abs=0.1) and ws.min() == pytest.approx(0.6, abs=0.1)
     # the carried stroke: by its samples' parameter, its start wide and its end thin wherever it goes
     (item,) = display_list([back.strokes_at(len(res.times) - 1)[2]], CAM, W, H, per_span=64)

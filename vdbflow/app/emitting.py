@@ -26,6 +26,7 @@ from ..core.errors import StrokeError
 __all__ = [
     "EMIT_CHOICES",
     "EMIT_REFIT",
+    "EmitPick",
     "choose_emissions",
     "centre_anchors",
     "anchor_candidates",
@@ -86,7 +87,16 @@ def _rest_behind(act, stroke, stroke2d, camera, end: int, u) -> list:
     return out
 
 
-def choose_emissions(lifted, emit: str, *, support=None, strokes2d=None, camera=None) -> tuple[list, dict]:
+@dataclasses.dataclass(frozen=True)
+class EmitPick:
+    """How ``emit="auto"`` chose one stroke (:func:`choose_emissions`): ``kind`` ``"emitted"`` or
+    ``"carried"``, and ``why``, a sentence for the result's ``emit_notes``."""
+
+    kind: str
+    why: str
+
+
+def choose_emissions(lifted, emit: str, *, support=None, strokes2d=None, camera=None) -> tuple[list, list]:
     """The lifted strokes with their emissions as ``emit`` chooses, and why for each ``auto`` pick.
 
     ``auto`` makes emitted every unmarked open stroke with exactly one end on the field and at most
@@ -114,8 +124,8 @@ def choose_emissions(lifted, emit: str, *, support=None, strokes2d=None, camera=
     Returns
     -------
     strokes : list of Stroke
-    picks : dict
-        ``name -> sentence`` for every stroke ``auto`` made emitted, or left carried and why.
+    picks : list of EmitPick or None
+        Per stroke, how ``auto`` chose it (None: the drawing's own mark, or ``attr`` / ``none``).
     """
     from ..core.strokes import Emission
     from ..draw.lift import ActiveSet
@@ -123,16 +133,19 @@ def choose_emissions(lifted, emit: str, *, support=None, strokes2d=None, camera=
     if emit not in EMIT_CHOICES:
         raise StrokeError(f"emit must be one of {', '.join(EMIT_CHOICES)}, got {emit!r}")
     if emit == "none":
-        return [s if s.emission is None else dataclasses.replace(s, emission=None) for s in lifted], {}
+        return [s if s.emission is None else dataclasses.replace(s, emission=None) for s in lifted], [None] * len(
+            lifted
+        )
     if emit == "attr":
-        return list(lifted), {}
+        return list(lifted), [None] * len(lifted)
     if support is None:
         raise StrokeError("emit='auto' needs the motion field at the key (a 3D cache)")
     act = support if isinstance(support, ActiveSet) else ActiveSet(support)
-    out, picks = [], {}
+    out, picks = [], []
     for m, s in enumerate(lifted):
         if s.emission is not None or s.closed:
             out.append(s)
+            picks.append(None)
             continue
         u = np.linspace(*s.domain, 33)
         on = _on_field(act, s.evaluate(u))
@@ -153,15 +166,14 @@ def choose_emissions(lifted, emit: str, *, support=None, strokes2d=None, camera=
                     f"{1 - r:.0%} of the rest off it at depth {z:.3g}, a surface behind the nearest along that "
                     f"end's ray (at the nearest, {rest:.0%} of the rest lies on a part in front of it)"
                 )
-            picks[s.name] = why
+            picks.append(EmitPick("emitted", why))
         else:
             out.append(s)
             why = "both ends" if on[0] and on[-1] else "neither end" if not on[0] else "one end"
-            picks[s.name] = f"carried: {why} on the moving field" + (
-                f", {rest:.0%} of the rest on it" if on[0] != on[-1] else ""
-            )
+            on_rest = f", {rest:.0%} of the rest on it" if on[0] != on[-1] else ""
             if behind:
-                picks[s.name] += " (" + ", ".join(f"{r:.0%} at depth {z:.3g}" for z, r in behind) + " behind)"
+                on_rest += " (" + ", ".join(f"{r:.0%} at depth {z:.3g}" for z, r in behind) + " behind)"
+            picks.append(EmitPick("carried", f"carried: {why} on the moving field{on_rest}"))
     return out, picks
 
 
@@ -349,8 +361,8 @@ def choose_anchors(lifted, strokes2d, candidates, times, paths, key_index: int, 
     -------
     choice : list of int
         Per stroke, the chosen candidate (0: today's anchor).
-    notes : dict
-        ``name -> sentence`` saying what was chosen and why (strokes with more than one candidate).
+    notes : list of str
+        Per stroke, a sentence saying what was chosen and why ("" unless it has more than one candidate).
     stretches : list of (ndarray of shape (K, 3)) or None
         Per stroke, the chosen candidate's stretch as the key's camera sees it: pixels x, y and depth,
         the key first (for :func:`onto_recent_path`).
@@ -362,13 +374,13 @@ def choose_anchors(lifted, strokes2d, candidates, times, paths, key_index: int, 
     t_key = float(t[k])
     cam = camera.at(t_key)
     w, h = (float(v) for v in image_size)
-    choice, notes, stretches = [0] * len(lifted), {}, [None] * len(lifted)
+    choice, notes, stretches = [0] * len(lifted), [""] * len(lifted), [None] * len(lifted)
     for m, (zs, s, s2) in enumerate(zip(candidates, lifted, strokes2d)):
         if zs is None or paths[m] is None:
             continue
         if k < 1:
             if len(zs) > 1:
-                notes[s.name] = f"anchor at depth {zs[0]:.3g}, the front surface (no path before the key to choose by)"
+                notes[m] = f"anchor at depth {zs[0]:.3g}, the front surface (no path before the key to choose by)"
             continue
         air = _air(s.emission, camera, t[: k + 1])
         drawn = s2.evaluate(s2.sample_params(32))
@@ -387,7 +399,7 @@ def choose_anchors(lifted, strokes2d, candidates, times, paths, key_index: int, 
         stretches[m] = seen[j] if np.isfinite(scores[j]) else None
         if len(zs) > 1:
             others = ", ".join(f"{z:.3g}: {sc:.3g} px" for z, sc in zip(zs, scores))
-            notes[s.name] = (
+            notes[m] = (
                 f"anchor at depth {zs[j]:.3g}{' (the front surface)' if j == 0 else ''}, of {len(zs)} surfaces along "
                 f"its ray the one whose recent path matches the drawing best ({others})"
             )

@@ -2,7 +2,7 @@
 
 This module owns
 
-* :class:`StrokeStyle` -- colour, opacity, width and fill of a stroke;
+* :class:`StrokeStyle` -- colour, opacity, width and fill of a stroke, and how they vary along it;
 * :class:`Emission` -- what makes a stroke *emitted* (a trail): its attached end,
   its duration and the air that moves what it left behind (``docs/strokes.md``);
 * :class:`Stroke` -- a NURBS curve in world space, control points ``(K, 3)``;
@@ -47,6 +47,7 @@ __all__ = [
     "Stroke2D",
     "evaluate_nurbs",
     "bspline_basis",
+    "greville",
     "line_piece",
     "quadratic_piece",
     "cubic_piece",
@@ -55,6 +56,7 @@ __all__ = [
     "circle_nurbs",
     "strokes_over_time",
     "profile_at_points",
+    "color_profile_at_points",
 ]
 
 #: the largest number of control points a stroke may have
@@ -211,6 +213,12 @@ class StrokeStyle:
         At ``u`` the outline is ``width * factor`` wide and ``opacity * factor`` opaque (at most
         1); factors are finite and >= 0.  None (the default): the same width and opacity all
         along.  :func:`profile_at_points` makes one from per-control-point values.
+    color_profile : tuple of (u, r, g, b) or None
+        Colour along the stroke: nodes at increasing curve parameters ``u`` (read as the
+        ``profile`` is: material, and age on an emitted trail), sRGB-encoded colours in 0..1,
+        interpolated linearly (in sRGB, as an SVG gradient) and held beyond them; where given it
+        replaces ``color`` on the outline (``color`` stays the stroke's one colour where one is
+        needed, e.g. a Grease Pencil material).  None (the default): ``color`` all along.
     """
 
     color: tuple = (0.0, 0.0, 0.0)
@@ -221,10 +229,12 @@ class StrokeStyle:
     canvas_width: float | None = None
     width_depth: float | None = None
     profile: tuple | None = None
+    color_profile: tuple | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "color", _color(self.color, "stroke colour"))
         object.__setattr__(self, "profile", _profile(self.profile))
+        object.__setattr__(self, "color_profile", _color_profile(self.color_profile))
         if self.fill is not None:
             object.__setattr__(self, "fill", _color(self.fill, "fill colour"))
         for name in ("opacity", "fill_opacity"):
@@ -250,6 +260,7 @@ class StrokeStyle:
             "canvas_width": self.canvas_width,
             "width_depth": self.width_depth,
             **({} if self.profile is None else {"profile": [list(n) for n in self.profile]}),
+            **({} if self.color_profile is None else {"color_profile": [list(n) for n in self.color_profile]}),
         }
 
     @classmethod
@@ -272,24 +283,49 @@ class StrokeStyle:
         n = np.asarray(self.profile, dtype=np.float64)
         return np.interp(uu, n[:, 0], n[:, 1]), np.interp(uu, n[:, 0], n[:, 2])
 
+    def colors_at(self, u) -> np.ndarray:
+        """The outline's colours (M, 3) at parameters ``u`` (M,): the :attr:`color_profile`
+        interpolated, or ``color`` everywhere without one."""
+        uu = np.asarray(u, dtype=np.float64).reshape(-1)
+        if self.color_profile is None:
+            return np.tile(np.asarray(self.color, np.float64), (len(uu), 1))
+        n = np.asarray(self.color_profile, dtype=np.float64)
+        return np.stack([np.interp(uu, n[:, 0], n[:, c]) for c in (1, 2, 3)], axis=1)
 
-def _profile(value):
-    """A style's ``profile`` checked and stored as a tuple of float triples (None stays None)."""
+    @property
+    def varies(self) -> bool:
+        """True when width, opacity or colour vary along the stroke."""
+        return self.profile is not None or self.color_profile is not None
+
+
+def _nodes(value, what: str, columns: str, values: str, top: float, rows: str = "nodes"):
+    """A style's nodes along the stroke (``what``: its name; ``columns``: what a row holds) checked and
+    stored as a tuple of float tuples: finite, increasing parameters, values in ``values``
+    (0..``top``); None stays None."""
     if value is None:
         return None
+    k = columns.count(",") + 1
     try:
         n = np.asarray(value, dtype=np.float64)
     except (TypeError, ValueError):
-        raise StrokeError(
-            f"a style's profile must be (u, width factor, opacity factor) triples, got {value!r}"
-        ) from None
-    if n.ndim != 2 or n.shape[1] != 3 or len(n) < 1:
-        raise StrokeError(f"a style's profile must be (u, width factor, opacity factor) triples, got shape {n.shape}")
-    if not np.all(np.isfinite(n)) or np.any(n[:, 1:] < 0):
-        raise StrokeError("a style's profile needs finite parameters and factors >= 0")
+        raise StrokeError(f"a style's {what} must be ({columns}) {rows}, got {value!r}") from None
+    if n.ndim != 2 or n.shape[1] != k or len(n) < 1:
+        raise StrokeError(f"a style's {what} must be ({columns}) {rows}, got shape {n.shape}")
+    if not np.all(np.isfinite(n)) or np.any(n[:, 1:] < 0) or np.any(n[:, 1:] > top):
+        raise StrokeError(f"a style's {what} needs finite parameters and {values}")
     if np.any(np.diff(n[:, 0]) < 0):
-        raise StrokeError("a style's profile needs increasing parameters")
+        raise StrokeError(f"a style's {what} needs increasing parameters")
     return tuple(tuple(float(x) for x in row) for row in n)
+
+
+def _profile(value):
+    """A style's ``profile`` checked and stored as a tuple of float triples (None stays None)."""
+    return _nodes(value, "profile", "u, width factor, opacity factor", "factors >= 0", math.inf, "triples")
+
+
+def _color_profile(value):
+    """A style's ``color_profile`` checked and stored as a tuple of float quadruples (None stays None)."""
+    return _nodes(value, "colour profile", "u, r, g, b", "colours in 0..1", 1.0)
 
 
 def profile_at_points(knots, degree: int, widths=None, opacities=None) -> tuple | None:
@@ -310,10 +346,8 @@ def profile_at_points(knots, degree: int, widths=None, opacities=None) -> tuple 
         The profile, and None when both are uniform (to 1e-9 of their mean), so a uniform stroke
         keeps the uniform style.
     """
-    kn = np.asarray(knots, dtype=np.float64).reshape(-1)
-    p = int(degree)
-    k = len(kn) - p - 1
-    u = np.array([kn[i + 1 : i + p + 1].mean() for i in range(k)]) if p > 0 else kn[:k]
+    u = greville(knots, degree)
+    k = len(u)
 
     def factors(v):
         if v is None:
@@ -332,6 +366,19 @@ def profile_at_points(knots, degree: int, widths=None, opacities=None) -> tuple 
     if w_flat and o_flat:
         return None
     return _profile(np.stack([u, wf, of], axis=1))
+
+
+def color_profile_at_points(knots, degree: int, colors) -> tuple | None:
+    """A :attr:`StrokeStyle.color_profile` from colours (K, 3) at a curve's control points (a Grease
+    Pencil stroke's vertex colours), each at the point's Greville abscissa; None when they are all the
+    same (to 1e-9), so a one-colour stroke keeps the uniform style."""
+    u = greville(knots, degree)
+    c = np.asarray(colors, dtype=np.float64).reshape(-1, 3)
+    if len(c) != len(u):
+        raise StrokeError(f"{len(c)} colours for a curve of {len(u)} control points")
+    if np.all(np.abs(c - c[:1]) <= 1e-9):
+        return None
+    return _color_profile(np.concatenate([u[:, None], np.clip(c, 0.0, 1.0)], axis=1))
 
 
 # -- NURBS evaluation -----------------------------------------------------------------------
@@ -376,6 +423,29 @@ def _check_nurbs(points, weights, degree, knots, dim: int, name: str):
     for a in (p, w, t):
         a.setflags(write=False)
     return p, w, degree, t
+
+
+def greville(knots, degree: int, count: int | None = None) -> np.ndarray:
+    """The Greville abscissae of a B-spline's control points: each the mean of the ``degree`` knots
+    after its first (its parameter on a degree-1 curve); degree 0: the knots themselves.
+
+    Parameters
+    ----------
+    knots : ndarray of shape (K + degree + 1,)
+    degree : int
+    count : int or None
+        The control points ``K`` (default: from the knots).
+
+    Returns
+    -------
+    ndarray of shape (K,)
+    """
+    kn = np.asarray(knots, dtype=np.float64).reshape(-1)
+    p = int(degree)
+    k = len(kn) - p - 1 if count is None else int(count)
+    if p == 0:
+        return kn[:k].copy()
+    return kn[np.arange(k)[:, None] + np.arange(1, p + 1)[None, :]].mean(axis=1)
 
 
 def bspline_basis(knots, degree: int, u) -> tuple[np.ndarray, np.ndarray]:

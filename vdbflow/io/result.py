@@ -33,10 +33,31 @@ from ..core.errors import ResultFileError, SequenceError, StrokeError
 from ..core.files import replacing
 from ..core.strokes import Stroke, StrokeStyle, strokes_over_time
 
-__all__ = ["AdvectResult", "save_result", "load_result", "RESULT_SCHEMA", "RESULT_VERSION"]
+__all__ = ["AdvectResult", "anchor_columns", "save_result", "load_result", "RESULT_SCHEMA", "RESULT_VERSION"]
 
 RESULT_SCHEMA = "vdbflow.result"
 RESULT_VERSION = 3
+
+
+def anchor_columns(strokes, n_samples: int) -> np.ndarray:
+    """Per stroke, the column of the carried points that holds its anchor if it is emitted, else -1.
+
+    The emitted strokes' anchors follow the ``n_samples`` samples, in stroke order: the layout of
+    :attr:`AdvectResult.emit_anchors` (and of the points :func:`vdbflow.app.advect.advect_keyframe`
+    carries).
+
+    Parameters
+    ----------
+    strokes : sequence of Stroke
+    n_samples : int
+        The samples (or control points) carried before the anchors.
+
+    Returns
+    -------
+    ndarray of shape (M,) int64
+    """
+    emitted = np.array([s.emission is not None for s in strokes], bool)
+    return np.where(emitted, n_samples + np.cumsum(emitted, dtype=np.int64) - 1, -1).astype(np.int64)
 
 
 @dataclass(frozen=True, eq=False)
@@ -81,8 +102,9 @@ class AdvectResult:
     emit_anchors : ndarray of shape (M,) int64 or None
         Per stroke, the index in ``xyz_ws``'s second axis of its anchor's trajectory if it is
         emitted (``strokes[m].emission`` set, with its duration), else -1; the anchors follow
-        all the samples.  Emitted strokes have no samples (``sample_counts`` 0).  None: no
-        stroke is emitted.
+        all the samples (:func:`anchor_columns`).  Emitted strokes have no samples
+        (``sample_counts`` 0).  None: no stroke is emitted.  Derived from the strokes when not
+        given; given (a file's), it must be that.
     emit_notes : tuple of str
         Per stroke, how it came to be emitted and its duration chosen ("" for a carried one).
     emit_trail_seconds : ndarray of shape (S, M) or None
@@ -131,9 +153,9 @@ class AdvectResult:
                 object.__setattr__(self, k, v)
             n = len(sp)
         if emitted.any() or self.emit_anchors is not None:
-            ea = np.asarray(self.emit_anchors if self.emit_anchors is not None else [], dtype=np.int64).reshape(-1)
-            want = n + np.cumsum(emitted) - 1
-            if self.sample_params is None or ea.shape != emitted.shape or np.any(ea != np.where(emitted, want, -1)):
+            want = anchor_columns(self.strokes, n)
+            ea = want if self.emit_anchors is None else np.asarray(self.emit_anchors, dtype=np.int64).reshape(-1)
+            if self.sample_params is None or ea.shape != want.shape or np.any(ea != want):
                 raise SequenceError(
                     f"emitted strokes need dense samples and their anchors after the {n} samples, "
                     f"got anchors {ea.tolist()} for {emitted.tolist()}"
@@ -308,6 +330,10 @@ def save_result(path, result: AdvectResult) -> None:
         prof = [np.asarray(st.profile if st.profile is not None else [], np.float64).reshape(-1, 3) for st in styles]
         arrays["style_profile"] = np.concatenate(prof)
         arrays["style_profile_counts"] = np.array([len(q) for q in prof], np.int64)
+    if any(st.color_profile is not None for st in styles):  # colour along strokes: (u, r, g, b) nodes
+        cp = [np.asarray(st.color_profile or [], np.float64).reshape(-1, 4) for st in styles]
+        arrays["style_color_profile"] = np.concatenate(cp)
+        arrays["style_color_profile_counts"] = np.array([len(q) for q in cp], np.int64)
     if result.sample_params is not None:
         arrays["sample_params"] = result.sample_params
         arrays["sample_counts"] = result.sample_counts
@@ -330,6 +356,19 @@ def save_result(path, result: AdvectResult) -> None:
             write_npz(tmp, arrays)
     except OSError as exc:
         raise ResultFileError(f"{p}: cannot write the result ({exc})") from None
+
+
+def _style_nodes(p: str, d, key: str, columns: int, m: int) -> list:
+    """Every stroke's style nodes stored as ``key`` (concatenated rows of ``columns``) and
+    ``key + "_counts"``, or None for a stroke without (and for all when the file has none)."""
+    if key not in d:
+        return [None] * m
+    counts = d[key + "_counts"].astype(np.int64)
+    nodes = d[key].astype(np.float64).reshape(-1, columns)
+    if len(counts) != m or np.any(counts < 0) or counts.sum() != len(nodes):
+        raise ResultFileError(f"{p}: {key.replace('_', ' ')} arrays do not add up")
+    at = np.concatenate([[0], np.cumsum(counts)])
+    return [nodes[at[i] : at[i + 1]] if counts[i] else None for i in range(m)]
 
 
 def load_result(path) -> AdvectResult:
@@ -396,14 +435,8 @@ def load_result(path) -> AdvectResult:
         pc = np.concatenate([[0], np.cumsum(counts)])
         kc = np.concatenate([[0], np.cumsum(counts + degrees + 1)])
         strokes = []
-        profiles = [None] * m
-        if "style_profile" in d:
-            pcounts = d["style_profile_counts"].astype(np.int64)
-            nodes = d["style_profile"].astype(np.float64).reshape(-1, 3)
-            if len(pcounts) != m or np.any(pcounts < 0) or pcounts.sum() != len(nodes):
-                raise ResultFileError(f"{p}: style profile arrays do not add up")
-            at = np.concatenate([[0], np.cumsum(pcounts)])
-            profiles = [nodes[at[i] : at[i + 1]] if pcounts[i] else None for i in range(m)]
+        profiles = _style_nodes(p, d, "style_profile", 3, m)
+        color_profiles = _style_nodes(p, d, "style_color_profile", 4, m)
         for i in range(m):
             fill = d["style_fill"][i]
             cw = float(d["style_canvas_width"][i])
@@ -417,6 +450,7 @@ def load_result(path) -> AdvectResult:
                 canvas_width=None if math.isnan(cw) else cw,
                 width_depth=None if math.isnan(wd) else wd,
                 profile=profiles[i],
+                color_profile=color_profiles[i],
             )
             strokes.append(
                 Stroke(
