@@ -221,3 +221,76 @@ def test_display_lists_made_frame_by_frame_make_the_same_page():
     assert view_page(res, lists=lists) == view_page(res)
     with pytest.raises(VdbflowError, match="1 display lists for 4 frames"):
         view_page(res, lists=lists[:1])
+
+
+def _styled_result(tmp_path) -> Path:
+    """A result whose strokes vary along them: the ring's width and opacity, the tail's colour, width
+    and opacity (its own curve parameter 0 .. 1)."""
+    import dataclasses
+
+    from tests.test_cmd_advect_render import synthetic_result
+    from vdbflow.io.result import save_result
+
+    res = synthetic_result()
+    ring, tail = res.strokes
+    ring = dataclasses.replace(ring, style=dataclasses.replace(ring.style, width=6, profile=((0, 1, 1), (4, 0.3, 0.4))))
+    tail = dataclasses.replace(
+        tail,
+        style=dataclasses.replace(
+            tail.style,
+            width=8,
+            canvas_width=res.image_size[0],
+            profile=((0, 1, 1), (1, 0.25, 0.5)),
+            color_profile=((0, 1, 0, 0), (0.5, 1, 1, 0), (1, 0, 0, 1)),
+        ),
+    )
+    p = tmp_path / "styled.npz"
+    save_result(p, dataclasses.replace(res, strokes=(ring, tail)))
+    return p
+
+
+def test_the_page_carries_width_opacity_and_colour_along_a_stroke(tmp_path):
+    from vdbflow.app.view import frame_json
+
+    res = load_result(_styled_result(tmp_path))
+    _, t, strokes = res.frame_list()[0]
+    items = frame_json(res, strokes, t)
+    tail = [it for it in items if it[0] == 1 and it[1] == "s"]
+    ring = [it for it in items if it[0] == 0 and it[1] == "s"]
+    assert tail and ring and all(len(it) == 6 for it in tail + ring)
+    n, per = tail[0][5]
+    assert n == 5 and len(per) == len(tail[0][4])  # width, opacity, r, g, b per point, per polyline
+    v = np.array(per[0]).reshape(-1, 5)
+    assert len(v) == len(tail[0][4][0]) // 2
+    np.testing.assert_allclose(v[0], [8, 1, 1, 0, 0], atol=1e-3)  # wide, opaque, red at its start
+    np.testing.assert_allclose(v[-1], [2, 0.5, 0, 0, 1], atol=1e-3)  # thin, faint, blue at its end
+    assert ring[0][5][0] == 2  # width and opacity only
+    fill = [it for it in items if it[1] == "f"]
+    assert fill and all(len(it) == 5 for it in fill)  # fills as before
+
+
+@pytest.mark.browser
+def test_the_page_in_chromium_draws_the_look_along_a_stroke_as_render_does(tmp_path, browser):
+    import imageio.v3 as iio
+
+    res = _styled_result(tmp_path)
+    assert main(["view", str(res), "--out", str(tmp_path / "v")]) == 0
+    assert main(["render", str(res), "--out", str(tmp_path / "r"), "--formats", "png", "--quiet"]) == 0
+    browser.get((tmp_path / "v" / "index.html").as_uri())
+    frames = browser.execute_script("return D.frames")
+    slider = browser.find_element("id", "frame")
+    for i, f in enumerate(frames):
+        browser.execute_script(
+            "arguments[0].value = arguments[1]; arguments[0].dispatchEvent(new Event('input'))", slider, i
+        )
+        url = browser.execute_script("return document.getElementById('strokes').toDataURL('image/png')")
+        page = _premultiplied(iio.imread(base64.b64decode(url.split(",", 1)[1])))
+        ref = _premultiplied(iio.imread(tmp_path / "r" / f"strokes.{int(f):04d}.png"))
+        drawn = (page[..., 3] > 0) | (ref[..., 3] > 0)
+        assert drawn.sum() > 200
+        off = np.abs(page - ref).max(axis=2)[drawn] > 32 / 255
+        assert off.mean() <= 0.01, f"frame {f:g}: {off.mean():.1%} of the stroke pixels differ"
+        # the colours where both are solid (unpremultiplied): the tail's red .. yellow .. blue, the ring's
+        solid = (page[..., 3] > 0.5) & (ref[..., 3] > 0.5)
+        hue = np.abs(page[solid, :3] / page[solid, 3:] - ref[solid, :3] / ref[solid, 3:])
+        assert solid.sum() > 100 and np.median(hue) < 0.02 and hue.max() < 0.25

@@ -123,6 +123,32 @@ def test_a_profile_imports_as_radius_and_opacity_along_the_stroke(bpy, tmp_path)
     np.testing.assert_allclose(o, 1 - 0.5 * u, atol=1e-6)
 
 
+def test_a_colour_profile_imports_as_vertex_colours_along_the_stroke(bpy, tmp_path):
+    import dataclasses
+
+    from tests.test_cmd_advect_render import synthetic_result
+    from vdbflow.io.result import save_result
+    from vdbflow.blender.gpencil import _srgb_to_linear, import_result
+
+    res = synthetic_result()
+    tail = res.strokes[1]
+    st = dataclasses.replace(tail.style, color_profile=((0.0, 1.0, 0.0, 0.0), (1.0, 0.0, 0.5, 1.0)))
+    save_result(
+        tmp_path / "r.npz", dataclasses.replace(res, strokes=(res.strokes[0], dataclasses.replace(tail, style=st)))
+    )
+    obj = import_result(tmp_path / "r.npz", meters_per_unit=1.0, up_axis="Y")
+    d = obj.data.layers[0].get_frame_at(1).drawing
+    cols = np.zeros(len(d.attributes["vertex_color"].data) * 4, np.float32)
+    d.attributes["vertex_color"].data.foreach_get("color", cols)
+    cols = cols.reshape(-1, 4)
+    n0 = len(d.strokes[0].points)
+    first, second = cols[:n0], cols[n0:]
+    assert np.all(first[:, 3] == 0)  # the uniform stroke keeps its material's colour
+    u = np.linspace(0.0, 1.0, len(second))  # the points are at equal parameter steps along the one span
+    np.testing.assert_allclose(second[:, 3], 1.0)
+    np.testing.assert_allclose(second[:, :3], _srgb_to_linear(np.c_[1 - u, 0.5 * u, u]), atol=1e-6)
+
+
 def _draw(bpy, points_list, *, cyclic=(), name="drawn", frame=5):
     gp = bpy.data.grease_pencils_v3.new(name)
     obj = bpy.data.objects.new(name, gp)
@@ -189,6 +215,37 @@ def test_pressure_and_strength_export_as_width_and_opacity_along_the_stroke(bpy,
     )
     assert tapered.style.opacity == pytest.approx(0.6)
     assert even.style.profile is None  # uniform points: the uniform style, as before
+
+
+def test_vertex_colours_export_as_colour_along_the_stroke(bpy, tmp_path):
+    from vdbflow import read_keyframe
+    from vdbflow.core.camera import Camera
+    from vdbflow.blender.gpencil import export_keyframe
+
+    cam = Camera.look_at((0, 0, 20), (0, 0, 0), focal_length=50, horizontal_aperture=36, vertical_aperture=24)
+    pts = np.array([[-3.0, 0, 0], [0, 1, 0], [3, 0, 0]])
+    obj = _draw(bpy, [pts, pts + [0, -2, 0]])
+    d = obj.data.layers[0].frames[0].drawing
+    a = d.attributes.new("vertex_color", "FLOAT_COLOR", "POINT")
+    # the first stroke: red, half red over the material's blue, nothing (the material's blue); the second: none
+    vc = np.array([[1, 0, 0, 1], [1, 0, 0, 0.5], [0, 0, 0, 0]] + [[0, 0, 0, 0]] * 3, np.float32)
+    a.data.foreach_set("color", vc.ravel())
+    export_keyframe(
+        obj, tmp_path / "k.json", frame=5, camera=cam, width=640, height=426.67, meters_per_unit=1.0, up_axis="Z"
+    )
+    tinted, plain = read_keyframe(tmp_path / "k.json").strokes
+    mat = np.array([0.0, 0.2140, 1.0])  # linear
+    mixed = np.array([[1, 0, 0], 0.5 * mat + [0.5, 0, 0], mat])
+
+    def srgb(c):
+        c = np.clip(c, 0, 1)
+        return np.where(c <= 0.0031308, c * 12.92, 1.055 * c ** (1 / 2.4) - 0.055)
+
+    cp = np.array(tinted.style.color_profile)
+    np.testing.assert_allclose(cp[:, 0], [0, 0.5, 1])  # at the points' parameters
+    np.testing.assert_allclose(cp[:, 1:], srgb(mixed), atol=1e-5)
+    assert plain.style.color_profile is None  # one colour: the uniform style, as before
+    np.testing.assert_allclose(plain.style.color, (0.0, 0.5, 1.0), atol=2e-3)
 
 
 def test_the_scene_camera_projects_as_blender_does(bpy):

@@ -13,6 +13,12 @@ The strokes are not re-derived in the browser: each frame's display list -- the 
 widths, colours and far-to-near order :func:`vdbflow.app.render.render_frames` rasterizes with Skia
 (:func:`vdbflow.draw.render.display_list`) -- is drawn by the page's 2D canvas (Chromium's own
 Skia), with round caps and joins and non-zero fills, as :func:`vdbflow.draw.render.rasterize` does.
+A stroke whose width, opacity or colour vary along it (its style's ``profile`` / ``color_profile``)
+carries them per point, and the page draws it as ``rasterize`` does: the union of a disc at every
+point and a trapezoid between neighbours, opaque, in an offscreen layer (its coverage); its segments,
+opaque and overlapping a little (an opaque colour overwrites: no seam), in their mean colour in a
+second and their mean opacity as grey in a third (as the SVG frames' mask); the three combined pixel
+by pixel over the stroke's box (colour, coverage times opacity), then drawn over the frame once.
 The stroke layer is the canvas ``#strokes`` (onion skins are on ``#onion`` below it), so a test can
 compare it with ``vdbflow render``'s PNG of the same frame.
 """
@@ -48,12 +54,24 @@ def _item_json(it, index: dict) -> list:
     st = it.style
     rgba = [*st.fill, st.fill_opacity] if it.kind == "fill" else [*st.color, st.opacity]
     polys = [np.round(np.asarray(p, np.float64), 2).reshape(-1).tolist() for p in it.polylines]
-    return [index[it.name], "f" if it.kind == "fill" else "s", round(float(it.width_px), 4), rgba, polys]
+    out = [index[it.name], "f" if it.kind == "fill" else "s", round(float(it.width_px), 4), rgba, polys]
+    if it.kind == "stroke" and it.widths is not None:  # along the stroke: per point (w, a[, r, g, b])
+        cols = it.colors if it.colors is not None else (None,) * len(it.polylines)
+        along = []
+        for ws, ops, cs in zip(it.widths, it.opacities, cols):
+            v = [np.nan_to_num(np.asarray(ws, np.float64)), np.asarray(ops, np.float64)]
+            if cs is not None:
+                v += list(np.asarray(cs, np.float64).T)
+            along.append(np.round(np.stack(v, axis=1), 4).reshape(-1).tolist())
+        out.append([5 if it.colors is not None else 2, along])
+    return out
 
 
 def display_lists(result, *, tolerance: float | None = TOLERANCE, occluders=None, margin_voxels: float = 2.0):
     """``(frames, lists)``: the result's whole frames and, per frame, its display list as the page's JSON
-    (``[stroke index, "s" | "f", width px, [r, g, b, a], [[x0, y0, x1, y1, ...], ...]]``, far to near)."""
+    (``[stroke index, "s" | "f", width px, [r, g, b, a], [[x0, y0, x1, y1, ...], ...]]``, far to near;
+    an outline that varies along it has a sixth element ``[n, [[w0, a0(, r0, g0, b0), w1, ...], ...]]``:
+    ``n`` values per point, per polyline)."""
     frames, lists = [], []
     for frame, time, strokes in result.frame_list():
         occ = occluders(time) if occluders is not None else None
@@ -296,9 +314,71 @@ onionInput.value = D.onion;
 function css(c, a) {
   return "rgba(" + c[0] * 255 + "," + c[1] * 255 + "," + c[2] * 255 + "," + a + ")";
 }
+// an outline whose width, opacity or colour vary along it (see the module docstring)
+const layers = [0, 1, 2].map(() => { const c = document.createElement("canvas"); c.width = D.width; c.height = D.height; return c; });
+const [ctxA, ctxB, ctxC] = layers.map((c) => c.getContext("2d"));
+function drawVarying(ctx, rgba, polys, along, fade) {
+  const [n, per] = along;
+  for (const c of [ctxA, ctxB, ctxC]) c.clearRect(0, 0, D.width, D.height);
+  ctxA.fillStyle = "#fff";
+  ctxA.beginPath();
+  let x0 = Infinity, y0 = Infinity, x1 = -Infinity, y1 = -Infinity;
+  polys.forEach((p, j) => {
+    const v = per[j], m = p.length / 2;
+    const X = [], Y = [], R = [], A = [], C = [];
+    for (let i = 0; i < m; i++) {
+      if (i > 0 && p[2 * i] === X[X.length - 1] && p[2 * i + 1] === Y[Y.length - 1]) continue;
+      X.push(p[2 * i]); Y.push(p[2 * i + 1]); R.push(Math.max(0, v[n * i]) / 2); A.push(v[n * i + 1]);
+      C.push(n === 5 ? [v[n * i + 2], v[n * i + 3], v[n * i + 4]] : rgba);
+      const r = R[R.length - 1] + 3;
+      x0 = Math.min(x0, X[X.length - 1] - r); y0 = Math.min(y0, Y[Y.length - 1] - r);
+      x1 = Math.max(x1, X[X.length - 1] + r); y1 = Math.max(y1, Y[Y.length - 1] + r);
+    }
+    for (let i = 0; i < X.length; i++) if (R[i] > 0) { ctxA.moveTo(X[i] + R[i], Y[i]); ctxA.arc(X[i], Y[i], R[i], 0, 2 * Math.PI); }
+    const band = (c, q) => { c.beginPath(); c.moveTo(q[0][0], q[0][1]); for (let i = 1; i < 4; i++) c.lineTo(q[i][0], q[i][1]); c.closePath(); c.fill(); };
+    for (let k = 0; k + 1 < X.length; k++) {
+      let tx = X[k + 1] - X[k], ty = Y[k + 1] - Y[k];
+      const l = Math.hypot(tx, ty); tx /= l; ty /= l;
+      const nx = -ty, ny = tx;
+      const q = [[X[k] + nx * R[k], Y[k] + ny * R[k]], [X[k + 1] + nx * R[k + 1], Y[k + 1] + ny * R[k + 1]],
+        [X[k + 1] - nx * R[k + 1], Y[k + 1] - ny * R[k + 1]], [X[k] - nx * R[k], Y[k] - ny * R[k]]];
+      const area = q.reduce((s, a, i) => { const b = q[(i + 1) % 4]; return s + a[0] * b[1] - b[0] * a[1]; }, 0);
+      if (area < 0) q.reverse();  // every part turning the discs' way: their union, non-zero
+      ctxA.moveTo(q[0][0], q[0][1]); for (let i = 1; i < 4; i++) ctxA.lineTo(q[i][0], q[i][1]); ctxA.closePath();
+      // the segment's colour (layer B) and opacity (layer C, as grey), opaque: 2 px wider, the end
+      // segments past the caps, 0.5 px into the next (an opaque colour overwrites: no seam, no sum)
+      const r0 = R[k] + 2, r1 = R[k + 1] + 2;
+      const e0 = k === 0 ? r0 : 0.5, e1 = k + 2 === X.length ? r1 : 0.5;
+      const ax = X[k] - tx * e0, ay = Y[k] - ty * e0, bx = X[k + 1] + tx * e1, by = Y[k + 1] + ty * e1;
+      const seg = [[ax + nx * r0, ay + ny * r0], [bx + nx * r1, by + ny * r1], [bx - nx * r1, by - ny * r1], [ax - nx * r0, ay - ny * r0]];
+      ctxB.fillStyle = css([0, 1, 2].map((i) => 0.5 * (C[k][i] + C[k + 1][i])), 1);
+      band(ctxB, seg);
+      const g = 0.5 * (A[k] + A[k + 1]);
+      ctxC.fillStyle = css([g, g, g], 1);
+      band(ctxC, seg);
+    }
+    if (X.length === 1) {
+      ctxB.fillStyle = css(C[0], 1); ctxC.fillStyle = css([A[0], A[0], A[0]], 1);
+      for (const c of [ctxB, ctxC]) c.fillRect(X[0] - R[0] - 2, Y[0] - R[0] - 2, 2 * R[0] + 4, 2 * R[0] + 4);
+    }
+  });
+  ctxA.fill("nonzero");
+  // colour from B, alpha the coverage (A) times the opacity (C)
+  const bx = Math.max(0, Math.floor(x0)), by = Math.max(0, Math.floor(y0));
+  const bw = Math.min(D.width, Math.ceil(x1) + 1) - bx, bh = Math.min(D.height, Math.ceil(y1) + 1) - by;
+  if (bw <= 0 || bh <= 0) return;
+  const a = ctxA.getImageData(bx, by, bw, bh).data, c = ctxC.getImageData(bx, by, bw, bh).data;
+  const out = ctxB.getImageData(bx, by, bw, bh), o = out.data;
+  for (let i = 0; i < o.length; i += 4) o[i + 3] = Math.round(a[i + 3] * c[i] / 255);
+  ctxB.putImageData(out, bx, by);
+  ctx.globalAlpha = fade;
+  ctx.drawImage(layers[1], bx, by, bw, bh, bx, by, bw, bh);
+  ctx.globalAlpha = 1;
+}
 function drawList(ctx, items, fade) {
-  for (const [si, kind, width, rgba, polys] of items) {
+  for (const [si, kind, width, rgba, polys, along] of items) {
     if (!visible[si]) continue;
+    if (along) { drawVarying(ctx, rgba, polys, along, fade); continue; }
     ctx.beginPath();
     for (const p of polys) {
       ctx.moveTo(p[0], p[1]);

@@ -15,7 +15,9 @@ camera with it (and behind it).  Colour: one material per distinct colour / fill
 colour from vdbflow's sRGB); opacity: the points' opacity; width: each point's radius is the stroke's
 pixel width (``vdbflow.draw.render.stroke_width_px`` at the stroke's mean depth, on the result's canvas)
 at that point's depth, so the drawn width on screen is vdbflow's; both times the style's ``profile``
-factors at the point's curve parameter (width and opacity along the stroke).  Per stroke (curve attributes):
+factors at the point's curve parameter (width and opacity along the stroke).  A style with a
+``color_profile`` gives every point a vertex colour (``vertex_color``, Blender's linear colour, alpha
+1: it replaces the material's) of the profile at the point's parameter.  Per stroke (curve attributes):
 ``vdbflow_stroke`` (index of the key stroke, its name in the data-block's ``vdbflow_names``),
 ``vdbflow_emit`` (0 carried, 1 emitted from its start, 2 from its end), ``vdbflow_trail`` (seconds, 0:
 chosen at the key), ``vdbflow_air`` (0 world, 1 camera, 2 wind) and ``vdbflow_wind`` (the wind's velocity).
@@ -28,7 +30,9 @@ a stroke drawn in Blender without them is carried.  Style: the material's stroke
 the points' vertex colour by its alpha), the points' mean opacity times the colour's alpha, the
 width in pixels from the points' radii at their depths (their mean), and where the points' radii or
 opacities vary, a ``profile`` of them along the stroke (:func:`vdbflow.core.strokes.profile_at_points`:
-factors of the means at the points' parameters), a fill when the material shows one on a cyclic
+factors of the means at the points' parameters), where the points' mixed colours (vertex colour over
+the material's by its alpha) vary, a ``color_profile`` of them (sRGB, at the points' parameters:
+:func:`vdbflow.core.strokes.color_profile_at_points`), a fill when the material shows one on a cyclic
 stroke.  Strokes of fewer than two points (dots) are left out with a :class:`BlenderWarning`.
 """
 
@@ -42,7 +46,14 @@ import numpy as np
 from mathutils import Matrix
 
 from ..core.errors import BlenderError
-from ..core.strokes import Emission, Stroke2D, StrokeStyle, clamped_uniform_knots, profile_at_points
+from ..core.strokes import (
+    Emission,
+    Stroke2D,
+    StrokeStyle,
+    clamped_uniform_knots,
+    color_profile_at_points,
+    profile_at_points,
+)
 from .units import apply, from_blender, to_blender
 
 __all__ = [
@@ -197,7 +208,7 @@ def import_result(
         drawing = lay.frames.new(int(round(frame))).drawing
         pts = [_samples(s, per_span) for s in strokes]
         drawing.add_strokes([len(p) for p in pts])
-        radius, opacity = [], []
+        radius, opacity, colors = [], [], []
         for s, p in zip(strokes, pts):
             _, z = cam.world_to_screen(p)
             z = np.where(np.isfinite(z) & (z > 0), z, np.nan)
@@ -208,12 +219,19 @@ def import_result(
             else:
                 r = np.full(len(p), 0.5 * px * span / image_w)
             # width and opacity along the stroke (the style's profile, at the points' parameters)
-            wf, of = s.style.factors_at(s.sample_params(per_span)[: len(p)])
+            u = s.sample_params(per_span)[: len(p)]
+            wf, of = s.style.factors_at(u)
             radius.append(r * wf)
             opacity.append(np.clip(s.style.opacity * of, 0.0, 1.0))
+            # colour along the stroke: vertex colours (alpha 1, replacing the material's); alpha 0 (the
+            # material's colour) on a stroke of one colour
+            c = _srgb_to_linear(s.style.colors_at(u))
+            colors.append(np.c_[c, np.full(len(p), 1.0 if s.style.color_profile is not None else 0.0)])
         _set(drawing, "position", "FLOAT_VECTOR", "POINT", np.concatenate(pts).astype(np.float32), "vector")
         _set(drawing, "radius", "FLOAT", "POINT", np.concatenate(radius).astype(np.float32))
         _set(drawing, "opacity", "FLOAT", "POINT", np.concatenate(opacity).astype(np.float32))
+        if any(s.style.color_profile is not None for s in strokes):
+            _set(drawing, "vertex_color", "FLOAT_COLOR", "POINT", np.concatenate(colors).astype(np.float32), "color")
         emit = [getattr(k, "emission", None) for k in result.strokes]  # the key strokes' (refits may drop it)
         _set(drawing, "cyclic", "BOOLEAN", "CURVE", np.array([s.closed for s in strokes], bool))
         _set(
@@ -311,10 +329,13 @@ def _style_of(
     alpha = float(g.color[3]) if g is not None else 1.0
     n = sl.stop - sl.start
     cols = drawing.attributes.get("vertex_color")
+    point_colors = None
     if cols is not None:
         allc = np.zeros(len(cols.data) * 4, np.float32)
         cols.data.foreach_get("color", allc)
-        c = allc.reshape(-1, 4)[sl]
+        c = allc.reshape(-1, 4)[sl].astype(np.float64)
+        # each point's colour as Blender mixes it: the vertex colour over the material's by its alpha
+        point_colors = (1 - c[:, 3:]) * color[None, :] + c[:, 3:] * c[:, :3]
         mix = float(np.mean(c[:, 3]))
         if mix > 0:
             color = (1 - mix) * color + mix * np.mean(c[:, :3], axis=0)
@@ -342,6 +363,10 @@ def _style_of(
         widths=ends(r) if rad is not None else None,  # the drawn radii (pressure), not the depths
         opacities=None if point_opacity is None else ends(point_opacity),
     )
+    color_profile = None
+    if point_colors is not None:
+        srgb = _linear_to_srgb(point_colors)
+        color_profile = color_profile_at_points(clamped_uniform_knots(n + bool(closed), 1), 1, ends(srgb))
     fill = None
     fill_opacity = 1.0
     if g is not None and g.show_fill:
@@ -355,6 +380,7 @@ def _style_of(
         fill_opacity=float(np.clip(fill_opacity, 0.0, 1.0)),
         canvas_width=px_w,
         profile=profile,
+        color_profile=color_profile,
     )
 
 
