@@ -243,6 +243,28 @@ def test_a_camera_kept_in_a_memo_folder_is_the_one_read_until_a_layer_changes(tm
     assert _arrays_equal(read_usd_camera(stage, "/cam", times=times, memo_dir=memo), moved)
 
 
+def test_a_memo_folder_keeps_the_most_recently_used_cameras(tmp_path, monkeypatch):
+    import os
+
+    from vdbflow.adapters.usd import camera
+
+    monkeypatch.setattr(camera, "MEMO_FILES", 2)
+    memo = tmp_path / "memo"
+    stage = _animated_camera(tmp_path / "shot.usda")
+    names = []
+    for k, t in enumerate((1, 2, 3)):
+        before = {f.name for f in memo.glob("*")}
+        read_usd_camera(stage, "/cam", times=[t / 24], memo_dir=memo)
+        (new,) = {f.name for f in memo.glob("*")} - before
+        os.utime(memo / new, (1e9 + k, 1e9 + k))  # distinct last uses, the newest read newest
+        names.append(new)
+    # the first camera read went; no temporary file is left; the kept ones are plain .npz files
+    assert sorted(f.name for f in memo.iterdir()) == sorted(names[1:])
+    with np.load(memo / names[2], allow_pickle=False) as z:
+        assert {"times", "matrices", "lens", "projection", "layers"} <= set(z.files)
+    assert read_usd_camera(stage, "/cam", times=[3 / 24], memo_dir=memo).at(3 / 24).position[0] == 8.0
+
+
 def test_a_kept_camera_is_read_without_pxr(tmp_path):
     import subprocess
     import sys

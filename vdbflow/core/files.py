@@ -66,3 +66,33 @@ def write_text(path, text: str, *, suffix: str = ".tmp") -> None:
     """Write ``text`` (UTF-8) to ``path`` whole or not at all (:func:`replacing`)."""
     with replacing(path, suffix=suffix) as tmp:
         Path(tmp).write_text(text, encoding="utf-8")
+
+
+def least_recently_used(entries, *, max_count: int | None = None, max_bytes: int | None = None, keep=None) -> list:
+    """What to remove from a bounded store so that what is left holds at most ``max_count`` entries and
+    ``max_bytes`` bytes (None: no bound): the least recently used first, never ``keep``.
+
+    Parameters
+    ----------
+    entries : iterable of (float, int, path)
+        Each entry's last use (a modification time), its size in bytes and its path.
+    max_count, max_bytes : int or None
+    keep : path or None
+        An entry that stays whatever it costs (the one just written).
+
+    Returns
+    -------
+    list of path
+        In the order to remove them (ties in last use by path).
+    """
+    entries = sorted(entries, key=lambda e: (e[0], str(e[2])))
+    count, total = len(entries), sum(size for _, size, _ in entries)
+    out = []
+    for _, size, path in entries:
+        if (max_count is None or count <= max_count) and (max_bytes is None or total <= max_bytes):
+            break
+        if keep is not None and path == keep:
+            continue
+        out.append(path)
+        count, total = count - 1, total - size
+    return out

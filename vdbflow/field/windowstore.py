@@ -53,7 +53,7 @@ import numpy as np
 
 from ..core.arrays import frozen
 from ..core.errors import MemoryCapError
-from ..core.files import file_mode, replacing, umask
+from ..core.files import file_mode, least_recently_used, replacing, umask
 from ..core.grid import SparseGrid
 
 __all__ = ["WindowStore", "chain_digest", "STORE_DIR", "MAX_BYTES"]
@@ -486,11 +486,5 @@ def _prune(root: Path, max_bytes: int, *, keep: Path) -> None:
             folders.append((used, size, d))
     except OSError:
         return
-    total = sum(s for _, s, _ in folders)
-    for _, size, d in sorted(folders, key=lambda x: x[0]):
-        if total <= max_bytes:
-            break
-        if d == keep:
-            continue
+    for d in least_recently_used(folders, max_bytes=max_bytes, keep=keep):
         shutil.rmtree(d, ignore_errors=True)
-        total -= size

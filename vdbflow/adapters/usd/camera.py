@@ -188,6 +188,7 @@ class _CameraMemo:
         errors: then nothing says when it changes).  Read-only or full storage keeps nothing."""
         import json
 
+        from ...core.arrays import write_npz
         from ...core.files import replacing
 
         used = stage.GetUsedLayers()
@@ -199,21 +200,24 @@ class _CameraMemo:
             return
         try:
             self.folder.mkdir(exist_ok=True)
-            with replacing(self.file, suffix=".tmp.npz") as tmp:
-                np.savez(tmp, **track.to_arrays(), layers=json.dumps(layers))
+            with replacing(self.file) as tmp:  # a temporary name the folder's *.npz does not match
+                write_npz(tmp, {**track.to_arrays(), "layers": json.dumps(layers)})
             _prune_memo(self.folder)
         except OSError:
             pass
 
 
 def _prune_memo(folder) -> None:
+    """Keep the :data:`MEMO_FILES` most recently used cameras of ``folder``."""
+    from ...core.files import least_recently_used
+
     files = []
     for f in folder.glob("*.npz"):
         try:
-            files.append((f.stat().st_mtime, f))
+            files.append((f.stat().st_mtime, 0, f))
         except OSError:
             pass
-    for _, f in sorted(files)[: max(len(files) - MEMO_FILES, 0)]:
+    for f in least_recently_used(files, max_count=MEMO_FILES):
         try:
             f.unlink()
         except OSError:
