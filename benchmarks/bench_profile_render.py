@@ -1,11 +1,13 @@
-"""Width and opacity along strokes (``StrokeStyle.profile``) against uniform strokes: render time, same run.
+"""Width, opacity and colour along strokes (``StrokeStyle.profile``, ``color_profile``) against uniform
+strokes: render time, same run.
 
     .venv/bin/python benchmarks/bench_profile_render.py [--strokes 12] [--size 1920x1080] [--rounds 5]
 
 The same ``--strokes`` wavy curves (each about half the frame wide) are drawn once with uniform
 styles (skia's stroker, the code before profiles) and once with a profile that tapers their width
 and fades their opacity (one fill of discs and trapezoids and an opacity strip in a layer:
-:mod:`vdbflow.draw.render`), and once with a profile of width only (no layer); each round renders
+:mod:`vdbflow.draw.render`), once with a profile of width only (no layer), and once with width,
+opacity and a colour along them (the strip carries colour too, drawn in the outline's place); each round renders
 the frame (display list and raster) in each way, interleaved; the best of the rounds is compared.
 """
 
@@ -45,13 +47,17 @@ def main(argv=None) -> int:
     cam = Camera.look_at((0, 0, 20), (0, 0, 0), focal_length=50, horizontal_aperture=36, vertical_aperture=36 * h / w)
     plain = strokes(args.strokes, w, h, cam)
 
-    def with_profile(nodes):
-        return [dataclasses.replace(s, style=dataclasses.replace(s.style, profile=nodes)) for s in plain]
+    def with_profile(nodes, colors=None):
+        return [
+            dataclasses.replace(s, style=dataclasses.replace(s.style, profile=nodes, color_profile=colors))
+            for s in plain
+        ]
 
     ways = {
         "uniform": plain,
         "width and opacity": with_profile(((0.0, 1.0, 1.0), (1.0, 0.1, 0.2))),
         "width only": with_profile(((0.0, 1.0, 1.0), (1.0, 0.1, 1.0))),
+        "with colour": with_profile(((0.0, 1.0, 1.0), (1.0, 0.1, 0.2)), ((0.0, 1.0, 0.0, 0.0), (1.0, 0.0, 0.0, 1.0))),
     }
     for ss in ways.values():
         render_frame(ss, cam, w, h)  # warm

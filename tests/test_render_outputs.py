@@ -12,6 +12,7 @@ from vdbflow.core.camera import Camera, CameraTrack
 from vdbflow import render_frames
 from vdbflow.adapters.oiio import read_image, write_image
 from vdbflow.core.strokes import Stroke, StrokeStyle
+from tests.test_view import browser  # noqa: F401  (the headless Chromium fixture)
 
 W, H = 120, 60
 CAM = Camera.look_at((0, 0, 20), (0, 0, 0), focal_length=50, horizontal_aperture=36, vertical_aperture=18)
@@ -434,3 +435,41 @@ def test_svg_frames_draw_colour_along_a_stroke():
     assert hue.max() < 0.03  # the colours (8 bits, a mean per segment)
     start, end = img[50, 10], img[40, 110]  # red at the start, blue at the end
     assert start[0] / start[3] > 0.95 and end[2] / end[3] > 0.95 and start[2] / start[3] < 0.01 > end[0] / end[3]
+
+
+@pytest.mark.browser
+def test_svg_frames_with_colour_along_a_stroke_in_chromium(browser):  # noqa: F811 (the fixture)
+    import base64
+
+    import imageio.v3 as iio
+
+    from tests.test_view import _premultiplied
+    from vdbflow.draw.render import render_frame
+    from vdbflow.draw.svg_out import svg_text
+
+    # a bent stroke red -> yellow -> blue, tapering and fading: a browser draws the SVG frame as the raster
+    st = StrokeStyle(
+        width=14,
+        canvas_width=W,
+        profile=[(0, 1, 1), (1, 0.3, 0.4)],
+        color_profile=[(0, 1, 0, 0), (0.5, 1, 1, 0), (1, 0, 0, 1)],
+    )
+    s = Stroke(CAM.pixel_to_world([(10, 50), (60, 5), (110, 40)], [20, 20, 20], W, H), degree=2, style=st, name="c")
+    img, items = render_frame([s], CAM, W, H, per_span=64)
+    src = "data:image/svg+xml;base64," + base64.b64encode(svg_text(items, W, H).encode()).decode()
+    browser.get("data:text/html,<html><body></body></html>")
+    url = browser.execute_async_script(
+        "const [src, w, h, done] = arguments; const i = new Image();"
+        "i.onload = () => { const c = document.createElement('canvas'); c.width = w; c.height = h;"
+        "c.getContext('2d').drawImage(i, 0, 0); done(c.toDataURL('image/png')); }; i.src = src;",
+        src,
+        W,
+        H,
+    )
+    page = _premultiplied(iio.imread(base64.b64decode(url.split(",", 1)[1])))
+    assert page[..., 3].sum() == pytest.approx(img[..., 3].sum(), rel=0.01)
+    drawn = (page[..., 3] > 0) | (img[..., 3] > 0)
+    assert (np.abs(page - img).max(axis=2)[drawn] > 32 / 255).mean() <= 0.01
+    solid = (page[..., 3] > 0.5) & (img[..., 3] > 0.5)
+    hue = np.abs(page[solid, :3] / page[solid, 3:] - img[solid, :3] / img[solid, 3:])
+    assert solid.sum() > 100 and hue.max() < 0.05
