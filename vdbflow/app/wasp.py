@@ -20,7 +20,6 @@ Everything is written under ``out``; ``summary.json`` holds the settings, the co
 from __future__ import annotations
 
 import json
-import os
 from dataclasses import asdict, dataclass
 from importlib import resources
 from pathlib import Path
@@ -29,6 +28,7 @@ import numpy as np
 
 from ..core.camera import Camera, CameraTrack
 from ..core.errors import VdbflowError
+from ..core.files import write_text
 from ..core.strokes import Emission, Stroke2D, StrokeStyle
 
 CLIP = "WaspArmature|Wasp_Flying"
@@ -184,7 +184,5 @@ def run_wasp_demo(out="demo_wasp", *, settings: WaspSettings | None = None, quie
         "metrics": metrics,
         "report": str(out / "summary.json"),
     }
-    tmp = out / "summary.json.tmp"
-    tmp.write_text(json.dumps(summary, indent=1, default=float))
-    os.replace(tmp, out / "summary.json")
+    write_text(out / "summary.json", json.dumps(summary, indent=1, default=float))
     return summary

@@ -3,7 +3,9 @@
 ``tempfile.mkstemp`` creates its file with mode 0600 whatever the umask is, so a file written to a
 temporary name and renamed would stay private to its owner (another account or a farm node could not
 open a manifest or a scene). :func:`publish` gives the temporary file the mode ``open()`` would have
-given it (``0o666 & ~umask``) just before it is renamed into place.
+given it (``0o666 & ~umask``) just before it is renamed into place; :func:`replacing` (and
+:func:`write_text` on it) is the way every output is written.  :func:`least_recently_used` is what a
+bounded store of kept files (the history-window store, the camera memo) removes first.
 """
 
 from __future__ import annotations
