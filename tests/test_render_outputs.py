@@ -236,6 +236,8 @@ def test_a_png_s_compression_level_changes_its_bytes_not_its_pixels(tmp_path):
 
 
 def test_drawn_box_holds_everything_rasterize_draws():
+    import dataclasses
+
     from vdbflow.draw.render import display_list, drawn_box, rasterize
 
     rng = np.random.default_rng(8)
@@ -244,6 +246,8 @@ def test_drawn_box_holds_everything_rasterize_draws():
         lo, hi = ([-30, -20], [W + 30, H + 20]) if trial % 2 else ([20, 15], [W - 20, H - 15])
         pts = CAM.pixel_to_world(rng.uniform(lo, hi, (4, 2)), rng.uniform(12, 30, 4), W, H)
         style = StrokeStyle(color=(1, 0.5, 0.2), width=float(rng.uniform(0.5, 14)), canvas_width=W)
+        if trial % 3 == 2:  # a width along the stroke: 2.5x its mean at one end
+            style = dataclasses.replace(style, profile=((0, 0.2, 1), (1, 3.0, 0.5)))
         items = display_list([Stroke(pts, degree=3, style=style)], CAM, W, H)
         img = rasterize(items, W, H)
         x, y, bw, bh = drawn_box(items, W, H)
@@ -254,7 +258,7 @@ def test_drawn_box_holds_everything_rasterize_draws():
         pts_px = np.concatenate([p for it in items for p in it.polylines])
         if np.all((pts_px >= 0) & (pts_px <= [W, H])):  # a stroke inside the frame: its box is a tight one
             rows, cols = np.nonzero(img[..., 3])
-            slack = 0.5 * items[0].width_px + 4
+            slack = 0.5 * max([items[0].width_px] + [float(np.max(w)) for w in items[0].widths or ()]) + 4
             assert x >= cols.min() - slack and x + bw <= cols.max() + 1 + slack
             assert y >= rows.min() - slack and y + bh <= rows.max() + 1 + slack
             tight += 1

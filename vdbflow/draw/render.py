@@ -470,12 +470,15 @@ def _draw_varying(skia, canvas, it: DrawItem) -> None:
 def drawn_box(items, width: int, height: int) -> tuple[int, int, int, int]:
     """``(x, y, w, h)``: a box of the ``width x height`` frame outside which :func:`rasterize` draws
     nothing for ``items`` (without a plate): every polyline's bounds grown by half its stroke width
-    (round caps and joins reach that far) and 2 pixels of anti-aliasing, whole pixels, clipped to
+    (its widest, where it varies along it; round caps and joins reach that far) and 2 pixels of anti-aliasing, whole pixels, clipped to
     the frame; ``(0, 0, 0, 0)`` when nothing is drawn in the frame."""
     x0 = y0 = math.inf
     x1 = y1 = -math.inf
     for it in items:
-        reach = (0.5 * float(it.width_px) if it.kind == "stroke" else 0.0) + 2.0
+        wide = float(it.width_px)
+        if it.widths is not None:  # widths along the stroke: the widest (the mean is width_px)
+            wide = max([wide] + [float(np.nanmax(w)) for w in it.widths if np.isfinite(w).any()])
+        reach = (0.5 * wide if it.kind == "stroke" else 0.0) + 2.0
         for poly in it.polylines:
             p = np.asarray(poly, np.float64)
             if len(p) == 0:
