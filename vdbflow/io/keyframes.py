@@ -650,7 +650,10 @@ def read_svg(path, *, strict: bool = False) -> KeyFrame:
         if _paint_ref(el) is not None:
             if plain is None:
                 plain, ids = list(SVG.parse(p, reify=False).elements()), _svg_ids(p)
-            paint = _GradientPaint(ids, _paint_ref(el), plain[index].transform, canvas, f"{p}: element {base!r}")
+            twin = plain[index] if index < len(plain) else None
+            if twin is None or type(twin) is not type(el) or twin.id != el.id:  # pragma: no cover - svgelements' order
+                raise StrokeError(f"{p}: element {base!r}: cannot find its own transform for its gradient stroke")
+            paint = _GradientPaint(ids, _paint_ref(el), twin.transform, canvas, f"{p}: element {base!r}")
             if paint.none:
                 sc, paint = None, None
         elif str(el.values.get("stroke", "")).strip().startswith("url("):
