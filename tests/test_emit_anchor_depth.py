@@ -215,6 +215,9 @@ def test_auto_judges_the_rest_behind_the_part_in_front(cache, tmp_path):
     res = advect_keyframe(cache, key(tmp_path, [s, carried()]), CAM, emit="auto")
     note = res.emit_notes[0]
     assert res.strokes[0].emission is not None and res.strokes[0].emission.end == "start", note
-    assert "at depth 24, a surface behind the nearest" in note and "97% of the rest lies on a part in front" in note
+    assert (
+        "at depth 24, the middle of a run" in note
+        and "at the nearest surface 97% of the rest lies on the field" in note
+    )
     assert "anchor at depth 24" in note  # and its anchor takes the emitter's depth
     assert res.strokes[1].emission is None and res.emit_notes[1].startswith("carried: both ends")

@@ -67,20 +67,19 @@ def _on_field(support, xyz) -> np.ndarray:
 
 
 def _rest_behind(act, stroke, stroke2d, camera, end: int, u) -> list:
-    """``[(depth, fraction on), ...]``: for every run of active voxels but the first along the ray of the
-    stroke's end ``end`` (0 or -1 of the samples at ``u``), the fraction of the samples between the
-    ends that lie on the field at that run's depths (their own rays, from the run's entry to its exit,
-    widened by a voxel each way)."""
+    """``[(depth, fraction on), ...]``: for every run of active voxels along the ray of the stroke's end
+    ``end`` (0 or -1 of the samples at ``u``), front to back, the fraction of the samples between the
+    ends that lie on the field at the run's middle (the depth :func:`centre_anchors` and
+    :func:`anchor_candidates` give an anchor there), a voxel either way, along their own rays."""
     w, h = stroke2d.canvas
     px = stroke2d.evaluate(u)
     o, d, dpu = camera.pixel_rays(px[[end]], w, h)
     near, far = camera.clipping_range
-    runs = _runs(act, o, d, dpu, t_min=near / dpu, t_max=far / dpu)
     v = float(np.max(act.grid.transform.voxel_size))
     rest = px[1:-1]
     out = []
-    for z_in, z_out, z in runs[1:]:
-        zs = np.arange(z_in - v, z_out + v + 1e-9, v)
+    for _, _, z in _runs(act, o, d, dpu, t_min=near / dpu, t_max=far / dpu):
+        zs = np.array([z - v, z, z + v])
         pts = camera.pixel_to_world(np.repeat(rest, len(zs), 0), np.tile(zs, len(rest)), w, h)
         on = _on_field(act, pts).reshape(len(rest), len(zs)).any(axis=1)
         out.append((z, float(on.mean())))
@@ -103,10 +102,12 @@ def choose_emissions(lifted, emit: str, *, support=None, strokes2d=None, camera=
     :data:`AUTO_REST_OFF` of its samples between the ends on it, judged where the lift put them (the
     nearest surface along each ray).  A trail drawn behind an emitter hidden by a nearer part at the
     key (a far wing tip behind the body) lies on that nearer part on screen, so when the nearest
-    surface fails only by the rest being on it, the rest is judged again at the depths of every
-    other surface along the attached end's ray (the other runs of active voxels, front to back): a
-    trail lies where its emitter is, and if at one of them at most that fraction is on the field, the
-    stroke is emitted, and the sentence says at which depth.
+    surface fails only by the rest being on it, the rest is judged again at the depths an anchor
+    there can take: the middle of every run of active voxels along the attached end's ray, a voxel
+    either way (:func:`_rest_behind`).  A trail lies where its emitter is; the middle of a convex
+    part is its widest slice, so a stroke drawn over that part stays as much on it there as at its
+    front.  If at one of them at most that fraction is on the field, the stroke is emitted, and the
+    sentence says at which depth.
 
     Parameters
     ----------
@@ -163,8 +164,9 @@ def choose_emissions(lifted, emit: str, *, support=None, strokes2d=None, camera=
             else:
                 z, r = min(ok, key=lambda zr: zr[1])
                 why += (
-                    f"{1 - r:.0%} of the rest off it at depth {z:.3g}, a surface behind the nearest along that "
-                    f"end's ray (at the nearest, {rest:.0%} of the rest lies on a part in front of it)"
+                    f"{1 - r:.0%} of the rest off it at depth {z:.3g}, the middle of a run of active voxels along "
+                    f"that end's ray (at the nearest surface {rest:.0%} of the rest lies on the field: a part in "
+                    "front of the emitter)"
                 )
             picks.append(EmitPick("emitted", why))
         else:
@@ -172,7 +174,8 @@ def choose_emissions(lifted, emit: str, *, support=None, strokes2d=None, camera=
             why = "both ends" if on[0] and on[-1] else "neither end" if not on[0] else "one end"
             on_rest = f", {rest:.0%} of the rest on it" if on[0] != on[-1] else ""
             if behind:
-                on_rest += " (" + ", ".join(f"{r:.0%} at depth {z:.3g}" for z, r in behind) + " behind)"
+                on_rest += " (at the middles of the runs of active voxels along that end's ray: "
+                on_rest += ", ".join(f"{r:.0%} at depth {z:.3g}" for z, r in behind) + ")"
             picks.append(EmitPick("carried", f"carried: {why} on the moving field{on_rest}"))
     return out, picks
 
