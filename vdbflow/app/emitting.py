@@ -51,6 +51,10 @@ EMIT_REFIT = {"smoothing": 0.0, "coherence": 0.0, "samples_per_span": 8, "dynami
 #: ``auto``: at most this fraction of a stroke's samples (its ends left out) may lie on the field
 AUTO_REST_OFF = 0.5
 
+#: anchor candidates: a run of active voxels thicker than ``2 RUN_STEP`` voxels along an emitted end's
+#: ray offers a depth every ``RUN_STEP`` voxels through it beside its middle
+RUN_STEP = 3
+
 
 def _on_field(support, xyz) -> np.ndarray:
     """(N,) bool: is an active voxel of ``support`` within one voxel of each point (N, 3)?  (The lift
@@ -259,7 +263,9 @@ def anchor_candidates(lifted, strokes2d, camera, field, *, voxel_size: float, de
     """Per stroke, the depths its anchor may take: ``None`` (a carried stroke, or one whose drawing gives
     its depth), else ``[z0, z1, ...]``: ``z0`` the lifted (and centred) anchor's depth, today's
     front-surface choice, then the middle of every other run of active voxels of the key's own grid
-    ``field`` (the character and its halo) that the anchor's ray crosses, front to back.
+    ``field`` (the character and its halo) that the anchor's ray crosses, front to back, and in a run
+    thicker than ``2 RUN_STEP`` voxels a depth every :data:`RUN_STEP` voxels through it (parts that
+    touch along the ray make one run: a wing tip just behind the body).
 
     A plain 2D key cannot say which surface along the ray its end belongs to: a wing tip hidden behind
     the body at the key lies on the second run, the body on the first.  :func:`choose_anchors` picks
@@ -294,8 +300,13 @@ def anchor_candidates(lifted, strokes2d, camera, field, *, voxel_size: float, de
         for z_in, z_out, z in _runs(act, o, d, dpu, t_min=near / dpu, t_max=far / dpu):
             if depth_image and z_in - voxel_size <= z0 <= z_out + voxel_size:
                 continue  # the visible surface the depth image gave
-            if all(abs(z - y) > 2 * voxel_size for y in zs):
-                zs.append(z)
+            # a thick run may be more than one part (a wing tip right behind the body, joined by their
+            # halos): its middle, then every RUN_STEP voxels through it
+            step = RUN_STEP * voxel_size
+            inner = np.arange(z_in + step, z_out - step / 2, step) if z_out - z_in > 2 * step else []
+            for y in [z, *inner]:
+                if all(abs(y - x) > 2 * voxel_size for x in zs):
+                    zs.append(float(y))
         out.append(zs)
     return out
 
