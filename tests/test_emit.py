@@ -226,3 +226,21 @@ def test_follow_trail_between_key_and_t_when_it_outgrows_the_drawn_part():
     out = trail_positions(fine, slowing(fine), drawn, ages, ages, key_time=tk, trail=sec, key_trail=tkey, times=fine)
     assert np.linalg.norm(np.diff(out, axis=1), axis=2).max() < 0.05  # no gap along the trail
     assert np.linalg.norm(np.diff(out, axis=0), axis=2).max() < 0.05  # nor from one time to the next
+
+
+def test_follow_trail_does_not_follow_a_guess_before_the_known_path():
+    # before known_from the anchor's positions are a guess: the duration grows no longer there than
+    # the key's or the known span, and stays continuous
+    fine = np.linspace(0.0, 2.0, 801)
+    tk, tkey = 0.6, 0.3
+    ages = np.linspace(0.0, 1.0, 201)
+    drawn = slowing(tk - ages * tkey)
+    ta, xa = np.concatenate([[-2.0], fine]), np.concatenate([[[-4.0, 0, 0]], slowing(fine)])
+    kw = {"key_time": tk, "key_trail": tkey, "times": fine, "project": project}
+    free = follow_trail(ta, xa, drawn, ages, **kw)
+    held = follow_trail(ta, xa, drawn, ages, known_from=0.0, **kw)
+    assert np.all(held <= np.maximum(tkey, fine - 0.0) + 1e-12) and np.all(held <= free + 1e-12)
+    assert held[int(np.argmin(np.abs(fine - tk)))] == pytest.approx(tkey, abs=1e-6)
+    assert np.abs(np.diff(held)).max() < 0.01
+    late = fine - free > 0.0  # where the free duration stays within the known path, the same
+    np.testing.assert_array_equal(held[late & (fine > tk)], free[late & (fine > tk)])

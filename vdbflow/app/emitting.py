@@ -548,7 +548,16 @@ def emitted_curves(stroke2d, stroke, times, anchor_xyz, key_index: int, *, camer
             return np.stack([camera.at(float(x)).world_to_pixel(p, w, h)[0] for p, x in zip(xyz, ts)])
 
         seconds = follow_trail(
-            ta, xa, drawn_fine, fine, key_time=t_key, key_trail=trail, project=project, air=air, times=t
+            ta,
+            xa,
+            drawn_fine,
+            fine,
+            key_time=t_key,
+            key_trail=trail,
+            project=project,
+            air=air,
+            times=t,
+            known_from=t[0],
         )
         note += f"; then {seconds.min():.3g}-{seconds.max():.3g} s, keeping the drawn length (follows the emitter)"
     else:

@@ -400,6 +400,7 @@ def follow_trail(
     times=None,
     step: float | None = None,
     clamp=TRAIL_RANGE,
+    known_from: float | None = None,
     chunk: int = 64,
 ) -> np.ndarray:
     """A duration that follows the emitter: at each output time ``t``, how far back the trail keeps the
@@ -425,6 +426,13 @@ def follow_trail(
         The emission-time step the length is measured at (default the anchor's median step).
     clamp : (float, float)
         The range of the result (seconds).
+    known_from : float or None
+        The first emission time the anchor's path is known from (the cache's first sample; before it,
+        ``anchor_times`` hold a guess).  Where following the emitter would reach back past it (before
+        the key; after the key, past the drawn part too), ``T(t)`` grows no longer than
+        ``max(key_trail, t - known_from)``: a guess is not followed, and the trail there is no longer
+        than the key's ``T`` would make it.  ``T(t)`` stays continuous (the smaller of two continuous
+        functions; both are ``key_trail`` at the key).
 
     Returns
     -------
@@ -459,4 +467,8 @@ def follow_trail(
             j = int(np.searchsorted(c, L))  # c[j-1] < L <= c[j]
             f = (L - c[j - 1]) / max(c[j] - c[j - 1], 1e-300) if j > 0 else 0.0
             out[a + i] = back[max(j - 1, 0)] + f * (back[j] - back[max(j - 1, 0)])
-    return np.clip(out, lo, hi)
+    out = np.clip(out, lo, hi)
+    if known_from is not None:
+        g = np.where(t < tk, float(known_from), min(float(known_from), tk - Tk))
+        out = np.minimum(out, np.maximum(Tk, t - g))
+    return out
