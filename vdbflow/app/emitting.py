@@ -55,6 +55,10 @@ AUTO_REST_OFF = 0.5
 #: ray offers a depth every ``RUN_STEP`` voxels through it beside its middle
 RUN_STEP = 3
 
+#: anchor candidates: another than the first wins only by matching the drawing closer by more than this
+#: many pixels (a part that moves across the screen has nearly the same recent path at every depth of it)
+CHOICE_MARGIN_PX = 1.0
+
 
 def _on_field(support, xyz) -> np.ndarray:
     """(N,) bool: is an active voxel of ``support`` within one voxel of each point (N, 3)?  (The lift
@@ -409,6 +413,8 @@ def choose_anchors(lifted, strokes2d, candidates, times, paths, key_index: int, 
             scores.append(d if np.isfinite(d) else np.inf)
             seen.append(stretch)
         j = int(np.argmin(scores))
+        if j and not scores[0] - scores[j] > CHOICE_MARGIN_PX:
+            j = 0  # within a pixel the recent paths do not tell the depths apart: the first (the run's middle)
         choice[m] = j
         stretches[m] = seen[j] if np.isfinite(scores[j]) else None
         if len(zs) > 1:
