@@ -2,6 +2,8 @@
 
     .venv/bin/python benchmarks/bench_iterate.py [--work DIR] [--rounds 2] [--part all|watch|store]
     (a few minutes)
+    .venv/bin/python benchmarks/bench_iterate.py --case demo [--work DIR] [--demo DIR]
+    (the demo's cache: made once in --work by ``vdbflow demo``, half an hour; a few minutes after)
 
 On the wasp of docs/drawing.md (``import-gltf --camera side``, ``plate`` at frame 8, ``export`` at
 voxel 0.1, 13 frames, 2 substeps; made once in ``--work``), with a contrail drawn along the left wing
@@ -24,6 +26,15 @@ seconds (user + system, what a loaded machine changes least), the goal (a second
 and <= 10 % of the first) met or not, and two floors no store can save: a new process that only
 starts up and exits (``--version``, with ``import vdbflow.cli``), and one that imports numpy and
 numba and loads one cached kernel (numba's own set-up, which every advection pays).
+
+``--case demo`` (issue 22, part 2, on the demo's cache: the flap shot's 1560 substeps at voxel 0.5,
+made once by ``vdbflow demo --out WORK/demo``, or taken from ``--demo DIR``, a demo's output folder),
+with the demo's key frame and its advect settings (``--window max_age=240 --window-from -11 --inset 2``,
+the camera's frame): a cold ``--no-window-cache`` process (the window merged whole from the files),
+then, the stores emptied, a first process (it builds the cache's history index,
+``cache/.vdbflow-history/``, and samples the window lazily) with a changed drawing, then a second
+process with the key frame drawing again: its wall and CPU seconds against the first's, the load,
+and whether its result is the cold run's bit for bit.
 """
 
 from __future__ import annotations
@@ -118,7 +129,14 @@ def main() -> None:
         default="all",
         help="the --watch loop, the second process (the stored fields), or both (default)",
     )
+    ap.add_argument("--case", choices=("wasp", "demo"), default="wasp", help="the wasp (default) or the demo's cache")
+    ap.add_argument("--demo", type=pathlib.Path, help="--case demo: a demo's output folder to take the cache from")
     a = ap.parse_args()
+    if a.case == "demo":
+        if a.work is None:
+            raise SystemExit("--case demo needs --work DIR (the demo's cache is made there once)")
+        _demo_case(a)
+        return
     if a.work is None:
         with tempfile.TemporaryDirectory(prefix="bench_iterate.") as td:
             a.work = pathlib.Path(td)
@@ -242,6 +260,60 @@ def _second_process(a, work: pathlib.Path, px: np.ndarray, cold: list) -> None:
         f"goal (issue 22.2): a second process <= 2 s wall: {'met' if med <= 2.0 else 'not met'} ({med:.2f} s); "
         f"<= 10 % of the first: {'met' if ratio <= 0.10 else 'not met'} ({ratio:.0%}); "
         f"bit for bit: {'met' if same else 'NOT MET'}"
+    )
+
+
+def _demo_case(a) -> None:
+    """The demo's cache: cold, first and second processes (see the module docstring)."""
+    from vdbflow.io.result import load_result
+
+    work = a.work.resolve()
+    work.mkdir(parents=True, exist_ok=True)
+    src = (a.demo or work / "demo").resolve()
+    if not (src / "cache" / "motion.json").is_file():
+        print(f"making the demo's cache in {src} (once; the whole demo runs)", flush=True)
+        _vdbflow("demo", "--out", str(src), "--quiet", cwd=work)
+    cache = work / "cache"
+    if not (cache / "motion.json").is_file():  # the demo's files, linked (read only), the stores beside them
+        cache.mkdir(exist_ok=True)
+        shutil.copytree(src / "cache" / "vel", cache / "vel", copy_function=os.link, dirs_exist_ok=True)
+        for f in ("motion.json", "motion.usda"):
+            shutil.copy2(src / "cache" / f, cache / f)
+    stage = src / "scene" / "bird.usdc"
+    key = HERE / "vdbflow" / "data" / "bird_contrails_flap.svg"
+    moved = work / "key_moved.svg"
+    moved.write_text(re.sub(r'd="M ([0-9.]+),', lambda m: f'd="M {float(m.group(1)) + 1.5:.1f},', key.read_text()))
+    cmd = ["advect", "cache", "--stage", str(stage), "--camera", "/camera", "--window", "max_age=240"]
+    cmd += ["--window-from", "-11", "--frames", "1:144", "--inset", "2", "--progress", "none"]
+
+    def run(keyfile, out, *extra):
+        return _timed(lambda: _vdbflow(*cmd, "--keyframe", str(keyfile), "--out", out, *extra, cwd=work,
+                                       capture_output=True, text=True))  # fmt: skip
+
+    _, cold, cold_cpu = run(key, "cold.npz", "--no-window-cache")
+    print(
+        f"cold process (--no-window-cache: the window merged whole from the files): {cold:.1f} s, CPU {cold_cpu:.1f} s"
+    )
+    for d in (".vdbflow-windows", ".vdbflow-history", ".vdbflow-cameras"):
+        shutil.rmtree(cache / d, ignore_errors=True)
+    out, first, first_cpu = run(moved, "first.npz")
+    print(f"first process (a changed drawing; builds the history index): {first:.1f} s, CPU {first_cpu:.1f} s; "
+          f"{out.stdout.strip().splitlines()[-1]}")  # fmt: skip
+    out, second, second_cpu = run(key, "second.npz")
+    x, y = load_result(work / "second.npz"), load_result(work / "cold.npz")
+    same = np.array_equal(x.xyz_ws, y.xyz_ws) and np.array_equal(x.inside, y.inside)
+    size = sum(f.stat().st_size for f in (cache / ".vdbflow-history").rglob("*") if f.is_file())
+    print(f"second process (the key frame's drawing again): {second:.1f} s, CPU {second_cpu:.1f} s; "
+          f"{out.stdout.strip().splitlines()[-1]}")  # fmt: skip
+    print(
+        f"the history index: {size / 1e6:.0f} MB; the second process's result equals the cold run's bit for bit: {same}"
+    )
+    ratio = second / first
+    print(
+        f"goal (issue 22.2): a second process <= 2 s wall: {'met' if second <= 2.0 else 'not met'} ({second:.1f} s); "
+        f"<= 10 % of the first: {'met' if ratio <= 0.10 else 'not met'} ({ratio:.0%}; CPU {second_cpu / first_cpu:.0%}); "
+        f"{second / cold:.0%} of the cold process; bit for bit: {'met' if same else 'NOT MET'}; "
+        f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores"
     )
 
 

@@ -132,7 +132,7 @@ def test_two_processes_writing_at_once_leave_one_valid_store(shot, monkeypatch):
     cache, a, b, cam = shot
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(Path(__file__).parents[1]), env_path()]))
     argv = [sys.executable, "-m", "vdbflow.cli", "advect", str(cache), "--keyframe", str(a)]
-    argv += ["--camera", CAM_SPEC, "--window", "max_age=3"]
+    argv += ["--camera", CAM_SPEC, "--window", "max_age=3;shift=1,0,0"]  # merged whole: stored
     procs = [
         subprocess.Popen([*argv, "--out", str(cache.parent / f"p{i}.npz")], env=env, stdout=subprocess.PIPE, text=True)
         for i in range(2)
@@ -142,12 +142,18 @@ def test_two_processes_writing_at_once_leave_one_valid_store(shot, monkeypatch):
     assert all("stored there" in o for o in outs)
     stores = _stores(cache)
     assert stores and not [d for d in stores if d.name.startswith(".")]  # no temporary folder left
-    cold = advect_keyframe(MotionSequence.open(cache), b, cam, **OPTS)
+    shifted = dict(window=Window(HistoryWindow(max_age=3, shift=(1, 0, 0))))
+    cold = advect_keyframe(MotionSequence.open(cache), b, cam, **shifted)
     reads = _counting_reads(monkeypatch)
     st = WindowStore(cache)
-    warm = advect_keyframe(MotionSequence.open(cache), b, cam, fields_memo=st, **OPTS)
+    warm = advect_keyframe(MotionSequence.open(cache), b, cam, fields_memo=st, **shifted)
     assert reads == [] and st.reused > 5
     _same(warm, cold)
+    # the two built the cache's history index at once: one valid index, no temporary folder left
+    from vdbflow.io.history import HISTORY_DIR
+
+    assert [d.name.startswith(".") for d in (cache / HISTORY_DIR).iterdir()] == [False]
+    assert MotionSequence.open(cache).history is not None
 
 
 def env_path() -> str:
@@ -156,17 +162,28 @@ def env_path() -> str:
 
 def test_the_cli_stores_by_default_and_not_with_no_window_cache(shot, capsys):
     from vdbflow.cli import main
+    from vdbflow.io.history import HISTORY_DIR
+    from vdbflow.io.result import load_result
 
     cache, a, _, _ = shot
-    argv = ["advect", str(cache), "--keyframe", str(a), "--camera", CAM_SPEC, "--window", "max_age=3"]
-    assert main([*argv, "--out", str(cache.parent / "r.npz"), "--no-window-cache"]) == 0
-    assert not (cache / STORE_DIR).exists()
+    out_dir = cache.parent
+    # a window whose remembered voxels move is merged whole: its fields are stored
+    argv = ["advect", str(cache), "--keyframe", str(a), "--camera", CAM_SPEC, "--window", "max_age=3;shift=1,0,0"]
+    assert main([*argv, "--out", str(out_dir / "r.npz"), "--no-window-cache"]) == 0
+    assert not (cache / STORE_DIR).exists() and not (cache / HISTORY_DIR).exists()
     assert "history window" not in capsys.readouterr().out
-    assert main([*argv, "--out", str(cache.parent / "r.npz")]) == 0
+    assert main([*argv, "--out", str(out_dir / "r.npz")]) == 0
     assert "0 substep fields reused" in capsys.readouterr().out
-    assert main([*argv, "--out", str(cache.parent / "r2.npz")]) == 0
+    assert main([*argv, "--out", str(out_dir / "r2.npz")]) == 0
     out = capsys.readouterr().out
     assert "0 stored there" in out and "0 substep fields reused" not in out
+    # one that stays put is merged only at the points' leaves, from the history index the first run built
+    argv = ["advect", str(cache), "--keyframe", str(a), "--camera", CAM_SPEC, "--window", "max_age=3"]
+    assert main([*argv, "--out", str(out_dir / "cold.npz"), "--no-window-cache"]) == 0
+    assert main([*argv, "--out", str(out_dir / "lazy.npz")]) == 0
+    assert "merged at the points' leaves from the history index" in capsys.readouterr().out
+    x, y = load_result(out_dir / "cold.npz"), load_result(out_dir / "lazy.npz")
+    assert np.array_equal(x.xyz_ws, y.xyz_ws) and np.array_equal(x.inside, y.inside)
 
 
 def test_a_store_on_storage_that_refuses_writes_is_still_read(shot, monkeypatch):

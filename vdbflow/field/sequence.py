@@ -21,6 +21,7 @@ holds the grids of the current step, the next one, and the history window.
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import sys
 import warnings
@@ -42,6 +43,7 @@ from ._kernels import STAGGERED, inside_kernel
 from .integrate import NO_FRAME, TABLEAUX, advect, clock, frame_maps, record, scheme, space, velocity_field
 from .options import Integration
 from .sampling import as_points, check_finite, method_code
+from . import lazy as _lazy
 from .window import HistoryWindow, WindowState
 
 __all__ = ["MotionSequence", "Trajectory", "advect_sequence", "start_window", "ResampleWarning"]
@@ -149,6 +151,10 @@ class MotionSequence:
     #: the grids are staggered (MAC; class ``staggered``): sampled as OpenVDB's StaggeredBoxSampler
     staggered: bool = False
     manifest: Manifest | None = None
+    #: the cache's history index (:class:`vdbflow.io.history.HistoryIndex`) when it has a valid one:
+    #: the window's merges read their grids from it, and an advection samples the window lazily
+    #: (:mod:`vdbflow.field.lazy`); None: the files are read
+    history: object = None
 
     def __post_init__(self) -> None:
         t = np.array(self.times, dtype=np.float64).reshape(-1)
@@ -174,18 +180,70 @@ class MotionSequence:
         digest = man.extra.get("export_digest")
         digest = digest if isinstance(digest, str) else None
         resample = resample or man.extra.get("resample") is True  # an index made with --resample
-        seq = cls._checked_files(
-            [s.path for s in man.samples],
-            man.times,
-            grid=man.grid,
-            transform=man.transform,
-            resample=resample,
-            expect=[(s.time, digest) for s in man.samples],
-        )
+        hist = None if resample else _valid_history(man)
+        if hist is not None:  # the files' headers were checked when the index was built
+            seq = cls._from_history(man, hist)
+        else:
+            seq = cls._checked_files(
+                [s.path for s in man.samples],
+                man.times,
+                grid=man.grid,
+                transform=man.transform,
+                resample=resample,
+                expect=[(s.time, digest) for s in man.samples],
+            )
         object.__setattr__(seq, "cache_dir", Path(man.cache_dir))
         object.__setattr__(seq, "camera_relative", man.camera_relative)
         object.__setattr__(seq, "manifest", man)
         return seq
+
+    @classmethod
+    def _from_history(cls, man: Manifest, hist) -> "MotionSequence":
+        """The sequence of a cache whose history index is valid: what the headers gave, from the index."""
+        m = hist.meta["sequence"]
+        return cls(
+            times=man.times,
+            transform=man.transform,
+            sources=tuple(s.path for s in man.samples),
+            grid_name=man.grid,
+            offsets=tuple(np.asarray(o, np.int64) for o in m["offsets"]),
+            split=bool(m["split"]),
+            staggered=bool(m["staggered"]),
+            history=hist,
+        )
+
+    def with_history(self, *, build: bool = True) -> "MotionSequence":
+        """This sequence with its cache's history index (:mod:`vdbflow.io.history`), built here
+        (every grid read once) when it has none and ``build``; itself when it cannot have one (not
+        opened from a cache, a resampled grid, a cache on read-only storage)."""
+        if self.history is not None or self.manifest is None or any(o is None for o in self.offsets):
+            return self
+        hist = _valid_history(self.manifest)
+        if hist is None and build:
+            hist = _build_history(self)
+        if hist is None or len(hist) != len(self):
+            return self
+        return dataclasses.replace(self, history=hist)
+
+    def window_grid(self, k: int) -> SparseGrid:
+        """Grid ``k`` as the window's merge takes it (active tiles expanded): from the history
+        index when there is one (no file read), else :meth:`grid`."""
+        h = self.history
+        if h is None:
+            return self.grid(k)
+        a, b = int(h.starts[k]), int(h.starts[k + 1])
+        g = h.meta["grids"][k]
+        return SparseGrid(
+            name=g["name"],
+            transform=self.transform,
+            value_type=g["value_type"],
+            leaf_origins=np.array(h.origins[a:b]),
+            leaf_values=np.array(h.values[a:b]),
+            leaf_masks=np.array(h.masks[a:b]),
+            background=np.asarray(g["background"], h.values.dtype),
+            grid_class=g["grid_class"],
+            vector_type=g["vector_type"],
+        )
 
     @classmethod
     def from_files(
@@ -417,6 +475,61 @@ def _offset_or_resample(canon: Transform, tr: Transform, where: str, resample: b
         return None
 
 
+def _history_key(man: Manifest):
+    from ..io.history import history_digest
+
+    try:
+        text = (Path(man.cache_dir) / "motion.json").read_bytes()
+    except OSError:
+        return None
+    return history_digest(text, [s.path for s in man.samples], man.grid)
+
+
+def _valid_history(man: Manifest):
+    """The cache's history index when one of today's digest is there (the files only stat'ed)."""
+    from ..io.history import open_history
+
+    hist = open_history(man.cache_dir, _history_key(man))
+    if hist is None:
+        return None
+    m = hist.meta.get("sequence") or {}
+    if len(hist) != len(man.samples) or not np.array_equal(np.asarray(m.get("times", ())), man.times):
+        return None
+    return hist
+
+
+def _build_history(seq: "MotionSequence"):
+    """Write the cache's history index (every grid read once, the next one ahead); None when the
+    cache's folder cannot take it."""
+    from ..io.history import HistoryWriter, open_history
+
+    digest = _history_key(seq.manifest)
+    if digest is None:
+        return None
+    try:
+        writer = HistoryWriter(seq.cache_dir, digest)
+    except OSError:
+        return None
+    loader = _Loader(seq, list(range(len(seq))))
+    try:
+        for k in range(len(seq)):
+            writer.add(loader.get(k))
+        writer.commit(
+            {
+                "times": [float(t) for t in seq.times],
+                "offsets": [np.asarray(o).tolist() for o in seq.offsets],
+                "split": bool(seq.split),
+                "staggered": bool(seq.staggered),
+            }
+        )
+    except (OSError, ValueError):
+        return None
+    finally:
+        writer.close()
+        loader.close()
+    return open_history(seq.cache_dir, digest)
+
+
 # ----------------------------------------------------------------------------------------
 # trajectories
 # ----------------------------------------------------------------------------------------
@@ -516,20 +629,24 @@ def _relative_grids(seq: "MotionSequence", fr: Frame | None) -> bool:
     return fr is not None and seq.camera_relative is None
 
 
+def _pre_roll(ts, t0: float, window_from: float, backward: bool) -> list:
+    """The grids a window pre-rolled from ``window_from`` merges before ``t0``, in merge order."""
+    wf = float(window_from)
+    eps = 1e-9 * max(1.0, abs(t0))
+    if backward:
+        return [k for k in range(len(ts)) if t0 + eps < ts[k] <= wf + eps][::-1]
+    return [k for k in range(len(ts)) if wf - eps <= ts[k] < t0 - eps]
+
+
 def _start_window(seq, window, t0: float, window_from: float, first: int, backward: bool, relative, fr):
     """The window pre-rolled from ``window_from`` (the grids before ``t0`` in the direction of
     integration, but the one the integration starts with), then merged with grid ``first``:
     what the integration samples over its first interval."""
     ts = seq.times
-    wf = float(window_from)
-    eps = 1e-9 * max(1.0, abs(t0))
-    if backward:
-        pre = [k for k in range(len(ts)) if t0 + eps < ts[k] <= wf + eps][::-1]
-    else:
-        pre = [k for k in range(len(ts)) if wf - eps <= ts[k] < t0 - eps]
+    pre = _pre_roll(ts, t0, window_from, backward)
     state = None
     for k in [*(k for k in pre if k != first), first]:
-        g = seq.grid(k)
+        g = seq.window_grid(k)
         if relative:
             g = frame_relative(g, fr, float(ts[k]))
         state = window.merge(state, g, time=float(ts[k]), frame=fr)
@@ -754,11 +871,20 @@ def advect_sequence(
                 use.append(g)
     # the fields of an earlier call (fields_memo) are keyed by where their window's chain starts
     chain = ("fields", backward, None if window is None else (window_from, use[0] if use else None))
+    lazy = None
+    in_memory = fields_memo is not None and not hasattr(fields_memo, "chain")  # --watch's: kept whole
+    if not in_memory and _lazy.applies(seq, window, fr, outside) and (window_state is None or window_from is not None):
+        # the window merged only at the leaves the points reach (field.lazy): no memo needed
+        pre = [] if window_from is None else [k for k in _pre_roll(ts, t0, window_from, backward) if k != use[0]]
+        lazy = _lazy.LazyWindow(seq, window, fr, relative, [*pre, *use], start=window_state, start_pos=len(pre))
+        fields_memo = None
     store = None
     if fields_memo is not None and hasattr(fields_memo, "chain"):  # a WindowStore: this chain's on disk
         store = fields_memo = fields_memo.chain(seq, window=window, frame=fr, chain=chain, relative=relative)
     memo_budget = getattr(fields_memo, "budget", memory_cap() // 4)
-    loader = _Loader(seq, [k for k in use if fields_memo is None or (chain, k) not in fields_memo])
+    loader = _Loader(
+        seq, [] if lazy is not None else [k for k in use if fields_memo is None or (chain, k) not in fields_memo]
+    )
     fields: dict[int, object] = {}  # grid index -> the SparseGrid sampled (raw or window)
     state = None
     show = sys.stderr.isatty() if progress is None else bool(progress)
@@ -795,8 +921,57 @@ def advect_sequence(
                     fields_memo["bytes"] = used + size
         return g
 
+    held = None  # the lazy window at the grid the interval starts in, at the leaves held
+
+    def lazy_fields(first: int, second: int, maps, a: float, h: float, span: float):
+        """The lazy window's grids for one interval (its first grid's, and its second's unless the
+        field is held) at the leaves the points' stages can reach (see field.lazy), and the held
+        window at the second grid (None when the field is held)."""
+        nonlocal held
+        p = lazy.pos[first]
+        rows = None if maps is None else maps.reshape(-1, maps.shape[-1])
+        G = None if rows is None else [m[:12].reshape(3, 4) for m in rows]
+        if rows is None:  # the largest stretch of a velocity into the integrator's state
+            gain = float(np.linalg.norm(sp.to_index, 2))
+        else:
+            gain = max(float(np.linalg.norm(m[12:21].reshape(3, 3) @ sp.to_index, 2)) for m in rows)
+        geo = abs(span) * reach[0] + abs(h) * reach[1]
+        r = radius[0]
+        while True:
+            need = _lazy.reach_keys(xyz_is, G, r)
+            held = lazy.grow(held, p, need, lambda r=r: ahead(r, a, h))
+            nxt = lazy.merge(held, second, lazy.keys) if hold < 0 else None
+            ga = _lazy.restrict(held, need).grid
+            gb = ga if nxt is None else _lazy.restrict(nxt, need).grid
+            # every sample inside the reach is a blend of these leaves' voxels: the reach holds
+            # when the speed they allow keeps the stages inside it
+            r_new = _lazy.max_speed(ga, gb) * gain * geo * (1.0 + 1e-6) + 1e-6
+            if r_new <= r:
+                radius[0] = 1.25 * r_new
+                return ga, gb, nxt
+            r = 1.25 * r_new
+
+    radius = [0.0]
+    last_is = [None]
+
+    def ahead(r: float, a: float, h: float):
+        """The leaves the points should reach over the next :data:`~vdbflow.field.lazy.AHEAD`
+        substep intervals (a prefetch, not a bound): the frame's maps then, or their last
+        displacement repeated."""
+        m = _lazy.AHEAD
+        if fr is not None:
+            tt = a + h * sps * np.arange(4, m + 1, 4)
+            G = [row[:12].reshape(3, 4) for row in stage_maps(fr, tr, a0, tt, np.zeros(len(tt), np.int64))]
+            return _lazy.reach_keys(xyz_is, G, r)
+        prev = last_is[0] if last_is[0] is not None else xyz_is
+        return np.concatenate([_lazy.reach_keys(xyz_is + j * (xyz_is - prev), None, r) for j in range(4, m + 1, 4)])
+
+    tab = TABLEAUX[order]
+    reach = (sum(abs(x) for x in tab.b), max((sum(abs(x) for x in row) for row in tab.a), default=0.0))
     try:
-        if window_state is not None or (window is not None and window_from is not None):
+        if lazy is not None:
+            pass  # the window is merged at the points' leaves, interval by interval
+        elif window_state is not None or (window is not None and window_from is not None):
             first = use[0]  # the grid the integration starts in
             if window_state is None:
                 window_state = _start_window(seq, window, t0, float(window_from), first, backward, relative, fr)
@@ -807,10 +982,30 @@ def advect_sequence(
                 )
             state = window_state
             fields[first] = state.grid
+        if lazy is not None and window_state is not None and window_state.time != float(ts[use[0]]):
+            raise VdbflowError(
+                f"window_state is the window at t={window_state.time} s, not at the grid the "
+                f"integration from t0={t0:.9g} s starts in (t={float(ts[use[0]]):.9g} s)"
+            )
         s0 = 0
         for n_int, (a, b, k) in enumerate(plan):
             first, second = (k + 1, k) if backward else (k, k + 1)
-            if hold >= 0:  # the grid at the interval's start, as a static field
+            h = (b - a) / sps
+            maps = None if not n or fr is None else _interval_maps(fr, tr, a0, a, h, sps, order)
+            if lazy is not None:
+                fa = fb = nxt = None
+                if n:
+                    reach_maps = None if maps is None else maps.reshape(-1, maps.shape[-1])
+                    if maps is not None and n_int == len(plan) - 1:  # and the end time's (the inside flags)
+                        end = stage_maps(fr, tr, a0, [b], [-1 if b > a else 1])
+                        reach_maps = np.concatenate([reach_maps, end])
+                    g_a, g_b, nxt = lazy_fields(first, second, reach_maps, a, h, b - a)
+                    last_is[0] = xyz_is.copy()
+                    if backward and hold < 0:
+                        g_a, g_b = g_b, g_a
+                    fa, fb = velocity_field(g_a), velocity_field(g_b)
+                    del g_a, g_b
+            elif hold >= 0:  # the grid at the interval's start, as a static field
                 fa = fb = velocity_field(field_of(first))
             else:  # fa at ts[k], fb at ts[k + 1]
                 g_first = field_of(first)
@@ -823,15 +1018,10 @@ def advect_sequence(
                     )
                 fa, fb = velocity_field(ga), velocity_field(gb)
                 del g_first, g_second, ga, gb
-            h = (b - a) / sps
             times[s0 + 1 : s0 + sps + 1] = a + h * np.arange(1, sps + 1)
             times[s0 + sps] = b
             if n:
-                fm = (
-                    NO_FRAME
-                    if fr is None
-                    else frame_maps(_interval_maps(fr, tr, a0, a, h, sps, order), outside == "world")
-                )
+                fm = NO_FRAME if fr is None else frame_maps(maps, outside == "world")
                 advect(
                     (fa, fb),
                     xyz_is,
@@ -851,6 +1041,8 @@ def advect_sequence(
                             (fa, fb), np.ascontiguousarray(xyz_is @ G[:, :3].T + G[:, 3]), alpha, code, sp, inside[S]
                         )
             s0 += sps
+            if lazy is not None and n and n_int < len(plan) - 1:  # the window at the next interval's first grid
+                held = nxt if nxt is not None else lazy.merge(held, second, lazy.keys)
             # let go of what the next interval does not need before it reads ahead
             del fa, fb
             for kk in [x for x in fields if x != second]:

@@ -205,7 +205,7 @@ class HistoryWindow:
             msk.reshape(-1),
             age.reshape(-1),
         )
-        keep = msk.reshape(U, -1).any(axis=1)
+        keep = msk.reshape(U, 512).any(axis=1)
         if not keep.all():
             keys, vals, msk, age = keys[keep], vals[keep], msk[keep], age[keep]
         origins = (keys_to_leaf(keys) << 3).astype(np.int32)
@@ -371,3 +371,61 @@ def _translate(grid: SparseGrid, ages: np.ndarray, d: np.ndarray):
         msk[rows, dx, dy, dz] = grid.leaf_masks[:, sx, sy, sz]
         age[rows, dx, dy, dz] = ages[:, sx, sy, sz]
     return (keys_to_leaf(keys) << 3).astype(np.int32), vals, msk, age
+
+
+@numba.njit(cache=True)
+def history_kernel(vals, msk, where, mode, vo, base, off, rel, do_rel, org, out_val, out_msk, out_age):
+    """The window after the merges of ``Q`` grids (positions ``0 .. Q-1`` of a chain, the first
+    merged into an empty window) at ``n`` leaves, in one pass: what :meth:`HistoryWindow.merge`
+    gives there, merge after merge, when no remembered voxel moves and every inactive voxel is
+    +0.0 (see :mod:`vdbflow.field.lazy`).
+
+    ``vals`` (R, 512, C) / ``msk`` (R, 512): the grids' leaves as read; ``where`` (Q, n): the row
+    of leaf ``j`` of grid ``q`` (-1: none).  Each grid is made relative to the frame as
+    :func:`vdbflow.field.frames.frame_relative` does at its active voxels (``mode[q]`` 0: not,
+    1: minus ``vo[q]``, 2: minus ``base[q, j] + off[q, v]``); ``rel[q]`` (3, 4) is merge ``q``'s
+    re-basing map (added to the remembered voxels when ``do_rel[q]``), ``org`` (n, 3) the leaves'
+    origins.  A voxel holds the newest active grid's value, plus the re-basing of every later
+    merge, and its age; the others are inactive at +0.0."""
+    Q = where.shape[0]
+    n = where.shape[1]
+    C = out_val.shape[1]
+    have = np.empty(Q, np.int64)
+    for j in range(n):
+        nh = 0  # the grids that have leaf j, newest first
+        for q in range(Q - 1, -1, -1):
+            if where[q, j] >= 0:
+                have[nh] = q
+                nh += 1
+        for v in range(512):
+            o = j * 512 + v
+            found = -1
+            for i in range(nh):
+                if msk[where[have[i], j], v]:
+                    found = have[i]
+                    break
+            if found < 0:
+                for c in range(C):
+                    out_val[o, c] = 0.0
+                out_msk[o] = False
+                out_age[o] = 0
+                continue
+            r = where[found, j]
+            m = mode[found]
+            for c in range(C):
+                if m == 0:
+                    out_val[o, c] = vals[r, v, c]
+                elif m == 1:
+                    out_val[o, c] = np.float64(vals[r, v, c]) - vo[found, c]
+                else:
+                    out_val[o, c] = np.float64(vals[r, v, c]) - (base[found, j, c] + off[found, v, c])
+            if C == 3:
+                xi = org[j, 0] + (v >> 6)
+                yi = org[j, 1] + ((v >> 3) & 7)
+                zi = org[j, 2] + (v & 7)
+                for q in range(found + 1, Q):
+                    if do_rel[q]:
+                        for c in range(3):
+                            out_val[o, c] += rel[q, c, 0] * xi + rel[q, c, 1] * yi + rel[q, c, 2] * zi + rel[q, c, 3]
+            out_msk[o] = True
+            out_age[o] = Q - 1 - found

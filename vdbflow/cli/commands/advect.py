@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 
 from . import CAMERA_HELP, FRAMES_HELP, add_dask, add_progress, camera_of, frames, progress_of
@@ -306,6 +307,12 @@ def run(args) -> int:
     # --watch keeps the fields each substep is sampled in between its runs (the drawing never changes them)
     # a single run keeps them on disk for the next process (the same cache, window and key frame)
     memo = {} if args.watch else None
+    if args.window != "off" and args.window_cache:
+        # the cache's history index (built once, here when it has none): the window is merged only
+        # where the points are (field.lazy); where that does not apply, the merged fields are stored
+        seq = seq.with_history()
+    elif seq.history is not None:
+        seq = dataclasses.replace(seq, history=None)  # the window merged whole from the files
     if memo is None and args.window_cache and args.window != "off":
         from ...field.windowstore import WindowStore
 
@@ -427,7 +434,9 @@ def _advect_once(args, seq, cam, groups, advect_keyframe, save_result, memo=None
         f"frames {res.frames[0]:g}..{res.frames[-1]:g}; {inside:.0%} of point-samples inside the field; "
         f"wrote {args.out}"
     ]
-    if memo is not None and hasattr(memo, "reused"):
+    if seq.history is not None and not (memo is not None and getattr(memo, "reused", 0) + getattr(memo, "written", 0)):
+        lines.append(f"history window: merged at the points' leaves from the history index {seq.history.folder}")
+    elif memo is not None and hasattr(memo, "reused"):
         lines.append(
             f"history window: {memo.reused} substep fields reused from {memo.root}, {memo.written} stored there"
         )

@@ -1,0 +1,226 @@
+"""The lazy history window (field.lazy, io.history): bit for bit the whole window's merge."""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+
+import numpy as np
+import pytest
+
+from vdbflow import HistoryWindow, SparseGrid, Transform
+from vdbflow.field import lazy
+from vdbflow.field.frames import Frame
+from vdbflow.field.sequence import MotionSequence, advect_sequence, start_window
+from vdbflow.io.history import HISTORY_DIR, HistoryWriter, open_history
+
+TR = Transform.uniform(0.5)
+S = 40
+FPS = 24.0
+
+
+def _grids(rng, *, inactive=0.0, step=(1, 0, 0)):
+    """``S`` substep grids: a blob of voxels moving ``step`` voxels a substep (it crosses leaves),
+    two thirds of it active, velocities of a few voxels a substep that change in time."""
+    grids = []
+    base = np.stack(np.meshgrid(*[np.arange(-12, 13)] * 3, indexing="ij"), axis=-1).reshape(-1, 3)
+    for s in range(S):
+        ijk = base[rng.random(len(base)) < 0.66] + np.asarray(step) * s
+        vals = (rng.normal(size=(len(ijk), 3)) * 4 + [12, 3, -2] + 4 * np.sin(s / 3)).astype(np.float32)
+        g = SparseGrid.from_coords(ijk, vals, transform=TR, name="vel")
+        if inactive:
+            lv = np.array(g.leaf_values)
+            lv[~g.leaf_masks] = inactive
+            g = g.replace(leaf_values=lv)
+        grids.append(g)
+    return grids
+
+
+def _with_history(tmp_path, grids, times):
+    seq = MotionSequence.from_grids(grids, times)
+    w = HistoryWriter(tmp_path, "d" * 32)
+    for g in grids:
+        w.add(g)
+    w.commit({"times": list(times), "offsets": [[0, 0, 0]] * len(grids), "split": False, "staggered": False})
+    w.close()
+    return seq, dataclasses.replace(seq, history=open_history(tmp_path, "d" * 32))
+
+
+def _turning(t):
+    """A frame that translates and turns faster and faster (its velocity changes every substep)."""
+    a = 0.4 * t * t
+    c, s = np.cos(a), np.sin(a)
+    m = np.eye(4)
+    m[:3, :3] = [[c, -s, 0], [s, c, 0], [0, 0, 1]]
+    m[:3, 3] = [3 * t, -t * t, 0.5]
+    return m
+
+
+def _points(rng, n=60):
+    return rng.uniform(-6.0, 6.0, (n, 3))
+
+
+def _same(a, b):
+    assert a.xyz_ws.shape == b.xyz_ws.shape
+    np.testing.assert_array_equal(a.xyz_ws, b.xyz_ws)
+    np.testing.assert_array_equal(a.inside, b.inside)
+    np.testing.assert_array_equal(a.times, b.times)
+
+
+@pytest.mark.parametrize(
+    "max_age, frame, time_interpolation, backward, preroll",
+    [
+        (3, None, "linear", False, None),
+        (10, "turning", "linear", False, 0.3),
+        (None, None, "hold", False, 0.2),
+        (6, "turning", "linear", True, None),
+        (0, None, "linear", False, 0.25),
+        (12, "turning", "hold", True, 1.4),
+    ],
+)
+def test_the_lazy_window_is_the_whole_merge_bit_for_bit(
+    tmp_path, rng, max_age, frame, time_interpolation, backward, preroll
+):
+    times = np.arange(S) / FPS
+    whole, indexed = _with_history(tmp_path, _grids(rng), times)
+    fr = None if frame is None else Frame.from_callable(_turning, name="turning")
+    win = HistoryWindow(max_age=max_age)
+    assert lazy.applies(indexed, win, fr, "frame") and not lazy.applies(whole, win, fr, "frame")
+    t0, t1 = (times[30] + 0.01, times[3]) if backward else (times[5] + 0.01, times[-1])
+    wf = None if preroll is None else (t0 + preroll if backward else t0 - preroll)
+    kw = dict(window=win, frame=fr, time_interpolation=time_interpolation, order=4, method="active")
+    pts = _points(rng)
+    ref = advect_sequence(whole, pts, t0, t1, window_from=wf, progress=False, **kw)
+    got = advect_sequence(indexed, pts, t0, t1, window_from=wf, progress=False, **kw)
+    _same(ref, got)
+    assert ref.inside.mean() > 0.15  # the points do see the field
+    moved = np.linalg.norm(ref.xyz_ws[-1] - ref.xyz_ws[0], axis=1)
+    assert moved.max() > 8 * 0.5  # at least a leaf: the lazy window grows
+    if wf is not None:  # the window handed in, as advect_keyframe does
+        st = start_window(whole, t0, window=win, window_from=wf, backward=backward, frame=fr)
+        again = advect_sequence(indexed, pts, t0, t1, window_from=wf, window_state=st, progress=False, **kw)
+        _same(ref, again)
+
+
+def test_the_window_is_merged_whole_where_the_lazy_one_does_not_apply(tmp_path, rng):
+    times = np.arange(S) / FPS
+    pts = _points(rng, 20)
+    # a shifted window moves remembered voxels: merged whole, the same result
+    whole, indexed = _with_history(tmp_path / "a", _grids(rng), times)
+    win = HistoryWindow(max_age=5, shift=(3, 8, 0))
+    assert not lazy.applies(indexed, win, None, "frame")
+    _same(
+        advect_sequence(whole, pts, times[2], times[-1], window=win, progress=False),
+        advect_sequence(indexed, pts, times[2], times[-1], window=win, progress=False),
+    )
+    # inactive voxels that are not +0.0: the index says so, and the window is merged whole
+    whole, indexed = _with_history(tmp_path / "b", _grids(rng, inactive=0.25), times)
+    assert not indexed.history.zero_inactive
+    assert not lazy.applies(indexed, HistoryWindow(max_age=5), None, "frame")
+    # a point that stays put in the world where there is no velocity, in a moving frame
+    whole, indexed = _with_history(tmp_path / "c", _grids(rng), times)
+    fr = Frame.from_callable(_turning, name="turning")
+    assert not lazy.applies(indexed, HistoryWindow(max_age=5), fr, "world")
+    assert lazy.applies(indexed, HistoryWindow(max_age=5, anchor="frame"), None, "frame")
+    assert not lazy.applies(indexed, HistoryWindow(max_age=5, anchor="frame"), fr, "frame")
+
+
+def test_the_window_of_the_index_is_the_files_window(tmp_path, rng):
+    times = np.arange(S) / FPS
+    whole, indexed = _with_history(tmp_path, _grids(rng), times)
+    win = HistoryWindow(max_age=7)
+    a = start_window(whole, times[20], window=win, window_from=times[4])
+    b = start_window(indexed, times[20], window=win, window_from=times[4])
+    for k in ("leaf_origins", "leaf_values", "leaf_masks"):
+        np.testing.assert_array_equal(getattr(a.grid, k), getattr(b.grid, k))
+    np.testing.assert_array_equal(a.ages, b.ages)
+
+
+def _cache(tmp_path):
+    from test_cmd_advect_render import uniform_cache
+
+    uniform_cache(tmp_path / "cache", step=(1, 0, 0))
+    return tmp_path / "cache"
+
+
+def test_a_cache_index_is_built_once_then_opens_without_headers_and_refuses_stale_files(tmp_path, monkeypatch):
+    cache = _cache(tmp_path)
+    seq = MotionSequence.open(cache)
+    assert seq.history is None
+    built = seq.with_history()
+    assert built.history is not None and len(built.history) == len(seq)
+    for k in range(len(seq)):  # the index holds the grids as the sequence reads them
+        g, h = seq.grid(k), built.window_grid(k)
+        order = np.argsort(g.leaf_origins[:, 0] * 1e6 + g.leaf_origins[:, 1] * 1e3 + g.leaf_origins[:, 2])
+        horder = np.argsort(h.leaf_origins[:, 0] * 1e6 + h.leaf_origins[:, 1] * 1e3 + h.leaf_origins[:, 2])
+        np.testing.assert_array_equal(g.leaf_values[order], h.leaf_values[horder])
+        np.testing.assert_array_equal(g.leaf_masks[order], h.leaf_masks[horder])
+    from vdbflow.io import vdb
+
+    calls = []
+    monkeypatch.setattr(vdb, "read_header", lambda *a, **k: calls.append(a) or [])
+    again = MotionSequence.open(cache)  # a new process: the index is valid, no header is read
+    assert again.history is not None and calls == []
+    assert again.transform == seq.transform and all(np.array_equal(a, b) for a, b in zip(again.offsets, seq.offsets))
+    monkeypatch.undo()
+    # a file touched: another digest, the index is not read (and a new one replaces it)
+    f = seq.sources[3]
+    st = os.stat(f)
+    os.utime(f, ns=(st.st_atime_ns, st.st_mtime_ns + 1000))
+    stale = MotionSequence.open(cache)
+    assert stale.history is None
+    rebuilt = stale.with_history()
+    assert rebuilt.history is not None
+    assert len([d for d in (cache / HISTORY_DIR).iterdir() if not d.name.startswith(".")]) == 1  # bounded
+
+
+def test_a_damaged_index_is_not_read(tmp_path):
+    cache = _cache(tmp_path)
+    built = MotionSequence.open(cache).with_history()
+    folder = built.history.folder
+    with open(folder / "values.bin", "r+b") as fh:
+        fh.truncate(100)
+    assert MotionSequence.open(cache).history is None
+
+
+def test_two_writers_of_one_index_leave_one_valid_index(tmp_path, rng):
+    grids = _grids(rng)[:3]
+    ws = [HistoryWriter(tmp_path, "e" * 32) for _ in range(2)]
+    for w in ws:
+        for g in grids:
+            w.add(g)
+    meta = {"times": [0.0, 1.0, 2.0], "offsets": [[0, 0, 0]] * 3, "split": False, "staggered": False}
+    assert ws[0].commit(meta) is not None
+    assert ws[1].commit(meta) is None  # the first one's is kept
+    for w in ws:
+        w.close()
+    h = open_history(tmp_path, "e" * 32)
+    assert h is not None and len(h) == 3
+    assert [d.name for d in (tmp_path / HISTORY_DIR).iterdir()] == ["e" * 32]  # no temporary folder left
+
+
+@pytest.mark.parametrize("max_age, frame", [(4, None), (9, "turning"), (None, "turning"), (0, "turning")])
+def test_a_leaf_s_history_in_one_pass_is_the_chain_of_merges(tmp_path, rng, max_age, frame):
+    times = np.arange(S) / FPS
+    grids = _grids(rng)
+    whole, indexed = _with_history(tmp_path, grids, times)
+    fr = None if frame is None else Frame.from_callable(_turning, name="turning")
+    win = HistoryWindow(max_age=max_age)
+    chain = list(range(3, S))
+    lw = lazy.LazyWindow(indexed, win, fr, fr is not None, chain)
+    from vdbflow.field.frames import frame_relative
+
+    state = None
+    for p, k in enumerate(chain):
+        g = grids[k] if fr is None else frame_relative(grids[k], fr, float(times[k]))
+        state = win.merge(state, g, time=float(times[k]), frame=fr)
+        if p in (1, 5, 17, len(chain) - 1):
+            have = lazy._keys_of(state.grid)
+            keys = np.unique(np.concatenate([rng.choice(have, len(have) // 2, replace=False), have[:1] + 99]))
+            got = lw.history(keys, p)
+            ref = lazy.restrict(state, keys)
+            assert got.grid.leaf_count == ref.grid.leaf_count > 0
+            for a in ("leaf_origins", "leaf_values", "leaf_masks"):
+                np.testing.assert_array_equal(getattr(got.grid, a), getattr(ref.grid, a))
+            np.testing.assert_array_equal(got.ages[got.grid.leaf_masks], ref.ages[ref.grid.leaf_masks])
+            assert got.time == ref.time

@@ -1,0 +1,268 @@
+"""The history index of a motion cache: every substep's leaves in one place, read with mmap.
+
+Owns :class:`HistoryIndex` (open one with :func:`open_history`), :class:`HistoryWriter` (built
+once, streamed leaf by leaf, published whole) and :func:`history_digest`.  A process that samples
+the history window only where its points are (:mod:`vdbflow.field.lazy`) touches only the leaves it
+needs instead of reading and decoding every ``.vdb`` file of the window.
+
+    CACHE/.vdbflow-history/<digest>/meta.json     (the layout, written last)
+    CACHE/.vdbflow-history/<digest>/keys.bin      (L,) int64: each leaf's packed key, sorted per substep
+    CACHE/.vdbflow-history/<digest>/starts.bin    (S + 1,) int64: substep s's leaves are rows starts[s]:starts[s+1]
+    CACHE/.vdbflow-history/<digest>/origins.bin   (L, 3) int32
+    CACHE/.vdbflow-history/<digest>/values.bin    (L, 8, 8, 8, C) of the grids' value type
+    CACHE/.vdbflow-history/<digest>/masks.bin     (L, 8, 8, 8) bool
+
+The grids are stored as the sequence reads them (re-expressed in its canonical index space, active
+tiles expanded into leaves), so a leaf taken from here is the leaf the window's merge would see.
+``meta.json`` also records what a sequence needs to open without reading the 1 500 file headers
+(the transform, the offsets, the grid's names and class) and whether every inactive voxel of every
+grid, and every background, is +0.0 bit for bit (``zero_inactive``): the lazy window relies on it.
+
+The key (:func:`history_digest`) is a SHA-256 of ``motion.json``'s bytes, every sample file's name,
+size and ``st_mtime_ns``, the grid read, the format and vdbflow's version and the code that reads the
+grids: a changed or touched file is a new digest, and a stale index is never read.  Writes are whole
+or not at all (a private temporary folder renamed into place; a folder another process put there
+first is kept).  Bounded: a cache keeps one index (the one just written replaces those of other
+digests); it takes the bytes of the cache's leaves uncompressed (about four times the ``.vdb`` files
+of a blosc-compressed cache).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import functools
+import hashlib
+import json
+import os
+import shutil
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from ..core.files import file_mode, umask
+
+__all__ = ["HISTORY_DIR", "HistoryIndex", "HistoryWriter", "open_history", "history_digest"]
+
+#: the folder of a motion cache that holds its history index
+HISTORY_DIR = ".vdbflow-history"
+_FORMAT = 1
+_META = "meta.json"
+_ARRAYS = ("keys", "starts", "origins", "values", "masks")
+
+
+@functools.cache
+def _code_digest() -> str:
+    """The code that decides what a stored grid holds: this module and the VDB reader."""
+    here = Path(__file__).parent
+    h = hashlib.sha256()
+    for p in (here / "history.py", *sorted((here / "vdb").glob("*.py"))):
+        with contextlib.suppress(OSError):
+            h.update(p.read_bytes())
+    return h.hexdigest()
+
+
+def history_digest(manifest_bytes: bytes, paths, grid: str | None) -> str | None:
+    """The digest of a cache's history index: ``motion.json``'s bytes, every file's name, size and
+    ``st_mtime_ns`` (stat only), the grid read, the format, vdbflow's version and the reading code.
+    None when a file cannot be stat'ed."""
+    from .. import __version__
+
+    h = hashlib.sha256()
+    h.update(hashlib.sha256(manifest_bytes).digest())
+    try:
+        for p in paths:
+            st = os.stat(p)
+            h.update(f"{os.path.basename(p)}\0{st.st_size}\0{st.st_mtime_ns}\n".encode())
+    except (OSError, TypeError):
+        return None
+    h.update(json.dumps([_FORMAT, __version__, _code_digest(), grid]).encode())
+    return h.hexdigest()[:32]
+
+
+class HistoryIndex:
+    """One cache's history index, its arrays memory-mapped (read-only).
+
+    Attributes
+    ----------
+    meta : dict
+        ``meta.json``: ``digest``, ``format``, ``substeps`` (S), ``leaves`` (L), ``dtype``,
+        ``components``, per-grid ``name`` / ``value_type`` / ``grid_class`` / ``vector_type`` /
+        ``background``, ``zero_inactive``, and what the sequence opened with (``sequence``).
+    keys, starts, origins, values, masks : ndarray (memory-mapped)
+        See the module docstring.
+    """
+
+    def __init__(self, folder: Path, meta: dict, arrays: dict):
+        self.folder = folder
+        self.meta = meta
+        self.keys = arrays["keys"]
+        self.starts = np.array(arrays["starts"])  # small: kept in memory
+        self.origins = arrays["origins"]
+        self.values = arrays["values"]
+        self.masks = arrays["masks"]
+        self.zero_inactive = bool(meta.get("zero_inactive"))
+        self._key_cache: dict[int, np.ndarray] = {}
+
+    def __len__(self) -> int:
+        return int(self.meta["substeps"])
+
+    def substep_keys(self, s: int) -> np.ndarray:
+        """The sorted leaf keys of substep ``s`` (an in-memory copy, kept)."""
+        got = self._key_cache.get(s)
+        if got is None:
+            a, b = int(self.starts[s]), int(self.starts[s + 1])
+            got = self._key_cache[s] = np.array(self.keys[a:b])
+        return got
+
+    def rows(self, s: int, keys: np.ndarray) -> np.ndarray:
+        """The index rows of substep ``s``'s leaves among ``keys`` (sorted int64), in ``keys``' order."""
+        mine = self.substep_keys(s)
+        if not len(mine) or not len(keys):
+            return np.zeros(0, np.int64)
+        pos = np.searchsorted(mine, keys)
+        pos[pos >= len(mine)] = len(mine) - 1
+        hit = mine[pos] == keys
+        return pos[hit] + int(self.starts[s])
+
+
+def _memmaps(folder: Path, meta: dict) -> dict | None:
+    L, S, C = int(meta["leaves"]), int(meta["substeps"]), int(meta["components"])
+    vdt = np.dtype(meta["dtype"])
+    vshape = (L, 8, 8, 8) if C == 1 else (L, 8, 8, 8, C)
+    layout = {
+        "keys": (np.int64, (L,)),
+        "starts": (np.int64, (S + 1,)),
+        "origins": (np.int32, (L, 3)),
+        "values": (vdt, vshape),
+        "masks": (np.bool_, (L, 8, 8, 8)),
+    }
+    out = {}
+    for name, (dt, shape) in layout.items():
+        p = folder / f"{name}.bin"
+        n = int(np.prod(shape)) * np.dtype(dt).itemsize
+        if p.stat().st_size != n:
+            return None
+        out[name] = np.memmap(p, dtype=dt, mode="r", shape=shape) if n else np.zeros(shape, dt)
+    st = out["starts"]
+    if len(st) != S + 1 or int(st[0]) != 0 or int(st[-1]) != L or np.any(np.diff(st) < 0):
+        return None
+    return out
+
+
+def open_history(cache_dir, digest: str | None) -> HistoryIndex | None:
+    """The cache's history index of ``digest``, or None (none there, another digest, a bad layout)."""
+    if digest is None:
+        return None
+    folder = Path(cache_dir) / HISTORY_DIR / digest
+    try:
+        meta = json.loads((folder / _META).read_text())
+        if meta.get("format") != _FORMAT or meta.get("digest") != digest:
+            return None
+        arrays = _memmaps(folder, meta)
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+    if arrays is None:
+        return None
+    return HistoryIndex(folder, meta, arrays)
+
+
+class HistoryWriter:
+    """Builds a cache's history index substep by substep (:meth:`add`), then publishes it
+    (:meth:`commit`) or drops it (:meth:`close` without a commit).  None of it is visible to a
+    reader until the commit's rename."""
+
+    def __init__(self, cache_dir, digest: str):
+        self.root = Path(cache_dir) / HISTORY_DIR
+        self.digest = digest
+        self.root.mkdir(parents=True, exist_ok=True)
+        self.tmp = Path(tempfile.mkdtemp(prefix=f".{digest}.", dir=self.root))
+        self.files = {n: open(self.tmp / f"{n}.bin", "wb") for n in _ARRAYS}
+        self.starts = [0]
+        self.grids: list[dict] = []
+        self.zero_inactive = True
+        self.dtype = None
+        self.components = None
+
+    def add(self, grid) -> None:
+        """The next substep's grid (a :class:`vdbflow.core.grid.SparseGrid` on the canonical
+        transform; its active tiles are expanded here)."""
+        from ..core.grid import leaf_keys
+
+        g = grid.expand_tiles()
+        if self.dtype is None:
+            self.dtype, self.components = g.dtype, g.components
+        elif g.dtype != self.dtype or g.components != self.components:
+            raise ValueError(f"grid {g.name!r} holds {g.value_type}, the index {self.dtype}")
+        keys = leaf_keys(g.leaf_origins.astype(np.int64) >> 3)
+        order = np.argsort(keys, kind="stable")
+        if np.any(keys[order][1:] == keys[order][:-1]):
+            raise ValueError(f"grid {g.name!r} has two leaves at one origin")
+        vals = np.ascontiguousarray(g.leaf_values[order])
+        masks = np.ascontiguousarray(g.leaf_masks[order])
+        bits = vals.view(np.dtype(f"u{vals.dtype.itemsize}"))
+        bg = np.asarray(g.background)
+        if np.any(bits[~masks]) or np.any(bg.view(np.dtype(f"u{bg.dtype.itemsize}"))):
+            self.zero_inactive = False
+        self.files["keys"].write(np.ascontiguousarray(keys[order], np.int64).tobytes())
+        self.files["origins"].write(np.ascontiguousarray(g.leaf_origins[order], np.int32).tobytes())
+        self.files["values"].write(vals.tobytes())
+        self.files["masks"].write(masks.tobytes())
+        self.starts.append(self.starts[-1] + len(keys))
+        self.grids.append(
+            {
+                "name": g.name,
+                "value_type": g.value_type,
+                "grid_class": g.grid_class,
+                "vector_type": g.vector_type,
+                "background": bg.tolist(),
+            }
+        )
+
+    def commit(self, sequence: dict) -> Path | None:
+        """Publish the index (``sequence``: what the sequence opens with, kept in ``meta.json``);
+        returns its folder, or None when another process's complete one is already there."""
+        self.files["starts"].write(np.asarray(self.starts, np.int64).tobytes())
+        for fh in self.files.values():
+            fh.close()
+        meta = {
+            "format": _FORMAT,
+            "digest": self.digest,
+            "substeps": len(self.grids),
+            "leaves": self.starts[-1],
+            "dtype": np.dtype(self.dtype or np.float32).str,
+            "components": int(self.components or 3),
+            "grids": self.grids,
+            "zero_inactive": bool(self.zero_inactive),
+            "sequence": sequence,
+        }
+        (self.tmp / _META).write_text(json.dumps(meta))
+        mode = file_mode()
+        for p in self.tmp.iterdir():
+            os.chmod(p, mode)
+        os.chmod(self.tmp, 0o777 & ~umask())
+        final = self.root / self.digest
+        try:
+            os.rename(self.tmp, final)
+        except OSError:  # another process published the same index first: keep it
+            shutil.rmtree(self.tmp, ignore_errors=True)
+            self.tmp = None
+            return None
+        self.tmp = None
+        self._drop_others()
+        return final
+
+    def close(self) -> None:
+        """Drop an index that was not committed."""
+        for fh in self.files.values():
+            with contextlib.suppress(OSError):
+                fh.close()
+        if self.tmp is not None:
+            shutil.rmtree(self.tmp, ignore_errors=True)
+            self.tmp = None
+
+    def _drop_others(self) -> None:
+        """The bound: one index per cache (another digest's is stale: its inputs changed)."""
+        for d in self.root.iterdir():
+            if d.name != self.digest and not d.name.startswith("."):
+                shutil.rmtree(d, ignore_errors=True)
