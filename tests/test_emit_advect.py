@@ -328,30 +328,54 @@ def test_emit_errors(cache, tmp_path):
     key = keyframe(tmp_path / "key.json", [contrail("tip")])
     with pytest.raises(StrokeError, match="emit must be one of attr, auto, none"):
         advect_keyframe(cache, key, CAM, emit="some")
-    with pytest.raises(StrokeError, match=r"key.json: emitted strokes \('tip'\) need samples='dense'.*--emit none"):
-        advect_keyframe(cache, key, CAM, refit=Refit(samples="control"))
-    with pytest.raises(StrokeError, match=r"emitted strokes \(emit='auto'\) need samples='dense'"):
-        advect_keyframe(
-            cache,
-            keyframe(tmp_path / "k2.json", [contrail("tip", end=None)]),
-            CAM,
-            emit="auto",
-            refit=Refit(samples="control"),
-        )
+    two = keyframe(tmp_path / "b.json", [contrail("tip")], frame=9)
+    with pytest.raises(StrokeError, match=r"key.json: emitted strokes \('tip'\) with two keys need samples='dense'"):
+        advect_keyframe(cache, key, CAM, key_b=two, refit=Refit(samples="control"))
+
+
+def test_control_points_carry_the_carried_strokes_beside_emitted_ones(result, cache, tmp_path):
+    """``samples="control"`` with emitted strokes: the carried strokes are their key strokes on their
+    carried control points (as a result of control points alone draws them), the emitted ones their
+    trails, the same as with dense samples; through the file and the command line."""
+    import dataclasses
+
+    dense, key = result
+    res = advect_keyframe(cache, key, CAM, refit=Refit(samples="control"))
+    assert res.sample_params is None and res.curves is not None
+    n = sum(s.count for s in res.strokes)
+    assert res.points_carried() == f"{n} control points and 2 anchors" and res.emit_anchors.tolist() == [n, n + 1, -1]
+    carried_only = advect_keyframe(
+        cache, keyframe(tmp_path / "c.json", [contrail("free", end=None)]), CAM, refit=Refit(samples="control")
+    )
+    for i in range(len(res.times)):
+        tip, back, free = res.strokes_at(i)
+        (alone,) = carried_only.strokes_at(i)
+        np.testing.assert_array_equal(free.points, alone.points)  # the carried control points, as alone
+        np.testing.assert_array_equal(free.knots, alone.knots)
+        for a, b in zip((tip, back), dense.strokes_at(i)[:2]):  # the trails, as with dense samples
+            np.testing.assert_allclose(a.points, b.points, rtol=0, atol=1e-9)
+            np.testing.assert_array_equal(a.knots, b.knots)
+    p = tmp_path / "r.npz"
+    save_result(p, res)
+    back = load_result(p)
+    assert back.sample_params is None and back.emit_anchors.tolist() == res.emit_anchors.tolist()
+    for i in (0, len(res.times) - 1):
+        for a, b in zip(back.strokes_at(i), res.strokes_at(i)):
+            np.testing.assert_array_equal(a.points, b.points)
+    with pytest.raises(SequenceError, match="emitted strokes need their curves"):
+        dataclasses.replace(res, curves=None)
 
 
 def test_control_points_and_emitted_strokes_on_the_command_line(cache, tmp_path, capsys):
-    """``--samples control`` refuses emitted strokes with the reason and the way out; carried strokes
-    (``--emit none``) are carried as control points as before."""
     key = keyframe(tmp_path / "key.json", [contrail("tip"), contrail("free", end=None)])
     cam = "eye=0,0,20;target=0,0,0;focal=50;aperture=36x24;clip=0.1,1000"
     args = ["advect", str(cache), "--keyframe", str(key), "--camera", cam, "--samples", "control"]
-    assert main(args + ["--out", str(tmp_path / "a.npz")]) == 1
-    err = capsys.readouterr().err
-    assert "error: " in err and "('tip') need samples='dense' (--samples dense)" in err and "--emit none" in err
-    assert main(args + ["--emit", "none", "--out", str(tmp_path / "b.npz")]) == 0
-    res = load_result(tmp_path / "b.npz")
-    assert res.sample_params is None and res.points_carried() == f"{sum(s.count for s in res.strokes)} control points"
+    assert main(args + ["--out", str(tmp_path / "a.npz")]) == 0
+    assert "tip: emitted (data-emit); from its start" in capsys.readouterr().out
+    res = load_result(tmp_path / "a.npz")
+    assert res.strokes[0].emission is not None and res.sample_params is None
+    assert main(["render", str(tmp_path / "a.npz"), "--out", str(tmp_path / "o"), "--formats", "png", "--quiet"]) == 0
+    assert len(list((tmp_path / "o").glob("strokes.*.png"))) == 13
 
 
 def test_cli_end_to_end(cache, tmp_path, capsys):

@@ -108,8 +108,10 @@ def advect_keyframe(
         ``docs/strokes.md``): ``attr`` those the key frame marks (``data-emit``), ``auto``
         also every unmarked open stroke with exactly one end on the key's own grid (the character, not the window's wake)
         and most of the rest off it (:func:`vdbflow.app.emitting.choose_emissions`; the
-        result's ``emit_notes`` say why), ``none`` none (every stroke carried).  Emitted
-        strokes need ``samples="dense"``; with two keys ``auto`` is refused, key A's marks serve both
+        result's ``emit_notes`` say why), ``none`` none (every stroke carried).  With
+        ``samples="control"`` emitted strokes are made as with dense samples and the carried ones
+        carried as control points (the result then has every stroke's curves); with two keys emitted
+        strokes need ``samples="dense"``, ``auto`` is refused, key A's marks serve both
         keys, and an emitted stroke is the in-betweening blend of each key's own trail.
     fields_memo : dict or None
         Kept between calls with the same cache and options (``vdbflow advect --watch``): the fields
@@ -151,14 +153,13 @@ def advect_keyframe(
     if emit not in EMIT_CHOICES:
         raise StrokeError(f"emit must be one of {', '.join(EMIT_CHOICES)}, got {emit!r}")
     marked = emit == "attr" and any(s.emission is not None for s in kf.strokes)
-    if (marked or emit == "auto") and refit.samples != "dense":
-        # a trail is made anew at every sample from its anchor's path (docs/strokes.md, Emitted strokes):
-        # it has no control points to carry, and carrying the drawn ones is what a trail must not be
+    if (marked or emit == "auto") and refit.samples != "dense" and key_b is not None:
+        # two keys in-between every stroke's dense samples (and each key's own trail); control points
+        # carry every stroke there
         which = ", ".join(repr(s.name) for s in kf.strokes if s.emission is not None) if marked else "emit='auto'"
         raise StrokeError(
-            f"{kf.path or 'the key frame'}: emitted strokes ({which}) need samples='dense' (--samples dense): a "
-            "trail is made anew at every sample from its anchor's path, not carried as control points; with "
-            f"samples='control' use emit='none' (--emit none){' or remove data-emit' if marked else ''}"
+            f"{kf.path or 'the key frame'}: emitted strokes ({which}) with two keys need samples='dense' "
+            "(--samples dense), or use emit='none' (--emit none)"
         )
     if emit == "auto" and key_b is not None:
         raise StrokeError("emit='auto' picks strokes on a single key: with two keys mark them (data-emit) instead")
@@ -305,12 +306,21 @@ def advect_keyframe(
             camera=track,
             image_size=image_size,
         )
-    # the curves: each carried stroke refit on its samples, each emitted one from its anchor's trail (control
-    # points: no curves, and no stroke is emitted)
+    # the curves: each carried stroke refit on its samples, each emitted one from its anchor's trail; with
+    # control points, no curves unless a stroke is emitted, and then the carried ones are their key
+    # strokes on their carried control points (what a result of control points draws)
     from .emitting import emitted_curves
 
     notes, cols = [""] * len(lifted), anchor_columns(lifted, n_samples)
     per = None if params is None else _refit_one(lifted, params, counts, xyz, key_index, times * fps, settings)
+    if per is None and any(s.emission is not None for s in lifted):
+        cuts = np.cumsum([0] + [s.count for s in lifted])
+        per = [
+            None
+            if s.emission is not None
+            else [(xyz[k, cuts[m] : cuts[m + 1]], s.weights, s.knots) for k in range(len(times))]
+            for m, s in enumerate(lifted)
+        ]
     for m, s in enumerate(lifted):
         if s.emission is None:
             continue

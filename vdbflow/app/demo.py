@@ -1044,7 +1044,7 @@ def world_result(out: Path, key: Path, camera, st: DemoSettings, *, first: int, 
         window=Window(HistoryWindow(max_age=st.window_max_age), first - st.preroll),
         lift=Lift(inset_voxels=st.inset_voxels),
         refit=Refit(samples="control"),
-        emit="none",  # control points carry every stroke (emitted strokes need dense samples)
+        emit="none",  # every stroke carried as control points (this compares carrying, not trails)
     )
 
 

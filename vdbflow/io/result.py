@@ -150,11 +150,13 @@ class AdvectResult:
         if emitted.any() or self.emit_anchors is not None:
             want = anchor_columns(self.strokes, n)
             ea = want if self.emit_anchors is None else np.asarray(self.emit_anchors, dtype=np.int64).reshape(-1)
-            if self.sample_params is None or ea.shape != want.shape or np.any(ea != want):
+            if ea.shape != want.shape or np.any(ea != want):
                 raise SequenceError(
-                    f"emitted strokes need dense samples and their anchors after the {n} samples, "
+                    f"emitted strokes have their anchors after the {n} samples (or control points), "
                     f"got anchors {ea.tolist()} for {emitted.tolist()}"
                 )
+            if emitted.any() and self.curves is None:
+                raise SequenceError("emitted strokes need their curves (each made from its anchor's trail)")
             ea.setflags(write=False)
             object.__setattr__(self, "emit_anchors", ea if emitted.any() else None)
             n += int(emitted.sum())
@@ -195,13 +197,12 @@ class AdvectResult:
         object.__setattr__(self, "camera", cam)
 
     def points_carried(self) -> str:
-        """What ``xyz_ws`` carries, in words: ``"N control points"``, ``"N samples"`` or
-        ``"N samples and E anchors"`` (the emitted strokes')."""
+        """What ``xyz_ws`` carries, in words: ``"N control points"``, ``"N samples"``, and
+        ``" and E anchors"`` (the emitted strokes') after either."""
         n = self.xyz_ws.shape[1]
-        if self.sample_params is None:
-            return f"{n} control points"
         e = 0 if self.emit_anchors is None else int((self.emit_anchors >= 0).sum())
-        return f"{n - e} samples" + (f" and {e} anchor{'s' * (e != 1)}" if e else "")
+        what = "control points" if self.sample_params is None else "samples"
+        return f"{n - e} {what}" + (f" and {e} anchor{'s' * (e != 1)}" if e else "")
 
     @property
     def frames(self) -> np.ndarray:
