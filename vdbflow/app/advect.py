@@ -243,7 +243,9 @@ def advect_keyframe(
         snap=snap,
     )
     # auto: an end on the character at the key (its own grid), not on the wake the window remembers
-    lifted, picks = choose_emissions(lifted, emit, support=field_act)
+    lifted, picks = choose_emissions(
+        lifted, emit, support=field_act, strokes2d=strokes2d, camera=camera.at(t_key) if emit == "auto" else None
+    )
     cands = [None] * len(lifted)
     if field is not None and any(s.emission is not None for s in lifted):
         from .emitting import anchor_candidates, centre_anchors
@@ -312,6 +314,7 @@ def advect_keyframe(
     from .emitting import emitted_curves
 
     notes, cols = [""] * len(lifted), anchor_columns(lifted, n_samples)
+    seconds = np.full((len(times), len(lifted)), np.nan) if any(s.emission for s in lifted) else None
     per = None if params is None else _refit_one(lifted, params, counts, xyz, key_index, times * fps, settings)
     if per is None and any(s.emission is not None for s in lifted):
         cuts = np.cumsum([0] + [s.count for s in lifted])
@@ -324,7 +327,7 @@ def advect_keyframe(
     for m, s in enumerate(lifted):
         if s.emission is None:
             continue
-        per[m], lifted[m], how = emitted_curves(
+        per[m], lifted[m], how, seconds[:, m] = emitted_curves(
             strokes2d[m],
             s,
             times,
@@ -357,6 +360,7 @@ def advect_keyframe(
         curves=curves,
         refit=settings,
         emit_notes=tuple(notes),
+        emit_trail_seconds=seconds,
     )
 
 
@@ -672,7 +676,7 @@ def _advect_two_keys(
     )
     inside = np.asarray(ib.forward.inside) | np.asarray(ib.backward.inside)
     track = camera if hasattr(camera, "times") else CameraTrack([t_a], (camera,))
-    curves = None
+    curves = seconds = None
     notes = [""] * len(la)
     if params is not None:
         from ..draw.refit import blend_curves
@@ -686,10 +690,13 @@ def _advect_two_keys(
             # blended by the in-betweening weight as the carried curves are
             cols = anchor_columns(la, n_samples)
             kw = {"camera": track, "image_size": (ka.width, ka.height), "frames": times * fps, "settings": settings}
+            seconds = np.full((len(times), len(la)), np.nan)
+            wb = np.asarray(ib.weights, dtype=np.float64)
             for m in np.nonzero(emitted)[0]:
                 j = cols[m]
-                fwd[m], la[m], how_a = emitted_curves(a_s[m], la[m], times, xf[:, j], 0, **kw)
-                bwd[m], lb[m], how_b = emitted_curves(b_s[m], lb[m], times, xr[:, j], len(times) - 1, **kw)
+                fwd[m], la[m], how_a, sa = emitted_curves(a_s[m], la[m], times, xf[:, j], 0, **kw)
+                bwd[m], lb[m], how_b, sb = emitted_curves(b_s[m], lb[m], times, xr[:, j], len(times) - 1, **kw)
+                seconds[:, m] = (1.0 - wb) * sa + wb * sb  # as the curves are blended
                 notes[m] = f"emitted (data-emit) from its {la[m].emission.end}; key A's trail {how_a}; key B's {how_b}"
         curves = CurveTrack.from_curves(
             [blend_curves(f, b, ib.weights, s.degree) for f, b, s in zip(fwd, bwd, la)], [s.degree for s in la]
@@ -711,4 +718,5 @@ def _advect_two_keys(
         curves=curves,
         refit=settings,
         emit_notes=tuple(notes),
+        emit_trail_seconds=seconds,
     )
