@@ -183,6 +183,11 @@ def test_demo_bird_camera(tmp_path):
         cam = track.at(f / scenes.FPS)
         np.testing.assert_allclose(cam.camera_to_world, scenes.camera_matrix(f), atol=1e-9)
         assert cam.focal_length == 35 and cam.aspect == pytest.approx(16 / 9)
+        ours = scenes.scene_camera(f)  # the analytic camera the scene authors
+        np.testing.assert_allclose(ours.camera_to_world, cam.camera_to_world, atol=1e-9)
+        lens = ("focal_length", "horizontal_aperture", "vertical_aperture")
+        assert [getattr(ours, k) for k in lens] == pytest.approx([getattr(cam, k) for k in lens])
+        assert tuple(ours.clipping_range) == pytest.approx(tuple(cam.clipping_range))
         px, depth = cam.world_to_pixel(scenes.bird_points(f), 1920, 1080)
         # the tracking camera frames the bird: in front, inside the image
         assert np.all(depth > 40) and np.all(depth < 80)
@@ -236,6 +241,28 @@ def test_a_camera_kept_in_a_memo_folder_is_the_one_read_until_a_layer_changes(tm
     for f in memo.glob("*.npz"):
         f.write_bytes(f.read_bytes()[:100])
     assert _arrays_equal(read_usd_camera(stage, "/cam", times=times, memo_dir=memo), moved)
+
+
+def test_a_memo_folder_keeps_the_most_recently_used_cameras(tmp_path, monkeypatch):
+    import os
+
+    from vdbflow.adapters.usd import camera
+
+    monkeypatch.setattr(camera, "MEMO_FILES", 2)
+    memo = tmp_path / "memo"
+    stage = _animated_camera(tmp_path / "shot.usda")
+    names = []
+    for k, t in enumerate((1, 2, 3)):
+        before = {f.name for f in memo.glob("*")}
+        read_usd_camera(stage, "/cam", times=[t / 24], memo_dir=memo)
+        (new,) = {f.name for f in memo.glob("*")} - before
+        os.utime(memo / new, (1e9 + k, 1e9 + k))  # distinct last uses, the newest read newest
+        names.append(new)
+    # the first camera read went; no temporary file is left; the kept ones are plain .npz files
+    assert sorted(f.name for f in memo.iterdir()) == sorted(names[1:])
+    with np.load(memo / names[2], allow_pickle=False) as z:
+        assert {"times", "matrices", "lens", "projection", "layers"} <= set(z.files)
+    assert read_usd_camera(stage, "/cam", times=[3 / 24], memo_dir=memo).at(3 / 24).position[0] == 8.0
 
 
 def test_a_kept_camera_is_read_without_pxr(tmp_path):

@@ -74,10 +74,10 @@ def test_the_key_is_the_drawing_and_far_from_it_the_path(result):
         s = res.strokes_at(k)[m]
         u = np.linspace(*s.domain, 200)
         assert np.abs(px(s.evaluate(u)) - drawn[name].evaluate(u)).max() <= 0.5  # the drawing, <= 0.5 px
-        T = res.strokes[m].emission.trail
-        far = far_from_key(res, T)
+        T = res.emit_trail_seconds[:, m]  # the default follows the emitter; data-trail holds
+        far = [i for i in range(len(T)) if i in far_from_key(res, T[i])]
         assert len(far) >= 2  # the clip is 0.53 s; the tip's default T (0.27 s) leaves two frames beyond it
-        worst = max(sym_dist(curve_px(res, i, m), path_px(res, m, res.times[i], T)) for i in far)
+        worst = max(sym_dist(curve_px(res, i, m), path_px(res, m, res.times[i], T[i])) for i in far)
         assert worst < 0.5, (name, worst)  # the trail lies on the anchor's path, both ways
     # the default T: the time the anchor takes to travel the drawn length on screen (after the key
     # here: the clip before it is shorter than the drawing)
@@ -211,6 +211,13 @@ def test_save_load_round_trip(result, cache, tmp_path):
     assert [s.emission for s in back.strokes] == [s.emission for s in res.strokes]
     np.testing.assert_array_equal(back.emit_anchors, res.emit_anchors)
     assert back.emit_notes == res.emit_notes
+    # each trail's duration per sample: the default follows the emitter (its key value the stroke's),
+    # the key frame's data-trail holds, a carried stroke has none
+    sec = res.emit_trail_seconds
+    np.testing.assert_array_equal(back.emit_trail_seconds, sec)
+    k = int(np.argmin(np.abs(res.times - KEY_T)))
+    assert sec[k, 0] == pytest.approx(res.strokes[0].emission.trail, abs=1e-6)
+    assert np.all(sec[:, 1] == 0.15) and np.all(np.isnan(sec[:, 2]))
     for i in (0, 20, len(res.times) - 1):
         for a, b in zip(back.strokes_at(i), res.strokes_at(i)):
             np.testing.assert_array_equal(a.points, b.points)
@@ -242,6 +249,22 @@ def test_result_checks_the_anchors(result):
         dataclasses.replace(res, emit_anchors=np.array([0, 1, -1]))
 
 
+def test_result_derives_the_anchors_from_its_strokes(result):
+    """The anchors' columns are the strokes' (io.result.anchor_columns): a result made without them has
+    the same as the one advect_keyframe made; a file's are checked against them (above)."""
+    import dataclasses
+
+    from vdbflow.io.result import anchor_columns
+
+    res, _ = result
+    n = res.xyz_ws.shape[1] - 2  # two emitted strokes: their anchors are the last two columns
+    assert anchor_columns(res.strokes, n).tolist() == [n, n + 1, -1]
+    assert anchor_columns(res.strokes[::-1], 7).tolist() == [-1, 7, 8]
+    np.testing.assert_array_equal(dataclasses.replace(res, emit_anchors=None).emit_anchors, res.emit_anchors)
+    carried = [s.replace(emission=None) for s in res.strokes]
+    assert anchor_columns(carried, 3).tolist() == [-1, -1, -1]
+
+
 def test_auto_picks_strokes_with_one_end_on_the_field(cache, tmp_path):
     from _emit_scene import centre, key_pixel
 
@@ -262,6 +285,21 @@ def test_auto_picks_strokes_with_one_end_on_the_field(cache, tmp_path):
     assert res.emit_notes[2].startswith("carried: both ends") and res.emit_notes[3].startswith("carried: neither")
     none = advect_keyframe(cache, keyframe(tmp_path / "k2.json", [contrail("tip")]), CAM, emit="none")
     assert none.emit_anchors is None and none.strokes[0].emission is None
+
+
+def test_auto_notes_follow_each_stroke_not_its_name(cache, tmp_path):
+    """``auto``'s choice is per stroke (emitting.EmitPick: its kind and why), so strokes that share a name
+    each keep their own note: one emitted, one carried."""
+    from _emit_scene import centre, key_pixel
+
+    c = key_pixel(centre(KEY_T))[0]
+    on_body = {"name": "line", "points": [list(c + [-3, -3]), list(c + [-1, -3]), list(c + [1, -3]), list(c + [3, -3])]}
+    key = keyframe(tmp_path / "same.json", [contrail("line", end=None, dx=-0.8), on_body])
+    res = advect_keyframe(cache, key, CAM, emit="auto")
+    assert [s.emission.end if s.emission else None for s in res.strokes] == ["start", None]
+    assert res.emit_notes[0].startswith("emitted from its start: that end is on the moving field"), res.emit_notes
+    assert "screen speed after the key)" in res.emit_notes[0] and res.emit_notes[0].endswith("(follows the emitter)")
+    assert res.emit_notes[1] == "carried: both ends on the moving field", res.emit_notes
 
 
 def test_auto_judges_the_ends_on_the_character_not_on_its_wake(tmp_path):
@@ -297,8 +335,54 @@ def test_emit_errors(cache, tmp_path):
     key = keyframe(tmp_path / "key.json", [contrail("tip")])
     with pytest.raises(StrokeError, match="emit must be one of attr, auto, none"):
         advect_keyframe(cache, key, CAM, emit="some")
-    with pytest.raises(StrokeError, match="samples='dense'.*--emit none"):
-        advect_keyframe(cache, key, CAM, refit=Refit(samples="control"))
+    two = keyframe(tmp_path / "b.json", [contrail("tip")], frame=9)
+    with pytest.raises(StrokeError, match=r"key.json: emitted strokes \('tip'\) with two keys need samples='dense'"):
+        advect_keyframe(cache, key, CAM, key_b=two, refit=Refit(samples="control"))
+
+
+def test_control_points_carry_the_carried_strokes_beside_emitted_ones(result, cache, tmp_path):
+    """``samples="control"`` with emitted strokes: the carried strokes are their key strokes on their
+    carried control points (as a result of control points alone draws them), the emitted ones their
+    trails, the same as with dense samples; through the file and the command line."""
+    import dataclasses
+
+    dense, key = result
+    res = advect_keyframe(cache, key, CAM, refit=Refit(samples="control"))
+    assert res.sample_params is None and res.curves is not None
+    n = sum(s.count for s in res.strokes)
+    assert res.points_carried() == f"{n} control points and 2 anchors" and res.emit_anchors.tolist() == [n, n + 1, -1]
+    carried_only = advect_keyframe(
+        cache, keyframe(tmp_path / "c.json", [contrail("free", end=None)]), CAM, refit=Refit(samples="control")
+    )
+    for i in range(len(res.times)):
+        tip, back, free = res.strokes_at(i)
+        (alone,) = carried_only.strokes_at(i)
+        np.testing.assert_array_equal(free.points, alone.points)  # the carried control points, as alone
+        np.testing.assert_array_equal(free.knots, alone.knots)
+        for a, b in zip((tip, back), dense.strokes_at(i)[:2]):  # the trails, as with dense samples
+            np.testing.assert_allclose(a.points, b.points, rtol=0, atol=1e-9)
+            np.testing.assert_array_equal(a.knots, b.knots)
+    p = tmp_path / "r.npz"
+    save_result(p, res)
+    back = load_result(p)
+    assert back.sample_params is None and back.emit_anchors.tolist() == res.emit_anchors.tolist()
+    for i in (0, len(res.times) - 1):
+        for a, b in zip(back.strokes_at(i), res.strokes_at(i)):
+            np.testing.assert_array_equal(a.points, b.points)
+    with pytest.raises(SequenceError, match="emitted strokes need their curves"):
+        dataclasses.replace(res, curves=None)
+
+
+def test_control_points_and_emitted_strokes_on_the_command_line(cache, tmp_path, capsys):
+    key = keyframe(tmp_path / "key.json", [contrail("tip"), contrail("free", end=None)])
+    cam = "eye=0,0,20;target=0,0,0;focal=50;aperture=36x24;clip=0.1,1000"
+    args = ["advect", str(cache), "--keyframe", str(key), "--camera", cam, "--samples", "control"]
+    assert main(args + ["--out", str(tmp_path / "a.npz")]) == 0
+    assert "tip: emitted (data-emit); from its start" in capsys.readouterr().out
+    res = load_result(tmp_path / "a.npz")
+    assert res.strokes[0].emission is not None and res.sample_params is None
+    assert main(["render", str(tmp_path / "a.npz"), "--out", str(tmp_path / "o"), "--formats", "png", "--quiet"]) == 0
+    assert len(list((tmp_path / "o").glob("strokes.*.png"))) == 13
 
 
 def test_cli_end_to_end(cache, tmp_path, capsys):
@@ -320,20 +404,22 @@ def test_cli_end_to_end(cache, tmp_path, capsys):
     assert 'BasisCurves "tip"' in (o / "strokes.usda").read_text()  # (the default --usd-curves basis)
 
 
-def test_the_trails_width_and_opacity_are_the_drawings_read_as_age(cache, tmp_path):
-    """A drawn profile (wide and opaque at the anchor, thin and faint at the tail) on an emitted trail
-    far from the key: where the trail is the anchor's path of ``age`` seconds ago, it is drawn as the
-    drawing is at that arc-length fraction from its anchor; carried along a carried stroke by its
-    parameter; and it survives the result file."""
+def test_the_trails_width_opacity_and_colour_are_the_drawings_read_as_age(cache, tmp_path):
+    """A drawn profile (wide, opaque and red at the anchor, thin, faint and blue at the tail) on an
+    emitted trail far from the key: where the trail is the anchor's path of ``age`` seconds ago, it is
+    drawn as the drawing is at that arc-length fraction from its anchor; carried along a carried stroke
+    by its parameter; and it survives the result file."""
     from vdbflow.draw.emit import drawn_at_ages
     from vdbflow.draw.render import display_list
     from vdbflow.io.keyframes import read_keyframe
 
     prof = [[0.0, 1.0, 1.0], [1.0, 0.1, 0.2]]  # u = 0 (the anchor of emit="start") .. 1 (the tail)
     strokes = [contrail("tip"), contrail("back", end="end"), contrail("free", end=None)]
+    colors = [[0.0, 1.0, 0.0, 0.0], [1.0, 0.0, 0.0, 1.0]]  # red at the anchor, blue at the tail
     for d in strokes:
-        d["style"] = {"color": [1, 0, 0], "width": 6, "profile": prof}
+        d["style"] = {"color": [1, 0, 0], "width": 6, "profile": prof, "color_profile": colors}
     strokes[1]["style"]["profile"] = [[0.0, 0.1, 0.2], [1.0, 1.0, 1.0]]  # its anchor is its end, u = 1
+    strokes[1]["style"]["color_profile"] = [[0.0, 0.0, 0.0, 1.0], [1.0, 1.0, 0.0, 0.0]]
     key = keyframe(tmp_path / "k.json", strokes)
     res = advect_keyframe(cache, key, CAM)
     drawn = {s.name: s for s in read_keyframe(key).strokes}
@@ -342,12 +428,13 @@ def test_the_trails_width_and_opacity_are_the_drawings_read_as_age(cache, tmp_pa
     back = load_result(p)
     assert [s.style for s in back.strokes] == [s.style for s in res.strokes]
     assert back.strokes[0].style.profile == tuple(tuple(n) for n in prof)
+    assert back.strokes[0].style.color_profile == tuple(tuple(n) for n in colors)
     for m, name in enumerate(("tip", "back")):
         T = res.strokes[m].emission.trail
         i = far_from_key(res, T)[-1]
         t = res.times[i]
         (item,) = display_list([back.strokes_at(i)[m]], CAM, W, H, per_span=64)
-        poly, ws, ops = item.polylines[0], item.widths[0], item.opacities[0]
+        poly, ws, ops, cs = item.polylines[0], item.widths[0], item.opacities[0], item.colors[0]
         end = res.strokes[m].emission.end
         for age in (0.0, 0.5, 1.0):
             where = path_px(res, m, t - age * T, 0.0)[0]  # the anchor's position age * T ago
@@ -357,6 +444,7 @@ def test_the_trails_width_and_opacity_are_the_drawings_read_as_age(cache, tmp_pa
             wf, of = drawn[name].style.factors_at(u)
             assert ws[j] == pytest.approx(6 * wf[0], abs=0.15), (name, age)
             assert ops[j] == pytest.approx(of[0], abs=0.03), (name, age)
+            np.testing.assert_allclose(cs[j], [1 - age, 0, age], atol=0.03, err_msg=f"{name} at age {age}")
         assert ws.max() == pytest.approx(6, abs=0.1) and ws.min() == pytest.approx(0.6, abs=0.1)
     # the carried stroke: by its samples' parameter, its start wide and its end thin wherever it goes
     (item,) = display_list([back.strokes_at(len(res.times) - 1)[2]], CAM, W, H, per_span=64)

@@ -12,6 +12,7 @@ from vdbflow.core.camera import Camera, CameraTrack
 from vdbflow import render_frames
 from vdbflow.adapters.oiio import read_image, write_image
 from vdbflow.core.strokes import Stroke, StrokeStyle
+from tests.test_view import browser  # noqa: F401  (the headless Chromium fixture)
 
 W, H = 120, 60
 CAM = Camera.look_at((0, 0, 20), (0, 0, 0), focal_length=50, horizontal_aperture=36, vertical_aperture=18)
@@ -235,6 +236,8 @@ def test_a_png_s_compression_level_changes_its_bytes_not_its_pixels(tmp_path):
 
 
 def test_drawn_box_holds_everything_rasterize_draws():
+    import dataclasses
+
     from vdbflow.draw.render import display_list, drawn_box, rasterize
 
     rng = np.random.default_rng(8)
@@ -243,6 +246,8 @@ def test_drawn_box_holds_everything_rasterize_draws():
         lo, hi = ([-30, -20], [W + 30, H + 20]) if trial % 2 else ([20, 15], [W - 20, H - 15])
         pts = CAM.pixel_to_world(rng.uniform(lo, hi, (4, 2)), rng.uniform(12, 30, 4), W, H)
         style = StrokeStyle(color=(1, 0.5, 0.2), width=float(rng.uniform(0.5, 14)), canvas_width=W)
+        if trial % 3 == 2:  # a width along the stroke: 2.5x its mean at one end
+            style = dataclasses.replace(style, profile=((0, 0.2, 1), (1, 3.0, 0.5)))
         items = display_list([Stroke(pts, degree=3, style=style)], CAM, W, H)
         img = rasterize(items, W, H)
         x, y, bw, bh = drawn_box(items, W, H)
@@ -253,7 +258,7 @@ def test_drawn_box_holds_everything_rasterize_draws():
         pts_px = np.concatenate([p for it in items for p in it.polylines])
         if np.all((pts_px >= 0) & (pts_px <= [W, H])):  # a stroke inside the frame: its box is a tight one
             rows, cols = np.nonzero(img[..., 3])
-            slack = 0.5 * items[0].width_px + 4
+            slack = 0.5 * max([items[0].width_px] + [float(np.max(w)) for w in items[0].widths or ()]) + 4
             assert x >= cols.min() - slack and x + bw <= cols.max() + 1 + slack
             assert y >= rows.min() - slack and y + bh <= rows.max() + 1 + slack
             tight += 1
@@ -321,9 +326,19 @@ def test_svg_frames_are_z_ordered(tmp_path):
     assert bb[0] == pytest.approx(10, abs=0.01) and bb[2] == pytest.approx(110, abs=0.01)
 
 
-def test_svg_frames_draw_width_and_opacity_along_a_stroke():
+def _skia_svg(text: str) -> np.ndarray:
+    """An SVG document drawn by skia's own SVG renderer: premultiplied RGBA (H, W, 4) in 0..1."""
     import skia
 
+    dom = skia.SVGDOM.MakeFromStream(skia.MemoryStream(text.encode()))
+    surface = skia.Surface(W, H)
+    with surface as canvas:
+        dom.render(canvas)
+    snap = surface.makeImageSnapshot()
+    return snap.toarray(colorType=skia.kRGBA_8888_ColorType, alphaType=skia.kPremul_AlphaType) / 255.0
+
+
+def test_svg_frames_draw_width_and_opacity_along_a_stroke():
     from vdbflow.draw.render import render_frame
     from vdbflow.draw.svg_out import svg_text
 
@@ -334,11 +349,7 @@ def test_svg_frames_draw_width_and_opacity_along_a_stroke():
     text = svg_text(items, W, H)
     assert 'mask="url(#item0-opacity)"' in text and 'fill-rule="nonzero"' in text
     # drawn by skia's own SVG renderer (8 bits), the SVG frame is the raster frame
-    dom = skia.SVGDOM.MakeFromStream(skia.MemoryStream(text.encode()))
-    surface = skia.Surface(W, H)
-    with surface as canvas:
-        dom.render(canvas)
-    a = surface.makeImageSnapshot().toarray()[..., 3] / 255.0
+    a = _skia_svg(text)[..., 3]
     ref = img[..., 3]
     assert a.sum() == pytest.approx(ref.sum(), rel=0.01)
     assert np.abs(a - ref).max() < 0.2 and (np.abs(a - ref) > 0.05).mean() < 0.002
@@ -405,3 +416,64 @@ def test_bad_requests(tmp_path):
         write_image(tmp_path / "nope" / "x.png", np.zeros((2, 2, 4)))
     with pytest.raises(RenderError, match="no such image"):
         read_image(tmp_path / "missing.exr")
+
+
+def test_svg_frames_draw_colour_along_a_stroke():
+    from vdbflow.draw.render import render_frame
+    from vdbflow.draw.svg_out import svg_text
+
+    # a bent stroke red -> blue, its opacity 1 -> 0.5: the SVG frame is the raster frame
+    st = StrokeStyle(
+        width=8, canvas_width=W, profile=[(0, 1, 1), (1, 0.5, 0.5)], color_profile=[(0, 1, 0, 0), (1, 0, 0, 1)]
+    )
+    s = Stroke(CAM.pixel_to_world([(10, 50), (60, 10), (110, 40)], [20, 20, 20], W, H), degree=2, style=st, name="c")
+    img, items = render_frame([s], CAM, W, H, per_span=64)
+    text = svg_text(items, W, H)
+    assert 'mask="url(#item0-shape)"' in text and 'mask="url(#item0-opacity)"' in text
+    got = _skia_svg(text)
+    assert got[..., 3].sum() == pytest.approx(img[..., 3].sum(), rel=0.01)
+    off = np.abs(got - img).max(axis=2)
+    assert (off > 0.05).mean() < 0.003  # (anti-aliased edges only)
+    inside = (img[..., 3] > 0.4) & (got[..., 3] > 0.4)
+    hue = np.abs(got[inside, :3] / got[inside, 3:] - img[inside, :3] / img[inside, 3:])
+    assert hue.max() < 0.03  # the colours (8 bits, a mean per segment)
+    start, end = img[50, 10], img[40, 110]  # red at the start, blue at the end
+    assert start[0] / start[3] > 0.95 and end[2] / end[3] > 0.95 and start[2] / start[3] < 0.01 > end[0] / end[3]
+
+
+@pytest.mark.browser
+def test_svg_frames_with_colour_along_a_stroke_in_chromium(browser):  # noqa: F811 (the fixture)
+    import base64
+
+    import imageio.v3 as iio
+
+    from tests.test_view import _premultiplied
+    from vdbflow.draw.render import render_frame
+    from vdbflow.draw.svg_out import svg_text
+
+    # a bent stroke red -> yellow -> blue, tapering and fading: a browser draws the SVG frame as the raster
+    st = StrokeStyle(
+        width=14,
+        canvas_width=W,
+        profile=[(0, 1, 1), (1, 0.3, 0.4)],
+        color_profile=[(0, 1, 0, 0), (0.5, 1, 1, 0), (1, 0, 0, 1)],
+    )
+    s = Stroke(CAM.pixel_to_world([(10, 50), (60, 5), (110, 40)], [20, 20, 20], W, H), degree=2, style=st, name="c")
+    img, items = render_frame([s], CAM, W, H, per_span=64)
+    src = "data:image/svg+xml;base64," + base64.b64encode(svg_text(items, W, H).encode()).decode()
+    browser.get("data:text/html,<html><body></body></html>")
+    url = browser.execute_async_script(
+        "const [src, w, h, done] = arguments; const i = new Image();"
+        "i.onload = () => { const c = document.createElement('canvas'); c.width = w; c.height = h;"
+        "c.getContext('2d').drawImage(i, 0, 0); done(c.toDataURL('image/png')); }; i.src = src;",
+        src,
+        W,
+        H,
+    )
+    page = _premultiplied(iio.imread(base64.b64decode(url.split(",", 1)[1])))
+    assert page[..., 3].sum() == pytest.approx(img[..., 3].sum(), rel=0.01)
+    drawn = (page[..., 3] > 0) | (img[..., 3] > 0)
+    assert (np.abs(page - img).max(axis=2)[drawn] > 32 / 255).mean() <= 0.01
+    solid = (page[..., 3] > 0.5) & (img[..., 3] > 0.5)
+    hue = np.abs(page[solid, :3] / page[solid, 3:] - img[solid, :3] / img[solid, 3:])
+    assert solid.sum() > 100 and hue.max() < 0.05

@@ -22,7 +22,7 @@ from ..core.errors import SequenceError, StrokeError, UsageError
 from ..draw.lift import Lift
 from ..draw.refit import Refit
 from ..field.options import Integration, Window
-from ..io.result import AdvectResult
+from ..io.result import AdvectResult, anchor_columns
 
 __all__ = ["advect_keyframe", "advection_frame", "open_cache"]
 
@@ -108,8 +108,10 @@ def advect_keyframe(
         ``docs/strokes.md``): ``attr`` those the key frame marks (``data-emit``), ``auto``
         also every unmarked open stroke with exactly one end on the key's own grid (the character, not the window's wake)
         and most of the rest off it (:func:`vdbflow.app.emitting.choose_emissions`; the
-        result's ``emit_notes`` say why), ``none`` none (every stroke carried).  Emitted
-        strokes need ``samples="dense"``; with two keys ``auto`` is refused, key A's marks serve both
+        result's ``emit_notes`` say why), ``none`` none (every stroke carried).  With
+        ``samples="control"`` emitted strokes are made as with dense samples and the carried ones
+        carried as control points (the result then has every stroke's curves); with two keys emitted
+        strokes need ``samples="dense"``, ``auto`` is refused, key A's marks serve both
         keys, and an emitted stroke is the in-betweening blend of each key's own trail.
     fields_memo : dict or None
         Kept between calls with the same cache and options (``vdbflow advect --watch``): the fields
@@ -151,10 +153,13 @@ def advect_keyframe(
     if emit not in EMIT_CHOICES:
         raise StrokeError(f"emit must be one of {', '.join(EMIT_CHOICES)}, got {emit!r}")
     marked = emit == "attr" and any(s.emission is not None for s in kf.strokes)
-    if (marked or emit == "auto") and refit.samples != "dense":
+    if (marked or emit == "auto") and refit.samples != "dense" and key_b is not None:
+        # two keys in-between every stroke's dense samples (and each key's own trail); control points
+        # carry every stroke there
+        which = ", ".join(repr(s.name) for s in kf.strokes if s.emission is not None) if marked else "emit='auto'"
         raise StrokeError(
-            f"emitted strokes need samples='dense' (control points carry every stroke): use emit='none' "
-            f"(--emit none){' or remove data-emit' if marked else ''}"
+            f"{kf.path or 'the key frame'}: emitted strokes ({which}) with two keys need samples='dense' "
+            "(--samples dense), or use emit='none' (--emit none)"
         )
     if emit == "auto" and key_b is not None:
         raise StrokeError("emit='auto' picks strokes on a single key: with two keys mark them (data-emit) instead")
@@ -238,7 +243,9 @@ def advect_keyframe(
         snap=snap,
     )
     # auto: an end on the character at the key (its own grid), not on the wake the window remembers
-    lifted, picks = choose_emissions(lifted, emit, support=field_act)
+    lifted, picks = choose_emissions(
+        lifted, emit, support=field_act, strokes2d=strokes2d, camera=camera.at(t_key) if emit == "auto" else None
+    )
     cands = [None] * len(lifted)
     if field is not None and any(s.emission is not None for s in lifted):
         from .emitting import anchor_candidates, centre_anchors
@@ -283,7 +290,7 @@ def advect_keyframe(
         track = camera
     else:
         track = CameraTrack([t_key], (camera,))
-    depth_notes = {}
+    depth_notes = [""] * len(lifted)
     if any(c is not None for c in cands):
         lifted, xyz, inside, depth_notes = _choose_anchor_depths(
             lifted,
@@ -301,38 +308,42 @@ def advect_keyframe(
             camera=track,
             image_size=image_size,
         )
-    emit_anchors, notes = None, [""] * len(lifted)
-    if len(anchor0):
-        from .emitting import emitted_curves
+    # the curves: each carried stroke refit on its samples, each emitted one from its anchor's trail; with
+    # control points, no curves unless a stroke is emitted, and then the carried ones are their key
+    # strokes on their carried control points (what a result of control points draws)
+    from .emitting import emitted_curves
 
-        per = _refit_one(lifted, params, counts, xyz, key_index, times * fps, settings)
-        emitted = np.array([s.emission is not None for s in lifted])
-        emit_anchors = np.where(emitted, n_samples + np.cumsum(emitted) - 1, -1)
-        for m, s in enumerate(lifted):
-            if s.emission is None:
-                continue
-            per[m], lifted[m], how = emitted_curves(
-                strokes2d[m],
-                s,
-                times,
-                xyz[:, emit_anchors[m]],
-                key_index,
-                camera=track,
-                image_size=image_size,
-                frames=times * fps,
-                settings=settings,
-            )
-            notes[m] = f"{picks.get(s.name, 'emitted (data-emit)')}; from its {s.emission.end}, trail {how}"
-            if s.name in depth_notes:
-                notes[m] += f"; {depth_notes[s.name]}"
-        curves = CurveTrack.from_curves(per, [s.degree for s in lifted])
-    else:
-        curves = (
-            None if params is None else _refit_curves(lifted, params, counts, xyz, key_index, times * fps, settings)
+    notes, cols = [""] * len(lifted), anchor_columns(lifted, n_samples)
+    seconds = np.full((len(times), len(lifted)), np.nan) if any(s.emission for s in lifted) else None
+    per = None if params is None else _refit_one(lifted, params, counts, xyz, key_index, times * fps, settings)
+    if per is None and any(s.emission is not None for s in lifted):
+        cuts = np.cumsum([0] + [s.count for s in lifted])
+        per = [
+            None
+            if s.emission is not None
+            else [(xyz[k, cuts[m] : cuts[m + 1]], s.weights, s.knots) for k in range(len(times))]
+            for m, s in enumerate(lifted)
+        ]
+    for m, s in enumerate(lifted):
+        if s.emission is None:
+            continue
+        per[m], lifted[m], how, seconds[:, m] = emitted_curves(
+            strokes2d[m],
+            s,
+            times,
+            xyz[:, cols[m]],
+            key_index,
+            camera=track,
+            image_size=image_size,
+            frames=times * fps,
+            settings=settings,
         )
-    for name, why in picks.items():
-        if why.startswith("carried"):
-            notes[[s.name for s in lifted].index(name)] = why
+        why = "emitted (data-emit)" if picks[m] is None else picks[m].why
+        notes[m] = f"{why}; from its {s.emission.end}, trail {how}" + (f"; {depth_notes[m]}" if depth_notes[m] else "")
+    curves = None if per is None else CurveTrack.from_curves(per, [s.degree for s in lifted])
+    for m, pick in enumerate(picks):
+        if pick is not None and pick.kind == "carried":
+            notes[m] = pick.why
     return AdvectResult(
         tuple(lifted),
         times,
@@ -348,8 +359,8 @@ def advect_keyframe(
         sample_counts=counts,
         curves=curves,
         refit=settings,
-        emit_anchors=emit_anchors,
         emit_notes=tuple(notes),
+        emit_trail_seconds=seconds,
     )
 
 
@@ -383,7 +394,7 @@ def _choose_anchor_depths(
 
     emitted = [m for m, s in enumerate(lifted) if s.emission is not None]
     n_anchors = len(emitted)
-    col = {m: n_samples + e for e, m in enumerate(emitted)}
+    col = anchor_columns(lifted, n_samples)
     extra, at = {}, n_samples + n_anchors
     for m in emitted:
         k = 0 if cands[m] is None else len(cands[m]) - 1
@@ -539,12 +550,6 @@ def _refit_one(strokes, params, counts, xyz, key_index, frames, settings) -> lis
     ]
 
 
-def _refit_curves(strokes, params, counts, xyz, key_index, frames, settings) -> CurveTrack:
-    return CurveTrack.from_curves(
-        _refit_one(strokes, params, counts, xyz, key_index, frames, settings), [s.degree for s in strokes]
-    )
-
-
 def advection_frame(frame, camera, space: str = "world"):
     """The :class:`~vdbflow.field.frames.Frame` (or None: the world) that ``advect_keyframe``'s
     ``Integration.frame`` names."""
@@ -671,7 +676,7 @@ def _advect_two_keys(
     )
     inside = np.asarray(ib.forward.inside) | np.asarray(ib.backward.inside)
     track = camera if hasattr(camera, "times") else CameraTrack([t_a], (camera,))
-    curves = emit_anchors = None
+    curves = seconds = None
     notes = [""] * len(la)
     if params is not None:
         from ..draw.refit import blend_curves
@@ -683,12 +688,15 @@ def _advect_two_keys(
         if emitted.any():
             # each key's single-key trail (the drawing at its key, the anchor's path more than T from it),
             # blended by the in-betweening weight as the carried curves are
-            emit_anchors = np.where(emitted, n_samples + np.cumsum(emitted) - 1, -1)
+            cols = anchor_columns(la, n_samples)
             kw = {"camera": track, "image_size": (ka.width, ka.height), "frames": times * fps, "settings": settings}
+            seconds = np.full((len(times), len(la)), np.nan)
+            wb = np.asarray(ib.weights, dtype=np.float64)
             for m in np.nonzero(emitted)[0]:
-                j = emit_anchors[m]
-                fwd[m], la[m], how_a = emitted_curves(a_s[m], la[m], times, xf[:, j], 0, **kw)
-                bwd[m], lb[m], how_b = emitted_curves(b_s[m], lb[m], times, xr[:, j], len(times) - 1, **kw)
+                j = cols[m]
+                fwd[m], la[m], how_a, sa = emitted_curves(a_s[m], la[m], times, xf[:, j], 0, **kw)
+                bwd[m], lb[m], how_b, sb = emitted_curves(b_s[m], lb[m], times, xr[:, j], len(times) - 1, **kw)
+                seconds[:, m] = (1.0 - wb) * sa + wb * sb  # as the curves are blended
                 notes[m] = f"emitted (data-emit) from its {la[m].emission.end}; key A's trail {how_a}; key B's {how_b}"
         curves = CurveTrack.from_curves(
             [blend_curves(f, b, ib.weights, s.degree) for f, b, s in zip(fwd, bwd, la)], [s.degree for s in la]
@@ -709,6 +717,6 @@ def _advect_two_keys(
         sample_counts=counts,
         curves=curves,
         refit=settings,
-        emit_anchors=emit_anchors,
         emit_notes=tuple(notes),
+        emit_trail_seconds=seconds,
     )

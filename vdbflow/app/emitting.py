@@ -26,6 +26,7 @@ from ..core.errors import StrokeError
 __all__ = [
     "EMIT_CHOICES",
     "EMIT_REFIT",
+    "EmitPick",
     "choose_emissions",
     "centre_anchors",
     "anchor_candidates",
@@ -65,54 +66,114 @@ def _on_field(support, xyz) -> np.ndarray:
     return act.contains(cells.reshape(-1, 3)).reshape(len(ijk), len(near)).any(axis=1)
 
 
-def choose_emissions(lifted, emit: str, *, support=None) -> tuple[list, dict]:
+def _rest_behind(act, stroke, stroke2d, camera, end: int, u) -> list:
+    """``[(depth, fraction on), ...]``: for every run of active voxels but the first along the ray of the
+    stroke's end ``end`` (0 or -1 of the samples at ``u``), the fraction of the samples between the
+    ends that lie on the field at that run's depths (their own rays, from the run's entry to its exit,
+    widened by a voxel each way)."""
+    w, h = stroke2d.canvas
+    px = stroke2d.evaluate(u)
+    o, d, dpu = camera.pixel_rays(px[[end]], w, h)
+    near, far = camera.clipping_range
+    runs = _runs(act, o, d, dpu, t_min=near / dpu, t_max=far / dpu)
+    v = float(np.max(act.grid.transform.voxel_size))
+    rest = px[1:-1]
+    out = []
+    for z_in, z_out, z in runs[1:]:
+        zs = np.arange(z_in - v, z_out + v + 1e-9, v)
+        pts = camera.pixel_to_world(np.repeat(rest, len(zs), 0), np.tile(zs, len(rest)), w, h)
+        on = _on_field(act, pts).reshape(len(rest), len(zs)).any(axis=1)
+        out.append((z, float(on.mean())))
+    return out
+
+
+@dataclasses.dataclass(frozen=True)
+class EmitPick:
+    """How ``emit="auto"`` chose one stroke (:func:`choose_emissions`): ``kind`` ``"emitted"`` or
+    ``"carried"``, and ``why``, a sentence for the result's ``emit_notes``."""
+
+    kind: str
+    why: str
+
+
+def choose_emissions(lifted, emit: str, *, support=None, strokes2d=None, camera=None) -> tuple[list, list]:
     """The lifted strokes with their emissions as ``emit`` chooses, and why for each ``auto`` pick.
+
+    ``auto`` makes emitted every unmarked open stroke with exactly one end on the field and at most
+    :data:`AUTO_REST_OFF` of its samples between the ends on it, judged where the lift put them (the
+    nearest surface along each ray).  A trail drawn behind an emitter hidden by a nearer part at the
+    key (a far wing tip behind the body) lies on that nearer part on screen, so when the nearest
+    surface fails only by the rest being on it, the rest is judged again at the depths of every
+    other surface along the attached end's ray (the other runs of active voxels, front to back): a
+    trail lies where its emitter is, and if at one of them at most that fraction is on the field, the
+    stroke is emitted, and the sentence says at which depth.
 
     Parameters
     ----------
     lifted : sequence of Stroke
         The key strokes lifted (and snapped) at the key.
     emit : {"attr", "auto", "none"}
-    support : SparseGrid or None
+    support : SparseGrid or ActiveSet or None
         The motion cache's own grid at the key (the character and its halo; ``auto`` needs it; not the
         history window, whose wake lies under contrails drawn behind a moving part).
+    strokes2d : sequence of Stroke2D or None
+        The drawings (with ``camera``: the rest judged behind the nearest surface too).
+    camera : Camera or None
+        The camera at the key.
 
     Returns
     -------
     strokes : list of Stroke
-    picks : dict
-        ``name -> sentence`` for every stroke ``auto`` made emitted, or left carried and why.
+    picks : list of EmitPick or None
+        Per stroke, how ``auto`` chose it (None: the drawing's own mark, or ``attr`` / ``none``).
     """
     from ..core.strokes import Emission
+    from ..draw.lift import ActiveSet
 
     if emit not in EMIT_CHOICES:
         raise StrokeError(f"emit must be one of {', '.join(EMIT_CHOICES)}, got {emit!r}")
     if emit == "none":
-        return [s if s.emission is None else dataclasses.replace(s, emission=None) for s in lifted], {}
+        return [s if s.emission is None else dataclasses.replace(s, emission=None) for s in lifted], [None] * len(
+            lifted
+        )
     if emit == "attr":
-        return list(lifted), {}
+        return list(lifted), [None] * len(lifted)
     if support is None:
         raise StrokeError("emit='auto' needs the motion field at the key (a 3D cache)")
-    out, picks = [], {}
-    for s in lifted:
+    act = support if isinstance(support, ActiveSet) else ActiveSet(support)
+    out, picks = [], []
+    for m, s in enumerate(lifted):
         if s.emission is not None or s.closed:
             out.append(s)
+            picks.append(None)
             continue
         u = np.linspace(*s.domain, 33)
-        on = _on_field(support, s.evaluate(u))
+        on = _on_field(act, s.evaluate(u))
         rest = float(on[1:-1].mean())
-        if on[0] != on[-1] and rest <= AUTO_REST_OFF:
+        behind = []
+        if on[0] != on[-1] and rest > AUTO_REST_OFF and strokes2d is not None and camera is not None:
+            behind = _rest_behind(act, s, strokes2d[m], camera, 0 if on[0] else -1, u)
+        ok = [(z, r) for z, r in behind if r <= AUTO_REST_OFF]
+        if on[0] != on[-1] and (rest <= AUTO_REST_OFF or ok):
             end = "start" if on[0] else "end"
             out.append(dataclasses.replace(s, emission=Emission(end)))
-            picks[s.name] = (
-                f"emitted from its {end}: that end is on the moving field, the other end and {1 - rest:.0%} of the rest off it"
-            )
+            why = f"emitted from its {end}: that end is on the moving field, the other end and "
+            if rest <= AUTO_REST_OFF:
+                why += f"{1 - rest:.0%} of the rest off it"
+            else:
+                z, r = min(ok, key=lambda zr: zr[1])
+                why += (
+                    f"{1 - r:.0%} of the rest off it at depth {z:.3g}, a surface behind the nearest along that "
+                    f"end's ray (at the nearest, {rest:.0%} of the rest lies on a part in front of it)"
+                )
+            picks.append(EmitPick("emitted", why))
         else:
             out.append(s)
             why = "both ends" if on[0] and on[-1] else "neither end" if not on[0] else "one end"
-            picks[s.name] = f"carried: {why} on the moving field" + (
-                f", {rest:.0%} of the rest on it" if on[0] != on[-1] else ""
-            )
+            on_rest = f", {rest:.0%} of the rest on it" if on[0] != on[-1] else ""
+            if behind:
+                on_rest += " (" + ", ".join(f"{r:.0%} at depth {z:.3g}" for z, r in behind) + " behind)"
+            picks.append(EmitPick("carried", f"carried: {why} on the moving field{on_rest}"))
     return out, picks
 
 
@@ -251,18 +312,13 @@ def candidate_points(candidates, lifted, strokes2d, camera) -> np.ndarray:
 def recent_screen_path(path_px, key_index: int, length_px: float) -> np.ndarray:
     """The stretch of a screen path (S, D) back from sample ``key_index`` as long as ``length_px`` on screen
     (its first two columns, pixels; more columns, a depth, are carried along), all of it before the key
-    if shorter: (K, D), the key first."""
+    if shorter: (K, D), the key first (:func:`vdbflow.app.metrics.stretch_back`, as the metrics' recent
+    path is cut)."""
+    from .metrics import stretch_back
+
     q = np.asarray(path_px, dtype=np.float64)[: int(key_index) + 1][::-1]
     q = q[np.all(np.isfinite(q), axis=1)]
-    if len(q) < 2:
-        return q
-    seg = np.linalg.norm(np.diff(q[:, :2], axis=0), axis=1)
-    cum = np.concatenate([[0.0], np.cumsum(seg)])
-    n = int(np.searchsorted(cum, length_px))
-    if n >= len(q):
-        return q
-    f = (length_px - cum[n - 1]) / max(seg[n - 1], 1e-300)
-    return np.concatenate([q[:n], (q[n - 1] + f * (q[n] - q[n - 1]))[None]])
+    return stretch_back(q, length_px, columns=2)
 
 
 def _air(emission, camera, times):
@@ -305,8 +361,8 @@ def choose_anchors(lifted, strokes2d, candidates, times, paths, key_index: int, 
     -------
     choice : list of int
         Per stroke, the chosen candidate (0: today's anchor).
-    notes : dict
-        ``name -> sentence`` saying what was chosen and why (strokes with more than one candidate).
+    notes : list of str
+        Per stroke, a sentence saying what was chosen and why ("" unless it has more than one candidate).
     stretches : list of (ndarray of shape (K, 3)) or None
         Per stroke, the chosen candidate's stretch as the key's camera sees it: pixels x, y and depth,
         the key first (for :func:`onto_recent_path`).
@@ -318,13 +374,13 @@ def choose_anchors(lifted, strokes2d, candidates, times, paths, key_index: int, 
     t_key = float(t[k])
     cam = camera.at(t_key)
     w, h = (float(v) for v in image_size)
-    choice, notes, stretches = [0] * len(lifted), {}, [None] * len(lifted)
+    choice, notes, stretches = [0] * len(lifted), [""] * len(lifted), [None] * len(lifted)
     for m, (zs, s, s2) in enumerate(zip(candidates, lifted, strokes2d)):
         if zs is None or paths[m] is None:
             continue
         if k < 1:
             if len(zs) > 1:
-                notes[s.name] = f"anchor at depth {zs[0]:.3g}, the front surface (no path before the key to choose by)"
+                notes[m] = f"anchor at depth {zs[0]:.3g}, the front surface (no path before the key to choose by)"
             continue
         air = _air(s.emission, camera, t[: k + 1])
         drawn = s2.evaluate(s2.sample_params(32))
@@ -343,7 +399,7 @@ def choose_anchors(lifted, strokes2d, candidates, times, paths, key_index: int, 
         stretches[m] = seen[j] if np.isfinite(scores[j]) else None
         if len(zs) > 1:
             others = ", ".join(f"{z:.3g}: {sc:.3g} px" for z, sc in zip(zs, scores))
-            notes[s.name] = (
+            notes[m] = (
                 f"anchor at depth {zs[j]:.3g}{' (the front surface)' if j == 0 else ''}, of {len(zs)} surfaces along "
                 f"its ray the one whose recent path matches the drawing best ({others})"
             )
@@ -441,11 +497,14 @@ def emitted_curves(stroke2d, stroke, times, anchor_xyz, key_index: int, *, camer
     -------
     curves : list (S) of (points, weights, knots)
     stroke : Stroke
-        ``stroke`` with ``emission.trail`` the duration used.
+        ``stroke`` with ``emission.trail`` the duration at the key (the drawn part's).
     note : str
         How the duration was chosen.
+    seconds : ndarray of shape (S,)
+        The trail's duration at every sample: ``emission.trail`` throughout when the key frame gives it,
+        else :func:`vdbflow.draw.emit.follow_trail` (the drawn length kept on screen).
     """
-    from ..draw.emit import drawn_at_ages, path_trail, trail_positions
+    from ..draw.emit import TRAIL_RANGE, drawn_at_ages, follow_trail, path_trail, trail_positions
     from ..draw.refit import MAX_SAMPLES_PER_STROKE, insert_knots, refit_stroke, sample_params
 
     e = stroke.emission
@@ -453,6 +512,7 @@ def emitted_curves(stroke2d, stroke, times, anchor_xyz, key_index: int, *, camer
     t_key = float(t[key_index])
     air = _air(e, camera, t)
     _, _, length = drawn_at_ages(stroke2d, stroke, [0.0], e.end)
+    w, h = image_size
     if e.trail is not None:
         trail, note = e.trail, f"{e.trail:g} s (from the key frame)"
     else:
@@ -460,16 +520,30 @@ def emitted_curves(stroke2d, stroke, times, anchor_xyz, key_index: int, *, camer
         # camera held still sees it: the drawn length along that path is the default duration
         a = np.asarray(anchor_xyz, dtype=np.float64)
         at_key = air(a, t, np.full(len(t), t_key))
-        path = camera.at(t_key).world_to_pixel(at_key, *image_size)[0]
+        path = camera.at(t_key).world_to_pixel(at_key, w, h)[0]
         trail, why = path_trail(length, t, path, key_index)
-        note = f"{trail:.3g} s by default ({why})"
+        note = f"{trail:.3g} s at the key by default ({why})"
     dt = float(np.median(np.diff(t))) if len(t) > 1 else trail
+    ta, xa = extended_back(t, anchor_xyz, TRAIL_RANGE[1] if e.trail is None else trail)
+    if e.trail is None:
+        # the duration follows the emitter: at each time, the trail keeps the drawn length on screen
+        fine = np.linspace(0.0, 1.0, 257)
+        _, drawn_fine, _ = drawn_at_ages(stroke2d, stroke, fine, e.end)
+
+        def project(xyz, ts):
+            return np.stack([camera.at(float(x)).world_to_pixel(p, w, h)[0] for p, x in zip(xyz, ts)])
+
+        seconds = follow_trail(
+            ta, xa, drawn_fine, fine, key_time=t_key, key_trail=trail, project=project, air=air, times=t
+        )
+        note += f"; then {seconds.min():.3g}-{seconds.max():.3g} s, keeping the drawn length (follows the emitter)"
+    else:
+        seconds = np.full(len(t), float(trail))
     m = len(sample_params(stroke2d, settings["sample_spacing_px"]))
-    m = int(min(max(m, math.ceil(trail / dt) + 1), MAX_SAMPLES_PER_STROKE))
+    m = int(min(max(m, math.ceil(float(seconds.max()) / dt) + 1), MAX_SAMPLES_PER_STROKE))
     ages = np.linspace(0.0, 1.0, m)
     u, drawn, _ = drawn_at_ages(stroke2d, stroke, ages, e.end)
-    ta, xa = extended_back(t, anchor_xyz, trail)
-    xyz = trail_positions(ta, xa, drawn, ages, ages, key_time=t_key, trail=trail, air=air, times=t)
+    xyz = trail_positions(ta, xa, drawn, ages, ages, key_time=t_key, trail=seconds, key_trail=trail, air=air, times=t)
     if e.end == "end":  # the curve keeps the drawn direction: parameters increase along it
         u, xyz = u[::-1], xyz[:, ::-1]
     # room for the path's shape: a knot every samples_per_span samples (exact: the key is unchanged)
@@ -499,4 +573,4 @@ def emitted_curves(stroke2d, stroke, times, anchor_xyz, key_index: int, *, camer
         stretch_split=settings["stretch_split"],
     )
     curves[key_index] = (stroke.points, stroke.weights, stroke.knots)
-    return curves, dataclasses.replace(stroke, emission=dataclasses.replace(e, trail=float(trail))), note
+    return curves, dataclasses.replace(stroke, emission=dataclasses.replace(e, trail=float(trail))), note, seconds

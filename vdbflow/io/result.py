@@ -33,10 +33,31 @@ from ..core.errors import ResultFileError, SequenceError, StrokeError
 from ..core.files import replacing
 from ..core.strokes import Stroke, StrokeStyle, strokes_over_time
 
-__all__ = ["AdvectResult", "save_result", "load_result", "RESULT_SCHEMA", "RESULT_VERSION"]
+__all__ = ["AdvectResult", "anchor_columns", "save_result", "load_result", "RESULT_SCHEMA", "RESULT_VERSION"]
 
 RESULT_SCHEMA = "vdbflow.result"
 RESULT_VERSION = 3
+
+
+def anchor_columns(strokes, n_samples: int) -> np.ndarray:
+    """Per stroke, the column of the carried points that holds its anchor if it is emitted, else -1.
+
+    The emitted strokes' anchors follow the ``n_samples`` samples, in stroke order: the layout of
+    :attr:`AdvectResult.emit_anchors` (and of the points :func:`vdbflow.app.advect.advect_keyframe`
+    carries).
+
+    Parameters
+    ----------
+    strokes : sequence of Stroke
+    n_samples : int
+        The samples (or control points) carried before the anchors.
+
+    Returns
+    -------
+    ndarray of shape (M,) int64
+    """
+    emitted = np.array([s.emission is not None for s in strokes], bool)
+    return np.where(emitted, n_samples + np.cumsum(emitted, dtype=np.int64) - 1, -1).astype(np.int64)
 
 
 @dataclass(frozen=True, eq=False)
@@ -81,10 +102,15 @@ class AdvectResult:
     emit_anchors : ndarray of shape (M,) int64 or None
         Per stroke, the index in ``xyz_ws``'s second axis of its anchor's trajectory if it is
         emitted (``strokes[m].emission`` set, with its duration), else -1; the anchors follow
-        all the samples.  Emitted strokes have no samples (``sample_counts`` 0).  None: no
-        stroke is emitted.
+        all the samples (:func:`anchor_columns`).  Emitted strokes have no samples
+        (``sample_counts`` 0).  None: no stroke is emitted.  Derived from the strokes when not
+        given; given (a file's), it must be that.
     emit_notes : tuple of str
         Per stroke, how it came to be emitted and its duration chosen ("" for a carried one).
+    emit_trail_seconds : ndarray of shape (S, M) or None
+        Per sample and stroke, the emitted trail's duration there (seconds; NaN for a carried stroke):
+        the key frame's ``data-trail`` throughout, or the default that follows the emitter.  None: no
+        stroke emitted, or a file from before it (then ``emission.trail`` throughout).
     """
 
     strokes: tuple
@@ -104,6 +130,7 @@ class AdvectResult:
     refit: dict = dataclasses.field(default_factory=dict)
     emit_anchors: np.ndarray | None = None
     emit_notes: tuple = ()
+    emit_trail_seconds: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         n = sum(s.count for s in self.strokes)
@@ -126,13 +153,15 @@ class AdvectResult:
                 object.__setattr__(self, k, v)
             n = len(sp)
         if emitted.any() or self.emit_anchors is not None:
-            ea = np.asarray(self.emit_anchors if self.emit_anchors is not None else [], dtype=np.int64).reshape(-1)
-            want = n + np.cumsum(emitted) - 1
-            if self.sample_params is None or ea.shape != emitted.shape or np.any(ea != np.where(emitted, want, -1)):
+            want = anchor_columns(self.strokes, n)
+            ea = want if self.emit_anchors is None else np.asarray(self.emit_anchors, dtype=np.int64).reshape(-1)
+            if ea.shape != want.shape or np.any(ea != want):
                 raise SequenceError(
-                    f"emitted strokes need dense samples and their anchors after the {n} samples, "
+                    f"emitted strokes have their anchors after the {n} samples (or control points), "
                     f"got anchors {ea.tolist()} for {emitted.tolist()}"
                 )
+            if emitted.any() and self.curves is None:
+                raise SequenceError("emitted strokes need their curves (each made from its anchor's trail)")
             ea.setflags(write=False)
             object.__setattr__(self, "emit_anchors", ea if emitted.any() else None)
             n += int(emitted.sum())
@@ -140,6 +169,15 @@ class AdvectResult:
         if len(notes) != len(self.strokes):
             raise SequenceError(f"{len(notes)} emit notes for {len(self.strokes)} strokes")
         object.__setattr__(self, "emit_notes", notes)
+        if self.emit_trail_seconds is not None:
+            ts = np.array(self.emit_trail_seconds, dtype=np.float64)
+            if ts.shape != (len(np.reshape(self.times, -1)), len(self.strokes)) or self.emit_anchors is None:
+                raise SequenceError(
+                    f"the trails' durations are {ts.shape}, the result has {len(np.reshape(self.times, -1))} "
+                    f"times x {len(self.strokes)} strokes{'' if self.emit_anchors is not None else ' and none emitted'}"
+                )
+            ts.setflags(write=False)
+            object.__setattr__(self, "emit_trail_seconds", ts)
         if self.curves is not None:
             c = self.curves
             if c.shape != (len(np.reshape(self.times, -1)), len(self.strokes)) or c.degrees.tolist() != [
@@ -173,13 +211,12 @@ class AdvectResult:
         object.__setattr__(self, "camera", cam)
 
     def points_carried(self) -> str:
-        """What ``xyz_ws`` carries, in words: ``"N control points"``, ``"N samples"`` or
-        ``"N samples and E anchors"`` (the emitted strokes')."""
+        """What ``xyz_ws`` carries, in words: ``"N control points"``, ``"N samples"``, and
+        ``" and E anchors"`` (the emitted strokes') after either."""
         n = self.xyz_ws.shape[1]
-        if self.sample_params is None:
-            return f"{n} control points"
         e = 0 if self.emit_anchors is None else int((self.emit_anchors >= 0).sum())
-        return f"{n - e} samples" + (f" and {e} anchor{'s' * (e != 1)}" if e else "")
+        what = "control points" if self.sample_params is None else "samples"
+        return f"{n - e} {what}" + (f" and {e} anchor{'s' * (e != 1)}" if e else "")
 
     @property
     def frames(self) -> np.ndarray:
@@ -294,6 +331,10 @@ def save_result(path, result: AdvectResult) -> None:
         prof = [np.asarray(st.profile if st.profile is not None else [], np.float64).reshape(-1, 3) for st in styles]
         arrays["style_profile"] = np.concatenate(prof)
         arrays["style_profile_counts"] = np.array([len(q) for q in prof], np.int64)
+    if any(st.color_profile is not None for st in styles):  # colour along strokes: (u, r, g, b) nodes
+        cp = [np.asarray(st.color_profile or [], np.float64).reshape(-1, 4) for st in styles]
+        arrays["style_color_profile"] = np.concatenate(cp)
+        arrays["style_color_profile_counts"] = np.array([len(q) for q in cp], np.int64)
     if result.sample_params is not None:
         arrays["sample_params"] = result.sample_params
         arrays["sample_counts"] = result.sample_counts
@@ -309,11 +350,26 @@ def save_result(path, result: AdvectResult) -> None:
             emit_anchors=result.emit_anchors,
             emit_notes=np.array(result.emit_notes, dtype=str),
         )
+        if result.emit_trail_seconds is not None:
+            arrays["emit_trail_seconds"] = result.emit_trail_seconds
     try:
         with replacing(p, suffix=".npz") as tmp:
             write_npz(tmp, arrays)
     except OSError as exc:
         raise ResultFileError(f"{p}: cannot write the result ({exc})") from None
+
+
+def _style_nodes(p: str, d, key: str, columns: int, m: int) -> list:
+    """Every stroke's style nodes stored as ``key`` (concatenated rows of ``columns``) and
+    ``key + "_counts"``, or None for a stroke without (and for all when the file has none)."""
+    if key not in d:
+        return [None] * m
+    counts = d[key + "_counts"].astype(np.int64)
+    nodes = d[key].astype(np.float64).reshape(-1, columns)
+    if len(counts) != m or np.any(counts < 0) or counts.sum() != len(nodes):
+        raise ResultFileError(f"{p}: {key.replace('_', ' ')} arrays do not add up")
+    at = np.concatenate([[0], np.cumsum(counts)])
+    return [nodes[at[i] : at[i + 1]] if counts[i] else None for i in range(m)]
 
 
 def load_result(path) -> AdvectResult:
@@ -380,14 +436,8 @@ def load_result(path) -> AdvectResult:
         pc = np.concatenate([[0], np.cumsum(counts)])
         kc = np.concatenate([[0], np.cumsum(counts + degrees + 1)])
         strokes = []
-        profiles = [None] * m
-        if "style_profile" in d:
-            pcounts = d["style_profile_counts"].astype(np.int64)
-            nodes = d["style_profile"].astype(np.float64).reshape(-1, 3)
-            if len(pcounts) != m or np.any(pcounts < 0) or pcounts.sum() != len(nodes):
-                raise ResultFileError(f"{p}: style profile arrays do not add up")
-            at = np.concatenate([[0], np.cumsum(pcounts)])
-            profiles = [nodes[at[i] : at[i + 1]] if pcounts[i] else None for i in range(m)]
+        profiles = _style_nodes(p, d, "style_profile", 3, m)
+        color_profiles = _style_nodes(p, d, "style_color_profile", 4, m)
         for i in range(m):
             fill = d["style_fill"][i]
             cw = float(d["style_canvas_width"][i])
@@ -401,6 +451,7 @@ def load_result(path) -> AdvectResult:
                 canvas_width=None if math.isnan(cw) else cw,
                 width_depth=None if math.isnan(wd) else wd,
                 profile=profiles[i],
+                color_profile=color_profiles[i],
             )
             strokes.append(
                 Stroke(
@@ -466,10 +517,13 @@ def _load_v3(p, d, strokes) -> tuple[list, dict]:
             continue
         tr = float(d["emit_trail"][i])
         out.append(s.replace(emission=Emission(end, None if math.isnan(tr) else tr, str(d["emit_air"][i]))))
-    return out, {
+    extra = {
         "emit_anchors": d["emit_anchors"].astype(np.int64),
         "emit_notes": tuple(str(x) for x in d["emit_notes"]),
     }
+    if "emit_trail_seconds" in d:  # optional: files before the duration followed the emitter lack it
+        extra["emit_trail_seconds"] = np.asarray(d["emit_trail_seconds"], dtype=np.float64)
+    return out, extra
 
 
 def _load_v2(p, d, degrees) -> dict:
