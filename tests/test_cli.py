@@ -150,6 +150,6 @@ def test_the_camera_is_kept_unless_no_camera_cache(tmp_path, monkeypatch):
     run += ["--window", "on", "--progress", "none", "--out", "r.npz"]
     memo = tmp_path / "cache" / CAMERA_MEMO
     assert cli.main([*run, "--no-camera-cache"]) == 0
-    assert not memo.exists() and (tmp_path / "cache" / ".vdbflow-windows").is_dir()
+    assert not memo.exists() and (tmp_path / "cache" / ".vdbflow-history").is_dir()  # the window's index
     assert cli.main([*run, "--no-window-cache"]) == 0
     assert len(list(memo.glob("*.npz"))) == 1
