@@ -248,6 +248,31 @@ def test_vertex_colours_export_as_colour_along_the_stroke(bpy, tmp_path):
     np.testing.assert_allclose(plain.style.color, (0.0, 0.5, 1.0), atol=2e-3)
 
 
+def test_colour_along_a_stroke_comes_back_from_blender(bpy, tmp_path):
+    """Imported as vertex colours, exported back as the stroke's colour profile: the same colours at the
+    same parameters (the points are at equal parameter steps along the one span)."""
+    import dataclasses
+
+    from tests.test_cmd_advect_render import CAM, H, W, synthetic_result
+    from vdbflow import read_keyframe
+    from vdbflow.blender.gpencil import export_keyframe, import_result
+    from vdbflow.io.result import save_result
+
+    res = synthetic_result()
+    tail = res.strokes[1]
+    cp = ((0.0, 1.0, 0.0, 0.0), (0.5, 1.0, 0.8, 0.0), (1.0, 0.0, 0.2, 1.0))
+    st = dataclasses.replace(tail.style, color_profile=cp)
+    save_result(
+        tmp_path / "r.npz", dataclasses.replace(res, strokes=(res.strokes[0], dataclasses.replace(tail, style=st)))
+    )
+    obj = import_result(tmp_path / "r.npz", meters_per_unit=1.0, up_axis="Y")
+    export_keyframe(obj, tmp_path / "k.json", frame=1, camera=CAM, width=W, height=H)
+    ring, back = read_keyframe(tmp_path / "k.json").strokes
+    assert ring.style.color_profile is None and ring.style.color == pytest.approx((1, 0, 0), abs=2e-3)
+    u = np.array(back.style.color_profile)[:, 0]
+    np.testing.assert_allclose(np.array(back.style.color_profile)[:, 1:], st.colors_at(u), atol=2e-3)
+
+
 def test_the_scene_camera_projects_as_blender_does(bpy):
     from bpy_extras.object_utils import world_to_camera_view
     from mathutils import Vector
