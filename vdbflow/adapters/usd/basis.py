@@ -15,7 +15,7 @@ same while the curve's knots do.  Widths are per vertex (``widths`` interpolatio
 stroke's pixel width at each vertex's depth, in world units, times its style's ``profile`` width
 factor at the vertex's curve parameter (:func:`vertex_params`); where the style varies colour or
 opacity along the stroke, ``displayColor`` / ``displayOpacity`` are per vertex too, at the same
-parameters (:func:`vdbflow.adapters.usd.curves.vertex_look`).  Closed strokes are ``periodic``
+parameters (:func:`vdbflow.adapters.usd.look.vertex_look`).  Closed strokes are ``periodic``
 (their last segment ends at the first vertex).  Everything else (stage metrics, time codes,
 colours, custom data, ``extent``) is as :mod:`vdbflow.adapters.usd.curves` writes it.
 """
@@ -172,7 +172,7 @@ def write_basis_curves(stage, root: str, frames, codes, *, camera, image_width: 
     from pxr import Tf, UsdGeom, Vt
 
     from ...draw.render import stroke_width_px
-    from .curves import vertex_look
+    from .look import vertex_look
 
     first = frames[0][1]
     cams = [camera.at(t) for t, _ in frames] if camera is not None else [None] * len(frames)

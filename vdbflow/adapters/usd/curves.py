@@ -10,7 +10,7 @@ style ``profile`` one per control point, ``vertex`` interpolation, times the
 profile's width factor at the point's Greville abscissa, its parameter on the
 curve), and the ``displayColor`` / ``displayOpacity`` primvars (constant, or
 per control point, ``vertex``, where the style's ``color_profile`` / ``profile``
-vary them along the stroke: :func:`vertex_look`), ``extent`` per time sample.  A stroke whose curve changes its control point count or
+vary them along the stroke: :func:`~vdbflow.adapters.usd.look.vertex_look`), ``extent`` per time sample.  A stroke whose curve changes its control point count or
 knots over time (a refit with dynamic control points) gets
 ``curveVertexCounts``, ``knots``, ``pointWeights`` and ``ranges``
 time-sampled too, at every time code, so each time code is a valid curve on
@@ -31,8 +31,9 @@ import numpy as np
 from ...core.deps import require_pxr
 from ...core.errors import RenderError
 from ...core.strokes import greville
+from .look import vertex_look
 
-__all__ = ["write_usd_curves", "world_width", "vertex_look"]
+__all__ = ["write_usd_curves", "world_width"]
 
 
 def _pxr():
@@ -56,7 +57,7 @@ def world_width(stroke, camera, image_width: float) -> float:
 
 def _look(curve, s) -> None:
     """A curve prim's constant colour and opacity (those that do not vary along the stroke:
-    :func:`vertex_look` writes the others), and the stroke's custom data."""
+    :func:`~vdbflow.adapters.usd.look.vertex_look` writes the others), and the stroke's custom data."""
     Gf, _, _, _, UsdGeom, Vt = _pxr()
     if s.style.color_profile is None:
         curve.CreateDisplayColorPrimvar(UsdGeom.Tokens.constant).Set(Vt.Vec3fArray([Gf.Vec3f(*s.style.color)]))
@@ -65,26 +66,6 @@ def _look(curve, s) -> None:
     prim = curve.GetPrim()
     prim.SetCustomDataByKey("vdbflow:closed", bool(s.closed))
     prim.SetCustomDataByKey("vdbflow:name", s.name)
-
-
-def vertex_look(curve, style, params, code=None) -> None:
-    """A curve prim's ``displayColor`` and ``displayOpacity`` per vertex (``vertex`` interpolation) at
-    the vertices' curve parameters ``params`` (V,), at time ``code`` (None: not time-sampled), for
-    those that ``style`` varies along the stroke (its ``color_profile``; its ``profile``'s opacity)."""
-    _, _, _, _, UsdGeom, Vt = _pxr()
-    u = np.asarray(params, np.float64)
-    put = []
-    if style.color_profile is not None:
-        put.append((curve.CreateDisplayColorPrimvar, Vt.Vec3fArray.FromNumpy(style.colors_at(u).astype(np.float32))))
-    if style.profile is not None:
-        a = np.clip(style.opacity * style.factors_at(u)[1], 0.0, 1.0)
-        put.append((curve.CreateDisplayOpacityPrimvar, Vt.FloatArray.FromNumpy(a.astype(np.float32))))
-    for make, value in put:
-        pv = make(UsdGeom.Tokens.vertex)
-        if code is None:
-            pv.Set(value)
-        else:
-            pv.Set(value, code)
 
 
 def _point_velocities(curves, seconds) -> list:
