@@ -32,7 +32,7 @@ import numpy as np
 from ..core.arrays import frozen
 from ..core.grid import SparseGrid, keys_to_leaf, leaf_keys
 from .frames import frame_relative
-from .window import HistoryWindow, WindowState, history_kernel
+from .window import HistoryWindow, WindowState, history_kernel, step_kernel
 
 __all__ = ["LazyWindow", "applies"]
 
@@ -121,7 +121,14 @@ class LazyWindow:
         p0 = 0 if age is None else max(0, p - age)
         if p == 0:  # the chain's first grid starts the window with all its leaves, active or not
             return self.merge(None, self.chain[0], keys)
-        return self._history(keys, p0, p)
+        return self._history(keys, p0, p).state(self)
+
+    def held_at(self, keys: np.ndarray, p: int) -> "Held":
+        """:meth:`history` as a :class:`Held` (every leaf of ``keys``, present or not)."""
+        age = self.window.max_age
+        if (self.start is not None and p == self.start_pos) or p == 0:
+            return Held.of(self, self.history(keys, p), keys, p)
+        return self._history(keys, 0 if age is None else max(0, p - age), p)
 
     def _terms(self, q: int, C: int):
         """What merge ``q`` of the chain does besides its voxels (kept per position): how its grid
@@ -145,10 +152,10 @@ class LazyWindow:
             got = self._frame_terms[q] = (mode, Vi, vo, off, rel, C == 3 and bool(np.any(rel != 0.0)))
         return got
 
-    def _history(self, keys: np.ndarray, p0: int, p: int) -> WindowState:
+    def _history(self, keys: np.ndarray, p0: int, p: int) -> "Held":
         """:meth:`history` in one pass (:func:`vdbflow.field.window.history_kernel`) over the grids
         of positions ``p0 .. p`` (``p > 0``; ``p0 = 0`` or ``p - max_age``)."""
-        h, ts, tr = self.hist, self.seq.times, self.seq.transform
+        h = self.hist
         Q, n = p - p0 + 1, len(keys)
         ks = self.chain[p0 : p + 1]
         where = np.full((Q, n), -1, np.int64)
@@ -184,37 +191,151 @@ class LazyWindow:
         history_kernel(
             vals, msk, where, mode, vo, base, off, rel, do_rel, org.astype(np.float64), out_val, out_msk, out_age
         )
-        keep = out_msk.reshape(n, 512).any(axis=1)
+        msk = out_msk.reshape(n, 512)
+        return Held(keys, org, out_val.reshape(n, 512, C), msk, out_age.reshape(n, 512), msk.any(axis=1), p)
+
+    def step(self, held: "Held") -> "Held":
+        """``held`` merged with the chain's next grid (:func:`vdbflow.field.window.step_kernel`)."""
+        h, p = self.hist, held.p + 1
+        k = self.chain[p]
+        mine = h.substep_keys(k)
+        n = len(held.keys)
+        rows = np.full(n, -1, np.int64)
+        got = np.zeros(0, np.int64)
+        if len(mine) and n:
+            pos = np.minimum(np.searchsorted(mine, held.keys), len(mine) - 1)
+            hit = np.nonzero(mine[pos] == held.keys)[0]
+            rows[hit] = np.arange(len(hit))
+            got = pos[hit] + int(h.starts[k])
+        C = held.val.shape[2]
+        vals = np.ascontiguousarray(h.values[got]).reshape(len(got), 512, C)
+        msk = np.ascontiguousarray(h.masks[got]).reshape(len(got), 512)
+        mode, Vi, vo, off, rel, do_rel = self._terms(p, C)
+        base = held.org.astype(np.float64) @ Vi.T + vo if mode == 2 else np.zeros((n, 3))
+        out_val = np.zeros((n * 512, C), held.val.dtype)
+        out_msk = np.zeros(n * 512, np.bool_)
+        out_age = np.zeros(n * 512, np.int32)
+        out_act = np.zeros(n, np.bool_)
+        step_kernel(
+            held.val.reshape(-1, C),
+            held.msk.reshape(-1),
+            held.age.reshape(-1),
+            held.act,
+            rows,
+            vals,
+            msk,
+            mode,
+            vo,
+            base,
+            off,
+            rel,
+            do_rel,
+            -1 if self.window.max_age is None else int(self.window.max_age),
+            held.org.astype(np.float64),
+            out_val,
+            out_msk,
+            out_age,
+            out_act,
+        )
+        m, a = out_msk.reshape(n, 512), out_age.reshape(n, 512)
+        return Held(held.keys, held.org, out_val.reshape(n, 512, C), m, a, out_act, p)
+
+    def field(self, held: "Held", need: np.ndarray) -> SparseGrid:
+        """The window's grid at the held leaves of ``need`` that it has (sorted by key)."""
+        sel = np.nonzero(np.isin(held.keys, need, assume_unique=True) & held.pres)[0]
+        C = held.val.shape[2]
         vshape = (8, 8, 8) if C == 1 else (8, 8, 8, C)
-        g = SparseGrid(
-            transform=tr,
-            leaf_origins=org[keep],
-            leaf_values=out_val.reshape(n, *vshape)[keep],
-            leaf_masks=out_msk.reshape(n, 8, 8, 8)[keep],
-            background=self._bg[ks[-1]],
+        return SparseGrid(
+            transform=self.seq.transform,
+            leaf_origins=held.org[sel],
+            leaf_values=held.val[sel].reshape(len(sel), *vshape),
+            leaf_masks=held.msk[sel].reshape(len(sel), 8, 8, 8),
+            background=self._bg[self.chain[held.p]],
             **self._attrs,
         )
-        ages = out_age.reshape(n, 8, 8, 8)[keep]
-        return WindowState(grid=g, ages=frozen(ages), carry=frozen(np.zeros(3)), time=float(ts[ks[-1]]), merges=p + 1)
 
-    def grow(self, state: WindowState | None, p: int, need: np.ndarray, ahead=None) -> WindowState:
-        """``state`` (the window at position ``p`` at the held leaves) with the leaves of ``need``
+    def grow(self, held: "Held | None", p: int, need: np.ndarray, ahead=None) -> "Held":
+        """``held`` (the window at position ``p`` at the held leaves) with the leaves of ``need``
         it does not hold yet (and :data:`GROW` more around them) added; ``ahead()``, when given,
         names leaves the points are expected to reach soon, added with them (fewer growths)."""
         new = np.setdiff1d(need, self.keys, assume_unique=True)
-        if not len(new):
-            return state
+        if not len(new) and held is not None:
+            return held
         if ahead is not None:
             need = np.union1d(need, ahead())
         around = dilate(need, GROW)
-        if state is not None and len(self.keys) > 2 * len(around):  # let go of the leaves left behind
-            self.keys = np.intersect1d(self.keys, around, assume_unique=True)
-            state = restrict(state, self.keys)
+        if held is not None and len(self.keys) > 2 * len(around):  # let go of the leaves left behind
+            held = held.take(np.nonzero(np.isin(held.keys, around, assume_unique=True))[0])
+            self.keys = held.keys
         new = np.setdiff1d(around, self.keys, assume_unique=True)
         self.growths += 1
-        added = self.history(new, p)
-        self.keys = np.union1d(self.keys, new)
-        return added if state is None else union(state, added)
+        added = self.held_at(new, p)
+        if held is None:
+            self.keys = added.keys
+            return added
+        both = held.joined(added)
+        self.keys = both.keys
+        return both
+
+
+class Held:
+    """The window at chain position ``p`` at a sorted set of leaves, dense: per leaf its values
+    (n, 512, C), active mask and ages (n, 512), and whether the window has the leaf (``pres``:
+    one of its voxels is active, or the chain's first grid has it)."""
+
+    def __init__(self, keys, org, val, msk, age, pres, p: int, act=None):
+        self.keys, self.org, self.val, self.msk, self.age, self.pres, self.p = keys, org, val, msk, age, pres, p
+        #: whether each leaf has an active voxel (``pres`` but at the chain's first grid)
+        self.act = pres if act is None else act
+
+    @classmethod
+    def of(cls, lw: LazyWindow, state: WindowState, keys: np.ndarray, p: int) -> "Held":
+        """``state`` (a window at position ``p``) at the leaves ``keys`` (sorted)."""
+        g = state.grid
+        n, C = len(keys), g.components
+        have = _keys_of(g)
+        rows = np.searchsorted(keys, have)
+        ok = (rows < n) & (keys[np.minimum(rows, max(n - 1, 0))] == have) if n else np.zeros(len(have), bool)
+        val = np.zeros((n, 512, C), g.dtype)
+        msk = np.zeros((n, 512), np.bool_)
+        age = np.zeros((n, 512), np.int32)
+        pres = np.zeros(n, np.bool_)
+        val[rows[ok]] = g.leaf_values[ok].reshape(-1, 512, C)
+        msk[rows[ok]] = g.leaf_masks[ok].reshape(-1, 512)
+        age[rows[ok]] = state.ages[ok].reshape(-1, 512)
+        pres[rows[ok]] = True
+        org = (keys_to_leaf(keys) << 3).astype(np.int32)
+        return cls(keys, org, val, msk, age, pres, p, msk.any(axis=1))
+
+    def take(self, sel) -> "Held":
+        k, o, v, m, a = self.keys[sel], self.org[sel], self.val[sel], self.msk[sel], self.age[sel]
+        return Held(k, o, v, m, a, self.pres[sel], self.p, self.act[sel])
+
+    def joined(self, other: "Held") -> "Held":
+        """Two sets of leaves at one position as one (their keys are disjoint)."""
+        order = np.argsort(np.concatenate([self.keys, other.keys]), kind="stable")
+
+        def cat(a, b):
+            return np.concatenate([a, b])[order]
+
+        return Held(
+            cat(self.keys, other.keys),
+            cat(self.org, other.org),
+            cat(self.val, other.val),
+            cat(self.msk, other.msk),
+            cat(self.age, other.age),
+            cat(self.pres, other.pres),
+            self.p,
+            cat(self.act, other.act),
+        )
+
+    def state(self, lw: LazyWindow) -> WindowState:
+        """As a :class:`WindowState` of the leaves it has."""
+        sel = np.nonzero(self.pres)[0]
+        g = lw.field(self, self.keys)
+        age = self.age[sel].reshape(len(sel), 8, 8, 8)
+        t = float(lw.seq.times[lw.chain[self.p]])
+        return WindowState(grid=g, ages=frozen(age), carry=frozen(np.zeros(3)), time=t, merges=self.p + 1)
 
 
 #: (8, 8, 8, 3) float64: each voxel's offset in its leaf, as frame_relative builds it
@@ -247,20 +368,6 @@ def restrict(state: WindowState, keys: np.ndarray) -> WindowState:
     sel = np.nonzero(np.isin(have, keys))[0]
     sub = g.replace(leaf_origins=g.leaf_origins[sel], leaf_values=g.leaf_values[sel], leaf_masks=g.leaf_masks[sel])
     return WindowState(grid=sub, ages=frozen(state.ages[sel]), carry=state.carry, time=state.time, merges=state.merges)
-
-
-def union(a: WindowState, b: WindowState) -> WindowState:
-    """Two windows at disjoint leaves, of the same time, as one (leaves sorted by key)."""
-    ga, gb = a.grid, b.grid
-    keys = np.concatenate([_keys_of(ga), _keys_of(gb)])
-    order = np.argsort(keys, kind="stable")
-    g = ga.replace(
-        leaf_origins=np.concatenate([ga.leaf_origins, gb.leaf_origins])[order],
-        leaf_values=np.concatenate([ga.leaf_values, gb.leaf_values])[order],
-        leaf_masks=np.concatenate([ga.leaf_masks, gb.leaf_masks])[order],
-    )
-    ages = np.concatenate([a.ages, b.ages])[order]
-    return WindowState(grid=g, ages=frozen(ages), carry=a.carry, time=a.time, merges=a.merges)
 
 
 def dilate(keys: np.ndarray, n: int) -> np.ndarray:

@@ -940,9 +940,9 @@ def advect_sequence(
         while True:
             need = _lazy.reach_keys(xyz_is, G, r)
             held = lazy.grow(held, p, need, lambda r=r: ahead(r, a, h))
-            nxt = lazy.merge(held, second, lazy.keys) if hold < 0 else None
-            ga = _lazy.restrict(held, need).grid
-            gb = ga if nxt is None else _lazy.restrict(nxt, need).grid
+            nxt = lazy.step(held) if hold < 0 else None
+            ga = lazy.field(held, need)
+            gb = ga if nxt is None else lazy.field(nxt, need)
             # every sample inside the reach is a blend of these leaves' voxels: the reach holds
             # when the speed they allow keeps the stages inside it
             r_new = _lazy.max_speed(ga, gb) * gain * geo * (1.0 + 1e-6) + 1e-6
@@ -1042,7 +1042,7 @@ def advect_sequence(
                         )
             s0 += sps
             if lazy is not None and n and n_int < len(plan) - 1:  # the window at the next interval's first grid
-                held = nxt if nxt is not None else lazy.merge(held, second, lazy.keys)
+                held = nxt if nxt is not None else lazy.step(held)
             # let go of what the next interval does not need before it reads ahead
             del fa, fb
             for kk in [x for x in fields if x != second]:

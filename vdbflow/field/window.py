@@ -429,3 +429,77 @@ def history_kernel(vals, msk, where, mode, vo, base, off, rel, do_rel, org, out_
                             out_val[o, c] += rel[q, c, 0] * xi + rel[q, c, 1] * yi + rel[q, c, 2] * zi + rel[q, c, 3]
             out_msk[o] = True
             out_age[o] = Q - 1 - found
+
+
+@numba.njit(cache=True)
+def step_kernel(
+    o_val,
+    o_msk,
+    o_age,
+    o_act,
+    rows,
+    vals,
+    msk,
+    mode,
+    vo,
+    base,
+    off,
+    rel,
+    do_rel,
+    max_age,
+    org,
+    out_val,
+    out_msk,
+    out_age,
+    out_act,
+):
+    """One merge of the window at a fixed set of ``n`` leaves (dense: every leaf held, active or
+    not): what :meth:`HistoryWindow.merge` gives there when no remembered voxel moves and every
+    inactive voxel is +0.0 (see :mod:`vdbflow.field.lazy`).  ``o_*`` (n, 512[, C]): the window
+    before; ``rows`` (n,): leaf ``j``'s row of the new grid in ``vals`` / ``msk`` (-1: none), made
+    relative to the frame as in :func:`history_kernel` (``mode``, ``vo``, ``base`` (n, 3), ``off``);
+    ``rel`` (3, 4) the merge's re-basing map (added to the remembered voxels when ``do_rel``).
+    ``o_act`` / ``out_act`` (n,): whether a leaf has an active voxel; the outputs come zeroed (a
+    leaf with none before and none in the new grid is skipped)."""
+    n = rows.shape[0]
+    C = out_val.shape[1]
+    for j in range(n):
+        r = rows[j]
+        if r < 0 and not o_act[j]:
+            out_act[j] = False
+            continue
+        act = False
+        for v in range(512):
+            o = j * 512 + v
+            if r >= 0 and msk[r, v]:
+                for c in range(C):
+                    if mode == 0:
+                        out_val[o, c] = vals[r, v, c]
+                    elif mode == 1:
+                        out_val[o, c] = np.float64(vals[r, v, c]) - vo[c]
+                    else:
+                        out_val[o, c] = np.float64(vals[r, v, c]) - (base[j, c] + off[v, c])
+                out_msk[o] = True
+                out_age[o] = 0
+                act = True
+                continue
+            if o_msk[o]:
+                g = o_age[o] + 1
+                if max_age < 0 or g <= max_age:
+                    for c in range(C):
+                        out_val[o, c] = o_val[o, c]
+                    if do_rel and C == 3:
+                        xi = org[j, 0] + (v >> 6)
+                        yi = org[j, 1] + ((v >> 3) & 7)
+                        zi = org[j, 2] + (v & 7)
+                        for c in range(3):
+                            out_val[o, c] += rel[c, 0] * xi + rel[c, 1] * yi + rel[c, 2] * zi + rel[c, 3]
+                    out_msk[o] = True
+                    out_age[o] = g
+                    act = True
+                    continue
+            for c in range(C):
+                out_val[o, c] = 0.0
+            out_msk[o] = False
+            out_age[o] = 0
+        out_act[j] = act
