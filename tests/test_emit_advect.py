@@ -335,9 +335,6 @@ def test_emit_errors(cache, tmp_path):
     key = keyframe(tmp_path / "key.json", [contrail("tip")])
     with pytest.raises(StrokeError, match="emit must be one of attr, auto, none"):
         advect_keyframe(cache, key, CAM, emit="some")
-    two = keyframe(tmp_path / "b.json", [contrail("tip")], frame=9)
-    with pytest.raises(StrokeError, match=r"key.json: emitted strokes \('tip'\) with two keys need samples='dense'"):
-        advect_keyframe(cache, key, CAM, key_b=two, refit=Refit(samples="control"))
 
 
 def test_control_points_carry_the_carried_strokes_beside_emitted_ones(result, cache, tmp_path):
@@ -371,6 +368,30 @@ def test_control_points_carry_the_carried_strokes_beside_emitted_ones(result, ca
             np.testing.assert_array_equal(a.points, b.points)
     with pytest.raises(SequenceError, match="emitted strokes need their curves"):
         dataclasses.replace(res, curves=None)
+
+
+def test_two_keys_with_control_points_and_an_emitted_stroke(cache, tmp_path):
+    """Two keys, ``samples="control"``: the carried stroke is what a two-key result of control points
+    alone draws (bit for bit), the emitted one the blend of each key's trail, as with dense samples."""
+    ta, tb, T = 1 / FPS, 13 / FPS, 0.1
+    ka = keyframe(tmp_path / "a.json", [_drawn_at(ta, "tip", emit="start", trail=T), _drawn_at(ta, "free")], 1)
+    kb = keyframe(tmp_path / "b.json", [_drawn_at(tb, "tip", emit="start", trail=T), _drawn_at(tb, "free")], 13)
+    res = advect_keyframe(cache, ka, CAM, key_b=kb, refit=Refit(samples="control"))
+    dense = advect_keyframe(cache, ka, CAM, key_b=kb)
+    alone = advect_keyframe(
+        cache,
+        keyframe(tmp_path / "c.json", [_drawn_at(ta, "free")], 1),
+        CAM,
+        key_b=keyframe(tmp_path / "d.json", [_drawn_at(tb, "free")], 13),
+        refit=Refit(samples="control"),
+    )
+    assert res.sample_params is None and res.curves is not None and alone.curves is None
+    for i in range(len(res.times)):
+        tip, free = res.strokes_at(i)
+        np.testing.assert_array_equal(free.points, alone.strokes_at(i)[0].points)
+        want = dense.strokes_at(i)[0]
+        np.testing.assert_allclose(tip.points, want.points, rtol=0, atol=1e-9)
+        np.testing.assert_array_equal(tip.knots, want.knots)
 
 
 def test_control_points_and_emitted_strokes_on_the_command_line(cache, tmp_path, capsys):

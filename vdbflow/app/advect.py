@@ -110,9 +110,9 @@ def advect_keyframe(
         and most of the rest off it (:func:`vdbflow.app.emitting.choose_emissions`; the
         result's ``emit_notes`` say why), ``none`` none (every stroke carried).  With
         ``samples="control"`` emitted strokes are made as with dense samples and the carried ones
-        carried as control points (the result then has every stroke's curves); with two keys emitted
-        strokes need ``samples="dense"``, ``auto`` is refused, key A's marks serve both
-        keys, and an emitted stroke is the in-betweening blend of each key's own trail.
+        carried as control points (the result then has every stroke's curves); with two keys
+        ``auto`` is refused, key A's marks serve both keys, and an emitted stroke is the
+        in-betweening blend of each key's own trail.
     fields_memo : dict or None
         Kept between calls with the same cache and options (``vdbflow advect --watch``): the fields
         the points were carried through are kept and reused (see :func:`vdbflow.advect_sequence`);
@@ -152,15 +152,6 @@ def advect_keyframe(
 
     if emit not in EMIT_CHOICES:
         raise StrokeError(f"emit must be one of {', '.join(EMIT_CHOICES)}, got {emit!r}")
-    marked = emit == "attr" and any(s.emission is not None for s in kf.strokes)
-    if (marked or emit == "auto") and refit.samples != "dense" and key_b is not None:
-        # two keys in-between every stroke's dense samples (and each key's own trail); control points
-        # carry every stroke there
-        which = ", ".join(repr(s.name) for s in kf.strokes if s.emission is not None) if marked else "emit='auto'"
-        raise StrokeError(
-            f"{kf.path or 'the key frame'}: emitted strokes ({which}) with two keys need samples='dense' "
-            "(--samples dense), or use emit='none' (--emit none)"
-        )
     if emit == "auto" and key_b is not None:
         raise StrokeError("emit='auto' picks strokes on a single key: with two keys mark them (data-emit) instead")
     space = man.extra.get("space", "world") if isinstance(man.extra, dict) else "world"
@@ -678,13 +669,22 @@ def _advect_two_keys(
     track = camera if hasattr(camera, "times") else CameraTrack([t_a], (camera,))
     curves = seconds = None
     notes = [""] * len(la)
-    if params is not None:
+    if params is not None or emitted.any():
         from ..draw.refit import blend_curves
 
         times = np.asarray(ib.times)
         xf, xr = np.asarray(ib.forward.xyz_ws), np.asarray(ib.backward.xyz_ws)
-        fwd = _refit_one(la, params, counts, xf, 0, times * fps, settings)
-        bwd = _refit_one(lb, params, counts, xr, len(times) - 1, times * fps, settings)
+        if params is not None:
+            fwd = _refit_one(la, params, counts, xf, 0, times * fps, settings)
+            bwd = _refit_one(lb, params, counts, xr, len(times) - 1, times * fps, settings)
+        else:  # control points: a carried stroke is key A's on its in-between control points, both ways
+            cuts = np.cumsum([0] + [s.count for s in la])
+            xs = np.asarray(ib.xyz_ws)
+            fwd = [
+                [(xs[k, cuts[m] : cuts[m + 1]], s.weights, s.knots) for k in range(len(times))]
+                for m, s in enumerate(la)
+            ]
+            bwd = list(fwd)
         if emitted.any():
             # each key's single-key trail (the drawing at its key, the anchor's path more than T from it),
             # blended by the in-betweening weight as the carried curves are
@@ -699,7 +699,11 @@ def _advect_two_keys(
                 seconds[:, m] = (1.0 - wb) * sa + wb * sb  # as the curves are blended
                 notes[m] = f"emitted (data-emit) from its {la[m].emission.end}; key A's trail {how_a}; key B's {how_b}"
         curves = CurveTrack.from_curves(
-            [blend_curves(f, b, ib.weights, s.degree) for f, b, s in zip(fwd, bwd, la)], [s.degree for s in la]
+            [
+                blend_curves(f, b, ib.weights, s.degree) if params is not None or s.emission is not None else f
+                for f, b, s in zip(fwd, bwd, la)
+            ],
+            [s.degree for s in la],
         )
     return AdvectResult(
         tuple(la),
