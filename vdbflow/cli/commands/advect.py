@@ -126,7 +126,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         choices=("dense", "control"),
         default="dense",
         help="carry each stroke as dense samples along its curve and refit the curve at every sample "
-        "(dense, default), or carry only its control points (control)",
+        "(dense, default), or carry only its control points (control; an emitted stroke is made from its "
+        "anchor's path either way)",
     )
     # the refit's numbers, defaults from draw.refit.DEFAULTS: flag, DEFAULTS key, metavar, help
     for flag, key, metavar, text in (
