@@ -38,8 +38,6 @@ __all__ = ["LazyWindow", "applies"]
 
 #: leaves added around the reach when the held set grows (fewer growths, each a history merge)
 GROW = 1
-#: substep intervals ahead whose expected leaves join the held set when it grows
-AHEAD = 48
 
 
 def applies(seq, window: HistoryWindow | None, fr, outside: str) -> bool:
@@ -254,15 +252,12 @@ class LazyWindow:
             **self._attrs,
         )
 
-    def grow(self, held: "Held | None", p: int, need: np.ndarray, ahead=None) -> "Held":
+    def grow(self, held: "Held | None", p: int, need: np.ndarray) -> "Held":
         """``held`` (the window at position ``p`` at the held leaves) with the leaves of ``need``
-        it does not hold yet (and :data:`GROW` more around them) added; ``ahead()``, when given,
-        names leaves the points are expected to reach soon, added with them (fewer growths)."""
+        it does not hold yet (and :data:`GROW` more around them) added."""
         new = np.setdiff1d(need, self.keys, assume_unique=True)
         if not len(new) and held is not None:
             return held
-        if ahead is not None:
-            need = np.union1d(need, ahead())
         around = dilate(need, GROW)
         if held is not None and len(self.keys) > 2 * len(around):  # let go of the leaves left behind
             held = held.take(np.nonzero(np.isin(held.keys, around, assume_unique=True))[0])

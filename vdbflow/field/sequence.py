@@ -923,7 +923,7 @@ def advect_sequence(
 
     held = None  # the lazy window at the grid the interval starts in, at the leaves held
 
-    def lazy_fields(first: int, second: int, maps, a: float, h: float, span: float):
+    def lazy_fields(first: int, second: int, maps, h: float, span: float):
         """The lazy window's grids for one interval (its first grid's, and its second's unless the
         field is held) at the leaves the points' stages can reach (see field.lazy), and the held
         window at the second grid (None when the field is held)."""
@@ -939,7 +939,7 @@ def advect_sequence(
         r = radius[0]
         while True:
             need = _lazy.reach_keys(xyz_is, G, r)
-            held = lazy.grow(held, p, need, lambda r=r: ahead(r, a, h))
+            held = lazy.grow(held, p, need)
             nxt = lazy.step(held) if hold < 0 else None
             ga = lazy.field(held, need)
             gb = ga if nxt is None else lazy.field(nxt, need)
@@ -952,20 +952,6 @@ def advect_sequence(
             r = 1.25 * r_new
 
     radius = [0.0]
-    last_is = [None]
-
-    def ahead(r: float, a: float, h: float):
-        """The leaves the points should reach over the next :data:`~vdbflow.field.lazy.AHEAD`
-        substep intervals (a prefetch, not a bound): the frame's maps then, or their last
-        displacement repeated."""
-        m = _lazy.AHEAD
-        if fr is not None:
-            tt = a + h * sps * np.arange(4, m + 1, 4)
-            G = [row[:12].reshape(3, 4) for row in stage_maps(fr, tr, a0, tt, np.zeros(len(tt), np.int64))]
-            return _lazy.reach_keys(xyz_is, G, r)
-        prev = last_is[0] if last_is[0] is not None else xyz_is
-        return np.concatenate([_lazy.reach_keys(xyz_is + j * (xyz_is - prev), None, r) for j in range(4, m + 1, 4)])
-
     tab = TABLEAUX[order]
     reach = (sum(abs(x) for x in tab.b), max((sum(abs(x) for x in row) for row in tab.a), default=0.0))
     try:
@@ -999,8 +985,7 @@ def advect_sequence(
                     if maps is not None and n_int == len(plan) - 1:  # and the end time's (the inside flags)
                         end = stage_maps(fr, tr, a0, [b], [-1 if b > a else 1])
                         reach_maps = np.concatenate([reach_maps, end])
-                    g_a, g_b, nxt = lazy_fields(first, second, reach_maps, a, h, b - a)
-                    last_is[0] = xyz_is.copy()
+                    g_a, g_b, nxt = lazy_fields(first, second, reach_maps, h, b - a)
                     if backward and hold < 0:
                         g_a, g_b = g_b, g_a
                     fa, fb = velocity_field(g_a), velocity_field(g_b)
