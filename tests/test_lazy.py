@@ -174,6 +174,17 @@ def test_a_cache_index_is_built_once_then_opens_without_headers_and_refuses_stal
     assert len([d for d in (cache / HISTORY_DIR).iterdir() if not d.name.startswith(".")]) == 1  # bounded
 
 
+def test_an_index_is_sent_to_another_process_as_its_folder(tmp_path):
+    import pickle
+
+    indexed = MotionSequence.open(_cache(tmp_path)).with_history()
+    blob = pickle.dumps(indexed)
+    assert len(pickle.dumps(indexed.history)) < 1000 < indexed.history.values.nbytes  # not the leaves
+    back = pickle.loads(blob)
+    np.testing.assert_array_equal(back.history.values, indexed.history.values)
+    assert back.history.folder == indexed.history.folder
+
+
 def test_a_damaged_index_is_not_read(tmp_path):
     cache = _cache(tmp_path)
     built = MotionSequence.open(cache).with_history()

@@ -107,6 +107,10 @@ class HistoryIndex:
     def __len__(self) -> int:
         return int(self.meta["substeps"])
 
+    def __reduce__(self):
+        # sent to another process (a Dask worker) as its folder, opened again there: not its arrays
+        return (_reopen, (str(self.folder), self.meta["digest"]))
+
     def substep_keys(self, s: int) -> np.ndarray:
         """The sorted leaf keys of substep ``s`` (an in-memory copy, kept)."""
         got = self._key_cache.get(s)
@@ -148,6 +152,10 @@ def _memmaps(folder: Path, meta: dict) -> dict | None:
     if len(st) != S + 1 or int(st[0]) != 0 or int(st[-1]) != L or np.any(np.diff(st) < 0):
         return None
     return out
+
+
+def _reopen(folder: str, digest: str) -> HistoryIndex | None:
+    return open_history(Path(folder).parent.parent, digest)
 
 
 def open_history(cache_dir, digest: str | None) -> HistoryIndex | None:
