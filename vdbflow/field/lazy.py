@@ -1,0 +1,433 @@
+"""The history window sampled lazily: merged only at the leaves the points can reach.
+
+Owns :class:`LazyWindow`, used by :func:`vdbflow.advect_sequence` when the sequence has a history
+index (:mod:`vdbflow.io.history`) and the window's merge is per voxel.  The merge of
+:class:`~vdbflow.field.window.HistoryWindow` is per voxel when no remembered voxel moves (no
+``shift``, and ``anchor="world"`` or no frame): a voxel of the window at chain position ``p`` is
+the voxel of the newest grid in ``[p - max_age, p]`` active there (with the frame's re-basing terms
+added merge by merge), and a leaf is there when one of its voxels is.  The window restricted to a
+set of leaves is then the merge of the grids restricted to those leaves, bit for bit, so each
+interval merges only the leaves its points' RK stages can reach:
+
+* the reach is bounded from the velocities of the leaves held (a convex blend of their voxels
+  bounds every sample; a stage's position is within ``|h| max_i sum_j |a_ij|`` of its step's, a
+  step's within ``|h| sum_i |b_i|`` of the last) and mapped to index space by each stage's frame
+  map; the leaves of the sampler's stencil around it are gathered, and gathered again with the
+  velocities of the larger set until the reach stays inside it;
+* leaves join the held set with their history merged from the index (the last ``max_age + 1``
+  grids of the chain) and are kept (points move little between intervals); each interval then
+  merges one grid's leaves of the held set.
+
+The sampler is :func:`vdbflow.field.integrate.velocity_field` of the restricted window, whose padded
+atlas holds every value a sample inside the reach reads: the kernel's arithmetic, and so its bits,
+are those of the full merge.  It needs every inactive voxel (and the background) to be +0.0, as an
+exported cache's are (the index records it); elsewhere the whole window is merged as before.
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+from ..core.arrays import frozen
+from ..core.grid import SparseGrid, keys_to_leaf, leaf_keys
+from .frames import frame_relative
+from .window import HistoryWindow, WindowState, history_kernel, step_kernel
+
+__all__ = ["LazyWindow", "applies"]
+
+#: leaves added around the reach when the held set grows (fewer growths, each a history merge)
+GROW = 1
+
+
+def applies(seq, window: HistoryWindow | None, fr, outside: str) -> bool:
+    """Whether an advection through ``window`` can sample it lazily (see the module docstring)."""
+    hist = getattr(seq, "history", None)
+    return (
+        window is not None
+        and hist is not None
+        and hist.zero_inactive
+        and window.shift is None
+        and (window.anchor == "world" or fr is None)
+        and (fr is None or outside == "frame")
+        and len(hist) == len(seq)
+    )
+
+
+class LazyWindow:
+    """The window of one chain of merges, held at a growing set of leaves.
+
+    Parameters
+    ----------
+    seq : MotionSequence
+        With a history index.
+    window : HistoryWindow
+    fr : Frame or None
+        The reference frame (each grid is made relative to it when ``relative``).
+    relative : bool
+    chain : list of int
+        The grids in the order they are merged (the pre-roll, then the integration's).
+    start : WindowState or None
+        The whole window at ``chain``'s position ``start_pos`` when the caller has it (its leaves
+        are taken from it instead of merged again).
+    """
+
+    def __init__(self, seq, window, fr, relative: bool, chain: list, *, start=None, start_pos: int = 0):
+        self.seq, self.window, self.fr, self.relative = seq, window, fr, relative
+        self.hist = seq.history
+        self.chain = list(chain)
+        self.pos = {k: p for p, k in enumerate(self.chain)}
+        self.keys = np.zeros(0, np.int64)  # the held leaves, sorted
+        self.start, self.start_pos = start, start_pos
+        g0 = self.hist.meta["grids"][0]
+        self._attrs = {
+            "name": g0["name"],
+            "value_type": g0["value_type"],
+            "grid_class": g0["grid_class"],
+            "vector_type": g0["vector_type"],
+        }
+        self._bg = [np.asarray(g["background"], self.hist.values.dtype) for g in self.hist.meta["grids"]]
+        self.growths = 0  # times the held set grew (each merges the new leaves' history)
+        self._frame_terms: dict = {}
+
+    # -- grids and states at the held leaves ----------------------------------------------------
+    def grid(self, k: int, keys: np.ndarray) -> SparseGrid:
+        """Grid ``k`` at the leaves ``keys`` (sorted), made relative to the frame when asked."""
+        h = self.hist
+        rows = h.rows(k, keys)
+        g = SparseGrid(
+            transform=self.seq.transform,
+            leaf_origins=h.origins[rows],
+            leaf_values=h.values[rows],
+            leaf_masks=h.masks[rows],
+            background=self._bg[k],
+            **self._attrs,
+        )
+        if self.relative:
+            g = frame_relative(g, self.fr, float(self.seq.times[k]))
+        return g
+
+    def merge(self, state: WindowState | None, k: int, keys: np.ndarray) -> WindowState:
+        return self.window.merge(state, self.grid(k, keys), time=float(self.seq.times[k]), frame=self.fr)
+
+    def history(self, keys: np.ndarray, p: int) -> WindowState:
+        """The window at chain position ``p`` restricted to ``keys``: the last ``max_age + 1``
+        merges, from an empty window (every voxel refreshed earlier has aged out by ``p``)."""
+        if self.start is not None and p == self.start_pos:
+            return restrict(self.start, keys)
+        age = self.window.max_age
+        p0 = 0 if age is None else max(0, p - age)
+        if p == 0:  # the chain's first grid starts the window with all its leaves, active or not
+            return self.merge(None, self.chain[0], keys)
+        return self._history(keys, p0, p).state(self)
+
+    def held_at(self, keys: np.ndarray, p: int) -> "Held":
+        """:meth:`history` as a :class:`Held` (every leaf of ``keys``, present or not)."""
+        age = self.window.max_age
+        if (self.start is not None and p == self.start_pos) or p == 0:
+            return Held.of(self, self.history(keys, p), keys, p)
+        return self._history(keys, 0 if age is None else max(0, p - age), p)
+
+    def _terms(self, q: int, C: int):
+        """What merge ``q`` of the chain does besides its voxels (kept per position): how its grid
+        is made relative to the frame (mode, ``Vi``, ``vo``, the in-leaf offsets' term) and its
+        re-basing map (zeros at the chain's start)."""
+        got = self._frame_terms.get(q)
+        if got is None:
+            ts, tr, k = self.seq.times, self.seq.transform, self.chain[q]
+            t = float(ts[k])
+            mode, Vi, vo, off = 0, np.zeros((3, 3)), np.zeros(3), np.zeros((512, 3))
+            if self.relative and C == 3:  # as frame_relative computes it
+                D = self.fr.velocity_matrix(t, side=0)
+                Vi = D[:3, :3] @ tr.linear
+                vo = D[:3, :3] @ tr.translation + D[:3, 3]
+                mode = 1 if not np.any(Vi) else 2
+                if mode == 2:
+                    off = (_OFFSETS @ Vi.T).reshape(512, 3)
+            rel = np.zeros((3, 4))
+            if q:  # from the time of the merge before it
+                rel = self.window._rebase(_Time(float(ts[self.chain[q - 1]])), _Grid(C, tr), t, self.fr)
+            got = self._frame_terms[q] = (mode, Vi, vo, off, rel, C == 3 and bool(np.any(rel != 0.0)))
+        return got
+
+    def _history(self, keys: np.ndarray, p0: int, p: int) -> "Held":
+        """:meth:`history` in one pass (:func:`vdbflow.field.window.history_kernel`) over the grids
+        of positions ``p0 .. p`` (``p > 0``; ``p0 = 0`` or ``p - max_age``)."""
+        h = self.hist
+        Q, n = p - p0 + 1, len(keys)
+        ks = self.chain[p0 : p + 1]
+        where = np.full((Q, n), -1, np.int64)
+        rows = []
+        count = 0
+        for qi, k in enumerate(ks):
+            mine = h.substep_keys(k)
+            if not len(mine):
+                continue
+            pos = np.minimum(np.searchsorted(mine, keys), len(mine) - 1)
+            hit = np.nonzero(mine[pos] == keys)[0]
+            where[qi, hit] = count + np.arange(len(hit))
+            rows.append(pos[hit] + int(h.starts[k]))
+            count += len(hit)
+        rows = np.concatenate(rows) if rows else np.zeros(0, np.int64)
+        C = int(h.meta["components"])
+        vals = np.ascontiguousarray(h.values[rows]).reshape(len(rows), 512, C)
+        msk = np.ascontiguousarray(h.masks[rows]).reshape(len(rows), 512)
+        org = (keys_to_leaf(keys) << 3).astype(np.int32)
+        mode = np.zeros(Q, np.int8)
+        vo = np.zeros((Q, 3))
+        base = np.zeros((Q, n, 3))
+        off = np.zeros((Q, 512, 3))
+        rel = np.zeros((Q, 3, 4))
+        do_rel = np.zeros(Q, np.bool_)
+        for qi in range(Q):
+            mode[qi], Vi, vo[qi], off[qi], rel[qi], do_rel[qi] = self._terms(p0 + qi, C)
+            if mode[qi] == 2:  # as frame_relative computes it
+                base[qi] = org.astype(np.float64) @ Vi.T + vo[qi]
+        out_val = np.empty((n * 512, C), h.values.dtype)
+        out_msk = np.empty(n * 512, np.bool_)
+        out_age = np.empty(n * 512, np.int32)
+        history_kernel(
+            vals, msk, where, mode, vo, base, off, rel, do_rel, org.astype(np.float64), out_val, out_msk, out_age
+        )
+        msk = out_msk.reshape(n, 512)
+        return Held(keys, org, out_val.reshape(n, 512, C), msk, out_age.reshape(n, 512), msk.any(axis=1), p)
+
+    def step(self, held: "Held") -> "Held":
+        """``held`` merged with the chain's next grid (:func:`vdbflow.field.window.step_kernel`)."""
+        h, p = self.hist, held.p + 1
+        k = self.chain[p]
+        mine = h.substep_keys(k)
+        n = len(held.keys)
+        rows = np.full(n, -1, np.int64)
+        got = np.zeros(0, np.int64)
+        if len(mine) and n:
+            pos = np.minimum(np.searchsorted(mine, held.keys), len(mine) - 1)
+            hit = np.nonzero(mine[pos] == held.keys)[0]
+            rows[hit] = np.arange(len(hit))
+            got = pos[hit] + int(h.starts[k])
+        C = held.val.shape[2]
+        vals = np.ascontiguousarray(h.values[got]).reshape(len(got), 512, C)
+        msk = np.ascontiguousarray(h.masks[got]).reshape(len(got), 512)
+        mode, Vi, vo, off, rel, do_rel = self._terms(p, C)
+        base = held.org.astype(np.float64) @ Vi.T + vo if mode == 2 else np.zeros((n, 3))
+        out_val = np.zeros((n * 512, C), held.val.dtype)
+        out_msk = np.zeros(n * 512, np.bool_)
+        out_age = np.zeros(n * 512, np.int32)
+        out_act = np.zeros(n, np.bool_)
+        step_kernel(
+            held.val.reshape(-1, C),
+            held.msk.reshape(-1),
+            held.age.reshape(-1),
+            held.act,
+            rows,
+            vals,
+            msk,
+            mode,
+            vo,
+            base,
+            off,
+            rel,
+            do_rel,
+            -1 if self.window.max_age is None else int(self.window.max_age),
+            held.org.astype(np.float64),
+            out_val,
+            out_msk,
+            out_age,
+            out_act,
+        )
+        m, a = out_msk.reshape(n, 512), out_age.reshape(n, 512)
+        return Held(held.keys, held.org, out_val.reshape(n, 512, C), m, a, out_act, p)
+
+    def field(self, held: "Held", need: np.ndarray) -> SparseGrid:
+        """The window's grid at the held leaves of ``need`` that it has (sorted by key)."""
+        sel = np.nonzero(np.isin(held.keys, need, assume_unique=True) & held.pres)[0]
+        C = held.val.shape[2]
+        vshape = (8, 8, 8) if C == 1 else (8, 8, 8, C)
+        return SparseGrid(
+            transform=self.seq.transform,
+            leaf_origins=held.org[sel],
+            leaf_values=held.val[sel].reshape(len(sel), *vshape),
+            leaf_masks=held.msk[sel].reshape(len(sel), 8, 8, 8),
+            background=self._bg[self.chain[held.p]],
+            **self._attrs,
+        )
+
+    def grow(self, held: "Held | None", p: int, need: np.ndarray) -> "Held":
+        """``held`` (the window at position ``p`` at the held leaves) with the leaves of ``need``
+        it does not hold yet (and :data:`GROW` more around them) added."""
+        new = np.setdiff1d(need, self.keys, assume_unique=True)
+        if not len(new) and held is not None:
+            return held
+        around = dilate(need, GROW)
+        if held is not None and len(self.keys) > 2 * len(around):  # let go of the leaves left behind
+            held = held.take(np.nonzero(np.isin(held.keys, around, assume_unique=True))[0])
+            self.keys = held.keys
+        new = np.setdiff1d(around, self.keys, assume_unique=True)
+        self.growths += 1
+        added = self.held_at(new, p)
+        if held is None:
+            self.keys = added.keys
+            return added
+        both = held.joined(added)
+        self.keys = both.keys
+        return both
+
+
+class Held:
+    """The window at chain position ``p`` at a sorted set of leaves, dense: per leaf its values
+    (n, 512, C), active mask and ages (n, 512), and whether the window has the leaf (``pres``:
+    one of its voxels is active, or the chain's first grid has it)."""
+
+    def __init__(self, keys, org, val, msk, age, pres, p: int, act=None):
+        self.keys, self.org, self.val, self.msk, self.age, self.pres, self.p = keys, org, val, msk, age, pres, p
+        #: whether each leaf has an active voxel (``pres`` but at the chain's first grid)
+        self.act = pres if act is None else act
+
+    @classmethod
+    def of(cls, lw: LazyWindow, state: WindowState, keys: np.ndarray, p: int) -> "Held":
+        """``state`` (a window at position ``p``) at the leaves ``keys`` (sorted)."""
+        g = state.grid
+        n, C = len(keys), g.components
+        have = _keys_of(g)
+        rows = np.searchsorted(keys, have)
+        ok = (rows < n) & (keys[np.minimum(rows, max(n - 1, 0))] == have) if n else np.zeros(len(have), bool)
+        val = np.zeros((n, 512, C), g.dtype)
+        msk = np.zeros((n, 512), np.bool_)
+        age = np.zeros((n, 512), np.int32)
+        pres = np.zeros(n, np.bool_)
+        val[rows[ok]] = g.leaf_values[ok].reshape(-1, 512, C)
+        msk[rows[ok]] = g.leaf_masks[ok].reshape(-1, 512)
+        age[rows[ok]] = state.ages[ok].reshape(-1, 512)
+        pres[rows[ok]] = True
+        org = (keys_to_leaf(keys) << 3).astype(np.int32)
+        return cls(keys, org, val, msk, age, pres, p, msk.any(axis=1))
+
+    def take(self, sel) -> "Held":
+        k, o, v, m, a = self.keys[sel], self.org[sel], self.val[sel], self.msk[sel], self.age[sel]
+        return Held(k, o, v, m, a, self.pres[sel], self.p, self.act[sel])
+
+    def joined(self, other: "Held") -> "Held":
+        """Two sets of leaves at one position as one (their keys are disjoint)."""
+        order = np.argsort(np.concatenate([self.keys, other.keys]), kind="stable")
+
+        def cat(a, b):
+            return np.concatenate([a, b])[order]
+
+        return Held(
+            cat(self.keys, other.keys),
+            cat(self.org, other.org),
+            cat(self.val, other.val),
+            cat(self.msk, other.msk),
+            cat(self.age, other.age),
+            cat(self.pres, other.pres),
+            self.p,
+            cat(self.act, other.act),
+        )
+
+    def state(self, lw: LazyWindow) -> WindowState:
+        """As a :class:`WindowState` of the leaves it has."""
+        sel = np.nonzero(self.pres)[0]
+        g = lw.field(self, self.keys)
+        age = self.age[sel].reshape(len(sel), 8, 8, 8)
+        t = float(lw.seq.times[lw.chain[self.p]])
+        return WindowState(grid=g, ages=frozen(age), carry=frozen(np.zeros(3)), time=t, merges=self.p + 1)
+
+
+#: (8, 8, 8, 3) float64: each voxel's offset in its leaf, as frame_relative builds it
+_R8 = np.arange(8.0)
+_OFFSETS = np.stack(np.meshgrid(_R8, _R8, _R8, indexing="ij"), axis=-1)
+
+
+class _Time:
+    """What :meth:`HistoryWindow._rebase` reads of the window before a merge: its time."""
+
+    def __init__(self, time: float):
+        self.time = time
+
+
+class _Grid:
+    """What :meth:`HistoryWindow._rebase` reads of the merged grid."""
+
+    def __init__(self, components: int, transform):
+        self.components, self.transform = components, transform
+
+
+def _keys_of(g: SparseGrid) -> np.ndarray:
+    return leaf_keys(g.leaf_origins.astype(np.int64) >> 3)
+
+
+def restrict(state: WindowState, keys: np.ndarray) -> WindowState:
+    """``state`` at the leaves of ``keys`` (sorted) only."""
+    g = state.grid
+    have = _keys_of(g)
+    sel = np.nonzero(np.isin(have, keys))[0]
+    sub = g.replace(leaf_origins=g.leaf_origins[sel], leaf_values=g.leaf_values[sel], leaf_masks=g.leaf_masks[sel])
+    return WindowState(grid=sub, ages=frozen(state.ages[sel]), carry=state.carry, time=state.time, merges=state.merges)
+
+
+def dilate(keys: np.ndarray, n: int) -> np.ndarray:
+    """The leaf keys within ``n`` leaves (per axis) of ``keys``, sorted."""
+    if n <= 0 or not len(keys):
+        return keys
+    ijk = keys_to_leaf(keys)
+    r = np.arange(-n, n + 1)
+    off = np.stack(np.meshgrid(r, r, r, indexing="ij"), axis=-1).reshape(-1, 3)
+    return np.unique(leaf_keys((ijk[:, None, :] + off[None]).reshape(-1, 3)))
+
+
+def max_speed(*grids: SparseGrid) -> float:
+    """The largest value norm over the active voxels of ``grids`` (a bound of every sample)."""
+    m = 0.0
+    for g in grids:
+        if g.leaf_count and g.components == 3:
+            m = max(m, _max_norm(g.leaf_values.reshape(-1, 3), g.leaf_masks.reshape(-1)))
+    return m
+
+
+@numba.njit(cache=True, nogil=True)
+def _max_norm(vals, msk):  # pragma: no cover - compiled
+    m = 0.0
+    for i in range(msk.shape[0]):
+        if msk[i]:
+            x = np.float64(vals[i, 0])
+            y = np.float64(vals[i, 1])
+            z = np.float64(vals[i, 2])
+            m = max(m, x * x + y * y + z * z)
+    return np.sqrt(m) * (1.0 + 1e-12)
+
+
+def reach_keys(xyz_is: np.ndarray, maps, radius: float) -> np.ndarray:
+    """The leaf keys a sample can read when the integrator's state stays within ``radius`` (index
+    units, Euclidean) of ``xyz_is`` (N, 3): for each map ``G`` (3, 4) of ``maps`` (None: the
+    identity) the box around ``G y`` and the sampler's stencil (-1 .. +2 voxels)."""
+    if not len(xyz_is):
+        return np.zeros(0, np.int64)
+    lo = hi = None
+    for G in [None] if maps is None else maps:
+        if G is None:
+            c, half = xyz_is, np.full(3, radius)
+        else:
+            c = xyz_is @ G[:, :3].T + G[:, 3]
+            half = np.abs(G[:, :3]).sum(axis=1) * radius
+        a, b = c - half, c + half
+        lo = a if lo is None else np.minimum(lo, a)
+        hi = b if hi is None else np.maximum(hi, b)
+    l0 = (np.floor(lo).astype(np.int64) - 1) >> 3
+    l1 = (np.floor(hi).astype(np.int64) + 2) >> 3
+    boxes = np.unique(np.concatenate([l0, l1], axis=1), axis=0)
+    out = []
+    for bx in boxes:
+        rx, ry, rz = (np.arange(bx[i], bx[i + 3] + 1) for i in range(3))
+        out.append(np.stack(np.meshgrid(rx, ry, rz, indexing="ij"), axis=-1).reshape(-1, 3))
+    return np.unique(leaf_keys(np.concatenate(out)))
+
+
+def covered(keys: np.ndarray, held: np.ndarray) -> bool:
+    """Whether every key of ``keys`` is among the sorted ``held``."""
+    if not len(keys):
+        return True
+    if not len(held):
+        return False
+    pos = np.searchsorted(held, keys)
+    pos[pos >= len(held)] = len(held) - 1
+    return bool(np.all(held[pos] == keys))
