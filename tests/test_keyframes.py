@@ -10,7 +10,13 @@ import pytest
 
 from vdbflow import StrokeError
 from vdbflow.core.strokes import Stroke2D
-from vdbflow.io.keyframes import load_keyframe, read_keyframe, read_strokes_json, write_strokes_json
+from vdbflow.io.keyframes import (
+    DroppedElementWarning,
+    load_keyframe,
+    read_keyframe,
+    read_strokes_json,
+    write_strokes_json,
+)
 
 SVG = """<svg xmlns="http://www.w3.org/2000/svg" width="400" height="200" viewBox="0 0 800 400" data-frame="1">
  <g transform="translate(100,50)" opacity="1">
@@ -356,6 +362,91 @@ def test_bad_gradient_strokes_are_refused_naming_the_element(tmp_path, defs, str
     )
     with pytest.raises(StrokeError, match=f"g.svg: element 'line'.*{match}"):
         load_keyframe(p)
+
+
+RED_BLUE = (
+    "<linearGradient id='g'{}><stop offset='0' stop-color='red'/><stop offset='1' stop-color='blue'/></linearGradient>"
+)
+
+
+def gradient_svg(tmp_path, defs, path, head="width='10' height='10'"):
+    p = tmp_path / "g.svg"
+    p.write_text(
+        f"<svg xmlns='http://www.w3.org/2000/svg' xmlns:xlink='http://www.w3.org/1999/xlink' {head}>"
+        f"<defs>{defs}</defs>{path}<path id='kept' d='M0 0 L 9 5' stroke='red'/></svg>"
+    )
+    return p
+
+
+@pytest.mark.parametrize("transform", ["scale(0)", "scale(1 0)", "matrix(1 2 2 4 0 0)"])
+def test_a_flattening_transform_on_a_gradient_stroke_drops_the_element(tmp_path, transform):
+    p = gradient_svg(
+        tmp_path,
+        RED_BLUE.format(" gradientUnits='userSpaceOnUse' x2='9'"),
+        f"<path id='flat' d='M0 0 L 9 9' stroke='url(#g)' transform='{transform}'/>",
+    )
+    with pytest.warns(DroppedElementWarning, match="g.svg: element 'flat'.*transform flattens it"):
+        assert [s.name for s in load_keyframe(p)] == ["kept"]
+    with pytest.raises(StrokeError, match="g.svg: element 'flat'.*transform flattens it"):
+        read_keyframe(p, strict=True)
+
+
+def test_user_space_percentages_measure_the_viewbox(tmp_path):
+    # the viewport is 10 times the viewBox: 100% is the viewBox's 100 user units (as a browser draws it)
+    head = "width='1000' height='500' viewBox='0 0 100 50'"
+    defs = (
+        RED_BLUE.format(" gradientUnits='userSpaceOnUse' x2='100%'")
+        + RED_BLUE.replace("'g'", "'d'").format(" gradientUnits='userSpaceOnUse'")  # x2 defaults to 100%
+        + "<radialGradient id='r' gradientUnits='userSpaceOnUse'><stop offset='0' stop-color='red'/>"
+        "<stop offset='1' stop-color='blue'/></radialGradient>"  # centre 50% 50%, r 50% of the diagonal
+    )
+    paths = (
+        "<path id='x' d='M0 10 L 100 10' stroke='url(#g)'/><path id='dflt' d='M0 20 L 100 20' stroke='url(#d)'/>"
+        "<path id='round' d='M50 25 L 80 25' stroke='url(#r)'/>"
+    )
+    s = by_name(load_keyframe(gradient_svg(tmp_path, defs, paths, head)))
+    for name in ("x", "dflt"):
+        np.testing.assert_allclose(s[name].style.colors_at(list(s[name].domain)), [[1, 0, 0], [0, 0, 1]], atol=1 / 255)
+    # radial: r = 50% of hypot(100, 50) / sqrt(2) = 39.5 user units; the path's end is 30 from the centre
+    c = s["round"]
+    t = 30 / (0.5 * math.hypot(100, 50) / math.sqrt(2))
+    np.testing.assert_allclose(c.style.colors_at(list(c.domain)), [[1, 0, 0], [1 - t, 0, t]], atol=2 / 255)
+
+
+@pytest.mark.parametrize(
+    "attrs, stop, match",
+    [
+        (" x1='nan'", "0", "gradient #g: gradient coordinate 'nan' is not a finite number"),
+        (" x2='inf'", "0", "gradient #g: gradient coordinate 'inf' is not a finite number"),
+        (" y2='1e400'", "0", "gradient #g: gradient coordinate '1e400' is not a finite number"),
+        (" gradientTransform='scale(nan)'", "0", "gradient #g: gradientTransform 'scale\\(nan\\)' holds a number"),
+        (" gradientTransform='translate(1e400)'", "0", "gradient #g: gradientTransform .* holds a number"),
+        ("", "nan", "gradient #g: a gradient stop's offset 'nan' is not a finite number"),
+        ("", "-inf", "gradient #g: a gradient stop's offset '-inf' is not a finite number"),
+    ],
+)
+def test_non_finite_gradient_numbers_are_refused_naming_file_element_and_gradient(tmp_path, attrs, stop, match):
+    defs = RED_BLUE.format(attrs).replace("offset='0'", f"offset='{stop}'")
+    p = gradient_svg(tmp_path, defs, "<path id='line' d='M0 0 L 9 9' stroke='url(#g)'/>")
+    with pytest.raises(StrokeError, match=f"g.svg: element 'line': {match}"):
+        load_keyframe(p)
+
+
+@pytest.mark.parametrize(
+    "stops",
+    [
+        "<stop offset='0' stop-color='red' stop-opacity='0.5'/>",
+        "<stop offset='0' stop-color='red' stop-opacity='0.5'/><stop offset='1' stop-color='blue' stop-opacity='0.5'/>",
+    ],
+)
+def test_one_opacity_along_a_gradient_is_the_style_opacity(tmp_path, stops):
+    defs = f"<linearGradient id='g'>{stops}</linearGradient>"
+    p = gradient_svg(tmp_path, defs, "<path id='line' d='M0 0 L 9 9' stroke='url(#g)' opacity='0.8'/>")
+    st = by_name(load_keyframe(p))["line"].style
+    assert st.opacity == pytest.approx(0.4) and st.profile is None
+    p = gradient_svg(tmp_path, defs, "<path id='line' d='M0 0 L 9 9' stroke='url(#g)' data-fade='1 0.5'/>")
+    st = by_name(load_keyframe(p))["line"].style
+    assert st.opacity == pytest.approx(0.5) and st.factors_at([0, 1])[1].tolist() == [1.0, 0.5]  # the fade kept
 
 
 def test_a_depth_per_node_or_per_control_point(tmp_path):

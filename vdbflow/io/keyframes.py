@@ -404,12 +404,14 @@ def _style_value(e, key: str):
     return e.get(key)
 
 
-def _offset(text, where: str) -> float:
+def _offset(text, where: str, what: str = "offset") -> float:
     t = str(text if text is not None else "0").strip()
     try:
         v = float(t[:-1]) / 100.0 if t.endswith("%") else float(t)
     except ValueError:
-        raise StrokeError(f"{where}: a gradient stop's offset {text!r} is not a number") from None
+        raise StrokeError(f"{where}: a gradient stop's {what} {text!r} is not a number") from None
+    if not math.isfinite(v):
+        raise StrokeError(f"{where}: a gradient stop's {what} {text!r} is not a finite number")
     return min(1.0, max(0.0, v))
 
 
@@ -434,11 +436,11 @@ def _gradient(ids: dict, ref: str, where: str):
                 attrs.setdefault(k, e.get(k))
         found = [c for c in e if _tag(c) == "stop"]
         if stops is None and found:
-            stops, last = [], 0.0
+            stops, last, here = [], 0.0, f"{where}: gradient #{cur}"
             for c in found:
                 col = Color(_style_value(c, "stop-color") or "black")
-                a = _offset(_style_value(c, "stop-opacity") or "1", where)
-                last = max(last, _offset(c.get("offset"), where))  # SVG: offsets never decrease
+                a = _offset(_style_value(c, "stop-opacity") or "1", here, "stop-opacity")
+                last = max(last, _offset(c.get("offset"), here))  # SVG: offsets never decrease
                 rgb = (0.0, 0.0, 0.0) if col.value is None else (col.red / 255, col.green / 255, col.blue / 255)
                 stops.append((last, *rgb, a * (1.0 if col.value is None else col.alpha / 255)))
         href = e.get(_XLINK_HREF) or e.get("href")
@@ -447,17 +449,21 @@ def _gradient(ids: dict, ref: str, where: str):
 
 
 def _length(text, default: str, extent: float, bbox: bool, where: str) -> float:
+    """A gradient coordinate; a percentage of ``extent`` (the user space's width, height or their
+    normalised diagonal) or, in ``objectBoundingBox`` units, of the box's 1."""
     t = str(default if text is None else text).strip()
     try:
-        if t.endswith("%"):
-            return float(t[:-1]) / 100.0 * (1.0 if bbox else extent)
-        return float(t)
+        v = float(t[:-1]) / 100.0 * (1.0 if bbox else extent) if t.endswith("%") else float(t)
     except ValueError:
         raise StrokeError(f"{where}: gradient coordinate {text!r} is not a number") from None
+    if not math.isfinite(v):
+        raise StrokeError(f"{where}: gradient coordinate {text!r} is not a finite number")
+    return v
 
 
 def _gradient_t(kind: str, attrs: dict, g: np.ndarray, bbox: bool, canvas, where: str) -> np.ndarray:
-    """The gradient's parameter (before spreading) at points ``g`` (N, 2) of its own space."""
+    """The gradient's parameter (before spreading) at points ``g`` (N, 2) of its own space; ``canvas``
+    is the user space's size (the viewBox's, else the viewport's) that percentages measure."""
     cw, ch = canvas
     if kind == "linearGradient":
         x1, x2 = (_length(attrs.get(k), d, cw, bbox, where) for k, d in (("x1", "0%"), ("x2", "100%")))
@@ -517,11 +523,25 @@ def _thin(u: np.ndarray, v: np.ndarray, tol: float) -> np.ndarray:
     return np.flatnonzero(keep)
 
 
+def _flattens(ctm) -> bool:
+    """Whether an element's transform ``ctm`` is not invertible (it maps the element to a line or a
+    point: SVG does not render it) or not finite."""
+    from svgelements import Matrix
+
+    m = Matrix(ctm)
+    v = (m.a, m.b, m.c, m.d, m.e, m.f)
+    return not all(math.isfinite(x) for x in v) or m.a * m.d - m.b * m.c == 0
+
+
 class _GradientPaint:
-    """A ``stroke: url(#id)`` gradient of one element, read at points of its curves (viewport pixels)."""
+    """A ``stroke: url(#id)`` gradient of one element, read at points of its curves (viewport pixels).
+
+    ``ctm`` is the element's transform (invertible: see :func:`_flattens`), ``canvas`` the size of
+    its user space (the viewBox's) that ``userSpaceOnUse`` percentages measure."""
 
     def __init__(self, ids: dict, ref: str, ctm, canvas, where: str):
         self.kind, self.attrs, self.stops = _gradient(ids, ref, where)
+        where = f"{where}: gradient #{ref}"
         self.where, self.canvas = where, canvas
         self.bbox = str(self.attrs.get("gradientUnits", "objectBoundingBox")).strip() != "userSpaceOnUse"
         from svgelements import Matrix
@@ -529,11 +549,15 @@ class _GradientPaint:
         inv = ~Matrix(ctm)
         self.to_user = np.array([[inv.a, inv.c, inv.e], [inv.b, inv.d, inv.f]])
         gt = self.attrs.get("gradientTransform")
+        if gt and re.search(r"nan|inf", str(gt), re.IGNORECASE):  # svgelements skips such a number
+            raise StrokeError(f"{where}: gradientTransform {gt!r} holds a number that is not finite")
         try:
             m = ~Matrix(gt) if gt else Matrix()
         except Exception:  # svgelements raises ValueError, ZeroDivisionError, ...
             raise StrokeError(f"{where}: gradientTransform {gt!r} is not an invertible transform") from None
         self.to_gradient = np.array([[m.a, m.c, m.e], [m.b, m.d, m.f]])
+        if not np.all(np.isfinite(self.to_gradient)):  # e.g. 1e400
+            raise StrokeError(f"{where}: gradientTransform {gt!r} holds a number that is not finite")
         self.box = None
 
     @property
@@ -570,9 +594,11 @@ class _GradientPaint:
 
 
 def _gradient_style(paint: _GradientPaint, curve, profile):
-    """``(color, color_profile, profile)`` of a subpath stroked with ``paint``: its colours sampled along
-    the curve and thinned to the nodes that matter (:data:`GRADIENT_TOLERANCE`), its stops' opacities
-    multiplied into the opacity factors of ``profile`` (the taper and fade) at the union of their nodes."""
+    """``(color, color_profile, profile, alpha)`` of a subpath stroked with ``paint``: its colours sampled
+    along the curve and thinned to the nodes that matter (:data:`GRADIENT_TOLERANCE`), its stops'
+    opacities multiplied into the opacity factors of ``profile`` (the taper and fade) at the union of
+    their nodes, or, where they are one opacity all along, returned as ``alpha`` for the style's opacity
+    (a uniform stroke: one stop is one colour)."""
     u = curve.sample_params(GRADIENT_SAMPLES)
     c = paint.rgba(curve.evaluate(u))
     keep = _thin(u, c, GRADIENT_TOLERANCE)
@@ -580,14 +606,15 @@ def _gradient_style(paint: _GradientPaint, curve, profile):
     cp = None
     if np.ptp(c[:, :3], axis=0).max() > GRADIENT_TOLERANCE:
         cp = tuple(zip(u[keep], *c[keep, :3].T))
-    if np.all(np.abs(c[:, 3] - 1.0) <= GRADIENT_TOLERANCE):
-        return color, cp, profile
+    alpha = float(c[:, 3].mean())
+    if np.ptp(c[:, 3]) <= GRADIENT_TOLERANCE:
+        return color, cp, profile, alpha
     ka = _thin(u, c[:, 3:], GRADIENT_TOLERANCE)
     n = None if profile is None else np.asarray(profile, np.float64)
     uu = u[ka] if n is None else np.union1d(u[ka], n[:, 0])
     wf = np.ones(len(uu)) if n is None else np.interp(uu, n[:, 0], n[:, 1])
     of = np.interp(uu, u, c[:, 3]) * (1.0 if n is None else np.interp(uu, n[:, 0], n[:, 2]))
-    return color, cp, tuple(zip(uu, wf, of))
+    return color, cp, tuple(zip(uu, wf, of)), 1.0
 
 
 def read_svg(path, *, strict: bool = False) -> KeyFrame:
@@ -620,6 +647,8 @@ def read_svg(path, *, strict: bool = False) -> KeyFrame:
         raise StrokeError(f"{p}: the <svg> element has no usable width/height ({width} x {height})")
     frame = _float_attr(svg, "data-frame", p)
     canvas = (width, height)
+    vb = svg.viewbox  # userSpaceOnUse percentages measure the user space: the viewBox, else the viewport
+    user_size = (float(vb.width), float(vb.height)) if vb is not None and vb.width and vb.height else canvas
     strokes: list[Stroke2D] = []
     used: set[str] = set()
     try:
@@ -653,7 +682,10 @@ def read_svg(path, *, strict: bool = False) -> KeyFrame:
             twin = plain[index] if index < len(plain) else None
             if twin is None or type(twin) is not type(el) or twin.id != el.id:  # pragma: no cover - svgelements' order
                 raise StrokeError(f"{p}: element {base!r}: cannot find its own transform for its gradient stroke")
-            paint = _GradientPaint(ids, _paint_ref(el), twin.transform, canvas, f"{p}: element {base!r}")
+            if _flattens(twin.transform):
+                _drop(p, base, "its transform flattens it (not invertible: SVG does not render it)", strict)
+                continue
+            paint = _GradientPaint(ids, _paint_ref(el), twin.transform, user_size, f"{p}: element {base!r}")
             if paint.none:
                 sc, paint = None, None
         elif str(el.values.get("stroke", "")).strip().startswith("url("):
@@ -734,8 +766,11 @@ def read_svg(path, *, strict: bool = False) -> KeyFrame:
         if paint is not None and sc:
             paint.fit_box(made)
             for k, c in enumerate(made):
-                color, cp, prof = _gradient_style(paint, c, c.style.profile)
-                made[k] = c.replace(style=dataclasses.replace(c.style, color=color, color_profile=cp, profile=prof))
+                color, cp, prof, alpha = _gradient_style(paint, c, c.style.profile)
+                st = dataclasses.replace(
+                    c.style, color=color, color_profile=cp, profile=prof, opacity=c.style.opacity * alpha
+                )
+                made[k] = c.replace(style=st)
         strokes += made
     if not strokes:
         raise StrokeError(
