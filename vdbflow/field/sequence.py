@@ -941,17 +941,23 @@ def advect_sequence(
             need = _lazy.reach_keys(xyz_is, G, r)
             held = lazy.grow(held, p, need)
             nxt = lazy.step(held) if hold < 0 else None
-            ga = lazy.field(held, need)
+            last = kept[0]  # the last interval's second grid is this one's first: the same leaves, kept
+            if last is not None and last[0] is held and np.array_equal(last[1], need):
+                ga = last[2]
+            else:
+                ga = lazy.field(held, need)
             gb = ga if nxt is None else lazy.field(nxt, need)
             # every sample inside the reach is a blend of these leaves' voxels: the reach holds
             # when the speed they allow keeps the stages inside it
             r_new = _lazy.max_speed(ga, gb) * gain * geo * (1.0 + 1e-6) + 1e-6
             if r_new <= r:
                 radius[0] = 1.25 * r_new
+                kept[0] = None if nxt is None else (nxt, need, gb)  # its sampler index is kept with it
                 return ga, gb, nxt
             r = 1.25 * r_new
 
     radius = [0.0]
+    kept = [None]
     tab = TABLEAUX[order]
     reach = (sum(abs(x) for x in tab.b), max((sum(abs(x) for x in row) for row in tab.a), default=0.0))
     try:
