@@ -137,19 +137,34 @@ def test_advect_start_up_and_a_second_run_import_only_what_they_use(tmp_path):
 
 def test_the_camera_is_kept_unless_no_camera_cache(tmp_path, monkeypatch):
     """The stage's camera goes to CACHE/.vdbflow-cameras/ by default and with --no-window-cache (which is
-    about the window's fields only); --no-camera-cache neither reads nor writes it."""
+    about the window's fields and the history index); --no-camera-cache neither reads nor writes it."""
     from test_cmd_advect_render import KEY_JSON, _moving_camera_stage, uniform_cache
 
+    import vdbflow.adapters.usd.camera as usd_camera
     from vdbflow.cli.commands.advect import CAMERA_MEMO
 
     uniform_cache(tmp_path / "cache", step=(1, 0, 0))
     (tmp_path / "key.json").write_text(KEY_JSON)
     _moving_camera_stage(tmp_path / "shot.usda")
     monkeypatch.chdir(tmp_path)
+    reads = []  # the camera read from the stage through pxr (not from the memo)
+    through_pxr = usd_camera._read_usd_camera
+    monkeypatch.setattr(usd_camera, "_read_usd_camera", lambda *a: reads.append(1) or through_pxr(*a))
     run = ["advect", "cache", "--keyframe", "key.json", "--stage", "shot.usda", "--camera", "/cam"]
     run += ["--window", "on", "--progress", "none", "--out", "r.npz"]
     memo = tmp_path / "cache" / CAMERA_MEMO
-    assert cli.main([*run, "--no-camera-cache"]) == 0
-    assert not memo.exists() and (tmp_path / "cache" / ".vdbflow-history").is_dir()  # the window's index
-    assert cli.main([*run, "--no-window-cache"]) == 0
-    assert len(list(memo.glob("*.npz"))) == 1
+
+    def kept():
+        return {f.name: (f.read_bytes(), f.stat().st_mtime_ns) for f in memo.glob("*")}
+
+    assert cli.main([*run, "--no-camera-cache"]) == 0  # with no memo: none written
+    assert not memo.exists() and len(reads) == 1 and (tmp_path / "cache" / ".vdbflow-history").is_dir()
+    assert cli.main(run) == 0  # the default: read through pxr once and kept
+    assert len(list(memo.glob("*.npz"))) == 1 and len(reads) == 2
+    assert cli.main(run) == 0  # the default again: taken from the memo
+    assert len(reads) == 2
+    assert cli.main([*run, "--no-window-cache"]) == 0  # the memo still used
+    assert len(reads) == 2 and len(list(memo.glob("*.npz"))) == 1
+    before = kept()
+    assert cli.main([*run, "--no-camera-cache"]) == 0  # with a memo: not read (pxr again), not written
+    assert len(reads) == 3 and kept() == before

@@ -166,8 +166,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         dest="window_cache",
         action="store_false",
         help="with --window: neither reuse nor store the merged history-window fields in "
-        "CACHE/.vdbflow-windows/ (by default a run reuses the fields an earlier run with the same cache, "
-        "window and key frame stored, and stores its own; see docs/advection.md)",
+        "CACHE/.vdbflow-windows/, and neither build nor use the cache's history index in "
+        "CACHE/.vdbflow-history/ (by default a run reuses the fields an earlier run with the same cache, "
+        "window and key frame stored, and stores its own, and reads the grids through the index, built "
+        "by the first run; see docs/advection.md and docs/reliability.md)",
     )
     p.add_argument(
         "--no-camera-cache",
