@@ -51,9 +51,10 @@ EMIT_REFIT = {"smoothing": 0.0, "coherence": 0.0, "samples_per_span": 8, "dynami
 #: ``auto``: at most this fraction of a stroke's samples (its ends left out) may lie on the field
 AUTO_REST_OFF = 0.5
 
-#: anchor candidates: a run of active voxels thicker than ``2 RUN_STEP`` voxels along an emitted end's
-#: ray offers a depth every ``RUN_STEP`` voxels through it beside its middle
-RUN_STEP = 3
+#: anchor candidates: a run of active voxels thicker than ``THICK_RUN`` voxels along an emitted end's ray
+#: (more than one part's band: parts that touch along the ray) offers a depth every ``RUN_STEP`` voxels
+#: through it beside its middle
+THICK_RUN, RUN_STEP = 16, 3
 
 #: anchor candidates: another than the first wins only by matching the drawing closer by more than this
 #: many pixels (a part that moves across the screen has nearly the same recent path at every depth of it)
@@ -268,7 +269,7 @@ def anchor_candidates(lifted, strokes2d, camera, field, *, voxel_size: float, de
     its depth), else ``[z0, z1, ...]``: ``z0`` the lifted (and centred) anchor's depth, today's
     front-surface choice, then the middle of every other run of active voxels of the key's own grid
     ``field`` (the character and its halo) that the anchor's ray crosses, front to back, and in a run
-    thicker than ``2 RUN_STEP`` voxels a depth every :data:`RUN_STEP` voxels through it (parts that
+    thicker than :data:`THICK_RUN` voxels a depth every :data:`RUN_STEP` voxels through it (parts that
     touch along the ray make one run: a wing tip just behind the body).
 
     A plain 2D key cannot say which surface along the ray its end belongs to: a wing tip hidden behind
@@ -307,7 +308,7 @@ def anchor_candidates(lifted, strokes2d, camera, field, *, voxel_size: float, de
             # a thick run may be more than one part (a wing tip right behind the body, joined by their
             # halos): its middle, then every RUN_STEP voxels through it
             step = RUN_STEP * voxel_size
-            inner = np.arange(z_in + step, z_out - step / 2, step) if z_out - z_in > 2 * step else []
+            inner = np.arange(z_in + step, z_out - step / 2, step) if z_out - z_in > THICK_RUN * voxel_size else []
             for y in [z, *inner]:
                 if all(abs(y - x) > 2 * voxel_size for x in zs):
                     zs.append(float(y))
