@@ -223,14 +223,14 @@ def _second_process(a, work: pathlib.Path, px: np.ndarray, cold: list) -> None:
     """A first process that stores the merged fields, then new processes with a changed drawing."""
     from vdbflow.io.result import load_result
 
-    for d in (".vdbflow-windows", ".vdbflow-cameras"):
+    for d in (".vdbflow-windows", ".vdbflow-cameras", ".vdbflow-history"):
         shutil.rmtree(work / "cache" / d, ignore_errors=True)
     _draw(work, px, 1.0)
     out, first, first_cpu = _timed(
         lambda: _vdbflow(*ADVECT, "--out", "first.npz", cwd=work, capture_output=True, text=True)
     )
     print(
-        f"first process (merges and stores the fields): {first:.2f} s, CPU {first_cpu:.2f} s; {out.stdout.strip().splitlines()[-1]}"
+        f"first process (merges and stores the fields, or builds the history index): {first:.2f} s, CPU {first_cpu:.2f} s; {out.stdout.strip().splitlines()[-1]}"
     )
     _store_size_and_read(work)
     seconds, cpus, same = [], [], True
@@ -343,6 +343,11 @@ def _store_size_and_read(work: pathlib.Path, rounds: int = 5) -> None:
 
     cache = work / "cache"
     root = cache / STORE_DIR
+    if not root.is_dir():  # the window merged at the points' leaves: the cache's history index instead
+        hist = cache / ".vdbflow-history"
+        size = sum(f.stat().st_size for f in hist.rglob("*") if f.is_file())
+        print(f"the history index: {size / 1e6:.1f} MB (the window store: none)")
+        return
     size = sum(f.stat().st_size for f in root.rglob("*") if f.is_file())
     vdbs = sum(f.stat().st_size for f in cache.rglob("*.vdb"))
     tr = MotionSequence.open(cache).transform
