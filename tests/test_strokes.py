@@ -9,6 +9,8 @@ import pytest
 
 from vdbflow import StrokeError
 from vdbflow.core.strokes import (
+    linear_from_srgb,
+    srgb_from_linear,
     Stroke,
     Stroke2D,
     StrokeStyle,
@@ -239,3 +241,12 @@ def test_the_basis_and_the_curves_are_scipys_bit_for_bit(rng):
             full[np.arange(len(u)), first + a] = b[:, a]
         assert np.array_equal(full, BSpline(t, np.eye(count), k, extrapolate=True)(u))
     assert np.isnan(bspline_basis(t, k, [np.nan])[0]).all()
+
+
+def test_srgb_colours_decode_to_linear_and_back():
+    c = np.array([0.0, 0.04045, 0.5, 1.0])
+    # the sRGB transfer function: 0.5 is 0.2140 linear, the toe is linear below 0.04045
+    np.testing.assert_allclose(linear_from_srgb(c), [0.0, 0.04045 / 12.92, 0.21404114, 1.0], atol=1e-8)
+    g = np.linspace(0, 1, 101).reshape(-1, 1) * [1, 0.5, 0.25]
+    np.testing.assert_allclose(srgb_from_linear(linear_from_srgb(g)), g, atol=1e-12)
+    np.testing.assert_allclose(srgb_from_linear([1.5, -0.1]), [1.0, 0.0], atol=1e-12)  # clipped

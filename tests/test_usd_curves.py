@@ -8,7 +8,7 @@ from pxr import Usd, UsdGeom
 
 from vdbflow import RenderError
 from vdbflow.core.camera import Camera
-from vdbflow.core.strokes import Stroke, StrokeStyle, circle_nurbs
+from vdbflow.core.strokes import Stroke, StrokeStyle, circle_nurbs, linear_from_srgb, srgb_from_linear
 from vdbflow.adapters.usd.curves import write_usd_curves
 
 CAM = Camera.look_at((0, 0, 20), (0, 0, 0), focal_length=50, horizontal_aperture=36, vertical_aperture=18)
@@ -55,7 +55,9 @@ def test_layer_validates(tmp_path):
         np.testing.assert_allclose(np.array(c.GetPointsAttr().Get(3.0)), s.points + [3, 0, 0], atol=1e-6)
         col = c.GetDisplayColorPrimvar()
         assert col.GetInterpolation() == UsdGeom.Tokens.constant
-        np.testing.assert_allclose(np.array(col.Get())[0], s.style.color, atol=1e-7)
+        # linear (USD's rendering colour space), the style's sRGB-encoded colour decoded; back again
+        np.testing.assert_allclose(np.array(col.Get())[0], linear_from_srgb(s.style.color), atol=1e-7)
+        np.testing.assert_allclose(srgb_from_linear(np.array(col.Get())[0]), s.style.color, atol=1e-6)
         assert c.GetWidthsInterpolation() == UsdGeom.Tokens.constant
         ext = np.array(c.GetExtentAttr().Get(2.0))
         assert np.all(ext[0] <= s.points.min(axis=0) + [2, 0, 0]) and np.all(ext[1] >= s.points.max(axis=0) + [2, 0, 0])
@@ -162,7 +164,8 @@ def test_width_opacity_and_colour_along_a_stroke_per_vertex(tmp_path, kind, grow
         rgb = np.array(col.Get(code))
         assert len(w) == len(a) == len(rgb) == len(pts)  # one per vertex, at every time code
         np.testing.assert_allclose(a, 0.8 * (1 - 0.5 * u), atol=1e-6)
-        np.testing.assert_allclose(rgb, np.c_[1 - u, 0 * u, u], atol=1e-6)
+        np.testing.assert_allclose(rgb, linear_from_srgb(np.c_[1 - u, 0 * u, u]), atol=1e-6)  # linear
+        np.testing.assert_allclose(srgb_from_linear(rgb), np.c_[1 - u, 0 * u, u], atol=1e-5)
         if kind == "nurbs":  # the first frame's world width times the width factor
             w0 = w0 or 4 * 20 * 0.72 / 1000 * float(np.mean(CAM.world_to_screen(frames[0][1][0].points)[1])) / 20
             np.testing.assert_allclose(w, w0 * (1 - 0.75 * u), rtol=1e-5)

@@ -128,7 +128,8 @@ def test_a_colour_profile_imports_as_vertex_colours_along_the_stroke(bpy, tmp_pa
 
     from tests.test_cmd_advect_render import synthetic_result
     from vdbflow.io.result import save_result
-    from vdbflow.blender.gpencil import _srgb_to_linear, import_result
+    from vdbflow.blender.gpencil import import_result
+    from vdbflow.core.strokes import linear_from_srgb
 
     res = synthetic_result()
     tail = res.strokes[1]
@@ -146,7 +147,7 @@ def test_a_colour_profile_imports_as_vertex_colours_along_the_stroke(bpy, tmp_pa
     assert np.all(first[:, 3] == 0)  # the uniform stroke keeps its material's colour
     u = np.linspace(0.0, 1.0, len(second))  # the points are at equal parameter steps along the one span
     np.testing.assert_allclose(second[:, 3], 1.0)
-    np.testing.assert_allclose(second[:, :3], _srgb_to_linear(np.c_[1 - u, 0.5 * u, u]), atol=1e-6)
+    np.testing.assert_allclose(second[:, :3], linear_from_srgb(np.c_[1 - u, 0.5 * u, u]), atol=1e-6)
 
 
 def _draw(bpy, points_list, *, cyclic=(), name="drawn", frame=5):

@@ -52,7 +52,9 @@ from ..core.strokes import (
     StrokeStyle,
     clamped_uniform_knots,
     color_profile_at_points,
+    linear_from_srgb,
     profile_at_points,
+    srgb_from_linear,
 )
 from .units import apply, from_blender, to_blender
 
@@ -75,19 +77,6 @@ AIR_CODES = {"world": 0, "camera": 1, "wind": 2}
 
 class BlenderWarning(UserWarning):
     """Something of a Grease Pencil drawing was left out of a key frame."""
-
-
-# -- colour -----------------------------------------------------------------------------------
-
-
-def _srgb_to_linear(c) -> np.ndarray:
-    c = np.asarray(c, dtype=np.float64)
-    return np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
-
-
-def _linear_to_srgb(c) -> np.ndarray:
-    c = np.clip(np.asarray(c, dtype=np.float64), 0.0, 1.0)
-    return np.where(c <= 0.0031308, c * 12.92, 1.055 * c ** (1 / 2.4) - 0.055)
 
 
 # -- attributes ---------------------------------------------------------------------------------
@@ -124,11 +113,11 @@ def _material(gp, style: StrokeStyle, closed: bool, cache: dict) -> int:
     mat = bpy.data.materials.new(f"vdbflow {len(cache)}")
     bpy.data.materials.create_gpencil_data(mat)
     g = mat.grease_pencil
-    g.color = (*_srgb_to_linear(style.color).tolist(), 1.0)
+    g.color = (*linear_from_srgb(style.color).tolist(), 1.0)
     g.show_stroke = True
     g.show_fill = fill is not None
     if fill is not None:
-        g.fill_color = (*_srgb_to_linear(fill).tolist(), float(style.fill_opacity))
+        g.fill_color = (*linear_from_srgb(fill).tolist(), float(style.fill_opacity))
     gp.materials.append(mat)
     cache[key] = len(gp.materials) - 1
     return cache[key]
@@ -225,7 +214,7 @@ def import_result(
             opacity.append(np.clip(s.style.opacity * of, 0.0, 1.0))
             # colour along the stroke: vertex colours (alpha 1, replacing the material's); alpha 0 (the
             # material's colour) on a stroke of one colour
-            c = _srgb_to_linear(s.style.colors_at(u))
+            c = linear_from_srgb(s.style.colors_at(u))
             colors.append(np.c_[c, np.full(len(p), 1.0 if s.style.color_profile is not None else 0.0)])
         _set(drawing, "position", "FLOAT_VECTOR", "POINT", np.concatenate(pts).astype(np.float32), "vector")
         _set(drawing, "radius", "FLOAT", "POINT", np.concatenate(radius).astype(np.float32))
@@ -365,15 +354,15 @@ def _style_of(
     )
     color_profile = None
     if point_colors is not None:
-        srgb = _linear_to_srgb(point_colors)
+        srgb = srgb_from_linear(point_colors)
         color_profile = color_profile_at_points(clamped_uniform_knots(n + bool(closed), 1), 1, ends(srgb))
     fill = None
     fill_opacity = 1.0
     if g is not None and g.show_fill:
-        fill = tuple(_linear_to_srgb(g.fill_color[:3]).tolist())
+        fill = tuple(srgb_from_linear(g.fill_color[:3]).tolist())
         fill_opacity = float(g.fill_color[3])
     return StrokeStyle(
-        color=tuple(_linear_to_srgb(color).tolist()),
+        color=tuple(srgb_from_linear(color).tolist()),
         opacity=float(np.clip(opacity * alpha, 0.0, 1.0)),
         width=float(np.mean(widths)),
         fill=fill,

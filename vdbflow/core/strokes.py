@@ -57,6 +57,8 @@ __all__ = [
     "strokes_over_time",
     "profile_at_points",
     "color_profile_at_points",
+    "linear_from_srgb",
+    "srgb_from_linear",
 ]
 
 #: the largest number of control points a stroke may have
@@ -379,6 +381,19 @@ def color_profile_at_points(knots, degree: int, colors) -> tuple | None:
     if np.all(np.abs(c - c[:1]) <= 1e-9):
         return None
     return _color_profile(np.concatenate([u[:, None], np.clip(c, 0.0, 1.0)], axis=1))
+
+
+def linear_from_srgb(c) -> np.ndarray:
+    """sRGB-encoded colours in 0..1 (a style's, any shape) -> linear sRGB (the rendering colour space
+    of USD's ``displayColor`` and Blender's colours), the sRGB transfer function decoded."""
+    c = np.asarray(c, dtype=np.float64)
+    return np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
+
+
+def srgb_from_linear(c) -> np.ndarray:
+    """Linear sRGB colours (any shape) -> sRGB-encoded in 0..1, clipped: :func:`linear_from_srgb`'s inverse."""
+    c = np.clip(np.asarray(c, dtype=np.float64), 0.0, 1.0)
+    return np.where(c <= 0.0031308, c * 12.92, 1.055 * c ** (1 / 2.4) - 0.055)
 
 
 # -- NURBS evaluation -----------------------------------------------------------------------

@@ -30,7 +30,7 @@ import numpy as np
 
 from ...core.deps import require_pxr
 from ...core.errors import RenderError
-from ...core.strokes import greville
+from ...core.strokes import greville, linear_from_srgb
 from .look import vertex_look
 
 __all__ = ["write_usd_curves", "world_width"]
@@ -60,7 +60,8 @@ def _look(curve, s) -> None:
     :func:`~vdbflow.adapters.usd.look.vertex_look` writes the others), and the stroke's custom data."""
     Gf, _, _, _, UsdGeom, Vt = _pxr()
     if s.style.color_profile is None:
-        curve.CreateDisplayColorPrimvar(UsdGeom.Tokens.constant).Set(Vt.Vec3fArray([Gf.Vec3f(*s.style.color)]))
+        rgb = linear_from_srgb(s.style.color).tolist()  # linear, as USD's displayColor is (.look)
+        curve.CreateDisplayColorPrimvar(UsdGeom.Tokens.constant).Set(Vt.Vec3fArray([Gf.Vec3f(*rgb)]))
     if s.style.profile is None:
         curve.CreateDisplayOpacityPrimvar(UsdGeom.Tokens.constant).Set(Vt.FloatArray([s.style.opacity]))
     prim = curve.GetPrim()
