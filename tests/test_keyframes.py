@@ -8,6 +8,7 @@ import math
 import numpy as np
 import pytest
 
+from tests.test_view import browser  # noqa: F401 (the headless Chromium fixture)
 from vdbflow import StrokeError
 from vdbflow.core.strokes import Stroke2D
 from vdbflow.io.keyframes import (
@@ -411,6 +412,52 @@ def test_user_space_percentages_measure_the_viewbox(tmp_path):
     c = s["round"]
     t = 30 / (0.5 * math.hypot(100, 50) / math.sqrt(2))
     np.testing.assert_allclose(c.style.colors_at(list(c.domain)), [[1, 0, 0], [1 - t, 0, t]], atol=2 / 255)
+
+
+@pytest.mark.browser
+def test_user_space_percentages_as_chromium_draws_them(tmp_path, browser):  # noqa: F811 (the fixture)
+    """The colours read along gradient strokes whose percentages measure a viewBox of another size
+    than the viewport are those Chromium paints there."""
+    import base64
+
+    import imageio.v3 as iio
+
+    from tests.test_view import _premultiplied
+
+    head = "width='400' height='200' viewBox='0 0 100 50'"
+    defs = (
+        RED_BLUE.format(" gradientUnits='userSpaceOnUse' x1='10%' x2='90%'")
+        + RED_BLUE.replace("'g'", "'d'").format(" gradientUnits='userSpaceOnUse'")
+        + "<radialGradient id='r' gradientUnits='userSpaceOnUse' cx='50%' cy='75%' r='40%'>"
+        "<stop offset='0' stop-color='red'/><stop offset='1' stop-color='blue'/></radialGradient>"
+    )
+    paths = (
+        "<path id='x' d='M0 10 L 100 10' stroke='url(#g)' stroke-width='6'/>"
+        "<path id='dflt' d='M0 25 L 100 25' stroke='url(#d)' stroke-width='6'/>"
+        "<path id='round' d='M50 40 L 100 40' stroke='url(#r)' stroke-width='6'/>"
+    )
+    p = gradient_svg(tmp_path, defs, paths, head)
+    s = by_name(load_keyframe(p))
+    src = "data:image/svg+xml;base64," + base64.b64encode(p.read_bytes()).decode()
+    browser.get("data:text/html,<html><body></body></html>")
+    url = browser.execute_async_script(
+        "const [src, done] = arguments; const i = new Image();"
+        "i.onload = () => { const c = document.createElement('canvas'); c.width = 400; c.height = 200;"
+        "c.getContext('2d').drawImage(i, 0, 0); done(c.toDataURL('image/png')); }; i.src = src;",
+        src,
+    )
+    page = _premultiplied(iio.imread(base64.b64decode(url.split(",", 1)[1])))
+    for name, y, xs in (
+        ("x", 40, range(8, 400, 16)),
+        ("dflt", 100, range(8, 400, 16)),
+        ("round", 160, range(204, 400, 16)),
+    ):
+        c = s[name]
+        u = c.sample_params(256)
+        at = np.interp(list(xs), c.evaluate(u)[:, 0], u)
+        px = page[y, list(xs)]
+        assert np.all(px[:, 3] > 0.99)
+        np.testing.assert_allclose(px[:, :3], c.style.colors_at(at), atol=3 / 255)
 
 
 @pytest.mark.parametrize(
