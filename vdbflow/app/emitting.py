@@ -51,6 +51,14 @@ EMIT_REFIT = {"smoothing": 0.0, "coherence": 0.0, "samples_per_span": 8, "dynami
 #: ``auto``: at most this fraction of a stroke's samples (its ends left out) may lie on the field
 AUTO_REST_OFF = 0.5
 
+#: anchor candidates: a run of active voxels thicker than ``2 RUN_STEP`` voxels along an emitted end's
+#: ray offers a depth every ``RUN_STEP`` voxels through it beside its middle
+RUN_STEP = 3
+
+#: anchor candidates: another than the first wins only by matching the drawing closer by more than this
+#: many pixels (a part that moves across the screen has nearly the same recent path at every depth of it)
+CHOICE_MARGIN_PX = 1.0
+
 
 def _on_field(support, xyz) -> np.ndarray:
     """(N,) bool: is an active voxel of ``support`` within one voxel of each point (N, 3)?  (The lift
@@ -67,20 +75,19 @@ def _on_field(support, xyz) -> np.ndarray:
 
 
 def _rest_behind(act, stroke, stroke2d, camera, end: int, u) -> list:
-    """``[(depth, fraction on), ...]``: for every run of active voxels but the first along the ray of the
-    stroke's end ``end`` (0 or -1 of the samples at ``u``), the fraction of the samples between the
-    ends that lie on the field at that run's depths (their own rays, from the run's entry to its exit,
-    widened by a voxel each way)."""
+    """``[(depth, fraction on), ...]``: for every run of active voxels along the ray of the stroke's end
+    ``end`` (0 or -1 of the samples at ``u``), front to back, the fraction of the samples between the
+    ends that lie on the field at the run's middle (the depth :func:`centre_anchors` and
+    :func:`anchor_candidates` give an anchor there), a voxel either way, along their own rays."""
     w, h = stroke2d.canvas
     px = stroke2d.evaluate(u)
     o, d, dpu = camera.pixel_rays(px[[end]], w, h)
     near, far = camera.clipping_range
-    runs = _runs(act, o, d, dpu, t_min=near / dpu, t_max=far / dpu)
     v = float(np.max(act.grid.transform.voxel_size))
     rest = px[1:-1]
     out = []
-    for z_in, z_out, z in runs[1:]:
-        zs = np.arange(z_in - v, z_out + v + 1e-9, v)
+    for _, _, z in _runs(act, o, d, dpu, t_min=near / dpu, t_max=far / dpu):
+        zs = np.array([z - v, z, z + v])
         pts = camera.pixel_to_world(np.repeat(rest, len(zs), 0), np.tile(zs, len(rest)), w, h)
         on = _on_field(act, pts).reshape(len(rest), len(zs)).any(axis=1)
         out.append((z, float(on.mean())))
@@ -103,10 +110,12 @@ def choose_emissions(lifted, emit: str, *, support=None, strokes2d=None, camera=
     :data:`AUTO_REST_OFF` of its samples between the ends on it, judged where the lift put them (the
     nearest surface along each ray).  A trail drawn behind an emitter hidden by a nearer part at the
     key (a far wing tip behind the body) lies on that nearer part on screen, so when the nearest
-    surface fails only by the rest being on it, the rest is judged again at the depths of every
-    other surface along the attached end's ray (the other runs of active voxels, front to back): a
-    trail lies where its emitter is, and if at one of them at most that fraction is on the field, the
-    stroke is emitted, and the sentence says at which depth.
+    surface fails only by the rest being on it, the rest is judged again at the depths an anchor
+    there can take: the middle of every run of active voxels along the attached end's ray, a voxel
+    either way (:func:`_rest_behind`).  A trail lies where its emitter is; the middle of a convex
+    part is its widest slice, so a stroke drawn over that part stays as much on it there as at its
+    front.  If at one of them at most that fraction is on the field, the stroke is emitted, and the
+    sentence says at which depth.
 
     Parameters
     ----------
@@ -163,8 +172,9 @@ def choose_emissions(lifted, emit: str, *, support=None, strokes2d=None, camera=
             else:
                 z, r = min(ok, key=lambda zr: zr[1])
                 why += (
-                    f"{1 - r:.0%} of the rest off it at depth {z:.3g}, a surface behind the nearest along that "
-                    f"end's ray (at the nearest, {rest:.0%} of the rest lies on a part in front of it)"
+                    f"{1 - r:.0%} of the rest off it at depth {z:.3g}, the middle of a run of active voxels along "
+                    f"that end's ray (at the nearest surface {rest:.0%} of the rest lies on the field: a part in "
+                    "front of the emitter)"
                 )
             picks.append(EmitPick("emitted", why))
         else:
@@ -172,7 +182,8 @@ def choose_emissions(lifted, emit: str, *, support=None, strokes2d=None, camera=
             why = "both ends" if on[0] and on[-1] else "neither end" if not on[0] else "one end"
             on_rest = f", {rest:.0%} of the rest on it" if on[0] != on[-1] else ""
             if behind:
-                on_rest += " (" + ", ".join(f"{r:.0%} at depth {z:.3g}" for z, r in behind) + " behind)"
+                on_rest += " (at the middles of the runs of active voxels along that end's ray: "
+                on_rest += ", ".join(f"{r:.0%} at depth {z:.3g}" for z, r in behind) + ")"
             picks.append(EmitPick("carried", f"carried: {why} on the moving field{on_rest}"))
     return out, picks
 
@@ -256,7 +267,9 @@ def anchor_candidates(lifted, strokes2d, camera, field, *, voxel_size: float, de
     """Per stroke, the depths its anchor may take: ``None`` (a carried stroke, or one whose drawing gives
     its depth), else ``[z0, z1, ...]``: ``z0`` the lifted (and centred) anchor's depth, today's
     front-surface choice, then the middle of every other run of active voxels of the key's own grid
-    ``field`` (the character and its halo) that the anchor's ray crosses, front to back.
+    ``field`` (the character and its halo) that the anchor's ray crosses, front to back, and in a run
+    thicker than ``2 RUN_STEP`` voxels a depth every :data:`RUN_STEP` voxels through it (parts that
+    touch along the ray make one run: a wing tip just behind the body).
 
     A plain 2D key cannot say which surface along the ray its end belongs to: a wing tip hidden behind
     the body at the key lies on the second run, the body on the first.  :func:`choose_anchors` picks
@@ -291,8 +304,13 @@ def anchor_candidates(lifted, strokes2d, camera, field, *, voxel_size: float, de
         for z_in, z_out, z in _runs(act, o, d, dpu, t_min=near / dpu, t_max=far / dpu):
             if depth_image and z_in - voxel_size <= z0 <= z_out + voxel_size:
                 continue  # the visible surface the depth image gave
-            if all(abs(z - y) > 2 * voxel_size for y in zs):
-                zs.append(z)
+            # a thick run may be more than one part (a wing tip right behind the body, joined by their
+            # halos): its middle, then every RUN_STEP voxels through it
+            step = RUN_STEP * voxel_size
+            inner = np.arange(z_in + step, z_out - step / 2, step) if z_out - z_in > 2 * step else []
+            for y in [z, *inner]:
+                if all(abs(y - x) > 2 * voxel_size for x in zs):
+                    zs.append(float(y))
         out.append(zs)
     return out
 
@@ -395,6 +413,8 @@ def choose_anchors(lifted, strokes2d, candidates, times, paths, key_index: int, 
             scores.append(d if np.isfinite(d) else np.inf)
             seen.append(stretch)
         j = int(np.argmin(scores))
+        if j and not scores[0] - scores[j] > CHOICE_MARGIN_PX:
+            j = 0  # within a pixel the recent paths do not tell the depths apart: the first (the run's middle)
         choice[m] = j
         stretches[m] = seen[j] if np.isfinite(scores[j]) else None
         if len(zs) > 1:
@@ -534,7 +554,16 @@ def emitted_curves(stroke2d, stroke, times, anchor_xyz, key_index: int, *, camer
             return np.stack([camera.at(float(x)).world_to_pixel(p, w, h)[0] for p, x in zip(xyz, ts)])
 
         seconds = follow_trail(
-            ta, xa, drawn_fine, fine, key_time=t_key, key_trail=trail, project=project, air=air, times=t
+            ta,
+            xa,
+            drawn_fine,
+            fine,
+            key_time=t_key,
+            key_trail=trail,
+            project=project,
+            air=air,
+            times=t,
+            known_from=t[0],
         )
         note += f"; then {seconds.min():.3g}-{seconds.max():.3g} s, keeping the drawn length (follows the emitter)"
     else:
