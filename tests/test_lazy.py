@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
+import time
 
 import numpy as np
 import pytest
@@ -208,6 +209,32 @@ def test_two_writers_of_one_index_leave_one_valid_index(tmp_path, rng):
     h = open_history(tmp_path, "e" * 32)
     assert h is not None and len(h) == 3
     assert [d.name for d in (tmp_path / HISTORY_DIR).iterdir()] == ["e" * 32]  # no temporary folder left
+
+
+def test_a_killed_build_s_folder_goes_with_the_next_commit_once_stale(tmp_path, rng):
+    """A build killed before its rename leaves a temporary folder: the next commit removes it when it is
+    older than STALE_BUILD_SECONDS (a younger one may be another process's build under way)."""
+    from vdbflow.io import history
+
+    grids = _grids(rng)[:2]
+    meta = {"times": [0.0, 1.0], "offsets": [[0, 0, 0]] * 2, "split": False, "staggered": False}
+    killed, running = (HistoryWriter(tmp_path, d * 32) for d in "ab")
+    for w in (killed, running):
+        w.add(grids[0])
+        for fh in w.files.values():
+            fh.flush()
+    old = time.time() - history.STALE_BUILD_SECONDS - 60
+    for p in [killed.tmp, *killed.tmp.iterdir()]:
+        os.utime(p, (old, old))
+    w = HistoryWriter(tmp_path, "c" * 32)
+    for g in grids:
+        w.add(g)
+    assert w.commit(meta) is not None
+    left = sorted(d.name for d in (tmp_path / HISTORY_DIR).iterdir())
+    assert left == sorted(["c" * 32, running.tmp.name])  # the killed one gone, the running one kept
+    assert not killed.tmp.exists()
+    for x in (killed, running, w):
+        x.close()
 
 
 @pytest.mark.parametrize("max_age, frame", [(4, None), (9, "turning"), (None, "turning"), (0, "turning")])

@@ -23,7 +23,8 @@ size and ``st_mtime_ns``, the grid read, the format and vdbflow's version and th
 grids: a changed or touched file is a new digest, and a stale index is never read.  Writes are whole
 or not at all (a private temporary folder renamed into place; a folder another process put there
 first is kept).  Bounded: a cache keeps one index (the one just written replaces those of other
-digests); it takes the bytes of the cache's leaves uncompressed (about four times the ``.vdb`` files
+digests, and the temporary folders of builds killed more than a day before); it takes the bytes
+of the cache's leaves uncompressed (about four times the ``.vdb`` files
 of a blosc-compressed cache).
 """
 
@@ -36,6 +37,7 @@ import json
 import os
 import shutil
 import tempfile
+import time
 from pathlib import Path
 
 import numpy as np
@@ -175,6 +177,15 @@ def open_history(cache_dir, digest: str | None) -> HistoryIndex | None:
     return HistoryIndex(folder, meta, arrays)
 
 
+#: a temporary index folder untouched for this long is a killed build's, removed by the next commit
+STALE_BUILD_SECONDS = 86400.0
+
+
+def _newest_mtime(folder: Path) -> float:
+    """The latest modification time of ``folder`` and the files in it (a build appends to its files)."""
+    return max([folder.stat().st_mtime, *(f.stat().st_mtime for f in folder.iterdir())])
+
+
 class HistoryWriter:
     """Builds a cache's history index substep by substep (:meth:`add`), then publishes it
     (:meth:`commit`) or drops it (:meth:`close` without a commit).  None of it is visible to a
@@ -270,7 +281,15 @@ class HistoryWriter:
             self.tmp = None
 
     def _drop_others(self) -> None:
-        """The bound: one index per cache (another digest's is stale: its inputs changed)."""
+        """The bound: one index per cache (another digest's is stale: its inputs changed), and no
+        temporary folder a killed build left (one older than :data:`STALE_BUILD_SECONDS`; a younger
+        one may be another process's build under way)."""
+        now = time.time()
         for d in self.root.iterdir():
-            if d.name != self.digest and not d.name.startswith("."):
-                shutil.rmtree(d, ignore_errors=True)
+            if d.name == self.digest:
+                continue
+            if d.name.startswith("."):
+                with contextlib.suppress(OSError):
+                    if now - _newest_mtime(d) <= STALE_BUILD_SECONDS:
+                        continue
+            shutil.rmtree(d, ignore_errors=True)
