@@ -250,27 +250,45 @@ class Frame:
         if got is None:
             if len(self._states) >= _STATES:
                 self._states.clear()
-            got = tuple(frozen(a) for a in self._track_state_of(*key))
+            # the state depends on the time and the interval the side points into: both sides of
+            # a time inside an interval share it (a mid-stage's side 0 asks for both)
+            where = self._track_where(*key)
+            got = self._states.get(where)
+            if got is None:
+                got = self._states[where] = tuple(frozen(a) for a in self._track_state_of(*key))
             self._states[key] = got
         return got
 
-    def _track_state_of(self, t: float, side: int):
-        """``(F(t), D(t))`` of the track: CameraTrack's interpolation (slerp, linear scale and
-        position) and its analytic derivative from the interval ``side`` points into."""
+    def _track_where(self, t: float, side: int) -> tuple:
+        """``("at", t, i)``: the time (snapped to a sample within rounding) and the track's interval
+        ``[ts[i-1], ts[i]]`` that ``side`` points into; ``i`` 0 before the track (or a track of one
+        sample), ``len(ts)`` after it."""
         ts = self._track.times
         if len(ts) < 2:
-            return np.array(self._track.cameras[0].camera_to_world), np.zeros((4, 4))
+            return ("at", t, 0)
         # a time within rounding of a sample is that sample (stage times are sums of steps)
         j = int(np.argmin(np.abs(ts - t)))
         if abs(ts[j] - t) <= 1e-9 * max(1.0, ts[-1] - ts[0]):
             t = float(ts[j])
-        cams = self._track.cameras
         if t < ts[0] or (t == ts[0] and side < 0):  # before the track: it holds its first sample
-            return np.array(cams[0].camera_to_world), np.zeros((4, 4))
+            return ("at", t, 0)
         if t > ts[-1] or (t == ts[-1] and side > 0):  # after it: the last
+            return ("at", t, len(ts))
+        return ("at", t, int(np.clip(np.searchsorted(ts, t, side="right" if side > 0 else "left"), 1, len(ts) - 1)))
+
+    def _track_state_of(self, t: float, side: int):
+        """``(F(t), D(t))`` of the track: CameraTrack's interpolation (slerp, linear scale and
+        position) and its analytic derivative from the interval ``side`` points into."""
+        return self._track_state_at(*self._track_where(float(t), int(side)))
+
+    def _track_state_at(self, _at: str, t: float, i: int):
+        """:meth:`_track_state_of` at a time and interval of :meth:`_track_where`."""
+        ts, cams = self._track.times, self._track.cameras
+        if i == 0:  # before the track: it holds its first sample
+            return np.array(cams[0].camera_to_world), np.zeros((4, 4))
+        if i == len(ts):  # after it: the last
             return np.array(cams[-1].camera_to_world), np.zeros((4, 4))
-        # the interval [ts[i-1], ts[i]] that the side points into
-        i = int(np.clip(np.searchsorted(ts, t, side="right" if side > 0 else "left"), 1, len(ts) - 1))
+        # the interval [ts[i-1], ts[i]]
         ta, T, ra, sa, sb, w, pa, pb = self._track_interval(i)
         f = min(max((t - ta) / T, 0.0), 1.0)
         rf = ra @ _rotvec_matrix(f * w)

@@ -240,7 +240,8 @@ class LazyWindow:
 
     def field(self, held: "Held", need: np.ndarray) -> SparseGrid:
         """The window's grid at the held leaves of ``need`` that it has (sorted by key)."""
-        sel = np.nonzero(np.isin(held.keys, need, assume_unique=True) & held.pres)[0]
+        sel = _positions(held.keys, need)
+        sel = sel[held.pres[sel]]
         C = held.val.shape[2]
         vshape = (8, 8, 8) if C == 1 else (8, 8, 8, C)
         return SparseGrid(
@@ -414,12 +415,23 @@ def reach_keys(xyz_is: np.ndarray, maps, radius: float) -> np.ndarray:
         hi = b if hi is None else np.maximum(hi, b)
     l0 = (np.floor(lo).astype(np.int64) - 1) >> 3
     l1 = (np.floor(hi).astype(np.int64) + 2) >> 3
-    boxes = np.unique(np.concatenate([l0, l1], axis=1), axis=0)
-    out = []
-    for bx in boxes:
-        rx, ry, rz = (np.arange(bx[i], bx[i + 3] + 1) for i in range(3))
-        out.append(np.stack(np.meshgrid(rx, ry, rz, indexing="ij"), axis=-1).reshape(-1, 3))
-    return np.unique(leaf_keys(np.concatenate(out)))
+    # every leaf of every point's box at once: box b's c-th leaf, c in row-major order of its extent
+    ext = l1 - l0 + 1
+    cnt = ext.prod(axis=1)
+    c = np.arange(int(cnt.sum())) - np.repeat(np.cumsum(cnt) - cnt, cnt)
+    lo_c, ext = np.repeat(l0, cnt, axis=0), np.repeat(ext, cnt, axis=0)
+    yz = ext[:, 1] * ext[:, 2]
+    ijk = lo_c + np.stack([c // yz, (c // ext[:, 2]) % ext[:, 1], c % ext[:, 2]], axis=1)
+    return np.unique(leaf_keys(ijk))
+
+
+def _positions(keys: np.ndarray, sub: np.ndarray) -> np.ndarray:
+    """The positions in the sorted unique ``keys`` of those keys that are in the sorted ``sub``
+    (ascending; ``np.nonzero(np.isin(keys, sub))[0]``, by binary search)."""
+    if not len(keys) or not len(sub):
+        return np.zeros(0, np.int64)
+    pos = np.minimum(np.searchsorted(keys, sub), len(keys) - 1)
+    return pos[keys[pos] == sub]
 
 
 def covered(keys: np.ndarray, held: np.ndarray) -> bool:

@@ -79,9 +79,35 @@ class SamplerIndex:
     nbytes: int
 
 
-def _build_index(grid: SparseGrid) -> SamplerIndex:
+#: the lookup tables of the last grids without tiles indexed, by their leaf origins' bytes
+_tables: dict = {}
+_TABLES = 4
+
+
+def _build_table(grid: SparseGrid, levels: dict, L: int, T: int) -> np.ndarray:
+    """The lookup table of ``grid``'s leaves and tiles (``levels``: shift -> (coords, codes))."""
     from ..core.grid import leaf_keys
 
+    used = [(shift, levels[shift]) for shift in sorted(levels) if levels[shift][0] or shift == 3]
+    header = 3 + 3 * len(used)
+    sizes_l = [_table_size(sum(len(c) for c in coords)) for _s, (coords, _v) in used]
+    total = header + 2 * sum(sizes_l)
+    check_allocation(total * 8, f"the sampler index of grid {grid.name!r}")
+    table = np.full(total, EMPTY, np.int64)
+    table[0] = len(used)
+    table[1] = L * PAD
+    table[2] = L * PAD + T
+    off = header
+    for lv, ((shift, (coords, codes)), size) in enumerate(zip(used, sizes_l)):
+        table[3 + 3 * lv : 6 + 3 * lv] = (shift, off, size - 1)
+        if coords:
+            c = np.concatenate(coords)
+            build_table(leaf_keys(c), np.concatenate(codes).astype(np.int64), table, off, size)
+        off += 2 * size
+    return table
+
+
+def _build_index(grid: SparseGrid) -> SamplerIndex:
     comps = grid.components
     dt = grid.dtype
     vdt = dt if dt in (np.float32, np.float64) else np.dtype(np.float64)
@@ -109,22 +135,18 @@ def _build_index(grid: SparseGrid) -> SamplerIndex:
         levels.setdefault(shift, ([], []))
         levels[shift][0].append(grid.tile_origins[rows].astype(np.int64) >> shift)
         levels[shift][1].append(-(rows.astype(np.int64) + 1))
-    used = [(shift, levels[shift]) for shift in sorted(levels) if levels[shift][0] or shift == 3]
-    header = 3 + 3 * len(used)
-    sizes_l = [_table_size(sum(len(c) for c in coords)) for _s, (coords, _v) in used]
-    total = header + 2 * sum(sizes_l)
-    check_allocation(total * 8, f"the sampler index of grid {grid.name!r}")
-    table = np.full(total, EMPTY, np.int64)
-    table[0] = len(used)
-    table[1] = L * PAD
-    table[2] = L * PAD + T
-    off = header
-    for lv, ((shift, (coords, codes)), size) in enumerate(zip(used, sizes_l)):
-        table[3 + 3 * lv : 6 + 3 * lv] = (shift, off, size - 1)
-        if coords:
-            c = np.concatenate(coords)
-            build_table(leaf_keys(c), np.concatenate(codes).astype(np.int64), table, off, size)
-        off += 2 * size
+    # a grid without tiles has the table of its leaf origins: the last few are kept (the history
+    # window's grids of consecutive intervals mostly hold the same leaves)
+    memo_key = None if T else np.ascontiguousarray(grid.leaf_origins, dtype=np.int64).tobytes()
+    with _cache_lock:
+        table = None if memo_key is None else _tables.get(memo_key)
+    if table is None:
+        table = _build_table(grid, levels, L, T)
+        if memo_key is not None:
+            with _cache_lock:
+                if len(_tables) >= _TABLES:
+                    _tables.pop(next(iter(_tables)))
+                _tables[memo_key] = readonly_view(table)
     check_allocation(L * PAD * (comps * np.dtype(vdt).itemsize + 1), f"the sampler atlas of grid {grid.name!r}")
     pvals = np.empty((L * PAD, comps), vdt)
     pmask = np.empty(L * PAD, np.bool_)

@@ -934,7 +934,8 @@ def advect_sequence(
         if rows is None:  # the largest stretch of a velocity into the integrator's state
             gain = float(np.linalg.norm(sp.to_index, 2))
         else:
-            gain = max(float(np.linalg.norm(m[12:21].reshape(3, 3) @ sp.to_index, 2)) for m in rows)
+            # every row's 2-norm in one batched call (the same LAPACK routine per matrix)
+            gain = float(np.linalg.norm(rows[:, 12:21].reshape(-1, 3, 3) @ sp.to_index, 2, axis=(1, 2)).max())
         geo = abs(span) * reach[0] + abs(h) * reach[1]
         r = radius[0]
         while True:
