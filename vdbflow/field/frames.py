@@ -267,7 +267,9 @@ class Frame:
         if len(ts) < 2:
             return ("at", t, 0)
         # a time within rounding of a sample is that sample (stage times are sums of steps)
-        j = int(np.argmin(np.abs(ts - t)))
+        j = int(np.searchsorted(ts, t))  # the nearest sample (the earlier of two as near, as argmin)
+        if j == len(ts) or (j > 0 and t - ts[j - 1] <= ts[j] - t):
+            j -= 1
         if abs(ts[j] - t) <= 1e-9 * max(1.0, ts[-1] - ts[0]):
             t = float(ts[j])
         if t < ts[0] or (t == ts[0] and side < 0):  # before the track: it holds its first sample
