@@ -143,6 +143,36 @@ def test_occluder_hides_what_is_behind_the_field():
     assert names.count("behind") == 1 and len(next(it for it in items if it.name == "behind").polylines) == 2
 
 
+def test_the_export_s_halo_hides_nothing():
+    """An exported grid's halo (``vdbflow_dilation`` 6-neighbour shells) is air: occlusion tests the
+    character's voxels, the active set eroded as many times -- a box comes back exactly, across leaves."""
+    from vdbflow.core.grid import SparseGrid
+    from vdbflow.core.transform import Transform
+    from vdbflow.draw.lift import ActiveSet, occluded, occluding_voxels
+
+    core = np.stack(np.meshgrid(np.arange(-5, 13), np.arange(-9, 10), np.arange(-1, 2), indexing="ij"), axis=-1)
+    core = core.reshape(-1, 3)
+    k = 3
+    lo, hi = core.min(axis=0), core.max(axis=0)
+    span = np.stack(np.meshgrid(*(np.arange(a - k, b + k + 1) for a, b in zip(lo, hi)), indexing="ij"), axis=-1)
+    span = span.reshape(-1, 3)
+    out = np.maximum(lo - span, 0) + np.maximum(span - hi, 0)  # 6-neighbour (Manhattan) distance to the box
+    grown = span[out.sum(axis=1) <= k]
+    tr = Transform.uniform(0.25)
+    vals = np.zeros((len(grown), 3), np.float32)
+    field = SparseGrid.from_coords(grown, vals, transform=tr, metadata={"vdbflow_dilation": k})
+    kept = occluding_voxels(field)
+    assert kept.contains(core).all() and kept._masks.sum() == len(core)  # exactly the box
+    # a point in the air beside the box (in its halo), at the box's depth: hidden by the halo before
+    side = tr.index_to_world(np.array([[hi[0] + 2.0, 0.0, 0.0]]))
+    assert occluded(ActiveSet(field), CAM, side, margin_voxels=0.5)[0]
+    assert not occluded(field, CAM, side, margin_voxels=0.5)[0]
+    behind = tr.index_to_world(np.array([[4.0, 0.0, -12.0]]))  # behind the box itself: still hidden
+    assert occluded(field, CAM, behind, margin_voxels=0.5)[0]
+    plain = SparseGrid.from_coords(grown, vals, transform=tr)  # no record of a halo: used as it is
+    assert occluding_voxels(plain)._masks.sum() == len(grown)
+
+
 def test_perspective_widths():
     st = StrokeStyle(color=(0, 1, 0), width=4, canvas_width=W, width_depth=20)
     near = line((20, 30), (180, 30), 20, 20, st, "at-ref")

@@ -395,6 +395,19 @@ def test_mp4_animation(tmp_path):
         reader.close()
 
 
+def test_a_one_frame_gif_preview_is_written(tmp_path):
+    """A render of one frame (``--frames 1:1``) writes its GIF preview: Pillow takes one duration there."""
+    import imageio.v3 as iio
+
+    from vdbflow.draw.preview import write_animation
+
+    f = np.zeros((31, 41, 4), np.float32)
+    f[:, 8:12] = [1, 0, 0, 1]
+    write_animation([f], tmp_path / "p.gif", fps=24)
+    got = iio.imread(tmp_path / "p.gif")
+    assert got.shape[-1] in (3, 4) and got.reshape(-1, got.shape[-1])[:, 0].max() > 200
+
+
 def test_camera_track_moves_frames(tmp_path):
     moved = Camera.look_at((2, 0, 20), (2, 0, 0), focal_length=50, horizontal_aperture=36, vertical_aperture=18)
     track = CameraTrack([0.0, 2 / 24.0], (CAM, moved))

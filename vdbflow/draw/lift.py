@@ -43,6 +43,7 @@ different depths.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
 from dataclasses import dataclass
@@ -69,6 +70,7 @@ __all__ = [
     "first_transition",
     "active_entries",
     "occluded",
+    "occluding_voxels",
     "ActiveSet",
 ]
 
@@ -279,15 +281,78 @@ def active_entries(
     return np.stack(out, axis=1) if out else np.full((n, 0), np.nan)
 
 
+def occluding_voxels(grid: SparseGrid) -> ActiveSet:
+    """The active voxels of a motion field that hide what lies behind them: the character's own.
+
+    An export grows its velocity by ``vdbflow_dilation`` (grid metadata) 6-neighbour shells of halo
+    (:mod:`vdbflow.export.dilate`).  That
+    halo is air: a contrail just behind a wing tip, or beside it, lies in it, and a test against it
+    hid the first 20-50 pixels of the demo's contrails at every frame although nothing of the bird
+    was in front of them.  So the halo is taken off again by as many 6-neighbour erosions: a closing
+    of the character's voxels, which never loses one of them (erosion undoes the dilation's shells and
+    only fills gaps narrower than the halo).  A grid without that record (another exporter's) is
+    used as it is.
+
+    Returns
+    -------
+    ActiveSet
+    """
+    n = grid.metadata.get("vdbflow_dilation")
+    try:
+        n = int(n) if n is not None else 0
+    except (TypeError, ValueError):
+        n = 0
+    if n <= 0 or not len(grid.leaf_origins) and not len(grid.tile_origins):
+        return ActiveSet(grid)
+    return ActiveSet(_eroded(grid.expand_tiles(), n))
+
+
+_FACES = ((0, 1), (0, -1), (1, 1), (1, -1), (2, 1), (2, -1))
+
+
+def _eroded(grid: SparseGrid, iterations: int) -> SparseGrid:
+    """``grid`` with its active mask eroded ``iterations`` times by the 6-neighbourhood (a voxel stays
+    active when it and its six face neighbours are; a missing leaf is inactive); leaves only."""
+    leaf = grid.leaf_origins.astype(np.int64) >> 3
+    keys = leaf_keys(leaf)
+    order = np.argsort(keys)
+    keys, leaf = keys[order], leaf[order]
+    L = len(keys)
+    m = grid.leaf_masks[order]
+    rows = []  # per face direction: the neighbouring leaf's row, or L (an all-inactive row)
+    for ax, s in _FACES:
+        d = np.zeros(3, np.int64)
+        d[ax] = s
+        k = leaf_keys(leaf + d)
+        i = np.minimum(np.searchsorted(keys, k), max(L - 1, 0))
+        rows.append(np.where(keys[i] == k, i, L))
+    for _ in range(int(iterations)):
+        ext = np.concatenate([m, np.zeros((1, 8, 8, 8), bool)])
+        out = m.copy()
+        for (ax, s), nb in zip(_FACES, rows):
+            inner_d, inner_s = [slice(None)] * 4, [slice(None)] * 4
+            edge_d, edge_s = [slice(None)] * 4, [slice(None)] * 4
+            if s > 0:  # voxel x's neighbour is x + 1; at x = 7 it is the next leaf's 0
+                inner_d[ax + 1], inner_s[ax + 1], edge_d[ax + 1], edge_s[ax + 1] = slice(0, 7), slice(1, 8), 7, 0
+            else:
+                inner_d[ax + 1], inner_s[ax + 1], edge_d[ax + 1], edge_s[ax + 1] = slice(1, 8), slice(0, 7), 0, 7
+            out[tuple(inner_d)] &= m[tuple(inner_s)]
+            out[tuple(edge_d)] &= ext[nb][tuple(edge_s)]
+        m = out
+    return dataclasses.replace(
+        grid, leaf_origins=grid.leaf_origins[order], leaf_values=grid.leaf_values[order], leaf_masks=m
+    )
+
+
 def occluded(grid: SparseGrid | ActiveSet, camera, xyz_ws, *, margin_voxels: float = 2.0) -> np.ndarray:
     """Which points are hidden from the camera by the active voxels of ``grid``.
 
     A point is hidden when the ray from the camera to it enters an active
     voxel more than ``margin_voxels`` voxel edges before reaching it (the
     margin keeps lines drawn on the field's surface -- lifted onto its first
-    active voxel -- from hiding themselves).  The active voxels of a motion
-    field cover the moving geometry plus its dilated halo, so the test hides
-    lines behind the character by its (slightly grown) silhouette.
+    active voxel -- from hiding themselves).  A grid's voxels are those of
+    :func:`occluding_voxels`: the character's, without the halo its export
+    grew; an :class:`ActiveSet` is used as it is.
 
     Parameters
     ----------
@@ -300,7 +365,7 @@ def occluded(grid: SparseGrid | ActiveSet, camera, xyz_ws, *, margin_voxels: flo
     -------
     ndarray of shape (N,) bool
     """
-    act = grid if isinstance(grid, ActiveSet) else ActiveSet(grid)
+    act = grid if isinstance(grid, ActiveSet) else occluding_voxels(grid)
     p = np.asarray(xyz_ws, dtype=np.float64).reshape(-1, 3)
     out = np.zeros(len(p), bool)
     ok = np.all(np.isfinite(p), axis=1)

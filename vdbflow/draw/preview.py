@@ -180,7 +180,9 @@ def write_animation(frames, path, *, fps: float = 24.0, background=(0.25, 0.25, 
     try:
         if ext == ".gif":
             iio = require("imageio.v3", "GIF previews", "imageio")
-            iio.imwrite(tmp, np.stack(imgs), extension=".gif", duration=gif_durations(len(imgs), fps), loop=0)
+            d = gif_durations(len(imgs), fps)
+            # one frame: Pillow's GIF writer takes a single duration there, not a list of one
+            iio.imwrite(tmp, np.stack(imgs), extension=".gif", duration=d if len(d) > 1 else d[0], loop=0)
         else:
             raise RenderError(f"{p}: an animated preview must be .gif or .mp4")
         os.replace(tmp, p)

@@ -46,6 +46,7 @@ import numpy as np
 
 from ..core.deps import require
 from ..core.errors import RenderError
+from ..core.grid import SparseGrid
 from ..core.limits import check_allocation
 from ..core.strokes import Stroke, StrokeStyle, strokes_over_time
 
@@ -218,6 +219,10 @@ def display_list(
     if n_seg < 1:
         raise RenderError(f"segment_samples must be >= 1, got {segment_samples!r}")
     pieces = []  # (depth, tie, stroke index, kind, polyline, seq, per-point (widths, opacities) or None)
+    if isinstance(occluder, SparseGrid):  # the character's voxels, once a frame
+        from .lift import occluding_voxels
+
+        occluder = occluding_voxels(occluder)
     for si, s in enumerate(strokes):
         u, px, z = sample_stroke(s, camera, width, height, per_span=per_span, tolerance=tolerance)
         valid = np.all(np.isfinite(px), axis=1)
