@@ -235,11 +235,19 @@ class Frame:
         if got is None:
             ts, cams = self._track.times, self._track.cameras
             ma, mb = cams[i - 1].camera_to_world, cams[i].camera_to_world
-            ra, sa = polar_decomposition(ma[:3, :3])
-            rb, sb = polar_decomposition(mb[:3, :3])
+            ra, sa = self._polar(i - 1)
+            rb, sb = self._polar(i)
             w = _matrix_rotvec(ra.T @ rb)  # body-frame rotation over the interval
             got = (float(ts[i - 1]), float(ts[i] - ts[i - 1]), ra, sa, sb, w, ma[:3, 3], mb[:3, 3])
             self._intervals[i] = got
+        return got
+
+    def _polar(self, j: int):
+        """The polar decomposition of camera ``j``'s linear part (memoised: two intervals share it)."""
+        got = self._intervals.get(("polar", j))
+        if got is None:
+            m3 = self._track.cameras[j].camera_to_world[:3, :3]
+            got = self._intervals[("polar", j)] = tuple(frozen(a) for a in polar_decomposition(m3))
         return got
 
     def _track_state(self, t: float, side: int):
@@ -276,7 +284,7 @@ class Frame:
             return ("at", t, 0)
         if t > ts[-1] or (t == ts[-1] and side > 0):  # after it: the last
             return ("at", t, len(ts))
-        return ("at", t, int(np.clip(np.searchsorted(ts, t, side="right" if side > 0 else "left"), 1, len(ts) - 1)))
+        return ("at", t, min(max(int(np.searchsorted(ts, t, side="right" if side > 0 else "left")), 1), len(ts) - 1))
 
     def _track_state_of(self, t: float, side: int):
         """``(F(t), D(t))`` of the track: CameraTrack's interpolation (slerp, linear scale and
