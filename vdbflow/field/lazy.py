@@ -157,18 +157,7 @@ class LazyWindow:
         Q, n = p - p0 + 1, len(keys)
         ks = self.chain[p0 : p + 1]
         where = np.full((Q, n), -1, np.int64)
-        rows = []
-        count = 0
-        for qi, k in enumerate(ks):
-            mine = h.substep_keys(k)
-            if not len(mine):
-                continue
-            pos = np.minimum(np.searchsorted(mine, keys), len(mine) - 1)
-            hit = np.nonzero(mine[pos] == keys)[0]
-            where[qi, hit] = count + np.arange(len(hit))
-            rows.append(pos[hit] + int(h.starts[k]))
-            count += len(hit)
-        rows = np.concatenate(rows) if rows else np.zeros(0, np.int64)
+        rows = _find_rows(h.keys, h.starts, np.asarray(ks, np.int64), keys, where)
         C = int(h.meta["components"])
         vals = np.ascontiguousarray(h.values[rows]).reshape(len(rows), 512, C)
         msk = np.ascontiguousarray(h.masks[rows]).reshape(len(rows), 512)
@@ -383,6 +372,36 @@ def max_speed(*grids: SparseGrid) -> float:
         if g.leaf_count and g.components == 3:
             m = max(m, _max_norm(g.leaf_values.reshape(-1, 3), g.leaf_masks.reshape(-1)))
     return m
+
+
+@numba.njit(cache=True, nogil=True)
+def _find_rows(all_keys, starts, ks, keys, where):  # pragma: no cover - compiled
+    """The index rows of the leaves ``keys`` (sorted) in the substeps ``ks`` (Q,), by binary search
+    in each substep's sorted keys ``all_keys[starts[k]:starts[k + 1]]``: grid ``q``'s hits in the
+    keys' order, one after the other; ``where`` (Q, n) gets each hit's place among them (else -1)."""
+    n = keys.shape[0]
+    total = 0
+    for q in range(ks.shape[0]):
+        total += starts[ks[q] + 1] - starts[ks[q]]
+    rows = np.empty(min(total, ks.shape[0] * n), np.int64)
+    count = 0
+    for q in range(ks.shape[0]):
+        a = starts[ks[q]]
+        b = starts[ks[q] + 1]
+        for j in range(n):
+            lo = a
+            hi = b
+            while lo < hi:
+                mid = (lo + hi) >> 1
+                if all_keys[mid] < keys[j]:
+                    lo = mid + 1
+                else:
+                    hi = mid
+            if lo < b and all_keys[lo] == keys[j]:
+                where[q, j] = count
+                rows[count] = lo
+                count += 1
+    return rows[:count]
 
 
 @numba.njit(cache=True, nogil=True)
