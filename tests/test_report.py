@@ -88,6 +88,17 @@ def _metrics(ratio, cusps, dist, *, emitter_cusps=None, key_error=(0.1, 0.2)):
     )
 
 
+def test_a_duration_that_follows_the_emitter_shows_its_range():
+    import dataclasses
+
+    m = _metrics([[1.0, 1.0]] * 3, [[0, 0]] * 3, [[0.0, 0.0]] * 3)
+    held = report.coherence_fragment({"camera": m.summary()}, goals=False)
+    assert "<td>0.04</td>" in held and "0.04 (" not in held  # held: the key's only
+    follows = dataclasses.replace(m, trail_seconds_t=np.array([[1 / 24, 1 / 24], [0.1, 1 / 24], [0.5, 1 / 24]]))
+    g = report.coherence_fragment({"camera": follows.summary()}, goals=False)
+    assert "0.04 (0.04-0.50)" in g  # the wing's, at the key and over the clip
+
+
 def test_coherence_verdicts_follow_the_goals():
     good = _metrics(
         [[1.0, 1.0], [1.2, 0.9], [1.7, 0.7]], [[0, 0], [0, 1], [0, 0]], [[0.005, 0.005], [0.004, 0.004], [0.02, 0.003]]

@@ -1100,8 +1100,10 @@ def _coherence_section(summary: dict, coherence: dict, frames_png: bytes | None)
         "the path and from the path to the curve, so a short trail does not pass), the anchor's drift "
         "(its attached end from the tip), cusps (turns of more than 120&deg; within 1 % of the image "
         "width) against the tip's own recent path's, arc length against the key frame's and the key "
-        "frame against the drawing; distances in % of the image width. A carried stroke's T is the time "
-        "its tip took to travel the key-frame stroke's length. The goals (issue 21) hold for every shot.</p>"
+        "frame against the drawing; distances in % of the image width. An emitted trail's T follows its "
+        "emitter (at each frame, how far back the trail keeps the drawn length on screen: the key's in the "
+        "table, its range over the clip in brackets); a carried stroke's is the time its tip took to travel "
+        "the key-frame stroke's length. The goals (issue 21) hold for every shot.</p>"
     )
     frag = text + report.coherence_fragment({k: m.summary() for k, m in coherence.items()})
     for label, m in coherence.items():

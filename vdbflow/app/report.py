@@ -193,6 +193,17 @@ _GOAL_TEXT = {
 }
 
 
+def _seconds(e: dict) -> str:
+    """A stroke's trail duration: at the key, and its range over the clip when it follows the emitter."""
+    t = e.get("trail_seconds")
+    if t is None:
+        return ""
+    lo, hi = e.get("trail_seconds_min"), e.get("trail_seconds_max")
+    if lo is None or hi is None or (f"{lo:.2f}" == f"{t:.2f}" and f"{hi:.2f}" == f"{t:.2f}"):
+        return f"{t:.2f}"
+    return f"{t:.2f} ({lo:.2f}-{hi:.2f})"
+
+
 def coherence_fragment(summaries: dict, *, goals: bool = True) -> str:
     """A table per labelled result (``{"camera": CoherenceMetrics.summary(), ...}``): per stroke whether it
     is emitted, its trail duration ``T``, arc length against the key, frames with cusps (the emitter's own),
@@ -210,7 +221,7 @@ def coherence_fragment(summaries: dict, *, goals: bool = True) -> str:
     header = (
         "stroke",
         "emitted",
-        "T (s)",
+        "T (s): at the key (over the clip)",
         "arc length / key",
         "frames with cusps (emitter's)",
         "trail distance: mean / max > T",
@@ -228,7 +239,7 @@ def coherence_fragment(summaries: dict, *, goals: bool = True) -> str:
                 [
                     name,
                     f"from its {e['emit']}" if e.get("emitted") else "no (carried)",
-                    "" if e.get("trail_seconds") is None else f"{e['trail_seconds']:.2f}",
+                    _seconds(e),
                     "" if e["arc_ratio_min"] is None else f"{e['arc_ratio_min']:.2f}-{e['arc_ratio_max']:.2f}",
                     f"{e['frames_with_cusps']}"
                     + (f" ({e['emitter_frames_with_cusps']})" if "emitter_frames_with_cusps" in e else ""),
