@@ -275,6 +275,18 @@ class HistoryWindow:
         return grid.transform.vector_to_index(m[:3, 3])
 
 
+@numba.njit(cache=True, inline="always")
+def _add_rebasing(out_val, o, rel, x0, y0, z0, v):
+    """Add a merge's re-basing map ``rel`` (3, 4) at voxel ``v`` of the leaf at index origin
+    ``(x0, y0, z0)`` to ``out_val[o]``: one expression for every kernel that re-expresses a remembered
+    voxel, so the whole merge and the lazy one give the same bits."""
+    xi = x0 + (v >> 6)
+    yi = y0 + ((v >> 3) & 7)
+    zi = z0 + (v & 7)
+    for c in range(3):
+        out_val[o, c] += rel[c, 0] * xi + rel[c, 1] * yi + rel[c, 2] * zi + rel[c, 3]
+
+
 @numba.njit(cache=True)
 def _merge_kernel(o_val, o_msk, o_age, ia, n_val, n_msk, ib, bg, max_age, o_org, rel, out_val, out_msk, out_age):
     """One pass over the union of leaves (see :meth:`HistoryWindow.merge`).  ``rel`` (3, 4): an
@@ -312,11 +324,7 @@ def _merge_kernel(o_val, o_msk, o_age, ia, n_val, n_msk, ib, bg, max_age, o_org,
                     for c in range(C):
                         out_val[o, c] = o_val[a * 512 + v, c]
                     if do_rel:  # re-expressed relative to the frame at the new time
-                        xi = o_org[a, 0] + (v >> 6)
-                        yi = o_org[a, 1] + ((v >> 3) & 7)
-                        zi = o_org[a, 2] + (v & 7)
-                        for c in range(3):
-                            out_val[o, c] += rel[c, 0] * xi + rel[c, 1] * yi + rel[c, 2] * zi + rel[c, 3]
+                        _add_rebasing(out_val, o, rel, o_org[a, 0], o_org[a, 1], o_org[a, 2], v)
                     out_msk[o] = True
                     out_age[o] = g
                     continue
@@ -420,13 +428,9 @@ def history_kernel(vals, msk, where, mode, vo, base, off, rel, do_rel, org, out_
                 else:
                     out_val[o, c] = np.float64(vals[r, v, c]) - (base[found, j, c] + off[found, v, c])
             if C == 3:
-                xi = org[j, 0] + (v >> 6)
-                yi = org[j, 1] + ((v >> 3) & 7)
-                zi = org[j, 2] + (v & 7)
                 for q in range(found + 1, Q):
                     if do_rel[q]:
-                        for c in range(3):
-                            out_val[o, c] += rel[q, c, 0] * xi + rel[q, c, 1] * yi + rel[q, c, 2] * zi + rel[q, c, 3]
+                        _add_rebasing(out_val, o, rel[q], org[j, 0], org[j, 1], org[j, 2], v)
             out_msk[o] = True
             out_age[o] = Q - 1 - found
 
@@ -489,11 +493,7 @@ def step_kernel(
                     for c in range(C):
                         out_val[o, c] = o_val[o, c]
                     if do_rel and C == 3:
-                        xi = org[j, 0] + (v >> 6)
-                        yi = org[j, 1] + ((v >> 3) & 7)
-                        zi = org[j, 2] + (v & 7)
-                        for c in range(3):
-                            out_val[o, c] += rel[c, 0] * xi + rel[c, 1] * yi + rel[c, 2] * zi + rel[c, 3]
+                        _add_rebasing(out_val, o, rel, org[j, 0], org[j, 1], org[j, 2], v)
                     out_msk[o] = True
                     out_age[o] = g
                     act = True
