@@ -286,3 +286,39 @@ def test_a_memo_folder_that_cannot_be_written_keeps_nothing_and_the_camera_is_re
     blocked.write_text("")  # a folder beneath a file cannot be made, as on read-only storage (even as root)
     track = read_usd_camera(stage, "/cam", memo_dir=blocked / "memo")
     assert track.at(3 / 24).position[0] == 8.0 and blocked.read_text() == ""
+
+
+@pytest.mark.parametrize("ortho", [False, True])
+def test_world_to_pixel_each_is_each_cameras_projection_bit_for_bit(ortho):
+    from vdbflow.core.camera import world_to_pixel_each
+
+    rng = np.random.default_rng(3)
+    spec = "eye={},{},{};target=0,0,0;focal={}" + (";ortho" if ortho else "")
+    cams = [Camera.from_spec(spec.format(*rng.normal(size=3) * 20 + 30, 20 + 5 * i)) for i in range(12)]
+    xyz = rng.normal(size=(12, 257, 3)) * 5.0
+    xyz[0, 0] = 2.0 * cams[0].position  # behind a pinhole camera: NaN as there
+    got = world_to_pixel_each(cams, xyz, 960, 540)
+    want = np.stack([c.world_to_pixel(p, 960, 540)[0] for c, p in zip(cams, xyz)])
+    assert got.shape == (12, 257, 2)
+    assert np.array_equal(got, want, equal_nan=True)
+    assert np.isnan(got[0, 0]).all() != ortho
+    with pytest.raises(CameraError, match="cameras"):
+        world_to_pixel_each(cams[:2], xyz, 960, 540)
+
+
+def test_polar_decomposition_is_scipys_bit_for_bit():
+    from scipy.linalg import polar
+
+    from vdbflow.core.camera import polar_decomposition
+
+    rng = np.random.default_rng(5)
+    ms = [rng.normal(size=(3, 3)) for _ in range(200)]
+    ms += [np.linalg.qr(rng.normal(size=(3, 3)))[0] * rng.uniform(0.1, 10) for _ in range(100)]
+    ms += [Camera.look_at(rng.normal(size=3) * 50, (0, 0, 0)).camera_to_world[:3, :3] for _ in range(50)]
+    for m in ms:
+        r, s = polar(m)
+        if np.linalg.det(r) < 0:
+            r, s = -r, -s
+        got = polar_decomposition(m)
+        assert np.array_equal(got[0], r) and np.array_equal(got[1], s)
+        assert np.linalg.det(got[0]) > 0

@@ -245,3 +245,24 @@ def test_insert_knots_keeps_the_curve():
     assert r.count == s.count + 3 and r.emission is None
     u = np.linspace(*s.domain, 101)
     np.testing.assert_allclose(r.evaluate(u), s.evaluate(u), atol=1e-12)
+
+
+def test_rigid_motions_of_all_samples_at_once_are_the_per_sample_ones_bit_for_bit():
+    from vdbflow.draw.refit import _rigid, _rigid_all
+
+    rng = np.random.default_rng(7)
+    for n in (7, 64, 381):
+        a = rng.normal(size=(n, 3)) * 10.0
+        rot = np.linalg.qr(rng.normal(size=(40, 3, 3)))[0]
+        b = a @ rot + rng.normal(size=(40, 1, 3)) + 1e-3 * rng.normal(size=(40, n, 3))
+        b[3] = a  # the key itself
+        b[5] = -a  # a reflection: the determinant's sign flips the last axis
+        w = rng.uniform(0.5, 2.0, size=(40, n))
+        w[:, 0] = 10.0 * n
+        w /= w.sum(axis=1)[:, None]
+        r, t = _rigid_all(a, b, w)
+        for s in range(len(b)):
+            rs, ts = _rigid(a, b[s], w[s])
+            assert np.array_equal(r[s], rs) and np.array_equal(t[s], ts), (n, s)
+    r0, t0 = _rigid_all(a, b[:0], w[:0])
+    assert r0.shape == (0, 3, 3) and t0.shape == (0, 3)

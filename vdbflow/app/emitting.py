@@ -525,6 +525,7 @@ def emitted_curves(stroke2d, stroke, times, anchor_xyz, key_index: int, *, camer
         The trail's duration at every sample: ``emission.trail`` throughout when the key frame gives it,
         else :func:`vdbflow.draw.emit.follow_trail` (the drawn length kept on screen).
     """
+    from ..core.camera import world_to_pixel_each
     from ..draw.emit import TRAIL_RANGE, drawn_at_ages, follow_trail, path_trail, trail_positions
     from ..draw.refit import MAX_SAMPLES_PER_STROKE, insert_knots, refit_stroke, sample_params
 
@@ -552,7 +553,7 @@ def emitted_curves(stroke2d, stroke, times, anchor_xyz, key_index: int, *, camer
         _, drawn_fine, _ = drawn_at_ages(stroke2d, stroke, fine, e.end)
 
         def project(xyz, ts):
-            return np.stack([camera.at(float(x)).world_to_pixel(p, w, h)[0] for p, x in zip(xyz, ts)])
+            return world_to_pixel_each([camera.at(float(x)) for x in ts], xyz, w, h)
 
         seconds = follow_trail(
             ta,

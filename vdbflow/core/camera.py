@@ -35,7 +35,7 @@ import numpy as np
 
 from .errors import CameraError
 
-__all__ = ["Camera", "CameraTrack", "look_at_matrix"]
+__all__ = ["Camera", "CameraTrack", "look_at_matrix", "world_to_pixel_each"]
 
 APERTURE_UNIT = 0.1  # world units per aperture / focal-length unit (USD's convention)
 
@@ -339,15 +339,77 @@ class Camera:
         return a, d / n[:, None], 1.0 / n
 
 
+def world_to_pixel_each(cameras, xyz_ws, width: float, height: float) -> np.ndarray:
+    """Each camera's pixels of its own points: ``cameras[b].world_to_pixel(xyz_ws[b], width, height)[0]``
+    for every ``b`` in one batched pass, bit for bit (the stacked product calls the same BLAS product
+    per camera, on the same memory layout; the rest is elementwise).
+
+    Parameters
+    ----------
+    cameras : sequence (B) of Camera
+        Of one projection type.
+    xyz_ws : ndarray of shape (B, J, 3)
+
+    Returns
+    -------
+    ndarray of shape (B, J, 2)
+    """
+    cams = list(cameras)
+    p = np.asarray(xyz_ws, dtype=np.float64)
+    if p.ndim != 3 or p.shape[0] != len(cams) or p.shape[2] != 3:
+        raise CameraError(f"world_to_pixel_each needs (cameras, J, 3) points for {len(cams)} cameras, got {p.shape}")
+    if len({c.projection for c in cams}) > 1:
+        raise CameraError("world_to_pixel_each needs cameras of one projection type")
+    if not cams:
+        return np.empty((0, p.shape[1], 2))
+    p = np.ascontiguousarray(p)
+    m = np.stack([c._world_to_camera for c in cams])
+    c = p @ m[:, :3, :3].transpose(0, 2, 1) + m[:, None, :3, 3]
+    depth = -c[..., 2]
+    if cams[0].projection == "perspective":
+        with np.errstate(divide="ignore", invalid="ignore"):
+            xy = c[..., :2] / np.where(depth > 0, depth, np.nan)[..., None]
+    else:
+        xy = c[..., :2]
+    w = np.stack([cam.window() for cam in cams])
+    s = (xy - ((w[:, 0] + w[:, 1]) / 2)[:, None]) / (((w[:, 1] - w[:, 0]) / 2)[:, None])
+    return np.stack([(s[..., 0] + 1) * 0.5 * width, (1 - s[..., 1]) * 0.5 * height], axis=-1)
+
+
 # -- animation ------------------------------------------------------------------------------
+
+
+#: scipy's LAPACK SVD routine and its workspace size for a 3x3 (found at the first decomposition)
+_GESDD: list = []
+
+
+def _polar3(m3: np.ndarray):
+    """``scipy.linalg.polar(m3)`` of a finite 3x3, bit for bit: its SVD is the LAPACK routine
+    ``scipy.linalg.svd`` picks, called with the workspace it computes, and the products are polar's;
+    without their Python checks (a tenth of the cost: a camera track decomposes every sample)."""
+    if not _GESDD:
+        from scipy.linalg.lapack import _compute_lwork, get_lapack_funcs
+
+        gesdd, gesdd_lwork = get_lapack_funcs(("gesdd", "gesdd_lwork"), (m3,), ilp64="preferred")
+        _GESDD[:] = [gesdd, _compute_lwork(gesdd_lwork, 3, 3, compute_uv=True, full_matrices=False)]
+    gesdd, lwork = _GESDD
+    w, s, vh, info = gesdd(m3, compute_uv=True, lwork=lwork, full_matrices=False, overwrite_a=False)
+    if info != 0:
+        return None
+    return w.dot(vh), (vh.T.conj() * s).dot(vh)
 
 
 def polar_decomposition(m3: np.ndarray):
     """``m3 = R S``: the rotation R (det +1) and the symmetric stretch S (right polar decomposition)."""
-    from scipy.linalg import polar
+    a = np.asarray(m3)
+    got = _polar3(a) if a.shape == (3, 3) and a.dtype == np.float64 and np.all(np.isfinite(a)) else None
+    if got is None:
+        from scipy.linalg import polar
 
-    r, s = polar(m3)
-    if np.linalg.det(r) < 0:
+        got = polar(m3)
+    r, s = got
+    (a0, a1, a2), (b0, b1, b2), (c0, c1, c2) = r.tolist()  # r is orthogonal: its determinant is +-1
+    if a0 * (b1 * c2 - b2 * c1) - a1 * (b0 * c2 - b2 * c0) + a2 * (b0 * c1 - b1 * c0) < 0:
         r, s = -r, -s
     return r, s
 

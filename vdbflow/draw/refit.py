@@ -257,6 +257,42 @@ def _rigid(a, b, w):
     return r, cb - r @ ca
 
 
+def _rigid_all(a, b, w):
+    """:func:`_rigid` of ``a`` onto each ``b[s]`` with weights ``w[s]``, bit for bit, in one batched
+    pass: numpy's linalg loops its LAPACK call over a stack and its stacked products their BLAS call
+    over the samples, the same call per sample (``tests/test_refit.py`` checks the bits).
+
+    Parameters
+    ----------
+    a : ndarray of shape (n, 3)
+    b : ndarray of shape (S, n, 3)
+    w : ndarray of shape (S, n)
+
+    Returns
+    -------
+    r : ndarray of shape (S, 3, 3)
+    t : ndarray of shape (S, 3)
+    """
+    count = len(b)
+    if count == 0:
+        return np.empty((0, 3, 3)), np.empty((0, 3))
+    sw = w.sum(axis=1)[:, None]
+    wr = w[:, None, :]
+    ca = (wr @ a)[:, 0] / sw
+    cb = (wr @ b)[:, 0] / sw
+    hm = (a[None] - ca[:, None]).transpose(0, 2, 1) @ ((b - cb[:, None]) * w[:, :, None])
+    u, _, vt = np.linalg.svd(hm)
+    ut, v = u.transpose(0, 2, 1), vt.transpose(0, 2, 1)
+    d = np.sign(np.linalg.det(v @ ut))
+    d[d == 0] = 1.0
+    diag = np.zeros((count, 3, 3))
+    diag[:, 0, 0] = diag[:, 1, 1] = 1.0
+    diag[:, 2, 2] = d
+    r = v @ diag @ ut
+    t = cb - (r @ ca[:, :, None])[:, :, 0]
+    return r, t
+
+
 def _span_lengths(xyz, um, breaks):
     """Polyline length of samples per knot span (segments assigned by their mid parameter)."""
     seg = np.linalg.norm(np.diff(xyz, axis=0), axis=1)
@@ -365,15 +401,16 @@ class _Fitter:
         self._op = (mu, a.copy(), f, r)
         return f, r
 
-    def fit(self, xyz, prev_xyz, prev_pts, mu, sample_w):
-        """Control points fitted to samples ``xyz`` (n, 3)."""
+    def fit(self, xyz, prev_xyz, prev_pts, mu, sample_w, rigid=None):
+        """Control points fitted to samples ``xyz`` (n, 3); ``rigid``: :func:`_rigid` of the key's
+        samples onto ``xyz`` with these weights, if it is known."""
         a = sample_w / sample_w.sum()
         if mu > 0:
             move = a @ (xyz - prev_xyz)
             target = (xyz + mu * (self.B @ (prev_pts + move))) / (1.0 + mu)
         else:
             target = xyz
-        r, t = _rigid(self.key_xyz, xyz, a)
+        r, t = _rigid(self.key_xyz, xyz, a) if rigid is None else rigid
         ps = self.key_pts @ r.T + t
         f, rr = self._operator(mu, a)
         return f @ target + rr @ ps
@@ -449,6 +486,10 @@ def refit_stroke(
     cap = max(key.count, int(round(max_points_factor * key.count)))
     out: list = [None] * s_count
     out[ki] = (key.points, key.weights, key.knots)
+    # each sample's fit weights, and the key samples' best rigid motion onto it (all at once)
+    use = np.where(np.any(sw > 0, axis=1)[:, None], sw, 1.0)
+    wn = np.stack([w / w.sum() for w in use]) if s_count else use
+    rot, shift = _rigid_all(x[ki], x, wn)
     for step in (1, -1):
         f = _Fitter(
             key,
@@ -465,8 +506,7 @@ def refit_stroke(
             prev = f.refine(x[j], prev)
             r = rho ** abs(fr[j] - fr[j - step]) if coherence > 0 else 0.0
             mu = r / (1.0 - r) if r < 1 else 1e12
-            w = sw[j] if np.any(sw[j] > 0) else np.ones(len(u))
-            pts = f.fit(x[j], x[j - step], prev, mu, w)
+            pts = f.fit(x[j], x[j - step], prev, mu, use[j], (rot[j], shift[j]))
             out[j] = (pts, f.weights, f.knots)
             prev = pts
             j += step
