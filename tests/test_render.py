@@ -373,3 +373,33 @@ def test_a_colour_profile_alone_keeps_the_uniform_width_and_opacity():
     assert a.max() == pytest.approx(0.5, abs=1 / 255)
     assert img[50, 25, 0] / a[50, 25] < 0.1 and img[50, 175, 0] / a[50, 175] > 0.9
     assert np.all(img[..., 2] == 0)
+
+
+def _with_a_dot(colors: bool):
+    """A display item of a red -> blue line and a one-point piece (its samples coincide on screen) at
+    (150, 50), green, 8 px wide, opacity 0.75."""
+    from vdbflow.draw.render import DrawItem
+
+    st = StrokeStyle(
+        width=8, canvas_width=W, profile=[(0, 1, 1), (1, 1, 0.5)], color_profile=[(0, 1, 0, 0), (1, 0, 0, 1)]
+    )
+    line_px, dot_px = np.array([[20.0, 50.0], [60.0, 50.0], [100.0, 50.0]]), np.array([[150.0, 50.0]] * 3)
+    cols = (np.array([[1.0, 0, 0], [0.5, 0, 0.5], [0, 0, 1.0]]), np.array([[0, 1.0, 0]] * 3)) if colors else None
+    return DrawItem(
+        "stroke", (line_px, dot_px), 20.0, st, "d", 8.0,
+        widths=(np.full(3, 8.0), np.full(3, 8.0)),
+        opacities=(np.array([1.0, 0.75, 0.5]), np.full(3, 0.75)),
+        colors=cols,
+    )  # fmt: skip
+
+
+@pytest.mark.parametrize("colors", [True, False])
+def test_a_one_point_piece_beside_a_varying_one_is_drawn_as_a_dot_of_its_width(colors):
+    img = rasterize([_with_a_dot(colors)], W, H)
+    r, g, b, a = (float(v) for v in img[50, 150])
+    assert a == pytest.approx(0.75, abs=2 / 255)  # its own opacity
+    if colors:
+        assert g / a == pytest.approx(1, abs=2 / 255) and r == b == 0  # its own colour
+    cover = img[40:61, 140:161, 3] > 0.5
+    assert cover.sum() == pytest.approx(math.pi * 16, rel=0.15)  # a disc of its width (8 px)
+    assert img[50, 30, 3] > 0.9 and img[50, 125, 3] == 0  # the line as before, nothing between

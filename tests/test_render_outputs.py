@@ -326,12 +326,12 @@ def test_svg_frames_are_z_ordered(tmp_path):
     assert bb[0] == pytest.approx(10, abs=0.01) and bb[2] == pytest.approx(110, abs=0.01)
 
 
-def _skia_svg(text: str) -> np.ndarray:
+def _skia_svg(text: str, width: int = W, height: int = H) -> np.ndarray:
     """An SVG document drawn by skia's own SVG renderer: premultiplied RGBA (H, W, 4) in 0..1."""
     import skia
 
     dom = skia.SVGDOM.MakeFromStream(skia.MemoryStream(text.encode()))
-    surface = skia.Surface(W, H)
+    surface = skia.Surface(width, height)
     with surface as canvas:
         dom.render(canvas)
     snap = surface.makeImageSnapshot()
@@ -490,3 +490,19 @@ def test_svg_frames_with_colour_along_a_stroke_in_chromium(browser):  # noqa: F8
     solid = (page[..., 3] > 0.5) & (img[..., 3] > 0.5)
     hue = np.abs(page[solid, :3] / page[solid, 3:] - img[solid, :3] / img[solid, 3:])
     assert solid.sum() > 100 and hue.max() < 0.05
+
+
+@pytest.mark.parametrize("colors", [True, False])
+def test_svg_frames_draw_a_one_point_piece_as_the_raster_does(colors):
+    from vdbflow.draw.render import rasterize
+    from vdbflow.draw.svg_out import svg_text
+
+    from tests.test_render import _with_a_dot
+
+    item = _with_a_dot(colors)
+    img, got = rasterize([item], 200, 100), _skia_svg(svg_text([item], 200, 100), 200, 100)
+    dot = (slice(40, 61), slice(140, 161))
+    assert got[dot][..., 3].sum() == pytest.approx(img[dot][..., 3].sum(), rel=0.03)
+    assert got[50, 150, 3] == pytest.approx(0.75, abs=2 / 255)
+    if colors:
+        assert got[50, 150, 1] / got[50, 150, 3] == pytest.approx(1, abs=2 / 255) and got[50, 150, 0] == 0

@@ -403,7 +403,7 @@ def _draw_varying(skia, canvas, it: DrawItem) -> None:
     st = it.style
     cover = skia.Path()
     cover.setFillType(skia.PathFillType.kWinding)
-    strips = []
+    strips, dots = [], []
     colors = it.colors if it.colors is not None else (None,) * len(it.polylines)
     for poly, ws, ops, cs in zip(it.polylines, it.widths, it.opacities, colors):
         p = np.asarray(poly, np.float64)
@@ -416,7 +416,18 @@ def _draw_varying(skia, canvas, it: DrawItem) -> None:
         for (x, y), rr in zip(p, r):
             if rr > 0:
                 cover.addCircle(float(x), float(y), float(rr), skia.PathDirection.kCW)
-        if len(p) < 2:
+        if len(p) < 2:  # one point (a piece seen end on): a dot of its width, its strip a square
+            if len(p) and r[0] > 0:
+                q, reach = np.array([p[0] - (r[0] + 2.0, 0.0), p[0] + (r[0] + 2.0, 0.0)]), r[0] + 2.0
+                dots.append(
+                    (
+                        q,
+                        np.array([[0.0, 1.0]] * 2),
+                        np.full(2, reach),
+                        a[:1].repeat(2),
+                        c if c is None else c[:1].repeat(2, axis=0),
+                    )
+                )
             continue
         ns, nv = _turn_normals(p)
         ra, rb = ns * r[:-1, None], ns * r[1:, None]
@@ -438,6 +449,8 @@ def _draw_varying(skia, canvas, it: DrawItem) -> None:
             cq = None if c is None else np.concatenate([c[:1], c, c[-1:]])
             strips.append((q, n, rq, aq, cq))
     alphas = np.concatenate([np.asarray(o, np.float64) for o in it.opacities])
+    if strips or any(not np.array_equal(d[3], dots[0][3]) or not np.array_equal(d[4], dots[0][4]) for d in dots):
+        strips += dots  # beside other strips (or of other colours) a dot needs its own
     flat = not strips
     paint = skia.Paint(AntiAlias=True, Style=skia.Paint.kFill_Style)
     if flat:  # one opacity and colour all along: one fill

@@ -66,7 +66,13 @@ def _varying(i: int, it, common: str, width: float, height: float) -> list[str]:
             for (x, y), rr in zip(p, r)
             if rr > 0
         ]
-        if len(p) < 2:
+        if len(p) < 2:  # one point (a piece seen end on): a dot of its width, in a square of the masks
+            if len(p) and r[0] > 0:
+                x, y, e = p[0, 0], p[0, 1], r[0] + 1.0
+                m = [(x - e, y - e), (x + e, y - e), (x + e, y + e), (x - e, y + e)]
+                mask.append(f'   <polygon points="{_pts(m)}" fill="{_hex((a[0],) * 3)}"/>')
+                if c is not None:
+                    paint.append(f'   <polygon points="{_pts(m)}" fill="{_hex(c[0])}"/>')
             continue
         d = np.diff(p, axis=0)
         t = d / np.linalg.norm(d, axis=1, keepdims=True)
