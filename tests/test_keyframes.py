@@ -380,11 +380,23 @@ def gradient_svg(tmp_path, defs, path, head="width='10' height='10'"):
 
 
 @pytest.mark.parametrize("transform", ["scale(0)", "scale(1 0)", "matrix(1 2 2 4 0 0)"])
-def test_a_flattening_transform_on_a_gradient_stroke_drops_the_element(tmp_path, transform):
+@pytest.mark.parametrize(
+    "paint",
+    [
+        "stroke='url(#g)'",
+        "stroke='red'",  # a plain colour: dropped the same way (it was read as a line of width 0)
+        "stroke='red' vector-effect='non-scaling-stroke'",  # its width not scaled to 0 by the transform
+        "fill='red' stroke='none'",  # a fill: SVG renders none of it either
+    ],
+)
+@pytest.mark.parametrize("where", ["element", "group"])
+def test_a_flattening_transform_drops_the_element(tmp_path, transform, paint, where):
+    d = "M0 0 L 9 9 L 0 9 Z" if "fill" in paint else "M0 0 L 9 9"
+    el = f"<path id='flat' d='{d}' {paint}" + (f" transform='{transform}'/>" if where == "element" else "/>")
     p = gradient_svg(
         tmp_path,
         RED_BLUE.format(" gradientUnits='userSpaceOnUse' x2='9'"),
-        f"<path id='flat' d='M0 0 L 9 9' stroke='url(#g)' transform='{transform}'/>",
+        el if where == "element" else f"<g transform='{transform}'>{el}</g>",
     )
     with pytest.warns(DroppedElementWarning, match="g.svg: element 'flat'.*transform flattens it"):
         assert [s.name for s in load_keyframe(p)] == ["kept"]

@@ -31,7 +31,8 @@ duration: ``"0.45s"`` or a bare number of seconds) and ``data-air``
 
 Nothing is dropped silently: an element whose path data are malformed
 (``d`` that does not follow the SVG path grammar -- svgelements would keep
-only the part before the error) or that has nothing to draw is left out with
+only the part before the error), that has nothing to draw or whose transform
+flattens it (not invertible: SVG renders none of it) is left out with
 a :class:`DroppedElementWarning` naming it, or refused with ``strict=True``.
 A drawing of more than :data:`MAX_POINTS` coordinates pairs is refused before
 it is parsed.
@@ -675,16 +676,20 @@ def read_svg(path, *, strict: bool = False) -> KeyFrame:
         sc = _svg_color(el.stroke)
         fc = _svg_color(el.fill)
         # a gradient stroke is read along the curve (below); a fill's paint server is not drawn
-        paint = None
-        if _paint_ref(el) is not None:
+        paint, twin = None, None
+        # the element's own transform, from svgelements' unreified pass: for a gradient, and to
+        # check one that may flatten it (its stroke width reified to 0, or one that does not scale)
+        rw = el.stroke_width
+        if _paint_ref(el) is not None or not (rw is not None and rw > 0) or "vector-effect" in el.values:
             if plain is None:
                 plain, ids = list(SVG.parse(p, reify=False).elements()), _svg_ids(p)
             twin = plain[index] if index < len(plain) else None
             if twin is None or type(twin) is not type(el) or twin.id != el.id:  # pragma: no cover - svgelements' order
-                raise StrokeError(f"{p}: element {base!r}: cannot find its own transform for its gradient stroke")
-            if _flattens(twin.transform):
+                raise StrokeError(f"{p}: element {base!r}: cannot find its own transform")
+            if _flattens(twin.transform):  # SVG renders neither its stroke nor its fill
                 _drop(p, base, "its transform flattens it (not invertible: SVG does not render it)", strict)
                 continue
+        if _paint_ref(el) is not None:
             paint = _GradientPaint(ids, _paint_ref(el), twin.transform, user_size, f"{p}: element {base!r}")
             if paint.none:
                 sc, paint = None, None
