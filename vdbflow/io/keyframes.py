@@ -35,7 +35,7 @@ only the part before the error), that has nothing to draw or whose transform
 flattens it (not invertible: SVG renders none of it) is left out with
 a :class:`DroppedElementWarning` naming it, or refused with ``strict=True``.
 A drawing of more than :data:`MAX_POINTS` coordinates pairs is refused before
-it is parsed.
+it is parsed, and one with a nested ``<svg>`` (its own viewport and viewBox) when it is.
 
 **JSON** (schema ``vdbflow.strokes``, version 2; version 1, which has no
 emitted strokes, still read and written when no stroke is emitted) is
@@ -658,6 +658,12 @@ def read_svg(path, *, strict: bool = False) -> KeyFrame:
         raise StrokeError(f"{p}: cannot read the SVG elements ({type(exc).__name__}: {exc})") from None
     plain = ids = None  # for gradient strokes: the elements' own transforms and the paint servers
     for index, el in enumerate(elements):
+        if isinstance(el, SVG) and index > 0:  # svgelements yields the root first
+            raise StrokeError(
+                f"{p}: a nested <svg> element{'' if not el.id else f' {el.id!r}'} is not read (its viewport "
+                "would clip what it holds, and lengths in it measure its own viewBox, not the root's); put "
+                "its content in a <g transform=...> of the root"
+            )
         if not isinstance(el, Shape):
             continue
         if el.values.get("visibility") == "hidden" or el.values.get("display") == "none":
