@@ -8,6 +8,7 @@ from pathlib import Path
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 import vdbflow
@@ -159,12 +160,20 @@ def test_the_camera_is_kept_unless_no_camera_cache(tmp_path, monkeypatch):
 
     assert cli.main([*run, "--no-camera-cache"]) == 0  # with no memo: none written
     assert not memo.exists() and len(reads) == 1 and (tmp_path / "cache" / ".vdbflow-history").is_dir()
-    assert cli.main(run) == 0  # the default: read through pxr once and kept
-    assert len(list(memo.glob("*.npz"))) == 1 and len(reads) == 2
-    assert cli.main(run) == 0  # the default again: taken from the memo
+
+    def cameras():
+        return [f for f in memo.glob("*.npz") if not f.name.startswith("frame-")]
+
+    assert cli.main(run) == 0  # the default: read through pxr once and kept, with the frame's states
+    assert len(cameras()) == 1 and len(reads) == 2 and len(list(memo.glob("frame-*.npz"))) == 1
+    with np.load(r := tmp_path / "r.npz") as z:
+        first = {k: z[k] for k in z.files}
+    assert cli.main(run) == 0  # the default again: taken from the memo, the states too
     assert len(reads) == 2
+    with np.load(r) as z:  # bit for bit the run that computed them
+        assert all(np.array_equal(z[k], v, equal_nan=v.dtype.kind == "f") for k, v in first.items())
     assert cli.main([*run, "--no-window-cache"]) == 0  # the memo still used
-    assert len(reads) == 2 and len(list(memo.glob("*.npz"))) == 1
+    assert len(reads) == 2 and len(cameras()) == 1
     before = kept()
     assert cli.main([*run, "--no-camera-cache"]) == 0  # with a memo: not read (pxr again), not written
     assert len(reads) == 3 and kept() == before

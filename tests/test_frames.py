@@ -161,3 +161,42 @@ def test_the_adjugate_inverse_is_np_cross_s_bit_for_bit():
         c = np.array([np.cross(m[1], m[2]), np.cross(m[2], m[0]), np.cross(m[0], m[1])]).T
         np.testing.assert_array_equal(_inv3(m), c / float(np.dot(m[0], c[:, 0])))
         np.testing.assert_allclose(_inv3(m) @ m, np.eye(3), atol=1e-6)
+
+
+def test_a_track_frames_states_kept_for_the_next_process_are_its_own_bit_for_bit(tmp_path):
+    from vdbflow.field.frames import stage_maps
+
+    tr = track()
+    ts = np.concatenate([np.linspace(-0.1, 1.1, 37), [0.5, 0.5, 1.0]])
+    sides = np.resize([-1, 0, 1], len(ts))
+
+    def ask(fr):
+        out = [(fr.matrix(t), fr.velocity_matrix(t, side=int(s))) for t, s in zip(ts, sides)]
+        return out, stage_maps(fr, TR, 0.25, ts, sides)
+
+    first = Frame.from_track(tr)
+    want = ask(first)
+    assert not first.load_states(tmp_path)  # nothing kept yet
+    assert first.save_states(tmp_path) and first.states_file(tmp_path).is_file()
+    assert not first.save_states(tmp_path)  # nothing new since
+    second = Frame.from_track(track())  # another process's track, equal
+    assert second.load_states(tmp_path)
+    got = ask(second)
+    assert not second._intervals  # every state was taken from the file: nothing was interpolated
+    for (fa, da), (fb, db) in zip(want[0], got[0]):
+        assert np.array_equal(fa, fb) and np.array_equal(da, db)
+    assert np.array_equal(want[1], got[1])
+    assert not second.save_states(tmp_path)  # it added none
+    # a moved camera is another track: its states are not those
+    moved = track()
+    m = moved.cameras[2].camera_to_world.copy()
+    m[0, 3] += 1e-9
+    cams = (*moved.cameras[:2], moved.cameras[2].replace(camera_to_world=m))
+    other = Frame.from_track(type(moved)(moved.times, cams))
+    assert other.states_file(tmp_path) != first.states_file(tmp_path)
+    assert not other.load_states(tmp_path)
+    # an unreadable file is no states
+    first.states_file(tmp_path).write_bytes(b"not a zip")
+    assert not Frame.from_track(track()).load_states(tmp_path)
+    # a callable frame keeps none
+    assert Frame.from_callable(lambda t: np.eye(4)).states_file(tmp_path) is None

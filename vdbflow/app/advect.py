@@ -44,6 +44,7 @@ def advect_keyframe(
     advect=None,
     emit: str = "attr",
     fields_memo: dict | None = None,
+    frame_memo=None,
 ) -> AdvectResult:
     """Lift a key frame's strokes and carry them through a motion cache.
 
@@ -117,6 +118,11 @@ def advect_keyframe(
         Kept between calls with the same cache and options (``vdbflow advect --watch``): the fields
         the points were carried through are kept and reused (see :func:`vdbflow.advect_sequence`);
         used by the one-key path in this process only (not with ``advect=`` or two keys).
+    frame_memo : path or None
+        A folder that keeps a camera frame's states between processes (``vdbflow advect`` passes
+        ``CACHE/.vdbflow-cameras``): the track's matrices and derivatives at the stage times and the
+        kernel's stage maps, computed once and taken from there by the next process with the same
+        track (:meth:`vdbflow.field.frames.Frame.save_states`): bit for bit the values it would compute.
 
     Returns
     -------
@@ -157,6 +163,8 @@ def advect_keyframe(
     space = man.extra.get("space", "world") if isinstance(man.extra, dict) else "world"
     # how the points are carried: the group advect_sequence and inbetween share, its frame resolved
     integration = dataclasses.replace(integration, frame=advection_frame(integration.frame, camera, space))
+    if frame_memo is not None and integration.frame is not None:
+        integration.frame.load_states(frame_memo)
     settings = refit.settings()
     if key_b is not None:
         if frames is not None or window.window_from is not None:
@@ -164,7 +172,7 @@ def advect_keyframe(
                 "two-key in-betweening runs from key A's frame to key B's: it takes neither "
                 "frames nor window_from (advect each key on its own for other spans)"
             )
-        return _advect_two_keys(
+        res = _advect_two_keys(
             seq,
             kf,
             as_keyframe(key_b),
@@ -179,6 +187,8 @@ def advect_keyframe(
             advect=advect,
             emit=emit,
         )
+        _kept_states(frame_memo, integration.frame)
+        return res
     fps = man.fps
     f0, f1 = (man.frames[0], man.frames[1] + (man.substeps - 1) / man.substeps) if frames is None else frames
     kfr = key_frame if key_frame is not None else (kf.frame if kf.frame is not None else man.frames[0])
@@ -335,6 +345,7 @@ def advect_keyframe(
     for m, pick in enumerate(picks):
         if pick is not None and pick.kind == "carried":
             notes[m] = pick.why
+    _kept_states(frame_memo, integration.frame)
     return AdvectResult(
         tuple(lifted),
         times,
@@ -539,6 +550,12 @@ def _refit_one(strokes, params, counts, xyz, key_index, frames, settings) -> lis
         else None  # an emitted stroke's curves come from its trail (vdbflow.app.emitting)
         for m, s in enumerate(strokes)
     ]
+
+
+def _kept_states(folder, frame) -> None:
+    """Keep ``frame``'s states in ``folder`` for the next process (when both are given)."""
+    if folder is not None and frame is not None:
+        frame.save_states(folder)
 
 
 def advection_frame(frame, camera, space: str = "world"):

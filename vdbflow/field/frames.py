@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
@@ -45,6 +46,8 @@ __all__ = ["Frame", "as_frame", "frame_relative", "FrameError"]
 
 #: how many (time, side) states of a camera track a Frame memoises
 _STATES = 65536
+#: the format of the states a Frame keeps between processes (:meth:`Frame.save_states`)
+_KEPT_FORMAT = 1
 
 
 def _checked(m, what: str, t: float) -> np.ndarray:
@@ -148,6 +151,7 @@ class Frame:
     _intervals: dict = field(default_factory=dict, repr=False, compare=False)
     _states: dict = field(default_factory=dict, repr=False, compare=False)
     _maps: dict = field(default_factory=dict, repr=False, compare=False)
+    _kept: dict = field(default_factory=dict, repr=False, compare=False)
 
     # -- construction ------------------------------------------------------------------------
     @classmethod
@@ -174,7 +178,107 @@ class Frame:
 
     def __getstate__(self) -> dict:
         # the memos are rebuilt where the frame is used (a Dask worker need not receive them)
-        return {**self.__dict__, "_intervals": {}, "_states": {}, "_maps": {}}
+        return {**self.__dict__, "_intervals": {}, "_states": {}, "_maps": {}, "_kept": {}}
+
+    # -- states kept between processes ------------------------------------------------------
+    def states_file(self, folder) -> Path | None:
+        """Where :meth:`save_states` keeps a camera track's states in ``folder``: named by a digest of
+        the track's times and matrices, this module's code and vdbflow's version (None: not a track)."""
+        if self._track is None:
+            return None
+        import hashlib
+
+        from .. import __version__
+
+        h = hashlib.sha256(f"{_KEPT_FORMAT} {__version__}".encode())
+        h.update(Path(__file__).read_bytes())
+        h.update(np.ascontiguousarray(self._track.times).tobytes())
+        h.update(np.stack([c.camera_to_world for c in self._track.cameras]).tobytes())
+        return Path(folder) / f"frame-{h.hexdigest()[:32]}.npz"
+
+    def load_states(self, folder) -> bool:
+        """Take the states a process kept in ``folder`` (:meth:`save_states`): the track's ``(F, D)``
+        per time and side and the kernel's stage maps, the values computed there, so bit for bit
+        what this process would compute.  False when there are none (or the file is unreadable)."""
+        import io
+        import zipfile
+
+        path = self.states_file(folder)
+        if path is None:
+            return False
+        try:
+            with np.load(io.BytesIO(path.read_bytes()), allow_pickle=False) as z:
+                a = {k: z[k] for k in z.files}
+            wt, wi, F, D = a["at_t"], a["at_i"].astype(np.int64), a["at_F"], a["at_D"]
+            kt, ks, kw = a["key_t"], a["key_side"].astype(np.int64), a["key_at"].astype(np.int64)
+            ct, cw = a["ctx_t_ref"], a["ctx_W"]
+            mt, ms, mc, rows = a["map_t"], a["map_side"].astype(np.int64), a["map_ctx"].astype(np.int64), a["map_rows"]
+            if F.shape != (len(wt), 4, 4) or D.shape != F.shape or rows.shape != (len(mt), STAGE_FLOATS):
+                return False
+            if (
+                len(kw)
+                and not 0 <= kw.min() <= kw.max() < len(wt)
+                or len(mc)
+                and not 0 <= mc.min() <= mc.max() < len(ct)
+            ):
+                return False
+        except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile):
+            return False
+        F.setflags(write=False)
+        D.setflags(write=False)
+        rows.setflags(write=False)
+        vals = [(F[k], D[k]) for k in range(len(wt))]
+        for k, (t, i) in enumerate(zip(wt.tolist(), wi.tolist())):
+            self._states.setdefault(("at", t, i), vals[k])
+        for t, sd, k in zip(kt.tolist(), ks.tolist(), kw.tolist()):
+            self._states.setdefault((t, sd), vals[k])
+        ctxs = [(np.ascontiguousarray(w).tobytes(), float(t)) for w, t in zip(cw, ct)]
+        for t, sd, c, k in zip(mt.tolist(), ms.tolist(), mc.tolist(), range(len(mt))):
+            self._maps.setdefault(ctxs[c], {}).setdefault((t, sd), rows[k])
+        self._kept["count"] = self._kept_count()
+        return True
+
+    def _kept_count(self) -> int:
+        return len(self._states) + sum(len(m) for m in self._maps.values())
+
+    def save_states(self, folder) -> bool:
+        """Keep this track frame's states and stage maps in ``folder`` for a later process
+        (:meth:`load_states`), written whole or not at all; nothing when none were added since they
+        were loaded.  False when nothing was written (also on a read-only or full disk)."""
+        from ..core.arrays import write_npz
+        from ..core.files import replacing
+
+        path = self.states_file(folder)
+        if path is None or self._kept_count() == self._kept.get("count", 0):
+            return False
+        at = [(k, v) for k, v in self._states.items() if k[0] == "at"]
+        index = {id(v): j for j, (_, v) in enumerate(at)}
+        keys = [(k, index[id(v)]) for k, v in self._states.items() if k[0] != "at" and id(v) in index]
+        ctxs = list(self._maps)
+        maps = [(c, k, row) for c, m in enumerate(ctxs) for k, row in self._maps[m].items()]
+        arrays = {
+            "at_t": np.array([k[1] for k, _ in at], dtype=np.float64),
+            "at_i": np.array([k[2] for k, _ in at], dtype=np.int64),
+            "at_F": np.array([v[0] for _, v in at], dtype=np.float64).reshape(-1, 4, 4),
+            "at_D": np.array([v[1] for _, v in at], dtype=np.float64).reshape(-1, 4, 4),
+            "key_t": np.array([k[0] for k, _ in keys], dtype=np.float64),
+            "key_side": np.array([k[1] for k, _ in keys], dtype=np.int64),
+            "key_at": np.array([j for _, j in keys], dtype=np.int64),
+            "ctx_W": np.array([np.frombuffer(c[0], dtype=np.float64) for c in ctxs]).reshape(-1, 16),
+            "ctx_t_ref": np.array([c[1] for c in ctxs], dtype=np.float64),
+            "map_t": np.array([k[0] for _, k, _ in maps], dtype=np.float64),
+            "map_side": np.array([k[1] for _, k, _ in maps], dtype=np.int64),
+            "map_ctx": np.array([c for c, _, _ in maps], dtype=np.int64),
+            "map_rows": np.array([r for _, _, r in maps], dtype=np.float64).reshape(-1, STAGE_FLOATS),
+        }
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            with replacing(path) as tmp:
+                write_npz(tmp, arrays)
+        except OSError:
+            return False
+        self._kept["count"] = self._kept_count()
+        return True
 
     # -- values ------------------------------------------------------------------------------
     def matrix(self, t: float) -> np.ndarray:

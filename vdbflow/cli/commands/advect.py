@@ -175,9 +175,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--no-camera-cache",
         dest="camera_cache",
         action="store_false",
-        help="with --stage: neither reuse nor store the camera read from the stage in CACHE/.vdbflow-cameras/ "
-        "(by default a run takes the camera an earlier run read from the same stage, prim and times while the "
-        "stage's files are unchanged, without importing pxr)",
+        help="with --stage: neither reuse nor store the camera read from the stage (nor its frame's states) in "
+        "CACHE/.vdbflow-cameras/ (by default a run takes the camera an earlier run read from the same stage, prim "
+        "and times while the stage's files are unchanged, without importing pxr, and the camera frame's states it "
+        "computed)",
     )
     p.add_argument("--render", default="png", metavar="FORMATS", help="with --watch: the frames' formats (default png)")
     p.add_argument("--watch-runs", type=int, metavar="N", help=argparse.SUPPRESS)  # tests: stop after N runs
@@ -433,6 +434,8 @@ def _advect_once(args, seq, cam, groups, advect_keyframe, save_result, memo=None
         **groups,
         emit=args.emit,
         **({} if memo is None else {"fields_memo": memo}),
+        # a camera frame's states for the next process, beside the camera read from the stage
+        frame_memo=os.path.join(seq.cache_dir, CAMERA_MEMO) if args.camera_cache and seq.cache_dir else None,
     )
     save_result(args.out, res)
     for s, note in zip(res.strokes, res.emit_notes):
