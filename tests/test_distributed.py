@@ -265,6 +265,29 @@ def test_render_on_two_workers_equals_one_process(tmp_path, client):
     assert tr.tasks == 3 and tr.total < 64 * 1024
 
 
+def test_render_behind_a_stage_on_two_workers_equals_one_process(tmp_path, client):
+    from test_render_stage import _result, _write_stage
+
+    from vdbflow.adapters.oiio import read_image
+
+    p = tmp_path / "r.npz"
+    save_result(p, _result())
+    stage = _write_stage(tmp_path / "wall.usda")
+    kw = dict(formats=("png",), progress=False, occlude_stage=stage, depth_tolerance=0.5)
+    one = dd.render_result(p, tmp_path / "one", **kw)
+    many = dd.render_result(p, tmp_path / "many", client=client, tasks=2, **kw)
+    assert sorted(map(os.path.basename, many["png"])) == sorted(map(os.path.basename, one["png"]))
+    plain = dd.render_result(p, tmp_path / "plain", formats=("png",), progress=False)
+    assert len(one["png"]) == 5
+    hidden = 0
+    for a, c in zip(one["png"], plain["png"]):
+        pa, _ = read_image(a)
+        pb, _ = read_image(tmp_path / "many" / os.path.basename(a))
+        assert pa.tobytes() == pb.tobytes()
+        hidden += int((read_image(c)[0][..., 3] > 0.5).sum() - (pa[..., 3] > 0.5).sum())
+    assert hidden > 50  # the wall hid part of the line behind it in every frame
+
+
 def test_cli_workers_option_and_no_dask_by_default(tmp_path):
     p = tmp_path / "r.npz"
     save_result(p, synthetic_result())

@@ -140,3 +140,27 @@ def test_render_motion_vectors_of_a_moving_square(tmp_path):
     write_motion_vectors(tmp, mv, z)
     np.testing.assert_allclose(read_motion_vectors(tmp), mv)
     np.testing.assert_allclose(read_depth_exr(tmp)[60, 100], 10)
+
+
+def test_depth_buffer_is_the_motion_vector_renderers_depth_and_exact_when_orthographic():
+    from vdbflow.core.camera import Camera
+    from vdbflow.export.motion2d import depth_buffer, render_motion_vectors
+
+    quad = np.array([[-3.0, -3, 0], [3, -3, 0], [3, 3, 0], [-3, 3, 0]])
+    quad[:, 2] = 0.8 * quad[:, 0]  # a tilted plane: z = 0.8 x
+    tris = np.array([[0, 1, 2], [0, 2, 3]])
+    persp = Camera.look_at((0, 0, 10), (0, 0, 0), focal_length=35, horizontal_aperture=36, vertical_aperture=20)
+    np.testing.assert_array_equal(
+        depth_buffer(quad, tris, persp, W, H), render_motion_vectors(quad, quad, tris, persp, persp, W, H)[1]
+    )
+    ortho = Camera.look_at(
+        (0, 0, 10), (0, 0, 0), projection="orthographic", horizontal_aperture=100, vertical_aperture=60
+    )
+    d = depth_buffer(quad, tris, ortho, W, H)
+    ys, xs = np.nonzero(np.isfinite(d))
+    assert len(xs) > 50
+    # an orthographic pixel's centre sees x = its world x; depth 10 - 0.8 x, linear in screen space
+    x_ws = ortho.pixel_to_world(np.stack([xs + 0.5, ys + 0.5], axis=1), np.full(len(xs), 10.0), W, H)[:, 0]
+    np.testing.assert_allclose(d[ys, xs], 10 - 0.8 * x_ws, rtol=1e-5)
+    with pytest.raises(SequenceError, match="triangles"):
+        depth_buffer(quad, tris + 4, persp, W, H)

@@ -373,3 +373,53 @@ def test_a_colour_profile_alone_keeps_the_uniform_width_and_opacity():
     assert a.max() == pytest.approx(0.5, abs=1 / 255)
     assert img[50, 25, 0] / a[50, 25] < 0.1 and img[50, 175, 0] / a[50, 175] > 0.9
     assert np.all(img[..., 2] == 0)
+
+
+def _wall_occluder(z_wall, tolerance, x_px=(80, 120)):
+    """A z-buffer of a wall at depth ``z_wall`` covering columns ``x_px`` of the frame."""
+    from vdbflow.draw.lift import DepthOccluder
+
+    depth = np.full((H, W), np.inf, np.float32)
+    depth[:, x_px[0] : x_px[1]] = z_wall
+    return DepthOccluder(depth, tolerance)
+
+
+def test_a_mesh_in_front_hides_a_mesh_behind_does_not():
+    """The stage's meshes' z-buffer (a DepthOccluder) hides what lies behind their surface, at the pixel
+    where the sample is drawn; nothing of a stroke in front of it; the voxels are not consulted."""
+    occ = _wall_occluder(20.0, 0.5)
+    behind = line((10, 30), (190, 30), 25, 25, RED, "behind")
+    front = line((10, 70), (190, 70), 15, 15, BLUE, "front")
+    img, items = render_frame([behind, front], CAM, W, H, per_span=200, occluder=occ)
+    assert img[30, 100, 3] == 0 and img[30, 40, 3] > 0.9 and img[30, 160, 3] > 0.9  # hidden behind the wall only
+    assert img[70, 100, 3] > 0.9  # in front of it: drawn
+    it = next(i for i in items if i.name == "behind")
+    assert len(it.polylines) == 2  # cut in two where the wall is
+    xs = np.concatenate([p[:, 0] for p in it.polylines])
+    assert not np.any((xs > 81) & (xs < 119))
+    # the wall's far side of the frame (inf) hides nothing; a wall behind both hides nothing
+    img2, _ = render_frame([behind, front], CAM, W, H, per_span=200, occluder=_wall_occluder(30.0, 0.5))
+    np.testing.assert_array_equal(img2, render_frame([behind, front], CAM, W, H, per_span=200)[0])
+
+
+def test_depth_tolerance_keeps_what_lies_just_behind_the_surface():
+    from vdbflow import StrokeError
+    from vdbflow.draw.lift import DepthOccluder, depth_occluded
+
+    just = line((10, 50), (190, 50), 20.3, 20.3, RED, "just behind")
+    for tol, hidden in ((0.5, False), (0.2, True)):
+        img, _ = render_frame([just], CAM, W, H, per_span=200, occluder=_wall_occluder(20.0, tol))
+        assert (img[50, 100, 3] == 0) == hidden
+    # the test itself: depth > surface + tolerance; NaN pixels and pixels off the buffer are not hidden
+    occ = _wall_occluder(20.0, 0.5)
+    px = np.array([[100.0, 5], [100, 5], [100, 5], [np.nan, 5], [-3, 5], [100, 500]])
+    z = np.array([20.4, 20.6, 19.0, 99, 99, 99])
+    np.testing.assert_array_equal(depth_occluded(occ, px, z, W, H), [False, True, False, False, False, False])
+    # a buffer of another size is scaled onto the canvas
+    half = DepthOccluder(occ.depth[::2, ::2], 0.5)
+    np.testing.assert_array_equal(depth_occluded(half, px, z, W, H), depth_occluded(occ, px, z, W, H))
+    for bad in (-1.0, float("nan")):
+        with pytest.raises(StrokeError, match="tolerance"):
+            DepthOccluder(occ.depth, bad)
+    with pytest.raises(StrokeError, match="shape"):
+        DepthOccluder(np.zeros(4), 0.5)

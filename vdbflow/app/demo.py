@@ -460,14 +460,14 @@ def _metrics(run: _Run) -> None:
 
 
 def _render(run: _Run) -> None:
-    """4. The frames (PNG, EXR, SVG) and the USD curves layer, strokes hidden behind the bird."""
+    """4. The frames (PNG, EXR, SVG) and the USD curves layer, strokes hidden behind the bird's meshes."""
     from . import distributed
 
     st = run.st
     frames_dir = run.out / "frames"
     with run.log.stage("render") as rec:
         stamp = _Stamp(frames_dir / ".stamp.json")
-        d = _digest("render", stamp_of(run.result_path), st.width, st.height, list(st.formats))
+        d = _digest("render", stamp_of(run.result_path), st.width, st.height, list(st.formats), "occlude=stage")
         run.flist = run.res.frame_list()
         if stamp.matches(d, frames_dir / "strokes.usda"):
             rec.note = "reused"
@@ -480,6 +480,7 @@ def _render(run: _Run) -> None:
                 height=st.height,
                 progress=run.progress,
                 occlude_cache="",
+                occlude_stage=run.scene,
                 client=run.client,
                 loaded=run.res,
             )
@@ -832,11 +833,11 @@ def _previews(out: Path, res, flist, st: DemoSettings, *, progress: bool):
     frame's backdrop, drawn once for both, is the page's plate (JPEG at the previews' size, scaled up
     by the page), its strokes the frames' display lists, hidden behind the bird as the frames are."""
     from ..draw.preview import write_animation
-    from .render import write_contact_sheet
+    from .render import result_occluders, write_contact_sheet
     from ..draw.render import display_list, rasterize
     from . import view
 
-    occ = res.occluders()
+    occ = result_occluders(res, stage=out / "scene" / "bird.usdc")  # the bird's meshes, as the frames
     # drawn at the thumbnails' size (stroke widths scale with it), not drawn full size and reduced
     f = max(1, int(math.ceil(st.width / PREVIEW_WIDTH)))
     w, h = st.width // f, st.height // f

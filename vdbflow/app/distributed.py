@@ -516,7 +516,17 @@ def _occluders_of(path: str, mtime_ns: int, occlude_cache: str, cache_mtime_ns: 
     return _result(path, mtime_ns).occluders(occlude_cache or None)
 
 
-def _render_task(result_path: str, out: str, frames: list, every_sample: bool, occlude_cache, options: dict):
+@functools.lru_cache(maxsize=2)
+def _stage_occluders(path: str, mtime_ns: int, stage: str, tolerance: float, width: int, height: int):
+    """The stage's occluders once per worker process (its meshes read once, the last z-buffer kept)."""
+    from .render import stage_occluders
+
+    return stage_occluders(stage, _result(path, mtime_ns).camera, width, height, tolerance=tolerance)
+
+
+def _render_task(
+    result_path: str, out: str, frames: list, every_sample: bool, occlude_cache, options: dict, occlude_stage=None
+):
     from .render import render_frames
 
     mtime = os.stat(result_path).st_mtime_ns
@@ -525,7 +535,10 @@ def _render_task(result_path: str, out: str, frames: list, every_sample: bool, o
     # the strokes of this chunk's span only (a chunk is consecutive frames)
     span = (min(frames), max(frames)) if frames else None
     chunk = [c for c in res.frame_list(every_sample=every_sample, frames=span) if float(c[0]) in want]
-    occ = _occluders(result_path, mtime, occlude_cache) if occlude_cache is not None else None
+    if occlude_stage is not None:  # (stage, tolerance): the meshes' z-buffer at each frame
+        occ = _stage_occluders(result_path, mtime, *occlude_stage, options["width"], options["height"])
+    else:
+        occ = _occluders(result_path, mtime, occlude_cache) if occlude_cache is not None else None
     written = render_frames(chunk, res.camera, out, occluders=occ, progress=False, **options)
     return {k: [os.path.basename(p) for p in v] for k, v in written.items()}
 
@@ -545,6 +558,8 @@ def render_result(
     every_sample: bool = False,
     formats=("png",),
     occlude_cache=None,
+    occlude_stage=None,
+    depth_tolerance: float | None = None,
     workers: int | None = None,
     scheduler: str | None = None,
     client=None,
@@ -568,6 +583,13 @@ def render_result(
     occlude_cache : path, "" or None
         Hide strokes behind the motion field of this cache ("" : the one the
         result was advected through; None: no occlusion).
+    occlude_stage : path or None
+        Hide strokes behind this USD stage's meshes instead (their z-buffer at each frame,
+        :func:`vdbflow.app.render.stage_occluders`); ``occlude_cache`` then only gives the depth
+        tolerance's voxel size.
+    depth_tolerance : float or None
+        With ``occlude_stage``: world units (None: ``margin_voxels`` voxel edges of the motion cache,
+        :func:`vdbflow.app.render.occlusion_tolerance`).
     loaded : AdvectResult or None
         ``result`` already loaded (saves reading it again here).
     options
@@ -597,9 +619,27 @@ def render_result(
         options["meters_per_unit"] = mpu if options.get("meters_per_unit") is None else options["meters_per_unit"]
         options["up_axis"] = up if options.get("up_axis") is None else options["up_axis"]
     fm = [f.strip().lower() for f in formats]
+    stage = None
+    if occlude_stage is not None:  # (the stage, the depth tolerance) for the tasks
+        from .render import DEPTH_TOLERANCE_VOXELS, occlusion_tolerance
+
+        margin = options.get("margin_voxels", DEPTH_TOLERANCE_VOXELS)
+        tol = occlusion_tolerance(res, tolerance=depth_tolerance, cache=occlude_cache or None, margin_voxels=margin)
+        stage = (os.path.abspath(os.fspath(occlude_stage)), tol)
 
     def occluders():
-        return res.occluders(occlude_cache or None) if occlude_cache is not None else None
+        from .render import result_occluders
+
+        if stage is None and occlude_cache is None:
+            return None
+        return result_occluders(
+            res,
+            stage=None if stage is None else stage[0],
+            cache=occlude_cache,
+            tolerance=None if stage is None else stage[1],
+            width=options["width"],
+            height=options["height"],
+        )
 
     with dask_client(workers=workers, scheduler=scheduler, client=client) as c:
         if c is None:
@@ -625,7 +665,7 @@ def render_result(
         parts = _chunks([float(f) for f, _, _ in chosen], n)
         task_opts = {k: v for k, v in options.items() if k not in ("preview", "usd_frames", "usd_velocities")}
         args = [
-            (result, os.path.abspath(out), part, every_sample, occlude_cache, dict(task_opts, formats=per_frame))
+            (result, os.path.abspath(out), part, every_sample, occlude_cache, dict(task_opts, formats=per_frame), stage)
             for part in parts
         ]
         futures = [c.submit(_render_task, *a, retries=2, pure=False) for a in args]

@@ -1,6 +1,7 @@
 """Rendering a clip to files: PNG/EXR frames, SVG, a USD curves layer and a preview.
 
-This module owns :func:`render_frames`, the clip writer: it draws each frame with
+This module owns :func:`render_frames`, the clip writer, and :func:`stage_occluders`, what hides
+strokes where the scene's stage is known (its meshes' z-buffer at each frame): it draws each frame with
 :mod:`vdbflow.draw.render` (display list, raster), writes the images through
 :mod:`vdbflow.adapters.oiio`, SVG through :mod:`vdbflow.draw.svg_out`, the curves layer
 through :mod:`vdbflow.adapters.usd.curves` and the contact sheet + GIF/MP4 preview
@@ -24,12 +25,13 @@ from ..core.files import replacing
 from ..core.progress import Progress
 from ..core.threads import one_blas_thread
 from ..draw.preview import Mp4Writer, contact_sheet_image, thumbnail, write_animation
+from ..draw.lift import DEPTH_TOLERANCE_VOXELS, DepthOccluder
 from ..draw.render import FORMATS, display_list, drawn_box, rasterize, srgb_to_linear
 from ..draw.svg_out import write_svg
 from ..io.folderlock import folder_lock
 from ..io.result import AdvectResult
 
-__all__ = ["render_frames", "write_contact_sheet"]
+__all__ = ["render_frames", "write_contact_sheet", "result_occluders", "stage_occluders", "occlusion_tolerance"]
 
 
 def write_contact_sheet(frames, path, **options) -> np.ndarray:
@@ -37,6 +39,87 @@ def write_contact_sheet(frames, path, **options) -> np.ndarray:
     sheet = contact_sheet_image(frames, **options)
     write_image(path, sheet.astype(np.float32) / 255.0)
     return sheet
+
+
+def occlusion_tolerance(result, *, tolerance=None, cache=None, margin_voxels: float = DEPTH_TOLERANCE_VOXELS) -> float:
+    """The depth tolerance of :func:`stage_occluders` (world units): ``tolerance`` if given, else
+    ``margin_voxels`` voxel edges of the motion cache (``cache`` or the one ``result`` was advected
+    through) -- the margin the voxel occluder leaves lines lifted onto the field."""
+    from ..core.errors import UsageError
+    from ..io.manifest import read_manifest
+
+    if tolerance is not None:
+        return float(tolerance)
+    folder = cache or result.cache
+    if not folder:
+        raise UsageError(
+            "occlusion by the stage's meshes needs a depth tolerance: this result records no motion "
+            "cache to take its voxel size from; give --depth-tolerance (world units) or --cache"
+        )
+    return float(margin_voxels) * float(read_manifest(folder, check_files=False).voxel_size)
+
+
+def stage_occluders(stage, camera, width: int, height: int, *, tolerance: float):
+    """``time -> DepthOccluder``: the z-buffer of every mesh of a USD stage at ``time`` (seconds), seen by
+    ``camera.at(time)`` at ``width x height`` -- the projection the strokes are drawn with -- for
+    :func:`render_frames`' ``occluders``.
+
+    The stage's time code is ``time * fps`` (its ``timeCodesPerSecond``); a time outside its animation
+    takes the first or last pose (held, as the stage's samples are).  One pose is rasterized per call
+    (:func:`vdbflow.export.motion2d.depth_buffer`) and the last one kept.
+
+    Parameters
+    ----------
+    stage : path or Usd.Stage
+    camera : Camera or CameraTrack
+    width, height : int
+    tolerance : float
+        World units; see :class:`~vdbflow.draw.lift.DepthOccluder`.
+    """
+    from ..adapters.usd.stage import stage_motion
+    from ..export.motion2d import depth_buffer
+    from .plate import stage_pose
+
+    motion = stage_motion(stage, prims=["/*"])
+    lo = min(p.time_range[0] for p in motion.prims)
+    hi = max(p.time_range[1] for p in motion.prims)
+    DepthOccluder(np.zeros((1, 1)), tolerance)  # the tolerance checked before any frame
+    memo: dict = {}
+
+    def at(time):
+        t = float(time)
+        occ = memo.get(t)
+        if occ is None:
+            tc = min(max(t * motion.fps, lo), hi)
+            cam = camera.at(t)
+            occ = DepthOccluder(depth_buffer(stage_pose(motion, tc), motion.triangles, cam, width, height), tolerance)
+            memo.clear()
+            memo[t] = occ
+        return occ
+
+    return at
+
+
+def result_occluders(
+    result,
+    *,
+    stage=None,
+    cache=None,
+    tolerance: float | None = None,
+    margin_voxels: float = DEPTH_TOLERANCE_VOXELS,
+    width: int | None = None,
+    height: int | None = None,
+):
+    """What hides an :class:`~vdbflow.io.result.AdvectResult`'s strokes, ``time -> occluder``: the
+    ``stage``'s meshes where it is given (:func:`stage_occluders` at ``width x height``, default the
+    result's canvas; ``tolerance`` by :func:`occlusion_tolerance`), else the motion field's voxels
+    (:meth:`AdvectResult.occluders` of ``cache``, default the one advected through)."""
+    if stage is None:
+        return result.occluders(cache or None)
+    w = int(round(result.image_size[0])) if width is None else int(width)
+    h = int(round(result.image_size[1])) if height is None else int(height)
+    tol = occlusion_tolerance(result, tolerance=tolerance, cache=cache, margin_voxels=margin_voxels)
+    return stage_occluders(stage, result.camera, w, h, tolerance=tol)
 
 
 def _load_plate(plate, width, height):
@@ -131,11 +214,11 @@ def render_frames(
     plate : path, ndarray or None
         Background plate for PNG/EXR.
     occluders : callable or None
-        ``occluders(time) -> SparseGrid or None``: the motion field at that
-        time, whose active voxels hide the parts of strokes behind them
-        (the character); see :func:`vdbflow.draw.lift.occluded`.
+        ``occluders(time) -> SparseGrid, DepthOccluder or None``: what hides the parts of strokes
+        behind the character at that time: the stage's meshes (:func:`stage_occluders`), or the motion
+        field's active voxels (:meth:`AdvectResult.occluders`, :func:`vdbflow.draw.lift.occluded`).
     margin_voxels : float
-        Self-occlusion margin for lines drawn on the field.
+        Self-occlusion margin for lines drawn on the field (the voxel occluder's).
     preview : {"gif", "mp4"}
         The animated preview's format.
     usd_frames : sequence of (frame, time, strokes), optional

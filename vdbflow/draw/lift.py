@@ -60,6 +60,9 @@ from ..core.strokes import Stroke, Stroke2D
 HINT_TOLERANCE = 0.2
 #: a point outside the carrying field moves along its ray by at most this fraction of its depth
 SNAP_TOLERANCE = 0.2
+#: a stroke sample less than this many voxel edges (of the motion cache) behind a mesh's visible
+#: surface is not hidden by it (:class:`DepthOccluder`'s default tolerance)
+DEPTH_TOLERANCE_VOXELS = 2.0
 
 __all__ = [
     "Lift",
@@ -71,6 +74,9 @@ __all__ = [
     "active_entries",
     "occluded",
     "occluding_voxels",
+    "DepthOccluder",
+    "depth_occluded",
+    "DEPTH_TOLERANCE_VOXELS",
     "ActiveSet",
 ]
 
@@ -395,6 +401,62 @@ def occluded(grid: SparseGrid | ActiveSet, camera, xyz_ws, *, margin_voxels: flo
         hid[test] = hit
     out[ok] = hid
     return out
+
+
+@dataclass(frozen=True, eq=False)
+class DepthOccluder:
+    """A z-buffer that hides what lies behind it: a stage's meshes at one time, seen by that time's camera.
+
+    Attributes
+    ----------
+    depth : ndarray of shape (H, W)
+        Planar depth (along the camera's axis, :meth:`Camera.world_to_pixel`'s) of the nearest
+        surface at each pixel's centre, ``inf`` where there is none
+        (:func:`vdbflow.export.motion2d.depth_buffer`).
+    tolerance : float
+        World units: a point less than this behind the surface at its pixel is not hidden (>= 0).
+        A line drawn on the character, lifted onto its motion field's first voxels and inset into
+        them, lies about on the surface; a contrail's first samples lie where the tip was.
+    """
+
+    depth: np.ndarray
+    tolerance: float
+
+    def __post_init__(self) -> None:
+        d = np.array(self.depth, dtype=np.float32)
+        if d.ndim != 2 or d.size == 0:
+            raise StrokeError(f"an occluding depth buffer must have shape (H, W), got {d.shape}")
+        t = float(self.tolerance)
+        if not (math.isfinite(t) and t >= 0):
+            raise StrokeError(f"the occlusion depth tolerance must be a number >= 0, got {self.tolerance!r}")
+        d.setflags(write=False)
+        object.__setattr__(self, "depth", d)
+        object.__setattr__(self, "tolerance", t)
+
+
+def depth_occluded(occluder: DepthOccluder, px, depth, width: float, height: float) -> np.ndarray:
+    """Which projected points lie behind an occluder's surface by more than its tolerance.
+
+    Parameters
+    ----------
+    occluder : DepthOccluder
+    px : ndarray of shape (N, 2)
+        Pixel positions on a ``width x height`` canvas (the occluder's buffer is scaled onto it; NaN
+        or outside it: not hidden).
+    depth : ndarray of shape (N,)
+        The points' planar depths (as :meth:`Camera.world_to_pixel` gives them).
+
+    Returns
+    -------
+    ndarray of shape (N,) bool
+    """
+    p = np.asarray(px, dtype=np.float64).reshape(-1, 2)
+    z = np.asarray(depth, dtype=np.float64).reshape(-1)
+    ok = np.all(np.isfinite(p), axis=1)
+    surface = np.full(len(p), np.inf)
+    surface[ok] = _sample_depth_image(occluder.depth, p[ok], (float(width), float(height)))
+    with np.errstate(invalid="ignore"):
+        return z > surface.astype(np.float64) + occluder.tolerance
 
 
 def _inset_hits(act: ActiveSet, o, d, t, inset: float) -> np.ndarray:

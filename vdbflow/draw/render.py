@@ -16,9 +16,11 @@ This module owns
   outline.  A stroke whose style has a ``profile`` (width and opacity along it,
   :class:`~vdbflow.core.strokes.StrokeStyle`) gets per-point widths and opacities at its
   samples' parameters, and its pieces merge whatever their widths.  Samples behind a pinhole camera's near plane are dropped, and so,
-  given an *occluder* (the motion field at that time), are samples hidden
-  behind its active voxels: a line that passes behind the character
-  disappears there and reappears where its advected control points take it
+  given an *occluder*, are samples hidden behind the character: behind the
+  stage's meshes (a :class:`~vdbflow.draw.lift.DepthOccluder`, their z-buffer at that
+  time) or, without a stage, behind the motion field's active voxels at that time; a
+  line that passes behind the character disappears there and reappears where its
+  advected control points take it
   (a visible piece beside a hidden one shorter than twice its stroke width
   is dropped: a speck the voxels cannot decide, which would flicker);
 * :func:`rasterize` -- the display list as a premultiplied RGBA float image
@@ -49,6 +51,7 @@ from ..core.errors import RenderError
 from ..core.grid import SparseGrid
 from ..core.limits import check_allocation
 from ..core.strokes import Stroke, StrokeStyle, strokes_over_time
+from .lift import DepthOccluder, depth_occluded, occluded, occluding_voxels
 
 __all__ = [
     "DrawItem",
@@ -203,8 +206,13 @@ def display_list(
         As for :func:`sample_stroke`.
     segment_samples : int
         Sample intervals per depth-sorted piece of an outline.
-    occluder, margin_voxels
-        Hide samples behind a motion field's active voxels (see :func:`sample_stroke`).
+    occluder : SparseGrid, ActiveSet, DepthOccluder or None
+        What hides samples: a motion field's active voxels (the character's own,
+        :func:`vdbflow.draw.lift.occluded`, with ``margin_voxels``), or a z-buffer of the scene's
+        meshes at this time and camera (:class:`vdbflow.draw.lift.DepthOccluder`: a sample more
+        than its tolerance behind the surface at its pixel); None: nothing.
+    margin_voxels : float
+        The voxels' self-occlusion margin (voxel edges).
     speck_widths : float
         With an occluder: a visible piece of a stroke next to a hidden one is dropped when it is
         shorter than this many of its stroke widths (a speck where the stroke slips out between
@@ -220,17 +228,15 @@ def display_list(
         raise RenderError(f"segment_samples must be >= 1, got {segment_samples!r}")
     pieces = []  # (depth, tie, stroke index, kind, polyline, seq, per-point (widths, opacities) or None)
     if isinstance(occluder, SparseGrid):  # the character's voxels, once a frame
-        from .lift import occluding_voxels
-
         occluder = occluding_voxels(occluder)
     for si, s in enumerate(strokes):
         u, px, z = sample_stroke(s, camera, width, height, per_span=per_span, tolerance=tolerance)
         valid = np.all(np.isfinite(px), axis=1)
         st = s.style
         hidden = np.zeros(len(u), bool)
-        if occluder is not None:
-            from .lift import occluded
-
+        if isinstance(occluder, DepthOccluder):
+            hidden = depth_occluded(occluder, px, z, width, height)
+        elif occluder is not None:
             hidden = occluded(occluder, camera, s.evaluate(u), margin_voxels=margin_voxels)
         # a fill cannot be cut by the silhouette: it is drawn whole unless all of it is hidden
         if s.closed and st.fill is not None and st.fill_opacity > 0 and valid.sum() >= 3 and not hidden[valid].all():

@@ -4,7 +4,8 @@ This module owns turning a sequence of rendered screen-space motion-vector
 images (the AOV Maya/Arnold, Houdini/Karma, Blender render for motion blur)
 into an ordinary vdbflow motion cache whose grids are *one voxel thick*
 (:func:`render_motion_vectors` makes such images, and a depth image, from
-a triangle mesh at two times, for tests and for the demo's comparison):
+a triangle mesh at two times, for tests and for the demo's comparison; :func:`depth_buffer`
+the depth image alone, the z-buffer that hides strokes behind a stage's meshes):
 pixel (column c, row r) of a ``W`` x ``H`` frame is voxel ``(c, H-1-r, 0)``
 on the transform ``world = index + (0.5, 0.5, 0)``, so world x, y are pixel
 units with y up and the image's top-left corner at ``(0, H)``.  The value is
@@ -46,6 +47,7 @@ from ..core.limits import check_allocation
 from ..core.transform import Transform
 
 __all__ = [
+    "depth_buffer",
     "find_frames",
     "motion_grid",
     "pixel_camera",
@@ -143,7 +145,7 @@ def pixel_camera(width: float, height: float) -> Camera:
 
 
 @numba.njit(cache=True)
-def _raster_mv(px0, z0, mv, tris, width, height, out_mv, out_z):
+def _raster_mv(px0, z0, mv, tris, width, height, perspective, out_mv, out_z):
     for t in range(tris.shape[0]):
         a, b, c = tris[t, 0], tris[t, 1], tris[t, 2]
         if not (z0[a] > 0 and z0[b] > 0 and z0[c] > 0):
@@ -168,14 +170,19 @@ def _raster_mv(px0, z0, mv, tris, width, height, out_mv, out_z):
                 wc = 1.0 - wa - wb
                 if wa < 0 or wb < 0 or wc < 0:
                     continue
-                # perspective-correct interpolation: attributes / z are linear in screen space
-                iz = wa * ia + wb * ib + wc * ic
-                z = 1.0 / iz
+                if perspective:
+                    # perspective-correct interpolation: attributes / z are linear in screen space
+                    iz = wa * ia + wb * ib + wc * ic
+                    z = 1.0 / iz
+                    ga, gb, gc, scale = wa * ia, wb * ib, wc * ic, z
+                else:  # orthographic: depth and attributes are linear in screen space
+                    z = wa * z0[a] + wb * z0[b] + wc * z0[c]
+                    ga, gb, gc, scale = wa, wb, wc, 1.0
                 if z >= out_z[y, x]:
                     continue
                 out_z[y, x] = z
                 for k in range(2):
-                    out_mv[y, x, k] = (wa * ia * mv[a, k] + wb * ib * mv[b, k] + wc * ic * mv[c, k]) * z
+                    out_mv[y, x, k] = (ga * mv[a, k] + gb * mv[b, k] + gc * mv[c, k]) * scale
 
 
 def render_motion_vectors(points0_ws, points1_ws, triangles, camera0, camera1, width: int, height: int):
@@ -203,15 +210,62 @@ def render_motion_vectors(points0_ws, points1_ws, triangles, camera0, camera1, w
     tri = np.ascontiguousarray(triangles, dtype=np.int64)
     if p0.shape != p1.shape or p0.ndim != 2 or p0.shape[1] != 3:
         raise SequenceError(f"point arrays have shapes {p0.shape} and {p1.shape}, expected equal (P, 3)")
-    if tri.ndim != 2 or tri.shape[1] != 3 or (tri.size and (tri.min() < 0 or tri.max() >= len(p0))):
-        raise SequenceError("triangles must be (T, 3) indices into the points")
+    _check_triangles(tri, len(p0))
     w, h = int(width), int(height)
-    check_allocation(w * h * 16, f"a {w} x {h} motion-vector image")
     px0, z0 = camera0.world_to_pixel(p0, w, h)
     px1, _ = camera1.world_to_pixel(p1, w, h)
     mv = px1 - px0
     mv[:, 1] = -mv[:, 1]  # y up
+    return _rasterized(px0, z0, mv, tri, w, h, camera0.projection == "perspective")
+
+
+def _check_triangles(tri: np.ndarray, n_points: int) -> None:
+    if tri.ndim != 2 or tri.shape[1] != 3 or (tri.size and (tri.min() < 0 or tri.max() >= n_points)):
+        raise SequenceError("triangles must be (T, 3) indices into the points")
+
+
+def _rasterized(px, z, mv, tri, w: int, h: int, perspective: bool):
+    check_allocation(w * h * 16, f"a {w} x {h} motion-vector image")
     out_mv = np.zeros((h, w, 2), np.float64)
     out_z = np.full((h, w), np.inf)
-    _raster_mv(np.ascontiguousarray(px0), np.ascontiguousarray(z0), np.ascontiguousarray(mv), tri, w, h, out_mv, out_z)
+    _raster_mv(
+        np.ascontiguousarray(px),
+        np.ascontiguousarray(z),
+        np.ascontiguousarray(mv),
+        tri,
+        w,
+        h,
+        bool(perspective),
+        out_mv,
+        out_z,
+    )
     return out_mv.astype(np.float32), out_z.astype(np.float32)
+
+
+def depth_buffer(points_ws, triangles, camera, width: int, height: int) -> np.ndarray:
+    """The z-buffer of a triangle mesh: :func:`render_motion_vectors`' depth AOV of one pose.
+
+    The depth is that of :meth:`Camera.world_to_pixel` (planar: along the camera's axis), so a
+    point projected the same way compares with it directly; pixel (column c, row r) covers
+    ``[c, c + 1) x [r, r + 1)`` of the image and holds the nearest surface at its centre.
+
+    Parameters
+    ----------
+    points_ws : ndarray of shape (P, 3)
+    triangles : ndarray of shape (T, 3) int
+    camera : Camera
+    width, height : int
+
+    Returns
+    -------
+    ndarray of shape (height, width) float32
+        ``inf`` where no triangle is (nor one with a vertex behind the camera).
+    """
+    p = np.asarray(points_ws, dtype=np.float64)
+    tri = np.ascontiguousarray(triangles, dtype=np.int64)
+    if p.ndim != 2 or p.shape[1] != 3:
+        raise SequenceError(f"points have shape {p.shape}, expected (P, 3)")
+    _check_triangles(tri, len(p))
+    w, h = int(width), int(height)
+    px, z = camera.world_to_pixel(p, w, h)
+    return _rasterized(px, z, np.zeros((len(p), 2)), tri, w, h, camera.projection == "perspective")[1]

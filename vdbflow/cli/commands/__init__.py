@@ -67,6 +67,17 @@ def add_stage_metrics(p: argparse.ArgumentParser, *, default: str) -> None:
     p.add_argument("--up-axis", choices=("Y", "Z"), help=f"the scene's up axis, USD upAxis (default: {default})")
 
 
+def add_depth_tolerance(p: argparse.ArgumentParser) -> None:
+    """``--depth-tolerance WORLD``: how far behind the stage's meshes a line may lie and stay drawn."""
+    p.add_argument(
+        "--depth-tolerance",
+        type=float,
+        metavar="WORLD",
+        help="with --occlude and --stage: a line less than this (world units) behind the meshes' visible "
+        "surface is not hidden by them (default: --occlusion-margin voxel edges of the motion cache)",
+    )
+
+
 def add_dask(p: argparse.ArgumentParser) -> None:
     """``--workers N`` / ``--scheduler ADDRESS``: run the work as Dask tasks (default: in this process)."""
     g = p.add_mutually_exclusive_group()

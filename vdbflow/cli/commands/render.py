@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from . import FRAMES_HELP, add_dask, add_progress, add_stage_metrics, frames, progress_of
+from . import FRAMES_HELP, add_dask, add_depth_tolerance, add_progress, add_stage_metrics, frames, progress_of
 
 HELP = "render an advection result (.npz) as PNG/EXR/SVG frames, a USD curves layer and a preview"
 
@@ -69,11 +69,19 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--cache", metavar="CACHE", help="motion cache for --occlude (default: the one advected through)")
     p.add_argument(
+        "--stage",
+        metavar="SCENE.usd",
+        help="with --occlude: hide the parts of strokes behind this USD stage's meshes (their z-buffer at "
+        "each frame, seen by the result's camera) instead of behind the field's voxels",
+    )
+    add_depth_tolerance(p)
+    p.add_argument(
         "--occlusion-margin",
         type=float,
         default=2.0,
         metavar="VOXELS",
-        help="lines closer than this to the field's surface are not hidden by it (default 2)",
+        help="lines closer than this to the field's surface are not hidden by it (default 2); with --stage, "
+        "the default depth tolerance in voxel edges of the motion cache",
     )
     p.add_argument("--preview", choices=("gif", "mp4"), default="gif", help="animated preview format (default gif)")
     p.add_argument("--prefix", default="strokes", help="file name prefix (default 'strokes')")
@@ -84,8 +92,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args) -> int:
     from ...app.distributed import chosen_frames, render_result
+    from ...core.errors import UsageError
     from ...io.result import load_result
 
+    if (args.stage or args.depth_tolerance is not None) and not args.occlude:
+        raise UsageError("--stage and --depth-tolerance say what --occlude hides strokes behind: add --occlude")
     res = load_result(args.result)
     w, h = args.size or (int(round(res.image_size[0])), int(round(res.image_size[1])))
     formats = [f for f in args.formats.split(",") if f.strip()]
@@ -104,6 +115,8 @@ def run(args) -> int:
         prefix=args.prefix,
         progress=progress_of(args),
         occlude_cache=(args.cache or "") if args.occlude else None,
+        occlude_stage=args.stage if args.occlude else None,
+        depth_tolerance=args.depth_tolerance,
         margin_voxels=args.occlusion_margin,
         preview=args.preview,
         usd_frames=usd_frames,

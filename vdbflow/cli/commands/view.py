@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from . import add_depth_tolerance
+
 HELP = "write a self-contained HTML page to scrub a result: slider, play, plates, onion skins, toggles, plots"
 
 
@@ -21,16 +23,25 @@ def add_arguments(p) -> None:
         metavar="PX",
         help="curve sampling tolerance in pixels, as for `vdbflow render` (default 0.25)",
     )
-    p.add_argument("--occlude", action="store_true", help="hide strokes behind the character, as `render --occlude`")
+    p.add_argument(
+        "--occlude",
+        action="store_true",
+        help="hide strokes behind the character, as `render --occlude`: behind the meshes of --stage if it is "
+        "given, else behind the field's voxels",
+    )
     p.add_argument("--cache", metavar="CACHE", help="motion cache for --occlude (default: the one advected through)")
+    add_depth_tolerance(p)
 
 
 def run(args) -> int:
+    from ...app.render import result_occluders
     from ...app.view import write_view
     from ...io.result import load_result
 
     res = load_result(args.result)
-    occ = res.occluders(args.cache) if args.occlude else None
+    occ = None
+    if args.occlude:
+        occ = result_occluders(res, stage=args.stage, cache=args.cache, tolerance=args.depth_tolerance)
     path = write_view(
         res,
         args.out,
