@@ -3,7 +3,9 @@
     .venv/bin/python benchmarks/bench_occlusion.py [--demo DIR] [--frames 1:144] [--rounds 1]
 
 ``DIR`` is what ``vdbflow demo --out DIR`` wrote (its ``result.npz``, ``cache/`` and ``scene/*.usd*``;
-the wasp's ``wasp.usdc``).
+the wasp's ``wasp.usdc``); by default ``benchmarks/build/occlusion_demo``, where the quick demo
+(``vdbflow demo --quick``) is run first if it is not there.  The figures quoted in
+docs/rendering.md are the full flap demo's (``--demo`` a ``vdbflow demo`` output).
 At every whole frame, the strokes are drawn as ``vdbflow render --occlude`` draws them, once hidden by
 the voxels (``AdvectResult.occluders``: the grid nearest the frame, its halo eroded) and once by the
 stage's meshes (:func:`vdbflow.app.render.stage_occluders`: their z-buffer at the frame, tolerance 2
@@ -46,11 +48,19 @@ def hidden_lengths(u, px, hidden, anchor_at_start: bool) -> tuple[float, float]:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--demo", default="/tmp/lead_demo")
+    ap.add_argument("--demo", default=None)
     ap.add_argument("--stage", default=None, help="the stage (default: DIR/scene/*.usd* or DIR/*.usd*)")
     ap.add_argument("--frames", default=None, help="first:last (default: all)")
     ap.add_argument("--rounds", type=int, default=1)
     args = ap.parse_args(argv)
+    if args.demo is None:
+        args.demo = os.path.join(os.path.dirname(os.path.abspath(__file__)), "build", "occlusion_demo")
+        if not os.path.exists(os.path.join(args.demo, "result.npz")):
+            from vdbflow.cli import main as vdbflow
+
+            print(f"the quick demo into {args.demo} first", flush=True)
+            if vdbflow(["demo", "--quick", "--out", args.demo, "--quiet"]):
+                return 1
     res = load_result(os.path.join(args.demo, "result.npz"))
     stages = [args.stage] if args.stage else sorted(glob.glob(os.path.join(args.demo, "scene", "*.usd*")))
     stages = stages or sorted(glob.glob(os.path.join(args.demo, "*.usd*")))

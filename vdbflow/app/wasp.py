@@ -11,7 +11,7 @@ run on a character that arrives as glTF:
    ``Wing.L_end`` / ``Wing.R_end``), emitted from its start (the tip; ``Emission("start")``, as the
    bird's keys' ``data-emit="start"``), and advected as the bird's are
    (:func:`vdbflow.app.advect.advect_keyframe`, through the history window by RK4);
-4. frames (PNG and a GIF preview) and the coherence measures of :mod:`vdbflow.app.metrics`, the same
+4. frames (PNG and a GIF preview; strokes hidden behind the wasp's meshes) and the coherence measures of :mod:`vdbflow.app.metrics`, the same
    the bird demo reports: arc-length ratio, cusps, and the trail distance to the wing tip's own path.
 
 Everything is written under ``out``; ``summary.json`` holds the settings, the counts and the measures.
@@ -99,7 +99,7 @@ def run_wasp_demo(out="demo_wasp", *, settings: WaspSettings | None = None, quie
     from ..app.metrics import result_metrics
     from ..io.result import save_result
     from .advect import advect_keyframe
-    from .render import render_frames
+    from .render import render_frames, result_occluders
 
     st = settings or WaspSettings()
     if not (2 <= st.key_frame - st.trail_frames and st.key_frame < st.frames):
@@ -168,7 +168,9 @@ def run_wasp_demo(out="demo_wasp", *, settings: WaspSettings | None = None, quie
         window=Window(HistoryWindow(), window_from=float(max(1, st.key_frame - st.trail_frames))),
     )
     save_result(out / "result.npz", res)
-    written = render_frames(res, out_dir=out / "frames", formats=("png", "preview"), progress=not quiet)
+    # hidden behind the wasp's own meshes (their z-buffer at each frame), as the bird's demo renders
+    occ = result_occluders(res, stage=scene)
+    written = render_frames(res, out_dir=out / "frames", formats=("png", "preview"), progress=not quiet, occluders=occ)
     # the tips in the result's time: the cache's seconds are the stage's time codes (frame f at f / FPS)
     emitters = {name: (frames_t / FPS, tips[name]) for name in TIPS}
     drawing = {s.name: s.evaluate(s.sample_params(32)) for s in strokes}
