@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from vdbflow import HistoryWindow, SparseGrid, Transform
+from vdbflow.core.grid import keys_to_leaf
 from vdbflow.field import lazy
 from vdbflow.field.frames import Frame
 from vdbflow.field.sequence import MotionSequence, advect_sequence, start_window
@@ -262,3 +263,45 @@ def test_a_leaf_s_history_in_one_pass_is_the_chain_of_merges(tmp_path, rng, max_
                 np.testing.assert_array_equal(getattr(got.grid, a), getattr(ref.grid, a))
             np.testing.assert_array_equal(got.ages[got.grid.leaf_masks], ref.ages[ref.grid.leaf_masks])
             assert got.time == ref.time
+
+
+@pytest.mark.parametrize("max_age, frame", [(4, None), (9, "turning"), (None, "turning")])
+def test_an_interval_s_fields_bring_the_leaves_out_of_reach_up_to_date_bit_for_bit(tmp_path, rng, max_age, frame):
+    from vdbflow.field._kernels import sample3_many
+    from vdbflow.field.frames import frame_relative
+    from vdbflow.field.sampling import sampler_index
+
+    times = np.arange(S) / FPS
+    grids = _grids(rng)
+    whole, indexed = _with_history(tmp_path, grids, times)
+    fr = None if frame is None else Frame.from_callable(_turning, name="turning")
+    win = HistoryWindow(max_age=max_age)
+    chain = list(range(2, S))
+    lw = lazy.LazyWindow(indexed, win, fr, fr is not None, chain)
+    states, state = [], None
+    for k in chain:
+        g = grids[k] if fr is None else frame_relative(grids[k], fr, float(times[k]))
+        state = win.merge(state, g, time=float(times[k]), frame=fr)
+        states.append(state)
+    keys = lazy.dilate(lazy._keys_of(states[3].grid), 1)
+    held = lw.held_at(keys, 3)
+    # a third of the leaves sampled at 5, all of them at 21 (the others merged 18 times at once), then
+    # half of them at 22, from the window at 22 that 21's second field kept (advance)
+    for p, sub in ((5, keys[::3]), (21, keys), (22, keys[1::2])):
+        before = held.at[lazy._positions(held.keys, sub)].copy()
+        fa, fb, speed = lw.fields(held, sub, p, True)
+        assert np.all(held.at[lazy._positions(held.keys, sub)] == p)
+        assert np.all(before == 22) if p == 22 else before.min() < p
+        lw.advance(held)
+        ijk = keys_to_leaf(sub) * 8
+        pts = (ijk[rng.integers(0, len(sub), 400)] + rng.uniform(-0.5, 8.5, (400, 3))).astype(np.float64)
+        for f, st in ((fa, states[p]), (fb, states[p + 1])):
+            ref = lazy.restrict(st, sub).grid
+            got, want = np.empty((400, 3)), np.empty((400, 3))
+            gi, wi = np.zeros(400, np.bool_), np.zeros(400, np.bool_)
+            sample3_many(f, pts, 1, got, gi)
+            sample3_many(sampler_index(ref).field, pts, 1, want, wi)
+            np.testing.assert_array_equal(got, want)
+            np.testing.assert_array_equal(gi, wi)
+            assert wi.mean() > 0.05 and np.abs(want).max() > 1.0  # the field is there
+        assert speed == lazy.max_speed(lazy.restrict(states[p], sub).grid, lazy.restrict(states[p + 1], sub).grid)

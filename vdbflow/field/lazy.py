@@ -31,8 +31,14 @@ import numpy as np
 
 from ..core.arrays import frozen
 from ..core.grid import SparseGrid, keys_to_leaf, leaf_keys
+from . import window as _window
+from ._kernels import PAD
 from .frames import frame_relative
-from .window import HistoryWindow, WindowState, history_kernel, step_kernel
+from .sampling import atlas_field
+from .window import HistoryWindow, WindowState, history_kernel, interval_kernel, rebase_map
+
+if _window._PAD != PAD:  # pragma: no cover
+    raise ImportError("the window's padded-atlas rows differ from the sampler's PAD")
 
 __all__ = ["LazyWindow", "applies"]
 
@@ -88,7 +94,14 @@ class LazyWindow:
         }
         self._bg = [np.asarray(g["background"], self.hist.values.dtype) for g in self.hist.meta["grids"]]
         self.growths = 0  # times the held set grew (each merges the new leaves' history)
+        h = self.hist
+        C = int(h.meta["components"])
+        self._ikeys = np.asarray(h.keys)
+        self._ivals = np.asarray(h.values).reshape(-1, 512, C)
+        self._imsk = np.asarray(h.masks).reshape(-1, 512)
+        self._chain = np.asarray(self.chain, np.int64)
         self._frame_terms: dict = {}
+        self._next = None  # what the last fields() merged at p + 1, for advance()
 
     # -- grids and states at the held leaves ----------------------------------------------------
     def grid(self, k: int, keys: np.ndarray) -> SparseGrid:
@@ -129,26 +142,52 @@ class LazyWindow:
         return self._history(keys, 0 if age is None else max(0, p - age), p)
 
     def _terms(self, q: int, C: int):
-        """What merge ``q`` of the chain does besides its voxels (kept per position): how its grid
-        is made relative to the frame (mode, ``Vi``, ``vo``, the in-leaf offsets' term) and its
-        re-basing map (zeros at the chain's start)."""
-        got = self._frame_terms.get(q)
-        if got is None:
-            ts, tr, k = self.seq.times, self.seq.transform, self.chain[q]
+        """What merge ``q`` of the chain does besides its voxels: how its grid is made relative to
+        the frame (mode, ``Vi``, ``vo``, the in-leaf offsets' term) and its re-basing map (zeros at
+        the chain's start), from :meth:`_all_terms`."""
+        t = self._all_terms(C)
+        return t["mode"][q], t["Vi"][q], t["vo"][q], t["off"][q], t["rel"][q], t["do_rel"][q]
+
+    def _all_terms(self, C: int) -> dict:
+        """:meth:`_terms` of every position of the chain, made once: one velocity matrix per
+        position (a merge's re-basing map takes the one before it and its own)."""
+        got = self._frame_terms.get(C)
+        if got is not None:
+            return got
+        ts, tr, Q = self.seq.times, self.seq.transform, len(self.chain)
+        mode = np.zeros(Q, np.int8)
+        Vi = np.zeros((Q, 3, 3))
+        vo = np.zeros((Q, 3))
+        off = np.zeros((Q, 512, 3))
+        rel = np.zeros((Q, 3, 4))
+        D = [None] * Q
+        rebase = self.window.anchor == "world" and self.fr is not None and C == 3
+        for q, k in enumerate(self.chain):
             t = float(ts[k])
-            mode, Vi, vo, off = 0, np.zeros((3, 3)), np.zeros(3), np.zeros((512, 3))
+            if self.fr is not None and ((self.relative and C == 3) or rebase):
+                D[q] = self.fr.velocity_matrix(t, side=0)
             if self.relative and C == 3:  # as frame_relative computes it
-                D = self.fr.velocity_matrix(t, side=0)
-                Vi = D[:3, :3] @ tr.linear
-                vo = D[:3, :3] @ tr.translation + D[:3, 3]
-                mode = 1 if not np.any(Vi) else 2
-                if mode == 2:
-                    off = (_OFFSETS @ Vi.T).reshape(512, 3)
-            rel = np.zeros((3, 4))
-            if q:  # from the time of the merge before it
-                rel = self.window._rebase(_Time(float(ts[self.chain[q - 1]])), _Grid(C, tr), t, self.fr)
-            got = self._frame_terms[q] = (mode, Vi, vo, off, rel, C == 3 and bool(np.any(rel != 0.0)))
+                Vi[q] = D[q][:3, :3] @ tr.linear
+                vo[q] = D[q][:3, :3] @ tr.translation + D[q][:3, 3]
+                mode[q] = 1 if not np.any(Vi[q]) else 2
+                if mode[q] == 2:
+                    off[q] = (_OFFSETS @ Vi[q].T).reshape(512, 3)
+            if q and rebase:  # from the time of the merge before it (HistoryWindow._rebase)
+                rel[q] = rebase_map(D[q - 1], D[q], tr)
+        do_rel = np.array([C == 3 and bool(np.any(r != 0.0)) for r in rel], np.bool_)
+        got = self._frame_terms[C] = dict(mode=mode, Vi=Vi, vo=vo, off=off, rel=rel, do_rel=do_rel)
         return got
+
+    def _bases(self, org: np.ndarray, q0: int, q1: int) -> np.ndarray:
+        """(q1 - q0 + 1, n, 3): ``org`` (n, 3) float64 leaf origins' frame-relative base at the chain
+        positions ``q0 .. q1``, as :func:`~vdbflow.field.frames.frame_relative` computes it (one
+        matrix product per position; two rows at least, as a grid's many leaves take the same BLAS
+        path: a single row's product rounds differently)."""
+        t = self._all_terms(3)
+        n = len(org)
+        o = org if n >= 2 else np.concatenate([org, np.zeros((2 - n, 3))])
+        b = np.matmul(o[None], t["Vi"][q0 : q1 + 1].transpose(0, 2, 1)) + t["vo"][q0 : q1 + 1, None, :]
+        return np.ascontiguousarray(b[:, :n])
 
     def _history(self, keys: np.ndarray, p0: int, p: int) -> "Held":
         """:meth:`history` in one pass (:func:`vdbflow.field.window.history_kernel`) over the grids
@@ -162,16 +201,10 @@ class LazyWindow:
         vals = np.ascontiguousarray(h.values[rows]).reshape(len(rows), 512, C)
         msk = np.ascontiguousarray(h.masks[rows]).reshape(len(rows), 512)
         org = (keys_to_leaf(keys) << 3).astype(np.int32)
-        mode = np.zeros(Q, np.int8)
-        vo = np.zeros((Q, 3))
-        base = np.zeros((Q, n, 3))
-        off = np.zeros((Q, 512, 3))
-        rel = np.zeros((Q, 3, 4))
-        do_rel = np.zeros(Q, np.bool_)
-        for qi in range(Q):
-            mode[qi], Vi, vo[qi], off[qi], rel[qi], do_rel[qi] = self._terms(p0 + qi, C)
-            if mode[qi] == 2:  # as frame_relative computes it
-                base[qi] = org.astype(np.float64) @ Vi.T + vo[qi]
+        t = self._all_terms(C)
+        mode, vo, off = t["mode"][p0 : p + 1], t["vo"][p0 : p + 1], t["off"][p0 : p + 1]
+        rel, do_rel = t["rel"][p0 : p + 1], t["do_rel"][p0 : p + 1]
+        base = self._bases(org.astype(np.float64), p0, p) if np.any(mode == 2) else np.zeros((Q, n, 3))
         out_val = np.empty((n * 512, C), h.values.dtype)
         out_msk = np.empty(n * 512, np.bool_)
         out_age = np.empty(n * 512, np.int32)
@@ -181,51 +214,54 @@ class LazyWindow:
         msk = out_msk.reshape(n, 512)
         return Held(keys, org, out_val.reshape(n, 512, C), msk, out_age.reshape(n, 512), msk.any(axis=1), p)
 
-    def step(self, held: "Held") -> "Held":
-        """``held`` merged with the chain's next grid (:func:`vdbflow.field.window.step_kernel`)."""
-        h, p = self.hist, held.p + 1
-        k = self.chain[p]
-        mine = h.substep_keys(k)
-        n = len(held.keys)
-        rows = np.full(n, -1, np.int64)
-        got = np.zeros(0, np.int64)
-        if len(mine) and n:
-            pos = np.minimum(np.searchsorted(mine, held.keys), len(mine) - 1)
-            hit = np.nonzero(mine[pos] == held.keys)[0]
-            rows[hit] = np.arange(len(hit))
-            got = pos[hit] + int(h.starts[k])
-        C = held.val.shape[2]
-        vals = np.ascontiguousarray(h.values[got]).reshape(len(got), 512, C)
-        msk = np.ascontiguousarray(h.masks[got]).reshape(len(got), 512)
-        mode, Vi, vo, off, rel, do_rel = self._terms(p, C)
-        base = held.org.astype(np.float64) @ Vi.T + vo if mode == 2 else np.zeros((n, 3))
-        out_val = np.zeros((n * 512, C), held.val.dtype)
-        out_msk = np.zeros(n * 512, np.bool_)
-        out_age = np.zeros(n * 512, np.int32)
-        out_act = np.zeros(n, np.bool_)
-        step_kernel(
-            held.val.reshape(-1, C),
-            held.msk.reshape(-1),
-            held.age.reshape(-1),
-            held.act,
-            rows,
-            vals,
-            msk,
-            mode,
-            vo,
-            base,
-            off,
-            rel,
-            do_rel,
+    def fields(self, held: "Held", need: np.ndarray, p: int, nxt: bool):
+        """The sampler's field tuples of one interval (:func:`vdbflow.field.window.interval_kernel`):
+        the window at chain position ``p`` at the leaves ``need`` (sorted, all held), and at ``p + 1``
+        when ``nxt`` (else the first again), with the largest speed of their active voxels (a bound
+        of every sample, as :func:`max_speed`).  The held leaves of ``need`` are brought to ``p``."""
+        h = self.hist
+        sel = _positions(held.keys, need)
+        if len(sel) != len(need):
+            raise AssertionError("the lazy window's reach is not held")
+        m, C = len(sel), held.val.shape[2]
+        t = self._all_terms(C)
+        hi = p + 1 if nxt else p
+        lo = min(int(held.at[sel].min()) + 1, hi) if m else hi
+        if m and np.any(t["mode"][lo : hi + 1] == 2):
+            base = self._bases(held.forg[sel], lo, hi)
+        else:
+            base = np.zeros((hi - lo + 1, m, 3))
+        nval = np.empty((m if nxt else 0, 512, C), held.val.dtype)
+        nmsk = np.empty((m if nxt else 0, 512), np.bool_)
+        nage = np.empty((m if nxt else 0, 512), np.int32)
+        nact = np.zeros(m if nxt else 0, np.bool_)
+        pa_val = np.empty((m * PAD, C), held.val.dtype)
+        pa_msk = np.empty(m * PAD, np.bool_)
+        pb_val = np.empty((m * PAD if nxt else 0, C), held.val.dtype)
+        pb_msk = np.empty(m * PAD if nxt else 0, np.bool_)
+        best = interval_kernel(
+            held.keys, held.val, held.msk, held.age, held.act, held.at, sel, p, nxt, lo, base,
+            self._ikeys, h.starts, self._ivals, self._imsk, self._chain,
+            t["mode"], t["vo"], t["off"], t["rel"], t["do_rel"],
             -1 if self.window.max_age is None else int(self.window.max_age),
-            held.org.astype(np.float64),
-            out_val,
-            out_msk,
-            out_age,
-            out_act,
-        )
-        m, a = out_msk.reshape(n, 512), out_age.reshape(n, 512)
-        return Held(held.keys, held.org, out_val.reshape(n, 512, C), m, a, out_act, p)
+            held.forg, nval, nmsk, nage, nact, pa_val, pa_msk, pb_val, pb_msk,
+        )  # fmt: skip
+        held.p = p
+        self._next = (held, sel, nval, nmsk, nage, nact, p + 1) if nxt else None
+        org = held.org[sel]
+        name = self._attrs["name"]
+        fa = atlas_field(name, org, pa_val, pa_msk, self._bg[self.chain[p]])
+        fb = atlas_field(name, org, pb_val, pb_msk, self._bg[self.chain[p + 1]]) if nxt else fa
+        return fa, fb, float(np.sqrt(best) * (1.0 + 1e-12))
+
+    def advance(self, held: "Held") -> None:
+        """Keep the window at ``p + 1`` that the last :meth:`fields` of ``held`` merged for its
+        second field: its leaves are at the next interval's position without merging it again."""
+        got, self._next = self._next, None
+        if got is None or got[0] is not held:
+            return
+        _, sel, nval, nmsk, nage, nact, q = got
+        held.val[sel], held.msk[sel], held.age[sel], held.act[sel], held.at[sel] = nval, nmsk, nage, nact, q
 
     def field(self, held: "Held", need: np.ndarray) -> SparseGrid:
         """The window's grid at the held leaves of ``need`` that it has (sorted by key)."""
@@ -264,14 +300,18 @@ class LazyWindow:
 
 
 class Held:
-    """The window at chain position ``p`` at a sorted set of leaves, dense: per leaf its values
-    (n, 512, C), active mask and ages (n, 512), and whether the window has the leaf (``pres``:
-    one of its voxels is active, or the chain's first grid has it)."""
+    """The window at a sorted set of leaves, dense: per leaf its values (n, 512, C), active mask
+    and ages (n, 512), whether the window has the leaf (``pres``: one of its voxels is active, or
+    the chain's first grid has it) and the chain position ``at`` (n,) it is merged up to (``p`` when
+    made; :meth:`LazyWindow.fields` brings the leaves it samples to its interval's position, which
+    ``p`` then holds: a leaf out of reach is not merged until it is in reach again)."""
 
-    def __init__(self, keys, org, val, msk, age, pres, p: int, act=None):
+    def __init__(self, keys, org, val, msk, age, pres, p: int, act=None, at=None):
         self.keys, self.org, self.val, self.msk, self.age, self.pres, self.p = keys, org, val, msk, age, pres, p
         #: whether each leaf has an active voxel (``pres`` but at the chain's first grid)
-        self.act = pres if act is None else act
+        self.act = np.array(pres if act is None else act, np.bool_)
+        self.at = np.full(len(keys), p, np.int64) if at is None else at
+        self.forg = org.astype(np.float64)
 
     @classmethod
     def of(cls, lw: LazyWindow, state: WindowState, keys: np.ndarray, p: int) -> "Held":
@@ -294,7 +334,7 @@ class Held:
 
     def take(self, sel) -> "Held":
         k, o, v, m, a = self.keys[sel], self.org[sel], self.val[sel], self.msk[sel], self.age[sel]
-        return Held(k, o, v, m, a, self.pres[sel], self.p, self.act[sel])
+        return Held(k, o, v, m, a, self.pres[sel], self.p, self.act[sel], self.at[sel])
 
     def joined(self, other: "Held") -> "Held":
         """Two sets of leaves at one position as one (their keys are disjoint)."""
@@ -312,6 +352,7 @@ class Held:
             cat(self.pres, other.pres),
             self.p,
             cat(self.act, other.act),
+            cat(self.at, other.at),
         )
 
     def state(self, lw: LazyWindow) -> WindowState:

@@ -84,15 +84,15 @@ _tables: dict = {}
 _TABLES = 4
 
 
-def _build_table(grid: SparseGrid, levels: dict, L: int, T: int) -> np.ndarray:
-    """The lookup table of ``grid``'s leaves and tiles (``levels``: shift -> (coords, codes))."""
+def _build_table(name: str, levels: dict, L: int, T: int) -> np.ndarray:
+    """The lookup table of grid ``name``'s leaves and tiles (``levels``: shift -> (coords, codes))."""
     from ..core.grid import leaf_keys
 
     used = [(shift, levels[shift]) for shift in sorted(levels) if levels[shift][0] or shift == 3]
     header = 3 + 3 * len(used)
     sizes_l = [_table_size(sum(len(c) for c in coords)) for _s, (coords, _v) in used]
     total = header + 2 * sum(sizes_l)
-    check_allocation(total * 8, f"the sampler index of grid {grid.name!r}")
+    check_allocation(total * 8, f"the sampler index of grid {name!r}")
     table = np.full(total, EMPTY, np.int64)
     table[0] = len(used)
     table[1] = L * PAD
@@ -105,6 +105,33 @@ def _build_table(grid: SparseGrid, levels: dict, L: int, T: int) -> np.ndarray:
             build_table(leaf_keys(c), np.concatenate(codes).astype(np.int64), table, off, size)
         off += 2 * size
     return table
+
+
+def _leaf_table(name: str, leaf_origins: np.ndarray, levels: dict | None = None) -> np.ndarray:
+    """The lookup table of a grid without tiles, leaf ``n`` at ``leaf_origins[n]``: the last few
+    are kept (the history window's grids of consecutive intervals mostly hold the same leaves)."""
+    org = np.ascontiguousarray(leaf_origins, dtype=np.int64)
+    memo_key = org.tobytes()
+    with _cache_lock:
+        table = _tables.get(memo_key)
+    if table is None:
+        if levels is None:
+            levels = {3: ([org >> 3], [np.arange(len(org), dtype=np.int64)]) if len(org) else ([], [])}
+        table = _build_table(name, levels, len(org), 0)
+        with _cache_lock:
+            if len(_tables) >= _TABLES:
+                _tables.pop(next(iter(_tables)))
+            _tables[memo_key] = readonly_view(table)
+    return table
+
+
+def atlas_field(name: str, leaf_origins: np.ndarray, pvals: np.ndarray, pmask: np.ndarray, background) -> tuple:
+    """The kernel field tuple (:attr:`SamplerIndex.field`) of a grid without tiles whose padded atlas
+    ``pvals`` (L*PAD, C) / ``pmask`` (L*PAD,) its caller filled (leaf ``n`` at ``leaf_origins[n]``,
+    the faces as :func:`~vdbflow.field._kernels.pad_leaves` fills them), with ``background`` (C,)."""
+    table = _leaf_table(name, leaf_origins)
+    extra = np.asarray(background, dtype=pvals.dtype).reshape(1, pvals.shape[1])
+    return tuple(readonly_view(a) for a in (table, pvals, pmask, extra))
 
 
 def _build_index(grid: SparseGrid) -> SamplerIndex:
@@ -137,16 +164,10 @@ def _build_index(grid: SparseGrid) -> SamplerIndex:
         levels[shift][1].append(-(rows.astype(np.int64) + 1))
     # a grid without tiles has the table of its leaf origins: the last few are kept (the history
     # window's grids of consecutive intervals mostly hold the same leaves)
-    memo_key = None if T else np.ascontiguousarray(grid.leaf_origins, dtype=np.int64).tobytes()
-    with _cache_lock:
-        table = None if memo_key is None else _tables.get(memo_key)
-    if table is None:
-        table = _build_table(grid, levels, L, T)
-        if memo_key is not None:
-            with _cache_lock:
-                if len(_tables) >= _TABLES:
-                    _tables.pop(next(iter(_tables)))
-                _tables[memo_key] = readonly_view(table)
+    if T:
+        table = _build_table(grid.name, levels, L, T)
+    else:
+        table = _leaf_table(grid.name, grid.leaf_origins, levels)
     check_allocation(L * PAD * (comps * np.dtype(vdt).itemsize + 1), f"the sampler atlas of grid {grid.name!r}")
     pvals = np.empty((L * PAD, comps), vdt)
     pmask = np.empty(L * PAD, np.bool_)

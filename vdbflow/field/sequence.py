@@ -923,10 +923,9 @@ def advect_sequence(
 
     held = None  # the lazy window at the grid the interval starts in, at the leaves held
 
-    def lazy_fields(first: int, second: int, maps, h: float, span: float):
-        """The lazy window's grids for one interval (its first grid's, and its second's unless the
-        field is held) at the leaves the points' stages can reach (see field.lazy), and the held
-        window at the second grid (None when the field is held)."""
+    def lazy_fields(first: int, maps, h: float, span: float):
+        """The lazy window's field tuples for one interval (its first grid's, and its second's
+        unless the field is held) at the leaves the points' stages can reach (see field.lazy)."""
         nonlocal held
         p = lazy.pos[first]
         rows = None if maps is None else maps.reshape(-1, maps.shape[-1])
@@ -941,24 +940,17 @@ def advect_sequence(
         while True:
             need = _lazy.reach_keys(xyz_is, G, r)
             held = lazy.grow(held, p, need)
-            nxt = lazy.step(held) if hold < 0 else None
-            last = kept[0]  # the last interval's second grid is this one's first: the same leaves, kept
-            if last is not None and last[0] is held and np.array_equal(last[1], need):
-                ga = last[2]
-            else:
-                ga = lazy.field(held, need)
-            gb = ga if nxt is None else lazy.field(nxt, need)
+            fa, fb, speed = lazy.fields(held, need, p, hold < 0)
             # every sample inside the reach is a blend of these leaves' voxels: the reach holds
             # when the speed they allow keeps the stages inside it
-            r_new = _lazy.max_speed(ga, gb) * gain * geo * (1.0 + 1e-6) + 1e-6
+            r_new = speed * gain * geo * (1.0 + 1e-6) + 1e-6
             if r_new <= r:
                 radius[0] = 1.25 * r_new
-                kept[0] = None if nxt is None else (nxt, need, gb)  # its sampler index is kept with it
-                return ga, gb, nxt
+                lazy.advance(held)  # the next interval starts from fb's window
+                return fa, fb
             r = 1.25 * r_new
 
     radius = [0.0]
-    kept = [None]
     tab = TABLEAUX[order]
     reach = (sum(abs(x) for x in tab.b), max((sum(abs(x) for x in row) for row in tab.a), default=0.0))
     try:
@@ -986,17 +978,15 @@ def advect_sequence(
             h = (b - a) / sps
             maps = None if not n or fr is None else _interval_maps(fr, tr, a0, a, h, sps, order)
             if lazy is not None:
-                fa = fb = nxt = None
+                fa = fb = None
                 if n:
                     reach_maps = None if maps is None else maps.reshape(-1, maps.shape[-1])
                     if maps is not None and n_int == len(plan) - 1:  # and the end time's (the inside flags)
                         end = stage_maps(fr, tr, a0, [b], [-1 if b > a else 1])
                         reach_maps = np.concatenate([reach_maps, end])
-                    g_a, g_b, nxt = lazy_fields(first, second, reach_maps, h, b - a)
+                    fa, fb = lazy_fields(first, reach_maps, h, b - a)
                     if backward and hold < 0:
-                        g_a, g_b = g_b, g_a
-                    fa, fb = velocity_field(g_a), velocity_field(g_b)
-                    del g_a, g_b
+                        fa, fb = fb, fa
             elif hold >= 0:  # the grid at the interval's start, as a static field
                 fa = fb = velocity_field(field_of(first))
             else:  # fa at ts[k], fb at ts[k + 1]
@@ -1033,8 +1023,6 @@ def advect_sequence(
                             (fa, fb), np.ascontiguousarray(xyz_is @ G[:, :3].T + G[:, 3]), alpha, code, sp, inside[S]
                         )
             s0 += sps
-            if lazy is not None and n and n_int < len(plan) - 1:  # the window at the next interval's first grid
-                held = nxt if nxt is not None else lazy.step(held)
             # let go of what the next interval does not need before it reads ahead
             del fa, fb
             for kk in [x for x in fields if x != second]:

@@ -246,16 +246,9 @@ class HistoryWindow:
                 "a history window of frame-relative velocities needs the grids' times "
                 "(vdbflow_time metadata or merge(..., time=))"
             )
-        d_old = frame.velocity_matrix(window.time, side=0)
-        dD = d_old - frame.velocity_matrix(time, side=0)
-        if np.abs(dD).max() <= _TRANSLATION_TOL * max(1.0, np.abs(d_old).max()):
-            # a frame of constant velocity (rounding of a finite difference aside): values stay bit for bit
-            return np.zeros((3, 4))
-        tr = grid.transform
-        out = np.empty((3, 4))
-        out[:, :3] = dD[:3, :3] @ tr.linear
-        out[:, 3] = dD[:3, :3] @ tr.translation + dD[:3, 3]
-        return out
+        return rebase_map(
+            frame.velocity_matrix(window.time, side=0), frame.velocity_matrix(time, side=0), grid.transform
+        )
 
     def _frame_voxels(self, window: WindowState, grid: SparseGrid, time, frame) -> np.ndarray:
         if self.anchor != "frame" or frame is None:
@@ -273,6 +266,20 @@ class HistoryWindow:
                 "translating frames only (use anchor='world')"
             )
         return grid.transform.vector_to_index(m[:3, 3])
+
+
+def rebase_map(d_old: np.ndarray, d_new: np.ndarray, transform) -> np.ndarray:
+    """The re-basing map (3, 4) of index position between two merges whose frame has the velocity
+    matrices ``d_old`` and ``d_new`` (:meth:`~vdbflow.field.frames.Frame.velocity_matrix`, 4x4):
+    ``v_F(x, t_old) - v_F(x, t_new)`` (zeros: nothing to do)."""
+    dD = d_old - d_new
+    if np.abs(dD).max() <= _TRANSLATION_TOL * max(1.0, np.abs(d_old).max()):
+        # a frame of constant velocity (rounding of a finite difference aside): values stay bit for bit
+        return np.zeros((3, 4))
+    out = np.empty((3, 4))
+    out[:, :3] = dD[:3, :3] @ transform.linear
+    out[:, 3] = dD[:3, :3] @ transform.translation + dD[:3, 3]
+    return out
 
 
 @numba.njit(cache=True, inline="always")
@@ -435,71 +442,209 @@ def history_kernel(vals, msk, where, mode, vo, base, off, rel, do_rel, org, out_
             out_age[o] = Q - 1 - found
 
 
+#: rows per leaf of the sampler's padded atlas (:data:`vdbflow.field._kernels.PAD`, checked there)
+_PAD = 729
+_KEY_BIAS = 1 << 20
+
+
 @numba.njit(cache=True)
-def step_kernel(
-    o_val,
-    o_msk,
-    o_age,
-    o_act,
-    rows,
-    vals,
+def _merge_leaf(
+    o_val, o_msk, o_age, s, ivals, imsk, r, mode, vo, base, off, rel, do_rel, max_age, org, out_val, out_msk, out_age, d
+):
+    """One merge at held leaf ``s`` (its 512 voxels of ``o_*``), written to leaf ``d`` of ``out_*``
+    (the same arrays and leaf: in place): what :meth:`HistoryWindow.merge` gives there when no
+    remembered voxel moves and every inactive voxel is +0.0 (see :mod:`vdbflow.field.lazy`).  ``r``:
+    the leaf's row of the new grid in ``ivals`` / ``imsk`` (-1: none), made relative to the frame as
+    in :func:`history_kernel` (``mode``, ``vo``, ``base`` (3,), ``off``); ``rel`` (3, 4) the merge's
+    re-basing map (added to the remembered voxels when ``do_rel``).  Returns whether the leaf has an
+    active voxel after."""
+    C = out_val.shape[2]
+    act = False
+    for v in range(512):
+        if r >= 0 and imsk[r, v]:
+            for c in range(C):
+                if mode == 0:
+                    out_val[d, v, c] = ivals[r, v, c]
+                elif mode == 1:
+                    out_val[d, v, c] = np.float64(ivals[r, v, c]) - vo[c]
+                else:
+                    out_val[d, v, c] = np.float64(ivals[r, v, c]) - (base[c] + off[v, c])
+            out_msk[d, v] = True
+            out_age[d, v] = 0
+            act = True
+            continue
+        if o_msk[s, v]:
+            g = o_age[s, v] + 1
+            if max_age < 0 or g <= max_age:
+                for c in range(C):
+                    out_val[d, v, c] = o_val[s, v, c]
+                if do_rel and C == 3:
+                    _add_rebasing(out_val[d], v, rel, org[s, 0], org[s, 1], org[s, 2], v)
+                out_msk[d, v] = True
+                out_age[d, v] = g
+                act = True
+                continue
+        for c in range(C):
+            out_val[d, v, c] = 0.0
+        out_msk[d, v] = False
+        out_age[d, v] = 0
+    return act
+
+
+@numba.njit(cache=True)
+def _index_row(ikeys, a, b, key):
+    """The row of ``key`` among the sorted ``ikeys[a:b]`` (-1: not there)."""
+    lo = a
+    hi = b
+    while lo < hi:
+        mid = (lo + hi) >> 1
+        if ikeys[mid] < key:
+            lo = mid + 1
+        else:
+            hi = mid
+    return lo if lo < b and ikeys[lo] == key else -1
+
+
+@numba.njit(cache=True)
+def _leaf_key(ox, oy, oz):
+    """The packed key (:func:`vdbflow.core.grid.leaf_keys`) of the leaf at index origin ``o``."""
+    return (((ox >> 3) + _KEY_BIAS) << 42) | (((oy >> 3) + _KEY_BIAS) << 21) | ((oz >> 3) + _KEY_BIAS)
+
+
+@numba.njit(cache=True)
+def _pad_block(pv, pm, val, msk, j, keys, org, C):
+    """The +1 face, edge and corner of need leaf ``j``'s padded block: the voxels of the need leaf
+    there (``keys`` sorted), else the background (+0.0, inactive)."""
+    for n in range(1, 8):
+        da = n >> 2
+        db = (n >> 1) & 1
+        dc = n & 1
+        nx = org[j, 0] + 8 * da
+        ny = org[j, 1] + 8 * db
+        nz = org[j, 2] + 8 * dc
+        nb = -1
+        if max(nx, ny, nz) >> 3 < _KEY_BIAS:  # else beyond the keys' range: no leaf
+            nb = _index_row(keys, 0, keys.shape[0], _leaf_key(nx, ny, nz))
+        for a in range(8 * da, 8 + da):
+            for b in range(8 * db, 8 + db):
+                for c in range(8 * dc, 8 + dc):
+                    d = j * _PAD + a * 81 + b * 9 + c
+                    if nb >= 0:
+                        ra = (a & 7) * 64 + (b & 7) * 8 + (c & 7)
+                        for q in range(C):
+                            pv[d, q] = val[nb, ra, q]
+                        pm[d] = msk[nb, ra]
+                    else:
+                        for q in range(C):
+                            pv[d, q] = 0.0
+                        pm[d] = False
+
+
+@numba.njit(cache=True)
+def _own_block(pv, pm, val, msk, s, j):
+    """Leaf ``s``'s 512 voxels into padded block ``j``; returns their largest squared norm among the
+    active ones (0.0: none, or not 3-vectors)."""
+    C = val.shape[2]
+    best = 0.0
+    for a in range(8):
+        for b in range(8):
+            for c in range(8):
+                v = a * 64 + b * 8 + c
+                d = j * _PAD + a * 81 + b * 9 + c
+                for q in range(C):
+                    pv[d, q] = val[s, v, q]
+                pm[d] = msk[s, v]
+                if msk[s, v] and C == 3:
+                    x = np.float64(val[s, v, 0])
+                    y = np.float64(val[s, v, 1])
+                    z = np.float64(val[s, v, 2])
+                    best = max(best, x * x + y * y + z * z)
+    return best
+
+
+@numba.njit(cache=True)
+def interval_kernel(
+    hkeys,
+    val,
     msk,
+    age,
+    act,
+    at,
+    sel,
+    p,
+    nxt,
+    lo,
+    base,
+    ikeys,
+    istarts,
+    ivals,
+    imsk,
+    chain,
     mode,
     vo,
-    base,
     off,
     rel,
     do_rel,
     max_age,
     org,
-    out_val,
-    out_msk,
-    out_age,
-    out_act,
+    nval,
+    nmsk,
+    nage,
+    nact,
+    pa_val,
+    pa_msk,
+    pb_val,
+    pb_msk,
 ):
-    """One merge of the window at a fixed set of ``n`` leaves (dense: every leaf held, active or
-    not): what :meth:`HistoryWindow.merge` gives there when no remembered voxel moves and every
-    inactive voxel is +0.0 (see :mod:`vdbflow.field.lazy`).  ``o_*`` (n, 512[, C]): the window
-    before; ``rows`` (n,): leaf ``j``'s row of the new grid in ``vals`` / ``msk`` (-1: none), made
-    relative to the frame as in :func:`history_kernel` (``mode``, ``vo``, ``base`` (n, 3), ``off``);
-    ``rel`` (3, 4) the merge's re-basing map (added to the remembered voxels when ``do_rel``).
-    ``o_act`` / ``out_act`` (n,): whether a leaf has an active voxel; the outputs come zeroed (a
-    leaf with none before and none in the new grid is skipped)."""
-    n = rows.shape[0]
-    C = out_val.shape[1]
-    for j in range(n):
-        r = rows[j]
-        if r < 0 and not o_act[j]:
-            out_act[j] = False
-            continue
-        act = False
-        for v in range(512):
-            o = j * 512 + v
-            if r >= 0 and msk[r, v]:
-                for c in range(C):
-                    if mode == 0:
-                        out_val[o, c] = vals[r, v, c]
-                    elif mode == 1:
-                        out_val[o, c] = np.float64(vals[r, v, c]) - vo[c]
-                    else:
-                        out_val[o, c] = np.float64(vals[r, v, c]) - (base[j, c] + off[v, c])
-                out_msk[o] = True
-                out_age[o] = 0
-                act = True
-                continue
-            if o_msk[o]:
-                g = o_age[o] + 1
-                if max_age < 0 or g <= max_age:
-                    for c in range(C):
-                        out_val[o, c] = o_val[o, c]
-                    if do_rel and C == 3:
-                        _add_rebasing(out_val, o, rel, org[j, 0], org[j, 1], org[j, 2], v)
-                    out_msk[o] = True
-                    out_age[o] = g
-                    act = True
-                    continue
-            for c in range(C):
-                out_val[o, c] = 0.0
-            out_msk[o] = False
-            out_age[o] = 0
-        out_act[j] = act
+    """The lazy window's fields of one interval in one pass (see :mod:`vdbflow.field.lazy`): each
+    need leaf ``sel[j]`` of the held window (sorted keys ``hkeys``, ``val`` (n, 512, C), ``msk`` / ``age`` (n, 512), ``act``
+    (n,), each leaf at chain position ``at`` (n,)) is brought to position ``p`` in place, merge by
+    merge (:func:`_merge_leaf`; grid rows found in the index ``ikeys`` / ``istarts`` /
+    ``ivals`` / ``imsk`` of the chain's substeps ``chain``), and, when ``nxt``, merged once more with
+    position ``p + 1`` into ``nval`` / ``nmsk`` / ``nage`` (m, 512) and ``nact`` (m,).  Per-position terms (as
+    :meth:`LazyWindow._terms`): ``mode``, ``vo``, ``off``, ``rel``, ``do_rel``; ``base`` (G, m, 3)
+    the frame-relative base of need leaf ``j`` at position ``lo + g``.  The padded sampler atlases
+    (m * 729 rows, see :data:`vdbflow.field._kernels.PAD`) of the window at ``p`` (``pa_*``) and
+    ``p + 1`` (``pb_*``, when ``nxt``) are filled; returns the largest squared norm of their active
+    voxels (float64)."""
+    m = sel.shape[0]
+    C = val.shape[2]
+    keys = np.empty(m, np.int64)
+    for j in range(m):
+        s = sel[j]
+        keys[j] = hkeys[s]
+        while at[s] < p:
+            q = at[s] + 1
+            k = chain[q]
+            r = _index_row(ikeys, istarts[k], istarts[k + 1], keys[j])
+            if r >= 0 or act[s]:
+                act[s] = _merge_leaf(
+                    val, msk, age, s, ivals, imsk, r, mode[q], vo[q], base[q - lo, j], off[q], rel[q], do_rel[q],
+                    max_age, org, val, msk, age, s,
+                )  # fmt: skip
+            at[s] = q
+        if nxt:
+            q = p + 1
+            k = chain[q]
+            r = _index_row(ikeys, istarts[k], istarts[k + 1], keys[j])
+            nact[j] = _merge_leaf(
+                val, msk, age, s, ivals, imsk, r, mode[q], vo[q], base[q - lo, j], off[q], rel[q], do_rel[q],
+                max_age, org, nval, nmsk, nage, j,
+            )  # fmt: skip
+    best = 0.0
+    orgj = np.empty((m, 3), np.int64)
+    for j in range(m):
+        for c in range(3):
+            orgj[j, c] = np.int64(org[sel[j], c])
+    # own voxels, then the faces (the need leaves' voxels at the same position)
+    for j in range(m):
+        best = max(best, _own_block(pa_val, pa_msk, val, msk, sel[j], j))
+        if nxt:
+            best = max(best, _own_block(pb_val, pb_msk, nval, nmsk, j, j))
+    need = val[sel]
+    need_m = msk[sel]
+    for j in range(m):
+        _pad_block(pa_val, pa_msk, need, need_m, j, keys, orgj, C)
+        if nxt:
+            _pad_block(pb_val, pb_msk, nval, nmsk, j, keys, orgj, C)
+    return best
