@@ -969,12 +969,12 @@ def compare_sheet(out: Path, res3d, res2, st: DemoSettings, *, first: int, last:
     from ..draw.preview import thumbnail
     from ..draw.render import display_list, rasterize
     from . import scenes
-    from .render import write_contact_sheet
+    from .render import result_occluders, write_contact_sheet
 
     w2, h2 = max(2, st.width // 2), max(2, st.height // 2)
     f3 = {int(round(fr)): (t, ss) for fr, t, ss in res3d.frame_list()}
     f2 = {int(round(fr)): (t, ss) for fr, t, ss in res2.frame_list()}
-    occ = res3d.occluders()
+    occ = result_occluders(res3d, stage=out / "scene" / "bird.usdc")  # the bird's meshes, as the frames
     sky = shot_sky(st.shot)
     tiles = []
     for f in range(first, last + 1, max(1, st.compare_every)):
@@ -1005,11 +1005,15 @@ def compare_frames(
     bird and the sky; written to ``png``.  Returns the frame."""
     from ..draw.preview import thumbnail
     from ..draw.render import display_list, rasterize
-    from .render import write_contact_sheet
+    from .render import result_occluders, write_contact_sheet
 
     f = min(last, first + max(1, int(st.compare_after)))
     if world is None:
         world = world_result(out, key, camera, st, first=first, last=last)
+
+    def behind(r):  # the bird's meshes hide the strokes, as in the frames
+        return result_occluders(r, stage=out / "scene" / "bird.usdc")
+
     sky = shot_sky(st.shot)
     tiles = []
     for r in (world, res):
@@ -1017,7 +1021,7 @@ def compare_frames(
         t = float(r.times[i])
         cam = r.camera.at(t)
         top = rasterize(
-            display_list(r.strokes_at(i), cam, st.width, st.height, occluder=r.occluders()(t)), st.width, st.height
+            display_list(r.strokes_at(i), cam, st.width, st.height, occluder=behind(r)(t)), st.width, st.height
         )
         tiles.append(thumbnail(_over(top, backdrop(f, cam, st.width, st.height, st.shot, sky=sky)), max_width=480))
     hh = min(t.shape[0] for t in tiles)
