@@ -92,7 +92,137 @@ def _advect(advect: list, result: pathlib.Path, head: str, load0: float):
     return load_result(result)
 
 
-def run_shot(shot: str, work: pathlib.Path) -> dict:
+#: ``--perturb``: how each drawn path of the plain key is varied (an artist's hand), and what ``auto``
+#: should make of it: ends a few pixels short of the emitter or past it, off to one side, the path drawn
+#: from the air toward the emitter, a middle that dips toward the body, and a trail cut where it crosses
+#: the body on screen (both ends on the field)
+VARIANTS = {
+    "": "start",
+    "short4": "start",
+    "short8": "start",
+    "past4": "start",
+    "past8": "start",
+    "side6": "start",
+    "rev": "end",
+    "revshort6": "end",
+    "dip": "start",
+    "tobody": "start",
+}
+
+
+def _polyline(px) -> str:
+    import numpy as np
+
+    px = np.asarray(px, dtype=np.float64)
+    return "M " + " L ".join(f"{x:.2f},{y:.2f}" for x, y in px)
+
+
+def _cut_front(px, length: float):
+    """The polyline ``px`` (N, 2) without its first ``length`` pixels of arc."""
+    import numpy as np
+
+    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(px, axis=0), axis=1))])
+    keep = s > length
+    first = np.array([np.interp(length, s, px[:, 0]), np.interp(length, s, px[:, 1])])
+    return np.vstack([first, px[keep]])
+
+
+def footprint(cache: pathlib.Path, stage: pathlib.Path, key_frame: float, size=(960, 540)):
+    """The character's footprint on screen at the key: (H, W) bool, a pixel any active voxel of the key's
+    grid projects into (the field ``auto`` asks), dilated by one pixel."""
+    import numpy as np
+    from scipy import ndimage
+
+    from vdbflow.adapters.usd.camera import read_usd_camera
+    from vdbflow.app.advect import open_cache
+    from vdbflow.io.vdb import read_grid
+
+    seq = open_cache(cache)
+    man = seq.manifest
+    t_key = key_frame / man.fps
+    grid = read_grid(man.nearest(t_key).path, man.grid)
+    cam = read_usd_camera(stage, "/camera").at(t_key)
+    w, h = size
+    xyz = grid.transform.index_to_world(grid.coords().astype(np.float64))
+    px = np.round(cam.world_to_pixel(xyz, w, h)[0]).astype(np.int64)
+    ok = (px[:, 0] >= 0) & (px[:, 0] < w) & (px[:, 1] >= 0) & (px[:, 1] < h)
+    img = np.zeros((h, w), bool)
+    img[px[ok, 1], px[ok, 0]] = True
+    return ndimage.binary_dilation(ndimage.binary_closing(img, iterations=2), iterations=1)
+
+
+def perturbed_key(key: pathlib.Path, dst: pathlib.Path, foot) -> tuple[pathlib.Path, dict]:
+    """A plain key with every drawn path of ``key`` in each of :data:`VARIANTS` (id ``name~variant``), a
+    stroke drawn wholly on the body (``on_body``, carried) and an arc over the body, its ends on it
+    (``arc_over_body``, carried; a stroke wholly in the air has no depth in a plain key: the lift refuses it):
+    ``(path, {id: (base name or None, the end auto should emit from or "carried")})``."""
+    import numpy as np
+    from scipy import ndimage
+
+    from vdbflow.io.keyframes import read_keyframe
+
+    kf = read_keyframe(key)
+    h, w = foot.shape
+    inside = ndimage.distance_transform_edt(foot)
+    body_c = np.array(np.unravel_index(np.argmax(inside), foot.shape))[::-1].astype(float)
+    paths, truth = [], {}
+    for s in kf.strokes:
+        px = s.evaluate(s.sample_params(32))
+        px = px[np.r_[True, np.linalg.norm(np.diff(px, axis=0), axis=1) > 1e-6]]
+        t0 = px[min(3, len(px) - 1)] - px[0]
+        t0 /= np.linalg.norm(t0)
+        n0 = np.array([-t0[1], t0[0]])
+        for v, want in VARIANTS.items():
+            q = px
+            if v.startswith("short"):
+                q = _cut_front(px, float(v[5:]))
+            elif v.startswith("past"):
+                q = np.vstack([px[0] - float(v[4:]) * t0, px])
+            elif v == "side6":
+                q = px + 6.0 * n0
+            elif v == "rev":
+                q = px[::-1]
+            elif v == "revshort6":
+                q = _cut_front(px, 6.0)[::-1]
+            elif v == "dip":  # the middle third bowed a third of the way toward the body's centre
+                f = np.linspace(0, 1, len(px))
+                bump = np.clip(np.sin(np.pi * (f - 1 / 3) * 3), 0, None) * ((f > 1 / 3) & (f < 2 / 3))
+                q = px + (body_c - px) * (bump / 3)[:, None]
+            elif v == "tobody":  # cut where it first comes back onto the body on screen
+                ij = np.clip(np.round(px).astype(int), 0, [w - 1, h - 1])
+                on = foot[ij[:, 1], ij[:, 0]]
+                off = np.flatnonzero(~on)
+                back = np.flatnonzero(on[off[0] :]) + off[0] if len(off) else []
+                if not len(back) or back[0] < 6:
+                    continue
+                q = px[: back[0] + 3]
+            name = s.name if not v else f"{s.name}~{v}"
+            paths.append((name, q, s))
+            truth[name] = (s.name, want)
+    width = kf.strokes[0]
+    # a short stroke across the widest part of the body, and one in the air far from it
+    r = float(inside.max())
+    paths.append(("on_body", np.array([body_c - [0.7 * r, 0], body_c, body_c + [0.7 * r, 0]]), width))
+    truth["on_body"] = (None, "carried")
+    # an arc over the body's top, its ends on the body and its middle in the air (carried: no end's path)
+    cols = np.flatnonzero(foot.any(axis=0))
+    xs = cols[np.linspace(0, len(cols) - 1, 9).astype(int)][2:-2]
+    top = np.array([[x, np.flatnonzero(foot[:, x])[0] + 2.0] for x in xs], dtype=np.float64)
+    top[1:-1, 1] -= 60 * np.sin(np.linspace(0, np.pi, len(top)))[1:-1]
+    paths.append(("arc_over_body", top, width))
+    truth["arc_over_body"] = (None, "carried")
+    body = "\n".join(
+        f'  <path id="{n}" d="{_polyline(q)}" fill="none" stroke="#ffffff" stroke-width="{s.style.width:g}"/>'
+        for n, q, s in paths
+    )
+    dst.write_text(
+        f'<svg xmlns="http://www.w3.org/2000/svg" width="{kf.width:g}" height="{kf.height:g}" '
+        f'viewBox="0 0 {kf.width:g} {kf.height:g}" data-frame="{kf.frame:g}">\n{body}\n</svg>\n'
+    )
+    return dst, truth
+
+
+def run_shot(shot: str, work: pathlib.Path, *, perturb: bool = False) -> dict:
     from vdbflow.app import scenes
     from vdbflow.app.demo import KEYFRAMES
     from vdbflow.app.metrics import result_metrics
@@ -113,11 +243,15 @@ def run_shot(shot: str, work: pathlib.Path) -> dict:
     key = plain_key(KEYFRAMES[shot], d / "key.svg")
     kf = read_keyframe(key)
     assert all(s.emission is None and s.depth is None for s in kf.strokes), "the plain key has data-emit/-depth"
-    cache, result = d / "cache", d / "result.npz"
+    cache, result = d / "cache", d / ("result_perturbed.npz" if perturb else "result.npz")
     _, t_export = _run(
         [exe, "export", stage, "--out", cache, "--voxel-size", VOXEL_SIZE, "--substeps", SUBSTEPS, "--quiet"],
         "export",
     )
+    truth = None
+    if perturb:
+        key, truth = perturbed_key(key, d / "key_perturbed.svg", footprint(cache, stage, kf.frame))
+        kf = read_keyframe(key)
     advect = [exe, "advect", cache, "--keyframe", key, "--stage", stage, "--camera", scenes.CAMERA]
     advect += ["--window", "on", "--emit", "auto", "--out", result]
     if kf.frame is not None and kf.frame > first:
@@ -127,10 +261,41 @@ def run_shot(shot: str, work: pathlib.Path) -> dict:
     # before the stage's first frame too): the metrics' recent paths need T seconds of history
     back = TRAIL_RANGE[1] * scenes.FPS
     emitters = scenes.emitter_paths(first - back, last, shot, samples_per_frame=4)
-    names = {s.name for s in res.strokes}
     drawing = {s.name: s.evaluate(s.sample_params(32)) for s in kf.strokes}
+    if truth is not None:
+        return perturb_report(res, emitters, truth, drawing)
+    names = {s.name for s in res.strokes}
     m = result_metrics(res, emitters={k: v for k, v in emitters.items() if k in names}, drawing=drawing)
     return report(m, res)
+
+
+def perturb_report(res, emitters: dict, truth: dict, drawing: dict) -> dict:
+    """Print, per stroke of a perturbed key (:func:`perturbed_key`), what ``auto`` should pick, what it picked,
+    and for an emitted stroke its trail distance to its emitter's true path (mean over the clip, worst frame
+    from ``T`` after the first on, % of the width) and its verdicts; ``{stroke: (want, got, mean %)}``."""
+    import numpy as np
+
+    from vdbflow.app.metrics import result_metrics
+
+    em = {n: emitters[b] for n, (b, _) in truth.items() if b is not None and b in emitters}
+    m = result_metrics(res, emitters=em, drawing=drawing)
+    print(f"  {'stroke':<28} {'want':<8} {'got':<8} {'mean %':>7} {'late max %':>10}  reason")
+    out = {}
+    for j, s in enumerate(res.strokes):
+        want = truth.get(s.name, (None, "?"))[1]
+        got = s.emission.end if s.emission is not None else "carried"
+        d = m.trail_distance[:, j]
+        tt = m.trail_seconds_t[:, j] if m.trail_seconds_t is not None else float(m.trail_seconds[j])
+        late = np.isfinite(d) & (m.times >= m.times[0] + tt - 1e-9) & (np.abs(m.times - res.key_time) > tt + 1e-9)
+        mean = 100 * float(np.nanmean(d)) if np.isfinite(d).any() else float("nan")
+        worst = 100 * float(d[late].max()) if late.any() else float("nan")
+        why = res.emit_notes[j].split(";")[0] if res.emit_notes else ""
+        flag = "" if got == want else "  <-- WRONG"
+        print(f"  {s.name:<28} {want:<8} {got:<8} {mean:7.2f} {worst:10.2f}  {why[:150]}{flag}")
+        out[s.name] = (want, got, mean)
+    ok = sum(w == g for w, g, _ in out.values())
+    print(f"  auto picked as wanted: {ok} of {len(out)}")
+    return out
 
 
 def report(m, res) -> dict:
@@ -208,7 +373,7 @@ def wasp_emitters() -> dict:
     }
 
 
-def run_wasp(work: pathlib.Path) -> dict:
+def run_wasp(work: pathlib.Path, *, perturb: bool = False) -> dict:
     """The wasp through the plain CLI: ``import-gltf --camera side``, then export and advect as for the bird."""
     from vdbflow.app.metrics import result_metrics
     from vdbflow.app.wasp import CLIP, wasp_path
@@ -229,11 +394,17 @@ def run_wasp(work: pathlib.Path) -> dict:
     _, t_export = _run(
         [exe, "export", stage, "--out", cache, "--voxel-size", WASP_VOXEL, "--substeps", SUBSTEPS, "--quiet"], "export"
     )
+    truth = None
+    if perturb:
+        key, truth = perturbed_key(key, d / "key_perturbed.svg", footprint(cache, stage, WASP_KEY))
+        result = d / "result_perturbed.npz"
     advect = [exe, "advect", cache, "--keyframe", key, "--stage", stage, "--camera", "/camera", "--window", "on"]
     advect += ["--emit", "auto", "--out", result, "--window-from", 1]
     res = _advect(advect, result, f"wasp: export {t_export:.1f} s", load0)
     kf = read_keyframe(key)
     drawing = {s.name: s.evaluate(s.sample_params(32)) for s in kf.strokes}
+    if truth is not None:
+        return perturb_report(res, wasp_emitters(), truth, drawing)
     return report(result_metrics(res, emitters=wasp_emitters(), drawing=drawing), res)
 
 
@@ -243,15 +414,24 @@ def main(argv=None) -> int:
         "--shot", default="flap", choices=(*SHOTS, "wasp", "all"), help="default flap; all: the three and the wasp"
     )
     ap.add_argument("--work", type=pathlib.Path, help="keep the stages and caches here and reuse them")
+    ap.add_argument(
+        "--perturb",
+        action="store_true",
+        help="advect a key of each path varied as an artist's hand varies it (VARIANTS), and a stroke on the body "
+        "and one in the air, and tabulate what auto picks against what it should",
+    )
     args = ap.parse_args(argv)
     shots = (*SHOTS, "wasp") if args.shot == "all" else (args.shot,)
-    if args.work is not None:
+
+    def run(work):
         for s in shots:
-            run_wasp(args.work) if s == "wasp" else run_shot(s, args.work)
+            run_wasp(work, perturb=args.perturb) if s == "wasp" else run_shot(s, work, perturb=args.perturb)
+
+    if args.work is not None:
+        run(args.work)
         return 0
     with tempfile.TemporaryDirectory(prefix="bench_plain_cli.") as td:
-        for s in shots:
-            run_wasp(pathlib.Path(td)) if s == "wasp" else run_shot(s, pathlib.Path(td))
+        run(pathlib.Path(td))
     return 0
 
 

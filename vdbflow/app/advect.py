@@ -237,6 +237,29 @@ def advect_keyframe(
     lifted, picks = choose_emissions(
         lifted, emit, support=field_act, strokes2d=strokes2d, camera=camera.at(t_key) if emit == "auto" else None
     )
+    if field is not None and any(p is not None and p.ends for p in picks):
+        # auto: a stroke with both ends on the character and the rest off it is emitted from the end whose
+        # recent path is the drawing, if one is (emitting.settle_ends)
+        kw_probe = {"integration": integration, "window": history}
+        if advect is None and fields_memo is not None:
+            kw_probe["fields_memo"] = fields_memo
+        lifted, picks = _probe_ends(
+            lifted,
+            picks,
+            strokes2d,
+            seq=seq,
+            advect=advect_sequence if advect is None else advect,
+            kw=kw_probe,
+            camera=camera
+            if isinstance(camera, CameraTrack) or hasattr(camera, "times")
+            else CameraTrack([t_key], (camera,)),
+            t_key=t_key,
+            field=field_act,
+            support=support if support is not None else field_act,
+            voxel_size=man.voxel_size,
+            depth_image=lift.depth is not None,
+            image_size=image_size,
+        )
     cands = [None] * len(lifted)
     if field is not None and any(s.emission is not None for s in lifted):
         from .emitting import anchor_candidates, centre_anchors
@@ -353,6 +376,46 @@ def advect_keyframe(
         emit_notes=tuple(notes),
         emit_trail_seconds=seconds,
     )
+
+
+def _probe_ends(
+    lifted, picks, strokes2d, *, seq, advect, kw, camera, t_key, field, support, voxel_size, depth_image, image_size
+):
+    """``auto``'s strokes with both ends on the field (``picks[m].ends``) probed from each end: that end's
+    candidate anchors (:func:`vdbflow.app.emitting.anchor_candidates`, centred as the anchors are) traced
+    back from the key alone, as far as the cache and the longest default trail allow, their recent paths
+    scored against the drawing (:func:`vdbflow.app.emitting.path_scores`) and the strokes settled
+    (:func:`vdbflow.app.emitting.settle_ends`): ``(lifted, picks)``."""
+    from ..core.strokes import Emission
+    from ..draw.emit import TRAIL_RANGE
+    from .emitting import anchor_candidates, anchors, candidate_points, centre_anchors, path_scores, settle_ends
+
+    key_cam = camera.at(t_key)
+    probes, pts, at = [], [], 0
+    for m, p in enumerate(picks):
+        if p is None or not p.ends:
+            continue
+        for e in p.ends:
+            s = dataclasses.replace(lifted[m], emission=Emission(e))
+            if not depth_image:
+                s = centre_anchors([s], [strokes2d[m]], key_cam, support, voxel_size=voxel_size)[0]
+            zs = anchor_candidates([s], [strokes2d[m]], key_cam, field, voxel_size=voxel_size, depth_image=depth_image)
+            q = np.concatenate([anchors([s]), candidate_points(zs, [s], [strokes2d[m]], key_cam)])
+            probes.append((m, e, range(at, at + len(q))))
+            pts.append(q)
+            at += len(q)
+    t_back = max(float(seq.manifest.times[0]), t_key - TRAIL_RANGE[1])
+    if not pts or t_back >= t_key - _KEY_EPS:
+        return lifted, picks  # no path before the key to tell the ends by: carried, as the geometry says
+    back = advect(seq, np.concatenate(pts), t_key, t_back, **kw)
+    ts, paths = np.asarray(back.times)[::-1], np.asarray(back.xyz_ws)[::-1]
+    scores = [None] * len(lifted)
+    for m, e, cols in probes:
+        sc, _ = path_scores(
+            Emission(e), strokes2d[m], paths[:, list(cols)], ts, len(ts) - 1, camera=camera, image_size=image_size
+        )
+        scores[m] = {**(scores[m] or {}), e: sc}
+    return settle_ends(lifted, picks, scores, width=float(image_size[0]))
 
 
 def _choose_anchor_depths(

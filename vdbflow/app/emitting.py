@@ -32,6 +32,8 @@ __all__ = [
     "anchor_candidates",
     "candidate_points",
     "choose_anchors",
+    "path_scores",
+    "settle_ends",
     "onto_recent_path",
     "with_anchor_depth",
     "anchors",
@@ -102,6 +104,9 @@ class EmitPick:
 
     kind: str
     why: str
+    #: the ends the path decides among (:func:`settle_ends`): a stroke with both ends on the field and the
+    #: rest off it, which may be a trail whose old end crosses the character on screen
+    ends: tuple = ()
 
 
 def choose_emissions(lifted, emit: str, *, support=None, strokes2d=None, camera=None) -> tuple[list, list]:
@@ -185,8 +190,66 @@ def choose_emissions(lifted, emit: str, *, support=None, strokes2d=None, camera=
             if behind:
                 on_rest += " (at the middles of the runs of active voxels along that end's ray: "
                 on_rest += ", ".join(f"{r:.0%} at depth {z:.3g}" for z, r in behind) + ")"
-            picks.append(EmitPick("carried", f"carried: {why} on the moving field{on_rest}"))
+            ends = ()
+            if on[0] and on[-1]:
+                # a trail whose old end crosses the character on screen: the ends' recent paths decide
+                off = rest <= AUTO_REST_OFF
+                if not off and strokes2d is not None and camera is not None:
+                    off = any(
+                        r <= AUTO_REST_OFF for e in (0, -1) for _, r in _rest_behind(act, s, strokes2d[m], camera, e, u)
+                    )
+                ends = ("start", "end") if off else ()
+            picks.append(EmitPick("carried", f"carried: {why} on the moving field{on_rest}", ends))
     return out, picks
+
+
+def settle_ends(lifted, picks, scores, *, width: float) -> tuple[list, list]:
+    """Strokes with both ends on the field and the rest off it (``picks[m].ends``) emitted from the end whose
+    recent path is the drawing, or left carried: ``(lifted, picks)``.
+
+    A drawn trail is its emitter's recent path (:func:`choose_anchors`), so an end is the emitter when its
+    best candidate's path lies within the trail distance goal (:data:`vdbflow.app.metrics.GOALS`, 1 % of
+    the width on average: the measure the result is judged by) of the drawing and the other end's does
+    not come within :data:`CHOICE_MARGIN_PX` of it; a line whose ends both sit on the character and whose
+    ends' paths are not the drawing (an arc drawn over a part) stays carried.
+
+    Parameters
+    ----------
+    lifted : list of Stroke
+    picks : list of EmitPick or None
+    scores : list of (dict of str to list of float) or None
+        Per stroke, per end it was probed from, the path scores (pixels) of that end's candidate depths
+        (:func:`path_scores`).
+    width : float
+        The image width, pixels.
+    """
+    from ..core.strokes import Emission
+    from .metrics import GOALS
+
+    tol = GOALS["trail_distance_mean"] * float(width)
+    out, why = list(lifted), list(picks)
+    for m, sc in enumerate(scores):
+        if not sc or picks[m] is None:
+            continue
+        best = {e: float(np.min(v)) if len(v) else np.inf for e, v in sc.items()}
+        end = min(best, key=best.get)
+        other = min((v for e, v in best.items() if e != end), default=np.inf)
+        told = ", ".join(f"{e} {v:.3g} px" for e, v in best.items())
+        if best[end] <= tol and other - best[end] > CHOICE_MARGIN_PX:
+            out[m] = dataclasses.replace(lifted[m], emission=Emission(end))
+            why[m] = EmitPick(
+                "emitted",
+                f"emitted from its {end}: both ends are on the moving field and the rest off it, and that end's "
+                f"recent path is the drawing (its mean distance to it {told}; within {tol:.3g} px, 1 % of the width)",
+            )
+        else:
+            why[m] = EmitPick(
+                "carried",
+                f"{picks[m].why}, the rest off it, and neither end's recent path is the drawing (its mean distance to "
+                f"it {told}; an emitter's is within {tol:.3g} px, 1 % of the width, and the other end's "
+                f"{CHOICE_MARGIN_PX:g} px further)",
+            )
+    return out, why
 
 
 def _anchor_index(stroke) -> int:
@@ -351,6 +414,34 @@ def _air(emission, camera, times):
     return air_for(emission, t, np.stack([camera.at(float(x)).camera_to_world for x in t]))
 
 
+def path_scores(emission, stroke2d, path, times, key_index: int, *, camera, image_size) -> tuple[list, list]:
+    """How well each candidate's recent path matches the drawing: ``(scores, stretches)``, per column of
+    ``path`` (S, E, 3; the key at ``key_index``) the symmetric mean distance in pixels between the drawing
+    and the stretch of what the candidate emitted before the key, moved by ``emission``'s air to the key
+    and seen by the key's camera held still, kept as far back as the drawing is long on screen
+    (``inf`` if under two samples), and that stretch (pixels x, y and depth, the key first)."""
+    from .metrics import polyline_length, symmetric_trail_distance
+
+    t = np.asarray(times, dtype=np.float64)
+    k = int(key_index)
+    t_key = float(t[k])
+    cam = camera.at(t_key)
+    w, h = (float(v) for v in image_size)
+    air = _air(emission, camera, t[: k + 1])
+    drawn = stroke2d.evaluate(stroke2d.sample_params(32))
+    length = polyline_length(drawn)
+    scores, seen = [], []
+    for j in range(np.asarray(path).shape[1]):
+        a = np.asarray(path)[: k + 1, j]
+        at_key = air(a, t[: k + 1], np.full(k + 1, t_key))
+        px, z = cam.world_to_pixel(at_key, w, h)
+        stretch = recent_screen_path(np.column_stack([px, z]), k, length)
+        d = symmetric_trail_distance(drawn, stretch[:, :2], w)[0] * w if len(stretch) >= 2 else np.inf
+        scores.append(d if np.isfinite(d) else np.inf)
+        seen.append(stretch)
+    return scores, seen
+
+
 def choose_anchors(lifted, strokes2d, candidates, times, paths, key_index: int, *, camera, image_size):
     """Which candidate depth each emitted anchor takes: the one whose recent path matches the drawing.
 
@@ -386,13 +477,8 @@ def choose_anchors(lifted, strokes2d, candidates, times, paths, key_index: int, 
         Per stroke, the chosen candidate's stretch as the key's camera sees it: pixels x, y and depth,
         the key first (for :func:`onto_recent_path`).
     """
-    from .metrics import polyline_length, symmetric_trail_distance
-
     t = np.asarray(times, dtype=np.float64)
     k = int(key_index)
-    t_key = float(t[k])
-    cam = camera.at(t_key)
-    w, h = (float(v) for v in image_size)
     choice, notes, stretches = [0] * len(lifted), [""] * len(lifted), [None] * len(lifted)
     for m, (zs, s, s2) in enumerate(zip(candidates, lifted, strokes2d)):
         if zs is None or paths[m] is None:
@@ -401,18 +487,7 @@ def choose_anchors(lifted, strokes2d, candidates, times, paths, key_index: int, 
             if len(zs) > 1:
                 notes[m] = f"anchor at depth {zs[0]:.3g}, the front surface (no path before the key to choose by)"
             continue
-        air = _air(s.emission, camera, t[: k + 1])
-        drawn = s2.evaluate(s2.sample_params(32))
-        length = polyline_length(drawn)
-        scores, seen = [], []
-        for j in range(len(zs)):
-            a = paths[m][: k + 1, j]
-            at_key = air(a, t[: k + 1], np.full(k + 1, t_key))
-            px, z = cam.world_to_pixel(at_key, w, h)
-            stretch = recent_screen_path(np.column_stack([px, z]), k, length)
-            d = symmetric_trail_distance(drawn, stretch[:, :2], w)[0] * w if len(stretch) >= 2 else np.inf
-            scores.append(d if np.isfinite(d) else np.inf)
-            seen.append(stretch)
+        scores, seen = path_scores(s.emission, s2, paths[m], t, k, camera=camera, image_size=image_size)
         j = int(np.argmin(scores))
         if j and not scores[0] - scores[j] > CHOICE_MARGIN_PX:
             j = 0  # within a pixel the recent paths do not tell the depths apart: the first (the run's middle)
