@@ -16,9 +16,11 @@ This module owns
   outline.  A stroke whose style has a ``profile`` (width and opacity along it,
   :class:`~vdbflow.core.strokes.StrokeStyle`) gets per-point widths and opacities at its
   samples' parameters, and its pieces merge whatever their widths.  Samples behind a pinhole camera's near plane are dropped, and so,
-  given an *occluder* (the motion field at that time), are samples hidden
-  behind its active voxels: a line that passes behind the character
-  disappears there and reappears where its advected control points take it
+  given an *occluder*, are samples hidden behind the character: behind the
+  stage's meshes (a :class:`~vdbflow.draw.lift.DepthOccluder`, their z-buffer at that
+  time) or, without a stage, behind the motion field's active voxels at that time; a
+  line that passes behind the character disappears there and reappears where its
+  advected control points take it
   (a visible piece beside a hidden one shorter than twice its stroke width
   is dropped: a speck the voxels cannot decide, which would flicker);
 * :func:`rasterize` -- the display list as a premultiplied RGBA float image
@@ -49,6 +51,7 @@ from ..core.errors import RenderError
 from ..core.grid import SparseGrid
 from ..core.limits import check_allocation
 from ..core.strokes import Stroke, StrokeStyle, strokes_over_time
+from .lift import DepthOccluder, depth_occluded, occluded, occluding_voxels
 
 __all__ = [
     "DrawItem",
@@ -203,8 +206,13 @@ def display_list(
         As for :func:`sample_stroke`.
     segment_samples : int
         Sample intervals per depth-sorted piece of an outline.
-    occluder, margin_voxels
-        Hide samples behind a motion field's active voxels (see :func:`sample_stroke`).
+    occluder : SparseGrid, ActiveSet, DepthOccluder or None
+        What hides samples: a motion field's active voxels (the character's own,
+        :func:`vdbflow.draw.lift.occluded`, with ``margin_voxels``), or a z-buffer of the scene's
+        meshes at this time and camera (:class:`vdbflow.draw.lift.DepthOccluder`: a sample more
+        than its tolerance behind the surface at its pixel); None: nothing.
+    margin_voxels : float
+        The voxels' self-occlusion margin (voxel edges).
     speck_widths : float
         With an occluder: a visible piece of a stroke next to a hidden one is dropped when it is
         shorter than this many of its stroke widths (a speck where the stroke slips out between
@@ -220,17 +228,15 @@ def display_list(
         raise RenderError(f"segment_samples must be >= 1, got {segment_samples!r}")
     pieces = []  # (depth, tie, stroke index, kind, polyline, seq, per-point (widths, opacities) or None)
     if isinstance(occluder, SparseGrid):  # the character's voxels, once a frame
-        from .lift import occluding_voxels
-
         occluder = occluding_voxels(occluder)
     for si, s in enumerate(strokes):
         u, px, z = sample_stroke(s, camera, width, height, per_span=per_span, tolerance=tolerance)
         valid = np.all(np.isfinite(px), axis=1)
         st = s.style
         hidden = np.zeros(len(u), bool)
-        if occluder is not None:
-            from .lift import occluded
-
+        if isinstance(occluder, DepthOccluder):
+            hidden = depth_occluded(occluder, px, z, width, height)
+        elif occluder is not None:
             hidden = occluded(occluder, camera, s.evaluate(u), margin_voxels=margin_voxels)
         # a fill cannot be cut by the silhouette: it is drawn whole unless all of it is hidden
         if s.closed and st.fill is not None and st.fill_opacity > 0 and valid.sum() >= 3 and not hidden[valid].all():
@@ -403,7 +409,7 @@ def _draw_varying(skia, canvas, it: DrawItem) -> None:
     st = it.style
     cover = skia.Path()
     cover.setFillType(skia.PathFillType.kWinding)
-    strips = []
+    strips, dots = [], []
     colors = it.colors if it.colors is not None else (None,) * len(it.polylines)
     for poly, ws, ops, cs in zip(it.polylines, it.widths, it.opacities, colors):
         p = np.asarray(poly, np.float64)
@@ -416,7 +422,18 @@ def _draw_varying(skia, canvas, it: DrawItem) -> None:
         for (x, y), rr in zip(p, r):
             if rr > 0:
                 cover.addCircle(float(x), float(y), float(rr), skia.PathDirection.kCW)
-        if len(p) < 2:
+        if len(p) < 2:  # one point (a piece seen end on): a dot of its width, its strip a square
+            if len(p) and r[0] > 0:
+                q, reach = np.array([p[0] - (r[0] + 2.0, 0.0), p[0] + (r[0] + 2.0, 0.0)]), r[0] + 2.0
+                dots.append(
+                    (
+                        q,
+                        np.array([[0.0, 1.0]] * 2),
+                        np.full(2, reach),
+                        a[:1].repeat(2),
+                        c if c is None else c[:1].repeat(2, axis=0),
+                    )
+                )
             continue
         ns, nv = _turn_normals(p)
         ra, rb = ns * r[:-1, None], ns * r[1:, None]
@@ -438,6 +455,8 @@ def _draw_varying(skia, canvas, it: DrawItem) -> None:
             cq = None if c is None else np.concatenate([c[:1], c, c[-1:]])
             strips.append((q, n, rq, aq, cq))
     alphas = np.concatenate([np.asarray(o, np.float64) for o in it.opacities])
+    if strips or any(not np.array_equal(d[3], dots[0][3]) or not np.array_equal(d[4], dots[0][4]) for d in dots):
+        strips += dots  # beside other strips (or of other colours) a dot needs its own
     flat = not strips
     paint = skia.Paint(AntiAlias=True, Style=skia.Paint.kFill_Style)
     if flat:  # one opacity and colour all along: one fill

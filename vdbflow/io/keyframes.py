@@ -31,10 +31,11 @@ duration: ``"0.45s"`` or a bare number of seconds) and ``data-air``
 
 Nothing is dropped silently: an element whose path data are malformed
 (``d`` that does not follow the SVG path grammar -- svgelements would keep
-only the part before the error) or that has nothing to draw is left out with
+only the part before the error), that has nothing to draw or whose transform
+flattens it (not invertible: SVG renders none of it) is left out with
 a :class:`DroppedElementWarning` naming it, or refused with ``strict=True``.
 A drawing of more than :data:`MAX_POINTS` coordinates pairs is refused before
-it is parsed.
+it is parsed, and one with a nested ``<svg>`` (its own viewport and viewBox) when it is.
 
 **JSON** (schema ``vdbflow.strokes``, version 2; version 1, which has no
 emitted strokes, still read and written when no stroke is emitted) is
@@ -657,6 +658,12 @@ def read_svg(path, *, strict: bool = False) -> KeyFrame:
         raise StrokeError(f"{p}: cannot read the SVG elements ({type(exc).__name__}: {exc})") from None
     plain = ids = None  # for gradient strokes: the elements' own transforms and the paint servers
     for index, el in enumerate(elements):
+        if isinstance(el, SVG) and index > 0:  # svgelements yields the root first
+            raise StrokeError(
+                f"{p}: a nested <svg> element{'' if not el.id else f' {el.id!r}'} is not read (its viewport "
+                "would clip what it holds, and lengths in it measure its own viewBox, not the root's); put "
+                "its content in a <g transform=...> of the root"
+            )
         if not isinstance(el, Shape):
             continue
         if el.values.get("visibility") == "hidden" or el.values.get("display") == "none":
@@ -675,16 +682,20 @@ def read_svg(path, *, strict: bool = False) -> KeyFrame:
         sc = _svg_color(el.stroke)
         fc = _svg_color(el.fill)
         # a gradient stroke is read along the curve (below); a fill's paint server is not drawn
-        paint = None
-        if _paint_ref(el) is not None:
+        paint, twin = None, None
+        # the element's own transform, from svgelements' unreified pass: for a gradient, and to
+        # check one that may flatten it (its stroke width reified to 0, or one that does not scale)
+        rw = el.stroke_width
+        if _paint_ref(el) is not None or not (rw is not None and rw > 0) or "vector-effect" in el.values:
             if plain is None:
                 plain, ids = list(SVG.parse(p, reify=False).elements()), _svg_ids(p)
             twin = plain[index] if index < len(plain) else None
             if twin is None or type(twin) is not type(el) or twin.id != el.id:  # pragma: no cover - svgelements' order
-                raise StrokeError(f"{p}: element {base!r}: cannot find its own transform for its gradient stroke")
-            if _flattens(twin.transform):
+                raise StrokeError(f"{p}: element {base!r}: cannot find its own transform")
+            if _flattens(twin.transform):  # SVG renders neither its stroke nor its fill
                 _drop(p, base, "its transform flattens it (not invertible: SVG does not render it)", strict)
                 continue
+        if _paint_ref(el) is not None:
             paint = _GradientPaint(ids, _paint_ref(el), twin.transform, user_size, f"{p}: element {base!r}")
             if paint.none:
                 sc, paint = None, None
