@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -128,31 +129,62 @@ def test_the_store_is_bounded(shot):
     assert st.written == 0
 
 
-def test_two_processes_writing_at_once_leave_one_valid_store(shot, monkeypatch):
-    cache, a, b, cam = shot
+def _code_on_disk() -> tuple:
+    """The digests of the code the stores are keyed by (the window's and the history index's), read
+    from disk now (not the ones this process took when it first needed them)."""
+    from vdbflow.field import windowstore
+    from vdbflow.io import history
+
+    return windowstore._source_digest.__wrapped__(), history._code_digest.__wrapped__()
+
+
+def test_two_processes_writing_at_once_leave_one_valid_store(shot, tmp_path):
+    # Every process here is one of its own, as the writers are: each digests the code it runs, read
+    # from disk when it starts.  This test once saw its warm run (then in this process) re-read every
+    # one of its 9 grids: this process keeps the digest it took of the code it imported, perhaps twenty
+    # minutes before in a whole suite, while landings changed field/*.py on disk, and a store made by
+    # other code is rightly not reused.  Should the code on disk change during the test itself, it is
+    # run once more on a new cache.
+    code = _code_on_disk()
+    try:
+        _two_writers_then_a_reader(shot[0], shot[1], shot[2])
+    except AssertionError:
+        if _code_on_disk() == code:
+            raise
+        cache = tmp_path / "again" / "cache"
+        uniform_cache(cache, step=(1, 0, 0))
+        _two_writers_then_a_reader(cache, shot[1], shot[2])
+
+
+def _two_writers_then_a_reader(cache, a, b):
+    from vdbflow.io import history
+    from vdbflow.io.result import load_result
+
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(Path(__file__).parents[1]), env_path()]))
-    argv = [sys.executable, "-m", "vdbflow.cli", "advect", str(cache), "--keyframe", str(a)]
-    argv += ["--camera", CAM_SPEC, "--window", "max_age=3;shift=1,0,0"]  # merged whole: stored
-    procs = [
-        subprocess.Popen([*argv, "--out", str(cache.parent / f"p{i}.npz")], env=env, stdout=subprocess.PIPE, text=True)
-        for i in range(2)
-    ]
+
+    def advect(key, out, *extra):
+        argv = [sys.executable, "-m", "vdbflow.cli", "advect", str(cache), "--keyframe", str(key)]
+        argv += ["--camera", CAM_SPEC, "--window", "max_age=3;shift=1,0,0"]  # merged whole: stored
+        argv += ["--out", str(cache.parent / out), *extra]
+        return subprocess.Popen(argv, env=env, stdout=subprocess.PIPE, text=True)
+
+    procs = [advect(a, f"p{i}.npz") for i in range(2)]
     outs = [p.communicate(timeout=600)[0] for p in procs]
     assert [p.returncode for p in procs] == [0, 0], outs
     assert all("stored there" in o for o in outs)
     stores = _stores(cache)
     assert stores and not [d for d in stores if d.name.startswith(".")]  # no temporary folder left
-    shifted = dict(window=Window(HistoryWindow(max_age=3, shift=(1, 0, 0))))
-    cold = advect_keyframe(MotionSequence.open(cache), b, cam, **shifted)
-    reads = _counting_reads(monkeypatch)
-    st = WindowStore(cache)
-    warm = advect_keyframe(MotionSequence.open(cache), b, cam, fields_memo=st, **shifted)
-    assert reads == [] and st.reused > 5
-    _same(warm, cold)
+    # a new process with the changed drawing reuses every field (it computes none: it stores none) and
+    # gives a cold run's result bit for bit
+    warm, cold = advect(b, "warm.npz"), advect(b, "cold.npz", "--no-window-cache")
+    outs = [p.communicate(timeout=600)[0] for p in (warm, cold)]
+    assert [p.returncode for p in (warm, cold)] == [0, 0], outs
+    got = re.search(r"history window: (\d+) substep fields reused from \S+, (\d+) stored there", outs[0])
+    assert got and int(got[1]) > 5 and int(got[2]) == 0, outs[0]
+    _same(load_result(cache.parent / "warm.npz"), load_result(cache.parent / "cold.npz"))
     # the two built the cache's history index at once: one valid index, no temporary folder left
-    from vdbflow.io.history import HISTORY_DIR
-
-    assert [d.name.startswith(".") for d in (cache / HISTORY_DIR).iterdir()] == [False]
+    assert [d.name.startswith(".") for d in (cache / history.HISTORY_DIR).iterdir()] == [False]
+    history._code_digest.cache_clear()  # the reading code's digest as on disk now, as the writers took it
     assert MotionSequence.open(cache).history is not None
 
 
