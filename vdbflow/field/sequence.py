@@ -212,15 +212,17 @@ class MotionSequence:
             history=hist,
         )
 
-    def with_history(self, *, build: bool = True) -> "MotionSequence":
+    def with_history(self, *, build: bool = True, max_bytes: int | None = None) -> "MotionSequence":
         """This sequence with its cache's history index (:mod:`vdbflow.io.history`), built here
         (every grid read once) when it has none and ``build``; itself when it cannot have one (not
-        opened from a cache, a resampled grid, a cache on read-only storage)."""
+        opened from a cache, a resampled grid, a cache on read-only storage, an index over its cap
+        ``max_bytes`` (default :func:`vdbflow.io.history.history_cap`) or one that would leave the
+        disk short: then a :class:`~vdbflow.io.history.HistorySkippedWarning` says so)."""
         if self.history is not None or self.manifest is None or any(o is None for o in self.offsets):
             return self
         hist = _valid_history(self.manifest)
         if hist is None and build:
-            hist = _build_history(self)
+            hist = _build_history(self, max_bytes=max_bytes)
         if hist is None or len(hist) != len(self):
             return self
         return dataclasses.replace(self, history=hist)
@@ -498,13 +500,35 @@ def _valid_history(man: Manifest):
     return hist
 
 
-def _build_history(seq: "MotionSequence"):
+def _build_history(seq: "MotionSequence", *, max_bytes: int | None = None):
     """Write the cache's history index (every grid read once, the next one ahead); None when the
-    cache's folder cannot take it."""
-    from ..io.history import HistoryWriter, open_history
+    cache's folder cannot take it, or when the index would be over its cap or leave the disk short
+    (:func:`vdbflow.io.history.room_for`: asked before anything is written, with the files' sizes
+    as the index's least, and after each substep, with what it has written so far, scaled by the
+    files' sizes, for the rest): then one warning says so and nothing is left."""
+    from ..io.history import HistorySkippedWarning, HistoryWriter, open_history, room_for
 
     digest = _history_key(seq.manifest)
     if digest is None:
+        return None
+    try:
+        sizes = np.array([os.stat(s).st_size for s in seq.sources], np.float64)
+    except (OSError, TypeError):
+        sizes = np.ones(len(seq))
+    sizes = np.maximum(sizes, 1.0)
+    ahead = np.concatenate([np.cumsum(sizes[::-1])[::-1][1:], [0.0]])  # the files' bytes after each k
+
+    def skip(why: str) -> None:
+        warnings.warn(
+            f"{seq.cache_dir}: the history index is not built: {why}; the history window is merged "
+            "whole from the files (free some space, set VDBFLOW_HISTORY_CAP, or pass --no-window-cache)",
+            HistorySkippedWarning,
+            stacklevel=3,
+        )
+
+    why = room_for(seq.cache_dir, int(sizes.sum()), cap=max_bytes)  # uncompressed, at least the files
+    if why is not None:
+        skip(why)
         return None
     try:
         writer = HistoryWriter(seq.cache_dir, digest)
@@ -514,6 +538,12 @@ def _build_history(seq: "MotionSequence"):
     try:
         for k in range(len(seq)):
             writer.add(loader.get(k))
+            done = writer.nbytes()
+            more = int(done / sizes[: k + 1].sum() * ahead[k])
+            why = room_for(seq.cache_dir, done + more, more, cap=max_bytes)
+            if why is not None:
+                skip(why)
+                return None  # (the writer's folder removed below)
         writer.commit(
             {
                 "times": [float(t) for t in seq.times],

@@ -26,6 +26,12 @@ first is kept).  Bounded: a cache keeps one index (the one just written replaces
 digests, and the temporary folders of builds killed more than a day before); it takes the bytes
 of the cache's leaves uncompressed (about four times the ``.vdb`` files
 of a blosc-compressed cache).
+
+The disk it takes is bounded too (:func:`room_for`, asked by the build before it writes and after
+every substep it writes): an index is not built when it would be larger than its cap
+(:data:`MAX_BYTES`, ``VDBFLOW_HISTORY_CAP``) or leave its disk with less free than
+:data:`RESERVE_BYTES` and :data:`RESERVE_FRACTION` of the disk; the build then says so in one
+:class:`HistorySkippedWarning` and the history window is merged whole from the files, as without one.
 """
 
 from __future__ import annotations
@@ -43,14 +49,71 @@ from pathlib import Path
 import numpy as np
 
 from ..core.files import file_mode, umask
+from ..core.limits import parse_size
 
-__all__ = ["HISTORY_DIR", "HistoryIndex", "HistoryWriter", "open_history", "history_digest"]
+__all__ = [
+    "HISTORY_DIR",
+    "HistoryIndex",
+    "HistoryWriter",
+    "HistorySkippedWarning",
+    "open_history",
+    "history_digest",
+    "history_cap",
+    "room_for",
+    "MAX_BYTES",
+]
 
 #: the folder of a motion cache that holds its history index
 HISTORY_DIR = ".vdbflow-history"
 _FORMAT = 1
 _META = "meta.json"
 _ARRAYS = ("keys", "starts", "origins", "values", "masks")
+#: the most bytes a cache's history index may take (``VDBFLOW_HISTORY_CAP`` sets another cap)
+MAX_BYTES = 16 << 30
+#: the free bytes an index must leave on its disk, and at least this fraction of the disk's size
+RESERVE_BYTES = 1 << 30
+RESERVE_FRACTION = 0.05
+
+
+class HistorySkippedWarning(UserWarning):
+    """A cache's history index was not built (over its cap, or its disk would be left short): the
+    history window is merged whole from the files, as without an index."""
+
+
+def history_cap() -> int:
+    """The cap on a history index's bytes: ``VDBFLOW_HISTORY_CAP`` (bytes, or K/M/G/T), else
+    :data:`MAX_BYTES`."""
+    env = os.environ.get("VDBFLOW_HISTORY_CAP")
+    return parse_size(env, "VDBFLOW_HISTORY_CAP") if env else MAX_BYTES
+
+
+def _size(n: float) -> str:
+    for unit, b in (("GiB", 1 << 30), ("MiB", 1 << 20), ("KiB", 1 << 10)):
+        if n >= b:
+            return f"{n / b:.2f} {unit}"
+    return f"{int(n)} bytes"
+
+
+def room_for(cache_dir, total: int, more: int | None = None, *, cap: int | None = None) -> str | None:
+    """Why a history index of ``total`` bytes may not be written into ``cache_dir``, of which ``more``
+    (default ``total``) are still to be written; None when it may: it fits under ``cap`` (default
+    :func:`history_cap`) and leaves the disk at least :data:`RESERVE_BYTES` and
+    :data:`RESERVE_FRACTION` of its size free."""
+    cap = history_cap() if cap is None else int(cap)
+    more = total if more is None else more
+    if total > cap:
+        return f"it would take about {_size(total)}, over its cap of {_size(cap)} (VDBFLOW_HISTORY_CAP)"
+    try:
+        disk = shutil.disk_usage(cache_dir)
+    except OSError:
+        return None  # the write itself then says whether there is room
+    keep = max(RESERVE_BYTES, int(RESERVE_FRACTION * disk.total))
+    if disk.free - more < keep:
+        return (
+            f"it would take about {_size(total)} and leave {_size(max(0, disk.free - more))} free on the "
+            f"cache's disk, under the {_size(keep)} kept free"
+        )
+    return None
 
 
 @functools.cache
@@ -202,6 +265,10 @@ class HistoryWriter:
         self.zero_inactive = True
         self.dtype = None
         self.components = None
+
+    def nbytes(self) -> int:
+        """The bytes written into the index so far."""
+        return sum(fh.tell() for fh in self.files.values())
 
     def add(self, grid) -> None:
         """The next substep's grid (a :class:`vdbflow.core.grid.SparseGrid` on the canonical
