@@ -85,8 +85,9 @@ def test_a_trail_ending_on_another_part_is_emitted_from_its_emitter(result):
     res = result
     assert [s.emission.end if s.emission else None for s in res.strokes] == ["start", "end", None], res.emit_notes
     for note in res.emit_notes[:2]:
-        assert "both ends are on the moving field and the rest off it" in note, note
-        assert "recent path is the drawing" in note and "1 % of the width" in note, note
+        assert note.startswith("emitted from its "), note
+        assert "both ends on the moving field, but that end's recent path is the drawing" in note, note
+        assert "1 % of the width, and the other end's 1 px further" in note, note
     # the anchors follow the emitter, not the rock
     for a in res.emit_anchors[:2]:
         np.testing.assert_allclose(res.xyz_ws[:, a, :2], tip(res.times)[:, :2], atol=0.15)
@@ -116,7 +117,60 @@ def test_settle_ends_needs_a_match_and_a_margin():
     assert out[0].emission.end == "start" and why[0].kind == "emitted"
     # both ends match as well (within CHOICE_MARGIN_PX): nothing tells them apart, carried
     out, why = settle_ends([s], [pick], [{"start": [3.0], "end": [3.5]}], width=960)
-    assert out[0].emission is None and why[0].kind == "carried" and "neither end" in why[0].why
+    assert out[0].emission is None and why[0].kind == "carried" and "neither end's recent path is" in why[0].why
     # the best path farther than 1 % of the width: carried
     out, why = settle_ends([s], [pick], [{"start": [12.0], "end": [80.0]}], width=960)
     assert out[0].emission is None and why[0].kind == "carried"
+
+
+def slab_tip(t):
+    return tip(np.asarray(t, dtype=np.float64) - SLAB_KEY_T + KEY_T)
+
+
+SLAB_KEY_T, SLAB_BACK = 16 / FPS, 0.6
+#: a still slab at the emitter's own depth, where the emitter was (what it left there is in front of the slab)
+SLAB = np.array([-1.75, 0.0, 0.0])
+
+
+@pytest.fixture(scope="module")
+def slab_result(tmp_path_factory):
+    """A trail over a still slab at the emitter's own depth on screen (one end on the field and most of the
+    rest on it at every depth asked), and a line drawn on the slab that runs off it."""
+    from test_cmd_advect_render import cubes_cache
+
+    folder = tmp_path_factory.mktemp("slab") / "cache"
+    slab = np.round(SLAB / VOXEL).astype(np.int64)
+    parts = [  # the emitter last: where it flies through the slab, its velocity wins
+        (4, lambda n, t: slab, lambda t: [0.0, 0.0, 0.0]),
+        (
+            2,
+            lambda n, t: np.round(slab_tip(t) / VOXEL).astype(np.int64),
+            lambda t: tip_velocity(t - SLAB_KEY_T + KEY_T),
+        ),
+    ]
+    cubes_cache(folder, parts, frames=(1, 19), substeps=4, voxel=VOXEL, prims="/tip,/slab")
+    pts = px(slab_tip(np.linspace(SLAB_KEY_T, SLAB_KEY_T - SLAB_BACK, 11)))
+    c = px(SLAB)[0]
+    line = c + np.array([[0.0, -4], [0, -9], [0, -14], [0, -20]])  # from the slab's middle up off it
+    strokes = [{"name": "trail", "points": pts.tolist()}, {"name": "line", "points": line.tolist()}]
+    doc = {"schema": "vdbflow.strokes", "version": 2, "width": W, "height": H, "frame": 16, "strokes": strokes}
+    k = tmp_path_factory.mktemp("k") / "key.json"
+    k.write_text(json.dumps(doc))
+    return advect_keyframe(folder, k, CAM, emit="auto")
+
+
+def test_a_trail_over_a_part_at_its_depth_is_emitted_by_its_path(slab_result):
+    res = slab_result
+    note = res.emit_notes[0]
+    assert res.strokes[0].emission is not None and res.strokes[0].emission.end == "start", note
+    assert note.startswith("emitted from its start: one end on the moving field, ") and "% of the rest on it" in note
+    assert "but that end's recent path is the drawing" in note, note
+    np.testing.assert_allclose(res.xyz_ws[:, res.emit_anchors[0], :2], slab_tip(res.times)[:, :2], atol=0.15)
+
+
+def test_a_line_on_a_part_that_runs_off_it_stays_carried(slab_result):
+    note = slab_result.emit_notes[1]
+    assert slab_result.strokes[1].emission is None
+    assert (
+        note.startswith("carried: one end on the moving field") and "that end's recent path is not the drawing" in note
+    )

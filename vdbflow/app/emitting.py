@@ -105,7 +105,8 @@ class EmitPick:
     kind: str
     why: str
     #: the ends the path decides among (:func:`settle_ends`): a stroke with both ends on the field and the
-    #: rest off it, which may be a trail whose old end crosses the character on screen
+    #: rest off it (a trail whose old end crosses the character on screen?), or with one end on it and most
+    #: of the rest on it too (a trail over the character's parts on screen?)
     ends: tuple = ()
 
 
@@ -199,13 +200,18 @@ def choose_emissions(lifted, emit: str, *, support=None, strokes2d=None, camera=
                         r <= AUTO_REST_OFF for e in (0, -1) for _, r in _rest_behind(act, s, strokes2d[m], camera, e, u)
                     )
                 ends = ("start", "end") if off else ()
+            elif on[0] != on[-1]:
+                # most of the rest on the field at every depth asked: a line drawn on the character, or a
+                # trail over its parts on screen (the wasp's over its own wings); the end's recent path decides
+                ends = ("start",) if on[0] else ("end",)
             picks.append(EmitPick("carried", f"carried: {why} on the moving field{on_rest}", ends))
     return out, picks
 
 
 def settle_ends(lifted, picks, scores, *, width: float) -> tuple[list, list]:
-    """Strokes with both ends on the field and the rest off it (``picks[m].ends``) emitted from the end whose
-    recent path is the drawing, or left carried: ``(lifted, picks)``.
+    """The strokes geometry leaves open (``picks[m].ends``: both ends on the field and the rest off it, or
+    one end on it and most of the rest on it too) emitted from the end whose recent path is the drawing,
+    or left carried: ``(lifted, picks)``.
 
     A drawn trail is its emitter's recent path (:func:`choose_anchors`), so an end is the emitter when its
     best candidate's path lies within the trail distance goal (:data:`vdbflow.app.metrics.GOALS`, 1 % of
@@ -235,19 +241,23 @@ def settle_ends(lifted, picks, scores, *, width: float) -> tuple[list, list]:
         end = min(best, key=best.get)
         other = min((v for e, v in best.items() if e != end), default=np.inf)
         told = ", ".join(f"{e} {v:.3g} px" for e, v in best.items())
+        need = f"within {tol:.3g} px, 1 % of the width"
+        if len(best) > 1:
+            need += f", and the other end's {CHOICE_MARGIN_PX:g} px further"
+        seen = picks[m].why.removeprefix("carried: ")
         if best[end] <= tol and other - best[end] > CHOICE_MARGIN_PX:
             out[m] = dataclasses.replace(lifted[m], emission=Emission(end))
             why[m] = EmitPick(
                 "emitted",
-                f"emitted from its {end}: both ends are on the moving field and the rest off it, and that end's "
-                f"recent path is the drawing (its mean distance to it {told}; within {tol:.3g} px, 1 % of the width)",
+                f"emitted from its {end}: {seen}, but that end's recent path is the drawing (the mean distance of "
+                f"its recent path to the drawing: {told}; {need})",
             )
         else:
+            which = "neither end's recent path is" if len(best) > 1 else "that end's recent path is not"
             why[m] = EmitPick(
                 "carried",
-                f"{picks[m].why}, the rest off it, and neither end's recent path is the drawing (its mean distance to "
-                f"it {told}; an emitter's is within {tol:.3g} px, 1 % of the width, and the other end's "
-                f"{CHOICE_MARGIN_PX:g} px further)",
+                f"{picks[m].why}, and {which} the drawing (the mean distance of its recent path to the drawing: "
+                f"{told}; an emitter's is {need})",
             )
     return out, why
 
