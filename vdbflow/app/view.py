@@ -82,7 +82,8 @@ def display_lists(result, *, tolerance: float | None = TOLERANCE, occluders=None
 
 def frame_json(result, strokes, time: float, *, tolerance=TOLERANCE, occluder=None, margin_voxels: float = 2.0):
     """One frame's display list as the page's JSON (see :func:`display_lists`): for a caller that draws
-    the frames itself and has the frame's ``occluder`` (the motion field at ``time``) at hand."""
+    the frames itself and has the frame's ``occluder`` at hand (the stage's meshes' z-buffer at ``time``,
+    :func:`vdbflow.app.render.stage_occluders`, or the motion field there)."""
     from ..draw.render import display_list
 
     w, h = (int(round(v)) for v in result.image_size)
@@ -202,7 +203,8 @@ def view_page(
     onion : int
         Onion skins shown at first (the page has a control for it).
     tolerance, occluders, margin_voxels
-        As for ``vdbflow render`` (``--tolerance``, ``--occlude``, ``--occlusion-margin``).
+        As for ``vdbflow render`` (``--tolerance``, ``--occlude``, ``--occlusion-margin``); ``occluders``
+        as :func:`vdbflow.app.render.result_occluders` makes them (the stage's meshes where it is given).
     lists : list or None
         Each whole frame's display list already made (:func:`frame_json`, with these options), in
         place of making them here.
