@@ -266,3 +266,35 @@ def test_rigid_motions_of_all_samples_at_once_are_the_per_sample_ones_bit_for_bi
             assert np.array_equal(r[s], rs) and np.array_equal(t[s], ts), (n, s)
     r0, t0 = _rigid_all(a, b[:0], w[:0])
     assert r0.shape == (0, 3, 3) and t0.shape == (0, 3)
+
+
+@pytest.mark.parametrize("make", [wave_stroke, bezier_stroke])
+@pytest.mark.parametrize("flip", [False, True])
+def test_fits_of_one_operator_in_one_stacked_pass_are_the_per_sample_fits_bit_for_bit(make, flip):
+    """No coherence, fixed knots, the same weights at every sample (an emitted stroke's refit): all
+    samples are fitted at once; the per-sample loop (weights scaled by 2 at one sample: the same
+    normalised weights, so the same fits, but not the stacked pass) gives the same bits."""
+    key = make()
+    u = sample_params(key, 1.0)
+    x0 = key.evaluate(u)
+    rng = np.random.default_rng(2)
+    xyz = np.stack(
+        [
+            x0 @ np.linalg.qr(rng.normal(size=(3, 3)))[0] + rng.normal(size=3) + 0.05 * j * rng.normal(size=x0.shape)
+            for j in range(9)
+        ]
+    )
+    xyz[4] = x0
+    if flip:  # the curve kept in the drawn direction: a reversed view, as emitted_curves passes it
+        u, xyz = u[::-1], xyz[:, ::-1]
+    w = np.ones(xyz.shape[:2])
+    w[:, 0] = 10.0 * len(u)
+    kw = dict(frames=np.arange(9.0), smoothing=0.0, coherence=0.0, dynamic_points=False, sample_weights=w)
+    fast = refit_stroke(key, u, xyz, 4, **kw)
+    w2 = w.copy()
+    w2[7] *= 2.0
+    loop = refit_stroke(key, u, xyz, 4, **{**kw, "sample_weights": w2})
+    for j, (a, b) in enumerate(zip(fast, loop)):
+        assert all(np.array_equal(p, q) for p, q in zip(a, b)), j
+    assert fast[4][0] is key.points
+    assert max(np.abs(curve_points(c) - curve_points(fast[4])).max() for c in fast) > 0.1  # they moved

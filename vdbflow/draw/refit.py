@@ -490,6 +490,18 @@ def refit_stroke(
     use = np.where(np.any(sw > 0, axis=1)[:, None], sw, 1.0)
     wn = np.stack([w / w.sum() for w in use]) if s_count else use
     rot, shift = _rigid_all(x[ki], x, wn)
+    if coherence == 0 and not dynamic_points and s_count > 1 and np.all(use == use[0]):
+        # every sample's fit is the same operator (no pull toward the previous one, fixed knots, the
+        # same weights): all of them in one stacked product, the per-sample products' own BLAS calls
+        f = _Fitter(
+            key, u, x[ki], smoothing=smoothing, dynamic_points=False, max_points=cap, stretch_split=stretch_split
+        )
+        op, rr = f._operator(0.0, wn[0])
+        pts = op @ x + rr @ (f.key_pts @ rot.transpose(0, 2, 1) + shift[:, None])
+        for j in range(s_count):
+            if j != ki:
+                out[j] = (pts[j], f.weights, f.knots)
+        return out
     for step in (1, -1):
         f = _Fitter(
             key,
