@@ -86,8 +86,11 @@ def test_a_trail_ending_on_another_part_is_emitted_from_its_emitter(result):
     assert [s.emission.end if s.emission else None for s in res.strokes] == ["start", "end", None], res.emit_notes
     for note in res.emit_notes[:2]:
         assert note.startswith("emitted from its "), note
-        assert "both ends on the moving field, but that end's recent path is the drawing" in note, note
-        assert "1 % of the width, and the other end's 1 px further" in note, note
+        assert note.startswith("emitted from its ") and "both ends on the moving field, " in note, note
+        # drawn over the rock behind: most of it on the field at the nearest surface, not at the emitter's depth
+        assert "of the rest on it at the nearest surface and " in note and "% at depth 20, the middle of a run" in note
+        assert ", but that end's recent path is the drawing (on average start " in note, note
+        assert "1 % of the width, and the other end's more than 1 px further)" in note, note
     # the anchors follow the emitter, not the rock
     for a in res.emit_anchors[:2]:
         np.testing.assert_allclose(res.xyz_ws[:, a, :2], tip(res.times)[:, :2], atol=0.15)

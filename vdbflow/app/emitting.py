@@ -195,9 +195,17 @@ def choose_emissions(lifted, emit: str, *, support=None, strokes2d=None, camera=
             if on[0] and on[-1]:
                 # a trail whose old end crosses the character on screen: the ends' recent paths decide
                 off = rest <= AUTO_REST_OFF
-                if not off and strokes2d is not None and camera is not None:
-                    off = any(
-                        r <= AUTO_REST_OFF for e in (0, -1) for _, r in _rest_behind(act, s, strokes2d[m], camera, e, u)
+                if off:
+                    on_rest = f", {rest:.0%} of the rest on it"
+                elif strokes2d is not None and camera is not None:
+                    zr = [x for e in (0, -1) for x in _rest_behind(act, s, strokes2d[m], camera, e, u)]
+                    z, r = min(zr, key=lambda x: x[1], default=(0.0, 1.0))
+                    off = r <= AUTO_REST_OFF
+                    on_rest = (
+                        f", {rest:.0%} of the rest on it at the nearest surface and {r:.0%} at depth {z:.3g}, the middle "
+                        "of a run of active voxels along an end's ray"
+                        if off
+                        else ""
                     )
                 ends = ("start", "end") if off else ()
             elif on[0] != on[-1]:
@@ -243,21 +251,20 @@ def settle_ends(lifted, picks, scores, *, width: float) -> tuple[list, list]:
         told = ", ".join(f"{e} {v:.3g} px" for e, v in best.items())
         need = f"within {tol:.3g} px, 1 % of the width"
         if len(best) > 1:
-            need += f", and the other end's {CHOICE_MARGIN_PX:g} px further"
+            need += f", and the other end's more than {CHOICE_MARGIN_PX:g} px further"
         seen = picks[m].why.removeprefix("carried: ")
         if best[end] <= tol and other - best[end] > CHOICE_MARGIN_PX:
             out[m] = dataclasses.replace(lifted[m], emission=Emission(end))
             why[m] = EmitPick(
                 "emitted",
-                f"emitted from its {end}: {seen}, but that end's recent path is the drawing (the mean distance of "
-                f"its recent path to the drawing: {told}; {need})",
+                f"emitted from its {end}: {seen}, but that end's recent path is the drawing (on average {told} from "
+                f"it; an emitter's is {need})",
             )
         else:
             which = "neither end's recent path is" if len(best) > 1 else "that end's recent path is not"
             why[m] = EmitPick(
                 "carried",
-                f"{picks[m].why}, and {which} the drawing (the mean distance of its recent path to the drawing: "
-                f"{told}; an emitter's is {need})",
+                f"{picks[m].why}, and {which} the drawing (on average {told} from it; an emitter's is {need})",
             )
     return out, why
 
