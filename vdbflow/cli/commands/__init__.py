@@ -74,7 +74,7 @@ def add_depth_tolerance(p: argparse.ArgumentParser) -> None:
         type=float,
         metavar="WORLD",
         help="with --occlude and --stage: a line less than this (world units) behind the meshes' visible "
-        "surface is not hidden by them (default: --occlusion-margin voxel edges of the motion cache)",
+        "surface is not hidden by them (default: 2 voxel edges of the motion cache; render: --occlusion-margin)",
     )
 
 
