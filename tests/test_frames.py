@@ -200,3 +200,18 @@ def test_a_track_frames_states_kept_for_the_next_process_are_its_own_bit_for_bit
     assert not Frame.from_track(track()).load_states(tmp_path)
     # a callable frame keeps none
     assert Frame.from_callable(lambda t: np.eye(4)).states_file(tmp_path) is None
+
+
+def test_kept_states_hold_the_newest_stage_map_contexts_only(tmp_path):
+    from vdbflow.field import frames
+    from vdbflow.field.frames import stage_maps
+
+    fr = Frame.from_track(track())
+    refs = np.linspace(0.0, 1.0, frames._KEPT_CONTEXTS + 3)
+    rows = {float(t): stage_maps(fr, TR, float(t), [0.1, 0.6], [1, -1]) for t in refs}
+    assert fr.save_states(tmp_path)
+    again = Frame.from_track(track())
+    assert again.load_states(tmp_path)
+    assert sorted(c[1] for c in again._maps) == sorted(rows)[-frames._KEPT_CONTEXTS :]
+    for t in sorted(rows)[-frames._KEPT_CONTEXTS :]:
+        assert np.array_equal(stage_maps(again, TR, t, [0.1, 0.6], [1, -1]), rows[t])

@@ -48,6 +48,8 @@ __all__ = ["Frame", "as_frame", "frame_relative", "FrameError"]
 _STATES = 65536
 #: the format of the states a Frame keeps between processes (:meth:`Frame.save_states`)
 _KEPT_FORMAT = 1
+#: the stage maps of at most this many (transform, reference time) pairs are kept, the newest
+_KEPT_CONTEXTS = 8
 
 
 def _checked(m, what: str, t: float) -> np.ndarray:
@@ -254,7 +256,7 @@ class Frame:
         at = [(k, v) for k, v in self._states.items() if k[0] == "at"]
         index = {id(v): j for j, (_, v) in enumerate(at)}
         keys = [(k, index[id(v)]) for k, v in self._states.items() if k[0] != "at" and id(v) in index]
-        ctxs = list(self._maps)
+        ctxs = list(self._maps)[-_KEPT_CONTEXTS:]  # the newest (a run makes its own after those it loaded)
         maps = [(c, k, row) for c, m in enumerate(ctxs) for k, row in self._maps[m].items()]
         arrays = {
             "at_t": np.array([k[1] for k, _ in at], dtype=np.float64),
