@@ -179,3 +179,21 @@ def test_view_occludes_by_its_stage(tmp_path, capsys):
     assert main([*base, "--out", str(tmp_path / "v1"), "--occlude"]) == 0, capsys.readouterr().err
     assert main([*base, "--out", str(tmp_path / "v0")]) == 0, capsys.readouterr().err
     assert (tmp_path / "v1" / "index.html").read_text() != (tmp_path / "v0" / "index.html").read_text()
+
+
+def test_a_render_size_other_than_the_canvas_hides_the_same_part(tmp_path, capsys):
+    """``render --size`` twice the canvas: the same part of the line is hidden behind the wall, scaled."""
+    stage = _write_stage(tmp_path / "wall.usda")
+    save_result(tmp_path / "r.npz", _result())
+    base = ["render", str(tmp_path / "r.npz"), "--formats", "png", "--quiet", "--occlude", "--stage", str(stage)]
+    assert main([*base, "--out", str(tmp_path / "a"), "--depth-tolerance", "0.5"]) == 0
+    assert main([*base, "--out", str(tmp_path / "b"), "--depth-tolerance", "0.5", "--size", f"{2 * W}x{2 * H}"]) == 0
+    small, _ = read_image(tmp_path / "a" / "strokes.0002.png")
+    big, _ = read_image(tmp_path / "b" / "strokes.0002.png")
+    row = _row(1.5, -3.0)
+    gap_small = np.nonzero(small[row, :, 3] < 0.05)[0]
+    gap_big = np.nonzero(big[2 * row + 1, :, 3] < 0.05)[0]
+    inner = gap_small[(gap_small > 10) & (gap_small < W - 10)]
+    inner_big = gap_big[(gap_big > 20) & (gap_big < 2 * W - 20)]
+    assert len(inner) > 5 and abs(2 * len(inner) - len(inner_big)) <= 4
+    assert abs(2 * inner.mean() - inner_big.mean()) <= 2
