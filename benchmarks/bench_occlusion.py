@@ -52,6 +52,7 @@ def main(argv=None) -> int:
     ap.add_argument("--stage", default=None, help="the stage (default: DIR/scene/*.usd* or DIR/*.usd*)")
     ap.add_argument("--frames", default=None, help="first:last (default: all)")
     ap.add_argument("--rounds", type=int, default=1)
+    ap.add_argument("--depth-tolerance", type=float, default=None, help="world units (default: 2 voxel edges)")
     args = ap.parse_args(argv)
     if args.demo is None:
         args.demo = os.path.join(os.path.dirname(os.path.abspath(__file__)), "build", "occlusion_demo")
@@ -68,7 +69,7 @@ def main(argv=None) -> int:
         print(f"{args.demo}: no scene/*.usd*", file=sys.stderr)
         return 1
     w, h = (int(round(v)) for v in res.image_size)
-    tol = occlusion_tolerance(res)
+    tol = occlusion_tolerance(res, tolerance=args.depth_tolerance)
     frames = res.frame_list()
     if args.frames:
         a, b = (float(x) for x in args.frames.split(":"))
