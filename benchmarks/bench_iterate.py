@@ -293,6 +293,9 @@ def _demo_case(a) -> None:
         return _timed(lambda: _vdbflow(*cmd, "--keyframe", str(keyfile), "--out", out, *extra, cwd=work,
                                        capture_output=True, text=True))  # fmt: skip
 
+    if a.part == "watch":
+        _demo_watch(a, work, cmd, key, moved)
+        return
     _, cold, cold_cpu = run(key, "cold.npz", "--no-window-cache")
     print(
         f"cold process (--no-window-cache: the window merged whole from the files): {cold:.1f} s, CPU {cold_cpu:.1f} s"
@@ -317,6 +320,70 @@ def _demo_case(a) -> None:
         f"<= 10 % of the first: {'met' if ratio <= 0.10 else 'not met'} ({ratio:.0%}; CPU {second_cpu / first_cpu:.0%}); "
         f"{second / cold:.0%} of the cold process; bit for bit: {'met' if same else 'NOT MET'}; "
         f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores"
+    )
+
+
+def _demo_watch(a, work: pathlib.Path, cmd: list, key: pathlib.Path, moved: pathlib.Path) -> None:
+    """``--case demo --part watch``: one ``--watch`` process on the demo's cache, its drawing saved
+    ``--rounds`` times (the key frame's and the moved one by turns, the last the key frame's): each run's
+    wall time (advect and render), the process's peak RSS after each, and the last result against a cold
+    ``--no-window-cache`` process of the key frame's drawing (``cold.npz``, run first when not there)."""
+    from vdbflow.io.result import load_result
+
+    if not (work / "cold.npz").is_file():
+        _, cold, cold_cpu = _timed(
+            lambda: _vdbflow(
+                *cmd,
+                "--keyframe",
+                str(key),
+                "--out",
+                "cold.npz",
+                "--no-window-cache",
+                cwd=work,
+                capture_output=True,
+                text=True,
+            )  # fmt: skip
+        )
+        print(f"cold process (--no-window-cache): {cold:.1f} s, CPU {cold_cpu:.1f} s", flush=True)
+    rounds = a.rounds + (a.rounds % 2)  # an even number of saves: the last one draws the key frame again
+    drawn = work / "key_watch.svg"
+    drawn.write_text(key.read_text())
+    full = [sys.executable, "-m", "vdbflow.cli", *cmd, "--keyframe", str(drawn), "--out", "watch.npz", "--watch"]
+    full += ["--watch-runs", str(rounds + 1)]
+    t_start = time.perf_counter()
+    proc = subprocess.Popen(full, cwd=work, env=_env(), stdout=subprocess.PIPE, text=True)
+    rows = []
+    for line in proc.stdout:
+        m = re.match(r"\[run (\d+)\] ([\d.]+) s", line)
+        if not m:
+            continue
+        if "error:" in line:
+            proc.kill()
+            raise SystemExit(f"a --watch run failed: {line.strip()}")
+        with open(f"/proc/{proc.pid}/status") as f:
+            hwm = int(re.search(r"VmHWM:\s+(\d+)", f.read()).group(1)) / 1e6
+        ta = float(re.search(r"\(advect ([\d.]+) s", line).group(1))
+        tr = float(re.search(r"render ([\d.]+) s\)", line).group(1))
+        rows.append((float(m.group(2)), ta, tr, hwm))
+        n = int(m.group(1))
+        print(f"watch run {n}: {rows[-1][0]:.2f} s (advect {ta:.2f} s, render {tr:.2f} s), peak RSS {hwm:.2f} GB"
+              + (f", {time.perf_counter() - t_start:.0f} s after the process started" if n == 1 else ""),
+              flush=True)  # fmt: skip
+        if n <= rounds:
+            time.sleep(0.5)
+            drawn.write_text((moved if n % 2 else key).read_text())  # a changed drawing, saved in place
+    proc.wait(timeout=300)
+    x, y = load_result(work / "watch.npz"), load_result(work / "cold.npz")
+    same = np.array_equal(x.xyz_ws, y.xyz_ws) and np.array_equal(x.inside, y.inside)
+    fields = ("counts", "degrees", "points", "weights", "knots")
+    same_curves = (x.curves is None) == (y.curves is None) and (x.curves is None or all(
+        np.array_equal(getattr(x.curves, f), getattr(y.curves, f)) for f in fields))  # fmt: skip
+    re_runs = [r[0] for r in rows[1:]]
+    print(
+        f"median watch re-run {np.median(re_runs):.2f} s (max {max(re_runs):.2f} s; goal <= 1 s: "
+        f"{'met' if max(re_runs) <= 1.0 else 'not met'}); the last re-run's result equals the cold run's bit for bit: "
+        f"{same and same_curves}; peak RSS {rows[-1][3]:.2f} GB; load average {os.getloadavg()[0]:.1f} on "
+        f"{os.cpu_count()} cores"
     )
 
 

@@ -901,9 +901,13 @@ def advect_sequence(
                 use.append(g)
     # the fields of an earlier call (fields_memo) are keyed by where their window's chain starts
     chain = ("fields", backward, None if window is None else (window_from, use[0] if use else None))
-    lazy = None
-    in_memory = fields_memo is not None and not hasattr(fields_memo, "chain")  # --watch's: kept whole
-    if not in_memory and _lazy.applies(seq, window, fr, outside) and (window_state is None or window_from is not None):
+    lazy = atlases = None
+    lazy_ok = _lazy.applies(seq, window, fr, outside) and (window_state is None or window_from is not None)
+    # --watch's: an AtlasMemo keeps the lazy window's fields per interval; a plain dict whole fields
+    in_memory = fields_memo is not None and not hasattr(fields_memo, "chain")
+    if in_memory and lazy_ok and hasattr(fields_memo, "keep_atlas"):
+        atlases, in_memory = fields_memo, False
+    if not in_memory and lazy_ok:
         # the window merged only at the leaves the points reach (field.lazy): no memo needed
         pre = [] if window_from is None else [k for k in _pre_roll(ts, t0, window_from, backward) if k != use[0]]
         lazy = _lazy.LazyWindow(seq, window, fr, relative, [*pre, *use], start=window_state, start_pos=len(pre))
@@ -969,6 +973,20 @@ def advect_sequence(
         r = radius[0]
         while True:
             need = _lazy.reach_keys(xyz_is, G, r)
+            kept = None if atlases is None else atlases.atlas((chain, first), need)
+            if kept is not None:  # an earlier call's fields at these leaves and more (field.atlasmemo)
+                fa, fb, speed = kept
+                r_new = speed * gain * geo * (1.0 + 1e-6) + 1e-6
+                if r_new <= r:
+                    radius[0] = 1.25 * r_new
+                    atlases.hits += 1
+                    return fa, fb
+                r = 1.25 * r_new
+                continue
+            if atlases is not None:  # made at a margin around the reach, to be kept for a later call
+                need = _lazy.reach_keys(xyz_is, G, r + atlases.margin)
+                if held is not None and window.max_age is not None and p - held.p > window.max_age:
+                    held, lazy.keys = None, np.zeros(0, np.int64)  # from the index, not merge by merge
             held = lazy.grow(held, p, need)
             fa, fb, speed = lazy.fields(held, need, p, hold < 0)
             # every sample inside the reach is a blend of these leaves' voxels: the reach holds
@@ -977,6 +995,9 @@ def advect_sequence(
             if r_new <= r:
                 radius[0] = 1.25 * r_new
                 lazy.advance(held)  # the next interval starts from fb's window
+                if atlases is not None:
+                    atlases.misses += 1
+                    atlases.keep_atlas((chain, first), need, (fa, fb, speed))
                 return fa, fb
             r = 1.25 * r_new
 

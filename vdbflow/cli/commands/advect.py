@@ -317,7 +317,11 @@ def run(args) -> int:
 
     # --watch keeps the fields each substep is sampled in between its runs (the drawing never changes them)
     # a single run keeps them on disk for the next process (the same cache, window and key frame)
-    memo = {} if args.watch else None
+    memo = None
+    if args.watch:  # the lazy window's fields per interval, else whole merged fields (field.atlasmemo)
+        from ...field.atlasmemo import AtlasMemo
+
+        memo = AtlasMemo()
     if args.window != "off" and args.window_cache:
         # the cache's history index (built once, here when it has none): the window is merged only
         # where the points are (field.lazy); where that does not apply, the merged fields are stored
@@ -447,7 +451,15 @@ def _advect_once(args, seq, cam, groups, advect_keyframe, save_result, memo=None
         f"frames {res.frames[0]:g}..{res.frames[-1]:g}; {inside:.0%} of point-samples inside the field; "
         f"wrote {args.out}"
     ]
-    if seq.history is not None and not (memo is not None and getattr(memo, "reused", 0) + getattr(memo, "written", 0)):
+    if hasattr(memo, "keep_atlas") and memo.hits + memo.misses:
+        lines.append(
+            f"history window: {memo.hits} intervals sampled from the fields earlier runs kept, {memo.misses} merged "
+            f"at the points' leaves ({memo.used / 1e9:.2f} of {memo.budget / 1e9:.2f} GB kept)"
+        )
+        memo.hits = memo.misses = 0
+    elif seq.history is not None and not (
+        memo is not None and getattr(memo, "reused", 0) + getattr(memo, "written", 0)
+    ):
         lines.append(f"history window: merged at the points' leaves from the history index {seq.history.folder}")
     elif memo is not None and hasattr(memo, "reused"):
         lines.append(

@@ -1,0 +1,67 @@
+"""The lazy window's fields kept between calls (field.atlasmemo, ``advect --watch``): bit for bit a call without them."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from vdbflow import HistoryWindow
+from vdbflow.field.atlasmemo import AtlasMemo
+from vdbflow.field.frames import Frame
+from vdbflow.field.options import Integration
+from vdbflow.field.sequence import advect_sequence
+
+from test_lazy import FPS, S, _grids, _points, _same, _turning, _with_history
+
+
+@pytest.mark.parametrize(
+    "frame, backward, preroll", [(None, False, 0.3), ("turning", False, None), ("turning", True, None)]
+)
+def test_a_changed_drawing_from_kept_fields_is_a_cold_run_bit_for_bit(tmp_path, rng, frame, backward, preroll):
+    times = np.arange(S) / FPS
+    _, indexed = _with_history(tmp_path, _grids(rng), times)
+    fr = None if frame is None else Frame.from_callable(_turning, name="turning")
+    kw = dict(window=HistoryWindow(max_age=8), frame=fr, order=4, method="active", progress=False)
+    t0, t1 = (times[30] + 0.01, times[3]) if backward else (times[5] + 0.01, times[-1])
+    kw["window_from"] = None if preroll is None else t0 - preroll
+    pts = _points(rng)
+    memo = AtlasMemo()
+    first = advect_sequence(indexed, pts, t0, t1, fields_memo=memo, **kw)
+    _same(first, advect_sequence(indexed, pts, t0, t1, **kw))
+    kept = memo.atlas_count()
+    assert kept == (len(first.times) - 1) // Integration().steps_per_substep  # every interval's
+    assert memo.misses == kept and memo.hits == 0 and memo.used > 0
+    # the same drawing again: every interval from the kept fields
+    memo.hits = memo.misses = 0
+    _same(first, advect_sequence(indexed, pts, t0, t1, fields_memo=memo, **kw))
+    assert memo.misses == 0 and memo.hits == kept
+    # a changed drawing: points moved by a fraction of a voxel, from the kept fields
+    for shift, kept_ones in ((0.1, True), (6.0, False)):  # then some moved by leaves: merged again
+        moved = pts + rng.normal(scale=shift, size=pts.shape) * (np.arange(len(pts))[:, None] < 5)
+        memo.hits = memo.misses = 0
+        got = advect_sequence(indexed, moved, t0, t1, fields_memo=memo, **kw)
+        _same(advect_sequence(indexed, moved, t0, t1, **kw), got)
+        assert (memo.hits > 0) if kept_ones else (memo.misses > 0)
+    # and the first drawing again, after fields were replaced
+    _same(first, advect_sequence(indexed, pts, t0, t1, fields_memo=memo, **kw))
+
+
+def test_past_its_budget_the_memo_keeps_nothing_more_and_the_result_is_the_same(tmp_path, rng):
+    times = np.arange(S) / FPS
+    _, indexed = _with_history(tmp_path, _grids(rng), times)
+    kw = dict(window=HistoryWindow(max_age=8), order=4, method="active", progress=False)
+    pts, t0, t1 = _points(rng), times[5] + 0.01, times[-1]
+    ref = advect_sequence(indexed, pts, t0, t1, **kw)
+    full = AtlasMemo()
+    advect_sequence(indexed, pts, t0, t1, fields_memo=full, **kw)
+    budget = full.used // 3
+    memo = AtlasMemo(budget=budget)
+    _same(ref, advect_sequence(indexed, pts, t0, t1, fields_memo=memo, **kw))
+    assert 0 < memo.used <= budget and 0 < memo.atlas_count() < full.atlas_count()
+    memo.hits = memo.misses = 0
+    _same(ref, advect_sequence(indexed, pts, t0, t1, fields_memo=memo, **kw))
+    assert memo.used <= budget
+    assert memo.hits == memo.atlas_count() and memo.misses == full.atlas_count() - memo.atlas_count()
+    none = AtlasMemo(budget=0)
+    _same(ref, advect_sequence(indexed, pts, t0, t1, fields_memo=none, **kw))
+    assert none.used == 0 and none.atlas_count() == 0

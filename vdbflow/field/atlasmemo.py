@@ -1,0 +1,93 @@
+"""What ``vdbflow advect --watch`` keeps between its runs of the lazy window: each interval's sampler fields.
+
+Owns :class:`AtlasMemo`, handed to :func:`vdbflow.advect_sequence` as ``fields_memo``.  Where the
+history window is sampled lazily (:mod:`vdbflow.field.lazy`: merged only at the leaves the points
+reach), the field tuples of each substep interval -- the window at the interval's first and second
+grid, as padded sampler atlases at a set of leaves -- depend on the cache, the window, its start and
+the reference frame, never on the points, except through *which* leaves they hold.  The memo keeps,
+per chain (the direction and where the window starts) and interval, the fields an earlier call
+made, at the leaves its points could reach plus :attr:`AtlasMemo.margin` voxels around them; a later
+call whose points' reach is inside those leaves samples them as they are.  A sample reads only
+leaves inside its reach, and an atlas at more leaves holds the same values at those (see
+:mod:`vdbflow.field.lazy`), so the result is the one without the memo, bit for bit.  An interval
+whose reach leaves the kept leaves is merged lazily as without the memo, and its fields replace the
+kept ones.
+
+It is a :class:`dict` too: where the window is not sampled lazily, :func:`advect_sequence` keeps whole
+merged fields in it, as in a plain dict.  Both kinds count against one budget (:attr:`budget`, bytes):
+past it, nothing more is kept (the intervals not kept are merged again on each call, the same bits).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..core.limits import memory_cap
+
+__all__ = ["AtlasMemo"]
+
+#: voxels kept around the reach (index units): a drawing moved by less keeps within the kept leaves
+MARGIN = 4.0
+
+
+class AtlasMemo(dict):
+    """The fields of a lazy window's intervals kept between calls (see the module docstring).
+
+    Parameters
+    ----------
+    budget : int or None
+        Bytes kept at most, the atlases' and the whole fields' together (default a quarter of
+        :func:`vdbflow.core.limits.memory_cap`).
+    margin : float
+        Voxels (index units) of reach added around the points' when fields are made to be kept.
+    """
+
+    def __init__(self, *, budget: int | None = None, margin: float = MARGIN):
+        super().__init__()
+        self.budget = int(memory_cap() // 4 if budget is None else budget)
+        self.margin = float(margin)
+        self._atlases: dict = {}
+        self.hits = 0  # intervals sampled from kept fields
+        self.misses = 0  # intervals merged (kept unless past the budget)
+
+    @property
+    def used(self) -> int:
+        """Bytes kept (atlases and whole fields)."""
+        return int(self.get("bytes", 0))
+
+    def atlas(self, key, need: np.ndarray):
+        """The kept ``(fa, fb, speed)`` of interval ``key`` when its leaves hold every key of ``need``
+        (sorted), else None."""
+        got = self._atlases.get(key)
+        if got is None or not _covered(need, got[0]):
+            return None
+        return got[1]
+
+    def keep_atlas(self, key, keys: np.ndarray, fields: tuple) -> bool:
+        """Keep interval ``key``'s ``fields`` ``(fa, fb, speed)`` made at the sorted leaves ``keys``
+        (replacing what it kept of ``key``) unless past the budget; whether kept."""
+        size = keys.nbytes + sum(_nbytes(f) for f in {id(f): f for f in fields[:2]}.values())
+        old = self._atlases.pop(key, None)
+        used = self.used - (0 if old is None else old[2])
+        if used + size > self.budget:
+            self["bytes"] = used
+            return False
+        self._atlases[key] = (keys, fields, size)
+        self["bytes"] = used + size
+        return True
+
+    def atlas_count(self) -> int:
+        return len(self._atlases)
+
+
+def _nbytes(field: tuple) -> int:
+    return sum(int(getattr(a, "nbytes", 0)) for a in field)
+
+
+def _covered(keys: np.ndarray, held: np.ndarray) -> bool:
+    if not len(keys):
+        return True
+    if not len(held):
+        return False
+    pos = np.minimum(np.searchsorted(held, keys), len(held) - 1)
+    return bool(np.all(held[pos] == keys))
