@@ -65,3 +65,19 @@ def test_past_its_budget_the_memo_keeps_nothing_more_and_the_result_is_the_same(
     none = AtlasMemo(budget=0)
     _same(ref, advect_sequence(indexed, pts, t0, t1, fields_memo=none, **kw))
     assert none.used == 0 and none.atlas_count() == 0
+
+
+def test_the_reach_is_looked_up_as_the_lazy_window_lists_it(rng):
+    from vdbflow.field.lazy import reach_keys
+
+    xyz = rng.uniform(-40.0, 40.0, (30, 3))
+    maps = [None, rng.normal(size=(5, 33))]
+    for m in maps:
+        for r in (0.0, 0.7, 5.0):
+            need = reach_keys(xyz, None if m is None else [g[:12].reshape(3, 4) for g in m], r)
+            memo = AtlasMemo()
+            memo.keep_atlas("k", need, ("fa", "fb", 1.0))
+            assert memo.atlas_reached("k", xyz, m, r) == ("fa", "fb", 1.0)
+            assert memo.atlas("k", need) is not None
+            memo.keep_atlas("k", need[1:], ("fa", "fb", 1.0))  # a leaf short: not kept
+            assert memo.atlas_reached("k", xyz, m, r) is None and memo.atlas("k", need) is None

@@ -3,6 +3,7 @@ rewriting the result and its frames; a bad save prints an error and the loop kee
 
 from __future__ import annotations
 
+import pickle
 import re
 import threading
 import time
@@ -208,3 +209,41 @@ def test_a_file_truncated_by_a_save_in_place_is_not_read_until_written(tmp_path)
     finally:
         t.join(10)
     assert seen == ["<svg/>", "<svg><path/></svg>"]
+
+
+def test_the_lazy_window_s_kept_fields_give_a_changed_drawing_bit_for_bit(tmp_path):
+    """--watch's memo (field.atlasmemo) on a cache with a history index, the window pre-rolled and a
+    stroke emitted: a changed drawing, then the first one again, equal cold runs bit for bit, and the
+    second run of a drawing merges nothing."""
+    from vdbflow.app.advect import advect_keyframe
+    from vdbflow.core.camera import Camera
+    from vdbflow.field.atlasmemo import AtlasMemo
+    from vdbflow.field.options import Window
+    from vdbflow.field.sequence import MotionSequence
+    from vdbflow.field.window import HistoryWindow
+
+    uniform_cache(tmp_path / "cache", step=(1, 0, 0))
+    a, b = tmp_path / "a.json", tmp_path / "b.json"
+    emitted = KEY_JSON.replace('"name": "on",', '"name": "on", "emit": "start",').replace(
+        '"version": 1', '"version": 2'
+    )
+    assert emitted != KEY_JSON
+    a.write_text(emitted)
+    b.write_text(emitted.replace("[40, 30], [45, 34]", "[40.3, 30], [45, 34.2]"))  # a changed drawing
+    seq = MotionSequence.open(tmp_path / "cache").with_history()
+    assert seq.history is not None
+    cam = Camera.from_spec(CAM_SPEC)
+    opts = dict(window=Window(HistoryWindow(max_age=3), window_from=1.0), key_frame=2.0)
+    memo = AtlasMemo()
+    for key in (a, b, a, b):
+        cold = advect_keyframe(seq, key, cam, **opts)
+        memo.hits = memo.misses = 0
+        warm = advect_keyframe(seq, key, cam, fields_memo=memo, **opts)
+        assert memo.hits + memo.misses > 0  # the lazy window, through the memo
+        for f in ("xyz_ws", "inside", "times"):
+            np.testing.assert_array_equal(getattr(warm, f), getattr(cold, f))
+        assert pickle.dumps(warm.strokes) == pickle.dumps(cold.strokes) and warm.emit_notes == cold.emit_notes
+        for f in ("counts", "points", "weights", "knots"):
+            np.testing.assert_array_equal(getattr(warm.curves, f), getattr(cold.curves, f))
+    assert memo.misses == 0 and memo.atlas_count() > 0  # the last drawing's second run: all kept
+    assert cold.strokes[0].emission is not None

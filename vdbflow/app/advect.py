@@ -201,6 +201,12 @@ def advect_keyframe(
             f"cache's frames {man.frames[0]}..{man.frames[1]}"
         )
     strokes2d = list(kf.strokes)
+    # --watch: what does not depend on the drawing is made once and kept in its memo (field.atlasmemo)
+    kept = getattr(fields_memo, "kept", None) if advect is None else None
+
+    def once(key, make):
+        return make() if kept is None else kept(key, make)
+
     if space == "pixels":
         strokes2d, camera, image_size = _on_the_image_plane(kf, man)
         field = None
@@ -210,7 +216,7 @@ def advect_keyframe(
         from ..io.vdb import read_grid
 
         s = man.nearest(t_key)
-        field = read_grid(s.path, man.grid)
+        field = once(("key grid", s.path), lambda: read_grid(s.path, man.grid))
         image_size = (kf.width, kf.height)
     wf = None if window.window_from is None else window.window_from / fps
     history, fr, snap = window.history, integration.frame, lift.snap
@@ -222,15 +228,18 @@ def advect_keyframe(
     hand_on = advect is None and t1 > t_key + _KEY_EPS
     start = None
     if history is not None and wf is not None and (world_support or hand_on):
-        start = start_window(seq, t_key, window=history, window_from=wf, frame=fr)
+        start = once(("start", t_key, wf), lambda: start_window(seq, t_key, window=history, window_from=wf, frame=fr))
     from ..draw.lift import ActiveSet
 
     # the key grid's and the window's active voxels, built once: the lift, the emit choice and the
     # anchors' depths all ask them
-    field_act = None if field is None else ActiveSet(field)
+    field_act = None if field is None else once(("key grid's voxels", s.path), lambda: ActiveSet(field))
     support = None
     if field is not None and snap > 0:
-        support = ActiveSet(start.grid) if (world_support and start is not None) else field_act
+        if world_support and start is not None:
+            support = once(("window's voxels", t_key, wf), lambda: ActiveSet(start.grid))
+        else:
+            support = field_act
     lifted = lift_strokes(
         strokes2d,
         camera,
@@ -351,16 +360,13 @@ def advect_keyframe(
     for m, s in enumerate(lifted):
         if s.emission is None:
             continue
-        per[m], lifted[m], how, seconds[:, m] = emitted_curves(
-            strokes2d[m],
-            s,
-            times,
-            xyz[:, cols[m]],
-            key_index,
-            camera=track,
-            image_size=image_size,
-            frames=times * fps,
-            settings=settings,
+        args = (strokes2d[m], s, times, xyz[:, cols[m]], key_index)
+        opts = dict(camera=track, image_size=image_size, frames=times * fps, settings=settings)
+        # --watch: a stroke whose inputs are those of an earlier run keeps that run's curves (bit for bit);
+        # the camera by identity (the same object every run), kept alive with them so that it stays unique
+        key = ("emitted", id(track), _digest(args, image_size, settings)) if kept is not None else None
+        _, (per[m], lifted[m], how, seconds[:, m]) = once(
+            key, lambda args=args, opts=opts: (track, emitted_curves(*args, **opts))
         )
         why = "emitted (data-emit)" if picks[m] is None else picks[m].why
         notes[m] = f"{why}; from its {s.emission.end}, trail {how}" + (f"; {depth_notes[m]}" if depth_notes[m] else "")
@@ -387,6 +393,14 @@ def advect_keyframe(
         emit_notes=tuple(notes),
         emit_trail_seconds=seconds,
     )
+
+
+def _digest(*values) -> str:
+    """A digest of picklable values (arrays, frozen strokes, cameras): equal for equal inputs."""
+    import hashlib
+    import pickle
+
+    return hashlib.sha256(pickle.dumps(values, protocol=5)).hexdigest()
 
 
 def _probe_ends(

@@ -22,12 +22,13 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..core.grid import leaf_keys
 from ..core.limits import memory_cap
 
 __all__ = ["AtlasMemo"]
 
 #: voxels kept around the reach (index units): a drawing moved by less keeps within the kept leaves
-MARGIN = 4.0
+MARGIN = 2.0
 
 
 class AtlasMemo(dict):
@@ -36,17 +37,19 @@ class AtlasMemo(dict):
     Parameters
     ----------
     budget : int or None
-        Bytes kept at most, the atlases' and the whole fields' together (default a quarter of
-        :func:`vdbflow.core.limits.memory_cap`).
+        Bytes kept at most, the atlases' and the whole fields' together (default half of
+        :func:`vdbflow.core.limits.memory_cap`: 4 GiB).
     margin : float
         Voxels (index units) of reach added around the points' when fields are made to be kept.
     """
 
     def __init__(self, *, budget: int | None = None, margin: float = MARGIN):
         super().__init__()
-        self.budget = int(memory_cap() // 4 if budget is None else budget)
+        self.budget = int(memory_cap() // 2 if budget is None else budget)
         self.margin = float(margin)
         self._atlases: dict = {}
+        self._maps: dict = {}
+        self._other: dict = {}
         self.hits = 0  # intervals sampled from kept fields
         self.misses = 0  # intervals merged (kept unless past the budget)
 
@@ -63,6 +66,34 @@ class AtlasMemo(dict):
             return None
         return got[1]
 
+    def atlas_reached(self, key, xyz_is: np.ndarray, maps, radius: float):
+        """:meth:`atlas` for the leaves :func:`vdbflow.field.lazy.reach_keys` would give ``xyz_is``
+        (N, 3), ``maps`` (M, 3, 4 or more columns; None: the identity) and ``radius``, without
+        listing them: each point's box of leaves (over every map at once, widened by 1e-6 index
+        units so that rounding cannot make it smaller than ``reach_keys``'s) is looked up in the
+        kept leaves."""
+        got = self._atlases.get(key)
+        if got is None:
+            return None
+        if not len(xyz_is):
+            return got[1]
+        if maps is None:
+            lo, hi = xyz_is - radius, xyz_is + radius
+        else:
+            G = np.asarray(maps)[:, :12].reshape(-1, 3, 4)
+            c = np.einsum("mij,nj->mni", G[:, :, :3], xyz_is) + G[None, :, :, 3].transpose(1, 0, 2)
+            half = np.abs(G[:, :, :3]).sum(axis=2)[:, None, :] * radius
+            lo, hi = (c - half).min(axis=0), (c + half).max(axis=0)
+        l0 = (np.floor(lo - 1e-6).astype(np.int64) - 1) >> 3
+        l1 = (np.floor(hi + 1e-6).astype(np.int64) + 2) >> 3
+        ext = l1 - l0 + 1
+        cnt = ext.prod(axis=1)
+        c = np.arange(int(cnt.sum())) - np.repeat(np.cumsum(cnt) - cnt, cnt)
+        lo_c, ext = np.repeat(l0, cnt, axis=0), np.repeat(ext, cnt, axis=0)
+        yz = ext[:, 1] * ext[:, 2]
+        ijk = lo_c + np.stack([c // yz, (c // ext[:, 2]) % ext[:, 1], c % ext[:, 2]], axis=1)
+        return got[1] if _covered(leaf_keys(ijk), got[0]) else None
+
     def keep_atlas(self, key, keys: np.ndarray, fields: tuple) -> bool:
         """Keep interval ``key``'s ``fields`` ``(fa, fb, speed)`` made at the sorted leaves ``keys``
         (replacing what it kept of ``key``) unless past the budget; whether kept."""
@@ -75,6 +106,28 @@ class AtlasMemo(dict):
         self._atlases[key] = (keys, fields, size)
         self["bytes"] = used + size
         return True
+
+    def maps(self, key, make):
+        """The reference frame's stage maps of an interval (``key``: the reference time, the
+        interval's start and step, steps and order), made by ``make()`` once and kept (they are the
+        same every call, and a few kB an interval)."""
+        got = self._maps.get(key)
+        if got is None:
+            got = self._maps[key] = make()
+            got.flags.writeable = False
+        return got
+
+    def kept(self, key, make):
+        """What ``make()`` returns, made once per ``key`` and kept (the caller's values that depend on
+        the drawing not at all, or only through what ``key`` digests: the window pre-rolled up to the
+        key, the key's grid, an emitted stroke's curves for its inputs); the newest 64 keys, outside
+        the budget (a few MB each)."""
+        got = self._other.get(key)
+        if got is None:
+            if len(self._other) >= 64:  # the oldest go first
+                self._other.pop(next(iter(self._other)))
+            got = self._other[key] = make()
+        return got
 
     def atlas_count(self) -> int:
         return len(self._atlases)

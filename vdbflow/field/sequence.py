@@ -972,8 +972,7 @@ def advect_sequence(
         geo = abs(span) * reach[0] + abs(h) * reach[1]
         r = radius[0]
         while True:
-            need = _lazy.reach_keys(xyz_is, G, r)
-            kept = None if atlases is None else atlases.atlas((chain, first), need)
+            kept = None if atlases is None else atlases.atlas_reached((chain, first), xyz_is, rows, r)
             if kept is not None:  # an earlier call's fields at these leaves and more (field.atlasmemo)
                 fa, fb, speed = kept
                 r_new = speed * gain * geo * (1.0 + 1e-6) + 1e-6
@@ -983,8 +982,9 @@ def advect_sequence(
                     return fa, fb
                 r = 1.25 * r_new
                 continue
-            if atlases is not None:  # made at a margin around the reach, to be kept for a later call
-                need = _lazy.reach_keys(xyz_is, G, r + atlases.margin)
+            # with a memo, made at a margin around the reach, to be kept for a later call
+            need = _lazy.reach_keys(xyz_is, G, r if atlases is None else r + atlases.margin)
+            if atlases is not None:
                 if held is not None and window.max_age is not None and p - held.p > window.max_age:
                     held, lazy.keys = None, np.zeros(0, np.int64)  # from the index, not merge by merge
             held = lazy.grow(held, p, need)
@@ -1027,7 +1027,12 @@ def advect_sequence(
         for n_int, (a, b, k) in enumerate(plan):
             first, second = (k + 1, k) if backward else (k, k + 1)
             h = (b - a) / sps
-            maps = None if not n or fr is None else _interval_maps(fr, tr, a0, a, h, sps, order)
+            if not n or fr is None:
+                maps = None
+            elif atlases is not None:  # the frame's maps are the drawing's too: kept with the fields
+                maps = atlases.maps((a0, a, h, sps, order), lambda: _interval_maps(fr, tr, a0, a, h, sps, order))
+            else:
+                maps = _interval_maps(fr, tr, a0, a, h, sps, order)
             if lazy is not None:
                 fa = fb = None
                 if n:
