@@ -1,6 +1,6 @@
 """Issue 21's goals through the plain CLI, as a user with their own character runs it: plain keys, ``--emit auto``.
 
-    .venv/bin/python benchmarks/bench_plain_cli.py [--shot flap|glide|banking|wasp|all] [--work DIR]
+    .venv/bin/python benchmarks/bench_plain_cli.py [--shot flap|glide|banking|wasp|all] [--work DIR] [--perturb]
 
 For each bird shot it writes the stage (:func:`vdbflow.app.scenes.write_bird_scene`, the demo's 144
 frames with 12 frames of pre-roll, baked at 10 samples a frame, as a DCC bakes a character), a
@@ -24,6 +24,12 @@ of ``bench_demo.py``).  Figures are % of the image width.  ``advect``'s own line
 ``vdbflow import-gltf Wasp.glb --camera side --substeps 10``, a plain key at frame 13 with one path per
 wing tip along its path over the two frames before (as the stage's camera sees it), the same export and
 advect with ``--window-from 1``, measured against the tips' glTF nodes.
+
+``--perturb`` advects, instead of the plain key, a key of every drawn path varied as an artist's hand
+varies it (:data:`VARIANTS`: the end 4 or 8 px short of the emitter or past it, the path 6 px to one
+side, drawn from the air toward the emitter, its middle bowed toward the body, cut where it first comes
+back onto the body on screen), a stroke across the body and an arc over it, and tabulates what ``--emit
+auto`` picked against what it should and each emitted trail's distance to its emitter's true path.
 
 ``--work DIR`` keeps the stage and the cache there and reuses them (the export resumes by itself), so a
 second run only advects; times are wall seconds with the load average (the machine is shared).
