@@ -108,8 +108,10 @@ def advect_keyframe(
         Which strokes are emitted (trails drawn from their anchor's path, see
         ``docs/strokes.md``): ``attr`` those the key frame marks (``data-emit``), ``auto``
         also every unmarked open stroke with exactly one end on the key's own grid (the character, not the window's wake)
-        and most of the rest off it (:func:`vdbflow.app.emitting.choose_emissions`; the
-        result's ``emit_notes`` say why), ``none`` none (every stroke carried).  With
+        and most of the rest off it (:func:`vdbflow.app.emitting.choose_emissions`), and every
+        other stroke with an end on that grid whose recent path is the drawing
+        (:func:`vdbflow.app.emitting.settle_ends`; the result's ``emit_notes`` say why),
+        ``none`` none (every stroke carried).  With
         ``samples="control"`` emitted strokes are made as with dense samples and the carried ones
         carried as control points (the result then has every stroke's curves); with two keys
         ``auto`` is refused, key A's marks serve both keys, and an emitted stroke is the

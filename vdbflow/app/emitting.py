@@ -6,6 +6,9 @@ This module owns the emit parts of :func:`vdbflow.app.advect.advect_keyframe` (`
 * :func:`choose_emissions` -- ``emit="attr"`` keeps the key frame's ``data-emit``, ``"none"`` carries
   every stroke, ``"auto"`` also emits every unmarked open stroke with exactly one end on the
   key's own grid (and most of the rest off it), from that end, and says why;
+* :func:`settle_ends` -- ``auto``'s strokes that geometry leaves open (both ends on the grid and the
+  rest off it, or one end on it and most of the rest too) emitted from the end whose recent path is the
+  drawing (:func:`path_scores`), or carried;
 * :func:`centre_anchors` -- an emitted stroke's anchor that has no explicit depth moved along its
   ray to the middle of the run of active voxels it was lifted onto (the emitter's surface, not the
   front of the band of voxels around it);

@@ -118,8 +118,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         default="attr",
         help="which strokes are emitted (trails drawn from their attached end's path, see docs/strokes.md): "
         "attr (default) those the key frame marks with data-emit; auto also every unmarked open stroke with "
-        "exactly one end on the moving field at the key, from that end (it says which and why); none carries "
-        "every stroke",
+        "exactly one end on the moving field at the key, from that end, and every other one whose end's recent "
+        "path is the drawing (it says which and why); none carries every stroke",
     )
     p.add_argument(
         "--samples",
