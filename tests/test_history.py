@@ -52,12 +52,14 @@ def _skipped(seq, **kw):
 
 
 def test_room_for_says_why_not(monkeypatch):
-    monkeypatch.setattr(history.shutil, "disk_usage", lambda p: Usage(100 * GIB, 0, 10 * GIB))
-    assert room_for("/x", 2 * GIB, cap=4 * GIB) is None  # leaves 8 GiB, over the 5 % kept free
+    monkeypatch.setattr(history.shutil, "disk_usage", lambda p: Usage(1000 * GIB, 0, 20 * GIB))
+    assert room_for("/x", 2 * GIB, cap=4 * GIB) is None  # leaves 18 GiB, over the 1 % kept free
     assert "over its cap of 1.00 GiB" in room_for("/x", 2 * GIB, cap=GIB)
-    why = room_for("/x", 6 * GIB, cap=8 * GIB)  # would leave 4 GiB, under 5 GiB (5 % of 100)
-    assert "leave 4.00 GiB free" in why and "under the 5.00 GiB kept free" in why
-    assert room_for("/x", 6 * GIB, GIB, cap=8 * GIB) is None  # 5 of them written already
+    why = room_for("/x", 12 * GIB, cap=16 * GIB)  # would leave 8 GiB, under 10 GiB (1 % of 1000)
+    assert "leave 8.00 GiB free" in why and "under the 10.00 GiB kept free" in why
+    assert room_for("/x", 12 * GIB, 6 * GIB, cap=16 * GIB) is None  # 6 of them written already
+    monkeypatch.setattr(history.shutil, "disk_usage", lambda p: Usage(10 * GIB, 0, int(1.5 * GIB)))
+    assert "under the 1.00 GiB kept free" in room_for("/x", GIB, cap=16 * GIB)  # at least 1 GiB
 
 
 def test_a_disk_that_would_be_left_short_gets_no_index_and_the_advection_goes_on(cache, monkeypatch):

@@ -72,7 +72,7 @@ _ARRAYS = ("keys", "starts", "origins", "values", "masks")
 MAX_BYTES = 16 << 30
 #: the free bytes an index must leave on its disk, and at least this fraction of the disk's size
 RESERVE_BYTES = 1 << 30
-RESERVE_FRACTION = 0.05
+RESERVE_FRACTION = 0.01  # (5 % would keep 12.6 GiB of a 252 GiB disk from the index)
 
 
 class HistorySkippedWarning(UserWarning):
