@@ -563,3 +563,18 @@ def test_a_nested_svg_is_refused_naming_the_file(tmp_path, viewbox):
     )
     with pytest.raises(StrokeError, match=r"n.svg: a nested <svg> element 'inner' is not read.*<g transform"):
         read_keyframe(p)
+
+
+@pytest.mark.parametrize(
+    "how",
+    ["stroke-width='10%'", "style='stroke-width:10%'", "group"],
+)
+def test_a_percentage_stroke_width_measures_the_normalised_diagonal(tmp_path, how):
+    # SVG: 10 % of sqrt((100^2 + 50^2) / 2) = 7.906 user units of the viewBox, 15.81 px in the viewport
+    # (headless Chromium covers 16.0 px across such a line; svgelements alone gave 22.36, the diagonal's 10 %)
+    el = "<path id='w' d='M0 0 L 90 40' stroke='red'{}/>"
+    body = f"<g stroke-width='10%'>{el.format('')}</g>" if how == "group" else el.format(" " + how)
+    p = tmp_path / "w.svg"
+    p.write_text(f"<svg xmlns='http://www.w3.org/2000/svg' width='200' height='100' viewBox='0 0 100 50'>{body}</svg>")
+    (s,) = load_keyframe(p)
+    assert s.style.width == pytest.approx(0.1 * math.sqrt((100**2 + 50**2) / 2) * 2, rel=1e-9)

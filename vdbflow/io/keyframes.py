@@ -713,6 +713,10 @@ def read_svg(path, *, strict: bool = False) -> KeyFrame:
             sw = float(sw)
         except (TypeError, ValueError):
             raise StrokeError(f"{p}: element {base!r}: stroke-width {sw!r} is not a number") from None
+        if str(el.values.get("stroke-width", "")).strip().endswith("%"):
+            # SVG: a percentage of the viewport's normalised diagonal, sqrt((w^2 + h^2) / 2);
+            # svgelements takes it of the diagonal itself
+            sw /= math.sqrt(2.0)
         style_kw = dict(
             color=sc[0] if sc else (0.0, 0.0, 0.0),
             opacity=min(1.0, max(0.0, (sc[1] if sc else 0.0) * opacity)),
