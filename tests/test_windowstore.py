@@ -321,3 +321,40 @@ def test_a_store_of_the_older_format_is_refused_and_replaced(shot, monkeypatch):
     today = windowstore.chain_digest(seq, **kw)
     monkeypatch.setattr(windowstore, "_FORMAT", 1)
     assert today is not None and windowstore.chain_digest(seq, **kw) != today
+
+
+def test_a_smaller_store_put_in_place_during_a_swap_does_not_push_out_the_larger(shot, monkeypatch):
+    import shutil
+
+    cache, a, b, cam = shot
+    shifted = dict(window=Window(HistoryWindow(max_age=3, shift=(1, 0, 0))))
+    # a run over a shorter span: the forward chain's store holds fewer fields
+    advect_keyframe(MotionSequence.open(cache), a, cam, frames=(1.0, 3.0), fields_memo=WindowStore(cache), **shifted)
+    small = {d.name: len(json.loads((d / "index.json").read_text())["entries"]) for d in _stores(cache)}
+    copies = {n: cache.parent / f"copy-{n}" for n in small}
+    for n, c in copies.items():
+        shutil.copytree(cache / STORE_DIR / n, c)
+    n_copies = len(copies)
+    # the whole span reuses them and swaps in larger stores; another process, between the two renames
+    # of the swap, puts its copy of the smaller one back in place first (once a store)
+    real = os.rename
+
+    def rename(src, dst):
+        real(src, dst)
+        src = Path(src)
+        if ".old-" in Path(dst).name and src.name in copies:  # once a store
+            shutil.copytree(copies.pop(src.name), src)
+
+    monkeypatch.setattr(os, "rename", rename)
+    st = WindowStore(cache)
+    advect_keyframe(MotionSequence.open(cache), a, cam, fields_memo=st, **shifted)
+    monkeypatch.undo()
+    assert st.reused > 0 and st.written > 0 and len(copies) < n_copies  # it did get in between
+    after = {d.name: len(json.loads((d / "index.json").read_text())["entries"]) for d in _stores(cache)}
+    assert after.keys() == small.keys() and all(after[n] >= small[n] for n in small)
+    assert any(after[n] > small[n] for n in small)  # the larger store in place, not the one that got in between
+    assert not [d for d in (cache / STORE_DIR).iterdir() if d.name.startswith(".")]  # no old or temporary left
+    reads = _counting_reads(monkeypatch)
+    again = WindowStore(cache)
+    advect_keyframe(MotionSequence.open(cache), b, cam, fields_memo=again, **shifted)
+    assert reads == [] and again.written == 0

@@ -30,8 +30,9 @@ read, and go when the bound needs their room.
 Writes are whole or not at all: a run writes its new fields into a private temporary folder beside
 the store and renames the folder into place at the end (``os.rename`` of a folder is atomic); if
 another process put one there first, the one already there is kept (both are the same fields) unless
-it is incomplete, in which case it is swapped out.  A reader therefore sees an old folder, a new one,
-or none, never half of one.  Stores are bounded (:data:`MAX_BYTES` in all, per cache; the least
+it is incomplete, in which case it is swapped out (and, should another writer put a smaller one there
+between the two renames of the swap, looked at again).  A reader therefore sees an old folder, a new
+one, or none, never half of one.  Stores are bounded (:data:`MAX_BYTES` in all, per cache; the least
 recently used go first), and a cache on read-only storage simply gets none.
 """
 
@@ -66,6 +67,8 @@ _FORMAT = 2
 #: blosc's settings for a stored array (lz4 at level 5 with byte shuffle: fast both ways)
 _BLOSC = {"cname": "lz4", "clevel": 5}
 _INDEX = "index.json"
+#: how many times a commit tries to put its folder in place while other writers swap theirs in
+_SWAP_TRIES = 4
 # the modules whose code decides the merged fields: a change to any of them is a new digest
 _SOURCES = ("window.py", "frames.py", "sequence.py", "windowstore.py", "_kernels.py", "integrate.py")
 
@@ -434,32 +437,40 @@ class _Chain:
         _prune(self.store.root, self.store.max_bytes, keep=self.folder)
 
     def _swap_in(self) -> None:
-        try:
-            os.rename(self.tmp, self.folder)
-            self.tmp = None
-            return
-        except OSError:
-            pass
-        # a folder is there: another process's (the same fields) or an older, smaller one
-        try:
-            idx = json.loads((self.folder / _INDEX).read_text())
-            there = idx["entries"] if idx.get("format") == _FORMAT and idx.get("digest") == self.digest else {}
-        except (OSError, ValueError, KeyError, TypeError, AttributeError):
-            there = {}  # none, or another format's: swapped out
+        """Put this call's folder in place, unless the one there holds every field ours does (and
+        none of it was found bad).  Another writer may swap its own in at the same moment, between
+        our two renames: then the one it put there is looked at again, a few times
+        (:data:`_SWAP_TRIES`), so a smaller store that got in between does not push out ours."""
         mine = json.loads((self.tmp / _INDEX).read_text())["entries"]
-        if set(mine) <= set(there) and not self.bad:
-            return  # as good as ours: keep it (close() removes ours)
-        old = self.store.root / f".{self.digest}.old-{os.getpid()}-{time.monotonic_ns()}"
+        olds = []
         try:
-            os.rename(self.folder, old)
-        except OSError:
-            return
-        try:
-            os.rename(self.tmp, self.folder)
-            self.tmp = None
-        except OSError:
-            pass  # yet another process got there in between: keep its folder
-        shutil.rmtree(old, ignore_errors=True)
+            for attempt in range(_SWAP_TRIES):
+                try:
+                    os.rename(self.tmp, self.folder)
+                    self.tmp = None
+                    return
+                except OSError:
+                    pass
+                # a folder is there: another process's (the same fields), an older, smaller one, or
+                # one of another format (none: another writer is between its renames)
+                try:
+                    idx = json.loads((self.folder / _INDEX).read_text())
+                    ok = idx.get("format") == _FORMAT and idx.get("digest") == self.digest
+                    there = idx["entries"] if ok else {}
+                except (OSError, ValueError, KeyError, TypeError, AttributeError):
+                    there = {}
+                # (what this call found bad was in the folder it read, which the first try sees)
+                if set(mine) <= set(there) and not (self.bad and attempt == 0):
+                    return  # as good as ours: keep it (close() removes ours)
+                old = self.store.root / f".{self.digest}.old-{os.getpid()}-{time.monotonic_ns()}"
+                try:
+                    os.rename(self.folder, old)
+                    olds.append(old)
+                except OSError:
+                    pass  # gone meanwhile: ours goes in at the next try
+        finally:
+            for old in olds:
+                shutil.rmtree(old, ignore_errors=True)
 
     def close(self) -> None:
         """Remove what this call wrote and did not put into place."""
