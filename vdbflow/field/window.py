@@ -460,34 +460,38 @@ def _merge_leaf(
     active voxel after."""
     C = out_val.shape[2]
     act = False
+    ov, om, oa = out_val[d], out_msk[d], out_age[d]  # one view per leaf, not per voxel
+    pv, pm, pa = o_val[s], o_msk[s], o_age[s]
+    nv, nm = ivals[max(r, 0)], imsk[max(r, 0)]  # read only when r >= 0
+    x0, y0, z0 = org[s, 0], org[s, 1], org[s, 2]
     for v in range(512):
-        if r >= 0 and imsk[r, v]:
+        if r >= 0 and nm[v]:
             for c in range(C):
                 if mode == 0:
-                    out_val[d, v, c] = ivals[r, v, c]
+                    ov[v, c] = nv[v, c]
                 elif mode == 1:
-                    out_val[d, v, c] = np.float64(ivals[r, v, c]) - vo[c]
+                    ov[v, c] = np.float64(nv[v, c]) - vo[c]
                 else:
-                    out_val[d, v, c] = np.float64(ivals[r, v, c]) - (base[c] + off[v, c])
-            out_msk[d, v] = True
-            out_age[d, v] = 0
+                    ov[v, c] = np.float64(nv[v, c]) - (base[c] + off[v, c])
+            om[v] = True
+            oa[v] = 0
             act = True
             continue
-        if o_msk[s, v]:
-            g = o_age[s, v] + 1
+        if pm[v]:
+            g = pa[v] + 1
             if max_age < 0 or g <= max_age:
                 for c in range(C):
-                    out_val[d, v, c] = o_val[s, v, c]
+                    ov[v, c] = pv[v, c]
                 if do_rel and C == 3:
-                    _add_rebasing(out_val[d], v, rel, org[s, 0], org[s, 1], org[s, 2], v)
-                out_msk[d, v] = True
-                out_age[d, v] = g
+                    _add_rebasing(ov, v, rel, x0, y0, z0, v)
+                om[v] = True
+                oa[v] = g
                 act = True
                 continue
         for c in range(C):
-            out_val[d, v, c] = 0.0
-        out_msk[d, v] = False
-        out_age[d, v] = 0
+            ov[v, c] = 0.0
+        om[v] = False
+        oa[v] = 0
     return act
 
 
