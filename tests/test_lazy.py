@@ -294,7 +294,8 @@ def test_an_interval_s_fields_bring_the_leaves_out_of_reach_up_to_date_bit_for_b
         assert np.all(before == 22) if p == 22 else before.min() < p
         lw.advance(held)
         ijk = keys_to_leaf(sub) * 8
-        pts = (ijk[rng.integers(0, len(sub), 400)] + rng.uniform(-0.5, 8.5, (400, 3))).astype(np.float64)
+        # cells whose lower corner is in a leaf of the reach (what the reach guarantees a sample reads)
+        pts = (ijk[rng.integers(0, len(sub), 400)] + rng.uniform(0.0, 8.0, (400, 3))).astype(np.float64)
         for f, st in ((fa, states[p]), (fb, states[p + 1])):
             ref = lazy.restrict(st, sub).grid
             got, want = np.empty((400, 3)), np.empty((400, 3))

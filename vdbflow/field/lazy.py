@@ -102,6 +102,7 @@ class LazyWindow:
         self._chain = np.asarray(self.chain, np.int64)
         self._frame_terms: dict = {}
         self._next = None  # what the last fields() merged at p + 1, for advance()
+        self._atlas = None  # the held leaves' padded atlases at p and p + 1 and their field tuples
 
     # -- grids and states at the held leaves ----------------------------------------------------
     def grid(self, k: int, keys: np.ndarray) -> SparseGrid:
@@ -218,7 +219,12 @@ class LazyWindow:
         """The sampler's field tuples of one interval (:func:`vdbflow.field.window.interval_kernel`):
         the window at chain position ``p`` at the leaves ``need`` (sorted, all held), and at ``p + 1``
         when ``nxt`` (else the first again), with the largest speed of their active voxels (a bound
-        of every sample, as :func:`max_speed`).  The held leaves of ``need`` are brought to ``p``."""
+        of every sample, as :func:`max_speed`).  The held leaves of ``need`` are brought to ``p``.
+
+        The two padded atlases span the held leaves and are kept until the held set changes; each
+        interval writes the blocks of its reach's leaves in place (the other blocks hold an older
+        window or zeros, and no sample inside the reach reads them, nor the faces toward a leaf out
+        of reach, which are the background's).  The tuples are valid until the next call."""
         h = self.hist
         sel = _positions(held.keys, need)
         if len(sel) != len(need):
@@ -235,10 +241,16 @@ class LazyWindow:
         nmsk = np.empty((m if nxt else 0, 512), np.bool_)
         nage = np.empty((m if nxt else 0, 512), np.int32)
         nact = np.zeros(m if nxt else 0, np.bool_)
-        pa_val = np.empty((m * PAD, C), held.val.dtype)
-        pa_msk = np.empty(m * PAD, np.bool_)
-        pb_val = np.empty((m * PAD if nxt else 0, C), held.val.dtype)
-        pb_msk = np.empty(m * PAD if nxt else 0, np.bool_)
+        at = self._atlas
+        if at is None or at[0] is not held.keys:  # the held set changed: new atlases and table
+            n = len(held.keys)
+            pa_val, pb_val = np.zeros((n * PAD, C), held.val.dtype), np.zeros((n * PAD, C), held.val.dtype)
+            pa_msk, pb_msk = np.zeros(n * PAD, np.bool_), np.zeros(n * PAD, np.bool_)
+            name, bg = self._attrs["name"], np.zeros(C, held.val.dtype)  # every background is +0.0
+            fa = atlas_field(name, held.org, pa_val, pa_msk, bg)
+            fb = atlas_field(name, held.org, pb_val, pb_msk, bg)
+            at = self._atlas = (held.keys, pa_val, pa_msk, pb_val, pb_msk, fa, fb)
+        _, pa_val, pa_msk, pb_val, pb_msk, fa, fb = at
         best = interval_kernel(
             held.keys, held.val, held.msk, held.age, held.act, held.at, sel, p, nxt, lo, base,
             self._ikeys, h.starts, self._ivals, self._imsk, self._chain,
@@ -248,11 +260,7 @@ class LazyWindow:
         )  # fmt: skip
         held.p = p
         self._next = (held, sel, nval, nmsk, nage, nact, p + 1) if nxt else None
-        org = held.org[sel]
-        name = self._attrs["name"]
-        fa = atlas_field(name, org, pa_val, pa_msk, self._bg[self.chain[p]])
-        fb = atlas_field(name, org, pb_val, pb_msk, self._bg[self.chain[p + 1]]) if nxt else fa
-        return fa, fb, float(np.sqrt(best) * (1.0 + 1e-12))
+        return fa, fb if nxt else fa, float(np.sqrt(best) * (1.0 + 1e-12))
 
     def advance(self, held: "Held") -> None:
         """Keep the window at ``p + 1`` that the last :meth:`fields` of ``held`` merged for its

@@ -516,9 +516,9 @@ def _leaf_key(ox, oy, oz):
 
 
 @numba.njit(cache=True)
-def _pad_block(pv, pm, val, msk, j, keys, org, C):
-    """The +1 face, edge and corner of need leaf ``j``'s padded block: the voxels of the need leaf
-    there (``keys`` sorted), else the background (+0.0, inactive)."""
+def _pad_block(pv, pm, val, msk, rows, j, blk, keys, org, C):
+    """The +1 face, edge and corner of need leaf ``j``'s padded block ``blk``: the voxels of the need
+    leaf there (``keys`` sorted; its values ``val[rows[i]]``), else the background (+0.0, inactive)."""
     for n in range(1, 8):
         da = n >> 2
         db = (n >> 1) & 1
@@ -532,12 +532,12 @@ def _pad_block(pv, pm, val, msk, j, keys, org, C):
         for a in range(8 * da, 8 + da):
             for b in range(8 * db, 8 + db):
                 for c in range(8 * dc, 8 + dc):
-                    d = j * _PAD + a * 81 + b * 9 + c
+                    d = blk * _PAD + a * 81 + b * 9 + c
                     if nb >= 0:
                         ra = (a & 7) * 64 + (b & 7) * 8 + (c & 7)
                         for q in range(C):
-                            pv[d, q] = val[nb, ra, q]
-                        pm[d] = msk[nb, ra]
+                            pv[d, q] = val[rows[nb], ra, q]
+                        pm[d] = msk[rows[nb], ra]
                     else:
                         for q in range(C):
                             pv[d, q] = 0.0
@@ -607,10 +607,11 @@ def interval_kernel(
     ``ivals`` / ``imsk`` of the chain's substeps ``chain``), and, when ``nxt``, merged once more with
     position ``p + 1`` into ``nval`` / ``nmsk`` / ``nage`` (m, 512) and ``nact`` (m,).  Per-position terms (as
     :meth:`LazyWindow._terms`): ``mode``, ``vo``, ``off``, ``rel``, ``do_rel``; ``base`` (G, m, 3)
-    the frame-relative base of need leaf ``j`` at position ``lo + g``.  The padded sampler atlases
-    (m * 729 rows, see :data:`vdbflow.field._kernels.PAD`) of the window at ``p`` (``pa_*``) and
-    ``p + 1`` (``pb_*``, when ``nxt``) are filled; returns the largest squared norm of their active
-    voxels (float64)."""
+    the frame-relative base of need leaf ``j`` at position ``lo + g``.  In the padded sampler atlases
+    of the held leaves (n * 729 rows, see :data:`vdbflow.field._kernels.PAD`) of the window at ``p``
+    (``pa_*``) and ``p + 1`` (``pb_*``, when ``nxt``) the need leaves' blocks are written (the
+    others are left as they are: no sample inside the reach reads them); returns the largest squared
+    norm of their active voxels (float64)."""
     m = sel.shape[0]
     C = val.shape[2]
     keys = np.empty(m, np.int64)
@@ -642,13 +643,12 @@ def interval_kernel(
             orgj[j, c] = np.int64(org[sel[j], c])
     # own voxels, then the faces (the need leaves' voxels at the same position)
     for j in range(m):
-        best = max(best, _own_block(pa_val, pa_msk, val, msk, sel[j], j))
+        best = max(best, _own_block(pa_val, pa_msk, val, msk, sel[j], sel[j]))
         if nxt:
-            best = max(best, _own_block(pb_val, pb_msk, nval, nmsk, j, j))
-    need = val[sel]
-    need_m = msk[sel]
+            best = max(best, _own_block(pb_val, pb_msk, nval, nmsk, j, sel[j]))
+    own = np.arange(m)
     for j in range(m):
-        _pad_block(pa_val, pa_msk, need, need_m, j, keys, orgj, C)
+        _pad_block(pa_val, pa_msk, val, msk, sel, j, sel[j], keys, orgj, C)
         if nxt:
-            _pad_block(pb_val, pb_msk, nval, nmsk, j, keys, orgj, C)
+            _pad_block(pb_val, pb_msk, nval, nmsk, own, j, sel[j], keys, orgj, C)
     return best
