@@ -35,7 +35,7 @@ from . import window as _window
 from ._kernels import PAD
 from .frames import frame_relative
 from .sampling import atlas_field
-from .window import HistoryWindow, WindowState, history_kernel, interval_kernel, rebase_map
+from .window import HistoryWindow, WindowState, history_kernel, interval_kernel, reach_kernel, rebase_map
 
 if _window._PAD != PAD:  # pragma: no cover
     raise ImportError("the window's padded-atlas rows differ from the sampler's PAD")
@@ -289,8 +289,7 @@ class LazyWindow:
     def grow(self, held: "Held | None", p: int, need: np.ndarray) -> "Held":
         """``held`` (the window at position ``p`` at the held leaves) with the leaves of ``need``
         it does not hold yet (and :data:`GROW` more around them) added."""
-        new = np.setdiff1d(need, self.keys, assume_unique=True)
-        if not len(new) and held is not None:
+        if held is not None and covered(need, self.keys):
             return held
         around = dilate(need, GROW)
         if held is not None and len(self.keys) > 2 * len(around):  # let go of the leaves left behind
@@ -468,29 +467,15 @@ def _max_norm(vals, msk):  # pragma: no cover - compiled
 def reach_keys(xyz_is: np.ndarray, maps, radius: float) -> np.ndarray:
     """The leaf keys a sample can read when the integrator's state stays within ``radius`` (index
     units, Euclidean) of ``xyz_is`` (N, 3): for each map ``G`` (3, 4) of ``maps`` (None: the
-    identity) the box around ``G y`` and the sampler's stencil (-1 .. +2 voxels)."""
+    identity) the box around ``G y`` and the sampler's stencil (-1 .. +2 voxels), within the
+    leaf keys' range (no grid has a leaf beyond it) (:func:`vdbflow.field.window.reach_kernel`)."""
     if not len(xyz_is):
         return np.zeros(0, np.int64)
-    lo = hi = None
-    for G in [None] if maps is None else maps:
-        if G is None:
-            c, half = xyz_is, np.full(3, radius)
-        else:
-            c = xyz_is @ G[:, :3].T + G[:, 3]
-            half = np.abs(G[:, :3]).sum(axis=1) * radius
-        a, b = c - half, c + half
-        lo = a if lo is None else np.minimum(lo, a)
-        hi = b if hi is None else np.maximum(hi, b)
-    l0 = (np.floor(lo).astype(np.int64) - 1) >> 3
-    l1 = (np.floor(hi).astype(np.int64) + 2) >> 3
-    # every leaf of every point's box at once: box b's c-th leaf, c in row-major order of its extent
-    ext = l1 - l0 + 1
-    cnt = ext.prod(axis=1)
-    c = np.arange(int(cnt.sum())) - np.repeat(np.cumsum(cnt) - cnt, cnt)
-    lo_c, ext = np.repeat(l0, cnt, axis=0), np.repeat(ext, cnt, axis=0)
-    yz = ext[:, 1] * ext[:, 2]
-    ijk = lo_c + np.stack([c // yz, (c // ext[:, 2]) % ext[:, 1], c % ext[:, 2]], axis=1)
-    return np.unique(leaf_keys(ijk))
+    G = _NO_MAPS if maps is None else np.ascontiguousarray(np.asarray(maps, np.float64).reshape(-1, 3, 4))
+    return reach_kernel(np.ascontiguousarray(xyz_is, np.float64), G, float(radius))
+
+
+_NO_MAPS = np.zeros((0, 3, 4))
 
 
 def _positions(keys: np.ndarray, sub: np.ndarray) -> np.ndarray:

@@ -652,3 +652,46 @@ def interval_kernel(
         if nxt:
             _pad_block(pb_val, pb_msk, nval, nmsk, own, j, sel[j], keys, orgj, C)
     return best
+
+
+@numba.njit(cache=True)
+def reach_kernel(xyz_is, maps, radius):
+    """The sorted leaf keys of :func:`vdbflow.field.lazy.reach_keys` in one pass: for each point of
+    ``xyz_is`` (N, 3) the box of every map ``G`` of ``maps`` (M, 3, 4; none: the identity) around
+    ``G y`` (half-width ``radius`` times each row's absolute sum), widened by the sampler's stencil
+    (-1 .. +2 voxels), and every leaf it touches within the keys' range."""
+    N = xyz_is.shape[0]
+    M = maps.shape[0]
+    l0 = np.empty((N, 3), np.int64)
+    l1 = np.empty((N, 3), np.int64)
+    total = 0
+    for n in range(N):
+        cnt = 1
+        for r in range(3):
+            lo = np.inf
+            hi = -np.inf
+            for g in range(max(M, 1)):
+                if M == 0:
+                    c = xyz_is[n, r]
+                    half = radius
+                else:
+                    c = maps[g, r, 0] * xyz_is[n, 0] + maps[g, r, 1] * xyz_is[n, 1]
+                    c += maps[g, r, 2] * xyz_is[n, 2] + maps[g, r, 3]
+                    half = (abs(maps[g, r, 0]) + abs(maps[g, r, 1]) + abs(maps[g, r, 2])) * radius
+                lo = min(lo, c - half)
+                hi = max(hi, c + half)
+            lo = min(max(lo, -8.0 * _KEY_BIAS), 8.0 * _KEY_BIAS)  # no leaf beyond the keys' range
+            hi = min(max(hi, -8.0 * _KEY_BIAS), 8.0 * _KEY_BIAS - 24.0)
+            l0[n, r] = max((np.int64(np.floor(lo)) - 1) >> 3, -_KEY_BIAS)
+            l1[n, r] = (np.int64(np.floor(hi)) + 2) >> 3
+            cnt *= max(l1[n, r] - l0[n, r] + 1, 0)
+        total += cnt
+    keys = np.empty(total, np.int64)
+    i = 0
+    for n in range(N):
+        for a in range(l0[n, 0], l1[n, 0] + 1):
+            for b in range(l0[n, 1], l1[n, 1] + 1):
+                for c in range(l0[n, 2], l1[n, 2] + 1):
+                    keys[i] = ((a + _KEY_BIAS) << 42) | ((b + _KEY_BIAS) << 21) | (c + _KEY_BIAS)
+                    i += 1
+    return np.unique(keys)
