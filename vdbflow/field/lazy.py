@@ -472,7 +472,7 @@ def reach_keys(xyz_is: np.ndarray, maps, radius: float) -> np.ndarray:
     if not len(xyz_is):
         return np.zeros(0, np.int64)
     G = _NO_MAPS if maps is None else np.ascontiguousarray(np.asarray(maps, np.float64).reshape(-1, 3, 4))
-    return reach_kernel(np.ascontiguousarray(xyz_is, np.float64), G, float(radius))
+    return np.unique(reach_kernel(np.ascontiguousarray(xyz_is, np.float64), G, float(radius)))
 
 
 _NO_MAPS = np.zeros((0, 3, 4))

@@ -656,7 +656,8 @@ def interval_kernel(
 
 @numba.njit(cache=True)
 def reach_kernel(xyz_is, maps, radius):
-    """The sorted leaf keys of :func:`vdbflow.field.lazy.reach_keys` in one pass: for each point of
+    """The leaf keys of :func:`vdbflow.field.lazy.reach_keys` in one pass (unsorted, repeated where
+    boxes overlap: sorting here would compile numba's sort): for each point of
     ``xyz_is`` (N, 3) the box of every map ``G`` of ``maps`` (M, 3, 4; none: the identity) around
     ``G y`` (half-width ``radius`` times each row's absolute sum), widened by the sampler's stencil
     (-1 .. +2 voxels), and every leaf it touches within the keys' range."""
@@ -694,4 +695,4 @@ def reach_kernel(xyz_is, maps, radius):
                 for c in range(l0[n, 2], l1[n, 2] + 1):
                     keys[i] = ((a + _KEY_BIAS) << 42) | ((b + _KEY_BIAS) << 21) | (c + _KEY_BIAS)
                     i += 1
-    return np.unique(keys)
+    return keys
