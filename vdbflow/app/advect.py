@@ -44,6 +44,7 @@ def advect_keyframe(
     advect=None,
     emit: str = "attr",
     fields_memo: dict | None = None,
+    frame_memo=None,
 ) -> AdvectResult:
     """Lift a key frame's strokes and carry them through a motion cache.
 
@@ -117,6 +118,11 @@ def advect_keyframe(
         Kept between calls with the same cache and options (``vdbflow advect --watch``): the fields
         the points were carried through are kept and reused (see :func:`vdbflow.advect_sequence`);
         used by the one-key path in this process only (not with ``advect=`` or two keys).
+    frame_memo : path or None
+        A folder that keeps a camera frame's states between processes (``vdbflow advect`` passes
+        ``CACHE/.vdbflow-cameras``): the track's matrices and derivatives at the stage times and the
+        kernel's stage maps, computed once and taken from there by the next process with the same
+        track (:meth:`vdbflow.field.frames.Frame.save_states`): bit for bit the values it would compute.
 
     Returns
     -------
@@ -157,6 +163,8 @@ def advect_keyframe(
     space = man.extra.get("space", "world") if isinstance(man.extra, dict) else "world"
     # how the points are carried: the group advect_sequence and inbetween share, its frame resolved
     integration = dataclasses.replace(integration, frame=advection_frame(integration.frame, camera, space))
+    if frame_memo is not None and integration.frame is not None:
+        integration.frame.load_states(frame_memo)
     settings = refit.settings()
     if key_b is not None:
         if frames is not None or window.window_from is not None:
@@ -164,7 +172,7 @@ def advect_keyframe(
                 "two-key in-betweening runs from key A's frame to key B's: it takes neither "
                 "frames nor window_from (advect each key on its own for other spans)"
             )
-        return _advect_two_keys(
+        res = _advect_two_keys(
             seq,
             kf,
             as_keyframe(key_b),
@@ -179,6 +187,8 @@ def advect_keyframe(
             advect=advect,
             emit=emit,
         )
+        _kept_states(frame_memo, integration.frame)
+        return res
     fps = man.fps
     f0, f1 = (man.frames[0], man.frames[1] + (man.substeps - 1) / man.substeps) if frames is None else frames
     kfr = key_frame if key_frame is not None else (kf.frame if kf.frame is not None else man.frames[0])
@@ -237,6 +247,29 @@ def advect_keyframe(
     lifted, picks = choose_emissions(
         lifted, emit, support=field_act, strokes2d=strokes2d, camera=camera.at(t_key) if emit == "auto" else None
     )
+    if field is not None and any(p is not None and p.ends for p in picks):
+        # auto: a stroke with both ends on the character and the rest off it is emitted from the end whose
+        # recent path is the drawing, if one is (emitting.settle_ends)
+        kw_probe = {"integration": integration, "window": history}
+        if advect is None and fields_memo is not None:
+            kw_probe["fields_memo"] = fields_memo
+        lifted, picks = _probe_ends(
+            lifted,
+            picks,
+            strokes2d,
+            seq=seq,
+            advect=advect_sequence if advect is None else advect,
+            kw=kw_probe,
+            camera=camera
+            if isinstance(camera, CameraTrack) or hasattr(camera, "times")
+            else CameraTrack([t_key], (camera,)),
+            t_key=t_key,
+            field=field_act,
+            support=support if support is not None else field_act,
+            voxel_size=man.voxel_size,
+            depth_image=lift.depth is not None,
+            image_size=image_size,
+        )
     cands = [None] * len(lifted)
     if field is not None and any(s.emission is not None for s in lifted):
         from .emitting import anchor_candidates, centre_anchors
@@ -335,6 +368,7 @@ def advect_keyframe(
     for m, pick in enumerate(picks):
         if pick is not None and pick.kind == "carried":
             notes[m] = pick.why
+    _kept_states(frame_memo, integration.frame)
     return AdvectResult(
         tuple(lifted),
         times,
@@ -353,6 +387,46 @@ def advect_keyframe(
         emit_notes=tuple(notes),
         emit_trail_seconds=seconds,
     )
+
+
+def _probe_ends(
+    lifted, picks, strokes2d, *, seq, advect, kw, camera, t_key, field, support, voxel_size, depth_image, image_size
+):
+    """``auto``'s strokes with both ends on the field (``picks[m].ends``) probed from each end: that end's
+    candidate anchors (:func:`vdbflow.app.emitting.anchor_candidates`, centred as the anchors are) traced
+    back from the key alone, as far as the cache and the longest default trail allow, their recent paths
+    scored against the drawing (:func:`vdbflow.app.emitting.path_scores`) and the strokes settled
+    (:func:`vdbflow.app.emitting.settle_ends`): ``(lifted, picks)``."""
+    from ..core.strokes import Emission
+    from ..draw.emit import TRAIL_RANGE
+    from .emitting import anchor_candidates, anchors, candidate_points, centre_anchors, path_scores, settle_ends
+
+    key_cam = camera.at(t_key)
+    probes, pts, at = [], [], 0
+    for m, p in enumerate(picks):
+        if p is None or not p.ends:
+            continue
+        for e in p.ends:
+            s = dataclasses.replace(lifted[m], emission=Emission(e))
+            if not depth_image:
+                s = centre_anchors([s], [strokes2d[m]], key_cam, support, voxel_size=voxel_size)[0]
+            zs = anchor_candidates([s], [strokes2d[m]], key_cam, field, voxel_size=voxel_size, depth_image=depth_image)
+            q = np.concatenate([anchors([s]), candidate_points(zs, [s], [strokes2d[m]], key_cam)])
+            probes.append((m, e, range(at, at + len(q))))
+            pts.append(q)
+            at += len(q)
+    t_back = max(float(seq.manifest.times[0]), t_key - TRAIL_RANGE[1])
+    if not pts or t_back >= t_key - _KEY_EPS:
+        return lifted, picks  # no path before the key to tell the ends by: carried, as the geometry says
+    back = advect(seq, np.concatenate(pts), t_key, t_back, **kw)
+    ts, paths = np.asarray(back.times)[::-1], np.asarray(back.xyz_ws)[::-1]
+    scores = [None] * len(lifted)
+    for m, e, cols in probes:
+        sc, _ = path_scores(
+            Emission(e), strokes2d[m], paths[:, list(cols)], ts, len(ts) - 1, camera=camera, image_size=image_size
+        )
+        scores[m] = {**(scores[m] or {}), e: sc}
+    return settle_ends(lifted, picks, scores, width=float(image_size[0]))
 
 
 def _choose_anchor_depths(
@@ -539,6 +613,12 @@ def _refit_one(strokes, params, counts, xyz, key_index, frames, settings) -> lis
         else None  # an emitted stroke's curves come from its trail (vdbflow.app.emitting)
         for m, s in enumerate(strokes)
     ]
+
+
+def _kept_states(folder, frame) -> None:
+    """Keep ``frame``'s states in ``folder`` for the next process (when both are given)."""
+    if folder is not None and frame is not None:
+        frame.save_states(folder)
 
 
 def advection_frame(frame, camera, space: str = "world"):
