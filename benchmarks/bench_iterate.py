@@ -20,7 +20,8 @@ merges nothing.
 The second-process case (issue 22, part 2): the cold runs above use ``--no-window-cache
 --no-camera-cache``; then a
 first ``vdbflow advect`` process (the stores emptied) merges the fields and stores them in
-``cache/.vdbflow-windows/`` (and the stage's camera in ``cache/.vdbflow-cameras/``), and ``--rounds``
+``cache/.vdbflow-windows/`` (and the stage's camera, with its frame's states, in
+``cache/.vdbflow-cameras/``), and ``--rounds``
 new processes with a changed drawing reuse them, start-up included.  Their result is checked bit for
 bit against a ``--no-window-cache`` run of the same drawing.  Printed beside them: each process's CPU
 seconds (user + system, what a loaded machine changes least), the goal (a second process <= 2 s wall
@@ -31,9 +32,10 @@ numba and loads one cached kernel (numba's own set-up, which every advection pay
 ``--case demo`` (issue 22, part 2, on the demo's cache: the flap shot's 1560 substeps at voxel 0.5,
 made once by ``vdbflow demo --out WORK/demo``, or taken from ``--demo DIR``, a demo's output folder),
 with the demo's key frame and its advect settings (``--window max_age=240 --window-from -11 --inset 2``,
-the camera's frame): a cold ``--no-window-cache`` process (the window merged whole from the files),
-then, the stores emptied, a first process (it builds the cache's history index,
-``cache/.vdbflow-history/``, and samples the window lazily) with a changed drawing, then a second
+the camera's frame): a cold ``--no-window-cache --no-camera-cache`` process (the window merged whole
+from the files, the camera read and its frame's states computed), then, the stores emptied, a first
+process (it builds the cache's history index, ``cache/.vdbflow-history/``, samples the window lazily
+and keeps the camera frame's states) with a changed drawing, then a second
 process with the key frame drawing again: its wall and CPU seconds against the first's, the load,
 and whether its result is the cold run's bit for bit.
 """
@@ -293,9 +295,10 @@ def _demo_case(a) -> None:
         return _timed(lambda: _vdbflow(*cmd, "--keyframe", str(keyfile), "--out", out, *extra, cwd=work,
                                        capture_output=True, text=True))  # fmt: skip
 
-    _, cold, cold_cpu = run(key, "cold.npz", "--no-window-cache")
+    _, cold, cold_cpu = run(key, "cold.npz", "--no-window-cache", "--no-camera-cache")
     print(
-        f"cold process (--no-window-cache: the window merged whole from the files): {cold:.1f} s, CPU {cold_cpu:.1f} s"
+        f"cold process (--no-window-cache --no-camera-cache: the window merged whole from the files): {cold:.1f} s, "
+        f"CPU {cold_cpu:.1f} s"
     )
     for d in (".vdbflow-windows", ".vdbflow-history", ".vdbflow-cameras"):
         shutil.rmtree(cache / d, ignore_errors=True)
