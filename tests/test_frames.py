@@ -215,3 +215,14 @@ def test_kept_states_hold_the_newest_stage_map_contexts_only(tmp_path):
     assert sorted(c[1] for c in again._maps) == sorted(rows)[-frames._KEPT_CONTEXTS :]
     for t in sorted(rows)[-frames._KEPT_CONTEXTS :]:
         assert np.array_equal(stage_maps(again, TR, t, [0.1, 0.6], [1, -1]), rows[t])
+
+
+def test_no_states_are_kept_without_the_source_to_key_them_on(tmp_path, monkeypatch):
+    from vdbflow.field import frames
+
+    fr = Frame.from_track(track())
+    fr.matrix(0.3)
+    monkeypatch.setattr(frames, "__file__", str(tmp_path / "missing.py"))
+    assert fr.states_file(tmp_path) is None
+    assert not fr.save_states(tmp_path) and not fr.load_states(tmp_path)
+    assert not list(tmp_path.iterdir())

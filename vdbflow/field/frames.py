@@ -185,7 +185,8 @@ class Frame:
     # -- states kept between processes ------------------------------------------------------
     def states_file(self, folder) -> Path | None:
         """Where :meth:`save_states` keeps a camera track's states in ``folder``: named by a digest of
-        the track's times and matrices, this module's code and vdbflow's version (None: not a track)."""
+        the track's times and matrices, this module's code and vdbflow's version (None: not a track, or
+        this module's source cannot be read)."""
         if self._track is None:
             return None
         import hashlib
@@ -193,7 +194,10 @@ class Frame:
         from .. import __version__
 
         h = hashlib.sha256(f"{_KEPT_FORMAT} {__version__}".encode())
-        h.update(Path(__file__).read_bytes())
+        try:
+            h.update(Path(__file__).read_bytes())
+        except OSError:  # no source to key on (a frozen install): nothing is kept
+            return None
         h.update(np.ascontiguousarray(self._track.times).tobytes())
         h.update(np.stack([c.camera_to_world for c in self._track.cameras]).tobytes())
         return Path(folder) / f"frame-{h.hexdigest()[:32]}.npz"
