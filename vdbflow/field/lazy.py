@@ -35,7 +35,7 @@ from . import window as _window
 from ._kernels import PAD
 from .frames import frame_relative
 from .sampling import atlas_field
-from .window import HistoryWindow, WindowState, history_kernel, interval_kernel, rebase_map
+from .window import HistoryWindow, WindowState, history_kernel, interval_kernel, reach_kernel, rebase_map
 
 if _window._PAD != PAD:  # pragma: no cover
     raise ImportError("the window's padded-atlas rows differ from the sampler's PAD")
@@ -102,6 +102,7 @@ class LazyWindow:
         self._chain = np.asarray(self.chain, np.int64)
         self._frame_terms: dict = {}
         self._next = None  # what the last fields() merged at p + 1, for advance()
+        self._atlas = None  # the held leaves' padded atlases at p and p + 1 and their field tuples
 
     # -- grids and states at the held leaves ----------------------------------------------------
     def grid(self, k: int, keys: np.ndarray) -> SparseGrid:
@@ -218,7 +219,12 @@ class LazyWindow:
         """The sampler's field tuples of one interval (:func:`vdbflow.field.window.interval_kernel`):
         the window at chain position ``p`` at the leaves ``need`` (sorted, all held), and at ``p + 1``
         when ``nxt`` (else the first again), with the largest speed of their active voxels (a bound
-        of every sample, as :func:`max_speed`).  The held leaves of ``need`` are brought to ``p``."""
+        of every sample, as :func:`max_speed`).  The held leaves of ``need`` are brought to ``p``.
+
+        The two padded atlases span the held leaves and are kept until the held set changes; each
+        interval writes the blocks of its reach's leaves in place (the other blocks hold an older
+        window or zeros, and no sample inside the reach reads them, nor the faces toward a leaf out
+        of reach, which are the background's).  The tuples are valid until the next call."""
         h = self.hist
         sel = _positions(held.keys, need)
         if len(sel) != len(need):
@@ -235,10 +241,16 @@ class LazyWindow:
         nmsk = np.empty((m if nxt else 0, 512), np.bool_)
         nage = np.empty((m if nxt else 0, 512), np.int32)
         nact = np.zeros(m if nxt else 0, np.bool_)
-        pa_val = np.empty((m * PAD, C), held.val.dtype)
-        pa_msk = np.empty(m * PAD, np.bool_)
-        pb_val = np.empty((m * PAD if nxt else 0, C), held.val.dtype)
-        pb_msk = np.empty(m * PAD if nxt else 0, np.bool_)
+        at = self._atlas
+        if at is None or at[0] is not held.keys:  # the held set changed: new atlases and table
+            n = len(held.keys)
+            pa_val, pb_val = np.zeros((n * PAD, C), held.val.dtype), np.zeros((n * PAD, C), held.val.dtype)
+            pa_msk, pb_msk = np.zeros(n * PAD, np.bool_), np.zeros(n * PAD, np.bool_)
+            name, bg = self._attrs["name"], np.zeros(C, held.val.dtype)  # every background is +0.0
+            fa = atlas_field(name, held.org, pa_val, pa_msk, bg)
+            fb = atlas_field(name, held.org, pb_val, pb_msk, bg)
+            at = self._atlas = (held.keys, pa_val, pa_msk, pb_val, pb_msk, fa, fb)
+        _, pa_val, pa_msk, pb_val, pb_msk, fa, fb = at
         best = interval_kernel(
             held.keys, held.val, held.msk, held.age, held.act, held.at, sel, p, nxt, lo, base,
             self._ikeys, h.starts, self._ivals, self._imsk, self._chain,
@@ -248,11 +260,7 @@ class LazyWindow:
         )  # fmt: skip
         held.p = p
         self._next = (held, sel, nval, nmsk, nage, nact, p + 1) if nxt else None
-        org = held.org[sel]
-        name = self._attrs["name"]
-        fa = atlas_field(name, org, pa_val, pa_msk, self._bg[self.chain[p]])
-        fb = atlas_field(name, org, pb_val, pb_msk, self._bg[self.chain[p + 1]]) if nxt else fa
-        return fa, fb, float(np.sqrt(best) * (1.0 + 1e-12))
+        return fa, fb if nxt else fa, float(np.sqrt(best) * (1.0 + 1e-12))
 
     def advance(self, held: "Held") -> None:
         """Keep the window at ``p + 1`` that the last :meth:`fields` of ``held`` merged for its
@@ -281,8 +289,7 @@ class LazyWindow:
     def grow(self, held: "Held | None", p: int, need: np.ndarray) -> "Held":
         """``held`` (the window at position ``p`` at the held leaves) with the leaves of ``need``
         it does not hold yet (and :data:`GROW` more around them) added."""
-        new = np.setdiff1d(need, self.keys, assume_unique=True)
-        if not len(new) and held is not None:
+        if held is not None and covered(need, self.keys):
             return held
         around = dilate(need, GROW)
         if held is not None and len(self.keys) > 2 * len(around):  # let go of the leaves left behind
@@ -460,29 +467,15 @@ def _max_norm(vals, msk):  # pragma: no cover - compiled
 def reach_keys(xyz_is: np.ndarray, maps, radius: float) -> np.ndarray:
     """The leaf keys a sample can read when the integrator's state stays within ``radius`` (index
     units, Euclidean) of ``xyz_is`` (N, 3): for each map ``G`` (3, 4) of ``maps`` (None: the
-    identity) the box around ``G y`` and the sampler's stencil (-1 .. +2 voxels)."""
+    identity) the box around ``G y`` and the sampler's stencil (-1 .. +2 voxels), within the
+    leaf keys' range (no grid has a leaf beyond it) (:func:`vdbflow.field.window.reach_kernel`)."""
     if not len(xyz_is):
         return np.zeros(0, np.int64)
-    lo = hi = None
-    for G in [None] if maps is None else maps:
-        if G is None:
-            c, half = xyz_is, np.full(3, radius)
-        else:
-            c = xyz_is @ G[:, :3].T + G[:, 3]
-            half = np.abs(G[:, :3]).sum(axis=1) * radius
-        a, b = c - half, c + half
-        lo = a if lo is None else np.minimum(lo, a)
-        hi = b if hi is None else np.maximum(hi, b)
-    l0 = (np.floor(lo).astype(np.int64) - 1) >> 3
-    l1 = (np.floor(hi).astype(np.int64) + 2) >> 3
-    # every leaf of every point's box at once: box b's c-th leaf, c in row-major order of its extent
-    ext = l1 - l0 + 1
-    cnt = ext.prod(axis=1)
-    c = np.arange(int(cnt.sum())) - np.repeat(np.cumsum(cnt) - cnt, cnt)
-    lo_c, ext = np.repeat(l0, cnt, axis=0), np.repeat(ext, cnt, axis=0)
-    yz = ext[:, 1] * ext[:, 2]
-    ijk = lo_c + np.stack([c // yz, (c // ext[:, 2]) % ext[:, 1], c % ext[:, 2]], axis=1)
-    return np.unique(leaf_keys(ijk))
+    G = _NO_MAPS if maps is None else np.ascontiguousarray(np.asarray(maps, np.float64).reshape(-1, 3, 4))
+    return np.unique(reach_kernel(np.ascontiguousarray(xyz_is, np.float64), G, float(radius)))
+
+
+_NO_MAPS = np.zeros((0, 3, 4))
 
 
 def _positions(keys: np.ndarray, sub: np.ndarray) -> np.ndarray:

@@ -460,34 +460,38 @@ def _merge_leaf(
     active voxel after."""
     C = out_val.shape[2]
     act = False
+    ov, om, oa = out_val[d], out_msk[d], out_age[d]  # one view per leaf, not per voxel
+    pv, pm, pa = o_val[s], o_msk[s], o_age[s]
+    nv, nm = ivals[max(r, 0)], imsk[max(r, 0)]  # read only when r >= 0
+    x0, y0, z0 = org[s, 0], org[s, 1], org[s, 2]
     for v in range(512):
-        if r >= 0 and imsk[r, v]:
+        if r >= 0 and nm[v]:
             for c in range(C):
                 if mode == 0:
-                    out_val[d, v, c] = ivals[r, v, c]
+                    ov[v, c] = nv[v, c]
                 elif mode == 1:
-                    out_val[d, v, c] = np.float64(ivals[r, v, c]) - vo[c]
+                    ov[v, c] = np.float64(nv[v, c]) - vo[c]
                 else:
-                    out_val[d, v, c] = np.float64(ivals[r, v, c]) - (base[c] + off[v, c])
-            out_msk[d, v] = True
-            out_age[d, v] = 0
+                    ov[v, c] = np.float64(nv[v, c]) - (base[c] + off[v, c])
+            om[v] = True
+            oa[v] = 0
             act = True
             continue
-        if o_msk[s, v]:
-            g = o_age[s, v] + 1
+        if pm[v]:
+            g = pa[v] + 1
             if max_age < 0 or g <= max_age:
                 for c in range(C):
-                    out_val[d, v, c] = o_val[s, v, c]
+                    ov[v, c] = pv[v, c]
                 if do_rel and C == 3:
-                    _add_rebasing(out_val[d], v, rel, org[s, 0], org[s, 1], org[s, 2], v)
-                out_msk[d, v] = True
-                out_age[d, v] = g
+                    _add_rebasing(ov, v, rel, x0, y0, z0, v)
+                om[v] = True
+                oa[v] = g
                 act = True
                 continue
         for c in range(C):
-            out_val[d, v, c] = 0.0
-        out_msk[d, v] = False
-        out_age[d, v] = 0
+            ov[v, c] = 0.0
+        om[v] = False
+        oa[v] = 0
     return act
 
 
@@ -512,9 +516,9 @@ def _leaf_key(ox, oy, oz):
 
 
 @numba.njit(cache=True)
-def _pad_block(pv, pm, val, msk, j, keys, org, C):
-    """The +1 face, edge and corner of need leaf ``j``'s padded block: the voxels of the need leaf
-    there (``keys`` sorted), else the background (+0.0, inactive)."""
+def _pad_block(pv, pm, val, msk, rows, j, blk, keys, org, C):
+    """The +1 face, edge and corner of need leaf ``j``'s padded block ``blk``: the voxels of the need
+    leaf there (``keys`` sorted; its values ``val[rows[i]]``), else the background (+0.0, inactive)."""
     for n in range(1, 8):
         da = n >> 2
         db = (n >> 1) & 1
@@ -528,12 +532,12 @@ def _pad_block(pv, pm, val, msk, j, keys, org, C):
         for a in range(8 * da, 8 + da):
             for b in range(8 * db, 8 + db):
                 for c in range(8 * dc, 8 + dc):
-                    d = j * _PAD + a * 81 + b * 9 + c
+                    d = blk * _PAD + a * 81 + b * 9 + c
                     if nb >= 0:
                         ra = (a & 7) * 64 + (b & 7) * 8 + (c & 7)
                         for q in range(C):
-                            pv[d, q] = val[nb, ra, q]
-                        pm[d] = msk[nb, ra]
+                            pv[d, q] = val[rows[nb], ra, q]
+                        pm[d] = msk[rows[nb], ra]
                     else:
                         for q in range(C):
                             pv[d, q] = 0.0
@@ -603,10 +607,11 @@ def interval_kernel(
     ``ivals`` / ``imsk`` of the chain's substeps ``chain``), and, when ``nxt``, merged once more with
     position ``p + 1`` into ``nval`` / ``nmsk`` / ``nage`` (m, 512) and ``nact`` (m,).  Per-position terms (as
     :meth:`LazyWindow._terms`): ``mode``, ``vo``, ``off``, ``rel``, ``do_rel``; ``base`` (G, m, 3)
-    the frame-relative base of need leaf ``j`` at position ``lo + g``.  The padded sampler atlases
-    (m * 729 rows, see :data:`vdbflow.field._kernels.PAD`) of the window at ``p`` (``pa_*``) and
-    ``p + 1`` (``pb_*``, when ``nxt``) are filled; returns the largest squared norm of their active
-    voxels (float64)."""
+    the frame-relative base of need leaf ``j`` at position ``lo + g``.  In the padded sampler atlases
+    of the held leaves (n * 729 rows, see :data:`vdbflow.field._kernels.PAD`) of the window at ``p``
+    (``pa_*``) and ``p + 1`` (``pb_*``, when ``nxt``) the need leaves' blocks are written (the
+    others are left as they are: no sample inside the reach reads them); returns the largest squared
+    norm of their active voxels (float64)."""
     m = sel.shape[0]
     C = val.shape[2]
     keys = np.empty(m, np.int64)
@@ -638,13 +643,56 @@ def interval_kernel(
             orgj[j, c] = np.int64(org[sel[j], c])
     # own voxels, then the faces (the need leaves' voxels at the same position)
     for j in range(m):
-        best = max(best, _own_block(pa_val, pa_msk, val, msk, sel[j], j))
+        best = max(best, _own_block(pa_val, pa_msk, val, msk, sel[j], sel[j]))
         if nxt:
-            best = max(best, _own_block(pb_val, pb_msk, nval, nmsk, j, j))
-    need = val[sel]
-    need_m = msk[sel]
+            best = max(best, _own_block(pb_val, pb_msk, nval, nmsk, j, sel[j]))
+    own = np.arange(m)
     for j in range(m):
-        _pad_block(pa_val, pa_msk, need, need_m, j, keys, orgj, C)
+        _pad_block(pa_val, pa_msk, val, msk, sel, j, sel[j], keys, orgj, C)
         if nxt:
-            _pad_block(pb_val, pb_msk, nval, nmsk, j, keys, orgj, C)
+            _pad_block(pb_val, pb_msk, nval, nmsk, own, j, sel[j], keys, orgj, C)
     return best
+
+
+@numba.njit(cache=True)
+def reach_kernel(xyz_is, maps, radius):
+    """The leaf keys of :func:`vdbflow.field.lazy.reach_keys` in one pass (unsorted, repeated where
+    boxes overlap: sorting here would compile numba's sort): for each point of
+    ``xyz_is`` (N, 3) the box of every map ``G`` of ``maps`` (M, 3, 4; none: the identity) around
+    ``G y`` (half-width ``radius`` times each row's absolute sum), widened by the sampler's stencil
+    (-1 .. +2 voxels), and every leaf it touches within the keys' range."""
+    N = xyz_is.shape[0]
+    M = maps.shape[0]
+    l0 = np.empty((N, 3), np.int64)
+    l1 = np.empty((N, 3), np.int64)
+    total = 0
+    for n in range(N):
+        cnt = 1
+        for r in range(3):
+            lo = np.inf
+            hi = -np.inf
+            for g in range(max(M, 1)):
+                if M == 0:
+                    c = xyz_is[n, r]
+                    half = radius
+                else:
+                    c = maps[g, r, 0] * xyz_is[n, 0] + maps[g, r, 1] * xyz_is[n, 1]
+                    c += maps[g, r, 2] * xyz_is[n, 2] + maps[g, r, 3]
+                    half = (abs(maps[g, r, 0]) + abs(maps[g, r, 1]) + abs(maps[g, r, 2])) * radius
+                lo = min(lo, c - half)
+                hi = max(hi, c + half)
+            lo = min(max(lo, -8.0 * _KEY_BIAS), 8.0 * _KEY_BIAS)  # no leaf beyond the keys' range
+            hi = min(max(hi, -8.0 * _KEY_BIAS), 8.0 * _KEY_BIAS - 24.0)
+            l0[n, r] = max((np.int64(np.floor(lo)) - 1) >> 3, -_KEY_BIAS)
+            l1[n, r] = (np.int64(np.floor(hi)) + 2) >> 3
+            cnt *= max(l1[n, r] - l0[n, r] + 1, 0)
+        total += cnt
+    keys = np.empty(total, np.int64)
+    i = 0
+    for n in range(N):
+        for a in range(l0[n, 0], l1[n, 0] + 1):
+            for b in range(l0[n, 1], l1[n, 1] + 1):
+                for c in range(l0[n, 2], l1[n, 2] + 1):
+                    keys[i] = ((a + _KEY_BIAS) << 42) | ((b + _KEY_BIAS) << 21) | (c + _KEY_BIAS)
+                    i += 1
+    return keys
