@@ -200,3 +200,29 @@ def test_a_track_frames_states_kept_for_the_next_process_are_its_own_bit_for_bit
     assert not Frame.from_track(track()).load_states(tmp_path)
     # a callable frame keeps none
     assert Frame.from_callable(lambda t: np.eye(4)).states_file(tmp_path) is None
+
+
+def test_kept_states_hold_the_newest_stage_map_contexts_only(tmp_path):
+    from vdbflow.field import frames
+    from vdbflow.field.frames import stage_maps
+
+    fr = Frame.from_track(track())
+    refs = np.linspace(0.0, 1.0, frames._KEPT_CONTEXTS + 3)
+    rows = {float(t): stage_maps(fr, TR, float(t), [0.1, 0.6], [1, -1]) for t in refs}
+    assert fr.save_states(tmp_path)
+    again = Frame.from_track(track())
+    assert again.load_states(tmp_path)
+    assert sorted(c[1] for c in again._maps) == sorted(rows)[-frames._KEPT_CONTEXTS :]
+    for t in sorted(rows)[-frames._KEPT_CONTEXTS :]:
+        assert np.array_equal(stage_maps(again, TR, t, [0.1, 0.6], [1, -1]), rows[t])
+
+
+def test_no_states_are_kept_without_the_source_to_key_them_on(tmp_path, monkeypatch):
+    from vdbflow.field import frames
+
+    fr = Frame.from_track(track())
+    fr.matrix(0.3)
+    monkeypatch.setattr(frames, "__file__", str(tmp_path / "missing.py"))
+    assert fr.states_file(tmp_path) is None
+    assert not fr.save_states(tmp_path) and not fr.load_states(tmp_path)
+    assert not list(tmp_path.iterdir())

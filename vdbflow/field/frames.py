@@ -48,6 +48,8 @@ __all__ = ["Frame", "as_frame", "frame_relative", "FrameError"]
 _STATES = 65536
 #: the format of the states a Frame keeps between processes (:meth:`Frame.save_states`)
 _KEPT_FORMAT = 1
+#: the stage maps of at most this many (transform, reference time) pairs are kept, the newest
+_KEPT_CONTEXTS = 8
 
 
 def _checked(m, what: str, t: float) -> np.ndarray:
@@ -183,7 +185,8 @@ class Frame:
     # -- states kept between processes ------------------------------------------------------
     def states_file(self, folder) -> Path | None:
         """Where :meth:`save_states` keeps a camera track's states in ``folder``: named by a digest of
-        the track's times and matrices, this module's code and vdbflow's version (None: not a track)."""
+        the track's times and matrices, this module's code and vdbflow's version (None: not a track, or
+        this module's source cannot be read)."""
         if self._track is None:
             return None
         import hashlib
@@ -191,7 +194,10 @@ class Frame:
         from .. import __version__
 
         h = hashlib.sha256(f"{_KEPT_FORMAT} {__version__}".encode())
-        h.update(Path(__file__).read_bytes())
+        try:
+            h.update(Path(__file__).read_bytes())
+        except OSError:  # no source to key on (a frozen install): nothing is kept
+            return None
         h.update(np.ascontiguousarray(self._track.times).tobytes())
         h.update(np.stack([c.camera_to_world for c in self._track.cameras]).tobytes())
         return Path(folder) / f"frame-{h.hexdigest()[:32]}.npz"
@@ -254,7 +260,7 @@ class Frame:
         at = [(k, v) for k, v in self._states.items() if k[0] == "at"]
         index = {id(v): j for j, (_, v) in enumerate(at)}
         keys = [(k, index[id(v)]) for k, v in self._states.items() if k[0] != "at" and id(v) in index]
-        ctxs = list(self._maps)
+        ctxs = list(self._maps)[-_KEPT_CONTEXTS:]  # the newest (a run makes its own after those it loaded)
         maps = [(c, k, row) for c, m in enumerate(ctxs) for k, row in self._maps[m].items()]
         arrays = {
             "at_t": np.array([k[1] for k, _ in at], dtype=np.float64),
