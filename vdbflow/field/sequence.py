@@ -1030,7 +1030,9 @@ def advect_sequence(
             if not n or fr is None:
                 maps = None
             elif atlases is not None:  # the frame's maps are the drawing's too: kept with the fields
-                maps = atlases.maps((a0, a, h, sps, order), lambda: _interval_maps(fr, tr, a0, a, h, sps, order))
+                maps = atlases.maps(
+                    (a0, a, h, sps, order), lambda a=a, h=h: _interval_maps(fr, tr, a0, a, h, sps, order)
+                )
             else:
                 maps = _interval_maps(fr, tr, a0, a, h, sps, order)
             if lazy is not None:
