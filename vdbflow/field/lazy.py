@@ -31,6 +31,7 @@ import numpy as np
 
 from ..core.arrays import frozen
 from ..core.grid import SparseGrid, keys_to_leaf, leaf_keys
+from ..core.limits import check_allocation
 from . import window as _window
 from ._kernels import PAD
 from .frames import frame_relative
@@ -244,6 +245,7 @@ class LazyWindow:
         at = self._atlas
         if at is None or at[0] is not held.keys:  # the held set changed: new atlases and table
             n = len(held.keys)
+            check_allocation(2 * n * PAD * (C * held.val.dtype.itemsize + 1), "the lazy window's sampler atlases")
             pa_val, pb_val = np.zeros((n * PAD, C), held.val.dtype), np.zeros((n * PAD, C), held.val.dtype)
             pa_msk, pb_msk = np.zeros(n * PAD, np.bool_), np.zeros(n * PAD, np.bool_)
             name, bg = self._attrs["name"], np.zeros(C, held.val.dtype)  # every background is +0.0
