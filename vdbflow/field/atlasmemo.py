@@ -24,6 +24,7 @@ import numpy as np
 
 from ..core.grid import leaf_keys
 from ..core.limits import memory_cap
+from ._kernels import PAD
 
 __all__ = ["AtlasMemo"]
 
@@ -94,6 +95,12 @@ class AtlasMemo(dict):
         ijk = lo_c + np.stack([c // yz, (c // ext[:, 2]) % ext[:, 1], c % ext[:, 2]], axis=1)
         return got[1] if _covered(leaf_keys(ijk), got[0]) else None
 
+    def room(self, leaves: int, field: tuple) -> bool:
+        """Whether an interval's two fields at ``leaves`` leaves, of ``field``'s value type, may fit
+        in the budget (checked before they are copied)."""
+        row = field[1].shape[1] * field[1].dtype.itemsize + 1
+        return self.used + 2 * leaves * (PAD * row + 8) <= self.budget
+
     def keep_atlas(self, key, keys: np.ndarray, fields: tuple) -> bool:
         """Keep interval ``key``'s ``fields`` ``(fa, fb, speed)`` made at the sorted leaves ``keys``
         (replacing what it kept of ``key``) unless past the budget; whether kept."""
@@ -131,6 +138,27 @@ class AtlasMemo(dict):
 
     def atlas_count(self) -> int:
         return len(self._atlases)
+
+
+def compact(lazy, held, need: np.ndarray, nxt: bool) -> tuple:
+    """The field tuples the last :meth:`vdbflow.field.lazy.LazyWindow.fields` call of ``lazy`` made,
+    copied at the leaves ``need`` only (its atlases span the held leaves and are written in place by
+    the next call): the same values at every leaf a sample inside the reach reads."""
+    from .lazy import _positions
+    from .sampling import atlas_field
+
+    keys, pa_val, pa_msk, pb_val, pb_msk, fa, fb = lazy._atlas
+    if keys is not held.keys:
+        raise AssertionError("the lazy window's atlases are not the held leaves'")
+    sel = _positions(held.keys, need)
+    n, C = len(keys), pa_val.shape[1]
+    org, name = held.org[sel], lazy._attrs["name"]
+
+    def one(v, m, f):
+        return atlas_field(name, org, v.reshape(n, PAD, C)[sel].reshape(-1, C), m.reshape(n, PAD)[sel].ravel(), f[3])
+
+    a = one(pa_val, pa_msk, fa)
+    return a, (one(pb_val, pb_msk, fb) if nxt else a)
 
 
 def _nbytes(field: tuple) -> int:

@@ -44,6 +44,7 @@ from .integrate import NO_FRAME, TABLEAUX, advect, clock, frame_maps, record, sc
 from .options import Integration
 from .sampling import as_points, check_finite, method_code
 from . import lazy as _lazy
+from .atlasmemo import compact
 from .window import HistoryWindow, WindowState
 
 __all__ = ["MotionSequence", "Trajectory", "advect_sequence", "start_window", "ResampleWarning"]
@@ -997,7 +998,8 @@ def advect_sequence(
                 lazy.advance(held)  # the next interval starts from fb's window
                 if atlases is not None:
                     atlases.misses += 1
-                    atlases.keep_atlas((chain, first), need, (fa, fb, speed))
+                    if atlases.room(len(need), fa):  # the lazy window's atlases are rewritten next interval
+                        atlases.keep_atlas((chain, first), need, (*compact(lazy, held, need, hold < 0), speed))
                 return fa, fb
             r = 1.25 * r_new
 
