@@ -550,19 +550,24 @@ def test_a_depth_per_control_point_lifts_each_point_to_its_depth():
     np.testing.assert_allclose(px, s.evaluate(u), atol=1e-9)
 
 
-@pytest.mark.parametrize("viewbox", [" viewBox='0 0 10 5'", ""])
+@pytest.mark.parametrize("viewbox", [" viewBox='0 0 10 5'", "", " viewBox='0 0 10 5' width='0'"])
 def test_a_nested_svg_is_refused_naming_the_file(tmp_path, viewbox):
+    # (one of no width: svgelements took it for the root, and the elements after it were lost)
     # its viewport would clip its content, and a userSpaceOnUse gradient's 100% in it is its viewBox's
     # width (10), not the root's (100): read against the root's, the stroke was red to 90 % red
     p = tmp_path / "n.svg"
+    width = "" if "width" in viewbox else " width='40'"
     p.write_text(
         "<svg xmlns='http://www.w3.org/2000/svg' width='200' height='100' viewBox='0 0 100 50'><defs>"
         + RED_BLUE.format(" gradientUnits='userSpaceOnUse' x2='100%'")
-        + f"</defs><path id='outside' d='M0 0 L 9 5' stroke='red'/><svg id='inner' x='10' y='10' width='40' "
+        + f"</defs><path id='outside' d='M0 0 L 9 5' stroke='red'/><svg id='inner' x='10' y='10'{width} "
         f"height='20'{viewbox}><path id='a' d='M0 0 L10 5' stroke='url(#g)'/></svg></svg>"
     )
     with pytest.raises(StrokeError, match=r"n.svg: a nested <svg> element 'inner' is not read.*<g transform"):
         read_keyframe(p)
+    # a hidden one draws nothing: read without it
+    p.write_text(p.read_text().replace("<svg id='inner'", "<svg id='inner' display='none'"))
+    assert [s.name for s in load_keyframe(p)] == ["outside"]
 
 
 @pytest.mark.parametrize(

@@ -392,6 +392,21 @@ def _svg_ids(p: str) -> dict:
     return out
 
 
+def _nested_svg(p: str) -> str | None:
+    """The id ('' without one) of the first shown ``<svg>`` element inside the root, None when there
+    is none (or the file is not XML: svgelements then says so)."""
+    import xml.etree.ElementTree as ET
+
+    try:
+        root = ET.parse(p).getroot()
+    except (ET.ParseError, ValueError):
+        return None
+    for e in root.iter():
+        if e is not root and _tag(e) == "svg" and _style_value(e, "display") != "none":
+            return e.get("id") or ""
+    return None
+
+
 def _tag(e) -> str:
     return str(e.tag).rsplit("}", 1)[-1]
 
@@ -634,6 +649,13 @@ def read_svg(path, *, strict: bool = False) -> KeyFrame:
             f"{p}: the drawing holds about {npts:,} points, more than the {MAX_POINTS:,} a key "
             "frame may have (simplify the drawing)"
         )
+    nested = _nested_svg(p)  # before svgelements, which takes a zero-size one for the root
+    if nested is not None:
+        raise StrokeError(
+            f"{p}: a nested <svg> element{'' if not nested else f' {nested!r}'} is not read (its viewport "
+            "would clip what it holds, and lengths in it measure its own viewBox, not the root's); put "
+            "its content in a <g transform=...> of the root"
+        )
     svgelements = require("svgelements", "reading SVG")
     SVG, Path, Shape = svgelements.SVG, svgelements.Path, svgelements.Shape
     try:
@@ -658,12 +680,6 @@ def read_svg(path, *, strict: bool = False) -> KeyFrame:
         raise StrokeError(f"{p}: cannot read the SVG elements ({type(exc).__name__}: {exc})") from None
     plain = ids = None  # for gradient strokes: the elements' own transforms and the paint servers
     for index, el in enumerate(elements):
-        if isinstance(el, SVG) and index > 0:  # svgelements yields the root first
-            raise StrokeError(
-                f"{p}: a nested <svg> element{'' if not el.id else f' {el.id!r}'} is not read (its viewport "
-                "would clip what it holds, and lengths in it measure its own viewBox, not the root's); put "
-                "its content in a <g transform=...> of the root"
-            )
         if not isinstance(el, Shape):
             continue
         if el.values.get("visibility") == "hidden" or el.values.get("display") == "none":
