@@ -14,8 +14,8 @@ Checks that a re-run's trajectories are bit for bit those of a cold run of the s
 prints the load average (absolute times on a shared machine are the load's too).
 
 A ``--watch`` process keeps the fields each substep is sampled in (read, made frame-relative, merged
-into the history window) between its runs (``advect_sequence(fields_memo=)``): a re-run reads and
-merges nothing.
+into the history window; where it is merged at the points' leaves, those leaves: ``field.atlasmemo``)
+between its runs (``advect_sequence(fields_memo=)``): a re-run merges only what no earlier run reached.
 
 The second-process case (issue 22, part 2): the cold runs above use ``--no-window-cache
 --no-camera-cache``; then a
@@ -37,7 +37,10 @@ from the files, the camera read and its frame's states computed), then, the stor
 process (it builds the cache's history index, ``cache/.vdbflow-history/``, samples the window lazily
 and keeps the camera frame's states) with a changed drawing, then a second
 process with the key frame drawing again: its wall and CPU seconds against the first's, the load,
-and whether its result is the cold run's bit for bit.
+and whether its result is the cold run's bit for bit.  ``--case demo --part watch``: one ``--watch``
+process on it instead, its drawing saved ``--rounds`` times (rounded up to even: the moved drawing and
+the key frame's by turns), each run's wall time (advect and the PNG render) and the process's peak
+RSS, and the last re-run against the cold process of the key frame's drawing, bit for bit.
 """
 
 from __future__ import annotations
