@@ -20,9 +20,10 @@ past it, nothing more is kept (the intervals not kept are merged again on each c
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 
-from ..core.grid import leaf_keys
+from ..core.keys import KEY_BIAS, KEY_BITS
 from ..core.limits import memory_cap
 from ._kernels import PAD
 
@@ -76,24 +77,11 @@ class AtlasMemo(dict):
         got = self._atlases.get(key)
         if got is None:
             return None
-        if not len(xyz_is):
-            return got[1]
         if maps is None:
-            lo, hi = xyz_is - radius, xyz_is + radius
+            G, ident = _NO_MAPS, True
         else:
-            G = np.asarray(maps)[:, :12].reshape(-1, 3, 4)
-            c = np.einsum("mij,nj->mni", G[:, :, :3], xyz_is) + G[None, :, :, 3].transpose(1, 0, 2)
-            half = np.abs(G[:, :, :3]).sum(axis=2)[:, None, :] * radius
-            lo, hi = (c - half).min(axis=0), (c + half).max(axis=0)
-        l0 = (np.floor(lo - 1e-6).astype(np.int64) - 1) >> 3
-        l1 = (np.floor(hi + 1e-6).astype(np.int64) + 2) >> 3
-        ext = l1 - l0 + 1
-        cnt = ext.prod(axis=1)
-        c = np.arange(int(cnt.sum())) - np.repeat(np.cumsum(cnt) - cnt, cnt)
-        lo_c, ext = np.repeat(l0, cnt, axis=0), np.repeat(ext, cnt, axis=0)
-        yz = ext[:, 1] * ext[:, 2]
-        ijk = lo_c + np.stack([c // yz, (c // ext[:, 2]) % ext[:, 1], c % ext[:, 2]], axis=1)
-        return got[1] if _covered(leaf_keys(ijk), got[0]) else None
+            G, ident = np.ascontiguousarray(np.asarray(maps, np.float64)[:, :12]).reshape(-1, 3, 4), False
+        return got[1] if _reach_covered(np.ascontiguousarray(xyz_is, np.float64), G, ident, radius, got[0]) else None
 
     def room(self, leaves: int, field: tuple) -> bool:
         """Whether an interval's two fields at ``leaves`` leaves, of ``field``'s value type, may fit
@@ -159,6 +147,59 @@ def compact(lazy, held, need: np.ndarray, nxt: bool) -> tuple:
 
     a = one(pa_val, pa_msk, fa)
     return a, (one(pb_val, pb_msk, fb) if nxt else a)
+
+
+_NO_MAPS = np.zeros((0, 3, 4))
+
+
+@numba.njit(cache=True, nogil=True)
+def _reach_covered(xyz, G, ident, radius, held):  # pragma: no cover - compiled
+    """Whether every leaf of every point's reach box (over the maps ``G`` (M, 3, 4) at once, or the
+    identity; the sampler's stencil -1 .. +2 voxels; widened by 1e-6) is among the sorted ``held``."""
+    n_held = held.shape[0]
+    lo = np.empty(3)
+    hi = np.empty(3)
+    l0 = np.empty(3, np.int64)
+    l1 = np.empty(3, np.int64)
+    for i in range(xyz.shape[0]):
+        if ident:
+            for a in range(3):
+                lo[a] = xyz[i, a] - radius
+                hi[a] = xyz[i, a] + radius
+        else:
+            lo[:] = np.inf
+            hi[:] = -np.inf
+            for m in range(G.shape[0]):
+                for a in range(3):
+                    c = G[m, a, 3]
+                    half = 0.0
+                    for b in range(3):
+                        c += G[m, a, b] * xyz[i, b]
+                        half += abs(G[m, a, b])
+                    half *= radius
+                    lo[a] = min(lo[a], c - half)
+                    hi[a] = max(hi[a], c + half)
+        for a in range(3):
+            if not (np.isfinite(lo[a]) and np.isfinite(hi[a])):
+                return False
+            l0[a] = (np.int64(np.floor(lo[a] - 1e-6)) - 1) >> 3
+            l1[a] = (np.int64(np.floor(hi[a] + 1e-6)) + 2) >> 3
+            if l0[a] < -KEY_BIAS or l1[a] >= KEY_BIAS:
+                return False
+        for x in range(l0[0], l1[0] + 1):
+            for y in range(l0[1], l1[1] + 1):
+                for z in range(l0[2], l1[2] + 1):
+                    k = ((x + KEY_BIAS) << (2 * KEY_BITS)) | ((y + KEY_BIAS) << KEY_BITS) | (z + KEY_BIAS)
+                    a, b = 0, n_held
+                    while a < b:
+                        mid = (a + b) >> 1
+                        if held[mid] < k:
+                            a = mid + 1
+                        else:
+                            b = mid
+                    if a >= n_held or held[a] != k:
+                        return False
+    return True
 
 
 def _nbytes(field: tuple) -> int:

@@ -958,18 +958,24 @@ def advect_sequence(
 
     held = None  # the lazy window at the grid the interval starts in, at the leaves held
 
-    def lazy_fields(first: int, maps, h: float, span: float):
+    def lazy_fields(first: int, maps, h: float, span: float, maps_key=None):
         """The lazy window's field tuples for one interval (its first grid's, and its second's
         unless the field is held) at the leaves the points' stages can reach (see field.lazy)."""
         nonlocal held
         p = lazy.pos[first]
         rows = None if maps is None else maps.reshape(-1, maps.shape[-1])
         G = None if rows is None else [m[:12].reshape(3, 4) for m in rows]
-        if rows is None:  # the largest stretch of a velocity into the integrator's state
-            gain = float(np.linalg.norm(sp.to_index, 2))
-        else:
+
+        def stretch():
+            if rows is None:  # the largest stretch of a velocity into the integrator's state
+                return float(np.linalg.norm(sp.to_index, 2))
             # every row's 2-norm in one batched call (the same LAPACK routine per matrix)
-            gain = float(np.linalg.norm(rows[:, 12:21].reshape(-1, 3, 3) @ sp.to_index, 2, axis=(1, 2)).max())
+            return float(np.linalg.norm(rows[:, 12:21].reshape(-1, 3, 3) @ sp.to_index, 2, axis=(1, 2)).max())
+
+        if atlases is None or maps_key is None:
+            gain = stretch()
+        else:  # kept with the maps it is made of
+            gain = float(atlases.maps(("gain", *maps_key), lambda: np.array(stretch())))
         geo = abs(span) * reach[0] + abs(h) * reach[1]
         r = radius[0]
         while True:
@@ -1044,7 +1050,8 @@ def advect_sequence(
                     if maps is not None and n_int == len(plan) - 1:  # and the end time's (the inside flags)
                         end = stage_maps(fr, tr, a0, [b], [-1 if b > a else 1])
                         reach_maps = np.concatenate([reach_maps, end])
-                    fa, fb = lazy_fields(first, reach_maps, h, b - a)
+                    last = n_int == len(plan) - 1
+                    fa, fb = lazy_fields(first, reach_maps, h, b - a, None if maps is None else (a0, a, b, h, last))
                     if backward and hold < 0:
                         fa, fb = fb, fa
             elif hold >= 0:  # the grid at the interval's start, as a static field
