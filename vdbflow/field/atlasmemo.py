@@ -23,9 +23,10 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from ..core.keys import KEY_BIAS, KEY_BITS
+from ..core.keys import KEY_BIAS
 from ..core.limits import memory_cap
 from ._kernels import PAD
+from .window import _index_row, _leaf_key
 
 __all__ = ["AtlasMemo"]
 
@@ -189,15 +190,7 @@ def _reach_covered(xyz, G, ident, radius, held):  # pragma: no cover - compiled
         for x in range(l0[0], l1[0] + 1):
             for y in range(l0[1], l1[1] + 1):
                 for z in range(l0[2], l1[2] + 1):
-                    k = ((x + KEY_BIAS) << (2 * KEY_BITS)) | ((y + KEY_BIAS) << KEY_BITS) | (z + KEY_BIAS)
-                    a, b = 0, n_held
-                    while a < b:
-                        mid = (a + b) >> 1
-                        if held[mid] < k:
-                            a = mid + 1
-                        else:
-                            b = mid
-                    if a >= n_held or held[a] != k:
+                    if _index_row(held, 0, n_held, _leaf_key(x << 3, y << 3, z << 3)) < 0:
                         return False
     return True
 
