@@ -81,3 +81,26 @@ def test_the_reach_is_looked_up_as_the_lazy_window_lists_it(rng):
             assert memo.atlas("k", need) is not None
             memo.keep_atlas("k", need[1:], ("fa", "fb", 1.0))  # a leaf short: not kept
             assert memo.atlas_reached("k", xyz, m, r) is None and memo.atlas("k", need) is None
+
+
+def test_past_its_budget_another_start_s_fields_replace_the_oldest_chain_s(tmp_path, rng):
+    times = np.arange(S) / FPS
+    _, indexed = _with_history(tmp_path, _grids(rng), times)
+    kw = dict(window=HistoryWindow(max_age=8), order=4, method="active", progress=False)
+    pts = _points(rng)
+    starts = (times[5] + 0.01, times[9] + 0.01)  # two key frames: two chains
+    sizes = []
+    for t0 in starts:
+        one = AtlasMemo()
+        advect_sequence(indexed, pts, t0, times[-1], fields_memo=one, **kw)
+        sizes.append(one.used)
+    memo = AtlasMemo(budget=int(max(sizes) * 1.2))  # room for one chain at a time
+    for i, t0 in enumerate((*starts, starts[0])):
+        memo.hits = memo.misses = 0
+        got = advect_sequence(indexed, pts, t0, times[-1], fields_memo=memo, **kw)
+        _same(advect_sequence(indexed, pts, t0, times[-1], **kw), got)
+        assert memo.used <= memo.budget and memo.misses > 0
+        assert memo.hits == 0 or i == 2  # the first start's fields that the second's left are taken
+        memo.hits = memo.misses = 0  # and replaced as many as its own needed: all of them kept
+        _same(got, advect_sequence(indexed, pts, t0, times[-1], fields_memo=memo, **kw))
+        assert memo.misses == 0 and memo.hits > 0

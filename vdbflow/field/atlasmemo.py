@@ -15,7 +15,9 @@ kept ones.
 
 It is a :class:`dict` too: where the window is not sampled lazily, :func:`advect_sequence` keeps whole
 merged fields in it, as in a plain dict.  Both kinds count against one budget (:attr:`budget`, bytes):
-past it, nothing more is kept (the intervals not kept are merged again on each call, the same bits).
+past it, the lazy fields of other chains (an earlier key frame's) are let go, the oldest first, as far
+as the new ones need, and then nothing more is kept (the intervals not kept are merged again on each
+call, the same bits).
 """
 
 from __future__ import annotations
@@ -51,6 +53,7 @@ class AtlasMemo(dict):
         self.budget = int(memory_cap() // 2 if budget is None else budget)
         self.margin = float(margin)
         self._atlases: dict = {}
+        self._chains: dict = {}  # bytes kept per chain
         self._maps: dict = {}
         self._other: dict = {}
         self.hits = 0  # intervals sampled from kept fields
@@ -84,22 +87,39 @@ class AtlasMemo(dict):
             G, ident = np.ascontiguousarray(np.asarray(maps, np.float64)[:, :12]).reshape(-1, 3, 4), False
         return got[1] if _reach_covered(np.ascontiguousarray(xyz_is, np.float64), G, ident, radius, got[0]) else None
 
-    def room(self, leaves: int, field: tuple) -> bool:
-        """Whether an interval's two fields at ``leaves`` leaves, of ``field``'s value type, may fit
-        in the budget (checked before they are copied)."""
+    def room(self, key, leaves: int, field: tuple) -> bool:
+        """Whether interval ``key``'s two fields at ``leaves`` leaves, of ``field``'s value type, may
+        fit in the budget, the other chains' let go (checked before they are copied)."""
         row = field[1].shape[1] * field[1].dtype.itemsize + 1
-        return self.used + 2 * leaves * (PAD * row + 8) <= self.budget
+        return self.used - self._other_chains(key) + 2 * leaves * (PAD * row + 8) <= self.budget
+
+    def _other_chains(self, key) -> int:
+        return sum(b for c, b in self._chains.items() if c != key[0])
+
+    def _drop(self, key) -> int:
+        got = self._atlases.pop(key, None)
+        if got is None:
+            return 0
+        self._chains[key[0]] -= got[2]
+        return got[2]
 
     def keep_atlas(self, key, keys: np.ndarray, fields: tuple) -> bool:
-        """Keep interval ``key``'s ``fields`` ``(fa, fb, speed)`` made at the sorted leaves ``keys``
-        (replacing what it kept of ``key``) unless past the budget; whether kept."""
+        """Keep interval ``key`` (``(chain, grid)``)'s ``fields`` ``(fa, fb, speed)`` made at the sorted
+        leaves ``keys`` (replacing what it kept of ``key``); past the budget, the fields of other chains
+        (another key frame's or window start's) go first, the oldest first, and then nothing more is
+        kept; whether kept."""
         size = keys.nbytes + sum(_nbytes(f) for f in {id(f): f for f in fields[:2]}.values())
-        old = self._atlases.pop(key, None)
-        used = self.used - (0 if old is None else old[2])
+        used = self.used - self._drop(key)
+        if used + size > self.budget and self._other_chains(key):
+            for other in [k for k in self._atlases if k[0] != key[0]]:
+                used -= self._drop(other)
+                if used + size <= self.budget:
+                    break
         if used + size > self.budget:
             self["bytes"] = used
             return False
         self._atlases[key] = (keys, fields, size)
+        self._chains[key[0]] = self._chains.get(key[0], 0) + size
         self["bytes"] = used + size
         return True
 

@@ -1004,7 +1004,9 @@ def advect_sequence(
                 lazy.advance(held)  # the next interval starts from fb's window
                 if atlases is not None:
                     atlases.misses += 1
-                    if atlases.room(len(need), fa):  # the lazy window's atlases are rewritten next interval
+                    if atlases.room(
+                        (chain, first), len(need), fa
+                    ):  # the lazy window's atlases are rewritten next interval
                         atlases.keep_atlas((chain, first), need, (*compact(lazy, held, need, hold < 0), speed))
                 return fa, fb
             r = 1.25 * r_new
