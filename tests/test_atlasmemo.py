@@ -25,7 +25,7 @@ def test_a_changed_drawing_from_kept_fields_is_a_cold_run_bit_for_bit(tmp_path, 
     t0, t1 = (times[30] + 0.01, times[3]) if backward else (times[5] + 0.01, times[-1])
     kw["window_from"] = None if preroll is None else t0 - preroll
     pts = _points(rng)
-    memo = AtlasMemo()
+    memo = AtlasMemo(whole=False)
     first = advect_sequence(indexed, pts, t0, t1, fields_memo=memo, **kw)
     _same(first, advect_sequence(indexed, pts, t0, t1, **kw))
     kept = memo.atlas_count()
@@ -52,17 +52,17 @@ def test_past_its_budget_the_memo_keeps_nothing_more_and_the_result_is_the_same(
     kw = dict(window=HistoryWindow(max_age=8), order=4, method="active", progress=False)
     pts, t0, t1 = _points(rng), times[5] + 0.01, times[-1]
     ref = advect_sequence(indexed, pts, t0, t1, **kw)
-    full = AtlasMemo()
+    full = AtlasMemo(whole=False)
     advect_sequence(indexed, pts, t0, t1, fields_memo=full, **kw)
     budget = full.used // 3
-    memo = AtlasMemo(budget=budget)
+    memo = AtlasMemo(budget=budget, whole=False)
     _same(ref, advect_sequence(indexed, pts, t0, t1, fields_memo=memo, **kw))
     assert 0 < memo.used <= budget and 0 < memo.atlas_count() < full.atlas_count()
     memo.hits = memo.misses = 0
     _same(ref, advect_sequence(indexed, pts, t0, t1, fields_memo=memo, **kw))
     assert memo.used <= budget
     assert memo.hits == memo.atlas_count() and memo.misses == full.atlas_count() - memo.atlas_count()
-    none = AtlasMemo(budget=0)
+    none = AtlasMemo(budget=0, whole=False)
     _same(ref, advect_sequence(indexed, pts, t0, t1, fields_memo=none, **kw))
     assert none.used == 0 and none.atlas_count() == 0
 
@@ -75,7 +75,7 @@ def test_the_reach_is_looked_up_as_the_lazy_window_lists_it(rng):
     for m in maps:
         for r in (0.0, 0.7, 5.0):
             need = reach_keys(xyz, None if m is None else [g[:12].reshape(3, 4) for g in m], r)
-            memo = AtlasMemo()
+            memo = AtlasMemo(whole=False)
             memo.keep_atlas("k", need, ("fa", "fb", 1.0))
             assert memo.atlas_reached("k", xyz, m, r) == ("fa", "fb", 1.0)
             assert memo.atlas("k", need) is not None
@@ -91,10 +91,10 @@ def test_past_its_budget_another_start_s_fields_replace_the_oldest_chain_s(tmp_p
     starts = (times[5] + 0.01, times[9] + 0.01)  # two key frames: two chains
     sizes = []
     for t0 in starts:
-        one = AtlasMemo()
+        one = AtlasMemo(whole=False)
         advect_sequence(indexed, pts, t0, times[-1], fields_memo=one, **kw)
         sizes.append(one.used)
-    memo = AtlasMemo(budget=int(max(sizes) * 1.2))  # room for one chain at a time
+    memo = AtlasMemo(budget=int(max(sizes) * 1.2), whole=False)  # room for one chain at a time
     for i, t0 in enumerate((*starts, starts[0])):
         memo.hits = memo.misses = 0
         got = advect_sequence(indexed, pts, t0, times[-1], fields_memo=memo, **kw)
@@ -104,3 +104,21 @@ def test_past_its_budget_another_start_s_fields_replace_the_oldest_chain_s(tmp_p
         memo.hits = memo.misses = 0  # and replaced as many as its own needed: all of them kept
         _same(got, advect_sequence(indexed, pts, t0, times[-1], fields_memo=memo, **kw))
         assert memo.misses == 0 and memo.hits > 0
+
+
+def test_whole_fields_that_surely_fit_are_kept_whole(tmp_path, rng):
+    times = np.arange(S) / FPS
+    _, indexed = _with_history(tmp_path, _grids(rng), times)
+    kw = dict(window=HistoryWindow(max_age=8), order=4, method="active", progress=False)
+    pts, t0, t1 = _points(rng), times[5] + 0.01, times[-1]
+    memo = AtlasMemo()
+    assert memo.whole_fits(indexed, kw["window"])
+    assert not AtlasMemo(budget=2 << 20).whole_fits(indexed, kw["window"])  # a few leaves' room: lazy
+    ref = advect_sequence(indexed, pts, t0, t1, **kw)
+    _same(ref, advect_sequence(indexed, pts, t0, t1, fields_memo=memo, **kw))
+    assert memo.atlas_count() == 0 and memo.used > 0  # whole fields
+    moved = pts + 6.0  # far: the whole fields serve it too
+    _same(
+        advect_sequence(indexed, moved, t0, t1, **kw), advect_sequence(indexed, moved, t0, t1, fields_memo=memo, **kw)
+    )
+    assert memo.hits == memo.misses == 0

@@ -234,7 +234,7 @@ def test_the_lazy_window_s_kept_fields_give_a_changed_drawing_bit_for_bit(tmp_pa
     assert seq.history is not None
     cam = Camera.from_spec(CAM_SPEC)
     opts = dict(window=Window(HistoryWindow(max_age=3), window_from=1.0), key_frame=2.0)
-    memo = AtlasMemo()
+    memo = AtlasMemo(whole=False)  # the lazy window's fields (this small cache's whole ones fit)
     for key in (a, b, a, b):
         cold = advect_keyframe(seq, key, cam, **opts)
         memo.hits = memo.misses = 0

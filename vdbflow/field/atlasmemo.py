@@ -46,18 +46,41 @@ class AtlasMemo(dict):
         :func:`vdbflow.core.limits.memory_cap`: 4 GiB).
     margin : float
         Voxels (index units) of reach added around the points' when fields are made to be kept.
+    whole : bool
+        Keep whole merged fields instead where they surely fit (:meth:`whole_fits`): a re-run then
+        merges nothing however far the drawing moved.
     """
 
-    def __init__(self, *, budget: int | None = None, margin: float = MARGIN):
+    def __init__(self, *, budget: int | None = None, margin: float = MARGIN, whole: bool = True):
         super().__init__()
+        self.whole = bool(whole)
         self.budget = int(memory_cap() // 2 if budget is None else budget)
         self.margin = float(margin)
         self._atlases: dict = {}
         self._chains: dict = {}  # bytes kept per chain
+        self._whole: dict = {}  # per history index: (the index, whether the whole fields fit)
         self._maps: dict = {}
         self._other: dict = {}
         self.hits = 0  # intervals sampled from kept fields
         self.misses = 0  # intervals merged (kept unless past the budget)
+
+    def whole_fits(self, seq, window) -> bool:
+        """Whether the whole merged fields of ``seq`` through ``window`` surely fit in half the budget
+        (then they are kept whole, and a re-run merges nothing whatever the drawing): a bound from
+        the history index's leaf counts, each window at most the leaves of its last ``max_age + 1``
+        grids and of the whole cache (values, masks and ages of 3 float32 components a voxel)."""
+        hist = getattr(seq, "history", None)
+        if hist is None or not self.whole:
+            return False
+        got = self._whole.get(id(hist))
+        if got is None:
+            counts = np.diff(np.asarray(hist.starts, np.int64))
+            age = len(counts) if window.max_age is None else int(window.max_age) + 1
+            run = np.convolve(counts, np.ones(min(age, len(counts)), np.int64))[: len(counts)]
+            distinct = len(np.unique(np.asarray(hist.keys))) if run.max(initial=0) > 0 else 0
+            leaves = int(np.minimum(run, distinct).sum())
+            got = self._whole[id(hist)] = (hist, leaves * 512 * (3 * 4 + 1 + 4) <= self.budget // 2)
+        return got[1]
 
     @property
     def used(self) -> int:

@@ -906,7 +906,7 @@ def advect_sequence(
     lazy_ok = _lazy.applies(seq, window, fr, outside) and (window_state is None or window_from is not None)
     # --watch's: an AtlasMemo keeps the lazy window's fields per interval; a plain dict whole fields
     in_memory = fields_memo is not None and not hasattr(fields_memo, "chain")
-    if in_memory and lazy_ok and hasattr(fields_memo, "keep_atlas"):
+    if in_memory and lazy_ok and hasattr(fields_memo, "keep_atlas") and not fields_memo.whole_fits(seq, window):
         atlases, in_memory = fields_memo, False
     if not in_memory and lazy_ok:
         # the window merged only at the leaves the points reach (field.lazy): no memo needed
