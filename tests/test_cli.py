@@ -168,6 +168,7 @@ def test_the_camera_is_kept_unless_no_camera_cache(tmp_path, monkeypatch):
     assert len(cameras()) == 1 and len(reads) == 2 and len(list(memo.glob("frame-*.npz"))) == 1
     with np.load(r := tmp_path / "r.npz") as z:
         first = {k: z[k] for k in z.files}
+    assert str(first["stage"]) == str(tmp_path / "shot.usda")  # absolute: what render --occlude hides behind
     assert cli.main(run) == 0  # the default again: taken from the memo, the states too
     assert len(reads) == 2
     with np.load(r) as z:  # bit for bit the run that computed them

@@ -197,3 +197,42 @@ def test_a_render_size_other_than_the_canvas_hides_the_same_part(tmp_path, capsy
     inner_big = gap_big[(gap_big > 20) & (gap_big < 2 * W - 20)]
     assert len(inner) > 5 and abs(2 * len(inner) - len(inner_big)) <= 4
     assert abs(2 * inner.mean() - inner_big.mean()) <= 2
+
+
+def test_render_occludes_by_the_stage_the_result_was_advected_with(tmp_path, capsys):
+    """A result that records its stage (``advect --stage``) is hidden behind its meshes by ``--occlude``
+    alone, as with ``--stage`` named; once the stage is gone, a note and the voxels' way (no cache: an error
+    naming --cache)."""
+    from dataclasses import replace
+
+    from vdbflow.app.render import occluding_stage
+    from vdbflow.io.result import load_result
+
+    stage = _write_stage(tmp_path / "wall.usda")
+    save_result(tmp_path / "r.npz", replace(_result(), stage=str(stage)))
+    res = load_result(tmp_path / "r.npz")
+    assert res.stage == str(stage)
+    assert load_result(_saved(tmp_path / "plain.npz")).stage == ""  # none recorded
+    said = []
+    assert occluding_stage(res, say=said.append) == str(stage)
+    assert occluding_stage(res, "other.usda") == "other.usda" and occluding_stage(res, cache="c") is None
+    base = ["render", "--formats", "png", "--quiet", "--occlude", "--depth-tolerance", "0.5"]
+    assert main([base[0], str(tmp_path / "r.npz"), *base[1:], "--out", str(tmp_path / "a")]) == 0
+    named = [*base, "--stage", str(stage)]
+    assert main([named[0], str(tmp_path / "r.npz"), *named[1:], "--out", str(tmp_path / "b")]) == 0
+    a = (tmp_path / "a" / "strokes.0002.png").read_bytes()
+    assert a == (tmp_path / "b" / "strokes.0002.png").read_bytes()
+    img, _ = read_image(tmp_path / "a" / "strokes.0002.png")
+    c = int(round(_columns(CAM, [0.0])[0]))
+    assert img[_row(1.5, -3.0), c, 3] == 0 and img[_row(-1.5, 3.0), c, 3] > 0.5
+    capsys.readouterr()
+    stage.unlink()
+    assert occluding_stage(res, say=said.append) is None and "is not there" in said[-1]
+    assert main([base[0], str(tmp_path / "r.npz"), *base[1:], "--out", str(tmp_path / "c")]) == 1
+    cap = capsys.readouterr()
+    assert "is not there" in cap.out and "--cache" in cap.err
+
+
+def _saved(path):
+    save_result(path, _result())
+    return path

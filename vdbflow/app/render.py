@@ -31,7 +31,14 @@ from ..draw.svg_out import write_svg
 from ..io.folderlock import folder_lock
 from ..io.result import AdvectResult
 
-__all__ = ["render_frames", "write_contact_sheet", "result_occluders", "stage_occluders", "occlusion_tolerance"]
+__all__ = [
+    "render_frames",
+    "write_contact_sheet",
+    "occluding_stage",
+    "result_occluders",
+    "stage_occluders",
+    "occlusion_tolerance",
+]
 
 
 def write_contact_sheet(frames, path, **options) -> np.ndarray:
@@ -98,6 +105,21 @@ def stage_occluders(stage, camera, width: int, height: int, *, tolerance: float)
         return occ
 
     return at
+
+
+def occluding_stage(result, stage=None, cache=None, *, say=print):
+    """The stage whose meshes ``--occlude`` hides ``result``'s strokes behind: ``stage`` if given; else,
+    unless a ``cache`` is named (its voxels), the one the result was advected with
+    (:attr:`~vdbflow.io.result.AdvectResult.stage`) while that file is there; None (the field's voxels)
+    otherwise, saying so when the recorded stage is gone."""
+    if stage or cache or not getattr(result, "stage", ""):
+        return stage or None
+    if os.path.isfile(result.stage):
+        return result.stage
+    say(
+        f"note: the stage this result was advected with ({result.stage}) is not there: hiding behind the field's voxels"
+    )
+    return None
 
 
 def result_occluders(

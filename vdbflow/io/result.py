@@ -111,6 +111,9 @@ class AdvectResult:
         Per sample and stroke, the emitted trail's duration there (seconds; NaN for a carried stroke):
         the key frame's ``data-trail`` throughout, or the default that follows the emitter.  None: no
         stroke emitted, or a file from before it (then ``emission.trail`` throughout).
+    stage : str
+        The USD stage it was advected with (``vdbflow advect --stage``, an absolute path; "" if none):
+        what ``render --occlude`` and ``view --occlude`` hide strokes behind by default.
     """
 
     strokes: tuple
@@ -131,6 +134,7 @@ class AdvectResult:
     emit_anchors: np.ndarray | None = None
     emit_notes: tuple = ()
     emit_trail_seconds: np.ndarray | None = None
+    stage: str = ""
 
     def __post_init__(self) -> None:
         n = sum(s.count for s in self.strokes)
@@ -325,6 +329,7 @@ def save_result(path, result: AdvectResult) -> None:
         "camera_lens": cam["lens"],
         "camera_projection": np.array(cam["projection"]),
         "cache": np.array(result.cache),
+        "stage": np.array(result.stage),
         "refit_settings": np.array(json.dumps(result.refit, sort_keys=True)),
     }
     if any(st.profile is not None for st in styles):  # width and opacity along strokes: (u, w, o) nodes
@@ -483,6 +488,7 @@ def load_result(path) -> AdvectResult:
             str(d["space"]),
             str(d["cache"]) if "cache" in d else "",
             **extra,
+            stage=str(d["stage"]) if "stage" in d else "",
         )
     except (StrokeError, SequenceError) as exc:
         if str(exc).startswith(p):

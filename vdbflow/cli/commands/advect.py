@@ -441,6 +441,8 @@ def _advect_once(args, seq, cam, groups, advect_keyframe, save_result, memo=None
         # a camera frame's states for the next process, beside the camera read from the stage
         frame_memo=os.path.join(seq.cache_dir, CAMERA_MEMO) if args.camera_cache and seq.cache_dir else None,
     )
+    if args.stage:  # what render/view --occlude hide strokes behind by default
+        res = dataclasses.replace(res, stage=os.path.abspath(args.stage))
     save_result(args.out, res)
     for s, note in zip(res.strokes, res.emit_notes):
         if note:

@@ -65,14 +65,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--occlude",
         action="store_true",
-        help="hide the parts of strokes behind the motion field's active voxels (the character)",
+        help="hide the parts of strokes behind the character: the meshes of --stage, or of the stage the result "
+        "was advected with (advect --stage) unless --cache is given, else the motion field's active voxels",
     )
     p.add_argument("--cache", metavar="CACHE", help="motion cache for --occlude (default: the one advected through)")
     p.add_argument(
         "--stage",
         metavar="SCENE.usd",
         help="with --occlude: hide the parts of strokes behind this USD stage's meshes (their z-buffer at "
-        "each frame, seen by the result's camera) instead of behind the field's voxels",
+        "each frame, seen by the result's camera; default: the stage the result was advected with)",
     )
     add_depth_tolerance(p)
     p.add_argument(
@@ -92,6 +93,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args) -> int:
     from ...app.distributed import chosen_frames, render_result
+    from ...app.render import occluding_stage
     from ...core.errors import UsageError
     from ...io.result import load_result
 
@@ -115,7 +117,7 @@ def run(args) -> int:
         prefix=args.prefix,
         progress=progress_of(args),
         occlude_cache=(args.cache or "") if args.occlude else None,
-        occlude_stage=args.stage if args.occlude else None,
+        occlude_stage=occluding_stage(res, args.stage, args.cache) if args.occlude else None,
         depth_tolerance=args.depth_tolerance,
         margin_voxels=args.occlusion_margin,
         preview=args.preview,

@@ -26,22 +26,23 @@ def add_arguments(p) -> None:
     p.add_argument(
         "--occlude",
         action="store_true",
-        help="hide strokes behind the character, as `render --occlude`: behind the meshes of --stage if it is "
-        "given, else behind the field's voxels",
+        help="hide strokes behind the character, as `render --occlude`: behind the meshes of --stage, or of the "
+        "stage the result was advected with unless --cache is given, else behind the field's voxels",
     )
     p.add_argument("--cache", metavar="CACHE", help="motion cache for --occlude (default: the one advected through)")
     add_depth_tolerance(p)
 
 
 def run(args) -> int:
-    from ...app.render import result_occluders
+    from ...app.render import occluding_stage, result_occluders
     from ...app.view import write_view
     from ...io.result import load_result
 
     res = load_result(args.result)
     occ = None
     if args.occlude:
-        occ = result_occluders(res, stage=args.stage, cache=args.cache, tolerance=args.depth_tolerance)
+        stage = occluding_stage(res, args.stage, args.cache)
+        occ = result_occluders(res, stage=stage, cache=args.cache, tolerance=args.depth_tolerance)
     path = write_view(
         res,
         args.out,
