@@ -44,6 +44,7 @@ from .integrate import NO_FRAME, TABLEAUX, advect, clock, frame_maps, record, sc
 from .options import Integration
 from .sampling import as_points, check_finite, method_code
 from . import lazy as _lazy
+from .atlasmemo import compact
 from .window import HistoryWindow, WindowState
 
 __all__ = ["MotionSequence", "Trajectory", "advect_sequence", "start_window", "ResampleWarning"]
@@ -901,9 +902,13 @@ def advect_sequence(
                 use.append(g)
     # the fields of an earlier call (fields_memo) are keyed by where their window's chain starts
     chain = ("fields", backward, None if window is None else (window_from, use[0] if use else None))
-    lazy = None
-    in_memory = fields_memo is not None and not hasattr(fields_memo, "chain")  # --watch's: kept whole
-    if not in_memory and _lazy.applies(seq, window, fr, outside) and (window_state is None or window_from is not None):
+    lazy = atlases = None
+    lazy_ok = _lazy.applies(seq, window, fr, outside) and (window_state is None or window_from is not None)
+    # --watch's: an AtlasMemo keeps the lazy window's fields per interval; a plain dict whole fields
+    in_memory = fields_memo is not None and not hasattr(fields_memo, "chain")
+    if in_memory and lazy_ok and hasattr(fields_memo, "keep_atlas"):
+        atlases, in_memory = fields_memo, False
+    if not in_memory and lazy_ok:
         # the window merged only at the leaves the points reach (field.lazy): no memo needed
         pre = [] if window_from is None else [k for k in _pre_roll(ts, t0, window_from, backward) if k != use[0]]
         lazy = _lazy.LazyWindow(seq, window, fr, relative, [*pre, *use], start=window_state, start_pos=len(pre))
@@ -953,22 +958,42 @@ def advect_sequence(
 
     held = None  # the lazy window at the grid the interval starts in, at the leaves held
 
-    def lazy_fields(first: int, maps, h: float, span: float):
+    def lazy_fields(first: int, maps, h: float, span: float, maps_key=None):
         """The lazy window's field tuples for one interval (its first grid's, and its second's
         unless the field is held) at the leaves the points' stages can reach (see field.lazy)."""
         nonlocal held
         p = lazy.pos[first]
         rows = None if maps is None else maps.reshape(-1, maps.shape[-1])
         G = None if rows is None else [m[:12].reshape(3, 4) for m in rows]
-        if rows is None:  # the largest stretch of a velocity into the integrator's state
-            gain = float(np.linalg.norm(sp.to_index, 2))
-        else:
+
+        def stretch():
+            if rows is None:  # the largest stretch of a velocity into the integrator's state
+                return float(np.linalg.norm(sp.to_index, 2))
             # every row's 2-norm in one batched call (the same LAPACK routine per matrix)
-            gain = float(np.linalg.norm(rows[:, 12:21].reshape(-1, 3, 3) @ sp.to_index, 2, axis=(1, 2)).max())
+            return float(np.linalg.norm(rows[:, 12:21].reshape(-1, 3, 3) @ sp.to_index, 2, axis=(1, 2)).max())
+
+        if atlases is None or maps_key is None:
+            gain = stretch()
+        else:  # kept with the maps it is made of
+            gain = float(atlases.maps(("gain", *maps_key), lambda: np.array(stretch())))
         geo = abs(span) * reach[0] + abs(h) * reach[1]
         r = radius[0]
         while True:
-            need = _lazy.reach_keys(xyz_is, G, r)
+            kept = None if atlases is None else atlases.atlas_reached((chain, first), xyz_is, rows, r)
+            if kept is not None:  # an earlier call's fields at these leaves and more (field.atlasmemo)
+                fa, fb, speed = kept
+                r_new = speed * gain * geo * (1.0 + 1e-6) + 1e-6
+                if r_new <= r:
+                    radius[0] = 1.25 * r_new
+                    atlases.hits += 1
+                    return fa, fb
+                r = 1.25 * r_new
+                continue
+            # with a memo, made at a margin around the reach, to be kept for a later call
+            need = _lazy.reach_keys(xyz_is, G, r if atlases is None else r + atlases.margin)
+            if atlases is not None:
+                if held is not None and window.max_age is not None and p - held.p > window.max_age:
+                    held, lazy.keys = None, np.zeros(0, np.int64)  # from the index, not merge by merge
             held = lazy.grow(held, p, need)
             fa, fb, speed = lazy.fields(held, need, p, hold < 0)
             # every sample inside the reach is a blend of these leaves' voxels: the reach holds
@@ -977,6 +1002,12 @@ def advect_sequence(
             if r_new <= r:
                 radius[0] = 1.25 * r_new
                 lazy.advance(held)  # the next interval starts from fb's window
+                if atlases is not None:
+                    atlases.misses += 1
+                    if atlases.room(
+                        (chain, first), len(need), fa
+                    ):  # the lazy window's atlases are rewritten next interval
+                        atlases.keep_atlas((chain, first), need, (*compact(lazy, held, need, hold < 0), speed))
                 return fa, fb
             r = 1.25 * r_new
 
@@ -1006,7 +1037,14 @@ def advect_sequence(
         for n_int, (a, b, k) in enumerate(plan):
             first, second = (k + 1, k) if backward else (k, k + 1)
             h = (b - a) / sps
-            maps = None if not n or fr is None else _interval_maps(fr, tr, a0, a, h, sps, order)
+            if not n or fr is None:
+                maps = None
+            elif atlases is not None:  # the frame's maps are the drawing's too: kept with the fields
+                maps = atlases.maps(
+                    (a0, a, h, sps, order), lambda a=a, h=h: _interval_maps(fr, tr, a0, a, h, sps, order)
+                )
+            else:
+                maps = _interval_maps(fr, tr, a0, a, h, sps, order)
             if lazy is not None:
                 fa = fb = None
                 if n:
@@ -1014,7 +1052,8 @@ def advect_sequence(
                     if maps is not None and n_int == len(plan) - 1:  # and the end time's (the inside flags)
                         end = stage_maps(fr, tr, a0, [b], [-1 if b > a else 1])
                         reach_maps = np.concatenate([reach_maps, end])
-                    fa, fb = lazy_fields(first, reach_maps, h, b - a)
+                    last = n_int == len(plan) - 1
+                    fa, fb = lazy_fields(first, reach_maps, h, b - a, None if maps is None else (a0, a, b, h, last))
                     if backward and hold < 0:
                         fa, fb = fb, fa
             elif hold >= 0:  # the grid at the interval's start, as a static field
