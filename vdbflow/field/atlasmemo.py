@@ -131,6 +131,8 @@ class AtlasMemo(dict):
         leaves ``keys`` (replacing what it kept of ``key``); past the budget, the fields of other chains
         (another key frame's or window start's) go first, the oldest first, and then nothing more is
         kept; whether kept."""
+        if not self._atlases and not self._chains:  # the first: load the look-up's compiled code now, not in a re-run
+            _reach_covered(np.zeros((1, 3)), _NO_MAPS, True, 0.0, np.asarray(keys, np.int64))
         size = keys.nbytes + sum(_nbytes(f) for f in {id(f): f for f in fields[:2]}.values())
         used = self.used - self._drop(key)
         if used + size > self.budget and self._other_chains(key):
