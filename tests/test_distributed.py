@@ -288,6 +288,22 @@ def test_render_behind_a_stage_on_two_workers_equals_one_process(tmp_path, clien
     assert hidden > 50  # the wall hid part of the line behind it in every frame
 
 
+def test_a_worker_reads_a_stage_again_once_it_is_edited(tmp_path):
+    """A long-lived worker keeps a stage's occluders per version of the stage file, not per path."""
+    from test_render_stage import _result, _write_stage
+
+    p = tmp_path / "r.npz"
+    save_result(p, _result())
+    stage = _write_stage(tmp_path / "wall.usda")
+    mt = os.stat(p).st_mtime_ns
+    first = dd._stage_occluders(str(p), mt, str(stage), 0.5, 96, 64)
+    assert dd._stage_occluders(str(p), mt, str(stage), 0.5, 96, 64) is first  # read once
+    _write_stage(stage, frames=(1, 4))  # edited: another animated range
+    st = os.stat(stage)
+    os.utime(stage, ns=(st.st_atime_ns, st.st_mtime_ns + 10**9))
+    assert dd._stage_occluders(str(p), mt, str(stage), 0.5, 96, 64) is not first
+
+
 def test_cli_workers_option_and_no_dask_by_default(tmp_path):
     p = tmp_path / "r.npz"
     save_result(p, synthetic_result())

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -226,3 +228,22 @@ def test_no_states_are_kept_without_the_source_to_key_them_on(tmp_path, monkeypa
     assert fr.states_file(tmp_path) is None
     assert not fr.save_states(tmp_path) and not fr.load_states(tmp_path)
     assert not list(tmp_path.iterdir())
+
+
+def test_kept_states_are_keyed_on_the_camera_code_and_library_versions(tmp_path, monkeypatch):
+    """The states come from core.camera's polar decomposition (numpy's and scipy's LAPACK): another
+    camera.py or another numpy/scipy names another file, so stale states are never loaded."""
+    import scipy
+
+    from vdbflow.core import camera as camera_module
+
+    fr = Frame.from_track(track())
+    name = fr.states_file(tmp_path)
+    other = tmp_path / "camera.py"
+    other.write_bytes(Path(camera_module.__file__).read_bytes() + b"\n# edited\n")
+    monkeypatch.setattr(camera_module, "__file__", str(other))
+    assert fr.states_file(tmp_path) not in (None, name)
+    monkeypatch.undo()
+    assert fr.states_file(tmp_path) == name
+    monkeypatch.setattr(scipy, "__version__", scipy.__version__ + ".post-test")
+    assert fr.states_file(tmp_path) not in (None, name)

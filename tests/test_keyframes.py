@@ -570,6 +570,20 @@ def test_a_nested_svg_is_refused_naming_the_file(tmp_path, viewbox):
     assert [s.name for s in load_keyframe(p)] == ["outside"]
 
 
+@pytest.mark.parametrize("where", ["defs", "symbol", "mask", "hidden-group"])
+def test_a_nested_svg_that_is_never_drawn_where_it_is_is_not_refused(tmp_path, where):
+    # inside <defs>, <symbol>, <mask> or a display:none group it draws nothing there: the file is read
+    inner = "<svg id='inner' width='10' height='10'><path d='M0 0 L5 5' stroke='red'/></svg>"
+    holder = "<g display='none'>{}</g>" if where == "hidden-group" else f"<{where} id='h'>{{}}</{where}>"
+    p = tmp_path / "d.svg"
+    p.write_text(
+        "<svg xmlns='http://www.w3.org/2000/svg' width='100' height='100'>"
+        + holder.format(inner)
+        + "<path id='drawn' d='M0 0 L 9 5' stroke='red'/></svg>"
+    )
+    assert "drawn" in [s.name for s in load_keyframe(p)]
+
+
 @pytest.mark.parametrize(
     "how",
     ["stroke-width='10%'", "style='stroke-width:10%'", "group"],

@@ -516,9 +516,19 @@ def _occluders_of(path: str, mtime_ns: int, occlude_cache: str, cache_mtime_ns: 
     return _result(path, mtime_ns).occluders(occlude_cache or None)
 
 
-@functools.lru_cache(maxsize=2)
 def _stage_occluders(path: str, mtime_ns: int, stage: str, tolerance: float, width: int, height: int):
-    """The stage's occluders once per worker process (its meshes read once, the last z-buffer kept)."""
+    """The stage's occluders once per worker process and version of the stage file (its meshes read
+    once, the last z-buffer kept): a stage edited between renders is read again."""
+    try:
+        st = os.stat(stage)
+        stamp = (st.st_mtime_ns, st.st_size)
+    except OSError:
+        stamp = None  # stage_occluders says what is wrong with it
+    return _stage_occluders_of(path, mtime_ns, stage, stamp, tolerance, width, height)
+
+
+@functools.lru_cache(maxsize=2)
+def _stage_occluders_of(path: str, mtime_ns: int, stage: str, stamp, tolerance: float, width: int, height: int):
     from .render import stage_occluders
 
     return stage_occluders(stage, _result(path, mtime_ns).camera, width, height, tolerance=tolerance)

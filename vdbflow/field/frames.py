@@ -185,17 +185,22 @@ class Frame:
     # -- states kept between processes ------------------------------------------------------
     def states_file(self, folder) -> Path | None:
         """Where :meth:`save_states` keeps a camera track's states in ``folder``: named by a digest of
-        the track's times and matrices, this module's code and vdbflow's version (None: not a track, or
-        this module's source cannot be read)."""
+        the track's times and matrices, this module's and :mod:`vdbflow.core.camera`'s code, numpy's and
+        scipy's versions and vdbflow's version (None: not a track, or the source cannot be read)."""
         if self._track is None:
             return None
         import hashlib
 
         from .. import __version__
 
-        h = hashlib.sha256(f"{_KEPT_FORMAT} {__version__}".encode())
-        try:
+        import scipy
+
+        h = hashlib.sha256(f"{_KEPT_FORMAT} {__version__} numpy {np.__version__} scipy {scipy.__version__}".encode())
+        from ..core import camera as _camera_module
+
+        try:  # this module's code and the camera's (its polar decomposition makes the states)
             h.update(Path(__file__).read_bytes())
+            h.update(Path(_camera_module.__file__).read_bytes())
         except OSError:  # no source to key on (a frozen install): nothing is kept
             return None
         h.update(np.ascontiguousarray(self._track.times).tobytes())

@@ -393,18 +393,31 @@ def _svg_ids(p: str) -> dict:
 
 
 def _nested_svg(p: str) -> str | None:
-    """The id ('' without one) of the first shown ``<svg>`` element inside the root, None when there
-    is none (or the file is not XML: svgelements then says so)."""
+    """The id ('' without one) of the first shown ``<svg>`` element inside the root -- not inside an
+    element with ``display: none`` or one whose content is drawn only by reference (``<defs>``,
+    ``<symbol>``, ...) -- None when there is none (or the file is not XML: svgelements then says so)."""
     import xml.etree.ElementTree as ET
 
     try:
         root = ET.parse(p).getroot()
     except (ET.ParseError, ValueError):
         return None
-    for e in root.iter():
-        if e is not root and _tag(e) == "svg" and _style_value(e, "display") != "none":
+    stack = [iter(root)]
+    while stack:  # depth first, not into what is never drawn where it is (its content is not read)
+        e = next(stack[-1], None)
+        if e is None:
+            stack.pop()
+            continue
+        if _tag(e) in _NOT_DRAWN or _style_value(e, "display") == "none":
+            continue
+        if _tag(e) == "svg":
             return e.get("id") or ""
+        stack.append(iter(e))
     return None
+
+
+# elements whose content is drawn only by reference (or not at all): a nested <svg> there is not refused
+_NOT_DRAWN = frozenset({"defs", "symbol", "pattern", "mask", "clipPath", "marker", "metadata"})
 
 
 def _tag(e) -> str:
