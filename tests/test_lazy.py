@@ -306,3 +306,78 @@ def test_an_interval_s_fields_bring_the_leaves_out_of_reach_up_to_date_bit_for_b
             np.testing.assert_array_equal(gi, wi)
             assert wi.mean() > 0.05 and np.abs(want).max() > 1.0  # the field is there
         assert speed == lazy.max_speed(lazy.restrict(states[p], sub).grid, lazy.restrict(states[p + 1], sub).grid)
+
+
+@pytest.mark.parametrize("max_age, frame, backward", [(6, None, False), (None, "turning", False), (9, "turning", True)])
+def test_the_key_s_window_merged_along_the_lift_s_rays_lifts_as_the_whole_merge(
+    tmp_path, rng, max_age, frame, backward
+):
+    from vdbflow.core.camera import Camera
+    from vdbflow.core.strokes import Stroke2D, StrokeStyle
+    from vdbflow.draw.lift import ActiveSet, active_entries, first_active_hit, lift_strokes
+    from vdbflow.field.sequence import start_voxels
+
+    times = np.arange(S) / FPS
+    whole, indexed = _with_history(tmp_path, _grids(rng), times)
+    fr = None if frame is None else Frame.from_callable(_turning, name="turning")
+    win = HistoryWindow(max_age=max_age)
+    t0, wf = (times[12] + 0.01, times[30]) if backward else (times[24] + 0.01, times[4])
+    kw = dict(window=win, window_from=wf, backward=backward, frame=fr)
+    ref = ActiveSet(start_window(whole, t0, **kw).grid)
+    voxels = start_voxels(indexed, t0, **kw)
+    got = ActiveSet.of_leaves(voxels)
+    np.testing.assert_array_equal(got.bbox, ref.bbox)
+    assert start_voxels(whole, t0, **kw) is None  # no index: merged whole
+    cam = Camera.look_at((8, 2, 30), (8, 0, 0), focal_length=35, horizontal_aperture=36, vertical_aperture=20)
+    canvas = (96.0, 54.0)
+    strokes = [
+        Stroke2D(rng.uniform((30, 20), (60, 34), (12, 2)), canvas=canvas, style=StrokeStyle(), name=f"s{i}", **extra)
+        for i, extra in enumerate([{}, {"depth": 21.0}, {"depth_hint": 30.0}, {"depth": 22.5}])
+    ]
+    key = ActiveSet(indexed.grid(int(np.searchsorted(times, t0)) - (0 if backward else 1)))
+    a = lift_strokes(strokes, cam, field=key, support=ref, fallback_depth=30.0)
+    b = lift_strokes(strokes, cam, field=key, support=got, fallback_depth=30.0)
+    for x, y in zip(a, b):
+        np.testing.assert_array_equal(x.points, y.points)
+        np.testing.assert_array_equal(x.weights, y.weights)
+    plain = lift_strokes(strokes, cam, field=key, snap=0.0, fallback_depth=30.0)
+    assert any(not np.array_equal(x.points, y.points) for x, y in zip(a, plain))  # the window did snap points
+    # only the leaves along the strokes' rays were merged
+    assert 0 < voxels.merged < 0.8 * ref.grid.leaf_count
+    # the runs along rays (the anchor candidates' search) and the first hits, as the whole set's
+    o, d, _ = cam.pixel_rays(rng.uniform((0, 0), canvas, (300, 2)), *canvas)
+    np.testing.assert_array_equal(active_entries(ref, o, d), active_entries(got, o, d))
+    t_ref, hit = first_active_hit(ref, o, d)
+    np.testing.assert_array_equal(first_active_hit(got, o, d)[0], t_ref)
+    assert hit.mean() > 0.2  # the rays do meet the window
+    vox = rng.integers(ref.bbox[0] - 4, ref.bbox[1] + 5, (2000, 3))
+    np.testing.assert_array_equal(ref.contains(vox), got.contains(vox))
+
+
+def test_a_grown_leaf_s_history_is_merged_when_it_comes_into_reach_bit_for_bit(tmp_path, rng, monkeypatch):
+    times = np.arange(S) / FPS
+    whole, indexed = _with_history(tmp_path, _grids(rng), times)
+    fr = Frame.from_callable(_turning, name="turning")
+    caught = []
+    catch_up = lazy.LazyWindow._catch_up
+
+    def counted(self, held, sel, p):
+        before = int(np.sum(held.at[sel] < 0))
+        catch_up(self, held, sel, p)
+        caught.append(before)
+
+    monkeypatch.setattr(lazy.LazyWindow, "_catch_up", counted)
+    kw = dict(window=HistoryWindow(max_age=8), frame=fr, order=4, method="active", progress=False)
+    t0, wf = times[6] + 0.01, times[2]
+    pts = _points(rng)
+    ref = advect_sequence(whole, pts, t0, times[-1], window_from=wf, **kw)
+    got = advect_sequence(indexed, pts, t0, times[-1], window_from=wf, **kw)
+    _same(ref, got)
+    assert sum(caught) > 0  # leaves held around the reach got their history later, in reach
+    # a grown set: only the reach's new leaves are merged at once
+    lw = lazy.LazyWindow(indexed, HistoryWindow(max_age=8), fr, True, list(range(2, S)))
+    need = lazy._keys_of(whole.grid(5))[::4]
+    held = lw.grow(None, 3, need)
+    pending = held.at < 0
+    assert pending.any() and not np.isin(held.keys[pending], need).any()
+    assert np.all(held.at[np.isin(held.keys, need)] == 3)

@@ -222,23 +222,35 @@ def advect_keyframe(
         image_size = (kf.width, kf.height)
     wf = None if window.window_from is None else window.window_from / fps
     history, fr, snap = window.history, integration.frame, lift.snap
-    from ..field.sequence import advect_sequence, start_window
+    from ..draw.lift import ActiveSet
+    from ..field import lazy as _lazy
+    from ..field.frames import as_frame
+    from ..field.sequence import advect_sequence, start_voxels, start_window
 
     # the history window pre-rolled up to the key, merged once: the lift snaps onto its active
-    # voxels, and the forward pass (in this process) starts with it
+    # voxels, and the forward pass (in this process) starts with it.  From a history index (one
+    # process, not --watch's) only the leaves along the lift's rays are merged, and the forward
+    # pass's lazy window merges its own leaves' pre-roll
     world_support = field is not None and snap > 0 and getattr(history, "anchor", "world") == "world"
     hand_on = advect is None and t1 > t_key + _KEY_EPS
-    start = None
-    if history is not None and wf is not None and (world_support or hand_on):
-        start = once(("start", t_key, wf), lambda: start_window(seq, t_key, window=history, window_from=wf, frame=fr))
-    from ..draw.lift import ActiveSet
+    start = voxels = None
+    if history is not None and wf is not None:
+        if world_support and kept is None:
+            voxels = start_voxels(seq, t_key, window=history, window_from=wf, frame=fr)
+        lazy_on = kept is None and _lazy.applies(seq, history, as_frame(fr), integration.outside or "frame")
+        if (world_support and voxels is None) or (hand_on and not lazy_on):
+            start = once(
+                ("start", t_key, wf), lambda: start_window(seq, t_key, window=history, window_from=wf, frame=fr)
+            )
 
     # the key grid's and the window's active voxels, built once: the lift, the emit choice and the
     # anchors' depths all ask them
     field_act = None if field is None else once(("key grid's voxels", s.path), lambda: ActiveSet(field))
     support = None
     if field is not None and snap > 0:
-        if world_support and start is not None:
+        if voxels is not None:
+            support = ActiveSet.of_leaves(voxels)
+        elif world_support and start is not None:
             support = once(("window's voxels", t_key, wf), lambda: ActiveSet(start.grid))
         else:
             support = field_act

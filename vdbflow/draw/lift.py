@@ -133,10 +133,44 @@ class ActiveSet:
         self._tile_hi = self._tile_lo + grid.tile_sizes.astype(np.int64)[:, None]
         bb = grid.index_bbox
         self.bbox = None if bb is None else bb.astype(np.int64)
+        self._leaves = None  # of_leaves: what gives the masks of the leaves not asked yet
+
+    @classmethod
+    def of_leaves(cls, leaves) -> "ActiveSet":
+        """The active voxels of a grid whose leaves are got when first asked: ``leaves`` has the
+        grid's ``transform``, the inclusive index ``bbox`` (2, 3) of its active voxels (or None) and
+        ``masks(keys)`` ((n, 8, 8, 8) bool at the sorted leaf keys ``keys``; all False where it has
+        no leaf), as :func:`vdbflow.field.sequence.start_voxels` gives them for a history window
+        merged only along the rays cast: every query answers as the whole grid's set would."""
+        empty = SparseGrid.from_coords(
+            np.zeros((0, 3), np.int64), np.zeros((0, 3), np.float32), transform=leaves.transform
+        )
+        act = cls(empty)
+        act.bbox = None if leaves.bbox is None else np.asarray(leaves.bbox, np.int64)
+        act._leaves, act._asked = leaves, np.zeros(0, np.int64)
+        return act
+
+    def _ask(self, c: np.ndarray) -> None:
+        """Get the masks of the leaves of voxels ``c`` (N, 3) not asked yet that meet the box."""
+        lo, hi = self.bbox
+        leaf = np.unique(c >> 3, axis=0)
+        leaf = leaf[np.all((leaf << 3) + 7 >= lo, axis=1) & np.all(leaf << 3 <= hi, axis=1)]
+        k = np.unique(leaf_keys(leaf))
+        k = k[~np.isin(k, self._asked, assume_unique=True)]
+        if not len(k):
+            return
+        m = np.asarray(self._leaves.masks(k), np.bool_).reshape(-1, 8, 8, 8)
+        self._asked = np.union1d(self._asked, k)
+        have = m.reshape(len(k), -1).any(axis=1)
+        keys = np.concatenate([self._keys, k[have]])
+        order = np.argsort(keys)
+        self._keys, self._masks = keys[order], np.concatenate([self._masks, m[have]])[order]
 
     def contains(self, ijk) -> np.ndarray:
         """(N,) bool: is voxel ``ijk`` (N, 3) int active?"""
         c = np.asarray(ijk, dtype=np.int64).reshape(-1, 3)
+        if self._leaves is not None and self.bbox is not None and len(c):
+            self._ask(c)
         out = np.zeros(len(c), bool)
         if len(self._keys) and len(c):
             k = leaf_keys(c >> 3)

@@ -41,7 +41,7 @@ from .window import HistoryWindow, WindowState, history_kernel, interval_kernel,
 if _window._PAD != PAD:  # pragma: no cover
     raise ImportError("the window's padded-atlas rows differ from the sampler's PAD")
 
-__all__ = ["LazyWindow", "applies"]
+__all__ = ["LazyWindow", "WindowVoxels", "applies"]
 
 #: leaves added around the reach when the held set grows (fewer growths, each a history merge)
 GROW = 1
@@ -94,7 +94,8 @@ class LazyWindow:
             "vector_type": g0["vector_type"],
         }
         self._bg = [np.asarray(g["background"], self.hist.values.dtype) for g in self.hist.meta["grids"]]
-        self.growths = 0  # times the held set grew (each merges the new leaves' history)
+        self.growths = 0  # times the held set grew (each merges the new leaves' history in reach)
+        self.caught = 0  # leaves whose history was merged when they came into reach, after their growth
         h = self.hist
         C = int(h.meta["components"])
         self._ikeys = np.asarray(h.keys)
@@ -200,8 +201,8 @@ class LazyWindow:
         where = np.full((Q, n), -1, np.int64)
         rows = _find_rows(h.keys, h.starts, np.asarray(ks, np.int64), keys, where)
         C = int(h.meta["components"])
-        vals = np.ascontiguousarray(h.values[rows]).reshape(len(rows), 512, C)
-        msk = np.ascontiguousarray(h.masks[rows]).reshape(len(rows), 512)
+        vals = self._ivals[rows]  # plain views of the index's maps: no memmap object per take
+        msk = self._imsk[rows]
         org = (keys_to_leaf(keys) << 3).astype(np.int32)
         t = self._all_terms(C)
         mode, vo, off = t["mode"][p0 : p + 1], t["vo"][p0 : p + 1], t["off"][p0 : p + 1]
@@ -230,6 +231,7 @@ class LazyWindow:
         sel = _positions(held.keys, need)
         if len(sel) != len(need):
             raise AssertionError("the lazy window's reach is not held")
+        self._catch_up(held, sel, p)
         m, C = len(sel), held.val.shape[2]
         t = self._all_terms(C)
         hi = p + 1 if nxt else p
@@ -299,7 +301,12 @@ class LazyWindow:
             self.keys = held.keys
         new = np.setdiff1d(around, self.keys, assume_unique=True)
         self.growths += 1
-        added = self.held_at(new, p)
+        # the reach's new leaves get their history now, those around them when they come into reach
+        now = np.isin(new, need, assume_unique=True)
+        added = self.held_at(new[now], p) if now.any() else None
+        if not now.all():
+            later = Held.pending(new[~now], p, self._ivals.shape[2], self._ivals.dtype)
+            added = later if added is None else added.joined(later)
         if held is None:
             self.keys = added.keys
             return added
@@ -307,13 +314,53 @@ class LazyWindow:
         self.keys = both.keys
         return both
 
+    def _catch_up(self, held: "Held", sel: np.ndarray, p: int) -> None:
+        """Merge the history (at position ``p``) of the leaves ``sel`` of ``held`` that have none yet
+        (:meth:`Held.pending`): a leaf's window at ``p`` is its history there however it got there."""
+        sub = sel[held.at[sel] < 0]
+        if not len(sub):
+            return
+        got = self.held_at(held.keys[sub], p)
+        held.val[sub], held.msk[sub], held.age[sub] = got.val, got.msk, got.age
+        held.pres[sub], held.act[sub], held.at[sub] = got.pres, got.act, got.at
+        self.caught += len(sub)
+
+
+class WindowVoxels:
+    """The active voxels of the window at one chain position, merged only at the leaves asked.
+
+    What :class:`vdbflow.draw.lift.ActiveSet` reads of the window pre-rolled up to the key (the
+    lift's support): its transform, the whole window's active index bounding box (``bbox``, (2, 3)
+    int64 or None; :attr:`SparseGrid.index_bbox` of the whole merge, the union of the boxes of the
+    grids it merges: the last ``max_age + 1``) and the active masks of some leaves
+    (:meth:`masks`, from :meth:`LazyWindow.held_at`), so a lift that casts a few rays merges the
+    leaves along them only, bit for bit the whole merge's.
+    """
+
+    def __init__(self, lw: LazyWindow, p: int):
+        self.lw, self.p = lw, p
+        self.transform = lw.seq.transform
+        h, age = lw.hist, lw.window.max_age
+        ks = np.asarray(lw.chain[0 if age is None else max(0, p - age) : p + 1], np.int64)
+        box = np.zeros((2, 3), np.int64)
+        self.bbox = box if _mask_bbox(lw._imsk, np.asarray(h.origins), h.starts, ks, box) else None
+        self.merged = 0  # leaves merged so far
+
+    def masks(self, keys: np.ndarray) -> np.ndarray:
+        """(n, 8, 8, 8) bool: the window's active voxels at the leaves ``keys`` (sorted, unique)."""
+        self.merged += len(keys)
+        if not len(keys):
+            return np.zeros((0, 8, 8, 8), np.bool_)
+        return self.lw.held_at(np.asarray(keys, np.int64), self.p).msk.reshape(-1, 8, 8, 8)
+
 
 class Held:
     """The window at a sorted set of leaves, dense: per leaf its values (n, 512, C), active mask
     and ages (n, 512), whether the window has the leaf (``pres``: one of its voxels is active, or
     the chain's first grid has it) and the chain position ``at`` (n,) it is merged up to (``p`` when
     made; :meth:`LazyWindow.fields` brings the leaves it samples to its interval's position, which
-    ``p`` then holds: a leaf out of reach is not merged until it is in reach again)."""
+    ``p`` then holds: a leaf out of reach is not merged until it is in reach again; -1 for a leaf
+    whose history is not merged yet, :meth:`pending`)."""
 
     def __init__(self, keys, org, val, msk, age, pres, p: int, act=None, at=None):
         self.keys, self.org, self.val, self.msk, self.age, self.pres, self.p = keys, org, val, msk, age, pres, p
@@ -340,6 +387,15 @@ class Held:
         pres[rows[ok]] = True
         org = (keys_to_leaf(keys) << 3).astype(np.int32)
         return cls(keys, org, val, msk, age, pres, p, msk.any(axis=1))
+
+    @classmethod
+    def pending(cls, keys: np.ndarray, p: int, C: int, dtype) -> "Held":
+        """The leaves ``keys`` (sorted) held at position ``p`` without their history yet (``at``
+        -1: merged by :meth:`LazyWindow.fields` when they come into reach)."""
+        n = len(keys)
+        org = (keys_to_leaf(keys) << 3).astype(np.int32)
+        val, msk, age = np.zeros((n, 512, C), dtype), np.zeros((n, 512), np.bool_), np.zeros((n, 512), np.int32)
+        return cls(keys, org, val, msk, age, np.zeros(n, np.bool_), p, np.zeros(n, np.bool_), np.full(n, -1, np.int64))
 
     def take(self, sel) -> "Held":
         k, o, v, m, a = self.keys[sel], self.org[sel], self.val[sel], self.msk[sel], self.age[sel]
@@ -452,6 +508,33 @@ def _find_rows(all_keys, starts, ks, keys, where):  # pragma: no cover - compile
                 rows[count] = lo
                 count += 1
     return rows[:count]
+
+
+@numba.njit(cache=True, nogil=True)
+def _mask_bbox(msk, origins, starts, ks, box):  # pragma: no cover - compiled
+    """The inclusive index box (into ``box`` (2, 3)) of the active voxels of the index rows of the
+    substeps ``ks``; False when there is none."""
+    found = False
+    for q in range(ks.shape[0]):
+        for r in range(starts[ks[q]], starts[ks[q] + 1]):
+            for v in range(512):
+                if msk[r, v]:
+                    c0 = origins[r, 0] + (v >> 6)
+                    c1 = origins[r, 1] + ((v >> 3) & 7)
+                    c2 = origins[r, 2] + (v & 7)
+                    if not found:
+                        box[0, 0] = box[1, 0] = c0
+                        box[0, 1] = box[1, 1] = c1
+                        box[0, 2] = box[1, 2] = c2
+                        found = True
+                    else:
+                        box[0, 0] = min(box[0, 0], c0)
+                        box[1, 0] = max(box[1, 0], c0)
+                        box[0, 1] = min(box[0, 1], c1)
+                        box[1, 1] = max(box[1, 1], c1)
+                        box[0, 2] = min(box[0, 2], c2)
+                        box[1, 2] = max(box[1, 2], c2)
+    return found
 
 
 @numba.njit(cache=True, nogil=True)

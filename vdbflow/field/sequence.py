@@ -12,7 +12,9 @@ This module owns
 * :func:`advect_sequence` and its result :class:`Trajectory`;
 * :func:`start_window` -- the history window an advection starts with (its
   pre-roll), built once and handed to :func:`advect_sequence` and to others
-  that need it (the lift's support in :func:`vdbflow.advect_keyframe`).
+  that need it (the lift's support in :func:`vdbflow.advect_keyframe`), and
+  :func:`start_voxels` -- its active voxels merged from the history index only at
+  the leaves the lift asks for;
 
 Streaming: grids are read when first needed, one ahead on a background
 thread, and dropped as soon as the integration has passed them, so memory
@@ -47,7 +49,7 @@ from . import lazy as _lazy
 from .atlasmemo import compact
 from .window import HistoryWindow, WindowState
 
-__all__ = ["MotionSequence", "Trajectory", "advect_sequence", "start_window", "ResampleWarning"]
+__all__ = ["MotionSequence", "Trajectory", "advect_sequence", "start_voxels", "start_window", "ResampleWarning"]
 
 
 class ResampleWarning(UserWarning):
@@ -713,8 +715,30 @@ def start_window(
         Its ``time`` is the time of the grid the integration starts in: the last
         sample at or before ``t0`` (forward), at or after it (backward).
     """
+    t0, wf, first, fr = _start_of("start_window", seq, t0, window, window_from, backward, frame)
+    return _start_window(seq, window, t0, wf, first, bool(backward), _relative_grids(seq, fr), fr)
+
+
+def start_voxels(
+    seq: "MotionSequence", t0: float, *, window: HistoryWindow, window_from: float, backward: bool = False, frame=None
+):
+    """The active voxels of :func:`start_window`'s window, merged from the sequence's history
+    index only at the leaves asked (:class:`vdbflow.field.lazy.WindowVoxels`, for
+    :meth:`vdbflow.draw.lift.ActiveSet.of_leaves`), or None where the lazy window does not apply
+    (no index, or a merge that is not per voxel: :func:`vdbflow.field.lazy.applies`).  The same
+    parameters as :func:`start_window`."""
+    t0, wf, first, fr = _start_of("start_voxels", seq, t0, window, window_from, backward, frame)
+    if not _lazy.applies(seq, window, fr, "frame"):
+        return None
+    pre = [k for k in _pre_roll(seq.times, t0, wf, bool(backward)) if k != first]
+    lw = _lazy.LazyWindow(seq, window, fr, _relative_grids(seq, fr), [*pre, first])
+    return _lazy.WindowVoxels(lw, len(pre))
+
+
+def _start_of(what: str, seq, t0, window, window_from, backward, frame):
+    """``t0``, ``window_from``, the grid the integration from ``t0`` starts in and the frame, checked."""
     if not isinstance(seq, MotionSequence):
-        raise VdbflowError(f"start_window needs a MotionSequence, got {type(seq).__name__}")
+        raise VdbflowError(f"{what} needs a MotionSequence, got {type(seq).__name__}")
     if not isinstance(window, HistoryWindow):
         raise VdbflowError(f"window must be a HistoryWindow, got {type(window).__name__}")
     t0, wf = float(t0), float(window_from)
@@ -727,8 +751,7 @@ def start_window(
         first = min(int(np.searchsorted(ts, a0, side="left")), len(ts) - 1)
     else:
         first = max(int(np.searchsorted(ts, a0, side="right")) - 1, 0)
-    fr = as_frame(frame)
-    return _start_window(seq, window, t0, wf, first, bool(backward), _relative_grids(seq, fr), fr)
+    return t0, wf, first, as_frame(frame)
 
 
 class _Loader:
