@@ -15,7 +15,9 @@ kept ones.
 
 It is a :class:`dict` too: where the window is not sampled lazily, :func:`advect_sequence` keeps whole
 merged fields in it, as in a plain dict.  Both kinds count against one budget (:attr:`budget`, bytes):
-past it, nothing more is kept (the intervals not kept are merged again on each call, the same bits).
+past it, the lazy fields of other chains (an earlier key frame's) are let go, the oldest first, as far
+as the new ones need, and then nothing more is kept (the intervals not kept are merged again on each
+call, the same bits).
 """
 
 from __future__ import annotations
@@ -44,17 +46,41 @@ class AtlasMemo(dict):
         :func:`vdbflow.core.limits.memory_cap`: 4 GiB).
     margin : float
         Voxels (index units) of reach added around the points' when fields are made to be kept.
+    whole : bool
+        Keep whole merged fields instead where they surely fit (:meth:`whole_fits`): a re-run then
+        merges nothing however far the drawing moved.
     """
 
-    def __init__(self, *, budget: int | None = None, margin: float = MARGIN):
+    def __init__(self, *, budget: int | None = None, margin: float = MARGIN, whole: bool = True):
         super().__init__()
+        self.whole = bool(whole)
         self.budget = int(memory_cap() // 2 if budget is None else budget)
         self.margin = float(margin)
         self._atlases: dict = {}
+        self._chains: dict = {}  # bytes kept per chain
+        self._whole: dict = {}  # per history index: (the index, whether the whole fields fit)
         self._maps: dict = {}
         self._other: dict = {}
         self.hits = 0  # intervals sampled from kept fields
         self.misses = 0  # intervals merged (kept unless past the budget)
+
+    def whole_fits(self, seq, window) -> bool:
+        """Whether the whole merged fields of ``seq`` through ``window`` surely fit in half the budget
+        (then they are kept whole, and a re-run merges nothing whatever the drawing): a bound from
+        the history index's leaf counts, each window at most the leaves of its last ``max_age + 1``
+        grids and of the whole cache (values, masks and ages of 3 float32 components a voxel)."""
+        hist = getattr(seq, "history", None)
+        if hist is None or not self.whole:
+            return False
+        got = self._whole.get(id(hist))
+        if got is None:
+            counts = np.diff(np.asarray(hist.starts, np.int64))
+            age = len(counts) if window.max_age is None else int(window.max_age) + 1
+            run = np.convolve(counts, np.ones(min(age, len(counts)), np.int64))[: len(counts)]
+            distinct = len(np.unique(np.asarray(hist.keys))) if run.max(initial=0) > 0 else 0
+            leaves = int(np.minimum(run, distinct).sum())
+            got = self._whole[id(hist)] = (hist, leaves * 512 * (3 * 4 + 1 + 4) <= self.budget // 2)
+        return got[1]
 
     @property
     def used(self) -> int:
@@ -84,22 +110,41 @@ class AtlasMemo(dict):
             G, ident = np.ascontiguousarray(np.asarray(maps, np.float64)[:, :12]).reshape(-1, 3, 4), False
         return got[1] if _reach_covered(np.ascontiguousarray(xyz_is, np.float64), G, ident, radius, got[0]) else None
 
-    def room(self, leaves: int, field: tuple) -> bool:
-        """Whether an interval's two fields at ``leaves`` leaves, of ``field``'s value type, may fit
-        in the budget (checked before they are copied)."""
+    def room(self, key, leaves: int, field: tuple) -> bool:
+        """Whether interval ``key``'s two fields at ``leaves`` leaves, of ``field``'s value type, may
+        fit in the budget, the other chains' let go (checked before they are copied)."""
         row = field[1].shape[1] * field[1].dtype.itemsize + 1
-        return self.used + 2 * leaves * (PAD * row + 8) <= self.budget
+        return self.used - self._other_chains(key) + 2 * leaves * (PAD * row + 8) <= self.budget
+
+    def _other_chains(self, key) -> int:
+        return sum(b for c, b in self._chains.items() if c != key[0])
+
+    def _drop(self, key) -> int:
+        got = self._atlases.pop(key, None)
+        if got is None:
+            return 0
+        self._chains[key[0]] -= got[2]
+        return got[2]
 
     def keep_atlas(self, key, keys: np.ndarray, fields: tuple) -> bool:
-        """Keep interval ``key``'s ``fields`` ``(fa, fb, speed)`` made at the sorted leaves ``keys``
-        (replacing what it kept of ``key``) unless past the budget; whether kept."""
+        """Keep interval ``key`` (``(chain, grid)``)'s ``fields`` ``(fa, fb, speed)`` made at the sorted
+        leaves ``keys`` (replacing what it kept of ``key``); past the budget, the fields of other chains
+        (another key frame's or window start's) go first, the oldest first, and then nothing more is
+        kept; whether kept."""
+        if not self._atlases and not self._chains:  # the first: load the look-up's compiled code now, not in a re-run
+            _reach_covered(np.zeros((1, 3)), _NO_MAPS, True, 0.0, np.asarray(keys, np.int64))
         size = keys.nbytes + sum(_nbytes(f) for f in {id(f): f for f in fields[:2]}.values())
-        old = self._atlases.pop(key, None)
-        used = self.used - (0 if old is None else old[2])
+        used = self.used - self._drop(key)
+        if used + size > self.budget and self._other_chains(key):
+            for other in [k for k in self._atlases if k[0] != key[0]]:
+                used -= self._drop(other)
+                if used + size <= self.budget:
+                    break
         if used + size > self.budget:
             self["bytes"] = used
             return False
         self._atlases[key] = (keys, fields, size)
+        self._chains[key[0]] = self._chains.get(key[0], 0) + size
         self["bytes"] = used + size
         return True
 

@@ -929,7 +929,7 @@ def advect_sequence(
     lazy_ok = _lazy.applies(seq, window, fr, outside) and (window_state is None or window_from is not None)
     # --watch's: an AtlasMemo keeps the lazy window's fields per interval; a plain dict whole fields
     in_memory = fields_memo is not None and not hasattr(fields_memo, "chain")
-    if in_memory and lazy_ok and hasattr(fields_memo, "keep_atlas"):
+    if in_memory and lazy_ok and hasattr(fields_memo, "keep_atlas") and not fields_memo.whole_fits(seq, window):
         atlases, in_memory = fields_memo, False
     if not in_memory and lazy_ok:
         # the window merged only at the leaves the points reach (field.lazy): no memo needed
@@ -1027,7 +1027,9 @@ def advect_sequence(
                 lazy.advance(held)  # the next interval starts from fb's window
                 if atlases is not None:
                     atlases.misses += 1
-                    if atlases.room(len(need), fa):  # the lazy window's atlases are rewritten next interval
+                    if atlases.room(
+                        (chain, first), len(need), fa
+                    ):  # the lazy window's atlases are rewritten next interval
                         atlases.keep_atlas((chain, first), need, (*compact(lazy, held, need, hold < 0), speed))
                 return fa, fb
             r = 1.25 * r_new
