@@ -164,3 +164,38 @@ def test_depth_buffer_is_the_motion_vector_renderers_depth_and_exact_when_orthog
     np.testing.assert_allclose(d[ys, xs], 10 - 0.8 * x_ws, rtol=1e-5)
     with pytest.raises(SequenceError, match="triangles"):
         depth_buffer(quad, tris + 4, persp, W, H)
+
+
+@pytest.mark.parametrize("projection", ["perspective", "orthographic"])
+def test_depth_buffer_cuts_a_floor_that_reaches_behind_the_camera(projection):
+    """A floor under the camera that runs from far in front to behind it: cut at the near plane, its
+    part in view is in the buffer at its planar depth (before, its triangles were dropped whole)."""
+    from vdbflow.core.camera import Camera
+    from vdbflow.export.motion2d import depth_buffer, near_clipped
+
+    opts = dict(horizontal_aperture=36, vertical_aperture=20, focal_length=35)
+    if projection == "orthographic":
+        opts = dict(horizontal_aperture=200, vertical_aperture=120)
+    target = (0, 2, 0) if projection == "perspective" else (0, -2, 0)  # orthographic: looking down on it
+    cam = Camera.look_at((0, 2, 10), target, projection=projection, clipping_range=(0.1, 1e4), **opts)
+    floor = np.array([[-50.0, 0, -100], [50, 0, -100], [50, 0, 30], [-50, 0, 30]])  # z = 30: behind the eye
+    tris = np.array([[0, 1, 2], [0, 2, 3]])
+    d = depth_buffer(floor, tris, cam, W, H)
+    ys, xs = np.nonzero(np.isfinite(d))
+    assert len(xs) > 0.2 * W * H  # the lower part of the image sees the floor
+    # each pixel's depth is where its ray meets y = 0
+    if projection == "perspective":
+        far = cam.pixel_to_world(np.stack([xs + 0.5, ys + 0.5], axis=1), np.ones(len(xs)), W, H)
+        eye = np.array([0.0, 2, 10])
+        s = eye[1] / (eye[1] - far[:, 1])  # along eye -> (depth-1 point) to y = 0: depth s
+        np.testing.assert_allclose(d[ys, xs], s, rtol=1e-4)
+    else:  # orthographic: depth linear in the image, positive, and equal to the floor point's
+        x_ws = cam.pixel_to_world(np.stack([xs + 0.5, ys + 0.5], axis=1), d[ys, xs].astype(np.float64), W, H)
+        assert np.all(d[ys, xs] > 0)
+        np.testing.assert_allclose(x_ws[:, 1], 0.0, atol=1e-3 * np.abs(x_ws).max())
+    # the cut itself: new vertices on the edges at depth `near`, one triangle or two per crossing
+    z = 10.0 - floor[:, 2]  # planar depth along -Z from the eye at z = 10
+    pts, cut = near_clipped(floor, z, tris, 0.5)
+    zz = 10.0 - pts[:, 2]
+    assert np.all(zz[cut] >= 0.5 - 1e-12) and len(pts) == 4 + 4 and len(cut) == 3  # a quad (2) and a triangle (1)
+    assert len(near_clipped(floor, z - 1000, tris, 0.5)[1]) == 0  # all behind: nothing

@@ -50,6 +50,7 @@ __all__ = [
     "depth_buffer",
     "find_frames",
     "motion_grid",
+    "near_clipped",
     "pixel_camera",
     "render_motion_vectors",
     "PLANE_DEPTH",
@@ -259,7 +260,8 @@ def depth_buffer(points_ws, triangles, camera, width: int, height: int) -> np.nd
     Returns
     -------
     ndarray of shape (height, width) float32
-        ``inf`` where no triangle is (nor one with a vertex behind the camera).
+        ``inf`` where no triangle is; a triangle that crosses the near plane is cut there
+        (:func:`near_clipped`).
     """
     p = np.asarray(points_ws, dtype=np.float64)
     tri = np.ascontiguousarray(triangles, dtype=np.int64)
@@ -268,4 +270,57 @@ def depth_buffer(points_ws, triangles, camera, width: int, height: int) -> np.nd
     _check_triangles(tri, len(p))
     w, h = int(width), int(height)
     px, z = camera.world_to_pixel(p, w, h)
+    # triangles crossing the near plane are cut there (a floor or set wall that reaches behind the
+    # camera still hides what lies beyond it in view); those wholly behind it are dropped
+    near = max(float(camera.clipping_range[0]), _NEAR_FLOOR) if camera.projection == "perspective" else _NEAR_FLOOR
+    p, tri = near_clipped(p, z, tri, near)
+    if len(p) > len(px):
+        extra, ez = camera.world_to_pixel(p[len(px) :], w, h)
+        px, z = np.concatenate([px, extra]), np.concatenate([z, np.maximum(ez, near)])
     return _rasterized(px, z, np.zeros((len(p), 2)), tri, w, h, camera.projection == "perspective")[1]
+
+
+#: the depth the near plane of :func:`depth_buffer` is at least at (the rasterizer needs depths > 0)
+_NEAR_FLOOR = 1e-9
+
+
+def near_clipped(points, z, triangles, near: float):
+    """The triangles cut by the plane ``z = near`` (planar depth, affine in the world position): a
+    triangle with one vertex in front of it (``z > near``) becomes one triangle, with two a quad (two
+    triangles), with none it is dropped; the new vertices lie on its edges at depth ``near``.
+
+    Returns ``(points (P + Q, 3), triangles (T', 3))``: the points given, then the new ones.
+    """
+    p = np.asarray(points, dtype=np.float64)
+    tri = np.asarray(triangles, dtype=np.int64).reshape(-1, 3)
+    zz = np.asarray(z, dtype=np.float64)
+    front = zz[tri] > near  # (T, 3)
+    n_in = front.sum(axis=1)
+    keep = tri[n_in == 3]
+    cut = np.nonzero((n_in == 1) | (n_in == 2))[0]
+    if not len(cut):
+        return p, keep
+    new_pts, new_tris = [], []
+    base = len(p)
+
+    def on_edge(i, j):  # the point of edge i -> j at depth near (i in front, j not)
+        t = (zz[i] - near) / (zz[i] - zz[j])
+        new_pts.append(p[i] + t[:, None] * (p[j] - p[i]))
+        return base + sum(len(q) for q in new_pts[:-1]) + np.arange(len(i))
+
+    for n in (1, 2):
+        sel = cut[n_in[cut] == n]
+        if not len(sel):
+            continue
+        t3, f3 = tri[sel], front[sel]
+        # roll each triangle so that its lone vertex (in front for n = 1, behind for n = 2) comes first
+        lone = np.argmax(f3 if n == 1 else ~f3, axis=1)
+        order = (lone[:, None] + np.arange(3)[None]) % 3
+        a, b, c = (np.take_along_axis(t3, order, axis=1)[:, k] for k in range(3))
+        if n == 1:  # a in front: a, a->b, a->c
+            ab, ac = on_edge(a, b), on_edge(a, c)
+            new_tris.append(np.stack([a, ab, ac], axis=1))
+        else:  # a behind, b and c in front: b, c, c->a, b->a
+            ca, ba = on_edge(c, a), on_edge(b, a)
+            new_tris += [np.stack([b, c, ca], axis=1), np.stack([b, ca, ba], axis=1)]
+    return np.concatenate([p, *new_pts]), np.concatenate([keep, *new_tris])
