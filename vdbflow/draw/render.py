@@ -266,7 +266,8 @@ def display_list(
             for j in starts:
                 k = min(j + n_seg + 1, b)
                 extra = None if along is None else tuple(a[j:k] for a in along)
-                pieces.append((float(np.mean(z[j:k])), 1, si, "stroke", px[j:k], seq, extra))
+                # the mean as np.mean computes it (the same sum and division), without its overhead
+                pieces.append((float(z[j:k].sum() / (k - j)), 1, si, "stroke", px[j:k], seq, extra))
                 seq += 1
             seq += 1  # a gap (behind the camera) breaks contiguity
     # far first; at equal depth fills first, then strokes in drawing order
