@@ -265,11 +265,20 @@ def test_a_leaf_s_history_in_one_pass_is_the_chain_of_merges(tmp_path, rng, max_
             assert got.time == ref.time
 
 
-@pytest.mark.parametrize("max_age, frame", [(4, None), (9, "turning"), (None, "turning")])
-def test_an_interval_s_fields_bring_the_leaves_out_of_reach_up_to_date_bit_for_bit(tmp_path, rng, max_age, frame):
+@pytest.mark.parametrize(
+    "max_age, frame, tight",
+    [(4, None, False), (9, "turning", False), (None, "turning", False), (9, "turning", True), (None, "turning", True)],
+)
+def test_an_interval_s_fields_bring_the_leaves_out_of_reach_up_to_date_bit_for_bit(
+    tmp_path, rng, monkeypatch, max_age, frame, tight
+):
+    # tight: the frame bases' bound so small that every lagging leaf is merged again from the index
     from vdbflow.field._kernels import sample3_many
     from vdbflow.field.frames import frame_relative
     from vdbflow.field.sampling import sampler_index
+
+    if tight:
+        monkeypatch.setattr(lazy, "BASE_BYTES", 1)
 
     times = np.arange(S) / FPS
     grids = _grids(rng)
@@ -306,6 +315,8 @@ def test_an_interval_s_fields_bring_the_leaves_out_of_reach_up_to_date_bit_for_b
             np.testing.assert_array_equal(gi, wi)
             assert wi.mean() > 0.05 and np.abs(want).max() > 1.0  # the field is there
         assert speed == lazy.max_speed(lazy.restrict(states[p], sub).grid, lazy.restrict(states[p + 1], sub).grid)
+    if tight:  # the leaves that lagged were merged again from the index, not caught up merge by merge
+        assert lw.caught > len(keys[::3])
 
 
 @pytest.mark.parametrize("max_age, frame, backward", [(6, None, False), (None, "turning", False), (9, "turning", True)])

@@ -46,6 +46,10 @@ __all__ = ["LazyWindow", "WindowVoxels", "applies"]
 #: leaves added around the reach when the held set grows (fewer growths, each a history merge)
 GROW = 1
 
+#: the most bytes of frame bases (one per chain position and leaf) an interval makes to bring held
+#: leaves that lagged out of reach up to date; leaves further behind are merged again from the index
+BASE_BYTES = 64 << 20
+
 
 def applies(seq, window: HistoryWindow | None, fr, outside: str) -> bool:
     """Whether an advection through ``window`` can sample it lazily (see the module docstring)."""
@@ -236,6 +240,13 @@ class LazyWindow:
         t = self._all_terms(C)
         hi = p + 1 if nxt else p
         lo = min(int(held.at[sel].min()) + 1, hi) if m else hi
+        if m and (hi - lo + 1) * m * 24 > BASE_BYTES and np.any(t["mode"][lo : hi + 1] == 2):
+            # the frame's bases from the most lagging leaf on would be large: leaves that lag by more
+            # than the bound allows take their history from the index instead (the same window)
+            far = sel[held.at[sel] < hi + 1 - max(1, BASE_BYTES // (24 * m))]
+            held.at[far] = -1
+            self._catch_up(held, sel, p)
+            lo = min(int(held.at[sel].min()) + 1, hi)
         if m and np.any(t["mode"][lo : hi + 1] == 2):
             base = self._bases(held.forg[sel], lo, hi)
         else:
