@@ -221,3 +221,67 @@ def test_auto_judges_the_rest_behind_the_part_in_front(cache, tmp_path):
     )
     assert "anchor at depth 24" in note  # and its anchor takes the emitter's depth
     assert res.strokes[1].emission is None and res.emit_notes[1].startswith("carried: both ends")
+
+
+def band_cache(folder, frames=(1, 13), substeps=4):
+    """Every grid: the bobbing tip cube, and ahead of it (+x) a cube of the band the export puts around a
+    part, moving with the tip but holding the body's velocity only (no bob)."""
+    from test_cmd_advect_render import cubes_cache
+
+    def at(path, dx=0):
+        return lambda n, t: np.round(path(t) / VOXEL).astype(np.int64) + [dx, 0, 0]
+
+    parts = [(TIP_HALF, at(tip), tip_velocity), (2, at(tip, 5), lambda t: [SPEED, 0.0, 0.0])]
+    return cubes_cache(folder, parts, frames=frames, substeps=substeps, voxel=VOXEL, prims="/tip")
+
+
+@pytest.fixture(scope="module")
+def banded(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("band") / "cache"
+    band_cache(folder)
+    return folder
+
+
+def drawn_past_the_tip():
+    """The tip's recent path drawn with its end 11 px past the tip's centre (4 px past its cube), on the band."""
+    s = dict(drawn_behind(tip), name="past")
+    s["points"][0] = list(map(float, px(tip(KEY_T) + [4 * VOXEL, 0.0, 0.0])[0]))
+    return s
+
+
+def test_an_end_drawn_beside_the_tip_takes_a_candidate_on_the_tip(banded, tmp_path, monkeypatch):
+    """The drawn end lies on the band ahead of the moving tip: a candidate on a ray beside it, on the tip,
+    has the drawing's recent path, and the anchor follows the tip; on its own ray it rides the band."""
+    from vdbflow.app import emitting
+
+    res = advect_keyframe(banded, key(tmp_path, [drawn_past_the_tip()]), CAM)
+    a = res.xyz_ws[:, res.emit_anchors[0]]
+    off = a - tip(res.times)
+    assert np.abs(off[:, :2]).max() < 2.5 * TIP_HALF * VOXEL  # on the tip's cube throughout
+    assert np.ptp(off, axis=0).max() < 0.1  # and moving with it
+    note = res.emit_notes[0]
+    assert "px from the drawn end" in note and "candidates on rays through pixels 3-9 px around" in note, note
+    # the key is still the drawing: the anchor's control point is on the drawn end's ray
+    s = res.strokes_at(int(np.argmin(np.abs(res.times - KEY_T))))[0]
+    np.testing.assert_allclose(px(s.evaluate([s.domain[0]]))[0], drawn_past_the_tip()["points"][0], atol=1e-6)
+    assert res.xyz_ws.shape[1] == 1  # the candidates that lost are not in the result
+
+    monkeypatch.setattr(emitting, "RING_PX", ())
+    alone = advect_keyframe(banded, key(tmp_path, [drawn_past_the_tip()], "own_ray.json"), CAM)
+    off = alone.xyz_ws[:, alone.emit_anchors[0]] - tip(alone.times)
+    assert np.ptp(off, axis=0).max() > 0.5  # on its own ray only the anchor rides the band, not the tip
+
+
+def test_a_key_drawn_on_the_emitter_is_bit_for_bit_that_of_its_own_ray(result, cache, tmp_path, monkeypatch):
+    """The candidates beside the drawn end do not change a key whose ends are drawn on their emitters."""
+    from vdbflow.app import emitting
+
+    monkeypatch.setattr(emitting, "RING_PX", ())
+    strokes = [dict(drawn_behind(tip), name="hidden"), dict(drawn_behind(lambda t: body(t) + CORNER), name="front")]
+    alone = advect_keyframe(cache, key(tmp_path, [*strokes, carried()], "own.json"), CAM)
+    np.testing.assert_array_equal(result.xyz_ws, alone.xyz_ws)
+    for i in range(len(result.times)):
+        for m in range(3):
+            for a, b in zip(result.curves.curve(i, m), alone.curves.curve(i, m)):
+                np.testing.assert_array_equal(a, b)
+    assert result.emit_notes == alone.emit_notes

@@ -438,7 +438,10 @@ def _probe_ends(
             s = dataclasses.replace(lifted[m], emission=Emission(e))
             if not depth_image:
                 s = centre_anchors([s], [strokes2d[m]], key_cam, support, voxel_size=voxel_size)[0]
-            zs = anchor_candidates([s], [strokes2d[m]], key_cam, field, voxel_size=voxel_size, depth_image=depth_image)
+            # along the end's own ray only (as the ends were told apart before the ring beside it)
+            zs = anchor_candidates(
+                [s], [strokes2d[m]], key_cam, field, voxel_size=voxel_size, depth_image=depth_image, ring_px=()
+            )
             q = np.concatenate([anchors([s]), candidate_points(zs, [s], [strokes2d[m]], key_cam)])
             probes.append((m, e, range(at, at + len(q))))
             pts.append(q)
@@ -519,7 +522,10 @@ def _choose_anchor_depths(
             s2 = strokes2d[m]
             i = 0 if lifted[m].emission.end == "start" else lifted[m].count - 1
             cam = camera.at(t_key)
-            out[m] = with_anchor_depth(lifted[m], cam, s2.points[i : i + 1], cands[m][0], cands[m][j], *s2.canvas)
+            # the anchor's control point stays on the drawn end's ray (the key is the drawing) at the chosen
+            # candidate's depth; its path is the candidate's
+            z0, zj = cands[m].depths[0], cands[m].depths[j]
+            out[m] = with_anchor_depth(lifted[m], cam, s2.points[i : i + 1], z0, zj, *s2.canvas)
         if stretches[m] is not None and (j > 0 or not depth_image):
             out[m] = onto_recent_path(out[m], strokes2d[m], camera.at(t_key), stretches[m])
     # copies of the kept columns in the layout the advection gave (the refit of the carried strokes is then

@@ -32,6 +32,7 @@ __all__ = [
     "EmitPick",
     "choose_emissions",
     "centre_anchors",
+    "AnchorCandidates",
     "anchor_candidates",
     "candidate_points",
     "choose_anchors",
@@ -64,6 +65,15 @@ THICK_RUN, RUN_STEP = 16, 3
 #: anchor candidates: another than the first wins only by matching the drawing closer by more than this
 #: many pixels (a part that moves across the screen has nearly the same recent path at every depth of it)
 CHOICE_MARGIN_PX = 1.0
+
+#: anchor candidates beside the drawn end: rays through ``RING_DIRECTIONS`` pixels on each circle of these
+#: radii (pixels) around it, every run of active voxels they cross a candidate as on the end's own ray (a
+#: hand puts an end a few pixels short of, past or beside the emitter's tip, onto the band of voxels around it)
+RING_PX, RING_DIRECTIONS = (3.0, 6.0, 9.0), 8
+
+#: at most this many anchor candidates per stroke (those along the drawn end's own ray, then the ring's,
+#: nearest circle first)
+MAX_CANDIDATES = 64
 
 
 def _on_field(support, xyz) -> np.ndarray:
@@ -347,16 +357,56 @@ def centre_anchors(lifted, strokes2d, camera, support, *, voxel_size: float) -> 
     return out
 
 
-def anchor_candidates(lifted, strokes2d, camera, field, *, voxel_size: float, depth_image: bool = False) -> list:
-    """Per stroke, the depths its anchor may take: ``None`` (a carried stroke, or one whose drawing gives
-    its depth), else ``[z0, z1, ...]``: ``z0`` the lifted (and centred) anchor's depth, today's
-    front-surface choice, then the middle of every other run of active voxels of the key's own grid
-    ``field`` (the character and its halo) that the anchor's ray crosses, front to back, and in a run
-    thicker than :data:`THICK_RUN` voxels a depth every :data:`RUN_STEP` voxels through it (parts that
-    touch along the ray make one run: a wing tip just behind the body).
+@dataclasses.dataclass(frozen=True)
+class AnchorCandidates:
+    """One emitted stroke's anchor candidates (:func:`anchor_candidates`): candidate ``c`` is at depth
+    ``depths[c]`` along the ray through pixel ``pixels[c]``; candidate 0 is the lifted (and centred)
+    anchor, on the drawn end's own ray; ``ring[c]``: on a ray through a pixel beside the drawn end."""
+
+    #: (C, 2) pixels of the key's canvas
+    pixels: np.ndarray
+    #: (C,) depths along their rays
+    depths: np.ndarray
+    #: (C,) bool
+    ring: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.depths)
+
+    def offset_px(self, c: int) -> float:
+        """How far candidate ``c``'s pixel is from the drawn end's (candidate 0's), pixels."""
+        return float(np.linalg.norm(self.pixels[c] - self.pixels[0]))
+
+
+def _run_depths(act, o, d, dpu, camera, voxel_size: float) -> list:
+    """``[(entry, exit, depth), ...]``: the middle of every run of active voxels along one ray, front to
+    back, and in a run thicker than :data:`THICK_RUN` voxels a depth every :data:`RUN_STEP` voxels through
+    it (parts that touch along the ray make one run: a wing tip just behind the body)."""
+    near, far = camera.clipping_range
+    out = []
+    for z_in, z_out, z in _runs(act, o, d, dpu, t_min=near / dpu, t_max=far / dpu):
+        step = RUN_STEP * voxel_size
+        inner = np.arange(z_in + step, z_out - step / 2, step) if z_out - z_in > THICK_RUN * voxel_size else []
+        out.extend((z_in, z_out, float(y)) for y in [z, *inner])
+    return out
+
+
+def anchor_candidates(
+    lifted, strokes2d, camera, field, *, voxel_size: float, depth_image: bool = False, ring_px=None
+) -> list:
+    """Per stroke, the points its anchor may take: ``None`` (a carried stroke, or one whose drawing gives
+    its depth), else an :class:`AnchorCandidates`: first the lifted (and centred) anchor, today's
+    front-surface choice, then along the drawn end's own ray the middle of every other run of active
+    voxels of the key's own grid ``field`` (the character and its halo) that it crosses, front to back,
+    and in a run thicker than :data:`THICK_RUN` voxels a depth every :data:`RUN_STEP` voxels through it
+    (parts that touch along the ray make one run: a wing tip just behind the body); then the same along
+    the rays through :data:`RING_DIRECTIONS` pixels on each circle of ``ring_px`` pixels around the drawn
+    end (a candidate within a voxel of one before it left out), at most :data:`MAX_CANDIDATES` in all.
 
     A plain 2D key cannot say which surface along the ray its end belongs to: a wing tip hidden behind
-    the body at the key lies on the second run, the body on the first.  :func:`choose_anchors` picks
+    the body at the key lies on the second run, the body on the first.  Nor is its end drawn exactly on
+    the emitter: a few pixels short of the tip, past it or beside it, it lies on the band of voxels the
+    export puts around the tip, which does not move as the tip does.  :func:`choose_anchors` picks
     among them by the candidates' recent paths.
 
     Parameters
@@ -370,10 +420,16 @@ def anchor_candidates(lifted, strokes2d, camera, field, *, voxel_size: float, de
     depth_image : bool
         The anchors were lifted onto a depth image (``z0`` is the visible surface's depth, not a
         run's middle): the run of voxels ``z0`` lies in, within a voxel, is that surface, not another.
+    ring_px : sequence of float or None
+        The radii of the circles of pixels around the drawn end (None: :data:`RING_PX`; ``()``: its own
+        ray only).
     """
     from ..draw.lift import ActiveSet
 
+    ring_px = RING_PX if ring_px is None else ring_px
     act = field if isinstance(field, ActiveSet) else ActiveSet(field)
+    a = 2 * np.pi * np.arange(RING_DIRECTIONS) / RING_DIRECTIONS
+    around = np.concatenate([np.zeros((0, 2)), *(r * np.column_stack([np.cos(a), np.sin(a)]) for r in ring_px)])
     out = []
     for s, s2 in zip(lifted, strokes2d):
         if s.emission is None or s2.depth is not None:
@@ -381,33 +437,41 @@ def anchor_candidates(lifted, strokes2d, camera, field, *, voxel_size: float, de
             continue
         w, h = s2.canvas
         i = _anchor_index(s)
-        o, d, dpu = camera.pixel_rays(s2.points[i : i + 1], w, h)
+        end = np.asarray(s2.points[i], dtype=np.float64)
+        o, d, dpu = camera.pixel_rays(end[None], w, h)
         z0 = float(camera.world_to_screen(s.points[i : i + 1])[1][0])
-        near, far = camera.clipping_range
         zs = [z0]
-        for z_in, z_out, z in _runs(act, o, d, dpu, t_min=near / dpu, t_max=far / dpu):
+        for z_in, z_out, z in _run_depths(act, o, d, dpu, camera, voxel_size):
             if depth_image and z_in - voxel_size <= z0 <= z_out + voxel_size:
                 continue  # the visible surface the depth image gave
-            # a thick run may be more than one part (a wing tip right behind the body, joined by their
-            # halos): its middle, then every RUN_STEP voxels through it
-            step = RUN_STEP * voxel_size
-            inner = np.arange(z_in + step, z_out - step / 2, step) if z_out - z_in > THICK_RUN * voxel_size else []
-            for y in [z, *inner]:
-                if all(abs(y - x) > 2 * voxel_size for x in zs):
-                    zs.append(float(y))
-        out.append(zs)
+            if all(abs(z - x) > 2 * voxel_size for x in zs):
+                zs.append(z)
+        pix = [end] * len(zs)
+        xyz = list(camera.pixel_to_world(np.repeat(end[None], len(zs), 0), np.array(zs), w, h))
+        n_ray = len(zs)
+        for q in end + around:
+            if len(zs) >= MAX_CANDIDATES:
+                break
+            o, d, dpu = camera.pixel_rays(q[None], w, h)
+            for _, _, z in _run_depths(act, o, d, dpu, camera, voxel_size):
+                p = camera.pixel_to_world(q[None], np.array([z]), w, h)[0]
+                if len(zs) < MAX_CANDIDATES and np.min(np.linalg.norm(np.array(xyz) - p, axis=1)) > voxel_size:
+                    zs.append(z)
+                    pix.append(q)
+                    xyz.append(p)
+        ring = np.arange(len(zs)) >= n_ray
+        out.append(AnchorCandidates(np.array(pix, dtype=np.float64).reshape(-1, 2), np.array(zs, np.float64), ring))
     return out
 
 
 def candidate_points(candidates, lifted, strokes2d, camera) -> np.ndarray:
     """The world positions of every candidate but the first (the anchors' own), in stroke order: (C, 3)."""
     pts = []
-    for zs, s, s2 in zip(candidates, lifted, strokes2d):
-        if zs is None or len(zs) < 2:
+    for c, s2 in zip(candidates, strokes2d):
+        if c is None or len(c) < 2:
             continue
         w, h = s2.canvas
-        px = s2.points[_anchor_index(s) : _anchor_index(s) + 1]
-        pts.extend(camera.pixel_to_world(np.repeat(px, len(zs) - 1, 0), np.array(zs[1:]), w, h))
+        pts.extend(camera.pixel_to_world(c.pixels[1:], c.depths[1:], w, h))
     return np.array(pts, dtype=np.float64).reshape(-1, 3)
 
 
@@ -463,7 +527,7 @@ def path_scores(emission, stroke2d, path, times, key_index: int, *, camera, imag
 
 
 def choose_anchors(lifted, strokes2d, candidates, times, paths, key_index: int, *, camera, image_size):
-    """Which candidate depth each emitted anchor takes: the one whose recent path matches the drawing.
+    """Which candidate each emitted anchor takes: the one whose recent path matches the drawing.
 
     An emitted stroke says itself where its anchor is: its drawing is the emitter's recent path.  So
     each candidate (:func:`anchor_candidates`) is traced back from the key through the field (its
@@ -471,14 +535,16 @@ def choose_anchors(lifted, strokes2d, candidates, times, paths, key_index: int, 
     with the key's camera held still, the stretch back from the key as long as the drawing is kept
     (the default trail's rule, :func:`vdbflow.draw.emit.path_trail`), and its symmetric mean
     distance to the drawing (:func:`vdbflow.app.metrics.symmetric_trail_distance`, in pixels) is the
-    score: the lowest wins.  With one candidate, or no path before the key, the first (the front
-    surface) is kept.
+    score.  Along the drawn end's own ray the lowest wins if it beats the first by more than
+    :data:`CHOICE_MARGIN_PX`; then a candidate beside the drawn end (``ring``) wins if it beats that
+    one by more than :data:`CHOICE_MARGIN_PX` too, so that an end drawn on the emitter keeps its own
+    ray's anchor.  With one candidate, or no path before the key, the first (the front surface) is kept.
 
     Parameters
     ----------
     lifted, strokes2d : list of Stroke, list of Stroke2D
-    candidates : list of (list of float) or None
-        Per stroke, its candidate depths (:func:`anchor_candidates`).
+    candidates : list of (AnchorCandidates or None)
+        Per stroke, its candidates (:func:`anchor_candidates`).
     times : ndarray of shape (S,)
         Increasing seconds of the paths' samples.
     paths : list of (ndarray of shape (S, E_m, 3)) or None
@@ -492,7 +558,8 @@ def choose_anchors(lifted, strokes2d, candidates, times, paths, key_index: int, 
     choice : list of int
         Per stroke, the chosen candidate (0: today's anchor).
     notes : list of str
-        Per stroke, a sentence saying what was chosen and why ("" unless it has more than one candidate).
+        Per stroke, a sentence saying what was chosen and why, and for a candidate beside the drawn end how
+        far from it ("" when its own ray's first candidate won and that ray crosses one surface).
     stretches : list of (ndarray of shape (K, 3)) or None
         Per stroke, the chosen candidate's stretch as the key's camera sees it: pixels x, y and depth,
         the key first (for :func:`onto_recent_path`).
@@ -500,25 +567,45 @@ def choose_anchors(lifted, strokes2d, candidates, times, paths, key_index: int, 
     t = np.asarray(times, dtype=np.float64)
     k = int(key_index)
     choice, notes, stretches = [0] * len(lifted), [""] * len(lifted), [None] * len(lifted)
-    for m, (zs, s, s2) in enumerate(zip(candidates, lifted, strokes2d)):
-        if zs is None or paths[m] is None:
+    for m, (c, s, s2) in enumerate(zip(candidates, lifted, strokes2d)):
+        if c is None or paths[m] is None:
             continue
+        zs, on_ray = c.depths, np.flatnonzero(~c.ring)
         if k < 1:
-            if len(zs) > 1:
+            if len(on_ray) > 1:
                 notes[m] = f"anchor at depth {zs[0]:.3g}, the front surface (no path before the key to choose by)"
             continue
         scores, seen = path_scores(s.emission, s2, paths[m], t, k, camera=camera, image_size=image_size)
-        j = int(np.argmin(scores))
+        scores = np.asarray(scores, dtype=np.float64)
+        j = int(on_ray[np.argmin(scores[on_ray])])
         if j and not scores[0] - scores[j] > CHOICE_MARGIN_PX:
             j = 0  # within a pixel the recent paths do not tell the depths apart: the first (the run's middle)
+        best_ray = j
+        if c.ring.any():
+            r = int(np.flatnonzero(c.ring)[np.argmin(scores[c.ring])])
+            if scores[j] - scores[r] > CHOICE_MARGIN_PX:
+                j = r  # an end drawn a few pixels off the emitter: a point beside it moves as the drawing says
         choice[m] = j
         stretches[m] = seen[j] if np.isfinite(scores[j]) else None
-        if len(zs) > 1:
-            others = ", ".join(f"{z:.3g}: {sc:.3g} px" for z, sc in zip(zs, scores))
-            notes[m] = (
-                f"anchor at depth {zs[j]:.3g}{' (the front surface)' if j == 0 else ''}, of {len(zs)} surfaces along "
+        ray_note = ""
+        if len(on_ray) > 1:
+            others = ", ".join(f"{zs[x]:.3g}: {scores[x]:.3g} px" for x in on_ray)
+            ray_note = (
+                f"{'anchor' if j == best_ray else 'the best'} at depth {zs[best_ray]:.3g}"
+                f"{' (the front surface)' if best_ray == 0 else ''}, of {len(on_ray)} surfaces along "
                 f"its ray the one whose recent path matches the drawing best ({others})"
             )
+        if j != best_ray:
+            dx, dy = c.pixels[j] - c.pixels[0]
+            notes[m] = (
+                f"anchor {c.offset_px(j):.3g} px from the drawn end ({dx:+.3g}, {dy:+.3g} px), at depth {zs[j]:.3g}: "
+                f"of {int(c.ring.sum())} candidates on rays through pixels "
+                f"{min(RING_PX):g}-{max(RING_PX):g} px around the drawn end, the one whose recent path matches the "
+                f"drawing best ({scores[j]:.3g} px, more than {CHOICE_MARGIN_PX:g} px closer than "
+                f"{scores[best_ray]:.3g} px on its own ray)" + (f"; {ray_note}" if ray_note else "")
+            )
+        else:
+            notes[m] = ray_note
     return choice, notes, stretches
 
 
