@@ -526,6 +526,23 @@ def path_scores(emission, stroke2d, path, times, key_index: int, *, camera, imag
     return scores, seen
 
 
+def _shifted_scores(stroke2d, stretches, end_px, width: float) -> np.ndarray:
+    """Each candidate's recent path on screen (``stretches``, the key first) moved so that it starts at
+    the drawn end ``end_px``, scored against the drawing as :func:`path_scores` does (pixels)."""
+    from .metrics import symmetric_trail_distance
+
+    drawn = stroke2d.evaluate(stroke2d.sample_params(32))
+    out = []
+    for q in stretches:
+        if len(q) < 2:
+            out.append(np.inf)
+            continue
+        xy = q[:, :2] - q[0, :2] + np.asarray(end_px, dtype=np.float64)
+        d = symmetric_trail_distance(drawn, xy, width)[0] * width
+        out.append(d if np.isfinite(d) else np.inf)
+    return np.array(out, dtype=np.float64).reshape(-1)
+
+
 def choose_anchors(lifted, strokes2d, candidates, times, paths, key_index: int, *, camera, image_size):
     """Which candidate each emitted anchor takes: the one whose recent path matches the drawing.
 
@@ -537,8 +554,10 @@ def choose_anchors(lifted, strokes2d, candidates, times, paths, key_index: int, 
     distance to the drawing (:func:`vdbflow.app.metrics.symmetric_trail_distance`, in pixels) is the
     score.  Along the drawn end's own ray the lowest wins if it beats the first by more than
     :data:`CHOICE_MARGIN_PX`; then a candidate beside the drawn end (``ring``) wins if it beats that
-    one by more than :data:`CHOICE_MARGIN_PX` too, so that an end drawn on the emitter keeps its own
-    ray's anchor.  With one candidate, or no path before the key, the first (the front surface) is kept.
+    one by more than :data:`CHOICE_MARGIN_PX` too, both as it is and with its recent path moved on
+    screen to start at the drawn end (on a part that moves as one a point beside the end has the end's
+    path shifted: a shift toward the drawing does not make it the emitter), so that an end drawn on
+    the emitter keeps its own ray's anchor.  With one candidate, or no path before the key, the first (the front surface) is kept.
 
     Parameters
     ----------
@@ -582,8 +601,14 @@ def choose_anchors(lifted, strokes2d, candidates, times, paths, key_index: int, 
             j = 0  # within a pixel the recent paths do not tell the depths apart: the first (the run's middle)
         best_ray = j
         if c.ring.any():
-            r = int(np.flatnonzero(c.ring)[np.argmin(scores[c.ring])])
-            if scores[j] - scores[r] > CHOICE_MARGIN_PX:
+            # a candidate beside the drawn end must match the drawing both as it is and moved onto the drawn
+            # end on screen: on a part that moves as one, a point beside the end has the end's path, only
+            # shifted, and a shift toward the drawing is no sign of the emitter
+            ring = np.flatnonzero(c.ring)
+            shifted = _shifted_scores(s2, [seen[x] for x in ring], c.pixels[0], float(image_size[0]))
+            worse = np.maximum(scores[ring], shifted)
+            r = int(ring[np.argmin(worse)])
+            if scores[j] - float(np.min(worse)) > CHOICE_MARGIN_PX:
                 j = r  # an end drawn a few pixels off the emitter: a point beside it moves as the drawing says
         choice[m] = j
         stretches[m] = seen[j] if np.isfinite(scores[j]) else None
@@ -601,8 +626,9 @@ def choose_anchors(lifted, strokes2d, candidates, times, paths, key_index: int, 
                 f"anchor {c.offset_px(j):.3g} px from the drawn end ({dx:+.3g}, {dy:+.3g} px), at depth {zs[j]:.3g}: "
                 f"of {int(c.ring.sum())} candidates on rays through pixels "
                 f"{min(RING_PX):g}-{max(RING_PX):g} px around the drawn end, the one whose recent path matches the "
-                f"drawing best ({scores[j]:.3g} px, more than {CHOICE_MARGIN_PX:g} px closer than "
-                f"{scores[best_ray]:.3g} px on its own ray)" + (f"; {ray_note}" if ray_note else "")
+                f"drawing best ({scores[j]:.3g} px as it is, {shifted[ring == j][0]:.3g} px moved onto the drawn end, "
+                f"both more than {CHOICE_MARGIN_PX:g} px closer than {scores[best_ray]:.3g} px on its own ray)"
+                + (f"; {ray_note}" if ray_note else "")
             )
         else:
             notes[m] = ray_note
