@@ -385,10 +385,14 @@ def test_a_grown_leaf_s_history_is_merged_when_it_comes_into_reach_bit_for_bit(t
     got = advect_sequence(indexed, pts, t0, times[-1], window_from=wf, **kw)
     _same(ref, got)
     assert sum(caught) > 0  # leaves held around the reach got their history later, in reach
-    # a grown set: only the reach's new leaves are merged at once
+    # a grown set's leaves are all held without their history; the interval's fields merge the
+    # reach's (and only those) in one pass
     lw = lazy.LazyWindow(indexed, HistoryWindow(max_age=8), fr, True, list(range(2, S)))
     need = lazy._keys_of(whole.grid(5))[::4]
     held = lw.grow(None, 3, need)
-    pending = held.at < 0
-    assert pending.any() and not np.isin(held.keys[pending], need).any()
-    assert np.all(held.at[np.isin(held.keys, need)] == 3)
+    assert np.all(held.at < 0)
+    caught.clear()
+    lw.fields(held, need, 3, True)
+    inside = np.isin(held.keys, need)
+    assert caught == [len(need)] and lw.caught == len(need)
+    assert np.all(held.at[inside] == 3) and np.all(held.at[~inside] < 0) and (~inside).any()

@@ -99,7 +99,7 @@ class LazyWindow:
         }
         self._bg = [np.asarray(g["background"], self.hist.values.dtype) for g in self.hist.meta["grids"]]
         self.growths = 0  # times the held set grew (each merges the new leaves' history in reach)
-        self.caught = 0  # leaves whose history was merged when they came into reach, after their growth
+        self.caught = 0  # leaves whose history was merged when they came into reach (in fields())
         h = self.hist
         C = int(h.meta["components"])
         self._ikeys = np.asarray(h.keys)
@@ -203,10 +203,8 @@ class LazyWindow:
         Q, n = p - p0 + 1, len(keys)
         ks = self.chain[p0 : p + 1]
         where = np.full((Q, n), -1, np.int64)
-        rows = _find_rows(h.keys, h.starts, np.asarray(ks, np.int64), keys, where)
+        _find_rows(h.keys, h.starts, np.asarray(ks, np.int64), keys, where)
         C = int(h.meta["components"])
-        vals = self._ivals[rows]  # plain views of the index's maps: no memmap object per take
-        msk = self._imsk[rows]
         org = (keys_to_leaf(keys) << 3).astype(np.int32)
         t = self._all_terms(C)
         mode, vo, off = t["mode"][p0 : p + 1], t["vo"][p0 : p + 1], t["off"][p0 : p + 1]
@@ -215,8 +213,20 @@ class LazyWindow:
         out_val = np.empty((n * 512, C), h.values.dtype)
         out_msk = np.empty(n * 512, np.bool_)
         out_age = np.empty(n * 512, np.int32)
-        history_kernel(
-            vals, msk, where, mode, vo, base, off, rel, do_rel, org.astype(np.float64), out_val, out_msk, out_age
+        history_kernel(  # reads the index's rows in place (plain views of its maps): no copy of them
+            self._ivals,
+            self._imsk,
+            where,
+            mode,
+            vo,
+            base,
+            off,
+            rel,
+            do_rel,
+            org.astype(np.float64),
+            out_val,
+            out_msk,
+            out_age,
         )
         msk = out_msk.reshape(n, 512)
         return Held(keys, org, out_val.reshape(n, 512, C), msk, out_age.reshape(n, 512), msk.any(axis=1), p)
@@ -312,12 +322,9 @@ class LazyWindow:
             self.keys = held.keys
         new = np.setdiff1d(around, self.keys, assume_unique=True)
         self.growths += 1
-        # the reach's new leaves get their history now, those around them when they come into reach
-        now = np.isin(new, need, assume_unique=True)
-        added = self.held_at(new[now], p) if now.any() else None
-        if not now.all():
-            later = Held.pending(new[~now], p, self._ivals.shape[2], self._ivals.dtype)
-            added = later if added is None else added.joined(later)
+        # held without their history: fields() merges it when they come into reach, the reach's new
+        # leaves with the held ones that came into reach, in one pass (_catch_up)
+        added = Held.pending(new, p, self._ivals.shape[2], self._ivals.dtype)
         if held is None:
             self.keys = added.keys
             return added
@@ -414,10 +421,15 @@ class Held:
 
     def joined(self, other: "Held") -> "Held":
         """Two sets of leaves at one position as one (their keys are disjoint)."""
+        n = len(self.keys)
         order = np.argsort(np.concatenate([self.keys, other.keys]), kind="stable")
+        dest = np.empty_like(order)
+        dest[order] = np.arange(len(order))  # where each leaf of the two goes: one scatter per array
 
         def cat(a, b):
-            return np.concatenate([a, b])[order]
+            out = np.empty((len(order), *a.shape[1:]), a.dtype)
+            out[dest[:n]], out[dest[n:]] = a, b
+            return out
 
         return Held(
             cat(self.keys, other.keys),
@@ -494,14 +506,9 @@ def max_speed(*grids: SparseGrid) -> float:
 @numba.njit(cache=True, nogil=True)
 def _find_rows(all_keys, starts, ks, keys, where):  # pragma: no cover - compiled
     """The index rows of the leaves ``keys`` (sorted) in the substeps ``ks`` (Q,), by binary search
-    in each substep's sorted keys ``all_keys[starts[k]:starts[k + 1]]``: grid ``q``'s hits in the
-    keys' order, one after the other; ``where`` (Q, n) gets each hit's place among them (else -1)."""
+    in each substep's sorted keys ``all_keys[starts[k]:starts[k + 1]]``, into ``where`` (Q, n): leaf
+    ``j``'s row in grid ``q`` (left -1 where the grid has no such leaf)."""
     n = keys.shape[0]
-    total = 0
-    for q in range(ks.shape[0]):
-        total += starts[ks[q] + 1] - starts[ks[q]]
-    rows = np.empty(min(total, ks.shape[0] * n), np.int64)
-    count = 0
     for q in range(ks.shape[0]):
         a = starts[ks[q]]
         b = starts[ks[q] + 1]
@@ -515,10 +522,7 @@ def _find_rows(all_keys, starts, ks, keys, where):  # pragma: no cover - compile
                 else:
                     hi = mid
             if lo < b and all_keys[lo] == keys[j]:
-                where[q, j] = count
-                rows[count] = lo
-                count += 1
-    return rows[:count]
+                where[q, j] = lo
 
 
 @numba.njit(cache=True, nogil=True)

@@ -395,8 +395,8 @@ def history_kernel(vals, msk, where, mode, vo, base, off, rel, do_rel, org, out_
     gives there, merge after merge, when no remembered voxel moves and every inactive voxel is
     +0.0 (see :mod:`vdbflow.field.lazy`).
 
-    ``vals`` (R, 512, C) / ``msk`` (R, 512): the grids' leaves as read; ``where`` (Q, n): the row
-    of leaf ``j`` of grid ``q`` (-1: none).  Each grid is made relative to the frame as
+    ``vals`` (R, 512, C) / ``msk`` (R, 512): the index's rows (read in place); ``where`` (Q, n):
+    the row of leaf ``j`` of grid ``q`` (-1: none).  Each grid is made relative to the frame as
     :func:`vdbflow.field.frames.frame_relative` does at its active voxels (``mode[q]`` 0: not,
     1: minus ``vo[q]``, 2: minus ``base[q, j] + off[q, v]``); ``rel[q]`` (3, 4) is merge ``q``'s
     re-basing map (added to the remembered voxels when ``do_rel[q]``), ``org`` (n, 3) the leaves'
