@@ -934,3 +934,53 @@ def test_one_preroll_serves_the_lift_and_the_forward_pass(tmp_path):
     assert ref.merges == 5 and start.merges == 5
     assert np.array_equal(start.grid.leaf_origins, ref.grid.leaf_origins)
     assert np.array_equal(start.grid.leaf_masks, ref.grid.leaf_masks)
+
+
+AIR_SVG = """<svg xmlns="http://www.w3.org/2000/svg" width="96" height="64" data-frame="2">
+<path id="on" d="M 40 30 C 45 34 50 30 55 34" stroke="red" fill="none" stroke-width="3"/>
+{extra}</svg>"""
+SPEED_LINE = '<path id="speed" d="M 88 20 L 95 20" stroke="blue" fill="none" stroke-width="2"/>\n'
+
+
+def test_a_plain_key_with_a_stroke_wholly_in_the_air_advects(tmp_path, capsys):
+    # a plain hand-drawn key (only data-frame): a line on the cube and a speed line beside it, in the air
+    uniform_cache(tmp_path / "cache")
+    key, alone = tmp_path / "key.svg", tmp_path / "alone.svg"
+    key.write_text(AIR_SVG.format(extra=SPEED_LINE))
+    alone.write_text(AIR_SVG.format(extra=""))
+    base = ["advect", str(tmp_path / "cache"), "--camera", CAM_SPEC]
+    rc = main(base + ["--keyframe", str(key), "--out", str(tmp_path / "r.npz")])
+    err = capsys.readouterr().err
+    assert rc == 0, err
+    warned = [ln for ln in err.splitlines() if ln.startswith("warning:")]
+    assert len(warned) == 1 and f"{key}: stroke 'speed' is wholly in the air" in warned[0]
+    assert "placed at depth 16.75" in warned[0]  # the cube's front face (z = 3.25) seen from z = 20
+    res = load_result(tmp_path / "r.npz")
+    on, speed = res.strokes
+    np.testing.assert_allclose(speed.points[:, 2], 3.25, atol=1e-9)
+    # carried like any stroke: it starts on its lifted curve and, beside the cube (off the field, the
+    # camera still), rides with the frame: it stays where it was drawn
+    k = int(np.argmin(np.abs(res.times - res.key_time)))
+    n_on = int(res.sample_counts[0])
+    np.testing.assert_allclose(res.xyz_ws[k, n_on:], speed.evaluate(res.sample_params[n_on:]), atol=1e-9)
+    assert not res.inside[:, n_on:].any()
+    np.testing.assert_allclose(res.xyz_ws[:, n_on:], res.xyz_ws[k, n_on:][None].repeat(len(res.times), 0), atol=1e-9)
+    # the line on the cube is what it is without the speed line, bit for bit
+    assert main(base + ["--keyframe", str(alone), "--out", str(tmp_path / "a.npz")]) == 0
+    ref = load_result(tmp_path / "a.npz")
+    np.testing.assert_array_equal(ref.strokes[0].points, on.points)
+    np.testing.assert_array_equal(ref.xyz_ws[:, :n_on], res.xyz_ws[:, :n_on])
+    # --emit auto: carried, and said why
+    capsys.readouterr()
+    rc = main(base + ["--keyframe", str(key), "--emit", "auto", "--out", str(tmp_path / "e.npz")])
+    out, err = capsys.readouterr()
+    assert rc == 0, err
+    assert "speed: carried: neither end on the moving field" in out and "wholly in the air" in err
+    # --strict keeps the refusal, naming the file and the stroke
+    rc = main(base + ["--keyframe", str(key), "--strict", "--out", str(tmp_path / "s.npz")])
+    err = capsys.readouterr().err
+    assert rc == 1 and f"error: {key}: stroke 'speed': no control point got a depth from the motion field" in err
+    # a stroke off the canvas is refused
+    key.write_text(AIR_SVG.format(extra=SPEED_LINE.replace("M 88 20 L 95 20", "M 120 20 L 130 20")))
+    rc = main(base + ["--keyframe", str(key), "--out", str(tmp_path / "o.npz")])
+    assert rc == 1 and "stroke 'speed' lies wholly off the 96x64 canvas" in capsys.readouterr().err

@@ -8,7 +8,7 @@ import pytest
 from vdbflow import StrokeError
 from vdbflow.core.camera import Camera
 from vdbflow.core.grid import SparseGrid
-from vdbflow.draw.lift import ActiveSet, first_active_hit, lift_strokes
+from vdbflow.draw.lift import ActiveSet, InAirWarning, Lift, first_active_hit, lift_strokes
 from vdbflow.core.strokes import Stroke2D, StrokeStyle
 from vdbflow.core.transform import Transform
 
@@ -109,9 +109,71 @@ def test_explicit_and_fallback_depth():
     np.testing.assert_allclose(CAM.world_to_screen(la.points)[1], 20)
     np.testing.assert_allclose(CAM.world_to_screen(lb.points)[1], 15)
     with pytest.raises(StrokeError, match="'miss': no control point got a depth from the motion field"):
-        lift_strokes([b], CAM, field=g)
+        lift_strokes([b], CAM, field=g, in_air="refuse")
     with pytest.raises(StrokeError, match="no field, depth image or explicit depth"):
         lift_strokes([b], CAM)
+
+
+def test_a_stroke_wholly_in_the_air_takes_the_depth_of_the_characters_nearest_part_on_screen():
+    g = cube_grid()  # on screen about pixels 30..70 of 100, its front face at depth 9.25
+    on = stroke([[45, 50], [50, 52], [55, 50], [60, 52]], name="on")
+    speed = stroke([[80, 50], [84, 50], [88, 50], [92, 50]], name="speed")  # beside the cube, in the air
+    with pytest.warns(InAirWarning) as rec:
+        la, lb = lift_strokes([on, speed], CAM, field=g, source="key.svg")
+    assert len(rec) == 1
+    msg = str(rec[0].message)
+    assert msg.startswith("key.svg: stroke 'speed' is wholly in the air") and "placed at depth 9.25" in msg
+    # the nearest voxel's centre on screen is on the cube's right column: the ray through it enters the
+    # front face, the surface a viewer sees there
+    np.testing.assert_allclose(CAM.world_to_screen(lb.points)[1], 9.25, atol=1e-9)
+    u = np.linspace(0, 1, 21)  # a constant depth: the drawing is kept
+    np.testing.assert_allclose(CAM.world_to_pixel(lb.evaluate(u), 100, 100)[0], speed.evaluate(u), atol=1e-9)
+    # every stroke that got a depth is what the refusing lift (the old one) gives, bit for bit
+    (ref,) = lift_strokes([on], CAM, field=g, in_air="refuse")
+    np.testing.assert_array_equal(la.points, ref.points)
+    np.testing.assert_array_equal(la.weights, ref.weights)
+    # a fallback depth, where given, wins, without a warning
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        (fb,) = lift_strokes([speed], CAM, field=g, fallback_depth=15.0)
+    np.testing.assert_allclose(CAM.world_to_screen(fb.points)[1], 15.0)
+    # the nearer the character, the nearer the stroke: the cube moved back, the line follows it
+    far = cube_grid(translation=(0, 0, -4))
+    with pytest.warns(InAirWarning, match="placed at depth 13.25"):
+        (lf,) = lift_strokes([speed], CAM, field=far)
+    np.testing.assert_allclose(CAM.world_to_screen(lf.points)[1], 13.25, atol=1e-9)
+
+
+def test_in_air_strokes_over_a_depth_image_and_with_a_depth_hint():
+    z = np.full((100, 100), np.inf, np.float32)
+    z[:, :50] = 6.0
+    speed = stroke([[80, 50], [84, 50], [88, 50], [92, 50]], name="speed")
+    with pytest.warns(InAirWarning, match="from the depth image.*placed at depth 6"):
+        (lz,) = lift_strokes([speed], CAM, depth=z)
+    np.testing.assert_allclose(CAM.world_to_screen(lz.points)[1], 6.0)
+    # a depth hint that no run of the field meets: the hint itself is the artist's depth
+    with pytest.warns(InAirWarning, match="placed at depth 12, its depth hint"):
+        (lh,) = lift_strokes([speed.replace(depth_hint=12.0)], CAM, field=cube_grid())
+    np.testing.assert_allclose(CAM.world_to_screen(lh.points)[1], 12.0)
+
+
+def test_unusable_in_air_strokes_are_refused():
+    g = cube_grid()
+    off = stroke([[120, 50], [130, 50], [140, 50], [150, 50]], name="off")
+    with pytest.raises(StrokeError, match="key.svg: stroke 'off' lies wholly off the 100x100 canvas"):
+        lift_strokes([off], CAM, field=g, source="key.svg")
+    # nothing of the field in front of the camera: nothing to place the stroke beside
+    behind = cube_grid(translation=(0, 0, 20))
+    with pytest.raises(StrokeError, match="'speed'.*nothing of it is on screen"):
+        lift_strokes([stroke([[80, 50], [84, 50], [88, 50], [92, 50]], name="speed")], CAM, field=behind)
+    with pytest.raises(StrokeError, match="in_air must be one of nearest, refuse"):
+        lift_strokes([off], CAM, field=g, in_air="guess")
+    with pytest.raises(StrokeError, match="in_air must be one of nearest, refuse"):
+        Lift(in_air="guess")
+    with pytest.raises(StrokeError, match="control points must be finite"):
+        stroke([[80, 50], [np.nan, 50], [88, 50], [92, 50]], name="nan")
 
 
 def test_depth_exr(tmp_path):

@@ -265,6 +265,8 @@ def advect_keyframe(
         perspective_widths=lift.perspective_widths and space != "pixels",
         support=support,
         snap=snap,
+        in_air=lift.in_air,
+        source=kf.path or None,
     )
     # auto: an end on the character at the key (its own grid), not on the wake the window remembers
     lifted, picks = choose_emissions(
@@ -737,6 +739,8 @@ def _advect_two_keys(
         preserve_projection=False,
         inset=inset,
         perspective_widths=lift.perspective_widths,
+        in_air=lift.in_air,
+        source=ka.path or None,
     )
     lb = lift_strokes(
         b_s,
@@ -746,6 +750,8 @@ def _advect_two_keys(
         fallback_depth=lift.fallback_depth,
         preserve_projection=False,
         inset=inset,
+        in_air=lift.in_air,
+        source=kb.path or None,
     )
     # emitted strokes: key A's marks (and duration, air) for both keys, each key's anchor on its own field
     la, _ = choose_emissions(la, emit)

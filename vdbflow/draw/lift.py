@@ -23,7 +23,16 @@ stroke, in this order:
 Points that get no depth from 2 or 3 (their ray misses, the depth is not
 finite or beyond the far clip) take the depth of the nearest (in pixels)
 control point of the same stroke that got one; a stroke where no point did
-takes ``fallback_depth`` (a number, or a mapping stroke name -> number), or
+takes ``fallback_depth`` (a number, or a mapping stroke name -> number).  A
+stroke drawn wholly in the air with no fallback depth (a speed line or a puff
+beside the character) is placed, with ``in_air="nearest"`` (default), at the
+depth the character has at its nearest point on screen to the stroke: the
+nearest active voxel of ``field`` (by its centre's pixel; the depth is where
+the ray through that pixel enters the field, the surface a viewer sees there)
+or the nearest finite pixel of the depth image, with an :class:`InAirWarning`
+naming the stroke and the depth; a viewer reads such a stroke as being beside
+that part.  A stroke wholly off the canvas, or with nothing to place it by,
+and any such stroke with ``in_air="refuse"`` (``vdbflow advect --strict``),
 raises :class:`StrokeError`.
 
 Then, given the field the points will be carried through (``support=``: at
@@ -46,6 +55,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import os
+import warnings
 from dataclasses import dataclass
 from typing import Any, Mapping
 
@@ -64,9 +74,14 @@ SNAP_TOLERANCE = 0.2
 #: surface is not hidden by it (:class:`DepthOccluder`'s default tolerance)
 DEPTH_TOLERANCE_VOXELS = 2.0
 
+#: what :func:`lift_strokes` does with a stroke where no control point got a depth
+IN_AIR_CHOICES = ("nearest", "refuse")
+
 __all__ = [
     "Lift",
     "lift_strokes",
+    "InAirWarning",
+    "IN_AIR_CHOICES",
     "snap_onto_field",
     "SNAP_TOLERANCE",
     "first_active_hit",
@@ -79,6 +94,11 @@ __all__ = [
     "DEPTH_TOLERANCE_VOXELS",
     "ActiveSet",
 ]
+
+
+class InAirWarning(UserWarning):
+    """A key-frame stroke drawn wholly in the air was placed at the depth of the character's nearest
+    part on screen (``in_air="nearest"`` of :func:`lift_strokes`)."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -99,6 +119,9 @@ class Lift:
         most this fraction of its depth (>= 0; 0 turns it off).
     perspective_widths : bool
         Strokes thin out with distance.
+    in_air : {"nearest", "refuse"}
+        A stroke wholly in the air with no fallback depth: placed at the depth of the character's
+        nearest part on screen, with a warning, or refused (``in_air`` of :func:`lift_strokes`).
     """
 
     depth: Any = None
@@ -106,6 +129,7 @@ class Lift:
     inset_voxels: float = 0.0
     snap: float = SNAP_TOLERANCE
     perspective_widths: bool = False
+    in_air: str = "nearest"
 
     def __post_init__(self) -> None:
         for name in ("inset_voxels", "snap"):
@@ -118,6 +142,8 @@ class Lift:
                 raise StrokeError(f"{name} must be a number >= 0, got {v!r}")
             object.__setattr__(self, name, f)
         object.__setattr__(self, "perspective_widths", bool(self.perspective_widths))
+        if self.in_air not in IN_AIR_CHOICES:
+            raise StrokeError(f"in_air must be one of {', '.join(IN_AIR_CHOICES)}, got {self.in_air!r}")
 
 
 class ActiveSet:
@@ -606,6 +632,87 @@ def _depth_image(depth):
     return np.asarray(depth)
 
 
+def _screen_points(cam, act, depth_img, canvas):
+    """What of the character is on screen: ``(pixels (N, 2), depth (N,), voxel (N,) bool, a KD-tree
+    of the pixels)``, or None where nothing is in front of the camera.
+
+    The centres of the active voxels of ``act`` (an :class:`ActiveSet` over a whole grid), projected
+    (the ray through the chosen one's pixel gives the depth: the front surface a viewer sees
+    there), then the finite pixels of ``depth_img`` at their own depth.
+    """
+    from scipy.spatial import cKDTree
+
+    w, h = canvas
+    near, far = cam.clipping_range
+    pxs, zs, vox = [], [], []
+    if act is not None and act.bbox is not None and len(act.grid.leaf_origins) + len(act.grid.tile_origins):
+        ijk = act.grid.coords()
+        check_allocation(len(ijk) * 64, "projecting the field's voxels")
+        px, z = cam.world_to_pixel(act.grid.transform.index_to_world(ijk.astype(np.float64)), w, h)
+        ok = np.all(np.isfinite(px), axis=1) & (z > near) & (z <= far)
+        pxs.append(px[ok])
+        zs.append(z[ok])
+        vox.append(np.ones(int(ok.sum()), bool))
+    if depth_img is not None:
+        img = np.asarray(depth_img, dtype=np.float64)
+        img = img[..., 0] if img.ndim == 3 else img
+        yy, xx = np.nonzero(np.isfinite(img) & (img > 0) & (img <= far))
+        hi, wi = img.shape
+        pxs.append(np.stack([(xx + 0.5) * (w / wi), (yy + 0.5) * (h / hi)], axis=1))
+        zs.append(img[yy, xx])
+        vox.append(np.zeros(len(yy), bool))
+    px = np.concatenate(pxs) if pxs else np.zeros((0, 2))
+    if not len(px):
+        return None
+    return px, np.concatenate(zs), np.concatenate(vox), cKDTree(px)
+
+
+def _place_in_air(s, cam, act, screen, src: str, source, in_air: str) -> float:
+    """The depth of a stroke where no control point got one and no fallback depth was given
+    (``screen``: a callable giving :func:`_screen_points` for a canvas)."""
+    where = f"{os.fspath(source)}: " if source is not None else ""
+    if in_air == "refuse":
+        raise StrokeError(
+            f"{where}stroke {s.name!r}: no control point got a depth from {src}; "
+            "give the stroke a depth (data-depth) or a fallback depth"
+        )
+    w, h = s.canvas
+    smp = s.evaluate(s.sample_params(16))
+    on = (smp[:, 0] >= 0) & (smp[:, 0] <= w) & (smp[:, 1] >= 0) & (smp[:, 1] <= h)
+    if not on.any():
+        raise StrokeError(
+            f"{where}stroke {s.name!r} lies wholly off the {w:g}x{h:g} canvas: nothing on screen to place "
+            "it beside; give it a depth (data-depth) or a fallback depth, or draw it on the canvas"
+        )
+    if s.depth_hint is not None:
+        z, why = float(s.depth_hint), "its depth hint (no run of the field near it on its rays)"
+    else:
+        pts = screen((w, h))
+        if pts is None:
+            raise StrokeError(
+                f"{where}stroke {s.name!r}: no control point got a depth from {src} and nothing of it is on "
+                "screen to place the stroke beside; give the stroke a depth (data-depth) or a fallback depth"
+            )
+        px, zs, vox, tree = pts
+        dist, j = tree.query(smp[on])
+        i = int(np.argmin(dist))
+        q = px[j[i]]
+        z = float(zs[j[i]])
+        if vox[j[i]]:  # a voxel: where the ray through its centre's pixel enters the field
+            near, far = cam.clipping_range
+            o, d, dpu = cam.pixel_rays(q[None], w, h)
+            t, hit = first_active_hit(act, o, d, t_min=near / dpu, t_max=far / dpu)
+            z = float(t[0] * dpu[0]) if hit[0] else z
+        why = f"the character's at its nearest point on screen ({dist[i]:.1f} px away, pixel {q[0]:.0f},{q[1]:.0f})"
+    warnings.warn(
+        f"{where}stroke {s.name!r} is wholly in the air (no control point got a depth from {src}): "
+        f"placed at depth {z:.4g}, {why}; give it data-depth to choose another",
+        InAirWarning,
+        stacklevel=3,
+    )
+    return z
+
+
 def lift_strokes(
     strokes2d,
     camera,
@@ -619,6 +726,8 @@ def lift_strokes(
     perspective_widths: bool = False,
     support: SparseGrid | ActiveSet | None = None,
     snap: float = SNAP_TOLERANCE,
+    in_air: str = "nearest",
+    source=None,
 ) -> list[Stroke]:
     """Lift key-frame strokes into world space (see the module docstring).
 
@@ -654,6 +763,12 @@ def lift_strokes(
         its active voxels are moved onto it along their rays (:func:`snap_onto_field`).
     snap : float
         How far (a fraction of its depth) a point may move to reach ``support``; 0 turns it off.
+    in_air : {"nearest", "refuse"}
+        A stroke where no control point got a depth and ``fallback_depth`` gives none: placed at the
+        depth of the character's nearest point on screen (``field``'s nearest active voxel, or the
+        depth image's nearest finite pixel) with an :class:`InAirWarning`, or refused.
+    source : str, path or None
+        The key frame's file, named in the warning and errors.
 
     Returns
     -------
@@ -662,12 +777,21 @@ def lift_strokes(
     cam = camera.at(time) if time is not None else camera
     if not hasattr(cam, "pixel_rays"):
         raise StrokeError("lift_strokes needs a Camera, or a CameraTrack and a time")
+    if in_air not in IN_AIR_CHOICES:
+        raise StrokeError(f"in_air must be one of {', '.join(IN_AIR_CHOICES)}, got {in_air!r}")
     depth_img = _depth_image(depth)
     act = None if field is None else field if isinstance(field, ActiveSet) else ActiveSet(field)
     sup = None
     if support is not None and snap > 0:
         same = support is field or (act is not None and support is act.grid)
         sup = act if same else support if isinstance(support, ActiveSet) else ActiveSet(support)
+    screens = {}
+
+    def screen(canvas):
+        if canvas not in screens:
+            screens[canvas] = _screen_points(cam, act, depth_img, canvas)
+        return screens[canvas]
+
     out = []
     for s in strokes2d:
         if not isinstance(s, Stroke2D):
@@ -722,14 +846,12 @@ def lift_strokes(
                             if depth_img is not None
                             else "nothing (no field, depth image or explicit depth given)"
                         )
-                        raise StrokeError(
-                            f"stroke {s.name!r}: no control point got a depth from {src}; "
-                            "give the stroke a depth (data-depth) or a fallback depth"
-                        )
-                    fb = float(fb)
-                    if not fb > 0:
-                        raise StrokeError(f"stroke {s.name!r}: fallback depth must be positive, got {fb}")
-                    z[:] = fb
+                        z[:] = _place_in_air(s, cam, act, screen, src, source, in_air)
+                    else:
+                        fb = float(fb)
+                        if not fb > 0:
+                            raise StrokeError(f"stroke {s.name!r}: fallback depth must be positive, got {fb}")
+                        z[:] = fb
         if sup is not None:
             o, d, dpu = cam.pixel_rays(px, w, h)
             t, moved = snap_onto_field(sup, o, d, z / dpu, tolerance=float(snap), inset=float(inset))

@@ -24,7 +24,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--strict",
         action="store_true",
-        help="refuse a key-frame SVG with malformed or empty elements (default: warn and leave them out)",
+        help="refuse a key-frame SVG with malformed or empty elements (default: warn and leave them out), "
+        "and a stroke wholly in the air that no depth reaches (default: warn and place it at the depth of "
+        "the character's nearest part on screen)",
     )
     p.add_argument(
         "--keyframe-b",
@@ -87,7 +89,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="pre-roll the history window from frame F before the key frame (forward pass)",
     )
     p.add_argument("--depth", metavar="DEPTH.exr", help="lift onto this depth image instead of the motion field")
-    p.add_argument("--fallback-depth", type=float, metavar="Z", help="depth for strokes whose rays all miss the field")
+    p.add_argument(
+        "--fallback-depth",
+        type=float,
+        metavar="Z",
+        help="depth for strokes whose rays all miss the field (default: the depth of the character's "
+        "nearest part on screen, with a warning)",
+    )
     p.add_argument(
         "--perspective-widths",
         action="store_true",
@@ -294,6 +302,7 @@ def option_groups(args, camera) -> dict:
             inset_voxels=args.inset,
             snap=args.snap,
             perspective_widths=args.perspective_widths,
+            in_air="refuse" if args.strict else "nearest",
         ),
         "refit": Refit(
             samples=args.samples,
