@@ -302,6 +302,9 @@ def test_an_interval_s_fields_bring_the_leaves_out_of_reach_up_to_date_bit_for_b
         assert np.all(held.at[lazy._positions(held.keys, sub)] == p)
         assert np.all(before == 22) if p == 22 else before.min() < p
         lw.advance(held)
+        # the window at p + 1 is the next interval's at p: its atlas is kept (22 samples from 21's,
+        # with half the leaves left out of reach: the blocks next to them written again)
+        assert lw._kept is not None and lw._kept[1] == p + 1 and lw._kept[2].sum() == len(sub)
         ijk = keys_to_leaf(sub) * 8
         # cells whose lower corner is in a leaf of the reach (what the reach guarantees a sample reads)
         pts = (ijk[rng.integers(0, len(sub), 400)] + rng.uniform(0.0, 8.0, (400, 3))).astype(np.float64)

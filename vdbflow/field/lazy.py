@@ -109,6 +109,7 @@ class LazyWindow:
         self._frame_terms: dict = {}
         self._next = None  # what the last fields() merged at p + 1, for advance()
         self._atlas = None  # the held leaves' padded atlases at p and p + 1 and their field tuples
+        self._kept = None  # (held keys, p + 1, need mask): the last advanced interval's p + 1 atlas
 
     # -- grids and states at the held leaves ----------------------------------------------------
     def grid(self, k: int, keys: np.ndarray) -> SparseGrid:
@@ -275,13 +276,21 @@ class LazyWindow:
             fa = atlas_field(name, held.org, pa_val, pa_msk, bg)
             fb = atlas_field(name, held.org, pb_val, pb_msk, bg)
             at = self._atlas = (held.keys, pa_val, pa_msk, pb_val, pb_msk, fa, fb)
+        kept, self._kept = self._kept, None
+        prev = _NO_PREV
+        if kept is not None and kept[0] is held.keys and kept[1] == p:
+            # the last interval's window at p + 1 is this one's at p: its atlas is kept as the first
+            # (the kernel writes again only the blocks whose leaf or neighbours' need changed)
+            k, pa_val, pa_msk, pb_val, pb_msk, fa, fb = at
+            at = self._atlas = (k, pb_val, pb_msk, pa_val, pa_msk, fb, fa)
+            prev = kept[2]
         _, pa_val, pa_msk, pb_val, pb_msk, fa, fb = at
         best = interval_kernel(
             held.keys, held.val, held.msk, held.age, held.act, held.at, sel, p, nxt, lo, base,
             self._ikeys, h.starts, self._ivals, self._imsk, self._chain,
             t["mode"], t["vo"], t["off"], t["rel"], t["do_rel"],
             -1 if self.window.max_age is None else int(self.window.max_age),
-            held.forg, nval, nmsk, nage, nact, pa_val, pa_msk, pb_val, pb_msk,
+            held.forg, nval, nmsk, nage, nact, pa_val, pa_msk, pb_val, pb_msk, prev,
         )  # fmt: skip
         held.p = p
         self._next = (held, sel, nval, nmsk, nage, nact, p + 1) if nxt else None
@@ -295,6 +304,10 @@ class LazyWindow:
             return
         _, sel, nval, nmsk, nage, nact, q = got
         held.val[sel], held.msk[sel], held.age[sel], held.act[sel], held.at[sel] = nval, nmsk, nage, nact, q
+        if self._atlas is not None and self._atlas[0] is held.keys:
+            need = np.zeros(len(held.keys), np.bool_)
+            need[sel] = True
+            self._kept = (held.keys, q, need)
 
     def field(self, held: "Held", need: np.ndarray) -> SparseGrid:
         """The window's grid at the held leaves of ``need`` that it has (sorted by key)."""
@@ -576,6 +589,7 @@ def reach_keys(xyz_is: np.ndarray, maps, radius: float) -> np.ndarray:
 
 
 _NO_MAPS = np.zeros((0, 3, 4))
+_NO_PREV = np.zeros(0, np.bool_)
 
 
 def _positions(keys: np.ndarray, sub: np.ndarray) -> np.ndarray:

@@ -599,6 +599,7 @@ def interval_kernel(
     pa_msk,
     pb_val,
     pb_msk,
+    prev,
 ):
     """The lazy window's fields of one interval in one pass (see :mod:`vdbflow.field.lazy`): each
     need leaf ``sel[j]`` of the held window (sorted keys ``hkeys``, ``val`` (n, 512, C), ``msk`` / ``age`` (n, 512), ``act``
@@ -611,7 +612,10 @@ def interval_kernel(
     of the held leaves (n * 729 rows, see :data:`vdbflow.field._kernels.PAD`) of the window at ``p``
     (``pa_*``) and ``p + 1`` (``pb_*``, when ``nxt``) the need leaves' blocks are written (the
     others are left as they are: no sample inside the reach reads them); returns the largest squared
-    norm of their active voxels (float64)."""
+    norm of their active voxels (float64).  ``prev`` (n,) bool, when not empty: the need leaves of
+    the last interval, whose ``pb_*`` atlas (the window at ``p``, now ``pa_*``) is kept: a block of
+    ``pa_*`` is written again only when its leaf or one of its +1 neighbours joined or left the
+    need set (the others are already what they would be written as)."""
     m = sel.shape[0]
     C = val.shape[2]
     keys = np.empty(m, np.int64)
@@ -641,16 +645,59 @@ def interval_kernel(
     for j in range(m):
         for c in range(3):
             orgj[j, c] = np.int64(org[sel[j], c])
+    kept = np.zeros(m, np.bool_)  # need leaves whose pa block is the last interval's pb block
+    if prev.shape[0]:
+        cur = np.zeros(hkeys.shape[0], np.bool_)
+        for j in range(m):
+            cur[sel[j]] = True
+        for j in range(m):
+            kept[j] = prev[sel[j]] and _same_faces(hkeys, cur, prev, orgj, j)
     # own voxels, then the faces (the need leaves' voxels at the same position)
     for j in range(m):
-        best = max(best, _own_block(pa_val, pa_msk, val, msk, sel[j], sel[j]))
+        if kept[j]:
+            best = max(best, _block_norm(val, msk, sel[j]))
+        else:
+            best = max(best, _own_block(pa_val, pa_msk, val, msk, sel[j], sel[j]))
         if nxt:
             best = max(best, _own_block(pb_val, pb_msk, nval, nmsk, j, sel[j]))
     own = np.arange(m)
     for j in range(m):
-        _pad_block(pa_val, pa_msk, val, msk, sel, j, sel[j], keys, orgj, C)
+        if not kept[j]:
+            _pad_block(pa_val, pa_msk, val, msk, sel, j, sel[j], keys, orgj, C)
         if nxt:
             _pad_block(pb_val, pb_msk, nval, nmsk, own, j, sel[j], keys, orgj, C)
+    return best
+
+
+@numba.njit(cache=True)
+def _same_faces(hkeys, cur, prev, org, j):
+    """Whether each +1 neighbour (face, edge, corner) of need leaf ``j`` (index origin ``org[j]``) is
+    a need leaf now (``cur``, per held leaf of the sorted ``hkeys``) exactly when it was (``prev``)."""
+    for n in range(1, 8):
+        nx = org[j, 0] + 8 * (n >> 2)
+        ny = org[j, 1] + 8 * ((n >> 1) & 1)
+        nz = org[j, 2] + 8 * (n & 1)
+        if max(nx, ny, nz) >> 3 >= _KEY_BIAS:  # beyond the keys' range: no leaf
+            continue
+        r = _index_row(hkeys, 0, hkeys.shape[0], _leaf_key(nx, ny, nz))
+        if r >= 0 and cur[r] != prev[r]:
+            return False
+    return True
+
+
+@numba.njit(cache=True)
+def _block_norm(val, msk, s):
+    """:func:`_own_block`'s largest squared norm of leaf ``s``'s active voxels, without writing."""
+    C = val.shape[2]
+    best = 0.0
+    if C != 3:
+        return best
+    for v in range(512):
+        if msk[s, v]:
+            x = np.float64(val[s, v, 0])
+            y = np.float64(val[s, v, 1])
+            z = np.float64(val[s, v, 2])
+            best = max(best, x * x + y * y + z * z)
     return best
 
 
