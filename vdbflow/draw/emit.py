@@ -281,7 +281,8 @@ def _trail(ta, xa, xd, fd, tau, tt, tk, Tk, move):
 
     tau_c = np.clip(tau, ta[0], ta[-1])
     tkey = np.full_like(tau, tk)
-    path = move(anchor(tau_c), tau_c, tt)
+    at_tau = anchor(tau_c)  # the emitter where each sample was emitted (the drawn tail's shift moves it too)
+    path = move(at_tau, tau_c, tt)
     out = path.copy()
     before = tt < tk
     # the drawn part, emitted before the key
@@ -298,7 +299,7 @@ def _trail(ta, xa, xd, fd, tau, tt, tk, Tk, move):
     if np.any(ext):
         tail_key = float(np.clip(tk - Tk, ta[0], ta[-1]))
         shift = xd[-1] - anchor(np.array(tail_key))
-        de = move(anchor(tau_c) + shift, tkey, tt)
+        de = move(at_tau + shift, tkey, tt)
         we = np.where(before, smoothstep((tt - (tk - Tk)) / Tk), 1.0)
         out[ext] = (1.0 - we[ext, None]) * path[ext] + we[ext, None] * de[ext]
     return out
