@@ -302,6 +302,9 @@ def test_an_interval_s_fields_bring_the_leaves_out_of_reach_up_to_date_bit_for_b
         assert np.all(held.at[lazy._positions(held.keys, sub)] == p)
         assert np.all(before == 22) if p == 22 else before.min() < p
         lw.advance(held)
+        # the window at p + 1 is the next interval's at p: its atlas is kept (22 samples from 21's,
+        # with half the leaves left out of reach: the blocks next to them written again)
+        assert lw._kept is not None and lw._kept[1] == p + 1 and lw._kept[2].sum() == len(sub)
         ijk = keys_to_leaf(sub) * 8
         # cells whose lower corner is in a leaf of the reach (what the reach guarantees a sample reads)
         pts = (ijk[rng.integers(0, len(sub), 400)] + rng.uniform(0.0, 8.0, (400, 3))).astype(np.float64)
@@ -385,10 +388,14 @@ def test_a_grown_leaf_s_history_is_merged_when_it_comes_into_reach_bit_for_bit(t
     got = advect_sequence(indexed, pts, t0, times[-1], window_from=wf, **kw)
     _same(ref, got)
     assert sum(caught) > 0  # leaves held around the reach got their history later, in reach
-    # a grown set: only the reach's new leaves are merged at once
+    # a grown set's leaves are all held without their history; the interval's fields merge the
+    # reach's (and only those) in one pass
     lw = lazy.LazyWindow(indexed, HistoryWindow(max_age=8), fr, True, list(range(2, S)))
     need = lazy._keys_of(whole.grid(5))[::4]
     held = lw.grow(None, 3, need)
-    pending = held.at < 0
-    assert pending.any() and not np.isin(held.keys[pending], need).any()
-    assert np.all(held.at[np.isin(held.keys, need)] == 3)
+    assert np.all(held.at < 0)
+    caught.clear()
+    lw.fields(held, need, 3, True)
+    inside = np.isin(held.keys, need)
+    assert caught == [len(need)] and lw.caught == len(need)
+    assert np.all(held.at[inside] == 3) and np.all(held.at[~inside] < 0) and (~inside).any()
