@@ -238,16 +238,23 @@ def test_a_killed_build_s_folder_goes_with_the_next_commit_once_stale(tmp_path, 
         x.close()
 
 
-@pytest.mark.parametrize("max_age, frame", [(4, None), (9, "turning"), (None, "turning"), (0, "turning")])
-def test_a_leaf_s_history_in_one_pass_is_the_chain_of_merges(tmp_path, rng, max_age, frame):
+def _chain_case(tmp_path, rng, max_age, frame, first: int):
+    """Random grids with a history index, the window, and a lazy window over the chain ``first .. S - 1``:
+    ``(times, grids, frame or None, window, chain, LazyWindow)``."""
     times = np.arange(S) / FPS
     grids = _grids(rng)
-    whole, indexed = _with_history(tmp_path, grids, times)
+    _, indexed = _with_history(tmp_path, grids, times)
     fr = None if frame is None else Frame.from_callable(_turning, name="turning")
     win = HistoryWindow(max_age=max_age)
-    chain = list(range(3, S))
-    lw = lazy.LazyWindow(indexed, win, fr, fr is not None, chain)
+    chain = list(range(first, S))
+    return times, grids, fr, win, chain, lazy.LazyWindow(indexed, win, fr, fr is not None, chain)
+
+
+@pytest.mark.parametrize("max_age, frame", [(4, None), (9, "turning"), (None, "turning"), (0, "turning")])
+def test_a_leaf_s_history_in_one_pass_is_the_chain_of_merges(tmp_path, rng, max_age, frame):
     from vdbflow.field.frames import frame_relative
+
+    times, grids, fr, win, chain, lw = _chain_case(tmp_path, rng, max_age, frame, 3)
 
     state = None
     for p, k in enumerate(chain):
@@ -280,13 +287,7 @@ def test_an_interval_s_fields_bring_the_leaves_out_of_reach_up_to_date_bit_for_b
     if tight:
         monkeypatch.setattr(lazy, "BASE_BYTES", 1)
 
-    times = np.arange(S) / FPS
-    grids = _grids(rng)
-    whole, indexed = _with_history(tmp_path, grids, times)
-    fr = None if frame is None else Frame.from_callable(_turning, name="turning")
-    win = HistoryWindow(max_age=max_age)
-    chain = list(range(2, S))
-    lw = lazy.LazyWindow(indexed, win, fr, fr is not None, chain)
+    times, grids, fr, win, chain, lw = _chain_case(tmp_path, rng, max_age, frame, 2)
     states, state = [], None
     for k in chain:
         g = grids[k] if fr is None else frame_relative(grids[k], fr, float(times[k]))

@@ -192,8 +192,7 @@ def write_plate(
         raise UsageError("--onion and --trails must be >= 0 and the trail's seconds positive")
     motion = stage_motion(stage, prims=["/*"])
     fps = motion.fps
-    lo = min(p.time_range[0] for p in motion.prims)
-    hi = max(p.time_range[1] for p in motion.prims)
+    lo, hi = motion.time_range
     f = float(frame)
     if not lo - 1e-9 <= f <= hi + 1e-9:
         where = stage if isinstance(stage, (str, os.PathLike)) else "the stage"

@@ -88,8 +88,7 @@ def stage_occluders(stage, camera, width: int, height: int, *, tolerance: float)
     from .plate import stage_pose
 
     motion = stage_motion(stage, prims=["/*"])
-    lo = min(p.time_range[0] for p in motion.prims)
-    hi = max(p.time_range[1] for p in motion.prims)
+    lo, hi = motion.time_range
     DepthOccluder(np.zeros((1, 1)), tolerance)  # the tolerance checked before any frame
     memo: dict = {}
 

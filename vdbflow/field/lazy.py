@@ -36,7 +36,7 @@ from . import window as _window
 from ._kernels import PAD
 from .frames import frame_relative
 from .sampling import atlas_field
-from .window import HistoryWindow, WindowState, history_kernel, interval_kernel, reach_kernel, rebase_map
+from .window import HistoryWindow, WindowState, history_kernel, interval_kernel, reach_kernel, rebase_map, sq_norm3
 
 if _window._PAD != PAD:  # pragma: no cover
     raise ImportError("the window's padded-atlas rows differ from the sampler's PAD")
@@ -149,16 +149,11 @@ class LazyWindow:
             return Held.of(self, self.history(keys, p), keys, p)
         return self._history(keys, 0 if age is None else max(0, p - age), p)
 
-    def _terms(self, q: int, C: int):
-        """What merge ``q`` of the chain does besides its voxels: how its grid is made relative to
-        the frame (mode, ``Vi``, ``vo``, the in-leaf offsets' term) and its re-basing map (zeros at
-        the chain's start), from :meth:`_all_terms`."""
-        t = self._all_terms(C)
-        return t["mode"][q], t["Vi"][q], t["vo"][q], t["off"][q], t["rel"][q], t["do_rel"][q]
-
     def _all_terms(self, C: int) -> dict:
-        """:meth:`_terms` of every position of the chain, made once: one velocity matrix per
-        position (a merge's re-basing map takes the one before it and its own)."""
+        """What each merge of the chain does besides its voxels, for every position, made once: how
+        its grid is made relative to the frame (``mode``, ``Vi``, ``vo``, the in-leaf offsets' term
+        ``off``) and its re-basing map (``rel``, ``do_rel``; zeros at the chain's start); one velocity
+        matrix per position (a merge's re-basing map takes the one before it and its own)."""
         got = self._frame_terms.get(C)
         if got is not None:
             return got
@@ -570,10 +565,7 @@ def _max_norm(vals, msk):  # pragma: no cover - compiled
     m = 0.0
     for i in range(msk.shape[0]):
         if msk[i]:
-            x = np.float64(vals[i, 0])
-            y = np.float64(vals[i, 1])
-            z = np.float64(vals[i, 2])
-            m = max(m, x * x + y * y + z * z)
+            m = max(m, sq_norm3(vals[i, 0], vals[i, 1], vals[i, 2]))
     return np.sqrt(m) * (1.0 + 1e-12)
 
 

@@ -544,6 +544,16 @@ def _pad_block(pv, pm, val, msk, rows, j, blk, keys, org, C):
                         pm[d] = False
 
 
+@numba.njit(cache=True, inline="always")
+def sq_norm3(a, b, c):
+    """The squared norm of a stored 3-vector (float32 or float64 components), taken in float64: the
+    speed bound's arithmetic, shared by the lazy window's kernels."""
+    x = np.float64(a)
+    y = np.float64(b)
+    z = np.float64(c)
+    return x * x + y * y + z * z
+
+
 @numba.njit(cache=True)
 def _own_block(pv, pm, val, msk, s, j):
     """Leaf ``s``'s 512 voxels into padded block ``j``; returns their largest squared norm among the
@@ -559,10 +569,7 @@ def _own_block(pv, pm, val, msk, s, j):
                     pv[d, q] = val[s, v, q]
                 pm[d] = msk[s, v]
                 if msk[s, v] and C == 3:
-                    x = np.float64(val[s, v, 0])
-                    y = np.float64(val[s, v, 1])
-                    z = np.float64(val[s, v, 2])
-                    best = max(best, x * x + y * y + z * z)
+                    best = max(best, sq_norm3(val[s, v, 0], val[s, v, 1], val[s, v, 2]))
     return best
 
 
@@ -607,7 +614,7 @@ def interval_kernel(
     merge (:func:`_merge_leaf`; grid rows found in the index ``ikeys`` / ``istarts`` /
     ``ivals`` / ``imsk`` of the chain's substeps ``chain``), and, when ``nxt``, merged once more with
     position ``p + 1`` into ``nval`` / ``nmsk`` / ``nage`` (m, 512) and ``nact`` (m,).  Per-position terms (as
-    :meth:`LazyWindow._terms`): ``mode``, ``vo``, ``off``, ``rel``, ``do_rel``; ``base`` (G, m, 3)
+    :meth:`LazyWindow._all_terms`): ``mode``, ``vo``, ``off``, ``rel``, ``do_rel``; ``base`` (G, m, 3)
     the frame-relative base of need leaf ``j`` at position ``lo + g``.  In the padded sampler atlases
     of the held leaves (n * 729 rows, see :data:`vdbflow.field._kernels.PAD`) of the window at ``p``
     (``pa_*``) and ``p + 1`` (``pb_*``, when ``nxt``) the need leaves' blocks are written (the
@@ -694,10 +701,7 @@ def _block_norm(val, msk, s):
         return best
     for v in range(512):
         if msk[s, v]:
-            x = np.float64(val[s, v, 0])
-            y = np.float64(val[s, v, 1])
-            z = np.float64(val[s, v, 2])
-            best = max(best, x * x + y * y + z * z)
+            best = max(best, sq_norm3(val[s, v, 0], val[s, v, 1], val[s, v, 2]))
     return best
 
 
