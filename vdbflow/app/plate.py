@@ -28,10 +28,32 @@ import numpy as np
 from ..core.errors import StrokeError, UsageError
 from ..core.files import write_text
 
-__all__ = ["write_plate", "key_template", "draw_in_template", "stage_pose", "fastest_paths", "BACKGROUND"]
+__all__ = [
+    "write_plate",
+    "key_template",
+    "draw_in_template",
+    "stage_pose",
+    "stage_meshes",
+    "fastest_paths",
+    "BACKGROUND",
+]
 
 #: the previews' background (sRGB grey)
 BACKGROUND = (0.25, 0.25, 0.25)
+
+
+def stage_meshes(stage):
+    """The :class:`~vdbflow.export.motion.MeshMotion` of every mesh of ``stage`` (a path or a
+    ``Usd.Stage``): a path's read once per process and version of the file
+    (:func:`vdbflow.app.distributed.scene_inputs`), so the plate, the view's plates and the
+    occluders of one run share one read."""
+    if isinstance(stage, (str, os.PathLike)):
+        from .distributed import scene_inputs
+
+        return scene_inputs(stage, prims=["/*"])[0]
+    from ..adapters.usd.stage import stage_motion
+
+    return stage_motion(stage, prims=["/*"])
 
 
 def stage_pose(motion, frame: float):
@@ -181,7 +203,6 @@ def write_plate(
         of the picture the meshes cover).
     """
     from ..adapters.oiio import write_image
-    from ..adapters.usd.stage import stage_motion
     from ..draw.shade import draw_trails, shade_mesh
     from ..export.motion2d import render_motion_vectors
 
@@ -190,7 +211,7 @@ def write_plate(
         raise UsageError(f"plate size {w} x {h}: both must be positive")
     if onion < 0 or trails < 0 or not trail_seconds > 0:
         raise UsageError("--onion and --trails must be >= 0 and the trail's seconds positive")
-    motion = stage_motion(stage, prims=["/*"])
+    motion = stage_meshes(stage)
     fps = motion.fps
     lo, hi = motion.time_range
     f = float(frame)

@@ -83,11 +83,10 @@ def stage_occluders(stage, camera, width: int, height: int, *, tolerance: float)
     tolerance : float
         World units; see :class:`~vdbflow.draw.lift.DepthOccluder`.
     """
-    from ..adapters.usd.stage import stage_motion
     from ..export.motion2d import depth_buffer
-    from .plate import stage_pose
+    from .plate import stage_meshes, stage_pose
 
-    motion = stage_motion(stage, prims=["/*"])
+    motion = stage_meshes(stage)
     lo, hi = motion.time_range
     DepthOccluder(np.zeros((1, 1)), tolerance)  # the tolerance checked before any frame
     memo: dict = {}

@@ -123,11 +123,10 @@ def plate_url(rgba, *, quality: int = 85) -> str:
 
 def stage_plates(stage, result, frames) -> list[str]:
     """Each frame's plate as a PNG data URL: the stage's meshes seen by the result's camera."""
-    from ..adapters.usd.stage import stage_motion
     from ..draw.shade import shade_mesh
-    from .plate import stage_pose
+    from .plate import stage_meshes, stage_pose
 
-    motion = stage_motion(stage, prims=["/*"])
+    motion = stage_meshes(stage)
     w, h = (int(round(v)) for v in result.image_size)
     out = []
     for f in frames:
