@@ -29,6 +29,7 @@ is the linear part of ``F`` (its rotation for a rigid frame).
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -127,6 +128,21 @@ def _skew(w: np.ndarray) -> np.ndarray:
     return np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
 
 
+@functools.lru_cache(maxsize=4)
+def _code_digest(frames_file: str, camera_file: str, versions: str) -> bytes | None:
+    """The digest of the code that makes a track frame's kept states (this module's and the camera's
+    sources, read once per process) and of the versions given; None when a source cannot be read."""
+    import hashlib
+
+    h = hashlib.sha256(versions.encode())
+    try:  # this module's code and the camera's (its polar decomposition makes the states)
+        h.update(Path(frames_file).read_bytes())
+        h.update(Path(camera_file).read_bytes())
+    except OSError:
+        return None
+    return h.digest()
+
+
 @dataclass(frozen=True, eq=False)
 class Frame:
     """A moving reference frame (frozen).
@@ -191,18 +207,16 @@ class Frame:
             return None
         import hashlib
 
-        from .. import __version__
-
         import scipy
 
-        h = hashlib.sha256(f"{_KEPT_FORMAT} {__version__} numpy {np.__version__} scipy {scipy.__version__}".encode())
+        from .. import __version__
         from ..core import camera as _camera_module
 
-        try:  # this module's code and the camera's (its polar decomposition makes the states)
-            h.update(Path(__file__).read_bytes())
-            h.update(Path(_camera_module.__file__).read_bytes())
-        except OSError:  # no source to key on (a frozen install): nothing is kept
+        versions = f"{_KEPT_FORMAT} {__version__} numpy {np.__version__} scipy {scipy.__version__}"
+        code = _code_digest(__file__, _camera_module.__file__, versions)
+        if code is None:  # no source to key on (a frozen install): nothing is kept
             return None
+        h = hashlib.sha256(code)
         h.update(np.ascontiguousarray(self._track.times).tobytes())
         h.update(np.stack([c.camera_to_world for c in self._track.cameras]).tobytes())
         return Path(folder) / f"frame-{h.hexdigest()[:32]}.npz"
@@ -217,6 +231,8 @@ class Frame:
         path = self.states_file(folder)
         if path is None:
             return False
+        if self._kept.get("loaded") == path:  # a --watch run again: this object holds them already
+            return True
         try:
             with np.load(io.BytesIO(path.read_bytes()), allow_pickle=False) as z:
                 a = {k: z[k] for k in z.files}
@@ -247,6 +263,7 @@ class Frame:
         for t, sd, c, k in zip(mt.tolist(), ms.tolist(), mc.tolist(), range(len(mt))):
             self._maps.setdefault(ctxs[c], {}).setdefault((t, sd), rows[k])
         self._kept["count"] = self._kept_count()
+        self._kept["loaded"] = path
         return True
 
     def _kept_count(self) -> int:
@@ -259,8 +276,10 @@ class Frame:
         from ..core.arrays import write_npz
         from ..core.files import replacing
 
+        if self._kept_count() == self._kept.get("count", 0):  # nothing added since they were loaded
+            return False
         path = self.states_file(folder)
-        if path is None or self._kept_count() == self._kept.get("count", 0):
+        if path is None:
             return False
         at = [(k, v) for k, v in self._states.items() if k[0] == "at"]
         index = {id(v): j for j, (_, v) in enumerate(at)}
