@@ -67,14 +67,15 @@ def add_stage_metrics(p: argparse.ArgumentParser, *, default: str) -> None:
     p.add_argument("--up-axis", choices=("Y", "Z"), help=f"the scene's up axis, USD upAxis (default: {default})")
 
 
-def add_depth_tolerance(p: argparse.ArgumentParser) -> None:
-    """``--depth-tolerance WORLD``: how far behind the stage's meshes a line may lie and stay drawn."""
+def add_depth_tolerance(p: argparse.ArgumentParser, *, default: str = "2 voxel edges of the motion cache") -> None:
+    """``--depth-tolerance WORLD``: how far behind the stage's meshes a line may lie and stay drawn
+    (``default`` says what it is when not given)."""
     p.add_argument(
         "--depth-tolerance",
         type=float,
         metavar="WORLD",
         help="with --occlude and --stage: a line less than this (world units) behind the meshes' visible "
-        "surface is not hidden by them (default: 2 voxel edges of the motion cache; render: --occlusion-margin)",
+        f"surface is not hidden by them (default: {default})",
     )
 
 

@@ -75,7 +75,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="with --occlude: hide the parts of strokes behind this USD stage's meshes (their z-buffer at "
         "each frame, seen by the result's camera; default: the stage the result was advected with)",
     )
-    add_depth_tolerance(p)
+    add_depth_tolerance(p, default="--occlusion-margin voxel edges of the motion cache, 2")
     p.add_argument(
         "--occlusion-margin",
         type=float,
