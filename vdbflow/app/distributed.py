@@ -232,11 +232,7 @@ def scene_inputs(scene, prims=None, camera_relative: str | None = None):
     """``(MeshMotion, CameraPath or None)`` of a USD scene file, read once per process (see :func:`export_chunk`)."""
     scene = os.path.abspath(os.fspath(scene))
     prims_t = tuple(prims) if prims is not None else None
-    try:
-        mtime = os.stat(scene).st_mtime_ns
-    except OSError:  # not there: open_stage says so, naming it
-        return _stage_inputs.__wrapped__(scene, 0, prims_t, camera_relative)
-    return _stage_inputs(scene, mtime, prims_t, camera_relative)
+    return _stage_inputs(scene, os.stat(scene).st_mtime_ns, prims_t, camera_relative)
 
 
 def export_chunk(scene: str, out: str, frames: list, prims, camera_relative, options: dict) -> dict:

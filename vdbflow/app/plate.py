@@ -19,6 +19,7 @@ Every file is written to a temporary name and renamed.
 
 from __future__ import annotations
 
+import functools
 import html
 import os
 from pathlib import Path
@@ -44,16 +45,25 @@ BACKGROUND = (0.25, 0.25, 0.25)
 
 def stage_meshes(stage):
     """The :class:`~vdbflow.export.motion.MeshMotion` of every mesh of ``stage`` (a path or a
-    ``Usd.Stage``): a path's read once per process and version of the file
-    (:func:`vdbflow.app.distributed.scene_inputs`), so the plate, the view's plates and the
-    occluders of one run share one read."""
-    if isinstance(stage, (str, os.PathLike)):
-        from .distributed import scene_inputs
-
-        return scene_inputs(stage, prims=["/*"])[0]
+    ``Usd.Stage``): a path's read once per process and version of the file (its modification time
+    and size), so the plate, the view's plates and the occluders of one run share one read."""
     from ..adapters.usd.stage import stage_motion
 
-    return stage_motion(stage, prims=["/*"])
+    if not isinstance(stage, (str, os.PathLike)):
+        return stage_motion(stage, prims=["/*"])
+    path = os.path.abspath(os.fspath(stage))
+    try:
+        st = os.stat(path)
+    except OSError:  # not there: stage_motion says so, naming it
+        return stage_motion(path, prims=["/*"])
+    return _stage_meshes_of(path, st.st_mtime_ns, st.st_size)
+
+
+@functools.lru_cache(maxsize=2)
+def _stage_meshes_of(path: str, mtime_ns: int, size: int):
+    from ..adapters.usd.stage import stage_motion
+
+    return stage_motion(path, prims=["/*"])
 
 
 def stage_pose(motion, frame: float):
