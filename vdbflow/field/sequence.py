@@ -981,24 +981,14 @@ def advect_sequence(
 
     held = None  # the lazy window at the grid the interval starts in, at the leaves held
 
-    def lazy_fields(first: int, maps, h: float, span: float, maps_key=None):
+    def lazy_fields(first: int, rows, h: float, span: float, gain: float):
         """The lazy window's field tuples for one interval (its first grid's, and its second's
-        unless the field is held) at the leaves the points' stages can reach (see field.lazy)."""
+        unless the field is held) at the leaves the points' stages can reach (see field.lazy):
+        ``rows`` (M, 33) the frame's stage maps the reach is mapped by (None: the identity),
+        ``gain`` the largest stretch of a velocity into the integrator's state (:func:`_gains`)."""
         nonlocal held
         p = lazy.pos[first]
-        rows = None if maps is None else maps.reshape(-1, maps.shape[-1])
-        G = None if rows is None else [m[:12].reshape(3, 4) for m in rows]
-
-        def stretch():
-            if rows is None:  # the largest stretch of a velocity into the integrator's state
-                return float(np.linalg.norm(sp.to_index, 2))
-            # every row's 2-norm in one batched call (the same LAPACK routine per matrix)
-            return float(np.linalg.norm(rows[:, 12:21].reshape(-1, 3, 3) @ sp.to_index, 2, axis=(1, 2)).max())
-
-        if atlases is None or maps_key is None:
-            gain = stretch()
-        else:  # kept with the maps it is made of
-            gain = float(atlases.maps(("gain", *maps_key), lambda: np.array(stretch())))
+        G = None if rows is None else rows[:, :12].reshape(-1, 3, 4)
         geo = abs(span) * reach[0] + abs(h) * reach[1]
         r = radius[0]
         while True:
@@ -1035,6 +1025,25 @@ def advect_sequence(
             r = 1.25 * r_new
 
     radius = [0.0]
+    # the frame's stage maps of every interval, and of the end time (the inside flags), made at once
+    all_maps = end_map = None
+    key = (a0, a1, sps, order, len(plan))  # the plan's (the sequence's times are the memo's)
+    if n and fr is not None:
+
+        def make_maps():
+            return _plan_maps(fr, tr, a0, plan, sps, order)
+
+        # the frame's maps are the drawing's too: an AtlasMemo keeps them with the fields
+        all_maps = make_maps() if atlases is None else atlases.maps(("maps", *key), make_maps)
+        a_end, b_end = plan[-1][:2]
+        end_map = stage_maps(fr, tr, a0, [b_end], [-1 if b_end > a_end else 1])
+    gains = None
+    if lazy is not None and n:
+
+        def make_gains():
+            return _gains(all_maps, end_map, sp.to_index, len(plan))
+
+        gains = make_gains() if atlases is None else atlases.maps(("gains", *key), make_gains)
     tab = TABLEAUX[order]
     reach = (sum(abs(x) for x in tab.b), max((sum(abs(x) for x in row) for row in tab.a), default=0.0))
     try:
@@ -1060,23 +1069,14 @@ def advect_sequence(
         for n_int, (a, b, k) in enumerate(plan):
             first, second = (k + 1, k) if backward else (k, k + 1)
             h = (b - a) / sps
-            if not n or fr is None:
-                maps = None
-            elif atlases is not None:  # the frame's maps are the drawing's too: kept with the fields
-                maps = atlases.maps(
-                    (a0, a, h, sps, order), lambda a=a, h=h: _interval_maps(fr, tr, a0, a, h, sps, order)
-                )
-            else:
-                maps = _interval_maps(fr, tr, a0, a, h, sps, order)
+            maps = None if all_maps is None else all_maps[n_int]
             if lazy is not None:
                 fa = fb = None
                 if n:
                     reach_maps = None if maps is None else maps.reshape(-1, maps.shape[-1])
                     if maps is not None and n_int == len(plan) - 1:  # and the end time's (the inside flags)
-                        end = stage_maps(fr, tr, a0, [b], [-1 if b > a else 1])
-                        reach_maps = np.concatenate([reach_maps, end])
-                    last = n_int == len(plan) - 1
-                    fa, fb = lazy_fields(first, reach_maps, h, b - a, None if maps is None else (a0, a, b, h, last))
+                        reach_maps = np.concatenate([reach_maps, end_map])
+                    fa, fb = lazy_fields(first, reach_maps, h, b - a, float(gains[n_int]))
                     if backward and hold < 0:
                         fa, fb = fb, fa
             elif hold >= 0:  # the grid at the interval's start, as a static field
@@ -1110,7 +1110,7 @@ def advect_sequence(
                     if fr is None:
                         inside_kernel((fa, fb), xyz_is, alpha, code, sp, inside[S])
                     else:  # the frame state at the end time -> index positions
-                        G = stage_maps(fr, tr, a0, [b], [-1 if b > a else 1])[0, :12].reshape(3, 4)
+                        G = end_map[0, :12].reshape(3, 4)
                         inside_kernel(
                             (fa, fb), np.ascontiguousarray(xyz_is @ G[:, :3].T + G[:, 3]), alpha, code, sp, inside[S]
                         )
@@ -1136,13 +1136,34 @@ def advect_sequence(
     return Trajectory(times=times, xyz_ws=traj, inside=inside)
 
 
-def _interval_maps(fr: Frame, tr: Transform, t_ref: float, a: float, h: float, steps: int, order: int):
-    """Stage maps (steps, order, 33) of one substep interval; derivatives at a stage on a step's
-    end are taken from inside the step."""
+def _plan_maps(fr: Frame, tr: Transform, t_ref: float, plan: list, steps: int, order: int) -> np.ndarray:
+    """Stage maps (P, steps, order, 33) of the ``P`` intervals of ``plan`` (``(a, b, k)``, see
+    :func:`step_plan`), ``steps`` RK steps of ``h = (b - a) / steps`` each; derivatives at a stage on
+    a step's end are taken from inside the step.  One call of
+    :func:`~vdbflow.field.frames.stage_maps` for them all (each interval's times as it alone would
+    give them)."""
     c = np.asarray(TABLEAUX[order].c, dtype=np.float64)
-    t = a + h * (np.arange(steps)[:, None] + c[None, :])
-    fwd = 1 if h > 0 else -1
+    ab = np.array([(a, b) for a, b, _k in plan], np.float64).reshape(-1, 2)
+    check_allocation(len(ab) * steps * len(c) * 33 * 8 * 3, f"the frame's maps of {len(ab)} substep intervals")
+    a = ab[:, 0, None, None]
+    h = (ab[:, 1] - ab[:, 0])[:, None, None] / steps
+    t = a + h * (np.arange(steps)[None, :, None] + c[None, None, :])
+    fwd = np.where(h > 0, 1, -1)
     sides = np.where(c == 0.0, fwd, np.where(c == 1.0, -fwd, 0))
     return np.ascontiguousarray(
-        stage_maps(fr, tr, t_ref, t.ravel(), np.broadcast_to(sides, t.shape).ravel()).reshape(steps, order, -1)
+        stage_maps(fr, tr, t_ref, t.ravel(), np.broadcast_to(sides, t.shape).ravel()).reshape(len(ab), steps, order, -1)
     )
+
+
+def _gains(maps, end: np.ndarray | None, to_index: np.ndarray, count: int) -> np.ndarray:
+    """(P,): per interval the largest stretch of a velocity into the integrator's state, the
+    spectral norm of ``G_l^-1 A^-1`` over the interval's stage maps ``maps`` (P, steps, order, 33),
+    and for the last interval those and the end time's ``end`` (1, 33) as well (None: the
+    identity's for every interval).  One batched call (the same LAPACK routine per matrix)."""
+    if maps is None:
+        return np.full(count, float(np.linalg.norm(to_index, 2)))
+    rows = np.concatenate([maps.reshape(-1, maps.shape[-1]), end])[:, 12:21].reshape(-1, 3, 3)
+    norms = np.linalg.norm(rows @ to_index, 2, axis=(1, 2))
+    per = norms[:-1].reshape(count, -1).max(axis=1)
+    per[-1] = max(per[-1], norms[-1])
+    return per
