@@ -143,24 +143,35 @@ def test_occluder_hides_what_is_behind_the_field():
     assert names.count("behind") == 1 and len(next(it for it in items if it.name == "behind").polylines) == 2
 
 
-def test_the_export_s_halo_hides_nothing():
-    """An exported grid's halo (``vdbflow_dilation`` 6-neighbour shells) is air: occlusion tests the
-    character's voxels, the active set eroded as many times -- a box comes back exactly, across leaves."""
+def _haloed_box(k: int = 3):
+    """``(core, grown, field)``: a box of voxels (index space), the box grown by ``k`` 6-neighbour
+    shells, and the grown box as an export writes it (0.25 units; ``vdbflow_dilation`` = ``k``)."""
     from vdbflow.core.grid import SparseGrid
     from vdbflow.core.transform import Transform
-    from vdbflow.draw.lift import ActiveSet, occluded, occluding_voxels
 
     core = np.stack(np.meshgrid(np.arange(-5, 13), np.arange(-9, 10), np.arange(-1, 2), indexing="ij"), axis=-1)
     core = core.reshape(-1, 3)
-    k = 3
     lo, hi = core.min(axis=0), core.max(axis=0)
     span = np.stack(np.meshgrid(*(np.arange(a - k, b + k + 1) for a, b in zip(lo, hi)), indexing="ij"), axis=-1)
     span = span.reshape(-1, 3)
     out = np.maximum(lo - span, 0) + np.maximum(span - hi, 0)  # 6-neighbour (Manhattan) distance to the box
     grown = span[out.sum(axis=1) <= k]
-    tr = Transform.uniform(0.25)
     vals = np.zeros((len(grown), 3), np.float32)
-    field = SparseGrid.from_coords(grown, vals, transform=tr, metadata={"vdbflow_dilation": k})
+    return (
+        core,
+        grown,
+        SparseGrid.from_coords(grown, vals, transform=Transform.uniform(0.25), metadata={"vdbflow_dilation": k}),
+    )
+
+
+def test_the_export_s_halo_hides_nothing():
+    """An exported grid's halo (``vdbflow_dilation`` 6-neighbour shells) is air: occlusion tests the
+    character's voxels, the active set eroded as many times -- a box comes back exactly, across leaves."""
+    from vdbflow.core.grid import SparseGrid
+    from vdbflow.draw.lift import ActiveSet, occluded, occluding_voxels
+
+    core, grown, field = _haloed_box()
+    tr, vals, hi = field.transform, np.zeros((len(grown), 3), np.float32), core.max(axis=0)
     kept = occluding_voxels(field)
     assert kept.contains(core).all() and kept._masks.sum() == len(core)  # exactly the box
     # a point in the air beside the box (in its halo), at the box's depth: hidden by the halo before
@@ -171,6 +182,35 @@ def test_the_export_s_halo_hides_nothing():
     assert occluded(field, CAM, behind, margin_voxels=0.5)[0]
     plain = SparseGrid.from_coords(grown, vals, transform=tr)  # no record of a halo: used as it is
     assert occluding_voxels(plain)._masks.sum() == len(grown)
+
+
+def test_the_halo_is_eroded_once_per_grid(monkeypatch):
+    """A frame's display lists (its PNG, the preview's thumbnail) and the frames drawn at one substep
+    test the same grid: its halo is eroded once while it lives, and what is hidden is unchanged."""
+    import gc
+
+    from vdbflow.draw import lift
+
+    calls = []
+    eroded = lift._eroded
+    monkeypatch.setattr(lift, "_eroded", lambda g, n: calls.append(n) or eroded(g, n))
+    _, _, field = _haloed_box()
+    behind = Stroke(np.array([[-6.0, 0.3, -3], [8.0, 0.3, -3]]), degree=1, style=RED, name="behind")
+    lists = [display_list([behind], CAM, W, H, per_span=100, occluder=field) for _ in range(3)]
+    assert calls == [3]  # one erosion for three lists
+    assert lift.occluding_voxels(field) is lift.occluding_voxels(field)
+    fresh = display_list([behind], CAM, W, H, per_span=100, occluder=lift.ActiveSet(eroded(field, 3)))
+    halo = display_list([behind], CAM, W, H, per_span=100, occluder=lift.ActiveSet(field))
+    for items in lists:  # as the grid's own erosion hides: the middle of the line behind the box
+        assert _lengths(items) == _lengths(fresh) and len(_lengths(items)) == 2
+        assert sum(_lengths(items)) > sum(_lengths(halo)) + 10  # (not as its halo would)
+    _, _, other = _haloed_box()  # an equal grid that is another object: its own erosion
+    display_list([behind], CAM, W, H, per_span=100, occluder=other)
+    assert calls == [3, 3]
+    n = len(lift._ERODED)
+    del field, other
+    gc.collect()
+    assert len(lift._ERODED) == n - 2  # not kept beyond its grid
 
 
 def test_perspective_widths():

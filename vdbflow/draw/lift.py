@@ -55,7 +55,9 @@ from __future__ import annotations
 import dataclasses
 import math
 import os
+import threading
 import warnings
+import weakref
 from dataclasses import dataclass
 from typing import Any, Mapping
 
@@ -359,6 +361,9 @@ def occluding_voxels(grid: SparseGrid) -> ActiveSet:
     only fills gaps narrower than the halo).  A grid without that record (another exporter's) is
     used as it is.
 
+    The erosion is done once per grid (the set is kept while ``grid`` lives: a frame's previews and
+    every frame drawn at the same substep ask for it again).
+
     Returns
     -------
     ActiveSet
@@ -370,7 +375,18 @@ def occluding_voxels(grid: SparseGrid) -> ActiveSet:
         n = 0
     if n <= 0 or not len(grid.leaf_origins) and not len(grid.tile_origins):
         return ActiveSet(grid)
-    return ActiveSet(_eroded(grid.expand_tiles(), n))
+    with _ERODED_LOCK:
+        got = _ERODED.get(grid)
+    if got is None:
+        got = ActiveSet(_eroded(grid.expand_tiles(), n))  # holds a new grid, not ``grid``: weakly kept
+        with _ERODED_LOCK:
+            got = _ERODED.setdefault(grid, got)
+    return got
+
+
+#: :func:`occluding_voxels`' eroded sets, by grid (SparseGrid compares by identity), while it lives
+_ERODED: "weakref.WeakKeyDictionary[SparseGrid, ActiveSet]" = weakref.WeakKeyDictionary()
+_ERODED_LOCK = threading.Lock()
 
 
 _FACES = ((0, 1), (0, -1), (1, 1), (1, -1), (2, 1), (2, -1))
