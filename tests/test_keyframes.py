@@ -302,6 +302,21 @@ GRADIENTS = """<svg xmlns="http://www.w3.org/2000/svg" xmlns:xlink="http://www.w
 """
 
 
+def test_a_gradient_drawing_is_parsed_as_xml_once(tmp_path, monkeypatch):
+    """The nested-<svg> check and the paint servers take one ElementTree parse of the key file
+    (svgelements' own passes aside); the strokes read are those of the gradient test below."""
+    import xml.etree.ElementTree as ET
+
+    p = tmp_path / "g.svg"
+    p.write_text(GRADIENTS)
+    calls = []
+    parse = ET.parse
+    monkeypatch.setattr(ET, "parse", lambda source, *a, **kw: calls.append(str(source)) or parse(source, *a, **kw))
+    s = by_name(load_keyframe(p))
+    assert calls == [str(p)]
+    assert {"user", "turned", "box", "solid"} <= set(s) and s["user"].style.color_profile is not None
+
+
 def test_gradient_strokes_become_colour_along_the_curve(tmp_path):
     p = tmp_path / "g.svg"
     p.write_text(GRADIENTS)

@@ -375,15 +375,21 @@ def _paint_ref(el) -> str | None:
     return m.group(1) if m else None
 
 
-def _svg_ids(p: str) -> dict:
-    """The elements of the file with an id, by id (the paint servers' source): the first of each id,
-    a gradient before any other element (ids should be unique; drawings do repeat them)."""
+def _xml_root(p: str):
+    """``(root element, None)`` of the file parsed as XML, once for :func:`_nested_svg` and
+    :func:`_svg_ids`; ``(None, the error)`` when it is not XML (svgelements then says so)."""
     import xml.etree.ElementTree as ET
 
     try:
-        root = ET.parse(p).getroot()
-    except ET.ParseError as exc:
-        raise StrokeError(f"{p}: not a readable SVG file ({exc})") from None
+        return ET.parse(p).getroot(), None
+    except (ET.ParseError, ValueError) as exc:
+        return None, exc
+
+
+def _svg_ids(root) -> dict:
+    """The elements under the file's XML ``root`` (:func:`_xml_root`) with an id, by id (the paint
+    servers' source): the first of each id, a gradient before any other element (ids should be
+    unique; drawings do repeat them)."""
     out: dict = {}
     for e in root.iter():
         k = e.get("id")
@@ -392,15 +398,12 @@ def _svg_ids(p: str) -> dict:
     return out
 
 
-def _nested_svg(p: str) -> str | None:
-    """The id ('' without one) of the first shown ``<svg>`` element inside the root -- not inside an
-    element with ``display: none`` or one whose content is drawn only by reference (``<defs>``,
-    ``<symbol>``, ...) -- None when there is none (or the file is not XML: svgelements then says so)."""
-    import xml.etree.ElementTree as ET
-
-    try:
-        root = ET.parse(p).getroot()
-    except (ET.ParseError, ValueError):
+def _nested_svg(root) -> str | None:
+    """The id ('' without one) of the first shown ``<svg>`` element inside ``root`` (the file's,
+    :func:`_xml_root`) -- not inside an element with ``display: none`` or one whose content is drawn
+    only by reference (``<defs>``, ``<symbol>``, ...) -- None when there is none (or ``root`` is None:
+    the file is not XML, svgelements then says so)."""
+    if root is None:
         return None
     stack = [iter(root)]
     while stack:  # depth first, not into what is never drawn where it is (its content is not read)
@@ -662,7 +665,8 @@ def read_svg(path, *, strict: bool = False) -> KeyFrame:
             f"{p}: the drawing holds about {npts:,} points, more than the {MAX_POINTS:,} a key "
             "frame may have (simplify the drawing)"
         )
-    nested = _nested_svg(p)  # before svgelements, which takes a zero-size one for the root
+    root, not_xml = _xml_root(p)  # parsed once: for nested <svg> elements and the paint servers
+    nested = _nested_svg(root)  # before svgelements, which takes a zero-size one for the root
     if nested is not None:
         raise StrokeError(
             f"{p}: a nested <svg> element{'' if not nested else f' {nested!r}'} is not read (its viewport "
@@ -717,7 +721,9 @@ def read_svg(path, *, strict: bool = False) -> KeyFrame:
         rw = el.stroke_width
         if _paint_ref(el) is not None or not (rw is not None and rw > 0) or "vector-effect" in el.values:
             if plain is None:
-                plain, ids = list(SVG.parse(p, reify=False).elements()), _svg_ids(p)
+                if root is None:  # (svgelements read what ElementTree did not)
+                    raise StrokeError(f"{p}: not a readable SVG file ({not_xml})")
+                plain, ids = list(SVG.parse(p, reify=False).elements()), _svg_ids(root)
             twin = plain[index] if index < len(plain) else None
             if twin is None or type(twin) is not type(el) or twin.id != el.id:  # pragma: no cover - svgelements' order
                 raise StrokeError(f"{p}: element {base!r}: cannot find its own transform")
