@@ -210,9 +210,8 @@ def _bench(a) -> None:
         print(f"watch run {i + 1}: {t:.2f} s: advect {ta:.2f} s, the PNG frames' render {tr:.2f} s{after}")
     from vdbflow.io.result import load_result
 
-    last_cold = load_result(work / f"cold{a.rounds - 1}.npz")
     watched = load_result(work / "watch.npz")
-    same = np.array_equal(last_cold.xyz_ws, watched.xyz_ws) and np.array_equal(last_cold.inside, watched.inside)
+    same = _same_result(watched, load_result(work / f"cold{a.rounds - 1}.npz"))
     print(f"the last re-run's trajectories equal the cold run's of the same drawing bit for bit: {same}")
     print(f"its PNG frames' pixels equal render_frames' at libpng's default level: {_same_frames(work, watched)}")
     print(
@@ -249,8 +248,7 @@ def _second_process(a, work: pathlib.Path, px: np.ndarray, cold: list) -> None:
         print(
             f"second process {r + 1} (a changed drawing): {wall:.2f} s, CPU {cpu:.2f} s; {out.stdout.strip().splitlines()[-1]}"
         )
-        x, y = load_result(work / f"second{r}.npz"), load_result(work / f"cold{r}.npz")
-        same = same and np.array_equal(x.xyz_ws, y.xyz_ws) and np.array_equal(x.inside, y.inside)
+        same = same and _same_result(load_result(work / f"second{r}.npz"), load_result(work / f"cold{r}.npz"))
     _, bare, bare_cpu = _timed(lambda: _vdbflow("--version", cwd=work, capture_output=True))
     env = _env()
     floor = [
@@ -312,8 +310,7 @@ def _demo_case(a) -> None:
     print(f"first process (a changed drawing; builds the history index): {first:.1f} s, CPU {first_cpu:.1f} s; "
           f"{out.stdout.strip().splitlines()[-1]}")  # fmt: skip
     out, second, second_cpu = run(key, "second.npz")
-    x, y = load_result(work / "second.npz"), load_result(work / "cold.npz")
-    same = np.array_equal(x.xyz_ws, y.xyz_ws) and np.array_equal(x.inside, y.inside)
+    same = _same_result(load_result(work / "second.npz"), load_result(work / "cold.npz"))
     size = sum(f.stat().st_size for f in (cache / ".vdbflow-history").rglob("*") if f.is_file())
     print(f"second process (the key frame's drawing again): {second:.1f} s, CPU {second_cpu:.1f} s; "
           f"{out.stdout.strip().splitlines()[-1]}")  # fmt: skip
@@ -380,18 +377,26 @@ def _demo_watch(a, work: pathlib.Path, cmd: list, key: pathlib.Path, moved: path
             time.sleep(0.5)
             drawn.write_text((moved if n % 2 else key).read_text())  # a changed drawing, saved in place
     proc.wait(timeout=300)
-    x, y = load_result(work / "watch.npz"), load_result(work / "cold.npz")
-    same = np.array_equal(x.xyz_ws, y.xyz_ws) and np.array_equal(x.inside, y.inside)
-    fields = ("counts", "degrees", "points", "weights", "knots")
-    same_curves = (x.curves is None) == (y.curves is None) and (x.curves is None or all(
-        np.array_equal(getattr(x.curves, f), getattr(y.curves, f)) for f in fields))  # fmt: skip
+    same = _same_result(load_result(work / "watch.npz"), load_result(work / "cold.npz"), curves=True)
     re_runs = [r[0] for r in rows[1:]]
     print(
         f"median watch re-run {np.median(re_runs):.2f} s (max {max(re_runs):.2f} s; goal <= 1 s: "
         f"{'met' if max(re_runs) <= 1.0 else 'not met'}); the last re-run's result equals the cold run's bit for bit: "
-        f"{same and same_curves}; peak RSS {rows[-1][3]:.2f} GB; load average {os.getloadavg()[0]:.1f} on "
+        f"{same}; peak RSS {rows[-1][3]:.2f} GB; load average {os.getloadavg()[0]:.1f} on "
         f"{os.cpu_count()} cores"
     )
+
+
+def _same_result(x, y, *, curves: bool = False) -> bool:
+    """Whether two results' trajectories (and whether inside the field) are equal bit for bit, and,
+    with ``curves``, their refit curves too."""
+    same = np.array_equal(x.xyz_ws, y.xyz_ws) and np.array_equal(x.inside, y.inside)
+    if not (same and curves):
+        return same
+    if x.curves is None or y.curves is None:
+        return x.curves is None and y.curves is None
+    fields = ("counts", "degrees", "points", "weights", "knots")
+    return all(np.array_equal(getattr(x.curves, f), getattr(y.curves, f)) for f in fields)
 
 
 def _same_frames(work: pathlib.Path, res) -> bool:
