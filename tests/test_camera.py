@@ -265,6 +265,31 @@ def test_a_memo_folder_keeps_the_most_recently_used_cameras(tmp_path, monkeypatc
     assert read_usd_camera(stage, "/cam", times=[3 / 24], memo_dir=memo).at(3 / 24).position[0] == 8.0
 
 
+def test_a_memo_folder_prunes_its_cameras_only(tmp_path, monkeypatch):
+    """The folder also keeps camera frames' states (``frame-<digest>.npz``, Frame.save_states): the
+    cameras' bound neither counts nor removes them, however old they are."""
+    import os
+
+    from vdbflow.adapters.usd import camera
+
+    monkeypatch.setattr(camera, "MEMO_FILES", 2)
+    memo = tmp_path / "memo"
+    memo.mkdir()
+    states = [memo / f"frame-{k:032x}.npz" for k in range(3)]
+    for k, f in enumerate(states):
+        f.write_bytes(b"a frame's states")
+        os.utime(f, (1e8 + k, 1e8 + k))  # older than every camera
+    stage = _animated_camera(tmp_path / "shot.usda")
+    names = []
+    for k, t in enumerate((1, 2, 3)):
+        before = {f.name for f in memo.glob("*")}
+        read_usd_camera(stage, "/cam", times=[t / 24], memo_dir=memo)
+        (new,) = {f.name for f in memo.glob("*")} - before
+        os.utime(memo / new, (1e9 + k, 1e9 + k))
+        names.append(new)
+    assert sorted(f.name for f in memo.iterdir()) == sorted([*names[1:], *(f.name for f in states)])
+
+
 def test_a_kept_camera_is_read_without_pxr(tmp_path):
     import subprocess
     import sys

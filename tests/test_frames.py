@@ -204,6 +204,32 @@ def test_a_track_frames_states_kept_for_the_next_process_are_its_own_bit_for_bit
     assert Frame.from_callable(lambda t: np.eye(4)).states_file(tmp_path) is None
 
 
+def test_a_folder_keeps_the_states_of_the_tracks_last_used_and_not_its_cameras(tmp_path, monkeypatch):
+    """The folder (``CACHE/.vdbflow-cameras``) also holds the camera memo's files: the states files
+    are bounded among themselves (loading one is a use), and a camera file is neither counted nor
+    removed."""
+    import os
+
+    from vdbflow.core.camera import CameraTrack
+    from vdbflow.field import frames
+
+    monkeypatch.setattr(frames, "_KEPT_FILES", 2)
+    camera_file = tmp_path / ("0123456789abcdef" * 2 + ".npz")  # a kept camera's name
+    camera_file.write_bytes(b"the camera memo's")
+    os.utime(camera_file, (1e9, 1e9))  # older than any states file
+    base = track()
+    made = [Frame.from_track(CameraTrack(base.times + 0.01 * k, base.cameras)) for k in range(3)]
+    names = [fr.states_file(tmp_path) for fr in made]
+    for k, fr in enumerate(made[:2]):
+        fr.matrix(0.3)
+        assert fr.save_states(tmp_path)
+        os.utime(names[k], (1e9 + 1 + k, 1e9 + 1 + k))
+    assert Frame.from_track(CameraTrack(base.times, base.cameras)).load_states(tmp_path)  # track 0 used again
+    made[2].matrix(0.3)
+    assert made[2].save_states(tmp_path)
+    assert sorted(tmp_path.iterdir()) == sorted([camera_file, names[0], names[2]])  # track 1 went
+
+
 def test_kept_states_hold_the_newest_stage_map_contexts_only(tmp_path):
     from vdbflow.field import frames
     from vdbflow.field.frames import stage_maps

@@ -5,12 +5,14 @@ temporary name and renamed would stay private to its owner (another account or a
 open a manifest or a scene). :func:`publish` gives the temporary file the mode ``open()`` would have
 given it (``0o666 & ~umask``) just before it is renamed into place; :func:`replacing` (and
 :func:`write_text` on it) is the way every output is written.  :func:`least_recently_used` is what a
-bounded store of kept files (the history-window store, the camera memo) removes first.
+bounded store of kept files (the history-window store, the camera memo) removes first;
+:func:`prune_files` removes it from a folder's files of one kind (several kinds may share a folder).
 """
 
 from __future__ import annotations
 
 import os
+import re
 import tempfile
 import threading
 from contextlib import contextmanager
@@ -98,3 +100,26 @@ def least_recently_used(entries, *, max_count: int | None = None, max_bytes: int
         out.append(path)
         count, total = count - 1, total - size
     return out
+
+
+def prune_files(folder, name_pattern: str, *, max_count: int, keep=None) -> None:
+    """Keep the ``max_count`` most recently used (modified) files of ``folder`` whose names match
+    ``name_pattern`` (a regular expression, matched whole) and never ``keep``; other files of the
+    folder are not counted and not removed (:func:`least_recently_used` picks what goes)."""
+    pattern = re.compile(name_pattern)
+    try:
+        listed = list(Path(folder).iterdir())
+    except OSError:  # no folder (or not readable): nothing to prune
+        return
+    files = []
+    for f in listed:
+        if pattern.fullmatch(f.name):
+            try:
+                files.append((f.stat().st_mtime, 0, f))
+            except OSError:
+                pass
+    for f in least_recently_used(files, max_count=max_count, keep=None if keep is None else Path(keep)):
+        try:
+            f.unlink()
+        except OSError:
+            pass

@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import functools
 import math
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -51,6 +52,11 @@ _STATES = 65536
 _KEPT_FORMAT = 1
 #: the stage maps of at most this many (transform, reference time) pairs are kept, the newest
 _KEPT_CONTEXTS = 8
+#: the most track frames' states a folder keeps (the least recently used go first; the folder's
+#: other files, ``vdbflow advect``'s kept cameras, are the camera memo's own and not counted)
+_KEPT_FILES = 32
+#: the names of the states files (:meth:`Frame.states_file`)
+_KEPT_NAME = r"frame-[0-9a-f]{32}\.npz"
 
 
 def _checked(m, what: str, t: float) -> np.ndarray:
@@ -264,6 +270,10 @@ class Frame:
             self._maps.setdefault(ctxs[c], {}).setdefault((t, sd), rows[k])
         self._kept["count"] = self._kept_count()
         self._kept["loaded"] = path
+        try:
+            os.utime(path)  # recently used (save_states prunes the least recently used)
+        except OSError:
+            pass
         return True
 
     def _kept_count(self) -> int:
@@ -272,9 +282,10 @@ class Frame:
     def save_states(self, folder) -> bool:
         """Keep this track frame's states and stage maps in ``folder`` for a later process
         (:meth:`load_states`), written whole or not at all; nothing when none were added since they
-        were loaded.  False when nothing was written (also on a read-only or full disk)."""
+        were loaded.  False when nothing was written (also on a read-only or full disk).  The folder
+        keeps the states of the :data:`_KEPT_FILES` tracks last used (saved or loaded)."""
         from ..core.arrays import write_npz
-        from ..core.files import replacing
+        from ..core.files import prune_files, replacing
 
         if self._kept_count() == self._kept.get("count", 0):  # nothing added since they were loaded
             return False
@@ -307,6 +318,7 @@ class Frame:
                 write_npz(tmp, arrays)
         except OSError:
             return False
+        prune_files(path.parent, _KEPT_NAME, max_count=_KEPT_FILES, keep=path)
         self._kept["count"] = self._kept_count()
         return True
 

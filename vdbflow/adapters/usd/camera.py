@@ -207,21 +207,16 @@ class _CameraMemo:
             pass
 
 
-def _prune_memo(folder) -> None:
-    """Keep the :data:`MEMO_FILES` most recently used cameras of ``folder``."""
-    from ...core.files import least_recently_used
+#: the names of a memo folder's cameras (:func:`_memo_key`); the folder holds other files too (a
+#: camera frame's kept states, :meth:`vdbflow.field.frames.Frame.save_states`), never counted or pruned here
+_MEMO_NAME = r"[0-9a-f]{32}\.npz"
 
-    files = []
-    for f in folder.glob("*.npz"):
-        try:
-            files.append((f.stat().st_mtime, 0, f))
-        except OSError:
-            pass
-    for f in least_recently_used(files, max_count=MEMO_FILES):
-        try:
-            f.unlink()
-        except OSError:
-            pass
+
+def _prune_memo(folder) -> None:
+    """Keep the :data:`MEMO_FILES` most recently used cameras of ``folder`` (its cameras only)."""
+    from ...core.files import prune_files
+
+    prune_files(folder, _MEMO_NAME, max_count=MEMO_FILES)
 
 
 def _local_to_world(xf, t: float, tcps: float) -> np.ndarray:
