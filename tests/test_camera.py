@@ -243,14 +243,11 @@ def test_a_camera_kept_in_a_memo_folder_is_the_one_read_until_a_layer_changes(tm
     assert _arrays_equal(read_usd_camera(stage, "/cam", times=times, memo_dir=memo), moved)
 
 
-def test_a_memo_folder_keeps_the_most_recently_used_cameras(tmp_path, monkeypatch):
+def _three_cameras_read(stage, memo) -> list:
+    """The names of the memo's files of three cameras read at frames 1, 2 and 3 (other times), each
+    last used after the one before (modification times 1e9 + 0, 1, 2)."""
     import os
 
-    from vdbflow.adapters.usd import camera
-
-    monkeypatch.setattr(camera, "MEMO_FILES", 2)
-    memo = tmp_path / "memo"
-    stage = _animated_camera(tmp_path / "shot.usda")
     names = []
     for k, t in enumerate((1, 2, 3)):
         before = {f.name for f in memo.glob("*")}
@@ -258,6 +255,16 @@ def test_a_memo_folder_keeps_the_most_recently_used_cameras(tmp_path, monkeypatc
         (new,) = {f.name for f in memo.glob("*")} - before
         os.utime(memo / new, (1e9 + k, 1e9 + k))  # distinct last uses, the newest read newest
         names.append(new)
+    return names
+
+
+def test_a_memo_folder_keeps_the_most_recently_used_cameras(tmp_path, monkeypatch):
+    from vdbflow.adapters.usd import camera
+
+    monkeypatch.setattr(camera, "MEMO_FILES", 2)
+    memo = tmp_path / "memo"
+    stage = _animated_camera(tmp_path / "shot.usda")
+    names = _three_cameras_read(stage, memo)
     # the first camera read went; no temporary file is left; the kept ones are plain .npz files
     assert sorted(f.name for f in memo.iterdir()) == sorted(names[1:])
     with np.load(memo / names[2], allow_pickle=False) as z:
@@ -280,13 +287,7 @@ def test_a_memo_folder_prunes_its_cameras_only(tmp_path, monkeypatch):
         f.write_bytes(b"a frame's states")
         os.utime(f, (1e8 + k, 1e8 + k))  # older than every camera
     stage = _animated_camera(tmp_path / "shot.usda")
-    names = []
-    for k, t in enumerate((1, 2, 3)):
-        before = {f.name for f in memo.glob("*")}
-        read_usd_camera(stage, "/cam", times=[t / 24], memo_dir=memo)
-        (new,) = {f.name for f in memo.glob("*")} - before
-        os.utime(memo / new, (1e9 + k, 1e9 + k))
-        names.append(new)
+    names = _three_cameras_read(stage, memo)
     assert sorted(f.name for f in memo.iterdir()) == sorted([*names[1:], *(f.name for f in states)])
 
 
