@@ -100,7 +100,8 @@ def test_a_disk_that_runs_short_during_the_build_drops_it_leaving_nothing(cache,
     monkeypatch.setattr(history.shutil, "disk_usage", usage)
     out, msg = _skipped(seq)
     assert out.history is None and _nothing_left(cache) and "leave" in msg and "kept free" in msg
-    assert 0 < len(writing) < len(seq)  # refused while building, before it had read every grid
+    assert len(calls) >= 2 and len(writing) < len(seq)  # refused while building, before it wrote every grid
+    assert len(writing) == len(calls) - 2  # each substep asked before it is written: the last one refused
 
 
 @pytest.mark.parametrize("how", ["argument", "environment"])
@@ -118,6 +119,58 @@ def test_an_index_over_its_cap_is_not_built(cache, monkeypatch, how):
         warnings.simplefilter("error", HistorySkippedWarning)
         monkeypatch.setenv("VDBFLOW_HISTORY_CAP", str(2 * need))
         assert MotionSequence.open(cache).with_history().history is not None
+
+
+def _tiled_cache(folder, tiles: int = 64):
+    """A cache whose grids also hold ``tiles`` active tiles of one leaf's size each (a dense part):
+    a few bytes each in its files, a whole leaf each in the index."""
+    import dataclasses
+
+    from vdbflow.io.vdb import read_grid, write_grids
+
+    uniform_cache(folder, step=(1, 0, 0))
+    origins = np.stack([np.full(tiles, 800), 8 * np.arange(tiles), np.zeros(tiles)], axis=1).astype(np.int32)
+    for path in MotionSequence.open(folder).sources:
+        g = read_grid(path)
+        sizes, values = np.full(tiles, 8, np.int32), np.tile(np.float32([2, 0, 0]), (tiles, 1))
+        write_grids(path, [dataclasses.replace(g, tile_origins=origins, tile_sizes=sizes, tile_values=values)])
+    return folder
+
+
+def test_an_index_over_its_cap_but_not_its_files_writes_nothing(tmp_path, monkeypatch):
+    """Files smaller than the index (active tiles, or compression) pass the cap by their size; the
+    first substep's bytes, known before they are written, do not: nothing is written, where each new
+    process wrote that substep and then gave up."""
+    cache = _tiled_cache(tmp_path / "cache")
+    need = _index_bytes(cache)
+    files = sum(os.stat(s).st_size for s in MotionSequence.open(cache).sources)
+    assert files < need // 4 and MotionSequence.open(cache).grid(0).tile_count == 64
+    writing = []
+    real_add = history.HistoryWriter.add
+    monkeypatch.setattr(history.HistoryWriter, "add", lambda self, g: writing.append(1) or real_add(self, g))
+    out, msg = _skipped(MotionSequence.open(cache), max_bytes=need // 2)
+    assert out.history is None and _nothing_left(cache) and "over its cap" in msg
+    assert writing == []
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", HistorySkippedWarning)
+        assert MotionSequence.open(cache).with_history(max_bytes=2 * need).history is not None
+    assert len(writing) == len(out)
+
+
+def test_a_substep_s_bytes_are_known_before_it_is_written(cache):
+    from vdbflow.io.history import HistoryWriter
+
+    seq = MotionSequence.open(cache)
+    writer = HistoryWriter(cache, "d" * 64)
+    try:
+        for k in range(len(seq)):
+            g = seq.grid(k)
+            before = writer.nbytes()
+            writer.add(g)
+            assert writer.nbytes() - before == HistoryWriter.bytes_for(g) > 0
+    finally:
+        writer.close()
+    assert _nothing_left(cache)
 
 
 def test_the_command_says_so_in_one_line_and_advects_as_without_an_index(cache):

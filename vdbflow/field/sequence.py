@@ -507,8 +507,8 @@ def _build_history(seq: "MotionSequence", *, max_bytes: int | None = None):
     """Write the cache's history index (every grid read once, the next one ahead); None when the
     cache's folder cannot take it, or when the index would be over its cap or leave the disk short
     (:func:`vdbflow.io.history.room_for`: asked before anything is written, with the files' sizes
-    as the index's least, and after each substep, with what it has written so far, scaled by the
-    files' sizes, for the rest): then one warning says so and nothing is left."""
+    as the index's least, and before each substep is written, with what it will have written then,
+    scaled by the files' sizes, for the rest): then one warning says so and nothing is left."""
     from ..io.history import HistorySkippedWarning, HistoryWriter, open_history, room_for
 
     digest = _history_key(seq.manifest)
@@ -540,13 +540,15 @@ def _build_history(seq: "MotionSequence", *, max_bytes: int | None = None):
     loader = _Loader(seq, list(range(len(seq))))
     try:
         for k in range(len(seq)):
-            writer.add(loader.get(k))
-            done = writer.nbytes()
+            g = loader.get(k).expand_tiles()  # (as add takes it)
+            step = writer.bytes_for(g)  # refused before it is written: an index over its cap writes nothing
+            done = writer.nbytes() + step
             more = int(done / sizes[: k + 1].sum() * ahead[k])
-            why = room_for(seq.cache_dir, done + more, more, cap=max_bytes)
+            why = room_for(seq.cache_dir, done + more, more + step, cap=max_bytes)
             if why is not None:
                 skip(why)
                 return None  # (the writer's folder removed below)
+            writer.add(g)
         writer.commit(
             {
                 "times": [float(t) for t in seq.times],

@@ -27,8 +27,8 @@ digests, and the temporary folders of builds killed more than a day before); it 
 of the cache's leaves uncompressed (about four times the ``.vdb`` files
 of a blosc-compressed cache).
 
-The disk it takes is bounded too (:func:`room_for`, asked by the build before it writes and after
-every substep it writes): an index is not built when it would be larger than its cap
+The disk it takes is bounded too (:func:`room_for`, asked by the build before it starts and before
+each substep it writes, :meth:`HistoryWriter.bytes_for`): an index is not built when it would be larger than its cap
 (:data:`MAX_BYTES`, ``VDBFLOW_HISTORY_CAP``) or leave its disk with less free than
 :data:`RESERVE_BYTES` and :data:`RESERVE_FRACTION` of the disk; the build then says so in one
 :class:`HistorySkippedWarning` and the history window is merged whole from the files, as without one.
@@ -269,6 +269,13 @@ class HistoryWriter:
     def nbytes(self) -> int:
         """The bytes written into the index so far."""
         return sum(fh.tell() for fh in self.files.values())
+
+    @staticmethod
+    def bytes_for(grid) -> int:
+        """The bytes :meth:`add` writes for ``grid``, known before it writes them (pass the grid
+        with its tiles expanded, as :meth:`add` then takes it, to expand them once)."""
+        g = grid.expand_tiles()
+        return len(g.leaf_origins) * (8 + 3 * 4) + g.leaf_values.nbytes + g.leaf_masks.nbytes
 
     def add(self, grid) -> None:
         """The next substep's grid (a :class:`vdbflow.core.grid.SparseGrid` on the canonical
