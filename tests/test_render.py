@@ -453,3 +453,38 @@ def test_a_one_point_piece_beside_a_varying_one_is_drawn_as_a_dot_of_its_width(c
     cover = img[40:61, 140:161, 3] > 0.5
     assert cover.sum() == pytest.approx(math.pi * 16, rel=0.15)  # a disc of its width (8 px)
     assert img[50, 30, 3] > 0.9 and img[50, 125, 3] == 0  # the line as before, nothing between
+
+
+def _point_by_point(skia, polys, close):
+    ref = skia.Path()
+    for p in polys:
+        ref.moveTo(float(p[0, 0]), float(p[0, 1]))
+        for x, y in p[1:]:
+            ref.lineTo(float(x), float(y))
+        if close:
+            ref.close()
+    return ref
+
+
+@pytest.mark.parametrize("close", [False, True])
+def test_polyline_path_is_the_path_of_moveto_and_lineto(close):
+    skia = pytest.importorskip("skia")
+    from vdbflow.draw.render import polyline_path
+
+    rng = np.random.default_rng(7)
+    for lengths in ([1], [2], [880], [5, 1, 3], [1, 1], [3, 1]):
+        polys = [rng.normal(size=(n, 2)) * 300 + 0.1 for n in lengths]
+        assert polyline_path(skia, polys, close=close) == _point_by_point(skia, polys, close), lengths
+    for _ in range(100):
+        polys = [rng.normal(size=(n, 2)) * 300 for n in rng.integers(1, 6, size=rng.integers(1, 5))]
+        assert polyline_path(skia, polys, close=close) == _point_by_point(skia, polys, close)
+
+
+def test_polyline_path_point_by_point_where_skia_serializes_otherwise(monkeypatch):
+    skia = pytest.importorskip("skia")
+    from vdbflow.draw import render
+
+    monkeypatch.setattr(render, "_SERIAL", [False])
+    polys = [np.array([[1.0, 2.0], [3.5, 4.0], [6.0, 1.0]]), np.array([[9.0, 9.0], [10.0, 12.0]])]
+    for close in (False, True):
+        assert render.polyline_path(skia, polys, close=close) == _point_by_point(skia, polys, close)

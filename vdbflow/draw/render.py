@@ -321,6 +321,76 @@ def skia_module():
     return require("skia", "rasterizing", "skia-python")
 
 
+_MOVE, _LINE, _CLOSE = 0, 1, 5  # SkPath's verbs
+#: the serialized form of a path (SkPath::writeToMemory) when this skia writes it as
+#: :func:`polyline_path` builds it: (header word, probe); None until probed, False if it does not
+_SERIAL: list = [None]
+
+
+def _serialized(points: np.ndarray, verbs: np.ndarray, head: int) -> bytes:
+    """SkPath's serialized form: a header word, the counts of points, conic weights and verbs, the
+    points (float32 x, y), the verbs (bytes), padded to 4 bytes."""
+    pad = (-len(verbs)) % 4
+    return b"".join(
+        [
+            np.int32([head, len(points), 0, len(verbs)]).tobytes(),
+            np.ascontiguousarray(points, np.float32).tobytes(),
+            verbs.astype(np.uint8).tobytes(),
+            bytes(pad),
+        ]
+    )
+
+
+def _serial_head(skia):
+    """The header word of a winding path's serialized form, if this skia reads the form
+    :func:`_serialized` writes back as the path ``moveTo``/``lineTo``/``close`` make (else False)."""
+    if _SERIAL[0] is None:
+        head = int(np.frombuffer(bytes(skia.Path().serialize()), np.int32)[0])
+        pts = np.array([[1.25, 2.5], [3.0, 4.75], [5.5, 6.0], [7.0, 8.0], [9.0, 9.5]])
+        ref = skia.Path()
+        ref.moveTo(1.25, 2.5)
+        ref.lineTo(3.0, 4.75)
+        ref.lineTo(5.5, 6.0)
+        ref.close()
+        ref.moveTo(7.0, 8.0)
+        ref.lineTo(9.0, 9.5)
+        data = _serialized(pts, np.array([_MOVE, _LINE, _LINE, _CLOSE, _MOVE, _LINE]), head)
+        got = skia.Path()
+        ok = got.readFromMemory(data) == len(data) and got == ref
+        _SERIAL[0] = head if ok else False
+    return _SERIAL[0]
+
+
+def polyline_path(skia, polylines, *, close: bool = False):
+    """A ``skia.Path`` of polylines (each ``(M, 2)``, M >= 1): a ``moveTo`` to each one's first point, a
+    ``lineTo`` to each next (the coordinates rounded to float32, as skia does) and, with ``close``, a
+    ``close``.  Built from its serialized form in one call (thousands of points a frame through
+    ``lineTo`` one by one cost more than their drawing), the same path (``==``)."""
+    polys = [np.asarray(p, np.float64).reshape(-1, 2) for p in polylines]
+    head = _serial_head(skia)
+    if head is False:  # a skia whose serialized form differs: point by point
+        path = skia.Path()
+        for p in polys:
+            path.addPoly([skia.Point(x, y) for x, y in p.tolist()], close)
+        return path
+    if not close:  # skia's moveTo replaces a moveTo just before it: a lone point is dropped but the last
+        polys = [p for i, p in enumerate(polys) if len(p) > 1 or i == len(polys) - 1]
+    verbs = []
+    for p in polys:
+        v = np.full(len(p) + close, _LINE, np.uint8)
+        v[0] = _MOVE
+        if close:
+            v[-1] = _CLOSE
+        verbs.append(v)
+    data = _serialized(
+        np.concatenate(polys) if polys else np.zeros((0, 2)), np.concatenate(verbs) if verbs else np.zeros(0), head
+    )
+    path = skia.Path()
+    if path.readFromMemory(data) != len(data):
+        raise RenderError(f"skia refused a path of {sum(len(p) for p in polys)} points")
+    return path
+
+
 def rasterize(items, width: int, height: int, *, plate=None) -> np.ndarray:
     """Draw a display list: premultiplied RGBA ``(height, width, 4)`` float32.
 
@@ -350,13 +420,7 @@ def rasterize(items, width: int, height: int, *, plate=None) -> np.ndarray:
         if it.widths is not None:
             _draw_varying(skia, canvas, it)
             continue
-        path = skia.Path()
-        for poly in it.polylines:
-            path.moveTo(float(poly[0, 0]), float(poly[0, 1]))
-            for x, y in poly[1:]:
-                path.lineTo(float(x), float(y))
-            if it.kind == "fill":
-                path.close()
+        path = polyline_path(skia, it.polylines, close=it.kind == "fill")
         st = it.style
         if it.kind == "fill":
             paint = skia.Paint(AntiAlias=True, Style=skia.Paint.kFill_Style)
