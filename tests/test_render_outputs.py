@@ -235,6 +235,20 @@ def test_a_png_s_compression_level_changes_its_bytes_not_its_pixels(tmp_path):
     assert not (tmp_path / "bad.png").exists()
 
 
+def test_the_fast_png_writer_writes_the_same_pixels(tmp_path):
+    """png_writer="fast" (--watch's frames, vdbflow.io.png): another file, the same pixels."""
+    frames = render_frames(clip(3), CAM, tmp_path / "default", formats=["png"], width=W, height=H)["png"]
+    fast = render_frames(clip(3), CAM, tmp_path / "fast", formats=["png"], width=W, height=H, png_writer="fast")
+    assert [Path(p).name for p in fast["png"]] == [Path(p).name for p in frames]
+    for a, b in zip(frames, fast["png"]):
+        pa, pb = read_image(a)[0], read_image(b)[0]
+        assert pa[..., 3].any()
+        np.testing.assert_array_equal(pa, pb)
+    for bad in (dict(png_writer="pil"), dict(png_writer="fast", png_level=1)):
+        with pytest.raises(RenderError, match="png_writer must be 'oiio' or 'fast'"):
+            render_frames(clip(1), CAM, tmp_path / "bad", formats=["png"], width=W, height=H, **bad)
+
+
 def test_drawn_box_holds_everything_rasterize_draws():
     import dataclasses
 

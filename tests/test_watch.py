@@ -8,6 +8,8 @@ import re
 import threading
 import time
 
+from pathlib import Path
+
 import numpy as np
 
 from vdbflow.app.watch import watch_files
@@ -87,6 +89,18 @@ def test_advect_watch_rewrites_the_result_and_its_frames(tmp_path, capsys):
     assert second.xyz_ws.shape == first.xyz_ws.shape and not np.allclose(second.xyz_ws[k], first.xyz_ws[k])
     text = capsys.readouterr().out
     assert text.count("[run ") == 2 and "rendered 4 files into" in text and "advected 2 strokes" in text
+    # the frames (the fast PNG writer) hold the pixels of render_frames' of the same result
+    import imageio.v3 as iio
+
+    from vdbflow.app.render import render_frames
+
+    ref = render_frames(second, out_dir=tmp_path / "ref", formats=["png"])["png"]
+    assert len(ref) == 4 and sorted(p.name for p in (tmp_path / "r_frames").glob("*.png")) == [
+        Path(p).name for p in ref
+    ]
+    for p in ref:
+        np.testing.assert_array_equal(iio.imread(tmp_path / "r_frames" / Path(p).name), iio.imread(p))
+    assert any(iio.imread(p)[..., 3].any() for p in ref)
 
 
 def test_kept_fields_give_a_changed_drawing_bit_for_bit_without_reading_a_grid(tmp_path, monkeypatch):

@@ -210,6 +210,7 @@ def render_frames(
     usd_curves: str = "basis",
     clip=None,
     png_level: int | None = None,
+    png_writer: str = "oiio",
 ) -> dict:
     """Render a clip.
 
@@ -262,6 +263,10 @@ def render_frames(
     png_level : int or None
         zlib's level for the PNG frames, 0-9 (None: libpng's default); the pixels are the same at
         every level (:func:`vdbflow.adapters.oiio.write_image`).
+    png_writer : {"oiio", "fast"}
+        Who writes the PNG frames: OpenImageIO (libpng, at ``png_level``), or ``"fast"``:
+        :func:`vdbflow.io.png.write_png_frame`, the same pixels, unfiltered rows through ISA-L's
+        deflate (``vdbflow advect --watch``'s frames: about 4x faster; ``png_level`` must be None).
     progress : bool, str or None
         See :mod:`vdbflow.core.progress` (``"deadline"``, ``"tractor"``, ``"openjd"`` print farm lines).
 
@@ -293,6 +298,10 @@ def render_frames(
         raise RenderError("velocities are written on NurbsCurves only (--usd-curves nurbs)")
     if preview not in ("gif", "mp4"):
         raise RenderError(f"the preview must be 'gif' or 'mp4', got {preview!r}")
+    if png_writer not in ("oiio", "fast") or (png_writer == "fast" and png_level is not None):
+        raise RenderError(f"png_writer must be 'oiio' or 'fast' (without png_level), got {png_writer!r}")
+    if png_writer == "fast" and "png" in fm:
+        from ..io.png import write_png_frame  # numba's, only when asked for
     out = os.fspath(out_dir)
     if os.path.exists(out) and not os.path.isdir(out):
         raise RenderError(f"{out}: exists and is not a folder (--out names the folder the frames go to)")
@@ -341,7 +350,10 @@ def render_frames(
                     part, window = rgba[by : by + bh, bx : bx + bw], (bx, by, width, height)
                     if "png" in fm:
                         p = os.path.join(out, f"{prefix}.{tag}.png")
-                        write_image(p, part, colorspace="sRGB", window=window, png_level=png_level)
+                        if png_writer == "fast":
+                            write_png_frame(p, part, window)
+                        else:
+                            write_image(p, part, colorspace="sRGB", window=window, png_level=png_level)
                         written["png"].append(p)
                     if "exr" in fm:
                         p = os.path.join(out, f"{prefix}.{tag}.exr")

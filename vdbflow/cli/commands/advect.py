@@ -9,8 +9,6 @@ import os
 from . import CAMERA_HELP, FRAMES_HELP, add_dask, add_progress, camera_of, frames, progress_of
 
 HELP = "lift a key-frame drawing into 3D and carry its strokes through a motion cache"
-#: zlib's level for the PNG frames ``--watch`` writes (the same pixels as ``vdbflow render``'s)
-WATCH_PNG_LEVEL = 1
 #: the folder of a motion cache that keeps the cameras read from --stage (see read_usd_camera's memo_dir)
 CAMERA_MEMO = ".vdbflow-cameras"
 
@@ -371,8 +369,8 @@ def run(args) -> int:
         t0 = time.perf_counter()
         res, lines = once()
         t1 = time.perf_counter()
-        # zlib's fastest level: the same pixels, written in about half the time (the artist waits)
-        written = render_frames(res, out_dir=frames_dir, formats=formats, png_level=WATCH_PNG_LEVEL)
+        # the fast PNG writer: the same pixels, written in about a quarter of the time (the artist waits)
+        written = render_frames(res, out_dir=frames_dir, formats=formats, png_writer="fast")
         n = sum(len(v) for v in written.values())
         return "; ".join(
             [

@@ -1,0 +1,144 @@
+"""PNG frames written directly: premultiplied float RGBA -> straight 8-bit scanlines -> one zlib stream.
+
+This module owns :func:`write_png_frame`, the fast writer of ``vdbflow advect --watch``'s frames
+(``render_frames(png_writer="fast")``).  Its pixels are those of
+:func:`vdbflow.adapters.oiio.write_image`'s PNG of the same frame, value for value (straight alpha:
+colour / alpha where alpha > 0, then ``floor(255 x + 0.5)`` with ``255 x`` in float32, clamped), and
+its file is a valid PNG of the whole frame (8-bit RGBA, the ``sRGB`` chunk with libpng's ``gAMA`` and
+``cHRM`` beside it and the ``oiio:ColorSpace`` text OpenImageIO writes); only the compressed bytes
+differ.  The scanlines are unfiltered (a frame of strokes is mostly empty rows, which compress best
+so) and compressed by ISA-L (``isal``: its level 1 is about 8x faster than zlib's level 1 on a demo
+frame, for files of about the same size), or by zlib's level 1 where ``isal`` is missing.
+"""
+
+from __future__ import annotations
+
+import struct
+import zlib
+
+import numba
+import numpy as np
+
+from ..core.errors import RenderError
+from ..core.files import replacing
+
+__all__ = ["scanlines", "write_png_frame", "png_chunks"]
+
+_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+#: the chunks OpenImageIO's (libpng's) sRGB PNG carries between IHDR and IDAT, as it writes them
+_SRGB = (
+    (b"sRGB", b"\x03"),
+    (b"gAMA", struct.pack(">I", 45455)),
+    (b"cHRM", struct.pack(">8I", 31270, 32900, 64000, 33000, 30000, 60000, 15000, 6000)),
+    (b"tEXt", b"oiio:ColorSpace\x00sRGB"),
+)
+
+
+@numba.njit(cache=True, nogil=True)
+def _u8(x):
+    p = x * np.float32(255.0)  # float32, as OpenImageIO's conversion
+    v = np.floor(np.float64(p) + 0.5)
+    if not v >= 0.0:  # negative or NaN
+        return np.uint8(0)
+    if v > 255.0:
+        return np.uint8(255)
+    return np.uint8(v)
+
+
+@numba.njit(cache=True, nogil=True)
+def _fill(part, rows, bx, by):
+    h, w = part.shape[0], part.shape[1]
+    for i in range(h):
+        r = rows[by + i]
+        for j in range(w):
+            a = part[i, j, 3]
+            if a == 0.0 and part[i, j, 0] == 0.0 and part[i, j, 1] == 0.0 and part[i, j, 2] == 0.0:
+                continue  # left 0 (the value a pixel of zeros, -0.0 too, converts to)
+            o = 1 + 4 * (bx + j)
+            for k in range(3):
+                c = part[i, j, k]
+                if a > 0.0:
+                    c = c / a  # float32 / float32: float32
+                r[o + k] = _u8(c)
+            r[o + 3] = _u8(a)
+
+
+def scanlines(part: np.ndarray, window: tuple[int, int, int, int]) -> np.ndarray:
+    """A PNG's unfiltered scanlines of a frame: ``(height, 1 + 4 width)`` uint8, each row its filter
+    byte (0, none) and its pixels as straight-alpha 8-bit RGBA.
+
+    Parameters
+    ----------
+    part : ndarray of shape (h, w, 4)
+        Premultiplied RGBA (float32; another float type is converted), the part of the frame at
+        column ``x``, row ``y``; the rest of the frame is zero.
+    window : (x, y, width, height)
+        Where the part is, and the frame's size.
+    """
+    x, y, width, height = (int(v) for v in window)
+    px = np.asarray(part)
+    if px.dtype != np.float32:
+        px = px.astype(np.float32)
+    if px.ndim != 3 or px.shape[2] != 4:
+        raise RenderError(f"a PNG frame's pixels must have shape (H, W, 4), got {px.shape}")
+    h, w = px.shape[:2]
+    if x < 0 or y < 0 or x + w > width or y + h > height:
+        raise RenderError(f"a {w} x {h} part at ({x}, {y}) is not inside a {width} x {height} frame")
+    rows = np.zeros((height, 1 + 4 * width), np.uint8)
+    if h and w:
+        _fill(px, rows, x, y)
+    return rows
+
+
+def _compressor():
+    try:
+        from isal import isal_zlib
+    except ImportError:  # the same stream format, slower
+        return lambda data: zlib.compress(data, 1)
+    return lambda data: isal_zlib.compress(data, 1)
+
+
+_COMPRESS: list = []
+
+
+def _chunk(kind: bytes, data: bytes) -> bytes:
+    return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(data, zlib.crc32(kind)))
+
+
+def png_chunks(path) -> list[tuple[bytes, bytes]]:
+    """A PNG file's chunks, ``[(type, data), ...]``, in order (for tests and checks)."""
+    with open(path, "rb") as f:
+        data = f.read()
+    if data[:8] != _SIGNATURE:
+        raise RenderError(f"{path}: not a PNG file")
+    out, i = [], 8
+    while i + 8 <= len(data):
+        (n,) = struct.unpack(">I", data[i : i + 4])
+        out.append((data[i + 4 : i + 8], data[i + 8 : i + 8 + n]))
+        i += 12 + n
+    return out
+
+
+def write_png_frame(path, part: np.ndarray, window: tuple[int, int, int, int]) -> None:
+    """Write a frame of premultiplied RGBA as an 8-bit sRGB PNG, straight alpha (see the module
+    docstring): ``part`` at ``window = (x, y, width, height)`` of a frame that is zero elsewhere
+    (:func:`scanlines`).  Written to a temporary name beside ``path`` and renamed."""
+    p = str(path)
+    width, height = int(window[2]), int(window[3])
+    if width < 1 or height < 1:
+        raise RenderError(f"{p}: a {width} x {height} frame is empty")
+    try:
+        rows = scanlines(part, window)
+    except RenderError as exc:
+        raise RenderError(f"{p}: {exc}") from None
+    if not _COMPRESS:
+        _COMPRESS.append(_compressor())
+    ihdr = struct.pack(">IIBBBBB", width, height, 8, 6, 0, 0, 0)  # 8 bits, RGBA, deflate, no filter, no interlace
+    body = [_SIGNATURE, _chunk(b"IHDR", ihdr)]
+    body += [_chunk(k, d) for k, d in _SRGB]
+    body += [_chunk(b"IDAT", _COMPRESS[0](rows.data)), _chunk(b"IEND", b"")]
+    try:
+        with replacing(p, suffix=".png") as tmp, open(tmp, "wb") as f:
+            f.write(b"".join(body))
+    except OSError as exc:
+        raise RenderError(f"{p}: cannot write ({exc.strerror or exc})") from None
