@@ -77,6 +77,22 @@ def test_tiles_expand_consistently():
     np.testing.assert_array_equal(g.index_bbox, [[0, 0, 0], [135, 7, 7]])
 
 
+def test_no_tiles_are_empty_arrays_of_the_value_shape(rng):
+    _, _, g = _random_grid(rng)
+    for kind in ("tile", "inactive_tile"):
+        o, sz, v = (getattr(g, f"{kind}_{k}") for k in ("origins", "sizes", "values"))
+        assert (o.shape, o.dtype, sz.shape, sz.dtype, v.shape, v.dtype) == (
+            (0, 3),
+            np.int32,
+            (0,),
+            np.int32,
+            (0, 3),
+            np.float32,
+        )
+    t = g.replace(inactive_tile_origins=[[128, 0, 0]], inactive_tile_sizes=[128], inactive_tile_values=[[-1, 0, 0]])
+    assert t.inactive_tile_origins.dtype == np.int32 and t.inactive_tile_values.tolist() == [[-1.0, 0.0, 0.0]]
+
+
 def test_grids_are_frozen(rng):
     _, _, g = _random_grid(rng)
     with pytest.raises(ValueError):
@@ -103,6 +119,20 @@ def test_memory_cap_applies_to_tile_expansion():
     [
         (dict(grid_class="blob"), "grid class"),
         (dict(vector_type="sideways"), "vector type"),
+        (
+            dict(tile_origins=[[0, 0, 0]], tile_sizes=[8, 8], tile_values=[[1, 2, 3]]),
+            r"tile arrays do not match \(1 origins\)",
+        ),
+        (dict(tile_origins=[[0, 0, 0]], tile_sizes=[8]), r"'vel': tile arrays do not match \(1 origins\)"),
+        (dict(tile_origins=[[4, 0, 0]], tile_sizes=[8], tile_values=[[1, 2, 3]]), "tile origins must be multiples"),
+        (
+            dict(inactive_tile_origins=[[0, 0, 0]], inactive_tile_values=[[1, 2, 3]]),
+            r"'vel': inactive tile arrays do not match \(1 origins\)",
+        ),
+        (
+            dict(inactive_tile_origins=[[0, 0, 0]], inactive_tile_sizes=[16], inactive_tile_values=[[1, 2, 3]]),
+            "inactive tiles must be 8, 128 or 4096",
+        ),
     ],
 )
 def test_bad_fields_rejected(rng, kw, match):

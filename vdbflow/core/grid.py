@@ -93,6 +93,18 @@ def keys_to_leaf(keys: np.ndarray) -> np.ndarray:
     return unpack_keys(keys)
 
 
+def _tile_arrays(name: str, what: str, origins, sizes, values, vshape: tuple, dt):
+    """A grid's tiles of one kind (``what``: "tile", "inactive tile") as ``(origins (T, 3) int32,
+    sizes (T,) int32, values (T, *vshape) dt)``, empty where None; VdbflowError if they do not match."""
+    o = np.zeros((0, 3), np.int32) if origins is None else np.asarray(origins, np.int32).reshape(-1, 3)
+    n = len(o)
+    s = np.zeros(0, np.int32) if sizes is None else np.asarray(sizes, np.int32).reshape(-1)
+    v = np.zeros((0, *vshape), dt) if values is None else np.asarray(values, dtype=dt)
+    if s.shape != (n,) or v.shape != (n, *vshape):
+        raise VdbflowError(f"grid {name!r}: {what} arrays do not match ({n} origins)")
+    return o, s, v
+
+
 @dataclass(frozen=True, eq=False)
 class SparseGrid:
     """A sparse grid: metadata, a transform and a leaf atlas (see the module docstring)."""
@@ -141,36 +153,22 @@ class SparseGrid:
         bg = np.zeros(vshape, dt) if self.background is None else np.asarray(self.background, dtype=dt)
         if bg.shape != vshape:
             raise VdbflowError(f"grid {self.name!r}: background has shape {bg.shape}, expected {vshape}")
-        t_o = (
-            np.zeros((0, 3), np.int32)
-            if self.tile_origins is None
-            else np.asarray(self.tile_origins, np.int32).reshape(-1, 3)
+        t_o, t_s, t_v = _tile_arrays(
+            self.name, "tile", self.tile_origins, self.tile_sizes, self.tile_values, vshape, dt
         )
         nt = len(t_o)
-        t_s = np.zeros(0, np.int32) if self.tile_sizes is None else np.asarray(self.tile_sizes, np.int32).reshape(-1)
-        t_v = np.zeros((0, *vshape), dt) if self.tile_values is None else np.asarray(self.tile_values, dtype=dt)
-        if t_s.shape != (nt,) or t_v.shape != (nt, *vshape):
-            raise VdbflowError(f"grid {self.name!r}: tile arrays do not match ({nt} origins)")
         if nt and (np.any(t_s <= 0) or np.any(t_o % t_s[:, None])):
             raise VdbflowError(f"grid {self.name!r}: tile origins must be multiples of their sizes")
-        i_o = (
-            np.zeros((0, 3), np.int32)
-            if self.inactive_tile_origins is None
-            else np.asarray(self.inactive_tile_origins, np.int32).reshape(-1, 3)
+        i_o, i_s, i_v = _tile_arrays(
+            self.name,
+            "inactive tile",
+            self.inactive_tile_origins,
+            self.inactive_tile_sizes,
+            self.inactive_tile_values,
+            vshape,
+            dt,
         )
         ni = len(i_o)
-        i_s = (
-            np.zeros(0, np.int32)
-            if self.inactive_tile_sizes is None
-            else np.asarray(self.inactive_tile_sizes, np.int32).reshape(-1)
-        )
-        i_v = (
-            np.zeros((0, *vshape), dt)
-            if self.inactive_tile_values is None
-            else np.asarray(self.inactive_tile_values, dtype=dt)
-        )
-        if i_s.shape != (ni,) or i_v.shape != (ni, *vshape):
-            raise VdbflowError(f"grid {self.name!r}: inactive tile arrays do not match ({ni} origins)")
         if ni and (np.any(~np.isin(i_s, (8, 128, 4096))) or np.any(i_o % i_s[:, None])):
             raise VdbflowError(
                 f"grid {self.name!r}: inactive tiles must be 8, 128 or 4096 voxels wide, at multiples of their size"
