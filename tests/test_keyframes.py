@@ -445,11 +445,7 @@ def test_user_space_percentages_measure_the_viewbox(tmp_path):
 def test_user_space_percentages_as_chromium_draws_them(tmp_path, browser):  # noqa: F811 (the fixture)
     """The colours read along gradient strokes whose percentages measure a viewBox of another size
     than the viewport are those Chromium paints there."""
-    import base64
-
-    import imageio.v3 as iio
-
-    from tests.test_view import _premultiplied
+    from tests.test_view import browser_raster
 
     head = "width='400' height='200' viewBox='0 0 100 50'"
     defs = (
@@ -465,15 +461,7 @@ def test_user_space_percentages_as_chromium_draws_them(tmp_path, browser):  # no
     )
     p = gradient_svg(tmp_path, defs, paths, head)
     s = by_name(load_keyframe(p))
-    src = "data:image/svg+xml;base64," + base64.b64encode(p.read_bytes()).decode()
-    browser.get("data:text/html,<html><body></body></html>")
-    url = browser.execute_async_script(
-        "const [src, done] = arguments; const i = new Image();"
-        "i.onload = () => { const c = document.createElement('canvas'); c.width = 400; c.height = 200;"
-        "c.getContext('2d').drawImage(i, 0, 0); done(c.toDataURL('image/png')); }; i.src = src;",
-        src,
-    )
-    page = _premultiplied(iio.imread(base64.b64decode(url.split(",", 1)[1])))
+    page = browser_raster(browser, p.read_bytes(), 400, 200)
     for name, y, xs in (
         ("x", 40, range(8, 400, 16)),
         ("dflt", 100, range(8, 400, 16)),

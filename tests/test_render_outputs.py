@@ -470,11 +470,7 @@ def test_svg_frames_draw_colour_along_a_stroke():
 
 @pytest.mark.browser
 def test_svg_frames_with_colour_along_a_stroke_in_chromium(browser):  # noqa: F811 (the fixture)
-    import base64
-
-    import imageio.v3 as iio
-
-    from tests.test_view import _premultiplied
+    from tests.test_view import browser_raster
     from vdbflow.draw.render import render_frame
     from vdbflow.draw.svg_out import svg_text
 
@@ -487,17 +483,7 @@ def test_svg_frames_with_colour_along_a_stroke_in_chromium(browser):  # noqa: F8
     )
     s = Stroke(CAM.pixel_to_world([(10, 50), (60, 5), (110, 40)], [20, 20, 20], W, H), degree=2, style=st, name="c")
     img, items = render_frame([s], CAM, W, H, per_span=64)
-    src = "data:image/svg+xml;base64," + base64.b64encode(svg_text(items, W, H).encode()).decode()
-    browser.get("data:text/html,<html><body></body></html>")
-    url = browser.execute_async_script(
-        "const [src, w, h, done] = arguments; const i = new Image();"
-        "i.onload = () => { const c = document.createElement('canvas'); c.width = w; c.height = h;"
-        "c.getContext('2d').drawImage(i, 0, 0); done(c.toDataURL('image/png')); }; i.src = src;",
-        src,
-        W,
-        H,
-    )
-    page = _premultiplied(iio.imread(base64.b64decode(url.split(",", 1)[1])))
+    page = browser_raster(browser, svg_text(items, W, H).encode(), W, H)
     assert page[..., 3].sum() == pytest.approx(img[..., 3].sum(), rel=0.01)
     drawn = (page[..., 3] > 0) | (img[..., 3] > 0)
     assert (np.abs(page - img).max(axis=2)[drawn] > 32 / 255).mean() <= 0.01

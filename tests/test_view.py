@@ -105,6 +105,26 @@ def _premultiplied(rgba_u8) -> np.ndarray:
     return np.concatenate([a[..., :3] * a[..., 3:4], a[..., 3:4]], axis=2)
 
 
+def browser_raster(browser, svg: bytes, width: int, height: int) -> np.ndarray:
+    """``svg`` as Chromium draws it (an image on a ``width`` x ``height`` canvas), premultiplied
+    float32 RGBA of shape (height, width, 4)."""
+    import base64
+
+    import imageio.v3 as iio
+
+    src = "data:image/svg+xml;base64," + base64.b64encode(svg).decode()
+    browser.get("data:text/html,<html><body></body></html>")
+    url = browser.execute_async_script(
+        "const [src, w, h, done] = arguments; const i = new Image();"
+        "i.onload = () => { const c = document.createElement('canvas'); c.width = w; c.height = h;"
+        "c.getContext('2d').drawImage(i, 0, 0); done(c.toDataURL('image/png')); }; i.src = src;",
+        src,
+        width,
+        height,
+    )
+    return _premultiplied(iio.imread(base64.b64decode(url.split(",", 1)[1])))
+
+
 @pytest.mark.browser
 def test_the_page_inside_a_report_scrubs_in_chromium(tmp_path, browser):
     """The report's embedded page (an iframe's srcdoc, from file://): its slider moves the frames, and
