@@ -101,6 +101,16 @@ def estimate_voxels(area_is: float, *, band: float, dilation: int = 0, triangles
     return int(area_is * (2.0 * band + 1.0 + 2.0 * dilation) * 1.25) + 8 * int(triangles) + 4096
 
 
+def _mesh_arrays(points_is, velocities, triangles):
+    """``(points (N, 3) float64, velocities (N, 3) float64, triangles int64)``, C-contiguous, as the
+    kernels take them."""
+    return (
+        np.ascontiguousarray(points_is, dtype=np.float64),
+        np.ascontiguousarray(velocities, dtype=np.float64),
+        np.ascontiguousarray(triangles, dtype=np.int64),
+    )
+
+
 def velocity_gradients(points_is: np.ndarray, velocities: np.ndarray, triangles: np.ndarray) -> np.ndarray:
     """Per-vertex velocity gradients (N, 3, 3), ``d velocity / d index position``.
 
@@ -111,9 +121,8 @@ def velocity_gradients(points_is: np.ndarray, velocities: np.ndarray, triangles:
     only one the vertex motion leaves open.  A vertex takes the area-weighted
     mean of its faces' gradients; a vertex of degenerate faces only gets zero.
     """
-    p = np.ascontiguousarray(points_is, np.float64)
-    v = np.ascontiguousarray(velocities, np.float64)
-    t = np.ascontiguousarray(triangles, np.int64).reshape(-1, 3)
+    p, v, t = _mesh_arrays(points_is, velocities, triangles)
+    t = t.reshape(-1, 3)
     grad = np.zeros((len(p), 3, 3))
     if not len(t):
         return grad
@@ -168,9 +177,7 @@ def rasterize_band(
     int
         The number of voxels in the table afterwards.
     """
-    pts = np.ascontiguousarray(points_is, dtype=np.float64)
-    vel = np.ascontiguousarray(velocities, dtype=np.float64)
-    tris = np.ascontiguousarray(triangles, dtype=np.int64)
+    pts, vel, tris = _mesh_arrays(points_is, velocities, triangles)
     band = float(band)
     start = table.n
     if start == 0 and reserve:
@@ -222,9 +229,7 @@ def fill_interior(table: VoxelTable, points_is: np.ndarray, velocities: np.ndarr
     int
         The number of voxels in the table afterwards.
     """
-    pts = np.ascontiguousarray(points_is, dtype=np.float64)
-    vel = np.ascontiguousarray(velocities, dtype=np.float64)
-    tris = np.ascontiguousarray(triangles, dtype=np.int64)
+    pts, vel, tris = _mesh_arrays(points_is, velocities, triangles)
     empty_i = np.empty(0, np.int64)
     empty_f = np.empty(0, np.float64)
     nh = _hits(pts, vel, tris, True, empty_i, empty_f, np.empty((0, 3)))
