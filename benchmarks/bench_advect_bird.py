@@ -35,8 +35,7 @@ import numpy as np
 from vdbflow import MotionSequence, advect_sequence
 
 from vdbflow.app import scenes
-from vdbflow import array_motion, export_motion
-from vdbflow.export.velocity import substep_time_codes
+from vdbflow import export_motion
 
 HERE = pathlib.Path(__file__).resolve().parent
 FRAMES = 125
@@ -56,23 +55,6 @@ VARIANTS = (
 )
 
 
-def bird_motion(first: int, last: int, substeps: int, shot: str = scenes.DEFAULT_SHOT):
-    """The bird's analytic vertex positions at every substep of frames first..last, as a MeshMotion."""
-    mesh = scenes.bird_mesh()
-    tcs = substep_time_codes(first, last, substeps)
-    pts = np.stack([scenes.bird_points(tc, shot) for tc in tcs])
-    owner = np.searchsorted(mesh.offsets, mesh.triangles[:, 0], side="right") - 1
-    return array_motion(
-        tcs,
-        pts,
-        mesh.triangles,
-        fps=scenes.FPS,
-        prim_names=scenes.PRIMS,
-        prim_point_counts=np.diff(mesh.offsets),
-        prim_triangle_counts=np.bincount(owner, minlength=len(scenes.PRIMS)),
-    ), pts
-
-
 def run(
     cache: pathlib.Path,
     voxel_size: float,
@@ -86,7 +68,7 @@ def run(
 ) -> dict:
     first = scenes.FIRST_FRAME
     last = first + frames  # the substep after the last advected one lives in frame first + frames
-    motion, pts = bird_motion(first, last + 1, substeps, shot)
+    motion, pts = scenes.bird_motion(first, last + 1, substeps, shot)
     t = time.perf_counter()
     export_motion(
         motion,

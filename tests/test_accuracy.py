@@ -125,24 +125,12 @@ def test_table_7_1_tail_vertex_through_the_exported_bird_cache(tmp_path):
     bird's tail, advected for 125 frames x 10 substeps through the exported cache,
     stays within 0.07% of the motion box of the vertex at every substep."""
     from vdbflow.app import scenes
-    from vdbflow import array_motion, export_motion
-    from vdbflow.export.velocity import substep_time_codes
+    from vdbflow import export_motion
 
     frames, n = 125, 10
     first = scenes.FIRST_FRAME
     mesh = scenes.bird_mesh()
-    tcs = substep_time_codes(first, first + frames + 1, n)
-    pts = np.stack([scenes.bird_points(tc) for tc in tcs])
-    owner = np.searchsorted(mesh.offsets, mesh.triangles[:, 0], side="right") - 1
-    motion = array_motion(
-        tcs,
-        pts,
-        mesh.triangles,
-        fps=scenes.FPS,
-        prim_names=scenes.PRIMS,
-        prim_point_counts=np.diff(mesh.offsets),
-        prim_triangle_counts=np.bincount(owner, minlength=len(scenes.PRIMS)),
-    )
+    motion, pts = scenes.bird_motion(first, first + frames + 1, n)
     export_motion(
         motion,
         tmp_path / "cache",

@@ -178,6 +178,19 @@ def test_emitter_paths_follow_the_tips():
         scenes.emitter_paths(3, 3)
 
 
+def test_bird_motion_holds_the_analytic_positions_at_its_substeps():
+    from vdbflow.export.velocity import substep_time_codes
+
+    motion, pts = scenes.bird_motion(2, 4, 3, "banking")
+    tcs = substep_time_codes(2, 4, 3)
+    mesh = scenes.bird_mesh()
+    assert motion.names == scenes.PRIMS and motion.fps == scenes.FPS and pts.shape == (len(tcs), mesh.offsets[-1], 3)
+    np.testing.assert_array_equal(motion.offsets, mesh.offsets)
+    for k in (0, len(tcs) // 2, len(tcs) - 1):
+        assert np.array_equal(pts[k], scenes.bird_points(tcs[k], "banking"))
+        assert np.array_equal(motion.positions(tcs[k]), pts[k])  # at a time code it holds, its own positions
+
+
 @pytest.mark.parametrize("shot", list(scenes.SHOTS))
 def test_usd_file_matches_the_analytic_motion(tmp_path, shot):
     path = scenes.write_bird_scene(tmp_path / "bird.usda", frames=12, shot=shot)

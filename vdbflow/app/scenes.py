@@ -1,7 +1,7 @@
 """The demo scenes: a procedural, deterministic flapping bird and its tracking camera, in two shots.
 
 Owns the analytic motion (:func:`bird_points`, :func:`camera_matrix`,
-:func:`emitter_paths`, defined at *any* time code, so tests can compare
+:func:`emitter_paths`, :func:`bird_motion` for an export without USD, defined at *any* time code, so tests can compare
 against the exact motion), the fixed topology (:func:`bird_mesh`) and
 :func:`write_bird_scene`, which writes a shot to USD.  No ``pxr`` import at
 module level: the USD writing imports it lazily.
@@ -398,6 +398,35 @@ def bird_points(time_code: float, shot: str | Shot = DEFAULT_SHOT) -> np.ndarray
 def bird_velocities(time_code: float, shot: str | Shot = DEFAULT_SHOT, *, h: float = 1e-4) -> np.ndarray:
     """World velocities (N, 3) in units per second at ``time_code`` (symmetric difference, step h frames)."""
     return (bird_points(time_code + h, shot) - bird_points(time_code - h, shot)) / (2 * h / FPS)
+
+
+def bird_motion(first: float, last: float, substeps: int, shot: str | Shot = DEFAULT_SHOT):
+    """The bird's analytic vertex positions at every substep of frames ``first`` .. ``last``
+    (:func:`vdbflow.export.velocity.substep_time_codes`) as a :class:`~vdbflow.export.motion.MeshMotion`
+    with the bird's prims, for :func:`vdbflow.export_motion` without USD.
+
+    Returns
+    -------
+    (MeshMotion, ndarray of shape (S, N, 3))
+        The motion and the positions it holds, one row a substep time code.
+    """
+    from ..export.motion import array_motion
+    from ..export.velocity import substep_time_codes
+
+    mesh = bird_mesh()
+    tcs = substep_time_codes(first, last, substeps)
+    pts = np.stack([bird_points(tc, shot) for tc in tcs])
+    owner = np.searchsorted(mesh.offsets, mesh.triangles[:, 0], side="right") - 1
+    motion = array_motion(
+        tcs,
+        pts,
+        mesh.triangles,
+        fps=FPS,
+        prim_names=PRIMS,
+        prim_point_counts=np.diff(mesh.offsets),
+        prim_triangle_counts=np.bincount(owner, minlength=len(PRIMS)),
+    )
+    return motion, pts
 
 
 def emitter_paths(first: float, last: float, shot: str | Shot = DEFAULT_SHOT, *, samples_per_frame: int = 10) -> dict:
