@@ -86,7 +86,7 @@ def test_a_command_builds_only_its_own_parser():
 
 
 #: what `vdbflow advect` never needs at start-up, and a second run (the camera kept) never needs at all
-_HEAVY = ("scipy", "pxr", "dask", "distributed", "OpenImageIO", "matplotlib", "numba", "skia", "imageio")
+_HEAVY = ("scipy", "pxr", "dask", "distributed", "OpenImageIO", "matplotlib", "numba", "skia", "imageio", "blosc")
 
 _IMPORTED = """
 import runpy, sys
@@ -131,7 +131,8 @@ def test_advect_start_up_and_a_second_run_import_only_what_they_use(tmp_path):
     assert {"pxr", "numba"} <= {m.split(".")[0] for m in first}  # the first run reads the stage
     second = _imported(*run, cwd=tmp_path)
     assert "numba" in second
-    unused = ("pxr", "dask", "distributed", "matplotlib", "OpenImageIO", "skia", "imageio")
+    # nor blosc: the key's grid comes from the history index, its file is not decoded (app.advect.key_grid)
+    unused = ("pxr", "dask", "distributed", "matplotlib", "OpenImageIO", "skia", "imageio", "blosc")
     unused += ("scipy.interpolate", "scipy.spatial", "scipy.optimize", "scipy.sparse", "scipy.special")
     assert not {m for m in second if m.split(".")[0] in unused or ".".join(m.split(".")[:2]) in unused}
 

@@ -984,3 +984,48 @@ def test_a_plain_key_with_a_stroke_wholly_in_the_air_advects(tmp_path, capsys):
     key.write_text(AIR_SVG.format(extra=SPEED_LINE.replace("M 88 20 L 95 20", "M 120 20 L 130 20")))
     rc = main(base + ["--keyframe", str(key), "--out", str(tmp_path / "o.npz")])
     assert rc == 1 and "stroke 'speed' lies wholly off the 96x64 canvas" in capsys.readouterr().err
+
+
+def test_the_key_grid_comes_from_the_history_index(tmp_path, monkeypatch):
+    """With a history index the key's active voxels are the index's leaves (its file is neither read
+    nor decoded), and the advection is the one that reads the file, bit for bit; a file whose header
+    does not give the sequence's transform exactly is read."""
+    import dataclasses
+
+    import vdbflow.io.vdb as vdb
+    from vdbflow import HistoryWindow, MotionSequence, advect_keyframe
+    from vdbflow.app.advect import key_grid
+    from vdbflow.draw.lift import ActiveSet
+    from vdbflow.io.keyframes import read_keyframe
+
+    man = uniform_cache(tmp_path / "cache", v=(30.0, 0.0, 0.0), half=3, step=(2, 0, 0))
+    key = tmp_path / "key.svg"
+    key.write_text(AIR_SVG.format(extra=SPEED_LINE))  # a stroke on the cube and one wholly in the air
+    seq = MotionSequence.open(tmp_path / "cache").with_history()
+    assert seq.history is not None
+    files = dataclasses.replace(seq, history=None)
+    path = man.nearest(2 / man.fps).path
+    got, ref = ActiveSet(key_grid(seq, path)), ActiveSet(vdb.read_grid(path, "vel"))
+    assert np.array_equal(got._keys, ref._keys) and np.array_equal(got._masks, ref._masks)
+    assert np.array_equal(got.bbox, ref.bbox) and np.array_equal(got.voxels(), ref.voxels())
+    kw = dict(key_frame=2, frames=(1, 4.5), refit=Refit(samples="control"), window=Window(HistoryWindow(max_age=3), 1))
+    with pytest.warns(UserWarning, match="wholly in the air"):
+        cold = advect_keyframe(files, read_keyframe(key), CAM, **kw)
+    reads = []
+    real = vdb.read_grid
+    monkeypatch.setattr(vdb, "read_grid", lambda *a, **k: reads.append(a) or real(*a, **k))
+    with pytest.warns(UserWarning, match="wholly in the air"):
+        warm = advect_keyframe(seq, read_keyframe(key), CAM, **kw)
+    assert reads == []
+    assert cold.inside.any() and np.array_equal(warm.xyz_ws, cold.xyz_ws) and np.array_equal(warm.inside, cold.inside)
+    for a, b in zip(warm.strokes, cold.strokes):
+        assert np.array_equal(a.points, b.points)
+    # a header whose transform differs from the sequence's (by less than the offsets' tolerance): the file
+    from vdbflow.core.transform import Transform
+
+    real_header = vdb.read_header
+    near = Transform.uniform(man.voxel_size, translation=(1e-12, 0.0, 0.0))
+    off = [dataclasses.replace(h, transform=near) for h in real_header(path)]
+    monkeypatch.setattr(vdb, "read_header", lambda p: off if p == path else real_header(p))
+    key_grid(seq, path)
+    assert reads == [(path, "vel")]

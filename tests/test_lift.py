@@ -146,6 +146,45 @@ def test_a_stroke_wholly_in_the_air_takes_the_depth_of_the_characters_nearest_pa
     np.testing.assert_allclose(CAM.world_to_screen(lf.points)[1], 13.25, atol=1e-9)
 
 
+def test_the_in_air_depth_does_not_depend_on_the_leaves_order_or_tiles():
+    """A grid with an active tile and its leaves in one order, and the same voxels as leaves in another
+    (a history index's grid): one list of voxels (ActiveSet.voxels), one lift of an in-air stroke."""
+    g = cube_grid()  # on screen about pixels 30..70 of 100; the tile behind it, lower left
+    tiled = SparseGrid(
+        name="vel",
+        transform=g.transform,
+        value_type="vec3s",
+        leaf_origins=g.leaf_origins,
+        leaf_values=g.leaf_values,
+        leaf_masks=g.leaf_masks,
+        tile_origins=[[-8, -8, -16]],
+        tile_sizes=[8],
+        tile_values=[[0.0, 0.0, 0.0]],
+    )
+    ex = tiled.expand_tiles()
+    flipped = SparseGrid(
+        name="vel",
+        transform=g.transform,
+        value_type="vec3s",
+        leaf_origins=ex.leaf_origins[::-1],
+        leaf_values=ex.leaf_values[::-1],
+        leaf_masks=ex.leaf_masks[::-1],
+    )
+    a, b = ActiveSet(tiled), ActiveSet(flipped)
+    assert not np.array_equal(tiled.coords(), flipped.coords())  # the grids list them in other orders
+    va = a.voxels()
+    assert np.array_equal(va, b.voxels())
+    assert len(va) == len(np.unique(va, axis=0)) == 3**3 + 8**3  # the cube's and the tile's, once each
+    assert np.array_equal(va, np.unique(va, axis=0))  # sorted by i, then j, then k
+    speed = stroke([[80, 50], [84, 50], [88, 50], [92, 50]], name="speed")
+    got = []
+    for act in (a, b):
+        with pytest.warns(InAirWarning):
+            (lifted,) = lift_strokes([speed], CAM, field=act)
+        got.append(lifted.points)
+    np.testing.assert_array_equal(got[0], got[1])
+
+
 def test_in_air_strokes_over_a_depth_image_and_with_a_depth_hint():
     z = np.full((100, 100), np.inf, np.float32)
     z[:, :50] = 6.0

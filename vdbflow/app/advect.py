@@ -215,10 +215,8 @@ def advect_keyframe(
     else:
         if camera is None:
             raise StrokeError("advecting a 3D motion cache needs a camera")
-        from ..io.vdb import read_grid
-
         s = man.nearest(t_key)
-        field = once(("key grid", s.path), lambda: read_grid(s.path, man.grid))
+        field = once(("key grid", s.path), lambda: key_grid(seq, s.path))
         image_size = (kf.width, kf.height)
     wf = None if window.window_from is None else window.window_from / fps
     history, fr, snap = window.history, integration.frame, lift.snap
@@ -594,6 +592,31 @@ def _advect_from_key(advect, seq, xyz0, t_key, t0, t1, kw, *, window_from=None, 
     return times, np.concatenate(parts_x), np.concatenate(parts_in), len(times) - len(parts_t[-1])
 
 
+def key_grid(seq, path):
+    """The grid of the sequence's file ``path`` (a key's substep), for its active voxels: the lift's,
+    the emit choice's and the anchors'.
+
+    From the sequence's history index (:meth:`~vdbflow.field.sequence.MotionSequence.window_grid`:
+    no file read or decoded) when it has one and that file's grid is there as the file holds it (no
+    whole-voxel offset, and the file's header gives the sequence's transform bit for bit), else read
+    from the file.  The active voxels are the same either way (the index holds an active tile as
+    leaves); only the leaves' order and the tiles differ, which no query of
+    :class:`~vdbflow.draw.lift.ActiveSet` sees.
+    """
+    from ..io.vdb import read_grid, read_header
+
+    name = seq.manifest.grid if seq.manifest is not None else seq.grid_name
+    want = os.fspath(path)
+    k = next(
+        (i for i, src in enumerate(seq.sources) if isinstance(src, (str, os.PathLike)) and os.fspath(src) == want), None
+    )
+    if seq.history is not None and k is not None and seq.offsets[k] is not None and not np.any(seq.offsets[k]):
+        head = next((h for h in read_header(path) if name is None or h.name == name), None)
+        if head is not None and head.transform == seq.transform:
+            return seq.window_grid(k)
+    return read_grid(path, name)
+
+
 def open_cache(cache):
     """``cache`` as an opened :class:`~vdbflow.field.sequence.MotionSequence` that keeps its manifest:
     itself, or the sequence of the cache folder ``cache`` (``motion.json`` read once, here)."""
@@ -690,7 +713,6 @@ def _advect_two_keys(
     emit: str = "attr",
 ) -> AdvectResult:
     from ..draw.lift import ActiveSet, lift_strokes
-    from ..io.vdb import read_grid
     from .emitting import anchors, centre_anchors, choose_emissions, emitted_curves
 
     man = seq.manifest
@@ -734,7 +756,7 @@ def _advect_two_keys(
         )
     inset = lift.inset_voxels * man.voxel_size
     # each key's active voxels, indexed once for its lift and its anchors' centring
-    field_a, field_b = (ActiveSet(read_grid(man.nearest(t).path, man.grid)) for t in (t_a, t_b))
+    field_a, field_b = (ActiveSet(key_grid(seq, man.nearest(t).path)) for t in (t_a, t_b))
     la = lift_strokes(
         a_s,
         camera,

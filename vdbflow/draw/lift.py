@@ -192,6 +192,15 @@ class ActiveSet:
         order = np.argsort(keys)
         self._keys, self._masks = keys[order], np.concatenate([self._masks, m[have]])[order]
 
+    def voxels(self) -> np.ndarray:
+        """(N, 3) int64: the grid's active voxels (leaves' and tiles'), sorted by i, then j, then k:
+        one order for one set of voxels, whatever the order of the grid's leaves or whether its
+        active tiles are leaves (a grid from a history index holds them so)."""
+        g = self.grid
+        ijk = g.coords().astype(np.int64)
+        check_allocation(len(ijk) * 40, "listing the field's active voxels")
+        return ijk[np.lexsort((ijk[:, 2], ijk[:, 1], ijk[:, 0]))]
+
     def contains(self, ijk) -> np.ndarray:
         """(N,) bool: is voxel ``ijk`` (N, 3) int active?"""
         c = np.asarray(ijk, dtype=np.int64).reshape(-1, 3)
@@ -646,7 +655,7 @@ def _screen_points(cam, act, depth_img, canvas):
     near, far = cam.clipping_range
     pxs, zs, vox = [], [], []
     if act is not None and act.bbox is not None and len(act.grid.leaf_origins) + len(act.grid.tile_origins):
-        ijk = act.grid.coords()
+        ijk = act.voxels()
         check_allocation(len(ijk) * 64, "projecting the field's voxels")
         px, z = cam.world_to_pixel(act.grid.transform.index_to_world(ijk.astype(np.float64)), w, h)
         ok = np.all(np.isfinite(px), axis=1) & (z > near) & (z <= far)
