@@ -528,3 +528,77 @@ def test_polyline_path_point_by_point_where_skia_serializes_otherwise(monkeypatc
     polys = [np.array([[1.0, 2.0], [3.5, 4.0], [6.0, 1.0]]), np.array([[9.0, 9.0], [10.0, 12.0]])]
     for close in (False, True):
         assert render.polyline_path(skia, polys, close=close) == _point_by_point(skia, polys, close)
+
+
+def _same_items(a, b):
+    assert len(a) == len(b)
+    for x, y in zip(a, b):
+        assert (x.kind, x.name, x.style) == (y.kind, y.name, y.style)
+        assert np.float64(x.depth).tobytes() == np.float64(y.depth).tobytes()
+        assert np.float64(x.width_px).tobytes() == np.float64(y.width_px).tobytes()
+        assert len(x.polylines) == len(y.polylines)
+        for p, q in zip(x.polylines, y.polylines):
+            np.testing.assert_array_equal(p, q)
+        for f in ("widths", "opacities", "colors"):
+            u, v = getattr(x, f), getattr(y, f)
+            assert (u is None) == (v is None)
+            for p, q in zip(u or (), v or ()):
+                np.testing.assert_array_equal(p, q)
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_the_display_list_is_the_piece_by_piece_one_bit_for_bit(seed):
+    """display_list's table of pieces gives the items (order, depths, polylines, widths) of the piece by
+    piece computation it replaced (tests/_display_list_reference.py), fills, profiles, depth-scaled
+    widths, an occluder, points behind the camera and specks included."""
+    from _display_list_reference import display_list as reference
+
+    from vdbflow.draw.lift import DepthOccluder
+
+    rng = np.random.default_rng(seed)
+    styles = [
+        RED,
+        StrokeStyle(color=(0, 1, 0), width=4, canvas_width=W, width_depth=20.0),
+        StrokeStyle(color=(1, 0, 0), opacity=0.5, width=12, canvas_width=W, profile=[(0, 1, 1), (1, 0.5, 0.7)]),
+        StrokeStyle(
+            color=(0, 0, 1),
+            width=5,
+            canvas_width=W,
+            profile=[(0, 1, 1), (1, 0.5, 0.5)],
+            color_profile=[(0, 1, 0, 0), (1, 0, 0, 1)],
+        ),
+        StrokeStyle(color=(0, 0, 1), width=3, canvas_width=W, fill=(1, 1, 0), fill_opacity=0.5),
+        StrokeStyle(color=(1, 1, 1), width=4, canvas_width=W, width_depth=20.0, profile=[(0, 1, 1), (1, 1, 0.5)]),
+    ]
+    strokes = []
+    for i in range(8):
+        n = int(rng.integers(2, 9))
+        px = rng.uniform((-20, -20), (W + 20, H + 20), size=(n, 2))
+        z = rng.uniform(-5 if i == 0 else 5, 40, size=n)  # the first may pass behind the camera
+        pts = CAM.pixel_to_world(px, z, W, H)
+        st = styles[i % len(styles)]
+        strokes.append(Stroke(pts, degree=min(3, n - 1), style=st, name=f"s{i}", closed=st.fill is not None and n >= 4))
+    depth = np.full((H, W), np.inf)
+    depth[20:70, 60:140] = rng.uniform(10, 30)  # a wall some strokes pass behind
+    for occluder in (None, DepthOccluder(depth, 0.5)):
+        for n_seg in (1, 3, 8):
+            kw = dict(segment_samples=n_seg, occluder=occluder, per_span=int(rng.integers(4, 20)))
+            _same_items(display_list(strokes, CAM, W, H, **kw), reference(strokes, CAM, W, H, **kw))
+
+
+def test_sample_stroke_s_kept_basis_gives_the_curve_s_own_points():
+    """sample_stroke keeps the parameters and basis of a knot vector for the curves that share it (a
+    stroke over a clip): their points are each curve's own evaluate, bit for bit."""
+    from vdbflow.draw.render import _SAMPLING
+
+    rng = np.random.default_rng(5)
+    a = Stroke(rng.uniform(-3, 3, size=(7, 3)), style=RED, name="a")
+    b = a.replace(points=rng.uniform(-3, 3, size=(7, 3)), weights=rng.uniform(0.5, 2.0, size=7))
+    for s in (a, b, a, b):
+        u, px, z = sample_stroke(s, CAM, W, H, per_span=12)
+        ref_u = s.sample_params(12)
+        ref_px, ref_z = CAM.world_to_pixel(s.evaluate(ref_u), W, H)
+        np.testing.assert_array_equal(u, ref_u)
+        np.testing.assert_array_equal(z, ref_z)
+        np.testing.assert_array_equal(px[np.isfinite(px[:, 0])], ref_px[np.isfinite(px[:, 0])])
+    assert (a.knots.tobytes(), a.degree, 7, 12) in _SAMPLING and not u.flags.writeable

@@ -507,7 +507,15 @@ def bspline_basis(knots, degree: int, u) -> tuple[np.ndarray, np.ndarray]:
     return h, ell - k
 
 
-def evaluate_nurbs(points, weights, knots, degree: int, u) -> np.ndarray:
+def nurbs_basis(knots, degree: int, count: int, u) -> tuple[np.ndarray, np.ndarray]:
+    """The basis :func:`evaluate_nurbs` evaluates a curve of ``count`` control points with at ``u``
+    (clipped to its domain): :func:`bspline_basis`'s ``(basis, first)``, for ``basis=`` of curves that
+    share the knots (the same curve at other times)."""
+    t = np.asarray(knots, dtype=np.float64)
+    return bspline_basis(t, degree, np.clip(np.asarray(u, dtype=np.float64).reshape(-1), t[degree], t[int(count)]))
+
+
+def evaluate_nurbs(points, weights, knots, degree: int, u, *, basis=None) -> np.ndarray:
     """Evaluate a rational NURBS curve at parameters ``u``.
 
     Parameters
@@ -521,6 +529,9 @@ def evaluate_nurbs(points, weights, knots, degree: int, u) -> np.ndarray:
     degree : int
     u : array_like of shape (M,)
         Parameters; clipped to the domain ``[knots[degree], knots[K]]``.
+    basis : (ndarray of shape (M, degree + 1), ndarray of shape (M,)) or None
+        :func:`nurbs_basis` of these knots, degree, K and ``u``, computed once for many curves
+        (None: computed here); the same values either way.
 
     Returns
     -------
@@ -534,7 +545,7 @@ def evaluate_nurbs(points, weights, knots, degree: int, u) -> np.ndarray:
     h = np.concatenate([p * w[:, None], w[:, None]], axis=1)
     # the upper end of the domain belongs to the last non-empty span (as scipy's BSpline with
     # extrapolate=True: that span's polynomial there); summed in scipy's order, bit for bit its value
-    basis, first = bspline_basis(t, degree, uu)
+    basis, first = bspline_basis(t, degree, uu) if basis is None else basis
     val = np.zeros((uu.size, h.shape[1]))
     for a in range(degree + 1):
         val += h[first + a] * basis[:, a : a + 1]

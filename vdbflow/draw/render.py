@@ -50,7 +50,7 @@ from ..core.deps import require
 from ..core.errors import RenderError
 from ..core.grid import SparseGrid
 from ..core.limits import check_allocation
-from ..core.strokes import Stroke, StrokeStyle, strokes_over_time
+from ..core.strokes import Stroke, StrokeStyle, evaluate_nurbs, nurbs_basis, strokes_over_time
 from .lift import DepthOccluder, depth_occluded, occluded, occluding_voxels
 
 __all__ = [
@@ -107,6 +107,25 @@ class DrawItem:
     colors: tuple | None = None
 
 
+#: (knots, degree, control points, samples per span) -> (the parameters, their basis): a stroke's
+#: curves over a clip share a few knot vectors
+_SAMPLING: dict = {}
+
+
+def _sampling(stroke: Stroke, per_span: int):
+    key = (stroke.knots.tobytes(), stroke.degree, stroke.count, per_span)
+    hit = _SAMPLING.get(key)
+    if hit is None:
+        u = stroke.sample_params(per_span)
+        basis = nurbs_basis(stroke.knots, stroke.degree, stroke.count, u)
+        for a in (u, *basis):
+            a.setflags(write=False)
+        if len(_SAMPLING) >= 256:
+            _SAMPLING.clear()
+        hit = _SAMPLING[key] = (u, basis)
+    return hit
+
+
 def sample_stroke(
     stroke: Stroke,
     camera,
@@ -140,8 +159,12 @@ def sample_stroke(
         Pixel positions (NaN where the point is not in front of the camera).
     depth : ndarray of shape (M,)
     """
-    u = stroke.sample_params(per_span if tolerance is None else max(2, min(per_span, 4)))
-    xyz = stroke.evaluate(u)
+    if tolerance is None:  # the parameters and their basis, once for the curves that share the knots
+        u, basis = _sampling(stroke, int(per_span))
+        xyz = evaluate_nurbs(stroke.points, stroke.weights, stroke.knots, stroke.degree, u, basis=basis)
+    else:
+        u = stroke.sample_params(max(2, min(per_span, 4)))
+        xyz = stroke.evaluate(u)
     px, z = camera.world_to_pixel(xyz, width, height)
     if tolerance is not None:
         tol = float(tolerance)
@@ -226,9 +249,11 @@ def display_list(
     n_seg = int(segment_samples)
     if n_seg < 1:
         raise RenderError(f"segment_samples must be >= 1, got {segment_samples!r}")
-    pieces = []  # (depth, tie, stroke index, kind, polyline, seq, per-point (widths, opacities) or None)
     if isinstance(occluder, SparseGrid):  # the character's voxels, once a frame
         occluder = occluding_voxels(occluder)
+    # the frame's pieces, one row each: depth, tie (0 fill, 1 outline), stroke, seq, first and end sample
+    rows: list = []
+    samples: list = []  # per stroke: (px, per-point (widths, opacities, colours) or None)
     for si, s in enumerate(strokes):
         u, px, z = sample_stroke(s, camera, width, height, per_span=per_span, tolerance=tolerance)
         valid = np.all(np.isfinite(px), axis=1)
@@ -238,13 +263,16 @@ def display_list(
             hidden = depth_occluded(occluder, px, z, width, height)
         elif occluder is not None:
             hidden = occluded(occluder, camera, s.evaluate(u), margin_voxels=margin_voxels)
+        along = None
         # a fill cannot be cut by the silhouette: it is drawn whole unless all of it is hidden
+        fill = None
         if s.closed and st.fill is not None and st.fill_opacity > 0 and valid.sum() >= 3 and not hidden[valid].all():
-            pieces.append((float(np.mean(z[valid])), 0, si, "fill", px[valid], 0, None))
+            fill = px[valid]
+            rows.append(np.array([[float(np.mean(z[valid])), 0, si, 0, -1, -1]]))
         valid &= ~hidden
+        samples.append((px, None, fill))
         if st.opacity <= 0 or st.width <= 0:
             continue
-        along = None
         if st.varies:  # per-point width (at its own depth), opacity and colour
             wf, of = st.factors_at(u)
             zs = np.where(z > 0, z, np.nan)
@@ -254,6 +282,7 @@ def display_list(
                 np.clip(st.opacity * of, 0.0, 1.0),
                 st.colors_at(u),
             )
+            samples[-1] = (px, along, fill)
         seq = 0
         for a, b in _runs(valid):
             if b - a < 2:
@@ -263,56 +292,65 @@ def display_list(
                 if length < speck_widths * stroke_width_px(st, width, float(np.mean(z[a:b]))):
                     continue
             starts = np.arange(a, b - 1, n_seg)
-            for j in starts:
-                k = min(j + n_seg + 1, b)
-                extra = None if along is None else tuple(a[j:k] for a in along)
-                # the mean as np.mean computes it (the same sum and division), without its overhead
-                pieces.append((float(z[j:k].sum() / (k - j)), 1, si, "stroke", px[j:k], seq, extra))
-                seq += 1
-            seq += 1  # a gap (behind the camera) breaks contiguity
+            ends = np.minimum(starts + n_seg + 1, b)
+            # each piece's mean depth as np.mean computes it (the same sum and division): the whole
+            # pieces' sums row by row (numpy's pairwise sum of each row, as of each slice)
+            depth = np.empty(len(starts))
+            whole = ends - starts == n_seg + 1
+            depth[whole] = z[starts[whole, None] + np.arange(n_seg + 1)].sum(axis=1) / (n_seg + 1)
+            for i in np.flatnonzero(~whole):
+                depth[i] = z[starts[i] : ends[i]].sum() / (ends[i] - starts[i])
+            piece = np.empty((len(starts), 6))
+            piece[:, 0], piece[:, 1], piece[:, 2] = depth, 1, si
+            piece[:, 3], piece[:, 4], piece[:, 5] = seq + np.arange(len(starts)), starts, ends
+            rows.append(piece)
+            seq += len(starts) + 1  # a gap (behind the camera) breaks contiguity
+    if not rows:
+        return []
+    table = np.concatenate(rows)
     # far first; at equal depth fills first, then strokes in drawing order
-    pieces.sort(key=lambda p: (-p[0], p[1], p[2], p[5]))
+    table = table[np.lexsort((table[:, 3], table[:, 2], table[:, 1], -table[:, 0]))]
+    depth, kind, si = table[:, 0], table[:, 1], table[:, 2].astype(np.int64)
+    # consecutive outline pieces of one stroke make one item, while (where the width depends on the
+    # depth) each piece's width is within 2 % of the item's first piece's
+    joins = (kind[1:] == 1) & (kind[:-1] == 1) & (si[1:] == si[:-1])
+    cuts = [0]
+    scaled = {i for i, s in enumerate(strokes) if s.style.width_depth is not None and samples[i][1] is None}
+    for i in np.flatnonzero(~joins) + 1 if not scaled else range(1, len(table)):
+        if not scaled or not joins[i - 1]:
+            cuts.append(int(i))
+        elif si[i] in scaled:
+            st = strokes[si[i]].style
+            w0 = stroke_width_px(st, width, float(depth[cuts[-1]]))
+            if not abs(stroke_width_px(st, width, float(depth[i])) - w0) <= 0.02 * w0:
+                cuts.append(int(i))
+    cuts.append(len(table))
     items: list[DrawItem] = []
-    run: list = []
-
-    def flush():
-        if not run:
-            return
-        d0, _, si, kind, _, _, _ = run[0]
-        s = strokes[si]
-        polys, extras, last_seq = [], [], None
-        for p in sorted(run, key=lambda q: q[5]):
-            if polys and kind == "stroke" and p[5] == last_seq + 1:
-                polys[-1] = np.concatenate([polys[-1], p[4][1:]])
-                if p[6] is not None:
-                    extras[-1] = tuple(np.concatenate([a, b[1:]]) for a, b in zip(extras[-1], p[6]))
-            else:
-                polys.append(p[4])
-                extras.append(p[6])
-            last_seq = p[5]
-        depth = float(np.mean([p[0] for p in run]))
-        if kind == "stroke" and extras[0] is not None:
-            ws, ops = tuple(e[0] for e in extras), tuple(e[1] for e in extras)
-            cols = tuple(e[2] for e in extras) if s.style.color_profile is not None else None
+    for r0, r1 in zip(cuts[:-1], cuts[1:]):
+        k = int(si[r0])
+        s = strokes[k]
+        px, along, fill = samples[k]
+        item_depth = float(np.mean(depth[r0:r1]))
+        if kind[r0] == 0:
+            items.append(
+                DrawItem("fill", (fill,), item_depth, s.style, s.name, stroke_width_px(s.style, width, item_depth))
+            )
+            continue
+        run = table[r0:r1]
+        run = run[np.argsort(run[:, 3], kind="stable")]
+        # pieces of consecutive seq share their end points: each chain of them is one polyline
+        chain = np.flatnonzero(np.diff(run[:, 3]) != 1) + 1
+        bounds = [(int(c[0, 4]), int(c[-1, 5])) for c in np.split(run, chain)]
+        polys = tuple(px[a:b] for a, b in bounds)
+        if along is not None:
+            ws, ops = tuple(along[0][a:b] for a, b in bounds), tuple(along[1][a:b] for a, b in bounds)
+            cols = tuple(along[2][a:b] for a, b in bounds) if s.style.color_profile is not None else None
             wpx = float(np.mean(np.concatenate(ws)))
-            items.append(DrawItem(kind, tuple(polys), depth, s.style, s.name, wpx, ws, ops, cols))
+            items.append(DrawItem("stroke", polys, item_depth, s.style, s.name, wpx, ws, ops, cols))
         else:
-            items.append(DrawItem(kind, tuple(polys), depth, s.style, s.name, stroke_width_px(s.style, width, depth)))
-        run.clear()
-
-    def piece_width(p):
-        return stroke_width_px(strokes[p[2]].style, width, p[0])
-
-    for p in pieces:
-        if run and not (
-            p[3] == "stroke"
-            and run[-1][3] == "stroke"
-            and p[2] == run[-1][2]
-            and (p[6] is not None or abs(piece_width(p) - piece_width(run[0])) <= 0.02 * piece_width(run[0]))
-        ):
-            flush()
-        run.append(p)
-    flush()
+            items.append(
+                DrawItem("stroke", polys, item_depth, s.style, s.name, stroke_width_px(s.style, width, item_depth))
+            )
     return items
 
 
