@@ -143,24 +143,35 @@ def test_occluder_hides_what_is_behind_the_field():
     assert names.count("behind") == 1 and len(next(it for it in items if it.name == "behind").polylines) == 2
 
 
-def test_the_export_s_halo_hides_nothing():
-    """An exported grid's halo (``vdbflow_dilation`` 6-neighbour shells) is air: occlusion tests the
-    character's voxels, the active set eroded as many times -- a box comes back exactly, across leaves."""
+def _haloed_box(k: int = 3):
+    """``(core, grown, field)``: a box of voxels (index space), the box grown by ``k`` 6-neighbour
+    shells, and the grown box as an export writes it (0.25 units; ``vdbflow_dilation`` = ``k``)."""
     from vdbflow.core.grid import SparseGrid
     from vdbflow.core.transform import Transform
-    from vdbflow.draw.lift import ActiveSet, occluded, occluding_voxels
 
     core = np.stack(np.meshgrid(np.arange(-5, 13), np.arange(-9, 10), np.arange(-1, 2), indexing="ij"), axis=-1)
     core = core.reshape(-1, 3)
-    k = 3
     lo, hi = core.min(axis=0), core.max(axis=0)
     span = np.stack(np.meshgrid(*(np.arange(a - k, b + k + 1) for a, b in zip(lo, hi)), indexing="ij"), axis=-1)
     span = span.reshape(-1, 3)
     out = np.maximum(lo - span, 0) + np.maximum(span - hi, 0)  # 6-neighbour (Manhattan) distance to the box
     grown = span[out.sum(axis=1) <= k]
-    tr = Transform.uniform(0.25)
     vals = np.zeros((len(grown), 3), np.float32)
-    field = SparseGrid.from_coords(grown, vals, transform=tr, metadata={"vdbflow_dilation": k})
+    return (
+        core,
+        grown,
+        SparseGrid.from_coords(grown, vals, transform=Transform.uniform(0.25), metadata={"vdbflow_dilation": k}),
+    )
+
+
+def test_the_export_s_halo_hides_nothing():
+    """An exported grid's halo (``vdbflow_dilation`` 6-neighbour shells) is air: occlusion tests the
+    character's voxels, the active set eroded as many times -- a box comes back exactly, across leaves."""
+    from vdbflow.core.grid import SparseGrid
+    from vdbflow.draw.lift import ActiveSet, occluded, occluding_voxels
+
+    core, grown, field = _haloed_box()
+    tr, vals, hi = field.transform, np.zeros((len(grown), 3), np.float32), core.max(axis=0)
     kept = occluding_voxels(field)
     assert kept.contains(core).all() and kept._masks.sum() == len(core)  # exactly the box
     # a point in the air beside the box (in its halo), at the box's depth: hidden by the halo before
@@ -171,6 +182,35 @@ def test_the_export_s_halo_hides_nothing():
     assert occluded(field, CAM, behind, margin_voxels=0.5)[0]
     plain = SparseGrid.from_coords(grown, vals, transform=tr)  # no record of a halo: used as it is
     assert occluding_voxels(plain)._masks.sum() == len(grown)
+
+
+def test_the_halo_is_eroded_once_per_grid(monkeypatch):
+    """A frame's display lists (its PNG, the preview's thumbnail) and the frames drawn at one substep
+    test the same grid: its halo is eroded once while it lives, and what is hidden is unchanged."""
+    import gc
+
+    from vdbflow.draw import lift
+
+    calls = []
+    eroded = lift._eroded
+    monkeypatch.setattr(lift, "_eroded", lambda g, n: calls.append(n) or eroded(g, n))
+    _, _, field = _haloed_box()
+    behind = Stroke(np.array([[-6.0, 0.3, -3], [8.0, 0.3, -3]]), degree=1, style=RED, name="behind")
+    lists = [display_list([behind], CAM, W, H, per_span=100, occluder=field) for _ in range(3)]
+    assert calls == [3]  # one erosion for three lists
+    assert lift.occluding_voxels(field) is lift.occluding_voxels(field)
+    fresh = display_list([behind], CAM, W, H, per_span=100, occluder=lift.ActiveSet(eroded(field, 3)))
+    halo = display_list([behind], CAM, W, H, per_span=100, occluder=lift.ActiveSet(field))
+    for items in lists:  # as the grid's own erosion hides: the middle of the line behind the box
+        assert _lengths(items) == _lengths(fresh) and len(_lengths(items)) == 2
+        assert sum(_lengths(items)) > sum(_lengths(halo)) + 10  # (not as its halo would)
+    _, _, other = _haloed_box()  # an equal grid that is another object: its own erosion
+    display_list([behind], CAM, W, H, per_span=100, occluder=other)
+    assert calls == [3, 3]
+    n = len(lift._ERODED)
+    del field, other
+    gc.collect()
+    assert len(lift._ERODED) == n - 2  # not kept beyond its grid
 
 
 def test_perspective_widths():
@@ -453,3 +493,112 @@ def test_a_one_point_piece_beside_a_varying_one_is_drawn_as_a_dot_of_its_width(c
     cover = img[40:61, 140:161, 3] > 0.5
     assert cover.sum() == pytest.approx(math.pi * 16, rel=0.15)  # a disc of its width (8 px)
     assert img[50, 30, 3] > 0.9 and img[50, 125, 3] == 0  # the line as before, nothing between
+
+
+def _point_by_point(skia, polys, close):
+    ref = skia.Path()
+    for p in polys:
+        ref.moveTo(float(p[0, 0]), float(p[0, 1]))
+        for x, y in p[1:]:
+            ref.lineTo(float(x), float(y))
+        if close:
+            ref.close()
+    return ref
+
+
+@pytest.mark.parametrize("close", [False, True])
+def test_polyline_path_is_the_path_of_moveto_and_lineto(close):
+    skia = pytest.importorskip("skia")
+    from vdbflow.draw.render import polyline_path
+
+    rng = np.random.default_rng(7)
+    for lengths in ([1], [2], [880], [5, 1, 3], [1, 1], [3, 1]):
+        polys = [rng.normal(size=(n, 2)) * 300 + 0.1 for n in lengths]
+        assert polyline_path(skia, polys, close=close) == _point_by_point(skia, polys, close), lengths
+    for _ in range(100):
+        polys = [rng.normal(size=(n, 2)) * 300 for n in rng.integers(1, 6, size=rng.integers(1, 5))]
+        assert polyline_path(skia, polys, close=close) == _point_by_point(skia, polys, close)
+
+
+def test_polyline_path_point_by_point_where_skia_serializes_otherwise(monkeypatch):
+    skia = pytest.importorskip("skia")
+    from vdbflow.draw import render
+
+    monkeypatch.setattr(render, "_SERIAL", [False])
+    polys = [np.array([[1.0, 2.0], [3.5, 4.0], [6.0, 1.0]]), np.array([[9.0, 9.0], [10.0, 12.0]])]
+    for close in (False, True):
+        assert render.polyline_path(skia, polys, close=close) == _point_by_point(skia, polys, close)
+
+
+def _same_items(a, b):
+    assert len(a) == len(b)
+    for x, y in zip(a, b):
+        assert (x.kind, x.name, x.style) == (y.kind, y.name, y.style)
+        assert np.float64(x.depth).tobytes() == np.float64(y.depth).tobytes()
+        assert np.float64(x.width_px).tobytes() == np.float64(y.width_px).tobytes()
+        assert len(x.polylines) == len(y.polylines)
+        for p, q in zip(x.polylines, y.polylines):
+            np.testing.assert_array_equal(p, q)
+        for f in ("widths", "opacities", "colors"):
+            u, v = getattr(x, f), getattr(y, f)
+            assert (u is None) == (v is None)
+            for p, q in zip(u or (), v or ()):
+                np.testing.assert_array_equal(p, q)
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_the_display_list_is_the_piece_by_piece_one_bit_for_bit(seed):
+    """display_list's table of pieces gives the items (order, depths, polylines, widths) of the piece by
+    piece computation it replaced (tests/_display_list_reference.py), fills, profiles, depth-scaled
+    widths, an occluder, points behind the camera and specks included."""
+    from _display_list_reference import display_list as reference
+
+    from vdbflow.draw.lift import DepthOccluder
+
+    rng = np.random.default_rng(seed)
+    styles = [
+        RED,
+        StrokeStyle(color=(0, 1, 0), width=4, canvas_width=W, width_depth=20.0),
+        StrokeStyle(color=(1, 0, 0), opacity=0.5, width=12, canvas_width=W, profile=[(0, 1, 1), (1, 0.5, 0.7)]),
+        StrokeStyle(
+            color=(0, 0, 1),
+            width=5,
+            canvas_width=W,
+            profile=[(0, 1, 1), (1, 0.5, 0.5)],
+            color_profile=[(0, 1, 0, 0), (1, 0, 0, 1)],
+        ),
+        StrokeStyle(color=(0, 0, 1), width=3, canvas_width=W, fill=(1, 1, 0), fill_opacity=0.5),
+        StrokeStyle(color=(1, 1, 1), width=4, canvas_width=W, width_depth=20.0, profile=[(0, 1, 1), (1, 1, 0.5)]),
+    ]
+    strokes = []
+    for i in range(8):
+        n = int(rng.integers(2, 9))
+        px = rng.uniform((-20, -20), (W + 20, H + 20), size=(n, 2))
+        z = rng.uniform(-5 if i == 0 else 5, 40, size=n)  # the first may pass behind the camera
+        pts = CAM.pixel_to_world(px, z, W, H)
+        st = styles[i % len(styles)]
+        strokes.append(Stroke(pts, degree=min(3, n - 1), style=st, name=f"s{i}", closed=st.fill is not None and n >= 4))
+    depth = np.full((H, W), np.inf)
+    depth[20:70, 60:140] = rng.uniform(10, 30)  # a wall some strokes pass behind
+    for occluder in (None, DepthOccluder(depth, 0.5)):
+        for n_seg in (1, 3, 8):
+            kw = dict(segment_samples=n_seg, occluder=occluder, per_span=int(rng.integers(4, 20)))
+            _same_items(display_list(strokes, CAM, W, H, **kw), reference(strokes, CAM, W, H, **kw))
+
+
+def test_sample_stroke_s_kept_basis_gives_the_curve_s_own_points():
+    """sample_stroke keeps the parameters and basis of a knot vector for the curves that share it (a
+    stroke over a clip): their points are each curve's own evaluate, bit for bit."""
+    from vdbflow.draw.render import _SAMPLING
+
+    rng = np.random.default_rng(5)
+    a = Stroke(rng.uniform(-3, 3, size=(7, 3)), style=RED, name="a")
+    b = a.replace(points=rng.uniform(-3, 3, size=(7, 3)), weights=rng.uniform(0.5, 2.0, size=7))
+    for s in (a, b, a, b):
+        u, px, z = sample_stroke(s, CAM, W, H, per_span=12)
+        ref_u = s.sample_params(12)
+        ref_px, ref_z = CAM.world_to_pixel(s.evaluate(ref_u), W, H)
+        np.testing.assert_array_equal(u, ref_u)
+        np.testing.assert_array_equal(z, ref_z)
+        np.testing.assert_array_equal(px[np.isfinite(px[:, 0])], ref_px[np.isfinite(px[:, 0])])
+    assert (a.knots.tobytes(), a.degree, 7, 12) in _SAMPLING and not u.flags.writeable
