@@ -55,7 +55,9 @@ from __future__ import annotations
 import dataclasses
 import math
 import os
+import threading
 import warnings
+import weakref
 from dataclasses import dataclass
 from typing import Any, Mapping
 
@@ -191,6 +193,15 @@ class ActiveSet:
         keys = np.concatenate([self._keys, k[have]])
         order = np.argsort(keys)
         self._keys, self._masks = keys[order], np.concatenate([self._masks, m[have]])[order]
+
+    def voxels(self) -> np.ndarray:
+        """(N, 3) int64: the grid's active voxels (leaves' and tiles'), sorted by i, then j, then k:
+        one order for one set of voxels, whatever the order of the grid's leaves or whether its
+        active tiles are leaves (a grid from a history index holds them so)."""
+        g = self.grid
+        ijk = g.coords().astype(np.int64)
+        check_allocation(len(ijk) * 40, "listing the field's active voxels")
+        return ijk[np.lexsort((ijk[:, 2], ijk[:, 1], ijk[:, 0]))]
 
     def contains(self, ijk) -> np.ndarray:
         """(N,) bool: is voxel ``ijk`` (N, 3) int active?"""
@@ -359,6 +370,9 @@ def occluding_voxels(grid: SparseGrid) -> ActiveSet:
     only fills gaps narrower than the halo).  A grid without that record (another exporter's) is
     used as it is.
 
+    The erosion is done once per grid (the set is kept while ``grid`` lives: a frame's previews and
+    every frame drawn at the same substep ask for it again).
+
     Returns
     -------
     ActiveSet
@@ -370,7 +384,18 @@ def occluding_voxels(grid: SparseGrid) -> ActiveSet:
         n = 0
     if n <= 0 or not len(grid.leaf_origins) and not len(grid.tile_origins):
         return ActiveSet(grid)
-    return ActiveSet(_eroded(grid.expand_tiles(), n))
+    with _ERODED_LOCK:
+        got = _ERODED.get(grid)
+    if got is None:
+        got = ActiveSet(_eroded(grid.expand_tiles(), n))  # holds a new grid, not ``grid``: weakly kept
+        with _ERODED_LOCK:
+            got = _ERODED.setdefault(grid, got)
+    return got
+
+
+#: :func:`occluding_voxels`' eroded sets, by grid (SparseGrid compares by identity), while it lives
+_ERODED: "weakref.WeakKeyDictionary[SparseGrid, ActiveSet]" = weakref.WeakKeyDictionary()
+_ERODED_LOCK = threading.Lock()
 
 
 _FACES = ((0, 1), (0, -1), (1, 1), (1, -1), (2, 1), (2, -1))
@@ -646,7 +671,7 @@ def _screen_points(cam, act, depth_img, canvas):
     near, far = cam.clipping_range
     pxs, zs, vox = [], [], []
     if act is not None and act.bbox is not None and len(act.grid.leaf_origins) + len(act.grid.tile_origins):
-        ijk = act.grid.coords()
+        ijk = act.voxels()
         check_allocation(len(ijk) * 64, "projecting the field's voxels")
         px, z = cam.world_to_pixel(act.grid.transform.index_to_world(ijk.astype(np.float64)), w, h)
         ok = np.all(np.isfinite(px), axis=1) & (z > near) & (z <= far)
