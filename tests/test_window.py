@@ -103,3 +103,17 @@ def test_errors():
         w.merge(s, _g([[0, 0, 0]], [[1, 0, 0]], tr=Transform.uniform(0.25)))
     with pytest.raises(VdbflowError, match="SparseGrid"):
         w.merge(s, "vel.vdb")
+
+
+def test_the_re_basing_maps_of_many_merges_at_once_are_each_pair_s_bit_for_bit(rng):
+    from vdbflow.field.window import rebase_map, rebase_maps
+
+    tr = Transform(np.array([[0.5, 0.1, 0, 1.5], [0, 0.45, 0.05, -2], [0.02, 0, 0.55, 0.25], [0, 0, 0, 1]]))
+    D = np.zeros((12, 4, 4))
+    D[:, :3, :] = rng.normal(size=(12, 3, 4)) * rng.uniform(0.01, 30.0, (12, 1, 1))
+    D[5] = D[4]  # a frame of constant velocity between two merges: nothing to re-base
+    D[8] = D[7] * (1 + 1e-12)
+    got = rebase_maps(D[:-1], D[1:], tr)
+    want = np.stack([rebase_map(D[q], D[q + 1], tr) for q in range(11)])
+    assert got.tobytes() == want.tobytes()
+    assert not got[4].any() and not got[7].any() and np.all(np.abs(got[[0, 1, 2, 9]]).max(axis=(1, 2)) > 0)

@@ -36,7 +36,7 @@ from . import window as _window
 from ._kernels import PAD
 from .frames import frame_relative
 from .sampling import atlas_field
-from .window import HistoryWindow, WindowState, history_kernel, interval_kernel, reach_kernel, rebase_map, sq_norm3
+from .window import HistoryWindow, WindowState, history_kernel, interval_kernel, reach_kernel, rebase_maps, sq_norm3
 
 if _window._PAD != PAD:  # pragma: no cover
     raise ImportError("the window's padded-atlas rows differ from the sampler's PAD")
@@ -163,21 +163,21 @@ class LazyWindow:
         vo = np.zeros((Q, 3))
         off = np.zeros((Q, 512, 3))
         rel = np.zeros((Q, 3, 4))
-        D = [None] * Q
+        relative = self.relative and C == 3
         rebase = self.window.anchor == "world" and self.fr is not None and C == 3
-        for q, k in enumerate(self.chain):
-            t = float(ts[k])
-            if self.fr is not None and ((self.relative and C == 3) or rebase):
-                D[q] = self.fr.velocity_matrix(t, side=0)
-            if self.relative and C == 3:  # as frame_relative computes it
-                Vi[q] = D[q][:3, :3] @ tr.linear
-                vo[q] = D[q][:3, :3] @ tr.translation + D[q][:3, 3]
-                mode[q] = 1 if not np.any(Vi[q]) else 2
-                if mode[q] == 2:
-                    off[q] = (_OFFSETS @ Vi[q].T).reshape(512, 3)
-            if q and rebase:  # from the time of the merge before it (HistoryWindow._rebase)
-                rel[q] = rebase_map(D[q - 1], D[q], tr)
-        do_rel = np.array([C == 3 and bool(np.any(r != 0.0)) for r in rel], np.bool_)
+        if self.fr is not None and (relative or rebase):
+            # every position at once: the stacked products are the per-matrix ones, bit for bit
+            D = np.stack([self.fr.velocity_matrix(float(ts[k]), side=0) for k in self.chain])
+            if relative:  # as frame_relative computes it
+                Vi[:] = D[:, :3, :3] @ tr.linear
+                vo[:] = D[:, :3, :3] @ tr.translation + D[:, :3, 3]
+                turns = np.any(Vi.reshape(Q, 9), axis=1)
+                mode[:] = np.where(turns, 2, 1)
+                if turns.any():
+                    off[turns] = (_OFFSETS[None] @ Vi[turns].transpose(0, 2, 1)[:, None, None]).reshape(-1, 512, 3)
+            if rebase and Q > 1:  # from the time of the merge before it (HistoryWindow._rebase)
+                rel[1:] = rebase_maps(D[:-1], D[1:], tr)
+        do_rel = (C == 3) & np.any(rel.reshape(Q, 12) != 0.0, axis=1)
         got = self._frame_terms[C] = dict(mode=mode, Vi=Vi, vo=vo, off=off, rel=rel, do_rel=do_rel)
         return got
 

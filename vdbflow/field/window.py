@@ -282,6 +282,22 @@ def rebase_map(d_old: np.ndarray, d_new: np.ndarray, transform) -> np.ndarray:
     return out
 
 
+def rebase_maps(d_old: np.ndarray, d_new: np.ndarray, transform) -> np.ndarray:
+    """:func:`rebase_map` of many pairs at once: ``d_old``, ``d_new`` (Q, 4, 4) -> (Q, 3, 4) (numpy's
+    stacked products are each matrix's own, bit for bit: test_lazy checks it)."""
+    dD = d_old - d_new
+    Q = len(dD)
+    out = np.zeros((Q, 3, 4))
+    # a frame of constant velocity (rounding of a finite difference aside): values stay bit for bit
+    tol = _TRANSLATION_TOL * np.maximum(1.0, np.abs(d_old).reshape(Q, -1).max(axis=1, initial=0.0))
+    moving = np.abs(dD).reshape(Q, -1).max(axis=1, initial=0.0) > tol
+    if moving.any():
+        L = dD[moving, :3, :3]
+        out[moving, :, :3] = L @ transform.linear
+        out[moving, :, 3] = L @ transform.translation + dD[moving, :3, 3]
+    return out
+
+
 @numba.njit(cache=True, inline="always")
 def _add_rebasing(out_val, o, rel, x0, y0, z0, v):
     """Add a merge's re-basing map ``rel`` (3, 4) at voxel ``v`` of the leaf at index origin
