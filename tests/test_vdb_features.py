@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 import vdbflow
-from test_vdb_roundtrip import pyopenvdb_voxels, sorted_voxels
+from test_vdb_roundtrip import pyopenvdb_grid, pyopenvdb_voxels, sorted_voxels
 from vdbflow import SparseGrid, Transform
 from vdbflow.io.vdb import encode_file, read_grids, read_header, write_grids
 
@@ -97,13 +97,9 @@ def test_half_roundtrip_rounds_to_float16(tmp_path, rng, value_type):
 
 @pytest.mark.pyopenvdb
 def test_half_both_ways_with_pyopenvdb(tmp_path, rng, pyopenvdb):
-    pg = pyopenvdb.Vec3SGrid()
-    pg.name = "vel"
-    acc = pg.getAccessor()
     ijk = rng.integers(-200, 200, (800, 3))
     vals = (rng.standard_normal((800, 3)) * 10).astype(np.float32)
-    for c, v in zip(ijk.tolist(), vals.tolist()):
-        acc.setValueOn(tuple(c), tuple(v))
+    pg = pyopenvdb_grid(pyopenvdb.Vec3SGrid, "vel", ijk, vals)
     pg.saveFloatAsHalf = True
     pyopenvdb.write(str(tmp_path / "p.vdb"), grids=[pg])
     (r,) = read_grids(tmp_path / "p.vdb")
@@ -157,11 +153,8 @@ def test_every_mask_compression_mode_from_pyopenvdb(tmp_path, rng, pyopenvdb):
 
 @pytest.mark.pyopenvdb
 def test_bool_grid_both_ways(tmp_path, rng, pyopenvdb):
-    pg = pyopenvdb.BoolGrid()
-    pg.name = "flags"
-    acc = pg.getAccessor()
-    for c in rng.integers(-90, 90, (400, 3)).tolist():
-        acc.setValueOn(tuple(c), bool(rng.random() < 0.5))
+    ijk = rng.integers(-90, 90, (400, 3))
+    pg = pyopenvdb_grid(pyopenvdb.BoolGrid, "flags", ijk, rng.random(len(ijk)) < 0.5)
     pyopenvdb.write(str(tmp_path / "b.vdb"), grids=[pg])
     (r,) = read_grids(tmp_path / "b.vdb")
     c0, v0 = sorted_voxels(r)
@@ -174,11 +167,7 @@ def test_bool_grid_both_ways(tmp_path, rng, pyopenvdb):
 
 @pytest.mark.pyopenvdb
 def test_instancing_both_ways(tmp_path, rng, pyopenvdb):
-    pg = pyopenvdb.FloatGrid()
-    pg.name = "a"
-    acc = pg.getAccessor()
-    for c in rng.integers(-50, 50, (100, 3)).tolist():
-        acc.setValueOn(tuple(c), 1.5)
+    pg = pyopenvdb_grid(pyopenvdb.FloatGrid, "a", rng.integers(-50, 50, (100, 3)), 1.5)
     inst = pg.copy()  # shares the tree
     inst.name = "b"
     inst.transform = pyopenvdb.createLinearTransform(voxelSize=2.0)

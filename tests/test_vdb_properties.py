@@ -8,7 +8,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from test_vdb_roundtrip import pyopenvdb_voxels, sorted_voxels
+from test_vdb_roundtrip import pyopenvdb_grid, pyopenvdb_voxels, sorted_voxels
 from vdbflow import SparseGrid, Transform
 from vdbflow.io.vdb import decode_grids, decode_headers, encode_file
 
@@ -155,12 +155,8 @@ def test_pyopenvdb_reads_vdbflow(tmp_path, pyopenvdb, ijk, tile_list, value_type
 )
 def test_vdbflow_reads_pyopenvdb(tmp_path, pyopenvdb, ijk, value_type, half, seed, fills):
     cls = {"float": pyopenvdb.FloatGrid, "vec3s": pyopenvdb.Vec3SGrid, "bool": pyopenvdb.BoolGrid}[value_type]
-    pg = cls()
-    pg.name = "p"
-    acc = pg.getAccessor()
     vals = values_for(value_type, len(ijk) + len(fills), seed)
-    for c, v in zip(ijk.tolist(), vals.tolist()):
-        acc.setValueOn(tuple(c), tuple(v) if isinstance(v, list) else v)
+    pg = pyopenvdb_grid(cls, "p", ijk, vals[: len(ijk)])
     for (start, size, active), v in zip(fills, vals[len(ijk) :].tolist()):
         lo = (start, start - 7, 2 * start)
         hi = (start + size, start + 2 * size, 2 * start + size)

@@ -20,6 +20,19 @@ def sorted_voxels(grid: SparseGrid):
     return c[order], v[order]
 
 
+def pyopenvdb_grid(cls, name: str, ijk, values, **kw):
+    """A pyopenvdb grid (``cls(**kw)``, e.g. ``background=``) named ``name`` with the voxels ``ijk``
+    (N, 3) set active at ``values``: one a voxel (scalars, or rows of 3), or one value for all."""
+    pg = cls(**kw)
+    pg.name = name
+    acc = pg.getAccessor()
+    coords = np.asarray(ijk).tolist()
+    vals = np.asarray(values).tolist() if np.ndim(values) else [values] * len(coords)
+    for c, v in zip(coords, vals):
+        acc.setValueOn(tuple(c), tuple(v) if isinstance(v, list) else v)
+    return pg
+
+
 def pyopenvdb_voxels(pgrid):
     """Active voxels of a pyopenvdb grid (tiles expanded), sorted by coordinate."""
     items = [(it.min, it.max, it.value) for it in pgrid.citerOnValues()]
@@ -114,20 +127,12 @@ def test_pyopenvdb_reads_what_we_write(tmp_path, rng, pyopenvdb, compression):
 
 @pytest.mark.pyopenvdb
 def test_we_read_what_pyopenvdb_writes(tmp_path, rng, pyopenvdb):
-    pv = pyopenvdb.Vec3SGrid()
-    pv.name = "vel"
-    acc = pv.getAccessor()
     ijk = rng.integers(-500, 500, (1500, 3))
     vals = rng.standard_normal((1500, 3)).astype(np.float32)
-    for c, v in zip(ijk.tolist(), vals.tolist()):
-        acc.setValueOn(tuple(c), tuple(v))
+    pv = pyopenvdb_grid(pyopenvdb.Vec3SGrid, "vel", ijk, vals)
     pv.fill((1016, 1024, 1024), (1159, 1151, 1151), (1.0, 2.0, 3.0), True)  # tiles of 128 and 8
     pv.transform = pyopenvdb.createLinearTransform(voxelSize=0.5)
-    pf = pyopenvdb.FloatGrid(background=1.5)
-    pf.name = "density"
-    facc = pf.getAccessor()
-    for c in ijk[:300].tolist():
-        facc.setValueOn(tuple(c), float(c[0]) * 0.25)
+    pf = pyopenvdb_grid(pyopenvdb.FloatGrid, "density", ijk[:300], ijk[:300, 0] * 0.25, background=1.5)
     path = tmp_path / "d.vdb"
     pyopenvdb.write(str(path), grids=[pv, pf])
     rv, rf = read_grids(path)
