@@ -13,6 +13,10 @@ __all__ = ["frozen", "readonly_view", "write_npz"]
 #: bytes of an array's start that decide whether it is compressed, and the ratio that must be beaten
 _PROBE_BYTES = 1 << 18
 _WORTH = 0.8
+#: deflate's level for the members that are compressed: 1, zlib's fastest (what compresses here is
+#: runs: a result's knots and weights, 5.5 MB on the demo, deflate in 14 ms at level 1 against 27 ms
+#: at zlib's default 6, to 55 KB instead of 37 KB)
+_LEVEL = 1
 
 
 def frozen(a) -> np.ndarray:
@@ -46,13 +50,15 @@ def _compresses(a: np.ndarray) -> bool:
 def write_npz(path, arrays: dict) -> None:
     """Write ``arrays`` (name -> array) as an ``.npz`` that ``numpy.load`` reads (one ``.npy``
     member per array, no pickles), like ``numpy.savez_compressed`` but with each member deflated
-    only if its first bytes compress to less than 80 %; the others are stored.  Members carry a fixed
-    date, so the same arrays give the same bytes."""
+    only if its first bytes compress to less than 80 % (at deflate's fastest level, 1); the others
+    are stored.  Members carry a fixed date, so the same arrays give the same bytes."""
     with zipfile.ZipFile(path, "w", allowZip64=True) as zf:
         for name, value in arrays.items():
             a = np.asanyarray(value)
             info = zipfile.ZipInfo(f"{name}.npy", date_time=(1980, 1, 1, 0, 0, 0))
             info.compress_type = zipfile.ZIP_DEFLATED if _compresses(a) else zipfile.ZIP_STORED
+            # ZipFile.open writes a ZipInfo at that info's own level (public as compress_level from 3.13)
+            info._compresslevel = _LEVEL
             info.external_attr = 0o644 << 16
             with zf.open(info, "w", force_zip64=True) as fh:
                 np.lib.format.write_array(fh, a, allow_pickle=False)
