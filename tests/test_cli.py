@@ -109,13 +109,13 @@ def _imported(*args, cwd) -> set:
 
 
 def test_advect_start_up_and_a_second_run_import_only_what_they_use(tmp_path):
-    """Start-up of `vdbflow advect` (the parser) imports none of the heavy libraries; a second run with a
+    """Start-up of `vdbflow advect` (the parser) imports none of the heavy libraries, nor numpy; a second run with a
     stage's camera (kept in the cache, see read_usd_camera) and the stored window imports neither pxr nor
     any of scipy but scipy.linalg (numba's own set-up imports it), dask or matplotlib."""
     env = dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parents[1]))
-    code = (
+    code = (  # nor numpy: the defaults it shows are draw.defaults'
         "import sys; from vdbflow.cli import build_parser; build_parser('advect'); "
-        f"print(sorted(m for m in sys.modules if m.split('.')[0] in {_HEAVY!r}))"
+        f"print(sorted(m for m in sys.modules if m.split('.')[0] in {(*_HEAVY, 'numpy')!r}))"
     )
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=300)
     assert out.stdout.strip() == "[]", out.stdout + out.stderr

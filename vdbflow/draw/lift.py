@@ -67,11 +67,10 @@ from ..core.errors import StrokeError
 from ..core.grid import SparseGrid, leaf_keys
 from ..core.limits import check_allocation
 from ..core.strokes import Stroke, Stroke2D
+from .defaults import SNAP_TOLERANCE
 
 #: a depth hint accepts runs of active voxels whose entry is within this fraction of it
 HINT_TOLERANCE = 0.2
-#: a point outside the carrying field moves along its ray by at most this fraction of its depth
-SNAP_TOLERANCE = 0.2
 #: a stroke sample less than this many voxel edges (of the motion cache) behind a mesh's visible
 #: surface is not hidden by it (:class:`DepthOccluder`'s default tolerance)
 DEPTH_TOLERANCE_VOXELS = 2.0

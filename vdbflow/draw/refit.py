@@ -60,6 +60,7 @@ import numpy as np
 from ..core.curves import Curve, CurveTrack
 from ..core.strokes import bspline_basis, greville
 from ..core.errors import StrokeError
+from .defaults import REFIT_DEFAULTS
 
 __all__ = [
     "Refit",
@@ -73,15 +74,8 @@ __all__ = [
     "MAX_SAMPLES_PER_STROKE",
 ]
 
-#: the refit's default settings (chosen by measurement, see docs/strokes.md)
-DEFAULTS = {
-    "sample_spacing_px": 2.0,
-    "smoothing": 0.5,
-    "coherence": 0.5,
-    "dynamic_points": True,
-    "max_points_factor": 4.0,
-    "stretch_split": 2.0,
-}
+#: the refit's default settings (chosen by measurement, see docs/strokes.md; kept in draw.defaults)
+DEFAULTS = REFIT_DEFAULTS
 
 #: at most this many samples per stroke
 MAX_SAMPLES_PER_STROKE = 2048

@@ -106,7 +106,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         metavar="VOXELS",
         help="lift points this many voxels past the field's first active voxel, toward the surface (default 0)",
     )
-    from ...draw.lift import SNAP_TOLERANCE
+    from ...draw.defaults import SNAP_TOLERANCE  # not draw.lift's module: the parser imports no numpy
 
     p.add_argument(
         "--snap",
@@ -116,7 +116,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="a lifted point where the field has no data at the key moves along its ray onto it, by at most "
         f"this fraction of its depth (default {SNAP_TOLERANCE:g}; 0: off)",
     )
-    from ...draw.refit import DEFAULTS
+    from ...draw.defaults import REFIT_DEFAULTS as DEFAULTS
 
     p.add_argument(
         "--emit",
@@ -135,7 +135,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "(dense, default), or carry only its control points (control; an emitted stroke is made from its "
         "anchor's path either way)",
     )
-    # the refit's numbers, defaults from draw.refit.DEFAULTS: flag, DEFAULTS key, metavar, help
+    # the refit's numbers, defaults from draw.refit.DEFAULTS (draw.defaults'): flag, DEFAULTS key, metavar, help
     for flag, key, metavar, text in (
         ("--sample-spacing", "sample_spacing_px", "PX", "key-frame pixels between dense samples"),
         (
