@@ -295,14 +295,17 @@ def test_an_interval_s_fields_bring_the_leaves_out_of_reach_up_to_date_bit_for_b
         states.append(state)
     keys = lazy.dilate(lazy._keys_of(states[3].grid), 1)
     held = lw.held_at(keys, 3)
-    # a third of the leaves sampled at 5, all of them at 21 (the others merged 18 times at once), then
-    # half of them at 22, from the window at 22 that 21's second field kept (advance)
-    for p, sub in ((5, keys[::3]), (21, keys), (22, keys[1::2])):
-        before = held.at[lazy._positions(held.keys, sub)].copy()
-        fa, fb, speed = lw.fields(held, sub, p, True)
-        assert np.all(held.at[lazy._positions(held.keys, sub)] == p)
-        assert np.all(before == 22) if p == 22 else before.min() < p
-        lw.advance(held)
+    # a third of the leaves sampled at 5, all of them at 21 (the others merged 18 times at once, or
+    # from the index when they lag more than max_age), half of them at 21 again (a reach that did not
+    # hold: those leaves, merged on to 22 by the first call, merged again at 21 from the index), then
+    # the other half at 22, from the window at 22 that 21's second field kept
+    for p, sub in ((5, keys[::3]), (21, keys), (21, keys[::2]), (22, keys[1::2])):
+        pos = lazy._positions(held.keys, sub)
+        before = held.at[pos].copy()
+        fa, fb, speed = lw.fields(held, pos, p, True)
+        assert np.all(held.at[pos] == p + 1)  # brought to p, and on to the next interval's start
+        retry = p == 21 and len(sub) < len(keys)
+        assert np.all(before == (p + 1 if retry else p)) if retry or p == 22 else before.min() < p
         # the window at p + 1 is the next interval's at p: its atlas is kept (22 samples from 21's,
         # with half the leaves left out of reach: the blocks next to them written again)
         assert lw._kept is not None and lw._kept[1] == p + 1 and lw._kept[2].sum() == len(sub)
@@ -396,7 +399,22 @@ def test_a_grown_leaf_s_history_is_merged_when_it_comes_into_reach_bit_for_bit(t
     held = lw.grow(None, 3, need)
     assert np.all(held.at < 0)
     caught.clear()
-    lw.fields(held, need, 3, True)
+    lw.fields(held, lazy._positions(held.keys, need), 3, True)
     inside = np.isin(held.keys, need)
     assert caught == [len(need)] and lw.caught == len(need)
-    assert np.all(held.at[inside] == 3) and np.all(held.at[~inside] < 0) and (~inside).any()
+    # merged at 3, then on to 4 (the next interval's start); the others still without their history
+    assert np.all(held.at[inside] == 4) and np.all(held.at[~inside] < 0) and (~inside).any()
+
+
+@pytest.mark.parametrize("with_maps", [False, True])
+def test_the_reach_is_found_among_the_held_leaves_as_it_is_listed(rng, with_maps):
+    xyz = rng.uniform(-40.0, 40.0, (20, 3))
+    maps = rng.normal(size=(5, 3, 4)) if with_maps else None
+    for r in (0.0, 0.7, 5.0):
+        need = lazy.reach_keys(xyz, maps, r)
+        held = np.union1d(need, lazy.dilate(need[:3], 2))
+        pos, ok = lazy.reach(held, xyz, maps, r)
+        assert ok and np.array_equal(held[pos], need)
+        keys, ok = lazy.reach(np.delete(held, np.searchsorted(held, need[len(need) // 2])), xyz, maps, r)
+        assert not ok and np.array_equal(keys, need)  # a leaf short: the reach listed, to grow by
+        assert not lazy.reach(np.zeros(0, np.int64), xyz, maps, r)[1]

@@ -25,10 +25,9 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from ..core.keys import KEY_BIAS
 from ..core.limits import memory_cap
 from ._kernels import PAD
-from .window import _index_row, _leaf_key
+from .window import NO_MAPS, _index_row, _leaf_key, reach_box
 
 __all__ = ["AtlasMemo"]
 
@@ -98,17 +97,13 @@ class AtlasMemo(dict):
     def atlas_reached(self, key, xyz_is: np.ndarray, maps, radius: float):
         """:meth:`atlas` for the leaves :func:`vdbflow.field.lazy.reach_keys` would give ``xyz_is``
         (N, 3), ``maps`` (M, 3, 4 or more columns; None: the identity) and ``radius``, without
-        listing them: each point's box of leaves (over every map at once, widened by 1e-6 index
-        units so that rounding cannot make it smaller than ``reach_keys``'s) is looked up in the
-        kept leaves."""
+        listing them: each point's box of leaves (:func:`vdbflow.field.window.reach_box`, the same
+        arithmetic as ``reach_keys``'s) is looked up in the kept leaves."""
         got = self._atlases.get(key)
         if got is None:
             return None
-        if maps is None:
-            G, ident = _NO_MAPS, True
-        else:
-            G, ident = np.ascontiguousarray(np.asarray(maps, np.float64)[:, :12]).reshape(-1, 3, 4), False
-        return got[1] if _reach_covered(np.ascontiguousarray(xyz_is, np.float64), G, ident, radius, got[0]) else None
+        G = NO_MAPS if maps is None else np.ascontiguousarray(np.asarray(maps, np.float64)[:, :12]).reshape(-1, 3, 4)
+        return got[1] if _reach_covered(np.ascontiguousarray(xyz_is, np.float64), G, radius, got[0]) else None
 
     def room(self, key, leaves: int, field: tuple) -> bool:
         """Whether interval ``key``'s two fields at ``leaves`` leaves, of ``field``'s value type, may
@@ -132,7 +127,7 @@ class AtlasMemo(dict):
         (another key frame's or window start's) go first, the oldest first, and then nothing more is
         kept; whether kept."""
         if not self._atlases and not self._chains:  # the first: load the look-up's compiled code now, not in a re-run
-            _reach_covered(np.zeros((1, 3)), _NO_MAPS, True, 0.0, np.asarray(keys, np.int64))
+            _reach_covered(np.zeros((1, 3)), NO_MAPS, 0.0, np.asarray(keys, np.int64))
         size = keys.nbytes + sum(_nbytes(f) for f in {id(f): f for f in fields[:2]}.values())
         used = self.used - self._drop(key)
         if used + size > self.budget and self._other_chains(key):
@@ -174,64 +169,16 @@ class AtlasMemo(dict):
         return len(self._atlases)
 
 
-def compact(lazy, held, need: np.ndarray, nxt: bool) -> tuple:
-    """The field tuples the last :meth:`vdbflow.field.lazy.LazyWindow.fields` call of ``lazy`` made,
-    copied at the leaves ``need`` only (its atlases span the held leaves and are written in place by
-    the next call): the same values at every leaf a sample inside the reach reads."""
-    from .lazy import _positions
-    from .sampling import atlas_field
-
-    keys, pa_val, pa_msk, pb_val, pb_msk, fa, fb = lazy._atlas
-    if keys is not held.keys:
-        raise AssertionError("the lazy window's atlases are not the held leaves'")
-    sel = _positions(held.keys, need)
-    n, C = len(keys), pa_val.shape[1]
-    org, name = held.org[sel], lazy._attrs["name"]
-
-    def one(v, m, f):
-        return atlas_field(name, org, v.reshape(n, PAD, C)[sel].reshape(-1, C), m.reshape(n, PAD)[sel].ravel(), f[3])
-
-    a = one(pa_val, pa_msk, fa)
-    return a, (one(pb_val, pb_msk, fb) if nxt else a)
-
-
-_NO_MAPS = np.zeros((0, 3, 4))
-
-
 @numba.njit(cache=True, nogil=True)
-def _reach_covered(xyz, G, ident, radius, held):  # pragma: no cover - compiled
-    """Whether every leaf of every point's reach box (over the maps ``G`` (M, 3, 4) at once, or the
-    identity; the sampler's stencil -1 .. +2 voxels; widened by 1e-6) is among the sorted ``held``."""
+def _reach_covered(xyz, G, radius, held):  # pragma: no cover - compiled
+    """Whether every leaf of every point's reach box (:func:`vdbflow.field.window.reach_box`: the
+    leaves :func:`vdbflow.field.lazy.reach_keys` lists) is among the sorted ``held``."""
     n_held = held.shape[0]
-    lo = np.empty(3)
-    hi = np.empty(3)
     l0 = np.empty(3, np.int64)
     l1 = np.empty(3, np.int64)
     for i in range(xyz.shape[0]):
-        if ident:
-            for a in range(3):
-                lo[a] = xyz[i, a] - radius
-                hi[a] = xyz[i, a] + radius
-        else:
-            lo[:] = np.inf
-            hi[:] = -np.inf
-            for m in range(G.shape[0]):
-                for a in range(3):
-                    c = G[m, a, 3]
-                    half = 0.0
-                    for b in range(3):
-                        c += G[m, a, b] * xyz[i, b]
-                        half += abs(G[m, a, b])
-                    half *= radius
-                    lo[a] = min(lo[a], c - half)
-                    hi[a] = max(hi[a], c + half)
-        for a in range(3):
-            if not (np.isfinite(lo[a]) and np.isfinite(hi[a])):
-                return False
-            l0[a] = (np.int64(np.floor(lo[a] - 1e-6)) - 1) >> 3
-            l1[a] = (np.int64(np.floor(hi[a] + 1e-6)) + 2) >> 3
-            if l0[a] < -KEY_BIAS or l1[a] >= KEY_BIAS:
-                return False
+        if not reach_box(xyz, i, G, radius, l0, l1):
+            return False
         for x in range(l0[0], l1[0] + 1):
             for y in range(l0[1], l1[1] + 1):
                 for z in range(l0[2], l1[2] + 1):

@@ -32,14 +32,19 @@ import numpy as np
 from ..core.arrays import frozen
 from ..core.grid import SparseGrid, keys_to_leaf, leaf_keys
 from ..core.limits import check_allocation
-from . import window as _window
 from ._kernels import PAD
 from .frames import frame_relative
 from .sampling import atlas_field
-from .window import HistoryWindow, WindowState, history_kernel, interval_kernel, reach_kernel, rebase_maps, sq_norm3
-
-if _window._PAD != PAD:  # pragma: no cover
-    raise ImportError("the window's padded-atlas rows differ from the sampler's PAD")
+from .window import (
+    NO_MAPS,
+    HistoryWindow,
+    WindowState,
+    history_kernel,
+    interval_kernel,
+    reach_kernel,
+    rebase_maps,
+    sq_norm3,
+)
 
 __all__ = ["LazyWindow", "WindowVoxels", "applies"]
 
@@ -107,9 +112,8 @@ class LazyWindow:
         self._imsk = np.asarray(h.masks).reshape(-1, 512)
         self._chain = np.asarray(self.chain, np.int64)
         self._frame_terms: dict = {}
-        self._next = None  # what the last fields() merged at p + 1, for advance()
         self._atlas = None  # the held leaves' padded atlases at p and p + 1 and their field tuples
-        self._kept = None  # (held keys, p + 1, need mask): the last advanced interval's p + 1 atlas
+        self._kept = None  # (held keys, p + 1, need mask): the last interval's p + 1 atlas
 
     # -- grids and states at the held leaves ----------------------------------------------------
     def grid(self, k: int, keys: np.ndarray) -> SparseGrid:
@@ -227,22 +231,31 @@ class LazyWindow:
         msk = out_msk.reshape(n, 512)
         return Held(keys, org, out_val.reshape(n, 512, C), msk, out_age.reshape(n, 512), msk.any(axis=1), p)
 
-    def fields(self, held: "Held", need: np.ndarray, p: int, nxt: bool):
+    def fields(self, held: "Held", sel: np.ndarray, p: int, nxt: bool):
         """The sampler's field tuples of one interval (:func:`vdbflow.field.window.interval_kernel`):
-        the window at chain position ``p`` at the leaves ``need`` (sorted, all held), and at ``p + 1``
-        when ``nxt`` (else the first again), with the largest speed of their active voxels (a bound
-        of every sample, as :func:`max_speed`).  The held leaves of ``need`` are brought to ``p``.
+        the window at chain position ``p`` at the held leaves ``sel`` (positions in ``held``,
+        ascending: the need leaves), and at ``p + 1`` when ``nxt`` (else the first again), with the
+        largest speed of their active voxels (a bound of every sample, as :func:`max_speed`).  The
+        leaves of ``sel`` are brought to ``p``, and when ``nxt`` on to ``p + 1`` (the next interval's
+        start: its window is not merged again).  A leaf merged past ``p`` (by an earlier call at
+        ``p`` whose reach did not hold), or more than ``max_age`` merges behind, takes its history
+        at ``p`` from the index instead (the same window).
 
         The two padded atlases span the held leaves and are kept until the held set changes; each
         interval writes the blocks of its reach's leaves in place (the other blocks hold an older
         window or zeros, and no sample inside the reach reads them, nor the faces toward a leaf out
         of reach, which are the background's).  The tuples are valid until the next call."""
         h = self.hist
-        sel = _positions(held.keys, need)
-        if len(sel) != len(need):
-            raise AssertionError("the lazy window's reach is not held")
-        self._catch_up(held, sel, p)
+        sel = np.asarray(sel, np.int64)
         m, C = len(sel), held.val.shape[2]
+        if m:
+            was = held.at[sel]
+            redo = was > p
+            if self.window.max_age is not None:
+                redo |= (was >= 0) & (was < p - self.window.max_age)
+            if redo.any():
+                held.at[sel[redo]] = -1
+        self._catch_up(held, sel, p)
         t = self._all_terms(C)
         hi = p + 1 if nxt else p
         lo = min(int(held.at[sel].min()) + 1, hi) if m else hi
@@ -257,10 +270,6 @@ class LazyWindow:
             base = self._bases(held.forg[sel], lo, hi)
         else:
             base = np.zeros((hi - lo + 1, m, 3))
-        nval = np.empty((m if nxt else 0, 512, C), held.val.dtype)
-        nmsk = np.empty((m if nxt else 0, 512), np.bool_)
-        nage = np.empty((m if nxt else 0, 512), np.int32)
-        nact = np.zeros(m if nxt else 0, np.bool_)
         at = self._atlas
         if at is None or at[0] is not held.keys:  # the held set changed: new atlases and table
             n = len(held.keys)
@@ -285,24 +294,33 @@ class LazyWindow:
             self._ikeys, h.starts, self._ivals, self._imsk, self._chain,
             t["mode"], t["vo"], t["off"], t["rel"], t["do_rel"],
             -1 if self.window.max_age is None else int(self.window.max_age),
-            held.forg, nval, nmsk, nage, nact, pa_val, pa_msk, pb_val, pb_msk, prev,
+            held.forg, pa_val, pa_msk, pb_val, pb_msk, prev,
         )  # fmt: skip
         held.p = p
-        self._next = (held, sel, nval, nmsk, nage, nact, p + 1) if nxt else None
-        return fa, fb if nxt else fa, float(np.sqrt(best) * (1.0 + 1e-12))
-
-    def advance(self, held: "Held") -> None:
-        """Keep the window at ``p + 1`` that the last :meth:`fields` of ``held`` merged for its
-        second field: its leaves are at the next interval's position without merging it again."""
-        got, self._next = self._next, None
-        if got is None or got[0] is not held:
-            return
-        _, sel, nval, nmsk, nage, nact, q = got
-        held.val[sel], held.msk[sel], held.age[sel], held.act[sel], held.at[sel] = nval, nmsk, nage, nact, q
-        if self._atlas is not None and self._atlas[0] is held.keys:
+        if nxt:  # the next interval's window at p is this one's at p + 1: its atlas is kept
             need = np.zeros(len(held.keys), np.bool_)
             need[sel] = True
-            self._kept = (held.keys, q, need)
+            self._kept = (held.keys, p + 1, need)
+        return fa, fb if nxt else fa, float(np.sqrt(best) * (1.0 + 1e-12))
+
+    def compact(self, held: "Held", sel: np.ndarray, nxt: bool) -> tuple:
+        """The field tuples the last :meth:`fields` call made, copied at the held leaves ``sel`` only
+        (its atlases span the held leaves and are written in place by the next call): the same values
+        at every leaf a sample inside the reach reads (what :class:`vdbflow.field.atlasmemo.AtlasMemo`
+        keeps)."""
+        keys, pa_val, pa_msk, pb_val, pb_msk, fa, fb = self._atlas
+        if keys is not held.keys:
+            raise AssertionError("the lazy window's atlases are not the held leaves'")
+        n, C = len(keys), pa_val.shape[1]
+        org, name = held.org[sel], self._attrs["name"]
+
+        def one(v, m, f):
+            return atlas_field(
+                name, org, v.reshape(n, PAD, C)[sel].reshape(-1, C), m.reshape(n, PAD)[sel].ravel(), f[3]
+            )
+
+        a = one(pa_val, pa_msk, fa)
+        return a, (one(pb_val, pb_msk, fb) if nxt else a)
 
     def field(self, held: "Held", need: np.ndarray) -> SparseGrid:
         """The window's grid at the held leaves of ``need`` that it has (sorted by key)."""
@@ -573,14 +591,30 @@ def reach_keys(xyz_is: np.ndarray, maps, radius: float) -> np.ndarray:
     """The leaf keys a sample can read when the integrator's state stays within ``radius`` (index
     units, Euclidean) of ``xyz_is`` (N, 3): for each map ``G`` (3, 4) of ``maps`` (None: the
     identity) the box around ``G y`` and the sampler's stencil (-1 .. +2 voxels), within the
-    leaf keys' range (no grid has a leaf beyond it) (:func:`vdbflow.field.window.reach_kernel`)."""
+    leaf keys' range (no grid has a leaf beyond it) (:func:`vdbflow.field.window.reach_box`)."""
     if not len(xyz_is):
         return np.zeros(0, np.int64)
-    G = _NO_MAPS if maps is None else np.ascontiguousarray(np.asarray(maps, np.float64).reshape(-1, 3, 4))
-    return np.unique(reach_kernel(np.ascontiguousarray(xyz_is, np.float64), G, float(radius)))
+    return np.unique(reach_kernel(np.ascontiguousarray(xyz_is, np.float64), _maps_of(maps), float(radius), _NO_KEYS)[0])
 
 
-_NO_MAPS = np.zeros((0, 3, 4))
+def reach(held: np.ndarray, xyz_is: np.ndarray, maps, radius: float):
+    """The leaves of :func:`reach_keys` looked up among the sorted keys ``held``, in one pass:
+    ``(positions, True)``, their positions in ``held`` (ascending, once each) when it has every one,
+    else ``(keys, False)``, :func:`reach_keys`'s sorted keys."""
+    if not len(xyz_is):
+        return np.zeros(0, np.int64), True
+    got, ok = reach_kernel(np.ascontiguousarray(xyz_is, np.float64), _maps_of(maps), float(radius), held)
+    return (got, True) if ok else (np.unique(got), False)
+
+
+def _maps_of(maps) -> np.ndarray:
+    """(M, 3, 4) float64 contiguous: the reach's maps (None: none, the identity)."""
+    if maps is None:
+        return NO_MAPS
+    return np.ascontiguousarray(np.asarray(maps, np.float64).reshape(-1, 3, 4))
+
+
+_NO_KEYS = np.zeros(0, np.int64)
 _NO_PREV = np.zeros(0, np.bool_)
 
 

@@ -46,7 +46,6 @@ from .integrate import NO_FRAME, TABLEAUX, advect, clock, frame_maps, record, sc
 from .options import Integration
 from .sampling import as_points, check_finite, method_code
 from . import lazy as _lazy
-from .atlasmemo import compact
 from .window import HistoryWindow, WindowState
 
 __all__ = ["MotionSequence", "Trajectory", "advect_sequence", "start_voxels", "start_window", "ResampleWarning"]
@@ -1005,24 +1004,21 @@ def advect_sequence(
                 r = 1.25 * r_new
                 continue
             # with a memo, made at a margin around the reach, to be kept for a later call
-            need = _lazy.reach_keys(xyz_is, G, r if atlases is None else r + atlases.margin)
-            if atlases is not None:
-                if held is not None and window.max_age is not None and p - held.p > window.max_age:
-                    held, lazy.keys = None, np.zeros(0, np.int64)  # from the index, not merge by merge
-            held = lazy.grow(held, p, need)
-            fa, fb, speed = lazy.fields(held, need, p, hold < 0)
+            keys = held.keys if held is not None else lazy.keys
+            sel, ok = _lazy.reach(keys, xyz_is, G, r if atlases is None else r + atlases.margin)
+            if not ok:  # leaves the held set does not have: it grows
+                held = lazy.grow(held, p, sel)
+                sel = _lazy._positions(held.keys, sel)
+            fa, fb, speed = lazy.fields(held, sel, p, hold < 0)  # (the next interval starts from fb's window)
             # every sample inside the reach is a blend of these leaves' voxels: the reach holds
             # when the speed they allow keeps the stages inside it
             r_new = speed * gain * geo * (1.0 + 1e-6) + 1e-6
             if r_new <= r:
                 radius[0] = 1.25 * r_new
-                lazy.advance(held)  # the next interval starts from fb's window
                 if atlases is not None:
                     atlases.misses += 1
-                    if atlases.room(
-                        (chain, first), len(need), fa
-                    ):  # the lazy window's atlases are rewritten next interval
-                        atlases.keep_atlas((chain, first), need, (*compact(lazy, held, need, hold < 0), speed))
+                    if atlases.room((chain, first), len(sel), fa):  # the atlases are rewritten next interval
+                        atlases.keep_atlas((chain, first), held.keys[sel], (*lazy.compact(held, sel, hold < 0), speed))
                 return fa, fb
             r = 1.25 * r_new
 

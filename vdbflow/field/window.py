@@ -38,7 +38,9 @@ import numpy as np
 from ..core.arrays import frozen, readonly_view
 from ..core.errors import FrameError, TransformMismatchError, VdbflowError
 from ..core.grid import SparseGrid, keys_to_leaf, leaf_keys
+from ..core.keys import KEY_BIAS as _KEY_BIAS
 from ..core.limits import check_allocation
+from ._kernels import PAD as _PAD
 
 __all__ = ["HistoryWindow", "WindowState", "ANCHORS"]
 
@@ -458,9 +460,8 @@ def history_kernel(vals, msk, where, mode, vo, base, off, rel, do_rel, org, out_
             out_age[o] = Q - 1 - found
 
 
-#: rows per leaf of the sampler's padded atlas (:data:`vdbflow.field._kernels.PAD`, checked there)
-_PAD = 729
-_KEY_BIAS = 1 << 20
+#: no maps for :func:`reach_box`: the identity
+NO_MAPS = np.zeros((0, 3, 4))
 
 
 @numba.njit(cache=True)
@@ -509,6 +510,71 @@ def _merge_leaf(
         om[v] = False
         oa[v] = 0
     return act
+
+
+@numba.njit(cache=True)
+def _merge3(pv, pm, pa, nv, nm, has, mode, vo, base, off, rel, do_rel, max_age, x0, y0, z0, bv, bm, blk, sc):
+    """:func:`_merge_leaf` of a leaf of 3-vectors (the velocity's) in place, its components written
+    out: the leaf's 512 voxels (``pv`` (512, 3), ``pm``, ``pa``; at index origin ``(x0, y0, z0)``)
+    merged with the new grid's (``nv``, ``nm``; read when ``has``), and written to the padded atlas
+    block ``blk`` of ``bv`` / ``bm`` as well when ``blk >= 0`` (:func:`_own_block`).  The re-basing
+    map's terms are :func:`_add_rebasing`'s, their products made once per row of the leaf (``sc``
+    (3, 3, 8) scratch): the same operations in the same order, so the same bits.  Returns whether
+    the leaf has an active voxel after, and the largest squared norm of its active voxels (0.0 when
+    ``blk < 0``)."""
+    act = False
+    best = 0.0
+    if do_rel:
+        for c in range(3):
+            for i in range(8):
+                sc[c, 0, i] = rel[c, 0] * (x0 + i)
+                sc[c, 1, i] = rel[c, 1] * (y0 + i)
+                sc[c, 2, i] = rel[c, 2] * (z0 + i)
+    r0 = rel[0, 3]
+    r1 = rel[1, 3]
+    r2 = rel[2, 3]
+    for a in range(8):
+        for b in range(8):
+            for cc in range(8):
+                v = a * 64 + b * 8 + cc
+                if has and nm[v]:
+                    if mode == 0:
+                        pv[v, 0] = nv[v, 0]
+                        pv[v, 1] = nv[v, 1]
+                        pv[v, 2] = nv[v, 2]
+                    elif mode == 1:
+                        pv[v, 0] = np.float64(nv[v, 0]) - vo[0]
+                        pv[v, 1] = np.float64(nv[v, 1]) - vo[1]
+                        pv[v, 2] = np.float64(nv[v, 2]) - vo[2]
+                    else:
+                        pv[v, 0] = np.float64(nv[v, 0]) - (base[0] + off[v, 0])
+                        pv[v, 1] = np.float64(nv[v, 1]) - (base[1] + off[v, 1])
+                        pv[v, 2] = np.float64(nv[v, 2]) - (base[2] + off[v, 2])
+                    pm[v] = True
+                    pa[v] = 0
+                    act = True
+                elif pm[v] and (max_age < 0 or pa[v] < max_age):
+                    pa[v] += 1
+                    if do_rel:
+                        pv[v, 0] = np.float64(pv[v, 0]) + (((sc[0, 0, a] + sc[0, 1, b]) + sc[0, 2, cc]) + r0)
+                        pv[v, 1] = np.float64(pv[v, 1]) + (((sc[1, 0, a] + sc[1, 1, b]) + sc[1, 2, cc]) + r1)
+                        pv[v, 2] = np.float64(pv[v, 2]) + (((sc[2, 0, a] + sc[2, 1, b]) + sc[2, 2, cc]) + r2)
+                    act = True
+                else:
+                    pv[v, 0] = 0.0
+                    pv[v, 1] = 0.0
+                    pv[v, 2] = 0.0
+                    pm[v] = False
+                    pa[v] = 0
+                if blk >= 0:
+                    d = blk * _PAD + a * 81 + b * 9 + cc
+                    bv[d, 0] = pv[v, 0]
+                    bv[d, 1] = pv[v, 1]
+                    bv[d, 2] = pv[v, 2]
+                    bm[d] = pm[v]
+                    if pm[v]:
+                        best = max(best, sq_norm3(pv[v, 0], pv[v, 1], pv[v, 2]))
+    return act, best
 
 
 @numba.njit(cache=True)
@@ -614,10 +680,6 @@ def interval_kernel(
     do_rel,
     max_age,
     org,
-    nval,
-    nmsk,
-    nage,
-    nact,
     pa_val,
     pa_msk,
     pb_val,
@@ -625,15 +687,15 @@ def interval_kernel(
     prev,
 ):
     """The lazy window's fields of one interval in one pass (see :mod:`vdbflow.field.lazy`): each
-    need leaf ``sel[j]`` of the held window (sorted keys ``hkeys``, ``val`` (n, 512, C), ``msk`` / ``age`` (n, 512), ``act``
-    (n,), each leaf at chain position ``at`` (n,)) is brought to position ``p`` in place, merge by
-    merge (:func:`_merge_leaf`; grid rows found in the index ``ikeys`` / ``istarts`` /
-    ``ivals`` / ``imsk`` of the chain's substeps ``chain``), and, when ``nxt``, merged once more with
-    position ``p + 1`` into ``nval`` / ``nmsk`` / ``nage`` (m, 512) and ``nact`` (m,).  Per-position terms (as
+    need leaf ``sel[j]`` (ascending) of the held window (sorted keys ``hkeys``, ``val`` (n, 512, C),
+    ``msk`` / ``age`` (n, 512), ``act`` (n,), each leaf at chain position ``at`` (n,)) is brought to position ``p`` in place, merge by
+    merge (grid rows found in the index ``ikeys`` / ``istarts`` / ``ivals`` / ``imsk`` of the
+    chain's substeps ``chain``), and, when ``nxt``, once more to position ``p + 1``, in place too
+    (after the window at ``p`` is written to its atlas).  Per-position terms (as
     :meth:`LazyWindow._all_terms`): ``mode``, ``vo``, ``off``, ``rel``, ``do_rel``; ``base`` (G, m, 3)
     the frame-relative base of need leaf ``j`` at position ``lo + g``.  In the padded sampler atlases
-    of the held leaves (n * 729 rows, see :data:`vdbflow.field._kernels.PAD`) of the window at ``p``
-    (``pa_*``) and ``p + 1`` (``pb_*``, when ``nxt``) the need leaves' blocks are written (the
+    of the held leaves (a block of :data:`vdbflow.field._kernels.PAD` rows per leaf) of the window at
+    ``p`` (``pa_*``) and ``p + 1`` (``pb_*``, when ``nxt``) the need leaves' blocks are written (the
     others are left as they are: no sample inside the reach reads them); returns the largest squared
     norm of their active voxels (float64).  ``prev`` (n,) bool, when not empty: the need leaves of
     the last interval, whose ``pb_*`` atlas (the window at ``p``, now ``pa_*``) is kept: a block of
@@ -642,27 +704,25 @@ def interval_kernel(
     m = sel.shape[0]
     C = val.shape[2]
     keys = np.empty(m, np.int64)
+    sc = np.empty((3, 3, 8))
     for j in range(m):
         s = sel[j]
         keys[j] = hkeys[s]
         while at[s] < p:
             q = at[s] + 1
-            k = chain[q]
-            r = _index_row(ikeys, istarts[k], istarts[k + 1], keys[j])
-            if r >= 0 or act[s]:
+            r = _index_row(ikeys, istarts[chain[q]], istarts[chain[q] + 1], keys[j])
+            if (r >= 0 or act[s]) and C == 3:
+                act[s] = _merge3(
+                    val[s], msk[s], age[s], ivals[max(r, 0)], imsk[max(r, 0)], r >= 0, mode[q], vo[q],
+                    base[q - lo, j], off[q], rel[q], do_rel[q], max_age, org[s, 0], org[s, 1], org[s, 2],
+                    pa_val, pa_msk, -1, sc,
+                )[0]  # fmt: skip
+            elif r >= 0 or act[s]:
                 act[s] = _merge_leaf(
                     val, msk, age, s, ivals, imsk, r, mode[q], vo[q], base[q - lo, j], off[q], rel[q], do_rel[q],
                     max_age, org, val, msk, age, s,
                 )  # fmt: skip
             at[s] = q
-        if nxt:
-            q = p + 1
-            k = chain[q]
-            r = _index_row(ikeys, istarts[k], istarts[k + 1], keys[j])
-            nact[j] = _merge_leaf(
-                val, msk, age, s, ivals, imsk, r, mode[q], vo[q], base[q - lo, j], off[q], rel[q], do_rel[q],
-                max_age, org, nval, nmsk, nage, j,
-            )  # fmt: skip
     best = 0.0
     orgj = np.empty((m, 3), np.int64)
     for j in range(m):
@@ -670,25 +730,43 @@ def interval_kernel(
             orgj[j, c] = np.int64(org[sel[j], c])
     kept = np.zeros(m, np.bool_)  # need leaves whose pa block is the last interval's pb block
     if prev.shape[0]:
-        cur = np.zeros(hkeys.shape[0], np.bool_)
+        cur = np.zeros(val.shape[0], np.bool_)
         for j in range(m):
             cur[sel[j]] = True
         for j in range(m):
             kept[j] = prev[sel[j]] and _same_faces(hkeys, cur, prev, orgj, j)
-    # own voxels, then the faces (the need leaves' voxels at the same position)
+    # the window at p: own voxels, then the faces (the need leaves' voxels at the same position)
     for j in range(m):
         if kept[j]:
             best = max(best, _block_norm(val, msk, sel[j]))
         else:
             best = max(best, _own_block(pa_val, pa_msk, val, msk, sel[j], sel[j]))
-        if nxt:
-            best = max(best, _own_block(pb_val, pb_msk, nval, nmsk, j, sel[j]))
-    own = np.arange(m)
     for j in range(m):
         if not kept[j]:
             _pad_block(pa_val, pa_msk, val, msk, sel, j, sel[j], keys, orgj, C)
-        if nxt:
-            _pad_block(pb_val, pb_msk, nval, nmsk, own, j, sel[j], keys, orgj, C)
+    if not nxt:
+        return best
+    # the window at p + 1, merged in place into the held leaves and their pb blocks
+    q = p + 1
+    for j in range(m):
+        s = sel[j]
+        r = _index_row(ikeys, istarts[chain[q]], istarts[chain[q] + 1], keys[j])
+        if C == 3:
+            act[s], nb = _merge3(
+                val[s], msk[s], age[s], ivals[max(r, 0)], imsk[max(r, 0)], r >= 0, mode[q], vo[q],
+                base[q - lo, j], off[q], rel[q], do_rel[q], max_age, org[s, 0], org[s, 1], org[s, 2],
+                pb_val, pb_msk, s, sc,
+            )  # fmt: skip
+        else:
+            act[s] = _merge_leaf(
+                val, msk, age, s, ivals, imsk, r, mode[q], vo[q], base[q - lo, j], off[q], rel[q], do_rel[q],
+                max_age, org, val, msk, age, s,
+            )  # fmt: skip
+            nb = _own_block(pb_val, pb_msk, val, msk, s, s)
+        best = max(best, nb)
+        at[s] = q
+    for j in range(m):
+        _pad_block(pb_val, pb_msk, val, msk, sel, j, sel[j], keys, orgj, C)
     return best
 
 
@@ -721,39 +799,85 @@ def _block_norm(val, msk, s):
     return best
 
 
-@numba.njit(cache=True)
-def reach_kernel(xyz_is, maps, radius):
-    """The leaf keys of :func:`vdbflow.field.lazy.reach_keys` in one pass (unsorted, repeated where
-    boxes overlap: sorting here would compile numba's sort): for each point of
-    ``xyz_is`` (N, 3) the box of every map ``G`` of ``maps`` (M, 3, 4; none: the identity) around
-    ``G y`` (half-width ``radius`` times each row's absolute sum), widened by the sampler's stencil
-    (-1 .. +2 voxels), and every leaf it touches within the keys' range."""
-    N = xyz_is.shape[0]
+@numba.njit(cache=True, inline="always")
+def reach_box(xyz_is, n, maps, radius, l0, l1):
+    """The leaves point ``n`` of ``xyz_is`` (N, 3) can reach, as an inclusive box of leaf coordinates
+    (into ``l0``, ``l1`` (3,) int64): the box of every map ``G`` of ``maps`` (M, 3, 4 or more columns;
+    none: the identity) around ``G y`` (half-width ``radius`` times each row's absolute sum),
+    widened by the sampler's stencil (-1 .. +2 voxels), within the leaf keys' range (no grid has a
+    leaf beyond it).  The one box arithmetic of :func:`reach_kernel` and of
+    :meth:`vdbflow.field.atlasmemo.AtlasMemo.atlas_reached`.  Returns whether the box is finite."""
     M = maps.shape[0]
+    finite = True
+    for r in range(3):
+        lo = np.inf
+        hi = -np.inf
+        for g in range(max(M, 1)):
+            if M == 0:
+                c = xyz_is[n, r]
+                half = radius
+            else:
+                c = maps[g, r, 0] * xyz_is[n, 0] + maps[g, r, 1] * xyz_is[n, 1]
+                c += maps[g, r, 2] * xyz_is[n, 2] + maps[g, r, 3]
+                half = (abs(maps[g, r, 0]) + abs(maps[g, r, 1]) + abs(maps[g, r, 2])) * radius
+            lo = min(lo, c - half)
+            hi = max(hi, c + half)
+        if not (np.isfinite(lo) and np.isfinite(hi)):
+            finite = False
+            lo = hi = 0.0
+        lo = min(max(lo, -8.0 * _KEY_BIAS), 8.0 * _KEY_BIAS)  # no leaf beyond the keys' range
+        hi = min(max(hi, -8.0 * _KEY_BIAS), 8.0 * _KEY_BIAS - 24.0)
+        l0[r] = max((np.int64(np.floor(lo)) - 1) >> 3, -_KEY_BIAS)
+        l1[r] = (np.int64(np.floor(hi)) + 2) >> 3
+    return finite
+
+
+@numba.njit(cache=True)
+def reach_kernel(xyz_is, maps, radius, held):
+    """The leaves of :func:`vdbflow.field.lazy.reach_keys` in one pass: every leaf of each point's
+    :func:`reach_box`.  When each is among the sorted keys ``held``: ``(positions, True)``, their
+    positions in ``held`` (ascending, once each); else ``(keys, False)``, the reach's leaf keys
+    (unsorted, repeated where boxes overlap: sorting here would compile numba's sort)."""
+    N = xyz_is.shape[0]
     l0 = np.empty((N, 3), np.int64)
     l1 = np.empty((N, 3), np.int64)
     total = 0
     for n in range(N):
+        reach_box(xyz_is, n, maps, radius, l0[n], l1[n])
         cnt = 1
         for r in range(3):
-            lo = np.inf
-            hi = -np.inf
-            for g in range(max(M, 1)):
-                if M == 0:
-                    c = xyz_is[n, r]
-                    half = radius
-                else:
-                    c = maps[g, r, 0] * xyz_is[n, 0] + maps[g, r, 1] * xyz_is[n, 1]
-                    c += maps[g, r, 2] * xyz_is[n, 2] + maps[g, r, 3]
-                    half = (abs(maps[g, r, 0]) + abs(maps[g, r, 1]) + abs(maps[g, r, 2])) * radius
-                lo = min(lo, c - half)
-                hi = max(hi, c + half)
-            lo = min(max(lo, -8.0 * _KEY_BIAS), 8.0 * _KEY_BIAS)  # no leaf beyond the keys' range
-            hi = min(max(hi, -8.0 * _KEY_BIAS), 8.0 * _KEY_BIAS - 24.0)
-            l0[n, r] = max((np.int64(np.floor(lo)) - 1) >> 3, -_KEY_BIAS)
-            l1[n, r] = (np.int64(np.floor(hi)) + 2) >> 3
             cnt *= max(l1[n, r] - l0[n, r] + 1, 0)
         total += cnt
+    nh = held.shape[0]
+    if nh:
+        mark = np.zeros(nh, np.bool_)
+        found = 0
+        ok = True
+        for n in range(N):
+            for a in range(l0[n, 0], l1[n, 0] + 1):
+                for b in range(l0[n, 1], l1[n, 1] + 1):
+                    for c in range(l0[n, 2], l1[n, 2] + 1):
+                        i = _index_row(held, 0, nh, ((a + _KEY_BIAS) << 42) | ((b + _KEY_BIAS) << 21) | (c + _KEY_BIAS))
+                        if i < 0:
+                            ok = False
+                            break
+                        if not mark[i]:
+                            mark[i] = True
+                            found += 1
+                    if not ok:
+                        break
+                if not ok:
+                    break
+            if not ok:
+                break
+        if ok:
+            out = np.empty(found, np.int64)
+            i = 0
+            for r in range(nh):
+                if mark[r]:
+                    out[i] = r
+                    i += 1
+            return out, True
     keys = np.empty(total, np.int64)
     i = 0
     for n in range(N):
@@ -762,4 +886,4 @@ def reach_kernel(xyz_is, maps, radius):
                 for c in range(l0[n, 2], l1[n, 2] + 1):
                     keys[i] = ((a + _KEY_BIAS) << 42) | ((b + _KEY_BIAS) << 21) | (c + _KEY_BIAS)
                     i += 1
-    return keys
+    return keys, False
