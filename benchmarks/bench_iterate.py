@@ -379,6 +379,12 @@ def _demo_watch(a, work: pathlib.Path, cmd: list, key: pathlib.Path, moved: path
     proc.wait(timeout=300)
     same = _same_result(load_result(work / "watch.npz"), load_result(work / "cold.npz"), curves=True)
     re_runs = [r[0] for r in rows[1:]]
+    renders = [r[2] for r in rows[1:]]
+    print(
+        f"the re-runs' PNG frames: median {np.median(renders):.2f} s (max {max(renders):.2f} s; goal <= 0.3 s: "
+        f"{'met' if max(renders) <= 0.3 else 'not met'}); the last one's pixels equal render_frames' at libpng's "
+        f"default level: {_same_frames(work, load_result(work / 'watch.npz'))}"
+    )
     print(
         f"median watch re-run {np.median(re_runs):.2f} s (max {max(re_runs):.2f} s; goal <= 1 s: "
         f"{'met' if max(re_runs) <= 1.0 else 'not met'}); the last re-run's result equals the cold run's bit for bit: "
@@ -400,8 +406,8 @@ def _same_result(x, y, *, curves: bool = False) -> bool:
 
 
 def _same_frames(work: pathlib.Path, res) -> bool:
-    """Whether the --watch frames (zlib level 1) decode to the pixels of the same result's frames at
-    libpng's default level."""
+    """Whether the --watch frames (its fast PNG writer, ``vdbflow.io.png``) decode to the pixels of the
+    same result's frames written by OpenImageIO at libpng's default level."""
     import imageio.v3 as iio
 
     from vdbflow.app.render import render_frames

@@ -16,6 +16,7 @@ import bisect
 import hashlib
 import json
 import os
+import threading
 
 import numpy as np
 
@@ -211,6 +212,7 @@ def render_frames(
     clip=None,
     png_level: int | None = None,
     png_writer: str = "oiio",
+    pool=None,
 ) -> dict:
     """Render a clip.
 
@@ -267,6 +269,10 @@ def render_frames(
         Who writes the PNG frames: OpenImageIO (libpng, at ``png_level``), or ``"fast"``:
         :func:`vdbflow.io.png.write_png_frame`, the same pixels, unfiltered rows through ISA-L's
         deflate (``vdbflow advect --watch``'s frames: about 4x faster; ``png_level`` must be None).
+    pool : FramePool or None
+        Processes that draw and write every n-th frame (:class:`vdbflow.app.framepool.FramePool`,
+        kept across ``--watch``'s runs) while this one draws the rest: the same files.  Used for
+        PNG, EXR and SVG frames without occluders, a plate or a preview; otherwise ignored.
     progress : bool, str or None
         See :mod:`vdbflow.core.progress` (``"deadline"``, ``"tractor"``, ``"openjd"`` print farm lines).
 
@@ -300,8 +306,6 @@ def render_frames(
         raise RenderError(f"the preview must be 'gif' or 'mp4', got {preview!r}")
     if png_writer not in ("oiio", "fast") or (png_writer == "fast" and png_level is not None):
         raise RenderError(f"png_writer must be 'oiio' or 'fast' (without png_level), got {png_writer!r}")
-    if png_writer == "fast" and "png" in fm:
-        from ..io.png import write_png_frame  # numba's, only when asked for
     out = os.fspath(out_dir)
     if os.path.exists(out) and not os.path.isdir(out):
         raise RenderError(f"{out}: exists and is not a folder (--out names the folder the frames go to)")
@@ -333,47 +337,44 @@ def render_frames(
             margin_voxels=margin_voxels,
         )
 
+    one = dict(
+        fm=fm,
+        out=out,
+        prefix=prefix,
+        width=width,
+        height=height,
+        fps=fps,
+        plate=pl,
+        png_writer=png_writer,
+        png_level=png_level,
+        per_span=per_span,
+        tolerance=tolerance,
+        segment_samples=segment_samples,
+        margin_voxels=margin_voxels,
+    )
+    pooled = bool(pool) and occluders is None and pl is None and "preview" not in fm and len(frames) > 1
     try:
-        for frame, time, strokes in frames:
-            tag = f"{int(frame):04d}" if float(frame).is_integer() else f"{float(frame):07.2f}"
-            need_raster = any(f in fm for f in ("png", "exr", "preview"))
-            if not need_raster and "svg" not in fm:  # only the files of the whole clip (usd)
-                bar.update(1)
-                continue
-            items = draw(frame, time, strokes)
-            if need_raster:
-                rgba = rasterize(items, width, height, plate=pl)
-                if "png" in fm or "exr" in fm:
-                    # the files' conversions visit only the box around the strokes (none outside it
-                    # without a plate): the files are those of the whole frame
-                    bx, by, bw, bh = (0, 0, width, height) if pl is not None else drawn_box(items, width, height)
-                    part, window = rgba[by : by + bh, bx : bx + bw], (bx, by, width, height)
-                    if "png" in fm:
-                        p = os.path.join(out, f"{prefix}.{tag}.png")
-                        if png_writer == "fast":
-                            write_png_frame(p, part, window)
-                        else:
-                            write_image(p, part, colorspace="sRGB", window=window, png_level=png_level)
-                        written["png"].append(p)
-                    if "exr" in fm:
-                        p = os.path.join(out, f"{prefix}.{tag}.exr")
-                        write_image(
-                            p,
-                            srgb_to_linear(part, np.float16),
-                            crop=True,
-                            colorspace="lin_rec709",
-                            timecode=(frame, fps),
-                            window=window,
-                        )
-                        written["exr"].append(p)
-                if "preview" in fm:
-                    thumbs.append(thumbnail(rgba, max_width=320))
-                    if movie is not None:
-                        movie.add(rgba)
-            if "svg" in fm:
-                p = os.path.join(out, f"{prefix}.{tag}.svg")
-                write_svg(p, items, width, height)
-                written["svg"].append(p)
+        if pooled:
+            # every n-th frame drawn by each of the pool's processes, the rest here: the same files
+            n = pool.workers + 1
+            shares = [[(f, t, s, camera.at(t)) for f, t, s in frames[i::n]] for i in range(n)]
+            per_frame: list = [None] * len(frames)
+            for i, part in enumerate(pool.map(_render_share, shares, one)):
+                per_frame[i::n] = part
+            for files in per_frame:
+                for k, p in files.items():
+                    written[k].append(p)
+            bar.update(len(frames))
+        for frame, time, strokes in () if pooled else frames:
+            files, rgba = _frame_files(
+                frame, time, strokes, camera.at(time), occluders(time) if occluders is not None else None, **one
+            )
+            for k, p in files.items():
+                written[k].append(p)
+            if rgba is not None and "preview" in fm:
+                thumbs.append(thumbnail(rgba, max_width=320))
+                if movie is not None:
+                    movie.add(rgba)
             bar.update(1)
     except BaseException:
         if movie is not None:
@@ -419,6 +420,106 @@ def render_frames(
             frames = [c for c in clip if float(c[0]) in union]
         _write_clip_files(out, frames, thumbs, fm, written, usd_frames=_owned(usd_frames, clip, union), **clip_files)
     return written
+
+
+def _frame_files(
+    frame,
+    time,
+    strokes,
+    cam,
+    occ,
+    *,
+    fm,
+    out,
+    prefix,
+    width,
+    height,
+    fps,
+    plate,
+    png_writer,
+    png_level,
+    per_span,
+    tolerance,
+    segment_samples,
+    margin_voxels,
+) -> tuple[dict, np.ndarray | None]:
+    """One frame of :func:`render_frames`: its PNG, EXR and SVG files among ``fm`` (``{format: path}``)
+    and its raster (None when no format needs one), drawn with camera ``cam`` and occluder ``occ``."""
+    tag = f"{int(frame):04d}" if float(frame).is_integer() else f"{float(frame):07.2f}"
+    need_raster = any(f in fm for f in ("png", "exr", "preview"))
+    files: dict = {}
+    io = dict(fm=fm, out=out, prefix=prefix, fps=fps, png_writer=png_writer, png_level=png_level)
+    if not need_raster and "svg" not in fm:  # only the files of the whole clip (usd)
+        return files, None
+    items = display_list(
+        strokes,
+        cam,
+        width,
+        height,
+        per_span=per_span,
+        tolerance=tolerance,
+        segment_samples=segment_samples,
+        occluder=occ,
+        margin_voxels=margin_voxels,
+    )
+    rgba = None
+    if need_raster:
+        # the files' conversions visit only the box around the strokes (none outside it without a
+        # plate): the files are those of the whole frame
+        bx, by, bw, bh = box = (0, 0, width, height) if plate is not None else drawn_box(items, width, height)
+        # without a plate or a preview, the thread's canvas drawn inside the box and cleared there after
+        canvas = None if plate is not None or "preview" in fm else _canvas(width, height)
+        rgba = rasterize(items, width, height, plate=plate, into=canvas, box=None if canvas is None else box)
+        try:
+            if "png" in fm or "exr" in fm:
+                _write_frame(files, rgba[by : by + bh, bx : bx + bw], (bx, by, width, height), frame, tag, **io)
+        finally:
+            if canvas is not None:
+                canvas[by : by + bh, bx : bx + bw] = 0.0
+                rgba = None
+    if "svg" in fm:
+        p = files["svg"] = os.path.join(out, f"{prefix}.{tag}.svg")
+        write_svg(p, items, width, height)
+    return files, rgba
+
+
+def _write_frame(files: dict, part, window, frame, tag, *, fm, out, prefix, fps, png_writer, png_level) -> None:
+    """A frame's PNG and EXR files among ``fm`` from its drawn ``part`` at ``window``."""
+    if "png" in fm:
+        p = files["png"] = os.path.join(out, f"{prefix}.{tag}.png")
+        if png_writer == "fast":
+            from ..io.png import write_png_frame  # numba's, only when asked for
+
+            write_png_frame(p, part, window)
+        else:
+            write_image(p, part, colorspace="sRGB", window=window, png_level=png_level)
+    if "exr" in fm:
+        p = files["exr"] = os.path.join(out, f"{prefix}.{tag}.exr")
+        write_image(
+            p,
+            srgb_to_linear(part, np.float16),
+            crop=True,
+            colorspace="lin_rec709",
+            timecode=(frame, fps),
+            window=window,
+        )
+
+
+_CANVASES = threading.local()
+
+
+def _canvas(width: int, height: int) -> np.ndarray:
+    """This thread's canvas of zeros for frames of ``width x height`` (kept: a new frame's 8 MB of
+    zeros, paged in as skia draws, cost more than clearing the box drawn)."""
+    c = getattr(_CANVASES, "canvas", None)
+    if c is None or c.shape != (height, width, 4):
+        c = _CANVASES.canvas = np.zeros((height, width, 4), np.float32)
+    return c
+
+
+def _render_share(share, **one) -> list[dict]:
+    """A pool process's frames (``[(frame, time, strokes, camera), ...]``): each one's files."""
+    return [_frame_files(f, t, s, cam, None, **one)[0] for f, t, s, cam in share]
 
 
 def _owned(samples, clip, frames: set):

@@ -429,7 +429,7 @@ def polyline_path(skia, polylines, *, close: bool = False):
     return path
 
 
-def rasterize(items, width: int, height: int, *, plate=None) -> np.ndarray:
+def rasterize(items, width: int, height: int, *, plate=None, into=None, box=None) -> np.ndarray:
     """Draw a display list: premultiplied RGBA ``(height, width, 4)`` float32.
 
     Parameters
@@ -440,6 +440,12 @@ def rasterize(items, width: int, height: int, *, plate=None) -> np.ndarray:
     plate : ndarray of shape (height, width, 3 or 4) or None
         A background image (straight RGB, or premultiplied RGBA) the strokes
         are composited over.
+    into : ndarray of shape (height, width, 4) float32 or None
+        A C-contiguous array of zeros to draw into and return (a frame's canvas used again, cleared
+        where it was drawn); None: a new one.  Not with ``plate``.
+    box : (x, y, w, h) or None
+        Draw inside this box of whole pixels only (a clip: the pixels inside it are those drawn
+        without it), e.g. :func:`drawn_box`'s, so that clearing it clears the canvas.
     """
     skia = skia_module()
     w, h = int(width), int(height)
@@ -449,11 +455,18 @@ def rasterize(items, width: int, height: int, *, plate=None) -> np.ndarray:
     info = skia.ImageInfo.Make(w, h, skia.kRGBA_F32_ColorType, skia.kPremul_AlphaType)
     # skia draws straight into the returned array, which starts transparent (zero pages): no
     # surface of its own to clear and copy back
-    out = np.zeros((h, w, 4), np.float32)
+    if into is None:
+        out = np.zeros((h, w, 4), np.float32)
+    else:
+        out = into
+        if plate is not None or out.shape != (h, w, 4) or out.dtype != np.float32 or not out.flags.c_contiguous:
+            raise RenderError(f"a canvas to draw into must be ({h}, {w}, 4) float32 without a plate")
     surface = skia.Surface.MakeRasterDirect(info, out, w * 16)
     if surface is None:
         raise RenderError(f"cannot make a {w} x {h} drawing surface")
     canvas = surface.getCanvas()
+    if box is not None:
+        canvas.clipRect(skia.Rect.MakeXYWH(*(float(int(v)) for v in box)))
     for it in items:
         if it.widths is not None:
             _draw_varying(skia, canvas, it)

@@ -13,14 +13,15 @@ frame, for files of about the same size), or by zlib's level 1 where ``isal`` is
 
 from __future__ import annotations
 
+import os
 import struct
+import threading
 import zlib
 
 import numba
 import numpy as np
 
 from ..core.errors import RenderError
-from ..core.files import replacing
 
 __all__ = ["scanlines", "write_png_frame", "png_chunks"]
 
@@ -63,7 +64,7 @@ def _fill(part, rows, bx, by):
             r[o + 3] = _u8(a)
 
 
-def scanlines(part: np.ndarray, window: tuple[int, int, int, int]) -> np.ndarray:
+def scanlines(part: np.ndarray, window: tuple[int, int, int, int], *, out=None) -> np.ndarray:
     """A PNG's unfiltered scanlines of a frame: ``(height, 1 + 4 width)`` uint8, each row its filter
     byte (0, none) and its pixels as straight-alpha 8-bit RGBA.
 
@@ -74,6 +75,8 @@ def scanlines(part: np.ndarray, window: tuple[int, int, int, int]) -> np.ndarray
         column ``x``, row ``y``; the rest of the frame is zero.
     window : (x, y, width, height)
         Where the part is, and the frame's size.
+    out : ndarray of shape (height, 1 + 4 width) uint8 or None
+        Zeros to write the part's pixels into (only the part's are written); None: new ones.
     """
     x, y, width, height = (int(v) for v in window)
     px = np.asarray(part)
@@ -84,7 +87,9 @@ def scanlines(part: np.ndarray, window: tuple[int, int, int, int]) -> np.ndarray
     h, w = px.shape[:2]
     if x < 0 or y < 0 or x + w > width or y + h > height:
         raise RenderError(f"a {w} x {h} part at ({x}, {y}) is not inside a {width} x {height} frame")
-    rows = np.zeros((height, 1 + 4 * width), np.uint8)
+    rows = np.zeros((height, 1 + 4 * width), np.uint8) if out is None else out
+    if rows.shape != (height, 1 + 4 * width) or rows.dtype != np.uint8:
+        raise RenderError(f"scanlines of a {width} x {height} frame need ({height}, {1 + 4 * width}) uint8")
     if h and w:
         _fill(px, rows, x, y)
     return rows
@@ -99,10 +104,14 @@ def _compressor():
 
 
 _COMPRESS: list = []
+_ROWS = threading.local()
 
 
 def _chunk(kind: bytes, data: bytes) -> bytes:
     return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(data, zlib.crc32(kind)))
+
+
+_SRGB_CHUNKS = [_chunk(k, d) for k, d in _SRGB]
 
 
 def png_chunks(path) -> list[tuple[bytes, bytes]]:
@@ -127,18 +136,32 @@ def write_png_frame(path, part: np.ndarray, window: tuple[int, int, int, int]) -
     width, height = int(window[2]), int(window[3])
     if width < 1 or height < 1:
         raise RenderError(f"{p}: a {width} x {height} frame is empty")
+    # this thread's scanlines of zeros, kept: only the part's rows are written, and cleared after
+    rows = getattr(_ROWS, "rows", None)
+    if rows is None or rows.shape != (height, 1 + 4 * width):
+        rows = _ROWS.rows = np.zeros((height, 1 + 4 * width), np.uint8)
     try:
-        rows = scanlines(part, window)
+        scanlines(part, window, out=rows)  # checked before any pixel is written
     except RenderError as exc:
         raise RenderError(f"{p}: {exc}") from None
-    if not _COMPRESS:
-        _COMPRESS.append(_compressor())
-    ihdr = struct.pack(">IIBBBBB", width, height, 8, 6, 0, 0, 0)  # 8 bits, RGBA, deflate, no filter, no interlace
-    body = [_SIGNATURE, _chunk(b"IHDR", ihdr)]
-    body += [_chunk(k, d) for k, d in _SRGB]
-    body += [_chunk(b"IDAT", _COMPRESS[0](rows.data)), _chunk(b"IEND", b"")]
     try:
-        with replacing(p, suffix=".png") as tmp, open(tmp, "wb") as f:
+        if not _COMPRESS:
+            _COMPRESS.append(_compressor())
+        data = _COMPRESS[0](rows.data)
+    finally:
+        x, y, (h, w) = int(window[0]), int(window[1]), np.shape(part)[:2]
+        rows[y : y + h, 1 + 4 * x : 1 + 4 * (x + w)] = 0
+    ihdr = struct.pack(">IIBBBBB", width, height, 8, 6, 0, 0, 0)  # 8 bits, RGBA, deflate, no filter, no interlace
+    body = [_SIGNATURE, _chunk(b"IHDR", ihdr), *_SRGB_CHUNKS, _chunk(b"IDAT", data), _chunk(b"IEND", b"")]
+    # a temporary name beside it (this process's), renamed over it: the file whole or not at all
+    root, ext = os.path.splitext(p)
+    tmp = f"{root}.tmp{os.getpid()}.{threading.get_ident()}{ext}"
+    try:
+        with open(tmp, "wb") as f:
             f.write(b"".join(body))
+        os.replace(tmp, p)
     except OSError as exc:
         raise RenderError(f"{p}: cannot write ({exc.strerror or exc})") from None
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)

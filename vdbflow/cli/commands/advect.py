@@ -363,6 +363,11 @@ def run(args) -> int:
     if not formats or set(formats) - set(FORMATS):
         raise UsageError(f"--render {args.render!r}: give formats among {', '.join(FORMATS)}")
 
+    from ...app.framepool import FramePool
+
+    # processes that draw part of each run's frames, started now (their imports while the first run advects)
+    pool = FramePool()
+
     def again() -> str:
         from ...app.render import render_frames
 
@@ -370,7 +375,7 @@ def run(args) -> int:
         res, lines = once()
         t1 = time.perf_counter()
         # the fast PNG writer: the same pixels, written in about a quarter of the time (the artist waits)
-        written = render_frames(res, out_dir=frames_dir, formats=formats, png_writer="fast")
+        written = render_frames(res, out_dir=frames_dir, formats=formats, png_writer="fast", pool=pool)
         n = sum(len(v) for v in written.values())
         return "; ".join(
             [
@@ -379,7 +384,8 @@ def run(args) -> int:
             ]
         )
 
-    watch_files([k for k in (args.keyframe, args.keyframe_b) if k], again, runs=args.watch_runs)
+    with pool:
+        watch_files([k for k in (args.keyframe, args.keyframe_b) if k], again, runs=args.watch_runs)
     return 0
 
 

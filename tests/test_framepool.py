@@ -1,0 +1,96 @@
+"""The processes kept across --watch's runs (vdbflow.app.framepool): the files one process writes."""
+
+from __future__ import annotations
+
+import os
+import signal
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from vdbflow import RenderError, render_frames
+from vdbflow.app import framepool
+from vdbflow.app.framepool import FramePool
+from vdbflow.app.render import _render_share
+
+from test_render_outputs import CAM, H, W, clip
+
+
+@pytest.fixture(scope="module")
+def pool():
+    with FramePool(1) as p:
+        yield p
+
+
+def _files(folder: Path) -> dict:
+    return {p.name: p.read_bytes() for p in sorted(folder.iterdir())}
+
+
+@pytest.mark.parametrize("formats", [["png"], ["png", "exr", "svg"]])
+def test_a_pool_writes_the_files_of_one_process(tmp_path, pool, formats):
+    kw = dict(formats=formats, width=W, height=H, png_writer="fast")
+    one = render_frames(clip(5), CAM, tmp_path / "one", **kw)
+    two = render_frames(clip(5), CAM, tmp_path / "two", pool=pool, **kw)
+    assert pool and pool.workers == 1
+    assert {k: [Path(p).name for p in v] for k, v in one.items()} == {
+        k: [Path(p).name for p in v] for k, v in two.items()
+    }
+    a, b = _files(tmp_path / "one"), _files(tmp_path / "two")
+    assert len(a) == 5 * len(formats) and a == b  # byte for byte, in frame order
+    # and the worker did draw its share: its frames are the odd ones of the list (here every other)
+    pids = pool.map(_pid_of_share, [[], []], {})
+    assert pids[0] == os.getpid() and pids[1] != os.getpid()
+
+
+def _pid_of_share(share) -> int:
+    return os.getpid()
+
+
+def test_an_error_in_a_worker_s_frame_is_raised_here(tmp_path, pool):
+    one = dict(
+        fm=["png"],
+        out=str(tmp_path / "missing"),  # no such folder
+        prefix="strokes",
+        width=W,
+        height=H,
+        fps=24.0,
+        plate=None,
+        png_writer="fast",
+        png_level=None,
+        per_span=16,
+        tolerance=None,
+        segment_samples=8,
+        margin_voxels=2.0,
+    )
+    f, t, s = clip(1)[0]
+    with pytest.raises(RenderError, match="cannot write"):
+        pool.map(_render_share, [[], [(f, t, s, CAM)]], one)  # nothing here, the frame in the worker
+    assert pool  # the pool is still there
+
+
+def test_a_worker_that_dies_leaves_its_frames_to_this_process(tmp_path):
+    with FramePool(1) as p:
+        (pid,) = {x for x in p.map(_pid_of_share, [[], []], {})[1:]}
+        os.kill(pid, signal.SIGKILL)
+        time.sleep(0.2)
+        out = render_frames(clip(4), CAM, tmp_path / "f", formats=["png"], width=W, height=H, png_writer="fast", pool=p)
+        assert len(out["png"]) == 4 and all(Path(x).is_file() for x in out["png"])
+        assert not p and p.workers == 0  # not used again
+    render_frames(clip(4), CAM, tmp_path / "ref", formats=["png"], width=W, height=H, png_writer="fast")
+    assert _files(tmp_path / "f") == _files(tmp_path / "ref")
+
+
+def test_the_number_of_workers(monkeypatch):
+    monkeypatch.setenv(framepool.ENV, "0")
+    assert framepool.default_workers() == 0 and not FramePool()
+    monkeypatch.setenv(framepool.ENV, "2")
+    assert framepool.default_workers() == 2
+    monkeypatch.delenv(framepool.ENV)
+    monkeypatch.setattr(os, "sched_getaffinity", lambda _: set(range(16)))
+    assert framepool.default_workers() == 3
+    monkeypatch.setattr(os, "sched_getaffinity", lambda _: {0})
+    assert framepool.default_workers() == 0
+    # an empty pool is not used: render_frames draws every frame here
+    assert np.all([FramePool(0).map(_pid_of_share, [[], []], {}) == [os.getpid()] * 2])
