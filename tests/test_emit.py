@@ -214,6 +214,57 @@ def test_follow_trail_keeps_the_drawn_length_of_a_slowing_emitter():
     assert np.linalg.norm(np.diff(out, axis=0), axis=2).max() < 0.02
 
 
+def _whole_rows(ta, xa, drawn, ages, *, key_time, key_trail, project, air, times):
+    """follow_trail's rule measured over the whole clamp at every time, one time at a time (no blocks)."""
+    from vdbflow.draw.emit import _trail
+
+    tk, Tk, hi = key_time, key_trail, TRAIL_RANGE[1]
+    dt = min(float(np.median(np.diff(ta))), Tk / 8)
+    back = np.arange(int(np.ceil(max(hi, Tk) / dt)) + 1) * dt
+
+    def cum(t):
+        tt = np.full(len(back), t)
+        px = np.asarray(project(_trail(ta, xa, drawn, ages, tt - back, tt, tk, Tk, air)[None], np.array([t])))[0]
+        seg = np.linalg.norm(np.diff(px[:, :2], axis=0), axis=1)
+        seg[~np.isfinite(seg)] = 0.0
+        return np.concatenate([[0.0], np.cumsum(seg)])
+
+    L = float(np.interp(Tk, back, cum(tk)))
+    out = []
+    for t in times:
+        c = cum(t)
+        j = int(np.searchsorted(c, L))
+        out.append(
+            hi if c[-1] < L else back[j - 1] + (L - c[j - 1]) / max(c[j] - c[j - 1], 1e-300) * (back[j] - back[j - 1])
+        )
+    return np.clip(np.array(out), TRAIL_RANGE[0], hi)
+
+
+@pytest.mark.parametrize("chunk", [256, 7])
+def test_follow_trail_measured_in_blocks_is_the_whole_rows_bit_for_bit(chunk):
+    # each time's length is summed back from the anchor only until it reaches the drawn one, in blocks:
+    # the same sums, so the same durations as measuring the whole clamp, before and after the key, in
+    # moving air, for an emitter that slows (T grows past the first block) and one that stops (clamped)
+    fine = np.linspace(0.0, 2.0, 321)
+    tk, tkey = 0.6, 0.3
+    ages = np.linspace(0.0, 1.0, 201)
+    drawn = slowing(tk - ages * tkey) + np.outer(ages, [0.0, 0.05, 0.0])
+    air = wind_air([0.3, -0.2, 0.0])
+
+    def persp(xyz, ts):  # a camera moving with time, pixels by perspective (0.5 units a second)
+        p = np.asarray(xyz) - np.array([0.0, 0.0, -5.0]) - 0.5 * np.asarray(ts)[:, None, None] * np.array([1, 0, 0])
+        return 100.0 * p[..., :2] / p[..., 2:]
+
+    stops = np.where(fine[:, None] < 1.2, slowing(fine), slowing(np.full(len(fine), 1.2)))
+    for xa in (slowing(fine), stops):
+        kw = {"key_time": tk, "key_trail": tkey, "project": persp, "air": air, "times": fine}
+        got = follow_trail(fine, xa, drawn, ages, chunk=chunk, **kw)
+        want = _whole_rows(fine, xa, drawn, ages, **kw)
+        assert np.array_equal(got, want)
+        assert got.max() > 2 * tkey  # the slowing emitter's trail grows past the first block
+    assert got.max() == TRAIL_RANGE[1]  # the stopped one's reaches the clamp
+
+
 def test_follow_trail_between_key_and_t_when_it_outgrows_the_drawn_part():
     # a trail whose duration grows faster than the time since the key: the part older than the
     # drawing is the path shifted to the drawing's tail, continuous with it along the trail

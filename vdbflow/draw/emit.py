@@ -270,38 +270,47 @@ def path_trail(length_px: float, times, path_px, key_index: int, *, clamp=TRAIL_
 # -- the trail ------------------------------------------------------------------------------------
 
 
+def _interp3(x, xp, fp):
+    """``fp`` (P, 3) interpolated at ``x`` (any shape) over increasing ``xp`` (P,), per column: (..., 3)."""
+    out = np.empty(np.shape(x) + (3,))
+    for k in range(3):
+        out[..., k] = np.interp(x, xp, fp[:, k])
+    return out
+
+
 def _trail(ta, xa, xd, fd, tau, tt, tk, Tk, move):
-    """What the trail holds at times ``tt`` for emission times ``tau`` (same shape): (..., 3)."""
+    """What the trail holds at times ``tt`` for emission times ``tau`` (same shape): (..., 3).
 
-    def anchor(x):
-        return np.stack([np.interp(x, ta, xa[:, k]) for k in range(3)], axis=-1)
-
-    def drawn(f):
-        return np.stack([np.interp(f, fd, xd[:, k]) for k in range(3)], axis=-1)
-
+    Each part of the rule (the module docstring) is computed on its own points only: every value is
+    elementwise, so a point's value does not depend on which others are asked with it."""
     tau_c = np.clip(tau, ta[0], ta[-1])
-    tkey = np.full_like(tau, tk)
-    at_tau = anchor(tau_c)  # the emitter where each sample was emitted (the drawn tail's shift moves it too)
-    path = move(at_tau, tau_c, tt)
-    out = path.copy()
-    before = tt < tk
+    at_tau = _interp3(tau_c, ta, xa)  # the emitter where each sample was emitted (the drawn tail's shift moves it too)
+    out = path = move(at_tau, tau_c, tt)  # written below where the other parts hold, each read before
     # the drawn part, emitted before the key
     in_drawn = (tau >= tk - Tk) & (tau < tk)
     if np.any(in_drawn):
-        f = np.clip((tk - tau) / Tk, 0.0, 1.0)
-        d = move(drawn(f), tkey, tt)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            w = np.where(before, smoothstep((tt - tau) / np.maximum(tk - tau, 1e-300)), 1.0)
-        out[in_drawn] = (1.0 - w[in_drawn, None]) * path[in_drawn] + w[in_drawn, None] * d[in_drawn]
+        tau_d, tt_d = tau[in_drawn], tt[in_drawn]
+        f = np.clip((tk - tau_d) / Tk, 0.0, 1.0)
+        d = move(_interp3(f, fd, xd), np.full_like(tau_d, tk), tt_d)
+        w = np.ones(len(tau_d))
+        before = tt_d < tk
+        if np.any(before):
+            with np.errstate(divide="ignore", invalid="ignore"):
+                w[before] = smoothstep((tt_d[before] - tau_d[before]) / np.maximum(tk - tau_d[before], 1e-300))
+        out[in_drawn] = (1.0 - w[:, None]) * path[in_drawn] + w[:, None] * d
     # before the drawn tail: the path shifted toward the drawing's tail (after the key, only when the
     # trail has grown longer than the drawn part: a duration that follows a slowing emitter)
     ext = tau < tk - Tk
     if np.any(ext):
         tail_key = float(np.clip(tk - Tk, ta[0], ta[-1]))
-        shift = xd[-1] - anchor(np.array(tail_key))
-        de = move(at_tau + shift, tkey, tt)
-        we = np.where(before, smoothstep((tt - (tk - Tk)) / Tk), 1.0)
-        out[ext] = (1.0 - we[ext, None]) * path[ext] + we[ext, None] * de[ext]
+        shift = xd[-1] - _interp3(np.array(tail_key), ta, xa)
+        tau_e, tt_e = tau[ext], tt[ext]
+        de = move(at_tau[ext] + shift, np.full_like(tau_e, tk), tt_e)
+        we = np.ones(len(tau_e))
+        before = tt_e < tk
+        if np.any(before):
+            we[before] = smoothstep((tt_e[before] - (tk - Tk)) / Tk)
+        out[ext] = (1.0 - we[:, None]) * path[ext] + we[:, None] * de
     return out
 
 
@@ -402,7 +411,7 @@ def follow_trail(
     step: float | None = None,
     clamp=TRAIL_RANGE,
     known_from: float | None = None,
-    chunk: int = 64,
+    chunk: int = 256,
 ) -> np.ndarray:
     """A duration that follows the emitter: at each output time ``t``, how far back the trail keeps the
     drawn length on screen.
@@ -434,6 +443,10 @@ def follow_trail(
         ``max(key_trail, t - known_from)``: a guess is not followed, and the trail there is no longer
         than the key's ``T`` would make it.  ``T(t)`` stays continuous (the smaller of two continuous
         functions; both are ``key_trail`` at the key).
+    chunk : int
+        Output times measured together.  Each one's length is summed back from its anchor in blocks,
+        only until it reaches the drawn length: the same sums, in the same order, as over the whole
+        clamp, so the result does not depend on ``chunk`` or the blocks.
 
     Returns
     -------
@@ -448,26 +461,44 @@ def follow_trail(
     back = np.arange(int(math.ceil(max(hi, Tk) / dt)) + 1) * dt  # (J,) seconds back
     move = world_air() if air is None else air
 
-    def lengths(ts):
-        tt = np.broadcast_to(ts[:, None], (len(ts), len(back)))
-        xyz = _trail(ta, xa, xd, fd, tt - back[None, :], tt, tk, Tk, move)
+    def lengths(ts, j0, j1, carry):
+        """The trail's length on screen from its anchor back to each of ``back[j0:j1]``, at times ``ts``
+        (B,): (B, j1 - j0), each row summed in order along the trail (``carry`` (B,): the sums at ``j0 - 1``,
+        whose point is asked again for the first segment), so a sum does not depend on the blocks."""
+        js = np.arange(max(j0 - 1, 0), j1)
+        tt = np.broadcast_to(ts[:, None], (len(ts), len(js)))
+        xyz = _trail(ta, xa, xd, fd, tt - back[js][None, :], tt, tk, Tk, move)
         px = np.asarray(project(xyz, ts), dtype=np.float64)[..., :2]
         seg = np.linalg.norm(np.diff(px, axis=1), axis=2)
         seg[~np.isfinite(seg)] = 0.0
-        return np.concatenate([np.zeros((len(ts), 1)), np.cumsum(seg, axis=1)], axis=1)
+        if j0 == 0:
+            return np.concatenate([np.zeros((len(ts), 1)), np.cumsum(seg, axis=1)], axis=1)
+        seg[:, 0] += carry
+        return np.cumsum(seg, axis=1)
 
     # the drawn part's own length at the key, measured the same way: so that T(t_key) is key_trail
-    L = float(np.interp(Tk, back, lengths(np.array([tk]))[0]))
-    out = np.empty(len(t))
-    for a in range(0, len(t), chunk):
-        cum = lengths(t[a : a + chunk])
-        for i, c in enumerate(cum):
-            if not (L > 0) or c[-1] < L:
-                out[a + i] = hi
-                continue
-            j = int(np.searchsorted(c, L))  # c[j-1] < L <= c[j]
-            f = (L - c[j - 1]) / max(c[j] - c[j - 1], 1e-300) if j > 0 else 0.0
-            out[a + i] = back[max(j - 1, 0)] + f * (back[j] - back[max(j - 1, 0)])
+    L = float(np.interp(Tk, back, lengths(np.array([tk]), 0, len(back), None)[0]))
+    out = np.full(len(t), hi)
+    # the length reaches L near key_trail back: measured back in blocks, each row only until it has
+    # (its sums are those of the whole row: the cost is the trail's own length, not the clamp's)
+    first = min(len(back), int(math.ceil(1.5 * Tk / dt)) + 2)
+    for a in range(0, len(t) if L > 0 else 0, chunk):
+        rows = np.arange(a, min(a + chunk, len(t)))
+        carry = np.zeros(len(rows))
+        j0, j1 = 0, first
+        while len(rows) and j0 < len(back):
+            c = lengths(t[rows], j0, j1, carry)
+            done = c[:, -1] >= L
+            if np.any(done):
+                cd = c[done]
+                j = np.sum(cd < L, axis=1)  # the first sum >= L (they increase): c[j-1] < L <= c[j]
+                prev = np.where(j > 0, cd[np.arange(len(cd)), np.maximum(j - 1, 0)], carry[done])
+                now = cd[np.arange(len(cd)), j]
+                f = (L - prev) / np.maximum(now - prev, 1e-300)
+                g = j0 + j  # >= 1: c[0] = 0 < L
+                out[rows[done]] = back[g - 1] + f * (back[g] - back[g - 1])
+            rows, carry = rows[~done], c[~done, -1]
+            j0, j1 = j1, min(len(back), j1 + 2 * (j1 - j0))
     out = np.clip(out, lo, hi)
     if known_from is not None:
         g = np.where(t < tk, float(known_from), min(float(known_from), tk - Tk))
