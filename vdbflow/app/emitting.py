@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import weakref
 
 import numpy as np
 
@@ -701,6 +702,26 @@ def anchors(strokes) -> np.ndarray:
     return np.array(pts, dtype=np.float64).reshape(-1, 3)
 
 
+#: per camera (by identity, held weakly), the last times it was asked at and its cameras there
+_CAMERA_STACKS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def _cameras_at(camera, times):
+    """``camera`` (a Camera or CameraTrack) at each of ``times`` (S,), as a
+    :class:`~vdbflow.core.camera.CameraStack`: made once for the emitted strokes of one result, which
+    share their camera and times."""
+    from ..core.camera import CameraStack
+
+    t = np.asarray(times, dtype=np.float64).reshape(-1)
+    key = t.tobytes()
+    got = _CAMERA_STACKS.get(camera)
+    if got is not None and got[0] == key:
+        return got[1]
+    stack = CameraStack.of([camera.at(float(x)) for x in t])
+    _CAMERA_STACKS[camera] = (key, stack)
+    return stack
+
+
 def emitted_curves(stroke2d, stroke, times, anchor_xyz, key_index: int, *, camera, image_size, frames, settings):
     """One emitted stroke's refit curves at every sample, and the stroke with its duration resolved.
 
@@ -760,8 +781,12 @@ def emitted_curves(stroke2d, stroke, times, anchor_xyz, key_index: int, *, camer
         fine = np.linspace(0.0, 1.0, 257)
         _, drawn_fine, _ = drawn_at_ages(stroke2d, stroke, fine, e.end)
 
+        cams = _cameras_at(camera, t)
+
         def project(xyz, ts):
-            return world_to_pixel_each([camera.at(float(x)) for x in ts], xyz, w, h)
+            i = np.minimum(np.searchsorted(t, ts), len(t) - 1)
+            stack = cams.take(i) if np.array_equal(t[i], ts) else [camera.at(float(x)) for x in ts]
+            return world_to_pixel_each(stack, xyz, w, h)
 
         seconds = follow_trail(
             ta,

@@ -35,7 +35,7 @@ import numpy as np
 
 from .errors import CameraError
 
-__all__ = ["Camera", "CameraTrack", "look_at_matrix", "world_to_pixel_each"]
+__all__ = ["Camera", "CameraStack", "CameraTrack", "look_at_matrix", "world_to_pixel_each"]
 
 APERTURE_UNIT = 0.1  # world units per aperture / focal-length unit (USD's convention)
 
@@ -269,16 +269,7 @@ class Camera:
         depth : ndarray of shape (N,)
             Distance in front of the camera along its viewing axis (world units).
         """
-        c = self.world_to_camera_points(xyz_ws).reshape(-1, 3)
-        depth = -c[:, 2]
-        if self.projection == "perspective":
-            with np.errstate(divide="ignore", invalid="ignore"):
-                xy = c[:, :2] / np.where(depth > 0, depth, np.nan)[:, None]
-        else:
-            xy = c[:, :2]
-        w = self.window()
-        ndc = (xy - (w[0] + w[1]) / 2) / ((w[1] - w[0]) / 2)
-        return ndc, depth
+        return _camera_to_screen(self.world_to_camera_points(xyz_ws).reshape(-1, 3), self.window(), self.projection)
 
     def screen_to_camera(self, ndc, depth) -> np.ndarray:
         """Unproject screen points (N, 2) at ``depth`` (N,) to camera space (N, 3)."""
@@ -296,9 +287,11 @@ class Camera:
 
     @staticmethod
     def screen_to_pixel(ndc, width: float, height: float) -> np.ndarray:
-        """Screen (N, 2) -> pixels (N, 2) of a ``width`` x ``height`` image."""
-        s = np.asarray(ndc, dtype=np.float64).reshape(-1, 2)
-        return np.stack([(s[:, 0] + 1) * 0.5 * width, (1 - s[:, 1]) * 0.5 * height], axis=1)
+        """Screen (N, 2) -> pixels (N, 2) of a ``width`` x ``height`` image (or (..., 2) -> (..., 2))."""
+        s = np.asarray(ndc, dtype=np.float64)
+        if s.ndim < 2:
+            s = s.reshape(-1, 2)
+        return np.stack([(s[..., 0] + 1) * 0.5 * width, (1 - s[..., 1]) * 0.5 * height], axis=-1)
 
     @staticmethod
     def pixel_to_screen(px, width: float, height: float) -> np.ndarray:
@@ -339,14 +332,84 @@ class Camera:
         return a, d / n[:, None], 1.0 / n
 
 
+def _camera_to_screen(c, window, projection: str):
+    """Camera-space points (..., 3) -> ``(ndc (..., 2), depth (...))`` through film windows ``window``
+    (2, 2), or one per camera (B, 1, 2, 2) for points (B, J, 3): the one projection of
+    :meth:`Camera.world_to_screen` and :class:`CameraStack`."""
+    depth = -c[..., 2]
+    if projection == "perspective":
+        with np.errstate(divide="ignore", invalid="ignore"):
+            xy = c[..., :2] / np.where(depth > 0, depth, np.nan)[..., None]
+    else:
+        xy = c[..., :2]
+    lo, hi = window[..., 0, :], window[..., 1, :]
+    return (xy - (lo + hi) / 2) / ((hi - lo) / 2), depth
+
+
+@dataclass(frozen=True, eq=False)
+class CameraStack:
+    """B cameras of one projection type as stacked arrays, each to project its own points (frozen).
+
+    Made once (:meth:`of`) and sliced (:meth:`take`) by a caller that projects many batches of points
+    through cameras at the same times (an emitted trail, at every output time, many times over).
+
+    Attributes
+    ----------
+    world_to_camera : ndarray of shape (B, 4, 4)
+        Each camera's world-to-camera matrix (:meth:`Camera.world_to_camera_points`'s).
+    windows : ndarray of shape (B, 2, 2)
+        Each camera's film window (:meth:`Camera.window`).
+    projection : {"perspective", "orthographic"}
+    """
+
+    world_to_camera: np.ndarray
+    windows: np.ndarray
+    projection: str
+
+    @classmethod
+    def of(cls, cameras) -> "CameraStack":
+        """The stack of a sequence (B) of :class:`Camera`, of one projection type."""
+        cams = list(cameras)
+        if len({c.projection for c in cams}) > 1:
+            raise CameraError("a camera stack needs cameras of one projection type")
+        if not cams:
+            return cls(np.empty((0, 4, 4)), np.empty((0, 2, 2)), "perspective")
+        m = np.stack([c._world_to_camera for c in cams])
+        w = np.stack([c.window() for c in cams])
+        m.setflags(write=False)
+        w.setflags(write=False)
+        return cls(m, w, cams[0].projection)
+
+    def __len__(self) -> int:
+        return len(self.world_to_camera)
+
+    def take(self, index) -> "CameraStack":
+        """The cameras at ``index`` (an integer array or a slice)."""
+        return CameraStack(self.world_to_camera[index], self.windows[index], self.projection)
+
+    def world_to_pixel(self, xyz_ws, width: float, height: float):
+        """Each camera's pixels of its own points: ``(pixels (B, J, 2), depth (B, J))``, camera ``b``'s of
+        ``xyz_ws[b]`` (B, J, 3) bit for bit as :meth:`Camera.world_to_pixel` gives them (the stacked
+        product calls the same BLAS product per camera, on the same memory layout; the rest is
+        :meth:`Camera.world_to_screen`'s and :meth:`Camera.screen_to_pixel`'s own arithmetic)."""
+        p = np.asarray(xyz_ws, dtype=np.float64)
+        if p.ndim != 3 or p.shape[0] != len(self) or p.shape[2] != 3:
+            raise CameraError(f"{len(self)} cameras need ({len(self)}, J, 3) points, one row each, got {p.shape}")
+        if not len(self):
+            return np.empty((0, p.shape[1], 2)), np.empty((0, p.shape[1]))
+        m = self.world_to_camera
+        c = np.ascontiguousarray(p) @ m[:, :3, :3].transpose(0, 2, 1) + m[:, None, :3, 3]
+        ndc, depth = _camera_to_screen(c, self.windows[:, None], self.projection)
+        return Camera.screen_to_pixel(ndc, width, height), depth
+
+
 def world_to_pixel_each(cameras, xyz_ws, width: float, height: float) -> np.ndarray:
     """Each camera's pixels of its own points: ``cameras[b].world_to_pixel(xyz_ws[b], width, height)[0]``
-    for every ``b`` in one batched pass, bit for bit (the stacked product calls the same BLAS product
-    per camera, on the same memory layout; the rest is elementwise).
+    for every ``b`` in one batched pass, bit for bit (:meth:`CameraStack.world_to_pixel`).
 
     Parameters
     ----------
-    cameras : sequence (B) of Camera
+    cameras : sequence (B) of Camera, or CameraStack
         Of one projection type.
     xyz_ws : ndarray of shape (B, J, 3)
 
@@ -354,26 +417,8 @@ def world_to_pixel_each(cameras, xyz_ws, width: float, height: float) -> np.ndar
     -------
     ndarray of shape (B, J, 2)
     """
-    cams = list(cameras)
-    p = np.asarray(xyz_ws, dtype=np.float64)
-    if p.ndim != 3 or p.shape[0] != len(cams) or p.shape[2] != 3:
-        raise CameraError(f"world_to_pixel_each needs (cameras, J, 3) points for {len(cams)} cameras, got {p.shape}")
-    if len({c.projection for c in cams}) > 1:
-        raise CameraError("world_to_pixel_each needs cameras of one projection type")
-    if not cams:
-        return np.empty((0, p.shape[1], 2))
-    p = np.ascontiguousarray(p)
-    m = np.stack([c._world_to_camera for c in cams])
-    c = p @ m[:, :3, :3].transpose(0, 2, 1) + m[:, None, :3, 3]
-    depth = -c[..., 2]
-    if cams[0].projection == "perspective":
-        with np.errstate(divide="ignore", invalid="ignore"):
-            xy = c[..., :2] / np.where(depth > 0, depth, np.nan)[..., None]
-    else:
-        xy = c[..., :2]
-    w = np.stack([cam.window() for cam in cams])
-    s = (xy - ((w[:, 0] + w[:, 1]) / 2)[:, None]) / (((w[:, 1] - w[:, 0]) / 2)[:, None])
-    return np.stack([(s[..., 0] + 1) * 0.5 * width, (1 - s[..., 1]) * 0.5 * height], axis=-1)
+    stack = cameras if isinstance(cameras, CameraStack) else CameraStack.of(cameras)
+    return stack.world_to_pixel(xyz_ws, width, height)[0]
 
 
 # -- animation ------------------------------------------------------------------------------
