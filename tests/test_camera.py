@@ -290,7 +290,7 @@ def test_a_memo_folder_that_cannot_be_written_keeps_nothing_and_the_camera_is_re
 
 @pytest.mark.parametrize("ortho", [False, True])
 def test_world_to_pixel_each_is_each_cameras_projection_bit_for_bit(ortho):
-    from vdbflow.core.camera import world_to_pixel_each
+    from vdbflow.core.camera import CameraStack, world_to_pixel_each
 
     rng = np.random.default_rng(3)
     spec = "eye={},{},{};target=0,0,0;focal={}" + (";ortho" if ortho else "")
@@ -304,6 +304,17 @@ def test_world_to_pixel_each_is_each_cameras_projection_bit_for_bit(ortho):
     assert np.isnan(got[0, 0]).all() != ortho
     with pytest.raises(CameraError, match="cameras"):
         world_to_pixel_each(cams[:2], xyz, 960, 540)
+    # a stack made once and sliced: the same pixels, and each camera's depths
+    stack = CameraStack.of(cams)
+    part = stack.take(np.array([7, 2]))
+    assert len(stack) == 12 and len(part) == 2
+    px, z = part.world_to_pixel(xyz[[7, 2]], 960, 540)
+    assert np.array_equal(px, want[[7, 2]], equal_nan=True) and np.array_equal(
+        world_to_pixel_each(part, xyz[[7, 2]], 960, 540), px
+    )
+    assert np.array_equal(z[1], cams[2].world_to_pixel(xyz[2], 960, 540)[1])
+    with pytest.raises(CameraError, match="one projection"):
+        CameraStack.of([cams[0], cams[1].replace(projection="orthographic" if not ortho else "perspective")])
 
 
 def test_polar_decomposition_is_scipys_bit_for_bit():
