@@ -247,8 +247,20 @@ def test_insert_knots_keeps_the_curve():
     np.testing.assert_allclose(r.evaluate(u), s.evaluate(u), atol=1e-12)
 
 
+def _rigid(a, b, w):
+    """Rotation R and translation T minimising sum w |R a + T - b|^2 (Kabsch), one sample alone."""
+    sw = w.sum()
+    ca = (w @ a) / sw
+    cb = (w @ b) / sw
+    hm = (a - ca).T @ ((b - cb) * w[:, None])
+    u, _, vt = np.linalg.svd(hm)
+    d = np.sign(np.linalg.det(vt.T @ u.T)) or 1.0
+    r = vt.T @ np.diag([1.0, 1.0, d]) @ u.T
+    return r, cb - r @ ca
+
+
 def test_rigid_motions_of_all_samples_at_once_are_the_per_sample_ones_bit_for_bit():
-    from vdbflow.draw.refit import _rigid, _rigid_all
+    from vdbflow.draw.refit import _rigid_all, _rigid_one_weighting
 
     rng = np.random.default_rng(7)
     for n in (7, 64, 381):
@@ -264,16 +276,27 @@ def test_rigid_motions_of_all_samples_at_once_are_the_per_sample_ones_bit_for_bi
         for s in range(len(b)):
             rs, ts = _rigid(a, b[s], w[s])
             assert np.array_equal(r[s], rs) and np.array_equal(t[s], ts), (n, s)
+        # one weighting for every sample (an emitted stroke's): all of them from one product, to rounding
+        one = np.broadcast_to(w[0], w.shape)
+        r, t = _rigid_all(a, b, np.ascontiguousarray(one))
+        r1, t1 = _rigid_one_weighting(a, b.transpose(1, 0, 2).reshape(n, -1), w[0])
+        assert r1.shape == r.shape and t1.shape == t.shape
+        np.testing.assert_allclose(r1, r, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(t1, t, rtol=0, atol=1e-11)
+        assert np.allclose(np.linalg.det(r1[5]), 1.0)  # the reflection's last axis flipped there too
     r0, t0 = _rigid_all(a, b[:0], w[:0])
+    assert r0.shape == (0, 3, 3) and t0.shape == (0, 3)
+    r0, t0 = _rigid_one_weighting(a, np.empty((len(a), 0)), w[0])
     assert r0.shape == (0, 3, 3) and t0.shape == (0, 3)
 
 
 @pytest.mark.parametrize("make", [wave_stroke, bezier_stroke])
 @pytest.mark.parametrize("flip", [False, True])
-def test_fits_of_one_operator_in_one_stacked_pass_are_the_per_sample_fits_bit_for_bit(make, flip):
+def test_fits_of_one_operator_in_one_product_are_the_per_sample_fits(make, flip):
     """No coherence, fixed knots, the same weights at every sample (an emitted stroke's refit): all
-    samples are fitted at once; the per-sample loop (weights scaled by 2 at one sample: the same
-    normalised weights, so the same fits, but not the stacked pass) gives the same bits."""
+    samples are fitted at once, as the columns of one matrix; the per-sample loop (weights scaled by 2
+    at one sample: the same normalised weights, so the same fits, but not the one product) gives them
+    to rounding (one product sums the same terms in other blocks than a product per sample)."""
     key = make()
     u = sample_params(key, 1.0)
     x0 = key.evaluate(u)
@@ -295,6 +318,8 @@ def test_fits_of_one_operator_in_one_stacked_pass_are_the_per_sample_fits_bit_fo
     w2[7] *= 2.0
     loop = refit_stroke(key, u, xyz, 4, **{**kw, "sample_weights": w2})
     for j, (a, b) in enumerate(zip(fast, loop)):
-        assert all(np.array_equal(p, q) for p, q in zip(a, b)), j
+        np.testing.assert_allclose(a[0], b[0], rtol=0, atol=1e-12 * np.abs(b[0]).max(), err_msg=str(j))
+        assert np.array_equal(a[1], b[1]) and np.array_equal(a[2], b[2]), j
+        assert a[0].flags.c_contiguous and a[0].shape == b[0].shape
     assert fast[4][0] is key.points
     assert max(np.abs(curve_points(c) - curve_points(fast[4])).max() for c in fast) > 0.1  # they moved

@@ -245,22 +245,11 @@ def _insert_knot(knots, degree, ctrl_h, ubar):
     return np.insert(knots, k + 1, ubar), new
 
 
-def _rigid(a, b, w):
-    """Rotation R and translation T minimising sum w |R a + T - b|^2 (Kabsch)."""
-    sw = w.sum()
-    ca = (w @ a) / sw
-    cb = (w @ b) / sw
-    hm = (a - ca).T @ ((b - cb) * w[:, None])
-    u, _, vt = np.linalg.svd(hm)
-    d = np.sign(np.linalg.det(vt.T @ u.T)) or 1.0
-    r = vt.T @ np.diag([1.0, 1.0, d]) @ u.T
-    return r, cb - r @ ca
-
-
 def _rigid_all(a, b, w):
-    """:func:`_rigid` of ``a`` onto each ``b[s]`` with weights ``w[s]``, bit for bit, in one batched
-    pass: numpy's linalg loops its LAPACK call over a stack and its stacked products their BLAS call
-    over the samples, the same call per sample (``tests/test_refit.py`` checks the bits).
+    """The rotations R and translations T minimising ``sum_i w[s, i] |R a_i + T - b[s, i]|^2`` (Kabsch) of
+    ``a`` onto each ``b[s]``, in one batched pass: numpy's linalg loops its LAPACK call over a stack and
+    its stacked products their BLAS call over the samples, the same call per sample as for one sample
+    alone (``tests/test_refit.py`` checks the bits).
 
     Parameters
     ----------
@@ -273,19 +262,42 @@ def _rigid_all(a, b, w):
     r : ndarray of shape (S, 3, 3)
     t : ndarray of shape (S, 3)
     """
-    count = len(b)
-    if count == 0:
+    if len(b) == 0:
         return np.empty((0, 3, 3)), np.empty((0, 3))
     sw = w.sum(axis=1)[:, None]
     wr = w[:, None, :]
     ca = (wr @ a)[:, 0] / sw
     cb = (wr @ b)[:, 0] / sw
     hm = (a[None] - ca[:, None]).transpose(0, 2, 1) @ ((b - cb[:, None]) * w[:, :, None])
+    return _kabsch(hm, ca, cb)
+
+
+def _rigid_one_weighting(a, flat, w):
+    """:func:`_rigid_all` of ``a`` onto every sample with the same weights ``w`` (n,), the samples as the
+    columns of ``flat`` (n, 3 S; sample ``s``'s coordinate ``c`` in column ``3 s + c``): the centroids
+    and cross-covariances of all samples in one product each (``sum_i w_i (a_i - c_a) (b_i - c_b)^T``
+    as ``sum_i w_i (a_i - c_a) b_i^T`` less ``(sum_i w_i (a_i - c_a)) c_b^T``, which is zero but for
+    rounding), so to rounding, not bit for bit, :func:`_rigid_all`'s."""
+    count = flat.shape[1] // 3
+    if count == 0:
+        return np.empty((0, 3, 3)), np.empty((0, 3))
+    sw = w.sum()
+    ca = (w @ a) / sw
+    cb = ((w @ flat) / sw).reshape(count, 3)
+    aw = ((a - ca) * w[:, None]).T
+    hm = (aw @ flat).reshape(3, count, 3).transpose(1, 0, 2) - aw.sum(axis=1)[None, :, None] * cb[:, None, :]
+    return _kabsch(hm, np.broadcast_to(ca, (count, 3)), cb)
+
+
+def _kabsch(hm, ca, cb):
+    """The rotations (S, 3, 3) and translations (S, 3) of cross-covariances ``hm`` (S, 3, 3) between
+    centroids ``ca`` and ``cb`` (S, 3): the rotation's last axis flipped where the best orthogonal map
+    reflects."""
     u, _, vt = np.linalg.svd(hm)
     ut, v = u.transpose(0, 2, 1), vt.transpose(0, 2, 1)
     d = np.sign(np.linalg.det(v @ ut))
     d[d == 0] = 1.0
-    diag = np.zeros((count, 3, 3))
+    diag = np.zeros((len(hm), 3, 3))
     diag[:, 0, 0] = diag[:, 1, 1] = 1.0
     diag[:, 2, 2] = d
     r = v @ diag @ ut
@@ -401,16 +413,15 @@ class _Fitter:
         self._op = (mu, a.copy(), f, r)
         return f, r
 
-    def fit(self, xyz, prev_xyz, prev_pts, mu, sample_w, rigid=None):
-        """Control points fitted to samples ``xyz`` (n, 3); ``rigid``: :func:`_rigid` of the key's
-        samples onto ``xyz`` with these weights, if it is known."""
-        a = sample_w / sample_w.sum()
+    def fit(self, xyz, prev_xyz, prev_pts, mu, a, rigid):
+        """Control points fitted to samples ``xyz`` (n, 3) with normalised weights ``a`` (n,); ``rigid``:
+        ``(r, t)``, the key's samples' best rigid motion onto ``xyz`` with them (:func:`_rigid_all`)."""
         if mu > 0:
             move = a @ (xyz - prev_xyz)
             target = (xyz + mu * (self.B @ (prev_pts + move))) / (1.0 + mu)
         else:
             target = xyz
-        r, t = _rigid(self.key_xyz, xyz, a) if rigid is None else rigid
+        r, t = rigid
         ps = self.key_pts @ r.T + t
         f, rr = self._operator(mu, a)
         return f @ target + rr @ ps
@@ -486,22 +497,27 @@ def refit_stroke(
     cap = max(key.count, int(round(max_points_factor * key.count)))
     out: list = [None] * s_count
     out[ki] = (key.points, key.weights, key.knots)
-    # each sample's fit weights, and the key samples' best rigid motion onto it (all at once)
     use = np.where(np.any(sw > 0, axis=1)[:, None], sw, 1.0)
-    wn = np.stack([w / w.sum() for w in use]) if s_count else use
-    rot, shift = _rigid_all(x[ki], x, wn)
     if coherence == 0 and not dynamic_points and s_count > 1 and np.all(use == use[0]):
-        # every sample's fit is the same operator (no pull toward the previous one, fixed knots, the
-        # same weights): all of them in one stacked product, the per-sample products' own BLAS calls
+        # every sample's fit is the same operator (no pull toward the previous one, fixed knots, the same
+        # weights): all samples at once, as the columns of one matrix (n, 3 S), in one product each
+        a = use[0] / use[0].sum()
         f = _Fitter(
             key, u, x[ki], smoothing=smoothing, dynamic_points=False, max_points=cap, stretch_split=stretch_split
         )
-        op, rr = f._operator(0.0, wn[0])
-        pts = op @ x + rr @ (f.key_pts @ rot.transpose(0, 2, 1) + shift[:, None])
+        op, rr = f._operator(0.0, a)
+        flat = x.transpose(1, 0, 2).reshape(len(u), 3 * s_count)
+        rot, shift = _rigid_one_weighting(x[ki], flat, a)
+        ps = f.key_pts @ rot.transpose(2, 0, 1).reshape(3, 3 * s_count) + shift.reshape(-1)
+        k = len(f.weights)
+        pts = np.ascontiguousarray((op @ flat + rr @ ps).reshape(k, s_count, 3).transpose(1, 0, 2))
         for j in range(s_count):
             if j != ki:
                 out[j] = (pts[j], f.weights, f.knots)
         return out
+    # each sample's fit weights, and the key samples' best rigid motion onto it (all at once)
+    wn = np.stack([w / w.sum() for w in use]) if s_count else use
+    rot, shift = _rigid_all(x[ki], x, wn)
     for step in (1, -1):
         f = _Fitter(
             key,
@@ -518,7 +534,7 @@ def refit_stroke(
             prev = f.refine(x[j], prev)
             r = rho ** abs(fr[j] - fr[j - step]) if coherence > 0 else 0.0
             mu = r / (1.0 - r) if r < 1 else 1e12
-            pts = f.fit(x[j], x[j - step], prev, mu, use[j], (rot[j], shift[j]))
+            pts = f.fit(x[j], x[j - step], prev, mu, wn[j], (rot[j], shift[j]))
             out[j] = (pts, f.weights, f.knots)
             prev = pts
             j += step
