@@ -285,3 +285,31 @@ def test_a_key_drawn_on_the_emitter_is_bit_for_bit_that_of_its_own_ray(result, c
             for a, b in zip(result.curves.curve(i, m), alone.curves.curve(i, m)):
                 np.testing.assert_array_equal(a, b)
     assert result.emit_notes == alone.emit_notes
+
+
+def test_anchor_candidates_carry_their_points_and_candidate_points_gathers_them():
+    # a ray through two cubes, one behind the other: the lifted anchor on the front one, a candidate in the
+    # middle of each, more on rays beside the drawn end; their world points are computed once, with them
+    from vdbflow.app.emitting import anchor_candidates, candidate_points
+    from vdbflow.core.camera import Camera
+    from vdbflow.core.grid import SparseGrid
+    from vdbflow.core.strokes import Emission, Stroke, Stroke2D, StrokeStyle
+    from vdbflow.core.transform import Transform
+
+    r = np.arange(-3, 4)
+    cube = np.stack(np.meshgrid(r, r, r, indexing="ij"), axis=-1).reshape(-1, 3)
+    ijk = np.concatenate([cube, cube + [0, 0, -12]])
+    grid = SparseGrid.from_coords(ijk, np.zeros((len(ijk), 3), np.float32), transform=Transform.uniform(0.5), name="v")
+    cam = Camera.look_at((0, 0, 10), (0, 0, 0), focal_length=50, horizontal_aperture=20, vertical_aperture=20)
+    drawn = np.array([[50.0, 50.0], [65.0, 50.0], [80.0, 50.0], [95.0, 50.0]])
+    s2 = Stroke2D(drawn, canvas=(100, 100), style=StrokeStyle())
+    lifted = Stroke(cam.pixel_to_world(drawn, np.full(4, 8.25), 100, 100), emission=Emission("start"))
+    carried = Stroke(lifted.points)
+    c = anchor_candidates([lifted, carried, lifted], [s2, s2, s2], cam, grid, voxel_size=0.5)
+    assert c[1] is None and len(c[0]) > 3 and c[0].ring.any() and not c[0].ring[:3].any()
+    np.testing.assert_allclose(c[0].depths[:3], [8.25, 10.0, 16.0])  # the front surface, the cubes' middles
+    want = cam.pixel_to_world(c[0].pixels, c[0].depths, 100, 100)
+    np.testing.assert_allclose(c[0].points, want, rtol=0, atol=1e-12)
+    got = candidate_points(c)
+    assert np.array_equal(got, np.concatenate([c[0].points[1:], c[2].points[1:]]))
+    assert candidate_points([None]).shape == (0, 3)

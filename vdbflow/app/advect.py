@@ -318,7 +318,7 @@ def advect_keyframe(
     if len(anchor0):
         from .emitting import candidate_points
 
-        xyz0 = np.concatenate([xyz0, anchor0, candidate_points(cands, lifted, strokes2d, camera.at(t_key))])
+        xyz0 = np.concatenate([xyz0, anchor0, candidate_points(cands)])
 
     kw = {"integration": integration, "window": history}
     if advect is None and fields_memo is not None:
@@ -444,7 +444,7 @@ def _probe_ends(
             zs = anchor_candidates(
                 [s], [strokes2d[m]], key_cam, field, voxel_size=voxel_size, depth_image=depth_image, ring_px=()
             )
-            q = np.concatenate([anchors([s]), candidate_points(zs, [s], [strokes2d[m]], key_cam)])
+            q = np.concatenate([anchors([s]), candidate_points(zs)])
             probes.append((m, e, range(at, at + len(q))))
             pts.append(q)
             at += len(q)

@@ -362,7 +362,8 @@ def centre_anchors(lifted, strokes2d, camera, support, *, voxel_size: float) -> 
 class AnchorCandidates:
     """One emitted stroke's anchor candidates (:func:`anchor_candidates`): candidate ``c`` is at depth
     ``depths[c]`` along the ray through pixel ``pixels[c]``; candidate 0 is the lifted (and centred)
-    anchor, on the drawn end's own ray; ``ring[c]``: on a ray through a pixel beside the drawn end."""
+    anchor, on the drawn end's own ray; ``ring[c]``: on a ray through a pixel beside the drawn end;
+    ``points[c]`` its world position there (by the key's camera)."""
 
     #: (C, 2) pixels of the key's canvas
     pixels: np.ndarray
@@ -370,6 +371,8 @@ class AnchorCandidates:
     depths: np.ndarray
     #: (C,) bool
     ring: np.ndarray
+    #: (C, 3) world positions
+    points: np.ndarray
 
     def __len__(self) -> int:
         return len(self.depths)
@@ -461,19 +464,21 @@ def anchor_candidates(
                     pix.append(q)
                     xyz.append(p)
         ring = np.arange(len(zs)) >= n_ray
-        out.append(AnchorCandidates(np.array(pix, dtype=np.float64).reshape(-1, 2), np.array(zs, np.float64), ring))
+        out.append(
+            AnchorCandidates(
+                np.array(pix, dtype=np.float64).reshape(-1, 2),
+                np.array(zs, np.float64),
+                ring,
+                np.array(xyz, dtype=np.float64).reshape(-1, 3),
+            )
+        )
     return out
 
 
-def candidate_points(candidates, lifted, strokes2d, camera) -> np.ndarray:
+def candidate_points(candidates) -> np.ndarray:
     """The world positions of every candidate but the first (the anchors' own), in stroke order: (C, 3)."""
-    pts = []
-    for c, s2 in zip(candidates, strokes2d):
-        if c is None or len(c) < 2:
-            continue
-        w, h = s2.canvas
-        pts.extend(camera.pixel_to_world(c.pixels[1:], c.depths[1:], w, h))
-    return np.array(pts, dtype=np.float64).reshape(-1, 3)
+    pts = [c.points[1:] for c in candidates if c is not None]
+    return np.concatenate([np.zeros((0, 3)), *pts]) if pts else np.zeros((0, 3))
 
 
 def recent_screen_path(path_px, key_index: int, length_px: float) -> np.ndarray:
