@@ -9,8 +9,6 @@ import os
 from . import CAMERA_HELP, FRAMES_HELP, add_dask, add_progress, camera_of, frames, progress_of
 
 HELP = "lift a key-frame drawing into 3D and carry its strokes through a motion cache"
-#: zlib's level for the PNG frames ``--watch`` writes (the same pixels as ``vdbflow render``'s)
-WATCH_PNG_LEVEL = 1
 #: the folder of a motion cache that keeps the cameras read from --stage (see read_usd_camera's memo_dir)
 CAMERA_MEMO = ".vdbflow-cameras"
 
@@ -108,7 +106,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         metavar="VOXELS",
         help="lift points this many voxels past the field's first active voxel, toward the surface (default 0)",
     )
-    from ...draw.lift import SNAP_TOLERANCE
+    from ...draw.defaults import SNAP_TOLERANCE  # not draw.lift's module: the parser imports no numpy
 
     p.add_argument(
         "--snap",
@@ -118,7 +116,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="a lifted point where the field has no data at the key moves along its ray onto it, by at most "
         f"this fraction of its depth (default {SNAP_TOLERANCE:g}; 0: off)",
     )
-    from ...draw.refit import DEFAULTS
+    from ...draw.defaults import REFIT_DEFAULTS as DEFAULTS
 
     p.add_argument(
         "--emit",
@@ -137,7 +135,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "(dense, default), or carry only its control points (control; an emitted stroke is made from its "
         "anchor's path either way)",
     )
-    # the refit's numbers, defaults from draw.refit.DEFAULTS: flag, DEFAULTS key, metavar, help
+    # the refit's numbers, defaults from draw.refit.DEFAULTS (draw.defaults'): flag, DEFAULTS key, metavar, help
     for flag, key, metavar, text in (
         ("--sample-spacing", "sample_spacing_px", "PX", "key-frame pixels between dense samples"),
         (
@@ -371,8 +369,8 @@ def run(args) -> int:
         t0 = time.perf_counter()
         res, lines = once()
         t1 = time.perf_counter()
-        # zlib's fastest level: the same pixels, written in about half the time (the artist waits)
-        written = render_frames(res, out_dir=frames_dir, formats=formats, png_level=WATCH_PNG_LEVEL)
+        # the fast PNG writer: the same pixels, written in about a quarter of the time (the artist waits)
+        written = render_frames(res, out_dir=frames_dir, formats=formats, png_writer="fast")
         n = sum(len(v) for v in written.values())
         return "; ".join(
             [
