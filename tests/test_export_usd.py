@@ -151,22 +151,15 @@ def test_camera_path_and_errors(tmp_path):
         camera_path(scene, "/cam")
 
 
+def _export_argv(scene, out, *more) -> list:
+    """``vdbflow export``'s arguments for ``scene`` into ``out`` at voxel 0.5, 2 substeps, then ``more``."""
+    return ["export", str(scene), "--out", str(out), "--voxel-size", "0.5", "--substeps", "2", *more]
+
+
 def test_cli_export_and_resume(tmp_path, capsys):
     scene = _stage(tmp_path / "s.usda", points=lambda f: QUAD + [f, 0, 0])
     out = tmp_path / "cache"
-    args = [
-        "export",
-        str(scene),
-        "--out",
-        str(out),
-        "--voxel-size",
-        "0.5",
-        "--substeps",
-        "2",
-        "--frames",
-        "1:3",
-        "--quiet",
-    ]
+    args = _export_argv(scene, out, "--frames", "1:3", "--quiet")
     assert cli.main(args) == 0
     text = capsys.readouterr().out
     assert "6 (6 written, 0 kept" in text and "active per file" in text and "dense equivalent" in text
@@ -197,25 +190,7 @@ def test_cli_camera_relative_with_a_camera_following_the_geometry(tmp_path):
         op.Set(Gf.Vec3d(*(v * f / 24.0 + [0, 0, 40])), f)
     stage.Save()
     out = tmp_path / "c"
-    assert (
-        cli.main(
-            [
-                "export",
-                str(scene),
-                "--out",
-                str(out),
-                "--voxel-size",
-                "0.5",
-                "--substeps",
-                "2",
-                "--camera-relative",
-                "/cam",
-                "--quiet",
-                "--no-usd",
-            ]
-        )
-        == 0
-    )
+    assert cli.main(_export_argv(scene, out, "--camera-relative", "/cam", "--quiet", "--no-usd")) == 0
     m = read_manifest(out)
     assert m.camera_relative == "/cam" and not (out / "motion.usda").exists()
     g = read_grid(m.samples[4].path, "vel")
@@ -231,21 +206,7 @@ def test_installed_script_exports(tmp_path):
     assert exe
     scene = _stage(tmp_path / "s.usda", points=lambda f: QUAD + [f, 0, 0])
     r = subprocess.run(
-        [
-            exe,
-            "export",
-            str(scene),
-            "--out",
-            str(tmp_path / "c"),
-            "--voxel-size",
-            "0.5",
-            "--substeps",
-            "2",
-            "--frames",
-            "2:3",
-            "--progress",
-            "bar",
-        ],
+        [exe, *_export_argv(scene, tmp_path / "c", "--frames", "2:3", "--progress", "bar")],
         capture_output=True,
         text=True,
     )
