@@ -67,11 +67,10 @@ from ..core.errors import StrokeError
 from ..core.grid import SparseGrid, leaf_keys
 from ..core.limits import check_allocation
 from ..core.strokes import Stroke, Stroke2D
+from .defaults import SNAP_TOLERANCE
 
 #: a depth hint accepts runs of active voxels whose entry is within this fraction of it
 HINT_TOLERANCE = 0.2
-#: a point outside the carrying field moves along its ray by at most this fraction of its depth
-SNAP_TOLERANCE = 0.2
 #: a stroke sample less than this many voxel edges (of the motion cache) behind a mesh's visible
 #: surface is not hidden by it (:class:`DepthOccluder`'s default tolerance)
 DEPTH_TOLERANCE_VOXELS = 2.0
@@ -193,6 +192,15 @@ class ActiveSet:
         keys = np.concatenate([self._keys, k[have]])
         order = np.argsort(keys)
         self._keys, self._masks = keys[order], np.concatenate([self._masks, m[have]])[order]
+
+    def voxels(self) -> np.ndarray:
+        """(N, 3) int64: the grid's active voxels (leaves' and tiles'), sorted by i, then j, then k:
+        one order for one set of voxels, whatever the order of the grid's leaves or whether its
+        active tiles are leaves (a grid from a history index holds them so)."""
+        g = self.grid
+        ijk = g.coords().astype(np.int64)
+        check_allocation(len(ijk) * 40, "listing the field's active voxels")
+        return ijk[np.lexsort((ijk[:, 2], ijk[:, 1], ijk[:, 0]))]
 
     def contains(self, ijk) -> np.ndarray:
         """(N,) bool: is voxel ``ijk`` (N, 3) int active?"""
@@ -662,7 +670,7 @@ def _screen_points(cam, act, depth_img, canvas):
     near, far = cam.clipping_range
     pxs, zs, vox = [], [], []
     if act is not None and act.bbox is not None and len(act.grid.leaf_origins) + len(act.grid.tile_origins):
-        ijk = act.grid.coords()
+        ijk = act.voxels()
         check_allocation(len(ijk) * 64, "projecting the field's voxels")
         px, z = cam.world_to_pixel(act.grid.transform.index_to_world(ijk.astype(np.float64)), w, h)
         ok = np.all(np.isfinite(px), axis=1) & (z > near) & (z <= far)
