@@ -59,10 +59,7 @@ def test_an_error_in_a_worker_s_frame_is_raised_here(tmp_path, pool):
         plate=None,
         png_writer="fast",
         png_level=None,
-        per_span=16,
-        tolerance=None,
-        segment_samples=8,
-        margin_voxels=2.0,
+        drawing=dict(per_span=16, tolerance=None, segment_samples=8, margin_voxels=2.0),
     )
     f, t, s = clip(1)[0]
     with pytest.raises(RenderError, match="cannot write"):

@@ -322,20 +322,12 @@ def render_frames(
         # streamed from the full frames (a chunked render builds it from the chunks' thumbnails)
         movie = Mp4Writer(os.path.join(out, f"{prefix}_preview.mp4"), fps=fps)
 
+    # display_list's options
+    drawing = dict(per_span=per_span, tolerance=tolerance, segment_samples=segment_samples, margin_voxels=margin_voxels)
+
     def draw(frame, time, strokes):
-        cam = camera.at(time)
         occ = occluders(time) if occluders is not None else None
-        return display_list(
-            strokes,
-            cam,
-            width,
-            height,
-            per_span=per_span,
-            tolerance=tolerance,
-            segment_samples=segment_samples,
-            occluder=occ,
-            margin_voxels=margin_voxels,
-        )
+        return display_list(strokes, camera.at(time), width, height, occluder=occ, **drawing)
 
     one = dict(
         fm=fm,
@@ -347,10 +339,7 @@ def render_frames(
         plate=pl,
         png_writer=png_writer,
         png_level=png_level,
-        per_span=per_span,
-        tolerance=tolerance,
-        segment_samples=segment_samples,
-        margin_voxels=margin_voxels,
+        drawing=drawing,
     )
     pooled = bool(pool) and occluders is None and pl is None and "preview" not in fm and len(frames) > 1
     try:
@@ -438,30 +427,18 @@ def _frame_files(
     plate,
     png_writer,
     png_level,
-    per_span,
-    tolerance,
-    segment_samples,
-    margin_voxels,
+    drawing: dict,
 ) -> tuple[dict, np.ndarray | None]:
     """One frame of :func:`render_frames`: its PNG, EXR and SVG files among ``fm`` (``{format: path}``)
-    and its raster (None when no format needs one), drawn with camera ``cam`` and occluder ``occ``."""
+    and its raster (None when no format needs one), drawn with camera ``cam``, occluder ``occ`` and
+    :func:`display_list`'s options ``drawing``."""
     tag = f"{int(frame):04d}" if float(frame).is_integer() else f"{float(frame):07.2f}"
     need_raster = any(f in fm for f in ("png", "exr", "preview"))
     files: dict = {}
     io = dict(fm=fm, out=out, prefix=prefix, fps=fps, png_writer=png_writer, png_level=png_level)
     if not need_raster and "svg" not in fm:  # only the files of the whole clip (usd)
         return files, None
-    items = display_list(
-        strokes,
-        cam,
-        width,
-        height,
-        per_span=per_span,
-        tolerance=tolerance,
-        segment_samples=segment_samples,
-        occluder=occ,
-        margin_voxels=margin_voxels,
-    )
+    items = display_list(strokes, cam, width, height, occluder=occ, **drawing)
     rgba = None
     if need_raster:
         # the files' conversions visit only the box around the strokes (none outside it without a
