@@ -84,3 +84,39 @@ def test_the_cli_runs_its_command_with_one_blas_thread(two_blas_threads, monkeyp
     monkeypatch.setattr(cli, "build_parser", Parser)
     assert cli.main(["probe"]) == 0
     assert seen and set(seen[0]) == {1}
+
+
+
+def test_scipys_blas_that_numba_loads_at_its_first_kernel_is_limited_too():
+    """numba's set-up at its first kernel imports scipy.linalg (``numba.np.linalg.ensure_blas``), which
+    brings scipy's own OpenBLAS: a limit set before it loads misses it (the control: threadpoolctl's
+    own limit), so one_blas_thread loads it first.  Each in a new process, where nothing has imported
+    scipy yet, the first kernel loaded inside the limit."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    code = """
+import sys
+import numpy as np
+from threadpoolctl import threadpool_info, threadpool_limits
+from vdbflow.core.threads import one_blas_thread
+assert 'scipy' not in sys.modules
+limit = one_blas_thread() if sys.argv[1] == 'vdbflow' else threadpool_limits(limits=1, user_api='blas')
+with limit:
+    from vdbflow.field._kernels import first_non_finite
+    first_non_finite(np.zeros(3))
+    assert 'scipy.linalg' in sys.modules
+    print(sorted((i['filepath'], i['num_threads']) for i in threadpool_info() if i['user_api'] == 'blas'))
+"""
+    env = dict(PYTHONPATH=str(Path(__file__).resolve().parents[1]), PATH="/usr/bin:/bin", OPENBLAS_NUM_THREADS="2")
+    got = {}
+    for how in ("vdbflow", "control"):
+        out = subprocess.run([sys.executable, "-c", code, how], env=env, capture_output=True, text=True, timeout=300)
+        assert out.returncode == 0, out.stderr
+        got[how] = eval(out.stdout.strip().splitlines()[-1])
+    scipys = [p for p, _ in got["control"] if "scipy" in p]
+    assert len(got["control"]) >= 2 and scipys  # numpy's OpenBLAS and scipy's own
+    assert dict(got["control"])[scipys[0]] == 2  # loaded inside the limit: not limited by it
+    assert [p for p, _ in got["vdbflow"]] == [p for p, _ in got["control"]]
+    assert {n for _, n in got["vdbflow"]} == {1}

@@ -23,8 +23,10 @@ __all__ = ["one_blas_thread"]
 @contextlib.contextmanager
 def one_blas_thread():
     """Run the body (or the decorated function) with numpy's BLAS limited to one thread."""
-    # threadpoolctl limits the libraries loaded now; scipy brings its own OpenBLAS, which numba's
-    # import and scipy's interpolation load later, so it is loaded first (0.1 s, once)
+    # threadpoolctl limits the libraries loaded now; scipy brings its own OpenBLAS, which numba's set-up
+    # at its first kernel (numba.np.linalg.ensure_blas imports scipy.linalg) and scipy's interpolation
+    # load later, so it is loaded first (0.08-0.1 s, once: what numba's first kernel would pay for it
+    # anyway; threadpoolctl's enter itself is about 2 ms); tests/test_threads.py shows the need
     import scipy.linalg  # noqa: F401
     from threadpoolctl import threadpool_limits
 
