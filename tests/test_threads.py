@@ -86,7 +86,6 @@ def test_the_cli_runs_its_command_with_one_blas_thread(two_blas_threads, monkeyp
     assert seen and set(seen[0]) == {1}
 
 
-
 def test_scipys_blas_that_numba_loads_at_its_first_kernel_is_limited_too():
     """numba's set-up at its first kernel imports scipy.linalg (``numba.np.linalg.ensure_blas``), which
     brings scipy's own OpenBLAS: a limit set before it loads misses it (the control: threadpoolctl's
