@@ -255,3 +255,30 @@ def test_public_names_are_the_functions_after_the_modules_are_imported():
     assert callable(vdbflow.sample) and vdbflow.sample.__module__ == "vdbflow.field.sampling"
     assert vdbflow.inbetween.__module__ == "vdbflow.field.inbetweening"
     assert vdbflow.Trajectory is Trajectory
+
+
+@pytest.mark.parametrize("order", [1, 2, 3, 4])
+@pytest.mark.parametrize("steps", [1, 3])
+def test_the_lazy_window_s_reach_bounds_every_stage_and_the_end_of_an_interval(rng, order, steps):
+    from vdbflow.field.integrate import TABLEAUX
+    from vdbflow.field.sequence import _stage_reach
+
+    tab = TABLEAUX[order]
+    h = -0.3 if steps == 3 else 0.7
+    geo = _stage_reach(tab, steps * h, h)
+    far = 0.0
+    for _ in range(300):  # stage derivatives of norm at most 1, the worst directions among them
+        y = np.zeros(3)
+        for _s in range(steps):
+            ks = []
+            for row in tab.a:
+                stage = y + h * sum((a * k for a, k in zip(row, ks)), np.zeros(3))
+                far = max(far, np.linalg.norm(stage))
+                k = rng.normal(size=3)
+                ks.append(k / np.linalg.norm(k) * (1.0 if rng.random() < 0.5 else rng.random()))
+                if rng.random() < 0.5:  # aligned with the displacement so far: the far cases
+                    ks[-1] = np.sign(h) * (stage / max(np.linalg.norm(stage), 1e-300) if stage.any() else ks[-1])
+            y = y + h * sum((b * k for b, k in zip(tab.b, ks)), np.zeros(3))
+        far = max(far, np.linalg.norm(y))
+    assert far <= geo * (1 + 1e-12)
+    assert far >= 0.5 * geo  # and it is not much larger than the state can go

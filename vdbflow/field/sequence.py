@@ -990,7 +990,7 @@ def advect_sequence(
         nonlocal held
         p = lazy.pos[first]
         G = None if rows is None else rows[:, :12].reshape(-1, 3, 4)
-        geo = abs(span) * reach[0] + abs(h) * reach[1]
+        geo = _stage_reach(TABLEAUX[order], span, h)
         r = radius[0]
         while True:
             kept = None if atlases is None else atlases.atlas_reached((chain, first), xyz_is, rows, r)
@@ -1042,8 +1042,6 @@ def advect_sequence(
             return _gains(all_maps, end_map, sp.to_index, len(plan))
 
         gains = make_gains() if atlases is None else atlases.maps(("gains", *key), make_gains)
-    tab = TABLEAUX[order]
-    reach = (sum(abs(x) for x in tab.b), max((sum(abs(x) for x in row) for row in tab.a), default=0.0))
     try:
         if lazy is not None:
             pass  # the window is merged at the points' leaves, interval by interval
@@ -1132,6 +1130,17 @@ def advect_sequence(
         H = world_motions(fr, a0, times[1:])
         traj[1:] = np.einsum("sij,snj->sni", H[:, :3, :3], traj[1:]) + H[:, None, :3, 3]
     return Trajectory(times=times, xyz_ws=traj, inside=inside)
+
+
+def _stage_reach(tab, span: float, h: float) -> float:
+    """How far the integrator's state can go from an interval's start, per unit of the speed that
+    bounds every sample (its stages' and its end's): over an interval of ``span`` in steps of ``h``
+    of the scheme ``tab``, a step's end lies within ``|h| B`` of its start (``B = sum_i |b_i|``) and a
+    stage within ``|h| A`` (``A = max_i sum_j |a_ij|``), so every stage, and the end, within
+    ``(|span| - |h|) B + |h| max(A, B)``."""
+    B = sum(abs(x) for x in tab.b)
+    A = max((sum(abs(x) for x in row) for row in tab.a), default=0.0)
+    return (abs(span) - abs(h)) * B + abs(h) * max(A, B)
 
 
 def _plan_maps(fr: Frame, tr: Transform, t_ref: float, plan: list, steps: int, order: int) -> np.ndarray:
