@@ -87,3 +87,16 @@ def test_zlib_where_isal_is_missing(tmp_path, monkeypatch):
     import zlib
 
     assert png._COMPRESS[0](b"abc") == zlib.compress(b"abc", 1)
+
+
+def test_clear_zeroes_the_part_as_it_is_read(tmp_path):
+    canvas = np.zeros((30, 40, 4), np.float32)
+    part = canvas[3:12, 5:17]
+    part[...] = _premultiplied(np.random.default_rng(4), 9, 12)
+    want = part.copy()
+    png.write_png_frame(tmp_path / "kept.png", want, (5, 3, 40, 30))
+    png.write_png_frame(tmp_path / "cleared.png", part, (5, 3, 40, 30), clear=True)
+    np.testing.assert_array_equal(_png_pixels(tmp_path / "kept.png"), _png_pixels(tmp_path / "cleared.png"))
+    assert want.any() and not canvas.any() and not np.signbit(canvas).any()  # every bit zero, -0.0 too
+    with pytest.raises(RenderError, match="clear=True needs the part as writable float32"):
+        png.write_png_frame(tmp_path / "bad.png", want.astype(np.float64), (5, 3, 40, 30), clear=True)

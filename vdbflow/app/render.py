@@ -447,12 +447,17 @@ def _frame_files(
         # without a plate or a preview, the thread's canvas drawn inside the box and cleared there after
         canvas = None if plate is not None or "preview" in fm else _canvas(width, height)
         rgba = rasterize(items, width, height, plate=plate, into=canvas, box=None if canvas is None else box)
+        cleared = False
         try:
             if "png" in fm or "exr" in fm:
-                _write_frame(files, rgba[by : by + bh, bx : bx + bw], (bx, by, width, height), frame, tag, **io)
+                # the fast PNG writer clears the canvas as it reads it when nothing else reads it after
+                clear = canvas is not None and png_writer == "fast" and "exr" not in fm
+                _write_frame(files, rgba[by : by + bh, bx : bx + bw], (bx, by, width, height), frame, tag, clear, **io)
+                cleared = clear
         finally:
             if canvas is not None:
-                canvas[by : by + bh, bx : bx + bw] = 0.0
+                if not cleared:
+                    canvas[by : by + bh, bx : bx + bw] = 0.0
                 rgba = None
     if "svg" in fm:
         p = files["svg"] = os.path.join(out, f"{prefix}.{tag}.svg")
@@ -460,14 +465,15 @@ def _frame_files(
     return files, rgba
 
 
-def _write_frame(files: dict, part, window, frame, tag, *, fm, out, prefix, fps, png_writer, png_level) -> None:
-    """A frame's PNG and EXR files among ``fm`` from its drawn ``part`` at ``window``."""
+def _write_frame(files: dict, part, window, frame, tag, clear, *, fm, out, prefix, fps, png_writer, png_level) -> None:
+    """A frame's PNG and EXR files among ``fm`` from its drawn ``part`` at ``window`` (``clear``: the
+    fast PNG writer sets ``part`` to zero as it reads it)."""
     if "png" in fm:
         p = files["png"] = os.path.join(out, f"{prefix}.{tag}.png")
         if png_writer == "fast":
             from ..io.png import write_png_frame  # numba's, only when asked for
 
-            write_png_frame(p, part, window)
+            write_png_frame(p, part, window, clear=clear)
         else:
             write_image(p, part, colorspace="sRGB", window=window, png_level=png_level)
     if "exr" in fm:

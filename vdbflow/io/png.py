@@ -47,14 +47,14 @@ def _u8(x):
 
 
 @numba.njit(cache=True, nogil=True)
-def _fill(part, rows, bx, by):
+def _fill(part, words, rows, bx, by, clear):
     h, w = part.shape[0], part.shape[1]
     for i in range(h):
         r = rows[by + i]
         for j in range(w):
+            if words[i, j, 0] == 0 and words[i, j, 1] == 0:
+                continue  # every bit zero: left 0 (the value such a pixel converts to, as -0.0 does)
             a = part[i, j, 3]
-            if a == 0.0 and part[i, j, 0] == 0.0 and part[i, j, 1] == 0.0 and part[i, j, 2] == 0.0:
-                continue  # left 0 (the value a pixel of zeros, -0.0 too, converts to)
             o = 1 + 4 * (bx + j)
             for k in range(3):
                 c = part[i, j, k]
@@ -62,9 +62,12 @@ def _fill(part, rows, bx, by):
                     c = c / a  # float32 / float32: float32
                 r[o + k] = _u8(c)
             r[o + 3] = _u8(a)
+            if clear:
+                words[i, j, 0] = 0
+                words[i, j, 1] = 0
 
 
-def scanlines(part: np.ndarray, window: tuple[int, int, int, int], *, out=None) -> np.ndarray:
+def scanlines(part: np.ndarray, window: tuple[int, int, int, int], *, out=None, clear: bool = False) -> np.ndarray:
     """A PNG's unfiltered scanlines of a frame: ``(height, 1 + 4 width)`` uint8, each row its filter
     byte (0, none) and its pixels as straight-alpha 8-bit RGBA.
 
@@ -77,6 +80,9 @@ def scanlines(part: np.ndarray, window: tuple[int, int, int, int], *, out=None) 
         Where the part is, and the frame's size.
     out : ndarray of shape (height, 1 + 4 width) uint8 or None
         Zeros to write the part's pixels into (only the part's are written); None: new ones.
+    clear : bool
+        Set each pixel of ``part`` (float32, writable) to zero once it is read: a canvas used again
+        for the next frame is cleared by the same pass.
     """
     x, y, width, height = (int(v) for v in window)
     px = np.asarray(part)
@@ -90,8 +96,10 @@ def scanlines(part: np.ndarray, window: tuple[int, int, int, int], *, out=None) 
     rows = np.zeros((height, 1 + 4 * width), np.uint8) if out is None else out
     if rows.shape != (height, 1 + 4 * width) or rows.dtype != np.uint8:
         raise RenderError(f"scanlines of a {width} x {height} frame need ({height}, {1 + 4 * width}) uint8")
+    if clear and (px is not part or not px.flags.writeable):
+        raise RenderError("clear=True needs the part as writable float32 pixels")
     if h and w:
-        _fill(px, rows, x, y)
+        _fill(px, px.view(np.uint64), rows, x, y, bool(clear))
     return rows
 
 
@@ -128,10 +136,11 @@ def png_chunks(path) -> list[tuple[bytes, bytes]]:
     return out
 
 
-def write_png_frame(path, part: np.ndarray, window: tuple[int, int, int, int]) -> None:
+def write_png_frame(path, part: np.ndarray, window: tuple[int, int, int, int], *, clear: bool = False) -> None:
     """Write a frame of premultiplied RGBA as an 8-bit sRGB PNG, straight alpha (see the module
     docstring): ``part`` at ``window = (x, y, width, height)`` of a frame that is zero elsewhere
-    (:func:`scanlines`).  Written to a temporary name beside ``path`` and renamed."""
+    (:func:`scanlines`; ``clear``: ``part`` set to zero as it is read).  Written to a temporary name
+    beside ``path`` and renamed."""
     p = str(path)
     width, height = int(window[2]), int(window[3])
     if width < 1 or height < 1:
@@ -141,7 +150,7 @@ def write_png_frame(path, part: np.ndarray, window: tuple[int, int, int, int]) -
     if rows is None or rows.shape != (height, 1 + 4 * width):
         rows = _ROWS.rows = np.zeros((height, 1 + 4 * width), np.uint8)
     try:
-        scanlines(part, window, out=rows)  # checked before any pixel is written
+        scanlines(part, window, out=rows, clear=clear)  # checked before any pixel is written
     except RenderError as exc:
         raise RenderError(f"{p}: {exc}") from None
     try:
@@ -160,8 +169,11 @@ def write_png_frame(path, part: np.ndarray, window: tuple[int, int, int, int]) -
         with open(tmp, "wb") as f:
             f.write(b"".join(body))
         os.replace(tmp, p)
-    except OSError as exc:
-        raise RenderError(f"{p}: cannot write ({exc.strerror or exc})") from None
-    finally:
-        if os.path.exists(tmp):
+    except BaseException as exc:
+        try:
             os.unlink(tmp)
+        except OSError:
+            pass
+        if isinstance(exc, OSError):
+            raise RenderError(f"{p}: cannot write ({exc.strerror or exc})") from None
+        raise
