@@ -339,6 +339,7 @@ def test_world_to_pixel_each_is_each_cameras_projection_bit_for_bit(ortho):
         world_to_pixel_each(part, xyz[[7, 2]], 960, 540), px
     )
     assert np.array_equal(z[1], cams[2].world_to_pixel(xyz[2], 960, 540)[1])
+    assert np.array_equal(stack.windows, np.stack([c.window() for c in cams]))
     with pytest.raises(CameraError, match="one projection"):
         CameraStack.of([cams[0], cams[1].replace(projection="orthographic" if not ortho else "perspective")])
 
@@ -359,3 +360,17 @@ def test_polar_decomposition_is_scipys_bit_for_bit():
         got = polar_decomposition(m)
         assert np.array_equal(got[0], r) and np.array_equal(got[1], s)
         assert np.linalg.det(got[0]) > 0
+
+
+def test_a_camera_stack_at_times_is_the_track_at_each_time():
+    from vdbflow.core.camera import CameraStack
+
+    cams = [Camera.from_spec(f"eye={x},1,10;target=0,0,0;focal={30 + 5 * x}") for x in range(3)]
+    track = CameraTrack([0.0, 0.5, 1.0], tuple(cams))
+    t = np.array([0.0, 0.25, 0.5, 0.9, 1.0, 2.0, -1.0])  # samples, between them, outside
+    got, want = CameraStack.at(track, t), CameraStack.of([track.at(x) for x in t])
+    assert np.array_equal(got.world_to_camera, want.world_to_camera) and np.array_equal(got.windows, want.windows)
+    assert np.array_equal(got.world_to_camera[2], cams[1]._world_to_camera)
+    still = CameraStack.at(cams[0], t[:3])
+    assert len(still) == 3 and np.array_equal(still.windows[2], cams[0].window())
+    assert len(CameraStack.at(track, [])) == 0

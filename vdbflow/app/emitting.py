@@ -722,7 +722,7 @@ def _cameras_at(camera, times):
     got = _CAMERA_STACKS.get(camera)
     if got is not None and got[0] == key:
         return got[1]
-    stack = CameraStack.of([camera.at(float(x)) for x in t])
+    stack = CameraStack.at(camera, t)
     _CAMERA_STACKS[camera] = (key, stack)
     return stack
 

@@ -238,12 +238,14 @@ class Camera:
     def window(self) -> np.ndarray:
         """Film window ``[[xmin, ymin], [xmax, ymax]]``: on the plane at depth 1 for a
         pinhole camera (dimensionless), in world units for an orthographic one."""
-        ha, va = self.horizontal_aperture, self.vertical_aperture
-        ho, vo = self.horizontal_aperture_offset, self.vertical_aperture_offset
-        w = np.array([[ho - ha / 2, vo - va / 2], [ho + ha / 2, vo + va / 2]])
-        if self.projection == "perspective":
-            return w / self.focal_length
-        return w * APERTURE_UNIT
+        return _film_window(
+            self.horizontal_aperture,
+            self.vertical_aperture,
+            self.horizontal_aperture_offset,
+            self.vertical_aperture_offset,
+            self.focal_length,
+            self.projection,
+        )
 
     # -- mappings ----------------------------------------------------------------------------
     def world_to_camera_points(self, xyz_ws) -> np.ndarray:
@@ -332,6 +334,14 @@ class Camera:
         return a, d / n[:, None], 1.0 / n
 
 
+def _film_window(ha, va, ho, vo, focal, projection: str) -> np.ndarray:
+    """:meth:`Camera.window` of lens values: floats -> (2, 2), or arrays (B,) -> (B, 2, 2) (the same
+    arithmetic elementwise)."""
+    w = np.array([[ho - ha / 2, vo - va / 2], [ho + ha / 2, vo + va / 2]])
+    w = w / focal if projection == "perspective" else w * APERTURE_UNIT
+    return np.moveaxis(w, -1, 0) if w.ndim == 3 else w
+
+
 def _camera_to_screen(c, window, projection: str):
     """Camera-space points (..., 3) -> ``(ndc (..., 2), depth (...))`` through film windows ``window``
     (2, 2), or one per camera (B, 1, 2, 2) for points (B, J, 3): the one projection of
@@ -375,10 +385,30 @@ class CameraStack:
         if not cams:
             return cls(np.empty((0, 4, 4)), np.empty((0, 2, 2)), "perspective")
         m = np.stack([c._world_to_camera for c in cams])
-        w = np.stack([c.window() for c in cams])
+        lens = np.array(
+            [
+                (c.horizontal_aperture, c.vertical_aperture, c.horizontal_aperture_offset, c.vertical_aperture_offset)
+                for c in cams
+            ]
+        )
+        w = _film_window(*lens.T, np.array([c.focal_length for c in cams]), cams[0].projection)
         m.setflags(write=False)
         w.setflags(write=False)
         return cls(m, w, cams[0].projection)
+
+    @classmethod
+    def at(cls, camera, times) -> "CameraStack":
+        """A :class:`Camera` or :class:`CameraTrack` at each of ``times`` (S,) (:meth:`CameraTrack.at`; a
+        track's own sample times take its cameras as they are)."""
+        t = np.asarray(times, dtype=np.float64).reshape(-1)
+        own = getattr(camera, "times", None)
+        if own is None or not len(t):
+            return cls.of([camera.at(x) for x in t.tolist()])
+        i = np.minimum(np.searchsorted(own, t), len(own) - 1)
+        hit = own[i] == t
+        return cls.of(
+            [camera.cameras[k] if h else camera.at(x) for k, h, x in zip(i.tolist(), hit.tolist(), t.tolist())]
+        )
 
     def __len__(self) -> int:
         return len(self.world_to_camera)

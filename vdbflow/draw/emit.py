@@ -378,6 +378,7 @@ def trail_positions(
     Returns
     -------
     ndarray of shape (S, M, 3)
+        A view of an (M, S, 3) array (an age's samples at every time together).
     """
     ta, xa, xd, fd = _checked(anchor_times, anchor_xyz, drawn_xyz, drawn_ages)
     s = np.asarray(ages, dtype=np.float64).reshape(-1)
@@ -392,9 +393,11 @@ def trail_positions(
     tk = float(key_time)
     Tk = _positive(T[int(np.argmin(np.abs(t - tk)))] if key_trail is None else key_trail, "the drawn part's duration")
     move = world_air() if air is None else air
-    tt = np.broadcast_to(t[:, None], (len(t), len(s)))
-    tau = tt - s[None, :] * T[:, None]
-    return _trail(ta, xa, xd, fd, tau, tt, tk, Tk, move)
+    # computed age by age (elementwise: the same values in any order), so that the samples of one age at
+    # every time are one block of memory: the refit takes them as the columns of one matrix
+    tt = np.broadcast_to(t[None, :], (len(s), len(t)))
+    tau = tt - s[:, None] * T[None, :]
+    return _trail(ta, xa, xd, fd, tau, tt, tk, Tk, move).transpose(1, 0, 2)
 
 
 def follow_trail(
@@ -481,11 +484,13 @@ def follow_trail(
     out = np.full(len(t), hi)
     # the length reaches L near key_trail back: measured back in blocks, each row only until it has
     # (its sums are those of the whole row: the cost is the trail's own length, not the clamp's)
-    first = min(len(back), int(math.ceil(1.5 * Tk / dt)) + 2)
+    # (T changes slowly: each chunk's first block reaches a little past the longest T of the chunk before)
+    guess = Tk
     for a in range(0, len(t) if L > 0 else 0, chunk):
         rows = np.arange(a, min(a + chunk, len(t)))
         carry = np.zeros(len(rows))
-        j0, j1 = 0, first
+        j0, j1 = 0, min(len(back), int(math.ceil(1.1 * guess / dt)) + 2)
+        more = max(4, (j1 + 3) // 4)
         while len(rows) and j0 < len(back):
             c = lengths(t[rows], j0, j1, carry)
             done = c[:, -1] >= L
@@ -498,7 +503,9 @@ def follow_trail(
                 g = j0 + j  # >= 1: c[0] = 0 < L
                 out[rows[done]] = back[g - 1] + f * (back[g] - back[g - 1])
             rows, carry = rows[~done], c[~done, -1]
-            j0, j1 = j1, min(len(back), j1 + 2 * (j1 - j0))
+            j0, j1, more = j1, min(len(back), j1 + more), 2 * more
+        found = out[a : a + chunk][out[a : a + chunk] < hi]
+        guess = float(found.max()) if len(found) else guess
     out = np.clip(out, lo, hi)
     if known_from is not None:
         g = np.where(t < tk, float(known_from), min(float(known_from), tk - Tk))

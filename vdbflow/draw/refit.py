@@ -275,6 +275,7 @@ def _rigid_one_weighting(a, flat, w):
     count = flat.shape[1] // 3
     if count == 0:
         return np.empty((0, 3, 3)), np.empty((0, 3))
+    a = np.ascontiguousarray(a)  # the products' bits depend on the layout (a key's samples may be a strided view)
     sw = w.sum()
     ca = (w @ a) / sw
     cb = ((w @ flat) / sw).reshape(count, 3)
@@ -500,7 +501,7 @@ def refit_stroke(
             key, u, x[ki], smoothing=smoothing, dynamic_points=False, max_points=cap, stretch_split=stretch_split
         )
         op, rr = f._operator(0.0, a)
-        flat = x.transpose(1, 0, 2).reshape(len(u), 3 * s_count)
+        flat = np.ascontiguousarray(x.transpose(1, 0, 2)).reshape(len(u), 3 * s_count)  # a view of trail_positions'
         rot, shift = _rigid_one_weighting(x[ki], flat, a)
         ps = f.key_pts @ rot.transpose(2, 0, 1).reshape(3, 3 * s_count) + shift.reshape(-1)
         k = len(f.weights)
