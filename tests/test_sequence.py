@@ -261,11 +261,11 @@ def test_public_names_are_the_functions_after_the_modules_are_imported():
 @pytest.mark.parametrize("steps", [1, 3])
 def test_the_lazy_window_s_reach_bounds_every_stage_and_the_end_of_an_interval(rng, order, steps):
     from vdbflow.field.integrate import TABLEAUX
-    from vdbflow.field.sequence import _stage_reach
+    from vdbflow.field.sequence import _stage_reach, _stage_terms
 
     tab = TABLEAUX[order]
     h = -0.3 if steps == 3 else 0.7
-    geo = _stage_reach(tab, steps * h, h)
+    geo = _stage_reach(_stage_terms(tab), steps * h, h)
     far = 0.0
     for _ in range(300):  # stage derivatives of norm at most 1, the worst directions among them
         y = np.zeros(3)

@@ -258,14 +258,15 @@ class LazyWindow:
         self._catch_up(held, sel, p)
         t = self._all_terms(C)
         hi = p + 1 if nxt else p
-        lo = min(int(held.at[sel].min()) + 1, hi) if m else hi
+        lo = self._lowest(held, sel, p, hi)
         if m and (hi - lo + 1) * m * 24 > BASE_BYTES and np.any(t["mode"][lo : hi + 1] == 2):
             # the frame's bases from the most lagging leaf on would be large: leaves that lag by more
             # than the bound allows take their history from the index instead (the same window)
-            far = sel[held.at[sel] < hi + 1 - max(1, BASE_BYTES // (24 * m))]
+            was = held.at[sel]
+            far = sel[(was >= 0) & (was < hi + 1 - max(1, BASE_BYTES // (24 * m)))]
             held.at[far] = -1
             self._catch_up(held, sel, p)
-            lo = min(int(held.at[sel].min()) + 1, hi)
+            lo = self._lowest(held, sel, p, hi)
         if m and np.any(t["mode"][lo : hi + 1] == 2):
             base = self._bases(held.forg[sel], lo, hi)
         else:
@@ -290,7 +291,7 @@ class LazyWindow:
             prev = kept[2]
         _, pa_val, pa_msk, pb_val, pb_msk, fa, fb = at
         best = interval_kernel(
-            held.keys, held.val, held.msk, held.age, held.act, held.at, sel, p, nxt, lo, base,
+            held.keys, held.val, held.msk, held.age, held.act, held.pres, held.at, sel, p, nxt, lo, base,
             self._ikeys, h.starts, self._ivals, self._imsk, self._chain,
             t["mode"], t["vo"], t["off"], t["rel"], t["do_rel"],
             -1 if self.window.max_age is None else int(self.window.max_age),
@@ -302,6 +303,14 @@ class LazyWindow:
             need[sel] = True
             self._kept = (held.keys, p + 1, need)
         return fa, fb if nxt else fa, float(np.sqrt(best) * (1.0 + 1e-12))
+
+    def _lowest(self, held: "Held", sel: np.ndarray, p: int, hi: int) -> int:
+        """The first chain position an interval at ``p`` (to ``hi``) merges at the leaves ``sel``:
+        after the one each is at, or its history's first (:meth:`_first`) for a leaf without one."""
+        if not len(sel):
+            return hi
+        was = held.at[sel]
+        return min(int(np.where(was < 0, self._first(p), was + 1).min()), hi)
 
     def compact(self, held: "Held", sel: np.ndarray, nxt: bool) -> tuple:
         """The field tuples the last :meth:`fields` call made, copied at the held leaves ``sel`` only
@@ -359,15 +368,32 @@ class LazyWindow:
         return both
 
     def _catch_up(self, held: "Held", sel: np.ndarray, p: int) -> None:
-        """Merge the history (at position ``p``) of the leaves ``sel`` of ``held`` that have none yet
-        (:meth:`Held.pending`): a leaf's window at ``p`` is its history there however it got there."""
+        """The history (at position ``p``) of the leaves ``sel`` of ``held`` that have none yet
+        (:meth:`Held.pending`): a leaf's window at ``p`` is its history there however it got there.
+        Merged by :func:`~vdbflow.field.window.interval_kernel` in its pass (they are left at -1)
+        but at the chain's first position or the given start's, or where the frame's bases of the
+        last ``max_age + 1`` positions would pass :data:`BASE_BYTES`: then here."""
         sub = sel[held.at[sel] < 0]
         if not len(sub):
+            return
+        self.caught += len(sub)
+        if not self._history_here(len(sel), p):
             return
         got = self.held_at(held.keys[sub], p)
         held.val[sub], held.msk[sub], held.age[sub] = got.val, got.msk, got.age
         held.pres[sub], held.act[sub], held.at[sub] = got.pres, got.act, got.at
-        self.caught += len(sub)
+
+    def _first(self, p: int) -> int:
+        """The first position of the window at ``p``: the last ``max_age + 1`` merges'."""
+        return 0 if self.window.max_age is None else max(0, p - self.window.max_age)
+
+    def _history_here(self, m: int, p: int) -> bool:
+        """Whether :meth:`_catch_up` merges a history at ``p`` itself (see there) for an interval of
+        ``m`` need leaves."""
+        if p == 0 or (self.start is not None and p == self.start_pos):
+            return True
+        q0 = self._first(p)
+        return (p + 2 - q0) * m * 24 > BASE_BYTES and bool(np.any(self._all_terms(3)["mode"][q0 : p + 2] == 2))
 
 
 class WindowVoxels:

@@ -990,7 +990,7 @@ def advect_sequence(
         nonlocal held
         p = lazy.pos[first]
         G = None if rows is None else rows[:, :12].reshape(-1, 3, 4)
-        geo = _stage_reach(TABLEAUX[order], span, h)
+        geo = _stage_reach(reach, span, h)
         r = radius[0]
         while True:
             kept = None if atlases is None else atlases.atlas_reached((chain, first), xyz_is, rows, r)
@@ -1023,6 +1023,7 @@ def advect_sequence(
             r = 1.25 * r_new
 
     radius = [0.0]
+    reach = _stage_terms(TABLEAUX[order])
     # the frame's stage maps of every interval, and of the end time (the inside flags), made at once
     all_maps = end_map = None
     key = (a0, a1, sps, order, len(plan))  # the plan's (the sequence's times are the memo's)
@@ -1132,15 +1133,21 @@ def advect_sequence(
     return Trajectory(times=times, xyz_ws=traj, inside=inside)
 
 
-def _stage_reach(tab, span: float, h: float) -> float:
+def _stage_reach(terms: tuple, span: float, h: float) -> float:
     """How far the integrator's state can go from an interval's start, per unit of the speed that
     bounds every sample (its stages' and its end's): over an interval of ``span`` in steps of ``h``
-    of the scheme ``tab``, a step's end lies within ``|h| B`` of its start (``B = sum_i |b_i|``) and a
+    of a scheme (``terms``: its :func:`_stage_terms`), a step's end lies within ``|h| B`` of its start (``B = sum_i |b_i|``) and a
     stage within ``|h| A`` (``A = max_i sum_j |a_ij|``), so every stage, and the end, within
-    ``(|span| - |h|) B + |h| max(A, B)``."""
+    ``(|span| - |h|) B + |h| max(A, B)`` (``B`` and ``max(A, B)``: :func:`_stage_terms`)."""
+    B, AB = terms
+    return (abs(span) - abs(h)) * B + abs(h) * AB
+
+
+def _stage_terms(tab) -> tuple:
+    """``(B, max(A, B))`` of :func:`_stage_reach` for the scheme ``tab``."""
     B = sum(abs(x) for x in tab.b)
     A = max((sum(abs(x) for x in row) for row in tab.a), default=0.0)
-    return (abs(span) - abs(h)) * B + abs(h) * max(A, B)
+    return B, max(A, B)
 
 
 def _plan_maps(fr: Frame, tr: Transform, t_ref: float, plan: list, steps: int, order: int) -> np.ndarray:

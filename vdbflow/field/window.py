@@ -422,42 +422,63 @@ def history_kernel(vals, msk, where, mode, vo, base, off, rel, do_rel, org, out_
     merge, and its age; the others are inactive at +0.0."""
     Q = where.shape[0]
     n = where.shape[1]
-    C = out_val.shape[1]
     have = np.empty(Q, np.int64)
+    rows = np.empty(Q, np.int64)
     for j in range(n):
         nh = 0  # the grids that have leaf j, newest first
         for q in range(Q - 1, -1, -1):
             if where[q, j] >= 0:
                 have[nh] = q
+                rows[nh] = where[q, j]
                 nh += 1
-        for v in range(512):
-            o = j * 512 + v
-            found = -1
-            for i in range(nh):
-                if msk[where[have[i], j], v]:
-                    found = have[i]
-                    break
-            if found < 0:
-                for c in range(C):
-                    out_val[o, c] = 0.0
-                out_msk[o] = False
-                out_age[o] = 0
-                continue
-            r = where[found, j]
-            m = mode[found]
+        ov = out_val[j * 512 : (j + 1) * 512]
+        om = out_msk[j * 512 : (j + 1) * 512]
+        oa = out_age[j * 512 : (j + 1) * 512]
+        _leaf_history(
+            vals, msk, have, rows, nh, Q - 1, 0, mode, vo, base, j, off, rel, do_rel, org[j, 0], org[j, 1], org[j, 2],
+            ov, om, oa,
+        )  # fmt: skip
+
+
+@numba.njit(cache=True)
+def _leaf_history(vals, msk, have, rows, nh, last, bq, mode, vo, base, j, off, rel, do_rel, x0, y0, z0, ov, om, oa):
+    """One leaf of :func:`history_kernel` (and of :func:`interval_kernel`'s catching up): the window at
+    position ``last`` from the ``nh`` grids that have the leaf, ``have`` (positions, newest first)
+    and ``rows`` (their index rows), into ``ov`` (512, C) / ``om`` / ``oa`` (512,); ``base[q - bq, j]``
+    is the leaf's frame-relative base at position ``q``, ``(x0, y0, z0)`` its origin.  Returns
+    whether it has an active voxel."""
+    C = ov.shape[1]
+    act = False
+    for v in range(512):
+        found = -1
+        r = -1
+        for i in range(nh):
+            if msk[rows[i], v]:
+                found = have[i]
+                r = rows[i]
+                break
+        if found < 0:
             for c in range(C):
-                if m == 0:
-                    out_val[o, c] = vals[r, v, c]
-                elif m == 1:
-                    out_val[o, c] = np.float64(vals[r, v, c]) - vo[found, c]
-                else:
-                    out_val[o, c] = np.float64(vals[r, v, c]) - (base[found, j, c] + off[found, v, c])
-            if C == 3:
-                for q in range(found + 1, Q):
-                    if do_rel[q]:
-                        _add_rebasing(out_val, o, rel[q], org[j, 0], org[j, 1], org[j, 2], v)
-            out_msk[o] = True
-            out_age[o] = Q - 1 - found
+                ov[v, c] = 0.0
+            om[v] = False
+            oa[v] = 0
+            continue
+        m = mode[found]
+        for c in range(C):
+            if m == 0:
+                ov[v, c] = vals[r, v, c]
+            elif m == 1:
+                ov[v, c] = np.float64(vals[r, v, c]) - vo[found, c]
+            else:
+                ov[v, c] = np.float64(vals[r, v, c]) - (base[found - bq, j, c] + off[found, v, c])
+        if C == 3:
+            for q in range(found + 1, last + 1):
+                if do_rel[q]:
+                    _add_rebasing(ov, v, rel[q], x0, y0, z0, v)
+        om[v] = True
+        oa[v] = last - found
+        act = True
+    return act
 
 
 #: no maps for :func:`reach_box`: the identity
@@ -662,6 +683,7 @@ def interval_kernel(
     msk,
     age,
     act,
+    pres,
     at,
     sel,
     p,
@@ -688,8 +710,10 @@ def interval_kernel(
 ):
     """The lazy window's fields of one interval in one pass (see :mod:`vdbflow.field.lazy`): each
     need leaf ``sel[j]`` (ascending) of the held window (sorted keys ``hkeys``, ``val`` (n, 512, C),
-    ``msk`` / ``age`` (n, 512), ``act`` (n,), each leaf at chain position ``at`` (n,)) is brought to position ``p`` in place, merge by
-    merge (grid rows found in the index ``ikeys`` / ``istarts`` / ``ivals`` / ``imsk`` of the
+    ``msk`` / ``age`` (n, 512), ``act`` / ``pres`` (n,), each leaf at chain position ``at`` (n,)) is
+    brought to position ``p`` in place, merge by merge (a leaf at -1, without its history yet, takes
+    it from the grids of the last ``max_age + 1`` positions, as :func:`history_kernel` does; grid
+    rows found in the index ``ikeys`` / ``istarts`` / ``ivals`` / ``imsk`` of the
     chain's substeps ``chain``), and, when ``nxt``, once more to position ``p + 1``, in place too
     (after the window at ``p`` is written to its atlas).  Per-position terms (as
     :meth:`LazyWindow._all_terms`): ``mode``, ``vo``, ``off``, ``rel``, ``do_rel``; ``base`` (G, m, 3)
@@ -705,9 +729,26 @@ def interval_kernel(
     C = val.shape[2]
     keys = np.empty(m, np.int64)
     sc = np.empty((3, 3, 8))
+    p0 = 0 if max_age < 0 else max(0, p - max_age)
+    have = np.empty(p - p0 + 1, np.int64)
+    rows = np.empty(p - p0 + 1, np.int64)
     for j in range(m):
         s = sel[j]
         keys[j] = hkeys[s]
+        if at[s] < 0:  # no history yet: the window at p from the last max_age + 1 grids
+            nh = 0
+            for q in range(p, p0 - 1, -1):
+                r = _index_row(ikeys, istarts[chain[q]], istarts[chain[q] + 1], keys[j])
+                if r >= 0:
+                    have[nh] = q
+                    rows[nh] = r
+                    nh += 1
+            act[s] = _leaf_history(
+                ivals, imsk, have, rows, nh, p, lo, mode, vo, base, j, off, rel, do_rel,
+                org[s, 0], org[s, 1], org[s, 2], val[s], msk[s], age[s],
+            )  # fmt: skip
+            pres[s] = act[s]
+            at[s] = p
         while at[s] < p:
             q = at[s] + 1
             r = _index_row(ikeys, istarts[chain[q]], istarts[chain[q] + 1], keys[j])
