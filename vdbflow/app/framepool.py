@@ -14,8 +14,9 @@ The workers ignore Ctrl-C (this process stops them).
 from __future__ import annotations
 
 import os
-from concurrent.futures import ProcessPoolExecutor
-from concurrent.futures.process import BrokenProcessPool
+import pickle
+
+from ..core.errors import RenderError
 
 __all__ = ["FramePool", "ENV", "default_workers"]
 
@@ -58,8 +59,39 @@ def _warm() -> int:
     return os.getpid()
 
 
+def _serve(conn) -> None:
+    """A worker: ``(fn, share, kwargs)`` from the pipe, ``("ok", fn(share, **kwargs))`` or
+    ``("error", exception)`` back, until None or the pipe's end."""
+    _init()
+    try:
+        _warm()
+    except Exception:  # pragma: no cover  (a job then says what is missing)
+        pass
+    while True:
+        try:
+            job = conn.recv()
+        except (EOFError, OSError):
+            return
+        if job is None:
+            return
+        fn, share, kwargs = job
+        try:
+            out = ("ok", fn(share, **kwargs))
+        except Exception as exc:
+            out = ("error", exc)
+        try:
+            conn.send(out)
+        except (pickle.PicklingError, TypeError, AttributeError):  # an exception that does not pickle
+            conn.send(("error", RenderError(f"a frame worker failed: {out[1]!r}")))
+        except (EOFError, OSError):
+            return
+
+
 class FramePool:
     """Worker processes for :func:`vdbflow.app.render.render_frames` (see the module docstring).
+
+    Each worker has a pipe of its own: :meth:`map` sends each its share (pickled in this thread, so
+    the worker starts on it at once) before drawing its own.
 
     Parameters
     ----------
@@ -69,47 +101,83 @@ class FramePool:
     """
 
     def __init__(self, workers: int | None = None):
-        self.workers = default_workers() if workers is None else max(0, int(workers))
-        self._pool: ProcessPoolExecutor | None = None
-        if self.workers:
+        n = default_workers() if workers is None else max(0, int(workers))
+        self._conns: list = []
+        self._procs: list = []
+        if n:
             import multiprocessing
 
-            self._pool = ProcessPoolExecutor(
-                max_workers=self.workers, mp_context=multiprocessing.get_context("spawn"), initializer=_init
-            )
-            for _ in range(self.workers):
-                self._pool.submit(_warm)
+            ctx = multiprocessing.get_context("spawn")
+            for _ in range(n):
+                here, there = ctx.Pipe()
+                proc = ctx.Process(target=_serve, args=(there,), daemon=True, name="vdbflow-frames")
+                proc.start()
+                there.close()
+                self._conns.append(here)
+                self._procs.append(proc)
+
+    @property
+    def workers(self) -> int:
+        """The number of worker processes (0 once closed)."""
+        return len(self._conns)
+
+    @property
+    def pids(self) -> list[int]:
+        """The workers' process ids."""
+        return [p.pid for p in self._procs]
 
     def __bool__(self) -> bool:
-        return self._pool is not None
+        return bool(self._conns)
 
     def map(self, fn, shares: list, kwargs: dict) -> list:
-        """``[fn(share, **kwargs) for share in shares]``: ``shares[0]`` here, the others in the workers
-        at the same time; the results in order.  ``fn`` and the shares must pickle."""
-        futures = []
-        for share in shares[1:] if self._pool is not None else ():
+        """``[fn(share, **kwargs) for share in shares]``: ``shares[1:]`` sent to the workers first,
+        ``shares[0]`` here meanwhile; the results in order.  ``fn`` (a module's function) and the
+        shares must pickle.  The first error of any share is raised (after every worker answered)."""
+        sent = []
+        for conn, share in zip(self._conns, shares[1:]):
             try:
-                futures.append(self._pool.submit(fn, share, **kwargs))
-            except BrokenProcessPool:  # a worker died since the last run
-                self.close(wait=False)
+                conn.send((fn, share, kwargs))
+            except (OSError, EOFError, ValueError):  # a worker died since the last run
                 break
-        out = [fn(shares[0], **kwargs)]
-        for share, fut in zip(shares[1:], futures):
-            try:
-                out.append(fut.result())
-            except BrokenProcessPool:  # a worker died: its share here, and every share from now on
-                self.close(wait=False)
+            sent.append(conn)
+        broken = len(sent) < min(len(self._conns), len(shares) - 1)
+        answers = []
+        try:
+            mine = fn(shares[0], **kwargs)
+        finally:
+            for conn in sent:  # every answer read, so that the next run's are its own
+                try:
+                    answers.append(conn.recv())
+                except (OSError, EOFError):
+                    answers.append(None)
+                    broken = True
+        if broken:  # its shares here, and every share from now on
+            self.close(wait=False)
+        out = [mine]
+        for i, share in enumerate(shares[1:]):
+            got = answers[i] if i < len(answers) else None
+            if got is None:
                 out.append(fn(share, **kwargs))
-        for share in shares[1 + len(futures) :]:
-            out.append(fn(share, **kwargs))
+            elif got[0] == "error":
+                raise got[1]
+            else:
+                out.append(got[1])
         return out
 
     def close(self, *, wait: bool = True) -> None:
         """Stop the workers."""
-        if self._pool is not None:
-            pool, self._pool = self._pool, None
-            pool.shutdown(wait=wait, cancel_futures=True)
-            self.workers = 0
+        conns, procs, self._conns, self._procs = self._conns, self._procs, [], []
+        for conn in conns:
+            try:
+                conn.send(None)
+            except (OSError, EOFError, ValueError):
+                pass
+            conn.close()
+        for proc in procs:
+            proc.join(timeout=5.0 if wait else 0.1)
+            if proc.is_alive():
+                proc.terminate()
+                proc.join(timeout=1.0)
 
     def __enter__(self):
         return self

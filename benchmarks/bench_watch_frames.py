@@ -1,0 +1,89 @@
+"""The PNG frames of a ``vdbflow advect --watch`` re-run: OpenImageIO's writer against the fast one,
+in one process and with the pool of processes ``--watch`` keeps, same run.
+
+    .venv/bin/python benchmarks/bench_watch_frames.py [RESULT.npz] [--rounds 5] [--work DIR]
+
+On an advect result (default: the demo's, ``/tmp/lead_flap/result.npz`` when there, else one made
+by ``vdbflow demo --quick`` in ``--work``), each round renders its PNG frames three ways, interleaved:
+``render_frames(png_level=1)`` (OpenImageIO at zlib's level 1, what ``--watch`` wrote before
+``vdbflow.io.png``), ``render_frames(png_writer="fast")`` and the same with ``pool=``
+(:class:`vdbflow.app.framepool.FramePool`, its workers started and warmed before the rounds, as
+``--watch`` starts them before its first run).  Prints each way's median wall and CPU seconds (this
+process and the pool's workers), their ratios to the first way's, whether the three give the same
+pixels, and the load average (a shared machine's wall times are its load's too).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import pathlib
+import sys
+import tempfile
+import time
+
+import numpy as np
+
+
+def _cpu(kids) -> float:
+    import psutil
+
+    own = psutil.Process().cpu_times()
+    return own.user + own.system + sum(sum(k.cpu_times()[:2]) for k in kids)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("result", nargs="?", type=pathlib.Path)
+    ap.add_argument("--rounds", type=int, default=5)
+    ap.add_argument("--work", type=pathlib.Path, help="where the frames go (default: a temporary folder)")
+    a = ap.parse_args(argv)
+    import imageio.v3 as iio
+    import psutil
+
+    from vdbflow.app.framepool import FramePool
+    from vdbflow.app.render import render_frames
+    from vdbflow.io.result import load_result
+
+    work = a.work or pathlib.Path(tempfile.mkdtemp(prefix="bench_watch_frames."))
+    path = a.result or pathlib.Path("/tmp/lead_flap/result.npz")
+    if not path.is_file():
+        import subprocess
+
+        subprocess.run([sys.executable, "-m", "vdbflow.cli", "demo", "--quick", "--out", str(work / "demo"), "--quiet"],
+                       check=True)  # fmt: skip
+        path = work / "demo" / "result.npz"
+    res = load_result(path)
+    with FramePool() as pool:
+        ways = {
+            "OpenImageIO, zlib level 1": dict(png_level=1),
+            "fast writer": dict(png_writer="fast"),
+            f"fast writer + {pool.workers} pool worker(s)": dict(png_writer="fast", pool=pool),
+        }
+        for i, kw in enumerate(ways.values()):  # warm: imports, kernels, the pool's workers
+            render_frames(res, out_dir=work / f"way{i}", formats=["png"], **kw)
+        kids = psutil.Process().children(recursive=True)
+        times: dict = {k: [] for k in ways}
+        for _ in range(a.rounds):
+            for i, (name, kw) in enumerate(ways.items()):
+                c, t = _cpu(kids), time.perf_counter()
+                written = render_frames(res, out_dir=work / f"way{i}", formats=["png"], **kw)["png"]
+                times[name].append((time.perf_counter() - t, _cpu(kids) - c))
+    n = len(written)
+    base = np.median(np.array(times[next(iter(ways))]), axis=0)
+    for name, rows in times.items():
+        wall, cpu = np.median(np.array(rows), axis=0)
+        print(
+            f"{name}: {n} frames in {wall:.3f} s wall ({wall / base[0]:.2f}x), {cpu:.3f} s CPU ({cpu / base[1]:.2f}x)"
+        )
+    same = all(
+        np.array_equal(iio.imread(work / "way0" / f.name), iio.imread(work / f"way{i}" / f.name))
+        for f in (work / "way0").glob("*.png")
+        for i in (1, 2)
+    )
+    print(f"the same pixels all three ways: {same}; load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
