@@ -300,7 +300,7 @@ def test_an_interval_s_fields_bring_the_leaves_out_of_reach_up_to_date_bit_for_b
     # hold: those leaves, merged on to 22 by the first call, merged again at 21 from the index), then
     # the other half at 22, from the window at 22 that 21's second field kept
     for p, sub in ((5, keys[::3]), (21, keys), (21, keys[::2]), (22, keys[1::2])):
-        pos = lazy._positions(held.keys, sub)
+        pos = held.slots_of(sub)
         before = held.at[pos].copy()
         fa, fb, speed = lw.fields(held, pos, p, True)
         assert np.all(held.at[pos] == p + 1)  # brought to p, and on to the next interval's start
@@ -399,7 +399,7 @@ def test_a_grown_leaf_s_history_is_merged_when_it_comes_into_reach_bit_for_bit(t
     held = lw.grow(None, 3, need)
     assert np.all(held.at < 0)
     caught.clear()
-    lw.fields(held, lazy._positions(held.keys, need), 3, True)
+    lw.fields(held, held.slots_of(need), 3, True)
     inside = np.isin(held.keys, need)
     assert caught == [len(need)] and lw.caught == len(need)
     # merged at 3, then on to 4 (the next interval's start); the others still without their history

@@ -93,7 +93,7 @@ class LazyWindow:
         self.hist = seq.history
         self.chain = list(chain)
         self.pos = {k: p for p, k in enumerate(self.chain)}
-        self.keys = np.zeros(0, np.int64)  # the held leaves, sorted
+        self.keys = np.zeros(0, np.int64)  # the held leaves' keys, sorted
         self.start, self.start_pos = start, start_pos
         g0 = self.hist.meta["grids"][0]
         self._attrs = {
@@ -112,8 +112,10 @@ class LazyWindow:
         self._imsk = np.asarray(h.masks).reshape(-1, 512)
         self._chain = np.asarray(self.chain, np.int64)
         self._frame_terms: dict = {}
-        self._atlas = None  # the held leaves' padded atlases at p and p + 1 and their field tuples
-        self._kept = None  # (held keys, p + 1, need mask): the last interval's p + 1 atlas
+        #: the held leaves' padded atlases at p and p + 1 (a block per slot) and their field tuples:
+        #: [held layout, leaves in the tables, pa_val, pa_msk, pb_val, pb_msk, fa, fb]
+        self._atlas = None
+        self._kept = None  # (held layout, p + 1, need mask per slot): the last interval's p + 1 atlas
 
     # -- grids and states at the held leaves ----------------------------------------------------
     def grid(self, k: int, keys: np.ndarray) -> SparseGrid:
@@ -233,8 +235,8 @@ class LazyWindow:
 
     def fields(self, held: "Held", sel: np.ndarray, p: int, nxt: bool):
         """The sampler's field tuples of one interval (:func:`vdbflow.field.window.interval_kernel`):
-        the window at chain position ``p`` at the held leaves ``sel`` (positions in ``held``,
-        ascending: the need leaves), and at ``p + 1`` when ``nxt`` (else the first again), with the
+        the window at chain position ``p`` at the held leaves ``sel`` (their slots in ``held``, in
+        their keys' order: the need leaves), and at ``p + 1`` when ``nxt`` (else the first again), with the
         largest speed of their active voxels (a bound of every sample, as :func:`max_speed`).  The
         leaves of ``sel`` are brought to ``p``, and when ``nxt`` on to ``p + 1`` (the next interval's
         start: its window is not merged again).  A leaf merged past ``p`` (by an earlier call at
@@ -272,36 +274,40 @@ class LazyWindow:
         else:
             base = np.zeros((hi - lo + 1, m, 3))
         at = self._atlas
-        if at is None or at[0] is not held.keys:  # the held set changed: new atlases and table
-            n = len(held.keys)
-            check_allocation(2 * n * PAD * (C * held.val.dtype.itemsize + 1), "the lazy window's sampler atlases")
-            pa_val, pb_val = np.zeros((n * PAD, C), held.val.dtype), np.zeros((n * PAD, C), held.val.dtype)
-            pa_msk, pb_msk = np.zeros(n * PAD, np.bool_), np.zeros(n * PAD, np.bool_)
+        if at is None or at[0] is not held.layout:  # the held arrays are new: so are the atlases
+            cap = held.capacity
+            check_allocation(2 * cap * PAD * (C * held.val.dtype.itemsize + 1), "the lazy window's sampler atlases")
+            pa_val, pb_val = np.zeros((cap * PAD, C), held.val.dtype), np.zeros((cap * PAD, C), held.val.dtype)
+            pa_msk, pb_msk = np.zeros(cap * PAD, np.bool_), np.zeros(cap * PAD, np.bool_)
+            at = self._atlas = [held.layout, -1, pa_val, pa_msk, pb_val, pb_msk, None, None]
+        if at[1] != held.n:  # leaves joined (in the next slots): the atlases' tables again
             name, bg = self._attrs["name"], np.zeros(C, held.val.dtype)  # every background is +0.0
-            fa = atlas_field(name, held.org, pa_val, pa_msk, bg)
-            fb = atlas_field(name, held.org, pb_val, pb_msk, bg)
-            at = self._atlas = (held.keys, pa_val, pa_msk, pb_val, pb_msk, fa, fb)
+            at[1], at[6], at[7] = (
+                held.n,
+                atlas_field(name, held.org, at[2], at[3], bg),
+                atlas_field(name, held.org, at[4], at[5], bg),
+            )
         kept, self._kept = self._kept, None
         prev = _NO_PREV
-        if kept is not None and kept[0] is held.keys and kept[1] == p:
+        if kept is not None and kept[0] is held.layout and kept[1] == p:
             # the last interval's window at p + 1 is this one's at p: its atlas is kept as the first
             # (the kernel writes again only the blocks whose leaf or neighbours' need changed)
-            k, pa_val, pa_msk, pb_val, pb_msk, fa, fb = at
-            at = self._atlas = (k, pb_val, pb_msk, pa_val, pa_msk, fb, fa)
-            prev = kept[2]
-        _, pa_val, pa_msk, pb_val, pb_msk, fa, fb = at
+            at[2:] = [at[4], at[5], at[2], at[3], at[7], at[6]]
+            prev = np.zeros(held.n, np.bool_)
+            prev[: len(kept[2])] = kept[2]
+        _, _, pa_val, pa_msk, pb_val, pb_msk, fa, fb = at
         best = interval_kernel(
-            held.keys, held.val, held.msk, held.age, held.act, held.pres, held.at, sel, p, nxt, lo, base,
-            self._ikeys, h.starts, self._ivals, self._imsk, self._chain,
+            held.keys, held.skeys, held.sslot, held.val, held.msk, held.age, held.act, held.pres, held.at, sel, p,
+            nxt, lo, base, self._ikeys, h.starts, self._ivals, self._imsk, self._chain,
             t["mode"], t["vo"], t["off"], t["rel"], t["do_rel"],
             -1 if self.window.max_age is None else int(self.window.max_age),
             held.forg, pa_val, pa_msk, pb_val, pb_msk, prev,
         )  # fmt: skip
         held.p = p
         if nxt:  # the next interval's window at p is this one's at p + 1: its atlas is kept
-            need = np.zeros(len(held.keys), np.bool_)
+            need = np.zeros(held.n, np.bool_)
             need[sel] = True
-            self._kept = (held.keys, p + 1, need)
+            self._kept = (held.layout, p + 1, need)
         return fa, fb if nxt else fa, float(np.sqrt(best) * (1.0 + 1e-12))
 
     def _lowest(self, held: "Held", sel: np.ndarray, p: int, hi: int) -> int:
@@ -317,10 +323,10 @@ class LazyWindow:
         (its atlases span the held leaves and are written in place by the next call): the same values
         at every leaf a sample inside the reach reads (what :class:`vdbflow.field.atlasmemo.AtlasMemo`
         keeps)."""
-        keys, pa_val, pa_msk, pb_val, pb_msk, fa, fb = self._atlas
-        if keys is not held.keys:
+        layout, n, pa_val, pa_msk, pb_val, pb_msk, fa, fb = self._atlas
+        if layout is not held.layout or n != held.n:
             raise AssertionError("the lazy window's atlases are not the held leaves'")
-        n, C = len(keys), pa_val.shape[1]
+        n, C = len(pa_val) // PAD, pa_val.shape[1]
         org, name = held.org[sel], self._attrs["name"]
 
         def one(v, m, f):
@@ -333,7 +339,7 @@ class LazyWindow:
 
     def field(self, held: "Held", need: np.ndarray) -> SparseGrid:
         """The window's grid at the held leaves of ``need`` that it has (sorted by key)."""
-        sel = _positions(held.keys, need)
+        sel = held.slots_of(need)
         sel = sel[held.pres[sel]]
         C = held.val.shape[2]
         vshape = (8, 8, 8) if C == 1 else (8, 8, 8, C)
@@ -349,23 +355,20 @@ class LazyWindow:
     def grow(self, held: "Held | None", p: int, need: np.ndarray) -> "Held":
         """``held`` (the window at position ``p`` at the held leaves) with the leaves of ``need``
         it does not hold yet (and :data:`GROW` more around them) added."""
-        if held is not None and covered(need, self.keys):
+        if held is not None and covered(need, held.skeys):
             return held
         around = dilate(need, GROW)
-        if held is not None and len(self.keys) > 2 * len(around):  # let go of the leaves left behind
-            held = held.take(np.nonzero(np.isin(held.keys, around, assume_unique=True))[0])
-            self.keys = held.keys
-        new = np.setdiff1d(around, self.keys, assume_unique=True)
+        if held is not None and held.n > 2 * len(around):  # let go of the leaves left behind
+            held = held.take(held.slots_of(around))
         self.growths += 1
         # held without their history: fields() merges it when they come into reach, the reach's new
-        # leaves with the held ones that came into reach, in one pass (_catch_up)
-        added = Held.pending(new, p, self._ivals.shape[2], self._ivals.dtype)
+        # leaves with the held ones that came into reach, in one pass
         if held is None:
-            self.keys = added.keys
-            return added
-        both = held.joined(added)
-        self.keys = both.keys
-        return both
+            held = Held.pending(around, p, self._ivals.shape[2], self._ivals.dtype)
+        else:
+            held.append(np.setdiff1d(around, held.skeys, assume_unique=True))
+        self.keys = held.skeys
+        return held
 
     def _catch_up(self, held: "Held", sel: np.ndarray, p: int) -> None:
         """The history (at position ``p``) of the leaves ``sel`` of ``held`` that have none yet
@@ -425,19 +428,51 @@ class WindowVoxels:
 
 
 class Held:
-    """The window at a sorted set of leaves, dense: per leaf its values (n, 512, C), active mask
-    and ages (n, 512), whether the window has the leaf (``pres``: one of its voxels is active, or
-    the chain's first grid has it) and the chain position ``at`` (n,) it is merged up to (``p`` when
-    made; :meth:`LazyWindow.fields` brings the leaves it samples to its interval's position, which
-    ``p`` then holds: a leaf out of reach is not merged until it is in reach again; -1 for a leaf
-    whose history is not merged yet, :meth:`pending`)."""
+    """The window at a set of leaves, dense: per leaf its values (n, 512, C), active mask and ages
+    (n, 512), whether the window has the leaf (``pres``: one of its voxels is active, or the chain's
+    first grid has it) and the chain position ``at`` (n,) it is merged up to (``p`` when made;
+    :meth:`LazyWindow.fields` brings the leaves it samples to its interval's position, which ``p``
+    then holds: a leaf out of reach is not merged until it is in reach again; -1 for a leaf whose
+    history is not merged yet, :meth:`pending`).
+
+    The leaves sit in slots (the arrays' rows): sorted by key when made, and a leaf that joins
+    (:meth:`append`) takes the next free slot, so the arrays, and the lazy window's atlases of them,
+    are extended in place (capacity doubling; :attr:`layout` changes when they are made anew).
+    ``skeys`` are the keys sorted, ``sslot`` each one's slot (:meth:`slots_of`)."""
+
+    _FIELDS = ("keys", "org", "forg", "val", "msk", "age", "pres", "act", "at")
 
     def __init__(self, keys, org, val, msk, age, pres, p: int, act=None, at=None):
-        self.keys, self.org, self.val, self.msk, self.age, self.pres, self.p = keys, org, val, msk, age, pres, p
-        #: whether each leaf has an active voxel (``pres`` but at the chain's first grid)
-        self.act = np.array(pres if act is None else act, np.bool_)
-        self.at = np.full(len(keys), p, np.int64) if at is None else at
-        self.forg = org.astype(np.float64)
+        n = len(keys)
+        self.p = p
+        self._bufs = {
+            "keys": keys,
+            "org": org,
+            "forg": org.astype(np.float64),
+            "val": val,
+            "msk": msk,
+            "age": age,
+            "pres": np.asarray(pres, np.bool_),
+            #: whether each leaf has an active voxel (``pres`` but at the chain's first grid)
+            "act": np.array(pres if act is None else act, np.bool_),
+            "at": np.full(n, p, np.int64) if at is None else at,
+        }
+        self.n = n
+        self.skeys, self.sslot = keys, np.arange(n)
+        self.layout = object()  # the arrays' identity: new when they are made anew
+        self._views()
+
+    def _views(self) -> None:
+        for name in self._FIELDS:
+            setattr(self, name, self._bufs[name][: self.n])
+
+    @property
+    def capacity(self) -> int:
+        return len(self._bufs["keys"])
+
+    def slots_of(self, keys: np.ndarray) -> np.ndarray:
+        """The slots of those of the sorted ``keys`` that are held, in the keys' order."""
+        return self.sslot[_positions(self.skeys, keys)]
 
     @classmethod
     def of(cls, lw: LazyWindow, state: WindowState, keys: np.ndarray, p: int) -> "Held":
@@ -467,38 +502,42 @@ class Held:
         val, msk, age = np.zeros((n, 512, C), dtype), np.zeros((n, 512), np.bool_), np.zeros((n, 512), np.int32)
         return cls(keys, org, val, msk, age, np.zeros(n, np.bool_), p, np.zeros(n, np.bool_), np.full(n, -1, np.int64))
 
+    def append(self, keys: np.ndarray) -> None:
+        """The leaves ``keys`` (sorted, none held) joined in the next slots, without their history
+        (:meth:`pending`'s); the arrays made anew, twice as large, when they are full."""
+        n, k = self.n, len(keys)
+        if not k:
+            return
+        if n + k > self.capacity:
+            cap = max(2 * self.capacity, n + k, 16)
+            row = sum(b[:1].nbytes for b in self._bufs.values())
+            check_allocation(cap * row, "the lazy window's held leaves")
+            for name, b in self._bufs.items():
+                grown = np.zeros((cap, *b.shape[1:]), b.dtype)  # free slots: zeros, as pending leaves are
+                grown[:n] = b[:n]
+                self._bufs[name] = grown
+            self.layout = object()
+        org = (keys_to_leaf(keys) << 3).astype(np.int32)
+        b = self._bufs
+        b["keys"][n : n + k], b["org"][n : n + k], b["forg"][n : n + k] = keys, org, org
+        b["at"][n : n + k] = -1
+        b["pres"][n : n + k] = b["act"][n : n + k] = False
+        self.n = n + k
+        allk = np.concatenate([self.skeys, keys])
+        order = np.argsort(allk, kind="stable")
+        self.skeys = allk[order]
+        self.sslot = np.concatenate([self.sslot, np.arange(n, n + k)])[order]
+        self._views()
+
     def take(self, sel) -> "Held":
+        """The leaves of the slots ``sel`` (in their keys' order) as a new :class:`Held`."""
         k, o, v, m, a = self.keys[sel], self.org[sel], self.val[sel], self.msk[sel], self.age[sel]
         return Held(k, o, v, m, a, self.pres[sel], self.p, self.act[sel], self.at[sel])
 
-    def joined(self, other: "Held") -> "Held":
-        """Two sets of leaves at one position as one (their keys are disjoint)."""
-        n = len(self.keys)
-        order = np.argsort(np.concatenate([self.keys, other.keys]), kind="stable")
-        dest = np.empty_like(order)
-        dest[order] = np.arange(len(order))  # where each leaf of the two goes: one scatter per array
-
-        def cat(a, b):
-            out = np.empty((len(order), *a.shape[1:]), a.dtype)
-            out[dest[:n]], out[dest[n:]] = a, b
-            return out
-
-        return Held(
-            cat(self.keys, other.keys),
-            cat(self.org, other.org),
-            cat(self.val, other.val),
-            cat(self.msk, other.msk),
-            cat(self.age, other.age),
-            cat(self.pres, other.pres),
-            self.p,
-            cat(self.act, other.act),
-            cat(self.at, other.at),
-        )
-
     def state(self, lw: LazyWindow) -> WindowState:
         """As a :class:`WindowState` of the leaves it has."""
-        sel = np.nonzero(self.pres)[0]
-        g = lw.field(self, self.keys)
+        sel = self.sslot[self.pres[self.sslot]]
+        g = lw.field(self, self.skeys)
         age = self.age[sel].reshape(len(sel), 8, 8, 8)
         t = float(lw.seq.times[lw.chain[self.p]])
         return WindowState(grid=g, ages=frozen(age), carry=frozen(np.zeros(3)), time=t, merges=self.p + 1)

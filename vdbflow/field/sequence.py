@@ -1004,11 +1004,13 @@ def advect_sequence(
                 r = 1.25 * r_new
                 continue
             # with a memo, made at a margin around the reach, to be kept for a later call
-            keys = held.keys if held is not None else lazy.keys
+            keys = held.skeys if held is not None else lazy.keys
             sel, ok = _lazy.reach(keys, xyz_is, G, r if atlases is None else r + atlases.margin)
-            if not ok:  # leaves the held set does not have: it grows
+            if ok:  # the held leaves' slots
+                sel = held.sslot[sel]
+            else:  # leaves the held set does not have: it grows
                 held = lazy.grow(held, p, sel)
-                sel = _lazy._positions(held.keys, sel)
+                sel = held.slots_of(sel)
             fa, fb, speed = lazy.fields(held, sel, p, hold < 0)  # (the next interval starts from fb's window)
             # every sample inside the reach is a blend of these leaves' voxels: the reach holds
             # when the speed they allow keeps the stages inside it

@@ -679,6 +679,8 @@ def _own_block(pv, pm, val, msk, s, j):
 @numba.njit(cache=True)
 def interval_kernel(
     hkeys,
+    skeys,
+    sslot,
     val,
     msk,
     age,
@@ -709,8 +711,9 @@ def interval_kernel(
     prev,
 ):
     """The lazy window's fields of one interval in one pass (see :mod:`vdbflow.field.lazy`): each
-    need leaf ``sel[j]`` (ascending) of the held window (sorted keys ``hkeys``, ``val`` (n, 512, C),
-    ``msk`` / ``age`` (n, 512), ``act`` / ``pres`` (n,), each leaf at chain position ``at`` (n,)) is
+    need leaf ``sel[j]`` (a slot; in their keys' order) of the held window (per slot its key
+    ``hkeys``, ``val`` (n, 512, C), ``msk`` / ``age`` (n, 512), ``act`` / ``pres`` (n,), and its chain
+    position ``at`` (n,); ``skeys`` the keys sorted, ``sslot`` their slots) is
     brought to position ``p`` in place, merge by merge (a leaf at -1, without its history yet, takes
     it from the grids of the last ``max_age + 1`` positions, as :func:`history_kernel` does; grid
     rows found in the index ``ikeys`` / ``istarts`` / ``ivals`` / ``imsk`` of the
@@ -775,7 +778,7 @@ def interval_kernel(
         for j in range(m):
             cur[sel[j]] = True
         for j in range(m):
-            kept[j] = prev[sel[j]] and _same_faces(hkeys, cur, prev, orgj, j)
+            kept[j] = prev[sel[j]] and _same_faces(skeys, sslot, cur, prev, orgj, j)
     # the window at p: own voxels, then the faces (the need leaves' voxels at the same position)
     for j in range(m):
         if kept[j]:
@@ -812,17 +815,18 @@ def interval_kernel(
 
 
 @numba.njit(cache=True)
-def _same_faces(hkeys, cur, prev, org, j):
+def _same_faces(skeys, sslot, cur, prev, org, j):
     """Whether each +1 neighbour (face, edge, corner) of need leaf ``j`` (index origin ``org[j]``) is
-    a need leaf now (``cur``, per held leaf of the sorted ``hkeys``) exactly when it was (``prev``)."""
+    a need leaf now (``cur``, per slot of the held leaves: sorted keys ``skeys``, their slots
+    ``sslot``) exactly when it was (``prev``)."""
     for n in range(1, 8):
         nx = org[j, 0] + 8 * (n >> 2)
         ny = org[j, 1] + 8 * ((n >> 1) & 1)
         nz = org[j, 2] + 8 * (n & 1)
         if max(nx, ny, nz) >> 3 >= _KEY_BIAS:  # beyond the keys' range: no leaf
             continue
-        r = _index_row(hkeys, 0, hkeys.shape[0], _leaf_key(nx, ny, nz))
-        if r >= 0 and cur[r] != prev[r]:
+        r = _index_row(skeys, 0, skeys.shape[0], _leaf_key(nx, ny, nz))
+        if r >= 0 and cur[sslot[r]] != prev[sslot[r]]:
             return False
     return True
 
