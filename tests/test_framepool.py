@@ -7,7 +7,6 @@ import signal
 import time
 from pathlib import Path
 
-import numpy as np
 import pytest
 
 from vdbflow import RenderError, render_frames
@@ -39,13 +38,28 @@ def test_a_pool_writes_the_files_of_one_process(tmp_path, pool, formats):
     }
     a, b = _files(tmp_path / "one"), _files(tmp_path / "two")
     assert len(a) == 5 * len(formats) and a == b  # byte for byte, in frame order
-    # and the worker did draw its share: its frames are the odd ones of the list (here every other)
-    pids = pool.map(_pid_of_share, [[], []], {})
-    assert pids[0] == os.getpid() and pids[1] != os.getpid()
 
 
-def _pid_of_share(share) -> int:
+def _pid_of_share(share, pause=0.0) -> int:
+    time.sleep(pause)
     return os.getpid()
+
+
+def _echo(share, fail=None):
+    if share == fail:
+        raise RenderError(f"share {share} failed")
+    return share, os.getpid()
+
+
+def test_shares_go_to_who_is_free_and_come_back_in_order(pool):
+    got = pool.map(_echo, list(range(40)), {})
+    assert [g[0] for g in got] == list(range(40))
+    pids = {g[1] for g in got}
+    assert os.getpid() in pids and set(pool.pids) <= pids  # both processes drew some
+    # a worker's error is raised here once every share is answered; the pool goes on
+    with pytest.raises(RenderError, match="share 1 failed"):
+        pool.map(_echo, list(range(12)), {"fail": 1})
+    assert [g[0] for g in pool.map(_echo, list(range(5)), {})] == list(range(5))  # no stale answers
 
 
 def test_an_error_in_a_worker_s_frame_is_raised_here(tmp_path, pool):
@@ -69,7 +83,7 @@ def test_an_error_in_a_worker_s_frame_is_raised_here(tmp_path, pool):
 
 def test_a_worker_that_dies_leaves_its_frames_to_this_process(tmp_path):
     with FramePool(1) as p:
-        (pid,) = {x for x in p.map(_pid_of_share, [[], []], {})[1:]}
+        (pid,) = p.pids
         os.kill(pid, signal.SIGKILL)
         time.sleep(0.2)
         out = render_frames(clip(4), CAM, tmp_path / "f", formats=["png"], width=W, height=H, png_writer="fast", pool=p)
@@ -90,4 +104,4 @@ def test_the_number_of_workers(monkeypatch):
     monkeypatch.setattr(os, "sched_getaffinity", lambda _: {0})
     assert framepool.default_workers() == 0
     # an empty pool is not used: render_frames draws every frame here
-    assert np.all([FramePool(0).map(_pid_of_share, [[], []], {}) == [os.getpid()] * 2])
+    assert FramePool(0).map(_pid_of_share, [[], []], {}) == [os.getpid()] * 2

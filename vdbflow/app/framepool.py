@@ -3,7 +3,7 @@
 This module owns :class:`FramePool`: worker processes (``spawn``ed, so they share no threads or
 locks with this one) started once, which import the renderer and load its compiled kernel while the
 first run advects, and are kept for every later run.  :func:`vdbflow.app.render.render_frames`
-(``pool=``) hands each of them every n-th frame and draws the others itself, then waits for them:
+(``pool=``) hands them runs of a few frames and draws runs itself, who is free taking the next:
 the same functions on the same inputs, so the same files.  By default there is one worker fewer
 than the cores this process may run on, at most 3 (none on one core; ``VDBFLOW_FRAME_WORKERS=N``
 sets N).  A worker that dies leaves its frames to this process, which then draws every frame itself;
@@ -130,38 +130,73 @@ class FramePool:
         return bool(self._conns)
 
     def map(self, fn, shares: list, kwargs: dict) -> list:
-        """``[fn(share, **kwargs) for share in shares]``: ``shares[1:]`` sent to the workers first,
-        ``shares[0]`` here meanwhile; the results in order.  ``fn`` (a module's function) and the
-        shares must pickle.  The first error of any share is raised (after every worker answered)."""
-        sent = []
-        for conn, share in zip(self._conns, shares[1:]):
+        """``[fn(share, **kwargs) for share in shares]``, the results in order: the workers take
+        shares from the front (two each at a time, sent from this thread, so a worker starts on one
+        at once and has the next while this one reads its answer), this process takes them from the
+        back and between two of its own passes the workers their next; who is done first does more
+        (a worker slowed by the machine's load takes fewer).  ``fn`` (a module's function) and the
+        shares must pickle.  A worker that dies leaves its shares to this process (and the pool is
+        closed); the first error of any share is raised once every worker has answered."""
+        from collections import deque
+
+        out: list = [None] * len(shares)
+        todo = deque(range(len(shares)))
+        sent: dict = {conn: deque() for conn in self._conns}
+        errors: list = []
+        broken = stop = False
+
+        def give(conn) -> None:
+            nonlocal broken
+            if not todo or broken or stop:
+                return
+            i = todo.popleft()
             try:
-                conn.send((fn, share, kwargs))
-            except (OSError, EOFError, ValueError):  # a worker died since the last run
-                break
-            sent.append(conn)
-        broken = len(sent) < min(len(self._conns), len(shares) - 1)
-        answers = []
-        try:
-            mine = fn(shares[0], **kwargs)
-        finally:
-            for conn in sent:  # every answer read, so that the next run's are its own
+                conn.send((fn, shares[i], kwargs))
+            except (OSError, EOFError, ValueError):  # it died since the last run
+                todo.appendleft(i)
+                broken = True
+                return
+            sent[conn].append(i)
+
+        def take(conn, *, wait: bool) -> None:
+            nonlocal broken
+            while sent[conn] and not broken and (wait or conn.poll()):
                 try:
-                    answers.append(conn.recv())
+                    kind, value = conn.recv()
                 except (OSError, EOFError):
-                    answers.append(None)
                     broken = True
-        if broken:  # its shares here, and every share from now on
-            self.close(wait=False)
-        out = [mine]
-        for i, share in enumerate(shares[1:]):
-            got = answers[i] if i < len(answers) else None
-            if got is None:
-                out.append(fn(share, **kwargs))
-            elif got[0] == "error":
-                raise got[1]
-            else:
-                out.append(got[1])
+                    return
+                i = sent[conn].popleft()
+                if kind == "error":
+                    errors.append(value)
+                else:
+                    out[i] = value
+                give(conn)
+                wait = False
+
+        for conn in self._conns:
+            give(conn)
+            give(conn)
+        try:
+            while todo:
+                for conn in self._conns:
+                    take(conn, wait=False)
+                if todo:
+                    i = todo.pop()
+                    out[i] = fn(shares[i], **kwargs)
+        finally:
+            stop = True
+            for conn in self._conns:  # every answer read, so that the next run's are its own
+                while sent[conn] and not broken:
+                    take(conn, wait=True)
+            if broken:  # no pool from now on (and no answer of this run left in a pipe)
+                self.close(wait=False)
+        if broken:  # what was sent to a worker and not answered is drawn here
+            for q in sent.values():
+                for i in q:
+                    out[i] = fn(shares[i], **kwargs)
+        if errors:
+            raise errors[0]
         return out
 
     def close(self, *, wait: bool = True) -> None:

@@ -270,7 +270,7 @@ def render_frames(
         :func:`vdbflow.io.png.write_png_frame`, the same pixels, unfiltered rows through ISA-L's
         deflate (``vdbflow advect --watch``'s frames: about 4x faster; ``png_level`` must be None).
     pool : FramePool or None
-        Processes that draw and write every n-th frame (:class:`vdbflow.app.framepool.FramePool`,
+        Processes that draw and write runs of frames (:class:`vdbflow.app.framepool.FramePool`,
         kept across ``--watch``'s runs) while this one draws the rest: the same files.  Used for
         PNG, EXR and SVG frames without occluders, a plate or a preview; otherwise ignored.
     progress : bool, str or None
@@ -344,13 +344,11 @@ def render_frames(
     pooled = bool(pool) and occluders is None and pl is None and "preview" not in fm and len(frames) > 1
     try:
         if pooled:
-            # every n-th frame drawn by each of the pool's processes, the rest here: the same files
-            n = pool.workers + 1
-            shares = [[(f, t, s, camera.at(t)) for f, t, s in frames[i::n]] for i in range(n)]
-            per_frame: list = [None] * len(frames)
-            for i, part in enumerate(pool.map(_render_share, shares, one)):
-                per_frame[i::n] = part
-            for files in per_frame:
+            # runs of frames drawn by the pool's processes and by this one, who is free takes the next
+            k = max(1, min(POOL_CHUNK, len(frames) // (2 * (pool.workers + 1))))
+            chunks = [frames[i : i + k] for i in range(0, len(frames), k)]
+            shares = [[(f, t, s, camera.at(t)) for f, t, s in c] for c in chunks]
+            for files in (f for part in pool.map(_render_share, shares, one) for f in part):
                 for k, p in files.items():
                     written[k].append(p)
             bar.update(len(frames))
@@ -487,6 +485,9 @@ def _write_frame(files: dict, part, window, frame, tag, clear, *, fm, out, prefi
             window=window,
         )
 
+
+#: the frames a pool's process is given at a time (at most; fewer when a clip is short)
+POOL_CHUNK = 6
 
 _CANVASES = threading.local()
 
