@@ -297,7 +297,8 @@ class LazyWindow:
             prev[: len(kept[2])] = kept[2]
         _, _, pa_val, pa_msk, pb_val, pb_msk, fa, fb = at
         best = interval_kernel(
-            held.keys, held.skeys, held.sslot, held.val, held.msk, held.age, held.act, held.pres, held.at, sel, p,
+            held.keys, held.skeys, held.sslot, held.val, held.msk, held.age, held.act, held.pres, held.at, held.nrm,
+            sel, p,
             nxt, lo, base, self._ikeys, h.starts, self._ivals, self._imsk, self._chain,
             t["mode"], t["vo"], t["off"], t["rel"], t["do_rel"],
             -1 if self.window.max_age is None else int(self.window.max_age),
@@ -359,7 +360,7 @@ class LazyWindow:
             return held
         around = dilate(need, GROW)
         if held is not None and held.n > 2 * len(around):  # let go of the leaves left behind
-            held = held.take(held.slots_of(around))
+            held = held.take(held.slots_of(around), capacity=2 * len(around))
         self.growths += 1
         # held without their history: fields() merges it when they come into reach, the reach's new
         # leaves with the held ones that came into reach, in one pass
@@ -440,9 +441,9 @@ class Held:
     are extended in place (capacity doubling; :attr:`layout` changes when they are made anew).
     ``skeys`` are the keys sorted, ``sslot`` each one's slot (:meth:`slots_of`)."""
 
-    _FIELDS = ("keys", "org", "forg", "val", "msk", "age", "pres", "act", "at")
+    _FIELDS = ("keys", "org", "forg", "val", "msk", "age", "pres", "act", "at", "nrm")
 
-    def __init__(self, keys, org, val, msk, age, pres, p: int, act=None, at=None):
+    def __init__(self, keys, org, val, msk, age, pres, p: int, act=None, at=None, nrm=None, capacity: int = 0):
         n = len(keys)
         self.p = p
         self._bufs = {
@@ -456,7 +457,14 @@ class Held:
             #: whether each leaf has an active voxel (``pres`` but at the chain's first grid)
             "act": np.array(pres if act is None else act, np.bool_),
             "at": np.full(n, p, np.int64) if at is None else at,
+            #: the largest squared norm of the active voxels of each leaf's last atlas block at the
+            #: next interval's position (interval_kernel: what a kept block's norm is)
+            "nrm": np.zeros(n) if nrm is None else nrm,
         }
+        if capacity > n:  # room for leaves to join
+            for name, b in self._bufs.items():
+                self._bufs[name] = grown = np.zeros((capacity, *b.shape[1:]), b.dtype)
+                grown[:n] = b
         self.n = n
         self.skeys, self.sslot = keys, np.arange(n)
         self.layout = object()  # the arrays' identity: new when they are made anew
@@ -529,10 +537,11 @@ class Held:
         self.sslot = np.concatenate([self.sslot, np.arange(n, n + k)])[order]
         self._views()
 
-    def take(self, sel) -> "Held":
-        """The leaves of the slots ``sel`` (in their keys' order) as a new :class:`Held`."""
+    def take(self, sel, *, capacity: int = 0) -> "Held":
+        """The leaves of the slots ``sel`` (in their keys' order) as a new :class:`Held` (with room for
+        ``capacity`` leaves)."""
         k, o, v, m, a = self.keys[sel], self.org[sel], self.val[sel], self.msk[sel], self.age[sel]
-        return Held(k, o, v, m, a, self.pres[sel], self.p, self.act[sel], self.at[sel])
+        return Held(k, o, v, m, a, self.pres[sel], self.p, self.act[sel], self.at[sel], self.nrm[sel], capacity)
 
     def state(self, lw: LazyWindow) -> WindowState:
         """As a :class:`WindowState` of the leaves it has."""

@@ -687,6 +687,7 @@ def interval_kernel(
     act,
     pres,
     at,
+    nrm,
     sel,
     p,
     nxt,
@@ -713,7 +714,8 @@ def interval_kernel(
     """The lazy window's fields of one interval in one pass (see :mod:`vdbflow.field.lazy`): each
     need leaf ``sel[j]`` (a slot; in their keys' order) of the held window (per slot its key
     ``hkeys``, ``val`` (n, 512, C), ``msk`` / ``age`` (n, 512), ``act`` / ``pres`` (n,), and its chain
-    position ``at`` (n,); ``skeys`` the keys sorted, ``sslot`` their slots) is
+    position ``at`` (n,), the largest squared norm ``nrm`` (n,) of its last pb block's active voxels;
+    ``skeys`` the keys sorted, ``sslot`` their slots) is
     brought to position ``p`` in place, merge by merge (a leaf at -1, without its history yet, takes
     it from the grids of the last ``max_age + 1`` positions, as :func:`history_kernel` does; grid
     rows found in the index ``ikeys`` / ``istarts`` / ``ivals`` / ``imsk`` of the
@@ -782,7 +784,7 @@ def interval_kernel(
     # the window at p: own voxels, then the faces (the need leaves' voxels at the same position)
     for j in range(m):
         if kept[j]:
-            best = max(best, _block_norm(val, msk, sel[j]))
+            best = max(best, nrm[sel[j]])  # the kept block's, made with it
         else:
             best = max(best, _own_block(pa_val, pa_msk, val, msk, sel[j], sel[j]))
     for j in range(m):
@@ -808,6 +810,7 @@ def interval_kernel(
             )  # fmt: skip
             nb = _own_block(pb_val, pb_msk, val, msk, s, s)
         best = max(best, nb)
+        nrm[s] = nb
         at[s] = q
     for j in range(m):
         _pad_block(pb_val, pb_msk, val, msk, sel, j, sel[j], keys, orgj, C)
@@ -829,19 +832,6 @@ def _same_faces(skeys, sslot, cur, prev, org, j):
         if r >= 0 and cur[sslot[r]] != prev[sslot[r]]:
             return False
     return True
-
-
-@numba.njit(cache=True)
-def _block_norm(val, msk, s):
-    """:func:`_own_block`'s largest squared norm of leaf ``s``'s active voxels, without writing."""
-    C = val.shape[2]
-    best = 0.0
-    if C != 3:
-        return best
-    for v in range(512):
-        if msk[s, v]:
-            best = max(best, sq_norm3(val[s, v, 0], val[s, v, 1], val[s, v, 2]))
-    return best
 
 
 @numba.njit(cache=True, inline="always")
