@@ -602,3 +602,26 @@ def test_sample_stroke_s_kept_basis_gives_the_curve_s_own_points():
         np.testing.assert_array_equal(z, ref_z)
         np.testing.assert_array_equal(px[np.isfinite(px[:, 0])], ref_px[np.isfinite(px[:, 0])])
     assert (a.knots.tobytes(), a.degree, 7, 12) in _SAMPLING and not u.flags.writeable
+
+
+def test_samples_evaluated_for_many_frames_at_once_are_each_curve_s_own():
+    """evaluate_samples: the strokes of many frames that share a knot vector in a few numpy calls, the
+    values of each curve's own evaluate bit for bit; display_list given them draws the same items."""
+    from vdbflow.draw.render import evaluate_samples
+
+    rng = np.random.default_rng(9)
+    a = Stroke(rng.uniform(-3, 3, size=(7, 3)), style=RED, name="a")
+    b = Stroke(rng.uniform(-3, 3, size=(5, 3)), degree=2, style=BLUE, name="b")
+    frames = [
+        [
+            s.replace(points=s.points + rng.normal(size=s.points.shape), weights=rng.uniform(0.5, 2, len(s.points)))
+            for s in (a, b)
+        ]
+        for _ in range(5)
+    ]
+    got = evaluate_samples(frames, per_span=10)
+    for ss, ev in zip(frames, got):
+        for s, (u, xyz) in zip(ss, ev):
+            np.testing.assert_array_equal(u, s.sample_params(10))
+            np.testing.assert_array_equal(xyz, s.evaluate(s.sample_params(10)))
+        _same_items(display_list(ss, CAM, W, H, per_span=10, evaluated=ev), display_list(ss, CAM, W, H, per_span=10))

@@ -27,7 +27,7 @@ from ..core.progress import Progress
 from ..core.threads import one_blas_thread
 from ..draw.preview import Mp4Writer, contact_sheet_image, thumbnail, write_animation
 from ..draw.lift import DEPTH_TOLERANCE_VOXELS, DepthOccluder
-from ..draw.render import FORMATS, display_list, drawn_box, rasterize, srgb_to_linear
+from ..draw.render import FORMATS, display_list, drawn_box, evaluate_samples, rasterize, srgb_to_linear
 from ..draw.svg_out import write_svg
 from ..io.folderlock import folder_lock
 from ..io.result import AdvectResult
@@ -352,10 +352,9 @@ def render_frames(
                 for k, p in files.items():
                     written[k].append(p)
             bar.update(len(frames))
-        for frame, time, strokes in () if pooled else frames:
-            files, rgba = _frame_files(
-                frame, time, strokes, camera.at(time), occluders(time) if occluders is not None else None, **one
-            )
+        for (frame, time, strokes), ev in () if pooled else _evaluated(frames, drawing):
+            occ = occluders(time) if occluders is not None else None
+            files, rgba = _frame_files(frame, time, strokes, camera.at(time), occ, evaluated=ev, **one)
             for k, p in files.items():
                 written[k].append(p)
             if rgba is not None and "preview" in fm:
@@ -426,6 +425,7 @@ def _frame_files(
     png_writer,
     png_level,
     drawing: dict,
+    evaluated=None,
 ) -> tuple[dict, np.ndarray | None]:
     """One frame of :func:`render_frames`: its PNG, EXR and SVG files among ``fm`` (``{format: path}``)
     and its raster (None when no format needs one), drawn with camera ``cam``, occluder ``occ`` and
@@ -436,7 +436,7 @@ def _frame_files(
     io = dict(fm=fm, out=out, prefix=prefix, fps=fps, png_writer=png_writer, png_level=png_level)
     if not need_raster and "svg" not in fm:  # only the files of the whole clip (usd)
         return files, None
-    items = display_list(strokes, cam, width, height, occluder=occ, **drawing)
+    items = display_list(strokes, cam, width, height, occluder=occ, evaluated=evaluated, **drawing)
     rgba = None
     if need_raster:
         # the files' conversions visit only the box around the strokes (none outside it without a
@@ -503,7 +503,19 @@ def _canvas(width: int, height: int) -> np.ndarray:
 
 def _render_share(share, **one) -> list[dict]:
     """A pool process's frames (``[(frame, time, strokes, camera), ...]``): each one's files."""
-    return [_frame_files(f, t, s, cam, None, **one)[0] for f, t, s, cam in share]
+    runs = _evaluated([(f, t, s) for f, t, s, _ in share], one["drawing"])
+    return [_frame_files(*c, x[3], None, evaluated=ev, **one)[0] for (c, ev), x in zip(runs, share)]
+
+
+def _evaluated(frames, drawing: dict, chunk: int = 16):
+    """``((frame, time, strokes), samples)`` for each frame, the samples of runs of ``chunk`` frames
+    evaluated together (:func:`vdbflow.draw.render.evaluate_samples`; None with a tolerance)."""
+    for i in range(0, len(frames), chunk):
+        part = frames[i : i + chunk]
+        if drawing.get("tolerance") is None:
+            yield from zip(part, evaluate_samples([s for _, _, s in part], per_span=drawing["per_span"]))
+        else:
+            yield from ((c, None) for c in part)
 
 
 def _owned(samples, clip, frames: set):

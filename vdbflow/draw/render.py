@@ -62,6 +62,7 @@ __all__ = [
     "strokes_over_time",
     "srgb_to_linear",
     "drawn_box",
+    "evaluate_samples",
     "FORMATS",
 ]
 
@@ -126,6 +127,32 @@ def _sampling(stroke: Stroke, per_span: int):
     return hit
 
 
+def evaluate_samples(frames, *, per_span: int = 16) -> list[list]:
+    """:func:`sample_stroke`'s parameters and points (without a tolerance) of every stroke of every
+    frame: ``frames`` a sequence of lists of strokes, the result ``[[(u, xyz), ...], ...]`` alike.
+    The strokes that share a knot vector (one stroke over a clip) are evaluated together: the same
+    arithmetic as :func:`vdbflow.core.strokes.evaluate_nurbs` element by element, so the same values,
+    in a few numpy calls for all of them."""
+    out = [[None] * len(ss) for ss in frames]
+    groups: dict = {}
+    for j, ss in enumerate(frames):
+        for m, s in enumerate(ss):
+            groups.setdefault((s.knots.tobytes(), s.degree, s.count), []).append((j, m, s))
+    for members in groups.values():
+        s0 = members[0][2]
+        u, (basis, first) = _sampling(s0, int(per_span))
+        p = np.stack([np.asarray(s.points, np.float64) for _, _, s in members])
+        w = np.stack([np.asarray(s.weights, np.float64) for _, _, s in members])
+        h = np.concatenate([p * w[..., None], w[..., None]], axis=2)
+        val = np.zeros((len(members), len(u), h.shape[2]))
+        for a in range(s0.degree + 1):
+            val += h[:, first + a] * basis[None, :, a : a + 1]
+        xyz = val[..., :-1] / val[..., -1:]
+        for g, (j, m, _) in enumerate(members):
+            out[j][m] = (u, xyz[g])
+    return out
+
+
 def sample_stroke(
     stroke: Stroke,
     camera,
@@ -135,6 +162,7 @@ def sample_stroke(
     per_span: int = 16,
     tolerance: float | None = None,
     max_samples: int = 100_000,
+    evaluated=None,
 ):
     """Sample a stroke and project it.
 
@@ -151,6 +179,9 @@ def sample_stroke(
         interval is within ``tolerance`` pixels of its chord.
     max_samples : int
         Upper bound on the samples of one stroke.
+    evaluated : (ndarray of shape (M,), ndarray of shape (M, 3)) or None
+        Without ``tolerance``: the samples' parameters and points as :func:`evaluate_samples`
+        computed them for many strokes at once (the same values); None: evaluated here.
 
     Returns
     -------
@@ -159,7 +190,9 @@ def sample_stroke(
         Pixel positions (NaN where the point is not in front of the camera).
     depth : ndarray of shape (M,)
     """
-    if tolerance is None:  # the parameters and their basis, once for the curves that share the knots
+    if tolerance is None and evaluated is not None:
+        u, xyz = evaluated
+    elif tolerance is None:  # the parameters and their basis, once for the curves that share the knots
         u, basis = _sampling(stroke, int(per_span))
         xyz = evaluate_nurbs(stroke.points, stroke.weights, stroke.knots, stroke.degree, u, basis=basis)
     else:
@@ -216,6 +249,7 @@ def display_list(
     occluder=None,
     margin_voxels: float = 2.0,
     speck_widths: float = SPECK_WIDTHS,
+    evaluated=None,
 ) -> list[DrawItem]:
     """The frame's draw calls, far to near (see the module docstring).
 
@@ -241,6 +275,8 @@ def display_list(
         shorter than this many of its stroke widths (a speck where the stroke slips out between
         two hidden parts, or at its end beside one, which the voxels' resolution cannot decide and
         which flickers from frame to frame); 0 keeps every piece.
+    evaluated : list or None
+        Each stroke's samples as :func:`evaluate_samples` gives them (without ``tolerance``).
 
     Returns
     -------
@@ -255,7 +291,8 @@ def display_list(
     rows: list = []
     samples: list = []  # per stroke: (px, per-point (widths, opacities, colours) or None)
     for si, s in enumerate(strokes):
-        u, px, z = sample_stroke(s, camera, width, height, per_span=per_span, tolerance=tolerance)
+        ev = None if evaluated is None else evaluated[si]
+        u, px, z = sample_stroke(s, camera, width, height, per_span=per_span, tolerance=tolerance, evaluated=ev)
         valid = np.all(np.isfinite(px), axis=1)
         st = s.style
         hidden = np.zeros(len(u), bool)
