@@ -113,7 +113,8 @@ class LazyWindow:
         self._chain = np.asarray(self.chain, np.int64)
         self._frame_terms: dict = {}
         #: the held leaves' padded atlases at p and p + 1 (a block per slot) and their field tuples:
-        #: [held layout, leaves in the tables, pa_val, pa_msk, pb_val, pb_msk, fa, fb]
+        #: [held layout, leaves in the tables, pa_val, pa_msk, pb_val, pb_msk, fa, fb, and two need
+        #: masks per slot]
         self._atlas = None
         self._kept = None  # (held layout, p + 1, need mask per slot): the last interval's p + 1 atlas
 
@@ -184,7 +185,8 @@ class LazyWindow:
             if rebase and Q > 1:  # from the time of the merge before it (HistoryWindow._rebase)
                 rel[1:] = rebase_maps(D[:-1], D[1:], tr)
         do_rel = (C == 3) & np.any(rel.reshape(Q, 12) != 0.0, axis=1)
-        got = self._frame_terms[C] = dict(mode=mode, Vi=Vi, vo=vo, off=off, rel=rel, do_rel=do_rel)
+        turns = np.concatenate([[0], np.cumsum(mode == 2)])  # positions before each of mode 2
+        got = self._frame_terms[C] = dict(mode=mode, Vi=Vi, vo=vo, off=off, rel=rel, do_rel=do_rel, turns=turns)
         return got
 
     def _bases(self, org: np.ndarray, q0: int, q1: int) -> np.ndarray:
@@ -250,18 +252,22 @@ class LazyWindow:
         h = self.hist
         sel = np.asarray(sel, np.int64)
         m, C = len(sel), held.val.shape[2]
-        if m:
-            was = held.at[sel]
-            redo = was > p
-            if self.window.max_age is not None:
-                redo |= (was >= 0) & (was < p - self.window.max_age)
-            if redo.any():
-                held.at[sel[redo]] = -1
-        self._catch_up(held, sel, p)
         t = self._all_terms(C)
         hi = p + 1 if nxt else p
-        lo = self._lowest(held, sel, p, hi)
-        if m and (hi - lo + 1) * m * 24 > BASE_BYTES and np.any(t["mode"][lo : hi + 1] == 2):
+        lo = hi
+        if m:
+            was = held.at[sel]
+            lag = p if self.window.max_age is None else self.window.max_age
+            if was.max() > p or was.min() < p - lag:  # (a leaf at -1 lags by any max_age)
+                redo = (was > p) | ((was >= 0) & (was < p - lag))
+                held.at[sel[redo]] = -1
+                was = held.at[sel]
+            if was.min() < 0:  # leaves without their history
+                self._catch_up(held, sel, p)
+                lo = self._lowest(held, sel, p, hi)
+            else:
+                lo = min(int(was.min()) + 1, hi)
+        if m and (hi - lo + 1) * m * 24 > BASE_BYTES and _turns(t, lo, hi):
             # the frame's bases from the most lagging leaf on would be large: leaves that lag by more
             # than the bound allows take their history from the index instead (the same window)
             was = held.at[sel]
@@ -269,17 +275,18 @@ class LazyWindow:
             held.at[far] = -1
             self._catch_up(held, sel, p)
             lo = self._lowest(held, sel, p, hi)
-        if m and np.any(t["mode"][lo : hi + 1] == 2):
+        if m and _turns(t, lo, hi):
             base = self._bases(held.forg[sel], lo, hi)
-        else:
-            base = np.zeros((hi - lo + 1, m, 3))
+        else:  # (read only where a grid is made relative to a turning frame)
+            base = np.empty((hi - lo + 1, m, 3))
         at = self._atlas
         if at is None or at[0] is not held.layout:  # the held arrays are new: so are the atlases
             cap = held.capacity
             check_allocation(2 * cap * PAD * (C * held.val.dtype.itemsize + 1), "the lazy window's sampler atlases")
             pa_val, pb_val = np.zeros((cap * PAD, C), held.val.dtype), np.zeros((cap * PAD, C), held.val.dtype)
             pa_msk, pb_msk = np.zeros(cap * PAD, np.bool_), np.zeros(cap * PAD, np.bool_)
-            at = self._atlas = [held.layout, -1, pa_val, pa_msk, pb_val, pb_msk, None, None]
+            masks = np.zeros(cap, np.bool_), np.zeros(cap, np.bool_)
+            at = self._atlas = [held.layout, -1, pa_val, pa_msk, pb_val, pb_msk, None, None, *masks]
         if at[1] != held.n:  # leaves joined (in the next slots): the atlases' tables again
             name, bg = self._attrs["name"], np.zeros(C, held.val.dtype)  # every background is +0.0
             at[1], at[6], at[7] = (
@@ -292,22 +299,22 @@ class LazyWindow:
         if kept is not None and kept[0] is held.layout and kept[1] == p:
             # the last interval's window at p + 1 is this one's at p: its atlas is kept as the first
             # (the kernel writes again only the blocks whose leaf or neighbours' need changed)
-            at[2:] = [at[4], at[5], at[2], at[3], at[7], at[6]]
-            prev = np.zeros(held.n, np.bool_)
-            prev[: len(kept[2])] = kept[2]
-        _, _, pa_val, pa_msk, pb_val, pb_msk, fa, fb = at
+            at[2:8] = [at[4], at[5], at[2], at[3], at[7], at[6]]
+            prev = kept[2]
+        # the need masks (per slot), two by turns: the kernel writes this interval's into the one
+        # that is not the last's
+        need = at[8] if prev is not at[8] else at[9]
+        _, _, pa_val, pa_msk, pb_val, pb_msk, fa, fb = at[:8]
         best = interval_kernel(
             held.keys, held.skeys, held.sslot, held.val, held.msk, held.age, held.act, held.pres, held.at, held.nrm,
             sel, p,
             nxt, lo, base, self._ikeys, h.starts, self._ivals, self._imsk, self._chain,
             t["mode"], t["vo"], t["off"], t["rel"], t["do_rel"],
             -1 if self.window.max_age is None else int(self.window.max_age),
-            held.forg, pa_val, pa_msk, pb_val, pb_msk, prev,
+            held.forg, pa_val, pa_msk, pb_val, pb_msk, prev, need,
         )  # fmt: skip
         held.p = p
         if nxt:  # the next interval's window at p is this one's at p + 1: its atlas is kept
-            need = np.zeros(held.n, np.bool_)
-            need[sel] = True
             self._kept = (held.layout, p + 1, need)
         return fa, fb if nxt else fa, float(np.sqrt(best) * (1.0 + 1e-12))
 
@@ -324,7 +331,7 @@ class LazyWindow:
         (its atlases span the held leaves and are written in place by the next call): the same values
         at every leaf a sample inside the reach reads (what :class:`vdbflow.field.atlasmemo.AtlasMemo`
         keeps)."""
-        layout, n, pa_val, pa_msk, pb_val, pb_msk, fa, fb = self._atlas
+        layout, n, pa_val, pa_msk, pb_val, pb_msk, fa, fb = self._atlas[:8]
         if layout is not held.layout or n != held.n:
             raise AssertionError("the lazy window's atlases are not the held leaves'")
         n, C = len(pa_val) // PAD, pa_val.shape[1]
@@ -397,7 +404,7 @@ class LazyWindow:
         if p == 0 or (self.start is not None and p == self.start_pos):
             return True
         q0 = self._first(p)
-        return (p + 2 - q0) * m * 24 > BASE_BYTES and bool(np.any(self._all_terms(3)["mode"][q0 : p + 2] == 2))
+        return (p + 2 - q0) * m * 24 > BASE_BYTES and _turns(self._all_terms(3), q0, min(p + 1, len(self.chain) - 1))
 
 
 class WindowVoxels:
@@ -569,6 +576,13 @@ class _Grid:
 
     def __init__(self, components: int, transform):
         self.components, self.transform = components, transform
+
+
+def _turns(terms: dict, lo: int, hi: int) -> bool:
+    """Whether a grid of the chain positions ``lo .. hi`` is made relative to a frame that turns
+    (``mode`` 2 of :meth:`LazyWindow._all_terms` ``terms``: it takes the leaves' frame-relative bases)."""
+    n2 = terms["turns"]
+    return bool(n2[hi + 1] > n2[lo])
 
 
 def _keys_of(g: SparseGrid) -> np.ndarray:

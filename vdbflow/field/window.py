@@ -710,6 +710,7 @@ def interval_kernel(
     pb_val,
     pb_msk,
     prev,
+    cur,
 ):
     """The lazy window's fields of one interval in one pass (see :mod:`vdbflow.field.lazy`): each
     need leaf ``sel[j]`` (a slot; in their keys' order) of the held window (per slot its key
@@ -729,7 +730,8 @@ def interval_kernel(
     norm of their active voxels (float64).  ``prev`` (n,) bool, when not empty: the need leaves of
     the last interval, whose ``pb_*`` atlas (the window at ``p``, now ``pa_*``) is kept: a block of
     ``pa_*`` is written again only when its leaf or one of its +1 neighbours joined or left the
-    need set (the others are already what they would be written as)."""
+    need set (the others are already what they would be written as).  ``cur`` (n or more,) bool:
+    this interval's need leaves are written into it (the next interval's ``prev``)."""
     m = sel.shape[0]
     C = val.shape[2]
     keys = np.empty(m, np.int64)
@@ -775,10 +777,11 @@ def interval_kernel(
         for c in range(3):
             orgj[j, c] = np.int64(org[sel[j], c])
     kept = np.zeros(m, np.bool_)  # need leaves whose pa block is the last interval's pb block
+    for s in range(val.shape[0]):
+        cur[s] = False
+    for j in range(m):
+        cur[sel[j]] = True
     if prev.shape[0]:
-        cur = np.zeros(val.shape[0], np.bool_)
-        for j in range(m):
-            cur[sel[j]] = True
         for j in range(m):
             kept[j] = prev[sel[j]] and _same_faces(skeys, sslot, cur, prev, orgj, j)
     # the window at p: own voxels, then the faces (the need leaves' voxels at the same position)
