@@ -719,7 +719,10 @@ def _cameras_at(camera, times):
 
     t = np.asarray(times, dtype=np.float64).reshape(-1)
     key = t.tobytes()
-    got = _CAMERA_STACKS.get(camera)
+    try:
+        got = _CAMERA_STACKS.get(camera)
+    except TypeError:  # a camera that cannot be held weakly: made each time
+        return CameraStack.at(camera, t)
     if got is not None and got[0] == key:
         return got[1]
     stack = CameraStack.at(camera, t)
