@@ -270,7 +270,7 @@ def render_frames(
         :func:`vdbflow.io.png.write_png_frame`, the same pixels, unfiltered rows through ISA-L's
         deflate (``vdbflow advect --watch``'s frames: about 4x faster; ``png_level`` must be None).
     pool : FramePool or None
-        Processes that draw and write every n-th frame (:class:`vdbflow.app.framepool.FramePool`,
+        Processes that draw and write runs of frames (:class:`vdbflow.app.framepool.FramePool`,
         kept across ``--watch``'s runs) while this one draws the rest: the same files.  Used for
         PNG, EXR and SVG frames without occluders, a plate or a preview; otherwise ignored.
     progress : bool, str or None
@@ -344,13 +344,11 @@ def render_frames(
     pooled = bool(pool) and occluders is None and pl is None and "preview" not in fm and len(frames) > 1
     try:
         if pooled:
-            # every n-th frame drawn by each of the pool's processes, the rest here: the same files
-            n = pool.workers + 1
-            shares = [[(f, t, s, camera.at(t)) for f, t, s in frames[i::n]] for i in range(n)]
-            per_frame: list = [None] * len(frames)
-            for i, part in enumerate(pool.map(_render_share, shares, one)):
-                per_frame[i::n] = part
-            for files in per_frame:
+            # runs of frames drawn by the pool's processes and by this one, who is free takes the next
+            k = max(1, min(POOL_CHUNK, len(frames) // (2 * (pool.workers + 1))))
+            chunks = [frames[i : i + k] for i in range(0, len(frames), k)]
+            shares = [[(f, t, s, camera.at(t)) for f, t, s in c] for c in chunks]
+            for files in (f for part in pool.map(_render_share, shares, one) for f in part):
                 for k, p in files.items():
                     written[k].append(p)
             bar.update(len(frames))
@@ -447,12 +445,17 @@ def _frame_files(
         # without a plate or a preview, the thread's canvas drawn inside the box and cleared there after
         canvas = None if plate is not None or "preview" in fm else _canvas(width, height)
         rgba = rasterize(items, width, height, plate=plate, into=canvas, box=None if canvas is None else box)
+        cleared = False
         try:
             if "png" in fm or "exr" in fm:
-                _write_frame(files, rgba[by : by + bh, bx : bx + bw], (bx, by, width, height), frame, tag, **io)
+                # the fast PNG writer clears the canvas as it reads it when nothing else reads it after
+                clear = canvas is not None and png_writer == "fast" and "exr" not in fm
+                _write_frame(files, rgba[by : by + bh, bx : bx + bw], (bx, by, width, height), frame, tag, clear, **io)
+                cleared = clear
         finally:
             if canvas is not None:
-                canvas[by : by + bh, bx : bx + bw] = 0.0
+                if not cleared:
+                    canvas[by : by + bh, bx : bx + bw] = 0.0
                 rgba = None
     if "svg" in fm:
         p = files["svg"] = os.path.join(out, f"{prefix}.{tag}.svg")
@@ -460,14 +463,15 @@ def _frame_files(
     return files, rgba
 
 
-def _write_frame(files: dict, part, window, frame, tag, *, fm, out, prefix, fps, png_writer, png_level) -> None:
-    """A frame's PNG and EXR files among ``fm`` from its drawn ``part`` at ``window``."""
+def _write_frame(files: dict, part, window, frame, tag, clear, *, fm, out, prefix, fps, png_writer, png_level) -> None:
+    """A frame's PNG and EXR files among ``fm`` from its drawn ``part`` at ``window`` (``clear``: the
+    fast PNG writer sets ``part`` to zero as it reads it)."""
     if "png" in fm:
         p = files["png"] = os.path.join(out, f"{prefix}.{tag}.png")
         if png_writer == "fast":
             from ..io.png import write_png_frame  # numba's, only when asked for
 
-            write_png_frame(p, part, window)
+            write_png_frame(p, part, window, clear=clear)
         else:
             write_image(p, part, colorspace="sRGB", window=window, png_level=png_level)
     if "exr" in fm:
@@ -481,6 +485,9 @@ def _write_frame(files: dict, part, window, frame, tag, *, fm, out, prefix, fps,
             window=window,
         )
 
+
+#: the frames a pool's process is given at a time (at most; fewer when a clip is short)
+POOL_CHUNK = 6
 
 _CANVASES = threading.local()
 

@@ -46,7 +46,6 @@ from .integrate import NO_FRAME, TABLEAUX, advect, clock, frame_maps, record, sc
 from .options import Integration
 from .sampling import as_points, check_finite, method_code
 from . import lazy as _lazy
-from .atlasmemo import compact
 from .window import HistoryWindow, WindowState
 
 __all__ = ["MotionSequence", "Trajectory", "advect_sequence", "start_voxels", "start_window", "ResampleWarning"]
@@ -991,7 +990,7 @@ def advect_sequence(
         nonlocal held
         p = lazy.pos[first]
         G = None if rows is None else rows[:, :12].reshape(-1, 3, 4)
-        geo = abs(span) * reach[0] + abs(h) * reach[1]
+        geo = _stage_reach(reach, span, h)
         r = radius[0]
         while True:
             kept = None if atlases is None else atlases.atlas_reached((chain, first), xyz_is, rows, r)
@@ -1005,28 +1004,28 @@ def advect_sequence(
                 r = 1.25 * r_new
                 continue
             # with a memo, made at a margin around the reach, to be kept for a later call
-            need = _lazy.reach_keys(xyz_is, G, r if atlases is None else r + atlases.margin)
-            if atlases is not None:
-                if held is not None and window.max_age is not None and p - held.p > window.max_age:
-                    held, lazy.keys = None, np.zeros(0, np.int64)  # from the index, not merge by merge
-            held = lazy.grow(held, p, need)
-            fa, fb, speed = lazy.fields(held, need, p, hold < 0)
+            keys = held.skeys if held is not None else lazy.keys
+            sel, ok = _lazy.reach(keys, xyz_is, G, r if atlases is None else r + atlases.margin)
+            if ok:  # the held leaves' slots
+                sel = held.sslot[sel]
+            else:  # leaves the held set does not have: it grows
+                held = lazy.grow(held, p, sel)
+                sel = held.slots_of(sel)
+            fa, fb, speed = lazy.fields(held, sel, p, hold < 0)  # (the next interval starts from fb's window)
             # every sample inside the reach is a blend of these leaves' voxels: the reach holds
             # when the speed they allow keeps the stages inside it
             r_new = speed * gain * geo * (1.0 + 1e-6) + 1e-6
             if r_new <= r:
                 radius[0] = 1.25 * r_new
-                lazy.advance(held)  # the next interval starts from fb's window
                 if atlases is not None:
                     atlases.misses += 1
-                    if atlases.room(
-                        (chain, first), len(need), fa
-                    ):  # the lazy window's atlases are rewritten next interval
-                        atlases.keep_atlas((chain, first), need, (*compact(lazy, held, need, hold < 0), speed))
+                    if atlases.room((chain, first), len(sel), fa):  # the atlases are rewritten next interval
+                        atlases.keep_atlas((chain, first), held.keys[sel], (*lazy.compact(held, sel, hold < 0), speed))
                 return fa, fb
             r = 1.25 * r_new
 
     radius = [0.0]
+    reach = _stage_terms(TABLEAUX[order])
     # the frame's stage maps of every interval, and of the end time (the inside flags), made at once
     all_maps = end_map = None
     key = (a0, a1, sps, order, len(plan))  # the plan's (the sequence's times are the memo's)
@@ -1046,8 +1045,6 @@ def advect_sequence(
             return _gains(all_maps, end_map, sp.to_index, len(plan))
 
         gains = make_gains() if atlases is None else atlases.maps(("gains", *key), make_gains)
-    tab = TABLEAUX[order]
-    reach = (sum(abs(x) for x in tab.b), max((sum(abs(x) for x in row) for row in tab.a), default=0.0))
     try:
         if lazy is not None:
             pass  # the window is merged at the points' leaves, interval by interval
@@ -1136,6 +1133,23 @@ def advect_sequence(
         H = world_motions(fr, a0, times[1:])
         traj[1:] = np.einsum("sij,snj->sni", H[:, :3, :3], traj[1:]) + H[:, None, :3, 3]
     return Trajectory(times=times, xyz_ws=traj, inside=inside)
+
+
+def _stage_reach(terms: tuple, span: float, h: float) -> float:
+    """How far the integrator's state can go from an interval's start, per unit of the speed that
+    bounds every sample (its stages' and its end's): over an interval of ``span`` in steps of ``h``
+    of a scheme (``terms``: its :func:`_stage_terms`), a step's end lies within ``|h| B`` of its start (``B = sum_i |b_i|``) and a
+    stage within ``|h| A`` (``A = max_i sum_j |a_ij|``), so every stage, and the end, within
+    ``(|span| - |h|) B + |h| max(A, B)`` (``B`` and ``max(A, B)``: :func:`_stage_terms`)."""
+    B, AB = terms
+    return (abs(span) - abs(h)) * B + abs(h) * AB
+
+
+def _stage_terms(tab) -> tuple:
+    """``(B, max(A, B))`` of :func:`_stage_reach` for the scheme ``tab``."""
+    B = sum(abs(x) for x in tab.b)
+    A = max((sum(abs(x) for x in row) for row in tab.a), default=0.0)
+    return B, max(A, B)
 
 
 def _plan_maps(fr: Frame, tr: Transform, t_ref: float, plan: list, steps: int, order: int) -> np.ndarray:
