@@ -26,6 +26,8 @@ exported cache's are (the index records it); elsewhere the whole window is merge
 
 from __future__ import annotations
 
+import functools
+
 import numba
 import numpy as np
 
@@ -603,9 +605,15 @@ def dilate(keys: np.ndarray, n: int) -> np.ndarray:
     if n <= 0 or not len(keys):
         return keys
     ijk = keys_to_leaf(keys)
-    r = np.arange(-n, n + 1)
-    off = np.stack(np.meshgrid(r, r, r, indexing="ij"), axis=-1).reshape(-1, 3)
+    off = _around(n)
     return np.unique(leaf_keys((ijk[:, None, :] + off[None]).reshape(-1, 3)))
+
+
+@functools.lru_cache(maxsize=4)
+def _around(n: int) -> np.ndarray:
+    """((2n + 1)^3, 3) int64: the leaf offsets within ``n`` leaves per axis (read only)."""
+    r = np.arange(-n, n + 1)
+    return frozen(np.stack(np.meshgrid(r, r, r, indexing="ij"), axis=-1).reshape(-1, 3))
 
 
 def max_speed(*grids: SparseGrid) -> float:
