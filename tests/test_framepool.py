@@ -105,3 +105,13 @@ def test_the_number_of_workers(monkeypatch):
     assert framepool.default_workers() == 0
     # an empty pool is not used: render_frames draws every frame here
     assert FramePool(0).map(_pid_of_share, [[], []], {}) == [os.getpid()] * 2
+
+
+def test_frames_that_pickle_large_go_one_at_a_time(tmp_path, pool, monkeypatch):
+    from vdbflow.app import render
+
+    monkeypatch.setattr(render, "POOL_BYTES", 1)  # every frame over it: shares of one frame
+    kw = dict(formats=["png"], width=W, height=H, png_writer="fast")
+    render_frames(clip(5), CAM, tmp_path / "one", **kw)
+    render_frames(clip(5), CAM, tmp_path / "two", pool=pool, **kw)
+    assert _files(tmp_path / "one") == _files(tmp_path / "two")

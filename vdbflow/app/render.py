@@ -16,6 +16,7 @@ import bisect
 import hashlib
 import json
 import os
+import pickle
 import threading
 
 import numpy as np
@@ -345,12 +346,16 @@ def render_frames(
     try:
         if pooled:
             # runs of frames drawn by the pool's processes and by this one, who is free takes the next
-            k = max(1, min(POOL_CHUNK, len(frames) // (2 * (pool.workers + 1))))
+            # (a worker holds two shares at once: sent from this thread without waiting while both fit
+            # in its pipe's buffer, so a share is kept under POOL_BYTES pickled)
+            f0, t0, s0 = frames[0]
+            size = len(pickle.dumps((f0, t0, s0, camera.at(t0))))
+            k = max(1, min(POOL_CHUNK, POOL_BYTES // size, len(frames) // (2 * (pool.workers + 1))))
             chunks = [frames[i : i + k] for i in range(0, len(frames), k)]
             shares = [[(f, t, s, camera.at(t)) for f, t, s in c] for c in chunks]
             for files in (f for part in pool.map(_render_share, shares, one) for f in part):
-                for k, p in files.items():
-                    written[k].append(p)
+                for kind, p in files.items():
+                    written[kind].append(p)
             bar.update(len(frames))
         for (frame, time, strokes), ev in () if pooled else _evaluated(frames, drawing):
             occ = occluders(time) if occluders is not None else None
@@ -486,8 +491,10 @@ def _write_frame(files: dict, part, window, frame, tag, clear, *, fm, out, prefi
         )
 
 
-#: the frames a pool's process is given at a time (at most; fewer when a clip is short)
+#: the frames a pool's process is given at a time (at most; fewer when a clip is short, or when they
+#: pickle to more than POOL_BYTES)
 POOL_CHUNK = 6
+POOL_BYTES = 64 << 10
 
 _CANVASES = threading.local()
 
