@@ -10,8 +10,8 @@ voxel 0.1, 13 frames, 2 substeps; made once in ``--work``), with a contrail draw
 tip: ``vdbflow advect ... --window on`` as a new process (start-up included), ``--rounds`` times; then
 one ``vdbflow advect ... --watch`` process in which the drawing is changed and saved ``--rounds``
 times, each re-run's wall time as the process prints it (advect *and* the PNG frames' render).
-Checks that a re-run's trajectories are bit for bit those of a cold run of the same drawing, and
-prints the load average (absolute times on a shared machine are the load's too).
+Checks that a re-run's result (every array of its ``.npz``: trajectories, curves, strokes, trails) is
+bit for bit that of a cold run of the same drawing, and prints the load average (absolute times on a shared machine are the load's too).
 
 A ``--watch`` process keeps the fields each substep is sampled in (read, made frame-relative, merged
 into the history window; where it is merged at the points' leaves, those leaves: ``field.atlasmemo``)
@@ -211,8 +211,8 @@ def _bench(a) -> None:
     from vdbflow.io.result import load_result
 
     watched = load_result(work / "watch.npz")
-    same = _same_result(watched, load_result(work / f"cold{a.rounds - 1}.npz"))
-    print(f"the last re-run's trajectories equal the cold run's of the same drawing bit for bit: {same}")
+    same = _same_result(work / "watch.npz", work / f"cold{a.rounds - 1}.npz")
+    print(f"the last re-run's result (every saved array) equals the cold run's of the same drawing bit for bit: {same}")
     print(f"its PNG frames' pixels equal render_frames' at libpng's default level: {_same_frames(work, watched)}")
     print(
         f"median cold process {np.median(cold):.2f} s; median watch re-run {np.median(runs[1:]):.2f} s "
@@ -225,8 +225,6 @@ def _bench(a) -> None:
 
 def _second_process(a, work: pathlib.Path, px: np.ndarray, cold: list) -> None:
     """A first process that stores the merged fields, then new processes with a changed drawing."""
-    from vdbflow.io.result import load_result
-
     for d in (".vdbflow-windows", ".vdbflow-cameras", ".vdbflow-history"):
         shutil.rmtree(work / "cache" / d, ignore_errors=True)
     _draw(work, px, 1.0)
@@ -248,13 +246,15 @@ def _second_process(a, work: pathlib.Path, px: np.ndarray, cold: list) -> None:
         print(
             f"second process {r + 1} (a changed drawing): {wall:.2f} s, CPU {cpu:.2f} s; {out.stdout.strip().splitlines()[-1]}"
         )
-        same = same and _same_result(load_result(work / f"second{r}.npz"), load_result(work / f"cold{r}.npz"))
+        same = _same_result(work / f"second{r}.npz", work / f"cold{r}.npz") and same
     _, bare, bare_cpu = _timed(lambda: _vdbflow("--version", cwd=work, capture_output=True))
     env = _env()
     floor = [
         _timed(lambda: subprocess.run([sys.executable, "-c", _NUMBA_FLOOR], env=env, check=True))[1:] for _ in range(2)
     ]
-    print(f"the second processes' trajectories equal the --no-window-cache runs' of the same drawings: {same}")
+    print(
+        f"the second processes' results (every saved array) equal the --no-window-cache runs' of the same drawings: {same}"
+    )
     med, ratio = float(np.median(seconds)), float(np.median(seconds)) / first
     print(
         f"median second process {med:.2f} s (CPU {np.median(cpus):.2f} s) = {ratio:.0%} of the first "
@@ -271,8 +271,6 @@ def _second_process(a, work: pathlib.Path, px: np.ndarray, cold: list) -> None:
 
 def _demo_case(a) -> None:
     """The demo's cache: cold, first and second processes (see the module docstring)."""
-    from vdbflow.io.result import load_result
-
     work = a.work.resolve()
     work.mkdir(parents=True, exist_ok=True)
     src = (a.demo or work / "demo").resolve()
@@ -310,7 +308,7 @@ def _demo_case(a) -> None:
     print(f"first process (a changed drawing; builds the history index): {first:.1f} s, CPU {first_cpu:.1f} s; "
           f"{out.stdout.strip().splitlines()[-1]}")  # fmt: skip
     out, second, second_cpu = run(key, "second.npz")
-    same = _same_result(load_result(work / "second.npz"), load_result(work / "cold.npz"))
+    same = _same_result(work / "second.npz", work / "cold.npz")
     size = sum(f.stat().st_size for f in (cache / ".vdbflow-history").rglob("*") if f.is_file())
     print(f"second process (the key frame's drawing again): {second:.1f} s, CPU {second_cpu:.1f} s; "
           f"{out.stdout.strip().splitlines()[-1]}")  # fmt: skip
@@ -377,7 +375,7 @@ def _demo_watch(a, work: pathlib.Path, cmd: list, key: pathlib.Path, moved: path
             time.sleep(0.5)
             drawn.write_text((moved if n % 2 else key).read_text())  # a changed drawing, saved in place
     proc.wait(timeout=300)
-    same = _same_result(load_result(work / "watch.npz"), load_result(work / "cold.npz"), curves=True)
+    same = _same_result(work / "watch.npz", work / "cold.npz")
     re_runs = [r[0] for r in rows[1:]]
     renders = [r[2] for r in rows[1:]]
     print(
@@ -393,16 +391,21 @@ def _demo_watch(a, work: pathlib.Path, cmd: list, key: pathlib.Path, moved: path
     )
 
 
-def _same_result(x, y, *, curves: bool = False) -> bool:
-    """Whether two results' trajectories (and whether inside the field) are equal bit for bit, and,
-    with ``curves``, their refit curves too."""
-    same = np.array_equal(x.xyz_ws, y.xyz_ws) and np.array_equal(x.inside, y.inside)
-    if not (same and curves):
-        return same
-    if x.curves is None or y.curves is None:
-        return x.curves is None and y.curves is None
-    fields = ("counts", "degrees", "points", "weights", "knots")
-    return all(np.array_equal(getattr(x.curves, f), getattr(y.curves, f)) for f in fields)
+def _same_result(x: pathlib.Path, y: pathlib.Path) -> bool:
+    """Whether two saved results are equal bit for bit: every array :func:`~vdbflow.io.result.save_result`
+    wrote (the trajectories and ``inside``, the refit curves, the lifted strokes with their emission and
+    resolved ``emission.trail``, ``emit_trail_seconds``, ``emit_notes``, the camera, the settings ...), the
+    same names, dtypes, shapes and values (NaN equal to NaN); the members that differ are printed."""
+    with np.load(x, allow_pickle=False) as zx, np.load(y, allow_pickle=False) as zy:
+        differ = sorted(set(zx.files) ^ set(zy.files))
+        for k in sorted(set(zx.files) & set(zy.files)):
+            a, b = zx[k], zy[k]
+            nan = a.dtype.kind in "fc" and b.dtype.kind in "fc"
+            if a.dtype != b.dtype or not np.array_equal(a, b, equal_nan=nan):
+                differ.append(k)
+    if differ:
+        print(f"{x.name} and {y.name} differ in {differ}")
+    return not differ
 
 
 def _same_frames(work: pathlib.Path, res) -> bool:
