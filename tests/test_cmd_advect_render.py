@@ -103,6 +103,44 @@ def test_write_npz_deflates_only_what_compresses(tmp_path):
             np.testing.assert_array_equal(z[k], v)
 
 
+def test_write_npz_deflates_at_level_one(tmp_path, monkeypatch):
+    """A deflated member is deflated at level 1 (its compressed size is level 1's, not zlib's default
+    6's); where the level cannot be set, the file is still written (at the default level)."""
+    import zipfile
+    import zlib
+
+    from vdbflow.core.arrays import write_npz
+
+    runs = {"knots": np.repeat(np.arange(3000.0), 40) % 97.0}  # runs, as a result's knots and weights
+
+    def deflated(data: bytes, level: int) -> int:
+        c = zlib.compressobj(level, zlib.DEFLATED, -15)  # raw deflate, as a zip member holds it
+        return len(c.compress(data) + c.flush())
+
+    write_npz(tmp_path / "a.npz", runs)
+    with zipfile.ZipFile(tmp_path / "a.npz") as zf:
+        info, data = zf.getinfo("knots.npy"), zf.read("knots.npy")
+    assert info.compress_type == zipfile.ZIP_DEFLATED
+    assert deflated(data, 1) != deflated(data, 6)
+    assert info.compress_size == deflated(data, 1)
+
+    def refuse(self, level):
+        if level is not None:  # ZipInfo() sets None itself
+            raise AttributeError("the level cannot be set")
+
+    class NoLevel(zipfile.ZipInfo):  # a ZipInfo whose level cannot be set
+        __slots__ = ()
+        _compresslevel = compress_level = property(lambda self: None, refuse)
+
+    monkeypatch.setattr(zipfile, "ZipInfo", NoLevel)
+    write_npz(tmp_path / "b.npz", runs)
+    monkeypatch.undo()
+    with zipfile.ZipFile(tmp_path / "b.npz") as zf:
+        assert zf.getinfo("knots.npy").compress_size == deflated(data, 6)
+    with np.load(tmp_path / "b.npz", allow_pickle=False) as z:
+        np.testing.assert_array_equal(z["knots"], runs["knots"])
+
+
 def refit_result():
     """synthetic_result's strokes carried as dense samples and refit (a rigid translation)."""
     from vdbflow.core.curves import CurveTrack

@@ -47,6 +47,20 @@ def _compresses(a: np.ndarray) -> bool:
     return len(zlib.compress(probe.tobytes(), 1)) < _WORTH * probe.size
 
 
+def _at_level(info: zipfile.ZipInfo, level: int) -> None:
+    """Have ``ZipFile.open`` deflate ``info``'s member at ``level``: it writes a ``ZipInfo`` at that
+    info's own level, public as ``compress_level`` from Python 3.13, private (``_compresslevel``)
+    before.  Where neither can be set, the member is deflated at zlib's default level (a larger
+    file, never a lost one)."""
+    try:
+        if hasattr(zipfile.ZipInfo, "compress_level"):
+            info.compress_level = level
+        else:
+            info._compresslevel = level
+    except AttributeError:
+        pass
+
+
 def write_npz(path, arrays: dict) -> None:
     """Write ``arrays`` (name -> array) as an ``.npz`` that ``numpy.load`` reads (one ``.npy``
     member per array, no pickles), like ``numpy.savez_compressed`` but with each member deflated
@@ -57,8 +71,7 @@ def write_npz(path, arrays: dict) -> None:
             a = np.asanyarray(value)
             info = zipfile.ZipInfo(f"{name}.npy", date_time=(1980, 1, 1, 0, 0, 0))
             info.compress_type = zipfile.ZIP_DEFLATED if _compresses(a) else zipfile.ZIP_STORED
-            # ZipFile.open writes a ZipInfo at that info's own level (public as compress_level from 3.13)
-            info._compresslevel = _LEVEL
+            _at_level(info, _LEVEL)
             info.external_attr = 0o644 << 16
             with zf.open(info, "w", force_zip64=True) as fh:
                 np.lib.format.write_array(fh, a, allow_pickle=False)
