@@ -131,7 +131,7 @@ def test_advect_start_up_and_a_second_run_import_only_what_they_use(tmp_path):
     assert {"pxr", "numba"} <= {m.split(".")[0] for m in first}  # the first run reads the stage
     second = _imported(*run, cwd=tmp_path)
     assert "numba" in second
-    # nor blosc: the key's grid comes from the history index, its file is not decoded (app.advect.key_grid)
+    # nor blosc: the key's grid comes from the history index, its file is not decoded (app.advect._key_voxels)
     unused = ("pxr", "dask", "distributed", "matplotlib", "OpenImageIO", "skia", "imageio", "blosc")
     unused += ("scipy.interpolate", "scipy.spatial", "scipy.optimize", "scipy.sparse", "scipy.special")
     assert not {m for m in second if m.split(".")[0] in unused or ".".join(m.split(".")[:2]) in unused}

@@ -1025,14 +1025,15 @@ def test_a_plain_key_with_a_stroke_wholly_in_the_air_advects(tmp_path, capsys):
 
 
 def test_the_key_grid_comes_from_the_history_index(tmp_path, monkeypatch):
-    """With a history index the key's active voxels are the index's leaves (its file is neither read
-    nor decoded), and the advection is the one that reads the file, bit for bit; a file whose header
-    does not give the sequence's transform exactly is read."""
+    """With a history index the key's active voxels are the index's leaves (its file's header read, its
+    tree neither read nor decoded), and the advection is the one that reads the file, bit for bit; a
+    file whose header does not give the sequence's transform exactly is read.  What it returns is an
+    ActiveSet (topology only: the index's grid has not the file's metadata), of the sample's index."""
     import dataclasses
 
     import vdbflow.io.vdb as vdb
     from vdbflow import HistoryWindow, MotionSequence, advect_keyframe
-    from vdbflow.app.advect import key_grid
+    from vdbflow.app.advect import _key_voxels
     from vdbflow.draw.lift import ActiveSet
     from vdbflow.io.keyframes import read_keyframe
 
@@ -1042,8 +1043,11 @@ def test_the_key_grid_comes_from_the_history_index(tmp_path, monkeypatch):
     seq = MotionSequence.open(tmp_path / "cache").with_history()
     assert seq.history is not None
     files = dataclasses.replace(seq, history=None)
-    path = man.nearest(2 / man.fps).path
-    got, ref = ActiveSet(key_grid(seq, path)), ActiveSet(vdb.read_grid(path, "vel"))
+    k = man.nearest_index(2 / man.fps)
+    path = man.samples[k].path
+    assert man.nearest(2 / man.fps) is man.samples[k] and seq.sources[k] == path
+    got, ref = _key_voxels(seq, k), ActiveSet(vdb.read_grid(path, "vel"))
+    assert isinstance(got, ActiveSet)
     assert np.array_equal(got._keys, ref._keys) and np.array_equal(got._masks, ref._masks)
     assert np.array_equal(got.bbox, ref.bbox) and np.array_equal(got.voxels(), ref.voxels())
     kw = dict(key_frame=2, frames=(1, 4.5), refit=Refit(samples="control"), window=Window(HistoryWindow(max_age=3), 1))
@@ -1065,5 +1069,5 @@ def test_the_key_grid_comes_from_the_history_index(tmp_path, monkeypatch):
     near = Transform.uniform(man.voxel_size, translation=(1e-12, 0.0, 0.0))
     off = [dataclasses.replace(h, transform=near) for h in real_header(path)]
     monkeypatch.setattr(vdb, "read_header", lambda p: off if p == path else real_header(p))
-    key_grid(seq, path)
+    assert isinstance(_key_voxels(seq, k), ActiveSet)
     assert reads == [(path, "vel")]

@@ -215,8 +215,8 @@ def advect_keyframe(
     else:
         if camera is None:
             raise StrokeError("advecting a 3D motion cache needs a camera")
-        s = man.nearest(t_key)
-        field = once(("key grid", s.path), lambda: key_grid(seq, s.path))
+        k_key = man.nearest_index(t_key)  # the sequence's sources are the manifest's samples (open_cache)
+        field = once(("key grid's voxels", k_key), lambda: _key_voxels(seq, k_key))
         image_size = (kf.width, kf.height)
     wf = None if window.window_from is None else window.window_from / fps
     history, fr, snap = window.history, integration.frame, lift.snap
@@ -241,9 +241,8 @@ def advect_keyframe(
                 ("start", t_key, wf), lambda: start_window(seq, t_key, window=history, window_from=wf, frame=fr)
             )
 
-    # the key grid's and the window's active voxels, built once: the lift, the emit choice and the
-    # anchors' depths all ask them
-    field_act = None if field is None else once(("key grid's voxels", s.path), lambda: ActiveSet(field))
+    # the key grid's (above) and the window's active voxels, built once: the lift, the emit choice and
+    # the anchors' depths all ask them
     support = None
     if field is not None and snap > 0:
         if voxels is not None:
@@ -251,12 +250,12 @@ def advect_keyframe(
         elif world_support and start is not None:
             support = once(("window's voxels", t_key, wf), lambda: ActiveSet(start.grid))
         else:
-            support = field_act
+            support = field
     lifted = lift_strokes(
         strokes2d,
         camera,
         t_key,
-        field=field_act,
+        field=field,
         depth=lift.depth,
         fallback_depth=lift.fallback_depth,
         inset=lift.inset_voxels * man.voxel_size,
@@ -268,7 +267,7 @@ def advect_keyframe(
     )
     # auto: an end on the character at the key (its own grid), not on the wake the window remembers
     lifted, picks = choose_emissions(
-        lifted, emit, support=field_act, strokes2d=strokes2d, camera=camera.at(t_key) if emit == "auto" else None
+        lifted, emit, support=field, strokes2d=strokes2d, camera=camera.at(t_key) if emit == "auto" else None
     )
     if field is not None and any(p is not None and p.ends for p in picks):
         # auto: a stroke with both ends on the character and the rest off it is emitted from the end whose
@@ -287,8 +286,8 @@ def advect_keyframe(
             if isinstance(camera, CameraTrack) or hasattr(camera, "times")
             else CameraTrack([t_key], (camera,)),
             t_key=t_key,
-            field=field_act,
-            support=support if support is not None else field_act,
+            field=field,
+            support=support if support is not None else field,
             voxel_size=man.voxel_size,
             depth_image=lift.depth is not None,
             image_size=image_size,
@@ -300,7 +299,7 @@ def advect_keyframe(
         key_cam = camera.at(t_key)
         if lift.depth is None:
             lifted = centre_anchors(
-                lifted, strokes2d, key_cam, support if support is not None else field_act, voxel_size=man.voxel_size
+                lifted, strokes2d, key_cam, support if support is not None else field, voxel_size=man.voxel_size
             )
         # every surface along an emitted end's ray is a candidate; they ride with the other points and
         # the one whose recent path matches the drawing is kept (emitting.choose_anchors).  A depth image
@@ -308,7 +307,7 @@ def advect_keyframe(
         # same way; the depth image's own depth is the first candidate, and the run of voxels it lies in
         # is not another one
         cands = anchor_candidates(
-            lifted, strokes2d, key_cam, field_act, voxel_size=man.voxel_size, depth_image=lift.depth is not None
+            lifted, strokes2d, key_cam, field, voxel_size=man.voxel_size, depth_image=lift.depth is not None
         )
     xyz0, params, counts = _carried_points(kf.strokes, lifted, settings)
     n_samples = len(xyz0)
@@ -592,29 +591,30 @@ def _advect_from_key(advect, seq, xyz0, t_key, t0, t1, kw, *, window_from=None, 
     return times, np.concatenate(parts_x), np.concatenate(parts_in), len(times) - len(parts_t[-1])
 
 
-def key_grid(seq, path):
-    """The grid of the sequence's file ``path`` (a key's substep), for its active voxels: the lift's,
-    the emit choice's and the anchors'.
+def _key_voxels(seq, k: int):
+    """The active voxels of the sequence's substep ``k`` (a key's), as an
+    :class:`~vdbflow.draw.lift.ActiveSet`: the lift's, the emit choice's and the anchors'.  Topology
+    only: the grid it holds may lack the file's metadata (``vdbflow_dilation``, ``vdbflow_time``) and
+    its tiles, so nothing but these membership queries is to be asked of it (not occlusion's halo,
+    :func:`vdbflow.draw.lift.occluding_voxels`, which reads the file's grid).
 
     From the sequence's history index (:meth:`~vdbflow.field.sequence.MotionSequence.window_grid`:
-    no file read or decoded) when it has one and that file's grid is there as the file holds it (no
-    whole-voxel offset, and the file's header gives the sequence's transform bit for bit), else read
-    from the file.  The active voxels are the same either way (the index holds an active tile as
-    leaves); only the leaves' order and the tiles differ, which no query of
-    :class:`~vdbflow.draw.lift.ActiveSet` sees.
+    the file's header read, its tree neither read nor decoded) when it has one and that file's grid is
+    there as the file holds it (no whole-voxel offset, and the file's header gives the sequence's
+    transform bit for bit), else read from the file.  The active voxels are the same either way (the
+    index holds an active tile as leaves); only the leaves' order and the tiles differ, which no query
+    of the :class:`~vdbflow.draw.lift.ActiveSet` sees.
     """
+    from ..draw.lift import ActiveSet
     from ..io.vdb import read_grid, read_header
 
     name = seq.manifest.grid if seq.manifest is not None else seq.grid_name
-    want = os.fspath(path)
-    k = next(
-        (i for i, src in enumerate(seq.sources) if isinstance(src, (str, os.PathLike)) and os.fspath(src) == want), None
-    )
-    if seq.history is not None and k is not None and seq.offsets[k] is not None and not np.any(seq.offsets[k]):
+    path = seq.sources[k]
+    if seq.history is not None and seq.offsets[k] is not None and not np.any(seq.offsets[k]):
         head = next((h for h in read_header(path) if name is None or h.name == name), None)
         if head is not None and head.transform == seq.transform:
-            return seq.window_grid(k)
-    return read_grid(path, name)
+            return ActiveSet(seq.window_grid(k))
+    return ActiveSet(read_grid(path, name))
 
 
 def open_cache(cache):
@@ -712,7 +712,7 @@ def _advect_two_keys(
     advect=None,
     emit: str = "attr",
 ) -> AdvectResult:
-    from ..draw.lift import ActiveSet, lift_strokes
+    from ..draw.lift import lift_strokes
     from .emitting import anchors, centre_anchors, choose_emissions, emitted_curves
 
     man = seq.manifest
@@ -756,7 +756,7 @@ def _advect_two_keys(
         )
     inset = lift.inset_voxels * man.voxel_size
     # each key's active voxels, indexed once for its lift and its anchors' centring
-    field_a, field_b = (ActiveSet(key_grid(seq, man.nearest(t).path)) for t in (t_a, t_b))
+    field_a, field_b = (_key_voxels(seq, man.nearest_index(t)) for t in (t_a, t_b))
     la = lift_strokes(
         a_s,
         camera,

@@ -156,9 +156,13 @@ class Manifest:
         """Absolute sample file paths, in time order."""
         return [s.path for s in self.samples]
 
+    def nearest_index(self, time: float) -> int:
+        """The index in :attr:`samples` of the sample whose time is nearest ``time`` (seconds)."""
+        return int(np.argmin(np.abs(self.times - time)))
+
     def nearest(self, time: float) -> Sample:
         """The sample whose time is nearest ``time`` (seconds)."""
-        return self.samples[int(np.argmin(np.abs(self.times - time)))]
+        return self.samples[self.nearest_index(time)]
 
     def to_json(self) -> dict[str, Any]:
         """The JSON document (a dict) of this manifest."""
