@@ -240,21 +240,39 @@ def _whole_rows(ta, xa, drawn, ages, *, key_time, key_trail, project, air, times
     return np.clip(np.array(out), TRAIL_RANGE[0], hi)
 
 
+@pytest.mark.parametrize("camera", ["numpy", "stack"])
 @pytest.mark.parametrize("chunk", [256, 7])
-def test_follow_trail_measured_in_blocks_is_the_whole_rows_bit_for_bit(chunk):
+def test_follow_trail_measured_in_blocks_is_the_whole_rows_bit_for_bit(chunk, camera):
     # each time's length is summed back from the anchor only until it reaches the drawn one, in blocks:
     # the same sums, so the same durations as measuring the whole clamp, before and after the key, in
-    # moving air, for an emitter that slows (T grows past the first block) and one that stops (clamped)
+    # moving air, for an emitter that slows (T grows past the first block) and one that stops (clamped);
+    # with elementwise numpy pixels, and with the emitted strokes' own projection (a camera track's
+    # CameraStack, a batched BLAS product: each block of at least 2 points per row gives a row the bits
+    # the whole row's product gives it)
+    from vdbflow.core.camera import CameraStack, CameraTrack, world_to_pixel_each
+
     fine = np.linspace(0.0, 2.0, 321)
     tk, tkey = 0.6, 0.3
     ages = np.linspace(0.0, 1.0, 201)
     drawn = slowing(tk - ages * tkey) + np.outer(ages, [0.0, 0.05, 0.0])
     air = wind_air([0.3, -0.2, 0.0])
 
-    def persp(xyz, ts):  # a camera moving with time, pixels by perspective (0.5 units a second)
+    def numpy_px(xyz, ts):  # a camera moving with time, pixels by perspective (0.5 units a second)
         p = np.asarray(xyz) - np.array([0.0, 0.0, -5.0]) - 0.5 * np.asarray(ts)[:, None, None] * np.array([1, 0, 0])
         return 100.0 * p[..., :2] / p[..., 2:]
 
+    track = CameraTrack(  # the same move as a camera track, sampled at the output times
+        fine,
+        tuple(Camera.look_at((1.0 + 0.5 * x, 0.2, 5.0), (1.0 + 0.5 * x, 0.0, 0.0), focal_length=35) for x in fine),
+    )
+
+    widths = []
+
+    def stack_px(xyz, ts):  # app.emitting's project: the track's cameras stacked, one product per camera
+        widths.append(np.shape(xyz)[1])
+        return world_to_pixel_each(CameraStack.at(track, ts), xyz, 960, 540)
+
+    persp = numpy_px if camera == "numpy" else stack_px
     stops = np.where(fine[:, None] < 1.2, slowing(fine), slowing(np.full(len(fine), 1.2)))
     for xa in (slowing(fine), stops):
         kw = {"key_time": tk, "key_trail": tkey, "project": persp, "air": air, "times": fine}
@@ -263,6 +281,7 @@ def test_follow_trail_measured_in_blocks_is_the_whole_rows_bit_for_bit(chunk):
         assert np.array_equal(got, want)
         assert got.max() > 2 * tkey  # the slowing emitter's trail grows past the first block
     assert got.max() == TRAIL_RANGE[1]  # the stopped one's reaches the clamp
+    assert camera == "numpy" or min(widths) >= 2  # every block projects 2 points or more a row
 
 
 def test_follow_trail_between_key_and_t_when_it_outgrows_the_drawn_part():

@@ -469,6 +469,9 @@ def follow_trail(
         (B,): (B, j1 - j0), each row summed in order along the trail (``carry`` (B,): the sums at ``j0 - 1``,
         whose point is asked again for the first segment), so a sum does not depend on the blocks."""
         js = np.arange(max(j0 - 1, 0), j1)
+        # always 2 points or more a row (j1 > j0, and j0 - 1 asked again): a batched camera product
+        # (CameraStack) gives such a block the bits the whole row's product gives it; a block of 1 point
+        # may round otherwise (tests/test_emit.py pins both)
         tt = np.broadcast_to(ts[:, None], (len(ts), len(js)))
         xyz = _trail(ta, xa, xd, fd, tt - back[js][None, :], tt, tk, Tk, move)
         px = np.asarray(project(xyz, ts), dtype=np.float64)[..., :2]
