@@ -94,6 +94,24 @@ def test_wind_drifts_the_trail():
     assert air_for(Emission("start", air="wind=0,0,-1.5"))(np.zeros(3), 0.0, 2.0).tolist() == [0, 0, -3]
 
 
+def test_the_trail_never_writes_into_what_the_air_returns():
+    # an air may return an array it keeps, or a read-only one: the trail is still air's, and what the
+    # air returned is unchanged (the trail writes into its own copy)
+    want = trail()
+    kept = []
+
+    def keeping(xyz, tau, t):  # still air that keeps what it returns
+        kept.append((np.array(xyz, dtype=np.float64), np.asarray(xyz, dtype=np.float64)))
+        return kept[-1][1]
+
+    def frozen(xyz, tau, t):  # still air returning a read-only view
+        return np.broadcast_to(np.asarray(xyz, dtype=np.float64), np.shape(xyz))
+
+    np.testing.assert_array_equal(trail(air=keeping), want)
+    assert kept and all(np.array_equal(a, b) for a, b in kept)
+    np.testing.assert_array_equal(trail(air=frozen), want)
+
+
 @pytest.mark.parametrize("air", [None, wind_air([0.3, 0, 0])])
 def test_continuous_in_time_and_along_the_trail(air):
     fine = np.linspace(0.0, 2.0, 4001)

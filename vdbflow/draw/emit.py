@@ -58,6 +58,9 @@ __all__ = [
 #: the range (seconds) a trail's default duration is clamped to
 TRAIL_RANGE = (0.1, 2.0)
 
+#: the air: ``move(xyz (..., 3), tau (...), t (...))`` -> where what was emitted at ``xyz`` at ``tau`` is at
+#: ``t`` (..., 3); it may return ``xyz`` itself or an array it keeps (read-only or not): the trail never
+#: writes into what it returns
 Air = Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]
 
 
@@ -285,7 +288,10 @@ def _trail(ta, xa, xd, fd, tau, tt, tk, Tk, move):
     elementwise, so a point's value does not depend on which others are asked with it."""
     tau_c = np.clip(tau, ta[0], ta[-1])
     at_tau = _interp3(tau_c, ta, xa)  # the emitter where each sample was emitted (the drawn tail's shift moves it too)
-    out = path = move(at_tau, tau_c, tt)  # written below where the other parts hold, each read before
+    path = move(at_tau, tau_c, tt)
+    # written below where the other parts hold, each read before: a copy, never the air's own array
+    # (still air returns its input, and an air may keep or freeze what it returns)
+    out = np.array(path, dtype=np.float64, copy=True)
     # the drawn part, emitted before the key
     in_drawn = (tau >= tk - Tk) & (tau < tk)
     if np.any(in_drawn):
