@@ -982,14 +982,14 @@ def advect_sequence(
 
     held = None  # the lazy window at the grid the interval starts in, at the leaves held
 
-    def lazy_fields(first: int, rows, h: float, span: float, gain: float):
+    def lazy_fields(first: int, rows, G, h: float, span: float, gain: float):
         """The lazy window's field tuples for one interval (its first grid's, and its second's
         unless the field is held) at the leaves the points' stages can reach (see field.lazy):
-        ``rows`` (M, 33) the frame's stage maps the reach is mapped by (None: the identity),
-        ``gain`` the largest stretch of a velocity into the integrator's state (:func:`_gains`)."""
+        ``rows`` (M, 33) the frame's stage maps the reach is mapped by and ``G`` (M, 3, 4) their
+        state-to-index maps (None: the identity), ``gain`` the largest stretch of a velocity into
+        the integrator's state (:func:`_gains`)."""
         nonlocal held
         p = lazy.pos[first]
-        G = None if rows is None else rows[:, :12].reshape(-1, 3, 4)
         geo = _stage_reach(reach, span, h)
         r = radius[0]
         while True:
@@ -1038,7 +1038,9 @@ def advect_sequence(
         all_maps = make_maps() if atlases is None else atlases.maps(("maps", *key), make_maps)
         a_end, b_end = plan[-1][:2]
         end_map = stage_maps(fr, tr, a0, [b_end], [-1 if b_end > a_end else 1])
-    gains = None
+    gains = all_G = None
+    if lazy is not None and n and all_maps is not None:  # the reach's state-to-index maps, contiguous
+        all_G = np.ascontiguousarray(all_maps[..., :12]).reshape(len(plan), -1, 3, 4)
     if lazy is not None and n:
 
         def make_gains():
@@ -1072,10 +1074,13 @@ def advect_sequence(
             if lazy is not None:
                 fa = fb = None
                 if n:
-                    reach_maps = None if maps is None else maps.reshape(-1, maps.shape[-1])
-                    if maps is not None and n_int == len(plan) - 1:  # and the end time's (the inside flags)
-                        reach_maps = np.concatenate([reach_maps, end_map])
-                    fa, fb = lazy_fields(first, reach_maps, h, b - a, float(gains[n_int]))
+                    reach_maps = G = None
+                    if maps is not None:
+                        reach_maps, G = maps.reshape(-1, maps.shape[-1]), all_G[n_int]
+                        if n_int == len(plan) - 1:  # and the end time's (the inside flags)
+                            reach_maps = np.concatenate([reach_maps, end_map])
+                            G = np.ascontiguousarray(reach_maps[:, :12].reshape(-1, 3, 4))
+                    fa, fb = lazy_fields(first, reach_maps, G, h, b - a, float(gains[n_int]))
                     if backward and hold < 0:
                         fa, fb = fb, fa
             elif hold >= 0:  # the grid at the interval's start, as a static field
