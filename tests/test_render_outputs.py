@@ -249,6 +249,38 @@ def test_the_fast_png_writer_writes_the_same_pixels(tmp_path):
             render_frames(clip(1), CAM, tmp_path / "bad", formats=["png"], width=W, height=H, **bad)
 
 
+@pytest.mark.parametrize("png_writer", ["fast", "oiio"])
+def test_a_frame_that_fails_half_drawn_leaves_no_pixel_to_the_next(tmp_path, monkeypatch, png_writer):
+    """The kept canvas (app.render._canvas) is cleared when a frame raises inside rasterize: the next
+    frame drawn in this thread is a fresh raster's (a --watch session goes on after a failed run)."""
+    import vdbflow.app.render as render_app
+
+    real, drawn = render_app.rasterize, []
+
+    def half_drawn(items, *a, **k):
+        real(items, *a, **k)  # its pixels in the canvas, then an error (a path skia refused)
+        raise RenderError("skia refused a path")
+
+    def kept(items, *a, **k):
+        drawn.append(items)
+        return real(items, *a, **k)
+
+    kw = dict(formats=["png"], width=W, height=H, png_writer=png_writer)
+    first, second = clip(2)
+    monkeypatch.setattr(render_app, "rasterize", half_drawn)
+    with pytest.raises(RenderError, match="skia refused"):
+        render_frames([first], CAM, tmp_path / "a", **kw)
+    monkeypatch.setattr(render_app, "rasterize", kept)
+    (p,) = render_frames([second], CAM, tmp_path / "b", **kw)["png"]
+    (items,) = drawn
+    fresh = real(items, W, H)  # into new zeros
+    write_image(tmp_path / "fresh.png", fresh, colorspace="sRGB")
+    got, want = read_image(p)[0], read_image(tmp_path / "fresh.png")[0]
+    assert want[..., 3].any()
+    np.testing.assert_array_equal(got, want)
+    assert not render_app._canvas(W, H).any()
+
+
 def test_drawn_box_holds_everything_rasterize_draws():
     import dataclasses
 

@@ -449,9 +449,9 @@ def _frame_files(
         bx, by, bw, bh = box = (0, 0, width, height) if plate is not None else drawn_box(items, width, height)
         # without a plate or a preview, the thread's canvas drawn inside the box and cleared there after
         canvas = None if plate is not None or "preview" in fm else _canvas(width, height)
-        rgba = rasterize(items, width, height, plate=plate, into=canvas, box=None if canvas is None else box)
         cleared = False
-        try:
+        try:  # opened before rasterize: a frame that fails half drawn leaves no pixel to the next
+            rgba = rasterize(items, width, height, plate=plate, into=canvas, box=None if canvas is None else box)
             if "png" in fm or "exr" in fm:
                 # the fast PNG writer clears the canvas as it reads it when nothing else reads it after
                 clear = canvas is not None and png_writer == "fast" and "exr" not in fm
