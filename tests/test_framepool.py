@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import re
 import signal
 import time
 from pathlib import Path
@@ -11,7 +12,7 @@ import pytest
 
 from vdbflow import RenderError, render_frames
 from vdbflow.app import framepool
-from vdbflow.app.framepool import FramePool
+from vdbflow.app.framepool import FramePool, FrameWorkerWarning, RemoteTraceback
 from vdbflow.app.render import _render_share
 
 from test_render_outputs import CAM, H, W, clip
@@ -31,8 +32,10 @@ def _files(folder: Path) -> dict:
 def test_a_pool_writes_the_files_of_one_process(tmp_path, pool, formats):
     kw = dict(formats=formats, width=W, height=H, png_writer="fast")
     one = render_frames(clip(5), CAM, tmp_path / "one", **kw)
-    two = render_frames(clip(5), CAM, tmp_path / "two", pool=pool, **kw)
+    counting = _Counting(pool)
+    two = render_frames(clip(5), CAM, tmp_path / "two", pool=counting, **kw)
     assert pool and pool.workers == 1
+    assert pool.pids[0] in counting.pids and len(counting.pids) == 5  # the worker drew its share
     assert {k: [Path(p).name for p in v] for k, v in one.items()} == {
         k: [Path(p).name for p in v] for k, v in two.items()
     }
@@ -40,9 +43,29 @@ def test_a_pool_writes_the_files_of_one_process(tmp_path, pool, formats):
     assert len(a) == 5 * len(formats) and a == b  # byte for byte, in frame order
 
 
-def _pid_of_share(share, pause=0.0) -> int:
-    time.sleep(pause)
+def _pid_of_share(share) -> int:
     return os.getpid()
+
+
+def _share_and_pid(share, **one):
+    return os.getpid(), _render_share(share, **one)
+
+
+class _Counting:
+    """A pool that records which process drew each share render_frames gives it."""
+
+    def __init__(self, pool):
+        self.pool, self.pids = pool, []
+        self.workers = pool.workers
+
+    def __bool__(self):
+        return bool(self.pool)
+
+    def map(self, fn, shares, kwargs):
+        assert fn is _render_share
+        got = self.pool.map(_share_and_pid, shares, kwargs)
+        self.pids += [pid for pid, _ in got]
+        return [files for _, files in got]
 
 
 def _echo(share, fail=None):
@@ -86,7 +109,12 @@ def test_a_worker_that_dies_leaves_its_frames_to_this_process(tmp_path):
         (pid,) = p.pids
         os.kill(pid, signal.SIGKILL)
         time.sleep(0.2)
-        out = render_frames(clip(4), CAM, tmp_path / "f", formats=["png"], width=W, height=H, png_writer="fast", pool=p)
+        with pytest.warns(
+            FrameWorkerWarning, match=rf"a frame worker \(pid {pid}\) died \(signal 9\); .*every frame drawn in this"
+        ):
+            out = render_frames(
+                clip(4), CAM, tmp_path / "f", formats=["png"], width=W, height=H, png_writer="fast", pool=p
+            )
         assert len(out["png"]) == 4 and all(Path(x).is_file() for x in out["png"])
         assert not p and p.workers == 0  # not used again
     render_frames(clip(4), CAM, tmp_path / "ref", formats=["png"], width=W, height=H, png_writer="fast")
@@ -115,3 +143,58 @@ def test_frames_that_pickle_large_go_one_at_a_time(tmp_path, pool, monkeypatch):
     render_frames(clip(5), CAM, tmp_path / "one", **kw)
     render_frames(clip(5), CAM, tmp_path / "two", pool=pool, **kw)
     assert _files(tmp_path / "one") == _files(tmp_path / "two")
+
+
+def _in_a_worker(share, *, bad, main, how="die"):
+    """A share's (share, pid); share ``bad`` in a worker process dies, hangs, raises a bug, or
+    raises an exception that pickles and does not unpickle."""
+    if share == bad and os.getpid() != main:
+        if how == "die":
+            os._exit(1)
+        if how == "hang":
+            time.sleep(1.0)  # stopped before it wakes
+        if how == "bug":
+            raise ValueError("a bug in the frame code")
+        if how == "unreadable":
+            raise _NeedsKeyword(what="no unpickle")
+    return share, os.getpid()
+
+
+class _NeedsKeyword(Exception):
+    def __init__(self, *, what):
+        super().__init__(what)
+
+
+@pytest.fixture
+def two():
+    with FramePool(2, timeout=0.3) as p:
+        assert len(p.map(_in_a_worker, list(range(8)), dict(bad=None, main=os.getpid()))) == 8  # started
+        yield p
+
+
+@pytest.mark.parametrize("how, why", [("die", r"died \(exit status 1\);"), ("hang", r"did not answer in 0\.\d s")])
+def test_a_worker_that_dies_or_hangs_with_shares_sent_is_dropped_and_its_shares_drawn_here(two, how, why):
+    a, b = two.pids
+    with pytest.warns(FrameWorkerWarning) as seen:
+        got = two.map(_in_a_worker, list(range(10)), dict(bad=0, main=os.getpid(), how=how))  # a had 0 and 1
+    assert [g[0] for g in got] == list(range(10))  # every share, in order
+    (w,) = seen  # one line
+    assert str(w.message).startswith(f"a frame worker (pid {a}) ") and "1 left" in str(w.message)
+    assert re.search(why, str(w.message))
+    assert got[0][1] != a and two.pids == [b]  # share 0 redrawn; the healthy worker kept
+    assert [g[0] for g in two.map(_in_a_worker, list(range(6)), dict(bad=None, main=os.getpid()))] == list(range(6))
+
+
+def test_a_worker_s_bug_is_raised_here_with_its_traceback(two):
+    with pytest.raises(ValueError, match="a bug in the frame code") as err:
+        two.map(_in_a_worker, list(range(8)), dict(bad=0, main=os.getpid(), how="bug"))
+    assert isinstance(err.value.__cause__, RemoteTraceback)
+    assert "_in_a_worker" in err.value.__cause__.tb and "a bug in the frame code" in str(err.value.__cause__)
+    assert two.workers == 2  # a frame's error is no worker's fault
+
+
+def test_an_answer_that_does_not_unpickle_drops_the_worker_and_is_drawn_here(two):
+    a, b = two.pids
+    with pytest.warns(FrameWorkerWarning, match=rf"pid {a}\) sent an answer that cannot be read"):
+        got = two.map(_in_a_worker, list(range(8)), dict(bad=0, main=os.getpid(), how="unreadable"))
+    assert [g[0] for g in got] == list(range(8)) and two.pids == [b]  # drawn here (it raises only there)

@@ -6,9 +6,10 @@ first run advects, and are kept for every later run.  :func:`vdbflow.app.render.
 (``pool=``) hands them runs of a few frames and draws runs itself, who is free taking the next:
 the same functions on the same inputs, so the same files.  By default there is one worker fewer
 than the cores this process may run on, at most 3 (none on one core; ``VDBFLOW_FRAME_WORKERS=N``
-sets N).  A worker that dies leaves its frames to this process, which then draws every frame itself;
-an error in a frame (a :class:`~vdbflow.VdbflowError`) is raised here as it would be in one process.
-The workers ignore Ctrl-C (this process stops them).
+sets N).  A worker that dies or does not answer in time (``VDBFLOW_FRAME_TIMEOUT``) is dropped with
+one warning line and its frames are drawn here, the other workers kept; an error in a frame is
+raised here as it would be in one process (a worker's with its traceback).  The workers ignore
+Ctrl-C (this process stops them).
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ import pickle
 
 from ..core.errors import RenderError
 
-__all__ = ["FramePool", "ENV", "default_workers"]
+__all__ = ["FramePool", "FrameWorkerWarning", "RemoteTraceback", "ENV", "TIMEOUT_ENV", "default_workers"]
 
 #: ``VDBFLOW_FRAME_WORKERS=N``: the number of worker processes (0: none)
 ENV = "VDBFLOW_FRAME_WORKERS"
@@ -60,13 +61,19 @@ def _warm() -> int:
 
 
 def _serve(conn) -> None:
-    """A worker: ``(fn, share, kwargs)`` from the pipe, ``("ok", fn(share, **kwargs))`` or
-    ``("error", exception)`` back, until None or the pipe's end."""
+    """A worker: ``(fn, share, kwargs)`` from the pipe, ``("ok", fn(share, **kwargs), None)`` or
+    ``("error", exception, its traceback's text)`` back, until None or the pipe's end."""
+    import traceback
+
     _init()
     try:
         _warm()
     except Exception:  # pragma: no cover  (a job then says what is missing)
         pass
+    try:
+        conn.send(("ready", None, None))  # the deadline of its answers starts now
+    except (EOFError, OSError):
+        return
     while True:
         try:
             job = conn.recv()
@@ -76,15 +83,38 @@ def _serve(conn) -> None:
             return
         fn, share, kwargs = job
         try:
-            out = ("ok", fn(share, **kwargs))
+            out = ("ok", fn(share, **kwargs), None)
         except Exception as exc:
-            out = ("error", exc)
+            out = ("error", exc, traceback.format_exc())
         try:
             conn.send(out)
         except (pickle.PicklingError, TypeError, AttributeError):  # an exception that does not pickle
-            conn.send(("error", RenderError(f"a frame worker failed: {out[1]!r}")))
+            conn.send(("error", RenderError(f"a frame worker failed: {out[1]!r}"), out[2]))
         except (EOFError, OSError):
             return
+
+
+class FrameWorkerWarning(UserWarning):
+    """A frame worker was dropped (it died, or did not answer in time): its frames are drawn here."""
+
+
+class RemoteTraceback(Exception):
+    """A worker's traceback, the ``__cause__`` of the exception it raised (as ``concurrent.futures``)."""
+
+    def __init__(self, tb: str):
+        super().__init__(tb)
+        self.tb = tb
+
+    def __str__(self) -> str:
+        return f'\n"""\n{self.tb}"""'
+
+
+#: ``VDBFLOW_FRAME_TIMEOUT=S``: seconds a worker may take over a share beyond ten times the slowest
+#: share this process drew (then it is dropped, its frames drawn here)
+TIMEOUT_ENV = "VDBFLOW_FRAME_TIMEOUT"
+TIMEOUT = 30.0
+#: seconds more a worker has for its answers before it said it is ready (its start: imports, kernels)
+STARTUP = 120.0
 
 
 class FramePool:
@@ -98,10 +128,22 @@ class FramePool:
     workers : int or None
         How many (None: :func:`default_workers`); 0 makes an empty pool (false), which
         ``render_frames`` does not use.
+    timeout : float or None
+        Seconds a worker may take over a share (None: ``VDBFLOW_FRAME_TIMEOUT``, else 30) beyond ten
+        times the slowest share this process has drawn; a worker that takes longer is stopped and
+        its shares drawn here.
     """
 
-    def __init__(self, workers: int | None = None):
+    def __init__(self, workers: int | None = None, *, timeout: float | None = None):
         n = default_workers() if workers is None else max(0, int(workers))
+        if timeout is None:
+            try:
+                timeout = float(os.environ.get(TIMEOUT_ENV, "") or TIMEOUT)
+            except ValueError:
+                timeout = TIMEOUT
+        self.timeout = float(timeout)
+        self._slowest = 0.0  # seconds, the slowest share drawn here
+        self._ready: set = set()  # the workers that have started (their "ready" read)
         self._conns: list = []
         self._procs: list = []
         if n:
@@ -135,69 +177,115 @@ class FramePool:
         at once and has the next while this one reads its answer), this process takes them from the
         back and between two of its own passes the workers their next; who is done first does more
         (a worker slowed by the machine's load takes fewer).  ``fn`` (a module's function) and the
-        shares must pickle.  A worker that dies leaves its shares to this process (and the pool is
-        closed); the first error of any share is raised once every worker has answered."""
+        shares must pickle.  A worker that dies, does not answer in time or sends an answer that
+        cannot be read is dropped from the pool with one warning (:class:`FrameWorkerWarning`), and
+        its shares are drawn here; the first error of any share is raised once every worker has
+        answered, a worker's with its traceback as ``__cause__``."""
+        import time
         from collections import deque
 
         out: list = [None] * len(shares)
         todo = deque(range(len(shares)))
         sent: dict = {conn: deque() for conn in self._conns}
+        since: dict = {}  # when each worker started on the share it answers next
         errors: list = []
-        broken = stop = False
+        stop = False
 
         def give(conn) -> None:
-            nonlocal broken
-            if not todo or broken or stop:
+            if not todo or stop or conn not in sent:
                 return
             i = todo.popleft()
             try:
                 conn.send((fn, shares[i], kwargs))
-            except (OSError, EOFError, ValueError):  # it died since the last run
+            except (OSError, EOFError, ValueError):  # it died since the last answer
                 todo.appendleft(i)
-                broken = True
+                self._drop(conn, sent, todo, "died")
                 return
+            if not sent[conn]:
+                since[conn] = time.monotonic()
             sent[conn].append(i)
 
         def take(conn, *, wait: bool) -> None:
-            nonlocal broken
-            while sent[conn] and not broken and (wait or conn.poll()):
-                try:
-                    kind, value = conn.recv()
-                except (OSError, EOFError):
-                    broken = True
+            while conn in sent and sent[conn]:
+                allowed = self.timeout + 10.0 * self._slowest
+                left = since[conn] + allowed + (0.0 if conn in self._ready else STARTUP) - time.monotonic()
+                if not conn.poll(max(0.0, left) if wait else 0.0):
+                    if left <= 0.0:
+                        self._drop(conn, sent, todo, f"did not answer in {allowed:.1f} s")
                     return
+                try:
+                    kind, value, tb = conn.recv()
+                except (OSError, EOFError):
+                    self._drop(conn, sent, todo, "died")
+                    return
+                except Exception as exc:  # an answer that does not unpickle: drawn here, where it raises
+                    self._drop(conn, sent, todo, f"sent an answer that cannot be read ({exc!r})")
+                    return
+                since[conn] = time.monotonic()
+                if kind == "ready":
+                    self._ready.add(conn)
+                    continue
                 i = sent[conn].popleft()
                 if kind == "error":
+                    if tb:
+                        value.__cause__ = RemoteTraceback(tb)
                     errors.append(value)
                 else:
                     out[i] = value
                 give(conn)
                 wait = False
 
-        for conn in self._conns:
+        def here(i: int) -> None:
+            t = time.monotonic()
+            out[i] = fn(shares[i], **kwargs)
+            self._slowest = max(self._slowest, time.monotonic() - t)
+
+        for conn in list(sent):
             give(conn)
             give(conn)
         try:
             while todo:
-                for conn in self._conns:
+                for conn in list(sent):
                     take(conn, wait=False)
                 if todo:
-                    i = todo.pop()
-                    out[i] = fn(shares[i], **kwargs)
+                    here(todo.pop())
         finally:
             stop = True
-            for conn in self._conns:  # every answer read, so that the next run's are its own
-                while sent[conn] and not broken:
+            for conn in list(sent):  # every answer read, so that the next run's are its own
+                while sent.get(conn):
                     take(conn, wait=True)
-            if broken:  # no pool from now on (and no answer of this run left in a pipe)
-                self.close(wait=False)
-        if broken:  # what was sent to a worker and not answered is drawn here
-            for q in sent.values():
-                for i in q:
-                    out[i] = fn(shares[i], **kwargs)
+        while todo:  # what a dropped worker had and did not answer
+            here(todo.pop())
         if errors:
             raise errors[0]
         return out
+
+    def _drop(self, conn, sent: dict, todo, why: str) -> None:
+        """Stop the worker of ``conn`` (``why``: what it did), warn once, give its shares back to ``todo``."""
+        import warnings
+
+        k = self._conns.index(conn)
+        proc = self._procs[k]
+        del self._conns[k], self._procs[k]
+        todo.extend(sent.pop(conn))
+        self._ready.discard(conn)
+        conn.close()
+        if proc.is_alive():
+            proc.terminate()
+            proc.join(timeout=1.0)
+            if proc.is_alive():  # pragma: no cover  (SIGTERM ignored in a native call)
+                proc.kill()
+        proc.join(timeout=1.0)
+        code = proc.exitcode
+        how = ""
+        if why == "died" and code:
+            how = f" (signal {-code})" if code < 0 else f" (exit status {code})"
+        left = f"{len(self._conns)} left" if self._conns else "every frame drawn in this process from now on"
+        warnings.warn(
+            f"a frame worker (pid {proc.pid}) {why}{how}; its frames drawn here, {left}",
+            FrameWorkerWarning,
+            stacklevel=3,
+        )
 
     def close(self, *, wait: bool = True) -> None:
         """Stop the workers."""
