@@ -3,6 +3,7 @@ and the caller's setting comes back afterwards."""
 
 from __future__ import annotations
 
+import os
 import numpy as np
 import pytest
 from threadpoolctl import threadpool_info, threadpool_limits
@@ -16,20 +17,35 @@ def _blas_threads() -> list[int]:
     return [i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"]
 
 
+def _cores() -> int:
+    """The cores this process may run on: OpenBLAS caps its threads at them (1 on a 1-core runner)."""
+    return len(os.sched_getaffinity(0))
+
+
+def _given_back(caller: dict) -> None:
+    """Each BLAS library has the caller's threads again (one loaded since, scipy's: as many as it
+    starts with, two where the cores allow)."""
+    now = {i["filepath"]: i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"}
+    assert {p: n for p, n in now.items() if p in caller} == caller
+    assert _cores() < 2 or set(now.values()) == {2}
+
+
 @pytest.fixture
 def two_blas_threads():
-    """The caller's own setting: two BLAS threads (numpy's wheels bring OpenBLAS)."""
+    """The caller's own setting: two BLAS threads (numpy's wheels bring OpenBLAS), as many as the
+    cores allow; each library's threads under it (filepath -> threads)."""
     assert _blas_threads(), "numpy has no BLAS library threadpoolctl can see"
     with threadpool_limits(limits=2, user_api="blas"):
-        assert set(_blas_threads()) == {2}
-        yield
-        assert set(_blas_threads()) == {2}  # given back after the call
+        caller = {i["filepath"]: i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"}
+        assert set(caller.values()) == {2} or _cores() < 2
+        yield caller
+        _given_back(caller)  # after the call
 
 
 def test_the_limit_holds_inside_and_is_given_back(two_blas_threads):
     with one_blas_thread():
         assert set(_blas_threads()) == {1}
-    assert set(_blas_threads()) == {2}
+    _given_back(two_blas_threads)
 
 
 def test_advection_runs_with_one_blas_thread(two_blas_threads):
@@ -116,6 +132,7 @@ with limit:
         got[how] = eval(out.stdout.strip().splitlines()[-1])
     scipys = [p for p, _ in got["control"] if "scipy" in p]
     assert len(got["control"]) >= 2 and scipys  # numpy's OpenBLAS and scipy's own
-    assert dict(got["control"])[scipys[0]] == 2  # loaded inside the limit: not limited by it
+    if _cores() >= 2:  # OpenBLAS caps its threads at the cores it sees: 1 on 1 core
+        assert dict(got["control"])[scipys[0]] == 2  # loaded inside the limit: not limited by it
     assert [p for p, _ in got["vdbflow"]] == [p for p, _ in got["control"]]
     assert {n for _, n in got["vdbflow"]} == {1}
