@@ -226,6 +226,9 @@ def test_refit_group_checks_and_records_its_settings():
     assert Refit("control", 1, 0, 0, False).settings()["sample_spacing_px"] == 1.0
     with pytest.raises(dataclasses.FrozenInstanceError):
         r.smoothing = 1.0
+    with pytest.raises(TypeError):  # the defaults are one read-only mapping (the parser's, Refit's, refit_stroke's)
+        DEFAULTS["smoothing"] = 1.0
+    assert DEFAULTS["smoothing"] == 0.5 and dict(sorted(DEFAULTS.items()))["smoothing"] == 0.5
     for bad, match in (
         (dict(samples="every"), "samples must be 'dense' or 'control'"),
         (dict(sample_spacing_px=0), "sample_spacing_px must be a number > 0"),
