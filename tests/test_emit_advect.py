@@ -529,3 +529,45 @@ def test_two_keys_each_the_drawing_at_its_key_and_the_path_between(cache, tmp_pa
         advect_keyframe(cache, plain, CAM, key_b=kb)
     with pytest.raises(StrokeError, match="single key"):
         advect_keyframe(cache, ka, CAM, key_b=kb, emit="auto")
+
+
+def test_the_camera_stack_is_made_once_per_camera_and_times():
+    """The emitted strokes' camera stack (app.emitting._cameras_at) is kept per camera, weakly: the same
+    stack for the same camera and times, a new one for other times, the entry gone with the camera;
+    a caller's camera that cannot be held weakly gets a stack made each call."""
+    import gc
+    import weakref
+
+    from vdbflow.app.emitting import _CAMERA_STACKS, _cameras_at
+    from vdbflow.core.camera import CameraStack
+
+    t = np.linspace(0, 14 / FPS, 15)
+    cams = []
+    for x in t:  # a camera moving along x
+        m = CAM.camera_to_world.copy()
+        m[0, 3] = 6.0 * (x - KEY_T)
+        cams.append(CAM.replace(camera_to_world=m))
+    track = CameraTrack(t, tuple(cams))
+    a = _cameras_at(track, t)
+    assert _cameras_at(track, t) is a
+    assert np.array_equal(a.world_to_camera, CameraStack.at(track, t).world_to_camera)
+    b = _cameras_at(track, t[1:])  # other times: a new stack, kept in their place
+    assert b is not a and len(b) == len(t) - 1 and _cameras_at(track, t[1:]) is b
+    assert np.array_equal(b.world_to_camera, a.world_to_camera[1:])
+    n, held = len(_CAMERA_STACKS), weakref.ref(track)
+    del track, cams
+    gc.collect()
+    assert held() is None and len(_CAMERA_STACKS) == n - 1  # the entry does not keep its camera
+
+    class Slotted:  # a duck-typed camera without __weakref__
+        __slots__ = ("cam",)
+
+        def __init__(self, cam):
+            self.cam = cam
+
+        def at(self, time):
+            return self.cam
+
+    s = Slotted(CAM)
+    x, y = _cameras_at(s, t), _cameras_at(s, t)
+    assert x is not y and len(x) == len(t) and np.array_equal(x.world_to_camera, y.world_to_camera)

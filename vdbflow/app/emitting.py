@@ -721,7 +721,10 @@ def _cameras_at(camera, times):
     key = t.tobytes()
     try:
         got = _CAMERA_STACKS.get(camera)
-    except TypeError:  # a camera that cannot be held weakly: made each time
+    except TypeError:
+        # a camera that cannot be held weakly, made each call: none of vdbflow's (Camera and
+        # CameraTrack are weak-referenceable; none in the emit tests or the demos comes here), a
+        # caller's duck-typed one (an ``at`` and ``times`` without ``__weakref__``: ``__slots__``)
         return CameraStack.at(camera, t)
     if got is not None and got[0] == key:
         return got[1]
