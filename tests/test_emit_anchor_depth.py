@@ -290,6 +290,7 @@ def test_a_key_drawn_on_the_emitter_is_bit_for_bit_that_of_its_own_ray(result, c
 def test_anchor_candidates_carry_their_points_and_candidate_points_gathers_them():
     # a ray through two cubes, one behind the other: the lifted anchor on the front one, a candidate in the
     # middle of each, more on rays beside the drawn end; their world points are computed once, with them
+    # (each ring candidate's as one row: to rounding what one batch of them all gives, an ulp or so)
     from vdbflow.app.emitting import anchor_candidates, candidate_points
     from vdbflow.core.camera import Camera
     from vdbflow.core.grid import SparseGrid
@@ -309,7 +310,7 @@ def test_anchor_candidates_carry_their_points_and_candidate_points_gathers_them(
     assert c[1] is None and len(c[0]) > 3 and c[0].ring.any() and not c[0].ring[:3].any()
     np.testing.assert_allclose(c[0].depths[:3], [8.25, 10.0, 16.0])  # the front surface, the cubes' middles
     want = cam.pixel_to_world(c[0].pixels, c[0].depths, 100, 100)
-    np.testing.assert_allclose(c[0].points, want, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(c[0].points, want, rtol=0, atol=1e-14)  # to rounding (the points are ~10)
     got = candidate_points(c)
     assert np.array_equal(got, np.concatenate([c[0].points[1:], c[2].points[1:]]))
     assert candidate_points([None]).shape == (0, 3)
