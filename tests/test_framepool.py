@@ -198,3 +198,16 @@ def test_an_answer_that_does_not_unpickle_drops_the_worker_and_is_drawn_here(two
     with pytest.warns(FrameWorkerWarning, match=rf"pid {a}\) sent an answer that cannot be read"):
         got = two.map(_in_a_worker, list(range(8)), dict(bad=0, main=os.getpid(), how="unreadable"))
     assert [g[0] for g in got] == list(range(8)) and two.pids == [b]  # drawn here (it raises only there)
+
+
+def _blas_threads(share) -> tuple:
+    from threadpoolctl import threadpool_info
+
+    return os.getpid(), {i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"}
+
+
+def test_a_worker_s_blas_runs_on_one_thread(pool):
+    """As render_frames in this process (core.threads.one_blas_thread): OpenBLAS's idle threads spin."""
+    got = pool.map(_blas_threads, list(range(6)), {})
+    theirs = [t for pid, t in got if pid in pool.pids]
+    assert theirs and all(t == {1} for t in theirs)

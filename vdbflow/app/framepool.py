@@ -63,13 +63,21 @@ def _warm() -> int:
 def _serve(conn) -> None:
     """A worker: ``(fn, share, kwargs)`` from the pipe, ``("ok", fn(share, **kwargs), None)`` or
     ``("error", exception, its traceback's text)`` back, until None or the pipe's end."""
-    import traceback
+    from ..core.threads import one_blas_thread
 
     _init()
-    try:
-        _warm()
-    except Exception:  # pragma: no cover  (a job then says what is missing)
-        pass
+    with one_blas_thread():  # as render_frames here: OpenBLAS's idle threads spin (core.threads)
+        try:
+            _warm()
+        except Exception:  # pragma: no cover  (a job then says what is missing)
+            pass
+        _answer(conn)
+
+
+def _answer(conn) -> None:
+    """:func:`_serve`'s loop, once the worker is ready."""
+    import traceback
+
     try:
         conn.send(("ready", None, None))  # the deadline of its answers starts now
     except (EOFError, OSError):
