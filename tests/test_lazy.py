@@ -418,3 +418,45 @@ def test_the_reach_is_found_among_the_held_leaves_as_it_is_listed(rng, with_maps
         keys, ok = lazy.reach(np.delete(held, np.searchsorted(held, need[len(need) // 2])), xyz, maps, r)
         assert not ok and np.array_equal(keys, need)  # a leaf short: the reach listed, to grow by
         assert not lazy.reach(np.zeros(0, np.int64), xyz, maps, r)[1]
+
+
+def test_a_staggered_sample_faster_than_its_voxels_stays_in_the_reach_bit_for_bit(tmp_path, monkeypatch):
+    """A staggered sample blends each component with its own weights, so its norm can pass the
+    largest voxel's (by up to sqrt(3)): three columns of voxels along k, (s, 0, 0) at (4, 3, k),
+    (0, s, 0) at (3, 4, k) and (0, 0, s) at (3, 3, k), sampled "active" at (3.5, 3.5, k), give
+    (s, s, s / 3), 1.453 s, and a rotated transform turns that velocity into index k: the points run
+    along k 1.45 times as far as the voxels' speed allows, 70 voxels an interval."""
+    monkeypatch.setattr(lazy, "GROW", 0)  # no leaves held beyond the reach: its edge is the test's
+    vs, n = 0.5, 4  # (the line the points run on is unstable: a few intervals)
+    v = np.array([1.0, 1.0, 1.0 / 3.0])
+    s = 70 * vs * FPS / np.linalg.norm(v)
+    c3 = v / np.linalg.norm(v)
+    c1 = np.array([1.0, -1.0, 0.0]) / np.sqrt(2.0)
+    m = np.eye(4)
+    m[:3, :3] = vs * np.stack([c1, np.cross(c3, c1), c3], axis=1)  # index k along the sample
+    tr = Transform.affine(m)
+    ks = np.arange(-16, 440)
+    ijk = np.concatenate(
+        [np.stack([np.full_like(ks, i), np.full_like(ks, j), ks], 1) for i, j in ((4, 3), (3, 4), (3, 3))]
+    )
+    vals = np.zeros((len(ijk), 3), np.float32)
+    for c in range(3):
+        vals[c * len(ks) : (c + 1) * len(ks), c] = s
+    grids = [SparseGrid.from_coords(ijk, vals, transform=tr, name="vel", grid_class="staggered") for _ in range(n)]
+    times = np.arange(n) / FPS
+    whole = MotionSequence.from_grids(grids, times)
+    w = HistoryWriter(tmp_path, "f" * 32)
+    for g in grids:
+        w.add(g)
+    w.commit({"times": list(times), "offsets": [[0, 0, 0]] * n, "split": False, "staggered": True})
+    w.close()
+    indexed = dataclasses.replace(whole, history=open_history(tmp_path, "f" * 32))
+    win = HistoryWindow(max_age=2)
+    assert whole.staggered and lazy.applies(indexed, win, None, "frame")
+    pts = tr.index_to_world(np.array([[3.5, 3.5, 0.0], [3.5, 3.5, 20.0]]))
+    kw = dict(window=win, order=4, method="active", progress=False)
+    ref = advect_sequence(whole, pts, times[0], times[-1], **kw)
+    got = advect_sequence(indexed, pts, times[0], times[-1], **kw)
+    run = tr.world_to_index(ref.xyz_ws[-1])[:, 2] - tr.world_to_index(pts)[:, 2]
+    assert ref.inside.all() and np.all(run > 1.45 * s * (times[-1] - times[0]) / vs)  # faster than the voxels
+    _same(ref, got)

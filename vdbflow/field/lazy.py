@@ -10,8 +10,9 @@ set of leaves is then the merge of the grids restricted to those leaves, bit for
 interval merges only the leaves its points' RK stages can reach:
 
 * the reach is bounded from the velocities of the leaves held (a convex blend of their voxels
-  bounds every sample; a stage's position is within ``|h| max_i sum_j |a_ij|`` of its step's, a
-  step's within ``|h| sum_i |b_i|`` of the last) and mapped to index space by each stage's frame
+  bounds every sample, a staggered grid's component by component, so within sqrt(3) of the largest
+  voxel: the bound is stretched by that; a stage's position is within ``|h| max_i sum_j |a_ij|``
+  of its step's, a step's within ``|h| sum_i |b_i|`` of the last) and mapped to index space by each stage's frame
   map; the leaves of the sampler's stencil around it are gathered, and gathered again with the
   velocities of the larger set until the reach stays inside it;
 * leaves join the held set with their history merged from the index (the last ``max_age + 1``

@@ -990,7 +990,7 @@ def advect_sequence(
         the integrator's state (:func:`_gains`)."""
         nonlocal held
         p = lazy.pos[first]
-        geo = _stage_reach(reach, span, h)
+        geo = _stage_reach(reach, span, h) * stretch
         r = radius[0]
         while True:
             kept = None if atlases is None else atlases.atlas_reached((chain, first), xyz_is, rows, r)
@@ -1026,6 +1026,9 @@ def advect_sequence(
 
     radius = [0.0]
     reach = _stage_terms(TABLEAUX[order])
+    # a staggered sample blends each component with its own weights: its norm is within sqrt(3) of
+    # the largest voxel's (a collocated one's within the voxel's)
+    stretch = np.sqrt(3.0) if seq.staggered else 1.0
     # the frame's stage maps of every interval, and of the end time (the inside flags), made at once
     all_maps = end_map = None
     key = (a0, a1, sps, order, len(plan))  # the plan's (the sequence's times are the memo's)
