@@ -11,6 +11,13 @@ by ``vdbflow demo --quick`` in ``--work``), each round renders its PNG frames th
 ``--watch`` starts them before its first run).  Prints each way's median wall and CPU seconds (this
 process and the pool's workers), their ratios to the first way's, whether the three give the same
 pixels, and the load average (a shared machine's wall times are its load's too).
+
+Then the PNG writers alone, on the same frames' rasters (drawn once, whole frames given, this
+process's CPU per frame, interleaved rounds): ``vdbflow.io.png`` with ISA-L, the same with zlib's
+level 1 (its fallback), OpenImageIO's ``write_image(png_level=1)`` and Pillow's
+``save(compress_level=1)`` after the same straightening in numpy, and alone on the straight 8-bit
+pixels (its lower bound; imageio writes PNG through Pillow),
+each with its files' mean size: the measurement docs/rendering.md cites for hand-writing the encoder.
 """
 
 from __future__ import annotations
@@ -82,7 +89,63 @@ def main(argv=None) -> int:
         for i in (1, 2)
     )
     print(f"the same pixels all three ways: {same}; load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
+    _writers(res, work / "writers", a.rounds)
     return 0
+
+
+def _straight_u8(rgba: np.ndarray) -> np.ndarray:
+    """Premultiplied float RGBA -> straight 8-bit, as vdbflow.io.png converts (for Pillow)."""
+    a = rgba[..., 3:]
+    rgb = np.divide(rgba[..., :3], a, out=rgba[..., :3].copy(), where=a > 0)
+    px = np.concatenate([rgb, a], axis=-1) * np.float32(255.0)
+    return np.clip(np.floor(px.astype(np.float64) + 0.5), 0, 255).astype(np.uint8)
+
+
+def _writers(res, out: pathlib.Path, rounds: int) -> None:
+    import zlib
+
+    from PIL import Image
+
+    from vdbflow.adapters.oiio import write_image
+    from vdbflow.draw.render import display_list, rasterize
+    from vdbflow.io import png
+
+    out.mkdir(parents=True, exist_ok=True)
+    w, h = int(round(res.image_size[0])), int(round(res.image_size[1]))
+    rasters = [rasterize(display_list(s, res.camera.at(t), w, h), w, h) for _, t, s in res.frame_list()]
+    straight = {id(x): _straight_u8(x) for x in rasters}
+    isal = png._compressor()
+
+    def fast(p, rgba, compress):
+        png._COMPRESS[:] = [compress]
+        png.write_png_frame(p, rgba, (0, 0, w, h))
+
+    ways = {
+        "io.png, ISA-L level 1": lambda p, x: fast(p, x, isal),
+        "io.png, zlib level 1 (the fallback)": lambda p, x: fast(p, x, lambda d: zlib.compress(d, 1)),
+        "OpenImageIO write_image, level 1": lambda p, x: write_image(p, x, colorspace="sRGB", png_level=1),
+        "Pillow save(compress_level=1), straightened in numpy": lambda p, x: Image.fromarray(
+            _straight_u8(x), "RGBA"
+        ).save(p, compress_level=1),
+        "Pillow save(compress_level=1) alone (given straight 8-bit)": lambda p, x: Image.fromarray(
+            straight[id(x)], "RGBA"
+        ).save(p, compress_level=1),
+    }
+    times: dict = {k: [] for k in ways}
+    for r in range(rounds + 1):  # the first round warms (imports, kernels)
+        for k, (name, write) in enumerate(ways.items()):
+            c = time.process_time()
+            for i, x in enumerate(rasters):
+                write(out / f"w{k}.{i:04d}.png", x)
+            if r:
+                times[name].append((time.process_time() - c) / len(rasters))
+    png._COMPRESS[:] = [isal]
+    base = np.median(times[next(iter(ways))])
+    for k, (name, rows) in enumerate(times.items()):
+        kb = np.mean([f.stat().st_size for f in out.glob(f"w{k}.*.png")]) / 1e3
+        ms = 1e3 * np.median(rows)
+        print(f"{name}: {ms:.2f} ms CPU a {w}x{h} frame ({ms / 1e3 / base:.1f}x), {kb:.1f} kB")
+    print(f"load average {os.getloadavg()[0]:.1f}")
 
 
 if __name__ == "__main__":

@@ -5,10 +5,15 @@ This module owns :func:`write_png_frame`, the fast writer of ``vdbflow advect --
 :func:`vdbflow.adapters.oiio.write_image`'s PNG of the same frame, value for value (straight alpha:
 colour / alpha where alpha > 0, then ``floor(255 x + 0.5)`` with ``255 x`` in float32, clamped), and
 its file is a valid PNG of the whole frame (8-bit RGBA, the ``sRGB`` chunk with libpng's ``gAMA`` and
-``cHRM`` beside it and the ``oiio:ColorSpace`` text OpenImageIO writes); only the compressed bytes
-differ.  The scanlines are unfiltered (a frame of strokes is mostly empty rows, which compress best
-so) and compressed by ISA-L (``isal``: its level 1 is about 8x faster than zlib's level 1 on a demo
-frame, for files of about the same size), or by zlib's level 1 where ``isal`` is missing.
+``cHRM`` beside it and the ``oiio:ColorSpace`` text OpenImageIO writes).  OpenImageIO's file also has
+an empty ``eXIf`` chunk and an ``oFFs(0, 0)`` chunk, which this one leaves out; the rest differs in
+the compressed bytes only, and Pillow and OpenImageIO read both back alike (tests/test_png.py).
+The scanlines are unfiltered (a frame of strokes is mostly empty rows, which compress best so) and
+compressed by ISA-L (``isal``, a hard dependency: its level 1 is about 8x faster than zlib's level 1
+on a demo frame, for files of about the same size).  zlib's level 1 is a guard for an environment
+without ``isal`` (a frame about 3.6x slower to write).  Hand-written because no maintained PNG writer
+lets its deflate be ISA-L's: ``benchmarks/bench_watch_frames.py`` measures it against OpenImageIO and
+Pillow (docs/rendering.md).
 """
 
 from __future__ import annotations
@@ -106,7 +111,7 @@ def scanlines(part: np.ndarray, window: tuple[int, int, int, int], *, out=None, 
 def _compressor():
     try:
         from isal import isal_zlib
-    except ImportError:  # the same stream format, slower
+    except ImportError:  # a guard (isal is a dependency): the same stream format, about 8x slower to compress
         return lambda data: zlib.compress(data, 1)
     return lambda data: isal_zlib.compress(data, 1)
 
