@@ -160,7 +160,7 @@ def write_image(
     png_level : int or None
         For a PNG: zlib's compression level, 0-9 (None: libpng's default, 6).  The pixels are the
         same at every level; 1 writes a frame of strokes in about half the time, in a file about
-        3x larger (``vdbflow advect --watch``'s frames).
+        3x larger.
     """
     oiio = _oiio()
     p = os.fspath(path)
