@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import sys
 
 import numpy as np
@@ -100,3 +101,23 @@ def test_clear_zeroes_the_part_as_it_is_read(tmp_path):
     assert want.any() and not canvas.any() and not np.signbit(canvas).any()  # every bit zero, -0.0 too
     with pytest.raises(RenderError, match="clear=True needs the part as writable float32"):
         png.write_png_frame(tmp_path / "bad.png", want.astype(np.float64), (5, 3, 40, 30), clear=True)
+
+
+def test_a_frame_is_written_under_a_hidden_name_with_the_umask_s_mode(tmp_path, monkeypatch):
+    renamed = []
+    real = os.replace
+
+    def spy(a, b):
+        renamed.append((os.path.basename(a), os.path.basename(b)))
+        real(a, b)
+
+    monkeypatch.setattr(os, "replace", spy)
+    old = os.umask(0o027)
+    try:
+        png.write_png_frame(tmp_path / "strokes.0001.png", np.ones((2, 2, 4), np.float32), (0, 0, 4, 4))
+    finally:
+        os.umask(old)
+    ((tmp, final),) = renamed
+    assert final == "strokes.0001.png" and tmp.startswith(".strokes.0001.png.") and tmp.endswith(".tmp")
+    assert [p.name for p in tmp_path.iterdir()] == ["strokes.0001.png"]
+    assert (tmp_path / "strokes.0001.png").stat().st_mode & 0o777 == 0o640

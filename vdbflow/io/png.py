@@ -144,8 +144,8 @@ def png_chunks(path) -> list[tuple[bytes, bytes]]:
 def write_png_frame(path, part: np.ndarray, window: tuple[int, int, int, int], *, clear: bool = False) -> None:
     """Write a frame of premultiplied RGBA as an 8-bit sRGB PNG, straight alpha (see the module
     docstring): ``part`` at ``window = (x, y, width, height)`` of a frame that is zero elsewhere
-    (:func:`scanlines`; ``clear``: ``part`` set to zero as it is read).  Written to a temporary name
-    beside ``path`` and renamed."""
+    (:func:`scanlines`; ``clear``: ``part`` set to zero as it is read).  Written to a hidden temporary
+    name beside ``path`` (``.NAME.PID.TID.tmp``) and renamed."""
     p = str(path)
     width, height = int(window[2]), int(window[3])
     if width < 1 or height < 1:
@@ -167,9 +167,12 @@ def write_png_frame(path, part: np.ndarray, window: tuple[int, int, int, int], *
         rows[y : y + h, 1 + 4 * x : 1 + 4 * (x + w)] = 0
     ihdr = struct.pack(">IIBBBBB", width, height, 8, 6, 0, 0, 0)  # 8 bits, RGBA, deflate, no filter, no interlace
     body = [_SIGNATURE, _chunk(b"IHDR", ihdr), *_SRGB_CHUNKS, _chunk(b"IDAT", data), _chunk(b"IEND", b"")]
-    # a temporary name beside it (this process's), renamed over it: the file whole or not at all
-    root, ext = os.path.splitext(p)
-    tmp = f"{root}.tmp{os.getpid()}.{threading.get_ident()}{ext}"
+    # a hidden temporary name beside it (this process's and thread's, not *.png: a viewer or a glob
+    # never picks up a half file), renamed over it: the file whole or not at all.  open() gives it the
+    # umask's mode; core.files.replacing (mkstemp, the umask read from /proc, a chmod) cost 0.24 ms
+    # CPU a 30 kB file against 0.09 ms so, a tenth of this writer's time a frame
+    head, name = os.path.split(p)
+    tmp = os.path.join(head, f".{name}.{os.getpid()}.{threading.get_ident()}.tmp")
     try:
         with open(tmp, "wb") as f:
             f.write(b"".join(body))
