@@ -211,3 +211,24 @@ def test_a_worker_s_blas_runs_on_one_thread(pool):
     got = pool.map(_blas_threads, list(range(6)), {})
     theirs = [t for pid, t in got if pid in pool.pids]
     assert theirs and all(t == {1} for t in theirs)
+
+
+def test_the_warm_up_loads_the_png_kernel_a_frame_uses(tmp_path, monkeypatch):
+    """framepool.warm compiles (or loads) io.png's kernel for the argument types of a real frame's
+    part: a slice of the kept canvas (numba's layout 'A'), not a C-contiguous array."""
+    import numba
+
+    from vdbflow.io import png
+
+    real, seen = png._fill, {"warm": set(), "frame": set()}
+    key = ["warm"]
+
+    def spy(*args):
+        seen[key[0]].add(tuple(str(numba.typeof(a)) for a in args))
+        return real(*args)
+
+    monkeypatch.setattr(png, "_fill", spy)
+    framepool.warm()
+    key[0] = "frame"
+    render_frames(clip(1), CAM, tmp_path, formats=["png"], width=W, height=H, png_writer="fast")
+    assert seen["frame"] and seen["warm"] == seen["frame"]

@@ -89,7 +89,8 @@ if [ "$WARM_KERNELS" = 1 ]; then
   if [ "$(cat "$wstamp" 2>/dev/null)" != "$wkey" ]; then
     say "compiling vdbflow's numba kernels (once; about a minute on a first set-up)"
     wdir=$(mktemp -d)
-    if "$VENV/bin/vdbflow" demo --quick --out "$wdir/demo" -q; then
+    if "$VENV/bin/vdbflow" demo --quick --out "$wdir/demo" -q \
+       && "$VENV/bin/python" -c 'from vdbflow.app.framepool import warm; warm()'; then  # --watch's PNG writer
       echo "$wkey" > "$wstamp"
     else
       say "warning: compiling the kernels failed; they compile on first use instead"

@@ -19,7 +19,7 @@ import pickle
 
 from ..core.errors import RenderError
 
-__all__ = ["FramePool", "FrameWorkerWarning", "RemoteTraceback", "ENV", "TIMEOUT_ENV", "default_workers"]
+__all__ = ["FramePool", "warm", "FrameWorkerWarning", "RemoteTraceback", "ENV", "TIMEOUT_ENV", "default_workers"]
 
 #: ``VDBFLOW_FRAME_WORKERS=N``: the number of worker processes (0: none)
 ENV = "VDBFLOW_FRAME_WORKERS"
@@ -47,8 +47,10 @@ def _init() -> None:
         pass
 
 
-def _warm() -> int:
-    """Import the renderer and load the PNG writer's kernel (once, before the first frames)."""
+def warm() -> int:
+    """Import the renderer and load the PNG writer's kernel (once, before the first frames; a worker's
+    start, and tools/bootstrap.sh's warm-up of the kernels): the specialization a frame uses, a part
+    that is a slice of the kept canvas (numba's layout ``'A'``)."""
     import numpy as np
 
     from ..draw.render import skia_module
@@ -56,7 +58,8 @@ def _warm() -> int:
     from . import render  # noqa: F401
 
     skia_module()
-    scanlines(np.ones((1, 1, 4), np.float32), (0, 0, 1, 1))
+    canvas = np.zeros((2, 2, 4), np.float32)
+    scanlines(canvas[:, :1], (0, 0, 2, 2), clear=True)  # not contiguous
     return os.getpid()
 
 
@@ -68,7 +71,7 @@ def _serve(conn) -> None:
     _init()
     with one_blas_thread():  # as render_frames here: OpenBLAS's idle threads spin (core.threads)
         try:
-            _warm()
+            warm()
         except Exception:  # pragma: no cover  (a job then says what is missing)
             pass
         _answer(conn)
