@@ -250,6 +250,18 @@ def _chain_case(tmp_path, rng, max_age, frame, first: int):
     return times, grids, fr, win, chain, lazy.LazyWindow(indexed, win, fr, fr is not None, chain)
 
 
+def _merged_states(times, grids, fr, win, chain) -> list:
+    """The whole window's state at each position of ``chain`` (each grid made relative to ``fr``)."""
+    from vdbflow.field.frames import frame_relative
+
+    states, state = [], None
+    for k in chain:
+        g = grids[k] if fr is None else frame_relative(grids[k], fr, float(times[k]))
+        state = win.merge(state, g, time=float(times[k]), frame=fr)
+        states.append(state)
+    return states
+
+
 @pytest.mark.parametrize("max_age, frame", [(4, None), (9, "turning"), (None, "turning"), (0, "turning")])
 def test_a_leaf_s_history_in_one_pass_is_the_chain_of_merges(tmp_path, rng, max_age, frame):
     from vdbflow.field.frames import frame_relative
@@ -281,18 +293,13 @@ def test_an_interval_s_fields_bring_the_leaves_out_of_reach_up_to_date_bit_for_b
 ):
     # tight: the frame bases' bound so small that every lagging leaf is merged again from the index
     from vdbflow.field._kernels import sample3_many
-    from vdbflow.field.frames import frame_relative
     from vdbflow.field.sampling import sampler_index
 
     if tight:
         monkeypatch.setattr(lazy, "BASE_BYTES", 1)
 
     times, grids, fr, win, chain, lw = _chain_case(tmp_path, rng, max_age, frame, 2)
-    states, state = [], None
-    for k in chain:
-        g = grids[k] if fr is None else frame_relative(grids[k], fr, float(times[k]))
-        state = win.merge(state, g, time=float(times[k]), frame=fr)
-        states.append(state)
+    states = _merged_states(times, grids, fr, win, chain)
     keys = lazy.dilate(lazy._keys_of(states[3].grid), 1)
     held = lw.held_at(keys, 3)
     # a third of the leaves sampled at 5, all of them at 21 (the others merged 18 times at once, or
@@ -324,6 +331,41 @@ def test_an_interval_s_fields_bring_the_leaves_out_of_reach_up_to_date_bit_for_b
         assert speed == lazy.max_speed(lazy.restrict(states[p], sub).grid, lazy.restrict(states[p + 1], sub).grid)
     if tight:  # the leaves that lagged were merged again from the index, not caught up merge by merge
         assert lw.caught > len(keys[::3])
+
+
+@pytest.mark.parametrize("max_age, frame", [(5, None), (9, "turning")])
+def test_a_smaller_held_set_s_atlases_reuse_the_buffers_and_sample_as_the_whole_merge(tmp_path, rng, max_age, frame):
+    from vdbflow.field._kernels import sample3_many
+    from vdbflow.field.sampling import sampler_index
+
+    times, grids, fr, win, chain, lw = _chain_case(tmp_path, rng, max_age, frame, 2)
+    states = _merged_states(times, grids, fr, win, chain)
+    keys = lazy.dilate(lazy._keys_of(states[3].grid), 1)
+    held = lw.held_at(keys, 3)
+    fa, fb, _ = lw.fields(held, held.slots_of(keys), 3, True)
+    bufs = lw._atlas_bufs
+    # a held set of every other leaf, in new slots (a new layout): its atlases are views of the same
+    # buffers, whose blocks hold the larger set's windows until an interval writes them
+    small = held.take(np.arange(0, held.n, 2), capacity=held.n // 2 + 1)
+    sub = small.skeys[::2]
+    for p in (4, 5):
+        fa, fb, speed = lw.fields(small, small.slots_of(sub), p, True)
+        assert lw._atlas_bufs is bufs and np.shares_memory(fa[1], bufs[0]) | np.shares_memory(fa[1], bufs[2])
+        assert len(fa[1]) == small.capacity * lazy.PAD
+        ijk = keys_to_leaf(sub) * 8
+        pts = (ijk[rng.integers(0, len(sub), 400)] + rng.uniform(0.0, 8.0, (400, 3))).astype(np.float64)
+        for f, st in ((fa, states[p]), (fb, states[p + 1])):
+            got, want = np.empty((400, 3)), np.empty((400, 3))
+            gi, wi = np.zeros(400, np.bool_), np.zeros(400, np.bool_)
+            sample3_many(f, pts, 1, got, gi)
+            sample3_many(sampler_index(lazy.restrict(st, sub).grid).field, pts, 1, want, wi)
+            np.testing.assert_array_equal(got, want)
+            np.testing.assert_array_equal(gi, wi)
+            assert wi.mean() > 0.05 and np.abs(want).max() > 1.0  # the field is there
+    # a held set larger than the buffers gets new ones
+    big = held.take(np.arange(held.n), capacity=4 * held.capacity)
+    lw.fields(big, big.slots_of(keys[:3]), 6, True)
+    assert lw._atlas_bufs is not bufs and len(lw._atlas_bufs[-1]) == big.capacity
 
 
 @pytest.mark.parametrize("max_age, frame, backward", [(6, None, False), (None, "turning", False), (9, "turning", True)])

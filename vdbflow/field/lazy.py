@@ -119,6 +119,9 @@ class LazyWindow:
         #: masks per slot]
         self._atlas = None
         self._kept = None  # (held layout, p + 1, need mask per slot): the last interval's p + 1 atlas
+        #: the atlases' buffers (pa_val, pa_msk, pb_val, pb_msk and the two need masks), reused by the
+        #: atlases of a later held layout that fits in them
+        self._atlas_bufs = None
 
     # -- grids and states at the held leaves ----------------------------------------------------
     def grid(self, k: int, keys: np.ndarray) -> SparseGrid:
@@ -260,15 +263,16 @@ class LazyWindow:
         if m:
             was = held.at[sel]
             lag = p if self.window.max_age is None else self.window.max_age
-            if was.max() > p or was.min() < p - lag:  # (a leaf at -1 lags by any max_age)
+            least = int(was.min())
+            if least < p - lag or int(was.max()) > p:  # (a leaf at -1 lags by any max_age)
                 redo = (was > p) | ((was >= 0) & (was < p - lag))
                 held.at[sel[redo]] = -1
-                was = held.at[sel]
-            if was.min() < 0:  # leaves without their history
+                least = int(held.at[sel].min())
+            if least < 0:  # leaves without their history
                 self._catch_up(held, sel, p)
                 lo = self._lowest(held, sel, p, hi)
             else:
-                lo = min(int(was.min()) + 1, hi)
+                lo = min(least + 1, hi)
         if m and (hi - lo + 1) * m * 24 > BASE_BYTES and _turns(t, lo, hi):
             # the frame's bases from the most lagging leaf on would be large: leaves that lag by more
             # than the bound allows take their history from the index instead (the same window)
@@ -282,13 +286,25 @@ class LazyWindow:
         else:  # (read only where a grid is made relative to a turning frame)
             base = np.empty((hi - lo + 1, m, 3))
         at = self._atlas
-        if at is None or at[0] is not held.layout:  # the held arrays are new: so are the atlases
+        if at is None or at[0] is not held.layout:  # the held arrays are new: so are the atlases' tables
             cap = held.capacity
-            check_allocation(2 * cap * PAD * (C * held.val.dtype.itemsize + 1), "the lazy window's sampler atlases")
-            pa_val, pb_val = np.zeros((cap * PAD, C), held.val.dtype), np.zeros((cap * PAD, C), held.val.dtype)
-            pa_msk, pb_msk = np.zeros(cap * PAD, np.bool_), np.zeros(cap * PAD, np.bool_)
-            masks = np.zeros(cap, np.bool_), np.zeros(cap, np.bool_)
-            at = self._atlas = [held.layout, -1, pa_val, pa_msk, pb_val, pb_msk, None, None, *masks]
+            bufs = self._atlas_bufs
+            if bufs is None or len(bufs[-1]) < cap or bufs[0].dtype != held.val.dtype or bufs[0].shape[1] != C:
+                # the buffers of an earlier layout are reused when they are large enough: every block an
+                # interval samples is written before it is read, whatever the block held before
+                check_allocation(2 * cap * PAD * (C * held.val.dtype.itemsize + 1), "the lazy window's sampler atlases")
+                vals = [np.zeros((cap * PAD, C), held.val.dtype) for _ in range(2)]
+                msks = [np.zeros(cap * PAD, np.bool_) for _ in range(2)]
+                bufs = self._atlas_bufs = (
+                    vals[0],
+                    msks[0],
+                    vals[1],
+                    msks[1],
+                    np.zeros(cap, np.bool_),
+                    np.zeros(cap, np.bool_),
+                )
+            views = [b[: cap * PAD] for b in bufs[:4]] + [b[:cap] for b in bufs[4:]]
+            at = self._atlas = [held.layout, -1, *views[:4], None, None, *views[4:]]
         if at[1] != held.n:  # leaves joined (in the next slots): the atlases' tables again
             name, bg = self._attrs["name"], np.zeros(C, held.val.dtype)  # every background is +0.0
             at[1], at[6], at[7] = (
