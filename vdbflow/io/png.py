@@ -5,10 +5,15 @@ This module owns :func:`write_png_frame`, the fast writer of ``vdbflow advect --
 :func:`vdbflow.adapters.oiio.write_image`'s PNG of the same frame, value for value (straight alpha:
 colour / alpha where alpha > 0, then ``floor(255 x + 0.5)`` with ``255 x`` in float32, clamped), and
 its file is a valid PNG of the whole frame (8-bit RGBA, the ``sRGB`` chunk with libpng's ``gAMA`` and
-``cHRM`` beside it and the ``oiio:ColorSpace`` text OpenImageIO writes); only the compressed bytes
-differ.  The scanlines are unfiltered (a frame of strokes is mostly empty rows, which compress best
-so) and compressed by ISA-L (``isal``: its level 1 is about 8x faster than zlib's level 1 on a demo
-frame, for files of about the same size), or by zlib's level 1 where ``isal`` is missing.
+``cHRM`` beside it and the ``oiio:ColorSpace`` text OpenImageIO writes).  OpenImageIO's file also has
+an empty ``eXIf`` chunk and an ``oFFs(0, 0)`` chunk, which this one leaves out; the rest differs in
+the compressed bytes only, and Pillow and OpenImageIO read both back alike (tests/test_png.py).
+The scanlines are unfiltered (a frame of strokes is mostly empty rows, which compress best so) and
+compressed by ISA-L (``isal``, a hard dependency: its level 1 is about 8x faster than zlib's level 1
+on a demo frame, for files of about the same size).  zlib's level 1 is a guard for an environment
+without ``isal`` (a frame about 3.6x slower to write).  Hand-written because no maintained PNG writer
+lets its deflate be ISA-L's: ``benchmarks/bench_watch_frames.py`` measures it against OpenImageIO and
+Pillow (docs/rendering.md).
 """
 
 from __future__ import annotations
@@ -106,7 +111,7 @@ def scanlines(part: np.ndarray, window: tuple[int, int, int, int], *, out=None, 
 def _compressor():
     try:
         from isal import isal_zlib
-    except ImportError:  # the same stream format, slower
+    except ImportError:  # a guard (isal is a dependency): the same stream format, about 8x slower to compress
         return lambda data: zlib.compress(data, 1)
     return lambda data: isal_zlib.compress(data, 1)
 
@@ -139,8 +144,8 @@ def png_chunks(path) -> list[tuple[bytes, bytes]]:
 def write_png_frame(path, part: np.ndarray, window: tuple[int, int, int, int], *, clear: bool = False) -> None:
     """Write a frame of premultiplied RGBA as an 8-bit sRGB PNG, straight alpha (see the module
     docstring): ``part`` at ``window = (x, y, width, height)`` of a frame that is zero elsewhere
-    (:func:`scanlines`; ``clear``: ``part`` set to zero as it is read).  Written to a temporary name
-    beside ``path`` and renamed."""
+    (:func:`scanlines`; ``clear``: ``part`` set to zero as it is read).  Written to a hidden temporary
+    name beside ``path`` (``.NAME.PID.TID.tmp``) and renamed."""
     p = str(path)
     width, height = int(window[2]), int(window[3])
     if width < 1 or height < 1:
@@ -162,9 +167,12 @@ def write_png_frame(path, part: np.ndarray, window: tuple[int, int, int, int], *
         rows[y : y + h, 1 + 4 * x : 1 + 4 * (x + w)] = 0
     ihdr = struct.pack(">IIBBBBB", width, height, 8, 6, 0, 0, 0)  # 8 bits, RGBA, deflate, no filter, no interlace
     body = [_SIGNATURE, _chunk(b"IHDR", ihdr), *_SRGB_CHUNKS, _chunk(b"IDAT", data), _chunk(b"IEND", b"")]
-    # a temporary name beside it (this process's), renamed over it: the file whole or not at all
-    root, ext = os.path.splitext(p)
-    tmp = f"{root}.tmp{os.getpid()}.{threading.get_ident()}{ext}"
+    # a hidden temporary name beside it (this process's and thread's, not *.png: a viewer or a glob
+    # never picks up a half file), renamed over it: the file whole or not at all.  open() gives it the
+    # umask's mode; core.files.replacing (mkstemp, the umask read from /proc, a chmod) cost 0.24 ms
+    # CPU a 30 kB file against 0.09 ms so, a tenth of this writer's time a frame
+    head, name = os.path.split(p)
+    tmp = os.path.join(head, f".{name}.{os.getpid()}.{threading.get_ident()}.tmp")
     try:
         with open(tmp, "wb") as f:
             f.write(b"".join(body))
