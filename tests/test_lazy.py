@@ -21,14 +21,14 @@ S = 40
 FPS = 24.0
 
 
-def _grids(rng, *, inactive=0.0, step=(1, 0, 0)):
+def _grids(rng, *, inactive=0.0, step=(1, 0, 0), gain=1.0):
     """``S`` substep grids: a blob of voxels moving ``step`` voxels a substep (it crosses leaves),
-    two thirds of it active, velocities of a few voxels a substep that change in time."""
+    two thirds of it active, velocities of a few voxels a substep (times ``gain``) that change in time."""
     grids = []
     base = np.stack(np.meshgrid(*[np.arange(-12, 13)] * 3, indexing="ij"), axis=-1).reshape(-1, 3)
     for s in range(S):
         ijk = base[rng.random(len(base)) < 0.66] + np.asarray(step) * s
-        vals = (rng.normal(size=(len(ijk), 3)) * 4 + [12, 3, -2] + 4 * np.sin(s / 3)).astype(np.float32)
+        vals = (gain * (rng.normal(size=(len(ijk), 3)) * 4 + [12, 3, -2] + 4 * np.sin(s / 3))).astype(np.float32)
         g = SparseGrid.from_coords(ijk, vals, transform=TR, name="vel")
         if inactive:
             lv = np.array(g.leaf_values)
@@ -102,6 +102,57 @@ def test_the_lazy_window_is_the_whole_merge_bit_for_bit(
         st = start_window(whole, t0, window=win, window_from=wf, backward=backward, frame=fr)
         again = advect_sequence(indexed, pts, t0, t1, window_from=wf, window_state=st, progress=False, **kw)
         _same(ref, again)
+
+
+def _uniform(voxels: float, substeps: int):
+    """``S`` grids of one velocity along x, ``voxels`` a substep, in a box the points stay in for
+    ``substeps``: a sample is the voxels' speed, so the stages run to the reach's edge."""
+    ijk = np.stack(
+        np.meshgrid(np.arange(-24, 24 + int(voxels * substeps)), *[np.arange(-14, 14)] * 2, indexing="ij"), -1
+    )
+    vals = np.zeros(ijk.shape, np.float32)
+    vals[..., 0] = voxels * TR.voxel_size[0] * FPS
+    return [SparseGrid.from_coords(ijk.reshape(-1, 3), vals.reshape(-1, 3), transform=TR, name="vel")] * S
+
+
+@pytest.mark.parametrize(
+    "order, steps, method, frame, field",
+    [
+        (1, 1, "active", None, "blob"),
+        (2, 3, "trilinear", "turning", "blob"),
+        (3, 1, "active", None, "fast"),
+        (1, 3, "trilinear", "turning", "fast"),
+        (2, 1, "active", None, "fast"),
+        (3, 3, "trilinear", "turning", "blob"),
+        (4, 3, "active", None, "fast"),
+        (1, 1, "trilinear", None, "uniform"),
+        (2, 3, "active", None, "uniform"),
+        (3, 1, "trilinear", None, "uniform"),
+        (4, 3, "active", None, "uniform"),
+    ],
+)
+def test_the_lazy_window_is_the_whole_merge_for_every_scheme_and_step_count(
+    tmp_path, rng, monkeypatch, order, steps, method, frame, field
+):
+    """The reach's radius differs most between schemes (RK3's ``A = 3``, RK2's end term) and step
+    counts: each against the whole merge, in the blob of a voxel a substep, in one eight times as
+    fast (a leaf an interval) and in a uniform field of four leaves a substep (every stage at the
+    speed the reach is bounded by)."""
+    monkeypatch.setattr(lazy, "GROW", 0)  # no leaves held beyond the reach
+    times = np.arange(S) / FPS
+    grids = _uniform(32.0, 12) if field == "uniform" else _grids(rng, gain=8.0 if field == "fast" else 1.0)
+    whole, indexed = _with_history(tmp_path, grids, times)
+    fr = None if frame is None else Frame.from_callable(_turning, name="turning")
+    win = HistoryWindow(max_age=5)
+    kw = dict(window=win, frame=fr, order=order, steps_per_substep=steps, method=method, progress=False)
+    pts = _points(rng, 40)
+    t0, t1 = times[5] + 0.01, times[15 if field == "uniform" else -1]
+    ref = advect_sequence(whole, pts, t0, t1, window_from=times[2], **kw)
+    got = advect_sequence(indexed, pts, t0, t1, window_from=times[2], **kw)
+    _same(ref, got)
+    assert ref.inside[steps].mean() > 0.3 and ref.inside.mean() > 0.05  # the points do see the field
+    run = np.linalg.norm(np.diff(ref.xyz_ws, axis=0), axis=2).max() * steps / TR.voxel_size[0]  # voxels
+    assert run > {"blob": 1.0, "fast": 8.0, "uniform": 31.9}[field]  # the fastest substep's
 
 
 def test_the_window_is_merged_whole_where_the_lazy_one_does_not_apply(tmp_path, rng):

@@ -305,6 +305,8 @@ class LazyWindow:
                     np.zeros(cap, np.bool_),
                 )
             views = [b[: cap * PAD] for b in bufs[:4]] + [b[:cap] for b in bufs[4:]]
+            for need in views[4:]:  # no slot of a new layout was a need leaf (the buffers' bits are an old one's)
+                need[:] = False
             at = self._atlas = [held.layout, -1, *views[:4], None, None, *views[4:]]
         if at[1] != held.n:  # leaves joined (in the next slots): the atlases' tables again
             name, bg = self._attrs["name"], np.zeros(C, held.val.dtype)  # every background is +0.0
