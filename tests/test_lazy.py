@@ -334,7 +334,9 @@ def test_an_interval_s_fields_bring_the_leaves_out_of_reach_up_to_date_bit_for_b
 
 
 @pytest.mark.parametrize("max_age, frame", [(5, None), (9, "turning")])
-def test_a_smaller_held_set_s_atlases_reuse_the_buffers_and_sample_as_the_whole_merge(tmp_path, rng, max_age, frame):
+def test_a_held_set_kept_in_place_reuses_its_arrays_and_atlases_and_samples_as_the_whole_merge(
+    tmp_path, rng, max_age, frame
+):
     from vdbflow.field._kernels import sample3_many
     from vdbflow.field.sampling import sampler_index
 
@@ -343,15 +345,20 @@ def test_a_smaller_held_set_s_atlases_reuse_the_buffers_and_sample_as_the_whole_
     keys = lazy.dilate(lazy._keys_of(states[3].grid), 1)
     held = lw.held_at(keys, 3)
     fa, fb, _ = lw.fields(held, held.slots_of(keys), 3, True)
-    bufs = lw._atlas_bufs
-    # a held set of every other leaf, in new slots (a new layout): its atlases are views of the same
-    # buffers, whose blocks hold the larger set's windows until an interval writes them
-    small = held.take(np.arange(0, held.n, 2), capacity=held.n // 2 + 1)
-    sub = small.skeys[::2]
+    bufs, cap = lw._atlas_bufs, held.capacity
+    # every other leaf kept, moved to the first slots (a new layout, the same arrays): its atlases are
+    # views of the same buffers, whose blocks hold the larger set's windows until an interval writes them
+    before = {name: getattr(held, name).copy() for name in lazy.Held._FIELDS}
+    held.keep(np.arange(0, held.n, 2))
+    assert (
+        held.capacity == cap and np.array_equal(held.skeys, held.keys) and np.array_equal(held.sslot, np.arange(held.n))
+    )
+    for name, b in before.items():
+        np.testing.assert_array_equal(getattr(held, name), b[::2])
+    sub = held.skeys[::2]
     for p in (4, 5):
-        fa, fb, speed = lw.fields(small, small.slots_of(sub), p, True)
+        fa, fb, speed = lw.fields(held, held.slots_of(sub), p, True)
         assert lw._atlas_bufs is bufs and np.shares_memory(fa[1], bufs[0]) | np.shares_memory(fa[1], bufs[2])
-        assert len(fa[1]) == small.capacity * lazy.PAD
         ijk = keys_to_leaf(sub) * 8
         pts = (ijk[rng.integers(0, len(sub), 400)] + rng.uniform(0.0, 8.0, (400, 3))).astype(np.float64)
         for f, st in ((fa, states[p]), (fb, states[p + 1])):
@@ -362,10 +369,16 @@ def test_a_smaller_held_set_s_atlases_reuse_the_buffers_and_sample_as_the_whole_
             np.testing.assert_array_equal(got, want)
             np.testing.assert_array_equal(gi, wi)
             assert wi.mean() > 0.05 and np.abs(want).max() > 1.0  # the field is there
-    # a held set larger than the buffers gets new ones
-    big = held.take(np.arange(held.n), capacity=4 * held.capacity)
-    lw.fields(big, big.slots_of(keys[:3]), 6, True)
-    assert lw._atlas_bufs is not bufs and len(lw._atlas_bufs[-1]) == big.capacity
+    # leaves that join take the slots let go of, pending (zeros), as new ones; past the capacity the
+    # arrays, and then the atlases' buffers, are made anew
+    n = held.n
+    new = np.setdiff1d(lazy.dilate(keys, 3), held.skeys)
+    assert len(new) > cap - n
+    held.append(new[: cap - n])
+    assert held.capacity == cap and np.all(held.at[n:] == -1) and not held.val[n:].any() and not held.msk[n:].any()
+    held.append(new[cap - n :])
+    lw.fields(held, held.slots_of(new[:3]), 6, True)
+    assert held.capacity > cap and lw._atlas_bufs is not bufs and len(lw._atlas_bufs[-1]) == held.capacity
 
 
 @pytest.mark.parametrize("max_age, frame, backward", [(6, None, False), (None, "turning", False), (9, "turning", True)])

@@ -385,7 +385,7 @@ class LazyWindow:
             return held
         around = dilate(need, GROW)
         if held is not None and held.n > 2 * len(around):  # let go of the leaves left behind
-            held = held.take(held.slots_of(around), capacity=2 * len(around))
+            held.keep(held.slots_of(around))
         self.growths += 1
         # held without their history: fields() merges it when they come into reach, the reach's new
         # leaves with the held ones that came into reach, in one pass
@@ -463,8 +463,10 @@ class Held:
 
     The leaves sit in slots (the arrays' rows): sorted by key when made, and a leaf that joins
     (:meth:`append`) takes the next free slot, so the arrays, and the lazy window's atlases of them,
-    are extended in place (capacity doubling; :attr:`layout` changes when they are made anew).
-    ``skeys`` are the keys sorted, ``sslot`` each one's slot (:meth:`slots_of`)."""
+    are extended in place (capacity doubling; :attr:`layout` changes when they are made anew); the
+    leaves kept when the others are let go (:meth:`keep`) move to the first slots of the same arrays
+    (a new layout, whose atlases reuse the last ones' buffers).  ``skeys`` are the keys sorted,
+    ``sslot`` each one's slot (:meth:`slots_of`)."""
 
     _FIELDS = ("keys", "org", "forg", "val", "msk", "age", "pres", "act", "at", "nrm")
 
@@ -555,6 +557,8 @@ class Held:
         b["keys"][n : n + k], b["org"][n : n + k], b["forg"][n : n + k] = keys, org, org
         b["at"][n : n + k] = -1
         b["pres"][n : n + k] = b["act"][n : n + k] = False
+        for name in ("val", "msk", "age", "nrm"):  # (a slot let go of by keep() holds its old leaf's)
+            b[name][n : n + k] = 0
         self.n = n + k
         allk = np.concatenate([self.skeys, keys])
         order = np.argsort(allk, kind="stable")
@@ -562,11 +566,17 @@ class Held:
         self.sslot = np.concatenate([self.sslot, np.arange(n, n + k)])[order]
         self._views()
 
-    def take(self, sel, *, capacity: int = 0) -> "Held":
-        """The leaves of the slots ``sel`` (in their keys' order) as a new :class:`Held` (with room for
-        ``capacity`` leaves)."""
-        k, o, v, m, a = self.keys[sel], self.org[sel], self.val[sel], self.msk[sel], self.age[sel]
-        return Held(k, o, v, m, a, self.pres[sel], self.p, self.act[sel], self.at[sel], self.nrm[sel], capacity)
+    def keep(self, sel) -> None:
+        """Only the leaves of the slots ``sel`` (in their keys' order) held, moved to the first slots
+        of the same arrays (:attr:`layout` changes; the capacity stays: no arrays made anew)."""
+        sel = np.asarray(sel, np.int64)
+        k = len(sel)
+        for b in self._bufs.values():
+            b[:k] = b[sel]  # (the rows are gathered first, then written)
+        self.n = k
+        self.skeys, self.sslot = self._bufs["keys"][:k].copy(), np.arange(k)
+        self.layout = object()
+        self._views()
 
     def state(self, lw: LazyWindow) -> WindowState:
         """As a :class:`WindowState` of the leaves it has."""
