@@ -61,9 +61,9 @@ class _Counting:
     def __bool__(self):
         return bool(self.pool)
 
-    def map(self, fn, shares, kwargs):
+    def map(self, fn, shares, kwargs, *, done=None):
         assert fn is _render_share
-        got = self.pool.map(_share_and_pid, shares, kwargs)
+        got = self.pool.map(_share_and_pid, shares, kwargs, done=done)
         self.pids += [pid for pid, _ in got]
         return [files for _, files in got]
 
@@ -232,3 +232,15 @@ def test_the_warm_up_loads_the_png_kernel_a_frame_uses(tmp_path, monkeypatch):
     key[0] = "frame"
     render_frames(clip(1), CAM, tmp_path, formats=["png"], width=W, height=H, png_writer="fast")
     assert seen["frame"] and seen["warm"] == seen["frame"]
+
+
+def test_the_progress_moves_as_each_share_comes_in(tmp_path, pool, monkeypatch):
+    from vdbflow.app import render
+
+    steps = []
+    monkeypatch.setattr(render.Progress, "update", lambda self, n=1: steps.append(n))
+    render_frames(clip(5), CAM, tmp_path, formats=["png"], width=W, height=H, png_writer="fast", pool=pool)
+    assert sum(steps) == 5 and len(steps) > 1  # not 0 then 100 %
+    seen = []
+    assert pool.map(_echo, list(range(9)), {}, done=seen.append)[-1][0] == 8
+    assert sorted(seen) == list(range(9))  # each share once

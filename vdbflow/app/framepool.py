@@ -182,7 +182,7 @@ class FramePool:
     def __bool__(self) -> bool:
         return bool(self._conns)
 
-    def map(self, fn, shares: list, kwargs: dict) -> list:
+    def map(self, fn, shares: list, kwargs: dict, *, done=None) -> list:
         """``[fn(share, **kwargs) for share in shares]``, the results in order: the workers take
         shares from the front (two each at a time, sent from this thread, so a worker starts on one
         at once and has the next while this one reads its answer), this process takes them from the
@@ -191,7 +191,8 @@ class FramePool:
         shares must pickle.  A worker that dies, does not answer in time or sends an answer that
         cannot be read is dropped from the pool with one warning (:class:`FrameWorkerWarning`), and
         its shares are drawn here; the first error of any share is raised once every worker has
-        answered, a worker's with its traceback as ``__cause__``."""
+        answered, a worker's with its traceback as ``__cause__``.  ``done(i)`` (if given) is called
+        here as share ``i``'s result comes in (a progress bar's step)."""
         import time
         from collections import deque
 
@@ -243,6 +244,8 @@ class FramePool:
                     errors.append(value)
                 else:
                     out[i] = value
+                    if done is not None:
+                        done(i)
                 give(conn)
                 wait = False
 
@@ -250,6 +253,8 @@ class FramePool:
             t = time.monotonic()
             out[i] = fn(shares[i], **kwargs)
             self._slowest = max(self._slowest, time.monotonic() - t)
+            if done is not None:
+                done(i)
 
         for conn in list(sent):
             give(conn)

@@ -353,10 +353,10 @@ def render_frames(
             k = max(1, min(POOL_CHUNK, POOL_BYTES // size, len(frames) // (2 * (pool.workers + 1))))
             chunks = [frames[i : i + k] for i in range(0, len(frames), k)]
             shares = [[(f, t, s, camera.at(t)) for f, t, s in c] for c in chunks]
-            for files in (f for part in pool.map(_render_share, shares, one) for f in part):
+            got = pool.map(_render_share, shares, one, done=lambda i: bar.update(len(shares[i])))
+            for files in (f for part in got for f in part):
                 for kind, p in files.items():
                     written[kind].append(p)
-            bar.update(len(frames))
         for (frame, time, strokes), ev in () if pooled else _evaluated(frames, drawing):
             occ = occluders(time) if occluders is not None else None
             files, rgba = _frame_files(frame, time, strokes, camera.at(time), occ, evaluated=ev, **one)
