@@ -250,3 +250,18 @@ def test_srgb_colours_decode_to_linear_and_back():
     g = np.linspace(0, 1, 101).reshape(-1, 1) * [1, 0.5, 0.25]
     np.testing.assert_allclose(srgb_from_linear(linear_from_srgb(g)), g, atol=1e-12)
     np.testing.assert_allclose(srgb_from_linear([1.5, -0.1]), [1.0, 0.0], atol=1e-12)  # clipped
+
+
+def test_evaluate_nurbs_checks_a_given_basis_s_shape():
+    from vdbflow.core.strokes import evaluate_nurbs, nurbs_basis
+
+    s = Stroke(np.array([[0.0, 0, 0], [1, 2, 0], [3, 1, 0], [4, 0, 1], [5, 2, 2]]), degree=3)
+    u = np.linspace(s.knots[3], s.knots[5], 7)
+    basis = nurbs_basis(s.knots, s.degree, s.count, u)
+    want = evaluate_nurbs(s.points, s.weights, s.knots, s.degree, u)
+    np.testing.assert_array_equal(evaluate_nurbs(s.points, s.weights, s.knots, s.degree, u, basis=basis), want)
+    other = nurbs_basis(s.knots, s.degree, s.count, u[:5])  # of other parameters
+    with pytest.raises(StrokeError, match=r"basis= of shapes \(5, 4\) and \(5,\) is not that of 7 parameters"):
+        evaluate_nurbs(s.points, s.weights, s.knots, s.degree, u, basis=other)
+    with pytest.raises(StrokeError, match="4 control points of degree 3 need 8 knots"):
+        nurbs_basis(s.knots, s.degree, 4, u)

@@ -512,6 +512,10 @@ def nurbs_basis(knots, degree: int, count: int, u) -> tuple[np.ndarray, np.ndarr
     (clipped to its domain): :func:`bspline_basis`'s ``(basis, first)``, for ``basis=`` of curves that
     share the knots (the same curve at other times)."""
     t = np.asarray(knots, dtype=np.float64)
+    if t.ndim != 1 or len(t) != int(count) + int(degree) + 1:
+        raise StrokeError(
+            f"{int(count)} control points of degree {degree} need {int(count) + int(degree) + 1} knots, got {t.shape}"
+        )
     return bspline_basis(t, degree, np.clip(np.asarray(u, dtype=np.float64).reshape(-1), t[degree], t[int(count)]))
 
 
@@ -546,6 +550,11 @@ def evaluate_nurbs(points, weights, knots, degree: int, u, *, basis=None) -> np.
     # the upper end of the domain belongs to the last non-empty span (as scipy's BSpline with
     # extrapolate=True: that span's polynomial there); summed in scipy's order, bit for bit its value
     basis, first = bspline_basis(t, degree, uu) if basis is None else basis
+    if np.shape(basis) != (uu.size, degree + 1) or np.shape(first) != (uu.size,):
+        raise StrokeError(
+            f"basis= of shapes {np.shape(basis)} and {np.shape(first)} is not that of {uu.size} parameters"
+            f" of degree {degree} (nurbs_basis of these knots and u)"
+        )
     val = np.zeros((uu.size, h.shape[1]))
     for a in range(degree + 1):
         val += h[first + a] * basis[:, a : a + 1]
