@@ -1,5 +1,9 @@
 """The display list as it was computed piece by piece in Python (vdbflow.draw.render before its
-pieces became one numpy table), kept as the reference tests/test_render.py checks it against."""
+pieces became one numpy table), kept as the reference tests/test_render.py checks it against.
+
+Frozen on purpose: a test oracle, not code to keep in step with draw.render (it still calls the
+helpers it called then).  A change of draw.render's display list shows as a difference against it;
+change this copy only together with a deliberate change of what a display list is, and say so."""
 
 from __future__ import annotations
 
