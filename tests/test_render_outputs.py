@@ -538,3 +538,13 @@ def test_svg_frames_draw_a_one_point_piece_as_the_raster_does(colors):
     assert got[50, 150, 3] == pytest.approx(0.75, abs=2 / 255)
     if colors:
         assert got[50, 150, 1] / got[50, 150, 3] == pytest.approx(1, abs=2 / 255) and got[50, 150, 0] == 0
+
+
+def test_only_the_fast_writer_s_renders_keep_the_canvas(tmp_path):
+    """The kept canvas (16 bytes a pixel) outlives render_frames only for --watch's fast writer."""
+    import vdbflow.app.render as render_app
+
+    render_frames(clip(1), CAM, tmp_path / "fast", formats=["png"], width=W, height=H, png_writer="fast")
+    assert render_app._CANVASES.canvas.shape == (H, W, 4)
+    render_frames(clip(1), CAM, tmp_path / "oiio", formats=["png", "exr"], width=W, height=H)
+    assert render_app._CANVASES.canvas is None

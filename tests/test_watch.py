@@ -261,3 +261,14 @@ def test_the_lazy_window_s_kept_fields_give_a_changed_drawing_bit_for_bit(tmp_pa
             np.testing.assert_array_equal(getattr(warm.curves, f), getattr(cold.curves, f))
     assert memo.misses == 0 and memo.atlas_count() > 0  # the last drawing's second run: all kept
     assert cold.strokes[0].emission is not None
+
+
+def test_watch_starts_frame_workers_only_when_render_frames_uses_them(monkeypatch):
+    from vdbflow.app import framepool
+    from vdbflow.cli.commands.advect import _watch_pool
+
+    monkeypatch.setenv(framepool.ENV, "1")
+    for formats in (["usd"], ["png", "preview"]):  # no frame drawn; a preview's frames drawn here
+        assert _watch_pool(formats).workers == 0
+    with _watch_pool(["svg", "usd"]) as pool:
+        assert pool.workers == 1

@@ -371,6 +371,9 @@ def render_frames(
         if movie is not None:
             movie.abort()  # no encoder or half-written file left behind
         raise
+    finally:
+        if png_writer != "fast":  # the kept canvas only for the fast writer's (--watch's) renders
+            _CANVASES.canvas = None
     bar.close()
     clip_files = dict(
         prefix=prefix,
@@ -501,7 +504,9 @@ _CANVASES = threading.local()
 
 def _canvas(width: int, height: int) -> np.ndarray:
     """This thread's canvas of zeros for frames of ``width x height`` (kept: a new frame's 8 MB of
-    zeros, paged in as skia draws, cost more than clearing the box drawn)."""
+    zeros, paged in as skia draws, cost more than clearing the box drawn).  ``render_frames`` lets it
+    go at its end unless its PNG writer is the fast one (``--watch``'s re-runs and the pool's
+    workers keep it, 16 bytes a pixel: 8 MB at 960 x 540, 133 MB at 4K)."""
     c = getattr(_CANVASES, "canvas", None)
     if c is None or c.shape != (height, width, 4):
         c = _CANVASES.canvas = np.zeros((height, width, 4), np.float32)

@@ -150,7 +150,8 @@ def write_png_frame(path, part: np.ndarray, window: tuple[int, int, int, int], *
     width, height = int(window[2]), int(window[3])
     if width < 1 or height < 1:
         raise RenderError(f"{p}: a {width} x {height} frame is empty")
-    # this thread's scanlines of zeros, kept: only the part's rows are written, and cleared after
+    # this thread's scanlines of zeros, kept (4 bytes a pixel: 2 MB at 960 x 540, for the life of a
+    # --watch process or a pool worker): only the part's rows are written, and cleared after
     rows = getattr(_ROWS, "rows", None)
     if rows is None or rows.shape != (height, 1 + 4 * width):
         rows = _ROWS.rows = np.zeros((height, 1 + 4 * width), np.uint8)

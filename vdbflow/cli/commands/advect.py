@@ -165,7 +165,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--watch",
         action="store_true",
         help="after the first run, run again each time the key file is saved (Ctrl-C stops): each run rewrites "
-        "the result, renders its frames into RESULT_frames/ (--render) and prints one line",
+        "the result, renders its frames into RESULT_frames/ (--render) and prints one line; worker processes "
+        "draw part of the frames (VDBFLOW_FRAME_WORKERS=N, default one fewer than the cores, at most 3, about "
+        "80 MB each of their own)",
     )
     p.add_argument(
         "--no-window-cache",
@@ -363,10 +365,8 @@ def run(args) -> int:
     if not formats or set(formats) - set(FORMATS):
         raise UsageError(f"--render {args.render!r}: give formats among {', '.join(FORMATS)}")
 
-    from ...app.framepool import FramePool
-
     # processes that draw part of each run's frames, started now (their imports while the first run advects)
-    pool = FramePool()
+    pool = _watch_pool(formats)
 
     def again() -> str:
         from ...app.render import render_frames
@@ -387,6 +387,15 @@ def run(args) -> int:
     with pool:
         watch_files([k for k in (args.keyframe, args.keyframe_b) if k], again, runs=args.watch_runs)
     return 0
+
+
+def _watch_pool(formats):
+    """``--watch``'s frame workers (:class:`~vdbflow.app.framepool.FramePool`): none when ``formats``
+    draw no frame (``usd`` only) or ask for a preview, whose frames ``render_frames`` draws here."""
+    from ...app.framepool import FramePool
+
+    drawn = set(formats) & {"png", "exr", "svg"} and "preview" not in formats
+    return FramePool() if drawn else FramePool(0)
 
 
 def _kept_between_runs(groups: dict, seq, cam) -> dict:
