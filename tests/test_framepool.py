@@ -244,3 +244,18 @@ def test_the_progress_moves_as_each_share_comes_in(tmp_path, pool, monkeypatch):
     seen = []
     assert pool.map(_echo, list(range(9)), {}, done=seen.append)[-1][0] == 8
     assert sorted(seen) == list(range(9))  # each share once
+
+
+def _ignores_sigint(pid: int) -> bool:
+    with open(f"/proc/{pid}/status") as f:
+        ign = next(int(line.split()[1], 16) for line in f if line.startswith("SigIgn:"))
+    return bool(ign & (1 << (signal.SIGINT - 1)))
+
+
+@pytest.mark.skipif(not os.path.exists("/proc/self/status"), reason="reads /proc")
+def test_a_worker_ignores_ctrl_c_from_its_start():
+    """Before its first line of vdbflow runs (its imports): the disposition is inherited at its exec."""
+    before = signal.getsignal(signal.SIGINT)
+    with FramePool(1) as p:
+        assert _ignores_sigint(p.pids[0])  # at once, not only once it has imported the renderer
+        assert signal.getsignal(signal.SIGINT) is before  # this process's own handler is back

@@ -14,8 +14,11 @@ Ctrl-C (this process stops them).
 
 from __future__ import annotations
 
+import contextlib
 import os
 import pickle
+import signal
+import threading
 
 from ..core.errors import RenderError
 
@@ -36,8 +39,6 @@ def default_workers() -> int:
 
 def _init() -> None:
     """A worker's set-up: Ctrl-C is this process's to handle; numba's kernels on one thread."""
-    import signal
-
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     try:
         import numba
@@ -105,6 +106,21 @@ def _answer(conn) -> None:
             return
 
 
+@contextlib.contextmanager
+def _sigint_ignored():
+    """SIGINT ignored in this process while the body starts the workers (the main thread only; a Ctrl-C
+    in those few milliseconds is lost): a spawned process inherits the disposition, and Python keeps an
+    ignored SIGINT ignored, so no worker prints a KeyboardInterrupt from its imports."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    old = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, old)
+
+
 class FrameWorkerWarning(UserWarning):
     """A frame worker was dropped (it died, or did not answer in time): its frames are drawn here."""
 
@@ -161,13 +177,14 @@ class FramePool:
             import multiprocessing
 
             ctx = multiprocessing.get_context("spawn")
-            for _ in range(n):
-                here, there = ctx.Pipe()
-                proc = ctx.Process(target=_serve, args=(there,), daemon=True, name="vdbflow-frames")
-                proc.start()
-                there.close()
-                self._conns.append(here)
-                self._procs.append(proc)
+            with _sigint_ignored():  # inherited through exec: a Ctrl-C during a worker's start is not its
+                for _ in range(n):
+                    here, there = ctx.Pipe()
+                    proc = ctx.Process(target=_serve, args=(there,), daemon=True, name="vdbflow-frames")
+                    proc.start()
+                    there.close()
+                    self._conns.append(here)
+                    self._procs.append(proc)
 
     @property
     def workers(self) -> int:
