@@ -61,9 +61,9 @@ class _Counting:
     def __bool__(self):
         return bool(self.pool)
 
-    def map(self, fn, shares, kwargs):
+    def map(self, fn, shares, kwargs, *, done=None):
         assert fn is _render_share
-        got = self.pool.map(_share_and_pid, shares, kwargs)
+        got = self.pool.map(_share_and_pid, shares, kwargs, done=done)
         self.pids += [pid for pid, _ in got]
         return [files for _, files in got]
 
@@ -211,3 +211,51 @@ def test_a_worker_s_blas_runs_on_one_thread(pool):
     got = pool.map(_blas_threads, list(range(6)), {})
     theirs = [t for pid, t in got if pid in pool.pids]
     assert theirs and all(t == {1} for t in theirs)
+
+
+def test_the_warm_up_loads_the_png_kernel_a_frame_uses(tmp_path, monkeypatch):
+    """framepool.warm compiles (or loads) io.png's kernel for the argument types of a real frame's
+    part: a slice of the kept canvas (numba's layout 'A'), not a C-contiguous array."""
+    import numba
+
+    from vdbflow.io import png
+
+    real, seen = png._fill, {"warm": set(), "frame": set()}
+    key = ["warm"]
+
+    def spy(*args):
+        seen[key[0]].add(tuple(str(numba.typeof(a)) for a in args))
+        return real(*args)
+
+    monkeypatch.setattr(png, "_fill", spy)
+    framepool.warm()
+    key[0] = "frame"
+    render_frames(clip(1), CAM, tmp_path, formats=["png"], width=W, height=H, png_writer="fast")
+    assert seen["frame"] and seen["warm"] == seen["frame"]
+
+
+def test_the_progress_moves_as_each_share_comes_in(tmp_path, pool, monkeypatch):
+    from vdbflow.app import render
+
+    steps = []
+    monkeypatch.setattr(render.Progress, "update", lambda self, n=1: steps.append(n))
+    render_frames(clip(5), CAM, tmp_path, formats=["png"], width=W, height=H, png_writer="fast", pool=pool)
+    assert sum(steps) == 5 and len(steps) > 1  # not 0 then 100 %
+    seen = []
+    assert pool.map(_echo, list(range(9)), {}, done=seen.append)[-1][0] == 8
+    assert sorted(seen) == list(range(9))  # each share once
+
+
+def _ignores_sigint(pid: int) -> bool:
+    with open(f"/proc/{pid}/status") as f:
+        ign = next(int(line.split()[1], 16) for line in f if line.startswith("SigIgn:"))
+    return bool(ign & (1 << (signal.SIGINT - 1)))
+
+
+@pytest.mark.skipif(not os.path.exists("/proc/self/status"), reason="reads /proc")
+def test_a_worker_ignores_ctrl_c_from_its_start():
+    """Before its first line of vdbflow runs (its imports): the disposition is inherited at its exec."""
+    before = signal.getsignal(signal.SIGINT)
+    with FramePool(1) as p:
+        assert _ignores_sigint(p.pids[0])  # at once, not only once it has imported the renderer
+        assert signal.getsignal(signal.SIGINT) is before  # this process's own handler is back

@@ -14,12 +14,15 @@ Ctrl-C (this process stops them).
 
 from __future__ import annotations
 
+import contextlib
 import os
 import pickle
+import signal
+import threading
 
 from ..core.errors import RenderError
 
-__all__ = ["FramePool", "FrameWorkerWarning", "RemoteTraceback", "ENV", "TIMEOUT_ENV", "default_workers"]
+__all__ = ["FramePool", "warm", "FrameWorkerWarning", "RemoteTraceback", "ENV", "TIMEOUT_ENV", "default_workers"]
 
 #: ``VDBFLOW_FRAME_WORKERS=N``: the number of worker processes (0: none)
 ENV = "VDBFLOW_FRAME_WORKERS"
@@ -36,8 +39,6 @@ def default_workers() -> int:
 
 def _init() -> None:
     """A worker's set-up: Ctrl-C is this process's to handle; numba's kernels on one thread."""
-    import signal
-
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     try:
         import numba
@@ -47,8 +48,10 @@ def _init() -> None:
         pass
 
 
-def _warm() -> int:
-    """Import the renderer and load the PNG writer's kernel (once, before the first frames)."""
+def warm() -> int:
+    """Import the renderer and load the PNG writer's kernel (once, before the first frames; a worker's
+    start, and tools/bootstrap.sh's warm-up of the kernels): the specialization a frame uses, a part
+    that is a slice of the kept canvas (numba's layout ``'A'``)."""
     import numpy as np
 
     from ..draw.render import skia_module
@@ -56,7 +59,8 @@ def _warm() -> int:
     from . import render  # noqa: F401
 
     skia_module()
-    scanlines(np.ones((1, 1, 4), np.float32), (0, 0, 1, 1))
+    canvas = np.zeros((2, 2, 4), np.float32)
+    scanlines(canvas[:, :1], (0, 0, 2, 2), clear=True)  # not contiguous
     return os.getpid()
 
 
@@ -68,7 +72,7 @@ def _serve(conn) -> None:
     _init()
     with one_blas_thread():  # as render_frames here: OpenBLAS's idle threads spin (core.threads)
         try:
-            _warm()
+            warm()
         except Exception:  # pragma: no cover  (a job then says what is missing)
             pass
         _answer(conn)
@@ -100,6 +104,21 @@ def _answer(conn) -> None:
             conn.send(("error", RenderError(f"a frame worker failed: {out[1]!r}"), out[2]))
         except (EOFError, OSError):
             return
+
+
+@contextlib.contextmanager
+def _sigint_ignored():
+    """SIGINT ignored in this process while the body starts the workers (the main thread only; a Ctrl-C
+    in those few milliseconds is lost): a spawned process inherits the disposition, and Python keeps an
+    ignored SIGINT ignored, so no worker prints a KeyboardInterrupt from its imports."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    old = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, old)
 
 
 class FrameWorkerWarning(UserWarning):
@@ -158,13 +177,14 @@ class FramePool:
             import multiprocessing
 
             ctx = multiprocessing.get_context("spawn")
-            for _ in range(n):
-                here, there = ctx.Pipe()
-                proc = ctx.Process(target=_serve, args=(there,), daemon=True, name="vdbflow-frames")
-                proc.start()
-                there.close()
-                self._conns.append(here)
-                self._procs.append(proc)
+            with _sigint_ignored():  # inherited through exec: a Ctrl-C during a worker's start is not its
+                for _ in range(n):
+                    here, there = ctx.Pipe()
+                    proc = ctx.Process(target=_serve, args=(there,), daemon=True, name="vdbflow-frames")
+                    proc.start()
+                    there.close()
+                    self._conns.append(here)
+                    self._procs.append(proc)
 
     @property
     def workers(self) -> int:
@@ -179,7 +199,7 @@ class FramePool:
     def __bool__(self) -> bool:
         return bool(self._conns)
 
-    def map(self, fn, shares: list, kwargs: dict) -> list:
+    def map(self, fn, shares: list, kwargs: dict, *, done=None) -> list:
         """``[fn(share, **kwargs) for share in shares]``, the results in order: the workers take
         shares from the front (two each at a time, sent from this thread, so a worker starts on one
         at once and has the next while this one reads its answer), this process takes them from the
@@ -188,7 +208,8 @@ class FramePool:
         shares must pickle.  A worker that dies, does not answer in time or sends an answer that
         cannot be read is dropped from the pool with one warning (:class:`FrameWorkerWarning`), and
         its shares are drawn here; the first error of any share is raised once every worker has
-        answered, a worker's with its traceback as ``__cause__``."""
+        answered, a worker's with its traceback as ``__cause__``.  ``done(i)`` (if given) is called
+        here as share ``i``'s result comes in (a progress bar's step)."""
         import time
         from collections import deque
 
@@ -240,6 +261,8 @@ class FramePool:
                     errors.append(value)
                 else:
                     out[i] = value
+                    if done is not None:
+                        done(i)
                 give(conn)
                 wait = False
 
@@ -247,6 +270,8 @@ class FramePool:
             t = time.monotonic()
             out[i] = fn(shares[i], **kwargs)
             self._slowest = max(self._slowest, time.monotonic() - t)
+            if done is not None:
+                done(i)
 
         for conn in list(sent):
             give(conn)

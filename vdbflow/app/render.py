@@ -353,10 +353,10 @@ def render_frames(
             k = max(1, min(POOL_CHUNK, POOL_BYTES // size, len(frames) // (2 * (pool.workers + 1))))
             chunks = [frames[i : i + k] for i in range(0, len(frames), k)]
             shares = [[(f, t, s, camera.at(t)) for f, t, s in c] for c in chunks]
-            for files in (f for part in pool.map(_render_share, shares, one) for f in part):
+            got = pool.map(_render_share, shares, one, done=lambda i: bar.update(len(shares[i])))
+            for files in (f for part in got for f in part):
                 for kind, p in files.items():
                     written[kind].append(p)
-            bar.update(len(frames))
         for (frame, time, strokes), ev in () if pooled else _evaluated(frames, drawing):
             occ = occluders(time) if occluders is not None else None
             files, rgba = _frame_files(frame, time, strokes, camera.at(time), occ, evaluated=ev, **one)
@@ -371,6 +371,9 @@ def render_frames(
         if movie is not None:
             movie.abort()  # no encoder or half-written file left behind
         raise
+    finally:
+        if png_writer != "fast":  # the kept canvas only for the fast writer's (--watch's) renders
+            _CANVASES.canvas = None
     bar.close()
     clip_files = dict(
         prefix=prefix,
@@ -501,7 +504,9 @@ _CANVASES = threading.local()
 
 def _canvas(width: int, height: int) -> np.ndarray:
     """This thread's canvas of zeros for frames of ``width x height`` (kept: a new frame's 8 MB of
-    zeros, paged in as skia draws, cost more than clearing the box drawn)."""
+    zeros, paged in as skia draws, cost more than clearing the box drawn).  ``render_frames`` lets it
+    go at its end unless its PNG writer is the fast one (``--watch``'s re-runs and the pool's
+    workers keep it, 16 bytes a pixel: 8 MB at 960 x 540, 133 MB at 4K)."""
     c = getattr(_CANVASES, "canvas", None)
     if c is None or c.shape != (height, width, 4):
         c = _CANVASES.canvas = np.zeros((height, width, 4), np.float32)
