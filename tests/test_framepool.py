@@ -152,7 +152,7 @@ def _in_a_worker(share, *, bad, main, how="die"):
         if how == "die":
             os._exit(1)
         if how == "hang":
-            time.sleep(1.0)  # stopped before it wakes
+            time.sleep(1.0)  # stopped before it wakes (at the timeout, 0.8 s)
         if how == "bug":
             raise ValueError("a bug in the frame code")
         if how == "unreadable":
@@ -167,16 +167,19 @@ class _NeedsKeyword(Exception):
 
 @pytest.fixture
 def two():
-    with FramePool(2, timeout=0.3) as p:
+    with FramePool(2) as p:
         assert len(p.map(_in_a_worker, list(range(8)), dict(bad=None, main=os.getpid()))) == 8  # started
         yield p
 
 
-@pytest.mark.parametrize("how, why", [("die", r"died \(exit status 1\);"), ("hang", r"did not answer in 0\.\d s")])
+@pytest.mark.parametrize("how, why", [("die", r"died \(exit status 1\);"), ("hang", r"did not answer in 0\.8 s")])
 def test_a_worker_that_dies_or_hangs_with_shares_sent_is_dropped_and_its_shares_drawn_here(two, how, why):
     a, b = two.pids
+    if how == "hang":
+        two.timeout = 0.8  # (only here: on a loaded machine a healthy worker may be slow to answer)
     with pytest.warns(FrameWorkerWarning) as seen:
         got = two.map(_in_a_worker, list(range(10)), dict(bad=0, main=os.getpid(), how=how))  # a had 0 and 1
+    two.timeout = framepool.TIMEOUT
     assert [g[0] for g in got] == list(range(10))  # every share, in order
     (w,) = seen  # one line
     assert str(w.message).startswith(f"a frame worker (pid {a}) ") and "1 left" in str(w.message)

@@ -158,7 +158,7 @@ class FramePool:
     timeout : float or None
         Seconds a worker may take over a share (None: ``VDBFLOW_FRAME_TIMEOUT``, else 30) beyond ten
         times the slowest share this process has drawn; a worker that takes longer is stopped and
-        its shares drawn here.
+        its shares drawn here.  The attribute ``timeout`` may be changed between runs.
     """
 
     def __init__(self, workers: int | None = None, *, timeout: float | None = None):
