@@ -262,3 +262,22 @@ def test_a_worker_ignores_ctrl_c_from_its_start():
     with FramePool(1) as p:
         assert _ignores_sigint(p.pids[0])  # at once, not only once it has imported the renderer
         assert signal.getsignal(signal.SIGINT) is before  # this process's own handler is back
+
+
+def _big(share, *, main):
+    i, _ = share
+    if i == 0 and os.getpid() != main:
+        time.sleep(1.0)  # stopped before it wakes (at the timeout, 0.8 s)
+    return i, os.getpid()
+
+
+def test_a_large_share_waits_for_its_worker_s_answer_and_a_hung_worker_is_still_dropped(two):
+    """A share that does not fit in a pipe's buffer is not sent to a worker busy with another (the send
+    would wait for the worker, here forever had it hung, and no deadline would be looked at)."""
+    a, b = two.pids
+    shares = [(i, bytes(4 << 20)) for i in range(6)]  # 4 MB each
+    two.timeout = 0.8
+    with pytest.warns(FrameWorkerWarning, match=rf"pid {a}\) did not answer in 0\.8 s"):
+        got = two.map(_big, shares, dict(main=os.getpid()))
+    two.timeout = framepool.TIMEOUT
+    assert [g[0] for g in got] == list(range(6)) and two.pids == [b]

@@ -140,6 +140,8 @@ class RemoteTraceback(Exception):
 #: share this process drew (then it is dropped, its frames drawn here)
 TIMEOUT_ENV = "VDBFLOW_FRAME_TIMEOUT"
 TIMEOUT = 30.0
+#: the largest job sent to a worker that is still busy with another (a larger one waits for its answer)
+PIPE_BYTES = 64 << 10
 #: seconds more a worker has for its answers before it said it is ready (its start: imports, kernels)
 STARTUP = 120.0
 
@@ -218,14 +220,20 @@ class FramePool:
         sent: dict = {conn: deque() for conn in self._conns}
         since: dict = {}  # when each worker started on the share it answers next
         errors: list = []
+        jobs: dict = {}  # share index -> its job pickled (kept while it waits for a free worker)
         stop = False
 
         def give(conn) -> None:
             if not todo or stop or conn not in sent:
                 return
-            i = todo.popleft()
+            i = todo[0]
+            if i not in jobs:
+                jobs[i] = pickle.dumps((fn, shares[i], kwargs), pickle.HIGHEST_PROTOCOL)
+            if sent[conn] and len(jobs[i]) > PIPE_BYTES:  # given once it answers: a send to a busy
+                return  # (or hung) worker that does not fit in the pipe's buffer would wait for it
+            todo.popleft()
             try:
-                conn.send((fn, shares[i], kwargs))
+                conn.send_bytes(jobs.pop(i))  # what conn.send sends
             except (OSError, EOFError, ValueError):  # it died since the last answer
                 todo.appendleft(i)
                 self._drop(conn, sent, todo, "died")
