@@ -152,7 +152,7 @@ def _in_a_worker(share, *, bad, main, how="die"):
         if how == "die":
             os._exit(1)
         if how == "hang":
-            time.sleep(1.0)  # stopped before it wakes
+            time.sleep(1.0)  # stopped before it wakes (at the timeout, 0.8 s)
         if how == "bug":
             raise ValueError("a bug in the frame code")
         if how == "unreadable":
@@ -167,16 +167,19 @@ class _NeedsKeyword(Exception):
 
 @pytest.fixture
 def two():
-    with FramePool(2, timeout=0.3) as p:
+    with FramePool(2) as p:
         assert len(p.map(_in_a_worker, list(range(8)), dict(bad=None, main=os.getpid()))) == 8  # started
         yield p
 
 
-@pytest.mark.parametrize("how, why", [("die", r"died \(exit status 1\);"), ("hang", r"did not answer in 0\.\d s")])
+@pytest.mark.parametrize("how, why", [("die", r"died \(exit status 1\);"), ("hang", r"did not answer in 0\.8 s")])
 def test_a_worker_that_dies_or_hangs_with_shares_sent_is_dropped_and_its_shares_drawn_here(two, how, why):
     a, b = two.pids
+    if how == "hang":
+        two.timeout = 0.8  # (only here: on a loaded machine a healthy worker may be slow to answer)
     with pytest.warns(FrameWorkerWarning) as seen:
         got = two.map(_in_a_worker, list(range(10)), dict(bad=0, main=os.getpid(), how=how))  # a had 0 and 1
+    two.timeout = framepool.TIMEOUT
     assert [g[0] for g in got] == list(range(10))  # every share, in order
     (w,) = seen  # one line
     assert str(w.message).startswith(f"a frame worker (pid {a}) ") and "1 left" in str(w.message)
@@ -259,3 +262,22 @@ def test_a_worker_ignores_ctrl_c_from_its_start():
     with FramePool(1) as p:
         assert _ignores_sigint(p.pids[0])  # at once, not only once it has imported the renderer
         assert signal.getsignal(signal.SIGINT) is before  # this process's own handler is back
+
+
+def _big(share, *, main):
+    i, _ = share
+    if i == 0 and os.getpid() != main:
+        time.sleep(1.0)  # stopped before it wakes (at the timeout, 0.8 s)
+    return i, os.getpid()
+
+
+def test_a_large_share_waits_for_its_worker_s_answer_and_a_hung_worker_is_still_dropped(two):
+    """A share that does not fit in a pipe's buffer is not sent to a worker busy with another (the send
+    would wait for the worker, here forever had it hung, and no deadline would be looked at)."""
+    a, b = two.pids
+    shares = [(i, bytes(4 << 20)) for i in range(6)]  # 4 MB each
+    two.timeout = 0.8
+    with pytest.warns(FrameWorkerWarning, match=rf"pid {a}\) did not answer in 0\.8 s"):
+        got = two.map(_big, shares, dict(main=os.getpid()))
+    two.timeout = framepool.TIMEOUT
+    assert [g[0] for g in got] == list(range(6)) and two.pids == [b]
