@@ -397,12 +397,19 @@ KEY_JSON = """{"schema": "vdbflow.strokes", "version": 1, "width": 96, "height":
 CAM_SPEC = "eye=0,0,20;target=0,0,0;focal=50;aperture=36x24;clip=0.1,1000"
 
 
+def advect(cache, key, out, *extra, camera=CAM_SPEC):
+    """``vdbflow advect CACHE --keyframe KEY [--camera CAMERA] EXTRA... --out OUT``'s exit code (no
+    ``--camera`` where ``camera`` is None)."""
+    argv = ["advect", str(cache), "--keyframe", str(key), *map(str, extra), "--out", str(out)]
+    return main(argv if camera is None else [*argv, "--camera", camera])
+
+
 def test_advect_and_render_end_to_end(tmp_path, capsys):
     uniform_cache(tmp_path / "cache")
     key = tmp_path / "key.json"
     key.write_text(KEY_JSON)
     out = tmp_path / "r.npz"
-    rc = main(["advect", str(tmp_path / "cache"), "--keyframe", str(key), "--camera", CAM_SPEC, "--out", str(out)])
+    rc = advect(tmp_path / "cache", key, out)
     assert rc == 0, capsys.readouterr().err
     assert "samples) over" in capsys.readouterr().out
     res = load_result(out)
@@ -425,57 +432,16 @@ def test_advect_and_render_end_to_end(tmp_path, capsys):
     for i in range(len(res.times)):
         np.testing.assert_allclose(res.strokes_at(i)[0].points, on.points + move[i], atol=1e-6)
     # through the history window, pre-rolled from frame 1: a uniform field gives the same motion
-    rc = main(
-        [
-            "advect",
-            str(tmp_path / "cache"),
-            "--keyframe",
-            str(key),
-            "--camera",
-            CAM_SPEC,
-            "--window",
-            "on",
-            "--window-from",
-            "1",
-            "--out",
-            str(tmp_path / "w.npz"),
-        ]
-    )
+    rc = advect(tmp_path / "cache", key, tmp_path / "w.npz", "--window", "on", "--window-from", "1")
     assert rc == 0, capsys.readouterr().err
     np.testing.assert_allclose(load_result(tmp_path / "w.npz").xyz_ws[:, :n_on], res.xyz_ws[:, :n_on], atol=1e-9)
     # control points only (version-1 behaviour), from the command line
-    rc = main(
-        [
-            "advect",
-            str(tmp_path / "cache"),
-            "--keyframe",
-            str(key),
-            "--camera",
-            CAM_SPEC,
-            "--samples",
-            "control",
-            "--out",
-            str(tmp_path / "c.npz"),
-        ]
-    )
+    rc = advect(tmp_path / "cache", key, tmp_path / "c.npz", "--samples", "control")
     assert rc == 0 and "advected 2 strokes (8 control points)" in capsys.readouterr().out
     ctl = load_result(tmp_path / "c.npz")
     assert ctl.curves is None and ctl.sample_params is None and ctl.refit["samples"] == "control"
     np.testing.assert_allclose(ctl.xyz_ws[:, :4], on.points[None] + move, atol=1e-6)
-    rc = main(
-        [
-            "advect",
-            str(tmp_path / "cache"),
-            "--keyframe",
-            str(key),
-            "--camera",
-            CAM_SPEC,
-            "--smoothing",
-            "-1",
-            "--out",
-            str(tmp_path / "c.npz"),
-        ]
-    )
+    rc = advect(tmp_path / "cache", key, tmp_path / "c.npz", "--smoothing", "-1")
     assert rc == 1 and "smoothing must be a number >= 0" in capsys.readouterr().err
     capsys.readouterr()
     rc = main(["render", str(out), "--out", str(tmp_path / "frames"), "--formats", "png,usd", "--quiet", "--occlude"])
@@ -500,9 +466,7 @@ def test_advect_2d_motion_vectors(tmp_path, capsys):
     key = tmp_path / "key.json"
     key.write_text(KEY_JSON.replace('"frame": 2', '"frame": 1'))
     out = tmp_path / "r2.npz"
-    assert main(["advect", str(tmp_path / "c2"), "--keyframe", str(key), "--out", str(out)]) == 0, (
-        capsys.readouterr().err
-    )
+    assert advect(tmp_path / "c2", key, out, camera=None) == 0, capsys.readouterr().err
     res = load_result(out)
     assert res.space == "pixels"
     frames = res.frame_list()
@@ -519,52 +483,13 @@ def test_advect_errors_and_plate(tmp_path, capsys):
     uniform_cache(tmp_path / "cache", frames=(1, 2))
     key = tmp_path / "key.json"
     key.write_text(KEY_JSON.replace('"frame": 2', '"frame": 1'))
-    rc = main(["advect", str(tmp_path / "cache"), "--keyframe", str(key), "--out", str(tmp_path / "r.npz")])
+    rc = advect(tmp_path / "cache", key, tmp_path / "r.npz", camera=None)
     assert rc == 1 and "give --camera" in capsys.readouterr().err
-    rc = main(
-        [
-            "advect",
-            str(tmp_path / "cache"),
-            "--keyframe",
-            str(key),
-            "--camera",
-            CAM_SPEC,
-            "--key-frame",
-            "9",
-            "--out",
-            str(tmp_path / "r.npz"),
-        ]
-    )
+    rc = advect(tmp_path / "cache", key, tmp_path / "r.npz", "--key-frame", "9")
     assert rc == 1 and "do not fit in the cache's frames 1..2" in capsys.readouterr().err
-    rc = main(
-        [
-            "advect",
-            str(tmp_path / "cache"),
-            "--keyframe",
-            str(key),
-            "--camera",
-            CAM_SPEC,
-            "--window",
-            "max_age=x",
-            "--out",
-            str(tmp_path / "r.npz"),
-        ]
-    )
+    rc = advect(tmp_path / "cache", key, tmp_path / "r.npz", "--window", "max_age=x")
     assert rc == 1 and "max_age='x' is not a whole number" in capsys.readouterr().err
-    rc = main(
-        [
-            "advect",
-            str(tmp_path / "cache"),
-            "--keyframe",
-            str(key),
-            "--camera",
-            CAM_SPEC,
-            "--window",
-            "max_age=4;shift=camera",
-            "--out",
-            str(tmp_path / "r.npz"),
-        ]
-    )
+    rc = advect(tmp_path / "cache", key, tmp_path / "r.npz", "--window", "max_age=4;shift=camera")
     assert rc == 0, capsys.readouterr().err
     # a background plate from a file, under the strokes
     write_image(tmp_path / "plate.png", np.full((64, 96, 3), 0.5, np.float32))
@@ -617,20 +542,7 @@ def test_two_key_inbetweening(tmp_path, capsys):
     key_b = tmp_path / "b.json"
     key_b.write_text(json.dumps(doc))
     out = tmp_path / "r.npz"
-    rc = main(
-        [
-            "advect",
-            str(tmp_path / "cache"),
-            "--keyframe",
-            str(key_a),
-            "--keyframe-b",
-            str(key_b),
-            "--camera",
-            CAM_SPEC,
-            "--out",
-            str(out),
-        ]
-    )
+    rc = advect(tmp_path / "cache", key_a, out, "--keyframe-b", key_b)
     assert rc == 0, capsys.readouterr().err
     assert "two keys: the largest departure" in capsys.readouterr().out
     res = load_result(out)
@@ -646,20 +558,7 @@ def test_two_key_inbetweening(tmp_path, capsys):
     bad = tmp_path / "bad.json"
     doc["strokes"] = doc["strokes"][:1]
     bad.write_text(json.dumps(doc))
-    rc = main(
-        [
-            "advect",
-            str(tmp_path / "cache"),
-            "--keyframe",
-            str(key_a),
-            "--keyframe-b",
-            str(bad),
-            "--camera",
-            CAM_SPEC,
-            "--out",
-            str(out),
-        ]
-    )
+    rc = advect(tmp_path / "cache", key_a, out, "--keyframe-b", bad)
     assert rc == 1 and "1 strokes, key A has 2" in capsys.readouterr().err
 
 
@@ -692,23 +591,7 @@ def test_advect_relative_to_a_moving_camera(tmp_path, capsys):
     def run(*extra):
         out = tmp_path / f"r{len(list(tmp_path.glob('r*.npz')))}.npz"
         # control points, so that the point columns below are the strokes' control points
-        rc = main(
-            [
-                "advect",
-                str(tmp_path / "cache"),
-                "--keyframe",
-                str(key),
-                "--stage",
-                str(stage),
-                "--camera",
-                "/cam",
-                "--out",
-                str(out),
-                "--samples",
-                "control",
-                *extra,
-            ]
-        )
+        rc = advect(tmp_path / "cache", key, out, "--stage", stage, "--samples", "control", *extra, camera="/cam")
         assert rc == 0, capsys.readouterr().err
         return load_result(out)
 
@@ -740,64 +623,14 @@ def test_advect_relative_to_a_moving_camera(tmp_path, capsys):
     px, _ = c.world_to_pixel(cam_rel.xyz_ws[-1, 4:], W, H)
     np.testing.assert_allclose(px, [[2, 2], [4, 2], [6, 2], [8, 2]], atol=1e-6)
     # bad values
-    rc = main(
-        [
-            "advect",
-            str(tmp_path / "cache"),
-            "--keyframe",
-            str(key),
-            "--camera",
-            CAM_SPEC,
-            "--relative-to",
-            "cam",
-            "--out",
-            str(tmp_path / "x.npz"),
-        ]
-    )
+    rc = advect(tmp_path / "cache", key, tmp_path / "x.npz", "--relative-to", "cam")
     assert rc == 1 and "give 'camera', 'world' or a prim path" in capsys.readouterr().err
-    rc = main(
-        [
-            "advect",
-            str(tmp_path / "cache"),
-            "--keyframe",
-            str(key),
-            "--camera",
-            CAM_SPEC,
-            "--relative-to",
-            "/cam",
-            "--out",
-            str(tmp_path / "x.npz"),
-        ]
-    )
+    rc = advect(tmp_path / "cache", key, tmp_path / "x.npz", "--relative-to", "/cam")
     assert rc == 1 and "needs --stage" in capsys.readouterr().err
-    rc = main(
-        [
-            "advect",
-            str(tmp_path / "cache"),
-            "--keyframe",
-            str(key),
-            "--stage",
-            str(stage),
-            "--relative-to",
-            "/nothing",
-            "--out",
-            str(tmp_path / "x.npz"),
-        ]
-    )
+    rc = advect(tmp_path / "cache", key, tmp_path / "x.npz", "--stage", stage, "--relative-to", "/nothing", camera=None)
     assert rc == 1 and "no prim '/nothing'" in capsys.readouterr().err
-    rc = main(
-        [
-            "advect",
-            str(tmp_path / "cache"),
-            "--keyframe",
-            str(key),
-            "--stage",
-            str(stage),
-            "--window",
-            "anchor=sideways",
-            "--out",
-            str(tmp_path / "x.npz"),
-        ]
+    rc = advect(
+        tmp_path / "cache", key, tmp_path / "x.npz", "--stage", stage, "--window", "anchor=sideways", camera=None
     )
     assert rc == 1 and "anchor='sideways' must be 'world' or 'frame'" in capsys.readouterr().err
 
@@ -809,21 +642,7 @@ def test_two_keys_refuse_frames_and_window_from(tmp_path, capsys, extra):
     key_a.write_text(KEY_JSON.replace('"frame": 2', '"frame": 1'))
     key_b = tmp_path / "b.json"
     key_b.write_text(KEY_JSON.replace('"frame": 2', '"frame": 3'))
-    rc = main(
-        [
-            "advect",
-            str(tmp_path / "cache"),
-            "--keyframe",
-            str(key_a),
-            "--keyframe-b",
-            str(key_b),
-            "--camera",
-            CAM_SPEC,
-            "--out",
-            str(tmp_path / "r.npz"),
-            *extra,
-        ]
-    )
+    rc = advect(tmp_path / "cache", key_a, tmp_path / "r.npz", "--keyframe-b", key_b, *extra)
     assert rc == 1 and "takes neither frames nor window_from" in capsys.readouterr().err
     assert not (tmp_path / "r.npz").exists()
 
@@ -847,8 +666,7 @@ def test_advect_reads_motion_json_once(tmp_path, capsys, monkeypatch):
     key = tmp_path / "key.json"
     key.write_text(KEY_JSON)
     reads = _count_manifest_reads(monkeypatch)
-    argv = ["advect", str(tmp_path / "cache"), "--keyframe", str(key), "--camera", CAM_SPEC, "--out"]
-    rc = main([*argv, str(tmp_path / "r.npz")])
+    rc = advect(tmp_path / "cache", key, tmp_path / "r.npz")
     assert rc == 0, capsys.readouterr().err
     assert reads == [str(tmp_path / "cache")]  # the CLI opens the cache; advect_keyframe uses its manifest
 
@@ -986,8 +804,7 @@ def test_a_plain_key_with_a_stroke_wholly_in_the_air_advects(tmp_path, capsys):
     key, alone = tmp_path / "key.svg", tmp_path / "alone.svg"
     key.write_text(AIR_SVG.format(extra=SPEED_LINE))
     alone.write_text(AIR_SVG.format(extra=""))
-    base = ["advect", str(tmp_path / "cache"), "--camera", CAM_SPEC]
-    rc = main(base + ["--keyframe", str(key), "--out", str(tmp_path / "r.npz")])
+    rc = advect(tmp_path / "cache", key, tmp_path / "r.npz")
     err = capsys.readouterr().err
     assert rc == 0, err
     warned = [ln for ln in err.splitlines() if ln.startswith("warning:")]
@@ -1004,23 +821,23 @@ def test_a_plain_key_with_a_stroke_wholly_in_the_air_advects(tmp_path, capsys):
     assert not res.inside[:, n_on:].any()
     np.testing.assert_allclose(res.xyz_ws[:, n_on:], res.xyz_ws[k, n_on:][None].repeat(len(res.times), 0), atol=1e-9)
     # the line on the cube is what it is without the speed line, bit for bit
-    assert main(base + ["--keyframe", str(alone), "--out", str(tmp_path / "a.npz")]) == 0
+    assert advect(tmp_path / "cache", alone, tmp_path / "a.npz") == 0
     ref = load_result(tmp_path / "a.npz")
     np.testing.assert_array_equal(ref.strokes[0].points, on.points)
     np.testing.assert_array_equal(ref.xyz_ws[:, :n_on], res.xyz_ws[:, :n_on])
     # --emit auto: carried, and said why
     capsys.readouterr()
-    rc = main(base + ["--keyframe", str(key), "--emit", "auto", "--out", str(tmp_path / "e.npz")])
+    rc = advect(tmp_path / "cache", key, tmp_path / "e.npz", "--emit", "auto")
     out, err = capsys.readouterr()
     assert rc == 0, err
     assert "speed: carried: neither end on the moving field" in out and "wholly in the air" in err
     # --strict keeps the refusal, naming the file and the stroke
-    rc = main(base + ["--keyframe", str(key), "--strict", "--out", str(tmp_path / "s.npz")])
+    rc = advect(tmp_path / "cache", key, tmp_path / "s.npz", "--strict")
     err = capsys.readouterr().err
     assert rc == 1 and f"error: {key}: stroke 'speed': no control point got a depth from the motion field" in err
     # a stroke off the canvas is refused
     key.write_text(AIR_SVG.format(extra=SPEED_LINE.replace("M 88 20 L 95 20", "M 120 20 L 130 20")))
-    rc = main(base + ["--keyframe", str(key), "--out", str(tmp_path / "o.npz")])
+    rc = advect(tmp_path / "cache", key, tmp_path / "o.npz")
     assert rc == 1 and "stroke 'speed' lies wholly off the 96x64 canvas" in capsys.readouterr().err
 
 
