@@ -269,22 +269,23 @@ def advect_keyframe(
     lifted, picks = choose_emissions(
         lifted, emit, support=field, strokes2d=strokes2d, camera=camera.at(t_key) if emit == "auto" else None
     )
+    # every pass (the probe, the carry, the anchors' depths) advects the same way, with the same camera track
+    kw = {"integration": integration, "window": history}
+    if advect is None and fields_memo is not None:
+        kw["fields_memo"] = fields_memo
+    advect = advect_sequence if advect is None else advect
+    track = camera if isinstance(camera, CameraTrack) or hasattr(camera, "times") else CameraTrack([t_key], (camera,))
     if field is not None and any(p is not None and p.ends for p in picks):
         # auto: a stroke with both ends on the character and the rest off it is emitted from the end whose
         # recent path is the drawing, if one is (emitting.settle_ends)
-        kw_probe = {"integration": integration, "window": history}
-        if advect is None and fields_memo is not None:
-            kw_probe["fields_memo"] = fields_memo
         lifted, picks = _probe_ends(
             lifted,
             picks,
             strokes2d,
             seq=seq,
-            advect=advect_sequence if advect is None else advect,
-            kw=kw_probe,
-            camera=camera
-            if isinstance(camera, CameraTrack) or hasattr(camera, "times")
-            else CameraTrack([t_key], (camera,)),
+            advect=advect,
+            kw=kw,
+            camera=track,
             t_key=t_key,
             field=field,
             support=support if support is not None else field,
@@ -317,10 +318,6 @@ def advect_keyframe(
 
         xyz0 = np.concatenate([xyz0, anchor0, candidate_points(cands)])
 
-    kw = {"integration": integration, "window": history}
-    if advect is None and fields_memo is not None:
-        kw["fields_memo"] = fields_memo
-    advect = advect_sequence if advect is None else advect
     times, xyz, inside, key_index = _advect_from_key(
         advect,
         seq,
@@ -332,10 +329,6 @@ def advect_keyframe(
         window_from=wf,
         window_state=start if hand_on else None,
     )
-    if isinstance(camera, CameraTrack) or hasattr(camera, "times"):
-        track = camera
-    else:
-        track = CameraTrack([t_key], (camera,))
     depth_notes = [""] * len(lifted)
     if any(c is not None for c in cands):
         lifted, xyz, inside, depth_notes = _choose_anchor_depths(
