@@ -393,10 +393,7 @@ def render_frames(
         width=width,
         height=height,
         fps=fps,
-        per_span=per_span,
-        tolerance=tolerance,
-        segment_samples=segment_samples,
-        margin_voxels=margin_voxels,
+        **drawing,
         occluded=occluders is not None,
         plate=None if plate is None else str(plate),
     )
