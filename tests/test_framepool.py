@@ -61,9 +61,9 @@ class _Counting:
     def __bool__(self):
         return bool(self.pool)
 
-    def map(self, fn, shares, kwargs):
+    def map(self, fn, shares, kwargs, *, done=None):
         assert fn is _render_share
-        got = self.pool.map(_share_and_pid, shares, kwargs)
+        got = self.pool.map(_share_and_pid, shares, kwargs, done=done)
         self.pids += [pid for pid, _ in got]
         return [files for _, files in got]
 
@@ -152,7 +152,7 @@ def _in_a_worker(share, *, bad, main, how="die"):
         if how == "die":
             os._exit(1)
         if how == "hang":
-            time.sleep(1.0)  # stopped before it wakes
+            time.sleep(1.0)  # stopped before it wakes (at the timeout, 0.8 s)
         if how == "bug":
             raise ValueError("a bug in the frame code")
         if how == "unreadable":
@@ -167,16 +167,19 @@ class _NeedsKeyword(Exception):
 
 @pytest.fixture
 def two():
-    with FramePool(2, timeout=0.3) as p:
+    with FramePool(2) as p:
         assert len(p.map(_in_a_worker, list(range(8)), dict(bad=None, main=os.getpid()))) == 8  # started
         yield p
 
 
-@pytest.mark.parametrize("how, why", [("die", r"died \(exit status 1\);"), ("hang", r"did not answer in 0\.\d s")])
+@pytest.mark.parametrize("how, why", [("die", r"died \(exit status 1\);"), ("hang", r"did not answer in 0\.8 s")])
 def test_a_worker_that_dies_or_hangs_with_shares_sent_is_dropped_and_its_shares_drawn_here(two, how, why):
     a, b = two.pids
+    if how == "hang":
+        two.timeout = 0.8  # (only here: on a loaded machine a healthy worker may be slow to answer)
     with pytest.warns(FrameWorkerWarning) as seen:
         got = two.map(_in_a_worker, list(range(10)), dict(bad=0, main=os.getpid(), how=how))  # a had 0 and 1
+    two.timeout = framepool.TIMEOUT
     assert [g[0] for g in got] == list(range(10))  # every share, in order
     (w,) = seen  # one line
     assert str(w.message).startswith(f"a frame worker (pid {a}) ") and "1 left" in str(w.message)
@@ -232,3 +235,49 @@ def test_the_warm_up_loads_the_png_kernel_a_frame_uses(tmp_path, monkeypatch):
     key[0] = "frame"
     render_frames(clip(1), CAM, tmp_path, formats=["png"], width=W, height=H, png_writer="fast")
     assert seen["frame"] and seen["warm"] == seen["frame"]
+
+
+def test_the_progress_moves_as_each_share_comes_in(tmp_path, pool, monkeypatch):
+    from vdbflow.app import render
+
+    steps = []
+    monkeypatch.setattr(render.Progress, "update", lambda self, n=1: steps.append(n))
+    render_frames(clip(5), CAM, tmp_path, formats=["png"], width=W, height=H, png_writer="fast", pool=pool)
+    assert sum(steps) == 5 and len(steps) > 1  # not 0 then 100 %
+    seen = []
+    assert pool.map(_echo, list(range(9)), {}, done=seen.append)[-1][0] == 8
+    assert sorted(seen) == list(range(9))  # each share once
+
+
+def _ignores_sigint(pid: int) -> bool:
+    with open(f"/proc/{pid}/status") as f:
+        ign = next(int(line.split()[1], 16) for line in f if line.startswith("SigIgn:"))
+    return bool(ign & (1 << (signal.SIGINT - 1)))
+
+
+@pytest.mark.skipif(not os.path.exists("/proc/self/status"), reason="reads /proc")
+def test_a_worker_ignores_ctrl_c_from_its_start():
+    """Before its first line of vdbflow runs (its imports): the disposition is inherited at its exec."""
+    before = signal.getsignal(signal.SIGINT)
+    with FramePool(1) as p:
+        assert _ignores_sigint(p.pids[0])  # at once, not only once it has imported the renderer
+        assert signal.getsignal(signal.SIGINT) is before  # this process's own handler is back
+
+
+def _big(share, *, main):
+    i, _ = share
+    if i == 0 and os.getpid() != main:
+        time.sleep(1.0)  # stopped before it wakes (at the timeout, 0.8 s)
+    return i, os.getpid()
+
+
+def test_a_large_share_waits_for_its_worker_s_answer_and_a_hung_worker_is_still_dropped(two):
+    """A share that does not fit in a pipe's buffer is not sent to a worker busy with another (the send
+    would wait for the worker, here forever had it hung, and no deadline would be looked at)."""
+    a, b = two.pids
+    shares = [(i, bytes(4 << 20)) for i in range(6)]  # 4 MB each
+    two.timeout = 0.8
+    with pytest.warns(FrameWorkerWarning, match=rf"pid {a}\) did not answer in 0\.8 s"):
+        got = two.map(_big, shares, dict(main=os.getpid()))
+    two.timeout = framepool.TIMEOUT
+    assert [g[0] for g in got] == list(range(6)) and two.pids == [b]

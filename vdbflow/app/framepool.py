@@ -14,8 +14,11 @@ Ctrl-C (this process stops them).
 
 from __future__ import annotations
 
+import contextlib
 import os
 import pickle
+import signal
+import threading
 
 from ..core.errors import RenderError
 
@@ -36,8 +39,6 @@ def default_workers() -> int:
 
 def _init() -> None:
     """A worker's set-up: Ctrl-C is this process's to handle; numba's kernels on one thread."""
-    import signal
-
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     try:
         import numba
@@ -105,6 +106,21 @@ def _answer(conn) -> None:
             return
 
 
+@contextlib.contextmanager
+def _sigint_ignored():
+    """SIGINT ignored in this process while the body starts the workers (the main thread only; a Ctrl-C
+    in those few milliseconds is lost): a spawned process inherits the disposition, and Python keeps an
+    ignored SIGINT ignored, so no worker prints a KeyboardInterrupt from its imports."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    old = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, old)
+
+
 class FrameWorkerWarning(UserWarning):
     """A frame worker was dropped (it died, or did not answer in time): its frames are drawn here."""
 
@@ -124,6 +140,8 @@ class RemoteTraceback(Exception):
 #: share this process drew (then it is dropped, its frames drawn here)
 TIMEOUT_ENV = "VDBFLOW_FRAME_TIMEOUT"
 TIMEOUT = 30.0
+#: the largest job sent to a worker that is still busy with another (a larger one waits for its answer)
+PIPE_BYTES = 64 << 10
 #: seconds more a worker has for its answers before it said it is ready (its start: imports, kernels)
 STARTUP = 120.0
 
@@ -142,7 +160,7 @@ class FramePool:
     timeout : float or None
         Seconds a worker may take over a share (None: ``VDBFLOW_FRAME_TIMEOUT``, else 30) beyond ten
         times the slowest share this process has drawn; a worker that takes longer is stopped and
-        its shares drawn here.
+        its shares drawn here.  The attribute ``timeout`` may be changed between runs.
     """
 
     def __init__(self, workers: int | None = None, *, timeout: float | None = None):
@@ -161,13 +179,14 @@ class FramePool:
             import multiprocessing
 
             ctx = multiprocessing.get_context("spawn")
-            for _ in range(n):
-                here, there = ctx.Pipe()
-                proc = ctx.Process(target=_serve, args=(there,), daemon=True, name="vdbflow-frames")
-                proc.start()
-                there.close()
-                self._conns.append(here)
-                self._procs.append(proc)
+            with _sigint_ignored():  # inherited through exec: a Ctrl-C during a worker's start is not its
+                for _ in range(n):
+                    here, there = ctx.Pipe()
+                    proc = ctx.Process(target=_serve, args=(there,), daemon=True, name="vdbflow-frames")
+                    proc.start()
+                    there.close()
+                    self._conns.append(here)
+                    self._procs.append(proc)
 
     @property
     def workers(self) -> int:
@@ -182,7 +201,7 @@ class FramePool:
     def __bool__(self) -> bool:
         return bool(self._conns)
 
-    def map(self, fn, shares: list, kwargs: dict) -> list:
+    def map(self, fn, shares: list, kwargs: dict, *, done=None) -> list:
         """``[fn(share, **kwargs) for share in shares]``, the results in order: the workers take
         shares from the front (two each at a time, sent from this thread, so a worker starts on one
         at once and has the next while this one reads its answer), this process takes them from the
@@ -191,7 +210,8 @@ class FramePool:
         shares must pickle.  A worker that dies, does not answer in time or sends an answer that
         cannot be read is dropped from the pool with one warning (:class:`FrameWorkerWarning`), and
         its shares are drawn here; the first error of any share is raised once every worker has
-        answered, a worker's with its traceback as ``__cause__``."""
+        answered, a worker's with its traceback as ``__cause__``.  ``done(i)`` (if given) is called
+        here as share ``i``'s result comes in (a progress bar's step)."""
         import time
         from collections import deque
 
@@ -200,14 +220,20 @@ class FramePool:
         sent: dict = {conn: deque() for conn in self._conns}
         since: dict = {}  # when each worker started on the share it answers next
         errors: list = []
+        jobs: dict = {}  # share index -> its job pickled (kept while it waits for a free worker)
         stop = False
 
         def give(conn) -> None:
             if not todo or stop or conn not in sent:
                 return
-            i = todo.popleft()
+            i = todo[0]
+            if i not in jobs:
+                jobs[i] = pickle.dumps((fn, shares[i], kwargs), pickle.HIGHEST_PROTOCOL)
+            if sent[conn] and len(jobs[i]) > PIPE_BYTES:  # given once it answers: a send to a busy
+                return  # (or hung) worker that does not fit in the pipe's buffer would wait for it
+            todo.popleft()
             try:
-                conn.send((fn, shares[i], kwargs))
+                conn.send_bytes(jobs.pop(i))  # what conn.send sends
             except (OSError, EOFError, ValueError):  # it died since the last answer
                 todo.appendleft(i)
                 self._drop(conn, sent, todo, "died")
@@ -243,6 +269,8 @@ class FramePool:
                     errors.append(value)
                 else:
                     out[i] = value
+                    if done is not None:
+                        done(i)
                 give(conn)
                 wait = False
 
@@ -250,6 +278,8 @@ class FramePool:
             t = time.monotonic()
             out[i] = fn(shares[i], **kwargs)
             self._slowest = max(self._slowest, time.monotonic() - t)
+            if done is not None:
+                done(i)
 
         for conn in list(sent):
             give(conn)
