@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from vdbflow import HistoryWindow, SparseGrid, Transform
-from vdbflow.core.grid import keys_to_leaf
+from vdbflow.core.grid import keys_to_leaf, leaf_keys
 from vdbflow.field import lazy
 from vdbflow.field.frames import Frame
 from vdbflow.field.sequence import MotionSequence, advect_sequence, start_window
@@ -356,16 +356,17 @@ def test_an_interval_s_fields_bring_the_leaves_out_of_reach_up_to_date_bit_for_b
     # a third of the leaves sampled at 5, all of them at 21 (the others merged 18 times at once, or
     # from the index when they lag more than max_age), half of them at 21 again (a reach that did not
     # hold: those leaves, merged on to 22 by the first call, merged again at 21 from the index), then
-    # the other half at 22, from the window at 22 that 21's second field kept
-    for p, sub in ((5, keys[::3]), (21, keys), (21, keys[::2]), (22, keys[1::2])):
+    # those and a fifth of the others at 22, from the window at 22 that 21's second field kept
+    steps = ((5, keys[::3]), (21, keys), (21, keys[::2]), (22, np.union1d(keys[::2], keys[1::2][::5])))
+    for p, sub in steps:
         pos = held.slots_of(sub)
         before = held.at[pos].copy()
         fa, fb, speed = lw.fields(held, pos, p, True)
         assert np.all(held.at[pos] == p + 1)  # brought to p, and on to the next interval's start
         retry = p == 21 and len(sub) < len(keys)
         assert np.all(before == (p + 1 if retry else p)) if retry or p == 22 else before.min() < p
-        # the window at p + 1 is the next interval's at p: its atlas is kept (22 samples from 21's,
-        # with half the leaves left out of reach: the blocks next to them written again)
+        # the window at p + 1 is the next interval's at p: its atlas is kept (22 samples from 21's:
+        # the blocks of the leaves that joined the reach, and of those next to them, written again)
         assert lw._kept is not None and lw._kept[1] == p + 1 and lw._kept[2].sum() == len(sub)
         ijk = keys_to_leaf(sub) * 8
         # cells whose lower corner is in a leaf of the reach (what the reach guarantees a sample reads)
@@ -382,6 +383,33 @@ def test_an_interval_s_fields_bring_the_leaves_out_of_reach_up_to_date_bit_for_b
         assert speed == lazy.max_speed(lazy.restrict(states[p], sub).grid, lazy.restrict(states[p + 1], sub).grid)
     if tight:  # the leaves that lagged were merged again from the index, not caught up merge by merge
         assert lw.caught > len(keys[::3])
+    # the blocks 22 keeps from 21's atlas: leaves of both reaches whose +1 neighbours (face, edge,
+    # corner) among the held are in both or in neither
+    was, now = set(keys[::2].tolist()), set(steps[-1][1].tolist())
+    held_keys = set(keys.tolist())
+    near = [leaf + np.array([n >> 2, (n >> 1) & 1, n & 1]) for leaf in keys_to_leaf(steps[-1][1]) for n in range(1, 8)]
+    near = leaf_keys(np.array(near)).reshape(-1, 7)
+    kept = np.array(
+        [
+            k in was and all((x in was) == (x in now) for x in row if x in held_keys)
+            for k, row in zip(steps[-1][1], near)
+        ]
+    )
+    assert 0 < kept.sum() < len(kept)
+
+    def speed_at_22(poisoned):
+        """22's speed bound replayed on a new lazy window, with the carried norms of the leaves
+        ``poisoned`` (of 22's) set far too large beforehand."""
+        again = lazy.LazyWindow(lw.seq, win, fr, fr is not None, chain)
+        h = again.held_at(keys, 3)
+        for p, sub in steps[:-1]:
+            again.fields(h, h.slots_of(sub), p, True)
+        pos = h.slots_of(steps[-1][1])
+        h.nrm[pos[poisoned]] = 1e30
+        return again.fields(h, pos, 22, True)[2]
+
+    assert speed_at_22(kept) > 1e14  # a kept block's bound is the norm carried with it
+    assert speed_at_22(~kept) == speed  # the others' are made again from their voxels
 
 
 @pytest.mark.parametrize("max_age, frame", [(5, None), (9, "turning")])
