@@ -541,6 +541,28 @@ def test_a_grown_leaf_s_history_is_merged_when_it_comes_into_reach_bit_for_bit(t
 
 
 @pytest.mark.parametrize("with_maps", [False, True])
+def test_the_reach_lists_every_leaf_a_sample_within_its_radius_reads(rng, with_maps):
+    """An oracle of ``reach_box`` apart from its box arithmetic: states drawn in each point's ball
+    (half on its sphere), mapped by each map, and the leaves of the sampler's stencil around them
+    (-1 .. +2 voxels) are all listed, and the listing stays within a leaf of what they reach."""
+    xyz = rng.uniform(-40.0, 40.0, (20, 3))
+    maps = rng.normal(size=(5, 3, 4)) if with_maps else None
+    stencil = np.stack(np.meshgrid(*[np.arange(-1, 3)] * 3, indexing="ij"), -1).reshape(-1, 3)
+    for r in (0.0, 0.7, 5.0):
+        d = rng.normal(size=(20, 400, 3))
+        d /= np.linalg.norm(d, axis=2, keepdims=True)
+        d[:, 200:] *= rng.uniform(0.0, 1.0, (20, 200, 1)) ** (1 / 3)
+        z = (xyz[:, None] + r * d).reshape(-1, 3)
+        xs = [z] if maps is None else [z @ G[:, :3].T + G[:, 3] for G in maps]
+        cells = np.concatenate([np.floor(x).astype(np.int64) for x in xs])
+        read = np.unique(leaf_keys(((cells[:, None] + stencil[None]) >> 3).reshape(-1, 3)))
+        need = lazy.reach_keys(xyz, maps, r)
+        assert np.isin(read, need).all()
+        lo, hi = keys_to_leaf(read).min(axis=0) - 1, keys_to_leaf(read).max(axis=0) + 1
+        assert np.all((keys_to_leaf(need) >= lo) & (keys_to_leaf(need) <= hi))
+
+
+@pytest.mark.parametrize("with_maps", [False, True])
 def test_the_reach_is_found_among_the_held_leaves_as_it_is_listed(rng, with_maps):
     xyz = rng.uniform(-40.0, 40.0, (20, 3))
     maps = rng.normal(size=(5, 3, 4)) if with_maps else None

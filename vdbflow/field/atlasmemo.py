@@ -27,7 +27,7 @@ import numpy as np
 
 from ..core.limits import memory_cap
 from ._kernels import PAD
-from .window import NO_MAPS, _index_row, _leaf_key, reach_box
+from .window import NO_MAPS, index_row, leaf_key, reach_box
 
 __all__ = ["AtlasMemo"]
 
@@ -182,7 +182,7 @@ def _reach_covered(xyz, G, radius, held):  # pragma: no cover - compiled
         for x in range(l0[0], l1[0] + 1):
             for y in range(l0[1], l1[1] + 1):
                 for z in range(l0[2], l1[2] + 1):
-                    if _index_row(held, 0, n_held, _leaf_key(x << 3, y << 3, z << 3)) < 0:
+                    if index_row(held, 0, n_held, leaf_key(x << 3, y << 3, z << 3)) < 0:
                         return False
     return True
 

@@ -54,8 +54,9 @@ __all__ = ["LazyWindow", "WindowVoxels", "applies"]
 #: leaves added around the reach when the held set grows (fewer growths, each a history merge)
 GROW = 1
 
-#: the most bytes of frame bases (one per chain position and leaf) an interval makes to bring held
-#: leaves that lagged out of reach up to date; leaves further behind are merged again from the index
+#: the bytes of frame bases (one per chain position and leaf) past which an interval does not bring
+#: held leaves that lagged out of reach up to date merge by merge but merges them again from the
+#: index (:meth:`LazyWindow._history`, whose bases, as large, are checked against the memory cap)
 BASE_BYTES = 64 << 20
 
 
@@ -219,6 +220,7 @@ class LazyWindow:
         t = self._all_terms(C)
         mode, vo, off = t["mode"][p0 : p + 1], t["vo"][p0 : p + 1], t["off"][p0 : p + 1]
         rel, do_rel = t["rel"][p0 : p + 1], t["do_rel"][p0 : p + 1]
+        check_allocation(Q * n * 24, f"the frame bases of {n} leaves' history over {Q} merges")
         base = self._bases(org.astype(np.float64), p0, p) if np.any(mode == 2) else np.zeros((Q, n, 3))
         out_val = np.empty((n * 512, C), h.values.dtype)
         out_msk = np.empty(n * 512, np.bool_)
@@ -483,6 +485,8 @@ class Held:
             "val": val,
             "msk": msk,
             "age": age,
+            #: whether each leaf had an active voxel in the window it was made from (not updated by
+            #: the intervals' merges: read only of a fresh :meth:`LazyWindow._history`'s)
             "pres": np.asarray(pres, np.bool_),
             #: whether each leaf has an active voxel (``pres`` but at the chain's first grid)
             "act": np.array(pres if act is None else act, np.bool_),
@@ -595,20 +599,6 @@ _R8 = np.arange(8.0)
 _OFFSETS = np.stack(np.meshgrid(_R8, _R8, _R8, indexing="ij"), axis=-1)
 
 
-class _Time:
-    """What :meth:`HistoryWindow._rebase` reads of the window before a merge: its time."""
-
-    def __init__(self, time: float):
-        self.time = time
-
-
-class _Grid:
-    """What :meth:`HistoryWindow._rebase` reads of the merged grid."""
-
-    def __init__(self, components: int, transform):
-        self.components, self.transform = components, transform
-
-
 def _turns(terms: dict, lo: int, hi: int) -> bool:
     """Whether a grid of the chain positions ``lo .. hi`` is made relative to a frame that turns
     (``mode`` 2 of :meth:`LazyWindow._all_terms` ``terms``: it takes the leaves' frame-relative bases)."""
@@ -646,7 +636,8 @@ def _around(n: int) -> np.ndarray:
 
 
 def max_speed(*grids: SparseGrid) -> float:
-    """The largest value norm over the active voxels of ``grids`` (a bound of every sample)."""
+    """The largest value norm over the active voxels of ``grids`` (a bound of every collocated
+    sample; the tests' oracle of the speed bound ``interval_kernel`` returns)."""
     m = 0.0
     for g in grids:
         if g.leaf_count and g.components == 3:
@@ -716,7 +707,8 @@ def reach_keys(xyz_is: np.ndarray, maps, radius: float) -> np.ndarray:
     """The leaf keys a sample can read when the integrator's state stays within ``radius`` (index
     units, Euclidean) of ``xyz_is`` (N, 3): for each map ``G`` (3, 4) of ``maps`` (None: the
     identity) the box around ``G y`` and the sampler's stencil (-1 .. +2 voxels), within the
-    leaf keys' range (no grid has a leaf beyond it) (:func:`vdbflow.field.window.reach_box`)."""
+    leaf keys' range (no grid has a leaf beyond it) (:func:`vdbflow.field.window.reach_box`; the
+    tests' listing of what :func:`reach` finds among the held leaves)."""
     if not len(xyz_is):
         return np.zeros(0, np.int64)
     return np.unique(reach_kernel(np.ascontiguousarray(xyz_is, np.float64), _maps_of(maps), float(radius), _NO_KEYS)[0])

@@ -618,6 +618,11 @@ def _leaf_key(ox, oy, oz):
     return (((ox >> 3) + _KEY_BIAS) << 42) | (((oy >> 3) + _KEY_BIAS) << 21) | ((oz >> 3) + _KEY_BIAS)
 
 
+#: the two helpers under public names, for field.atlasmemo's reach look-up (the kernels here call
+#: them by their own)
+index_row, leaf_key = _index_row, _leaf_key
+
+
 @numba.njit(cache=True)
 def _pad_block(pv, pm, val, msk, rows, j, blk, keys, org, C):
     """The +1 face, edge and corner of need leaf ``j``'s padded block ``blk``: the voxels of the need
