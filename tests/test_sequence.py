@@ -281,4 +281,17 @@ def test_the_lazy_window_s_reach_bounds_every_stage_and_the_end_of_an_interval(r
             y = y + h * sum((b * k for b, k in zip(tab.b, ks)), np.zeros(3))
         far = max(far, np.linalg.norm(y))
     assert far <= geo * (1 + 1e-12)
-    assert far >= 0.5 * geo  # and it is not much larger than the state can go
+    # and it is tight: derivatives of norm 1 along u, signed as each step's b (the last step's as the
+    # row of the largest A when A > B), take the state exactly that far
+    B, AB = _stage_terms(tab)
+    rows = [sum(abs(x) for x in row) for row in tab.a]
+    worst = max(range(len(rows)), key=rows.__getitem__)
+    u, y, far = np.array([0.6, 0.0, 0.8]), np.zeros(3), 0.0
+    for s in range(steps):
+        coef = tab.a[worst] if s == steps - 1 and rows[worst] > B else tab.b
+        ks = [np.sign(h) * (1.0 if i >= len(coef) or coef[i] >= 0 else -1.0) * u for i in range(len(tab.b))]
+        for row in tab.a:
+            far = max(far, np.linalg.norm(y + h * sum((a * k for a, k in zip(row, ks)), np.zeros(3))))
+        y = y + h * sum((b * k for b, k in zip(tab.b, ks)), np.zeros(3))
+        far = max(far, np.linalg.norm(y))
+    assert far == pytest.approx(geo, rel=1e-12)
