@@ -379,8 +379,8 @@ def _demo_watch(a, work: pathlib.Path, cmd: list, key: pathlib.Path, moved: path
     re_runs = [r[0] for r in rows[1:]]
     renders = [r[2] for r in rows[1:]]
     print(
-        f"the re-runs' PNG frames: median {np.median(renders):.2f} s (max {max(renders):.2f} s; goal <= 0.3 s: "
-        f"{'met' if max(renders) <= 0.3 else 'not met'}); the last one's pixels equal render_frames' at libpng's "
+        f"the re-runs' PNG frames: median {np.median(renders):.2f} s (max {max(renders):.2f} s; their own target, <= 0.3 s of the re-run's "
+        f"1 s: {'met' if max(renders) <= 0.3 else 'not met'}); the last one's pixels equal render_frames' at libpng's "
         f"default level: {_same_frames(work, load_result(work / 'watch.npz'))}"
     )
     print(
