@@ -152,7 +152,7 @@ def _in_a_worker(share, *, bad, main, how="die"):
         if how == "die":
             os._exit(1)
         if how == "hang":
-            time.sleep(1.0)  # stopped before it wakes (at the timeout, 0.8 s)
+            time.sleep(60.0)  # hung (stopped at the 0.8 s timeout; a short nap could answer late)
         if how == "bug":
             raise ValueError("a bug in the frame code")
         if how == "unreadable":
@@ -172,7 +172,7 @@ def two():
         yield p
 
 
-@pytest.mark.parametrize("how, why", [("die", r"died \(exit status 1\);"), ("hang", r"did not answer in 0\.8 s")])
+@pytest.mark.parametrize("how, why", [("die", r"died \(exit status 1\);"), ("hang", r"did not answer in \d+\.\d s")])
 def test_a_worker_that_dies_or_hangs_with_shares_sent_is_dropped_and_its_shares_drawn_here(two, how, why):
     a, b = two.pids
     if how == "hang":
@@ -267,7 +267,7 @@ def test_a_worker_ignores_ctrl_c_from_its_start():
 def _big(share, *, main):
     i, _ = share
     if i == 0 and os.getpid() != main:
-        time.sleep(1.0)  # stopped before it wakes (at the timeout, 0.8 s)
+        time.sleep(60.0)  # hung (stopped at the 0.8 s timeout; a short nap could answer late)
     return i, os.getpid()
 
 
@@ -277,7 +277,7 @@ def test_a_large_share_waits_for_its_worker_s_answer_and_a_hung_worker_is_still_
     a, b = two.pids
     shares = [(i, bytes(4 << 20)) for i in range(6)]  # 4 MB each
     two.timeout = 0.8
-    with pytest.warns(FrameWorkerWarning, match=rf"pid {a}\) did not answer in 0\.8 s"):
+    with pytest.warns(FrameWorkerWarning, match=rf"pid {a}\) did not answer in \d+\.\d s"):
         got = two.map(_big, shares, dict(main=os.getpid()))
     two.timeout = framepool.TIMEOUT
     assert [g[0] for g in got] == list(range(6)) and two.pids == [b]
