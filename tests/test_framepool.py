@@ -281,3 +281,31 @@ def test_a_large_share_waits_for_its_worker_s_answer_and_a_hung_worker_is_still_
         got = two.map(_big, shares, dict(main=os.getpid()))
     two.timeout = framepool.TIMEOUT
     assert [g[0] for g in got] == list(range(6)) and two.pids == [b]
+
+
+def _whose(share, *, main):
+    return share[0], os.getpid()
+
+
+def test_a_large_share_is_not_sent_to_a_worker_still_starting():
+    """A share that does not fit in a pipe's buffer waits for its worker's "ready": sent to a worker
+    that hangs while it starts, the send would wait for it with no deadline looked at.  The worker is
+    stopped (SIGSTOP) before it can have started (a spawned worker takes a good part of a second to
+    import), so every share is drawn here, and ``map`` returns."""
+    import threading
+
+    with FramePool(1) as p:
+        (pid,) = p.pids
+        os.kill(pid, signal.SIGSTOP)
+        try:
+            got: list = []
+            t = threading.Thread(
+                target=lambda: got.extend(p.map(_whose, [(i, bytes(4 << 20)) for i in range(3)], dict(main=0))),
+                daemon=True,
+            )
+            t.start()
+            t.join(60.0)
+            assert not t.is_alive(), "map waited for a worker that had not started"
+            assert got == [(i, os.getpid()) for i in range(3)]  # every share drawn here, in order
+        finally:
+            os.kill(pid, signal.SIGCONT)

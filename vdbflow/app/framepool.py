@@ -229,8 +229,9 @@ class FramePool:
             i = todo[0]
             if i not in jobs:
                 jobs[i] = pickle.dumps((fn, shares[i], kwargs), pickle.HIGHEST_PROTOCOL)
-            if sent[conn] and len(jobs[i]) > PIPE_BYTES:  # given once it answers: a send to a busy
-                return  # (or hung) worker that does not fit in the pipe's buffer would wait for it
+            if (sent[conn] or conn not in self._ready) and len(jobs[i]) > PIPE_BYTES:  # given once it
+                return  # answers (or is ready): a send that does not fit in the pipe's buffer would wait
+                # for a busy, hung or still starting worker, with no deadline looked at
             todo.popleft()
             try:
                 conn.send_bytes(jobs.pop(i))  # what conn.send sends
@@ -243,6 +244,14 @@ class FramePool:
             sent[conn].append(i)
 
         def take(conn, *, wait: bool) -> None:
+            if conn in sent and not sent[conn] and conn not in self._ready:  # starting, nothing sent:
+                try:  # its "ready" read when it has come (a large share waits for it, give above)
+                    if conn.poll(0.0) and conn.recv()[0] == "ready":
+                        self._ready.add(conn)
+                        give(conn)
+                except (OSError, EOFError):
+                    self._drop(conn, sent, todo, "died")
+                    return
             while conn in sent and sent[conn]:
                 allowed = self.timeout + 10.0 * self._slowest
                 left = since[conn] + allowed + (0.0 if conn in self._ready else STARTUP) - time.monotonic()
