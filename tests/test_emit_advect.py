@@ -554,6 +554,7 @@ def test_the_camera_stack_is_made_once_per_camera_and_times():
     b = _cameras_at(track, t[1:])  # other times: a new stack, kept in their place
     assert b is not a and len(b) == len(t) - 1 and _cameras_at(track, t[1:]) is b
     assert np.array_equal(b.world_to_camera, a.world_to_camera[1:])
+    gc.collect()  # the entries of cameras earlier tests let go, gone first: n counts live ones
     n, held = len(_CAMERA_STACKS), weakref.ref(track)
     del track, cams
     gc.collect()
