@@ -40,6 +40,7 @@ __all__ = [
     "result_occluders",
     "stage_occluders",
     "occlusion_tolerance",
+    "pool_draws",
 ]
 
 
@@ -342,7 +343,7 @@ def render_frames(
         png_level=png_level,
         drawing=drawing,
     )
-    pooled = bool(pool) and occluders is None and pl is None and "preview" not in fm and len(frames) > 1
+    pooled = bool(pool) and pool_draws(fm) and occluders is None and pl is None and len(frames) > 1
     try:
         if pooled:
             # runs of frames drawn by the pool's processes and by this one, who is free takes the next
@@ -493,6 +494,14 @@ def _write_frame(files: dict, part, window, frame, tag, clear, *, fm, out, prefi
 
 #: the frames a pool's process is given at a time (at most; fewer when a clip is short, or when they
 #: pickle to more than POOL_BYTES)
+def pool_draws(formats) -> bool:
+    """Whether a :class:`~vdbflow.app.framepool.FramePool`'s workers can draw frames in these formats:
+    some frame file (``png``, ``exr``, ``svg``) and no ``preview`` (whose frames are drawn here, for
+    its thumbnails and movie)."""
+    fm = {f.strip().lower() for f in formats}
+    return bool(fm & {"png", "exr", "svg"}) and "preview" not in fm
+
+
 POOL_CHUNK = 6
 POOL_BYTES = 64 << 10
 

@@ -393,9 +393,9 @@ def _watch_pool(formats):
     """``--watch``'s frame workers (:class:`~vdbflow.app.framepool.FramePool`): none when ``formats``
     draw no frame (``usd`` only) or ask for a preview, whose frames ``render_frames`` draws here."""
     from ...app.framepool import FramePool
+    from ...app.render import pool_draws
 
-    drawn = set(formats) & {"png", "exr", "svg"} and "preview" not in formats
-    return FramePool() if drawn else FramePool(0)
+    return FramePool() if pool_draws(formats) else FramePool(0)
 
 
 def _kept_between_runs(groups: dict, seq, cam) -> dict:
