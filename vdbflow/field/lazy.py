@@ -97,7 +97,6 @@ class LazyWindow:
         self.hist = seq.history
         self.chain = list(chain)
         self.pos = {k: p for p, k in enumerate(self.chain)}
-        self.keys = np.zeros(0, np.int64)  # the held leaves' keys, sorted
         self.start, self.start_pos = start, start_pos
         g0 = self.hist.meta["grids"][0]
         self._attrs = {
@@ -398,7 +397,6 @@ class LazyWindow:
             held = Held.pending(around, p, self._ivals.shape[2], self._ivals.dtype)
         else:
             held.append(np.setdiff1d(around, held.skeys, assume_unique=True))
-        self.keys = held.skeys
         return held
 
     def _catch_up(self, held: "Held", sel: np.ndarray, p: int) -> None:
@@ -475,7 +473,7 @@ class Held:
 
     _FIELDS = ("keys", "org", "forg", "val", "msk", "age", "pres", "act", "at", "nrm")
 
-    def __init__(self, keys, org, val, msk, age, pres, p: int, act=None, at=None, nrm=None, capacity: int = 0):
+    def __init__(self, keys, org, val, msk, age, pres, p: int, act=None, at=None, nrm=None):
         n = len(keys)
         self.p = p
         self._bufs = {
@@ -495,10 +493,6 @@ class Held:
             #: next interval's position (interval_kernel: what a kept block's norm is)
             "nrm": np.zeros(n) if nrm is None else nrm,
         }
-        if capacity > n:  # room for leaves to join
-            for name, b in self._bufs.items():
-                self._bufs[name] = grown = np.zeros((capacity, *b.shape[1:]), b.dtype)
-                grown[:n] = b
         self.n = n
         self.skeys, self.sslot = keys, np.arange(n)
         self.layout = object()  # the arrays' identity: new when they are made anew

@@ -1004,7 +1004,7 @@ def advect_sequence(
                 r = 1.25 * r_new
                 continue
             # with a memo, made at a margin around the reach, to be kept for a later call
-            keys = held.skeys if held is not None else lazy.keys
+            keys = held.skeys if held is not None else np.zeros(0, np.int64)  # none held yet
             sel, ok = _lazy.reach(keys, xyz_is, G, r if atlases is None else r + atlases.margin)
             if ok:  # the held leaves' slots
                 sel = held.sslot[sel]

@@ -38,11 +38,18 @@ import numpy as np
 from ..core.arrays import frozen, readonly_view
 from ..core.errors import FrameError, TransformMismatchError, VdbflowError
 from ..core.grid import SparseGrid, keys_to_leaf, leaf_keys
-from ..core.keys import KEY_BIAS as _KEY_BIAS
+from ..core.keys import KEY_BIAS
 from ..core.limits import check_allocation
-from ._kernels import PAD as _PAD
+from ._kernels import PAD
 
 __all__ = ["HistoryWindow", "WindowState", "ANCHORS"]
+
+# literals in this file, so that numba's cache (which sees only this file's source) compiles the
+# kernels again when they change, checked against their one definition (docs/architecture.md)
+_PAD = 729  # rows per leaf of the sampler's padded atlas
+_KEY_BIAS = 1 << 20  # the 21-bit key packing's bias
+if _PAD != PAD or _KEY_BIAS != KEY_BIAS:  # pragma: no cover
+    raise ImportError("field.window's kernel constants differ from field._kernels.PAD / core.keys.KEY_BIAS")
 
 ANCHORS = ("world", "frame")
 
