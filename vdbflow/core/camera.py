@@ -401,14 +401,7 @@ class CameraStack:
         """A :class:`Camera` or :class:`CameraTrack` at each of ``times`` (S,) (:meth:`CameraTrack.at`; a
         track's own sample times take its cameras as they are)."""
         t = np.asarray(times, dtype=np.float64).reshape(-1)
-        own = getattr(camera, "times", None)
-        if own is None or not len(t):
-            return cls.of([camera.at(x) for x in t.tolist()])
-        i = np.minimum(np.searchsorted(own, t), len(own) - 1)
-        hit = own[i] == t
-        return cls.of(
-            [camera.cameras[k] if h else camera.at(x) for k, h, x in zip(i.tolist(), hit.tolist(), t.tolist())]
-        )
+        return cls.of([camera.at(x) for x in t.tolist()])
 
     def __len__(self) -> int:
         return len(self.world_to_camera)
