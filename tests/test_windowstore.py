@@ -358,3 +358,255 @@ def test_a_smaller_store_put_in_place_during_a_swap_does_not_push_out_the_larger
     again = WindowStore(cache)
     advect_keyframe(MotionSequence.open(cache), b, cam, fields_memo=again, **shifted)
     assert reads == [] and again.written == 0
+
+
+# -- the lazy window's atlases on disk (a history index: the window merged at the points' leaves) -------
+def _indexed(tmp_path, rng, *, staggered=False):
+    """A cold sequence and the same one with a history index, opened "from a cache" (a ``motion.json``
+    and a file per grid, whose sizes and times the digest takes)."""
+    import dataclasses
+
+    from test_lazy import FPS, S, _grids
+    from vdbflow.io.history import HistoryWriter, open_history
+
+    grids = _grids(rng)
+    if staggered:
+        grids = [g.replace(grid_class="staggered") for g in grids]
+    times = np.arange(S) / FPS
+    whole = MotionSequence.from_grids(grids, times)
+    w = HistoryWriter(tmp_path, "d" * 32)
+    for g in grids:
+        w.add(g)
+    w.commit({"times": list(times), "offsets": [[0, 0, 0]] * S, "split": False, "staggered": staggered})
+    w.close()
+    cache = tmp_path / "cache"
+    cache.mkdir()
+    (cache / "motion.json").write_text('{"fps": 24}')
+    sources = []
+    for k in range(S):
+        (cache / f"vel.{k:04d}.vdb").write_bytes(b"grid %d" % k)
+        sources.append(str(cache / f"vel.{k:04d}.vdb"))
+    indexed = dataclasses.replace(
+        whole, history=open_history(tmp_path, "d" * 32), cache_dir=cache, sources=tuple(sources)
+    )
+    return whole, indexed, times
+
+
+def _no_merge(monkeypatch) -> list:
+    """Counts the lazy window's interval merges (none: every interval sampled from stored atlases)."""
+    from vdbflow.field import lazy
+
+    calls = []
+    real = lazy.interval_kernel
+    monkeypatch.setattr(lazy, "interval_kernel", lambda *a: calls.append(1) or real(*a))
+    return calls
+
+
+def _atlas_folders(cache: Path) -> list:
+    return [d for d in _stores(cache) if json.loads((d / "index.json").read_text()).get("kind") == "atlases"]
+
+
+@pytest.mark.parametrize(
+    "order, steps, frame, backward, interp, staggered",
+    [
+        (1, 1, None, False, "linear", False),
+        (2, 3, "turning", False, "linear", False),
+        (3, 1, None, True, "linear", False),
+        (4, 3, "turning", True, "hold", False),
+        (4, 1, None, False, "linear", True),
+        (2, 3, "turning", False, "hold", True),
+    ],
+)
+def test_stored_atlases_give_a_new_process_the_cold_result_bit_for_bit(
+    tmp_path, rng, monkeypatch, order, steps, frame, backward, interp, staggered
+):
+    from test_lazy import _points, _turning
+    from test_lazy import _same as same
+    from vdbflow.core.camera import CameraTrack
+    from vdbflow.field.frames import Frame
+    from vdbflow.field.sequence import advect_sequence
+
+    whole, indexed, times = _indexed(tmp_path, rng, staggered=staggered)
+    fr = None  # a frame that turns faster and faster: a camera track (a callable one has no digest)
+    if frame is not None:
+        ts = np.linspace(times[0], times[-1], 4 * len(times))
+        fr = Frame.from_track(CameraTrack(ts, tuple(Camera(camera_to_world=_turning(t)) for t in ts)), name="turning")
+    t0, t1 = (times[30] + 0.01, times[3]) if backward else (times[5] + 0.01, times[-1])
+    kw = dict(window=HistoryWindow(max_age=8), frame=fr, order=order, steps_per_substep=steps, progress=False)
+    kw.update(time_interpolation=interp, method="active", window_from=t0 + 0.2 if backward else t0 - 0.2)
+    pts = _points(rng)
+    cold = advect_sequence(whole, pts, t0, t1, **kw)
+    assert cold.inside.mean() > 0.15  # the points do see the field
+    first = WindowStore(indexed.cache_dir)
+    same(cold, advect_sequence(indexed, pts, t0, t1, fields_memo=first, **kw))
+    n = (len(cold.times) - 1) // steps
+    assert first.merged == n and first.sampled == 0
+    (folder,) = _atlas_folders(indexed.cache_dir)
+    assert {"index.json", "tables.bin", "atlases.bin"} == {f.name for f in folder.iterdir()}
+    merges = _no_merge(monkeypatch)
+    again = WindowStore(indexed.cache_dir)  # what a new process makes
+    same(cold, advect_sequence(indexed, pts, t0, t1, fields_memo=again, **kw))
+    assert again.sampled == n and again.merged == 0 and merges == []
+    assert _atlas_folders(indexed.cache_dir) == [folder] and not [
+        d for d in _stores(indexed.cache_dir) if d.name[0] == "."
+    ]
+
+
+def test_a_moved_drawing_merges_where_it_leaves_the_stored_leaves_and_stores_them(tmp_path, rng, monkeypatch):
+    from test_lazy import _points
+    from test_lazy import _same as same
+    from vdbflow.field.sequence import advect_sequence
+
+    whole, indexed, times = _indexed(tmp_path, rng)
+    kw = dict(window=HistoryWindow(max_age=8), order=4, method="active", progress=False, window_from=times[2])
+    pts, t0, t1 = _points(rng), times[5] + 0.01, times[-1]
+    advect_sequence(indexed, pts, t0, t1, fields_memo=WindowStore(indexed.cache_dir), **kw)
+    # an interval's first field at the leaves of the last one's second, the same bytes: written once
+    entries = json.loads((_atlas_folders(indexed.cache_dir)[0] / "index.json").read_text())["entries"]
+    assert {tuple(e["a"]) for e in entries.values()} & {tuple(e["b"]) for e in entries.values()}
+    for shift, inside in ((0.05, True), (6.0, False)):  # a fraction of a voxel, then leaves away
+        moved = pts + rng.normal(scale=shift, size=pts.shape) * (np.arange(len(pts))[:, None] < 5)
+        st = WindowStore(indexed.cache_dir)
+        same(advect_sequence(whole, moved, t0, t1, **kw), advect_sequence(indexed, moved, t0, t1, fields_memo=st, **kw))
+        assert (st.merged == 0 and st.sampled > 0) if inside else st.merged > 0
+        merges = _no_merge(monkeypatch)  # what it merged was stored: the same drawing again merges nothing
+        st = WindowStore(indexed.cache_dir)
+        same(advect_sequence(whole, moved, t0, t1, **kw), advect_sequence(indexed, moved, t0, t1, fields_memo=st, **kw))
+        assert st.merged == 0 and merges == []
+        monkeypatch.undo()
+    # a shorter span reads the stored intervals it has, and leaves the others stored
+    st = WindowStore(indexed.cache_dir)
+    advect_sequence(indexed, moved, t0, times[20], fields_memo=st, **kw)
+    assert st.merged == 0 and st.sampled > 0
+    assert len(json.loads((_atlas_folders(indexed.cache_dir)[0] / "index.json").read_text())["entries"]) > st.sampled
+
+
+def test_stored_atlases_are_refused_when_an_input_changed(tmp_path, rng):
+    from test_lazy import _points
+    from vdbflow.field.sequence import advect_sequence
+
+    _, indexed, times = _indexed(tmp_path, rng)
+    kw = dict(window=HistoryWindow(max_age=8), order=4, method="active", progress=False)
+    pts, t0, t1 = _points(rng), times[5] + 0.01, times[-1]
+    advect_sequence(indexed, pts, t0, t1, fields_memo=WindowStore(indexed.cache_dir), **kw)
+    for change in ("max_age", "interp", "start", "file"):
+        ch = dict(kw)
+        if change == "max_age":
+            ch["window"] = HistoryWindow(max_age=7)
+        elif change == "interp":
+            ch["time_interpolation"] = "hold"
+        elif change == "start":
+            ch["window_from"] = times[3]
+        else:  # a sample file touched
+            f = indexed.sources[12]
+            st = os.stat(f)
+            os.utime(f, ns=(st.st_atime_ns, st.st_mtime_ns + 10**9))
+        store = WindowStore(indexed.cache_dir)
+        advect_sequence(indexed, pts, t0, t1, fields_memo=store, **ch)
+        assert store.sampled == 0 and store.merged > 0, change
+    assert len(_atlas_folders(indexed.cache_dir)) == 5
+
+
+@pytest.mark.parametrize(
+    "damage", ["truncated atlases", "truncated tables", "corrupt tables", "corrupt index", "offsets"]
+)
+def test_a_damaged_atlas_folder_is_a_miss_and_is_written_again(tmp_path, rng, monkeypatch, damage):
+    from test_lazy import _points
+    from test_lazy import _same as same
+    from vdbflow.field.sequence import advect_sequence
+
+    whole, indexed, times = _indexed(tmp_path, rng)
+    kw = dict(window=HistoryWindow(max_age=8), order=4, method="active", progress=False)
+    pts, t0, t1 = _points(rng), times[5] + 0.01, times[-1]
+    advect_sequence(indexed, pts, t0, t1, fields_memo=WindowStore(indexed.cache_dir), **kw)
+    (folder,) = _atlas_folders(indexed.cache_dir)
+    if damage.startswith("truncated"):
+        f = folder / ("atlases.bin" if "atlases" in damage else "tables.bin")
+        f.write_bytes(f.read_bytes()[: f.stat().st_size // 2])
+    elif damage == "corrupt tables":
+        data = bytearray((folder / "tables.bin").read_bytes())
+        data[len(data) // 3] ^= 0x40  # a leaf table's entry: sampled, it would read out of its atlas
+        (folder / "tables.bin").write_bytes(bytes(data))
+    else:
+        idx = json.loads((folder / "index.json").read_text())
+        if damage == "corrupt index":
+            (folder / "index.json").write_text(json.dumps(idx)[:-40])
+        else:  # an interval's atlas said to hold more leaves than it does: over the file's end
+            e = next(iter(idx["entries"].values()))
+            e["a"][3] = 10**9
+            (folder / "index.json").write_text(json.dumps(idx))
+    st = WindowStore(indexed.cache_dir)
+    same(advect_sequence(whole, pts, t0, t1, **kw), advect_sequence(indexed, pts, t0, t1, fields_memo=st, **kw))
+    assert st.sampled == 0 and st.merged > 0
+    merges = _no_merge(monkeypatch)  # written again whole
+    st = WindowStore(indexed.cache_dir)
+    advect_sequence(indexed, pts, t0, t1, fields_memo=st, **kw)
+    assert st.merged == 0 and merges == []
+
+
+def test_stored_atlases_are_bounded_and_mapped_only_within_the_cap(tmp_path, rng, monkeypatch):
+    from test_lazy import _points
+    from test_lazy import _same as same
+    from vdbflow.core import limits
+    from vdbflow.field.sequence import advect_sequence
+
+    whole, indexed, times = _indexed(tmp_path, rng)
+    kw = dict(window=HistoryWindow(max_age=8), order=4, method="active", progress=False)
+    pts, t0, t1 = _points(rng), times[5] + 0.01, times[-1]
+    cold = advect_sequence(whole, pts, t0, t1, **kw)
+    advect_sequence(indexed, pts, t0, t1, fields_memo=WindowStore(indexed.cache_dir), **kw)
+    (folder,) = _atlas_folders(indexed.cache_dir)
+    full = sum(f.stat().st_size for f in folder.iterdir())
+    n = len(json.loads((folder / "index.json").read_text())["entries"])
+    small = WindowStore(indexed.cache_dir, max_bytes=full // 3)  # the stored folder is over its bound: not read
+    same(cold, advect_sequence(indexed, pts, t0, t1, fields_memo=small, **kw))
+    assert small.sampled == 0
+    (folder,) = _atlas_folders(indexed.cache_dir)  # replaced by one within the bound, of fewer intervals
+    assert sum(f.stat().st_size for f in folder.iterdir()) <= full // 3
+    assert 0 < len(json.loads((folder / "index.json").read_text())["entries"]) < n
+    advect_sequence(indexed, pts, t0, t1, fields_memo=WindowStore(indexed.cache_dir), **kw)
+    (folder,) = _atlas_folders(indexed.cache_dir)
+    size = (folder / "atlases.bin").stat().st_size
+    monkeypatch.setattr(limits, "memory_cap", lambda: size - 1)  # the atlases over the cap: not mapped
+    st = WindowStore(indexed.cache_dir)
+    same(cold, advect_sequence(indexed, pts, t0, t1, fields_memo=st, **kw))
+    assert st.sampled == 0
+
+
+def test_two_processes_storing_atlases_at_once_leave_one_folder_a_third_reads(shot, tmp_path):
+    code = _code_on_disk()
+    try:
+        _two_atlas_writers_then_a_reader(shot[0], shot[1], shot[2])
+    except AssertionError:
+        if _code_on_disk() == code:
+            raise
+        cache = tmp_path / "again" / "cache"
+        uniform_cache(cache, step=(1, 0, 0))
+        _two_atlas_writers_then_a_reader(cache, shot[1], shot[2])
+
+
+def _two_atlas_writers_then_a_reader(cache, a, b):
+    from vdbflow.io.result import load_result
+
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(Path(__file__).parents[1]), env_path()]))
+    MotionSequence.open(cache).with_history()  # the index first: the writers sample the window lazily
+
+    def advect(key, out, *extra):
+        argv = [sys.executable, "-m", "vdbflow.cli", "advect", str(cache), "--keyframe", str(key)]
+        argv += ["--camera", CAM_SPEC, "--window", "max_age=3", "--out", str(cache.parent / out), *extra]
+        return subprocess.Popen(argv, env=env, stdout=subprocess.PIPE, text=True)
+
+    procs = [advect(a, f"p{i}.npz") for i in range(2)]
+    outs = [p.communicate(timeout=600)[0] for p in procs]
+    assert [p.returncode for p in procs] == [0, 0], outs
+    # (one may start after the other has put its folder in place: then it samples some of it)
+    assert all(re.search(r"\d+ intervals sampled from the atlases kept in \S+, \d+ merged", o) for o in outs), outs
+    assert len(_atlas_folders(cache)) == 2  # the forward and the backward pass's chains
+    assert not [d for d in (cache / STORE_DIR).iterdir() if d.name.startswith(".")]  # no temporary folder left
+    warm, cold = advect(a, "warm.npz"), advect(a, "cold.npz", "--no-window-cache")
+    outs = [p.communicate(timeout=600)[0] for p in (warm, cold)]
+    assert [p.returncode for p in (warm, cold)] == [0, 0], outs
+    got = re.search(r"(\d+) intervals sampled from the atlases kept in \S+, (\d+) merged", outs[0])
+    assert got and int(got[1]) > 5 and int(got[2]) == 0, outs[0]
+    x, y = load_result(cache.parent / "warm.npz"), load_result(cache.parent / "cold.npz")
+    _same(x, y)

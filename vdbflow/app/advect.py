@@ -221,9 +221,7 @@ def advect_keyframe(
     wf = None if window.window_from is None else window.window_from / fps
     history, fr, snap = window.history, integration.frame, lift.snap
     from ..draw.lift import ActiveSet
-    from ..field import lazy as _lazy
-    from ..field.frames import as_frame
-    from ..field.sequence import advect_sequence, start_voxels, start_window
+    from ..field.sequence import advect_sequence, samples_lazily, start_voxels, start_window
 
     # the history window pre-rolled up to the key, merged once: the lift snaps onto its active
     # voxels, and the forward pass (in this process) starts with it.  From a history index (one
@@ -235,7 +233,9 @@ def advect_keyframe(
     if history is not None and wf is not None:
         if world_support and kept is None:
             voxels = start_voxels(seq, t_key, window=history, window_from=wf, frame=fr)
-        lazy_on = kept is None and _lazy.applies(seq, history, as_frame(fr), integration.outside or "frame")
+        lazy_on = kept is None and samples_lazily(
+            seq, history, frame=fr, outside=integration.outside, fields_memo=fields_memo, window_from=wf
+        )
         if (world_support and voxels is None) or (hand_on and not lazy_on):
             start = once(
                 ("start", t_key, wf), lambda: start_window(seq, t_key, window=history, window_from=wf, frame=fr)

@@ -29,7 +29,7 @@ from ..core.limits import memory_cap
 from ._kernels import PAD
 from .window import NO_MAPS, index_row, leaf_key, reach_box
 
-__all__ = ["AtlasMemo"]
+__all__ = ["AtlasMemo", "reached"]
 
 #: voxels kept around the reach (index units): a drawing moved by less keeps within the kept leaves
 MARGIN = 2.0
@@ -57,7 +57,7 @@ class AtlasMemo(dict):
         self.margin = float(margin)
         self._atlases: dict = {}
         self._chains: dict = {}  # bytes kept per chain
-        self._whole: dict = {}  # per history index: (the index, whether the whole fields fit)
+        self._whole: dict = {}  # per history index and max_age: (the index, whether the whole fields fit)
         self._maps: dict = {}
         self._other: dict = {}
         self.hits = 0  # intervals sampled from kept fields
@@ -71,14 +71,15 @@ class AtlasMemo(dict):
         hist = getattr(seq, "history", None)
         if hist is None or not self.whole:
             return False
-        got = self._whole.get(id(hist))
+        key = (id(hist), window.max_age)  # (the bound is the window's)
+        got = self._whole.get(key)
         if got is None:
             counts = np.diff(np.asarray(hist.starts, np.int64))
             age = len(counts) if window.max_age is None else int(window.max_age) + 1
             run = np.convolve(counts, np.ones(min(age, len(counts)), np.int64))[: len(counts)]
             distinct = len(np.unique(np.asarray(hist.keys))) if run.max(initial=0) > 0 else 0
             leaves = int(np.minimum(run, distinct).sum())
-            got = self._whole[id(hist)] = (hist, leaves * 512 * (3 * 4 + 1 + 4) <= self.budget // 2)
+            got = self._whole[key] = (hist, leaves * 512 * (3 * 4 + 1 + 4) <= self.budget // 2)
         return got[1]
 
     @property
@@ -100,10 +101,7 @@ class AtlasMemo(dict):
         listing them: each point's box of leaves (:func:`vdbflow.field.window.reach_box`, the same
         arithmetic as ``reach_keys``'s) is looked up in the kept leaves."""
         got = self._atlases.get(key)
-        if got is None:
-            return None
-        G = NO_MAPS if maps is None else np.ascontiguousarray(np.asarray(maps, np.float64)[:, :12]).reshape(-1, 3, 4)
-        return got[1] if _reach_covered(np.ascontiguousarray(xyz_is, np.float64), G, radius, got[0]) else None
+        return None if got is None or not reached(got[0], xyz_is, maps, radius) else got[1]
 
     def room(self, key, leaves: int, field: tuple) -> bool:
         """Whether interval ``key``'s two fields at ``leaves`` leaves, of ``field``'s value type, may
@@ -167,6 +165,15 @@ class AtlasMemo(dict):
 
     def atlas_count(self) -> int:
         return len(self._atlases)
+
+
+def reached(held: np.ndarray, xyz_is: np.ndarray, maps, radius: float) -> bool:
+    """Whether the sorted leaf keys ``held`` hold every leaf :func:`vdbflow.field.lazy.reach_keys`
+    would give ``xyz_is`` (N, 3), ``maps`` (M, 3, 4 or more columns; None: the identity) and
+    ``radius``, without listing them: each point's box of leaves
+    (:func:`vdbflow.field.window.reach_box`, the same arithmetic as ``reach_keys``'s) is looked up."""
+    G = NO_MAPS if maps is None else np.ascontiguousarray(np.asarray(maps, np.float64)[:, :12]).reshape(-1, 3, 4)
+    return bool(_reach_covered(np.ascontiguousarray(xyz_is, np.float64), G, radius, held))
 
 
 @numba.njit(cache=True, nogil=True)

@@ -48,7 +48,15 @@ from .sampling import as_points, check_finite, method_code
 from . import lazy as _lazy
 from .window import HistoryWindow, WindowState
 
-__all__ = ["MotionSequence", "Trajectory", "advect_sequence", "start_voxels", "start_window", "ResampleWarning"]
+__all__ = [
+    "MotionSequence",
+    "Trajectory",
+    "advect_sequence",
+    "samples_lazily",
+    "start_voxels",
+    "start_window",
+    "ResampleWarning",
+]
 
 
 class ResampleWarning(UserWarning):
@@ -720,6 +728,31 @@ def start_window(
     return _start_window(seq, window, t0, wf, first, bool(backward), _relative_grids(seq, fr), fr)
 
 
+def samples_lazily(
+    seq: "MotionSequence",
+    window: HistoryWindow | None,
+    *,
+    frame=None,
+    outside: str | None = None,
+    fields_memo=None,
+    window_from: float | None = None,
+    window_state: "WindowState | None" = None,
+) -> bool:
+    """Whether :func:`advect_sequence` with these arguments samples the history window lazily (merged
+    only at the leaves the points reach, :mod:`vdbflow.field.lazy`): where the merge is per voxel
+    (:func:`vdbflow.field.lazy.applies`), a given ``window_state`` comes with its ``window_from``,
+    and ``fields_memo`` is none, a :class:`~vdbflow.field.windowstore.WindowStore` or an
+    :class:`~vdbflow.field.atlasmemo.AtlasMemo` whose whole fields would not surely fit
+    (a plain dict keeps whole merged fields)."""
+    if not _lazy.applies(seq, window, as_frame(frame), outside or "frame"):
+        return False
+    if window_state is not None and window_from is None:
+        return False
+    if fields_memo is None or hasattr(fields_memo, "chain"):
+        return True
+    return hasattr(fields_memo, "keep_atlas") and not fields_memo.whole_fits(seq, window)
+
+
 def start_voxels(
     seq: "MotionSequence", t0: float, *, window: HistoryWindow, window_from: float, backward: bool = False, frame=None
 ):
@@ -859,7 +892,11 @@ def advect_sequence(
         cache's folder, for a later *process* (``vdbflow advect`` without ``--no-window-cache``):
         keyed by a digest of everything they depend on, checked when read, written at the end
         of the call (whole or not at all); a window without a digest (a callable ``shift`` or
-        frame) or a sequence not opened from a cache is advected as without a memo.
+        frame) or a sequence not opened from a cache is advected as without a memo.  Where the
+        window is sampled lazily (:func:`samples_lazily`), an :class:`~vdbflow.field.atlasmemo.AtlasMemo`
+        keeps each interval's sampler atlases at the leaves the points reached (and a margin), and a
+        ``WindowStore`` keeps them on disk, mapped by a later process: an interval whose points'
+        reach is inside them is sampled there, the others merged at the points' leaves.
 
     Returns
     -------
@@ -927,16 +964,25 @@ def advect_sequence(
     # the fields of an earlier call (fields_memo) are keyed by where their window's chain starts
     chain = ("fields", backward, None if window is None else (window_from, use[0] if use else None))
     lazy = atlases = None
-    lazy_ok = _lazy.applies(seq, window, fr, outside) and (window_state is None or window_from is not None)
-    # --watch's: an AtlasMemo keeps the lazy window's fields per interval; a plain dict whole fields
-    in_memory = fields_memo is not None and not hasattr(fields_memo, "chain")
-    if in_memory and lazy_ok and hasattr(fields_memo, "keep_atlas") and not fields_memo.whole_fits(seq, window):
-        atlases, in_memory = fields_memo, False
-    if not in_memory and lazy_ok:
-        # the window merged only at the leaves the points reach (field.lazy): no memo needed
+    if samples_lazily(
+        seq,
+        window,
+        frame=fr,
+        outside=outside,
+        fields_memo=fields_memo,
+        window_from=window_from,
+        window_state=window_state,
+    ):
+        # the window merged only at the leaves the points reach (field.lazy), its fields per interval
+        # kept by --watch's AtlasMemo in memory, by a WindowStore on disk (field.windowstore)
+        if hasattr(fields_memo, "keep_atlas"):
+            atlases = fields_memo
+        elif fields_memo is not None:
+            atlases = fields_memo.atlases(seq, window=window, frame=fr, chain=chain, relative=relative, linear=hold < 0)
         pre = [] if window_from is None else [k for k in _pre_roll(ts, t0, window_from, backward) if k != use[0]]
         lazy = _lazy.LazyWindow(seq, window, fr, relative, [*pre, *use], start=window_state, start_pos=len(pre))
         fields_memo = None
+    on_disk = atlases if hasattr(atlases, "commit") else None
     store = None
     if fields_memo is not None and hasattr(fields_memo, "chain"):  # a WindowStore: this chain's on disk
         store = fields_memo = fields_memo.chain(seq, window=window, frame=fr, chain=chain, relative=relative)
@@ -1128,11 +1174,13 @@ def advect_sequence(
                 del fields[kk]
             if bar is not None:
                 bar.update(1)
-        if store is not None:
-            store.commit()
+        for st in (store, on_disk):
+            if st is not None:
+                st.commit()
     finally:
-        if store is not None:
-            store.close()
+        for st in (store, on_disk):
+            if st is not None:
+                st.close()
         loader.close()
         if bar is not None:
             bar.close()

@@ -34,6 +34,25 @@ it is incomplete, in which case it is swapped out (and, should another writer pu
 between the two renames of the swap, looked at again).  A reader therefore sees an old folder, a new
 one, or none, never half of one.  Stores are bounded (:data:`MAX_BYTES` in all, per cache; the least
 recently used go first), and a cache on read-only storage simply gets none.
+
+Where the window is sampled lazily (a history index: :mod:`vdbflow.field.lazy`), what a chain keeps
+is not whole fields but each substep interval's sampler atlases at the leaves its points could
+reach, with :data:`ATLAS_MARGIN` voxels around them (:class:`_Atlases`, the on-disk form of
+:class:`vdbflow.field.atlasmemo.AtlasMemo`), under a digest of the same inputs and of the lazy
+window's code, its atlas layout and whether an interval's second field is kept:
+
+    CACHE/.vdbflow-windows/<digest>/index.json    (written last: per interval, its offsets)
+    CACHE/.vdbflow-windows/<digest>/tables.bin    int64: each interval's leaf keys and lookup tables
+    CACHE/.vdbflow-windows/<digest>/atlases.bin   each interval's padded values, masks, background
+
+A later process maps ``atlases.bin`` (read only, nothing copied) and samples an interval from it as
+it is where its points' reach is inside the stored leaves (bit for bit: a sample reads only leaves
+inside its reach), merging lazily elsewhere; a call that merged any interval writes the folder anew
+(those intervals, and the stored ones it did not make again) and the newest folder is kept.  The
+index records both files' sizes, checked before the map (and its bytes against the memory cap and
+the store's bound), and a SHA-256 of ``tables.bin`` and of its own entries: a truncated file, a
+corrupt table or offset, is a miss (the values' bytes are not digested, as the history index's are
+not: reading them all would cost what the map saves).
 """
 
 from __future__ import annotations
@@ -56,6 +75,9 @@ from ..core.arrays import frozen
 from ..core.errors import MemoryCapError
 from ..core.files import file_mode, least_recently_used, replacing, umask
 from ..core.grid import SparseGrid
+from ..core.limits import check_allocation
+from ._kernels import PAD
+from .atlasmemo import reached
 
 __all__ = ["WindowStore", "chain_digest", "STORE_DIR", "MAX_BYTES"]
 
@@ -71,13 +93,23 @@ _INDEX = "index.json"
 _SWAP_TRIES = 4
 # the modules whose code decides the merged fields: a change to any of them is a new digest
 _SOURCES = ("window.py", "frames.py", "sequence.py", "windowstore.py", "_kernels.py", "integrate.py")
+# and the lazy window's atlases (and the history index they are merged from)
+_ATLAS_SOURCES = (*_SOURCES, "lazy.py", "sampling.py", "atlasmemo.py", "../io/history.py")
+_ATLAS_FORMAT = 1
+#: voxels of reach kept around the points' in stored atlases (a drawing moved by less samples them):
+#: the demo's take 0.78 GB at 1, 1.1 GB at --watch's 2 (field.atlasmemo.MARGIN), 0.53 GB at none
+ATLAS_MARGIN = 1.0
+_TABLES, _ATLASES = "tables.bin", "atlases.bin"
+#: the alignment of each array in an atlas folder's files (a cache line: the views are aligned)
+_ALIGN = 64
 
 
 @functools.cache
-def _source_digest() -> str:
+def _source_digest(names: tuple = _SOURCES) -> str:
+    """The SHA-256 of the source of ``names`` (paths relative to this package's folder)."""
     h = hashlib.sha256()
     here = Path(__file__).parent
-    for name in _SOURCES:
+    for name in names:
         h.update((here / name).read_bytes())
     return h.hexdigest()
 
@@ -95,7 +127,7 @@ def _frame_part(fr):
     return {"name": fr.name, "track": h.hexdigest()}
 
 
-def chain_digest(seq, *, window, frame, chain, relative: bool) -> str | None:
+def chain_digest(seq, *, window, frame, chain, relative: bool, kind: dict | None = None) -> str | None:
     """The digest a chain of merged fields is stored under (None: not storable).
 
     Parameters
@@ -109,6 +141,9 @@ def chain_digest(seq, *, window, frame, chain, relative: bool) -> str | None:
         Where the chain starts: ``("fields", backward, (window_from, first grid))``.
     relative : bool
         Whether each grid gets the frame's velocity taken off before the merge.
+    kind : dict or None
+        What else the stored form depends on (:class:`_Atlases`': the lazy window's atlas format,
+        the code that makes them, whether the interval's second field is kept); None: merged fields.
     """
     from .. import __version__
 
@@ -140,6 +175,8 @@ def chain_digest(seq, *, window, frame, chain, relative: bool) -> str | None:
         "frame": fpart,
         "relative": bool(relative),
     }
+    if kind is not None:
+        key["kind"] = kind
     text = json.dumps(key, sort_keys=True, default=lambda v: v.tolist() if hasattr(v, "tolist") else str(v))
     return hashlib.sha256(text.encode()).hexdigest()[:32]
 
@@ -279,6 +316,8 @@ class WindowStore:
         self.max_bytes = int(max_bytes)
         self.reused = 0  # fields read from disk, over the calls made with this store
         self.written = 0  # fields written
+        self.sampled = 0  # lazy windows' intervals sampled from stored atlases
+        self.merged = 0  # lazy windows' intervals merged again (and stored)
 
     def chain(self, seq, *, window, frame, chain, relative):
         """The store of one chain (a :class:`_Chain`), or None when it cannot be keyed."""
@@ -289,28 +328,115 @@ class WindowStore:
             return None
         return _Chain(self, digest, seq.transform)
 
+    def atlases(self, seq, *, window, frame, chain, relative, linear: bool, margin: float = ATLAS_MARGIN):
+        """The stored atlases of one chain of a lazily sampled window (an :class:`_Atlases`), or
+        None when it cannot be keyed; ``linear``: the intervals' second fields are kept too (time
+        interpolation ``"linear"``)."""
+        if Path(seq.cache_dir or "") / STORE_DIR != self.root:
+            return None
+        kind = {"atlases": _ATLAS_FORMAT, "linear": bool(linear), "pad": PAD, "code": _source_digest(_ATLAS_SOURCES)}
+        digest = chain_digest(seq, window=window, frame=frame, chain=chain, relative=relative, kind=kind)
+        if digest is None:
+            return None
+        return _Atlases(self, digest, margin=margin)
 
-class _Chain:
+
+class _Folder:
+    """One digest's folder of a store, written whole or not at all: what a call writes goes into a
+    private temporary folder beside it (:meth:`_tmpdir`), put into place by :meth:`_publish` (with
+    :data:`_INDEX` written last) or removed by :meth:`close`.  :meth:`_as_good` says whether a folder
+    another process put there first is kept instead of ours."""
+
+    def __init__(self, store: "WindowStore", digest: str):
+        self.store, self.digest = store, digest
+        self.folder = store.root / digest
+        self.tmp: Path | None = None
+
+    def _index(self, folder: Path) -> dict | None:
+        """``folder``'s index when it is of this format and digest, else None."""
+        try:
+            idx = json.loads((folder / _INDEX).read_text())
+            return idx if idx.get("format") == _FORMAT and idx.get("digest") == self.digest else None
+        except (OSError, ValueError, KeyError, TypeError, AttributeError):
+            return None
+
+    def _tmpdir(self) -> Path:
+        if self.tmp is None:
+            self.store.root.mkdir(exist_ok=True)
+            self.tmp = Path(tempfile.mkdtemp(prefix=f".{self.digest}.", suffix=".tmp", dir=self.store.root))
+        return self.tmp
+
+    def _as_good(self, there: dict | None, mine: dict, attempt: int) -> bool:
+        raise NotImplementedError
+
+    def _publish(self, index: dict) -> None:
+        """Write ``index`` (the format and digest added) into the temporary folder, put it in place
+        (:meth:`_swap_in`) and bound the stores (:func:`_prune`); an OSError leaves none."""
+        try:
+            index = {"format": _FORMAT, "digest": self.digest, "written": time.time(), **index}
+            with replacing(self.tmp / _INDEX) as t:
+                Path(t).write_text(json.dumps(index))
+            os.chmod(self.tmp, 0o777 & ~umask())
+            self._swap_in(index)
+        finally:
+            self.close()
+        _prune(self.store.root, self.store.max_bytes, keep=self.folder)
+
+    def _swap_in(self, mine: dict) -> None:
+        """Put this call's folder in place, unless the one there is as good (:meth:`_as_good`).
+        Another writer may swap its own in at the same moment, between our two renames: then the
+        one it put there is looked at again, a few times (:data:`_SWAP_TRIES`), so a smaller store
+        that got in between does not push out ours."""
+        olds = []
+        try:
+            for attempt in range(_SWAP_TRIES):
+                try:
+                    os.rename(self.tmp, self.folder)
+                    self.tmp = None
+                    return
+                except OSError:
+                    pass
+                # a folder is there: another process's (the same fields), an older, smaller one, or
+                # one of another format (none: another writer is between its renames)
+                if self._as_good(self._index(self.folder), mine, attempt):
+                    return  # keep it (close() removes ours)
+                old = self.store.root / f".{self.digest}.old-{os.getpid()}-{time.monotonic_ns()}"
+                try:
+                    os.rename(self.folder, old)
+                    olds.append(old)
+                except OSError:
+                    pass  # gone meanwhile: ours goes in at the next try
+        finally:
+            for old in olds:
+                shutil.rmtree(old, ignore_errors=True)
+
+    def close(self) -> None:
+        """Remove what this call wrote and did not put into place."""
+        if self.tmp is not None:
+            shutil.rmtree(self.tmp, ignore_errors=True)
+            self.tmp = None
+
+
+class _Chain(_Folder):
     """One chain's store: the ``fields_memo`` protocol of :func:`advect_sequence` (``(chain, k) in``,
     ``get``, item assignment) over the folder of its digest."""
 
     def __init__(self, store: WindowStore, digest: str, transform):
-        self.store, self.digest, self.transform = store, digest, transform
-        self.folder = store.root / digest
+        super().__init__(store, digest)
+        self.transform = transform
         self.entries: dict[int, dict] = {}
         self.bad: set[int] = set()
-        self.tmp: Path | None = None
         self.new: dict[int, dict] = {}
         self.disabled = False
         self.budget = store.max_bytes
         self.used = 0
+        idx = self._index(self.folder)
         try:
-            idx = json.loads((self.folder / _INDEX).read_text())
-            if idx.get("format") == _FORMAT and idx.get("digest") == digest:
+            if idx is not None:
                 self.entries = {int(k): v for k, v in idx["entries"].items()}
                 with contextlib.suppress(OSError):  # read-only storage: still read
                     os.utime(self.folder / _INDEX)  # recently used (the bound removes the least)
-        except (OSError, ValueError, KeyError, TypeError, AttributeError):
+        except (ValueError, KeyError, TypeError, AttributeError):
             self.entries = {}
 
     # -- the memo protocol -------------------------------------------------------------
@@ -369,11 +495,8 @@ class _Chain:
         if self.used + size > self.budget:
             return
         try:
-            if self.tmp is None:
-                self.store.root.mkdir(exist_ok=True)
-                self.tmp = Path(tempfile.mkdtemp(prefix=f".{self.digest}.", suffix=".tmp", dir=self.store.root))
             name = f"{k}.npz"
-            path = self.tmp / name
+            path = self._tmpdir() / name
             arrays, layout = _packed(g, st)
             buf = io.BytesIO()
             np.savez(buf, **arrays)
@@ -419,64 +542,235 @@ class _Chain:
                         shutil.copyfile(src, dst)
                 if dst.exists():
                     entries[k] = e
-            index = {
-                "format": _FORMAT,
-                "digest": self.digest,
-                "written": time.time(),
-                "entries": {str(k): v for k, v in sorted(entries.items())},
-            }
-            with replacing(self.tmp / _INDEX) as t:
-                Path(t).write_text(json.dumps(index))
-            os.chmod(self.tmp, 0o777 & ~umask())
-            self._swap_in()
+            self._publish({"entries": {str(k): v for k, v in sorted(entries.items())}})
             self.store.written += len(self.new)
         except OSError:
-            pass
-        finally:
             self.close()
-        _prune(self.store.root, self.store.max_bytes, keep=self.folder)
 
-    def _swap_in(self) -> None:
-        """Put this call's folder in place, unless the one there holds every field ours does (and
-        none of it was found bad).  Another writer may swap its own in at the same moment, between
-        our two renames: then the one it put there is looked at again, a few times
-        (:data:`_SWAP_TRIES`), so a smaller store that got in between does not push out ours."""
-        mine = json.loads((self.tmp / _INDEX).read_text())["entries"]
-        olds = []
+    def _as_good(self, there, mine, attempt) -> bool:
+        """The folder there holds every field ours does (and none of it was found bad: what this
+        call found bad was in the folder it read, which the first try sees)."""
+        have = {} if there is None else there.get("entries", {})
+        return set(mine["entries"]) <= set(have) and not (self.bad and attempt == 0)
+
+
+class _Atlases(_Folder):
+    """One chain's lazy-window atlases on disk: the ``atlases`` protocol of :func:`advect_sequence`
+    (:class:`vdbflow.field.atlasmemo.AtlasMemo`'s ``atlas_reached``, ``room``, ``keep_atlas``,
+    ``maps``, ``margin``), for a later process (format in the module docstring).  The stored folder
+    is mapped when opened (its sizes and the SHA-256 of its tables and index checked first, its bytes
+    against the memory cap and the store's bound); an interval whose reach stays inside its stored
+    leaves is sampled from the map as it is.  Intervals merged again (a moved drawing, a longer
+    span) are written to a temporary folder as they are made; at the end of the call the stored
+    ones not made again are copied beside them and the folder replaces the stored one."""
+
+    def __init__(self, store: WindowStore, digest: str, *, margin: float):
+        super().__init__(store, digest)
+        self.margin = float(margin)
+        self.hits = 0  # intervals sampled from the stored atlases
+        self.misses = 0  # intervals merged (and written)
+        self.entries: dict[int, dict] = {}
+        self._tables = b""
+        self._data = np.zeros(0, np.uint8)
+        self._layout: tuple | None = None  # (value dtype, components) of the atlases
+        self._views: dict[int, tuple] = {}
+        self._new: dict[int, dict] = {}
+        self._files = None
+        self._sizes = [0, 0]  # bytes written to tables.bin and atlases.bin
+        self._last = None  # the last interval written: its keys, second field and that field's record
+        self.disabled = False
+        self._open()
+
+    def _open(self) -> None:
+        idx = self._index(self.folder)
+        if idx is None or idx.get("pad") != PAD:
+            return
         try:
-            for attempt in range(_SWAP_TRIES):
-                try:
-                    os.rename(self.tmp, self.folder)
-                    self.tmp = None
-                    return
-                except OSError:
-                    pass
-                # a folder is there: another process's (the same fields), an older, smaller one, or
-                # one of another format (none: another writer is between its renames)
-                try:
-                    idx = json.loads((self.folder / _INDEX).read_text())
-                    ok = idx.get("format") == _FORMAT and idx.get("digest") == self.digest
-                    there = idx["entries"] if ok else {}
-                except (OSError, ValueError, KeyError, TypeError, AttributeError):
-                    there = {}
-                # (what this call found bad was in the folder it read, which the first try sees)
-                if set(mine) <= set(there) and not (self.bad and attempt == 0):
-                    return  # as good as ours: keep it (close() removes ours)
-                old = self.store.root / f".{self.digest}.old-{os.getpid()}-{time.monotonic_ns()}"
-                try:
-                    os.rename(self.folder, old)
-                    olds.append(old)
-                except OSError:
-                    pass  # gone meanwhile: ours goes in at the next try
-        finally:
-            for old in olds:
-                shutil.rmtree(old, ignore_errors=True)
+            size = int(idx["bytes"])
+            if size > self.store.max_bytes:
+                return
+            check_allocation(size, "a stored lazy window's atlases")
+            tables = (self.folder / _TABLES).read_bytes()
+            data = self.folder / _ATLASES
+            if len(tables) != int(idx["table_bytes"]) or data.stat().st_size != size:
+                return  # truncated
+            if _atlas_sha(tables, idx["entries"]) != idx["sha256"]:
+                return  # corrupt tables or index
+            self._layout = (np.dtype(idx["dtype"]), int(idx["components"]))
+            self._data = np.memmap(data, np.uint8, mode="r") if size else self._data
+            self._tables = tables
+            self.entries = {int(k): v for k, v in idx["entries"].items()}
+            with contextlib.suppress(OSError):
+                os.utime(self.folder / _INDEX)  # recently used (the bound removes the least)
+        except (OSError, ValueError, KeyError, TypeError, AttributeError, MemoryCapError):
+            self.entries, self._tables, self._layout = {}, b"", None
+
+    def _stored(self, first: int):
+        """The stored ``(keys, (fa, fb, speed))`` of interval ``first`` as views of the map (None:
+        none, or a record that does not fit the files)."""
+        got = self._views.get(first)
+        if got is None and first in self.entries:
+            try:
+                got = self._views[first] = self._unpacked(self.entries[first])
+            except (ValueError, TypeError, KeyError, IndexError):
+                self.entries.pop(first)
+        return got
+
+    def _unpacked(self, e: dict):
+        dt, C = self._layout
+
+        def one(a):
+            t_off, t_n, v_off, L, m_off, x_off = (int(x) for x in a)
+            return (
+                np.frombuffer(self._tables, np.int64, t_n, t_off),
+                np.frombuffer(self._data, dt, L * PAD * C, v_off).reshape(L * PAD, C),
+                np.frombuffer(self._data, np.bool_, L * PAD, m_off),
+                np.frombuffer(self._data, dt, C, x_off).reshape(1, C),
+            )
+
+        fa = one(e["a"])
+        fb = fa if e["b"] is None else one(e["b"])
+        keys = np.frombuffer(self._tables, np.int64, int(e["n"]), int(e["keys"])).copy()  # (writable: as in memory)
+        return keys, (fa, fb, float(e["speed"]))
+
+    # -- the atlases protocol -------------------------------------------------------------
+    def atlas_reached(self, key, xyz_is: np.ndarray, maps, radius: float):
+        """The stored ``(fa, fb, speed)`` of interval ``key`` (``(chain, first grid)``) when its
+        leaves hold the reach of ``xyz_is`` (:func:`vdbflow.field.atlasmemo.reached`), else None."""
+        got = self._stored(key[1])
+        if got is None or not reached(got[0], xyz_is, maps, radius):
+            return None
+        return got[1]
+
+    def room(self, key, leaves: int, field: tuple) -> bool:
+        """Whether interval ``key``'s two fields at ``leaves`` leaves fit in the store's bound."""
+        row = field[1].shape[1] * field[1].dtype.itemsize + 1
+        return not self.disabled and sum(self._sizes) + 2 * leaves * (PAD * row + 8) <= self.store.max_bytes
+
+    def keep_atlas(self, key, keys: np.ndarray, fields: tuple) -> bool:
+        """Write interval ``key``'s ``fields`` ``(fa, fb, speed)``, made at the sorted leaves
+        ``keys``, into this call's folder; whether written."""
+        if self.disabled:
+            return False
+        fa, fb, speed = fields
+        layout = (fa[1].dtype, fa[1].shape[1])
+        if self._layout is not None and layout != self._layout or fa[0].dtype != np.int64:
+            return False
+        try:
+            if self._files is None:
+                tmp = self._tmpdir()
+                self._files = (open(tmp / _TABLES, "wb"), open(tmp / _ATLASES, "wb"))
+            self._layout = layout
+            rec = {"speed": float(speed), "n": len(keys), "keys": self._put(0, np.asarray(keys, np.int64))}
+            last = self._last
+            # an interval's first field is the window where the last one's second is: at the same leaves,
+            # the same bytes (a third of the demo's intervals), written once
+            same = last is not None and np.array_equal(last[0], keys) and _same_bits(last[1], fa)
+            rec["a"] = last[2] if same else self._put_field(fa)
+            rec["b"] = None if fb is fa else self._put_field(fb)
+            self._last = (np.asarray(keys), fb, rec["a"] if fb is fa else rec["b"])
+        except OSError:  # read-only or full storage: none written, the run goes on
+            self.disabled = True
+            self._shut()
+            self.close()
+            return False
+        self._new[int(key[1])] = rec
+        return True
+
+    def maps(self, key, make):
+        """The frame's stage maps (not stored: ``make()``)."""
+        return make()
+
+    def _put(self, which: int, a: np.ndarray) -> int:
+        fh = self._files[which]
+        pad = -self._sizes[which] % _ALIGN
+        if pad:
+            fh.write(bytes(pad))
+        off = self._sizes[which] + pad
+        a = np.ascontiguousarray(a)
+        fh.write(a.data if a.size else b"")
+        self._sizes[which] = off + a.nbytes
+        return off
+
+    def _put_field(self, f: tuple) -> list:
+        table, vals, msk, extra = f
+        return [
+            self._put(0, table),
+            len(table),
+            self._put(1, vals),
+            len(vals) // PAD,
+            self._put(1, msk),
+            self._put(1, extra),
+        ]
+
+    def _shut(self) -> None:
+        if self._files is not None:
+            for fh in self._files:
+                with contextlib.suppress(OSError):
+                    fh.close()
+            self._files = None
+
+    # -- the end of a call --------------------------------------------------------------
+    def commit(self) -> None:
+        """Put this call's atlases into place, with the stored ones it did not make again; nothing
+        is written when it made none (the stored folder held every interval it sampled)."""
+        if self.disabled or not self._new:
+            self.close()
+            return
+        try:
+            for first in sorted(set(self.entries) - set(self._new)):  # the stored ones: carried over
+                got = self._stored(first)
+                if got is not None:
+                    self.keep_atlas((None, first), got[0], got[1])
+            if self.disabled:
+                return
+            self._shut()
+            entries = {str(k): v for k, v in sorted(self._new.items())}
+            tables = (self.tmp / _TABLES).read_bytes()
+            dt, C = self._layout
+            self._publish(
+                {
+                    "kind": "atlases",
+                    "pad": PAD,
+                    "dtype": dt.str,
+                    "components": C,
+                    "bytes": self._sizes[1],
+                    "table_bytes": self._sizes[0],
+                    "sha256": _atlas_sha(tables, entries),
+                    "entries": entries,
+                }
+            )
+        except OSError:
+            self.close()
+
+    def _as_good(self, there, mine, attempt) -> bool:
+        """A folder written after ours is kept (the newest drawing's reach)."""
+        return there is not None and float(there.get("written", 0.0)) > mine["written"]
 
     def close(self) -> None:
-        """Remove what this call wrote and did not put into place."""
-        if self.tmp is not None:
-            shutil.rmtree(self.tmp, ignore_errors=True)
-            self.tmp = None
+        self._shut()
+        super().close()
+        self.store.sampled, self.store.merged = self.store.sampled + self.hits, self.store.merged + self.misses
+        self.hits = self.misses = 0
+
+
+def _same_bits(f: tuple, g: tuple) -> bool:
+    """Whether two sampler field tuples hold the same bytes (NaNs and signed zeros too)."""
+    for a, b in zip(f, g):
+        a, b = np.asarray(a), np.asarray(b)
+        if a.shape != b.shape or a.dtype != b.dtype:
+            return False
+        u = np.dtype(f"u{a.dtype.itemsize}") if a.dtype.itemsize in (1, 2, 4, 8) else None
+        if not np.array_equal(a.view(u) if u else a, b.view(u) if u else b):
+            return False
+    return True
+
+
+def _atlas_sha(tables: bytes, entries: dict) -> str:
+    """The SHA-256 an atlas folder's index records: of its tables and its entries (the offsets)."""
+    h = hashlib.sha256(tables)
+    h.update(json.dumps(entries, sort_keys=True).encode())
+    return h.hexdigest()
 
 
 def _prune(root: Path, max_bytes: int, *, keep: Path) -> None:

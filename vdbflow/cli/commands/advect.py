@@ -484,7 +484,11 @@ def _advect_once(args, seq, cam, groups, advect_keyframe, save_result, memo=None
     elif seq.history is not None and not (
         memo is not None and getattr(memo, "reused", 0) + getattr(memo, "written", 0)
     ):
-        lines.append(f"history window: merged at the points' leaves from the history index {seq.history.folder}")
+        line = f"history window: merged at the points' leaves from the history index {seq.history.folder}"
+        if getattr(memo, "sampled", 0) + getattr(memo, "merged", 0):
+            line += f"; {memo.sampled} intervals sampled from the atlases kept in {memo.root}, {memo.merged} merged"
+            memo.sampled = memo.merged = 0
+        lines.append(line)
     elif memo is not None and hasattr(memo, "reused"):
         lines.append(
             f"history window: {memo.reused} substep fields reused from {memo.root}, {memo.written} stored there"
