@@ -111,7 +111,8 @@ def _imported(*args, cwd) -> set:
 def test_advect_start_up_and_a_second_run_import_only_what_they_use(tmp_path):
     """Start-up of `vdbflow advect` (the parser) imports none of the heavy libraries, nor numpy; a second run with a
     stage's camera (kept in the cache, see read_usd_camera) and the stored window imports neither pxr nor
-    any of scipy but scipy.linalg (numba's own set-up imports it), dask or matplotlib."""
+    scipy.linalg (its cached kernels load without numba's registries, core.jit) nor any other of scipy's
+    subpackages, dask or matplotlib."""
     env = dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parents[1]))
     code = (  # nor numpy: the defaults it shows are draw.defaults'
         "import sys; from vdbflow.cli import build_parser; build_parser('advect'); "
@@ -133,7 +134,7 @@ def test_advect_start_up_and_a_second_run_import_only_what_they_use(tmp_path):
     assert "numba" in second
     # nor blosc: the key's grid comes from the history index, its file is not decoded (app.advect._key_voxels)
     unused = ("pxr", "dask", "distributed", "matplotlib", "OpenImageIO", "skia", "imageio", "blosc")
-    unused += ("scipy.interpolate", "scipy.spatial", "scipy.optimize", "scipy.sparse", "scipy.special")
+    unused += ("scipy.linalg", "scipy.interpolate", "scipy.spatial", "scipy.optimize", "scipy.sparse", "scipy.special")
     assert not {m for m in second if m.split(".")[0] in unused or ".".join(m.split(".")[:2]) in unused}
 
 

@@ -102,37 +102,66 @@ def test_the_cli_runs_its_command_with_one_blas_thread(two_blas_threads, monkeyp
     assert seen and set(seen[0]) == {1}
 
 
-def test_scipys_blas_that_numba_loads_at_its_first_kernel_is_limited_too():
-    """numba's set-up at its first kernel imports scipy.linalg (``numba.np.linalg.ensure_blas``), which
-    brings scipy's own OpenBLAS: a limit set before it loads misses it (the control: threadpoolctl's
-    own limit), so one_blas_thread loads it first.  Each in a new process, where nothing has imported
-    scipy yet, the first kernel loaded inside the limit."""
+_CHILD = """
+import json, sys
+import numpy as np
+from threadpoolctl import threadpool_info, threadpool_limits
+from vdbflow.core.threads import one_blas_thread
+
+def blas():
+    return sorted((i['filepath'], i['num_threads']) for i in threadpool_info() if i['user_api'] == 'blas')
+
+assert 'scipy' not in sys.modules
+limit = one_blas_thread() if sys.argv[1] == 'vdbflow' else threadpool_limits(limits=1, user_api='blas')
+with limit:
+    if sys.argv[2] == 'scipy':
+        import scipy.spatial  # as the camera code loads it: scipy.linalg and its OpenBLAS with it
+        scipy.spatial.transform.Rotation.from_matrix(np.eye(3))
+    else:
+        from vdbflow.field._kernels import first_non_finite
+        first_non_finite(np.zeros(3))
+    inside = blas()
+print(json.dumps(dict(inside=inside, after=blas(), scipy='scipy.linalg' in sys.modules)))
+"""
+
+
+def _child(how: str, what: str, cache=None) -> dict:
+    import json
     import subprocess
     import sys
     from pathlib import Path
 
-    code = """
-import sys
-import numpy as np
-from threadpoolctl import threadpool_info, threadpool_limits
-from vdbflow.core.threads import one_blas_thread
-assert 'scipy' not in sys.modules
-limit = one_blas_thread() if sys.argv[1] == 'vdbflow' else threadpool_limits(limits=1, user_api='blas')
-with limit:
-    from vdbflow.field._kernels import first_non_finite
-    first_non_finite(np.zeros(3))
-    assert 'scipy.linalg' in sys.modules
-    print(sorted((i['filepath'], i['num_threads']) for i in threadpool_info() if i['user_api'] == 'blas'))
-"""
     env = dict(PYTHONPATH=str(Path(__file__).resolve().parents[1]), PATH="/usr/bin:/bin", OPENBLAS_NUM_THREADS="2")
-    got = {}
-    for how in ("vdbflow", "control"):
-        out = subprocess.run([sys.executable, "-c", code, how], env=env, capture_output=True, text=True, timeout=300)
-        assert out.returncode == 0, out.stderr
-        got[how] = eval(out.stdout.strip().splitlines()[-1])
-    scipys = [p for p, _ in got["control"] if "scipy" in p]
-    assert len(got["control"]) >= 2 and scipys  # numpy's OpenBLAS and scipy's own
+    if cache is not None:
+        env["NUMBA_CACHE_DIR"] = str(cache)
+    out = subprocess.run(
+        [sys.executable, "-c", _CHILD, how, what], env=env, capture_output=True, text=True, timeout=300
+    )
+    assert out.returncode == 0, out.stderr
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def test_scipys_blas_loaded_inside_the_limit_is_limited_too():
+    """scipy brings its own OpenBLAS when ``scipy.linalg`` is first imported (scipy.spatial, the camera
+    code's, imports it): a limit set before it loads misses it (the control: threadpoolctl's own limit);
+    inside one_blas_thread it is limited as it loads, and has its own threads again after.  Each in a new
+    process, where nothing has imported scipy yet."""
+    got = {how: _child(how, "scipy") for how in ("vdbflow", "control")}
+    scipys = [p for p, _ in got["control"]["inside"] if "scipy" in p]
+    assert len(got["control"]["inside"]) >= 2 and scipys  # numpy's OpenBLAS and scipy's own
     if _cores() >= 2:  # OpenBLAS caps its threads at the cores it sees: 1 on 1 core
-        assert dict(got["control"])[scipys[0]] == 2  # loaded inside the limit: not limited by it
-    assert [p for p, _ in got["vdbflow"]] == [p for p, _ in got["control"]]
-    assert {n for _, n in got["vdbflow"]} == {1}
+        assert dict(got["control"]["inside"])[scipys[0]] == 2  # loaded inside the limit: not limited by it
+        assert {n for _, n in got["vdbflow"]["after"]} == {2}  # each library's own threads given back
+    assert [p for p, _ in got["vdbflow"]["inside"]] == [p for p, _ in got["control"]["inside"]]
+    assert {n for _, n in got["vdbflow"]["inside"]} == {1}
+
+
+def test_a_kernel_compiled_inside_the_limit_limits_scipys_blas_and_a_cached_one_loads_no_scipy(tmp_path):
+    """numba's compiler imports scipy.linalg (its registries check scipy's BLAS): a first kernel compiled
+    inside one_blas_thread has scipy's OpenBLAS limited like numpy's.  Loaded from numba's cache
+    (vdbflow.core.jit), the same kernel imports no scipy.linalg at all."""
+    compiled = _child("vdbflow", "kernel", cache=tmp_path)  # an empty cache: compiled here
+    assert compiled["scipy"] and any("scipy" in p for p, _ in compiled["inside"])
+    assert {n for _, n in compiled["inside"]} == {1}
+    loaded = _child("vdbflow", "kernel", cache=tmp_path)
+    assert not loaded["scipy"] and {n for _, n in loaded["inside"]} == {1}

@@ -46,7 +46,7 @@ def _init() -> None:
 
     threadpool_limits(limits=1, user_api="blas")
     try:
-        import numba
+        from ..core.jit import numba
 
         numba.set_num_threads(1)
     except (ImportError, ValueError):  # pragma: no cover

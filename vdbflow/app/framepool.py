@@ -41,7 +41,7 @@ def _init() -> None:
     """A worker's set-up: Ctrl-C is this process's to handle; numba's kernels on one thread."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     try:
-        import numba
+        from ..core.jit import numba
 
         numba.set_num_threads(1)
     except (ImportError, ValueError):  # pragma: no cover

@@ -19,7 +19,7 @@ _KERNELS = None
 def _kernels():
     global _KERNELS
     if _KERNELS is None:
-        import numba
+        from .jit import numba
 
         @numba.njit(cache=True, nogil=True)
         def coords(rows, shifts, origins, out):  # pragma: no cover - compiled

@@ -11,24 +11,74 @@ through threadpoolctl, for numpy's and scipy's OpenBLAS, and gives the
 caller's setting back afterwards (an API user's own numpy work outside vdbflow
 keeps its threads).  Dask's workers are
 already started with one BLAS thread.
+
+scipy brings its own OpenBLAS, loaded when ``scipy.linalg`` is first imported
+(``scipy.spatial`` and ``scipy.interpolate`` import it, and so does numba's
+compiler: its registries check scipy's BLAS).  threadpoolctl limits only the
+libraries loaded when the limit is set, so while a :func:`one_blas_thread` is
+active an import hook limits scipy's OpenBLAS too as soon as ``scipy.linalg``
+loads it, until the outermost call returns (then scipy's gets the threads it
+started with).  A process that never needs ``scipy.linalg`` never imports it:
+the second ``vdbflow advect`` process of the demo's loop does not (its cached
+kernels load without numba's registries, :mod:`vdbflow.core.jit`), 0.1 s of
+its start-up.  ``tests/test_threads.py`` shows both.
 """
 
 from __future__ import annotations
 
 import contextlib
+import importlib.machinery
+import sys
+import threading
 
 __all__ = ["one_blas_thread"]
+
+_LOCK = threading.Lock()
+_ACTIVE: list[contextlib.ExitStack] = []  # the active calls' limits, outermost first
+
+
+class _ScipyBlasHook:
+    """A ``sys.meta_path`` finder, there while a one_blas_thread is active: ``scipy.linalg``'s first
+    import, when done, limits the OpenBLAS it loaded (for the outermost call's length)."""
+
+    def find_spec(self, name, path=None, target=None):
+        if name != "scipy.linalg":
+            return None
+        spec = importlib.machinery.PathFinder.find_spec(name, path, target)
+        if spec is None or not hasattr(spec.loader, "exec_module"):
+            return None
+        run = spec.loader.exec_module
+
+        def exec_module(module):
+            run(module)
+            from threadpoolctl import threadpool_limits
+
+            with _LOCK:
+                if _ACTIVE:
+                    _ACTIVE[0].enter_context(threadpool_limits(limits=1, user_api="blas"))
+
+        spec.loader.exec_module = exec_module
+        return spec
+
+
+_HOOK = _ScipyBlasHook()
 
 
 @contextlib.contextmanager
 def one_blas_thread():
     """Run the body (or the decorated function) with numpy's BLAS limited to one thread."""
-    # threadpoolctl limits the libraries loaded now; scipy brings its own OpenBLAS, which numba's set-up
-    # at its first kernel (numba.np.linalg.ensure_blas imports scipy.linalg) and scipy's interpolation
-    # load later, so it is loaded first (0.08-0.1 s, once: what numba's first kernel would pay for it
-    # anyway; threadpoolctl's enter itself is about 2 ms); tests/test_threads.py shows the need
-    import scipy.linalg  # noqa: F401
     from threadpoolctl import threadpool_limits
 
-    with threadpool_limits(limits=1, user_api="blas"):
-        yield
+    with contextlib.ExitStack() as limits:
+        limits.enter_context(threadpool_limits(limits=1, user_api="blas"))  # about 2 ms
+        with _LOCK:
+            _ACTIVE.append(limits)
+            if len(_ACTIVE) == 1 and "scipy.linalg" not in sys.modules:
+                sys.meta_path.insert(0, _HOOK)
+        try:
+            yield
+        finally:
+            with _LOCK:
+                _ACTIVE.remove(limits)
+                if not _ACTIVE and _HOOK in sys.meta_path:
+                    sys.meta_path.remove(_HOOK)

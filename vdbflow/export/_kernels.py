@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import math
 
-import numba
+from ..core.jit import numba
 import numpy as np
 
 from ..core.keys import KEY_BIAS

@@ -37,7 +37,7 @@ import glob
 import os
 import re
 
-import numba
+from ..core.jit import numba
 import numpy as np
 
 from ..core.camera import Camera

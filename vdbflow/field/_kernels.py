@@ -24,7 +24,7 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
-import numba
+from ..core.jit import numba
 import numpy as np
 
 from ..core.keys import KEY_BIAS

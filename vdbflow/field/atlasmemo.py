@@ -22,7 +22,7 @@ call, the same bits).
 
 from __future__ import annotations
 
-import numba
+from ..core.jit import numba
 import numpy as np
 
 from ..core.limits import memory_cap

@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import functools
 
-import numba
+from ..core.jit import numba
 import numpy as np
 
 from ..core.arrays import frozen

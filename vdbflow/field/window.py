@@ -32,7 +32,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import numba
+from ..core.jit import numba
 import numpy as np
 
 from ..core.arrays import frozen, readonly_view

@@ -23,7 +23,7 @@ import struct
 import threading
 import zlib
 
-import numba
+from ..core.jit import numba
 import numpy as np
 
 from ..core.errors import RenderError

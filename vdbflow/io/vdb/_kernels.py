@@ -15,7 +15,7 @@ differs from one process to the next.
 
 from __future__ import annotations
 
-import numba
+from ...core.jit import numba
 import numpy as np
 
 

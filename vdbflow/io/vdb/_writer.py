@@ -180,7 +180,7 @@ def _leaf_modes_kernel():
     """Compiled: per leaf, the mask-compression mode (0, 1, 2 or 6) and its first inactive voxel."""
     global _MODES
     if _MODES is None:
-        import numba
+        from ...core.jit import numba
 
         @numba.njit(cache=True, nogil=True)
         def leaf_modes(vb, masks, bgb, nbgb, modes, first):  # pragma: no cover - compiled
@@ -336,7 +336,7 @@ def _pack_kernel():
     one leaf after the other; ``ends[l]`` is the number of values up to leaf ``l``."""
     global _PACK
     if _PACK is None:
-        import numba
+        from ...core.jit import numba
 
         @numba.njit(cache=True, nogil=True)
         def pack(vb, masks, modes, out, ends):  # pragma: no cover - compiled
