@@ -831,9 +831,10 @@ def emitted_curves(stroke2d, stroke, times, anchor_xyz, key_index: int, *, camer
         key = insert_knots(stroke, extra)
     else:
         key = stroke
-    # the anchor's sample weighs ten times the rest together: the trail starts on its emitter
-    weights = np.ones(xyz.shape[:2])
-    weights[:, 0 if e.end == "start" else -1] = 10 * m
+    # the anchor's sample weighs ten times the rest together: the trail starts on its emitter (the same
+    # weights at every sample: one row)
+    weights = np.ones(m)
+    weights[0 if e.end == "start" else -1] = 10 * m
     curves = refit_stroke(
         key,
         u,

@@ -73,13 +73,13 @@ def smoothstep(x):
 # -- the air --------------------------------------------------------------------------------------
 
 
+def _still(xyz, tau, t):
+    return np.asarray(xyz, dtype=np.float64)
+
+
 def world_air() -> Air:
-    """Still air: what was emitted stays where it was."""
-
-    def move(xyz, tau, t):
-        return np.asarray(xyz, dtype=np.float64)
-
-    return move
+    """Still air: what was emitted stays where it was (one function, which keeps nothing)."""
+    return _still
 
 
 def wind_air(wind) -> Air:
@@ -289,9 +289,11 @@ def _trail(ta, xa, xd, fd, tau, tt, tk, Tk, move):
     tau_c = np.clip(tau, ta[0], ta[-1])
     at_tau = _interp3(tau_c, ta, xa)  # the emitter where each sample was emitted (the drawn tail's shift moves it too)
     path = move(at_tau, tau_c, tt)
-    # written below where the other parts hold, each read before: a copy, never the air's own array
-    # (still air returns its input, and an air may keep or freeze what it returns)
-    out = np.array(path, dtype=np.float64, copy=True)
+    # written below where the other parts hold, each part's points read before they are written (the
+    # parts do not overlap): with :func:`world_air`'s still air, ``at_tau`` itself (this function's own
+    # array, which that air returns and does not keep); else a copy, never the air's own array (an air
+    # may return its input and keep it, or freeze what it returns)
+    out = at_tau if move is _still else np.array(path, dtype=np.float64, copy=True)
     # the drawn part, emitted before the key
     in_drawn = (tau >= tk - Tk) & (tau < tk)
     if np.any(in_drawn):

@@ -469,8 +469,9 @@ def refit_stroke(
         knots are never removed. Needs ``2 (degree + 1)`` samples in the span.
     max_points_factor : float
         Cap: at most this many times the key's control points.
-    sample_weights : ndarray of shape (S, n) or None
-        Per-sample fit weights (None: all 1).
+    sample_weights : ndarray of shape (S, n) or (n,) or None
+        Per-sample fit weights (None: all 1; one row: the same at every output sample, which spares
+        the check that every row is the same before all samples are fitted at once).
 
     Returns
     -------
@@ -487,13 +488,19 @@ def refit_stroke(
     s_count = len(x)
     ki = int(key_index)
     fr = np.arange(s_count, dtype=np.float64) if frames is None else np.asarray(frames, dtype=np.float64)
-    sw = np.ones(x.shape[:2]) if sample_weights is None else np.asarray(sample_weights, dtype=np.float64)
+    sw = np.ones(len(u)) if sample_weights is None else np.asarray(sample_weights, dtype=np.float64)
+    if sw.ndim == 1:
+        one = sw if np.any(sw > 0) else np.ones(len(u))  # (a row of zeros fits evenly, as below)
+        use = np.broadcast_to(one, x.shape[:2])
+        same = True
+    else:
+        use = np.where(np.any(sw > 0, axis=1)[:, None], sw, 1.0)
+        same = None  # asked only when the rest allows one product
     rho = coherence / (1.0 + coherence)
     cap = max(key.count, int(round(max_points_factor * key.count)))
     out: list = [None] * s_count
     out[ki] = (key.points, key.weights, key.knots)
-    use = np.where(np.any(sw > 0, axis=1)[:, None], sw, 1.0)
-    if coherence == 0 and not dynamic_points and s_count > 1 and np.all(use == use[0]):
+    if coherence == 0 and not dynamic_points and s_count > 1 and (same or np.all(use == use[0])):
         # every sample's fit is the same operator (no pull toward the previous one, fixed knots, the same
         # weights): all samples at once, as the columns of one matrix (n, 3 S), in one product each
         a = use[0] / use[0].sum()
