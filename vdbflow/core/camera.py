@@ -59,9 +59,10 @@ def look_at_matrix(eye, target, up=(0.0, 1.0, 0.0)) -> np.ndarray:
 
 def _cameras_checked_together(m: np.ndarray, ln: np.ndarray, projection: str):
     """The cameras of ``from_arrays``, their matrices checked and inverted as one stack (a result's
-    track has a camera per time sample, and :class:`Camera`'s own checks cost about 0.2 ms each);
-    None when any camera fails a check, so that the caller builds them one by one and the
-    first bad one raises its own error.  The checks are :class:`Camera`'s."""
+    track has a camera per time sample, and :class:`Camera`'s own checks cost about 0.2 ms each),
+    with those stacks: ``(cameras, matrices (n, 4, 4), inverses (n, 4, 4))``; None when any camera
+    fails a check, so that the caller builds them one by one and the first bad one raises its own
+    error.  The checks are :class:`Camera`'s."""
     n = len(m)
     if n == 0 or projection not in ("perspective", "orthographic"):
         return None
@@ -82,23 +83,23 @@ def _cameras_checked_together(m: np.ndarray, ln: np.ndarray, projection: str):
     mats.setflags(write=False)
     invs.setflags(write=False)
     cams = []
-    for i in range(n):
+    # each camera's fields set at once in its __dict__ (what object.__setattr__ sets one by one);
+    # the lens values as Python floats (tolist: float() of each)
+    for mi, wi, (fl, ha, va, hao, vao, near, far) in zip(mats, invs, ln.tolist()):
         c = object.__new__(Camera)
-        fl, ha, va, hao, vao, near, far = (float(x) for x in ln[i])
-        for name, v in (
-            ("camera_to_world", mats[i]),
-            ("projection", projection),
-            ("focal_length", fl),
-            ("horizontal_aperture", ha),
-            ("vertical_aperture", va),
-            ("horizontal_aperture_offset", hao),
-            ("vertical_aperture_offset", vao),
-            ("clipping_range", (near, far)),
-            ("_world_to_camera", invs[i]),
-        ):
-            object.__setattr__(c, name, v)
+        c.__dict__.update(
+            camera_to_world=mi,
+            projection=projection,
+            focal_length=fl,
+            horizontal_aperture=ha,
+            vertical_aperture=va,
+            horizontal_aperture_offset=hao,
+            vertical_aperture_offset=vao,
+            clipping_range=(near, far),
+            _world_to_camera=wi,
+        )
         cams.append(c)
-    return tuple(cams)
+    return tuple(cams), mats, invs
 
 
 @dataclass(frozen=True, eq=False)
@@ -401,6 +402,13 @@ class CameraStack:
         """A :class:`Camera` or :class:`CameraTrack` at each of ``times`` (S,) (:meth:`CameraTrack.at`; a
         track's own sample times take its cameras as they are)."""
         t = np.asarray(times, dtype=np.float64).reshape(-1)
+        if isinstance(camera, CameraTrack) and np.array_equal(t, camera.times):
+            # the track's own times: its cameras' stacked arrays as they are (CameraTrack.stacked)
+            st = camera.stacked()
+            lens = st["lens"]
+            w = _film_window(lens[:, 1], lens[:, 2], lens[:, 3], lens[:, 4], lens[:, 0], camera.cameras[0].projection)
+            w.setflags(write=False)
+            return cls(st["inverses"], w, camera.cameras[0].projection)
         return cls.of([camera.at(x) for x in t.tolist()])
 
     def __len__(self) -> int:
@@ -546,25 +554,44 @@ class CameraTrack:
             clipping_range=tuple((1 - f) * np.array(a.clipping_range) + f * np.array(b.clipping_range)),
         )
 
+    def stacked(self) -> dict:
+        """The cameras' values as read-only stacks, made once (kept with the track; :meth:`from_arrays`
+        keeps those it built the cameras from): ``matrices`` (T, 4, 4), each camera's
+        ``camera_to_world``; ``inverses`` (T, 4, 4), each one's world-to-camera matrix; ``lens`` (T, 7),
+        focal length, apertures, offsets and clipping range (:meth:`to_arrays`' columns)."""
+        got = self.__dict__.get("_stacked")
+        if got is None:
+            lens = np.array(
+                [
+                    [
+                        c.focal_length,
+                        c.horizontal_aperture,
+                        c.vertical_aperture,
+                        c.horizontal_aperture_offset,
+                        c.vertical_aperture_offset,
+                        *c.clipping_range,
+                    ]
+                    for c in self.cameras
+                ],
+                dtype=np.float64,
+            )
+            got = {
+                "matrices": np.stack([c.camera_to_world for c in self.cameras]),
+                "inverses": np.stack([c._world_to_camera for c in self.cameras]),
+                "lens": lens,
+            }
+            for a in got.values():
+                a.setflags(write=False)
+            self.__dict__["_stacked"] = got
+        return got
+
     def to_arrays(self) -> dict:
         """Plain arrays (for the ``.npz`` result): times (T,), matrices (T, 4, 4), lens (T, 7), projection."""
-        lens = np.array(
-            [
-                [
-                    c.focal_length,
-                    c.horizontal_aperture,
-                    c.vertical_aperture,
-                    c.horizontal_aperture_offset,
-                    c.vertical_aperture_offset,
-                    *c.clipping_range,
-                ]
-                for c in self.cameras
-            ]
-        )
+        st = self.stacked()
         return {
             "times": self.times.copy(),
-            "matrices": np.stack([c.camera_to_world for c in self.cameras]),
-            "lens": lens,
+            "matrices": st["matrices"].copy(),
+            "lens": st["lens"].copy(),
             "projection": self.cameras[0].projection,
         }
 
@@ -578,7 +605,12 @@ class CameraTrack:
             raise CameraError(f"camera arrays have shapes {m.shape} / {ln.shape} for {len(t)} times")
         fast = _cameras_checked_together(m, ln, str(projection))
         if fast is not None:
-            return cls(t, fast)
+            cams, mats, invs = fast
+            track = cls(t, cams)
+            lens = np.array(ln, dtype=np.float64)  # (the cameras' floats, as stacked() would gather them)
+            lens.setflags(write=False)
+            track.__dict__["_stacked"] = {"matrices": mats, "inverses": invs, "lens": lens}
+            return track
         cams = [  # one at a time: the first camera that is not valid raises its own error
             Camera(
                 m[i],

@@ -224,7 +224,7 @@ class Frame:
             return None
         h = hashlib.sha256(code)
         h.update(np.ascontiguousarray(self._track.times).tobytes())
-        h.update(np.stack([c.camera_to_world for c in self._track.cameras]).tobytes())
+        h.update(self._track.stacked()["matrices"].tobytes())  # (C-contiguous: the stack of the matrices)
         return Path(folder) / f"frame-{h.hexdigest()[:32]}.npz"
 
     def load_states(self, folder) -> bool:
