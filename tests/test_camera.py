@@ -374,3 +374,36 @@ def test_a_camera_stack_at_times_is_the_track_at_each_time():
     still = CameraStack.at(cams[0], t[:3])
     assert len(still) == 3 and np.array_equal(still.windows[2], cams[0].window())
     assert len(CameraStack.at(track, [])) == 0
+
+
+@pytest.mark.parametrize("built", ["cameras", "from_arrays"])
+def test_a_tracks_stacks_are_its_cameras_values_bit_for_bit(rng, built):
+    """CameraTrack.stacked(): the cameras' matrices, inverses and lens, read-only; from_arrays keeps the
+    ones it built the cameras from.  to_arrays and CameraStack.at at the track's own times take them:
+    the same bits as walking the cameras (CameraStack.of)."""
+    from vdbflow.core.camera import CameraStack
+
+    n = 20
+    cams = tuple(
+        Camera.look_at(
+            rng.normal(size=3) * 10 + [0, 0, 30], rng.normal(size=3), focal_length=float(rng.uniform(20, 80))
+        )
+        for _ in range(n)
+    )
+    track = CameraTrack(np.arange(n) / 24.0, cams)
+    if built == "from_arrays":
+        track = CameraTrack.from_arrays(**track.to_arrays())
+    st = track.stacked()
+    assert track.stacked() is st and not any(a.flags.writeable for a in st.values())
+    assert np.array_equal(st["matrices"], np.stack([c.camera_to_world for c in track.cameras]))
+    assert np.array_equal(st["inverses"], np.stack([c._world_to_camera for c in track.cameras]))
+    arrays = track.to_arrays()
+    assert arrays["matrices"].flags.writeable and arrays["matrices"] is not st["matrices"]
+    lens = [[c.focal_length, c.horizontal_aperture, c.vertical_aperture, c.horizontal_aperture_offset,
+             c.vertical_aperture_offset, *c.clipping_range] for c in track.cameras]  # fmt: skip
+    assert np.array_equal(arrays["lens"], np.array(lens))
+    got, want = CameraStack.at(track, track.times.copy()), CameraStack.of(track.cameras)
+    assert got.world_to_camera.tobytes() == want.world_to_camera.tobytes()
+    assert got.windows.tobytes() == want.windows.tobytes() and got.projection == want.projection
+    some = CameraStack.at(track, track.times[3:7])  # not the track's times: each camera at its time
+    assert np.array_equal(some.world_to_camera, want.world_to_camera[3:7])

@@ -326,3 +326,11 @@ def test_fits_of_one_operator_in_one_product_are_the_per_sample_fits(make, flip)
         assert a[0].flags.c_contiguous and a[0].shape == b[0].shape
     assert fast[4][0] is key.points
     assert max(np.abs(curve_points(c) - curve_points(fast[4])).max() for c in fast) > 0.1  # they moved
+    # one row of weights, the same at every sample: the same fits, bit for bit
+    row = refit_stroke(key, u, xyz, 4, **{**kw, "sample_weights": w[0].copy()})
+    assert all(a[0].tobytes() == b[0].tobytes() and np.array_equal(a[2], b[2]) for a, b in zip(fast, row))
+    # and in the per-sample loop (coherence on): as the rows repeated
+    kw_c = {**kw, "coherence": 1.0}
+    per_row = refit_stroke(key, u, xyz, 4, **{**kw_c, "sample_weights": w[0].copy()})
+    per_all = refit_stroke(key, u, xyz, 4, **kw_c)
+    assert all(a[0].tobytes() == b[0].tobytes() for a, b in zip(per_row, per_all))
