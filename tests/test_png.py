@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import os
+import struct
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -24,6 +26,18 @@ def _premultiplied(rng, h, w):
     px[0, 4] = np.float32([0.5, 1.5, 2.5, 255.0]) / np.float32(255)  # ties of 255 x
     px[1, :4, 3] = [1e-30, 1e-8, 1.0, 1.5]
     return px
+
+
+def _png_chunks(path) -> list[tuple[bytes, bytes]]:
+    """A PNG file's chunks, ``[(type, data), ...]``, in order."""
+    data = Path(path).read_bytes()
+    assert data[:8] == b"\x89PNG\r\n\x1a\n"
+    out, i = [], 8
+    while i + 8 <= len(data):
+        (n,) = struct.unpack(">I", data[i : i + 4])
+        out.append((data[i + 4 : i + 8], data[i + 8 : i + 8 + n]))
+        i += 12 + n
+    return out
 
 
 def _png_pixels(path):
@@ -51,7 +65,7 @@ def test_a_file_of_the_whole_frame_with_the_srgb_chunks(tmp_path):
     part = np.zeros((2, 3, 4), np.float32)
     part[1, 2] = [0.5, 0.25, 0.0, 0.5]
     png.write_png_frame(tmp_path / "f.png", part, (10, 20, 64, 48))
-    chunks = png.png_chunks(tmp_path / "f.png")
+    chunks = _png_chunks(tmp_path / "f.png")
     assert [k for k, _ in chunks] == [b"IHDR", b"sRGB", b"gAMA", b"cHRM", b"tEXt", b"IDAT", b"IEND"]
     assert chunks[0][1][:8] == (64).to_bytes(4, "big") + (48).to_bytes(4, "big")
     px = _png_pixels(tmp_path / "f.png")

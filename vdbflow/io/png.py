@@ -28,7 +28,7 @@ import numpy as np
 
 from ..core.errors import RenderError
 
-__all__ = ["scanlines", "write_png_frame", "png_chunks"]
+__all__ = ["scanlines", "write_png_frame"]
 
 _SIGNATURE = b"\x89PNG\r\n\x1a\n"
 #: the chunks OpenImageIO's (libpng's) sRGB PNG carries between IHDR and IDAT, as it writes them
@@ -125,20 +125,6 @@ def _chunk(kind: bytes, data: bytes) -> bytes:
 
 
 _SRGB_CHUNKS = [_chunk(k, d) for k, d in _SRGB]
-
-
-def png_chunks(path) -> list[tuple[bytes, bytes]]:
-    """A PNG file's chunks, ``[(type, data), ...]``, in order (for tests and checks)."""
-    with open(path, "rb") as f:
-        data = f.read()
-    if data[:8] != _SIGNATURE:
-        raise RenderError(f"{path}: not a PNG file")
-    out, i = [], 8
-    while i + 8 <= len(data):
-        (n,) = struct.unpack(">I", data[i : i + 4])
-        out.append((data[i + 4 : i + 8], data[i + 8 : i + 8 + n]))
-        i += 12 + n
-    return out
 
 
 def write_png_frame(path, part: np.ndarray, window: tuple[int, int, int, int], *, clear: bool = False) -> None:
