@@ -337,8 +337,8 @@ class FramePool:
             stacklevel=3,
         )
 
-    def close(self, *, wait: bool = True) -> None:
-        """Stop the workers."""
+    def close(self) -> None:
+        """Stop the workers (each has 5 s to end after its pipe's None, then is terminated)."""
         conns, procs, self._conns, self._procs = self._conns, self._procs, [], []
         for conn in conns:
             try:
@@ -347,7 +347,7 @@ class FramePool:
                 pass
             conn.close()
         for proc in procs:
-            proc.join(timeout=5.0 if wait else 0.1)
+            proc.join(timeout=5.0)
             if proc.is_alive():
                 proc.terminate()
                 proc.join(timeout=1.0)
