@@ -136,9 +136,7 @@ def test_the_number_of_workers(monkeypatch):
 
 
 def test_frames_that_pickle_large_go_one_at_a_time(tmp_path, pool, monkeypatch):
-    from vdbflow.app import render
-
-    monkeypatch.setattr(render, "POOL_BYTES", 1)  # every frame over it: shares of one frame
+    monkeypatch.setattr(framepool, "PIPE_BYTES", 1)  # every frame over it: shares of one frame
     kw = dict(formats=["png"], width=W, height=H, png_writer="fast")
     render_frames(clip(5), CAM, tmp_path / "one", **kw)
     render_frames(clip(5), CAM, tmp_path / "two", pool=pool, **kw)

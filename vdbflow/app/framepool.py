@@ -140,7 +140,8 @@ class RemoteTraceback(Exception):
 #: share this process drew (then it is dropped, its frames drawn here)
 TIMEOUT_ENV = "VDBFLOW_FRAME_TIMEOUT"
 TIMEOUT = 30.0
-#: the largest job sent to a worker that is still busy with another (a larger one waits for its answer)
+#: the largest job (pickled) sent to a worker that is still busy with another or starting (a larger one
+#: waits for its answer, or its "ready"); render_frames sizes its shares' jobs under it
 PIPE_BYTES = 64 << 10
 #: seconds more a worker has for its answers before it said it is ready (its start: imports, kernels)
 STARTUP = 120.0

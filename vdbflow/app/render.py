@@ -32,6 +32,7 @@ from ..draw.render import FORMATS, display_list, drawn_box, evaluate_samples, ra
 from ..draw.svg_out import write_svg
 from ..io.folderlock import folder_lock
 from ..io.result import AdvectResult
+from . import framepool
 
 __all__ = [
     "render_frames",
@@ -347,11 +348,12 @@ def render_frames(
     try:
         if pooled:
             # runs of frames drawn by the pool's processes and by this one, who is free takes the next
-            # (a worker holds two shares at once: sent from this thread without waiting while both fit
-            # in its pipe's buffer, so a share is kept under POOL_BYTES pickled)
+            # (a worker holds two shares at once: its second is sent without waiting for its answer
+            # when the whole job pickles to at most framepool.PIPE_BYTES, so a share is kept under it)
             f0, t0, s0 = frames[0]
-            size = len(pickle.dumps((f0, t0, s0, camera.at(t0))))
-            k = max(1, min(POOL_CHUNK, POOL_BYTES // size, len(frames) // (2 * (pool.workers + 1))))
+            size = len(pickle.dumps((f0, t0, s0, camera.at(t0)), pickle.HIGHEST_PROTOCOL))
+            room = framepool.PIPE_BYTES - len(pickle.dumps((_render_share, [], one), pickle.HIGHEST_PROTOCOL))
+            k = max(1, min(POOL_CHUNK, room // size, len(frames) // (2 * (pool.workers + 1))))
             chunks = [frames[i : i + k] for i in range(0, len(frames), k)]
             shares = [[(f, t, s, camera.at(t)) for f, t, s in c] for c in chunks]
             got = pool.map(_render_share, shares, one, done=lambda i: bar.update(len(shares[i])))
@@ -492,8 +494,6 @@ def _write_frame(files: dict, part, window, frame, tag, clear, *, fm, out, prefi
         )
 
 
-#: the frames a pool's process is given at a time (at most; fewer when a clip is short, or when they
-#: pickle to more than POOL_BYTES)
 def pool_draws(formats) -> bool:
     """Whether a :class:`~vdbflow.app.framepool.FramePool`'s workers can draw frames in these formats:
     some frame file (``png``, ``exr``, ``svg``) and no ``preview`` (whose frames are drawn here, for
@@ -502,8 +502,9 @@ def pool_draws(formats) -> bool:
     return bool(fm & {"png", "exr", "svg"}) and "preview" not in fm
 
 
+#: the frames a pool's process is given at a time (at most; fewer when a clip is short, or when a
+#: share of them would pickle to more than :data:`vdbflow.app.framepool.PIPE_BYTES`)
 POOL_CHUNK = 6
-POOL_BYTES = 64 << 10
 
 _CANVASES = threading.local()
 
