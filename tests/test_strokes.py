@@ -265,3 +265,25 @@ def test_evaluate_nurbs_checks_a_given_basis_s_shape():
         evaluate_nurbs(s.points, s.weights, s.knots, s.degree, u, basis=other)
     with pytest.raises(StrokeError, match="4 control points of degree 3 need 8 knots"):
         nurbs_basis(s.knots, s.degree, 4, u)
+
+
+def test_evaluate_nurbs_of_many_curves_is_each_curve_s_own(monkeypatch):
+    """Curves that share a knot vector, on leading axes of points and weights: each one's values bit
+    for bit those of it alone; the memory cap counts them all."""
+    from vdbflow import MemoryCapError
+
+    rng = np.random.default_rng(4)
+    knots = np.array([0, 0, 0, 0, 0.3, 1.2, 2, 2, 2, 2], float)
+    p = rng.uniform(-3, 3, size=(2, 3, 6, 3))
+    w = rng.uniform(0.5, 2, size=(2, 3, 6))
+    u = np.linspace(-0.1, 2.1, 41)
+    got = evaluate_nurbs(p, w, knots, 3, u)
+    assert got.shape == (2, 3, 41, 3)
+    for i in range(2):
+        for j in range(3):
+            np.testing.assert_array_equal(got[i, j], evaluate_nurbs(p[i, j], w[i, j], knots, 3, u))
+    one = 41 * 4 * 8 * 7  # the bytes one curve's evaluation is checked for
+    monkeypatch.setenv("VDBFLOW_MEMORY_CAP", str(3 * one))
+    evaluate_nurbs(p[0], w[0], knots, 3, u)  # three curves: under the cap
+    with pytest.raises(MemoryCapError, match="evaluating a curve"):
+        evaluate_nurbs(p, w, knots, 3, u)  # six: over it

@@ -520,13 +520,14 @@ def nurbs_basis(knots, degree: int, count: int, u) -> tuple[np.ndarray, np.ndarr
 
 
 def evaluate_nurbs(points, weights, knots, degree: int, u, *, basis=None) -> np.ndarray:
-    """Evaluate a rational NURBS curve at parameters ``u``.
+    """Evaluate a rational NURBS curve at parameters ``u``, or many curves that share its knots (the
+    same curve at many times: leading axes of ``points`` and ``weights``) at once.
 
     Parameters
     ----------
-    points : ndarray of shape (K, D)
+    points : ndarray of shape (..., K, D)
         Control points.
-    weights : ndarray of shape (K,)
+    weights : ndarray of shape (..., K)
         Positive weights.
     knots : ndarray of shape (K + degree + 1,)
         Non-decreasing knot vector.
@@ -539,14 +540,16 @@ def evaluate_nurbs(points, weights, knots, degree: int, u, *, basis=None) -> np.
 
     Returns
     -------
-    ndarray of shape (M, D)
+    ndarray of shape (..., M, D)
+        Each curve's values the same, bit for bit, whether it is evaluated alone or with others.
     """
     p = np.asarray(points, dtype=np.float64)
     w = np.asarray(weights, dtype=np.float64)
     t = np.asarray(knots, dtype=np.float64)
-    uu = np.clip(np.asarray(u, dtype=np.float64).reshape(-1), t[degree], t[len(p)])
-    check_allocation(uu.size * (p.shape[1] + 1) * 8 * (degree + 4), "evaluating a curve")
-    h = np.concatenate([p * w[:, None], w[:, None]], axis=1)
+    lead = p.shape[:-2]
+    uu = np.clip(np.asarray(u, dtype=np.float64).reshape(-1), t[degree], t[p.shape[-2]])
+    check_allocation(math.prod(lead) * uu.size * (p.shape[-1] + 1) * 8 * (degree + 4), "evaluating a curve")
+    h = np.concatenate([p * w[..., None], w[..., None]], axis=-1)
     # the upper end of the domain belongs to the last non-empty span (as scipy's BSpline with
     # extrapolate=True: that span's polynomial there); summed in scipy's order, bit for bit its value
     basis, first = bspline_basis(t, degree, uu) if basis is None else basis
@@ -555,10 +558,10 @@ def evaluate_nurbs(points, weights, knots, degree: int, u, *, basis=None) -> np.
             f"basis= of shapes {np.shape(basis)} and {np.shape(first)} is not that of {uu.size} parameters"
             f" of degree {degree} (nurbs_basis of these knots and u)"
         )
-    val = np.zeros((uu.size, h.shape[1]))
+    val = np.zeros((*lead, uu.size, h.shape[-1]))
     for a in range(degree + 1):
-        val += h[first + a] * basis[:, a : a + 1]
-    return val[:, :-1] / val[:, -1:]
+        val += h[..., first + a, :] * basis[:, a : a + 1]
+    return val[..., :-1] / val[..., -1:]
 
 
 @dataclass(frozen=True, eq=False)

@@ -130,9 +130,8 @@ def _sampling(stroke: Stroke, per_span: int):
 def evaluate_samples(frames, *, per_span: int = 16) -> list[list]:
     """:func:`sample_stroke`'s parameters and points (without a tolerance) of every stroke of every
     frame: ``frames`` a sequence of lists of strokes, the result ``[[(u, xyz), ...], ...]`` alike.
-    The strokes that share a knot vector (one stroke over a clip) are evaluated together: the same
-    arithmetic as :func:`vdbflow.core.strokes.evaluate_nurbs` element by element, so the same values,
-    in a few numpy calls for all of them."""
+    The strokes that share a knot vector (one stroke over a clip) are evaluated together, in one
+    call of :func:`vdbflow.core.strokes.evaluate_nurbs` (the same values as one at a time)."""
     out = [[None] * len(ss) for ss in frames]
     groups: dict = {}
     for j, ss in enumerate(frames):
@@ -140,14 +139,10 @@ def evaluate_samples(frames, *, per_span: int = 16) -> list[list]:
             groups.setdefault((s.knots.tobytes(), s.degree, s.count), []).append((j, m, s))
     for members in groups.values():
         s0 = members[0][2]
-        u, (basis, first) = _sampling(s0, int(per_span))
+        u, basis = _sampling(s0, int(per_span))
         p = np.stack([np.asarray(s.points, np.float64) for _, _, s in members])
         w = np.stack([np.asarray(s.weights, np.float64) for _, _, s in members])
-        h = np.concatenate([p * w[..., None], w[..., None]], axis=2)
-        val = np.zeros((len(members), len(u), h.shape[2]))
-        for a in range(s0.degree + 1):
-            val += h[:, first + a] * basis[None, :, a : a + 1]
-        xyz = val[..., :-1] / val[..., -1:]
+        xyz = evaluate_nurbs(p, w, s0.knots, s0.degree, u, basis=basis)
         for g, (j, m, _) in enumerate(members):
             out[j][m] = (u, xyz[g])
     return out
