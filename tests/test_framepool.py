@@ -56,7 +56,7 @@ class _Counting:
 
     def __init__(self, pool):
         self.pool, self.pids = pool, []
-        self.workers = pool.workers
+        self.workers, self.job_bytes = pool.workers, pool.job_bytes
 
     def __bool__(self):
         return bool(self.pool)

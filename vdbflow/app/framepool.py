@@ -141,7 +141,7 @@ class RemoteTraceback(Exception):
 TIMEOUT_ENV = "VDBFLOW_FRAME_TIMEOUT"
 TIMEOUT = 30.0
 #: the largest job (pickled) sent to a worker that is still busy with another or starting (a larger one
-#: waits for its answer, or its "ready"); render_frames sizes its shares' jobs under it
+#: waits for its answer, or its "ready"); render_frames sizes its shares' jobs under it (job_bytes)
 PIPE_BYTES = 64 << 10
 #: seconds more a worker has for its answers before it said it is ready (its start: imports, kernels)
 STARTUP = 120.0
@@ -193,6 +193,13 @@ class FramePool:
     def workers(self) -> int:
         """The number of worker processes (0 once closed)."""
         return len(self._conns)
+
+    @property
+    def job_bytes(self) -> int:
+        """The largest job (its function, share and options pickled) :meth:`map` sends to a worker
+        that is busy or starting (:data:`PIPE_BYTES`; a larger one waits for it to be free), which
+        :func:`vdbflow.app.render.render_frames` sizes its shares by."""
+        return PIPE_BYTES
 
     @property
     def pids(self) -> list[int]:

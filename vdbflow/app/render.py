@@ -32,7 +32,6 @@ from ..draw.render import FORMATS, display_list, drawn_box, evaluate_samples, ra
 from ..draw.svg_out import write_svg
 from ..io.folderlock import folder_lock
 from ..io.result import AdvectResult
-from . import framepool
 
 __all__ = [
     "render_frames",
@@ -349,10 +348,10 @@ def render_frames(
         if pooled:
             # runs of frames drawn by the pool's processes and by this one, who is free takes the next
             # (a worker holds two shares at once: its second is sent without waiting for its answer
-            # when the whole job pickles to at most framepool.PIPE_BYTES, so a share is kept under it)
+            # when the whole job pickles to at most pool.job_bytes, so a share is kept under it)
             f0, t0, s0 = frames[0]
             size = len(pickle.dumps((f0, t0, s0, camera.at(t0)), pickle.HIGHEST_PROTOCOL))
-            room = framepool.PIPE_BYTES - len(pickle.dumps((_render_share, [], one), pickle.HIGHEST_PROTOCOL))
+            room = pool.job_bytes - len(pickle.dumps((_render_share, [], one), pickle.HIGHEST_PROTOCOL))
             k = max(1, min(POOL_CHUNK, room // size, len(frames) // (2 * (pool.workers + 1))))
             chunks = [frames[i : i + k] for i in range(0, len(frames), k)]
             shares = [[(f, t, s, camera.at(t)) for f, t, s in c] for c in chunks]
@@ -503,7 +502,7 @@ def pool_draws(formats) -> bool:
 
 
 #: the frames a pool's process is given at a time (at most; fewer when a clip is short, or when a
-#: share of them would pickle to more than :data:`vdbflow.app.framepool.PIPE_BYTES`)
+#: share of them would pickle to more than the pool's ``job_bytes``)
 POOL_CHUNK = 6
 
 _CANVASES = threading.local()
