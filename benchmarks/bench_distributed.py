@@ -68,7 +68,7 @@ def _warm_worker(scene: str, voxel: float) -> int:
     """On a worker: compile/load the export kernels and the render path once."""
     from vdbflow.app import distributed as dd
 
-    motion, _ = dd._stage_inputs(scene, os.stat(scene).st_mtime_ns, None, None)
+    motion, _ = dd.scene_inputs(scene)
     from vdbflow import export_motion
 
     with tempfile.TemporaryDirectory() as td:

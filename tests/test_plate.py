@@ -212,3 +212,20 @@ def test_drawing_in_the_template_by_script(tmp_path):
     np.testing.assert_allclose(kf.strokes[0].points[[0, -1]], [[5, 5], [30, 5]])
     with pytest.raises(VdbflowError, match="no empty layer"):
         draw_in_template(key, [])
+
+
+def test_a_stage_is_read_once_per_process_and_version_of_its_file(tmp_path):
+    from vdbflow.app import distributed
+    from vdbflow.app.plate import stage_meshes, stage_read
+
+    p = tmp_path / "s.usda"
+    _write_stage(p)
+    motion, camera = distributed.scene_inputs(p, ["/*"], "/cam")  # an export's chunk
+    assert camera.path == "/cam" and motion.prims
+    again = stage_read(str(p), prims=("/*",), camera_relative="/cam")
+    assert again[0] is motion and again[1] is camera
+    meshes = stage_meshes(p)  # the plate's, the view's, the occluders'
+    assert stage_meshes(p) is meshes and distributed.scene_inputs(p, ["/*"])[0] is meshes
+    assert stage_read(p)[0] is not meshes  # the animated prims only: a read of its own
+    p.write_text(p.read_text() + "\n")  # another version of the file
+    assert stage_meshes(p) is not meshes

@@ -217,22 +217,12 @@ def _chunks(items: list, n: int) -> list[list]:
 # -- export ---------------------------------------------------------------------------------------
 
 
-@functools.lru_cache(maxsize=4)
-def _stage_inputs(scene: str, mtime_ns: int, prims: tuple | None, camera_relative: str | None):
-    """The motion and camera path of a USD scene, once per worker process (keyed by the file's mtime)."""
-    from ..adapters.usd.stage import camera_path, open_stage, stage_motion
-
-    stage = open_stage(scene)
-    motion = stage_motion(stage, prims=list(prims) if prims is not None else None)
-    camera = camera_path(stage, camera_relative) if camera_relative else None
-    return motion, camera
-
-
 def scene_inputs(scene, prims=None, camera_relative: str | None = None):
-    """``(MeshMotion, CameraPath or None)`` of a USD scene file, read once per process (see :func:`export_chunk`)."""
-    scene = os.path.abspath(os.fspath(scene))
-    prims_t = tuple(prims) if prims is not None else None
-    return _stage_inputs(scene, os.stat(scene).st_mtime_ns, prims_t, camera_relative)
+    """``(MeshMotion, CameraPath or None)`` of a USD scene file, read once per process and version of
+    the file (:func:`vdbflow.app.plate.stage_read`; see :func:`export_chunk`)."""
+    from .plate import stage_read
+
+    return stage_read(scene, prims=prims, camera_relative=camera_relative)
 
 
 def export_chunk(scene: str, out: str, frames: list, prims, camera_relative, options: dict) -> dict:
@@ -240,7 +230,7 @@ def export_chunk(scene: str, out: str, frames: list, prims, camera_relative, opt
     run in several processes; :func:`combine_chunks` finishes it): a dict of what it wrote."""
     from ..export.writer import export_motion
 
-    motion, camera = _stage_inputs(scene, os.stat(scene).st_mtime_ns, prims, camera_relative)
+    motion, camera = scene_inputs(scene, prims, camera_relative)
     s = export_motion(motion, out, camera=camera, frames=list(frames), progress=False, finish=False, **options)
     return {
         "samples": [x.file for x in s.manifest.samples],
@@ -318,7 +308,7 @@ def export_stage(
         raise VdbflowError(f"{scene}: no such scene file")
     out = Path(out).absolute()
     prims_t = tuple(prims) if prims is not None else None
-    motion, camera = _stage_inputs(scene, os.stat(scene).st_mtime_ns, prims_t, camera_relative)
+    motion, camera = scene_inputs(scene, prims_t, camera_relative)
     wanted = export_frames(frames, default_frames(motion))
     with dask_client(workers=workers, scheduler=scheduler, client=client) as c:
         n = tasks or 4 * _n_workers(c)

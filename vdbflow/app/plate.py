@@ -35,6 +35,7 @@ __all__ = [
     "draw_in_template",
     "stage_pose",
     "stage_meshes",
+    "stage_read",
     "fastest_paths",
     "BACKGROUND",
 ]
@@ -45,25 +46,42 @@ BACKGROUND = (0.25, 0.25, 0.25)
 
 def stage_meshes(stage):
     """The :class:`~vdbflow.export.motion.MeshMotion` of every mesh of ``stage`` (a path or a
-    ``Usd.Stage``): a path's read once per process and version of the file (its modification time
-    and size), so the plate, the view's plates and the occluders of one run share one read."""
-    from ..adapters.usd.stage import stage_motion
-
+    ``Usd.Stage``), the still ones too: a path's through :func:`stage_read`, so the plate, the view's
+    plates and the occluders of one run share one read."""
     if not isinstance(stage, (str, os.PathLike)):
+        from ..adapters.usd.stage import stage_motion
+
         return stage_motion(stage, prims=["/*"])
-    path = os.path.abspath(os.fspath(stage))
+    return stage_read(stage, prims=("/*",))[0]
+
+
+def stage_read(path, *, prims=None, camera_relative: str | None = None):
+    """``(MeshMotion, CameraPath or None)`` of the USD file at ``path``: its ``prims``' motion
+    (:func:`~vdbflow.adapters.usd.stage.stage_motion`; None: the animated ones) and the path of the
+    prim ``camera_relative`` (:func:`~vdbflow.adapters.usd.stage.camera_path`; None: none), read once
+    per process and version of the file (its modification time and size): the one per-process cache
+    of a stage's read (an export's chunks in a Dask worker, the plate, the view's plates and the
+    stage's occluders)."""
+    path = os.path.abspath(os.fspath(path))
+    prims = tuple(prims) if prims is not None else None
     try:
         st = os.stat(path)
-    except OSError:  # not there: stage_motion says so, naming it
-        return stage_motion(path, prims=["/*"])
-    return _stage_meshes_of(path, st.st_mtime_ns, st.st_size)
+    except OSError:  # not there: open_stage says so, naming it
+        return _stage_read(path, prims, camera_relative)
+    return _stage_read_of(path, st.st_mtime_ns, st.st_size, prims, camera_relative)
 
 
-@functools.lru_cache(maxsize=2)
-def _stage_meshes_of(path: str, mtime_ns: int, size: int):
-    from ..adapters.usd.stage import stage_motion
+@functools.lru_cache(maxsize=4)
+def _stage_read_of(path: str, mtime_ns: int, size: int, prims: tuple | None, camera_relative: str | None):
+    return _stage_read(path, prims, camera_relative)
 
-    return stage_motion(path, prims=["/*"])
+
+def _stage_read(path: str, prims: tuple | None, camera_relative: str | None):
+    from ..adapters.usd.stage import camera_path, open_stage, stage_motion
+
+    stage = open_stage(path)
+    motion = stage_motion(stage, prims=list(prims) if prims is not None else None)
+    return motion, camera_path(stage, camera_relative) if camera_relative else None
 
 
 def stage_pose(motion, frame: float):
