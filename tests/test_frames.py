@@ -204,6 +204,38 @@ def test_a_track_frames_states_kept_for_the_next_process_are_its_own_bit_for_bit
     assert Frame.from_callable(lambda t: np.eye(4)).states_file(tmp_path) is None
 
 
+def test_a_track_is_hashed_once_for_the_frames_made_of_it(tmp_path, monkeypatch):
+    """``--watch`` keeps its camera track and makes a new Frame of it each run: the track's times and
+    matrices are hashed once (the states file's name the same), an equal track is hashed for itself,
+    and the memo of the digests does not keep a track alive."""
+    import gc
+    import weakref
+
+    from vdbflow.field import frames
+
+    class Counting:  # numpy, its np.stack calls counted (the digest stacks the track's matrices)
+        stacks = 0
+
+        def __getattr__(self, name):
+            return getattr(np, name)
+
+        def stack(self, *a, **k):
+            Counting.stacks += 1
+            return np.stack(*a, **k)
+
+    tr = track()
+    name = Frame.from_track(tr).states_file(tmp_path)
+    monkeypatch.setattr(frames, "np", Counting())
+    assert [Frame.from_track(tr).states_file(tmp_path) for _ in range(3)] == [name] * 3
+    assert Counting.stacks == 0  # not hashed again
+    assert Frame.from_track(track()).states_file(tmp_path) == name and Counting.stacks == 1
+    monkeypatch.undo()
+    gone = weakref.ref(tr)
+    del tr
+    gc.collect()
+    assert gone() is None
+
+
 def test_a_folder_keeps_the_states_of_the_tracks_last_used_and_not_its_cameras(tmp_path, monkeypatch):
     """The folder (``CACHE/.vdbflow-cameras``) also holds the camera memo's files: the states files
     are bounded among themselves (loading one is a use), and a camera file is neither counted nor

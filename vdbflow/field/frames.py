@@ -32,6 +32,7 @@ from __future__ import annotations
 import functools
 import math
 import os
+import weakref
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -149,6 +150,23 @@ def _code_digest(frames_file: str, camera_file: str, versions: str) -> bytes | N
     return h.digest()
 
 
+#: a camera track's digest (:func:`_track_digest`) while the track lives: --watch keeps its track
+#: and makes a new Frame of it each run
+_TRACK_DIGESTS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def _track_digest(track: CameraTrack) -> bytes:
+    """The sha256 of a camera track's times and camera-to-world matrices, once per track (frozen)."""
+    d = _TRACK_DIGESTS.get(track)
+    if d is None:
+        import hashlib
+
+        h = hashlib.sha256(np.ascontiguousarray(track.times).tobytes())
+        h.update(np.stack([c.camera_to_world for c in track.cameras]).tobytes())
+        d = _TRACK_DIGESTS[track] = h.digest()
+    return d
+
+
 @dataclass(frozen=True, eq=False)
 class Frame:
     """A moving reference frame (frozen).
@@ -223,8 +241,7 @@ class Frame:
         if code is None:  # no source to key on (a frozen install): nothing is kept
             return None
         h = hashlib.sha256(code)
-        h.update(np.ascontiguousarray(self._track.times).tobytes())
-        h.update(np.stack([c.camera_to_world for c in self._track.cameras]).tobytes())
+        h.update(_track_digest(self._track))
         return Path(folder) / f"frame-{h.hexdigest()[:32]}.npz"
 
     def load_states(self, folder) -> bool:
