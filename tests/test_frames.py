@@ -211,21 +211,21 @@ def test_a_track_is_hashed_once_for_the_frames_made_of_it(tmp_path, monkeypatch)
     import gc
     import weakref
 
-    from vdbflow.field import frames
+    from vdbflow.core.camera import CameraTrack
 
-    class Counting:  # numpy, its np.stack calls counted (the digest stacks the track's matrices)
+    stacked = CameraTrack.stacked
+
+    class Counting:  # the tracks' matrices asked for (the digest hashes the track's stacked matrices)
         stacks = 0
 
-        def __getattr__(self, name):
-            return getattr(np, name)
-
-        def stack(self, *a, **k):
+        @staticmethod
+        def stacked(self):
             Counting.stacks += 1
-            return np.stack(*a, **k)
+            return stacked(self)
 
     tr = track()
     name = Frame.from_track(tr).states_file(tmp_path)
-    monkeypatch.setattr(frames, "np", Counting())
+    monkeypatch.setattr(CameraTrack, "stacked", Counting.stacked)
     assert [Frame.from_track(tr).states_file(tmp_path) for _ in range(3)] == [name] * 3
     assert Counting.stacks == 0  # not hashed again
     assert Frame.from_track(track()).states_file(tmp_path) == name and Counting.stacks == 1
