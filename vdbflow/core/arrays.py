@@ -11,7 +11,9 @@ import numpy as np
 __all__ = ["frozen", "readonly_view", "write_npz"]
 
 #: bytes of an array's start that decide whether it is compressed, and the ratio that must be beaten
-_PROBE_BYTES = 1 << 18
+#: (32 KiB tell positions from runs as 256 KiB did: on the demo's result the same members deflated,
+#: the same file, its probes 12.5 -> 3.3 ms)
+_PROBE_BYTES = 1 << 15
 _WORTH = 0.8
 #: deflate's level for the members that are compressed: 1, zlib's fastest (what compresses here is
 #: runs: a result's knots and weights, 5.5 MB on the demo, deflate in 14 ms at level 1 against 27 ms
