@@ -185,6 +185,55 @@ def test_duplicate_times_and_escaping_paths(tmp_path):
         read_manifest(tmp_path)
 
 
+@pytest.mark.parametrize(
+    "change, message",
+    [
+        ({"frame": True}, r"sample 5: 'frame' has the wrong type \(bool\)"),
+        ({"substep": 1.0}, r"sample 5: 'substep' has the wrong type \(float\)"),
+        ({"time": "0.1"}, r"sample 5: 'time' has the wrong type \(str\)"),
+        ({"time_code": None}, r"sample 5: 'time_code' has the wrong type"),
+        ({"time": math.inf}, r"sample 5: non-finite time"),
+        ({"file": 3}, r"sample 5: 'file' has the wrong type \(int\)"),
+        ({"file": "/abs/vel.vdb"}, r"sample 5: file '/abs/vel.vdb' must be relative"),
+        ({"file": "vel/../../x.vdb", "frame": True}, r"sample 5: file .* must be relative"),  # the first check
+        (None, r"sample 5 is not an object"),
+    ],
+)
+def test_a_bad_sample_is_named_with_what_is_wrong(tmp_path, change, message):
+    _cache(tmp_path)
+    doc = json.loads((tmp_path / MANIFEST_JSON).read_text())
+    if change is None:
+        doc["samples"][5] = [1, 2]
+    else:
+        doc["samples"][5].update(change)
+    (tmp_path / MANIFEST_JSON).write_text(json.dumps(doc))
+    with pytest.raises(SequenceError, match=message):
+        read_manifest(tmp_path)
+
+
+def test_a_sample_without_a_key_is_named(tmp_path):
+    _cache(tmp_path)
+    doc = json.loads((tmp_path / MANIFEST_JSON).read_text())
+    del doc["samples"][5]["substep"]
+    (tmp_path / MANIFEST_JSON).write_text(json.dumps(doc))
+    with pytest.raises(SequenceError, match="sample 5: missing key 'substep'"):
+        read_manifest(tmp_path)
+
+
+def test_the_files_are_checked_on_their_own_as_read_manifest_checks_them(tmp_path):
+    from vdbflow.io.manifest import check_sample_files
+
+    m = _cache(tmp_path)
+    check_sample_files(read_manifest(tmp_path))
+    m.samples[7].path.unlink()
+    unchecked = read_manifest(tmp_path, check_files=False)
+    with pytest.raises(SequenceError) as a:
+        check_sample_files(unchecked)
+    with pytest.raises(SequenceError) as b:
+        read_manifest(tmp_path)
+    assert str(a.value) == str(b.value) and "1 of 12 sample files are missing" in str(a.value)
+
+
 def test_write_is_atomic_and_leaves_no_temporaries(tmp_path):
     _cache(tmp_path)
     before = (tmp_path / MANIFEST_JSON).read_text()

@@ -176,13 +176,17 @@ class MotionSequence:
     def open(cls, cache, *, resample: bool = False, manifest: Manifest | None = None) -> "MotionSequence":
         """The sequence of a motion cache folder (its ``motion.json`` manifest, read here unless
         ``manifest`` is given; kept as :attr:`manifest`)."""
-        from ..io.manifest import read_manifest
+        from ..io.manifest import check_sample_files, read_manifest
 
-        man = read_manifest(cache) if manifest is None else manifest
+        # the sample files are stat'ed once: a valid history index's digest has stat'ed them all (its
+        # key holds every file's size and mtime, as it was built from them), else they are checked here
+        man = read_manifest(cache, check_files=False) if manifest is None else manifest
         digest = man.extra.get("export_digest")
         digest = digest if isinstance(digest, str) else None
         resample = resample or man.extra.get("resample") is True  # an index made with --resample
         hist = None if resample else _valid_history(man)
+        if hist is None and manifest is None:
+            check_sample_files(man)  # (read_manifest's check: the same error)
         if hist is not None:  # the files' headers were checked when the index was built
             seq = cls._from_history(man, hist)
         else:

@@ -297,6 +297,40 @@ def _need(doc: dict, key: str, kinds, where: str):
     return value
 
 
+_NUMBER = (int, float)
+
+
+def _outside(rel: str, external: bool) -> bool:
+    """Whether a sample's file name leaves the cache folder: absolute, or (unless the manifest says
+    ``external_files``) with a ``..`` part (os.path and str.split, not a Path per sample: a cache has
+    thousands of samples)."""
+    return os.path.isabs(rel) or (not external and ".." in rel and ".." in rel.replace(os.sep, "/").split("/"))
+
+
+def _sample(s, w: str, folder: Path, external: bool) -> Sample:
+    """One sample of the manifest's list, every check in turn (the first that fails raises, naming it)."""
+    if not isinstance(s, dict):
+        raise SequenceError(f"{w} is not an object")
+    rel = _need(s, "file", str, w)
+    if _outside(rel, external):
+        raise SequenceError(
+            f"{w}: file {rel!r} must be relative to the cache folder"
+            + ("" if external else ' (or the manifest says "external_files": true)')
+        )
+    t = float(_need(s, "time", _NUMBER, w))
+    tc = float(_need(s, "time_code", _NUMBER, w))
+    if not (math.isfinite(t) and math.isfinite(tc)):
+        raise SequenceError(f"{w}: non-finite time")
+    return Sample(
+        time=t,
+        time_code=tc,
+        frame=_need(s, "frame", int, w),
+        substep=_need(s, "substep", int, w),
+        file=rel,
+        path=folder / rel,
+    )
+
+
 def _not_a_file(path: Path) -> str:
     """ "" for a regular file (or a link to one), else what the path is, in the plural."""
     try:
@@ -314,6 +348,27 @@ def _not_a_file(path: Path) -> str:
     if stat.S_ISFIFO(mode):
         return "are FIFOs (named pipes), not files"
     return "are not regular files"
+
+
+def _check_files(samples, where: str) -> None:
+    bad: dict[str, list[str]] = {}
+    for s in samples:
+        what = _not_a_file(s.path)
+        if what:
+            bad.setdefault(what, []).append(s.file)
+    if bad:
+        parts = []
+        for what, files in bad.items():
+            more = f" and {len(files) - 3} more" if len(files) > 3 else ""
+            parts.append(f"{len(files)} of {len(samples)} sample files {what}: {', '.join(files[:3])}{more}")
+        raise SequenceError(f"{where}: " + "; ".join(parts))
+
+
+def check_sample_files(manifest: Manifest) -> None:
+    """Require every sample file of ``manifest`` to be a regular file (or a link to one), as
+    :func:`read_manifest` does with ``check_files``: a :class:`SequenceError` names the files that are
+    missing, links to nothing, folders, ..."""
+    _check_files(manifest.samples, str(Path(manifest.cache_dir) / MANIFEST_JSON))
 
 
 def read_manifest(cache_dir, *, check_files: bool = True) -> Manifest:
@@ -398,30 +453,20 @@ def read_manifest(cache_dir, *, check_files: bool = True) -> Manifest:
     # relative to this folder with "..": only such a manifest may leave the folder; none names absolute paths
     external = doc.get("external_files") is True
     for i, s in enumerate(raw):
-        w = f"{where}: sample {i}"
-        if not isinstance(s, dict):
-            raise SequenceError(f"{w} is not an object")
-        rel = _need(s, "file", str, w)
-        # (os.path and str.split, not a Path per sample: a cache has thousands of samples)
-        if os.path.isabs(rel) or (not external and ".." in rel.replace(os.sep, "/").split("/")):
-            raise SequenceError(
-                f"{w}: file {rel!r} must be relative to the cache folder"
-                + ("" if external else ' (or the manifest says "external_files": true)')
-            )
-        t = float(_need(s, "time", (int, float), w))
-        tc = float(_need(s, "time_code", (int, float), w))
-        if not (math.isfinite(t) and math.isfinite(tc)):
-            raise SequenceError(f"{w}: non-finite time")
-        samples.append(
-            Sample(
-                time=t,
-                time_code=tc,
-                frame=_need(s, "frame", int, w),
-                substep=_need(s, "substep", int, w),
-                file=rel,
-                path=folder / rel,
-            )
-        )
+        # a sample as JSON gives it (exact types: JSON's true is a bool, not a number) is taken at once;
+        # any other goes through the checks one by one, which name what is wrong
+        try:
+            rel, t, tc, fr, sub = s["file"], s["time"], s["time_code"], s["frame"], s["substep"]
+            plain = type(rel) is str and type(t) in _NUMBER and type(tc) in _NUMBER
+            plain = plain and type(fr) is int and type(sub) is int and not _outside(rel, external)
+            t, tc = float(t), float(tc)
+            plain = plain and math.isfinite(t) and math.isfinite(tc)
+        except (KeyError, TypeError, ValueError, OverflowError):
+            plain = False
+        if plain:
+            samples.append(Sample(time=t, time_code=tc, frame=fr, substep=sub, file=rel, path=folder / rel))
+        else:
+            samples.append(_sample(s, f"{where}: sample {i}", folder, external))
     samples.sort(key=lambda s: s.time)
     times = np.array([s.time for s in samples])
     if len(times) > 1 and np.any(np.diff(times) <= 0):
@@ -430,17 +475,7 @@ def read_manifest(cache_dir, *, check_files: bool = True) -> Manifest:
             f"{where}: two samples share the time {times[i]} s ({samples[i].file}, {samples[i + 1].file})"
         )
     if check_files:
-        bad: dict[str, list[str]] = {}
-        for s in samples:
-            what = _not_a_file(s.path)
-            if what:
-                bad.setdefault(what, []).append(s.file)
-        if bad:
-            parts = []
-            for what, files in bad.items():
-                more = f" and {len(files) - 3} more" if len(files) > 3 else ""
-                parts.append(f"{len(files)} of {len(samples)} sample files {what}: {', '.join(files[:3])}{more}")
-            raise SequenceError(f"{where}: " + "; ".join(parts))
+        _check_files(samples, where)
     prims = doc.get("prims") or []
     dil = doc.get("dilation")
     cam = doc.get("camera_relative")
