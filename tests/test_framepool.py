@@ -307,3 +307,63 @@ def test_a_large_share_is_not_sent_to_a_worker_still_starting():
             assert got == [(i, os.getpid()) for i in range(3)]  # every share drawn here, in order
         finally:
             os.kill(pid, signal.SIGCONT)
+
+
+_INTERRUPTED = """
+import faulthandler, time
+from vdbflow.app.framepool import FramePool
+
+if __name__ == "__main__":
+    faulthandler.dump_traceback_later(180.0, exit=True)  # hung: its stacks printed, and it ends
+    pool = FramePool(2)
+    procs = list(pool._procs)
+    print("pids", *pool.pids, flush=True)
+    def done(i):
+        print("ready", len(pool._ready), flush=True)
+    try:
+        with pool:
+            pool.map(time.sleep, [0.05] * 4000, {}, done=done)
+    except KeyboardInterrupt:
+        print("interrupted", *[p.is_alive() for p in procs], flush=True)
+    else:
+        print("not interrupted", flush=True)
+"""
+
+
+def test_ctrl_c_during_map_stops_the_workers_and_raises_keyboard_interrupt_here(tmp_path):
+    """A Ctrl-C at the terminal (SIGINT to the whole process group) while ``map`` runs: the workers
+    ignore it and go when the pool closes, the parent raises KeyboardInterrupt, nothing hangs."""
+    import subprocess
+    import sys
+
+    script = tmp_path / "interrupted.py"
+    script.write_text(_INTERRUPTED)
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1])}
+    proc = subprocess.Popen(
+        [sys.executable, str(script)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=env,
+        start_new_session=True,  # its own process group, as a shell's job: the signal reaches it alone
+    )
+    try:
+        pids = [int(x) for x in proc.stdout.readline().split()[1:]]
+        assert len(pids) == 2
+        deadline, line = time.monotonic() + 120.0, ""
+        for line in proc.stdout:  # a share's answer each, with how many workers have started
+            if line.split() == ["ready", "2"] or time.monotonic() > deadline:
+                break
+        assert line.split() == ["ready", "2"], "the workers did not start"
+        os.killpg(proc.pid, signal.SIGINT)
+        out, err = proc.communicate(timeout=60.0)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    assert proc.returncode == 0, err
+    assert out.splitlines()[-1] == "interrupted False False", out[-500:]  # both workers gone
+    assert "Traceback" not in err and "KeyboardInterrupt" not in err  # none printed by a worker
+    for pid in pids:
+        with pytest.raises(ProcessLookupError):
+            os.kill(pid, 0)
