@@ -162,7 +162,7 @@ def _track_digest(track: CameraTrack) -> bytes:
         import hashlib
 
         h = hashlib.sha256(np.ascontiguousarray(track.times).tobytes())
-        h.update(np.stack([c.camera_to_world for c in track.cameras]).tobytes())
+        h.update(track.stacked()["matrices"].tobytes())  # (C-contiguous: the stack of the matrices)
         d = _TRACK_DIGESTS[track] = h.digest()
     return d
 
