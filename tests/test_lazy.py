@@ -616,3 +616,33 @@ def test_a_staggered_sample_faster_than_its_voxels_stays_in_the_reach_bit_for_bi
     run = tr.world_to_index(ref.xyz_ws[-1])[:, 2] - tr.world_to_index(pts)[:, 2]
     assert ref.inside.all() and np.all(run > 1.45 * s * (times[-1] - times[0]) / vs)  # faster than the voxels
     _same(ref, got)
+
+
+@pytest.mark.parametrize("order, steps", [(4, 1), (4, 3), (2, 1), (1, 2)])
+def test_a_point_at_the_reach_s_edge_reads_leaves_the_bound_just_covers_bit_for_bit(
+    tmp_path, monkeypatch, order, steps
+):
+    """The collocated reach bound at its edge: in a uniform field along i of V voxels a substep,
+    every stage runs at the voxels' speed, so a point's interval ends V voxels on, exactly the bound
+    (``B = max(A, B) = 1`` for these schemes).  The point starts half a voxel past a leaf's origin,
+    so its last samples read the leaf whose first voxel is V - 0.5 ahead: in the reach (its radius
+    1.25 times the bound, and the stencil's 2 voxels beyond) only while the bound is at least
+    (V - 2.5) / (1.25 V), 0.77, of what it is.  Shrunk below that (0.75 and 0.7 checked), the lazy
+    window does not hold that leaf, and the point's samples there differ from the whole merge's."""
+    monkeypatch.setattr(lazy, "GROW", 0)  # no leaves held beyond the reach: its edge is the test's
+    V, n = 64, 5
+    ijk = np.stack(np.meshgrid(np.arange(-16, 16 + V * n), *[np.arange(-10, 10)] * 2, indexing="ij"), -1)
+    vals = np.zeros(ijk.shape, np.float32)
+    vals[..., 0] = V * TR.voxel_size[0] * FPS
+    g = SparseGrid.from_coords(ijk.reshape(-1, 3), vals.reshape(-1, 3), transform=TR, name="vel")
+    times = np.arange(n + 1) / FPS
+    whole, indexed = _with_history(tmp_path, [g] * (n + 1), times)
+    win = HistoryWindow(max_age=2)
+    assert lazy.applies(indexed, win, None, "frame")
+    pts = TR.index_to_world(np.array([[0.5, 0.5, 0.5], [0.5, -7.5, 4.5]]))
+    kw = dict(window=win, order=order, steps_per_substep=steps, method="trilinear", progress=False)
+    ref = advect_sequence(whole, pts, times[0], times[n], **kw)
+    got = advect_sequence(indexed, pts, times[0], times[n], **kw)
+    run = np.diff(TR.world_to_index(ref.xyz_ws.reshape(-1, 3)).reshape(ref.xyz_ws.shape)[:, :, 0], axis=0)
+    assert ref.inside.all() and np.allclose(run[steps - 1 :: steps].reshape(-1), V / steps, rtol=1e-9)  # at the edge
+    _same(ref, got)
