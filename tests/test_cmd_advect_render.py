@@ -101,6 +101,11 @@ def test_write_npz_deflates_only_what_compresses(tmp_path):
         for k, v in arrays.items():
             assert z[k].dtype == v.dtype
             np.testing.assert_array_equal(z[k], v)
+    write_npz(b, arrays, deflate=False)  # every member stored, the same arrays
+    with zipfile.ZipFile(b) as zf:
+        assert {i.compress_type for i in zf.infolist()} == {zipfile.ZIP_STORED}
+    with np.load(b, allow_pickle=False) as z:
+        assert all(z[k].dtype == v.dtype and np.array_equal(z[k], v) for k, v in arrays.items())
 
 
 def test_write_npz_deflates_at_level_one(tmp_path, monkeypatch):

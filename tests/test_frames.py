@@ -189,6 +189,16 @@ def test_a_track_frames_states_kept_for_the_next_process_are_its_own_bit_for_bit
         assert np.array_equal(fa, fb) and np.array_equal(da, db)
     assert np.array_equal(want[1], got[1])
     assert not second.save_states(tmp_path)  # it added none
+    # a frame that holds states already keeps its own values and takes the rest from the file
+    third = Frame.from_track(track())
+    own = third._track_state(float(ts[3]), int(sides[3]))
+    own_map = stage_maps(third, TR, 0.25, ts[:2], sides[:2])
+    held = {k: v for k, v in third._maps.items()}
+    assert third.load_states(tmp_path)
+    assert third._track_state(float(ts[3]), int(sides[3])) is own
+    assert all(third._maps[c][k] is v for c, m in held.items() for k, v in m.items())
+    assert len(third._states) == len(second._states) and np.array_equal(own_map, want[1][:2])
+    assert all(np.array_equal(a, b) for (a, _), (b, _) in zip(want[0], ask(third)[0]))
     # a moved camera is another track: its states are not those
     moved = track()
     m = moved.cameras[2].camera_to_world.copy()

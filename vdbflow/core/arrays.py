@@ -63,16 +63,18 @@ def _at_level(info: zipfile.ZipInfo, level: int) -> None:
         pass
 
 
-def write_npz(path, arrays: dict) -> None:
+def write_npz(path, arrays: dict, *, deflate: bool = True) -> None:
     """Write ``arrays`` (name -> array) as an ``.npz`` that ``numpy.load`` reads (one ``.npy``
     member per array, no pickles), like ``numpy.savez_compressed`` but with each member deflated
     only if its first bytes compress to less than 80 % (at deflate's fastest level, 1); the others
-    are stored.  Members carry a fixed date, so the same arrays give the same bytes."""
+    are stored.  ``deflate=False``: every member stored (a file read far more often than written,
+    where inflating would cost more than the bytes saved).  Members carry a fixed date, so the same
+    arrays give the same bytes."""
     with zipfile.ZipFile(path, "w", allowZip64=True) as zf:
         for name, value in arrays.items():
             a = np.asanyarray(value)
             info = zipfile.ZipInfo(f"{name}.npy", date_time=(1980, 1, 1, 0, 0, 0))
-            info.compress_type = zipfile.ZIP_DEFLATED if _compresses(a) else zipfile.ZIP_STORED
+            info.compress_type = zipfile.ZIP_DEFLATED if deflate and _compresses(a) else zipfile.ZIP_STORED
             _at_level(info, _LEVEL)
             info.external_attr = 0o644 << 16
             with zf.open(info, "w", force_zip64=True) as fh:
