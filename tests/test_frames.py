@@ -189,6 +189,16 @@ def test_a_track_frames_states_kept_for_the_next_process_are_its_own_bit_for_bit
         assert np.array_equal(fa, fb) and np.array_equal(da, db)
     assert np.array_equal(want[1], got[1])
     assert not second.save_states(tmp_path)  # it added none
+    # a frame that holds states already keeps its own values and takes the rest from the file
+    third = Frame.from_track(track())
+    own = third._track_state(float(ts[3]), int(sides[3]))
+    own_map = stage_maps(third, TR, 0.25, ts[:2], sides[:2])
+    held = {k: v for k, v in third._maps.items()}
+    assert third.load_states(tmp_path)
+    assert third._track_state(float(ts[3]), int(sides[3])) is own
+    assert all(third._maps[c][k] is v for c, m in held.items() for k, v in m.items())
+    assert len(third._states) == len(second._states) and np.array_equal(own_map, want[1][:2])
+    assert all(np.array_equal(a, b) for (a, _), (b, _) in zip(want[0], ask(third)[0]))
     # a moved camera is another track: its states are not those
     moved = track()
     m = moved.cameras[2].camera_to_world.copy()
@@ -202,6 +212,38 @@ def test_a_track_frames_states_kept_for_the_next_process_are_its_own_bit_for_bit
     assert not Frame.from_track(track()).load_states(tmp_path)
     # a callable frame keeps none
     assert Frame.from_callable(lambda t: np.eye(4)).states_file(tmp_path) is None
+
+
+def test_a_track_is_hashed_once_for_the_frames_made_of_it(tmp_path, monkeypatch):
+    """``--watch`` keeps its camera track and makes a new Frame of it each run: the track's times and
+    matrices are hashed once (the states file's name the same), an equal track is hashed for itself,
+    and the memo of the digests does not keep a track alive."""
+    import gc
+    import weakref
+
+    from vdbflow.core.camera import CameraTrack
+
+    stacked = CameraTrack.stacked
+
+    class Counting:  # the tracks' matrices asked for (the digest hashes the track's stacked matrices)
+        stacks = 0
+
+        @staticmethod
+        def stacked(self):
+            Counting.stacks += 1
+            return stacked(self)
+
+    tr = track()
+    name = Frame.from_track(tr).states_file(tmp_path)
+    monkeypatch.setattr(CameraTrack, "stacked", Counting.stacked)
+    assert [Frame.from_track(tr).states_file(tmp_path) for _ in range(3)] == [name] * 3
+    assert Counting.stacks == 0  # not hashed again
+    assert Frame.from_track(track()).states_file(tmp_path) == name and Counting.stacks == 1
+    monkeypatch.undo()
+    gone = weakref.ref(tr)
+    del tr
+    gc.collect()
+    assert gone() is None
 
 
 def test_a_folder_keeps_the_states_of_the_tracks_last_used_and_not_its_cameras(tmp_path, monkeypatch):

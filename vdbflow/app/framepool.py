@@ -41,7 +41,7 @@ def _init() -> None:
     """A worker's set-up: Ctrl-C is this process's to handle; numba's kernels on one thread."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     try:
-        import numba
+        from ..core.jit import numba
 
         numba.set_num_threads(1)
     except (ImportError, ValueError):  # pragma: no cover
@@ -140,7 +140,8 @@ class RemoteTraceback(Exception):
 #: share this process drew (then it is dropped, its frames drawn here)
 TIMEOUT_ENV = "VDBFLOW_FRAME_TIMEOUT"
 TIMEOUT = 30.0
-#: the largest job sent to a worker that is still busy with another (a larger one waits for its answer)
+#: the largest job (pickled) sent to a worker that is still busy with another or starting (a larger one
+#: waits for its answer, or its "ready"); render_frames sizes its shares' jobs under it (job_bytes)
 PIPE_BYTES = 64 << 10
 #: seconds more a worker has for its answers before it said it is ready (its start: imports, kernels)
 STARTUP = 120.0
@@ -192,6 +193,13 @@ class FramePool:
     def workers(self) -> int:
         """The number of worker processes (0 once closed)."""
         return len(self._conns)
+
+    @property
+    def job_bytes(self) -> int:
+        """The largest job (its function, share and options pickled) :meth:`map` sends to a worker
+        that is busy or starting (:data:`PIPE_BYTES`; a larger one waits for it to be free), which
+        :func:`vdbflow.app.render.render_frames` sizes its shares by."""
+        return PIPE_BYTES
 
     @property
     def pids(self) -> list[int]:
@@ -337,8 +345,8 @@ class FramePool:
             stacklevel=3,
         )
 
-    def close(self, *, wait: bool = True) -> None:
-        """Stop the workers."""
+    def close(self) -> None:
+        """Stop the workers (each has 5 s to end after its pipe's None, then is terminated)."""
         conns, procs, self._conns, self._procs = self._conns, self._procs, [], []
         for conn in conns:
             try:
@@ -347,7 +355,7 @@ class FramePool:
                 pass
             conn.close()
         for proc in procs:
-            proc.join(timeout=5.0 if wait else 0.1)
+            proc.join(timeout=5.0)
             if proc.is_alive():
                 proc.terminate()
                 proc.join(timeout=1.0)

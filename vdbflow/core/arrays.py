@@ -11,7 +11,9 @@ import numpy as np
 __all__ = ["frozen", "readonly_view", "write_npz"]
 
 #: bytes of an array's start that decide whether it is compressed, and the ratio that must be beaten
-_PROBE_BYTES = 1 << 18
+#: (32 KiB tell positions from runs as 256 KiB did: on the demo's result the same members deflated,
+#: the same file, its probes 12.5 -> 3.3 ms)
+_PROBE_BYTES = 1 << 15
 _WORTH = 0.8
 #: deflate's level for the members that are compressed: 1, zlib's fastest (what compresses here is
 #: runs: a result's knots and weights, 5.5 MB on the demo, deflate in 14 ms at level 1 against 27 ms
@@ -61,16 +63,18 @@ def _at_level(info: zipfile.ZipInfo, level: int) -> None:
         pass
 
 
-def write_npz(path, arrays: dict) -> None:
+def write_npz(path, arrays: dict, *, deflate: bool = True) -> None:
     """Write ``arrays`` (name -> array) as an ``.npz`` that ``numpy.load`` reads (one ``.npy``
     member per array, no pickles), like ``numpy.savez_compressed`` but with each member deflated
     only if its first bytes compress to less than 80 % (at deflate's fastest level, 1); the others
-    are stored.  Members carry a fixed date, so the same arrays give the same bytes."""
+    are stored.  ``deflate=False``: every member stored (a file read far more often than written,
+    where inflating would cost more than the bytes saved).  Members carry a fixed date, so the same
+    arrays give the same bytes."""
     with zipfile.ZipFile(path, "w", allowZip64=True) as zf:
         for name, value in arrays.items():
             a = np.asanyarray(value)
             info = zipfile.ZipInfo(f"{name}.npy", date_time=(1980, 1, 1, 0, 0, 0))
-            info.compress_type = zipfile.ZIP_DEFLATED if _compresses(a) else zipfile.ZIP_STORED
+            info.compress_type = zipfile.ZIP_DEFLATED if deflate and _compresses(a) else zipfile.ZIP_STORED
             _at_level(info, _LEVEL)
             info.external_attr = 0o644 << 16
             with zf.open(info, "w", force_zip64=True) as fh:
