@@ -38,14 +38,14 @@ def _grids(rng, *, inactive=0.0, step=(1, 0, 0), gain=1.0):
     return grids
 
 
-def _with_history(tmp_path, grids, times):
+def _with_history(tmp_path, grids, times, *, staggered=False, digest="d" * 32):
     seq = MotionSequence.from_grids(grids, times)
-    w = HistoryWriter(tmp_path, "d" * 32)
+    w = HistoryWriter(tmp_path, digest)
     for g in grids:
         w.add(g)
-    w.commit({"times": list(times), "offsets": [[0, 0, 0]] * len(grids), "split": False, "staggered": False})
+    w.commit({"times": list(times), "offsets": [[0, 0, 0]] * len(grids), "split": False, "staggered": staggered})
     w.close()
-    return seq, dataclasses.replace(seq, history=open_history(tmp_path, "d" * 32))
+    return seq, dataclasses.replace(seq, history=open_history(tmp_path, digest))
 
 
 def _turning(t):
@@ -600,13 +600,7 @@ def test_a_staggered_sample_faster_than_its_voxels_stays_in_the_reach_bit_for_bi
         vals[c * len(ks) : (c + 1) * len(ks), c] = s
     grids = [SparseGrid.from_coords(ijk, vals, transform=tr, name="vel", grid_class="staggered") for _ in range(n)]
     times = np.arange(n) / FPS
-    whole = MotionSequence.from_grids(grids, times)
-    w = HistoryWriter(tmp_path, "f" * 32)
-    for g in grids:
-        w.add(g)
-    w.commit({"times": list(times), "offsets": [[0, 0, 0]] * n, "split": False, "staggered": True})
-    w.close()
-    indexed = dataclasses.replace(whole, history=open_history(tmp_path, "f" * 32))
+    whole, indexed = _with_history(tmp_path, grids, times, staggered=True, digest="f" * 32)
     win = HistoryWindow(max_age=2)
     assert whole.staggered and lazy.applies(indexed, win, None, "frame")
     pts = tr.index_to_world(np.array([[3.5, 3.5, 0.0], [3.5, 3.5, 20.0]]))

@@ -145,28 +145,37 @@ def test_two_processes_writing_at_once_leave_one_valid_store(shot, tmp_path):
     # minutes before in a whole suite, while landings changed field/*.py on disk, and a store made by
     # other code is rightly not reused.  Should the code on disk change during the test itself, it is
     # run once more on a new cache.
+    _again_on_new_code(_two_writers_then_a_reader, shot, tmp_path)
+
+
+def _again_on_new_code(check, shot, tmp_path) -> None:
+    """``check(cache, a, b)`` on the shot, and once more on a new cache should the code on disk have
+    changed while it ran (see above)."""
     code = _code_on_disk()
     try:
-        _two_writers_then_a_reader(shot[0], shot[1], shot[2])
+        check(shot[0], shot[1], shot[2])
     except AssertionError:
         if _code_on_disk() == code:
             raise
         cache = tmp_path / "again" / "cache"
         uniform_cache(cache, step=(1, 0, 0))
-        _two_writers_then_a_reader(cache, shot[1], shot[2])
+        check(cache, shot[1], shot[2])
+
+
+def _advect_process(cache, window: str, key, out, *extra):
+    """``vdbflow advect`` of ``cache`` with ``--window window`` in a process of its own (started)."""
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(Path(__file__).parents[1]), env_path()]))
+    argv = [sys.executable, "-m", "vdbflow.cli", "advect", str(cache), "--keyframe", str(key)]
+    argv += ["--camera", CAM_SPEC, "--window", window, "--out", str(cache.parent / out), *extra]
+    return subprocess.Popen(argv, env=env, stdout=subprocess.PIPE, text=True)
 
 
 def _two_writers_then_a_reader(cache, a, b):
     from vdbflow.io import history
     from vdbflow.io.result import load_result
 
-    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(Path(__file__).parents[1]), env_path()]))
-
     def advect(key, out, *extra):
-        argv = [sys.executable, "-m", "vdbflow.cli", "advect", str(cache), "--keyframe", str(key)]
-        argv += ["--camera", CAM_SPEC, "--window", "max_age=3;shift=1,0,0"]  # merged whole: stored
-        argv += ["--out", str(cache.parent / out), *extra]
-        return subprocess.Popen(argv, env=env, stdout=subprocess.PIPE, text=True)
+        return _advect_process(cache, "max_age=3;shift=1,0,0", key, out, *extra)  # merged whole: stored
 
     procs = [advect(a, f"p{i}.npz") for i in range(2)]
     outs = [p.communicate(timeout=600)[0] for p in procs]
@@ -366,19 +375,13 @@ def _indexed(tmp_path, rng, *, staggered=False):
     and a file per grid, whose sizes and times the digest takes)."""
     import dataclasses
 
-    from test_lazy import FPS, S, _grids
-    from vdbflow.io.history import HistoryWriter, open_history
+    from test_lazy import FPS, S, _grids, _with_history
 
     grids = _grids(rng)
     if staggered:
         grids = [g.replace(grid_class="staggered") for g in grids]
     times = np.arange(S) / FPS
-    whole = MotionSequence.from_grids(grids, times)
-    w = HistoryWriter(tmp_path, "d" * 32)
-    for g in grids:
-        w.add(g)
-    w.commit({"times": list(times), "offsets": [[0, 0, 0]] * S, "split": False, "staggered": staggered})
-    w.close()
+    whole, indexed = _with_history(tmp_path, grids, times, staggered=staggered)
     cache = tmp_path / "cache"
     cache.mkdir()
     (cache / "motion.json").write_text('{"fps": 24}')
@@ -386,10 +389,7 @@ def _indexed(tmp_path, rng, *, staggered=False):
     for k in range(S):
         (cache / f"vel.{k:04d}.vdb").write_bytes(b"grid %d" % k)
         sources.append(str(cache / f"vel.{k:04d}.vdb"))
-    indexed = dataclasses.replace(
-        whole, history=open_history(tmp_path, "d" * 32), cache_dir=cache, sources=tuple(sources)
-    )
-    return whole, indexed, times
+    return whole, dataclasses.replace(indexed, cache_dir=cache, sources=tuple(sources)), times
 
 
 def _no_merge(monkeypatch) -> list:
@@ -574,27 +574,16 @@ def test_stored_atlases_are_bounded_and_mapped_only_within_the_cap(tmp_path, rng
 
 
 def test_two_processes_storing_atlases_at_once_leave_one_folder_a_third_reads(shot, tmp_path):
-    code = _code_on_disk()
-    try:
-        _two_atlas_writers_then_a_reader(shot[0], shot[1], shot[2])
-    except AssertionError:
-        if _code_on_disk() == code:
-            raise
-        cache = tmp_path / "again" / "cache"
-        uniform_cache(cache, step=(1, 0, 0))
-        _two_atlas_writers_then_a_reader(cache, shot[1], shot[2])
+    _again_on_new_code(_two_atlas_writers_then_a_reader, shot, tmp_path)
 
 
 def _two_atlas_writers_then_a_reader(cache, a, b):
     from vdbflow.io.result import load_result
 
-    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(Path(__file__).parents[1]), env_path()]))
     MotionSequence.open(cache).with_history()  # the index first: the writers sample the window lazily
 
     def advect(key, out, *extra):
-        argv = [sys.executable, "-m", "vdbflow.cli", "advect", str(cache), "--keyframe", str(key)]
-        argv += ["--camera", CAM_SPEC, "--window", "max_age=3", "--out", str(cache.parent / out), *extra]
-        return subprocess.Popen(argv, env=env, stdout=subprocess.PIPE, text=True)
+        return _advect_process(cache, "max_age=3", key, out, *extra)
 
     procs = [advect(a, f"p{i}.npz") for i in range(2)]
     outs = [p.communicate(timeout=600)[0] for p in procs]
