@@ -766,14 +766,15 @@ def emitted_curves(stroke2d, stroke, times, anchor_xyz, key_index: int, *, camer
         else :func:`vdbflow.draw.emit.follow_trail` (the drawn length kept on screen).
     """
     from ..core.camera import world_to_pixel_each
-    from ..draw.emit import TRAIL_RANGE, drawn_at_ages, follow_trail, path_trail, trail_positions
+    from ..draw.emit import TRAIL_RANGE, drawn_arc, drawn_at_ages, follow_trail, path_trail, trail_positions
     from ..draw.refit import MAX_SAMPLES_PER_STROKE, insert_knots, refit_stroke, sample_params
 
     e = stroke.emission
     t = np.asarray(times, dtype=np.float64)
     t_key = float(t[key_index])
     air = _air(e, camera, t)
-    _, _, length = drawn_at_ages(stroke2d, stroke, [0.0], e.end)
+    arc = drawn_arc(stroke2d)  # the drawing's arc-length table, asked below at three sets of ages
+    length = arc[2]
     w, h = image_size
     if e.trail is not None:
         trail, note = e.trail, f"{e.trail:g} s (from the key frame)"
@@ -790,7 +791,7 @@ def emitted_curves(stroke2d, stroke, times, anchor_xyz, key_index: int, *, camer
     if e.trail is None:
         # the duration follows the emitter: at each time, the trail keeps the drawn length on screen
         fine = np.linspace(0.0, 1.0, 257)
-        _, drawn_fine, _ = drawn_at_ages(stroke2d, stroke, fine, e.end)
+        _, drawn_fine, _ = drawn_at_ages(stroke2d, stroke, fine, e.end, arc=arc)
 
         cams = _cameras_at(camera, t)
 
@@ -817,7 +818,7 @@ def emitted_curves(stroke2d, stroke, times, anchor_xyz, key_index: int, *, camer
     m = len(sample_params(stroke2d, settings["sample_spacing_px"]))
     m = int(min(max(m, math.ceil(float(seconds.max()) / dt) + 1), MAX_SAMPLES_PER_STROKE))
     ages = np.linspace(0.0, 1.0, m)
-    u, drawn, _ = drawn_at_ages(stroke2d, stroke, ages, e.end)
+    u, drawn, _ = drawn_at_ages(stroke2d, stroke, ages, e.end, arc=arc)
     xyz = trail_positions(ta, xa, drawn, ages, ages, key_time=t_key, trail=seconds, key_trail=trail, air=air, times=t)
     if e.end == "end":  # the curve keeps the drawn direction: parameters increase along it
         u, xyz = u[::-1], xyz[:, ::-1]

@@ -253,7 +253,9 @@ class Camera:
         """World (N, 3) -> camera space (N, 3)."""
         p = np.asarray(xyz_ws, dtype=np.float64)
         m = self._world_to_camera
-        return p @ m[:3, :3].T + m[:3, 3]
+        c = p @ m[:3, :3].T
+        c += m[:3, 3]
+        return c
 
     def camera_to_world_points(self, xyz_cs) -> np.ndarray:
         """Camera space (N, 3) -> world (N, 3)."""
@@ -305,7 +307,7 @@ class Camera:
     def world_to_pixel(self, xyz_ws, width: float, height: float):
         """World (N, 3) -> ``(pixels (N, 2), depth (N,))``."""
         ndc, depth = self.world_to_screen(xyz_ws)
-        return self.screen_to_pixel(ndc, width, height), depth
+        return _to_pixels(ndc, width, height), depth
 
     def pixel_to_world(self, px, depth, width: float, height: float) -> np.ndarray:
         """Pixels (N, 2) at ``depth`` (N,) along the viewing axis -> world (N, 3)."""
@@ -352,9 +354,24 @@ def _camera_to_screen(c, window, projection: str):
         with np.errstate(divide="ignore", invalid="ignore"):
             xy = c[..., :2] / np.where(depth > 0, depth, np.nan)[..., None]
     else:
-        xy = c[..., :2]
+        xy = c[..., :2].copy()
     lo, hi = window[..., 0, :], window[..., 1, :]
-    return (xy - (lo + hi) / 2) / ((hi - lo) / 2), depth
+    xy -= (lo + hi) / 2  # (in place on this function's own array: the same arithmetic, no temporaries)
+    xy /= (hi - lo) / 2
+    return xy, depth
+
+
+def _to_pixels(ndc, width: float, height: float) -> np.ndarray:
+    """:meth:`Camera.screen_to_pixel`'s arithmetic in place on ``ndc`` (..., 2), an array of the caller's
+    own, returned."""
+    x, y = ndc[..., 0], ndc[..., 1]
+    x += 1
+    x *= 0.5
+    x *= width
+    np.subtract(1, y, out=y)
+    y *= 0.5
+    y *= height
+    return ndc
 
 
 @dataclass(frozen=True, eq=False)
@@ -429,9 +446,10 @@ class CameraStack:
         if not len(self):
             return np.empty((0, p.shape[1], 2)), np.empty((0, p.shape[1]))
         m = self.world_to_camera
-        c = np.ascontiguousarray(p) @ m[:, :3, :3].transpose(0, 2, 1) + m[:, None, :3, 3]
+        c = np.ascontiguousarray(p) @ m[:, :3, :3].transpose(0, 2, 1)
+        c += m[:, None, :3, 3]
         ndc, depth = _camera_to_screen(c, self.windows[:, None], self.projection)
-        return Camera.screen_to_pixel(ndc, width, height), depth
+        return _to_pixels(ndc, width, height), depth
 
 
 def world_to_pixel_each(cameras, xyz_ws, width: float, height: float) -> np.ndarray:

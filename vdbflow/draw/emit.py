@@ -49,6 +49,7 @@ __all__ = [
     "frame_air",
     "air_for",
     "drawn_at_ages",
+    "drawn_arc",
     "default_trail",
     "path_trail",
     "screen_speed",
@@ -146,7 +147,22 @@ def air_for(emission, camera_times=None, camera_matrices=None) -> Air:
 # -- the drawn stroke, by age ---------------------------------------------------------------------
 
 
-def drawn_at_ages(stroke2d, stroke, ages, end: str, *, per_span: int = 64):
+def drawn_arc(stroke2d, *, per_span: int = 64):
+    """The drawing's arc-length table :func:`drawn_at_ages` reads: ``(u (P,), fractions (P,),
+    length_px)``, material parameters ``per_span`` per knot span, the fraction of the drawn length
+    up to each (0 to 1; even steps for a drawing of no length) and the length in pixels."""
+    u_dense = stroke2d.sample_params(per_span)
+    xy = stroke2d.evaluate(u_dense)
+    arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(xy, axis=0), axis=1))])
+    length = float(arc[-1])
+    if length > 0:
+        frac = arc / length
+    else:
+        frac = np.linspace(0.0, 1.0, len(arc))
+    return u_dense, frac, length
+
+
+def drawn_at_ages(stroke2d, stroke, ages, end: str, *, per_span: int = 64, arc=None):
     """The drawn stroke at arc-length fractions ``ages`` from its anchor end.
 
     Parameters
@@ -159,6 +175,8 @@ def drawn_at_ages(stroke2d, stroke, ages, end: str, *, per_span: int = 64):
         Fractions in [0, 1] of the drawn length from the anchor.
     end : {"start", "end"}
         The anchor end.
+    arc : tuple or None
+        ``drawn_arc(stroke2d, per_span=per_span)``, made once by a caller that asks several times.
 
     Returns
     -------
@@ -170,14 +188,7 @@ def drawn_at_ages(stroke2d, stroke, ages, end: str, *, per_span: int = 64):
         The drawn length in pixels.
     """
     s = np.asarray(ages, dtype=np.float64).reshape(-1)
-    u_dense = stroke2d.sample_params(per_span)
-    xy = stroke2d.evaluate(u_dense)
-    arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(xy, axis=0), axis=1))])
-    length = float(arc[-1])
-    if length > 0:
-        frac = arc / length
-    else:
-        frac = np.linspace(0.0, 1.0, len(arc))
+    u_dense, frac, length = drawn_arc(stroke2d, per_span=per_span) if arc is None else arc
     if end == "start":
         u = np.interp(s, frac, u_dense)
     elif end == "end":
