@@ -402,6 +402,15 @@ def _no_merge(monkeypatch) -> list:
     return calls
 
 
+def _atlas_rows(folder: Path) -> np.ndarray:
+    """An atlas folder's rows: per interval its first grid, keys' count and offset, its fields' offsets."""
+    from vdbflow.field.windowstore import _ROW
+
+    idx = json.loads((folder / "index.json").read_text())
+    tables = np.fromfile(folder / "tables.bin", np.int64)
+    return tables[idx["rows"] : idx["rows"] + idx["intervals"] * _ROW].reshape(-1, _ROW)
+
+
 def _atlas_folders(cache: Path) -> list:
     return [d for d in _stores(cache) if json.loads((d / "index.json").read_text()).get("kind") == "atlases"]
 
@@ -442,7 +451,7 @@ def test_stored_atlases_give_a_new_process_the_cold_result_bit_for_bit(
     n = (len(cold.times) - 1) // steps
     assert first.merged == n and first.sampled == 0
     (folder,) = _atlas_folders(indexed.cache_dir)
-    assert {"index.json", "tables.bin", "atlases.bin"} == {f.name for f in folder.iterdir()}
+    assert {"index.json", "tables.bin", "values.bin", "masks.bin"} == {f.name for f in folder.iterdir()}
     merges = _no_merge(monkeypatch)
     again = WindowStore(indexed.cache_dir)  # what a new process makes
     same(cold, advect_sequence(indexed, pts, t0, t1, fields_memo=again, **kw))
@@ -462,8 +471,8 @@ def test_a_moved_drawing_merges_where_it_leaves_the_stored_leaves_and_stores_the
     pts, t0, t1 = _points(rng), times[5] + 0.01, times[-1]
     advect_sequence(indexed, pts, t0, t1, fields_memo=WindowStore(indexed.cache_dir), **kw)
     # an interval's first field at the leaves of the last one's second, the same bytes: written once
-    entries = json.loads((_atlas_folders(indexed.cache_dir)[0] / "index.json").read_text())["entries"]
-    assert {tuple(e["a"]) for e in entries.values()} & {tuple(e["b"]) for e in entries.values()}
+    rows = _atlas_rows(_atlas_folders(indexed.cache_dir)[0])
+    assert {tuple(r) for r in rows[:, 3:9]} & {tuple(r) for r in rows[:, 9:15]}
     for shift, inside in ((0.05, True), (6.0, False)):  # a fraction of a voxel, then leaves away
         moved = pts + rng.normal(scale=shift, size=pts.shape) * (np.arange(len(pts))[:, None] < 5)
         st = WindowStore(indexed.cache_dir)
@@ -478,7 +487,7 @@ def test_a_moved_drawing_merges_where_it_leaves_the_stored_leaves_and_stores_the
     st = WindowStore(indexed.cache_dir)
     advect_sequence(indexed, moved, t0, times[20], fields_memo=st, **kw)
     assert st.merged == 0 and st.sampled > 0
-    assert len(json.loads((_atlas_folders(indexed.cache_dir)[0] / "index.json").read_text())["entries"]) > st.sampled
+    assert len(_atlas_rows(_atlas_folders(indexed.cache_dir)[0])) > st.sampled
 
 
 def test_stored_atlases_are_refused_when_an_input_changed(tmp_path, rng):
@@ -508,7 +517,7 @@ def test_stored_atlases_are_refused_when_an_input_changed(tmp_path, rng):
 
 
 @pytest.mark.parametrize(
-    "damage", ["truncated atlases", "truncated tables", "corrupt tables", "corrupt index", "offsets"]
+    "damage", ["truncated values", "truncated masks", "truncated tables", "corrupt tables", "corrupt index", "rows"]
 )
 def test_a_damaged_atlas_folder_is_a_miss_and_is_written_again(tmp_path, rng, monkeypatch, damage):
     from test_lazy import _points
@@ -521,7 +530,7 @@ def test_a_damaged_atlas_folder_is_a_miss_and_is_written_again(tmp_path, rng, mo
     advect_sequence(indexed, pts, t0, t1, fields_memo=WindowStore(indexed.cache_dir), **kw)
     (folder,) = _atlas_folders(indexed.cache_dir)
     if damage.startswith("truncated"):
-        f = folder / ("atlases.bin" if "atlases" in damage else "tables.bin")
+        f = folder / f"{damage.split()[1]}.bin"
         f.write_bytes(f.read_bytes()[: f.stat().st_size // 2])
     elif damage == "corrupt tables":
         data = bytearray((folder / "tables.bin").read_bytes())
@@ -531,9 +540,8 @@ def test_a_damaged_atlas_folder_is_a_miss_and_is_written_again(tmp_path, rng, mo
         idx = json.loads((folder / "index.json").read_text())
         if damage == "corrupt index":
             (folder / "index.json").write_text(json.dumps(idx)[:-40])
-        else:  # an interval's atlas said to hold more leaves than it does: over the file's end
-            e = next(iter(idx["entries"].values()))
-            e["a"][3] = 10**9
+        else:  # the intervals' rows said to start elsewhere: other numbers read as offsets
+            idx["rows"] -= 7
             (folder / "index.json").write_text(json.dumps(idx))
     st = WindowStore(indexed.cache_dir)
     same(advect_sequence(whole, pts, t0, t1, **kw), advect_sequence(indexed, pts, t0, t1, fields_memo=st, **kw))
@@ -557,16 +565,16 @@ def test_stored_atlases_are_bounded_and_mapped_only_within_the_cap(tmp_path, rng
     advect_sequence(indexed, pts, t0, t1, fields_memo=WindowStore(indexed.cache_dir), **kw)
     (folder,) = _atlas_folders(indexed.cache_dir)
     full = sum(f.stat().st_size for f in folder.iterdir())
-    n = len(json.loads((folder / "index.json").read_text())["entries"])
+    n = len(_atlas_rows(folder))
     small = WindowStore(indexed.cache_dir, max_bytes=full // 3)  # the stored folder is over its bound: not read
     same(cold, advect_sequence(indexed, pts, t0, t1, fields_memo=small, **kw))
     assert small.sampled == 0
     (folder,) = _atlas_folders(indexed.cache_dir)  # replaced by one within the bound, of fewer intervals
     assert sum(f.stat().st_size for f in folder.iterdir()) <= full // 3
-    assert 0 < len(json.loads((folder / "index.json").read_text())["entries"]) < n
+    assert 0 < len(_atlas_rows(folder)) < n
     advect_sequence(indexed, pts, t0, t1, fields_memo=WindowStore(indexed.cache_dir), **kw)
     (folder,) = _atlas_folders(indexed.cache_dir)
-    size = (folder / "atlases.bin").stat().st_size
+    size = sum((folder / f).stat().st_size for f in ("tables.bin", "values.bin", "masks.bin"))
     monkeypatch.setattr(limits, "memory_cap", lambda: size - 1)  # the atlases over the cap: not mapped
     st = WindowStore(indexed.cache_dir)
     same(cold, advect_sequence(indexed, pts, t0, t1, fields_memo=st, **kw))

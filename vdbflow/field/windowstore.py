@@ -41,18 +41,20 @@ reach, with :data:`ATLAS_MARGIN` voxels around them (:class:`_Atlases`, the on-d
 :class:`vdbflow.field.atlasmemo.AtlasMemo`), under a digest of the same inputs and of the lazy
 window's code, its atlas layout and whether an interval's second field is kept:
 
-    CACHE/.vdbflow-windows/<digest>/index.json    (written last: per interval, its offsets)
-    CACHE/.vdbflow-windows/<digest>/tables.bin    int64: each interval's leaf keys and lookup tables
-    CACHE/.vdbflow-windows/<digest>/atlases.bin   each interval's padded values, masks, background
+    CACHE/.vdbflow-windows/<digest>/index.json    (written last: the layout, the files' sizes)
+    CACHE/.vdbflow-windows/<digest>/tables.bin    int64: the leaf keys, lookup tables, a row per interval
+    CACHE/.vdbflow-windows/<digest>/values.bin    (n, C) of the value type: the padded atlases, backgrounds
+    CACHE/.vdbflow-windows/<digest>/masks.bin     bool: the atlases' active masks
 
-A later process maps ``atlases.bin`` (read only, nothing copied) and samples an interval from it as
+A later process maps the values and masks (read only, nothing copied) and samples an interval from it as
 it is where its points' reach is inside the stored leaves (bit for bit: a sample reads only leaves
 inside its reach), merging lazily elsewhere; a call that merged any interval writes the folder anew
 (those intervals, and the stored ones it did not make again) and the newest folder is kept.  The
-index records both files' sizes, checked before the map (and its bytes against the memory cap and
-the store's bound), and a SHA-256 of ``tables.bin`` and of its own entries: a truncated file, a
-corrupt table or offset, is a miss (the values' bytes are not digested, as the history index's are
-not: reading them all would cost what the map saves).
+index records the files' sizes, checked before the map (and their bytes against the memory cap and
+the store's bound), and a SHA-256 of ``tables.bin`` and of its own layout: a truncated file, a
+corrupt table or offset, is a miss, and an offset is checked against the files before it is used
+(the values' and masks' bytes are not digested, as the history index's are not: reading them all
+would cost what the map saves).
 """
 
 from __future__ import annotations
@@ -99,9 +101,12 @@ _ATLAS_FORMAT = 1
 #: voxels of reach kept around the points' in stored atlases (a drawing moved by less samples them):
 #: the demo's take 0.78 GB at 1, 1.1 GB at --watch's 2 (field.atlasmemo.MARGIN), 0.53 GB at none
 ATLAS_MARGIN = 1.0
-_TABLES, _ATLASES = "tables.bin", "atlases.bin"
-#: the alignment of each array in an atlas folder's files (a cache line: the views are aligned)
-_ALIGN = 64
+#: an atlas folder's files: int64 (leaf keys, lookup tables, the intervals' rows), the values
+#: ((n, C) rows of the value type: atlases and backgrounds) and the active masks (bool)
+_ATLAS_FILES = ("tables.bin", "values.bin", "masks.bin")
+#: an interval's row: its first grid, its keys' count and offset, its fields' offsets (6 each, the
+#: second's -1 when it has none), its speed (float64 bits)
+_ROW = 16
 
 
 @functools.cache
@@ -558,80 +563,85 @@ class _Atlases(_Folder):
     """One chain's lazy-window atlases on disk: the ``atlases`` protocol of :func:`advect_sequence`
     (:class:`vdbflow.field.atlasmemo.AtlasMemo`'s ``atlas_reached``, ``room``, ``keep_atlas``,
     ``maps``, ``margin``), for a later process (format in the module docstring).  The stored folder
-    is mapped when opened (its sizes and the SHA-256 of its tables and index checked first, its bytes
-    against the memory cap and the store's bound); an interval whose reach stays inside its stored
-    leaves is sampled from the map as it is.  Intervals merged again (a moved drawing, a longer
-    span) are written to a temporary folder as they are made; at the end of the call the stored
-    ones not made again are copied beside them and the folder replaces the stored one."""
+    is mapped when opened (its sizes and the SHA-256 of its tables checked first, its bytes against
+    the memory cap and the store's bound); an interval whose reach stays inside its stored leaves
+    is sampled from the map as it is.  Intervals merged again (a moved drawing, a longer span) are
+    written to a temporary folder as they are made; at the end of the call the stored ones not made
+    again are copied beside them and the folder replaces the stored one."""
 
     def __init__(self, store: WindowStore, digest: str, *, margin: float):
         super().__init__(store, digest)
         self.margin = float(margin)
         self.hits = 0  # intervals sampled from the stored atlases
         self.misses = 0  # intervals merged (and written)
-        self.entries: dict[int, dict] = {}
-        self._tables = b""
-        self._data = np.zeros(0, np.uint8)
+        self.entries: dict[int, int] = {}  # interval (its first grid) -> its row of the stored table
+        self._rows = self._tables = self._values = self._masks = None
         self._layout: tuple | None = None  # (value dtype, components) of the atlases
         self._views: dict[int, tuple] = {}
-        self._new: dict[int, dict] = {}
+        self._new: dict[int, list] = {}  # interval -> its row (written to this call's folder)
         self._files = None
-        self._sizes = [0, 0]  # bytes written to tables.bin and atlases.bin
-        self._last = None  # the last interval written: its keys, second field and that field's record
+        self._sizes = [0, 0, 0]  # items written to tables.bin, values.bin (rows) and masks.bin
+        self._last = None  # the last interval written: its keys, second field and that field's offsets
         self.disabled = False
         self._open()
 
     def _open(self) -> None:
         idx = self._index(self.folder)
-        if idx is None or idx.get("pad") != PAD:
+        if idx is None or idx.get("kind") != "atlases" or idx.get("pad") != PAD:
             return
         try:
-            size = int(idx["bytes"])
-            if size > self.store.max_bytes:
+            dt, C, n = np.dtype(idx["dtype"]), int(idx["components"]), int(idx["intervals"])
+            sizes = [int(x) for x in idx["sizes"]]
+            nbytes = [sizes[0] * 8, sizes[1] * C * dt.itemsize, sizes[2]]
+            if sum(nbytes) > self.store.max_bytes:
                 return
-            check_allocation(size, "a stored lazy window's atlases")
-            tables = (self.folder / _TABLES).read_bytes()
-            data = self.folder / _ATLASES
-            if len(tables) != int(idx["table_bytes"]) or data.stat().st_size != size:
+            check_allocation(sum(nbytes), "a stored lazy window's atlases")
+            if [(self.folder / f).stat().st_size for f in _ATLAS_FILES] != nbytes:
                 return  # truncated
-            if _atlas_sha(tables, idx["entries"]) != idx["sha256"]:
-                return  # corrupt tables or index
-            self._layout = (np.dtype(idx["dtype"]), int(idx["components"]))
-            self._data = np.memmap(data, np.uint8, mode="r") if size else self._data
-            self._tables = tables
-            self.entries = {int(k): v for k, v in idx["entries"].items()}
+            raw = (self.folder / _ATLAS_FILES[0]).read_bytes()
+            if _atlas_sha(raw, idx) != idx["sha256"]:
+                return  # corrupt tables, offsets or layout
+            tables = np.frombuffer(raw, np.int64)
+            rows = tables[int(idx["rows"]) : int(idx["rows"]) + n * _ROW].reshape(n, _ROW)
+            values, masks = (
+                np.memmap(self.folder / f, np.uint8, mode="r").view(np.ndarray) if b else np.zeros(0, np.uint8)
+                for f, b in zip(_ATLAS_FILES[1:], nbytes[1:])
+            )
+            self._values, self._masks = values.view(dt).reshape(-1, C), masks.view(np.bool_)
+            self._tables, self._rows, self._layout = tables, rows, (dt, C)
+            self.entries = dict(zip(rows[:, 0].tolist(), range(n)))
             with contextlib.suppress(OSError):
                 os.utime(self.folder / _INDEX)  # recently used (the bound removes the least)
         except (OSError, ValueError, KeyError, TypeError, AttributeError, MemoryCapError):
-            self.entries, self._tables, self._layout = {}, b"", None
+            self.entries, self._layout = {}, None
 
     def _stored(self, first: int):
         """The stored ``(keys, (fa, fb, speed))`` of interval ``first`` as views of the map (None:
-        none, or a record that does not fit the files)."""
+        none, or a row that does not fit the files)."""
         got = self._views.get(first)
         if got is None and first in self.entries:
-            try:
-                got = self._views[first] = self._unpacked(self.entries[first])
-            except (ValueError, TypeError, KeyError, IndexError):
+            row = self._rows[self.entries[first]]
+            got = self._unpacked(row.tolist(), float(row[_ROW - 1 :].view(np.float64)[0]))
+            if got is None:
                 self.entries.pop(first)
+            else:
+                self._views[first] = got
         return got
 
-    def _unpacked(self, e: dict):
-        dt, C = self._layout
+    def _unpacked(self, r: list, speed: float):
+        T, V, M = self._tables, self._values, self._masks
 
-        def one(a):
-            t_off, t_n, v_off, L, m_off, x_off = (int(x) for x in a)
-            return (
-                np.frombuffer(self._tables, np.int64, t_n, t_off),
-                np.frombuffer(self._data, dt, L * PAD * C, v_off).reshape(L * PAD, C),
-                np.frombuffer(self._data, np.bool_, L * PAD, m_off),
-                np.frombuffer(self._data, dt, C, x_off).reshape(1, C),
-            )
+        def one(t_off, t_n, v_off, L, m_off, x_off):
+            n = L * PAD
+            f = T[t_off : t_off + t_n], V[v_off : v_off + n], M[m_off : m_off + n], V[x_off : x_off + 1]
+            return f if min(t_off, v_off, m_off, x_off, L) >= 0 and [len(a) for a in f] == [t_n, n, n, 1] else None
 
-        fa = one(e["a"])
-        fb = fa if e["b"] is None else one(e["b"])
-        keys = np.frombuffer(self._tables, np.int64, int(e["n"]), int(e["keys"])).copy()  # (writable: as in memory)
-        return keys, (fa, fb, float(e["speed"]))
+        keys = T[r[2] : r[2] + r[1]]
+        fa = one(*r[3:9])
+        fb = fa if r[9] < 0 else one(*r[9:15])
+        if fa is None or fb is None or r[1] < 0 or len(keys) != r[1]:
+            return None
+        return keys.copy(), (fa, fb, speed)  # (the keys writable, as in memory)
 
     # -- the atlases protocol -------------------------------------------------------------
     def atlas_reached(self, key, xyz_is: np.ndarray, maps, radius: float):
@@ -645,7 +655,8 @@ class _Atlases(_Folder):
     def room(self, key, leaves: int, field: tuple) -> bool:
         """Whether interval ``key``'s two fields at ``leaves`` leaves fit in the store's bound."""
         row = field[1].shape[1] * field[1].dtype.itemsize + 1
-        return not self.disabled and sum(self._sizes) + 2 * leaves * (PAD * row + 8) <= self.store.max_bytes
+        used = 8 * self._sizes[0] + self._sizes[1] * row + self._sizes[2]
+        return not self.disabled and used + 2 * leaves * (PAD * row + 8) <= self.store.max_bytes
 
     def keep_atlas(self, key, keys: np.ndarray, fields: tuple) -> bool:
         """Write interval ``key``'s ``fields`` ``(fa, fb, speed)``, made at the sorted leaves
@@ -659,22 +670,22 @@ class _Atlases(_Folder):
         try:
             if self._files is None:
                 tmp = self._tmpdir()
-                self._files = (open(tmp / _TABLES, "wb"), open(tmp / _ATLASES, "wb"))
+                self._files = tuple(open(tmp / f, "wb") for f in _ATLAS_FILES)
             self._layout = layout
-            rec = {"speed": float(speed), "n": len(keys), "keys": self._put(0, np.asarray(keys, np.int64))}
+            row = [int(key[1]), len(keys), self._put(0, np.asarray(keys, np.int64))]
             last = self._last
             # an interval's first field is the window where the last one's second is: at the same leaves,
             # the same bytes (a third of the demo's intervals), written once
             same = last is not None and np.array_equal(last[0], keys) and _same_bits(last[1], fa)
-            rec["a"] = last[2] if same else self._put_field(fa)
-            rec["b"] = None if fb is fa else self._put_field(fb)
-            self._last = (np.asarray(keys), fb, rec["a"] if fb is fa else rec["b"])
+            a = last[2] if same else self._put_field(fa)
+            b = [-1] * 6 if fb is fa else self._put_field(fb)
+            self._last = (np.asarray(keys), fb, a if fb is fa else b)
         except OSError:  # read-only or full storage: none written, the run goes on
             self.disabled = True
             self._shut()
             self.close()
             return False
-        self._new[int(key[1])] = rec
+        self._new[int(key[1])] = [*row, *a, *b, int(np.float64(speed).view(np.int64))]
         return True
 
     def maps(self, key, make):
@@ -682,14 +693,11 @@ class _Atlases(_Folder):
         return make()
 
     def _put(self, which: int, a: np.ndarray) -> int:
-        fh = self._files[which]
-        pad = -self._sizes[which] % _ALIGN
-        if pad:
-            fh.write(bytes(pad))
-        off = self._sizes[which] + pad
+        """Append ``a`` to file ``which`` (its items: int64, value rows, bools); its offset in items."""
         a = np.ascontiguousarray(a)
-        fh.write(a.data if a.size else b"")
-        self._sizes[which] = off + a.nbytes
+        self._files[which].write(a.data if a.size else b"")
+        off = self._sizes[which]
+        self._sizes[which] += len(a)
         return off
 
     def _put_field(self, f: tuple) -> list:
@@ -699,7 +707,7 @@ class _Atlases(_Folder):
             len(table),
             self._put(1, vals),
             len(vals) // PAD,
-            self._put(1, msk),
+            self._put(2, msk),
             self._put(1, extra),
         ]
 
@@ -724,22 +732,13 @@ class _Atlases(_Folder):
                     self.keep_atlas((None, first), got[0], got[1])
             if self.disabled:
                 return
+            rows = self._put(0, np.array([self._new[k] for k in sorted(self._new)], np.int64).reshape(-1, _ROW).ravel())
             self._shut()
-            entries = {str(k): v for k, v in sorted(self._new.items())}
-            tables = (self.tmp / _TABLES).read_bytes()
             dt, C = self._layout
-            self._publish(
-                {
-                    "kind": "atlases",
-                    "pad": PAD,
-                    "dtype": dt.str,
-                    "components": C,
-                    "bytes": self._sizes[1],
-                    "table_bytes": self._sizes[0],
-                    "sha256": _atlas_sha(tables, entries),
-                    "entries": entries,
-                }
-            )
+            index = {"kind": "atlases", "pad": PAD, "dtype": dt.str, "components": C}
+            index.update(intervals=len(self._new), rows=rows, sizes=self._sizes)
+            index["sha256"] = _atlas_sha((self.tmp / _ATLAS_FILES[0]).read_bytes(), index)
+            self._publish(index)
         except OSError:
             self.close()
 
@@ -766,10 +765,11 @@ def _same_bits(f: tuple, g: tuple) -> bool:
     return True
 
 
-def _atlas_sha(tables: bytes, entries: dict) -> str:
-    """The SHA-256 an atlas folder's index records: of its tables and its entries (the offsets)."""
+def _atlas_sha(tables: bytes, index: dict) -> str:
+    """The SHA-256 an atlas folder's index records: of ``tables.bin`` and of the index's layout."""
     h = hashlib.sha256(tables)
-    h.update(json.dumps(entries, sort_keys=True).encode())
+    layout = [index[k] for k in ("kind", "pad", "dtype", "components", "intervals", "rows", "sizes")]
+    h.update(json.dumps(layout).encode())
     return h.hexdigest()
 
 
