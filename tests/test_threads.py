@@ -104,17 +104,19 @@ def test_the_cli_runs_its_command_with_one_blas_thread(two_blas_threads, monkeyp
 
 _CHILD = """
 import json, sys
-import numpy as np
 from threadpoolctl import threadpool_info, threadpool_limits
 from vdbflow.core.threads import one_blas_thread
 
 def blas():
     return sorted((i['filepath'], i['num_threads']) for i in threadpool_info() if i['user_api'] == 'blas')
 
-assert 'scipy' not in sys.modules
+assert 'scipy' not in sys.modules and 'numpy' not in sys.modules  # as in the CLI: its parser imports no numpy
 limit = one_blas_thread() if sys.argv[1] == 'vdbflow' else threadpool_limits(limits=1, user_api='blas')
 with limit:
-    if sys.argv[2] == 'scipy':
+    import numpy as np
+    if sys.argv[2] == 'numpy':
+        np.ones((64, 64)) @ np.ones((64, 64))
+    elif sys.argv[2] == 'scipy':
         import scipy.spatial  # as the camera code loads it: scipy.linalg and its OpenBLAS with it
         scipy.spatial.transform.Rotation.from_matrix(np.eye(3))
     else:
@@ -139,6 +141,18 @@ def _child(how: str, what: str, cache=None) -> dict:
     )
     assert out.returncode == 0, out.stderr
     return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def test_numpys_blas_is_limited_when_numpy_is_imported_after_the_call_began():
+    """The CLI enters one_blas_thread before anything imports numpy (its parser imports none): the limit
+    still reaches numpy's OpenBLAS (the control: threadpoolctl's own limit, set before numpy loads, misses
+    it; on the demo, numpy's BLAS on two threads changed the refit curves' last bits)."""
+    got = {how: _child(how, "numpy") for how in ("vdbflow", "control")}
+    assert got["control"]["inside"] and not got["control"]["scipy"]
+    if _cores() >= 2:
+        assert {n for _, n in got["control"]["inside"]} == {2}  # loaded after the limit: not limited by it
+    assert [p for p, _ in got["vdbflow"]["inside"]] == [p for p, _ in got["control"]["inside"]]
+    assert {n for _, n in got["vdbflow"]["inside"]} == {1}
 
 
 def test_scipys_blas_loaded_inside_the_limit_is_limited_too():

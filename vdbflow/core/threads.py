@@ -15,8 +15,8 @@ already started with one BLAS thread.
 scipy brings its own OpenBLAS, loaded when ``scipy.linalg`` is first imported
 (``scipy.spatial`` and ``scipy.interpolate`` import it, and so does numba's
 compiler: its registries check scipy's BLAS).  threadpoolctl limits only the
-libraries loaded when the limit is set, so while a :func:`one_blas_thread` is
-active an import hook limits scipy's OpenBLAS too as soon as ``scipy.linalg``
+libraries loaded when the limit is set, so :func:`one_blas_thread` imports numpy
+before it sets its limit, and while it is active an import hook limits scipy's OpenBLAS too as soon as ``scipy.linalg``
 loads it, until the outermost call returns (then scipy's gets the threads it
 started with).  A process that never needs ``scipy.linalg`` never imports it:
 the second ``vdbflow advect`` process of the demo's loop does not (its cached
@@ -67,6 +67,9 @@ _HOOK = _ScipyBlasHook()
 @contextlib.contextmanager
 def one_blas_thread():
     """Run the body (or the decorated function) with numpy's BLAS limited to one thread."""
+    # threadpoolctl limits the libraries loaded when the limit is set: numpy (its OpenBLAS) first, so a
+    # caller that has not imported it yet (the CLI: its parser imports no numpy) has it limited too
+    import numpy  # noqa: F401
     from threadpoolctl import threadpool_limits
 
     with contextlib.ExitStack() as limits:
