@@ -315,3 +315,16 @@ def test_kept_states_are_keyed_on_the_camera_code_and_library_versions(tmp_path,
     assert fr.states_file(tmp_path) == name
     monkeypatch.setattr(scipy, "__version__", scipy.__version__ + ".post-test")
     assert fr.states_file(tmp_path) not in (None, name)
+
+
+def test_a_tracks_velocity_between_its_sides_is_made_once_and_read_only():
+    """``velocity_matrix(t, side=0)`` inside a track: the mean of its two sides, kept per time (the lazy
+    window asks for every substep of its chains again), read-only as the sides' own are, the same bits."""
+    fr = Frame.from_track(track())
+    t = 0.3
+    a = fr.velocity_matrix(t, side=0)
+    assert fr.velocity_matrix(t, side=0) is a and not a.flags.writeable
+    want = 0.5 * (Frame.from_track(track()).velocity_matrix(t, side=-1) + fr.velocity_matrix(t, side=1))
+    assert a.tobytes() == want.tobytes() and np.any(a != 0)
+    end = float(fr._track.times[0])  # at the first sample: its inner side, not a mean
+    assert fr.velocity_matrix(end, side=0).tobytes() == fr.velocity_matrix(end, side=1).tobytes()

@@ -203,6 +203,7 @@ class Frame:
     step: float = 1e-5
     span: tuple | None = None
     _intervals: dict = field(default_factory=dict, repr=False, compare=False)
+    _means: dict = field(default_factory=dict, repr=False, compare=False)
     _states: dict = field(default_factory=dict, repr=False, compare=False)
     _maps: dict = field(default_factory=dict, repr=False, compare=False)
     _kept: dict = field(default_factory=dict, repr=False, compare=False)
@@ -232,7 +233,7 @@ class Frame:
 
     def __getstate__(self) -> dict:
         # the memos are rebuilt where the frame is used (a Dask worker need not receive them)
-        return {**self.__dict__, "_intervals": {}, "_states": {}, "_maps": {}, "_kept": {}}
+        return {**self.__dict__, "_intervals": {}, "_means": {}, "_states": {}, "_maps": {}, "_kept": {}}
 
     # -- states kept between processes ------------------------------------------------------
     def states_file(self, folder) -> Path | None:
@@ -388,7 +389,14 @@ class Frame:
                     return self._track_velocity(t, 1)
                 if abs(t - ts[-1]) <= tol:
                     return self._track_velocity(t, -1)
-                return 0.5 * (self._track_velocity(t, -1) + self._track_velocity(t, 1))
+                # the mean of the two sides, made once per time (read-only, as the sides' own are: the
+                # lazy window asks for every substep of its chains again)
+                got = self._means.get(t)
+                if got is None:
+                    if len(self._means) >= _STATES:
+                        self._means.clear()
+                    got = self._means[t] = frozen(0.5 * (self._track_velocity(t, -1) + self._track_velocity(t, 1)))
+                return got
             return self._track_velocity(t, side)
         h = self.step
         if side == 0 and self.span is not None:
@@ -596,10 +604,14 @@ def stage_maps(frame: Frame, transform, t_ref: float, times, sides) -> np.ndarra
         if len(frame._maps) >= 64:
             frame._maps.clear()
         memo = frame._maps[ctx] = {}
+    keys = list(zip(times.tolist(), sides.tolist()))  # (float(t), int(side)) of each
+    got = list(map(memo.get, keys))
+    if all(row is not None for row in got):  # every row kept (a process that loaded them): one copy
+        return np.array(got, dtype=np.float64).reshape(len(times), STAGE_FLOATS)
     W = F0i = None
     out = np.empty((len(times), STAGE_FLOATS))
-    for k, (t, sd) in enumerate(zip(times, sides)):
-        key = (float(t), int(sd))
+    for k, key in enumerate(keys):
+        t, sd = key
         row = memo.get(key)
         if row is None:
             if W is None:
