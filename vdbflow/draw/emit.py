@@ -494,7 +494,10 @@ def follow_trail(
         tt = np.broadcast_to(ts[:, None], (len(ts), len(js)))
         xyz = _trail(ta, xa, xd, fd, tt - back[js][None, :], tt, tk, Tk, move)
         px = np.asarray(project(xyz, ts), dtype=np.float64)[..., :2]
-        seg = np.linalg.norm(np.diff(px, axis=1), axis=2)
+        d = np.diff(px, axis=1)
+        # np.linalg.norm(d, axis=2)'s arithmetic (the root of x x + y y), without its reduction over
+        # an axis of two: the same bits, in half the time
+        seg = np.sqrt(d[..., 0] * d[..., 0] + d[..., 1] * d[..., 1])
         seg[~np.isfinite(seg)] = 0.0
         if j0 == 0:
             return np.concatenate([np.zeros((len(ts), 1)), np.cumsum(seg, axis=1)], axis=1)

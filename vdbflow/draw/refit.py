@@ -512,7 +512,9 @@ def refit_stroke(
         rot, shift = _rigid_one_weighting(x[ki], flat, a)
         ps = f.key_pts @ rot.transpose(2, 0, 1).reshape(3, 3 * s_count) + shift.reshape(-1)
         k = len(f.weights)
-        pts = np.ascontiguousarray((op @ flat + rr @ ps).reshape(k, s_count, 3).transpose(1, 0, 2))
+        fit = op @ flat
+        fit += rr @ ps  # (in place: the same sum)
+        pts = np.ascontiguousarray(fit.reshape(k, s_count, 3).transpose(1, 0, 2))
         for j in range(s_count):
             if j != ki:
                 out[j] = (pts[j], f.weights, f.knots)
