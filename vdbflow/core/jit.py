@@ -22,8 +22,8 @@ calls numba's own ``Cache._load_overload`` under numba's own guard against spuri
 When that finds nothing (a miss: no entry, a stale one, a new signature, another CPU, a cache
 folder that cannot be read) it calls numba's original ``load_overload``, which refreshes and
 misses again, and numba compiles as before.  Measured on the demo's cache (the second ``vdbflow
-advect`` process of ``bench_iterate.py --case demo``, with and without this by turns, 8 runs each,
-load 3.3-4 on 2 cores): 2.34 -> 2.04 s CPU, 2.45 -> 2.20 s wall, its result bit for bit the same
+advect`` process of ``bench_iterate.py --case demo``, without and with this by turns, 8 runs each,
+load 2.5-3.3 on 2 cores): 2.13 -> 1.81 s CPU, 2.34 -> 2.14 s wall, each result bit for bit the cold run's
 (with ``core.threads`` no longer importing ``scipy.linalg``, which only the refresh needed); a
 process that loads one cached kernel: 1.0 -> 0.52 s CPU.
 
