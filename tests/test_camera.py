@@ -407,3 +407,10 @@ def test_a_tracks_stacks_are_its_cameras_values_bit_for_bit(rng, built):
     assert got.windows.tobytes() == want.windows.tobytes() and got.projection == want.projection
     some = CameraStack.at(track, track.times[3:7])  # not the track's times: each camera at its time
     assert np.array_equal(some.world_to_camera, want.world_to_camera[3:7])
+    # a track sent to another process (a frame pool's worker) is its times and cameras: the stacks
+    # are made again there
+    import pickle
+
+    back = pickle.loads(pickle.dumps(track))
+    assert "_stacked" not in back.__dict__ and st["inverses"].tobytes() not in pickle.dumps(track)
+    assert back.stacked()["inverses"].tobytes() == st["inverses"].tobytes()

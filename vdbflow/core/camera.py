@@ -572,6 +572,11 @@ class CameraTrack:
             clipping_range=tuple((1 - f) * np.array(a.clipping_range) + f * np.array(b.clipping_range)),
         )
 
+    def __getstate__(self) -> dict:
+        # the stacks are a cache (stacked()), made again where they are asked for: a track sent to
+        # another process (a frame pool's worker, a Dask task) is its times and cameras
+        return {k: v for k, v in self.__dict__.items() if k != "_stacked"}
+
     def stacked(self) -> dict:
         """The cameras' values as read-only stacks, made once (kept with the track; :meth:`from_arrays`
         keeps those it built the cameras from): ``matrices`` (T, 4, 4), each camera's
