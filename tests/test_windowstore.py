@@ -607,3 +607,19 @@ def _two_atlas_writers_then_a_reader(cache, a, b):
     assert got and int(got[1]) > 5 and int(got[2]) == 0, outs[0]
     x, y = load_result(cache.parent / "warm.npz"), load_result(cache.parent / "cold.npz")
     _same(x, y)
+
+
+def test_an_atlas_folder_is_read_from_the_folder_opened_even_when_another_is_swapped_in(tmp_path):
+    from vdbflow.field.windowstore import _folder_files
+
+    a = tmp_path / "store" / "d"
+    a.mkdir(parents=True)
+    (a / "index.json").write_text("old")
+    with _folder_files(a) as fopen:
+        with fopen("index.json") as fh:
+            assert fh.read() == b"old"
+        a.rename(tmp_path / "store" / ".d.old")  # another writer swaps its folder in
+        a.mkdir()
+        (a / "index.json").write_text("new")
+        with fopen("index.json") as fh:
+            assert fh.read() == b"old"  # the folder it opened, not the one now at its path

@@ -586,34 +586,49 @@ class _Atlases(_Folder):
         self._open()
 
     def _open(self) -> None:
-        idx = self._index(self.folder)
-        if idx is None or idx.get("kind") != "atlases" or idx.get("pad") != PAD:
-            return
         try:
-            dt, C, n = np.dtype(idx["dtype"]), int(idx["components"]), int(idx["intervals"])
-            sizes = [int(x) for x in idx["sizes"]]
-            nbytes = [sizes[0] * 8, sizes[1] * C * dt.itemsize, sizes[2]]
-            if sum(nbytes) > self.store.max_bytes:
-                return
-            check_allocation(sum(nbytes), "a stored lazy window's atlases")
-            if [(self.folder / f).stat().st_size for f in _ATLAS_FILES] != nbytes:
-                return  # truncated
-            raw = (self.folder / _ATLAS_FILES[0]).read_bytes()
-            if _atlas_sha(raw, idx) != idx["sha256"]:
-                return  # corrupt tables, offsets or layout
-            tables = np.frombuffer(raw, np.int64)
-            rows = tables[int(idx["rows"]) : int(idx["rows"]) + n * _ROW].reshape(n, _ROW)
-            values, masks = (
-                np.memmap(self.folder / f, np.uint8, mode="r").view(np.ndarray) if b else np.zeros(0, np.uint8)
-                for f, b in zip(_ATLAS_FILES[1:], nbytes[1:])
-            )
-            self._values, self._masks = values.view(dt).reshape(-1, C), masks.view(np.bool_)
-            self._tables, self._rows, self._layout = tables, rows, (dt, C)
-            self.entries = dict(zip(rows[:, 0].tolist(), range(n)))
-            with contextlib.suppress(OSError):
-                os.utime(self.folder / _INDEX)  # recently used (the bound removes the least)
+            with _folder_files(self.folder) as fopen:
+                self._map(fopen)
         except (OSError, ValueError, KeyError, TypeError, AttributeError, MemoryCapError):
             self.entries, self._layout = {}, None
+
+    def _map(self, fopen) -> None:
+        """Map the folder's files, each opened by ``fopen(name)`` in the one folder it opened (a folder
+        another writer swaps in meanwhile is not mixed with it)."""
+        with fopen(_INDEX) as fh:
+            idx = json.loads(fh.read())
+        if idx.get("format") != _FORMAT or idx.get("digest") != self.digest or idx.get("kind") != "atlases":
+            return
+        if idx.get("pad") != PAD:
+            return
+        dt, C, n = np.dtype(idx["dtype"]), int(idx["components"]), int(idx["intervals"])
+        sizes = [int(x) for x in idx["sizes"]]
+        nbytes = [sizes[0] * 8, sizes[1] * C * dt.itemsize, sizes[2]]
+        if sum(nbytes) > self.store.max_bytes:
+            return
+        check_allocation(sum(nbytes), "a stored lazy window's atlases")
+        files = []
+        try:
+            files.extend(fopen(f) for f in _ATLAS_FILES)
+            if [os.fstat(fh.fileno()).st_size for fh in files] != nbytes:
+                return  # truncated
+            raw = files[0].read()
+            if _atlas_sha(raw, idx) != idx["sha256"]:
+                return  # corrupt tables, offsets or layout
+            values, masks = (
+                np.memmap(fh, np.uint8, mode="r").view(np.ndarray) if b else np.zeros(0, np.uint8)
+                for fh, b in zip(files[1:], nbytes[1:])
+            )
+        finally:
+            for fh in files:
+                fh.close()  # (a map outlives its file)
+        tables = np.frombuffer(raw, np.int64)
+        rows = tables[int(idx["rows"]) : int(idx["rows"]) + n * _ROW].reshape(n, _ROW)
+        self._values, self._masks = values.view(dt).reshape(-1, C), masks.view(np.bool_)
+        self._tables, self._rows, self._layout = tables, rows, (dt, C)
+        self.entries = dict(zip(rows[:, 0].tolist(), range(n)))
+        with contextlib.suppress(OSError):
+            os.utime(self.folder / _INDEX)  # recently used (the bound removes the least)
 
     def _stored(self, first: int):
         """The stored ``(keys, (fa, fb, speed))`` of interval ``first`` as views of the map (None:
@@ -763,6 +778,21 @@ def _same_bits(f: tuple, g: tuple) -> bool:
         if not np.array_equal(a.view(u) if u else a, b.view(u) if u else b):
             return False
     return True
+
+
+@contextlib.contextmanager
+def _folder_files(folder: Path):
+    """Yields ``fopen(name)``: a file of ``folder`` opened for reading, binary; where the system can,
+    relative to the folder opened once (``dir_fd``), so every file is of that folder even when another
+    is renamed into its place meanwhile."""
+    if os.open not in os.supports_dir_fd or not hasattr(os, "O_DIRECTORY"):
+        yield lambda name: open(folder / name, "rb")
+        return
+    dfd = os.open(folder, os.O_RDONLY | os.O_DIRECTORY)
+    try:
+        yield lambda name: os.fdopen(os.open(name, os.O_RDONLY, dir_fd=dfd), "rb")
+    finally:
+        os.close(dfd)
 
 
 def _atlas_sha(tables: bytes, index: dict) -> str:
