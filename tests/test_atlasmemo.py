@@ -122,3 +122,18 @@ def test_whole_fields_that_surely_fit_are_kept_whole(tmp_path, rng):
         advect_sequence(indexed, moved, t0, t1, **kw), advect_sequence(indexed, moved, t0, t1, fields_memo=memo, **kw)
     )
     assert memo.hits == memo.misses == 0
+
+
+def test_whether_whole_fields_fit_is_asked_per_window(tmp_path, rng):
+    """The bound grows with ``max_age``: one memo asked of two windows answers each as a new memo would."""
+    times = np.arange(S) / FPS
+    _, indexed = _with_history(tmp_path, _grids(rng), times)
+    short, long = HistoryWindow(max_age=0), HistoryWindow(max_age=None)
+    budget = next(
+        b
+        for b in (1 << k for k in range(16, 40))
+        if AtlasMemo(budget=b).whole_fits(indexed, short) and not AtlasMemo(budget=b).whole_fits(indexed, long)
+    )
+    for first, then in ((short, long), (long, short)):
+        memo = AtlasMemo(budget=budget)
+        assert [memo.whole_fits(indexed, w) for w in (first, then)] == [first is short, then is short]

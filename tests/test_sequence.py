@@ -295,3 +295,22 @@ def test_the_lazy_window_s_reach_bounds_every_stage_and_the_end_of_an_interval(r
         y = y + h * sum((b * k for b, k in zip(tab.b, ks)), np.zeros(3))
         far = max(far, np.linalg.norm(y))
     assert far == pytest.approx(geo, rel=1e-12)
+
+
+def test_samples_lazily_is_advect_sequence_s_rule(tmp_path, rng):
+    """Lazily where the merge is per voxel and the memo is none, a store on disk or an AtlasMemo whose whole
+    fields would not surely fit; a plain dict (whole merged fields) or whole fields that fit are merged whole."""
+    from test_lazy import FPS, S, _grids, _with_history
+    from vdbflow.field.atlasmemo import AtlasMemo
+    from vdbflow.field.sequence import samples_lazily
+    from vdbflow.field.windowstore import WindowStore
+
+    times = np.arange(S) / FPS
+    whole, indexed = _with_history(tmp_path, _grids(rng), times)
+    win = HistoryWindow(max_age=8)
+    memos = [None, WindowStore(tmp_path), AtlasMemo(whole=False), {}, AtlasMemo()]
+    assert [samples_lazily(indexed, win, fields_memo=m) for m in memos] == [True, True, True, False, False]
+    assert not samples_lazily(whole, win) and not samples_lazily(indexed, None)
+    assert not samples_lazily(indexed, win, outside="world", frame=lambda t: np.eye(4))
+    assert not samples_lazily(indexed, win, window_state=object())  # a start without its window_from
+    assert samples_lazily(indexed, win, window_state=object(), window_from=times[2])
