@@ -452,6 +452,8 @@ def test_stored_atlases_give_a_new_process_the_cold_result_bit_for_bit(
     assert first.merged == n and first.sampled == 0
     (folder,) = _atlas_folders(indexed.cache_dir)
     assert {"index.json", "tables.bin", "values.bin", "masks.bin"} == {f.name for f in folder.iterdir()}
+    rows = _atlas_rows(folder)  # an interval's two fields (at the same leaves) share their lookup table
+    assert (rows[:, 9] < 0).all() if interp == "hold" else (rows[:, 3] == rows[:, 9]).all()
     merges = _no_merge(monkeypatch)
     again = WindowStore(indexed.cache_dir)  # what a new process makes
     same(cold, advect_sequence(indexed, pts, t0, t1, fields_memo=again, **kw))

@@ -693,7 +693,7 @@ class _Atlases(_Folder):
             # the same bytes (a third of the demo's intervals), written once
             same = last is not None and np.array_equal(last[0], keys) and _same_bits(last[1], fa)
             a = last[2] if same else self._put_field(fa)
-            b = [-1] * 6 if fb is fa else self._put_field(fb)
+            b = [-1] * 6 if fb is fa else self._put_field(fb, like=(fa[0], a[0]))
             self._last = (np.asarray(keys), fb, a if fb is fa else b)
         except OSError:  # read-only or full storage: none written, the run goes on
             self.disabled = True
@@ -715,10 +715,13 @@ class _Atlases(_Folder):
         self._sizes[which] += len(a)
         return off
 
-    def _put_field(self, f: tuple) -> list:
+    def _put_field(self, f: tuple, like: tuple | None = None) -> list:
+        """Write one field tuple; ``like``: another's table and its offset, taken when it is the same
+        table (the two fields of an interval are at the same leaves: one lookup table)."""
         table, vals, msk, extra = f
+        same = like is not None and (like[0] is table or np.array_equal(like[0], table))
         return [
-            self._put(0, table),
+            like[1] if same else self._put(0, table),
             len(table),
             self._put(1, vals),
             len(vals) // PAD,
