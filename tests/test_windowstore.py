@@ -500,7 +500,7 @@ def test_stored_atlases_are_refused_when_an_input_changed(tmp_path, rng):
     kw = dict(window=HistoryWindow(max_age=8), order=4, method="active", progress=False)
     pts, t0, t1 = _points(rng), times[5] + 0.01, times[-1]
     advect_sequence(indexed, pts, t0, t1, fields_memo=WindowStore(indexed.cache_dir), **kw)
-    for change in ("max_age", "interp", "start", "file"):
+    for change in ("max_age", "interp", "start", "index"):
         ch = dict(kw)
         if change == "max_age":
             ch["window"] = HistoryWindow(max_age=7)
@@ -508,10 +508,8 @@ def test_stored_atlases_are_refused_when_an_input_changed(tmp_path, rng):
             ch["time_interpolation"] = "hold"
         elif change == "start":
             ch["window_from"] = times[3]
-        else:  # a sample file touched
-            f = indexed.sources[12]
-            st = os.stat(f)
-            os.utime(f, ns=(st.st_atime_ns, st.st_mtime_ns + 10**9))
+        else:  # a sample file changed: the cache's history index is another (its digest: the files')
+            indexed.history.meta["digest"] = "e" * 32
         store = WindowStore(indexed.cache_dir)
         advect_sequence(indexed, pts, t0, t1, fields_memo=store, **ch)
         assert store.sampled == 0 and store.merged > 0, change

@@ -39,7 +39,8 @@ Where the window is sampled lazily (a history index: :mod:`vdbflow.field.lazy`),
 is not whole fields but each substep interval's sampler atlases at the leaves its points could
 reach, with :data:`ATLAS_MARGIN` voxels around them (:class:`_Atlases`, the on-disk form of
 :class:`vdbflow.field.atlasmemo.AtlasMemo`), under a digest of the same inputs and of the lazy
-window's code, its atlas layout and whether an interval's second field is kept:
+window's code, its atlas layout and whether an interval's second field is kept (and the history
+index's digest in place of ``motion.json``'s and the files': it is of them):
 
     CACHE/.vdbflow-windows/<digest>/index.json    (written last: the layout, the files' sizes)
     CACHE/.vdbflow-windows/<digest>/tables.bin    int64: the leaf keys, lookup tables, a row per interval
@@ -157,20 +158,26 @@ def chain_digest(seq, *, window, frame, chain, relative: bool, kind: dict | None
     fpart = _frame_part(frame)
     if fpart is None:
         return None
-    try:
-        files = []
-        for src in seq.sources:
-            st = os.stat(src)
-            files.append([os.path.basename(src), st.st_size, st.st_mtime_ns])
-        manifest = hashlib.sha256((Path(seq.cache_dir) / "motion.json").read_bytes()).hexdigest()
-    except (OSError, TypeError):
-        return None
+    hist = getattr(seq, "history", None)
+    if kind is not None and hist is not None and isinstance(hist.meta.get("digest"), str):
+        # the lazy window's atlases are merged from the history index, whose digest is of motion.json's
+        # bytes and every sample file's name, size and st_mtime_ns (stat'ed when the sequence opened)
+        inputs = {"history": hist.meta["digest"]}
+    else:
+        try:
+            files = []
+            for src in seq.sources:
+                st = os.stat(src)
+                files.append([os.path.basename(src), st.st_size, st.st_mtime_ns])
+            manifest = hashlib.sha256((Path(seq.cache_dir) / "motion.json").read_bytes()).hexdigest()
+        except (OSError, TypeError):
+            return None
+        inputs = {"manifest": manifest, "files": files}
     key = {
         "format": _FORMAT,
         "vdbflow": __version__,
         "code": _source_digest(),
-        "manifest": manifest,
-        "files": files,
+        **inputs,
         "times": hashlib.sha256(np.ascontiguousarray(seq.times, np.float64).tobytes()).hexdigest(),
         "transform": seq.transform.matrix.tolist(),
         "grid": [seq.grid_name, seq.split, seq.staggered, seq.camera_relative],
