@@ -143,10 +143,13 @@ def test_frames_that_pickle_large_go_one_at_a_time(tmp_path, pool, monkeypatch):
     assert _files(tmp_path / "one") == _files(tmp_path / "two")
 
 
-def _in_a_worker(share, *, bad, main, how="die"):
+def _in_a_worker(share, *, bad, main, how="die", main_nap=0.0):
     """A share's (share, pid); share ``bad`` in a worker process dies, hangs, raises a bug, or
-    raises an exception that pickles and does not unpickle."""
-    if share == bad and os.getpid() != main:
+    raises an exception that pickles and does not unpickle.  ``main_nap``: seconds this process
+    sleeps over each share it draws (this process slow beside its workers, as on a loaded machine)."""
+    if os.getpid() == main:
+        time.sleep(main_nap)
+    elif share == bad:
         if how == "die":
             os._exit(1)
         if how == "hang":
@@ -199,6 +202,19 @@ def test_an_answer_that_does_not_unpickle_drops_the_worker_and_is_drawn_here(two
     with pytest.warns(FrameWorkerWarning, match=rf"pid {a}\) sent an answer that cannot be read"):
         got = two.map(_in_a_worker, list(range(8)), dict(bad=0, main=os.getpid(), how="unreadable"))
     assert [g[0] for g in got] == list(range(8)) and two.pids == [b]  # drawn here (it raises only there)
+
+
+@pytest.mark.parametrize("how", ["die", "unreadable"])
+def test_a_dropped_worker_s_shares_are_drawn_here_and_given_to_no_other_worker(two, how):
+    """This process slow beside its workers: by the time it reads the bad answer, the other worker has
+    used up the front of the shares, so a dropped worker's share given back to them would go to it
+    next, and it would be dropped in turn (one bad share taking down every worker)."""
+    a, b = two.pids
+    with pytest.warns(FrameWorkerWarning) as seen:
+        got = two.map(_in_a_worker, list(range(8)), dict(bad=0, main=os.getpid(), how=how, main_nap=0.05))
+    assert [str(w.message)[: len(f"a frame worker (pid {a}) ")] for w in seen] == [f"a frame worker (pid {a}) "]
+    assert [g[0] for g in got] == list(range(8)) and got[0][1] == os.getpid()  # share 0 drawn here
+    assert two.pids == [b]  # the healthy worker kept
 
 
 def _blas_threads(share) -> tuple:

@@ -225,6 +225,7 @@ class FramePool:
 
         out: list = [None] * len(shares)
         todo = deque(range(len(shares)))
+        mine: deque = deque()  # a dropped worker's shares: drawn here, never given to another worker
         sent: dict = {conn: deque() for conn in self._conns}
         since: dict = {}  # when each worker started on the share it answers next
         errors: list = []
@@ -244,8 +245,8 @@ class FramePool:
             try:
                 conn.send_bytes(jobs.pop(i))  # what conn.send sends
             except (OSError, EOFError, ValueError):  # it died since the last answer
-                todo.appendleft(i)
-                self._drop(conn, sent, todo, "died")
+                todo.appendleft(i)  # never received: any process may draw it
+                self._drop(conn, sent, mine, "died")
                 return
             if not sent[conn]:
                 since[conn] = time.monotonic()
@@ -258,22 +259,22 @@ class FramePool:
                         self._ready.add(conn)
                         give(conn)
                 except (OSError, EOFError):
-                    self._drop(conn, sent, todo, "died")
+                    self._drop(conn, sent, mine, "died")
                     return
             while conn in sent and sent[conn]:
                 allowed = self.timeout + 10.0 * self._slowest
                 left = since[conn] + allowed + (0.0 if conn in self._ready else STARTUP) - time.monotonic()
                 if not conn.poll(max(0.0, left) if wait else 0.0):
                     if left <= 0.0:
-                        self._drop(conn, sent, todo, f"did not answer in {allowed:.1f} s")
+                        self._drop(conn, sent, mine, f"did not answer in {allowed:.1f} s")
                     return
                 try:
                     kind, value, tb = conn.recv()
                 except (OSError, EOFError):
-                    self._drop(conn, sent, todo, "died")
+                    self._drop(conn, sent, mine, "died")
                     return
                 except Exception as exc:  # an answer that does not unpickle: drawn here, where it raises
-                    self._drop(conn, sent, todo, f"sent an answer that cannot be read ({exc!r})")
+                    self._drop(conn, sent, mine, f"sent an answer that cannot be read ({exc!r})")
                     return
                 since[conn] = time.monotonic()
                 if kind == "ready":
@@ -302,30 +303,33 @@ class FramePool:
             give(conn)
             give(conn)
         try:
-            while todo:
+            while todo or mine:
                 for conn in list(sent):
                     take(conn, wait=False)
-                if todo:
+                if mine:
+                    here(mine.popleft())
+                elif todo:
                     here(todo.pop())
         finally:
             stop = True
             for conn in list(sent):  # every answer read, so that the next run's are its own
                 while sent.get(conn):
                     take(conn, wait=True)
-        while todo:  # what a dropped worker had and did not answer
-            here(todo.pop())
+        while mine or todo:  # what a dropped worker had and did not answer
+            here(mine.popleft() if mine else todo.pop())
         if errors:
             raise errors[0]
         return out
 
-    def _drop(self, conn, sent: dict, todo, why: str) -> None:
-        """Stop the worker of ``conn`` (``why``: what it did), warn once, give its shares back to ``todo``."""
+    def _drop(self, conn, sent: dict, mine, why: str) -> None:
+        """Stop the worker of ``conn`` (``why``: what it did), warn once, and put its shares in ``mine``
+        (drawn in this process: a share that killed one worker is given to no other)."""
         import warnings
 
         k = self._conns.index(conn)
         proc = self._procs[k]
         del self._conns[k], self._procs[k]
-        todo.extend(sent.pop(conn))
+        mine.extend(sent.pop(conn))
         self._ready.discard(conn)
         conn.close()
         if proc.is_alive():
