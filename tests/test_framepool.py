@@ -74,11 +74,19 @@ def _echo(share, fail=None):
     return share, os.getpid()
 
 
+def _echo_slow_there(share, *, main):
+    """``_echo``, napping 50 ms in a worker: it can draw only a few of many shares while this process
+    draws the rest, however the machine's load schedules the two."""
+    if os.getpid() != main:
+        time.sleep(0.05)
+    return share, os.getpid()
+
+
 def test_shares_go_to_who_is_free_and_come_back_in_order(pool):
-    got = pool.map(_echo, list(range(40)), {})
+    got = pool.map(_echo_slow_there, list(range(40)), dict(main=os.getpid()))
     assert [g[0] for g in got] == list(range(40))
-    pids = {g[1] for g in got}
-    assert os.getpid() in pids and set(pool.pids) <= pids  # both processes drew some
+    assert got[0][1] == got[1][1] == pool.pids[0]  # the worker takes from the front, two at once
+    assert got[-1][1] == os.getpid()  # this process from the back
     # a worker's error is raised here once every share is answered; the pool goes on
     with pytest.raises(RenderError, match="share 1 failed"):
         pool.map(_echo, list(range(12)), {"fail": 1})
