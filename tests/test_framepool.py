@@ -25,7 +25,23 @@ def pool():
 
 
 def _files(folder: Path) -> dict:
-    return {p.name: p.read_bytes() for p in sorted(folder.iterdir())}
+    """Each file's bytes by name; an EXR's as its windows, channels, pixels as stored and every header
+    attribute but ``DateTime`` (the second OpenImageIO wrote it: two renders either side of a second
+    differ there alone)."""
+    return {p.name: _exr(p) if p.suffix == ".exr" else p.read_bytes() for p in sorted(folder.iterdir())}
+
+
+def _exr(path: Path) -> tuple:
+    import OpenImageIO as oiio
+
+    inp = oiio.ImageInput.open(str(path))
+    try:
+        s = inp.spec()
+        head = (s.x, s.y, s.width, s.height, s.full_width, s.full_height, str(s.format), s.channelnames)
+        attrs = sorted((a.name, repr(a.value)) for a in s.extra_attribs if a.name != "DateTime")
+        return head, attrs, inp.read_image(s.format).tobytes()
+    finally:
+        inp.close()
 
 
 @pytest.mark.parametrize("formats", [["png"], ["png", "exr", "svg"]])
@@ -40,7 +56,7 @@ def test_a_pool_writes_the_files_of_one_process(tmp_path, pool, formats):
         k: [Path(p).name for p in v] for k, v in two.items()
     }
     a, b = _files(tmp_path / "one"), _files(tmp_path / "two")
-    assert len(a) == 5 * len(formats) and a == b  # byte for byte, in frame order
+    assert len(a) == 5 * len(formats) and a == b  # byte for byte (an EXR's stamp aside), in frame order
 
 
 def _pid_of_share(share) -> int:
