@@ -160,10 +160,13 @@ def test_the_number_of_workers(monkeypatch):
 
 
 def test_frames_that_pickle_large_go_one_at_a_time(tmp_path, pool, monkeypatch):
+    assert pool.map(_echo, [0, 1], {})  # the worker ready (a large share waits for its "ready")
     monkeypatch.setattr(framepool, "PIPE_BYTES", 1)  # every frame over it: shares of one frame
     kw = dict(formats=["png"], width=W, height=H, png_writer="fast")
     render_frames(clip(5), CAM, tmp_path / "one", **kw)
-    render_frames(clip(5), CAM, tmp_path / "two", pool=pool, **kw)
+    counting = _Counting(pool)
+    render_frames(clip(5), CAM, tmp_path / "two", pool=counting, **kw)
+    assert len(counting.pids) == 5 and pool.pids[0] in counting.pids  # shares of one frame, some in the worker
     assert _files(tmp_path / "one") == _files(tmp_path / "two")
 
 
