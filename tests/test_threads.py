@@ -112,7 +112,9 @@ def blas():
 
 assert 'scipy' not in sys.modules and 'numpy' not in sys.modules  # as in the CLI: its parser imports no numpy
 limit = one_blas_thread() if sys.argv[1] == 'vdbflow' else threadpool_limits(limits=1, user_api='blas')
+finders = list(sys.meta_path)
 with limit:
+    same_finders = sys.meta_path == finders
     import numpy as np
     if sys.argv[2] == 'numpy':
         np.ones((64, 64)) @ np.ones((64, 64))
@@ -123,7 +125,8 @@ with limit:
         from vdbflow.field._kernels import first_non_finite
         first_non_finite(np.zeros(3))
     inside = blas()
-print(json.dumps(dict(inside=inside, after=blas(), scipy='scipy.linalg' in sys.modules)))
+same_finders = same_finders and sys.meta_path == finders
+print(json.dumps(dict(inside=inside, after=blas(), scipy='scipy.linalg' in sys.modules, same_finders=same_finders)))
 """
 
 
@@ -168,6 +171,7 @@ def test_scipys_blas_loaded_inside_the_limit_is_limited_too():
         assert {n for _, n in got["vdbflow"]["after"]} == {2}  # each library's own threads given back
     assert [p for p, _ in got["vdbflow"]["inside"]] == [p for p, _ in got["control"]["inside"]]
     assert {n for _, n in got["vdbflow"]["inside"]} == {1}
+    assert got["vdbflow"]["same_finders"]  # the hook installed once, before: sys.meta_path never changed
 
 
 def test_a_kernel_compiled_inside_the_limit_limits_scipys_blas_and_a_cached_one_loads_no_scipy(tmp_path):

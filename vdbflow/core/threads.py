@@ -16,7 +16,7 @@ scipy brings its own OpenBLAS, loaded when ``scipy.linalg`` is first imported
 (``scipy.spatial`` and ``scipy.interpolate`` import it, and so does numba's
 compiler: its registries check scipy's BLAS).  threadpoolctl limits only the
 libraries loaded when the limit is set, so :func:`one_blas_thread` imports numpy
-before it sets its limit, and while it is active an import hook limits scipy's OpenBLAS too as soon as ``scipy.linalg``
+before it sets its limit, and while it is active an import hook (in ``sys.meta_path`` from this module's import on) limits scipy's OpenBLAS too as soon as ``scipy.linalg``
 loads it, until the outermost call returns (then scipy's gets the threads it
 started with).  A process that never needs ``scipy.linalg`` never imports it:
 the second ``vdbflow advect`` process of the demo's loop does not (its cached
@@ -38,11 +38,14 @@ _ACTIVE: list[contextlib.ExitStack] = []  # the active calls' limits, outermost 
 
 
 class _ScipyBlasHook:
-    """A ``sys.meta_path`` finder, there while a one_blas_thread is active: ``scipy.linalg``'s first
-    import, when done, limits the OpenBLAS it loaded (for the outermost call's length)."""
+    """A ``sys.meta_path`` finder, installed once (at this module's import, never removed: importlib
+    iterates ``sys.meta_path`` itself, so an entry inserted or removed while another thread's import
+    is between finders could make that import skip one): while a one_blas_thread is active,
+    ``scipy.linalg``'s first import, when done, limits the OpenBLAS it loaded (for the outermost
+    call's length); otherwise it finds nothing."""
 
     def find_spec(self, name, path=None, target=None):
-        if name != "scipy.linalg":
+        if name != "scipy.linalg" or not _ACTIVE:
             return None
         spec = importlib.machinery.PathFinder.find_spec(name, path, target)
         if spec is None or not hasattr(spec.loader, "exec_module"):
@@ -62,6 +65,7 @@ class _ScipyBlasHook:
 
 
 _HOOK = _ScipyBlasHook()
+sys.meta_path.insert(0, _HOOK)
 
 
 @contextlib.contextmanager
@@ -76,12 +80,8 @@ def one_blas_thread():
         limits.enter_context(threadpool_limits(limits=1, user_api="blas"))  # about 2 ms
         with _LOCK:
             _ACTIVE.append(limits)
-            if len(_ACTIVE) == 1 and "scipy.linalg" not in sys.modules:
-                sys.meta_path.insert(0, _HOOK)
         try:
             yield
         finally:
             with _LOCK:
                 _ACTIVE.remove(limits)
-                if not _ACTIVE and _HOOK in sys.meta_path:
-                    sys.meta_path.remove(_HOOK)
