@@ -158,11 +158,19 @@ class _OtherCache:
     _load_overload = caching.Cache._load_overload
 
 
+class _OtherContext:
+    """A numba whose registry refresh (what the fast load skips) is not the text it was checked against."""
+
+    def load_additional_registries(self):
+        pass
+
+
 def test_the_guard_accepts_the_numba_it_knows_and_refuses_others(monkeypatch):
     monkeypatch.delenv("VDBFLOW_NUMBA_FAST_LOAD", raising=False)
     assert jit.guard() is None, f"numba {jit.numba.__version__}: check the fast load with it, add its digests"
     assert jit.INSTALLED and caching.Cache.load_overload.__wrapped__ is not None
     assert "not the code" in jit.guard(_OtherCache)
+    assert "not the code" in jit.guard(context_class=_OtherContext)  # the refresh's work changed
     assert "outside" in jit.guard(version="0.58.1") and "outside" in jit.guard(version="0.69.0")
     assert "not a version" in jit.guard(version="dev")
     monkeypatch.setenv("VDBFLOW_NUMBA_FAST_LOAD", "0")

@@ -29,8 +29,10 @@ process that loads one cached kernel: 1.0 -> 0.52 s CPU.
 
 The guard.  It is installed only where it is known to be right: numba's version in
 :data:`NUMBA_VERSIONS` and the source of the two methods it replaces and calls
-(``Cache.load_overload`` and ``Cache._load_overload``) exactly the text it was written against
-(:data:`KNOWN_SOURCES`, SHA-256).  Another numba keeps numba's own path; so does
+(``Cache.load_overload`` and ``Cache._load_overload``) and of the one whose work it skips
+(``CPUContext.load_additional_registries``, what the first refresh does: a numba that moved
+something a cached load needs into it would change its text) exactly the text it was written
+against (:data:`KNOWN_SOURCES`, SHA-256).  Another numba keeps numba's own path; so does
 ``VDBFLOW_NUMBA_FAST_LOAD=0`` in the environment.  :data:`INSTALLED` says which was taken.
 """
 
@@ -47,13 +49,15 @@ __all__ = ["INSTALLED", "KNOWN_SOURCES", "NUMBA_VERSIONS", "guard", "install", "
 #: numba versions (major, minor) whose cache load is known to need no refresh: from, up to (not incl.)
 NUMBA_VERSIONS = ((0, 59), (0, 69))
 
-#: SHA-256 of the source lines of numba's ``Cache.load_overload`` and ``Cache._load_overload``,
-#: one pair per text checked (numba 0.68.1's; a version in range with other text keeps numba's path)
+#: SHA-256 of the source lines of numba's ``Cache.load_overload``, ``Cache._load_overload`` and
+#: ``CPUContext.load_additional_registries``, one triple per text checked (numba 0.68.1's; a version
+#: in range with other text keeps numba's path)
 KNOWN_SOURCES = frozenset(
     {
         (
             "10abfecedd57db449873f3bc06312c422fe745b3aaa5306c6fc51737ec1fcf88",
             "8cb8c1d9749fda3d43fb1542a5da713be4947ac77c0f6fcc2e72c93d0d7f977e",
+            "0383d5716d370fa9dec6a024292ddbd0df7a19f5ee765629cd6c1cf4957b7db9",
         ),
     }
 )
@@ -71,7 +75,9 @@ def _source_digest(function) -> str:
     return hashlib.sha256(b"".join(lines)).hexdigest()
 
 
-def guard(cache_class: type | None = None, version: str = numba.__version__) -> str | None:
+def guard(
+    cache_class: type | None = None, version: str = numba.__version__, *, context_class: type | None = None
+) -> str | None:
     """Why the fast load must not replace ``cache_class.load_overload`` (None: it may).
 
     Parameters
@@ -80,6 +86,9 @@ def guard(cache_class: type | None = None, version: str = numba.__version__) -> 
         numba's ``Cache`` (the default; a test passes a stand-in with another ``load_overload``).
     version : str
         numba's version string.
+    context_class : type, optional
+        numba's ``CPUContext`` (the default; a test passes a stand-in with another
+        ``load_additional_registries``).
     """
     if os.environ.get("VDBFLOW_NUMBA_FAST_LOAD", "").strip().lower() in _OFF:
         return "VDBFLOW_NUMBA_FAST_LOAD turns it off"
@@ -90,13 +99,20 @@ def guard(cache_class: type | None = None, version: str = numba.__version__) -> 
     if not NUMBA_VERSIONS[0] <= major_minor < NUMBA_VERSIONS[1]:
         return f"numba {version}: outside the versions it was checked against"
     cache_class = caching.Cache if cache_class is None else cache_class
+    if context_class is None:
+        from numba.core.cpu import CPUContext as context_class  # (the fast load imports it anyway)
     load = getattr(cache_class.load_overload, "__wrapped__", cache_class.load_overload)  # numba's, once installed
+    names = "numba's Cache.load_overload, Cache._load_overload or CPUContext.load_additional_registries"
     try:
-        digests = (_source_digest(load), _source_digest(cache_class._load_overload))
+        digests = (
+            _source_digest(load),
+            _source_digest(cache_class._load_overload),
+            _source_digest(context_class.load_additional_registries),
+        )
     except (AttributeError, OSError, ValueError):
-        return "numba's Cache.load_overload or _load_overload has no readable source"
+        return f"{names} has no readable source"
     if digests not in KNOWN_SOURCES:
-        return "numba's Cache.load_overload or _load_overload is not the code it was written against"
+        return f"{names} is not the code it was written against"
     return None
 
 
