@@ -37,7 +37,11 @@ from the files, the camera read and its frame's states computed), then, the stor
 process (it builds the cache's history index, ``cache/.vdbflow-history/``, samples the window lazily
 and keeps the camera frame's states) with a changed drawing, then a second
 process with the key frame drawing again: its wall and CPU seconds against the first's, the load,
-and whether its result is the cold run's bit for bit.  ``--case demo --part watch``: one ``--watch``
+and whether its result is the cold run's bit for bit; then a third process with every stroke moved
+``FAR_PX`` (30 px: past the stored atlases' one-voxel margin, so most intervals are merged again and
+stored), printed with its ratio to a process of the same drawing with the history index but no atlas
+store (the lazy window as before the store: the cost of storing what a far-moved drawing merged), and
+the two results compared bit for bit.  ``--case demo --part watch``: one ``--watch``
 process on it instead, its drawing saved ``--rounds`` times (rounded up to even: the moved drawing and
 the key frame's by turns), each run's wall time (advect and the PNG render) and the process's peak
 RSS, and the last re-run against the cold process of the key frame's drawing, bit for bit.
@@ -322,6 +326,48 @@ def _demo_case(a) -> None:
         f"{second / cold:.0%} of the cold process; bit for bit: {'met' if same else 'NOT MET'}; "
         f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores"
     )
+    # a third process: every stroke moved FAR_PX, past the stored atlases' margin (most intervals merged
+    # again and stored), against the same drawing without the store (the same history index)
+    far = work / "key_far.svg"
+    far.write_text(_shifted(key.read_text(), FAR_PX))
+    out, third, third_cpu = run(far, "third.npz")
+    line = out.stdout.strip().splitlines()[-1]
+    _, bare, bare_cpu = _timed(
+        lambda: subprocess.run(
+            [sys.executable, "-c", _NO_ATLASES, *cmd, "--keyframe", str(far), "--out", "third_nostore.npz"],
+            cwd=work,
+            env=_env(),
+            check=True,
+            capture_output=True,
+        )  # fmt: skip
+    )
+    same = _same_result(work / "third.npz", work / "third_nostore.npz")
+    print(
+        f"third process (every stroke moved {FAR_PX:g} px: past the margin): {third:.2f} s, CPU {third_cpu:.2f} s "
+        f"= {third / bare:.0%} of the same drawing's process without the atlas store ({bare:.2f} s, CPU "
+        f"{bare_cpu:.2f} s; CPU {third_cpu / bare_cpu:.0%}); bit for bit: {same}; {line}; "
+        f"load average {os.getloadavg()[0]:.1f}"
+    )
+
+
+#: how far the third process's drawing moves (px): past the stored atlases' margin
+FAR_PX = 30.0
+#: ``vdbflow`` with the history index but no atlas store: the lazy window as before the store, the peer
+#: of a process that stores what it merged
+_NO_ATLASES = (
+    "import sys; from vdbflow.field import windowstore as w; w.WindowStore.atlases = lambda self, seq, **kw: None; "
+    "from vdbflow.cli import main; sys.exit(main(sys.argv[1:]))"
+)
+
+
+def _shifted(svg: str, dx: float) -> str:
+    """``svg`` with every path's points moved ``dx`` pixels to the right (the demo's paths are absolute
+    ``M``/``C`` commands of ``x,y`` pairs)."""
+
+    def path(m):
+        return re.sub(r"(-?[0-9.]+),", lambda p: f"{float(p.group(1)) + dx:.1f},", m.group(0))
+
+    return re.sub(r'\bd="[^"]*"', path, svg)
 
 
 def _demo_watch(a, work: pathlib.Path, cmd: list, key: pathlib.Path, moved: pathlib.Path) -> None:

@@ -7,6 +7,7 @@ from __future__ import annotations
 import json
 import os
 import re
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -411,8 +412,18 @@ def _atlas_rows(folder: Path) -> np.ndarray:
     return tables[idx["rows"] : idx["rows"] + idx["intervals"] * _ROW].reshape(-1, _ROW)
 
 
+def _atlas_chains(cache: Path) -> list:
+    """The atlas chains' folders (each a folder of segments)."""
+    return [d for d in _stores(cache) if d.name[0] != "." and not (d / "index.json").exists()]
+
+
 def _atlas_folders(cache: Path) -> list:
-    return [d for d in _stores(cache) if json.loads((d / "index.json").read_text()).get("kind") == "atlases"]
+    """Every atlas chain's segments (each written by one call: the intervals it merged), oldest first."""
+    return [s for d in _atlas_chains(cache) for s in sorted(d.iterdir())]
+
+
+def _bytes(folder: Path) -> int:
+    return sum(f.stat().st_size for f in folder.iterdir())
 
 
 @pytest.mark.parametrize(
@@ -475,16 +486,28 @@ def test_a_moved_drawing_merges_where_it_leaves_the_stored_leaves_and_stores_the
     # an interval's first field at the leaves of the last one's second, the same bytes: written once
     rows = _atlas_rows(_atlas_folders(indexed.cache_dir)[0])
     assert {tuple(r) for r in rows[:, 3:9]} & {tuple(r) for r in rows[:, 9:15]}
+    (seg0,) = _atlas_folders(indexed.cache_dir)
+    files0 = {f.name: (f.stat().st_ino, f.stat().st_size) for f in seg0.iterdir()}
     for shift, inside in ((0.05, True), (6.0, False)):  # a fraction of a voxel, then leaves away
         moved = pts + rng.normal(scale=shift, size=pts.shape) * (np.arange(len(pts))[:, None] < 5)
         st = WindowStore(indexed.cache_dir)
         same(advect_sequence(whole, moved, t0, t1, **kw), advect_sequence(indexed, moved, t0, t1, fields_memo=st, **kw))
         assert (st.merged == 0 and st.sampled > 0) if inside else st.merged > 0
+        segs = _atlas_folders(indexed.cache_dir)
+        if not inside:  # a new segment of the intervals merged alone; the stored one not rewritten
+            assert len(segs) == 2 and segs[0] == seg0 and len(_atlas_rows(segs[1])) == st.merged
+            assert {f.name: (f.stat().st_ino, f.stat().st_size) for f in seg0.iterdir()} == files0
         merges = _no_merge(monkeypatch)  # what it merged was stored: the same drawing again merges nothing
         st = WindowStore(indexed.cache_dir)
         same(advect_sequence(whole, moved, t0, t1, **kw), advect_sequence(indexed, moved, t0, t1, fields_memo=st, **kw))
         assert st.merged == 0 and merges == []
         monkeypatch.undo()
+    # the first drawing again: its segment is still there, nothing merged
+    merges = _no_merge(monkeypatch)
+    st = WindowStore(indexed.cache_dir)
+    same(advect_sequence(whole, pts, t0, t1, **kw), advect_sequence(indexed, pts, t0, t1, fields_memo=st, **kw))
+    assert st.merged == 0 and merges == [] and len(_atlas_folders(indexed.cache_dir)) == 2
+    monkeypatch.undo()
     # a shorter span reads the stored intervals it has, and leaves the others stored
     st = WindowStore(indexed.cache_dir)
     advect_sequence(indexed, moved, t0, times[20], fields_memo=st, **kw)
@@ -564,21 +587,31 @@ def test_stored_atlases_are_bounded_and_mapped_only_within_the_cap(tmp_path, rng
     cold = advect_sequence(whole, pts, t0, t1, **kw)
     advect_sequence(indexed, pts, t0, t1, fields_memo=WindowStore(indexed.cache_dir), **kw)
     (folder,) = _atlas_folders(indexed.cache_dir)
-    full = sum(f.stat().st_size for f in folder.iterdir())
+    full = _bytes(folder)
     n = len(_atlas_rows(folder))
-    small = WindowStore(indexed.cache_dir, max_bytes=full // 3)  # the stored folder is over its bound: not read
+    small = WindowStore(indexed.cache_dir, max_bytes=full // 3)  # the stored segment is over its bound: not read
     same(cold, advect_sequence(indexed, pts, t0, t1, fields_memo=small, **kw))
     assert small.sampled == 0
-    (folder,) = _atlas_folders(indexed.cache_dir)  # replaced by one within the bound, of fewer intervals
-    assert sum(f.stat().st_size for f in folder.iterdir()) <= full // 3
-    assert 0 < len(_atlas_rows(folder)) < n
-    advect_sequence(indexed, pts, t0, t1, fields_memo=WindowStore(indexed.cache_dir), **kw)
-    (folder,) = _atlas_folders(indexed.cache_dir)
-    size = sum((folder / f).stat().st_size for f in ("tables.bin", "values.bin", "masks.bin"))
-    monkeypatch.setattr(limits, "memory_cap", lambda: size - 1)  # the atlases over the cap: not mapped
-    st = WindowStore(indexed.cache_dir)
-    same(cold, advect_sequence(indexed, pts, t0, t1, fields_memo=st, **kw))
-    assert st.sampled == 0
+    (part,) = _atlas_folders(indexed.cache_dir)  # the bound removed it for one within it, of fewer intervals
+    assert _bytes(part) <= full // 3 and part != folder
+    assert 0 < len(_atlas_rows(part)) < n
+    st = WindowStore(indexed.cache_dir)  # the rest merged and added as a second segment: both read after
+    advect_sequence(indexed, pts, t0, t1, fields_memo=st, **kw)
+    assert st.sampled == len(_atlas_rows(part)) and st.merged == n - st.sampled
+    segs = _atlas_folders(indexed.cache_dir)
+    assert len(segs) == 2 and sum(len(_atlas_rows(d)) for d in segs) == n
+    sizes = [sum((d / f).stat().st_size for f in ("tables.bin", "values.bin", "masks.bin")) for d in segs]
+    for cap, sampled in ((min(sizes) - 1, 0), (max(sizes), None), (sum(sizes), n)):
+        # the segments mapped while their bytes fit the cap (the newest first): none, one, both
+        monkeypatch.setattr(limits, "memory_cap", lambda cap=cap: cap)
+        st = WindowStore(indexed.cache_dir)
+        same(cold, advect_sequence(indexed, pts, t0, t1, fields_memo=st, **kw))
+        newest = len(_atlas_rows(segs[1]))
+        assert st.sampled == (newest if sampled is None else sampled), cap
+        added = _atlas_folders(indexed.cache_dir)
+        assert added[:2] == segs and len(added) == 2 + (st.merged > 0)
+        for d in added[2:]:  # what it merged again, added: removed, so the next cap sees the two
+            shutil.rmtree(d)
 
 
 def test_two_processes_storing_atlases_at_once_leave_one_folder_a_third_reads(shot, tmp_path):
@@ -598,7 +631,8 @@ def _two_atlas_writers_then_a_reader(cache, a, b):
     assert [p.returncode for p in procs] == [0, 0], outs
     # (one may start after the other has put its folder in place: then it samples some of it)
     assert all(re.search(r"\d+ intervals sampled from the atlases kept in \S+, \d+ merged", o) for o in outs), outs
-    assert len(_atlas_folders(cache)) == 2  # the forward and the backward pass's chains
+    assert len(_atlas_chains(cache)) == 2  # the forward and the backward pass's chains
+    assert 2 <= len(_atlas_folders(cache)) <= 4  # a segment of each writer's (unless it merged nothing)
     assert not [d for d in (cache / STORE_DIR).iterdir() if d.name.startswith(".")]  # no temporary folder left
     warm, cold = advect(a, "warm.npz"), advect(a, "cold.npz", "--no-window-cache")
     outs = [p.communicate(timeout=600)[0] for p in (warm, cold)]
@@ -623,3 +657,113 @@ def test_an_atlas_folder_is_read_from_the_folder_opened_even_when_another_is_swa
         (a / "index.json").write_text("new")
         with fopen("index.json") as fh:
             assert fh.read() == b"old"  # the folder it opened, not the one now at its path
+
+
+def _held_commits(monkeypatch) -> list:
+    """Stops every atlas chain's commit (and close) of the calls made until undone, so two calls write
+    at once: returns the chains held, each put in place later by ``_commit_held``."""
+    from vdbflow.field.windowstore import _Atlases
+
+    held = []
+    monkeypatch.setattr(_Atlases, "commit", lambda self: held.append(self))
+    monkeypatch.setattr(_Atlases, "close", lambda self: None)
+    return held
+
+
+def _commit_held(held: list) -> None:
+    from vdbflow.field.windowstore import _Atlases
+
+    for chain in held:
+        _Atlases.commit(chain)
+
+
+def _moved(rng, pts, shift):
+    return pts + rng.normal(scale=shift, size=pts.shape) * (np.arange(len(pts))[:, None] < 5)
+
+
+def test_two_writers_adding_segments_at_once_keep_both(tmp_path, rng, monkeypatch):
+    from test_lazy import _points
+    from test_lazy import _same as same
+    from vdbflow.field.sequence import advect_sequence
+
+    whole, indexed, times = _indexed(tmp_path, rng)
+    kw = dict(window=HistoryWindow(max_age=8), order=4, method="active", progress=False)
+    pts, t0, t1 = _points(rng), times[5] + 0.01, times[-1]
+    advect_sequence(indexed, pts, t0, t1, fields_memo=WindowStore(indexed.cache_dir), **kw)
+    (seg0,) = _atlas_folders(indexed.cache_dir)
+    drawings = [_moved(rng, pts, 6.0), _moved(rng, pts, 6.0)]
+    held = _held_commits(monkeypatch)  # both open the stored segment, neither's segment in place yet
+    for d in drawings:
+        st = WindowStore(indexed.cache_dir)
+        same(advect_sequence(whole, d, t0, t1, **kw), advect_sequence(indexed, d, t0, t1, fields_memo=st, **kw))
+        assert held[-1].misses > 0  # (counted into the store when it closes)
+    monkeypatch.undo()
+    assert len(held) == 2 and all(h.tmp is not None for h in held)
+    _commit_held(held)  # one after the other, each from what it opened: both segments kept beside the first
+    segs = _atlas_folders(indexed.cache_dir)
+    assert len(segs) == 3 and segs[0] == seg0 and not [d for d in _stores(indexed.cache_dir) if d.name[0] == "."]
+    for d in (pts, *drawings):  # each drawing's intervals found in the segment its writer added
+        merges = _no_merge(monkeypatch)
+        st = WindowStore(indexed.cache_dir)
+        same(advect_sequence(whole, d, t0, t1, **kw), advect_sequence(indexed, d, t0, t1, fields_memo=st, **kw))
+        assert st.merged == 0 and merges == []
+        monkeypatch.undo()
+
+
+def test_a_reader_while_a_writer_adds_a_segment(tmp_path, rng, monkeypatch):
+    from test_lazy import _points
+    from test_lazy import _same as same
+    from vdbflow.field import windowstore
+    from vdbflow.field.sequence import advect_sequence
+
+    whole, indexed, times = _indexed(tmp_path, rng)
+    kw = dict(window=HistoryWindow(max_age=8), order=4, method="active", progress=False)
+    pts, t0, t1 = _points(rng), times[5] + 0.01, times[-1]
+    advect_sequence(indexed, pts, t0, t1, fields_memo=WindowStore(indexed.cache_dir), **kw)
+    moved = _moved(rng, pts, 6.0)
+    held = _held_commits(monkeypatch)
+    advect_sequence(indexed, moved, t0, t1, fields_memo=WindowStore(indexed.cache_dir), **kw)
+    monkeypatch.undo()
+    # a reader of the first drawing opens the chain; the writer's segment goes in after its first interval
+    real = windowstore._Atlases.atlas_reached
+
+    def reached_then_add(self, *a):
+        if held:
+            _commit_held([held.pop()])
+        return real(self, *a)
+
+    monkeypatch.setattr(windowstore._Atlases, "atlas_reached", reached_then_add)
+    st = WindowStore(indexed.cache_dir)
+    same(advect_sequence(whole, pts, t0, t1, **kw), advect_sequence(indexed, pts, t0, t1, fields_memo=st, **kw))
+    monkeypatch.undo()
+    assert held == [] and st.merged == 0 and st.sampled > 0 and len(_atlas_folders(indexed.cache_dir)) == 2
+    merges = _no_merge(monkeypatch)  # the next reader maps the added segment too
+    st = WindowStore(indexed.cache_dir)
+    same(advect_sequence(whole, moved, t0, t1, **kw), advect_sequence(indexed, moved, t0, t1, fields_memo=st, **kw))
+    assert st.merged == 0 and merges == []
+
+
+@pytest.mark.parametrize("damage", ["values", "masks", "tables", "index"])
+def test_a_truncated_segment_is_a_miss_and_the_others_are_still_read(tmp_path, rng, monkeypatch, damage):
+    from test_lazy import _points
+    from test_lazy import _same as same
+    from vdbflow.field.sequence import advect_sequence
+
+    whole, indexed, times = _indexed(tmp_path, rng)
+    kw = dict(window=HistoryWindow(max_age=8), order=4, method="active", progress=False)
+    pts, t0, t1 = _points(rng), times[5] + 0.01, times[-1]
+    advect_sequence(indexed, pts, t0, t1, fields_memo=WindowStore(indexed.cache_dir), **kw)
+    moved = _moved(rng, pts, 6.0)
+    st = WindowStore(indexed.cache_dir)
+    advect_sequence(indexed, moved, t0, t1, fields_memo=st, **kw)
+    merged = st.merged
+    seg0, seg1 = _atlas_folders(indexed.cache_dir)
+    f = seg1 / ("index.json" if damage == "index" else f"{damage}.bin")
+    f.write_bytes(f.read_bytes()[: f.stat().st_size // 2])
+    st = WindowStore(indexed.cache_dir)  # the first drawing: the first segment, whole
+    same(advect_sequence(whole, pts, t0, t1, **kw), advect_sequence(indexed, pts, t0, t1, fields_memo=st, **kw))
+    assert st.merged == 0 and st.sampled > 0
+    st = WindowStore(indexed.cache_dir)  # the moved one: what the truncated segment held is merged again
+    same(advect_sequence(whole, moved, t0, t1, **kw), advect_sequence(indexed, moved, t0, t1, fields_memo=st, **kw))
+    assert st.merged == merged
+    assert _atlas_folders(indexed.cache_dir)[:2] == [seg0, seg1] and len(_atlas_folders(indexed.cache_dir)) == 3

@@ -40,22 +40,27 @@ is not whole fields but each substep interval's sampler atlases at the leaves it
 reach, with :data:`ATLAS_MARGIN` voxels around them (:class:`_Atlases`, the on-disk form of
 :class:`vdbflow.field.atlasmemo.AtlasMemo`), under a digest of the same inputs and of the lazy
 window's code, its atlas layout and whether an interval's second field is kept (and the history
-index's digest in place of ``motion.json``'s and the files': it is of them):
+index's digest in place of ``motion.json``'s and the files': it is of them).  The chain's folder
+holds segments, each the intervals one call merged, named by the time it was written and the writer:
 
-    CACHE/.vdbflow-windows/<digest>/index.json    (written last: the layout, the files' sizes)
-    CACHE/.vdbflow-windows/<digest>/tables.bin    int64: the leaf keys, lookup tables, a row per interval
-    CACHE/.vdbflow-windows/<digest>/values.bin    (n, C) of the value type: the padded atlases, backgrounds
-    CACHE/.vdbflow-windows/<digest>/masks.bin     bool: the atlases' active masks
+    CACHE/.vdbflow-windows/<digest>/<segment>/index.json    (written last: the layout, the files' sizes)
+    CACHE/.vdbflow-windows/<digest>/<segment>/tables.bin    int64: the leaf keys, lookup tables, a row per interval
+    CACHE/.vdbflow-windows/<digest>/<segment>/values.bin    (n, C) of the value type: the padded atlases, backgrounds
+    CACHE/.vdbflow-windows/<digest>/<segment>/masks.bin     bool: the atlases' active masks
 
-A later process maps the values and masks (read only, nothing copied) and samples an interval from it as
-it is where its points' reach is inside the stored leaves (bit for bit: a sample reads only leaves
-inside its reach), merging lazily elsewhere; a call that merged any interval writes the folder anew
-(those intervals, and the stored ones it did not make again) and the newest folder is kept.  The
-index records the files' sizes, checked before the map (and their bytes against the memory cap and
-the store's bound), and a SHA-256 of ``tables.bin`` and of its own layout: a truncated file, a
-corrupt table or offset, is a miss, and an offset is checked against the files before it is used
-(the values' and masks' bytes are not digested, as the history index's are not: reading them all
-would cost what the map saves).
+A later process maps every segment's values and masks (read only, nothing copied; the newest first,
+while their bytes fit the memory cap and the store's bound) and samples an interval from the newest
+atlas whose leaves hold its points' reach, as it is (bit for bit: a sample reads only leaves inside
+its reach), merging lazily elsewhere.  A call that merged any interval writes those intervals alone
+as a new segment (a temporary folder renamed into the chain's: atomic; two writers add two
+segments), and nothing stored is rewritten: a drawing moved past the margin costs the intervals it
+merged, not the whole chain, and the drawings before it stay stored.  A segment an interval was
+sampled from has its index's time renewed: the bound removes the least recently used segments
+(:func:`_prune`).  Each index records its files' sizes, checked before the map, and a SHA-256 of
+``tables.bin`` and of its own layout: a truncated file, a corrupt table or offset, is a miss of that
+segment only, and an offset is checked against the files before it is used (the values' and masks'
+bytes are not digested, as the history index's are not: reading them all would cost what the map
+saves).
 """
 
 from __future__ import annotations
@@ -98,7 +103,7 @@ _SWAP_TRIES = 4
 _SOURCES = ("window.py", "frames.py", "sequence.py", "windowstore.py", "_kernels.py", "integrate.py")
 # and the lazy window's atlases (and the history index they are merged from)
 _ATLAS_SOURCES = (*_SOURCES, "lazy.py", "sampling.py", "atlasmemo.py", "../io/history.py")
-_ATLAS_FORMAT = 1
+_ATLAS_FORMAT = 2  # 2: a chain's folder of segments (1: one folder, rewritten whole)
 #: voxels of reach kept around the points' in stored atlases (a drawing moved by less samples them):
 #: the demo's take 0.78 GB at 1, 1.1 GB at --watch's 2 (field.atlasmemo.MARGIN), 0.53 GB at none
 ATLAS_MARGIN = 1.0
@@ -566,26 +571,40 @@ class _Chain(_Folder):
         return set(mine["entries"]) <= set(have) and not (self.bad and attempt == 0)
 
 
+class _Segment:
+    """One segment of an atlas chain, mapped: its folder, when it was written, its tables (int64),
+    intervals' rows, values and masks (maps of its files), and interval (its first grid) -> row."""
+
+    __slots__ = ("path", "written", "tables", "rows", "values", "masks", "entries", "nbytes", "used")
+
+    def __init__(self, path, written, tables, rows, values, masks, nbytes):
+        self.path, self.written, self.nbytes = path, written, nbytes
+        self.tables, self.rows, self.values, self.masks = tables, rows, values, masks
+        self.entries = dict(zip(rows[:, 0].tolist(), range(len(rows))))
+        self.used = False  # whether an interval was sampled from it (its stamp renewed once)
+
+
 class _Atlases(_Folder):
     """One chain's lazy-window atlases on disk: the ``atlases`` protocol of :func:`advect_sequence`
     (:class:`vdbflow.field.atlasmemo.AtlasMemo`'s ``atlas_reached``, ``room``, ``keep_atlas``,
-    ``maps``, ``margin``), for a later process (format in the module docstring).  The stored folder
-    is mapped when opened (its sizes and the SHA-256 of its tables checked first, its bytes against
-    the memory cap and the store's bound); an interval whose reach stays inside its stored leaves
-    is sampled from the map as it is.  Intervals merged again (a moved drawing, a longer span) are
-    written to a temporary folder as they are made; at the end of the call the stored ones not made
-    again are copied beside them and the folder replaces the stored one."""
+    ``maps``, ``margin``), for a later process (format in the module docstring).  The chain's folder
+    holds segments, each the intervals one call merged; every segment is mapped when opened (its
+    sizes and the SHA-256 of its tables checked first, the bytes of all against the memory cap and
+    the store's bound, newest first); an interval whose reach stays inside one of its stored
+    atlases (the newest first) is sampled from the map as it is.  Intervals merged again (a moved
+    drawing, a longer span) are written to a temporary folder as they are made, which becomes a new
+    segment at the end of the call: nothing stored is copied."""
 
     def __init__(self, store: WindowStore, digest: str, *, margin: float):
         super().__init__(store, digest)
         self.margin = float(margin)
         self.hits = 0  # intervals sampled from the stored atlases
         self.misses = 0  # intervals merged (and written)
-        self.entries: dict[int, int] = {}  # interval (its first grid) -> its row of the stored table
-        self._rows = self._tables = self._values = self._masks = None
+        self.segments: list[_Segment] = []  # newest first
+        self.entries: dict[int, list] = {}  # interval (its first grid) -> [(segment, row)], newest first
         self._layout: tuple | None = None  # (value dtype, components) of the atlases
-        self._views: dict[int, tuple] = {}
-        self._new: dict[int, list] = {}  # interval -> its row (written to this call's folder)
+        self._views: dict[int, list] = {}  # interval -> its stored [(keys, fields, segment)]
+        self._new: dict[int, list] = {}  # interval -> its row (written to this call's segment)
         self._files = None
         self._sizes = [0, 0, 0]  # items written to tables.bin, values.bin (rows) and masks.bin
         self._last = None  # the last interval written: its keys, second field and that field's offsets
@@ -594,34 +613,50 @@ class _Atlases(_Folder):
 
     def _open(self) -> None:
         try:
-            with _folder_files(self.folder) as fopen:
-                self._map(fopen)
-        except (OSError, ValueError, KeyError, TypeError, AttributeError, MemoryCapError):
-            self.entries, self._layout = {}, None
+            names = sorted((d for d in os.listdir(self.folder) if not d.startswith(".")), reverse=True)
+        except OSError:
+            return  # none stored
+        mapped = 0
+        for name in names:  # (named by the time they were written: the newest first)
+            try:
+                with _folder_files(self.folder / name) as fopen:
+                    seg = self._map(fopen, self.folder / name, mapped)
+            except (OSError, ValueError, KeyError, TypeError, AttributeError, MemoryCapError):
+                seg = None  # a miss: its intervals are merged again where asked
+            if seg is not None:
+                mapped += seg.nbytes
+                self.segments.append(seg)
+        self.segments.sort(key=lambda g: -g.written)
+        for seg in self.segments:
+            for first, row in seg.entries.items():
+                self.entries.setdefault(first, []).append((seg, row))
 
-    def _map(self, fopen) -> None:
-        """Map the folder's files, each opened by ``fopen(name)`` in the one folder it opened (a folder
-        another writer swaps in meanwhile is not mixed with it)."""
+    def _map(self, fopen, path: Path, mapped: int) -> _Segment | None:
+        """Map one segment's files, each opened by ``fopen(name)`` in the one folder it opened (one a
+        writer or the bound removes meanwhile is not mixed with another); ``mapped``: the bytes of
+        the segments mapped before it.  None: not of this chain, format or layout, or a damaged one."""
         with fopen(_INDEX) as fh:
             idx = json.loads(fh.read())
         if idx.get("format") != _FORMAT or idx.get("digest") != self.digest or idx.get("kind") != "atlases":
-            return
+            return None
         if idx.get("pad") != PAD:
-            return
+            return None
         dt, C, n = np.dtype(idx["dtype"]), int(idx["components"]), int(idx["intervals"])
+        if self._layout is not None and (dt, C) != self._layout:
+            return None
         sizes = [int(x) for x in idx["sizes"]]
         nbytes = [sizes[0] * 8, sizes[1] * C * dt.itemsize, sizes[2]]
-        if sum(nbytes) > self.store.max_bytes:
-            return
-        check_allocation(sum(nbytes), "a stored lazy window's atlases")
+        if mapped + sum(nbytes) > self.store.max_bytes:
+            return None
+        check_allocation(mapped + sum(nbytes), "a stored lazy window's atlases")
         files = []
         try:
             files.extend(fopen(f) for f in _ATLAS_FILES)
             if [os.fstat(fh.fileno()).st_size for fh in files] != nbytes:
-                return  # truncated
+                return None  # truncated
             raw = files[0].read()
             if _atlas_sha(raw, idx) != idx["sha256"]:
-                return  # corrupt tables, offsets or layout
+                return None  # corrupt tables, offsets or layout
             values, masks = (
                 np.memmap(fh, np.uint8, mode="r").view(np.ndarray) if b else np.zeros(0, np.uint8)
                 for fh, b in zip(files[1:], nbytes[1:])
@@ -631,48 +666,36 @@ class _Atlases(_Folder):
                 fh.close()  # (a map outlives its file)
         tables = np.frombuffer(raw, np.int64)
         rows = tables[int(idx["rows"]) : int(idx["rows"]) + n * _ROW].reshape(n, _ROW)
-        self._values, self._masks = values.view(dt).reshape(-1, C), masks.view(np.bool_)
-        self._tables, self._rows, self._layout = tables, rows, (dt, C)
-        self.entries = dict(zip(rows[:, 0].tolist(), range(n)))
-        with contextlib.suppress(OSError):
-            os.utime(self.folder / _INDEX)  # recently used (the bound removes the least)
+        self._layout = (dt, C)
+        values, masks = values.view(dt).reshape(-1, C), masks.view(np.bool_)
+        return _Segment(path, float(idx["written"]), tables, rows, values, masks, sum(nbytes))
 
-    def _stored(self, first: int):
-        """The stored ``(keys, (fa, fb, speed))`` of interval ``first`` as views of the map (None:
-        none, or a row that does not fit the files)."""
+    def _stored(self, first: int) -> list:
+        """The stored ``(keys, (fa, fb, speed), segment)`` of interval ``first``, the newest first, as
+        views of the maps (a row that does not fit its files left out)."""
         got = self._views.get(first)
-        if got is None and first in self.entries:
-            row = self._rows[self.entries[first]]
-            got = self._unpacked(row.tolist(), float(row[_ROW - 1 :].view(np.float64)[0]))
-            if got is None:
-                self.entries.pop(first)
-            else:
-                self._views[first] = got
+        if got is None:
+            got = []
+            for seg, i in self.entries.get(first, ()):
+                row = seg.rows[i]
+                one = _unpacked_row(seg, row.tolist(), float(row[_ROW - 1 :].view(np.float64)[0]))
+                if one is not None:
+                    got.append((*one, seg))
+            self._views[first] = got
         return got
-
-    def _unpacked(self, r: list, speed: float):
-        T, V, M = self._tables, self._values, self._masks
-
-        def one(t_off, t_n, v_off, L, m_off, x_off):
-            n = L * PAD
-            f = T[t_off : t_off + t_n], V[v_off : v_off + n], M[m_off : m_off + n], V[x_off : x_off + 1]
-            return f if min(t_off, v_off, m_off, x_off, L) >= 0 and [len(a) for a in f] == [t_n, n, n, 1] else None
-
-        keys = T[r[2] : r[2] + r[1]]
-        fa = one(*r[3:9])
-        fb = fa if r[9] < 0 else one(*r[9:15])
-        if fa is None or fb is None or r[1] < 0 or len(keys) != r[1]:
-            return None
-        return keys.copy(), (fa, fb, speed)  # (the keys writable, as in memory)
 
     # -- the atlases protocol -------------------------------------------------------------
     def atlas_reached(self, key, xyz_is: np.ndarray, maps, radius: float):
-        """The stored ``(fa, fb, speed)`` of interval ``key`` (``(chain, first grid)``) when its
-        leaves hold the reach of ``xyz_is`` (:func:`vdbflow.field.atlasmemo.reached`), else None."""
-        got = self._stored(key[1])
-        if got is None or not reached(got[0], xyz_is, maps, radius):
-            return None
-        return got[1]
+        """The stored ``(fa, fb, speed)`` of interval ``key`` (``(chain, first grid)``) whose leaves hold
+        the reach of ``xyz_is`` (:func:`vdbflow.field.atlasmemo.reached`; the newest such), else None."""
+        for keys, fields, seg in self._stored(key[1]):
+            if reached(keys, xyz_is, maps, radius):
+                if not seg.used:  # recently used (the bound removes the least)
+                    seg.used = True
+                    with contextlib.suppress(OSError):  # (read-only storage: still read)
+                        os.utime(seg.path / _INDEX)
+                return fields
+        return None
 
     def room(self, key, leaves: int, field: tuple) -> bool:
         """Whether interval ``key``'s two fields at ``leaves`` leaves fit in the store's bound."""
@@ -682,7 +705,7 @@ class _Atlases(_Folder):
 
     def keep_atlas(self, key, keys: np.ndarray, fields: tuple) -> bool:
         """Write interval ``key``'s ``fields`` ``(fa, fb, speed)``, made at the sorted leaves
-        ``keys``, into this call's folder; whether written."""
+        ``keys``, into this call's segment; whether written."""
         if self.disabled:
             return False
         fa, fb, speed = fields
@@ -745,37 +768,67 @@ class _Atlases(_Folder):
 
     # -- the end of a call --------------------------------------------------------------
     def commit(self) -> None:
-        """Put this call's atlases into place, with the stored ones it did not make again; nothing
-        is written when it made none (the stored folder held every interval it sampled)."""
+        """Put the intervals this call merged into place as a new segment of the chain (the stored
+        segments stay as they are); nothing is written when it merged none."""
         if self.disabled or not self._new:
             self.close()
             return
         try:
-            for first in sorted(set(self.entries) - set(self._new)):  # the stored ones: carried over
-                got = self._stored(first)
-                if got is not None:
-                    self.keep_atlas((None, first), got[0], got[1])
-            if self.disabled:
-                return
             rows = self._put(0, np.array([self._new[k] for k in sorted(self._new)], np.int64).reshape(-1, _ROW).ravel())
             self._shut()
             dt, C = self._layout
-            index = {"kind": "atlases", "pad": PAD, "dtype": dt.str, "components": C}
-            index.update(intervals=len(self._new), rows=rows, sizes=self._sizes)
+            index = {"format": _FORMAT, "digest": self.digest, "written": time.time(), "kind": "atlases"}
+            index.update(pad=PAD, dtype=dt.str, components=C, intervals=len(self._new), rows=rows, sizes=self._sizes)
             index["sha256"] = _atlas_sha((self.tmp / _ATLAS_FILES[0]).read_bytes(), index)
-            self._publish(index)
+            with replacing(self.tmp / _INDEX) as t:
+                Path(t).write_text(json.dumps(index))
+            os.chmod(self.tmp, 0o777 & ~umask())
+            seg = self._add_segment()
         except OSError:
+            seg = None
+        finally:
             self.close()
+        if seg is not None:
+            _prune(self.store.root, self.store.max_bytes, keep=seg)
 
-    def _as_good(self, there, mine, attempt) -> bool:
-        """A folder written after ours is kept (the newest drawing's reach)."""
-        return there is not None and float(there.get("written", 0.0)) > mine["written"]
+    def _add_segment(self) -> Path | None:
+        """Rename this call's folder into the chain's as a segment of its own name (the time and the
+        process: another writer's segment is another name); retried when the chain's folder went
+        meanwhile (the bound removed its last segment) or the name was taken.  None: not put there."""
+        for _ in range(_SWAP_TRIES):
+            seg = self.folder / f"{time.time_ns():020d}-{os.getpid()}"
+            try:
+                self.folder.mkdir(exist_ok=True)
+                os.rename(self.tmp, seg)
+            except OSError:
+                continue
+            self.tmp = None
+            return seg
+        return None
 
     def close(self) -> None:
         self._shut()
         super().close()
         self.store.sampled, self.store.merged = self.store.sampled + self.hits, self.store.merged + self.misses
         self.hits = self.misses = 0
+
+
+def _unpacked_row(seg: _Segment, r: list, speed: float):
+    """Interval row ``r`` of segment ``seg`` as ``(keys, (fa, fb, speed))``, views of its maps (the keys
+    copied: writable, as in memory), or None when an offset does not fit its file."""
+    T, V, M = seg.tables, seg.values, seg.masks
+
+    def one(t_off, t_n, v_off, L, m_off, x_off):
+        n = L * PAD
+        f = T[t_off : t_off + t_n], V[v_off : v_off + n], M[m_off : m_off + n], V[x_off : x_off + 1]
+        return f if min(t_off, v_off, m_off, x_off, L) >= 0 and [len(a) for a in f] == [t_n, n, n, 1] else None
+
+    keys = T[r[2] : r[2] + r[1]]
+    fa = one(*r[3:9])
+    fb = fa if r[9] < 0 else one(*r[9:15])
+    if fa is None or fb is None or r[1] < 0 or len(keys) != r[1]:
+        return None
+    return keys.copy(), (fa, fb, speed)
 
 
 def _same_bits(f: tuple, g: tuple) -> bool:
@@ -814,22 +867,36 @@ def _atlas_sha(tables: bytes, index: dict) -> str:
 
 
 def _prune(root: Path, max_bytes: int, *, keep: Path) -> None:
-    """Remove the least recently used stores of ``root`` until they take at most ``max_bytes``."""
+    """Remove the least recently used stores of ``root`` until they take at most ``max_bytes``: a
+    chain's folder of whole fields, or one segment of an atlas chain (the chain's folder goes with
+    its last segment)."""
+    units = []
     try:
-        folders = []
-        for d in root.iterdir():
-            if d.name.startswith("."):  # another run's temporary folder; one a crash left goes after a day
-                with contextlib.suppress(OSError):
-                    if time.time() - d.stat().st_mtime > 86400:
-                        shutil.rmtree(d, ignore_errors=True)
-                continue
-            size = sum(f.stat().st_size for f in d.iterdir())
-            try:
-                used = (d / _INDEX).stat().st_mtime
-            except OSError:
-                used = 0.0
-            folders.append((used, size, d))
+        chains = list(root.iterdir())
     except OSError:
         return
-    for d in least_recently_used(folders, max_bytes=max_bytes, keep=keep):
-        shutil.rmtree(d, ignore_errors=True)
+    for d in chains:
+        try:
+            if d.name.startswith("."):  # another run's temporary folder; one a crash left goes after a day
+                if time.time() - d.stat().st_mtime > 86400:
+                    shutil.rmtree(d, ignore_errors=True)
+                continue
+            items = list(d.iterdir())
+            segments = [s for s in items if s.is_dir() and not s.name.startswith(".")]
+            for u in segments or [d]:  # an atlas chain's segments, or a chain of whole fields
+                units.append((_used(u), sum(f.stat().st_size for f in u.iterdir()), u))
+        except OSError:
+            continue  # removed meanwhile (by another process's bound)
+    for u in least_recently_used(units, max_bytes=max_bytes, keep=keep):
+        shutil.rmtree(u, ignore_errors=True)
+        if u.parent != root:
+            with contextlib.suppress(OSError):
+                os.rmdir(u.parent)  # (only when no segment is left: a writer adding one retries)
+
+
+def _used(folder: Path) -> float:
+    """When a store's folder was last used: its index's time (0: none)."""
+    try:
+        return (folder / _INDEX).stat().st_mtime
+    except OSError:
+        return 0.0
