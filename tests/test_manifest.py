@@ -193,6 +193,7 @@ def test_duplicate_times_and_escaping_paths(tmp_path):
         ({"time": "0.1"}, r"sample 5: 'time' has the wrong type \(str\)"),
         ({"time_code": None}, r"sample 5: 'time_code' has the wrong type"),
         ({"time": math.inf}, r"sample 5: non-finite time"),
+        ({"time_code": 10**400}, r"sample 5: non-finite time"),  # an integer no float holds
         ({"file": 3}, r"sample 5: 'file' has the wrong type \(int\)"),
         ({"file": "/abs/vel.vdb"}, r"sample 5: file '/abs/vel.vdb' must be relative"),
         ({"file": "vel/../../x.vdb", "frame": True}, r"sample 5: file .* must be relative"),  # the first check

@@ -317,8 +317,11 @@ def _sample(s, w: str, folder: Path, external: bool) -> Sample:
             f"{w}: file {rel!r} must be relative to the cache folder"
             + ("" if external else ' (or the manifest says "external_files": true)')
         )
-    t = float(_need(s, "time", _NUMBER, w))
-    tc = float(_need(s, "time_code", _NUMBER, w))
+    t, tc = _need(s, "time", _NUMBER, w), _need(s, "time_code", _NUMBER, w)
+    try:  # an integer too large for a float (JSON allows any number of digits) is no finite time either
+        t, tc = float(t), float(tc)
+    except OverflowError:
+        t = math.inf
     if not (math.isfinite(t) and math.isfinite(tc)):
         raise SequenceError(f"{w}: non-finite time")
     return Sample(
