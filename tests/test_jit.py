@@ -9,10 +9,7 @@ set where the test says, and ``VDBFLOW_NUMBA_FAST_LOAD=0`` for numba's own path.
 from __future__ import annotations
 
 import ast
-import json
 import os
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
@@ -20,7 +17,7 @@ from numba.core import caching
 
 from vdbflow.core import jit
 
-ROOT = Path(__file__).resolve().parents[1]
+from _child import ROOT, child_json
 
 # kernels of each kind a cached load must bring back: one that allocates (NRT), a parallel one
 # (prange: numba's threading layer), a plain one (called later with a new signature)
@@ -73,14 +70,11 @@ print(json.dumps(dict(got=got, refreshed=refreshed, installed=jit.INSTALLED,
 
 def _run(code: str, *args: str, cache: Path | None = None, fast: bool = True) -> dict:
     env = {k: v for k, v in os.environ.items() if not k.startswith(("NUMBA_", "VDBFLOW_NUMBA"))}
-    env["PYTHONPATH"] = str(ROOT)
     if cache is not None:
         env["NUMBA_CACHE_DIR"] = str(cache)
     if not fast:
         env["VDBFLOW_NUMBA_FAST_LOAD"] = "0"
-    r = subprocess.run([sys.executable, "-c", code, *args], env=env, capture_output=True, text=True, timeout=600)
-    assert r.returncode == 0, r.stderr
-    return json.loads(r.stdout.strip().splitlines()[-1])
+    return child_json(code, *args, env=env)
 
 
 @pytest.fixture

@@ -12,6 +12,8 @@ import vdbflow
 from vdbflow import MotionSequence, SparseGrid, Transform, advect_sequence
 from vdbflow.core.threads import one_blas_thread
 
+from _child import child_json
+
 
 def _blas_threads() -> list[int]:
     return [i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"]
@@ -131,19 +133,10 @@ print(json.dumps(dict(inside=inside, after=blas(), scipy='scipy.linalg' in sys.m
 
 
 def _child(how: str, what: str, cache=None) -> dict:
-    import json
-    import subprocess
-    import sys
-    from pathlib import Path
-
-    env = dict(PYTHONPATH=str(Path(__file__).resolve().parents[1]), PATH="/usr/bin:/bin", OPENBLAS_NUM_THREADS="2")
+    env = dict(PATH="/usr/bin:/bin", OPENBLAS_NUM_THREADS="2")
     if cache is not None:
         env["NUMBA_CACHE_DIR"] = str(cache)
-    out = subprocess.run(
-        [sys.executable, "-c", _CHILD, how, what], env=env, capture_output=True, text=True, timeout=300
-    )
-    assert out.returncode == 0, out.stderr
-    return json.loads(out.stdout.strip().splitlines()[-1])
+    return child_json(_CHILD, how, what, env=env, timeout=300)
 
 
 def test_numpys_blas_is_limited_when_numpy_is_imported_after_the_call_began():
