@@ -123,6 +123,8 @@ with limit:
     elif sys.argv[2] == 'scipy':
         import scipy.spatial  # as the camera code loads it: scipy.linalg and its OpenBLAS with it
         scipy.spatial.transform.Rotation.from_matrix(np.eye(3))
+    elif sys.argv[2] == 'ndimage':
+        import scipy.ndimage  # scipy.special, and scipy's OpenBLAS with it, without scipy.linalg
     else:
         from vdbflow.field._kernels import first_non_finite
         first_non_finite(np.zeros(3))
@@ -165,6 +167,18 @@ def test_scipys_blas_loaded_inside_the_limit_is_limited_too():
     assert [p for p, _ in got["vdbflow"]["inside"]] == [p for p, _ in got["control"]["inside"]]
     assert {n for _, n in got["vdbflow"]["inside"]} == {1}
     assert got["vdbflow"]["same_finders"]  # the hook installed once, before: sys.meta_path never changed
+
+
+def test_scipys_blas_loaded_by_scipy_special_without_scipy_linalg_is_limited_too():
+    """``scipy.ndimage`` imports ``scipy.special``, which loads scipy's OpenBLAS without ``scipy.linalg``."""
+    got = {how: _child(how, "ndimage") for how in ("vdbflow", "control")}
+    scipys = [p for p, _ in got["control"]["inside"] if "scipy" in p]
+    assert scipys and not got["control"]["scipy"]  # scipy's OpenBLAS, no scipy.linalg
+    if _cores() >= 2:
+        assert dict(got["control"]["inside"])[scipys[0]] == 2  # loaded inside the limit: not limited by it
+        assert {n for _, n in got["vdbflow"]["after"]} == {2}
+    assert [p for p, _ in got["vdbflow"]["inside"]] == [p for p, _ in got["control"]["inside"]]
+    assert {n for _, n in got["vdbflow"]["inside"]} == {1}
 
 
 def test_a_kernel_compiled_inside_the_limit_limits_scipys_blas_and_a_cached_one_loads_no_scipy(tmp_path):

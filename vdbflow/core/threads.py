@@ -12,13 +12,15 @@ caller's setting back afterwards (an API user's own numpy work outside vdbflow
 keeps its threads).  Dask's workers are
 already started with one BLAS thread.
 
-scipy brings its own OpenBLAS, loaded when ``scipy.linalg`` is first imported
-(``scipy.spatial`` and ``scipy.interpolate`` import it, and so does numba's
-compiler: its registries check scipy's BLAS).  threadpoolctl limits only the
-libraries loaded when the limit is set, so :func:`one_blas_thread` imports numpy
-before it sets its limit, and while it is active an import hook (in ``sys.meta_path`` from this module's import on) limits scipy's OpenBLAS too as soon as ``scipy.linalg``
-loads it, until the outermost call returns (then scipy's gets the threads it
-started with).  A process that never needs ``scipy.linalg`` never imports it:
+scipy brings its own OpenBLAS, loaded when ``scipy.linalg`` or ``scipy.special``
+is first imported (every scipy module that loads it imports one of the two:
+``scipy.spatial`` and ``scipy.interpolate`` both, ``scipy.ndimage`` and
+``scipy.fft`` the second; so does numba's compiler, whose registries check
+scipy's BLAS).  threadpoolctl limits only the libraries loaded when the limit is
+set, so :func:`one_blas_thread` imports numpy before it sets its limit, and
+while it is active an import hook (in ``sys.meta_path`` from this module's
+import on) limits scipy's OpenBLAS too as soon as either module loads it, until
+the outermost call returns (then scipy's gets the threads it started with).  A process that never needs ``scipy.linalg`` never imports it:
 the second ``vdbflow advect`` process of the demo's loop does not (its cached
 kernels load without numba's registries, :mod:`vdbflow.core.jit`), 0.1 s of
 its start-up.  ``tests/test_threads.py`` shows both.
@@ -33,6 +35,9 @@ import threading
 
 __all__ = ["one_blas_thread"]
 
+#: the scipy modules whose first import loads scipy's OpenBLAS (each other scipy module that loads
+#: it imports one of them first)
+_LOADS_BLAS = frozenset({"scipy.linalg", "scipy.special"})
 _LOCK = threading.Lock()
 _ACTIVE: list[contextlib.ExitStack] = []  # the active calls' limits, outermost first
 
@@ -40,12 +45,12 @@ _ACTIVE: list[contextlib.ExitStack] = []  # the active calls' limits, outermost 
 class _ScipyBlasHook:
     """A ``sys.meta_path`` finder, installed once (at this module's import, never removed: importlib
     iterates ``sys.meta_path`` itself, so an entry inserted or removed while another thread's import
-    is between finders could make that import skip one): while a one_blas_thread is active,
-    ``scipy.linalg``'s first import, when done, limits the OpenBLAS it loaded (for the outermost
-    call's length); otherwise it finds nothing."""
+    is between finders could make that import skip one): while a one_blas_thread is active, the
+    first import of ``scipy.linalg`` or ``scipy.special`` (:data:`_LOADS_BLAS`), when done, limits
+    the OpenBLAS it loaded (for the outermost call's length); otherwise it finds nothing."""
 
     def find_spec(self, name, path=None, target=None):
-        if name != "scipy.linalg" or not _ACTIVE:
+        if name not in _LOADS_BLAS or not _ACTIVE:
             return None
         spec = importlib.machinery.PathFinder.find_spec(name, path, target)
         if spec is None or not hasattr(spec.loader, "exec_module"):
