@@ -485,7 +485,8 @@ def _store_size_and_read(work: pathlib.Path, rounds: int = 5) -> None:
     size = sum(f.stat().st_size for f in root.rglob("*") if f.is_file())
     vdbs = sum(f.stat().st_size for f in cache.rglob("*.vdb"))
     tr = MotionSequence.open(cache).transform
-    folders = [d for d in root.iterdir() if not d.name.startswith(".")]
+    # the chains of whole merged fields (an atlas chain's folder holds segments, not an index)
+    folders = [d for d in root.iterdir() if not d.name.startswith(".") and (d / "index.json").is_file()]
     times, n = [], 0
     for _ in range(rounds):
         t = time.perf_counter()

@@ -604,6 +604,7 @@ class _Atlases(_Folder):
         self.entries: dict[int, list] = {}  # interval (its first grid) -> [(segment, row)], newest first
         self._layout: tuple | None = None  # (value dtype, components) of the atlases
         self._views: dict[int, list] = {}  # interval -> its stored [(keys, fields, segment)]
+        self._hit: _Segment | None = None  # the segment the last interval was sampled from
         self._new: dict[int, list] = {}  # interval -> its row (written to this call's segment)
         self._files = None
         self._sizes = [0, 0, 0]  # items written to tables.bin, values.bin (rows) and masks.bin
@@ -687,9 +688,14 @@ class _Atlases(_Folder):
     # -- the atlases protocol -------------------------------------------------------------
     def atlas_reached(self, key, xyz_is: np.ndarray, maps, radius: float):
         """The stored ``(fa, fb, speed)`` of interval ``key`` (``(chain, first grid)``) whose leaves hold
-        the reach of ``xyz_is`` (:func:`vdbflow.field.atlasmemo.reached`; the newest such), else None."""
-        for keys, fields, seg in self._stored(key[1]):
+        the reach of ``xyz_is`` (:func:`vdbflow.field.atlasmemo.reached`; the last interval's segment's
+        first, then the newest), else None."""
+        got = self._stored(key[1])
+        if len(got) > 1 and got[0][2] is not self._hit:  # the segment of the last hit first (the same drawing)
+            got = sorted(got, key=lambda c: c[2] is not self._hit)
+        for keys, fields, seg in got:
             if reached(keys, xyz_is, maps, radius):
+                self._hit = seg
                 if not seg.used:  # recently used (the bound removes the least)
                     seg.used = True
                     with contextlib.suppress(OSError):  # (read-only storage: still read)
