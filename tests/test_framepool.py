@@ -25,7 +25,23 @@ def pool():
 
 
 def _files(folder: Path) -> dict:
-    return {p.name: p.read_bytes() for p in sorted(folder.iterdir())}
+    """Each file's bytes by name; an EXR's as its windows, channels, pixels as stored and every header
+    attribute but ``DateTime`` (the second OpenImageIO wrote it: two renders either side of a second
+    differ there alone)."""
+    return {p.name: _exr(p) if p.suffix == ".exr" else p.read_bytes() for p in sorted(folder.iterdir())}
+
+
+def _exr(path: Path) -> tuple:
+    import OpenImageIO as oiio
+
+    inp = oiio.ImageInput.open(str(path))
+    try:
+        s = inp.spec()
+        head = (s.x, s.y, s.width, s.height, s.full_width, s.full_height, str(s.format), s.channelnames)
+        attrs = sorted((a.name, repr(a.value)) for a in s.extra_attribs if a.name != "DateTime")
+        return head, attrs, inp.read_image(s.format).tobytes()
+    finally:
+        inp.close()
 
 
 @pytest.mark.parametrize("formats", [["png"], ["png", "exr", "svg"]])
@@ -40,7 +56,7 @@ def test_a_pool_writes_the_files_of_one_process(tmp_path, pool, formats):
         k: [Path(p).name for p in v] for k, v in two.items()
     }
     a, b = _files(tmp_path / "one"), _files(tmp_path / "two")
-    assert len(a) == 5 * len(formats) and a == b  # byte for byte, in frame order
+    assert len(a) == 5 * len(formats) and a == b  # byte for byte (an EXR's stamp aside), in frame order
 
 
 def _pid_of_share(share) -> int:
@@ -74,11 +90,19 @@ def _echo(share, fail=None):
     return share, os.getpid()
 
 
+def _echo_slow_there(share, *, main):
+    """``_echo``, napping 50 ms in a worker: it can draw only a few of many shares while this process
+    draws the rest, however the machine's load schedules the two."""
+    if os.getpid() != main:
+        time.sleep(0.05)
+    return share, os.getpid()
+
+
 def test_shares_go_to_who_is_free_and_come_back_in_order(pool):
-    got = pool.map(_echo, list(range(40)), {})
+    got = pool.map(_echo_slow_there, list(range(40)), dict(main=os.getpid()))
     assert [g[0] for g in got] == list(range(40))
-    pids = {g[1] for g in got}
-    assert os.getpid() in pids and set(pool.pids) <= pids  # both processes drew some
+    assert got[0][1] == got[1][1] == pool.pids[0]  # the worker takes from the front, two at once
+    assert got[-1][1] == os.getpid()  # this process from the back
     # a worker's error is raised here once every share is answered; the pool goes on
     with pytest.raises(RenderError, match="share 1 failed"):
         pool.map(_echo, list(range(12)), {"fail": 1})
@@ -136,17 +160,23 @@ def test_the_number_of_workers(monkeypatch):
 
 
 def test_frames_that_pickle_large_go_one_at_a_time(tmp_path, pool, monkeypatch):
+    assert pool.map(_echo, [0, 1], {})  # the worker ready (a large share waits for its "ready")
     monkeypatch.setattr(framepool, "PIPE_BYTES", 1)  # every frame over it: shares of one frame
     kw = dict(formats=["png"], width=W, height=H, png_writer="fast")
     render_frames(clip(5), CAM, tmp_path / "one", **kw)
-    render_frames(clip(5), CAM, tmp_path / "two", pool=pool, **kw)
+    counting = _Counting(pool)
+    render_frames(clip(5), CAM, tmp_path / "two", pool=counting, **kw)
+    assert len(counting.pids) == 5 and pool.pids[0] in counting.pids  # shares of one frame, some in the worker
     assert _files(tmp_path / "one") == _files(tmp_path / "two")
 
 
-def _in_a_worker(share, *, bad, main, how="die"):
+def _in_a_worker(share, *, bad, main, how="die", main_nap=0.0):
     """A share's (share, pid); share ``bad`` in a worker process dies, hangs, raises a bug, or
-    raises an exception that pickles and does not unpickle."""
-    if share == bad and os.getpid() != main:
+    raises an exception that pickles and does not unpickle.  ``main_nap``: seconds this process
+    sleeps over each share it draws (this process slow beside its workers, as on a loaded machine)."""
+    if os.getpid() == main:
+        time.sleep(main_nap)
+    elif share == bad:
         if how == "die":
             os._exit(1)
         if how == "hang":
@@ -199,6 +229,19 @@ def test_an_answer_that_does_not_unpickle_drops_the_worker_and_is_drawn_here(two
     with pytest.warns(FrameWorkerWarning, match=rf"pid {a}\) sent an answer that cannot be read"):
         got = two.map(_in_a_worker, list(range(8)), dict(bad=0, main=os.getpid(), how="unreadable"))
     assert [g[0] for g in got] == list(range(8)) and two.pids == [b]  # drawn here (it raises only there)
+
+
+@pytest.mark.parametrize("how", ["die", "unreadable"])
+def test_a_dropped_worker_s_shares_are_drawn_here_and_given_to_no_other_worker(two, how):
+    """This process slow beside its workers: by the time it reads the bad answer, the other worker has
+    used up the front of the shares, so a dropped worker's share given back to them would go to it
+    next, and it would be dropped in turn (one bad share taking down every worker)."""
+    a, b = two.pids
+    with pytest.warns(FrameWorkerWarning) as seen:
+        got = two.map(_in_a_worker, list(range(8)), dict(bad=0, main=os.getpid(), how=how, main_nap=0.05))
+    assert [str(w.message)[: len(f"a frame worker (pid {a}) ")] for w in seen] == [f"a frame worker (pid {a}) "]
+    assert [g[0] for g in got] == list(range(8)) and got[0][1] == os.getpid()  # share 0 drawn here
+    assert two.pids == [b]  # the healthy worker kept
 
 
 def _blas_threads(share) -> tuple:
