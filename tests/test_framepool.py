@@ -352,6 +352,22 @@ def test_a_large_share_is_not_sent_to_a_worker_still_starting():
             os.kill(pid, signal.SIGCONT)
 
 
+def test_a_ctrl_c_in_map_stops_every_worker_at_once_and_reads_no_more_answers():
+    """A KeyboardInterrupt may cut a pipe's read between a message's length and its bytes: nothing is
+    read from any worker after it (the next read could take bytes for a length and wait forever)."""
+    with FramePool(2) as p:
+        procs = list(p._procs)
+        assert len(p.map(_echo, list(range(4)), {})) == 4  # started
+
+        def done(i):
+            raise KeyboardInterrupt
+
+        with pytest.raises(KeyboardInterrupt):
+            p.map(_echo_slow_there, list(range(40)), dict(main=os.getpid()), done=done)
+        assert not p and p.workers == 0  # the pool is empty, no worker warned of (a warning is an error)
+        assert not any(proc.is_alive() for proc in procs)
+
+
 _INTERRUPTED = """
 import faulthandler, time
 from vdbflow.app.framepool import FramePool

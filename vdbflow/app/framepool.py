@@ -219,7 +219,8 @@ class FramePool:
         cannot be read is dropped from the pool with one warning (:class:`FrameWorkerWarning`), and
         its shares are drawn here; the first error of any share is raised once every worker has
         answered, a worker's with its traceback as ``__cause__``.  ``done(i)`` (if given) is called
-        here as share ``i``'s result comes in (a progress bar's step)."""
+        here as share ``i``'s result comes in (a progress bar's step).  A KeyboardInterrupt (Ctrl-C)
+        stops every worker at once, their answers unread, and leaves the pool empty."""
         import time
         from collections import deque
 
@@ -310,6 +311,11 @@ class FramePool:
                     here(mine.popleft())
                 elif todo:
                     here(todo.pop())
+        except KeyboardInterrupt:  # no answer read after it: a read it cut between a message's length
+            stop = True  # and its bytes leaves that pipe out of step (the next read, of a garbage size,
+            sent.clear()  # could wait forever); every worker stopped now, and the pool is empty
+            self._stop_now()
+            raise
         finally:
             stop = True
             for conn in list(sent):  # every answer read, so that the next run's are its own
@@ -348,6 +354,20 @@ class FramePool:
             FrameWorkerWarning,
             stacklevel=3,
         )
+
+    def _stop_now(self) -> None:
+        """Terminate every worker, reading nothing from its pipe (a Ctrl-C in :meth:`map`)."""
+        conns, procs, self._conns, self._procs = self._conns, self._procs, [], []
+        self._ready.clear()
+        for conn in conns:
+            conn.close()
+        for proc in procs:
+            proc.terminate()
+        for proc in procs:
+            proc.join(timeout=1.0)
+            if proc.is_alive():  # pragma: no cover  (SIGTERM ignored in a native call)
+                proc.kill()
+                proc.join(timeout=1.0)
 
     def close(self) -> None:
         """Stop the workers (each has 5 s to end after its pipe's None, then is terminated)."""
