@@ -160,9 +160,11 @@ class _OtherContext:
 
 
 def test_the_guard_accepts_the_numba_it_knows_and_refuses_others(monkeypatch):
+    off = os.environ.get("VDBFLOW_NUMBA_FAST_LOAD", "").strip().lower() in jit._OFF  # as at jit's import
     monkeypatch.delenv("VDBFLOW_NUMBA_FAST_LOAD", raising=False)
     assert jit.guard() is None, f"numba {jit.numba.__version__}: check the fast load with it, add its digests"
-    assert jit.INSTALLED and caching.Cache.load_overload.__wrapped__ is not None
+    assert jit.INSTALLED is not off  # installed unless this shell turned it off
+    assert (getattr(caching.Cache.load_overload, "__wrapped__", None) is None) is off
     assert "not the code" in jit.guard(_OtherCache)
     assert "not the code" in jit.guard(context_class=_OtherContext)  # the refresh's work changed
     assert "outside" in jit.guard(version="0.58.1") and "outside" in jit.guard(version="0.69.0")
