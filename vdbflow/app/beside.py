@@ -18,6 +18,7 @@ cores); the outputs are the same either way.
 
 from __future__ import annotations
 
+import contextlib
 import os
 from concurrent.futures import Future, ProcessPoolExecutor
 from dataclasses import dataclass
@@ -38,13 +39,17 @@ def wanted() -> bool:
     return cores >= 2
 
 
+#: the worker's :func:`~vdbflow.core.threads.one_blas_thread`, entered for its life
+_LIMITS = contextlib.ExitStack()
+
+
 def _init() -> None:
-    """The worker's set-up: one BLAS thread and one numba thread (the demo's own process has the other core)."""
-    from threadpoolctl import threadpool_limits
+    """The worker's set-up: one BLAS thread (``one_blas_thread`` for its life, as the frame workers':
+    scipy's OpenBLAS is limited if a task loads it) and one numba thread (the demo's own process has
+    the other core)."""
+    from ..core.threads import one_blas_thread
 
-    import scipy.linalg  # noqa: F401  (its OpenBLAS loaded now, so the limit reaches it)
-
-    threadpool_limits(limits=1, user_api="blas")
+    _LIMITS.enter_context(one_blas_thread())
     try:
         from ..core.jit import numba
 
