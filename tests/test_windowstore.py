@@ -98,6 +98,28 @@ def test_a_changed_cache_recomputes_and_a_damaged_file_is_refused(shot, monkeypa
     assert st.reused == 0 and len(reads) >= 8 and len(_stores(cache)) == 4
 
 
+@pytest.mark.parametrize("damage", ["layout 1e400", "time not a number", "nested index"])
+def test_a_damaged_index_of_stored_fields_is_a_miss_not_a_traceback(shot, monkeypatch, damage):
+    cache, a, b, cam = shot
+    advect_keyframe(MotionSequence.open(cache), a, cam, fields_memo=WindowStore(cache), **OPTS)
+    for chain in _stores(cache):
+        idx = json.loads((chain / "index.json").read_text())
+        for e in idx["entries"].values():
+            if damage == "layout 1e400":  # JSON's 1e400 is infinity: int() of it overflows
+                e["layout"]["values"][1] = [float("inf")]
+            else:
+                e["time"] = "soon"
+        text = json.dumps(idx)
+        if damage == "nested index":
+            text = text[:-1] + ', "x": ' + "[" * 10**5 + "]" * 10**5 + "}"
+        (chain / "index.json").write_text(text.replace("Infinity", "1e400"))
+    cold = advect_keyframe(MotionSequence.open(cache), b, cam, **OPTS)
+    reads = _counting_reads(monkeypatch)
+    st = WindowStore(cache)
+    _same(cold, advect_keyframe(MotionSequence.open(cache), b, cam, fields_memo=st, **OPTS))
+    assert st.reused == 0 and len(reads) >= 8 and st.written > 0  # every field read and merged again
+
+
 def test_other_settings_are_other_stores(shot):
     cache, a, _, cam = shot
     st = WindowStore(cache)
@@ -540,7 +562,18 @@ def test_stored_atlases_are_refused_when_an_input_changed(tmp_path, rng):
 
 
 @pytest.mark.parametrize(
-    "damage", ["truncated values", "truncated masks", "truncated tables", "corrupt tables", "corrupt index", "rows"]
+    "damage",
+    [
+        "truncated values",
+        "truncated masks",
+        "truncated tables",
+        "corrupt tables",
+        "corrupt index",
+        "rows",
+        "sizes 1e400",
+        "components 1e400",
+        "nested index",
+    ],
 )
 def test_a_damaged_atlas_folder_is_a_miss_and_is_written_again(tmp_path, rng, monkeypatch, damage):
     from test_lazy import _points
@@ -563,6 +596,14 @@ def test_a_damaged_atlas_folder_is_a_miss_and_is_written_again(tmp_path, rng, mo
         idx = json.loads((folder / "index.json").read_text())
         if damage == "corrupt index":
             (folder / "index.json").write_text(json.dumps(idx)[:-40])
+        elif damage == "nested index":  # JSON nested deeper than the parser recurses
+            (folder / "index.json").write_text(json.dumps(idx)[:-1] + ', "x": ' + "[" * 10**5 + "]" * 10**5 + "}")
+        elif damage.endswith("1e400"):  # a number JSON reads as infinity: int() of it overflows
+            text, field = json.dumps(idx), damage.split()[0]
+            new = '"sizes": [1e400, ' if field == "sizes" else f'"{field}": 1e400, "_": '
+            (folder / "index.json").write_text(
+                text.replace('"sizes": [' if field == "sizes" else f'"{field}": ', new, 1)
+            )
         else:  # the intervals' rows said to start elsewhere: other numbers read as offsets
             idx["rows"] -= 7
             (folder / "index.json").write_text(json.dumps(idx))
@@ -573,6 +614,25 @@ def test_a_damaged_atlas_folder_is_a_miss_and_is_written_again(tmp_path, rng, mo
     st = WindowStore(indexed.cache_dir)
     advect_sequence(indexed, pts, t0, t1, fields_memo=st, **kw)
     assert st.merged == 0 and merges == []
+
+
+@pytest.mark.parametrize("written", ['"soon"', "NaN", "1e400", "[1]"])
+def test_a_segment_whose_written_time_is_not_a_number_is_still_read_as_the_oldest(tmp_path, rng, monkeypatch, written):
+    from test_lazy import _points
+    from test_lazy import _same as same
+    from vdbflow.field.sequence import advect_sequence
+
+    whole, indexed, times = _indexed(tmp_path, rng)
+    kw = dict(window=HistoryWindow(max_age=8), order=4, method="active", progress=False)
+    pts, t0, t1 = _points(rng), times[5] + 0.01, times[-1]
+    advect_sequence(indexed, pts, t0, t1, fields_memo=WindowStore(indexed.cache_dir), **kw)
+    (folder,) = _atlas_folders(indexed.cache_dir)
+    idx = json.loads((folder / "index.json").read_text())
+    (folder / "index.json").write_text(json.dumps(idx).replace('"written": ', f'"written": {written}, "_": ', 1))
+    merges = _no_merge(monkeypatch)  # ("written" is not in its SHA-256: the rest checks, so it is read)
+    st = WindowStore(indexed.cache_dir)
+    same(advect_sequence(whole, pts, t0, t1, **kw), advect_sequence(indexed, pts, t0, t1, fields_memo=st, **kw))
+    assert st.merged == 0 and st.sampled > 0 and merges == []
 
 
 def test_stored_atlases_are_bounded_and_mapped_only_within_the_cap(tmp_path, rng, monkeypatch):

@@ -115,6 +115,30 @@ _ATLAS_FILES = ("tables.bin", "values.bin", "masks.bin")
 _ROW = 16
 
 
+#: what converting a damaged index's numbers and fields raises (``int(1e400)``: OverflowError); with
+#: RecursionError (deeply nested JSON) and OSError, a miss, never a traceback
+_BAD_INDEX = (ValueError, KeyError, TypeError, AttributeError, OverflowError)
+
+
+def _time(t) -> float | None:
+    """A stored field's time: None or a finite float (else ValueError, a miss)."""
+    if t is None:
+        return None
+    if not math.isfinite(t := float(t)):
+        raise ValueError("a non-finite time")
+    return t
+
+
+def _written(t) -> float:
+    """When a segment was written, as its index says (not covered by its SHA-256): 0 (the oldest)
+    when that is not a finite number."""
+    try:
+        t = float(t)
+    except (TypeError, ValueError, OverflowError):
+        return 0.0
+    return t if math.isfinite(t) else 0.0
+
+
 @functools.cache
 def _source_digest(names: tuple = _SOURCES) -> str:
     """The SHA-256 of the source of ``names`` (paths relative to this package's folder)."""
@@ -374,7 +398,7 @@ class _Folder:
         try:
             idx = json.loads((folder / _INDEX).read_text())
             return idx if idx.get("format") == _FORMAT and idx.get("digest") == self.digest else None
-        except (OSError, ValueError, KeyError, TypeError, AttributeError):
+        except (OSError, RecursionError, *_BAD_INDEX):
             return None
 
     def _tmpdir(self) -> Path:
@@ -450,10 +474,10 @@ class _Chain(_Folder):
         idx = self._index(self.folder)
         try:
             if idx is not None:
-                self.entries = {int(k): v for k, v in idx["entries"].items()}
+                self.entries = {int(k): v for k, v in idx["entries"].items() if isinstance(v, dict)}
                 with contextlib.suppress(OSError):  # read-only storage: still read
                     os.utime(self.folder / _INDEX)  # recently used (the bound removes the least)
-        except (ValueError, KeyError, TypeError, AttributeError):
+        except _BAD_INDEX:
             self.entries = {}
 
     # -- the memo protocol -------------------------------------------------------------
@@ -466,7 +490,7 @@ class _Chain(_Folder):
             return default
         try:
             out = self._load(k, self.entries[k])
-        except (OSError, ValueError, KeyError, TypeError, IndexError, EOFError, MemoryCapError):
+        except (OSError, IndexError, EOFError, MemoryCapError, *_BAD_INDEX):
             out = None  # a miss: the field is read and merged again
         if out is None:
             self.bad.add(k)
@@ -500,7 +524,9 @@ class _Chain(_Folder):
             vector_type=e["vector_type"],
             metadata=e["metadata"],
         )
-        st = WindowState(grid=g, ages=frozen(a["ages"]), carry=frozen(a["carry"]), time=e["time"], merges=e["merges"])
+        st = WindowState(
+            grid=g, ages=frozen(a["ages"]), carry=frozen(a["carry"]), time=_time(e["time"]), merges=int(e["merges"])
+        )
         return g, st
 
     def __setitem__(self, key, value) -> None:
@@ -551,7 +577,10 @@ class _Chain(_Folder):
             for k, e in self.entries.items():  # the stored ones this call reused: carried over
                 if k in entries or k in self.bad:
                     continue
-                src, dst = self.folder / e["file"], self.tmp / e["file"]
+                try:
+                    src, dst = self.folder / e["file"], self.tmp / e["file"]
+                except TypeError:
+                    continue  # (a damaged entry: not carried)
                 try:
                     os.link(src, dst)
                 except OSError:
@@ -567,8 +596,8 @@ class _Chain(_Folder):
     def _as_good(self, there, mine, attempt) -> bool:
         """The folder there holds every field ours does (and none of it was found bad: what this
         call found bad was in the folder it read, which the first try sees)."""
-        have = {} if there is None else there.get("entries", {})
-        return set(mine["entries"]) <= set(have) and not (self.bad and attempt == 0)
+        have = there.get("entries") if there is not None else None
+        return isinstance(have, dict) and set(mine["entries"]) <= set(have) and not (self.bad and attempt == 0)
 
 
 class _Segment:
@@ -622,7 +651,7 @@ class _Atlases(_Folder):
             try:
                 with _folder_files(self.folder / name) as fopen:
                     seg = self._map(fopen, self.folder / name, mapped)
-            except (OSError, ValueError, KeyError, TypeError, AttributeError, MemoryCapError):
+            except (OSError, RecursionError, MemoryCapError, *_BAD_INDEX):
                 seg = None  # a miss: its intervals are merged again where asked
             if seg is not None:
                 mapped += seg.nbytes
@@ -669,7 +698,7 @@ class _Atlases(_Folder):
         rows = tables[int(idx["rows"]) : int(idx["rows"]) + n * _ROW].reshape(n, _ROW)
         self._layout = (dt, C)
         values, masks = values.view(dt).reshape(-1, C), masks.view(np.bool_)
-        return _Segment(path, float(idx["written"]), tables, rows, values, masks, sum(nbytes))
+        return _Segment(path, _written(idx.get("written")), tables, rows, values, masks, sum(nbytes))
 
     def _stored(self, first: int) -> list:
         """The stored ``(keys, (fa, fb, speed), segment)`` of interval ``first``, the newest first, as
