@@ -12,6 +12,8 @@ import vdbflow
 from vdbflow import MotionSequence, SparseGrid, Transform, advect_sequence
 from vdbflow.core.threads import one_blas_thread
 
+from _child import child_json
+
 
 def _blas_threads() -> list[int]:
     return [i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"]
@@ -121,6 +123,8 @@ with limit:
     elif sys.argv[2] == 'scipy':
         import scipy.spatial  # as the camera code loads it: scipy.linalg and its OpenBLAS with it
         scipy.spatial.transform.Rotation.from_matrix(np.eye(3))
+    elif sys.argv[2] == 'ndimage':
+        import scipy.ndimage  # scipy.special, and scipy's OpenBLAS with it, without scipy.linalg
     else:
         from vdbflow.field._kernels import first_non_finite
         first_non_finite(np.zeros(3))
@@ -131,19 +135,10 @@ print(json.dumps(dict(inside=inside, after=blas(), scipy='scipy.linalg' in sys.m
 
 
 def _child(how: str, what: str, cache=None) -> dict:
-    import json
-    import subprocess
-    import sys
-    from pathlib import Path
-
-    env = dict(PYTHONPATH=str(Path(__file__).resolve().parents[1]), PATH="/usr/bin:/bin", OPENBLAS_NUM_THREADS="2")
+    env = dict(PATH="/usr/bin:/bin", OPENBLAS_NUM_THREADS="2")
     if cache is not None:
         env["NUMBA_CACHE_DIR"] = str(cache)
-    out = subprocess.run(
-        [sys.executable, "-c", _CHILD, how, what], env=env, capture_output=True, text=True, timeout=300
-    )
-    assert out.returncode == 0, out.stderr
-    return json.loads(out.stdout.strip().splitlines()[-1])
+    return child_json(_CHILD, how, what, env=env, timeout=300)
 
 
 def test_numpys_blas_is_limited_when_numpy_is_imported_after_the_call_began():
@@ -172,6 +167,18 @@ def test_scipys_blas_loaded_inside_the_limit_is_limited_too():
     assert [p for p, _ in got["vdbflow"]["inside"]] == [p for p, _ in got["control"]["inside"]]
     assert {n for _, n in got["vdbflow"]["inside"]} == {1}
     assert got["vdbflow"]["same_finders"]  # the hook installed once, before: sys.meta_path never changed
+
+
+def test_scipys_blas_loaded_by_scipy_special_without_scipy_linalg_is_limited_too():
+    """``scipy.ndimage`` imports ``scipy.special``, which loads scipy's OpenBLAS without ``scipy.linalg``."""
+    got = {how: _child(how, "ndimage") for how in ("vdbflow", "control")}
+    scipys = [p for p, _ in got["control"]["inside"] if "scipy" in p]
+    assert scipys and not got["control"]["scipy"]  # scipy's OpenBLAS, no scipy.linalg
+    if _cores() >= 2:
+        assert dict(got["control"]["inside"])[scipys[0]] == 2  # loaded inside the limit: not limited by it
+        assert {n for _, n in got["vdbflow"]["after"]} == {2}
+    assert [p for p, _ in got["vdbflow"]["inside"]] == [p for p, _ in got["control"]["inside"]]
+    assert {n for _, n in got["vdbflow"]["inside"]} == {1}
 
 
 def test_a_kernel_compiled_inside_the_limit_limits_scipys_blas_and_a_cached_one_loads_no_scipy(tmp_path):
