@@ -616,10 +616,10 @@ def test_a_damaged_atlas_folder_is_a_miss_and_is_written_again(tmp_path, rng, mo
     assert st.merged == 0 and merges == []
 
 
-@pytest.mark.parametrize("written", ['"soon"', "NaN", "1e400", "[1]"])
-def test_a_segment_whose_written_time_is_not_a_number_is_still_read_as_the_oldest(tmp_path, rng, monkeypatch, written):
+def _one_segment(tmp_path, rng):
+    """A drawing advected through an indexed cache, its atlases stored: the whole-field and indexed
+    sequences, the advection's options, the points, the span, and the one segment written."""
     from test_lazy import _points
-    from test_lazy import _same as same
     from vdbflow.field.sequence import advect_sequence
 
     whole, indexed, times = _indexed(tmp_path, rng)
@@ -627,6 +627,15 @@ def test_a_segment_whose_written_time_is_not_a_number_is_still_read_as_the_oldes
     pts, t0, t1 = _points(rng), times[5] + 0.01, times[-1]
     advect_sequence(indexed, pts, t0, t1, fields_memo=WindowStore(indexed.cache_dir), **kw)
     (folder,) = _atlas_folders(indexed.cache_dir)
+    return whole, indexed, kw, pts, t0, t1, folder
+
+
+@pytest.mark.parametrize("written", ['"soon"', "NaN", "1e400", "[1]"])
+def test_a_segment_whose_written_time_is_not_a_number_is_still_read_as_the_oldest(tmp_path, rng, monkeypatch, written):
+    from test_lazy import _same as same
+    from vdbflow.field.sequence import advect_sequence
+
+    whole, indexed, kw, pts, t0, t1, folder = _one_segment(tmp_path, rng)
     idx = json.loads((folder / "index.json").read_text())
     (folder / "index.json").write_text(json.dumps(idx).replace('"written": ', f'"written": {written}, "_": ', 1))
     merges = _no_merge(monkeypatch)  # ("written" is not in its SHA-256: the rest checks, so it is read)
