@@ -161,6 +161,18 @@ def _code_on_disk() -> tuple:
     return windowstore._source_digest.__wrapped__(), history._code_digest.__wrapped__()
 
 
+@pytest.mark.parametrize("module", ["core/keys.py", "core/grid.py", "core/transform.py", "core/camera.py"])
+def test_the_stores_digest_the_core_code_their_bits_depend_on(monkeypatch, module):
+    from vdbflow.field import windowstore
+
+    real = Path.read_bytes
+    before = [windowstore._source_digest.__wrapped__(n) for n in (windowstore._SOURCES, windowstore._ATLAS_SOURCES)]
+    # the leaf keys' packing, the grids' keys, the transform, the camera, edited: other stores
+    monkeypatch.setattr(Path, "read_bytes", lambda p: real(p) + b"#" if p.resolve().match(module) else real(p))
+    after = [windowstore._source_digest.__wrapped__(n) for n in (windowstore._SOURCES, windowstore._ATLAS_SOURCES)]
+    assert before[0] != after[0] and before[1] != after[1]
+
+
 def test_two_processes_writing_at_once_leave_one_valid_store(shot, tmp_path):
     # Every process here is one of its own, as the writers are: each digests the code it runs, read
     # from disk when it starts.  This test once saw its warm run (then in this process) re-read every

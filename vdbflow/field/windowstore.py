@@ -99,13 +99,18 @@ _BLOSC = {"cname": "lz4", "clevel": 5}
 _INDEX = "index.json"
 #: how many times a commit tries to put its folder in place while other writers swap theirs in
 _SWAP_TRIES = 4
-# the modules whose code decides the merged fields: a change to any of them is a new digest
+# the modules whose code decides the merged fields: a change to any of them is a new digest (core's:
+# the leaf keys' packing and the grids' leaf keys, what the stored keys and tables mean; the transform
+# and the camera, what a field in the camera's frame is)
 _SOURCES = ("window.py", "frames.py", "sequence.py", "windowstore.py", "_kernels.py", "integrate.py")
+_SOURCES += ("../core/keys.py", "../core/grid.py", "../core/transform.py", "../core/camera.py")
 # and the lazy window's atlases (and the history index they are merged from)
 _ATLAS_SOURCES = (*_SOURCES, "lazy.py", "sampling.py", "atlasmemo.py", "../io/history.py")
 _ATLAS_FORMAT = 2  # 2: a chain's folder of segments (1: one folder, rewritten whole)
 #: voxels of reach kept around the points' in stored atlases (a drawing moved by less samples them):
-#: the demo's take 0.78 GB at 1, 1.1 GB at --watch's 2 (field.atlasmemo.MARGIN), 0.53 GB at none
+#: the demo's key frame's take 641 MB at 1 (docs/advection.md, at ecfe319); 1.10 GB at --watch's 2
+#: (field.atlasmemo.MARGIN) and 0.53 GB at none were measured at c17172b (0.78 GB at 1 then), before
+#: the shared lookup tables and first fields written once, so are high
 ATLAS_MARGIN = 1.0
 #: an atlas folder's files: int64 (leaf keys, lookup tables, the intervals' rows), the values
 #: ((n, C) rows of the value type: atlases and backgrounds) and the active masks (bool)
