@@ -4,6 +4,7 @@ at once leave one valid store; storage that refuses writes just gets none."""
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import re
@@ -693,6 +694,66 @@ def test_stored_atlases_are_bounded_and_mapped_only_within_the_cap(tmp_path, rng
         assert added[:2] == segs and len(added) == 2 + (st.merged > 0)
         for d in added[2:]:  # what it merged again, added: removed, so the next cap sees the two
             shutil.rmtree(d)
+
+
+def test_a_longer_span_under_a_bound_between_one_and_two_stored_spans_stays_within_it_and_is_read(tmp_path, rng):
+    # a short span stored, then the whole span with a bound of 1.3 times that segment: what this call
+    # merges is added, the bound then removes the least recently used; every later process reads some
+    from test_lazy import _points
+    from test_lazy import _same as same
+    from vdbflow.field.sequence import advect_sequence
+
+    whole, indexed, times = _indexed(tmp_path, rng)
+    kw = dict(window=HistoryWindow(max_age=8), order=4, method="active", progress=False)
+    pts, t0 = _points(rng), times[5] + 0.01
+    advect_sequence(indexed, pts, t0, times[20], fields_memo=WindowStore(indexed.cache_dir), **kw)
+    (first,) = _atlas_folders(indexed.cache_dir)
+    bound = int(1.3 * _bytes(first))
+    cold = advect_sequence(whole, pts, t0, times[-1], **kw)
+    for process in range(3):
+        st = WindowStore(indexed.cache_dir, max_bytes=bound)
+        same(cold, advect_sequence(indexed, pts, t0, times[-1], fields_memo=st, **kw))
+        stored = sum(f.stat().st_size for f in (indexed.cache_dir / STORE_DIR).rglob("*") if f.is_file())
+        assert stored <= bound and st.sampled > 0 and st.merged > 0, process  # (the span needs more than it)
+
+
+@pytest.mark.parametrize("when", ["while it is opened", "after it is mapped"])
+def test_a_segment_the_bound_removes_under_a_reader(tmp_path, rng, monkeypatch, when):
+    # removed while the reader opens its files: a miss, merged again; once mapped: still read (a
+    # local file system keeps a map's pages after the unlink; docs/advection.md: not so over NFS)
+    from test_lazy import _same as same
+    from vdbflow.field import windowstore
+    from vdbflow.field.sequence import advect_sequence
+
+    whole, indexed, kw, pts, t0, t1, folder = _one_segment(tmp_path, rng)
+    real_files, real_reached = windowstore._folder_files, windowstore._Atlases.atlas_reached
+
+    @contextlib.contextmanager
+    def removed_after_the_index(path):
+        with real_files(path) as fopen:
+
+            def opened(name):
+                if name != "index.json":
+                    shutil.rmtree(path)
+                return fopen(name)
+
+            yield opened
+
+    def removed_then_reached(self, *a):
+        shutil.rmtree(folder, ignore_errors=True)
+        return real_reached(self, *a)
+
+    if when == "while it is opened":
+        monkeypatch.setattr(windowstore, "_folder_files", removed_after_the_index)
+    else:
+        monkeypatch.setattr(windowstore._Atlases, "atlas_reached", removed_then_reached)
+    st = WindowStore(indexed.cache_dir)
+    same(advect_sequence(whole, pts, t0, t1, **kw), advect_sequence(indexed, pts, t0, t1, fields_memo=st, **kw))
+    assert not folder.exists()
+    if when == "while it is opened":
+        assert st.sampled == 0 and st.merged > 0
+    else:
+        assert st.merged == 0 and st.sampled > 0
 
 
 def test_two_processes_storing_atlases_at_once_leave_one_folder_a_third_reads(shot, tmp_path):
