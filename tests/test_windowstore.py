@@ -717,6 +717,29 @@ def test_a_longer_span_under_a_bound_between_one_and_two_stored_spans_stays_with
         assert stored <= bound and st.sampled > 0 and st.merged > 0, process  # (the span needs more than it)
 
 
+def test_two_calls_on_one_chain_with_other_points_both_settle(tmp_path, rng, monkeypatch):
+    # --emit auto's probe (an end's ray, elsewhere, a shorter span) and then the main backward pass:
+    # the same chain; each adds a segment of its own, and from the second process on both sample all
+    from test_lazy import _points
+    from test_lazy import _same as same
+    from vdbflow.field.sequence import advect_sequence
+
+    whole, indexed, times = _indexed(tmp_path, rng)
+    kw = dict(window=HistoryWindow(max_age=8), order=4, method="active", progress=False)
+    t_key = times[30] + 0.01
+    calls = [(_points(rng, 8) + [0, 0, 9.0], times[20]), (_points(rng), times[3])]  # the probe, the pass
+    for process in range(3):
+        merges = _no_merge(monkeypatch)
+        for pts, t1 in calls:
+            st = WindowStore(indexed.cache_dir)
+            got = advect_sequence(indexed, pts, t_key, t1, fields_memo=st, **kw)
+            same(advect_sequence(whole, pts, t_key, t1, **kw), got)
+            assert st.sampled > 0 and st.merged == 0 if process else st.merged > 0, process
+        assert bool(merges) == (process == 0)
+        monkeypatch.undo()
+    assert len(_atlas_chains(indexed.cache_dir)) == 1 and len(_atlas_folders(indexed.cache_dir)) == 2
+
+
 @pytest.mark.parametrize("when", ["while it is opened", "after it is mapped"])
 def test_a_segment_the_bound_removes_under_a_reader(tmp_path, rng, monkeypatch, when):
     # removed while the reader opens its files: a miss, merged again; once mapped: still read (a
