@@ -4,6 +4,7 @@ at once leave one valid store; storage that refuses writes just gets none."""
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import re
@@ -98,6 +99,28 @@ def test_a_changed_cache_recomputes_and_a_damaged_file_is_refused(shot, monkeypa
     assert st.reused == 0 and len(reads) >= 8 and len(_stores(cache)) == 4
 
 
+@pytest.mark.parametrize("damage", ["layout 1e400", "time not a number", "nested index"])
+def test_a_damaged_index_of_stored_fields_is_a_miss_not_a_traceback(shot, monkeypatch, damage):
+    cache, a, b, cam = shot
+    advect_keyframe(MotionSequence.open(cache), a, cam, fields_memo=WindowStore(cache), **OPTS)
+    for chain in _stores(cache):
+        idx = json.loads((chain / "index.json").read_text())
+        for e in idx["entries"].values():
+            if damage == "layout 1e400":  # JSON's 1e400 is infinity: int() of it overflows
+                e["layout"]["values"][1] = [float("inf")]
+            else:
+                e["time"] = "soon"
+        text = json.dumps(idx)
+        if damage == "nested index":
+            text = text[:-1] + ', "x": ' + "[" * 10**5 + "]" * 10**5 + "}"
+        (chain / "index.json").write_text(text.replace("Infinity", "1e400"))
+    cold = advect_keyframe(MotionSequence.open(cache), b, cam, **OPTS)
+    reads = _counting_reads(monkeypatch)
+    st = WindowStore(cache)
+    _same(cold, advect_keyframe(MotionSequence.open(cache), b, cam, fields_memo=st, **OPTS))
+    assert st.reused == 0 and len(reads) >= 8 and st.written > 0  # every field read and merged again
+
+
 def test_other_settings_are_other_stores(shot):
     cache, a, _, cam = shot
     st = WindowStore(cache)
@@ -137,6 +160,18 @@ def _code_on_disk() -> tuple:
     from vdbflow.io import history
 
     return windowstore._source_digest.__wrapped__(), history._code_digest.__wrapped__()
+
+
+@pytest.mark.parametrize("module", ["core/keys.py", "core/grid.py", "core/transform.py", "core/camera.py"])
+def test_the_stores_digest_the_core_code_their_bits_depend_on(monkeypatch, module):
+    from vdbflow.field import windowstore
+
+    real = Path.read_bytes
+    before = [windowstore._source_digest.__wrapped__(n) for n in (windowstore._SOURCES, windowstore._ATLAS_SOURCES)]
+    # the leaf keys' packing, the grids' keys, the transform, the camera, edited: other stores
+    monkeypatch.setattr(Path, "read_bytes", lambda p: real(p) + b"#" if p.resolve().match(module) else real(p))
+    after = [windowstore._source_digest.__wrapped__(n) for n in (windowstore._SOURCES, windowstore._ATLAS_SOURCES)]
+    assert before[0] != after[0] and before[1] != after[1]
 
 
 def test_two_processes_writing_at_once_leave_one_valid_store(shot, tmp_path):
@@ -540,7 +575,18 @@ def test_stored_atlases_are_refused_when_an_input_changed(tmp_path, rng):
 
 
 @pytest.mark.parametrize(
-    "damage", ["truncated values", "truncated masks", "truncated tables", "corrupt tables", "corrupt index", "rows"]
+    "damage",
+    [
+        "truncated values",
+        "truncated masks",
+        "truncated tables",
+        "corrupt tables",
+        "corrupt index",
+        "rows",
+        "sizes 1e400",
+        "components 1e400",
+        "nested index",
+    ],
 )
 def test_a_damaged_atlas_folder_is_a_miss_and_is_written_again(tmp_path, rng, monkeypatch, damage):
     from test_lazy import _points
@@ -563,6 +609,14 @@ def test_a_damaged_atlas_folder_is_a_miss_and_is_written_again(tmp_path, rng, mo
         idx = json.loads((folder / "index.json").read_text())
         if damage == "corrupt index":
             (folder / "index.json").write_text(json.dumps(idx)[:-40])
+        elif damage == "nested index":  # JSON nested deeper than the parser recurses
+            (folder / "index.json").write_text(json.dumps(idx)[:-1] + ', "x": ' + "[" * 10**5 + "]" * 10**5 + "}")
+        elif damage.endswith("1e400"):  # a number JSON reads as infinity: int() of it overflows
+            text, field = json.dumps(idx), damage.split()[0]
+            new = '"sizes": [1e400, ' if field == "sizes" else f'"{field}": 1e400, "_": '
+            (folder / "index.json").write_text(
+                text.replace('"sizes": [' if field == "sizes" else f'"{field}": ', new, 1)
+            )
         else:  # the intervals' rows said to start elsewhere: other numbers read as offsets
             idx["rows"] -= 7
             (folder / "index.json").write_text(json.dumps(idx))
@@ -573,6 +627,34 @@ def test_a_damaged_atlas_folder_is_a_miss_and_is_written_again(tmp_path, rng, mo
     st = WindowStore(indexed.cache_dir)
     advect_sequence(indexed, pts, t0, t1, fields_memo=st, **kw)
     assert st.merged == 0 and merges == []
+
+
+def _one_segment(tmp_path, rng):
+    """A drawing advected through an indexed cache, its atlases stored: the whole-field and indexed
+    sequences, the advection's options, the points, the span, and the one segment written."""
+    from test_lazy import _points
+    from vdbflow.field.sequence import advect_sequence
+
+    whole, indexed, times = _indexed(tmp_path, rng)
+    kw = dict(window=HistoryWindow(max_age=8), order=4, method="active", progress=False)
+    pts, t0, t1 = _points(rng), times[5] + 0.01, times[-1]
+    advect_sequence(indexed, pts, t0, t1, fields_memo=WindowStore(indexed.cache_dir), **kw)
+    (folder,) = _atlas_folders(indexed.cache_dir)
+    return whole, indexed, kw, pts, t0, t1, folder
+
+
+@pytest.mark.parametrize("written", ['"soon"', "NaN", "1e400", "[1]"])
+def test_a_segment_whose_written_time_is_not_a_number_is_still_read_as_the_oldest(tmp_path, rng, monkeypatch, written):
+    from test_lazy import _same as same
+    from vdbflow.field.sequence import advect_sequence
+
+    whole, indexed, kw, pts, t0, t1, folder = _one_segment(tmp_path, rng)
+    idx = json.loads((folder / "index.json").read_text())
+    (folder / "index.json").write_text(json.dumps(idx).replace('"written": ', f'"written": {written}, "_": ', 1))
+    merges = _no_merge(monkeypatch)  # ("written" is not in its SHA-256: the rest checks, so it is read)
+    st = WindowStore(indexed.cache_dir)
+    same(advect_sequence(whole, pts, t0, t1, **kw), advect_sequence(indexed, pts, t0, t1, fields_memo=st, **kw))
+    assert st.merged == 0 and st.sampled > 0 and merges == []
 
 
 def test_stored_atlases_are_bounded_and_mapped_only_within_the_cap(tmp_path, rng, monkeypatch):
@@ -612,6 +694,89 @@ def test_stored_atlases_are_bounded_and_mapped_only_within_the_cap(tmp_path, rng
         assert added[:2] == segs and len(added) == 2 + (st.merged > 0)
         for d in added[2:]:  # what it merged again, added: removed, so the next cap sees the two
             shutil.rmtree(d)
+
+
+def test_a_longer_span_under_a_bound_between_one_and_two_stored_spans_stays_within_it_and_is_read(tmp_path, rng):
+    # a short span stored, then the whole span with a bound of 1.3 times that segment: what this call
+    # merges is added, the bound then removes the least recently used; every later process reads some
+    from test_lazy import _points
+    from test_lazy import _same as same
+    from vdbflow.field.sequence import advect_sequence
+
+    whole, indexed, times = _indexed(tmp_path, rng)
+    kw = dict(window=HistoryWindow(max_age=8), order=4, method="active", progress=False)
+    pts, t0 = _points(rng), times[5] + 0.01
+    advect_sequence(indexed, pts, t0, times[20], fields_memo=WindowStore(indexed.cache_dir), **kw)
+    (first,) = _atlas_folders(indexed.cache_dir)
+    bound = int(1.3 * _bytes(first))
+    cold = advect_sequence(whole, pts, t0, times[-1], **kw)
+    for process in range(3):
+        st = WindowStore(indexed.cache_dir, max_bytes=bound)
+        same(cold, advect_sequence(indexed, pts, t0, times[-1], fields_memo=st, **kw))
+        stored = sum(f.stat().st_size for f in (indexed.cache_dir / STORE_DIR).rglob("*") if f.is_file())
+        assert stored <= bound and st.sampled > 0 and st.merged > 0, process  # (the span needs more than it)
+
+
+def test_two_calls_on_one_chain_with_other_points_both_settle(tmp_path, rng, monkeypatch):
+    # --emit auto's probe (an end's ray, elsewhere, a shorter span) and then the main backward pass:
+    # the same chain; each adds a segment of its own, and from the second process on both sample all
+    from test_lazy import _points
+    from test_lazy import _same as same
+    from vdbflow.field.sequence import advect_sequence
+
+    whole, indexed, times = _indexed(tmp_path, rng)
+    kw = dict(window=HistoryWindow(max_age=8), order=4, method="active", progress=False)
+    t_key = times[30] + 0.01
+    calls = [(_points(rng, 8) + [0, 0, 9.0], times[20]), (_points(rng), times[3])]  # the probe, the pass
+    for process in range(3):
+        merges = _no_merge(monkeypatch)
+        for pts, t1 in calls:
+            st = WindowStore(indexed.cache_dir)
+            got = advect_sequence(indexed, pts, t_key, t1, fields_memo=st, **kw)
+            same(advect_sequence(whole, pts, t_key, t1, **kw), got)
+            assert st.sampled > 0 and st.merged == 0 if process else st.merged > 0, process
+        assert bool(merges) == (process == 0)
+        monkeypatch.undo()
+    assert len(_atlas_chains(indexed.cache_dir)) == 1 and len(_atlas_folders(indexed.cache_dir)) == 2
+
+
+@pytest.mark.parametrize("when", ["while it is opened", "after it is mapped"])
+def test_a_segment_the_bound_removes_under_a_reader(tmp_path, rng, monkeypatch, when):
+    # removed while the reader opens its files: a miss, merged again; once mapped: still read (a
+    # local file system keeps a map's pages after the unlink; docs/advection.md: not so over NFS)
+    from test_lazy import _same as same
+    from vdbflow.field import windowstore
+    from vdbflow.field.sequence import advect_sequence
+
+    whole, indexed, kw, pts, t0, t1, folder = _one_segment(tmp_path, rng)
+    real_files, real_reached = windowstore._folder_files, windowstore._Atlases.atlas_reached
+
+    @contextlib.contextmanager
+    def removed_after_the_index(path):
+        with real_files(path) as fopen:
+
+            def opened(name):
+                if name != "index.json":
+                    shutil.rmtree(path)
+                return fopen(name)
+
+            yield opened
+
+    def removed_then_reached(self, *a):
+        shutil.rmtree(folder, ignore_errors=True)
+        return real_reached(self, *a)
+
+    if when == "while it is opened":
+        monkeypatch.setattr(windowstore, "_folder_files", removed_after_the_index)
+    else:
+        monkeypatch.setattr(windowstore._Atlases, "atlas_reached", removed_then_reached)
+    st = WindowStore(indexed.cache_dir)
+    same(advect_sequence(whole, pts, t0, t1, **kw), advect_sequence(indexed, pts, t0, t1, fields_memo=st, **kw))
+    assert not folder.exists()
+    if when == "while it is opened":
+        assert st.sampled == 0 and st.merged > 0
+    else:
+        assert st.merged == 0 and st.sampled > 0
 
 
 def test_two_processes_storing_atlases_at_once_leave_one_folder_a_third_reads(shot, tmp_path):

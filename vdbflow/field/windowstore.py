@@ -99,13 +99,18 @@ _BLOSC = {"cname": "lz4", "clevel": 5}
 _INDEX = "index.json"
 #: how many times a commit tries to put its folder in place while other writers swap theirs in
 _SWAP_TRIES = 4
-# the modules whose code decides the merged fields: a change to any of them is a new digest
+# the modules whose code decides the merged fields: a change to any of them is a new digest (core's:
+# the leaf keys' packing and the grids' leaf keys, what the stored keys and tables mean; the transform
+# and the camera, what a field in the camera's frame is)
 _SOURCES = ("window.py", "frames.py", "sequence.py", "windowstore.py", "_kernels.py", "integrate.py")
+_SOURCES += ("../core/keys.py", "../core/grid.py", "../core/transform.py", "../core/camera.py")
 # and the lazy window's atlases (and the history index they are merged from)
 _ATLAS_SOURCES = (*_SOURCES, "lazy.py", "sampling.py", "atlasmemo.py", "../io/history.py")
 _ATLAS_FORMAT = 2  # 2: a chain's folder of segments (1: one folder, rewritten whole)
 #: voxels of reach kept around the points' in stored atlases (a drawing moved by less samples them):
-#: the demo's take 0.78 GB at 1, 1.1 GB at --watch's 2 (field.atlasmemo.MARGIN), 0.53 GB at none
+#: the demo's key frame's take 641 MB at 1 (docs/advection.md, at ecfe319); 1.10 GB at --watch's 2
+#: (field.atlasmemo.MARGIN) and 0.53 GB at none were measured at c17172b (0.78 GB at 1 then), before
+#: the shared lookup tables and first fields written once, so are high
 ATLAS_MARGIN = 1.0
 #: an atlas folder's files: int64 (leaf keys, lookup tables, the intervals' rows), the values
 #: ((n, C) rows of the value type: atlases and backgrounds) and the active masks (bool)
@@ -113,6 +118,30 @@ _ATLAS_FILES = ("tables.bin", "values.bin", "masks.bin")
 #: an interval's row: its first grid, its keys' count and offset, its fields' offsets (6 each, the
 #: second's -1 when it has none), its speed (float64 bits)
 _ROW = 16
+
+
+#: what converting a damaged index's numbers and fields raises (``int(1e400)``: OverflowError); with
+#: RecursionError (deeply nested JSON) and OSError, a miss, never a traceback
+_BAD_INDEX = (ValueError, KeyError, TypeError, AttributeError, OverflowError)
+
+
+def _time(t) -> float | None:
+    """A stored field's time: None or a finite float (else ValueError, a miss)."""
+    if t is None:
+        return None
+    if not math.isfinite(t := float(t)):
+        raise ValueError("a non-finite time")
+    return t
+
+
+def _written(t) -> float:
+    """When a segment was written, as its index says (not covered by its SHA-256): 0 (the oldest)
+    when that is not a finite number."""
+    try:
+        t = float(t)
+    except (TypeError, ValueError, OverflowError):
+        return 0.0
+    return t if math.isfinite(t) else 0.0
 
 
 @functools.cache
@@ -374,7 +403,7 @@ class _Folder:
         try:
             idx = json.loads((folder / _INDEX).read_text())
             return idx if idx.get("format") == _FORMAT and idx.get("digest") == self.digest else None
-        except (OSError, ValueError, KeyError, TypeError, AttributeError):
+        except (OSError, RecursionError, *_BAD_INDEX):
             return None
 
     def _tmpdir(self) -> Path:
@@ -450,10 +479,10 @@ class _Chain(_Folder):
         idx = self._index(self.folder)
         try:
             if idx is not None:
-                self.entries = {int(k): v for k, v in idx["entries"].items()}
+                self.entries = {int(k): v for k, v in idx["entries"].items() if isinstance(v, dict)}
                 with contextlib.suppress(OSError):  # read-only storage: still read
                     os.utime(self.folder / _INDEX)  # recently used (the bound removes the least)
-        except (ValueError, KeyError, TypeError, AttributeError):
+        except _BAD_INDEX:
             self.entries = {}
 
     # -- the memo protocol -------------------------------------------------------------
@@ -466,7 +495,7 @@ class _Chain(_Folder):
             return default
         try:
             out = self._load(k, self.entries[k])
-        except (OSError, ValueError, KeyError, TypeError, IndexError, EOFError, MemoryCapError):
+        except (OSError, IndexError, EOFError, MemoryCapError, *_BAD_INDEX):
             out = None  # a miss: the field is read and merged again
         if out is None:
             self.bad.add(k)
@@ -500,7 +529,9 @@ class _Chain(_Folder):
             vector_type=e["vector_type"],
             metadata=e["metadata"],
         )
-        st = WindowState(grid=g, ages=frozen(a["ages"]), carry=frozen(a["carry"]), time=e["time"], merges=e["merges"])
+        st = WindowState(
+            grid=g, ages=frozen(a["ages"]), carry=frozen(a["carry"]), time=_time(e["time"]), merges=int(e["merges"])
+        )
         return g, st
 
     def __setitem__(self, key, value) -> None:
@@ -551,7 +582,10 @@ class _Chain(_Folder):
             for k, e in self.entries.items():  # the stored ones this call reused: carried over
                 if k in entries or k in self.bad:
                     continue
-                src, dst = self.folder / e["file"], self.tmp / e["file"]
+                try:
+                    src, dst = self.folder / e["file"], self.tmp / e["file"]
+                except TypeError:
+                    continue  # (a damaged entry: not carried)
                 try:
                     os.link(src, dst)
                 except OSError:
@@ -567,8 +601,8 @@ class _Chain(_Folder):
     def _as_good(self, there, mine, attempt) -> bool:
         """The folder there holds every field ours does (and none of it was found bad: what this
         call found bad was in the folder it read, which the first try sees)."""
-        have = {} if there is None else there.get("entries", {})
-        return set(mine["entries"]) <= set(have) and not (self.bad and attempt == 0)
+        have = there.get("entries") if there is not None else None
+        return isinstance(have, dict) and set(mine["entries"]) <= set(have) and not (self.bad and attempt == 0)
 
 
 class _Segment:
@@ -622,7 +656,7 @@ class _Atlases(_Folder):
             try:
                 with _folder_files(self.folder / name) as fopen:
                     seg = self._map(fopen, self.folder / name, mapped)
-            except (OSError, ValueError, KeyError, TypeError, AttributeError, MemoryCapError):
+            except (OSError, RecursionError, MemoryCapError, *_BAD_INDEX):
                 seg = None  # a miss: its intervals are merged again where asked
             if seg is not None:
                 mapped += seg.nbytes
@@ -669,7 +703,7 @@ class _Atlases(_Folder):
         rows = tables[int(idx["rows"]) : int(idx["rows"]) + n * _ROW].reshape(n, _ROW)
         self._layout = (dt, C)
         values, masks = values.view(dt).reshape(-1, C), masks.view(np.bool_)
-        return _Segment(path, float(idx["written"]), tables, rows, values, masks, sum(nbytes))
+        return _Segment(path, _written(idx.get("written")), tables, rows, values, masks, sum(nbytes))
 
     def _stored(self, first: int) -> list:
         """The stored ``(keys, (fa, fb, speed), segment)`` of interval ``first``, the newest first, as
