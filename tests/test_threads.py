@@ -61,6 +61,10 @@ def test_advection_runs_with_one_blas_thread(two_blas_threads):
     ijk = np.stack(np.meshgrid(r, r, r, indexing="ij"), -1).reshape(-1, 3)
     g = SparseGrid.from_coords(ijk, np.tile(np.float32([1, 0, 0]), (len(ijk), 1)), transform=Transform.uniform(1.0))
     seq = MotionSequence.from_grids([g, g], np.array([0.0, 1.0]))
+    # the kernels loaded (or, with numba's cache cold, compiled) first: a compile in a reader thread
+    # imports scipy.linalg there, whose OpenBLAS threadpoolctl then leaves to its controlling thread
+    # (core.threads' docstring); the call below limits every BLAS loaded by then
+    advect_sequence(seq, [[0.0, 0, 0]], 0.0, 1.0, progress=False)
     tj = advect_sequence(seq, [[0.0, 0, 0]], 0.0, 1.0, frame=frame, progress=False)
     assert tj.xyz_ws[-1, 0, 0] == pytest.approx(1.0)
     assert seen and all(set(s) == {1} for s in seen)

@@ -24,6 +24,14 @@ the outermost call returns (then scipy's gets the threads it started with).  A p
 the second ``vdbflow advect`` process of the demo's loop does not (its cached
 kernels load without numba's registries, :mod:`vdbflow.core.jit`), 0.1 s of
 its start-up.  ``tests/test_threads.py`` shows both.
+
+One load is not limited: threadpoolctl lets one thread control OpenBLAS's process-wide setting (the
+first to set a limit, here the caller's) and ignores the others' limits, so a scipy loaded by an
+import in another thread keeps its own threads for that call.  The one such import in vdbflow is
+numba's compiler's, when a kernel is compiled in a reader thread (a first run after an install or a
+change of the kernels, with numba's cache cold); the next call limits it, and a cached kernel's load
+imports no scipy (measured: with an empty ``NUMBA_CACHE_DIR``, scipy's OpenBLAS on 2 threads during
+the compiling call, on 1 after).
 """
 
 from __future__ import annotations
