@@ -328,6 +328,10 @@ def run(args) -> int:
     # a single run keeps them on disk for the next process (the same cache, window and key frame)
     memo = None
     if args.watch:  # the lazy window's fields per interval, else whole merged fields (field.atlasmemo)
+        # scipy's OpenBLAS loaded here, in the thread whose BLAS limit holds (loaded later in another
+        # thread, threadpoolctl leaves it its threads, which spin beside each re-run: core.threads;
+        # the demo's re-runs' advect 0.27-0.30 s without this, 0.19-0.21 s with it)
+        import scipy.linalg  # noqa: F401
         from ...field.atlasmemo import AtlasMemo
 
         memo = AtlasMemo()
