@@ -108,9 +108,6 @@ class DrawItem:
     colors: tuple | None = None
 
 
-#: the most samples of one stroke (:func:`sample_stroke`'s ``max_samples``, display_list's)
-MAX_SAMPLES = 100_000
-
 #: (knots, degree, control points, samples per span) -> (the parameters, their basis): a stroke's
 #: curves over a clip share a few knot vectors
 _SAMPLING: dict = {}
@@ -159,7 +156,7 @@ def sample_stroke(
     *,
     per_span: int = 16,
     tolerance: float | None = None,
-    max_samples: int = MAX_SAMPLES,
+    max_samples: int = 100_000,
     evaluated=None,
 ):
     """Sample a stroke and project it.
@@ -188,21 +185,6 @@ def sample_stroke(
         Pixel positions (NaN where the point is not in front of the camera).
     depth : ndarray of shape (M,)
     """
-    u, _, px, z = _sampled(
-        stroke,
-        camera,
-        width,
-        height,
-        per_span=per_span,
-        tolerance=tolerance,
-        max_samples=max_samples,
-        evaluated=evaluated,
-    )
-    return u, px, z
-
-
-def _sampled(stroke: Stroke, camera, width, height, *, per_span, tolerance, max_samples, evaluated):
-    """:func:`sample_stroke`'s ``(u, px, depth)`` with the samples' world points ``xyz`` (M, 3) second."""
     if tolerance is None and evaluated is not None:
         u, xyz = evaluated
     elif tolerance is None:  # the parameters and their basis, once for the curves that share the knots
@@ -218,8 +200,7 @@ def _sampled(stroke: Stroke, camera, width, height, *, per_span, tolerance, max_
             raise RenderError(f"the sampling tolerance must be positive, got {tolerance!r}")
         for _ in range(24):
             um = 0.5 * (u[:-1] + u[1:])
-            xm = stroke.evaluate(um)
-            pm, zm = camera.world_to_pixel(xm, width, height)
+            pm, zm = camera.world_to_pixel(stroke.evaluate(um), width, height)
             chord = 0.5 * (px[:-1] + px[1:])
             err = np.linalg.norm(pm - chord, axis=1)
             split = ~(err <= tol)  # NaN (behind the camera) splits too, up to the limit
@@ -228,14 +209,13 @@ def _sampled(stroke: Stroke, camera, width, height, *, per_span, tolerance, max_
                 break
             order = np.argsort(np.concatenate([u, um[split]]), kind="stable")
             u = np.concatenate([u, um[split]])[order]
-            xyz = np.concatenate([xyz, xm[split]])[order]
             px = np.concatenate([px, pm[split]])[order]
             z = np.concatenate([z, zm[split]])[order]
     near = camera.clipping_range[0] if camera.projection == "perspective" else -np.inf
     bad = ~(z > near) | ~np.all(np.isfinite(px), axis=1)
     px = px.copy()
     px[bad] = np.nan
-    return u, xyz, px, z
+    return u, px, z
 
 
 def _runs(valid: np.ndarray):
@@ -307,16 +287,14 @@ def display_list(
     samples: list = []  # per stroke: (px, per-point (widths, opacities, colours) or None)
     for si, s in enumerate(strokes):
         ev = None if evaluated is None else evaluated[si]
-        u, xyz, px, z = _sampled(
-            s, camera, width, height, per_span=per_span, tolerance=tolerance, max_samples=MAX_SAMPLES, evaluated=ev
-        )
+        u, px, z = sample_stroke(s, camera, width, height, per_span=per_span, tolerance=tolerance, evaluated=ev)
         valid = np.all(np.isfinite(px), axis=1)
         st = s.style
         hidden = np.zeros(len(u), bool)
         if isinstance(occluder, DepthOccluder):
             hidden = depth_occluded(occluder, px, z, width, height)
         elif occluder is not None:
-            hidden = occluded(occluder, camera, xyz, margin_voxels=margin_voxels)  # the samples' own points
+            hidden = occluded(occluder, camera, s.evaluate(u), margin_voxels=margin_voxels)
         along = None
         # a fill cannot be cut by the silhouette: it is drawn whole unless all of it is hidden
         fill = None
