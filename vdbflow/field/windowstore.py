@@ -86,6 +86,7 @@ from ..core.grid import SparseGrid
 from ..core.limits import check_allocation
 from ._kernels import PAD
 from .atlasmemo import reached
+from .frames import _track_digest
 
 __all__ = ["WindowStore", "chain_digest", "STORE_DIR", "MAX_BYTES"]
 
@@ -161,10 +162,7 @@ def _frame_part(fr):
     track = getattr(fr, "_track", None)
     if track is None:
         return None  # a callable frame: nothing to key it by
-    h = hashlib.sha256(np.ascontiguousarray(track.times, np.float64).tobytes())
-    for c in track.cameras:
-        h.update(np.ascontiguousarray(c.camera_to_world, np.float64).tobytes())
-    return {"name": fr.name, "track": h.hexdigest()}
+    return {"name": fr.name, "track": _track_digest(track).hex()}  # (hashed once per track)
 
 
 def chain_digest(seq, *, window, frame, chain, relative: bool, kind: dict | None = None) -> str | None:
@@ -767,7 +765,6 @@ class _Atlases(_Folder):
             self._last = (np.asarray(keys), fb, a if fb is fa else b)
         except OSError:  # read-only or full storage: none written, the run goes on
             self.disabled = True
-            self._shut()
             self.close()
             return False
         self._new[int(key[1])] = [*row, *a, *b, int(np.float64(speed).view(np.int64))]
