@@ -492,15 +492,13 @@ def refit_stroke(
     if sw.ndim == 1:
         one = sw if np.any(sw > 0) else np.ones(len(u))  # (a row of zeros fits evenly, as below)
         use = np.broadcast_to(one, x.shape[:2])
-        same = True
     else:
         use = np.where(np.any(sw > 0, axis=1)[:, None], sw, 1.0)
-        same = None  # asked only when the rest allows one product
     rho = coherence / (1.0 + coherence)
     cap = max(key.count, int(round(max_points_factor * key.count)))
     out: list = [None] * s_count
     out[ki] = (key.points, key.weights, key.knots)
-    if coherence == 0 and not dynamic_points and s_count > 1 and (same or np.all(use == use[0])):
+    if coherence == 0 and not dynamic_points and s_count > 1 and (sw.ndim == 1 or np.all(use == use[0])):
         # every sample's fit is the same operator (no pull toward the previous one, fixed knots, the same
         # weights): all samples at once, as the columns of one matrix (n, 3 S), in one product each
         a = use[0] / use[0].sum()
